@@ -1,0 +1,123 @@
+"""The ``heli`` command line (DESIGN.md section 9).
+
+    heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
+                  [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
+    heli analyze  BAG... [--json] [--plots DIR]
+    heli paper    --out DIR
+
+Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from heli_2dof.errors import HeliInputError, HeliRunError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line and exit status 2."""
+
+    def error(self, message: str):  # noqa: D401
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _add_config_args(p: argparse.ArgumentParser, *, mode: bool = True) -> None:
+    p.add_argument("--config", required=True, help="parameter YAML file (one ros__parameters section per node)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
+                   help="override one parameter; VALUE is YAML, e.g. plant_sim.omega=[-1.0,1.0]")
+    p.add_argument("--controller", default="adaptive", choices=("adaptive", "conventional", "lqr", "lqr_i"))
+    p.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: plant_sim.control_rate_hz)")
+    p.add_argument("--duration", type=float, default=None, help="run length in s (default: plant_sim.duration_s)")
+    p.add_argument("--bag", required=True, help="bag directory to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag at --bag")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="heli", description="2-DOF helicopter adaptive NN fault-tolerant control stack")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("sim", help="in-process closed loop; writes a bag and prints metrics")
+    _add_config_args(p)
+    p.add_argument("--mode", required=True, choices=("continuous", "sampled"))
+    p.add_argument("--record-rate", type=float, default=1000.0,
+                   help="recording rate of continuous runs in Hz (default 1000)")
+
+    p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("--json", action="store_true", help="print metrics as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
+
+    p = sub.add_parser("paper", help="the paper's experiment in continuous time: bags, figures, table")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--config", default=None, help="config file (default: the packaged config/paper.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML")
+    p.add_argument("--duration", type=float, default=None)
+    return parser
+
+
+def cmd_sim(args) -> int:
+    from heli_2dof.config import apply_overrides, load_config
+    from heli_2dof.runs import simulate_to_bag
+
+    cfg = apply_overrides(load_config(args.config), args.set)
+    traj, metrics = simulate_to_bag(
+        cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
+        bag=args.bag, overwrite=args.overwrite, record_rate_hz=args.record_rate,
+    )
+    from heli_2dof.analysis import format_table
+
+    print(format_table([metrics]))
+    print(f"bag: {args.bag}")
+    if not traj.ok:
+        print(f"heli sim: run did not complete: {traj.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_analyze(args) -> int:
+    from heli_2dof.analysis import format_table, load_run, metrics, to_json
+
+    runs = [load_run(b) for b in args.bags]
+    table = [metrics(r) for r in runs]
+    print(to_json(table) if args.json else format_table(table))
+    if args.plots:
+        from heli_2dof.plots import plot_overlay, plot_run
+
+        out = Path(args.plots)
+        files = [f for r in runs for f in plot_run(r, out)]
+        if len(runs) > 1:
+            files += plot_overlay(runs, out)
+        if not args.json:
+            print(f"figures: {', '.join(str(f) for f in files)}")
+    return EXIT_OK
+
+
+def cmd_paper(args) -> int:
+    from heli_2dof.paper import run_paper
+
+    return run_paper(args.out, config=args.config, overrides=args.set, duration_s=args.duration)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handler = {"sim": cmd_sim, "analyze": cmd_analyze, "paper": cmd_paper}[args.command]
+    try:
+        return handler(args)
+    except HeliInputError as exc:
+        print(f"heli {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except HeliRunError as exc:
+        print(f"heli {args.command}: run failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"heli {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""The one closed loop: reference(t) -> controller -> faults -> plant (DESIGN.md section 4).
+
+Two runners share it:
+
+* :func:`run_sampled` -- the sampled-data loop at the control rate with zero-order hold.
+  At sample ``t_k`` the controller sees the measured state ``y_k``, commands ``u_k`` and
+  advances its state over the period; the fault injector maps ``u_k`` to ``u_f,k``; the
+  plant integrates eq. (4) over the period with ``u_f,k`` held, in physics substeps.  The
+  lockstep node graph performs exactly these operations in the same order.
+* :func:`run_continuous` -- the paper's setting: the controller states are integrated
+  inside the ODE together with the plant (scipy ``solve_ivp``, adaptive step).  The
+  integration is split at fault onsets/ends, and a terminal event stops it at the plant's
+  state bounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from heli_controller.base import Controller, RefSample
+from heli_sim.plant import Plant
+
+Progress = Callable[[float], None]
+
+
+@dataclass
+class Scenario:
+    """Everything one closed-loop run needs."""
+
+    plant: Plant
+    controller: Controller
+    reference: object  # heli_reference.Reference: t -> (yd, yd', yd'')
+    faults: object  # heli_faults.FaultSet
+    duration_s: float = 20.0
+
+
+@dataclass
+class Trajectory:
+    """Samples of a run, one row per control (or recording) instant."""
+
+    t: np.ndarray  # (N,) s
+    x: np.ndarray  # (N, 4) true state
+    y: np.ndarray  # (N, 4) measured state (what the controller saw)
+    yd: np.ndarray  # (N, 2)
+    yd_dot: np.ndarray
+    yd_ddot: np.ndarray
+    u: np.ndarray  # (N, 2) command
+    u_f: np.ndarray  # (N, 2) after faults
+    c: np.ndarray  # (N, n_c) controller state
+    status: str = "completed"  # or "state_bounds", "non_finite", "interrupted", "solver_failed"
+    message: str = ""
+    mode: str = "sampled"
+    rate_hz: float = 0.0
+    state_names: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "completed"
+
+    def ref(self, k: int) -> RefSample:
+        return RefSample(self.yd[k], self.yd_dot[k], self.yd_ddot[k])
+
+
+def _ref(reference, t) -> RefSample:
+    yd, yd_dot, yd_ddot = reference(t)
+    return RefSample(np.asarray(yd), np.asarray(yd_dot), np.asarray(yd_ddot))
+
+
+def _bounds_message(plant: Plant, t: float, x: np.ndarray) -> str:
+    deg = np.rad2deg(x)
+    return (
+        f"plant state left its bounds at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
+        f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s; limits +-{np.rad2deg(plant.position_limit_rad).tolist()} deg, "
+        f"+-{np.rad2deg(plant.velocity_limit_rad_s).tolist()} deg/s"
+    )
+
+
+def run_sampled(
+    scn: Scenario, rate_hz: float, substeps: int | None = None, progress: Progress | None = None
+) -> Trajectory:
+    """Sampled-data run at ``rate_hz`` with zero-order hold (see module docstring)."""
+    plant, ctrl, faults = scn.plant, scn.controller, scn.faults
+    h = 1.0 / rate_hz
+    n = int(round(scn.duration_s * rate_hz))
+    substeps = substeps or max(1, int(round(plant.physics_rate_hz / rate_hz)))
+    t_all = np.arange(n) * h
+    yd, yd_dot, yd_ddot = (np.asarray(a) for a in scn.reference(t_all))
+    X = np.empty((n, 4)); Y = np.empty((n, 4)); U = np.empty((n, 2)); UF = np.empty((n, 2))
+    C = np.empty((n, ctrl.n_states))
+    faults.reset()
+    x = plant.x0.copy()
+    c = ctrl.initial_state()
+    status, message, k = "completed", "", 0
+    every = max(1, n // 100)
+    try:
+        for k in range(n):
+            t = k * h
+            y = plant.measure(x)
+            ref = RefSample(yd[k], yd_dot[k], yd_ddot[k])
+            u, c_next = ctrl.step(t, y, ref, c, h)
+            if not (np.all(np.isfinite(u)) and np.all(np.isfinite(c_next))):
+                status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t:.4f} s"
+                break
+            u_f = faults.apply(t, u)
+            X[k], Y[k], U[k], UF[k], C[k] = x, y, u, u_f, c
+            x = plant.advance(x, u_f, t, h, substeps)
+            c = c_next
+            if not plant.in_bounds(x):
+                k += 1
+                status, message = "state_bounds", _bounds_message(plant, t + h, x)
+                break
+            if progress is not None and k % every == 0:
+                progress(t)
+        else:
+            k = n
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t={k * h:.3f} s"
+    return Trajectory(
+        t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
+        status, message, "sampled", rate_hz, ctrl.state_names,
+    )
+
+
+def run_continuous(
+    scn: Scenario, record_rate_hz: float = 1000.0, progress: Progress | None = None
+) -> Trajectory:
+    """Continuous-time run: plant and controller states in one ODE (the paper's setting)."""
+    plant, ctrl, faults = scn.plant, scn.controller, scn.faults
+    nc = ctrl.n_states
+    faults.reset()
+    # Faults switch on at t = start (inclusive).  Runge-Kutta stages of the last step of a
+    # segment [a, b) are evaluated at t = b itself, so faults are evaluated at times clamped
+    # to just below b: each segment sees only its own side of the discontinuity.
+    fault_t_max = [np.inf]
+
+    def fun(t, z):
+        x, c = z[:4], z[4:]
+        u, c_dot = ctrl.rhs(t, x, _ref(scn.reference, t), c)
+        return np.concatenate([plant.derivative(x, faults.apply(min(t, fault_t_max[0]), u)), c_dot])
+
+    def leave_bounds(t, z):
+        return plant.bounds_margin(z[:4])
+
+    leave_bounds.terminal = True
+    leave_bounds.direction = -1
+
+    n = int(round(scn.duration_s * record_rate_hz))
+    t_rec = np.arange(n) / record_rate_hz
+    edges = [0.0] + [b for b in faults.breakpoints() if 0.0 < b < scn.duration_s] + [scn.duration_s]
+    z = np.concatenate([plant.x0, ctrl.initial_state()])
+    ts, zs = [], []
+    status, message = "completed", ""
+    try:
+        for a, b in zip(edges[:-1], edges[1:]):
+            fault_t_max[0] = np.nextafter(b, a)
+            sel = t_rec[(t_rec >= a) & (t_rec < b)]
+            # t_eval ends with b itself: the segment's end state starts the next segment.
+            sol = solve_ivp(
+                fun, (a, b), z, method=plant.continuous_method, t_eval=np.append(sel, b),
+                events=leave_bounds, rtol=plant.rtol, atol=plant.atol,
+            )
+            keep = sol.t < b
+            ts.append(sol.t[keep]); zs.append(sol.y.T[keep])
+            if sol.status == 1:  # terminal event: bounds
+                te, ze = sol.t_events[0][0], sol.y_events[0][0]
+                status, message = "state_bounds", _bounds_message(plant, te, ze[:4])
+                break
+            if sol.status < 0 or not np.all(np.isfinite(sol.y)):
+                status, message = "solver_failed", f"solve_ivp failed at t={sol.t[-1]:.4f} s: {sol.message}"
+                break
+            z = sol.y[:, -1]
+            if progress is not None:
+                progress(b)
+    except KeyboardInterrupt:
+        status, message = "interrupted", "interrupted"
+    t = np.concatenate(ts) if ts else np.zeros(0)
+    Z = np.concatenate(zs) if zs else np.zeros((0, 4 + nc))
+    # Reconstruct the command at the recorded instants from (t, x, c): u is a function of them.
+    yd, yd_dot, yd_ddot = (np.asarray(a).reshape(-1, 2) for a in scn.reference(t))
+    X, C = Z[:, :4], Z[:, 4:]
+    U, _ = ctrl.rhs(t, X, RefSample(yd, yd_dot, yd_ddot), C) if len(t) else (np.zeros((0, 2)), None)
+    faults.reset()
+    UF = np.array([faults.apply(tk, uk) for tk, uk in zip(t, U)]).reshape(-1, 2)
+    return Trajectory(t, X, X.copy(), yd, yd_dot, yd_ddot, U, UF, C, status, message,
+                      "continuous", record_rate_hz, ctrl.state_names)

@@ -1,0 +1,355 @@
+"""Writer for rosbag2 bags in the MCAP storage format (DESIGN.md section 7).
+
+A bag is a directory ``<dir>/`` holding ``<dir>_0.mcap`` and, once the writer is closed,
+``metadata.yaml`` (rosbag2 metadata version 9).  ``metadata.yaml`` is written last and
+atomically, so a directory without it is an unfinished recording.
+
+The MCAP file has profile ``ros2``; one schema per message type (encoding ``ros2msg``, name
+``pkg/msg/Type``, data = full definition from :mod:`heli_bag.schema`); one channel per topic
+(message encoding ``cdr``, metadata ``offered_qos_profiles``); zstd- or lz4-compressed
+chunks with message indexes; a ``rosbag2`` metadata record with ``serialized_metadata``;
+and a summary (schemas, channels, statistics, chunk and metadata indexes) on close.
+
+Log times are integer nanoseconds supplied by the caller from the run's clock (sim time in
+sim runs); the writer never reads the wall clock.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+from collections.abc import Mapping
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import yaml
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+from rclpy.serialization import serialize_message
+
+from heli_2dof import __version__ as _heli_version
+from heli_2dof.errors import BagError
+from heli_bag.cdr import cdr_length_function
+from heli_bag.qos import QOS_RELIABLE, parse_qos_profiles
+from heli_bag.schema import message_class, message_definition, split_type_name
+
+__all__ = ["METADATA_VERSION", "BagWriter"]
+
+#: rosbag2 metadata version written (Jazzy).
+METADATA_VERSION = 9
+ROS_DISTRO = "jazzy"
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+# Files that ``overwrite=True`` may delete: what this writer (or rosbag2) leaves in a bag.
+_BAG_FILE_SUFFIXES = (".mcap", ".yaml", ".tmp", ".db3", ".zstd")
+_NO_TIME = 1 << 64  # above every valid uint64 log time
+
+
+def _library_string() -> str:
+    try:
+        mcap_version = version("mcap")
+    except PackageNotFoundError:  # pragma: no cover - mcap is a hard dependency
+        mcap_version = "unknown"
+    return f"heli_2dof {_heli_version} heli_bag; mcap-python {mcap_version}"
+
+
+def dump_metadata_yaml(info: Mapping[str, Any]) -> str:
+    """YAML text of a ``rosbag2_bagfile_information`` mapping, keys in rosbag2's order."""
+    return yaml.safe_dump(dict(info), sort_keys=False, default_flow_style=False)
+
+
+class BagWriter:
+    """Write one rosbag2 MCAP bag.
+
+    ``path`` is the bag directory; it must not exist or be empty, unless ``overwrite`` is
+    true, in which case an existing bag there is removed first (a directory holding files
+    that are not bag files is never removed).  ``compression`` is ``"zstd"`` (default),
+    ``"lz4"`` or ``"none"``; ``chunk_size`` is the uncompressed chunk size in bytes.
+    ``custom_data`` (str -> str) goes into the metadata's ``custom_data``.
+
+    Use as a context manager, or call :meth:`close` in ``finally``; closing twice is fine.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        overwrite: bool = False,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+        *,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
+        self._closed = True  # until the file is open, so close() is a no-op
+        self._mcap: McapWriter | None = None
+        self._stream: Any = None
+        if compression not in _COMPRESSION:
+            raise BagError(
+                f"bag compression: expected one of {', '.join(_COMPRESSION)}, got {compression!r}"
+            )
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
+            raise BagError(f"bag chunk_size: expected a positive integer, got {chunk_size!r}")
+        self._custom_data = self._check_custom_data(custom_data)
+        self.path = Path(path)
+        if not self.path.name or self.path.name in (".", ".."):
+            self.path = self.path.resolve()
+        self._prepare_directory(overwrite)
+        self.mcap_path = self.path / f"{self.path.name}_0.mcap"
+        self._compression = compression
+        try:
+            self._stream = open(self.mcap_path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise BagError(f"bag {self.path}: cannot create {self.mcap_path.name}: {exc}") from None
+        self._mcap = McapWriter(
+            self._stream,
+            chunk_size=chunk_size,
+            compression=_COMPRESSION[compression],
+            index_types=IndexType.ALL,
+            repeat_channels=True,
+            repeat_schemas=True,
+            use_chunking=True,
+            use_statistics=True,
+            use_summary_offsets=True,
+            enable_crcs=True,
+        )
+        self._mcap.start(profile="ros2", library=_library_string())
+        self._closed = False
+        # Per-topic state; the hot path touches only these dicts/lists.
+        self._channel_ids: dict[str, int] = {}  # topic -> MCAP channel id
+        self._counts: dict[int, int] = {}  # channel id -> messages written
+        self._topics: dict[str, tuple[str, str]] = {}  # topic -> (type, qos YAML string)
+        self._schema_ids: dict[str, int] = {}  # type -> MCAP schema id
+        self._lengths: dict[int, Any] = {}  # channel id -> exact CDR length function or None
+        self._t_min = _NO_TIME  # smallest log time written; _NO_TIME while empty
+        self._t_max = 0
+
+    # ----------------------------------------------------------------------------- setup
+    @staticmethod
+    def _check_custom_data(custom_data: Mapping[str, str] | None) -> dict[str, str]:
+        if custom_data is None:
+            return {}
+        if not isinstance(custom_data, Mapping) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in custom_data.items()
+        ):
+            raise BagError("bag custom_data: expected a mapping of str to str")
+        return dict(custom_data)
+
+    def _prepare_directory(self, overwrite: bool) -> None:
+        path = self.path
+        if path.exists() and not path.is_dir():
+            raise BagError(f"bag {path}: exists and is not a directory")
+        if path.is_dir() and any(path.iterdir()):
+            if not overwrite:
+                raise BagError(f"bag {path}: directory exists and is not empty (overwrite=False)")
+            foreign = sorted(
+                p.name for p in path.iterdir()
+                if p.is_dir() or not p.name.endswith(_BAG_FILE_SUFFIXES)
+            )
+            if foreign:
+                raise BagError(
+                    f"bag {path}: refusing to overwrite, it holds non-bag entries: "
+                    f"{', '.join(foreign[:5])}"
+                )
+            shutil.rmtree(path)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"bag {path}: cannot create directory: {exc}") from None
+
+    def add_topic(self, topic: str, type_name: str, qos: str = QOS_RELIABLE) -> None:
+        """Declare ``topic`` with message type ``pkg/msg/Type`` and offered QoS (YAML string).
+
+        Re-adding a topic with the same type and QoS is a no-op; a different type is an error.
+        """
+        self._check_open()
+        if not isinstance(topic, str) or not topic.startswith("/"):
+            raise BagError(f"bag topic: expected an absolute topic name like '/heli/x', got {topic!r}")
+        if topic in self._topics:
+            if self._topics[topic] == (type_name, qos):
+                return
+            raise BagError(
+                f"bag topic {topic}: already added as {self._topics[topic][0]}, cannot re-add "
+                f"as {type_name} (or with other QoS)"
+            )
+        split_type_name(type_name)
+        message_class(type_name)  # unknown type -> BagError now, not at the first write
+        parse_qos_profiles(qos)
+        schema_id = self._schema_ids.get(type_name)
+        if schema_id is None:
+            schema_id = self._mcap.register_schema(  # type: ignore[union-attr]
+                name=type_name,
+                encoding="ros2msg",
+                data=message_definition(type_name).encode("utf-8"),
+            )
+            self._schema_ids[type_name] = schema_id
+        channel_id = self._mcap.register_channel(  # type: ignore[union-attr]
+            topic=topic,
+            message_encoding="cdr",
+            schema_id=schema_id,
+            metadata={"offered_qos_profiles": qos},
+        )
+        self._topics[topic] = (type_name, qos)
+        self._channel_ids[topic] = channel_id
+        self._counts[channel_id] = 0
+        self._lengths[channel_id] = cdr_length_function(type_name)
+
+    # ------------------------------------------------------------------------- hot path
+    def write(self, topic: str, msg: Any, log_time_ns: int) -> None:
+        """Serialise ``msg`` (a ROS message object) to CDR and write it at ``log_time_ns``."""
+        self.write_serialized(topic, serialize_message(msg), log_time_ns)
+
+    def write_serialized(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        """Write CDR bytes ``data`` on ``topic`` at ``log_time_ns`` (integer ns, run clock).
+
+        Bytes after the end of the CDR message (rclpy's over-allocation, see
+        :mod:`heli_bag.cdr`) are dropped; data shorter than its own length prefixes is a
+        :class:`BagError`.
+        """
+        try:
+            channel_id = self._channel_ids[topic]
+        except KeyError:
+            self._check_open()
+            raise BagError(f"bag topic {topic!r}: not added; call add_topic() first") from None
+        if log_time_ns.__class__ is not int or not 0 <= log_time_ns < _NO_TIME:
+            log_time_ns = self._check_time(log_time_ns)
+        mcap = self._mcap
+        if mcap is None:
+            self._check_open()
+        length = self._lengths[channel_id]
+        if length is not None:  # drop the junk rclpy may append (see heli_bag.cdr)
+            try:
+                end = length(data)
+            except (struct.error, IndexError):
+                raise BagError(
+                    f"bag topic {topic}: {len(data)} bytes are not a complete CDR "
+                    f"{self._topics[topic][0]}"
+                ) from None
+            if end < len(data):
+                data = data[:end]
+            elif end > len(data):
+                raise BagError(
+                    f"bag topic {topic}: {len(data)} bytes are not a complete CDR "
+                    f"{self._topics[topic][0]} ({end} expected)"
+                )
+        count = self._counts[channel_id]
+        mcap.add_message(  # type: ignore[union-attr]
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns,
+            sequence=count & 0xFFFFFFFF,
+        )
+        self._counts[channel_id] = count + 1
+        if log_time_ns < self._t_min:
+            self._t_min = log_time_ns
+        if log_time_ns > self._t_max:
+            self._t_max = log_time_ns
+
+    @staticmethod
+    def _check_time(log_time_ns: Any) -> int:
+        if isinstance(log_time_ns, bool) or not hasattr(log_time_ns, "__index__"):
+            raise BagError(
+                f"bag log time: expected integer nanoseconds, got {type(log_time_ns).__name__} "
+                f"{log_time_ns!r}"
+            )
+        value = int(log_time_ns.__index__())
+        if not 0 <= value < 1 << 64:
+            raise BagError(f"bag log time: expected 0 <= t < 2**64 ns, got {value}")
+        return value
+
+    # --------------------------------------------------------------------------- ending
+    def flush(self) -> None:
+        """End the current chunk and push everything written so far to disk (fsync)."""
+        self._check_open()
+        self._mcap.flush()  # type: ignore[union-attr]
+        os.fsync(self._stream.fileno())
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        return sum(self._counts.values()) if hasattr(self, "_counts") else 0
+
+    def metadata(self) -> dict[str, Any]:
+        """The ``rosbag2_bagfile_information`` mapping for what has been written so far."""
+        total = sum(self._counts.values())
+        start = self._t_min if total else 0
+        duration = self._t_max - start if total else 0
+        name = self.mcap_path.name
+        return {
+            "version": METADATA_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": topic,
+                        "type": type_name,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": parse_qos_profiles(qos),
+                        "type_description_hash": "",
+                    },
+                    "message_count": self._counts[self._channel_ids[topic]],
+                }
+                for topic, (type_name, qos) in self._topics.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [name],
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": total,
+                }
+            ],
+            "custom_data": dict(self._custom_data),
+            "ros_distro": ROS_DISTRO,
+        }
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, indexes) and write ``metadata.yaml``. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        mcap, self._mcap = self._mcap, None
+        stream, self._stream = self._stream, None
+        try:
+            info = self.metadata()
+            text = dump_metadata_yaml(info)
+            assert mcap is not None
+            mcap.add_metadata("rosbag2", {"serialized_metadata": text})
+            mcap.finish()
+            stream.flush()
+            os.fsync(stream.fileno())
+        finally:
+            stream.close()
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(dump_metadata_yaml({"rosbag2_bagfile_information": info}), encoding="utf-8")
+        os.replace(tmp, self.path / "metadata.yaml")
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"bag {self.path}: writer is closed")
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"BagWriter({str(self.path)!r}, {state}, {self.message_count} messages)"

@@ -1,0 +1,385 @@
+"""Reference trajectories yd(t) = [pitch_d, yaw_d] in rad, with exact yd' and yd''.
+
+The controller of Wu et al. (2022) needs yd, yd' and yd'' (alpha1 = yd' - K1 Z1, eq. (10),
+and the RBF input phi = [X1, X2, yd, yd', yd''], DESIGN.md section 3).  Every reference
+here returns all three from closed-form expressions, never from finite differences.
+
+Calling convention::
+
+    ref = reference_from_config({"type": "sine"})     # the paper's yd
+    yd, yd_dot, yd_ddot = ref(t)                      # t: float or array of shape (N,)
+
+Each output has shape ``np.shape(t) + (2,)``: the last axis is [pitch, yaw] in rad, rad/s
+and rad/s^2.  Configuration is in degrees (``*_deg``) because that is how the paper and
+users state amplitudes; the outputs are always SI (rad).
+
+Types and their parameters (``reference.<key>``; defaults in brackets):
+
+``sine`` (the default type; defaults are the paper's section 4 yd =
+[10 pi/180 sin t, 15 pi/180 sin t])
+    yd = offset + A sin(w t + phase).
+    ``amplitude_deg`` [10, 15], ``frequency_rad_s`` [1, 1] (> 0), ``phase_rad`` [0, 0],
+    ``offset_deg`` [0, 0].
+``step``
+    A smoothed step from ``offset_deg`` to ``offset_deg + amplitude_deg``.  The blend
+    starts at ``step_time_s`` and ends at ``step_time_s + rise_time_s``; it is the quintic
+    minimum-jerk polynomial s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, so yd, yd' and yd''
+    are continuous (yd''' jumps at both ends of the blend).
+    ``amplitude_deg`` [10, 15], ``offset_deg`` [0, 0], ``step_time_s`` [1.0] (>= 0),
+    ``rise_time_s`` [1.0] (> 0).
+``square``
+    A square wave between ``offset - A`` and ``offset + A``, high in the first half of each
+    period (as ``scipy.signal.square``).  Each edge is the same quintic blend over
+    ``rise_time_s`` and starts at the edge time: the rising edge at t = k period_s, the
+    falling edge at t = (k + 1/2) period_s.  So yd(0) = offset - A and yd reaches
+    offset + A at t = rise_time_s.
+    ``amplitude_deg`` [10, 15], ``period_s`` [10.0] (> 0), ``offset_deg`` [0, 0],
+    ``rise_time_s`` [1.0] (> 0 and < period_s / 2).
+``multisine``
+    yd_j = offset_j + A_j sum_k sin(w_k t + phi_k), k = 1..K.  ``amplitude_deg`` is the
+    amplitude of each component on that axis (the peak of the sum can reach K A_j).  The
+    phases are Schroeder's, phi_k = -pi k (k - 1) / K (M. R. Schroeder, IEEE Trans. Inf.
+    Theory 16(1), 1970), which keep the crest factor low; both axes use the same phases.
+    ``amplitude_deg`` [4, 6], ``frequencies_rad_s`` [0.5, 1.0, 2.0] (a list of K >= 1
+    positive numbers, shared by both axes), ``offset_deg`` [0, 0].
+``chirp``
+    A linear chirp yd = offset + A sin(phi(t)) whose instantaneous frequency rises (or
+    falls) linearly from ``f0_hz`` at t = 0 to ``f1_hz`` at t = ``duration_s``; after the
+    sweep it *continues at f1_hz* (phase and frequency continuous), and for t < 0 it runs
+    at f0_hz.  yd and yd' are continuous everywhere; yd'' jumps at t = 0 and at
+    t = duration_s by A cos(phi) 2 pi (f1 - f0) / duration_s, because the sweep rate
+    phi'' switches on and off there.
+    ``amplitude_deg`` [10, 15], ``f0_hz`` [0.05] (>= 0), ``f1_hz`` [0.5] (>= 0),
+    ``duration_s`` [20.0] (> 0), ``offset_deg`` [0, 0].
+
+``type`` defaults to ``sine``.  Unknown keys, an unknown type, wrong lengths, non-finite or
+out-of-range values raise :class:`heli_2dof.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from heli_2dof.errors import ConfigError
+from heli_2dof.validate import as_choice, as_float, as_vector, check_keys
+
+__all__ = [
+    "REFERENCE_TYPES",
+    "ChirpReference",
+    "MultisineReference",
+    "Reference",
+    "SineReference",
+    "SquareReference",
+    "StepReference",
+    "reference_from_config",
+    "schroeder_phases",
+]
+
+_DEG = math.pi / 180.0
+
+Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _vec2(value: Iterable[float] | float) -> np.ndarray:
+    """A float copy of ``value`` broadcast to shape (2,) (one entry per axis)."""
+    return np.array(np.broadcast_to(np.asarray(value, dtype=float), (2,)))
+
+
+def _quintic(tau: np.ndarray) -> Triple:
+    """Minimum-jerk blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, d2s/dtau2.
+
+    ``tau`` is clipped to [0, 1], so s = 0 before the blend and 1 after it; s' and s'' vanish
+    at both ends, which makes the blended signal C2.
+    """
+    tau = np.clip(tau, 0.0, 1.0)
+    t2 = tau * tau
+    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    s1 = 30.0 * t2 * (1.0 - tau) ** 2
+    s2 = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    return s, s1, s2
+
+
+class Reference:
+    """Base class: ``ref(t) -> (yd, yd_dot, yd_ddot)``, each of shape ``np.shape(t) + (2,)``.
+
+    Subclasses implement :meth:`_evaluate` on times of shape ``(..., 1)`` so that the
+    per-axis parameters of shape (2,) broadcast against them.
+    """
+
+    kind: ClassVar[str] = ""
+
+    def __call__(self, t: float | np.ndarray) -> Triple:
+        """Evaluate yd [rad], yd' [rad/s] and yd'' [rad/s^2] at time(s) ``t`` [s]."""
+        # Every _evaluate combines a (2,) parameter with a (..., 1) time term, so the results
+        # are new arrays of shape (..., 2) without any further broadcasting.
+        return self._evaluate(np.asarray(t, dtype=float)[..., np.newaxis])
+
+    def _evaluate(self, t: np.ndarray) -> Triple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
+        return f"{type(self).__name__}({fields})"
+
+
+class SineReference(Reference):
+    """yd = offset + A sin(w t + phase); with the defaults, the paper's yd (section 4)."""
+
+    kind = "sine"
+
+    def __init__(
+        self,
+        amplitude_deg: Iterable[float] = (10.0, 15.0),
+        frequency_rad_s: Iterable[float] = (1.0, 1.0),
+        phase_rad: Iterable[float] = (0.0, 0.0),
+        offset_deg: Iterable[float] = (0.0, 0.0),
+    ) -> None:
+        self.amplitude = _vec2(amplitude_deg) * _DEG
+        self.frequency = _vec2(frequency_rad_s)
+        self.phase = _vec2(phase_rad)
+        self.offset = _vec2(offset_deg) * _DEG
+
+    def _evaluate(self, t: np.ndarray) -> Triple:
+        a, w = self.amplitude, self.frequency
+        arg = w * t + self.phase
+        s, c = np.sin(arg), np.cos(arg)
+        return self.offset + a * s, a * w * c, -a * w * w * s
+
+
+class StepReference(Reference):
+    """Quintic (minimum-jerk) step from offset to offset + A over [t_s, t_s + rise]."""
+
+    kind = "step"
+
+    def __init__(
+        self,
+        amplitude_deg: Iterable[float] = (10.0, 15.0),
+        offset_deg: Iterable[float] = (0.0, 0.0),
+        step_time_s: float = 1.0,
+        rise_time_s: float = 1.0,
+    ) -> None:
+        self.amplitude = _vec2(amplitude_deg) * _DEG
+        self.offset = _vec2(offset_deg) * _DEG
+        self.step_time_s = float(step_time_s)
+        self.rise_time_s = float(rise_time_s)
+
+    def _evaluate(self, t: np.ndarray) -> Triple:
+        rise = self.rise_time_s
+        s, s1, s2 = _quintic((t - self.step_time_s) / rise)
+        a = self.amplitude
+        return self.offset + a * s, a * (s1 / rise), a * (s2 / (rise * rise))
+
+
+class SquareReference(Reference):
+    """Square wave offset +- A, high in the first half-period, edges quintic over ``rise``."""
+
+    kind = "square"
+
+    def __init__(
+        self,
+        amplitude_deg: Iterable[float] = (10.0, 15.0),
+        period_s: float = 10.0,
+        offset_deg: Iterable[float] = (0.0, 0.0),
+        rise_time_s: float = 1.0,
+    ) -> None:
+        self.amplitude = _vec2(amplitude_deg) * _DEG
+        self.period_s = float(period_s)
+        self.offset = _vec2(offset_deg) * _DEG
+        self.rise_time_s = float(rise_time_s)
+
+    def _evaluate(self, t: np.ndarray) -> Triple:
+        half = 0.5 * self.period_s
+        rise = self.rise_time_s
+        tau = np.mod(t, self.period_s)
+        rising = tau < half
+        sign = np.where(rising, 1.0, -1.0)
+        s, s1, s2 = _quintic(np.where(rising, tau, tau - half) / rise)
+        # Rising half: -A -> +A is A (2 s - 1); falling half: +A -> -A is -A (2 s - 1).
+        a2 = 2.0 * self.amplitude * sign
+        return (
+            self.offset + a2 * (s - 0.5),
+            a2 * (s1 / rise),
+            a2 * (s2 / (rise * rise)),
+        )
+
+
+class MultisineReference(Reference):
+    """yd_j = offset_j + A_j sum_k sin(w_k t + phi_k), Schroeder phases phi_k = -pi k(k-1)/K."""
+
+    kind = "multisine"
+
+    def __init__(
+        self,
+        amplitude_deg: Iterable[float] = (4.0, 6.0),
+        frequencies_rad_s: Iterable[float] = (0.5, 1.0, 2.0),
+        offset_deg: Iterable[float] = (0.0, 0.0),
+    ) -> None:
+        self.amplitude = _vec2(amplitude_deg) * _DEG
+        self.frequencies = np.array(frequencies_rad_s, dtype=float).reshape(-1)
+        self.offset = _vec2(offset_deg) * _DEG
+        self.phases = schroeder_phases(self.frequencies.size)
+
+    def _evaluate(self, t: np.ndarray) -> Triple:
+        w = self.frequencies
+        arg = t * w + self.phases  # (..., K)
+        s, c = np.sin(arg), np.cos(arg)
+        a = self.amplitude
+        sum_s = s.sum(axis=-1, keepdims=True)
+        sum_c = (w * c).sum(axis=-1, keepdims=True)
+        sum_s2 = (w * w * s).sum(axis=-1, keepdims=True)
+        return self.offset + a * sum_s, a * sum_c, -a * sum_s2
+
+
+def schroeder_phases(k: int) -> np.ndarray:
+    """Schroeder's low-crest-factor phases phi_k = -pi k (k - 1) / K for k = 1..K."""
+    idx = np.arange(1, k + 1, dtype=float)
+    return -math.pi * idx * (idx - 1.0) / k
+
+
+class ChirpReference(Reference):
+    """Linear chirp offset + A sin(phi(t)), f0 -> f1 over [0, duration], then f1 onwards.
+
+    phi(t) = 2 pi (f0 tc + c tc^2 / 2 + f0 min(t, 0) + f1 max(t - T, 0)) with
+    tc = clip(t, 0, T) and c = (f1 - f0) / T, so phi' = 2 pi (f0 + c tc) and
+    phi'' = 2 pi c inside (0, T), 0 outside.
+    """
+
+    kind = "chirp"
+
+    def __init__(
+        self,
+        amplitude_deg: Iterable[float] = (10.0, 15.0),
+        f0_hz: float = 0.05,
+        f1_hz: float = 0.5,
+        duration_s: float = 20.0,
+        offset_deg: Iterable[float] = (0.0, 0.0),
+    ) -> None:
+        self.amplitude = _vec2(amplitude_deg) * _DEG
+        self.f0_hz = float(f0_hz)
+        self.f1_hz = float(f1_hz)
+        self.duration_s = float(duration_s)
+        self.offset = _vec2(offset_deg) * _DEG
+
+    def _evaluate(self, t: np.ndarray) -> Triple:
+        f0, f1, dur = self.f0_hz, self.f1_hz, self.duration_s
+        rate = (f1 - f0) / dur  # Hz/s
+        tc = np.clip(t, 0.0, dur)
+        two_pi = 2.0 * math.pi
+        phi = two_pi * (
+            f0 * tc + 0.5 * rate * tc * tc + f0 * np.minimum(t, 0.0) + f1 * np.maximum(t - dur, 0.0)
+        )
+        dphi = two_pi * (f0 + rate * tc)
+        ddphi = np.where((t > 0.0) & (t < dur), two_pi * rate, 0.0)
+        s, c = np.sin(phi), np.cos(phi)
+        a = self.amplitude
+        return self.offset + a * s, a * c * dphi, a * (c * ddphi - s * dphi * dphi)
+
+
+_CLASSES: dict[str, type[Reference]] = {
+    cls.kind: cls
+    for cls in (SineReference, StepReference, SquareReference, MultisineReference, ChirpReference)
+}
+
+#: The valid values of ``reference.type``.
+REFERENCE_TYPES: tuple[str, ...] = tuple(_CLASSES)
+
+
+def _reject_unknown(section: str, given: Mapping[Any, Any], allowed: Iterable[str]) -> None:
+    """Raise ConfigError naming ``section.<key>`` of the first unknown key and the valid keys."""
+    allowed = set(allowed)
+    unknown = sorted((k for k in given if k not in allowed), key=str)
+    if unknown:
+        key = unknown[0]
+        check_keys(f"{section}.{key}", {key: None}, allowed)
+
+
+Parser = Callable[[str, Any], Any]
+
+
+def _vec(**opts: Any) -> Parser:
+    return lambda key, value: as_vector(key, value, 2, **opts)
+
+
+def _num(**opts: Any) -> Parser:
+    return lambda key, value: as_float(key, value, **opts)
+
+
+def _freq_list(key: str, value: Any) -> np.ndarray:
+    return as_vector(key, value, None, positive=True)
+
+
+# Type -> key -> validator.  The defaults live in the constructors' signatures.
+_SPECS: dict[str, dict[str, Parser]] = {
+    "sine": {
+        "amplitude_deg": _vec(),
+        "frequency_rad_s": _vec(positive=True),
+        "phase_rad": _vec(),
+        "offset_deg": _vec(),
+    },
+    "step": {
+        "amplitude_deg": _vec(),
+        "offset_deg": _vec(),
+        "step_time_s": _num(nonnegative=True),
+        "rise_time_s": _num(positive=True),
+    },
+    "square": {
+        "amplitude_deg": _vec(),
+        "period_s": _num(positive=True),
+        "offset_deg": _vec(),
+        "rise_time_s": _num(positive=True),
+    },
+    "multisine": {
+        "amplitude_deg": _vec(),
+        "frequencies_rad_s": _freq_list,
+        "offset_deg": _vec(),
+    },
+    "chirp": {
+        "amplitude_deg": _vec(),
+        "f0_hz": _num(nonnegative=True),
+        "f1_hz": _num(nonnegative=True),
+        "duration_s": _num(positive=True),
+        "offset_deg": _vec(),
+    },
+}
+
+
+def reference_from_config(
+    cfg: Mapping[str, Any] | None,
+    section: str = "reference",
+    *,
+    extra_keys: Iterable[str] = (),
+) -> Reference:
+    """Build the reference described by the parameter dict ``cfg`` (see the module docstring).
+
+    Args:
+        cfg: the reference node's parameters, e.g. ``{"type": "sine", "amplitude_deg":
+            [10.0, 15.0]}``.  Missing keys take the documented defaults; ``None`` or ``{}``
+            gives the paper's sine.
+        section: the prefix used in error messages (``reference.frequency_rad_s: ...``).
+        extra_keys: keys that belong to the caller (for example a node's publish rate);
+            they are accepted and ignored here.
+
+    Raises:
+        ConfigError: on an unknown type or key, or on a bad value; the message names the key.
+    """
+    if cfg is None:
+        cfg = {}
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
+    kind = as_choice(f"{section}.type", cfg.get("type", "sine"), REFERENCE_TYPES)
+    spec = _SPECS[kind]
+    _reject_unknown(section, cfg, {"type", *spec, *extra_keys})
+    kwargs = {
+        name: parse(f"{section}.{name}", cfg[name]) for name, parse in spec.items() if name in cfg
+    }
+    ref = _CLASSES[kind](**kwargs)
+    if isinstance(ref, SquareReference) and not ref.rise_time_s < 0.5 * ref.period_s:
+        raise ConfigError(
+            f"{section}.rise_time_s: expected a number < period_s / 2 = {0.5 * ref.period_s:g}, "
+            f"got {ref.rise_time_s:g}"
+        )
+    return ref

@@ -1,0 +1,96 @@
+"""The real `heli` command: bad input exits 2 with a one-line reason and leaves no bag."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from heli_2dof.config import apply_overrides, load_config, parse_override
+from heli_2dof.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = str(ROOT / "config" / "paper.yaml")
+
+
+def heli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_set_parses_yaml_values_and_nested_names():
+    cfg = apply_overrides(load_config(PAPER), [
+        "plant_sim.omega=[-1.0,1.0]", "plant_sim.delta_g=0.2",
+        "fault_injector.faults.paper_bias.start_s=3.0",
+    ])
+    assert cfg["plant_sim"]["omega"] == [-1.0, 1.0]
+    assert cfg["plant_sim"]["delta_g"] == 0.2
+    assert cfg["fault_injector"]["faults"]["paper_bias"]["start_s"] == 3.0
+    assert load_config(PAPER)["plant_sim"]["omega"] == [1.0, 1.0]  # the file's copy is untouched
+    with pytest.raises(ConfigError, match="unknown node 'plant'"):
+        parse_override("plant.omega=[1,1]")
+    with pytest.raises(ConfigError, match="expected NODE.PARAM=VALUE"):
+        parse_override("plant_sim.omega")
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--set", "plant_sim.omgea=[1.0,1.0]"], "plant_sim: unknown key 'omgea'"),
+    (["--set", "plant_sim.omega=[1.0]"], "plant_sim.omega: expected 2 nonzero finite numbers"),
+    (["--set", "plant_sim.omega=[1.0,0.0]"], "plant_sim.omega: expected 2 nonzero"),
+    (["--set", "adaptive_controller.k1=[25.0,-1.0]"], "adaptive_controller.k1: expected 2 positive"),
+    (["--set", "adaptive_controller.lambda=.nan"], "adaptive_controller.lambda: expected a finite number"),
+    (["--set", "adaptive_controller.gamma=0"], "adaptive_controller.gamma: expected a positive number"),
+    (["--set", "reference.amplitude_deg=[10.0,.inf]"], "reference.amplitude_deg"),
+    (["--set", "fault_injector.faults.paper_bias.start_s=-1"], "fault_injector.faults.paper_bias.start_s"),
+    (["--rate", "-5"], "--rate: expected a positive number"),
+])
+def test_bad_input_exits_2_with_one_line_and_no_bag(tmp_path, args, needle):
+    bag = tmp_path / "bag"
+    r = heli("sim", "--config", PAPER, "--mode", "sampled", "--duration", "0.1", "--bag", str(bag), *args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (bag / "metadata.yaml").exists()
+
+
+def test_missing_and_broken_config_files(tmp_path):
+    r = heli("sim", "--config", str(tmp_path / "nope.yaml"), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 2 and "no such file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant_sim: [unclosed\n")
+    r = heli("sim", "--config", str(bad), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 2 and "not valid YAML" in r.stderr
+    odd = tmp_path / "odd.yaml"
+    odd.write_text("plant_sim:\n  omega: [1, 1]\n")
+    r = heli("sim", "--config", str(odd), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 2 and "ros__parameters" in r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_usage_errors_exit_2(tmp_path):
+    r = heli("sim", "--config", PAPER, "--mode", "fast", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+    r = heli("analyze", str(tmp_path / "missing_bag"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_sim_writes_bag_and_prints_metrics_and_refuses_overwrite(tmp_path):
+    bag = tmp_path / "lqr"
+    r = heli("sim", "--config", PAPER, "--mode", "sampled", "--controller", "lqr", "--duration", "6", "--bag", str(bag))
+    assert r.returncode == 0, r.stderr
+    assert (bag / "metadata.yaml").is_file() and (bag / "lqr_0.mcap").is_file()
+    assert "pitch" in r.stdout and "yaw" in r.stdout
+    r2 = heli("sim", "--config", PAPER, "--mode", "sampled", "--controller", "lqr", "--duration", "1", "--bag", str(bag))
+    assert r2.returncode == 2 and "already exists" in r2.stderr
+    r3 = heli("analyze", str(bag), "--json")
+    assert r3.returncode == 0 and '"pitch"' in r3.stdout
+
+
+def test_failed_run_exits_1_but_keeps_its_bag(tmp_path):
+    # The paper's gains sampled at 1 kHz diverge (DESIGN.md section 3): the run stops at
+    # the state bounds, the bag is complete and finite, and the exit status is 1.
+    bag = tmp_path / "diverge"
+    r = heli("sim", "--config", PAPER, "--mode", "sampled", "--rate", "1000", "--duration", "1", "--bag", str(bag))
+    assert r.returncode == 1, r.stderr
+    assert "bounds" in r.stderr
+    assert (bag / "metadata.yaml").is_file()
