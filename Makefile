@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(BIN)/heli paper --out $(OUT)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 test
+	$(BIN)/python -m pytest -n 2 --dist loadfile test
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/offline.py

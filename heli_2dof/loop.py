@@ -137,8 +137,11 @@ def run_continuous(
     # to just below b: each segment sees only its own side of the discontinuity.
     fault_t_max = [np.inf]
 
+    report = progress or (lambda _t: None)
+
     def fun(t, z):
         x, c = z[:4], z[4:]
+        report(t)
         u, c_dot = ctrl.rhs(t, x, _ref(scn.reference, t), c)
         return np.concatenate([plant.derivative(x, faults.apply(min(t, fault_t_max[0]), u)), c_dot])
 
@@ -173,8 +176,6 @@ def run_continuous(
                 status, message = "solver_failed", f"solve_ivp failed at t={sol.t[-1]:.4f} s: {sol.message}"
                 break
             z = sol.y[:, -1]
-            if progress is not None:
-                progress(b)
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted"
     t = np.concatenate(ts) if ts else np.zeros(0)
