@@ -33,6 +33,14 @@ def check_keys(section: str, given: Mapping[str, Any], allowed: Iterable[str]) -
         )
 
 
+def check_keys_qualified(section: str, given: Mapping[Any, Any], allowed: Iterable[str]) -> None:
+    """Like :func:`check_keys`, but the message starts with the full ``section.<key>`` name."""
+    allowed = set(allowed)
+    unknown = sorted((k for k in given if k not in allowed), key=str)
+    if unknown:
+        check_keys(f"{section}.{unknown[0]}", {unknown[0]: None}, allowed)
+
+
 def as_float(
     key: str,
     value: Any,

@@ -88,7 +88,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_choice, as_float, as_int, as_vector, check_keys
+from heli_2dof.validate import as_choice, as_float, as_int, as_vector, check_keys_qualified
 
 __all__ = [
     "ACTUATORS",
@@ -428,15 +428,6 @@ _REQUIRED: dict[str, tuple[str, ...]] = {
 }
 
 
-def _reject_unknown(section: str, given: Mapping[Any, Any], allowed: Iterable[str]) -> None:
-    """Raise ConfigError naming ``section.<key>`` of the first unknown key and the valid keys."""
-    allowed = set(allowed)
-    unknown = sorted((k for k in given if k not in allowed), key=str)
-    if unknown:
-        key = unknown[0]
-        check_keys(f"{section}.{key}", {key: None}, allowed)
-
-
 def _nest(section: str, cfg: Mapping[Any, Any]) -> dict[str, Any]:
     """Turn flat ROS 2 names (``faults.a.type``) into nested dicts; nested input is kept."""
     out: dict[str, Any] = {}
@@ -482,7 +473,7 @@ def _parse_fault(path: str, name: str, params: Any) -> Fault:
     if "type" not in params:
         raise ConfigError(f"{path}.type: missing; expected one of {', '.join(FAULT_TYPES)}")
     kind = as_choice(f"{path}.type", params["type"], FAULT_TYPES)
-    _reject_unknown(path, params, _COMMON_KEYS | _TYPE_KEYS[kind])
+    check_keys_qualified(path, params, _COMMON_KEYS | _TYPE_KEYS[kind])
     for req in _REQUIRED.get(kind, ()):
         if req not in params:
             raise ConfigError(f"{path}.{req}: missing; required for type {kind}")
@@ -550,7 +541,7 @@ def faultset_from_config(
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
     extra = set(extra_keys)
     nested = _nest(section, {k: v for k, v in cfg.items() if k not in extra})
-    _reject_unknown(section, nested, {"faults", *extra})
+    check_keys_qualified(section, nested, {"faults", *extra})
     groups = nested.get("faults")
     if groups is None:
         groups = {}

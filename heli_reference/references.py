@@ -65,7 +65,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_choice, as_float, as_vector, check_keys
+from heli_2dof.validate import as_choice, as_float, as_vector, check_keys_qualified
 
 __all__ = [
     "REFERENCE_TYPES",
@@ -288,15 +288,6 @@ _CLASSES: dict[str, type[Reference]] = {
 REFERENCE_TYPES: tuple[str, ...] = tuple(_CLASSES)
 
 
-def _reject_unknown(section: str, given: Mapping[Any, Any], allowed: Iterable[str]) -> None:
-    """Raise ConfigError naming ``section.<key>`` of the first unknown key and the valid keys."""
-    allowed = set(allowed)
-    unknown = sorted((k for k in given if k not in allowed), key=str)
-    if unknown:
-        key = unknown[0]
-        check_keys(f"{section}.{key}", {key: None}, allowed)
-
-
 Parser = Callable[[str, Any], Any]
 
 
@@ -372,7 +363,7 @@ def reference_from_config(
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
     kind = as_choice(f"{section}.type", cfg.get("type", "sine"), REFERENCE_TYPES)
     spec = _SPECS[kind]
-    _reject_unknown(section, cfg, {"type", *spec, *extra_keys})
+    check_keys_qualified(section, cfg, {"type", *spec, *extra_keys})
     kwargs = {
         name: parse(f"{section}.{name}", cfg[name]) for name, parse in spec.items() if name in cfg
     }
