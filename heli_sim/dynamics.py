@@ -8,6 +8,7 @@ shape ``(..., 2, 2)``.  The same code therefore serves a single run and a batch 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,29 +34,36 @@ class Uncertainty:
 NOMINAL = Uncertainty()
 
 
-def inertias(theta: np.ndarray, p: PlantParams) -> tuple[np.ndarray, np.ndarray]:
-    """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
+def _terms(th, thd, psd, p: PlantParams, sin, cos):
+    """Drift accelerations ``F`` and inertias of eqs. (1)-(2): ``(f_p, f_y, j_p, j_y)``."""
+    s, c = sin(th), cos(th)
     ML2 = p.M * p.L * p.L
-    c = np.cos(theta)
-    return p.Jp + ML2 + 0.0 * theta, p.Jy + ML2 * c * c
-
-
-def F(x: np.ndarray, p: PlantParams) -> np.ndarray:
-    """Drift term ``F(X1, X2)`` of eq. (3)."""
-    th, thd, psd = x[..., 0], x[..., 2], x[..., 3]
-    s, c = np.sin(th), np.cos(th)
-    jp, jy = inertias(th, p)
-    ML2 = p.M * p.L * p.L
+    jp = p.Jp + ML2 + 0.0 * th  # Jp + M L^2, eq. (1) (broadcast to th's shape)
+    jy = p.Jy + ML2 * c * c  # Jy + M L^2 cos^2(th), eq. (2)
     # eq. (1): pitch centripetal term.  The paper prints M L; Quanser's model has M L^2.
     cent = (p.M * p.L if p.centripetal == "printed" else ML2) * psd * psd * s * c
     f_p = (-p.M * p.g * p.L * c - p.mu_p * thd - cent) / jp
     f_y = (-p.mu_y * psd + 2.0 * ML2 * psd * thd * s * c) / jy  # eq. (2)
+    return f_p, f_y, jp, jy
+
+
+def inertias(theta, p: PlantParams):
+    """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
+    theta = np.asarray(theta, dtype=float)
+    _, _, jp, jy = _terms(theta, 0.0 * theta, 0.0 * theta, p, np.sin, np.cos)
+    return jp, jy
+
+
+def F(x: np.ndarray, p: PlantParams) -> np.ndarray:
+    """Drift term ``F(X1, X2)`` of eq. (3), shape ``(..., 2)``."""
+    x = np.asarray(x, dtype=float)
+    f_p, f_y, _, _ = _terms(x[..., 0], x[..., 2], x[..., 3], p, np.sin, np.cos)
     return np.stack([f_p, f_y], axis=-1)
 
 
 def G(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Input matrix ``G(X1)`` of eq. (3); depends on pitch only.  Shape ``(..., 2, 2)``."""
-    jp, jy = inertias(x[..., 0], p)
+    jp, jy = inertias(np.asarray(x)[..., 0], p)
     row_p = np.stack([p.Kpp / jp, p.Kpy / jp], axis=-1)
     row_y = np.stack([p.Kyp / jy, p.Kyy / jy], axis=-1)
     return np.stack([row_p, row_y], axis=-2)
@@ -63,7 +71,7 @@ def G(x: np.ndarray, p: PlantParams) -> np.ndarray:
 
 def G_inv(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Closed-form inverse of ``G`` (a 2x2 with pitch-dependent row scaling)."""
-    jp, jy = inertias(x[..., 0], p)
+    jp, jy = inertias(np.asarray(x)[..., 0], p)
     det = p.Kpp * p.Kyy - p.Kpy * p.Kyp  # det(G) * jp * jy
     row0 = np.stack([p.Kyy * jp, -p.Kpy * jy], axis=-1) / det
     row1 = np.stack([-p.Kyp * jp, p.Kpp * jy], axis=-1) / det
@@ -81,12 +89,33 @@ def derivative(
     """State derivative of eq. (4).
 
     ``X1' = X2`` and ``X2' = F + dF + omega (G + dG) u_f`` with ``dF = delta_f F`` and
-    ``dG = delta_g G``.
+    ``dG = delta_g G``; ``G u_f`` is formed row by row (``(Kpp Vp + Kpy Vy) / j_p``, ...).
     """
-    acc = (1.0 + np.asarray(unc.delta_f)) * F(x, p) + np.asarray(unc.omega) * (
-        1.0 + np.asarray(unc.delta_g)
-    )[..., None] * matvec(G(x, p), u_f)
-    return np.concatenate([x[..., 2:], acc], axis=-1)
+    if np.ndim(x) == 1 and np.ndim(u_f) == 1 and np.ndim(unc.omega) == 1:
+        # One state: Python floats and ``math`` run the same expressions ~10x faster than
+        # 0-d numpy arithmetic.  A batch takes the numpy branch.  The maths is below, once.
+        th, thd, psd = float(x[0]), float(x[2]), float(x[3])
+        vp, vy = float(u_f[0]), float(u_f[1])
+        df_p, df_y = float(unc.delta_f[0]), float(unc.delta_f[1])
+        om_p, om_y = float(unc.omega[0]), float(unc.omega[1])
+        gain, sin, cos = 1.0 + float(unc.delta_g), math.sin, math.cos
+    else:
+        th, thd, psd = x[..., 0], x[..., 2], x[..., 3]
+        vp, vy = u_f[..., 0], u_f[..., 1]
+        df_p, df_y = unc.delta_f[..., 0], unc.delta_f[..., 1]
+        om_p, om_y = unc.omega[..., 0], unc.omega[..., 1]
+        gain, sin, cos = 1.0 + np.asarray(unc.delta_g), np.sin, np.cos
+    f_p, f_y, jp, jy = _terms(th, thd, psd, p, sin, cos)
+    a_p = (1.0 + df_p) * f_p + om_p * gain * (p.Kpp * vp + p.Kpy * vy) / jp
+    a_y = (1.0 + df_y) * f_y + om_y * gain * (p.Kyp * vp + p.Kyy * vy) / jy
+    if isinstance(a_p, float):
+        return np.array((thd, float(x[3]), a_p, a_y))
+    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(a_p) + (4,)))
+    out[..., 0] = x[..., 2]
+    out[..., 1] = x[..., 3]
+    out[..., 2] = a_p
+    out[..., 3] = a_y
+    return out
 
 
 def gravity_voltage(theta: np.ndarray | float, p: PlantParams) -> np.ndarray:
