@@ -62,9 +62,10 @@ def build_scenario(
     plant = plant_from_config(plant_cfg)
     if rate_hz is not None:
         plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=1e6)
-    if duration_s is None:
-        duration_s = run.get("duration_s", 20.0)
-    duration_s = as_float("--duration" if "duration_s" not in run else "plant_sim.duration_s", duration_s, positive=True, high=1e5)
+    if duration_s is not None:
+        duration_s = as_float("--duration", duration_s, positive=True, high=1e5)
+    else:
+        duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
     period = 1.0 / plant.control_rate_hz if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
     ref = reference_from_config(cfg.get("reference", {}))
