@@ -109,7 +109,7 @@ def derivative(
     a_p = (1.0 + df_p) * f_p + om_p * gain * (p.Kpp * vp + p.Kpy * vy) / jp
     a_y = (1.0 + df_y) * f_y + om_y * gain * (p.Kyp * vp + p.Kyy * vy) / jy
     if isinstance(a_p, float):
-        return np.array((thd, float(x[3]), a_p, a_y))
+        return np.array((thd, psd, a_p, a_y))
     out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(a_p) + (4,)))
     out[..., 0] = x[..., 2]
     out[..., 1] = x[..., 3]
