@@ -79,16 +79,35 @@ def _bounds_message(plant: Plant, t: float, x: np.ndarray) -> str:
     )
 
 
+def control_period_ns(rate_hz: float) -> int:
+    """The control period in integer nanoseconds (the stamp grid of sampled runs)."""
+    return max(1, int(round(1e9 / rate_hz)))
+
+
+def sample_time(k: int, period_ns: int) -> tuple[int, float]:
+    """Stamp ``t_k`` of sample ``k``: integer ns and float s.
+
+    Sampled runs and the lockstep node graph both derive ``t_k`` from the integer stamp
+    ``k * period_ns``, so every node computes with bit-identical times.
+    """
+    ns = k * period_ns
+    return ns, ns * 1e-9
+
+
 def run_sampled(
     scn: Scenario, rate_hz: float, substeps: int | None = None, progress: Progress | None = None
 ) -> Trajectory:
-    """Sampled-data run at ``rate_hz`` with zero-order hold (see module docstring)."""
+    """Sampled-data run at ``rate_hz`` with zero-order hold (see module docstring).
+
+    The period is ``h = period_ns * 1e-9`` with ``period_ns = round(1e9 / rate_hz)``.
+    """
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
-    h = 1.0 / rate_hz
-    n = int(round(scn.duration_s * rate_hz))
-    substeps = substeps or max(1, int(round(plant.physics_rate_hz / rate_hz)))
-    t_all = np.arange(n) * h
-    yd, yd_dot, yd_ddot = (np.asarray(a) for a in scn.reference(t_all))
+    period_ns = control_period_ns(rate_hz)
+    h = period_ns * 1e-9
+    n = int(round(scn.duration_s / h))
+    substeps = substeps or max(1, int(round(plant.physics_rate_hz * h)))
+    t_all = np.array([sample_time(k, period_ns)[1] for k in range(n)])
+    yd, yd_dot, yd_ddot = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     X = np.empty((n, 4)); Y = np.empty((n, 4)); U = np.empty((n, 2)); UF = np.empty((n, 2))
     C = np.empty((n, ctrl.n_states))
     faults.reset()
@@ -98,9 +117,10 @@ def run_sampled(
     every = max(1, n // 100)
     try:
         for k in range(n):
-            t = k * h
+            t = t_all[k]
             y = plant.measure(x)
-            ref = RefSample(yd[k], yd_dot[k], yd_ddot[k])
+            ref = _ref(scn.reference, t)  # scalar evaluation, as the reference node does
+            yd[k], yd_dot[k], yd_ddot[k] = ref.yd, ref.yd_dot, ref.yd_ddot
             u, c_next = ctrl.step(t, y, ref, c, h)
             if not (np.all(np.isfinite(u)) and np.all(np.isfinite(c_next))):
                 status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t:.4f} s"
