@@ -32,6 +32,12 @@ setup(
     entry_points={
         "console_scripts": [
             "heli = heli_2dof.cli:main",
+            "plant_sim = heli_2dof.nodes.plant_sim:main",
+            "fault_injector = heli_2dof.nodes.fault_injector:main",
+            "reference = heli_2dof.nodes.reference:main",
+            "adaptive_controller = heli_2dof.nodes.controllers:adaptive_main",
+            "lqr_controller = heli_2dof.nodes.controllers:lqr_main",
+            "recorder = heli_2dof.nodes.recorder:main",
         ],
     },
 )

@@ -22,6 +22,23 @@ NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr
 
 Config = dict[str, dict[str, Any]]
 
+_ROS = ("use_sim_time",)
+#: Parameters that only the nodes read (timing, safety, lifecycle); ``heli sim`` ignores them.
+NODE_KEYS: dict[str, tuple[str, ...]] = {
+    "plant_sim": _ROS + ("mode", "real_time_factor", "command_timeout_s", "command_timeout_action",
+                         "autostart", "wait_for_subscribers", "publish_clock", "run_label"),
+    "reference": _ROS,
+    "fault_injector": _ROS,
+    "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
+    "lqr_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
+    "recorder": _ROS + ("bag", "topics", "flush_period_s", "compression", "overwrite"),
+}
+
+
+def core_section(cfg: Config, node: str) -> dict[str, Any]:
+    """The part of a node's section that the numerical core reads (node-only keys removed)."""
+    return {k: v for k, v in cfg.get(node, {}).items() if k not in NODE_KEYS.get(node, ())}
+
 
 def load_config(path: str | os.PathLike) -> Config:
     """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes)."""

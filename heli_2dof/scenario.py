@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from heli_2dof.config import Config
+from heli_2dof.config import Config, core_section
 from heli_2dof.errors import ConfigError
 from heli_2dof.loop import Scenario
 from heli_2dof.validate import as_float
@@ -40,12 +40,12 @@ def build_controller(cfg: Config, name: str, control_period_s: float | None) -> 
     """The controller ``name`` (adaptive|conventional|lqr|lqr_i) from its config section."""
     plant_set = cfg.get("plant_sim", {}).get("param_set", "paper")
     if name in ("adaptive", "conventional"):
-        sec = dict(cfg.get("adaptive_controller", {}))
+        sec = core_section(cfg, "adaptive_controller")
         params = _model("adaptive_controller", sec, plant_set)
         sec.pop("param_set", None)
         return adaptive_from_config(sec, params, law="proposed" if name == "adaptive" else "conventional")
     if name in ("lqr", "lqr_i"):
-        sec = dict(cfg.get("lqr_controller", {}))
+        sec = core_section(cfg, "lqr_controller")
         params = _model("lqr_controller", sec, plant_set)
         sec.pop("param_set", None)
         sec["variant"] = "paper" if name == "lqr" else "ff_lqr_i"
@@ -57,7 +57,7 @@ def build_scenario(
     cfg: Config, controller: str, *, mode: str, rate_hz: float | None = None, duration_s: float | None = None
 ) -> Scenario:
     """Validate ``cfg`` and assemble the closed loop for ``heli sim``."""
-    plant_cfg = dict(cfg.get("plant_sim", {}))
+    plant_cfg = core_section(cfg, "plant_sim")
     run = {k: plant_cfg.pop(k) for k in PLANT_RUN_KEYS if k in plant_cfg}
     plant = plant_from_config(plant_cfg)
     if rate_hz is not None:
@@ -68,6 +68,6 @@ def build_scenario(
         duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
     period = 1.0 / plant.control_rate_hz if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
-    ref = reference_from_config(cfg.get("reference", {}))
-    faults = faultset_from_config(cfg.get("fault_injector", {}))
+    ref = reference_from_config(core_section(cfg, "reference"))
+    faults = faultset_from_config(core_section(cfg, "fault_injector"))
     return Scenario(plant, ctrl, ref, faults, duration_s)
