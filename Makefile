@@ -1,15 +1,18 @@
-# heli_2dof: `make demo` runs the paper's experiment, `make test` runs the test suite.
-# Both create .venv on first use.
+# heli_2dof: `make demo` runs the paper's experiment, `make test` runs the test suite,
+# `make colcon-check` builds the package with colcon and finds its executables the way
+# `ros2 run` does.  All create .venv on first use.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/paper
+# colcon-check's workspace (build/, install/, log/ under it); inside the gitignored build/.
+COLCON_BASE ?= build/colcon-check
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test colcon-check bench clean
 
 venv: $(STAMP)
 
@@ -25,6 +28,18 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile test
+
+# `colcon build` of the ament_python package (setup.cfg puts the console scripts in
+# lib/heli_2dof, with the venv's python in their #! line), then, with install/setup.bash
+# sourced (AMENT_PREFIX_PATH, PYTHONPATH), test/check_ament_index.py looks every executable
+# up through ament_index_python and starts it.  CHECK_ARGS="--start recorder" narrows what
+# is started.
+colcon-check: $(STAMP)
+	rm -rf $(COLCON_BASE)
+	$(BIN)/colcon --log-base $(COLCON_BASE)/log build --base-paths . \
+	  --build-base $(COLCON_BASE)/build --install-base $(COLCON_BASE)/install
+	bash -ec 'source $(COLCON_BASE)/install/setup.bash; \
+	  $(BIN)/python test/check_ament_index.py --prefix $(COLCON_BASE)/install/heli_2dof $(CHECK_ARGS)'
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/offline.py

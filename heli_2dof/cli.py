@@ -2,8 +2,10 @@
 
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
+    heli run      --config FILE [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
+                  [--duration S] --bag PATH
     heli analyze  BAG... [--json] [--plots DIR]
-    heli paper    --out DIR
+    heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
 
 Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
 """
@@ -47,6 +49,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record-rate", type=float, default=1000.0,
                    help="recording rate of continuous runs in Hz (default 1000)")
 
+    p = sub.add_parser("run", help="the node graph, one process per node; records a bag and prints metrics")
+    _add_config_args(p)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                   help="deterministic: the plant steps when the command for the last state arrives")
+    g.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                   help="paced by the wall clock (plant_sim.real_time_factor), zero-order hold")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph (default: a private one)")
+    p.add_argument("--keep-ros-env", action="store_true",
+                   help="use the caller's ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE unchanged")
+
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
     p.add_argument("bags", nargs="+", metavar="BAG")
     p.add_argument("--json", action="store_true", help="print metrics as JSON")
@@ -57,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="config file (default: the packaged config/paper.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML")
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--graph", action="store_true",
+                   help="run through the node graph in lockstep (one process per node) instead of in-process")
+    p.add_argument("--rate", type=float, default=10000.0, help="control rate of --graph runs in Hz (default 10000)")
     return parser
 
 
@@ -75,6 +91,31 @@ def cmd_sim(args) -> int:
     print(f"bag: {args.bag}")
     if not traj.ok:
         print(f"heli sim: run did not complete: {traj.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    import signal
+
+    from heli_2dof.analysis import format_table
+    from heli_2dof.config import apply_overrides, load_config
+    from heli_2dof.launcher import run_graph
+
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
+    if args.domain_id is not None and not 0 <= args.domain_id <= 101:
+        raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
+    cfg = apply_overrides(load_config(args.config), args.set)
+    status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
+                                   bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
+                                   keep_env=args.keep_ros_env)
+    print(format_table([metrics]))
+    print(f"bag: {args.bag}")
+    if status.get("status") != "completed":
+        print(f"heli run: run did not complete: {status.get('message', '')}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
 
@@ -100,12 +141,13 @@ def cmd_analyze(args) -> int:
 def cmd_paper(args) -> int:
     from heli_2dof.paper import run_paper
 
-    return run_paper(args.out, config=args.config, overrides=args.set, duration_s=args.duration)
+    return run_paper(args.out, config=args.config, overrides=args.set, duration_s=args.duration,
+                     graph=args.graph, rate_hz=args.rate)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = {"sim": cmd_sim, "analyze": cmd_analyze, "paper": cmd_paper}[args.command]
+    handler = {"sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper}[args.command]
     try:
         return handler(args)
     except HeliInputError as exc:

@@ -12,7 +12,7 @@ from typing import Any
 
 from heli_2dof.config import Config, core_section
 from heli_2dof.errors import ConfigError
-from heli_2dof.loop import Scenario
+from heli_2dof.loop import Scenario, control_period_ns
 from heli_2dof.validate import as_float
 from heli_controller.adaptive import adaptive_from_config
 from heli_controller.base import Controller
@@ -66,7 +66,8 @@ def build_scenario(
         duration_s = as_float("--duration", duration_s, positive=True, high=1e5)
     else:
         duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
-    period = 1.0 / plant.control_rate_hz if mode == "sampled" else None
+    # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
+    period = control_period_ns(plant.control_rate_hz) * 1e-9 if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
     ref = reference_from_config(core_section(cfg, "reference"))
     faults = faultset_from_config(core_section(cfg, "fault_injector"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import array
 import math
+import signal
 import sys
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -169,17 +170,60 @@ def all_finite(*arrays) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
 
 
+SPIN_POLL_S = 0.05
+#: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = single (the default) | multi | events.
+EXECUTOR_ENV = "HELI_EXECUTOR"
+EXECUTORS = ("single", "multi", "events")
+
+
+def make_executor(kind: str | None = None):
+    """The executor of :func:`run_node`: ``SingleThreadedExecutor`` unless ``HELI_EXECUTOR``
+    (or ``kind``) says ``multi`` (``MultiThreadedExecutor``) or ``events``
+    (``rclpy.experimental.EventsExecutor``).  An unknown value raises ``ValueError``."""
+    import os
+
+    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or "single"
+    if kind == "single":
+        return SingleThreadedExecutor()
+    if kind == "multi":
+        from rclpy.executors import MultiThreadedExecutor
+
+        return MultiThreadedExecutor()
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    raise ValueError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy ``main``: init, build, spin; Ctrl-C / SIGTERM end it cleanly; bad params exit 2.
 
     A :class:`HeliInputError` raised while building the node (an invalid parameter) is
     printed as one line naming the parameter, and the process exits with status 2.
+
+    Signals: rclpy's own handlers shut the context down from another thread, which can lose
+    a message the executor has taken but not yet handed to its callback, and can surface as
+    ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
+    here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
+    and stops between callbacks when the flag is set; ``node.close()`` (if any) then runs
+    before the node is destroyed.  A second signal interrupts at once.
     """
+    from rclpy.signals import SignalHandlerOptions
+
     try:
-        rclpy.init(args=args if args is not None else sys.argv)
+        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    stop = []
+
+    def on_signal(signum, _frame):
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(signum)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = EXIT_OK
     try:
@@ -189,18 +233,27 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             text = str(exc).strip().splitlines()
             print(f"error: {text[0] if text else exc.__class__.__name__}", file=sys.stderr)
             return EXIT_BAD_INPUT
-        executor = SingleThreadedExecutor()
+        try:
+            executor = make_executor()
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         executor.add_node(node)
-        executor.spin()
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                close = getattr(node, "close", None)
+                if close is not None:
+                    close()
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return getattr(node, "exit_code", code) if node is not None else code
 
 

@@ -1,0 +1,47 @@
+"""The node graph over real DDS (loopback, private domain): `heli run` end to end."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from heli_2dof.analysis import load_run
+from test.test_cli import PAPER, ROOT
+
+
+def heli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def _positions(bag):
+    r = load_run(bag)
+    return r.t, np.column_stack([r.theta, r.psi])
+
+
+@pytest.mark.parametrize(("controller", "rate", "duration"), [("lqr", "1000", "2.0"), ("adaptive", "10000", "0.1")])
+def test_lockstep_equals_sampled_sim(tmp_path, controller, rate, duration):
+    common = ["--config", PAPER, "--controller", controller, "--rate", rate, "--duration", duration]
+    r = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
+    assert s.returncode == 0, s.stdout + s.stderr
+    tg, pg = _positions(tmp_path / "graph")
+    ts, ps = _positions(tmp_path / "sim")
+    assert len(tg) == len(ts) == round(float(duration) * float(rate))
+    assert np.array_equal(tg, ts)
+    assert np.max(np.abs(pg - ps)) <= 1e-12
+
+
+def test_realtime_500hz_tracks_within_2x_of_lockstep(tmp_path):
+    common = ["--config", PAPER, "--controller", "lqr", "--rate", "500", "--duration", "6.0"]
+    lock = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "lock"))
+    real = heli("run", *common, "--realtime", "--bag", str(tmp_path / "real"))
+    assert lock.returncode == 0 and real.returncode == 0, lock.stderr + real.stderr
+    def rms(bag):
+        r = load_run(bag)
+        e = np.rad2deg(r.error[r.t >= 1.0])
+        return np.sqrt(np.nanmean(e**2, axis=0))
+    rl, rr = rms(tmp_path / "lock"), rms(tmp_path / "real")
+    assert np.all(rr <= 2.0 * rl), (rl, rr)
