@@ -23,8 +23,11 @@ $(STAMP): requirements.txt requirements-test.txt setup.py
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+GRAPH_DURATION ?= 7
+
 demo: $(STAMP)
 	$(BIN)/heli paper --out $(OUT)
+	$(BIN)/heli paper --graph --rate 10000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile test

@@ -18,7 +18,6 @@ run did not complete; 2 for bad input.
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -43,12 +42,41 @@ LOCKSTEP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 
 
+_DOMAIN_LOCKS: dict[int, object] = {}
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "heli_2dof_domains"
+
+
+def reserve_domain(low: int = 1, high: int = 101) -> int:
+    """A ``ROS_DOMAIN_ID`` in [low, high] that no other heli_2dof process on this machine holds.
+
+    Each reservation is an exclusive ``flock`` on a file per domain, held until this process
+    exits, so concurrent ``heli run`` invocations and test sessions never share a domain.
+    """
+    import fcntl
+
+    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    ids = list(range(low, high + 1))
+    start = os.getpid() % len(ids)
+    for d in ids[start:] + ids[:start]:
+        if d in _DOMAIN_LOCKS:
+            return d
+        fh = open(DOMAIN_LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held for the process's life
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        _DOMAIN_LOCKS[d] = fh
+        return d
+    raise HeliRunError(f"no free ROS_DOMAIN_ID in [{low}, {high}]: every one is held by a heli_2dof process")
+
+
 def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str, str]:
     """Environment for the graph's processes: loopback-only discovery, a private domain."""
     env = dict(os.environ)
     if not keep_env:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.Random(os.getpid()).randint(102 - 40, 101))
+        env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else reserve_domain())
     return env
 
 
@@ -200,17 +228,26 @@ class Supervisor:
         self.rclpy.spin_once(self.node, timeout_sec=timeout)
 
     def graph_ready(self) -> bool:
+        """True when every node's endpoint on every loop topic has been discovered.
+
+        Counting endpoints is not enough: the ``use_sim_time`` nodes all subscribe to
+        ``/clock`` for their clocks, so a count can be met before the reference node's own
+        ``/clock`` subscription exists.  Endpoints are therefore checked by node name.
+        """
         n = self.node
-        need = [
-            (n.count_subscribers(tp.JOINT_STATES), 2), (n.count_subscribers(tp.CLOCK), 2),
-            (n.count_publishers(tp.REFERENCE), 1), (n.count_subscribers(tp.REFERENCE), 2),
-            (n.count_publishers(tp.VOLTAGE_CMD), 1), (n.count_subscribers(tp.VOLTAGE_CMD), 2),
-            (n.count_publishers(tp.VOLTAGE_APPLIED), 1), (n.count_subscribers(tp.VOLTAGE_APPLIED), 2),
-            (n.count_publishers(tp.JOINT_STATES), 1),
-        ]
-        names = set(n.get_node_names())
-        return all(have >= want for have, want in need) and {"plant_sim", "reference", "fault_injector",
-                                                              self.ctrl_node, "recorder"} <= names
+        c = self.ctrl_node
+        subs = {tp.CLOCK: {"reference", "recorder"}, tp.JOINT_STATES: {c, "recorder"},
+                tp.REFERENCE: {c, "recorder"}, tp.VOLTAGE_CMD: {"fault_injector", "recorder"},
+                tp.VOLTAGE_APPLIED: {"plant_sim", "recorder"}}
+        pubs = {tp.CLOCK: {"plant_sim"}, tp.JOINT_STATES: {"plant_sim"}, tp.REFERENCE: {"reference"},
+                tp.VOLTAGE_CMD: {c}, tp.VOLTAGE_APPLIED: {"fault_injector"}}
+        for topic, want in subs.items():
+            if not want <= {i.node_name for i in n.get_subscriptions_info_by_topic(topic)}:
+                return False
+        for topic, want in pubs.items():
+            if not want <= {i.node_name for i in n.get_publishers_info_by_topic(topic)}:
+                return False
+        return True
 
     def start_plant(self, timeout: float = 10.0) -> None:
         from std_srvs.srv import Trigger
@@ -260,11 +297,12 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
             sup.spin_once(0.1)
         time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
-        limit = time.monotonic() + max(60.0, timeout_factor * duration)
+        budget = max(60.0, timeout_factor * duration)
+        limit = time.monotonic() + budget
         while sup.run_status is None:
             _check_children(graph)
             if time.monotonic() > limit:
-                raise HeliRunError(f"the run did not finish within {limit:.0f} s of wall time (logs in {workdir})")
+                raise HeliRunError(f"the run did not finish within {budget:.0f} s of wall time (logs in {workdir})")
             sup.spin_once(0.05)
             progress(sup.sim_time)
         time.sleep(0.5)  # the recorder drains its queues

@@ -11,8 +11,8 @@ import os
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("MPLBACKEND", "Agg")
-_worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-_index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
-# Domains 0-101 are valid for Fast DDS on Linux; start at 60 + (pid-derived offset) to keep
-# concurrent sessions on one machine apart, one domain per worker.
-os.environ["ROS_DOMAIN_ID"] = str(60 + (os.getppid() % 8) * 4 + _index % 4)
+# One domain per test process (each xdist worker), reserved with the same machine-wide lock
+# that `heli run` uses, so parallel workers, sessions and graphs never share a domain.
+from heli_2dof.launcher import reserve_domain  # noqa: E402
+
+os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())

@@ -58,7 +58,7 @@ from heli_2dof import topics as tp
 from heli_2dof.config import NODE_KEYS
 from heli_2dof.errors import ConfigError
 from heli_2dof.loop import control_period_ns
-from heli_2dof.nodes._support import GuardedInputs, StatusReporter, wall_timer
+from heli_2dof.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,

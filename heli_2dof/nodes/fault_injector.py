@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from heli_2dof import messages as m
 from heli_2dof import topics as tp
 from heli_2dof.errors import ConfigError
-from heli_2dof.nodes._support import GuardedInputs, StatusReporter, explicit_overrides
+from heli_2dof.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
 from heli_2dof.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,

@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory
 from heli_2dof import messages as m
 from heli_2dof import topics as tp
 from heli_2dof.nodes.common import QOS_LOOP, InputRejected, ParamSpec, all_finite, declare, node_main
-from heli_2dof.nodes._support import GuardedInputs, StatusReporter, explicit_overrides
+from heli_2dof.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
 from heli_reference.references import REFERENCE_TYPES, reference_from_config
 from rclpy.node import Node
 
