@@ -85,8 +85,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     """The merged ``--params-file`` content for one run."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
+    # Start when the controller and the recorder both receive the state (wait_for_subscribers).
     plant.update(mode=mode, control_rate_hz=float(rate_hz), duration_s=float(duration_s), autostart=False,
-                 run_label=controller)
+                 run_label=controller, wait_for_subscribers=2)
     ctrl = dict(cfg.get(ctrl_node, {}))
     ctrl.update(control_rate_hz=float(rate_hz), use_sim_time=True)
     if mode == "lockstep":
@@ -249,16 +250,25 @@ class Supervisor:
                 return False
         return True
 
-    def start_plant(self, timeout: float = 10.0) -> None:
+    def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
+        """Call ``/plant_sim/start`` until the plant says its endpoints have matched."""
         from std_srvs.srv import Trigger
 
         client = self.node.create_client(Trigger, "/plant_sim/start")
+        deadline = time.monotonic() + timeout
         if not client.wait_for_service(timeout_sec=timeout):
             raise HeliRunError("plant_sim: /plant_sim/start service not available")
-        future = client.call_async(Trigger.Request())
-        self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
-        if not future.done() or not future.result().success:
-            raise HeliRunError(f"plant_sim did not start: {future.result().message if future.done() else 'timeout'}")
+        reason = "timeout"
+        while time.monotonic() < deadline:
+            future = client.call_async(Trigger.Request())
+            self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=max(0.1, deadline - time.monotonic()))
+            if future.done():
+                result = future.result()
+                if result.success:
+                    return
+                reason = result.message
+            time.sleep(0.2)
+        raise HeliRunError(f"plant_sim did not start: {reason}")
 
     def close(self) -> None:
         self.node.destroy_node()

@@ -95,6 +95,8 @@ def derivative(
         # One state: Python floats and ``math`` run the same expressions ~10x faster than
         # 0-d numpy arithmetic.  A batch takes the numpy branch.  The maths is below, once.
         th, thd, psd = float(x[0]), float(x[2]), float(x[3])
+        if not math.isfinite(th):  # math.sin raises where np.sin gives NaN: keep NaN semantics
+            return np.full(4, math.nan)
         vp, vy = float(u_f[0]), float(u_f[1])
         df_p, df_y = float(unc.delta_f[0]), float(unc.delta_f[1])
         om_p, om_y = float(unc.omega[0]), float(unc.omega[1])

@@ -67,6 +67,8 @@ LATENCY_HISTORY = 20000
 PUBLISH_RING = 1024
 AUTOSTART_POLL_S = 0.05
 AUTOSTART_SETTLE_S = 0.2
+#: Lockstep: publish the current sample again if it has not been answered after this long.
+LOCKSTEP_RESEND_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
 
 _STEADY = ClockType.STEADY_TIME
@@ -235,6 +237,9 @@ class PlantSim(Node):
         self.guard = InputGuard(self)
         self.steps = 0
         self.command_timeouts = 0
+        self.resends = 0
+        self._sample_msgs = None
+        self._resent_wall: float | None = None
         self.deadline_misses = 0
         self.stale_commands = 0
         self.non_finite = 0
@@ -296,16 +301,25 @@ class PlantSim(Node):
             return
         now = time.monotonic()
         if self._ready_since is None:
-            if (self.count_subscribers(self.state_topic) >= self.wait_for_subscribers
-                    and self.count_publishers(self.input_topic) >= 1):
+            if self.connected():
                 self._ready_since = now  # give the matching of the endpoints a moment
         elif now - self._ready_since >= AUTOSTART_SETTLE_S:
             self.start()
+
+    def connected(self) -> bool:
+        """Matched (not merely discovered): subscribers of the state, a publisher of the input."""
+        return (self._state_pub.get_subscription_count() >= self.wait_for_subscribers
+                and self._cmd_sub.get_publisher_count() >= 1)
 
     def _on_start_service(self, request, response):
         if self.started:
             response.success = False
             response.message = f"already started ({self.status})"
+        elif not self.connected():
+            response.success = False
+            response.message = (f"not connected yet: {self._state_pub.get_subscription_count()} of "
+                                f"{self.wait_for_subscribers} state subscribers, "
+                                f"{self._cmd_sub.get_publisher_count()} input publishers")
         else:
             self.start()
             response.success = True
@@ -342,10 +356,12 @@ class PlantSim(Node):
             self.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
             return False
+        self._sample_msgs = (m.clock(ns), m.joint_state(ns, y[:2], y[2:]))
+        self._resent_wall = None
         if self._clock_pub is not None:
-            self._clock_pub.publish(m.clock(ns))
+            self._clock_pub.publish(self._sample_msgs[0])
         now = time.monotonic()
-        self._state_pub.publish(m.joint_state(ns, y[:2], y[2:]))
+        self._state_pub.publish(self._sample_msgs[1])
         self._last_pub_ns, self._last_pub_wall = ns, now
         i = self.k % PUBLISH_RING
         self._ring_k[i], self._ring_t[i] = self.k, now
@@ -410,8 +426,17 @@ class PlantSim(Node):
         """Lockstep: no command stamped t_k for command_timeout_s of wall time -> step anyway."""
         if self.finished or not self.started:
             return
-        if time.monotonic() - self._last_pub_wall >= self.command_timeout_s:
+        now = time.monotonic()
+        if now - self._last_pub_wall >= self.command_timeout_s:
             self._step(self._timeout_command())
+        elif now - (self._resent_wall or self._last_pub_wall) >= LOCKSTEP_RESEND_S:
+            # A sample lost at start-up would stall lockstep: publish the same messages again
+            # (the same stamp and values; nodes answer a stamp once, the recorder keeps one).
+            self._resent_wall = now
+            self.resends += 1
+            if self._clock_pub is not None:
+                self._clock_pub.publish(self._sample_msgs[0])
+            self._state_pub.publish(self._sample_msgs[1])
 
     def _on_tick(self) -> None:
         """Real time: advance one period with the newest command held."""
@@ -456,6 +481,7 @@ class PlantSim(Node):
             "rejected_total": str(sum(self.guard.rejected.values())),
             "steps": str(self.steps),
             "command_timeouts": str(self.command_timeouts),
+            "resends": str(self.resends),
             "deadline_misses": str(self.deadline_misses),
             "stale_commands": str(self.stale_commands),
             "non_finite": str(self.non_finite),
@@ -466,6 +492,11 @@ class PlantSim(Node):
             "samples": str(self.n),
             "wall_s": f"{wall:.3f}" if wall is not None else "n/a",
             "steps_per_wall_s": f"{self.steps / wall:.1f}" if wall else "n/a",
+            # The voltage applied in the last step (0 V after a command timeout with action
+            # zero) and, in real time, the wall age of the newest accepted command.
+            "applied_pitch_v": repr(float(self._held[0])),
+            "applied_yaw_v": repr(float(self._held[1])),
+            "command_age_s": f"{time.monotonic() - self._newest[2]:.6f}" if self._newest is not None else "n/a",
         })
         return values
 

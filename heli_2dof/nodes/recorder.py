@@ -31,7 +31,7 @@ from rclpy.node import Node
 
 from heli_2dof import topics as tp
 from heli_2dof.errors import BagError, ConfigError
-from heli_2dof.nodes.common import QOS_RECORD, InputGuard, ParamSpec, declare, node_main
+from heli_2dof.nodes.common import QOS_RECORD, GuardedInputs, ParamSpec, StatusReporter, declare, node_main
 from heli_2dof.validate import as_bool, as_choice, as_float
 from heli_bag import BagWriter, qos_profile
 from heli_bag.schema import message_class
@@ -40,6 +40,8 @@ NAME = "recorder"
 COMPRESSIONS = ("zstd", "lz4", "none")
 #: Topics the publishers offer with QOS_STATUS (reliable, keep-last 100); the rest QOS_LOOP.
 _STATUS_TOPICS = frozenset({tp.FAULT_STATE, tp.CONTROLLER_STATE, tp.DIAGNOSTICS})
+_LOOP_TOPICS = frozenset({tp.JOINT_STATES, tp.CLOCK, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED,
+                          tp.CONTROLLER_STATE})
 _QOS_LOOP_YAML = qos_profile(depth=10)
 _QOS_STATUS_YAML = qos_profile(depth=100)
 
@@ -95,6 +97,7 @@ class Recorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NAME, **kwargs)
+        self._dedup: set[str] = set()
         self._bag: BagWriter | None = None
         self._subs: list[tuple[Any, str]] = []
         self.exit_code = 0
@@ -121,10 +124,18 @@ class Recorder(Node):
             resolved[name] = type_name
             plan.append((topic, name))
 
-        self.guard = InputGuard(self)
+        # Raw subscriptions (no parse step): GuardedInputs only keeps the per-topic counters.
+        self.inputs = GuardedInputs(self)
+        self.inputs.topics.extend(name for _, name in plan)
+        self.guard = self.inputs.guard
         self.counts: Counter[str] = Counter()
         self._last_flush_ns: int | None = None
         self._t_max = 0
+        # Loop topics carry one message per sample: a repeat of the last stamp is a lockstep
+        # resend (docs/nodes.md) and is recorded once.
+        self._dedup = {name for topic, name in plan if topic in _LOOP_TOPICS}
+        self._last_stamp: dict[str, int] = {}
+        self.duplicates = 0
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
                               custom_data={"recorder": "heli_2dof"})
         try:
@@ -138,6 +149,9 @@ class Recorder(Node):
         except BaseException:
             self.close()
             raise
+        self.status = StatusReporter(self, self.inputs, lambda: {
+            "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
+            "bag": str(self._bag.path if self._bag is not None else bag)})
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
@@ -152,6 +166,10 @@ class Recorder(Node):
             return
         try:
             t = cdr_stamp_ns(data)
+            if name in self._dedup and self._last_stamp.get(name) == t:
+                self.duplicates += 1  # a lockstep sample published again (plant_sim resend)
+                return
+            self._last_stamp[name] = t
             bag.write_serialized(name, data, t)
         except (ValueError, BagError) as exc:
             self.guard.reject(name, str(exc))
@@ -183,6 +201,9 @@ class Recorder(Node):
         bag, self._bag = self._bag, None
         if bag is None:
             return
+        status = getattr(self, "status", None)
+        if status is not None:
+            status.close()  # the final counters; it is not recorded any more
         self._bag = bag  # _record() writes while draining
         try:
             self._drain()
