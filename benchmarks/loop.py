@@ -500,8 +500,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter runs (2 s), fewer repeats")
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON ('-': stdout; the table then goes to stderr)")
     ap.add_argument("--domain-id", type=int, default=None,
-                    help="ROS_DOMAIN_ID of the graphs (default: 10 + pid %% 50, apart from the tests' 60..91 and "
-                         "heli run's 62..101)")
+                    help="ROS_DOMAIN_ID of the graphs (default: one reserved machine-wide, as heli run does)")
     ap.add_argument("--executors", default=None, help="comma-separated subset of single,multi,events")
     args = ap.parse_args(argv)
 
@@ -511,7 +510,7 @@ def main(argv=None) -> int:
     execs = list(available_executors())
     if args.executors:
         execs = [e for e in args.executors.split(",") if e in execs]
-    domain_id = args.domain_id if args.domain_id is not None else 10 + os.getpid() % 50
+    domain_id = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
     if args.quick:
         lock_d, lock_n, rt_d, rt_n = 2.0, 3, 2.0, 1
     else:

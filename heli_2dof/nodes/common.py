@@ -271,13 +271,19 @@ EXECUTOR_ENV = "HELI_EXECUTOR"
 EXECUTORS = ("single", "multi", "events")
 
 
+DEFAULT_EXECUTOR = "events"
+
+
 def make_executor(kind: str | None = None):
-    """The executor of :func:`run_node`: ``SingleThreadedExecutor`` unless ``HELI_EXECUTOR``
-    (or ``kind``) says ``multi`` (``MultiThreadedExecutor``) or ``events``
-    (``rclpy.experimental.EventsExecutor``).  An unknown value raises ``ValueError``."""
+    """The executor of :func:`run_node`, chosen by ``HELI_EXECUTOR`` (or ``kind``).
+
+    ``events`` (the default): ``rclpy.experimental.EventsExecutor``, about twice the
+    throughput of the others in lockstep and a tenth of their real-time latency on this
+    machine (benchmarks/loop.py); ``single``: ``SingleThreadedExecutor``; ``multi``:
+    ``MultiThreadedExecutor``.  An unknown value raises ``ValueError``."""
     import os
 
-    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or "single"
+    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or DEFAULT_EXECUTOR
     if kind == "single":
         return SingleThreadedExecutor()
     if kind == "multi":

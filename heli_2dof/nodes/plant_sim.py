@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -50,6 +49,7 @@ from heli_2dof.nodes.common import (
     node_main,
     plain,
     parse_voltage,
+    wall_timer,
 )
 from heli_2dof.validate import as_bool, as_choice, as_float, as_int
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP
@@ -71,7 +71,6 @@ AUTOSTART_SETTLE_S = 0.2
 LOCKSTEP_RESEND_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
 
-_STEADY = ClockType.STEADY_TIME
 
 
 def _k(name: str) -> str:
@@ -268,7 +267,7 @@ class PlantSim(Node):
 
     # -- helpers -------------------------------------------------------------------------
     def _wall_timer(self, period_s: float, callback):
-        return self.create_timer(period_s, callback, clock=Clock(clock_type=_STEADY))
+        return wall_timer(self, period_s, callback)
 
     def _drop_timer(self, timer) -> None:
         if timer is not None:
