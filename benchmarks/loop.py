@@ -64,6 +64,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
+from _machine import cpu_model, usable_cpus  # noqa: E402
 from heli_2dof import launcher  # noqa: E402
 from heli_2dof.config import load_config  # noqa: E402
 from heli_2dof.nodes import common  # noqa: E402
@@ -92,18 +93,7 @@ def median(xs):
 
 # ----------------------------------------------------------------------------- machine
 def machine() -> dict:
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count()
+    cpu, affinity = cpu_model(), usable_cpus()
 
     def version(dist):
         try:

@@ -47,6 +47,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from _machine import cpu_model, usable_cpus  # noqa: E402
 from heli_2dof.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.record import write_trajectory  # noqa: E402
 from heli_2dof.runs import simulate  # noqa: E402
@@ -68,18 +69,7 @@ def median(xs):
 
 
 def machine() -> dict:
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count()
+    cpu, affinity = cpu_model(), usable_cpus()
     return {
         "nproc": os.cpu_count(),
         "usable_cpus": affinity,
