@@ -22,7 +22,12 @@ parameter theta_hat,
     W_hat' = Gamma ( Psi Z2^T - sigma W_hat )
 
 Controller state layout ``c``: proposed ``[theta_hat, eta_hat_p, eta_hat_y, kappa]``;
-conventional ``[eta_hat_p, eta_hat_y, kappa, W_hat (row-major n x 2)]``.
+conventional ``[eta_hat_p, eta_hat_y, kappa, W_hat (row-major n x 2)]``.  With per-axis
+Nussbaum gains ``kappa`` becomes ``kappa_pitch, kappa_yaw``.
+
+Sampled-data design options (:class:`DesignOptions`, docs/sampled_data.md).  All are off by
+default, which is the paper's controller exactly (config/paper.yaml); config/realtime.yaml
+turns on what a 500 Hz - 1 kHz loop needs.  Each option's rationale is next to it.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ import numpy as np
 from heli_2dof.errors import ConfigError
 from heli_2dof.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
 from heli_controller.base import Controller, RefSample
-from heli_controller.nussbaum import nussbaum
+from heli_controller.nussbaum import nussbaum_gain
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork, rbf_input
 from heli_sim import dynamics
 from heli_sim.params import PlantParams
@@ -55,6 +60,74 @@ class AdaptiveGains:
     gamma: float = 2.0  # Gamma
     gamma1: np.ndarray = field(default_factory=lambda: np.array([5.0, 5.0]))  # Gamma1 = diag(gamma1)
     sigma1: float = 1e-4
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Sampled-data design options; the defaults are the paper's controller (eqs. 17-21).
+
+    ``nussbaum_per_axis``
+        One Nussbaum argument per axis: ``kappa_i' = Z2_i Xi_i`` and
+        ``u = G^-1 diag(N(kappa_p), N(kappa_y)) Xi`` (eq. 21 split by axis; the paper's
+        ``kappa' = Z2^T Xi`` is their sum).  Rationale: with ``G G^-1 = I`` the closed loop
+        of axis i is scaled by ``omega_i N``; one kappa gives both axes the same sign, so it
+        cannot stabilise a rig whose two unknown directions differ (omega = diag(1, -1)).
+    ``nussbaum_scale``, ``nussbaum_limit``
+        ``N = scale kappa^2 cos(kappa)``, bounded smoothly by ``limit`` (0: unbounded); see
+        :mod:`heli_controller.nussbaum` for the rationale of each.
+    ``kappa_step_max``
+        Sampled stepper only: the largest change of kappa in one control period (rad;
+        0: unlimited).  Rationale: eq. (21) integrated by Euler lets kappa jump across
+        several periods of cos(kappa) in one sample.  Measured: a limit slows the search,
+        the errors of the wrong-signed phase grow larger and the fault estimate winds up,
+        so realtime.yaml leaves it off and bounds |N| instead.
+    ``eta_hat_limit``
+        Sampled stepper only: project eta_hat onto the box ``|eta_hat_i| <= limit`` after
+        each update (0: no bound).  Rationale: with the fault-estimate gain a 1 kHz loop
+        needs for accuracy (gamma1 = 500), eta_hat integrates the large errors of the
+        Nussbaum search phase, and a wound-up eta_hat kicks kappa onward (kappa' = Z2^T Xi
+        contains Z2^T eta_hat).  The faults and model errors the design is for need
+        |eta_hat| of a few units; the bound is the usual projection of robust adaptive
+        control onto a known set.
+    ``command_limit_v``
+        Clip the command to +-limit V (0: no clip), e.g. to the amplifier's range.
+    ``anti_windup``
+        With ``command_limit_v``: on an axis whose command is clipped, kappa (that axis's,
+        or the shared one), eta_hat of that axis and any increase of theta_hat are frozen
+        (conditional integration), so the adaptive states do not wind up on an error the
+        saturated actuator cannot remove.
+    """
+
+    nussbaum_per_axis: bool = False
+    nussbaum_scale: float = 1.0
+    nussbaum_limit: float = 0.0
+    kappa_step_max: float = 0.0
+    eta_hat_limit: float = 0.0
+    command_limit_v: float = 0.0
+    anti_windup: bool = False
+
+
+#: Config keys of the design options (ROS parameter names = field names).
+DESIGN_KEYS = tuple(DesignOptions.__dataclass_fields__)
+
+
+def validate_design(section: str, values: dict[str, Any], base: DesignOptions | None = None) -> DesignOptions:
+    """``base`` (default: the paper's) updated with the design keys in ``values``."""
+    upd: dict[str, Any] = {}
+    for key in DESIGN_KEYS:
+        if key not in values:
+            continue
+        k, v = f"{section}.{key}", values[key]
+        if key in ("nussbaum_per_axis", "anti_windup"):
+            upd[key] = as_bool(k, v)
+        elif key == "nussbaum_scale":
+            upd[key] = as_float(k, v, positive=True, high=1e6)
+        else:  # limits: 0 = off
+            upd[key] = as_float(k, v, nonnegative=True, high=1e9)
+    opts = replace(base or DesignOptions(), **upd)
+    if opts.anti_windup and opts.command_limit_v == 0.0:
+        raise ConfigError(f"{section}.anti_windup: needs {section}.command_limit_v > 0 (the clip it reacts to)")
+    return opts
 
 
 #: Gains that can be changed while running (ROS parameter names).
@@ -88,6 +161,7 @@ class _AdaptiveBase(Controller):
         rbf: RBFNetwork | None = None,
         *,
         printed_signs: bool = False,
+        design: DesignOptions | None = None,
     ):
         self.params = params
         self.gains = gains or AdaptiveGains()
@@ -97,9 +171,58 @@ class _AdaptiveBase(Controller):
         self.printed_signs = printed_signs
         # +1 implements the erratum (negative leakage), -1 the printed form.
         self._leak = -1.0 if printed_signs else 1.0
+        self.design = design or DesignOptions()
+        #: Names of the Nussbaum arguments in ``c``: one shared, or one per axis.
+        self.kappa_names = ("kappa_pitch", "kappa_yaw") if self.design.nussbaum_per_axis else ("kappa",)
 
     def set_gains(self, **gains: Any) -> None:
         self.gains = validate_gains(self.name, gains, self.gains)
+
+    # -- Nussbaum gain, eqs. (17) and (21), with the design options ----------------------
+    def _n(self, kappa: np.ndarray) -> np.ndarray:
+        """Per-axis gain ``(..., 2)`` from the kappa slice ``(..., 1 or 2)``."""
+        d = self.design
+        n = nussbaum_gain(kappa, d.nussbaum_scale, d.nussbaum_limit)
+        return n if d.nussbaum_per_axis else np.broadcast_to(n, n.shape[:-1] + (2,))
+
+    def _command_and_kappa_dot(self, x, z2, xi, kappa):
+        """``u`` of eq. (17), ``kappa'`` of eq. (21) and the per-axis mask of clipped axes."""
+        n = self._n(kappa)
+        u = dynamics.matvec(dynamics.G_inv(x, self.params), n * xi)  # (17)
+        zx = z2 * xi
+        kappa_dot = zx if self.design.nussbaum_per_axis else np.sum(zx, axis=-1, keepdims=True)  # (21)
+        limit = self.design.command_limit_v
+        clipped = None
+        if limit > 0.0:
+            clipped = np.abs(u) > limit
+            u = np.clip(u, -limit, limit)
+            if self.design.anti_windup:
+                frozen = clipped if self.design.nussbaum_per_axis else np.any(clipped, axis=-1, keepdims=True)
+                kappa_dot = np.where(frozen, 0.0, kappa_dot)
+            else:
+                clipped = None
+        return n, u, kappa_dot, clipped
+
+    def step(self, t, x, ref, c, h):
+        """Euler step of :meth:`rhs` over the period, with ``kappa_step_max`` if set."""
+        u, c_dot = self.rhs(t, x, ref, c)
+        dc = h * c_dot
+        d = self.design
+        if d.kappa_step_max > 0.0:
+            k = self._kappa_slice
+            dc[..., k] = np.clip(dc[..., k], -d.kappa_step_max, d.kappa_step_max)
+        c_next = c + dc
+        if d.eta_hat_limit > 0.0:
+            e = self._eta_slice
+            c_next[..., e] = np.clip(c_next[..., e], -d.eta_hat_limit, d.eta_hat_limit)
+        return u, c_next
+
+    def _kappa_diagnostics(self, kappa: np.ndarray) -> dict[str, float]:
+        n = self._n(kappa)
+        if self.design.nussbaum_per_axis:
+            return {"kappa_pitch": float(kappa[0]), "kappa_yaw": float(kappa[1]),
+                    "n_kappa_pitch": float(n[0]), "n_kappa_yaw": float(n[1])}
+        return {"kappa": float(kappa[0]), "n_kappa": float(n[0])}
 
     def _errors(self, x: np.ndarray, ref: RefSample):
         g = self.gains
@@ -114,13 +237,18 @@ class AdaptiveNNFTC(_AdaptiveBase):
     """The proposed controller: one-parameter RBF law, Nussbaum gain, fault estimate."""
 
     name = "adaptive"
-    state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw", "kappa")
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw") + self.kappa_names
+        self._kappa_slice = slice(3, 3 + len(self.kappa_names))
+        self._eta_slice = slice(1, 3)
 
     def _xi(self, x, ref, c):
         g = self.gains
         z1, z2, psi = self._errors(x, ref)
         s = np.sum(psi * psi, axis=-1)  # Psi^T Psi
-        theta_hat, eta_hat, kappa = c[..., 0], c[..., 1:3], c[..., 3]
+        theta_hat, eta_hat, kappa = c[..., 0], c[..., 1:3], c[..., self._kappa_slice]
         h = 0.5 / (g.lam * g.lam)  # 1 / (2 lambda^2)
         xi = z1 + g.k2 * z2 + dynamics.F(x, self.params) + (h * theta_hat * s)[..., None] * z2 + eta_hat  # (18)
         return z1, z2, s, xi, theta_hat, eta_hat, kappa, h
@@ -128,12 +256,14 @@ class AdaptiveNNFTC(_AdaptiveBase):
     def rhs(self, t, x, ref, c):
         g = self.gains
         z1, z2, s, xi, theta_hat, eta_hat, kappa, h = self._xi(x, ref, c)
-        n = nussbaum(kappa)
-        u = dynamics.matvec(dynamics.G_inv(x, self.params), n[..., None] * xi)  # (17)
-        c_dot = np.empty_like(c)
+        _, u, kappa_dot, clipped = self._command_and_kappa_dot(x, z2, xi, kappa)  # (17), (21)
+        c_dot = np.empty(np.broadcast_shapes(np.shape(c), np.shape(u)[:-1] + (self.n_states,)))
         c_dot[..., 0] = g.gamma * (h * np.sum(z2 * z2, axis=-1) * s - self._leak * g.sigma * theta_hat)  # (19)*
         c_dot[..., 1:3] = g.gamma1 * (z2 - self._leak * g.sigma1 * eta_hat)  # (20)*
-        c_dot[..., 3] = np.sum(z2 * xi, axis=-1)  # (21)
+        c_dot[..., self._kappa_slice] = kappa_dot
+        if clipped is not None:  # anti_windup: conditional integration on clipped axes
+            c_dot[..., 1:3] = np.where(clipped, 0.0, c_dot[..., 1:3])
+            c_dot[..., 0] = np.where(np.any(clipped, axis=-1), np.minimum(c_dot[..., 0], 0.0), c_dot[..., 0])
         return u, c_dot
 
     def diagnostics(self, t, x, ref, c):
@@ -142,8 +272,7 @@ class AdaptiveNNFTC(_AdaptiveBase):
             "theta_hat": float(theta_hat),
             "eta_hat_pitch": float(eta_hat[0]),
             "eta_hat_yaw": float(eta_hat[1]),
-            "kappa": float(kappa),
-            "n_kappa": float(nussbaum(kappa)),
+            **self._kappa_diagnostics(kappa),
             "psi_sq": float(s),
             "z1_pitch": float(z1[0]),
             "z1_yaw": float(z1[1]),
@@ -160,15 +289,18 @@ class ConventionalRBF(_AdaptiveBase):
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         n = self.rbf.n_nodes
-        self.state_names = ("eta_hat_pitch", "eta_hat_yaw", "kappa") + tuple(
+        self._kappa_slice = slice(2, 2 + len(self.kappa_names))
+        self._eta_slice = slice(0, 2)
+        self._w0 = self._kappa_slice.stop
+        self.state_names = ("eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + tuple(
             f"w_{i}_{j}" for i in range(n) for j in ("pitch", "yaw")
         )
 
     def _xi(self, x, ref, c):
         g = self.gains
         z1, z2, psi = self._errors(x, ref)
-        eta_hat, kappa = c[..., 0:2], c[..., 2]
-        w = c[..., 3:].reshape(c.shape[:-1] + (self.rbf.n_nodes, 2))
+        eta_hat, kappa = c[..., 0:2], c[..., self._kappa_slice]
+        w = c[..., self._w0:].reshape(c.shape[:-1] + (self.rbf.n_nodes, 2))
         nn = np.einsum("...ij,...i->...j", w, psi)  # W_hat^T Psi
         xi = z1 + g.k2 * z2 + dynamics.F(x, self.params) + nn + eta_hat
         return z1, z2, psi, w, xi, eta_hat, kappa
@@ -176,13 +308,15 @@ class ConventionalRBF(_AdaptiveBase):
     def rhs(self, t, x, ref, c):
         g = self.gains
         z1, z2, psi, w, xi, eta_hat, kappa = self._xi(x, ref, c)
-        n = nussbaum(kappa)
-        u = dynamics.matvec(dynamics.G_inv(x, self.params), n[..., None] * xi)
-        c_dot = np.empty_like(c)
+        _, u, kappa_dot, clipped = self._command_and_kappa_dot(x, z2, xi, kappa)
+        c_dot = np.empty(np.broadcast_shapes(np.shape(c), np.shape(u)[:-1] + (self.n_states,)))
         c_dot[..., 0:2] = g.gamma1 * (z2 - self._leak * g.sigma1 * eta_hat)
-        c_dot[..., 2] = np.sum(z2 * xi, axis=-1)
+        c_dot[..., self._kappa_slice] = kappa_dot
         w_dot = g.gamma * (psi[..., :, None] * z2[..., None, :] - self._leak * g.sigma * w)
-        c_dot[..., 3:] = w_dot.reshape(c.shape[:-1] + (-1,))
+        if clipped is not None:  # anti_windup: freeze the clipped axes' estimates
+            c_dot[..., 0:2] = np.where(clipped, 0.0, c_dot[..., 0:2])
+            w_dot = np.where(clipped[..., None, :], 0.0, w_dot)
+        c_dot[..., self._w0:] = w_dot.reshape(c_dot.shape[:-1] + (-1,))
         return u, c_dot
 
     def diagnostics(self, t, x, ref, c):
@@ -191,8 +325,7 @@ class ConventionalRBF(_AdaptiveBase):
             "theta_hat": float(np.sum(w * w)),  # ||W_hat||^2, comparable with theta_hat
             "eta_hat_pitch": float(eta_hat[0]),
             "eta_hat_yaw": float(eta_hat[1]),
-            "kappa": float(kappa),
-            "n_kappa": float(nussbaum(kappa)),
+            **self._kappa_diagnostics(kappa),
             "psi_sq": float(np.sum(psi * psi)),
             "z1_pitch": float(z1[0]),
             "z1_yaw": float(z1[1]),
@@ -213,7 +346,7 @@ CONFIG_KEYS = TUNABLE + (
     "theta_hat0",
     "eta_hat0",
     "kappa0",
-)
+) + DESIGN_KEYS
 
 
 def adaptive_from_config(
@@ -234,15 +367,20 @@ def adaptive_from_config(
         [as_int(f"{section}.rbf_grid_inputs", i, low=0, high=9) for i in cfg.get("rbf_grid_inputs", [0, 1])],
     )
     printed = as_bool(f"{section}.printed_signs", cfg.get("printed_signs", False))
+    design = validate_design(section, cfg)
     cls = AdaptiveNNFTC if law == "proposed" else ConventionalRBF
-    ctrl = cls(params, gains, rbf, printed_signs=printed)
+    ctrl = cls(params, gains, rbf, printed_signs=printed, design=design)
     c0 = ctrl.initial_state()
     eta0 = as_vector(f"{section}.eta_hat0", cfg.get("eta_hat0", [0.0, 0.0]), 2)
-    kappa0 = as_float(f"{section}.kappa0", cfg.get("kappa0", 0.0))
+    kappa0 = cfg.get("kappa0", 0.0)
+    if np.ndim(kappa0) == 0:  # one value for every Nussbaum argument
+        kappa0 = [as_float(f"{section}.kappa0", kappa0)] * len(ctrl.kappa_names)
+    kappa0 = as_vector(f"{section}.kappa0", kappa0, len(ctrl.kappa_names))
     if law == "proposed":
         c0[0] = as_float(f"{section}.theta_hat0", cfg.get("theta_hat0", 0.0), nonnegative=True)
-        c0[1:3], c0[3] = eta0, kappa0
+        c0[1:3] = eta0
     else:
-        c0[0:2], c0[2] = eta0, kappa0
+        c0[0:2] = eta0
+    c0[ctrl._kappa_slice] = kappa0
     ctrl.set_initial_state(c0)
     return ctrl

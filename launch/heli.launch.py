@@ -7,7 +7,7 @@ Nodes: plant_sim, reference, fault_injector, one controller (launch argument ``c
 adaptive_controller | lqr_controller) and the recorder (launch argument ``bag``, required:
 the bag directory, relative to the working directory).  Every node reads the same
 parameter file (``--params-file``): launch argument ``config``, a file name in the
-package's ``share/heli_2dof/config`` (default ``paper.yaml``) or an absolute path.  All
+package's ``share/heli_2dof/config`` (default ``realtime.yaml``, the sampled-data design) or an absolute path.  All
 nodes but plant_sim, which publishes ``/clock``, run with ``use_sim_time: true``.
 
 The ``launch`` and ``launch_ros`` packages come with a ROS 2 install (they are not in this
@@ -37,7 +37,7 @@ def generate_launch_description():
                     emulate_tty=True, parameters=[params_file, *parameters])
 
     return LaunchDescription([
-        DeclareLaunchArgument("config", default_value="paper.yaml",
+        DeclareLaunchArgument("config", default_value="realtime.yaml",
                               description="parameter file: a name in share/heli_2dof/config or an absolute path"),
         DeclareLaunchArgument("controller", default_value=CONTROLLERS[0], choices=list(CONTROLLERS),
                               description="which controller node to run"),

@@ -135,7 +135,22 @@ ADAPTIVE_SPECS = (
               constraints="distinct integers in [0, 9]", **_RO),
     ParamSpec("theta_hat0", 0.0, "theta_hat(0)", low=0.0, constraints=">= 0", **_RO),
     ParamSpec("eta_hat0", [0.0, 0.0], "eta_hat(0) [pitch, yaw], V", constraints="2 finite numbers", **_RO),
-    ParamSpec("kappa0", 0.0, "kappa(0), the Nussbaum argument", **_RO),
+    ParamSpec("kappa0", 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
+              constraints="a finite number, or 2 with nussbaum_per_axis", **_RO),
+    # Sampled-data design options (heli_controller.adaptive.DesignOptions; docs/sampled_data.md).
+    ParamSpec("nussbaum_per_axis", False, "one Nussbaum argument per axis (kappa_pitch, kappa_yaw): "
+              "the two unknown control directions may differ", **_RO),
+    ParamSpec("nussbaum_scale", 1.0, "c in N = c kappa^2 cos(kappa)", low=0.0, high=1e6, constraints="> 0", **_RO),
+    ParamSpec("nussbaum_limit", 0.0, "smooth bound |N| <= limit (tanh); 0 = unbounded", low=0.0, high=1e9,
+              constraints=">= 0", **_RO),
+    ParamSpec("kappa_step_max", 0.0, "largest change of kappa per control period, rad; 0 = unlimited", low=0.0,
+              high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("eta_hat_limit", 0.0, "bound |eta_hat_i| <= limit after each update; 0 = unbounded", low=0.0,
+              high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("command_limit_v", 0.0, "clip the command to +-limit V; 0 = no clip", low=0.0, high=1e9,
+              constraints=">= 0", **_RO),
+    ParamSpec("anti_windup", False, "freeze the adaptive states of a clipped axis (needs command_limit_v > 0)",
+              **_RO),
 ) + _node_specs(ADAPTIVE_SECTION)
 
 
