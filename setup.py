@@ -38,6 +38,7 @@ setup(
             "adaptive_controller = heli_2dof.nodes.controllers:adaptive_main",
             "lqr_controller = heli_2dof.nodes.controllers:lqr_main",
             "recorder = heli_2dof.nodes.recorder:main",
+            "replay = heli_2dof.nodes.replay:main",
         ],
     },
 )

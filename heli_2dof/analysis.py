@@ -180,9 +180,10 @@ def load_run(path: str | os.PathLike[str]) -> Run:
     path = Path(path)
     name = _bag_name(path)
     with BagReader(path) as bag:
-        for required in (T.JOINT_STATES, T.REFERENCE):
-            if required not in bag.topics:
-                raise BagError(f"bag {path}: missing topic {required}")
+        missing = [tp for tp in (T.JOINT_STATES, T.REFERENCE) if tp not in bag.topics]
+        if missing:
+            raise BagError(f"bag {path}: missing topic {', '.join(missing)} "
+                           f"(it has: {', '.join(sorted(bag.topics)) or 'no topics'})")
         wanted = [tp for tp in (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
                                 T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS) if tp in bag.topics]
         js_s: list[int] = []
@@ -364,7 +365,9 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
         "voltage_applied": volt_stats(run.u_f),
         "theta_hat": _last_finite(cs.get("theta_hat")),
         "eta_hat": {"pitch": _last_finite(cs.get("eta_hat_pitch")), "yaw": _last_finite(cs.get("eta_hat_yaw"))},
-        "kappa": _last_finite(cs.get("kappa")),
+        "kappa": _last_finite(cs.get("kappa")),  # shared Nussbaum argument (eq. 21)
+        # per-axis Nussbaum arguments (adaptive_controller.nussbaum_per_axis), else None
+        "kappa_axis": {"pitch": _last_finite(cs.get("kappa_pitch")), "yaw": _last_finite(cs.get("kappa_yaw"))},
     }
 
 
@@ -405,6 +408,14 @@ _COLUMNS = ("run", "axis", "RMSE pre [deg]", "RMSE post [deg]", "max pre [deg]",
 _NUMERIC = set(_COLUMNS[2:13])
 
 
+def _kappa_cell(m: Mapping[str, Any], axis: str, row: int) -> str:
+    """The shared kappa on a run's first row, or each axis's own kappa on its row."""
+    per_axis = (m.get("kappa_axis") or {}).get(axis)
+    if m["kappa"] is None and per_axis is not None:
+        return _fmt(per_axis)
+    return _fmt(m["kappa"]) if row == 0 else ""
+
+
 def _rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]:
     rows = []
     for m in list_of_metrics:
@@ -420,7 +431,7 @@ def _rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]:
                 _fmt(v["rms_v"]), _fmt(v["peak_v"]),
                 _fmt(m["theta_hat"]) if i == 0 else "",  # run-level scalars on the first row
                 _fmt(m["eta_hat"][axis]),
-                _fmt(m["kappa"]) if i == 0 else "",
+                _kappa_cell(m, axis, i),
                 status_text(m),
             ])
     return rows

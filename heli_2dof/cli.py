@@ -2,10 +2,14 @@
 
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
-    heli run      --config FILE [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
+    heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
                   [--duration S] --bag PATH
-    heli analyze  BAG... [--json] [--plots DIR]
+    heli analyze  BAG... [--json] [--plots DIR] [--report DIR]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
+    heli replay   BAG [--rate R] [--start-offset S] [--topics T...] [--loop] [--clock] [--remap FROM:=TO]
+                  | BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set ...] [--tolerance V]
+    heli bag      info BAG | recover PATH [--out DIR]
+    heli sweep    --config FILE --scenarios N --seed S --rate HZ [--controllers ...] --out DIR [--scheduler ADDR]
 
 Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
 """
@@ -19,6 +23,14 @@ from pathlib import Path
 from heli_2dof.errors import HeliInputError, HeliRunError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: The node graph's default config: the sampled-data design (docs/sampled_data.md).
+RUN_DEFAULT_CONFIG = "realtime.yaml"
+
+#: Subcommands that live in their own module.  Each module has ``register(sub)``, which adds
+#: its parser to the subparsers action ``sub`` and sets ``handler`` with ``set_defaults``;
+#: the handler takes the parsed arguments and returns the exit status.  Heavy imports (rclpy,
+#: matplotlib, dask) happen inside the handlers, so ``heli --help`` stays fast.
+SUBCOMMAND_MODULES = ("heli_2dof.replay", "heli_2dof.bagcmd", "heli_2dof.sweep")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,8 +40,13 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def _add_config_args(p: argparse.ArgumentParser, *, mode: bool = True) -> None:
-    p.add_argument("--config", required=True, help="parameter YAML file (one ros__parameters section per node)")
+def _add_config_args(p: argparse.ArgumentParser, *, default_config: str | None = None) -> None:
+    if default_config is None:
+        p.add_argument("--config", required=True, help="parameter YAML file (one ros__parameters section per node)")
+    else:
+        p.add_argument("--config", default=None,
+                       help=f"parameter YAML file (one ros__parameters section per node); default: the packaged "
+                            f"config/{default_config}")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
                    help="override one parameter; VALUE is YAML, e.g. plant_sim.omega=[-1.0,1.0]")
     p.add_argument("--controller", default="adaptive", choices=("adaptive", "conventional", "lqr", "lqr_i"))
@@ -50,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recording rate of continuous runs in Hz (default 1000)")
 
     p = sub.add_parser("run", help="the node graph, one process per node; records a bag and prints metrics")
-    _add_config_args(p)
+    _add_config_args(p, default_config=RUN_DEFAULT_CONFIG)
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
                    help="deterministic: the plant steps when the command for the last state arrives")
@@ -64,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bags", nargs="+", metavar="BAG")
     p.add_argument("--json", action="store_true", help="print metrics as JSON")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
+    p.add_argument("--report", metavar="DIR",
+                   help="write a side-by-side comparison report to DIR: report.md with PNG figures, "
+                        "and report.html, one self-contained page")
 
     p = sub.add_parser("paper", help="the paper's experiment in continuous time: bags, figures, table")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -73,6 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--graph", action="store_true",
                    help="run through the node graph in lockstep (one process per node) instead of in-process")
     p.add_argument("--rate", type=float, default=10000.0, help="control rate of --graph runs in Hz (default 10000)")
+
+    import importlib
+
+    for module in SUBCOMMAND_MODULES:
+        importlib.import_module(module).register(sub)
     return parser
 
 
@@ -99,7 +124,7 @@ def cmd_run(args) -> int:
     import signal
 
     from heli_2dof.analysis import format_table
-    from heli_2dof.config import apply_overrides, load_config
+    from heli_2dof.config import apply_overrides, default_config_dir, load_config
     from heli_2dof.launcher import run_graph
 
     def _terminate(signum, frame):
@@ -108,7 +133,7 @@ def cmd_run(args) -> int:
     signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
-    cfg = apply_overrides(load_config(args.config), args.set)
+    cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
                                    keep_env=args.keep_ros_env)
@@ -123,6 +148,10 @@ def cmd_run(args) -> int:
 def cmd_analyze(args) -> int:
     from heli_2dof.analysis import format_table, load_run, metrics, to_json
 
+    if args.report:
+        from heli_2dof.report import check_report_dir
+
+        check_report_dir(args.report)  # before loading: a bad target fails fast
     runs = [load_run(b) for b in args.bags]
     table = [metrics(r) for r in runs]
     print(to_json(table) if args.json else format_table(table))
@@ -135,6 +164,12 @@ def cmd_analyze(args) -> int:
             files += plot_overlay(runs, out)
         if not args.json:
             print(f"figures: {', '.join(str(f) for f in files)}")
+    if args.report:
+        from heli_2dof.report import write_report
+
+        written = write_report(runs, table, args.report)
+        if not args.json:
+            print(f"report: {', '.join(str(f) for f in written)}")
     return EXIT_OK
 
 
@@ -147,7 +182,9 @@ def cmd_paper(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = {"sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper}[args.command]
+    handler = getattr(args, "handler", None) or {
+        "sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper,
+    }[args.command]
     try:
         return handler(args)
     except HeliInputError as exc:
@@ -159,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"heli {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `heli bag info BAG | head`: the reader left; not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return EXIT_OK
 
 
 if __name__ == "__main__":

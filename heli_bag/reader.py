@@ -5,14 +5,19 @@ itself.  Opening checks everything that can be checked without reading the messa
 ``metadata.yaml`` (parsable, rosbag2 keys, storage ``mcap``, files present), the MCAP
 magic at both ends (a truncated or unfinished file lacks the end magic), the header
 profile ``ros2``, the summary section, and that the metadata's topics and counts agree with
-the MCAP's channels and statistics.  Chunk CRCs are checked while reading messages.  Every
-problem is a :class:`heli_2dof.errors.BagError` with a one-line message.
+the MCAP's channels and statistics, and the footer's summary CRC (so a flipped byte in the
+summary or footer is caught at once).  Chunk CRCs are checked while reading messages.  Every
+problem is a :class:`heli_2dof.errors.BagError` with a one-line message; a bag that a crash
+left unfinished (no ``metadata.yaml``, or an MCAP file without its end) is reported as such,
+with the command that repairs it (``heli bag recover``, :mod:`heli_bag.recover`).
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
@@ -29,6 +34,10 @@ from heli_bag.schema import message_class
 __all__ = ["BagReader"]
 
 _MAGIC = b"\x89MCAP0\r\n"
+#: The MCAP footer record: opcode 0x02, length 20, summary_start u64, summary_offset_start
+#: u64, summary_crc u32 (MCAP spec, "Footer").  It ends right before the end magic.
+_FOOTER = struct.Struct("<BQQQI")
+_FOOTER_OPCODE, _FOOTER_LENGTH = 0x02, 20
 # What the mcap library, zstandard and lz4 raise on damaged input.
 _READ_ERRORS: tuple[type[BaseException], ...] = (
     McapError, struct.error, ValueError, EOFError, OSError, KeyError, IndexError,
@@ -45,6 +54,25 @@ except ImportError:  # pragma: no cover - a dependency of mcap
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return (text.splitlines()[0] if text else "") or type(exc).__name__
+
+
+def recover_hint(path: str | os.PathLike[str]) -> str:
+    """The advice appended to errors about a bag that a crash left unfinished."""
+    return f"run `heli bag recover {shlex.quote(str(path))}`"
+
+
+def _missing_metadata(directory: Path) -> str:
+    """Why ``directory`` (which has no ``metadata.yaml``) is not a readable bag."""
+    try:
+        entries = sorted(p.name for p in directory.iterdir())
+    except OSError as exc:
+        return f"bag {directory}: cannot list directory: {_first_line(exc)}"
+    if not entries:
+        return f"bag {directory}: empty directory, not a bag (no metadata.yaml, no .mcap file)"
+    if any(name.endswith(".mcap") for name in entries):
+        return (f"bag {directory}: unfinished recording (no metadata.yaml); "
+                f"{recover_hint(directory)}")
+    return f"bag {directory}: not a bag (no metadata.yaml and no .mcap file)"
 
 
 def _require(info: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
@@ -114,9 +142,7 @@ class BagReader:
             self.path = given
             meta_path = given / "metadata.yaml"
             if not meta_path.is_file():
-                raise BagError(
-                    f"bag {given}: no metadata.yaml (not a bag, or a recording that was not closed)"
-                )
+                raise BagError(_missing_metadata(given))
             self.metadata = _load_metadata(meta_path)
             mcap_path = self._single_file(self.metadata, given)
         elif given.is_file():
@@ -133,6 +159,7 @@ class BagReader:
         else:
             raise BagError(f"bag {given}: not a file or directory")
         self.mcap_path = mcap_path
+        self._given = given
         self._open_mcap()
         if not self.metadata:  # a bare .mcap file: use its embedded rosbag2 metadata
             self.metadata = {"rosbag2_bagfile_information": self._embedded_info()}
@@ -177,8 +204,11 @@ class BagReader:
             raise self._fail(f"cannot read: {_first_line(exc)}") from None
         if head != _MAGIC:
             raise self._fail("not an MCAP file (bad or missing start magic)")
-        if tail != _MAGIC or size < 2 * len(_MAGIC) + 37:
-            raise self._fail("truncated or unfinished MCAP file (no end magic)")
+        if tail != _MAGIC or size < 2 * len(_MAGIC) + 9 + _FOOTER.size:
+            raise self._fail(
+                f"truncated or unfinished MCAP file (no end magic); {recover_hint(self._given)}"
+            )
+        self._check_footer(size)
         try:
             self._reader = SeekingReader(self._stream, validate_crcs=True)
             header = self._reader.get_header()
@@ -193,6 +223,42 @@ class BagReader:
             if channel.schema_id and channel.schema_id not in summary.schemas:
                 raise self._fail(f"channel {channel.topic} refers to a missing schema")
         self._summary: Summary = summary
+
+    def _check_footer(self, size: int) -> None:
+        """The footer record before the end magic, and the summary CRC it carries."""
+        stream = self._stream
+        assert stream is not None
+        footer_at = size - len(_MAGIC) - _FOOTER.size
+        try:
+            stream.seek(footer_at)
+            opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack(
+                stream.read(_FOOTER.size)
+            )
+            if opcode != _FOOTER_OPCODE or length != _FOOTER_LENGTH:
+                raise self._fail(
+                    f"damaged footer (opcode 0x{opcode:02x}, length {length}; expected a Footer "
+                    f"record 0x02 of length 20 before the end magic); {recover_hint(self._given)}"
+                )
+            if summary_start == 0:
+                raise self._fail("MCAP file has no summary section or statistics")
+            if not len(_MAGIC) < summary_start < footer_at or not (
+                offsets_start == 0 or summary_start <= offsets_start <= footer_at
+            ):
+                raise self._fail(
+                    f"damaged footer (summary at byte {summary_start}, summary offsets at byte "
+                    f"{offsets_start}; the file has {size} bytes); {recover_hint(self._given)}"
+                )
+            if crc:  # CRC32 from the summary start through the footer's summary_offset_start
+                stream.seek(summary_start)
+                found = zlib.crc32(stream.read(footer_at + _FOOTER.size - 4 - summary_start))
+                if found != crc:
+                    raise self._fail(
+                        f"damaged summary or footer (summary CRC 0x{found:08x}, footer says "
+                        f"0x{crc:08x}); {recover_hint(self._given)}"
+                    )
+            stream.seek(0)
+        except OSError as exc:
+            raise self._fail(f"cannot read: {_first_line(exc)}") from None
 
     def _embedded_info(self) -> dict[str, Any]:
         """Metadata of a bare .mcap file: its ``rosbag2`` record, else built from the summary."""
@@ -295,7 +361,8 @@ class BagReader:
                 yield channel_topic.get(message.channel_id, channel.topic), message.log_time, message.data
         except _READ_ERRORS as exc:
             raise BagError(
-                f"bag file {self.mcap_path}: corrupt data ({_first_line(exc)})"
+                f"bag file {self.mcap_path}: corrupt data ({_first_line(exc)}); "
+                f"{recover_hint(self._given)} to keep the intact part"
             ) from None
 
     def messages(

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = "heli_2dof"
-EXECUTABLES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder")
+EXECUTABLES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "replay")
 EXIT_BAD_INPUT = 2
 
 

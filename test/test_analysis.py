@@ -163,7 +163,7 @@ def test_no_fault_uses_one_window_and_lqr_has_no_estimates(tmp_path):
 @pytest.mark.parametrize("missing", [T.REFERENCE, T.JOINT_STATES])
 def test_missing_topic_is_a_bag_error(tmp_path, missing):
     path = _write_bag(tmp_path / "partial", duration_s=0.1, skip_topics=(missing,))
-    with pytest.raises(BagError, match=rf"^bag .*partial: missing topic {missing}$"):
+    with pytest.raises(BagError, match=rf"^bag .*partial: missing topic {missing} \(it has: "):
         load_run(path)
 
 

@@ -1,0 +1,309 @@
+"""Damaged bags: one-line errors with exit status 2, and recovery of every truncation.
+
+The standard bag of test/test_bag.py (written with small chunks, so it has several) is
+truncated at offsets inside the header, in the middle of the first chunk, between chunks,
+inside the summary and around the end magic; bytes are flipped in the magic, in a chunk's
+compressed data, in the summary and in the footer; and there are directories without
+``metadata.yaml``, empty ones, files that are not bags and ``metadata.yaml`` that is not
+YAML.  ``heli bag info`` and ``heli analyze`` must answer each with exit status 2 and
+exactly one line on stderr (``heli_2dof.cli.main`` in-process for the whole matrix, the
+real console script for a few).  Offsets come from the ``mcap`` library's own reader, not
+from the code under test.  ``heli bag recover`` on every truncation keeps exactly the
+chunks that end before the cut, and its bag reads back with ``rosbags``.
+
+``heli bag info`` on the intact bag prints the topics, types, counts, duration and start.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import struct
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader, breakup_chunk
+from rosbags.highlevel import AnyReader
+
+from heli_2dof.cli import main
+from heli_2dof.errors import HeliRunError
+from heli_bag import BagReader, BagWriter
+from heli_bag.recover import recover
+from test.test_bag import (
+    CLOCK, DIAG, JS, N_CLOCK, N_DIAG, N_JS, N_TRAJ, T0_NS, TRAJ, TYPES, expected_messages,
+    write_standard_bag,
+)
+
+CHUNK_SIZE = 2000  # bytes: the standard bag then has several chunks
+_MAGIC_LEN = 8
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, crc
+
+
+@pytest.fixture(scope="module")
+def standard(tmp_path_factory) -> Path:
+    return write_standard_bag(tmp_path_factory.mktemp("std") / "run1", chunk_size=CHUNK_SIZE)
+
+
+def _layout(mcap: Path) -> dict[str, int]:
+    """Offsets in the file, from the mcap library's reader and the footer bytes."""
+    data = mcap.read_bytes()
+    with open(mcap, "rb") as stream:
+        chunks = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    _, _, summary_start, _, _ = _FOOTER.unpack_from(data, len(data) - _MAGIC_LEN - _FOOTER.size)
+    first = chunks[0]
+    return {
+        "size": len(data),
+        "chunk0_start": first.chunk_start_offset,
+        "chunk0_middle": first.chunk_start_offset + first.chunk_length // 2,
+        "chunk0_data": first.chunk_start_offset + first.chunk_length - 20,  # in the compressed data
+        "chunk1_start": chunks[1].chunk_start_offset,
+        "summary_start": summary_start,
+    }
+
+
+def _copy(src: Path, dst: Path) -> tuple[Path, Path]:
+    shutil.copytree(src, dst)
+    return dst, dst / f"{src.name}_0.mcap"
+
+
+def _truncate(at: str, delta: int = 0) -> Callable[[Path, Path], Path]:
+    def make(src: Path, tmp: Path) -> Path:
+        bag, mcap = _copy(src, tmp / "bag")
+        keep = _layout(mcap)[at] + delta if at != "header" else 20
+        mcap.write_bytes(mcap.read_bytes()[:keep])
+        return bag
+    return make
+
+
+def _flip(at: str, delta: int = 0) -> Callable[[Path, Path], Path]:
+    def make(src: Path, tmp: Path) -> Path:
+        bag, mcap = _copy(src, tmp / "bag")
+        data = bytearray(mcap.read_bytes())
+        where = {"magic": 2, "footer": len(data) - _MAGIC_LEN - 10}.get(at)
+        where = where if where is not None else _layout(mcap)[at] + delta
+        data[where] ^= 0xFF
+        mcap.write_bytes(bytes(data))
+        return bag
+    return make
+
+
+def _no_metadata(src: Path, tmp: Path) -> Path:
+    bag, _ = _copy(src, tmp / "bag")
+    (bag / "metadata.yaml").unlink()
+    return bag
+
+
+def _empty_dir(src: Path, tmp: Path) -> Path:
+    (tmp / "empty").mkdir()
+    return tmp / "empty"
+
+
+def _text_file(src: Path, tmp: Path) -> Path:
+    (tmp / "notes.txt").write_text("this is not a bag\n" * 20)
+    return tmp / "notes.txt"
+
+
+def _random_bytes(src: Path, tmp: Path) -> Path:
+    data = bytearray(random.Random(7).randbytes(4096))
+    data[0] = 0x42  # anything but the magic's first byte
+    (tmp / "noise.mcap").write_bytes(bytes(data))
+    return tmp / "noise.mcap"
+
+
+def _random_storage_file(src: Path, tmp: Path) -> Path:
+    bag, mcap = _copy(src, tmp / "bag")
+    mcap.write_bytes(random.Random(8).randbytes(mcap.stat().st_size).replace(b"\x89", b"\x00"))
+    return bag
+
+
+def _bad_yaml(src: Path, tmp: Path) -> Path:
+    bag, _ = _copy(src, tmp / "bag")
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n  version: 9\n")
+    return bag
+
+
+def _foreign_dir(src: Path, tmp: Path) -> Path:
+    (tmp / "docs").mkdir()
+    (tmp / "docs" / "readme.txt").write_text("hello\n")
+    return tmp / "docs"
+
+
+TRUNCATED = "truncated or unfinished MCAP file (no end magic); run `heli bag recover"
+#: case -> (make the damaged input, expected text for `bag info`, for `analyze`)
+CASES: dict[str, tuple[Callable[[Path, Path], Path], str, str]] = {
+    "cut_in_header": (_truncate("header"), TRUNCATED, TRUNCATED),
+    "cut_in_first_chunk": (_truncate("chunk0_middle"), TRUNCATED, TRUNCATED),
+    "cut_between_chunks": (_truncate("chunk1_start"), TRUNCATED, TRUNCATED),
+    "cut_in_summary": (_truncate("summary_start", 10), TRUNCATED, TRUNCATED),
+    "cut_before_end_magic": (_truncate("size", -_MAGIC_LEN), TRUNCATED, TRUNCATED),
+    "cut_in_end_magic": (_truncate("size", -3), TRUNCATED, TRUNCATED),
+    "flip_in_magic": (_flip("magic"), "not an MCAP file", "not an MCAP file"),
+    "flip_in_chunk_data": (_flip("chunk0_data"), "damaged at byte", "corrupt data"),
+    "flip_in_summary": (_flip("summary_start", 30), "damaged summary or footer", "damaged summary or footer"),
+    "flip_in_footer": (_flip("footer"), "damaged", "damaged"),
+    "no_metadata_yaml": (_no_metadata, "unfinished recording (no metadata.yaml); run `heli bag recover",
+                         "unfinished recording (no metadata.yaml); run `heli bag recover"),
+    "empty_directory": (_empty_dir, "empty directory, not a bag", "empty directory, not a bag"),
+    "text_file": (_text_file, "not an MCAP file", "not an MCAP file"),
+    "random_bytes": (_random_bytes, "not an MCAP file", "not an MCAP file"),
+    "random_storage_file": (_random_storage_file, "not an MCAP file", "not an MCAP file"),
+    "metadata_not_yaml": (_bad_yaml, "metadata.yaml: not valid YAML", "metadata.yaml: not valid YAML"),
+    "directory_of_other_files": (_foreign_dir, "not a bag (no metadata.yaml and no .mcap file)",
+                                 "not a bag (no metadata.yaml and no .mcap file)"),
+}
+
+
+def _check_one_line(code: int, out: str, err: str, prefix: str, text: str) -> None:
+    assert code == 2, (code, out, err)
+    assert out == "", out
+    assert err.endswith("\n") and err.count("\n") == 1, err  # exactly one line
+    assert err.startswith(prefix) and "Traceback" not in err, err
+    assert text in err, err
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_damaged_input_is_one_line_and_exit_2(case: str, standard: Path, tmp_path: Path, capsys) -> None:
+    make, info_text, analyze_text = CASES[case]
+    path = make(standard, tmp_path)
+    code = main(["bag", "info", str(path)])
+    _check_one_line(code, *capsys.readouterr(), "heli bag: error: ", info_text)
+    code = main(["analyze", str(path)])
+    _check_one_line(code, *capsys.readouterr(), "heli analyze: error: ", analyze_text)
+
+
+@pytest.mark.parametrize("case", ["cut_in_first_chunk", "flip_in_chunk_data", "metadata_not_yaml"])
+def test_console_script_prints_no_traceback(case: str, standard: Path, tmp_path: Path) -> None:
+    make, info_text, analyze_text = CASES[case]
+    path = make(standard, tmp_path)
+    heli = shutil.which("heli", path=str(Path(sys.executable).parent))
+    base = [heli] if heli else [sys.executable, "-m", "heli_2dof.cli"]
+    for argv, prefix, text in ((["bag", "info", str(path)], "heli bag: error: ", info_text),
+                               (["analyze", str(path)], "heli analyze: error: ", analyze_text)):
+        res = subprocess.run([*base, *argv], capture_output=True, text=True, timeout=60,
+                             env={**os.environ, "MPLBACKEND": "Agg"})
+        _check_one_line(res.returncode, res.stdout, res.stderr, prefix, text)
+
+
+def test_info_no_verify_skips_the_chunk_scan(standard: Path, tmp_path: Path, capsys) -> None:
+    """A damaged chunk is found only by reading it: --no-verify reads metadata and summary."""
+    path = _flip("chunk0_data")(standard, tmp_path)
+    assert main(["bag", "info", "--no-verify", str(path)]) == 0
+    assert "Verified" not in capsys.readouterr().out
+
+
+def test_analyze_names_the_missing_topic(tmp_path: Path, capsys) -> None:
+    from test.test_bag import diagnostics
+
+    with BagWriter(tmp_path / "partial") as bag:
+        bag.add_topic(DIAG, TYPES[DIAG])
+        bag.write(DIAG, *reversed(diagnostics(0)))
+    code = main(["analyze", str(tmp_path / "partial")])
+    _check_one_line(code, *capsys.readouterr(), "heli analyze: error: ", "missing topic /heli/joint_states")
+
+
+# ------------------------------------------------------------------ recover truncations
+def _chunk_messages(mcap: Path) -> list[tuple[int, list[tuple[int, int, bytes]]]]:
+    """(end offset, [(channel id, log time, data)]) of each chunk, from mcap's stream reader."""
+    with open(mcap, "rb") as stream:
+        chunks = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    with open(mcap, "rb") as stream:
+        records = [r for r in StreamReader(stream, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(records) == len(chunks)
+    return [(index.chunk_start_offset + index.chunk_length,
+             [(r.channel_id, r.log_time, r.data) for r in breakup_chunk(chunk) if hasattr(r, "log_time")])
+            for index, chunk in zip(chunks, records)]
+
+
+def test_recover_every_truncation(standard: Path, tmp_path: Path) -> None:
+    mcap = standard / "run1_0.mcap"
+    data = mcap.read_bytes()
+    layout = _layout(mcap)
+    with BagReader(standard) as reader:
+        original = sorted(reader.raw_messages(), key=lambda r: (r[1], r[0]))
+    by_time_and_data = {(t, d): topic for topic, t, d in original}
+    per_chunk = _chunk_messages(mcap)
+    cuts = sorted({*range(0, len(data), 499), *(v + d for v in layout.values() for d in (-1, 0, 1)),
+                   len(data) - 1, 5, 8, 9})
+    previous = -1
+    for cut in (c for c in cuts if 0 <= c < len(data)):
+        bag = tmp_path / f"cut{cut}"
+        bag.mkdir()
+        (bag / f"cut{cut}_0.mcap").write_bytes(data[:cut])
+        want = sorted(((by_time_and_data[(t, d)], t, d) for end, msgs in per_chunk if end <= cut
+                       for _, t, d in msgs), key=lambda r: (r[1], r[0]))
+        try:
+            report = recover(bag)
+        except HeliRunError:
+            assert want == [], cut  # exit 1 only when no chunk is complete
+            count = 0
+        else:
+            with AnyReader([bag]) as reader:
+                got = sorted(((c.topic, t, bytes(raw)) for c, t, raw in reader.messages()),
+                             key=lambda r: (r[1], r[0]))
+            assert got == want, cut  # exactly the chunks that end before the cut, byte for byte
+            assert report.message_count == len(got) and report.bytes_total == cut
+            count = len(got)
+        assert count >= previous, cut  # never fewer messages from a longer file
+        previous = count
+    assert previous == len(original) == len(expected_messages())  # a cut in the summary loses nothing
+
+
+@pytest.mark.parametrize("where", ["compressed", "header"])
+def test_recover_stops_at_a_damaged_chunk(where: str, standard: Path, tmp_path: Path) -> None:
+    """A flipped byte in the second chunk: the first chunk is kept, nothing from the second on."""
+    mcap = standard / "run1_0.mcap"
+    with open(mcap, "rb") as stream:
+        second = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+    data = bytearray(mcap.read_bytes())
+    # in its compressed bytes (caught by decompression or the CRC), or in its stored CRC
+    at = second.chunk_start_offset + (second.chunk_length - 20 if where == "compressed" else 9 + 24)
+    data[at] ^= 0x01
+    bag = tmp_path / "flipped"
+    bag.mkdir()
+    (bag / "flipped_0.mcap").write_bytes(bytes(data))
+    report = recover(bag)
+    first = _chunk_messages(mcap)[0][1]
+    with AnyReader([bag]) as reader:
+        got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
+    assert sorted(got) == sorted((t, d) for _, t, d in first)
+    assert report.chunks == 1 and f"at byte {second.chunk_start_offset}" in report.stop_reason
+    assert report.bytes_dropped == len(data) - second.chunk_start_offset
+
+
+# ---------------------------------------------------------------------- bag info output
+def test_bag_info_output(standard: Path, capsys) -> None:
+    rows = expected_messages()
+    start, end = rows[0][1], rows[-1][1]
+    assert main(["bag", "info", str(standard)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    field = {line.split(":", 1)[0]: line.split(":", 1)[1].strip() for line in out if not line.startswith(" ")}
+    assert field["Files"] == "run1_0.mcap"
+    assert field["Storage id"] == "mcap" and field["ROS Distro"] == "jazzy"
+    assert field["Messages"] == str(len(rows))
+    duration = end - start
+    assert field["Duration"] == f"{duration // 10**9}.{duration % 10**9:09d}s"
+    # 1_700_000_000 s after the epoch is 2023-11-14 22:13:20 UTC
+    assert field["Start"] == f"Nov 14 2023 22:13:20.{start % 10**9:09d} UTC ({start} ns)"
+    assert field["End"] == f"Nov 14 2023 22:13:20.{end % 10**9:09d} UTC ({end} ns)"
+    assert start == T0_NS
+    size = (standard / "run1_0.mcap").stat().st_size
+    assert field["Bag size"] == f"{size / 1024:.1f} KiB"
+    topic_lines = [line.split("Topic: ", 1)[1] for line in out if "Topic: " in line]
+    counts = {JS: N_JS, CLOCK: N_CLOCK, TRAJ: N_TRAJ, DIAG: N_DIAG}
+    assert sorted(topic_lines) == sorted(
+        f"{t} | Type: {TYPES[t]} | Count: {n} | Serialization Format: cdr" for t, n in counts.items())
+    assert field["Verified"].startswith(f"{len(_chunk_messages(standard / 'run1_0.mcap'))} chunks")
+
+    assert main(["bag", "info", "--json", str(standard / "run1_0.mcap")]) == 0  # the file itself
+    info = json.loads(capsys.readouterr().out)
+    assert (info["start_ns"], info["end_ns"], info["duration_ns"]) == (start, end, duration)
+    assert {t["name"]: t["count"] for t in info["topics"]} == counts
+    assert info["bag_size_bytes"] == size and info["custom_data"] == {"run": "unit-test"}
