@@ -1,0 +1,378 @@
+#!/usr/bin/env python3
+"""Campaign throughput of ``heli sweep``: one scenario at a time against the batched engine.
+
+    .venv/bin/python benchmarks/sweep.py [--quick] [--json PATH|-]
+
+Throughput is scenario-seconds simulated per wall second (a 20 s scenario at 1 kHz is
+20 scenario-seconds), for the acceptance campaign's scenarios (config/realtime.yaml, or
+config/paper.yaml with lambda = 0.1 and a 1 kHz physics rate when it is missing; the paper's
+bias, loss of effectiveness and bias step; the paper's sine and multisines; 1 kHz):
+
+1. one at a time: ``build_scenario`` + ``heli_2dof.loop.run_sampled`` per scenario;
+2. batched in one process: ``heli_2dof.campaign.run_chunk`` (build + ``run_batch``) for
+   B = 1, 10, 100, 500, 1000 scenarios;
+3. the local process pool on 2 workers: ``run_campaign(workers=2)``, what ``heli sweep`` runs;
+4. the projected wall time of the goal campaign, 1000 scenarios x 20 s at 1 kHz, per
+   controller (goal: <= 30 s on this 2-core machine); the full run measures it directly;
+5. where a batched step's time goes (``run_batch(profile=True)``, B = 500): reference,
+   fault coefficients, measurement, controller step, faults, plant (RK4), checks, metrics;
+6. the adaptive controller's step at B = 500: its pieces (eq. 6 RBF layer, F and G^-1 of the
+   model, the Nussbaum gain, ...) timed on their own, untraced; then line by line (inclusive
+   wall time per source line of heli_controller/ and heli_sim/dynamics.py, by a
+   ``sys.settrace`` line timer, whose own cost of ~2 us per line event inflates the lines
+   that call many small functions; use the untraced table for the amounts).
+
+Machines are shared and noisy: figures are medians over repeats, and the configurations of one
+table are run interleaved in each repeat.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Single-threaded numerics in this process ("one core"); the pool's workers set it themselves.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import io  # noqa: E402
+import json  # noqa: E402
+import linecache  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from _machine import cpu_model, usable_cpus  # noqa: E402
+from heli_2dof.batch import PROFILE_KEYS, run_batch  # noqa: E402
+from heli_2dof.campaign import CampaignSpec, draw_scenario, run_campaign, run_chunk, scenario_config  # noqa: E402
+from heli_2dof.config import apply_overrides, load_config  # noqa: E402
+from heli_2dof.loop import run_sampled  # noqa: E402
+from heli_2dof.scenario import build_scenario  # noqa: E402
+from heli_controller.base import RefSample  # noqa: E402
+
+REALTIME = REPO / "config" / "realtime.yaml"
+PAPER = REPO / "config" / "paper.yaml"
+FALLBACK = ["adaptive_controller.lambda=0.1", "plant_sim.physics_rate_hz=1000.0"]
+FAULTS = ("paper_bias", "loe", "bias_step")
+REFERENCES = ("sine", "multisine")
+CONTROLLERS = ("adaptive", "lqr_i")
+RATE_HZ = 1000.0
+SEED = 2026
+GOAL = {"scenarios": 1000, "duration_s": 20.0, "wall_s": 30.0}
+BATCH_SIZES = (1, 10, 100, 500, 1000)
+TRACED_DIRS = ("heli_controller", os.path.join("heli_sim", "dynamics.py"))
+
+
+def median(xs):
+    return statistics.median(xs)
+
+
+def machine() -> dict:
+    import dask
+    import scipy
+
+    return {
+        "nproc": os.cpu_count(), "usable_cpus": usable_cpus(), "cpu": cpu_model() or platform.processor(),
+        "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+        "dask": dask.__version__, "platform": platform.platform(),
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "loadavg_start": list(os.getloadavg()),
+    }
+
+
+def base_config() -> tuple[dict, str]:
+    if REALTIME.is_file():
+        return load_config(REALTIME), "config/realtime.yaml"
+    return apply_overrides(load_config(PAPER), FALLBACK), "config/paper.yaml --set " + " ".join(FALLBACK)
+
+
+def spec(n: int, duration_s: float) -> CampaignSpec:
+    onset = (min(3.0, duration_s * 0.3), min(8.0, duration_s * 0.6))
+    return CampaignSpec(n, SEED, RATE_HZ, duration_s, FAULTS, REFERENCES, onset).validated()
+
+
+def diverged(arrays: dict) -> int:
+    return int(np.count_nonzero(arrays["status"] != 0))
+
+
+# ----------------------------------------------------------------------------- 1.-3.
+def bench_single(base, ctrl, n, duration_s):
+    """One at a time: build + run_sampled for scenarios 0..n-1."""
+    sp = spec(n, duration_s)
+    t0 = time.perf_counter()
+    bad = 0
+    for i in range(n):
+        scn = build_scenario(scenario_config(base, sp, draw_scenario(sp, i)), ctrl, mode="sampled")
+        bad += not run_sampled(scn, RATE_HZ).ok
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "throughput": n * duration_s / wall, "diverged": bad}
+
+
+def bench_batch(base, ctrl, b, duration_s):
+    sp = spec(b, duration_s)
+    t0 = time.perf_counter()
+    out = run_chunk(base, sp, list(range(b)), ctrl)
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "throughput": b * duration_s / wall, "diverged": diverged(out)}
+
+
+def bench_pool(base, ctrl, n, duration_s, workers=2):
+    sp = spec(n, duration_s)
+    t0 = time.perf_counter()
+    res = run_campaign(base, sp, (ctrl,), workers=workers)
+    wall = time.perf_counter() - t0  # includes starting the pool and the scenario checks
+    return {"wall_s": wall, "throughput": n * duration_s / wall, "diverged": diverged(res.metrics[ctrl]),
+            "chunk": res.chunk, "executor": res.executor}
+
+
+def summarise(runs):
+    return {"throughput": median([r["throughput"] for r in runs]), "wall_s": median([r["wall_s"] for r in runs]),
+            "all": [r["throughput"] for r in runs], "diverged": runs[-1]["diverged"],
+            **{k: runs[-1][k] for k in ("chunk", "executor") if k in runs[-1]}}
+
+
+# ----------------------------------------------------------------------------- 5.
+def bench_profile(base, ctrl, b, duration_s, repeats):
+    sp = spec(b, duration_s)
+    fracs = defaultdict(list)
+    walls = []
+    for _ in range(repeats):
+        scns = [build_scenario(scenario_config(base, sp, draw_scenario(sp, i)), ctrl, mode="sampled") for i in range(b)]
+        t0 = time.perf_counter()
+        res = run_batch(scns, RATE_HZ, profile=True)
+        wall = time.perf_counter() - t0
+        walls.append(wall)
+        steps = int(round(duration_s * RATE_HZ))
+        for k in PROFILE_KEYS:
+            fracs[k].append(res.profile[k] / wall)
+        fracs["per_step_us"].append(wall / steps * 1e6)
+    return {k: median(v) for k, v in fracs.items()} | {"wall_s": median(walls)}
+
+
+# ----------------------------------------------------------------------------- 6.
+class LineTimer:
+    """Inclusive wall time per source line of the files under ``TRACED_DIRS`` (sys.settrace)."""
+
+    def __init__(self):
+        self.times = defaultdict(float)
+        self.hits = defaultdict(int)
+
+    def _wanted(self, filename: str) -> bool:
+        return any(os.sep + d in filename for d in TRACED_DIRS)
+
+    def __call__(self, frame, event, arg):
+        if event != "call" or not self._wanted(frame.f_code.co_filename):
+            return None
+        state = {"line": None, "t": time.perf_counter()}
+        key = frame.f_code.co_filename
+
+        def local(frame, event, arg):
+            now = time.perf_counter()
+            if state["line"] is not None:
+                self.times[(key, state["line"])] += now - state["t"]
+                self.hits[(key, state["line"])] += 1
+            state["line"] = frame.f_lineno if event == "line" else None
+            state["t"] = time.perf_counter()
+            return local
+
+        return local
+
+
+def bench_lines(base, b, calls):
+    """The adaptive step at batch size ``b`` on realistic states: untraced and line by line."""
+    sp = spec(b, 6.0)
+    scns = [build_scenario(scenario_config(base, sp, draw_scenario(sp, i)), "adaptive", mode="sampled") for i in range(b)]
+    res = run_batch(scns, RATE_HZ, record=True)  # states at t = 5 s (after most fault onsets)
+    k = int(5.0 * RATE_HZ)
+    r = res.record
+    alive = np.isfinite(r["x"][k]).all(axis=-1)
+    x, c = r["y"][k][alive], r["c"][k][alive]
+    ref = RefSample(r["yd"][k][alive], r["yd_dot"][k][alive], r["yd_ddot"][k][alive])
+    ctrl = scns[0].controller
+    for _ in range(20):
+        ctrl.step(5.0, x, ref, c, 1e-3)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        ctrl.step(5.0, x, ref, c, 1e-3)
+    plain_us = (time.perf_counter() - t0) / calls * 1e6
+    timer = LineTimer()
+    sys.settrace(timer)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            ctrl.step(5.0, x, ref, c, 1e-3)
+        traced_us = (time.perf_counter() - t0) / calls * 1e6
+    finally:
+        sys.settrace(None)
+    parts = _parts(ctrl, x, ref, c, calls)
+    rows = []
+    for (fname, line), total in sorted(timer.times.items(), key=lambda kv: -kv[1]):
+        rows.append({"file": os.path.relpath(fname, REPO), "line": line, "us_per_step": total / calls * 1e6,
+                     "hits_per_step": timer.hits[(fname, line)] / calls,
+                     "code": linecache.getline(fname, line).strip()})
+    return {"batch": int(alive.sum()), "plain_us": plain_us, "traced_us": traced_us, "rows": rows, "parts": parts}
+
+
+def _parts(ctrl, x, ref, c, calls):
+    """Untraced wall time of the pieces of the adaptive step (each called on its own).
+
+    Uses the controller's internal methods (heli_controller/adaptive.py); a piece whose
+    method no longer exists is left out.
+    """
+    from heli_controller.rbf import rbf_input
+    from heli_sim import dynamics
+
+    p = ctrl.params
+    phi = rbf_input(x, ref.yd, ref.yd_dot, ref.yd_ddot)
+    z1, z2, s, xi, theta_hat, eta_hat, kappa, h = ctrl._xi(x, ref, c)
+    pieces = [
+        ("step: rhs + Euler (base.py / adaptive.py step)", lambda: ctrl.step(5.0, x, ref, c, 1e-3)),
+        ("rhs (adaptive.py AdaptiveNNFTC.rhs)", lambda: ctrl.rhs(5.0, x, ref, c)),
+        ("_xi: eqs. (10), (6), (18)", lambda: ctrl._xi(x, ref, c)),
+        ("_errors: eq. (10) and the RBF layer", lambda: ctrl._errors(x, ref)),
+        ("rbf(phi): eq. (6) (rbf.py RBFNetwork.__call__)", lambda: ctrl.rbf(phi)),
+        ("rbf_input: phi = [X1, X2, yd, yd', yd''] (concatenate)", lambda: rbf_input(x, ref.yd, ref.yd_dot, ref.yd_ddot)),
+        ("dynamics.F(x) in eq. (18)", lambda: dynamics.F(x, p)),
+        ("_command_and_kappa_dot: eqs. (17), (21)", lambda: ctrl._command_and_kappa_dot(x, z2, xi, kappa)),
+        ("dynamics.matvec(dynamics.G_inv(x), v) in eq. (17)", lambda: dynamics.matvec(dynamics.G_inv(x, p), xi)),
+        ("_n: Nussbaum gain (nussbaum.py nussbaum_gain)", lambda: ctrl._n(kappa)),
+    ]
+    out = []
+    for name, fn in pieces:
+        try:
+            fn()
+        except (AttributeError, TypeError):
+            continue
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        out.append({"part": name, "us": (time.perf_counter() - t0) / calls * 1e6})
+    return out
+
+
+# ----------------------------------------------------------------------------- report
+def report(w, m, cfg_name, settings, single, batch, pool, goal, prof, lines):
+    w(f"heli sweep throughput benchmark ({'--quick' if settings['quick'] else 'full'})\n")
+    w("=" * 92 + "\n")
+    w(f"machine : nproc={m['nproc']} (usable {m['usable_cpus']}), {m['cpu']}\n")
+    w(f"          python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, dask {m['dask']}, "
+      f"BLAS threads={m['blas_threads']}\n          {m['platform']}\n")
+    w(f"load    : {m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end (1-min load average; shared machine)\n")
+    w(f"config  : {cfg_name}; {RATE_HZ:g} Hz; faults {','.join(FAULTS)}; references {','.join(REFERENCES)}; seed {SEED}\n")
+    w(f"figures : scenario-seconds simulated per wall second, median of {settings['repeats']} repeats\n\n")
+    d = settings
+    w(f"   {'configuration':<46}" + "".join(f"{c:>16}" for c in CONTROLLERS) + "\n")
+    w("   " + "-" * (46 + 16 * len(CONTROLLERS)) + "\n")
+
+    def line(label, entries, extra=""):
+        cells = "".join(f"{e['throughput']:>11.0f} ({e['diverged']:>2}d)" for e in entries)
+        w(f"   {label:<46}{cells}{extra}\n")
+
+    line(f"one at a time (run_sampled), {d['single_n']} x {d['single_s']:g} s", [single[c] for c in CONTROLLERS])
+    for b in BATCH_SIZES:
+        line(f"batched, 1 process, B = {b:<4} x {d['batch_s']:g} s", [batch[c][b] for c in CONTROLLERS])
+    p0 = pool[CONTROLLERS[0]]
+    line(f"pool, 2 workers, {d['pool_n']} x {d['pool_s']:g} s (chunk {p0['chunk']})", [pool[c] for c in CONTROLLERS])
+    w("   (Nd: scenarios of the measurement that diverged; their rows stop early and cost less)\n")
+    b1 = {c: batch[c][1000]["throughput"] / single[c]["throughput"] for c in CONTROLLERS}
+    w("   batched B=1000 / one at a time: " + ", ".join(f"{c} {v:.1f}x" for c, v in b1.items()) + "\n\n")
+
+    w(f"goal: {GOAL['scenarios']} scenarios x {GOAL['duration_s']:g} s at {RATE_HZ:g} Hz in <= {GOAL['wall_s']:g} s"
+      " per controller, 2 workers\n")
+    for c in CONTROLLERS:
+        g = goal[c]
+        how = "measured" if g["measured"] else f"projected from the pool's {pool[c]['throughput']:.0f} scenario-s/s"
+        met = "MET" if g["wall_s"] <= GOAL["wall_s"] else "NOT MET"
+        w(f"   {c:<9} {g['wall_s']:7.1f} s ({how}) -> {met}\n")
+    both = sum(goal[c]["wall_s"] for c in CONTROLLERS)
+    w(f"   both controllers (a `heli sweep` of the goal campaign, no bags): {both:.1f} s\n\n")
+
+    w(f"where a batched step goes (run_batch profile, B = {settings['profile_b']}, {settings['profile_s']:g} s):\n")
+    for c in CONTROLLERS:
+        p = prof[c]
+        parts = ", ".join(f"{k} {p[k] * 100:.0f}%" for k in PROFILE_KEYS)
+        w(f"   {c:<9} {p['per_step_us']:7.0f} us/step: {parts}\n")
+    w("   (reference, faults_setup: once per block of 500 samples; plant: RK4 physics substeps; "
+      "checks: finiteness, bounds, freezing)\n\n")
+
+    w(f"adaptive controller step, B = {lines['batch']}, its pieces timed on their own (untraced, {settings['line_calls']} calls):\n")
+    for part in lines["parts"]:
+        w(f"   {part['us']:8.1f} us  {part['us'] / lines['plain_us'] * 100:4.0f}%  {part['part']}\n")
+    w("\n")
+    w(f"adaptive controller step, B = {lines['batch']}, line by line ({settings['line_calls']} calls): "
+      f"untraced {lines['plain_us']:.0f} us/step, traced {lines['traced_us']:.0f} us/step\n")
+    w(f"   {'us/step':>8} {'share':>6}  {'file:line':<34} code\n")
+    top = lines["rows"][: settings["line_rows"]]
+    for r in top:
+        share = r["us_per_step"] / lines["traced_us"] * 100
+        w(f"   {r['us_per_step']:8.1f} {share:5.0f}%  {r['file'] + ':' + str(r['line']):<34} {r['code'][:90]}\n")
+    w("   (inclusive: a line's time includes the functions it calls, which appear on their own lines too)\n")
+    w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats (~1-2 min)")
+    ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON ('-': stdout; the table then goes to stderr)")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    m = machine()
+    base, cfg_name = base_config()
+    if args.quick:
+        s = {"repeats": 2, "single_n": 2, "single_s": 2.0, "batch_s": 1.0, "pool_n": 200, "pool_s": 5.0,
+             "profile_b": 500, "profile_s": 1.0, "line_calls": 200, "goal_measured": False}
+    else:
+        s = {"repeats": 3, "single_n": 4, "single_s": 5.0, "batch_s": 3.0, "pool_n": GOAL["scenarios"],
+             "pool_s": GOAL["duration_s"], "profile_b": 500, "profile_s": 3.0, "line_calls": 500, "goal_measured": True}
+    s.update(quick=args.quick, line_rows=24)
+    single = {c: [] for c in CONTROLLERS}
+    batch = {c: {b: [] for b in BATCH_SIZES} for c in CONTROLLERS}
+    pool = {c: [] for c in CONTROLLERS}
+    quiet = contextlib.redirect_stderr(io.StringIO())
+    with quiet:
+        for _ in range(s["repeats"]):
+            for c in CONTROLLERS:
+                single[c].append(bench_single(base, c, s["single_n"], s["single_s"]))
+                for b in BATCH_SIZES:
+                    batch[c][b].append(bench_batch(base, c, b, s["batch_s"]))
+        for _ in range(s["repeats"] if args.quick else 1):  # the full run measures the goal campaign once
+            for c in CONTROLLERS:
+                pool[c].append(bench_pool(base, c, s["pool_n"], s["pool_s"]))
+    single = {c: summarise(v) for c, v in single.items()}
+    batch = {c: {b: summarise(v) for b, v in d.items()} for c, d in batch.items()}
+    pool = {c: summarise(v) for c, v in pool.items()}
+    goal = {}
+    for c in CONTROLLERS:
+        if s["goal_measured"]:
+            goal[c] = {"wall_s": pool[c]["wall_s"], "measured": True}
+        else:
+            goal[c] = {"wall_s": GOAL["scenarios"] * GOAL["duration_s"] / pool[c]["throughput"], "measured": False}
+    prof = {c: bench_profile(base, c, s["profile_b"], s["profile_s"], s["repeats"]) for c in CONTROLLERS}
+    lines = bench_lines(base, 500, s["line_calls"])
+    m["loadavg_end"] = list(os.getloadavg())
+    s["total_wall_s"] = time.perf_counter() - t_start
+    out = sys.stderr if args.json == "-" else sys.stdout
+    report(out.write, m, cfg_name, s, single, batch, pool, goal, prof, lines)
+    if args.json:
+        data = {"machine": m, "config": cfg_name, "settings": s, "single": single,
+                "batch": {c: {str(b): v for b, v in d.items()} for c, d in batch.items()},
+                "pool": pool, "goal": goal, "profile": prof, "adaptive_lines": lines}
+        text = json.dumps(data, indent=2, default=float)
+        if args.json == "-":
+            sys.stdout.write(text + "\n")
+        else:
+            Path(args.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""`heli sweep`: seeded scenarios, campaign outputs, worst-case bags, pool and Dask, acceptance.
+
+The acceptance tests (issue 5) run a small seeded campaign with config/realtime.yaml at
+1 kHz and at 500 Hz and assert the issue's thresholds on it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_2dof.analysis import AXES, load_run, metrics
+from heli_2dof.campaign import (
+    BIAS_STEP_V,
+    DELTA_RANGE,
+    FAULT_KINDS,
+    LOE_RHO,
+    MULTISINE_AMPLITUDE_DEG,
+    MULTISINE_FREQ_RAD_S,
+    OMEGA_MAGNITUDE,
+    CampaignSpec,
+    draw_scenario,
+    run_campaign,
+    scenario_config,
+)
+from heli_2dof.campaign_summary import csv_text, rows
+from heli_2dof.cli import main
+from heli_2dof.config import apply_overrides, load_config
+from heli_2dof.scenario import build_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "config" / "paper.yaml"
+REALTIME = ROOT / "config" / "realtime.yaml"
+PAPER_SAMPLED = ["adaptive_controller.lambda=0.1", "plant_sim.physics_rate_hz=1000.0"]
+
+
+def heli(*args, timeout=120, **kw):
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, **kw)
+
+
+@contextlib.contextmanager
+def _nothing():
+    yield
+
+
+def base_cfg():
+    return load_config(REALTIME) if REALTIME.is_file() else apply_overrides(load_config(PAPER), PAPER_SAMPLED)
+
+
+# ----------------------------------------------------------------------------- scenarios
+def test_scenarios_are_seeded_reproducible_and_in_range():
+    spec = CampaignSpec(400, 7, 1000.0, 20.0).validated()
+    draws = [draw_scenario(spec, i) for i in range(spec.scenarios)]
+    assert draws[123] == draw_scenario(CampaignSpec(124, 7, 500.0, 10.0, onset_s=(3.0, 8.0)), 123)  # (seed, i) only
+    assert draws[5] != draw_scenario(CampaignSpec(400, 8, 1000.0, 20.0), 5)
+    omega = np.array([d.omega for d in draws])
+    assert np.all((np.abs(omega) >= OMEGA_MAGNITUDE[0]) & (np.abs(omega) <= OMEGA_MAGNITUDE[1]))
+    signs = {tuple(np.sign(o)) for o in omega}
+    assert signs == {(1, 1), (1, -1), (-1, 1), (-1, -1)}  # each axis's sign is independent
+    for arr in (np.array([d.delta_f for d in draws]), np.array([d.delta_g for d in draws])):
+        assert np.all((arr >= DELTA_RANGE[0]) & (arr <= DELTA_RANGE[1])) and arr.std() > 0.1
+    assert {d.fault for d in draws} == set(FAULT_KINDS) and {d.reference for d in draws} == {"sine", "multisine"}
+    assert all(3.0 <= d.onset_s <= 8.0 for d in draws) and len({d.onset_s for d in draws}) == len(draws)
+    for d in draws:
+        p = d.fault_params
+        if d.fault == "loe":
+            assert all(LOE_RHO[0] <= r <= LOE_RHO[1] for r in p["rho"])
+        elif d.fault == "bias_step":
+            assert all(abs(b) <= BIAS_STEP_V for b in p["bias_v"])
+        elif d.fault == "paper_bias":
+            assert p["amplitude_v"] == [5.0, -5.0] and p["frequency_rad_s"] == 1.0
+        else:
+            assert len(p["actuators"]) == 1
+        if d.reference == "multisine":
+            r = d.reference_params
+            assert all(MULTISINE_FREQ_RAD_S[0] <= w <= MULTISINE_FREQ_RAD_S[1] for w in r["frequencies_rad_s"])
+            assert all(lo <= a <= hi for a, (lo, hi) in zip(r["amplitude_deg"], MULTISINE_AMPLITUDE_DEG))
+    # another fault list keeps the plants and references of the same (seed, index)
+    only_loe = draw_scenario(CampaignSpec(400, 7, 1000.0, 20.0, faults=("loe",)), 9)
+    assert (only_loe.omega, only_loe.delta_f, only_loe.reference_params) == (
+        draws[9].omega, draws[9].delta_f, draws[9].reference_params)
+
+
+def test_scenario_config_is_a_complete_valid_config():
+    base = base_cfg()
+    spec = CampaignSpec(50, 2, 500.0, 6.0, onset_s=(1.0, 3.0)).validated()
+    for i in range(0, 50, 7):
+        d = draw_scenario(spec, i)
+        cfg = scenario_config(base, spec, d)
+        scn = build_scenario(cfg, "adaptive", mode="sampled")
+        assert scn.plant.uncertainty.omega.tolist() == list(d.omega)
+        assert scn.plant.control_rate_hz == 500.0 and scn.duration_s == 6.0
+        assert [f.name for f in scn.faults.faults] == [d.fault] and scn.faults.faults[0].start_s == d.onset_s
+        yd, yd_dot, _ = scn.reference(0.0)
+        assert np.allclose(yd, 0.0, atol=1e-15)  # every reference starts at X1(0) = 0
+    assert base == base_cfg()  # the base config is not modified
+
+
+# ----------------------------------------------------------------------------- CLI input
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--scenarios", "0"], "--scenarios: expected an integer in [1,"),
+    (["--scenarios", "x"], "--scenarios: invalid int value"),
+    (["--seed", "-1"], "--seed: expected an integer in [0,"),
+    (["--rate", "0"], "--rate: expected a positive number"),
+    (["--duration", "-2"], "--duration: expected a positive number"),
+    (["--controllers", "adaptive,pid"], "--controllers: expected a comma-separated list of adaptive, conventional, lqr, lqr_i, got 'pid'"),
+    (["--controllers", "lqr,lqr"], "--controllers: each entry at most once"),
+    (["--faults", "loe,meteor"], "--faults: expected a comma-separated list of paper_bias, loe, bias_step, stuck, reversal, got 'meteor'"),
+    (["--references", "square"], "--references: expected a comma-separated list of sine, multisine, got 'square'"),
+    (["--onset", "3"], "--onset: expected LO,HI"),
+    (["--onset", "3,9"], "--onset: expected 0 <= LO <= HI < duration = 4 s"),
+    (["--workers", "0"], "--workers: expected an integer in [1, 1024]"),
+    (["--chunk", "0"], "--chunk: expected an integer in [1,"),
+    (["--scheduler", "tcp://127.0.0.1"], "--scheduler: expected a scheduler address"),
+    (["--scheduler", "tcp://127.0.0.1:1234", "--workers", "2"], "--workers: applies to local runs only"),
+    (["--connect-timeout", "0"], "--connect-timeout: expected a positive number"),
+    (["--set", "plant_sim.omgea=[1.0,1.0]"], "plant_sim: unknown key 'omgea'"),
+    (["--set", "adaptive_controller.gamma=0"], "adaptive_controller.gamma: expected a positive number"),
+    (["--config", "/nonexistent.yaml"], "no such file"),
+])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    base = ["sweep", "--config", str(REALTIME if REALTIME.is_file() else PAPER), "--scenarios", "2", "--seed", "0",
+            "--duration", "4", "--onset", "1,2", "--out", str(out)]
+    # later flags win in argparse, so the bad value replaces the valid one; in-process main()
+    # (the real parser and handler; test_unreachable_... runs the command as a process)
+    with pytest.raises(SystemExit) if args[0] in ("--scenarios",) and args[1] == "x" else _nothing():
+        code = main([*base, *args])
+        assert code == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_unreachable_scheduler_and_non_empty_out_are_bad_input(tmp_path):
+    args = ["sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1", "--scenarios", "2",
+            "--seed", "0", "--duration", "2", "--onset", "1,1.5"]
+    r = heli(*args, "--out", str(tmp_path / "o1"), "--scheduler", "tcp://127.0.0.1:9",
+             "--connect-timeout", "1")  # nothing listens on port 9
+    assert r.returncode == 2 and "--scheduler tcp://127.0.0.1:9: cannot connect" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    other = tmp_path / "o2"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    r = heli(*args, "--out", str(other))
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    r = heli(*args, "--out", str(other), "--overwrite")
+    assert r.returncode == 2 and "did not write ('notes.txt')" in r.stderr
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+# ----------------------------------------------------------------------------- outputs
+def test_campaign_writes_summary_and_worst_case_bags_that_analyze_to_the_same_numbers(tmp_path):
+    out = tmp_path / "camp"
+    r = heli("sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
+             "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "6", "--seed", "4", "--duration", "3",
+             "--onset", "1.2,2", "--faults", "loe,bias_step,stuck", "--out", str(out), "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    for f in ("summary.csv", "summary.json", "summary.md", "distributions.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 100, f
+    with open(out / "summary.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 12 and {t["controller"] for t in table} == {"adaptive", "lqr_i"}
+    assert [t["index"] for t in table[:6]] == [str(i) for i in range(6)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["campaign"]["scenarios"] == 6 and summary["verdict"] in ("PASS", "FAIL")
+    md = (out / "summary.md").read_text()
+    assert "## Acceptance" in md and "(not required)" in md and "adaptive below lqr_i" in md
+    worst = summary["worst"]
+    faults_present = {t["fault"] for t in table}
+    assert {(w["controller"], w["fault"]) for w in worst} == {(c, f) for c in ("adaptive", "lqr_i") for f in faults_present}
+    by_key = {(t["controller"], int(t["index"])): t for t in table}
+    for w in worst:
+        assert w["rerun_matches"], w
+        m = metrics(load_run(out / w["bag"]))  # what `heli analyze` says about the bag
+        row = by_key[(w["controller"], w["index"])]
+        assert m["status"] == row["status"]
+        for axis in AXES:
+            for win in ("pre", "post"):
+                got = (m["axes"][axis][win] or {}).get("rmse_deg")
+                want = row[f"rms_{win}_{axis}_deg"]
+                if want == "":
+                    assert got is None or math.isnan(got)
+                else:
+                    assert got == pytest.approx(float(want), rel=1e-9, abs=1e-12)
+
+
+def _campaign(**kw):
+    base = apply_overrides(load_config(PAPER), PAPER_SAMPLED)
+    spec = CampaignSpec(7, 5, 1000.0, 2.0, faults=("paper_bias", "loe", "bias_step"), onset_s=(1.0, 1.5))
+    return run_campaign(base, spec, ("adaptive", "lqr_i"), chunk=3, **kw)
+
+
+def test_process_pool_and_dask_give_the_inline_result_exactly():
+    inline = _campaign(workers=1)
+    assert inline.complete and inline.executor.startswith("inline")
+    pool = _campaign(workers=2)
+    assert pool.executor.startswith("process pool") and pool.complete
+    assert csv_text(rows(pool)) == csv_text(rows(inline))
+
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, protocol="tcp") as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        workers = cluster.scheduler_info["workers"]
+        assert workers and all(w.startswith("tcp://127.0.0.1:") for w in workers)  # loopback only
+        dask = _campaign(scheduler=cluster.scheduler_address)
+    assert dask.executor.startswith("dask tcp://127.0.0.1") and dask.complete
+    assert csv_text(rows(dask)) == csv_text(rows(inline))
+
+
+def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
+    import psutil
+
+    out = tmp_path / "camp"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "heli_2dof.cli", "sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
+         "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "40", "--seed", "1", "--duration", "20",
+         "--out", str(out), "--workers", "2", "--chunk", "2"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        children: list = []
+        while time.monotonic() < deadline and len(children) < 2:  # the pool's workers are up
+            time.sleep(0.2)
+            children = [c for c in psutil.Process(p.pid).children() if "python" in c.name()]
+        assert len(children) >= 2, "the worker processes did not start"
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    md = (out / "summary.md").read_text()
+    assert "INTERRUPTED: partial campaign" in md
+    assert json.loads((out / "summary.json").read_text())["campaign"]["interrupted"] is True
+    assert not (out / "worst").exists()
+    gone = psutil.wait_procs(children, timeout=10)[1]
+    assert not gone, f"orphaned workers: {gone}"
+
+
+# ----------------------------------------------------------------------------- acceptance
+# config/realtime.yaml's sampled-data design against the issue's thresholds, on a seeded
+# campaign small enough for CI: 24 scenarios x 8 s, the required fault kinds (the paper's
+# bias, loss of effectiveness, bias step) and both references, onset in [2, 5] s.
+ACCEPTANCE = ["--scenarios", "24", "--seed", "0", "--duration", "8", "--onset", "2,5",
+              "--faults", "paper_bias,loe,bias_step", "--references", "sine,multisine", "--no-bags"]
+
+
+@pytest.mark.skipif(not REALTIME.is_file(), reason="needs config/realtime.yaml (the sampled-data design)")
+@pytest.mark.parametrize(("rate", "scale"), [(1000, 1.0), (500, 2.0)])
+def test_acceptance_realtime_config(tmp_path, rate, scale):
+    out = tmp_path / f"acc{rate}"
+    r = heli("sweep", "--config", str(REALTIME), "--rate", str(rate), *ACCEPTANCE, "--out", str(out), "--check")
+    summary = json.loads((out / "summary.json").read_text())
+    groups = {(g["controller"], g["fault"]): g for g in summary["groups"]}
+    req = groups[("adaptive", "required")]
+    assert req["n"] == 24
+    assert req["diverged"] == 0, "adaptive diverged"
+    for axis in AXES:
+        assert req[f"median_{axis}_deg"] <= 0.02 * scale, (axis, req)
+        assert req[f"worst_{axis}_deg"] <= 0.1 * scale, (axis, req)
+    comp = {c["fault"]: c for c in summary["comparison"]}["required"]
+    if rate == 1000:
+        assert comp["below_pitch"] >= 0.95 and comp["below_yaw"] >= 0.95, comp
+    assert summary["threshold_scale"] == scale
+    assert r.returncode == 0 and summary["verdict"] == "PASS", r.stdout + r.stderr
