@@ -19,7 +19,7 @@ The controller is stepped exactly as the controller node does it
   discretised with this ``h`` (:func:`heli_2dof.scenario.build_controller`);
 * sample k: ``t_k = stamp_ns * 1e-9``, ``y_k`` = [position, velocity] of the state, the
   reference of the same stamp, then ``u_k, c_{k+1} = ctrl.step(t_k, y_k, ref_k, c_k, h)``
-  (:func:`step_like_node`);
+  (:func:`heli_controller.base.guarded_step`);
 * a non-finite ``u_k`` or ``c_{k+1}`` gives 0 V and keeps ``c_k``, as the node does.
 
 Which samples.  Only states that the recorded controller answered (a command with the same
@@ -52,7 +52,7 @@ from heli_2dof.errors import BagError, ConfigError
 from heli_2dof.loop import control_period_ns
 from heli_2dof.scenario import CONTROLLERS, build_controller, build_scenario
 from heli_2dof.validate import as_float
-from heli_controller.base import Controller, RefSample
+from heli_controller.base import RefSample, guarded_step
 
 __all__ = [
     "DEFAULT_TOLERANCE_V",
@@ -63,7 +63,6 @@ __all__ = [
     "format_report",
     "load_recording",
     "replay_through",
-    "step_like_node",
 ]
 
 #: Default ``--tolerance``: the largest accepted |u_new - u_recorded| per sample, V.
@@ -188,25 +187,6 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
 
 
 # ----------------------------------------------------------------------------- stepping
-def step_like_node(ctrl: Controller, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray,
-                   h: float) -> tuple[np.ndarray, np.ndarray, bool]:
-    """One control step as the controller node takes it: ``(u_k, c_{k+1}, ok)``.
-
-    ``ctrl.step`` (the sampled-data stepper of :mod:`heli_controller.base`) with floating
-    point warnings silenced; a non-finite result (or an arithmetic error) gives ``u = 0 V``
-    and keeps ``c``, with ``ok`` False (docs/nodes.md "Input guards").
-    """
-    try:
-        with np.errstate(all="ignore"):
-            u, c_next = ctrl.step(t, y, ref, c, h)
-        ok = bool(np.all(np.isfinite(u)) and np.all(np.isfinite(c_next)))
-    except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-        ok = False
-    if not ok:
-        return np.zeros(2), c, False
-    return np.asarray(u, dtype=float), c_next, True
-
-
 # ----------------------------------------------------------------------------- the report
 @dataclass(frozen=True)
 class ChannelDiff:
@@ -270,7 +250,7 @@ def replay_through(bag: str | os.PathLike[str], cfg: Config, controller_name: st
     for k in range(rec.n):
         t = int(rec.stamp_ns[k]) * 1e-9
         ref = RefSample(rec.yd[k], rec.yd_dot[k], rec.yd_ddot[k])
-        u_new[k], c, ok = step_like_node(ctrl, t, rec.y[k], ref, c, h)
+        u_new[k], c, ok = guarded_step(ctrl, t, rec.y[k], ref, c, h)
         non_finite += not ok
     diff = np.abs(u_new - rec.u)
     t_s = rec.stamp_ns * 1e-9

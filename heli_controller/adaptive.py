@@ -81,6 +81,14 @@ class DesignOptions:
         several periods of cos(kappa) in one sample.  Measured: a limit slows the search,
         the errors of the wrong-signed phase grow larger and the fault estimate winds up,
         so realtime.yaml leaves it off and bounds |N| instead.
+    ``kappa_deadzone``
+        Stop kappa' (eq. 21) on an axis while ``|Z2_i|`` is below this value (rad/s; with one
+        shared kappa: while ``|Z2|`` is; 0: no dead zone).  Rationale: once the direction is
+        found, ``kappa' = Z2^T Xi`` is not zero on average -- the fault estimate makes
+        ``Z2^T eta_hat`` a slow one-sided drift -- and in the first sign region kappa drifts
+        past the peak of N towards its zero at pi/2, where the gain vanishes, the error
+        grows and the search restarts violently.  The dead zone is the classical robust
+        modification for adaptation on a residual error; above it eq. (21) is unchanged.
     ``eta_hat_limit``
         Sampled stepper only: project eta_hat onto the box ``|eta_hat_i| <= limit`` after
         each update (0: no bound).  Rationale: with the fault-estimate gain a 1 kHz loop
@@ -102,6 +110,7 @@ class DesignOptions:
     nussbaum_scale: float = 1.0
     nussbaum_limit: float = 0.0
     kappa_step_max: float = 0.0
+    kappa_deadzone: float = 0.0
     eta_hat_limit: float = 0.0
     command_limit_v: float = 0.0
     anti_windup: bool = False
@@ -190,7 +199,12 @@ class _AdaptiveBase(Controller):
         n = self._n(kappa)
         u = dynamics.matvec(dynamics.G_inv(x, self.params), n * xi)  # (17)
         zx = z2 * xi
-        kappa_dot = zx if self.design.nussbaum_per_axis else np.sum(zx, axis=-1, keepdims=True)  # (21)
+        per_axis = self.design.nussbaum_per_axis
+        kappa_dot = zx if per_axis else np.sum(zx, axis=-1, keepdims=True)  # (21)
+        dz = self.design.kappa_deadzone
+        if dz > 0.0:
+            size = np.abs(z2) if per_axis else np.sqrt(np.sum(z2 * z2, axis=-1, keepdims=True))
+            kappa_dot = np.where(size < dz, 0.0, kappa_dot)
         limit = self.design.command_limit_v
         clipped = None
         if limit > 0.0:

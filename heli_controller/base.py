@@ -79,3 +79,24 @@ class Controller(ABC):
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
         raise NotImplementedError(f"{self.name} has no runtime-tunable gains")
+
+
+def guarded_step(
+    ctrl: Controller, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One control step as the controller node takes it: ``(u_k, c_{k+1}, ok)``.
+
+    :meth:`Controller.step` with floating-point warnings silenced; a non-finite result (or
+    an arithmetic error) gives ``u = 0 V`` and keeps ``c``, with ``ok`` False
+    (docs/nodes.md "Input guards").  The node and the regression replay both step this way,
+    so a replayed lockstep run reproduces the recorded commands exactly.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            u, c_next = ctrl.step(t, x, ref, c, h)
+        ok = bool(np.all(np.isfinite(u)) and np.all(np.isfinite(c_next)))
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+        ok = False
+    if not ok:
+        return np.zeros(2), c, False
+    return np.asarray(u, dtype=float), c_next, True

@@ -24,7 +24,8 @@ import pytest
 from heli_2dof import topics as tp
 from heli_2dof.config import apply_overrides, load_config
 from heli_2dof.errors import BagError, ConfigError
-from heli_2dof.regression import format_report, load_recording, replay_through, step_like_node
+from heli_2dof.regression import format_report, load_recording, replay_through
+from heli_controller.base import guarded_step
 from heli_2dof.runs import simulate_to_bag
 from heli_2dof.scenario import build_controller
 from heli_bag import BagReader, BagWriter
@@ -102,7 +103,7 @@ def test_sampled_lqr_i_bag_replays_exactly(sampled_bag: Path) -> None:
     u_1khz = []
     for k in range(rec.n):
         ref = RefSample(rec.yd[k], rec.yd_dot[k], rec.yd_ddot[k])
-        u, c, _ = step_like_node(ctrl, int(rec.stamp_ns[k]) * 1e-9, rec.y[k], ref, c, 1e-3)
+        u, c, _ = guarded_step(ctrl, int(rec.stamp_ns[k]) * 1e-9, rec.y[k], ref, c, 1e-3)
         u_1khz.append(u)
     assert np.max(np.abs(np.array(u_1khz) - rec.u)) > 1e-6
 

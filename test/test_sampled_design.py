@@ -173,3 +173,42 @@ def test_eta_hat_limit_projects_after_the_update():
     _, c1 = ctrl.step(0.0, big, REF, c, 1e-2)
     assert np.array_equal(np.abs(c1[1:3]), [0.5, 0.5]) and np.array_equal(np.sign(c1[1:3]), np.sign(free[1:3]))
     assert c1[0] == free[0] and c1[3] == free[3]
+
+
+def test_kappa_deadzone_stops_kappa_on_small_errors_only():
+    ctrl = AdaptiveNNFTC(PAPER, design=DesignOptions(nussbaum_per_axis=True, kappa_deadzone=0.05))
+    free = AdaptiveNNFTC(PAPER, design=PER_AXIS)
+    c = np.array([0.5, 0.1, -0.2, 1.0, 1.0])
+    # x chosen so that Z2 = X2 - alpha1 is [~0.0, large]
+    ref = REF
+    alpha1 = ref.yd_dot - 25.0 * (X[:2] - ref.yd)
+    x = X.copy()
+    x[2] = alpha1[0] + 0.01  # |Z2_p| = 0.01 < 0.05
+    x[3] = alpha1[1] + 0.5  # |Z2_y| = 0.5 > 0.05
+    _, d = ctrl.rhs(0.0, x, ref, c)
+    _, d_free = free.rhs(0.0, x, ref, c)
+    assert d_free[3] != 0.0 and d[3] == 0.0
+    assert d[4] == d_free[4] != 0.0
+    assert np.array_equal(d[:3], d_free[:3])
+
+
+def test_kappa_deadzone_prevents_the_slow_drift_to_the_zero_of_n():
+    """Campaign seed 1, scenario 156 (found by `heli sweep`): omega = (-0.55, -0.79), LOE of
+    50 % / 35 % from 7.76 s.  Without the dead zone kappa_pitch drifts from 0.88 to pi/2,
+    where N = 0, and the loop diverges at 13.7 s; with it the run tracks to the end."""
+    from heli_2dof.campaign import CampaignSpec, draw_scenario, scenario_config
+
+    spec = CampaignSpec(scenarios=200, seed=1, rate_hz=1000.0, duration_s=20.0,
+                        faults=("paper_bias", "loe", "bias_step")).validated()
+    draw = draw_scenario(spec, 156)
+    assert draw.fault == "loe" and draw.omega[0] < 0 and draw.omega[1] < 0
+    results = {}
+    for dz in (0.0, 0.01):
+        cfg = scenario_config(apply_overrides(load_config(REALTIME), [f"adaptive_controller.kappa_deadzone={dz}"]),
+                              spec, draw)
+        _, traj = simulate(cfg, "adaptive", mode="sampled", rate_hz=1000.0, duration_s=20.0)
+        results[dz] = traj
+    assert results[0.0].status == "state_bounds" and results[0.0].t[-1] > 10.0
+    assert results[0.01].ok
+    e = np.rad2deg(results[0.01].y[:, :2] - results[0.01].yd)
+    assert np.max(np.sqrt(np.mean(e[results[0.01].t >= draw.onset_s] ** 2, axis=0))) < 0.1

@@ -57,21 +57,29 @@ def figures(out: Path) -> list[Path]:
     design = _run(_cfg("realtime.yaml", []), 1000.0, 20.0)
     design500 = _run(_cfg("realtime.yaml", []), 500.0, 20.0)
     files = []
-    fig, ax = plt.subplots(2, 2, figsize=(11, 6.5), constrained_layout=True)
-    for tr, label, color in ((paper, f"paper gains ({paper.status} at t={paper.t[-1]:.3f} s)", "tab:red"),
-                             (design, "sampled-data design (realtime.yaml)", "tab:blue")):
+    fig, ax = plt.subplots(3, 2, figsize=(11, 9.5), constrained_layout=True)
+    runs = ((paper, f"paper gains: {paper.status} at t = {paper.t[-1] * 1e3:.0f} ms", "tab:red"),
+            (design, "sampled-data design (realtime.yaml)", "tab:blue"))
+    for tr, label, color in runs:
         e = _err_deg(tr)
-        for j, axis in enumerate(("pitch", "yaw")):
-            ax[0, j].semilogy(tr.t, np.abs(e[:, j]) + 1e-9, color=color, lw=0.7, label=label)
-            ax[1, j].plot(tr.t, tr.u[:, j], color=color, lw=0.7, label=label)
+        early = tr.t <= 0.2
+        for j in range(2):
+            ax[0, j].semilogy(tr.t[early] * 1e3, np.abs(e[early, j]) + 1e-9, color=color, lw=1.0, label=label)
+            ax[2, j].plot(tr.t[early] * 1e3, tr.u[early, j], color=color, lw=1.0, label=label)
+    e = _err_deg(design)
     for j, axis in enumerate(("pitch", "yaw")):
-        ax[0, j].set(title=f"{axis}: |tracking error|, 1 kHz ZOH, omega = +I", ylabel="deg", xlabel="t [s]")
-        ax[1, j].set(title=f"{axis}: command", ylabel="V", xlabel="t [s]", ylim=(-300, 300))
+        ax[0, j].set(title=f"{axis}: |tracking error|, first 200 ms (1 kHz ZOH, omega = +I)", ylabel="deg",
+                     xlabel="t [ms]", ylim=(1e-4, 1e2))
+        ax[1, j].semilogy(design.t, np.abs(e[:, j]) + 1e-9, color="tab:blue", lw=0.7)
+        ax[1, j].axvspan(5.0, 20.0, color="0.9", zorder=0)
+        ax[1, j].text(5.3, 2e-1, "fault [5 cos t, -5 cos t] V", fontsize=8)
+        ax[1, j].set(title=f"{axis}: |tracking error| of the design, whole run", ylabel="deg", xlabel="t [s]",
+                     ylim=(1e-6, 1.0))
+        ax[2, j].set_yscale("symlog", linthresh=10.0)
+        ax[2, j].set(title=f"{axis}: command, first 200 ms", ylabel="V", xlabel="t [ms]")
         for a in ax[:, j]:
-            a.axvspan(5.0, 20.0, color="0.9", zorder=0)
             a.grid(True, alpha=0.3)
-    ax[0, 0].legend(fontsize=8, loc="lower right")
-    ax[1, 0].text(5.2, 250, "fault [5 cos t, -5 cos t] V", fontsize=8)
+    ax[0, 0].legend(fontsize=8, loc="upper right")
     files.append(out / "sampled_data_1khz.png")
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)

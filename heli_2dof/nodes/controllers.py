@@ -74,7 +74,7 @@ from heli_2dof.nodes.common import (
 from heli_2dof.scenario import build_controller
 from heli_2dof.validate import as_choice, as_float, as_vector
 from heli_controller import adaptive, lqr
-from heli_controller.base import Controller, RefSample
+from heli_controller.base import Controller, RefSample, guarded_step
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH
 from heli_sim.params import PARAM_SETS
 
@@ -145,6 +145,8 @@ ADAPTIVE_SPECS = (
               constraints=">= 0", **_RO),
     ParamSpec("kappa_step_max", 0.0, "largest change of kappa per control period, rad; 0 = unlimited", low=0.0,
               high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("kappa_deadzone", 0.0, "kappa' = 0 on an axis while |Z2_i| is below this, rad/s; 0 = no dead zone",
+              low=0.0, high=1e9, constraints=">= 0", **_RO),
     ParamSpec("eta_hat_limit", 0.0, "bound |eta_hat_i| <= limit after each update; 0 = unbounded", low=0.0,
               high=1e9, constraints=">= 0", **_RO),
     ParamSpec("command_limit_v", 0.0, "clip the command to +-limit V; 0 = no clip", low=0.0, high=1e9,
@@ -405,12 +407,7 @@ class ControllerNode(Node):
         if self._pending:
             self._apply_pending()
         t = ns * 1e-9
-        try:
-            with np.errstate(all="ignore"):
-                u, c_next = self.ctrl.step(t, y, ref, self.c, self.h)
-            ok = all_finite(u, c_next)
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-            ok = False
+        u, c_next, ok = guarded_step(self.ctrl, t, y, ref, self.c, self.h)
         if not ok:
             self.counts["non_finite"] += 1
             self._publish_zero(ns)
