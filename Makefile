@@ -1,4 +1,6 @@
-# heli_2dof: `make demo` runs the paper's experiment, `make test` runs the test suite,
+# heli_2dof: `make demo` runs the paper's experiment (continuous time), its comparison report,
+# a 200-scenario campaign of the sampled-data design at 1 kHz and the paper's experiment through
+# the node graph; `make test` runs the test suite,
 # `make colcon-check` builds the package with colcon and finds its executables the way
 # `ros2 run` does.  All create .venv on first use.
 PYTHON ?= python3
@@ -25,8 +27,12 @@ $(STAMP): requirements.txt requirements-test.txt setup.py
 
 GRAPH_DURATION ?= 7
 
+SWEEP_OUT ?= out/sweep
+
 demo: $(STAMP)
 	$(BIN)/heli paper --out $(OUT)
+	$(BIN)/heli analyze $(OUT)/bags/*/ --report $(OUT)/report
+	$(BIN)/heli sweep --config config/realtime.yaml --scenarios 200 --seed 0 --rate 1000 --out $(SWEEP_OUT) --overwrite
 	$(BIN)/heli paper --graph --rate 10000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
 
 test: $(STAMP)
@@ -46,6 +52,7 @@ colcon-check: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/offline.py
+	$(BIN)/python benchmarks/sweep.py --quick
 
 clean:
 	rm -rf $(VENV) out build install log *.egg-info

@@ -6,10 +6,14 @@
                   [--duration S] --bag PATH
     heli analyze  BAG... [--json] [--plots DIR] [--report DIR]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
-    heli replay   BAG [--rate R] [--start-offset S] [--topics T...] [--loop] [--clock] [--remap FROM:=TO]
-                  | BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set ...] [--tolerance V]
-    heli bag      info BAG | recover PATH [--out DIR]
-    heli sweep    --config FILE --scenarios N --seed S --rate HZ [--controllers ...] --out DIR [--scheduler ADDR]
+    heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
+                  [--remap FROM:=TO ...] [--wait-for-subscribers S]
+    heli replay   BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set ...] [--tolerance V]
+    heli bag      info BAG [--json] [--no-verify] | recover PATH [--out DIR]
+    heli sweep    --config FILE [--set ...] --scenarios N --seed S [--rate HZ] [--duration S]
+                  [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
+                  [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
+                  [--scheduler ADDR [--connect-timeout S]] [--no-bags] [--overwrite] [--check]
 
 Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
 """

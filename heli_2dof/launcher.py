@@ -90,6 +90,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
                  run_label=controller, wait_for_subscribers=2)
     ctrl = dict(cfg.get(ctrl_node, {}))
     ctrl.update(control_rate_hz=float(rate_hz), use_sim_time=True)
+    # heli sim's rule (scenario.build_controller): the controller knows the plant's nominal
+    # model unless its section names another.  The node's own default is "paper".
+    ctrl.setdefault("param_set", plant.get("param_set", "paper"))
     if mode == "lockstep":
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)

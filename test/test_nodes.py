@@ -40,7 +40,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from heli_2dof import messages as m
 from heli_2dof import topics as tp
-from heli_2dof.config import load_config
+from heli_2dof.config import apply_overrides, load_config
 from heli_2dof.launcher import Child, Graph, graph_env, node_params
 from heli_2dof.loop import control_period_ns
 from heli_2dof.nodes.common import QOS_LOOP, QOS_STATUS
@@ -831,3 +831,16 @@ def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: 
     # recorder is stopped last, so it sees it).
     assert runs and {kv.key: kv.value for kv in runs[-1].values}["status"] == "interrupted", runs[-1:]
     print(f"\nheli run exited {took:.2f} s after SIGINT; {n} joint states in the bag")
+
+
+def test_node_params_give_the_controller_the_plants_model(tmp_path):
+    """As heli sim: without its own param_set the controller knows the plant's nominal model."""
+    cfg = apply_overrides(load_config(PAPER), ["plant_sim.param_set=quanser"])
+    for controller, node in (("adaptive", "adaptive_controller"), ("lqr_i", "lqr_controller")):
+        p = node_params(cfg, controller, mode="lockstep", rate_hz=1000.0, duration_s=1.0, bag=tmp_path / "b",
+                        overwrite=False)
+        assert p[node]["ros__parameters"]["param_set"] == "quanser"
+    cfg = apply_overrides(cfg, ["adaptive_controller.param_set=paper"])
+    p = node_params(cfg, "adaptive", mode="lockstep", rate_hz=1000.0, duration_s=1.0, bag=tmp_path / "b",
+                    overwrite=False)
+    assert p["adaptive_controller"]["ros__parameters"]["param_set"] == "paper"  # its own choice wins
