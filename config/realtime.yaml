@@ -4,7 +4,8 @@
 # continuous-time setting.  What differs from the paper, and why: docs/sampled_data.md.
 #
 #   adaptive_controller: lambda 0.01 -> 0.1, gamma1 5 -> 500, per-axis Nussbaum gains,
-#       N = 4 kappa^2 cos(kappa) bounded smoothly at |N| <= 3, a dead zone on kappa';
+#       N = 4 kappa^2 cos(kappa) bounded smoothly at |N| <= 3, kappa' limited to 200 rad/s
+#       per sample, a dead zone on kappa';
 #   plant_sim: control at 1 kHz, physics RK4 at 1 kHz (one step per period; 2 at 500 Hz).
 # Not given by the paper, and therefore stated here: as in paper.yaml.
 plant_sim:
@@ -67,7 +68,7 @@ adaptive_controller:
     nussbaum_per_axis: true     # kappa_pitch, kappa_yaw: the two unknown signs may differ
     nussbaum_scale: 4.0         # N = 4 kappa^2 cos(kappa): a first sign region strong enough to stop in
     nussbaum_limit: 3.0         # |N| <= 3 (tanh): keeps the sampled loop gain below ~2/h
-    kappa_step_max: 0.0         # off: limiting kappa per sample slowed the search (measured)
+    kappa_rate_max: 200.0       # |kappa'| <= 200 rad/s per sample: no jump past a sign region
     kappa_deadzone: 0.01        # kappa' = 0 while |Z2_i| < 0.01 rad/s: no slow drift towards N = 0
     eta_hat_limit: 0.0          # off: not needed on the campaign's scenarios (measured)
     command_limit_v: 0.0        # off: the paper's rig needs ~50 V to hold pitch against gravity

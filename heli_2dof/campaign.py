@@ -18,7 +18,10 @@ What a scenario varies (module constants give the ranges):
   ``bias_step``   ``u_f = u + bias_v`` with ``bias_v`` uniform in +-:data:`BIAS_STEP_V` per
                   actuator;
   ``stuck``       one actuator (drawn) holds its command of the onset;
-  ``reversal``    one actuator (drawn) reverses its direction (``direction_reversal``);
+  ``reversal``    ``direction_reversal`` of one actuator or of both (drawn, 1/3 each of
+                  pitch, yaw, both).  Both: u_f = -u, the control direction flips
+                  (omega -> -omega, inside eq. 4).  One: u_f = S u with S = diag(-1, 1) or
+                  diag(1, -1), so the input matrix becomes G S G^-1, outside eq. (4);
 
 * the reference: ``sine`` (the paper's yd = [10 sin t, 15 sin t] deg) or ``multisine``
   (:data:`MULTISINE_COMPONENTS` components with frequencies in :data:`MULTISINE_FREQ_RAD_S`
@@ -203,7 +206,10 @@ def draw_scenario(spec: CampaignSpec, index: int) -> ScenarioDraw:
         params = {"actuators": ["pitch", "yaw"], "rho": _floats(fault_rng.uniform(*LOE_RHO, size=2))}
     elif fault == "bias_step":
         params = {"actuators": ["pitch", "yaw"], "bias_v": _floats(fault_rng.uniform(-BIAS_STEP_V, BIAS_STEP_V, size=2))}
-    else:  # stuck, reversal: one actuator
+    elif fault == "reversal":  # one actuator, or both (the direction of eq. 4 flips)
+        pick = int(fault_rng.integers(3))
+        params = {"actuators": list(ACTUATORS) if pick == 2 else [ACTUATORS[pick]]}
+    else:  # stuck: one actuator
         params = {"actuators": [ACTUATORS[int(fault_rng.integers(2))]]}
 
     reference = spec.references[int(ref_rng.integers(len(spec.references)))]

@@ -33,9 +33,10 @@ class Progress:
         self.stream.write(("\r" + text) if self.tty else text + "\n")
         self.stream.flush()
 
-    def close(self) -> None:
+    def close(self, outcome: str = "done") -> None:
+        """End the line: ``label: <outcome> in 3.1 s wall`` (e.g. "done", "interrupted")."""
         if self.shown:
             wall = time.monotonic() - self.t0
-            text = f"{self.label}: done in {wall:.1f} s wall"
+            text = f"{self.label}: {outcome} in {wall:.1f} s wall"
             self.stream.write(("\r" + text + "\n") if self.tty else text + "\n")
             self.stream.flush()

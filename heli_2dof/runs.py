@@ -30,6 +30,7 @@ def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_
         raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
     scn = build_scenario(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s)
     progress = Progress(label or f"{controller} {mode}", scn.duration_s)
+    traj = None
     try:
         if mode == "sampled":
             traj = run_sampled(scn, scn.plant.control_rate_hz, progress=progress)
@@ -37,7 +38,8 @@ def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_
             rec = as_float("--record-rate", record_rate_hz, positive=True, high=1e6)
             traj = run_continuous(scn, rec, progress=progress)
     finally:
-        progress.close()
+        progress.close("done" if traj is not None and traj.ok else
+                       f"stopped ({traj.status})" if traj is not None else "failed")
     return scn, traj
 
 

@@ -75,12 +75,17 @@ class DesignOptions:
     ``nussbaum_scale``, ``nussbaum_limit``
         ``N = scale kappa^2 cos(kappa)``, bounded smoothly by ``limit`` (0: unbounded); see
         :mod:`heli_controller.nussbaum` for the rationale of each.
-    ``kappa_step_max``
-        Sampled stepper only: the largest change of kappa in one control period (rad;
-        0: unlimited).  Rationale: eq. (21) integrated by Euler lets kappa jump across
-        several periods of cos(kappa) in one sample.  Measured: a limit slows the search,
-        the errors of the wrong-signed phase grow larger and the fault estimate winds up,
-        so realtime.yaml leaves it off and bounds |N| instead.
+    ``kappa_rate_max``
+        Sampled stepper only: the largest rate of kappa, rad/s; in one control period h,
+        kappa changes by at most ``kappa_rate_max * h`` (0: unlimited).  Rationale: eq. (21)
+        integrated by Euler lets kappa jump across several periods of cos(kappa) in one
+        sample once the errors are large: ``h Z2^T Xi`` grows with the square of the error.
+        That is what happens when the control direction reverses on a converged loop: the
+        search restarts at high gain, kappa lands in the right sign region and leaves it in
+        the same sample.  Stated as a rate so one value serves every sample rate.  Too low a
+        limit slows the search itself, and the errors of the wrong-signed phase grow
+        (docs/sampled_data.md: 10 rad/s made 9 of 12 grid runs diverge; on reversals of
+        both actuators 200 rad/s cut divergences from 68 to 1 of 134).
     ``kappa_deadzone``
         Stop kappa' (eq. 21) on an axis while ``|Z2_i|`` is below this value (rad/s; with one
         shared kappa: while ``|Z2|`` is; 0: no dead zone).  Rationale: once the direction is
@@ -109,7 +114,7 @@ class DesignOptions:
     nussbaum_per_axis: bool = False
     nussbaum_scale: float = 1.0
     nussbaum_limit: float = 0.0
-    kappa_step_max: float = 0.0
+    kappa_rate_max: float = 0.0
     kappa_deadzone: float = 0.0
     eta_hat_limit: float = 0.0
     command_limit_v: float = 0.0
@@ -218,13 +223,13 @@ class _AdaptiveBase(Controller):
         return n, u, kappa_dot, clipped
 
     def step(self, t, x, ref, c, h):
-        """Euler step of :meth:`rhs` over the period, with ``kappa_step_max`` if set."""
+        """Euler step of :meth:`rhs` over the period, with ``kappa_rate_max`` if set."""
         u, c_dot = self.rhs(t, x, ref, c)
         dc = h * c_dot
         d = self.design
-        if d.kappa_step_max > 0.0:
-            k = self._kappa_slice
-            dc[..., k] = np.clip(dc[..., k], -d.kappa_step_max, d.kappa_step_max)
+        if d.kappa_rate_max > 0.0:
+            k, step = self._kappa_slice, d.kappa_rate_max * h
+            dc[..., k] = np.clip(dc[..., k], -step, step)
         c_next = c + dc
         if d.eta_hat_limit > 0.0:
             e = self._eta_slice

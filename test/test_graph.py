@@ -45,3 +45,19 @@ def test_realtime_500hz_tracks_within_2x_of_lockstep(tmp_path):
         return np.sqrt(np.nanmean(e**2, axis=0))
     rl, rr = rms(tmp_path / "lock"), rms(tmp_path / "real")
     assert np.all(rr <= 2.0 * rl), (rl, rr)
+
+
+def test_default_config_is_the_sampled_data_design_and_runs_in_lockstep(tmp_path):
+    """`heli run` without --config loads config/realtime.yaml: the adaptive controller with
+    per-axis Nussbaum gains at 1 kHz, bit-identical to `heli sim --mode sampled` on that file."""
+    common = ["--controller", "adaptive", "--duration", "0.3"]
+    r = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    realtime = str(ROOT / "config" / "realtime.yaml")
+    s = heli("sim", "--config", realtime, *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
+    assert s.returncode == 0, s.stdout + s.stderr
+    graph, sim = load_run(tmp_path / "graph"), load_run(tmp_path / "sim")
+    assert len(graph.t) == len(sim.t) == 300  # 1 kHz: control_rate_hz of realtime.yaml
+    assert np.max(np.abs(np.column_stack([graph.theta, graph.psi]) - np.column_stack([sim.theta, sim.psi]))) <= 1e-12
+    assert {"kappa_pitch", "kappa_yaw"} <= set(graph.controller_state)
+    assert np.array_equal(graph.controller_state["kappa_yaw"], sim.controller_state["kappa_yaw"])

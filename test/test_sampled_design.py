@@ -74,8 +74,8 @@ def test_conventional_per_axis_layout():
     assert np.all(np.isfinite(u)) and d.shape == c.shape
 
 
-def test_kappa_step_max_limits_the_per_sample_change():
-    ctrl = AdaptiveNNFTC(PAPER, design=DesignOptions(kappa_step_max=1e-4))
+def test_kappa_rate_max_limits_the_per_sample_change():
+    ctrl = AdaptiveNNFTC(PAPER, design=DesignOptions(kappa_rate_max=0.1))  # 1e-4 rad per 1 ms
     c = np.array([0.5, 0.0, 0.0, 1.0])
     big = np.array([0.5, -0.4, 3.0, -3.0])  # large errors: |h kappa'| >> 1e-4
     free = AdaptiveNNFTC(PAPER).step(0.0, big, REF, c, 1e-3)[1]
@@ -102,7 +102,7 @@ def test_command_limit_and_anti_windup():
 
 @pytest.mark.parametrize("key,value,match", [
     ("nussbaum_scale", 0.0, "nussbaum_scale"), ("nussbaum_limit", -1.0, "nussbaum_limit"),
-    ("kappa_step_max", math.nan, "kappa_step_max"), ("nussbaum_per_axis", "maybe", "nussbaum_per_axis"),
+    ("kappa_rate_max", math.nan, "kappa_rate_max"), ("nussbaum_per_axis", "maybe", "nussbaum_per_axis"),
 ])
 def test_design_options_are_validated(key, value, match):
     with pytest.raises(ConfigError, match=f"adaptive_controller.{match}"):

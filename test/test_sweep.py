@@ -80,12 +80,16 @@ def test_scenarios_are_seeded_reproducible_and_in_range():
             assert all(abs(b) <= BIAS_STEP_V for b in p["bias_v"])
         elif d.fault == "paper_bias":
             assert p["amplitude_v"] == [5.0, -5.0] and p["frequency_rad_s"] == 1.0
-        else:
+        elif d.fault == "stuck":
             assert len(p["actuators"]) == 1
+        else:  # reversal: one actuator or both
+            assert p["actuators"] in (["pitch"], ["yaw"], ["pitch", "yaw"])
         if d.reference == "multisine":
             r = d.reference_params
             assert all(MULTISINE_FREQ_RAD_S[0] <= w <= MULTISINE_FREQ_RAD_S[1] for w in r["frequencies_rad_s"])
             assert all(lo <= a <= hi for a, (lo, hi) in zip(r["amplitude_deg"], MULTISINE_AMPLITUDE_DEG))
+    reversals = {tuple(d.fault_params["actuators"]) for d in draws if d.fault == "reversal"}
+    assert reversals == {("pitch",), ("yaw",), ("pitch", "yaw")}
     # another fault list keeps the plants and references of the same (seed, index)
     only_loe = draw_scenario(CampaignSpec(400, 7, 1000.0, 20.0, faults=("loe",)), 9)
     assert (only_loe.omega, only_loe.delta_f, only_loe.reference_params) == (

@@ -30,7 +30,7 @@ ABLATIONS = [
     ("nussbaum_scale 1 (paper)", ["adaptive_controller.nussbaum_scale=1.0"]),
     ("no nussbaum_limit (paper)", ["adaptive_controller.nussbaum_limit=0.0"]),
     ("gamma1 5 (paper)", ["adaptive_controller.gamma1=[5.0, 5.0]"]),
-    ("kappa_step_max 0.01", ["adaptive_controller.kappa_step_max=0.01"]),
+    ("no kappa_rate_max", ["adaptive_controller.kappa_rate_max=0.0"]),
 ]
 
 

@@ -143,7 +143,7 @@ ADAPTIVE_SPECS = (
     ParamSpec("nussbaum_scale", 1.0, "c in N = c kappa^2 cos(kappa)", low=0.0, high=1e6, constraints="> 0", **_RO),
     ParamSpec("nussbaum_limit", 0.0, "smooth bound |N| <= limit (tanh); 0 = unbounded", low=0.0, high=1e9,
               constraints=">= 0", **_RO),
-    ParamSpec("kappa_step_max", 0.0, "largest change of kappa per control period, rad; 0 = unlimited", low=0.0,
+    ParamSpec("kappa_rate_max", 0.0, "largest rate of kappa in the sampled step, rad/s; 0 = unlimited", low=0.0,
               high=1e9, constraints=">= 0", **_RO),
     ParamSpec("kappa_deadzone", 0.0, "kappa' = 0 on an axis while |Z2_i| is below this, rad/s; 0 = no dead zone",
               low=0.0, high=1e9, constraints=">= 0", **_RO),
