@@ -33,9 +33,10 @@ def register(sub: Any) -> None:
 
     q = bag_sub.add_parser(
         "recover", help="make a finished bag of an unfinished or damaged recording",
-        description="Keep every complete, valid chunk of the recording at PATH and write a "
-                    "finished bag: in place by default (the damaged file is kept as "
-                    "<file>.damaged), or as a new bag at --out DIR.")
+        description="Keep every complete, valid chunk of the recording at PATH (damaged chunks "
+                    "are skipped, a truncated tail is dropped) and write a finished bag: in place "
+                    "for a bag directory or its own <dir>_0.mcap (the damaged file is kept as "
+                    "<file>.damaged), or as a new bag at --out DIR; other .mcap files need --out.")
     q.add_argument("path", metavar="PATH", help="bag directory or .mcap file")
     q.add_argument("--out", metavar="DIR", default=None,
                    help="write the recovered bag to DIR (new or empty) and leave PATH untouched")

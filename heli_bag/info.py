@@ -3,7 +3,8 @@
 :func:`bag_info` opens the bag with :class:`heli_bag.BagReader` (which checks the metadata,
 the MCAP magic, footer, summary CRC and that metadata and file agree) and, unless
 ``verify=False``, walks the whole file with :class:`heli_bag.recover.McapScanner` so that a
-damaged chunk is reported too.  :func:`format_info` lays the result out like ``ros2 bag
+damaged chunk is reported too (the first one, how many there are, and the ``heli bag
+recover`` command that keeps the rest).  :func:`format_info` lays the result out like ``ros2 bag
 info``.  Times are printed in UTC with their integer nanoseconds.
 
 Every problem is a :class:`heli_2dof.errors.BagError` with a one-line message; an
@@ -13,13 +14,14 @@ unfinished recording (no ``metadata.yaml``) says so and names ``heli bag recover
 from __future__ import annotations
 
 import os
+import shlex
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from heli_2dof.errors import BagError
 from heli_bag.reader import BagReader, recover_hint
-from heli_bag.recover import McapScanner
+from heli_bag.recover import McapScanner, in_bag_directory
 
 __all__ = ["bag_info", "format_info", "format_size", "format_time"]
 
@@ -69,11 +71,25 @@ def bag_info(path: str | os.PathLike[str], *, verify: bool = True) -> dict[str, 
             pass
         stop = scanner.stop
         assert stop is not None
+        damage = [(s.offset, s.reason) for s in scanner.skipped]
         if not stop.complete:
-            raise BagError(f"bag file {mcap}: damaged at byte {stop.offset} of {scanner.size} "
-                           f"({stop.reason}); {recover_hint(given)}")
+            damage.append((stop.offset, stop.reason))
+        if damage:
+            offset, reason = damage[0]
+            chunks = len(scanner.skipped)
+            more = f"; {chunks} damaged chunks" if chunks > 1 else ""
+            raise BagError(f"bag file {mcap}: damaged at byte {offset} of {scanner.size} "
+                           f"({reason}){more}; {_recover_hint(given, mcap)}")
         result["verified"], result["chunks"] = True, scanner.chunks
     return result
+
+
+def _recover_hint(given: Path, mcap: Path) -> str:
+    """The ``heli bag recover`` command for ``given``: with ``--out`` for an ``.mcap`` file
+    that recover does not repair in place."""
+    if given.is_dir() or in_bag_directory(mcap):
+        return recover_hint(given)
+    return f"run `heli bag recover {shlex.quote(str(given))} --out DIR`"
 
 
 def format_size(size_bytes: int) -> str:

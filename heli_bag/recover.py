@@ -8,27 +8,42 @@ last :meth:`~heli_bag.BagWriter.flush` is still on disk as complete chunks.
 :class:`McapScanner` walks the MCAP file from the start, record by record (MCAP spec: the
 magic, then ``opcode u8, length u64, body``), and checks each one: its bytes are all there,
 its body parses, a chunk decompresses to its stated size and matches its uncompressed CRC
-(when non-zero), every record inside a chunk is complete, and every message refers to a
-channel and every channel to a schema seen before.  It stops at the first record that fails
-and says why.  :func:`recover` writes the schemas, channels and messages of every block
-accepted before that point into a new bag with :class:`heli_bag.BagWriter` (same layout,
-``metadata.yaml``, ``rosbag2`` metadata record, each channel's ``offered_qos_profiles``),
-with the original log times and CDR bytes (``write_serialized``).
+(when non-zero), and every record inside a chunk is complete.
+
+* A record whose frame is incomplete (its length runs past the end of the file: a
+  truncation) ends the scan; so does any other invalid record that is not a chunk.
+* A chunk whose frame is complete but whose body is damaged (CRC, decompression, a record
+  inside it) is skipped whole and listed in :attr:`McapScanner.skipped`; the scan goes on
+  with the next record.
+* A message must refer to a channel, and a channel to a schema, defined before it.  One
+  that is not (its definition was in a skipped chunk) is resolved from the Schema and
+  Channel records of the file's summary section when the scanner is given them
+  (:func:`summary_definitions`); a message whose channel still cannot be resolved is
+  dropped and counted in :attr:`McapScanner.unresolved`.
+
+:func:`recover` writes the schemas, channels and messages of every accepted block into a
+new bag with :class:`heli_bag.BagWriter` (same layout, ``metadata.yaml``, ``rosbag2``
+metadata record, each channel's ``offered_qos_profiles``), with the original log times, CDR
+bytes (``write_serialized``); a topic whose type is not installed here (or is defined
+differently here) keeps the schema text stored in the file and its bytes unchanged.
 
 Where the result goes:
 
-* default, in place: the bag directory gets the recovered ``<name>_0.mcap`` and
-  ``metadata.yaml``; the damaged file is kept beside it as ``<file>.damaged`` (and an old
-  ``metadata.yaml`` as ``metadata.yaml.damaged``), never deleted;
+* default, in place, for a bag directory, or for an ``.mcap`` file that is a bag's own file
+  (``<dir>/<dir>_0.mcap``, or one beside a ``metadata.yaml``): the bag directory gets the
+  recovered ``<dir>_0.mcap`` and ``metadata.yaml``; the damaged file is kept beside it as
+  ``<file>.damaged`` (and an old ``metadata.yaml`` as ``metadata.yaml.damaged``), never
+  deleted.  Any other ``.mcap`` file needs ``out``;
 * ``out=DIR``: a new bag at DIR (which must not exist or be empty); the input is untouched.
 
-The new bag is written in a hidden temporary directory inside the target directory and moved
-into place only once it is complete (``metadata.yaml`` last), so an interrupted recovery
-leaves the input as it was.  A bag that is already finished and intact is left alone (with
-``out`` it is copied through the writer).  A file that is not an MCAP file at all is a
-:class:`~heli_2dof.errors.BagError` (exit status 2); an MCAP file with no complete message
-(nothing was flushed before the crash) is a :class:`~heli_2dof.errors.HeliRunError` (exit
-status 1) and changes nothing.
+Both paths are resolved first (``.`` names the current directory's bag).  The new bag is
+written in a hidden temporary directory inside the target directory and moved into place
+only once it is complete (``metadata.yaml`` last), so an interrupted recovery leaves the
+input as it was.  A bag that is already finished and intact is left alone (with ``out`` it
+is copied through the writer).  A file that is not an MCAP file at all, and a path that
+cannot be read or written, is a :class:`~heli_2dof.errors.BagError` (exit status 2); an MCAP
+file with no complete message (nothing was flushed before the crash) is a
+:class:`~heli_2dof.errors.HeliRunError` (exit status 1) and changes nothing.
 """
 
 from __future__ import annotations
@@ -37,7 +52,9 @@ import os
 import shutil
 import struct
 import tempfile
-from collections.abc import Iterator
+import zlib
+from collections import Counter
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -52,17 +69,23 @@ from mcap.stream_reader import get_chunk_data_stream
 
 from heli_2dof.errors import BagError, HeliRunError
 from heli_bag.reader import _MAGIC, _READ_ERRORS, BagReader, _first_line
+from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
 
-__all__ = ["DAMAGED_SUFFIX", "Block", "McapScanner", "RecoveryReport", "ScanStop", "recover"]
+__all__ = [
+    "DAMAGED_SUFFIX", "Block", "Definitions", "McapScanner", "RecoveryReport", "ScanStop",
+    "Skipped", "in_bag_directory", "recover", "summary_definitions",
+]
 
 #: Suffix of the damaged original kept next to an in-place recovery.
 DAMAGED_SUFFIX = ".damaged"
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode u8, body length u64
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id u16, sequence u32, log_time u64, publish_time u64
+_FOOTER_BODY = struct.Struct("<QQI")  # summary_start u64, summary_offset_start u64, summary_crc u32
 _CHUNK_COMPRESSION_AT = 28  # body offset of a chunk's compression string: 3 x u64 + crc u32
 _COMPRESSIONS = {"zstd": "zstd", "lz4": "lz4", "": "none"}  # chunk field -> BagWriter argument
 _TMP_PREFIX = ".heli-recover-"
+_LISTED_SKIPS = 5  # skipped chunks listed one per line in RecoveryReport.lines()
 
 
 def _opcode_name(opcode: int) -> str:
@@ -70,6 +93,14 @@ def _opcode_name(opcode: int) -> str:
         return Opcode(opcode).name
     except ValueError:
         return f"opcode 0x{opcode:02x}"
+
+
+def _plural(count: int, word: str) -> str:
+    return f"{count} {word}{'s' * (count != 1)}"
+
+
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror or _first_line(exc)
 
 
 class _Body(ReadDataStream):
@@ -86,7 +117,7 @@ class _Body(ReadDataStream):
 
 
 class _Invalid(Exception):
-    """A record that is complete but not valid: the scan stops before it."""
+    """A record that is complete but not valid."""
 
 
 # --------------------------------------------------------------------------- scanning
@@ -104,13 +135,24 @@ class ScanStop:
 
 
 @dataclass(frozen=True)
+class Skipped:
+    """A complete record with a damaged body that the scan skipped: ``length`` bytes
+    (record header included) at byte ``offset``, and why it is invalid."""
+
+    offset: int
+    length: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class Block:
     """One accepted top-level record at byte ``offset`` of the file.
 
-    ``records`` holds what recovery keeps from it: the Schema, Channel and Message records
-    of a chunk, or the record itself for a top-level Header, Schema, Channel, Message or
-    Metadata; it is empty for indexes, summary records and chunks scanned with
-    ``unpack=False``.
+    ``records`` holds what recovery keeps from it, in the order to write them: the Schema,
+    Channel and Message records of a chunk (a schema or channel resolved from the summary
+    comes right before the first record that needs it), or the record itself for a top-level
+    Header, Schema, Channel, Message or Metadata; it is empty for indexes, summary records
+    and chunks scanned with ``unpack=False``.
     """
 
     offset: int
@@ -118,25 +160,43 @@ class Block:
     records: tuple[Any, ...] = ()
 
 
+@dataclass(frozen=True)
+class Definitions:
+    """Schema and Channel records by id, e.g. those of a file's summary section."""
+
+    schemas: Mapping[int, Schema] = field(default_factory=dict)
+    channels: Mapping[int, Channel] = field(default_factory=dict)
+
+
 class McapScanner:
-    """Walk an MCAP file from its start and validate each record; stop at the first bad one.
+    """Walk an MCAP file from its start and validate each record (see the module docstring).
 
     Iterate to get the accepted :class:`Block` objects in file order; afterwards
-    :attr:`stop` says where and why the scan ended.  ``unpack=False`` checks chunks by their
-    decompression and CRC only (a chunk without CRC is still parsed), which is faster and
-    enough to verify a finished file.  Raises :class:`BagError` when the file cannot be read
-    or does not start with the MCAP magic.
+    :attr:`stop` says where and why the scan ended, :attr:`skipped` lists the damaged
+    chunks that were skipped and :attr:`unresolved` counts, per channel id, the messages
+    dropped because their channel is defined nowhere the scan could see.  ``summary``
+    supplies the definitions to fall back on (:func:`summary_definitions`).
+    ``unpack=False`` checks chunks by their decompression and CRC only (a chunk without CRC
+    is still parsed) and does not follow ids, which is faster and enough to verify a
+    finished file.  Raises :class:`BagError` when the file cannot be read or does not start
+    with the MCAP magic.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, unpack: bool = True) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], *, unpack: bool = True, summary: Definitions | None = None,
+    ) -> None:
         self.path = Path(path)
         self.unpack = unpack
+        self.summary = summary if summary is not None else Definitions()
         self.stop: ScanStop | None = None
         self.size = 0
         self.header: Header | None = None
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.chunks = 0  # complete, valid chunks accepted
+        self.skipped: list[Skipped] = []  # complete chunks with a damaged body, not accepted
+        self.unresolved: Counter[int] = Counter()  # channel id -> messages dropped
+        self.from_summary: list[Channel] = []  # channels taken from the summary
         self.data_end = False  # the DataEnd record was reached: the data section is complete
 
     def __iter__(self) -> Iterator[Block]:
@@ -146,6 +206,11 @@ class McapScanner:
                 yield from self._scan(stream)
         except OSError as exc:
             raise BagError(f"bag file {self.path}: cannot read: {_first_line(exc)}") from None
+
+    @property
+    def bytes_skipped(self) -> int:
+        """Bytes of the skipped chunks."""
+        return sum(s.length for s in self.skipped)
 
     def _end(self, offset: int, reason: str, complete: bool = False) -> None:
         self.stop = ScanStop(offset, reason, complete)
@@ -181,15 +246,18 @@ class McapScanner:
                 self._end(offset, f"invalid file: {name} record at byte {offset} where the "
                                   f"Header record must be")
                 return
+            end = offset + _RECORD_HEAD.size + length
             try:
                 block = self._accept(stream, offset, opcode, length)
-            except _Invalid as exc:
-                self._end(offset, f"invalid {name} record at byte {offset} ({exc})")
-                return
-            except _READ_ERRORS as exc:
-                self._end(offset, f"invalid {name} record at byte {offset} ({_first_line(exc)})")
-                return
-            end = offset + _RECORD_HEAD.size + length
+            except (_Invalid, *_READ_ERRORS) as exc:
+                reason = f"invalid {name} record at byte {offset} ({_first_line(exc)})"
+                if opcode != Opcode.CHUNK:
+                    self._end(offset, reason)
+                    return
+                self.skipped.append(Skipped(offset, end - offset, reason))  # the frame is whole
+                stream.seek(end)
+                offset = end
+                continue
             if opcode == Opcode.FOOTER:
                 if stream.read(len(_MAGIC)) == _MAGIC and end + len(_MAGIC) == self.size:
                     self._end(self.size, "footer and end magic reached", complete=True)
@@ -223,7 +291,7 @@ class McapScanner:
             return Block(offset, opcode, (Footer.read(body),))
         if opcode == Opcode.METADATA:
             return Block(offset, opcode, (Metadata.read(body),))
-        return Block(offset, opcode, (self._inner(opcode, body, length),))
+        return Block(offset, opcode, self._inner(opcode, body, length))
 
     def _chunk(self, chunk: Chunk) -> tuple[Any, ...]:
         """The records of a chunk, once it decompresses and its CRC matches."""
@@ -232,78 +300,113 @@ class McapScanner:
             raise _Invalid(f"decompressed to {size} bytes, the chunk says {chunk.uncompressed_size}")
         records: list[Any] = []
         if self.unpack or chunk.uncompressed_crc == 0:
-            # Schemas and channels count only once the whole chunk is valid.
-            schemas, channels = dict(self.schemas), dict(self.channels)
-            while data.count < size:
-                if size - data.count < _RECORD_HEAD.size:
-                    raise _Invalid("ends inside a record header")
-                opcode, length = data.read1(), data.read8()
-                if length > size - data.count:
-                    raise _Invalid(f"holds an incomplete {_opcode_name(opcode)} record")
-                body = _Body(data.read(length))
-                if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-                    records.append(self._inner(opcode, body, length, schemas, channels))
-            if self.unpack:
-                self.schemas, self.channels = schemas, channels
-            else:
+            # What the chunk defines and drops counts only once the whole chunk is valid.
+            saved = (dict(self.schemas), dict(self.channels), Counter(self.unresolved),
+                     list(self.from_summary))
+            try:
+                while data.count < size:
+                    if size - data.count < _RECORD_HEAD.size:
+                        raise _Invalid("ends inside a record header")
+                    opcode, length = data.read1(), data.read8()
+                    if length > size - data.count:
+                        raise _Invalid(f"holds an incomplete {_opcode_name(opcode)} record")
+                    body = _Body(data.read(length))
+                    if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                        records.extend(self._inner(opcode, body, length))
+            except BaseException:
+                self.schemas, self.channels, self.unresolved, self.from_summary = saved
+                raise
+            if not self.unpack:
                 records = []
         self.chunks += 1
         return tuple(records)
 
-    def _inner(
-        self, opcode: int, body: _Body, length: int,
-        schemas: dict[int, Schema] | None = None, channels: dict[int, Channel] | None = None,
-    ) -> Schema | Channel | Message:
-        """A Schema, Channel or Message record, checked against the ones seen before."""
-        schemas = self.schemas if schemas is None else schemas
-        channels = self.channels if channels is None else channels
+    def _inner(self, opcode: int, body: _Body, length: int) -> tuple[Schema | Channel | Message, ...]:
+        """A Schema, Channel or Message record, preceded by the summary's definitions it needs;
+        nothing for a message or channel that cannot be resolved (it is counted)."""
         check = self.unpack  # verification only (unpack=False) does not follow the ids
         if opcode == Opcode.MESSAGE:
             if length < _MESSAGE_HEAD.size:
                 raise _Invalid(f"a MESSAGE record of {length} bytes")
             channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack(body.read(_MESSAGE_HEAD.size))
-            if check and channel_id not in channels:
-                raise _Invalid(f"a message on channel {channel_id}, which is not defined before it")
-            return Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                           publish_time=publish_time, data=body.read(length - _MESSAGE_HEAD.size))
+            message = Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                              publish_time=publish_time, data=body.read(length - _MESSAGE_HEAD.size))
+            if not check or channel_id in self.channels:
+                return (message,)
+            channel = self.summary.channels.get(channel_id)
+            needed = self._with_schema(channel) if channel is not None else None
+            if channel is None or needed is None:
+                self.unresolved[channel_id] += 1
+                return ()
+            self.channels[channel_id] = channel
+            self.from_summary.append(channel)
+            return (*needed, channel, message)
         if opcode == Opcode.SCHEMA:
             schema = Schema.read(body)
-            if check and schemas.get(schema.id, schema) != schema:
-                raise _Invalid(f"schema {schema.id} redefined differently")
-            schemas[schema.id] = schema
-            return schema
+            if check:
+                if self.schemas.get(schema.id, schema) != schema:
+                    raise _Invalid(f"schema {schema.id} redefined differently")
+                self.schemas[schema.id] = schema
+            return (schema,)
         channel = Channel.read(body)
-        if check and channel.schema_id and channel.schema_id not in schemas:
-            raise _Invalid(f"channel {channel.topic} refers to schema {channel.schema_id}, "
-                           f"which is not defined before it")
-        if check and channels.get(channel.id, channel) != channel:
+        if not check:
+            return (channel,)
+        if self.channels.get(channel.id, channel) != channel:
             raise _Invalid(f"channel {channel.id} redefined differently")
-        channels[channel.id] = channel
-        return channel
+        needed = self._with_schema(channel)
+        if needed is None:  # its schema is lost: its messages are dropped as unresolved
+            return ()
+        self.channels[channel.id] = channel
+        return (*needed, channel)
+
+    def _with_schema(self, channel: Channel) -> tuple[Schema, ...] | None:
+        """() when ``channel``'s schema is known (or it has none), (schema,) when it is taken
+        from the summary now, None when it is defined nowhere."""
+        if not channel.schema_id or channel.schema_id in self.schemas:
+            return ()
+        schema = self.summary.schemas.get(channel.schema_id)
+        if schema is None:
+            return None
+        self.schemas[schema.id] = schema
+        return (schema,)
 
 
-def _framing(path: Path) -> tuple[dict[str, str], str | None]:
-    """The ``custom_data`` of the file's ``rosbag2`` metadata record and its first chunk's
-    compression, found by walking record headers only (bodies are skipped, not checked)."""
-    custom: dict[str, str] = {}
-    compression: str | None = None
+@dataclass
+class _Survey:
+    """What a header-only walk of the file finds (see :func:`_survey`)."""
+
+    custom_data: dict[str, str] = field(default_factory=dict)  # of the rosbag2 metadata record
+    compression: str | None = None  # of the first chunk
+    summary: Definitions = field(default_factory=Definitions)
+
+
+def _survey(path: Path) -> _Survey:
+    """Walk the record headers of ``path`` (bodies are skipped, not checked) for the
+    ``custom_data`` of its ``rosbag2`` metadata record, its first chunk's compression and
+    the definitions of its summary section (:func:`_summary_section`)."""
+    found = _Survey()
     with open(path, "rb") as stream:
         size = os.fstat(stream.fileno()).st_size
         if stream.read(len(_MAGIC)) != _MAGIC:
-            return custom, compression
+            return found
         offset = len(_MAGIC)
         while offset + _RECORD_HEAD.size <= size:
             opcode, length = _RECORD_HEAD.unpack(stream.read(_RECORD_HEAD.size))
-            if opcode in (0, Opcode.DATA_END) or length > size - offset - _RECORD_HEAD.size:
+            if opcode == 0 or length > size - offset - _RECORD_HEAD.size:
                 break
-            if opcode == Opcode.CHUNK and compression is None and length > _CHUNK_COMPRESSION_AT + 4:
+            offset += _RECORD_HEAD.size + length
+            if opcode == Opcode.DATA_END:
+                stream.seek(offset)
+                found.summary = _summary_section(stream.read())
+                break
+            if opcode == Opcode.CHUNK and found.compression is None and length > _CHUNK_COMPRESSION_AT + 4:
                 head = _Body(stream.read(min(length, _CHUNK_COMPRESSION_AT + 4 + 16)))
                 head.read(_CHUNK_COMPRESSION_AT)
                 name_length = head.read4()
                 try:
-                    compression = head.read(name_length).decode("utf-8") if name_length <= 16 else "?"
+                    found.compression = head.read(name_length).decode("utf-8") if name_length <= 16 else "?"
                 except (EndOfFile, UnicodeDecodeError):
-                    compression = "?"
+                    found.compression = "?"
             elif opcode == Opcode.METADATA:
                 try:
                     record = Metadata.read(_Body(stream.read(length)))
@@ -311,12 +414,54 @@ def _framing(path: Path) -> tuple[dict[str, str], str | None]:
                         if record.name == "rosbag2" else None
                     data = info.get("custom_data") if isinstance(info, dict) else None
                     if isinstance(data, dict):
-                        custom = {str(k): str(v) for k, v in data.items()}
+                        found.custom_data = {str(k): str(v) for k, v in data.items()}
                 except (*_READ_ERRORS, yaml.YAMLError):
                     pass  # a damaged record: its custom data is lost, the messages are not
-            offset += _RECORD_HEAD.size + length
             stream.seek(offset)
-    return custom, compression
+    return found
+
+
+def summary_definitions(path: str | os.PathLike[str]) -> Definitions:
+    """The Schema and Channel records of the summary section of the MCAP file at ``path``:
+    found by walking record headers to the DataEnd record, so that a damaged chunk whose
+    frame is whole does not hide them; none when there is no summary or its CRC fails."""
+    try:
+        return _survey(Path(path)).summary
+    except OSError as exc:
+        raise BagError(f"bag file {path}: cannot read: {_os_reason(exc)}") from None
+
+
+def _summary_section(data: bytes) -> Definitions:
+    """The Schema and Channel records of a summary section (``data``: the bytes after the
+    DataEnd record), or none when the footer's summary CRC says the section is damaged.
+
+    A summary cut short (no footer) gives the records that are complete.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    at = 0
+    while at + _RECORD_HEAD.size <= len(data):
+        opcode, length = _RECORD_HEAD.unpack_from(data, at)
+        body_at = at + _RECORD_HEAD.size
+        if opcode == 0 or length > len(data) - body_at:
+            break
+        if opcode == Opcode.FOOTER:
+            if length >= _FOOTER_BODY.size:
+                crc = _FOOTER_BODY.unpack_from(data, body_at)[2]
+                if crc and zlib.crc32(data[:body_at + _FOOTER_BODY.size - 4]) != crc:
+                    return Definitions()
+            break
+        try:
+            if opcode == Opcode.SCHEMA:
+                schema = Schema.read(_Body(data[body_at:body_at + length]))
+                schemas[schema.id] = schema
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(_Body(data[body_at:body_at + length]))
+                channels[channel.id] = channel
+        except _READ_ERRORS:
+            pass  # a damaged definition is not used
+        at = body_at + length
+    return Definitions(schemas, channels)
 
 
 # --------------------------------------------------------------------------- recovery
@@ -324,10 +469,14 @@ def _framing(path: Path) -> tuple[dict[str, str], str | None]:
 class RecoveryReport:
     """What :func:`recover` did.
 
-    ``source``: the MCAP file read; ``output``: the bag directory holding the result;
-    ``messages``: messages recovered per topic (topics without messages included);
-    ``chunks``: complete, valid chunks kept; ``bytes_total`` / ``bytes_dropped``: size of
-    the source and how many bytes at its end were not accepted; ``first_log_time_ns`` /
+    ``source``: the MCAP file read; ``output``: the bag directory holding the result (both
+    resolved); ``messages``: messages recovered per topic (topics without messages
+    included); ``chunks``: complete, valid chunks kept; ``skipped``: the damaged chunks
+    skipped; ``messages_unresolved``: messages dropped because their channel was defined
+    only in a skipped chunk and not in a usable summary; ``topics_from_summary``: topics
+    whose definition was taken from the summary; ``bytes_total`` / ``bytes_dropped``: size
+    of the source and how many of its bytes were not accepted (the skipped chunks and
+    everything after the point where the scan stopped); ``first_log_time_ns`` /
     ``last_log_time_ns``: range of the recovered log times (None without messages);
     ``stop_reason``: why the scan stopped; ``data_complete``: the whole data section was
     read (only the summary was missing or damaged); ``already_finished``: the bag was intact;
@@ -339,6 +488,9 @@ class RecoveryReport:
     output: Path
     messages: dict[str, int] = field(default_factory=dict)
     chunks: int = 0
+    skipped: list[Skipped] = field(default_factory=list)
+    messages_unresolved: int = 0
+    topics_from_summary: list[str] = field(default_factory=list)
     bytes_total: int = 0
     bytes_dropped: int = 0
     first_log_time_ns: int | None = None
@@ -358,12 +510,24 @@ class RecoveryReport:
         if not self.copied:
             return [f"{self.output}: already a finished bag ({self.message_count} messages); "
                     f"nothing to recover, nothing changed"]
-        topics = len(self.messages)
-        out = [f"recovered {self.message_count} messages on {topics} topic{'s' * (topics != 1)} "
-               f"from {self.chunks} chunk{'s' * (self.chunks != 1)} of {self.source}"]
+        out = [f"recovered {_plural(self.message_count, 'message')} on "
+               f"{_plural(len(self.messages), 'topic')} from {_plural(self.chunks, 'chunk')} "
+               f"of {self.source}"]
         if self.already_finished:
             out.append("the source was already a finished bag; copied")
         else:
+            if self.skipped:
+                out.append(f"skipped {_plural(len(self.skipped), 'damaged chunk')} "
+                           f"({sum(s.length for s in self.skipped)} bytes):")
+                out += [f"  {s.reason}" for s in self.skipped[:_LISTED_SKIPS]]
+                if len(self.skipped) > _LISTED_SKIPS:
+                    out.append(f"  ... and {len(self.skipped) - _LISTED_SKIPS} more")
+            if self.topics_from_summary:
+                out.append(f"defined only in a skipped chunk, taken from the summary: "
+                           f"{', '.join(self.topics_from_summary)}")
+            if self.messages_unresolved:
+                out.append(f"dropped {_plural(self.messages_unresolved, 'message')} on channels "
+                           f"defined only in a skipped chunk (no usable summary)")
             out.append(f"scan stopped: {self.stop_reason}")
             out.append(f"dropped {self.bytes_dropped} of {self.bytes_total} bytes"
                        + (" (the data section is complete)" if self.data_complete else ""))
@@ -383,25 +547,37 @@ class _Source:
     bag: Path | None  # the bag directory to repair in place (None: a bare file, out needed)
 
 
+def in_bag_directory(mcap: Path) -> bool:
+    """Whether the file ``mcap`` is its directory's bag file, to be repaired in place: it is
+    named ``<dir>_0.mcap`` after its directory, or a ``metadata.yaml`` is beside it."""
+    parent = mcap.resolve().parent
+    return mcap.resolve().name == f"{parent.name}_0.mcap" or (parent / "metadata.yaml").exists()
+
+
+def _resolved(path: str | os.PathLike[str], what: str) -> Path:
+    try:
+        return Path(path).resolve()
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
+        raise BagError(f"{what} {path}: cannot resolve the path: {_first_line(exc)}") from None
+
+
 def _locate(path: Path) -> _Source:
-    """The MCAP file to recover and the bag directory it belongs to."""
-    if not path.exists():
-        raise BagError(f"bag {path}: no such file or directory")
-    if path.is_dir():
-        mcaps = sorted(p for p in path.iterdir() if p.name.endswith(".mcap") and p.is_file())
-        if not mcaps:
-            raise BagError(f"bag {path}: no .mcap file to recover")
-        if len(mcaps) > 1:
-            raise BagError(f"bag {path}: {len(mcaps)} .mcap files (split bags are not supported)")
-        return _Source(mcaps[0], path)
-    if not path.is_file():
-        raise BagError(f"bag {path}: not a file or directory")
-    # In place only inside what looks like a bag directory: this file, and at most a
-    # metadata.yaml and files kept by an earlier recovery.
-    others = [p.name for p in path.parent.iterdir() if p.name != path.name]
-    in_bag = all(name in ("metadata.yaml", "metadata.yaml.tmp") or name.endswith(DAMAGED_SUFFIX)
-                 for name in others)
-    return _Source(path, path.parent if in_bag else None)
+    """The MCAP file to recover (``path`` is resolved) and the bag directory it belongs to."""
+    try:
+        if not path.exists():
+            raise BagError(f"bag {path}: no such file or directory")
+        if path.is_dir():
+            mcaps = sorted(p for p in path.iterdir() if p.name.endswith(".mcap") and p.is_file())
+            if not mcaps:
+                raise BagError(f"bag {path}: no .mcap file to recover")
+            if len(mcaps) > 1:
+                raise BagError(f"bag {path}: {len(mcaps)} .mcap files (split bags are not supported)")
+            return _Source(mcaps[0], path)
+        if not path.is_file():
+            raise BagError(f"bag {path}: not a file or directory")
+        return _Source(path, path.parent if in_bag_directory(path) else None)
+    except OSError as exc:
+        raise BagError(f"bag {path}: cannot read: {_os_reason(exc)}") from None
 
 
 def _intact(source: _Source) -> dict[str, int] | None:
@@ -430,33 +606,56 @@ def _metadata_custom_data(bag: Path | None) -> dict[str, str]:
 
 
 def _check_out(source: _Source, out: Path) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise BagError(f"--out {out}: exists and is not an empty directory")
-    if source.bag is not None and out.resolve() == source.bag.resolve():
+    try:
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise BagError(f"--out {out}: exists and is not an empty directory")
+    except OSError as exc:
+        raise BagError(f"--out {out}: cannot read: {_os_reason(exc)}") from None
+    if source.bag is not None and out == source.bag:
         raise BagError(f"--out {out}: is the bag being recovered; omit --out to repair in place")
 
 
 def _check_in_place(source: _Source) -> Path:
     if source.bag is None:
-        raise BagError(f"bag file {source.mcap}: not inside a bag directory; give --out DIR "
-                       f"for the recovered bag")
-    for kept in (source.mcap, source.bag / "metadata.yaml"):
+        raise BagError(f"bag file {source.mcap}: not inside a bag directory (not named "
+                       f"{source.mcap.parent.name}_0.mcap, no metadata.yaml beside it); "
+                       f"give --out DIR for the recovered bag")
+    bag = source.bag
+    new = bag / f"{bag.name}_0.mcap"
+    if new != source.mcap and new.exists():
+        raise BagError(f"bag {bag}: {new.name} exists and is not the file being recovered "
+                       f"({source.mcap.name}); give --out DIR")
+    for kept in (source.mcap, bag / "metadata.yaml"):
         damaged = kept.with_name(kept.name + DAMAGED_SUFFIX)
-        if damaged.exists() and kept.exists():
-            raise BagError(f"bag {source.bag}: {damaged.name} exists already (an earlier "
+        try:
+            found = damaged.exists() and kept.exists()
+        except OSError as exc:  # e.g. a name too long for the file system
+            raise BagError(f"bag {bag}: cannot keep {kept.name} as {damaged}: {_os_reason(exc)}; "
+                           f"give --out DIR") from None
+        if found:
+            raise BagError(f"bag {bag}: {damaged.name} exists already (an earlier "
                            f"recovery?); move it away or give --out DIR")
-    return source.bag
+    return bag
 
 
 def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RecoveryReport:
     """Recover the bag (directory or ``.mcap`` file) at ``path``; see the module docstring.
 
     Returns a :class:`RecoveryReport`.  Raises :class:`BagError` for a path that is not a
-    bag or not an MCAP file, an unusable ``out``, or channels that are not ROS 2 CDR; and
-    :class:`HeliRunError` when the file holds no complete message.
+    bag or not an MCAP file, an unusable ``out``, a file or directory that cannot be read
+    or written, or channels that are not ROS 2 CDR; and :class:`HeliRunError` when the file
+    holds no complete message.
     """
-    source = _locate(Path(path))
-    out_path = Path(out) if out is not None else None
+    try:
+        return _recover(path, out)
+    except OSError as exc:  # the checks below name their paths; this catches the rest
+        where = exc.filename if exc.filename is not None else path
+        raise BagError(f"bag {path}: cannot access {where}: {_os_reason(exc)}") from None
+
+
+def _recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None) -> RecoveryReport:
+    source = _locate(_resolved(path, "bag"))
+    out_path = _resolved(out, "--out") if out is not None else None
     if out_path is not None:
         _check_out(source, out_path)
     counts = _intact(source)
@@ -466,26 +665,52 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
                               stop_reason="a finished bag", data_complete=True,
                               already_finished=True)
     target = out_path if out_path is not None else _check_in_place(source)
-    embedded, compression = _framing(source.mcap)
-    custom = _metadata_custom_data(source.bag) or embedded
-    created = not target.exists()
-    target.mkdir(parents=True, exist_ok=True)
-    tmp_root = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=target))
     try:
-        report = _rewrite(source, tmp_root / target.name, custom,
-                          _COMPRESSIONS.get(compression, "zstd") if compression is not None else "zstd")
-        report.output, report.already_finished, report.copied = target, counts is not None, True
-        report.damaged_copy = _install(tmp_root / target.name, target, source if out_path is None else None)
+        survey = _survey(source.mcap)
+    except OSError as exc:
+        raise BagError(f"bag file {source.mcap}: cannot read: {_os_reason(exc)}") from None
+    custom = _metadata_custom_data(source.bag) or survey.custom_data
+    compression = _COMPRESSIONS.get(survey.compression, "zstd") if survey.compression is not None else "zstd"
+    made = _make_directory(target)
+    try:
+        try:
+            tmp_root = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=target))
+        except OSError as exc:
+            raise BagError(f"bag {target}: cannot create a temporary directory in it: "
+                           f"{_os_reason(exc)}") from None
+        try:
+            report = _rewrite(source, tmp_root / target.name, custom, compression, survey.summary)
+            report.output, report.already_finished, report.copied = target, counts is not None, True
+            report.damaged_copy = _install(tmp_root / target.name, target,
+                                           source if out_path is None else None)
+        except OSError as exc:  # writing the new bag (BagWriter reports its own paths)
+            raise BagError(f"bag {target}: cannot write the recovered bag in {tmp_root}: "
+                           f"{_os_reason(exc)}") from None
+        finally:
+            shutil.rmtree(tmp_root, ignore_errors=True)
     finally:
-        shutil.rmtree(tmp_root, ignore_errors=True)
-        if created and target.is_dir() and not any(target.iterdir()):
-            target.rmdir()  # nothing was recovered into the directory made for it
+        for directory in made:  # nothing was recovered into the directories made for it
+            try:
+                directory.rmdir()
+            except OSError:
+                break
     return report
 
 
-def _rewrite(source: _Source, bag: Path, custom: dict[str, str], compression: str) -> RecoveryReport:
+def _make_directory(target: Path) -> list[Path]:
+    """Create ``target`` and its missing parents; the ones created, innermost first."""
+    made = [p for p in (target, *target.parents) if not p.exists()]
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BagError(f"bag {target}: cannot create directory: {_os_reason(exc)}") from None
+    return made
+
+
+def _rewrite(source: _Source, bag: Path, custom: dict[str, str], compression: str,
+             summary: Definitions) -> RecoveryReport:
     """Scan ``source`` and write every accepted schema, channel and message to ``bag``."""
-    scanner = McapScanner(source.mcap)
+    scanner = McapScanner(source.mcap, summary=summary)
     report = RecoveryReport(source=source.mcap, output=bag)
     topics: dict[int, str] = {}  # channel id -> topic
     with BagWriter(bag, compression=compression, custom_data=custom) as writer:
@@ -506,37 +731,70 @@ def _rewrite(source: _Source, bag: Path, custom: dict[str, str], compression: st
                     report.messages.setdefault(record.topic, 0)
         stop = scanner.stop
         assert stop is not None
-        report.chunks = scanner.chunks
-        report.bytes_total, report.bytes_dropped = scanner.size, scanner.size - stop.offset
+        report.chunks, report.skipped = scanner.chunks, list(scanner.skipped)
+        report.messages_unresolved = sum(scanner.unresolved.values())
+        report.topics_from_summary = [c.topic for c in scanner.from_summary]
+        report.bytes_total = scanner.size
+        report.bytes_dropped = scanner.size - stop.offset + scanner.bytes_skipped
         report.stop_reason, report.data_complete = stop.reason, scanner.data_end
         if report.message_count == 0:
+            skipped = (f"{_plural(len(scanner.skipped), 'damaged chunk')} skipped, "
+                       if scanner.skipped else "")
             raise HeliRunError(f"bag file {source.mcap}: nothing to recover: no complete message "
-                               f"in {scanner.size} bytes ({stop.reason})")
+                               f"in {scanner.size} bytes ({skipped}{stop.reason})")
     return report
 
 
 def _add_topic(writer: BagWriter, channel: Channel, schema: Schema | None) -> None:
+    """Declare ``channel``'s topic in ``writer``.
+
+    A type installed here whose definition is the one stored in the file is declared as
+    usual (its CDR bytes are trimmed of rclpy's junk, as when recording); any other type (not
+    installed, or defined differently) keeps the file's schema text and its bytes unchanged.
+    """
     if schema is None or schema.encoding != "ros2msg" or channel.message_encoding != "cdr":
         found = f"schema encoding {schema.encoding!r}" if schema is not None else "no schema"
         raise BagError(f"topic {channel.topic}: {found}, message encoding "
                        f"{channel.message_encoding!r}; only ROS 2 (ros2msg schemas, cdr) can be recovered")
-    writer.add_topic(channel.topic, schema.name, qos=channel.metadata.get("offered_qos_profiles", ""))
+    try:
+        message_class(schema.name)
+        local: bytes | None = message_definition(schema.name).encode("utf-8")
+    except BagError:  # not installed here (or not a valid type name: add_topic says so)
+        local = None
+    writer.add_topic(channel.topic, schema.name, qos=channel.metadata.get("offered_qos_profiles", ""),
+                     definition=None if local == schema.data else schema.data)
 
 
 def _install(built: Path, target: Path, in_place: _Source | None) -> Path | None:
     """Move the finished bag ``built`` into ``target`` (``metadata.yaml`` last).
 
     In place, the damaged file (and an existing ``metadata.yaml``) are renamed with
-    :data:`DAMAGED_SUFFIX` first.  Returns the damaged copy's path, or None.
+    :data:`DAMAGED_SUFFIX` first.  Returns the damaged copy's path, or None.  When a move
+    fails, the ones already made are undone and a :class:`BagError` names the file.
     """
     mcap = built / f"{built.name}_0.mcap"
+    moves: list[tuple[Path, Path]] = []
     damaged = None
     if in_place is not None:
         damaged = in_place.mcap.with_name(in_place.mcap.name + DAMAGED_SUFFIX)
-        os.replace(in_place.mcap, damaged)
+        moves.append((in_place.mcap, damaged))
         old_meta = target / "metadata.yaml"
         if old_meta.exists():
-            os.replace(old_meta, old_meta.with_name(old_meta.name + DAMAGED_SUFFIX))
-    os.replace(mcap, target / mcap.name)
-    os.replace(built / "metadata.yaml", target / "metadata.yaml")
+            moves.append((old_meta, old_meta.with_name(old_meta.name + DAMAGED_SUFFIX)))
+    moves += [(mcap, target / mcap.name), (built / "metadata.yaml", target / "metadata.yaml")]
+    done: list[tuple[Path, Path]] = []
+    for src, dst in moves:
+        try:
+            os.replace(src, dst)
+        except OSError as exc:
+            undone = True
+            for made_src, made_dst in reversed(done):
+                try:
+                    os.replace(made_dst, made_src)
+                except OSError:
+                    undone = False
+            raise BagError(f"bag {target}: cannot move {src} to {dst.name}: {_os_reason(exc)}"
+                           + ("; nothing changed" if undone else
+                              "; the bag is left half moved, see the .damaged files")) from None
+        done.append((src, dst))
     return damaged

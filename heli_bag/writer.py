@@ -120,7 +120,7 @@ class BagWriter:
         self._channel_ids: dict[str, int] = {}  # topic -> MCAP channel id
         self._counts: dict[int, int] = {}  # channel id -> messages written
         self._topics: dict[str, tuple[str, str]] = {}  # topic -> (type, qos YAML string)
-        self._schema_ids: dict[str, int] = {}  # type -> MCAP schema id
+        self._schema_ids: dict[tuple[str, bytes | None], int] = {}  # (type, given definition) -> schema id
         self._lengths: dict[int, Any] = {}  # channel id -> exact CDR length function or None
         self._t_min = _NO_TIME  # smallest log time written; _NO_TIME while empty
         self._t_max = 0
@@ -158,10 +158,16 @@ class BagWriter:
         except OSError as exc:
             raise BagError(f"bag {path}: cannot create directory: {exc}") from None
 
-    def add_topic(self, topic: str, type_name: str, qos: str = QOS_RELIABLE) -> None:
+    def add_topic(
+        self, topic: str, type_name: str, qos: str = QOS_RELIABLE, *,
+        definition: str | bytes | None = None,
+    ) -> None:
         """Declare ``topic`` with message type ``pkg/msg/Type`` and offered QoS (YAML string).
 
         Re-adding a topic with the same type and QoS is a no-op; a different type is an error.
+        ``definition`` is the schema data to store (the full ``ros2msg`` text, e.g. copied
+        from another bag); with it the type need not be installed, and the topic's messages
+        are written with :meth:`write_serialized` exactly as given (no CDR trimming).
         """
         self._check_open()
         if not isinstance(topic, str) or not topic.startswith("/"):
@@ -174,16 +180,22 @@ class BagWriter:
                 f"as {type_name} (or with other QoS)"
             )
         split_type_name(type_name)
-        message_class(type_name)  # unknown type -> BagError now, not at the first write
+        if definition is None:
+            message_class(type_name)  # unknown type -> BagError now, not at the first write
+        elif not isinstance(definition, (str, bytes)):
+            raise BagError(f"bag topic {topic}: definition must be str or bytes, got "
+                           f"{type(definition).__name__}")
         parse_qos_profiles(qos)
-        schema_id = self._schema_ids.get(type_name)
+        data = definition.encode("utf-8") if isinstance(definition, str) else definition
+        key = (type_name, data)
+        schema_id = self._schema_ids.get(key)
         if schema_id is None:
             schema_id = self._mcap.register_schema(  # type: ignore[union-attr]
                 name=type_name,
                 encoding="ros2msg",
-                data=message_definition(type_name).encode("utf-8"),
+                data=message_definition(type_name).encode("utf-8") if data is None else data,
             )
-            self._schema_ids[type_name] = schema_id
+            self._schema_ids[key] = schema_id
         channel_id = self._mcap.register_channel(  # type: ignore[union-attr]
             topic=topic,
             message_encoding="cdr",
@@ -193,7 +205,7 @@ class BagWriter:
         self._topics[topic] = (type_name, qos)
         self._channel_ids[topic] = channel_id
         self._counts[channel_id] = 0
-        self._lengths[channel_id] = cdr_length_function(type_name)
+        self._lengths[channel_id] = cdr_length_function(type_name) if definition is None else None
 
     # ------------------------------------------------------------------------- hot path
     def write(self, topic: str, msg: Any, log_time_ns: int) -> None:

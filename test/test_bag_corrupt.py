@@ -9,7 +9,10 @@ YAML.  ``heli bag info`` and ``heli analyze`` must answer each with exit status 
 exactly one line on stderr (``heli_2dof.cli.main`` in-process for the whole matrix, the
 real console script for a few).  Offsets come from the ``mcap`` library's own reader, not
 from the code under test.  ``heli bag recover`` on every truncation keeps exactly the
-chunks that end before the cut, and its bag reads back with ``rosbags``.
+chunks that end before the cut, and its bag reads back with ``rosbags``; with damaged
+chunks (one, several, all) it skips those and keeps every other one, taking channels that
+were defined only in a skipped chunk from the summary, or, without a usable summary (cut,
+or failing its CRC), dropping and counting their messages.
 
 ``heli bag info`` on the intact bag prints the topics, types, counts, duration and start.
 """
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.records import Channel, Chunk, ChunkIndex
 from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.highlevel import AnyReader
 
@@ -206,7 +209,9 @@ def test_analyze_names_the_missing_topic(tmp_path: Path, capsys) -> None:
         bag.add_topic(DIAG, TYPES[DIAG])
         bag.write(DIAG, *reversed(diagnostics(0)))
     code = main(["analyze", str(tmp_path / "partial")])
-    _check_one_line(code, *capsys.readouterr(), "heli analyze: error: ", "missing topic /heli/joint_states")
+    out, err = capsys.readouterr()
+    _check_one_line(code, out, err, "heli analyze: error: ", "missing topic /heli/joint_states")
+    assert err.endswith(" (it has: /diagnostics)\n"), err
 
 
 # ------------------------------------------------------------------ recover truncations
@@ -256,26 +261,172 @@ def test_recover_every_truncation(standard: Path, tmp_path: Path) -> None:
     assert previous == len(original) == len(expected_messages())  # a cut in the summary loses nothing
 
 
-@pytest.mark.parametrize("where", ["compressed", "header"])
-def test_recover_stops_at_a_damaged_chunk(where: str, standard: Path, tmp_path: Path) -> None:
-    """A flipped byte in the second chunk: the first chunk is kept, nothing from the second on."""
-    mcap = standard / "run1_0.mcap"
+def _chunk_indexes(mcap: Path) -> list[ChunkIndex]:
     with open(mcap, "rb") as stream:
-        second = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+        return sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def _chunk_records(mcap: Path) -> list[list[object]]:
+    """The records inside each chunk, in file order, from mcap's stream reader."""
+    with open(mcap, "rb") as stream:
+        return [list(breakup_chunk(r)) for r in StreamReader(stream, emit_chunks=True).records
+                if isinstance(r, Chunk)]
+
+
+def _flip_chunks(src: Path, dst: Path, indexes: list[int], where: str = "compressed") -> Path:
+    """A copy of the bag ``src`` (no metadata.yaml) with one byte flipped in each chunk of
+    ``indexes``: in its compressed bytes (caught by decompression or the CRC), or in its
+    stored uncompressed CRC (opcode u8, length u64, start/end time u64, size u64, then CRC)."""
+    mcap = next(src.glob("*.mcap"))
     data = bytearray(mcap.read_bytes())
-    # in its compressed bytes (caught by decompression or the CRC), or in its stored CRC
-    at = second.chunk_start_offset + (second.chunk_length - 20 if where == "compressed" else 9 + 24)
-    data[at] ^= 0x01
-    bag = tmp_path / "flipped"
-    bag.mkdir()
-    (bag / "flipped_0.mcap").write_bytes(bytes(data))
-    report = recover(bag)
-    first = _chunk_messages(mcap)[0][1]
+    chunks = _chunk_indexes(mcap)
+    for index in indexes:
+        chunk = chunks[index]
+        data[chunk.chunk_start_offset + (chunk.chunk_length - 20 if where == "compressed" else 9 + 24)] ^= 0x01
+    dst.mkdir(parents=True)
+    (dst / f"{dst.name}_0.mcap").write_bytes(bytes(data))
+    return dst
+
+
+def _recovered(bag: Path) -> list[tuple[str, int, bytes]]:
     with AnyReader([bag]) as reader:
-        got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
-    assert sorted(got) == sorted((t, d) for _, t, d in first)
-    assert report.chunks == 1 and f"at byte {second.chunk_start_offset}" in report.stop_reason
-    assert report.bytes_dropped == len(data) - second.chunk_start_offset
+        return sorted(((c.topic, t, bytes(raw)) for c, t, raw in reader.messages()),
+                      key=lambda r: (r[1], r[0], r[2]))
+
+
+def _all_but(mcap: Path, lost: set[int]) -> list[tuple[str, int, bytes]]:
+    """The messages of the intact bag file ``mcap`` outside the chunks ``lost``, with topics."""
+    with open(mcap, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    return sorted(((summary.channels[c].topic, t, d) for i, (_, msgs) in enumerate(_chunk_messages(mcap))
+                   if i not in lost for c, t, d in msgs), key=lambda r: (r[1], r[0], r[2]))
+
+
+@pytest.mark.parametrize("index", [0, 1])
+@pytest.mark.parametrize("where", ["compressed", "header"])
+def test_recover_skips_a_damaged_chunk(where: str, index: int, standard: Path, tmp_path: Path) -> None:
+    """A flipped byte in one chunk: that chunk is skipped, every other one is kept byte for
+    byte; the first chunk defines the channels, which then come from the summary."""
+    mcap = standard / "run1_0.mcap"
+    chunks = _chunk_indexes(mcap)
+    bag = _flip_chunks(standard, tmp_path / "flipped", [index], where)
+    report = recover(bag)
+    assert _recovered(bag) == _all_but(mcap, {index}) and report.message_count == len(_all_but(mcap, {index}))
+    damaged = chunks[index]
+    assert [(s.offset, s.length) for s in report.skipped] == [(damaged.chunk_start_offset, damaged.chunk_length)]
+    assert f"invalid CHUNK record at byte {damaged.chunk_start_offset}" in report.skipped[0].reason
+    assert report.chunks == len(chunks) - 1 and report.bytes_dropped == damaged.chunk_length
+    assert report.stop_reason == "footer and end magic reached" and report.messages_unresolved == 0
+    defined_there = [r.topic for r in _chunk_records(mcap)[index] if isinstance(r, Channel)]
+    assert sorted(report.topics_from_summary) == sorted(defined_there)
+    assert index != 0 or sorted(defined_there) == sorted(TYPES)  # the case the summary is needed for
+    assert {e for e in report.messages} == set(TYPES)  # every topic is declared in the new bag
+
+
+def test_info_then_recover_a_damaged_chunk(standard: Path, tmp_path: Path, capsys) -> None:
+    """The reviewer's case through the CLI: `heli bag info` names the damage and the recover
+    command; that command keeps every other chunk; the result verifies."""
+    mcap = standard / "run1_0.mcap"
+    chunks = _chunk_indexes(mcap)
+    bag = _flip_chunks(standard, tmp_path / "flipped", [1])
+    code = main(["bag", "info", str(bag / "flipped_0.mcap")])
+    out, err = capsys.readouterr()
+    _check_one_line(code, out, err, "heli bag: error: ", f"damaged at byte {chunks[1].chunk_start_offset} of ")
+    # flipped/ has no metadata.yaml: info reads it as an unfinished recording; its file is damaged
+    assert main(["bag", "info", str(bag)]) == 2 and "heli bag recover" in capsys.readouterr().err
+    assert err.endswith(f"; run `heli bag recover {bag / 'flipped_0.mcap'}`\n"), err
+    code = main(["bag", "recover", str(bag / "flipped_0.mcap")])
+    out, err = capsys.readouterr()
+    assert (code, err) == (0, ""), err
+    lines = out.splitlines()
+    assert f"skipped 1 damaged chunk ({chunks[1].chunk_length} bytes):" in lines
+    assert any(line.startswith(f"  invalid CHUNK record at byte {chunks[1].chunk_start_offset} (") for line in lines)
+    assert f"dropped {chunks[1].chunk_length} of {mcap.stat().st_size} bytes (the data section is complete)" in lines
+    assert main(["bag", "info", "--json", str(bag)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["verified"] and info["message_count"] == len(_all_but(mcap, {1}))
+
+
+def test_several_damaged_chunks(standard: Path, tmp_path: Path, capsys) -> None:
+    mcap = standard / "run1_0.mcap"
+    chunks = _chunk_indexes(mcap)
+    bag = _flip_chunks(standard, tmp_path / "copy" / "run1", [1, 3])  # the name metadata.yaml has
+    shutil.copy(standard / "metadata.yaml", bag / "metadata.yaml")
+    code = main(["bag", "info", str(bag)])
+    out, err = capsys.readouterr()
+    _check_one_line(code, out, err, "heli bag: error: ",
+                    f"damaged at byte {chunks[1].chunk_start_offset} of {mcap.stat().st_size} (invalid CHUNK")
+    assert err.endswith(f"); 2 damaged chunks; run `heli bag recover {bag}`\n"), err
+    report = recover(bag)
+    assert [s.offset for s in report.skipped] == [chunks[1].chunk_start_offset, chunks[3].chunk_start_offset]
+    assert report.bytes_dropped == chunks[1].chunk_length + chunks[3].chunk_length
+    assert _recovered(bag) == _all_but(mcap, {1, 3})
+    assert sorted(p.name for p in bag.iterdir()) == [
+        "metadata.yaml", "metadata.yaml.damaged", "run1_0.mcap", "run1_0.mcap.damaged"]
+
+
+def test_every_chunk_damaged_is_exit_1(standard: Path, tmp_path: Path, capsys) -> None:
+    chunks = _chunk_indexes(standard / "run1_0.mcap")
+    bag = _flip_chunks(standard, tmp_path / "all", list(range(len(chunks))))
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
+    code = main(["bag", "recover", str(bag)])
+    out, err = capsys.readouterr()
+    assert code == 1 and out == "" and err.count("\n") == 1, err
+    assert "nothing to recover: no complete message in " in err
+    assert f"({len(chunks)} damaged chunks skipped, footer and end magic reached)" in err
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+
+
+def _late_topic_bag(path: Path) -> Path:
+    """A bag whose DIAG channel is first defined in its second chunk (JS in its first)."""
+    from test.test_bag import diagnostics, joint_state
+
+    with BagWriter(path, chunk_size=CHUNK_SIZE) as bag:
+        bag.add_topic(JS, TYPES[JS])
+        for i in range(10):
+            bag.write(JS, joint_state(i)[1], joint_state(i)[0])
+        bag.flush()
+        bag.add_topic(DIAG, TYPES[DIAG])
+        for i in range(10, 40):
+            bag.write(JS, joint_state(i)[1], joint_state(i)[0])
+            if i % 10 == 0:
+                bag.write(DIAG, *reversed(diagnostics(i // 10)))
+            if i % 10 == 5:
+                bag.flush()
+    return path
+
+
+@pytest.mark.parametrize("summary", ["intact", "cut", "damaged"])
+def test_channel_defined_only_in_a_skipped_chunk(summary: str, tmp_path: Path) -> None:
+    """Messages on a channel whose only definition was in a skipped chunk: taken from the
+    summary when there is a usable one, else dropped and counted."""
+    src = _late_topic_bag(tmp_path / "late")
+    mcap = src / "late_0.mcap"
+    records = _chunk_records(mcap)
+    where = [i for i, recs in enumerate(records) if any(isinstance(r, Channel) and r.topic == DIAG for r in recs)]
+    assert len(where) == 1 and where[0] > 0
+    bag = _flip_chunks(src, tmp_path / "bag", where)
+    data = (bag / "bag_0.mcap").read_bytes()
+    summary_start = _FOOTER.unpack_from(data, len(data) - _MAGIC_LEN - _FOOTER.size)[2]
+    if summary == "cut":  # the data section ends with DataEnd; the summary is gone
+        (bag / "bag_0.mcap").write_bytes(data[:summary_start])
+    elif summary == "damaged":  # the summary CRC in the footer no longer matches
+        flipped = bytearray(data)
+        flipped[summary_start + 30] ^= 0x01
+        (bag / "bag_0.mcap").write_bytes(bytes(flipped))
+    report = recover(bag)
+    want = _all_but(mcap, set(where))
+    later_diag = [r for r in want if r[0] == DIAG]
+    assert later_diag  # the case under test: DIAG messages after the damaged chunk
+    if summary == "intact":
+        assert _recovered(bag) == want
+        assert report.topics_from_summary == [DIAG] and report.messages_unresolved == 0
+    else:
+        assert _recovered(bag) == [r for r in want if r[0] != DIAG]
+        assert report.topics_from_summary == [] and report.messages_unresolved == len(later_diag)
+        assert report.messages == {JS: len(want) - len(later_diag)}
+        assert (f"dropped {len(later_diag)} message{'s' * (len(later_diag) != 1)} on channels defined "
+                f"only in a skipped chunk (no usable summary)") in report.lines()
 
 
 # ---------------------------------------------------------------------- bag info output

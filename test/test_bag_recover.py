@@ -6,7 +6,12 @@
 * a BagWriter in a process that dies (``os._exit``) after a flush: everything up to the flush
   is recovered, nothing after it;
 * in place (the damaged file kept as ``.damaged``) versus ``--out``, custom data and QoS
-  carried over, an intact bag left alone, and the exit statuses of the bad cases.
+  carried over, an intact bag left alone, and the exit statuses of the bad cases (one line,
+  nothing changed: a lone ``.mcap`` in an ordinary folder, an ``--out`` under a file, a
+  ``.damaged`` name too long for the file system, ...);
+* ``.`` for the bag directory (and for ``--out``) is resolved: the new file is named after it;
+* a topic of a message type that is not installed (a synthetic MCAP written with the mcap
+  library) is kept with the file's schema text and its bytes.
 
 The recorder is started exactly as test/test_recorder.py starts it (its helpers), with the
 node's default ``flush_period_s`` (1 s of data time), on the worker's private ROS domain.
@@ -276,9 +281,14 @@ def test_nothing_to_recover_is_exit_1_and_changes_nothing(tmp_path: Path, capsys
     assert {p.name: p.read_bytes() for p in broken.iterdir()} == before  # no temporary left
 
 
-@pytest.mark.parametrize("case", ["text", "bare_file", "out_not_empty", "damaged_exists", "missing"])
+BAD_INPUT = ["text", "bare_file", "lone_file", "would_replace", "out_not_empty", "out_under_a_file",
+             "name_too_long", "damaged_exists", "missing"]
+
+
+@pytest.mark.parametrize("case", BAD_INPUT)
 def test_bad_input_is_exit_2(tmp_path: Path, capsys, case: str) -> None:
     src = write_standard_bag(tmp_path / "run1")
+    cut = (src / "run1_0.mcap").read_bytes()[:-50]
     if case == "text":
         (tmp_path / "notes").mkdir()
         (tmp_path / "notes" / "notes_0.mcap").write_text("not a bag\n")
@@ -287,17 +297,43 @@ def test_bad_input_is_exit_2(tmp_path: Path, capsys, case: str) -> None:
         shutil.copy(src / "run1_0.mcap", tmp_path / "loose.mcap")
         (tmp_path / "loose.mcap").write_bytes((tmp_path / "loose.mcap").read_bytes()[:-50])
         argv, text = ["bag", "recover", str(tmp_path / "loose.mcap")], "give --out DIR"
+    elif case == "lone_file":  # alone in an ordinary folder: not turned into a bag in place
+        (tmp_path / "dl").mkdir()
+        (tmp_path / "dl" / "recording.mcap").write_bytes(cut)
+        argv = ["bag", "recover", str(tmp_path / "dl" / "recording.mcap")]
+        text = (f"bag file {tmp_path / 'dl' / 'recording.mcap'}: not inside a bag directory (not named "
+                f"dl_0.mcap, no metadata.yaml beside it); give --out DIR")
+    elif case == "would_replace":  # a second .mcap beside the bag's own: in place would replace it
+        (src / "extra.mcap").write_bytes(cut)
+        argv, text = ["bag", "recover", str(src / "extra.mcap")], "run1_0.mcap exists and is not the file"
     elif case == "out_not_empty":
         argv, text = ["bag", "recover", str(src), "--out", str(src)], "exists and is not an empty directory"
+    elif case == "out_under_a_file":
+        (tmp_path / "afile").write_text("x\n")
+        broken = _truncated_copy(src, tmp_path / "broken", -50)
+        argv = ["bag", "recover", str(broken), "--out", str(tmp_path / "afile" / "sub")]
+        text = f"bag {tmp_path / 'afile' / 'sub'}: cannot create directory: Not a directory"
+    elif case == "name_too_long":  # <name>_0.mcap.damaged is longer than a file name may be
+        name = "b" * 243
+        (tmp_path / name).mkdir()
+        (tmp_path / name / f"{name}_0.mcap").write_bytes(cut)
+        argv, text = ["bag", "recover", str(tmp_path / name)], "_0.mcap.damaged: File name too long; give --out DIR"
     elif case == "damaged_exists":
         broken = _truncated_copy(src, tmp_path / "broken", -50)
         (broken / "run1_0.mcap.damaged").write_bytes(b"earlier")
         argv, text = ["bag", "recover", str(broken)], "run1_0.mcap.damaged exists already"
     else:
         argv, text = ["bag", "recover", str(tmp_path / "nope")], "no such file or directory"
+    before = _tree(tmp_path)
     code, out, err = _run(capsys, *argv)
     assert code == 2 and out == "", (code, out, err)
     assert err.count("\n") == 1 and err.startswith("heli bag: error: ") and text in err, err
+    assert _tree(tmp_path) == before  # nothing changed, no directory or temporary left
+
+
+def _tree(root: Path) -> dict[str, bytes | None]:
+    """Every path under ``root`` with its content (None for a directory)."""
+    return {str(p.relative_to(root)): None if p.is_dir() else p.read_bytes() for p in root.rglob("*")}
 
 
 def test_bare_file_with_out(tmp_path: Path) -> None:
@@ -308,3 +344,115 @@ def test_bare_file_with_out(tmp_path: Path) -> None:
     assert report.data_complete and report.output == tmp_path / "fixed"
     assert _raw(tmp_path / "fixed") == _raw(src)
     assert loose.is_file() and os.path.getsize(loose) == os.path.getsize(src / "run1_0.mcap") - 50
+
+
+# ------------------------------------------------------------- which paths, in place
+def test_recover_dot_from_inside_the_bag(tmp_path: Path, capsys, monkeypatch) -> None:
+    """`.` (and a bare file name) resolve to the bag directory, whose name the new file takes."""
+    src = write_standard_bag(tmp_path / "run1", chunk_size=2000)
+    broken = _truncated_copy(src, tmp_path / "broken", -100)
+    monkeypatch.chdir(broken)
+    code, out, err = _run(capsys, "bag", "recover", ".")
+    assert (code, err) == (0, ""), err
+    assert sorted(os.listdir(broken)) == [
+        "broken_0.mcap", "metadata.yaml", "metadata.yaml.damaged", "run1_0.mcap.damaged"]
+    assert _raw(broken) == _raw(src) and f"bag: {broken}\n" in out
+
+    again = _truncated_copy(src, tmp_path / "again", -100)
+    monkeypatch.chdir(again)
+    assert _run(capsys, "bag", "recover", "run1_0.mcap")[0] == 0  # beside its metadata.yaml
+    assert sorted(os.listdir(again)) == [
+        "again_0.mcap", "metadata.yaml", "metadata.yaml.damaged", "run1_0.mcap.damaged"]
+
+    fixed = tmp_path / "fixed"
+    fixed.mkdir()
+    monkeypatch.chdir(fixed)
+    code, out, err = _run(capsys, "bag", "recover", str(_truncated_copy(src, tmp_path / "third", -100)),
+                          "--out", ".")
+    assert (code, err) == (0, ""), err
+    assert sorted(os.listdir(fixed)) == ["fixed_0.mcap", "metadata.yaml"]
+    assert _raw(fixed) == _raw(src)
+
+
+def test_a_bag_file_is_repaired_in_place(tmp_path: Path) -> None:
+    """An .mcap file is repaired in place when it is <dir>/<dir>_0.mcap, with or without a
+    metadata.yaml, and whatever else the directory holds."""
+    src = write_standard_bag(tmp_path / "run1")
+    bag = tmp_path / "rec"
+    bag.mkdir()
+    (bag / "rec_0.mcap").write_bytes((src / "run1_0.mcap").read_bytes()[:-50])
+    (bag / "notes.txt").write_text("kept\n")
+    report = recover(bag / "rec_0.mcap")
+    assert report.output == bag and report.damaged_copy == bag / "rec_0.mcap.damaged"
+    assert sorted(os.listdir(bag)) == ["metadata.yaml", "notes.txt", "rec_0.mcap", "rec_0.mcap.damaged"]
+    assert _raw(bag) == _raw(src)
+
+
+# ------------------------------------------------------------- types not installed here
+FOO_TYPE = "my_pkg/msg/Foo"  # installed nowhere
+FOO_DEFINITION = "# a custom message\nfloat64 x\nstring label\n"
+
+
+def _foo_cdr(x: float, label: str) -> bytes:
+    """CDR (little endian) of my_pkg/msg/Foo, with the 3 bytes of padding rclpy may add."""
+    text = label.encode() + b"\0"
+    return b"\x00\x01\x00\x00" + struct.pack("<dI", x, len(text)) + text + b"\0" * 3
+
+
+def test_custom_type_is_kept_with_the_files_schema(tmp_path: Path) -> None:
+    """A topic whose type is not installed is recovered with the schema text stored in the
+    file and its bytes unchanged (padding included); an installed type beside it is recovered
+    as recorded, trimmed of junk after its CDR end (which rosbags would reject)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2.decoder import DecoderFactory
+    from rosgraph_msgs.msg import Clock
+
+    from heli_bag import QOS_RELIABLE
+    from heli_bag.schema import message_definition, message_class
+    from test.test_bag import CLOCK, TYPES
+
+    with pytest.raises(BagError, match="my_pkg"):
+        message_class(FOO_TYPE)  # the premise: the type is not available here
+    clock_cdr = serialize_message(Clock())
+    assert len(clock_cdr) == 4 + 8  # header, sec, nanosec: rclpy appends nothing here
+    bag = tmp_path / "custom"
+    bag.mkdir()
+    written: list[tuple[str, int, bytes]] = []
+    with open(bag / "custom_0.mcap", "wb") as stream:
+        mcap = McapWriter(stream, chunk_size=400, compression=CompressionType.ZSTD)
+        mcap.start(profile="ros2", library="test")
+        foo = mcap.register_channel("/custom/foo", "cdr", mcap.register_schema(
+            FOO_TYPE, "ros2msg", FOO_DEFINITION.encode()), {"offered_qos_profiles": QOS_RELIABLE})
+        clock = mcap.register_channel(CLOCK, "cdr", mcap.register_schema(
+            TYPES[CLOCK], "ros2msg", message_definition(TYPES[CLOCK]).encode()), {"offered_qos_profiles": ""})
+        for k in range(60):
+            t = T0_NS + k * STEP_NS
+            for channel, topic, data, kept in (
+                    (foo, "/custom/foo", _foo_cdr(0.5 * k, f"n{k}"), _foo_cdr(0.5 * k, f"n{k}")),
+                    (clock, CLOCK, clock_cdr + b"junk", clock_cdr)):
+                mcap.add_message(channel, log_time=t, data=data, publish_time=t, sequence=k)
+                written.append((topic, t, kept))
+        mcap.finish()
+    full = (bag / "custom_0.mcap").read_bytes()
+    (bag / "custom_0.mcap").write_bytes(full[:len(full) // 2])  # truncated in the data section
+
+    report = recover(bag)
+    rows = _raw(bag)
+    assert 0 < report.messages["/custom/foo"] < 60 and report.messages[CLOCK] > 0
+    assert sorted(rows) == sorted(written[:len(rows)])  # a prefix of what was written, byte for byte
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert {e["topic_metadata"]["name"]: e["topic_metadata"]["type"] for e in info["topics_with_message_count"]} \
+        == {"/custom/foo": FOO_TYPE, CLOCK: TYPES[CLOCK]}
+    with open(bag / "custom_0.mcap", "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        schemas = {s.name: s.data for s in reader.get_summary().schemas.values()}
+        decoded = [(c.topic, msg) for _, c, _, msg in reader.iter_decoded_messages()]
+    assert schemas[FOO_TYPE] == FOO_DEFINITION.encode()  # the file's own text
+    foo_msgs = [msg for topic, msg in decoded if topic == "/custom/foo"]
+    assert [(msg.x, msg.label) for msg in foo_msgs] == [(0.5 * k, f"n{k}") for k in range(len(foo_msgs))]
+    with AnyReader([bag]) as reader:  # rosbags takes the custom type from the file too
+        labels = [reader.deserialize(raw, c.msgtype).label for c, _, raw in reader.messages()
+                  if c.topic == "/custom/foo"]
+    assert labels == [msg.label for msg in foo_msgs]
