@@ -167,19 +167,63 @@ def _groups(labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
     return [(int(labels[part[0]]), part) for part in np.split(order, cuts)]
 
 
+def _difference(a: Any, b: Any, path: str) -> str | None:
+    """Where ``a`` and ``b`` first differ in value (``path`` extended by the attribute, key or
+    index), or None when they are equal.
+
+    Recursive: arrays and numbers compare elementwise (NaN equal to NaN), dicts by keys and
+    values, lists and tuples by items, other objects with attributes by ``vars()`` (so two
+    controllers built separately from equal config sections are equal), anything else by ``==``.
+    """
+    if type(a) is not type(b):
+        return path
+    if isinstance(a, (np.ndarray, np.generic, int, float, complex)):
+        x, y = np.asarray(a), np.asarray(b)
+        if x.shape != y.shape or x.dtype.kind != y.dtype.kind:
+            return path
+        return None if np.array_equal(x, y, equal_nan=x.dtype.kind in "fc") else path
+    if isinstance(a, dict):
+        if a.keys() != b.keys():
+            return path
+        items = [(f"{path}[{k!r}]", a[k], b[k]) for k in a]
+    elif isinstance(a, (list, tuple)):
+        if len(a) != len(b):
+            return path
+        items = [(f"{path}[{j}]", x, y) for j, (x, y) in enumerate(zip(a, b))]
+    elif hasattr(a, "__dict__") and not isinstance(a, type):
+        va, vb = vars(a), vars(b)
+        if va.keys() != vb.keys():
+            return path
+        items = [(f"{path}.{k}", va[k], vb[k]) for k in va]
+    else:
+        return None if a == b else path
+    return next((d for p, x, y in items if (d := _difference(x, y, p)) is not None), None)
+
+
 def _check_shared(scenarios: Sequence[Scenario]) -> None:
-    """Rows of one batch must share everything but uncertainty, faults, reference and seed."""
+    """Rows of one batch must share everything but uncertainty, faults, reference and seed.
+
+    The controller of scenario 0 steps every row, so every scenario's controller must equal
+    it in value: same type, and the same values built from its config section
+    (``adaptive_controller`` or ``lqr_controller``: gains, design options, RBF layout,
+    initial state, nominal model, LQR weights) and from the control period.
+    """
     p0, c0 = scenarios[0].plant, scenarios[0].controller
     skip = {"uncertainty", "seed"}
     for i, s in enumerate(scenarios[1:], 1):
-        if type(s.controller) is not type(c0) or s.duration_s != scenarios[0].duration_s:
-            raise ValueError(f"run_batch: scenario {i} has another controller or duration than scenario 0")
+        if s.duration_s != scenarios[0].duration_s:
+            raise ValueError(f"run_batch: scenario {i} has another duration than scenario 0 "
+                             f"({s.duration_s:g} s vs {scenarios[0].duration_s:g} s)")
+        if type(s.controller) is not type(c0):
+            raise ValueError(f"run_batch: scenario {i} has another controller than scenario 0 "
+                             f"({s.controller.name} vs {c0.name})")
+        diff = _difference(c0, s.controller, "controller")
+        if diff is not None:
+            raise ValueError(f"run_batch: scenario {i}'s {c0.name} controller differs from scenario 0's in {diff}: "
+                             "the scenarios of a batch share one controller, so its config section "
+                             "(adaptive_controller or lqr_controller) must be the same in all of them")
         for f in p0.__dataclass_fields__:
-            if f in skip:
-                continue
-            a, b = getattr(p0, f), getattr(s.plant, f)
-            same = (a is None and b is None) if a is None or b is None else np.array_equal(np.asarray(a), np.asarray(b))
-            if not same:
+            if f not in skip and _difference(getattr(p0, f), getattr(s.plant, f), f) is not None:
                 raise ValueError(f"run_batch: scenario {i} has another plant {f} than scenario 0")
 
 

@@ -57,14 +57,14 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.config import NODE_KEYS, Config
-from heli_2dof.errors import HeliInputError, HeliRunError
+from heli_2dof.errors import HeliError, HeliInputError, HeliRunError
 from heli_2dof.validate import as_float, as_int
 from heli_faults.faults import ACTUATORS
 from heli_reference.references import schroeder_phases
 
 __all__ = [
     "FAULT_KINDS", "REFERENCE_KINDS", "REQUIRED_FAULTS", "CampaignResult", "CampaignSpec",
-    "ScenarioDraw", "draw_scenario", "run_campaign", "run_chunk", "scenario_config",
+    "ScenarioDraw", "draw_scenario", "error_text", "run_campaign", "run_chunk", "scenario_config",
 ]
 
 #: Fault kinds of a campaign, and the fault type each one configures.
@@ -291,6 +291,20 @@ def _task(args: tuple) -> tuple[tuple, dict[str, np.ndarray]]:
     return (controller, indices[0]), run_chunk(base, spec, indices, controller)
 
 
+def error_text(exc: BaseException) -> str:
+    """``Type: message`` of an exception, on one line (the first line of its message)."""
+    lines = str(exc).strip().splitlines()
+    return f"{exc.__class__.__name__}: {lines[0]}" if lines else exc.__class__.__name__
+
+
+def _chunk_failed(task: tuple, exc: BaseException, where: str = "") -> HeliRunError:
+    """A chunk's unexpected exception as a one-line HeliRunError naming the chunk (a
+    HeliInputError, bad input that the checks before the run did not catch, passes as it is)."""
+    _, _, indices, controller = task
+    return HeliRunError(f"the chunk of scenarios {indices[0]}-{indices[-1]} ({controller}) failed{where}: "
+                        f"{error_text(exc)}")
+
+
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group: the parent stops the pool, workers keep quiet.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -328,7 +342,13 @@ def _env(**values: str) -> Iterator[None]:
 
 def _run_inline(tasks: list[tuple]) -> Iterator[tuple[tuple, dict]]:
     for t in tasks:
-        yield _task(t)
+        try:
+            res = _task(t)
+        except HeliInputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - KeyboardInterrupt is not an Exception: it passes
+            raise _chunk_failed(t, exc) from exc
+        yield res
 
 
 def _run_pool(tasks: list[tuple], workers: int) -> Iterator[tuple[tuple, dict]]:
@@ -344,16 +364,22 @@ def _run_pool(tasks: list[tuple], workers: int) -> Iterator[tuple[tuple, dict]]:
         with _env(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1"):
             pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                        initializer=_worker_init)
-            futures = [pool.submit(_task, t) for t in tasks]
+            futures = {pool.submit(_task, t): t for t in tasks}
     finally:
         signal.signal(signal.SIGINT, previous)
     finished = False
     try:
         for fut in as_completed(futures):
-            yield fut.result()
+            try:
+                res = fut.result()
+            except BrokenProcessPool:
+                raise HeliRunError("a worker process died (killed, or out of memory?); try a smaller --chunk") from None
+            except HeliInputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - raised in the worker (or by unpickling its result)
+                raise _chunk_failed(futures[fut], exc, " in a worker process") from None
+            yield res
         finished = True
-    except BrokenProcessPool:
-        raise HeliRunError("a worker process died (killed, or out of memory?); try a smaller --chunk") from None
     finally:
         procs = []
         if not finished:
@@ -382,20 +408,20 @@ def _connect(address: str, timeout_s: float):
 def _run_dask(tasks: list[tuple], client) -> Iterator[tuple[tuple, dict]]:
     from distributed import as_completed
 
-    futures = []
+    futures: dict = {}
     try:
-        futures = [client.submit(_task, t, pure=False) for t in tasks]
-        for fut in as_completed(futures, loop=client.loop):
+        futures = {client.submit(_task, t, pure=False): t for t in tasks}
+        for fut in as_completed(list(futures), loop=client.loop):
             try:
                 res = fut.result()
             except HeliInputError:
                 raise
             except Exception as exc:  # noqa: BLE001 - a remote failure (KilledWorker, a lost connection, ...)
-                raise HeliRunError(f"a chunk failed on the cluster: {exc.__class__.__name__}: {exc}") from None
+                raise _chunk_failed(futures[fut], exc, " on the cluster") from None
             yield res
     finally:
         if futures:
-            client.cancel(futures)
+            client.cancel(list(futures))
         client.close()
 
 
@@ -437,13 +463,18 @@ def run_campaign(
     scheduler: str | None = None,
     connect_timeout_s: float = 10.0,
     progress: Callable[[float], None] | None = None,
+    on_start: Callable[[], None] | None = None,
 ) -> CampaignResult:
     """Run every scenario of ``spec`` with every controller (see the module docstring).
 
     ``workers`` processes locally (default: the usable CPUs; 1 runs in this process), or the
     cluster at ``scheduler``.  ``progress(done)`` is called with the scenario-seconds
-    simulated so far.  Ctrl-C stops the campaign: the result is returned with
-    ``interrupted=True`` and the finished chunks only.
+    simulated so far.  ``on_start()`` is called once everything is checked (and the
+    scheduler reached), before the first chunk runs; what it raises stops the campaign
+    (e.g. ``heli sweep`` creates its output folder there, so bad input leaves nothing
+    behind).  Ctrl-C stops the campaign: the result is returned with ``interrupted=True``
+    and the finished chunks only.  A chunk that fails raises a one-line HeliRunError naming
+    its scenarios and the exception (HeliInputError passes unchanged).
     """
     spec = spec.validated()
     controllers = tuple(controllers)
@@ -476,6 +507,8 @@ def run_campaign(
     t0 = time.perf_counter()
     simulated = 0.0
     try:
+        if on_start is not None:
+            on_start()
         with contextlib.closing(it):
             for (ctrl, _), out in it:
                 idx = out.pop("index")
@@ -492,10 +525,10 @@ def run_campaign(
                     progress(simulated)
     except KeyboardInterrupt:
         result.interrupted = True
-    except HeliInputError:
+    except HeliError:  # bad input, or a chunk's failure, already one line naming the chunk
         raise
-    except (ValueError, ArithmeticError, OSError) as exc:
-        raise HeliRunError(f"a chunk failed: {exc.__class__.__name__}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - collecting the results failed
+        raise HeliRunError(f"the campaign failed while collecting the chunks' results: {error_text(exc)}") from exc
     finally:
         if client is not None:
             client.close()  # also when the chunks never started

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.analysis import AXES, TRANSIENT_S, _jsonable
+from heli_2dof.errors import HeliRunError
 from heli_2dof.batch import STATUSES
 from heli_2dof.campaign import (
     BIAS_STEP_V,
@@ -354,16 +355,24 @@ def markdown(summary: dict[str, Any]) -> str:
         body = [[x["fault"], x["n"], x["below_pitch"], x["below_yaw"], x["below_both"], x["below_max_axes"]]
                 for x in summary["comparison"]]
         w.append(_md_table(["fault", "n", "pitch", "yaw", "both axes", "max over axes"], body))
+    if c.get("worst_bags_pending"):
+        w.append("\n**Worst-case bags: being written (the worst cases are re-run now); this file is written "
+                 "again when they are done.**\n")
     if c.get("worst_bags_interrupted"):
         w.append("\n**Interrupted while writing the worst-case bags: the table below lists those written.**\n")
     if summary["worst"]:
         w.append("\n## Worst cases (re-run alone, bag written)\n\n")
         body = [[x["controller"], x["fault"], x["index"], x["status"], x.get("diverged_at_s", math.nan),
                  x["rms_post_pitch_deg"], x["rms_post_yaw_deg"], x.get("bag") or "-",
-                 x.get("rerun_max_diff_deg", "-"), "yes" if x.get("rerun_matches") else "NO"]
+                 x.get("rerun_max_diff_deg"),
+                 "FAILED" if x.get("error") else "yes" if x.get("rerun_matches") else "NO"]
                 for x in summary["worst"]]
         w.append(_md_table(["controller", "fault", "index", "status", "diverged at [s]", "post RMS pitch [deg]",
                             "post RMS yaw [deg]", "bag", "re-run max diff [deg]", "re-run matches"], body))
+        failed = [x for x in summary["worst"] if x.get("error")]
+        if failed:
+            w.append("\n**Re-runs that failed (no bag):**\n\n")
+            w.append("".join(f"- {x['controller']} {x['fault']} #{x['index']}: {x['error']}\n" for x in failed))
     w.append(
         "\n## Definitions\n\n"
         f"- e = y - yd in deg; pre window [{c['transient_s']:g} s, onset), post window [onset, end], onset = first "
@@ -422,25 +431,40 @@ def plot_distributions(result: CampaignResult, path: Path) -> Path:
 
 
 def _write_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` as UTF-8 (whatever the locale) to ``path`` through a temporary file, so
+    that a reader never sees a half-written file."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # only left when the write failed
     return path
 
 
 def write_outputs(out: Path, result: CampaignResult, meta: dict[str, Any],
-                  worst: Sequence[dict[str, Any]] = ()) -> list[Path]:
-    """summary.csv, summary.json, summary.md and distributions.png in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    summary = summary_dict(result, meta, worst)
-    files = [
-        _write_atomic(out / "summary.csv", csv_text(rows(result))),
-        _write_atomic(out / "summary.json", json_text(summary)),
-        _write_atomic(out / "summary.md", markdown(summary)),
-    ]
-    if any(d.any() for d in result.done.values()):
-        tmp = out / ".distributions.tmp.png"
-        plot_distributions(result, tmp)
-        os.replace(tmp, out / "distributions.png")
-        files.append(out / "distributions.png")
+                  worst: Sequence[dict[str, Any]] = (), *, plot: bool = True) -> list[Path]:
+    """summary.csv, summary.json, summary.md and (``plot``) distributions.png in ``out``.
+
+    Each file is replaced atomically, so this can be called again with more ``worst``
+    records (``plot=False`` keeps the figure, which does not depend on them).  Raises
+    HeliRunError (one line) when a file cannot be written.
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        summary = summary_dict(result, meta, worst)
+        files = [
+            _write_atomic(out / "summary.csv", csv_text(rows(result))),
+            _write_atomic(out / "summary.json", json_text(summary)),
+            _write_atomic(out / "summary.md", markdown(summary)),
+        ]
+        if any(d.any() for d in result.done.values()):
+            if plot:
+                tmp = out / ".distributions.tmp.png"
+                plot_distributions(result, tmp)
+                os.replace(tmp, out / "distributions.png")
+            files.append(out / "distributions.png")
+    except OSError as exc:
+        raise HeliRunError(f"cannot write the campaign summary in {str(out)!r}: "
+                           f"{exc.strerror or exc.__class__.__name__} ({exc.filename or out})") from None
     return files

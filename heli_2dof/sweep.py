@@ -12,9 +12,15 @@ and, unless ``--no-bags``, ``worst/<controller>/<fault>_<index>/``: the worst sc
 controller and fault kind, re-run alone through :func:`heli_2dof.runs.simulate_to_bag`, whose
 metrics are checked against the batch's.
 
+The output folder is created (and checked writable) before the first chunk runs.  summary.*
+is written as soon as the campaign is done, before the worst cases are re-run, and again
+after the re-runs; a re-run that fails is reported (one line on stderr, and in the summary)
+and the others go on.
+
 Exit status: 0 when the campaign ran (whatever the acceptance verdict, unless ``--check``:
-then 1 on FAIL), 2 for bad input, 1 for a failed run, 130 after Ctrl-C (a partial summary,
-marked INTERRUPTED, is written).
+then 1 on FAIL), 2 for bad input, 1 for a failed run (also when a worst-case re-run failed;
+the summary is written all the same), 130 after Ctrl-C (a partial summary, marked
+INTERRUPTED, is written).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import math
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -81,20 +88,46 @@ def _onset(text: str) -> tuple[float, float]:
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
+    """Refuse, before anything runs, an --out that is not a folder, cannot become one, or
+    holds files of others (or of an earlier campaign, without ``overwrite``)."""
     if out.exists() and not out.is_dir():
         raise HeliInputError(f"--out {str(out)!r}: exists and is not a folder")
+    parent = out.absolute().parent
+    while not parent.exists() and parent != parent.parent:  # the nearest existing ancestor
+        parent = parent.parent
+    if not out.exists() and not parent.is_dir():
+        raise HeliInputError(f"--out {str(out)!r}: cannot create the folder: {str(parent)!r} is not a folder")
     if out.is_dir() and any(out.iterdir()):
         if not overwrite:
             raise HeliInputError(f"--out {str(out)!r}: not empty; pass --overwrite to replace an earlier campaign's outputs")
         others = sorted(p.name for p in out.iterdir() if p.name not in OUTPUTS and not p.name.startswith("."))
+        worst = out / "worst"
+        if worst.is_symlink() or (worst.exists() and not worst.is_dir()):
+            others.insert(0, "worst")  # heli sweep writes a folder there
         if others:
             raise HeliInputError(f"--out {str(out)!r}: holds files that heli sweep did not write ({others[0]!r}); "
                                  "choose another folder")
 
 
+def _create_out(out: Path) -> None:
+    """Create --out (and its parents) and check that a file can be written in it; called
+    when the campaign is checked and about to start (HeliInputError, one line)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".heli-sweep-", suffix=".probe"):
+            pass
+    except OSError as exc:
+        raise HeliInputError(f"--out {str(out)!r}: cannot create the folder or write in it: "
+                             f"{exc.strerror or exc.__class__.__name__}") from None
+
+
 def _rerun_worst(base, result, out: Path) -> tuple[list[dict[str, Any]], bool]:
-    """Re-run each worst case alone into a bag; compare its metrics with the batch's."""
-    from heli_2dof.campaign import scenario_config
+    """Re-run each worst case alone into a bag; compare its metrics with the batch's.
+
+    Returns the records (one per worst case; a failed re-run has ``error``, the exception on
+    one line, and no bag) and whether Ctrl-C stopped the re-runs.
+    """
+    from heli_2dof.campaign import error_text, scenario_config
     from heli_2dof.campaign_summary import worst_cases
     from heli_2dof.analysis import AXES
     from heli_2dof.batch import STATUSES
@@ -117,6 +150,13 @@ def _rerun_worst(base, result, out: Path) -> tuple[list[dict[str, Any]], bool]:
         except KeyboardInterrupt:
             shutil.rmtree(bag, ignore_errors=True)  # the half-done re-run
             return records, True
+        except Exception as exc:  # noqa: BLE001 - one failed re-run must not lose the others (or the summary)
+            shutil.rmtree(bag, ignore_errors=True)  # whatever it left is not a complete bag
+            rec.update({"bag": None, "rerun_status": None, "rerun_max_diff_deg": None, "rerun_matches": False,
+                        "error": error_text(exc)})
+            records.append(rec)
+            print(f"heli sweep: error: re-run of {ctrl} {fault} #{i} failed, no bag: {rec['error']}", file=sys.stderr)
+            continue
         diff = 0.0
         for j, axis in enumerate(AXES):
             for w in ("pre", "post"):
@@ -142,6 +182,7 @@ def cmd_sweep(args) -> int:
     from heli_2dof.progress import Progress
     from heli_2dof.scenario import CONTROLLERS
     from heli_2dof.validate import as_float
+    from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ
 
     def _terminate(signum, frame):
         raise KeyboardInterrupt
@@ -165,25 +206,40 @@ def cmd_sweep(args) -> int:
     if args.scheduler is not None and args.workers is not None:
         raise HeliInputError("--workers: applies to local runs only; with --scheduler the cluster's workers run the chunks")
     out = Path(args.out)
-    _check_out(out, args.overwrite)
+    try:
+        _check_out(out, args.overwrite)
+    except OSError as exc:  # e.g. a parent that cannot be searched
+        raise HeliInputError(f"--out {str(out)!r}: cannot inspect the folder: {exc.strerror or exc}") from None
 
     progress = Progress("heli sweep (scenario-seconds)", spec.scenarios * spec.duration_s * len(controllers))
+    outcome = "failed"
     try:
         result = run_campaign(base, spec, controllers, workers=args.workers, chunk=args.chunk,
-                              scheduler=args.scheduler, connect_timeout_s=connect_timeout, progress=progress)
+                              scheduler=args.scheduler, connect_timeout_s=connect_timeout, progress=progress,
+                              on_start=lambda: _create_out(out))
+        outcome = "interrupted" if result.interrupted else "done"
+    except KeyboardInterrupt:  # before the chunks started (the campaign catches it later)
+        outcome = "interrupted"
+        raise
     finally:
-        progress.close()
-    meta = {"config": str(args.config), "overrides": list(args.set),
-            "physics_rate_hz": plant.get("physics_rate_hz", 10000.0), "command": "heli " + " ".join(sys.argv[1:])}
+        progress.close(outcome)
+    # physics_rate_hz was validated by run_campaign's checks (plant_from_config)
+    meta = {"config": _text(str(args.config)), "overrides": [_text(o) for o in args.set],
+            "physics_rate_hz": plant.get("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ),
+            "command": _text("heli " + " ".join(sys.argv[1:]))}
     if args.overwrite:
-        shutil.rmtree(out / "worst", ignore_errors=True)
+        shutil.rmtree(out / "worst", ignore_errors=True)  # a folder (_check_out)
     worst: list[dict[str, Any]] = []
     interrupted = result.interrupted
-    if not interrupted and not args.no_bags:
+    rerun = not interrupted and not args.no_bags
+    # the campaign's summary first: a failure (or a kill) during the re-runs cannot lose it
+    files = write_outputs(out, result, {**meta, "worst_bags_pending": True} if rerun else meta)
+    if rerun:
         worst, interrupted = _rerun_worst(base, result, out)
         if interrupted:  # the campaign is complete, only some worst-case bags are missing
             meta["worst_bags_interrupted"] = True
-    files = write_outputs(out, result, meta, worst)
+        files = write_outputs(out, result, meta, worst, plot=False)
+    failed = [w for w in worst if w.get("error")]
     checks = acceptance(result)
     text = verdict(checks, result)
     print(f"heli sweep: {spec.scenarios} scenarios x {len(controllers)} controllers, {spec.rate_hz:g} Hz, "
@@ -193,18 +249,30 @@ def cmd_sweep(args) -> int:
         print(f"  [{c['scope']}] {c['check']}: {c['value']:.4g} (limit {c['limit']:g}) {mark}")
     print(f"acceptance: {text}")
     for rec in worst:
-        if not rec["rerun_matches"]:
+        if not rec["rerun_matches"] and not rec.get("error"):
             print(f"heli sweep: warning: re-run of {rec['controller']} #{rec['index']} differs from the batch by "
                   f"{rec['rerun_max_diff_deg']:.3g} deg (status {rec['rerun_status']} vs {rec['status']})", file=sys.stderr)
-    print("wrote " + ", ".join(str(f) for f in files) + (f", {len(worst)} worst-case bags in {out / 'worst'}" if worst else ""))
+    bags = len(worst) - len(failed)
+    print("wrote " + ", ".join(str(f) for f in files) + (f", {bags} worst-case bags in {out / 'worst'}" if bags else ""))
     if interrupted:
         what = ("some worst-case bags were not written" if meta.get("worst_bags_interrupted")
                 else "the summary is partial and marked INTERRUPTED")
         print(f"heli sweep: interrupted; {what}", file=sys.stderr)
         return 130
+    if failed:
+        print(f"heli sweep: run failed: {len(failed)} of {len(worst)} worst-case re-runs failed (listed in "
+              f"{out / 'summary.md'}); the campaign's summary is complete", file=sys.stderr)
+        return 1
     if args.check and text != "PASS":
         return 1
     return 0
+
+
+def _text(arg: str) -> str:
+    """A command-line string as text for the summary: in an ASCII locale Python keeps the
+    bytes it cannot decode as lone surrogates; they are decoded as UTF-8 here (U+FFFD where
+    they are not UTF-8), so that the UTF-8 summary files can hold them."""
+    return arg.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 def _kinds(what: str) -> tuple[str, ...]:

@@ -24,6 +24,9 @@ from heli_sim.params import CENTRIPETAL_FORMS, PlantParams, get_param_set
 
 QUANSER_VOLTAGE_LIMIT_V = (24.0, 15.0)
 QUANSER_ENCODER_COUNTS = (4096, 8192)
+#: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
+#: (DESIGN.md section 3).
+DEFAULT_PHYSICS_RATE_HZ = 10000.0
 
 
 @dataclass
@@ -33,7 +36,7 @@ class Plant:
     params: PlantParams
     uncertainty: Uncertainty
     integrator: str = "rk4"
-    physics_rate_hz: float = 10000.0
+    physics_rate_hz: float = DEFAULT_PHYSICS_RATE_HZ
     control_rate_hz: float = 1000.0
     x0: np.ndarray = None  # type: ignore[assignment]
     voltage_limit_v: np.ndarray | None = None
@@ -131,7 +134,7 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
     saturation = as_bool(k("saturation"), cfg.get("saturation", False))
     quantization = as_bool(k("quantization"), cfg.get("quantization", False))
     noise = as_vector(k("noise_std"), cfg.get("noise_std", [0.0, 0.0, 0.0, 0.0]), 4, nonnegative=True)
-    physics = as_float(k("physics_rate_hz"), cfg.get("physics_rate_hz", 10000.0), positive=True)
+    physics = as_float(k("physics_rate_hz"), cfg.get("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ), positive=True)
     control = as_float(k("control_rate_hz"), cfg.get("control_rate_hz", 1000.0), positive=True)
     return Plant(
         params=params,

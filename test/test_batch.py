@@ -6,7 +6,8 @@
 * BatchFaults equals FaultSet.apply for every fault type, over time, also for chains;
 * a row that diverges (state bounds, non-finite command) stops exactly where run_sampled
   stops, and the other rows are not affected;
-* the streamed metrics equal heli_2dof.analysis.metrics of the run's bag.
+* the streamed metrics equal heli_2dof.analysis.metrics of the run's bag;
+* scenarios whose controllers (config sections) or plant models differ are refused.
 """
 
 from __future__ import annotations
@@ -214,3 +215,34 @@ def test_streamed_metrics_equal_analysis_metrics_of_the_bag(tmp_path):
                     want = getattr(res, f"{name}_{w}_deg")[i, j]
                     assert win[key] == pytest.approx(want, rel=1e-12, abs=1e-15, nan_ok=True), (i, axis, w, key)
             assert m["voltage_cmd"][("Vp", "Vy")[j]]["peak_v"] == pytest.approx(res.peak_u_v[i, j], rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- shared parts
+@pytest.mark.parametrize(("controller", "override", "where"), [
+    ("adaptive", "adaptive_controller.k1=[20.0,25.0]", "controller.gains.k1"),
+    ("adaptive", "adaptive_controller.rbf_width=0.6", "controller.rbf."),
+    ("adaptive", "adaptive_controller.kappa0=0.5", "controller._c0"),
+    ("conventional", "adaptive_controller.printed_signs=true", "controller.printed_signs"),
+    ("lqr_i", "lqr_controller.qi=[100.0,150.0,100.0,200.0,50.0,50.0]", "controller._gains"),
+    ("lqr", "lqr_controller.param_set=quanser", "controller.params"),
+])
+def test_batch_refuses_scenarios_whose_controller_sections_differ(controller, override, where):
+    cfg = apply_overrides(CONFIGS["paper"], ["plant_sim.duration_s=0.2"])
+    other = apply_overrides(cfg, ["plant_sim.omega=[-1.0,0.9]", "reference.amplitude_deg=[5.0,8.0]"])
+    same = [build_scenario(c, controller, mode="sampled") for c in (cfg, other, cfg)]  # built separately
+    assert run_batch(same, 1000.0).n == 3  # equal sections: one batch
+    differing = same[:2] + [build_scenario(apply_overrides(cfg, [override]), controller, mode="sampled")]
+    with pytest.raises(ValueError, match=rf"scenario 2's {controller} controller differs from scenario 0's in "
+                                         rf"{where.replace('.', '[.]')}.*\(adaptive_controller or lqr_controller\)"):
+        run_batch(differing, 1000.0)
+
+
+def test_batch_refuses_another_plant_model_controller_type_or_duration():
+    cfg = apply_overrides(CONFIGS["paper"], ["plant_sim.duration_s=0.2"])
+    a = build_scenario(cfg, "lqr_i", mode="sampled")
+    with pytest.raises(ValueError, match="scenario 1 has another plant physics_rate_hz than scenario 0"):
+        run_batch([a, build_scenario(apply_overrides(cfg, ["plant_sim.physics_rate_hz=4000.0"]), "lqr_i", mode="sampled")], 1000.0)
+    with pytest.raises(ValueError, match=r"scenario 1 has another controller than scenario 0 \(lqr vs lqr_i\)"):
+        run_batch([a, build_scenario(cfg, "lqr", mode="sampled")], 1000.0)
+    with pytest.raises(ValueError, match="scenario 1 has another duration than scenario 0"):
+        run_batch([a, build_scenario(cfg, "lqr_i", mode="sampled", duration_s=0.3)], 1000.0)

@@ -1,5 +1,10 @@
 """`heli sweep`: seeded scenarios, campaign outputs, worst-case bags, pool and Dask, acceptance.
 
+Failure handling: an --out that cannot be created is refused before the campaign runs; the
+summary is written before the worst-case re-runs, a failed re-run is reported and the others
+go on; a chunk's unexpected exception is one line naming the chunk; the summary files are
+UTF-8 in any locale; the progress line says how the campaign ended.
+
 The acceptance tests (issue 5) run a small seeded campaign with config/realtime.yaml at
 1 kHz and at 500 Hz and assert the issue's thresholds on it.
 """
@@ -10,9 +15,11 @@ import contextlib
 import csv
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,14 +36,20 @@ from heli_2dof.campaign import (
     MULTISINE_FREQ_RAD_S,
     OMEGA_MAGNITUDE,
     CampaignSpec,
+    _run_inline,
+    _run_pool,
     draw_scenario,
+    error_text,
     run_campaign,
     scenario_config,
 )
 from heli_2dof.campaign_summary import csv_text, rows
 from heli_2dof.cli import main
 from heli_2dof.config import apply_overrides, load_config
+from heli_2dof.errors import HeliInputError, HeliRunError
 from heli_2dof.scenario import build_scenario
+from heli_2dof.sweep import _create_out
+from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, Plant, plant_from_config
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -165,6 +178,101 @@ def test_unreachable_scheduler_and_non_empty_out_are_bad_input(tmp_path):
     assert (other / "notes.txt").read_text() == "mine"
 
 
+def test_out_that_cannot_be_created_is_refused_before_the_campaign(tmp_path, capsys):
+    blocker = tmp_path / "afile"
+    blocker.write_text("not a folder")
+    code = main(["sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1", "--scenarios", "2",
+                 "--seed", "0", "--duration", "2", "--onset", "1,1.5", "--workers", "1", "--out", str(blocker / "sub")])
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    assert f"--out {str(blocker / 'sub')!r}: cannot create the folder: {str(blocker)!r} is not a folder" in lines[0]
+    assert "scenarios x" not in captured.out  # refused before the campaign ran
+    assert blocker.read_text() == "not a folder"
+    # what run_campaign calls before the first chunk (the creation itself, one line too)
+    with pytest.raises(HeliInputError, match=r"--out .*: cannot create the folder or write in it: Not a directory"):
+        _create_out(blocker / "sub" / "deeper")
+    _create_out(tmp_path / "new" / "out")
+    assert (tmp_path / "new" / "out").is_dir() and not any((tmp_path / "new" / "out").iterdir())  # probe removed
+
+
+def test_failed_worst_case_rerun_is_reported_and_the_summary_and_other_bags_are_written(tmp_path, monkeypatch, capsys):
+    import heli_2dof.runs as runs
+
+    out = tmp_path / "camp"
+    real = runs.simulate_to_bag
+    seen = []
+
+    def simulate_to_bag(cfg, controller, *, bag, **kw):
+        summary = json.loads((out / "summary.json").read_text())  # written before the re-runs
+        seen.append((controller, summary["campaign"].get("worst_bags_pending"), len(summary["rows"])))
+        if controller == "lqr_i" and not bag.parent.exists():
+            bag.parent.parent.mkdir(parents=True, exist_ok=True)
+            bag.parent.write_text("blocks worst/lqr_i/")  # the real writer fails on it (a BagError)
+        return real(cfg, controller, bag=bag, **kw)
+
+    monkeypatch.setattr(runs, "simulate_to_bag", simulate_to_bag)
+    code = main(["sweep", "--config", str(PAPER), *[a for o in PAPER_SAMPLED for a in ("--set", o)],
+                 "--scenarios", "3", "--seed", "2", "--duration", "2", "--onset", "1,1.5", "--faults", "loe,bias_step",
+                 "--workers", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    worst = summary["worst"]
+    failed = [w for w in worst if w.get("error")]
+    assert code == 1 and "Traceback" not in err, err
+    assert seen and all(pending is True and n == 6 for _, pending, n in seen)  # complete summary, re-runs pending
+    assert [c for c, _, _ in seen] == [w["controller"] for w in worst]  # every worst case was tried
+    assert "worst_bags_pending" not in summary["campaign"] and len(summary["rows"]) == 6
+    assert {w["controller"] for w in failed} == {"lqr_i"} and all(w["controller"] == "lqr_i" for w in failed)
+    assert len(failed) == sum(w["controller"] == "lqr_i" for w in worst) >= 1
+    for w in failed:
+        assert w["error"].startswith("BagError: ") and "\n" not in w["error"] and w["bag"] is None
+        assert not w["rerun_matches"]
+    for w in worst:
+        if w["controller"] == "adaptive":
+            assert w["rerun_matches"] and (out / w["bag"] / "metadata.yaml").is_file(), w
+    lines = [ln for ln in err.splitlines() if "failed, no bag: BagError:" in ln]
+    assert len(lines) == len(failed) and all(ln.startswith("heli sweep: error: re-run of lqr_i ") for ln in lines)
+    assert f"{len(failed)} of {len(worst)} worst-case re-runs failed" in err
+    md = (out / "summary.md").read_text()
+    assert "Re-runs that failed (no bag)" in md and md.count("BagError") == len(failed)
+    assert (out / "distributions.png").is_file()
+
+
+def test_unexpected_worker_exception_is_one_line_naming_the_chunk():
+    assert error_text(RuntimeError("first line\nsecond")) == "RuntimeError: first line"
+    assert error_text(KeyError()) == "KeyError"
+    spec = CampaignSpec(6, 0, 1000.0, 1.0, onset_s=(0.2, 0.5)).validated()
+    bad = ([], spec, [3, 4, 5], "adaptive")  # not a config: an AttributeError inside run_chunk
+    with pytest.raises(HeliRunError) as inline:
+        list(_run_inline([bad]))
+    msg = str(inline.value)
+    assert "chunk of scenarios 3-5 (adaptive) failed: AttributeError: 'list' object has no attribute" in msg
+    with pytest.raises(HeliRunError) as pooled:  # raised in a real worker process
+        list(_run_pool([bad], 1))
+    msg = str(pooled.value)
+    assert "chunk of scenarios 3-5 (adaptive) failed in a worker process: AttributeError:" in msg
+    assert "\n" not in msg
+
+
+def test_summary_files_are_utf8_in_an_ascii_locale(tmp_path):
+    cfg = tmp_path / "paramètres.yaml"  # a non-ASCII path, written into summary.md
+    cfg.write_text("".join(ln for ln in PAPER.read_text().splitlines(keepends=True) if "physics_rate_hz" not in ln))
+    env = {**os.environ, "LC_ALL": "C", "LANG": "C", "PYTHONUTF8": "0", "PYTHONCOERCECLOCALE": "0"}
+    out = tmp_path / "out"
+    r = heli("sweep", "--config", str(cfg), "--set", "adaptive_controller.lambda=0.1", "--scenarios", "2",
+             "--seed", "3", "--duration", "1.2", "--onset", "0.5,0.8", "--faults", "loe", "--workers", "1",
+             "--no-bags", "--out", str(out), env=env)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert "paramètres.yaml" in (out / "summary.md").read_text(encoding="utf-8")
+    assert json.loads((out / "summary.json").read_text(encoding="utf-8"))["campaign"]["config"] == str(cfg)
+    # the physics rate the config leaves out is the plant's one default
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["campaign"]["physics_rate_hz"] == DEFAULT_PHYSICS_RATE_HZ
+    assert plant_from_config({}).physics_rate_hz == DEFAULT_PHYSICS_RATE_HZ
+    assert Plant.__dataclass_fields__["physics_rate_hz"].default == DEFAULT_PHYSICS_RATE_HZ
+
+
 # ----------------------------------------------------------------------------- outputs
 def test_campaign_writes_summary_and_worst_case_bags_that_analyze_to_the_same_numbers(tmp_path):
     out = tmp_path / "camp"
@@ -235,6 +343,10 @@ def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
          "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "40", "--seed", "1", "--duration", "20",
          "--out", str(out), "--workers", "2", "--chunk", "2"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    reader = threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True)
+    reader.start()
+    label = "heli sweep (scenario-seconds):"
     try:
         deadline = time.monotonic() + 30
         children: list = []
@@ -242,15 +354,23 @@ def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
             time.sleep(0.2)
             children = [c for c in psutil.Process(p.pid).children() if "python" in c.name()]
         assert len(children) >= 2, "the worker processes did not start"
-        time.sleep(2.0)
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and not any(ln.startswith(label) for ln in err_lines):
+            time.sleep(0.2)  # chunks finish and the progress line is shown
+        time.sleep(0.5)
         p.send_signal(signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=30)
+        p.wait(timeout=30)
+        reader.join(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
+    stderr = "".join(err_lines)
     assert p.returncode == 130, stderr
     assert "Traceback" not in stderr and "interrupted" in stderr
+    progress = [ln for ln in err_lines if ln.startswith(label)]
+    assert progress, stderr
+    assert progress[-1].startswith(f"{label} interrupted in ") and f"{label} done" not in stderr, stderr
     md = (out / "summary.md").read_text()
     assert "INTERRUPTED: partial campaign" in md
     assert json.loads((out / "summary.json").read_text())["campaign"]["interrupted"] is True

@@ -54,7 +54,7 @@ from heli_2dof.nodes.common import (
 from heli_2dof.validate import as_bool, as_choice, as_float, as_int
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP
 from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, get_param_set
-from heli_sim.plant import PLANT_KEYS, QUANSER_ENCODER_COUNTS, QUANSER_VOLTAGE_LIMIT_V, plant_from_config
+from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, PLANT_KEYS, QUANSER_ENCODER_COUNTS, QUANSER_VOLTAGE_LIMIT_V, plant_from_config
 
 NODE_NAME = "plant_sim"
 MODES = ("lockstep", "realtime")
@@ -94,7 +94,7 @@ def plant_specs(centripetal_default: str = "printed") -> list[ParamSpec]:
                   constraints="a number in [-0.99, 10.0]"),
         ParamSpec("integrator", "rk4", "fixed-step integrator of the physics substeps", True,
                   constraints=f"one of {'|'.join(FIXED_STEP)}"),
-        ParamSpec("physics_rate_hz", 10000.0, "physics (integration substep) rate in Hz", True, low=0.0,
+        ParamSpec("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate in Hz", True, low=0.0,
                   constraints="> 0"),
         ParamSpec("control_rate_hz", 1000.0, "control (sample) rate in Hz; period_ns = round(1e9 / rate)", True,
                   low=0.0, constraints="> 0"),
