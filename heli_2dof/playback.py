@@ -9,7 +9,10 @@ and while publishing is here, in plain Python, so that it is tested on its own:
 * :func:`playback_qos` -- the QoS a replay publisher offers, from the offered profiles the
   bag recorded for the topic (``offered_qos_profiles``, see :mod:`heli_bag.qos`);
 * :class:`Timeline` and :func:`schedule` -- the schedule: every message, in log-time order,
-  with the wall-time offset at which it is published, and the ``/clock`` ticks.
+  with the wall-time offset at which it is published, and the ``/clock`` ticks;
+* :func:`plan` -- all of the above checked against one bag, once, for both: every option of
+  a replay (:class:`Options`) becomes a :class:`Plan` or a one-line error naming the option
+  the way its user gave it (``replay.rate`` for the node, ``--rate`` for ``heli replay``).
 
 Time.  ``begin_ns = bag start + start_offset`` is the first bag time replayed; messages
 logged earlier are skipped.  A message logged at ``t`` is published ``(t - begin_ns) / rate``
@@ -30,17 +33,21 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 from heli_2dof.errors import BagError, ConfigError
 from heli_2dof.topics import CLOCK
-from heli_2dof.validate import as_float
+from heli_2dof.validate import as_bool, as_float
 
 __all__ = [
     "CLOCK",
     "MIN_LOOP_PERIOD_NS",
+    "PARAMETER_NAMES",
+    "BagSpan",
     "Event",
+    "Options",
+    "Plan",
     "Timeline",
     "bag_qos_profiles",
     "check_rate",
@@ -49,10 +56,13 @@ __all__ = [
     "is_topic_name",
     "parse_remap",
     "parse_remaps",
+    "plan",
     "plan_outputs",
     "playback_qos",
+    "resume_offset_s",
     "schedule",
     "select_topics",
+    "stopped_text",
 ]
 
 #: Shortest wall time of one pass of a looped replay (1 ms).
@@ -318,3 +328,131 @@ def schedule(read: Messages, timeline: Timeline, *, loop: bool = False, clock: b
 def clock_period_text(clock_rate_hz: float) -> str:
     """How the clock ticks, for log lines."""
     return "at each log time" if clock_rate_hz == 0 else f"at {clock_rate_hz:g} Hz"
+
+
+# ----------------------------------------------------------------------------- the plan
+#: How :func:`plan`'s errors name each option by default: the ``replay`` node's parameter
+#: names (``remap``: the remapping rules).  ``heli replay`` names them by its flags.
+PARAMETER_NAMES: Mapping[str, str] = {
+    "rate": "rate", "start_offset_s": "start_offset_s", "topics": "topics", "loop": "loop", "clock": "clock",
+    "clock_rate_hz": "clock_rate_hz", "wait_for_subscribers_s": "wait_for_subscribers_s", "remap": "remapping"}
+
+
+class BagSpan(Protocol):
+    """What :func:`plan` reads of a bag; a :class:`heli_bag.BagReader` is one."""
+
+    topics: Mapping[str, str]  # topic -> pkg/msg/Type
+    start_time_ns: int
+    end_time_ns: int
+
+
+@dataclass(frozen=True)
+class Options:
+    """The options of one replay, as given; :func:`plan` checks them.
+
+    The fields are the ``replay`` node's parameters, and ``remap``: ``FROM:=TO`` rules
+    (``heli replay --remap``; the node gets its remapping from rcl instead).  ``names`` says
+    how errors name each field (missing ones: :data:`PARAMETER_NAMES`).
+    """
+
+    rate: Any = 1.0
+    start_offset_s: Any = 0.0
+    topics: Any = None
+    loop: Any = False
+    clock: Any = False
+    clock_rate_hz: Any = 0.0
+    wait_for_subscribers_s: Any = 0.0
+    remap: Sequence[str] = ()
+    names: Mapping[str, str] = field(default_factory=dict)
+
+    def name(self, key: str) -> str:
+        """How errors name option ``key`` (a field name)."""
+        return self.names.get(key, PARAMETER_NAMES[key])
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One checked replay of one bag (:func:`plan`).
+
+    ``selected``: the topics asked for (``Options.topics``, or all); ``outputs``: {bag topic:
+    name it is published on}, in replay order; ``dropped``: selected topics that are not
+    replayed (the bag's ``/clock`` when the replay publishes its own); ``remaps``: the
+    ``Options.remap`` rules as {FROM: TO}.
+    """
+
+    timeline: Timeline
+    bag_start_ns: int
+    start_offset_s: float
+    selected: tuple[str, ...]
+    outputs: dict[str, str]
+    dropped: tuple[str, ...]
+    remaps: dict[str, str]
+    loop: bool
+    clock: bool
+    clock_rate_hz: float
+    wait_s: float
+
+    @property
+    def rate(self) -> float:
+        return self.timeline.rate
+
+    def resume_offset_s(self, next_ns: int) -> float:
+        """:func:`resume_offset_s` of this bag."""
+        return resume_offset_s(self.bag_start_ns, next_ns)
+
+
+def plan(bag: BagSpan, options: Options, resolve: Callable[[str], str] | None = None) -> Plan:
+    """Check ``options`` against ``bag``: the replay to run, or one error naming the option.
+
+    The ``replay`` node and ``heli replay`` (before any DDS) both call it.  Checks, in order:
+    rate > 0 and start offset >= 0 (:func:`check_rate`, :func:`check_start_offset`), ``loop``
+    and ``clock`` booleans, ``clock_rate_hz >= 0`` and > 0 only with ``clock``,
+    ``wait_for_subscribers_s >= 0``; ``topics`` among the bag's (:func:`select_topics`);
+    the ``remap`` rules (:func:`parse_remaps`), each FROM one of the selected topics; the
+    published names (:func:`plan_outputs`, with ``resolve`` -- rcl's remapping in the node --
+    or else the ``remap`` rules); the start offset within the bag (:meth:`Timeline.for_bag`).
+    Raises :class:`ConfigError`, or :class:`BagError` for a topic the bag does not have.
+    """
+    n = options.name
+    rate = check_rate(options.rate, n("rate"))
+    offset = check_start_offset(options.start_offset_s, n("start_offset_s"))
+    loop = as_bool(n("loop"), options.loop)
+    clock = as_bool(n("clock"), options.clock)
+    clock_rate_hz = as_float(n("clock_rate_hz"), options.clock_rate_hz, nonnegative=True)
+    if clock_rate_hz > 0 and not clock:
+        raise ConfigError(f"{n('clock_rate_hz')}: only with {n('clock')} (no /clock is published without it)")
+    wait_s = as_float(n("wait_for_subscribers_s"), options.wait_for_subscribers_s, nonnegative=True)
+    available = list(bag.topics)
+    selected = select_topics(available, options.topics, n("topics"))
+    rules = parse_remaps(options.remap, available, n("remap"))
+    for src, dst in rules.items():
+        if src not in selected:
+            raise ConfigError(f"{n('remap')} '{src}:={dst}': {src} is not replayed; the selected topics "
+                              f"({n('topics')}) are: {', '.join(selected)}")
+    outputs, dropped = plan_outputs(selected, resolve if resolve is not None else (lambda t: rules.get(t, t)),
+                                    clock=clock, clock_rate_hz=clock_rate_hz, key=n("remap"))
+    timeline = Timeline.for_bag(bag.start_time_ns, bag.end_time_ns, rate=rate, start_offset_s=offset,
+                                rate_key=n("rate"), offset_key=n("start_offset_s"))
+    return Plan(timeline=timeline, bag_start_ns=bag.start_time_ns, start_offset_s=offset, selected=tuple(selected),
+                outputs=outputs, dropped=tuple(dropped), remaps=rules, loop=loop, clock=clock,
+                clock_rate_hz=clock_rate_hz, wait_s=wait_s)
+
+
+def resume_offset_s(bag_start_ns: int, next_ns: int) -> float:
+    """The start offset (s after the bag's start) that resumes a replay stopped before bag time
+    ``next_ns`` (the first event it had not published).
+
+    Rounded down to the millisecond, so that a replay started there skips nothing; what was
+    logged in that millisecond before ``next_ns`` is replayed again.
+    """
+    return max(0, next_ns - bag_start_ns) // 1_000_000 / 1_000
+
+
+def stopped_text(offset_s: float, resume_option: str) -> str:
+    """``stopped at 3.210 s into the bag (use --start-offset 3.210 to resume)``.
+
+    ``offset_s`` is a :func:`resume_offset_s`; ``resume_option`` formats it as its user
+    gives it: ``"--start-offset {}"`` (``heli replay``), ``"-p start_offset_s:={}"`` (node).
+    """
+    at = f"{offset_s:.3f}"
+    return f"stopped at {at} s into the bag (use {resume_option.format(at)} to resume)"

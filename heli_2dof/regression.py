@@ -24,10 +24,13 @@ The controller is stepped exactly as the controller node does it
 
 Which samples.  Only states that the recorded controller answered (a command with the same
 stamp is in the bag) are stepped and compared; a state without one was never seen by the
-controller (a real-time run that dropped it) and is skipped and counted.  A state whose
-reference of the same stamp is missing (real time: the reference stream lagged) gets the
-newest earlier reference, as the node's "newest reference" rule, and is counted too: such a
-bag replays only approximately.
+controller (a real-time run that dropped it) and is skipped and counted
+(``skipped_states``).  A state whose reference of the same stamp is missing (real time: the
+reference stream lagged) gets the newest earlier reference, as the node's "newest
+reference" rule, and is counted too (``approx_refs``): such a bag replays only
+approximately.  An answered state with no reference at or before its stamp (a recording that
+began before the reference stream) cannot be stepped: it is skipped and counted on its own
+(``no_reference_states``).  The report notes each count that is not 0.
 
 Refused, with a one-line :class:`BagError`: a bag without the three topics, one recorded in
 continuous mode (``heli sim --mode continuous``: its commands are samples of the continuous
@@ -90,6 +93,7 @@ class Recording:
     controller: str | None = None  # from the heli/run status
     mode: str | None = None
     skipped_states: int = 0  # states without a recorded command: not stepped
+    no_reference_states: int = 0  # answered states with no reference at or before their stamp: not stepped
     approx_refs: int = 0  # states without a reference of the same stamp: newest earlier one used
     status: dict[str, str] = field(default_factory=dict)
 
@@ -108,17 +112,25 @@ def _first_by_stamp(stamps: list[int], rows: list[Any]) -> tuple[np.ndarray, np.
 
 
 def _period_ns(stamps: np.ndarray, status: dict[str, str], path: Path) -> int:
+    """The control period: the most frequent spacing of the state stamps, else the ``rate_hz``
+    of the ``heli/run`` status (a bag with a single state)."""
     if stamps.size >= 2:
         d = np.diff(stamps)
         values, counts = np.unique(d[d > 0], return_counts=True)
         if values.size:
             return int(values[np.argmax(counts)])
+    why = f"bag {path}: cannot tell the control rate: fewer than 2 state samples"
     rate = status.get("rate_hz")
+    if rate is None:
+        raise BagError(f"{why} and no rate_hz in its heli/run status")
     try:
-        return control_period_ns(as_float("rate_hz", float(rate), positive=True))
+        value: Any = float(rate)
     except (TypeError, ValueError):
-        raise BagError(f"bag {path}: cannot tell the control rate: fewer than 2 state samples and no rate_hz "
-                       "in its heli/run status") from None
+        value = rate  # not a number: as_float says so, with the value
+    try:
+        return control_period_ns(as_float("rate_hz", value, positive=True))
+    except ConfigError as exc:
+        raise BagError(f"{why}, and the rate_hz of its heli/run status is invalid: {exc}") from None
 
 
 def load_recording(path: str | os.PathLike[str]) -> Recording:
@@ -182,7 +194,8 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
     return Recording(
         path=path, stamp_ns=s_stamps[keep], y=s_rows[keep], yd=ref[:, 0:2], yd_dot=ref[:, 2:4],
         yd_ddot=ref[:, 4:6], u=c_rows[ci[keep]], period_ns=period, controller=status.get("controller"),
-        mode=status.get("mode"), skipped_states=int(np.count_nonzero(~keep)),
+        mode=status.get("mode"), skipped_states=int(np.count_nonzero(~answered)),
+        no_reference_states=int(np.count_nonzero(answered & ~has_ref)),
         approx_refs=int(np.count_nonzero(keep & ~exact)), status=status)
 
 
@@ -213,6 +226,7 @@ class RegressionReport:
     #: (sample index, t in s, channel, |du| in V) of the first sample above the tolerance.
     first_exceed: tuple[int, float, str, float] | None
     skipped_states: int = 0
+    no_reference_states: int = 0
     approx_refs: int = 0
     non_finite: int = 0
 
@@ -269,7 +283,8 @@ def replay_through(bag: str | os.PathLike[str], cfg: Config, controller_name: st
     return RegressionReport(
         bag=rec.path, controller=controller_name, recorded_controller=rec.controller, mode=rec.mode,
         period_ns=rec.period_ns, samples=rec.n, channels=tuple(channels), tolerance_v=tol, first_exceed=first,
-        skipped_states=rec.skipped_states, approx_refs=rec.approx_refs, non_finite=non_finite)
+        skipped_states=rec.skipped_states, no_reference_states=rec.no_reference_states, approx_refs=rec.approx_refs,
+        non_finite=non_finite)
 
 
 def _num(x: float | None) -> str:
@@ -286,6 +301,7 @@ def format_report(r: RegressionReport) -> str:
     if r.recorded_controller is not None and r.recorded_controller != r.controller:
         lines.append(f"note: the bag was recorded with {r.recorded_controller}, replayed through {r.controller}")
     notes = ((r.skipped_states, "states without a recorded command (skipped)"),
+             (r.no_reference_states, "states without any reference at or before their stamp (skipped)"),
              (r.approx_refs, "states without a reference of their stamp (newest earlier used)"),
              (r.non_finite, "non-finite steps (0 V, as the node)"))
     lines += [f"note: {n} {what}" for n, what in notes if n]

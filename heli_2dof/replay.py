@@ -8,8 +8,12 @@
 Without ``--through`` the ``replay`` node (:mod:`heli_2dof.nodes.replay`) runs in this
 process: it is a DDS participant on the caller's ``ROS_DOMAIN_ID``, with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the caller set a range.  Every option is
-checked against the bag before DDS starts, so bad input exits 2 naming the option.  Exit
-status 0 at the end of the bag, 130 when stopped with Ctrl-C (or SIGTERM).
+checked against the bag before DDS starts (:func:`heli_2dof.playback.plan`, the node's own
+check), so bad input exits 2 naming the option.  Exit status 0 at the end of the bag, 130
+when stopped with Ctrl-C (or SIGTERM), which says once where, in bag time from the bag's
+start: ``stopped at 3.210 s into the bag (use --start-offset 3.210 to resume)``.  Errors,
+also the node's (a damaged chunk found while replaying), are one ``heli replay: error:``
+line and exit status 2.
 
 With ``--through`` nothing touches DDS: :func:`heli_2dof.regression.replay_through` steps the
 controller on the recorded states and references and prints the per-channel differences of
@@ -22,16 +26,24 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from heli_2dof.errors import ConfigError
 
+if TYPE_CHECKING:
+    from heli_2dof.playback import Plan
+
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-#: Options of the two forms; one form's options are refused in the other.
-_PLAYBACK_OPTIONS = {"rate": "--rate", "start_offset": "--start-offset", "topics": "--topics", "loop": "--loop",
-                     "clock": "--clock", "clock_rate": "--clock-rate", "remap": "--remap",
-                     "wait_for_subscribers": "--wait-for-subscribers"}
+#: Options of the two forms; one form's options are refused in the other.  Playback: argparse
+#: dest -> (field of :class:`heli_2dof.playback.Options`, flag).
+_PLAYBACK_OPTIONS = {"rate": ("rate", "--rate"), "start_offset": ("start_offset_s", "--start-offset"),
+                     "topics": ("topics", "--topics"), "loop": ("loop", "--loop"), "clock": ("clock", "--clock"),
+                     "clock_rate": ("clock_rate_hz", "--clock-rate"), "remap": ("remap", "--remap"),
+                     "wait_for_subscribers": ("wait_for_subscribers_s", "--wait-for-subscribers")}
+_PLAYBACK_FLAGS = {dest: flag for dest, (_, flag) in _PLAYBACK_OPTIONS.items()}
 _THROUGH_OPTIONS = {"config": "--config", "set": "--set", "tolerance": "--tolerance"}
+#: How ``heli replay`` says where a stopped replay resumes (:func:`heli_2dof.playback.stopped_text`).
+_RESUME = "--start-offset {}"
 
 
 def register(sub: Any) -> None:
@@ -75,7 +87,7 @@ def _given(args: argparse.Namespace, options: dict[str, str]) -> list[str]:
 def cmd_replay(args: argparse.Namespace) -> int:
     """The ``heli replay`` handler: one of the two forms (module docstring)."""
     if args.through is not None:
-        wrong = _given(args, _PLAYBACK_OPTIONS)
+        wrong = _given(args, _PLAYBACK_FLAGS)
         if wrong:
             raise ConfigError(f"{wrong[0]}: not an option of a regression replay (--through); it replays no messages")
         return _through(args)
@@ -100,65 +112,94 @@ def _through(args: argparse.Namespace) -> int:
 
 def _playback(args: argparse.Namespace) -> int:
     from heli_2dof import playback as pb
-    from heli_2dof.validate import as_float
     from heli_bag import BagReader
 
-    rate = pb.check_rate(1.0 if args.rate is None else args.rate, "--rate")
-    offset = pb.check_start_offset(0.0 if args.start_offset is None else args.start_offset, "--start-offset")
-    if args.clock_rate is not None and not args.clock:
-        raise ConfigError("--clock-rate: only with --clock")
-    clock_rate = as_float("--clock-rate", 0.0 if args.clock_rate is None else args.clock_rate, nonnegative=True)
-    wait_s = as_float("--wait-for-subscribers", args.wait_for_subscribers or 0.0, nonnegative=True)
+    given = {name: getattr(args, dest) for dest, (name, _) in _PLAYBACK_OPTIONS.items()
+             if getattr(args, dest) is not None}
+    options = pb.Options(**given, names=dict(_PLAYBACK_OPTIONS.values()))
     with BagReader(args.bag) as bag:  # everything checked against the bag before DDS starts
-        available = list(bag.topics)
-        selected = pb.select_topics(available, args.topics, "--topics")
-        rules = pb.parse_remaps(args.remap or [], available)
-        pb.plan_outputs(selected, lambda t: rules.get(t, t), clock=bool(args.clock), clock_rate_hz=clock_rate,
-                        key="--remap")
-        timeline = pb.Timeline.for_bag(bag.start_time_ns, bag.end_time_ns, rate=rate, start_offset_s=offset,
-                                       rate_key="--rate", offset_key="--start-offset")
-    return _run_node(str(args.bag), rate=rate, offset=offset, topics=args.topics, loop=bool(args.loop),
-                     clock=bool(args.clock), clock_rate=clock_rate, wait_s=wait_s, rules=rules,
-                     total_s=timeline.span_ns * 1e-9)
+        plan = pb.plan(bag, options)
+    return _run_node(str(args.bag), plan)
 
 
-def _run_node(bag: str, *, rate: float, offset: float, topics: list[str] | None, loop: bool, clock: bool,
-              clock_rate: float, wait_s: float, rules: dict[str, str], total_s: float) -> int:
-    """Run the ``replay`` node in this process until the end of the bag or Ctrl-C."""
+class _NotBuilt(Exception):
+    """The node could not be built: carries the input error out of ``run_node``, which would
+    print it with the standalone node's ``error:`` prefix."""
+
+
+def _check_executor() -> None:
+    """``HELI_EXECUTOR``, checked before DDS (``run_node`` would report it as the node does)."""
+    from heli_2dof.nodes.common import EXECUTOR_ENV, EXECUTORS
+
+    kind = os.environ.get(EXECUTOR_ENV, "").strip().lower()
+    if kind and kind not in EXECUTORS:
+        raise ConfigError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
+
+
+def _run_node(bag: str, plan: Plan) -> int:
+    """Run the ``replay`` node of ``plan`` in this process until the end of the bag or Ctrl-C,
+    and report how it ended, once."""
+    from rclpy.exceptions import ParameterException
     from rclpy.parameter import Parameter
 
-    from heli_2dof.nodes.common import run_node
+    from heli_2dof import playback as pb
+    from heli_2dof.errors import BagError, HeliInputError
+    from heli_2dof.nodes.common import RCLError, run_node
     from heli_2dof.nodes.replay import Replay
     from heli_2dof.progress import Progress
 
+    _check_executor()
     # A DDS participant: the caller's domain, loopback-only discovery unless the caller chose.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    overrides = [Parameter("bag", value=bag), Parameter("rate", value=rate), Parameter("start_offset_s", value=offset),
-                 Parameter("loop", value=loop), Parameter("clock", value=clock),
-                 Parameter("clock_rate_hz", value=clock_rate), Parameter("wait_for_subscribers_s", value=wait_s)]
-    if topics:
-        overrides.append(Parameter("topics", value=list(topics)))
+    overrides = [Parameter("bag", value=bag), Parameter("rate", value=plan.rate),
+                 Parameter("start_offset_s", value=plan.start_offset_s), Parameter("loop", value=plan.loop),
+                 Parameter("clock", value=plan.clock), Parameter("clock_rate_hz", value=plan.clock_rate_hz),
+                 Parameter("wait_for_subscribers_s", value=plan.wait_s)]
+    if plan.selected:
+        overrides.append(Parameter("topics", value=list(plan.selected)))
+    rules = plan.remaps
     cli_args = ["--ros-args"] + [a for src, dst in rules.items() for a in ("-r", f"{src}:={dst}")] if rules else None
     # Progress of one pass; a looped replay runs until Ctrl-C and shows none.
-    progress = None if loop else Progress(f"replay {os.path.basename(bag.rstrip('/'))}", total_s)
+    progress = None if plan.loop else Progress(f"replay {os.path.basename(bag.rstrip('/'))}",
+                                               plan.timeline.span_ns * 1e-9)
     made: list[Replay] = []
 
     def factory() -> Replay:
-        made.append(Replay(progress=progress, parameter_overrides=overrides, cli_args=cli_args))
+        try:
+            made.append(Replay(progress=progress, standalone=False, parameter_overrides=overrides,
+                               cli_args=cli_args))
+        except HeliInputError as exc:
+            raise _NotBuilt(exc) from None
+        except (ParameterException, RCLError) as exc:
+            text = str(exc).strip().splitlines()
+            raise _NotBuilt(ConfigError(text[0] if text else exc.__class__.__name__)) from None
         return made[0]
 
+    outcome = "failed"
     try:
         code = run_node(factory, args=[])
+        if code == EXIT_OK and made:
+            outcome = "done" if made[0].finished else "interrupted"
+    except _NotBuilt as exc:
+        raise exc.args[0] from None
+    except KeyboardInterrupt:  # a second Ctrl-C while closing
+        outcome = "interrupted"
+        raise
     finally:
         if progress is not None:
-            progress.close()
-    if code != EXIT_OK or not made:
+            progress.close(outcome)
+    if not made:
         return code
     node = made[0]
     published = sum(node.published.values())
+    if node.error is not None:  # a damaged chunk: the node stopped there
+        raise BagError(f"{node.error}; the replay stopped at {node.resume_offset_s:.3f} s into the bag, after "
+                       f"{published} messages")
+    if code != EXIT_OK:
+        return code
     if not node.finished:
-        print(f"heli replay: interrupted at bag time {node.bag_time_ns * 1e-9:.3f} s ({published} messages replayed)",
-              file=sys.stderr)
+        print(f"heli replay: interrupted: {pb.stopped_text(node.resume_offset_s, _RESUME)}; {published} messages "
+              "replayed", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"replayed {published} messages on {len(node.published)} topics from {bag}")
     return EXIT_OK

@@ -6,7 +6,10 @@
   1, the report names the channel); a wide ``--tolerance`` accepts it.
 * An ``heli sim --mode sampled`` lqr_i bag at 200 Hz replays exactly too (the discrete LQR
   design uses the bag's period), and through another controller the report notes it.
-* Samples without a recorded command or reference are handled as documented.
+* Samples without a recorded command or reference are handled as documented, and the two
+  reasons for skipping a state are counted and reported apart.
+* A single-state bag takes its period from the ``rate_hz`` of its ``heli/run`` status; a
+  missing and an invalid ``rate_hz`` are told apart.
 * Bad input exits 2 with one line: a missing --config, a continuous-mode bag, an unknown
   controller, a bag missing a topic, playback options with --through.
 * ``--through`` starts no DDS participant (rclpy is never initialised, rclpy.node never imported).
@@ -141,6 +144,64 @@ def test_unanswered_states_and_missing_references(sampled_bag: Path, tmp_path: P
     assert np.array_equal(load_recording(refs).yd[3], full.yd[2])
     assert "2 states without a reference of their stamp" in format_report(rep)
     assert not rep.passed and rep.first_exceed[0] == 3  # the replay departs exactly there
+
+
+def test_skipped_states_are_counted_by_reason(sampled_bag: Path, tmp_path: Path) -> None:
+    # the first two references and commands 50, 51, 52 missing: 2 states have no reference at
+    # all, 3 no command; reported apart, neither counted as the other
+    bag = tmp_path / "both"
+    _copy_without(sampled_bag, bag, lambda topic, k: (topic == tp.REFERENCE and k < 2)
+                  or (topic == tp.VOLTAGE_CMD and k in (50, 51, 52)))
+    rec = load_recording(bag)
+    assert (rec.n, rec.skipped_states, rec.no_reference_states, rec.approx_refs) == (95, 3, 2, 0)
+    assert rec.stamp_ns[0] == 2 * 5_000_000  # stepping starts at the first state with a reference
+    rep = replay_through(bag, load_config(PAPER), "lqr_i")
+    assert (rep.samples, rep.skipped_states, rep.no_reference_states) == (95, 3, 2)
+    notes = [line for line in format_report(rep).splitlines() if line.startswith("note:")]
+    assert notes == ["note: 3 states without a recorded command (skipped)",
+                     "note: 2 states without any reference at or before their stamp (skipped)"]
+    # a state with neither counts once, as unanswered
+    neither = tmp_path / "neither"
+    _copy_without(sampled_bag, neither, lambda topic, k: topic in (tp.REFERENCE, tp.VOLTAGE_CMD) and k == 0)
+    rec = load_recording(neither)
+    assert (rec.n, rec.skipped_states, rec.no_reference_states) == (99, 1, 0)
+
+
+def _single_state(src: Path, dst: Path, rate_hz: str | None) -> Path:
+    """The first state, reference and command of ``src``, and a heli/run status with ``rate_hz``."""
+    from heli_2dof import messages as m
+
+    with BagReader(src) as a, BagWriter(dst) as b:
+        for topic, type_name in a.topics.items():
+            b.add_topic(topic, type_name)
+        for topic in (tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD):
+            _, t, data = next(iter(a.raw_messages([topic])))
+            b.write_serialized(topic, data, t)
+        values = {"status": "completed", "controller": "lqr_i", "mode": "sampled"}
+        if rate_hz is not None:
+            values["rate_hz"] = rate_hz
+        b.write(tp.DIAGNOSTICS, m.diagnostic_array(0, [m.diagnostic_status("heli/run", m.OK, "completed", values)]),
+                0)
+    return dst
+
+
+@pytest.mark.parametrize(("rate_hz", "needle"), [
+    (None, "fewer than 2 state samples and no rate_hz in its heli/run status"),
+    ("0", "the rate_hz of its heli/run status is invalid: rate_hz: expected a positive number (> 0), got 0.0"),
+    ("fast", "the rate_hz of its heli/run status is invalid: rate_hz: expected a number, got 'fast'"),
+    ("nan", "the rate_hz of its heli/run status is invalid: rate_hz: expected a finite number, got nan"),
+])
+def test_single_state_bag_needs_a_valid_rate(sampled_bag: Path, tmp_path: Path, rate_hz, needle) -> None:
+    bag = _single_state(sampled_bag, tmp_path / "one", rate_hz)
+    with pytest.raises(BagError) as err:
+        load_recording(bag)
+    assert needle in str(err.value) and str(err.value).startswith(f"bag {bag}: cannot tell the control rate")
+
+
+def test_single_state_bag_uses_the_status_rate(sampled_bag: Path, tmp_path: Path) -> None:
+    rec = load_recording(_single_state(sampled_bag, tmp_path / "one", "200"))
+    assert rec.n == 1 and rec.period_ns == 5_000_000
+    assert replay_through(tmp_path / "one", load_config(PAPER), "lqr_i").max_abs_v == 0.0
 
 
 # ---------------------------------------------------------------------------- bad input

@@ -7,7 +7,11 @@
   conftest.py, topics remapped to a name no other test uses): the new bag holds the same
   messages per topic, byte for byte, at the same log times.
 * ``heli replay --clock`` publishes rosgraph_msgs/Clock carrying the bag's log times.
-* Bad parameters exit 2 with one line; SIGINT ends a looped replay cleanly.
+* :func:`heli_2dof.playback.plan` checks the options of both the node and ``heli replay``,
+  naming each option as its user gave it.
+* Bad parameters exit 2 with one line; SIGINT ends a looped replay cleanly; a stopped replay
+  says once where it stopped, relative to the bag's start, and ``--start-offset`` with that
+  value resumes it; a damaged chunk under ``heli replay`` is one ``heli replay: error:`` line.
 
 Every process is ended by PID in a fixture's teardown.
 """
@@ -15,6 +19,7 @@ Every process is ended by PID in a fixture's teardown.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -22,6 +27,7 @@ import sys
 import time
 import uuid
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from rclpy.serialization import deserialize_message
@@ -196,6 +202,56 @@ def test_parse_remaps_and_plan_outputs() -> None:
     assert pb.plan_outputs(["/clock"], lambda t: t, clock=True, clock_rate_hz=10.0) == ({}, ["/clock"])
 
 
+SPAN = SimpleNamespace(topics={"/clock": "rosgraph_msgs/msg/Clock", "/a": "std_msgs/msg/String",
+                                "/b": "std_msgs/msg/String"}, start_time_ns=5_000 * MS, end_time_ns=5_020 * MS)
+CLI_NAMES = {"rate": "--rate", "start_offset_s": "--start-offset", "topics": "--topics", "clock": "--clock",
+             "clock_rate_hz": "--clock-rate", "remap": "--remap"}
+
+
+def test_plan_checks_every_option_once_for_node_and_cli() -> None:
+    plan = pb.plan(SPAN, pb.Options(rate=2.0, start_offset_s=0.005, topics=["/b", "/a"], clock=True,
+                                    remap=["/a:=/x/a"], wait_for_subscribers_s=3))
+    assert plan.selected == ("/b", "/a") and plan.outputs == {"/b": "/b", "/a": "/x/a"} and plan.dropped == ()
+    assert plan.remaps == {"/a": "/x/a"} and plan.clock and not plan.loop and plan.wait_s == 3.0
+    assert (plan.timeline.begin_ns, plan.timeline.end_ns, plan.rate) == (5_005 * MS, 5_020 * MS, 2.0)
+    # a resolver (rcl's remapping, in the node) replaces the rules
+    assert pb.plan(SPAN, pb.Options(), resolve=lambda t: "/r" + t).outputs == {t: "/r" + t for t in SPAN.topics}
+    assert pb.plan(SPAN, pb.Options(clock=True)).dropped == ("/clock",)
+    # one check, two ways of naming the option: the node's parameters, heli replay's flags
+    cases = [
+        (dict(rate=0), "rate: expected a positive number", "--rate: expected a positive number"),
+        (dict(start_offset_s=0.03), "start_offset_s: 0.03 s is past the end", "--start-offset: 0.03 s is past"),
+        (dict(topics=["/c"]), "topics: the bag has no topic '/c'", "--topics: the bag has no topic '/c'"),
+        (dict(loop="yes"), "loop: expected true or false", "loop: expected true or false"),
+        (dict(clock_rate_hz=5.0), "clock_rate_hz: only with clock", "--clock-rate: only with --clock"),
+        (dict(clock_rate_hz=-1.0, clock=True), "clock_rate_hz: expected a non-negative", "--clock-rate: expected"),
+        (dict(wait_for_subscribers_s=float("nan")), "wait_for_subscribers_s: expected a finite number",
+         "wait_for_subscribers_s: expected a finite number"),
+        (dict(remap=["/a:=/b"]), "remapping: /b and /a would both be replayed on /b",
+         "--remap: /b and /a would both be replayed on /b"),
+        (dict(topics=["/a"], remap=["/b:=/y"]), "remapping '/b:=/y': /b is not replayed; the selected topics "
+         "(topics) are: /a", "--remap '/b:=/y': /b is not replayed; the selected topics (--topics) are: /a"),
+    ]
+    for kw, node_text, cli_text in cases:
+        for names, text in (({}, node_text), (CLI_NAMES, cli_text)):
+            with pytest.raises((ConfigError, BagError)) as err:
+                pb.plan(SPAN, pb.Options(**kw, names=names))
+            assert str(err.value).startswith(text), (kw, str(err.value))
+
+
+def test_resume_offset_is_relative_to_the_bag_start_and_skips_nothing() -> None:
+    plan = pb.plan(SPAN, pb.Options(start_offset_s=0.004))
+    assert plan.resume_offset_s(5_012 * MS) == 0.012  # 12 ms into the bag, not 5.012 s
+    assert plan.resume_offset_s(5_012 * MS + 999_999) == 0.012  # rounded down: nothing after it is lost
+    assert pb.resume_offset_s(7 * MS, 3 * MS) == 0.0
+    # the printed value is the offset that starts there
+    assert pb.Timeline.for_bag(5_000 * MS, 5_020 * MS, start_offset_s=plan.resume_offset_s(5_012 * MS)).begin_ns \
+        == 5_012 * MS
+    assert pb.stopped_text(3.21, "--start-offset {}") == ("stopped at 3.210 s into the bag (use --start-offset 3.210 "
+                                                          "to resume)")
+    assert pb.stopped_text(0.0, "-p start_offset_s:={}").endswith("(use -p start_offset_s:=0.000 to resume)")
+
+
 def test_clock_only_replay_ticks_and_loops() -> None:
     tl = pb.Timeline.for_bag(0, 20 * MS)
     ev = _run([], tl, clock=True, clock_rate_hz=100.0, loop=True, max_passes=2)
@@ -355,9 +411,22 @@ def test_sigint_ends_a_looped_replay_cleanly(sim_bag: Path, procs) -> None:
     rep.send_signal(signal.SIGINT)
     assert rep.wait(timeout=20) == 0, _text(log)
     text = _text(log)
-    assert "stopped at bag time" in text and "Traceback" not in text, text
-    replayed = int(text.split("stopped at bag time")[1].split(":")[1].split()[0])
+    assert "Traceback" not in text, text
+    at, replayed = _stopped(text, "-p start_offset_s:={}")
     assert replayed > 606, text  # more than one pass of the 606-message bag
+    assert 0.0 <= at <= DURATION_S  # relative to the bag's start (which is 0 here)
+
+
+_STOPPED = re.compile(r"stopped at (\d+\.\d{3}) s into the bag \(use (.+?) to resume\)[:;] (\d+) messages replayed")
+
+
+def _stopped(text: str, resume: str) -> tuple[float, int]:
+    """(resume offset, messages replayed) of the one "stopped at" line in ``text``."""
+    found = _STOPPED.findall(text)
+    assert len(found) == 1, text  # said once
+    at, hint, replayed = found[0]
+    assert hint == resume.format(at), text
+    return float(at), int(replayed)
 
 
 def test_bad_parameters_exit_2_with_one_line(sim_bag: Path, tmp_path: Path) -> None:
@@ -370,6 +439,7 @@ def test_bad_parameters_exit_2_with_one_line(sim_bag: Path, tmp_path: Path) -> N
         (["-p", f"bag:={sim_bag}", "-p", "topics:=[/nope]"], "replay.topics: the bag has no topic '/nope'"),
         (["-p", f"bag:={sim_bag}", "-p", "clock:=true", "-r", f"{tp.REFERENCE}:=/clock"], "would be replayed on /clock"),
         (["-p", f"bag:={sim_bag}", "-p", "bogus:=1"], "unknown parameter 'bogus'"),
+        (["-p", f"bag:={sim_bag}", "-p", "clock_rate_hz:=5.0"], "replay.clock_rate_hz: only with replay.clock"),
     ]
     for args, text in cases:
         res = subprocess.run(base + args, env=_env(), capture_output=True, text=True, timeout=30)
@@ -377,12 +447,13 @@ def test_bad_parameters_exit_2_with_one_line(sim_bag: Path, tmp_path: Path) -> N
         assert res.returncode == 2 and len(lines) == 1 and text in lines[0], (args, res.returncode, res.stderr)
 
 
-def test_a_damaged_chunk_stops_the_replay_with_exit_2(sim_bag: Path, tmp_path: Path) -> None:
-    """A chunk found damaged while replaying: one error line, exit 2, no traceback."""
+@pytest.fixture(scope="module")
+def damaged_bag(sim_bag: Path, tmp_path_factory) -> Path:
+    """``sim_bag`` in many small chunks, one in the middle damaged."""
     from heli_bag import BagWriter
     from mcap.reader import make_reader
 
-    bag = tmp_path / "damaged"
+    bag = tmp_path_factory.mktemp("replay") / "damaged"
     with BagReader(sim_bag) as a, BagWriter(bag, chunk_size=4096) as b:  # many small chunks
         for topic, type_name in a.topics.items():
             b.add_topic(topic, type_name)
@@ -396,14 +467,72 @@ def test_a_damaged_chunk_stops_the_replay_with_exit_2(sim_bag: Path, tmp_path: P
     raw = bytearray(mcap.read_bytes())
     raw[mid.chunk_start_offset + mid.chunk_length // 2] ^= 0xFF
     mcap.write_bytes(bytes(raw))
-    res = subprocess.run([*_exe("replay"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=50.0",
+    return bag
+
+
+def test_a_damaged_chunk_stops_the_replay_with_exit_2(damaged_bag: Path) -> None:
+    """A chunk found damaged while replaying: one error line, exit 2, no traceback."""
+    res = subprocess.run([*_exe("replay"), "--ros-args", "-p", f"bag:={damaged_bag}", "-p", "rate:=50.0",
                           *_remaps(_prefix(), tp.TYPES)],
                          env=_env(), capture_output=True, text=True, timeout=60)
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
     assert res.returncode == 2 and len(errors) == 1 and "corrupt data" in errors[0], res.stderr
-    assert "Traceback" not in res.stderr and "stopped at bag time" in res.stderr
-    replayed = int(res.stderr.split("stopped at bag time")[1].split(":")[1].split()[0])
+    assert "Traceback" not in res.stderr
+    _, replayed = _stopped(res.stderr, "-p start_offset_s:={}")
     assert 0 < replayed < 606  # it got part of the way
+
+
+def test_heli_replay_reports_a_damaged_chunk_as_its_own_error(damaged_bag: Path) -> None:
+    """In process the node's error is ``heli replay``'s: one ``heli replay: error:`` line, nothing else."""
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(damaged_bag), "--rate", "50",
+                          *[a for t in tp.TYPES for a in ("--remap", f"{t}:={_prefix()}{t}")]],
+                         env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
+    lines = [line for line in res.stderr.splitlines() if "[replay]: replaying " not in line]
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert lines[0].startswith("heli replay: error: bag file ") and "corrupt data" in lines[0], res.stderr
+    m = re.search(r"the replay stopped at (\d+\.\d{3}) s into the bag, after (\d+) messages$", lines[0])
+    assert m and 0 < int(m.group(2)) < 606 and 0 < float(m.group(1)) < DURATION_S, lines[0]
+
+
+def _shifted(src: Path, dst: Path, shift_ns: int) -> Path:
+    """A copy of ``src`` logged ``shift_ns`` later (a bag that does not start at time 0)."""
+    from heli_bag import BagWriter
+
+    with BagReader(src) as a, BagWriter(dst) as b:
+        for topic, type_name in a.topics.items():
+            b.add_topic(topic, type_name)
+        for topic, t, data in a.raw_messages():
+            b.write_serialized(topic, data, t + shift_ns)
+    return dst
+
+
+def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp_path: Path) -> None:
+    """SIGTERM: exit 130, one line with the offset from the bag's start; that offset resumes it."""
+    bag = _shifted(sim_bag, tmp_path / "late", 1_000 * 1_000_000_000)  # starts at 1000 s of bag time
+    remaps = [a for t in tp.TYPES for a in ("--remap", f"{t}:={_prefix()}{t}")]
+    # 0.5 s of bag time at rate 0.1: 5 s; stopped once the progress line is out (after 2 s)
+    rep, log = procs([sys.executable, "-m", "heli_2dof.cli", "replay", str(bag), "--rate", "0.1", *remaps],
+                     "heli_replay_stop")
+    poll(lambda: "replay late: " in _text(log), 30, lambda: f"the progress line: {_text(log)}",
+         alive=lambda: rep.poll() is None or pytest.fail(f"replay exited: {_text(log)}"))
+    rep.send_signal(signal.SIGTERM)
+    assert rep.wait(timeout=20) == 130, _text(log)
+    text = _text(log)
+    assert "Traceback" not in text and "[replay]: stopped" not in text, text  # the node says nothing of it
+    at, replayed = _stopped(text, "--start-offset {}")
+    assert [line for line in text.splitlines() if "stopped at" in line][0].startswith("heli replay: interrupted: ")
+    assert "replay late: interrupted in " in text, text  # the progress line ends as the run did
+    assert 0.1 < at < DURATION_S and 0 < replayed < 606, text  # ~0.2 s in, not 1000.2 s
+    with BagReader(bag) as b:
+        start = b.start_time_ns
+        rest = sum(1 for _, n, _ in b.raw_messages() if n >= start + round(at * 1e9))
+    # the printed offset resumes the replay where it stopped
+    assert rest + replayed == 606  # all on the 5 ms grid: nothing twice, nothing lost
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(bag), "--rate", "20",
+                          "--start-offset", f"{at:.3f}", *remaps],
+                         env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    assert f"replayed {rest} messages on " in res.stdout, res.stdout
 
 
 @pytest.mark.parametrize(("args", "needle"), [
@@ -414,6 +543,10 @@ def test_a_damaged_chunk_stops_the_replay_with_exit_2(sim_bag: Path, tmp_path: P
     (["--remap", "/nope:=/x"], "the bag has no topic '/nope'"),
     (["--remap", f"{tp.JOINT_STATES}:={tp.REFERENCE}"], "would both be replayed on /heli/reference"),
     (["--clock-rate", "10"], "--clock-rate: only with --clock"),
+    (["--topics", tp.REFERENCE, "--remap", f"{tp.JOINT_STATES}:=/x"],
+     f"--remap '{tp.JOINT_STATES}:=/x': {tp.JOINT_STATES} is not replayed; the selected topics (--topics) are: "
+     f"{tp.REFERENCE}"),
+    (["--wait-for-subscribers", "-1"], "--wait-for-subscribers: expected a non-negative number"),
     (["--config", PAPER], "--config: only with --through"),
 ])
 def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -> None:
@@ -422,3 +555,24 @@ def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
     assert "[replay]" not in res.stderr  # the node never started
+
+
+def test_heli_replay_reports_node_start_errors_as_its_own(sim_bag: Path, tmp_path: Path) -> None:
+    """Errors found when the node starts are ``heli replay: error:`` lines too, not the node's ``error:``."""
+    env = {**_env(), "HELI_EXECUTOR": "bogus"}
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(sim_bag)], env=env,
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [
+        "heli replay: error: HELI_EXECUTOR='bogus': expected one of single|multi|events"], res.stderr
+    # the bag gone between the check and the node (the node's own BagError, raised by heli replay)
+    gone = _shifted(sim_bag, tmp_path / "gone", 0)
+    code = ("import shutil, sys; from heli_2dof import playback as pb; from heli_2dof.replay import _run_node; "
+            "from heli_bag import BagReader\n"
+            f"with BagReader({str(gone)!r}) as b: plan = pb.plan(b, pb.Options())\n"
+            f"shutil.rmtree({str(gone)!r})\n"
+            "try: _run_node(sys.argv[1], plan)\n"
+            "except Exception as exc: print(type(exc).__name__, exc)")
+    res = subprocess.run([sys.executable, "-c", code, str(gone)], env=_env(), capture_output=True, text=True,
+                         timeout=60, cwd=ROOT)
+    assert res.returncode == 0 and res.stdout.startswith("BagError ") and "no such file" in res.stdout, res
+    assert "error:" not in res.stderr and "Traceback" not in res.stderr, res.stderr

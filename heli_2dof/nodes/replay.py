@@ -23,9 +23,12 @@ publishes what is due.
   to that long for the subscribers to acknowledge every message.  0 (the default): neither,
   as ``ros2 bag play``.
 * The node ends by itself at the end of the bag (exit status 0), unless ``loop``.  Ctrl-C
-  and SIGTERM end it between two publications (:func:`heli_2dof.nodes.common.run_node`).
+  and SIGTERM end it between two publications (:func:`heli_2dof.nodes.common.run_node`);
+  it then says where, relative to the bag's start, in the form that resumes it:
+  ``stopped at 3.210 s into the bag (use -p start_offset_s:=3.210 to resume)``.
   Invalid parameters or an unreadable bag exit 2 with one line (also a damaged chunk found
-  while replaying: the replay stops there).
+  while replaying: the replay stops there).  Every parameter is checked by
+  :func:`heli_2dof.playback.plan`, as ``heli replay`` checks its options.
 
 Unlike the other nodes it publishes no status on ``/diagnostics``: that topic is one it
 replays.
@@ -48,7 +51,6 @@ from heli_2dof import messages as m
 from heli_2dof import playback as pb
 from heli_2dof.errors import BagError, ConfigError
 from heli_2dof.nodes.common import QOS_LOOP, ParamSpec, declare, node_main, wall_timer
-from heli_2dof.validate import as_bool, as_float
 
 NAME = "replay"
 #: Period of the publishing timer (steady wall clock).
@@ -70,7 +72,8 @@ SPECS = (
     ParamSpec("clock", False, "publish /clock (rosgraph_msgs/Clock) with the bag time; the bag's own /clock is "
               "then not replayed", read_only=True),
     ParamSpec("clock_rate_hz", 0.0, "/clock ticks per second of wall time; 0: one tick at each log time, just "
-              "before the messages logged at that time", read_only=True, low=0.0, constraints=">= 0"),
+              "before the messages logged at that time", read_only=True, low=0.0,
+              constraints=">= 0; > 0 only with clock"),
     ParamSpec("wait_for_subscribers_s", 0.0, "wait up to this long (wall s) for a subscriber on every published topic "
               "before starting, and for their acknowledgements at the end; 0: do not wait (as ros2 bag play)",
               read_only=True, low=0.0, constraints=">= 0"),
@@ -87,56 +90,54 @@ def rclpy_qos(spec: dict[str, Any]) -> QoSProfile:
                       durability=_DURABILITY[spec["durability"]])
 
 
-def _check_topics(value: Any) -> list[str] | None:
-    if value is None or (isinstance(value, (list, bytes)) and len(value) == 0):
-        return None  # `topics:=[]` arrives as NOT_SET, the default [] as an empty byte array
-    if isinstance(value, str) or not isinstance(value, list) or not all(isinstance(t, str) for t in value):
-        raise ConfigError(f"{NAME}.topics: expected a list of topic names, got {value!r}")
-    return value
-
-
 class Replay(Node):
     """Publish the bag's messages at their scheduled wall times (module docstring)."""
 
-    def __init__(self, *, progress: Callable[[float], None] | None = None, **kwargs: Any) -> None:
+    def __init__(self, *, progress: Callable[[float], None] | None = None, standalone: bool = True,
+                 **kwargs: Any) -> None:
+        """``progress(bag seconds replayed)`` is called as the replay advances.
+
+        ``standalone`` (the ``replay`` executable): the node prints its own error line and,
+        when stopped early, where it stopped.  ``heli replay`` passes False and reports both
+        itself, once, in its own words: the node keeps the error in :attr:`error` and the
+        resume point in :attr:`resume_offset_s`.
+        """
         super().__init__(NAME, **kwargs)
         from heli_bag import BagReader
         from heli_bag.schema import message_class
 
         self.exit_code = 0
         self.finished = False
+        self.standalone = standalone
+        self.error: BagError | None = None  # a damaged chunk found while replaying
         self.published: Counter[str] = Counter()
         self._reader = None
+        self._next: pb.Event | None = None
         self._progress = progress
         p = declare(self, SPECS)
         bag = p["bag"]
         if not isinstance(bag, str) or not bag.strip():
             raise ConfigError(f"{NAME}.bag: expected the path of a bag (a rosbag2 directory or .mcap file)")
-        rate = pb.check_rate(p["rate"], f"{NAME}.rate")
-        offset = pb.check_start_offset(p["start_offset_s"], f"{NAME}.start_offset_s")
-        wanted = _check_topics(p["topics"])
-        self.loop = as_bool(f"{NAME}.loop", p["loop"])
-        clock = as_bool(f"{NAME}.clock", p["clock"])
-        clock_rate_hz = as_float(f"{NAME}.clock_rate_hz", p["clock_rate_hz"], nonnegative=True)
-        self.wait_s = as_float(f"{NAME}.wait_for_subscribers_s", p["wait_for_subscribers_s"], nonnegative=True)
-
+        options = pb.Options(rate=p["rate"], start_offset_s=p["start_offset_s"], topics=p["topics"] or None,
+                             loop=p["loop"], clock=p["clock"], clock_rate_hz=p["clock_rate_hz"],
+                             wait_for_subscribers_s=p["wait_for_subscribers_s"],
+                             names={key: f"{NAME}.{key}" for key in pb.PARAMETER_NAMES if key != "remap"})
         self._reader = reader = BagReader(bag)
         try:
-            selected = pb.select_topics(list(reader.topics), wanted, f"{NAME}.topics")
-            outputs, dropped = pb.plan_outputs(selected, self.resolve_topic_name, clock=clock,
-                                               clock_rate_hz=clock_rate_hz)
-            self.timeline = pb.Timeline.for_bag(reader.start_time_ns, reader.end_time_ns, rate=rate,
-                                                start_offset_s=offset, rate_key=f"{NAME}.rate",
-                                                offset_key=f"{NAME}.start_offset_s")
+            # the remapping is rcl's (--ros-args -r): the publishers keep the bag's names
+            self.plan = plan = pb.plan(reader, options, resolve=self.resolve_topic_name)
+            self.timeline, self.loop, self.wait_s = plan.timeline, plan.loop, plan.wait_s
+            outputs = plan.outputs
             qos = pb.bag_qos_profiles(reader.metadata["rosbag2_bagfile_information"])
             self._pubs = {}
             for topic in outputs:
                 spec = pb.playback_qos(qos.get(topic, []))
                 self._pubs[topic] = self.create_publisher(message_class(reader.topics[topic]), topic, rclpy_qos(spec))
-            self._clock_pub = self.create_publisher(Clock, pb.CLOCK, QOS_LOOP) if clock else None
+            self._clock_pub = self.create_publisher(Clock, pb.CLOCK, QOS_LOOP) if plan.clock else None
             read = (lambda: reader.raw_messages(list(outputs))) if outputs else (lambda: iter(()))
-            self._events = pb.schedule(read, self.timeline, loop=self.loop, clock=clock, clock_rate_hz=clock_rate_hz)
-            self._next: pb.Event | None = next(self._events, None)
+            self._events = pb.schedule(read, self.timeline, loop=self.loop, clock=plan.clock,
+                                       clock_rate_hz=plan.clock_rate_hz)
+            self._next = next(self._events, None)
         except BaseException:
             self.close()
             raise
@@ -146,18 +147,26 @@ class Replay(Node):
         self._settle_until: float | None = None
         self.bag_time_ns = self.timeline.begin_ns
         self._timer = wall_timer(self, TICK_S, self._tick)
-        extras = [f"rate {rate:g}"]
-        if offset:
-            extras.append(f"from +{offset:g} s")
+        extras = [f"rate {plan.rate:g}"]
+        if plan.start_offset_s:
+            extras.append(f"from +{plan.start_offset_s:g} s")
         if self.loop:
             extras.append("loop")
-        if clock:
-            extras.append(f"/clock {pb.clock_period_text(clock_rate_hz)}")
+        if plan.clock:
+            extras.append(f"/clock {pb.clock_period_text(plan.clock_rate_hz)}")
         named = ", ".join(t if outputs[t] == t else f"{t} -> {outputs[t]}" for t in outputs)
         self.get_logger().info(
             f"replaying {len(outputs)} topics from {reader.path} ({self.total} messages in the bag, "
             f"{self.timeline.span_ns / _NS:g} s of bag time; {', '.join(extras)}): {named}"
-            + (f"; not replayed (the replay publishes /clock itself): {', '.join(dropped)}" if dropped else ""))
+            + (f"; not replayed (the replay publishes /clock itself): {', '.join(plan.dropped)}"
+               if plan.dropped else ""))
+
+    @property
+    def resume_offset_s(self) -> float:
+        """The start offset that resumes this replay where it stopped (:func:`heli_2dof.playback.resume_offset_s`):
+        from the first event not yet published (the last one published, after an error)."""
+        next_ns = self._next.log_ns if self._next is not None else self.bag_time_ns
+        return self.plan.resume_offset_s(next_ns)
 
     # -- the timer ------------------------------------------------------------------------
     def _replay_publishers(self) -> list:
@@ -196,8 +205,9 @@ class Replay(Node):
             try:
                 ev = self._next = next(self._events, None)
             except BagError as exc:  # a damaged chunk further on: stop, one line, exit status 2
-                print(f"error: {exc}", file=sys.stderr, flush=True)
-                self.exit_code, self._next = 2, None
+                if self.standalone:
+                    print(f"error: {exc}", file=sys.stderr, flush=True)
+                self.error, self.exit_code, self._next = exc, 2, None
                 self._timer.cancel()
                 self.context.try_shutdown()
                 return
@@ -221,13 +231,13 @@ class Replay(Node):
         self.context.try_shutdown()  # run_node's spin loop ends; close() and destroy_node() follow
 
     def close(self) -> None:
-        """Close the bag (idempotent); a replay stopped early says how far it got."""
+        """Close the bag (idempotent); a standalone replay stopped early says where it stopped."""
         reader, self._reader = self._reader, None
         if reader is None:
             return
         reader.close()
-        if not self.finished and hasattr(self, "timeline"):
-            text = (f"stopped at bag time {self.bag_time_ns / _NS:.3f} s: "
+        if self.standalone and not self.finished and hasattr(self, "plan"):
+            text = (f"{pb.stopped_text(self.resume_offset_s, '-p start_offset_s:={}')}: "
                     f"{sum(self.published.values())} messages replayed")
             if self.context.ok():
                 self.get_logger().info(text)
