@@ -50,6 +50,7 @@ fault_injector:
 
 adaptive_controller:
   ros__parameters:
+    param_set: paper            # the nominal model the controller knows (F, G): the plant's set
     k1: [25.0, 25.0]            # K1 = diag(25, 25)
     k2: [45.0, 45.0]            # K2 = diag(45, 45)
     lambda: 0.1                 # paper 0.01: 1/(2 lambda^2) = 5000 needs h < ~1e-4 s; 50 here
@@ -76,6 +77,7 @@ adaptive_controller:
 
 lqr_controller:
   ros__parameters:
+    param_set: paper            # the nominal model the design linearises: the plant's set
     variant: paper              # paper (Fig. 2) | ff_lqr_i (Quanser FF+LQR+I)
     q: [200.0, 200.0, 100.0, 100.0]       # Q of the paper LQR (not given by the paper)
     qi: [200.0, 150.0, 100.0, 200.0, 50.0, 50.0]   # Qi of Quanser FF+LQR+I

@@ -48,8 +48,10 @@ ENVELOPE_BUCKETS = 1000
 #: Names of the adaptive estimates on ``/heli/controller_state`` (Fig. 4).
 ADAPTIVE_KEYS = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw")
 
-#: The start-up panels of the voltage figure are linear below these (symlog axes): the
-#: Nussbaum search of the adaptive law (eq. 17) lasts ~10 ms and reaches kV.
+#: The start-up panels of the voltage figure are linear below these (symlog axes).  The
+#: Nussbaum search of the adaptive law (eq. 17) reaches kV: within ~10 ms with the paper's
+#: continuous-time gains (paper.yaml), over ~150 ms with the sampled-data design
+#: (realtime.yaml); the 0-1 s start-up panel holds either.
 _STARTUP_LINEAR_S = 0.01
 _STARTUP_LINEAR_V = 10.0
 _FAULT_COLOR = "tab:red"

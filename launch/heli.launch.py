@@ -10,6 +10,11 @@ parameter file (``--params-file``): launch argument ``config``, a file name in t
 package's ``share/heli_2dof/config`` (default ``realtime.yaml``, the sampled-data design) or an absolute path.  All
 nodes but plant_sim, which publishes ``/clock``, run with ``use_sim_time: true``.
 
+The controllers read ``param_set`` (the nominal model they know) from their own section; the
+node's default is ``paper``.  ``heli run`` fills it in from ``plant_sim.param_set`` when the
+section has none, so the packaged configs state it in both controller sections and the two
+ways of starting the graph build the same controller.
+
 The ``launch`` and ``launch_ros`` packages come with a ROS 2 install (they are not in this
 project's virtual environment), so they are imported inside
 :func:`generate_launch_description` only.  Without ``ros2`` use ``heli run``.

@@ -836,6 +836,8 @@ def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: 
 def test_node_params_give_the_controller_the_plants_model(tmp_path):
     """As heli sim: without its own param_set the controller knows the plant's nominal model."""
     cfg = apply_overrides(load_config(PAPER), ["plant_sim.param_set=quanser"])
+    for section in ("adaptive_controller", "lqr_controller"):  # the packaged configs state it
+        cfg[section].pop("param_set")
     for controller, node in (("adaptive", "adaptive_controller"), ("lqr_i", "lqr_controller")):
         p = node_params(cfg, controller, mode="lockstep", rate_hz=1000.0, duration_s=1.0, bag=tmp_path / "b",
                         overwrite=False)

@@ -134,7 +134,7 @@ ADAPTIVE_SPECS = (
     ParamSpec("rbf_grid_inputs", [0, 1], "grid layout: indices into phi = [X1, X2, yd, yd', yd''] spanned by the grid",
               constraints="distinct integers in [0, 9]", **_RO),
     ParamSpec("theta_hat0", 0.0, "theta_hat(0)", low=0.0, constraints=">= 0", **_RO),
-    ParamSpec("eta_hat0", [0.0, 0.0], "eta_hat(0) [pitch, yaw], V", constraints="2 finite numbers", **_RO),
+    ParamSpec("eta_hat0", [0.0, 0.0], "eta_hat(0) [pitch, yaw], rad/s^2 (it enters Xi, eq. 18)", constraints="2 finite numbers", **_RO),
     ParamSpec("kappa0", 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
               constraints="a finite number, or 2 with nussbaum_per_axis", **_RO),
     # Sampled-data design options (heli_controller.adaptive.DesignOptions; docs/sampled_data.md).
