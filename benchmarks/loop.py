@@ -42,15 +42,15 @@ from __future__ import annotations
 
 import os
 
+import _machine  # benchmarks/ is sys.path[0] when a benchmark runs as a script
+
 # Single-threaded numerics; must be set before numpy is imported (inherited by the nodes).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+_machine.single_threaded_numerics()
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import importlib.metadata  # noqa: E402
 import io  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shutil  # noqa: E402
 import statistics  # noqa: E402
@@ -64,7 +64,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from _machine import cpu_model, usable_cpus  # noqa: E402
+from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof import launcher  # noqa: E402
 from heli_2dof.config import load_config  # noqa: E402
 from heli_2dof.nodes import common  # noqa: E402
@@ -542,11 +542,7 @@ def main(argv=None) -> int:
     if args.json:
         data = {"machine": m, "settings": settings, "lockstep": lock,
                 "realtime": {f"{rate:g}Hz/{ex}": runs for (rate, ex), runs in rt.items()}}
-        text = json.dumps(data, indent=2, default=str)
-        if args.json == "-":
-            sys.stdout.write(text + "\n")
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(args.json, data, default=str)
     return 0
 
 

@@ -24,14 +24,14 @@ from __future__ import annotations
 
 import os
 
+import _machine  # benchmarks/ is sys.path[0] when a benchmark runs as a script
+
 # Single-threaded numerics ("one core"); must be set before numpy is imported.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+_machine.single_threaded_numerics()
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import io  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -47,7 +47,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from _machine import cpu_model, usable_cpus  # noqa: E402
+from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.record import write_trajectory  # noqa: E402
 from heli_2dof.runs import simulate  # noqa: E402
@@ -324,11 +324,7 @@ def main(argv=None) -> int:
                          for k in ("adaptive_sampled_sub10", "adaptive_sampled_sub1")},
             "step": step,
         }
-        text = json.dumps(data, indent=2, default=float)
-        if args.json == "-":
-            sys.stdout.write(text + "\n")
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(args.json, data, default=float)
     return 0
 
 

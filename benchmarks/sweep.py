@@ -30,14 +30,14 @@ from __future__ import annotations
 
 import os
 
+import _machine  # benchmarks/ is sys.path[0] when a benchmark runs as a script
+
 # Single-threaded numerics in this process ("one core"); the pool's workers set it themselves.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+_machine.single_threaded_numerics()
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import io  # noqa: E402
-import json  # noqa: E402
 import linecache  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
@@ -52,7 +52,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from _machine import cpu_model, usable_cpus  # noqa: E402
+from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof.batch import PROFILE_KEYS, run_batch  # noqa: E402
 from heli_2dof.campaign import CampaignSpec, draw_scenario, run_campaign, run_chunk, scenario_config  # noqa: E402
 from heli_2dof.config import apply_overrides, load_config  # noqa: E402
@@ -366,11 +366,7 @@ def main(argv=None) -> int:
         data = {"machine": m, "config": cfg_name, "settings": s, "single": single,
                 "batch": {c: {str(b): v for b, v in d.items()} for c, d in batch.items()},
                 "pool": pool, "goal": goal, "profile": prof, "adaptive_lines": lines}
-        text = json.dumps(data, indent=2, default=float)
-        if args.json == "-":
-            sys.stdout.write(text + "\n")
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(args.json, data, default=float)
     return 0
 
 
