@@ -37,6 +37,7 @@ import numpy as np
 
 from heli_2dof.analysis import AXES, TRANSIENT_S, _jsonable
 from heli_2dof.errors import HeliRunError
+from heli_2dof.fileio import write_text_atomic
 from heli_2dof.batch import STATUSES
 from heli_2dof.campaign import (
     BIAS_STEP_V,
@@ -430,18 +431,6 @@ def plot_distributions(result: CampaignResult, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _write_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` as UTF-8 (whatever the locale) to ``path`` through a temporary file, so
-    that a reader never sees a half-written file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)  # only left when the write failed
-    return path
-
-
 def write_outputs(out: Path, result: CampaignResult, meta: dict[str, Any],
                   worst: Sequence[dict[str, Any]] = (), *, plot: bool = True) -> list[Path]:
     """summary.csv, summary.json, summary.md and (``plot``) distributions.png in ``out``.
@@ -454,9 +443,9 @@ def write_outputs(out: Path, result: CampaignResult, meta: dict[str, Any],
         out.mkdir(parents=True, exist_ok=True)
         summary = summary_dict(result, meta, worst)
         files = [
-            _write_atomic(out / "summary.csv", csv_text(rows(result))),
-            _write_atomic(out / "summary.json", json_text(summary)),
-            _write_atomic(out / "summary.md", markdown(summary)),
+            write_text_atomic(out / "summary.csv", csv_text(rows(result))),
+            write_text_atomic(out / "summary.json", json_text(summary)),
+            write_text_atomic(out / "summary.md", markdown(summary)),
         ]
         if any(d.any() for d in result.done.values()):
             if plot:

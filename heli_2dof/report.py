@@ -37,6 +37,7 @@ import numpy as np
 from heli_2dof import __version__
 from heli_2dof.analysis import _COLUMNS, _NUMERIC, _rows, Run, format_table, status_text
 from heli_2dof.errors import HeliInputError
+from heli_2dof.fileio import write_text_atomic
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
@@ -313,20 +314,6 @@ def html_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
 
 
 # ----------------------------------------------------------------------------- writing
-def _write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:  # name the file the user asked for, not the temporary one
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 def write_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
                  out_dir: str | os.PathLike[str]) -> list[Path]:
     """Write the comparison report of ``runs`` into ``out_dir`` (see the module docstring).
@@ -343,8 +330,8 @@ def write_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
     try:
         out.mkdir(parents=True, exist_ok=True)
         figures, skipped = render_figures(runs, out / FIGURES_DIR)
-        md = _write_text(out / REPORT_MD, markdown_report(runs, table, figures, skipped, out))
-        page = _write_text(out / REPORT_HTML, html_report(runs, table, figures, skipped))
+        md = write_text_atomic(out / REPORT_MD, markdown_report(runs, table, figures, skipped, out))
+        page = write_text_atomic(out / REPORT_HTML, html_report(runs, table, figures, skipped))
     except OSError as exc:
         where = exc.filename if exc.filename else out
         raise HeliInputError(f"--report {str(out)!r}: cannot write {where}: {exc.strerror or exc}") from None
