@@ -31,14 +31,14 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "heli = heli_2dof.cli:main",
-            "plant_sim = heli_2dof.nodes.plant_sim:main",
-            "fault_injector = heli_2dof.nodes.fault_injector:main",
-            "reference = heli_2dof.nodes.reference:main",
-            "adaptive_controller = heli_2dof.nodes.controllers:adaptive_main",
-            "lqr_controller = heli_2dof.nodes.controllers:lqr_main",
-            "recorder = heli_2dof.nodes.recorder:main",
-            "replay = heli_2dof.nodes.replay:main",
+            "heli = heli_2dof.cli.main:main",
+            "plant_sim = heli_2dof.ros.nodes.plant_sim:main",
+            "fault_injector = heli_2dof.ros.nodes.fault_injector:main",
+            "reference = heli_2dof.ros.nodes.reference:main",
+            "adaptive_controller = heli_2dof.ros.nodes.controllers:adaptive_main",
+            "lqr_controller = heli_2dof.ros.nodes.controllers:lqr_main",
+            "recorder = heli_2dof.ros.nodes.recorder:main",
+            "replay = heli_2dof.ros.nodes.replay:main",
         ],
     },
 )

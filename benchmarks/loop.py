@@ -3,7 +3,7 @@
 
     .venv/bin/python benchmarks/loop.py [--quick] [--json PATH|-] [--domain-id N]
 
-Every figure comes from the real node graph (``heli_2dof.launcher.run_graph``: one OS process
+Every figure comes from the real node graph (``heli_2dof.ros.launcher.run_graph``: one OS process
 per node, Fast DDS over loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a private
 ``ROS_DOMAIN_ID``), config/paper.yaml, controller ``lqr``.
 
@@ -15,7 +15,7 @@ per node, Fast DDS over loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a
    stamped with it reaching the plant (median / p99, plant diagnostics), deadline-miss rate
    (``deadline_misses / steps``), and CPU per node.
 3. 1 and 2 for each rclpy executor the nodes can use (``HELI_EXECUTOR`` = single | multi |
-   events, read by ``heli_2dof.nodes.common.run_node``), side by side, with ratios to single.
+   events, read by ``heli_2dof.ros.nodes.common.run_node``), side by side, with ratios to single.
 
 CPU per node: ``utime + stime`` from ``/proc/<pid>/stat`` of each child, sampled when the
 plant is started, when the supervisor sees the end of the run (``heli/run``) and just before
@@ -65,9 +65,9 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
-from heli_2dof import launcher  # noqa: E402
-from heli_2dof.config import load_config  # noqa: E402
-from heli_2dof.nodes import common  # noqa: E402
+from heli_2dof.ros import launcher  # noqa: E402
+from heli_2dof.sim.config import load_config  # noqa: E402
+from heli_2dof.ros.nodes import common  # noqa: E402
 from heli_bag import BagReader  # noqa: E402
 
 PAPER_YAML = REPO / "config" / "paper.yaml"

@@ -4,9 +4,9 @@
     .venv/bin/python benchmarks/offline.py [--quick] [--json PATH|-]
 
 1. Real-time factor (RTF = simulated s / wall s) of the paper scenario (config/paper.yaml)
-   through ``heli_2dof.runs.simulate`` -- the loop only -- in sampled mode at 1 kHz (physics
+   through ``heli_2dof.sim.runs.simulate`` -- the loop only -- in sampled mode at 1 kHz (physics
    substeps 10 and 1) and in continuous mode, plus the LQR controller; and, separately, the
-   time to write the trajectory as a bag (``heli_2dof.record.write_trajectory``).
+   time to write the trajectory as a bag (``heli_2dof.sim.record.write_trajectory``).
 2. The cost of one ``ctrl.step(t, x, ref, c, h)`` call of the proposed one-parameter law
    (AdaptiveNNFTC) and of the conventional law (ConventionalRBF) for 7, 49 and 343 RBF nodes.
 
@@ -48,9 +48,9 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
-from heli_2dof.config import apply_overrides, load_config  # noqa: E402
-from heli_2dof.record import write_trajectory  # noqa: E402
-from heli_2dof.runs import simulate  # noqa: E402
+from heli_2dof.sim.config import apply_overrides, load_config  # noqa: E402
+from heli_2dof.sim.record import write_trajectory  # noqa: E402
+from heli_2dof.sim.runs import simulate  # noqa: E402
 from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF  # noqa: E402
 from heli_controller.rbf import RBFNetwork  # noqa: E402
 from heli_sim.params import PAPER  # noqa: E402
@@ -238,7 +238,7 @@ def report(out, m, settings, cases, res, ratios, bags, paper_check, step):
 
     d = settings["durations"]
     rp = settings["repeats"]
-    w("1. Closed-loop real-time factor  (heli_2dof.runs.simulate, loop only; config/paper.yaml)\n")
+    w("1. Closed-loop real-time factor  (heli_2dof.sim.runs.simulate, loop only; config/paper.yaml)\n")
     w(f"   simulated duration: sampled {d['sampled']:g} s x {rp['sampled']} repeats, "
       f"continuous {d['continuous']:g} s x {rp['continuous']} repeats\n")
     w("   sampled adaptive runs: --set " + " ".join(STABLE_SAMPLED) + "  (rest as paper.yaml)\n")

@@ -8,8 +8,8 @@ Throughput is scenario-seconds simulated per wall second (a 20 s scenario at 1 k
 config/paper.yaml with lambda = 0.1 and a 1 kHz physics rate when it is missing; the paper's
 bias, loss of effectiveness and bias step; the paper's sine and multisines; 1 kHz):
 
-1. one at a time: ``build_scenario`` + ``heli_2dof.loop.run_sampled`` per scenario;
-2. batched in one process: ``heli_2dof.campaign.run_chunk`` (build + ``run_batch``) for
+1. one at a time: ``build_scenario`` + ``heli_2dof.sim.loop.run_sampled`` per scenario;
+2. batched in one process: ``heli_2dof.campaign.engine.run_chunk`` (build + ``run_batch``) for
    B = 1, 10, 100, 500, 1000 scenarios;
 3. the local process pool on 2 workers: ``run_campaign(workers=2)``, what ``heli sweep`` runs;
 4. the projected wall time of the goal campaign, 1000 scenarios x 20 s at 1 kHz, per
@@ -53,11 +53,11 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
-from heli_2dof.batch import PROFILE_KEYS, run_batch  # noqa: E402
-from heli_2dof.campaign import CampaignSpec, draw_scenario, run_campaign, run_chunk, scenario_config  # noqa: E402
-from heli_2dof.config import apply_overrides, load_config  # noqa: E402
-from heli_2dof.loop import run_sampled  # noqa: E402
-from heli_2dof.scenario import build_scenario  # noqa: E402
+from heli_2dof.sim.batch import PROFILE_KEYS, run_batch  # noqa: E402
+from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, run_campaign, run_chunk, scenario_config  # noqa: E402
+from heli_2dof.sim.config import apply_overrides, load_config  # noqa: E402
+from heli_2dof.sim.loop import run_sampled  # noqa: E402
+from heli_2dof.sim.scenario import build_scenario  # noqa: E402
 from heli_controller.base import RefSample  # noqa: E402
 
 REALTIME = REPO / "config" / "realtime.yaml"

@@ -13,10 +13,10 @@ See DESIGN.md section 7.  Typical use::
             ...
 
 Every bad input (missing or truncated bag, unknown type, ...) raises
-:class:`heli_2dof.errors.BagError`.
+:class:`heli_bag.errors.BagError`.
 """
 
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 from heli_bag.qos import QOS_RELIABLE, QOS_SENSOR, QOS_TRANSIENT_LOCAL, qos_profile
 from heli_bag.reader import BagReader
 from heli_bag.writer import BagWriter

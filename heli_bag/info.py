@@ -7,7 +7,7 @@ damaged chunk is reported too (the first one, how many there are, and the ``heli
 recover`` command that keeps the rest).  :func:`format_info` lays the result out like ``ros2 bag
 info``.  Times are printed in UTC with their integer nanoseconds.
 
-Every problem is a :class:`heli_2dof.errors.BagError` with a one-line message; an
+Every problem is a :class:`heli_bag.errors.BagError` with a one-line message; an
 unfinished recording (no ``metadata.yaml``) says so and names ``heli bag recover``.
 """
 
@@ -19,7 +19,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 from heli_bag.reader import BagReader, recover_hint
 from heli_bag.recover import McapScanner, in_bag_directory
 

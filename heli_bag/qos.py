@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 
 __all__ = ["QOS_RELIABLE", "QOS_SENSOR", "QOS_TRANSIENT_LOCAL", "parse_qos_profiles", "qos_profile"]
 

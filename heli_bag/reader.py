@@ -7,7 +7,7 @@ magic at both ends (a truncated or unfinished file lacks the end magic), the hea
 profile ``ros2``, the summary section, and that the metadata's topics and counts agree with
 the MCAP's channels and statistics, and the footer's summary CRC (so a flipped byte in the
 summary or footer is caught at once).  Chunk CRCs are checked while reading messages.  Every
-problem is a :class:`heli_2dof.errors.BagError` with a one-line message; a bag that a crash
+problem is a :class:`heli_bag.errors.BagError` with a one-line message; a bag that a crash
 left unfinished (no ``metadata.yaml``, or an MCAP file without its end) is reported as such,
 with the command that repairs it (``heli bag recover``, :mod:`heli_bag.recover`).
 """
@@ -28,7 +28,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.summary import Summary
 
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 from heli_bag.schema import message_class
 
 __all__ = ["BagReader"]

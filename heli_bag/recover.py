@@ -41,9 +41,9 @@ written in a hidden temporary directory inside the target directory and moved in
 only once it is complete (``metadata.yaml`` last), so an interrupted recovery leaves the
 input as it was.  A bag that is already finished and intact is left alone (with ``out`` it
 is copied through the writer).  A file that is not an MCAP file at all, and a path that
-cannot be read or written, is a :class:`~heli_2dof.errors.BagError` (exit status 2); an MCAP
+cannot be read or written, is a :class:`~heli_bag.errors.BagError` (exit status 2); an MCAP
 file with no complete message (nothing was flushed before the crash) is a
-:class:`~heli_2dof.errors.HeliRunError` (exit status 1) and changes nothing.
+:class:`~heli_bag.errors.NothingToRecoverError` (a ``HeliRunError``, exit status 1) and changes nothing.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
 
-from heli_2dof.errors import BagError, HeliRunError
+from heli_bag.errors import BagError, NothingToRecoverError
 from heli_bag.reader import _MAGIC, _READ_ERRORS, BagReader, _first_line
 from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
@@ -643,7 +643,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
 
     Returns a :class:`RecoveryReport`.  Raises :class:`BagError` for a path that is not a
     bag or not an MCAP file, an unusable ``out``, a file or directory that cannot be read
-    or written, or channels that are not ROS 2 CDR; and :class:`HeliRunError` when the file
+    or written, or channels that are not ROS 2 CDR; and :class:`NothingToRecoverError` when the file
     holds no complete message.
     """
     try:
@@ -740,7 +740,7 @@ def _rewrite(source: _Source, bag: Path, custom: dict[str, str], compression: st
         if report.message_count == 0:
             skipped = (f"{_plural(len(scanner.skipped), 'damaged chunk')} skipped, "
                        if scanner.skipped else "")
-            raise HeliRunError(f"bag file {source.mcap}: nothing to recover: no complete message "
+            raise NothingToRecoverError(f"bag file {source.mcap}: nothing to recover: no complete message "
                                f"in {scanner.size} bytes ({skipped}{stop.reason})")
     return report
 

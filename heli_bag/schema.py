@@ -21,7 +21,7 @@ import re
 import sys
 from pathlib import Path
 
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 
 __all__ = [
     "DEFINITION_SEPARATOR",

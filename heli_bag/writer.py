@@ -28,10 +28,8 @@ from typing import Any
 import yaml
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
-from rclpy.serialization import serialize_message
 
-from heli_2dof import __version__ as _heli_version
-from heli_2dof.errors import BagError
+from heli_bag.errors import BagError
 from heli_bag.cdr import cdr_length_function
 from heli_bag.qos import QOS_RELIABLE, parse_qos_profiles
 from heli_bag.schema import message_class, message_definition, split_type_name
@@ -48,12 +46,22 @@ _BAG_FILE_SUFFIXES = (".mcap", ".yaml", ".tmp", ".db3", ".zstd")
 _NO_TIME = 1 << 64  # above every valid uint64 log time
 
 
-def _library_string() -> str:
+def _library_string(recorder: str) -> str:
     try:
         mcap_version = version("mcap")
     except PackageNotFoundError:  # pragma: no cover - mcap is a hard dependency
         mcap_version = "unknown"
-    return f"heli_2dof {_heli_version} heli_bag; mcap-python {mcap_version}"
+    return f"{recorder} heli_bag; mcap-python {mcap_version}"
+
+
+def _serialize(msg: Any) -> bytes:
+    """CDR bytes of a ROS message object.  rclpy is imported on the first call only, so that
+    reading, recovering and writing already-serialised data never loads it."""
+    global _serialize
+    from rclpy.serialization import serialize_message
+
+    _serialize = serialize_message
+    return serialize_message(msg)
 
 
 def dump_metadata_yaml(info: Mapping[str, Any]) -> str:
@@ -68,7 +76,8 @@ class BagWriter:
     true, in which case an existing bag there is removed first (a directory holding files
     that are not bag files is never removed).  ``compression`` is ``"zstd"`` (default),
     ``"lz4"`` or ``"none"``; ``chunk_size`` is the uncompressed chunk size in bytes.
-    ``custom_data`` (str -> str) goes into the metadata's ``custom_data``.
+    ``custom_data`` (str -> str) goes into the metadata's ``custom_data``.  ``recorder``
+    names the program that records (with its version), for the MCAP header's library field.
 
     Use as a context manager, or call :meth:`close` in ``finally``; closing twice is fine.
     """
@@ -81,6 +90,7 @@ class BagWriter:
         chunk_size: int = 1 << 20,
         *,
         custom_data: Mapping[str, str] | None = None,
+        recorder: str = "heli_bag",
     ) -> None:
         self._closed = True  # until the file is open, so close() is a no-op
         self._mcap: McapWriter | None = None
@@ -114,7 +124,7 @@ class BagWriter:
             use_summary_offsets=True,
             enable_crcs=True,
         )
-        self._mcap.start(profile="ros2", library=_library_string())
+        self._mcap.start(profile="ros2", library=_library_string(recorder))
         self._closed = False
         # Per-topic state; the hot path touches only these dicts/lists.
         self._channel_ids: dict[str, int] = {}  # topic -> MCAP channel id
@@ -210,7 +220,7 @@ class BagWriter:
     # ------------------------------------------------------------------------- hot path
     def write(self, topic: str, msg: Any, log_time_ns: int) -> None:
         """Serialise ``msg`` (a ROS message object) to CDR and write it at ``log_time_ns``."""
-        self.write_serialized(topic, serialize_message(msg), log_time_ns)
+        self.write_serialized(topic, _serialize(msg), log_time_ns)
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int) -> None:
         """Write CDR bytes ``data`` on ``topic`` at ``log_time_ns`` (integer ns, run clock).

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
+from heli_common.errors import ConfigError
+from heli_common.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
 from heli_controller.base import Controller, RefSample
 from heli_controller.nussbaum import nussbaum_gain
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork, rbf_input

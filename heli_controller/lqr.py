@@ -36,8 +36,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_choice, as_float, as_vector, check_keys
+from heli_common.errors import ConfigError
+from heli_common.validate import as_choice, as_float, as_vector, check_keys
 from heli_controller.base import Controller, RefSample
 from heli_sim.dynamics import F, G_inv, gravity_voltage, linearize, matvec
 from heli_sim.params import PlantParams

@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 
 PAPER_CENTERS = (-1.2, -0.8, -0.4, 0.0, 0.4, 0.8, 1.2)
 PAPER_WIDTH = 0.5

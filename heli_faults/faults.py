@@ -87,8 +87,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_choice, as_float, as_int, as_vector, check_keys_qualified
+from heli_common.errors import ConfigError
+from heli_common.validate import as_choice, as_float, as_int, as_vector, check_keys_qualified
 
 __all__ = [
     "ACTUATORS",

@@ -53,7 +53,7 @@ Types and their parameters (``reference.<key>``; defaults in brackets):
     ``duration_s`` [20.0] (> 0), ``offset_deg`` [0, 0].
 
 ``type`` defaults to ``sine``.  Unknown keys, an unknown type, wrong lengths, non-finite or
-out-of-range values raise :class:`heli_2dof.errors.ConfigError` naming the key.
+out-of-range values raise :class:`heli_common.errors.ConfigError` naming the key.
 """
 
 from __future__ import annotations
@@ -64,8 +64,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from heli_2dof.errors import ConfigError
-from heli_2dof.validate import as_choice, as_float, as_vector, check_keys_qualified
+from heli_common.errors import ConfigError
+from heli_common.validate import as_choice, as_float, as_vector, check_keys_qualified
 
 __all__ = [
     "REFERENCE_TYPES",

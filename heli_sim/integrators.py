@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 

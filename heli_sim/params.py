@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 
 CENTRIPETAL_FORMS = ("printed", "quanser")
 

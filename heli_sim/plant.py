@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
+from heli_common.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
 from heli_sim import dynamics
 from heli_sim.dynamics import Uncertainty
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, integrate_fixed

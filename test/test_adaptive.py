@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF, adaptive_from_config
 from heli_controller.base import RefSample
 from heli_controller.nussbaum import nussbaum, nussbaum_derivative

@@ -1,7 +1,7 @@
-"""Tests of the bag analysis (heli_2dof/analysis.py) and the figures (heli_2dof/plots.py).
+"""Tests of the bag analysis (heli_2dof/analysis/metrics.py) and the figures (heli_2dof/analysis/plots.py).
 
 Synthetic bags with known error signals are written with heli_bag.BagWriter and
-heli_2dof.messages, so every metric has a hand-derived value.
+heli_2dof.ros.messages, so every metric has a hand-derived value.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ import time
 import numpy as np
 import pytest
 
-from heli_2dof import messages as M
-from heli_2dof import topics as T
-from heli_2dof.analysis import format_table, load_run, metrics, to_json
-from heli_2dof.errors import BagError
-from heli_2dof.plots import decimate, plot_overlay, plot_run
+from heli_2dof.ros import messages as M
+from heli_2dof.ros import topics as T
+from heli_2dof.analysis.metrics import format_table, load_run, metrics, to_json
+from heli_bag.errors import BagError
+from heli_2dof.analysis.plots import decimate, plot_overlay, plot_run
 from heli_bag import BagWriter
 
 DT_NS = 2_000_000  # 2 ms control period

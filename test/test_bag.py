@@ -25,7 +25,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.errors import BagError, HeliInputError
+from heli_2dof import RECORDER
+from heli_bag.errors import BagError
+from heli_common.errors import HeliInputError
 from heli_bag import QOS_RELIABLE, QOS_SENSOR, BagReader, BagWriter, qos_profile
 from heli_bag.cdr import cdr_length_function
 from heli_bag.schema import DEFINITION_SEPARATOR, find_msg_file, message_definition
@@ -105,7 +107,7 @@ def expected_messages() -> list[tuple[str, int, object]]:
 
 def write_standard_bag(path: Path, **kwargs) -> Path:
     """Write the standard bag; topics are written interleaved and partly out of order."""
-    with BagWriter(path, custom_data={"run": "unit-test"}, **kwargs) as bag:
+    with BagWriter(path, custom_data={"run": "unit-test"}, recorder=RECORDER, **kwargs) as bag:
         bag.add_topic(JS, TYPES[JS], qos=QOS_SENSOR)
         bag.add_topic(CLOCK, TYPES[CLOCK])
         bag.add_topic(TRAJ, TYPES[TRAJ], qos=QOS_RELIABLE)

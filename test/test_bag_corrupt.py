@@ -6,7 +6,7 @@ inside the summary and around the end magic; bytes are flipped in the magic, in 
 compressed data, in the summary and in the footer; and there are directories without
 ``metadata.yaml``, empty ones, files that are not bags and ``metadata.yaml`` that is not
 YAML.  ``heli bag info`` and ``heli analyze`` must answer each with exit status 2 and
-exactly one line on stderr (``heli_2dof.cli.main`` in-process for the whole matrix, the
+exactly one line on stderr (``heli_2dof.cli.main.main`` in-process for the whole matrix, the
 real console script for a few).  Offsets come from the ``mcap`` library's own reader, not
 from the code under test.  ``heli bag recover`` on every truncation keeps exactly the
 chunks that end before the cut, and its bag reads back with ``rosbags``; with damaged
@@ -35,8 +35,8 @@ from mcap.records import Channel, Chunk, ChunkIndex
 from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.highlevel import AnyReader
 
-from heli_2dof.cli import main
-from heli_2dof.errors import HeliRunError
+from heli_2dof.cli.main import main
+from heli_common.errors import HeliRunError
 from heli_bag import BagReader, BagWriter
 from heli_bag.recover import recover
 from test.test_bag import (
@@ -187,7 +187,7 @@ def test_console_script_prints_no_traceback(case: str, standard: Path, tmp_path:
     make, info_text, analyze_text = CASES[case]
     path = make(standard, tmp_path)
     heli = shutil.which("heli", path=str(Path(sys.executable).parent))
-    base = [heli] if heli else [sys.executable, "-m", "heli_2dof.cli"]
+    base = [heli] if heli else [sys.executable, "-m", "heli_2dof.cli.main"]
     for argv, prefix, text in ((["bag", "info", str(path)], "heli bag: error: ", info_text),
                                (["analyze", str(path)], "heli analyze: error: ", analyze_text)):
         res = subprocess.run([*base, *argv], capture_output=True, text=True, timeout=60,

@@ -1,12 +1,12 @@
-"""The batched sampled loop (heli_2dof.batch) and the vectorised faults (heli_faults.batch).
+"""The batched sampled loop (heli_2dof.sim.batch) and the vectorised faults (heli_faults.batch).
 
-* a batch of one reproduces heli_2dof.loop.run_sampled, the definition of the sampled loop;
+* a batch of one reproduces heli_2dof.sim.loop.run_sampled, the definition of the sampled loop;
 * a batch of several scenarios equals each scenario run alone (also with encoder
   quantisation, seeded noise and saturation on);
 * BatchFaults equals FaultSet.apply for every fault type, over time, also for chains;
 * a row that diverges (state bounds, non-finite command) stops exactly where run_sampled
   stops, and the other rows are not affected;
-* the streamed metrics equal heli_2dof.analysis.metrics of the run's bag;
+* the streamed metrics equal heli_2dof.analysis.metrics.metrics of the run's bag;
 * scenarios whose controllers (config sections) or plant models differ are refused.
 """
 
@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.analysis import AXES, load_run, metrics
-from heli_2dof.batch import run_batch
-from heli_2dof.campaign import CampaignSpec, draw_scenario, scenario_config
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.loop import Scenario, run_sampled
-from heli_2dof.record import write_trajectory
-from heli_2dof.scenario import build_scenario
+from heli_2dof.analysis.metrics import AXES, load_run, metrics
+from heli_2dof.sim.batch import run_batch
+from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, scenario_config
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.sim.loop import Scenario, run_sampled
+from heli_2dof.sim.record import write_trajectory
+from heli_2dof.sim.scenario import build_scenario
 from heli_controller.base import Controller
 from heli_faults import faultset_from_config
 from heli_faults.batch import BatchFaults

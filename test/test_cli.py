@@ -6,15 +6,15 @@ from pathlib import Path
 
 import pytest
 
-from heli_2dof.config import apply_overrides, load_config, parse_override
-from heli_2dof.errors import ConfigError
+from heli_2dof.sim.config import apply_overrides, load_config, parse_override
+from heli_common.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "config" / "paper.yaml")
 
 
 def heli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
 def test_set_parses_yaml_values_and_nested_names():

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 from heli_sim import dynamics
 from heli_sim.dynamics import Uncertainty
 from heli_sim.integrators import euler_step, get_fixed_step, rk4_step

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 from heli_faults import (
     FAULT_TYPES,
     BiasStep,

@@ -6,12 +6,12 @@ import sys
 import numpy as np
 import pytest
 
-from heli_2dof.analysis import load_run
+from heli_2dof.analysis.metrics import load_run
 from test.test_cli import PAPER, ROOT
 
 
 def heli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
 

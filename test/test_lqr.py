@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 from heli_controller.base import RefSample
 from heli_controller.lqr import (
     PaperLQR,

@@ -8,9 +8,9 @@
 * runtime gain changes through rclpy's parameter client (accepted / refused);
 * SIGINT to ``heli run`` ends the whole graph and leaves a readable bag.
 
-The processes are started with :class:`heli_2dof.launcher.Graph` and the params of
-:func:`heli_2dof.launcher.node_params`, exactly as ``heli run`` does, in the environment of
-:func:`heli_2dof.launcher.graph_env` with the ``ROS_DOMAIN_ID`` that ``conftest.py`` chose for
+The processes are started with :class:`heli_2dof.ros.launcher.Graph` and the params of
+:func:`heli_2dof.ros.launcher.node_params`, exactly as ``heli run`` does, in the environment of
+:func:`heli_2dof.ros.launcher.graph_env` with the ``ROS_DOMAIN_ID`` that ``conftest.py`` chose for
 this worker.  Every process is ended by PID (and waited for) in a fixture's teardown.  Waits
 poll for a condition with generous deadlines: the machine may be a loaded 2-core box.
 """
@@ -38,12 +38,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof import messages as m
-from heli_2dof import topics as tp
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.launcher import Child, Graph, graph_env, node_params
-from heli_2dof.loop import control_period_ns
-from heli_2dof.nodes.common import QOS_LOOP, QOS_STATUS
+from heli_2dof.ros import messages as m
+from heli_2dof.ros import topics as tp
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.ros.launcher import Child, Graph, graph_env, node_params
+from heli_2dof.sim.loop import control_period_ns
+from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
 from test.test_cli import PAPER, ROOT
 
 RATE_HZ = 200.0
@@ -568,7 +568,7 @@ INVALID = [
 
 
 def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path: Path) -> None:
-    from heli_2dof.launcher import _command
+    from heli_2dof.ros.launcher import _command
 
     base = graph_params(tmp_path, "lqr")
     base["adaptive_controller"] = graph_params(tmp_path, "adaptive")["adaptive_controller"]
@@ -618,7 +618,7 @@ def test_runtime_gain_change_adaptive_controller(nodes: Nodes, probe: Probe, tmp
     from rclpy.parameter import Parameter, parameter_value_to_python
     from rclpy.parameter_client import AsyncParameterClient
 
-    from heli_2dof.scenario import build_controller
+    from heli_2dof.sim.scenario import build_controller
     from heli_controller.base import RefSample
     from heli_reference.references import reference_from_config
 
@@ -755,7 +755,7 @@ def heli_run(tmp_path: Path):
     def start(*args: str) -> tuple[subprocess.Popen, Path]:
         log = tmp_path / f"heli_run{len(started)}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli", "run", *args], cwd=ROOT, env=dict(os.environ),
+            proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", *args], cwd=ROOT, env=dict(os.environ),
                                     stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         started.append((proc, log))
         return proc, log

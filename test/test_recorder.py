@@ -28,9 +28,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof import messages as m
-from heli_2dof.topics import TYPES
-from heli_2dof.nodes.recorder import cdr_stamp_ns
+from heli_2dof.ros import messages as m
+from heli_2dof.ros.topics import TYPES
+from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_bag import BagReader
 
 T0_NS = 1_700_000_000_123_456_789  # far from zero: catches float truncation and sec overflow bugs
@@ -100,7 +100,7 @@ def test_cdr_stamp_ns_rejects_bad_data(data: bytes, match: str) -> None:
 # ---------------------------------------------------------------- recorder over DDS
 def _recorder_command() -> list[str]:
     exe = shutil.which("recorder", path=str(Path(sys.executable).parent))
-    return [exe] if exe else [sys.executable, "-m", "heli_2dof.nodes.recorder"]
+    return [exe] if exe else [sys.executable, "-m", "heli_2dof.ros.nodes.recorder"]
 
 
 def _env() -> dict[str, str]:
@@ -183,7 +183,7 @@ def _wait_until_up(rec: RecorderProcess, timeout: float = 10.0) -> None:
 def _publish_and_stop(ros_node, rec: RecorderProcess, sig: int, topic: str) -> str:
     from rclpy.duration import Duration
 
-    from heli_2dof.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.common import QOS_RECORD
 
     # History deep enough for the burst: a keep-last-10 writer may overwrite samples that
     # are not acknowledged yet while the recorder's reader is still matching this writer.
@@ -268,8 +268,8 @@ def test_close_drains_delivered_messages_and_is_idempotent(ros_node, tmp_path: P
     from rclpy.duration import Duration
     from rclpy.parameter import Parameter
 
-    from heli_2dof.nodes.common import QOS_RECORD
-    from heli_2dof.nodes.recorder import Recorder
+    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.recorder import Recorder
 
     bag, topic = tmp_path / "drained", _private_topic()
     node = Recorder(context=ros_node.context, cli_args=["--ros-args", "-r", f"{JS}:={topic}"], parameter_overrides=[

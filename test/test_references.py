@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_2dof.errors import ConfigError
+from heli_common.errors import ConfigError
 from heli_reference import REFERENCE_TYPES, reference_from_config, schroeder_phases
 
 DEG = math.pi / 180.0

@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof import topics as tp
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.errors import BagError, ConfigError
-from heli_2dof.regression import format_report, load_recording, replay_through
+from heli_2dof.ros import topics as tp
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_bag.errors import BagError
+from heli_common.errors import ConfigError
+from heli_2dof.analysis.regression import format_report, load_recording, replay_through
 from heli_controller.base import guarded_step
-from heli_2dof.runs import simulate_to_bag
-from heli_2dof.scenario import build_controller
+from heli_2dof.sim.runs import simulate_to_bag
+from heli_2dof.sim.scenario import build_controller
 from heli_bag import BagReader, BagWriter
 from heli_controller.base import RefSample
 from test.test_cli import PAPER, ROOT, heli
@@ -169,7 +170,7 @@ def test_skipped_states_are_counted_by_reason(sampled_bag: Path, tmp_path: Path)
 
 def _single_state(src: Path, dst: Path, rate_hz: str | None) -> Path:
     """The first state, reference and command of ``src``, and a heli/run status with ``rate_hz``."""
-    from heli_2dof import messages as m
+    from heli_2dof.ros import messages as m
 
     with BagReader(src) as a, BagWriter(dst) as b:
         for topic, type_name in a.topics.items():
@@ -254,7 +255,7 @@ def test_bad_options_exit_2(sampled_bag: Path, args, needle) -> None:
 
 
 def test_through_starts_no_dds(sampled_bag: Path) -> None:
-    code = ("import sys; from heli_2dof.config import load_config; from heli_2dof.regression import replay_through; "
+    code = ("import sys; from heli_2dof.sim.config import load_config; from heli_2dof.analysis.regression import replay_through; "
             f"r = replay_through({str(sampled_bag)!r}, load_config({PAPER!r}), 'lqr_i'); "
             "import rclpy; print(r.passed, 'rclpy.node' in sys.modules, rclpy.ok())")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)

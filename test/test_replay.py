@@ -1,4 +1,4 @@
-"""Bag replay: the schedule (heli_2dof.playback) and the ``replay`` node over real DDS.
+"""Bag replay: the schedule (heli_2dof.ros.playback) and the ``replay`` node over real DDS.
 
 * Schedule unit tests: rate, start offset, topic selection, loop, ``/clock`` ticks, remap
   parsing, QoS, bad input.
@@ -7,7 +7,7 @@
   conftest.py, topics remapped to a name no other test uses): the new bag holds the same
   messages per topic, byte for byte, at the same log times.
 * ``heli replay --clock`` publishes rosgraph_msgs/Clock carrying the bag's log times.
-* :func:`heli_2dof.playback.plan` checks the options of both the node and ``heli replay``,
+* :func:`heli_2dof.ros.playback.plan` checks the options of both the node and ``heli replay``,
   naming each option as its user gave it.
 * Bad parameters exit 2 with one line; SIGINT ends a looped replay cleanly; a stopped replay
   says once where it stopped, relative to the bag's start, and ``--start-offset`` with that
@@ -34,11 +34,12 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from heli_2dof import playback as pb
-from heli_2dof import topics as tp
-from heli_2dof.config import load_config
-from heli_2dof.errors import BagError, ConfigError
-from heli_2dof.nodes.common import QOS_RECORD
+from heli_2dof.ros import playback as pb
+from heli_2dof.ros import topics as tp
+from heli_2dof.sim.config import load_config
+from heli_bag.errors import BagError
+from heli_common.errors import ConfigError
+from heli_2dof.ros.nodes.common import QOS_RECORD
 from heli_bag import QOS_SENSOR, QOS_TRANSIENT_LOCAL, BagReader, qos_profile
 from heli_bag.qos import parse_qos_profiles
 from test.test_cli import PAPER, ROOT
@@ -289,7 +290,7 @@ def test_bag_qos_profiles_reads_list_and_string_forms(sim_bag: Path) -> None:
 @pytest.fixture(scope="module")
 def sim_bag(tmp_path_factory) -> Path:
     """A short `heli sim --mode sampled` run (in process, no DDS): every contract topic."""
-    from heli_2dof.runs import simulate_to_bag
+    from heli_2dof.sim.runs import simulate_to_bag
 
     bag = tmp_path_factory.mktemp("replay") / "sim"
     simulate_to_bag(load_config(PAPER), "lqr", mode="sampled", rate_hz=RATE_HZ, duration_s=DURATION_S, bag=bag)
@@ -298,7 +299,7 @@ def sim_bag(tmp_path_factory) -> Path:
 
 def _exe(name: str) -> list[str]:
     exe = shutil.which(name, path=str(Path(sys.executable).parent))
-    return [exe] if exe else [sys.executable, "-m", f"heli_2dof.nodes.{name}"]
+    return [exe] if exe else [sys.executable, "-m", f"heli_2dof.ros.nodes.{name}"]
 
 
 @pytest.fixture
@@ -383,7 +384,7 @@ def test_heli_replay_clock_publishes_bag_time(sim_bag: Path, procs) -> None:
         probe.watch(tp.CLOCK, Clock, QOS_RECORD)
         probe.watch(js, JointState, QOS_RECORD)
         offset_s = 0.2
-        rep, log = procs([sys.executable, "-m", "heli_2dof.cli", "replay", str(sim_bag), "--clock",
+        rep, log = procs([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag), "--clock",
                           "--topics", tp.JOINT_STATES, "--start-offset", str(offset_s), "--rate", "4",
                           "--remap", f"{tp.JOINT_STATES}:={js}", "--wait-for-subscribers", "20"], "heli_replay")
         assert rep.wait(timeout=60) == 0, _text(log)
@@ -484,7 +485,7 @@ def test_a_damaged_chunk_stops_the_replay_with_exit_2(damaged_bag: Path) -> None
 
 def test_heli_replay_reports_a_damaged_chunk_as_its_own_error(damaged_bag: Path) -> None:
     """In process the node's error is ``heli replay``'s: one ``heli replay: error:`` line, nothing else."""
-    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(damaged_bag), "--rate", "50",
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(damaged_bag), "--rate", "50",
                           *[a for t in tp.TYPES for a in ("--remap", f"{t}:={_prefix()}{t}")]],
                          env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
     lines = [line for line in res.stderr.splitlines() if "[replay]: replaying " not in line]
@@ -511,7 +512,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
     bag = _shifted(sim_bag, tmp_path / "late", 1_000 * 1_000_000_000)  # starts at 1000 s of bag time
     remaps = [a for t in tp.TYPES for a in ("--remap", f"{t}:={_prefix()}{t}")]
     # 0.5 s of bag time at rate 0.1: 5 s; stopped once the progress line is out (after 2 s)
-    rep, log = procs([sys.executable, "-m", "heli_2dof.cli", "replay", str(bag), "--rate", "0.1", *remaps],
+    rep, log = procs([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(bag), "--rate", "0.1", *remaps],
                      "heli_replay_stop")
     poll(lambda: "replay late: " in _text(log), 30, lambda: f"the progress line: {_text(log)}",
          alive=lambda: rep.poll() is None or pytest.fail(f"replay exited: {_text(log)}"))
@@ -528,7 +529,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
         rest = sum(1 for _, n, _ in b.raw_messages() if n >= start + round(at * 1e9))
     # the printed offset resumes the replay where it stopped
     assert rest + replayed == 606  # all on the 5 ms grid: nothing twice, nothing lost
-    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(bag), "--rate", "20",
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(bag), "--rate", "20",
                           "--start-offset", f"{at:.3f}", *remaps],
                          env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 0, res.stderr
@@ -550,7 +551,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
     (["--config", PAPER], "--config: only with --through"),
 ])
 def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -> None:
-    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(sim_bag), *args], env=_env(),
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag), *args], env=_env(),
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
@@ -560,13 +561,13 @@ def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -
 def test_heli_replay_reports_node_start_errors_as_its_own(sim_bag: Path, tmp_path: Path) -> None:
     """Errors found when the node starts are ``heli replay: error:`` lines too, not the node's ``error:``."""
     env = {**_env(), "HELI_EXECUTOR": "bogus"}
-    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "replay", str(sim_bag)], env=env,
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag)], env=env,
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 2 and res.stderr.strip().splitlines() == [
         "heli replay: error: HELI_EXECUTOR='bogus': expected one of single|multi|events"], res.stderr
     # the bag gone between the check and the node (the node's own BagError, raised by heli replay)
     gone = _shifted(sim_bag, tmp_path / "gone", 0)
-    code = ("import shutil, sys; from heli_2dof import playback as pb; from heli_2dof.replay import _run_node; "
+    code = ("import shutil, sys; from heli_2dof.ros import playback as pb; from heli_2dof.cli.replay import _run_node; "
             "from heli_bag import BagReader\n"
             f"with BagReader({str(gone)!r}) as b: plan = pb.plan(b, pb.Options())\n"
             f"shutil.rmtree({str(gone)!r})\n"

@@ -1,11 +1,11 @@
-"""Tests of the comparison report, ``heli analyze BAG... --report DIR`` (heli_2dof/report.py).
+"""Tests of the comparison report, ``heli analyze BAG... --report DIR`` (heli_2dof/analysis/report.py).
 
-The bags are real closed-loop runs (heli_2dof.runs.simulate_to_bag, sampled at 1 kHz, 1.5 s,
+The bags are real closed-loop runs (heli_2dof.sim.runs.simulate_to_bag, sampled at 1 kHz, 1.5 s,
 the paper's fault moved to t = 1.2 s so that both metric windows have samples): the proposed
 adaptive controller (lambda = 0.1, which is stable at 1 kHz), the LQR baseline with
 omega = +I, and the LQR with omega = -I, which leaves the state bounds at t ~ 0.57 s.  That
 last bag's name holds HTML, Markdown and mathtext specials.  Every expected number comes
-from heli_2dof.analysis.metrics of the same bags.
+from heli_2dof.analysis.metrics.metrics of the same bags.
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.analysis import load_run, metrics, status_text
-from heli_2dof.cli import main
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.plots import envelope
-from heli_2dof.report import md_escape, write_report
-from heli_2dof.runs import simulate_to_bag
+from heli_2dof.analysis.metrics import load_run, metrics, status_text
+from heli_2dof.cli.main import main
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.analysis.plots import envelope
+from heli_2dof.analysis.report import md_escape, write_report
+from heli_2dof.sim.runs import simulate_to_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.analysis import load_run, metrics
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.runs import simulate
+from heli_2dof.analysis.metrics import load_run, metrics
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.sim.runs import simulate
 from heli_bag import BagReader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
-    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli", "paper", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "paper", "--out", str(out)],
                        capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     runs = {p.name: load_run(p) for p in sorted((out / "bags").iterdir())}

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.errors import ConfigError
-from heli_2dof.runs import simulate
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_common.errors import ConfigError
+from heli_2dof.sim.runs import simulate
 from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF, DesignOptions, adaptive_from_config
 from heli_controller.base import RefSample
 from heli_controller.nussbaum import nussbaum, nussbaum_gain
@@ -196,7 +196,7 @@ def test_kappa_deadzone_prevents_the_slow_drift_to_the_zero_of_n():
     """Campaign seed 1, scenario 156 (found by `heli sweep`): omega = (-0.55, -0.79), LOE of
     50 % / 35 % from 7.76 s.  Without the dead zone kappa_pitch drifts from 0.88 to pi/2,
     where N = 0, and the loop diverges at 13.7 s; with it the run tracks to the end."""
-    from heli_2dof.campaign import CampaignSpec, draw_scenario, scenario_config
+    from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, scenario_config
 
     spec = CampaignSpec(scenarios=200, seed=1, rate_hz=1000.0, duration_s=20.0,
                         faults=("paper_bias", "loe", "bias_step")).validated()

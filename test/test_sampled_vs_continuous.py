@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from heli_2dof.config import load_config
-from heli_2dof.runs import simulate
+from heli_2dof.sim.config import load_config
+from heli_2dof.sim.runs import simulate
 from test.test_cli import PAPER
 
 

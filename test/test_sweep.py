@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.analysis import AXES, load_run, metrics
-from heli_2dof.campaign import (
+from heli_2dof.analysis.metrics import AXES, load_run, metrics
+from heli_2dof.campaign.engine import (
     BIAS_STEP_V,
     DELTA_RANGE,
     FAULT_KINDS,
@@ -43,12 +43,12 @@ from heli_2dof.campaign import (
     run_campaign,
     scenario_config,
 )
-from heli_2dof.campaign_summary import csv_text, rows
-from heli_2dof.cli import main
-from heli_2dof.config import apply_overrides, load_config
-from heli_2dof.errors import HeliInputError, HeliRunError
-from heli_2dof.scenario import build_scenario
-from heli_2dof.sweep import _create_out
+from heli_2dof.campaign.summary import csv_text, rows
+from heli_2dof.cli.main import main
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_common.errors import HeliInputError, HeliRunError
+from heli_2dof.sim.scenario import build_scenario
+from heli_2dof.cli.sweep import _create_out
 from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, Plant, plant_from_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,7 +58,7 @@ PAPER_SAMPLED = ["adaptive_controller.lambda=0.1", "plant_sim.physics_rate_hz=10
 
 
 def heli(*args, timeout=120, **kw):
-    return subprocess.run([sys.executable, "-m", "heli_2dof.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, **kw)
 
 
@@ -197,7 +197,7 @@ def test_out_that_cannot_be_created_is_refused_before_the_campaign(tmp_path, cap
 
 
 def test_failed_worst_case_rerun_is_reported_and_the_summary_and_other_bags_are_written(tmp_path, monkeypatch, capsys):
-    import heli_2dof.runs as runs
+    import heli_2dof.sim.runs as runs
 
     out = tmp_path / "camp"
     real = runs.simulate_to_bag
@@ -339,7 +339,7 @@ def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
 
     out = tmp_path / "camp"
     p = subprocess.Popen(
-        [sys.executable, "-m", "heli_2dof.cli", "sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
+        [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
          "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "40", "--seed", "1", "--duration", "20",
          "--out", str(out), "--workers", "2", "--chunk", "2"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_2dof.config import apply_overrides, default_config_dir, load_config
-from heli_2dof.runs import simulate
+from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
+from heli_2dof.sim.runs import simulate
 
 OMEGAS = [(1, 1), (-1, -1), (1, -1), (-1, 1), (0.5, 0.5), (-0.5, -0.5), (1.5, -1.5), (-1.5, 1.5),
           (0.5, -1.5), (-0.5, 1.5), (1.5, 0.5), (-1.5, -0.5)]

@@ -1,0 +1,1 @@
+"""Runs as data: metrics from bags, plots, comparison reports, regression replay."""

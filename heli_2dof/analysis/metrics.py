@@ -1,0 +1,486 @@
+"""Offline analysis of recorded runs: load a bag, compute tracking metrics, tabulate them.
+
+This module reads bags in the layout of :mod:`heli_2dof.ros.messages` (DESIGN.md sections 5
+and 7) and never imports rclpy itself; decoding is done by :class:`heli_bag.BagReader`.
+
+* :func:`load_run` turns one bag into a :class:`Run`: numpy arrays aligned on the
+  ``/heli/joint_states`` stamps, the fault onset, and the run status from ``/diagnostics``.
+* :func:`metrics` computes, per axis and in degrees, the RMSE, the maximum absolute error
+  and the IAE of e = y - yd before and after the fault onset (the paper's section 4
+  compares exactly these two phases, Figs. 2-3), plus voltage RMS/peak and the final
+  adaptive estimates theta_hat, eta_hat and kappa (Fig. 4).
+* :func:`format_table` and :func:`to_json` present a list of metrics for ``heli analyze``.
+
+Time conventions: ``Run.t`` is the sample time (``header.stamp``) in seconds relative to
+the first joint-state sample; every other time in a :class:`Run` or a metrics dict
+(fault onset, windows, stop time) is on that same axis.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heli_2dof.ros import topics as T
+from heli_bag.errors import BagError
+
+#: Samples before this time (s) are excluded from the error metrics: the initial transient
+#: from X(0) = 0 is not tracking performance.
+TRANSIENT_S = 1.0
+
+#: Name of the run-status entry on ``/diagnostics``.
+RUN_STATUS_NAME = "heli/run"
+#: Prefix of the per-fault entries on ``/heli/fault_state``.
+FAULT_PREFIX = "heli/faults/"
+
+AXES = ("pitch", "yaw")
+CHANNELS = ("Vp", "Vy")
+_ADAPTIVE_CONTROLLERS = ("adaptive", "conventional")
+_LEVEL_WARN = 1  # diagnostic_msgs/DiagnosticStatus.WARN
+_LEVEL_STALE = 3
+_STOP_TIME = re.compile(r"\bt=([-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)\s*s\b")
+
+
+# ----------------------------------------------------------------------------- the run
+@dataclass
+class Run:
+    """One recorded run, aligned on the ``/heli/joint_states`` samples.
+
+    Arrays have one row per joint-state sample (N rows); columns are (pitch, yaw).
+    Signals missing at a sample (e.g. no command with that stamp) are NaN there.
+    """
+
+    name: str  # the bag's name (its directory name)
+    path: Path
+    stamp_ns: np.ndarray  # (N,) int64, header.stamp of each joint-state sample
+    t: np.ndarray  # (N,) s, relative to the first sample
+    theta: np.ndarray  # (N,) rad, pitch
+    psi: np.ndarray  # (N,) rad, yaw
+    theta_dot: np.ndarray  # (N,) rad/s
+    psi_dot: np.ndarray  # (N,) rad/s
+    yd: np.ndarray  # (N, 2) rad, reference [theta_d, psi_d]
+    yd_dot: np.ndarray  # (N, 2) rad/s
+    u: np.ndarray  # (N, 2) V, commanded [Vp, Vy]
+    u_f: np.ndarray  # (N, 2) V, applied after faults
+    controller_state: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (N,)
+    fault_onset_s: float | None = None  # first time any fault is active
+    fault_end_s: float | None = None  # first time after onset with no fault active
+    fault_names: tuple[str, ...] = ()  # faults that were active at some time
+    status: str | None = None  # completed | state_bounds | non_finite | interrupted | solver_failed
+    controller: str | None = None  # adaptive | conventional | lqr | lqr_i
+    mode: str | None = None
+    omega: str | None = None  # as recorded, e.g. "[1.0, -1.0]"
+    message: str = ""
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1]) if self.t.size else 0.0
+
+    @property
+    def y(self) -> np.ndarray:
+        """(N, 2) rad, measured output [theta, psi]."""
+        return np.column_stack([self.theta, self.psi])
+
+    @property
+    def error(self) -> np.ndarray:
+        """(N, 2) rad, tracking error e = y - yd (paper eq. 10, Z1)."""
+        return self.y - self.yd
+
+    @property
+    def is_adaptive(self) -> bool:
+        """True for the adaptive controllers (the paper's Figs. 3-4), False for LQR (Fig. 2)."""
+        if self.controller is not None:
+            return self.controller in _ADAPTIVE_CONTROLLERS
+        return any(k in self.controller_state for k in ("theta_hat", "eta_hat_pitch", "eta_hat_yaw"))
+
+    @property
+    def fault_window_s(self) -> tuple[float, float] | None:
+        """(start, end) of the fault window in s, or None if no fault was active."""
+        if self.fault_onset_s is None:
+            return None
+        end = self.fault_end_s if self.fault_end_s is not None else self.duration_s
+        return (self.fault_onset_s, end)
+
+
+def _bag_name(path: Path) -> str:
+    if path.is_dir():
+        return path.resolve().name
+    stem = path.stem
+    return stem[:-2] if stem.endswith("_0") else stem
+
+
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _level(status: Any) -> int:
+    lvl = status.level
+    if isinstance(lvl, (bytes, bytearray)):
+        return lvl[0] if lvl else 0
+    return int(lvl)
+
+
+def _pair(values: Sequence[float]) -> tuple[float, float]:
+    """The first two entries of a [pitch, yaw] field, NaN where absent."""
+    v = list(values)
+    return (float(v[0]) if len(v) > 0 else math.nan, float(v[1]) if len(v) > 1 else math.nan)
+
+
+def _sorted(stamps: list[int], values: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    s = np.asarray(stamps, dtype=np.int64)
+    v = np.asarray(values, dtype=float)
+    if s.size > 1 and np.any(np.diff(s) < 0):
+        order = np.argsort(s, kind="stable")
+        s, v = s[order], v[order]
+    return s, v
+
+
+def _align_exact(src: np.ndarray, values: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """values at the src stamps equal to each dst stamp; NaN where there is none."""
+    shape = (dst.size,) + values.shape[1:]
+    if src.size == 0:
+        return np.full(shape, np.nan)
+    idx = np.clip(np.searchsorted(src, dst), 0, src.size - 1)
+    hit = src[idx] == dst
+    out = values[idx].astype(float, copy=True)
+    out[~hit] = np.nan
+    return out
+
+
+def _align_nearest(src: np.ndarray, values: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """values at the src stamp nearest to each dst stamp (ties go to the earlier one)."""
+    if src.size == 0:
+        return np.full((dst.size,) + values.shape[1:], np.nan)
+    right = np.clip(np.searchsorted(src, dst), 0, src.size - 1)
+    left = np.clip(right - 1, 0, src.size - 1)
+    use_left = np.abs(dst - src[left]) <= np.abs(src[right] - dst)
+    return values[np.where(use_left, left, right)].astype(float, copy=False)
+
+
+def load_run(path: str | os.PathLike[str]) -> Run:
+    """Load one bag (a rosbag2 directory or its .mcap file) into a :class:`Run`.
+
+    Raises :class:`BagError` for an unreadable bag, or one without ``/heli/joint_states``,
+    ``/heli/reference`` or any joint-state sample.
+    """
+    from heli_bag import BagReader  # deferred: heli_bag pulls in rclpy for decoding
+
+    path = Path(path)
+    name = _bag_name(path)
+    with BagReader(path) as bag:
+        missing = [tp for tp in (T.JOINT_STATES, T.REFERENCE) if tp not in bag.topics]
+        if missing:
+            raise BagError(f"bag {path}: missing topic {', '.join(missing)} "
+                           f"(it has: {', '.join(sorted(bag.topics)) or 'no topics'})")
+        wanted = [tp for tp in (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
+                                T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS) if tp in bag.topics]
+        js_s: list[int] = []
+        js_v: list[tuple[float, float, float, float]] = []
+        ref_s: list[int] = []
+        ref_v: list[tuple[float, float, float, float]] = []
+        volt: dict[str, tuple[list[int], list[tuple[float, float]]]] = {
+            T.VOLTAGE_CMD: ([], []), T.VOLTAGE_APPLIED: ([], [])}
+        cs: dict[str, tuple[list[int], list[float]]] = {}
+        fault_events: list[tuple[int, bool, list[str]]] = []
+        run_status: Any = None
+        for topic, _log_ns, msg in bag.messages(wanted):
+            if topic == T.JOINT_STATES:
+                js_s.append(_stamp_ns(msg.header))
+                js_v.append(_pair(msg.position) + _pair(msg.velocity))
+            elif topic == T.REFERENCE:
+                if not msg.points:
+                    continue
+                p = msg.points[0]
+                ref_s.append(_stamp_ns(msg.header))
+                ref_v.append(_pair(p.positions) + _pair(p.velocities))
+            elif topic in volt:
+                s, v = volt[topic]
+                s.append(_stamp_ns(msg.header))
+                v.append(_pair(msg.effort))
+            elif topic == T.CONTROLLER_STATE:
+                ns = _stamp_ns(msg.header)
+                for key, value in zip(msg.name, msg.position):
+                    s_list, v_list = cs.setdefault(key, ([], []))
+                    s_list.append(ns)
+                    v_list.append(float(value))
+            elif topic == T.FAULT_STATE:
+                active = [st.name[len(FAULT_PREFIX):] for st in msg.status
+                          if st.name.startswith(FAULT_PREFIX) and _LEVEL_WARN <= _level(st) < _LEVEL_STALE]
+                fault_events.append((_stamp_ns(msg.header), bool(active), active))
+            elif topic == T.DIAGNOSTICS:
+                for st in msg.status:
+                    if st.name == RUN_STATUS_NAME:
+                        run_status = st  # the last one is authoritative
+    if not js_s:
+        raise BagError(f"bag {path}: no messages on {T.JOINT_STATES}")
+
+    stamps, js = _sorted(js_s, js_v)
+    rs, rv = _sorted(ref_s, ref_v) if ref_s else (np.empty(0, np.int64), np.empty((0, 4)))
+    ref = _align_exact(rs, rv, stamps) if rs.size else np.full((stamps.size, 4), np.nan)
+    aligned_volt = {}
+    for topic, (s, v) in volt.items():
+        if s:
+            vs, vv = _sorted(s, v)
+            aligned_volt[topic] = _align_exact(vs, vv, stamps)
+        else:
+            aligned_volt[topic] = np.full((stamps.size, 2), np.nan)
+    state = {}
+    for key, (s, v) in cs.items():
+        ks, kv = _sorted(s, v)
+        state[key] = _align_nearest(ks, kv, stamps)
+
+    t0 = int(stamps[0])
+    onset_s = end_s = None
+    names: list[str] = []
+    for ns, any_active, active in sorted(fault_events, key=lambda e: e[0]):
+        names.extend(n for n in active if n not in names)
+        if any_active and onset_s is None:
+            onset_s = (ns - t0) / 1e9
+        elif not any_active and onset_s is not None and end_s is None:
+            end_s = (ns - t0) / 1e9
+        elif any_active and end_s is not None:
+            end_s = None  # active again: the window runs on (the first onset still counts)
+
+    values = {kv.key: kv.value for kv in run_status.values} if run_status is not None else {}
+    return Run(
+        name=name,
+        path=path,
+        stamp_ns=stamps,
+        t=(stamps - t0) / 1e9,  # division: whole-ns multiples of 1 s are exact
+        theta=js[:, 0].copy(),
+        psi=js[:, 1].copy(),
+        theta_dot=js[:, 2].copy(),
+        psi_dot=js[:, 3].copy(),
+        yd=ref[:, 0:2].copy(),
+        yd_dot=ref[:, 2:4].copy(),
+        u=aligned_volt[T.VOLTAGE_CMD],
+        u_f=aligned_volt[T.VOLTAGE_APPLIED],
+        controller_state=state,
+        fault_onset_s=onset_s,
+        fault_end_s=end_s,
+        fault_names=tuple(names),
+        status=values.get("status"),
+        controller=values.get("controller"),
+        mode=values.get("mode"),
+        omega=values.get("omega"),
+        message=str(run_status.message) if run_status is not None else "",
+    )
+
+
+# ----------------------------------------------------------------------------- metrics
+def _window_stats(t: np.ndarray, e_deg: np.ndarray, lo: float, hi: float, closed: bool) -> dict[str, Any]:
+    """RMSE, max |e| and IAE of e_deg over the samples with lo <= t < hi (<= hi if closed).
+
+    The IAE is the trapezoid integral over the samples inside the window (from the first to
+    the last of them); non-finite samples are dropped.
+    """
+    inside = (t >= lo) & ((t <= hi) if closed else (t < hi)) & np.isfinite(e_deg)
+    n = int(np.count_nonzero(inside))
+    if n == 0:
+        return {"rmse_deg": math.nan, "max_abs_deg": math.nan, "iae_deg_s": math.nan, "samples": 0}
+    a = np.abs(e_deg[inside])
+    return {
+        "rmse_deg": float(np.sqrt(np.mean(a * a))),
+        "max_abs_deg": float(np.max(a)),
+        "iae_deg_s": float(np.trapezoid(a, t[inside])) if n > 1 else 0.0,
+        "samples": n,
+    }
+
+
+def _last_finite(x: np.ndarray | None) -> float | None:
+    if x is None:
+        return None
+    finite = x[np.isfinite(x)]
+    return float(finite[-1]) if finite.size else None
+
+
+def stop_time_s(run: Run) -> float:
+    """When the run stopped: the ``t=... s`` in the status message if there is one, else the
+    last sample's time."""
+    m = _STOP_TIME.search(run.message or "")
+    return float(m.group(1)) if m else run.duration_s
+
+
+def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
+    """Tracking and effort metrics of one run (see the module docstring).
+
+    Windows: ``pre`` is [transient_s, fault onset) and ``post`` [fault onset, end]; without
+    a fault ``pre`` is [transient_s, end] and ``post`` is None.  Errors e = y - yd in deg,
+    IAE in deg*s, voltages (commanded, whole run) in V.  Estimates are the last finite
+    value, or None when the controller does not publish them (LQR).
+    """
+    t = run.t
+    e_deg = np.rad2deg(run.error)
+    end = run.duration_s
+    onset = run.fault_onset_s
+    axes: dict[str, dict[str, Any]] = {}
+    for i, axis in enumerate(AXES):
+        if onset is None:
+            pre = _window_stats(t, e_deg[:, i], transient_s, end, closed=True)
+            post = None
+        else:
+            pre = _window_stats(t, e_deg[:, i], transient_s, onset, closed=False)
+            post = _window_stats(t, e_deg[:, i], onset, end, closed=True)
+        axes[axis] = {"pre": pre, "post": post}
+
+    def volt_stats(u: np.ndarray) -> dict[str, dict[str, float]]:
+        out = {}
+        for i, ch in enumerate(CHANNELS):
+            v = u[:, i][np.isfinite(u[:, i])]
+            out[ch] = ({"rms_v": float(np.sqrt(np.mean(v * v))), "peak_v": float(np.max(np.abs(v)))}
+                       if v.size else {"rms_v": math.nan, "peak_v": math.nan})
+        return out
+
+    cs = run.controller_state
+    return {
+        "run": run.name,
+        "path": str(run.path),
+        "controller": run.controller,
+        "mode": run.mode,
+        "omega": run.omega,
+        "status": run.status,
+        "message": run.message,
+        "stopped_at_s": stop_time_s(run),
+        "duration_s": end,
+        "samples": run.n,
+        "fault_onset_s": onset,
+        "windows": {
+            "pre": [transient_s, end if onset is None else onset],
+            "post": None if onset is None else [onset, end],
+        },
+        "axes": axes,
+        "voltage_cmd": volt_stats(run.u),
+        "voltage_applied": volt_stats(run.u_f),
+        "theta_hat": _last_finite(cs.get("theta_hat")),
+        "eta_hat": {"pitch": _last_finite(cs.get("eta_hat_pitch")), "yaw": _last_finite(cs.get("eta_hat_yaw"))},
+        "kappa": _last_finite(cs.get("kappa")),  # shared Nussbaum argument (eq. 21)
+        # per-axis Nussbaum arguments (adaptive_controller.nussbaum_per_axis), else None
+        "kappa_axis": {"pitch": _last_finite(cs.get("kappa_pitch")), "yaw": _last_finite(cs.get("kappa_yaw"))},
+    }
+
+
+# ----------------------------------------------------------------------------- output
+def status_text(m: Mapping[str, Any]) -> str:
+    """One short, unmistakable phrase for a run's status."""
+    status = m.get("status")
+    at = m.get("stopped_at_s")
+    when = f" at t={at:.2f} s" if isinstance(at, (int, float)) and math.isfinite(at) else ""
+    if status == "completed":
+        return "completed"
+    if status == "state_bounds":
+        return f"UNSTABLE: state bounds{when}"
+    if status == "non_finite":
+        return f"FAILED: non-finite command{when}"
+    if status == "solver_failed":
+        return f"FAILED: solver{when}"
+    if status == "interrupted":
+        return f"INTERRUPTED{when}"
+    if status is None:
+        return "UNKNOWN: no heli/run status"
+    return f"{str(status).upper()}{when}"
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if not math.isfinite(x):
+            return "-"
+        return f"{x:.4g}"
+    return str(x)
+
+
+_COLUMNS = ("run", "axis", "RMSE pre [deg]", "RMSE post [deg]", "max pre [deg]", "max post [deg]",
+            "IAE pre [deg*s]", "IAE post [deg*s]", "V rms [V]", "V peak [V]", "theta_hat", "eta_hat",
+            "kappa", "status")
+_NUMERIC = set(_COLUMNS[2:13])
+
+
+def _kappa_cell(m: Mapping[str, Any], axis: str, row: int) -> str:
+    """The shared kappa on a run's first row, or each axis's own kappa on its row."""
+    per_axis = (m.get("kappa_axis") or {}).get(axis)
+    if m["kappa"] is None and per_axis is not None:
+        return _fmt(per_axis)
+    return _fmt(m["kappa"]) if row == 0 else ""
+
+
+def _rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]:
+    rows = []
+    for m in list_of_metrics:
+        for i, (axis, ch) in enumerate(zip(AXES, CHANNELS)):
+            a = m["axes"][axis]
+            pre, post = a["pre"], a["post"] or {}
+            v = m["voltage_cmd"][ch]
+            rows.append([
+                str(m["run"]), axis,
+                _fmt(pre["rmse_deg"]), _fmt(post.get("rmse_deg")),
+                _fmt(pre["max_abs_deg"]), _fmt(post.get("max_abs_deg")),
+                _fmt(pre["iae_deg_s"]), _fmt(post.get("iae_deg_s")),
+                _fmt(v["rms_v"]), _fmt(v["peak_v"]),
+                _fmt(m["theta_hat"]) if i == 0 else "",  # run-level scalars on the first row
+                _fmt(m["eta_hat"][axis]),
+                _kappa_cell(m, axis, i),
+                status_text(m),
+            ])
+    return rows
+
+
+def format_table(list_of_metrics: Sequence[Mapping[str, Any]], markdown: bool = False) -> str:
+    """A table with one row per run and axis (fixed-width text, or Markdown).
+
+    "pre"/"post" are the windows before and after the fault onset (see :func:`metrics`);
+    a run without a fault has "-" in the post columns.
+    """
+    rows = _rows(list_of_metrics)
+    if markdown:
+        def cell(s: str) -> str:
+            return s.replace("|", "\\|")
+        lines = ["| " + " | ".join(_COLUMNS) + " |",
+                 "|" + "|".join("---:" if c in _NUMERIC else "---" for c in _COLUMNS) + "|"]
+        lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
+        return "\n".join(lines) + "\n"
+    widths = [max([len(c)] + [len(r[j]) for r in rows]) for j, c in enumerate(_COLUMNS)]
+
+    def line(cells: Sequence[str]) -> str:
+        parts = [c.rjust(w) if name in _NUMERIC else c.ljust(w)
+                 for c, w, name in zip(cells, widths, _COLUMNS)]
+        return "  ".join(parts).rstrip()
+
+    out = [line(_COLUMNS), "  ".join("-" * w for w in widths)]
+    out += [line(r) for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_jsonable(v) for v in x.tolist()]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def to_json(list_of_metrics: Sequence[Mapping[str, Any]]) -> str:
+    """The metrics as a JSON list (NaN and infinities become null)."""
+    return json.dumps(_jsonable(list(list_of_metrics)), indent=2, allow_nan=False)

@@ -1,0 +1,1 @@
+"""Monte Carlo campaigns: seeded scenario draws, chunked execution, summaries."""

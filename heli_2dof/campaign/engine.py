@@ -1,0 +1,536 @@
+"""Monte Carlo campaigns: seeded random scenarios, run in chunks, locally or on a Dask cluster.
+
+A campaign (:class:`CampaignSpec`) is N scenarios drawn from a seed.  Scenario ``i`` is a
+pure function of ``(seed, i)`` (:func:`draw_scenario`), and becomes a complete config by
+overriding the base config (:func:`scenario_config`), so any scenario can be re-run alone
+through :func:`heli_2dof.sim.runs.simulate_to_bag` and gives the numbers of the batch.
+
+What a scenario varies (module constants give the ranges):
+
+* the plant's uncertainty, eq. (4): ``plant_sim.omega`` per axis with magnitude in
+  :data:`OMEGA_MAGNITUDE` and an independent random sign per axis (the control direction is
+  unknown), ``plant_sim.delta_f`` (per axis) and ``plant_sim.delta_g`` in :data:`DELTA_RANGE`;
+* one fault (``fault_injector.faults.<kind>``), with its onset uniform in ``onset_s``:
+
+  ``paper_bias``  the paper's eq. (9) bias ``[5 cos t, -5 cos t]`` V (``sinusoidal_bias``);
+  ``loe``         loss of effectiveness ``u_f = rho u`` with ``rho`` in :data:`LOE_RHO` per
+                  actuator (30-70 % of the effectiveness lost);
+  ``bias_step``   ``u_f = u + bias_v`` with ``bias_v`` uniform in +-:data:`BIAS_STEP_V` per
+                  actuator;
+  ``stuck``       one actuator (drawn) holds its command of the onset;
+  ``reversal``    ``direction_reversal`` of one actuator or of both (drawn, 1/3 each of
+                  pitch, yaw, both).  Both: u_f = -u, the control direction flips
+                  (omega -> -omega, inside eq. 4).  One: u_f = S u with S = diag(-1, 1) or
+                  diag(1, -1), so the input matrix becomes G S G^-1, outside eq. (4);
+
+* the reference: ``sine`` (the paper's yd = [10 sin t, 15 sin t] deg) or ``multisine``
+  (:data:`MULTISINE_COMPONENTS` components with frequencies in :data:`MULTISINE_FREQ_RAD_S`
+  and per-component amplitudes in :data:`MULTISINE_AMPLITUDE_DEG`, Schroeder phases, and the
+  offset that starts it at yd(0) = 0 = X1(0), as the paper's sine);
+* ``plant_sim.seed``, the measurement noise seed (matters only with noise on).
+
+Each of the four groups is drawn from its own child of ``SeedSequence([seed, i])``, so a
+campaign with other fault kinds keeps the same plants and references.
+
+Execution: the unit of work is a chunk of scenario indices for one controller,
+:func:`run_chunk`, a pure function of (base config, spec, indices, controller) that builds
+every scenario with :func:`heli_2dof.sim.scenario.build_scenario` and runs them as one
+:func:`heli_2dof.sim.batch.run_batch`.  :func:`run_campaign` maps it over a local process pool
+(default) or a ``dask.distributed`` cluster (``scheduler``), and all controllers see the same
+scenarios.  This module never imports rclpy; it imports the simulation modules (numpy,
+scipy) only when it runs something, so ``heli --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+import os
+import re
+import signal
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from heli_2dof.sim.config import NODE_KEYS, Config
+from heli_common.errors import HeliError, HeliInputError, HeliRunError
+from heli_common.validate import as_float, as_int
+from heli_faults.faults import ACTUATORS
+from heli_reference.references import schroeder_phases
+
+__all__ = [
+    "FAULT_KINDS", "REFERENCE_KINDS", "REQUIRED_FAULTS", "CampaignResult", "CampaignSpec",
+    "ScenarioDraw", "draw_scenario", "error_text", "run_campaign", "run_chunk", "scenario_config",
+]
+
+#: Fault kinds of a campaign, and the fault type each one configures.
+FAULT_TYPES = {
+    "paper_bias": "sinusoidal_bias",
+    "loe": "loss_of_effectiveness",
+    "bias_step": "bias_step",
+    "stuck": "stuck",
+    "reversal": "direction_reversal",
+}
+FAULT_KINDS = tuple(FAULT_TYPES)
+#: The fault kinds the acceptance checks cover; stuck actuators and reversals are reported
+#: but not required to pass.
+REQUIRED_FAULTS = ("paper_bias", "loe", "bias_step")
+REFERENCE_KINDS = ("sine", "multisine")
+
+OMEGA_MAGNITUDE = (0.5, 1.5)
+DELTA_RANGE = (-0.3, 0.3)
+LOE_RHO = (0.3, 0.7)
+BIAS_STEP_V = 5.0
+ONSET_S = (3.0, 8.0)
+PAPER_BIAS = {"actuators": ["pitch", "yaw"], "amplitude_v": [5.0, -5.0], "frequency_rad_s": 1.0, "phase_rad": 0.0}
+PAPER_SINE = {"type": "sine", "amplitude_deg": [10.0, 15.0], "frequency_rad_s": [1.0, 1.0],
+              "phase_rad": [0.0, 0.0], "offset_deg": [0.0, 0.0]}
+MULTISINE_COMPONENTS = 3
+MULTISINE_FREQ_RAD_S = (0.3, 1.5)
+MULTISINE_AMPLITUDE_DEG = ((2.0, 4.0), (3.0, 6.0))  # (pitch range, yaw range), per component
+
+MAX_SCENARIOS = 10_000_000
+#: Largest default chunk: the batch's throughput hardly grows beyond it.
+DEFAULT_MAX_CHUNK = 500
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What a campaign runs: ``scenarios`` draws from ``seed``, at ``rate_hz`` for ``duration_s``."""
+
+    scenarios: int
+    seed: int
+    rate_hz: float
+    duration_s: float
+    faults: tuple[str, ...] = FAULT_KINDS
+    references: tuple[str, ...] = REFERENCE_KINDS
+    onset_s: tuple[float, float] = ONSET_S
+
+    def validated(self) -> CampaignSpec:
+        """This spec with checked, normalised values; raises HeliInputError naming the flag."""
+        n = as_int("--scenarios", self.scenarios, low=1, high=MAX_SCENARIOS)
+        seed = as_int("--seed", self.seed, low=0, high=2**63 - 1)
+        rate = as_float("--rate", self.rate_hz, positive=True, high=1e6)
+        dur = as_float("--duration", self.duration_s, positive=True, high=1e5)
+        faults = _choices("--faults", self.faults, FAULT_KINDS)
+        refs = _choices("--references", self.references, REFERENCE_KINDS)
+        if len(self.onset_s) != 2:
+            raise HeliInputError(f"--onset: expected LO,HI, got {self.onset_s!r}")
+        lo = as_float("--onset", self.onset_s[0], nonnegative=True)
+        hi = as_float("--onset", self.onset_s[1], nonnegative=True)
+        if not lo <= hi < dur:
+            raise HeliInputError(f"--onset: expected 0 <= LO <= HI < duration = {dur:g} s, got {lo:g},{hi:g}")
+        return CampaignSpec(n, seed, rate, dur, faults, refs, (lo, hi))
+
+
+def _choices(flag: str, values: Sequence[str], allowed: Sequence[str]) -> tuple[str, ...]:
+    values = tuple(values)
+    if not values:
+        raise HeliInputError(f"{flag}: expected a comma-separated list of {', '.join(allowed)}, got nothing")
+    for v in values:
+        if v not in allowed:
+            raise HeliInputError(f"{flag}: expected a comma-separated list of {', '.join(allowed)}, got {v!r}")
+    if len(set(values)) != len(values):
+        raise HeliInputError(f"{flag}: each entry at most once, got {','.join(values)}")
+    return values
+
+
+def parse_list(flag: str, text: str, allowed: Sequence[str]) -> tuple[str, ...]:
+    """``a,b,c`` -> ``("a", "b", "c")``, each checked against ``allowed``."""
+    return _choices(flag, [p.strip() for p in text.split(",") if p.strip()], allowed)
+
+
+# ----------------------------------------------------------------------------- scenarios
+@dataclass(frozen=True)
+class ScenarioDraw:
+    """Scenario ``index`` of a campaign: the values that override the base config."""
+
+    index: int
+    omega: tuple[float, float]
+    delta_f: tuple[float, float]
+    delta_g: float
+    fault: str  # one of FAULT_KINDS
+    onset_s: float
+    fault_params: dict[str, Any]  # the fault's type-specific config keys (and actuators)
+    reference: str  # one of REFERENCE_KINDS
+    reference_params: dict[str, Any]  # the reference section
+    plant_seed: int
+
+    def fault_section(self) -> dict[str, Any]:
+        """``fault_injector.faults``: the one fault of this scenario, named by its kind."""
+        return {self.fault: {"type": FAULT_TYPES[self.fault], "start_s": self.onset_s, **self.fault_params}}
+
+    def fault_text(self) -> str:
+        """The fault's drawn parameters, e.g. ``rho=[0.412, 0.655]`` (for tables)."""
+        return _params_text({k: v for k, v in self.fault_params.items()
+                             if self.fault in ("stuck", "reversal") or k != "actuators"})
+
+    def reference_text(self) -> str:
+        return _params_text({k: v for k, v in self.reference_params.items() if k != "type"})
+
+
+def _params_text(params: dict[str, Any]) -> str:
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return str(v)
+
+    return " ".join(f"{k}={fmt(v)}" for k, v in params.items())
+
+
+def _floats(a: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(a).ravel()]
+
+
+def draw_scenario(spec: CampaignSpec, index: int) -> ScenarioDraw:
+    """Scenario ``index`` of ``spec``: reproducible from ``(spec.seed, index)`` alone."""
+    plant_rng, fault_rng, ref_rng, seed_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence([spec.seed, index]).spawn(4))
+    magnitude = plant_rng.uniform(*OMEGA_MAGNITUDE, size=2)
+    sign = np.where(plant_rng.random(2) < 0.5, -1.0, 1.0)
+    delta_f = plant_rng.uniform(*DELTA_RANGE, size=2)
+    delta_g = float(plant_rng.uniform(*DELTA_RANGE))
+
+    fault = spec.faults[int(fault_rng.integers(len(spec.faults)))]
+    onset = float(fault_rng.uniform(*spec.onset_s)) if spec.onset_s[1] > spec.onset_s[0] else float(spec.onset_s[0])
+    params: dict[str, Any]
+    if fault == "paper_bias":
+        params = dict(PAPER_BIAS)
+    elif fault == "loe":
+        params = {"actuators": ["pitch", "yaw"], "rho": _floats(fault_rng.uniform(*LOE_RHO, size=2))}
+    elif fault == "bias_step":
+        params = {"actuators": ["pitch", "yaw"], "bias_v": _floats(fault_rng.uniform(-BIAS_STEP_V, BIAS_STEP_V, size=2))}
+    elif fault == "reversal":  # one actuator, or both (the direction of eq. 4 flips)
+        pick = int(fault_rng.integers(3))
+        params = {"actuators": list(ACTUATORS) if pick == 2 else [ACTUATORS[pick]]}
+    else:  # stuck: one actuator
+        params = {"actuators": [ACTUATORS[int(fault_rng.integers(2))]]}
+
+    reference = spec.references[int(ref_rng.integers(len(spec.references)))]
+    if reference == "sine":
+        ref = dict(PAPER_SINE)
+    else:
+        amp = [float(ref_rng.uniform(*MULTISINE_AMPLITUDE_DEG[j])) for j in range(2)]
+        freqs = np.sort(ref_rng.uniform(*MULTISINE_FREQ_RAD_S, size=MULTISINE_COMPONENTS))
+        # offset: yd(0) = 0 = X1(0), as the paper's sine (Schroeder phases give sum sin(phi_k) != 0)
+        start = float(np.sum(np.sin(schroeder_phases(MULTISINE_COMPONENTS))))
+        ref = {"type": "multisine", "amplitude_deg": amp, "frequencies_rad_s": _floats(freqs),
+               "offset_deg": [-a * start + 0.0 for a in amp]}
+    return ScenarioDraw(
+        index=int(index), omega=tuple(_floats(magnitude * sign)), delta_f=tuple(_floats(delta_f)),
+        delta_g=delta_g, fault=fault, onset_s=onset, fault_params=params, reference=reference,
+        reference_params=ref, plant_seed=int(seed_rng.integers(2**31 - 1)),
+    )
+
+
+def scenario_config(base: Config, spec: CampaignSpec, draw: ScenarioDraw) -> Config:
+    """The complete config of one scenario: ``base`` with the draw's values.
+
+    Replaced: ``plant_sim.omega``, ``delta_f``, ``delta_g``, ``seed``, ``duration_s`` and
+    ``control_rate_hz``; the core keys of ``reference`` and ``fault_injector.faults``
+    (node-only keys such as ``use_sim_time`` are kept).  Everything else comes from ``base``.
+    """
+    cfg = copy.deepcopy(base)
+    plant = cfg.setdefault("plant_sim", {})
+    plant.update({"omega": list(draw.omega), "delta_f": list(draw.delta_f), "delta_g": draw.delta_g,
+                  "seed": draw.plant_seed, "duration_s": spec.duration_s, "control_rate_hz": spec.rate_hz})
+    keep = {k: v for k, v in cfg.get("reference", {}).items() if k in NODE_KEYS["reference"]}
+    cfg["reference"] = {**keep, **copy.deepcopy(draw.reference_params)}
+    fi = {k: v for k, v in cfg.get("fault_injector", {}).items() if k in NODE_KEYS["fault_injector"]}
+    cfg["fault_injector"] = {**fi, "faults": copy.deepcopy(draw.fault_section())}
+    return cfg
+
+
+def check_campaign(base: Config, spec: CampaignSpec, controllers: Sequence[str]) -> None:
+    """Validate before running: every controller with the first scenario, and one scenario of
+    every fault kind and reference kind the campaign can draw (raises ConfigError)."""
+    from heli_2dof.sim.scenario import CONTROLLERS, build_scenario
+
+    for name in controllers:
+        if name not in CONTROLLERS:
+            raise HeliInputError(f"--controllers: expected a comma-separated list of {', '.join(CONTROLLERS)}, got {name!r}")
+    first = draw_scenario(spec, 0)
+    for name in controllers:
+        build_scenario(scenario_config(base, spec, first), name, mode="sampled")
+    for fault in spec.faults:
+        for ref in spec.references:
+            one = CampaignSpec(1, spec.seed, spec.rate_hz, spec.duration_s, (fault,), (ref,), spec.onset_s)
+            build_scenario(scenario_config(base, one, draw_scenario(one, 0)), controllers[0], mode="sampled")
+
+
+# ----------------------------------------------------------------------------- chunks
+def run_chunk(base: Config, spec: CampaignSpec, indices: Sequence[int], controller: str,
+              block: int | None = None) -> dict[str, np.ndarray]:
+    """Run scenarios ``indices`` of ``spec`` with ``controller`` as one batch.
+
+    A pure function of its arguments (what the process pool and Dask workers run).  Returns
+    the per-scenario arrays of :meth:`heli_2dof.sim.batch.BatchResult.arrays`, plus ``index``
+    and ``wall_s`` (the chunk's wall time).  ``block``: samples per block of
+    :func:`~heli_2dof.sim.batch.run_batch` (default :data:`heli_2dof.sim.batch.BLOCK`).
+    """
+    from heli_2dof.sim.batch import BLOCK, run_batch
+    from heli_2dof.sim.scenario import build_scenario
+
+    t0 = time.perf_counter()
+    scenarios = [build_scenario(scenario_config(base, spec, draw_scenario(spec, i)), controller, mode="sampled")
+                 for i in indices]
+    out = run_batch(scenarios, spec.rate_hz, block=block or BLOCK).arrays()
+    out["index"] = np.asarray(indices, dtype=np.int64)
+    out["wall_s"] = np.asarray(time.perf_counter() - t0)
+    return out
+
+
+def _task(args: tuple) -> tuple[tuple, dict[str, np.ndarray]]:
+    base, spec, indices, controller = args
+    return (controller, indices[0]), run_chunk(base, spec, indices, controller)
+
+
+def error_text(exc: BaseException) -> str:
+    """``Type: message`` of an exception, on one line (the first line of its message)."""
+    lines = str(exc).strip().splitlines()
+    return f"{exc.__class__.__name__}: {lines[0]}" if lines else exc.__class__.__name__
+
+
+def _chunk_failed(task: tuple, exc: BaseException, where: str = "") -> HeliRunError:
+    """A chunk's unexpected exception as a one-line HeliRunError naming the chunk (a
+    HeliInputError, bad input that the checks before the run did not catch, passes as it is)."""
+    _, _, indices, controller = task
+    return HeliRunError(f"the chunk of scenarios {indices[0]}-{indices[-1]} ({controller}) failed{where}: "
+                        f"{error_text(exc)}")
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool, workers keep quiet.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+_ADDRESS = re.compile(r"(?:(tcp|tls|inproc|ucx|ws|wss)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(\d{1,5}))?")
+
+
+def check_scheduler(address: str) -> str:
+    """``[scheme://]host:port`` of a dask.distributed scheduler (raises HeliInputError)."""
+    m = _ADDRESS.fullmatch(address or "")
+    if not m or (m.group(1) != "inproc" and (m.group(3) is None or not 0 < int(m.group(3)) < 65536)):
+        raise HeliInputError(f"--scheduler: expected a scheduler address [tcp://]HOST:PORT (port 1-65535), got {address!r}")
+    return address if m.group(1) else f"tcp://{address}"
+
+
+@contextlib.contextmanager
+def _env(**values: str) -> Iterator[None]:
+    """Set environment variables that are not set yet, for the processes started inside."""
+    added = [k for k in values if k not in os.environ]
+    os.environ.update({k: values[k] for k in added})
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+def _run_inline(tasks: list[tuple]) -> Iterator[tuple[tuple, dict]]:
+    for t in tasks:
+        try:
+            res = _task(t)
+        except HeliInputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - KeyboardInterrupt is not an Exception: it passes
+            raise _chunk_failed(t, exc) from exc
+        yield res
+
+
+def _run_pool(tasks: list[tuple], workers: int) -> Iterator[tuple[tuple, dict]]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    # The submits spawn the workers.  They get one BLAS thread each (the workers already fill
+    # the cores) and start with SIGINT ignored, so Ctrl-C reaches only this process, which
+    # then stops them.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with _env(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1"):
+            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_worker_init)
+            futures = {pool.submit(_task, t): t for t in tasks}
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    finished = False
+    try:
+        for fut in as_completed(futures):
+            try:
+                res = fut.result()
+            except BrokenProcessPool:
+                raise HeliRunError("a worker process died (killed, or out of memory?); try a smaller --chunk") from None
+            except HeliInputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - raised in the worker (or by unpickling its result)
+                raise _chunk_failed(futures[fut], exc, " in a worker process") from None
+            yield res
+        finished = True
+    finally:
+        procs = []
+        if not finished:
+            for fut in futures:
+                fut.cancel()
+            # Python 3.11 has no public call that stops a running worker: end ours by PID, so
+            # that Ctrl-C does not wait for the chunks in progress.
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            for proc in procs:
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        for proc in procs:
+            proc.join()
+
+
+def _connect(address: str, timeout_s: float):
+    """A dask.distributed Client of the scheduler at ``address`` (HeliInputError if unreachable)."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise HeliInputError(f"--scheduler {address}: cannot connect to a dask scheduler ({exc.__class__.__name__})") from None
+
+
+def _run_dask(tasks: list[tuple], client) -> Iterator[tuple[tuple, dict]]:
+    from distributed import as_completed
+
+    futures: dict = {}
+    try:
+        futures = {client.submit(_task, t, pure=False): t for t in tasks}
+        for fut in as_completed(list(futures), loop=client.loop):
+            try:
+                res = fut.result()
+            except HeliInputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - a remote failure (KilledWorker, a lost connection, ...)
+                raise _chunk_failed(futures[fut], exc, " on the cluster") from None
+            yield res
+    finally:
+        if futures:
+            client.cancel(list(futures))
+        client.close()
+
+
+# ----------------------------------------------------------------------------- campaign
+@dataclass
+class CampaignResult:
+    """Everything a campaign produced; ``metrics[controller][name]`` has one row per scenario
+    (NaN / -1 status for rows whose chunk did not finish, see ``done``)."""
+
+    spec: CampaignSpec
+    controllers: tuple[str, ...]
+    draws: list[ScenarioDraw]
+    metrics: dict[str, dict[str, np.ndarray]]
+    done: dict[str, np.ndarray]  # controller -> (N,) bool
+    interrupted: bool = False
+    wall_s: float = 0.0
+    executor: str = "inline"
+    workers: int = 1
+    chunk: int = 1
+    chunk_wall_s: list[float] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return all(d.all() for d in self.done.values())
+
+
+def default_chunk(n: int, workers: int) -> int:
+    """Chunk size: the scenarios spread over the workers, at most DEFAULT_MAX_CHUNK per chunk."""
+    return max(1, min(DEFAULT_MAX_CHUNK, math.ceil(n / max(1, workers))))
+
+
+def run_campaign(
+    base: Config,
+    spec: CampaignSpec,
+    controllers: Sequence[str],
+    *,
+    workers: int | None = None,
+    chunk: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 10.0,
+    progress: Callable[[float], None] | None = None,
+    on_start: Callable[[], None] | None = None,
+) -> CampaignResult:
+    """Run every scenario of ``spec`` with every controller (see the module docstring).
+
+    ``workers`` processes locally (default: the usable CPUs; 1 runs in this process), or the
+    cluster at ``scheduler``.  ``progress(done)`` is called with the scenario-seconds
+    simulated so far.  ``on_start()`` is called once everything is checked (and the
+    scheduler reached), before the first chunk runs; what it raises stops the campaign
+    (e.g. ``heli sweep`` creates its output folder there, so bad input leaves nothing
+    behind).  Ctrl-C stops the campaign: the result is returned with ``interrupted=True``
+    and the finished chunks only.  A chunk that fails raises a one-line HeliRunError naming
+    its scenarios and the exception (HeliInputError passes unchanged).
+    """
+    spec = spec.validated()
+    controllers = tuple(controllers)
+    check_campaign(base, spec, controllers)
+    n = spec.scenarios
+    client = None
+    if chunk is not None:
+        as_int("--chunk", chunk, low=1, high=MAX_SCENARIOS)
+    if scheduler is not None:
+        address = check_scheduler(scheduler)
+        client = _connect(address, connect_timeout_s)
+        # the default chunk spreads the scenarios over the cluster's worker threads
+        workers = max(1, sum(client.nthreads().values())) if workers is None else workers
+    workers = as_int("--workers", usable_cpus() if workers is None else workers, low=1, high=1024)
+    chunk = default_chunk(n, workers) if chunk is None else chunk
+    draws = [draw_scenario(spec, i) for i in range(n)]
+    chunks = [list(range(a, min(n, a + chunk))) for a in range(0, n, chunk)]
+    tasks = [(base, spec, idx, ctrl) for ctrl in controllers for idx in chunks]
+
+    metrics: dict[str, dict[str, np.ndarray]] = {}
+    done = {c: np.zeros(n, bool) for c in controllers}
+    if client is not None:
+        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client)
+    elif workers > 1 and len(tasks) > 1:
+        executor, it = f"process pool ({workers} workers)", _run_pool(tasks, workers)
+    else:
+        executor, it = "inline (1 process)", _run_inline(tasks)
+    result = CampaignResult(spec, controllers, draws, metrics, done, executor=executor,
+                            workers=workers, chunk=chunk)
+    t0 = time.perf_counter()
+    simulated = 0.0
+    try:
+        if on_start is not None:
+            on_start()
+        with contextlib.closing(it):
+            for (ctrl, _), out in it:
+                idx = out.pop("index")
+                result.chunk_wall_s.append(float(out.pop("wall_s")))
+                table = metrics.setdefault(ctrl, {})
+                for key, arr in out.items():
+                    if key not in table:
+                        fill = -1 if arr.dtype.kind in "iu" else np.nan
+                        table[key] = np.full((n,) + arr.shape[1:], fill, dtype=arr.dtype)
+                    table[key][idx] = arr
+                done[ctrl][idx] = True
+                simulated += idx.size * spec.duration_s
+                if progress is not None:
+                    progress(simulated)
+    except KeyboardInterrupt:
+        result.interrupted = True
+    except HeliError:  # bad input, or a chunk's failure, already one line naming the chunk
+        raise
+    except Exception as exc:  # noqa: BLE001 - collecting the results failed
+        raise HeliRunError(f"the campaign failed while collecting the chunks' results: {error_text(exc)}") from exc
+    finally:
+        if client is not None:
+            client.close()  # also when the chunks never started
+    result.wall_s = time.perf_counter() - t0
+    return result

@@ -1,0 +1,1 @@
+"""The ``heli`` command and its sub-commands."""

@@ -1,0 +1,7 @@
+"""``python -m heli_2dof.cli.main``: the ``heli`` command."""
+
+import sys
+
+from heli_2dof.cli.main.main import main
+
+sys.exit(main())

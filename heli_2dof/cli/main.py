@@ -1,0 +1,211 @@
+"""The ``heli`` command line (DESIGN.md section 9).
+
+    heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
+                  [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
+    heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
+                  [--duration S] --bag PATH
+    heli analyze  BAG... [--json] [--plots DIR] [--report DIR]
+    heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
+    heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
+                  [--remap FROM:=TO ...] [--wait-for-subscribers S]
+    heli replay   BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set ...] [--tolerance V]
+    heli bag      info BAG [--json] [--no-verify] | recover PATH [--out DIR]
+    heli sweep    --config FILE [--set ...] --scenarios N --seed S [--rate HZ] [--duration S]
+                  [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
+                  [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
+                  [--scheduler ADDR [--connect-timeout S]] [--no-bags] [--overwrite] [--check]
+
+Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from heli_common.errors import HeliInputError, HeliRunError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: The node graph's default config: the sampled-data design (docs/sampled_data.md).
+RUN_DEFAULT_CONFIG = "realtime.yaml"
+
+#: Subcommands that live in their own module.  Each module has ``register(sub)``, which adds
+#: its parser to the subparsers action ``sub`` and sets ``handler`` with ``set_defaults``;
+#: the handler takes the parsed arguments and returns the exit status.  Heavy imports (rclpy,
+#: matplotlib, dask) happen inside the handlers, so ``heli --help`` stays fast.
+SUBCOMMAND_MODULES = ("heli_2dof.cli.replay", "heli_2dof.cli.bag", "heli_2dof.cli.sweep")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line and exit status 2."""
+
+    def error(self, message: str):  # noqa: D401
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _add_config_args(p: argparse.ArgumentParser, *, default_config: str | None = None) -> None:
+    if default_config is None:
+        p.add_argument("--config", required=True, help="parameter YAML file (one ros__parameters section per node)")
+    else:
+        p.add_argument("--config", default=None,
+                       help=f"parameter YAML file (one ros__parameters section per node); default: the packaged "
+                            f"config/{default_config}")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
+                   help="override one parameter; VALUE is YAML, e.g. plant_sim.omega=[-1.0,1.0]")
+    p.add_argument("--controller", default="adaptive", choices=("adaptive", "conventional", "lqr", "lqr_i"))
+    p.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: plant_sim.control_rate_hz)")
+    p.add_argument("--duration", type=float, default=None, help="run length in s (default: plant_sim.duration_s)")
+    p.add_argument("--bag", required=True, help="bag directory to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag at --bag")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="heli", description="2-DOF helicopter adaptive NN fault-tolerant control stack")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("sim", help="in-process closed loop; writes a bag and prints metrics")
+    _add_config_args(p)
+    p.add_argument("--mode", required=True, choices=("continuous", "sampled"))
+    p.add_argument("--record-rate", type=float, default=1000.0,
+                   help="recording rate of continuous runs in Hz (default 1000)")
+
+    p = sub.add_parser("run", help="the node graph, one process per node; records a bag and prints metrics")
+    _add_config_args(p, default_config=RUN_DEFAULT_CONFIG)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                   help="deterministic: the plant steps when the command for the last state arrives")
+    g.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                   help="paced by the wall clock (plant_sim.real_time_factor), zero-order hold")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph (default: a private one)")
+    p.add_argument("--keep-ros-env", action="store_true",
+                   help="use the caller's ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE unchanged")
+
+    p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("--json", action="store_true", help="print metrics as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
+    p.add_argument("--report", metavar="DIR",
+                   help="write a side-by-side comparison report to DIR: report.md with PNG figures, "
+                        "and report.html, one self-contained page")
+
+    p = sub.add_parser("paper", help="the paper's experiment in continuous time: bags, figures, table")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--config", default=None, help="config file (default: the packaged config/paper.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML")
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--graph", action="store_true",
+                   help="run through the node graph in lockstep (one process per node) instead of in-process")
+    p.add_argument("--rate", type=float, default=10000.0, help="control rate of --graph runs in Hz (default 10000)")
+
+    import importlib
+
+    for module in SUBCOMMAND_MODULES:
+        importlib.import_module(module).register(sub)
+    return parser
+
+
+def cmd_sim(args) -> int:
+    from heli_2dof.sim.config import apply_overrides, load_config
+    from heli_2dof.sim.runs import simulate_to_bag
+
+    cfg = apply_overrides(load_config(args.config), args.set)
+    traj, metrics = simulate_to_bag(
+        cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
+        bag=args.bag, overwrite=args.overwrite, record_rate_hz=args.record_rate,
+    )
+    from heli_2dof.analysis.metrics import format_table
+
+    print(format_table([metrics]))
+    print(f"bag: {args.bag}")
+    if not traj.ok:
+        print(f"heli sim: run did not complete: {traj.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_run(args) -> int:
+    import signal
+
+    from heli_2dof.analysis.metrics import format_table
+    from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
+    from heli_2dof.ros.launcher import run_graph
+
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
+    if args.domain_id is not None and not 0 <= args.domain_id <= 101:
+        raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
+    cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
+    status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
+                                   bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
+                                   keep_env=args.keep_ros_env)
+    print(format_table([metrics]))
+    print(f"bag: {args.bag}")
+    if status.get("status") != "completed":
+        print(f"heli run: run did not complete: {status.get('message', '')}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_analyze(args) -> int:
+    from heli_2dof.analysis.metrics import format_table, load_run, metrics, to_json
+
+    if args.report:
+        from heli_2dof.analysis.report import check_report_dir
+
+        check_report_dir(args.report)  # before loading: a bad target fails fast
+    runs = [load_run(b) for b in args.bags]
+    table = [metrics(r) for r in runs]
+    print(to_json(table) if args.json else format_table(table))
+    if args.plots:
+        from heli_2dof.analysis.plots import plot_overlay, plot_run
+
+        out = Path(args.plots)
+        files = [f for r in runs for f in plot_run(r, out)]
+        if len(runs) > 1:
+            files += plot_overlay(runs, out)
+        if not args.json:
+            print(f"figures: {', '.join(str(f) for f in files)}")
+    if args.report:
+        from heli_2dof.analysis.report import write_report
+
+        written = write_report(runs, table, args.report)
+        if not args.json:
+            print(f"report: {', '.join(str(f) for f in written)}")
+    return EXIT_OK
+
+
+def cmd_paper(args) -> int:
+    from heli_2dof.cli.paper import run_paper
+
+    return run_paper(args.out, config=args.config, overrides=args.set, duration_s=args.duration,
+                     graph=args.graph, rate_hz=args.rate)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handler = getattr(args, "handler", None) or {
+        "sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper,
+    }[args.command]
+    try:
+        return handler(args)
+    except HeliInputError as exc:
+        print(f"heli {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except HeliRunError as exc:
+        print(f"heli {args.command}: run failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"heli {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `heli bag info BAG | head`: the reader left; not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""Conversions between numpy values and the ROS messages of the topic contract.
+
+Shared by the in-process runner (which writes bags) and the nodes, so a bag written
+offline has exactly the layout of one recorded from the node graph.
+
+* ``/heli/joint_states``, ``/heli/voltage_cmd``, ``/heli/voltage_applied``:
+  ``sensor_msgs/JointState`` with ``name = [pitch, yaw]``; positions in rad, velocities in
+  rad/s, efforts in V.
+* ``/heli/controller_state``: ``sensor_msgs/JointState`` used as a named vector: each
+  internal signal (theta_hat, eta_hat_pitch, kappa, n_kappa, psi_sq, z1_pitch, ...) is one
+  ``name`` with its value in ``position``, so plotting tools find each by name.
+* ``/heli/reference``: ``trajectory_msgs/JointTrajectory`` with one point holding yd, yd',
+  yd''.
+* ``/heli/fault_state`` and ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from heli_2dof.ros.topics import JOINT_NAMES
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def stamp(ns: int) -> Time:
+    """``builtin_interfaces/Time`` from integer nanoseconds."""
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def stamp_ns(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def joint_state(ns: int, position: Sequence[float], velocity: Sequence[float]) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp(ns)
+    msg.name = list(JOINT_NAMES)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    return msg
+
+
+def voltage(ns: int, effort: Sequence[float]) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp(ns)
+    msg.name = list(JOINT_NAMES)
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def named_values(ns: int, values: Mapping[str, float]) -> JointState:
+    """A named vector (``/heli/controller_state``): names in ``name``, values in ``position``."""
+    msg = JointState()
+    msg.header.stamp = stamp(ns)
+    msg.name = list(values)
+    msg.position = [float(v) for v in values.values()]
+    return msg
+
+
+def reference(ns: int, yd: Sequence[float], yd_dot: Sequence[float], yd_ddot: Sequence[float]) -> JointTrajectory:
+    msg = JointTrajectory()
+    msg.header.stamp = stamp(ns)
+    msg.joint_names = list(JOINT_NAMES)
+    point = JointTrajectoryPoint()
+    point.positions = [float(v) for v in yd]
+    point.velocities = [float(v) for v in yd_dot]
+    point.accelerations = [float(v) for v in yd_ddot]
+    msg.points = [point]
+    return msg
+
+
+def clock(ns: int) -> Clock:
+    return Clock(clock=stamp(ns))
+
+
+def diagnostic_status(name: str, level: int, message: str, values: Mapping[str, object], hardware_id: str = "heli_2dof") -> DiagnosticStatus:
+    st = DiagnosticStatus()
+    st.level = bytes([level]) if isinstance(level, int) else level
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    return st
+
+
+def diagnostic_array(ns: int, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp(ns)
+    msg.status = list(statuses)
+    return msg
+
+
+def fault_state(ns: int, descriptions: Iterable[Mapping]) -> DiagnosticArray:
+    """``/heli/fault_state`` from :meth:`heli_faults.FaultSet.describe` entries.
+
+    One status per fault, named ``heli/faults/<name>``: level WARN while active, OK
+    otherwise; values hold the type, the actuators and the fault's current values.
+    """
+    statuses = []
+    for d in descriptions:
+        values = {"type": d["type"], "active": str(bool(d["active"])).lower(), "actuators": ",".join(d["actuators"])}
+        values.update({k: repr(float(v)) if isinstance(v, float) else str(v) for k, v in d.get("values", {}).items()})
+        statuses.append(diagnostic_status(f"heli/faults/{d['name']}", WARN if d["active"] else OK, "active" if d["active"] else "inactive", values))
+    return diagnostic_array(ns, statuses)

@@ -1,0 +1,436 @@
+"""The controller nodes: ``adaptive_controller`` (the paper's law) and ``lqr_controller``.
+
+One :class:`ControllerNode` serves both; they differ only in their parameters and in how the
+core controller is built and retuned (:class:`ControllerKind`).
+
+Per sample (stamp t_k, docs/nodes.md "Time and stepping"):
+
+* the state ``y_k`` (``/heli/joint_states``) and the reference of the same stamp
+  (``/heli/reference``) are paired, whichever arrives first;
+* ``u_k, c_{k+1} = ctrl.step(t_k, y_k, ref_k, c_k, h)`` with ``t_k = stamp_ns * 1e-9`` and
+  ``h = period_ns * 1e-9`` (``period_ns = round(1e9 / control_rate_hz)``), the operations of
+  :func:`heli_2dof.sim.loop.run_sampled`, so lockstep runs are bit-identical to
+  ``heli sim --mode sampled`` at the same rate;
+* ``/heli/voltage_cmd`` gets ``u_k`` and ``/heli/controller_state`` gets
+  ``ctrl.diagnostics(t_k, y_k, ref_k, c_k)`` (``c`` before the update, as
+  :mod:`heli_2dof.sim.record`), both stamped t_k.  Each state stamp is answered at most once.
+
+Pairing.  A state whose reference has not arrived yet waits for it (lockstep: the reference
+node answers the same ``/clock`` and may be later than the plant's state).  When a newer
+state arrives while one is still waiting, the loop is running in real time and the reference
+stream is behind: the waiting state is dropped (``superseded_states``) and, until a state
+finds its own reference already there, each state is answered at once with the newest
+reference (docs/nodes.md: "computes on each state with the newest reference").
+
+Safety (docs/nodes.md "Safety").  0 V is commanded, and ``state_timeouts`` counted, when the
+newest reference was received more than ``state_timeout_s`` ago (wall time) or its stamp is
+more than ``state_timeout_s`` behind the state's; a 10 Hz wall timer also answers a state
+that has waited that long for its reference.  When states stop arriving for
+``state_timeout_s`` the same timer publishes 0 V once, stamped with the last state's stamp,
+unless that state was already answered (``states_stopped``).  A non-finite ``u`` or ``c_{k+1}`` gives 0 V, keeps ``c`` and counts
+``non_finite``.
+
+Runtime tuning.  The adaptive gains ``k1, k2, lambda, sigma, gamma, gamma1, sigma1`` and the
+LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are not read-only.  A change is
+validated in the on-set callback by the core (``validate_gains`` / a redesign on a copy of
+the controller); a refused change returns the core's reason and changes nothing.  Accepted
+changes are applied with ``ctrl.set_gains`` at the start of the next control step
+(``gain_updates``).  Every other parameter is read-only.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from heli_2dof.ros import messages as m
+from heli_2dof.ros import topics as tp
+from heli_2dof.sim.config import NODE_KEYS
+from heli_common.errors import ConfigError
+from heli_2dof.sim.loop import control_period_ns
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
+from heli_2dof.ros.nodes.common import (
+    QOS_LOOP,
+    QOS_STATUS,
+    ROS_BUILTIN_PARAMS,
+    ParamSpec,
+    all_finite,
+    declare,
+    node_main,
+    parse_reference,
+    parse_state,
+    plain,
+)
+from heli_2dof.sim.scenario import build_controller
+from heli_common.validate import as_choice, as_float, as_vector
+from heli_controller import adaptive, lqr
+from heli_controller.base import Controller, RefSample, guarded_step
+from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH
+from heli_sim.params import PARAM_SETS
+
+#: Wall period of the timeout watchdog.
+WATCHDOG_PERIOD_S = 0.1
+#: How many recent references (by stamp) and answered state stamps are remembered.
+HISTORY = 64
+
+_RO = dict(read_only=True)
+_SETS = ", ".join(PARAM_SETS)
+
+
+def _node_specs(section: str) -> tuple[ParamSpec, ...]:
+    """The node-only keys of ``NODE_KEYS[section]`` (``use_sim_time`` is rclpy's own)."""
+    specs = (
+        ParamSpec("control_rate_hz", 1000.0, "control rate, Hz: sample k has the stamp k * round(1e9 / rate) ns; "
+                  "also the period of the discrete-time design", low=0.0, high=1e6, constraints="> 0, <= 1e6", **_RO),
+        ParamSpec("state_timeout_s", 0.5, "0 V when the newest reference (wall time since receipt, or its stamp "
+                  "behind the state's) or the newest state is older than this, s", low=0.0, constraints="> 0", **_RO),
+    )
+    assert {s.name for s in specs} == set(NODE_KEYS[section]) - set(ROS_BUILTIN_PARAMS)
+    return specs
+
+
+def _param_set_spec() -> ParamSpec:
+    return ParamSpec("param_set", "paper", f"nominal model the controller knows: one of {_SETS}",
+                     constraints=f"one of {_SETS}", **_RO)
+
+
+# --------------------------------------------------------------------------------------
+# adaptive_controller
+# --------------------------------------------------------------------------------------
+_G = adaptive.AdaptiveGains()
+_TUNE = " (runtime-tunable)"
+ADAPTIVE_SECTION = "adaptive_controller"
+ADAPTIVE_SPECS = (
+    ParamSpec("k1", _G.k1.tolist(), "K1 = diag(k1), eq. (10): alpha1 = yd' - K1 Z1" + _TUNE,
+              constraints="2 positive finite numbers"),
+    ParamSpec("k2", _G.k2.tolist(), "K2 = diag(k2), eq. (18)" + _TUNE, constraints="2 positive finite numbers"),
+    ParamSpec("lambda", _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2)" + _TUNE, low=0.0,
+              constraints="> 0"),
+    ParamSpec("sigma", _G.sigma, "leakage sigma of theta_hat, eq. (19)" + _TUNE, low=0.0, constraints=">= 0"),
+    ParamSpec("gamma", _G.gamma, "adaptation gain Gamma of theta_hat, eq. (19)" + _TUNE, low=0.0, constraints="> 0"),
+    ParamSpec("gamma1", _G.gamma1.tolist(), "Gamma1 = diag(gamma1), eq. (20)" + _TUNE,
+              constraints="2 positive finite numbers"),
+    ParamSpec("sigma1", _G.sigma1, "leakage sigma1 of eta_hat, eq. (20) (not given by the paper)" + _TUNE, low=0.0,
+              constraints=">= 0"),
+    _param_set_spec(),
+    ParamSpec("law", "proposed", "proposed (one-parameter RBF law, eq. 19) or conventional (Remark 3, full weight "
+              "matrix)", constraints="proposed | conventional", **_RO),
+    ParamSpec("printed_signs", False, "true: eqs. (19)-(20) with the printed (+) leakage signs (erratum)", **_RO),
+    ParamSpec("rbf_centers", list(PAPER_CENTERS), "1-D RBF centre values c_i (mu_i = c_i * ones(10) for diagonal)",
+              constraints="a list of finite numbers", **_RO),
+    ParamSpec("rbf_width", PAPER_WIDTH, "RBF width b, eq. (6)", low=0.0, constraints="> 0", **_RO),
+    ParamSpec("rbf_layout", "diagonal", f"RBF centre layout: one of {', '.join(LAYOUTS)}",
+              constraints=" | ".join(LAYOUTS), **_RO),
+    ParamSpec("rbf_grid_inputs", [0, 1], "grid layout: indices into phi = [X1, X2, yd, yd', yd''] spanned by the grid",
+              constraints="distinct integers in [0, 9]", **_RO),
+    ParamSpec("theta_hat0", 0.0, "theta_hat(0)", low=0.0, constraints=">= 0", **_RO),
+    ParamSpec("eta_hat0", [0.0, 0.0], "eta_hat(0) [pitch, yaw], rad/s^2 (it enters Xi, eq. 18)", constraints="2 finite numbers", **_RO),
+    ParamSpec("kappa0", 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
+              constraints="a finite number, or 2 with nussbaum_per_axis", **_RO),
+    # Sampled-data design options (heli_controller.adaptive.DesignOptions; docs/sampled_data.md).
+    ParamSpec("nussbaum_per_axis", False, "one Nussbaum argument per axis (kappa_pitch, kappa_yaw): "
+              "the two unknown control directions may differ", **_RO),
+    ParamSpec("nussbaum_scale", 1.0, "c in N = c kappa^2 cos(kappa)", low=0.0, high=1e6, constraints="> 0", **_RO),
+    ParamSpec("nussbaum_limit", 0.0, "smooth bound |N| <= limit (tanh); 0 = unbounded", low=0.0, high=1e9,
+              constraints=">= 0", **_RO),
+    ParamSpec("kappa_rate_max", 0.0, "largest rate of kappa in the sampled step, rad/s; 0 = unlimited", low=0.0,
+              high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("kappa_deadzone", 0.0, "kappa' = 0 on an axis while |Z2_i| is below this, rad/s; 0 = no dead zone",
+              low=0.0, high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("eta_hat_limit", 0.0, "bound |eta_hat_i| <= limit after each update; 0 = unbounded", low=0.0,
+              high=1e9, constraints=">= 0", **_RO),
+    ParamSpec("command_limit_v", 0.0, "clip the command to +-limit V; 0 = no clip", low=0.0, high=1e9,
+              constraints=">= 0", **_RO),
+    ParamSpec("anti_windup", False, "freeze the adaptive states of a clipped axis (needs command_limit_v > 0)",
+              **_RO),
+) + _node_specs(ADAPTIVE_SECTION)
+
+
+def _build_adaptive(section: str, values: dict[str, Any], period_s: float) -> Controller:
+    law = as_choice(f"{section}.law", values["law"], ("proposed", "conventional"))
+    return build_controller({ADAPTIVE_SECTION: dict(values)}, "adaptive" if law == "proposed" else "conventional",
+                            period_s)
+
+
+def _validate_adaptive(section: str, ctrl: Controller, changes: dict[str, Any]) -> None:
+    adaptive.validate_gains(section, changes, ctrl.gains)  # a new AdaptiveGains; ctrl untouched
+
+
+def _apply_adaptive(ctrl: Controller, changes: dict[str, Any]) -> None:
+    ctrl.set_gains(**changes)
+
+
+# --------------------------------------------------------------------------------------
+# lqr_controller
+# --------------------------------------------------------------------------------------
+LQR_SECTION = "lqr_controller"
+_VARIANTS = " | ".join(lqr.VARIANTS)
+LQR_SPECS = (
+    ParamSpec("variant", "paper", "paper (Fig. 2 LQR with equilibrium feedforward) or ff_lqr_i (Quanser FF+LQR+I)",
+              constraints=_VARIANTS, **_RO),
+    ParamSpec("q", list(lqr.Q_PAPER_DEFAULT), "diag(Q) of variant paper, x = [theta, psi, theta', psi']" + _TUNE,
+              constraints="4 non-negative finite numbers"),
+    ParamSpec("qi", list(lqr.Q_LQRI_DEFAULT), "diag(Qi) of variant ff_lqr_i, [x, int e_theta, int e_psi]" + _TUNE,
+              constraints="6 non-negative finite numbers"),
+    ParamSpec("r", list(lqr.R_DEFAULT), "diag(R), [Vp, Vy]" + _TUNE, constraints="2 positive finite numbers"),
+    ParamSpec("integrator_limit_v", lqr.INTEGRATOR_LIMIT_V_DEFAULT,
+              "ff_lqr_i: anti-windup bound of the integral voltage, V" + _TUNE, low=0.0, constraints="> 0"),
+    _param_set_spec(),
+) + _node_specs(LQR_SECTION)
+
+
+def _build_lqr(section: str, values: dict[str, Any], period_s: float) -> Controller:
+    variant = as_choice(f"{section}.variant", values["variant"], lqr.VARIANTS)
+    return build_controller({LQR_SECTION: dict(values)}, "lqr" if variant == "paper" else "lqr_i", period_s)
+
+
+def _lqr_gains(section: str, ctrl: Controller, changes: dict[str, Any]) -> dict[str, Any]:
+    """Validate ``changes`` (ROS names) as lqr_from_config does; the set_gains arguments."""
+    checked = {}
+    for key, value in changes.items():
+        k = f"{section}.{key}"
+        if key == "q":
+            checked[key] = as_vector(k, value, 4, nonnegative=True)
+        elif key == "qi":
+            checked[key] = as_vector(k, value, 6, nonnegative=True)
+        elif key == "r":
+            checked[key] = as_vector(k, value, 2, positive=True)
+        elif key == "integrator_limit_v":
+            checked[key] = as_float(k, value, positive=True)
+        else:
+            raise ConfigError(f"{section}: {key!r} cannot be changed at runtime")
+    if isinstance(ctrl, lqr.QuanserLQRI):  # qi is its Q; q is accepted and unused
+        mapping = {"qi": "q", "r": "r", "integrator_limit_v": "integrator_limit_v"}
+    else:  # qi and integrator_limit_v are accepted and unused (as in lqr_from_config)
+        mapping = {"q": "q", "r": "r"}
+    return {mapping[k]: v for k, v in checked.items() if k in mapping}
+
+
+def _validate_lqr(section: str, ctrl: Controller, changes: dict[str, Any]) -> None:
+    gains = _lqr_gains(section, ctrl, changes)
+    if gains:
+        try:
+            copy.deepcopy(ctrl).set_gains(**gains)  # redesign on a copy: raises if no stabilising gain
+        except ConfigError as exc:
+            raise ConfigError(f"{section}: {exc}") from None
+
+
+def _apply_lqr(ctrl: Controller, changes: dict[str, Any]) -> None:
+    gains = _lqr_gains(LQR_SECTION, ctrl, changes)
+    if gains:
+        ctrl.set_gains(**gains)
+
+
+# --------------------------------------------------------------------------------------
+# the node
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ControllerKind:
+    """What distinguishes the two controller nodes."""
+
+    node_name: str
+    section: str
+    specs: tuple[ParamSpec, ...]
+    tunable: tuple[str, ...]
+    build: Callable[[str, dict[str, Any], float], Controller]
+    validate: Callable[[str, Controller, dict[str, Any]], None]  # raises ConfigError
+    apply: Callable[[Controller, dict[str, Any]], None]
+
+
+ADAPTIVE = ControllerKind("adaptive_controller", ADAPTIVE_SECTION, ADAPTIVE_SPECS, adaptive.TUNABLE,
+                          _build_adaptive, _validate_adaptive, _apply_adaptive)
+LQR = ControllerKind("lqr_controller", LQR_SECTION, LQR_SPECS, ("q", "qi", "r", "integrator_limit_v"),
+                     _build_lqr, _validate_lqr, _apply_lqr)
+
+for _kind, _keys in ((ADAPTIVE, adaptive.CONFIG_KEYS), (LQR, lqr.CONFIG_KEYS)):
+    assert {sp.name for sp in _kind.specs} == set(_keys) | {"param_set"} | (set(NODE_KEYS[_kind.section]) - set(ROS_BUILTIN_PARAMS))
+    assert all(not s.read_only for s in _kind.specs if s.name in _kind.tunable)
+
+
+class ControllerNode(Node):
+    """State + reference -> ``ctrl.step`` -> command and controller state (module docstring)."""
+
+    def __init__(self, kind: ControllerKind) -> None:
+        super().__init__(kind.node_name)
+        self.kind = kind
+        sec = kind.section
+        values = declare(self, kind.specs)
+        rate_hz = as_float(f"{sec}.control_rate_hz", values["control_rate_hz"], positive=True, high=1e6)
+        self.state_timeout_s = as_float(f"{sec}.state_timeout_s", values["state_timeout_s"], positive=True)
+        self.state_timeout_ns = int(round(self.state_timeout_s * 1e9))
+        self.period_ns = control_period_ns(rate_hz)
+        self.h = self.period_ns * 1e-9  # the period of run_sampled and of the discrete design
+        core = {k: v for k, v in values.items() if k not in NODE_KEYS[sec]}
+        self.ctrl = kind.build(sec, core, self.h)
+        self.c = self.ctrl.initial_state()
+
+        self._pending: dict[str, Any] = {}
+        self._refs: OrderedDict[int, RefSample] = OrderedDict()
+        self._newest_ref: tuple[int, RefSample, float] | None = None  # (stamp, ref, wall time received)
+        self._waiting: tuple[int, np.ndarray, float] | None = None  # (stamp, y, wall time received)
+        self._answered: deque[int] = deque(maxlen=HISTORY)
+        self._answered_set: set[int] = set()
+        self._lagging = False
+        self._last_state: tuple[int, float] | None = None  # (stamp, wall time received)
+        self._stop_sent = False
+        self._last_zero_ns: int | None = None
+        self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
+                           duplicate_states=0, states_stopped=0)
+
+        self.inputs = GuardedInputs(self)
+        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
+        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_STATUS)
+        self.inputs.subscribe(JointState, tp.JOINT_STATES, parse_state, self._on_state, QOS_LOOP)
+        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, parse_reference, self._on_reference, QOS_LOOP)
+        self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
+        self.watchdog = wall_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
+        self.add_on_set_parameters_callback(self._on_set_parameters)  # after declaring: not called for the file
+        self.get_logger().info(
+            f"{self.ctrl.name} controller at {rate_hz:g} Hz (period {self.period_ns} ns), "
+            f"state timeout {self.state_timeout_s:g} s")
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changes = {p.name: plain(p.value) for p in params if p.name in self.kind.tunable}
+        if not changes:
+            return SetParametersResult(successful=True)
+        merged = {**self._pending, **changes}
+        try:
+            self.kind.validate(self.kind.section, self.ctrl, merged)
+        except ConfigError as exc:
+            self.get_logger().warning(f"refused parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._pending = merged
+        self.get_logger().info(f"accepted {changes}; applied at the next control step")
+        return SetParametersResult(successful=True)
+
+    def _apply_pending(self) -> None:
+        pending, self._pending = self._pending, {}
+        try:
+            self.kind.apply(self.ctrl, pending)
+        except ConfigError as exc:  # validated on set: only if the controller changed meanwhile
+            self.get_logger().error(f"gain change {pending} not applied: {exc}")
+            return
+        self.counts["gain_updates"] += 1
+
+    # -- inputs ----------------------------------------------------------------------------
+    def _on_state(self, value: tuple[int, np.ndarray]) -> None:
+        ns, y = value
+        now = time.monotonic()
+        self._last_state, self._stop_sent = (ns, now), False
+        if ns in self._answered_set:
+            self.counts["duplicate_states"] += 1
+            return
+        if self._waiting is not None and self._waiting[0] != ns:
+            self.counts["superseded_states"] += 1  # real time, and its reference did not come in time
+            self._lagging = True
+        if ns in self._refs:
+            self._lagging = False  # the reference stream is in step again
+        self._waiting = (ns, y, now)
+        self._try_answer()
+
+    def _on_reference(self, value) -> None:
+        ns, (yd, yd_dot, yd_ddot) = value
+        ref = RefSample(yd, yd_dot, yd_ddot)
+        self._refs[ns] = ref
+        self._refs.move_to_end(ns)
+        while len(self._refs) > HISTORY:
+            self._refs.popitem(last=False)
+        self._newest_ref = (ns, ref, time.monotonic())
+        if self._waiting is not None and self._waiting[0] == ns:
+            self._try_answer()
+
+    def _try_answer(self) -> None:
+        ns, y, _ = self._waiting
+        ref = self._refs.get(ns)
+        ref_ns = ns
+        if ref is None:
+            if not (self._lagging and self._newest_ref is not None):
+                return  # wait for the reference of this sample; the watchdog bounds the wait
+            ref_ns, ref, _ = self._newest_ref
+        self._waiting = None
+        newest_wall = self._newest_ref[2]
+        if time.monotonic() - newest_wall > self.state_timeout_s or ns - ref_ns > self.state_timeout_ns:
+            self._timeout(ns, f"reference stamped {ref_ns * 1e-9:.3f} s (received "
+                              f"{time.monotonic() - newest_wall:.3f} s ago) for the state at {ns * 1e-9:.3f} s")
+            return
+        self._step(ns, y, ref)
+
+    def _on_watchdog(self) -> None:
+        now = time.monotonic()
+        if self._waiting is not None:
+            ns, _, received = self._waiting
+            ref_age = None if self._newest_ref is None else now - self._newest_ref[2]
+            if now - received > self.state_timeout_s or (ref_age is not None and ref_age > self.state_timeout_s):
+                self._waiting = None
+                self._timeout(ns, f"no reference for the state at {ns * 1e-9:.3f} s within "
+                                  f"{self.state_timeout_s:g} s")
+        if self._last_state is not None and not self._stop_sent and now - self._last_state[1] > self.state_timeout_s:
+            self._stop_sent = True
+            ns = self._last_state[0]
+            # A stamp that was already answered is not answered twice (it would duplicate a
+            # command in the bag); the plant's own command timeout then applies 0 V / hold.
+            if self._last_zero_ns != ns and ns not in self._answered_set:
+                self._publish_zero(ns)
+            self.counts["states_stopped"] += 1
+            self.get_logger().warning(f"no state for {self.state_timeout_s:g} s: commanding 0 V")
+
+    # -- output ----------------------------------------------------------------------------
+    def _mark_answered(self, ns: int) -> None:
+        if len(self._answered) == self._answered.maxlen:
+            self._answered_set.discard(self._answered[0])
+        self._answered.append(ns)
+        self._answered_set.add(ns)
+
+    def _publish_zero(self, ns: int) -> None:
+        self.cmd_pub.publish(m.voltage(ns, (0.0, 0.0)))
+        self._last_zero_ns = ns
+
+    def _timeout(self, ns: int, why: str) -> None:
+        self._mark_answered(ns)
+        self.counts["state_timeouts"] += 1
+        self._publish_zero(ns)
+        self.get_logger().warning(f"state timeout: {why}; commanding 0 V", throttle_duration_sec=2.0)
+
+    def _step(self, ns: int, y: np.ndarray, ref: RefSample) -> None:
+        self._mark_answered(ns)
+        if self._pending:
+            self._apply_pending()
+        t = ns * 1e-9
+        u, c_next, ok = guarded_step(self.ctrl, t, y, ref, self.c, self.h)
+        if not ok:
+            self.counts["non_finite"] += 1
+            self._publish_zero(ns)
+            self.get_logger().error(f"non-finite command or controller state at t={t:.6f} s; commanding 0 V, "
+                                    "keeping the controller state", throttle_duration_sec=2.0)
+            return
+        self.cmd_pub.publish(m.voltage(ns, u))
+        diag = self.ctrl.diagnostics(t, y, ref, self.c)  # c before the update, as heli_2dof.sim.record
+        if all_finite(list(diag.values())):
+            self.state_pub.publish(m.named_values(ns, diag))
+        self.c = c_next
+        self.counts["steps"] += 1
+
+    def _counters(self) -> dict[str, object]:
+        return dict(self.counts, pending_gain_changes=len(self._pending))
+
+    def close(self) -> None:
+        self.status.close()
+
+
+def adaptive_main() -> None:
+    node_main(lambda: ControllerNode(ADAPTIVE))
+
+
+def lqr_main() -> None:
+    node_main(lambda: ControllerNode(LQR))

@@ -1,0 +1,108 @@
+"""The ``fault_injector`` node: ``/heli/voltage_cmd`` -> actuator faults -> ``/heli/voltage_applied``.
+
+Each command u (stamp t_k) is answered with ``u_f = faults.apply(t_k, u)`` on
+``/heli/voltage_applied`` with the same stamp, ``t_k = stamp_ns * 1e-9`` (bit-identical to
+:func:`heli_2dof.sim.loop.run_sampled`).  ``/heli/fault_state`` carries
+``faults.describe(t_k, u)`` (:func:`heli_2dof.ros.messages.fault_state`) every 0.1 s of sim time
+and whenever the set of active faults changes, exactly as :mod:`heli_2dof.sim.record` writes it
+offline; nothing is published there when no fault is configured.
+
+Parameters: the nested fault groups ``faults.<name>.<key>`` of the params file (schema in
+:mod:`heli_faults.faults`), declared read-only from the file and validated by
+:func:`~heli_faults.faults.faultset_from_config`.  No fault parameters means no faults.
+
+A command stamped earlier than the previous one starts a new run: latched ``stuck`` values
+are cleared (``FaultSet.reset``), as the offline runner does at the start of each run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from heli_2dof.ros import messages as m
+from heli_2dof.ros import topics as tp
+from heli_common.errors import ConfigError
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
+from heli_2dof.ros.nodes.common import (
+    QOS_LOOP,
+    QOS_STATUS,
+    ROS_BUILTIN_PARAMS,
+    all_finite,
+    declare,
+    node_main,
+    parse_voltage,
+)
+from heli_2dof.sim.record import FAULT_STATE_RATE_HZ
+from heli_faults.faults import faultset_from_config
+
+NODE_NAME = "fault_injector"
+SECTION = "fault_injector"
+PREFIX = "faults."
+#: /heli/fault_state period in sim time (10 Hz, as heli_2dof.sim.record).
+FAULT_STATE_PERIOD_NS = int(1e9 / FAULT_STATE_RATE_HZ)
+
+
+class FaultInjectorNode(Node):
+    """Applies the configured actuator faults to every command."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        unknown = sorted(k for k in explicit_overrides(self) if not k.startswith(PREFIX) and k not in ROS_BUILTIN_PARAMS)
+        if unknown:
+            raise ConfigError(f"{SECTION}: unknown parameter {unknown[0]!r}; valid parameters are "
+                              "faults.<name>.<key> (see heli_faults.faults)")
+        values = declare(self, (), dynamic_prefixes=(PREFIX,))
+        self.faults = faultset_from_config({k: v for k, v in values.items() if k.startswith(PREFIX)}, SECTION)
+        self.commands = 0
+        self.non_finite = 0
+        self.resets = 0
+        self._last_ns: int | None = None
+        self._next_fault_ns = 0
+        self._last_active: tuple[str, ...] | None = None
+        self.inputs = GuardedInputs(self)
+        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+        self.fault_pub = self.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
+        self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, parse_voltage, self._on_command, QOS_LOOP)
+        self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
+        names = ", ".join(f"{f.name} ({f.kind})" for f in self.faults.faults) or "none"
+        self.get_logger().info(f"faults: {names}")
+
+    def _counters(self) -> dict[str, object]:
+        return {"commands": self.commands, "non_finite": self.non_finite, "resets": self.resets,
+                "faults": len(self.faults)}
+
+    def _on_command(self, value: tuple[int, np.ndarray]) -> None:
+        ns, u = value
+        if self._last_ns is not None and ns < self._last_ns:
+            self.faults.reset()  # a new run: clear latched (stuck) values
+            self._next_fault_ns, self._last_active = 0, None
+            self.resets += 1
+        self._last_ns = ns
+        t = ns * 1e-9
+        u_f = self.faults.apply(t, u)
+        if not all_finite(u_f):
+            self.non_finite += 1
+            self.get_logger().error(f"non-finite faulty command at t={t:.6f} s; applying 0 V",
+                                    throttle_duration_sec=2.0)
+            u_f = np.zeros(2)
+        self.pub.publish(m.voltage(ns, u_f))
+        self.commands += 1
+        if len(self.faults):
+            active = tuple(self.faults.active(t))
+            if ns >= self._next_fault_ns or active != self._last_active:
+                self.fault_pub.publish(m.fault_state(ns, self.faults.describe(t, u)))
+                self._next_fault_ns, self._last_active = ns + FAULT_STATE_PERIOD_NS, active
+
+    def close(self) -> None:
+        self.status.close()
+
+
+def main() -> None:
+    node_main(FaultInjectorNode)
+
+
+if __name__ == "__main__":
+    main()

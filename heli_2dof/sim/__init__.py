@@ -1,0 +1,1 @@
+"""The in-process closed loop: configs, scenarios, the sampled and continuous runners, batches, recording."""

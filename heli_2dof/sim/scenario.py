@@ -1,0 +1,74 @@
+"""Building a validated :class:`~heli_2dof.sim.loop.Scenario` from a config.
+
+Everything is validated here, before any bag is created, so bad input never leaves a bag
+behind.  The controller knows only the nominal model of its section's ``param_set``
+(default: the plant's); the plant's ``delta_f``, ``delta_g`` and ``omega`` stay unknown
+to it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from heli_2dof.sim.config import Config, core_section
+from heli_common.errors import ConfigError
+from heli_2dof.sim.loop import Scenario, control_period_ns
+from heli_common.validate import as_float
+from heli_controller.adaptive import adaptive_from_config
+from heli_controller.base import Controller
+from heli_controller.lqr import lqr_from_config
+from heli_faults.faults import faultset_from_config
+from heli_reference.references import reference_from_config
+from heli_sim.params import PARAM_SETS, get_param_set
+from heli_sim.plant import plant_from_config
+
+CONTROLLERS = ("adaptive", "conventional", "lqr", "lqr_i")
+#: plant_sim keys that are not part of the plant model (run length, node behaviour).
+PLANT_RUN_KEYS = ("duration_s",)
+
+
+def _model(section: str, cfg: dict[str, Any], default: str):
+    """The nominal model a controller knows: its own ``param_set``, else the plant's."""
+    name = cfg.get("param_set", default)
+    try:
+        return get_param_set(name)
+    except ConfigError:
+        raise ConfigError(f"{section}.param_set: expected one of {', '.join(PARAM_SETS)}, got {name!r}") from None
+
+
+def build_controller(cfg: Config, name: str, control_period_s: float | None) -> Controller:
+    """The controller ``name`` (adaptive|conventional|lqr|lqr_i) from its config section."""
+    plant_set = cfg.get("plant_sim", {}).get("param_set", "paper")
+    if name in ("adaptive", "conventional"):
+        sec = core_section(cfg, "adaptive_controller")
+        params = _model("adaptive_controller", sec, plant_set)
+        sec.pop("param_set", None)
+        return adaptive_from_config(sec, params, law="proposed" if name == "adaptive" else "conventional")
+    if name in ("lqr", "lqr_i"):
+        sec = core_section(cfg, "lqr_controller")
+        params = _model("lqr_controller", sec, plant_set)
+        sec.pop("param_set", None)
+        sec["variant"] = "paper" if name == "lqr" else "ff_lqr_i"
+        return lqr_from_config(sec, params, control_period_s=control_period_s)
+    raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+
+
+def build_scenario(
+    cfg: Config, controller: str, *, mode: str, rate_hz: float | None = None, duration_s: float | None = None
+) -> Scenario:
+    """Validate ``cfg`` and assemble the closed loop for ``heli sim``."""
+    plant_cfg = core_section(cfg, "plant_sim")
+    run = {k: plant_cfg.pop(k) for k in PLANT_RUN_KEYS if k in plant_cfg}
+    plant = plant_from_config(plant_cfg)
+    if rate_hz is not None:
+        plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=1e6)
+    if duration_s is not None:
+        duration_s = as_float("--duration", duration_s, positive=True, high=1e5)
+    else:
+        duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
+    # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
+    period = control_period_ns(plant.control_rate_hz) * 1e-9 if mode == "sampled" else None
+    ctrl = build_controller(cfg, controller, period)
+    ref = reference_from_config(core_section(cfg, "reference"))
+    faults = faultset_from_config(core_section(cfg, "fault_injector"))
+    return Scenario(plant, ctrl, ref, faults, duration_s)

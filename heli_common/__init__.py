@@ -1,0 +1,1 @@
+"""Dependency-free foundation shared by every layer: errors, validation, file output, progress."""

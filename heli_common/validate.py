@@ -1,0 +1,142 @@
+"""Validation helpers shared by every config section and node parameter.
+
+Each helper either returns a clean value or raises :class:`ConfigError` whose message names
+the key, the value found and what was expected, for example::
+
+    adaptive_controller.k1: expected 2 positive finite numbers, got [25, -1]
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from heli_common.errors import ConfigError
+
+
+def _fmt(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def check_keys(section: str, given: Mapping[str, Any], allowed: Iterable[str]) -> None:
+    """Reject keys of ``given`` that are not in ``allowed``, naming the valid ones."""
+    allowed = sorted(set(allowed))
+    unknown = sorted(set(given) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"{section}: unknown key {unknown[0]!r}; valid keys are: {', '.join(allowed)}"
+        )
+
+
+def check_keys_qualified(section: str, given: Mapping[Any, Any], allowed: Iterable[str]) -> None:
+    """Like :func:`check_keys`, but the message starts with the full ``section.<key>`` name."""
+    allowed = set(allowed)
+    unknown = sorted((k for k in given if k not in allowed), key=str)
+    if unknown:
+        check_keys(f"{section}.{unknown[0]}", {unknown[0]: None}, allowed)
+
+
+def as_float(
+    key: str,
+    value: Any,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    nonzero: bool = False,
+    low: float | None = None,
+    high: float | None = None,
+    allow_inf: bool = False,
+) -> float:
+    """Return ``value`` as a finite float, checking sign and range constraints."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigError(f"{key}: expected a number, got {_fmt(value)}")
+    x = float(value)
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise ConfigError(f"{key}: expected a finite number, got {_fmt(value)}")
+    _check_range(key, x, value, positive, nonnegative, nonzero, low, high)
+    return x
+
+
+def _check_range(key, x, shown, positive, nonnegative, nonzero, low, high) -> None:
+    if positive and not x > 0:
+        raise ConfigError(f"{key}: expected a positive number (> 0), got {_fmt(shown)}")
+    if nonnegative and not x >= 0:
+        raise ConfigError(f"{key}: expected a non-negative number (>= 0), got {_fmt(shown)}")
+    if nonzero and x == 0:
+        raise ConfigError(f"{key}: expected a nonzero number, got {_fmt(shown)}")
+    if low is not None and x < low or high is not None and x > high:
+        raise ConfigError(f"{key}: expected a number in [{low}, {high}], got {_fmt(shown)}")
+
+
+def as_int(key: str, value: Any, *, low: int | None = None, high: int | None = None) -> int:
+    """Return ``value`` as an int in [low, high]."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{key}: expected an integer, got {_fmt(value)}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ConfigError(f"{key}: expected an integer in [{low}, {high}], got {_fmt(value)}")
+    return int(value)
+
+
+def as_bool(key: str, value: Any) -> bool:
+    """Return ``value`` if it is a bool (YAML true/false), else raise."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{key}: expected true or false, got {_fmt(value)}")
+    return value
+
+
+def as_choice(key: str, value: Any, choices: Iterable[str]) -> str:
+    """Return ``value`` if it is one of ``choices``."""
+    choices = list(choices)
+    if not isinstance(value, str) or value not in choices:
+        raise ConfigError(f"{key}: expected one of {', '.join(choices)}, got {_fmt(value)}")
+    return value
+
+
+def as_vector(
+    key: str,
+    value: Any,
+    n: int | None = None,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    nonzero: bool = False,
+    low: float | None = None,
+    high: float | None = None,
+    allow_inf: bool = False,
+    min_len: int = 1,
+) -> np.ndarray:
+    """Return ``value`` as a float vector of length ``n`` (any length >= min_len if None).
+
+    A scalar is accepted only when ``n == 1``; lists must have exactly ``n`` entries.
+    """
+    what = _describe(n, positive, nonnegative, nonzero, low, high)
+    if isinstance(value, (str, bytes, bool)) or not isinstance(value, (list, tuple, np.ndarray, array.array)):
+        raise ConfigError(f"{key}: expected {what}, got {_fmt(value)}")
+    items = list(value)
+    if (n is not None and len(items) != n) or len(items) < min_len:
+        raise ConfigError(f"{key}: expected {what}, got {len(items)} value(s): {_fmt(value)}")
+    out = np.empty(len(items))
+    for i, item in enumerate(items):
+        if isinstance(item, bool) or not isinstance(item, (int, float, np.floating, np.integer)):
+            raise ConfigError(f"{key}: expected {what}, got {_fmt(value)}")
+        x = float(item)
+        if math.isnan(x) or (math.isinf(x) and not allow_inf):
+            raise ConfigError(f"{key}: expected {what}, got non-finite entry in {_fmt(value)}")
+        try:
+            _check_range(f"{key}[{i}]", x, item, positive, nonnegative, nonzero, low, high)
+        except ConfigError as exc:
+            raise ConfigError(f"{key}: expected {what}, got {_fmt(value)}") from exc
+        out[i] = x
+    return out
+
+
+def _describe(n, positive, nonnegative, nonzero, low, high) -> str:
+    count = f"{n} " if n is not None else "a list of "
+    adj = "positive " if positive else "non-negative " if nonnegative else "nonzero " if nonzero else ""
+    rng = f" in [{low}, {high}]" if low is not None or high is not None else ""
+    return f"{count}{adj}finite numbers{rng}"
