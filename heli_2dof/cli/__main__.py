@@ -2,6 +2,6 @@
 
 import sys
 
-from heli_2dof.cli.main.main import main
+from heli_2dof.cli.main import main
 
 sys.exit(main())
