@@ -3,7 +3,7 @@
 #
 # Not given by the paper, and therefore stated here:
 #   - the model uncertainty dF = delta_f * F, dG = delta_g * G (we use 10 % on both);
-#   - sigma1 (1e-4, DESIGN.md section 3);
+#   - sigma1 (1e-4, docs/design.md section 3);
 #   - the LQR weights of the Fig. 2 baseline (Quanser's lab weights).
 plant_sim:
   ros__parameters:

@@ -1,6 +1,6 @@
 """heli_bag: write and read rosbag2 bags (MCAP storage, metadata version 9).
 
-See DESIGN.md section 7.  Typical use::
+See docs/design.md section 7.  Typical use::
 
     from heli_bag import BagWriter, BagReader, QOS_SENSOR
 

@@ -1,4 +1,4 @@
-"""Reader for rosbag2 MCAP bags (DESIGN.md section 7).
+"""Reader for rosbag2 MCAP bags (docs/design.md section 7).
 
 ``BagReader(path)`` accepts a bag directory (with ``metadata.yaml``) or the ``.mcap`` file
 itself.  Opening checks everything that can be checked without reading the messages:

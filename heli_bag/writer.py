@@ -1,4 +1,4 @@
-"""Writer for rosbag2 bags in the MCAP storage format (DESIGN.md section 7).
+"""Writer for rosbag2 bags in the MCAP storage format (docs/design.md section 7).
 
 A bag is a directory ``<dir>/`` holding ``<dir>_0.mcap`` and, once the writer is closed,
 ``metadata.yaml`` (rosbag2 metadata version 9).  ``metadata.yaml`` is written last and

@@ -50,7 +50,7 @@ from heli_sim.params import PlantParams
 class AdaptiveGains:
     """Gains of eqs. (10), (18)-(20); defaults are the paper's section 4 settings.
 
-    ``sigma1`` is not given in the paper; 1e-4 (DESIGN.md section 3).
+    ``sigma1`` is not given in the paper; 1e-4 (docs/design.md section 3).
     """
 
     k1: np.ndarray = field(default_factory=lambda: np.array([25.0, 25.0]))  # K1 = diag(k1)

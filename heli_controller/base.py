@@ -1,4 +1,4 @@
-"""The one interface every controller implements (DESIGN.md section 4).
+"""The one interface every controller implements (docs/design.md section 4).
 
 A controller is an ODE system with internal state ``c``:
 

@@ -6,7 +6,7 @@ Design functions
     :func:`riccati_residual_continuous` / :func:`riccati_residual_discrete` used by the
     tests.
 
-Controllers (DESIGN.md section 3, "Baselines")
+Controllers (docs/design.md section 3.3, "Baselines")
     :class:`PaperLQR` (``name = "lqr"``)
         The nominal model linearised at the operating point ``theta = psi = 0``, rates 0,
         ``u0`` the equilibrium voltage (``G u0 = -F``), with the equilibrium feedforward

@@ -2,7 +2,7 @@
 
 ``Psi_i(phi) = exp(-|phi - mu_i|^2 / b_i^2)``, i = 1..n  (eq. 6).
 
-The paper's input vector is garbled in print; we use (DESIGN.md section 3)
+The paper's input vector is garbled in print; we use (docs/design.md section 3)
 ``phi = [X1, X2, yd, yd', yd'']`` (q = 10 inputs).  Centres: ``mu_i = c_i * ones(q)`` with
 ``c_i`` in {-1.2, -0.8, ..., 1.2} (7 nodes, the "diagonal" layout) and width ``b = 0.5``.
 The "grid" layout places one node at every point of the Cartesian product of the

@@ -1,7 +1,7 @@
 """Reference trajectories yd(t) = [pitch_d, yaw_d] in rad, with exact yd' and yd''.
 
 The controller of Wu et al. (2022) needs yd, yd' and yd'' (alpha1 = yd' - K1 Z1, eq. (10),
-and the RBF input phi = [X1, X2, yd, yd', yd''], DESIGN.md section 3).  Every reference
+and the RBF input phi = [X1, X2, yd, yd', yd''], docs/design.md section 3).  Every reference
 here returns all three from closed-form expressions, never from finite differences.
 
 Calling convention::

@@ -25,7 +25,7 @@ from heli_sim.params import CENTRIPETAL_FORMS, PlantParams, get_param_set
 QUANSER_VOLTAGE_LIMIT_V = (24.0, 15.0)
 QUANSER_ENCODER_COUNTS = (4096, 8192)
 #: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
-#: (DESIGN.md section 3).
+#: (docs/design.md section 3).
 DEFAULT_PHYSICS_RATE_HZ = 10000.0
 
 
@@ -118,7 +118,7 @@ PLANT_KEYS = (
 def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_keys=()) -> Plant:
     """Build a :class:`Plant` from the ``plant_sim`` parameter section, validating every key.
 
-    Fixed parameter names (DESIGN.md section 9): ``omega`` (two nonzero floats, diag(omega)),
+    Fixed parameter names (docs/design.md section 9): ``omega`` (two nonzero floats, diag(omega)),
     ``delta_f`` (two floats, dF = delta_f * F) and ``delta_g`` (a float, dG = delta_g * G).
     """
     check_keys(section, cfg, PLANT_KEYS + tuple(extra_keys))

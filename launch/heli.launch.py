@@ -1,4 +1,4 @@
-"""Launch the heli_2dof node graph (DESIGN.md section 5) with a full ROS 2 Jazzy install.
+"""Launch the heli_2dof node graph (docs/design.md section 5) with a full ROS 2 Jazzy install.
 
     ros2 launch heli_2dof heli.launch.py bag:=out/run1
     ros2 launch heli_2dof heli.launch.py controller:=lqr_controller config:=/abs/path/my.yaml bag:=out/lqr

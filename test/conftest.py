@@ -1,6 +1,6 @@
 """Test session settings: loopback-only DDS and a private ROS domain per xdist worker.
 
-DESIGN.md section 8: every process that starts DDS runs with
+docs/design.md section 8: every process that starts DDS runs with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, and each test session / pytest-xdist worker uses
 its own ROS_DOMAIN_ID so parallel runs never see each other's nodes.
 """

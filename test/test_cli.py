@@ -87,7 +87,7 @@ def test_sim_writes_bag_and_prints_metrics_and_refuses_overwrite(tmp_path):
 
 
 def test_failed_run_exits_1_but_keeps_its_bag(tmp_path):
-    # The paper's gains sampled at 1 kHz diverge (DESIGN.md section 3): the run stops at
+    # The paper's gains sampled at 1 kHz diverge (docs/design.md section 3): the run stops at
     # the state bounds, the bag is complete and finite, and the exit status is 1.
     bag = tmp_path / "diverge"
     r = heli("sim", "--config", PAPER, "--mode", "sampled", "--rate", "1000", "--duration", "1", "--bag", str(bag))

@@ -1,4 +1,4 @@
-"""Bags written by the closed loop are readable by independent readers (DESIGN.md section 7)."""
+"""Bags written by the closed loop are readable by independent readers (docs/design.md section 7)."""
 
 import math
 

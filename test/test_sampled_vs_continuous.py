@@ -1,4 +1,4 @@
-"""The sampled-data loop at 10 kHz reproduces the continuous-time run (DESIGN.md section 3)."""
+"""The sampled-data loop at 10 kHz reproduces the continuous-time run (docs/design.md section 3)."""
 
 import numpy as np
 import pytest
@@ -31,7 +31,7 @@ def test_sampled_10khz_matches_continuous(pair):
 
 
 def test_sampled_1khz_paper_gains_diverge_within_20ms():
-    # DESIGN.md section 3: the paper's gains sampled at 1 kHz with ZOH diverge for omega=+I.
+    # docs/design.md section 3: the paper's gains sampled at 1 kHz with ZOH diverge for omega=+I.
     _, traj = simulate(load_config(PAPER), "adaptive", mode="sampled", rate_hz=1000.0, duration_s=1.0)
     assert traj.status == "state_bounds"
     assert traj.t[-1] < 0.02

@@ -1,6 +1,6 @@
 """Offline analysis of recorded runs: load a bag, compute tracking metrics, tabulate them.
 
-This module reads bags in the layout of :mod:`heli_2dof.ros.messages` (DESIGN.md sections 5
+This module reads bags in the layout of :mod:`heli_2dof.ros.messages` (docs/design.md sections 5
 and 7) and never imports rclpy itself; decoding is done by :class:`heli_bag.BagReader`.
 
 * :func:`load_run` turns one bag into a :class:`Run`: numpy arrays aligned on the

@@ -1,4 +1,4 @@
-"""The ``heli`` command line (DESIGN.md section 9).
+"""The ``heli`` command line (docs/design.md section 9).
 
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH

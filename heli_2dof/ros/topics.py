@@ -1,4 +1,4 @@
-"""The topic contract (DESIGN.md section 5): names and message types, in one place."""
+"""The topic contract (docs/design.md section 5): names and message types, in one place."""
 
 JOINT_NAMES = ("pitch", "yaw")
 

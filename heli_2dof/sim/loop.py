@@ -1,4 +1,4 @@
-"""The one closed loop: reference(t) -> controller -> faults -> plant (DESIGN.md section 4).
+"""The one closed loop: reference(t) -> controller -> faults -> plant (docs/design.md section 4).
 
 Two runners share it:
 

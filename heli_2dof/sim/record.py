@@ -1,6 +1,6 @@
 """Writing a closed-loop :class:`~heli_2dof.sim.loop.Trajectory` to a bag.
 
-The bag has the topics and types of the node graph (DESIGN.md section 5), so
+The bag has the topics and types of the node graph (docs/design.md section 5), so
 ``heli analyze`` treats an offline run and a recorded ROS run alike.  Log times are the
 run's sim time in integer nanoseconds.
 """

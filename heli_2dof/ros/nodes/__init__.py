@@ -1,1 +1,1 @@
-"""Thin rclpy nodes over the numerical core (DESIGN.md sections 4-6).  See docs/nodes.md."""
+"""Thin rclpy nodes over the numerical core (docs/design.md sections 4-6).  See docs/nodes.md."""

@@ -1,4 +1,4 @@
-"""``plant_sim``: the simulated 2-DOF helicopter as a node (docs/nodes.md, DESIGN.md sections 5-6).
+"""``plant_sim``: the simulated 2-DOF helicopter as a node (docs/nodes.md, docs/design.md sections 5-6).
 
 Publishes the measured state on ``/heli/joint_states`` (and ``/clock``) and integrates eq. (4)
 with the applied voltage it receives on ``/heli/voltage_applied`` (remappable, e.g. to

@@ -1,4 +1,4 @@
-"""``recorder``: write the topics of the graph to a rosbag2 MCAP bag (DESIGN.md section 7).
+"""``recorder``: write the topics of the graph to a rosbag2 MCAP bag (docs/design.md section 7).
 
 Subscriptions are ``raw=True``: rclpy hands over the CDR bytes as received, and they go to
 :meth:`heli_bag.BagWriter.write_serialized` without a deserialise/serialise round trip.
@@ -54,7 +54,7 @@ _NS = 1_000_000_000
 SPECS = (
     ParamSpec("bag", "", "bag directory to write (rosbag2, MCAP storage); required", read_only=True,
               constraints="a directory path; it must not exist or be empty unless overwrite is true"),
-    ParamSpec("topics", list(tp.TYPES), "topics to record (names of the topic contract, DESIGN.md section 5)",
+    ParamSpec("topics", list(tp.TYPES), "topics to record (names of the topic contract, docs/design.md section 5)",
               read_only=True, constraints=f"a non-empty subset of: {', '.join(tp.TYPES)}"),
     ParamSpec("flush_period_s", 1.0, "flush the bag to disk at least once per this span of log time (s, data time)",
               read_only=True, low=0.0, constraints="> 0"),
