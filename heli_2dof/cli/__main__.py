@@ -1,4 +1,4 @@
-"""``python -m heli_2dof.cli.main``: the ``heli`` command."""
+"""``python -m heli_2dof.cli``: the ``heli`` command."""
 
 import sys
 
