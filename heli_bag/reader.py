@@ -33,25 +33,27 @@ from heli_bag.schema import message_class
 
 __all__ = ["BagReader"]
 
-_MAGIC = b"\x89MCAP0\r\n"
+#: The magic at the start and at the end of an MCAP file.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: The MCAP footer record: opcode 0x02, length 20, summary_start u64, summary_offset_start
 #: u64, summary_crc u32 (MCAP spec, "Footer").  It ends right before the end magic.
 _FOOTER = struct.Struct("<BQQQI")
 _FOOTER_OPCODE, _FOOTER_LENGTH = 0x02, 20
-# What the mcap library, zstandard and lz4 raise on damaged input.
-_READ_ERRORS: tuple[type[BaseException], ...] = (
+#: What the mcap library, zstandard and lz4 raise on damaged input.
+READ_ERRORS: tuple[type[BaseException], ...] = (
     McapError, struct.error, ValueError, EOFError, OSError, KeyError, IndexError,
     RuntimeError, UnicodeDecodeError, MemoryError,
 )
 try:  # zstandard.ZstdError derives from Exception only
     import zstandard
 
-    _READ_ERRORS = (*_READ_ERRORS, zstandard.ZstdError)
+    READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
 except ImportError:  # pragma: no cover - a dependency of mcap
     pass
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's text (its type name when it has none), for one-line errors."""
     text = str(exc).strip()
     return (text.splitlines()[0] if text else "") or type(exc).__name__
 
@@ -66,7 +68,7 @@ def _missing_metadata(directory: Path) -> str:
     try:
         entries = sorted(p.name for p in directory.iterdir())
     except OSError as exc:
-        return f"bag {directory}: cannot list directory: {_first_line(exc)}"
+        return f"bag {directory}: cannot list directory: {first_line(exc)}"
     if not entries:
         return f"bag {directory}: empty directory, not a bag (no metadata.yaml, no .mcap file)"
     if any(name.endswith(".mcap") for name in entries):
@@ -114,11 +116,11 @@ def _load_metadata(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise BagError(f"bag metadata {path}: cannot read: {_first_line(exc)}") from None
+        raise BagError(f"bag metadata {path}: cannot read: {first_line(exc)}") from None
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise BagError(f"bag metadata {path}: not valid YAML ({_first_line(exc)})") from None
+        raise BagError(f"bag metadata {path}: not valid YAML ({first_line(exc)})") from None
     if not isinstance(doc, dict) or "rosbag2_bagfile_information" not in doc:
         raise BagError(f"bag metadata {path}: no top-level key 'rosbag2_bagfile_information'")
     _check_info(doc["rosbag2_bagfile_information"], f"bag metadata {path}")
@@ -195,16 +197,16 @@ class BagReader:
         try:
             self._stream = open(self.mcap_path, "rb")  # noqa: SIM115 - closed in close()
             size = os.fstat(self._stream.fileno()).st_size
-            head = self._stream.read(len(_MAGIC))
-            if size >= len(_MAGIC):
-                self._stream.seek(-len(_MAGIC), os.SEEK_END)
-            tail = self._stream.read(len(_MAGIC))
+            head = self._stream.read(len(MCAP_MAGIC))
+            if size >= len(MCAP_MAGIC):
+                self._stream.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            tail = self._stream.read(len(MCAP_MAGIC))
             self._stream.seek(0)
         except OSError as exc:
-            raise self._fail(f"cannot read: {_first_line(exc)}") from None
-        if head != _MAGIC:
+            raise self._fail(f"cannot read: {first_line(exc)}") from None
+        if head != MCAP_MAGIC:
             raise self._fail("not an MCAP file (bad or missing start magic)")
-        if tail != _MAGIC or size < 2 * len(_MAGIC) + 9 + _FOOTER.size:
+        if tail != MCAP_MAGIC or size < 2 * len(MCAP_MAGIC) + 9 + _FOOTER.size:
             raise self._fail(
                 f"truncated or unfinished MCAP file (no end magic); {recover_hint(self._given)}"
             )
@@ -213,8 +215,8 @@ class BagReader:
             self._reader = SeekingReader(self._stream, validate_crcs=True)
             header = self._reader.get_header()
             summary = self._reader.get_summary()
-        except _READ_ERRORS as exc:
-            raise self._fail(f"corrupt MCAP file ({_first_line(exc)})") from None
+        except READ_ERRORS as exc:
+            raise self._fail(f"corrupt MCAP file ({first_line(exc)})") from None
         if header.profile != "ros2":
             raise self._fail(f"MCAP profile is {header.profile!r}, expected 'ros2'")
         if summary is None or summary.statistics is None:
@@ -228,7 +230,7 @@ class BagReader:
         """The footer record before the end magic, and the summary CRC it carries."""
         stream = self._stream
         assert stream is not None
-        footer_at = size - len(_MAGIC) - _FOOTER.size
+        footer_at = size - len(MCAP_MAGIC) - _FOOTER.size
         try:
             stream.seek(footer_at)
             opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack(
@@ -241,7 +243,7 @@ class BagReader:
                 )
             if summary_start == 0:
                 raise self._fail("MCAP file has no summary section or statistics")
-            if not len(_MAGIC) < summary_start < footer_at or not (
+            if not len(MCAP_MAGIC) < summary_start < footer_at or not (
                 offsets_start == 0 or summary_start <= offsets_start <= footer_at
             ):
                 raise self._fail(
@@ -258,7 +260,7 @@ class BagReader:
                     )
             stream.seek(0)
         except OSError as exc:
-            raise self._fail(f"cannot read: {_first_line(exc)}") from None
+            raise self._fail(f"cannot read: {first_line(exc)}") from None
 
     def _embedded_info(self) -> dict[str, Any]:
         """Metadata of a bare .mcap file: its ``rosbag2`` record, else built from the summary."""
@@ -269,11 +271,11 @@ class BagReader:
                         info = yaml.safe_load(record.metadata["serialized_metadata"])
                     except yaml.YAMLError as exc:
                         raise self._fail(
-                            f"rosbag2 metadata record is not valid YAML ({_first_line(exc)})"
+                            f"rosbag2 metadata record is not valid YAML ({first_line(exc)})"
                         ) from None
                     return _check_info(info, f"bag file {self.mcap_path}: rosbag2 record")
-        except _READ_ERRORS as exc:
-            raise self._fail(f"corrupt MCAP file ({_first_line(exc)})") from None
+        except READ_ERRORS as exc:
+            raise self._fail(f"corrupt MCAP file ({first_line(exc)})") from None
         stats = self._summary.statistics
         assert stats is not None
         schemas = self._summary.schemas
@@ -359,9 +361,9 @@ class BagReader:
                 topics=selected, log_time_order=True
             ):
                 yield channel_topic.get(message.channel_id, channel.topic), message.log_time, message.data
-        except _READ_ERRORS as exc:
+        except READ_ERRORS as exc:
             raise BagError(
-                f"bag file {self.mcap_path}: corrupt data ({_first_line(exc)}); "
+                f"bag file {self.mcap_path}: corrupt data ({first_line(exc)}); "
                 f"{recover_hint(self._given)} to keep the intact part"
             ) from None
 
@@ -387,7 +389,7 @@ class BagReader:
             except Exception as exc:  # rclpy raises its own C-level error types
                 raise BagError(
                     f"bag file {self.mcap_path}: topic {topic} at {log_time} ns: cannot "
-                    f"deserialise as {self.topics[topic]} ({_first_line(exc)})"
+                    f"deserialise as {self.topics[topic]} ({first_line(exc)})"
                 ) from None
             yield topic, log_time, msg
 

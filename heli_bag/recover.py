@@ -68,7 +68,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metad
 from mcap.stream_reader import get_chunk_data_stream
 
 from heli_bag.errors import BagError, NothingToRecoverError
-from heli_bag.reader import _MAGIC, _READ_ERRORS, BagReader, _first_line
+from heli_bag.reader import MCAP_MAGIC, READ_ERRORS, BagReader, first_line
 from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
 
@@ -100,7 +100,7 @@ def _plural(count: int, word: str) -> str:
 
 
 def _os_reason(exc: OSError) -> str:
-    return exc.strerror or _first_line(exc)
+    return exc.strerror or first_line(exc)
 
 
 class _Body(ReadDataStream):
@@ -205,7 +205,7 @@ class McapScanner:
                 self.size = os.fstat(stream.fileno()).st_size
                 yield from self._scan(stream)
         except OSError as exc:
-            raise BagError(f"bag file {self.path}: cannot read: {_first_line(exc)}") from None
+            raise BagError(f"bag file {self.path}: cannot read: {first_line(exc)}") from None
 
     @property
     def bytes_skipped(self) -> int:
@@ -216,13 +216,13 @@ class McapScanner:
         self.stop = ScanStop(offset, reason, complete)
 
     def _scan(self, stream: BinaryIO) -> Iterator[Block]:
-        magic = stream.read(len(_MAGIC))
-        if magic != _MAGIC:
-            if _MAGIC.startswith(magic):  # a prefix of the magic: cut off at the very start
+        magic = stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            if MCAP_MAGIC.startswith(magic):  # a prefix of the magic: cut off at the very start
                 self._end(0, f"end of file inside the start magic ({len(magic)} bytes)")
                 return
             raise BagError(f"bag file {self.path}: not an MCAP file (bad start magic)")
-        offset = len(_MAGIC)
+        offset = len(MCAP_MAGIC)
         while True:
             if offset == self.size:
                 what = "the summary is cut short" if self.data_end else "an unfinished recording"
@@ -249,8 +249,8 @@ class McapScanner:
             end = offset + _RECORD_HEAD.size + length
             try:
                 block = self._accept(stream, offset, opcode, length)
-            except (_Invalid, *_READ_ERRORS) as exc:
-                reason = f"invalid {name} record at byte {offset} ({_first_line(exc)})"
+            except (_Invalid, *READ_ERRORS) as exc:
+                reason = f"invalid {name} record at byte {offset} ({first_line(exc)})"
                 if opcode != Opcode.CHUNK:
                     self._end(offset, reason)
                     return
@@ -259,7 +259,7 @@ class McapScanner:
                 offset = end
                 continue
             if opcode == Opcode.FOOTER:
-                if stream.read(len(_MAGIC)) == _MAGIC and end + len(_MAGIC) == self.size:
+                if stream.read(len(MCAP_MAGIC)) == MCAP_MAGIC and end + len(MCAP_MAGIC) == self.size:
                     self._end(self.size, "footer and end magic reached", complete=True)
                 else:
                     self._end(end, f"footer at byte {offset} is not followed by the end magic")
@@ -387,9 +387,9 @@ def _survey(path: Path) -> _Survey:
     found = _Survey()
     with open(path, "rb") as stream:
         size = os.fstat(stream.fileno()).st_size
-        if stream.read(len(_MAGIC)) != _MAGIC:
+        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return found
-        offset = len(_MAGIC)
+        offset = len(MCAP_MAGIC)
         while offset + _RECORD_HEAD.size <= size:
             opcode, length = _RECORD_HEAD.unpack(stream.read(_RECORD_HEAD.size))
             if opcode == 0 or length > size - offset - _RECORD_HEAD.size:
@@ -415,7 +415,7 @@ def _survey(path: Path) -> _Survey:
                     data = info.get("custom_data") if isinstance(info, dict) else None
                     if isinstance(data, dict):
                         found.custom_data = {str(k): str(v) for k, v in data.items()}
-                except (*_READ_ERRORS, yaml.YAMLError):
+                except (*READ_ERRORS, yaml.YAMLError):
                     pass  # a damaged record: its custom data is lost, the messages are not
             stream.seek(offset)
     return found
@@ -458,7 +458,7 @@ def _summary_section(data: bytes) -> Definitions:
             elif opcode == Opcode.CHANNEL:
                 channel = Channel.read(_Body(data[body_at:body_at + length]))
                 channels[channel.id] = channel
-        except _READ_ERRORS:
+        except READ_ERRORS:
             pass  # a damaged definition is not used
         at = body_at + length
     return Definitions(schemas, channels)
@@ -558,7 +558,7 @@ def _resolved(path: str | os.PathLike[str], what: str) -> Path:
     try:
         return Path(path).resolve()
     except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
-        raise BagError(f"{what} {path}: cannot resolve the path: {_first_line(exc)}") from None
+        raise BagError(f"{what} {path}: cannot resolve the path: {first_line(exc)}") from None
 
 
 def _locate(path: Path) -> _Source:
