@@ -2,14 +2,18 @@
 
 `colcon build` installs the node executables into lib/heli_2dof (see setup.cfg), which is
 where `ros2 run heli_2dof <exe>` looks.  `pip install -e .` installs the same entry points
-into the virtual environment's bin/.
+into the virtual environment's bin/.  The executables are listed once, in
+heli_2dof/registry.py, which is read here by path (nothing of the package is imported).
 """
 
+import runpy
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "heli_2dof"
+CONSOLE_SCRIPTS = runpy.run_path(str(Path(__file__).resolve().parent / PACKAGE / "registry.py"))["CONSOLE_SCRIPTS"]
 
 setup(
     name=PACKAGE,
@@ -30,15 +34,6 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={
-        "console_scripts": [
-            "heli = heli_2dof.cli.main:main",
-            "plant_sim = heli_2dof.ros.nodes.plant_sim:main",
-            "fault_injector = heli_2dof.ros.nodes.fault_injector:main",
-            "reference = heli_2dof.ros.nodes.reference:main",
-            "adaptive_controller = heli_2dof.ros.nodes.controllers:adaptive_main",
-            "lqr_controller = heli_2dof.ros.nodes.controllers:lqr_main",
-            "recorder = heli_2dof.ros.nodes.recorder:main",
-            "replay = heli_2dof.ros.nodes.replay:main",
-        ],
+        "console_scripts": CONSOLE_SCRIPTS,
     },
 )

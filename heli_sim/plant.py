@@ -19,6 +19,7 @@ import numpy as np
 from heli_common.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
 from heli_sim import dynamics
 from heli_sim.dynamics import Uncertainty
+from heli_sim.grid import control_period_ns, period_s, substeps_per_period
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, integrate_fixed
 from heli_sim.params import CENTRIPETAL_FORMS, PlantParams, get_param_set
 
@@ -69,8 +70,8 @@ class Plant:
         return dynamics.derivative(x, self.applied_voltage(u_f), self.params, self.uncertainty)
 
     def substeps(self) -> int:
-        """Physics substeps per control period (at least one)."""
-        return max(1, int(round(self.physics_rate_hz / self.control_rate_hz)))
+        """Physics substeps per control period at ``control_rate_hz`` (:class:`heli_sim.grid.SampleGrid`'s rule)."""
+        return substeps_per_period(self.physics_rate_hz, period_s(control_period_ns(self.control_rate_hz)))
 
     def advance(self, x: np.ndarray, u_f: np.ndarray, t: float, h: float, substeps: int | None = None) -> np.ndarray:
         """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold)."""
@@ -98,6 +99,15 @@ class Plant:
         ok = np.all(np.abs(x[..., :2]) <= self.position_limit_rad, axis=-1)
         ok &= np.all(np.abs(x[..., 2:]) <= self.velocity_limit_rad_s, axis=-1)
         return ok & np.all(np.isfinite(x), axis=-1)
+
+    def bounds_message(self, t: float, x: np.ndarray) -> str:
+        """The one-line reason of a run stopped at ``t`` with ``x`` outside the bounds."""
+        deg = np.rad2deg(x)
+        return (
+            f"plant state left its bounds at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
+            f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s; limits +-{np.rad2deg(self.position_limit_rad).tolist()} deg, "
+            f"+-{np.rad2deg(self.velocity_limit_rad_s).tolist()} deg/s"
+        )
 
     def bounds_margin(self, x: np.ndarray) -> float:
         """Smallest normalised distance to a bound (negative outside); for ODE events."""

@@ -17,10 +17,9 @@ ways of starting the graph build the same controller.
 
 The ``launch`` and ``launch_ros`` packages come with a ROS 2 install (they are not in this
 project's virtual environment), so they are imported inside
-:func:`generate_launch_description` only.  Without ``ros2`` use ``heli run``.
+:func:`generate_launch_description` only, as is the package's controller list
+(:data:`heli_2dof.registry.CONTROLLER_NODES`).  Without ``ros2`` use ``heli run``.
 """
-
-CONTROLLERS = ("adaptive_controller", "lqr_controller")
 
 
 def generate_launch_description():
@@ -29,6 +28,8 @@ def generate_launch_description():
     from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
     from launch_ros.actions import Node
     from launch_ros.substitutions import FindPackageShare
+
+    from heli_2dof.registry import CONTROLLER_NODES  # the installed package's controller nodes
 
     config = LaunchConfiguration("config")
     controller = LaunchConfiguration("controller")
@@ -44,7 +45,7 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="realtime.yaml",
                               description="parameter file: a name in share/heli_2dof/config or an absolute path"),
-        DeclareLaunchArgument("controller", default_value=CONTROLLERS[0], choices=list(CONTROLLERS),
+        DeclareLaunchArgument("controller", default_value=CONTROLLER_NODES[0], choices=list(CONTROLLER_NODES),
                               description="which controller node to run"),
         DeclareLaunchArgument("bag", description="bag directory the recorder writes (must not exist or be empty)"),
         node("plant_sim"),

@@ -22,8 +22,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from heli_2dof.registry import EXECUTABLES  # the executables setup.py installs
+
 PACKAGE = "heli_2dof"
-EXECUTABLES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "replay")
 EXIT_BAD_INPUT = 2
 
 

@@ -42,7 +42,7 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.ros.launcher import Child, Graph, graph_env, node_params
-from heli_2dof.sim.loop import control_period_ns
+from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
 from test.test_cli import PAPER, ROOT
 

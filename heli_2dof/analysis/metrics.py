@@ -3,7 +3,7 @@
 This module reads bags in the layout of :mod:`heli_2dof.ros.messages` (DESIGN.md sections 5
 and 7) and never imports rclpy itself; decoding is done by :class:`heli_bag.BagReader`.
 
-* :func:`load_run` turns one bag into a :class:`Run`: numpy arrays aligned on the
+* :func:`load_run` turns one bag (read by :func:`heli_2dof.analysis.bagdata.read_signals`) into a :class:`Run`: numpy arrays aligned on the
   ``/heli/joint_states`` stamps, the fault onset, and the run status from ``/diagnostics``.
 * :func:`metrics` computes, per axis and in degrees, the RMSE, the maximum absolute error
   and the IAE of e = y - yd before and after the fault onset (the paper's section 4
@@ -29,23 +29,18 @@ from typing import Any
 
 import numpy as np
 
+from heli_2dof.analysis.bagdata import read_signals
 from heli_2dof.ros import topics as T
+from heli_2dof.sim.conventions import AXES, CHANNELS, TRANSIENT_S
 from heli_bag.errors import BagError
+from heli_common.formats import jsonable, markdown_table
 
-#: Samples before this time (s) are excluded from the error metrics: the initial transient
-#: from X(0) = 0 is not tracking performance.
-TRANSIENT_S = 1.0
-
-#: Name of the run-status entry on ``/diagnostics``.
-RUN_STATUS_NAME = "heli/run"
+#: Name of the run-status entry on ``/diagnostics`` (the topic contract's).
+RUN_STATUS_NAME = T.RUN_STATUS
 #: Prefix of the per-fault entries on ``/heli/fault_state``.
-FAULT_PREFIX = "heli/faults/"
+FAULT_PREFIX = T.FAULT_STATUS_PREFIX
 
-AXES = ("pitch", "yaw")
-CHANNELS = ("Vp", "Vy")
 _ADAPTIVE_CONTROLLERS = ("adaptive", "conventional")
-_LEVEL_WARN = 1  # diagnostic_msgs/DiagnosticStatus.WARN
-_LEVEL_STALE = 3
 _STOP_TIME = re.compile(r"\bt=([-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)\s*s\b")
 
 
@@ -121,23 +116,6 @@ def _bag_name(path: Path) -> str:
     return stem[:-2] if stem.endswith("_0") else stem
 
 
-def _stamp_ns(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def _level(status: Any) -> int:
-    lvl = status.level
-    if isinstance(lvl, (bytes, bytearray)):
-        return lvl[0] if lvl else 0
-    return int(lvl)
-
-
-def _pair(values: Sequence[float]) -> tuple[float, float]:
-    """The first two entries of a [pitch, yaw] field, NaN where absent."""
-    v = list(values)
-    return (float(v[0]) if len(v) > 0 else math.nan, float(v[1]) if len(v) > 1 else math.nan)
-
-
 def _sorted(stamps: list[int], values: list[Any]) -> tuple[np.ndarray, np.ndarray]:
     s = np.asarray(stamps, dtype=np.int64)
     v = np.asarray(values, dtype=float)
@@ -175,54 +153,22 @@ def load_run(path: str | os.PathLike[str]) -> Run:
     Raises :class:`BagError` for an unreadable bag, or one without ``/heli/joint_states``,
     ``/heli/reference`` or any joint-state sample.
     """
-    from heli_bag import BagReader  # deferred: heli_bag pulls in rclpy for decoding
-
     path = Path(path)
     name = _bag_name(path)
-    with BagReader(path) as bag:
-        missing = [tp for tp in (T.JOINT_STATES, T.REFERENCE) if tp not in bag.topics]
+
+    def check(topics: dict[str, str]) -> None:
+        missing = [tp for tp in (T.JOINT_STATES, T.REFERENCE) if tp not in topics]
         if missing:
             raise BagError(f"bag {path}: missing topic {', '.join(missing)} "
-                           f"(it has: {', '.join(sorted(bag.topics)) or 'no topics'})")
-        wanted = [tp for tp in (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
-                                T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS) if tp in bag.topics]
-        js_s: list[int] = []
-        js_v: list[tuple[float, float, float, float]] = []
-        ref_s: list[int] = []
-        ref_v: list[tuple[float, float, float, float]] = []
-        volt: dict[str, tuple[list[int], list[tuple[float, float]]]] = {
-            T.VOLTAGE_CMD: ([], []), T.VOLTAGE_APPLIED: ([], [])}
-        cs: dict[str, tuple[list[int], list[float]]] = {}
-        fault_events: list[tuple[int, bool, list[str]]] = []
-        run_status: Any = None
-        for topic, _log_ns, msg in bag.messages(wanted):
-            if topic == T.JOINT_STATES:
-                js_s.append(_stamp_ns(msg.header))
-                js_v.append(_pair(msg.position) + _pair(msg.velocity))
-            elif topic == T.REFERENCE:
-                if not msg.points:
-                    continue
-                p = msg.points[0]
-                ref_s.append(_stamp_ns(msg.header))
-                ref_v.append(_pair(p.positions) + _pair(p.velocities))
-            elif topic in volt:
-                s, v = volt[topic]
-                s.append(_stamp_ns(msg.header))
-                v.append(_pair(msg.effort))
-            elif topic == T.CONTROLLER_STATE:
-                ns = _stamp_ns(msg.header)
-                for key, value in zip(msg.name, msg.position):
-                    s_list, v_list = cs.setdefault(key, ([], []))
-                    s_list.append(ns)
-                    v_list.append(float(value))
-            elif topic == T.FAULT_STATE:
-                active = [st.name[len(FAULT_PREFIX):] for st in msg.status
-                          if st.name.startswith(FAULT_PREFIX) and _LEVEL_WARN <= _level(st) < _LEVEL_STALE]
-                fault_events.append((_stamp_ns(msg.header), bool(active), active))
-            elif topic == T.DIAGNOSTICS:
-                for st in msg.status:
-                    if st.name == RUN_STATUS_NAME:
-                        run_status = st  # the last one is authoritative
+                           f"(it has: {', '.join(sorted(topics)) or 'no topics'})")
+
+    bag = read_signals(path, (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
+                              T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS), check)
+    js_s, js_v = bag.states.stamps, bag.states.rows
+    ref_s, ref_v = bag.references.stamps, [r[:4] for r in bag.references.rows]
+    volt = {T.VOLTAGE_CMD: (bag.commands.stamps, bag.commands.rows),
+            T.VOLTAGE_APPLIED: (bag.applied.stamps, bag.applied.rows)}
+    cs, fault_events, run_status = bag.controller_state, bag.fault_events, bag.run_status
     if not js_s:
         raise BagError(f"bag {path}: no messages on {T.JOINT_STATES}")
 
@@ -253,7 +199,7 @@ def load_run(path: str | os.PathLike[str]) -> Run:
         elif any_active and end_s is not None:
             end_s = None  # active again: the window runs on (the first onset still counts)
 
-    values = {kv.key: kv.value for kv in run_status.values} if run_status is not None else {}
+    values = bag.run_status_values()
     return Run(
         name=name,
         path=path,
@@ -402,10 +348,12 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
-_COLUMNS = ("run", "axis", "RMSE pre [deg]", "RMSE post [deg]", "max pre [deg]", "max post [deg]",
+#: The columns of :func:`format_table` (and of the report's metrics tables).
+METRIC_COLUMNS = ("run", "axis", "RMSE pre [deg]", "RMSE post [deg]", "max pre [deg]", "max post [deg]",
             "IAE pre [deg*s]", "IAE post [deg*s]", "V rms [V]", "V peak [V]", "theta_hat", "eta_hat",
             "kappa", "status")
-_NUMERIC = set(_COLUMNS[2:13])
+#: The right-aligned (numeric) columns of :data:`METRIC_COLUMNS`.
+NUMERIC_COLUMNS = frozenset(METRIC_COLUMNS[2:13])
 
 
 def _kappa_cell(m: Mapping[str, Any], axis: str, row: int) -> str:
@@ -416,7 +364,8 @@ def _kappa_cell(m: Mapping[str, Any], axis: str, row: int) -> str:
     return _fmt(m["kappa"]) if row == 0 else ""
 
 
-def _rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]:
+def metric_rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]:
+    """The cells of :func:`format_table`: one row of text per run and axis (:data:`METRIC_COLUMNS`)."""
     rows = []
     for m in list_of_metrics:
         for i, (axis, ch) in enumerate(zip(AXES, CHANNELS)):
@@ -443,44 +392,21 @@ def format_table(list_of_metrics: Sequence[Mapping[str, Any]], markdown: bool = 
     "pre"/"post" are the windows before and after the fault onset (see :func:`metrics`);
     a run without a fault has "-" in the post columns.
     """
-    rows = _rows(list_of_metrics)
+    rows = metric_rows(list_of_metrics)
     if markdown:
-        def cell(s: str) -> str:
-            return s.replace("|", "\\|")
-        lines = ["| " + " | ".join(_COLUMNS) + " |",
-                 "|" + "|".join("---:" if c in _NUMERIC else "---" for c in _COLUMNS) + "|"]
-        lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
-        return "\n".join(lines) + "\n"
-    widths = [max([len(c)] + [len(r[j]) for r in rows]) for j, c in enumerate(_COLUMNS)]
+        return markdown_table(METRIC_COLUMNS, rows, NUMERIC_COLUMNS)
+    widths = [max([len(c)] + [len(r[j]) for r in rows]) for j, c in enumerate(METRIC_COLUMNS)]
 
     def line(cells: Sequence[str]) -> str:
-        parts = [c.rjust(w) if name in _NUMERIC else c.ljust(w)
-                 for c, w, name in zip(cells, widths, _COLUMNS)]
+        parts = [c.rjust(w) if name in NUMERIC_COLUMNS else c.ljust(w)
+                 for c, w, name in zip(cells, widths, METRIC_COLUMNS)]
         return "  ".join(parts).rstrip()
 
-    out = [line(_COLUMNS), "  ".join("-" * w for w in widths)]
+    out = [line(METRIC_COLUMNS), "  ".join("-" * w for w in widths)]
     out += [line(r) for r in rows]
     return "\n".join(out) + "\n"
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_jsonable(v) for v in x.tolist()]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
 def to_json(list_of_metrics: Sequence[Mapping[str, Any]]) -> str:
     """The metrics as a JSON list (NaN and infinities become null)."""
-    return json.dumps(_jsonable(list(list_of_metrics)), indent=2, allow_nan=False)
+    return json.dumps(jsonable(list(list_of_metrics)), indent=2, allow_nan=False)

@@ -107,7 +107,8 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS) -> t
     return t[keep], a[keep]
 
 
-def _figure(rows: int, cols: int, height: float, width: float = 11.0) -> Figure:
+def new_figure(rows: int, cols: int, height: float, width: float = 11.0) -> Figure:
+    """A figure of the project's style (size in inches, DPI, constrained layout) on an Agg canvas."""
     fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
@@ -128,7 +129,8 @@ def _line(ax, t: np.ndarray, y: np.ndarray, **kw) -> None:
     ax.plot(td, yd, lw=1.0, **kw)
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Write ``fig`` as a PNG at the project's DPI; returns ``path``."""
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -172,7 +174,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
     sym = (r"\theta", r"\psi")
     name = ("pitch", "yaw")
 
-    fig = _figure(3, 2, 9.0)
+    fig = new_figure(3, 2, 9.0)
     gs = fig.add_gridspec(3, 2)
     for i in range(2):
         ax = fig.add_subplot(gs[0, i])
@@ -197,11 +199,11 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
     ax.set(title="(e) input voltages", xlabel="t [s]", ylabel="voltage [V]")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     fig.suptitle(_title(run))
-    files = [_save(fig, out / f"{run.name}_tracking.png")]
+    files = [save_figure(fig, out / f"{run.name}_tracking.png")]
 
     cs = run.controller_state
     if has_adaptive_state(run):
-        fig = _figure(2, 1, 6.0, 9.0)
+        fig = new_figure(2, 1, 6.0, 9.0)
         ax_th, ax_eta = fig.subplots(2, 1, sharex=True)
         theta_label = r"$\|\hat W\|^2$" if run.controller == "conventional" else r"$\hat\vartheta$"
         if "theta_hat" in cs:
@@ -218,7 +220,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
                    ylabel=r"$\hat\eta$ [rad/s$^2$]")
         ax_eta.legend(loc="best", fontsize="small")
         fig.suptitle(_tex_safe(f"{run.name}: adaptive parameters (Fig. 4)"))
-        files.append(_save(fig, out / f"{run.name}_adaptive.png"))
+        files.append(save_figure(fig, out / f"{run.name}_adaptive.png"))
     return files
 
 
@@ -318,7 +320,7 @@ def plot_errors_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> Pa
     on a log scale, so that 0.001 deg and 10 deg can be read off the same panel.
     """
     series = _series(runs)
-    fig = _figure(2, 2, 8.0, 12.0)
+    fig = new_figure(2, 2, 8.0, 12.0)
     axes = fig.subplots(2, 2, sharex=True)
     running = [s for s in series if s.stopped is None]
     for i, (sym, axis) in enumerate(zip((r"\theta", r"\psi"), ("pitch", "yaw"))):
@@ -341,7 +343,7 @@ def plot_errors_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> Pa
                    ylabel=f"$|e_{sym}|$ [{_LABEL_DEG}]", xlabel="t [s]")
     _figure_legend(fig, _legend_handles(series))
     fig.suptitle("Tracking errors")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def _bucket_ms(runs: Sequence[Run]) -> str:
@@ -362,7 +364,7 @@ def plot_voltages_compare(runs: Sequence[Run], path: str | os.PathLike[str],
     it was recorded and differs from the command.
     """
     series = _series(runs)
-    fig = _figure(2, 2, 7.5, 12.0)
+    fig = new_figure(2, 2, 7.5, 12.0)
     gs = fig.add_gridspec(2, 2, width_ratios=(1, 3))
     any_applied = False
     longest_s = max(r.duration_s for r in runs)
@@ -402,7 +404,7 @@ def plot_voltages_compare(runs: Sequence[Run], path: str | os.PathLike[str],
         styles.append(Line2D([], [], color="0.3", ls="--", label="applied after faults $u_f$"))
     _figure_legend(fig, _legend_handles(series, styles))
     fig.suptitle("Input voltages")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 #: Panels of the adaptive-parameter figure: (recorded name, ylabel, title).  The Nussbaum
@@ -427,7 +429,7 @@ def plot_adaptive_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> 
     series = [s for s in _series(runs) if has_adaptive_state(s.run)]
     if not series:
         return None
-    fig = _figure(3, 2, 9.0, 12.0)
+    fig = new_figure(3, 2, 9.0, 12.0)
     axes = fig.subplots(3, 2, sharex=True).ravel()
     conventional = any(s.run.controller == "conventional" for s in series)
     per_axis = False
@@ -453,7 +455,7 @@ def plot_adaptive_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> 
                Line2D([], [], color="0.3", ls="--", label=r"per-axis $\kappa$, $N$: yaw")] if per_axis else [])
     axes[5].legend(handles=_legend_handles(series, styles), loc="center", fontsize="small")
     fig.suptitle("Adaptive parameters (Fig. 4)")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def plot_overlay(runs: Sequence[Run], out_dir: str | os.PathLike[str]) -> list[Path]:

@@ -49,11 +49,12 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.ros import topics as T
-from heli_2dof.analysis.metrics import CHANNELS, RUN_STATUS_NAME
+from heli_2dof.analysis.bagdata import read_signals
+from heli_2dof.analysis.metrics import CHANNELS
 from heli_2dof.sim.config import Config
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.sim.loop import control_period_ns
+from heli_sim.grid import control_period_ns, period_s
 from heli_2dof.sim.scenario import CONTROLLERS, build_controller, build_scenario
 from heli_common.validate import as_float
 from heli_controller.base import RefSample, guarded_step
@@ -136,39 +137,18 @@ def _period_ns(stamps: np.ndarray, status: dict[str, str], path: Path) -> int:
 
 def load_recording(path: str | os.PathLike[str]) -> Recording:
     """Read what a regression replay needs from a bag (see the module docstring)."""
-    from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
-    from heli_2dof.ros.messages import stamp_ns
-
     path = Path(path)
-    status: dict[str, str] = {}
-    states: tuple[list[int], list[Any]] = ([], [])
-    refs: tuple[list[int], list[Any]] = ([], [])
-    cmds: tuple[list[int], list[Any]] = ([], [])
-    with BagReader(path) as bag:
-        missing = [t for t in REQUIRED_TOPICS if t not in bag.topics]
+
+    def check(topics: dict[str, str]) -> None:
+        missing = [t for t in REQUIRED_TOPICS if t not in topics]
         if missing:
             raise BagError(f"bag {path}: missing topic {missing[0]}; a regression replay needs "
                            f"{', '.join(REQUIRED_TOPICS)}")
-        wanted = list(REQUIRED_TOPICS) + ([T.DIAGNOSTICS] if T.DIAGNOSTICS in bag.topics else [])
-        for topic, _log_ns, msg in bag.messages(wanted):
-            if topic == T.JOINT_STATES:
-                if len(msg.position) == 2 and len(msg.velocity) == 2:
-                    states[0].append(stamp_ns(msg.header.stamp))
-                    states[1].append(list(msg.position) + list(msg.velocity))
-            elif topic == T.REFERENCE:
-                if len(msg.points) == 1:
-                    p = msg.points[0]
-                    if len(p.positions) == len(p.velocities) == len(p.accelerations) == 2:
-                        refs[0].append(stamp_ns(msg.header.stamp))
-                        refs[1].append(list(p.positions) + list(p.velocities) + list(p.accelerations))
-            elif topic == T.VOLTAGE_CMD:
-                if len(msg.effort) == 2:
-                    cmds[0].append(stamp_ns(msg.header.stamp))
-                    cmds[1].append(list(msg.effort))
-            else:
-                for st in msg.status:
-                    if st.name == RUN_STATUS_NAME:
-                        status = {kv.key: kv.value for kv in st.values}  # the last one counts
+
+    bag = read_signals(path, REQUIRED_TOPICS + (T.DIAGNOSTICS,), check)
+    status = bag.run_status_values()
+    # Only messages with exactly the contract's fields are stepped.
+    states, refs, cmds = bag.states.exact_only(), bag.references.exact_only(), bag.commands.exact_only()
     if status.get("mode") == "continuous":
         raise BagError(f"bag {path}: recorded in continuous mode (heli sim --mode continuous), whose commands are "
                        "not sampled-data steps; replay a bag of heli sim --mode sampled or heli run --lockstep")
@@ -257,7 +237,7 @@ def replay_through(bag: str | os.PathLike[str], cfg: Config, controller_name: st
     tol = as_float("--tolerance", tolerance, nonnegative=True)
     build_scenario(cfg, controller_name, mode="sampled")  # the whole config, as heli sim checks it
     rec = load_recording(bag)
-    h = rec.period_ns * 1e-9  # the node's h: period_ns * 1e-9
+    h = period_s(rec.period_ns)  # the node's h
     ctrl = build_controller(cfg, controller_name, h)
     c = ctrl.initial_state()
     u_new = np.empty_like(rec.u)

@@ -35,9 +35,10 @@ from typing import Any
 import numpy as np
 
 from heli_2dof import __version__
-from heli_2dof.analysis.metrics import _COLUMNS, _NUMERIC, _rows, Run, format_table, status_text
+from heli_2dof.analysis.metrics import METRIC_COLUMNS, NUMERIC_COLUMNS, Run, format_table, metric_rows, status_text
 from heli_common.errors import HeliInputError
 from heli_common.fileio import write_text_atomic
+from heli_common.formats import markdown_table
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
@@ -186,16 +187,6 @@ def md_escape(text: str) -> str:
     return _MD_SPECIAL.sub(r"\\\1", text)
 
 
-def _md_table(columns: Sequence[str], rows: Sequence[Sequence[str]], numeric: Collection[str] = ()) -> str:
-    def cell(s: str) -> str:
-        return md_escape(s).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(columns) + " |",
-             "|" + "|".join("---:" if c in numeric else "---" for c in columns) + "|"]
-    lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
-
-
 def markdown_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
                     figures: Sequence[ReportFigure], skipped: Sequence[Run], base: Path) -> str:
     """The Markdown report; figure links are relative to ``base`` (the report's directory)."""
@@ -207,7 +198,7 @@ def markdown_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
         f"# Comparison of {len(runs)} run{'s' if len(runs) != 1 else ''}\n",
         f"Written by `heli analyze --report` (heli_2dof {__version__}).\n",
         "## Runs\n",
-        _md_table(columns, rows, {"#", "sample rate [Hz]", "duration [s]"}),
+        markdown_table(columns, rows, {"#", "sample rate [Hz]", "duration [s]"}, cell=md_escape),
         "## Metrics\n",
         format_table(escaped, markdown=True),
         _windows_note(table) + "\n",
@@ -293,7 +284,7 @@ def html_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
         "<h2 id=\"runs\">Runs</h2>",
         _html_table(columns, rows, {"#", "sample rate [Hz]", "duration [s]"}, {"bag": "path"}),
         "<h2 id=\"metrics\">Metrics</h2>",
-        _html_table(_COLUMNS, _rows(table), _NUMERIC),
+        _html_table(METRIC_COLUMNS, metric_rows(table), NUMERIC_COLUMNS),
         f"<p class=\"note\">{esc(_windows_note(table))}</p>",
     ]
     for fig in figures:

@@ -35,9 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.analysis.metrics import AXES, TRANSIENT_S, _jsonable
+from heli_2dof.sim.conventions import AXES, TRANSIENT_S
 from heli_common.errors import HeliRunError
 from heli_common.fileio import write_text_atomic
+from heli_common.formats import jsonable, markdown_table
 from heli_2dof.sim.batch import STATUSES
 from heli_2dof.campaign.engine import (
     BIAS_STEP_V,
@@ -305,13 +306,11 @@ def _inf_as_text(x: Any) -> Any:
 def json_text(summary: dict[str, Any]) -> str:
     """summary.json: NaN (no sample, not run) becomes null, an infinite statistic (a diverged
     run counted) the string "inf"."""
-    return json.dumps(_jsonable(_inf_as_text(summary)), indent=2, allow_nan=False) + "\n"
+    return json.dumps(jsonable(_inf_as_text(summary)), indent=2, allow_nan=False) + "\n"
 
 
 def _md_table(header: Sequence[str], body: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(_fmt(c).replace("|", "\\|") for c in r) + " |" for r in body]
-    return "\n".join(lines) + "\n"
+    return markdown_table(header, body, cell=_fmt)
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -387,12 +386,12 @@ def markdown(summary: dict[str, Any]) -> str:
 
 def plot_distributions(result: CampaignResult, path: Path) -> Path:
     """distributions.png: post-fault RMS per controller and fault kind, per axis, log scale."""
-    from heli_2dof.analysis.plots import _figure, _save
+    from heli_2dof.analysis.plots import new_figure, save_figure
 
     kinds = np.array([d.fault for d in result.draws])
     faults = list(result.spec.faults)
     ctrls = list(result.controllers)
-    fig = _figure(1, 2, 4.8, width=max(11.0, 1.6 * len(faults) * len(ctrls)))
+    fig = new_figure(1, 2, 4.8, width=max(11.0, 1.6 * len(faults) * len(ctrls)))
     axes = fig.subplots(1, 2, sharey=True)
     s = threshold_scale(result.spec.rate_hz)
     width = 0.8 / max(1, len(ctrls))
@@ -428,7 +427,7 @@ def plot_distributions(result: CampaignResult, path: Path) -> Path:
                fontsize="small")
     fig.suptitle(f"{result.spec.scenarios} scenarios, seed {result.spec.seed}, {result.spec.rate_hz:g} Hz "
                  "(boxes: completed runs; diverged runs counted at the top)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write_outputs(out: Path, result: CampaignResult, meta: dict[str, Any],

@@ -24,6 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from heli_2dof.registry import CONTROLLER_NAMES
 from heli_common.errors import HeliInputError, HeliRunError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -53,7 +54,7 @@ def _add_config_args(p: argparse.ArgumentParser, *, default_config: str | None =
                             f"config/{default_config}")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
                    help="override one parameter; VALUE is YAML, e.g. plant_sim.omega=[-1.0,1.0]")
-    p.add_argument("--controller", default="adaptive", choices=("adaptive", "conventional", "lqr", "lqr_i"))
+    p.add_argument("--controller", default="adaptive", choices=CONTROLLER_NAMES)
     p.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: plant_sim.control_rate_hz)")
     p.add_argument("--duration", type=float, default=None, help="run length in s (default: plant_sim.duration_s)")
     p.add_argument("--bag", required=True, help="bag directory to write")

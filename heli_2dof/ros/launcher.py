@@ -28,6 +28,7 @@ from pathlib import Path
 
 import yaml
 
+from heli_2dof.registry import CONTROLLERS, EXECUTABLES
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.errors import HeliRunError
@@ -35,8 +36,8 @@ from heli_common.progress import Progress
 from heli_2dof.sim.runs import check_bag_target
 from heli_2dof.sim.scenario import build_scenario
 
-CONTROLLER_NODE = {"adaptive": "adaptive_controller", "conventional": "adaptive_controller",
-                   "lqr": "lqr_controller", "lqr_i": "lqr_controller"}
+#: The controller node of each controller name (:data:`heli_2dof.registry.CONTROLLERS`).
+CONTROLLER_NODE = {name: c.node for name, c in CONTROLLERS.items()}
 GRAPH_TIMEOUT_S = 30.0
 LOCKSTEP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
@@ -97,10 +98,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
         ctrl["state_timeout_s"] = max(float(ctrl.get("state_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
-    if ctrl_node == "adaptive_controller":
-        ctrl["law"] = "proposed" if controller == "adaptive" else "conventional"
-    else:
-        ctrl["variant"] = "paper" if controller == "lqr" else "ff_lqr_i"
+    choice = CONTROLLERS[controller]
+    ctrl[choice.option] = choice.value
     out = {
         "plant_sim": plant,
         "reference": dict(cfg.get("reference", {}), use_sim_time=True),
@@ -132,9 +131,8 @@ def _command(exe: str) -> list[str]:
     script = Path(sys.executable).parent / exe
     if script.is_file() and os.access(script, os.X_OK):
         return [str(script)]
-    module = {"adaptive_controller": "controllers", "lqr_controller": "controllers"}.get(exe, exe)
-    entry = {"adaptive_controller": "adaptive_main", "lqr_controller": "lqr_main"}.get(exe, "main")
-    return [sys.executable, "-c", f"from heli_2dof.ros.nodes.{module} import {entry}; {entry}()"]
+    module, entry = EXECUTABLES[exe].split(":")
+    return [sys.executable, "-c", f"from {module} import {entry}; {entry}()"]
 
 
 @dataclass
@@ -222,7 +220,7 @@ class Supervisor:
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
-            if st.name == "heli/run":
+            if st.name == tp.RUN_STATUS:
                 self.run_status = {kv.key: kv.value for kv in st.values} | {"message": st.message}
 
     def _on_clock(self, msg) -> None:

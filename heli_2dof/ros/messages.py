@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 
+import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.ros.topics import JOINT_NAMES
+from heli_2dof.ros.topics import FAULT_STATUS_PREFIX, JOINT_NAMES, RUN_STATUS
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
@@ -107,5 +108,30 @@ def fault_state(ns: int, descriptions: Iterable[Mapping]) -> DiagnosticArray:
     for d in descriptions:
         values = {"type": d["type"], "active": str(bool(d["active"])).lower(), "actuators": ",".join(d["actuators"])}
         values.update({k: repr(float(v)) if isinstance(v, float) else str(v) for k, v in d.get("values", {}).items()})
-        statuses.append(diagnostic_status(f"heli/faults/{d['name']}", WARN if d["active"] else OK, "active" if d["active"] else "inactive", values))
+        statuses.append(diagnostic_status(f"{FAULT_STATUS_PREFIX}{d['name']}", WARN if d["active"] else OK, "active" if d["active"] else "inactive", values))
     return diagnostic_array(ns, statuses)
+
+
+def run_status(status: str, message: str, *, controller: str | None, mode: str, rate_hz: float, plant,
+               extra: Mapping[str, object] | None = None) -> DiagnosticStatus:
+    """The ``heli/run`` status on ``/diagnostics``: how the run ended, and what it was.
+
+    The one builder of it: ``heli sim`` writes it at the end of its bags
+    (:func:`heli_2dof.sim.record.write_trajectory`) and ``plant_sim`` publishes it when a graph
+    run ends.  ``plant`` is the run's :class:`heli_sim.plant.Plant` (its uncertainty and
+    parameter set are reported); ``controller`` is left out when empty; ``extra`` values come last.
+    """
+    unc = plant.uncertainty
+    values: dict[str, object] = {"status": status}
+    if controller:
+        values["controller"] = controller
+    values.update({
+        "mode": mode,
+        "rate_hz": f"{rate_hz:g}",
+        "omega": str(np.asarray(unc.omega).tolist()),
+        "delta_f": str(np.asarray(unc.delta_f).tolist()),
+        "delta_g": f"{float(unc.delta_g):g}",
+        "param_set": plant.params.name,
+    })
+    values.update(extra or {})
+    return diagnostic_status(RUN_STATUS, OK if status == "completed" else ERROR, message or status, values)

@@ -11,6 +11,11 @@ CONTROLLER_STATE = "/heli/controller_state"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
 
+#: Name of the run-status entry on ``/diagnostics``: how a run ended and what it was.
+RUN_STATUS = "heli/run"
+#: Prefix of the per-fault entries on ``/heli/fault_state`` (``heli/faults/<name>``).
+FAULT_STATUS_PREFIX = "heli/faults/"
+
 TYPES = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
     REFERENCE: "trajectory_msgs/msg/JointTrajectory",

@@ -5,7 +5,7 @@ differ in what a Monte Carlo campaign varies: the plant's uncertainty (``omega``
 ``delta_f``, ``delta_g``), the fault set, the reference and the noise seed.  Each row of
 the batch performs exactly the operations of ``run_sampled``, in the same order:
 
-1. stamp ``t_k = k * period_ns`` (integer ns, :func:`~heli_2dof.sim.loop.sample_time`);
+1. stamp ``t_k = k * period_ns`` (integer ns, :class:`heli_sim.grid.SampleGrid`);
 2. measure ``y_k = plant.measure(x_k)``;
 3. reference ``yd_k, yd_k', yd_k''``;
 4. ``u_k, c_{k+1} = controller.step(t_k, y_k, ref_k, c_k, h)``; a row with a non-finite
@@ -41,11 +41,12 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.analysis.metrics import AXES, TRANSIENT_S
-from heli_2dof.sim.loop import Scenario, Trajectory, control_period_ns
+from heli_2dof.sim.conventions import AXES, TRANSIENT_S
+from heli_2dof.sim.loop import Scenario, Trajectory
 from heli_controller.base import RefSample
 from heli_faults.batch import BatchFaults
 from heli_sim.dynamics import Uncertainty
+from heli_sim.grid import SampleGrid
 from heli_sim.plant import Plant
 
 __all__ = ["STATUSES", "BatchResult", "run_batch"]
@@ -261,12 +262,10 @@ def run_batch(
     B = len(scenarios)
     ctrl = scenarios[0].controller
     plant0 = scenarios[0].plant
-    period_ns = control_period_ns(rate_hz)
-    h = period_ns * 1e-9
-    n = int(round(scenarios[0].duration_s / h))
-    substeps = substeps or max(1, int(round(plant0.physics_rate_hz * h)))
-    ns_all = np.arange(n, dtype=np.int64) * period_ns
-    t_all = ns_all * 1e-9  # sample_time(k, period_ns): k * period_ns * 1e-9, as run_sampled
+    grid = SampleGrid.for_run(rate_hz, scenarios[0].duration_s, plant0.physics_rate_hz, substeps)
+    h, n, substeps = grid.h, grid.n, grid.substeps
+    ns_all = grid.stamps_ns()
+    t_all = grid.times()  # as run_sampled
     t_bag = ns_all / 1e9  # the time axis of a recorded bag (heli_2dof.analysis.metrics.load_run)
 
     refs, groups, keys = [], [], {}

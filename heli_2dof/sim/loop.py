@@ -22,6 +22,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from heli_controller.base import Controller, RefSample
+from heli_sim.grid import SampleGrid
 from heli_sim.plant import Plant
 
 Progress = Callable[[float], None]
@@ -70,43 +71,17 @@ def _ref(reference, t) -> RefSample:
     return RefSample(np.asarray(yd), np.asarray(yd_dot), np.asarray(yd_ddot))
 
 
-def _bounds_message(plant: Plant, t: float, x: np.ndarray) -> str:
-    deg = np.rad2deg(x)
-    return (
-        f"plant state left its bounds at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
-        f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s; limits +-{np.rad2deg(plant.position_limit_rad).tolist()} deg, "
-        f"+-{np.rad2deg(plant.velocity_limit_rad_s).tolist()} deg/s"
-    )
-
-
-def control_period_ns(rate_hz: float) -> int:
-    """The control period in integer nanoseconds (the stamp grid of sampled runs)."""
-    return max(1, int(round(1e9 / rate_hz)))
-
-
-def sample_time(k: int, period_ns: int) -> tuple[int, float]:
-    """Stamp ``t_k`` of sample ``k``: integer ns and float s.
-
-    Sampled runs and the lockstep node graph both derive ``t_k`` from the integer stamp
-    ``k * period_ns``, so every node computes with bit-identical times.
-    """
-    ns = k * period_ns
-    return ns, ns * 1e-9
-
-
 def run_sampled(
     scn: Scenario, rate_hz: float, substeps: int | None = None, progress: Progress | None = None
 ) -> Trajectory:
     """Sampled-data run at ``rate_hz`` with zero-order hold (see module docstring).
 
-    The period is ``h = period_ns * 1e-9`` with ``period_ns = round(1e9 / rate_hz)``.
+    The samples, the period ``h`` and the substeps are those of :class:`heli_sim.grid.SampleGrid`.
     """
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
-    period_ns = control_period_ns(rate_hz)
-    h = period_ns * 1e-9
-    n = int(round(scn.duration_s / h))
-    substeps = substeps or max(1, int(round(plant.physics_rate_hz * h)))
-    t_all = np.array([sample_time(k, period_ns)[1] for k in range(n)])
+    grid = SampleGrid.for_run(rate_hz, scn.duration_s, plant.physics_rate_hz, substeps)
+    h, n, substeps = grid.h, grid.n, grid.substeps
+    t_all = grid.times()
     yd, yd_dot, yd_ddot = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     X = np.empty((n, 4)); Y = np.empty((n, 4)); U = np.empty((n, 2)); UF = np.empty((n, 2))
     C = np.empty((n, ctrl.n_states))
@@ -131,7 +106,7 @@ def run_sampled(
             c = c_next
             if not plant.in_bounds(x):
                 k += 1
-                status, message = "state_bounds", _bounds_message(plant, t + h, x)
+                status, message = "state_bounds", plant.bounds_message(t + h, x)
                 break
             if progress is not None and k % every == 0:
                 progress(t)
@@ -190,7 +165,7 @@ def run_continuous(
             ts.append(sol.t[keep]); zs.append(sol.y.T[keep])
             if sol.status == 1:  # terminal event: bounds
                 te, ze = sol.t_events[0][0], sol.y_events[0][0]
-                status, message = "state_bounds", _bounds_message(plant, te, ze[:4])
+                status, message = "state_bounds", plant.bounds_message(te, ze[:4])
                 break
             if sol.status < 0 or not np.all(np.isfinite(sol.y)):
                 status, message = "solver_failed", f"solve_ivp failed at t={sol.t[-1]:.4f} s: {sol.message}"

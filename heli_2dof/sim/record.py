@@ -21,20 +21,9 @@ FAULT_STATE_RATE_HZ = 10.0
 
 
 def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = None):
-    """The ``heli/run`` status on ``/diagnostics``: how the run ended, and what it was."""
-    level = m.OK if traj.status == "completed" else m.ERROR
-    values = {
-        "status": traj.status,
-        "controller": scn.controller.name,
-        "mode": traj.mode,
-        "rate_hz": f"{traj.rate_hz:g}",
-        "omega": str(np.asarray(scn.plant.uncertainty.omega).tolist()),
-        "delta_f": str(np.asarray(scn.plant.uncertainty.delta_f).tolist()),
-        "delta_g": f"{float(scn.plant.uncertainty.delta_g):g}",
-        "param_set": scn.plant.params.name,
-    }
-    values.update(extra or {})
-    st = m.diagnostic_status("heli/run", level, traj.message or traj.status, values)
+    """The ``/diagnostics`` message with the ``heli/run`` status of ``traj`` (:func:`heli_2dof.ros.messages.run_status`)."""
+    st = m.run_status(traj.status, traj.message, controller=scn.controller.name, mode=traj.mode,
+                      rate_hz=traj.rate_hz, plant=scn.plant, extra=extra)
     return m.diagnostic_array(ns, [st])
 
 

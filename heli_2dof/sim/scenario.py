@@ -10,19 +10,22 @@ from __future__ import annotations
 
 from typing import Any
 
+from heli_2dof.registry import CONTROLLER_NAMES, CONTROLLERS as CHOICES
 from heli_2dof.sim.config import Config, core_section
 from heli_common.errors import ConfigError
-from heli_2dof.sim.loop import Scenario, control_period_ns
+from heli_2dof.sim.loop import Scenario
 from heli_common.validate import as_float
 from heli_controller.adaptive import adaptive_from_config
 from heli_controller.base import Controller
 from heli_controller.lqr import lqr_from_config
 from heli_faults.faults import faultset_from_config
 from heli_reference.references import reference_from_config
+from heli_sim.grid import control_period_ns, period_s
 from heli_sim.params import PARAM_SETS, get_param_set
 from heli_sim.plant import plant_from_config
 
-CONTROLLERS = ("adaptive", "conventional", "lqr", "lqr_i")
+#: The controller names (:data:`heli_2dof.registry.CONTROLLER_NAMES`).
+CONTROLLERS = CONTROLLER_NAMES
 #: plant_sim keys that are not part of the plant model (run length, node behaviour).
 PLANT_RUN_KEYS = ("duration_s",)
 
@@ -38,19 +41,17 @@ def _model(section: str, cfg: dict[str, Any], default: str):
 
 def build_controller(cfg: Config, name: str, control_period_s: float | None) -> Controller:
     """The controller ``name`` (adaptive|conventional|lqr|lqr_i) from its config section."""
+    choice = CHOICES.get(name) if isinstance(name, str) else None
+    if choice is None:
+        raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
     plant_set = cfg.get("plant_sim", {}).get("param_set", "paper")
-    if name in ("adaptive", "conventional"):
-        sec = core_section(cfg, "adaptive_controller")
-        params = _model("adaptive_controller", sec, plant_set)
-        sec.pop("param_set", None)
-        return adaptive_from_config(sec, params, law="proposed" if name == "adaptive" else "conventional")
-    if name in ("lqr", "lqr_i"):
-        sec = core_section(cfg, "lqr_controller")
-        params = _model("lqr_controller", sec, plant_set)
-        sec.pop("param_set", None)
-        sec["variant"] = "paper" if name == "lqr" else "ff_lqr_i"
-        return lqr_from_config(sec, params, control_period_s=control_period_s)
-    raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+    sec = core_section(cfg, choice.node)
+    params = _model(choice.node, sec, plant_set)
+    sec.pop("param_set", None)
+    if choice.node == "adaptive_controller":
+        return adaptive_from_config(sec, params, **{choice.option: choice.value})
+    sec[choice.option] = choice.value
+    return lqr_from_config(sec, params, control_period_s=control_period_s)
 
 
 def build_scenario(
@@ -67,7 +68,7 @@ def build_scenario(
     else:
         duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
     # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
-    period = control_period_ns(plant.control_rate_hz) * 1e-9 if mode == "sampled" else None
+    period = period_s(control_period_ns(plant.control_rate_hz)) if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
     ref = reference_from_config(core_section(cfg, "reference"))
     faults = faultset_from_config(core_section(cfg, "fault_injector"))

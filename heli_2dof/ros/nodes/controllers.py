@@ -57,7 +57,7 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import NODE_KEYS
 from heli_common.errors import ConfigError
-from heli_2dof.sim.loop import control_period_ns
+from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,

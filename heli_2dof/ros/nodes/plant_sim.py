@@ -37,7 +37,6 @@ from std_srvs.srv import Trigger
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError
-from heli_2dof.sim.loop import _bounds_message, control_period_ns, sample_time
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,
@@ -52,6 +51,7 @@ from heli_2dof.ros.nodes.common import (
     wall_timer,
 )
 from heli_common.validate import as_bool, as_choice, as_float, as_int
+from heli_sim.grid import SampleGrid
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP
 from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, get_param_set
 from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, PLANT_KEYS, QUANSER_ENCODER_COUNTS, QUANSER_VOLTAGE_LIMIT_V, plant_from_config
@@ -211,10 +211,8 @@ class PlantSim(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         # Sampling exactly as run_sampled.
-        self.period_ns = control_period_ns(self.plant.control_rate_hz)
-        self.h = self.period_ns * 1e-9
-        self.n = int(round(self.duration_s / self.h))
-        self.substeps = max(1, int(round(self.plant.physics_rate_hz * self.h)))
+        self.grid = SampleGrid.for_run(self.plant.control_rate_hz, self.duration_s, self.plant.physics_rate_hz)
+        self.period_ns, self.h, self.n, self.substeps = self.grid.period_ns, self.grid.h, self.grid.n, self.grid.substeps
 
         # State of the run.
         self.x = self.plant.x0.copy()
@@ -349,7 +347,7 @@ class PlantSim(Node):
     # -- the loop --------------------------------------------------------------------------
     def _publish_sample(self) -> bool:
         """Publish /clock and the measured state of sample ``self.k``."""
-        ns, _t = sample_time(self.k, self.period_ns)
+        ns, _t = self.grid.stamp(self.k)
         y = self.plant.measure(self.x)
         if not all_finite(y):  # cannot happen for an in-bounds state; guard anyway
             self.non_finite += 1
@@ -369,12 +367,12 @@ class PlantSim(Node):
 
     def _step(self, u_f: np.ndarray) -> None:
         """Advance from sample k to k+1 with ``u_f`` held, as run_sampled does; publish k+1."""
-        _ns, t = sample_time(self.k, self.period_ns)
+        _ns, t = self.grid.stamp(self.k)
         self.x = self.plant.advance(self.x, u_f, t, self.h, self.substeps)
         self._held = u_f
         self.steps += 1
         if not self.plant.in_bounds(self.x):
-            self._finish("state_bounds", _bounds_message(self.plant, t + self.h, self.x))
+            self._finish("state_bounds", self.plant.bounds_message(t + self.h, self.x))
             return
         self.k += 1
         if self.k >= self.n:
@@ -500,22 +498,9 @@ class PlantSim(Node):
         return values
 
     def run_status(self):
-        """The ``heli/run`` status (as :func:`heli_2dof.sim.record.run_status` builds it offline)."""
-        unc = self.plant.uncertainty
-        values = {"status": self.status}
-        if self.run_label:
-            values["controller"] = self.run_label
-        values.update({
-            "mode": self.mode,
-            "rate_hz": f"{self.plant.control_rate_hz:g}",
-            "omega": str(np.asarray(unc.omega).tolist()),
-            "delta_f": str(np.asarray(unc.delta_f).tolist()),
-            "delta_g": f"{float(unc.delta_g):g}",
-            "param_set": self.plant.params.name,
-            "steps": str(self.steps),
-        })
-        level = m.OK if self.status == "completed" else m.ERROR
-        return m.diagnostic_status("heli/run", level, self.message or self.status, values)
+        """The ``heli/run`` status (:func:`heli_2dof.ros.messages.run_status`, as ``heli sim`` writes it)."""
+        return m.run_status(self.status, self.message, controller=self.run_label, mode=self.mode,
+                            rate_hz=self.plant.control_rate_hz, plant=self.plant, extra={"steps": str(self.steps)})
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
