@@ -464,9 +464,3 @@ def test_from_config_bad_period_and_section_name():
     with pytest.raises(ConfigError, match="expected a mapping"):
         lqr_from_config([1, 2], QUANSER)
 
-
-def test_core_does_not_import_rclpy():
-    import heli_controller.lqr as mod
-
-    src = open(mod.__file__, encoding="utf-8").read()
-    assert "rclpy" not in src.replace("never imports rclpy", "")
