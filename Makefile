@@ -36,7 +36,7 @@ demo: $(STAMP)
 	$(BIN)/heli paper --graph --rate 10000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadfile test
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder test
 
 # `colcon build` of the ament_python package (setup.cfg puts the console scripts in
 # lib/heli_2dof, with the venv's python in their #! line), then, with install/setup.bash

@@ -9,6 +9,8 @@
    time to write the trajectory as a bag (``heli_2dof.sim.record.write_trajectory``).
 2. The cost of one ``ctrl.step(t, x, ref, c, h)`` call of the proposed one-parameter law
    (AdaptiveNNFTC) and of the conventional law (ConventionalRBF) for 7, 49 and 343 RBF nodes.
+3. The time to plot a 20 s run at 1 kHz (20001 samples) as ``heli analyze --plots`` does
+   (``plot_run`` and ``plot_overlay`` of it with a second run), from its bag.
 
 Machines are shared and noisy: every figure is the MEDIAN over repeats, the configurations
 of one table are run interleaved (round robin) in each repeat, and ratios are medians of the
@@ -48,6 +50,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
+from heli_2dof.analysis.metrics import load_run  # noqa: E402
+from heli_2dof.analysis.plots import plot_overlay, plot_run  # noqa: E402
 from heli_2dof.sim.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.sim.record import write_trajectory  # noqa: E402
 from heli_2dof.sim.runs import simulate  # noqa: E402
@@ -163,7 +167,33 @@ def bench_loop(base, durations, repeats, bag_repeats):
     for e in res.values():
         e["wall_median"] = median(e["wall"])
         e["rtf_median"] = median(e["rtf"])
-    return cases, res, ratios, bags, paper_check, keep["adaptive_sampled_sub1"][1]
+    return cases, res, ratios, bags, paper_check, keep["adaptive_sampled_sub1"][1], keep["adaptive_sampled_sub10"]
+
+
+# ----------------------------------------------------------------------------- section 3
+#: The size of the plotted run: 20 s at 1 kHz, as a full-length sampled run.
+PLOT_SAMPLES = 20_001
+
+
+def bench_plots(scn, traj, repeats):
+    """Wall time of plot_run + plot_overlay for a PLOT_SAMPLES-sample run built from ``traj``'s bag."""
+    with tempfile.TemporaryDirectory() as d:
+        write_trajectory(traj, scn, Path(d) / "run")
+        run = load_run(Path(d) / "run")
+        idx = np.arange(PLOT_SAMPLES) % run.n  # the recorded samples, repeated to full length
+        big = type(run)(**{**run.__dict__, "name": "big", "t": np.linspace(0.0, 20.0, PLOT_SAMPLES),
+                           "stamp_ns": np.arange(PLOT_SAMPLES, dtype=np.int64) * 1_000_000,
+                           **{k: getattr(run, k)[idx] for k in ("theta", "psi", "theta_dot", "psi_dot", "yd",
+                                                                 "yd_dot", "u", "u_f")},
+                           "controller_state": {k: v[idx] for k, v in run.controller_state.items()}})
+        walls, files = [], 0
+        for r in range(repeats):
+            out = Path(d) / f"figs{r}"
+            out.mkdir()
+            t0 = time.perf_counter()
+            files = len(plot_run(big, out) + plot_overlay([big, run], out))
+            walls.append(time.perf_counter() - t0)
+    return {"samples": PLOT_SAMPLES, "files": files, "wall": walls, "wall_median": median(walls)}
 
 
 # ----------------------------------------------------------------------------- section 2
@@ -225,7 +255,7 @@ def bench_step(traj, calls, repeats):
 
 
 # ----------------------------------------------------------------------------- report
-def report(out, m, settings, cases, res, ratios, bags, paper_check, step):
+def report(out, m, settings, cases, res, ratios, bags, paper_check, step, plots):
     w = out.write
     w("heli_2dof offline benchmark\n")
     w("=" * 78 + "\n")
@@ -282,6 +312,9 @@ def report(out, m, settings, cases, res, ratios, bags, paper_check, step):
         w(f"   {r['n_nodes']:>5}  {r['layout']:<14}{r['proposed_us']:>12.2f}{r['conventional_us']:>10.2f}"
           f"{r['ratio_conv_over_prop']:>11.2f}{r['proposed_states']:>13}{r['conventional_states']:>13}\n")
     w("   states: proposed 1+2+1 (theta_hat, eta_hat, kappa); conventional 2n+3 (W_hat n x 2, eta_hat, kappa)\n")
+    w(f"\n3. Plotting  (plot_run + plot_overlay, as heli analyze --plots; {plots['samples']} samples, "
+      f"{plots['files']} figures, median of {len(plots['wall'])})\n")
+    w(f"   {plots['wall_median']:.2f} s  (min..max {min(plots['wall']):.2f}..{max(plots['wall']):.2f} s)\n")
     w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
 
 
@@ -296,24 +329,25 @@ def main(argv=None) -> int:
     if args.quick:
         durations = {"sampled": 6.0, "continuous": 1.5}
         repeats = {"sampled": 3, "continuous": 3}
-        bag_repeats, calls, step_repeats = 2, 1000, 3
+        bag_repeats, calls, step_repeats, plot_repeats = 2, 1000, 3, 2
     else:
         durations = {"sampled": 20.0, "continuous": 20.0}
         repeats = {"sampled": 5, "continuous": 3}
-        bag_repeats, calls, step_repeats = 3, 2000, 5
+        bag_repeats, calls, step_repeats, plot_repeats = 3, 2000, 5, 3
 
     base = load_config(PAPER_YAML)
-    cases, res, ratios, bags, paper_check, traj = bench_loop(base, durations, repeats, bag_repeats)
+    cases, res, ratios, bags, paper_check, traj, (plot_scn, plot_traj) = bench_loop(base, durations, repeats, bag_repeats)
     step = bench_step(traj, calls, step_repeats)
+    plots = bench_plots(plot_scn, plot_traj, plot_repeats)
     m["loadavg_end"] = list(os.getloadavg())
     settings = {
         "quick": args.quick, "durations": durations, "repeats": repeats, "bag_repeats": bag_repeats,
-        "calls": calls, "step_repeats": step_repeats, "stable_sampled_overrides": STABLE_SAMPLED,
+        "calls": calls, "step_repeats": step_repeats, "plot_repeats": plot_repeats, "stable_sampled_overrides": STABLE_SAMPLED,
         "one_substep_overrides": ONE_SUBSTEP, "goal_rtf": GOAL_RTF,
         "total_wall_s": time.perf_counter() - t_start,
     }
     table = sys.stderr if args.json == "-" else sys.stdout
-    report(table, m, settings, cases, res, ratios, bags, paper_check, step)
+    report(table, m, settings, cases, res, ratios, bags, paper_check, step, plots)
     if args.json:
         data = {
             "machine": m, "settings": settings,
@@ -322,7 +356,7 @@ def main(argv=None) -> int:
             "loop_ratios": ratios, "bag": bags, "paper_gains_sampled_check": paper_check,
             "goal_met": {k: res[k]["rtf_median"] >= GOAL_RTF and res[k]["status"] == "completed"
                          for k in ("adaptive_sampled_sub10", "adaptive_sampled_sub1")},
-            "step": step,
+            "step": step, "plots": plots,
         }
         write_json(args.json, data, default=float)
     return 0

@@ -182,6 +182,7 @@ def test_damaged_input_is_one_line_and_exit_2(case: str, standard: Path, tmp_pat
     _check_one_line(code, *capsys.readouterr(), "heli analyze: error: ", analyze_text)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["cut_in_first_chunk", "flip_in_chunk_data", "metadata_not_yaml"])
 def test_console_script_prints_no_traceback(case: str, standard: Path, tmp_path: Path) -> None:
     make, info_text, analyze_text = CASES[case]
@@ -227,6 +228,7 @@ def _chunk_messages(mcap: Path) -> list[tuple[int, list[tuple[int, int, bytes]]]
             for index, chunk in zip(chunks, records)]
 
 
+@pytest.mark.slow
 def test_recover_every_truncation(standard: Path, tmp_path: Path) -> None:
     mcap = standard / "run1_0.mcap"
     data = mcap.read_bytes()

@@ -63,6 +63,7 @@ def campaign_scenarios(cfg, controller, n, seed=3, duration=2.0, **spec_kw):
     return spec, cfgs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", list(CONFIGS))
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
 def test_batch_of_one_is_run_sampled(config, controller):
@@ -74,6 +75,7 @@ def test_batch_of_one_is_run_sampled(config, controller):
     assert_same_trajectory(single, res.trajectory(0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
 def test_batch_of_several_equals_each_run_alone(controller):
     cfg = CONFIGS.get("realtime", CONFIGS["paper"])
@@ -191,6 +193,7 @@ def test_non_finite_command_stops_the_row_without_recording_it():
 
 
 # ----------------------------------------------------------------------------- metrics
+@pytest.mark.slow
 def test_streamed_metrics_equal_analysis_metrics_of_the_bag(tmp_path):
     cfg = apply_overrides(CONFIGS["paper"], [])
     spec, cfgs = campaign_scenarios(cfg, "adaptive", 4, seed=11, duration=2.5)

@@ -43,6 +43,7 @@ def test_set_parses_yaml_values_and_nested_names():
     (["--set", "fault_injector.faults.paper_bias.start_s=-1"], "fault_injector.faults.paper_bias.start_s"),
     (["--rate", "-5"], "--rate: expected a positive number"),
 ])
+@pytest.mark.slow
 def test_bad_input_exits_2_with_one_line_and_no_bag(tmp_path, args, needle):
     bag = tmp_path / "bag"
     r = heli("sim", "--config", PAPER, "--mode", "sampled", "--duration", "0.1", "--bag", str(bag), *args)
@@ -53,6 +54,7 @@ def test_bad_input_exits_2_with_one_line_and_no_bag(tmp_path, args, needle):
     assert not (bag / "metadata.yaml").exists()
 
 
+@pytest.mark.slow
 def test_missing_and_broken_config_files(tmp_path):
     r = heli("sim", "--config", str(tmp_path / "nope.yaml"), "--mode", "sampled", "--bag", str(tmp_path / "b"))
     assert r.returncode == 2 and "no such file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
@@ -67,6 +69,7 @@ def test_missing_and_broken_config_files(tmp_path):
     assert not (tmp_path / "b").exists()
 
 
+@pytest.mark.slow
 def test_usage_errors_exit_2(tmp_path):
     r = heli("sim", "--config", PAPER, "--mode", "fast", "--bag", str(tmp_path / "b"))
     assert r.returncode == 2 and "invalid choice" in r.stderr
@@ -74,6 +77,7 @@ def test_usage_errors_exit_2(tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_sim_writes_bag_and_prints_metrics_and_refuses_overwrite(tmp_path):
     bag = tmp_path / "lqr"
     r = heli("sim", "--config", PAPER, "--mode", "sampled", "--controller", "lqr", "--duration", "6", "--bag", str(bag))

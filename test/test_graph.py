@@ -9,6 +9,9 @@ import pytest
 from heli_2dof.analysis.metrics import load_run
 from test.test_cli import PAPER, ROOT
 
+#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+pytestmark = pytest.mark.slow
+
 
 def heli(*args, timeout=600):
     return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,

@@ -46,6 +46,9 @@ from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
 from test.test_cli import PAPER, ROOT
 
+#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+pytestmark = pytest.mark.slow
+
 RATE_HZ = 200.0
 PERIOD_NS = control_period_ns(RATE_HZ)
 #: Diagnostics come once per second of wall time (docs/nodes.md).

@@ -28,6 +28,7 @@ def bag(request, tmp_path_factory):
     return path, len(traj.t)
 
 
+@pytest.mark.slow
 def test_rosbags_reads_every_message(bag):
     path, n = bag
     store = get_typestore(Stores.ROS2_JAZZY)

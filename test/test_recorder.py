@@ -227,6 +227,7 @@ def _private_topic() -> str:
     return f"/test_recorder_{os.getpid()}_{uuid.uuid4().hex[:8]}/joint_states"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_recorder_closes_bag_on_signal(recorder, ros_node, sig: int) -> None:
     """Also covers remapping: the bag names the topic as remapped."""
@@ -248,6 +249,7 @@ def test_recorder_records_every_contract_topic_by_default(recorder) -> None:
         assert reader.topics == TYPES
 
 
+@pytest.mark.slow
 def test_recorder_bad_parameters_exit_2(tmp_path: Path) -> None:
     base = [*_recorder_command(), "--ros-args"]
     cases = [

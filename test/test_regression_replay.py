@@ -63,6 +63,7 @@ def _cfg(*overrides: str):
 
 
 # ---------------------------------------------------------------------------- lockstep
+@pytest.mark.slow
 def test_lockstep_run_replays_exactly(lockstep_bag: Path) -> None:
     r = heli("replay", str(lockstep_bag), "--through", "adaptive", "--config", PAPER, *LAMBDA)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -78,6 +79,7 @@ def test_lockstep_run_replays_exactly(lockstep_bag: Path) -> None:
     assert np.ptp(u[:, 0]) > 1.0 and np.ptp(u[:, 1]) > 1.0
 
 
+@pytest.mark.slow
 def test_one_gain_changed_is_detected(lockstep_bag: Path) -> None:
     r = heli("replay", str(lockstep_bag), "--through", "adaptive", "--config", PAPER, *LAMBDA, *K2)
     assert r.returncode == 1, r.stdout + r.stderr
@@ -95,6 +97,7 @@ def test_one_gain_changed_is_detected(lockstep_bag: Path) -> None:
 
 
 # ---------------------------------------------------------------------------- sampled
+@pytest.mark.slow
 def test_sampled_lqr_i_bag_replays_exactly(sampled_bag: Path) -> None:
     r = heli("replay", str(sampled_bag), "--through", "lqr_i", "--config", PAPER)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -112,6 +115,7 @@ def test_sampled_lqr_i_bag_replays_exactly(sampled_bag: Path) -> None:
     assert np.max(np.abs(np.array(u_1khz) - rec.u)) > 1e-6
 
 
+@pytest.mark.slow
 def test_other_controller_is_compared_and_noted(sampled_bag: Path) -> None:
     r = heli("replay", str(sampled_bag), "--through", "lqr", "--config", PAPER)
     assert r.returncode == 1, r.stdout + r.stderr
@@ -230,6 +234,7 @@ def test_continuous_bag_exits_2(tmp_path: Path) -> None:
                      "recorded in continuous mode")
 
 
+@pytest.mark.slow
 def test_bag_missing_a_topic_exits_2(sampled_bag: Path, tmp_path: Path) -> None:
     bag = tmp_path / "no_cmd"
     with BagReader(sampled_bag) as a, BagWriter(bag) as b:
@@ -250,6 +255,7 @@ def test_bag_missing_a_topic_exits_2(sampled_bag: Path, tmp_path: Path) -> None:
     (["--rate", "2"], "--rate: not an option of a regression replay"),
     (["--clock"], "--clock: not an option of a regression replay"),
 ])
+@pytest.mark.slow
 def test_bad_options_exit_2(sampled_bag: Path, args, needle) -> None:
     _one_line_exit_2(heli("replay", str(sampled_bag), "--through", "adaptive", "--config", PAPER, *args), needle)
 

@@ -430,6 +430,7 @@ def _stopped(text: str, resume: str) -> tuple[float, int]:
     return float(at), int(replayed)
 
 
+@pytest.mark.slow
 def test_bad_parameters_exit_2_with_one_line(sim_bag: Path, tmp_path: Path) -> None:
     base = [*_exe("replay"), "--ros-args"]
     cases = [
@@ -507,6 +508,7 @@ def _shifted(src: Path, dst: Path, shift_ns: int) -> Path:
     return dst
 
 
+@pytest.mark.slow
 def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp_path: Path) -> None:
     """SIGTERM: exit 130, one line with the offset from the bag's start; that offset resumes it."""
     bag = _shifted(sim_bag, tmp_path / "late", 1_000 * 1_000_000_000)  # starts at 1000 s of bag time
@@ -550,6 +552,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
     (["--wait-for-subscribers", "-1"], "--wait-for-subscribers: expected a non-negative number"),
     (["--config", PAPER], "--config: only with --through"),
 ])
+@pytest.mark.slow
 def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -> None:
     res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag), *args], env=_env(),
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
@@ -558,6 +561,7 @@ def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -
     assert "[replay]" not in res.stderr  # the node never started
 
 
+@pytest.mark.slow
 def test_heli_replay_reports_node_start_errors_as_its_own(sim_bag: Path, tmp_path: Path) -> None:
     """Errors found when the node starts are ``heli replay: error:`` lines too, not the node's ``error:``."""
     env = {**_env(), "HELI_EXECUTOR": "bogus"}

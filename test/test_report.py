@@ -106,6 +106,7 @@ def _g(x: float) -> str:
 
 
 # ----------------------------------------------------------------------------- the report
+@pytest.mark.slow
 def test_cli_writes_markdown_and_html(report):
     assert report["rc"] == 0, report["stderr"]
     d = report["dir"]
@@ -182,6 +183,7 @@ def test_text_from_bags_is_escaped(report):
     assert report["dir"].joinpath("figures/errors.png").is_file()  # mathtext did not choke on "$x$"
 
 
+@pytest.mark.slow
 def test_adaptive_figure_only_with_an_adaptive_run(bags, report, tmp_path):
     # Re-use of a report directory: the stale adaptive.png of the earlier report goes away.
     out = tmp_path / "again"

@@ -17,6 +17,9 @@ from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.runs import simulate
 from heli_bag import BagReader
 
+#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -136,6 +136,7 @@ def _cfg(omega, extra=()):
     return apply_overrides(load_config(REALTIME), over)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [1000.0, 500.0])
 @pytest.mark.parametrize("omega", OMEGAS)
 def test_realtime_design_tracks_every_direction_under_the_fault(omega, rate_hz):
@@ -159,6 +160,7 @@ def test_ablation_without_option_diverges(override, omega):
     assert status != "completed"
 
 
+@pytest.mark.slow
 def test_ablation_paper_fault_gain_misses_the_bound():
     status, rms = _post_rms_deg(_cfg((1.0, 1.0), ["adaptive_controller.gamma1=[5.0, 5.0]"]), 1000.0)
     assert status == "completed" and np.max(rms) > 0.02, rms
@@ -192,6 +194,7 @@ def test_kappa_deadzone_stops_kappa_on_small_errors_only():
     assert np.array_equal(d[:3], d_free[:3])
 
 
+@pytest.mark.slow
 def test_kappa_deadzone_prevents_the_slow_drift_to_the_zero_of_n():
     """Campaign seed 1, scenario 156 (found by `heli sweep`): omega = (-0.55, -0.79), LOE of
     50 % / 35 % from 7.76 s.  Without the dead zone kappa_pitch drifts from 0.88 to pi/2,

@@ -161,6 +161,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ar
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_and_non_empty_out_are_bad_input(tmp_path):
     args = ["sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1", "--scenarios", "2",
             "--seed", "0", "--duration", "2", "--onset", "1,1.5"]
@@ -196,6 +197,7 @@ def test_out_that_cannot_be_created_is_refused_before_the_campaign(tmp_path, cap
     assert (tmp_path / "new" / "out").is_dir() and not any((tmp_path / "new" / "out").iterdir())  # probe removed
 
 
+@pytest.mark.slow
 def test_failed_worst_case_rerun_is_reported_and_the_summary_and_other_bags_are_written(tmp_path, monkeypatch, capsys):
     import heli_2dof.sim.runs as runs
 
@@ -255,6 +257,7 @@ def test_unexpected_worker_exception_is_one_line_naming_the_chunk():
     assert "\n" not in msg
 
 
+@pytest.mark.slow
 def test_summary_files_are_utf8_in_an_ascii_locale(tmp_path):
     cfg = tmp_path / "paramètres.yaml"  # a non-ASCII path, written into summary.md
     cfg.write_text("".join(ln for ln in PAPER.read_text().splitlines(keepends=True) if "physics_rate_hz" not in ln))
@@ -274,6 +277,7 @@ def test_summary_files_are_utf8_in_an_ascii_locale(tmp_path):
 
 
 # ----------------------------------------------------------------------------- outputs
+@pytest.mark.slow
 def test_campaign_writes_summary_and_worst_case_bags_that_analyze_to_the_same_numbers(tmp_path):
     out = tmp_path / "camp"
     r = heli("sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
@@ -315,6 +319,7 @@ def _campaign(**kw):
     return run_campaign(base, spec, ("adaptive", "lqr_i"), chunk=3, **kw)
 
 
+@pytest.mark.slow
 def test_process_pool_and_dask_give_the_inline_result_exactly():
     inline = _campaign(workers=1)
     assert inline.complete and inline.executor.startswith("inline")
@@ -334,6 +339,7 @@ def test_process_pool_and_dask_give_the_inline_result_exactly():
     assert csv_text(rows(dask)) == csv_text(rows(inline))
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
     import psutil
 
@@ -387,6 +393,7 @@ ACCEPTANCE = ["--scenarios", "24", "--seed", "0", "--duration", "8", "--onset", 
               "--faults", "paper_bias,loe,bias_step", "--references", "sine,multisine", "--no-bags"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not REALTIME.is_file(), reason="needs config/realtime.yaml (the sampled-data design)")
 @pytest.mark.parametrize(("rate", "scale"), [(1000, 1.0), (500, 2.0)])
 def test_acceptance_realtime_config(tmp_path, rate, scale):
