@@ -42,9 +42,12 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.ros.launcher import Child, Graph, graph_env, node_params
-from heli_2dof.sim.loop import control_period_ns
+from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
 from test.test_cli import PAPER, ROOT
+
+#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+pytestmark = pytest.mark.slow
 
 RATE_HZ = 200.0
 PERIOD_NS = control_period_ns(RATE_HZ)
