@@ -70,7 +70,20 @@ def _check_range(key, x, shown, positive, nonnegative, nonzero, low, high) -> No
     if nonzero and x == 0:
         raise ConfigError(f"{key}: expected a nonzero number, got {_fmt(shown)}")
     if low is not None and x < low or high is not None and x > high:
-        raise ConfigError(f"{key}: expected a number in [{low}, {high}], got {_fmt(shown)}")
+        raise ConfigError(f"{key}: expected a number {_interval(low, high, positive, nonnegative)}, got {_fmt(shown)}")
+
+
+def _interval(low, high, positive=False, nonnegative=False) -> str:
+    """``in [low, high]``, ``in (0, high]`` (positive), ``<= high``, ``>= low``."""
+    if low is None and (positive or nonnegative):
+        low, opening = 0, "(" if positive else "["
+    else:
+        opening = "["
+    if low is None:
+        return f"<= {high}"
+    if high is None:
+        return f">= {low}"
+    return f"in {opening}{low}, {high}]"
 
 
 def as_int(key: str, value: Any, *, low: int | None = None, high: int | None = None) -> int:
@@ -78,7 +91,7 @@ def as_int(key: str, value: Any, *, low: int | None = None, high: int | None = N
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ConfigError(f"{key}: expected an integer, got {_fmt(value)}")
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ConfigError(f"{key}: expected an integer in [{low}, {high}], got {_fmt(value)}")
+        raise ConfigError(f"{key}: expected an integer {_interval(low, high)}, got {_fmt(value)}")
     return int(value)
 
 
@@ -86,6 +99,13 @@ def as_bool(key: str, value: Any) -> bool:
     """Return ``value`` if it is a bool (YAML true/false), else raise."""
     if not isinstance(value, bool):
         raise ConfigError(f"{key}: expected true or false, got {_fmt(value)}")
+    return value
+
+
+def as_str(key: str, value: Any) -> str:
+    """Return ``value`` if it is a string."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{key}: expected a string, got {_fmt(value)}")
     return value
 
 
@@ -133,6 +153,11 @@ def as_vector(
             raise ConfigError(f"{key}: expected {what}, got {_fmt(value)}") from exc
         out[i] = x
     return out
+
+
+def describe_numbers(n, positive=False, nonnegative=False, nonzero=False, low=None, high=None) -> str:
+    """What :func:`as_vector` accepts, in words: ``2 positive finite numbers``."""
+    return _describe(n, positive, nonnegative, nonzero, low, high)
 
 
 def _describe(n, positive, nonnegative, nonzero, low, high) -> str:

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from heli_common.errors import ConfigError
-from heli_common.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
+from heli_common.schema import ANY, BOOL, CHOICE, FLOAT, FLOATS, INTS, Param, Section
+from heli_common.validate import as_float, as_vector, check_keys
 from heli_controller.base import Controller, RefSample
 from heli_controller.nussbaum import nussbaum_gain
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork, rbf_input
@@ -121,8 +122,70 @@ class DesignOptions:
     anti_windup: bool = False
 
 
+def _parse_kappa0(key: str, value: Any) -> float | np.ndarray:
+    """kappa(0): one number for every Nussbaum argument, or a list (its length is checked
+    against the number of arguments by :func:`adaptive_from_config`)."""
+    if np.ndim(value) == 0:
+        return as_float(key, value)
+    return as_vector(key, value, None)
+
+
+_G, _D = AdaptiveGains(), DesignOptions()
+_TUNE = " (tunable at run time)"
+
+#: The adaptive_controller section (heli_common.schema).  The gains of eqs. (10), (18)-(20)
+#: are tunable at run time; everything else is structural.  ``param_set`` and the node's own
+#: keys are added by heli_2dof.ros.params.
+ADAPTIVE_SCHEMA = Section("adaptive_controller", (
+    Param("k1", FLOATS, _G.k1.tolist(), "K1 = diag(k1), eq. (10): alpha1 = yd' - K1 Z1", size=2, positive=True,
+          tunable=True),
+    Param("k2", FLOATS, _G.k2.tolist(), "K2 = diag(k2), eq. (18)", size=2, positive=True, tunable=True),
+    Param("lambda", FLOAT, _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2)", positive=True,
+          tunable=True),
+    Param("sigma", FLOAT, _G.sigma, "leakage sigma of theta_hat, eq. (19)", nonnegative=True, tunable=True),
+    Param("gamma", FLOAT, _G.gamma, "adaptation gain Gamma of theta_hat, eq. (19)", positive=True, tunable=True),
+    Param("gamma1", FLOATS, _G.gamma1.tolist(), "Gamma1 = diag(gamma1), eq. (20)", size=2, positive=True,
+          tunable=True),
+    Param("sigma1", FLOAT, _G.sigma1, "leakage sigma1 of eta_hat, eq. (20) (not given by the paper)",
+          nonnegative=True, tunable=True),
+    Param("law", CHOICE, "proposed", "proposed (one-parameter RBF law, eq. 19) or conventional (Remark 3, full "
+          "weight matrix)", choices=("proposed", "conventional")),
+    Param("printed_signs", BOOL, False, "true: eqs. (19)-(20) with the printed (+) leakage signs (erratum)"),
+    Param("rbf_centers", FLOATS, list(PAPER_CENTERS), "1-D RBF centre values c_i (mu_i = c_i * ones(10) for "
+          "the diagonal layout)"),
+    Param("rbf_width", FLOAT, PAPER_WIDTH, "RBF width b, eq. (6)", positive=True),
+    Param("rbf_layout", CHOICE, "diagonal", "RBF centre layout: diagonal (the paper's) or a grid over "
+          "rbf_grid_inputs", choices=LAYOUTS),
+    Param("rbf_grid_inputs", INTS, [0, 1], "grid layout: indices into phi = [X1, X2, yd, yd', yd''] spanned by "
+          "the grid", low=0, high=9, note="distinct"),
+    Param("theta_hat0", FLOAT, 0.0, "theta_hat(0)", nonnegative=True),
+    Param("eta_hat0", FLOATS, [0.0, 0.0], "eta_hat(0) [pitch, yaw] (it enters Xi, eq. 18)", unit="rad/s^2",
+          size=2),
+    Param("kappa0", ANY, 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
+          parser=_parse_kappa0, accepts_text="a finite number, or one per Nussbaum argument (2 with "
+          "nussbaum_per_axis)"),
+    # Sampled-data design options (DesignOptions; docs/sampled_data.md).
+    Param("nussbaum_per_axis", BOOL, _D.nussbaum_per_axis, "one Nussbaum argument per axis (kappa_pitch, "
+          "kappa_yaw): the two unknown control directions may differ"),
+    Param("nussbaum_scale", FLOAT, _D.nussbaum_scale, "c in N = c kappa^2 cos(kappa)", positive=True, high=1e6),
+    Param("nussbaum_limit", FLOAT, _D.nussbaum_limit, "smooth bound |N| <= limit (tanh); 0 = unbounded",
+          nonnegative=True, high=1e9),
+    Param("kappa_rate_max", FLOAT, _D.kappa_rate_max, "largest rate of kappa in the sampled step; 0 = unlimited",
+          unit="rad/s", nonnegative=True, high=1e9),
+    Param("kappa_deadzone", FLOAT, _D.kappa_deadzone, "kappa' = 0 on an axis while |Z2_i| is below this; "
+          "0 = no dead zone", unit="rad/s", nonnegative=True, high=1e9),
+    Param("eta_hat_limit", FLOAT, _D.eta_hat_limit, "bound |eta_hat_i| <= limit after each update; 0 = unbounded",
+          nonnegative=True, high=1e9),
+    Param("command_limit_v", FLOAT, _D.command_limit_v, "clip the command to +-limit; 0 = no clip", unit="V",
+          nonnegative=True, high=1e9),
+    Param("anti_windup", BOOL, _D.anti_windup, "freeze the adaptive states of a clipped axis",
+          note="needs command_limit_v > 0"),
+), description="the paper's adaptive neural fault-tolerant controller (eqs. 10, 17-21) or the conventional "
+               "RBF law (Remark 3)")
+
 #: Config keys of the design options (ROS parameter names = field names).
 DESIGN_KEYS = tuple(DesignOptions.__dataclass_fields__)
+assert set(DESIGN_KEYS) <= set(ADAPTIVE_SCHEMA.keys)
 
 
 def validate_design(section: str, values: dict[str, Any], base: DesignOptions | None = None) -> DesignOptions:
@@ -131,13 +194,7 @@ def validate_design(section: str, values: dict[str, Any], base: DesignOptions | 
     for key in DESIGN_KEYS:
         if key not in values:
             continue
-        k, v = f"{section}.{key}", values[key]
-        if key in ("nussbaum_per_axis", "anti_windup"):
-            upd[key] = as_bool(k, v)
-        elif key == "nussbaum_scale":
-            upd[key] = as_float(k, v, positive=True, high=1e6)
-        else:  # limits: 0 = off
-            upd[key] = as_float(k, v, nonnegative=True, high=1e9)
+        upd[key] = ADAPTIVE_SCHEMA.value(values, key, section)
     opts = replace(base or DesignOptions(), **upd)
     if opts.anti_windup and opts.command_limit_v == 0.0:
         raise ConfigError(f"{section}.anti_windup: needs {section}.command_limit_v > 0 (the clip it reacts to)")
@@ -145,23 +202,15 @@ def validate_design(section: str, values: dict[str, Any], base: DesignOptions | 
 
 
 #: Gains that can be changed while running (ROS parameter names).
-TUNABLE = ("k1", "k2", "lambda", "sigma", "gamma", "gamma1", "sigma1")
+TUNABLE = tuple(p.name for p in ADAPTIVE_SCHEMA.params if p.tunable)
 
 
 def validate_gains(section: str, values: dict[str, Any], base: AdaptiveGains) -> AdaptiveGains:
     """Return ``base`` updated with ``values`` (ROS names), or raise ConfigError."""
     check_keys(section, values, TUNABLE)
     upd: dict[str, Any] = {}
-    for key, value in values.items():
-        k = f"{section}.{key}"
-        if key in ("k1", "k2", "gamma1"):
-            upd[key] = as_vector(k, value, 2, positive=True)
-        elif key == "lambda":
-            upd["lam"] = as_float(k, value, positive=True)
-        elif key == "gamma":
-            upd[key] = as_float(k, value, positive=True)
-        else:  # sigma, sigma1: leakage, may be zero
-            upd[key] = as_float(k, value, nonnegative=True)
+    for key in values:
+        upd["lam" if key == "lambda" else key] = ADAPTIVE_SCHEMA.value(values, key, section)
     return replace(base, **upd)
 
 
@@ -353,19 +402,8 @@ class ConventionalRBF(_AdaptiveBase):
         }
 
 
-#: Config keys of the adaptive_controller section and their meaning.
-CONFIG_KEYS = TUNABLE + (
-    "param_set",
-    "law",
-    "printed_signs",
-    "rbf_centers",
-    "rbf_width",
-    "rbf_layout",
-    "rbf_grid_inputs",
-    "theta_hat0",
-    "eta_hat0",
-    "kappa0",
-) + DESIGN_KEYS
+#: Config keys of the adaptive_controller section (:data:`ADAPTIVE_SCHEMA`).
+CONFIG_KEYS = ADAPTIVE_SCHEMA.keys
 
 
 def adaptive_from_config(
@@ -376,27 +414,24 @@ def adaptive_from_config(
     ``param_set`` selects the nominal model the controller knows (``F`` and ``G``); it is
     read by the caller, who passes ``params``.
     """
-    check_keys(section, cfg, CONFIG_KEYS)
+    ADAPTIVE_SCHEMA.check_keys(cfg, section)
     gains = validate_gains(section, {k: cfg[k] for k in TUNABLE if k in cfg}, AdaptiveGains())
-    law = law or as_choice(f"{section}.law", cfg.get("law", "proposed"), ("proposed", "conventional"))
-    rbf = RBFNetwork.from_layout(
-        as_vector(f"{section}.rbf_centers", cfg.get("rbf_centers", list(PAPER_CENTERS))),
-        as_float(f"{section}.rbf_width", cfg.get("rbf_width", PAPER_WIDTH), positive=True),
-        as_choice(f"{section}.rbf_layout", cfg.get("rbf_layout", "diagonal"), LAYOUTS),
-        [as_int(f"{section}.rbf_grid_inputs", i, low=0, high=9) for i in cfg.get("rbf_grid_inputs", [0, 1])],
-    )
-    printed = as_bool(f"{section}.printed_signs", cfg.get("printed_signs", False))
+    value = lambda name: ADAPTIVE_SCHEMA.value(cfg, name, section)  # noqa: E731
+    law = law or value("law")
+    rbf = RBFNetwork.from_layout(value("rbf_centers"), value("rbf_width"), value("rbf_layout"),
+                                 value("rbf_grid_inputs"))
+    printed = value("printed_signs")
     design = validate_design(section, cfg)
     cls = AdaptiveNNFTC if law == "proposed" else ConventionalRBF
     ctrl = cls(params, gains, rbf, printed_signs=printed, design=design)
     c0 = ctrl.initial_state()
-    eta0 = as_vector(f"{section}.eta_hat0", cfg.get("eta_hat0", [0.0, 0.0]), 2)
-    kappa0 = cfg.get("kappa0", 0.0)
+    eta0 = value("eta_hat0")
+    kappa0 = value("kappa0")
     if np.ndim(kappa0) == 0:  # one value for every Nussbaum argument
-        kappa0 = [as_float(f"{section}.kappa0", kappa0)] * len(ctrl.kappa_names)
+        kappa0 = [kappa0] * len(ctrl.kappa_names)
     kappa0 = as_vector(f"{section}.kappa0", kappa0, len(ctrl.kappa_names))
     if law == "proposed":
-        c0[0] = as_float(f"{section}.theta_hat0", cfg.get("theta_hat0", 0.0), nonnegative=True)
+        c0[0] = value("theta_hat0")
         c0[1:3] = eta0
     else:
         c0[0:2] = eta0

@@ -37,7 +37,8 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from heli_common.errors import ConfigError
-from heli_common.validate import as_choice, as_float, as_vector, check_keys
+from heli_common.schema import CHOICE, FLOAT, FLOATS, Param, Section
+from heli_common.validate import as_float, as_vector, check_keys
 from heli_controller.base import Controller, RefSample
 from heli_sim.dynamics import F, G_inv, gravity_voltage, linearize, matvec
 from heli_sim.params import PlantParams
@@ -697,7 +698,22 @@ class QuanserLQRI(Controller):
 # config
 # --------------------------------------------------------------------------------------
 VARIANTS = {"paper": PaperLQR, "ff_lqr_i": QuanserLQRI}
-CONFIG_KEYS = ("variant", "q", "qi", "r", "integrator_limit_v")
+
+#: The lqr_controller section (heli_common.schema).  One section serves both variants: the
+#: weights of the other variant are accepted, validated and unused.  ``param_set`` and the
+#: node's own keys are added by heli_2dof.ros.params.
+LQR_SCHEMA = Section("lqr_controller", (
+    Param("variant", CHOICE, "paper", "paper (Fig. 2 LQR with equilibrium feedforward) or ff_lqr_i (Quanser "
+          "FF+LQR+I)", choices=tuple(VARIANTS)),
+    Param("q", FLOATS, list(Q_PAPER_DEFAULT), "diag(Q) of variant paper, x = [theta, psi, theta', psi']",
+          size=PaperLQR.n_weights, nonnegative=True, tunable=True),
+    Param("qi", FLOATS, list(Q_LQRI_DEFAULT), "diag(Qi) of variant ff_lqr_i, [x, int e_theta, int e_psi]",
+          size=QuanserLQRI.n_weights, nonnegative=True, tunable=True),
+    Param("r", FLOATS, list(R_DEFAULT), "diag(R), [Vp, Vy]", size=2, positive=True, tunable=True),
+    Param("integrator_limit_v", FLOAT, INTEGRATOR_LIMIT_V_DEFAULT, "ff_lqr_i: anti-windup bound of the integral "
+          "voltage", unit="V", positive=True, tunable=True),
+), description="the LQR baselines: the paper's LQR (Fig. 2) and Quanser's FF+LQR+I")
+CONFIG_KEYS = LQR_SCHEMA.keys
 
 
 def lqr_from_config(
@@ -727,17 +743,12 @@ def lqr_from_config(
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
-    check_keys(section, cfg, CONFIG_KEYS)
-    variant = as_choice(f"{section}.variant", cfg.get("variant", "paper"), VARIANTS)
-    cls = VARIANTS[variant]
+    v = LQR_SCHEMA.parse(cfg, section)
+    cls = VARIANTS[v.get("variant", "paper")]
     q_key = "qi" if cls is QuanserLQRI else "q"
-    q = as_vector(f"{section}.{q_key}", cfg[q_key], cls.n_weights, nonnegative=True) if q_key in cfg else None
-    r = as_vector(f"{section}.r", cfg["r"], 2, positive=True) if "r" in cfg else None
-    limit = as_float(
-        f"{section}.integrator_limit_v",
-        cfg.get("integrator_limit_v", INTEGRATOR_LIMIT_V_DEFAULT),
-        positive=True,
-    )
+    q = v.get(q_key)
+    r = v.get("r")
+    limit = LQR_SCHEMA.value(cfg, "integrator_limit_v", section)
     period = None
     if control_period_s is not None:
         period = as_float(f"{section}.control_period_s", control_period_s, positive=True)

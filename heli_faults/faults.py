@@ -88,7 +88,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from heli_common.errors import ConfigError
-from heli_common.validate import as_choice, as_float, as_int, as_vector, check_keys_qualified
+from heli_common.schema import CHOICE, FLOAT, FLOATS, INT, STRS, Param, Variants
+from heli_common.validate import as_choice, as_float, as_vector, check_keys_qualified
 
 __all__ = [
     "ACTUATORS",
@@ -96,6 +97,7 @@ __all__ = [
     "BiasStep",
     "DirectionReversal",
     "Dropout",
+    "FAULT_SCHEMA",
     "Fault",
     "FaultSet",
     "LossOfEffectiveness",
@@ -413,21 +415,6 @@ class FaultSet:
 
 # --- configuration -------------------------------------------------------------------------
 
-_COMMON_KEYS = frozenset({"type", "actuators", "start_s", "end_s", "order"})
-_TYPE_KEYS: dict[str, frozenset[str]] = {
-    "sinusoidal_bias": frozenset({"amplitude_v", "frequency_rad_s", "phase_rad"}),
-    "loss_of_effectiveness": frozenset({"rho"}),
-    "stuck": frozenset({"value_v"}),
-    "bias_step": frozenset({"bias_v"}),
-    "direction_reversal": frozenset(),
-    "dropout": frozenset(),
-}
-_REQUIRED: dict[str, tuple[str, ...]] = {
-    "loss_of_effectiveness": ("rho",),
-    "bias_step": ("bias_v",),
-}
-
-
 def _nest(section: str, cfg: Mapping[Any, Any]) -> dict[str, Any]:
     """Turn flat ROS 2 names (``faults.a.type``) into nested dicts; nested input is kept."""
     out: dict[str, Any] = {}
@@ -466,53 +453,69 @@ def _parse_actuators(key: str, value: Any) -> tuple[str, ...]:
     return tuple(acts)
 
 
+def _parse_end(key: str, value: Any) -> float | None:
+    return None if value is None else as_float(key, value, allow_inf=True)
+
+
+def _parse_value_v(key: str, value: Any) -> np.ndarray | None:
+    return None if value is None else as_vector(key, value, 2)
+
+
+#: One fault group ``faults.<name>`` (heli_common.schema): ``type`` selects one of
+#: :data:`FAULT_TYPES`; the shared keys, then each type's own (module docstring).
+FAULT_SCHEMA = Variants(
+    "faults.<name>",
+    selector=Param("type", CHOICE, None, "fault type", choices=FAULT_TYPES, required=True),
+    common=(
+        Param("actuators", STRS, list(ACTUATORS), "the actuators the fault acts on", parser=_parse_actuators,
+              accepts_text="a non-empty list of pitch and/or yaw, each at most once"),
+        Param("start_s", FLOAT, 0.0, "onset time", unit="s", nonnegative=True),
+        Param("end_s", FLOAT, None, "end time; the fault is active for start_s <= t < end_s", unit="s",
+              parser=_parse_end, allow_inf=True, note="> start_s", default_text="never (.inf)"),
+        Param("order", INT, 0, "faults are applied in increasing (order, name)"),
+    ),
+    variants={
+        "sinusoidal_bias": (
+            Param("amplitude_v", FLOATS, [5.0, -5.0], "f_u = amplitude_v cos(frequency_rad_s t + phase_rad), "
+                  "eq. (9); per actuator", unit="V", size=2),
+            Param("frequency_rad_s", FLOAT, 1.0, "angular frequency of f_u", unit="rad/s", nonnegative=True),
+            Param("phase_rad", FLOAT, 0.0, "phase of f_u", unit="rad"),
+        ),
+        "loss_of_effectiveness": (
+            Param("rho", FLOATS, None, "u_f = rho u, per actuator", size=2, low=0.0, high=1.0, required=True),
+        ),
+        "stuck": (
+            Param("value_v", FLOATS, None, "the value held, per actuator", unit="V", size=2, parser=_parse_value_v,
+                  accepts_text="2 finite numbers", default_text="the input at onset"),
+        ),
+        "bias_step": (
+            Param("bias_v", FLOATS, None, "u_f = u + bias_v, per actuator", unit="V", size=2, required=True),
+        ),
+        "direction_reversal": (),
+        "dropout": (),
+    },
+    description="one actuator fault; u_f = u outside start_s <= t < end_s and on the other actuator",
+)
+
+
 def _parse_fault(path: str, name: str, params: Any) -> Fault:
     if not isinstance(params, Mapping):
         raise ConfigError(f"{path}: expected a group of parameters (type, start_s, ...), "
                           f"got {params!r}")
     if "type" not in params:
         raise ConfigError(f"{path}.type: missing; expected one of {', '.join(FAULT_TYPES)}")
-    kind = as_choice(f"{path}.type", params["type"], FAULT_TYPES)
-    check_keys_qualified(path, params, _COMMON_KEYS | _TYPE_KEYS[kind])
-    for req in _REQUIRED.get(kind, ()):
-        if req not in params:
-            raise ConfigError(f"{path}.{req}: missing; required for type {kind}")
-
-    def key(k: str) -> str:
-        return f"{path}.{k}"
-
-    kw: dict[str, Any] = {}
-    if "actuators" in params:
-        kw["actuators"] = _parse_actuators(key("actuators"), params["actuators"])
-    start = as_float(key("start_s"), params.get("start_s", 0.0), nonnegative=True)
-    kw["start_s"] = start
-    end = params.get("end_s")
-    if end is not None:
-        end = as_float(key("end_s"), end, allow_inf=True)
-        if not end > start:
-            raise ConfigError(f"{key('end_s')}: expected a number > start_s = {start:g}, got "
-                              f"{params['end_s']!r}")
-        kw["end_s"] = end
-    if "order" in params:
-        kw["order"] = as_int(key("order"), params["order"])
-
-    if kind == "sinusoidal_bias":
-        if "amplitude_v" in params:
-            kw["amplitude_v"] = as_vector(key("amplitude_v"), params["amplitude_v"], 2)
-        if "frequency_rad_s" in params:
-            kw["frequency_rad_s"] = as_float(
-                key("frequency_rad_s"), params["frequency_rad_s"], nonnegative=True
-            )
-        if "phase_rad" in params:
-            kw["phase_rad"] = as_float(key("phase_rad"), params["phase_rad"])
-    elif kind == "loss_of_effectiveness":
-        kw["rho"] = as_vector(key("rho"), params["rho"], 2, low=0.0, high=1.0)
-    elif kind == "stuck":
-        if params.get("value_v") is not None:
-            kw["value_v"] = as_vector(key("value_v"), params["value_v"], 2)
-    elif kind == "bias_step":
-        kw["bias_v"] = as_vector(key("bias_v"), params["bias_v"], 2)
-    return _CLASSES[kind](name, **kw)
+    kind = FAULT_SCHEMA.selector.parse(f"{path}.type", params["type"])
+    schema = FAULT_SCHEMA.section(kind)
+    schema.check_keys(params, path)
+    for p in schema.params:
+        if p.required and p.name not in params:
+            raise ConfigError(f"{path}.{p.name}: missing; required for type {kind}")
+    kw = schema.parse(params, path)
+    kw.pop("type")
+    start = kw.setdefault("start_s", 0.0)
+    if kw.get("end_s") is not None and not kw["end_s"] > start:
+        raise ConfigError(f"{path}.end_s: expected a number > start_s = {start:g}, got {params['end_s']!r}")
+    return _CLASSES[kind](name, **{k: v for k, v in kw.items() if v is not None})
 
 
 def faultset_from_config(

@@ -59,13 +59,13 @@ out-of-range values raise :class:`heli_common.errors.ConfigError` naming the key
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
 
 from heli_common.errors import ConfigError
-from heli_common.validate import as_choice, as_float, as_vector, check_keys_qualified
+from heli_common.schema import CHOICE, FLOAT, FLOATS, Param, Variants
 
 __all__ = [
     "REFERENCE_TYPES",
@@ -73,6 +73,7 @@ __all__ = [
     "MultisineReference",
     "Reference",
     "SineReference",
+    "REFERENCE_SCHEMA",
     "SquareReference",
     "StepReference",
     "reference_from_config",
@@ -288,54 +289,56 @@ _CLASSES: dict[str, type[Reference]] = {
 REFERENCE_TYPES: tuple[str, ...] = tuple(_CLASSES)
 
 
-Parser = Callable[[str, Any], Any]
+def _amplitude(default: list[float], what: str = "amplitude [pitch, yaw]") -> Param:
+    return Param("amplitude_deg", FLOATS, default, what, unit="deg", size=2)
 
 
-def _vec(**opts: Any) -> Parser:
-    return lambda key, value: as_vector(key, value, 2, **opts)
+_OFFSET = Param("offset_deg", FLOATS, [0.0, 0.0], "offset [pitch, yaw]", unit="deg", size=2)
+_RISE = Param("rise_time_s", FLOAT, 1.0, "duration of the quintic blend", unit="s", positive=True)
 
-
-def _num(**opts: Any) -> Parser:
-    return lambda key, value: as_float(key, value, **opts)
-
-
-def _freq_list(key: str, value: Any) -> np.ndarray:
-    return as_vector(key, value, None, positive=True)
-
-
-# Type -> key -> validator.  The defaults live in the constructors' signatures.
-_SPECS: dict[str, dict[str, Parser]] = {
-    "sine": {
-        "amplitude_deg": _vec(),
-        "frequency_rad_s": _vec(positive=True),
-        "phase_rad": _vec(),
-        "offset_deg": _vec(),
+#: The reference section (heli_common.schema): ``type`` selects one of :data:`REFERENCE_TYPES`,
+#: each with its own keys and defaults (the defaults of the classes above).
+REFERENCE_SCHEMA = Variants(
+    "reference",
+    selector=Param("type", CHOICE, "sine", "reference type", choices=REFERENCE_TYPES),
+    common=(),
+    variants={
+        "sine": (
+            _amplitude([10.0, 15.0]),
+            Param("frequency_rad_s", FLOATS, [1.0, 1.0], "angular frequency [pitch, yaw]", unit="rad/s", size=2,
+                  positive=True),
+            Param("phase_rad", FLOATS, [0.0, 0.0], "phase [pitch, yaw]", unit="rad", size=2),
+            _OFFSET,
+        ),
+        "step": (
+            _amplitude([10.0, 15.0], "step height [pitch, yaw]"),
+            _OFFSET,
+            Param("step_time_s", FLOAT, 1.0, "time at which the blend starts", unit="s", nonnegative=True),
+            _RISE,
+        ),
+        "square": (
+            _amplitude([10.0, 15.0]),
+            Param("period_s", FLOAT, 10.0, "period", unit="s", positive=True),
+            _OFFSET,
+            Param("rise_time_s", FLOAT, 1.0, "duration of the quintic blend of each edge", unit="s", positive=True,
+                  note="< period_s / 2"),
+        ),
+        "multisine": (
+            _amplitude([4.0, 6.0], "amplitude of each component [pitch, yaw]"),
+            Param("frequencies_rad_s", FLOATS, [0.5, 1.0, 2.0], "component frequencies (shared by both axes)",
+                  unit="rad/s", positive=True),
+            _OFFSET,
+        ),
+        "chirp": (
+            _amplitude([10.0, 15.0]),
+            Param("f0_hz", FLOAT, 0.05, "start frequency", unit="Hz", nonnegative=True),
+            Param("f1_hz", FLOAT, 0.5, "frequency at duration_s and after", unit="Hz", nonnegative=True),
+            Param("duration_s", FLOAT, 20.0, "sweep duration", unit="s", positive=True),
+            _OFFSET,
+        ),
     },
-    "step": {
-        "amplitude_deg": _vec(),
-        "offset_deg": _vec(),
-        "step_time_s": _num(nonnegative=True),
-        "rise_time_s": _num(positive=True),
-    },
-    "square": {
-        "amplitude_deg": _vec(),
-        "period_s": _num(positive=True),
-        "offset_deg": _vec(),
-        "rise_time_s": _num(positive=True),
-    },
-    "multisine": {
-        "amplitude_deg": _vec(),
-        "frequencies_rad_s": _freq_list,
-        "offset_deg": _vec(),
-    },
-    "chirp": {
-        "amplitude_deg": _vec(),
-        "f0_hz": _num(nonnegative=True),
-        "f1_hz": _num(nonnegative=True),
-        "duration_s": _num(positive=True),
-        "offset_deg": _vec(),
-    },
-}
+    description="the reference trajectory yd(t) with exact yd' and yd''",
+)
 
 
 def reference_from_config(
@@ -361,12 +364,9 @@ def reference_from_config(
         cfg = {}
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
-    kind = as_choice(f"{section}.type", cfg.get("type", "sine"), REFERENCE_TYPES)
-    spec = _SPECS[kind]
-    check_keys_qualified(section, cfg, {"type", *spec, *extra_keys})
-    kwargs = {
-        name: parse(f"{section}.{name}", cfg[name]) for name, parse in spec.items() if name in cfg
-    }
+    kind = REFERENCE_SCHEMA.selector.parse(f"{section}.type", cfg.get("type", "sine"))
+    kwargs = REFERENCE_SCHEMA.section(kind).parse(cfg, section, extra_keys=extra_keys, defaults=True)
+    kwargs.pop("type")
     ref = _CLASSES[kind](**kwargs)
     if isinstance(ref, SquareReference) and not ref.rise_time_s < 0.5 * ref.period_s:
         raise ConfigError(

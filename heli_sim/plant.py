@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from heli_common.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
+from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param, Section
 from heli_sim import dynamics
 from heli_sim.dynamics import Uncertainty
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, integrate_fixed
-from heli_sim.params import CENTRIPETAL_FORMS, PlantParams, get_param_set
+from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, PlantParams, get_param_set
 
 QUANSER_VOLTAGE_LIMIT_V = (24.0, 15.0)
 QUANSER_ENCODER_COUNTS = (4096, 8192)
@@ -106,50 +106,75 @@ class Plant:
         return float(np.min(m))
 
 
+#: The plant_sim section's model parameters (heli_common.schema; the node adds its own keys
+#: in heli_2dof.ros.params).  Structural: none can change while a run goes on.
+PLANT_SCHEMA = Section("plant_sim", (
+    Param("param_set", CHOICE, "paper", "plant parameter set: paper (Table 2) or quanser (Quanser's specification)",
+          choices=tuple(PARAM_SETS)),
+    Param("centripetal", CHOICE, None, "pitch centripetal term: printed (M L, eq. 1 as printed) or quanser (M L^2)",
+          choices=CENTRIPETAL_FORMS, default_text="the param set's (paper: printed, quanser: quanser)"),
+    Param("omega", FLOATS, [1.0, 1.0], "diag(omega): unknown control direction and gain of eq. (4) [pitch, yaw]",
+          size=2, nonzero=True),
+    Param("delta_f", FLOATS, [0.0, 0.0], "model uncertainty dF = delta_f * F, per axis [pitch, yaw]", size=2,
+          low=-0.99, high=10.0),
+    Param("delta_g", FLOAT, 0.0, "model uncertainty dG = delta_g * G", low=-0.99, high=10.0),
+    Param("integrator", CHOICE, "rk4", "fixed-step integrator of the physics substeps", choices=tuple(FIXED_STEP)),
+    Param("physics_rate_hz", FLOAT, DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate", unit="Hz",
+          positive=True),
+    Param("control_rate_hz", FLOAT, 1000.0, "control (sample) rate; period_ns = round(1e9 / rate)", unit="Hz",
+          positive=True),
+    Param("initial_state", FLOATS, [0.0, 0.0, 0.0, 0.0], "x(0) = [theta, psi, theta', psi']", unit="rad, rad/s",
+          size=4),
+    Param("saturation", BOOL, False, "amplifier saturation of the applied voltage (voltage_limit_v)"),
+    Param("voltage_limit_v", FLOATS, list(QUANSER_VOLTAGE_LIMIT_V),
+          "amplifier limits [pitch, yaw] (used when saturation is true)", unit="V", size=2, positive=True),
+    Param("quantization", BOOL, False, "encoder quantisation of the measured angles (encoder_counts)"),
+    Param("encoder_counts", FLOATS, [float(c) for c in QUANSER_ENCODER_COUNTS],
+          "encoder counts per revolution [pitch, yaw] (used when quantization is true)", size=2, positive=True),
+    Param("noise_std", FLOATS, [0.0, 0.0, 0.0, 0.0], "measurement noise std [theta, psi, theta', psi']",
+          unit="rad, rad/s", size=4, nonnegative=True),
+    Param("seed", INT, 0, "seed of the measurement noise", low=0),
+    Param("position_limit_deg", FLOATS, [90.0, 360.0], "state bounds |theta|, |psi|; the run stops outside them",
+          unit="deg", size=2, positive=True),
+    Param("velocity_limit_deg_s", FLOATS, [2000.0, 2000.0], "state bounds |theta'|, |psi'|", unit="deg/s", size=2,
+          positive=True),
+    Param("continuous_method", CHOICE, "RK45", "solve_ivp method of continuous runs (not used by the node)",
+          choices=tuple(CONTINUOUS_METHODS)),
+    Param("rtol", FLOAT, 1e-8, "solve_ivp rtol of continuous runs (not used by the node)", positive=True),
+    Param("atol", FLOAT, 1e-10, "solve_ivp atol of continuous runs (not used by the node)", positive=True),
+), description="the simulated plant: eq. (4), its uncertainty, hardware realism and state bounds")
+
 #: Keys of the plant_sim section that the plant model reads.
-PLANT_KEYS = (
-    "param_set", "centripetal", "omega", "delta_f", "delta_g", "integrator", "physics_rate_hz",
-    "control_rate_hz", "initial_state", "saturation", "voltage_limit_v", "quantization",
-    "encoder_counts", "noise_std", "seed", "position_limit_deg", "velocity_limit_deg_s",
-    "continuous_method", "rtol", "atol",
-)
+PLANT_KEYS = PLANT_SCHEMA.keys
 
 
 def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_keys=()) -> Plant:
-    """Build a :class:`Plant` from the ``plant_sim`` parameter section, validating every key.
+    """Build a :class:`Plant` from the ``plant_sim`` parameter section, validating every key
+    with :data:`PLANT_SCHEMA`.
 
     Fixed parameter names (DESIGN.md section 9): ``omega`` (two nonzero floats, diag(omega)),
     ``delta_f`` (two floats, dF = delta_f * F) and ``delta_g`` (a float, dG = delta_g * G).
     """
-    check_keys(section, cfg, PLANT_KEYS + tuple(extra_keys))
-    k = lambda name: f"{section}.{name}"  # noqa: E731
-    params = get_param_set(cfg.get("param_set", "paper"))
-    if "centripetal" in cfg:
-        params = params.with_centripetal(as_choice(k("centripetal"), cfg["centripetal"], CENTRIPETAL_FORMS))
-    unc = Uncertainty(
-        delta_f=as_vector(k("delta_f"), cfg.get("delta_f", [0.0, 0.0]), 2, low=-0.99, high=10.0),
-        delta_g=as_float(k("delta_g"), cfg.get("delta_g", 0.0), low=-0.99, high=10.0),
-        omega=as_vector(k("omega"), cfg.get("omega", [1.0, 1.0]), 2, nonzero=True),
-    )
-    saturation = as_bool(k("saturation"), cfg.get("saturation", False))
-    quantization = as_bool(k("quantization"), cfg.get("quantization", False))
-    noise = as_vector(k("noise_std"), cfg.get("noise_std", [0.0, 0.0, 0.0, 0.0]), 4, nonnegative=True)
-    physics = as_float(k("physics_rate_hz"), cfg.get("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ), positive=True)
-    control = as_float(k("control_rate_hz"), cfg.get("control_rate_hz", 1000.0), positive=True)
+    v = PLANT_SCHEMA.parse(cfg, section, extra_keys=extra_keys, defaults=True)
+    params = get_param_set(v["param_set"])
+    if "centripetal" in v:
+        params = params.with_centripetal(v["centripetal"])
+    unc = Uncertainty(delta_f=v["delta_f"], delta_g=v["delta_g"], omega=v["omega"])
+    noise = v["noise_std"]
     return Plant(
         params=params,
         uncertainty=unc,
-        integrator=as_choice(k("integrator"), cfg.get("integrator", "rk4"), FIXED_STEP),
-        physics_rate_hz=physics,
-        control_rate_hz=control,
-        x0=as_vector(k("initial_state"), cfg.get("initial_state", [0.0, 0.0, 0.0, 0.0]), 4),
-        voltage_limit_v=as_vector(k("voltage_limit_v"), cfg.get("voltage_limit_v", list(QUANSER_VOLTAGE_LIMIT_V)), 2, positive=True) if saturation else None,
-        encoder_counts=as_vector(k("encoder_counts"), cfg.get("encoder_counts", list(QUANSER_ENCODER_COUNTS)), 2, positive=True) if quantization else None,
+        integrator=v["integrator"],
+        physics_rate_hz=v["physics_rate_hz"],
+        control_rate_hz=v["control_rate_hz"],
+        x0=v["initial_state"],
+        voltage_limit_v=v["voltage_limit_v"] if v["saturation"] else None,
+        encoder_counts=v["encoder_counts"] if v["quantization"] else None,
         noise_std=noise if np.any(noise > 0) else None,
-        seed=as_int(k("seed"), cfg.get("seed", 0), low=0),
-        position_limit_rad=np.deg2rad(as_vector(k("position_limit_deg"), cfg.get("position_limit_deg", [90.0, 360.0]), 2, positive=True)),
-        velocity_limit_rad_s=np.deg2rad(as_vector(k("velocity_limit_deg_s"), cfg.get("velocity_limit_deg_s", [2000.0, 2000.0]), 2, positive=True)),
-        continuous_method=as_choice(k("continuous_method"), cfg.get("continuous_method", "RK45"), CONTINUOUS_METHODS),
-        rtol=as_float(k("rtol"), cfg.get("rtol", 1e-8), positive=True),
-        atol=as_float(k("atol"), cfg.get("atol", 1e-10), positive=True),
+        seed=v["seed"],
+        position_limit_rad=np.deg2rad(v["position_limit_deg"]),
+        velocity_limit_rad_s=np.deg2rad(v["velocity_limit_deg_s"]),
+        continuous_method=v["continuous_method"],
+        rtol=v["rtol"],
+        atol=v["atol"],
     )

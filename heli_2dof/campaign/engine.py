@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.sim.config import NODE_KEYS, Config
+from heli_2dof.sim.config import Config, node_keys
 from heli_common.errors import HeliError, HeliInputError, HeliRunError
 from heli_common.validate import as_float, as_int
 from heli_faults.faults import ACTUATORS
@@ -240,9 +240,9 @@ def scenario_config(base: Config, spec: CampaignSpec, draw: ScenarioDraw) -> Con
     plant = cfg.setdefault("plant_sim", {})
     plant.update({"omega": list(draw.omega), "delta_f": list(draw.delta_f), "delta_g": draw.delta_g,
                   "seed": draw.plant_seed, "duration_s": spec.duration_s, "control_rate_hz": spec.rate_hz})
-    keep = {k: v for k, v in cfg.get("reference", {}).items() if k in NODE_KEYS["reference"]}
+    keep = {k: v for k, v in cfg.get("reference", {}).items() if k in node_keys("reference")}
     cfg["reference"] = {**keep, **copy.deepcopy(draw.reference_params)}
-    fi = {k: v for k, v in cfg.get("fault_injector", {}).items() if k in NODE_KEYS["fault_injector"]}
+    fi = {k: v for k, v in cfg.get("fault_injector", {}).items() if k in node_keys("fault_injector")}
     cfg["fault_injector"] = {**fi, "faults": copy.deepcopy(draw.fault_section())}
     return cfg
 

@@ -4,7 +4,9 @@ The same YAML file is loaded by the in-process runner (``heli sim``) and, as a R
 ``--params-file``, by the nodes.  ``--set NODE.PARAM=VALUE`` overrides one parameter of one
 node's section; VALUE is parsed as YAML, so ``--set plant_sim.omega=[-1.0,1.0]`` gives a
 two-element list.  PARAM may be dotted to reach nested parameters, e.g.
-``--set fault_injector.faults.paper_bias.start_s=3.0``.
+``--set fault_injector.faults.paper_bias.start_s=3.0``.  Setting a type
+(``--set reference.type=step``) drops the file's keys of the old type (:func:`apply_overrides`).
+The keys of each section and what they accept: :mod:`heli_2dof.ros.params`, docs/parameters.md.
 """
 
 from __future__ import annotations
@@ -16,28 +18,18 @@ from typing import Any
 
 import yaml
 
+from heli_2dof.ros.params import node_keys, schema
 from heli_common.errors import ConfigError
 
 NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder")
 
 Config = dict[str, dict[str, Any]]
 
-_ROS = ("use_sim_time",)
-#: Parameters that only the nodes read (timing, safety, lifecycle); ``heli sim`` ignores them.
-NODE_KEYS: dict[str, tuple[str, ...]] = {
-    "plant_sim": _ROS + ("mode", "real_time_factor", "command_timeout_s", "command_timeout_action",
-                         "autostart", "wait_for_subscribers", "publish_clock", "run_label"),
-    "reference": _ROS,
-    "fault_injector": _ROS,
-    "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
-    "lqr_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
-    "recorder": _ROS + ("bag", "topics", "flush_period_s", "compression", "overwrite"),
-}
-
-
 def core_section(cfg: Config, node: str) -> dict[str, Any]:
-    """The part of a node's section that the numerical core reads (node-only keys removed)."""
-    return {k: v for k, v in cfg.get(node, {}).items() if k not in NODE_KEYS.get(node, ())}
+    """The part of a node's section that ``heli sim`` reads: the keys that only the node reads
+    (:func:`heli_2dof.ros.params.node_keys`) removed."""
+    drop = node_keys(node)
+    return {k: v for k, v in cfg.get(node, {}).items() if k not in drop}
 
 
 def load_config(path: str | os.PathLike) -> Config:
@@ -85,8 +77,16 @@ def parse_override(text: str) -> tuple[str, list[str], Any]:
 
 
 def apply_overrides(cfg: Config, overrides: list[str] | None) -> Config:
-    """Return a copy of ``cfg`` with every ``--set`` override applied, in order."""
+    """Return a copy of ``cfg`` with every ``--set`` override applied, in order.
+
+    Switching a type (``reference.type``, ``fault_injector.faults.<name>.type``) drops the
+    keys of that group that came from ``cfg`` and do not belong to the new type, so
+    ``--set reference.type=step`` works on a file written for a sine.  Keys given with
+    ``--set`` are kept whatever the type, so a key that does not fit is still an error.
+    """
     out = copy.deepcopy(cfg)
+    given: set[tuple[str, ...]] = set()
+    switched: list[tuple[str, tuple[str, ...]]] = []
     for text in overrides or []:
         node, keys, value = parse_override(text)
         d = out.setdefault(node, {})
@@ -96,7 +96,27 @@ def apply_overrides(cfg: Config, overrides: list[str] | None) -> Config:
                 nxt = d[k] = {}
             d = nxt
         d[keys[-1]] = value
+        given.add((node, *keys))
+        if keys[-1] == "type":
+            switched.append((node, tuple(keys[:-1])))
+    for node, path in switched:
+        _drop_other_type_keys(out, node, path, given)
     return out
+
+
+def _drop_other_type_keys(cfg: Config, node: str, path: tuple[str, ...], given: set[tuple[str, ...]]) -> None:
+    variants = schema(node).variants_at(path)
+    group: Any = cfg.get(node, {})
+    for k in path:
+        group = group.get(k) if isinstance(group, dict) else None
+    if variants is None or not isinstance(group, dict) or group.get("type") not in variants.variants:
+        return  # not a typed group, or an invalid type: the validation reports it
+    keep = set(variants.keys_for(group["type"]))
+    if not path:
+        keep |= set(node_keys(node))
+    for k in list(group):
+        if k not in keep and (node, *path, k) not in given:
+            del group[k]
 
 
 def default_config_dir() -> Path:

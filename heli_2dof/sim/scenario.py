@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from heli_2dof.ros.params import schema
 from heli_2dof.sim.config import Config, core_section
 from heli_common.errors import ConfigError
 from heli_2dof.sim.loop import Scenario, control_period_ns
@@ -19,21 +20,18 @@ from heli_controller.base import Controller
 from heli_controller.lqr import lqr_from_config
 from heli_faults.faults import faultset_from_config
 from heli_reference.references import reference_from_config
-from heli_sim.params import PARAM_SETS, get_param_set
+from heli_sim.params import get_param_set
 from heli_sim.plant import plant_from_config
 
 CONTROLLERS = ("adaptive", "conventional", "lqr", "lqr_i")
-#: plant_sim keys that are not part of the plant model (run length, node behaviour).
-PLANT_RUN_KEYS = ("duration_s",)
+#: plant_sim keys that are not part of the plant model (the run length; heli_2dof.ros.params).
+PLANT_RUN_KEYS = tuple(p.name for p in schema("plant_sim").run)
 
 
 def _model(section: str, cfg: dict[str, Any], default: str):
     """The nominal model a controller knows: its own ``param_set``, else the plant's."""
-    name = cfg.get("param_set", default)
-    try:
-        return get_param_set(name)
-    except ConfigError:
-        raise ConfigError(f"{section}.param_set: expected one of {', '.join(PARAM_SETS)}, got {name!r}") from None
+    name = schema(section).param("param_set").parse(f"{section}.param_set", cfg.get("param_set", default))
+    return get_param_set(name)
 
 
 def build_controller(cfg: Config, name: str, control_period_s: float | None) -> Controller:
@@ -65,7 +63,8 @@ def build_scenario(
     if duration_s is not None:
         duration_s = as_float("--duration", duration_s, positive=True, high=1e5)
     else:
-        duration_s = as_float("plant_sim.duration_s", run.get("duration_s", 20.0), positive=True, high=1e5)
+        duration = schema("plant_sim").param("duration_s")
+        duration_s = duration.parse("plant_sim.duration_s", run.get("duration_s", duration.default))
     # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
     period = control_period_ns(plant.control_rate_hz) * 1e-9 if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)

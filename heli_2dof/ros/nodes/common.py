@@ -1,9 +1,10 @@
-"""What every heli_2dof node shares: parameter declaration, input guards, QoS, ``main``.
+"""What every heli_2dof node shares: schema parameters, input guards, QoS, ``main``.
 
 Nodes are thin: a callback converts a message (:mod:`heli_2dof.ros.messages`), calls the core
-and publishes.  Validation of parameter values is done by the same core functions that
-``heli sim`` uses (``plant_from_config``, ``adaptive_from_config``, ...), so a bad value
-gives the same one-line message in both.
+and publishes.  Parameters are declared from the node section's schema
+(:mod:`heli_2dof.ros.params`, :class:`SchemaNode`), whose validators are those of the core
+functions that ``heli sim`` uses (``plant_from_config``, ``adaptive_from_config``, ...), so a
+bad value gives the same one-line message in both, at start-up and at run time.
 """
 
 from __future__ import annotations
@@ -14,23 +15,25 @@ import signal
 import sys
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError, HeliInputError
+from heli_2dof.ros.params import ROS_BUILTIN_PARAMS
 from heli_2dof.ros.topics import JOINT_NAMES
+from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, INTS, STR, STRS, Param
 
 #: Closed-loop topics (states, references, commands).  Reliable, because lockstep must not
 #: lose a sample; depth 10 (lockstep has one sample in flight, real time keeps the newest).
@@ -43,38 +46,41 @@ QOS_RECORD = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
-#: Parameters every node may carry that the core does not know.
-ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
-
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 RCLError = _rclpy.RCLError
 
+_ROS_TYPES = {FLOAT: ParameterType.PARAMETER_DOUBLE, INT: ParameterType.PARAMETER_INTEGER,
+              BOOL: ParameterType.PARAMETER_BOOL, STR: ParameterType.PARAMETER_STRING,
+              CHOICE: ParameterType.PARAMETER_STRING, FLOATS: ParameterType.PARAMETER_DOUBLE_ARRAY,
+              INTS: ParameterType.PARAMETER_INTEGER_ARRAY, STRS: ParameterType.PARAMETER_STRING_ARRAY}
+_INT64 = (-(2**63), 2**63 - 1)
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter: its default, what it means and its accepted range.
 
-    ``low``/``high`` become a ``FloatingPointRange`` for scalar doubles; for arrays and
-    other types ``constraints`` says in words what is accepted.  Values are always checked
-    by the core validators too, which accept ints for doubles (``dynamic_typing``).
-    """
+def descriptor(p: Param, name: str | None = None) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of a schema parameter: its static type (dynamic only for
+    kind ``any``), description and unit, ``read_only`` unless tunable, the accepted values
+    as ``additional_constraints`` and, for a bounded scalar, its range."""
+    ros_type = _ROS_TYPES.get(p.kind)
+    d = ParameterDescriptor(name=name or p.name, description=p.description + (f" [{p.unit}]" if p.unit else ""),
+                            read_only=not p.tunable, additional_constraints=p.accepts(),
+                            dynamic_typing=ros_type is None)
+    if ros_type is not None:
+        d.type = ros_type
+    low = 0.0 if (p.positive or p.nonnegative) and p.low is None else p.low
+    if p.kind == FLOAT and (low is not None or p.high is not None):
+        d.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if low is None else float(low),
+            to_value=math.inf if p.high is None else float(p.high), step=0.0)]
+    elif p.kind == INT and (low is not None or p.high is not None):
+        d.integer_range = [IntegerRange(from_value=_INT64[0] if low is None else int(low),
+                                        to_value=_INT64[1] if p.high is None else int(p.high), step=0)]
+    return d
 
-    name: str
-    default: Any
-    description: str
-    read_only: bool = False
-    low: float | None = None
-    high: float | None = None
-    constraints: str = ""
 
-    def descriptor(self) -> ParameterDescriptor:
-        d = ParameterDescriptor(name=self.name, description=self.description, read_only=self.read_only,
-                                dynamic_typing=True, additional_constraints=self.constraints)
-        if (self.low is not None or self.high is not None) and isinstance(self.default, float):
-            d.floating_point_range = [FloatingPointRange(
-                from_value=-math.inf if self.low is None else float(self.low),
-                to_value=math.inf if self.high is None else float(self.high), step=0.0)]
-        return d
+def _typed(name: str, p: Param, value: Any) -> Parameter:
+    """``value`` (already checked) as a Parameter of ``p``'s declared type (also for [])."""
+    ros_type = _ROS_TYPES.get(p.kind)
+    return Parameter(name, value=value) if ros_type is None else Parameter(name, Parameter.Type(ros_type), value)
 
 
 def plain(value: Any) -> Any:
@@ -84,29 +90,94 @@ def plain(value: Any) -> Any:
     return value
 
 
-def declare(node: Node, specs: Sequence[ParamSpec], *, dynamic_prefixes: Iterable[str] = ()) -> dict[str, Any]:
-    """Declare ``specs`` on ``node`` and return ``{name: value}`` of every declared parameter.
+class SchemaNode(Node):
+    """A node whose parameters come from a schema (:mod:`heli_2dof.ros.params`).
 
-    Parameters given in the params file that are neither declared nor under one of
-    ``dynamic_prefixes`` (e.g. ``faults.`` for nested fault parameters) are rejected with a
-    :class:`ConfigError` naming the key and the valid keys.  Parameters under a dynamic
-    prefix are declared from the file with a generic descriptor.
+    :meth:`declare_schema` validates the given values with the schema *before* rclpy sees
+    them (so a bad value gets the project's message, not rclpy's), converts them to the
+    declared type (an integer where a double is declared) and declares every parameter with
+    its generated :func:`descriptor`.  Every later change (``ros2 param set``, the parameter
+    services, :meth:`set_parameters`) goes through :meth:`set_parameters_atomically`, which
+    refuses a read-only or invalid value with the schema's message before rclpy's own checks
+    run, so a refused change leaves value and descriptor (type) untouched.  Accepted values
+    reach the node's on-set callbacks converted to the declared type.
     """
-    names = {s.name for s in specs}
-    prefixes = tuple(dynamic_prefixes)
-    overrides = dict(getattr(node, "_parameter_overrides", {}))
-    unknown = sorted(k for k in overrides if k not in names and k not in ROS_BUILTIN_PARAMS and not k.startswith(prefixes))
-    if unknown:
-        raise ConfigError(
-            f"{node.get_name()}: unknown parameter {unknown[0]!r}; valid parameters are: {', '.join(sorted(names))}")
-    values = {}
-    for s in specs:
-        values[s.name] = plain(node.declare_parameter(s.name, s.default, s.descriptor()).value)
-    for k in sorted(overrides):
-        if k.startswith(prefixes) and k not in names:
-            desc = ParameterDescriptor(name=k, description="nested parameter (see docs/nodes.md)", read_only=True, dynamic_typing=True)
-            values[k] = plain(node.declare_parameter(k, overrides[k].value, desc).value)
-    return values
+
+    _schema: dict[str, tuple[str, Param]]
+
+    def declare_schema(self, section: str, params: Iterable[Param], *, defaults: Mapping[str, Any] | None = None,
+                       nested: Callable[[str], Param | None] | None = None, nested_prefix: str = "",
+                       unknown: Callable[[str], str] | None = None) -> dict[str, Any]:
+        """Declare ``params`` (and the given ``nested_prefix`` names, typed by ``nested``);
+        return ``{name: value}`` of everything declared, as plain Python values.
+
+        A given name that is neither declared nor nested is a :class:`ConfigError`
+        (``unknown(name)`` words it, default: the valid names).  ``defaults`` replaces
+        schema defaults that depend on other values (plant_sim's ``centripetal``).
+        """
+        params = list(params)
+        by_name = {p.name: p for p in params}
+        self._schema = getattr(self, "_schema", {})
+        overrides = getattr(self, "_parameter_overrides", {})
+        given = {k: plain(v.value) for k, v in overrides.items()}
+        for k in sorted(given):
+            if k in by_name or k in ROS_BUILTIN_PARAMS or (nested_prefix and k.startswith(nested_prefix)):
+                continue
+            raise ConfigError(unknown(k) if unknown else
+                              f"{self.get_name()}: unknown parameter {k!r}; valid parameters are: "
+                              f"{', '.join(sorted(by_name))}")
+        typed: dict[str, Param | None] = {k: by_name.get(k) or (nested(k) if nested else None)
+                                          for k in given if k not in ROS_BUILTIN_PARAMS}
+        for k, p in typed.items():  # validate and convert before rclpy sees the value
+            if p is not None:
+                overrides[k] = _typed(k, p, p.plain(p.parse(f"{section}.{k}", given[k])))
+        values: dict[str, Any] = {}
+        for p in params:
+            default = (defaults or {}).get(p.name, p.plain(p.default))
+            if p.name not in given and default is None:
+                continue  # no value to declare (e.g. a fault's end_s): the core's default applies
+            self._schema[p.name] = (f"{section}.{p.name}", p)
+            if isinstance(default, list) and not default:
+                # rclpy cannot infer an array type from []: declare the type (the given value, if any)
+                param = self.declare_parameter(p.name, Parameter.Type(_ROS_TYPES[p.kind]), descriptor(p))
+                values[p.name] = [] if param.value is None else plain(param.value)
+                continue
+            values[p.name] = plain(self.declare_parameter(p.name, default, descriptor(p)).value)
+        for k, p in typed.items():
+            if k in by_name:
+                continue
+            desc = descriptor(p, k) if p is not None else ParameterDescriptor(
+                name=k, description="nested parameter (docs/parameters.md)", read_only=True, dynamic_typing=True)
+            if p is not None:
+                self._schema[k] = (f"{section}.{k}", p)
+            values[k] = plain(self.declare_parameter(k, overrides[k].value, desc).value)
+        return values
+
+    def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
+        checked = []
+        for prm in parameter_list:
+            entry = getattr(self, "_schema", {}).get(prm.name)
+            if entry is None:  # rclpy's own (use_sim_time) or undeclared: rclpy answers
+                checked.append(prm)
+                continue
+            key, p = entry
+            value = plain(prm.value)
+            if not p.tunable:
+                reason = f"{key}: expected no change while the node runs (read-only: set it at start-up), got {value!r}"
+            elif prm.type_ == Parameter.Type.NOT_SET:
+                reason = f"{key}: expected {p.accepts()}, got no value (parameters cannot be undeclared)"
+            else:
+                try:
+                    checked.append(_typed(prm.name, p, p.plain(p.parse(key, value))))
+                    continue
+                except ConfigError as exc:
+                    reason = str(exc)
+            self.get_logger().warning(f"refused parameter change: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return super().set_parameters_atomically(checked)
+
+    def set_parameters(self, parameter_list: list[Parameter]) -> list[SetParametersResult]:
+        return [self.set_parameters_atomically([p]) for p in parameter_list]
 
 
 class InputGuard:

@@ -31,11 +31,13 @@ unless that state was already answered (``states_stopped``).  A non-finite ``u``
 ``non_finite``.
 
 Runtime tuning.  The adaptive gains ``k1, k2, lambda, sigma, gamma, gamma1, sigma1`` and the
-LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are not read-only.  A change is
-validated in the on-set callback by the core (``validate_gains`` / a redesign on a copy of
-the controller); a refused change returns the core's reason and changes nothing.  Accepted
-changes are applied with ``ctrl.set_gains`` at the start of the next control step
-(``gain_updates``).  Every other parameter is read-only.
+LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are the tunable parameters of the
+sections' schemas (:mod:`heli_2dof.ros.params`); every other parameter is read-only.  A
+change is checked by the schema first (:class:`~heli_2dof.ros.nodes.common.SchemaNode`: the
+project's message, and nothing changes on a refusal), then by the controller
+(``validate_gains``; for the LQR a redesign on a copy, which refuses weights without a
+stabilising gain).  Accepted changes are applied with ``ctrl.set_gains`` at the start of the
+next control step (``gain_updates``).
 """
 
 from __future__ import annotations
@@ -49,115 +51,44 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.sim.config import NODE_KEYS
+from heli_2dof.ros.params import schema
 from heli_common.errors import ConfigError
 from heli_2dof.sim.loop import control_period_ns
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,
-    ROS_BUILTIN_PARAMS,
-    ParamSpec,
+    SchemaNode,
     all_finite,
-    declare,
     node_main,
     parse_reference,
     parse_state,
     plain,
 )
 from heli_2dof.sim.scenario import build_controller
-from heli_common.validate import as_choice, as_float, as_vector
 from heli_controller import adaptive, lqr
 from heli_controller.base import Controller, RefSample, guarded_step
-from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH
-from heli_sim.params import PARAM_SETS
 
 #: Wall period of the timeout watchdog.
 WATCHDOG_PERIOD_S = 0.1
 #: How many recent references (by stamp) and answered state stamps are remembered.
 HISTORY = 64
 
-_RO = dict(read_only=True)
-_SETS = ", ".join(PARAM_SETS)
-
-
-def _node_specs(section: str) -> tuple[ParamSpec, ...]:
-    """The node-only keys of ``NODE_KEYS[section]`` (``use_sim_time`` is rclpy's own)."""
-    specs = (
-        ParamSpec("control_rate_hz", 1000.0, "control rate, Hz: sample k has the stamp k * round(1e9 / rate) ns; "
-                  "also the period of the discrete-time design", low=0.0, high=1e6, constraints="> 0, <= 1e6", **_RO),
-        ParamSpec("state_timeout_s", 0.5, "0 V when the newest reference (wall time since receipt, or its stamp "
-                  "behind the state's) or the newest state is older than this, s", low=0.0, constraints="> 0", **_RO),
-    )
-    assert {s.name for s in specs} == set(NODE_KEYS[section]) - set(ROS_BUILTIN_PARAMS)
-    return specs
-
-
-def _param_set_spec() -> ParamSpec:
-    return ParamSpec("param_set", "paper", f"nominal model the controller knows: one of {_SETS}",
-                     constraints=f"one of {_SETS}", **_RO)
+#: The sections' parameters (heli_2dof.ros.params): the core schema, param_set, the node's own.
+ADAPTIVE_SECTION = "adaptive_controller"
+LQR_SECTION = "lqr_controller"
 
 
 # --------------------------------------------------------------------------------------
 # adaptive_controller
 # --------------------------------------------------------------------------------------
-_G = adaptive.AdaptiveGains()
-_TUNE = " (runtime-tunable)"
-ADAPTIVE_SECTION = "adaptive_controller"
-ADAPTIVE_SPECS = (
-    ParamSpec("k1", _G.k1.tolist(), "K1 = diag(k1), eq. (10): alpha1 = yd' - K1 Z1" + _TUNE,
-              constraints="2 positive finite numbers"),
-    ParamSpec("k2", _G.k2.tolist(), "K2 = diag(k2), eq. (18)" + _TUNE, constraints="2 positive finite numbers"),
-    ParamSpec("lambda", _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2)" + _TUNE, low=0.0,
-              constraints="> 0"),
-    ParamSpec("sigma", _G.sigma, "leakage sigma of theta_hat, eq. (19)" + _TUNE, low=0.0, constraints=">= 0"),
-    ParamSpec("gamma", _G.gamma, "adaptation gain Gamma of theta_hat, eq. (19)" + _TUNE, low=0.0, constraints="> 0"),
-    ParamSpec("gamma1", _G.gamma1.tolist(), "Gamma1 = diag(gamma1), eq. (20)" + _TUNE,
-              constraints="2 positive finite numbers"),
-    ParamSpec("sigma1", _G.sigma1, "leakage sigma1 of eta_hat, eq. (20) (not given by the paper)" + _TUNE, low=0.0,
-              constraints=">= 0"),
-    _param_set_spec(),
-    ParamSpec("law", "proposed", "proposed (one-parameter RBF law, eq. 19) or conventional (Remark 3, full weight "
-              "matrix)", constraints="proposed | conventional", **_RO),
-    ParamSpec("printed_signs", False, "true: eqs. (19)-(20) with the printed (+) leakage signs (erratum)", **_RO),
-    ParamSpec("rbf_centers", list(PAPER_CENTERS), "1-D RBF centre values c_i (mu_i = c_i * ones(10) for diagonal)",
-              constraints="a list of finite numbers", **_RO),
-    ParamSpec("rbf_width", PAPER_WIDTH, "RBF width b, eq. (6)", low=0.0, constraints="> 0", **_RO),
-    ParamSpec("rbf_layout", "diagonal", f"RBF centre layout: one of {', '.join(LAYOUTS)}",
-              constraints=" | ".join(LAYOUTS), **_RO),
-    ParamSpec("rbf_grid_inputs", [0, 1], "grid layout: indices into phi = [X1, X2, yd, yd', yd''] spanned by the grid",
-              constraints="distinct integers in [0, 9]", **_RO),
-    ParamSpec("theta_hat0", 0.0, "theta_hat(0)", low=0.0, constraints=">= 0", **_RO),
-    ParamSpec("eta_hat0", [0.0, 0.0], "eta_hat(0) [pitch, yaw], rad/s^2 (it enters Xi, eq. 18)", constraints="2 finite numbers", **_RO),
-    ParamSpec("kappa0", 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
-              constraints="a finite number, or 2 with nussbaum_per_axis", **_RO),
-    # Sampled-data design options (heli_controller.adaptive.DesignOptions; docs/sampled_data.md).
-    ParamSpec("nussbaum_per_axis", False, "one Nussbaum argument per axis (kappa_pitch, kappa_yaw): "
-              "the two unknown control directions may differ", **_RO),
-    ParamSpec("nussbaum_scale", 1.0, "c in N = c kappa^2 cos(kappa)", low=0.0, high=1e6, constraints="> 0", **_RO),
-    ParamSpec("nussbaum_limit", 0.0, "smooth bound |N| <= limit (tanh); 0 = unbounded", low=0.0, high=1e9,
-              constraints=">= 0", **_RO),
-    ParamSpec("kappa_rate_max", 0.0, "largest rate of kappa in the sampled step, rad/s; 0 = unlimited", low=0.0,
-              high=1e9, constraints=">= 0", **_RO),
-    ParamSpec("kappa_deadzone", 0.0, "kappa' = 0 on an axis while |Z2_i| is below this, rad/s; 0 = no dead zone",
-              low=0.0, high=1e9, constraints=">= 0", **_RO),
-    ParamSpec("eta_hat_limit", 0.0, "bound |eta_hat_i| <= limit after each update; 0 = unbounded", low=0.0,
-              high=1e9, constraints=">= 0", **_RO),
-    ParamSpec("command_limit_v", 0.0, "clip the command to +-limit V; 0 = no clip", low=0.0, high=1e9,
-              constraints=">= 0", **_RO),
-    ParamSpec("anti_windup", False, "freeze the adaptive states of a clipped axis (needs command_limit_v > 0)",
-              **_RO),
-) + _node_specs(ADAPTIVE_SECTION)
-
-
 def _build_adaptive(section: str, values: dict[str, Any], period_s: float) -> Controller:
-    law = as_choice(f"{section}.law", values["law"], ("proposed", "conventional"))
+    law = values["law"]  # checked by the schema when declared
     return build_controller({ADAPTIVE_SECTION: dict(values)}, "adaptive" if law == "proposed" else "conventional",
                             period_s)
 
@@ -173,51 +104,22 @@ def _apply_adaptive(ctrl: Controller, changes: dict[str, Any]) -> None:
 # --------------------------------------------------------------------------------------
 # lqr_controller
 # --------------------------------------------------------------------------------------
-LQR_SECTION = "lqr_controller"
-_VARIANTS = " | ".join(lqr.VARIANTS)
-LQR_SPECS = (
-    ParamSpec("variant", "paper", "paper (Fig. 2 LQR with equilibrium feedforward) or ff_lqr_i (Quanser FF+LQR+I)",
-              constraints=_VARIANTS, **_RO),
-    ParamSpec("q", list(lqr.Q_PAPER_DEFAULT), "diag(Q) of variant paper, x = [theta, psi, theta', psi']" + _TUNE,
-              constraints="4 non-negative finite numbers"),
-    ParamSpec("qi", list(lqr.Q_LQRI_DEFAULT), "diag(Qi) of variant ff_lqr_i, [x, int e_theta, int e_psi]" + _TUNE,
-              constraints="6 non-negative finite numbers"),
-    ParamSpec("r", list(lqr.R_DEFAULT), "diag(R), [Vp, Vy]" + _TUNE, constraints="2 positive finite numbers"),
-    ParamSpec("integrator_limit_v", lqr.INTEGRATOR_LIMIT_V_DEFAULT,
-              "ff_lqr_i: anti-windup bound of the integral voltage, V" + _TUNE, low=0.0, constraints="> 0"),
-    _param_set_spec(),
-) + _node_specs(LQR_SECTION)
-
-
 def _build_lqr(section: str, values: dict[str, Any], period_s: float) -> Controller:
-    variant = as_choice(f"{section}.variant", values["variant"], lqr.VARIANTS)
+    variant = values["variant"]  # checked by the schema when declared
     return build_controller({LQR_SECTION: dict(values)}, "lqr" if variant == "paper" else "lqr_i", period_s)
 
 
-def _lqr_gains(section: str, ctrl: Controller, changes: dict[str, Any]) -> dict[str, Any]:
-    """Validate ``changes`` (ROS names) as lqr_from_config does; the set_gains arguments."""
-    checked = {}
-    for key, value in changes.items():
-        k = f"{section}.{key}"
-        if key == "q":
-            checked[key] = as_vector(k, value, 4, nonnegative=True)
-        elif key == "qi":
-            checked[key] = as_vector(k, value, 6, nonnegative=True)
-        elif key == "r":
-            checked[key] = as_vector(k, value, 2, positive=True)
-        elif key == "integrator_limit_v":
-            checked[key] = as_float(k, value, positive=True)
-        else:
-            raise ConfigError(f"{section}: {key!r} cannot be changed at runtime")
+def _lqr_gains(ctrl: Controller, changes: dict[str, Any]) -> dict[str, Any]:
+    """The set_gains arguments of ``changes`` (ROS names; checked by the schema on set)."""
     if isinstance(ctrl, lqr.QuanserLQRI):  # qi is its Q; q is accepted and unused
         mapping = {"qi": "q", "r": "r", "integrator_limit_v": "integrator_limit_v"}
     else:  # qi and integrator_limit_v are accepted and unused (as in lqr_from_config)
         mapping = {"q": "q", "r": "r"}
-    return {mapping[k]: v for k, v in checked.items() if k in mapping}
+    return {mapping[k]: v for k, v in changes.items() if k in mapping}
 
 
 def _validate_lqr(section: str, ctrl: Controller, changes: dict[str, Any]) -> None:
-    gains = _lqr_gains(section, ctrl, changes)
+    gains = _lqr_gains(ctrl, changes)
     if gains:
         try:
             copy.deepcopy(ctrl).set_gains(**gains)  # redesign on a copy: raises if no stabilising gain
@@ -226,7 +128,7 @@ def _validate_lqr(section: str, ctrl: Controller, changes: dict[str, Any]) -> No
 
 
 def _apply_lqr(ctrl: Controller, changes: dict[str, Any]) -> None:
-    gains = _lqr_gains(LQR_SECTION, ctrl, changes)
+    gains = _lqr_gains(ctrl, changes)
     if gains:
         ctrl.set_gains(**gains)
 
@@ -240,37 +142,33 @@ class ControllerKind:
 
     node_name: str
     section: str
-    specs: tuple[ParamSpec, ...]
-    tunable: tuple[str, ...]
     build: Callable[[str, dict[str, Any], float], Controller]
     validate: Callable[[str, Controller, dict[str, Any]], None]  # raises ConfigError
     apply: Callable[[Controller, dict[str, Any]], None]
 
 
-ADAPTIVE = ControllerKind("adaptive_controller", ADAPTIVE_SECTION, ADAPTIVE_SPECS, adaptive.TUNABLE,
-                          _build_adaptive, _validate_adaptive, _apply_adaptive)
-LQR = ControllerKind("lqr_controller", LQR_SECTION, LQR_SPECS, ("q", "qi", "r", "integrator_limit_v"),
-                     _build_lqr, _validate_lqr, _apply_lqr)
-
-for _kind, _keys in ((ADAPTIVE, adaptive.CONFIG_KEYS), (LQR, lqr.CONFIG_KEYS)):
-    assert {sp.name for sp in _kind.specs} == set(_keys) | {"param_set"} | (set(NODE_KEYS[_kind.section]) - set(ROS_BUILTIN_PARAMS))
-    assert all(not s.read_only for s in _kind.specs if s.name in _kind.tunable)
+ADAPTIVE = ControllerKind("adaptive_controller", ADAPTIVE_SECTION, _build_adaptive, _validate_adaptive,
+                          _apply_adaptive)
+LQR = ControllerKind("lqr_controller", LQR_SECTION, _build_lqr, _validate_lqr, _apply_lqr)
 
 
-class ControllerNode(Node):
+class ControllerNode(SchemaNode):
     """State + reference -> ``ctrl.step`` -> command and controller state (module docstring)."""
 
-    def __init__(self, kind: ControllerKind) -> None:
-        super().__init__(kind.node_name)
+    def __init__(self, kind: ControllerKind, **kwargs: Any) -> None:
+        super().__init__(kind.node_name, **kwargs)
         self.kind = kind
         sec = kind.section
-        values = declare(self, kind.specs)
-        rate_hz = as_float(f"{sec}.control_rate_hz", values["control_rate_hz"], positive=True, high=1e6)
-        self.state_timeout_s = as_float(f"{sec}.state_timeout_s", values["state_timeout_s"], positive=True)
+        self.schema = schema(sec)
+        self.tunable = tuple(p.name for p in self.schema.flat() if p.tunable)
+        values = self.declare_schema(sec, self.schema.flat())
+        rate_hz = values["control_rate_hz"]
+        self.state_timeout_s = values["state_timeout_s"]
         self.state_timeout_ns = int(round(self.state_timeout_s * 1e9))
         self.period_ns = control_period_ns(rate_hz)
         self.h = self.period_ns * 1e-9  # the period of run_sampled and of the discrete design
-        core = {k: v for k, v in values.items() if k not in NODE_KEYS[sec]}
+        node_only = self.schema.node_keys()
+        core = {k: v for k, v in values.items() if k not in node_only}
         self.ctrl = kind.build(sec, core, self.h)
         self.c = self.ctrl.initial_state()
 
@@ -301,7 +199,7 @@ class ControllerNode(Node):
 
     # -- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
-        changes = {p.name: plain(p.value) for p in params if p.name in self.kind.tunable}
+        changes = {p.name: plain(p.value) for p in params if p.name in self.tunable}
         if not changes:
             return SetParametersResult(successful=True)
         merged = {**self._pending, **changes}

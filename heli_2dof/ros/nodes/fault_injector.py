@@ -7,9 +7,9 @@ Each command u (stamp t_k) is answered with ``u_f = faults.apply(t_k, u)`` on
 and whenever the set of active faults changes, exactly as :mod:`heli_2dof.sim.record` writes it
 offline; nothing is published there when no fault is configured.
 
-Parameters: the nested fault groups ``faults.<name>.<key>`` of the params file (schema in
-:mod:`heli_faults.faults`), declared read-only from the file and validated by
-:func:`~heli_faults.faults.faultset_from_config`.  No fault parameters means no faults.
+Parameters: the nested fault groups ``faults.<name>.<key>`` of the params file, validated by
+:func:`~heli_faults.faults.faultset_from_config` and declared read-only from the file, each
+with the descriptor of its key in :data:`heli_faults.faults.FAULT_SCHEMA`.  No fault parameters means no faults.
 
 A command stamped earlier than the previous one starts a new run: latched ``stuck`` values
 are cleared (``FaultSet.reset``), as the offline runner does at the start of each run.
@@ -19,43 +19,51 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,
-    ROS_BUILTIN_PARAMS,
+    SchemaNode,
     all_finite,
-    declare,
     node_main,
     parse_voltage,
+    plain,
 )
+from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, schema
 from heli_2dof.sim.record import FAULT_STATE_RATE_HZ
 from heli_faults.faults import faultset_from_config
 
 NODE_NAME = "fault_injector"
 SECTION = "fault_injector"
 PREFIX = "faults."
+#: Nested groups faults.<name>.<key>, each typed by heli_faults.faults.FAULT_SCHEMA.
+SCHEMA = schema(SECTION)
 #: /heli/fault_state period in sim time (10 Hz, as heli_2dof.sim.record).
 FAULT_STATE_PERIOD_NS = int(1e9 / FAULT_STATE_RATE_HZ)
 
 
-class FaultInjectorNode(Node):
+def _unknown(name: str) -> str:
+    return (f"{SECTION}: unknown parameter {name!r}; valid parameters are faults.<name>.<key> "
+            "(docs/parameters.md)")
+
+
+class FaultInjectorNode(SchemaNode):
     """Applies the configured actuator faults to every command."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
-        unknown = sorted(k for k in explicit_overrides(self) if not k.startswith(PREFIX) and k not in ROS_BUILTIN_PARAMS)
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in ROS_BUILTIN_PARAMS}
+        unknown = sorted(k for k in given if not k.startswith(PREFIX))
         if unknown:
-            raise ConfigError(f"{SECTION}: unknown parameter {unknown[0]!r}; valid parameters are "
-                              "faults.<name>.<key> (see heli_faults.faults)")
-        values = declare(self, (), dynamic_prefixes=(PREFIX,))
-        self.faults = faultset_from_config({k: v for k, v in values.items() if k.startswith(PREFIX)}, SECTION)
+            raise ConfigError(_unknown(unknown[0]))
+        # The fault groups first, as `heli sim` checks them (types, required keys, end_s > start_s).
+        self.faults = faultset_from_config(given, SECTION)
+        self.declare_schema(SECTION, (), nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
         self.commands = 0
         self.non_finite = 0
         self.resets = 0

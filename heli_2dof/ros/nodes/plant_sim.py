@@ -24,43 +24,34 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_common.errors import ConfigError
+from heli_2dof.ros.params import schema
 from heli_2dof.sim.loop import _bounds_message, control_period_ns, sample_time
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_STATUS,
     InputGuard,
     InputRejected,
-    ParamSpec,
+    SchemaNode,
     all_finite,
-    declare,
     node_main,
     plain,
     parse_voltage,
     wall_timer,
 )
-from heli_common.validate import as_bool, as_choice, as_float, as_int
-from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP
-from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, get_param_set
-from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, PLANT_KEYS, QUANSER_ENCODER_COUNTS, QUANSER_VOLTAGE_LIMIT_V, plant_from_config
+from heli_sim.params import get_param_set
+from heli_sim.plant import PLANT_KEYS, plant_from_config
 
 NODE_NAME = "plant_sim"
-MODES = ("lockstep", "realtime")
-TIMEOUT_ACTIONS = ("zero", "hold")
-#: Parameters that may be changed while the node runs (validated in the on-set callback).
-RUNTIME_PARAMS = ("command_timeout_s", "command_timeout_action", "run_label")
 #: Bounded history of latencies (s) used for the median / p99 in the diagnostics.
 LATENCY_HISTORY = 20000
 #: Publish times of the most recent samples, for latencies of late commands (real time).
@@ -71,143 +62,33 @@ AUTOSTART_SETTLE_S = 0.2
 LOCKSTEP_RESEND_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
 
-
-
-def _k(name: str) -> str:
-    return f"{NODE_NAME}.{name}"
-
-
-def plant_specs(centripetal_default: str = "printed") -> list[ParamSpec]:
-    """The plant model parameters (:data:`heli_sim.plant.PLANT_KEYS`), defaults as in
-    :func:`heli_sim.plant.plant_from_config`.  All structural: read-only."""
-    sets = "|".join(PARAM_SETS)
-    specs = [
-        ParamSpec("param_set", "paper", f"plant parameter set (Table 2): {sets}", True, constraints=f"one of {sets}"),
-        ParamSpec("centripetal", centripetal_default,
-                  "pitch centripetal term: printed (M L, eq. 1 as printed) or quanser (M L^2); default: the param set's",
-                  True, constraints=f"one of {'|'.join(CENTRIPETAL_FORMS)}"),
-        ParamSpec("omega", [1.0, 1.0], "diag(omega): unknown control direction/gain of eq. (4) [pitch, yaw]", True,
-                  constraints="2 nonzero finite numbers"),
-        ParamSpec("delta_f", [0.0, 0.0], "model uncertainty dF = delta_f * F [pitch, yaw]", True,
-                  constraints="2 numbers in [-0.99, 10.0]"),
-        ParamSpec("delta_g", 0.0, "model uncertainty dG = delta_g * G", True, low=-0.99, high=10.0,
-                  constraints="a number in [-0.99, 10.0]"),
-        ParamSpec("integrator", "rk4", "fixed-step integrator of the physics substeps", True,
-                  constraints=f"one of {'|'.join(FIXED_STEP)}"),
-        ParamSpec("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate in Hz", True, low=0.0,
-                  constraints="> 0"),
-        ParamSpec("control_rate_hz", 1000.0, "control (sample) rate in Hz; period_ns = round(1e9 / rate)", True,
-                  low=0.0, constraints="> 0"),
-        ParamSpec("initial_state", [0.0, 0.0, 0.0, 0.0], "x(0) = [theta, psi, theta', psi'] in rad, rad/s", True,
-                  constraints="4 finite numbers"),
-        ParamSpec("saturation", False, "amplifier saturation of the applied voltage (voltage_limit_v)", True),
-        ParamSpec("voltage_limit_v", [float(v) for v in QUANSER_VOLTAGE_LIMIT_V],
-                  "amplifier limits [pitch, yaw] in V (used when saturation is true)", True,
-                  constraints="2 positive finite numbers"),
-        ParamSpec("quantization", False, "encoder quantisation of the measured angles (encoder_counts)", True),
-        ParamSpec("encoder_counts", list(QUANSER_ENCODER_COUNTS),
-                  "encoder counts per revolution [pitch, yaw] (used when quantization is true)", True,
-                  constraints="2 positive finite numbers"),
-        ParamSpec("noise_std", [0.0, 0.0, 0.0, 0.0], "measurement noise std [theta, psi, theta', psi'] (rad, rad/s)",
-                  True, constraints="4 non-negative finite numbers"),
-        ParamSpec("seed", 0, "seed of the measurement noise", True, constraints="an integer >= 0"),
-        ParamSpec("position_limit_deg", [90.0, 360.0], "state bounds |theta|, |psi| in deg; the run stops outside",
-                  True, constraints="2 positive finite numbers"),
-        ParamSpec("velocity_limit_deg_s", [2000.0, 2000.0], "state bounds |theta'|, |psi'| in deg/s", True,
-                  constraints="2 positive finite numbers"),
-        ParamSpec("continuous_method", "RK45", "solve_ivp method of continuous runs (not used by the node)", True,
-                  constraints=f"one of {'|'.join(CONTINUOUS_METHODS)}"),
-        ParamSpec("rtol", 1e-8, "solve_ivp rtol of continuous runs (not used by the node)", True, low=0.0,
-                  constraints="> 0"),
-        ParamSpec("atol", 1e-10, "solve_ivp atol of continuous runs (not used by the node)", True, low=0.0,
-                  constraints="> 0"),
-    ]
-    assert tuple(s.name for s in specs) == PLANT_KEYS
-    return specs
-
-
-def node_specs() -> list[ParamSpec]:
-    """``duration_s`` and the node-only keys of ``NODE_KEYS['plant_sim']`` (use_sim_time is rclpy's)."""
-    return [
-        ParamSpec("duration_s", 20.0, "run length in s: n = round(duration_s / h) samples", True, low=0.0, high=1e5,
-                  constraints="in (0, 1e5]"),
-        ParamSpec("mode", "lockstep", "lockstep (deterministic, waits for each command) or realtime (wall-clock paced)",
-                  True, constraints="one of lockstep|realtime"),
-        ParamSpec("real_time_factor", 1.0, "realtime mode: pace at control_rate_hz * real_time_factor", True,
-                  low=0.0, high=1000.0, constraints="in (0, 1000]"),
-        ParamSpec("command_timeout_s", 0.5,
-                  "wall time without a new applied command after which command_timeout_action applies", False,
-                  low=0.0, high=3600.0, constraints="in (0, 3600]"),
-        ParamSpec("command_timeout_action", "zero", "on a command timeout: zero (0 V) or hold (the last command)",
-                  False, constraints="one of zero|hold"),
-        ParamSpec("autostart", True, "start when wait_for_subscribers subscribers and an input publisher are seen",
-                  True),
-        ParamSpec("wait_for_subscribers", 1, "autostart: subscribers needed on the state topic", True,
-                  constraints="an integer in [0, 1000]"),
-        ParamSpec("publish_clock", True, "publish /clock (sim time t_k) with every sample", True),
-        ParamSpec("run_label", "", "controller name reported in the heli/run status ('' = not reported)", False),
-    ]
-
-
-def _as_str(key: str, value: Any) -> str:
-    # heli_common.validate has no string helper; same message style as its helpers.
-    if not isinstance(value, str):
-        raise ConfigError(f"{key}: expected a string, got {value!r}")
-    return value
-
-
-def _validate_runtime(name: str, value: Any) -> Any:
-    if name == "command_timeout_s":
-        return as_float(_k(name), value, positive=True, high=3600.0)
-    if name == "command_timeout_action":
-        return as_choice(_k(name), value, TIMEOUT_ACTIONS)
-    if name == "run_label":
-        return _as_str(_k(name), value)
-    raise KeyError(name)
-
-
-NODE_DEFAULTS = {s.name: s.default for s in node_specs()}
-
-
-def _node_settings(values: dict[str, Any]) -> dict[str, Any]:
-    """Validate the node-only keys present in ``values``; returns them cleaned."""
-    checks = {
-        "duration_s": lambda v: as_float(_k("duration_s"), v, positive=True, high=1e5),
-        "mode": lambda v: as_choice(_k("mode"), v, MODES),
-        "real_time_factor": lambda v: as_float(_k("real_time_factor"), v, positive=True, high=1000.0),
-        "autostart": lambda v: as_bool(_k("autostart"), v),
-        "wait_for_subscribers": lambda v: as_int(_k("wait_for_subscribers"), v, low=0, high=1000),
-        "publish_clock": lambda v: as_bool(_k("publish_clock"), v),
-    }
-    out = {}
-    for name, value in values.items():
-        out[name] = _validate_runtime(name, value) if name in RUNTIME_PARAMS else checks[name](value)
-    return out
+SCHEMA = schema(NODE_NAME)
+#: Parameters that may be changed while the node runs (validated by the schema on set).
+RUNTIME_PARAMS = tuple(p.name for p in SCHEMA.node if p.tunable)
+#: The node's own keys and duration_s: attributes of the node.
+_NODE_PARAMS = (*SCHEMA.run, *SCHEMA.node)
 
 
 def _fmt_ms(values: np.ndarray, q: float) -> str:
     return f"{float(np.percentile(values, q)) * 1e3:.3f}" if values.size else "n/a"
 
 
-class PlantSim(Node):
+class PlantSim(SchemaNode):
     """The plant node.  Counters are attributes (``steps``, ``command_timeouts``,
     ``deadline_misses``, ``stale_commands``, ``latencies_s``, ``guard.rejected``) for tests."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         overrides = {k: plain(p.value) for k, p in getattr(self, "_parameter_overrides", {}).items()}
-        # Validate the given values with the core validators *before* declaring them, so a
-        # bad value gives the same one-line message as `heli sim` (rclpy's range check in
-        # declare_parameter would otherwise answer first, in its own words).
+        # The whole model section first, as `heli sim` checks it (cross-key checks included).
         plant_from_config({k: v for k, v in overrides.items() if k in PLANT_KEYS})
-        _node_settings({k: v for k, v in overrides.items() if k in NODE_DEFAULTS})
         # The default of `centripetal` is the form of the chosen parameter set, so that
         # passing the declared value to plant_from_config equals leaving it out.
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
-        values = declare(self, plant_specs(centripetal) + node_specs())
+        values = self.declare_schema(NODE_NAME, SCHEMA.flat(), defaults={"centripetal": centripetal})
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
-        for name, value in _node_settings({k: values[k] for k in NODE_DEFAULTS}).items():
-            setattr(self, name, value)
+        for p in _NODE_PARAMS:
+            setattr(self, p.name, p.parse(f"{NODE_NAME}.{p.name}", values[p.name]))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         # Sampling exactly as run_sampled.
@@ -275,13 +156,8 @@ class PlantSim(Node):
             self.destroy_timer(timer)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        new = {}
-        for p in params:
-            if p.name in RUNTIME_PARAMS:
-                try:
-                    new[p.name] = _validate_runtime(p.name, p.value)
-                except ConfigError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
+        # Values arrive checked by the schema (SchemaNode.set_parameters_atomically).
+        new = {p.name: plain(p.value) for p in params if p.name in RUNTIME_PARAMS}
         for name, value in new.items():
             setattr(self, name, value)
         if "command_timeout_s" in new and self._timeout_timer is not None:

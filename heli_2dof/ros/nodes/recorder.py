@@ -27,19 +27,16 @@ import sys
 from collections import Counter
 from typing import Any
 
-from rclpy.node import Node
-
 from heli_2dof import RECORDER
 from heli_2dof.ros import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, ParamSpec, StatusReporter, declare, node_main
-from heli_common.validate import as_bool, as_choice, as_float
+from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, node_main
+from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_bag.schema import message_class
 
 NAME = "recorder"
-COMPRESSIONS = ("zstd", "lz4", "none")
 #: Topics the publishers offer with QOS_STATUS (reliable, keep-last 100); the rest QOS_LOOP.
 _STATUS_TOPICS = frozenset({tp.FAULT_STATE, tp.CONTROLLER_STATE, tp.DIAGNOSTICS})
 _LOOP_TOPICS = frozenset({tp.JOINT_STATES, tp.CLOCK, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED,
@@ -51,17 +48,7 @@ _TIME_LE = struct.Struct("<iI")
 _TIME_BE = struct.Struct(">iI")
 _NS = 1_000_000_000
 
-SPECS = (
-    ParamSpec("bag", "", "bag directory to write (rosbag2, MCAP storage); required", read_only=True,
-              constraints="a directory path; it must not exist or be empty unless overwrite is true"),
-    ParamSpec("topics", list(tp.TYPES), "topics to record (names of the topic contract, DESIGN.md section 5)",
-              read_only=True, constraints=f"a non-empty subset of: {', '.join(tp.TYPES)}"),
-    ParamSpec("flush_period_s", 1.0, "flush the bag to disk at least once per this span of log time (s, data time)",
-              read_only=True, low=0.0, constraints="> 0"),
-    ParamSpec("compression", "zstd", "MCAP chunk compression", read_only=True,
-              constraints=f"one of: {', '.join(COMPRESSIONS)}"),
-    ParamSpec("overwrite", False, "replace an existing bag at `bag`", read_only=True),
-)
+SCHEMA = schema(NAME)
 
 
 def cdr_stamp_ns(data: bytes | bytearray | memoryview) -> int:
@@ -85,16 +72,7 @@ def cdr_stamp_ns(data: bytes | bytearray | memoryview) -> int:
     return sec * _NS + nanosec
 
 
-def _check_topics(value: Any) -> list[str]:
-    if isinstance(value, str) or not isinstance(value, list) or not value or not all(isinstance(t, str) for t in value):
-        raise ConfigError(f"{NAME}.topics: expected a non-empty list of topic names, got {value!r}")
-    unknown = [t for t in value if t not in tp.TYPES]
-    if unknown:
-        raise ConfigError(f"{NAME}.topics: unknown topic {unknown[0]!r}; valid topics are: {', '.join(tp.TYPES)}")
-    return list(dict.fromkeys(value))
-
-
-class Recorder(Node):
+class Recorder(SchemaNode):
     """Subscribe (raw) to the configured topics and write them to one bag."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -103,14 +81,11 @@ class Recorder(Node):
         self._bag: BagWriter | None = None
         self._subs: list[tuple[Any, str]] = []
         self.exit_code = 0
-        p = declare(self, SPECS)
-        bag = p["bag"]
-        if not isinstance(bag, str) or not bag.strip():
-            raise ConfigError(f"{NAME}.bag: expected a bag directory path")
-        topics = _check_topics(p["topics"])
-        self._flush_ns = int(round(as_float(f"{NAME}.flush_period_s", p["flush_period_s"], positive=True) * _NS))
-        compression = as_choice(f"{NAME}.compression", p["compression"], COMPRESSIONS)
-        overwrite = as_bool(f"{NAME}.overwrite", p["overwrite"])
+        p = self.declare_schema(NAME, SCHEMA.flat())
+        for param in SCHEMA.node:  # the defaults too (an empty bag is an error)
+            p[param.name] = param.parse(f"{NAME}.{param.name}", p[param.name])
+        bag, topics, overwrite, compression = p["bag"], p["topics"], p["overwrite"], p["compression"]
+        self._flush_ns = int(round(p["flush_period_s"] * _NS))
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type

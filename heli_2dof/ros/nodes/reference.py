@@ -7,11 +7,12 @@ one ``trajectory_msgs/JointTrajectory`` stamped t_k whose single point holds yd,
 runs are bit-identical to ``heli sim --mode sampled``.
 
 Parameters: ``type`` and the union of the keys of all reference types
-(:mod:`heli_reference.references`), all read-only.  Only ``type`` and the keys given
+(:data:`heli_reference.references.REFERENCE_SCHEMA`), all read-only.  Only the keys given
 explicitly (params file or ``-p``) are passed to
 :func:`~heli_reference.references.reference_from_config`, so a key that does not belong to
 the chosen type is an error there, and each type keeps its own defaults (``amplitude_deg``
-defaults to [10, 15] for ``sine`` but [4, 6] for ``multisine``).
+defaults to [10, 15] for ``sine`` but [4, 6] for ``multisine``); the keys of the chosen type
+are declared with those defaults, the other types' keys with the first type's.
 """
 
 from __future__ import annotations
@@ -21,37 +22,16 @@ from trajectory_msgs.msg import JointTrajectory
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.ros.nodes.common import QOS_LOOP, InputRejected, ParamSpec, all_finite, declare, node_main
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
-from heli_reference.references import REFERENCE_TYPES, reference_from_config
-from rclpy.node import Node
+from heli_2dof.ros.nodes.common import QOS_LOOP, InputRejected, SchemaNode, all_finite, node_main, plain
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
+from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, schema
+from heli_reference.references import REFERENCE_SCHEMA, reference_from_config
 
 NODE_NAME = "reference"
 SECTION = "reference"
 
-_TYPES = ", ".join(REFERENCE_TYPES)
-_RO = dict(read_only=True)
-
-#: Every key of every reference type (heli_reference.references._SPECS); the defaults are
-#: those of the sine type where keys are shared, and otherwise of the type that has the key.
-SPECS = (
-    ParamSpec("type", "sine", f"reference type: one of {_TYPES}", constraints=f"one of {_TYPES}", **_RO),
-    ParamSpec("amplitude_deg", [10.0, 15.0], "amplitude [pitch, yaw] in deg (all types; default [4, 6] for multisine, "
-              "per component)", constraints="2 finite numbers", **_RO),
-    ParamSpec("offset_deg", [0.0, 0.0], "offset [pitch, yaw] in deg (all types)", constraints="2 finite numbers", **_RO),
-    ParamSpec("frequency_rad_s", [1.0, 1.0], "sine: angular frequency [pitch, yaw] in rad/s",
-              constraints="2 positive finite numbers", **_RO),
-    ParamSpec("phase_rad", [0.0, 0.0], "sine: phase [pitch, yaw] in rad", constraints="2 finite numbers", **_RO),
-    ParamSpec("step_time_s", 1.0, "step: time at which the blend starts, s", low=0.0, **_RO),
-    ParamSpec("rise_time_s", 1.0, "step, square: duration of the quintic blend, s (square: < period_s / 2)",
-              low=0.0, **_RO),
-    ParamSpec("period_s", 10.0, "square: period, s", low=0.0, **_RO),
-    ParamSpec("frequencies_rad_s", [0.5, 1.0, 2.0], "multisine: component frequencies in rad/s (shared by both axes)",
-              constraints="a list of positive finite numbers", **_RO),
-    ParamSpec("f0_hz", 0.05, "chirp: start frequency, Hz", low=0.0, **_RO),
-    ParamSpec("f1_hz", 0.5, "chirp: frequency at duration_s and after, Hz", low=0.0, **_RO),
-    ParamSpec("duration_s", 20.0, "chirp: sweep duration, s", low=0.0, **_RO),
-)
+#: ``type`` and every key of every reference type (heli_reference.references.REFERENCE_SCHEMA).
+SCHEMA = schema(SECTION)
 
 
 def parse_clock(msg: ClockMsg) -> int:
@@ -62,15 +42,17 @@ def parse_clock(msg: ClockMsg) -> int:
     return m.stamp_ns(t)
 
 
-class ReferenceNode(Node):
+class ReferenceNode(SchemaNode):
     """Answers each ``/clock`` with the reference at that time."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
-        values = declare(self, SPECS)
-        given = explicit_overrides(self)
-        cfg = {k: values[k] for k in values if k in given or k == "type"}
-        self.reference = reference_from_config(cfg, SECTION)
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in ROS_BUILTIN_PARAMS}
+        # As `heli sim` reads the section: only the given keys, so a key of another type is an
+        # error and each type keeps its own defaults (which are also the declared ones).
+        self.reference = reference_from_config(given, SECTION)
+        own = REFERENCE_SCHEMA.section(self.reference.kind).params
+        self.declare_schema(SECTION, SCHEMA.flat(), defaults={p.name: p.plain(p.default) for p in own})
         self.published = 0
         self.non_finite = 0
         self.inputs = GuardedInputs(self)

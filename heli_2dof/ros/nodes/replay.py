@@ -43,7 +43,6 @@ from collections.abc import Callable
 from typing import Any
 
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
@@ -51,7 +50,8 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros import playback as pb
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import QOS_LOOP, ParamSpec, declare, node_main, wall_timer
+from heli_2dof.ros.nodes.common import QOS_LOOP, SchemaNode, node_main, wall_timer
+from heli_2dof.ros.params import schema
 
 NAME = "replay"
 #: Period of the publishing timer (steady wall clock).
@@ -60,25 +60,7 @@ TICK_S = 0.001
 SETTLE_S = 0.5
 _NS = 1_000_000_000
 
-SPECS = (
-    ParamSpec("bag", "", "bag to replay: a rosbag2 bag directory or its .mcap file; required", read_only=True,
-              constraints="an existing, closed bag"),
-    ParamSpec("rate", 1.0, "replay speed factor: 2.0 replays twice as fast as recorded", read_only=True, low=0.0,
-              constraints="> 0"),
-    ParamSpec("start_offset_s", 0.0, "start this much bag time after the bag's start, s", read_only=True, low=0.0,
-              constraints=">= 0 and at most the bag's duration"),
-    ParamSpec("topics", [], "bag topics to replay (empty: all of them)", read_only=True,
-              constraints="a list of the bag's topic names"),
-    ParamSpec("loop", False, "at the end of the bag start again from start_offset_s (until Ctrl-C)", read_only=True),
-    ParamSpec("clock", False, "publish /clock (rosgraph_msgs/Clock) with the bag time; the bag's own /clock is "
-              "then not replayed", read_only=True),
-    ParamSpec("clock_rate_hz", 0.0, "/clock ticks per second of wall time; 0: one tick at each log time, just "
-              "before the messages logged at that time", read_only=True, low=0.0,
-              constraints=">= 0; > 0 only with clock"),
-    ParamSpec("wait_for_subscribers_s", 0.0, "wait up to this long (wall s) for a subscriber on every published topic "
-              "before starting, and for their acknowledgements at the end; 0: do not wait (as ros2 bag play)",
-              read_only=True, low=0.0, constraints=">= 0"),
-)
+SCHEMA = schema(NAME)
 
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
@@ -91,7 +73,7 @@ def rclpy_qos(spec: dict[str, Any]) -> QoSProfile:
                       durability=_DURABILITY[spec["durability"]])
 
 
-class Replay(Node):
+class Replay(SchemaNode):
     """Publish the bag's messages at their scheduled wall times (module docstring)."""
 
     def __init__(self, *, progress: Callable[[float], None] | None = None, standalone: bool = True,
@@ -115,7 +97,7 @@ class Replay(Node):
         self._reader = None
         self._next: pb.Event | None = None
         self._progress = progress
-        p = declare(self, SPECS)
+        p = self.declare_schema(NAME, SCHEMA.flat())
         bag = p["bag"]
         if not isinstance(bag, str) or not bag.strip():
             raise ConfigError(f"{NAME}.bag: expected the path of a bag (a rosbag2 directory or .mcap file)")

@@ -1,0 +1,328 @@
+"""The parameters of every node: each node section's schema, and ``docs/parameters.md`` from it.
+
+A node's section (``<node>: ros__parameters:`` of a config file) is:
+
+* ``core``: the schema of the maths the node runs, defined next to that maths
+  (:data:`heli_sim.plant.PLANT_SCHEMA`, :data:`heli_controller.adaptive.ADAPTIVE_SCHEMA`,
+  :data:`heli_controller.lqr.LQR_SCHEMA`, :data:`heli_reference.references.REFERENCE_SCHEMA`,
+  :data:`heli_faults.faults.FAULT_SCHEMA` for each ``faults.<name>`` group);
+* ``run``: keys that ``heli sim`` reads besides the core (``plant_sim.duration_s``, the
+  controllers' ``param_set``);
+* ``node``: keys that only the node reads (timing, safety, lifecycle, the recorder's bag);
+  ``heli sim`` ignores them.
+
+Everything else is generated from these definitions (heli_common.schema): the core's
+``*_from_config`` parsing, the nodes' declarations and ``ParameterDescriptor`` s and their
+runtime validation (:mod:`heli_2dof.ros.nodes.common`), and ``docs/parameters.md``::
+
+    python -m heli_2dof.ros.params            # print docs/parameters.md
+    python -m heli_2dof.ros.params --write    # write it
+    python -m heli_2dof.ros.params --check    # exit 1 if the committed file differs
+
+This module imports no rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from heli_2dof.ros import topics as tp
+from heli_common.errors import ConfigError
+from heli_common.schema import BOOL, CHOICE, FLOAT, INT, STR, STRS, Param, Section, Variants
+from heli_controller.adaptive import ADAPTIVE_SCHEMA
+from heli_controller.lqr import LQR_SCHEMA
+from heli_faults.faults import FAULT_SCHEMA
+from heli_reference.references import REFERENCE_SCHEMA
+from heli_sim.params import PARAM_SETS
+from heli_sim.plant import PLANT_SCHEMA
+
+#: Parameters rclpy declares on every node itself; a section may set them, the core ignores them.
+ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
+
+
+@dataclass(frozen=True)
+class NodeSchema:
+    """One node section: the core schema it runs, and the keys of ``heli sim`` and the node."""
+
+    name: str
+    core: Section | Variants | None
+    run: tuple[Param, ...] = ()
+    node: tuple[Param, ...] = ()
+    #: For a core of nested groups (fault_injector): the group prefix, ``faults``.
+    groups: str = ""
+    description: str = ""
+
+    def flat(self) -> tuple[Param, ...]:
+        """The parameters the node declares under their own names (nested groups excluded)."""
+        core: tuple[Param, ...] = ()
+        if isinstance(self.core, Section):
+            core = self.core.params
+        elif isinstance(self.core, Variants) and not self.groups:
+            core = self.core.union()
+        return (*core, *self.run, *self.node)
+
+    def param(self, name: str) -> Param | None:
+        """The definition of a declared name (``faults.<group>.<key>`` for nested groups)."""
+        for p in self.flat():
+            if p.name == name:
+                return p
+        if self.groups and name.startswith(self.groups + "."):
+            parts = name.split(".")
+            if len(parts) == 3 and isinstance(self.core, Variants):
+                return self.core.param(parts[2])
+        return None
+
+    def node_keys(self) -> tuple[str, ...]:
+        """Keys that only the node reads (its own and rclpy's): what ``heli sim`` drops."""
+        return (*ROS_BUILTIN_PARAMS, *(p.name for p in self.node))
+
+    def variants_at(self, path: tuple[str, ...]) -> Variants | None:
+        """The :class:`Variants` whose group sits at ``path`` in the section (``()`` for the
+        reference, ``("faults", <name>)`` for a fault), else None."""
+        if not isinstance(self.core, Variants):
+            return None
+        if not self.groups and path == ():
+            return self.core
+        if self.groups and len(path) == 2 and path[0] == self.groups:
+            return self.core
+        return None
+
+
+def _positive_rate(default: float, what: str) -> Param:
+    return Param("control_rate_hz", FLOAT, default, what, unit="Hz", positive=True, high=1e6)
+
+
+_STATE_TIMEOUT = Param("state_timeout_s", FLOAT, 0.5, "0 V when the newest reference (wall time since receipt, or "
+                       "its stamp behind the state's) or the newest state is older than this", unit="s",
+                       positive=True)
+_CONTROLLER_NODE = (
+    _positive_rate(1000.0, "control rate: sample k has the stamp k * round(1e9 / rate) ns; also the period of "
+                   "the discrete-time design"),
+    _STATE_TIMEOUT,
+)
+
+
+def _param_set(what: str) -> Param:
+    return Param("param_set", CHOICE, "paper", what, choices=tuple(PARAM_SETS),
+                 default_text="paper (heli sim: the plant's param_set)")
+
+
+def _parse_bag(key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{key}: expected a bag directory path, got {value!r}")
+    return value
+
+
+def _parse_topics(key: str, value: Any) -> list[str]:
+    if isinstance(value, str) or not isinstance(value, list) or not value or not all(isinstance(t, str) for t in value):
+        raise ConfigError(f"{key}: expected a non-empty list of topic names, got {value!r}")
+    unknown = [t for t in value if t not in tp.TYPES]
+    if unknown:
+        raise ConfigError(f"{key}: unknown topic {unknown[0]!r}; valid topics are: {', '.join(tp.TYPES)}")
+    return list(dict.fromkeys(value))
+
+
+COMPRESSIONS = ("zstd", "lz4", "none")
+MODES = ("lockstep", "realtime")
+TIMEOUT_ACTIONS = ("zero", "hold")
+
+SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
+    NodeSchema(
+        "plant_sim", PLANT_SCHEMA,
+        run=(Param("duration_s", FLOAT, 20.0, "run length: n = round(duration_s / h) samples", unit="s",
+                   positive=True, high=1e5),),
+        node=(
+            Param("mode", CHOICE, "lockstep", "lockstep (deterministic, waits for each command) or realtime "
+                  "(wall-clock paced)", choices=MODES),
+            Param("real_time_factor", FLOAT, 1.0, "realtime mode: pace at control_rate_hz * real_time_factor",
+                  positive=True, high=1000.0),
+            Param("command_timeout_s", FLOAT, 0.5, "wall time without a new applied command after which "
+                  "command_timeout_action applies", unit="s", positive=True, high=3600.0, tunable=True),
+            Param("command_timeout_action", CHOICE, "zero", "on a command timeout: zero (0 V) or hold (the last "
+                  "command)", choices=TIMEOUT_ACTIONS, tunable=True),
+            Param("autostart", BOOL, True, "start when wait_for_subscribers subscribers and an input publisher "
+                  "are seen"),
+            Param("wait_for_subscribers", INT, 1, "autostart: subscribers needed on the state topic", low=0,
+                  high=1000),
+            Param("publish_clock", BOOL, True, "publish /clock (sim time t_k) with every sample"),
+            Param("run_label", STR, "", "controller name reported in the heli/run status ('' = not reported)",
+                  tunable=True),
+        ),
+        description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
+    ),
+    NodeSchema("reference", REFERENCE_SCHEMA,
+               description="the reference generator (`reference` node). Keys of other types than `type` are "
+                           "an error; each type has its own defaults"),
+    NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults",
+               description="the actuator faults (`fault_injector` node): one nested group "
+                           "`faults.<name>.<key>` per fault (<name>: letters, digits, _); no group = no fault"),
+    NodeSchema("adaptive_controller", ADAPTIVE_SCHEMA,
+               run=(_param_set("nominal model (F, G) the controller knows"),), node=_CONTROLLER_NODE,
+               description="the adaptive controller (`adaptive_controller` node; `--controller adaptive|"
+                           "conventional`)"),
+    NodeSchema("lqr_controller", LQR_SCHEMA,
+               run=(_param_set("nominal model the design linearises"),), node=_CONTROLLER_NODE,
+               description="the LQR baselines (`lqr_controller` node; `--controller lqr|lqr_i`)"),
+    NodeSchema("recorder", None, node=(
+        Param("bag", STR, "", "bag directory to write (rosbag2, MCAP storage)", parser=_parse_bag, required=True,
+              accepts_text="a directory path; it must not exist or be empty unless overwrite is true"),
+        Param("topics", STRS, list(tp.TYPES), "topics to record (names of the topic contract)",
+              parser=_parse_topics, accepts_text="a non-empty subset of: " + ", ".join(tp.TYPES),
+              default_text="every topic of the contract"),
+        Param("flush_period_s", FLOAT, 1.0, "flush the bag to disk at least once per this span of log time",
+              unit="s (data time)", positive=True),
+        Param("compression", CHOICE, "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
+        Param("overwrite", BOOL, False, "replace an existing bag at `bag`"),
+    ), description="the bag recorder (`recorder` node only; `heli sim` writes its bag itself)"),
+    NodeSchema("replay", None, node=(
+        Param("bag", STR, "", "bag to replay: a rosbag2 bag directory or its .mcap file", required=True,
+              accepts_text="an existing, closed bag"),
+        Param("rate", FLOAT, 1.0, "replay speed factor: 2.0 replays twice as fast as recorded", positive=True),
+        Param("start_offset_s", FLOAT, 0.0, "start this much bag time after the bag's start", unit="s",
+              nonnegative=True, note="at most the bag's duration"),
+        Param("topics", STRS, [], "bag topics to replay (empty: all of them)",
+              accepts_text="a list of the bag's topic names"),
+        Param("loop", BOOL, False, "at the end of the bag start again from start_offset_s (until Ctrl-C)"),
+        Param("clock", BOOL, False, "publish /clock (rosgraph_msgs/Clock) with the bag time; the bag's own /clock "
+              "is then not replayed"),
+        Param("clock_rate_hz", FLOAT, 0.0, "/clock ticks per second of wall time; 0: one tick at each log time, "
+              "just before the messages logged at that time", unit="Hz", nonnegative=True, note="> 0 only with clock"),
+        Param("wait_for_subscribers_s", FLOAT, 0.0, "wait up to this long for a subscriber on every published topic "
+              "before starting, and for their acknowledgements at the end; 0: do not wait (as ros2 bag play)",
+              unit="s (wall)", nonnegative=True),
+    ), description="the bag player (`replay` node and `heli replay`; not a section of the config files)"),
+)}
+
+
+def schema(node: str) -> NodeSchema:
+    return SCHEMAS[node]
+
+
+def node_keys(node: str) -> tuple[str, ...]:
+    """Keys of ``node``'s section that only the node reads (``heli sim`` ignores them)."""
+    s = SCHEMAS.get(node)
+    return s.node_keys() if s is not None else ROS_BUILTIN_PARAMS
+
+
+# --------------------------------------------------------------------------------------
+# docs/parameters.md
+# --------------------------------------------------------------------------------------
+DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
+
+_HEAD = """# Parameters
+
+Generated by `python -m heli_2dof.ros.params --write` from the parameter schemas
+(`heli_common/schema.py`; each section's schema sits next to the code that reads it, see
+`heli_2dof/ros/params.py`). Do not edit by hand: the test suite checks this file against the
+schemas, and that every key of `config/paper.yaml` and `config/realtime.yaml` is in it.
+
+A config file has one `<node>: ros__parameters:` section per node; `heli sim` and the node
+graph read the same file. `--set NODE.PARAM=VALUE` overrides one key (VALUE is YAML).
+
+- **tunable**: may be changed while the node runs (`ros2 param set`); every other parameter is
+  read-only once the node has started.
+- Every value is checked by the schema, at start-up and on every runtime change, with one
+  message format: `section.key: expected <accepted>, got <value>`. A bad value at start-up is
+  one line on stderr and exit status 2; a refused runtime change returns that line as the
+  reason and changes nothing.
+- ROS types are static: integers are accepted where a double is declared and converted, and
+  `ros2 param describe` always shows the declared type.
+- Where a scalar has a range, its `ParameterDescriptor` carries it
+  (`floating_point_range` / `integer_range`); `additional_constraints` holds the
+  "accepted" column.
+- Switching a type with `--set` (`--set reference.type=step`,
+  `--set fault_injector.faults.<name>.type=bias_step`) drops the keys that came from the file
+  and do not belong to the new type; keys given with `--set` are always kept (and checked).
+- `use_sim_time` (rclpy's own) is accepted in every section and ignored by `heli sim`.
+"""
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _table(params, prefix: str = "", *, where: bool = False) -> list[str]:
+    cols = ["parameter", "type", "shape", "default", "accepted", "unit", "tunable"] + (["where"] if where else []) + \
+        ["description"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join(["---"] * len(cols)) + "|"]
+    for p, origin in params:
+        cells = [f"`{prefix}{p.name}`", p.type_name(), p.shape(), f"`{p.default_doc()}`",
+                 _cell(p.accepts()), p.unit or "-", "yes" if p.tunable else "no"]
+        if where:
+            cells.append(origin)
+        cells.append(_cell(p.description))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _variant_lines(v: Variants, prefix: str) -> list[str]:
+    lines = ["", f"`{prefix}type`: one of {', '.join(f'`{k}`' for k in v.variants)}"
+                 f"{'' if v.selector.required else f' (default `{v.selector.default_doc()}`)'}; "
+                 f"{_cell(v.selector.description)}.", ""]
+    if v.common:
+        lines += ["Keys of every type:", ""] + _table([(p, "") for p in v.common], prefix) + [""]
+    for kind, params in v.variants.items():
+        if params:
+            lines += [f"Type `{kind}`:", ""] + _table([(p, "") for p in params], prefix) + [""]
+        else:
+            lines += [f"Type `{kind}`: no keys of its own.", ""]
+    return lines
+
+
+def markdown() -> str:
+    """The text of ``docs/parameters.md``."""
+    out = [_HEAD]
+    for s in SCHEMAS.values():
+        out += [f"## `{s.name}`", "", f"{s.description[0].upper()}{s.description[1:]}."]
+        if isinstance(s.core, Variants):
+            out += _variant_lines(s.core, f"{s.groups}.<name>." if s.groups else "")
+        rows = []
+        if isinstance(s.core, Section):
+            rows += [(p, "core") for p in s.core.params]
+        rows += [(p, "heli sim + node") for p in s.run] + [(p, "node only") for p in s.node]
+        if rows:
+            if isinstance(s.core, Variants):
+                out += ["Node keys:", ""]
+            else:
+                out += [""]
+            out += _table(rows, where=True) + [""]
+        else:
+            out += [""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def documented_keys(node: str) -> set[str]:
+    """Every key of ``node``'s section in docs/parameters.md (nested keys as ``faults.*.key``)."""
+    s = SCHEMAS[node]
+    keys = {p.name for p in s.flat()} | set(ROS_BUILTIN_PARAMS)
+    if s.groups and isinstance(s.core, Variants):
+        keys |= {f"{s.groups}.*.{p.name}" for p in s.core.union()}
+    return keys
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m heli_2dof.ros.params", description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--write", action="store_true", help=f"write {DOC_PATH.name}")
+    g.add_argument("--check", action="store_true", help=f"exit 1 if {DOC_PATH.name} differs from the schemas")
+    args = ap.parse_args(argv)
+    text = markdown()
+    if args.write:
+        DOC_PATH.write_text(text, encoding="utf-8")
+        return 0
+    if args.check:
+        current = DOC_PATH.read_text(encoding="utf-8") if DOC_PATH.is_file() else ""
+        if current != text:
+            print(f"{DOC_PATH}: out of date; run python -m heli_2dof.ros.params --write", file=sys.stderr)
+            return 1
+        return 0
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
