@@ -60,7 +60,7 @@ Parser = Callable[[str, Any], Any]
 
 
 def _num(x: float) -> str:
-    return repr(float(x)) if isinstance(x, float) else str(x)
+    return f"{x:g}" if isinstance(x, float) else str(x)
 
 
 @dataclass(frozen=True)

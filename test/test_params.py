@@ -65,7 +65,7 @@ def test_every_key_of_every_shipped_config_is_documented(path):
 
 def test_schema_words_and_parsing():
     p = Param("x", FLOAT, 1.0, "a gain", positive=True, high=10.0)
-    assert p.accepts() == "a finite number in (0, 10.0]"
+    assert p.accepts() == "a finite number in (0, 10]"
     assert p.parse("s.x", 2) == 2.0 and isinstance(p.parse("s.x", 2), float)
     with pytest.raises(ConfigError, match=r"^s\.x: expected a positive number \(> 0\), got 0$"):
         p.parse("s.x", 0)
@@ -77,6 +77,14 @@ def test_schema_words_and_parsing():
     assert sec.parse({"x": 3}, defaults=True) == {"x": 3.0, "v": pytest.approx([1.0, 1.0])}
     with pytest.raises(ConfigError, match=r"^s: unknown key 'y'; valid keys are: v, x$"):
         sec.parse({"y": 1})
+
+
+def test_schemas_load_without_rclpy():
+    code = ("import sys, heli_common.schema, heli_sim.plant, heli_controller.adaptive, heli_controller.lqr, "
+            "heli_faults.faults, heli_reference.references, heli_2dof.ros.params, heli_2dof.sim.config; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rcl_interfaces')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)
 
 
 def test_reference_schema_defaults_are_the_classes_defaults():
