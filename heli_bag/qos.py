@@ -19,6 +19,7 @@ from typing import Any
 
 import yaml
 
+from heli_common import yamlio
 from heli_bag.errors import BagError
 
 __all__ = ["QOS_RELIABLE", "QOS_SENSOR", "QOS_TRANSIENT_LOCAL", "parse_qos_profiles", "qos_profile"]
@@ -72,7 +73,7 @@ def parse_qos_profiles(text: str) -> list[dict[str, Any]]:
     if not text.strip():
         return []
     try:
-        profiles = yaml.safe_load(text)
+        profiles = yamlio.load(text)
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise BagError(f"offered_qos_profiles: not valid YAML ({first})") from None

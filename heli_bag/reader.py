@@ -28,8 +28,9 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.summary import Summary
 
+from heli_common import yamlio
 from heli_bag.errors import BagError
-from heli_bag.schema import message_class
+from heli_bag.schema import _cut, message_class
 
 __all__ = ["BagReader"]
 
@@ -52,8 +53,11 @@ except ImportError:  # pragma: no cover - a dependency of mcap
 
 
 def _first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its type's name if empty), at most 200
+    characters: a message can quote bytes of a damaged file."""
     text = str(exc).strip()
-    return (text.splitlines()[0] if text else "") or type(exc).__name__
+    line = (text.splitlines()[0] if text else "") or type(exc).__name__
+    return line if len(line) <= 200 else line[:197] + "..."
 
 
 def recover_hint(path: str | os.PathLike[str]) -> str:
@@ -110,13 +114,18 @@ def _check_info(info: Any, where: str) -> dict[str, Any]:
     return info
 
 
+#: Longest metadata.yaml (or embedded rosbag2 record) that is parsed: a bag's metadata is a
+#: few kB per topic and per file; a larger one is refused as damaged (heli_common.yamlio).
+METADATA_MAX_BYTES = 16 << 20
+
+
 def _load_metadata(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise BagError(f"bag metadata {path}: cannot read: {_first_line(exc)}") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yamlio.load(text, max_bytes=METADATA_MAX_BYTES)
     except yaml.YAMLError as exc:
         raise BagError(f"bag metadata {path}: not valid YAML ({_first_line(exc)})") from None
     if not isinstance(doc, dict) or "rosbag2_bagfile_information" not in doc:
@@ -266,7 +275,8 @@ class BagReader:
             for record in self._reader.iter_metadata():
                 if record.name == "rosbag2" and "serialized_metadata" in record.metadata:
                     try:
-                        info = yaml.safe_load(record.metadata["serialized_metadata"])
+                        info = yamlio.load(record.metadata["serialized_metadata"],
+                                           max_bytes=METADATA_MAX_BYTES)
                     except yaml.YAMLError as exc:
                         raise self._fail(
                             f"rosbag2 metadata record is not valid YAML ({_first_line(exc)})"
@@ -311,12 +321,13 @@ class BagReader:
         by_topic = {c.topic: (cid, c) for cid, c in self._summary.channels.items()}
         for topic, type_name in self.topics.items():
             if topic not in by_topic:
-                raise self._fail(f"metadata lists topic {topic} but the file has no such channel")
+                raise self._fail(f"metadata lists topic {_cut(topic)} but the file has no such channel")
             cid, channel = by_topic[topic]
             schema = self._summary.schemas.get(channel.schema_id)
             if schema is not None and schema.name != type_name:
                 raise self._fail(
-                    f"topic {topic}: metadata says {type_name}, the file's schema says {schema.name}"
+                    f"topic {_cut(topic)}: metadata says {_cut(type_name)}, the file's schema says "
+                    f"{_cut(schema.name)}"
                 )
             found = stats.channel_message_counts.get(cid, 0)
             if found != self.message_counts[topic]:
@@ -386,8 +397,8 @@ class BagReader:
                 msg = deserialize_message(data, classes[topic])
             except Exception as exc:  # rclpy raises its own C-level error types
                 raise BagError(
-                    f"bag file {self.mcap_path}: topic {topic} at {log_time} ns: cannot "
-                    f"deserialise as {self.topics[topic]} ({_first_line(exc)})"
+                    f"bag file {self.mcap_path}: topic {_cut(topic)} at {log_time} ns: cannot "
+                    f"deserialise as {_cut(self.topics[topic])} ({_first_line(exc)})"
                 ) from None
             yield topic, log_time, msg
 

@@ -67,8 +67,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
 
+from heli_common import yamlio
 from heli_bag.errors import BagError, NothingToRecoverError
-from heli_bag.reader import _MAGIC, _READ_ERRORS, BagReader, _first_line
+from heli_bag.reader import _MAGIC, _READ_ERRORS, METADATA_MAX_BYTES, BagReader, _first_line
 from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
 
@@ -410,8 +411,8 @@ def _survey(path: Path) -> _Survey:
             elif opcode == Opcode.METADATA:
                 try:
                     record = Metadata.read(_Body(stream.read(length)))
-                    info = yaml.safe_load(record.metadata.get("serialized_metadata", "")) \
-                        if record.name == "rosbag2" else None
+                    info = yamlio.load(record.metadata.get("serialized_metadata", ""),
+                                       max_bytes=METADATA_MAX_BYTES) if record.name == "rosbag2" else None
                     data = info.get("custom_data") if isinstance(info, dict) else None
                     if isinstance(data, dict):
                         found.custom_data = {str(k): str(v) for k, v in data.items()}
@@ -598,7 +599,8 @@ def _metadata_custom_data(bag: Path | None) -> dict[str, str]:
     if bag is None or not (bag / "metadata.yaml").is_file():
         return {}
     try:
-        doc = yaml.safe_load((bag / "metadata.yaml").read_text(encoding="utf-8"))
+        doc = yamlio.load((bag / "metadata.yaml").read_text(encoding="utf-8"),
+                          max_bytes=METADATA_MAX_BYTES)
         data = doc["rosbag2_bagfile_information"].get("custom_data")
     except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError, AttributeError):
         return {}

@@ -25,6 +25,7 @@ from heli_bag.errors import BagError
 
 __all__ = [
     "DEFINITION_SEPARATOR",
+    "MESSAGE_PACKAGES",
     "PRIMITIVE_TYPES",
     "find_msg_file",
     "message_class",
@@ -46,7 +47,21 @@ PRIMITIVE_TYPES = frozenset(
     }
 )
 
-_NAME = r"[A-Za-z][A-Za-z0-9_]*"
+#: The message packages whose generated Python classes :func:`message_class` may import: the
+#: ones of the project's topics (heli_2dof.ros.topics), their dependencies, and std_msgs.  A
+#: bag's type name is data: it must never choose which Python module is imported (a type
+#: ``this/msg/Zen`` would import ``this``, which prints the Zen of Python; any other module
+#: on the path would run its import-time code).  Other types are refused with a BagError;
+#: ``heli bag recover`` keeps their messages with the schema stored in the file.
+MESSAGE_PACKAGES = frozenset({
+    "builtin_interfaces", "diagnostic_msgs", "geometry_msgs", "rosgraph_msgs", "sensor_msgs",
+    "std_msgs", "trajectory_msgs",
+})
+
+#: Longest type name quoted in an error message (a bag may hold any bytes there).
+_SHOWN = 80
+
+_NAME = r"[A-Za-z][A-Za-z0-9_]{0,99}"  # at most 100 characters
 _FULL_TYPE = re.compile(rf"^({_NAME})/msg/({_NAME})$")
 _SHORT_TYPE = re.compile(rf"^({_NAME})/({_NAME})$")
 
@@ -57,13 +72,24 @@ def split_type_name(type_name: str) -> tuple[str, str]:
     Raises :class:`BagError` for anything else, e.g. ``sensor_msgs.msg.JointState``.
     """
     if isinstance(type_name, str):
-        match = _FULL_TYPE.match(type_name) or _SHORT_TYPE.match(type_name)
+        match = _FULL_TYPE.fullmatch(type_name) or _SHORT_TYPE.fullmatch(type_name)
         if match:
             return match.group(1), match.group(2)
     raise BagError(
-        f"message type {type_name!r}: expected a name of the form 'pkg/msg/Type', "
+        f"message type {_shown(type_name)}: expected a name of the form 'pkg/msg/Type', "
         "e.g. 'sensor_msgs/msg/JointState'"
     )
+
+
+def _shown(value: object) -> str:
+    """``repr`` of a name from a file, cut to :data:`_SHOWN` characters."""
+    return _cut(repr(value[: _SHOWN + 1] if isinstance(value, (str, bytes)) else value))
+
+
+def _cut(text: object) -> str:
+    """``str(text)`` cut to :data:`_SHOWN` characters (names from a file in error messages)."""
+    text = str(text[: _SHOWN + 1] if isinstance(text, str) else text)
+    return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
 
 
 def msg_search_prefixes() -> list[Path]:
@@ -190,9 +216,15 @@ def message_definition(type_name: str) -> str:
 def message_class(type_name: str) -> type:
     """The generated Python class of ``pkg/msg/Type``, e.g. ``sensor_msgs.msg.JointState``.
 
-    Raises :class:`BagError` if the package or the type cannot be imported.
+    Only packages of :data:`MESSAGE_PACKAGES` are imported.  Raises :class:`BagError` for a
+    type of another package, or if the package or the type cannot be imported.
     """
     pkg, name = split_type_name(type_name)
+    if pkg not in MESSAGE_PACKAGES:
+        raise BagError(
+            f"unknown message type '{pkg}/msg/{name}': only types of the packages "
+            f"{', '.join(sorted(MESSAGE_PACKAGES))} are decoded"
+        )
     try:
         module = importlib.import_module(f"{pkg}.msg")
     except ImportError as exc:

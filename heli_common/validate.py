@@ -18,9 +18,62 @@ import numpy as np
 from heli_common.errors import ConfigError
 
 
+#: Longest value shown in a message; longer ones are cut to 77 characters and "...".
+_FMT_LIMIT = 80
+
+
 def _fmt(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
+    """``repr(value)``, cut to :data:`_FMT_LIMIT` characters.
+
+    Only a bounded prefix of the repr is ever built (:func:`_bounded_repr`), so a value with
+    millions of entries, or a deeply nested or self-referencing one, is formatted in
+    microseconds; a value whose repr fits is shown exactly as ``repr`` shows it."""
+    text = _bounded_repr(value, _FMT_LIMIT + 1)
+    return text if len(text) <= _FMT_LIMIT else text[:_FMT_LIMIT - 3] + "..."
+
+
+def _bounded_repr(value: Any, budget: int) -> str:
+    """``repr(value)`` if it is at most ``budget`` characters, else a string longer than
+    ``budget`` that starts like it (built in time proportional to ``budget``)."""
+    if budget <= 0:
+        return "."  # the caller has gone over its budget already; any character will do
+    if isinstance(value, bool) or value is None or isinstance(value, (float, np.floating)):
+        return repr(value)
+    if isinstance(value, (int, np.integer)):
+        bits = int(value).bit_length()
+        return repr(value) if bits <= 4 * budget else f"<an integer of {bits} bits>"
+    if isinstance(value, (str, bytes)):
+        return repr(value[: budget + 2])  # the quotes and the first characters
+    if isinstance(value, (list, tuple, dict)):
+        if isinstance(value, dict):
+            opening, closing, items = "{", "}", value.items()
+        elif isinstance(value, list):
+            opening, closing, items = "[", "]", value
+        else:
+            opening, closing, items = "(", ",)" if len(value) == 1 else ")", value
+        parts, used = [opening], 1
+        for k, item in enumerate(items):
+            if k:
+                parts.append(", ")
+                used += 2
+            if isinstance(value, dict):
+                key = _bounded_repr(item[0], budget - used)
+                parts.append(key + ": ")
+                used += len(key) + 2
+                item = item[1]
+            text = _bounded_repr(item, budget - used)
+            parts.append(text)
+            used += len(text)
+            if used > budget:
+                return "".join(parts)
+        parts.append(closing)
+        return "".join(parts)
+    if isinstance(value, array.array):
+        if not len(value):
+            return repr(value)
+        head = f"array({value.typecode!r}, "
+        return head + _bounded_repr(value[:budget].tolist(), budget - len(head)) + (")" if len(value) <= budget else "")
+    return repr(value)  # numpy arrays summarise themselves; other objects are small
 
 
 def check_keys(section: str, given: Mapping[str, Any], allowed: Iterable[str]) -> None:
@@ -117,9 +170,10 @@ def as_vector(
     what = _describe(n, positive, nonnegative, nonzero, low, high)
     if isinstance(value, (str, bytes, bool)) or not isinstance(value, (list, tuple, np.ndarray, array.array)):
         raise ConfigError(f"{key}: expected {what}, got {_fmt(value)}")
+    size = len(value)  # before any conversion: a huge list is refused at once
+    if (n is not None and size != n) or size < min_len:
+        raise ConfigError(f"{key}: expected {what}, got {size} value(s): {_fmt(value)}")
     items = list(value)
-    if (n is not None and len(items) != n) or len(items) < min_len:
-        raise ConfigError(f"{key}: expected {what}, got {len(items)} value(s): {_fmt(value)}")
     out = np.empty(len(items))
     for i, item in enumerate(items):
         if isinstance(item, bool) or not isinstance(item, (int, float, np.floating, np.integer)):

@@ -16,7 +16,9 @@ from typing import Any
 
 import yaml
 
+from heli_common import yamlio
 from heli_common.errors import ConfigError
+from heli_common.validate import _fmt
 
 NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder")
 
@@ -46,7 +48,10 @@ def load_config(path: str | os.PathLike) -> Config:
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r}: no such file")
     try:
-        data = yaml.safe_load(p.read_text())
+        yamlio.check_size(p.stat().st_size)  # before reading: a huge file is refused at once
+        data = yamlio.load(p.read_text())
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+        raise ConfigError(f"config file {str(p)!r}: {exc}") from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         where = f" (line {line + 1})" if line is not None else ""
@@ -70,17 +75,19 @@ def load_config(path: str | os.PathLike) -> Config:
 def parse_override(text: str) -> tuple[str, list[str], Any]:
     """Split ``NODE.PARAM[.SUB...]=YAML`` into (node, [param, sub...], value)."""
     if "=" not in text:
-        raise ConfigError(f"--set {text!r}: expected NODE.PARAM=VALUE")
+        raise ConfigError(f"--set {_fmt(text)}: expected NODE.PARAM=VALUE")
     lhs, rhs = text.split("=", 1)
     parts = lhs.strip().split(".")
     if len(parts) < 2 or not all(parts):
-        raise ConfigError(f"--set {text!r}: expected NODE.PARAM=VALUE")
+        raise ConfigError(f"--set {_fmt(text)}: expected NODE.PARAM=VALUE")
     if parts[0] not in NODES:
-        raise ConfigError(f"--set {text!r}: unknown node {parts[0]!r}; valid nodes are: {', '.join(NODES)}")
+        raise ConfigError(f"--set {_fmt(text)}: unknown node {_fmt(parts[0])}; valid nodes are: {', '.join(NODES)}")
     try:
-        value = yaml.safe_load(rhs) if rhs.strip() else None
+        value = yamlio.load(rhs) if rhs.strip() else None
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+        raise ConfigError(f"--set {lhs.strip()[:80]}: {exc}") from None
     except yaml.YAMLError:
-        raise ConfigError(f"--set {text!r}: VALUE is not valid YAML") from None
+        raise ConfigError(f"--set {_fmt(text)}: VALUE is not valid YAML") from None
     return parts[0], parts[1:], value
 
 

@@ -1,0 +1,90 @@
+"""Bounded YAML parsing: every YAML text the project reads goes through :func:`load`.
+
+``yaml.safe_load`` already refuses tags that build arbitrary objects, but it keeps anchors
+and aliases (``&a [...]`` ... ``*a``).  An alias is a second reference to the same node, so
+a few hundred characters of nested aliases describe a structure with 10^20 leaves (the
+"billion laughs"): harmless to build, but anything that walks it (a ``repr`` for an error
+message, a deep copy, a list conversion) never ends or runs out of memory.  Nothing in the
+project's configs, ``--set`` values or bag metadata needs aliases, so :func:`load` refuses
+them: a container reached twice (an alias of a list or mapping, or a recursive one) raises
+:class:`YAMLAliasError`, a ``yaml.YAMLError``, so every caller's existing ``except
+yaml.YAMLError`` turns it into its one-line message.  Aliases of scalars are harmless (a
+scalar is a leaf) and pass.
+
+The text is also bounded in size (:data:`MAX_TEXT_BYTES`, or the caller's ``max_bytes``):
+PyYAML resolves every scalar in Python, about 5 us each, so a 5 MB list of 10^6 numbers
+takes seconds and hundreds of MB to build before any key could be checked.  A longer text
+raises :class:`YAMLSizeError` (also a ``yaml.YAMLError``) without being parsed.
+
+The text is parsed with libyaml's ``CSafeLoader`` when PyYAML has it (about 10x faster and
+leaner than the pure-Python loader on large inputs), else ``SafeLoader``; both construct the
+same objects.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import yaml
+
+_Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class YAMLAliasError(yaml.YAMLError):
+    """The YAML text uses an alias of a list or mapping (``*name``), which is refused."""
+
+    def __str__(self) -> str:  # one line, whatever the caller prints
+        return "YAML anchors and aliases (&name ... *name) of lists or mappings are not accepted"
+
+
+#: Longest YAML text :func:`load` parses by default.  The packaged configs are about 3 kB
+#: and a bag's metadata.yaml a few kB per topic; 1 MiB leaves room for far larger ones.
+MAX_TEXT_BYTES = 1 << 20
+
+
+class YAMLSizeError(yaml.YAMLError):
+    """The YAML text is longer than the limit; it is not parsed."""
+
+    def __init__(self, size: int, limit: int) -> None:
+        super().__init__(size, limit)
+        self.size, self.limit = size, limit
+
+    def __str__(self) -> str:
+        return f"{self.size} bytes of YAML, more than the {self.limit} accepted"
+
+
+def load(text: str | bytes, *, max_bytes: int = MAX_TEXT_BYTES) -> Any:
+    """``yaml.safe_load(text)``, refusing aliases of containers and texts longer than
+    ``max_bytes`` (see the module docstring)."""
+    check_size(len(text), max_bytes)
+    doc = yaml.load(text, Loader=_Loader)  # noqa: S506 - a safe loader
+    _check_tree(doc)
+    return doc
+
+
+def check_size(size: int, max_bytes: int = MAX_TEXT_BYTES) -> None:
+    """Raise :class:`YAMLSizeError` if ``size`` (bytes, or characters) is over ``max_bytes``
+    (lets a caller refuse a file by its size before reading it)."""
+    if size > max_bytes:
+        raise YAMLSizeError(size, max_bytes)
+
+
+def _check_tree(doc: Any) -> None:
+    """Raise :class:`YAMLAliasError` if a list or mapping of ``doc`` is reachable twice.
+
+    Iterative (no recursion limit) and linear in the size of the text: each container is
+    entered once, and the walk stops at the first one met a second time."""
+    seen: set[int] = set()
+    stack = [doc]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            children = list(node.keys()) + list(node.values())
+        elif isinstance(node, (list, tuple, set)):
+            children = node
+        else:
+            continue
+        if id(node) in seen:
+            raise YAMLAliasError()
+        seen.add(id(node))
+        stack.extend(c for c in children if isinstance(c, (dict, list, tuple, set)))

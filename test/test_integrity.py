@@ -1,0 +1,235 @@
+"""Loop integrity (issue 13): bounded parsing, bags that decode only known message packages,
+and the smaller defects found by an adversarial probe.  Each test names the attack it repeats.
+
+Tests that would hang or exhaust memory without the defence run ``heli`` in a child process
+with an address-space limit and a generous timeout, so that a regression fails the test
+instead of the machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from heli_common.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = str(ROOT / "config" / "paper.yaml")
+ZEN = "Beautiful is better than ugly"  # the first line of `import this`
+
+#: Address space of a child process (numpy and the project import in well under this).
+CHILD_AS_BYTES = 2 << 30
+#: Peak RSS a refused config may cost: the interpreter, numpy and the CLI are about 90 MB.
+REFUSED_INPUT_RSS_MB = 300
+
+
+def _limit_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (CHILD_AS_BYTES, CHILD_AS_BYTES))
+
+
+def heli(*args: str, timeout: float = 120, **kwargs) -> subprocess.CompletedProcess:
+    """``heli ARGS`` in a child process with a bounded address space."""
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, preexec_fn=_limit_memory, **kwargs)
+
+
+# Reports the child's own peak RSS after `heli ...` returns (RUSAGE_CHILDREN would mix in the
+# other children of this test process).
+_PEAK_RSS = ("import resource, sys\n"
+             "from heli_2dof.cli.main import main\n"
+             "try:\n    rc = main(sys.argv[1:])\n"
+             "finally:\n    print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+             "sys.exit(rc)\n")
+
+
+def heli_peak_rss(*args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess, float]:
+    r = subprocess.run([sys.executable, "-c", _PEAK_RSS, *args], capture_output=True, text=True, timeout=timeout,
+                       cwd=ROOT, preexec_fn=_limit_memory)
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("PEAK_RSS_KB")]
+    assert lines, r.stderr
+    r.stderr = "\n".join(ln for ln in r.stderr.splitlines() if not ln.startswith("PEAK_RSS_KB")) + "\n"
+    return r, int(lines[-1].split()[1]) / 1024
+
+
+def _one_line_error(r: subprocess.CompletedProcess, needle: str) -> str:
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert needle in lines[0], lines[0]
+    assert len(lines[0]) < 400, lines[0]
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- bounded parsing
+def alias_bomb(levels: int = 9, width: int = 9) -> str:
+    """The probe's YAML: ``[&a0 [1.0, ...], &a1 [*a0, ...], ...]``, ``width ** levels`` leaves."""
+    parts = [f"&a0 [{', '.join(['1.0'] * width)}]"]
+    for k in range(1, levels):
+        parts.append(f"&a{k} [{', '.join([f'*a{k - 1}'] * width)}]")
+    return "[" + ", ".join(parts) + "]"
+
+
+def test_alias_bomb_in_set_is_refused_in_one_line(tmp_path):
+    """Attack: `--set plant_sim.omega=[&a0 [...], ...]` (423 characters, 9^9 leaves); it used
+    to take 45 s and end in a MemoryError traceback."""
+    bomb = alias_bomb()
+    assert 400 < len(bomb) < 500
+    r = heli("sim", "--config", PAPER, "--mode", "sampled", "--duration", "0.01", "--bag", str(tmp_path / "b"),
+             "--set", f"plant_sim.omega={bomb}")
+    line = _one_line_error(r, "--set plant_sim.omega: YAML anchors and aliases")
+    assert "not accepted" in line
+    assert not (tmp_path / "b").exists()
+
+
+def test_alias_bomb_in_a_config_file_is_refused(tmp_path):
+    cfg = yaml.safe_load(Path(PAPER).read_text())
+    text = yaml.safe_dump(cfg).replace("plant_sim:\n", f"plant_sim:\n  bomb: {alias_bomb()}\n", 1)
+    (tmp_path / "bomb.yaml").write_text(text)
+    r = heli("sim", "--config", str(tmp_path / "bomb.yaml"), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "aliases")
+
+
+def test_yaml_loader_refuses_container_aliases_and_keeps_everything_else():
+    from heli_common import yamlio
+
+    assert yamlio.load("a: [1, 2]\nb: {c: x}\n") == yaml.safe_load("a: [1, 2]\nb: {c: x}\n")
+    assert yamlio.load("a: &s text\nb: *s\n") == {"a": "text", "b": "text"}  # a scalar alias is a leaf
+    for text in ("a: &x [1]\nb: *x\n", "&r [*r]\n", "a: &m {k: 1}\nb: [*m]\n", alias_bomb(3, 3)):
+        with pytest.raises(yamlio.YAMLAliasError):
+            yamlio.load(text)
+    with pytest.raises(yaml.YAMLError, match="more than the 100 accepted"):  # every caller catches YAMLError
+        yamlio.load("x" * 101, max_bytes=100)
+
+
+def test_error_formatting_builds_only_a_bounded_prefix():
+    """`validate._fmt` used to build the full repr of a value before cutting it to 80
+    characters; a shared (alias) structure with 9^9 leaves never finished."""
+    code = ("from heli_common.validate import _fmt\n"
+            "v = [1.0] * 9\n"
+            "for _ in range(9):\n    v = [v] * 9\n"
+            "r = [1]; r.append(r)\n"
+            "print(_fmt(v)); print(_fmt(r)); print(_fmt([0.5] * 10**6)); print(_fmt('x' * 10**7))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                       preexec_fn=_limit_memory)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.splitlines()
+    assert len(lines) == 4 and all(len(ln) == 80 and ln.endswith("...") for ln in lines), lines
+    assert lines[0].startswith("[" * 10 + "1.0, 1.0")
+    assert lines[1].startswith("[1, [1, [1, ")
+    assert lines[2] == repr([0.5] * 30)[:77] + "..."
+    assert lines[3] == "'" + "x" * 76 + "..."
+
+
+@pytest.mark.parametrize("value", [
+    1.5, -3, True, None, "text", [1, 2.5], (1,), (), {"a": [1, {"b": None}]}, [], {}, 2**70, [[1, 2], [3]],
+    list(range(30)), {"k" * 50: "v" * 50}, "'quoted'", b"bytes",
+])
+def test_error_formatting_of_normal_values_is_unchanged(value):
+    from heli_common.validate import _fmt
+
+    text = repr(value)
+    assert _fmt(value) == (text if len(text) <= 80 else text[:77] + "...")
+
+
+def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
+    """Attack: a config file with a 10^6-element `plant_sim.omega`; it took 25 s and 867 MB
+    to reject.  Now the file is refused by its size before it is read."""
+    cfg = yaml.safe_load(Path(PAPER).read_text())
+    cfg["plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
+    big = tmp_path / "big.yaml"
+    big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
+    r, peak_mb = heli_peak_rss("sim", "--config", str(big), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "bytes of YAML, more than the 1048576 accepted")
+    assert peak_mb < REFUSED_INPUT_RSS_MB, peak_mb
+
+
+def test_vector_length_is_checked_before_any_conversion():
+    from heli_common.validate import as_vector
+
+    visited = []
+
+    class Counted(list):  # counts the elements anything takes from it
+        def __iter__(self):
+            for x in super().__iter__():
+                visited.append(x)
+                yield x
+
+    with pytest.raises(ConfigError, match=r"plant_sim.omega: expected 2 nonzero finite numbers, got 100000 value"):
+        as_vector("plant_sim.omega", Counted([1.0] * 100_000), 2, nonzero=True)
+    assert len(visited) < 30  # only the few that the message shows
+
+
+# ----------------------------------------------------------------------------- bag type names
+def _zen_bag(path: Path, *, truncate: bool = False) -> Path:
+    """A bare .mcap whose one topic has the type `this/msg/Zen` (and a valid schema text)."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as stream:
+        w = McapWriter(stream, chunk_size=200, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("this/msg/Zen", "ros2msg", b"string text\n")
+        cid = w.register_channel("/zen", "cdr", sid, {"offered_qos_profiles": ""})
+        for k in range(50):
+            text = f"line {k}".encode() + b"\0"
+            data = b"\0\1\0\0" + len(text).to_bytes(4, "little") + text
+            w.add_message(cid, log_time=10**9 + k * 10**6, data=data, publish_time=10**9 + k * 10**6, sequence=k)
+        w.finish()
+    if truncate:
+        full = path.read_bytes()
+        path.write_bytes(full[: len(full) // 2])
+    return path
+
+
+def test_a_bags_type_name_never_chooses_a_python_module(tmp_path):
+    """Attack: a bag with a topic of type `this/msg/Zen`: decoding it imported `this`, which
+    prints the Zen of Python (any module on the path would have run its import-time code)."""
+    bag = _zen_bag(tmp_path / "zen" / "zen_0.mcap")
+    code = ("import sys\n"
+            "from heli_bag import BagReader\n"
+            "from heli_bag.errors import BagError\n"
+            "from heli_bag.schema import message_class\n"
+            "for attempt in (lambda: message_class('this/msg/Zen'), lambda: list(BagReader(sys.argv[1]).messages())):\n"
+            "    try:\n        attempt()\n    except BagError as exc:\n        print('BagError:', exc)\n"
+            "print('imported this:', 'this' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(bag)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ZEN not in r.stdout and ZEN not in r.stderr
+    assert "imported this: False" in r.stdout
+    errors = [ln for ln in r.stdout.splitlines() if ln.startswith("BagError:")]
+    assert len(errors) == 2 and all("unknown message type 'this/msg/Zen'" in e for e in errors), r.stdout
+
+
+def test_recover_keeps_an_unknown_type_without_importing_it(tmp_path):
+    """`heli bag recover` of a truncated bag with a `this/msg/Zen` topic keeps the topic with
+    the file's schema, and imports nothing."""
+    bag = _zen_bag(tmp_path / "zen" / "zen_0.mcap", truncate=True)
+    r = heli("bag", "recover", str(bag.parent), "--out", str(tmp_path / "fixed"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ZEN not in r.stdout and ZEN not in r.stderr
+    info = yaml.safe_load((tmp_path / "fixed" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert [e["topic_metadata"]["type"] for e in info["topics_with_message_count"]] == ["this/msg/Zen"]
+
+
+def test_known_packages_still_decode_and_long_type_names_are_cut():
+    from heli_bag.errors import BagError
+    from heli_bag.schema import MESSAGE_PACKAGES, message_class
+    from heli_2dof.ros.topics import TYPES
+
+    for type_name in TYPES.values():
+        assert type_name.split("/")[0] in MESSAGE_PACKAGES
+        assert message_class(type_name).__name__ == type_name.split("/")[-1]
+    with pytest.raises(BagError) as err:
+        message_class("sensor_msgs/msg/" + "J" * 10_000)
+    assert len(str(err.value)) < 300
+    with pytest.raises(BagError, match="expected a name of the form"):
+        message_class("sensor_msgs/msg/JointState\n")
