@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -233,3 +234,95 @@ def test_known_packages_still_decode_and_long_type_names_are_cut():
     assert len(str(err.value)) < 300
     with pytest.raises(BagError, match="expected a name of the form"):
         message_class("sensor_msgs/msg/JointState\n")
+
+
+# ----------------------------------------------------------------------------- nodes, in process
+@pytest.fixture
+def ros_args(tmp_path):
+    """``rclpy.init`` with a params file for one node (``ros_args(node, params)``); the nodes
+    are built in this process and their callbacks called directly: no message crosses DDS."""
+    import rclpy
+
+    started = []
+
+    def init(node: str, params: dict) -> None:
+        path = tmp_path / f"{node}.yaml"
+        path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}))
+        rclpy.init(args=["--ros-args", "--params-file", str(path)])
+        started.append(True)
+
+    yield init
+    if started:
+        rclpy.try_shutdown()
+
+
+def _command(ns: int, effort) -> object:
+    from heli_2dof.ros import messages as m
+
+    return m.voltage(ns, effort)
+
+
+def test_plant_refuses_commands_beyond_its_limit(ros_args):
+    """Attack: a 1e300 V command stamped with the current sample; the state became NaN."""
+    from heli_2dof.ros.nodes.plant_sim import COMMAND_LIMIT_V, PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "duration_s": 0.01, "control_rate_hz": 1000.0})
+    node = PlantSim()
+    try:
+        assert node.command_limit_v == COMMAND_LIMIT_V
+        node.start()
+        for effort in ([1e300, 0.0], [0.0, -1e300], [COMMAND_LIMIT_V * 1.0001, 0.0]):
+            node._on_command(_command(0, effort))
+        assert node.k == 0 and node.steps == 0 and not node.finished  # nothing applied
+        assert np.all(np.isfinite(node.x))
+        c = node.counters()
+        assert c["commands_over_limit"] == "3" and c["rejected_total"] == "3"
+        node._on_command(_command(0, [COMMAND_LIMIT_V, -COMMAND_LIMIT_V]))  # at the limit: applied
+        assert node.steps == 1 and node.k == 1 and np.all(np.isfinite(node.x))
+    finally:
+        node.destroy_node()
+
+
+def test_plant_command_limit_is_a_checked_parameter(ros_args):
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "command_limit_v": 24.0})
+    node = PlantSim()
+    try:
+        node.start()
+        node._on_command(_command(0, [24.5, 0.0]))
+        assert node.steps == 0 and node.commands_over_limit == 1
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, ".nan", "'big'"])
+def test_plant_refuses_a_bad_command_limit(ros_args, bad):
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "command_limit_v": yaml.safe_load(str(bad))})
+    with pytest.raises(ConfigError, match=r"plant_sim.command_limit_v: expected"):
+        PlantSim()
+
+
+def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args):
+    """Attack: a command stamped earlier than the last one reset the latched faults, so any
+    peer could free a stuck actuator."""
+    from heli_2dof.ros.nodes.fault_injector import FaultInjectorNode
+
+    ros_args("fault_injector", {"faults": {"jam": {"type": "stuck", "start_s": 1.0, "actuators": ["pitch"]}}})
+    node = FaultInjectorNode()
+    sent: list[tuple[int, list[float]]] = []
+    node.pub.publish = lambda msg: sent.append(((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec),
+                                                list(msg.effort)))
+    try:
+        s = 10**9
+        node._on_command((0, np.array([1.0, 1.0])))
+        node._on_command((s, np.array([2.0, 2.0])))  # onset: pitch latches 2 V
+        node._on_command((2 * s, np.array([3.0, 3.0])))
+        node._on_command((0, np.array([9.0, 9.0])))  # the attack: an old stamp
+        node._on_command((3 * s, np.array([4.0, 4.0])))
+        assert sent == [(0, [1.0, 1.0]), (s, [2.0, 2.0]), (2 * s, [2.0, 3.0]), (0, [9.0, 9.0]), (3 * s, [2.0, 4.0])]
+        assert node._counters()["out_of_order"] == 1
+    finally:
+        node.destroy_node()

@@ -28,7 +28,8 @@ _ROS = ("use_sim_time",)
 #: Parameters that only the nodes read (timing, safety, lifecycle); ``heli sim`` ignores them.
 NODE_KEYS: dict[str, tuple[str, ...]] = {
     "plant_sim": _ROS + ("mode", "real_time_factor", "command_timeout_s", "command_timeout_action",
-                         "autostart", "wait_for_subscribers", "publish_clock", "run_label"),
+                         "autostart", "wait_for_subscribers", "publish_clock", "run_label",
+                         "command_limit_v"),
     "reference": _ROS,
     "fault_injector": _ROS,
     "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s"),

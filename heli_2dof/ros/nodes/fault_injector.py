@@ -11,8 +11,11 @@ Parameters: the nested fault groups ``faults.<name>.<key>`` of the params file (
 :mod:`heli_faults.faults`), declared read-only from the file and validated by
 :func:`~heli_faults.faults.faultset_from_config`.  No fault parameters means no faults.
 
-A command stamped earlier than the previous one starts a new run: latched ``stuck`` values
-are cleared (``FaultSet.reset``), as the offline runner does at the start of each run.
+Latched state (the value a ``stuck`` fault holds) lasts for the life of the node, which is
+one run: it is never cleared by a message.  A command stamped earlier than the newest one
+seen (out of order: a re-sent, delayed or foreign message) is answered with the faults
+applied at its own stamp, and counted as ``out_of_order``; it does not reset anything, so a
+peer cannot clear a stuck actuator by sending an old stamp.
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ class FaultInjectorNode(Node):
         self.faults = faultset_from_config({k: v for k, v in values.items() if k.startswith(PREFIX)}, SECTION)
         self.commands = 0
         self.non_finite = 0
-        self.resets = 0
+        self.out_of_order = 0
         self._last_ns: int | None = None
         self._next_fault_ns = 0
         self._last_active: tuple[str, ...] | None = None
@@ -71,16 +74,15 @@ class FaultInjectorNode(Node):
         self.get_logger().info(f"faults: {names}")
 
     def _counters(self) -> dict[str, object]:
-        return {"commands": self.commands, "non_finite": self.non_finite, "resets": self.resets,
+        return {"commands": self.commands, "non_finite": self.non_finite, "out_of_order": self.out_of_order,
                 "faults": len(self.faults)}
 
     def _on_command(self, value: tuple[int, np.ndarray]) -> None:
         ns, u = value
         if self._last_ns is not None and ns < self._last_ns:
-            self.faults.reset()  # a new run: clear latched (stuck) values
-            self._next_fault_ns, self._last_active = 0, None
-            self.resets += 1
-        self._last_ns = ns
+            self.out_of_order += 1  # answered below; latched values are kept (module docstring)
+        else:
+            self._last_ns = ns
         t = ns * 1e-9
         u_f = self.faults.apply(t, u)
         if not all_finite(u_f):

@@ -70,6 +70,11 @@ AUTOSTART_SETTLE_S = 0.2
 #: Lockstep: publish the current sample again if it has not been answered after this long.
 LOCKSTEP_RESEND_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
+#: Default of ``command_limit_v``: far beyond any command of the project's controllers (the
+#: amplifier saturates at 24 V / 15 V; the paper's controllers peak at a few hundred V in
+#: their start-up transient) and far below the magnitudes that overflow the integration
+#: (a 1e300 V command made the state NaN).
+COMMAND_LIMIT_V = 1e4
 
 
 
@@ -146,6 +151,9 @@ def node_specs() -> list[ParamSpec]:
                   constraints="an integer in [0, 1000]"),
         ParamSpec("publish_clock", True, "publish /clock (sim time t_k) with every sample", True),
         ParamSpec("run_label", "", "controller name reported in the heli/run status ('' = not reported)", False),
+        ParamSpec("command_limit_v", COMMAND_LIMIT_V,
+                  "largest |applied voltage| accepted per channel; a command beyond it is refused and counted "
+                  "(commands_over_limit), never applied", True, low=0.0, high=1e9, constraints="in (0, 1e9]"),
     ]
 
 
@@ -178,6 +186,7 @@ def _node_settings(values: dict[str, Any]) -> dict[str, Any]:
         "autostart": lambda v: as_bool(_k("autostart"), v),
         "wait_for_subscribers": lambda v: as_int(_k("wait_for_subscribers"), v, low=0, high=1000),
         "publish_clock": lambda v: as_bool(_k("publish_clock"), v),
+        "command_limit_v": lambda v: as_float(_k("command_limit_v"), v, positive=True, high=1e9),
     }
     out = {}
     for name, value in values.items():
@@ -242,6 +251,7 @@ class PlantSim(Node):
         self.deadline_misses = 0
         self.stale_commands = 0
         self.non_finite = 0
+        self.commands_over_limit = 0
         self.latencies_s: deque[float] = deque(maxlen=LATENCY_HISTORY)
 
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
@@ -398,6 +408,11 @@ class PlantSim(Node):
         except InputRejected as exc:
             self.guard.reject(self.input_topic, str(exc))
             return
+        if not np.all(np.abs(u) <= self.command_limit_v):  # never applied: bounded at the plant
+            self.commands_over_limit += 1
+            self.guard.reject(self.input_topic, f"command [{u[0]:.3g}, {u[1]:.3g}] V beyond "
+                                                f"command_limit_v = {self.command_limit_v:g} V")
+            return
         rx = time.monotonic()
         if not self.started or self.finished:
             self.stale_commands += 1
@@ -484,6 +499,7 @@ class PlantSim(Node):
             "deadline_misses": str(self.deadline_misses),
             "stale_commands": str(self.stale_commands),
             "non_finite": str(self.non_finite),
+            "commands_over_limit": str(self.commands_over_limit),
             "latency_median_ms": _fmt_ms(lat, 50),
             "latency_p99_ms": _fmt_ms(lat, 99),
             "state": self.status,
