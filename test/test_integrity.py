@@ -326,3 +326,162 @@ def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args
         assert node._counters()["out_of_order"] == 1
     finally:
         node.destroy_node()
+
+
+# ----------------------------------------------------------------------------- smaller defects
+def _fsize_limit(nbytes: int):
+    def limit() -> None:
+        _limit_memory()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+    return limit
+
+
+def test_disk_full_while_writing_a_bag_is_one_line_and_exit_1(tmp_path):
+    """Attack: the disk fills while the bag is written (RLIMIT_FSIZE: writes fail with EFBIG,
+    as with ENOSPC); it ended in an OSError traceback."""
+    bag = tmp_path / "full"
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--mode", "sampled",
+                        "--controller", "lqr", "--rate", "500", "--duration", "6", "--bag", str(bag)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, preexec_fn=_fsize_limit(64 * 1024))
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower() or "failed" in ln]
+    assert errors == [f"heli sim: run failed: cannot write the bag {str(bag)!r}: File too large; what was written "
+                      "is incomplete (heli bag recover can rebuild its complete chunks)"], r.stderr[-2000:]
+
+
+_RECORDER_FULL = """
+import sys, rclpy
+from rclpy.serialization import serialize_message
+from heli_2dof.ros import messages as m
+from heli_2dof.ros.nodes.common import run_node
+from heli_2dof.ros.nodes.recorder import Recorder
+
+holder = {}
+def factory():
+    node = holder['node'] = Recorder()
+    # fill the bag from a timer: the executor of run_node calls it, as it calls subscriptions
+    def fill():
+        for k in range(200):
+            holder['k'] = holder.get('k', 0) + 1
+            node._record('/heli/joint_states', serialize_message(m.joint_state(holder['k'] * 1000000, [0.1, 0.2], [0.3, 0.4])))
+    node.create_timer(0.001, fill)
+    return node
+rc = run_node(factory, ["recorder", "--ros-args", "--params-file", sys.argv[1]])
+print("EXIT", rc, "WRITTEN", holder['node'].counts['/heli/joint_states'])
+sys.exit(rc)
+"""
+
+
+def test_recorder_stops_cleanly_when_the_disk_is_full(tmp_path):
+    """The recorder node under the same attack: one error line, exit status 1, no traceback."""
+    params = tmp_path / "rec.yaml"
+    params.write_text(yaml.safe_dump({"recorder": {"ros__parameters": {
+        "bag": str(tmp_path / "bag"), "topics": ["/heli/joint_states"], "compression": "none",
+        "flush_period_s": 0.01}}}))
+    r = subprocess.run([sys.executable, "-c", _RECORDER_FULL, str(params)], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT, preexec_fn=_fsize_limit(256 * 1024))
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert r.returncode == 1, r.stdout + r.stderr[-2000:]
+    assert "EXIT 1" in r.stdout and int(r.stdout.split("WRITTEN")[1]) > 0
+    errors = [ln for ln in r.stderr.splitlines() if "[ERROR]" in ln]
+    assert len(errors) == 1 and "cannot write the bag" in errors[0] and "File too large" in errors[0], r.stderr
+
+
+def _unwritable_dir(tmp_path: Path) -> Path:
+    """A folder nobody may create entries in: a 0555 folder, or for root (who ignores the mode
+    bits) sysfs, which refuses new entries to everyone."""
+    if os.geteuid() == 0:
+        return Path("/sys")
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    return d
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_a_read_only_bag_target_exits_2_before_anything_runs(tmp_path, command):
+    """Attack: `--bag` in a read-only place; `heli run` exited 1 (the recorder failed) where
+    the docs promise 2 for bad input."""
+    target = _unwritable_dir(tmp_path) / "heli_bag_test"
+    args = ["--mode", "sampled", "--config", PAPER] if command == "sim" else ["--lockstep"]
+    r = heli(command, *args, "--duration", "0.1", "--bag", str(target))
+    _one_line_error(r, f"--bag {str(target)!r}: cannot write there")
+    assert not target.exists()
+
+
+_PARAM_STORM = """
+import sys, time, rclpy
+from rclpy.parameter import Parameter
+from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+rclpy.init(args=["adaptive_controller"])
+node = ControllerNode(ADAPTIVE)
+refused = 0
+t0 = time.monotonic()
+for k in range(int(sys.argv[1])):
+    result = node._on_set_parameters([Parameter("k1", value=[-1.0 - k, 1.0])])
+    refused += (not result.successful) and "adaptive_controller.k1" in result.reason
+print("REFUSED", refused, "COUNTED", node._counters()["parameter_changes_refused"], flush=True)
+print("ELAPSED", time.monotonic() - t0, flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_a_parameter_storm_does_not_flood_the_log(tmp_path):
+    """Attack: a storm of refused parameter changes (1385 requests/s); each was logged, 5.7 MB
+    in 40 s.  Every refusal is still answered with its reason and counted."""
+    n = 3000
+    logs = tmp_path / "ros_log"
+    r = subprocess.run([sys.executable, "-c", _PARAM_STORM, str(n)], capture_output=True, text=True, timeout=300,
+                       cwd=ROOT, env={**os.environ, "ROS_LOG_DIR": str(logs)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"REFUSED {n} COUNTED {n}" in r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if "refused parameter change" in ln]
+    elapsed = float(r.stdout.split("ELAPSED")[1])
+    assert 1 <= len(lines) <= 2 + elapsed / 2.0, (len(lines), elapsed)  # throttled: one per 2 s of wall time
+    log_bytes = sum(f.stat().st_size for f in logs.rglob("*") if f.is_file())
+    assert log_bytes < 50_000, log_bytes
+
+
+def _heli_run_env(tmp: Path) -> dict:
+    tmp.mkdir(parents=True, exist_ok=True)
+    return {**os.environ, "TMPDIR": str(tmp), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+@pytest.mark.parametrize("ending", ["completed", "failed"])
+def test_heli_run_removes_its_work_folder(tmp_path, ending):
+    """Attack: repeated runs; every `heli run` left a /tmp/heli_run_* folder behind."""
+    tmp = tmp_path / "tmp"
+    extra = [] if ending == "completed" else ["--set", "recorder.compression=bogus"]  # the recorder exits 2
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
+                        "--duration", "0.05", "--bag", str(tmp_path / "bag"), *extra], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT, env=_heli_run_env(tmp))
+    assert r.returncode == (0 if ending == "completed" else 1), r.stderr[-2000:]
+    if ending == "failed":
+        assert "recorder" in r.stderr and "compression" in r.stderr
+    assert list(tmp.glob("heli_run_*")) == []
+
+
+def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
+    import signal
+
+    tmp = tmp_path / "tmp"
+    proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
+                             "--duration", "600", "--bag", str(tmp_path / "bag")], cwd=ROOT, env=_heli_run_env(tmp),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(tmp.glob("heli_run_*/plant_sim.log")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        time.sleep(1.0)  # the nodes are up
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    assert list(tmp.glob("heli_run_*")) == []

@@ -18,6 +18,7 @@ run did not complete; 2 for bad input.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -282,8 +283,6 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
               timeout_factor: float = 20.0):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {node: returncode})``."""
-    from heli_2dof.analysis.metrics import load_run, metrics
-
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
     bag = check_bag_target(bag, overwrite).resolve()
@@ -292,7 +291,20 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
         os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     ctrl_node = CONTROLLER_NODE[controller]
+    # The params file and the nodes' logs; removed when the run ends, however it ends (errors
+    # quote the last log lines of the nodes instead of pointing into it).
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
+    try:
+        return _run_in(workdir, cfg, controller, ctrl_node, mode=mode, rate=rate, duration=duration, bag=bag,
+                       overwrite=overwrite, env=env, timeout_factor=timeout_factor)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, *, mode: str, rate: float,
+            duration: float, bag: Path, overwrite: bool, env: dict, timeout_factor: float):
+    from heli_2dof.analysis.metrics import load_run, metrics
+
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
                                                       bag=bag, overwrite=overwrite), sort_keys=False))
@@ -306,7 +318,8 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
         while not sup.graph_ready():
             _check_children(graph)
             if time.monotonic() > deadline:
-                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s (logs in {workdir})")
+                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s "
+                                   f"(last log lines: {_log_tails(graph)})")
             sup.spin_once(0.1)
         time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
@@ -315,7 +328,8 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
         while sup.run_status is None:
             _check_children(graph)
             if time.monotonic() > limit:
-                raise HeliRunError(f"the run did not finish within {budget:.0f} s of wall time (logs in {workdir})")
+                raise HeliRunError(f"the run did not finish within {budget:.0f} s of wall time "
+                                   f"(last log lines: {_log_tails(graph)})")
             sup.spin_once(0.05)
             progress(sup.sim_time)
         time.sleep(0.5)  # the recorder drains its queues
@@ -330,6 +344,12 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
     return sup.run_status, metrics(load_run(bag)), codes
+
+
+def _log_tails(graph: Graph, limit: int = 600) -> str:
+    """The last log line of every node, on one line (for errors; the logs are removed)."""
+    text = " | ".join(f"{c.name}: {c.tail(1) or '(nothing logged)'}" for c in graph.children) or "none"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _check_children(graph: Graph) -> None:

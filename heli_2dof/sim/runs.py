@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 from heli_2dof.sim.config import Config
 from heli_bag.errors import BagError
-from heli_common.errors import ConfigError
+from heli_common.errors import ConfigError, HeliRunError
 from heli_2dof.sim.loop import Trajectory, run_continuous, run_sampled
 from heli_common.progress import Progress
 from heli_2dof.sim.record import write_trajectory
@@ -17,11 +19,30 @@ MODES = ("continuous", "sampled")
 
 
 def check_bag_target(bag: str | Path, overwrite: bool) -> Path:
-    """Refuse, before running, to write over an existing bag (unless ``overwrite``)."""
+    """Refuse, before running, to write over an existing bag (unless ``overwrite``), and a
+    bag that could not be written (a read-only folder or file system): BagError, exit 2."""
     p = Path(bag)
     if p.exists() and not overwrite and (not p.is_dir() or any(p.iterdir())):
         raise BagError(f"--bag {str(p)!r}: already exists; pass --overwrite to replace it")
+    _check_writable(p)
     return p
+
+
+def _check_writable(p: Path) -> None:
+    """Create and remove a probe where the bag will go: in the bag's folder if it exists,
+    else in its nearest existing ancestor (which the bag writer will create folders in).
+    Leaves nothing behind."""
+    where = p if p.is_dir() else p.absolute().parent
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    if not where.is_dir():
+        return  # a file in the way: the bag writer names it (BagError, "not a directory")
+    try:
+        probe = tempfile.mkdtemp(prefix=".heli-bag-", suffix=".probe", dir=where)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise BagError(f"--bag {str(p)!r}: cannot write there ({exc.strerror or exc.__class__.__name__}: "
+                       f"{str(where)!r})") from None
 
 
 def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_s=None,
@@ -53,7 +74,12 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
     target = check_bag_target(bag, overwrite)
     scn, traj = simulate(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s,
                          record_rate_hz=record_rate_hz, label=label)
-    write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra)
+    try:
+        write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra)
+    except OSError as exc:  # disk full, file size limit, I/O error: the run is lost, not the input
+        raise HeliRunError(f"cannot write the bag {str(target)!r}: {exc.strerror or exc.__class__.__name__}"
+                           f"{f' ({exc.filename})' if exc.filename else ''}; what was written is incomplete "
+                           "(heli bag recover can rebuild its complete chunks)") from None
     if traj.status == "interrupted":
         raise KeyboardInterrupt
     return traj, metrics(load_run(target))

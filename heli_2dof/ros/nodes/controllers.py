@@ -33,7 +33,9 @@ unless that state was already answered (``states_stopped``).  A non-finite ``u``
 Runtime tuning.  The adaptive gains ``k1, k2, lambda, sigma, gamma, gamma1, sigma1`` and the
 LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are not read-only.  A change is
 validated in the on-set callback by the core (``validate_gains`` / a redesign on a copy of
-the controller); a refused change returns the core's reason and changes nothing.  Accepted
+the controller); a refused change returns the core's reason, changes nothing and is counted
+(``parameter_changes_refused``); log lines about changes are throttled (one per
+``PARAM_LOG_THROTTLE_S``), so a storm of requests cannot flood the log.  Accepted
 changes are applied with ``ctrl.set_gains`` at the start of the next control step
 (``gain_updates``).  Every other parameter is read-only.
 """
@@ -72,7 +74,7 @@ from heli_2dof.ros.nodes.common import (
     plain,
 )
 from heli_2dof.sim.scenario import build_controller
-from heli_common.validate import as_choice, as_float, as_vector
+from heli_common.validate import _fmt, as_choice, as_float, as_vector
 from heli_controller import adaptive, lqr
 from heli_controller.base import Controller, RefSample, guarded_step
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH
@@ -82,6 +84,9 @@ from heli_sim.params import PARAM_SETS
 WATCHDOG_PERIOD_S = 0.1
 #: How many recent references (by stamp) and answered state stamps are remembered.
 HISTORY = 64
+#: Shortest wall interval between two log lines about runtime parameter changes (each change
+#: is still answered, and refusals counted in parameter_changes_refused).
+PARAM_LOG_THROTTLE_S = 2.0
 
 _RO = dict(read_only=True)
 _SETS = ", ".join(PARAM_SETS)
@@ -285,7 +290,7 @@ class ControllerNode(Node):
         self._stop_sent = False
         self._last_zero_ns: int | None = None
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
-                           duplicate_states=0, states_stopped=0)
+                           duplicate_states=0, states_stopped=0, parameter_changes_refused=0)
 
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
@@ -308,10 +313,16 @@ class ControllerNode(Node):
         try:
             self.kind.validate(self.kind.section, self.ctrl, merged)
         except ConfigError as exc:
-            self.get_logger().warning(f"refused parameter change: {exc}")
+            # Every refusal is counted and answered with its reason; the log is throttled, so
+            # that a storm of requests cannot fill the disk with log lines.
+            self.counts["parameter_changes_refused"] += 1
+            self.get_logger().warning(
+                f"refused parameter change: {exc} ({self.counts['parameter_changes_refused']} refused so far)",
+                throttle_duration_sec=PARAM_LOG_THROTTLE_S)
             return SetParametersResult(successful=False, reason=str(exc))
         self._pending = merged
-        self.get_logger().info(f"accepted {changes}; applied at the next control step")
+        self.get_logger().info(f"accepted {_fmt(changes)}; applied at the next control step",
+                               throttle_duration_sec=PARAM_LOG_THROTTLE_S)
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:

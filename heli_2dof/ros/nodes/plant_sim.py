@@ -70,11 +70,12 @@ AUTOSTART_SETTLE_S = 0.2
 #: Lockstep: publish the current sample again if it has not been answered after this long.
 LOCKSTEP_RESEND_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
-#: Default of ``command_limit_v``: far beyond any command of the project's controllers (the
-#: amplifier saturates at 24 V / 15 V; the paper's controllers peak at a few hundred V in
-#: their start-up transient) and far below the magnitudes that overflow the integration
-#: (a 1e300 V command made the state NaN).
-COMMAND_LIMIT_V = 1e4
+#: Default of ``command_limit_v``: far beyond any command of the project's controllers, even
+#: diverging ones (the paper's gains sampled at 1 kHz peak at 1.6e6 V before the state bounds
+#: stop the run), and far below the magnitudes that overflow one integration step (a 1e300 V
+#: command made the state NaN).  A deployment sets it to its amplifier range (24 V / 15 V on
+#: the Quanser rig).
+COMMAND_LIMIT_V = 1e9
 
 
 
@@ -153,7 +154,7 @@ def node_specs() -> list[ParamSpec]:
         ParamSpec("run_label", "", "controller name reported in the heli/run status ('' = not reported)", False),
         ParamSpec("command_limit_v", COMMAND_LIMIT_V,
                   "largest |applied voltage| accepted per channel; a command beyond it is refused and counted "
-                  "(commands_over_limit), never applied", True, low=0.0, high=1e9, constraints="in (0, 1e9]"),
+                  "(commands_over_limit), never applied", True, low=0.0, high=1e12, constraints="in (0, 1e12]"),
     ]
 
 
@@ -186,7 +187,7 @@ def _node_settings(values: dict[str, Any]) -> dict[str, Any]:
         "autostart": lambda v: as_bool(_k("autostart"), v),
         "wait_for_subscribers": lambda v: as_int(_k("wait_for_subscribers"), v, low=0, high=1000),
         "publish_clock": lambda v: as_bool(_k("publish_clock"), v),
-        "command_limit_v": lambda v: as_float(_k("command_limit_v"), v, positive=True, high=1e9),
+        "command_limit_v": lambda v: as_float(_k("command_limit_v"), v, positive=True, high=1e12),
     }
     out = {}
     for name, value in values.items():

@@ -176,14 +176,41 @@ class Recorder(Node):
         except (ValueError, BagError) as exc:
             self.guard.reject(name, str(exc))
             return
+        except OSError as exc:  # disk full, file size limit, I/O error
+            self._write_failed(exc)
+            return
         self.counts[name] += 1
         if t > self._t_max:
             self._t_max = t
         if self._last_flush_ns is None:
             self._last_flush_ns = t
         elif self._t_max - self._last_flush_ns >= self._flush_ns:
-            bag.flush()
+            try:
+                bag.flush()
+            except OSError as exc:
+                self._write_failed(exc)
+                return
             self._last_flush_ns = self._t_max
+
+    def _write_failed(self, exc: OSError) -> None:
+        """The bag cannot be written any more: one error line, stop recording, exit status 1
+        (``heli run`` then fails, naming the recorder and this line).  What was flushed stays
+        on disk for ``heli bag recover``."""
+        bag, self._bag = self._bag, None
+        self.exit_code = 1
+        self.write_error = (f"cannot write the bag {bag.path if bag is not None else ''}: "
+                            f"{exc.strerror or exc.__class__.__name__}; recording stopped, the bag is incomplete "
+                            "(heli bag recover can rebuild its complete chunks)")
+        print(f"[ERROR] [{self.get_name()}]: {self.write_error}", file=sys.stderr, flush=True)
+        if bag is not None:
+            try:
+                bag.close()
+            except OSError:
+                pass  # the same error again: what is on disk is what recover will find
+        try:
+            self.context.try_shutdown()  # run_node's loop ends; close() finds no bag
+        except Exception:  # noqa: BLE001 - shut down already
+            pass
 
     def _drain(self) -> None:
         """Write what DDS has delivered to the subscriptions but the executor has not taken."""
@@ -210,8 +237,15 @@ class Recorder(Node):
         try:
             self._drain()
         finally:
-            self._bag = None
-            bag.close()
+            bag, self._bag = self._bag, None  # None if draining hit a write error
+            if bag is not None:
+                try:
+                    bag.close()
+                except OSError as exc:  # the summary or metadata.yaml could not be written
+                    self._bag = bag
+                    self._write_failed(exc)
+        if bag is None:
+            return
         total = sum(self.counts.values())
         rejected = sum(self.guard.rejected.values()) if hasattr(self, "guard") else 0
         text = f"closed {bag.path}: {total} messages" + (f", {rejected} rejected" if rejected else "")
