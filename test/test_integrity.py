@@ -485,3 +485,90 @@ def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
             proc.wait()
     assert proc.returncode == 130, err[-2000:]
     assert list(tmp.glob("heli_run_*")) == []
+
+
+# ----------------------------------------------------------------------------- heli sweep
+REALTIME = str(ROOT / "config" / "realtime.yaml")
+#: Peak RSS of the `heli sweep` process (not its workers) for 10^7 scenarios, stopped early:
+#: the interpreter, numpy and the campaign are about 95 MB; every scenario drawn up front
+#: (1230 bytes each) would be 12 GB.
+SWEEP_RSS_MB = 400
+
+
+def _vm_hwm_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmHWM")
+
+
+def test_a_sweep_of_ten_million_scenarios_starts_at_once_and_stops_on_ctrl_c(tmp_path):
+    """Attack: `heli sweep --scenarios 10000000` drew every scenario before running any
+    (1230 bytes each), and a SIGINT in that phase wrote nothing.  Now the chunks are drawn as
+    they are submitted: the campaign runs at once, in bounded memory, and Ctrl-C writes a
+    partial summary marked INTERRUPTED."""
+    import signal
+    import threading
+
+    import psutil
+
+    out = tmp_path / "camp"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", REALTIME, "--scenarios", "10000000",
+         "--seed", "0", "--duration", "1", "--onset", "0.2,0.5", "--chunk", "4", "--workers", "2", "--no-bags",
+         "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_limit_memory)
+    err_lines: list[str] = []
+    reader = threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True)
+    reader.start()
+    label = "heli sweep (scenario-seconds):"
+    children: list = []
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and p.poll() is None and not any(ln.startswith(label) for ln in err_lines):
+            time.sleep(0.2)  # chunks finish and the progress line is shown
+        assert p.poll() is None, "".join(err_lines)[-2000:]
+        assert any(ln.startswith(label) for ln in err_lines), "no chunk finished"
+        children = [c for c in psutil.Process(p.pid).children() if "python" in c.name()]
+        peak_mb = _vm_hwm_mb(p.pid)
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=120)
+        reader.join(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    stderr = "".join(err_lines)
+    assert p.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr and "the summary is partial and marked INTERRUPTED" in stderr
+    assert peak_mb < SWEEP_RSS_MB, peak_mb
+    campaign = json.loads((out / "summary.json").read_text())["campaign"]
+    assert campaign["interrupted"] is True and campaign["scenarios"] == 10_000_000
+    finished = campaign["runs_finished"]
+    assert finished > 0
+    assert (out / "summary.csv").read_text().count("\n") == finished + 1  # a row per finished run only
+    assert "INTERRUPTED: partial campaign" in (out / "summary.md").read_text()
+    assert not psutil.wait_procs(children, timeout=10)[1], "orphaned workers"
+
+
+@pytest.mark.parametrize("delay_s", [0.5, 2.0])
+def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
+    """Ctrl-C while the command starts (imports, config, checks, spawning workers): exit
+    status 130 and one line, never a traceback."""
+    import signal
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", REALTIME, "--scenarios", "10000000",
+         "--seed", "0", "--duration", "1", "--onset", "0.2,0.5", "--chunk", "4", "--workers", "2", "--no-bags",
+         "--out", str(tmp_path / "camp")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_limit_memory)
+    try:
+        time.sleep(delay_s)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "interrupted" in err, err[-2000:]

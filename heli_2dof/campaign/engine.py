@@ -37,7 +37,9 @@ Execution: the unit of work is a chunk of scenario indices for one controller,
 every scenario with :func:`heli_2dof.sim.scenario.build_scenario` and runs them as one
 :func:`heli_2dof.sim.batch.run_batch`.  :func:`run_campaign` maps it over a local process pool
 (default) or a ``dask.distributed`` cluster (``scheduler``), and all controllers see the same
-scenarios.  This module never imports rclpy; it imports the simulation modules (numpy,
+scenarios.  Chunks are made lazily and at most two per worker are in flight, scenarios are
+drawn where and when they run (:class:`Draws` in the result), and the result arrays grow
+with the finished scenarios: memory does not grow with the number of scenarios.  This module never imports rclpy; it imports the simulation modules (numpy,
 scipy) only when it runs something, so ``heli --help`` stays fast.
 """
 
@@ -45,12 +47,13 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import itertools
 import math
 import os
 import re
 import signal
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -229,6 +232,40 @@ def draw_scenario(spec: CampaignSpec, index: int) -> ScenarioDraw:
     )
 
 
+class Draws(Sequence):
+    """The scenarios of a campaign as a read-only sequence, drawn when asked for.
+
+    ``draws[i] == draw_scenario(spec, i)``.  Nothing is stored up front, so a campaign's
+    memory does not grow with ``--scenarios`` (a draw is about 1.2 kB); the most recent
+    draws are cached, for the summary, which asks for each finished one a few times."""
+
+    def __init__(self, spec: CampaignSpec):
+        self.spec = spec
+        self._cache: dict[int, ScenarioDraw] = {}
+
+    def __len__(self) -> int:
+        return self.spec.scenarios
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(f"scenario {i} of a campaign of {len(self)}")
+        d = self._cache.get(i)
+        if d is None:
+            if len(self._cache) >= DRAW_CACHE:
+                self._cache.clear()
+            d = self._cache[i] = draw_scenario(self.spec, i)
+        return d
+
+
+#: Draws kept by :class:`Draws` (about 1.2 kB each).
+DRAW_CACHE = 8192
+
+
 def scenario_config(base: Config, spec: CampaignSpec, draw: ScenarioDraw) -> Config:
     """The complete config of one scenario: ``base`` with the draw's values.
 
@@ -340,7 +377,7 @@ def _env(**values: str) -> Iterator[None]:
             os.environ.pop(k, None)
 
 
-def _run_inline(tasks: list[tuple]) -> Iterator[tuple[tuple, dict]]:
+def _run_inline(tasks: Iterable[tuple]) -> Iterator[tuple[tuple, dict]]:
     for t in tasks:
         try:
             res = _task(t)
@@ -351,46 +388,64 @@ def _run_inline(tasks: list[tuple]) -> Iterator[tuple[tuple, dict]]:
         yield res
 
 
-def _run_pool(tasks: list[tuple], workers: int) -> Iterator[tuple[tuple, dict]]:
+def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dict]]:
+    """Run ``tasks`` on a local pool of ``workers`` spawned processes; at most ``2 * workers``
+    tasks are submitted at a time, so ``tasks`` may be a lazy, very long iterator."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    # The submits spawn the workers.  They get one BLAS thread each (the workers already fill
-    # the cores) and start with SIGINT ignored, so Ctrl-C reaches only this process, which
-    # then stops them.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        with _env(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1"):
-            pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=_worker_init)
-            futures = {pool.submit(_task, t): t for t in tasks}
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    tasks = iter(tasks)
+    window = 2 * workers
+    futures: dict = {}
+    pool = None
+
+    def fill() -> None:
+        # Submits spawn the workers.  They get one BLAS thread each (the workers already fill
+        # the cores) and start with SIGINT ignored, so Ctrl-C reaches only this process,
+        # which then stops them.  A Ctrl-C meanwhile is held (blocked), not lost: it is
+        # raised here as soon as the submits are done.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            with _env(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1"):
+                for t in itertools.islice(tasks, window - len(futures)):
+                    futures[pool.submit(_task, t)] = t
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
     finished = False
     try:
-        for fut in as_completed(futures):
-            try:
-                res = fut.result()
-            except BrokenProcessPool:
-                raise HeliRunError("a worker process died (killed, or out of memory?); try a smaller --chunk") from None
-            except HeliInputError:
-                raise
-            except Exception as exc:  # noqa: BLE001 - raised in the worker (or by unpickling its result)
-                raise _chunk_failed(futures[fut], exc, " in a worker process") from None
-            yield res
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+        fill()
+        while futures:
+            done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+            for fut in done:
+                task = futures.pop(fut)
+                try:
+                    res = fut.result()
+                except BrokenProcessPool:
+                    raise HeliRunError("a worker process died (killed, or out of memory?); try a smaller --chunk") from None
+                except HeliInputError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - raised in the worker (or by unpickling its result)
+                    raise _chunk_failed(task, exc, " in a worker process") from None
+                yield res
+            fill()
         finished = True
     finally:
         procs = []
-        if not finished:
-            for fut in futures:
-                fut.cancel()
-            # Python 3.11 has no public call that stops a running worker: end ours by PID, so
-            # that Ctrl-C does not wait for the chunks in progress.
-            procs = list((getattr(pool, "_processes", None) or {}).values())
-            for proc in procs:
-                proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            if not finished:
+                for fut in futures:
+                    fut.cancel()
+                # Python 3.11 has no public call that stops a running worker: end ours by PID,
+                # so that Ctrl-C does not wait for the chunks in progress.
+                procs = list((getattr(pool, "_processes", None) or {}).values())
+                for proc in procs:
+                    proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
         for proc in procs:
             proc.join()
 
@@ -405,19 +460,28 @@ def _connect(address: str, timeout_s: float):
         raise HeliInputError(f"--scheduler {address}: cannot connect to a dask scheduler ({exc.__class__.__name__})") from None
 
 
-def _run_dask(tasks: list[tuple], client) -> Iterator[tuple[tuple, dict]]:
+def _run_dask(tasks: Iterable[tuple], client, window: int) -> Iterator[tuple[tuple, dict]]:
+    """Run ``tasks`` on the cluster of ``client``, at most ``window`` at a time."""
     from distributed import as_completed
 
+    tasks = iter(tasks)
     futures: dict = {}
     try:
-        futures = {client.submit(_task, t, pure=False): t for t in tasks}
-        for fut in as_completed(list(futures), loop=client.loop):
+        for t in itertools.islice(tasks, window):
+            futures[client.submit(_task, t, pure=False)] = t
+        pending = as_completed(list(futures), loop=client.loop)
+        for fut in pending:
+            task = futures.pop(fut)
             try:
                 res = fut.result()
             except HeliInputError:
                 raise
             except Exception as exc:  # noqa: BLE001 - a remote failure (KilledWorker, a lost connection, ...)
-                raise _chunk_failed(futures[fut], exc, " on the cluster") from None
+                raise _chunk_failed(task, exc, " on the cluster") from None
+            for t in itertools.islice(tasks, 1):
+                nxt = client.submit(_task, t, pure=False)
+                futures[nxt] = t
+                pending.add(nxt)
             yield res
     finally:
         if futures:
@@ -429,13 +493,16 @@ def _run_dask(tasks: list[tuple], client) -> Iterator[tuple[tuple, dict]]:
 @dataclass
 class CampaignResult:
     """Everything a campaign produced; ``metrics[controller][name]`` has one row per scenario
-    (NaN / -1 status for rows whose chunk did not finish, see ``done``)."""
+    of the first :attr:`rows` (NaN / -1 status for rows whose chunk did not finish, see
+    ``done``).  ``rows`` is ``spec.scenarios`` for a complete campaign; an interrupted one
+    keeps only the rows up to its last finished scenario, so that its memory is bounded by
+    what ran, not by ``--scenarios``.  ``draws`` draws scenarios when asked (:class:`Draws`)."""
 
     spec: CampaignSpec
     controllers: tuple[str, ...]
-    draws: list[ScenarioDraw]
+    draws: Sequence[ScenarioDraw]
     metrics: dict[str, dict[str, np.ndarray]]
-    done: dict[str, np.ndarray]  # controller -> (N,) bool
+    done: dict[str, np.ndarray]  # controller -> (rows,) bool
     interrupted: bool = False
     wall_s: float = 0.0
     executor: str = "inline"
@@ -443,9 +510,52 @@ class CampaignResult:
     chunk: int = 1
     chunk_wall_s: list[float] = field(default_factory=list)
 
+    #: Fault kind of each row (an index into ``spec.faults``; -1 where no chunk finished).
+    fault_codes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+
+    @property
+    def rows(self) -> int:
+        return int(self.fault_codes.size)
+
     @property
     def complete(self) -> bool:
-        return all(d.all() for d in self.done.values())
+        return self.rows == self.spec.scenarios and all(d.all() for d in self.done.values())
+
+    def fault_kinds(self) -> np.ndarray:
+        """(rows,) fault kind names ('' where no chunk finished)."""
+        names = np.array([*self.spec.faults, ""], dtype=object)
+        return names[np.where(self.fault_codes >= 0, self.fault_codes, len(self.spec.faults))].astype(str)
+
+    def _grow(self, rows: int) -> None:
+        """Make room for ``rows`` rows (doubling, at most spec.scenarios): new rows not done."""
+        if rows <= self.rows:
+            return
+        new = min(self.spec.scenarios, max(rows, 2 * self.rows, 1024))
+
+        def grown(a: np.ndarray, fill) -> np.ndarray:
+            out = np.full((new,) + a.shape[1:], fill, dtype=a.dtype)
+            out[: a.shape[0]] = a
+            return out
+
+        self.fault_codes = grown(self.fault_codes, -1)
+        for c in self.done:
+            self.done[c] = grown(self.done[c], False)
+        for table in self.metrics.values():
+            for key, arr in table.items():
+                table[key] = grown(arr, -1 if arr.dtype.kind in "iu" else np.nan)
+
+    def _trim(self) -> None:
+        """Drop the rows after the last finished scenario (an interrupted campaign)."""
+        finished = np.flatnonzero(self.fault_codes >= 0)
+        rows = int(finished[-1]) + 1 if finished.size else 0
+        if rows == self.rows:
+            return
+        self.fault_codes = self.fault_codes[:rows].copy()
+        for c in self.done:
+            self.done[c] = self.done[c][:rows].copy()
+        for table in self.metrics.values():
+            for key in table:
+                table[key] = table[key][:rows].copy()
 
 
 def default_chunk(n: int, workers: int) -> int:
@@ -490,19 +600,20 @@ def run_campaign(
         workers = max(1, sum(client.nthreads().values())) if workers is None else workers
     workers = as_int("--workers", usable_cpus() if workers is None else workers, low=1, high=1024)
     chunk = default_chunk(n, workers) if chunk is None else chunk
-    draws = [draw_scenario(spec, i) for i in range(n)]
-    chunks = [list(range(a, min(n, a + chunk))) for a in range(0, n, chunk)]
-    tasks = [(base, spec, idx, ctrl) for ctrl in controllers for idx in chunks]
+    n_tasks = math.ceil(n / chunk) * len(controllers)
+    # Chunks are drawn lazily, each controller's chunk of the same scenarios one after the
+    # other, and at most a window of them is in flight: memory does not grow with N.
+    tasks = ((base, spec, range(a, min(n, a + chunk)), ctrl) for a in range(0, n, chunk) for ctrl in controllers)
 
     metrics: dict[str, dict[str, np.ndarray]] = {}
-    done = {c: np.zeros(n, bool) for c in controllers}
+    done = {c: np.zeros(0, bool) for c in controllers}
     if client is not None:
-        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client)
-    elif workers > 1 and len(tasks) > 1:
+        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers)
+    elif workers > 1 and n_tasks > 1:
         executor, it = f"process pool ({workers} workers)", _run_pool(tasks, workers)
     else:
         executor, it = "inline (1 process)", _run_inline(tasks)
-    result = CampaignResult(spec, controllers, draws, metrics, done, executor=executor,
+    result = CampaignResult(spec, controllers, Draws(spec), metrics, done, executor=executor,
                             workers=workers, chunk=chunk)
     t0 = time.perf_counter()
     simulated = 0.0
@@ -513,13 +624,16 @@ def run_campaign(
             for (ctrl, _), out in it:
                 idx = out.pop("index")
                 result.chunk_wall_s.append(float(out.pop("wall_s")))
+                result._grow(int(idx.max()) + 1)
                 table = metrics.setdefault(ctrl, {})
                 for key, arr in out.items():
                     if key not in table:
                         fill = -1 if arr.dtype.kind in "iu" else np.nan
-                        table[key] = np.full((n,) + arr.shape[1:], fill, dtype=arr.dtype)
+                        table[key] = np.full((result.rows,) + arr.shape[1:], fill, dtype=arr.dtype)
                     table[key][idx] = arr
                 done[ctrl][idx] = True
+                new = idx[result.fault_codes[idx] < 0]
+                result.fault_codes[new] = [spec.faults.index(result.draws[int(i)].fault) for i in new]
                 simulated += idx.size * spec.duration_s
                 if progress is not None:
                     progress(simulated)
@@ -532,5 +646,6 @@ def run_campaign(
     finally:
         if client is not None:
             client.close()  # also when the chunks never started
+    result._trim()
     result.wall_s = time.perf_counter() - t0
     return result

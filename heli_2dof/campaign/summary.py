@@ -104,9 +104,9 @@ def rows(result: CampaignResult) -> list[dict[str, Any]]:
 
 
 def post_rms(result: CampaignResult, ctrl: str) -> np.ndarray:
-    """(N, 2) post-fault RMS in deg, +inf for diverged runs, NaN for runs not finished."""
+    """(rows, 2) post-fault RMS in deg, +inf for diverged runs, NaN for runs not finished."""
     m = result.metrics.get(ctrl)
-    n = result.spec.scenarios
+    n = result.rows
     if m is None:
         return np.full((n, 2), np.nan)
     diverged = (m["status"] != 0)[:, None]
@@ -124,7 +124,7 @@ def _quantile(v: np.ndarray, q: float) -> float:
 
 
 def _scopes(result: CampaignResult) -> list[tuple[str, np.ndarray]]:
-    kinds = np.array([d.fault for d in result.draws])
+    kinds = result.fault_kinds()
     scopes = [(f, kinds == f) for f in result.spec.faults]
     req = np.isin(kinds, REQUIRED_FAULTS)
     if req.any():
@@ -219,7 +219,7 @@ def worst_cases(result: CampaignResult) -> list[tuple[str, str, int]]:
     over the axes.
     """
     out = []
-    kinds = np.array([d.fault for d in result.draws])
+    kinds = result.fault_kinds()
     for ctrl in result.controllers:
         m = result.metrics.get(ctrl)
         if m is None:
@@ -389,7 +389,7 @@ def plot_distributions(result: CampaignResult, path: Path) -> Path:
     """distributions.png: post-fault RMS per controller and fault kind, per axis, log scale."""
     from heli_2dof.analysis.plots import _figure, _save
 
-    kinds = np.array([d.fault for d in result.draws])
+    kinds = result.fault_kinds()
     faults = list(result.spec.faults)
     ctrls = list(result.controllers)
     fig = _figure(1, 2, 4.8, width=max(11.0, 1.6 * len(faults) * len(ctrls)))

@@ -185,7 +185,11 @@ def cmd_paper(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)  # imports the subcommands' modules
+    except KeyboardInterrupt:
+        print("heli: interrupted", file=sys.stderr)
+        return 130
     handler = getattr(args, "handler", None) or {
         "sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper,
     }[args.command]
