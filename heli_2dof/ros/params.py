@@ -127,6 +127,12 @@ def _parse_topics(key: str, value: Any) -> list[str]:
 
 
 COMPRESSIONS = ("zstd", "lz4", "none")
+#: Default of ``plant_sim.command_limit_v``: far beyond any command of the project's controllers,
+#: even diverging ones (the paper's gains sampled at 1 kHz peak at 1.6e6 V before the state
+#: bounds stop the run), and far below the magnitudes that overflow one integration step (a
+#: 1e300 V command made the state NaN).  A deployment sets it to its amplifier range (24 V /
+#: 15 V on the Quanser rig).
+COMMAND_LIMIT_V = 1e9
 MODES = ("lockstep", "realtime")
 TIMEOUT_ACTIONS = ("zero", "hold")
 
@@ -151,6 +157,9 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
             Param("publish_clock", BOOL, True, "publish /clock (sim time t_k) with every sample"),
             Param("run_label", STR, "", "controller name reported in the heli/run status ('' = not reported)",
                   tunable=True),
+            Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
+                  "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
+                  positive=True, high=1e12),
         ),
         description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
     ),

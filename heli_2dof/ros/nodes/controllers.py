@@ -37,7 +37,9 @@ change is checked by the schema first (:class:`~heli_2dof.ros.nodes.common.Schem
 project's message, and nothing changes on a refusal), then by the controller
 (``validate_gains``; for the LQR a redesign on a copy, which refuses weights without a
 stabilising gain).  Accepted changes are applied with ``ctrl.set_gains`` at the start of the
-next control step (``gain_updates``).
+next control step (``gain_updates``).  A refused change is counted
+(``parameter_changes_refused``); log lines about changes are throttled (one per
+``PARAM_LOG_THROTTLE_S``), so a storm of requests cannot flood the log.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ from heli_2dof.ros.nodes.common import (
     plain,
 )
 from heli_2dof.sim.scenario import build_controller
+from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
 from heli_controller.base import Controller, RefSample, guarded_step
 
@@ -78,6 +81,9 @@ from heli_controller.base import Controller, RefSample, guarded_step
 WATCHDOG_PERIOD_S = 0.1
 #: How many recent references (by stamp) and answered state stamps are remembered.
 HISTORY = 64
+#: Shortest wall interval between two log lines about runtime parameter changes (each change
+#: is still answered, and refusals counted in parameter_changes_refused).
+PARAM_LOG_THROTTLE_S = 2.0
 
 #: The sections' parameters (heli_2dof.ros.params): the core schema, param_set, the node's own.
 ADAPTIVE_SECTION = "adaptive_controller"
@@ -183,7 +189,7 @@ class ControllerNode(SchemaNode):
         self._stop_sent = False
         self._last_zero_ns: int | None = None
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
-                           duplicate_states=0, states_stopped=0)
+                           duplicate_states=0, states_stopped=0, parameter_changes_refused=0)
 
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
@@ -206,10 +212,16 @@ class ControllerNode(SchemaNode):
         try:
             self.kind.validate(self.kind.section, self.ctrl, merged)
         except ConfigError as exc:
-            self.get_logger().warning(f"refused parameter change: {exc}")
+            # Every refusal is counted and answered with its reason; the log is throttled, so
+            # that a storm of requests cannot fill the disk with log lines.
+            self.counts["parameter_changes_refused"] += 1
+            self.get_logger().warning(
+                f"refused parameter change: {exc} ({self.counts['parameter_changes_refused']} refused so far)",
+                throttle_duration_sec=PARAM_LOG_THROTTLE_S)
             return SetParametersResult(successful=False, reason=str(exc))
         self._pending = merged
-        self.get_logger().info(f"accepted {changes}; applied at the next control step")
+        self.get_logger().info(f"accepted {short_repr(changes)}; applied at the next control step",
+                               throttle_duration_sec=PARAM_LOG_THROTTLE_S)
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:

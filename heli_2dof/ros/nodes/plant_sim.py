@@ -121,6 +121,7 @@ class PlantSim(SchemaNode):
         self.deadline_misses = 0
         self.stale_commands = 0
         self.non_finite = 0
+        self.commands_over_limit = 0
         self.latencies_s: deque[float] = deque(maxlen=LATENCY_HISTORY)
 
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
@@ -272,6 +273,11 @@ class PlantSim(SchemaNode):
         except InputRejected as exc:
             self.guard.reject(self.input_topic, str(exc))
             return
+        if not np.all(np.abs(u) <= self.command_limit_v):  # never applied: bounded at the plant
+            self.commands_over_limit += 1
+            self.guard.reject(self.input_topic, f"command [{u[0]:.3g}, {u[1]:.3g}] V beyond "
+                                                f"command_limit_v = {self.command_limit_v:g} V")
+            return
         rx = time.monotonic()
         if not self.started or self.finished:
             self.stale_commands += 1
@@ -358,6 +364,7 @@ class PlantSim(SchemaNode):
             "deadline_misses": str(self.deadline_misses),
             "stale_commands": str(self.stale_commands),
             "non_finite": str(self.non_finite),
+            "commands_over_limit": str(self.commands_over_limit),
             "latency_median_ms": _fmt_ms(lat, 50),
             "latency_p99_ms": _fmt_ms(lat, 99),
             "state": self.status,

@@ -1,0 +1,575 @@
+"""Loop integrity (issue 13): bounded parsing, bags that decode only known message packages,
+and the smaller defects found by an adversarial probe.  Each test names the attack it repeats.
+
+Tests that would hang or exhaust memory without the defence run ``heli`` in a child process
+with an address-space limit and a generous timeout, so that a regression fails the test
+instead of the machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from heli_common.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = str(ROOT / "config" / "paper.yaml")
+ZEN = "Beautiful is better than ugly"  # the first line of `import this`
+
+#: Address space of a child process (numpy and the project import in well under this).
+CHILD_AS_BYTES = 2 << 30
+#: Peak RSS a refused config may cost: the interpreter, numpy and the CLI are about 90 MB.
+REFUSED_INPUT_RSS_MB = 300
+
+
+def _limit_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (CHILD_AS_BYTES, CHILD_AS_BYTES))
+
+
+def heli(*args: str, timeout: float = 120, **kwargs) -> subprocess.CompletedProcess:
+    """``heli ARGS`` in a child process with a bounded address space."""
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, preexec_fn=_limit_memory, **kwargs)
+
+
+# Reports the child's own peak RSS after `heli ...` returns (RUSAGE_CHILDREN would mix in the
+# other children of this test process).
+_PEAK_RSS = ("import resource, sys\n"
+             "from heli_2dof.cli.main import main\n"
+             "try:\n    rc = main(sys.argv[1:])\n"
+             "finally:\n    print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+             "sys.exit(rc)\n")
+
+
+def heli_peak_rss(*args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess, float]:
+    r = subprocess.run([sys.executable, "-c", _PEAK_RSS, *args], capture_output=True, text=True, timeout=timeout,
+                       cwd=ROOT, preexec_fn=_limit_memory)
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("PEAK_RSS_KB")]
+    assert lines, r.stderr
+    r.stderr = "\n".join(ln for ln in r.stderr.splitlines() if not ln.startswith("PEAK_RSS_KB")) + "\n"
+    return r, int(lines[-1].split()[1]) / 1024
+
+
+def _one_line_error(r: subprocess.CompletedProcess, needle: str) -> str:
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert needle in lines[0], lines[0]
+    assert len(lines[0]) < 400, lines[0]
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------- bounded parsing
+def alias_bomb(levels: int = 9, width: int = 9) -> str:
+    """The probe's YAML: ``[&a0 [1.0, ...], &a1 [*a0, ...], ...]``, ``width ** levels`` leaves."""
+    parts = [f"&a0 [{', '.join(['1.0'] * width)}]"]
+    for k in range(1, levels):
+        parts.append(f"&a{k} [{', '.join([f'*a{k - 1}'] * width)}]")
+    return "[" + ", ".join(parts) + "]"
+
+
+def test_alias_bomb_in_set_is_refused_in_one_line(tmp_path):
+    """Attack: `--set plant_sim.omega=[&a0 [...], ...]` (423 characters, 9^9 leaves); it used
+    to take 45 s and end in a MemoryError traceback."""
+    bomb = alias_bomb()
+    assert 400 < len(bomb) < 500
+    r = heli("sim", "--config", PAPER, "--mode", "sampled", "--duration", "0.01", "--bag", str(tmp_path / "b"),
+             "--set", f"plant_sim.omega={bomb}")
+    line = _one_line_error(r, "--set plant_sim.omega: YAML anchors and aliases")
+    assert "not accepted" in line
+    assert not (tmp_path / "b").exists()
+
+
+def test_alias_bomb_in_a_config_file_is_refused(tmp_path):
+    cfg = yaml.safe_load(Path(PAPER).read_text())
+    text = yaml.safe_dump(cfg).replace("plant_sim:\n", f"plant_sim:\n  bomb: {alias_bomb()}\n", 1)
+    (tmp_path / "bomb.yaml").write_text(text)
+    r = heli("sim", "--config", str(tmp_path / "bomb.yaml"), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "aliases")
+
+
+def test_yaml_loader_refuses_container_aliases_and_keeps_everything_else():
+    from heli_common import yamlio
+
+    assert yamlio.load("a: [1, 2]\nb: {c: x}\n") == yaml.safe_load("a: [1, 2]\nb: {c: x}\n")
+    assert yamlio.load("a: &s text\nb: *s\n") == {"a": "text", "b": "text"}  # a scalar alias is a leaf
+    for text in ("a: &x [1]\nb: *x\n", "&r [*r]\n", "a: &m {k: 1}\nb: [*m]\n", alias_bomb(3, 3)):
+        with pytest.raises(yamlio.YAMLAliasError):
+            yamlio.load(text)
+    with pytest.raises(yaml.YAMLError, match="more than the 100 accepted"):  # every caller catches YAMLError
+        yamlio.load("x" * 101, max_bytes=100)
+
+
+def test_error_formatting_builds_only_a_bounded_prefix():
+    """`validate._fmt` (now `short_repr`) used to build the full repr of a value before cutting it to 80
+    characters; a shared (alias) structure with 9^9 leaves never finished."""
+    code = ("from heli_common.validate import short_repr\n"
+            "v = [1.0] * 9\n"
+            "for _ in range(9):\n    v = [v] * 9\n"
+            "r = [1]; r.append(r)\n"
+            "print(short_repr(v)); print(short_repr(r)); print(short_repr([0.5] * 10**6)); print(short_repr('x' * 10**7))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                       preexec_fn=_limit_memory)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.splitlines()
+    assert len(lines) == 4 and all(len(ln) == 80 and ln.endswith("...") for ln in lines), lines
+    assert lines[0].startswith("[" * 10 + "1.0, 1.0")
+    assert lines[1].startswith("[1, [1, [1, ")
+    assert lines[2] == repr([0.5] * 30)[:77] + "..."
+    assert lines[3] == "'" + "x" * 76 + "..."
+
+
+@pytest.mark.parametrize("value", [
+    1.5, -3, True, None, "text", [1, 2.5], (1,), (), {"a": [1, {"b": None}]}, [], {}, 2**70, [[1, 2], [3]],
+    list(range(30)), {"k" * 50: "v" * 50}, "'quoted'", b"bytes",
+])
+def test_error_formatting_of_normal_values_is_unchanged(value):
+    from heli_common.validate import short_repr
+
+    text = repr(value)
+    assert short_repr(value) == (text if len(text) <= 80 else text[:77] + "...")
+
+
+def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
+    """Attack: a config file with a 10^6-element `plant_sim.omega`; it took 25 s and 867 MB
+    to reject.  Now the file is refused by its size before it is read."""
+    cfg = yaml.safe_load(Path(PAPER).read_text())
+    cfg["plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
+    big = tmp_path / "big.yaml"
+    big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
+    r, peak_mb = heli_peak_rss("sim", "--config", str(big), "--mode", "sampled", "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "bytes of YAML, more than the 1048576 accepted")
+    assert peak_mb < REFUSED_INPUT_RSS_MB, peak_mb
+
+
+def test_vector_length_is_checked_before_any_conversion():
+    from heli_common.validate import as_vector
+
+    visited = []
+
+    class Counted(list):  # counts the elements anything takes from it
+        def __iter__(self):
+            for x in super().__iter__():
+                visited.append(x)
+                yield x
+
+    with pytest.raises(ConfigError, match=r"plant_sim.omega: expected 2 nonzero finite numbers, got 100000 value"):
+        as_vector("plant_sim.omega", Counted([1.0] * 100_000), 2, nonzero=True)
+    assert len(visited) < 30  # only the few that the message shows
+
+
+# ----------------------------------------------------------------------------- bag type names
+def _zen_bag(path: Path, *, truncate: bool = False) -> Path:
+    """A bare .mcap whose one topic has the type `this/msg/Zen` (and a valid schema text)."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as stream:
+        w = McapWriter(stream, chunk_size=200, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("this/msg/Zen", "ros2msg", b"string text\n")
+        cid = w.register_channel("/zen", "cdr", sid, {"offered_qos_profiles": ""})
+        for k in range(50):
+            text = f"line {k}".encode() + b"\0"
+            data = b"\0\1\0\0" + len(text).to_bytes(4, "little") + text
+            w.add_message(cid, log_time=10**9 + k * 10**6, data=data, publish_time=10**9 + k * 10**6, sequence=k)
+        w.finish()
+    if truncate:
+        full = path.read_bytes()
+        path.write_bytes(full[: len(full) // 2])
+    return path
+
+
+def test_a_bags_type_name_never_chooses_a_python_module(tmp_path):
+    """Attack: a bag with a topic of type `this/msg/Zen`: decoding it imported `this`, which
+    prints the Zen of Python (any module on the path would have run its import-time code)."""
+    bag = _zen_bag(tmp_path / "zen" / "zen_0.mcap")
+    code = ("import sys\n"
+            "from heli_bag import BagReader\n"
+            "from heli_bag.errors import BagError\n"
+            "from heli_bag.schema import message_class\n"
+            "for attempt in (lambda: message_class('this/msg/Zen'), lambda: list(BagReader(sys.argv[1]).messages())):\n"
+            "    try:\n        attempt()\n    except BagError as exc:\n        print('BagError:', exc)\n"
+            "print('imported this:', 'this' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(bag)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ZEN not in r.stdout and ZEN not in r.stderr
+    assert "imported this: False" in r.stdout
+    errors = [ln for ln in r.stdout.splitlines() if ln.startswith("BagError:")]
+    assert len(errors) == 2 and all("unknown message type 'this/msg/Zen'" in e for e in errors), r.stdout
+
+
+def test_recover_keeps_an_unknown_type_without_importing_it(tmp_path):
+    """`heli bag recover` of a truncated bag with a `this/msg/Zen` topic keeps the topic with
+    the file's schema, and imports nothing."""
+    bag = _zen_bag(tmp_path / "zen" / "zen_0.mcap", truncate=True)
+    r = heli("bag", "recover", str(bag.parent), "--out", str(tmp_path / "fixed"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ZEN not in r.stdout and ZEN not in r.stderr
+    info = yaml.safe_load((tmp_path / "fixed" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert [e["topic_metadata"]["type"] for e in info["topics_with_message_count"]] == ["this/msg/Zen"]
+
+
+def test_known_packages_still_decode_and_long_type_names_are_cut():
+    from heli_bag.errors import BagError
+    from heli_bag.schema import MESSAGE_PACKAGES, message_class
+    from heli_2dof.ros.topics import TYPES
+
+    for type_name in TYPES.values():
+        assert type_name.split("/")[0] in MESSAGE_PACKAGES
+        assert message_class(type_name).__name__ == type_name.split("/")[-1]
+    with pytest.raises(BagError) as err:
+        message_class("sensor_msgs/msg/" + "J" * 10_000)
+    assert len(str(err.value)) < 300
+    with pytest.raises(BagError, match="expected a name of the form"):
+        message_class("sensor_msgs/msg/JointState\n")
+
+
+# ----------------------------------------------------------------------------- nodes, in process
+@pytest.fixture
+def ros_args(tmp_path):
+    """``rclpy.init`` with a params file for one node (``ros_args(node, params)``); the nodes
+    are built in this process and their callbacks called directly: no message crosses DDS."""
+    import rclpy
+
+    started = []
+
+    def init(node: str, params: dict) -> None:
+        path = tmp_path / f"{node}.yaml"
+        path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}))
+        rclpy.init(args=["--ros-args", "--params-file", str(path)])
+        started.append(True)
+
+    yield init
+    if started:
+        rclpy.try_shutdown()
+
+
+def _command(ns: int, effort) -> object:
+    from heli_2dof.ros import messages as m
+
+    return m.voltage(ns, effort)
+
+
+def test_plant_refuses_commands_beyond_its_limit(ros_args):
+    """Attack: a 1e300 V command stamped with the current sample; the state became NaN."""
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+    from heli_2dof.ros.params import COMMAND_LIMIT_V
+
+    ros_args("plant_sim", {"autostart": False, "duration_s": 0.01, "control_rate_hz": 1000.0})
+    node = PlantSim()
+    try:
+        assert node.command_limit_v == COMMAND_LIMIT_V
+        node.start()
+        for effort in ([1e300, 0.0], [0.0, -1e300], [COMMAND_LIMIT_V * 1.0001, 0.0]):
+            node._on_command(_command(0, effort))
+        assert node.k == 0 and node.steps == 0 and not node.finished  # nothing applied
+        assert np.all(np.isfinite(node.x))
+        c = node.counters()
+        assert c["commands_over_limit"] == "3" and c["rejected_total"] == "3"
+        node._on_command(_command(0, [COMMAND_LIMIT_V, -COMMAND_LIMIT_V]))  # at the limit: applied
+        assert node.steps == 1 and node.k == 1 and np.all(np.isfinite(node.x))
+    finally:
+        node.destroy_node()
+
+
+def test_plant_command_limit_is_a_checked_parameter(ros_args):
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "command_limit_v": 24.0})
+    node = PlantSim()
+    try:
+        node.start()
+        node._on_command(_command(0, [24.5, 0.0]))
+        assert node.steps == 0 and node.commands_over_limit == 1
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, ".nan", "'big'"])
+def test_plant_refuses_a_bad_command_limit(ros_args, bad):
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "command_limit_v": yaml.safe_load(str(bad))})
+    with pytest.raises(ConfigError, match=r"plant_sim.command_limit_v: expected"):
+        PlantSim()
+
+
+def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args):
+    """Attack: a command stamped earlier than the last one reset the latched faults, so any
+    peer could free a stuck actuator."""
+    from heli_2dof.ros.nodes.fault_injector import FaultInjectorNode
+
+    ros_args("fault_injector", {"faults": {"jam": {"type": "stuck", "start_s": 1.0, "actuators": ["pitch"]}}})
+    node = FaultInjectorNode()
+    sent: list[tuple[int, list[float]]] = []
+    node.pub.publish = lambda msg: sent.append(((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec),
+                                                list(msg.effort)))
+    try:
+        s = 10**9
+        node._on_command((0, np.array([1.0, 1.0])))
+        node._on_command((s, np.array([2.0, 2.0])))  # onset: pitch latches 2 V
+        node._on_command((2 * s, np.array([3.0, 3.0])))
+        node._on_command((0, np.array([9.0, 9.0])))  # the attack: an old stamp
+        node._on_command((3 * s, np.array([4.0, 4.0])))
+        assert sent == [(0, [1.0, 1.0]), (s, [2.0, 2.0]), (2 * s, [2.0, 3.0]), (0, [9.0, 9.0]), (3 * s, [2.0, 4.0])]
+        assert node._counters()["out_of_order"] == 1
+    finally:
+        node.destroy_node()
+
+
+# ----------------------------------------------------------------------------- smaller defects
+def _fsize_limit(nbytes: int):
+    def limit() -> None:
+        _limit_memory()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+    return limit
+
+
+def test_disk_full_while_writing_a_bag_is_one_line_and_exit_1(tmp_path):
+    """Attack: the disk fills while the bag is written (RLIMIT_FSIZE: writes fail with EFBIG,
+    as with ENOSPC); it ended in an OSError traceback."""
+    bag = tmp_path / "full"
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--mode", "sampled",
+                        "--controller", "lqr", "--rate", "500", "--duration", "6", "--bag", str(bag)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, preexec_fn=_fsize_limit(64 * 1024))
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower() or "failed" in ln]
+    assert errors == [f"heli sim: run failed: cannot write the bag {str(bag)!r}: File too large; what was written "
+                      "is incomplete (heli bag recover can rebuild its complete chunks)"], r.stderr[-2000:]
+
+
+_RECORDER_FULL = """
+import sys, rclpy
+from rclpy.serialization import serialize_message
+from heli_2dof.ros import messages as m
+from heli_2dof.ros.nodes.common import run_node
+from heli_2dof.ros.nodes.recorder import Recorder
+
+holder = {}
+def factory():
+    node = holder['node'] = Recorder()
+    # fill the bag from a timer: the executor of run_node calls it, as it calls subscriptions
+    def fill():
+        for k in range(200):
+            holder['k'] = holder.get('k', 0) + 1
+            node._record('/heli/joint_states', serialize_message(m.joint_state(holder['k'] * 1000000, [0.1, 0.2], [0.3, 0.4])))
+    node.create_timer(0.001, fill)
+    return node
+rc = run_node(factory, ["recorder", "--ros-args", "--params-file", sys.argv[1]])
+print("EXIT", rc, "WRITTEN", holder['node'].counts['/heli/joint_states'])
+sys.exit(rc)
+"""
+
+
+def test_recorder_stops_cleanly_when_the_disk_is_full(tmp_path):
+    """The recorder node under the same attack: one error line, exit status 1, no traceback."""
+    params = tmp_path / "rec.yaml"
+    params.write_text(yaml.safe_dump({"recorder": {"ros__parameters": {
+        "bag": str(tmp_path / "bag"), "topics": ["/heli/joint_states"], "compression": "none",
+        "flush_period_s": 0.01}}}))
+    r = subprocess.run([sys.executable, "-c", _RECORDER_FULL, str(params)], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT, preexec_fn=_fsize_limit(256 * 1024))
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert r.returncode == 1, r.stdout + r.stderr[-2000:]
+    assert "EXIT 1" in r.stdout and int(r.stdout.split("WRITTEN")[1]) > 0
+    errors = [ln for ln in r.stderr.splitlines() if "[ERROR]" in ln]
+    assert len(errors) == 1 and "cannot write the bag" in errors[0] and "File too large" in errors[0], r.stderr
+
+
+def _unwritable_dir(tmp_path: Path) -> Path:
+    """A folder nobody may create entries in: a 0555 folder, or for root (who ignores the mode
+    bits) sysfs, which refuses new entries to everyone."""
+    if os.geteuid() == 0:
+        return Path("/sys")
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    return d
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_a_read_only_bag_target_exits_2_before_anything_runs(tmp_path, command):
+    """Attack: `--bag` in a read-only place; `heli run` exited 1 (the recorder failed) where
+    the docs promise 2 for bad input."""
+    target = _unwritable_dir(tmp_path) / "heli_bag_test"
+    args = ["--mode", "sampled", "--config", PAPER] if command == "sim" else ["--lockstep"]
+    r = heli(command, *args, "--duration", "0.1", "--bag", str(target))
+    _one_line_error(r, f"--bag {str(target)!r}: cannot write there")
+    assert not target.exists()
+
+
+_PARAM_STORM = """
+import sys, time, rclpy
+from rclpy.parameter import Parameter
+from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+rclpy.init(args=["adaptive_controller"])
+node = ControllerNode(ADAPTIVE)
+refused = 0
+t0 = time.monotonic()
+for k in range(int(sys.argv[1])):
+    result = node._on_set_parameters([Parameter("k1", value=[-1.0 - k, 1.0])])
+    refused += (not result.successful) and "adaptive_controller.k1" in result.reason
+print("REFUSED", refused, "COUNTED", node._counters()["parameter_changes_refused"], flush=True)
+print("ELAPSED", time.monotonic() - t0, flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_a_parameter_storm_does_not_flood_the_log(tmp_path):
+    """Attack: a storm of refused parameter changes (1385 requests/s); each was logged, 5.7 MB
+    in 40 s.  Every refusal is still answered with its reason and counted."""
+    n = 3000
+    logs = tmp_path / "ros_log"
+    r = subprocess.run([sys.executable, "-c", _PARAM_STORM, str(n)], capture_output=True, text=True, timeout=300,
+                       cwd=ROOT, env={**os.environ, "ROS_LOG_DIR": str(logs)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"REFUSED {n} COUNTED {n}" in r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if "refused parameter change" in ln]
+    elapsed = float(r.stdout.split("ELAPSED")[1])
+    assert 1 <= len(lines) <= 2 + elapsed / 2.0, (len(lines), elapsed)  # throttled: one per 2 s of wall time
+    log_bytes = sum(f.stat().st_size for f in logs.rglob("*") if f.is_file())
+    assert log_bytes < 50_000, log_bytes
+
+
+def _heli_run_env(tmp: Path) -> dict:
+    tmp.mkdir(parents=True, exist_ok=True)
+    return {**os.environ, "TMPDIR": str(tmp), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+@pytest.mark.parametrize("ending", ["completed", "failed"])
+def test_heli_run_removes_its_work_folder(tmp_path, ending):
+    """Attack: repeated runs; every `heli run` left a /tmp/heli_run_* folder behind."""
+    tmp = tmp_path / "tmp"
+    extra = [] if ending == "completed" else ["--set", "recorder.compression=bogus"]  # the recorder exits 2
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
+                        "--duration", "0.05", "--bag", str(tmp_path / "bag"), *extra], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT, env=_heli_run_env(tmp))
+    assert r.returncode == (0 if ending == "completed" else 1), r.stderr[-2000:]
+    if ending == "failed":
+        assert "recorder" in r.stderr and "compression" in r.stderr
+    assert list(tmp.glob("heli_run_*")) == []
+
+
+def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
+    import signal
+
+    tmp = tmp_path / "tmp"
+    proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
+                             "--duration", "600", "--bag", str(tmp_path / "bag")], cwd=ROOT, env=_heli_run_env(tmp),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(tmp.glob("heli_run_*/plant_sim.log")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        time.sleep(1.0)  # the nodes are up
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    assert list(tmp.glob("heli_run_*")) == []
+
+
+# ----------------------------------------------------------------------------- heli sweep
+REALTIME = str(ROOT / "config" / "realtime.yaml")
+#: Peak RSS of the `heli sweep` process (not its workers) for 10^7 scenarios, stopped early:
+#: the interpreter, numpy and the campaign are about 95 MB; every scenario drawn up front
+#: (1230 bytes each) would be 12 GB.
+SWEEP_RSS_MB = 400
+
+
+def _vm_hwm_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmHWM")
+
+
+def test_a_sweep_of_ten_million_scenarios_starts_at_once_and_stops_on_ctrl_c(tmp_path):
+    """Attack: `heli sweep --scenarios 10000000` drew every scenario before running any
+    (1230 bytes each), and a SIGINT in that phase wrote nothing.  Now the chunks are drawn as
+    they are submitted: the campaign runs at once, in bounded memory, and Ctrl-C writes a
+    partial summary marked INTERRUPTED."""
+    import signal
+    import threading
+
+    import psutil
+
+    out = tmp_path / "camp"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", REALTIME, "--scenarios", "10000000",
+         "--seed", "0", "--duration", "1", "--onset", "0.2,0.5", "--chunk", "4", "--workers", "2", "--no-bags",
+         "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_limit_memory)
+    err_lines: list[str] = []
+    reader = threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True)
+    reader.start()
+    label = "heli sweep (scenario-seconds):"
+    children: list = []
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and p.poll() is None and not any(ln.startswith(label) for ln in err_lines):
+            time.sleep(0.2)  # chunks finish and the progress line is shown
+        assert p.poll() is None, "".join(err_lines)[-2000:]
+        assert any(ln.startswith(label) for ln in err_lines), "no chunk finished"
+        children = [c for c in psutil.Process(p.pid).children() if "python" in c.name()]
+        peak_mb = _vm_hwm_mb(p.pid)
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=120)
+        reader.join(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    stderr = "".join(err_lines)
+    assert p.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr and "the summary is partial and marked INTERRUPTED" in stderr
+    assert peak_mb < SWEEP_RSS_MB, peak_mb
+    campaign = json.loads((out / "summary.json").read_text())["campaign"]
+    assert campaign["interrupted"] is True and campaign["scenarios"] == 10_000_000
+    finished = campaign["runs_finished"]
+    assert finished > 0
+    assert (out / "summary.csv").read_text().count("\n") == finished + 1  # a row per finished run only
+    assert "INTERRUPTED: partial campaign" in (out / "summary.md").read_text()
+    assert not psutil.wait_procs(children, timeout=10)[1], "orphaned workers"
+
+
+@pytest.mark.parametrize("delay_s", [0.5, 2.0])
+def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
+    """Ctrl-C while the command starts (imports, config, checks, spawning workers): exit
+    status 130 and one line, never a traceback."""
+    import signal
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", REALTIME, "--scenarios", "10000000",
+         "--seed", "0", "--duration", "1", "--onset", "0.2,0.5", "--chunk", "4", "--workers", "2", "--no-bags",
+         "--out", str(tmp_path / "camp")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_limit_memory)
+    try:
+        time.sleep(delay_s)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "interrupted" in err, err[-2000:]
