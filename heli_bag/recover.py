@@ -69,7 +69,7 @@ from mcap.stream_reader import get_chunk_data_stream
 
 from heli_common import yamlio
 from heli_bag.errors import BagError, NothingToRecoverError
-from heli_bag.reader import MCAPMCAP_MAGIC, METADATA_MAX_BYTES, READ_ERRORS, BagReader, first_line
+from heli_bag.reader import MCAP_MAGIC, METADATA_MAX_BYTES, READ_ERRORS, BagReader, first_line
 from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
 
@@ -217,13 +217,13 @@ class McapScanner:
         self.stop = ScanStop(offset, reason, complete)
 
     def _scan(self, stream: BinaryIO) -> Iterator[Block]:
-        magic = stream.read(len(MCAPMCAP_MAGIC))
-        if magic != MCAPMCAP_MAGIC:
-            if MCAPMCAP_MAGIC.startswith(magic):  # a prefix of the magic: cut off at the very start
+        magic = stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            if MCAP_MAGIC.startswith(magic):  # a prefix of the magic: cut off at the very start
                 self._end(0, f"end of file inside the start magic ({len(magic)} bytes)")
                 return
             raise BagError(f"bag file {self.path}: not an MCAP file (bad start magic)")
-        offset = len(MCAPMCAP_MAGIC)
+        offset = len(MCAP_MAGIC)
         while True:
             if offset == self.size:
                 what = "the summary is cut short" if self.data_end else "an unfinished recording"
@@ -260,7 +260,7 @@ class McapScanner:
                 offset = end
                 continue
             if opcode == Opcode.FOOTER:
-                if stream.read(len(MCAPMCAP_MAGIC)) == MCAPMCAP_MAGIC and end + len(MCAPMCAP_MAGIC) == self.size:
+                if stream.read(len(MCAP_MAGIC)) == MCAP_MAGIC and end + len(MCAP_MAGIC) == self.size:
                     self._end(self.size, "footer and end magic reached", complete=True)
                 else:
                     self._end(end, f"footer at byte {offset} is not followed by the end magic")
@@ -388,9 +388,9 @@ def _survey(path: Path) -> _Survey:
     found = _Survey()
     with open(path, "rb") as stream:
         size = os.fstat(stream.fileno()).st_size
-        if stream.read(len(MCAPMCAP_MAGIC)) != MCAPMCAP_MAGIC:
+        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             return found
-        offset = len(MCAPMCAP_MAGIC)
+        offset = len(MCAP_MAGIC)
         while offset + _RECORD_HEAD.size <= size:
             opcode, length = _RECORD_HEAD.unpack(stream.read(_RECORD_HEAD.size))
             if opcode == 0 or length > size - offset - _RECORD_HEAD.size:
