@@ -414,7 +414,9 @@ def test_rclpy_trailing_junk_is_not_stored(tmp_path: Path) -> None:
                 writer.write_serialized(JS, data[:cut], 3)
     with BagReader(tmp_path / "j") as reader:
         stored = [raw for _, _, raw in reader.raw_messages()]
-        assert stored == [data[:end], data[:end]]
+        # write() serialises msg again: rclpy leaves alignment padding uninitialised, so only
+        # the length and the decoded message of that copy are reproducible, not its bytes.
+        assert len(stored[0]) == end and stored[1] == data[:end]
         assert [m for _, _, m in reader.messages()] == [msg, msg]
     store = get_typestore(Stores.ROS2_JAZZY)
     with RosbagsReader(tmp_path / "j") as reader:

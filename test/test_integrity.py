@@ -277,8 +277,11 @@ def test_plant_refuses_commands_beyond_its_limit(ros_args):
         assert np.all(np.isfinite(node.x))
         c = node.counters()
         assert c["commands_over_limit"] == "3" and c["rejected_total"] == "3"
-        node._on_command(_command(0, [COMMAND_LIMIT_V, -COMMAND_LIMIT_V]))  # at the limit: applied
-        assert node.steps == 1 and node.k == 1 and np.all(np.isfinite(node.x))
+        node._on_command(_command(0, [1.0, -1.0]))  # the loop goes on
+        assert node.steps == 1 and node.k == 1 and node.status == "running"
+        node._on_command(_command(node.period_ns, [COMMAND_LIMIT_V, -COMMAND_LIMIT_V]))  # at the limit: applied
+        assert node.steps == 2 and np.all(np.isfinite(node.x)) and node.non_finite == 0
+        assert node.status in ("running", "state_bounds")  # it may well leave the bounds, finitely
     finally:
         node.destroy_node()
 
