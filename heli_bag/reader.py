@@ -30,7 +30,7 @@ from mcap.summary import Summary
 
 from heli_common import yamlio
 from heli_bag.errors import BagError
-from heli_bag.schema import _cut, message_class
+from heli_bag.schema import cut_name, message_class
 
 __all__ = ["BagReader"]
 
@@ -322,13 +322,13 @@ class BagReader:
         by_topic = {c.topic: (cid, c) for cid, c in self._summary.channels.items()}
         for topic, type_name in self.topics.items():
             if topic not in by_topic:
-                raise self._fail(f"metadata lists topic {_cut(topic)} but the file has no such channel")
+                raise self._fail(f"metadata lists topic {cut_name(topic)} but the file has no such channel")
             cid, channel = by_topic[topic]
             schema = self._summary.schemas.get(channel.schema_id)
             if schema is not None and schema.name != type_name:
                 raise self._fail(
-                    f"topic {_cut(topic)}: metadata says {_cut(type_name)}, the file's schema says "
-                    f"{_cut(schema.name)}"
+                    f"topic {cut_name(topic)}: metadata says {cut_name(type_name)}, the file's schema says "
+                    f"{cut_name(schema.name)}"
                 )
             found = stats.channel_message_counts.get(cid, 0)
             if found != self.message_counts[topic]:
@@ -398,8 +398,8 @@ class BagReader:
                 msg = deserialize_message(data, classes[topic])
             except Exception as exc:  # rclpy raises its own C-level error types
                 raise BagError(
-                    f"bag file {self.mcap_path}: topic {_cut(topic)} at {log_time} ns: cannot "
-                    f"deserialise as {_cut(self.topics[topic])} ({first_line(exc)})"
+                    f"bag file {self.mcap_path}: topic {cut_name(topic)} at {log_time} ns: cannot "
+                    f"deserialise as {cut_name(self.topics[topic])} ({first_line(exc)})"
                 ) from None
             yield topic, log_time, msg
 

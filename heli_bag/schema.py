@@ -83,10 +83,10 @@ def split_type_name(type_name: str) -> tuple[str, str]:
 
 def _shown(value: object) -> str:
     """``repr`` of a name from a file, cut to :data:`_SHOWN` characters."""
-    return _cut(repr(value[: _SHOWN + 1] if isinstance(value, (str, bytes)) else value))
+    return cut_name(repr(value[: _SHOWN + 1] if isinstance(value, (str, bytes)) else value))
 
 
-def _cut(text: object) -> str:
+def cut_name(text: object) -> str:
     """``str(text)`` cut to :data:`_SHOWN` characters (names from a file in error messages)."""
     text = str(text[: _SHOWN + 1] if isinstance(text, str) else text)
     return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
