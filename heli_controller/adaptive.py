@@ -39,10 +39,11 @@ import numpy as np
 
 from heli_2dof.errors import ConfigError
 from heli_2dof.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
-from heli_controller.base import Controller, RefSample
+from heli_controller import kernels
+from heli_controller.base import Controller, cached_kernel_args, kernel_rhs, kernel_step, kernel_terms
 from heli_controller.nussbaum import nussbaum_gain
-from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork, rbf_input
-from heli_sim import dynamics
+from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork
+from heli_sim import kernels as sim_kernels
 from heli_sim.params import PlantParams
 
 
@@ -192,118 +193,86 @@ class _AdaptiveBase(Controller):
     def set_gains(self, **gains: Any) -> None:
         self.gains = validate_gains(self.name, gains, self.gains)
 
-    # -- Nussbaum gain, eqs. (17) and (21), with the design options ----------------------
+    # -- the compiled law (heli_controller.kernels: eqs. 10, 17-21 and the design options) --
+    def kernel_args(self):
+        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`, rebuilt when gains change."""
+        key = (self.gains, self.design, self.rbf, self.params, self._leak)
+        return cached_kernel_args(self, key, self._pack)
+
+    def _pack(self):
+        g, d, rbf = self.gains, self.design, self.rbf
+        P = np.zeros(kernels.N_P)
+        P[0:2], P[2:4] = g.k1, g.k2
+        P[4], P[5], P[6], P[7:9], P[9] = g.lam, g.sigma, g.gamma, g.gamma1, g.sigma1
+        P[10] = self._leak
+        P[11:19] = (float(d.nussbaum_per_axis), d.nussbaum_scale, d.nussbaum_limit, d.kappa_rate_max,
+                    d.kappa_deadzone, d.eta_hat_limit, d.command_limit_v, float(d.anti_windup))
+        P[19] = rbf.n_nodes
+        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
+        A1 = np.ascontiguousarray(rbf.centers, dtype=float)
+        A2 = np.ascontiguousarray(np.stack([rbf._inv_b2, rbf._mu_sq], axis=-1), dtype=float)
+        return (self._kind, P, A1, A2)
+
+    def rhs(self, t, x, ref, c):
+        """``u`` of eq. (17) and ``c'`` of eqs. (19)-(21) (compiled, heli_controller.kernels)."""
+        return kernel_rhs(self, x, ref, c)
+
+    def step(self, t, x, ref, c, h):
+        """Euler step of :meth:`rhs` over the period, with ``kappa_rate_max`` and
+        ``eta_hat_limit`` if set (compiled, heli_controller.kernels)."""
+        return kernel_step(self, x, ref, c, h)
+
     def _n(self, kappa: np.ndarray) -> np.ndarray:
         """Per-axis gain ``(..., 2)`` from the kappa slice ``(..., 1 or 2)``."""
         d = self.design
         n = nussbaum_gain(kappa, d.nussbaum_scale, d.nussbaum_limit)
         return n if d.nussbaum_per_axis else np.broadcast_to(n, n.shape[:-1] + (2,))
 
-    def _command_and_kappa_dot(self, x, z2, xi, kappa):
-        """``u`` of eq. (17), ``kappa'`` of eq. (21) and the per-axis mask of clipped axes."""
-        n = self._n(kappa)
-        u = dynamics.matvec(dynamics.G_inv(x, self.params), n * xi)  # (17)
-        zx = z2 * xi
-        per_axis = self.design.nussbaum_per_axis
-        kappa_dot = zx if per_axis else np.sum(zx, axis=-1, keepdims=True)  # (21)
-        dz = self.design.kappa_deadzone
-        if dz > 0.0:
-            size = np.abs(z2) if per_axis else np.sqrt(np.sum(z2 * z2, axis=-1, keepdims=True))
-            kappa_dot = np.where(size < dz, 0.0, kappa_dot)
-        limit = self.design.command_limit_v
-        clipped = None
-        if limit > 0.0:
-            clipped = np.abs(u) > limit
-            u = np.clip(u, -limit, limit)
-            if self.design.anti_windup:
-                frozen = clipped if self.design.nussbaum_per_axis else np.any(clipped, axis=-1, keepdims=True)
-                kappa_dot = np.where(frozen, 0.0, kappa_dot)
-            else:
-                clipped = None
-        return n, u, kappa_dot, clipped
-
-    def step(self, t, x, ref, c, h):
-        """Euler step of :meth:`rhs` over the period, with ``kappa_rate_max`` if set."""
-        u, c_dot = self.rhs(t, x, ref, c)
-        dc = h * c_dot
-        d = self.design
-        if d.kappa_rate_max > 0.0:
-            k, step = self._kappa_slice, d.kappa_rate_max * h
-            dc[..., k] = np.clip(dc[..., k], -step, step)
-        c_next = c + dc
-        if d.eta_hat_limit > 0.0:
-            e = self._eta_slice
-            c_next[..., e] = np.clip(c_next[..., e], -d.eta_hat_limit, d.eta_hat_limit)
-        return u, c_next
-
-    def _kappa_diagnostics(self, kappa: np.ndarray) -> dict[str, float]:
-        n = self._n(kappa)
+    def _kappa_diagnostics(self, kappa: np.ndarray, n: np.ndarray) -> dict[str, float]:
         if self.design.nussbaum_per_axis:
             return {"kappa_pitch": float(kappa[0]), "kappa_yaw": float(kappa[1]),
                     "n_kappa_pitch": float(n[0]), "n_kappa_yaw": float(n[1])}
         return {"kappa": float(kappa[0]), "n_kappa": float(n[0])}
 
-    def _errors(self, x: np.ndarray, ref: RefSample):
-        g = self.gains
-        z1 = x[..., :2] - ref.yd  # eq. (10)
-        alpha1 = ref.yd_dot - g.k1 * z1
-        z2 = x[..., 2:] - alpha1
-        psi = self.rbf(rbf_input(x, ref.yd, ref.yd_dot, ref.yd_ddot))
-        return z1, z2, psi
+    def _diagnostics(self, x, ref, c, theta_hat: float, eta_hat) -> dict[str, float]:
+        _, terms = kernel_terms(self, x, ref, c)
+        c = np.asarray(c, dtype=float)
+        return {
+            "theta_hat": float(theta_hat),
+            "eta_hat_pitch": float(eta_hat[0]),
+            "eta_hat_yaw": float(eta_hat[1]),
+            **self._kappa_diagnostics(c[self._kappa_slice], terms[5:7]),
+            "psi_sq": float(terms[4]),
+            "z1_pitch": float(terms[0]),
+            "z1_yaw": float(terms[1]),
+            "z2_pitch": float(terms[2]),
+            "z2_yaw": float(terms[3]),
+        }
 
 
 class AdaptiveNNFTC(_AdaptiveBase):
     """The proposed controller: one-parameter RBF law, Nussbaum gain, fault estimate."""
 
     name = "adaptive"
+    _kind = kernels.ADAPTIVE
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw") + self.kappa_names
         self._kappa_slice = slice(3, 3 + len(self.kappa_names))
         self._eta_slice = slice(1, 3)
-
-    def _xi(self, x, ref, c):
-        g = self.gains
-        z1, z2, psi = self._errors(x, ref)
-        s = np.sum(psi * psi, axis=-1)  # Psi^T Psi
-        theta_hat, eta_hat, kappa = c[..., 0], c[..., 1:3], c[..., self._kappa_slice]
-        h = 0.5 / (g.lam * g.lam)  # 1 / (2 lambda^2)
-        xi = z1 + g.k2 * z2 + dynamics.F(x, self.params) + (h * theta_hat * s)[..., None] * z2 + eta_hat  # (18)
-        return z1, z2, s, xi, theta_hat, eta_hat, kappa, h
-
-    def rhs(self, t, x, ref, c):
-        g = self.gains
-        z1, z2, s, xi, theta_hat, eta_hat, kappa, h = self._xi(x, ref, c)
-        _, u, kappa_dot, clipped = self._command_and_kappa_dot(x, z2, xi, kappa)  # (17), (21)
-        c_dot = np.empty(np.broadcast_shapes(np.shape(c), np.shape(u)[:-1] + (self.n_states,)))
-        c_dot[..., 0] = g.gamma * (h * np.sum(z2 * z2, axis=-1) * s - self._leak * g.sigma * theta_hat)  # (19)*
-        c_dot[..., 1:3] = g.gamma1 * (z2 - self._leak * g.sigma1 * eta_hat)  # (20)*
-        c_dot[..., self._kappa_slice] = kappa_dot
-        if clipped is not None:  # anti_windup: conditional integration on clipped axes
-            c_dot[..., 1:3] = np.where(clipped, 0.0, c_dot[..., 1:3])
-            c_dot[..., 0] = np.where(np.any(clipped, axis=-1), np.minimum(c_dot[..., 0], 0.0), c_dot[..., 0])
-        return u, c_dot
+        self.kernel_args()
 
     def diagnostics(self, t, x, ref, c):
-        z1, z2, s, xi, theta_hat, eta_hat, kappa, _ = self._xi(x, ref, c)
-        return {
-            "theta_hat": float(theta_hat),
-            "eta_hat_pitch": float(eta_hat[0]),
-            "eta_hat_yaw": float(eta_hat[1]),
-            **self._kappa_diagnostics(kappa),
-            "psi_sq": float(s),
-            "z1_pitch": float(z1[0]),
-            "z1_yaw": float(z1[1]),
-            "z2_pitch": float(z2[0]),
-            "z2_yaw": float(z2[1]),
-        }
+        c = np.asarray(c, dtype=float)
+        return self._diagnostics(x, ref, c, c[0], c[1:3])
 
 
 class ConventionalRBF(_AdaptiveBase):
     """Remark 3 baseline: full weight matrix ``W_hat`` (n x 2) instead of theta_hat."""
 
     name = "conventional"
+    _kind = kernels.CONVENTIONAL
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
@@ -314,43 +283,13 @@ class ConventionalRBF(_AdaptiveBase):
         self.state_names = ("eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + tuple(
             f"w_{i}_{j}" for i in range(n) for j in ("pitch", "yaw")
         )
-
-    def _xi(self, x, ref, c):
-        g = self.gains
-        z1, z2, psi = self._errors(x, ref)
-        eta_hat, kappa = c[..., 0:2], c[..., self._kappa_slice]
-        w = c[..., self._w0:].reshape(c.shape[:-1] + (self.rbf.n_nodes, 2))
-        nn = np.einsum("...ij,...i->...j", w, psi)  # W_hat^T Psi
-        xi = z1 + g.k2 * z2 + dynamics.F(x, self.params) + nn + eta_hat
-        return z1, z2, psi, w, xi, eta_hat, kappa
-
-    def rhs(self, t, x, ref, c):
-        g = self.gains
-        z1, z2, psi, w, xi, eta_hat, kappa = self._xi(x, ref, c)
-        _, u, kappa_dot, clipped = self._command_and_kappa_dot(x, z2, xi, kappa)
-        c_dot = np.empty(np.broadcast_shapes(np.shape(c), np.shape(u)[:-1] + (self.n_states,)))
-        c_dot[..., 0:2] = g.gamma1 * (z2 - self._leak * g.sigma1 * eta_hat)
-        c_dot[..., self._kappa_slice] = kappa_dot
-        w_dot = g.gamma * (psi[..., :, None] * z2[..., None, :] - self._leak * g.sigma * w)
-        if clipped is not None:  # anti_windup: freeze the clipped axes' estimates
-            c_dot[..., 0:2] = np.where(clipped, 0.0, c_dot[..., 0:2])
-            w_dot = np.where(clipped[..., None, :], 0.0, w_dot)
-        c_dot[..., self._w0:] = w_dot.reshape(c_dot.shape[:-1] + (-1,))
-        return u, c_dot
+        self.kernel_args()
 
     def diagnostics(self, t, x, ref, c):
-        z1, z2, psi, w, xi, eta_hat, kappa = self._xi(x, ref, c)
-        return {
-            "theta_hat": float(np.sum(w * w)),  # ||W_hat||^2, comparable with theta_hat
-            "eta_hat_pitch": float(eta_hat[0]),
-            "eta_hat_yaw": float(eta_hat[1]),
-            **self._kappa_diagnostics(kappa),
-            "psi_sq": float(np.sum(psi * psi)),
-            "z1_pitch": float(z1[0]),
-            "z1_yaw": float(z1[1]),
-            "z2_pitch": float(z2[0]),
-            "z2_yaw": float(z2[1]),
-        }
+        c = np.asarray(c, dtype=float)
+        w = c[self._w0:]
+        # ||W_hat||^2, comparable with theta_hat
+        return self._diagnostics(x, ref, c, float(np.sum(w * w)), c[0:2])
 
 
 #: Config keys of the adaptive_controller section and their meaning.

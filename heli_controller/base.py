@@ -15,10 +15,13 @@ dimensions: ``x`` ``(..., 4)``, reference fields ``(..., 2)``, ``c`` ``(..., n_s
 
 from __future__ import annotations
 
+import weakref
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+
+from heli_controller import kernels
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,64 @@ class Controller(ABC):
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
         raise NotImplementedError(f"{self.name} has no runtime-tunable gains")
+
+
+#: Packed kernel arguments per controller, with the objects they were built from.  Kept out of
+#: the controller's own attributes: two controllers built from equal config sections compare
+#: equal attribute by attribute (heli_2dof.batch), whatever each has cached.
+_KERNEL_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def cached_kernel_args(ctrl: Controller, key: tuple, build):
+    """``build()`` of ``ctrl``, reused while every object of ``key`` is the same (``is``)."""
+    cached = _KERNEL_ARGS.get(ctrl)
+    if cached is not None and len(cached[0]) == len(key) and all(a is b for a, b in zip(cached[0], key)):
+        return cached[1]
+    args = build()
+    _KERNEL_ARGS[ctrl] = (key, args)
+    return args
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def _rows(x, ref: RefSample, c):
+    """``x``, ``yd``, ``yd'``, ``yd''`` and ``c`` broadcast to one batch shape, as ``(n, .)`` rows."""
+    arrs = [np.asarray(a, dtype=float) for a in (x, ref.yd, ref.yd_dot, ref.yd_ddot, c)]
+    batch = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
+    n = int(np.prod(batch))
+    rows = [_f64(np.broadcast_to(a, batch + a.shape[-1:])).reshape(n, a.shape[-1]) for a in arrs]
+    return batch, rows
+
+
+def kernel_rhs(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, c')`` of a compiled controller (heli_controller.kernels) for one sample or a batch."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    if np.ndim(x) == 1 and np.ndim(ref.yd) == 1 and np.ndim(c) == 1:
+        return kernels.rhs(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
+    batch, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, cdot = np.empty((xr.shape[0], 2)), np.empty(cr.shape)
+    kernels.rhs_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, u, cdot)
+    return u.reshape(batch + (2,)), cdot.reshape(batch + cr.shape[-1:])
+
+
+def kernel_step(ctrl: Controller, x, ref: RefSample, c, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(u_k, c_{k+1})`` of a compiled controller's sampled-data step, one sample or a batch."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    h = float(h)
+    if np.ndim(x) == 1 and np.ndim(ref.yd) == 1 and np.ndim(c) == 1:
+        return kernels.step(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c), h)
+    batch, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, c_next = np.empty((xr.shape[0], 2)), np.empty(cr.shape)
+    kernels.step_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, h, u, c_next)
+    return u.reshape(batch + (2,)), c_next.reshape(batch + cr.shape[-1:])
+
+
+def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, terms)`` at one sample: the intermediate signals (heli_controller.kernels.N_TERMS)."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    return kernels.terms(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
 
 
 def guarded_step(

@@ -38,7 +38,9 @@ from numpy.typing import ArrayLike
 
 from heli_2dof.errors import ConfigError
 from heli_2dof.validate import as_choice, as_float, as_vector, check_keys
-from heli_controller.base import Controller, RefSample
+from heli_controller import kernels
+from heli_controller.base import Controller, RefSample, cached_kernel_args, kernel_rhs, kernel_step, kernel_terms
+from heli_sim import kernels as sim_kernels
 from heli_sim.dynamics import F, G_inv, gravity_voltage, linearize, matvec
 from heli_sim.params import PlantParams
 
@@ -367,25 +369,9 @@ def _period(control_period_s: float | None) -> float | None:
     return as_float("control_period_s", control_period_s, positive=True)
 
 
-def _broadcast(x: ArrayLike, ref: RefSample, c: ArrayLike):
-    """Broadcast ``x``, ``yd``, ``yd'`` and ``c`` to a common batch shape."""
-    x = np.asarray(x, dtype=float)
-    yd = np.asarray(ref.yd, dtype=float)
-    yd_dot = np.asarray(ref.yd_dot, dtype=float)
-    c = np.asarray(c, dtype=float)
-    batch = np.broadcast_shapes(x.shape[:-1], yd.shape[:-1], yd_dot.shape[:-1], c.shape[:-1])
-    return (
-        np.broadcast_to(x, batch + (4,)),
-        np.broadcast_to(yd, batch + (2,)),
-        np.broadcast_to(yd_dot, batch + (2,)),
-        np.broadcast_to(c, batch + c.shape[-1:]),
-        batch,
-    )
-
-
-def _gain_apply(K: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched ``K @ v`` for a single gain ``K`` ``(m, n)`` and ``v`` ``(..., n)``."""
-    return np.einsum("ij,...j->...i", K, v)
+def _first(ref: RefSample) -> RefSample:
+    """The first sample of a (possibly batched) reference."""
+    return RefSample(*(np.asarray(a, dtype=float).reshape(-1, 2)[0] for a in (ref.yd, ref.yd_dot, ref.yd_ddot)))
 
 
 def _scalar_diag(d: dict[str, Any], out: dict[str, float]) -> dict[str, float]:
@@ -479,23 +465,27 @@ class PaperLQR(Controller):
         r = gains.get("r", self.design.R)
         self.design = self._design(q, r)  # raises before assigning
 
-    # -- control law ---------------------------------------------------------------------
-    def _terms(self, x, ref, c):
-        x, yd, yd_dot, c, batch = _broadcast(x, ref, c)
-        xd = np.concatenate([yd, np.zeros_like(yd)], axis=-1)
-        u_ff = equilibrium_voltage(xd, self.params)
-        dev = x - np.concatenate([yd, yd_dot], axis=-1)
-        u = u_ff - _gain_apply(self.design.K, dev)
-        return u, u_ff, x[..., :2] - yd, batch
+    # -- control law (compiled: heli_controller.kernels) -----------------------------------
+    def kernel_args(self):
+        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`: ``A1 = K``."""
+        return cached_kernel_args(self, (self.design, self.params), self._pack)
+
+    def _pack(self):
+        P = np.zeros(kernels.N_P)
+        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
+        return (kernels.LQR, P, np.ascontiguousarray(self.design.K, dtype=float), np.zeros((4, 2)))
 
     def rhs(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        u, _, _, batch = self._terms(x, ref, c)
-        return u, np.zeros(batch + (0,))
+        """``u = u_ff(yd) - K (x - [yd, yd'])``; no states."""
+        return kernel_rhs(self, x, ref, c)
+
+    def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
+        return kernel_step(self, x, ref, c, h)
 
     def diagnostics(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        u, u_ff, e, _ = self._terms(x, ref, c)
-        out = {"e_theta": float(np.ravel(e[..., 0])[0]), "e_psi": float(np.ravel(e[..., 1])[0])}
-        return _scalar_diag({"u_ff": u_ff, "u": u}, out)
+        u, terms = kernel_terms(self, np.ravel(x)[:4], _first(ref), np.zeros(0))
+        out = {"e_theta": float(terms[0]), "e_psi": float(terms[1])}
+        return _scalar_diag({"u_ff": terms[7:9], "u": u}, out)
 
 
 # --------------------------------------------------------------------------------------
@@ -649,48 +639,37 @@ class QuanserLQRI(Controller):
         self._set_design(design)
         self.integrator_limit_v = limit
 
-    # -- control law ---------------------------------------------------------------------
-    def _terms(self, x, ref, c):
+    # -- control law (compiled: heli_controller.kernels) -----------------------------------
+    def kernel_args(self):
+        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`: ``A1 = K_x``,
+        ``A2 = [K_i; K_i^-1]``, ``P[0]`` the integrator limit."""
+        return cached_kernel_args(self, (self._gains, self.params, self.integrator_limit_v), self._pack)
+
+    def _pack(self):
         _, K_x, K_i, K_i_inv = self._gains
-        lim = self.integrator_limit_v
-        x, yd, yd_dot, xi, batch = _broadcast(x, ref, c)
-        e = x[..., :2] - yd
-        vp_ff = gravity_voltage(yd[..., 0], self.params)
-        u_ff = np.stack([vp_ff, np.zeros_like(vp_ff)], axis=-1)
-        dev = x - np.concatenate([yd, yd_dot], axis=-1)
-        v = _gain_apply(K_i, xi)
-        v_sat = np.clip(v, -lim, lim)
-        u = u_ff - _gain_apply(K_x, dev) - v_sat
-        # anti-windup: conditional integration of the integral voltage v = K_i xi
-        v_dot = _gain_apply(K_i, e)
-        stop = ((v >= lim) & (v_dot > 0.0)) | ((v <= -lim) & (v_dot < 0.0))
-        xi_dot = _gain_apply(K_i_inv, np.where(stop, 0.0, v_dot))
-        return u, xi_dot, u_ff, e, v_sat, stop, batch
+        P = np.zeros(kernels.N_P)
+        P[0] = self.integrator_limit_v
+        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
+        return (kernels.LQR_I, P, np.ascontiguousarray(K_x, dtype=float),
+                np.ascontiguousarray(np.vstack([K_i, K_i_inv]), dtype=float))
 
     def rhs(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        u, xi_dot, *_ = self._terms(x, ref, c)
-        return u, xi_dot
+        return kernel_rhs(self, x, ref, c)
 
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         """Euler step of ``xi`` over one period, projected so that ``|K_i xi| <= limit``."""
-        u, c_next = super().step(t, x, ref, c, h)
-        _, _, K_i, K_i_inv = self._gains
-        lim = self.integrator_limit_v
-        v_next = _gain_apply(K_i, c_next)
-        outside = np.any(np.abs(v_next) > lim, axis=-1, keepdims=True)
-        projected = _gain_apply(K_i_inv, np.clip(v_next, -lim, lim))
-        return u, np.where(outside, projected, c_next)
+        return kernel_step(self, x, ref, c, h)
 
     def diagnostics(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        u, _, u_ff, e, v_sat, stop, _ = self._terms(x, ref, c)
         xi = np.asarray(c, dtype=float).reshape(-1, 2)[0]
+        u, terms = kernel_terms(self, np.ravel(x)[:4], _first(ref), xi)
         out = {
-            "e_theta": float(np.ravel(e[..., 0])[0]),
-            "e_psi": float(np.ravel(e[..., 1])[0]),
+            "e_theta": float(terms[0]),
+            "e_psi": float(terms[1]),
             "int_e_theta": float(xi[0]),
             "int_e_psi": float(xi[1]),
         }
-        return _scalar_diag({"u_ff": u_ff, "u_i": v_sat, "windup": stop, "u": u}, out)
+        return _scalar_diag({"u_ff": terms[7:9], "u_i": terms[9:11], "windup": terms[11:13], "u": u}, out)
 
 
 # --------------------------------------------------------------------------------------

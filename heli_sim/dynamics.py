@@ -8,11 +8,11 @@ shape ``(..., 2, 2)``.  The same code therefore serves a single run and a batch 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from heli_sim import kernels
 from heli_sim.params import PlantParams
 
 
@@ -34,31 +34,50 @@ class Uncertainty:
 NOMINAL = Uncertainty()
 
 
-def _terms(th, thd, psd, p: PlantParams, sin, cos):
-    """Drift accelerations ``F`` and inertias of eqs. (1)-(2): ``(f_p, f_y, j_p, j_y)``."""
-    s, c = sin(th), cos(th)
-    ML2 = p.M * p.L * p.L
-    jp = p.Jp + ML2 + 0.0 * th  # Jp + M L^2, eq. (1) (broadcast to th's shape)
-    jy = p.Jy + ML2 * c * c  # Jy + M L^2 cos^2(th), eq. (2)
-    # eq. (1): pitch centripetal term.  The paper prints M L; Quanser's model has M L^2.
-    cent = (p.M * p.L if p.centripetal == "printed" else ML2) * psd * psd * s * c
-    f_p = (-p.M * p.g * p.L * c - p.mu_p * thd - cent) / jp
-    f_y = (-p.mu_y * psd + 2.0 * ML2 * psd * thd * s * c) / jy  # eq. (2)
-    return f_p, f_y, jp, jy
+def _pp(p: PlantParams) -> np.ndarray:
+    """The packed parameters of ``p`` (heli_sim.kernels.pack_params), built once per set."""
+    pp = _PACKED.get(p)
+    if pp is None:
+        pp = _PACKED[p] = kernels.pack_params(p)
+    return pp
+
+
+_PACKED: dict[PlantParams, np.ndarray] = {}
+
+
+def _rows(a, width: int) -> tuple[tuple[int, ...], np.ndarray]:
+    a = np.asarray(a, dtype=float)
+    return a.shape[:-1], np.ascontiguousarray(a).reshape(-1, width)
+
+
+def pack_uncertainty(unc: Uncertainty, batch: tuple[int, ...] = ()) -> np.ndarray:
+    """``[delta_f (2), delta_g, omega (2)]`` per row, shape ``batch + (5,)`` (heli_sim.kernels)."""
+    df = np.asarray(unc.delta_f, dtype=float)
+    dg = np.asarray(unc.delta_g, dtype=float)
+    om = np.asarray(unc.omega, dtype=float)
+    shape = np.broadcast_shapes(batch, df.shape[:-1], dg.shape, om.shape[:-1])
+    out = np.empty(shape + (kernels.N_UNC,))
+    out[..., 0:2] = df
+    out[..., 2] = dg
+    out[..., 3:5] = om
+    return out
 
 
 def inertias(theta, p: PlantParams):
     """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
     theta = np.asarray(theta, dtype=float)
-    _, _, jp, jy = _terms(theta, 0.0 * theta, 0.0 * theta, p, np.sin, np.cos)
-    return jp, jy
+    th = np.ascontiguousarray(theta).reshape(-1)
+    jp, jy = np.empty(th.shape), np.empty(th.shape)
+    kernels.inertias_rows(_pp(p), th, jp, jy)
+    return jp.reshape(theta.shape), jy.reshape(theta.shape)
 
 
 def F(x: np.ndarray, p: PlantParams) -> np.ndarray:
-    """Drift term ``F(X1, X2)`` of eq. (3), shape ``(..., 2)``."""
-    x = np.asarray(x, dtype=float)
-    f_p, f_y, _, _ = _terms(x[..., 0], x[..., 2], x[..., 3], p, np.sin, np.cos)
-    return np.stack([f_p, f_y], axis=-1)
+    """Drift term ``F(X1, X2)`` of eq. (3), shape ``(..., 2)`` (heli_sim.kernels.drift)."""
+    batch, xr = _rows(x, 4)
+    f, ginv = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], 4))
+    kernels.drift_rows(_pp(p), xr, f, ginv)
+    return f.reshape(batch + (2,))
 
 
 def G(x: np.ndarray, p: PlantParams) -> np.ndarray:
@@ -70,12 +89,11 @@ def G(x: np.ndarray, p: PlantParams) -> np.ndarray:
 
 
 def G_inv(x: np.ndarray, p: PlantParams) -> np.ndarray:
-    """Closed-form inverse of ``G`` (a 2x2 with pitch-dependent row scaling)."""
-    jp, jy = inertias(np.asarray(x)[..., 0], p)
-    det = p.Kpp * p.Kyy - p.Kpy * p.Kyp  # det(G) * jp * jy
-    row0 = np.stack([p.Kyy * jp, -p.Kpy * jy], axis=-1) / det
-    row1 = np.stack([-p.Kyp * jp, p.Kpp * jy], axis=-1) / det
-    return np.stack([row0, row1], axis=-2)
+    """Closed-form inverse of ``G`` (a 2x2 with pitch-dependent row scaling; heli_sim.kernels.g_inv)."""
+    batch, xr = _rows(x, 4)
+    f, ginv = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], 4))
+    kernels.drift_rows(_pp(p), xr, f, ginv)
+    return ginv.reshape(batch + (2, 2))
 
 
 def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -86,38 +104,21 @@ def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
 def derivative(
     x: np.ndarray, u_f: np.ndarray, p: PlantParams, unc: Uncertainty = NOMINAL
 ) -> np.ndarray:
-    """State derivative of eq. (4).
+    """State derivative of eq. (4) (heli_sim.kernels.derivative_into).
 
     ``X1' = X2`` and ``X2' = F + dF + omega (G + dG) u_f`` with ``dF = delta_f F`` and
-    ``dG = delta_g G``; ``G u_f`` is formed row by row (``(Kpp Vp + Kpy Vy) / j_p``, ...).
+    ``dG = delta_g G``; broadcasts over leading batch dimensions of ``x``, ``u_f`` and ``unc``.
     """
-    if np.ndim(x) == 1 and np.ndim(u_f) == 1 and np.ndim(unc.omega) == 1:
-        # One state: Python floats and ``math`` run the same expressions ~10x faster than
-        # 0-d numpy arithmetic.  A batch takes the numpy branch.  The maths is below, once.
-        th, thd, psd = float(x[0]), float(x[2]), float(x[3])
-        if not math.isfinite(th):  # math.sin raises where np.sin gives NaN: keep NaN semantics
-            return np.full(4, math.nan)
-        vp, vy = float(u_f[0]), float(u_f[1])
-        df_p, df_y = float(unc.delta_f[0]), float(unc.delta_f[1])
-        om_p, om_y = float(unc.omega[0]), float(unc.omega[1])
-        gain, sin, cos = 1.0 + float(unc.delta_g), math.sin, math.cos
-    else:
-        th, thd, psd = x[..., 0], x[..., 2], x[..., 3]
-        vp, vy = u_f[..., 0], u_f[..., 1]
-        df_p, df_y = unc.delta_f[..., 0], unc.delta_f[..., 1]
-        om_p, om_y = unc.omega[..., 0], unc.omega[..., 1]
-        gain, sin, cos = 1.0 + np.asarray(unc.delta_g), np.sin, np.cos
-    f_p, f_y, jp, jy = _terms(th, thd, psd, p, sin, cos)
-    a_p = (1.0 + df_p) * f_p + om_p * gain * (p.Kpp * vp + p.Kpy * vy) / jp
-    a_y = (1.0 + df_y) * f_y + om_y * gain * (p.Kyp * vp + p.Kyy * vy) / jy
-    if isinstance(a_p, float):
-        return np.array((thd, psd, a_p, a_y))
-    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(a_p) + (4,)))
-    out[..., 0] = x[..., 2]
-    out[..., 1] = x[..., 3]
-    out[..., 2] = a_p
-    out[..., 3] = a_y
-    return out
+    x = np.asarray(x, dtype=float)
+    u_f = np.asarray(u_f, dtype=float)
+    batch = np.broadcast_shapes(x.shape[:-1], u_f.shape[:-1])
+    un = pack_uncertainty(unc, batch)
+    batch = un.shape[:-1]
+    xr = np.ascontiguousarray(np.broadcast_to(x, batch + (4,))).reshape(-1, 4)
+    ur = np.ascontiguousarray(np.broadcast_to(u_f, batch + (2,))).reshape(-1, 2)
+    out = np.empty(xr.shape)
+    kernels.derivative_rows(_pp(p), np.ascontiguousarray(un).reshape(-1, kernels.N_UNC), xr, ur, out)
+    return out.reshape(batch + (4,))
 
 
 def gravity_voltage(theta: np.ndarray | float, p: PlantParams) -> np.ndarray:

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.validate import as_bool, as_choice, as_float, as_int, as_vector, check_keys
-from heli_sim import dynamics
+from heli_sim import dynamics, kernels
 from heli_sim.dynamics import Uncertainty
-from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, integrate_fixed
+from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, get_fixed_step
 from heli_sim.params import CENTRIPETAL_FORMS, PlantParams, get_param_set
 
 QUANSER_VOLTAGE_LIMIT_V = (24.0, 15.0)
@@ -72,14 +72,44 @@ class Plant:
         """Physics substeps per control period (at least one)."""
         return max(1, int(round(self.physics_rate_hz / self.control_rate_hz)))
 
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(pp, unc, vlim, bounds, counts)`` of :mod:`heli_sim.kernels` (``unc`` ``(..., 5)``;
+        ``vlim[0] = 0``: no saturation, ``counts[0] = 0``: no quantisation)."""
+        key = (self.params, self.uncertainty, self.voltage_limit_v, self.position_limit_rad,
+               self.velocity_limit_rad_s, self.encoder_counts)
+        cached = getattr(self, "_kernel", None)
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)):
+            return cached[1]
+        vlim = np.zeros(2) if self.voltage_limit_v is None else np.asarray(self.voltage_limit_v, dtype=float)
+        counts = np.zeros(2) if self.encoder_counts is None else np.asarray(self.encoder_counts, dtype=float)
+        bounds = np.concatenate([self.position_limit_rad, self.velocity_limit_rad_s]).astype(float)
+        args = (dynamics._pp(self.params), np.ascontiguousarray(dynamics.pack_uncertainty(self.uncertainty)),
+                np.ascontiguousarray(vlim), np.ascontiguousarray(bounds), np.ascontiguousarray(counts))
+        self._kernel = (key, args)
+        return args
+
+    def method_code(self) -> int:
+        """The fixed-step integrator's code in :mod:`heli_sim.kernels` (unknown name: ConfigError)."""
+        code = kernels.METHOD_CODES.get(self.integrator)
+        if code is None:
+            get_fixed_step(self.integrator)  # raises, naming the valid ones
+        return code
+
     def advance(self, x: np.ndarray, u_f: np.ndarray, t: float, h: float, substeps: int | None = None) -> np.ndarray:
-        """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold)."""
-        u_a = self.applied_voltage(u_f)
-        p, unc = self.params, self.uncertainty
-        return integrate_fixed(
-            lambda _t, z: dynamics.derivative(z, u_a, p, unc), t, x, h,
-            substeps or self.substeps(), self.integrator,
-        )
+        """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold), in ``substeps``
+        equal RK4 (or Euler) steps of eq. (4) (heli_sim.kernels.advance_into)."""
+        pp, unc, vlim, _, _ = self.kernel_args()
+        n, method = int(substeps or self.substeps()), self.method_code()
+        x = np.ascontiguousarray(x, dtype=float)
+        u_f = np.ascontiguousarray(u_f, dtype=float)
+        if x.ndim == 1 and u_f.ndim == 1 and unc.ndim == 1:
+            return kernels.advance(pp, unc, vlim, x, u_f, float(h), n, method)
+        batch = np.broadcast_shapes(x.shape[:-1], u_f.shape[:-1], unc.shape[:-1])
+        rows = [np.ascontiguousarray(np.broadcast_to(a, batch + a.shape[-1:])).reshape(-1, a.shape[-1])
+                for a in (x, u_f, unc)]
+        out = np.empty(rows[0].shape)
+        kernels.advance_rows(pp, rows[2], vlim, rows[0], rows[1], float(h), n, method, out)
+        return out.reshape(batch + (4,))
 
     # -- output side -----------------------------------------------------------------
     def measure(self, x: np.ndarray) -> np.ndarray:

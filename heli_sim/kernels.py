@@ -1,0 +1,219 @@
+"""Compiled kernels of the plant: eqs. (1)-(4), their RK4 / Euler steps, bounds and measurement.
+
+One definition of the plant's maths, used by :mod:`heli_sim.dynamics` (single states and
+batches), :class:`heli_sim.plant.Plant` (the sampled runner, the batch engine and the
+plant node) and the controllers' kernels (``F`` and ``G^-1`` of the nominal model).
+
+Parameters travel as a float vector ``pp`` (:func:`pack_params`):
+
+====  =======  ==============================================================
+ idx   name     meaning
+====  =======  ==============================================================
+ 0     Jp       pitch inertia
+ 1     Jy       yaw inertia
+ 2-5   Kpp..    Kpp, Kpy, Kyp, Kyy thrust gains
+ 6     mu_p     pitch friction
+ 7     mu_y     yaw friction
+ 8     M        mass
+ 9     L        centre-of-mass distance
+ 10    g        gravity
+ 11    kc       coefficient of the pitch centripetal term: M L (as printed) or M L^2
+====  =======  ==============================================================
+
+and the uncertainty of eq. (4) as ``unc = [delta_f_p, delta_f_y, delta_g, omega_p, omega_y]``.
+Each expression is written in the order of the numpy code it replaced, so the results are
+the same to the last bit where numpy used ``math``'s functions (single states).
+
+This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from heli_sim.jit import kernel
+
+N_PARAMS = 12
+N_UNC = 5
+#: Fixed-step integrator codes of :func:`advance`.
+RK4, EULER = 0, 1
+METHOD_CODES = {"rk4": RK4, "euler": EULER}
+
+
+def pack_params(p) -> np.ndarray:
+    """``pp`` of a :class:`~heli_sim.params.PlantParams` (see the module docstring)."""
+    kc = p.M * p.L if p.centripetal == "printed" else p.M * p.L * p.L
+    return np.array([p.Jp, p.Jy, p.Kpp, p.Kpy, p.Kyp, p.Kyy, p.mu_p, p.mu_y, p.M, p.L, p.g, kc], dtype=float)
+
+
+@kernel
+def clip(v, lo, hi):
+    """``np.clip`` of one number: NaN stays NaN."""
+    if v < lo:
+        return lo
+    if v > hi:
+        return hi
+    return v
+
+
+@kernel
+def inertias(pp, th):
+    """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
+    ML2 = pp[8] * pp[9] * pp[9]
+    c = math.cos(th)
+    return pp[0] + ML2, pp[1] + ML2 * c * c
+
+
+@kernel
+def drift(pp, th, thd, psd):
+    """Drift accelerations ``F = (f_p, f_y)`` of eqs. (1)-(3) and the inertias ``(jp, jy)``."""
+    s, c = math.sin(th), math.cos(th)
+    M, L = pp[8], pp[9]
+    ML2 = M * L * L
+    jp = pp[0] + ML2  # Jp + M L^2, eq. (1)
+    jy = pp[1] + ML2 * c * c  # Jy + M L^2 cos^2(th), eq. (2)
+    # eq. (1): pitch centripetal term; kc = M L as printed, or Quanser's M L^2.
+    cent = pp[11] * psd * psd * s * c
+    f_p = (-M * pp[10] * L * c - pp[6] * thd - cent) / jp
+    f_y = (-pp[7] * psd + 2.0 * ML2 * psd * thd * s * c) / jy  # eq. (2)
+    return f_p, f_y, jp, jy
+
+
+@kernel
+def g_inv(pp, th):
+    """Closed-form ``G^-1(X1)`` of eq. (3) as ``(a00, a01, a10, a11)``."""
+    jp, jy = inertias(pp, th)
+    Kpp, Kpy, Kyp, Kyy = pp[2], pp[3], pp[4], pp[5]
+    det = Kpp * Kyy - Kpy * Kyp  # det(G) * jp * jy
+    return Kyy * jp / det, -Kpy * jy / det, -Kyp * jp / det, Kpp * jy / det
+
+
+@kernel
+def derivative_into(pp, unc, x, vp, vy, out):
+    """``x'`` of eq. (4) into ``out``: ``X1' = X2``, ``X2' = F + dF + omega (G + dG) u_f``.
+
+    ``dF = delta_f F`` and ``dG = delta_g G``; ``G u_f`` row by row,
+    ``(Kpp Vp + Kpy Vy) / j_p`` and ``(Kyp Vp + Kyy Vy) / j_y``.  A non-finite pitch gives NaN.
+    """
+    th, thd, psd = x[0], x[2], x[3]
+    if not math.isfinite(th):
+        for i in range(4):
+            out[i] = math.nan
+        return
+    gain = 1.0 + unc[2]
+    f_p, f_y, jp, jy = drift(pp, th, thd, psd)
+    out[0] = thd
+    out[1] = psd
+    out[2] = (1.0 + unc[0]) * f_p + unc[3] * gain * (pp[2] * vp + pp[3] * vy) / jp
+    out[3] = (1.0 + unc[1]) * f_y + unc[4] * gain * (pp[4] * vp + pp[5] * vy) / jy
+
+
+@kernel
+def advance_into(pp, unc, x, vp, vy, h, substeps, method, out):
+    """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps."""
+    dt = h / substeps
+    z = np.empty(4)
+    k1 = np.empty(4)
+    k2 = np.empty(4)
+    k3 = np.empty(4)
+    k4 = np.empty(4)
+    w = np.empty(4)
+    for i in range(4):
+        z[i] = x[i]
+    for _ in range(substeps):
+        derivative_into(pp, unc, z, vp, vy, k1)
+        if method == EULER:
+            for i in range(4):
+                z[i] = z[i] + dt * k1[i]
+            continue
+        hh = 0.5 * dt
+        for i in range(4):
+            w[i] = z[i] + hh * k1[i]
+        derivative_into(pp, unc, w, vp, vy, k2)
+        for i in range(4):
+            w[i] = z[i] + hh * k2[i]
+        derivative_into(pp, unc, w, vp, vy, k3)
+        for i in range(4):
+            w[i] = z[i] + dt * k3[i]
+        derivative_into(pp, unc, w, vp, vy, k4)
+        for i in range(4):
+            z[i] = z[i] + (dt / 6.0) * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    for i in range(4):
+        out[i] = z[i]
+
+
+@kernel
+def clip_voltage(vlim, u0, u1):
+    """The amplifier's saturation (``vlim[0] <= 0``: none): ``(u0, u1)`` clipped to +-vlim."""
+    if vlim[0] <= 0.0:
+        return u0, u1
+    return clip(u0, -vlim[0], vlim[0]), clip(u1, -vlim[1], vlim[1])
+
+
+@kernel
+def in_bounds(bounds, x):
+    """True if ``x`` is finite and ``|angles| <= bounds[:2]``, ``|rates| <= bounds[2:]``."""
+    ok = True
+    for i in range(4):
+        if not (abs(x[i]) <= bounds[i]):  # NaN fails
+            ok = False
+    return ok
+
+
+@kernel
+def quantize_into(counts, y):
+    """Encoder quantisation of the angles of ``y`` in place (``counts[0] <= 0``: none)."""
+    if counts[0] <= 0.0:
+        return
+    for i in range(2):
+        q = 2.0 * np.pi / counts[i]
+        y[i] = np.round(y[i] / q) * q
+
+
+@kernel
+def derivative_rows(pp, unc, x, u, out):
+    """:func:`derivative_into` for every row: ``x`` ``(n, 4)``, ``u`` ``(n, 2)``, ``unc`` ``(n, 5)``."""
+    for r in range(x.shape[0]):
+        derivative_into(pp, unc[r], x[r], u[r, 0], u[r, 1], out[r])
+
+
+@kernel
+def advance_rows(pp, unc, vlim, x, u, h, substeps, method, out):
+    """:func:`advance_into` of the saturated voltage for every row (shapes as :func:`derivative_rows`)."""
+    for r in range(x.shape[0]):
+        vp, vy = clip_voltage(vlim, u[r, 0], u[r, 1])
+        advance_into(pp, unc[r], x[r], vp, vy, h, substeps, method, out[r])
+
+
+@kernel
+def drift_rows(pp, x, f_out, jinv_out):
+    """``F`` of eq. (3) and ``G^-1`` for every row of ``x`` ``(n, 4)``: ``(n, 2)`` and ``(n, 4)``."""
+    for r in range(x.shape[0]):
+        f_p, f_y, _, _ = drift(pp, x[r, 0], x[r, 2], x[r, 3])
+        f_out[r, 0] = f_p
+        f_out[r, 1] = f_y
+        a00, a01, a10, a11 = g_inv(pp, x[r, 0])
+        jinv_out[r, 0] = a00
+        jinv_out[r, 1] = a01
+        jinv_out[r, 2] = a10
+        jinv_out[r, 3] = a11
+
+
+@kernel
+def inertias_rows(pp, th, jp_out, jy_out):
+    """:func:`inertias` for every entry of ``th`` ``(n,)``."""
+    for r in range(th.shape[0]):
+        jp, jy = inertias(pp, th[r])
+        jp_out[r] = jp
+        jy_out[r] = jy
+
+
+@kernel
+def advance(pp, unc, vlim, x, u, h, substeps, method):
+    """:func:`advance_into` of the saturated voltage ``u`` for one state; a new array."""
+    out = np.empty(4)
+    vp, vy = clip_voltage(vlim, u[0], u[1])
+    advance_into(pp, unc, x, vp, vy, h, substeps, method, out)
+    return out
