@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from heli_2dof import compiled_loop
 from heli_controller.base import Controller, RefSample
 from heli_sim.plant import Plant
 
@@ -107,6 +108,8 @@ def run_sampled(
     n = int(round(scn.duration_s / h))
     substeps = substeps or max(1, int(round(plant.physics_rate_hz * h)))
     t_all = np.array([sample_time(k, period_ns)[1] for k in range(n)])
+    if compiled_loop.supports(scn):  # the same operations, as one compiled kernel
+        return compiled_loop.run(scn, rate_hz, h, n, substeps, t_all, progress)
     yd, yd_dot, yd_ddot = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     X = np.empty((n, 4)); Y = np.empty((n, 4)); U = np.empty((n, 2)); UF = np.empty((n, 2))
     C = np.empty((n, ctrl.n_states))

@@ -228,26 +228,18 @@ class _AdaptiveBase(Controller):
         n = nussbaum_gain(kappa, d.nussbaum_scale, d.nussbaum_limit)
         return n if d.nussbaum_per_axis else np.broadcast_to(n, n.shape[:-1] + (2,))
 
-    def _kappa_diagnostics(self, kappa: np.ndarray, n: np.ndarray) -> dict[str, float]:
+    def diagnostics_rows(self, t, x, ref, c):
+        """theta_hat, eta_hat, kappa and N(kappa), Psi^T Psi, Z1, Z2 of every row (compiled)."""
+        _, T, C = kernel_terms(self, x, ref, c)
+        cols = {"theta_hat": self._theta_column(C), "eta_hat_pitch": C[:, self._eta_slice.start],
+                "eta_hat_yaw": C[:, self._eta_slice.start + 1]}
+        k = self._kappa_slice.start
         if self.design.nussbaum_per_axis:
-            return {"kappa_pitch": float(kappa[0]), "kappa_yaw": float(kappa[1]),
-                    "n_kappa_pitch": float(n[0]), "n_kappa_yaw": float(n[1])}
-        return {"kappa": float(kappa[0]), "n_kappa": float(n[0])}
-
-    def _diagnostics(self, x, ref, c, theta_hat: float, eta_hat) -> dict[str, float]:
-        _, terms = kernel_terms(self, x, ref, c)
-        c = np.asarray(c, dtype=float)
-        return {
-            "theta_hat": float(theta_hat),
-            "eta_hat_pitch": float(eta_hat[0]),
-            "eta_hat_yaw": float(eta_hat[1]),
-            **self._kappa_diagnostics(c[self._kappa_slice], terms[5:7]),
-            "psi_sq": float(terms[4]),
-            "z1_pitch": float(terms[0]),
-            "z1_yaw": float(terms[1]),
-            "z2_pitch": float(terms[2]),
-            "z2_yaw": float(terms[3]),
-        }
+            cols.update(kappa_pitch=C[:, k], kappa_yaw=C[:, k + 1], n_kappa_pitch=T[:, 5], n_kappa_yaw=T[:, 6])
+        else:
+            cols.update(kappa=C[:, k], n_kappa=T[:, 5])
+        cols.update(psi_sq=T[:, 4], z1_pitch=T[:, 0], z1_yaw=T[:, 1], z2_pitch=T[:, 2], z2_yaw=T[:, 3])
+        return list(cols), np.column_stack(list(cols.values()))
 
 
 class AdaptiveNNFTC(_AdaptiveBase):
@@ -263,9 +255,8 @@ class AdaptiveNNFTC(_AdaptiveBase):
         self._eta_slice = slice(1, 3)
         self.kernel_args()
 
-    def diagnostics(self, t, x, ref, c):
-        c = np.asarray(c, dtype=float)
-        return self._diagnostics(x, ref, c, c[0], c[1:3])
+    def _theta_column(self, C: np.ndarray) -> np.ndarray:
+        return C[:, 0]
 
 
 class ConventionalRBF(_AdaptiveBase):
@@ -285,11 +276,9 @@ class ConventionalRBF(_AdaptiveBase):
         )
         self.kernel_args()
 
-    def diagnostics(self, t, x, ref, c):
-        c = np.asarray(c, dtype=float)
-        w = c[self._w0:]
-        # ||W_hat||^2, comparable with theta_hat
-        return self._diagnostics(x, ref, c, float(np.sum(w * w)), c[0:2])
+    def _theta_column(self, C: np.ndarray) -> np.ndarray:
+        w = C[:, self._w0:]
+        return np.sum(w * w, axis=-1)  # ||W_hat||^2, comparable with theta_hat
 
 
 #: Config keys of the adaptive_controller section and their meaning.

@@ -77,7 +77,17 @@ class Controller(ABC):
         self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray
     ) -> dict[str, float]:
         """Named internal signals for ``/heli/controller_state`` (single run, not batched)."""
-        return {name: float(v) for name, v in zip(self.state_names, np.asarray(c).ravel())}
+        names, values = self.diagnostics_rows(t, x, ref, c)
+        return {name: float(v) for name, v in zip(names, values[0])}
+
+    def diagnostics_rows(self, t, x, ref: RefSample, c) -> tuple[list[str], np.ndarray]:
+        """The signals of :meth:`diagnostics` for every row of a batch: ``(names, (n, m))``.
+
+        Controllers with compiled kernels compute all rows in one call; this default
+        names the controller states.
+        """
+        c = np.asarray(c, dtype=float).reshape(-1, self.n_states)
+        return list(self.state_names), c
 
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
@@ -101,7 +111,9 @@ def cached_kernel_args(ctrl: Controller, key: tuple, build):
 
 
 def _f64(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=float)
+    """A C-contiguous, writable float64 array (the one array type the kernels are compiled for)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    return a if a.flags.writeable else a.copy()
 
 
 def _rows(x, ref: RefSample, c):
@@ -136,10 +148,25 @@ def kernel_step(ctrl: Controller, x, ref: RefSample, c, h: float) -> tuple[np.nd
     return u.reshape(batch + (2,)), c_next.reshape(batch + cr.shape[-1:])
 
 
-def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray]:
-    """``(u, terms)`` at one sample: the intermediate signals (heli_controller.kernels.N_TERMS)."""
+def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(u, terms, c)`` as rows ``(n, 2)``, ``(n, N_TERMS)``, ``(n, n_states)``: the intermediate
+    signals (heli_controller.kernels.N_TERMS) of one sample or a batch."""
     kind, P, A1, A2 = ctrl.kernel_args()
-    return kernels.terms(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
+    _, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, terms = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], kernels.N_TERMS))
+    kernels.terms_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, u, terms)
+    return u, terms, cr
+
+
+def warm_up(ctrl: Controller, h: float = 1e-3) -> None:
+    """Compile (or load from the cache) the kernels :func:`guarded_step` and
+    :meth:`Controller.diagnostics` call, before the first sample needs them."""
+    if not hasattr(ctrl, "kernel_args"):
+        return
+    x, c = np.zeros(4), ctrl.initial_state()
+    ref = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
+    guarded_step(ctrl, 0.0, x, ref, c, h)
+    ctrl.diagnostics(0.0, x, ref, c)
 
 
 def guarded_step(

@@ -372,3 +372,13 @@ def rhs_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
     """:func:`rhs_into` for every row of ``(n, .)`` arrays."""
     for r in range(x.shape[0]):
         rhs_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r])
+
+
+@kernel
+def terms_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, out):
+    """:func:`terms_into` for every row of ``(n, .)`` arrays; ``out`` ``(n, N_TERMS)``."""
+    cdot = np.empty(max(c.shape[1], 1))
+    for r in range(x.shape[0]):
+        for i in range(N_TERMS):
+            out[r, i] = 0.0
+        terms_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot, out[r])

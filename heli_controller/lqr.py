@@ -369,19 +369,6 @@ def _period(control_period_s: float | None) -> float | None:
     return as_float("control_period_s", control_period_s, positive=True)
 
 
-def _first(ref: RefSample) -> RefSample:
-    """The first sample of a (possibly batched) reference."""
-    return RefSample(*(np.asarray(a, dtype=float).reshape(-1, 2)[0] for a in (ref.yd, ref.yd_dot, ref.yd_ddot)))
-
-
-def _scalar_diag(d: dict[str, Any], out: dict[str, float]) -> dict[str, float]:
-    for key, value in d.items():
-        arr = np.asarray(value, dtype=float).reshape(-1, 2)[0]
-        out[f"{key}_pitch"] = float(arr[0])
-        out[f"{key}_yaw"] = float(arr[1])
-    return out
-
-
 # --------------------------------------------------------------------------------------
 # the paper's Fig. 2 baseline
 # --------------------------------------------------------------------------------------
@@ -482,10 +469,11 @@ class PaperLQR(Controller):
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         return kernel_step(self, x, ref, c, h)
 
-    def diagnostics(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        u, terms = kernel_terms(self, np.ravel(x)[:4], _first(ref), np.zeros(0))
-        out = {"e_theta": float(terms[0]), "e_psi": float(terms[1])}
-        return _scalar_diag({"u_ff": terms[7:9], "u": u}, out)
+    def diagnostics_rows(self, t, x, ref, c):
+        """e, u_ff and u of every row (compiled)."""
+        u, T, _ = kernel_terms(self, x, ref, np.zeros(np.shape(x)[:-1] + (0,)))
+        names = ["e_theta", "e_psi", "u_ff_pitch", "u_ff_yaw", "u_pitch", "u_yaw"]
+        return names, np.column_stack([T[:, 0], T[:, 1], T[:, 7], T[:, 8], u[:, 0], u[:, 1]])
 
 
 # --------------------------------------------------------------------------------------
@@ -660,16 +648,13 @@ class QuanserLQRI(Controller):
         """Euler step of ``xi`` over one period, projected so that ``|K_i xi| <= limit``."""
         return kernel_step(self, x, ref, c, h)
 
-    def diagnostics(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
-        xi = np.asarray(c, dtype=float).reshape(-1, 2)[0]
-        u, terms = kernel_terms(self, np.ravel(x)[:4], _first(ref), xi)
-        out = {
-            "e_theta": float(terms[0]),
-            "e_psi": float(terms[1]),
-            "int_e_theta": float(xi[0]),
-            "int_e_psi": float(xi[1]),
-        }
-        return _scalar_diag({"u_ff": terms[7:9], "u_i": terms[9:11], "windup": terms[11:13], "u": u}, out)
+    def diagnostics_rows(self, t, x, ref, c):
+        """e, the integrals, u_ff, the integral action, the windup flags and u of every row."""
+        u, T, C = kernel_terms(self, x, ref, c)
+        names = ["e_theta", "e_psi", "int_e_theta", "int_e_psi", "u_ff_pitch", "u_ff_yaw", "u_i_pitch",
+                 "u_i_yaw", "windup_pitch", "windup_yaw", "u_pitch", "u_yaw"]
+        return names, np.column_stack([T[:, 0], T[:, 1], C[:, 0], C[:, 1], T[:, 7], T[:, 8], T[:, 9], T[:, 10],
+                                       T[:, 11], T[:, 12], u[:, 0], u[:, 1]])
 
 
 # --------------------------------------------------------------------------------------

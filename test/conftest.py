@@ -16,3 +16,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 from heli_2dof.launcher import reserve_domain  # noqa: E402
 
 os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())
+
+
+def pytest_configure(config):
+    """Compile the numerical kernels once, in the main process, before the xdist workers start:
+    they (and the node processes the graph tests start) then load them from numba's cache."""
+    if not hasattr(config, "workerinput"):
+        from heli_sim.closed_loop import warm_up
+
+        warm_up()

@@ -74,7 +74,7 @@ from heli_2dof.nodes.common import (
 from heli_2dof.scenario import build_controller
 from heli_2dof.validate import as_choice, as_float, as_vector
 from heli_controller import adaptive, lqr
-from heli_controller.base import Controller, RefSample, guarded_step
+from heli_controller.base import Controller, RefSample, guarded_step, warm_up
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH
 from heli_sim.params import PARAM_SETS
 
@@ -273,6 +273,7 @@ class ControllerNode(Node):
         core = {k: v for k, v in values.items() if k not in NODE_KEYS[sec]}
         self.ctrl = kind.build(sec, core, self.h)
         self.c = self.ctrl.initial_state()
+        warm_up(self.ctrl, self.h)  # compiled kernels ready before the first sample
 
         self._pending: dict[str, Any] = {}
         self._refs: OrderedDict[int, RefSample] = OrderedDict()

@@ -206,6 +206,7 @@ class PlantSim(Node):
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
         values = declare(self, plant_specs(centripetal) + node_specs())
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
+        self.plant.advance(self.plant.x0, np.zeros(2), 0.0, 1e-3, 1)  # compiled kernel ready before the run
         for name, value in _node_settings({k: values[k] for k in NODE_DEFAULTS}).items():
             setattr(self, name, value)
         self.add_on_set_parameters_callback(self._on_set_parameters)

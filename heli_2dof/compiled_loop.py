@@ -1,0 +1,70 @@
+"""The compiled path of :func:`heli_2dof.loop.run_sampled` (heli_sim.closed_loop.run_block).
+
+Used when every part of the scenario has a compiled form: a controller with ``kernel_args``
+(the adaptive laws, the LQR baselines), the plant's fixed-step integrator, a fault set of the
+library's types and a library reference.  Otherwise run_sampled steps the objects in Python;
+test_sampled_design pins the two paths together bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from heli_faults import kernels as fault_kernels
+from heli_reference.references import Reference
+from heli_sim import closed_loop, kernels as sim_kernels
+
+
+def supports(scn) -> bool:
+    ctrl, plant = scn.controller, scn.plant
+    return (hasattr(ctrl, "kernel_args") and plant.integrator in sim_kernels.METHOD_CODES
+            and isinstance(scn.reference, Reference) and fault_kernels.pack(scn.faults) is not None)
+
+
+def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray, progress):
+    from heli_2dof.loop import Trajectory, _bounds_message
+
+    plant, ctrl, faults = scn.plant, scn.controller, scn.faults
+    kind, P, A1, A2 = ctrl.kernel_args()
+    pp, unc, vlim, bounds, counts = plant.kernel_args()
+    if unc.ndim != 1:
+        raise ValueError("run_sampled: the plant of a single run has one uncertainty (use run_batch for a batch)")
+    table = fault_kernels.pack(faults)
+    latch = np.zeros((table.shape[0], 3))
+    faults.reset()
+    yd, yd_dot, yd_ddot = (np.ascontiguousarray(np.reshape(a, (n, 2)), dtype=float) for a in scn.reference(t_all))
+    noise_std = np.zeros(4) if plant.noise_std is None else np.asarray(plant.noise_std, dtype=float)
+    noise = np.zeros((0, 4))
+    if plant.noise_std is not None:
+        state = plant.rng.bit_generator.state
+        noise = plant.rng.standard_normal((n, 4))  # the draws of n measure() calls, in order
+    nc = ctrl.n_states
+    X, Y, U, UF, C = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc))
+    x = np.array(plant.x0, dtype=float)
+    c = np.ascontiguousarray(ctrl.initial_state(), dtype=float)
+    method = plant.method_code()
+    status, message, k, code = "completed", "", 0, closed_loop.RUNNING
+    every = max(1, n // 100)
+    try:
+        while k < n:
+            k1 = min(n, k + every)
+            k, code = closed_loop.run_block(k, k1, t_all, h, substeps, method, kind, P, A1, A2, pp, unc, vlim,
+                                            bounds, counts, noise, noise_std, table, latch, yd, yd_dot, yd_ddot,
+                                            x, c, X, Y, U, UF, C)
+            if code != closed_loop.RUNNING:
+                break
+            if progress is not None:
+                progress(t_all[k - 1])
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t={k * h:.3f} s"
+    if code == closed_loop.NON_FINITE:
+        status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t_all[k]:.4f} s"
+    elif code == closed_loop.BOUNDS:
+        status, message = "state_bounds", _bounds_message(plant, t_all[k - 1] + h, x)
+    if plant.noise_std is not None:  # leave the generator where n_measured measure() calls leave it
+        plant.rng.bit_generator.state = state
+        plant.rng.standard_normal((min(n, k + (code == closed_loop.NON_FINITE)), 4))
+    return Trajectory(
+        t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
+        status, message, "sampled", rate_hz, ctrl.state_names,
+    )

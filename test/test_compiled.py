@@ -1,0 +1,81 @@
+"""The compiled paths pinned to the Python ones they replace, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heli_2dof import compiled_loop
+from heli_2dof.config import apply_overrides, load_config
+from heli_2dof.loop import run_sampled
+from heli_2dof.scenario import build_scenario
+from heli_controller.base import RefSample, guarded_step
+from heli_faults import kernels as fk
+from heli_faults.faults import faultset_from_config
+from test.test_cli import ROOT
+
+REALTIME = ROOT / "config" / "realtime.yaml"
+MIX = {"loe": {"type": "loss_of_effectiveness", "rho": [0.5, 0.7], "start_s": 0.1, "end_s": 0.3},
+       "st": {"type": "stuck", "actuators": ["yaw"], "start_s": 0.35, "end_s": 0.4},
+       "sv": {"type": "stuck", "actuators": ["pitch"], "value_v": [1.5, 0.0], "start_s": 0.42, "end_s": 0.43},
+       "bs": {"type": "bias_step", "bias_v": [1.0, -2.0], "start_s": 0.2, "order": 1},
+       "sb": {"type": "sinusoidal_bias", "amplitude_v": [2.0, -1.0], "start_s": 0.05, "phase_rad": 0.3},
+       "dr": {"type": "direction_reversal", "actuators": ["pitch"], "start_s": 0.45, "end_s": 0.46},
+       "do": {"type": "dropout", "actuators": ["yaw"], "start_s": 0.47, "end_s": 0.48}}
+
+
+def _scenario(controller, extra=()):
+    cfg = apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.6", *extra])
+    cfg["fault_injector"] = {"faults": MIX}
+    return build_scenario(cfg, controller, mode="sampled")
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
+@pytest.mark.parametrize("realism", [(), ("plant_sim.noise_std=[1.0e-4,1.0e-4,1.0e-3,1.0e-3]",
+                                          "plant_sim.quantization=true", "plant_sim.saturation=true",
+                                          "plant_sim.physics_rate_hz=4000.0")])
+def test_compiled_loop_equals_python_loop(monkeypatch, controller, realism):
+    extra = list(realism)
+    if controller == "lqr_i":
+        controller, extra = "lqr", extra + ["lqr_controller.variant=ff_lqr_i"]
+    if controller == "conventional":
+        extra += ["adaptive_controller.command_limit_v=40.0", "adaptive_controller.anti_windup=true",
+                  "adaptive_controller.eta_hat_limit=2.0", "adaptive_controller.nussbaum_per_axis=false"]
+    scn = _scenario(controller, extra)
+    assert compiled_loop.supports(scn)
+    fast = run_sampled(scn, scn.plant.control_rate_hz)
+    draws_fast = scn.plant.rng.standard_normal(3)
+    scn = _scenario(controller, extra)
+    monkeypatch.setattr(compiled_loop, "supports", lambda s: False)
+    slow = run_sampled(scn, scn.plant.control_rate_hz)
+    assert (fast.status, fast.message) == (slow.status, slow.message)
+    for f in ("t", "x", "y", "yd", "yd_dot", "yd_ddot", "u", "u_f", "c"):
+        assert np.array_equal(getattr(fast, f), getattr(slow, f)), f
+    assert np.array_equal(draws_fast, scn.plant.rng.standard_normal(3))  # the generator is left alike
+
+
+def test_fault_kernel_equals_faultset():
+    fs = faultset_from_config({"faults": MIX})
+    table = fk.pack(fs)
+    latch = np.zeros((table.shape[0], 3))
+    rng = np.random.default_rng(1)
+    out = np.empty(2)
+    fs.reset()
+    for t in np.arange(0.0, 0.6, 1e-3):
+        u = rng.normal(0.0, 10.0, 2)
+        fk.apply_into(table, latch, float(t), u[0], u[1], out)
+        assert np.array_equal(out, fs.apply(float(t), u)), t
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
+def test_non_finite_input_gives_zero_command(controller):
+    extra = ["lqr_controller.variant=ff_lqr_i"] if controller == "lqr_i" else []
+    ctrl = _scenario("lqr" if controller == "lqr_i" else controller, extra).controller
+    ref = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
+    c = ctrl.initial_state()
+    for bad in (np.nan, np.inf):
+        x = np.array([bad, 0.0, 0.0, 0.0])
+        u, c_next = ctrl.step(0.0, x, ref, c, 1e-3)
+        assert not np.all(np.isfinite(np.concatenate([u, c_next])))
+        u, c_next, ok = guarded_step(ctrl, 0.0, x, ref, c, 1e-3)
+        assert not ok and np.array_equal(u, np.zeros(2)) and c_next is c
