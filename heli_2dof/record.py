@@ -14,6 +14,7 @@ import numpy as np
 from heli_2dof import messages as m
 from heli_2dof import topics as tp
 from heli_2dof.loop import Scenario, Trajectory
+from heli_controller.base import RefSample
 from heli_bag import QOS_RELIABLE, BagWriter
 
 FAULT_STATE_RATE_HZ = 10.0
@@ -47,23 +48,41 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
             bag.add_topic(topic, tp.TYPES[topic], qos=QOS_RELIABLE)
         faults.reset()
         period = int(1e9 / FAULT_STATE_RATE_HZ)
-        next_fault_ns, last_active = 0, None
-        write = bag.write
-        for k in range(len(t_ns)):
-            ns = int(t_ns[k])
-            y, u, uf = traj.y[k], traj.u[k], traj.u_f[k]
-            write(tp.CLOCK, m.clock(ns), ns)
-            write(tp.JOINT_STATES, m.joint_state(ns, y[:2], y[2:]), ns)
-            write(tp.REFERENCE, m.reference(ns, traj.yd[k], traj.yd_dot[k], traj.yd_ddot[k]), ns)
-            write(tp.VOLTAGE_CMD, m.voltage(ns, u), ns)
-            write(tp.VOLTAGE_APPLIED, m.voltage(ns, uf), ns)
-            write(tp.CONTROLLER_STATE, m.named_values(ns, ctrl.diagnostics(traj.t[k], traj.y[k], traj.ref(k), traj.c[k])), ns)
-            if len(faults):
+        n = len(t_ns)
+        # The per-sample topics, built in bulk from pre-serialised messages (heli_bag.template);
+        # the bag is the same as writing each message.
+        names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c) \
+            if n else ([], np.zeros((0, 0)))
+        rows = [(tp.CLOCK, lambda ns, v: m.clock(ns), 0, None),
+                (tp.JOINT_STATES, lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4, traj.y),
+                (tp.REFERENCE, lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6,
+                 np.hstack([traj.yd, traj.yd_dot, traj.yd_ddot])),
+                (tp.VOLTAGE_CMD, lambda ns, v: m.voltage(ns, v), 2, traj.u),
+                (tp.VOLTAGE_APPLIED, lambda ns, v: m.voltage(ns, v), 2, traj.u_f),
+                (tp.CONTROLLER_STATE, lambda ns, v: m.named_values(ns, dict(zip(names, v))), len(names), diag)]
+        topics = [r[0] for r in rows]
+        templates = [bag.template(topic, make, k) for topic, make, k, _ in rows]
+        values = [r[3] for r in rows]
+        # /heli/fault_state at FAULT_STATE_RATE_HZ and whenever the set of active faults changes,
+        # after the sample's other messages.
+        fault_rows = []
+        if len(faults):
+            next_fault_ns, last_active = 0, None
+            for k in range(n):
+                ns = int(t_ns[k])
                 active = tuple(faults.active(traj.t[k]))
                 if ns >= next_fault_ns or active != last_active:
-                    faults.apply(traj.t[k], u)  # keeps latched values (stuck) consistent
-                    write(tp.FAULT_STATE, m.fault_state(ns, faults.describe(traj.t[k], u)), ns)
+                    fault_rows.append(k)
                     next_fault_ns, last_active = ns + period, active
+        a = 0
+        for k in fault_rows + [n]:
+            b = min(n, k + 1)
+            bag.write_rows(topics, templates, t_ns[a:b], [None if v is None else v[a:b] for v in values])
+            a = b
+            if k < n:
+                u = traj.u[k]
+                faults.apply(traj.t[k], u)  # keeps latched values (stuck) consistent
+                bag.write(tp.FAULT_STATE, m.fault_state(int(t_ns[k]), faults.describe(traj.t[k], u)), int(t_ns[k]))
         end_ns = int(t_ns[-1]) if len(t_ns) else 0
-        write(tp.DIAGNOSTICS, run_status(end_ns, traj, scn, extra), end_ns)
+        bag.write(tp.DIAGNOSTICS, run_status(end_ns, traj, scn, extra), end_ns)
     return Path(path)

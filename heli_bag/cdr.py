@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 from heli_bag.schema import message_fields
 
-__all__ = ["cdr_length_function", "trim_cdr"]
+__all__ = ["cdr_length_function", "cdr_padding_function", "trim_cdr"]
 
 _SIZES = {
     "bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
@@ -132,6 +132,37 @@ def cdr_length_function(type_name: str) -> Callable[[bytes], int] | None:
 
     length.source = source  # type: ignore[attr-defined]
     return length
+
+
+@functools.lru_cache(maxsize=None)
+def cdr_padding_function(type_name: str) -> Callable[[bytes], list[tuple[int, int]]] | None:
+    """A function ``f(data) -> [(start, end), ...]``: the alignment padding of CDR ``data``.
+
+    Offsets are into ``data`` (the 4-byte encapsulation header included).  rclpy leaves
+    padding bytes uninitialised; :class:`heli_bag.template.CdrTemplate` zeroes them so that
+    bags are reproducible.  ``None`` for types :func:`cdr_length_function` cannot walk.
+    """
+    length = cdr_length_function(type_name)
+    if length is None:
+        return None
+    lines = []
+    for line in length.source.splitlines():  # type: ignore[attr-defined]
+        body = line.lstrip()
+        if body.startswith("pos = (pos + "):
+            indent = line[: len(line) - len(body)]
+            line = f"{indent}_p = pos; {body}; pads.append((_p + 4, pos + 4))"
+        lines.append(line)
+    source = "\n".join(lines).replace("def length(buf, u32):", "def padding(buf, u32, pads):")
+    namespace: dict[str, object] = {}
+    exec(compile(source, f"<cdr padding of {type_name}>", "exec"), namespace)  # noqa: S102
+    walker = namespace["padding"]
+
+    def padding(data: bytes) -> list[tuple[int, int]]:
+        pads: list[tuple[int, int]] = []
+        walker(data, _U32[data[1] & 1], pads)  # type: ignore[operator]
+        return [(a, b) for a, b in pads if b > a]
+
+    return padding
 
 
 def trim_cdr(length: Callable[[bytes], int] | None, data: bytes) -> bytes:

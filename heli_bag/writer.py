@@ -25,7 +25,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 import yaml
+from mcap.records import MessageIndex as _MessageIndex
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from rclpy.serialization import serialize_message
@@ -98,6 +100,7 @@ class BagWriter:
         self._prepare_directory(overwrite)
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self._compression = compression
+        self._chunk_size = chunk_size
         try:
             self._stream = open(self.mcap_path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
@@ -258,6 +261,86 @@ class BagWriter:
             self._t_min = log_time_ns
         if log_time_ns > self._t_max:
             self._t_max = log_time_ns
+
+    def template(self, topic: str, make, n_values: int):
+        """A :class:`~heli_bag.template.CdrTemplate` of ``make(ns, values)`` for ``topic``."""
+        from heli_bag.cdr import cdr_padding_function
+        from heli_bag.template import CdrTemplate
+
+        type_name = self._topics[topic][0]
+        return CdrTemplate(make, n_values, serialize_message, cdr_length_function(type_name),
+                           cdr_padding_function(type_name))
+
+    def write_rows(self, topics, templates, ns: np.ndarray, values) -> None:
+        """Write, for every row ``i``, one message per topic at ``ns[i]`` (in ``topics`` order).
+
+        ``templates[j]`` (:meth:`template`) gives topic j's CDR, ``values[j]`` its float64
+        fields ``(n, n_values)`` (or None).  The MCAP message records of all rows are built
+        with numpy and appended to the current chunk at once, cut into chunks of
+        ``chunk_size`` as :meth:`write_serialized` would; the bag is the same, byte for byte,
+        as writing each message with :meth:`write`.
+        """
+        self._check_open()
+        ns = np.asarray(ns, dtype=np.int64)
+        n = int(ns.size)
+        if n == 0:
+            return
+        if int(ns.min()) < 0:
+            self._check_time(int(ns.min()))
+        ids = [self._channel_ids[t] for t in topics]
+        sizes = [31 + tpl.size for tpl in templates]
+        row = sum(sizes)
+        buf = np.empty((n, row), dtype=np.uint8)
+        ns_b = ns.astype("<u8").view(np.uint8).reshape(n, 8)
+        at = 0
+        starts = []
+        for cid, tpl, size, vals in zip(ids, templates, sizes, values):
+            starts.append(at)
+            seg = buf[:, at:at + size]
+            seg[:, 0] = 0x05  # Message record: opcode, length, channel, sequence, times, data
+            seg[:, 1:9] = np.frombuffer(struct.pack("<Q", size - 9), dtype=np.uint8)
+            seg[:, 9:11] = np.frombuffer(struct.pack("<H", cid), dtype=np.uint8)
+            seq = (self._counts[cid] + np.arange(n, dtype=np.int64)) & 0xFFFFFFFF
+            seg[:, 11:15] = seq.astype("<u4").view(np.uint8).reshape(n, 4)
+            seg[:, 15:23] = ns_b
+            seg[:, 23:31] = ns_b
+            tpl.fill(seg[:, 31:], ns, vals)
+            at += size
+        mcap = self._mcap
+        cb = mcap._Writer__chunk_builder  # noqa: SLF001 - mcap 1.6 (pinned); test_bag reads the result back
+        stats = mcap._Writer__statistics  # noqa: SLF001
+        per_chunk = max(1, self._chunk_size // row)
+        for a in range(0, n, per_chunk):
+            b = min(n, a + per_chunk)
+            base = cb.count
+            t_lo, t_hi = int(ns[a:b].min()), int(ns[a:b].max())
+            if cb.num_messages == 0:
+                cb.message_start_time = t_lo
+            else:
+                cb.message_start_time = min(cb.message_start_time, t_lo)
+            cb.message_end_time = max(cb.message_end_time, t_hi)
+            times = ns[a:b].tolist()
+            for j, cid in enumerate(ids):
+                index = cb.message_indices.get(cid)
+                if not index:
+                    index = cb.message_indices[cid] = _MessageIndex(channel_id=cid, records=[])
+                offsets = (base + starts[j] + row * np.arange(b - a, dtype=np.int64)).tolist()
+                index.records.extend(zip(times, offsets))
+            cb.num_messages += (b - a) * len(ids)
+            cb.record_writer.write(buf[a:b].tobytes())
+            if stats.message_count == 0:
+                stats.message_start_time = t_lo
+            else:
+                stats.message_start_time = min(stats.message_start_time, t_lo)
+            stats.message_end_time = max(stats.message_end_time, t_hi)
+            for cid in ids:
+                stats.channel_message_counts[cid] += b - a
+            stats.message_count += (b - a) * len(ids)
+            mcap._Writer__maybe_finalize_chunk()  # noqa: SLF001
+        for cid in ids:
+            self._counts[cid] += n
+        self._t_min = min(self._t_min, int(ns.min()))
+        self._t_max = max(self._t_max, int(ns.max()))
 
     @staticmethod
     def _check_time(log_time_ns: Any) -> int:
