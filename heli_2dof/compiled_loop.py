@@ -68,3 +68,79 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
         t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
         status, message, "sampled", rate_hz, ctrl.state_names,
     )
+
+
+def supports_continuous(scn) -> bool:
+    """The compiled RK45 replaces scipy's for the method it replicates (RK45)."""
+    ctrl = scn.controller
+    return (hasattr(ctrl, "kernel_args") and scn.plant.continuous_method == "RK45"
+            and isinstance(scn.reference, Reference) and fault_kernels.pack(scn.faults) is not None)
+
+
+#: RK45 steps per call of the compiled integrator (progress and Ctrl-C between calls).
+STEPS_PER_CALL = 2000
+
+
+def run_continuous(scn, record_rate_hz: float, progress):
+    """:func:`heli_2dof.loop.run_continuous` with scipy's RK45 compiled (heli_sim.closed_loop.rk45_segment):
+    the same segments at the fault breakpoints, the same recorded instants and bounds event."""
+    from heli_2dof.loop import Trajectory, _bounds_message
+    from heli_controller.base import RefSample
+
+    plant, ctrl, faults = scn.plant, scn.controller, scn.faults
+    nc = ctrl.n_states
+    kind, P, A1, A2 = ctrl.kernel_args()
+    pp, unc, vlim, bounds, _ = plant.kernel_args()
+    R = scn.reference.kernel_args()
+    table = fault_kernels.pack(faults)
+    latch = np.zeros((table.shape[0], 3))
+    faults.reset()
+    n = int(round(scn.duration_s * record_rate_hz))
+    t_rec = np.arange(n) / record_rate_hz
+    edges = [0.0] + [b for b in faults.breakpoints() if 0.0 < b < scn.duration_s] + [scn.duration_s]
+    z = np.ascontiguousarray(np.concatenate([plant.x0, ctrl.initial_state()]), dtype=float)
+    ts, zs = [], []
+    status, message = "completed", ""
+    try:
+        for a, b in zip(edges[:-1], edges[1:]):
+            fault_t_max = float(np.nextafter(b, a))
+            sel = t_rec[(t_rec >= a) & (t_rec < b)]
+            t_eval = np.ascontiguousarray(np.append(sel, b))  # ends with b: the next segment's start
+            Z = np.full((t_eval.size, z.size), np.nan)
+            y, f, state, ze = z.copy(), np.empty(z.size), np.zeros(5), np.empty(z.size)
+            while True:
+                code, te = closed_loop.rk45_segment(a, b, y, f, state, STEPS_PER_CALL, t_eval, plant.rtol, plant.atol,
+                                                    fault_t_max, bounds, kind, P, A1, A2, R, pp, unc, vlim, table,
+                                                    latch, Z, ze)
+                if code != closed_loop.PAUSED:
+                    break
+                if progress is not None:
+                    progress(state[0])
+            k = int(state[4])
+            sol_t, sol_y = t_eval[:k], Z[:k]
+            keep = sol_t < b
+            ts.append(sol_t[keep]); zs.append(sol_y[keep])
+            if code == closed_loop.EVENT:
+                status, message = "state_bounds", _bounds_message(plant, te, ze[:4])
+                break
+            if code == closed_loop.FAILED or not np.all(np.isfinite(sol_y)):
+                t_last = sol_t[-1] if k else a
+                why = ("Required step size is less than spacing between numbers." if code == closed_loop.FAILED
+                       else "The solver successfully reached the end of the integration interval.")
+                status, message = "solver_failed", f"solve_ivp failed at t={t_last:.4f} s: {why}"
+                break
+            z = np.ascontiguousarray(sol_y[-1])
+            if progress is not None:
+                progress(b)
+    except KeyboardInterrupt:
+        status, message = "interrupted", "interrupted"
+    t = np.concatenate(ts) if ts else np.zeros(0)
+    Z = np.concatenate(zs) if zs else np.zeros((0, 4 + nc))
+    # The command at the recorded instants from (t, x, c), as run_continuous does.
+    yd, yd_dot, yd_ddot = (np.asarray(a).reshape(-1, 2) for a in scn.reference(t))
+    X, C = Z[:, :4], Z[:, 4:]
+    U, _ = ctrl.rhs(t, X, RefSample(yd, yd_dot, yd_ddot), C) if len(t) else (np.zeros((0, 2)), None)
+    faults.reset()
+    UF = np.array([faults.apply(tk, uk) for tk, uk in zip(t, U)]).reshape(-1, 2)
+    return Trajectory(t, X, X.copy(), yd, yd_dot, yd_ddot, U, UF, C, status, message,
+                      "continuous", record_rate_hz, ctrl.state_names)

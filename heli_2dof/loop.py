@@ -152,6 +152,8 @@ def run_continuous(
     scn: Scenario, record_rate_hz: float = 1000.0, progress: Progress | None = None
 ) -> Trajectory:
     """Continuous-time run: plant and controller states in one ODE (the paper's setting)."""
+    if compiled_loop.supports_continuous(scn):  # scipy's RK45, compiled with the right-hand side
+        return compiled_loop.run_continuous(scn, record_rate_hz, progress)
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     nc = ctrl.n_states
     faults.reset()

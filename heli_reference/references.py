@@ -65,6 +65,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from heli_2dof.errors import ConfigError
+from heli_reference import kernels
 from heli_2dof.validate import as_choice, as_float, as_vector, check_keys_qualified
 
 __all__ = [
@@ -89,20 +90,6 @@ def _vec2(value: Iterable[float] | float) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(value, dtype=float), (2,)))
 
 
-def _quintic(tau: np.ndarray) -> Triple:
-    """Minimum-jerk blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, d2s/dtau2.
-
-    ``tau`` is clipped to [0, 1], so s = 0 before the blend and 1 after it; s' and s'' vanish
-    at both ends, which makes the blended signal C2.
-    """
-    tau = np.clip(tau, 0.0, 1.0)
-    t2 = tau * tau
-    s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
-    s1 = 30.0 * t2 * (1.0 - tau) ** 2
-    s2 = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
-    return s, s1, s2
-
-
 class Reference:
     """Base class: ``ref(t) -> (yd, yd_dot, yd_ddot)``, each of shape ``np.shape(t) + (2,)``.
 
@@ -113,16 +100,31 @@ class Reference:
     kind: ClassVar[str] = ""
 
     def __call__(self, t: float | np.ndarray) -> Triple:
-        """Evaluate yd [rad], yd' [rad/s] and yd'' [rad/s^2] at time(s) ``t`` [s]."""
-        # Every _evaluate combines a (2,) parameter with a (..., 1) time term, so the results
-        # are new arrays of shape (..., 2) without any further broadcasting.
-        return self._evaluate(np.asarray(t, dtype=float)[..., np.newaxis])
+        """Evaluate yd [rad], yd' [rad/s] and yd'' [rad/s^2] at time(s) ``t`` [s]
+        (compiled: heli_reference.kernels)."""
+        t = np.asarray(t, dtype=float)
+        flat = np.ascontiguousarray(t).reshape(-1)
+        out = [np.empty((flat.size, 2)) for _ in range(3)]
+        kernels.evaluate_rows(self.kernel_args(), flat, *out)
+        return tuple(o.reshape(t.shape + (2,)) for o in out)  # type: ignore[return-value]
 
-    def _evaluate(self, t: np.ndarray) -> Triple:  # pragma: no cover - abstract
+    def kernel_args(self) -> np.ndarray:
+        """The parameter vector ``R`` of :mod:`heli_reference.kernels`."""
+        R = getattr(self, "_packed", None)
+        if R is None:
+            R = self._packed = np.concatenate([[float(self._code)], self.amplitude, self.offset, self._extra()])
+        return R
+
+    def _extra(self) -> list[float]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def __eq__(self, other: object) -> bool:
+        return type(self) is type(other) and repr(self) == repr(other)
+
+    __hash__ = object.__hash__
+
     def __repr__(self) -> str:
-        fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
+        fields = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if k != "_packed")
         return f"{type(self).__name__}({fields})"
 
 
@@ -130,6 +132,7 @@ class SineReference(Reference):
     """yd = offset + A sin(w t + phase); with the defaults, the paper's yd (section 4)."""
 
     kind = "sine"
+    _code = kernels.SINE
 
     def __init__(
         self,
@@ -143,17 +146,15 @@ class SineReference(Reference):
         self.phase = _vec2(phase_rad)
         self.offset = _vec2(offset_deg) * _DEG
 
-    def _evaluate(self, t: np.ndarray) -> Triple:
-        a, w = self.amplitude, self.frequency
-        arg = w * t + self.phase
-        s, c = np.sin(arg), np.cos(arg)
-        return self.offset + a * s, a * w * c, -a * w * w * s
+    def _extra(self) -> list[float]:
+        return [*self.frequency, *self.phase]
 
 
 class StepReference(Reference):
     """Quintic (minimum-jerk) step from offset to offset + A over [t_s, t_s + rise]."""
 
     kind = "step"
+    _code = kernels.STEP
 
     def __init__(
         self,
@@ -167,17 +168,15 @@ class StepReference(Reference):
         self.step_time_s = float(step_time_s)
         self.rise_time_s = float(rise_time_s)
 
-    def _evaluate(self, t: np.ndarray) -> Triple:
-        rise = self.rise_time_s
-        s, s1, s2 = _quintic((t - self.step_time_s) / rise)
-        a = self.amplitude
-        return self.offset + a * s, a * (s1 / rise), a * (s2 / (rise * rise))
+    def _extra(self) -> list[float]:
+        return [self.step_time_s, self.rise_time_s]
 
 
 class SquareReference(Reference):
     """Square wave offset +- A, high in the first half-period, edges quintic over ``rise``."""
 
     kind = "square"
+    _code = kernels.SQUARE
 
     def __init__(
         self,
@@ -191,26 +190,15 @@ class SquareReference(Reference):
         self.offset = _vec2(offset_deg) * _DEG
         self.rise_time_s = float(rise_time_s)
 
-    def _evaluate(self, t: np.ndarray) -> Triple:
-        half = 0.5 * self.period_s
-        rise = self.rise_time_s
-        tau = np.mod(t, self.period_s)
-        rising = tau < half
-        sign = np.where(rising, 1.0, -1.0)
-        s, s1, s2 = _quintic(np.where(rising, tau, tau - half) / rise)
-        # Rising half: -A -> +A is A (2 s - 1); falling half: +A -> -A is -A (2 s - 1).
-        a2 = 2.0 * self.amplitude * sign
-        return (
-            self.offset + a2 * (s - 0.5),
-            a2 * (s1 / rise),
-            a2 * (s2 / (rise * rise)),
-        )
+    def _extra(self) -> list[float]:
+        return [self.period_s, self.rise_time_s]
 
 
 class MultisineReference(Reference):
     """yd_j = offset_j + A_j sum_k sin(w_k t + phi_k), Schroeder phases phi_k = -pi k(k-1)/K."""
 
     kind = "multisine"
+    _code = kernels.MULTISINE
 
     def __init__(
         self,
@@ -223,15 +211,8 @@ class MultisineReference(Reference):
         self.offset = _vec2(offset_deg) * _DEG
         self.phases = schroeder_phases(self.frequencies.size)
 
-    def _evaluate(self, t: np.ndarray) -> Triple:
-        w = self.frequencies
-        arg = t * w + self.phases  # (..., K)
-        s, c = np.sin(arg), np.cos(arg)
-        a = self.amplitude
-        sum_s = s.sum(axis=-1, keepdims=True)
-        sum_c = (w * c).sum(axis=-1, keepdims=True)
-        sum_s2 = (w * w * s).sum(axis=-1, keepdims=True)
-        return self.offset + a * sum_s, a * sum_c, -a * sum_s2
+    def _extra(self) -> list[float]:
+        return [float(self.frequencies.size), *self.frequencies, *self.phases]
 
 
 def schroeder_phases(k: int) -> np.ndarray:
@@ -249,6 +230,7 @@ class ChirpReference(Reference):
     """
 
     kind = "chirp"
+    _code = kernels.CHIRP
 
     def __init__(
         self,
@@ -264,19 +246,8 @@ class ChirpReference(Reference):
         self.duration_s = float(duration_s)
         self.offset = _vec2(offset_deg) * _DEG
 
-    def _evaluate(self, t: np.ndarray) -> Triple:
-        f0, f1, dur = self.f0_hz, self.f1_hz, self.duration_s
-        rate = (f1 - f0) / dur  # Hz/s
-        tc = np.clip(t, 0.0, dur)
-        two_pi = 2.0 * math.pi
-        phi = two_pi * (
-            f0 * tc + 0.5 * rate * tc * tc + f0 * np.minimum(t, 0.0) + f1 * np.maximum(t - dur, 0.0)
-        )
-        dphi = two_pi * (f0 + rate * tc)
-        ddphi = np.where((t > 0.0) & (t < dur), two_pi * rate, 0.0)
-        s, c = np.sin(phi), np.cos(phi)
-        a = self.amplitude
-        return self.offset + a * s, a * c * dphi, a * (c * ddphi - s * dphi * dphi)
+    def _extra(self) -> list[float]:
+        return [self.f0_hz, self.f1_hz, self.duration_s]
 
 
 _CLASSES: dict[str, type[Reference]] = {

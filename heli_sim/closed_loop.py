@@ -21,10 +21,11 @@ import math
 
 import numpy as np
 
-from heli_controller.kernels import step_into
+from heli_controller.kernels import rhs_into, step_into
 from heli_faults.kernels import apply_into
+from heli_reference.kernels import evaluate_into
 from heli_sim.jit import kernel
-from heli_sim.kernels import advance_into, clip_voltage, in_bounds, quantize_into
+from heli_sim.kernels import advance_into, clip_voltage, derivative_into, in_bounds, quantize_into
 
 RUNNING, NON_FINITE, BOUNDS = 0, 1, 2
 
@@ -117,3 +118,277 @@ def warm_up() -> float:
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
     return time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------------------
+# continuous time: the paper's setting (heli_2dof.loop.run_continuous)
+# --------------------------------------------------------------------------------------
+# scipy.integrate.RK45 (Dormand-Prince 5(4), scipy 1.17 rk.py / common.py), coefficients as
+# scipy writes them.
+_C = np.array([0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1])
+_A = np.array([
+    [0, 0, 0, 0, 0],
+    [1 / 5, 0, 0, 0, 0],
+    [3 / 40, 9 / 40, 0, 0, 0],
+    [44 / 45, -56 / 15, 32 / 9, 0, 0],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]])
+_B = np.array([35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
+_E = np.array([-71 / 57600, 0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
+_P = np.array([
+    [1, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
+    [0, 0, 0, 0],
+    [0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
+    [0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
+    [0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632],
+    [0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
+    [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423]])
+_EPS = float(np.finfo(float).eps)
+SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
+
+
+@kernel
+def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work):
+    """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
+    nc = z.shape[0] - 4
+    x = z[:4]
+    c = z[4:]
+    yd, yd1, yd2, u, uf = work[0], work[1], work[2], work[3], work[4]
+    evaluate_into(R, t, yd, yd1, yd2)
+    cdot = out[4:]
+    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot)
+    apply_into(faults, latch, min(t, fault_t_max), u[0], u[1], uf)
+    vp, vy = clip_voltage(vlim, uf[0], uf[1])
+    derivative_into(pp, unc, x, vp, vy, out)
+
+
+@kernel
+def _norm(v):
+    """scipy's RMS norm, ``|v| / sqrt(n)``."""
+    s = 0.0
+    for i in range(v.shape[0]):
+        s += v[i] * v[i]
+    return math.sqrt(s) / v.shape[0] ** 0.5
+
+
+@kernel
+def _margin(bounds, z):
+    """The bounds event: the smallest normalised distance to a state bound (Plant.bounds_margin)."""
+    m = 1.0 - abs(z[0]) / bounds[0]
+    for i in range(1, 4):
+        v = 1.0 - abs(z[i]) / bounds[i]
+        if v < m:
+            m = v
+    return m
+
+
+@kernel
+def _dense(t, t_old, h, y_old, Q, out):
+    """scipy's RkDenseOutput at ``t``: ``y_old + h Q [x, x^2, x^3, x^4]``, ``x = (t - t_old) / h``."""
+    x = (t - t_old) / h
+    p0 = x
+    p1 = p0 * x
+    p2 = p1 * x
+    p3 = p2 * x
+    for i in range(out.shape[0]):
+        out[i] = y_old[i] + h * (Q[i, 0] * p0 + Q[i, 1] * p1 + Q[i, 2] * p2 + Q[i, 3] * p3)
+
+
+@kernel
+def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, bounds,
+                 kind, P, A1, A2, R, pp, unc, vlim, faults, latch, Z, ze):
+    """``solve_ivp(fun, (a, b), y, method="RK45", t_eval=t_eval, events=bounds event)``, compiled.
+
+    The step-size control, the first step, the dense output at ``t_eval`` and the terminal
+    event (found with Brent's method on the dense output) are scipy's.  Writes ``Z[i]`` for
+    each ``t_eval[i]`` reached.  Resumable: after ``max_steps`` steps it returns
+    :data:`PAUSED` with ``y``, ``f`` and ``state = [t, h_abs, g, started, n_written]`` kept;
+    call again to continue.  Returns ``(status, t_event)``; ``ze`` gets the event state.
+    """
+    n = y.shape[0]
+    work = np.empty((5, 2))
+    K = np.empty((7, n))
+    scale = np.empty(n)
+    if state[3] == 0.0:
+        _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+        # select_initial_step (error estimator order 4)
+        interval = abs(b - a)
+        tmp = np.empty(n)
+        for i in range(n):
+            scale[i] = atol + abs(y[i]) * rtol
+        for i in range(n):
+            tmp[i] = y[i] / scale[i]
+        d0 = _norm(tmp)
+        for i in range(n):
+            tmp[i] = f[i] / scale[i]
+        d1 = _norm(tmp)
+        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+        h0 = min(h0, interval)
+        y1 = np.empty(n)
+        for i in range(n):
+            y1[i] = y[i] + h0 * 1.0 * f[i]
+        f1 = np.empty(n)
+        _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+        for i in range(n):
+            tmp[i] = (f1[i] - f[i]) / scale[i]
+        d2 = _norm(tmp) / h0
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** (1 / (4 + 1))
+        state[0] = a
+        state[1] = min(100 * h0, h1, interval)
+        state[2] = _margin(bounds, y)
+        state[3] = 1.0
+        state[4] = 0.0
+    t = state[0]
+    h_abs = state[1]
+    g = state[2]
+    ie = int(state[4])
+    steps = 0
+    n_eval = t_eval.shape[0]
+    y_new = np.empty(n)
+    ys = np.empty(n)
+    Q = np.empty((n, 4))
+    y_old = np.empty(n)
+    err = np.empty(n)
+    while True:
+        if t == b:
+            state[4] = ie
+            return SOLVED, math.nan
+        if steps == max_steps:
+            state[0], state[1], state[2], state[4] = t, h_abs, g, ie
+            return PAUSED, math.nan
+        steps += 1
+        # RungeKutta._step_impl
+        min_step = 10 * abs(np.nextafter(t, np.inf) - t)
+        if h_abs < min_step:
+            h_abs = min_step
+        accepted = False
+        rejected = False
+        while not accepted:
+            if h_abs < min_step:
+                state[0], state[4] = t, ie
+                return FAILED, math.nan
+            h = h_abs
+            t_new = t + h
+            if t_new - b > 0:
+                t_new = b
+            h = t_new - t
+            h_abs = abs(h)
+            # rk_step
+            for i in range(n):
+                K[0, i] = f[i]
+            for s in range(1, 6):
+                for i in range(n):
+                    dy = 0.0
+                    for j in range(s):
+                        dy += K[j, i] * _A[s, j]
+                    ys[i] = y[i] + dy * h
+                _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+            for i in range(n):
+                acc = 0.0
+                for j in range(6):
+                    acc += K[j, i] * _B[j]
+                y_new[i] = y[i] + h * acc
+            _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+            for i in range(n):
+                scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+                e = 0.0
+                for j in range(7):
+                    e += K[j, i] * _E[j]
+                err[i] = e * h / scale[i]
+            error_norm = _norm(err)
+            if error_norm < 1:
+                if error_norm == 0:
+                    factor = 10.0
+                else:
+                    factor = min(10.0, 0.9 * error_norm ** (-1 / (4 + 1)))
+                if rejected:
+                    factor = min(1.0, factor)
+                h_abs *= factor
+                accepted = True
+            else:
+                shrink = 0.9 * error_norm ** (-1 / (4 + 1))
+                h_abs *= shrink if shrink > 0.2 else 0.2  # Python's max(0.2, shrink): NaN gives 0.2
+                rejected = True
+        t_old = t
+        for i in range(n):
+            y_old[i] = y[i]
+            y[i] = y_new[i]
+            f[i] = K[6, i]
+        t = t_new
+        hd = t - t_old
+        for i in range(n):
+            for k in range(4):
+                acc = 0.0
+                for j in range(7):
+                    acc += K[j, i] * _P[j, k]
+                Q[i, k] = acc
+        status = SOLVED if t - b >= 0 else PAUSED  # PAUSED here: not finished
+        # the terminal bounds event (direction -1): g >= 0 before, g_new <= 0 after
+        g_new = _margin(bounds, y)
+        t_stop = t
+        if g >= 0 and g_new <= 0:
+            t_stop = _brentq_event(t_old, t, hd, y_old, Q, bounds, ze)
+            _dense(t_stop, t_old, hd, y_old, Q, ze)
+            status = EVENT
+        g = g_new
+        while ie < n_eval and t_eval[ie] <= t_stop:
+            _dense(t_eval[ie], t_old, hd, y_old, Q, Z[ie])
+            ie += 1
+        if status == EVENT or status == SOLVED:
+            state[0], state[4] = t_stop, ie
+            return status, (t_stop if status == EVENT else math.nan)
+
+
+@kernel
+def _event_at(t, t_old, h, y_old, Q, bounds, buf):
+    _dense(t, t_old, h, y_old, Q, buf)
+    return _margin(bounds, buf)
+
+
+@kernel
+def _brentq_event(xa, xb, h, y_old, Q, bounds, buf):
+    """scipy.optimize.brentq (xtol = rtol = 4 eps) of the bounds event on the dense output."""
+    xtol = 4 * _EPS
+    rtol = 4 * _EPS
+    xpre, xcur = xa, xb
+    xblk, fblk, spre, scur = 0.0, 0.0, 0.0, 0.0
+    fpre = _event_at(xpre, xa, h, y_old, Q, bounds, buf)
+    fcur = _event_at(xcur, xa, h, y_old, Q, bounds, buf)
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    for _ in range(100):
+        if fpre != 0 and fcur != 0 and (fpre < 0) != (fcur < 0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry
+            else:
+                spre, scur = sbis, sbis
+        else:
+            spre, scur = sbis, sbis
+        xpre, fpre = xcur, fcur
+        if abs(scur) > delta:
+            xcur += scur
+        else:
+            xcur += delta if sbis > 0 else -delta
+        fcur = _event_at(xcur, xa, h, y_old, Q, bounds, buf)
+    return xcur

@@ -79,3 +79,22 @@ def test_non_finite_input_gives_zero_command(controller):
         assert not np.all(np.isfinite(np.concatenate([u, c_next])))
         u, c_next, ok = guarded_step(ctrl, 0.0, x, ref, c, 1e-3)
         assert not ok and np.array_equal(u, np.zeros(2)) and c_next is c
+
+
+@pytest.mark.parametrize(("controller", "omega", "duration"), [("adaptive", "[-1.0,-1.0]", 1.5), ("lqr", "[-1.0,-1.0]", 1.0),
+                                                               ("lqr", "[1.0,1.0]", 1.0)])
+def test_compiled_rk45_equals_scipy(monkeypatch, controller, omega, duration):
+    """heli_sim.closed_loop.rk45_segment against scipy's RK45 on the same ODE: the same steps,
+    so the trajectories agree to rounding (scipy's BLAS dot products sum in another order)."""
+    from heli_2dof.loop import run_continuous
+
+    paper = load_config(ROOT / "config" / "paper.yaml")
+    cfg = apply_overrides(paper, [f"plant_sim.omega={omega}", f"plant_sim.duration_s={duration}",
+                                  "fault_injector.faults.paper_bias.start_s=0.5"])
+    fast = run_continuous(build_scenario(cfg, controller, mode="continuous"))
+    monkeypatch.setattr(compiled_loop, "supports_continuous", lambda s: False)
+    slow = run_continuous(build_scenario(cfg, controller, mode="continuous"))
+    assert (fast.status, fast.message) == (slow.status, slow.message)
+    assert np.array_equal(fast.t, slow.t)
+    assert np.max(np.abs(fast.x - slow.x)) <= 1e-9
+    assert np.max(np.abs(fast.c - slow.c)) <= 1e-9 if fast.c.size else True
