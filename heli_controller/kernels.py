@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from heli_sim.jit import kernel
+from heli_sim.jit import inline_kernel, kernel
 from heli_sim.kernels import clip, drift, g_inv
 
 ADAPTIVE, CONVENTIONAL, LQR, LQR_I = 0, 1, 2, 3
@@ -90,8 +90,13 @@ def nussbaum_gain(kappa, scale, limit):
     return n
 
 
+def scratch_size(P, nc: int) -> int:
+    """Length of the work array ``ws`` of the ``*_into`` kernels (no allocation per sample)."""
+    return 2 * int(P[19]) + 20 + N_TERMS + max(int(nc), 1)
+
+
 @kernel
-def _rbf(P, A1, A2, x, yd, yd1, yd2, psi, work):
+def _rbf(P, A1, A2, x, yd, yd1, yd2, psi, work, s2):
     """``Psi(phi)`` of eq. (6) into ``psi``, ``phi = [X1, X2, yd, yd', yd'']``; returns ``Psi^T Psi``."""
     n = int(P[19])
     for i in range(4):
@@ -113,14 +118,13 @@ def _rbf(P, A1, A2, x, yd, yd1, yd2, psi, work):
         d2 = pp - 2.0 * d + A2[i, 1]
         d2 = d2 if not d2 < 0.0 else 0.0  # np.maximum(d2, 0): NaN stays NaN
         psi[i] = math.exp(-d2 * A2[i, 0])
-    s2 = np.empty(n)
     for i in range(n):
         s2[i] = psi[i] * psi[i]
     return _sum(s2, n)
 
 
 @kernel
-def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms):
+def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     """The adaptive laws' ``u`` and ``c'``; ``terms`` gets the diagnostics' signals.
 
     Proposed (eqs. 10, 17-21, with the sign erratum of eqs. 19-20 unless ``leak = -1``),
@@ -136,9 +140,8 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms):
     z1p, z1y = x[0] - yd[0], x[1] - yd[1]
     a1p, a1y = yd1[0] - P[0] * z1p, yd1[1] - P[1] * z1y
     z2p, z2y = x[2] - a1p, x[3] - a1y
-    psi = np.empty(n)
-    work = np.empty(20)
-    s = _rbf(P, A1, A2, x, yd, yd1, yd2, psi, work)  # Psi^T Psi
+    psi = ws[:n]
+    s = _rbf(P, A1, A2, x, yd, yd1, yd2, psi, ws[n:n + 20], ws[n + 20:2 * n + 20])  # Psi^T Psi
     f_p, f_y, _, _ = drift(pl, x[0], x[2], x[3])
     if conv:
         eta_p, eta_y, k0 = c[0], c[1], 2
@@ -278,32 +281,35 @@ def _lqr(kind, P, A1, A2, x, yd, yd1, c, u, cdot, terms):
     terms[11], terms[12] = 1.0 if st0 else 0.0, 1.0 if st1 else 0.0
 
 
-@kernel
-def terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms):
-    """``u`` and ``c'`` of the controller ``kind`` at one sample, and its intermediate signals."""
+@inline_kernel
+def terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
+    """``u`` and ``c'`` of the controller ``kind`` at one sample, and its intermediate signals.
+
+    ``ws``: a work array of :func:`scratch_size` entries."""
     if kind == ADAPTIVE or kind == CONVENTIONAL:
-        _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms)
+        _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws)
     else:
         _lqr(kind, P, A1, A2, x, yd, yd1, c, u, cdot, terms)
 
 
-@kernel
-def rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
+@inline_kernel
+def rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws):
     """``u`` and ``c'`` (the controller as an ODE system, heli_controller/base.py)."""
-    terms = np.empty(N_TERMS)
-    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms)
+    m = 2 * int(P[19]) + 20
+    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws[m:m + N_TERMS], ws)
 
 
-@kernel
-def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next):
+@inline_kernel
+def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
     """Sampled-data step over one period ``h``: ``u_k`` and ``c_{k+1}`` (Euler of ``c'``).
 
     Adaptive laws: ``|kappa_{k+1} - kappa_k| <= kappa_rate_max h`` and ``|eta_hat| <=
     eta_hat_limit`` when set.  FF+LQR+I: ``xi_{k+1}`` projected so that ``|K_i xi| <= limit``.
     """
     nc = c.shape[0]
-    cdot = np.empty(max(nc, 1))
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot)
+    m = 2 * int(P[19]) + 20 + N_TERMS
+    cdot = ws[m:m + nc]
+    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     if kind == ADAPTIVE or kind == CONVENTIONAL:
         nk = 2 if P[11] != 0.0 else 1
         k0 = 3 if kind == ADAPTIVE else 2
@@ -337,7 +343,8 @@ def step(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
     """:func:`step_into` returning new arrays ``(u, c_next)`` (one call per sample: the node)."""
     u = np.empty(2)
     c_next = np.empty(c.shape[0])
-    step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next)
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     return u, c_next
 
 
@@ -346,7 +353,8 @@ def rhs(kind, P, A1, A2, x, yd, yd1, yd2, c):
     """:func:`rhs_into` returning new arrays ``(u, c_dot)``."""
     u = np.empty(2)
     cdot = np.empty(c.shape[0])
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot)
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     return u, cdot
 
 
@@ -356,29 +364,33 @@ def terms(kind, P, A1, A2, x, yd, yd1, yd2, c):
     u = np.empty(2)
     cdot = np.empty(max(c.shape[0], 1))
     out = np.zeros(N_TERMS)
-    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, out)
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, out, ws)
     return u, out
 
 
 @kernel
 def step_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next):
     """:func:`step_into` for every row of ``(n, .)`` arrays."""
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
     for r in range(x.shape[0]):
-        step_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], h, u[r], c_next[r])
+        step_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], h, u[r], c_next[r], ws)
 
 
 @kernel
 def rhs_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
     """:func:`rhs_into` for every row of ``(n, .)`` arrays."""
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
     for r in range(x.shape[0]):
-        rhs_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r])
+        rhs_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r], ws)
 
 
 @kernel
 def terms_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, out):
     """:func:`terms_into` for every row of ``(n, .)`` arrays; ``out`` ``(n, N_TERMS)``."""
     cdot = np.empty(max(c.shape[1], 1))
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
     for r in range(x.shape[0]):
         for i in range(N_TERMS):
             out[r, i] = 0.0
-        terms_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot, out[r])
+        terms_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot, out[r], ws)

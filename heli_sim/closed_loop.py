@@ -47,6 +47,8 @@ def run_block(k0, k1, t_all, h, substeps, method,
     uf = np.empty(2)
     c_next = np.empty(nc)
     x_next = np.empty(4)
+    ws = np.empty(2 * int(P[19]) + 20 + 15 + max(nc, 1))
+    ws_plant = np.empty(24)
     has_noise = noise.shape[0] > 0
     for k in range(k0, k1):
         t = t_all[k]
@@ -56,7 +58,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         if has_noise:
             for i in range(4):
                 y[i] = y[i] + noise[k, i] * noise_std[i]
-        step_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next)
+        step_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws)
         ok = math.isfinite(u[0]) and math.isfinite(u[1])
         for i in range(nc):
             ok = ok and math.isfinite(c_next[i])
@@ -71,7 +73,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         for i in range(nc):
             C[k, i] = c[i]
         vp, vy = clip_voltage(vlim, uf[0], uf[1])
-        advance_into(pp, unc, x, vp, vy, h, substeps, method, x_next)
+        advance_into(pp, unc, x, vp, vy, h, substeps, method, x_next, ws_plant)
         for i in range(4):
             x[i] = x_next[i]
         for i in range(nc):
@@ -148,7 +150,7 @@ SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
 
 
 @kernel
-def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work):
+def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws):
     """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
     nc = z.shape[0] - 4
     x = z[:4]
@@ -156,7 +158,7 @@ def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, 
     yd, yd1, yd2, u, uf = work[0], work[1], work[2], work[3], work[4]
     evaluate_into(R, t, yd, yd1, yd2)
     cdot = out[4:]
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot)
+    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     apply_into(faults, latch, min(t, fault_t_max), u[0], u[1], uf)
     vp, vy = clip_voltage(vlim, uf[0], uf[1])
     derivative_into(pp, unc, x, vp, vy, out)
@@ -207,10 +209,11 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
     """
     n = y.shape[0]
     work = np.empty((5, 2))
+    ws = np.empty(2 * int(P[19]) + 20 + 15 + max(n - 4, 1))
     K = np.empty((7, n))
     scale = np.empty(n)
     if state[3] == 0.0:
-        _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+        _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
         # select_initial_step (error estimator order 4)
         interval = abs(b - a)
         tmp = np.empty(n)
@@ -228,7 +231,7 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
         for i in range(n):
             y1[i] = y[i] + h0 * 1.0 * f[i]
         f1 = np.empty(n)
-        _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+        _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
         for i in range(n):
             tmp[i] = (f1[i] - f[i]) / scale[i]
         d2 = _norm(tmp) / h0
@@ -285,13 +288,13 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
                     for j in range(s):
                         dy += K[j, i] * _A[s, j]
                     ys[i] = y[i] + dy * h
-                _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+                _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
             for i in range(n):
                 acc = 0.0
                 for j in range(6):
                     acc += K[j, i] * _B[j]
                 y_new[i] = y[i] + h * acc
-            _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work)
+            _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
             for i in range(n):
                 scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
                 e = 0.0

@@ -25,3 +25,9 @@ OPTIONS = {"cache": True, "fastmath": False, "error_model": "numpy", "nogil": Tr
 def kernel(fn):
     """Compile ``fn`` lazily (at its first call) with :data:`OPTIONS`."""
     return numba.njit(**OPTIONS)(fn)
+
+
+def inline_kernel(fn):
+    """A kernel inlined into its callers (numba IR level): no call and no reference counting
+    of its array arguments per call, which costs more than the maths of one sample."""
+    return numba.njit(inline="always", **OPTIONS)(fn)

@@ -111,15 +111,16 @@ def derivative_into(pp, unc, x, vp, vy, out):
 
 
 @kernel
-def advance_into(pp, unc, x, vp, vy, h, substeps, method, out):
-    """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps."""
+def advance_into(pp, unc, x, vp, vy, h, substeps, method, out, ws):
+    """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps
+    (``ws``: a work array of 24 entries)."""
     dt = h / substeps
-    z = np.empty(4)
-    k1 = np.empty(4)
-    k2 = np.empty(4)
-    k3 = np.empty(4)
-    k4 = np.empty(4)
-    w = np.empty(4)
+    z = ws[0:4]
+    k1 = ws[4:8]
+    k2 = ws[8:12]
+    k3 = ws[12:16]
+    k4 = ws[16:20]
+    w = ws[20:24]
     for i in range(4):
         z[i] = x[i]
     for _ in range(substeps):
@@ -182,9 +183,10 @@ def derivative_rows(pp, unc, x, u, out):
 @kernel
 def advance_rows(pp, unc, vlim, x, u, h, substeps, method, out):
     """:func:`advance_into` of the saturated voltage for every row (shapes as :func:`derivative_rows`)."""
+    ws = np.empty(24)
     for r in range(x.shape[0]):
         vp, vy = clip_voltage(vlim, u[r, 0], u[r, 1])
-        advance_into(pp, unc[r], x[r], vp, vy, h, substeps, method, out[r])
+        advance_into(pp, unc[r], x[r], vp, vy, h, substeps, method, out[r], ws)
 
 
 @kernel
@@ -215,5 +217,5 @@ def advance(pp, unc, vlim, x, u, h, substeps, method):
     """:func:`advance_into` of the saturated voltage ``u`` for one state; a new array."""
     out = np.empty(4)
     vp, vy = clip_voltage(vlim, u[0], u[1])
-    advance_into(pp, unc, x, vp, vy, h, substeps, method, out)
+    advance_into(pp, unc, x, vp, vy, h, substeps, method, out, np.empty(24))
     return out
