@@ -34,6 +34,7 @@ import contextlib  # noqa: E402
 import io  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -52,7 +53,7 @@ from heli_2dof.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.record import write_trajectory  # noqa: E402
 from heli_2dof.runs import simulate  # noqa: E402
 from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF  # noqa: E402
-from heli_controller.rbf import RBFNetwork  # noqa: E402
+from heli_controller.rbf import PAPER_CENTERS, RBFNetwork  # noqa: E402
 from heli_sim.params import PAPER  # noqa: E402
 
 PAPER_YAML = REPO / "config" / "paper.yaml"
@@ -224,6 +225,167 @@ def bench_step(traj, calls, repeats):
     return {"t": t, "x": x.tolist(), "rows": rows}
 
 
+# ----------------------------------------------------------------------------- section 3
+REALTIME_YAML = REPO / "config" / "realtime.yaml"
+GOALS_RTF = {"adaptive_sampled_sub10": 50.0, "adaptive_sampled_sub1": 200.0}
+GOAL_CONT_RTF, GOAL_PAPER_S, GOAL_RMS_DEG, GOAL_BAG_US, GOAL_STEP_US, GOAL_E2E = 3.0, 30.0, 1e-4, 15.0, 10.0, 0.5
+
+
+def numpy_loop(duration_s: float, rate_hz: float = 1000.0) -> tuple[float, np.ndarray]:
+    """A plain numpy loop of config/realtime.yaml's closed loop (adaptive law with its options,
+    RK4 one step per period, the paper's bias from 5 s, the paper's sine), for comparison with
+    ``heli sim``.  Returns (wall s, final state)."""
+    p = PAPER
+    k1, k2, lam, sig, gam, gam1, sig1 = 25.0, 45.0, 0.1, 1e-4, 2.0, 500.0, 1e-4
+    mu = np.array(PAPER_CENTERS)[:, None] * np.ones((1, 10))
+    ML2, kc = p.M * p.L * p.L, p.M * p.L
+    df, dg, om = 0.1, 0.1, np.ones(2)
+    a_ref, h = np.deg2rad([10.0, 15.0]), 1.0 / rate_hz
+
+    def F_jp_jy(x):
+        s, c = np.sin(x[0]), np.cos(x[0])
+        jp, jy = p.Jp + ML2, p.Jy + ML2 * c * c
+        fp = (-p.M * p.g * p.L * c - p.mu_p * x[2] - kc * x[3] ** 2 * s * c) / jp
+        fy = (-p.mu_y * x[3] + 2 * ML2 * x[3] * x[2] * s * c) / jy
+        return np.array([fp, fy]), jp, jy
+
+    def plant(x, u):
+        f, jp, jy = F_jp_jy(x)
+        gu = np.array([(p.Kpp * u[0] + p.Kpy * u[1]) / jp, (p.Kyp * u[0] + p.Kyy * u[1]) / jy])
+        return np.concatenate([x[2:], (1 + df) * f + om * (1 + dg) * gu])
+
+    t0 = time.perf_counter()
+    x, c = np.zeros(4), np.zeros(5)  # theta_hat, eta_hat (2), kappa (2)
+    for k in range(int(round(duration_s * rate_hz))):
+        t = k * h
+        yd, yd1, yd2 = a_ref * np.sin(t), a_ref * np.cos(t), -a_ref * np.sin(t)
+        z1 = x[:2] - yd
+        z2 = x[2:] - (yd1 - k1 * z1)
+        phi = np.concatenate([x, yd, yd1, yd2])
+        psi = np.exp(-np.sum((phi - mu) ** 2, axis=1) / 0.25)
+        s = psi @ psi
+        f, jp, jy = F_jp_jy(x)
+        hl = 0.5 / lam ** 2
+        xi = z1 + k2 * z2 + f + hl * c[0] * s * z2 + c[1:3]
+        n = 3.0 * np.tanh(4.0 * c[3:5] ** 2 * np.cos(c[3:5]) / 3.0)
+        det = p.Kpp * p.Kyy - p.Kpy * p.Kyp
+        ginv = np.array([[p.Kyy * jp, -p.Kpy * jy], [-p.Kyp * jp, p.Kpp * jy]]) / det
+        u = ginv @ (n * xi)
+        kd = np.where(np.abs(z2) < 0.01, 0.0, z2 * xi)
+        dc = h * np.concatenate([[gam * (hl * (z2 @ z2) * s - sig * c[0])], gam1 * (z2 - sig1 * c[1:3]), kd])
+        dc[3:5] = np.clip(dc[3:5], -200.0 * h, 200.0 * h)
+        uf = u + (np.array([5.0, -5.0]) * np.cos(t) if t >= 5.0 else 0.0)
+        q1 = plant(x, uf)
+        q2 = plant(x + 0.5 * h * q1, uf)
+        q3 = plant(x + 0.5 * h * q2, uf)
+        q4 = plant(x + h * q3, uf)
+        x = x + h / 6.0 * (q1 + 2 * (q2 + q3) + q4)
+        c = c + dc
+    return time.perf_counter() - t0, x
+
+
+def _run(cmd, env=None) -> tuple[float, subprocess.CompletedProcess]:
+    """Wall time of a child process; its CPU time (user + system) in ``r.cpu_s``."""
+    import resource
+
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
+    wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r.cpu_s = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+    return wall, r
+
+
+def bench_acceptance(quick: bool) -> dict:
+    """The figures of issue 12 that the sections above do not give."""
+    out: dict = {}
+    py = sys.executable
+    # heli sim, end to end (process start, run, bag), against the plain numpy loop, side by side.
+    dur = 20.0 if quick else 60.0
+    e2e, npl, e2e_cpu, npl_cpu = [], [], [], []
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(2 if quick else 3):
+            w, r = _run([py, "-m", "heli_2dof.cli", "sim", "--config", str(REALTIME_YAML), "--mode", "sampled",
+                         "--duration", f"{dur:g}", "--bag", f"{d}/b{i}"])
+            if r.returncode != 0:
+                raise RuntimeError(r.stderr)
+            e2e.append(w)
+            e2e_cpu.append(r.cpu_s)
+            c0 = time.process_time()
+            npl.append(numpy_loop(dur)[0])
+            npl_cpu.append(time.process_time() - c0)
+        from heli_2dof.analysis import load_run
+        run = load_run(Path(d) / "b0")
+        x_end = np.array([run.theta[-1], run.psi[-1]])
+    _, x_np = numpy_loop(2.0)
+    out["e2e"] = {"duration_s": dur, "heli_sim_s": e2e, "numpy_loop_s": npl, "heli_sim_cpu_s": e2e_cpu,
+                  "numpy_loop_cpu_s": npl_cpu, "ratio": median([a / b for a, b in zip(e2e, npl)]),
+                  "cpu_ratio": median([a / b for a, b in zip(e2e_cpu, npl_cpu)]), "final_angles_rad": x_end.tolist()}
+    # The controller step as the controller node measures it (its /diagnostics status: median and
+    # max of guarded_step over its last 1000 steps), in a lockstep graph run.
+    with tempfile.TemporaryDirectory() as d:
+        _, r = _run([py, "-m", "heli_2dof.cli", "run", "--config", str(REALTIME_YAML), "--controller", "adaptive",
+                     "--lockstep", "--duration", "2.0", "--bag", f"{d}/g"])
+        node = {"rc": r.returncode}
+        if r.returncode == 0:
+            from heli_bag import BagReader
+            with BagReader(Path(d) / "g") as bag:
+                for _, _, msg in bag.messages(["/diagnostics"]):
+                    for st in msg.status:
+                        if st.name == "heli/adaptive_controller":
+                            vals = {kv.key: kv.value for kv in st.values}
+                            if "step_us_median" in vals:
+                                node = {"rc": 0, "median_us": float(vals["step_us_median"]),
+                                        "max_us": float(vals["step_us_max"])}
+        out["node_step"] = node
+    # heli paper (four continuous runs, bags, figures, table), end to end.
+    with tempfile.TemporaryDirectory() as d:
+        w, r = _run([py, "-m", "heli_2dof.cli", "paper", "--out", d])
+        out["paper"] = {"wall_s": w, "cpu_s": r.cpu_s, "rc": r.returncode}
+    # Continuous RMS errors: the compiled RK45 against scipy's solve_ivp on the same ODE.
+    from heli_2dof import compiled_loop
+
+    def rms_errors(traj):
+        """RMS tracking errors in deg on [1 s, 5 s) and [5 s, end] (the table's windows)."""
+        e = np.rad2deg(traj.y[:, :2] - traj.yd)
+        out = {}
+        for w, sel in (("pre", (traj.t >= 1.0) & (traj.t < 5.0)), ("post", traj.t >= 5.0)):
+            for j, axis in enumerate(("pitch", "yaw")):
+                out[f"rms_{w}_{axis}_deg"] = float(np.sqrt(np.mean(e[sel, j] ** 2))) if sel.any() else float("nan")
+        return out
+    cdur = 5.0 if quick else 20.0
+    cfg = load_config(PAPER_YAML)
+    rms = {}
+    for label, force in (("compiled", None), ("scipy", False)):
+        saved = compiled_loop.supports_continuous
+        if force is False:
+            compiled_loop.supports_continuous = lambda scn: False
+        try:
+            t0 = time.perf_counter()
+            scn, traj, wall, _ = timed_simulate(cfg, "adaptive", "continuous", cdur)
+        finally:
+            compiled_loop.supports_continuous = saved
+        rms[label] = {"wall_s": wall, **rms_errors(traj)}
+    out["continuous_rms"] = {"duration_s": cdur, **rms,
+                             "max_abs_diff_deg": max(abs(rms["compiled"][k] - rms["scipy"][k])
+                                                     for k in rms["compiled"] if k.endswith("_deg")
+                                                     and np.isfinite(rms["compiled"][k]))}
+    # Compile time: no cache (an empty NUMBA_CACHE_DIR) and with the cache; start-up of heli.
+    code = "from heli_sim.closed_loop import warm_up; warm_up()"
+    with tempfile.TemporaryDirectory() as d:
+        cold, rc_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
+        cached, rw_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
+    probe = ("import sys, time; t0 = time.perf_counter(); import heli_2dof.cli, heli_2dof.runs; "
+             "print(time.perf_counter() - t0, *sorted(m for m in ('matplotlib', 'dask', 'rclpy', 'scipy', 'numba') if m in sys.modules))")
+    w, r = _run([py, "-c", probe])
+    words = r.stdout.split()
+    out["startup"] = {"compile_cold_s": cold, "compile_cached_s": cached, "compile_cold_cpu_s": rc_.cpu_s,
+                      "compile_cached_cpu_s": rw_.cpu_s, "import_s": float(words[0]), "imported": words[1:],
+                      "process_s": w, "process_cpu_s": r.cpu_s}
+    return out
+
+
 # ----------------------------------------------------------------------------- report
 def report(out, m, settings, cases, res, ratios, bags, paper_check, step):
     w = out.write
@@ -282,6 +444,46 @@ def report(out, m, settings, cases, res, ratios, bags, paper_check, step):
         w(f"   {r['n_nodes']:>5}  {r['layout']:<14}{r['proposed_us']:>12.2f}{r['conventional_us']:>10.2f}"
           f"{r['ratio_conv_over_prop']:>11.2f}{r['proposed_states']:>13}{r['conventional_states']:>13}\n")
     w("   states: proposed 1+2+1 (theta_hat, eta_hat, kappa); conventional 2n+3 (W_hat n x 2, eta_hat, kappa)\n")
+    acc = settings.get("acceptance")
+    if acc:
+        def verdict(ok):
+            return "MET" if ok else "NOT MET"
+        w("\n3. Acceptance figures of issue 12\n")
+        for key, goal in GOALS_RTF.items():
+            e = res[key]
+            w(f"   {key:<26} {e['rtf_median']:9.1f}x real time   goal >= {goal:g}x  -> {verdict(e['rtf_median'] >= goal)}\n")
+        ec = res["adaptive_continuous"]
+        w(f"   continuous paper run      {ec['rtf_median']:9.2f}x real time   goal >= {GOAL_CONT_RTF:g}x  -> "
+          f"{verdict(ec['rtf_median'] >= GOAL_CONT_RTF)}\n")
+        pp = acc["paper"]
+        w(f"   heli paper (4 runs, bags, figures) {pp['wall_s']:6.1f} s wall, {pp['cpu_s']:.1f} s CPU (rc {pp['rc']})"
+          f"   goal <= {GOAL_PAPER_S:g} s  -> "
+          f"{verdict(pp['wall_s'] <= GOAL_PAPER_S and pp['rc'] == 0)}\n")
+        cr = acc["continuous_rms"]
+        w(f"   continuous RMS errors, compiled RK45 vs scipy's ({cr['duration_s']:g} s, adaptive +I): max |diff| "
+          f"{cr['max_abs_diff_deg']:.2e} deg   goal <= {GOAL_RMS_DEG:g}  -> {verdict(cr['max_abs_diff_deg'] <= GOAL_RMS_DEG)}"
+          f"; walls {cr['compiled']['wall_s']:.2f} s vs {cr['scipy']['wall_s']:.2f} s\n")
+        bus = bags["adaptive_sampled_sub10"]["wall_median"] / max(bags["adaptive_sampled_sub10"]["rows"], 1) * 1e6
+        w(f"   bag writing               {bus:9.1f} us/row       goal <= {GOAL_BAG_US:g}  -> {verdict(bus <= GOAL_BAG_US)}\n")
+        st = step["rows"][0]["proposed_us"]
+        w(f"   controller step (7 nodes) {st:9.2f} us           goal <= {GOAL_STEP_US:g}  -> {verdict(st <= GOAL_STEP_US)}\n")
+        ns = acc["node_step"]
+        if "median_us" in ns:
+            w(f"   controller step in the node {ns['median_us']:7.2f} us median ({ns['max_us']:.1f} max, lockstep 2 s)"
+              f"   goal <= {GOAL_STEP_US:g}  -> {verdict(ns['median_us'] <= GOAL_STEP_US)}\n")
+        else:
+            w(f"   controller step in the node: not measured (heli run rc {ns['rc']})\n")
+        ee = acc["e2e"]
+        w(f"   heli sim {ee['duration_s']:g} s realtime.yaml end to end: {median(ee['heli_sim_s']):.2f} s; plain numpy loop "
+          f"{median(ee['numpy_loop_s']):.2f} s; ratio {ee['ratio']:.3f} (CPU time: {median(ee['heli_sim_cpu_s']):.2f} s vs "
+          f"{median(ee['numpy_loop_cpu_s']):.2f} s, ratio {ee['cpu_ratio']:.3f})   goal <= {GOAL_E2E:g}  -> "
+          f"{verdict(ee['ratio'] <= GOAL_E2E)}\n")
+        su = acc["startup"]
+        w(f"   kernels: first compile {su['compile_cold_s']:.1f} s wall ({su['compile_cold_cpu_s']:.1f} s CPU) without the"
+          f" cache, {su['compile_cached_s']:.2f} s ({su['compile_cached_cpu_s']:.2f} s CPU) with it (process start included)\n")
+        w(f"   start-up: import of heli_2dof.cli + runs {su['import_s']:.2f} s ({su['process_s']:.2f} s wall, "
+          f"{su['process_cpu_s']:.2f} s CPU with the interpreter);"
+          f" imported: {', '.join(su['imported']) or 'none of matplotlib, dask, rclpy'}\n")
     w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
 
 
@@ -302,15 +504,19 @@ def main(argv=None) -> int:
         repeats = {"sampled": 5, "continuous": 3}
         bag_repeats, calls, step_repeats = 3, 2000, 5
 
+    from heli_sim.closed_loop import warm_up
+
+    warm_up()  # compiled kernels loaded (or compiled) before anything is timed
     base = load_config(PAPER_YAML)
     cases, res, ratios, bags, paper_check, traj = bench_loop(base, durations, repeats, bag_repeats)
     step = bench_step(traj, calls, step_repeats)
+    acceptance = bench_acceptance(args.quick)
     m["loadavg_end"] = list(os.getloadavg())
     settings = {
         "quick": args.quick, "durations": durations, "repeats": repeats, "bag_repeats": bag_repeats,
         "calls": calls, "step_repeats": step_repeats, "stable_sampled_overrides": STABLE_SAMPLED,
         "one_substep_overrides": ONE_SUBSTEP, "goal_rtf": GOAL_RTF,
-        "total_wall_s": time.perf_counter() - t_start,
+        "total_wall_s": time.perf_counter() - t_start, "acceptance": acceptance,
     }
     table = sys.stderr if args.json == "-" else sys.stdout
     report(table, m, settings, cases, res, ratios, bags, paper_check, step)

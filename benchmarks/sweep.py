@@ -319,11 +319,64 @@ def report(w, m, cfg_name, settings, single, batch, pool, goal, prof, lines):
     w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
 
 
+#: The measurement of :func:`against`, run in each tree with only the APIs both have.
+_CHILD = (
+    "import time\n"
+    "from heli_2dof.campaign import CampaignSpec, run_chunk\n"
+    "from heli_2dof.config import load_config\n"
+    f"FAULTS, REFERENCES, SEED, RATE = {FAULTS!r}, {REFERENCES!r}, {SEED!r}, {RATE_HZ!r}\n"
+    "base = load_config('config/realtime.yaml')\n"
+    "def spec(n, d):\n"
+    "    return CampaignSpec(n, SEED, RATE, d, FAULTS, REFERENCES, (min(3.0, d * 0.3), min(8.0, d * 0.6))).validated()\n"
+    "run_chunk(base, spec(10, 0.1), list(range(10)), '{ctrl}')\n"
+    "t0 = time.perf_counter()\n"
+    "run_chunk(base, spec({b}, {dur}), list(range({b})), '{ctrl}')\n"
+    "print({b} * {dur} / (time.perf_counter() - t0))\n"
+)
+
+
+def against(rev: str, b: int, duration_s: float, repeats: int, ctrl: str = "adaptive") -> dict:
+    """Batched throughput (B = b, one process) of this tree and of git revision ``rev`` (exported
+    with ``git archive`` to a temporary directory), measured alternately in fresh processes."""
+    import subprocess
+    import tempfile
+
+    out = {"rev": rev, "B": b, "duration_s": duration_s, "controller": ctrl, "this": [], "rev_tp": []}
+    with tempfile.TemporaryDirectory() as d:
+        archive = subprocess.run(["git", "archive", rev], cwd=REPO, capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", d], input=archive, check=True)
+        for _ in range(repeats):
+            for key, tree in (("rev_tp", Path(d)), ("this", REPO)):
+                env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+                r = subprocess.run([sys.executable, "-c", _CHILD.format(b=b, dur=duration_s, ctrl=ctrl)],
+                                   cwd=tree, env=env, capture_output=True, text=True)
+                if r.returncode != 0:
+                    raise RuntimeError(r.stderr[-2000:])
+                out[key].append(float(r.stdout.split()[-1]))
+    out["ratio"] = median([a / c for a, c in zip(out["this"], out["rev_tp"])])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats (~1-2 min)")
+    ap.add_argument("--against", metavar="REV", help="only: batched throughput (B = 1000, adaptive) of this "
+                    "tree and of git revision REV side by side, alternating fresh processes")
+
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON ('-': stdout; the table then goes to stderr)")
     args = ap.parse_args(argv)
+    if args.against:
+        la0 = os.getloadavg()[0]
+        r = against(args.against, 1000, 1.0 if args.quick else 3.0, 3 if args.quick else 5)
+        print(f"batched throughput, B = {r['B']}, {r['controller']}, {r['duration_s']:g} s scenarios, one process "
+              f"(scenario-s per wall s, fresh processes alternating; load {la0:.1f} -> {os.getloadavg()[0]:.1f}):")
+        print(f"  this tree : median {median(r['this']):8.0f}   all {[round(v) for v in r['this']]}")
+        print(f"  {r['rev']:<10}: median {median(r['rev_tp']):8.0f}   all {[round(v) for v in r['rev_tp']]}")
+        print(f"  ratio this / {r['rev']} (median of paired runs): {r['ratio']:.2f}   goal >= 3 -> "
+              f"{'MET' if r['ratio'] >= 3 else 'NOT MET'}")
+        if args.json:
+            write_json(args.json, r, default=float)
+        return 0
     t_start = time.perf_counter()
     m = machine()
     base, cfg_name = base_config()

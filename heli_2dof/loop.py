@@ -19,7 +19,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from heli_2dof import compiled_loop
 from heli_controller.base import Controller, RefSample
@@ -154,6 +153,8 @@ def run_continuous(
     """Continuous-time run: plant and controller states in one ODE (the paper's setting)."""
     if compiled_loop.supports_continuous(scn):  # scipy's RK45, compiled with the right-hand side
         return compiled_loop.run_continuous(scn, record_rate_hz, progress)
+    from scipy.integrate import solve_ivp  # only here: heli sim does not import scipy otherwise
+
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     nc = ctrl.n_states
     faults.reset()

@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike
 
 from heli_2dof.errors import ConfigError
@@ -187,6 +186,8 @@ def lqr_continuous(
     """
     A_, B_, Q_, R_ = _check_weights(A, B, Q, R)
     try:
+        import scipy.linalg  # the designs only: imported when an LQR is designed
+
         P = scipy.linalg.solve_continuous_are(A_, B_, Q_, R_)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ConfigError(
@@ -226,6 +227,8 @@ def discretize_zoh(A: ArrayLike, B: ArrayLike, dt: float) -> tuple[np.ndarray, n
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A_
     M[:n, n:] = B_
+    import scipy.linalg
+
     E = scipy.linalg.expm(M * dt)
     return E[:n, :n], E[:n, n:]
 
@@ -249,6 +252,8 @@ def dlqr(
     """
     A_, B_, Q_, R_ = _check_weights(Ad, Bd, Q, R)
     try:
+        import scipy.linalg
+
         P = scipy.linalg.solve_discrete_are(A_, B_, Q_, R_)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ConfigError(

@@ -41,6 +41,7 @@ changes are applied with ``ctrl.set_gains`` at the start of the next control ste
 from __future__ import annotations
 
 import copy
+import statistics
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
@@ -257,6 +258,10 @@ for _kind, _keys in ((ADAPTIVE, adaptive.CONFIG_KEYS), (LQR, lqr.CONFIG_KEYS)):
     assert all(not s.read_only for s in _kind.specs if s.name in _kind.tunable)
 
 
+#: Steps whose duration the status reports (median and max of ``guarded_step``).
+STEP_TIMES = 1000
+
+
 class ControllerNode(Node):
     """State + reference -> ``ctrl.step`` -> command and controller state (module docstring)."""
 
@@ -274,6 +279,7 @@ class ControllerNode(Node):
         self.ctrl = kind.build(sec, core, self.h)
         self.c = self.ctrl.initial_state()
         warm_up(self.ctrl, self.h)  # compiled kernels ready before the first sample
+        self._step_ns: deque[int] = deque(maxlen=STEP_TIMES)
 
         self._pending: dict[str, Any] = {}
         self._refs: OrderedDict[int, RefSample] = OrderedDict()
@@ -408,7 +414,9 @@ class ControllerNode(Node):
         if self._pending:
             self._apply_pending()
         t = ns * 1e-9
+        t0 = time.perf_counter_ns()
         u, c_next, ok = guarded_step(self.ctrl, t, y, ref, self.c, self.h)
+        self._step_ns.append(time.perf_counter_ns() - t0)
         if not ok:
             self.counts["non_finite"] += 1
             self._publish_zero(ns)
@@ -423,7 +431,11 @@ class ControllerNode(Node):
         self.counts["steps"] += 1
 
     def _counters(self) -> dict[str, object]:
-        return dict(self.counts, pending_gain_changes=len(self._pending))
+        out = dict(self.counts, pending_gain_changes=len(self._pending))
+        if self._step_ns:  # the controller step's own cost (guarded_step), last STEP_TIMES steps
+            out["step_us_median"] = f"{statistics.median(self._step_ns) / 1e3:.2f}"
+            out["step_us_max"] = f"{max(self._step_ns) / 1e3:.2f}"
+        return out
 
     def close(self) -> None:
         self.status.close()
