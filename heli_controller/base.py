@@ -15,10 +15,13 @@ dimensions: ``x`` ``(..., 4)``, reference fields ``(..., 2)``, ``c`` ``(..., n_s
 
 from __future__ import annotations
 
+import weakref
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+
+from heli_controller import kernels
 
 
 @dataclass(frozen=True)
@@ -74,11 +77,96 @@ class Controller(ABC):
         self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray
     ) -> dict[str, float]:
         """Named internal signals for ``/heli/controller_state`` (single run, not batched)."""
-        return {name: float(v) for name, v in zip(self.state_names, np.asarray(c).ravel())}
+        names, values = self.diagnostics_rows(t, x, ref, c)
+        return {name: float(v) for name, v in zip(names, values[0])}
+
+    def diagnostics_rows(self, t, x, ref: RefSample, c) -> tuple[list[str], np.ndarray]:
+        """The signals of :meth:`diagnostics` for every row of a batch: ``(names, (n, m))``.
+
+        Controllers with compiled kernels compute all rows in one call; this default
+        names the controller states.
+        """
+        c = np.asarray(c, dtype=float).reshape(-1, self.n_states)
+        return list(self.state_names), c
 
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
         raise NotImplementedError(f"{self.name} has no runtime-tunable gains")
+
+
+#: Packed kernel arguments per controller, with the objects they were built from.  Kept out of
+#: the controller's own attributes: two controllers built from equal config sections compare
+#: equal attribute by attribute (heli_2dof.sim.batch), whatever each has cached.
+_KERNEL_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def cached_kernel_args(ctrl: Controller, key: tuple, build):
+    """``build()`` of ``ctrl``, reused while every object of ``key`` is the same (``is``)."""
+    cached = _KERNEL_ARGS.get(ctrl)
+    if cached is not None and len(cached[0]) == len(key) and all(a is b for a, b in zip(cached[0], key)):
+        return cached[1]
+    args = build()
+    _KERNEL_ARGS[ctrl] = (key, args)
+    return args
+
+
+def _f64(a) -> np.ndarray:
+    """A C-contiguous, writable float64 array (the one array type the kernels are compiled for)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    return a if a.flags.writeable else a.copy()
+
+
+def _rows(x, ref: RefSample, c):
+    """``x``, ``yd``, ``yd'``, ``yd''`` and ``c`` broadcast to one batch shape, as ``(n, .)`` rows."""
+    arrs = [np.asarray(a, dtype=float) for a in (x, ref.yd, ref.yd_dot, ref.yd_ddot, c)]
+    batch = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
+    n = int(np.prod(batch))
+    rows = [_f64(np.broadcast_to(a, batch + a.shape[-1:])).reshape(n, a.shape[-1]) for a in arrs]
+    return batch, rows
+
+
+def kernel_rhs(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, c')`` of a compiled controller (heli_controller.kernels) for one sample or a batch."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    if np.ndim(x) == 1 and np.ndim(ref.yd) == 1 and np.ndim(c) == 1:
+        return kernels.rhs(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
+    batch, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, cdot = np.empty((xr.shape[0], 2)), np.empty(cr.shape)
+    kernels.rhs_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, u, cdot)
+    return u.reshape(batch + (2,)), cdot.reshape(batch + cr.shape[-1:])
+
+
+def kernel_step(ctrl: Controller, x, ref: RefSample, c, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(u_k, c_{k+1})`` of a compiled controller's sampled-data step, one sample or a batch."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    h = float(h)
+    if np.ndim(x) == 1 and np.ndim(ref.yd) == 1 and np.ndim(c) == 1:
+        return kernels.step(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c), h)
+    batch, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, c_next = np.empty((xr.shape[0], 2)), np.empty(cr.shape)
+    kernels.step_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, h, u, c_next)
+    return u.reshape(batch + (2,)), c_next.reshape(batch + cr.shape[-1:])
+
+
+def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(u, terms, c)`` as rows ``(n, 2)``, ``(n, N_TERMS)``, ``(n, n_states)``: the intermediate
+    signals (heli_controller.kernels.N_TERMS) of one sample or a batch."""
+    kind, P, A1, A2 = ctrl.kernel_args()
+    _, (xr, yd, yd1, yd2, cr) = _rows(x, ref, c)
+    u, terms = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], kernels.N_TERMS))
+    kernels.terms_rows(kind, P, A1, A2, xr, yd, yd1, yd2, cr, u, terms)
+    return u, terms, cr
+
+
+def warm_up(ctrl: Controller, h: float = 1e-3) -> None:
+    """Compile (or load from the cache) the kernels :func:`guarded_step` and
+    :meth:`Controller.diagnostics` call, before the first sample needs them."""
+    if not hasattr(ctrl, "kernel_args"):
+        return
+    x, c = np.zeros(4), ctrl.initial_state()
+    ref = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
+    guarded_step(ctrl, 0.0, x, ref, c, h)
+    ctrl.diagnostics(0.0, x, ref, c)
 
 
 def guarded_step(

@@ -28,3 +28,12 @@ LONGEST_FIRST = ("test_reproduction.py", "test_sweep.py", "test_sampled_vs_conti
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: file order otherwise kept
+
+
+def pytest_configure(config):
+    """Compile the numerical kernels once, in the main process, before the xdist workers start:
+    they (and the node processes the graph tests start) then load them from numba's cache."""
+    if not hasattr(config, "workerinput"):
+        from heli_sim.closed_loop import warm_up
+
+        warm_up()

@@ -19,8 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
+from heli_2dof.sim import compiled_loop
 from heli_controller.base import Controller, RefSample
 from heli_sim.grid import SampleGrid
 from heli_sim.plant import Plant
@@ -82,6 +82,8 @@ def run_sampled(
     grid = SampleGrid.for_run(rate_hz, scn.duration_s, plant.physics_rate_hz, substeps)
     h, n, substeps = grid.h, grid.n, grid.substeps
     t_all = grid.times()
+    if compiled_loop.supports(scn):  # the same operations, as one compiled kernel
+        return compiled_loop.run(scn, rate_hz, h, n, substeps, t_all, progress)
     yd, yd_dot, yd_ddot = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     X = np.empty((n, 4)); Y = np.empty((n, 4)); U = np.empty((n, 2)); UF = np.empty((n, 2))
     C = np.empty((n, ctrl.n_states))
@@ -124,6 +126,10 @@ def run_continuous(
     scn: Scenario, record_rate_hz: float = 1000.0, progress: Progress | None = None
 ) -> Trajectory:
     """Continuous-time run: plant and controller states in one ODE (the paper's setting)."""
+    if compiled_loop.supports_continuous(scn):  # scipy's RK45, compiled with the right-hand side
+        return compiled_loop.run_continuous(scn, record_rate_hz, progress)
+    from scipy.integrate import solve_ivp  # only here: heli sim does not import scipy otherwise
+
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     nc = ctrl.n_states
     faults.reset()

@@ -45,6 +45,7 @@ next control step (``gain_updates``).  A refused change is counted
 from __future__ import annotations
 
 import copy
+import statistics
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
@@ -75,7 +76,7 @@ from heli_2dof.ros.nodes.common import (
 from heli_2dof.sim.scenario import build_controller
 from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
-from heli_controller.base import Controller, RefSample, guarded_step
+from heli_controller.base import Controller, RefSample, guarded_step, warm_up
 
 #: Wall period of the timeout watchdog.
 WATCHDOG_PERIOD_S = 0.1
@@ -158,6 +159,10 @@ ADAPTIVE = ControllerKind("adaptive_controller", ADAPTIVE_SECTION, _build_adapti
 LQR = ControllerKind("lqr_controller", LQR_SECTION, _build_lqr, _validate_lqr, _apply_lqr)
 
 
+#: Steps whose duration the status reports (median and max of ``guarded_step``).
+STEP_TIMES = 1000
+
+
 class ControllerNode(SchemaNode):
     """State + reference -> ``ctrl.step`` -> command and controller state (module docstring)."""
 
@@ -177,6 +182,8 @@ class ControllerNode(SchemaNode):
         core = {k: v for k, v in values.items() if k not in node_only}
         self.ctrl = kind.build(sec, core, self.h)
         self.c = self.ctrl.initial_state()
+        warm_up(self.ctrl, self.h)  # compiled kernels ready before the first sample
+        self._step_ns: deque[int] = deque(maxlen=STEP_TIMES)
 
         self._pending: dict[str, Any] = {}
         self._refs: OrderedDict[int, RefSample] = OrderedDict()
@@ -317,7 +324,9 @@ class ControllerNode(SchemaNode):
         if self._pending:
             self._apply_pending()
         t = ns * 1e-9
+        t0 = time.perf_counter_ns()
         u, c_next, ok = guarded_step(self.ctrl, t, y, ref, self.c, self.h)
+        self._step_ns.append(time.perf_counter_ns() - t0)
         if not ok:
             self.counts["non_finite"] += 1
             self._publish_zero(ns)
@@ -332,7 +341,11 @@ class ControllerNode(SchemaNode):
         self.counts["steps"] += 1
 
     def _counters(self) -> dict[str, object]:
-        return dict(self.counts, pending_gain_changes=len(self._pending))
+        out = dict(self.counts, pending_gain_changes=len(self._pending))
+        if self._step_ns:  # the controller step's own cost (guarded_step), last STEP_TIMES steps
+            out["step_us_median"] = f"{statistics.median(self._step_ns) / 1e3:.2f}"
+            out["step_us_max"] = f"{max(self._step_ns) / 1e3:.2f}"
+        return out
 
     def close(self) -> None:
         self.status.close()

@@ -87,6 +87,7 @@ class PlantSim(SchemaNode):
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
         values = self.declare_schema(NODE_NAME, SCHEMA.flat(), defaults={"centripetal": centripetal})
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
+        self.plant.advance(self.plant.x0, np.zeros(2), 0.0, 1e-3, 1)  # compiled kernel ready before the run
         for p in _NODE_PARAMS:
             setattr(self, p.name, p.parse(f"{NODE_NAME}.{p.name}", values[p.name]))
         self.add_on_set_parameters_callback(self._on_set_parameters)
