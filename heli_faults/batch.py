@@ -36,16 +36,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from heli_faults.faults import (
-    BiasStep,
-    DirectionReversal,
-    Dropout,
-    Fault,
-    FaultSet,
-    LossOfEffectiveness,
-    SinusoidalBias,
-    Stuck,
-)
+from heli_faults.faults import Fault, FaultSet
 
 __all__ = ["BatchFaults", "FaultSlot"]
 
@@ -93,26 +84,7 @@ def _slot_row(fault: Fault | None) -> dict[str, object]:
     if fault is None:
         return row
     row["start_s"], row["end_s"] = fault.start_s, fault.end_s
-    mask = fault.mask
-    if isinstance(fault, SinusoidalBias):
-        row["sin_amp_v"] = np.where(mask, fault.amplitude_v, 0.0)
-        row["sin_w"], row["sin_phase"] = fault.frequency_rad_s, fault.phase_rad
-    elif isinstance(fault, BiasStep):
-        row["bias_v"] = np.where(mask, fault.bias_v, 0.0)
-    elif isinstance(fault, LossOfEffectiveness):
-        row["gain"] = np.where(mask, fault.rho, 1.0)
-    elif isinstance(fault, DirectionReversal):
-        row["gain"] = np.where(mask, -1.0, 1.0)
-    elif isinstance(fault, Stuck):
-        row["hold"] = mask.copy()
-        if fault.value_v is None:
-            row["latch"] = True
-        else:
-            row["hold_v"] = np.where(mask, fault.value_v, 0.0)
-    elif isinstance(fault, Dropout):
-        row["hold"] = mask.copy()
-    else:  # a new fault type must be added here and to the table of the module docstring
-        raise TypeError(f"BatchFaults: no vectorised form of fault type {type(fault).__name__}")
+    fault.batch_entries(row)  # each type sets its own entries (heli_faults.faults)
     return row
 
 

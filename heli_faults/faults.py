@@ -90,6 +90,7 @@ import numpy as np
 from heli_common.errors import ConfigError
 from heli_common.schema import CHOICE, FLOAT, FLOATS, INT, STRS, Param, Variants
 from heli_common.validate import as_choice, as_float, as_vector, check_keys_qualified
+from heli_faults import kernels as _k
 
 __all__ = [
     "ACTUATORS",
@@ -155,6 +156,17 @@ class Fault:
         """Apply the fault, when it is active, to ``u_f`` (shape (..., 2)) in place."""
         raise NotImplementedError  # pragma: no cover - abstract
 
+    # The type's batched forms, next to its _apply: a row of the compiled table
+    # (heli_faults.kernels) and the entries of a heli_faults.batch slot.
+    def compiled_row(self, r: np.ndarray) -> bool:
+        """Fill this type's columns of its row of :func:`heli_faults.kernels.pack`; False if
+        the type has no compiled form."""
+        return False
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        """Set this type's entries of a :class:`heli_faults.batch.BatchFaults` slot row."""
+        raise TypeError(f"BatchFaults: no vectorised form of fault type {type(self).__name__}")
+
     def _values(self, t: float, active: bool) -> dict[str, float]:
         """Type-specific diagnostic values at ``t``."""
         return {}
@@ -195,6 +207,14 @@ class SinusoidalBias(Fault):
         """f_u(t) of eq. (9) on the faulty actuators (0 elsewhere), ignoring the time window."""
         return self._amp * math.cos(self.frequency_rad_s * t + self.phase_rad)
 
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0], r[5:7], r[7], r[8] = _k.SIN, self._amp, self.frequency_rad_s, self.phase_rad
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["sin_amp_v"] = np.where(self.mask, self.amplitude_v, 0.0)
+        row["sin_w"], row["sin_phase"] = self.frequency_rad_s, self.phase_rad
+
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f += self._amp * math.cos(self.frequency_rad_s * t + self.phase_rad)
 
@@ -212,6 +232,13 @@ class LossOfEffectiveness(Fault):
         super().__init__(name, **common)
         self.rho = _vec2(rho)
         self._gain = np.where(self.mask, self.rho, 1.0)
+
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0], r[5:7] = _k.LOE, self._gain
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["gain"] = np.where(self.mask, self.rho, 1.0)
 
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f *= self._gain
@@ -246,6 +273,19 @@ class Stuck(Fault):
     def reset(self) -> None:
         self._latched = None
 
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0] = _k.STUCK
+        if self.value_v is not None:
+            r[5:7], r[9] = self.value_v, 1.0
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["hold"] = self.mask.copy()
+        if self.value_v is None:
+            row["latch"] = True
+        else:
+            row["hold_v"] = np.where(self.mask, self.value_v, 0.0)
+
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         hold = self.value_v
         if hold is None:
@@ -279,6 +319,13 @@ class BiasStep(Fault):
         self.bias_v = _vec2(bias_v)
         self._bias = np.where(self.mask, self.bias_v, 0.0)
 
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0], r[5:7] = _k.BIAS, self._bias
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["bias_v"] = np.where(self.mask, self.bias_v, 0.0)
+
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f += self._bias
 
@@ -296,6 +343,13 @@ class DirectionReversal(Fault):
         super().__init__(name, **common)
         self._gain = np.where(self.mask, -1.0, 1.0)
 
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0], r[5:7] = _k.REV, self._gain
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["gain"] = np.where(self.mask, -1.0, 1.0)
+
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f *= self._gain
 
@@ -304,6 +358,13 @@ class Dropout(Fault):
     """u_f = 0 on the faulty actuators (exactly 0, even for a non-finite input)."""
 
     kind = "dropout"
+
+    def compiled_row(self, r: np.ndarray) -> bool:
+        r[0] = _k.DROP
+        return True
+
+    def batch_entries(self, row: dict[str, object]) -> None:
+        row["hold"] = self.mask.copy()
 
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         np.copyto(u_f, 0.0, where=self.mask)

@@ -35,28 +35,12 @@ N_COLS = 10
 
 def pack(fault_set) -> np.ndarray | None:
     """The table of ``fault_set`` (see the module docstring); None for a fault type it lacks."""
-    from heli_faults.faults import BiasStep, DirectionReversal, Dropout, LossOfEffectiveness, SinusoidalBias, Stuck
-
     rows = np.zeros((len(fault_set.faults), N_COLS))
     for i, f in enumerate(fault_set.faults):
         r = rows[i]
         r[1], r[2] = f.start_s, f.end_s
         r[3:5] = f.mask
-        if type(f) is SinusoidalBias:
-            r[0], r[5:7], r[7], r[8] = SIN, f._amp, f.frequency_rad_s, f.phase_rad
-        elif type(f) is LossOfEffectiveness:
-            r[0], r[5:7] = LOE, f._gain
-        elif type(f) is Stuck:
-            r[0] = STUCK
-            if f.value_v is not None:
-                r[5:7], r[9] = f.value_v, 1.0
-        elif type(f) is BiasStep:
-            r[0], r[5:7] = BIAS, f._bias
-        elif type(f) is DirectionReversal:
-            r[0], r[5:7] = REV, f._gain
-        elif type(f) is Dropout:
-            r[0] = DROP
-        else:
+        if not f.compiled_row(r):  # each type fills its own columns (heli_faults.faults)
             return None
     return rows
 
