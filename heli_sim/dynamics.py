@@ -34,7 +34,7 @@ class Uncertainty:
 NOMINAL = Uncertainty()
 
 
-def _pp(p: PlantParams) -> np.ndarray:
+def packed_params(p: PlantParams) -> np.ndarray:
     """The packed parameters of ``p`` (heli_sim.kernels.pack_params), built once per set."""
     pp = _PACKED.get(p)
     if pp is None:
@@ -68,7 +68,7 @@ def inertias(theta, p: PlantParams):
     theta = np.asarray(theta, dtype=float)
     th = np.ascontiguousarray(theta).reshape(-1)
     jp, jy = np.empty(th.shape), np.empty(th.shape)
-    kernels.inertias_rows(_pp(p), th, jp, jy)
+    kernels.inertias_rows(packed_params(p), th, jp, jy)
     return jp.reshape(theta.shape), jy.reshape(theta.shape)
 
 
@@ -76,7 +76,7 @@ def F(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Drift term ``F(X1, X2)`` of eq. (3), shape ``(..., 2)`` (heli_sim.kernels.drift)."""
     batch, xr = _rows(x, 4)
     f, ginv = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], 4))
-    kernels.drift_rows(_pp(p), xr, f, ginv)
+    kernels.drift_rows(packed_params(p), xr, f, ginv)
     return f.reshape(batch + (2,))
 
 
@@ -92,7 +92,7 @@ def G_inv(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Closed-form inverse of ``G`` (a 2x2 with pitch-dependent row scaling; heli_sim.kernels.g_inv)."""
     batch, xr = _rows(x, 4)
     f, ginv = np.empty((xr.shape[0], 2)), np.empty((xr.shape[0], 4))
-    kernels.drift_rows(_pp(p), xr, f, ginv)
+    kernels.drift_rows(packed_params(p), xr, f, ginv)
     return ginv.reshape(batch + (2, 2))
 
 
@@ -117,7 +117,7 @@ def derivative(
     xr = np.ascontiguousarray(np.broadcast_to(x, batch + (4,))).reshape(-1, 4)
     ur = np.ascontiguousarray(np.broadcast_to(u_f, batch + (2,))).reshape(-1, 2)
     out = np.empty(xr.shape)
-    kernels.derivative_rows(_pp(p), np.ascontiguousarray(un).reshape(-1, kernels.N_UNC), xr, ur, out)
+    kernels.derivative_rows(packed_params(p), np.ascontiguousarray(un).reshape(-1, kernels.N_UNC), xr, ur, out)
     return out.reshape(batch + (4,))
 
 

@@ -84,7 +84,7 @@ class Plant:
         vlim = np.zeros(2) if self.voltage_limit_v is None else np.asarray(self.voltage_limit_v, dtype=float)
         counts = np.zeros(2) if self.encoder_counts is None else np.asarray(self.encoder_counts, dtype=float)
         bounds = np.concatenate([self.position_limit_rad, self.velocity_limit_rad_s]).astype(float)
-        args = (dynamics._pp(self.params), np.ascontiguousarray(dynamics.pack_uncertainty(self.uncertainty)),
+        args = (dynamics.packed_params(self.params), np.ascontiguousarray(dynamics.pack_uncertainty(self.uncertainty)),
                 np.ascontiguousarray(vlim), np.ascontiguousarray(bounds), np.ascontiguousarray(counts))
         self._kernel = (key, args)
         return args
