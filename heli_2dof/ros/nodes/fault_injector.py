@@ -67,6 +67,8 @@ class FaultInjectorNode(SchemaNode):
         # The fault groups first, as `heli sim` checks them (types, required keys, end_s > start_s).
         self.faults = faultset_from_config(given, SECTION)
         self.declare_schema(SECTION, (), nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
+        self.faults.apply(0.0, np.zeros(2))  # compiled kernels ready before the first command,
+        self.faults.reset()  # and nothing latched by that call
         self.commands = 0
         self.non_finite = 0
         self.out_of_order = 0

@@ -53,6 +53,7 @@ class ReferenceNode(SchemaNode):
         self.reference = reference_from_config(given, SECTION)
         own = REFERENCE_SCHEMA.section(self.reference.kind).params
         self.declare_schema(SECTION, SCHEMA.flat(), defaults={p.name: p.plain(p.default) for p in own})
+        self.reference(0.0)  # compiled kernels ready before the first /clock (as the plant and controllers)
         self.published = 0
         self.non_finite = 0
         self.inputs = GuardedInputs(self)
