@@ -84,11 +84,9 @@ STEPS_PER_CALL = 2000
 def run_continuous(scn, record_rate_hz: float, progress):
     """:func:`heli_2dof.sim.loop.run_continuous` with scipy's RK45 compiled (heli_sim.closed_loop.rk45_segment):
     the same segments at the fault breakpoints, the same recorded instants and bounds event."""
-    from heli_2dof.sim.loop import Trajectory
-    from heli_controller.base import RefSample
+    from heli_2dof.sim.loop import continuous_trajectory
 
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
-    nc = ctrl.n_states
     kind, P, A1, A2 = ctrl.kernel_args()
     pp, unc, vlim, bounds, _ = plant.kernel_args()
     R = scn.reference.kernel_args()
@@ -134,13 +132,4 @@ def run_continuous(scn, record_rate_hz: float, progress):
                 progress(b)
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted"
-    t = np.concatenate(ts) if ts else np.zeros(0)
-    Z = np.concatenate(zs) if zs else np.zeros((0, 4 + nc))
-    # The command at the recorded instants from (t, x, c), as run_continuous does.
-    yd, yd_dot, yd_ddot = (np.asarray(a).reshape(-1, 2) for a in scn.reference(t))
-    X, C = Z[:, :4], Z[:, 4:]
-    U, _ = ctrl.rhs(t, X, RefSample(yd, yd_dot, yd_ddot), C) if len(t) else (np.zeros((0, 2)), None)
-    faults.reset()
-    UF = np.array([faults.apply(tk, uk) for tk, uk in zip(t, U)]).reshape(-1, 2)
-    return Trajectory(t, X, X.copy(), yd, yd_dot, yd_ddot, U, UF, C, status, message,
-                      "continuous", record_rate_hz, ctrl.state_names)
+    return continuous_trajectory(scn, ts, zs, status, message, record_rate_hz)

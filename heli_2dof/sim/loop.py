@@ -131,7 +131,6 @@ def run_continuous(
     from scipy.integrate import solve_ivp  # only here: heli sim does not import scipy otherwise
 
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
-    nc = ctrl.n_states
     faults.reset()
     # Faults switch on at t = start (inclusive).  Runge-Kutta stages of the last step of a
     # segment [a, b) are evaluated at t = b itself, so faults are evaluated at times clamped
@@ -179,9 +178,17 @@ def run_continuous(
             z = sol.y[:, -1]
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted"
+    return continuous_trajectory(scn, ts, zs, status, message, record_rate_hz)
+
+
+def continuous_trajectory(scn: Scenario, ts: list[np.ndarray], zs: list[np.ndarray], status: str, message: str,
+                          record_rate_hz: float) -> Trajectory:
+    """The :class:`Trajectory` of a continuous run from its recorded segments (times ``ts``,
+    states ``zs`` = [x, c]): the command is reconstructed at the recorded instants from
+    (t, x, c), of which it is a function, and the faults are applied to it in time order."""
+    ctrl, faults = scn.controller, scn.faults
     t = np.concatenate(ts) if ts else np.zeros(0)
-    Z = np.concatenate(zs) if zs else np.zeros((0, 4 + nc))
-    # Reconstruct the command at the recorded instants from (t, x, c): u is a function of them.
+    Z = np.concatenate(zs) if zs else np.zeros((0, 4 + ctrl.n_states))
     yd, yd_dot, yd_ddot = (np.asarray(a).reshape(-1, 2) for a in scn.reference(t))
     X, C = Z[:, :4], Z[:, 4:]
     U, _ = ctrl.rhs(t, X, RefSample(yd, yd_dot, yd_ddot), C) if len(t) else (np.zeros((0, 2)), None)
