@@ -40,6 +40,8 @@ from heli_2dof.sim.scenario import build_scenario
 #: The controller node of each controller name (:data:`heli_2dof.registry.CONTROLLERS`).
 CONTROLLER_NODE = {name: c.node for name, c in CONTROLLERS.items()}
 GRAPH_TIMEOUT_S = 30.0
+#: A started run fails when its sim time has not advanced for this long (wall s).
+NO_PROGRESS_S = 30.0
 LOCKSTEP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 
@@ -278,8 +280,7 @@ class Supervisor:
 
 
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
-              bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              timeout_factor: float = 20.0):
+              bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {node: returncode})``."""
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
@@ -294,13 +295,13 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, mode=mode, rate=rate, duration=duration, bag=bag,
-                       overwrite=overwrite, env=env, timeout_factor=timeout_factor)
+                       overwrite=overwrite, env=env)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, *, mode: str, rate: float,
-            duration: float, bag: Path, overwrite: bool, env: dict, timeout_factor: float):
+            duration: float, bag: Path, overwrite: bool, env: dict):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     params_file = workdir / "params.yaml"
@@ -321,13 +322,17 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, *, mode
             sup.spin_once(0.1)
         time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
-        budget = max(60.0, timeout_factor * duration)
-        limit = time.monotonic() + budget
+        # No budget on the total wall time (a lockstep run takes as long as the machine needs):
+        # the run fails only when its sim time stops advancing for NO_PROGRESS_S.
+        last_t, last_change = sup.sim_time, time.monotonic()
         while sup.run_status is None:
             _check_children(graph)
-            if time.monotonic() > limit:
-                raise HeliRunError(f"the run did not finish within {budget:.0f} s of wall time "
-                                   f"(last log lines: {_log_tails(graph)})")
+            now = time.monotonic()
+            if sup.sim_time != last_t:
+                last_t, last_change = sup.sim_time, now
+            elif now - last_change > NO_PROGRESS_S:
+                raise HeliRunError(f"the run made no progress for {NO_PROGRESS_S:.0f} s of wall time (sim time "
+                                   f"stuck at t={last_t:.3f} s; last log lines: {_log_tails(graph)})")
             sup.spin_once(0.05)
             progress(sup.sim_time)
         time.sleep(0.5)  # the recorder drains its queues
