@@ -1,6 +1,6 @@
 # heli_2dof: `make demo` runs the paper's experiment (continuous time), its comparison report,
-# a 200-scenario campaign of the sampled-data design at 1 kHz and the paper's experiment through
-# the node graph; `make test` runs the test suite,
+# a 200-scenario campaign of the sampled-data design at 1 kHz and the paper's four runs through
+# the node graph (lockstep, the sampled-data design at 1 kHz); `make test` runs the test suite,
 # `make colcon-check` builds the package with colcon and finds its executables the way
 # `ros2 run` does.  All create .venv on first use.
 PYTHON ?= python3
@@ -33,7 +33,7 @@ demo: $(STAMP)
 	$(BIN)/heli paper --out $(OUT)
 	$(BIN)/heli analyze $(OUT)/bags/*/ --report $(OUT)/report
 	$(BIN)/heli sweep --config config/realtime.yaml --scenarios 200 --seed 0 --rate 1000 --out $(SWEEP_OUT) --overwrite
-	$(BIN)/heli paper --graph --rate 10000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
+	$(BIN)/heli paper --graph --config config/realtime.yaml --rate 1000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder test
