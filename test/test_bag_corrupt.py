@@ -275,6 +275,49 @@ def _chunk_records(mcap: Path) -> list[list[object]]:
                 if isinstance(r, Chunk)]
 
 
+def _chunk_intact(data: bytes | bytearray, start: int) -> bool:
+    """Whether the Chunk record at ``start`` decompresses to its stored size and CRC (checked
+    here with zstandard/lz4 and zlib, independently of the code under test)."""
+    import zlib
+
+    pos = start + 9 + 16
+    size, crc = struct.unpack_from("<QI", data, pos)
+    pos += 12
+    (n,) = struct.unpack_from("<I", data, pos)
+    compression = bytes(data[pos + 4:pos + 4 + n]).decode()
+    pos += 4 + n
+    (m,) = struct.unpack_from("<Q", data, pos)
+    raw = bytes(data[pos + 8:pos + 8 + m])
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            raw = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+        elif compression == "lz4":
+            import lz4.frame
+
+            raw = lz4.frame.decompress(raw)
+    except Exception:  # noqa: BLE001 - any decoding failure means damaged
+        return False
+    return len(raw) == size and zlib.crc32(raw) == crc
+
+
+def _breaking_offset(data: bytearray, start: int) -> int:
+    """An offset in the compressed bytes of the chunk at ``start`` where one flipped bit damages
+    it.  The compressed content differs from run to run (rclpy leaves CDR padding bytes
+    uninitialised), and now and then a flip near the end of a zstd frame still decodes to the
+    same data; the search starts 20 bytes before the chunk's end, as the test always did."""
+    (length,) = struct.unpack_from("<Q", data, start + 1)
+    end = start + 9 + length
+    for offset in range(end - 20, start + 9 + 40, -1):
+        data[offset] ^= 0x01
+        broken = not _chunk_intact(data, start)
+        data[offset] ^= 0x01
+        if broken:
+            return offset
+    raise AssertionError(f"no single-bit flip damages the chunk at byte {start}")
+
+
 def _flip_chunks(src: Path, dst: Path, indexes: list[int], where: str = "compressed") -> Path:
     """A copy of the bag ``src`` (no metadata.yaml) with one byte flipped in each chunk of
     ``indexes``: in its compressed bytes (caught by decompression or the CRC), or in its
@@ -284,7 +327,10 @@ def _flip_chunks(src: Path, dst: Path, indexes: list[int], where: str = "compres
     chunks = _chunk_indexes(mcap)
     for index in indexes:
         chunk = chunks[index]
-        data[chunk.chunk_start_offset + (chunk.chunk_length - 20 if where == "compressed" else 9 + 24)] ^= 0x01
+        if where == "compressed":
+            data[_breaking_offset(data, chunk.chunk_start_offset)] ^= 0x01
+        else:
+            data[chunk.chunk_start_offset + 9 + 24] ^= 0x01
     dst.mkdir(parents=True)
     (dst / f"{dst.name}_0.mcap").write_bytes(bytes(data))
     return dst
