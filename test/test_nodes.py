@@ -611,6 +611,34 @@ def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path
     assert not (tmp_path / "bag").exists()  # the recorder created no bag
 
 
+def test_a_node_exits_0_when_ctrl_c_repeats_during_its_shutdown(nodes: Nodes, tmp_path: Path) -> None:
+    """Ctrl-C at a terminal reaches every process of the group, and ``ros2 launch`` forwards a
+    second SIGINT: a node signalled again while it closes still exits 0, and says nothing."""
+    from heli_2dof.ros.launcher import _command
+
+    pfile = nodes.params_file(graph_params(tmp_path, "lqr"), "params.yaml")
+    for exe in ("plant_sim", "fault_injector"):
+        log = tmp_path / f"{exe}.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(_command(exe) + ["--ros-args", "--params-file", str(pfile)], env=nodes.env,
+                                    stdout=out, stderr=out, stdin=subprocess.DEVNULL)
+        try:
+            poll(lambda: b"INFO" in log.read_bytes(), UP_TIMEOUT_S, f"{exe} to log that it is up",
+                 alive=lambda: None if proc.poll() is None else pytest.fail(log.read_text(errors="replace")))
+            deadline = time.monotonic() + 60
+            while proc.poll() is None and time.monotonic() < deadline:  # SIGINT every 10 ms until it exits
+                proc.send_signal(signal.SIGINT)
+                time.sleep(0.01)
+            rc = proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+        text = log.read_text(errors="replace")
+        assert rc == 0, (exe, rc, text)
+        assert "Traceback" not in text and "error" not in text.lower(), (exe, text)
+
+
 # ============================================================ 4. runtime gain changes
 def _wait_future(fut, timeout: float, what: str):
     poll(fut.done, timeout, what)

@@ -43,7 +43,7 @@ GRAPH_TIMEOUT_S = 30.0
 #: A started run fails when its sim time has not advanced for this long (wall s).
 NO_PROGRESS_S = 30.0
 LOCKSTEP_TIMEOUT_S = 30.0
-STOP_TIMEOUT_S = 10.0
+STOP_TIMEOUT_S = 30.0
 
 
 _DOMAIN_LOCKS: dict[int, object] = {}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import array
 import math
+import os
 import signal
 import sys
 from collections import Counter
@@ -368,7 +369,7 @@ def make_executor(kind: str | None = None):
     raise ValueError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, restore_signals: bool = True) -> int:
     """Jazzy ``main``: init, build, spin; Ctrl-C / SIGTERM end it cleanly; bad params exit 2.
 
     A :class:`HeliInputError` raised while building the node (an invalid parameter) is
@@ -379,7 +380,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
     here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
     and stops between callbacks when the flag is set; ``node.close()`` (if any) then runs
-    before the node is destroyed.  A second signal interrupts at once.
+    before the node is destroyed.  A second signal while spinning interrupts the callback at
+    once; signals while closing are ignored (``ros2 launch`` forwards a second SIGINT, and
+    Ctrl-C at a terminal reaches the whole process group): the bag must still be closed.
+    ``restore_signals=False`` (:func:`node_main`) keeps ignoring them until the process ends.
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -388,12 +392,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    stop = []
+    stop: list[int] = []
+    closing: list[bool] = []
 
     def on_signal(signum, _frame):
-        if stop:
-            raise KeyboardInterrupt
-        stop.append(signum)
+        if stop and not closing:
+            raise KeyboardInterrupt  # a repeat while spinning: interrupt a callback at once
+        stop.append(signum)  # a repeat while closing is ignored: close() must finish
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
@@ -416,6 +421,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        closing.append(True)
         try:
             if node is not None:
                 close = getattr(node, "close", None)
@@ -424,11 +430,37 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 node.destroy_node()
             rclpy.try_shutdown()
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            if restore_signals:
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
     return getattr(node, "exit_code", code) if node is not None else code
 
 
 def node_main(factory: Callable[[], Node]) -> None:
-    """Console-script entry point: ``sys.exit(run_node(factory))``."""
-    sys.exit(run_node(factory))
+    """Console-script entry point: :func:`run_node`, then :func:`exit_now` with its status."""
+    exit_now(run_node(factory, restore_signals=False))
+
+
+def exit_now(code: int) -> None:
+    """End a node process once :func:`run_node` has closed its nodes and shut rclpy down.
+
+    The DDS participant is destroyed explicitly (its shared-memory segments are removed and
+    its peers told), stdout and stderr are flushed, and the process ends with ``os._exit``.
+    Interpreter finalisation is skipped on purpose: with the compiled kernels loaded it takes
+    0.3 s on an idle 2-core machine and several seconds on a loaded one (LLVM's teardown and
+    the module teardown), long enough for a supervisor's stop timeout to expire after a clean
+    close.  Nothing of a node's work is left to finalisation: the bag is closed in
+    ``close()``.  SIGINT and SIGTERM are ignored from here on, so a repeated Ctrl-C cannot
+    turn a clean exit into status -2."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    try:
+        rclpy.get_default_context().destroy()
+    except Exception:  # noqa: BLE001 - exiting: the status is what matters
+        pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - e.g. a closed pipe
+            pass
+    os._exit(code)
