@@ -39,6 +39,8 @@ setup(
             "lqr_controller = heli_2dof.ros.nodes.controllers:lqr_main",
             "recorder = heli_2dof.ros.nodes.recorder:main",
             "replay = heli_2dof.ros.nodes.replay:main",
+            "heli_container = heli_2dof.ros.container:console_main",
+            "heli_start = heli_2dof.ros.launcher:start_console",
         ],
     },
 )

@@ -23,10 +23,27 @@ from heli_bag.errors import BagError
 from heli_bag.reader import BagReader, recover_hint
 from heli_bag.recover import McapScanner, in_bag_directory
 
-__all__ = ["bag_info", "format_info", "format_size", "format_time"]
+__all__ = ["bag_info", "format_info", "format_size", "format_time", "loss_lines", "losses"]
 
 _NS = 1_000_000_000
 _LABEL_WIDTH = 19  # "Topic information: " as ros2 bag info aligns its values
+
+
+def losses(custom_data: dict[str, str]) -> dict[str, dict[str, str]]:
+    """The recorder's loss counters in ``custom_data`` (``loss.<topic>.gaps|lost``):
+    ``{topic: {"gaps": n, "lost": n}}`` (values as stored: a count or ``n/a``)."""
+    out: dict[str, dict[str, str]] = {}
+    for key, value in custom_data.items():
+        if key.startswith("loss.") and key.count(".") >= 2 and key.rsplit(".", 1)[1] in ("gaps", "lost"):
+            topic, kind = key[5:].rsplit(".", 1)
+            out.setdefault(topic, {})[kind] = value
+    return out
+
+
+def loss_lines(custom_data: dict[str, str]) -> list[str]:
+    """One line per topic: ``Topic: /heli/joint_states | Missing (stamp gaps): 0 | Lost: 0``."""
+    return [f"Topic: {topic} | Missing (stamp gaps): {c.get('gaps', 'n/a')} | Lost (middleware): {c.get('lost', 'n/a')}"
+            for topic, c in losses(custom_data).items()]
 
 
 def bag_info(path: str | os.PathLike[str], *, verify: bool = True) -> dict[str, Any]:
@@ -137,8 +154,14 @@ def format_info(info: dict[str, Any]) -> str:
     ]
     lines.append(row("Topic information", topics[0] if topics else ""))
     lines += [" " * _LABEL_WIDTH + text for text in topics[1:]]
-    if info.get("custom_data"):
-        lines.append(row("Custom data", ", ".join(f"{k}={v}" for k, v in info["custom_data"].items())))
+    custom = dict(info.get("custom_data") or {})
+    losses = loss_lines(custom)
+    if losses:
+        lines.append(row("Losses", losses[0]))
+        lines += [" " * _LABEL_WIDTH + text for text in losses[1:]]
+    other = {k: v for k, v in custom.items() if not k.startswith("loss.")}
+    if other:
+        lines.append(row("Custom data", ", ".join(f"{k}={v}" for k, v in other.items())))
     if info.get("verified"):
         chunks = info["chunks"]
         lines.append(row("Verified", f"{chunks} chunk{'s' * (chunks != 1)} read back intact"))

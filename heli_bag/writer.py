@@ -292,6 +292,11 @@ class BagWriter:
     def closed(self) -> bool:
         return self._closed
 
+    def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
+        """Add or replace ``custom_data`` entries (written into the metadata at close)."""
+        self._check_open()
+        self._custom_data.update(self._check_custom_data(custom_data))
+
     @property
     def message_count(self) -> int:
         return sum(self._counts.values()) if hasattr(self, "_counts") else 0

@@ -1,19 +1,30 @@
 """Launch the heli_2dof node graph (DESIGN.md section 5) with a full ROS 2 Jazzy install.
 
     ros2 launch heli_2dof heli.launch.py bag:=out/run1
+    ros2 launch heli_2dof heli.launch.py mode:=realtime rate:=500 bag:=out/rt500
     ros2 launch heli_2dof heli.launch.py controller:=lqr_controller config:=/abs/path/my.yaml bag:=out/lqr
+    ros2 launch heli_2dof heli.launch.py compose:=none bag:=out/separate   # one process per node
 
-Nodes: plant_sim, reference, fault_injector, one controller (launch argument ``controller``:
-adaptive_controller | lqr_controller) and the recorder (launch argument ``bag``, required:
-the bag directory, relative to the working directory).  Every node reads the same
-parameter file (``--params-file``): launch argument ``config``, a file name in the
-package's ``share/heli_2dof/config`` (default ``realtime.yaml``, the sampled-data design) or an absolute path.  All
-nodes but plant_sim, which publishes ``/clock``, run with ``use_sim_time: true``.
+Launch arguments:
 
-The controllers read ``param_set`` (the nominal model they know) from their own section; the
-node's default is ``paper``.  ``heli run`` fills it in from ``plant_sim.param_set`` when the
-section has none, so the packaged configs state it in both controller sections and the two
-ways of starting the graph build the same controller.
+* ``bag`` (required): the bag directory the recorder writes (relative to the working directory);
+* ``config``: a file name in the package's ``share/heli_2dof/config`` (default
+  ``realtime.yaml``, the sampled-data design) or an absolute path;
+* ``controller``: adaptive_controller | lqr_controller (its law or variant comes from the config);
+* ``mode``: lockstep (default; deterministic) | realtime (paced by the wall clock, armed first);
+* ``rate``: control rate in Hz ('' = the config's ``plant_sim.control_rate_hz``);
+* ``duration``: run length in s ('' = the config's ``plant_sim.duration_s``);
+* ``compose``: loop (default: plant_sim, reference, fault_injector and the controller in one
+  ``heli_container`` process, the recorder alone) | none (one process per node) | all;
+* ``rt_priority``: SCHED_FIFO priority of the loop's processes (default 0: normal scheduling).
+
+Every node reads the same parameters as under ``heli run``: the file is built by
+:func:`heli_2dof.ros.launcher.node_params` from the config and the arguments, so the two ways of
+starting the graph run the same graph.  Start-up has ``heli run``'s handshake: the plant is
+launched with ``autostart: false`` and the ``heli_start`` executable calls ``/plant_sim/start``
+once every node is discovered on every loop topic, so the bag holds the run from sample 0.
+Ctrl-C (SIGINT to the process group, then launch's own SIGINT) ends every node with status 0
+and leaves a complete bag.
 
 The ``launch`` and ``launch_ros`` packages come with a ROS 2 install (they are not in this
 project's virtual environment), so they are imported inside
@@ -21,25 +32,72 @@ project's virtual environment), so they are imported inside
 """
 
 CONTROLLERS = ("adaptive_controller", "lqr_controller")
+MODES = ("lockstep", "realtime")
+COMPOSE = ("loop", "none", "all")
+
+
+def graph_actions(values: dict, share_config: str, node_action) -> list:
+    """The processes of the graph for the launch arguments ``values`` (plain strings).
+
+    ``node_action(executable, params_file, arguments)`` makes one launch action; kept apart
+    from launch_ros so that the tests can start the same processes the way launch does.
+    """
+    import os
+    import tempfile
+    from pathlib import Path
+
+    import yaml
+
+    from heli_2dof.ros.launcher import controller_of, node_params, process_plan
+    from heli_2dof.sim.config import load_config
+    from heli_2dof.sim.scenario import build_scenario
+
+    config = values.get("config") or "realtime.yaml"
+    path = Path(config) if os.path.isabs(config) else Path(share_config) / config
+    cfg = load_config(path)
+    ctrl_node = values.get("controller") or CONTROLLERS[0]
+    if ctrl_node not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {'|'.join(CONTROLLERS)}, got {ctrl_node!r}")
+    mode = values.get("mode") or "lockstep"
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {'|'.join(MODES)}, got {mode!r}")
+    compose = values.get("compose") or "loop"
+    rate = float(values["rate"]) if values.get("rate") else None
+    duration = float(values["duration"]) if values.get("duration") else None
+    controller = controller_of(cfg, ctrl_node)
+    scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate, duration_s=duration)  # validates
+    realtime = {"rt_priority": int(values["rt_priority"])} if values.get("rt_priority") else {}
+    bag = Path(values["bag"]).resolve()
+    params = node_params(cfg, controller, mode=mode, rate_hz=scn.plant.control_rate_hz, duration_s=scn.duration_s,
+                         bag=bag, overwrite=False, realtime=realtime)
+    params_file = Path(tempfile.mkdtemp(prefix="heli_launch_")) / "params.yaml"
+    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+    actions = []
+    for name, nodes in process_plan(ctrl_node, compose):
+        if nodes:
+            actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)]))
+        else:
+            actions.append(node_action(name, str(params_file), []))
+    actions.append(node_action("heli_start", None, ["--controller", ctrl_node]))
+    return actions
 
 
 def generate_launch_description():
     from launch import LaunchDescription
-    from launch.actions import DeclareLaunchArgument
-    from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
     from launch_ros.actions import Node
     from launch_ros.substitutions import FindPackageShare
 
-    config = LaunchConfiguration("config")
-    controller = LaunchConfiguration("controller")
-    bag = LaunchConfiguration("bag")
-    # os.path.join semantics: an absolute `config` replaces the share directory.
-    params_file = PathJoinSubstitution([FindPackageShare("heli_2dof"), "config", config])
-    sim_time = {"use_sim_time": True}
+    def node_action(executable, params_file, arguments):
+        return Node(package="heli_2dof", executable=executable, output="screen", emulate_tty=True,
+                    arguments=arguments, parameters=[params_file] if params_file else [],
+                    sigterm_timeout="15", sigkill_timeout="20")
 
-    def node(executable, *parameters, name=None):
-        return Node(package="heli_2dof", executable=executable, name=name, output="screen",
-                    emulate_tty=True, parameters=[params_file, *parameters])
+    def build(context):
+        values = {k: context.launch_configurations.get(k, "") for k in
+                  ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority")}
+        share = FindPackageShare("heli_2dof").perform(context)
+        return graph_actions(values, f"{share}/config", node_action)
 
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="realtime.yaml",
@@ -47,10 +105,13 @@ def generate_launch_description():
         DeclareLaunchArgument("controller", default_value=CONTROLLERS[0], choices=list(CONTROLLERS),
                               description="which controller node to run"),
         DeclareLaunchArgument("bag", description="bag directory the recorder writes (must not exist or be empty)"),
-        node("plant_sim"),
-        node("reference", sim_time),
-        node("fault_injector", sim_time),
-        # The node name must match the controller's section of the parameter file.
-        node(controller, sim_time, name=controller),
-        node("recorder", sim_time, {"bag": bag}),
+        DeclareLaunchArgument("mode", default_value="lockstep", choices=list(MODES),
+                              description="lockstep (deterministic) or realtime (wall-clock paced, armed first)"),
+        DeclareLaunchArgument("rate", default_value="", description="control rate in Hz ('' = the config's)"),
+        DeclareLaunchArgument("duration", default_value="", description="run length in s ('' = the config's)"),
+        DeclareLaunchArgument("compose", default_value="loop", choices=list(COMPOSE),
+                              description="loop: the loop's nodes in one process; none: one per node; all: one"),
+        DeclareLaunchArgument("rt_priority", default_value="0",
+                              description="SCHED_FIFO priority of the loop's processes (0 = normal)"),
+        OpaqueFunction(function=build),
     ])

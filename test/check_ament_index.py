@@ -23,7 +23,8 @@ import sys
 from pathlib import Path
 
 PACKAGE = "heli_2dof"
-EXECUTABLES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "replay")
+EXECUTABLES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "replay",
+               "heli_container")
 EXIT_BAD_INPUT = 2
 
 

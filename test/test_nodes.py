@@ -801,9 +801,10 @@ def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: 
                                         f"{log.read_text(errors='replace')}")
     kids = _children(proc.pid)
     cmdlines = " | ".join(_cmdline(pid) for pid in kids)
-    for exe in ("recorder", "plant_sim", "reference", "fault_injector", "lqr_controller"):
+    # heli run's default: the loop's nodes in one container, the recorder alone.
+    for exe in ("recorder", "heli_container", "--nodes plant_sim,reference,fault_injector,lqr_controller"):
         assert exe in cmdlines, (exe, cmdlines)
-    assert len(kids) == 5, cmdlines
+    assert len(kids) == 2, cmdlines
 
     t0 = time.monotonic()
     os.kill(proc.pid, signal.SIGINT)  # heli run's PID only, not its process group

@@ -80,6 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph (default: a private one)")
     p.add_argument("--keep-ros-env", action="store_true",
                    help="use the caller's ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE unchanged")
+    p.add_argument("--compose", default="loop", choices=("loop", "none", "all"),
+                   help="processes: loop (default) = plant, reference, fault injector and controller in one "
+                        "container, the recorder alone; none = one process per node; all = one process")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="SCHED_FIFO priority 1-99 of the loop's processes (default: 0, the normal scheduler); "
+                        "a warning if the OS refuses")
+    p.add_argument("--cpu-affinity", default=None, metavar="CPUS",
+                   help="CPUs of the loop's processes, e.g. 1 or 0,1 (default: unchanged)")
+    p.add_argument("--lock-memory", action="store_true", help="mlockall the loop's processes")
+    p.add_argument("--rt-strict", action="store_true", help="fail instead of warning when a real-time setting is refused")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
     p.add_argument("bags", nargs="+", metavar="BAG")
@@ -138,9 +148,24 @@ def cmd_run(args) -> int:
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
     cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
+    from heli_2dof.ros.rt import parse_affinity
+
+    realtime = {}
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        raise HeliInputError(f"--rt-priority: expected an integer in [0, 99], got {args.rt_priority}")
+    if args.cpu_affinity is not None:
+        parse_affinity("--cpu-affinity", args.cpu_affinity)
+    if args.rt_priority is not None:
+        realtime["rt_priority"] = args.rt_priority
+    if args.cpu_affinity is not None:
+        realtime["cpu_affinity"] = args.cpu_affinity
+    if args.lock_memory:
+        realtime["lock_memory"] = True
+    if args.rt_strict:
+        realtime["rt_strict"] = True
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
-                                   keep_env=args.keep_ros_env)
+                                   keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
     if status.get("status") != "completed":
@@ -158,7 +183,18 @@ def cmd_analyze(args) -> int:
         check_report_dir(args.report)  # before loading: a bad target fails fast
     runs = [load_run(b) for b in args.bags]
     table = [metrics(r) for r in runs]
+    if args.json:
+        for row, bag in zip(table, args.bags):
+            row["losses"] = _bag_losses(bag)
     print(to_json(table) if args.json else format_table(table))
+    if not args.json:
+        for bag in args.bags:
+            counts = _bag_losses(bag)
+            if counts:
+                bad = {t: c for t, c in counts.items() if any(v not in ("0", "n/a") for v in c.values())}
+                text = "none" if not bad else "; ".join(
+                    f"{t}: {c.get('gaps', 'n/a')} missing, {c.get('lost', 'n/a')} lost" for t, c in bad.items())
+                print(f"recorder losses ({bag}): {text}")
     if args.plots:
         from heli_2dof.analysis.plots import plot_overlay, plot_run
 
@@ -175,6 +211,13 @@ def cmd_analyze(args) -> int:
         if not args.json:
             print(f"report: {', '.join(str(f) for f in written)}")
     return EXIT_OK
+
+
+def _bag_losses(bag) -> dict[str, dict[str, str]]:
+    """The recorder's per-topic loss counters stored in the bag's metadata (empty: none stored)."""
+    from heli_bag.info import bag_info, losses
+
+    return losses(bag_info(bag, verify=False)["custom_data"])
 
 
 def cmd_paper(args) -> int:

@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +31,7 @@ import yaml
 
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import Config
-from heli_common.errors import HeliRunError
+from heli_common.errors import HeliInputError, HeliRunError
 from heli_common.progress import Progress
 from heli_2dof.sim.runs import check_bag_target
 from heli_2dof.sim.scenario import build_scenario
@@ -40,6 +41,15 @@ CONTROLLER_NODE = {"adaptive": "adaptive_controller", "conventional": "adaptive_
 GRAPH_TIMEOUT_S = 30.0
 LOCKSTEP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
+#: No-progress watchdog: the run fails when the plant's status shows no new step (nor an
+#: arming ping) for this long, naming the node that stopped answering.  Below
+#: LOCKSTEP_TIMEOUT_S, so a stalled lockstep loop is reported before the plant steps on 0 V.
+NO_PROGRESS_S = 20.0
+#: A node whose /diagnostics status is older than this is reported as hung or dead.
+STATUS_STALE_S = 5.0
+#: How the graph is split into processes (heli run --compose).
+COMPOSE_MODES = ("loop", "none", "all")
+DEFAULT_COMPOSE = "loop"
 
 
 _DOMAIN_LOCKS: dict[int, object] = {}
@@ -81,8 +91,11 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool) -> dict:
-    """The merged ``--params-file`` content for one run."""
+                overwrite: bool, realtime: dict | None = None) -> dict:
+    """The merged ``--params-file`` content for one run.
+
+    ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
+    critical-path nodes (plant_sim, reference, fault_injector, the controller)."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
@@ -106,8 +119,11 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         "reference": dict(cfg.get("reference", {}), use_sim_time=True),
         "fault_injector": dict(cfg.get("fault_injector", {}), use_sim_time=True),
         ctrl_node: ctrl,
-        "recorder": dict(cfg.get("recorder", {}), bag=str(bag), overwrite=bool(overwrite), use_sim_time=True),
+        "recorder": dict(cfg.get("recorder", {}), bag=str(bag), overwrite=bool(overwrite), use_sim_time=True,
+                         control_rate_hz=float(rate_hz)),
     }
+    for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
+        out[name].update(realtime or {})
     faults = out["fault_injector"].get("faults")
     if not faults:  # an empty mapping is not a valid ROS parameter
         out["fault_injector"].pop("faults", None)
@@ -127,8 +143,18 @@ def _ros_values(d: dict) -> dict:
     return out
 
 
-def _command(exe: str) -> list[str]:
-    """The console script next to this interpreter, else the module run by this interpreter."""
+def _command(exe: str, nodes: Sequence[str] | None = None) -> list[str]:
+    """The console script next to this interpreter, else the module run by this interpreter.
+
+    ``nodes``: a component container (:mod:`heli_2dof.ros.container`) hosting these nodes."""
+    if nodes:
+        from heli_2dof.ros.container import EXECUTABLE
+
+        script = Path(sys.executable).parent / EXECUTABLE
+        args = ["--nodes", ",".join(nodes)]
+        if script.is_file() and os.access(script, os.X_OK):
+            return [str(script), *args]
+        return [sys.executable, "-m", "heli_2dof.ros.container", *args]
     script = Path(sys.executable).parent / exe
     if script.is_file() and os.access(script, os.X_OK):
         return [str(script)]
@@ -143,6 +169,11 @@ class Child:
     proc: subprocess.Popen
     log: Path
     returncode: int | None = None
+    nodes: tuple[str, ...] = ()  # the nodes a container hosts (empty: the node ``name`` alone)
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        return self.nodes or (self.name,)
 
     def tail(self, n: int = 5) -> str:
         try:
@@ -157,12 +188,14 @@ class Graph:
 
     children: list[Child] = field(default_factory=list)
 
-    def start(self, name: str, params_file: Path, env: dict, log_dir: Path) -> Child:
+    def start(self, name: str, params_file: Path, env: dict, log_dir: Path,
+              nodes: Sequence[str] | None = None) -> Child:
+        """Start node ``name`` alone, or (``nodes``) a container ``name`` hosting ``nodes``."""
         log = log_dir / f"{name}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(_command(name) + ["--ros-args", "--params-file", str(params_file)],
+            proc = subprocess.Popen(_command(name, nodes) + ["--ros-args", "--params-file", str(params_file)],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        child = Child(name, proc, log)
+        child = Child(name, proc, log, nodes=tuple(nodes or ()))
         self.children.append(child)
         return child
 
@@ -204,9 +237,8 @@ class Supervisor:
     def __init__(self, ctrl_node: str):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rosgraph_msgs.msg import Clock
 
-        from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
+        from heli_2dof.ros.nodes.common import QOS_STATUS
 
         from rclpy.signals import SignalHandlerOptions
 
@@ -217,16 +249,63 @@ class Supervisor:
         self.ctrl_node = ctrl_node
         self.run_status: dict | None = None
         self.sim_time = 0.0
+        self.h: float | None = None
+        #: The newest /diagnostics status of each node: name -> (wall time received, values).
+        self.statuses: dict[str, tuple[float, dict[str, str]]] = {}
+        self._progress: tuple | None = None
+        self._progress_wall = time.monotonic()
+        # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
+        # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
-        self.node.create_subscription(Clock, tp.CLOCK, self._on_clock, QOS_LOOP)
 
     def _on_diag(self, msg) -> None:
+        now = time.monotonic()
         for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
             if st.name == "heli/run":
-                self.run_status = {kv.key: kv.value for kv in st.values} | {"message": st.message}
+                self.run_status = values | {"message": st.message}
+            elif st.name.startswith("heli/"):
+                self.statuses[st.name[5:]] = (now, values)
+                if st.name == "heli/plant_sim":
+                    key = (values.get("steps"), values.get("arm_pings"))
+                    if key != self._progress:
+                        self._progress, self._progress_wall = key, now
+                    if self.h and values.get("steps", "").isdigit():
+                        self.sim_time = int(values["steps"]) * self.h
 
-    def _on_clock(self, msg) -> None:
-        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+    def stalled_s(self) -> float:
+        """Wall time since the plant's status last showed a new step or arming ping."""
+        return time.monotonic() - self._progress_wall
+
+    def who_stopped(self) -> str:
+        """The node that stopped answering, from the newest statuses (docs/nodes.md, "Watchdog").
+
+        The plant waits for the command of sample k = steps; every node of the chain
+        reference -> controller -> fault_injector should have answered k + 1 samples.  The
+        first that has not (or whose status is stale) is named."""
+        now = time.monotonic()
+        plant = self.statuses.get("plant_sim")
+        if plant is None:
+            return "plant_sim has published no status"
+        if now - plant[0] > STATUS_STALE_S:
+            return f"plant_sim has published no status for {now - plant[0]:.0f} s (hung or dead)"
+        k = int(plant[1].get("steps", "0") or 0)
+
+        def answered(values: dict, *keys: str) -> int:
+            return sum(int(values.get(key, "0")) for key in keys if values.get(key, "0").isdigit())
+
+        chain = (("reference", ("published",)), (self.ctrl_node, ("steps", "state_timeouts")),
+                 ("fault_injector", ("commands",)))
+        for name, keys in chain:
+            st = self.statuses.get(name)
+            if st is None:
+                return f"{name} has published no status"
+            if now - st[0] > STATUS_STALE_S:
+                return f"{name} has published no status for {now - st[0]:.0f} s (hung or dead)"
+            if answered(st[1], *keys) <= k:
+                return (f"{name} stopped answering: {answered(st[1], *keys)} samples answered, the plant waits "
+                        f"for the command of sample {k}")
+        return f"plant_sim stopped stepping at sample {k} although every node answered it"
 
     def spin_once(self, timeout: float = 0.05) -> None:
         self.rclpy.spin_once(self.node, timeout_sec=timeout)
@@ -278,30 +357,60 @@ class Supervisor:
         self.rclpy.try_shutdown()
 
 
+def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...]]]:
+    """``[(process name, nodes it hosts)]``; a single node's process hosts ``()`` (itself).
+
+    ``loop``: the critical path plant_sim -> controller -> fault_injector -> plant_sim and the
+    reference in one container (``loop``), the recorder alone, off the loop's thread;
+    ``none``: one process per node; ``all``: every node in one container."""
+    if compose not in COMPOSE_MODES:
+        raise HeliInputError(f"--compose: expected one of {'|'.join(COMPOSE_MODES)}, got {compose!r}")
+    loop = ("plant_sim", "reference", "fault_injector", ctrl_node)
+    if compose == "none":
+        return [("recorder", ())] + [(n, ()) for n in loop]
+    if compose == "all":
+        return [("container", ("recorder", *loop))]
+    return [("recorder", ()), ("loop", loop)]
+
+
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              timeout_factor: float = 20.0):
-    """Run the node graph once; returns ``(run_status dict, metrics dict, {node: returncode})``."""
+              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S):
+    """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
+
+    There is no budget on the total wall time (a slower or busier machine only takes
+    longer): the run fails when the plant shows no progress for ``no_progress_s``, with the
+    name of the node that stopped answering."""
     from heli_2dof.analysis.metrics import load_run, metrics
+    from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
+    ctrl_node = CONTROLLER_NODE[controller]
+    plan = process_plan(ctrl_node, compose)
+    realtime = dict(realtime or {})
+    unknown = sorted(set(realtime) - set(REALTIME_KEYS))
+    if unknown:
+        raise HeliInputError(f"real-time setting {unknown[0]!r}: expected one of {', '.join(REALTIME_KEYS)}")
+    settings_from("heli run", realtime)  # validates (one-line error naming the setting)
     bag = check_bag_target(bag, overwrite).resolve()
     env = graph_env(domain_id, keep_env)
     if not keep_env:  # the supervisor joins the same private, loopback-only domain
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
         os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-    ctrl_node = CONTROLLER_NODE[controller]
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite), sort_keys=False))
+                                                      bag=bag, overwrite=overwrite, realtime=realtime),
+                                          sort_keys=False))
     graph, sup = Graph(), None
+    interrupted = False
     progress = Progress(f"{controller} {mode}", duration)
     try:
         sup = Supervisor(ctrl_node)
-        for name in ("recorder", "plant_sim", "reference", "fault_injector", ctrl_node):
-            graph.start(name, params_file, env, workdir)
+        sup.h = round(1e9 / rate) * 1e-9
+        for name, nodes in plan:
+            graph.start(name, params_file, env, workdir, nodes=nodes or None)
         deadline = time.monotonic() + GRAPH_TIMEOUT_S
         while not sup.graph_ready():
             _check_children(graph)
@@ -310,20 +419,33 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
             sup.spin_once(0.1)
         time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
-        budget = max(60.0, timeout_factor * duration)
-        limit = time.monotonic() + budget
+        sup._progress_wall = time.monotonic()
         while sup.run_status is None:
             _check_children(graph)
-            if time.monotonic() > limit:
-                raise HeliRunError(f"the run did not finish within {budget:.0f} s of wall time (logs in {workdir})")
+            if sup.stalled_s() > no_progress_s:
+                raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
+                                   f"{sup.who_stopped()} (logs in {workdir})")
             sup.spin_once(0.05)
             progress(sup.sim_time)
         time.sleep(0.5)  # the recorder drains its queues
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
         progress.close()
-        graph.stop()
-        if sup is not None:
-            sup.close()
+        # Ctrl-C at a terminal reaches the whole process group, and it may come twice: the
+        # graph is stopped to the end regardless (every node closes, the bag is complete).
+        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            graph.stop()
+            if sup is not None:
+                sup.close()
+        finally:
+            for sig, handler in held.items():
+                signal.signal(sig, handler)
+        if interrupted:
+            print("heli run: stopped; exit status of each process: "
+                  + ", ".join(f"{c.name} {c.returncode}" for c in graph.children), file=sys.stderr)
     codes = {c.name: c.returncode for c in graph.children}
     bad = {k: v for k, v in codes.items() if v not in (0, -signal.SIGINT)}
     if bad:
@@ -336,4 +458,53 @@ def _check_children(graph: Graph) -> None:
     dead = graph.failed()
     if dead:
         c = dead[0]
-        raise HeliRunError(f"{c.name} exited early with status {c.proc.returncode}: {c.tail(3)}")
+        what = c.name if not c.nodes else f"{c.name} ({', '.join(c.nodes)})"
+        raise HeliRunError(f"{what} exited early with status {c.proc.returncode}: {c.tail(3)}")
+
+
+def controller_of(cfg: Config, ctrl_node: str) -> str:
+    """The ``heli run --controller`` name that a config's controller section describes."""
+    if ctrl_node == "adaptive_controller":
+        return "conventional" if cfg.get(ctrl_node, {}).get("law") == "conventional" else "adaptive"
+    if ctrl_node == "lqr_controller":
+        return "lqr_i" if cfg.get(ctrl_node, {}).get("variant") == "ff_lqr_i" else "lqr"
+    raise HeliInputError(f"controller: expected adaptive_controller or lqr_controller, got {ctrl_node!r}")
+
+
+def start_main(argv: list[str] | None = None) -> int:
+    """Console script ``heli_start``: the start-up handshake of ``heli run`` for ``ros2 launch``.
+
+    Waits until every node of the graph is discovered on every loop topic (by node name),
+    then calls ``/plant_sim/start`` until the plant reports its endpoints matched, and exits
+    0; exit 1 with one line if the graph does not connect within ``--timeout`` s.  The plant
+    is launched with ``autostart: false``, so no sample is published before the controller,
+    the fault injector, the reference and the recorder are all there."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="heli_start", description=start_main.__doc__.splitlines()[0])
+    ap.add_argument("--controller", default="adaptive_controller", choices=("adaptive_controller", "lqr_controller"))
+    ap.add_argument("--timeout", type=float, default=GRAPH_TIMEOUT_S)
+    args, _ros = ap.parse_known_args(argv)
+    sup = Supervisor(args.controller)
+    try:
+        deadline = time.monotonic() + args.timeout
+        while not sup.graph_ready():
+            if time.monotonic() > deadline:
+                print(f"heli_start: error: the node graph did not connect within {args.timeout:g} s", file=sys.stderr)
+                return 1
+            sup.spin_once(0.1)
+        time.sleep(0.5)  # let the discovered endpoints finish matching
+        sup.start_plant(max(1.0, deadline - time.monotonic()))
+        print("heli_start: graph connected; /plant_sim/start called", file=sys.stderr)
+        return 0
+    except HeliRunError as exc:
+        print(f"heli_start: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        sup.close()
+
+
+def start_console() -> None:
+    sys.exit(start_main())

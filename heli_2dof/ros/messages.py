@@ -34,6 +34,11 @@ def stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
+def set_stamp(t: Time, ns: int) -> None:
+    """Refill a message's ``builtin_interfaces/Time`` in place (hot path: no new objects)."""
+    t.sec, t.nanosec = divmod(int(ns), 1_000_000_000)
+
+
 def stamp_ns(t: Time) -> int:
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 

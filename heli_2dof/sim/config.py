@@ -23,15 +23,21 @@ NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr
 Config = dict[str, dict[str, Any]]
 
 _ROS = ("use_sim_time",)
+#: The real-time settings of the critical-path nodes (heli_2dof.ros.rt.REALTIME_SPECS).
+RT_KEYS = ("rt_priority", "cpu_affinity", "lock_memory", "gc", "rt_strict")
+#: plant_sim's arming of the real-time loop (heli_2dof.ros.nodes.plant_sim.ARMING_SPECS).
+ARMING_KEYS = ("arm_samples", "arm_timeout_s")
 #: Parameters that only the nodes read (timing, safety, lifecycle); ``heli sim`` ignores them.
 NODE_KEYS: dict[str, tuple[str, ...]] = {
     "plant_sim": _ROS + ("mode", "real_time_factor", "command_timeout_s", "command_timeout_action",
-                         "autostart", "wait_for_subscribers", "publish_clock", "run_label"),
-    "reference": _ROS,
-    "fault_injector": _ROS,
-    "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
-    "lqr_controller": _ROS + ("control_rate_hz", "state_timeout_s"),
-    "recorder": _ROS + ("bag", "topics", "flush_period_s", "compression", "overwrite"),
+                         "autostart", "wait_for_subscribers", "publish_clock", "run_label")
+                 + ARMING_KEYS + RT_KEYS,
+    "reference": _ROS + RT_KEYS,
+    "fault_injector": _ROS + RT_KEYS,
+    "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s") + RT_KEYS,
+    "lqr_controller": _ROS + ("control_rate_hz", "state_timeout_s") + RT_KEYS,
+    "recorder": _ROS + ("bag", "topics", "flush_period_s", "compression", "overwrite", "control_rate_hz",
+                        "stop_grace_s"),
 }
 
 

@@ -29,13 +29,20 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_common.errors import ConfigError, HeliInputError
+from heli_common.errors import ConfigError, HeliInputError, HeliRunError
 from heli_2dof.ros.topics import JOINT_NAMES
 
 #: Closed-loop topics (states, references, commands).  Reliable, because lockstep must not
 #: lose a sample; depth 10 (lockstep has one sample in flight, real time keeps the newest).
 QOS_LOOP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+#: What the loop's nodes publish per sample (states, references, commands, controller
+#: state): reliable, with a history of 1000 samples on the writer's side, so that a reader
+#: starved of CPU for up to a second (the recorder on a loaded machine) still receives every
+#: sample by retransmission.  KEEP_LAST never blocks the writer; the loop's readers keep
+#: their own depth of 10.
+QOS_OUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
 #: The recorder: reliable with a deep queue so that bursts are not dropped.
 QOS_RECORD = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
@@ -131,10 +138,10 @@ def finite_pair(values: Sequence[float], what: str) -> np.ndarray:
     """``values`` as a finite float array of length 2, or raise :class:`InputRejected`."""
     if len(values) != 2:
         raise InputRejected(f"{what}: expected 2 values [pitch, yaw], got {len(values)}")
-    a = np.array(values, dtype=float)
-    if not np.all(np.isfinite(a)):
-        raise InputRejected(f"{what}: non-finite value in {a.tolist()}")
-    return a
+    a0, a1 = float(values[0]), float(values[1])
+    if not (math.isfinite(a0) and math.isfinite(a1)):
+        raise InputRejected(f"{what}: non-finite value in {[a0, a1]}")
+    return np.array((a0, a1))
 
 
 def check_names(names: Sequence[str], what: str) -> None:
@@ -300,15 +307,32 @@ def make_executor(kind: str | None = None):
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy ``main``: init, build, spin; Ctrl-C / SIGTERM end it cleanly; bad params exit 2.
 
-    A :class:`HeliInputError` raised while building the node (an invalid parameter) is
+    One node on its own executor: :func:`run_nodes` with one factory (the component
+    container, :mod:`heli_2dof.ros.container`, passes several).
+    """
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+              on_built: Callable[[list[Node]], None] | None = None, restore_signals: bool = True) -> int:
+    """Init, build every node, spin them all on one executor; exit status as :func:`run_node`.
+
+    A :class:`HeliInputError` raised while building a node (an invalid parameter) is
     printed as one line naming the parameter, and the process exits with status 2.
+    ``on_built(nodes)`` runs once every node exists, before spinning (the real-time settings
+    of :mod:`heli_2dof.ros.rt`); a :class:`HeliInputError` from it is bad input too.
 
     Signals: rclpy's own handlers shut the context down from another thread, which can lose
     a message the executor has taken but not yet handed to its callback, and can surface as
     ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
     here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
-    and stops between callbacks when the flag is set; ``node.close()`` (if any) then runs
-    before the node is destroyed.  A second signal interrupts at once.
+    and stops between callbacks when the flag is set; each ``node.close()`` (if any) then
+    runs before the nodes are destroyed.  Further signals during the close are counted and
+    ignored (``ros2 launch`` forwards a second SIGINT, and Ctrl-C at a terminal reaches the
+    whole process group): the bag must still be closed, and the node exits 0.
+    ``restore_signals=False`` (the console scripts) keeps ignoring them until the process
+    exits: a signal after the restore would end Python with SIGINT's default action
+    (status -2) instead of 0.
     """
     from rclpy.signals import SignalHandlerOptions
 
@@ -317,47 +341,96 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    stop = []
+    stop: list[int] = []
+    closed: set[int] = set()
 
     def on_signal(signum, _frame):
-        if stop:
-            raise KeyboardInterrupt
-        stop.append(signum)
+        stop.append(signum)  # a repeat while closing is ignored: close() must finish
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    nodes: list[Node] = []
     code = EXIT_OK
     try:
         try:
-            node = factory()
+            for factory in factories:
+                nodes.append(factory())
+            if on_built is not None:
+                on_built(nodes)
         except (HeliInputError, ParameterException, RCLError) as exc:
             text = str(exc).strip().splitlines()
             print(f"error: {text[0] if text else exc.__class__.__name__}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            code = EXIT_BAD_INPUT
+            return code
+        except HeliRunError as exc:  # e.g. a real-time setting refused under rt_strict
+            print(f"error: {exc}", file=sys.stderr)
+            code = EXIT_FAILED
+            return code
         try:
             executor = make_executor()
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        executor.add_node(node)
+            code = EXIT_BAD_INPUT
+            return code
+        for node in nodes:
+            executor.add_node(node)
         while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_POLL_S)
+        # Stopping.  The nodes close in order; a node with ``close_last`` (the recorder) closes
+        # after the others and, while its ``linger()`` says so, keeps receiving first: the
+        # final statuses of the other nodes and processes (the plant's heli/run) reach the bag.
+        for node in nodes:
+            if not getattr(node, "close_last", False):
+                code = max(code, _close(node, closed))
+        lingering = [n for n in nodes if hasattr(n, "linger")]
+        while lingering and rclpy.ok() and any(n.linger() for n in lingering):
             executor.spin_once(timeout_sec=SPIN_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         try:
-            if node is not None:
-                close = getattr(node, "close", None)
-                if close is not None:
-                    close()
+            for node in sorted(nodes, key=lambda n: bool(getattr(n, "close_last", False))):
+                code = max(code, _close(node, closed))
+            for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-    return getattr(node, "exit_code", code) if node is not None else code
+            if restore_signals:
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+    if code != EXIT_OK:
+        return code
+    return max((getattr(n, "exit_code", EXIT_OK) for n in nodes), default=EXIT_OK)
+
+
+def _close(node: Node, closed: set[int]) -> int:
+    """``node.close()`` once; EXIT_FAILED (and one line) if it raised, else EXIT_OK."""
+    if id(node) in closed:
+        return EXIT_OK
+    closed.add(id(node))
+    close = getattr(node, "close", None)
+    if close is None:
+        return EXIT_OK
+    try:
+        close()
+    except Exception as exc:  # noqa: BLE001 - the other nodes must still close
+        print(f"error: {node.get_name()}: close failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
 
 
 def node_main(factory: Callable[[], Node]) -> None:
-    """Console-script entry point: ``sys.exit(run_node(factory))``."""
-    sys.exit(run_node(factory))
+    """Console-script entry point: one node, with its real-time settings (heli_2dof.ros.rt)."""
+    from heli_2dof.ros import rt
+
+    exit_quietly(run_nodes([factory], on_built=rt.apply_to_process, restore_signals=False))
+
+
+def exit_quietly(code: int) -> None:
+    """``sys.exit(code)`` with SIGINT and SIGTERM ignored from here on.
+
+    At interpreter finalisation Python resets the signals it handles to their default action,
+    so a repeated Ctrl-C while the DDS participant is torn down would end the process with
+    status -2 after a clean close; ignored signals stay ignored."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    sys.exit(code)

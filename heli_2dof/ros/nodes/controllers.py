@@ -55,12 +55,14 @@ from trajectory_msgs.msg import JointTrajectory
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.rt import DEFERRED, REALTIME_SPECS, settings_from
 from heli_2dof.sim.config import NODE_KEYS
 from heli_common.errors import ConfigError
 from heli_2dof.sim.loop import control_period_ns
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
+    QOS_OUT,
     QOS_STATUS,
     ROS_BUILTIN_PARAMS,
     ParamSpec,
@@ -89,12 +91,12 @@ _SETS = ", ".join(PARAM_SETS)
 
 def _node_specs(section: str) -> tuple[ParamSpec, ...]:
     """The node-only keys of ``NODE_KEYS[section]`` (``use_sim_time`` is rclpy's own)."""
-    specs = (
+    specs = (  # REALTIME_SPECS: heli_2dof.ros.rt, the process's real-time settings
         ParamSpec("control_rate_hz", 1000.0, "control rate, Hz: sample k has the stamp k * round(1e9 / rate) ns; "
                   "also the period of the discrete-time design", low=0.0, high=1e6, constraints="> 0, <= 1e6", **_RO),
         ParamSpec("state_timeout_s", 0.5, "0 V when the newest reference (wall time since receipt, or its stamp "
                   "behind the state's) or the newest state is older than this, s", low=0.0, constraints="> 0", **_RO),
-    )
+    ) + REALTIME_SPECS
     assert {s.name for s in specs} == set(NODE_KEYS[section]) - set(ROS_BUILTIN_PARAMS)
     return specs
 
@@ -268,6 +270,7 @@ class ControllerNode(Node):
         rate_hz = as_float(f"{sec}.control_rate_hz", values["control_rate_hz"], positive=True, high=1e6)
         self.state_timeout_s = as_float(f"{sec}.state_timeout_s", values["state_timeout_s"], positive=True)
         self.state_timeout_ns = int(round(self.state_timeout_s * 1e9))
+        self.rt_settings = settings_from(sec, values)
         self.period_ns = control_period_ns(rate_hz)
         self.h = self.period_ns * 1e-9  # the period of run_sampled and of the discrete design
         core = {k: v for k, v in values.items() if k not in NODE_KEYS[sec]}
@@ -285,11 +288,16 @@ class ControllerNode(Node):
         self._stop_sent = False
         self._last_zero_ns: int | None = None
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
-                           duplicate_states=0, states_stopped=0)
+                           duplicate_states=0, states_stopped=0, repeated_answers=0)
+        # The command message, built once and refilled each sample (no per-sample allocation
+        # of messages); _cmd_ns is the stamp it answers.
+        self._cmd_msg = m.voltage(0, (0.0, 0.0))
+        self._cmd_ns: int | None = None
+        self._diag_msg = None
 
         self.inputs = GuardedInputs(self)
-        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
-        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_STATUS)
+        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
         self.inputs.subscribe(JointState, tp.JOINT_STATES, parse_state, self._on_state, QOS_LOOP)
         self.inputs.subscribe(JointTrajectory, tp.REFERENCE, parse_reference, self._on_reference, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
@@ -329,7 +337,14 @@ class ControllerNode(Node):
         now = time.monotonic()
         self._last_state, self._stop_sent = (ns, now), False
         if ns in self._answered_set:
-            self.counts["duplicate_states"] += 1
+            if ns == self._cmd_ns:
+                # The newest answered stamp again (plant_sim's arming repeats sample 0; a
+                # lockstep resend): the same command once more, no new control step, so the
+                # adaptive states do not move.
+                self.cmd_pub.publish(self._cmd_msg)
+                self.counts["repeated_answers"] += 1
+            else:
+                self.counts["duplicate_states"] += 1
             return
         if self._waiting is not None and self._waiting[0] != ns:
             self.counts["superseded_states"] += 1  # real time, and its reference did not come in time
@@ -392,8 +407,15 @@ class ControllerNode(Node):
         self._answered.append(ns)
         self._answered_set.add(ns)
 
+    def _publish_command(self, ns: int, u0: float, u1: float) -> None:
+        msg = self._cmd_msg
+        m.set_stamp(msg.header.stamp, ns)
+        msg.effort[0], msg.effort[1] = u0, u1
+        self._cmd_ns = ns
+        self.cmd_pub.publish(msg)
+
     def _publish_zero(self, ns: int) -> None:
-        self.cmd_pub.publish(m.voltage(ns, (0.0, 0.0)))
+        self._publish_command(ns, 0.0, 0.0)
         self._last_zero_ns = ns
 
     def _timeout(self, ns: int, why: str) -> None:
@@ -414,12 +436,23 @@ class ControllerNode(Node):
             self.get_logger().error(f"non-finite command or controller state at t={t:.6f} s; commanding 0 V, "
                                     "keeping the controller state", throttle_duration_sec=2.0)
             return
-        self.cmd_pub.publish(m.voltage(ns, u))
-        diag = self.ctrl.diagnostics(t, y, ref, self.c)  # c before the update, as heli_2dof.sim.record
-        if all_finite(list(diag.values())):
-            self.state_pub.publish(m.named_values(ns, diag))
+        self._publish_command(ns, float(u[0]), float(u[1]))
+        # The controller state is off the loop's critical path: in a container it is built
+        # and published once the plant has its command (heli_2dof.ros.rt.Deferred).
+        DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c)  # c before the update
         self.c = c_next
         self.counts["steps"] += 1
+
+    def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
+        diag = self.ctrl.diagnostics(t, y, ref, c)  # c before the update, as heli_2dof.sim.record
+        values = list(diag.values())
+        if all_finite(values):
+            if self._diag_msg is None or len(self._diag_msg.name) != len(values):
+                self._diag_msg = m.named_values(ns, diag)
+            else:
+                m.set_stamp(self._diag_msg.header.stamp, ns)
+                self._diag_msg.position = [float(v) for v in values]
+            self.state_pub.publish(self._diag_msg)
 
     def _counters(self) -> dict[str, object]:
         return dict(self.counts, pending_gain_changes=len(self._pending))
@@ -428,9 +461,17 @@ class ControllerNode(Node):
         self.status.close()
 
 
+def adaptive_node() -> ControllerNode:
+    return ControllerNode(ADAPTIVE)
+
+
+def lqr_node() -> ControllerNode:
+    return ControllerNode(LQR)
+
+
 def adaptive_main() -> None:
-    node_main(lambda: ControllerNode(ADAPTIVE))
+    node_main(adaptive_node)
 
 
 def lqr_main() -> None:
-    node_main(lambda: ControllerNode(LQR))
+    node_main(lqr_node)

@@ -28,6 +28,7 @@ from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
+    QOS_OUT,
     QOS_STATUS,
     ROS_BUILTIN_PARAMS,
     all_finite,
@@ -35,6 +36,7 @@ from heli_2dof.ros.nodes.common import (
     node_main,
     parse_voltage,
 )
+from heli_2dof.ros.rt import REALTIME_KEYS, REALTIME_SPECS, settings_from
 from heli_2dof.sim.record import FAULT_STATE_RATE_HZ
 from heli_faults.faults import faultset_from_config
 
@@ -50,12 +52,15 @@ class FaultInjectorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        unknown = sorted(k for k in explicit_overrides(self) if not k.startswith(PREFIX) and k not in ROS_BUILTIN_PARAMS)
+        unknown = sorted(k for k in explicit_overrides(self)
+                         if not k.startswith(PREFIX) and k not in ROS_BUILTIN_PARAMS and k not in REALTIME_KEYS)
         if unknown:
             raise ConfigError(f"{SECTION}: unknown parameter {unknown[0]!r}; valid parameters are "
-                              "faults.<name>.<key> (see heli_faults.faults)")
-        values = declare(self, (), dynamic_prefixes=(PREFIX,))
+                              f"faults.<name>.<key> (see heli_faults.faults) and {', '.join(REALTIME_KEYS)}")
+        values = declare(self, REALTIME_SPECS, dynamic_prefixes=(PREFIX,))
+        self.rt_settings = settings_from(SECTION, values)
         self.faults = faultset_from_config({k: v for k, v in values.items() if k.startswith(PREFIX)}, SECTION)
+        self._msg = m.voltage(0, (0.0, 0.0))  # built once, refilled per command
         self.commands = 0
         self.non_finite = 0
         self.resets = 0
@@ -63,7 +68,7 @@ class FaultInjectorNode(Node):
         self._next_fault_ns = 0
         self._last_active: tuple[str, ...] | None = None
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
         self.fault_pub = self.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
         self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, parse_voltage, self._on_command, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
@@ -88,7 +93,10 @@ class FaultInjectorNode(Node):
             self.get_logger().error(f"non-finite faulty command at t={t:.6f} s; applying 0 V",
                                     throttle_duration_sec=2.0)
             u_f = np.zeros(2)
-        self.pub.publish(m.voltage(ns, u_f))
+        msg = self._msg
+        m.set_stamp(msg.header.stamp, ns)
+        msg.effort[0], msg.effort[1] = float(u_f[0]), float(u_f[1])
+        self.pub.publish(msg)
         self.commands += 1
         if len(self.faults):
             active = tuple(self.faults.active(t))

@@ -23,7 +23,6 @@ sample n-1 has been applied, or when the state leaves its bounds, the plant publ
 from __future__ import annotations
 
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -36,10 +35,12 @@ from std_srvs.srv import Trigger
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.rt import DEFERRED, REALTIME_SPECS, LatencyHistogram, settings_from
 from heli_common.errors import ConfigError
 from heli_2dof.sim.loop import _bounds_message, control_period_ns, sample_time
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
+    QOS_OUT,
     QOS_STATUS,
     InputGuard,
     InputRejected,
@@ -61,8 +62,6 @@ MODES = ("lockstep", "realtime")
 TIMEOUT_ACTIONS = ("zero", "hold")
 #: Parameters that may be changed while the node runs (validated in the on-set callback).
 RUNTIME_PARAMS = ("command_timeout_s", "command_timeout_action", "run_label")
-#: Bounded history of latencies (s) used for the median / p99 in the diagnostics.
-LATENCY_HISTORY = 20000
 #: Publish times of the most recent samples, for latencies of late commands (real time).
 PUBLISH_RING = 1024
 AUTOSTART_POLL_S = 0.05
@@ -149,6 +148,27 @@ def node_specs() -> list[ParamSpec]:
     ]
 
 
+#: Arming of the real-time loop (docs/nodes.md, "Arming"): sample 0 is published again every
+#: period, the plant at rest, until ``arm_samples`` consecutive commands for it have arrived
+#: within one period each; only then does the plant step.
+ARMING_SPECS = (
+    ParamSpec("arm_samples", 50, "real time: consecutive periods in which the command for sample 0 must come back "
+              "before the loop engages (the plant holds at rest meanwhile); 0 = engage at once", True,
+              constraints="an integer in [0, 100000]"),
+    ParamSpec("arm_timeout_s", 30.0, "real time: wall time allowed for arming; then the run ends (arming_timeout)",
+              True, low=0.0, high=3600.0, constraints="in (0, 3600]"),
+)
+ARMING_DEFAULTS = {s.name: s.default for s in ARMING_SPECS}
+
+
+def _arming_settings(values: dict[str, Any]) -> dict[str, Any]:
+    checks = {
+        "arm_samples": lambda v: as_int(_k("arm_samples"), v, low=0, high=100000),
+        "arm_timeout_s": lambda v: as_float(_k("arm_timeout_s"), v, positive=True, high=3600.0),
+    }
+    return {name: checks[name](value) for name, value in values.items()}
+
+
 def _as_str(key: str, value: Any) -> str:
     # heli_common.validate has no string helper; same message style as its helpers.
     if not isinstance(value, str):
@@ -185,10 +205,6 @@ def _node_settings(values: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _fmt_ms(values: np.ndarray, q: float) -> str:
-    return f"{float(np.percentile(values, q)) * 1e3:.3f}" if values.size else "n/a"
-
-
 class PlantSim(Node):
     """The plant node.  Counters are attributes (``steps``, ``command_timeouts``,
     ``deadline_misses``, ``stale_commands``, ``latencies_s``, ``guard.rejected``) for tests."""
@@ -201,14 +217,19 @@ class PlantSim(Node):
         # declare_parameter would otherwise answer first, in its own words).
         plant_from_config({k: v for k, v in overrides.items() if k in PLANT_KEYS})
         _node_settings({k: v for k, v in overrides.items() if k in NODE_DEFAULTS})
+        _arming_settings({k: v for k, v in overrides.items() if k in ARMING_DEFAULTS})
         # The default of `centripetal` is the form of the chosen parameter set, so that
         # passing the declared value to plant_from_config equals leaving it out.
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
-        values = declare(self, plant_specs(centripetal) + node_specs())
+        values = declare(self, plant_specs(centripetal) + node_specs() + list(ARMING_SPECS) + list(REALTIME_SPECS))
+        self.rt_settings = settings_from(NODE_NAME, values)
+        for name, value in _arming_settings({k: values[k] for k in ARMING_DEFAULTS}).items():
+            setattr(self, name, value)
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
         for name, value in _node_settings({k: values[k] for k in NODE_DEFAULTS}).items():
             setattr(self, name, value)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        DEFERRED.closer = True  # this process's deferred work runs when the loop has closed
 
         # Sampling exactly as run_sampled.
         self.period_ns = control_period_ns(self.plant.control_rate_hz)
@@ -221,7 +242,8 @@ class PlantSim(Node):
         self.k = 0  # index of the sample published last (the one awaiting its command)
         self.started = False
         self.finished = False
-        self.status = "waiting"  # waiting | running | completed | state_bounds | non_finite | interrupted
+        # waiting | arming | running | completed | state_bounds | non_finite | arming_timeout | interrupted
+        self.status = "waiting"
         self.message = ""
         self._last_pub_ns: int | None = None
         self._last_pub_wall = 0.0
@@ -242,10 +264,21 @@ class PlantSim(Node):
         self.deadline_misses = 0
         self.stale_commands = 0
         self.non_finite = 0
-        self.latencies_s: deque[float] = deque(maxlen=LATENCY_HISTORY)
+        self.latencies = LatencyHistogram()  # O(1) per sample; percentiles in the 1 s status
+        # Arming (real time): periods whose ping (sample 0 again) came back in time, in a row.
+        self.arm_ok = 0
+        self.arm_pings = 0
+        self.arm_s: float | None = None
+        self._arm_answered = False
+        self._arm_pub_wall = 0.0
+        self._arm_start = 0.0
+        self._arm_latency_max = 0.0
+        # The sample's messages, built once and refilled in place (hot path).
+        self._clock_msg = m.clock(0)
+        self._state_msg = m.joint_state(0, (0.0, 0.0), (0.0, 0.0))
 
-        self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
-        self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_LOOP) if self.publish_clock else None
+        self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
+        self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
         self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
         self._cmd_sub = self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP)
         self.input_topic = self._cmd_sub.topic_name
@@ -342,9 +375,51 @@ class PlantSim(Node):
             return True
         if self.mode == "lockstep":
             self._timeout_timer = self._wall_timer(self._timeout_check_period(), self._check_timeout)
+        elif self.arm_samples > 0:
+            self.status = "arming"
+            self._arm_start = self._arm_pub_wall = time.monotonic()
+            self.arm_pings = 1
+            self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_arm_tick)
         else:
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
         return True
+
+    # -- arming (real time) ------------------------------------------------------------------
+    def _on_arm_tick(self) -> None:
+        """One period of arming: count the ping answered in time, engage, give up or ping again."""
+        if self.finished:
+            return
+        now = time.monotonic()
+        self.arm_ok = self.arm_ok + 1 if self._arm_answered else 0
+        if self.arm_ok >= self.arm_samples:
+            self._engage(now)
+            return
+        if now - self._arm_start > self.arm_timeout_s:
+            self._finish("arming_timeout",
+                         f"arming timed out after {self.arm_timeout_s:g} s: the command for sample 0 came back within "
+                         f"one period ({self.h / self.real_time_factor * 1e3:g} ms) in at most {self.arm_ok} "
+                         f"consecutive of the {self.arm_samples} periods needed ({self.arm_pings} pings; slowest "
+                         f"answer {self._arm_latency_max * 1e3:.1f} ms); is {self.input_topic} connected and the "
+                         "machine fast enough for this rate?")
+            return
+        # Ping again: the same messages (same stamp, same state; the plant stays at rest).
+        self._arm_answered = False
+        self._arm_pub_wall = now
+        self.arm_pings += 1
+        if self._clock_pub is not None:
+            self._clock_pub.publish(self._sample_msgs[0])
+        self._state_pub.publish(self._sample_msgs[1])
+
+    def _engage(self, now: float) -> None:
+        """Armed: sample 0's command is here; step now and pace by the step timer from here on."""
+        self.arm_s = now - self._arm_start
+        self._drop_timer(self._step_timer)
+        self.status = "running"
+        self._wall_start = self._arm_pub_wall  # sample 0 as published last
+        self._ring_k[0], self._ring_t[0] = 0, self._arm_pub_wall
+        self.get_logger().info(f"armed after {self.arm_s:.3f} s ({self.arm_pings} pings): the loop is engaged")
+        self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
+        self._step(self._newest[1])
 
     # -- the loop --------------------------------------------------------------------------
     def _publish_sample(self) -> bool:
@@ -355,7 +430,12 @@ class PlantSim(Node):
             self.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
             return False
-        self._sample_msgs = (m.clock(ns), m.joint_state(ns, y[:2], y[2:]))
+        clk, st = self._clock_msg, self._state_msg
+        m.set_stamp(clk.clock, ns)
+        m.set_stamp(st.header.stamp, ns)
+        st.position[0], st.position[1] = float(y[0]), float(y[1])
+        st.velocity[0], st.velocity[1] = float(y[2]), float(y[3])
+        self._sample_msgs = (clk, st)
         self._resent_wall = None
         if self._clock_pub is not None:
             self._clock_pub.publish(self._sample_msgs[0])
@@ -406,8 +486,19 @@ class PlantSim(Node):
             if ns != self._last_pub_ns:
                 self.stale_commands += 1
                 return
-            self.latencies_s.append(rx - self._last_pub_wall)
+            self.latencies.add(rx - self._last_pub_wall)
             self._step(u)  # publishes sample k+1 right here: no timer in the loop
+            DEFERRED.run()
+            return
+        if self.status == "arming":
+            if ns == self._last_pub_ns:  # the answer to the newest ping
+                lat = rx - self._arm_pub_wall
+                self._arm_latency_max = max(self._arm_latency_max, lat)
+                if lat <= self.h / self.real_time_factor:
+                    self._arm_answered = True
+                self._newest = (ns, u, rx)
+            else:
+                self.stale_commands += 1
             return
         # realtime: keep the newest command (zero-order hold)
         if ns % self.period_ns or (self._newest is not None and ns <= self._newest[0]) or ns > self._last_pub_ns:
@@ -416,10 +507,11 @@ class PlantSim(Node):
         kc = ns // self.period_ns
         i = kc % PUBLISH_RING
         if self._ring_k[i] == kc:
-            self.latencies_s.append(rx - self._ring_t[i])
+            self.latencies.add(rx - self._ring_t[i])
         if ns == self._last_pub_ns:
             self._got_k = True
         self._newest = (ns, u, rx)
+        DEFERRED.run()  # the loop has closed for this sample: the idle time begins
 
     def _check_timeout(self) -> None:
         """Lockstep: no command stamped t_k for command_timeout_s of wall time -> step anyway."""
@@ -441,6 +533,8 @@ class PlantSim(Node):
         """Real time: advance one period with the newest command held."""
         if self.finished:
             return
+        if DEFERRED.queue:  # a sample whose command never came: do its deferred work now
+            DEFERRED.run()
         now = time.monotonic()
         if not self._got_k:
             self.deadline_misses += 1
@@ -467,11 +561,11 @@ class PlantSim(Node):
                 f"run completed: {self.steps} steps in {self._wall_end - self._wall_start:.3f} s wall")
         else:
             self.get_logger().error(f"run ended ({status}): {message}")
+        DEFERRED.run()
         self._publish_diagnostics()
 
     def counters(self) -> dict[str, str]:
         """The values of the ``heli/plant_sim`` status."""
-        lat = np.fromiter(self.latencies_s, dtype=float)
         wall = None
         if self._wall_start is not None:
             wall = (self._wall_end if self._wall_end is not None else time.monotonic()) - self._wall_start
@@ -484,9 +578,13 @@ class PlantSim(Node):
             "deadline_misses": str(self.deadline_misses),
             "stale_commands": str(self.stale_commands),
             "non_finite": str(self.non_finite),
-            "latency_median_ms": _fmt_ms(lat, 50),
-            "latency_p99_ms": _fmt_ms(lat, 99),
+            "latency_median_ms": self.latencies.percentile_ms(50),
+            "latency_p99_ms": self.latencies.percentile_ms(99),
+            "latency_max_ms": self.latencies.max_ms(),
             "state": self.status,
+            "arm_samples": str(self.arm_samples),
+            "arm_pings": str(self.arm_pings),
+            "arm_s": f"{self.arm_s:.3f}" if self.arm_s is not None else "n/a",
             "mode": self.mode,
             "samples": str(self.n),
             "wall_s": f"{wall:.3f}" if wall is not None else "n/a",
@@ -519,7 +617,7 @@ class PlantSim(Node):
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
-        if self.status in ("state_bounds", "non_finite", "interrupted"):
+        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout"):
             level, text = m.ERROR, self.status
         elif int(c["rejected_total"]) or self.command_timeouts or self.deadline_misses:
             level, text = m.WARN, f"{self.status}: timeouts/deadline misses/rejected inputs"

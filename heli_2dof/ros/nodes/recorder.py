@@ -62,6 +62,14 @@ SPECS = (
               constraints=f"one of: {', '.join(COMPRESSIONS)}"),
     ParamSpec("overwrite", False, "replace an existing bag at `bag`", read_only=True),
 )
+#: Loss accounting and the end of a recording (docs/bags.md, "Losses").
+LOSS_SPECS = (
+    ParamSpec("control_rate_hz", 0.0, "the loop's sample rate, Hz: on a per-sample topic, a stamp more than one "
+              "period after the previous one counts the samples in between as missing (gaps_<topic>); "
+              "0 = gaps not counted", read_only=True, low=0.0, high=1e6, constraints=">= 0, <= 1e6"),
+    ParamSpec("stop_grace_s", 3.0, "after SIGINT/SIGTERM, keep recording up to this long (wall s) until the run's "
+              "final heli/run status is in the bag", read_only=True, low=0.0, high=60.0, constraints="in [0, 60]"),
+)
 
 
 def cdr_stamp_ns(data: bytes | bytearray | memoryview) -> int:
@@ -97,13 +105,16 @@ def _check_topics(value: Any) -> list[str]:
 class Recorder(Node):
     """Subscribe (raw) to the configured topics and write them to one bag."""
 
+    #: In a component container the recorder closes after the other nodes (their final status).
+    close_last = True
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NAME, **kwargs)
         self._dedup: set[str] = set()
         self._bag: BagWriter | None = None
         self._subs: list[tuple[Any, str]] = []
         self.exit_code = 0
-        p = declare(self, SPECS)
+        p = declare(self, SPECS + LOSS_SPECS)
         bag = p["bag"]
         if not isinstance(bag, str) or not bag.strip():
             raise ConfigError(f"{NAME}.bag: expected a bag directory path")
@@ -111,6 +122,9 @@ class Recorder(Node):
         self._flush_ns = int(round(as_float(f"{NAME}.flush_period_s", p["flush_period_s"], positive=True) * _NS))
         compression = as_choice(f"{NAME}.compression", p["compression"], COMPRESSIONS)
         overwrite = as_bool(f"{NAME}.overwrite", p["overwrite"])
+        rate = as_float(f"{NAME}.control_rate_hz", p["control_rate_hz"], nonnegative=True, high=1e6)
+        self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
+        self.stop_grace_s = as_float(f"{NAME}.stop_grace_s", p["stop_grace_s"], nonnegative=True, high=60.0)
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type
@@ -136,8 +150,17 @@ class Recorder(Node):
         # Loop topics carry one message per sample: a repeat of the last stamp is a lockstep
         # resend (docs/nodes.md) and is recorded once.
         self._dedup = {name for topic, name in plan if topic in _LOOP_TOPICS}
+        self._diag_topic = next((name for topic, name in plan if topic == tp.DIAGNOSTICS), None)
         self._last_stamp: dict[str, int] = {}
         self.duplicates = 0
+        # Losses per topic: samples missing between consecutive stamps of a per-sample topic
+        # (gaps), and messages the middleware reports lost before they reached this reader
+        # (the subscription's message_lost event: a writer's history overwritten, ...).
+        self.gaps: Counter[str] = Counter()
+        self.lost: Counter[str] = Counter()
+        self.lost_supported = True
+        self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
+        self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
                               custom_data={"recorder": "heli_2dof"}, recorder=RECORDER)
         try:
@@ -145,17 +168,63 @@ class Recorder(Node):
                 self._bag.add_topic(name, tp.TYPES[topic],
                                     qos=_QOS_STATUS_YAML if topic in _STATUS_TOPICS else _QOS_LOOP_YAML)
             for topic, name in plan:
-                sub = self.create_subscription(message_class(tp.TYPES[topic]), topic, self._callback_for(name),
-                                               QOS_RECORD, raw=True)
+                sub = self._subscribe(topic, name)
                 self._subs.append((sub, name))
         except BaseException:
             self.close()
             raise
         self.status = StatusReporter(self, self.inputs, lambda: {
             "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
-            "bag": str(self._bag.path if self._bag is not None else bag)})
+            **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
+            warn_keys=("gaps_total", "lost_total"))
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
+
+    def _subscribe(self, topic: str, name: str):
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        def on_lost(info) -> None:
+            self.lost[name] += int(info.total_count_change)
+
+        kind = message_class(tp.TYPES[topic])
+        try:
+            return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True,
+                                            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+        except Exception as exc:  # noqa: BLE001 - an RMW without the message_lost event
+            if "message_lost" not in str(exc) and "UnsupportedEvent" not in exc.__class__.__name__:
+                raise
+            self.lost_supported = False
+            return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True)
+
+    def loss_counters(self) -> dict[str, str]:
+        """``gaps_<topic>`` and ``lost_<topic>`` per recorded topic, and their totals."""
+        out: dict[str, str] = {}
+        for _sub, name in self._subs:
+            key = name.replace("/", "_")
+            out[f"gaps_{key}"] = str(self.gaps[name]) if self.period_ns and name in self._dedup else "n/a"
+            out[f"lost_{key}"] = str(self.lost[name]) if self.lost_supported else "n/a"
+        out["gaps_total"] = str(sum(self.gaps.values())) if self.period_ns else "n/a"
+        out["lost_total"] = str(sum(self.lost.values())) if self.lost_supported else "n/a"
+        return out
+
+    def _loss_metadata(self) -> dict[str, str]:
+        """The loss counters for the bag's ``custom_data`` (``loss.<topic>.gaps|lost``)."""
+        out = {"loss.period_ns": str(self.period_ns) if self.period_ns else "n/a"}
+        for _sub, name in self._subs:
+            out[f"loss.{name}.gaps"] = str(self.gaps[name]) if self.period_ns and name in self._dedup else "n/a"
+            out[f"loss.{name}.lost"] = str(self.lost[name]) if self.lost_supported else "n/a"
+        return out
+
+    def linger(self) -> bool:
+        """After a stop request: keep spinning until the run's heli/run status is recorded
+        (at most ``stop_grace_s``).  Called by ``run_nodes`` between callbacks."""
+        import time
+
+        if self.run_final_seen or self._bag is None or not self.counts:
+            return False  # the run has ended, or nothing was recorded: nothing to wait for
+        if self._stop_at is None:
+            self._stop_at = time.monotonic()
+        return time.monotonic() - self._stop_at < self.stop_grace_s
 
     def _callback_for(self, name: str):
         def callback(data: bytes) -> None:
@@ -168,9 +237,15 @@ class Recorder(Node):
             return
         try:
             t = cdr_stamp_ns(data)
-            if name in self._dedup and self._last_stamp.get(name) == t:
-                self.duplicates += 1  # a lockstep sample published again (plant_sim resend)
-                return
+            if name in self._dedup:
+                last = self._last_stamp.get(name)
+                if last == t:
+                    self.duplicates += 1  # a sample published again (lockstep resend, arming ping)
+                    return
+                if self.period_ns and last is not None and t > last + self.period_ns:
+                    self.gaps[name] += (t - last) // self.period_ns - 1
+            elif name == self._diag_topic and b"heli/run" in data:
+                self.run_final_seen = True
             self._last_stamp[name] = t
             bag.write_serialized(name, data, t)
         except (ValueError, BagError) as exc:
@@ -209,12 +284,16 @@ class Recorder(Node):
         self._bag = bag  # _record() writes while draining
         try:
             self._drain()
+            bag.set_custom_data(self._loss_metadata())
         finally:
             self._bag = None
             bag.close()
         total = sum(self.counts.values())
         rejected = sum(self.guard.rejected.values()) if hasattr(self, "guard") else 0
         text = f"closed {bag.path}: {total} messages" + (f", {rejected} rejected" if rejected else "")
+        missing = sum(self.gaps.values()) + sum(self.lost.values())
+        if missing:
+            text += f"; {missing} lost or missing (gaps {dict(self.gaps)}, lost {dict(self.lost)})"
         if self.context.ok():
             self.get_logger().info(text)
         else:  # shut down already: the logger would complain that /rosout is gone

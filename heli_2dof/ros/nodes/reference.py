@@ -21,8 +21,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.ros.nodes.common import QOS_LOOP, InputRejected, ParamSpec, all_finite, declare, node_main
+from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, InputRejected, ParamSpec, all_finite, declare, node_main
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, explicit_overrides
+from heli_2dof.ros.rt import REALTIME_KEYS, REALTIME_SPECS, settings_from
 from heli_reference.references import REFERENCE_TYPES, reference_from_config
 from rclpy.node import Node
 
@@ -67,14 +68,17 @@ class ReferenceNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        values = declare(self, SPECS)
+        values = declare(self, SPECS + REALTIME_SPECS)
+        self.rt_settings = settings_from(SECTION, values)
         given = explicit_overrides(self)
-        cfg = {k: values[k] for k in values if k in given or k == "type"}
+        cfg = {k: values[k] for k in values if (k in given or k == "type") and k not in REALTIME_KEYS}
         self.reference = reference_from_config(cfg, SECTION)
         self.published = 0
         self.non_finite = 0
+        self._msg = m.reference(0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+        self._point = self._msg.points[0]
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_LOOP)
+        self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         self.inputs.subscribe(ClockMsg, tp.CLOCK, parse_clock, self._on_clock, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         self.get_logger().info(f"reference {self.reference!r}")
@@ -89,7 +93,12 @@ class ReferenceNode(Node):
             self.non_finite += 1
             self.get_logger().error(f"non-finite reference at t={t:.6f} s; not published", throttle_duration_sec=2.0)
             return
-        self.pub.publish(m.reference(ns, yd, yd_dot, yd_ddot))
+        msg, p = self._msg, self._point  # built once, refilled per sample
+        m.set_stamp(msg.header.stamp, ns)
+        p.positions = [float(yd[0]), float(yd[1])]
+        p.velocities = [float(yd_dot[0]), float(yd_dot[1])]
+        p.accelerations = [float(yd_ddot[0]), float(yd_ddot[1])]
+        self.pub.publish(msg)
         self.published += 1
 
     def close(self) -> None:

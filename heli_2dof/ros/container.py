@@ -1,0 +1,102 @@
+"""``heli_container``: several heli_2dof nodes in one process, on one executor.
+
+Like ``rclcpp_components``' component container: the nodes keep their names, parameters
+(each reads its own ``<node>: ros__parameters`` section of the same ``--params-file``),
+topics and services, but share one process, one DDS participant and one
+``EventsExecutor`` thread.  A message between two composed nodes still goes through the
+RMW (rclpy has no intra-process transport), but without a process switch and a wake-up of
+another executor; on this project's 2-core machine a JointState hop costs about 40 us
+composed against about 240 us between processes (benchmarks/loop.py measures the loop).
+
+    heli_container --nodes plant_sim,reference,fault_injector,adaptive_controller \\
+        --ros-args --params-file config/realtime.yaml
+
+Every node still runs alone with ``ros2 run heli_2dof <node>``; ``heli run`` composes the
+critical path (plant_sim, reference, fault_injector, the controller) by default and keeps
+the recorder in its own process, off the loop's thread (``heli run --compose``).
+
+The real-time settings of :mod:`heli_2dof.ros.rt` are process-wide here: the strictest of
+the composed nodes' settings applies to the whole container (docs/nodes.md, "Real time").
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from rclpy.node import Node
+
+#: The executables that can be composed, and how each is built.
+COMPONENTS: dict[str, str] = {
+    "plant_sim": "heli_2dof.ros.nodes.plant_sim:PlantSim",
+    "reference": "heli_2dof.ros.nodes.reference:ReferenceNode",
+    "fault_injector": "heli_2dof.ros.nodes.fault_injector:FaultInjectorNode",
+    "adaptive_controller": "heli_2dof.ros.nodes.controllers:adaptive_node",
+    "lqr_controller": "heli_2dof.ros.nodes.controllers:lqr_node",
+    "recorder": "heli_2dof.ros.nodes.recorder:Recorder",
+}
+#: The critical path plant -> controller -> fault_injector -> plant, plus the reference.
+LOOP_NODES = ("plant_sim", "reference", "fault_injector")
+EXECUTABLE = "heli_container"
+#: Without --nodes: the loop with the adaptive controller (the recorder stays separate).
+DEFAULT_NODES = (*LOOP_NODES, "adaptive_controller")
+
+
+def factory(name: str) -> Callable[[], Node]:
+    """The constructor of component ``name``; ``ValueError`` naming the accepted ones."""
+    import importlib
+
+    if name not in COMPONENTS:
+        raise ValueError(f"--nodes: unknown node {name!r}; accepted: {', '.join(COMPONENTS)}")
+    module, attr = COMPONENTS[name].split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def parse_nodes(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ValueError("--nodes: expected a comma-separated list of node names, got an empty list")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"--nodes: {dup[0]!r} is listed twice")
+    if "adaptive_controller" in names and "lqr_controller" in names:
+        raise ValueError("--nodes: adaptive_controller and lqr_controller both answer /heli/joint_states; "
+                         "compose one of them")
+    for n in names:
+        factory(n)  # unknown names fail here, before rclpy starts
+    return names
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``heli_container``; exit status as a single node's (0, 1, 2)."""
+    from heli_2dof.ros import rt
+    from heli_2dof.ros.nodes.common import EXIT_BAD_INPUT, run_nodes
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros_args = argv[:i], argv[i:]
+    ap = argparse.ArgumentParser(prog=EXECUTABLE, description=__doc__.split("\n\n")[0])
+    ap.add_argument("--nodes", default=",".join(DEFAULT_NODES),
+                    help=f"comma-separated node names to compose: {', '.join(COMPONENTS)} "
+                         f"(default: {','.join(DEFAULT_NODES)})")
+    args = ap.parse_args(argv)
+    try:
+        names = parse_nodes(args.nodes)
+    except ValueError as exc:
+        print(f"{EXECUTABLE}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=rt.apply_to_process,
+                     restore_signals=False)
+
+
+def console_main() -> None:
+    from heli_2dof.ros.nodes.common import exit_quietly
+
+    exit_quietly(main())
+
+
+if __name__ == "__main__":
+    console_main()

@@ -1,0 +1,261 @@
+"""Real-time execution settings of the loop's processes (docs/nodes.md, "Real time").
+
+What ros2_control's controller manager exposes, as read-only node parameters of the
+critical-path nodes (plant_sim, reference, fault_injector, the controllers), declared from
+:data:`REALTIME_SPECS`:
+
+``rt_priority`` (int, 0 = the normal scheduler)
+    SCHED_FIFO priority 1..99 for every thread of the process (the executor's and the DDS
+    middleware's: a message is only as fast as the thread that receives it).
+``cpu_affinity`` (str, '' = unchanged)
+    the CPUs the process may run on, e.g. ``'1'`` or ``'0,1'``.
+``lock_memory`` (bool)
+    ``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault inside a control step.
+``gc`` (``manual`` | ``auto``)
+    ``manual`` (the default): the objects built at start-up are frozen (``gc.freeze``) and
+    automatic collection is off; the young generations are collected by a 1 s wall timer,
+    between callbacks, so a collection never runs inside a control step.  ``auto``: Python's
+    default.
+``rt_strict`` (bool)
+    what happens when the OS refuses a setting (no ``CAP_SYS_NICE`` / ``RLIMIT_RTPRIO``, an
+    ``RLIMIT_MEMLOCK`` too small, a CPU that does not exist): false (the default) logs one
+    warning naming the setting, the reason and the remedy, and runs without it; true ends
+    the node with status 1.
+
+In a component container (:mod:`heli_2dof.ros.container`) the settings are per process: the
+highest priority, the first non-empty affinity, and lock_memory / strict if any node asks
+for them apply to the whole container.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import gc
+import os
+from dataclasses import dataclass
+
+from heli_common.errors import ConfigError, HeliRunError
+from heli_common.validate import as_bool, as_choice, as_int
+
+from heli_2dof.ros.nodes.common import ParamSpec
+
+GC_MODES = ("manual", "auto")
+#: Wall period of the manual collection of the young generations.
+GC_PERIOD_S = 1.0
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+#: The real-time settings every critical-path node declares (one group, read-only).
+REALTIME_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("rt_priority", 0, "SCHED_FIFO priority of every thread of the process; 0 = the normal scheduler",
+              read_only=True, constraints="an integer in [0, 99]"),
+    ParamSpec("cpu_affinity", "", "CPUs the process may run on, e.g. '1' or '0,1'; '' = unchanged",
+              read_only=True, constraints="'' or comma-separated CPU numbers of this machine"),
+    ParamSpec("lock_memory", False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop", read_only=True),
+    ParamSpec("gc", "manual", "Python garbage collection: manual (frozen start-up objects, automatic collection "
+              "off, young generations collected each second between callbacks) or auto", read_only=True,
+              constraints="one of manual|auto"),
+    ParamSpec("rt_strict", False, "a real-time setting the OS refuses ends the node (status 1) instead of a warning",
+              read_only=True),
+)
+REALTIME_KEYS = tuple(s.name for s in REALTIME_SPECS)
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    priority: int = 0
+    affinity: tuple[int, ...] = ()
+    lock_memory: bool = False
+    gc: str = "manual"
+    strict: bool = False
+
+    def merge(self, other: "RealtimeSettings") -> "RealtimeSettings":
+        """The strictest of two (one process hosting two nodes)."""
+        gc_mode = "manual" if "manual" in (self.gc, other.gc) else "auto"
+        return RealtimeSettings(max(self.priority, other.priority), self.affinity or other.affinity,
+                                self.lock_memory or other.lock_memory, gc_mode, self.strict or other.strict)
+
+
+def parse_affinity(key: str, value) -> tuple[int, ...]:
+    if not isinstance(value, str):
+        raise ConfigError(f"{key}: expected a string of comma-separated CPU numbers (e.g. '1' or '0,1'), got {value!r}")
+    if not value.strip():
+        return ()
+    cpus = []
+    for part in value.split(","):
+        part = part.strip()
+        if not part.isdigit():
+            raise ConfigError(f"{key}: expected comma-separated CPU numbers (e.g. '1' or '0,1'), got {value!r}")
+        cpus.append(int(part))
+    n = os.cpu_count() or 1
+    bad = [c for c in cpus if c >= n]
+    if bad:
+        raise ConfigError(f"{key}: CPU {bad[0]} does not exist on this machine (CPUs 0..{n - 1}), got {value!r}")
+    return tuple(sorted(set(cpus)))
+
+
+def settings_from(node_name: str, values: dict) -> RealtimeSettings:
+    """Validate the :data:`REALTIME_SPECS` values of one node (``ConfigError`` naming the key)."""
+    k = f"{node_name}."
+    return RealtimeSettings(
+        priority=as_int(k + "rt_priority", values.get("rt_priority", 0), low=0, high=99),
+        affinity=parse_affinity(k + "cpu_affinity", values.get("cpu_affinity", "")),
+        lock_memory=as_bool(k + "lock_memory", values.get("lock_memory", False)),
+        gc=as_choice(k + "gc", values.get("gc", "manual"), GC_MODES),
+        strict=as_bool(k + "rt_strict", values.get("rt_strict", False)),
+    )
+
+
+class LatencyHistogram:
+    """Latencies in fixed 10 us bins up to 200 ms (and one overflow bin): O(1) per sample,
+    so the 1 s status costs a cumulative sum over the bins, not a sort of the history.
+
+    Percentiles are the upper edge of the bin that reaches the quantile (resolution 10 us),
+    over every sample of the run.
+    """
+
+    BIN_S = 1e-5
+    BINS = 20000
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        self._np = np
+        self.counts = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, seconds: float) -> None:
+        i = int(seconds / self.BIN_S) if seconds > 0.0 else 0
+        self.counts[i if i < self.BINS else self.BINS] += 1
+        self.n += 1
+        if seconds > self.max_s:
+            self.max_s = seconds
+
+    def percentile_ms(self, q: float) -> str:
+        if not self.n:
+            return "n/a"
+        i = int(self._np.searchsorted(self._np.cumsum(self.counts), q / 100.0 * self.n, side="left"))
+        if i >= self.BINS:
+            return f"{self.max_s * 1e3:.3f}"
+        return f"{min((i + 1) * self.BIN_S, self.max_s) * 1e3:.3f}"
+
+    def max_ms(self) -> str:
+        return f"{self.max_s * 1e3:.3f}" if self.n else "n/a"
+
+
+class Deferred:
+    """Work that must not delay the loop, run once the loop has closed for a sample.
+
+    A node calls :meth:`defer` for what is not on the critical path (the controller's
+    ``/heli/controller_state``).  In a process that hosts plant_sim (a container), plant_sim
+    is the ``closer``: it calls :meth:`run` once the command for its newest sample has come
+    back, i.e. at the start of the idle time before its next step, so the deferred work
+    never sits between a state and its command.  Without a closer in the process the work
+    runs at once (after the caller's own publications).  At most ``LIMIT`` items wait.
+    """
+
+    LIMIT = 64
+
+    def __init__(self) -> None:
+        from collections import deque
+
+        self.queue = deque()
+        self.closer = False
+        self.deferred = 0
+
+    def defer(self, fn, *args) -> None:
+        if not self.closer:
+            fn(*args)
+            return
+        self.queue.append((fn, args))
+        self.deferred += 1
+        if len(self.queue) > self.LIMIT:
+            self.run()
+
+    def run(self) -> None:
+        q = self.queue
+        while q:
+            fn, args = q.popleft()
+            fn(*args)
+
+
+#: This process's deferred work (one per process: composed nodes share it).
+DEFERRED = Deferred()
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
+def apply(s: RealtimeSettings, log=None) -> list[str]:
+    """Apply ``s`` to this process; returns the refusals (one line each, with the remedy).
+
+    ``strict`` turns a refusal into :class:`HeliRunError`.  ``log(text)`` receives each
+    refusal as a warning otherwise.
+    """
+    problems: list[str] = []
+    if s.affinity:
+        try:
+            for tid in _threads():
+                os.sched_setaffinity(tid, s.affinity)
+        except OSError as exc:
+            problems.append(f"cpu_affinity {','.join(map(str, s.affinity))}: refused by the OS ({exc.strerror})")
+    if s.priority:
+        try:
+            for tid in _threads():
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(s.priority))
+        except OSError as exc:
+            why = "not permitted" if exc.errno == errno.EPERM else exc.strerror
+            problems.append(f"rt_priority {s.priority}: SCHED_FIFO {why}; it needs CAP_SYS_NICE or an rtprio limit "
+                            f">= {s.priority} (ulimit -r, /etc/security/limits.conf); running at normal priority")
+    if s.lock_memory:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            problems.append(f"lock_memory: mlockall failed ({os.strerror(err)}); it needs CAP_IPC_LOCK or a memlock "
+                            "limit above the process size (ulimit -l); memory is not locked")
+    if s.gc == "manual":
+        gc.collect()
+        gc.freeze()  # start-up objects are never scanned again
+        gc.disable()
+    if problems:
+        if s.strict:
+            raise HeliRunError("real-time settings refused (rt_strict): " + "; ".join(problems))
+        for p in problems:
+            if log is not None:
+                log(p)
+    return problems
+
+
+def collect_young() -> None:
+    """The manual collection (generations 0 and 1), run between callbacks."""
+    gc.collect(1)
+
+
+def apply_to_process(nodes) -> None:
+    """``run_nodes``' hook: merge the nodes' ``rt_settings`` and apply them to this process.
+
+    Nodes without real-time settings (recorder, replay) leave the process as it is.  A
+    refusal under ``rt_strict`` raises :class:`HeliRunError` (the node exits 1).
+    """
+    merged = None
+    for node in nodes:
+        s = getattr(node, "rt_settings", None)
+        if s is not None:
+            merged = s if merged is None else merged.merge(s)
+    if merged is None:
+        return
+    first = nodes[0]
+    apply(merged, log=lambda text: first.get_logger().warning(text))
+    if merged.gc == "manual":
+        from heli_2dof.ros.nodes.common import wall_timer
+
+        first._heli_gc_timer = wall_timer(first, GC_PERIOD_S, collect_young)
+    first.get_logger().info(
+        f"real-time settings: priority {merged.priority or 'normal'}, "
+        f"affinity {','.join(map(str, merged.affinity)) or 'unchanged'}, "
+        f"memory {'locked' if merged.lock_memory else 'not locked'}, gc {merged.gc}")

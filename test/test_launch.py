@@ -1,0 +1,142 @@
+"""launch/heli.launch.py, started the way ``ros2 launch`` starts it.
+
+The ``launch`` and ``launch_ros`` packages are not in the virtual environment, so minimal
+stand-ins record what the launch description declares; the test then evaluates its
+OpaqueFunction with the launch arguments, and starts every ``launch_ros.actions.Node`` the
+way launch_ros does: ``<lib/heli_2dof/executable> <arguments> --ros-args --params-file FILE``,
+all in one process group, on the worker's private domain.  The run must be recorded from
+sample 0 (no start-up race), and a SIGINT to the group must end every process with 0.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import pytest
+
+from heli_2dof.ros import topics as tp
+from heli_bag import BagReader
+from test.test_cli import ROOT
+from test.test_nodes import poll
+
+LAUNCH_FILE = ROOT / "launch" / "heli.launch.py"
+
+
+class _Node:
+    def __init__(self, package, executable, arguments=(), parameters=(), **kwargs):
+        self.package, self.executable = package, executable
+        self.arguments, self.parameters, self.kwargs = list(arguments), list(parameters), kwargs
+
+    def cmd(self) -> list[str]:
+        exe = Path(sys.executable).parent / self.executable  # lib/heli_2dof with colcon; the venv's bin here
+        ros = ["--ros-args"] + [a for p in self.parameters for a in ("--params-file", p)]
+        return [str(exe), *self.arguments, *(ros if self.parameters else [])]
+
+
+class _Arg:
+    def __init__(self, name, default_value=None, choices=None, description=""):
+        self.name, self.default_value, self.choices = name, default_value, choices
+
+
+class _Opaque:
+    def __init__(self, function):
+        self.function = function
+
+
+class _Share:
+    def __init__(self, package):
+        self.package = package
+
+    def perform(self, _context):
+        return str(ROOT)  # the source tree has share/heli_2dof's layout: config/
+
+
+@pytest.fixture
+def launch_description(monkeypatch):
+    mods = {
+        "launch": types.SimpleNamespace(LaunchDescription=list),
+        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Arg, OpaqueFunction=_Opaque),
+        "launch_ros": types.SimpleNamespace(),
+        "launch_ros.actions": types.SimpleNamespace(Node=_Node),
+        "launch_ros.substitutions": types.SimpleNamespace(FindPackageShare=_Share),
+    }
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    spec = importlib.util.spec_from_file_location("heli_launch", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.generate_launch_description()
+
+
+def _evaluate(description, **given) -> list[_Node]:
+    args = {a.name: a for a in description if isinstance(a, _Arg)}
+    values = {name: (given.get(name, a.default_value) or "") for name, a in args.items()}
+    for name, a in args.items():
+        if a.choices and values[name] not in a.choices:
+            raise ValueError(f"{name}: {values[name]!r} not in {a.choices}")
+    opaque = [a for a in description if isinstance(a, _Opaque)]
+    assert len(opaque) == 1
+    return opaque[0].function(types.SimpleNamespace(launch_configurations=values))
+
+
+def test_launch_declares_mode_rate_and_composition(launch_description):
+    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    assert {"mode", "rate", "compose", "controller", "config", "bag", "duration", "rt_priority"} <= set(args)
+    assert args["mode"].choices == ["lockstep", "realtime"] and args["compose"].choices == ["loop", "none", "all"]
+
+
+@pytest.mark.parametrize("compose", ["loop", "none"])
+def test_launch_plans_the_processes(launch_description, tmp_path, compose):
+    nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), compose=compose)
+    exes = [n.executable for n in nodes]
+    assert exes[-1] == "heli_start" and nodes[-1].arguments == ["--controller", "adaptive_controller"]
+    if compose == "loop":
+        assert exes[:-1] == ["recorder", "heli_container"]
+        assert nodes[1].arguments == ["--nodes", "plant_sim,reference,fault_injector,adaptive_controller"]
+    else:
+        assert sorted(exes[:-1]) == sorted(["recorder", "plant_sim", "reference", "fault_injector",
+                                            "adaptive_controller"])
+
+
+def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path):
+    bag = tmp_path / "launched"
+    nodes = _evaluate(launch_description, bag=str(bag), mode="realtime", rate="250", duration="2")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    procs: list[tuple[_Node, subprocess.Popen, Path]] = []
+    first = None
+    try:
+        for i, n in enumerate(nodes):
+            log = tmp_path / f"{i}_{n.executable}.log"
+            with open(log, "wb") as fh:
+                p = subprocess.Popen(n.cmd(), env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     process_group=0 if first is None else first)
+            first = first or p.pid
+            procs.append((n, p, log))
+        logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
+        starter = procs[-1][1]
+        assert starter.wait(timeout=120) == 0, logs()
+        container_log = procs[1][2]
+        poll(lambda: "run completed" in container_log.read_text(errors="replace"), 120, lambda: logs())
+        time.sleep(1.5)  # the plant's final status repeats each second; the recorder has it
+        os.killpg(first, signal.SIGINT)  # Ctrl-C at the terminal of `ros2 launch`
+        time.sleep(0.2)
+        os.killpg(first, signal.SIGINT)  # and the one launch forwards
+        codes = {n.executable: p.wait(timeout=60) for n, p, _ in procs[:-1]}
+    finally:
+        for _, p, _ in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+    assert codes == {"recorder": 0, "heli_container": 0}, logs()
+    with BagReader(bag) as reader:
+        stamps = [t for _topic, t, _msg in reader.messages(tp.JOINT_STATES)]
+        runs = [st for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS) for st in msg.status if st.name == "heli/run"]
+    assert stamps == [k * 4_000_000 for k in range(500)], (len(stamps), stamps[:3])
+    assert {kv.key: kv.value for kv in runs[-1].values}["status"] == "completed"

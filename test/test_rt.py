@@ -1,0 +1,258 @@
+"""The real-time closed loop through the node graph (docs/nodes.md, "Real time").
+
+* the adaptive controller in real time, composed (heli run's default), at a rate with
+  margin: it must complete without divergence, record from sample 0 and arm first; the
+  assertions are on divergence and counters, not on latency, so that a loaded 2-core
+  machine under ``pytest -n 2`` cannot make it flake;
+* a double SIGINT to the process group of ``heli run`` (Ctrl-C at a terminal, then launch's
+  forwarded second one): every process exits 0 and the bag is complete;
+* the component container: several nodes in one process, bad ``--nodes`` exit 2;
+* the real-time settings: validated with one-line errors, refused settings warn.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from heli_2dof.ros import topics as tp
+from heli_bag import BagReader
+from test.test_cli import PAPER, ROOT
+from test.test_nodes import _alive, _children, poll
+
+UP_TIMEOUT_S = 60.0
+
+
+def _plant_status(bag: Path) -> dict[str, str]:
+    last: dict[str, str] = {}
+    with BagReader(bag) as reader:
+        for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS):
+            for st in msg.status:
+                if st.name == "heli/plant_sim":
+                    last = {kv.key: kv.value for kv in st.values}
+    return last
+
+
+def _run_status(bag: Path) -> dict[str, str]:
+    last: dict[str, str] = {}
+    with BagReader(bag) as reader:
+        for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS):
+            for st in msg.status:
+                if st.name == "heli/run":
+                    last = {kv.key: kv.value for kv in st.values}
+    return last
+
+
+def _state_stamps(bag: Path) -> list[int]:
+    with BagReader(bag) as reader:
+        return [t for _topic, t, _msg in reader.messages(tp.JOINT_STATES)]
+
+
+def heli(*args, timeout=900):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env)
+
+
+def test_realtime_adaptive_graph_completes_armed_from_sample_0(tmp_path):
+    """config/realtime.yaml (adaptive, per-axis Nussbaum) through the composed graph in real
+    time at 250 Hz: a quarter of the design's 1 kHz, so a loaded machine has margin."""
+    bag = tmp_path / "rt"
+    r = heli("run", "--realtime", "--rate", "250", "--duration", "3", "--bag", str(bag))
+    assert r.returncode == 0, r.stdout + r.stderr
+    ps, run = _plant_status(bag), _run_status(bag)
+    assert run["status"] == "completed", run
+    assert ps["state"] == "completed" and ps["mode"] == "realtime", ps
+    n = 3 * 250
+    assert int(ps["steps"]) == n and int(ps["samples"]) == n, ps
+    assert int(ps["non_finite"]) == 0
+    # Armed before the first step: the command for sample 0 came back arm_samples times in a row.
+    assert int(ps["arm_pings"]) >= int(ps["arm_samples"]) == 50, ps
+    assert ps["arm_s"] != "n/a"
+    # Recorded from sample 0, every sample once (the arming pings repeat sample 0: recorded once).
+    stamps = _state_stamps(bag)
+    assert stamps[0] == 0
+    assert stamps == [k * 4_000_000 for k in range(n)], (len(stamps), stamps[:3], stamps[-3:])
+    # Latency is reported; the misses are counted (no bound here: the machine may be loaded).
+    assert float(ps["latency_median_ms"]) > 0.0
+    assert 0 <= int(ps["deadline_misses"]) <= n
+
+
+def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_complete_bag(tmp_path):
+    bag = tmp_path / "sigint"
+    log = tmp_path / "heli_run.log"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
+                                 "--controller", "lqr", "--realtime", "--rate", "200", "--duration", "60",
+                                 "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
+                                 "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
+                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)  # its own process group, as a terminal's job
+    kids: dict[int, str] = {}
+    try:
+        def up() -> bool:
+            assert proc.poll() is None, log.read_text(errors="replace")
+            kids.update(_children(proc.pid))
+            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))  # progress lines, every 5 s
+            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
+
+        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: every process of the group
+        time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)  # and a second one while they close
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    out = log.read_text(errors="replace")
+    assert rc == 130, out
+    assert "terminate called" not in out and "Traceback" not in out, out
+    line = [ln for ln in out.splitlines() if "exit status of each process" in ln]
+    assert line, out
+    statuses = dict(item.rsplit(" ", 1) for item in line[-1].split(": ", 2)[-1].split(", "))
+    assert statuses == {"recorder": "0", "loop": "0"}, line
+    assert not [pid for pid, st in kids.items() if _alive(pid, st)]
+    # A complete bag: metadata, readable to the end, the run's status, from sample 0.
+    assert (bag / "metadata.yaml").is_file()
+    assert _run_status(bag)["status"] == "interrupted"
+    stamps = _state_stamps(bag)
+    assert stamps[0] == 0 and len(stamps) > 200
+    assert stamps == [k * 5_000_000 for k in range(len(stamps))]
+
+
+def test_container_rejects_bad_node_lists_in_one_line():
+    for nodes, expect in (("plant_sim,bogus", "unknown node 'bogus'"), ("plant_sim,plant_sim", "listed twice"),
+                          ("adaptive_controller,lqr_controller", "compose one of them"), (",", "empty list")):
+        r = subprocess.run([sys.executable, "-m", "heli_2dof.ros.container", "--nodes", nodes], capture_output=True,
+                           text=True, timeout=120, cwd=ROOT)
+        assert r.returncode == 2, (nodes, r.stderr)
+        assert expect in r.stderr and len(r.stderr.strip().splitlines()) == 1, (nodes, r.stderr)
+
+
+def test_container_names_a_bad_parameter_of_a_composed_node(tmp_path):
+    params = tmp_path / "p.yaml"
+    params.write_text("plant_sim:\n  ros__parameters:\n    rt_priority: 120\n")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.ros.container", "--nodes", "plant_sim,reference",
+                        "--ros-args", "--params-file", str(params)], capture_output=True, text=True, timeout=120,
+                       cwd=ROOT, env=env)
+    assert r.returncode == 2, r.stderr
+    assert "plant_sim.rt_priority" in r.stderr and "[0, 99]" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize(("args", "expect"), [
+    (["--rt-priority", "100"], "--rt-priority: expected an integer in [0, 99], got 100"),
+    (["--cpu-affinity", "0,x"], "--cpu-affinity: expected comma-separated CPU numbers"),
+    (["--cpu-affinity", "4096"], "--cpu-affinity: CPU 4096 does not exist"),
+])
+def test_heli_run_rejects_bad_realtime_settings(tmp_path, args, expect):
+    r = heli("run", "--realtime", "--duration", "1", "--bag", str(tmp_path / "b"), *args, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert expect in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_realtime_settings_refused_by_the_os_warn_or_fail(monkeypatch):
+    from heli_2dof.ros import rt
+    from heli_common.errors import HeliRunError
+
+    def refuse(*_a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(rt.os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(rt.gc, "freeze", lambda: None)
+    monkeypatch.setattr(rt.gc, "disable", lambda: None)
+    warned: list[str] = []
+    problems = rt.apply(rt.RealtimeSettings(priority=50, gc="auto"), log=warned.append)
+    assert len(problems) == 1 and warned == problems
+    assert "rt_priority 50: SCHED_FIFO not permitted" in problems[0] and "CAP_SYS_NICE" in problems[0]
+    with pytest.raises(HeliRunError, match="rt_strict"):
+        rt.apply(rt.RealtimeSettings(priority=50, gc="auto", strict=True))
+
+
+def test_realtime_settings_merge_to_the_strictest():
+    from heli_2dof.ros.rt import RealtimeSettings, settings_from
+
+    a = settings_from("plant_sim", {"rt_priority": 10, "cpu_affinity": "0", "gc": "auto"})
+    b = settings_from("reference", {"rt_priority": 40, "lock_memory": True})
+    m = a.merge(b)
+    assert m == RealtimeSettings(priority=40, affinity=(0,), lock_memory=True, gc="manual", strict=False)
+
+
+def test_latency_histogram_percentiles():
+    from heli_2dof.ros.rt import LatencyHistogram
+
+    h = LatencyHistogram()
+    assert h.percentile_ms(99) == "n/a"
+    for _ in range(990):
+        h.add(0.000_205)  # bin 20: (200, 210] us
+    for _ in range(10):
+        h.add(0.004)
+    assert h.percentile_ms(50) == "0.210"
+    assert h.percentile_ms(99) == "0.210"  # 990 of 1000 at or below 210 us
+    assert h.percentile_ms(100) == "4.000"
+    h.add(1.0)  # beyond the last bin: the exact maximum
+    assert h.max_ms() == "1000.000" and h.percentile_ms(100) == "1000.000"
+
+
+def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path):
+    """Stamps 0..49 ms at 1 kHz with samples 10-12 and 30 left out and sample 20 sent twice:
+    4 missing on that topic (not 5: a repeat is not a loss), 0 lost, in the status, in the
+    bag's metadata and in `heli bag info`."""
+    import uuid
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.duration import Duration
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.recorder import Recorder
+    from heli_bag.info import bag_info, format_info, losses
+
+    js = "/heli/joint_states"
+    topic = f"/test_rt_{os.getpid()}_{uuid.uuid4().hex[:8]}/joint_states"
+    bag = tmp_path / "gaps"
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    pub_node = rclpy.create_node("test_rt_gap_publisher", context=context)
+    node = Recorder(context=context, cli_args=["--ros-args", "-r", f"{js}:={topic}"], parameter_overrides=[
+        Parameter("bag", value=str(bag)), Parameter("topics", value=[js]), Parameter("control_rate_hz", value=1000.0)])
+    try:
+        pub = pub_node.create_publisher(JointState, topic, QOS_RECORD)
+        deadline = time.monotonic() + 10.0
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        sent = [k for k in range(50) if k not in (10, 11, 12, 30)]
+        sent.insert(sent.index(20) + 1, 20)
+        for k in sent:
+            pub.publish(m.joint_state(k * 1_000_000, [0.0, 0.0], [0.0, 0.0]))
+        assert pub.wait_for_all_acked(Duration(seconds=5.0))
+        node.close()  # never spun: every message comes from the drain, in order
+        counters = node.loss_counters()
+    finally:
+        node.close()
+        node.destroy_node()
+        pub_node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    key = topic.replace("/", "_")
+    assert counters[f"gaps_{key}"] == "4" and counters["gaps_total"] == "4", counters
+    assert counters[f"lost_{key}"] in ("0", "n/a") and node.duplicates == 1
+    info = bag_info(bag)
+    assert losses(info["custom_data"])[topic]["gaps"] == "4"
+    assert info["custom_data"]["loss.period_ns"] == "1000000"
+    assert f"Topic: {topic} | Missing (stamp gaps): 4" in format_info(info)
+    with BagReader(bag) as reader:
+        assert len(list(reader.messages([topic]))) == 46  # 47 sent: the repeat is recorded once
