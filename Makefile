@@ -1,6 +1,6 @@
 # heli_2dof: `make demo` runs the paper's experiment (continuous time), its comparison report,
-# a 200-scenario campaign of the sampled-data design at 1 kHz and the paper's experiment through
-# the node graph; `make test` runs the test suite,
+# a 200-scenario campaign of the sampled-data design at 1 kHz, the experiment through the node
+# graph in lockstep and a real-time run of the graph; `make test` runs the test suite,
 # `make colcon-check` builds the package with colcon and finds its executables the way
 # `ros2 run` does.  All create .venv on first use.
 PYTHON ?= python3
@@ -25,7 +25,12 @@ $(STAMP): requirements.txt requirements-test.txt setup.py
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+# The node-graph step: lockstep through the composed graph.  The default is the sampled-data
+# design at 1 kHz (7000 steps per run); GRAPH_CONFIG=config/paper.yaml GRAPH_RATE=10000 runs the
+# paper's gains at the 10 kHz they need when sampled (ten times the steps: several minutes).
 GRAPH_DURATION ?= 7
+GRAPH_CONFIG ?= config/realtime.yaml
+GRAPH_RATE ?= 1000
 
 SWEEP_OUT ?= out/sweep
 
@@ -33,7 +38,8 @@ demo: $(STAMP)
 	$(BIN)/heli paper --out $(OUT)
 	$(BIN)/heli analyze $(OUT)/bags/*/ --report $(OUT)/report
 	$(BIN)/heli sweep --config config/realtime.yaml --scenarios 200 --seed 0 --rate 1000 --out $(SWEEP_OUT) --overwrite
-	$(BIN)/heli paper --graph --rate 10000 --duration $(GRAPH_DURATION) --out $(OUT)/graph
+	$(BIN)/heli paper --graph --config $(GRAPH_CONFIG) --rate $(GRAPH_RATE) --duration $(GRAPH_DURATION) --out $(OUT)/graph
+	$(BIN)/heli run --realtime --rate 500 --duration 5 --bag $(OUT)/realtime --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadfile test

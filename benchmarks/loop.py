@@ -14,8 +14,11 @@ per node, Fast DDS over loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a
 2. Real time at 500 Hz and 1 kHz: latency from publishing a state to the applied command
    stamped with it reaching the plant (median / p99, plant diagnostics), deadline-miss rate
    (``deadline_misses / steps``), and CPU per node.
-3. 1 and 2 for each rclpy executor the nodes can use (``HELI_EXECUTOR`` = single | multi |
-   events, read by ``heli_2dof.ros.nodes.common.run_node``), side by side, with ratios to single.
+3. 1 and 2 for each variant ``<executor>/<compose>``, side by side, with ratios to the first:
+   the rclpy executor (``HELI_EXECUTOR`` = single | multi | events, read by
+   ``heli_2dof.ros.nodes.common.run_nodes``; default events) and ``heli run --compose``
+   (none = one process per node, loop = the loop's four nodes in one heli_container process;
+   default: both).
 
 CPU per node: ``utime + stime`` from ``/proc/<pid>/stat`` of each child, sampled when the
 plant is started, when the supervisor sees the end of the run (``heli/run``) and just before
@@ -74,10 +77,13 @@ PAPER_YAML = REPO / "config" / "paper.yaml"
 CONTROLLER = "lqr"
 CTRL_NODE = launcher.CONTROLLER_NODE[CONTROLLER]
 NODES = ("plant_sim", "reference", CTRL_NODE, "fault_injector", "recorder")
+#: Processes whose CPU is shown: one per node (compose none) or the loop's container and the recorder.
+NAMES = ["plant_sim", "reference", CTRL_NODE, "fault_injector", "loop", "recorder"]
 LOCKSTEP_TIMEOUT_S = 2.0
 LOCKSTEP_BUDGET_PER_SIM_S = 4.0
 REALTIME_BUDGET_PER_SIM_S = 2.0
-GOAL_LOCKSTEP_RTF = 1.0
+GOAL_LOCKSTEP_RTF = 1.0  # one process per node (issue 9's acceptance)
+GOAL_LOCKSTEP_RTF_COMPOSED = 3.0  # the loop composed in one process
 GOAL_RT_P99_MS = 1.0
 GOAL_RT_MISS = 0.001  # 0.1 %
 EXECUTOR_CLASSES = {"single": "rclpy.executors.SingleThreadedExecutor",
@@ -200,8 +206,8 @@ class CPUGraph(launcher.Graph):
         if self.probe is not None:
             self.probe.graph = self
 
-    def start(self, name, params_file, env, log_dir):
-        child = super().start(name, params_file, env, log_dir)
+    def start(self, name, params_file, env, log_dir, nodes=None):
+        child = super().start(name, params_file, env, log_dir, nodes=nodes)
         if self.probe is not None:
             self.probe.started[name] = time.monotonic()
         return child
@@ -271,14 +277,17 @@ def _f(values: dict, key: str) -> float | None:
     return v if np.isfinite(v) else None
 
 
-def run_once(cfg, executor: str, mode: str, rate_hz: float, duration_s: float, domain_id: int,
+def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, domain_id: int,
              budget_s: float | None) -> dict:
-    """One graph run; the plant's figures are read from the bag even when the run failed or was cut."""
+    """One graph run; the plant's figures are read from the bag even when the run failed or was cut.
+
+    ``variant`` = ``<executor>/<compose>``: HELI_EXECUTOR and heli run's --compose."""
+    executor, compose = variant.split("/")
     os.environ[getattr(common, "EXECUTOR_ENV", "HELI_EXECUTOR")] = executor
     tmp = Path(tempfile.mkdtemp(prefix="heli_loop_bench_"))
     probe = Probe.current = Probe()
     probe.budget_s = budget_s
-    out = {"executor": executor, "mode": mode, "rate_hz": rate_hz, "duration_s": duration_s, "ok": False,
+    out = {"executor": variant, "mode": mode, "rate_hz": rate_hz, "duration_s": duration_s, "ok": False,
            "cut": False, "error": "", "steps": None}
     t0 = time.monotonic()
     try:
@@ -286,7 +295,7 @@ def run_once(cfg, executor: str, mode: str, rate_hz: float, duration_s: float, d
             with contextlib.redirect_stderr(io.StringIO()):
                 status, _metrics, codes = launcher.run_graph(cfg, CONTROLLER, mode=mode, rate_hz=rate_hz,
                                                              duration_s=duration_s, bag=tmp / "bag",
-                                                             domain_id=domain_id)
+                                                             domain_id=domain_id, compose=compose)
             out["run_status"] = status.get("status")
             out["codes"] = codes
             out["ok"] = status.get("status") == "completed"
@@ -326,7 +335,7 @@ def run_once(cfg, executor: str, mode: str, rate_hz: float, duration_s: float, d
     if out["steps"]:
         extra = (f"{out['steps']} steps, rtf {fmt(out['rtf'])}x, timeouts {out['command_timeouts']}" if mode == "lockstep"
                  else f"{out['steps']} steps, p99 {fmt(out['lat_p99_ms'], '.3f')} ms, misses {out['deadline_misses']}")
-    print(f"  [{time.strftime('%H:%M:%S')}] {mode:<8} {rate_hz:>5g} Hz {executor:<6} {out['bench_wall_s']:5.1f} s wall"
+    print(f"  [{time.strftime('%H:%M:%S')}] {mode:<8} {rate_hz:>5g} Hz {variant:<12} {out['bench_wall_s']:5.1f} s wall"
           f"  {tag}  {extra}", file=sys.stderr, flush=True)
     return out
 
@@ -345,7 +354,7 @@ def agg(runs: list[dict], key: str):
 
 
 def cpu_agg(runs: list[dict], which: str) -> dict[str, float | None]:
-    names = ["plant_sim", "reference", CTRL_NODE, "fault_injector", "recorder", "supervisor"]
+    names = [*NAMES, "supervisor"]
     return {n: median([r[which].get(n) for r in runs if has_data(r) and r.get(which)]) for n in names}
 
 
@@ -368,21 +377,24 @@ def report(out, m, settings, lock, rt, execs):
       f"{la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at end (shared machine)\n")
     w(f"mode    : {'--quick' if settings['quick'] else 'full'}; config/paper.yaml, controller {CONTROLLER}, "
       f"ROS_DOMAIN_ID={settings['domain_id']}, LOCALHOST discovery; figures are medians over repeats\n")
-    w(f"executor: HELI_EXECUTOR = {', '.join(f'{k} ({EXECUTOR_CLASSES[k]})' for k in execs)}; each node process "
-      f"spins in {common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
+    w(f"variants: <executor>/<compose>: HELI_EXECUTOR = "
+      f"{', '.join(sorted({f'{k.split(chr(47))[0]} ({EXECUTOR_CLASSES[k.split(chr(47))[0]]})' for k in execs}))}; "
+      f"compose none = one process per node, loop = plant_sim, reference, fault_injector and the controller in one "
+      f"heli_container process (heli run's default), the recorder alone; each process spins in "
+      f"{common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
 
     # ---- 1
     d, n = settings["lockstep_duration_s"], settings["lockstep_repeats"]
     w(f"1. Lockstep real-time factor at 1 kHz  ({d:g} s sim x {n} repeats per executor; RTF = steps*h / plant wall_s)\n")
     w("   steady = /clock sample 1..last as received by the supervisor (leaves out a stall on sample 0)\n\n")
-    w(f"   {'executor':<8}{'RTF':>8}{'min..max':>14}{'steady':>9}{'steps/s':>9}{'lat med':>9}{'lat p99':>9}"
+    w(f"   {'variant':<12}{'RTF':>8}{'min..max':>14}{'steady':>9}{'steps/s':>9}{'lat med':>9}{'lat p99':>9}"
       f"{'timeouts':>10}{'cut/fail':>10}\n")
     w("   " + "-" * 86 + "\n")
     for ex in execs:
         runs = lock[ex]
         good = [r for r in runs if has_data(r)]
         rtfs = [r["rtf"] for r in good if r.get("rtf")]
-        w(f"   {ex:<8}{fmt(agg(runs, 'rtf')):>7}x"
+        w(f"   {ex:<12}{fmt(agg(runs, 'rtf')):>7}x"
           f"{(fmt(min(rtfs)) + '..' + fmt(max(rtfs))) if rtfs else 'n/a':>14}"
           f"{fmt(agg(runs, 'rtf_steady')):>8}x{fmt(agg(runs, 'steps_per_wall_s'), '.0f'):>9}"
           f"{fmt(agg(runs, 'lat_med_ms'), '.3f'):>9}{fmt(agg(runs, 'lat_p99_ms'), '.3f'):>9}"
@@ -394,14 +406,14 @@ def report(out, m, settings, lock, rt, execs):
     # ---- 2
     dr, nr = settings["realtime_duration_s"], settings["realtime_repeats"]
     w(f"\n2. Real time (plant wall timer), {dr:g} s x {nr} repeat(s) per executor and rate\n\n")
-    w(f"   {'rate':>6} {'executor':<8}{'steps':>7}{'lat med':>9}{'lat p99':>9}{'misses':>8}{'miss %':>9}"
+    w(f"   {'rate':>6} {'variant':<12}{'steps':>7}{'lat med':>9}{'lat p99':>9}{'misses':>8}{'miss %':>9}"
       f"{'timeouts':>10}{'CPU total':>11}{'cut/fail':>10}\n")
     w("   " + "-" * 87 + "\n")
     for rate in settings["realtime_rates"]:
         for ex in execs:
             runs = rt[(rate, ex)]
             tot = [sum(v for v in r["cpu_run"].values() if v is not None) for r in runs if has_data(r) and r["cpu_run"]]
-            w(f"   {rate:>4g}Hz {ex:<8}{fmt(agg(runs, 'steps'), '.0f'):>7}{fmt(agg(runs, 'lat_med_ms'), '.3f'):>9}"
+            w(f"   {rate:>4g}Hz {ex:<12}{fmt(agg(runs, 'steps'), '.0f'):>7}{fmt(agg(runs, 'lat_med_ms'), '.3f'):>9}"
               f"{fmt(agg(runs, 'lat_p99_ms'), '.3f'):>9}{fmt(agg(runs, 'deadline_misses'), '.0f'):>8}"
               f"{fmt(None if agg(runs, 'miss_rate') is None else agg(runs, 'miss_rate') * 100, '.2f'):>9}"
               f"{fmt(agg(runs, 'command_timeouts'), '.0f'):>10}{fmt(median(tot)):>11}"
@@ -415,13 +427,14 @@ def report(out, m, settings, lock, rt, execs):
     _cpu_table(w, {ex: rt[(settings['realtime_rates'][-1], ex)] for ex in execs}, execs, "cpu_life")
 
     # ---- 3
-    w("\n3. Executors side by side: ratios to single (median of per-repeat ratios; >1 = larger)\n\n")
-    others = [ex for ex in execs if ex != "single"]
+    base = execs[0]
+    w(f"\n3. Side by side: ratios to {base} (median of per-repeat ratios; >1 = larger)\n\n")
+    others = [ex for ex in execs if ex != base]
     if not others:
-        w("   only the single-threaded executor is available\n")
+        w("   only one variant was run\n")
     else:
-        w(f"   {'figure':<44}" + "".join(f"{ex + '/single':>15}" for ex in others) + "\n")
-        w("   " + "-" * (44 + 15 * len(others)) + "\n")
+        w(f"   {'figure':<44}" + "".join(f"{ex + ' : ' + base:>26}" for ex in others) + "\n")
+        w("   " + "-" * (44 + 26 * len(others)) + "\n")
         rows = [("lockstep 1 kHz RTF", lock, "rtf"), ("lockstep 1 kHz steady RTF", lock, "rtf_steady"),
                 ("lockstep 1 kHz latency p99", lock, "lat_p99_ms")]
         for rate in settings["realtime_rates"]:
@@ -436,11 +449,11 @@ def report(out, m, settings, lock, rt, execs):
                     a = median([sum(v for v in r["cpu_run"].values() if v is not None)
                                 for r in table[ex] if has_data(r) and r["cpu_run"]])
                     b = median([sum(v for v in r["cpu_run"].values() if v is not None)
-                                for r in table["single"] if has_data(r) and r["cpu_run"]])
+                                for r in table[base] if has_data(r) and r["cpu_run"]])
                     cells.append(a / b if a and b else None)
                 else:
-                    cells.append(paired_ratio(table[ex], table["single"], key))
-            w(f"   {label:<44}" + "".join(f"{fmt(c):>15}" for c in cells) + "\n")
+                    cells.append(paired_ratio(table[ex], table[base], key))
+            w(f"   {label:<44}" + "".join(f"{fmt(c):>26}" for c in cells) + "\n")
 
     # ---- goals
     w(f"\n   budgets: a lockstep run still stepping after {settings['lockstep_budget_s']:g} s of wall time, or a real-time run"
@@ -451,7 +464,8 @@ def report(out, m, settings, lock, rt, execs):
         rtf = agg(lock[ex], "rtf")
         rt1 = rt[(settings["realtime_rates"][-1], ex)]
         p99, miss = agg(rt1, "lat_p99_ms"), agg(rt1, "miss_rate")
-        w(f"     {ex:<7} lockstep 1 kHz RTF >= {GOAL_LOCKSTEP_RTF:g}x: {fmt(rtf)}x -> {_met(rtf, GOAL_LOCKSTEP_RTF, True)}"
+        goal = GOAL_LOCKSTEP_RTF_COMPOSED if not ex.endswith("/none") else GOAL_LOCKSTEP_RTF
+        w(f"     {ex:<12} lockstep 1 kHz RTF >= {goal:g}x: {fmt(rtf)}x -> {_met(rtf, goal, True)}"
           f" | real time 1 kHz p99 <= {GOAL_RT_P99_MS:g} ms: {fmt(p99, '.3f')} ms -> {_met(p99, GOAL_RT_P99_MS)}"
           f" | misses <= {GOAL_RT_MISS * 100:g} %: {fmt(None if miss is None else miss * 100, '.2f')} % -> "
           f"{_met(miss, GOAL_RT_MISS)}\n")
@@ -475,13 +489,13 @@ def _met(v, goal, higher=False):
 
 
 def _cpu_table(w, table, execs, which):
-    names = ["plant_sim", "reference", CTRL_NODE, "fault_injector", "recorder", "supervisor"]
-    w(f"     {'executor':<8}" + "".join(f"{n:>15}" for n in names) + f"{'total':>9}\n")
+    names = [*NAMES, "supervisor"]
+    w(f"     {'variant':<12}" + "".join(f"{n:>15}" for n in names) + f"{'total':>9}\n")
     for ex in execs:
         c = cpu_agg(table[ex], which)
         vals = [c[n] for n in names]
         total = sum(v for v in vals if v is not None) if any(v is not None for v in vals) else None
-        w(f"     {ex:<8}" + "".join(f"{fmt(v):>15}" for v in vals) + f"{fmt(total):>9}\n")
+        w(f"     {ex:<12}" + "".join(f"{fmt(v):>15}" for v in vals) + f"{fmt(total):>9}\n")
 
 
 # ----------------------------------------------------------------------------- main
@@ -491,7 +505,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON ('-': stdout; the table then goes to stderr)")
     ap.add_argument("--domain-id", type=int, default=None,
                     help="ROS_DOMAIN_ID of the graphs (default: one reserved machine-wide, as heli run does)")
-    ap.add_argument("--executors", default=None, help="comma-separated subset of single,multi,events")
+    ap.add_argument("--executors", default="events", help="comma-separated subset of single,multi,events (default events)")
+    ap.add_argument("--compose", default="none,loop",
+                    help="comma-separated heli run --compose modes to compare (default none,loop)")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
@@ -500,6 +516,8 @@ def main(argv=None) -> int:
     execs = list(available_executors())
     if args.executors:
         execs = [e for e in args.executors.split(",") if e in execs]
+    composes = [c for c in args.compose.split(",") if c in launcher.COMPOSE_MODES]
+    execs = [f"{e}/{c}" for e in execs for c in composes]
     domain_id = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
     if args.quick:
         lock_d, lock_n, rt_d, rt_n = 2.0, 3, 2.0, 1

@@ -41,6 +41,7 @@ CONTROLLER_NODE = {"adaptive": "adaptive_controller", "conventional": "adaptive_
 GRAPH_TIMEOUT_S = 30.0
 LOCKSTEP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
+RECORDER_STOP_TIMEOUT_S = 60.0
 #: No-progress watchdog: the run fails when the plant's status shows no new step (nor an
 #: arming ping) for this long, naming the node that stopped answering.  Below
 #: LOCKSTEP_TIMEOUT_S, so a stalled lockstep loop is reported before the plant steps on 0 V.
@@ -124,6 +125,12 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     }
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
+    priority = int((realtime or {}).get("rt_priority", 0))
+    if priority:
+        # Below the loop, above every normal process: the recorder keeps up on a loaded
+        # machine (it is off the critical path, and the loop preempts it).
+        out["recorder"].update(rt_priority=max(1, priority - 10),
+                               rt_strict=bool((realtime or {}).get("rt_strict", False)))
     faults = out["fault_injector"].get("faults")
     if not faults:  # an empty mapping is not a valid ROS parameter
         out["fault_injector"].pop("faults", None)
@@ -217,7 +224,8 @@ class Graph:
             rec = [c for c in alive if c.name == "recorder" and c.proc.poll() is None]
             if rec and sig == signal.SIGINT:
                 rec[0].proc.send_signal(signal.SIGINT)
-                _wait_all(rec, wait)
+                # A recorder behind a loaded machine writes its backlog before it closes.
+                _wait_all(rec, RECORDER_STOP_TIMEOUT_S)
         for c in self.children:
             c.returncode = c.proc.wait()
 

@@ -37,7 +37,7 @@ NODE_KEYS: dict[str, tuple[str, ...]] = {
     "adaptive_controller": _ROS + ("control_rate_hz", "state_timeout_s") + RT_KEYS,
     "lqr_controller": _ROS + ("control_rate_hz", "state_timeout_s") + RT_KEYS,
     "recorder": _ROS + ("bag", "topics", "flush_period_s", "compression", "overwrite", "control_rate_hz",
-                        "stop_grace_s"),
+                        "stop_grace_s") + RT_KEYS,
 }
 
 

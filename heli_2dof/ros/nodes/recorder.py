@@ -36,6 +36,7 @@ from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, ParamSpec, StatusReporter, declare, node_main
 from heli_common.validate import as_bool, as_choice, as_float
 from heli_bag import BagWriter, qos_profile
+from heli_2dof.ros.rt import REALTIME_SPECS, settings_from
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -114,7 +115,10 @@ class Recorder(Node):
         self._bag: BagWriter | None = None
         self._subs: list[tuple[Any, str]] = []
         self.exit_code = 0
-        p = declare(self, SPECS + LOSS_SPECS)
+        p = declare(self, SPECS + LOSS_SPECS + REALTIME_SPECS)
+        # The recorder's own real-time settings (heli run gives it a priority below the loop's,
+        # so that a loaded machine does not starve it of the samples it must write).
+        self.rt_settings = settings_from(NAME, p)
         bag = p["bag"]
         if not isinstance(bag, str) or not bag.strip():
             raise ConfigError(f"{NAME}.bag: expected a bag directory path")
