@@ -107,7 +107,7 @@ def test_launch_plans_the_processes(launch_description, tmp_path, compose):
 
 def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path):
     bag = tmp_path / "launched"
-    nodes = _evaluate(launch_description, bag=str(bag), mode="realtime", rate="250", duration="2")
+    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     procs: list[tuple[_Node, subprocess.Popen, Path]] = []
     first = None

@@ -63,23 +63,29 @@ def heli(*args, timeout=900):
 
 def test_realtime_adaptive_graph_completes_armed_from_sample_0(tmp_path):
     """config/realtime.yaml (adaptive, per-axis Nussbaum) through the composed graph in real
-    time at 250 Hz: a quarter of the design's 1 kHz, so a loaded machine has margin."""
+    time: the design at 500 Hz (its lowest rate: h = 2 ms), paced at half speed
+    (real_time_factor 0.5, a 4 ms wall period), so a loaded machine has margin.  (At 250 Hz
+    the sampled design itself is below its range and can diverge.)"""
     bag = tmp_path / "rt"
-    r = heli("run", "--realtime", "--rate", "250", "--duration", "3", "--bag", str(bag))
+    r = heli("run", "--realtime", "--rate", "500", "--duration", "3", "--bag", str(bag),
+             "--set", "plant_sim.real_time_factor=0.5",
+             # 10 periods in a row within 4 ms, with two minutes to find them: a loaded machine
+             # delays the start, not the verdict.
+             "--set", "plant_sim.arm_samples=10", "--set", "plant_sim.arm_timeout_s=120.0")
     assert r.returncode == 0, r.stdout + r.stderr
     ps, run = _plant_status(bag), _run_status(bag)
     assert run["status"] == "completed", run
     assert ps["state"] == "completed" and ps["mode"] == "realtime", ps
-    n = 3 * 250
+    n = 3 * 500
     assert int(ps["steps"]) == n and int(ps["samples"]) == n, ps
     assert int(ps["non_finite"]) == 0
     # Armed before the first step: the command for sample 0 came back arm_samples times in a row.
-    assert int(ps["arm_pings"]) >= int(ps["arm_samples"]) == 50, ps
+    assert int(ps["arm_pings"]) >= int(ps["arm_samples"]) == 10, ps
     assert ps["arm_s"] != "n/a"
     # Recorded from sample 0, every sample once (the arming pings repeat sample 0: recorded once).
     stamps = _state_stamps(bag)
     assert stamps[0] == 0
-    assert stamps == [k * 4_000_000 for k in range(n)], (len(stamps), stamps[:3], stamps[-3:])
+    assert stamps == [k * 2_000_000 for k in range(n)], (len(stamps), stamps[:3], stamps[-3:])
     # Latency is reported; the misses are counted (no bound here: the machine may be loaded).
     assert float(ps["latency_median_ms"]) > 0.0
     assert 0 <= int(ps["deadline_misses"]) <= n
