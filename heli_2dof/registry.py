@@ -46,6 +46,13 @@ EXECUTABLES = {
     "lqr_controller": "heli_2dof.ros.nodes.controllers:lqr_main",
     "recorder": "heli_2dof.ros.nodes.recorder:main",
     "replay": "heli_2dof.ros.nodes.replay:main",
+    "heli_container": "heli_2dof.ros.container:console_main",
 }
-#: Every console script of the package: the ``heli`` command and the executables.
-CONSOLE_SCRIPTS = ["heli = heli_2dof.cli.main:main"] + [f"{name} = {entry}" for name, entry in EXECUTABLES.items()]
+#: Console scripts that are not nodes: the ``heli`` command, and ``heli_start`` (the launch
+#: file's start-up handshake, :func:`heli_2dof.ros.launcher.start_console`).
+TOOLS = {
+    "heli": "heli_2dof.cli.main:main",
+    "heli_start": "heli_2dof.ros.launcher:start_console",
+}
+#: Every console script of the package: the tools and the executables.
+CONSOLE_SCRIPTS = [f"{name} = {entry}" for name, entry in (*TOOLS.items(), *EXECUTABLES.items())]

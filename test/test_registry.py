@@ -5,13 +5,12 @@ from __future__ import annotations
 import ast
 import importlib
 import runpy
-import sys
-import types
 from importlib.metadata import distribution
 from pathlib import Path
 
 import pytest
 
+from test.test_launch import _Arg, _evaluate, launch_description  # noqa: F401 - the fixture
 from heli_2dof.registry import CONSOLE_SCRIPTS, CONTROLLER_NAMES, CONTROLLER_NODES, CONTROLLERS, EXECUTABLES
 from heli_2dof.ros.launcher import CONTROLLER_NODE, _command, node_params
 from heli_2dof.sim.config import load_config
@@ -62,35 +61,12 @@ def test_ament_index_check_lists_the_registry_executables(monkeypatch):
     assert ns["EXECUTABLES"] is EXECUTABLES
 
 
-def _fake_launch(monkeypatch) -> list[tuple[str, tuple, dict]]:
-    """Stand-ins for the launch and launch_ros packages (a full ROS 2 install has them): every
-    object built records its class name and arguments."""
-    built: list[tuple[str, tuple, dict]] = []
-
-    def recorder(name):
-        def make(*args, **kwargs):
-            built.append((name, args, kwargs))
-            return (name, args, kwargs)
-        return make
-
-    names = {"launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument"],
-             "launch.substitutions": ["LaunchConfiguration", "PathJoinSubstitution"],
-             "launch_ros": [], "launch_ros.actions": ["Node"], "launch_ros.substitutions": ["FindPackageShare"]}
-    for mod, attrs in names.items():
-        m = types.ModuleType(mod)
-        for a in attrs:
-            setattr(m, a, recorder(a))
-        monkeypatch.setitem(sys.modules, mod, m)
-    return built
-
-
-def test_launch_file_offers_the_registry_controller_nodes(monkeypatch):
-    built = _fake_launch(monkeypatch)
-    ns = runpy.run_path(str(ROOT / "launch" / "heli.launch.py"))
-    ns["generate_launch_description"]()
-    args = {a[0]: k for name, a, k in built if name == "DeclareLaunchArgument"}
-    assert args["controller"]["choices"] == list(CONTROLLER_NODES)
-    assert args["controller"]["default_value"] == CONTROLLER_NODES[0]
-    nodes = [k["executable"] for name, _a, k in built if name == "Node"]
-    assert nodes[3] == ("LaunchConfiguration", ("controller",), {})  # the chosen controller node
-    assert set(nodes[:3] + nodes[4:]) == set(EXECUTABLES) - set(CONTROLLER_NODES) - {"replay"}
+def test_launch_file_offers_the_registry_controller_nodes(launch_description, tmp_path):
+    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    assert args["controller"].choices == list(CONTROLLER_NODES)
+    assert args["controller"].default_value == CONTROLLER_NODES[0]
+    for ctrl in CONTROLLER_NODES:
+        nodes = _evaluate(launch_description, bag=str(tmp_path / ctrl), compose="none", controller=ctrl)
+        started = {n.executable for n in nodes}
+        others = set(CONTROLLER_NODES) - {ctrl}
+        assert started == set(EXECUTABLES) - others - {"replay", "heli_container"} | {"heli_start"}

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.rt import REALTIME_PARAMS
 from heli_common.errors import ConfigError
 from heli_common.schema import BOOL, CHOICE, FLOAT, INT, STR, STRS, Param, Section, Variants
 from heli_controller.adaptive import ADAPTIVE_SCHEMA
@@ -103,6 +104,16 @@ _CONTROLLER_NODE = (
     _positive_rate(1000.0, "control rate: sample k has the stamp k * round(1e9 / rate) ns; also the period of "
                    "the discrete-time design"),
     _STATE_TIMEOUT,
+    *REALTIME_PARAMS,
+)
+#: Arming of the real-time loop (docs/nodes.md, "Arming"): sample 0 is published again every
+#: period, the plant at rest, until ``arm_samples`` consecutive commands for it have arrived
+#: within one period each; only then does the plant step.
+ARMING_PARAMS = (
+    Param("arm_samples", INT, 50, "real time: consecutive periods in which the command for sample 0 must come back "
+          "before the loop engages (the plant holds at rest meanwhile); 0 = engage at once", low=0, high=100000),
+    Param("arm_timeout_s", FLOAT, 30.0, "real time: wall time allowed for arming; then the run ends "
+          "(arming_timeout)", unit="s", positive=True, high=3600.0),
 )
 
 
@@ -160,13 +171,15 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
             Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
                   "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
                   positive=True, high=1e12),
+            *ARMING_PARAMS,
+            *REALTIME_PARAMS,
         ),
         description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
     ),
-    NodeSchema("reference", REFERENCE_SCHEMA,
+    NodeSchema("reference", REFERENCE_SCHEMA, node=REALTIME_PARAMS,
                description="the reference generator (`reference` node). Keys of other types than `type` are "
                            "an error; each type has its own defaults"),
-    NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults",
+    NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults", node=REALTIME_PARAMS,
                description="the actuator faults (`fault_injector` node): one nested group "
                            "`faults.<name>.<key>` per fault (<name>: letters, digits, _); no group = no fault"),
     NodeSchema("adaptive_controller", ADAPTIVE_SCHEMA,
@@ -186,6 +199,13 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               unit="s (data time)", positive=True),
         Param("compression", CHOICE, "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
         Param("overwrite", BOOL, False, "replace an existing bag at `bag`"),
+        # Loss accounting and the end of a recording (docs/bags.md, "Losses").
+        Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: on a per-sample topic, a stamp more than one "
+              "period after the previous one counts the samples in between as missing (gaps_<topic>); 0 = gaps "
+              "not counted", unit="Hz", nonnegative=True, high=1e6),
+        Param("stop_grace_s", FLOAT, 3.0, "after SIGINT/SIGTERM, keep recording up to this long until the run's "
+              "final heli/run status is in the bag", unit="s (wall)", nonnegative=True, high=60.0),
+        *REALTIME_PARAMS,
     ), description="the bag recorder (`recorder` node only; `heli sim` writes its bag itself)"),
     NodeSchema("replay", None, node=(
         Param("bag", STR, "", "bag to replay: a rosbag2 bag directory or its .mcap file", required=True,

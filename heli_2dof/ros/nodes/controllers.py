@@ -60,12 +60,13 @@ from trajectory_msgs.msg import JointTrajectory
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.ros.params import schema
+from heli_2dof.ros.rt import DEFERRED, settings_from
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
-    QOS_STATUS,
+    QOS_OUT,
     SchemaNode,
     all_finite,
     node_main,
@@ -176,6 +177,7 @@ class ControllerNode(SchemaNode):
         rate_hz = values["control_rate_hz"]
         self.state_timeout_s = values["state_timeout_s"]
         self.state_timeout_ns = int(round(self.state_timeout_s * 1e9))
+        self.rt_settings = settings_from(sec, values)
         self.period_ns = control_period_ns(rate_hz)
         self.h = self.period_ns * 1e-9  # the period of run_sampled and of the discrete design
         node_only = self.schema.node_keys()
@@ -196,11 +198,16 @@ class ControllerNode(SchemaNode):
         self._stop_sent = False
         self._last_zero_ns: int | None = None
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
-                           duplicate_states=0, states_stopped=0, parameter_changes_refused=0)
+                           duplicate_states=0, states_stopped=0, repeated_answers=0, parameter_changes_refused=0)
+        # The command message, built once and refilled each sample (no per-sample allocation
+        # of messages); _cmd_ns is the stamp it answers.
+        self._cmd_msg = m.voltage(0, (0.0, 0.0))
+        self._cmd_ns: int | None = None
+        self._diag_msg = None
 
         self.inputs = GuardedInputs(self)
-        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
-        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_STATUS)
+        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
         self.inputs.subscribe(JointState, tp.JOINT_STATES, parse_state, self._on_state, QOS_LOOP)
         self.inputs.subscribe(JointTrajectory, tp.REFERENCE, parse_reference, self._on_reference, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
@@ -246,7 +253,14 @@ class ControllerNode(SchemaNode):
         now = time.monotonic()
         self._last_state, self._stop_sent = (ns, now), False
         if ns in self._answered_set:
-            self.counts["duplicate_states"] += 1
+            if ns == self._cmd_ns:
+                # The newest answered stamp again (plant_sim's arming repeats sample 0; a
+                # lockstep resend): the same command once more, no new control step, so the
+                # adaptive states do not move.
+                self.cmd_pub.publish(self._cmd_msg)
+                self.counts["repeated_answers"] += 1
+            else:
+                self.counts["duplicate_states"] += 1
             return
         if self._waiting is not None and self._waiting[0] != ns:
             self.counts["superseded_states"] += 1  # real time, and its reference did not come in time
@@ -309,8 +323,15 @@ class ControllerNode(SchemaNode):
         self._answered.append(ns)
         self._answered_set.add(ns)
 
+    def _publish_command(self, ns: int, u0: float, u1: float) -> None:
+        msg = self._cmd_msg
+        m.set_stamp(msg.header.stamp, ns)
+        msg.effort[0], msg.effort[1] = u0, u1
+        self._cmd_ns = ns
+        self.cmd_pub.publish(msg)
+
     def _publish_zero(self, ns: int) -> None:
-        self.cmd_pub.publish(m.voltage(ns, (0.0, 0.0)))
+        self._publish_command(ns, 0.0, 0.0)
         self._last_zero_ns = ns
 
     def _timeout(self, ns: int, why: str) -> None:
@@ -333,12 +354,23 @@ class ControllerNode(SchemaNode):
             self.get_logger().error(f"non-finite command or controller state at t={t:.6f} s; commanding 0 V, "
                                     "keeping the controller state", throttle_duration_sec=2.0)
             return
-        self.cmd_pub.publish(m.voltage(ns, u))
-        diag = self.ctrl.diagnostics(t, y, ref, self.c)  # c before the update, as heli_2dof.sim.record
-        if all_finite(list(diag.values())):
-            self.state_pub.publish(m.named_values(ns, diag))
+        self._publish_command(ns, float(u[0]), float(u[1]))
+        # The controller state is off the loop's critical path: in a container it is built
+        # and published once the plant has its command (heli_2dof.ros.rt.Deferred).
+        DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c)  # c before the update
         self.c = c_next
         self.counts["steps"] += 1
+
+    def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
+        diag = self.ctrl.diagnostics(t, y, ref, c)  # c before the update, as heli_2dof.sim.record
+        values = list(diag.values())
+        if all_finite(values):
+            if self._diag_msg is None or len(self._diag_msg.name) != len(values):
+                self._diag_msg = m.named_values(ns, diag)
+            else:
+                m.set_stamp(self._diag_msg.header.stamp, ns)
+                self._diag_msg.position = [float(v) for v in values]
+            self.state_pub.publish(self._diag_msg)
 
     def _counters(self) -> dict[str, object]:
         out = dict(self.counts, pending_gain_changes=len(self._pending))
@@ -351,9 +383,17 @@ class ControllerNode(SchemaNode):
         self.status.close()
 
 
+def adaptive_node() -> ControllerNode:
+    return ControllerNode(ADAPTIVE)
+
+
+def lqr_node() -> ControllerNode:
+    return ControllerNode(LQR)
+
+
 def adaptive_main() -> None:
-    node_main(lambda: ControllerNode(ADAPTIVE))
+    node_main(adaptive_node)
 
 
 def lqr_main() -> None:
-    node_main(lambda: ControllerNode(LQR))
+    node_main(lqr_node)

@@ -30,6 +30,7 @@ from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
+    QOS_OUT,
     QOS_STATUS,
     SchemaNode,
     all_finite,
@@ -37,7 +38,8 @@ from heli_2dof.ros.nodes.common import (
     parse_voltage,
     plain,
 )
-from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, schema
+from heli_2dof.ros.params import schema
+from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
 from heli_2dof.sim.record import FAULT_STATE_RATE_HZ
 from heli_faults.faults import faultset_from_config
 
@@ -51,8 +53,8 @@ FAULT_STATE_PERIOD_NS = int(1e9 / FAULT_STATE_RATE_HZ)
 
 
 def _unknown(name: str) -> str:
-    return (f"{SECTION}: unknown parameter {name!r}; valid parameters are faults.<name>.<key> "
-            "(docs/parameters.md)")
+    return (f"{SECTION}: unknown parameter {name!r}; valid parameters are faults.<name>.<key> and "
+            f"{', '.join(REALTIME_KEYS)} (docs/parameters.md)")
 
 
 class FaultInjectorNode(SchemaNode):
@@ -60,13 +62,16 @@ class FaultInjectorNode(SchemaNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in ROS_BUILTIN_PARAMS}
+        node_keys = SCHEMA.node_keys()  # rclpy's and the real-time settings: not the faults'
+        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in node_keys}
         unknown = sorted(k for k in given if not k.startswith(PREFIX))
         if unknown:
             raise ConfigError(_unknown(unknown[0]))
         # The fault groups first, as `heli sim` checks them (types, required keys, end_s > start_s).
         self.faults = faultset_from_config(given, SECTION)
-        self.declare_schema(SECTION, (), nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
+        values = self.declare_schema(SECTION, SCHEMA.node, nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
+        self.rt_settings = settings_from(SECTION, values)
+        self._msg = m.voltage(0, (0.0, 0.0))  # built once, refilled per command
         self.faults.apply(0.0, np.zeros(2))  # compiled kernels ready before the first command,
         self.faults.reset()  # and nothing latched by that call
         self.commands = 0
@@ -76,7 +81,7 @@ class FaultInjectorNode(SchemaNode):
         self._next_fault_ns = 0
         self._last_active: tuple[str, ...] | None = None
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
         self.fault_pub = self.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
         self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, parse_voltage, self._on_command, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
@@ -100,7 +105,10 @@ class FaultInjectorNode(SchemaNode):
             self.get_logger().error(f"non-finite faulty command at t={t:.6f} s; applying 0 V",
                                     throttle_duration_sec=2.0)
             u_f = np.zeros(2)
-        self.pub.publish(m.voltage(ns, u_f))
+        msg = self._msg
+        m.set_stamp(msg.header.stamp, ns)
+        msg.effort[0], msg.effort[1] = float(u_f[0]), float(u_f[1])
+        self.pub.publish(msg)
         self.commands += 1
         if len(self.faults):
             active = tuple(self.faults.active(t))

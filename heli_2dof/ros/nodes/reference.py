@@ -22,9 +22,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.ros.nodes.common import QOS_LOOP, InputRejected, SchemaNode, all_finite, node_main, plain
+from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, InputRejected, SchemaNode, all_finite, node_main, plain
 from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
-from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, schema
+from heli_2dof.ros.params import schema
+from heli_2dof.ros.rt import settings_from
 from heli_reference.references import REFERENCE_SCHEMA, reference_from_config
 
 NODE_NAME = "reference"
@@ -47,17 +48,21 @@ class ReferenceNode(SchemaNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in ROS_BUILTIN_PARAMS}
+        node_keys = SCHEMA.node_keys()  # rclpy's and the real-time settings: not the reference's
+        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in node_keys}
         # As `heli sim` reads the section: only the given keys, so a key of another type is an
         # error and each type keeps its own defaults (which are also the declared ones).
         self.reference = reference_from_config(given, SECTION)
         own = REFERENCE_SCHEMA.section(self.reference.kind).params
-        self.declare_schema(SECTION, SCHEMA.flat(), defaults={p.name: p.plain(p.default) for p in own})
+        values = self.declare_schema(SECTION, SCHEMA.flat(), defaults={p.name: p.plain(p.default) for p in own})
+        self.rt_settings = settings_from(SECTION, values)
         self.reference(0.0)  # compiled kernels ready before the first /clock (as the plant and controllers)
         self.published = 0
         self.non_finite = 0
+        self._msg = m.reference(0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+        self._point = self._msg.points[0]
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_LOOP)
+        self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         self.inputs.subscribe(ClockMsg, tp.CLOCK, parse_clock, self._on_clock, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         self.get_logger().info(f"reference {self.reference!r}")
@@ -72,7 +77,12 @@ class ReferenceNode(SchemaNode):
             self.non_finite += 1
             self.get_logger().error(f"non-finite reference at t={t:.6f} s; not published", throttle_duration_sec=2.0)
             return
-        self.pub.publish(m.reference(ns, yd, yd_dot, yd_ddot))
+        msg, p = self._msg, self._point  # built once, refilled per sample
+        m.set_stamp(msg.header.stamp, ns)
+        p.positions = [float(yd[0]), float(yd[1])]
+        p.velocities = [float(yd_dot[0]), float(yd_dot[1])]
+        p.accelerations = [float(yd_ddot[0]), float(yd_ddot[1])]
+        self.pub.publish(msg)
         self.published += 1
 
     def close(self) -> None:
