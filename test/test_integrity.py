@@ -477,7 +477,7 @@ def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
-        while not list(tmp.glob("heli_run_*/plant_sim.log")) and proc.poll() is None and time.monotonic() < deadline:
+        while len(list(tmp.glob("heli_run_*/*.log"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         assert proc.poll() is None, proc.stderr.read()[-2000:]
         time.sleep(1.0)  # the nodes are up
