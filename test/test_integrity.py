@@ -21,6 +21,7 @@ import pytest
 import yaml
 
 from heli_common.errors import ConfigError
+from test.test_nodes import heli_run, probe  # noqa: F401 - fixtures
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "config" / "paper.yaml")
@@ -332,6 +333,37 @@ def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args
         node.destroy_node()
 
 
+def test_a_resent_state_gets_the_same_command_again_without_a_control_step(ros_args):
+    """Loss: lockstep re-sends an unanswered sample after 1 s, but the controller dropped the
+    re-sent state as already answered, so a command lost after the controller was never
+    recovered (the plant stepped with 0 V after 30 s).  Now the newest answered state gets
+    the same command again, with no new control step: the adaptive states do not move, so
+    the recovered run equals an undisturbed one."""
+    from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+    ros_args("adaptive_controller", {"control_rate_hz": 1000.0})
+    node = ControllerNode(ADAPTIVE)
+    sent: list[tuple[int, list[float]]] = []
+    node.cmd_pub.publish = lambda msg: sent.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                                                    list(msg.effort)))
+    try:
+        ref = (np.array([0.1, 0.2]), np.zeros(2), np.zeros(2))
+        y = np.array([0.0, 0.0, 0.0, 0.0])
+        node._on_reference((0, ref))
+        node._on_state((0, y))
+        c_after_step = node.c.copy()
+        node._on_state((0, y))  # the plant's re-send of sample 0
+        assert [ns for ns, _ in sent] == [0, 0] and sent[0][1] == sent[1][1]
+        assert node.counts["steps"] == 1 and node.counts["repeated_answers"] == 1
+        assert np.array_equal(node.c, c_after_step)
+        period = node.period_ns
+        node._on_reference((period, ref))
+        node._on_state((period, y))  # the loop goes on
+        assert node.counts["steps"] == 2 and [ns for ns, _ in sent] == [0, 0, period]
+    finally:
+        node.destroy_node()
+
+
 # ----------------------------------------------------------------------------- smaller defects
 def _fsize_limit(nbytes: int):
     def limit() -> None:
@@ -580,3 +612,69 @@ def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
             p.wait()
     assert p.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "interrupted" in err, err[-2000:]
+
+
+# ----------------------------------------------------------------------------- trusted sources
+def _run_until_under_way(heli_run, probe, tmp_path):
+    """A long lockstep `heli run` on this worker's domain, once the plant is stepping."""
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import topics as tp
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
+    proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", "600", "--bag", str(tmp_path / "bag"),
+                         "--domain-id", os.environ["ROS_DOMAIN_ID"])
+
+    def up() -> bool:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        return len(states) >= 100
+
+    poll(up, UP_TIMEOUT_S + 30, "the run to be under way")
+    return proc, log
+
+
+def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnoticed(heli_run, probe, tmp_path):
+    """Attack: one DiagnosticArray 'heli/run completed' from another participant stopped the
+    graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id: it is
+    refused, and the run ends as untrusted (exit 1), naming the forged status."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_STATUS
+
+    proc, log = _run_until_under_way(heli_run, probe, tmp_path)
+    pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+    forged = m.diagnostic_array(0, [m.diagnostic_status(tp.RUN_STATUS, m.OK, "completed",
+                                                        {"status": "completed", "controller": "lqr"})])
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        pub.publish(forged)
+        time.sleep(0.2)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "untrusted run" in out and "heli/run status" in out and "'completed'" in out, out
+
+
+def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tmp_path):
+    """Attack: a second /heli/joint_states publisher gave a 'completed' run, exit 0, with a
+    pitch RMSE of 33 deg instead of 3.  Now a publisher outside the graph on a loop topic
+    ends the run with exit 1, naming it."""
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_LOOP
+
+    proc, log = _run_until_under_way(heli_run, probe, tmp_path)
+    pub = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        pub.publish(m.joint_state(0, (0.5, 0.5), (0.0, 0.0)))
+        time.sleep(0.2)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.JOINT_STATES}" in out, out

@@ -52,6 +52,8 @@ RECORDER_STOP_TIMEOUT_S = 60.0
 NO_PROGRESS_S = 20.0
 #: A node whose /diagnostics status is older than this is reported as hung or dead.
 STATUS_STALE_S = 5.0
+#: Wall period of the check for publishers outside the graph (Supervisor.intruders).
+TRUST_CHECK_S = 0.5
 #: How the graph is split into processes (heli run --compose).
 COMPOSE_MODES = ("loop", "none", "all")
 DEFAULT_COMPOSE = "loop"
@@ -96,7 +98,7 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None) -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "") -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
@@ -106,6 +108,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
     plant.update(mode=mode, control_rate_hz=float(rate_hz), duration_s=float(duration_s), autostart=False,
                  run_label=controller, wait_for_subscribers=2)
+    if run_id:
+        plant["run_id"] = run_id
     ctrl = dict(cfg.get(ctrl_node, {}))
     ctrl.update(control_rate_hz=float(rate_hz), use_sim_time=True)
     # heli sim's rule (scenario.build_controller): the controller knows the plant's nominal
@@ -243,7 +247,7 @@ def _wait_all(children: list[Child], timeout: float) -> None:
 class Supervisor:
     """An rclpy node in the ``heli run`` process: waits for the graph, starts and watches the run."""
 
-    def __init__(self, ctrl_node: str):
+    def __init__(self, ctrl_node: str, run_id: str = ""):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -256,7 +260,12 @@ class Supervisor:
         self.rclpy = rclpy
         self.node = rclpy.create_node("heli_run_supervisor")
         self.ctrl_node = ctrl_node
+        #: The run's id (plant_sim's ``run_id``): a heli/run status without it is not this run's.
+        self.run_id = run_id
         self.run_status: dict | None = None
+        #: heli/run statuses refused for a wrong run id, and the first of them.
+        self.foreign_statuses = 0
+        self.first_foreign: dict | None = None
         self.sim_time = 0.0
         self.h: float | None = None
         #: The newest /diagnostics status of each node: name -> (wall time received, values).
@@ -272,6 +281,10 @@ class Supervisor:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             if st.name == tp.RUN_STATUS:
+                if values.get("run_id", "") != self.run_id:
+                    self.foreign_statuses += 1
+                    self.first_foreign = self.first_foreign or values | {"message": st.message}
+                    continue
                 self.run_status = values | {"message": st.message}
             elif st.name.startswith("heli/"):
                 self.statuses[st.name[5:]] = (now, values)
@@ -331,15 +344,41 @@ class Supervisor:
         subs = {tp.CLOCK: {"reference", "recorder"}, tp.JOINT_STATES: {c, "recorder"},
                 tp.REFERENCE: {c, "recorder"}, tp.VOLTAGE_CMD: {"fault_injector", "recorder"},
                 tp.VOLTAGE_APPLIED: {"plant_sim", "recorder"}}
-        pubs = {tp.CLOCK: {"plant_sim"}, tp.JOINT_STATES: {"plant_sim"}, tp.REFERENCE: {"reference"},
-                tp.VOLTAGE_CMD: {c}, tp.VOLTAGE_APPLIED: {"fault_injector"}}
         for topic, want in subs.items():
             if not want <= {i.node_name for i in n.get_subscriptions_info_by_topic(topic)}:
                 return False
-        for topic, want in pubs.items():
+        for topic, want in self.publishers().items():
             if not want <= {i.node_name for i in n.get_publishers_info_by_topic(topic)}:
                 return False
         return True
+
+    def publishers(self) -> dict[str, set[str]]:
+        """The one node that publishes on each loop topic."""
+        c = self.ctrl_node
+        return {tp.CLOCK: {"plant_sim"}, tp.JOINT_STATES: {"plant_sim"}, tp.REFERENCE: {"reference"},
+                tp.VOLTAGE_CMD: {c}, tp.VOLTAGE_APPLIED: {"fault_injector"}}
+
+    def intruders(self) -> str:
+        """'' while each loop topic has only its one publisher of the graph; else what is
+        foreign (docs/security.md, "Trusted sources").
+
+        DDS without security plugins has no authentication, and rclpy does not tell a
+        subscriber which publisher sent a message, so the graph itself is checked: another
+        participant's publisher on a loop topic (a second /heli/joint_states stream, commands
+        from elsewhere) makes the run untrusted.  A node that takes a graph node's name shows
+        as a second endpoint of that name.  /diagnostics is shared by convention (other
+        drivers publish there): there the run id of the heli/run status tells this run's."""
+        found = []
+        for topic, want in self.publishers().items():
+            infos = self.node.get_publishers_info_by_topic(topic)
+            names = [i.node_name for i in infos]
+            for i in infos:
+                full = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                if i.node_name not in want or i.node_namespace != "/":
+                    found.append(f"{full} on {topic}")
+                elif names.count(i.node_name) > 1:
+                    found.append(f"{names.count(i.node_name)} publishers named {full} on {topic}")
+        return "; ".join(dict.fromkeys(found))
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Call ``/plant_sim/start`` until the plant says its endpoints have matched."""
@@ -420,15 +459,18 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float):
     from heli_2dof.analysis.metrics import load_run, metrics
 
+    import secrets
+
+    run_id = secrets.token_hex(8)  # this run's heli/run status carries it (docs/security.md)
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite, realtime=realtime),
+                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id),
                                           sort_keys=False))
     graph, sup = Graph(), None
     interrupted = False
     progress = Progress(f"{controller} {mode}", duration)
     try:
-        sup = Supervisor(ctrl_node)
+        sup = Supervisor(ctrl_node, run_id)
         sup.h = round(1e9 / rate) * 1e-9
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
@@ -442,13 +484,18 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
         sup._progress_wall = time.monotonic()
+        next_check = 0.0
         while sup.run_status is None:
             _check_children(graph)
+            if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
+                _check_trusted(sup)
+                next_check = time.monotonic() + TRUST_CHECK_S
             if sup.stalled_s() > no_progress_s:
                 raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
                                    f"{sup.who_stopped()} (last log lines: {_log_tails(graph)})")
             sup.spin_once(0.05)
             progress(sup.sim_time)
+        _check_trusted(sup)
         time.sleep(0.5)  # the recorder drains its queues
     except KeyboardInterrupt:
         interrupted = True
@@ -480,6 +527,17 @@ def _log_tails(graph: Graph, limit: int = 600) -> str:
     """The last log line of every node, on one line (for errors; the logs are removed)."""
     text = " | ".join(f"{c.name}: {c.tail(1) or '(nothing logged)'}" for c in graph.children) or "none"
     return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _check_trusted(sup: Supervisor) -> None:
+    found = sup.intruders()
+    if found:
+        raise HeliRunError(f"untrusted run: a publisher outside the graph on its topics ({found}); "
+                           "the run's result is not reported")
+    if sup.foreign_statuses:
+        raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
+                           f"(run_id {sup.first_foreign.get('run_id', 'missing')!r}, status "
+                           f"{sup.first_foreign.get('status')!r}); the run's result is not reported")
 
 
 def _check_children(graph: Graph) -> None:

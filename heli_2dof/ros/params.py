@@ -168,6 +168,8 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
             Param("publish_clock", BOOL, True, "publish /clock (sim time t_k) with every sample"),
             Param("run_label", STR, "", "controller name reported in the heli/run status ('' = not reported)",
                   tunable=True),
+            Param("run_id", STR, "", "id of the run, reported in the heli/run status ('' = not reported); heli "
+                  "run sets a random one and accepts only the status that carries it"),
             Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
                   "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
                   positive=True, high=1e12),

@@ -459,7 +459,8 @@ class PlantSim(SchemaNode):
     def run_status(self):
         """The ``heli/run`` status (:func:`heli_2dof.ros.messages.run_status`, as ``heli sim`` writes it)."""
         return m.run_status(self.status, self.message, controller=self.run_label, mode=self.mode,
-                            rate_hz=self.plant.control_rate_hz, plant=self.plant, extra={"steps": str(self.steps)})
+                            rate_hz=self.plant.control_rate_hz, plant=self.plant,
+                            extra={"steps": str(self.steps)} | ({"run_id": self.run_id} if self.run_id else {}))
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
