@@ -29,8 +29,10 @@ ZEN = "Beautiful is better than ugly"  # the first line of `import this`
 
 #: Address space of a child process (numpy and the project import in well under this).
 CHILD_AS_BYTES = 2 << 30
-#: Peak RSS a refused config may cost: the interpreter, numpy and the CLI are about 90 MB.
-REFUSED_INPUT_RSS_MB = 300
+#: What a refused hostile config may cost beyond a plain bad value, whose peak RSS is the
+#: interpreter, numpy, the compiled kernels and the CLI (100-160 MB here, more while numba
+#: compiles on a cold cache); the 10^6-element omega cost 867 MB.
+REFUSED_INPUT_EXTRA_RSS_MB = 50
 
 
 def _limit_memory() -> None:
@@ -148,9 +150,12 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     cfg["plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
     big = tmp_path / "big.yaml"
     big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
+    # The baseline first: if the kernels' cache is cold, it is this run that compiles them.
+    _, base_mb = heli_peak_rss("sim", "--set", "plant_sim.omega=[1.0]", "--mode", "sampled",
+                               "--bag", str(tmp_path / "b0"))
     r, peak_mb = heli_peak_rss("sim", "--config", str(big), "--mode", "sampled", "--bag", str(tmp_path / "b"))
     _one_line_error(r, "bytes of YAML, more than the 1048576 accepted")
-    assert peak_mb < REFUSED_INPUT_RSS_MB, peak_mb
+    assert peak_mb < base_mb + REFUSED_INPUT_EXTRA_RSS_MB, (peak_mb, base_mb)
 
 
 def test_vector_length_is_checked_before_any_conversion():
