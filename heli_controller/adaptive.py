@@ -141,8 +141,8 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
     Param("k1", FLOATS, _G.k1.tolist(), "K1 = diag(k1), eq. (10): alpha1 = yd' - K1 Z1", size=2, positive=True,
           tunable=True),
     Param("k2", FLOATS, _G.k2.tolist(), "K2 = diag(k2), eq. (18)", size=2, positive=True, tunable=True),
-    Param("lambda", FLOAT, _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2)", positive=True,
-          tunable=True),
+    Param("lambda", FLOAT, _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2); above 1e3 the "
+          "gain is below 5e-7, the network off in all but name", positive=True, high=1e3, tunable=True),
     Param("sigma", FLOAT, _G.sigma, "leakage sigma of theta_hat, eq. (19)", nonnegative=True, tunable=True),
     Param("gamma", FLOAT, _G.gamma, "adaptation gain Gamma of theta_hat, eq. (19)", positive=True, tunable=True),
     Param("gamma1", FLOATS, _G.gamma1.tolist(), "Gamma1 = diag(gamma1), eq. (20)", size=2, positive=True,
@@ -153,7 +153,8 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
           "weight matrix)", choices=("proposed", "conventional")),
     Param("printed_signs", BOOL, False, "true: eqs. (19)-(20) with the printed (+) leakage signs (erratum)"),
     Param("rbf_centers", FLOATS, list(PAPER_CENTERS), "1-D RBF centre values c_i (mu_i = c_i * ones(10) for "
-          "the diagonal layout)"),
+          "the diagonal layout)", note="at most MAX_RBF_NODES (10000) nodes: len for the diagonal layout, "
+          "len ** len(rbf_grid_inputs) for the grid"),
     Param("rbf_width", FLOAT, PAPER_WIDTH, "RBF width b, eq. (6)", positive=True),
     Param("rbf_layout", CHOICE, "diagonal", "RBF centre layout: diagonal (the paper's) or a grid over "
           "rbf_grid_inputs", choices=LAYOUTS),

@@ -21,6 +21,9 @@ PAPER_CENTERS = (-1.2, -0.8, -0.4, 0.0, 0.4, 0.8, 1.2)
 PAPER_WIDTH = 0.5
 N_INPUTS = 10
 LAYOUTS = ("diagonal", "grid")
+#: Most RBF nodes a network may have: each control step costs O(nodes * inputs), and a grid
+#: grows as len(centres) ** len(grid inputs) (10 centres over 5 inputs: 100000 nodes).
+MAX_RBF_NODES = 10_000
 
 
 def rbf_input(x: np.ndarray, yd: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray) -> np.ndarray:
@@ -68,6 +71,11 @@ class RBFNetwork:
     ) -> RBFNetwork:
         """Build the paper's diagonal layout or a grid over ``grid_inputs``."""
         c = np.asarray(centers_1d, dtype=float)
+        n_grid = len(grid_inputs) if layout == "grid" else 1
+        nodes = len(c) ** n_grid  # before anything is allocated
+        if nodes > MAX_RBF_NODES:
+            shape = f"{len(c)} centres" + (f" ** {n_grid} grid inputs" if layout == "grid" else "")
+            raise ConfigError(f"rbf_centers: expected at most {MAX_RBF_NODES} RBF nodes, got {shape} = {nodes} nodes")
         if layout == "diagonal":
             mu = c[:, None] * np.ones((1, n_inputs))
         elif layout == "grid":

@@ -39,6 +39,9 @@ def _limit_memory() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (CHILD_AS_BYTES, CHILD_AS_BYTES))
 
 
+REALTIME = str(ROOT / "config" / "realtime.yaml")
+
+
 def heli(*args: str, timeout: float = 120, **kwargs) -> subprocess.CompletedProcess:
     """``heli ARGS`` in a child process with a bounded address space."""
     return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
@@ -156,6 +159,22 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     r, peak_mb = heli_peak_rss("sim", "--config", str(big), "--mode", "sampled", "--bag", str(tmp_path / "b"))
     _one_line_error(r, "bytes of YAML, more than the 1048576 accepted")
     assert peak_mb < base_mb + REFUSED_INPUT_EXTRA_RSS_MB, (peak_mb, base_mb)
+
+
+@pytest.mark.parametrize(("sets", "text"), [
+    (["adaptive_controller.rbf_centers=[" + ",".join(["0.1"] * 20000) + "]"],
+     "rbf_centers: expected at most 10000 RBF nodes, got 20000 centres = 20000 nodes"),
+    (["adaptive_controller.rbf_layout=grid", "adaptive_controller.rbf_grid_inputs=[0,1,2,3,4]"],
+     "rbf_centers: expected at most 10000 RBF nodes, got 7 centres ** 5 grid inputs = 16807 nodes"),
+    (["adaptive_controller.lambda=4611686018427387904"],
+     "adaptive_controller.lambda: expected a number in (0, 1000.0], got 4611686018427387904"),
+])
+def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, sets, text):
+    """Attack: 10^6 rbf_centers (or a grid that grows as centres ** inputs) and an integer
+    lambda = 2**62 were accepted."""
+    r = heli("sim", "--config", REALTIME, *[a for s in sets for a in ("--set", s)], "--mode", "sampled",
+             "--duration", "0.1", "--bag", str(tmp_path / "b"))
+    _one_line_error(r, text)
 
 
 def test_vector_length_is_checked_before_any_conversion():
@@ -529,7 +548,6 @@ def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
 
 
 # ----------------------------------------------------------------------------- heli sweep
-REALTIME = str(ROOT / "config" / "realtime.yaml")
 #: Peak RSS of the `heli sweep` process (not its workers) for 10^7 scenarios, stopped early:
 #: the interpreter, numpy and the campaign are about 95 MB; every scenario drawn up front
 #: (1230 bytes each) would be 12 GB.
