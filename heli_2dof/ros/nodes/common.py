@@ -339,11 +339,6 @@ class StatusReporter:
             pass
 
 
-def explicit_overrides(node: Node) -> set[str]:
-    """Names of the parameters given in the params file or on the command line."""
-    return set(getattr(node, "_parameter_overrides", {}))
-
-
 SPIN_POLL_S = 0.05
 #: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = single (the default) | multi | events.
 EXECUTOR_ENV = "HELI_EXECUTOR"
