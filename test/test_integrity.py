@@ -388,6 +388,38 @@ def test_a_resent_state_gets_the_same_command_again_without_a_control_step(ros_a
         node.destroy_node()
 
 
+def test_recorder_refuses_a_backward_clock_and_stamps_far_ahead_of_it(ros_args, tmp_path):
+    """Attack: the recorder stored foreign messages at whatever stamp they carried (a bag's
+    duration read 68 years, 2147483647.999999999 s), and a /clock going backwards was neither
+    rejected nor counted."""
+    from rclpy.serialization import serialize_message
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.recorder import Recorder
+    from heli_bag.info import bag_info
+
+    bag = tmp_path / "bag"
+    ros_args("recorder", {"bag": str(bag), "control_rate_hz": 1000.0})
+    node = Recorder()
+    s = 10**9
+    try:
+        for topic, msg in ((tp.CLOCK, m.clock(s)), (tp.JOINT_STATES, m.joint_state(s, (0.0, 0.0), (0.0, 0.0))),
+                           (tp.CLOCK, m.clock(2 * s)),
+                           (tp.CLOCK, m.clock(s + s // 2)),  # backwards
+                           (tp.JOINT_STATES, m.joint_state(2147483647 * s + 999999999, (0.0, 0.0), (0.0, 0.0))),
+                           (tp.JOINT_STATES, m.joint_state(2 * s, (0.0, 0.0), (0.0, 0.0)))):
+            node._record(topic, serialize_message(msg))
+        rejected = node.guard.rejected
+        assert rejected[tp.CLOCK] == 1 and rejected[tp.JOINT_STATES] == 1, dict(rejected)
+        assert node.counts[tp.CLOCK] == 2 and node.counts[tp.JOINT_STATES] == 2
+    finally:
+        node.close()
+        node.destroy_node()
+    info = bag_info(bag)
+    assert info["duration_ns"] == s, info["duration_ns"]  # 1 s to 2 s: nothing beyond the run's time
+
+
 # ----------------------------------------------------------------------------- smaller defects
 def _fsize_limit(nbytes: int):
     def limit() -> None:
@@ -701,3 +733,38 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.JOINT_STATES}" in out, out
+
+
+def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(heli_run, probe, tmp_path):
+    """Attack: a 5 s SIGSTOP of the recorder lost 1626 samples per topic, and the run
+    reported 'completed', exit 0, with changed metrics.  Now the bag must hold every step of
+    the run: the recorder is stopped while the loop runs 2000 samples on (more than the 1000
+    its publishers keep for it), and heli run exits 1, naming the topics and their counts."""
+    import signal
+
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import topics as tp
+    from test.test_nodes import UP_TIMEOUT_S, _children, _cmdline, poll
+
+    states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
+    proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", "8", "--bag", str(tmp_path / "bag"),
+                         "--domain-id", os.environ["ROS_DOMAIN_ID"])
+
+    def up() -> bool:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        return len(states) >= 200
+
+    poll(up, UP_TIMEOUT_S + 30, "the run to be under way")
+    recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
+    assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(recorder[0], signal.SIGSTOP)
+    try:
+        n = len(states)
+        poll(lambda: len(states) >= n + 2000 or proc.poll() is not None, 120, "2000 samples more")
+    finally:
+        os.kill(recorder[0], signal.SIGCONT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out

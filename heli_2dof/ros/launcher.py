@@ -520,7 +520,38 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
+    check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
     return sup.run_status, metrics(load_run(bag)), codes
+
+
+#: Topics with one message per step of the plant: in lockstep all of the loop's, in real time
+#: the plant's own (the controller may skip a superseded state there).
+PER_STEP_TOPICS = {
+    "lockstep": (tp.CLOCK, tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE),
+    "realtime": (tp.CLOCK, tp.JOINT_STATES),
+}
+
+
+def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> None:
+    """Recorder accountability: the bag holds every step of the run, or the run fails.
+
+    The recorder is outside the loop (a stalled or starved recorder does not stop it), so its
+    losses show only in the bag: each per-step topic it records (:data:`PER_STEP_TOPICS`) must
+    have one message per step of the plant's final ``heli/run`` status (``steps``).  A
+    shortfall raises :class:`HeliRunError` naming the topics and the recorder's own loss
+    counters (docs/bags.md, "Losses")."""
+    from heli_bag.info import bag_info, losses
+
+    steps = int(run_status.get("steps", "0") or 0)
+    info = bag_info(bag, verify=False)
+    counts = {t["name"]: int(t["count"]) for t in info["topics"]}
+    recorded = set(topics) if topics else set(tp.TYPES)
+    short = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) < steps]
+    if short:
+        counted = losses(info["custom_data"])
+        what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
+                         f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
+        raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
 
 
 def _log_tails(graph: Graph, limit: int = 600) -> str:

@@ -48,6 +48,8 @@ _QOS_STATUS_YAML = qos_profile(depth=100)
 _TIME_LE = struct.Struct("<iI")
 _TIME_BE = struct.Struct(">iI")
 _NS = 1_000_000_000
+#: How far a message's stamp may lead the newest /clock (the loop's stamps never lead it).
+FUTURE_STAMP_NS = _NS
 
 SCHEMA = schema(NAME)
 
@@ -122,6 +124,8 @@ class Recorder(SchemaNode):
         # resend (docs/nodes.md) and is recorded once.
         self._dedup = {name for topic, name in plan if topic in _LOOP_TOPICS}
         self._diag_topic = next((name for topic, name in plan if topic == tp.DIAGNOSTICS), None)
+        self._clock_topic = next((name for topic, name in plan if topic == tp.CLOCK), None)
+        self._clock_ns: int | None = None  # the newest /clock recorded
         self._last_stamp: dict[str, int] = {}
         self.duplicates = 0
         # Losses per topic: samples missing between consecutive stamps of a per-sample topic
@@ -208,6 +212,7 @@ class Recorder(SchemaNode):
             return
         try:
             t = cdr_stamp_ns(data)
+            self._check_time(name, t)
             if name in self._dedup:
                 last = self._last_stamp.get(name)
                 if last == t:
@@ -237,6 +242,22 @@ class Recorder(SchemaNode):
                 self._write_failed(exc)
                 return
             self._last_flush_ns = self._t_max
+
+    def _check_time(self, name: str, t: int) -> None:
+        """Stamps that would corrupt the bag's time line are refused (``ValueError``: rejected
+        and counted per topic): a ``/clock`` that goes backwards, and any stamp more than
+        ``FUTURE_STAMP_S`` ahead of the newest ``/clock`` (a foreign message stamped
+        2147483647 s made a bag's duration read 68 years).  Without ``/clock`` in the
+        recording there is no time line to check against."""
+        if self._clock_topic is None:
+            return
+        if name == self._clock_topic:
+            if self._clock_ns is not None and t < self._clock_ns:
+                raise ValueError(f"/clock went backwards: {t * 1e-9:.9f} s after {self._clock_ns * 1e-9:.9f} s")
+            self._clock_ns = t
+        elif self._clock_ns is not None and t > self._clock_ns + FUTURE_STAMP_NS:
+            raise ValueError(f"stamp {t * 1e-9:.9f} s is more than {FUTURE_STAMP_NS * 1e-9:g} s ahead of /clock "
+                             f"({self._clock_ns * 1e-9:.9f} s)")
 
     def _write_failed(self, exc: OSError) -> None:
         """The bag cannot be written any more: one error line, stop recording, exit status 1
