@@ -420,6 +420,33 @@ def test_recorder_refuses_a_backward_clock_and_stamps_far_ahead_of_it(ros_args, 
     assert info["duration_ns"] == s, info["duration_ns"]  # 1 s to 2 s: nothing beyond the run's time
 
 
+def test_recorder_is_ready_only_when_matched_on_every_recorded_loop_topic(ros_args, tmp_path):
+    """Loss: one bag lacked the first 69 /heli/voltage_applied, because readiness checked
+    discovery, not that the recorder was matched to every publisher.  heli run now waits for
+    the recorder's ``~/ready`` before it starts the plant."""
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_OUT
+    from heli_2dof.ros.nodes.recorder import Recorder
+    from test.test_nodes import poll
+
+    ros_args("recorder", {"bag": str(tmp_path / "bag"), "topics": [tp.JOINT_STATES, tp.DIAGNOSTICS]})
+    node = Recorder()
+    try:
+        answer = node._on_ready(Trigger.Request(), Trigger.Response())
+        assert not answer.success and answer.message == f"no matched publisher yet on {tp.JOINT_STATES}"
+        pub = node.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
+        poll(lambda: not node.unmatched(), 30, "the recorder to match the publisher")
+        answer = node._on_ready(Trigger.Request(), Trigger.Response())
+        assert answer.success, answer.message
+        node.destroy_publisher(pub)
+    finally:
+        node.close()
+        node.destroy_node()
+
+
 # ----------------------------------------------------------------------------- smaller defects
 def _fsize_limit(nbytes: int):
     def limit() -> None:

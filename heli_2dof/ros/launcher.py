@@ -6,7 +6,8 @@
    (mode, rate, duration, ``use_sim_time``, the bag path).
 3. The processes are started with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private
    ``ROS_DOMAIN_ID`` (unless told otherwise), and a supervisor node waits until the whole
-   graph is discovered, then calls ``/plant_sim/start``.
+   graph is discovered and the recorder matched on every loop topic (``/recorder/ready``),
+   then calls ``/plant_sim/start``.
 4. When the plant reports the end of the run (``heli/run`` on ``/diagnostics``), every
    process is stopped with SIGINT (then SIGTERM, then SIGKILL, each by PID, with a wait), the
    recorder closes the bag, and the bag's metrics are printed.
@@ -381,24 +382,34 @@ class Supervisor:
         return "; ".join(dict.fromkeys(found))
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
-        """Call ``/plant_sim/start`` until the plant says its endpoints have matched."""
+        """Wait until the recorder is matched on every loop topic (``/recorder/ready``), then
+        call ``/plant_sim/start`` until the plant says its endpoints have matched."""
+        deadline = time.monotonic() + timeout
+        self._trigger("/recorder/ready", "the recorder is not ready", deadline)
+        self._trigger("/plant_sim/start", "plant_sim did not start", deadline)
+
+    def _trigger(self, service: str, failure: str, deadline: float) -> None:
+        """Call the std_srvs/Trigger ``service`` until it answers success, or HeliRunError."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, "/plant_sim/start")
-        deadline = time.monotonic() + timeout
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise HeliRunError("plant_sim: /plant_sim/start service not available")
-        reason = "timeout"
-        while time.monotonic() < deadline:
-            future = client.call_async(Trigger.Request())
-            self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=max(0.1, deadline - time.monotonic()))
-            if future.done():
-                result = future.result()
-                if result.success:
-                    return
-                reason = result.message
-            time.sleep(0.2)
-        raise HeliRunError(f"plant_sim did not start: {reason}")
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=max(0.1, deadline - time.monotonic())):
+                raise HeliRunError(f"{failure}: service {service} not available")
+            reason = "timeout"
+            while time.monotonic() < deadline:
+                future = client.call_async(Trigger.Request())
+                self.rclpy.spin_until_future_complete(self.node, future,
+                                                      timeout_sec=max(0.1, deadline - time.monotonic()))
+                if future.done():
+                    result = future.result()
+                    if result.success:
+                        return
+                    reason = result.message
+                time.sleep(0.05)
+            raise HeliRunError(f"{failure}: {reason}")
+        finally:
+            self.node.destroy_client(client)
 
     def close(self) -> None:
         self.node.destroy_node()

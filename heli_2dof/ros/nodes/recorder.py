@@ -49,7 +49,7 @@ _TIME_LE = struct.Struct("<iI")
 _TIME_BE = struct.Struct(">iI")
 _NS = 1_000_000_000
 #: How far a message's stamp may lead the newest /clock (the loop's stamps never lead it).
-FUTURE_STAMP_NS = _NS
+FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
 
@@ -86,6 +86,7 @@ class Recorder(SchemaNode):
         self._dedup: set[str] = set()
         self._bag: BagWriter | None = None
         self._subs: list[tuple[Any, str]] = []
+        self._loop_subs: list[tuple[Any, str]] = []
         self.exit_code = 0
         p = self.declare_schema(NAME, SCHEMA.flat())
         for param in SCHEMA.node:  # the defaults too (an empty bag is an error)
@@ -145,6 +146,7 @@ class Recorder(SchemaNode):
             for topic, name in plan:
                 sub = self._subscribe(topic, name)
                 self._subs.append((sub, name))
+            self._loop_subs = [(sub, name) for sub, name in self._subs if name in self._dedup]
         except BaseException:
             self.close()
             raise
@@ -152,6 +154,9 @@ class Recorder(SchemaNode):
             "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
             **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
             warn_keys=("gaps_total", "lost_total"))
+        from std_srvs.srv import Trigger
+
+        self._ready_srv = self.create_service(Trigger, "~/ready", self._on_ready)
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
@@ -242,6 +247,20 @@ class Recorder(SchemaNode):
                 self._write_failed(exc)
                 return
             self._last_flush_ns = self._t_max
+
+    def unmatched(self) -> list[str]:
+        """The recorded loop topics with no matched publisher yet (``~/ready``)."""
+        return [name for sub, name in self._loop_subs if sub.get_publisher_count() < 1]
+
+    def _on_ready(self, _request, response):
+        """``~/ready`` (std_srvs/Trigger): success once every recorded loop topic has a matched
+        publisher, so the plant is started only when the recorder will see sample 0 of every
+        topic (discovery alone is not matching)."""
+        missing = self.unmatched()
+        response.success = not missing
+        response.message = "every recorded loop topic is matched" if not missing else \
+            "no matched publisher yet on " + ", ".join(missing)
+        return response
 
     def _check_time(self, name: str, t: int) -> None:
         """Stamps that would corrupt the bag's time line are refused (``ValueError``: rejected
