@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from heli_common.errors import ConfigError
-from test.test_nodes import heli_run, probe  # noqa: F401 - fixtures
+from test.test_nodes import heli_run, nodes, probe  # noqa: F401 - fixtures
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "config" / "paper.yaml")
@@ -795,3 +795,63 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out
+
+
+def test_a_command_lost_after_the_controller_is_recovered_bit_identically(nodes, probe, tmp_path):
+    """Loss: a command lost between the controller and the fault injector was never
+    recovered: the controller dropped the re-sent state as answered, and the plant stepped
+    with 0 V after 30 s.  Here the fault injector takes its input through a relay that drops
+    the command of sample 100; the plant re-sends that sample after 1 s, the controller
+    answers it again from its cache, and the run equals `heli sim` to the last bit."""
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.analysis.metrics import load_run
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import Child, _command, node_params
+    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.sim.config import load_config
+    from test.test_nodes import poll
+
+    rate, duration = 500.0, 1.0
+    period = round(1e9 / rate)
+    bag = tmp_path / "graph"
+    params = node_params(load_config(PAPER), "lqr", mode="lockstep", rate_hz=rate, duration_s=duration, bag=bag,
+                         overwrite=False)
+    params["plant_sim"]["ros__parameters"].update(autostart=True, wait_for_subscribers=2)
+    pfile = nodes.params_file(params)
+    relayed = "/heli_test/voltage_cmd"
+    relay_pub = probe.node.create_publisher(JointState, relayed, QOS_LOOP)
+    dropped: list[int] = []
+
+    def relay(msg) -> None:
+        ns = m.stamp_ns(msg.header.stamp)
+        if ns == 100 * period and not dropped:
+            dropped.append(ns)  # the loss
+            return
+        relay_pub.publish(msg)
+
+    probe.node.create_subscription(JointState, tp.VOLTAGE_CMD, relay, QOS_LOOP)
+    for name in ("recorder", "reference", "lqr_controller"):
+        nodes.start(name, pfile)
+    log = tmp_path / "logs" / "fault_injector.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen(_command("fault_injector") + ["--ros-args", "--params-file", str(pfile), "-r",
+                                                              f"{tp.VOLTAGE_CMD}:={relayed}"],
+                                env=nodes.env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    nodes.graph.children.append(Child("fault_injector", proc, log))
+    nodes.start("plant_sim", pfile)
+    poll(lambda: probe.latest("heli/run") is not None, 300, lambda: f"the run's end\n{nodes.logs()}",
+         alive=nodes.check_alive)
+    run = probe.latest("heli/run").values
+    plant = probe.latest("heli/plant_sim").values
+    nodes.graph.stop()  # the recorder closes the bag
+    assert dropped == [100 * period]
+    assert run["status"] == "completed" and int(plant["resends"]) >= 1 and int(plant["command_timeouts"]) == 0, plant
+    s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
+                        "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
+                        "--bag", str(tmp_path / "sim")], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert s.returncode == 0, s.stderr
+    g, r = load_run(bag), load_run(tmp_path / "sim")
+    assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
+    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
