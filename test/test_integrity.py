@@ -797,22 +797,34 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out
 
 
-def test_a_command_lost_after_the_controller_is_recovered_bit_identically(nodes, probe, tmp_path):
-    """Loss: a command lost between the controller and the fault injector was never
-    recovered: the controller dropped the re-sent state as answered, and the plant stepped
-    with 0 V after 30 s.  Here the fault injector takes its input through a relay that drops
-    the command of sample 100; the plant re-sends that sample after 1 s, the controller
-    answers it again from its cache, and the run equals `heli sim` to the last bit."""
+#: The hops of the lockstep loop: (topic, the node whose input it is, the message type).
+HOPS = [
+    ("/heli/joint_states", "lqr_controller"),  # plant -> controller
+    ("/heli/reference", "lqr_controller"),  # reference -> controller
+    ("/heli/voltage_cmd", "fault_injector"),  # controller -> fault injector
+    ("/heli/voltage_applied", "plant_sim"),  # fault injector -> plant
+]
+
+
+@pytest.mark.parametrize(("topic", "receiver"), HOPS)
+def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tmp_path, topic, receiver):
+    """Loss: a loop message lost after the controller was never recovered: the controller
+    dropped the re-sent state as answered, and the plant stepped with 0 V after 30 s.  Here
+    the receiving node takes its input through a relay that drops the message of sample
+    100; the plant re-sends that sample after 1 s, every node answers it again (the
+    controller from its cache, without a second control step), and the run equals
+    `heli sim` to the last bit."""
     from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
 
     from heli_2dof.analysis.metrics import load_run
     from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import Child, _command, node_params
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
     from test.test_nodes import poll
 
+    msg_type = JointTrajectory if topic == "/heli/reference" else JointState
     rate, duration = 500.0, 1.0
     period = round(1e9 / rate)
     bag = tmp_path / "graph"
@@ -820,8 +832,8 @@ def test_a_command_lost_after_the_controller_is_recovered_bit_identically(nodes,
                          overwrite=False)
     params["plant_sim"]["ros__parameters"].update(autostart=True, wait_for_subscribers=2)
     pfile = nodes.params_file(params)
-    relayed = "/heli_test/voltage_cmd"
-    relay_pub = probe.node.create_publisher(JointState, relayed, QOS_LOOP)
+    relayed = "/heli_test" + topic
+    relay_pub = probe.node.create_publisher(msg_type, relayed, QOS_LOOP)
     dropped: list[int] = []
 
     def relay(msg) -> None:
@@ -831,16 +843,18 @@ def test_a_command_lost_after_the_controller_is_recovered_bit_identically(nodes,
             return
         relay_pub.publish(msg)
 
-    probe.node.create_subscription(JointState, tp.VOLTAGE_CMD, relay, QOS_LOOP)
-    for name in ("recorder", "reference", "lqr_controller"):
-        nodes.start(name, pfile)
-    log = tmp_path / "logs" / "fault_injector.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen(_command("fault_injector") + ["--ros-args", "--params-file", str(pfile), "-r",
-                                                              f"{tp.VOLTAGE_CMD}:={relayed}"],
-                                env=nodes.env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    nodes.graph.children.append(Child("fault_injector", proc, log))
-    nodes.start("plant_sim", pfile)
+    probe.node.create_subscription(msg_type, topic, relay, QOS_LOOP)
+    (tmp_path / "logs").mkdir(exist_ok=True)
+    for name in ("recorder", "reference", "lqr_controller", "fault_injector", "plant_sim"):
+        if name != receiver:
+            nodes.start(name, pfile)
+            continue
+        log = tmp_path / "logs" / f"{name}.log"
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen(_command(name) + ["--ros-args", "--params-file", str(pfile), "-r",
+                                                      f"{topic}:={relayed}"],
+                                    env=nodes.env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        nodes.graph.children.append(Child(name, proc, log))
     poll(lambda: probe.latest("heli/run") is not None, 300, lambda: f"the run's end\n{nodes.logs()}",
          alive=nodes.check_alive)
     run = probe.latest("heli/run").values
