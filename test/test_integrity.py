@@ -869,3 +869,78 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     g, r = load_run(bag), load_run(tmp_path / "sim")
     assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
     assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
+
+
+def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(nodes, probe, tmp_path):
+    """Flood: commands stamped off the sample grid made a lockstep run take 83 s instead of
+    40 s (resends=29), and its trajectory departed from t = 3.534 s.  Now states, references,
+    commands and applied commands off the grid, published throughout the run, are rejected
+    and counted by the controller, the plant and the recorder (the fault injector's answers
+    to them are off the grid too), lost genuine samples are re-sent, and the run equals
+    `heli sim` to the last bit."""
+    import threading
+
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from heli_2dof.analysis.metrics import load_run
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import Supervisor, node_params
+    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.sim.config import load_config
+    from test.test_nodes import poll
+
+    rate, duration = 500.0, 1.0
+    period = round(1e9 / rate)
+    bag = tmp_path / "graph"
+    params = node_params(load_config(PAPER), "lqr", mode="lockstep", rate_hz=rate, duration_s=duration, bag=bag,
+                         overwrite=False)
+    pfile = nodes.params_file(params)  # autostart false: started below as heli run starts it
+    pubs = {t: probe.node.create_publisher(JointTrajectory if t == tp.REFERENCE else JointState, t, QOS_LOOP)
+            for t in (tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED)}
+    stop, sent = threading.Event(), [0]
+
+    def flood() -> None:
+        k = 0
+        while not stop.is_set():
+            ns = (k % 500) * period + period // 2  # between two samples of the run
+            pubs[tp.JOINT_STATES].publish(m.joint_state(ns, (0.5, -0.5), (0.0, 0.0)))
+            pubs[tp.REFERENCE].publish(m.reference(ns, (0.5, 0.5), (0.0, 0.0), (0.0, 0.0)))
+            pubs[tp.VOLTAGE_CMD].publish(m.voltage(ns, (20.0, -20.0)))
+            pubs[tp.VOLTAGE_APPLIED].publish(m.voltage(ns, (20.0, -20.0)))
+            sent[0] += 4
+            k += 1
+            time.sleep(0.002)
+
+    for name in ("recorder", "reference", "lqr_controller", "fault_injector", "plant_sim"):
+        nodes.start(name, pfile)
+    thread = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    try:
+        sup = Supervisor("lqr_controller")  # heli run's start-up: the recorder ready, then /plant_sim/start
+        try:
+            sup.start_plant(timeout=120)
+        finally:
+            sup.close()
+        poll(lambda: probe.latest("heli/run") is not None, 300, lambda: f"the run's end\n{nodes.logs()}",
+             alive=nodes.check_alive)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    time.sleep(1.5)  # the nodes' next 1 s statuses carry the final counts
+    plant = probe.latest("heli/plant_sim").values
+    ctrl = probe.latest("heli/lqr_controller").values
+    nodes.graph.stop()
+    assert sent[0] > 100
+    assert probe.latest("heli/run").values["status"] == "completed" and int(plant["command_timeouts"]) == 0, plant
+    assert int(ctrl["rejected__heli_joint_states"]) > 0 and int(ctrl["rejected__heli_reference"]) > 0, ctrl
+    assert int(plant["stale_commands"]) > 0, plant
+    s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
+                        "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
+                        "--bag", str(tmp_path / "sim")], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert s.returncode == 0, s.stderr
+    g, r = load_run(bag), load_run(tmp_path / "sim")
+    assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
+    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
+    assert np.array_equal(g.u, r.u) and np.array_equal(g.u_f, r.u_f)  # the bag's commands: the loop's only

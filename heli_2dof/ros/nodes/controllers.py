@@ -67,6 +67,7 @@ from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
+    InputRejected,
     SchemaNode,
     all_finite,
     node_main,
@@ -208,8 +209,10 @@ class ControllerNode(SchemaNode):
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
         self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
-        self.inputs.subscribe(JointState, tp.JOINT_STATES, parse_state, self._on_state, QOS_LOOP)
-        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, parse_reference, self._on_reference, QOS_LOOP)
+        self.inputs.subscribe(JointState, tp.JOINT_STATES, lambda msg: self._on_grid(parse_state(msg)),
+                              self._on_state, QOS_LOOP)
+        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, lambda msg: self._on_grid(parse_reference(msg)),
+                              self._on_reference, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
         self.watchdog = wall_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         self.add_on_set_parameters_callback(self._on_set_parameters)  # after declaring: not called for the file
@@ -248,6 +251,14 @@ class ControllerNode(SchemaNode):
         self.counts["gain_updates"] += 1
 
     # -- inputs ----------------------------------------------------------------------------
+    def _on_grid(self, value: tuple[int, Any]) -> tuple[int, Any]:
+        """A state or reference stamped off the sample grid (sample k is k * period_ns) is no
+        sample of the loop: rejected and counted (``rejected_<topic>``), so a flood of such
+        messages never makes a control step."""
+        if value[0] % self.period_ns:
+            raise InputRejected(f"stamp {value[0]} ns is not on the sample grid (period {self.period_ns} ns)")
+        return value
+
     def _on_state(self, value: tuple[int, np.ndarray]) -> None:
         ns, y = value
         now = time.monotonic()

@@ -219,6 +219,8 @@ class Recorder(SchemaNode):
             t = cdr_stamp_ns(data)
             self._check_time(name, t)
             if name in self._dedup:
+                if self.period_ns and t % self.period_ns:
+                    raise ValueError(f"stamp {t} ns is not on the sample grid (period {self.period_ns} ns)")
                 last = self._last_stamp.get(name)
                 if last == t:
                     self.duplicates += 1  # a sample published again (lockstep resend, arming ping)
