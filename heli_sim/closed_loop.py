@@ -3,13 +3,14 @@
 :func:`run_block` performs, for samples ``k0 <= k < k1``, exactly the operations of
 ``run_sampled`` in the same order, by calling the kernels every other caller uses:
 
-1. ``y_k``: the state, quantised (:func:`heli_sim.kernels.quantize_into`) and plus the
-   pre-drawn noise ``noise[k] * noise_std``;
+1. ``y_k``: the state, quantised (:func:`heli_sim.kernels.quantize_into`), its rates
+   estimated from the angles if the plant says so (:func:`heli_sim.kernels.estimate_rates_into`,
+   state ``m``), and plus the pre-drawn noise ``noise[k] * noise_std``;
 2. ``u_k, c_{k+1}``: :func:`heli_controller.kernels.step_into` with the reference of sample k;
    a non-finite result stops the run (sample k not recorded);
 3. ``u_f,k``: :func:`heli_faults.kernels.apply_into`;
-4. ``x_{k+1}``: :func:`heli_sim.kernels.advance_into` of the saturated voltage; leaving the
-   state bounds stops the run (sample k recorded).
+4. ``x_{k+1}``: :func:`heli_sim.kernels.advance_into` of the saturated voltage, with the
+   pitch stops; leaving the state bounds stops the run (sample k recorded).
 
 Python calls it block by block (progress, Ctrl-C between blocks).  This module never imports
 rclpy.
@@ -25,7 +26,8 @@ from heli_controller.kernels import rhs_into, step_into
 from heli_faults.kernels import apply_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.jit import kernel
-from heli_sim.kernels import advance_into, clip_voltage, derivative_into, in_bounds, quantize_into
+from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
+                              quantize_into)
 
 RUNNING, NON_FINITE, BOUNDS = 0, 1, 2
 
@@ -33,10 +35,10 @@ RUNNING, NON_FINITE, BOUNDS = 0, 1, 2
 @kernel
 def run_block(k0, k1, t_all, h, substeps, method,
               kind, P, A1, A2,
-              pp, unc, vlim, bounds, counts, noise, noise_std,
+              pp, unc, vlim, bounds, counts, stops, rate, m, noise, noise_std,
               faults, latch, yd, yd1, yd2,
               x, c, X, Y, U, UF, C):
-    """Samples ``k0 .. k1 - 1``; ``x`` and ``c`` are advanced in place.
+    """Samples ``k0 .. k1 - 1``; ``x``, ``c`` and the rate estimator's state ``m`` are advanced in place.
 
     Returns ``(k, status)``: the number of recorded samples and :data:`RUNNING`,
     :data:`NON_FINITE` or :data:`BOUNDS`.
@@ -55,6 +57,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         for i in range(4):
             y[i] = x[i]
         quantize_into(counts, y)
+        estimate_rates_into(rate, y, m)
         if has_noise:
             for i in range(4):
                 y[i] = y[i] + noise[k, i] * noise_std[i]
@@ -73,7 +76,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         for i in range(nc):
             C[k, i] = c[i]
         vp, vy = clip_voltage(vlim, uf[0], uf[1])
-        advance_into(pp, unc, x, vp, vy, h, substeps, method, x_next, ws_plant)
+        advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, x_next, ws_plant)
         for i in range(4):
             x[i] = x_next[i]
         for i in range(nc):
@@ -114,7 +117,8 @@ def warm_up() -> float:
         ctrl.rhs(0.0, np.zeros((n, 4)), ref, np.zeros((n, nc)))
         ctrl.rhs(0.0, np.zeros(4), RefSample(np.zeros(2), np.zeros(2), np.zeros(2)), np.zeros(nc))
         ctrl.diagnostics_rows(t_all, np.zeros((n, 4)), ref, np.zeros((n, nc)))
-        run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, np.zeros((0, 4)),
+        run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
+                  plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
                   np.zeros(4), np.zeros((0, 10)), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
                   np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)

@@ -21,6 +21,12 @@ Parameters travel as a float vector ``pp`` (:func:`pack_params`):
 ====  =======  ==============================================================
 
 and the uncertainty of eq. (4) as ``unc = [delta_f_p, delta_f_y, delta_g, omega_p, omega_y]``.
+
+Rig options (:class:`heli_sim.plant.Plant`): ``stops = [lo, hi]`` the pitch range of the
+mechanical stops in rad (``[-inf, inf]``: none), applied after every physics substep by
+:func:`advance_into`; ``rate = [order, a, gain]`` the rate estimator of :func:`estimate_rates_into`
+(``order = 0``: the measurement carries the true rates) with its state ``m`` per run
+(:data:`N_MEAS` entries: the previous quantised angles and the filter states).
 Each expression is written in the order of the numpy code it replaced, so the results are
 the same to the last bit where numpy used ``math``'s functions (single states).
 
@@ -39,6 +45,8 @@ N_PARAMS = 12
 N_UNC = 5
 #: Fixed-step integrator codes of :func:`advance`.
 RK4, EULER = 0, 1
+#: Entries of the rate estimator's state: previous angles (2), first and second filter stage (2 + 2).
+N_MEAS = 6
 METHOD_CODES = {"rk4": RK4, "euler": EULER}
 
 
@@ -111,9 +119,23 @@ def derivative_into(pp, unc, x, vp, vy, out):
 
 
 @kernel
-def advance_into(pp, unc, x, vp, vy, h, substeps, method, out, ws):
+def stop_into(stops, z):
+    """The inelastic pitch stops: outside ``[stops[0], stops[1]]`` the pitch is clamped to the
+    stop and its velocity into the stop is zeroed (no bounce).  ``[-inf, inf]``: no stops."""
+    if z[0] < stops[0]:
+        z[0] = stops[0]
+        if z[2] < 0.0:
+            z[2] = 0.0
+    elif z[0] > stops[1]:
+        z[0] = stops[1]
+        if z[2] > 0.0:
+            z[2] = 0.0
+
+
+@kernel
+def advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, out, ws):
     """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps
-    (``ws``: a work array of 24 entries)."""
+    (``ws``: a work array of 24 entries), each followed by the pitch stops (:func:`stop_into`)."""
     dt = h / substeps
     z = ws[0:4]
     k1 = ws[4:8]
@@ -128,6 +150,7 @@ def advance_into(pp, unc, x, vp, vy, h, substeps, method, out, ws):
         if method == EULER:
             for i in range(4):
                 z[i] = z[i] + dt * k1[i]
+            stop_into(stops, z)
             continue
         hh = 0.5 * dt
         for i in range(4):
@@ -141,6 +164,7 @@ def advance_into(pp, unc, x, vp, vy, h, substeps, method, out, ws):
         derivative_into(pp, unc, w, vp, vy, k4)
         for i in range(4):
             z[i] = z[i] + (dt / 6.0) * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        stop_into(stops, z)
     for i in range(4):
         out[i] = z[i]
 
@@ -174,6 +198,54 @@ def quantize_into(counts, y):
 
 
 @kernel
+def estimate_rates_into(rate, y, m):
+    """Rates estimated from the quantised angles ``y[:2]`` into ``y[2:]``; ``m`` the estimator's
+    state (:data:`N_MEAS`), updated in place.  ``rate[0] = 0``: nothing to do (true rates).
+
+    As Quanser's courseware does it: a filtered derivative of the encoder angle,
+    ``s wc / (s + wc)`` (``rate[0] = 1``) or ``s wc^2 / (s + wc)^2`` (``rate[0] = 2``),
+    discretised at the control rate as the backward difference ``(th_k - th_{k-1}) / h``
+    followed by one or two first-order low passes with the matched pole ``a = exp(-wc h)``:
+    ``v_k = a v_{k-1} + (1 - a) d_k``, i.e. ``rate = [order, a, 1 - a]`` with the ``1 / h`` of
+    the difference folded into ``rate[2] = (1 - a) / h``.  ``m = [th_{k-1} (2), v1 (2), v2 (2)]``;
+    a fresh state (:func:`heli_sim.plant.Plant.reset_measurement`) is set from the first angles
+    with zero rates (a rig at rest).
+    """
+    order = rate[0]
+    if order <= 0.0:
+        return
+    a, b = rate[1], rate[2]
+    for i in range(2):
+        d = y[i] - m[i]
+        m[i] = y[i]
+        v = a * m[2 + i] + b * d
+        m[2 + i] = v
+        if order >= 2.0:
+            v = a * m[4 + i] + (1.0 - a) * v
+            m[4 + i] = v
+        y[2 + i] = v
+
+
+@kernel
+def init_measurement_into(counts, x, m):
+    """A fresh rate estimator state for the first sample ``x``: its quantised angles, zero rates."""
+    m[0], m[1] = x[0], x[1]
+    quantize_into(counts, m)
+    for i in range(2, 6):
+        m[i] = 0.0
+
+
+@kernel
+def measure_rows(counts, rate, x, m, y):
+    """Quantised angles and estimated rates of every row (``m`` ``(n, N_MEAS)``, ``y`` ``(n, 4)``)."""
+    for r in range(x.shape[0]):
+        for i in range(4):
+            y[r, i] = x[r, i]
+        quantize_into(counts, y[r])
+        estimate_rates_into(rate, y[r], m[r])
+
+
+@kernel
 def derivative_rows(pp, unc, x, u, out):
     """:func:`derivative_into` for every row: ``x`` ``(n, 4)``, ``u`` ``(n, 2)``, ``unc`` ``(n, 5)``."""
     for r in range(x.shape[0]):
@@ -181,12 +253,12 @@ def derivative_rows(pp, unc, x, u, out):
 
 
 @kernel
-def advance_rows(pp, unc, vlim, x, u, h, substeps, method, out):
+def advance_rows(pp, unc, vlim, stops, x, u, h, substeps, method, out):
     """:func:`advance_into` of the saturated voltage for every row (shapes as :func:`derivative_rows`)."""
     ws = np.empty(24)
     for r in range(x.shape[0]):
         vp, vy = clip_voltage(vlim, u[r, 0], u[r, 1])
-        advance_into(pp, unc[r], x[r], vp, vy, h, substeps, method, out[r], ws)
+        advance_into(pp, unc[r], stops, x[r], vp, vy, h, substeps, method, out[r], ws)
 
 
 @kernel
@@ -213,9 +285,9 @@ def inertias_rows(pp, th, jp_out, jy_out):
 
 
 @kernel
-def advance(pp, unc, vlim, x, u, h, substeps, method):
+def advance(pp, unc, vlim, stops, x, u, h, substeps, method):
     """:func:`advance_into` of the saturated voltage ``u`` for one state; a new array."""
     out = np.empty(4)
     vp, vy = clip_voltage(vlim, u[0], u[1])
-    advance_into(pp, unc, x, vp, vy, h, substeps, method, out, np.empty(24))
+    advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, out, np.empty(24))
     return out

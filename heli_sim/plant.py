@@ -4,7 +4,13 @@ Realism (all off in the ``paper`` configuration):
 
 * amplifier saturation of the applied voltage (Quanser rig: +-24 V pitch, +-15 V yaw);
 * encoder quantisation of the measured angles (4096 counts/rev pitch, 8192 yaw);
-* seeded Gaussian measurement noise on angles and rates.
+* rates estimated from the (quantised) angles by a filtered derivative, as Quanser's
+  courseware does (``rate_estimation``): the measurement then carries the estimate, not the
+  true rate;
+* the mechanical pitch range: inelastic stops (``stops``, ``pitch_stops_deg``), the lower one
+  being where the rig rests.  A stop clamps the pitch and zeroes the velocity into it; it is
+  part of the physics, not a bound that ends the run;
+* seeded Gaussian measurement noise on angles and rates (added last).
 
 Saturation acts on the voltage that reaches the motors, i.e. after the fault injector.
 """
@@ -16,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from heli_common.errors import ConfigError
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param, Section
 from heli_sim import dynamics, kernels
 from heli_sim.dynamics import Uncertainty
@@ -25,6 +32,11 @@ from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, PlantParams, get_para
 
 QUANSER_VOLTAGE_LIMIT_V = (24.0, 15.0)
 QUANSER_ENCODER_COUNTS = (4096, 8192)
+#: Pitch range of the mechanical stops of the Quanser 2 DOF Helicopter [deg]: nose down at
+#: rest on the lower stop.
+QUANSER_PITCH_STOPS_DEG = (-40.0, 40.0)
+#: Rate estimators (:func:`heli_sim.kernels.estimate_rates_into`): the filter order.
+RATE_ESTIMATORS = {"none": 0, "first_order": 1, "second_order": 2}
 #: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
 #: (docs/design.md section 3).
 DEFAULT_PHYSICS_RATE_HZ = 10000.0
@@ -49,6 +61,14 @@ class Plant:
     continuous_method: str = "RK45"
     rtol: float = 1e-8
     atol: float = 1e-10
+    #: ``[lo, hi]`` of the pitch stops [rad], or None (no stops).
+    pitch_stops_rad: np.ndarray | None = None
+    #: Rate estimator: none, first_order or second_order (:data:`RATE_ESTIMATORS`).
+    rate_estimation: str = "none"
+    #: Cutoff ``wc`` of the filtered derivative [rad/s].
+    rate_cutoff_rad_s: float = 100.0
+    #: The rate estimator's state (``(..., N_MEAS)``), None until the first :meth:`measure`.
+    meas_state: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.x0 = np.zeros(4) if self.x0 is None else np.asarray(self.x0, dtype=float)
@@ -75,9 +95,10 @@ class Plant:
 
     def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(pp, unc, vlim, bounds, counts)`` of :mod:`heli_sim.kernels` (``unc`` ``(..., 5)``;
-        ``vlim[0] = 0``: no saturation, ``counts[0] = 0``: no quantisation)."""
+        ``vlim[0] = 0``: no saturation, ``counts[0] = 0``: no quantisation).  The rig options:
+        :meth:`stops` and :meth:`rate_args`."""
         key = (self.params, self.uncertainty, self.voltage_limit_v, self.position_limit_rad,
-               self.velocity_limit_rad_s, self.encoder_counts)
+               self.velocity_limit_rad_s, self.encoder_counts, self.pitch_stops_rad)
         cached = getattr(self, "_kernel", None)
         if cached is not None and all(a is b for a, b in zip(cached[0], key)):
             return cached[1]
@@ -88,6 +109,26 @@ class Plant:
                 np.ascontiguousarray(vlim), np.ascontiguousarray(bounds), np.ascontiguousarray(counts))
         self._kernel = (key, args)
         return args
+
+    def stops(self) -> np.ndarray:
+        """``stops`` of :func:`heli_sim.kernels.stop_into`: ``[lo, hi]`` rad, ``[-inf, inf]`` without stops."""
+        if self.pitch_stops_rad is None:
+            return np.array([-np.inf, np.inf])
+        return np.ascontiguousarray(self.pitch_stops_rad, dtype=float)
+
+    def rate_args(self) -> np.ndarray:
+        """``rate = [order, a, (1 - a) / h]`` of :func:`heli_sim.kernels.estimate_rates_into`
+        at the control period ``h`` (``a = exp(-wc h)``; ``order = 0``: true rates)."""
+        order = RATE_ESTIMATORS[self.rate_estimation]
+        if order == 0:
+            return np.zeros(3)
+        h = period_s(control_period_ns(self.control_rate_hz))
+        a = float(np.exp(-self.rate_cutoff_rad_s * h))
+        return np.array([float(order), a, (1.0 - a) / h])
+
+    def reset_measurement(self) -> None:
+        """Forget the rate estimator's state: the next :meth:`measure` starts it afresh."""
+        self.meas_state = None
 
     def method_code(self) -> int:
         """The fixed-step integrator's code in :mod:`heli_sim.kernels` (unknown name: ConfigError)."""
@@ -100,23 +141,35 @@ class Plant:
         """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold), in ``substeps``
         equal RK4 (or Euler) steps of eq. (4) (heli_sim.kernels.advance_into)."""
         pp, unc, vlim, _, _ = self.kernel_args()
+        stops = self.stops()
         n, method = int(substeps or self.substeps()), self.method_code()
         x = np.ascontiguousarray(x, dtype=float)
         u_f = np.ascontiguousarray(u_f, dtype=float)
         if x.ndim == 1 and u_f.ndim == 1 and unc.ndim == 1:
-            return kernels.advance(pp, unc, vlim, x, u_f, float(h), n, method)
+            return kernels.advance(pp, unc, vlim, stops, x, u_f, float(h), n, method)
         batch = np.broadcast_shapes(x.shape[:-1], u_f.shape[:-1], unc.shape[:-1])
         rows = [np.ascontiguousarray(np.broadcast_to(a, batch + a.shape[-1:])).reshape(-1, a.shape[-1])
                 for a in (x, u_f, unc)]
         out = np.empty(rows[0].shape)
-        kernels.advance_rows(pp, rows[2], vlim, rows[0], rows[1], float(h), n, method, out)
+        kernels.advance_rows(pp, rows[2], vlim, stops, rows[0], rows[1], float(h), n, method, out)
         return out.reshape(batch + (4,))
 
     # -- output side -----------------------------------------------------------------
     def measure(self, x: np.ndarray) -> np.ndarray:
-        """Measured state: quantised angles and noise, if enabled; else ``x`` itself."""
+        """Measured state: quantised angles, estimated rates and noise, if enabled; else ``x``
+        itself.  With a rate estimator, one call per sample (it advances the estimator)."""
         y = x
-        if self.encoder_counts is not None:
+        if self.rate_estimation != "none":
+            _, _, _, _, counts = self.kernel_args()
+            xr = np.ascontiguousarray(np.reshape(x, (-1, 4)), dtype=float)
+            if self.meas_state is None or self.meas_state.shape[0] != xr.shape[0]:
+                self.meas_state = np.empty((xr.shape[0], kernels.N_MEAS))
+                for r in range(xr.shape[0]):
+                    kernels.init_measurement_into(counts, xr[r], self.meas_state[r])
+            y = np.empty(xr.shape)
+            kernels.measure_rows(counts, self.rate_args(), xr, self.meas_state, y)
+            y = y.reshape(np.shape(x))
+        elif self.encoder_counts is not None:
             q = 2.0 * np.pi / self.encoder_counts
             y = y.copy()
             y[..., :2] = np.round(y[..., :2] / q) * q
@@ -171,6 +224,16 @@ PLANT_SCHEMA = Section("plant_sim", (
     Param("quantization", BOOL, False, "encoder quantisation of the measured angles (encoder_counts)"),
     Param("encoder_counts", FLOATS, [float(c) for c in QUANSER_ENCODER_COUNTS],
           "encoder counts per revolution [pitch, yaw] (used when quantization is true)", size=2, positive=True),
+    Param("rate_estimation", CHOICE, "none", "rates in the measurement: none (the true rates) or estimated from the "
+          "(quantised) angles by a filtered derivative s wc/(s+wc) (first_order) or s wc^2/(s+wc)^2 (second_order)",
+          choices=tuple(RATE_ESTIMATORS)),
+    Param("rate_cutoff_rad_s", FLOAT, 100.0, "cutoff wc of the filtered derivative (used with rate_estimation)",
+          unit="rad/s", positive=True, high=1e6),
+    Param("stops", BOOL, False, "inelastic mechanical pitch stops (pitch_stops_deg): clamp the pitch, zero the "
+          "velocity into the stop; not a run-ending bound"),
+    Param("pitch_stops_deg", FLOATS, list(QUANSER_PITCH_STOPS_DEG), "pitch range [lower, upper] of the stops "
+          "(used when stops is true; the lower one is the rest position)", unit="deg", size=2, low=-89.0,
+          high=89.0, note="lower < upper"),
     Param("noise_std", FLOATS, [0.0, 0.0, 0.0, 0.0], "measurement noise std [theta, psi, theta', psi']",
           unit="rad, rad/s", size=4, nonnegative=True),
     Param("seed", INT, 0, "seed of the measurement noise", low=0),
@@ -201,6 +264,17 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
         params = params.with_centripetal(v["centripetal"])
     unc = Uncertainty(delta_f=v["delta_f"], delta_g=v["delta_g"], omega=v["omega"])
     noise = v["noise_std"]
+    stops = None
+    if v["stops"]:
+        lo, hi = (float(a) for a in v["pitch_stops_deg"])
+        if not lo < hi:
+            raise ConfigError(f"{section}.pitch_stops_deg: expected [lower, upper] with lower < upper, got "
+                              f"[{lo:g}, {hi:g}]")
+        th0 = float(np.rad2deg(v["initial_state"][0]))
+        if not lo <= th0 <= hi:
+            raise ConfigError(f"{section}.initial_state: the initial pitch {th0:g} deg is outside the stops "
+                              f"[{lo:g}, {hi:g}] deg (pitch_stops_deg)")
+        stops = np.deg2rad([lo, hi])
     return Plant(
         params=params,
         uncertainty=unc,
@@ -217,4 +291,7 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
         continuous_method=v["continuous_method"],
         rtol=v["rtol"],
         atol=v["atol"],
+        pitch_stops_rad=stops,
+        rate_estimation=v["rate_estimation"],
+        rate_cutoff_rad_s=v["rate_cutoff_rad_s"],
     )

@@ -1,7 +1,7 @@
 """The sampled-data loop of :func:`heli_2dof.sim.loop.run_sampled`, run on a batch of scenarios at once.
 
 A batch is B scenarios that share the plant model, the controller and the run length and
-differ in what a Monte Carlo campaign varies: the plant's uncertainty (``omega``,
+differ in what a Monte Carlo campaign varies: the initial state, the plant's uncertainty (``omega``,
 ``delta_f``, ``delta_g``), the fault set, the reference and the noise seed.  Each row of
 the batch performs exactly the operations of ``run_sampled``, in the same order:
 
@@ -146,8 +146,10 @@ class _Rows:
 
     def take(self, keep: np.ndarray) -> _Rows:
         unc = self.plant.uncertainty
+        meas = self.plant.meas_state
         plant = replace(self.plant, uncertainty=Uncertainty(
-            delta_f=unc.delta_f[keep], delta_g=unc.delta_g[keep], omega=unc.omega[keep]))
+            delta_f=unc.delta_f[keep], delta_g=unc.delta_g[keep], omega=unc.omega[keep]),
+            meas_state=None if meas is None else meas[keep])
         return _Rows(self.idx[keep], self.x[keep], self.c[keep], plant, self.faults.take(keep),
                      self.ref_group[keep], [self.rngs[i] for i in np.flatnonzero(keep)] if self.rngs else [])
 
@@ -202,7 +204,7 @@ def _difference(a: Any, b: Any, path: str) -> str | None:
 
 
 def _check_shared(scenarios: Sequence[Scenario]) -> None:
-    """Rows of one batch must share everything but uncertainty, faults, reference and seed.
+    """Rows of one batch must share everything but uncertainty, initial state, faults, reference and seed.
 
     The controller of scenario 0 steps every row, so every scenario's controller must equal
     it in value: same type, and the same values built from its config section
@@ -210,7 +212,7 @@ def _check_shared(scenarios: Sequence[Scenario]) -> None:
     initial state, nominal model, LQR weights) and from the control period.
     """
     p0, c0 = scenarios[0].plant, scenarios[0].controller
-    skip = {"uncertainty", "seed"}
+    skip = {"uncertainty", "seed", "meas_state", "x0"}  # x0: each row starts from its own state
     for i, s in enumerate(scenarios[1:], 1):
         if s.duration_s != scenarios[0].duration_s:
             raise ValueError(f"run_batch: scenario {i} has another duration than scenario 0 "
@@ -236,7 +238,7 @@ def _batch_plant(scenarios: Sequence[Scenario]) -> Plant:
         delta_g=np.array([float(np.asarray(u.delta_g)) for u in unc]),
         omega=np.array([np.asarray(u.omega, float) for u in unc]),
     )
-    return replace(scenarios[0].plant, uncertainty=stacked, noise_std=None)
+    return replace(scenarios[0].plant, uncertainty=stacked, noise_std=None, meas_state=None)
 
 
 def run_batch(
@@ -333,7 +335,7 @@ def run_batch(
                 t = float(tb[j])
                 if profile:
                     a0 = clock()
-                y = plant.measure(x)  # 2. (quantisation; noise below, per row as Plant.measure)
+                y = plant.measure(x)  # 2. (quantisation, rate estimator; noise below, per row as Plant.measure)
                 if noise is not None:
                     y = y + noise[j]
                 if profile:

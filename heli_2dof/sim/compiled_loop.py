@@ -42,6 +42,9 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     X, Y, U, UF, C = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc))
     x = np.array(plant.x0, dtype=float)
     c = np.ascontiguousarray(ctrl.initial_state(), dtype=float)
+    stops, rate = plant.stops(), plant.rate_args()
+    m = np.zeros(sim_kernels.N_MEAS)
+    sim_kernels.init_measurement_into(counts, x, m)
     method = plant.method_code()
     status, message, k, code = "completed", "", 0, closed_loop.RUNNING
     every = max(1, n // 100)
@@ -49,7 +52,8 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
         while k < n:
             k1 = min(n, k + every)
             k, code = closed_loop.run_block(k, k1, t_all, h, substeps, method, kind, P, A1, A2, pp, unc, vlim,
-                                            bounds, counts, noise, noise_std, table, latch, yd, yd_dot, yd_ddot,
+                                            bounds, counts, stops, rate, m, noise, noise_std, table, latch, yd,
+                                            yd_dot, yd_ddot,
                                             x, c, X, Y, U, UF, C)
             if code != closed_loop.RUNNING:
                 break
@@ -61,6 +65,8 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
         status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t_all[k]:.4f} s"
     elif code == closed_loop.BOUNDS:
         status, message = "state_bounds", plant.bounds_message(t_all[k - 1] + h, x)
+    if rate[0] > 0.0:  # the estimator where the measure() calls of the Python loop leave it
+        plant.meas_state = m.reshape(1, -1)
     if plant.noise_std is not None:  # leave the generator where n_measured measure() calls leave it
         plant.rng.bit_generator.state = state
         plant.rng.standard_normal((min(n, k + (code == closed_loop.NON_FINITE)), 4))

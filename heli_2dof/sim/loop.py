@@ -82,6 +82,7 @@ def run_sampled(
     grid = SampleGrid.for_run(rate_hz, scn.duration_s, plant.physics_rate_hz, substeps)
     h, n, substeps = grid.h, grid.n, grid.substeps
     t_all = grid.times()
+    plant.reset_measurement()  # the rate estimator starts afresh with the run, as in a new plant node
     if compiled_loop.supports(scn):  # the same operations, as one compiled kernel
         return compiled_loop.run(scn, rate_hz, h, n, substeps, t_all, progress)
     yd, yd_dot, yd_ddot = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))

@@ -59,6 +59,10 @@ def build_scenario(
     plant_cfg = core_section(cfg, "plant_sim")
     run = {k: plant_cfg.pop(k) for k in PLANT_RUN_KEYS if k in plant_cfg}
     plant = plant_from_config(plant_cfg)
+    if mode == "continuous" and (plant.pitch_stops_rad is not None or plant.rate_estimation != "none"):
+        key = "stops" if plant.pitch_stops_rad is not None else "rate_estimation"
+        raise ConfigError(f"plant_sim.{key}: a sampled-data rig option; --mode continuous integrates eq. (4) "
+                          "without it (use --mode sampled, or set it off)")
     if rate_hz is not None:
         plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=1e6)
     if duration_s is not None:

@@ -1,0 +1,143 @@
+"""The rig's plant options (encoders with estimated rates, inelastic pitch stops) and the
+bounded-input design of config/quanser.yaml (docs/sampled_data.md, "The rig")."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from heli_2dof.sim import compiled_loop
+from heli_2dof.sim.batch import run_batch
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.sim.loop import run_sampled
+from heli_2dof.sim.scenario import build_scenario
+from heli_common.errors import ConfigError
+from heli_sim.plant import plant_from_config
+from test.test_cli import ROOT
+
+REALTIME = ROOT / "config" / "realtime.yaml"
+QUANSER = ROOT / "config" / "quanser.yaml"
+RIG = ["plant_sim.quantization=true", "plant_sim.rate_estimation=second_order", "plant_sim.stops=true",
+       "plant_sim.saturation=true", "plant_sim.param_set=quanser", "adaptive_controller.param_set=quanser",
+       "lqr_controller.param_set=quanser"]
+
+
+# ----------------------------------------------------------------------------- stops
+def test_lower_stop_holds_the_rig_at_rest_and_is_not_a_bound():
+    plant = plant_from_config({"param_set": "quanser", "stops": True, "pitch_stops_deg": [-40.0, 30.0],
+                               "initial_state": [math.radians(-40.0), 0.0, 0.0, 0.0]})
+    x = plant.x0.copy()
+    for k in range(200):  # 0 V: gravity presses the nose onto the lower stop
+        x = plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 1)
+    assert x[0] == pytest.approx(math.radians(-40.0), abs=0.0) and x[2] == 0.0
+    assert plant.in_bounds(x)
+    for k in range(3000):  # full pitch voltage: up to the upper stop, and it stays there
+        x = plant.advance(x, np.array([24.0, 0.0]), k * 1e-3, 1e-3, 1)
+    assert x[0] == math.radians(30.0) and x[2] == 0.0 and plant.in_bounds(x)
+
+
+def test_a_falling_rig_stops_inelastically_at_the_lower_stop():
+    plant = plant_from_config({"param_set": "quanser", "stops": True})
+    x = np.zeros(4)
+    prev = x
+    for k in range(2000):
+        prev, x = x, plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 4)
+    assert x[0] == math.radians(-40.0) and x[2] == 0.0  # no bounce: at rest on the stop
+    free = plant_from_config({"param_set": "quanser"})
+    y = np.zeros(4)
+    for k in range(2000):
+        y = free.advance(y, np.zeros(2), k * 1e-3, 1e-3, 4)
+    assert y[0] < math.radians(-40.0)  # without stops it falls further
+
+
+@pytest.mark.parametrize(("cfg", "match"), [
+    ({"stops": True, "pitch_stops_deg": [10.0, -10.0]}, r"plant_sim.pitch_stops_deg: expected \[lower, upper\] "
+                                                        r"with lower < upper, got \[10, -10\]"),
+    ({"stops": True, "pitch_stops_deg": [-95.0, 10.0]}, r"plant_sim.pitch_stops_deg: expected"),
+    ({"stops": True, "initial_state": [-1.0, 0.0, 0.0, 0.0]}, r"plant_sim.initial_state: the initial pitch "
+                                                              r"-57.2958 deg is outside the stops \[-40, 40\]"),
+    ({"rate_estimation": "kalman"}, r"plant_sim.rate_estimation: expected one of none, first_order, second_order"),
+    ({"rate_cutoff_rad_s": 0.0}, r"plant_sim.rate_cutoff_rad_s: expected"),
+])
+def test_rig_options_are_validated(cfg, match):
+    with pytest.raises(ConfigError, match=match):
+        plant_from_config(cfg)
+
+
+def test_continuous_mode_refuses_the_sampled_rig_options():
+    cfg = apply_overrides(load_config(REALTIME), ["plant_sim.stops=true"])
+    with pytest.raises(ConfigError, match=r"plant_sim.stops: a sampled-data rig option; --mode continuous"):
+        build_scenario(cfg, "adaptive", mode="continuous")
+
+
+# ----------------------------------------------------------------------------- rate estimation
+@pytest.mark.parametrize("order", ["first_order", "second_order"])
+def test_estimated_rate_of_a_ramp_converges_to_its_slope(order):
+    wc = 100.0
+    plant = plant_from_config({"rate_estimation": order, "rate_cutoff_rad_s": wc, "control_rate_hz": 1000.0})
+    slope = np.array([0.5, -1.25])
+    est = []
+    for k in range(400):
+        t = k * 1e-3
+        y = plant.measure(np.array([slope[0] * t, slope[1] * t, 7.0, 7.0]))
+        est.append(y[2:])
+        assert y[0] == slope[0] * t  # the angles pass through (no quantisation here)
+    est = np.array(est)
+    assert np.all(est[0] == 0.0)  # a fresh estimator: the rig is taken to be at rest
+    assert np.allclose(est[-1], slope, rtol=1e-6)  # the true rates (7) are never seen
+    # first order: the matched pole exp(-wc h) of s wc / (s + wc)
+    a = math.exp(-wc * 1e-3)
+    if order == "first_order":
+        assert np.allclose(est[1:6, 0], slope[0] * (1 - a ** np.arange(1, 6)), rtol=1e-12)
+    else:  # two stages: slower at first, the same slope in the end
+        assert np.all(np.abs(est[1:6, 0]) < np.abs(slope[0] * (1 - a ** np.arange(1, 6))))
+
+
+def test_estimated_rates_come_from_the_quantised_angles():
+    plant = plant_from_config({"quantization": True, "rate_estimation": "first_order", "rate_cutoff_rad_s": 1e5})
+    q = 2 * math.pi / 4096
+    plant.measure(np.zeros(4))
+    y = plant.measure(np.array([0.4 * q, 0.0, 0.0, 0.0]))  # below half a count: nothing moved
+    assert y[0] == 0.0 and y[2] == 0.0
+    y = plant.measure(np.array([0.6 * q, 0.0, 0.0, 0.0]))  # one count in one period
+    assert y[0] == q and y[2] == pytest.approx(q / 1e-3, rel=1e-6)
+    plant.reset_measurement()
+    assert plant.measure(np.array([0.6 * q, 0.0, 0.0, 0.0]))[2] == 0.0
+
+
+# ----------------------------------------------------------------------------- one definition, three callers
+def _rig_scenario(controller, extra=()):
+    cfg = apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.8", *RIG, *extra])
+    return build_scenario(cfg, controller, mode="sampled")
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "lqr"])
+def test_compiled_loop_equals_python_loop_with_the_rig_options(monkeypatch, controller):
+    extra = ["plant_sim.initial_state=[-0.6981317007977318,0.0,0.0,0.0]", "lqr_controller.variant=ff_lqr_i"]
+    scn = _rig_scenario(controller, extra)
+    assert compiled_loop.supports(scn)
+    fast = run_sampled(scn, 1000.0)
+    state_fast = scn.plant.meas_state.copy()
+    scn = _rig_scenario(controller, extra)
+    monkeypatch.setattr(compiled_loop, "supports", lambda s: False)
+    slow = run_sampled(scn, 1000.0)
+    assert (fast.status, fast.message) == (slow.status, slow.message)
+    for f in ("t", "x", "y", "u", "u_f", "c"):
+        assert np.array_equal(getattr(fast, f), getattr(slow, f)), f
+    assert np.array_equal(state_fast, scn.plant.meas_state)
+    assert np.any(fast.y[:, 2:] != fast.x[:, 2:])  # the controller saw the estimate
+    assert np.any(fast.x[:, 0] == math.radians(-40.0))  # and the rig sat on its stop
+
+
+def test_batch_with_the_rig_options_equals_each_run_alone():
+    from test.test_batch import assert_same_trajectory
+
+    cfgs = [apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.6", *RIG, "lqr_controller.variant=ff_lqr_i",
+                                                    f"plant_sim.initial_state=[{th},0.0,0.0,0.0]",
+                                                    f"plant_sim.omega=[{om},1.0]"])
+            for th, om in ((-0.69, 1.0), (-0.2, 0.8), (0.1, 1.3))]
+    res = run_batch([build_scenario(c, "lqr", mode="sampled") for c in cfgs], 1000.0, record=True, block=128)
+    for i, c in enumerate(cfgs):
+        assert_same_trajectory(run_sampled(build_scenario(c, "lqr", mode="sampled"), 1000.0), res.trajectory(i))
