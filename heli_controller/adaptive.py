@@ -105,12 +105,62 @@ class DesignOptions:
         |eta_hat| of a few units; the bound is the usual projection of robust adaptive
         control onto a known set.
     ``command_limit_v``
-        Clip the command to +-limit V (0: no clip), e.g. to the amplifier's range.
+        Clip the command to +-limit V (0: no clip), e.g. to the amplifier's range: one
+        number for both motors, or ``[pitch, yaw]`` (the Quanser rig: ``[24, 15]``).
     ``anti_windup``
         With ``command_limit_v``: on an axis whose command is clipped, kappa (that axis's,
         or the shared one), eta_hat of that axis and any increase of theta_hat are frozen
         (conditional integration), so the adaptive states do not wind up on an error the
-        saturated actuator cannot remove.
+        saturated actuator cannot remove.  Note: frozen kappa also stops the direction
+        search while the wrong-signed command saturates (the case on an amplifier-limited
+        rig); ``anti_windup_aux`` is the alternative that keeps the search going.
+
+    Bounded-input options (the rig, config/quanser.yaml; docs/sampled_data.md "The rig"):
+
+    ``anti_windup_aux``
+        With ``command_limit_v``: the auxiliary anti-windup system of the input-saturation
+        literature (the ``zeta`` system of Chen, Ge and Ren, Automatica 2011, here without its
+        nonlinear term), ``zeta' = -K2 zeta + (Xi - Xi_c)``, and the adaptive laws (19)-(21)
+        and the dead zone driven by ``Z2 - zeta`` instead of ``Z2``.  ``Xi_c`` is the part of
+        ``Xi`` the clipped command delivers: with ``v = N Xi`` the nominal acceleration that
+        ``u = G^-1 v`` asks for and ``v_c = G u_c`` what the clipped ``u_c`` gives,
+        ``Xi - Xi_c = -(v_c - v) / N`` per axis.  Rationale: if the sign region is the right
+        one (``omega N ~ -1``), the unmet demand raises Z2 by exactly what zeta integrates,
+        so ``Z2 - zeta`` is the error the controller could have removed: kappa, eta_hat and
+        theta_hat stop winding up on an error only the amplifier can be blamed for.  If the
+        region is wrong, Z2 moves against zeta, ``Z2 - zeta`` grows and the search goes on --
+        which freezing (``anti_windup``) would stop.  Where ``|N| < 0.1`` (between sign
+        regions) 0.1 with N's sign is used for the division.
+    ``governor_bandwidth``, ``governor_rate_max``, ``governor_accel_max``
+        A reference governor (prefilter) in front of the law (0 bandwidth: off): the
+        controller tracks ``r``, not ``yd``, with
+        ``v_d = clip(yd' + w (yd - r), +-rate_max)``, ``r'' = clip(yd'' + 2 w (v_d - r'),
+        +-accel_max)`` per axis (a second-order filter, damping 1/sqrt(2) while no limit
+        binds; 0 for a limit: none), stepped with the controller's states.  It starts from
+        the measured state at the first sample (``r = X1``, ``r' = X2``), so a rig at rest
+        away from the reference, or a step, is a feasible trajectory for the plant, not an
+        error of tens of degrees at once; ``r, r', r''`` replace ``yd, yd', yd''`` in eqs.
+        (10) and (18) and in the RBF input.  Rationale: the law's gains were sized for small
+        errors; a 30 deg error gives Xi of several hundred rad/s^2, kilovolts unclipped, and
+        with the amplifier's limits a saturated search the fault estimate winds up on.
+        ``rate_max`` and ``accel_max`` are matched to what the actuators can do
+        (config/quanser.yaml: the yaw motor's 15 V give about 12 rad/s^2).  Sampled stepper only.
+    ``kappa_max``
+        A bounded Nussbaum search (0: unbounded): when ``|kappa|`` exceeds ``kappa_max`` it
+        is moved back by 2 pi towards 0.  With the smooth bound ``nussbaum_limit``, N is
+        ``+-limit`` over most of each sign region past the first, so kappa and kappa - 2 pi
+        give almost the same gain and the same sign pattern repeats: the search keeps
+        visiting both signs with kappa inside ``[-kappa_max, kappa_max]``.  Needs
+        ``kappa_max >= 2 pi``.
+    ``kappa_monotone``
+        ``kappa_i' = max(Z2_i Xi_i, 0)`` (with ``anti_windup_aux``: ``Z2_i - zeta_i``): the
+        search only moves on.  Rationale: with eq. (21) as it is, kappa' changes sign with
+        ``Z2 Xi``, and a loop whose rates are estimated (a filtered derivative, a lag of a
+        few ms) and whose motors saturate settles into a sliding motion of kappa across the
+        zero of N between two sign regions (measured on config/quanser.yaml: kappa_pitch
+        swinging between 1.3 and 2.2 around pi/2, the pitch at +-24 V and 20 deg off).  A
+        monotone kappa passes through the zero; the dead zone stops it in a sign region
+        once the error is small, and ``kappa_max`` keeps the search bounded.
     """
 
     nussbaum_per_axis: bool = False
@@ -119,8 +169,32 @@ class DesignOptions:
     kappa_rate_max: float = 0.0
     kappa_deadzone: float = 0.0
     eta_hat_limit: float = 0.0
-    command_limit_v: float = 0.0
+    command_limit_v: float | tuple[float, float] = 0.0
     anti_windup: bool = False
+    anti_windup_aux: bool = False
+    governor_bandwidth: float = 0.0
+    governor_rate_max: tuple[float, float] = (0.0, 0.0)
+    governor_accel_max: tuple[float, float] = (0.0, 0.0)
+    kappa_max: float = 0.0
+    kappa_monotone: bool = False
+
+    def command_limits(self) -> tuple[float, float]:
+        """``command_limit_v`` as ``(pitch, yaw)`` [V] (0: no clip)."""
+        lim = self.command_limit_v
+        if np.ndim(lim) == 0:
+            return float(lim), float(lim)
+        return float(lim[0]), float(lim[1])
+
+
+def _parse_limit(key: str, value: Any) -> float | tuple[float, float]:
+    """command_limit_v: one number for both motors or ``[pitch, yaw]``, each >= 0."""
+    if np.ndim(value) == 0:
+        return as_float(key, value, nonnegative=True, high=1e9)
+    v = as_vector(key, value, 2)
+    if np.any(v < 0) or np.any(v > 1e9) or (np.any(v == 0) and np.any(v > 0)):
+        raise ConfigError(f"{key}: expected a number in [0, 1e+09] or [pitch, yaw] both in (0, 1e+09], "
+                          f"got {v.tolist()}")
+    return float(v[0]), float(v[1])
 
 
 def _parse_kappa0(key: str, value: Any) -> float | np.ndarray:
@@ -177,10 +251,23 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
           "0 = no dead zone", unit="rad/s", nonnegative=True, high=1e9),
     Param("eta_hat_limit", FLOAT, _D.eta_hat_limit, "bound |eta_hat_i| <= limit after each update; 0 = unbounded",
           nonnegative=True, high=1e9),
-    Param("command_limit_v", FLOAT, _D.command_limit_v, "clip the command to +-limit; 0 = no clip", unit="V",
-          nonnegative=True, high=1e9),
+    Param("command_limit_v", ANY, _D.command_limit_v, "clip the command to +-limit, one number or [pitch, yaw]; "
+          "0 = no clip", unit="V", parser=_parse_limit, accepts_text="a number in [0, 1e+09], or [pitch, yaw] "
+          "both in (0, 1e+09]"),
     Param("anti_windup", BOOL, _D.anti_windup, "freeze the adaptive states of a clipped axis",
           note="needs command_limit_v > 0"),
+    # Bounded-input options (the rig, config/quanser.yaml).
+    Param("anti_windup_aux", BOOL, _D.anti_windup_aux, "auxiliary anti-windup system zeta' = -K2 zeta + "
+          "(Xi - Xi_c); the adaptive laws use Z2 - zeta", note="needs command_limit_v > 0"),
+    Param("governor_bandwidth", FLOAT, _D.governor_bandwidth, "reference governor started at the measured state: "
+          "bandwidth w of its second-order filter; 0 = off", unit="rad/s", nonnegative=True, high=1e6),
+    Param("governor_rate_max", FLOATS, list(_D.governor_rate_max), "governor: largest |r'| [pitch, yaw]; 0 = none",
+          unit="deg/s", size=2, nonnegative=True, high=1e6),
+    Param("governor_accel_max", FLOATS, list(_D.governor_accel_max), "governor: largest |r''| [pitch, yaw]; "
+          "0 = none", unit="deg/s^2", size=2, nonnegative=True, high=1e7),
+    Param("kappa_max", FLOAT, _D.kappa_max, "bounded Nussbaum search: |kappa| > kappa_max moves kappa back by "
+          "2 pi; 0 = unbounded", unit="rad", nonnegative=True, high=1e6, note="0 or >= 2 pi"),
+    Param("kappa_monotone", BOOL, _D.kappa_monotone, "kappa_i' = max(Z2_i Xi_i, 0): the search never moves back"),
 ), description="the paper's adaptive neural fault-tolerant controller (eqs. 10, 17-21) or the conventional "
                "RBF law (Remark 3)")
 
@@ -196,9 +283,15 @@ def validate_design(section: str, values: dict[str, Any], base: DesignOptions | 
         if key not in values:
             continue
         upd[key] = ADAPTIVE_SCHEMA.value(values, key, section)
+    for key in ("governor_rate_max", "governor_accel_max"):
+        if key in upd:
+            upd[key] = tuple(float(a) for a in upd[key])
     opts = replace(base or DesignOptions(), **upd)
-    if opts.anti_windup and opts.command_limit_v == 0.0:
-        raise ConfigError(f"{section}.anti_windup: needs {section}.command_limit_v > 0 (the clip it reacts to)")
+    for key in ("anti_windup", "anti_windup_aux"):
+        if getattr(opts, key) and opts.command_limits()[0] == 0.0:
+            raise ConfigError(f"{section}.{key}: needs {section}.command_limit_v > 0 (the clip it reacts to)")
+    if 0.0 < opts.kappa_max < 2.0 * np.pi:
+        raise ConfigError(f"{section}.kappa_max: expected 0 (unbounded) or >= 2 pi, got {opts.kappa_max:g}")
     return opts
 
 
@@ -238,6 +331,12 @@ class _AdaptiveBase(Controller):
         self.design = design or DesignOptions()
         #: Names of the Nussbaum arguments in ``c``: one shared, or one per axis.
         self.kappa_names = ("kappa_pitch", "kappa_yaw") if self.design.nussbaum_per_axis else ("kappa",)
+        #: States of the bounded-input options, after the law's own (heli_controller.kernels).
+        self.extra_names = (("zeta_pitch", "zeta_yaw") if self.design.anti_windup_aux else ()) + (
+            ("r_pitch", "r_yaw", "r_dot_pitch", "r_dot_yaw", "governor_started")
+            if self.design.governor_bandwidth > 0.0 else ())
+        #: True when the design has a state that only the sampled stepper starts (the governor).
+        self.sampled_only = self.design.governor_bandwidth > 0.0
 
     def set_gains(self, **gains: Any) -> None:
         self.gains = validate_gains(self.name, gains, self.gains)
@@ -254,9 +353,15 @@ class _AdaptiveBase(Controller):
         P[0:2], P[2:4] = g.k1, g.k2
         P[4], P[5], P[6], P[7:9], P[9] = g.lam, g.sigma, g.gamma, g.gamma1, g.sigma1
         P[10] = self._leak
+        cl_p, cl_y = d.command_limits()
         P[11:19] = (float(d.nussbaum_per_axis), d.nussbaum_scale, d.nussbaum_limit, d.kappa_rate_max,
-                    d.kappa_deadzone, d.eta_hat_limit, d.command_limit_v, float(d.anti_windup))
+                    d.kappa_deadzone, d.eta_hat_limit, cl_p, float(d.anti_windup))
         P[19] = rbf.n_nodes
+        P[32], P[33], P[34] = cl_y, float(d.anti_windup_aux), d.governor_bandwidth
+        P[35:37] = np.deg2rad(d.governor_rate_max)
+        P[37:39] = np.deg2rad(d.governor_accel_max)
+        P[39] = d.kappa_max
+        P[40] = float(d.kappa_monotone)
         P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
         A1 = np.ascontiguousarray(rbf.centers, dtype=float)
         A2 = np.ascontiguousarray(np.stack([rbf._inv_b2, rbf._mu_sq], axis=-1), dtype=float)
@@ -299,7 +404,7 @@ class AdaptiveNNFTC(_AdaptiveBase):
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
-        self.state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw") + self.kappa_names
+        self.state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + self.extra_names
         self._kappa_slice = slice(3, 3 + len(self.kappa_names))
         self._eta_slice = slice(1, 3)
         self.kernel_args()
@@ -322,11 +427,11 @@ class ConventionalRBF(_AdaptiveBase):
         self._w0 = self._kappa_slice.stop
         self.state_names = ("eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + tuple(
             f"w_{i}_{j}" for i in range(n) for j in ("pitch", "yaw")
-        )
+        ) + self.extra_names
         self.kernel_args()
 
     def _theta_column(self, C: np.ndarray) -> np.ndarray:
-        w = C[:, self._w0:]
+        w = C[:, self._w0:self._w0 + 2 * self.rbf.n_nodes]
         return np.sum(w * w, axis=-1)  # ||W_hat||^2, comparable with theta_hat
 
 

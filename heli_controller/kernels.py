@@ -24,7 +24,14 @@ runner, the continuous runner, the batch engine, the controller nodes, the regre
  17      command_limit_v       18    anti_windup
  19      number of RBF nodes n
  20-31   the nominal plant (:func:`heli_sim.kernels.pack_params`)
+ 32      command limit of the yaw motor (17: pitch)      33  anti_windup_aux
+ 34      governor bandwidth w (0: no governor)
+ 35-36   governor rate limits [rad/s]                    37-38 governor acceleration limits [rad/s^2]
+ 39      kappa_max (0: unbounded)                        40    kappa_monotone
 ======  ===========================================================================
+
+The bounded-input options keep their states after the law's own (``nb`` entries):
+``zeta`` (2, with anti_windup_aux), then the governor's ``r (2), r' (2), started`` (5).
 
 ``A1`` the RBF centres ``(n, 10)``, ``A2`` ``(n, 2)``: ``1 / b_i^2`` and ``|mu_i|^2``.
 
@@ -43,11 +50,13 @@ import math
 import numpy as np
 
 from heli_sim.jit import inline_kernel, kernel
-from heli_sim.kernels import clip, drift, g_inv
+from heli_sim.kernels import clip, drift, g_inv, inertias
 
 ADAPTIVE, CONVENTIONAL, LQR, LQR_I = 0, 1, 2, 3
-N_P = 32
+N_P = 41
 PLANT = 20  # offset of the nominal plant in P
+#: anti_windup_aux: the smallest |N| the unmet acceleration is divided by (see _adaptive).
+AUX_N_MIN = 1.0
 #: ``terms_into`` output: z1 (2), z2 (2), psi_sq, N (2), u_ff (2), v_sat (2), windup (2), xi (2)
 N_TERMS = 15
 
@@ -96,15 +105,14 @@ def scratch_size(P, nc: int) -> int:
 
 
 @kernel
-def _rbf(P, A1, A2, x, yd, yd1, yd2, psi, work, s2):
+def _rbf(P, A1, A2, x, r0, r1, r1d0, r1d1, r2d0, r2d1, psi, work, s2):
     """``Psi(phi)`` of eq. (6) into ``psi``, ``phi = [X1, X2, yd, yd', yd'']``; returns ``Psi^T Psi``."""
     n = int(P[19])
     for i in range(4):
         work[i] = x[i]
-    for i in range(2):
-        work[4 + i] = yd[i]
-        work[6 + i] = yd1[i]
-        work[8 + i] = yd2[i]
+    work[4], work[5] = r0, r1
+    work[6], work[7] = r1d0, r1d1
+    work[8], work[9] = r2d0, r2d1
     phi = work[:10]
     sq = work[10:20]
     for i in range(10):
@@ -136,12 +144,34 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     nk = 2 if per_axis else 1
     conv = kind == CONVENTIONAL
     pl = P[PLANT:PLANT + 12]
+    nb = (2 + nk + 2 * n) if conv else (3 + nk)  # the law's own states
+    aux = P[33] != 0.0
+    ig = nb + (2 if aux else 0)  # the governor's states
+    # the reference the law tracks: yd itself, or the governor's r (bounded-input options)
+    r0, r1, rd0, rd1, rdd0, rdd1 = yd[0], yd[1], yd1[0], yd1[1], yd2[0], yd2[1]
+    w = P[34]
+    if w > 0.0:
+        r0, r1, rd0, rd1 = c[ig], c[ig + 1], c[ig + 2], c[ig + 3]
+        vd0 = yd1[0] + w * (yd[0] - r0)
+        vd1 = yd1[1] + w * (yd[1] - r1)
+        if P[35] > 0.0:
+            vd0 = clip(vd0, -P[35], P[35])
+        if P[36] > 0.0:
+            vd1 = clip(vd1, -P[36], P[36])
+        rdd0 = yd2[0] + 2.0 * w * (vd0 - rd0)
+        rdd1 = yd2[1] + 2.0 * w * (vd1 - rd1)
+        if P[37] > 0.0:
+            rdd0 = clip(rdd0, -P[37], P[37])
+        if P[38] > 0.0:
+            rdd1 = clip(rdd1, -P[38], P[38])
+        cdot[ig], cdot[ig + 1], cdot[ig + 2], cdot[ig + 3] = rd0, rd1, rdd0, rdd1
+        cdot[ig + 4] = 0.0
     # eq. (10)
-    z1p, z1y = x[0] - yd[0], x[1] - yd[1]
-    a1p, a1y = yd1[0] - P[0] * z1p, yd1[1] - P[1] * z1y
+    z1p, z1y = x[0] - r0, x[1] - r1
+    a1p, a1y = rd0 - P[0] * z1p, rd1 - P[1] * z1y
     z2p, z2y = x[2] - a1p, x[3] - a1y
     psi = ws[:n]
-    s = _rbf(P, A1, A2, x, yd, yd1, yd2, psi, ws[n:n + 20], ws[n + 20:2 * n + 20])  # Psi^T Psi
+    s = _rbf(P, A1, A2, x, r0, r1, rd0, rd1, rdd0, rdd1, psi, ws[n:n + 20], ws[n + 20:2 * n + 20])  # Psi^T Psi
     f_p, f_y, _, _ = drift(pl, x[0], x[2], x[3])
     if conv:
         eta_p, eta_y, k0 = c[0], c[1], 2
@@ -170,28 +200,49 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     vp, vy = n_p * xip, n_y * xiy
     up = a00 * vp + a01 * vy  # (17)
     uy = a10 * vp + a11 * vy
-    zxp, zxy = z2p * xip, z2y * xiy
+    # anti_windup_aux: the adaptive laws see Z2 - zeta (zeta' below, once the clip is known)
+    zap, zay = z2p, z2y
+    if aux:
+        zap, zay = z2p - c[nb], z2y - c[nb + 1]
+    zxp, zxy = zap * xip, zay * xiy
     if per_axis:
         kd0, kd1 = zxp, zxy
     else:
         kd0, kd1 = zxp + zxy, 0.0
+    if P[40] != 0.0:  # kappa_monotone: the search only moves on (never back to a zero of N)
+        kd0 = kd0 if kd0 > 0.0 else 0.0
+        kd1 = kd1 if kd1 > 0.0 else 0.0
     dz = P[15]
     if dz > 0.0:
         if per_axis:
-            if abs(z2p) < dz:
+            if abs(zap) < dz:
                 kd0 = 0.0
-            if abs(z2y) < dz:
+            if abs(zay) < dz:
                 kd1 = 0.0
-        elif math.sqrt(z2p * z2p + z2y * z2y) < dz:
+        elif math.sqrt(zap * zap + zay * zay) < dz:
             kd0 = 0.0
     cl = P[17]
+    cly = P[32]
     clip_p = False
     clip_y = False
     if cl > 0.0:
         clip_p = abs(up) > cl
-        clip_y = abs(uy) > cl
-        up = clip(up, -cl, cl)
-        uy = clip(uy, -cl, cl)
+        clip_y = abs(uy) > cly
+        upc = clip(up, -cl, cl)
+        uyc = clip(uy, -cly, cly)
+        if aux:
+            # zeta' = -K2 zeta - sign(N) G (u_c - u): the unmet acceleration, as the plant
+            # would feel it if the current sign region is the right one (omega ~ -sign(N))
+            jp, jy = inertias(pl, x[0])
+            dup, duy = upc - up, uyc - uy
+            dvp = (pl[2] * dup + pl[3] * duy) / jp
+            dvy = (pl[4] * dup + pl[5] * duy) / jy
+            np_ = n_p if abs(n_p) >= AUX_N_MIN else (AUX_N_MIN if n_p >= 0.0 else -AUX_N_MIN)
+            ny_ = n_y if abs(n_y) >= AUX_N_MIN else (AUX_N_MIN if n_y >= 0.0 else -AUX_N_MIN)
+            cdot[nb] = -P[2] * c[nb] - dvp / np_
+            cdot[nb + 1] = -P[3] * c[nb + 1] - dvy / ny_
+        up = upc
+        uy = uyc
         if P[18] != 0.0:
             if per_axis:
                 if clip_p:
@@ -207,8 +258,8 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     u[1] = uy
     leak = P[10]
     e0 = 0 if conv else 1
-    cdot[e0] = P[7] * (z2p - leak * P[9] * eta_p)  # (20)*
-    cdot[e0 + 1] = P[8] * (z2y - leak * P[9] * eta_y)
+    cdot[e0] = P[7] * (zap - leak * P[9] * eta_p)  # (20)*
+    cdot[e0 + 1] = P[8] * (zay - leak * P[9] * eta_y)
     if clip_p:  # anti_windup: conditional integration on clipped axes
         cdot[e0] = 0.0
     if clip_y:
@@ -220,12 +271,12 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
         w0 = 2 + nk
         gam, ls = P[6], leak * P[5]
         for i in range(n):
-            wp = gam * (psi[i] * z2p - ls * c[w0 + 2 * i])
-            wy = gam * (psi[i] * z2y - ls * c[w0 + 2 * i + 1])
+            wp = gam * (psi[i] * zap - ls * c[w0 + 2 * i])
+            wy = gam * (psi[i] * zay - ls * c[w0 + 2 * i + 1])
             cdot[w0 + 2 * i] = 0.0 if clip_p else wp
             cdot[w0 + 2 * i + 1] = 0.0 if clip_y else wy
     else:
-        td = P[6] * (hl * (z2p * z2p + z2y * z2y) * s - leak * P[5] * theta_hat)  # (19)*
+        td = P[6] * (hl * (zap * zap + zay * zay) * s - leak * P[5] * theta_hat)  # (19)*
         if (clip_p or clip_y) and td > 0.0:
             td = 0.0
         cdot[0] = td
@@ -309,6 +360,14 @@ def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
     nc = c.shape[0]
     m = 2 * int(P[19]) + 20 + N_TERMS
     cdot = ws[m:m + nc]
+    if (kind == ADAPTIVE or kind == CONVENTIONAL) and P[34] > 0.0 and c[nc - 1] == 0.0:
+        # the governor starts from the measured state at its first sample: r = X1, r' = X2
+        for i in range(nc):
+            c_next[i] = c[i]
+        ig = nc - 5
+        c_next[ig], c_next[ig + 1], c_next[ig + 2], c_next[ig + 3] = x[0], x[1], x[2], x[3]
+        c_next[ig + 4] = 1.0
+        c = c_next
     rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     if kind == ADAPTIVE or kind == CONVENTIONAL:
         nk = 2 if P[11] != 0.0 else 1
@@ -325,6 +384,13 @@ def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
         if el > 0.0:
             for i in range(e0, e0 + 2):
                 c_next[i] = clip(c_next[i], -el, el)
+        km = P[39]
+        if km > 0.0:  # the bounded search: back by 2 pi past +-kappa_max
+            for i in range(k0, k0 + nk):
+                if c_next[i] > km:
+                    c_next[i] -= 2.0 * math.pi
+                elif c_next[i] < -km:
+                    c_next[i] += 2.0 * math.pi
     elif kind == LQR_I:
         c_next[0] = c[0] + h * cdot[0]
         c_next[1] = c[1] + h * cdot[1]

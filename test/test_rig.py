@@ -141,3 +141,107 @@ def test_batch_with_the_rig_options_equals_each_run_alone():
     res = run_batch([build_scenario(c, "lqr", mode="sampled") for c in cfgs], 1000.0, record=True, block=128)
     for i, c in enumerate(cfgs):
         assert_same_trajectory(run_sampled(build_scenario(c, "lqr", mode="sampled"), 1000.0), res.trajectory(i))
+
+
+# ----------------------------------------------------------------------------- bounded-input design
+from heli_controller.adaptive import AdaptiveNNFTC, DesignOptions, adaptive_from_config  # noqa: E402
+from heli_controller.base import RefSample  # noqa: E402
+from heli_sim.params import QUANSER as QP  # noqa: E402
+
+REF0 = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
+BASE = dict(nussbaum_per_axis=True, nussbaum_limit=2.0, nussbaum_scale=10.0)
+
+
+def test_command_limit_per_motor():
+    ctrl = AdaptiveNNFTC(QP, design=DesignOptions(**BASE, command_limit_v=(24.0, 15.0)))
+    free = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
+    x, c = np.array([-0.6, 0.3, -2.0, 3.0]), np.array([0.0, 0.0, 0.0, 3.0, 3.0])
+    u_free, _ = free.rhs(0.0, x, REF0, c)
+    assert abs(u_free[0]) > 24.0 and abs(u_free[1]) > 15.0
+    u, _ = ctrl.rhs(0.0, x, REF0, c)
+    assert np.array_equal(np.abs(u), [24.0, 15.0]) and np.array_equal(np.sign(u), np.sign(u_free))
+    one = adaptive_from_config({"command_limit_v": 10.0}, QP).design.command_limits()
+    assert one == (10.0, 10.0)
+
+
+@pytest.mark.parametrize(("cfg", "match"), [
+    ({"command_limit_v": [24.0, -1.0]}, r"adaptive_controller.command_limit_v: expected a number in \[0, 1e\+09\] "
+                                        r"or \[pitch, yaw\]"),
+    ({"command_limit_v": [24.0, 0.0]}, r"adaptive_controller.command_limit_v: expected"),
+    ({"anti_windup_aux": True}, r"adaptive_controller.anti_windup_aux: needs adaptive_controller.command_limit_v > 0"),
+    ({"kappa_max": 3.0}, r"adaptive_controller.kappa_max: expected 0 \(unbounded\) or >= 2 pi, got 3"),
+    ({"governor_rate_max": [10.0]}, r"adaptive_controller.governor_rate_max: expected"),
+    ({"governor_bandwidth": -1.0}, r"adaptive_controller.governor_bandwidth: expected"),
+])
+def test_bounded_input_options_are_validated(cfg, match):
+    with pytest.raises(ConfigError, match=match):
+        adaptive_from_config(cfg, QP)
+
+
+def test_aux_system_integrates_the_unmet_demand_and_the_laws_use_z2_minus_zeta():
+    d = DesignOptions(**BASE, command_limit_v=(24.0, 15.0), anti_windup_aux=True)
+    ctrl = AdaptiveNNFTC(QP, design=d)
+    assert ctrl.state_names[-2:] == ("zeta_pitch", "zeta_yaw")
+    x = np.array([-0.6, 0.3, -2.0, 3.0])
+    c = np.array([0.0, 0.0, 0.0, 3.0, 3.0, 0.2, -0.1])
+    u, cd = ctrl.rhs(0.0, x, REF0, c)
+    assert np.array_equal(np.abs(u), [24.0, 15.0])
+    plain = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
+    names, t = plain.diagnostics_rows(0.0, x, REF0, c[:5])
+    z2 = t[0, [names.index("z2_pitch"), names.index("z2_yaw")]]
+    g1 = ctrl.gains.gamma1
+    sig = ctrl.gains.sigma1
+    assert np.allclose(cd[1:3], g1 * ((z2 - c[5:7]) - sig * c[1:3]), rtol=1e-12)  # eq. (20) on Z2 - zeta
+    assert np.all(cd[5:7] != -ctrl.gains.k2 * c[5:7])  # driven by the clip
+    # unclipped: zeta only decays
+    small = np.array([0.0, 0.0, 0.0, 0.0])
+    c2 = np.array([0.0, 0.0, 0.0, 1.5, 1.5, 0.2, -0.1])  # |N| ~ 1.3: the hover voltage fits
+    u2, cd2 = ctrl.rhs(0.0, small, RefSample(np.array([0.001, 0.0]), np.zeros(2), np.zeros(2)), c2)
+    assert np.all(np.abs(u2) < [24.0, 15.0])
+    assert np.allclose(cd2[5:7], -ctrl.gains.k2 * c2[5:7], rtol=1e-15)
+
+
+def test_governor_starts_at_the_measured_state_and_respects_its_limits():
+    d = DesignOptions(**BASE, governor_bandwidth=8.0, governor_rate_max=(60.0, 90.0), governor_accel_max=(600.0, 300.0))
+    ctrl = AdaptiveNNFTC(QP, design=d)
+    assert ctrl.sampled_only and ctrl.state_names[-5:] == ("r_pitch", "r_yaw", "r_dot_pitch", "r_dot_yaw",
+                                                            "governor_started")
+    x = np.array([-0.69, 0.1, 0.0, 0.2])
+    far = RefSample(np.array([0.35, -1.0]), np.zeros(2), np.zeros(2))  # 60 deg away
+    c = ctrl.initial_state()
+    h = 1e-3
+    _, c1 = ctrl.step(0.0, x, far, c, h)
+    assert c1[-1] == 1.0
+    assert c1[-5] == x[0] + h * x[2] and c1[-4] == x[1] + h * x[3]  # started at X1, X2
+    r_dot = []
+    for k in range(3000):
+        _, c1 = ctrl.step(k * h, x, far, c1, h)
+        r_dot.append(c1[-3:-1].copy())
+    r_dot = np.array(r_dot)
+    acc = np.diff(r_dot, axis=0) / h
+    assert np.all(np.abs(r_dot) <= np.deg2rad([60.0, 90.0]) + 1e-12)
+    assert np.all(np.abs(acc) <= np.deg2rad([600.0, 300.0]) * (1 + 1e-9))
+    assert np.allclose(c1[-5:-3], far.yd, atol=1e-6)  # arrives
+
+
+def test_kappa_max_moves_kappa_back_by_two_pi():
+    d = DesignOptions(**BASE, kappa_rate_max=0.0, kappa_max=7.0)
+    ctrl = AdaptiveNNFTC(QP, design=d)
+    free = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
+    x = np.array([0.3, -0.2, 2.0, -2.0])
+    c = np.array([0.0, 0.0, 0.0, 6.99, -6.99])
+    _, c_free = free.step(0.0, x, REF0, c, 1e-3)
+    _, c1 = ctrl.step(0.0, x, REF0, c, 1e-3)
+    for i in (3, 4):
+        if abs(c_free[i]) > 7.0:
+            assert c1[i] == pytest.approx(c_free[i] - math.copysign(2 * math.pi, c_free[i]), abs=1e-12)
+        else:
+            assert c1[i] == c_free[i]
+    assert np.any(np.abs(c_free[3:]) > 7.0)
+
+
+def test_continuous_mode_refuses_the_governor():
+    cfg = apply_overrides(load_config(REALTIME), ["adaptive_controller.governor_bandwidth=5.0"])
+    with pytest.raises(ConfigError, match=r"adaptive_controller.governor_bandwidth: the reference governor"):
+        build_scenario(cfg, "adaptive", mode="continuous")
+    build_scenario(cfg, "adaptive", mode="sampled")

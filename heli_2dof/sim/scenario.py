@@ -73,6 +73,9 @@ def build_scenario(
     # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
     period = period_s(control_period_ns(plant.control_rate_hz)) if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
+    if mode == "continuous" and getattr(ctrl, "sampled_only", False):
+        raise ConfigError("adaptive_controller.governor_bandwidth: the reference governor starts from the measured "
+                          "state at the first sample, a sampled-data option; use --mode sampled, or set it to 0")
     ref = reference_from_config(core_section(cfg, "reference"))
     faults = faultset_from_config(core_section(cfg, "fault_injector"))
     return Scenario(plant, ctrl, ref, faults, duration_s)
