@@ -245,3 +245,70 @@ def test_continuous_mode_refuses_the_governor():
     with pytest.raises(ConfigError, match=r"adaptive_controller.governor_bandwidth: the reference governor"):
         build_scenario(cfg, "adaptive", mode="continuous")
     build_scenario(cfg, "adaptive", mode="sampled")
+
+
+# ----------------------------------------------------------------------------- rig campaigns
+from heli_2dof.campaign import rig  # noqa: E402
+from heli_2dof.campaign.engine import CampaignSpec, ScenarioDraw, draw_scenario, scenario_config  # noqa: E402
+from heli_common.errors import HeliInputError  # noqa: E402
+
+
+def test_rig_draws_are_seeded_and_inside_the_issue_ranges():
+    spec = CampaignSpec(300, 4, 1000.0, 30.0, references=rig.RIG_REFERENCE_KINDS, onset_s=rig.ONSET_S,
+                        profile="rig").validated()
+    draws = [draw_scenario(spec, i) for i in range(300)]
+    assert draws[17] == draw_scenario(spec, 17)
+    th = np.rad2deg([d.initial_state[0] for d in draws])
+    assert th.min() >= -40.0 and th.max() <= 0.0 and th.min() < -35.0 and th.max() > -5.0
+    assert all(abs(np.rad2deg(d.initial_state[1])) <= 5.0 for d in draws)
+    assert {d.reference for d in draws} == set(rig.RIG_REFERENCE_KINDS)
+    om = np.array([d.omega for d in draws])
+    assert np.all((np.abs(om) >= 0.5) & (np.abs(om) <= 1.5)) and (om[:, 0] * om[:, 1] < 0).any()
+    for d in draws:
+        if d.fault in ("bias_step", "paper_bias"):
+            b = d.fault_params.get("bias_v", d.fault_params.get("amplitude_v"))
+            assert max(abs(v) for v in b) <= 3.0
+        if d.fault == "loe":
+            assert min(d.fault_params["rho"]) >= 0.7
+        if d.reference == "step":
+            a = d.reference_params["amplitude_deg"]
+            assert abs(a[0]) <= 20.0 and abs(a[1]) <= 60.0
+            assert 0.5 <= d.reference_params["rise_time_s"] <= 2.0
+    bad = [d for d in draws if not d.feasible]
+    assert bad and all("needs" in d.infeasible_reason for d in bad)
+    cfg = scenario_config(load_config(QUANSER), spec, draws[3])
+    assert cfg["plant_sim"]["initial_state"] == list(draws[3].initial_state)
+    build_scenario(cfg, "adaptive", mode="sampled")  # a valid config
+    with pytest.raises(HeliInputError, match=r"--profile: expected one of default, rig, got 'lab'"):
+        CampaignSpec(3, 0, 1000.0, 30.0, profile="lab").validated()
+    with pytest.raises(HeliInputError, match=r"--references: expected a comma-separated list of step, square"):
+        CampaignSpec(3, 0, 1000.0, 30.0, references=("chirp",), onset_s=(8.0, 12.0), profile="rig").validated()
+
+
+def test_feasibility_counts_the_hover_voltage_the_fault_and_the_margin():
+    base = dict(index=0, delta_f=(0.0, 0.0), delta_g=0.0, onset_s=10.0, reference="step",
+                reference_params={"type": "step", "amplitude_deg": [10.0, 0.0], "offset_deg": [0.0, 0.0]},
+                plant_seed=0, initial_state=(0.0, 0.0, 0.0, 0.0))
+    hover = QP.M * QP.g * QP.L / QP.Kpp  # 12.4 V at level
+    ok, why = rig.feasibility(ScenarioDraw(omega=(1.0, 1.0), fault="bias_step",
+                                           fault_params={"bias_v": [3.0, 0.0]}, **base))
+    assert ok and hover + 3.0 <= 24.0 - 3.0
+    ok, why = rig.feasibility(ScenarioDraw(omega=(0.55, 1.0), fault="loe", fault_params={"rho": [0.75, 1.0]}, **base))
+    assert not ok and why.startswith("pitch needs") and hover / 0.55 > 0.75 * 21.0
+
+
+def test_batch_metrics_of_the_rig_campaigns(tmp_path):
+    cfg = apply_overrides(load_config(QUANSER), ["plant_sim.duration_s=2.0", "plant_sim.omega=[1.0,-0.8]"])
+    res = run_batch([build_scenario(cfg, "adaptive", mode="sampled")], 1000.0, record=True, tail_s=0.5, search_s=1.0)
+    tr = res.trajectory(0)
+    e = np.rad2deg(tr.y[:, :2] - tr.yd)
+    t = np.arange(len(tr.t)) * 1e-3
+    tail = t >= t[-1] - 0.5
+    assert np.allclose(res.rms_tail_deg[0], np.sqrt((e[tail] ** 2).mean(0)), rtol=1e-12)
+    assert np.array_equal(res.sat_frac[0], (np.abs(tr.u) >= [24.0, 15.0]).mean(0))
+    assert res.sat_frac[0, 0] > 0.0 and np.all(np.abs(tr.u) <= [24.0, 15.0])
+    early = t < 1.0
+    assert np.allclose(res.excursion_deg[0], np.maximum((np.abs(e[early]) - np.abs(e[0])).max(0), 0.0))
+    free = run_batch([build_scenario(apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.2"]), "adaptive",
+                                     mode="sampled")], 1000.0)
+    assert np.all(np.isnan(free.sat_frac))  # no amplifier, no saturated time

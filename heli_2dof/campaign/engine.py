@@ -54,7 +54,7 @@ import re
 import signal
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -83,6 +83,10 @@ FAULT_KINDS = tuple(FAULT_TYPES)
 #: but not required to pass.
 REQUIRED_FAULTS = ("paper_bias", "loe", "bias_step")
 REFERENCE_KINDS = ("sine", "multisine")
+#: Campaign profiles: ``default`` (the sampled-data design's scenarios, above) and ``rig``
+#: (:mod:`heli_2dof.campaign.rig`: initial states away from the reference, steps, square
+#: waves, faults sized for the amplifiers, a feasibility check per draw).
+PROFILES = ("default", "rig")
 
 OMEGA_MAGNITUDE = (0.5, 1.5)
 DELTA_RANGE = (-0.3, 0.3)
@@ -112,6 +116,13 @@ class CampaignSpec:
     faults: tuple[str, ...] = FAULT_KINDS
     references: tuple[str, ...] = REFERENCE_KINDS
     onset_s: tuple[float, float] = ONSET_S
+    profile: str = "default"
+
+    def reference_kinds(self) -> tuple[str, ...]:
+        """The reference kinds this spec's profile can draw."""
+        from heli_2dof.campaign.rig import RIG_REFERENCE_KINDS
+
+        return RIG_REFERENCE_KINDS if self.profile == "rig" else REFERENCE_KINDS
 
     def validated(self) -> CampaignSpec:
         """This spec with checked, normalised values; raises HeliInputError naming the flag."""
@@ -119,15 +130,17 @@ class CampaignSpec:
         seed = as_int("--seed", self.seed, low=0, high=2**63 - 1)
         rate = as_float("--rate", self.rate_hz, positive=True, high=1e6)
         dur = as_float("--duration", self.duration_s, positive=True, high=1e5)
+        if self.profile not in PROFILES:
+            raise HeliInputError(f"--profile: expected one of {', '.join(PROFILES)}, got {self.profile!r}")
         faults = _choices("--faults", self.faults, FAULT_KINDS)
-        refs = _choices("--references", self.references, REFERENCE_KINDS)
+        refs = _choices("--references", self.references, self.reference_kinds())
         if len(self.onset_s) != 2:
             raise HeliInputError(f"--onset: expected LO,HI, got {self.onset_s!r}")
         lo = as_float("--onset", self.onset_s[0], nonnegative=True)
         hi = as_float("--onset", self.onset_s[1], nonnegative=True)
         if not lo <= hi < dur:
             raise HeliInputError(f"--onset: expected 0 <= LO <= HI < duration = {dur:g} s, got {lo:g},{hi:g}")
-        return CampaignSpec(n, seed, rate, dur, faults, refs, (lo, hi))
+        return CampaignSpec(n, seed, rate, dur, faults, refs, (lo, hi), self.profile)
 
 
 def _choices(flag: str, values: Sequence[str], allowed: Sequence[str]) -> tuple[str, ...]:
@@ -162,6 +175,9 @@ class ScenarioDraw:
     reference: str  # one of REFERENCE_KINDS
     reference_params: dict[str, Any]  # the reference section
     plant_seed: int
+    initial_state: tuple[float, ...] | None = None  # rig profile: x(0); else the base config's
+    feasible: bool = True  # rig profile: the feasibility check (heli_2dof.campaign.rig.feasibility)
+    infeasible_reason: str = ""
 
     def fault_section(self) -> dict[str, Any]:
         """``fault_injector.faults``: the one fault of this scenario, named by its kind."""
@@ -202,6 +218,8 @@ def draw_scenario(spec: CampaignSpec, index: int) -> ScenarioDraw:
 
     fault = spec.faults[int(fault_rng.integers(len(spec.faults)))]
     onset = float(fault_rng.uniform(*spec.onset_s)) if spec.onset_s[1] > spec.onset_s[0] else float(spec.onset_s[0])
+    if spec.profile == "rig":
+        return _draw_rig(spec, index, magnitude * sign, delta_f, delta_g, fault, onset, fault_rng, ref_rng, seed_rng)
     params: dict[str, Any]
     if fault == "paper_bias":
         params = dict(PAPER_BIAS)
@@ -230,6 +248,23 @@ def draw_scenario(spec: CampaignSpec, index: int) -> ScenarioDraw:
         delta_g=delta_g, fault=fault, onset_s=onset, fault_params=params, reference=reference,
         reference_params=ref, plant_seed=int(seed_rng.integers(2**31 - 1)),
     )
+
+
+def _draw_rig(spec, index, omega, delta_f, delta_g, fault, onset, fault_rng, ref_rng, seed_rng) -> ScenarioDraw:
+    """The rig profile's draw (heli_2dof.campaign.rig); the plant groups as the default profile's."""
+    from heli_2dof.campaign import rig
+
+    params = rig.draw_fault(fault, fault_rng)
+    reference = spec.references[int(ref_rng.integers(len(spec.references)))]
+    ref = rig.draw_reference(reference, ref_rng)
+    x0 = (float(np.deg2rad(ref_rng.uniform(*rig.INITIAL_PITCH_DEG))),
+          float(np.deg2rad(ref_rng.uniform(*rig.INITIAL_YAW_DEG))), 0.0, 0.0)
+    draw = ScenarioDraw(
+        index=int(index), omega=tuple(_floats(omega)), delta_f=tuple(_floats(delta_f)), delta_g=delta_g,
+        fault=fault, onset_s=onset, fault_params=params, reference=reference, reference_params=ref,
+        plant_seed=int(seed_rng.integers(2**31 - 1)), initial_state=x0)
+    ok, why = rig.feasibility(draw)
+    return draw if ok else replace(draw, feasible=False, infeasible_reason=why)
 
 
 class Draws(Sequence):
@@ -277,6 +312,8 @@ def scenario_config(base: Config, spec: CampaignSpec, draw: ScenarioDraw) -> Con
     plant = cfg.setdefault("plant_sim", {})
     plant.update({"omega": list(draw.omega), "delta_f": list(draw.delta_f), "delta_g": draw.delta_g,
                   "seed": draw.plant_seed, "duration_s": spec.duration_s, "control_rate_hz": spec.rate_hz})
+    if draw.initial_state is not None:
+        plant["initial_state"] = list(draw.initial_state)
     keep = {k: v for k, v in cfg.get("reference", {}).items() if k in node_keys("reference")}
     cfg["reference"] = {**keep, **copy.deepcopy(draw.reference_params)}
     fi = {k: v for k, v in cfg.get("fault_injector", {}).items() if k in node_keys("fault_injector")}
@@ -297,7 +334,8 @@ def check_campaign(base: Config, spec: CampaignSpec, controllers: Sequence[str])
         build_scenario(scenario_config(base, spec, first), name, mode="sampled")
     for fault in spec.faults:
         for ref in spec.references:
-            one = CampaignSpec(1, spec.seed, spec.rate_hz, spec.duration_s, (fault,), (ref,), spec.onset_s)
+            one = CampaignSpec(1, spec.seed, spec.rate_hz, spec.duration_s, (fault,), (ref,), spec.onset_s,
+                               spec.profile)
             build_scenario(scenario_config(base, one, draw_scenario(one, 0)), controllers[0], mode="sampled")
 
 

@@ -290,7 +290,14 @@ def summary_dict(result: CampaignResult, meta: dict[str, Any], worst: Sequence[d
         "comparison": comparison(result),
         "worst": list(worst),
         "rows": rows(result),
+        **({"rig": _rig_stats(result)} if getattr(spec, "profile", "default") == "rig" else {}),
     }
+
+
+def _rig_stats(result: CampaignResult) -> dict[str, Any]:
+    from heli_2dof.campaign.rig import rig_stats
+
+    return rig_stats(result)
 
 
 def _inf_as_text(x: Any) -> Any:
@@ -344,6 +351,10 @@ def markdown(summary: dict[str, Any]) -> str:
                  ("PASS" if a["passed"] else "FAIL") if a["required"] else ("ok" if a["passed"] else "exceeds")]
                 for a in summary["acceptance"]]
         w.append(_md_table(["scope", "check", "value", "limit", "result"], body))
+    if "rig" in summary:
+        from heli_2dof.campaign.rig import rig_markdown
+
+        w.append(rig_markdown(summary["rig"], _fmt))
     w.append("\n## Post-fault RMS tracking error [deg]\n\n")
     body = [[g["controller"], g["fault"], g["n"], g["diverged"],
              *(g[f"{q}_{axis}_deg"] for axis in AXES for q in ("median", "p95", "worst"))]

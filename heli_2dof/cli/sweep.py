@@ -59,10 +59,15 @@ def register(sub) -> None:
                    help="comma-separated: adaptive, conventional, lqr, lqr_i (default adaptive,lqr_i)")
     p.add_argument("--faults", default=",".join(FAULT_KINDS), metavar="LIST",
                    help=f"comma-separated fault kinds (default {','.join(FAULT_KINDS)})")
-    p.add_argument("--references", default=",".join(REFERENCE_KINDS), metavar="LIST",
-                   help=f"comma-separated reference kinds (default {','.join(REFERENCE_KINDS)})")
-    p.add_argument("--onset", default=f"{ONSET_S[0]:g},{ONSET_S[1]:g}", metavar="LO,HI",
-                   help=f"fault onset range in s (default {ONSET_S[0]:g},{ONSET_S[1]:g}; HI < duration)")
+    p.add_argument("--references", default=None, metavar="LIST",
+                   help=f"comma-separated reference kinds (default {','.join(REFERENCE_KINDS)}; with --profile rig: "
+                        "step,square,sine,multisine)")
+    p.add_argument("--onset", default=None, metavar="LO,HI",
+                   help=f"fault onset range in s (default {ONSET_S[0]:g},{ONSET_S[1]:g}; with --profile rig 8,12; "
+                        "HI < duration)")
+    p.add_argument("--profile", default="default", metavar="NAME",
+                   help="default, or rig: initial states away from the reference, steps and square waves, faults "
+                        "sized for the amplifiers, a feasibility check per draw (docs/sweep.md; for config/quanser.yaml)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the usable CPUs)")
     p.add_argument("--chunk", type=int, default=None, help="scenarios per batch (default: N / workers, at most 500)")
@@ -196,11 +201,21 @@ def cmd_sweep(args) -> int:
         "plant_sim.control_rate_hz", plant.get("control_rate_hz", 1000.0), positive=True, high=1e6)
     duration = args.duration if args.duration is not None else as_float(
         "plant_sim.duration_s", plant.get("duration_s", 20.0), positive=True, high=1e5)
+    from heli_2dof.campaign import rig
+    from heli_2dof.campaign.engine import ONSET_S, PROFILES
+
+    if args.profile not in PROFILES:
+        raise HeliInputError(f"--profile: expected one of {', '.join(PROFILES)}, got {args.profile!r}")
+    is_rig = args.profile == "rig"
+    kinds = rig.RIG_REFERENCE_KINDS if is_rig else _kinds("references")
+    onset = rig.ONSET_S if is_rig else ONSET_S
     spec = CampaignSpec(
         scenarios=args.scenarios, seed=args.seed, rate_hz=rate, duration_s=duration,
         faults=parse_list("--faults", args.faults, _kinds("faults")),
-        references=parse_list("--references", args.references, _kinds("references")),
-        onset_s=_onset(args.onset),
+        references=parse_list("--references", args.references if args.references is not None else ",".join(kinds),
+                              kinds),
+        onset_s=_onset(args.onset if args.onset is not None else f"{onset[0]:g},{onset[1]:g}"),
+        profile=args.profile,
     ).validated()
     connect_timeout = as_float("--connect-timeout", args.connect_timeout, positive=True, high=3600.0)
     if args.scheduler is not None and args.workers is not None:

@@ -57,6 +57,10 @@ _COMPLETED, _BOUNDS, _NON_FINITE = range(3)
 #: Default number of samples per block (references and fault coefficients are evaluated
 #: one block at a time).
 BLOCK = 500
+#: Window of :attr:`BatchResult.rms_tail_deg`: the last 15 s of the run.
+TAIL_S = 15.0
+#: Window of :attr:`BatchResult.excursion_deg`: the first 5 s of the run.
+SEARCH_S = 5.0
 #: Sections of the per-step time profile (:func:`run_batch` ``profile``).
 PROFILE_KEYS = ("reference", "faults_setup", "measure", "controller", "faults", "plant", "checks", "metrics")
 
@@ -81,6 +85,14 @@ class BatchResult:
     samples_pre: np.ndarray  # (B,) int
     samples_post: np.ndarray  # (B,) int
     peak_u_v: np.ndarray  # (B, 2) max |u| of the command over the run
+    #: (B, 2) RMS of e over the last ``tail_s`` of the run (the rig campaigns' "after the transients")
+    rms_tail_deg: np.ndarray = None  # type: ignore[assignment]
+    #: (B, 2) fraction of the recorded samples whose command is at or beyond the amplifier's
+    #: limit (NaN without plant saturation)
+    sat_frac: np.ndarray = None  # type: ignore[assignment]
+    #: (B, 2) the excursion during the direction search: max over the first ``search_s`` of
+    #: ``|e| - |e(0)|`` (how much further from the reference than at the start), at least 0
+    excursion_deg: np.ndarray = None  # type: ignore[assignment]
     rate_hz: float = 0.0
     controller: str = ""
     state_names: tuple[str, ...] = ()
@@ -106,7 +118,8 @@ class BatchResult:
             "samples_pre": int(self.samples_pre[i]),
             "samples_post": int(self.samples_post[i]),
         }
-        for name in ("rms_pre_deg", "rms_post_deg", "max_pre_deg", "max_post_deg", "peak_u_v"):
+        for name in ("rms_pre_deg", "rms_post_deg", "max_pre_deg", "max_post_deg", "peak_u_v", "rms_tail_deg",
+                     "excursion_deg", "sat_frac"):
             stem, unit = name.rsplit("_", 1)
             for j, axis in enumerate(AXES):
                 out[f"{stem}_{axis}_{unit}"] = float(getattr(self, name)[i, j])
@@ -115,7 +128,8 @@ class BatchResult:
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-scenario arrays (what a worker sends back; no trajectories)."""
         names = ("status", "stopped_at_s", "samples", "duration_s", "onset_s", "rms_pre_deg",
-                 "rms_post_deg", "max_pre_deg", "max_post_deg", "samples_pre", "samples_post", "peak_u_v")
+                 "rms_post_deg", "max_pre_deg", "max_post_deg", "samples_pre", "samples_post", "peak_u_v",
+                 "rms_tail_deg", "sat_frac", "excursion_deg")
         return {k: getattr(self, k) for k in names}
 
     def trajectory(self, i: int) -> Trajectory:
@@ -250,12 +264,15 @@ def run_batch(
     transient_s: float = TRANSIENT_S,
     record: bool = False,
     profile: bool = False,
+    tail_s: float = TAIL_S,
+    search_s: float = SEARCH_S,
 ) -> BatchResult:
     """Run every scenario of ``scenarios`` through the sampled loop at ``rate_hz`` (see module doc).
 
     The controller of scenario 0 steps the whole batch (its state is
     ``initial_state((B,))``); all scenarios must share plant model, controller type and
-    duration.  ``record=True`` keeps the full trajectories (tests; memory n x B),
+    duration.  ``tail_s`` and ``search_s``: the windows of ``rms_tail_deg`` and
+    ``excursion_deg`` (:class:`BatchResult`).  ``record=True`` keeps the full trajectories (tests; memory n x B),
     ``profile=True`` the wall time of each step section (:data:`PROFILE_KEYS`).
     """
     if not scenarios:
@@ -296,6 +313,12 @@ def run_batch(
     mx = {w: np.full((B, 2), -np.inf) for w in ("pre", "post")}
     cnt = {w: np.zeros(B, np.int64) for w in ("pre", "post")}
     peak_u = np.full((B, 2), -np.inf)
+    sq_tail, cnt_tail = np.zeros((B, 2)), np.zeros(B, np.int64)
+    sat_cnt = np.zeros((B, 2), np.int64)
+    excursion = np.zeros((B, 2))
+    e_first = np.full((B, 2), np.nan)
+    t_tail = (t_bag[n - 1] - tail_s) if n else 0.0
+    vlim_sat = plant0.voltage_limit_v
     rec = None
     if record:
         rec = {"t": t_all.copy(), "x": np.full((n, B, 4), np.nan), "y": np.full((n, B, 4), np.nan),
@@ -396,6 +419,16 @@ def run_batch(
                 mx[w][gid] = np.maximum(mx[w][gid], np.where(m3, a, -np.inf).max(axis=0))
                 cnt[w][gid] += msk.sum(axis=0)
             peak_u[gid] = np.maximum(peak_u[gid], np.where(ok[..., None], np.abs(u_buf), -np.inf).max(axis=0))
+            # the rig campaigns' metrics: last tail_s, saturated fraction, search excursion
+            tail = (ok & (tbag >= t_tail))[..., None]
+            sq_tail[gid] += np.where(tail, e * e, 0.0).sum(axis=0)
+            cnt_tail[gid] += tail[..., 0].sum(axis=0)
+            if vlim_sat is not None:
+                sat_cnt[gid] += (ok[..., None] & (np.abs(u_buf) >= np.asarray(vlim_sat))).sum(axis=0)
+            if k0 == 0 and m:
+                e_first[gid] = a[0]
+            early = (ok & (tbag < search_s))[..., None]
+            excursion[gid] = np.maximum(excursion[gid], np.where(early, a - e_first[gid][None], 0.0).max(axis=0))
             samples[gid] += ok.sum(axis=0)
             rows.x, rows.c = x, c
             if not alive.all():
@@ -422,6 +455,9 @@ def run_batch(
         status=status, stopped_at_s=stopped, samples=samples, duration_s=duration, onset_s=onset_rec,
         rms_pre_deg=rms("pre"), rms_post_deg=rms("post"), max_pre_deg=finite_max(mx["pre"]),
         max_post_deg=finite_max(mx["post"]), samples_pre=cnt["pre"], samples_post=cnt["post"],
-        peak_u_v=finite_max(peak_u), rate_hz=rate_hz, controller=ctrl.name,
+        peak_u_v=finite_max(peak_u), rms_tail_deg=np.where(cnt_tail[:, None] > 0, np.sqrt(
+            sq_tail / np.maximum(cnt_tail, 1)[:, None]), np.nan),
+        sat_frac=(sat_cnt / np.maximum(samples, 1)[:, None]) if vlim_sat is not None else np.full((B, 2), np.nan),
+        excursion_deg=np.where(samples[:, None] > 0, excursion, np.nan), rate_hz=rate_hz, controller=ctrl.name,
         state_names=tuple(ctrl.state_names), record=rec, profile=prof,
     )

@@ -1,0 +1,238 @@
+"""Rig campaigns (``heli sweep --profile rig``): the scenarios of a real 2-DOF helicopter.
+
+Meant for config/quanser.yaml (amplifiers, encoders, stops).  Scenario ``i`` of seed ``S`` is
+drawn from ``SeedSequence([S, i])`` as in the default profile, and varies:
+
+* the initial state: pitch uniform in :data:`INITIAL_PITCH_DEG` (the rig at rest somewhere
+  between its lower stop and level), yaw uniform in :data:`INITIAL_YAW_DEG`, at rest;
+* ``omega`` per axis, magnitude in +-[0.5, 1.5] with independent signs, ``delta_f`` and
+  ``delta_g`` in [-0.3, 0.3] (as the default profile);
+* the reference (:data:`RIG_REFERENCE_KINDS`): a smoothed ``step`` (quintic, rise in
+  :data:`RISE_S`, up to +-:data:`STEP_DEG` = 20 / 60 deg), a smoothed ``square`` wave, a
+  ``sine`` or a ``multisine``, each starting at 0, wherever the rig is;
+* one fault sized for the amplifiers: a sinusoidal or a step bias up to +-:data:`BIAS_V` V
+  per actuator, or a loss of effectiveness of up to 30 % (:data:`LOE_RHO`); stuck actuators
+  and reversals as in the default profile (reported, not required).
+
+Each draw is checked for feasibility (:func:`feasibility`): the voltage that holds the pitch
+at the reference's most demanding angle, with the drawn omega, delta_f, delta_g and fault,
+plus :data:`MARGIN_V`, must be inside the amplifier's range on both motors.  Infeasible draws
+are run but reported apart, not counted in the statistics.
+
+This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from heli_faults.faults import ACTUATORS
+
+RIG_REFERENCE_KINDS = ("step", "square", "sine", "multisine")
+INITIAL_PITCH_DEG = (-40.0, 0.0)
+INITIAL_YAW_DEG = (-5.0, 5.0)
+STEP_DEG = (20.0, 60.0)  # largest |step| [pitch, yaw]
+SQUARE_DEG = ((5.0, 20.0), (10.0, 60.0))  # amplitude range [pitch, yaw]
+SQUARE_PERIOD_S = (8.0, 16.0)
+RISE_S = (0.5, 2.0)
+STEP_TIME_S = (0.5, 4.0)
+SINE_DEG = ((2.0, 15.0), (5.0, 45.0))
+SINE_RAD_S = (0.3, 1.0)
+MULTISINE_AMPLITUDE_DEG = ((2.0, 4.0), (3.0, 10.0))
+MULTISINE_FREQ_RAD_S = (0.3, 1.5)
+BIAS_V = 3.0
+LOE_RHO = (0.7, 1.0)
+ONSET_S = (8.0, 12.0)
+#: Voltage the controller must keep, beyond holding the pitch, on each motor [V].
+MARGIN_V = (3.0, 2.0)
+#: The amplifier's range the feasibility check is for [V] (config/quanser.yaml).
+VOLTAGE_LIMIT_V = (24.0, 15.0)
+
+
+def _floats(a) -> list[float]:
+    return [float(v) for v in np.asarray(a).ravel()]
+
+
+def draw_reference(kind: str, rng: np.random.Generator) -> dict[str, Any]:
+    """The reference section of one rig draw (every reference starts at yd(0) = 0)."""
+    sign = np.where(rng.random(2) < 0.5, -1.0, 1.0)
+    if kind == "step":
+        amp = rng.uniform(0.0, 1.0, size=2) * np.array(STEP_DEG) * sign
+        return {"type": "step", "amplitude_deg": _floats(amp), "offset_deg": [0.0, 0.0],
+                "step_time_s": float(rng.uniform(*STEP_TIME_S)), "rise_time_s": float(rng.uniform(*RISE_S))}
+    if kind == "square":
+        amp = np.array([rng.uniform(*SQUARE_DEG[j]) for j in range(2)]) * sign
+        return {"type": "square", "amplitude_deg": _floats(amp), "offset_deg": [0.0, 0.0],
+                "period_s": float(rng.uniform(*SQUARE_PERIOD_S)), "rise_time_s": float(rng.uniform(*RISE_S))}
+    if kind == "sine":
+        amp = np.array([rng.uniform(*SINE_DEG[j]) for j in range(2)]) * sign
+        return {"type": "sine", "amplitude_deg": _floats(amp), "frequency_rad_s": _floats(rng.uniform(*SINE_RAD_S, 2)),
+                "phase_rad": [0.0, 0.0], "offset_deg": [0.0, 0.0]}
+    from heli_reference.references import schroeder_phases
+
+    amp = [float(rng.uniform(*MULTISINE_AMPLITUDE_DEG[j])) for j in range(2)]
+    freqs = np.sort(rng.uniform(*MULTISINE_FREQ_RAD_S, size=3))
+    start = float(np.sum(np.sin(schroeder_phases(3))))
+    return {"type": "multisine", "amplitude_deg": amp, "frequencies_rad_s": _floats(freqs),
+            "offset_deg": [-a * start + 0.0 for a in amp]}
+
+
+def draw_fault(fault: str, rng: np.random.Generator) -> dict[str, Any]:
+    """The type-specific keys of one rig fault (the engine adds type and onset)."""
+    if fault == "paper_bias":  # a sinusoidal bias, amplitude up to BIAS_V
+        return {"actuators": list(ACTUATORS), "amplitude_v": _floats(rng.uniform(-BIAS_V, BIAS_V, 2)),
+                "frequency_rad_s": 1.0, "phase_rad": 0.0}
+    if fault == "loe":
+        return {"actuators": list(ACTUATORS), "rho": _floats(rng.uniform(*LOE_RHO, size=2))}
+    if fault == "bias_step":
+        return {"actuators": list(ACTUATORS), "bias_v": _floats(rng.uniform(-BIAS_V, BIAS_V, 2))}
+    if fault == "reversal":
+        pick = int(rng.integers(3))
+        return {"actuators": list(ACTUATORS) if pick == 2 else [ACTUATORS[pick]]}
+    return {"actuators": [ACTUATORS[int(rng.integers(2))]]}
+
+
+def _reference_pitch_min_abs(ref: dict[str, Any]) -> float:
+    """The smallest |pitch| [rad] the reference reaches (where holding the pitch costs most)."""
+    from heli_reference.references import reference_from_config
+
+    t = np.linspace(0.0, 40.0, 4001)
+    yd = reference_from_config(ref)(t)[0][:, 0]
+    lo, hi = float(yd.min()), float(yd.max())
+    return 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))
+
+
+def feasibility(draw, params=None) -> tuple[bool, str]:
+    """``(feasible, why not)`` of a rig draw: the hover voltage at the reference's most
+    demanding pitch, with the draw's uncertainty and fault, plus :data:`MARGIN_V`, inside
+    :data:`VOLTAGE_LIMIT_V` on both motors.
+
+    Pitch: ``V_p = (1 + delta_f_p) M g L cos(theta) / (|omega_p| (1 + delta_g) Kpp)`` must be
+    delivered through ``u_f = rho u + b``: ``V_p + |b_p| <= rho_p (24 - margin)``.  Yaw: the
+    yaw motor cancels the pitch motor's torque, ``V_y = Kyp V_p / Kyy``: ``V_y + |b_y| <=
+    rho_y (15 - margin)``.  Stuck actuators and reversals are not checked (reported kinds).
+    """
+    from heli_sim.params import QUANSER
+
+    p = params or QUANSER
+    if draw.fault in ("stuck", "reversal"):
+        return True, ""
+    th = _reference_pitch_min_abs(draw.reference_params)
+    gain = abs(draw.omega[0]) * (1.0 + draw.delta_g)
+    v_p = (1.0 + draw.delta_f[0]) * p.M * p.g * p.L * np.cos(th) / (gain * p.Kpp)
+    v_y = abs(p.Kyp * v_p / p.Kyy)  # at rest the yaw row of eq. (4) needs Kyp V_p + Kyy V_y = 0
+    rho = np.asarray(draw.fault_params.get("rho", [1.0, 1.0]), dtype=float)
+    b = np.abs(np.asarray(draw.fault_params.get("bias_v", draw.fault_params.get("amplitude_v", [0.0, 0.0])),
+                          dtype=float))
+    need = np.array([v_p, v_y]) + b
+    room = rho * (np.array(VOLTAGE_LIMIT_V) - np.array(MARGIN_V))
+    bad = [f"{axis} needs {n:.1f} V of {r:.1f} V" for axis, n, r in zip(ACTUATORS, need, room) if n > r]
+    return (not bad), "; ".join(bad)
+
+
+# ----------------------------------------------------------------------------- the rig's report
+#: Acceptance of issue 10 on the rig campaigns (the adaptive controller).
+MEDIAN_TAIL_RMS_DEG = 0.5
+BELOW_BASELINE_FRACTION = 0.9
+REQUIRED = ("paper_bias", "loe", "bias_step")
+
+
+def rig_stats(result) -> dict[str, Any]:
+    """Per controller, over the feasible draws of the required fault kinds: divergences, the
+    fraction of time saturated, the peak command, the RMS over the last 15 s
+    (``rms_tail_deg``) and the excursion during the direction search; the infeasible draws
+    apart; the adaptive controller against FF+LQR+I on the scenarios with omega > 0 on both
+    axes; and the acceptance checks of issue 10."""
+    n = result.rows
+    draws = [result.draws[i] for i in range(n)]
+    feasible = np.array([d.feasible for d in draws], bool)
+    required = np.array([d.fault in REQUIRED for d in draws], bool)
+    pos = np.array([d.omega[0] > 0 and d.omega[1] > 0 for d in draws], bool)
+    scope = feasible & required
+    out: dict[str, Any] = {
+        "draws": n, "infeasible": int((~feasible).sum()),
+        "infeasible_examples": [{"index": d.index, "why": d.infeasible_reason} for d in draws if not d.feasible][:10],
+        "counted": int(scope.sum()), "omega_positive": int((scope & pos).sum()), "controllers": {},
+    }
+    for ctrl in result.controllers:
+        m = result.metrics.get(ctrl)
+        done = result.done[ctrl][:n] if ctrl in result.done else np.zeros(n, bool)
+        if m is None:
+            continue
+        sel = scope & done
+        div = sel & (m["status"][:n] != 0)
+        ok = sel & ~div
+        tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])
+        peak = m["peak_u_v"][:n]
+        stats: dict[str, Any] = {"n": int(sel.sum()), "diverged": int(div.sum()),
+                                 "diverged_indices": [int(i) for i in np.flatnonzero(div)][:20]}
+        for j, axis in enumerate(ACTUATORS):
+            v = tail[sel, j]
+            stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
+            stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9)) if v.size else float("nan")
+            stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
+            stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
+            sf = m["sat_frac"][:n][ok, j]
+            stats[f"sat_frac_median_{axis}"] = float(np.nanmedian(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
+            stats[f"sat_frac_max_{axis}"] = float(np.nanmax(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
+            ex = m["excursion_deg"][:n][ok, j]
+            stats[f"excursion_median_{axis}_deg"] = float(np.median(ex)) if ex.size else float("nan")
+            stats[f"excursion_worst_{axis}_deg"] = float(np.max(ex)) if ex.size else float("nan")
+        out["controllers"][ctrl] = stats
+    if "adaptive" in result.metrics and "lqr_i" in result.metrics:
+        a, b = result.metrics["adaptive"], result.metrics["lqr_i"]
+        sel = scope & pos & result.done["adaptive"][:n] & result.done["lqr_i"][:n]
+        ta = np.where((a["status"][:n] != 0)[:, None], np.inf, a["rms_tail_deg"][:n])
+        tb = np.where((b["status"][:n] != 0)[:, None], np.inf, b["rms_tail_deg"][:n])
+        below = ta[sel] < tb[sel]
+        out["below_lqr_i"] = {"n": int(sel.sum()), **{axis: float(below[:, j].mean()) if sel.any() else float("nan")
+                                                       for j, axis in enumerate(ACTUATORS)}}
+    checks = []
+    s = out["controllers"].get("adaptive")
+    if s:
+        checks.append(("divergences (adaptive)", s["diverged"], 0, s["diverged"] == 0))
+        for j, (axis, lim) in enumerate(zip(ACTUATORS, VOLTAGE_LIMIT_V)):
+            checks.append((f"peak command {axis} [V]", s[f"peak_u_{axis}_v"], lim, s[f"peak_u_{axis}_v"] <= lim))
+            med = s[f"rms_tail_median_{axis}_deg"]
+            checks.append((f"median RMS last 15 s {axis} [deg]", med, MEDIAN_TAIL_RMS_DEG, med <= MEDIAN_TAIL_RMS_DEG))
+    if "below_lqr_i" in out:
+        for axis in ACTUATORS:
+            f = out["below_lqr_i"][axis]
+            checks.append((f"below FF+LQR+I, omega > 0, {axis} (fraction)", f, BELOW_BASELINE_FRACTION,
+                           bool(f >= BELOW_BASELINE_FRACTION)))
+    out["acceptance"] = [{"check": c, "value": v, "limit": lim, "passed": bool(ok)} for c, v, lim, ok in checks]
+    return out
+
+
+def rig_markdown(stats: dict[str, Any], fmt) -> str:
+    """The rig section of summary.md (``fmt`` formats one cell)."""
+    w = [f"\n## Rig campaign (issue 10)\n\n{stats['draws']} draws; {stats['infeasible']} infeasible (reported, not "
+         f"counted); {stats['counted']} feasible with a required fault (bias, bias step, LOE) counted, of which "
+         f"{stats['omega_positive']} with omega > 0 on both axes.\n\n"]
+    w.append("| check | value | limit | result |\n|---|---|---|---|\n")
+    for a in stats["acceptance"]:
+        w.append(f"| {a['check']} | {fmt(a['value'])} | {fmt(a['limit'])} | {'PASS' if a['passed'] else 'FAIL'} |\n")
+    w.append("\n| controller | n | diverged | RMS last 15 s median pitch / yaw [deg] | p90 | worst | peak command "
+             "pitch / yaw [V] | time saturated median / max pitch | yaw | search excursion median / worst pitch "
+             "| yaw [deg] |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+    for ctrl, s in stats["controllers"].items():
+        w.append(
+            f"| {ctrl} | {s['n']} | {s['diverged']} | {fmt(s['rms_tail_median_pitch_deg'])} / "
+            f"{fmt(s['rms_tail_median_yaw_deg'])} | {fmt(s['rms_tail_p90_pitch_deg'])} / {fmt(s['rms_tail_p90_yaw_deg'])} "
+            f"| {fmt(s['rms_tail_worst_pitch_deg'])} / {fmt(s['rms_tail_worst_yaw_deg'])} | {fmt(s['peak_u_pitch_v'])} / "
+            f"{fmt(s['peak_u_yaw_v'])} | {fmt(s['sat_frac_median_pitch'])} / {fmt(s['sat_frac_max_pitch'])} | "
+            f"{fmt(s['sat_frac_median_yaw'])} / {fmt(s['sat_frac_max_yaw'])} | {fmt(s['excursion_median_pitch_deg'])} / "
+            f"{fmt(s['excursion_worst_pitch_deg'])} | {fmt(s['excursion_median_yaw_deg'])} / "
+            f"{fmt(s['excursion_worst_yaw_deg'])} |\n")
+    if "below_lqr_i" in stats:
+        b = stats["below_lqr_i"]
+        w.append(f"\nAdaptive below FF+LQR+I (RMS over the last 15 s) on the {b['n']} scenarios with omega > 0: "
+                 f"pitch {fmt(b['pitch'])}, yaw {fmt(b['yaw'])}.\n")
+    if stats["infeasible_examples"]:
+        w.append("\nInfeasible draws (first ones): " + "; ".join(f"#{x['index']}: {x['why']}"
+                                                                 for x in stats["infeasible_examples"]) + "\n")
+    w.append("\nDefinitions: RMS of e = y - yd over the last 15 s; time saturated: samples with |u| at the "
+             "amplifier's limit; search excursion: max over the first 5 s of |e| - |e(0)|.\n")
+    return "".join(w)
