@@ -55,7 +55,7 @@ adaptive_controller:
     lambda: 0.1
     sigma: 1.0e-4
     gamma: 2.0
-    gamma1: [20.0, 20.0]
+    gamma1: [100.0, 100.0]
     sigma1: 1.0e-4
     printed_signs: false
     rbf_centers: [-1.2, -0.8, -0.4, 0.0, 0.4, 0.8, 1.2]
@@ -66,7 +66,7 @@ adaptive_controller:
     kappa0: 0.0
     nussbaum_per_axis: true
     nussbaum_scale: 10.0
-    nussbaum_limit: 2.0
+    nussbaum_limit: 1.5
     kappa_rate_max: 20.0
     kappa_deadzone: 0.2
     eta_hat_limit: 0.0

@@ -129,8 +129,11 @@ class DesignOptions:
         so ``Z2 - zeta`` is the error the controller could have removed: kappa, eta_hat and
         theta_hat stop winding up on an error only the amplifier can be blamed for.  If the
         region is wrong, Z2 moves against zeta, ``Z2 - zeta`` grows and the search goes on --
-        which freezing (``anti_windup``) would stop.  Where ``|N| < 0.1`` (between sign
-        regions) 0.1 with N's sign is used for the division.
+        which freezing (``anti_windup``) would stop.  Where ``|N| < 1`` (between sign
+        regions) 1 with N's sign is used for the division.  eta_hat and any increase of
+        theta_hat are still frozen on a clipped axis (conditional integration): without it
+        zeta, theta_hat and eta_hat feed each other through the unmet demand and run away
+        (measured: a rig scenario with a 3 V bias step, non-finite at 19 s).
     ``governor_bandwidth``, ``governor_rate_max``, ``governor_accel_max``
         A reference governor (prefilter) in front of the law (0 bandwidth: off): the
         controller tracks ``r``, not ``yd``, with

@@ -251,9 +251,11 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
                     kd1 = 0.0
             elif clip_p or clip_y:
                 kd0 = 0.0
-        else:
+        elif not aux:
             clip_p = False
             clip_y = False
+        # (anti_windup_aux without anti_windup: eta_hat and theta_hat are still frozen on a
+        # clipped axis below; kappa goes on, driven by Z2 - zeta)
     u[0] = up
     u[1] = uy
     leak = P[10]

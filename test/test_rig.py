@@ -189,16 +189,21 @@ def test_aux_system_integrates_the_unmet_demand_and_the_laws_use_z2_minus_zeta()
     plain = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
     names, t = plain.diagnostics_rows(0.0, x, REF0, c[:5])
     z2 = t[0, [names.index("z2_pitch"), names.index("z2_yaw")]]
-    g1 = ctrl.gains.gamma1
-    sig = ctrl.gains.sigma1
-    assert np.allclose(cd[1:3], g1 * ((z2 - c[5:7]) - sig * c[1:3]), rtol=1e-12)  # eq. (20) on Z2 - zeta
-    assert np.all(cd[5:7] != -ctrl.gains.k2 * c[5:7])  # driven by the clip
+    _, cd_plain = plain.rhs(0.0, x, REF0, c[:5])
+    xi = cd_plain[3:5] / z2  # kappa_i' = Z2_i Xi_i without the options
+    assert np.allclose(cd[3:5], (z2 - c[5:7]) * xi, rtol=1e-12)  # eq. (21) on Z2 - zeta, not frozen
+    assert np.array_equal(cd[1:3], [0.0, 0.0]) and cd[0] <= 0.0  # eta_hat, theta_hat: conditional integration
+    assert np.all(cd[5:7] != -ctrl.gains.k2 * c[5:7])  # zeta is driven by the clip
     # unclipped: zeta only decays
     small = np.array([0.0, 0.0, 0.0, 0.0])
     c2 = np.array([0.0, 0.0, 0.0, 1.5, 1.5, 0.2, -0.1])  # |N| ~ 1.3: the hover voltage fits
     u2, cd2 = ctrl.rhs(0.0, small, RefSample(np.array([0.001, 0.0]), np.zeros(2), np.zeros(2)), c2)
     assert np.all(np.abs(u2) < [24.0, 15.0])
     assert np.allclose(cd2[5:7], -ctrl.gains.k2 * c2[5:7], rtol=1e-15)
+    names2, t2 = plain.diagnostics_rows(0.0, small, RefSample(np.array([0.001, 0.0]), np.zeros(2), np.zeros(2)), c2[:5])
+    z2b = t2[0, [names2.index("z2_pitch"), names2.index("z2_yaw")]]
+    g1, sig = ctrl.gains.gamma1, ctrl.gains.sigma1
+    assert np.allclose(cd2[1:3], g1 * ((z2b - c2[5:7]) - sig * c2[1:3]), rtol=1e-12)  # eq. (20) on Z2 - zeta
 
 
 def test_governor_starts_at_the_measured_state_and_respects_its_limits():

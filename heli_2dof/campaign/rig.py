@@ -171,7 +171,7 @@ def rig_stats(result) -> dict[str, Any]:
         for j, axis in enumerate(ACTUATORS):
             v = tail[sel, j]
             stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
-            stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9)) if v.size else float("nan")
+            stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9, method="higher")) if v.size else float("nan")
             stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
             stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
             sf = m["sat_frac"][:n][ok, j]
