@@ -50,12 +50,12 @@ fault_injector:
 adaptive_controller:
   ros__parameters:
     param_set: quanser          # the nominal model the controller knows: the plant's set
-    k1: [5.0, 5.0]
-    k2: [30.0, 30.0]
+    k1: [5.0, 5.0]              # realtime.yaml 25: errors the amplifiers can remove
+    k2: [30.0, 30.0]            # realtime.yaml 45: a loop that stays stable with estimated rates
     lambda: 0.1
     sigma: 1.0e-4
     gamma: 2.0
-    gamma1: [100.0, 100.0]
+    gamma1: [100.0, 100.0]      # the fault estimate (integral action); 500 winds up on the search
     sigma1: 1.0e-4
     printed_signs: false
     rbf_centers: [-1.2, -0.8, -0.4, 0.0, 0.4, 0.8, 1.2]
@@ -63,21 +63,23 @@ adaptive_controller:
     rbf_layout: diagonal
     theta_hat0: 0.0
     eta_hat0: [0.0, 0.0]
-    kappa0: 0.0
+    kappa0: 0.9                 # on the first sign region's plateau (N ~ +1.5), not on N's zero
+    # Sampled-data design options (docs/sampled_data.md):
     nussbaum_per_axis: true
-    nussbaum_scale: 10.0
-    nussbaum_limit: 1.5
-    kappa_rate_max: 20.0
-    kappa_deadzone: 0.2
+    nussbaum_scale: 10.0        # sharp sign changes: little time at |N| ~ 0
+    nussbaum_limit: 1.5         # |N| <= 1.5: N multiplies the gravity compensation in Xi, too
+    kappa_rate_max: 20.0        # a slower search: a saturated recovery must not cross a region
+    kappa_deadzone: 0.2         # above the rate estimate's noise and the residual error
     eta_hat_limit: 0.0
-    command_limit_v: [24.0, 15.0]
-    anti_windup: false
-    anti_windup_aux: true
-    governor_bandwidth: 8.0
-    governor_rate_max: [60.0, 90.0]
-    governor_accel_max: [600.0, 300.0]
-    kappa_max: 0.0
-    kappa_monotone: true
+    # Bounded-input options (docs/sampled_data.md, "The rig"):
+    command_limit_v: [24.0, 15.0]   # the amplifiers: every command inside their range
+    anti_windup: false          # freezing kappa would stop the search while it saturates
+    anti_windup_aux: true       # auxiliary system: the laws see Z2 - zeta; eta_hat, theta_hat frozen when clipped
+    governor_bandwidth: 8.0     # reference governor from the measured state ...
+    governor_rate_max: [60.0, 90.0]     # ... with rate [deg/s] ...
+    governor_accel_max: [600.0, 300.0]  # ... and acceleration [deg/s^2] limits the motors can follow
+    kappa_max: 0.0              # unbounded (kappa_monotone and the dead zone keep it in a region)
+    kappa_monotone: true        # the search only moves on: no sliding across a zero of N
 
 lqr_controller:
   ros__parameters:

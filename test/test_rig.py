@@ -317,3 +317,21 @@ def test_batch_metrics_of_the_rig_campaigns(tmp_path):
     free = run_batch([build_scenario(apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.2"]), "adaptive",
                                      mode="sampled")], 1000.0)
     assert np.all(np.isnan(free.sat_frac))  # no amplifier, no saturated time
+
+
+def test_rig_campaign_report_counts_feasible_required_draws_only():
+    from heli_2dof.campaign.engine import run_campaign
+    from heli_2dof.campaign.summary import markdown, summary_dict
+
+    spec = CampaignSpec(8, 0, 500.0, 1.0, faults=("paper_bias", "loe", "bias_step", "stuck"),
+                        references=rig.RIG_REFERENCE_KINDS, onset_s=(0.5, 0.8), profile="rig").validated()
+    res = run_campaign(load_config(QUANSER), spec, ("adaptive", "lqr_i"), workers=1)
+    st = rig.rig_stats(res)
+    draws = [res.draws[i] for i in range(8)]
+    assert st["infeasible"] == sum(not d.feasible for d in draws)
+    assert st["counted"] == sum(d.feasible and d.fault in rig.REQUIRED for d in draws)
+    assert st["controllers"]["adaptive"]["n"] == st["counted"]
+    assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == sum(d.feasible for d in draws)
+    assert {a["check"] for a in st["acceptance"]} >= {"divergences (adaptive)", "peak command pitch [V]"}
+    md = markdown(summary_dict(res, {"config": "config/quanser.yaml"}))
+    assert "## Rig campaign (issue 10)" in md and "By fault kind" in md

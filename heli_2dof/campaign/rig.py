@@ -189,6 +189,21 @@ def rig_stats(result) -> dict[str, Any]:
         below = ta[sel] < tb[sel]
         out["below_lqr_i"] = {"n": int(sel.sum()), **{axis: float(below[:, j].mean()) if sel.any() else float("nan")
                                                        for j, axis in enumerate(ACTUATORS)}}
+    # every fault kind, required or not (stuck actuators and reversals: reported)
+    kinds = np.array([d.fault for d in draws])
+    out["by_fault"] = []
+    for kind in dict.fromkeys(kinds.tolist()):
+        for ctrl in result.controllers:
+            m = result.metrics.get(ctrl)
+            if m is None:
+                continue
+            sel = feasible & (kinds == kind) & result.done[ctrl][:n]
+            div = sel & (m["status"][:n] != 0)
+            tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])[sel]
+            out["by_fault"].append({
+                "fault": kind, "controller": ctrl, "n": int(sel.sum()), "diverged": int(div.sum()),
+                **{f"rms_tail_median_{axis}_deg": float(np.median(tail[:, j])) if tail.size else float("nan")
+                   for j, axis in enumerate(ACTUATORS)}})
     checks = []
     s = out["controllers"].get("adaptive")
     if s:
@@ -226,6 +241,12 @@ def rig_markdown(stats: dict[str, Any], fmt) -> str:
             f"{fmt(s['sat_frac_median_yaw'])} / {fmt(s['sat_frac_max_yaw'])} | {fmt(s['excursion_median_pitch_deg'])} / "
             f"{fmt(s['excursion_worst_pitch_deg'])} | {fmt(s['excursion_median_yaw_deg'])} / "
             f"{fmt(s['excursion_worst_yaw_deg'])} |\n")
+    if stats.get("by_fault"):
+        w.append("\nBy fault kind (feasible draws; stuck actuators and reversals are reported, not required):\n\n"
+                 "| fault | controller | n | diverged | RMS last 15 s median pitch / yaw [deg] |\n|---|---|---|---|---|\n")
+        for x in stats["by_fault"]:
+            w.append(f"| {x['fault']} | {x['controller']} | {x['n']} | {x['diverged']} | "
+                     f"{fmt(x['rms_tail_median_pitch_deg'])} / {fmt(x['rms_tail_median_yaw_deg'])} |\n")
     if "below_lqr_i" in stats:
         b = stats["below_lqr_i"]
         w.append(f"\nAdaptive below FF+LQR+I (RMS over the last 15 s) on the {b['n']} scenarios with omega > 0: "
