@@ -78,7 +78,7 @@ adaptive_controller:
     governor_bandwidth: 8.0     # reference governor from the measured state ...
     governor_rate_max: [60.0, 90.0]     # ... with rate [deg/s] ...
     governor_accel_max: [600.0, 300.0]  # ... and acceleration [deg/s^2] limits the motors can follow
-    kappa_max: 0.0              # unbounded (kappa_monotone and the dead zone keep it in a region)
+    kappa_max: 12.566370614359172   # 4 pi: a bounded search (never reached on the campaigns, measured)
     kappa_monotone: true        # the search only moves on: no sliding across a zero of N
 
 lqr_controller:
