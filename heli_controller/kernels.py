@@ -225,14 +225,18 @@ def _adaptive(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     cly = P[32]
     clip_p = False
     clip_y = False
+    if aux:  # zeta decays where nothing is clipped (set below where the clip acts)
+        cdot[nb] = -P[2] * c[nb]
+        cdot[nb + 1] = -P[3] * c[nb + 1]
     if cl > 0.0:
         clip_p = abs(up) > cl
         clip_y = abs(uy) > cly
         upc = clip(up, -cl, cl)
         uyc = clip(uy, -cly, cly)
         if aux:
-            # zeta' = -K2 zeta - sign(N) G (u_c - u): the unmet acceleration, as the plant
-            # would feel it if the current sign region is the right one (omega ~ -sign(N))
+            # zeta' = -K2 zeta + (Xi - Xi_c), Xi - Xi_c = -(G (u_c - u)) / N: the unmet demand
+            # as the loop would feel it if the current sign region is the right one
+            # (omega N ~ -1); |N| >= AUX_N_MIN in the division (between sign regions)
             jp, jy = inertias(pl, x[0])
             dup, duy = upc - up, uyc - uy
             dvp = (pl[2] * dup + pl[3] * duy) / jp
@@ -357,7 +361,10 @@ def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
     """Sampled-data step over one period ``h``: ``u_k`` and ``c_{k+1}`` (Euler of ``c'``).
 
     Adaptive laws: ``|kappa_{k+1} - kappa_k| <= kappa_rate_max h`` and ``|eta_hat| <=
-    eta_hat_limit`` when set.  FF+LQR+I: ``xi_{k+1}`` projected so that ``|K_i xi| <= limit``.
+    eta_hat_limit`` when set; with ``kappa_max``, kappa moved back by 2 pi past +-kappa_max;
+    with the reference governor, its state is started at the first sample from the measured
+    state (``r = X1``, ``r' = X2``) before the step.  FF+LQR+I: ``xi_{k+1}`` projected so that
+    ``|K_i xi| <= limit``.
     """
     nc = c.shape[0]
     m = 2 * int(P[19]) + 20 + N_TERMS
