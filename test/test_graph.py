@@ -64,3 +64,19 @@ def test_default_config_is_the_sampled_data_design_and_runs_in_lockstep(tmp_path
     assert np.max(np.abs(np.column_stack([graph.theta, graph.psi]) - np.column_stack([sim.theta, sim.psi]))) <= 1e-12
     assert {"kappa_pitch", "kappa_yaw"} <= set(graph.controller_state)
     assert np.array_equal(graph.controller_state["kappa_yaw"], sim.controller_state["kappa_yaw"])
+
+
+def test_rig_config_lockstep_equals_sampled_sim(tmp_path):
+    """config/quanser.yaml through the node graph: the plant node's rate estimator and stops
+    and the controller node's bounded-input design give `heli sim`'s run bit for bit."""
+    quanser = str(ROOT / "config" / "quanser.yaml")
+    common = ["--config", quanser, "--controller", "adaptive", "--rate", "1000", "--duration", "0.5"]
+    r = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
+    assert s.returncode == 0, s.stdout + s.stderr
+    graph, sim = load_run(tmp_path / "graph"), load_run(tmp_path / "sim")
+    assert len(graph.t) == len(sim.t) == 500
+    for f in ("theta", "psi", "theta_dot", "psi_dot", "u"):
+        assert np.array_equal(getattr(graph, f), getattr(sim, f)), f
+    assert np.any(sim.theta_dot != 0.0) and np.all(np.abs(sim.u) <= [24.0, 15.0])
