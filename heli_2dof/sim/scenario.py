@@ -59,6 +59,10 @@ def build_scenario(
     plant_cfg = core_section(cfg, "plant_sim")
     run = {k: plant_cfg.pop(k) for k in PLANT_RUN_KEYS if k in plant_cfg}
     plant = plant_from_config(plant_cfg)
+    if mode == "continuous" and (plant.pitch_stops_rad is not None or plant.rate_estimation != "none"):
+        key = "stops" if plant.pitch_stops_rad is not None else "rate_estimation"
+        raise ConfigError(f"plant_sim.{key}: a sampled-data rig option; --mode continuous integrates eq. (4) "
+                          "without it (use --mode sampled, or set it off)")
     if rate_hz is not None:
         plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=1e6)
     if duration_s is not None:
@@ -69,6 +73,9 @@ def build_scenario(
     # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
     period = period_s(control_period_ns(plant.control_rate_hz)) if mode == "sampled" else None
     ctrl = build_controller(cfg, controller, period)
+    if mode == "continuous" and getattr(ctrl, "sampled_only", False):
+        raise ConfigError("adaptive_controller.governor_bandwidth: the reference governor starts from the measured "
+                          "state at the first sample, a sampled-data option; use --mode sampled, or set it to 0")
     ref = reference_from_config(core_section(cfg, "reference"))
     faults = faultset_from_config(core_section(cfg, "fault_injector"))
     return Scenario(plant, ctrl, ref, faults, duration_s)
