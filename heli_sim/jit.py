@@ -5,18 +5,54 @@ compiled with :func:`kernel`: ``nopython`` mode, no ``fastmath`` (no reassociati
 fused multiply-add contraction: each kernel performs the floating-point operations in the
 order they are written), ``cache=True``.
 
-The cache lives in ``__pycache__`` next to each source file (numba's default), or, where that
-is not writable (an installed, read-only tree), in ``NUMBA_CACHE_DIR`` or numba's per-user
-directory.  numba writes each cache entry to a temporary file and renames it into place, so
-two processes that compile at once (``pytest -n 2``) cannot leave a torn entry; the second
-simply overwrites the first with an identical one.
+Where the cache lives.  numba checks a cache entry against the modification time of the
+file that defines the kernel only, not against the kernels it inlines from other files, so
+after an update of one core file a checkout could run a stale compiled copy of it.  The
+cache is therefore kept per version of the core's sources: in
+``$XDG_CACHE_HOME/heli_2dof/numba/<digest>`` (``~/.cache`` by default), where ``<digest>``
+hashes the contents of every Python file of heli_sim, heli_controller, heli_faults and
+heli_reference (:func:`source_digest`).  Any change to the core's code compiles afresh;
+reverting it finds the old cache again.  Directories of older versions are left in place
+(another checkout may use one); delete ``~/.cache/heli_2dof/numba`` to reclaim the space.  A
+``NUMBA_CACHE_DIR`` set by the user is respected as it is.  numba writes each cache entry to a
+temporary file and renames it into place, so two processes that compile at once
+(``pytest -n 2``) cannot leave a torn entry; the second simply overwrites the first with an
+identical one.
 
 This module never imports rclpy.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
 import numba
+
+#: The core packages whose sources key the kernel cache.
+CORE_PACKAGES = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
+
+
+def source_digest(root: Path | None = None) -> str:
+    """A digest of the contents of every ``.py`` file of :data:`CORE_PACKAGES` under ``root``."""
+    root = root or Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for pkg in CORE_PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            h.update(path.relative_to(root).as_posix().encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """The kernel cache of this version of the core (module docstring)."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "heli_2dof" / "numba" / source_digest()
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba.config.CACHE_DIR = str(cache_dir())
 
 #: Options of every kernel (see the module docstring).
 OPTIONS = {"cache": True, "fastmath": False, "error_model": "numpy", "nogil": True}

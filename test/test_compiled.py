@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -98,3 +101,24 @@ def test_compiled_rk45_equals_scipy(monkeypatch, controller, omega, duration):
     assert np.array_equal(fast.t, slow.t)
     assert np.max(np.abs(fast.x - slow.x)) <= 1e-9
     assert np.max(np.abs(fast.c - slow.c)) <= 1e-9 if fast.c.size else True
+
+
+def test_the_kernel_cache_is_keyed_by_the_core_sources(tmp_path):
+    """numba checks a cache entry against the defining file's mtime only, not against kernels
+    inlined from other files: the cache directory is per version of the core's sources."""
+    import shutil
+
+    from heli_sim import jit
+
+    root = Path(jit.__file__).resolve().parents[1]
+    for pkg in jit.CORE_PACKAGES:
+        shutil.copytree(root / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    first = jit.source_digest(tmp_path)
+    assert jit.source_digest(tmp_path) == first == jit.source_digest(root)
+    kernels = tmp_path / "heli_controller" / "kernels.py"
+    kernels.write_text(kernels.read_text() + "\n# an edit\n")
+    assert jit.source_digest(tmp_path) != first
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        import numba
+
+        assert numba.config.CACHE_DIR == str(jit.cache_dir()) and jit.cache_dir().name == first
