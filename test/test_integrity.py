@@ -876,8 +876,10 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     40 s (resends=29), and its trajectory departed from t = 3.534 s.  Now states, references,
     commands and applied commands off the grid, published throughout the run, are rejected
     and counted by the controller, the plant and the recorder (the fault injector's answers
-    to them are off the grid too), lost genuine samples are re-sent, and the run equals
-    `heli sim` to the last bit."""
+    to them are off the grid too), lost genuine samples are re-sent, and a lockstep run equals
+    `heli sim` to the last bit on every loop topic.  (In real time such a flood, even 400
+    messages/s, kept the loop from arming on this machine: the plant stays at rest and ends
+    the run as arming_timeout; not covered here.)"""
     import threading
 
     from sensor_msgs.msg import JointState
@@ -887,6 +889,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     from heli_2dof.ros import messages as m
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import Supervisor, node_params
+    from heli_bag.info import bag_info
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
     from test.test_nodes import poll
@@ -943,4 +946,16 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     g, r = load_run(bag), load_run(tmp_path / "sim")
     assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
     assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
-    assert np.array_equal(g.u, r.u) and np.array_equal(g.u_f, r.u_f)  # the bag's commands: the loop's only
+    # Every other loop topic equals heli sim where the bag has it; what the recorder could not
+    # keep up with under the flood is missing (NaN) and counted as such in the bag's metadata
+    # (heli run fails such a run: test_a_stalled_recorder_...).
+    gaps = bag_info(bag, verify=False)["custom_data"]
+    for topic, ours, theirs in ((tp.VOLTAGE_CMD, g.u, r.u), (tp.VOLTAGE_APPLIED, g.u_f, r.u_f),
+                                (tp.REFERENCE, g.yd, r.yd), (tp.REFERENCE, g.yd_dot, r.yd_dot)):
+        kept = ~np.isnan(ours).any(axis=1)
+        assert np.array_equal(ours[kept], theirs[kept]), topic
+        assert int(np.count_nonzero(~kept)) == int(gaps.get(f"loss.{topic}.gaps", "0")), (topic, gaps)
+    assert g.controller_state.keys() == r.controller_state.keys()
+    for k in g.controller_state:
+        kept = ~np.isnan(g.controller_state[k])
+        assert np.array_equal(g.controller_state[k][kept], r.controller_state[k][kept]), k
