@@ -447,6 +447,29 @@ def test_recorder_is_ready_only_when_matched_on_every_recorded_loop_topic(ros_ar
         node.destroy_node()
 
 
+def test_rejections_are_counted_each_and_logged_once_per_throttle_period(ros_args):
+    """Flood: every rejected message called rclpy's throttled logger, which costs about
+    230 us even when it prints nothing; the guard now throttles before calling it."""
+    import rclpy
+
+    from heli_2dof.ros.nodes.common import InputGuard
+
+    ros_args("guard_test", {})
+    node = rclpy.create_node("guard_test")
+    try:
+        logged: list[str] = []
+        node.get_logger = lambda: type("L", (), {"warning": staticmethod(logged.append)})()
+        guard = InputGuard(node, throttle_s=60.0)
+        for _ in range(1000):
+            guard.reject("/heli/joint_states", "off the grid")
+        guard.reject("/heli/reference", "off the grid")
+        assert guard.rejected == {"/heli/joint_states": 1000, "/heli/reference": 1}
+        assert logged == ["rejected a message on /heli/joint_states: off the grid (1 rejected so far)",
+                          "rejected a message on /heli/reference: off the grid (1 rejected so far)"]
+    finally:
+        node.destroy_node()
+
+
 # ----------------------------------------------------------------------------- smaller defects
 def _fsize_limit(nbytes: int):
     def limit() -> None:

@@ -14,6 +14,7 @@ import math
 import os
 import signal
 import sys
+import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
@@ -189,17 +190,26 @@ class SchemaNode(Node):
 
 
 class InputGuard:
-    """Counts rejected input messages per topic and logs them at a throttled rate."""
+    """Counts rejected input messages per topic and logs them at a throttled rate.
+
+    The throttle is checked here, before the logger is called: a call of rclpy's logger with
+    ``throttle_duration_sec`` costs about 230 us even when it logs nothing (it inspects the
+    caller's frame), so a flood of rejected messages would cost the loop's thread about a
+    millisecond per 2 ms period and keep a real-time loop from arming."""
 
     def __init__(self, node: Node, throttle_s: float = 2.0):
         self.node, self.throttle_s = node, throttle_s
         self.rejected: Counter[str] = Counter()
+        self._logged: dict[str, float] = {}
 
     def reject(self, topic: str, reason: str) -> None:
         self.rejected[topic] += 1
+        now = time.monotonic()
+        if now - self._logged.get(topic, -math.inf) < self.throttle_s:
+            return
+        self._logged[topic] = now
         self.node.get_logger().warning(
-            f"rejected a message on {topic}: {reason} ({self.rejected[topic]} rejected so far)",
-            throttle_duration_sec=self.throttle_s)
+            f"rejected a message on {topic}: {reason} ({self.rejected[topic]} rejected so far)")
 
 
 class InputRejected(ValueError):
