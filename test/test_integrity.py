@@ -894,15 +894,17 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
 
 
-def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(nodes, probe, tmp_path):
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(nodes, probe, tmp_path, mode):
     """Flood: commands stamped off the sample grid made a lockstep run take 83 s instead of
     40 s (resends=29), and its trajectory departed from t = 3.534 s.  Now states, references,
     commands and applied commands off the grid, published throughout the run, are rejected
     and counted by the controller, the plant and the recorder (the fault injector's answers
     to them are off the grid too), lost genuine samples are re-sent, and a lockstep run equals
-    `heli sim` to the last bit on every loop topic.  (In real time such a flood, even 400
-    messages/s, kept the loop from arming on this machine: the plant stays at rest and ends
-    the run as arming_timeout; not covered here.)"""
+    `heli sim` to the last bit on every loop topic.  A real-time run, with the loop's nodes
+    composed in one process as heli run starts them, completes.  (With one process per node,
+    six processes on two cores, the same flood kept the real-time loop from arming: the
+    plant stayed at rest and ended the run as arming_timeout.)"""
     import threading
 
     from sensor_msgs.msg import JointState
@@ -920,7 +922,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     rate, duration = 500.0, 1.0
     period = round(1e9 / rate)
     bag = tmp_path / "graph"
-    params = node_params(load_config(PAPER), "lqr", mode="lockstep", rate_hz=rate, duration_s=duration, bag=bag,
+    params = node_params(load_config(PAPER), "lqr", mode=mode, rate_hz=rate, duration_s=duration, bag=bag,
                          overwrite=False)
     pfile = nodes.params_file(params)  # autostart false: started below as heli run starts it
     pubs = {t: probe.node.create_publisher(JointTrajectory if t == tp.REFERENCE else JointState, t, QOS_LOOP)
@@ -939,8 +941,17 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
             k += 1
             time.sleep(0.002)
 
-    for name in ("recorder", "reference", "lqr_controller", "fault_injector", "plant_sim"):
-        nodes.start(name, pfile)
+    if mode == "lockstep":
+        for name in ("recorder", "reference", "lqr_controller", "fault_injector", "plant_sim"):
+            nodes.start(name, pfile)
+    else:  # heli run's default composition: the loop in one container, the recorder alone
+        # Paced at half speed (4 ms of wall time per sample), as the real-time graph test of
+        # test_rt: a slower CI machine delays the start, not the verdict.
+        params["plant_sim"]["ros__parameters"]["real_time_factor"] = 0.5
+        pfile = nodes.params_file(params)
+        nodes.start("recorder", pfile)
+        nodes.graph.start("loop", pfile, nodes.env, tmp_path / "logs",
+                          nodes=("plant_sim", "reference", "fault_injector", "lqr_controller"))
     thread = threading.Thread(target=flood, daemon=True)
     thread.start()
     try:
@@ -962,6 +973,9 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     assert probe.latest("heli/run").values["status"] == "completed" and int(plant["command_timeouts"]) == 0, plant
     assert int(ctrl["rejected__heli_joint_states"]) > 0 and int(ctrl["rejected__heli_reference"]) > 0, ctrl
     assert int(plant["stale_commands"]) > 0, plant
+    if mode == "realtime":
+        assert int(plant["steps"]) == round(rate * duration), plant
+        return
     s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
                         "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
                         "--bag", str(tmp_path / "sim")], capture_output=True, text=True, timeout=300, cwd=ROOT)
