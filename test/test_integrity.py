@@ -720,23 +720,23 @@ def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
 
 
 # ----------------------------------------------------------------------------- trusted sources
-def _run_until_under_way(heli_run, probe, tmp_path):
-    """A long lockstep `heli run` on this worker's domain, once the plant is stepping."""
+def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100):
+    """A lockstep `heli run` on this worker's domain, once the plant has stepped ``samples``."""
     from sensor_msgs.msg import JointState
 
     from heli_2dof.ros import topics as tp
     from test.test_nodes import UP_TIMEOUT_S, poll
 
     states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
-    proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", "600", "--bag", str(tmp_path / "bag"),
+    proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", duration, "--bag", str(tmp_path / "bag"),
                          "--domain-id", os.environ["ROS_DOMAIN_ID"])
 
     def up() -> bool:
         assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
-        return len(states) >= 100
+        return len(states) >= samples
 
     poll(up, UP_TIMEOUT_S + 30, "the run to be under way")
-    return proc, log
+    return proc, log, states
 
 
 def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnoticed(heli_run, probe, tmp_path):
@@ -749,7 +749,7 @@ def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnotice
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.nodes.common import QOS_STATUS
 
-    proc, log = _run_until_under_way(heli_run, probe, tmp_path)
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
     forged = m.diagnostic_array(0, [m.diagnostic_status(tp.RUN_STATUS, m.OK, "completed",
                                                         {"status": "completed", "controller": "lqr"})])
@@ -773,7 +773,7 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.nodes.common import QOS_LOOP
 
-    proc, log = _run_until_under_way(heli_run, probe, tmp_path)
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
     deadline = time.monotonic() + 60
     while proc.poll() is None and time.monotonic() < deadline:
@@ -792,20 +792,10 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     its publishers keep for it), and heli run exits 1, naming the topics and their counts."""
     import signal
 
-    from sensor_msgs.msg import JointState
-
     from heli_2dof.ros import topics as tp
-    from test.test_nodes import UP_TIMEOUT_S, _children, _cmdline, poll
+    from test.test_nodes import _children, _cmdline, poll
 
-    states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
-    proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", "8", "--bag", str(tmp_path / "bag"),
-                         "--domain-id", os.environ["ROS_DOMAIN_ID"])
-
-    def up() -> bool:
-        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
-        return len(states) >= 200
-
-    poll(up, UP_TIMEOUT_S + 30, "the run to be under way")
+    proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200)
     recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
     assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
     os.kill(recorder[0], signal.SIGSTOP)
@@ -818,6 +808,21 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out
+
+
+def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):
+    """Run `heli sim` (paper.yaml, LQR, sampled) and assert the graph's bag has the same
+    samples and angles to the last bit; returns both runs (metrics.Run)."""
+    from heli_2dof.analysis.metrics import load_run
+
+    s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
+                        "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
+                        "--bag", str(sim_bag)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert s.returncode == 0, s.stderr
+    g, r = load_run(bag), load_run(sim_bag)
+    assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
+    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
+    return g, r
 
 
 #: The hops of the lockstep loop: (topic, the node whose input it is, the message type).
@@ -840,7 +845,6 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from heli_2dof.analysis.metrics import load_run
     from heli_2dof.ros import messages as m
     from heli_2dof.ros.launcher import Child, _command, node_params
     from heli_2dof.ros.nodes.common import QOS_LOOP
@@ -885,13 +889,7 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     nodes.graph.stop()  # the recorder closes the bag
     assert dropped == [100 * period]
     assert run["status"] == "completed" and int(plant["resends"]) >= 1 and int(plant["command_timeouts"]) == 0, plant
-    s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
-                        "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
-                        "--bag", str(tmp_path / "sim")], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert s.returncode == 0, s.stderr
-    g, r = load_run(bag), load_run(tmp_path / "sim")
-    assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
-    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
+    _same_trajectory_as_heli_sim(bag, tmp_path / "sim", rate, duration)
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
@@ -910,7 +908,6 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from heli_2dof.analysis.metrics import load_run
     from heli_2dof.ros import messages as m
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import Supervisor, node_params
@@ -976,13 +973,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     if mode == "realtime":
         assert int(plant["steps"]) == round(rate * duration), plant
         return
-    s = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
-                        "--mode", "sampled", "--rate", str(rate), "--duration", str(duration),
-                        "--bag", str(tmp_path / "sim")], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert s.returncode == 0, s.stderr
-    g, r = load_run(bag), load_run(tmp_path / "sim")
-    assert len(g.t) == len(r.t) == round(rate * duration) and np.array_equal(g.t, r.t)
-    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([r.theta, r.psi]))
+    g, r = _same_trajectory_as_heli_sim(bag, tmp_path / "sim", rate, duration)
     # Every other loop topic equals heli sim where the bag has it; what the recorder could not
     # keep up with under the flood is missing (NaN) and counted as such in the bag's metadata
     # (heli run fails such a run: test_a_stalled_recorder_...).
