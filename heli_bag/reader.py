@@ -21,11 +21,14 @@ import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
+
+if TYPE_CHECKING:
+    from heli_bag.columns import TopicColumns
 from mcap.summary import Summary
 
 from heli_common import yamlio
@@ -391,17 +394,32 @@ class BagReader:
     def _iter_decoded(
         self, selected: list[str] | None, classes: dict[str, type]
     ) -> Iterator[tuple[str, int, Any]]:
+        for topic, log_time, data in self._iter_raw(selected):
+            yield topic, log_time, self._decode(topic, log_time, data, classes)
+
+    def _decode(self, topic: str, log_time: int | None, data: bytes, classes: dict[str, type]) -> Any:
         from rclpy.serialization import deserialize_message
 
-        for topic, log_time, data in self._iter_raw(selected):
-            try:
-                msg = deserialize_message(data, classes[topic])
-            except Exception as exc:  # rclpy raises its own C-level error types
-                raise BagError(
-                    f"bag file {self.mcap_path}: topic {cut_name(topic)} at {log_time} ns: cannot "
-                    f"deserialise as {cut_name(self.topics[topic])} ({first_line(exc)})"
-                ) from None
-            yield topic, log_time, msg
+        try:
+            return deserialize_message(data, classes[topic])
+        except Exception as exc:  # rclpy raises its own C-level error types
+            at = "" if log_time is None else f" at {log_time} ns"
+            raise BagError(
+                f"bag file {self.mcap_path}: topic {cut_name(topic)}{at}: cannot "
+                f"deserialise as {cut_name(self.topics[topic])} ({first_line(exc)})"
+            ) from None
+
+    def columns(self, topics: Iterable[str] | str, whole: Iterable[str] = ()) -> dict[str, TopicColumns] | None:
+        """The messages of ``topics`` as numpy columns (:func:`heli_bag.columns.read_columns`):
+        the same values as :meth:`messages`, in the same order per topic, without decoding
+        every message (those of the topics in ``whole`` are all decoded); ``None`` for a bag
+        this path cannot read (then use :meth:`messages`)."""
+        from heli_bag.columns import read_columns
+
+        selected = self._select(topics) or []
+        classes = {t: message_class(self.topics[t]) for t in selected}
+        return read_columns(self, selected, lambda topic, data: self._decode(topic, None, data, classes),
+                            frozenset(whole))
 
     # --------------------------------------------------------------------------- closing
     def close(self) -> None:

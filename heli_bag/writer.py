@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex as _MessageIndex
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
@@ -70,6 +71,32 @@ def dump_metadata_yaml(info: Mapping[str, Any]) -> str:
     """YAML text of a ``rosbag2_bagfile_information`` mapping, keys in rosbag2's order."""
     return yaml.safe_dump(dict(info), sort_keys=False, default_flow_style=False)
 
+
+class _BulkMessageIndex(_MessageIndex):
+    """A chunk's message index of one channel whose ``records`` may also hold ``(n, 2)``
+    arrays of (log time, offset) rows (:meth:`BagWriter.write_rows`) beside ``mcap``'s own
+    tuples (``add_message``), in order.  Written with one ``tobytes`` instead of two
+    ``write8`` calls per message (``mcap``'s ``MessageIndex.write``): the same bytes."""
+
+    def write(self, stream) -> None:
+        parts: list[np.ndarray] = []
+        tuples: list[tuple[int, int]] = []
+        for r in self.records:
+            if isinstance(r, np.ndarray):
+                if tuples:
+                    parts.append(np.array(tuples, dtype="<u8"))
+                    tuples = []
+                parts.append(r)
+            else:
+                tuples.append(r)
+        if tuples:
+            parts.append(np.array(tuples, dtype="<u8"))
+        data = np.concatenate(parts).astype("<u8").tobytes() if parts else b""
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(data))
+        stream.write(data)
+        stream.finish_record()
 
 class BagWriter:
     """Write one rosbag2 MCAP bag.
@@ -329,13 +356,14 @@ class BagWriter:
             else:
                 cb.message_start_time = min(cb.message_start_time, t_lo)
             cb.message_end_time = max(cb.message_end_time, t_hi)
-            times = ns[a:b].tolist()
+            times = ns[a:b]
             for j, cid in enumerate(ids):
                 index = cb.message_indices.get(cid)
-                if not index:
-                    index = cb.message_indices[cid] = _MessageIndex(channel_id=cid, records=[])
-                offsets = (base + starts[j] + row * np.arange(b - a, dtype=np.int64)).tolist()
-                index.records.extend(zip(times, offsets))
+                if index.__class__ is not _BulkMessageIndex:
+                    index = cb.message_indices[cid] = _BulkMessageIndex(
+                        channel_id=cid, records=index.records if index else [])
+                offsets = base + starts[j] + row * np.arange(b - a, dtype=np.int64)
+                index.records.append(np.stack([times, offsets], axis=1).astype("<u8"))
             cb.num_messages += (b - a) * len(ids)
             cb.record_writer.write(buf[a:b].tobytes())
             if stats.message_count == 0:

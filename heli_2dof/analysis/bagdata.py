@@ -17,9 +17,11 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Collection, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from heli_2dof.ros import topics as T
 
@@ -29,21 +31,21 @@ LEVEL_WARN, LEVEL_STALE = 1, 3
 
 @dataclass
 class Stream:
-    """The messages of one topic: stamps (ns), value rows and whether each was exact."""
+    """The messages of one topic, in recording order: stamps (int64 ns, ``(n,)``), value rows
+    (float64, ``(n, width)``) and whether each message was exact (bool, ``(n,)``)."""
 
-    stamps: list[int] = field(default_factory=list)
-    rows: list[tuple[float, ...]] = field(default_factory=list)
-    exact: list[bool] = field(default_factory=list)
+    stamps: np.ndarray
+    rows: np.ndarray
+    exact: np.ndarray
 
-    def add(self, ns: int, row: tuple[float, ...], exact: bool) -> None:
-        self.stamps.append(ns)
-        self.rows.append(row)
-        self.exact.append(exact)
+    @classmethod
+    def build(cls, width: int, stamps=(), rows=(), exact=()) -> Stream:
+        return cls(np.asarray(stamps, dtype=np.int64).reshape(-1),
+                   np.asarray(rows, dtype=float).reshape(-1, width), np.asarray(exact, dtype=bool).reshape(-1))
 
-    def exact_only(self) -> tuple[list[int], list[tuple[float, ...]]]:
+    def exact_only(self) -> tuple[np.ndarray, np.ndarray]:
         """Stamps and rows of the exact messages only."""
-        keep = [i for i, e in enumerate(self.exact) if e]
-        return [self.stamps[i] for i in keep], [self.rows[i] for i in keep]
+        return self.stamps[self.exact], self.rows[self.exact]
 
 
 @dataclass
@@ -85,18 +87,99 @@ def _level(status: Any) -> int:
     return int(lvl)
 
 
+#: Topics read as numpy columns where the bag allows it (heli_bag.columns): the per-sample ones.
+COLUMN_TOPICS = (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED, T.CONTROLLER_STATE)
+#: The float64 fields of each column topic's value row, in order ([pitch, yaw] each), and
+#: whether a message must have exactly one trajectory point.
+_FIELDS = {
+    T.JOINT_STATES: (("position", "velocity"), False),
+    T.REFERENCE: (("points[0].positions", "points[0].velocities", "points[0].accelerations"), True),
+    T.VOLTAGE_CMD: (("effort",), False),
+    T.VOLTAGE_APPLIED: (("effort",), False),
+}
+
+
+def _row(topic: str, msg: Any) -> tuple[tuple[float, ...], bool] | None:
+    """The value row of one message of a column topic and whether it was exact (None: a
+    reference without a point, which is skipped)."""
+    if topic == T.JOINT_STATES:
+        return pair(msg.position) + pair(msg.velocity), len(msg.position) == 2 and len(msg.velocity) == 2
+    if topic == T.REFERENCE:
+        if not msg.points:
+            return None
+        p = msg.points[0]
+        return (pair(p.positions) + pair(p.velocities) + pair(p.accelerations),
+                len(msg.points) == 1 and len(p.positions) == len(p.velocities) == len(p.accelerations) == 2)
+    return pair(msg.effort), len(msg.effort) == 2
+
+
+def _stream_from_columns(topic: str, cols) -> Stream:
+    """A :class:`Stream` of a column topic from its :class:`heli_bag.columns.TopicColumns`:
+    the same stamps, rows and flags as decoding every message and applying :func:`_row`."""
+    names, one_point = _FIELDS[topic]
+    n = len(cols)
+    stamps = np.zeros(n, dtype=np.int64)
+    values = np.full((n, 2 * len(names)), np.nan)
+    exact = np.zeros(n, dtype=bool)
+    keep = np.ones(n, dtype=bool)
+    for g in cols.groups:
+        if one_point and not g.first.points:  # references without a point are skipped
+            keep[g.rows] = False
+            continue
+        stamps[g.rows] = g.stamps
+        ok = not one_point or len(g.first.points) == 1
+        for j, name in enumerate(names):
+            a = g.floats.get(name)
+            count = 0 if a is None else a.shape[1]
+            for k in range(min(count, 2)):
+                values[g.rows, 2 * j + k] = a[:, k]
+            ok = ok and count == 2
+        exact[g.rows] = ok
+    for i, msg in cols.others:
+        got = _row(topic, msg)
+        if got is None:
+            keep[i] = False
+            continue
+        stamps[i], values[i], exact[i] = stamp_ns(msg.header), got[0], got[1]
+    return Stream(stamps[keep], values[keep], exact[keep])
+
+
+def _controller_state_from_columns(cols) -> dict[str, tuple[list[int], list[float]]]:
+    """``name -> (stamps, values)`` of /heli/controller_state from its columns, in message order."""
+    per_key: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    for g in cols.groups:
+        pos = g.floats.get("position")
+        if g.stamps is None or pos is None:
+            continue
+        for j, key in enumerate(list(g.first.name)[:pos.shape[1]]):
+            per_key.setdefault(key, []).append((g.rows, g.stamps, pos[:, j]))
+    for i, msg in cols.others:
+        ns = stamp_ns(msg.header)
+        for key, value in zip(msg.name, msg.position):
+            per_key.setdefault(key, []).append((np.array([i]), np.array([ns]), np.array([float(value)])))
+    out: dict[str, tuple[list[int], list[float]]] = {}
+    for key, parts in per_key.items():  # keys in order of first appearance, as the slow path
+        rows = np.concatenate([p[0] for p in parts])
+        order = np.argsort(rows, kind="stable")
+        out[key] = (np.concatenate([p[1] for p in parts])[order].tolist(),
+                    np.concatenate([p[2] for p in parts])[order].tolist())
+    return out
+
+
 def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                  check: Callable[[dict[str, str]], None] | None = None) -> BagSignals:
     """Read the ``topics`` (those of them the bag has) of the bag at ``path``.
 
     ``check`` is called with the bag's topics before any message is read (to refuse a bag
     without what the caller needs).  Errors of the bag itself are :class:`heli_bag.BagError`.
+    The per-sample topics are read as numpy columns where the bag allows it
+    (:meth:`heli_bag.BagReader.columns`), with the same result as decoding every message.
     """
     from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
 
     path = Path(path)
-    states, refs, cmds, applied = Stream(), Stream(), Stream(), Stream()
-    volt = {T.VOLTAGE_CMD: cmds, T.VOLTAGE_APPLIED: applied}
+    built: dict[str, tuple[list, list, list]] = {tp: ([], [], []) for tp in _FIELDS}  # message by message
+    streams: dict[str, Stream] = {}
     cs: dict[str, tuple[list[int], list[float]]] = {}
     fault_events: list[tuple[int, bool, list[str]]] = []
     run_status: Any = None
@@ -106,18 +189,23 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
         if check is not None:
             check(bag_topics)
         wanted = [tp for tp in topics if tp in bag_topics]
-        for topic, _log_ns, msg in bag.messages(wanted):
-            if topic == T.JOINT_STATES:
-                states.add(stamp_ns(msg.header), pair(msg.position) + pair(msg.velocity),
-                           len(msg.position) == 2 and len(msg.velocity) == 2)
-            elif topic == T.REFERENCE:
-                if not msg.points:
-                    continue
-                p = msg.points[0]
-                refs.add(stamp_ns(msg.header), pair(p.positions) + pair(p.velocities) + pair(p.accelerations),
-                         len(msg.points) == 1 and len(p.positions) == len(p.velocities) == len(p.accelerations) == 2)
-            elif topic in volt:
-                volt[topic].add(stamp_ns(msg.header), pair(msg.effort), len(msg.effort) == 2)
+        cols = bag.columns(wanted, whole=[tp for tp in wanted if tp not in COLUMN_TOPICS]) if wanted else None
+        if cols is not None:
+            for tp, c in cols.items():
+                if tp == T.CONTROLLER_STATE:
+                    cs = _controller_state_from_columns(c)
+                elif tp in _FIELDS:
+                    streams[tp] = _stream_from_columns(tp, c)
+            # the others, every message decoded, in order per topic
+            decoded = [(tp, msg) for tp, c in cols.items() if tp not in COLUMN_TOPICS for _, msg in c.others]
+        else:
+            decoded = ((tp, msg) for tp, _log_ns, msg in bag.messages(wanted))
+        for topic, msg in decoded:
+            if topic in built:
+                got = _row(topic, msg)
+                if got is not None:
+                    for lst, v in zip(built[topic], (stamp_ns(msg.header), *got)):
+                        lst.append(v)
             elif topic == T.CONTROLLER_STATE:
                 ns = stamp_ns(msg.header)
                 for key, value in zip(msg.name, msg.position):
@@ -132,4 +220,8 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                 for st in msg.status:
                     if st.name == T.RUN_STATUS:
                         run_status = st  # the last one is authoritative
-    return BagSignals(path, bag_topics, states, refs, cmds, applied, cs, fault_events, run_status)
+    for tp, (names, _) in _FIELDS.items():
+        if tp not in streams:
+            streams[tp] = Stream.build(2 * len(names), *built[tp])
+    return BagSignals(path, bag_topics, streams[T.JOINT_STATES], streams[T.REFERENCE], streams[T.VOLTAGE_CMD],
+                      streams[T.VOLTAGE_APPLIED], cs, fault_events, run_status)

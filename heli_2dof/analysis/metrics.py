@@ -165,19 +165,19 @@ def load_run(path: str | os.PathLike[str]) -> Run:
     bag = read_signals(path, (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
                               T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS), check)
     js_s, js_v = bag.states.stamps, bag.states.rows
-    ref_s, ref_v = bag.references.stamps, [r[:4] for r in bag.references.rows]
+    ref_s, ref_v = bag.references.stamps, bag.references.rows[:, :4]
     volt = {T.VOLTAGE_CMD: (bag.commands.stamps, bag.commands.rows),
             T.VOLTAGE_APPLIED: (bag.applied.stamps, bag.applied.rows)}
     cs, fault_events, run_status = bag.controller_state, bag.fault_events, bag.run_status
-    if not js_s:
+    if js_s.size == 0:
         raise BagError(f"bag {path}: no messages on {T.JOINT_STATES}")
 
     stamps, js = _sorted(js_s, js_v)
-    rs, rv = _sorted(ref_s, ref_v) if ref_s else (np.empty(0, np.int64), np.empty((0, 4)))
+    rs, rv = _sorted(ref_s, ref_v) if ref_s.size else (np.empty(0, np.int64), np.empty((0, 4)))
     ref = _align_exact(rs, rv, stamps) if rs.size else np.full((stamps.size, 4), np.nan)
     aligned_volt = {}
     for topic, (s, v) in volt.items():
-        if s:
+        if s.size:
             vs, vv = _sorted(s, v)
             aligned_volt[topic] = _align_exact(vs, vv, stamps)
         else:

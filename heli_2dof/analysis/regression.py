@@ -104,7 +104,7 @@ class Recording:
         return int(self.stamp_ns.size)
 
 
-def _first_by_stamp(stamps: list[int], rows: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+def _first_by_stamp(stamps: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sorted unique stamps and, for each, the first row recorded with it (a lockstep resend
     repeats a stamp with the same values)."""
     s = np.asarray(stamps, dtype=np.int64)
@@ -152,13 +152,13 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
     if status.get("mode") == "continuous":
         raise BagError(f"bag {path}: recorded in continuous mode (heli sim --mode continuous), whose commands are "
                        "not sampled-data steps; replay a bag of heli sim --mode sampled or heli run --lockstep")
-    if not states[0]:
+    if states[0].size == 0:
         raise BagError(f"bag {path}: no joint-state samples on {T.JOINT_STATES}")
     s_stamps, s_rows = _first_by_stamp(*states)
     period = _period_ns(s_stamps, status, path)
-    if not refs[0] or not cmds[0]:
-        raise BagError(f"bag {path}: no {'reference' if not refs[0] else 'command'} messages on "
-                       f"{T.REFERENCE if not refs[0] else T.VOLTAGE_CMD}")
+    if refs[0].size == 0 or cmds[0].size == 0:
+        raise BagError(f"bag {path}: no {'reference' if refs[0].size == 0 else 'command'} messages on "
+                       f"{T.REFERENCE if refs[0].size == 0 else T.VOLTAGE_CMD}")
     r_stamps, r_rows = _first_by_stamp(*refs)
     c_stamps, c_rows = _first_by_stamp(*cmds)
     # The states the controller answered: a recorded command with the same stamp.
