@@ -51,7 +51,7 @@ EXECUTABLES = {
 #: Console scripts that are not nodes: the ``heli`` command, and ``heli_start`` (the launch
 #: file's start-up handshake, :func:`heli_2dof.ros.launcher.start_console`).
 TOOLS = {
-    "heli": "heli_2dof.cli.main:main",
+    "heli": "heli_2dof.cli.main:console_main",
     "heli_start": "heli_2dof.ros.launcher:start_console",
 }
 #: Every console script of the package: the tools and the executables.

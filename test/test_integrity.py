@@ -692,11 +692,11 @@ def test_a_sweep_of_ten_million_scenarios_starts_at_once_and_stops_on_ctrl_c(tmp
     assert not psutil.wait_procs(children, timeout=10)[1], "orphaned workers"
 
 
-# Known defect (issue 13 stays open): a SIGINT that arrives about 0.5 s after start, while the
-# command builds its campaign and spawns the pool, is sometimes lost and the sweep runs on; a
-# second Ctrl-C stops it. The case is kept, and reported, rather than dropped.
-@pytest.mark.parametrize("delay_s", [pytest.param(0.5, marks=pytest.mark.xfail(
-    reason="an early SIGINT can be lost while the worker pool starts (open defect)", strict=False)), 2.0])
+# A Ctrl-C about 0.5 s after start arrives while the command imports and spawns its pool.
+# It used to be lost now and then (the parent ignored SIGINT while it spawned the workers, and
+# a BLAS thread could take the signal), or to end the process with status -2 after a clean
+# 130 (CPython 3.11's exit path); both are fixed (heli_2dof.campaign.engine, cli.main).
+@pytest.mark.parametrize("delay_s", [0.5, 2.0])
 def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
     """Ctrl-C while the command starts (imports, config, checks, spawning workers): exit
     status 130 and one line, never a traceback."""

@@ -440,11 +440,16 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
 
     def fill() -> None:
         # Submits spawn the workers.  They get one BLAS thread each (the workers already fill
-        # the cores) and start with SIGINT ignored, so Ctrl-C reaches only this process,
-        # which then stops them.  A Ctrl-C meanwhile is held (blocked), not lost: it is
-        # raised here as soon as the submits are done.
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # the cores) and are started with SIGINT blocked in this thread, which they inherit
+        # through fork and exec: a Ctrl-C (it reaches the whole process group) cannot end a
+        # worker while it starts, and _worker_init then ignores SIGINT for good.  Ctrl-C
+        # reaches only this process, which then stops them.  A Ctrl-C meanwhile is held, not
+        # lost: any thread of this process may take the signal (the BLAS threads do not
+        # block it), so it is recorded by a handler, never ignored, and raised here as soon
+        # as the submits are done.
+        held: list[int] = []
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        previous = signal.signal(signal.SIGINT, lambda signum, _frame: held.append(signum))
         try:
             with _env(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1"):
                 for t in itertools.islice(tasks, window - len(futures)):
@@ -452,6 +457,8 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
         finally:
             signal.signal(signal.SIGINT, previous)
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        if held:
+            raise KeyboardInterrupt
 
     finished = False
     try:

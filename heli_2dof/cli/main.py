@@ -265,5 +265,27 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
 
 
+def console_main() -> None:
+    """The ``heli`` console script: :func:`main`, then exit with its status.
+
+    An interrupted command (status 130) ends with ``os._exit`` once stdout and stderr are
+    flushed; everything it must leave behind (bags, summaries, stopped workers and nodes) is
+    done by then.  Interpreter finalisation is skipped because CPython 3.11 can end it with
+    a death by SIGINT (status -2) instead of 130: a Ctrl-C that arrives while code built by
+    ``exec`` runs (dataclasses, numba, namedtuple, all while the command imports) marks the
+    interrupt as unhandled for good, even though :func:`main` caught it."""
+    import os
+
+    code = main()
+    if code == 130:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - e.g. a closed pipe
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
