@@ -375,6 +375,8 @@ class _AdaptiveBase(Controller):
         """``u`` of eq. (17) and ``c'`` of eqs. (19)-(21) (compiled, heli_controller.kernels)."""
         return kernel_rhs(self, x, ref, c)
 
+    compiled_step = True  # step is kernel_step: guarded_step calls the kernel itself
+
     def step(self, t, x, ref, c, h):
         """Euler step of :meth:`rhs` over the period, with ``kappa_rate_max`` and
         ``eta_hat_limit`` if set (compiled, heli_controller.kernels)."""

@@ -40,6 +40,9 @@ class Controller(ABC):
     name: str = "controller"
     #: Names of the entries of the controller state ``c``.
     state_names: tuple[str, ...] = ()
+    #: True where :meth:`step` is :func:`kernel_step` (the compiled controllers):
+    #: :func:`guarded_step` then calls the compiled kernel with its finiteness check.
+    compiled_step: bool = False
 
     @property
     def n_states(self) -> int:
@@ -179,6 +182,13 @@ def guarded_step(
     (docs/nodes.md "Input guards").  The node and the regression replay both step this way,
     so a replayed lockstep run reproduces the recorded commands exactly.
     """
+    if ctrl.compiled_step and np.ndim(x) == 1 and np.ndim(c) == 1:
+        # Controller.step is kernel_step: the same kernel, with the check compiled in (a
+        # tenth of the cost of the numpy checks below; numba raises no floating-point errors)
+        kind, P, A1, A2 = ctrl.kernel_args()
+        u, c_next, ok = kernels.step_checked(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot),
+                                             _f64(ref.yd_ddot), _f64(c), float(h))
+        return (u, c_next, True) if ok else (np.zeros(2), c, False)
     try:
         with np.errstate(all="ignore"):
             u, c_next = ctrl.step(t, x, ref, c, h)

@@ -424,6 +424,20 @@ def step(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
 
 
 @kernel
+def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
+    """:func:`step` and whether ``u`` and ``c_next`` are all finite: ``(u, c_next, ok)``
+    (the node's guarded step, heli_controller.base.guarded_step, in one call)."""
+    u = np.empty(2)
+    c_next = np.empty(c.shape[0])
+    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    ok = np.isfinite(u[0]) and np.isfinite(u[1])
+    for i in range(c_next.shape[0]):
+        ok = ok and np.isfinite(c_next[i])
+    return u, c_next, ok
+
+
+@kernel
 def rhs(kind, P, A1, A2, x, yd, yd1, yd2, c):
     """:func:`rhs_into` returning new arrays ``(u, c_dot)``."""
     u = np.empty(2)

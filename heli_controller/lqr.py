@@ -472,6 +472,8 @@ class PaperLQR(Controller):
         """``u = u_ff(yd) - K (x - [yd, yd'])``; no states."""
         return kernel_rhs(self, x, ref, c)
 
+    compiled_step = True  # step is kernel_step: guarded_step calls the kernel itself
+
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         return kernel_step(self, x, ref, c, h)
 
@@ -649,6 +651,8 @@ class QuanserLQRI(Controller):
 
     def rhs(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
         return kernel_rhs(self, x, ref, c)
+
+    compiled_step = True  # step is kernel_step: guarded_step calls the kernel itself
 
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         """Euler step of ``xi`` over one period, projected so that ``|K_i xi| <= limit``."""

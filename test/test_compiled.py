@@ -84,6 +84,25 @@ def test_non_finite_input_gives_zero_command(controller):
         assert not ok and np.array_equal(u, np.zeros(2)) and c_next is c
 
 
+@pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
+def test_guarded_step_equals_the_step_with_numpy_checks(controller):
+    """guarded_step's compiled path (the check inside the kernel) gives what Controller.step
+    and the numpy finiteness checks give, bit for bit, over a run's worth of samples."""
+    extra = ["lqr_controller.variant=ff_lqr_i"] if controller == "lqr_i" else []
+    ctrl = _scenario("lqr" if controller == "lqr_i" else controller, extra).controller
+    assert ctrl.compiled_step
+    rng = np.random.default_rng(3)
+    c = ctrl.initial_state()
+    for k in range(300):
+        x = rng.normal(0.0, 0.3, 4)
+        ref = RefSample(*(rng.normal(0.0, 0.2, 2) for _ in range(3)))
+        u_ref, c_ref = ctrl.step(k * 1e-3, x, ref, c, 1e-3)
+        u, c_next, ok = guarded_step(ctrl, k * 1e-3, x, ref, c, 1e-3)
+        assert ok == bool(np.all(np.isfinite(u_ref)) and np.all(np.isfinite(c_ref)))
+        assert np.array_equal(u, u_ref) and np.array_equal(c_next, c_ref), k
+        c = c_next
+
+
 @pytest.mark.parametrize(("controller", "omega", "duration"), [("adaptive", "[-1.0,-1.0]", 1.5), ("lqr", "[-1.0,-1.0]", 1.0),
                                                                ("lqr", "[1.0,1.0]", 1.0)])
 def test_compiled_rk45_equals_scipy(monkeypatch, controller, omega, duration):
