@@ -274,16 +274,11 @@ def console_main() -> None:
     a death by SIGINT (status -2) instead of 130: a Ctrl-C that arrives while code built by
     ``exec`` runs (dataclasses, numba, namedtuple, all while the command imports) marks the
     interrupt as unhandled for good, even though :func:`main` caught it."""
-    import os
+    from heli_common.exiting import exit_flushed
 
     code = main()
     if code == 130:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except Exception:  # noqa: BLE001 - e.g. a closed pipe
-                pass
-        os._exit(code)
+        exit_flushed(code)
     sys.exit(code)
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import array
 import math
-import os
 import signal
 import sys
 import time
@@ -33,6 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
+from heli_common.exiting import exit_flushed
 from heli_2dof.ros.params import ROS_BUILTIN_PARAMS
 from heli_2dof.ros.topics import JOINT_NAMES
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, INTS, STR, STRS, Param
@@ -519,9 +519,4 @@ def exit_now(code: int) -> None:
         rclpy.get_default_context().destroy()
     except Exception:  # noqa: BLE001 - exiting: the status is what matters
         pass
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001 - e.g. a closed pipe
-            pass
-    os._exit(code)
+    exit_flushed(code)
