@@ -170,3 +170,36 @@ def test_layout_of_a_joint_state():
     assert "effort" not in lay.floats  # an empty sequence has no column
     with pytest.raises(ValueError, match="not a complete"):
         layout(T.TYPES[T.JOINT_STATES], data[:-4])
+
+
+@pytest.mark.parametrize(("config", "controller", "mode", "sets"), [
+    ("realtime.yaml", "adaptive", "sampled", ["plant_sim.duration_s=6.0"]),  # the paper's bias from 5 s
+    ("realtime.yaml", "lqr", "sampled", ["plant_sim.duration_s=0.5"]),
+    ("paper.yaml", "adaptive", "sampled", ["plant_sim.control_rate_hz=1000.0"]),  # diverges after ~14 ms
+    ("paper.yaml", "adaptive", "continuous", ["plant_sim.duration_s=0.3"]),
+    ("quanser.yaml", "adaptive", "sampled", ["plant_sim.duration_s=1.0"]),
+])
+def test_what_the_writer_keeps_equals_reading_the_bag(tmp_path, config, controller, mode, sets):
+    """heli sim's metrics come from what write_trajectory kept, not from reading the bag again:
+    the two must be the same signals, Run and metrics."""
+    from heli_2dof.analysis.metrics import RUN_TOPICS, run_from_signals
+    from heli_2dof.sim.config import apply_overrides, load_config
+    from heli_2dof.sim.record import write_trajectory
+    from heli_2dof.sim.runs import simulate
+
+    cfg = apply_overrides(load_config(ROOT / "config" / config), sets)
+    scn, traj = simulate(cfg, controller, mode=mode)
+    kept: list = []
+    write_trajectory(traj, scn, tmp_path / "b", keep=kept)
+    read = bagdata.read_signals(tmp_path / "b", RUN_TOPICS)
+    _assert_same(kept[0], read)
+    assert kept[0].topics == read.topics
+    a, b = run_from_signals(kept[0]), load_run(tmp_path / "b")
+    for name in ("stamp_ns", "t", "theta", "psi", "theta_dot", "psi_dot", "yd", "yd_dot", "u", "u_f"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.controller_state.keys() == b.controller_state.keys()
+    for key in a.controller_state:
+        assert np.array_equal(a.controller_state[key], b.controller_state[key], equal_nan=True), key
+    assert (a.fault_onset_s, a.fault_end_s, a.fault_names, a.status) == (b.fault_onset_s, b.fault_end_s,
+                                                                         b.fault_names, b.status)
+    assert repr(metrics(a)) == repr(metrics(b))

@@ -113,6 +113,46 @@ def _row(topic: str, msg: Any) -> tuple[tuple[float, ...], bool] | None:
     return pair(msg.effort), len(msg.effort) == 2
 
 
+def fault_event(msg: Any) -> tuple[int, bool, list[str]]:
+    """``(stamp, any fault active, names of the active faults)`` of a /heli/fault_state message."""
+    prefix = T.FAULT_STATUS_PREFIX
+    active = [st.name[len(prefix):] for st in msg.status
+              if st.name.startswith(prefix) and LEVEL_WARN <= _level(st) < LEVEL_STALE]
+    return stamp_ns(msg.header), bool(active), active
+
+
+def last_run_status(msg: Any, previous: Any = None) -> Any:
+    """The last ``heli/run`` status of a /diagnostics message, else ``previous``."""
+    for st in msg.status:
+        if st.name == T.RUN_STATUS:
+            previous = st
+    return previous
+
+
+def written_signals(path: str | os.PathLike[str], topics: dict[str, str], stamps: np.ndarray,
+                    rows: dict[str, np.ndarray], controller_state: tuple[list[str], np.ndarray],
+                    fault_messages: list[Any], diagnostics: list[Any]) -> BagSignals:
+    """The :class:`BagSignals` that :func:`read_signals` reads back from a bag whose per-sample
+    topics hold one exact message per stamp of ``stamps``, with the value rows ``rows``
+    (topic -> ``(n, width)``) and ``controller_state`` (names, ``(n, len(names))``) in the
+    order of the messages' fields, plus the /heli/fault_state and /diagnostics messages as
+    written.  A writer keeps what it wrote this way (heli_2dof.sim.record), so a run's
+    metrics need not read the file again; test_bag_columns checks it equals reading it."""
+    stamps = np.asarray(stamps, dtype=np.int64)
+    exact = np.ones(stamps.size, dtype=bool)
+    streams = {tp: Stream(stamps, np.asarray(rows[tp], dtype=float).reshape(stamps.size, -1), exact)
+               for tp in _FIELDS}
+    names, values = controller_state
+    column = {key: j for j, key in enumerate(names)}  # a repeated name keeps its last value, as a dict
+    cs = {key: (stamps.tolist(), np.asarray(values, dtype=float)[:, j].tolist()) for key, j in column.items()}
+    run_status = None
+    for msg in diagnostics:
+        run_status = last_run_status(msg, run_status)
+    return BagSignals(Path(path), dict(topics), streams[T.JOINT_STATES], streams[T.REFERENCE],
+                      streams[T.VOLTAGE_CMD], streams[T.VOLTAGE_APPLIED], cs,
+                      [fault_event(msg) for msg in fault_messages], run_status)
+
+
 def _stream_from_columns(topic: str, cols) -> Stream:
     """A :class:`Stream` of a column topic from its :class:`heli_bag.columns.TopicColumns`:
     the same stamps, rows and flags as decoding every message and applying :func:`_row`."""
@@ -183,7 +223,6 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
     cs: dict[str, tuple[list[int], list[float]]] = {}
     fault_events: list[tuple[int, bool, list[str]]] = []
     run_status: Any = None
-    prefix = T.FAULT_STATUS_PREFIX
     with BagReader(path) as bag:
         bag_topics = dict(bag.topics)
         if check is not None:
@@ -213,13 +252,9 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                     s_list.append(ns)
                     v_list.append(float(value))
             elif topic == T.FAULT_STATE:
-                active = [st.name[len(prefix):] for st in msg.status
-                          if st.name.startswith(prefix) and LEVEL_WARN <= _level(st) < LEVEL_STALE]
-                fault_events.append((stamp_ns(msg.header), bool(active), active))
+                fault_events.append(fault_event(msg))
             elif topic == T.DIAGNOSTICS:
-                for st in msg.status:
-                    if st.name == T.RUN_STATUS:
-                        run_status = st  # the last one is authoritative
+                run_status = last_run_status(msg, run_status)  # the last one is authoritative
     for tp, (names, _) in _FIELDS.items():
         if tp not in streams:
             streams[tp] = Stream.build(2 * len(names), *built[tp])

@@ -154,7 +154,6 @@ def load_run(path: str | os.PathLike[str]) -> Run:
     ``/heli/reference`` or any joint-state sample.
     """
     path = Path(path)
-    name = _bag_name(path)
 
     def check(topics: dict[str, str]) -> None:
         missing = [tp for tp in (T.JOINT_STATES, T.REFERENCE) if tp not in topics]
@@ -162,8 +161,19 @@ def load_run(path: str | os.PathLike[str]) -> Run:
             raise BagError(f"bag {path}: missing topic {', '.join(missing)} "
                            f"(it has: {', '.join(sorted(topics)) or 'no topics'})")
 
-    bag = read_signals(path, (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED,
-                              T.CONTROLLER_STATE, T.FAULT_STATE, T.DIAGNOSTICS), check)
+    return run_from_signals(read_signals(path, RUN_TOPICS, check))
+
+
+#: The topics a :class:`Run` is built from.
+RUN_TOPICS = (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED, T.CONTROLLER_STATE, T.FAULT_STATE,
+              T.DIAGNOSTICS)
+
+
+def run_from_signals(bag) -> Run:
+    """The :class:`Run` of a bag's :class:`~heli_2dof.analysis.bagdata.BagSignals` (read from
+    the file by :func:`load_run`, or kept by the writer, heli_2dof.sim.record)."""
+    path = Path(bag.path)
+    name = _bag_name(path)
     js_s, js_v = bag.states.stamps, bag.states.rows
     ref_s, ref_v = bag.references.stamps, bag.references.rows[:, :4]
     volt = {T.VOLTAGE_CMD: (bag.commands.stamps, bag.commands.rows),

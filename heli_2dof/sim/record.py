@@ -28,8 +28,13 @@ def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = No
     return m.diagnostic_array(ns, [st])
 
 
-def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False, extra: dict | None = None) -> Path:
-    """Write ``traj`` as a rosbag2 MCAP bag at ``path`` and return the path."""
+def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False,
+                     extra: dict | None = None, keep: list | None = None) -> Path:
+    """Write ``traj`` as a rosbag2 MCAP bag at ``path`` and return the path.
+
+    With ``keep`` (a list), what was written is appended to it as the
+    :class:`~heli_2dof.analysis.bagdata.BagSignals` that reading the bag back gives
+    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed."""
     ctrl, faults = scn.controller, scn.faults
     t_ns = np.round(traj.t * 1e9).astype(np.int64)
     with BagWriter(path, overwrite=overwrite, recorder=RECORDER) as bag:
@@ -55,7 +60,7 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         values = [r[3] for r in rows]
         # /heli/fault_state at FAULT_STATE_RATE_HZ and whenever the set of active faults changes,
         # after the sample's other messages.
-        fault_rows = []
+        fault_rows, fault_msgs = [], []
         if len(faults):
             next_fault_ns, last_active = 0, None
             for k in range(n):
@@ -72,7 +77,15 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
             if k < n:
                 u = traj.u[k]
                 faults.apply(traj.t[k], u)  # keeps latched values (stuck) consistent
-                bag.write(tp.FAULT_STATE, m.fault_state(int(t_ns[k]), faults.describe(traj.t[k], u)), int(t_ns[k]))
+                fault_msgs.append(m.fault_state(int(t_ns[k]), faults.describe(traj.t[k], u)))
+                bag.write(tp.FAULT_STATE, fault_msgs[-1], int(t_ns[k]))
         end_ns = int(t_ns[-1]) if len(t_ns) else 0
-        bag.write(tp.DIAGNOSTICS, run_status(end_ns, traj, scn, extra), end_ns)
+        status = run_status(end_ns, traj, scn, extra)
+        bag.write(tp.DIAGNOSTICS, status, end_ns)
+    if keep is not None:
+        from heli_2dof.analysis.bagdata import written_signals
+
+        keep.append(written_signals(path, {t: tp.TYPES[t] for t in (*topics, tp.FAULT_STATE, tp.DIAGNOSTICS)},
+                                    t_ns, {t: v for t, v in zip(topics, values) if v is not None},
+                                    (list(names), diag), fault_msgs, [status]))
     return Path(path)

@@ -69,17 +69,19 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
                     overwrite: bool = False, record_rate_hz: float = 1000.0, label: str | None = None,
                     extra: dict | None = None) -> tuple[Trajectory, dict]:
     """Run, write the bag (also after Ctrl-C or a failed run), and return its metrics."""
-    from heli_2dof.analysis.metrics import load_run, metrics
+    from heli_2dof.analysis.metrics import metrics, run_from_signals
 
     target = check_bag_target(bag, overwrite)
     scn, traj = simulate(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s,
                          record_rate_hz=record_rate_hz, label=label)
     try:
-        write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra)
+        written: list = []
+        write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra, keep=written)
     except OSError as exc:  # disk full, file size limit, I/O error: the run is lost, not the input
         raise HeliRunError(f"cannot write the bag {str(target)!r}: {exc.strerror or exc.__class__.__name__}"
                            f"{f' ({exc.filename})' if exc.filename else ''}; what was written is incomplete "
                            "(heli bag recover can rebuild its complete chunks)") from None
     if traj.status == "interrupted":
         raise KeyboardInterrupt
-    return traj, metrics(load_run(target))
+    # the metrics of what was written, as reading the bag back gives them (test_bag_columns)
+    return traj, metrics(run_from_signals(written[0]))
