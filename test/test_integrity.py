@@ -592,13 +592,19 @@ def _heli_run_env(tmp: Path) -> dict:
     return {**os.environ, "TMPDIR": str(tmp), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
+#: With TMPDIR moved, heli run would reserve its domain among lock files of its own (they live
+#: in the temporary folder), and could pick another test worker's domain: these runs take this
+#: worker's own, reserved by conftest.
+DOMAIN = ["--domain-id", os.environ.get("ROS_DOMAIN_ID", "0")]
+
+
 @pytest.mark.parametrize("ending", ["completed", "failed"])
 def test_heli_run_removes_its_work_folder(tmp_path, ending):
     """Attack: repeated runs; every `heli run` left a /tmp/heli_run_* folder behind."""
     tmp = tmp_path / "tmp"
     extra = [] if ending == "completed" else ["--set", "recorder.compression=bogus"]  # the recorder exits 2
     r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
-                        "--duration", "0.05", "--bag", str(tmp_path / "bag"), *extra], capture_output=True, text=True,
+                        "--duration", "0.05", "--bag", str(tmp_path / "bag"), *DOMAIN, *extra], capture_output=True, text=True,
                        timeout=600, cwd=ROOT, env=_heli_run_env(tmp))
     assert r.returncode == (0 if ending == "completed" else 1), r.stderr[-2000:]
     if ending == "failed":
@@ -611,7 +617,7 @@ def test_heli_run_removes_its_work_folder_after_ctrl_c(tmp_path):
 
     tmp = tmp_path / "tmp"
     proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--controller", "lqr",
-                             "--duration", "600", "--bag", str(tmp_path / "bag")], cwd=ROOT, env=_heli_run_env(tmp),
+                             "--duration", "600", "--bag", str(tmp_path / "bag"), *DOMAIN], cwd=ROOT, env=_heli_run_env(tmp),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300

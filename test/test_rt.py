@@ -210,11 +210,15 @@ def test_latency_histogram_percentiles():
     assert h.max_ms() == "1000.000" and h.percentile_ms(100) == "1000.000"
 
 
-def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path):
-    """Stamps 0..49 ms at 1 kHz with samples 10-12 and 30 left out and sample 20 sent twice:
+@pytest.mark.parametrize("ready", [False, True])
+def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path, ready):
+    """Stamps 3..49 ms at 1 kHz with samples 10-12 and 30 left out and sample 20 sent twice:
     4 missing on that topic (not 5: a repeat is not a loss), 0 lost, in the status, in the
-    bag's metadata and in `heli bag info`."""
+    bag's metadata and in `heli bag info`.  Once the recorder has answered ``~/ready`` (the
+    run starts after it, at sample 0) the 3 samples missing before the first one count too."""
     import uuid
+
+    from std_srvs.srv import Trigger
 
     import rclpy
     from rclpy.context import Context
@@ -241,7 +245,9 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path):
         while pub.get_subscription_count() < 1:
             assert time.monotonic() < deadline
             time.sleep(0.02)
-        sent = [k for k in range(50) if k not in (10, 11, 12, 30)]
+        if ready:
+            assert node._on_ready(Trigger.Request(), Trigger.Response()).success
+        sent = [k for k in range(3, 50) if k not in (10, 11, 12, 30)]
         sent.insert(sent.index(20) + 1, 20)
         for k in sent:
             pub.publish(m.joint_state(k * 1_000_000, [0.0, 0.0], [0.0, 0.0]))
@@ -253,12 +259,12 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path):
         node.destroy_node()
         pub_node.destroy_node()
         rclpy.try_shutdown(context=context)
-    key = topic.replace("/", "_")
-    assert counters[f"gaps_{key}"] == "4" and counters["gaps_total"] == "4", counters
+    key, gaps = topic.replace("/", "_"), "7" if ready else "4"
+    assert counters[f"gaps_{key}"] == gaps and counters["gaps_total"] == gaps, counters
     assert counters[f"lost_{key}"] in ("0", "n/a") and node.duplicates == 1
     info = bag_info(bag)
-    assert losses(info["custom_data"])[topic]["gaps"] == "4"
+    assert losses(info["custom_data"])[topic]["gaps"] == gaps
     assert info["custom_data"]["loss.period_ns"] == "1000000"
-    assert f"Topic: {topic} | Missing (stamp gaps): 4" in format_info(info)
+    assert f"Topic: {topic} | Missing (stamp gaps): {gaps}" in format_info(info)
     with BagReader(bag) as reader:
-        assert len(list(reader.messages([topic]))) == 46  # 47 sent: the repeat is recorded once
+        assert len(list(reader.messages([topic]))) == 43  # 44 sent: the repeat is recorded once

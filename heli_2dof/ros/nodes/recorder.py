@@ -134,6 +134,11 @@ class Recorder(SchemaNode):
         # (the subscription's message_lost event: a writer's history overwritten, ...).
         self.gaps: Counter[str] = Counter()
         self.lost: Counter[str] = Counter()
+        #: The stamp of the run's first sample, once known: a successful ``~/ready`` means the
+        #: plant starts after it, at sample 0, so samples missing before a topic's first
+        #: message count as gaps too (they were lost under load; without the handshake, as
+        #: when the recorder joins a running graph, the first message is the origin).
+        self._first_sample_ns: int | None = None
         self.lost_supported = True
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
@@ -225,6 +230,8 @@ class Recorder(SchemaNode):
                 if last == t:
                     self.duplicates += 1  # a sample published again (lockstep resend, arming ping)
                     return
+                if last is None and self._first_sample_ns is not None:
+                    last = self._first_sample_ns - self.period_ns  # as if the sample before 0 was seen
                 if self.period_ns and last is not None and t > last + self.period_ns:
                     self.gaps[name] += (t - last) // self.period_ns - 1
             elif name == self._diag_topic and b"heli/run" in data:
@@ -260,6 +267,8 @@ class Recorder(SchemaNode):
         topic (discovery alone is not matching)."""
         missing = self.unmatched()
         response.success = not missing
+        if response.success and not any(name in self._last_stamp for name in self._dedup):
+            self._first_sample_ns = 0
         response.message = "every recorded loop topic is matched" if not missing else \
             "no matched publisher yet on " + ", ".join(missing)
         return response
