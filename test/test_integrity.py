@@ -920,7 +920,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     from heli_bag.info import bag_info
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
-    from test.test_nodes import poll
+    from test.test_nodes import UP_TIMEOUT_S, poll
 
     rate, duration = 500.0, 1.0
     period = round(1e9 / rate)
@@ -955,6 +955,10 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
         nodes.start("recorder", pfile)
         nodes.graph.start("loop", pfile, nodes.env, tmp_path / "logs",
                           nodes=("plant_sim", "reference", "fault_injector", "lqr_controller"))
+    # Every flood publisher matched with its loop subscriber and the recorder before the run
+    # starts: on a loaded machine discovery can take longer than the short lockstep run.
+    poll(lambda: all(pub.get_subscription_count() >= 2 for pub in pubs.values()), UP_TIMEOUT_S,
+         lambda: f"the flood's publishers to be matched: {[p.get_subscription_count() for p in pubs.values()]}")
     thread = threading.Thread(target=flood, daemon=True)
     thread.start()
     try:
