@@ -240,7 +240,7 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
     if not wanted or not summary.chunk_indexes:
         return None
     buffers: list[np.ndarray] = []
-    found: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {cid: [] for cid in wanted}
+    found: dict[int, list[np.ndarray]] = {cid: [] for cid in wanted}  # (log time, data start, size) rows
     base = 0
     try:
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
@@ -269,8 +269,7 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
                         and np.all(length >= 22) and np.all(off + 9 + length <= arr.size)):
                     return None
                 # data start (into the concatenated buffers) and size of every message
-                found[cid].append((np.stack([log, base + off + _MSG_HEAD, length - 22], axis=1),
-                                   np.full(off.size, len(buffers), dtype=np.int64)))
+                found[cid].append(np.stack([log, base + off + _MSG_HEAD, length - 22], axis=1))
             buffers.append(arr)
             base += arr.size
     except (_Layout, struct.error, ValueError, OSError):
@@ -280,8 +279,7 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
     blob = np.concatenate(buffers)
     out: dict[str, TopicColumns] = {}
     for cid, topic in wanted.items():
-        parts = [p for p, _ in found[cid]]
-        rec = np.concatenate(parts) if parts else np.empty((0, 3), dtype=np.int64)
+        rec = np.concatenate(found[cid]) if found[cid] else np.empty((0, 3), dtype=np.int64)
         if rec.shape[0] != counts.get(cid, 0):
             return None
         rec = rec[np.lexsort((rec[:, 1], rec[:, 0]))]  # log time, then file position
