@@ -71,7 +71,7 @@ from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof.ros import launcher  # noqa: E402
 from heli_2dof.sim.config import load_config  # noqa: E402
 from heli_2dof.ros.nodes import common  # noqa: E402
-from heli_bag import BagReader  # noqa: E402
+from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
 
 PAPER_YAML = REPO / "config" / "paper.yaml"
 CONTROLLER = "lqr"
@@ -260,13 +260,7 @@ def install_hooks() -> None:
 # ----------------------------------------------------------------------------- one run
 def plant_status(bag: Path) -> dict[str, str]:
     """The last ``heli/plant_sim`` status in the bag's /diagnostics."""
-    last: dict[str, str] = {}
-    with BagReader(bag) as reader:
-        for _topic, _t, msg in reader.messages("/diagnostics"):
-            for st in msg.status:
-                if st.name == "heli/plant_sim":
-                    last = {kv.key: kv.value for kv in st.values}
-    return last
+    return last_statuses(bag, ["heli/plant_sim"]).get("heli/plant_sim", ({}, ""))[0]
 
 
 def _f(values: dict, key: str) -> float | None:

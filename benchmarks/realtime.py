@@ -38,23 +38,17 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from heli_bag import BagReader  # noqa: E402
+from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
 
 GOALS = {500.0: (0.001, 1.0), 1000.0: (0.01, 1.0)}  # rate: (miss rate, p99 ms); 1 kHz goal 0.1 %
 GOAL_HOG_MISS = 0.01
 
 
 def statuses(bag: Path) -> tuple[dict, dict]:
-    plant: dict[str, str] = {}
-    run: dict[str, str] = {}
-    with BagReader(bag) as reader:
-        for _topic, _t, msg in reader.messages("/diagnostics"):
-            for st in msg.status:
-                if st.name == "heli/plant_sim":
-                    plant = {kv.key: kv.value for kv in st.values}
-                elif st.name == "heli/run":
-                    run = {kv.key: kv.value for kv in st.values} | {"message": st.message}
-    return plant, run
+    found = last_statuses(bag, ["heli/plant_sim", "heli/run"])
+    plant = found.get("heli/plant_sim", ({}, ""))[0]
+    run_values, message = found.get("heli/run", ({}, ""))
+    return plant, (run_values | {"message": message} if "heli/run" in found else {})
 
 
 def num(d: dict, key: str) -> float | None:

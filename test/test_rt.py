@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from heli_2dof.ros import topics as tp
+from heli_2dof.analysis.bagdata import last_statuses
 from heli_bag import BagReader
 from test.test_cli import PAPER, ROOT
 from test.test_nodes import _alive, _children, poll
@@ -31,23 +32,11 @@ UP_TIMEOUT_S = 60.0
 
 
 def _plant_status(bag: Path) -> dict[str, str]:
-    last: dict[str, str] = {}
-    with BagReader(bag) as reader:
-        for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS):
-            for st in msg.status:
-                if st.name == "heli/plant_sim":
-                    last = {kv.key: kv.value for kv in st.values}
-    return last
+    return last_statuses(bag, ["heli/plant_sim"]).get("heli/plant_sim", ({}, ""))[0]
 
 
 def _run_status(bag: Path) -> dict[str, str]:
-    last: dict[str, str] = {}
-    with BagReader(bag) as reader:
-        for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS):
-            for st in msg.status:
-                if st.name == "heli/run":
-                    last = {kv.key: kv.value for kv in st.values}
-    return last
+    return last_statuses(bag, [tp.RUN_STATUS]).get(tp.RUN_STATUS, ({}, ""))[0]
 
 
 def _state_stamps(bag: Path) -> list[int]:

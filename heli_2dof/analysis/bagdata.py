@@ -129,6 +129,21 @@ def last_run_status(msg: Any, previous: Any = None) -> Any:
     return previous
 
 
+def last_statuses(path: str | os.PathLike[str], names: Collection[str]) -> dict[str, tuple[dict[str, str], str]]:
+    """``name -> (key/value pairs, message)`` of the last DiagnosticStatus of each of ``names``
+    on the bag's /diagnostics (a name never seen is absent), e.g. the plant's final
+    ``heli/plant_sim`` status with its deadline and latency figures."""
+    from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
+
+    wanted, out = set(names), {}
+    with BagReader(path) as bag:
+        for _topic, _log_ns, msg in bag.messages(T.DIAGNOSTICS):
+            for st in msg.status:
+                if st.name in wanted:
+                    out[st.name] = ({kv.key: kv.value for kv in st.values}, st.message)
+    return out
+
+
 def written_signals(path: str | os.PathLike[str], topics: dict[str, str], stamps: np.ndarray,
                     rows: dict[str, np.ndarray], controller_state: tuple[list[str], np.ndarray],
                     fault_messages: list[Any], diagnostics: list[Any]) -> BagSignals:
