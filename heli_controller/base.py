@@ -183,8 +183,8 @@ def guarded_step(
     so a replayed lockstep run reproduces the recorded commands exactly.
     """
     if ctrl.compiled_step and np.ndim(x) == 1 and np.ndim(c) == 1:
-        # Controller.step is kernel_step: the same kernel, with the check compiled in (a
-        # tenth of the cost of the numpy checks below; numba raises no floating-point errors)
+        # Controller.step is kernel_step: the same kernel, with the check compiled in (4.4 us
+        # against 10.7 us with the numpy checks below; numba raises no floating-point errors)
         kind, P, A1, A2 = ctrl.kernel_args()
         u, c_next, ok = kernels.step_checked(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot),
                                              _f64(ref.yd_ddot), _f64(c), float(h))

@@ -415,18 +415,15 @@ def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
 
 @kernel
 def step(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
-    """:func:`step_into` returning new arrays ``(u, c_next)`` (one call per sample: the node)."""
-    u = np.empty(2)
-    c_next = np.empty(c.shape[0])
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
-    step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    """:func:`step_into` returning new arrays ``(u, c_next)`` (one sample)."""
+    u, c_next, _ = step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h)
     return u, c_next
 
 
 @kernel
 def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
-    """:func:`step` and whether ``u`` and ``c_next`` are all finite: ``(u, c_next, ok)``
-    (the node's guarded step, heli_controller.base.guarded_step, in one call)."""
+    """:func:`step_into` returning new arrays and whether they are all finite:
+    ``(u, c_next, ok)`` (the node's guarded step, heli_controller.base.guarded_step)."""
     u = np.empty(2)
     c_next = np.empty(c.shape[0])
     ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))

@@ -270,10 +270,10 @@ def console_main() -> None:
 
     An interrupted command (status 130) ends with ``os._exit`` once stdout and stderr are
     flushed; everything it must leave behind (bags, summaries, stopped workers and nodes) is
-    done by then.  Interpreter finalisation is skipped because CPython 3.11 can end it with
-    a death by SIGINT (status -2) instead of 130: a Ctrl-C that arrives while code built by
-    ``exec`` runs (dataclasses, numba, namedtuple, all while the command imports) marks the
-    interrupt as unhandled for good, even though :func:`main` caught it."""
+    done by then.  Interpreter finalisation is skipped because it could end the process with
+    a death by SIGINT (status -2) instead of 130 although :func:`main` had caught the Ctrl-C:
+    3 of 12 ``heli sweep`` runs interrupted 0.6 to 0.7 s after start did (CPython 3.11), none
+    since."""
     from heli_common.exiting import exit_flushed
 
     code = main()
