@@ -41,7 +41,7 @@ from heli_common.errors import ConfigError
 from heli_common.schema import ANY, BOOL, CHOICE, FLOAT, FLOATS, INTS, Param, Section
 from heli_common.validate import as_float, as_vector, check_keys
 from heli_controller import kernels
-from heli_controller.base import Controller, cached_kernel_args, kernel_rhs, kernel_step, kernel_terms
+from heli_controller.base import DIAG_C, DIAG_TERMS, Controller, cached_kernel_args, kernel_rhs, kernel_step
 from heli_controller.nussbaum import nussbaum_gain
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork
 from heli_sim import kernels as sim_kernels
@@ -388,18 +388,18 @@ class _AdaptiveBase(Controller):
         n = nussbaum_gain(kappa, d.nussbaum_scale, d.nussbaum_limit)
         return n if d.nussbaum_per_axis else np.broadcast_to(n, n.shape[:-1] + (2,))
 
-    def diagnostics_rows(self, t, x, ref, c):
-        """theta_hat, eta_hat, kappa and N(kappa), Psi^T Psi, Z1, Z2 of every row (compiled)."""
-        _, T, C = kernel_terms(self, x, ref, c)
-        cols = {"theta_hat": self._theta_column(C), "eta_hat_pitch": C[:, self._eta_slice.start],
-                "eta_hat_yaw": C[:, self._eta_slice.start + 1]}
-        k = self._kappa_slice.start
+    def _diagnostic_sources(self, theta: int) -> tuple[tuple[str, int], ...]:
+        """theta_hat (at ``theta``), eta_hat, kappa and N(kappa), Psi^T Psi, Z1, Z2
+        (heli_controller.base.diagnostic_layout; the terms of heli_controller.kernels)."""
+        C, T = DIAG_C, DIAG_TERMS
+        e, k = C + self._eta_slice.start, C + self._kappa_slice.start
+        out = [("theta_hat", theta), ("eta_hat_pitch", e), ("eta_hat_yaw", e + 1)]
         if self.design.nussbaum_per_axis:
-            cols.update(kappa_pitch=C[:, k], kappa_yaw=C[:, k + 1], n_kappa_pitch=T[:, 5], n_kappa_yaw=T[:, 6])
+            out += [("kappa_pitch", k), ("kappa_yaw", k + 1), ("n_kappa_pitch", T + 5), ("n_kappa_yaw", T + 6)]
         else:
-            cols.update(kappa=C[:, k], n_kappa=T[:, 5])
-        cols.update(psi_sq=T[:, 4], z1_pitch=T[:, 0], z1_yaw=T[:, 1], z2_pitch=T[:, 2], z2_yaw=T[:, 3])
-        return list(cols), np.column_stack(list(cols.values()))
+            out += [("kappa", k), ("n_kappa", T + 5)]
+        return tuple(out + [("psi_sq", T + 4), ("z1_pitch", T), ("z1_yaw", T + 1), ("z2_pitch", T + 2),
+                            ("z2_yaw", T + 3)])
 
 
 class AdaptiveNNFTC(_AdaptiveBase):
@@ -413,10 +413,8 @@ class AdaptiveNNFTC(_AdaptiveBase):
         self.state_names = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + self.extra_names
         self._kappa_slice = slice(3, 3 + len(self.kappa_names))
         self._eta_slice = slice(1, 3)
+        self.diagnostic_sources = self._diagnostic_sources(DIAG_C)
         self.kernel_args()
-
-    def _theta_column(self, C: np.ndarray) -> np.ndarray:
-        return C[:, 0]
 
 
 class ConventionalRBF(_AdaptiveBase):
@@ -434,11 +432,12 @@ class ConventionalRBF(_AdaptiveBase):
         self.state_names = ("eta_hat_pitch", "eta_hat_yaw") + self.kappa_names + tuple(
             f"w_{i}_{j}" for i in range(n) for j in ("pitch", "yaw")
         ) + self.extra_names
+        self.diagnostic_sources = self._diagnostic_sources(DIAG_C + self.n_states)  # the extra entry
         self.kernel_args()
 
-    def _theta_column(self, C: np.ndarray) -> np.ndarray:
+    def diagnostic_extra(self, C: np.ndarray) -> np.ndarray:
         w = C[:, self._w0:self._w0 + 2 * self.rbf.n_nodes]
-        return np.sum(w * w, axis=-1)  # ||W_hat||^2, comparable with theta_hat
+        return np.sum(w * w, axis=-1)  # ||W_hat||^2, shown as theta_hat: comparable with it
 
 
 #: Config keys of the adaptive_controller section (:data:`ADAPTIVE_SCHEMA`).

@@ -83,14 +83,27 @@ class Controller(ABC):
         names, values = self.diagnostics_rows(t, x, ref, c)
         return {name: float(v) for name, v in zip(names, values[0])}
 
+    #: The compiled controllers' diagnostics: ``((name, index), ...)`` into the vector
+    #: ``[u (2), terms (kernels.N_TERMS), c (n_states), extra (1)]`` (:func:`diagnostic_layout`);
+    #: None: the controller states.
+    diagnostic_sources: tuple[tuple[str, int], ...] | None = None
+
+    def diagnostic_extra(self, C: np.ndarray) -> np.ndarray:
+        """The ``extra`` entry of every row of the controller states ``C`` ``(n, n_states)``."""
+        return np.zeros(C.shape[0])
+
     def diagnostics_rows(self, t, x, ref: RefSample, c) -> tuple[list[str], np.ndarray]:
         """The signals of :meth:`diagnostics` for every row of a batch: ``(names, (n, m))``.
 
-        Controllers with compiled kernels compute all rows in one call; this default
-        names the controller states.
+        Controllers with compiled kernels compute all rows in one call and pick their
+        :attr:`diagnostic_sources`; without them, the controller states.
         """
-        c = np.asarray(c, dtype=float).reshape(-1, self.n_states)
-        return list(self.state_names), c
+        if self.diagnostic_sources is None:
+            c = np.asarray(c, dtype=float).reshape(-1, self.n_states)
+            return list(self.state_names), c
+        u, T, C = kernel_terms(self, x, ref, c)
+        names, index = diagnostic_layout(self)
+        return list(names), np.concatenate([u, T, C, self.diagnostic_extra(C)[:, None]], axis=1)[:, index]
 
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
@@ -161,15 +174,39 @@ def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np
     return u, terms, cr
 
 
+#: Offsets in the vector of :attr:`Controller.diagnostic_sources`.
+DIAG_U, DIAG_TERMS, DIAG_C = 0, 2, 2 + kernels.N_TERMS
+
+
+def diagnostic_layout(ctrl: Controller) -> tuple[tuple[str, ...], np.ndarray]:
+    """``(names, index)`` of the controller's diagnostics (:attr:`Controller.diagnostic_sources`)."""
+    sources = ctrl.diagnostic_sources
+    return tuple(n for n, _ in sources), np.array([i for _, i in sources], dtype=np.intp)
+
+
+def diagnostic_values(ctrl: Controller, x: np.ndarray, ref: RefSample, c: np.ndarray) -> np.ndarray:
+    """The values of :meth:`Controller.diagnostics_rows` for one sample, as one vector: the
+    same kernel and the same selection, without the batch machinery (the controller node
+    publishes them every sample: it costs a tenth of the rows path there)."""
+    if ctrl.diagnostic_sources is None:
+        return np.array(c, dtype=float)
+    kind, P, A1, A2 = ctrl.kernel_args()
+    u, T = kernels.terms(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
+    C = np.asarray(c, dtype=float).reshape(1, -1)
+    return np.concatenate((u, T, C[0], ctrl.diagnostic_extra(C)))[diagnostic_layout(ctrl)[1]]
+
+
 def warm_up(ctrl: Controller, h: float = 1e-3) -> None:
-    """Compile (or load from the cache) the kernels :func:`guarded_step` and
-    :meth:`Controller.diagnostics` call, before the first sample needs them."""
+    """Compile (or load from the cache) the kernels :func:`guarded_step`, :class:`BoundStep`
+    and :meth:`Controller.diagnostics` call, before the first sample needs them."""
     if not hasattr(ctrl, "kernel_args"):
         return
     x, c = np.zeros(4), ctrl.initial_state()
     ref = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
     guarded_step(ctrl, 0.0, x, ref, c, h)
+    BoundStep(ctrl, h)(0.0, x, ref, c)
     ctrl.diagnostics(0.0, x, ref, c)
+    diagnostic_values(ctrl, x, ref, c)
 
 
 def guarded_step(
@@ -180,7 +217,8 @@ def guarded_step(
     :meth:`Controller.step` with floating-point warnings silenced; a non-finite result (or
     an arithmetic error) gives ``u = 0 V`` and keeps ``c``, with ``ok`` False
     (docs/nodes.md "Input guards").  The node and the regression replay both step this way,
-    so a replayed lockstep run reproduces the recorded commands exactly.
+    so a replayed lockstep run reproduces the recorded commands exactly (the node through
+    :class:`BoundStep`, the same kernel).
     """
     if ctrl.compiled_step and np.ndim(x) == 1 and np.ndim(c) == 1:
         # Controller.step is kernel_step: the same kernel, with the check compiled in (4.4 us
@@ -198,3 +236,48 @@ def guarded_step(
     if not ok:
         return np.zeros(2), c, False
     return np.asarray(u, dtype=float), c_next, True
+
+
+class BoundStep:
+    """:func:`guarded_step` of one controller at one period, as the controller node takes it
+    (docs/nodes.md, "Input guards"): the compiled kernel's arguments are looked up once and
+    the result is written into arrays of its own, so a sample costs one call of the kernel,
+    with no conversion, no allocation and no array built for Python.
+
+    Measured in the node, that is what keeps the step inside its budget: between two
+    samples the core's caches go cold, and a cold allocation costs more than the law itself
+    (benchmarks/offline.py).  The node's inputs are what the kernel is compiled for:
+    ``parse_state`` and ``parse_reference`` build float64 vectors, and ``c`` is a copy of a
+    previous ``c_next`` or the controller's initial state.
+
+    The returned ``u`` and ``c_next`` are this object's buffers, overwritten by the next
+    call: copy what is kept (the node copies ``c_next`` after publishing the command).
+    Call :meth:`rebind` after changing the controller's gains.  Controllers without a
+    compiled step go through :func:`guarded_step`.
+    """
+
+    __slots__ = ("ctrl", "h", "_args", "_u", "_c_next", "_ws", "_zero")
+
+    def __init__(self, ctrl: Controller, h: float) -> None:
+        self.ctrl, self.h = ctrl, float(h)
+        self._zero = np.zeros(2)
+        self.rebind()
+
+    def rebind(self) -> None:
+        """Look up the kernel's arguments of the gains now in force."""
+        ctrl = self.ctrl
+        self._args = ctrl.kernel_args() if ctrl.compiled_step else None
+        if self._args is not None:
+            self._u, self._c_next = np.empty(2), np.empty(ctrl.n_states)
+            self._ws = np.empty(kernels.scratch_size(self._args[1], ctrl.n_states))
+
+    def __call__(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        a = self._args
+        if a is None:
+            return guarded_step(self.ctrl, t, x, ref, c, self.h)
+        if c is self._c_next:
+            raise ValueError("BoundStep: pass a copy of the previous c_next (its buffer is rewritten)")
+        if kernels.step_checked_into(a[0], a[1], a[2], a[3], x, ref.yd, ref.yd_dot, ref.yd_ddot, c, self.h,
+                                     self._u, self._c_next, self._ws):
+            return self._u, self._c_next, True
+        return self._zero, c, False

@@ -99,8 +99,10 @@ def nussbaum_gain(kappa, scale, limit):
     return n
 
 
-def scratch_size(P, nc: int) -> int:
-    """Length of the work array ``ws`` of the ``*_into`` kernels (no allocation per sample)."""
+@kernel
+def scratch_size(P, nc):
+    """Length of the work array ``ws`` of the ``*_into`` kernels for ``nc`` controller states
+    (no allocation per sample)."""
     return 2 * int(P[19]) + 20 + N_TERMS + max(int(nc), 1)
 
 
@@ -422,16 +424,24 @@ def step(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
 
 @kernel
 def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
-    """:func:`step_into` returning new arrays and whether they are all finite:
-    ``(u, c_next, ok)`` (the node's guarded step, heli_controller.base.guarded_step)."""
+    """:func:`step_checked_into` returning new arrays: ``(u, c_next, ok)``
+    (heli_controller.base.guarded_step)."""
     u = np.empty(2)
     c_next = np.empty(c.shape[0])
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    ws = np.empty(scratch_size(P, c.shape[0]))
+    ok = step_checked_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    return u, c_next, ok
+
+
+@kernel
+def step_checked_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
+    """:func:`step_into`, then whether ``u`` and ``c_next`` are all finite (the node's
+    guarded step, heli_controller.base.BoundStep: no allocation and no array returned)."""
     step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     ok = np.isfinite(u[0]) and np.isfinite(u[1])
     for i in range(c_next.shape[0]):
         ok = ok and np.isfinite(c_next[i])
-    return u, c_next, ok
+    return ok
 
 
 @kernel
@@ -439,7 +449,7 @@ def rhs(kind, P, A1, A2, x, yd, yd1, yd2, c):
     """:func:`rhs_into` returning new arrays ``(u, c_dot)``."""
     u = np.empty(2)
     cdot = np.empty(c.shape[0])
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    ws = np.empty(scratch_size(P, c.shape[0]))
     rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     return u, cdot
 
@@ -450,7 +460,7 @@ def terms(kind, P, A1, A2, x, yd, yd1, yd2, c):
     u = np.empty(2)
     cdot = np.empty(max(c.shape[0], 1))
     out = np.zeros(N_TERMS)
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[0], 1))
+    ws = np.empty(scratch_size(P, c.shape[0]))
     terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, out, ws)
     return u, out
 
@@ -458,7 +468,7 @@ def terms(kind, P, A1, A2, x, yd, yd1, yd2, c):
 @kernel
 def step_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next):
     """:func:`step_into` for every row of ``(n, .)`` arrays."""
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
+    ws = np.empty(scratch_size(P, c.shape[1]))
     for r in range(x.shape[0]):
         step_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], h, u[r], c_next[r], ws)
 
@@ -466,7 +476,7 @@ def step_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next):
 @kernel
 def rhs_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
     """:func:`rhs_into` for every row of ``(n, .)`` arrays."""
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
+    ws = np.empty(scratch_size(P, c.shape[1]))
     for r in range(x.shape[0]):
         rhs_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r], ws)
 
@@ -475,7 +485,7 @@ def rhs_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
 def terms_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, out):
     """:func:`terms_into` for every row of ``(n, .)`` arrays; ``out`` ``(n, N_TERMS)``."""
     cdot = np.empty(max(c.shape[1], 1))
-    ws = np.empty(2 * int(P[19]) + 20 + N_TERMS + max(c.shape[1], 1))
+    ws = np.empty(scratch_size(P, c.shape[1]))
     for r in range(x.shape[0]):
         for i in range(N_TERMS):
             out[r, i] = 0.0

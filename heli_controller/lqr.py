@@ -39,7 +39,8 @@ from heli_common.errors import ConfigError
 from heli_common.schema import CHOICE, FLOAT, FLOATS, Param, Section
 from heli_common.validate import as_float, as_vector, check_keys
 from heli_controller import kernels
-from heli_controller.base import Controller, RefSample, cached_kernel_args, kernel_rhs, kernel_step, kernel_terms
+from heli_controller.base import (DIAG_C, DIAG_TERMS, DIAG_U, Controller, RefSample, cached_kernel_args, kernel_rhs,
+                                  kernel_step)
 from heli_sim import kernels as sim_kernels
 from heli_sim.dynamics import F, G_inv, linearize, matvec
 from heli_sim.params import PlantParams
@@ -477,11 +478,9 @@ class PaperLQR(Controller):
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         return kernel_step(self, x, ref, c, h)
 
-    def diagnostics_rows(self, t, x, ref, c):
-        """e, u_ff and u of every row (compiled)."""
-        u, T, _ = kernel_terms(self, x, ref, np.zeros(np.shape(x)[:-1] + (0,)))
-        names = ["e_theta", "e_psi", "u_ff_pitch", "u_ff_yaw", "u_pitch", "u_yaw"]
-        return names, np.column_stack([T[:, 0], T[:, 1], T[:, 7], T[:, 8], u[:, 0], u[:, 1]])
+    #: e, u_ff and u (heli_controller.base.diagnostic_layout)
+    diagnostic_sources = (("e_theta", DIAG_TERMS), ("e_psi", DIAG_TERMS + 1), ("u_ff_pitch", DIAG_TERMS + 7),
+                          ("u_ff_yaw", DIAG_TERMS + 8), ("u_pitch", DIAG_U), ("u_yaw", DIAG_U + 1))
 
 
 # --------------------------------------------------------------------------------------
@@ -658,13 +657,13 @@ class QuanserLQRI(Controller):
         """Euler step of ``xi`` over one period, projected so that ``|K_i xi| <= limit``."""
         return kernel_step(self, x, ref, c, h)
 
-    def diagnostics_rows(self, t, x, ref, c):
-        """e, the integrals, u_ff, the integral action, the windup flags and u of every row."""
-        u, T, C = kernel_terms(self, x, ref, c)
-        names = ["e_theta", "e_psi", "int_e_theta", "int_e_psi", "u_ff_pitch", "u_ff_yaw", "u_i_pitch",
-                 "u_i_yaw", "windup_pitch", "windup_yaw", "u_pitch", "u_yaw"]
-        return names, np.column_stack([T[:, 0], T[:, 1], C[:, 0], C[:, 1], T[:, 7], T[:, 8], T[:, 9], T[:, 10],
-                                       T[:, 11], T[:, 12], u[:, 0], u[:, 1]])
+    #: e, the integrals, u_ff, the integral action, the windup flags and u
+    #: (heli_controller.base.diagnostic_layout)
+    diagnostic_sources = tuple(zip(
+        ("e_theta", "e_psi", "int_e_theta", "int_e_psi", "u_ff_pitch", "u_ff_yaw", "u_i_pitch", "u_i_yaw",
+         "windup_pitch", "windup_yaw", "u_pitch", "u_yaw"),
+        (DIAG_TERMS, DIAG_TERMS + 1, DIAG_C, DIAG_C + 1, DIAG_TERMS + 7, DIAG_TERMS + 8, DIAG_TERMS + 9,
+         DIAG_TERMS + 10, DIAG_TERMS + 11, DIAG_TERMS + 12, DIAG_U, DIAG_U + 1)))
 
 
 # --------------------------------------------------------------------------------------

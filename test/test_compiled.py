@@ -12,7 +12,7 @@ from heli_2dof.sim import compiled_loop
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.loop import run_sampled
 from heli_2dof.sim.scenario import build_scenario
-from heli_controller.base import RefSample, guarded_step
+from heli_controller.base import BoundStep, RefSample, guarded_step
 from heli_faults import kernels as fk
 from heli_faults.faults import faultset_from_config
 from test.test_cli import ROOT
@@ -28,6 +28,8 @@ MIX = {"loe": {"type": "loss_of_effectiveness", "rho": [0.5, 0.7], "start_s": 0.
 
 
 def _scenario(controller, extra=()):
+    """config/realtime.yaml with every fault type; ``controller`` as ``heli sim --controller``
+    takes it (``lqr_i`` is Quanser's FF+LQR+I)."""
     cfg = apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.6", *extra])
     cfg["fault_injector"] = {"faults": MIX}
     return build_scenario(cfg, controller, mode="sampled")
@@ -39,8 +41,6 @@ def _scenario(controller, extra=()):
                                           "plant_sim.physics_rate_hz=4000.0")])
 def test_compiled_loop_equals_python_loop(monkeypatch, controller, realism):
     extra = list(realism)
-    if controller == "lqr_i":
-        controller, extra = "lqr", extra + ["lqr_controller.variant=ff_lqr_i"]
     if controller == "conventional":
         extra += ["adaptive_controller.command_limit_v=40.0", "adaptive_controller.anti_windup=true",
                   "adaptive_controller.eta_hat_limit=2.0", "adaptive_controller.nussbaum_per_axis=false"]
@@ -72,8 +72,7 @@ def test_fault_kernel_equals_faultset():
 
 @pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
 def test_non_finite_input_gives_zero_command(controller):
-    extra = ["lqr_controller.variant=ff_lqr_i"] if controller == "lqr_i" else []
-    ctrl = _scenario("lqr" if controller == "lqr_i" else controller, extra).controller
+    ctrl = _scenario(controller).controller
     ref = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
     c = ctrl.initial_state()
     for bad in (np.nan, np.inf):
@@ -88,8 +87,7 @@ def test_non_finite_input_gives_zero_command(controller):
 def test_guarded_step_equals_the_step_with_numpy_checks(controller):
     """guarded_step's compiled path (the check inside the kernel) gives what Controller.step
     and the numpy finiteness checks give, bit for bit, over a run's worth of samples."""
-    extra = ["lqr_controller.variant=ff_lqr_i"] if controller == "lqr_i" else []
-    ctrl = _scenario("lqr" if controller == "lqr_i" else controller, extra).controller
+    ctrl = _scenario(controller).controller
     assert ctrl.compiled_step
     rng = np.random.default_rng(3)
     c = ctrl.initial_state()
@@ -101,6 +99,43 @@ def test_guarded_step_equals_the_step_with_numpy_checks(controller):
         assert ok == bool(np.all(np.isfinite(u_ref)) and np.all(np.isfinite(c_ref)))
         assert np.array_equal(u, u_ref) and np.array_equal(c_next, c_ref), k
         c = c_next
+
+
+#: A gain change per controller, as the node's set_parameters applies it.
+NEW_GAINS = {"adaptive": {"k1": [3.0, 2.5]}, "conventional": {"k2": [4.0, 3.0]}, "lqr": {"r": [0.5, 0.5]},
+             "lqr_i": {"r": [0.5, 0.5], "integrator_limit_v": 2.0}}
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
+def test_the_nodes_bound_step_equals_guarded_step(controller):
+    """BoundStep (the controller node's step: kernel arguments looked up once, results in its
+    own buffers) gives what guarded_step gives, bit for bit, before and after a gain change
+    and its rebind; without the rebind it would still step with the old gains."""
+    ctrl = _scenario(controller).controller
+    step = BoundStep(ctrl, 1e-3)
+    rng = np.random.default_rng(4)
+    c = ctrl.initial_state()
+    x0 = np.array([0.1, -0.2, 0.05, 0.3])
+    ref0 = RefSample(np.array([0.2, 0.1]), np.array([0.05, -0.1]), np.zeros(2))
+    for k in range(200):
+        if k == 100:
+            before = step(0.1, x0, ref0, c)[0].copy()
+            ctrl.set_gains(**NEW_GAINS[controller])
+            assert np.array_equal(step(0.1, x0, ref0, c)[0], before)  # still bound to the old gains
+            step.rebind()
+            after = step(0.1, x0, ref0, c)[0]
+            assert not np.array_equal(after, before)
+            assert np.array_equal(after, guarded_step(ctrl, 0.1, x0, ref0, c, 1e-3)[0])
+        x = rng.normal(0.0, 0.3, 4)
+        ref = RefSample(*(rng.normal(0.0, 0.2, 2) for _ in range(3)))
+        u, c_next, ok = step(k * 1e-3, x, ref, c)
+        u_ref, c_ref, ok_ref = guarded_step(ctrl, k * 1e-3, x, ref, c, 1e-3)
+        assert ok == ok_ref and np.array_equal(u, u_ref) and np.array_equal(c_next, c_ref), k
+        c = c_next.copy()
+    with pytest.raises(ValueError, match="copy of the previous c_next"):
+        step(0.0, x0, ref0, step(0.0, x0, ref0, c)[1])
+    u, c_next, ok = step(0.0, np.array([np.nan, 0.0, 0.0, 0.0]), ref0, c)
+    assert not ok and np.array_equal(u, np.zeros(2)) and c_next is c
 
 
 @pytest.mark.parametrize(("controller", "omega", "duration"), [("adaptive", "[-1.0,-1.0]", 1.5), ("lqr", "[-1.0,-1.0]", 1.0),
@@ -141,3 +176,28 @@ def test_the_kernel_cache_is_keyed_by_the_core_sources(tmp_path):
         import numba
 
         assert numba.config.CACHE_DIR == str(jit.cache_dir()) and jit.cache_dir().name == first
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "conventional", "lqr", "lqr_i"])
+@pytest.mark.parametrize("shared_kappa", [False, True])
+def test_one_sample_diagnostics_equal_the_rows(controller, shared_kappa):
+    """diagnostic_values (the controller node's /heli/controller_state, one sample) equals a
+    row of diagnostics_rows (heli sim's record of the same signals), bit for bit."""
+    from heli_controller.base import diagnostic_layout, diagnostic_values
+
+    if shared_kappa and controller not in ("adaptive", "conventional"):
+        pytest.skip("the Nussbaum option is the adaptive laws'")
+    ctrl = _scenario(controller, ["adaptive_controller.nussbaum_per_axis=false"] if shared_kappa else []).controller
+    rng = np.random.default_rng(5)
+    n = 50
+    x = rng.normal(0.0, 0.3, (n, 4))
+    ref = RefSample(*(rng.normal(0.0, 0.2, (n, 2)) for _ in range(3)))
+    c = rng.normal(0.0, 0.5, (n, ctrl.n_states))
+    names, rows = ctrl.diagnostics_rows(0.0, x, ref, c)
+    assert tuple(names) == diagnostic_layout(ctrl)[0] and rows.shape == (n, len(names))
+    assert ("kappa" in names) == shared_kappa or controller not in ("adaptive", "conventional")
+    for k in range(n):
+        one = diagnostic_values(ctrl, x[k], RefSample(ref.yd[k], ref.yd_dot[k], ref.yd_ddot[k]), c[k])
+        assert np.array_equal(one, rows[k]), k
+        assert list(ctrl.diagnostics(0.0, x[k], RefSample(ref.yd[k], ref.yd_dot[k], ref.yd_ddot[k]), c[k]).values()) \
+            == rows[k].tolist()

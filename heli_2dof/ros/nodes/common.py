@@ -28,6 +28,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
@@ -258,7 +259,10 @@ def parse_reference(msg) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def all_finite(*arrays) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
+    for a in arrays:  # per sample in the loop's nodes: no generator, the array's own all()
+        if not np.isfinite(np.asarray(a, dtype=float)).all():
+            return False
+    return True
 
 
 # --- guarded subscriptions, wall timers and the per-node /diagnostics status ---------------
@@ -350,7 +354,7 @@ class StatusReporter:
 
 
 SPIN_POLL_S = 0.05
-#: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = single (the default) | multi | events.
+#: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = events (the default) | single | multi.
 EXECUTOR_ENV = "HELI_EXECUTOR"
 EXECUTORS = ("single", "multi", "events")
 
@@ -403,7 +407,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     a message the executor has taken but not yet handed to its callback, and can surface as
     ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
     here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
-    and stops between callbacks when the flag is set; each ``node.close()`` (if any) then
+    and stops after the slice in which the flag was set; each ``node.close()`` (if any) then
     runs before the nodes are destroyed.  Further signals during the close are counted and
     ignored (``ros2 launch`` forwards a second SIGINT, and Ctrl-C at a terminal reaches the
     whole process group): the bag must still be closed, and the node exits 0.
@@ -450,8 +454,11 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             return code
         for node in nodes:
             executor.add_node(node)
+        # One slice runs every callback due within SPIN_POLL_S, then the flag is checked: a
+        # call per callback (spin_once and rclpy.ok()) cost a fifth of the loop's CPU at 1 kHz.
+        slice_end = Future()  # never completed: the slice ends at its timeout
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_POLL_S)
+            executor.spin_until_future_complete(slice_end, timeout_sec=SPIN_POLL_S)
         # Stopping.  The nodes close in order; a node with ``close_last`` (the recorder) closes
         # after the others and, while its ``linger()`` says so, keeps receiving first: the
         # final statuses of the other nodes and processes (the plant's heli/run) reach the bag.

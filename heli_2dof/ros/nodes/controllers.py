@@ -12,7 +12,7 @@ Per sample (stamp t_k, docs/nodes.md "Time and stepping"):
   :func:`heli_2dof.sim.loop.run_sampled`, so lockstep runs are bit-identical to
   ``heli sim --mode sampled`` at the same rate;
 * ``/heli/voltage_cmd`` gets ``u_k`` and ``/heli/controller_state`` gets
-  ``ctrl.diagnostics(t_k, y_k, ref_k, c_k)`` (``c`` before the update, as
+  the values of ``ctrl.diagnostics(t_k, y_k, ref_k, c_k)`` (``c`` before the update, as
   :mod:`heli_2dof.sim.record`), both stamped t_k.  Each state stamp is answered at most once.
 
 Pairing.  A state whose reference has not arrived yet waits for it (lockstep: the reference
@@ -69,7 +69,6 @@ from heli_2dof.ros.nodes.common import (
     QOS_OUT,
     InputRejected,
     SchemaNode,
-    all_finite,
     node_main,
     parse_reference,
     parse_state,
@@ -78,7 +77,7 @@ from heli_2dof.ros.nodes.common import (
 from heli_2dof.sim.scenario import build_controller
 from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
-from heli_controller.base import Controller, RefSample, guarded_step, warm_up
+from heli_controller.base import BoundStep, Controller, RefSample, diagnostic_layout, diagnostic_values, warm_up
 
 #: Wall period of the timeout watchdog.
 WATCHDOG_PERIOD_S = 0.1
@@ -161,7 +160,7 @@ ADAPTIVE = ControllerKind("adaptive_controller", ADAPTIVE_SECTION, _build_adapti
 LQR = ControllerKind("lqr_controller", LQR_SECTION, _build_lqr, _validate_lqr, _apply_lqr)
 
 
-#: Steps whose duration the status reports (median and max of ``guarded_step``).
+#: Steps whose duration the status reports (median and max of the guarded step).
 STEP_TIMES = 1000
 
 
@@ -186,6 +185,7 @@ class ControllerNode(SchemaNode):
         self.ctrl = kind.build(sec, core, self.h)
         self.c = self.ctrl.initial_state()
         warm_up(self.ctrl, self.h)  # compiled kernels ready before the first sample
+        self._guarded_step = BoundStep(self.ctrl, self.h)
         self._step_ns: deque[int] = deque(maxlen=STEP_TIMES)
 
         self._pending: dict[str, Any] = {}
@@ -248,6 +248,8 @@ class ControllerNode(SchemaNode):
         except ConfigError as exc:  # validated on set: only if the controller changed meanwhile
             self.get_logger().error(f"gain change {pending} not applied: {exc}")
             return
+        finally:
+            self._guarded_step.rebind()  # the kernel's arguments of the gains now in force
         self.counts["gain_updates"] += 1
 
     # -- inputs ----------------------------------------------------------------------------
@@ -357,7 +359,7 @@ class ControllerNode(SchemaNode):
             self._apply_pending()
         t = ns * 1e-9
         t0 = time.perf_counter_ns()
-        u, c_next, ok = guarded_step(self.ctrl, t, y, ref, self.c, self.h)
+        u, c_next, ok = self._guarded_step(t, y, ref, self.c)
         self._step_ns.append(time.perf_counter_ns() - t0)
         if not ok:
             self.counts["non_finite"] += 1
@@ -369,23 +371,27 @@ class ControllerNode(SchemaNode):
         # The controller state is off the loop's critical path: in a container it is built
         # and published once the plant has its command (heli_2dof.ros.rt.Deferred).
         DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c)  # c before the update
-        self.c = c_next
+        self.c = c_next.copy()  # the step's own buffer (BoundStep), copied once the command is out
         self.counts["steps"] += 1
 
     def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
-        diag = self.ctrl.diagnostics(t, y, ref, c)  # c before the update, as heli_2dof.sim.record
-        values = list(diag.values())
-        if all_finite(values):
-            if self._diag_msg is None or len(self._diag_msg.name) != len(values):
-                self._diag_msg = m.named_values(ns, diag)
-            else:
-                m.set_stamp(self._diag_msg.header.stamp, ns)
-                self._diag_msg.position = [float(v) for v in values]
-            self.state_pub.publish(self._diag_msg)
+        # c before the update, as heli_2dof.sim.record; the values of ctrl.diagnostics
+        values = diagnostic_values(self.ctrl, y, ref, c)
+        if not np.isfinite(values).all():
+            return
+        if self._diag_msg is None:
+            names = diagnostic_layout(self.ctrl)[0] if self.ctrl.diagnostic_sources else self.ctrl.state_names
+            self._diag_msg = m.named_values(ns, dict(zip(names, values.tolist())))
+            # the message's own float64 array, refilled in place each sample
+            self._diag_values = np.frombuffer(self._diag_msg.position, dtype=float)
+        else:
+            m.set_stamp(self._diag_msg.header.stamp, ns)
+            self._diag_values[:] = values
+        self.state_pub.publish(self._diag_msg)
 
     def _counters(self) -> dict[str, object]:
         out = dict(self.counts, pending_gain_changes=len(self._pending))
-        if self._step_ns:  # the controller step's own cost (guarded_step), last STEP_TIMES steps
+        if self._step_ns:  # the controller step's own cost (BoundStep), last STEP_TIMES steps
             out["step_us_median"] = f"{statistics.median(self._step_ns) / 1e3:.2f}"
             out["step_us_max"] = f"{max(self._step_ns) / 1e3:.2f}"
         return out
