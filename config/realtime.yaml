@@ -28,6 +28,7 @@ plant_sim:
     continuous_method: RK45
     rtol: 1.0e-8
     atol: 1.0e-10
+    cpu_dma_latency_us: 0       # node graph only: idle CPUs poll while the loop runs (docs/nodes.md)
 
 reference:
   ros__parameters:

@@ -146,6 +146,7 @@ def test_container_names_a_bad_parameter_of_a_composed_node(tmp_path):
 
 @pytest.mark.parametrize(("args", "expect"), [
     (["--rt-priority", "100"], "--rt-priority: expected an integer in [0, 99], got 100"),
+    (["--cpu-dma-latency", "-5"], "--cpu-dma-latency: expected an integer in [-1, 2000000] (us), got -5"),
     (["--cpu-affinity", "0,x"], "--cpu-affinity: expected comma-separated CPU numbers"),
     (["--cpu-affinity", "4096"], "--cpu-affinity: CPU 4096 does not exist"),
 ])
@@ -257,3 +258,45 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path, ready):
     assert f"Topic: {topic} | Missing (stamp gaps): {gaps}" in format_info(info)
     with BagReader(bag) as reader:
         assert len(list(reader.messages([topic]))) == 43  # 44 sent: the repeat is recorded once
+
+
+def test_cpu_dma_latency_is_held_while_the_process_runs_or_refused_with_the_remedy(monkeypatch, tmp_path):
+    """The PM QoS request is written as a 32-bit value and its file kept open (the request
+    ends when it closes); a device that cannot be opened is a warning naming the remedy."""
+    import struct
+
+    from heli_2dof.ros import rt
+
+    monkeypatch.setattr(rt.gc, "freeze", lambda: None)
+    monkeypatch.setattr(rt.gc, "disable", lambda: None)
+    fake = tmp_path / "cpu_dma_latency"
+    fake.write_bytes(b"")
+    monkeypatch.setattr(rt, "DMA_LATENCY_DEVICE", str(fake))
+    monkeypatch.setattr(rt, "_DMA_LATENCY_FD", [])
+    assert rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=0)) == []
+    assert fake.read_bytes() == struct.pack("i", 0) and len(rt._DMA_LATENCY_FD) == 1
+    os.fstat(rt._DMA_LATENCY_FD[0])  # still open
+    first = rt._DMA_LATENCY_FD[0]
+    rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=20))  # a second request replaces the first
+    assert len(rt._DMA_LATENCY_FD) == 1 and rt._DMA_LATENCY_FD[0] != first
+    with pytest.raises(OSError):
+        os.fstat(first)
+    os.close(rt._DMA_LATENCY_FD.pop())
+    monkeypatch.setattr(rt, "DMA_LATENCY_DEVICE", str(tmp_path / "missing" / "cpu_dma_latency"))
+    warned: list[str] = []
+    problems = rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=0), log=warned.append)
+    assert len(problems) == 1 and warned == problems
+    assert problems[0].startswith("cpu_dma_latency_us 0:") and "root or write access" in problems[0]
+    assert rt.apply(rt.RealtimeSettings(gc="auto")) == []  # -1: the device is not touched
+
+
+def test_cpu_dma_latency_merges_to_the_lowest_request():
+    from heli_2dof.ros.rt import RealtimeSettings, settings_from
+
+    a = settings_from("plant_sim", {"cpu_dma_latency_us": 50})
+    b = settings_from("reference", {"cpu_dma_latency_us": 0})
+    assert a.merge(b).dma_latency_us == 0 and b.merge(a).dma_latency_us == 0
+    assert a.merge(RealtimeSettings()).dma_latency_us == 50
+    assert RealtimeSettings().merge(RealtimeSettings()).dma_latency_us == -1
+    with pytest.raises(Exception, match=r"plant_sim.cpu_dma_latency_us.*\[-1, 2000000\]"):
+        settings_from("plant_sim", {"cpu_dma_latency_us": -2})

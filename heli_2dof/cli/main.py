@@ -90,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu-affinity", default=None, metavar="CPUS",
                    help="CPUs of the loop's processes, e.g. 1 or 0,1 (default: unchanged)")
     p.add_argument("--lock-memory", action="store_true", help="mlockall the loop's processes")
+    p.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                   help="hold /dev/cpu_dma_latency at US microseconds while the loop runs: idle CPUs wake within "
+                        "US (0 = they poll); -1 = the system's setting (default: the config's "
+                        "cpu_dma_latency_us)")
     p.add_argument("--rt-strict", action="store_true", help="fail instead of warning when a real-time setting is refused")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
@@ -149,7 +153,7 @@ def cmd_run(args) -> int:
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
     cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
-    from heli_2dof.ros.rt import parse_affinity
+    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US, parse_affinity
 
     realtime = {}
     if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
@@ -162,6 +166,11 @@ def cmd_run(args) -> int:
         realtime["cpu_affinity"] = args.cpu_affinity
     if args.lock_memory:
         realtime["lock_memory"] = True
+    if args.cpu_dma_latency is not None:
+        if not -1 <= args.cpu_dma_latency <= DMA_LATENCY_MAX_US:
+            raise HeliInputError(f"--cpu-dma-latency: expected an integer in [-1, {DMA_LATENCY_MAX_US}] (us), "
+                                 f"got {args.cpu_dma_latency}")
+        realtime["cpu_dma_latency_us"] = args.cpu_dma_latency
     if args.rt_strict:
         realtime["rt_strict"] = True
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,

@@ -16,6 +16,13 @@ critical-path nodes (plant_sim, reference, fault_injector, the controllers), dec
     automatic collection is off; the young generations are collected by a 1 s wall timer,
     between callbacks, so a collection never runs inside a control step.  ``auto``: Python's
     default.
+``cpu_dma_latency_us`` (int, -1 = the system's setting)
+    a PM QoS request on ``/dev/cpu_dma_latency`` held while the process runs, as cyclictest
+    makes it: idle CPUs may only enter idle states that wake up within this many
+    microseconds; 0 keeps them polling.  On a virtual machine a halted vCPU wakes late and
+    runs the first microseconds of the next sample with cold caches (docs/nodes.md,
+    "Composition and real-time settings", has the figures).  The request is system-wide
+    and ends when the process exits (the kernel drops it with the file).
 ``rt_strict`` (bool)
     what happens when the OS refuses a setting (no ``CAP_SYS_NICE`` / ``RLIMIT_RTPRIO``, an
     ``RLIMIT_MEMLOCK`` too small, a CPU that does not exist): false (the default) logs one
@@ -23,8 +30,8 @@ critical-path nodes (plant_sim, reference, fault_injector, the controllers), dec
     the node with status 1.
 
 In a component container (:mod:`heli_2dof.ros.container`) the settings are per process: the
-highest priority, the first non-empty affinity, and lock_memory / strict if any node asks
-for them apply to the whole container.
+highest priority, the first non-empty affinity, the lowest wake-up latency, and
+lock_memory / strict if any node asks for them apply to the whole container.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import ctypes
 import errno
 import gc
 import os
+import struct
 from dataclasses import dataclass
 
 from heli_common.errors import ConfigError, HeliRunError
@@ -44,6 +52,10 @@ GC_MODES = ("manual", "auto")
 #: Wall period of the manual collection of the young generations.
 GC_PERIOD_S = 1.0
 MCL_CURRENT, MCL_FUTURE = 1, 2
+#: The kernel's PM QoS interface for the CPUs' wake-up latency (a 32-bit value in us).
+DMA_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+#: Upper end of the accepted ``cpu_dma_latency_us`` (2 s: above that a request means nothing).
+DMA_LATENCY_MAX_US = 2_000_000
 
 
 def _check_affinity(key: str, value) -> str:
@@ -61,6 +73,9 @@ REALTIME_PARAMS: tuple[Param, ...] = (
     Param("lock_memory", BOOL, False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop"),
     Param("gc", CHOICE, "manual", "Python garbage collection: manual (frozen start-up objects, automatic collection "
           "off, young generations collected each second between callbacks) or auto", choices=GC_MODES),
+    Param("cpu_dma_latency_us", INT, -1, "wake-up latency limit of idle CPUs held on /dev/cpu_dma_latency while "
+          "the process runs (system-wide); 0 = idle CPUs poll; -1 = the system's setting", low=-1,
+          high=DMA_LATENCY_MAX_US, unit="us"),
     Param("rt_strict", BOOL, False, "a real-time setting the OS refuses ends the node (status 1) instead of a "
           "warning"),
 )
@@ -74,12 +89,15 @@ class RealtimeSettings:
     lock_memory: bool = False
     gc: str = "manual"
     strict: bool = False
+    dma_latency_us: int = -1
 
     def merge(self, other: "RealtimeSettings") -> "RealtimeSettings":
         """The strictest of two (one process hosting two nodes)."""
         gc_mode = "manual" if "manual" in (self.gc, other.gc) else "auto"
+        asked = [v for v in (self.dma_latency_us, other.dma_latency_us) if v >= 0]
         return RealtimeSettings(max(self.priority, other.priority), self.affinity or other.affinity,
-                                self.lock_memory or other.lock_memory, gc_mode, self.strict or other.strict)
+                                self.lock_memory or other.lock_memory, gc_mode, self.strict or other.strict,
+                                min(asked) if asked else -1)
 
 
 def parse_affinity(key: str, value) -> tuple[int, ...]:
@@ -109,6 +127,8 @@ def settings_from(node_name: str, values: dict) -> RealtimeSettings:
         lock_memory=as_bool(k + "lock_memory", values.get("lock_memory", False)),
         gc=as_choice(k + "gc", values.get("gc", "manual"), GC_MODES),
         strict=as_bool(k + "rt_strict", values.get("rt_strict", False)),
+        dma_latency_us=as_int(k + "cpu_dma_latency_us", values.get("cpu_dma_latency_us", -1), low=-1,
+                              high=DMA_LATENCY_MAX_US),
     )
 
 
@@ -197,6 +217,24 @@ def _threads() -> list[int]:
         return [0]
 
 
+#: The open /dev/cpu_dma_latency of this process: the request lasts while it stays open.
+_DMA_LATENCY_FD: list[int] = []
+
+
+def hold_dma_latency(us: int) -> None:
+    """Ask for idle-state wake-ups within ``us`` microseconds until the process exits (or
+    the next call); ``OSError`` if the device is missing or not writable."""
+    fd = os.open(DMA_LATENCY_DEVICE, os.O_WRONLY | os.O_CLOEXEC)
+    try:
+        os.write(fd, struct.pack("i", us))
+    except OSError:
+        os.close(fd)
+        raise
+    while _DMA_LATENCY_FD:
+        os.close(_DMA_LATENCY_FD.pop())
+    _DMA_LATENCY_FD.append(fd)
+
+
 def apply(s: RealtimeSettings, log=None) -> list[str]:
     """Apply ``s`` to this process; returns the refusals (one line each, with the remedy).
 
@@ -224,6 +262,13 @@ def apply(s: RealtimeSettings, log=None) -> list[str]:
             err = ctypes.get_errno()
             problems.append(f"lock_memory: mlockall failed ({os.strerror(err)}); it needs CAP_IPC_LOCK or a memlock "
                             "limit above the process size (ulimit -l); memory is not locked")
+    if s.dma_latency_us >= 0:
+        try:
+            hold_dma_latency(s.dma_latency_us)
+        except OSError as exc:
+            problems.append(f"cpu_dma_latency_us {s.dma_latency_us}: {DMA_LATENCY_DEVICE} refused ({exc.strerror}); "
+                            "it needs root or write access to it (a udev rule); idle CPUs keep the system's "
+                            "wake-up latency")
     if s.gc == "manual":
         gc.collect()
         gc.freeze()  # start-up objects are never scanned again
@@ -264,4 +309,5 @@ def apply_to_process(nodes) -> None:
     first.get_logger().info(
         f"real-time settings: priority {merged.priority or 'normal'}, "
         f"affinity {','.join(map(str, merged.affinity)) or 'unchanged'}, "
-        f"memory {'locked' if merged.lock_memory else 'not locked'}, gc {merged.gc}")
+        f"memory {'locked' if merged.lock_memory else 'not locked'}, gc {merged.gc}, "
+        f"idle wake-up {'as the system has it' if merged.dma_latency_us < 0 else f'<= {merged.dma_latency_us} us'}")
