@@ -3,7 +3,7 @@
 
     .venv/bin/python benchmarks/realtime.py                      # 10 runs x 20 s at 500 Hz and 1 kHz
     .venv/bin/python benchmarks/realtime.py --hog                # the same with a CPU hog on one core
-    .venv/bin/python benchmarks/realtime.py --runs 3 --duration 5 --rates 500 --rt-priority 50
+    .venv/bin/python benchmarks/realtime.py --runs 3 --duration 5 --rates 500 -- --rt-priority 50
 
 Each run is the real command line, ``heli run --realtime --rate R --duration D --bag B``
 (config/realtime.yaml, adaptive controller, heli run's default composition unless

@@ -15,12 +15,7 @@ bias, loss of effectiveness and bias step; the paper's sine and multisines; 1 kH
 4. the projected wall time of the goal campaign, 1000 scenarios x 20 s at 1 kHz, per
    controller (goal: <= 30 s on this 2-core machine); the full run measures it directly;
 5. where a batched step's time goes (``run_batch(profile=True)``, B = 500): reference,
-   fault coefficients, measurement, controller step, faults, plant (RK4), checks, metrics;
-6. the adaptive controller's step at B = 500: its pieces (eq. 6 RBF layer, F and G^-1 of the
-   model, the Nussbaum gain, ...) timed on their own, untraced; then line by line (inclusive
-   wall time per source line of heli_controller/ and heli_sim/dynamics.py, by a
-   ``sys.settrace`` line timer, whose own cost of ~2 us per line event inflates the lines
-   that call many small functions; use the untraced table for the amounts).
+   fault coefficients, measurement, controller step, faults, plant (RK4), checks, metrics.
 
 Machines are shared and noisy: figures are medians over repeats, and the configurations of one
 table are run interleaved in each repeat.
@@ -38,7 +33,6 @@ _machine.single_threaded_numerics()
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import io  # noqa: E402
-import linecache  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -58,7 +52,6 @@ from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, run_campaign,
 from heli_2dof.sim.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.sim.loop import run_sampled  # noqa: E402
 from heli_2dof.sim.scenario import build_scenario  # noqa: E402
-from heli_controller.base import RefSample  # noqa: E402
 
 REALTIME = REPO / "config" / "realtime.yaml"
 PAPER = REPO / "config" / "paper.yaml"
@@ -70,7 +63,6 @@ RATE_HZ = 1000.0
 SEED = 2026
 GOAL = {"scenarios": 1000, "duration_s": 20.0, "wall_s": 30.0}
 BATCH_SIZES = (1, 10, 100, 500, 1000)
-TRACED_DIRS = ("heli_controller", os.path.join("heli_sim", "dynamics.py"))
 
 
 def median(xs):
@@ -158,109 +150,8 @@ def bench_profile(base, ctrl, b, duration_s, repeats):
     return {k: median(v) for k, v in fracs.items()} | {"wall_s": median(walls)}
 
 
-# ----------------------------------------------------------------------------- 6.
-class LineTimer:
-    """Inclusive wall time per source line of the files under ``TRACED_DIRS`` (sys.settrace)."""
-
-    def __init__(self):
-        self.times = defaultdict(float)
-        self.hits = defaultdict(int)
-
-    def _wanted(self, filename: str) -> bool:
-        return any(os.sep + d in filename for d in TRACED_DIRS)
-
-    def __call__(self, frame, event, arg):
-        if event != "call" or not self._wanted(frame.f_code.co_filename):
-            return None
-        state = {"line": None, "t": time.perf_counter()}
-        key = frame.f_code.co_filename
-
-        def local(frame, event, arg):
-            now = time.perf_counter()
-            if state["line"] is not None:
-                self.times[(key, state["line"])] += now - state["t"]
-                self.hits[(key, state["line"])] += 1
-            state["line"] = frame.f_lineno if event == "line" else None
-            state["t"] = time.perf_counter()
-            return local
-
-        return local
-
-
-def bench_lines(base, b, calls):
-    """The adaptive step at batch size ``b`` on realistic states: untraced and line by line."""
-    sp = spec(b, 6.0)
-    scns = [build_scenario(scenario_config(base, sp, draw_scenario(sp, i)), "adaptive", mode="sampled") for i in range(b)]
-    res = run_batch(scns, RATE_HZ, record=True)  # states at t = 5 s (after most fault onsets)
-    k = int(5.0 * RATE_HZ)
-    r = res.record
-    alive = np.isfinite(r["x"][k]).all(axis=-1)
-    x, c = r["y"][k][alive], r["c"][k][alive]
-    ref = RefSample(r["yd"][k][alive], r["yd_dot"][k][alive], r["yd_ddot"][k][alive])
-    ctrl = scns[0].controller
-    for _ in range(20):
-        ctrl.step(5.0, x, ref, c, 1e-3)
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        ctrl.step(5.0, x, ref, c, 1e-3)
-    plain_us = (time.perf_counter() - t0) / calls * 1e6
-    timer = LineTimer()
-    sys.settrace(timer)
-    try:
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            ctrl.step(5.0, x, ref, c, 1e-3)
-        traced_us = (time.perf_counter() - t0) / calls * 1e6
-    finally:
-        sys.settrace(None)
-    parts = _parts(ctrl, x, ref, c, calls)
-    rows = []
-    for (fname, line), total in sorted(timer.times.items(), key=lambda kv: -kv[1]):
-        rows.append({"file": os.path.relpath(fname, REPO), "line": line, "us_per_step": total / calls * 1e6,
-                     "hits_per_step": timer.hits[(fname, line)] / calls,
-                     "code": linecache.getline(fname, line).strip()})
-    return {"batch": int(alive.sum()), "plain_us": plain_us, "traced_us": traced_us, "rows": rows, "parts": parts}
-
-
-def _parts(ctrl, x, ref, c, calls):
-    """Untraced wall time of the pieces of the adaptive step (each called on its own).
-
-    Uses the controller's internal methods (heli_controller/adaptive.py); a piece whose
-    method no longer exists is left out.
-    """
-    from heli_controller.rbf import rbf_input
-    from heli_sim import dynamics
-
-    p = ctrl.params
-    phi = rbf_input(x, ref.yd, ref.yd_dot, ref.yd_ddot)
-    z1, z2, s, xi, theta_hat, eta_hat, kappa, h = ctrl._xi(x, ref, c)
-    pieces = [
-        ("step: rhs + Euler (base.py / adaptive.py step)", lambda: ctrl.step(5.0, x, ref, c, 1e-3)),
-        ("rhs (adaptive.py AdaptiveNNFTC.rhs)", lambda: ctrl.rhs(5.0, x, ref, c)),
-        ("_xi: eqs. (10), (6), (18)", lambda: ctrl._xi(x, ref, c)),
-        ("_errors: eq. (10) and the RBF layer", lambda: ctrl._errors(x, ref)),
-        ("rbf(phi): eq. (6) (rbf.py RBFNetwork.__call__)", lambda: ctrl.rbf(phi)),
-        ("rbf_input: phi = [X1, X2, yd, yd', yd''] (concatenate)", lambda: rbf_input(x, ref.yd, ref.yd_dot, ref.yd_ddot)),
-        ("dynamics.F(x) in eq. (18)", lambda: dynamics.F(x, p)),
-        ("_command_and_kappa_dot: eqs. (17), (21)", lambda: ctrl._command_and_kappa_dot(x, z2, xi, kappa)),
-        ("dynamics.matvec(dynamics.G_inv(x), v) in eq. (17)", lambda: dynamics.matvec(dynamics.G_inv(x, p), xi)),
-        ("_n: Nussbaum gain (nussbaum.py nussbaum_gain)", lambda: ctrl._n(kappa)),
-    ]
-    out = []
-    for name, fn in pieces:
-        try:
-            fn()
-        except (AttributeError, TypeError):
-            continue
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        out.append({"part": name, "us": (time.perf_counter() - t0) / calls * 1e6})
-    return out
-
-
 # ----------------------------------------------------------------------------- report
-def report(w, m, cfg_name, settings, single, batch, pool, goal, prof, lines):
+def report(w, m, cfg_name, settings, single, batch, pool, goal, prof):
     w(f"heli sweep throughput benchmark ({'--quick' if settings['quick'] else 'full'})\n")
     w("=" * 92 + "\n")
     w(f"machine : nproc={m['nproc']} (usable {m['usable_cpus']}), {m['cpu']}\n")
@@ -304,26 +195,18 @@ def report(w, m, cfg_name, settings, single, batch, pool, goal, prof, lines):
     w("   (reference, faults_setup: once per block of 500 samples; plant: RK4 physics substeps; "
       "checks: finiteness, bounds, freezing)\n\n")
 
-    w(f"adaptive controller step, B = {lines['batch']}, its pieces timed on their own (untraced, {settings['line_calls']} calls):\n")
-    for part in lines["parts"]:
-        w(f"   {part['us']:8.1f} us  {part['us'] / lines['plain_us'] * 100:4.0f}%  {part['part']}\n")
-    w("\n")
-    w(f"adaptive controller step, B = {lines['batch']}, line by line ({settings['line_calls']} calls): "
-      f"untraced {lines['plain_us']:.0f} us/step, traced {lines['traced_us']:.0f} us/step\n")
-    w(f"   {'us/step':>8} {'share':>6}  {'file:line':<34} code\n")
-    top = lines["rows"][: settings["line_rows"]]
-    for r in top:
-        share = r["us_per_step"] / lines["traced_us"] * 100
-        w(f"   {r['us_per_step']:8.1f} {share:5.0f}%  {r['file'] + ':' + str(r['line']):<34} {r['code'][:90]}\n")
-    w("   (inclusive: a line's time includes the functions it calls, which appear on their own lines too)\n")
     w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
 
 
 #: The measurement of :func:`against`, run in each tree with only the APIs both have.
 _CHILD = (
     "import time\n"
-    "from heli_2dof.campaign.engine import CampaignSpec, run_chunk\n"
-    "from heli_2dof.sim.config import load_config\n"
+    "try:\n"
+    "    from heli_2dof.campaign.engine import CampaignSpec, run_chunk\n"
+    "    from heli_2dof.sim.config import load_config\n"
+    "except ImportError:  # the flat layout of heli_2dof before its split into packages\n"
+    "    from heli_2dof.campaign import CampaignSpec, run_chunk\n"
+    "    from heli_2dof.config import load_config\n"
     f"FAULTS, REFERENCES, SEED, RATE = {FAULTS!r}, {REFERENCES!r}, {SEED!r}, {RATE_HZ!r}\n"
     "base = load_config('config/realtime.yaml')\n"
     "def spec(n, d):\n"
@@ -382,11 +265,11 @@ def main(argv=None) -> int:
     base, cfg_name = base_config()
     if args.quick:
         s = {"repeats": 2, "single_n": 2, "single_s": 2.0, "batch_s": 1.0, "pool_n": 200, "pool_s": 5.0,
-             "profile_b": 500, "profile_s": 1.0, "line_calls": 200, "goal_measured": False}
+             "profile_b": 500, "profile_s": 1.0, "goal_measured": False}
     else:
         s = {"repeats": 3, "single_n": 4, "single_s": 5.0, "batch_s": 3.0, "pool_n": GOAL["scenarios"],
-             "pool_s": GOAL["duration_s"], "profile_b": 500, "profile_s": 3.0, "line_calls": 500, "goal_measured": True}
-    s.update(quick=args.quick, line_rows=24)
+             "pool_s": GOAL["duration_s"], "profile_b": 500, "profile_s": 3.0, "goal_measured": True}
+    s.update(quick=args.quick)
     single = {c: [] for c in CONTROLLERS}
     batch = {c: {b: [] for b in BATCH_SIZES} for c in CONTROLLERS}
     pool = {c: [] for c in CONTROLLERS}
@@ -410,15 +293,14 @@ def main(argv=None) -> int:
         else:
             goal[c] = {"wall_s": GOAL["scenarios"] * GOAL["duration_s"] / pool[c]["throughput"], "measured": False}
     prof = {c: bench_profile(base, c, s["profile_b"], s["profile_s"], s["repeats"]) for c in CONTROLLERS}
-    lines = bench_lines(base, 500, s["line_calls"])
     m["loadavg_end"] = list(os.getloadavg())
     s["total_wall_s"] = time.perf_counter() - t_start
     out = sys.stderr if args.json == "-" else sys.stdout
-    report(out.write, m, cfg_name, s, single, batch, pool, goal, prof, lines)
+    report(out.write, m, cfg_name, s, single, batch, pool, goal, prof)
     if args.json:
         data = {"machine": m, "config": cfg_name, "settings": s, "single": single,
                 "batch": {c: {str(b): v for b, v in d.items()} for c, d in batch.items()},
-                "pool": pool, "goal": goal, "profile": prof, "adaptive_lines": lines}
+                "pool": pool, "goal": goal, "profile": prof}
         write_json(args.json, data, default=float)
     return 0
 
