@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from heli_controller.kernels import rhs_into, step_into
+from heli_controller.kernels import rhs_into, scratch_size, step_into
 from heli_faults.kernels import apply_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.jit import kernel
@@ -49,7 +49,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
     uf = np.empty(2)
     c_next = np.empty(nc)
     x_next = np.empty(4)
-    ws = np.empty(2 * int(P[19]) + 20 + 15 + max(nc, 1))
+    ws = np.empty(scratch_size(P, nc))
     ws_plant = np.empty(24)
     has_noise = noise.shape[0] > 0
     for k in range(k0, k1):
@@ -213,7 +213,7 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
     """
     n = y.shape[0]
     work = np.empty((5, 2))
-    ws = np.empty(2 * int(P[19]) + 20 + 15 + max(n - 4, 1))
+    ws = np.empty(scratch_size(P, n - 4))  # y = [x (4), c]
     K = np.empty((7, n))
     scale = np.empty(n)
     if state[3] == 0.0:

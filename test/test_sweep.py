@@ -346,7 +346,7 @@ def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
     out = tmp_path / "camp"
     p = subprocess.Popen(
         [sys.executable, "-m", "heli_2dof.cli.main", "sweep", "--config", str(PAPER), "--set", "adaptive_controller.lambda=0.1",
-         "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "40", "--seed", "1", "--duration", "20",
+         "--set", "plant_sim.physics_rate_hz=1000.0", "--scenarios", "1000", "--seed", "1", "--duration", "20",
          "--out", str(out), "--workers", "2", "--chunk", "2"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []

@@ -18,8 +18,20 @@ The maths is not written again: the controller is one object (its ``step`` broad
 the leading batch dimension), the plant is a :class:`~heli_sim.plant.Plant` whose
 :class:`~heli_sim.dynamics.Uncertainty` holds ``(B, 2)`` / ``(B,)`` arrays, references are
 the scenarios' own :class:`~heli_reference.references.Reference` objects evaluated on blocks
-of sample times, and faults are vectorised by :mod:`heli_faults.batch`.  A batch of one
-reproduces ``run_sampled`` to rounding (the tests check 1e-12).
+of sample times, and faults are vectorised by :mod:`heli_faults.batch`.
+
+Two paths.  When every scenario has a compiled form (:func:`heli_2dof.sim.compiled_loop.supports`:
+the library's controllers, integrators, faults and references) and neither ``record`` nor
+``profile`` is asked for, each row is one run of the compiled loop (``run_sampled`` itself),
+and only the metrics are batched: a batch of one is the single run, bit for bit.  Otherwise
+the rows are stepped together with the objects' vectorised numpy forms, which reproduce
+``run_sampled`` to rounding (the tests check 1e-12); ``record=True`` and ``profile=True``
+always take this path.  Measured with benchmarks/sweep.py (B = 1000, 3 s scenarios, adaptive):
+the compiled rows run the loop at about 0.9 us per sample, of which the controller's step is
+0.5 us, most of it the law's transcendental functions (7 RBF exponentials, the Nussbaum
+gain, the model's trigonometry), evaluated one sample at a time with the C library's scalar
+functions; the numpy rows evaluate them across the batch with numpy's SIMD loops but pay the
+interpreter at every step.
 
 A row that stops is frozen at its last in-bounds state, so nothing non-finite spreads to the
 other rows; stopped rows are dropped from the arrays at the next block boundary.
@@ -42,7 +54,8 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.sim.conventions import AXES, TRANSIENT_S
-from heli_2dof.sim.loop import Scenario, Trajectory
+from heli_2dof.sim import compiled_loop
+from heli_2dof.sim.loop import Scenario, Trajectory, run_sampled
 from heli_controller.base import RefSample
 from heli_faults.batch import BatchFaults
 from heli_sim.dynamics import Uncertainty
@@ -255,6 +268,81 @@ def _batch_plant(scenarios: Sequence[Scenario]) -> Plant:
     return replace(scenarios[0].plant, uncertainty=stacked, noise_std=None, meas_state=None)
 
 
+class _Metrics:
+    """The streamed metrics of :class:`BatchResult`, with the windows of
+    :func:`heli_2dof.analysis.metrics.metrics` on the bag's time axis ``t_bag``."""
+
+    def __init__(self, B: int, t_bag: np.ndarray, onset_s: np.ndarray, transient_s: float, tail_s: float,
+                 search_s: float, vlim_sat) -> None:
+        self.t_bag, self.onset_s, self.transient_s, self.search_s = t_bag, onset_s, transient_s, search_s
+        self.vlim_sat = vlim_sat
+        n = t_bag.size
+        self.t_tail = (t_bag[n - 1] - tail_s) if n else 0.0
+        self.samples = np.zeros(B, np.int64)
+        self.sq = {w: np.zeros((B, 2)) for w in ("pre", "post")}
+        self.mx = {w: np.full((B, 2), -np.inf) for w in ("pre", "post")}
+        self.cnt = {w: np.zeros(B, np.int64) for w in ("pre", "post")}
+        self.peak_u = np.full((B, 2), -np.inf)
+        self.sq_tail, self.cnt_tail = np.zeros((B, 2)), np.zeros(B, np.int64)
+        self.sat_cnt = np.zeros((B, 2), np.int64)
+        self.excursion = np.zeros((B, 2))
+        self.e_first = np.full((B, 2), np.nan)
+
+    def add(self, gid: np.ndarray, k0: int, ok: np.ndarray, y: np.ndarray, yd: np.ndarray, u: np.ndarray) -> None:
+        """Samples ``k0 .. k0 + m - 1`` of rows ``gid``: ``ok`` ``(m, b)`` recorded, outputs
+        ``y``, references ``yd`` and commands ``u`` ``(m, b, 2)``."""
+        m = ok.shape[0]
+        tbag = self.t_bag[k0:k0 + m][:, None]
+        e = np.rad2deg(y - yd)  # e = y - yd (Z1, eq. 10), deg
+        a = np.abs(e)
+        on = self.onset_s[gid][None, :]
+        windows = {"pre": ok & (tbag >= self.transient_s) & (tbag < on), "post": ok & (tbag >= on)}
+        for w, msk in windows.items():
+            m3 = msk[..., None]
+            self.sq[w][gid] += np.where(m3, e * e, 0.0).sum(axis=0)
+            self.mx[w][gid] = np.maximum(self.mx[w][gid], np.where(m3, a, -np.inf).max(axis=0))
+            self.cnt[w][gid] += msk.sum(axis=0)
+        self.peak_u[gid] = np.maximum(self.peak_u[gid], np.where(ok[..., None], np.abs(u), -np.inf).max(axis=0))
+        # the rig campaigns' metrics: last tail_s, saturated fraction, search excursion
+        tail = (ok & (tbag >= self.t_tail))[..., None]
+        self.sq_tail[gid] += np.where(tail, e * e, 0.0).sum(axis=0)
+        self.cnt_tail[gid] += tail[..., 0].sum(axis=0)
+        if self.vlim_sat is not None:
+            self.sat_cnt[gid] += (ok[..., None] & (np.abs(u) >= np.asarray(self.vlim_sat))).sum(axis=0)
+        if k0 == 0 and m:
+            self.e_first[gid] = a[0]
+        early = (ok & (tbag < self.search_s))[..., None]
+        self.excursion[gid] = np.maximum(self.excursion[gid],
+                                         np.where(early, a - self.e_first[gid][None], 0.0).max(axis=0))
+        self.samples[gid] += ok.sum(axis=0)
+
+    def result(self, status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec, prof) -> BatchResult:
+        samples, cnt, sq, t_bag = self.samples, self.cnt, self.sq, self.t_bag
+
+        def rms(w: str) -> np.ndarray:
+            nw = cnt[w][:, None]
+            return np.where(nw > 0, np.sqrt(sq[w] / np.maximum(nw, 1)), np.nan)
+
+        def finite_max(v: np.ndarray) -> np.ndarray:
+            return np.where(np.isfinite(v), v, np.nan)
+
+        last = np.maximum(samples - 1, 0)
+        duration = np.where(samples > 0, t_bag[np.minimum(last, n - 1)] if n else 0.0, np.nan)
+        onset_rec = np.where(onset_k < samples, onset_s, np.nan)  # a fault sample must be recorded
+        B = samples.size
+        return BatchResult(
+            status=status, stopped_at_s=stopped, samples=samples, duration_s=duration, onset_s=onset_rec,
+            rms_pre_deg=rms("pre"), rms_post_deg=rms("post"), max_pre_deg=finite_max(self.mx["pre"]),
+            max_post_deg=finite_max(self.mx["post"]), samples_pre=cnt["pre"], samples_post=cnt["post"],
+            peak_u_v=finite_max(self.peak_u), rms_tail_deg=np.where(self.cnt_tail[:, None] > 0, np.sqrt(
+                self.sq_tail / np.maximum(self.cnt_tail, 1)[:, None]), np.nan),
+            sat_frac=(self.sat_cnt / np.maximum(samples, 1)[:, None]) if self.vlim_sat is not None
+            else np.full((B, 2), np.nan),
+            excursion_deg=np.where(samples[:, None] > 0, self.excursion, np.nan), rate_hz=rate_hz,
+            controller=ctrl.name, state_names=tuple(ctrl.state_names), record=rec, profile=prof,
+        )
+
+
 def run_batch(
     scenarios: Sequence[Scenario],
     rate_hz: float,
@@ -297,28 +385,35 @@ def run_batch(
     for s in scenarios:
         s.faults.reset()
     faults = BatchFaults([s.faults for s in scenarios])
+    onset_k = faults.onset_index(t_all)
+    onset_s = np.where(onset_k < n, t_bag[np.minimum(onset_k, n - 1)], np.inf) if n else np.full(B, np.inf)
+
+    status = np.zeros(B, np.int64)
+    stopped = np.full(B, np.nan)
+    met = _Metrics(B, t_bag, onset_s, transient_s, tail_s, search_s, plant0.voltage_limit_v)
+    if not record and not profile and all(compiled_loop.supports(s) for s in scenarios):
+        # Each row is a single run of the compiled loop (heli_sim.closed_loop): the same
+        # operations as the rows below, at about twice their speed, and a batch of one is
+        # the single run itself.
+        for i, scn in enumerate(scenarios):
+            traj = run_sampled(scn, rate_hz, substeps)
+            if traj.status == "interrupted":
+                raise KeyboardInterrupt
+            k = traj.t.size
+            if traj.status == "state_bounds":
+                status[i], stopped[i] = _BOUNDS, t_all[k - 1] + h
+            elif traj.status == "non_finite":
+                status[i], stopped[i] = _NON_FINITE, t_all[k]
+            if k:
+                met.add(np.array([i]), 0, np.ones((k, 1), bool), traj.y[:, None, :2], traj.yd[:, None],
+                        traj.u[:, None])
+        return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, None, None)
     noise_std = plant0.noise_std
     rows = _Rows(
         idx=np.arange(B), x=np.array([s.plant.x0 for s in scenarios], dtype=float),
         c=ctrl.initial_state((B,)), plant=_batch_plant(scenarios), faults=faults,
         ref_group=np.array(groups), rngs=[np.random.default_rng(s.plant.seed) for s in scenarios] if noise_std is not None else [],
     )
-    onset_k = faults.onset_index(t_all)
-    onset_s = np.where(onset_k < n, t_bag[np.minimum(onset_k, n - 1)], np.inf) if n else np.full(B, np.inf)
-
-    status = np.zeros(B, np.int64)
-    stopped = np.full(B, np.nan)
-    samples = np.zeros(B, np.int64)
-    sq = {w: np.zeros((B, 2)) for w in ("pre", "post")}
-    mx = {w: np.full((B, 2), -np.inf) for w in ("pre", "post")}
-    cnt = {w: np.zeros(B, np.int64) for w in ("pre", "post")}
-    peak_u = np.full((B, 2), -np.inf)
-    sq_tail, cnt_tail = np.zeros((B, 2)), np.zeros(B, np.int64)
-    sat_cnt = np.zeros((B, 2), np.int64)
-    excursion = np.zeros((B, 2))
-    e_first = np.full((B, 2), np.nan)
-    t_tail = (t_bag[n - 1] - tail_s) if n else 0.0
-    vlim_sat = plant0.voltage_limit_v
     rec = None
     if record:
         rec = {"t": t_all.copy(), "x": np.full((n, B, 4), np.nan), "y": np.full((n, B, 4), np.nan),
@@ -406,30 +501,7 @@ def run_batch(
                     tm["measure"] += a1 - a0; tm["controller"] += a2 - a1; tm["faults"] += a3 - a2
                     tm["plant"] += a4 - a3; tm["checks"] += a5 - a4
             t3 = clock()
-            # metrics of the block (analysis.metrics windows, on the bag's time axis)
-            gid = rows.idx
-            tbag = t_bag[k0:k0 + m][:, None]
-            e = np.rad2deg(y_buf - yd)  # e = y - yd (Z1, eq. 10), deg
-            a = np.abs(e)
-            on = onset_s[gid][None, :]
-            windows = {"pre": ok & (tbag >= transient_s) & (tbag < on), "post": ok & (tbag >= on)}
-            for w, msk in windows.items():
-                m3 = msk[..., None]
-                sq[w][gid] += np.where(m3, e * e, 0.0).sum(axis=0)
-                mx[w][gid] = np.maximum(mx[w][gid], np.where(m3, a, -np.inf).max(axis=0))
-                cnt[w][gid] += msk.sum(axis=0)
-            peak_u[gid] = np.maximum(peak_u[gid], np.where(ok[..., None], np.abs(u_buf), -np.inf).max(axis=0))
-            # the rig campaigns' metrics: last tail_s, saturated fraction, search excursion
-            tail = (ok & (tbag >= t_tail))[..., None]
-            sq_tail[gid] += np.where(tail, e * e, 0.0).sum(axis=0)
-            cnt_tail[gid] += tail[..., 0].sum(axis=0)
-            if vlim_sat is not None:
-                sat_cnt[gid] += (ok[..., None] & (np.abs(u_buf) >= np.asarray(vlim_sat))).sum(axis=0)
-            if k0 == 0 and m:
-                e_first[gid] = a[0]
-            early = (ok & (tbag < search_s))[..., None]
-            excursion[gid] = np.maximum(excursion[gid], np.where(early, a - e_first[gid][None], 0.0).max(axis=0))
-            samples[gid] += ok.sum(axis=0)
+            met.add(rows.idx, k0, ok, y_buf, yd, u_buf)
             rows.x, rows.c = x, c
             if not alive.all():
                 rows = rows.take(alive)
@@ -441,23 +513,4 @@ def run_batch(
                     prof[key] += v
                 prof["metrics"] += t4 - t3
 
-    def rms(w: str) -> np.ndarray:
-        nw = cnt[w][:, None]
-        return np.where(nw > 0, np.sqrt(sq[w] / np.maximum(nw, 1)), np.nan)
-
-    def finite_max(v: np.ndarray) -> np.ndarray:
-        return np.where(np.isfinite(v), v, np.nan)
-
-    last = np.maximum(samples - 1, 0)
-    duration = np.where(samples > 0, t_bag[np.minimum(last, n - 1)] if n else 0.0, np.nan)
-    onset_rec = np.where(onset_k < samples, onset_s, np.nan)  # a fault sample must be recorded
-    return BatchResult(
-        status=status, stopped_at_s=stopped, samples=samples, duration_s=duration, onset_s=onset_rec,
-        rms_pre_deg=rms("pre"), rms_post_deg=rms("post"), max_pre_deg=finite_max(mx["pre"]),
-        max_post_deg=finite_max(mx["post"]), samples_pre=cnt["pre"], samples_post=cnt["post"],
-        peak_u_v=finite_max(peak_u), rms_tail_deg=np.where(cnt_tail[:, None] > 0, np.sqrt(
-            sq_tail / np.maximum(cnt_tail, 1)[:, None]), np.nan),
-        sat_frac=(sat_cnt / np.maximum(samples, 1)[:, None]) if vlim_sat is not None else np.full((B, 2), np.nan),
-        excursion_deg=np.where(samples[:, None] > 0, excursion, np.nan), rate_hz=rate_hz, controller=ctrl.name,
-        state_names=tuple(ctrl.state_names), record=rec, profile=prof,
-    )
+    return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec, prof)

@@ -47,7 +47,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     sim_kernels.init_measurement_into(counts, x, m)
     method = plant.method_code()
     status, message, k, code = "completed", "", 0, closed_loop.RUNNING
-    every = max(1, n // 100)
+    every = max(1, n // 100) if progress is not None else max(n, 1)  # blocks only to show progress
     try:
         while k < n:
             k1 = min(n, k + every)
