@@ -54,7 +54,7 @@ adaptive_controller:
     k1: [5.0, 5.0]              # realtime.yaml 25: errors the amplifiers can remove
     k2: [30.0, 30.0]            # realtime.yaml 45: a loop that stays stable with estimated rates
     lambda: 0.1
-    sigma: 1.0e-4
+    sigma: 0.1                  # realtime.yaml 1e-4: the leakage that keeps theta_hat from drifting on the rate noise
     gamma: 2.0
     gamma1: [100.0, 100.0]      # the fault estimate (integral action); 500 winds up on the search
     sigma1: 1.0e-4
@@ -77,7 +77,7 @@ adaptive_controller:
     anti_windup: false          # freezing kappa would stop the search while it saturates
     anti_windup_aux: true       # auxiliary system: the laws see Z2 - zeta; eta_hat, theta_hat frozen when clipped
     governor_bandwidth: 8.0     # reference governor from the measured state ...
-    governor_rate_max: [60.0, 90.0]     # ... with rate [deg/s] ...
+    governor_rate_max: [60.0, 120.0]    # ... with rate [deg/s] ...
     governor_accel_max: [600.0, 300.0]  # ... and acceleration [deg/s^2] limits the motors can follow
     kappa_max: 12.566370614359172   # 4 pi: a bounded search (never reached on the campaigns, measured)
     kappa_monotone: true        # the search only moves on: no sliding across a zero of N
