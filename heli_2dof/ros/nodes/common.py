@@ -455,7 +455,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         for node in nodes:
             executor.add_node(node)
         # One slice runs every callback due within SPIN_POLL_S, then the flag is checked: a
-        # call per callback (spin_once and rclpy.ok()) cost a fifth of the loop's CPU at 1 kHz.
+        # call per callback (spin_once and rclpy.ok()) cost a tenth of the loop's CPU at 1 kHz.
         slice_end = Future()  # never completed: the slice ends at its timeout
         while not stop and rclpy.ok():
             executor.spin_until_future_complete(slice_end, timeout_sec=SPIN_POLL_S)
