@@ -433,10 +433,11 @@ def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
     return u, c_next, ok
 
 
-@kernel
+@inline_kernel
 def step_checked_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
-    """:func:`step_into`, then whether ``u`` and ``c_next`` are all finite (the node's
-    guarded step, heli_controller.base.BoundStep: no allocation and no array returned)."""
+    """:func:`step_into`, then whether ``u`` and ``c_next`` are all finite: the guarded step
+    of the node (heli_controller.base.BoundStep: no allocation and no array returned) and of
+    the compiled loop (heli_sim.closed_loop.run_block)."""
     step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     ok = np.isfinite(u[0]) and np.isfinite(u[1])
     for i in range(c_next.shape[0]):

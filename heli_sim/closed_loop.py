@@ -6,7 +6,7 @@
 1. ``y_k``: the state, quantised (:func:`heli_sim.kernels.quantize_into`), its rates
    estimated from the angles if the plant says so (:func:`heli_sim.kernels.estimate_rates_into`,
    state ``m``), and plus the pre-drawn noise ``noise[k] * noise_std``;
-2. ``u_k, c_{k+1}``: :func:`heli_controller.kernels.step_into` with the reference of sample k;
+2. ``u_k, c_{k+1}``: :func:`heli_controller.kernels.step_checked_into` with the reference of sample k;
    a non-finite result stops the run (sample k not recorded);
 3. ``u_f,k``: :func:`heli_faults.kernels.apply_into`;
 4. ``x_{k+1}``: :func:`heli_sim.kernels.advance_into` of the saturated voltage, with the
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from heli_controller.kernels import rhs_into, scratch_size, step_into
+from heli_controller.kernels import rhs_into, scratch_size, step_checked_into
 from heli_faults.kernels import apply_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.jit import kernel
@@ -61,11 +61,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         if has_noise:
             for i in range(4):
                 y[i] = y[i] + noise[k, i] * noise_std[i]
-        step_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws)
-        ok = math.isfinite(u[0]) and math.isfinite(u[1])
-        for i in range(nc):
-            ok = ok and math.isfinite(c_next[i])
-        if not ok:
+        if not step_checked_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
         apply_into(faults, latch, t, u[0], u[1], uf)
         for i in range(4):
