@@ -390,7 +390,7 @@ class _AdaptiveBase(Controller):
 
     def _diagnostic_sources(self, theta: int) -> tuple[tuple[str, int], ...]:
         """theta_hat (at ``theta``), eta_hat, kappa and N(kappa), Psi^T Psi, Z1, Z2
-        (heli_controller.base.diagnostic_layout; the terms of heli_controller.kernels)."""
+        (offsets heli_controller.base.DIAG_*; the terms of heli_controller.kernels)."""
         C, T = DIAG_C, DIAG_TERMS
         e, k = C + self._eta_slice.start, C + self._kappa_slice.start
         out = [("theta_hat", theta), ("eta_hat_pitch", e), ("eta_hat_yaw", e + 1)]

@@ -15,6 +15,7 @@ dimensions: ``x`` ``(..., 4)``, reference fields ``(..., 2)``, ``c`` ``(..., n_s
 
 from __future__ import annotations
 
+import functools
 import weakref
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -84,7 +85,7 @@ class Controller(ABC):
         return {name: float(v) for name, v in zip(names, values[0])}
 
     #: The compiled controllers' diagnostics: ``((name, index), ...)`` into the vector
-    #: ``[u (2), terms (kernels.N_TERMS), c (n_states), extra (1)]`` (:func:`diagnostic_layout`);
+    #: ``[u (2), terms (kernels.N_TERMS), c (n_states), extra (1)]`` (the offsets ``DIAG_*``);
     #: None: the controller states.
     diagnostic_sources: tuple[tuple[str, int], ...] | None = None
 
@@ -102,8 +103,8 @@ class Controller(ABC):
             c = np.asarray(c, dtype=float).reshape(-1, self.n_states)
             return list(self.state_names), c
         u, T, C = kernel_terms(self, x, ref, c)
-        names, index = diagnostic_layout(self)
-        return list(names), np.concatenate([u, T, C, self.diagnostic_extra(C)[:, None]], axis=1)[:, index]
+        return list(diagnostic_names(self)), np.concatenate([u, T, C, self.diagnostic_extra(C)[:, None]],
+                                                            axis=1)[:, _layout(self.diagnostic_sources)[1]]
 
     def set_gains(self, **gains) -> None:
         """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
@@ -178,10 +179,20 @@ def kernel_terms(ctrl: Controller, x, ref: RefSample, c) -> tuple[np.ndarray, np
 DIAG_U, DIAG_TERMS, DIAG_C = 0, 2, 2 + kernels.N_TERMS
 
 
-def diagnostic_layout(ctrl: Controller) -> tuple[tuple[str, ...], np.ndarray]:
-    """``(names, index)`` of the controller's diagnostics (:attr:`Controller.diagnostic_sources`)."""
-    sources = ctrl.diagnostic_sources
-    return tuple(n for n, _ in sources), np.array([i for _, i in sources], dtype=np.intp)
+@functools.lru_cache(maxsize=64)
+def _layout(sources: tuple[tuple[str, int], ...]) -> tuple[tuple[str, ...], np.ndarray]:
+    """``(names, index)`` of :attr:`Controller.diagnostic_sources`, built once per layout
+    (:func:`diagnostic_values` runs every sample in the controller node)."""
+    index = np.array([i for _, i in sources], dtype=np.intp)
+    index.flags.writeable = False  # shared by every caller
+    return tuple(n for n, _ in sources), index
+
+
+def diagnostic_names(ctrl: Controller) -> tuple[str, ...]:
+    """The names of :meth:`Controller.diagnostics_rows` (and of :func:`diagnostic_values`)."""
+    if ctrl.diagnostic_sources is None:
+        return tuple(ctrl.state_names)
+    return _layout(ctrl.diagnostic_sources)[0]
 
 
 def diagnostic_values(ctrl: Controller, x: np.ndarray, ref: RefSample, c: np.ndarray) -> np.ndarray:
@@ -193,7 +204,7 @@ def diagnostic_values(ctrl: Controller, x: np.ndarray, ref: RefSample, c: np.nda
     kind, P, A1, A2 = ctrl.kernel_args()
     u, T = kernels.terms(kind, P, A1, A2, _f64(x), _f64(ref.yd), _f64(ref.yd_dot), _f64(ref.yd_ddot), _f64(c))
     C = np.asarray(c, dtype=float).reshape(1, -1)
-    return np.concatenate((u, T, C[0], ctrl.diagnostic_extra(C)))[diagnostic_layout(ctrl)[1]]
+    return np.concatenate((u, T, C[0], ctrl.diagnostic_extra(C)))[_layout(ctrl.diagnostic_sources)[1]]
 
 
 def warm_up(ctrl: Controller, h: float = 1e-3) -> None:

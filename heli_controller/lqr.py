@@ -478,7 +478,7 @@ class PaperLQR(Controller):
     def step(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float):
         return kernel_step(self, x, ref, c, h)
 
-    #: e, u_ff and u (heli_controller.base.diagnostic_layout)
+    #: e, u_ff and u (offsets heli_controller.base.DIAG_*)
     diagnostic_sources = (("e_theta", DIAG_TERMS), ("e_psi", DIAG_TERMS + 1), ("u_ff_pitch", DIAG_TERMS + 7),
                           ("u_ff_yaw", DIAG_TERMS + 8), ("u_pitch", DIAG_U), ("u_yaw", DIAG_U + 1))
 
@@ -658,7 +658,7 @@ class QuanserLQRI(Controller):
         return kernel_step(self, x, ref, c, h)
 
     #: e, the integrals, u_ff, the integral action, the windup flags and u
-    #: (heli_controller.base.diagnostic_layout)
+    #: (offsets heli_controller.base.DIAG_*)
     diagnostic_sources = tuple(zip(
         ("e_theta", "e_psi", "int_e_theta", "int_e_psi", "u_ff_pitch", "u_ff_yaw", "u_i_pitch", "u_i_yaw",
          "windup_pitch", "windup_yaw", "u_pitch", "u_yaw"),

@@ -183,7 +183,7 @@ def test_the_kernel_cache_is_keyed_by_the_core_sources(tmp_path):
 def test_one_sample_diagnostics_equal_the_rows(controller, shared_kappa):
     """diagnostic_values (the controller node's /heli/controller_state, one sample) equals a
     row of diagnostics_rows (heli sim's record of the same signals), bit for bit."""
-    from heli_controller.base import diagnostic_layout, diagnostic_values
+    from heli_controller.base import diagnostic_names, diagnostic_values
 
     if shared_kappa and controller not in ("adaptive", "conventional"):
         pytest.skip("the Nussbaum option is the adaptive laws'")
@@ -194,7 +194,7 @@ def test_one_sample_diagnostics_equal_the_rows(controller, shared_kappa):
     ref = RefSample(*(rng.normal(0.0, 0.2, (n, 2)) for _ in range(3)))
     c = rng.normal(0.0, 0.5, (n, ctrl.n_states))
     names, rows = ctrl.diagnostics_rows(0.0, x, ref, c)
-    assert tuple(names) == diagnostic_layout(ctrl)[0] and rows.shape == (n, len(names))
+    assert tuple(names) == diagnostic_names(ctrl) and rows.shape == (n, len(names))
     assert ("kappa" in names) == shared_kappa or controller not in ("adaptive", "conventional")
     for k in range(n):
         one = diagnostic_values(ctrl, x[k], RefSample(ref.yd[k], ref.yd_dot[k], ref.yd_ddot[k]), c[k])

@@ -77,7 +77,7 @@ from heli_2dof.ros.nodes.common import (
 from heli_2dof.sim.scenario import build_controller
 from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
-from heli_controller.base import BoundStep, Controller, RefSample, diagnostic_layout, diagnostic_values, warm_up
+from heli_controller.base import BoundStep, Controller, RefSample, diagnostic_names, diagnostic_values, warm_up
 
 #: Wall period of the timeout watchdog.
 WATCHDOG_PERIOD_S = 0.1
@@ -380,8 +380,7 @@ class ControllerNode(SchemaNode):
         if not np.isfinite(values).all():
             return
         if self._diag_msg is None:
-            names = diagnostic_layout(self.ctrl)[0] if self.ctrl.diagnostic_sources else self.ctrl.state_names
-            self._diag_msg = m.named_values(ns, dict(zip(names, values.tolist())))
+            self._diag_msg = m.named_values(ns, dict(zip(diagnostic_names(self.ctrl), values.tolist())))
             # the message's own float64 array, refilled in place each sample
             self._diag_values = np.frombuffer(self._diag_msg.position, dtype=float)
         else:
