@@ -375,13 +375,6 @@ def run_batch(
     t_all = grid.times()  # as run_sampled
     t_bag = ns_all / 1e9  # the time axis of a recorded bag (heli_2dof.analysis.metrics.load_run)
 
-    refs, groups, keys = [], [], {}
-    for s in scenarios:
-        key = _value_key(s.reference)
-        if key not in keys:
-            keys[key] = len(refs)
-            refs.append(s.reference)
-        groups.append(keys[key])
     for s in scenarios:
         s.faults.reset()
     faults = BatchFaults([s.faults for s in scenarios])
@@ -393,8 +386,8 @@ def run_batch(
     met = _Metrics(B, t_bag, onset_s, transient_s, tail_s, search_s, plant0.voltage_limit_v)
     if not record and not profile and all(compiled_loop.supports(s) for s in scenarios):
         # Each row is a single run of the compiled loop (heli_sim.closed_loop): the same
-        # operations as the rows below, at about twice their speed, and a batch of one is
-        # the single run itself.
+        # operations as the rows below, faster (1.64x the numpy engine of 8d7d097^ on 20 s
+        # scenarios, benchmarks/sweep.py --against), and a batch of one is the single run.
         for i, scn in enumerate(scenarios):
             traj = run_sampled(scn, rate_hz, substeps)
             if traj.status == "interrupted":
@@ -408,6 +401,13 @@ def run_batch(
                 met.add(np.array([i]), 0, np.ones((k, 1), bool), traj.y[:, None, :2], traj.yd[:, None],
                         traj.u[:, None])
         return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, None, None)
+    refs, groups, keys = [], [], {}
+    for s in scenarios:
+        key = _value_key(s.reference)
+        if key not in keys:
+            keys[key] = len(refs)
+            refs.append(s.reference)
+        groups.append(keys[key])
     noise_std = plant0.noise_std
     rows = _Rows(
         idx=np.arange(B), x=np.array([s.plant.x0 for s in scenarios], dtype=float),
