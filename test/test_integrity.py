@@ -725,6 +725,42 @@ def test_ctrl_c_early_in_a_sweep_is_a_clean_message(tmp_path, delay_s):
     assert "Traceback" not in err and "interrupted" in err, err[-2000:]
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the ignored interrupt
+def test_a_ctrl_c_lost_in_a_c_callback_is_raised_again_and_stops_the_campaign():
+    """Loss: a Ctrl-C 0.7 s into a loaded ``heli sweep`` was raised inside llvmlite's ctypes
+    callback while numba loaded its cached kernels; Python printed "Exception ignored on
+    calling ctypes callback function" and the sweep ran on for good.  heli_common.interrupts
+    remembers it, and the campaign raises it again at its next finished chunk."""
+    import ctypes
+    import signal
+
+    from heli_2dof.campaign.engine import CampaignSpec, run_campaign
+    from heli_2dof.sim.config import load_config
+    from heli_common import interrupts
+
+    previous = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        interrupts.install()
+
+        @ctypes.CFUNCTYPE(None)
+        def callback():
+            signal.raise_signal(signal.SIGINT)  # raised in here, then ignored by ctypes
+
+        callback()  # nothing propagates: the interrupt would be lost
+        assert interrupts.pending()
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.check()
+        spec = CampaignSpec(4, 0, 1000.0, 0.2, faults=("paper_bias",), onset_s=(0.1, 0.15))
+        result = run_campaign(load_config(REALTIME), spec, ("lqr_i",), workers=1, chunk=1)
+        assert result.interrupted and not result.done["lqr_i"].any()  # stopped before its first chunk
+        assert not interrupts.pending()  # taken by the campaign
+        interrupts.check()
+    finally:
+        interrupts.taken()
+        signal.signal(signal.SIGINT, previous)
+
+
 # ----------------------------------------------------------------------------- trusted sources
 def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100):
     """A lockstep `heli run` on this worker's domain, once the plant has stepped ``samples``."""

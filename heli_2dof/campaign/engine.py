@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.sim.config import Config, node_keys
+from heli_common import interrupts
 from heli_common.errors import HeliError, HeliInputError, HeliRunError
 from heli_common.validate import as_float, as_int
 from heli_faults.faults import ACTUATORS
@@ -417,6 +418,7 @@ def _env(**values: str) -> Iterator[None]:
 
 def _run_inline(tasks: Iterable[tuple]) -> Iterator[tuple[tuple, dict]]:
     for t in tasks:
+        interrupts.check()
         try:
             res = _task(t)
         except HeliInputError:
@@ -466,6 +468,7 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
         fill()
         while futures:
             done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+            interrupts.check()  # a Ctrl-C lost where Python could not raise it (heli_common.interrupts)
             for fut in done:
                 task = futures.pop(fut)
                 try:
@@ -667,6 +670,7 @@ def run_campaign(
             on_start()
         with contextlib.closing(it):
             for (ctrl, _), out in it:
+                interrupts.check()
                 idx = out.pop("index")
                 result.chunk_wall_s.append(float(out.pop("wall_s")))
                 result._grow(int(idx.max()) + 1)
@@ -683,6 +687,7 @@ def run_campaign(
                 if progress is not None:
                     progress(simulated)
     except KeyboardInterrupt:
+        interrupts.taken()
         result.interrupted = True
     except HeliError:  # bad input, or a chunk's failure, already one line naming the chunk
         raise

@@ -247,6 +247,9 @@ def _ignore_interrupts() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from heli_common import interrupts
+
+    interrupts.install()  # a Ctrl-C that Python could not raise where it came is not lost
     try:
         args = build_parser().parse_args(argv)  # imports the subcommands' modules
     except KeyboardInterrupt:
@@ -256,7 +259,10 @@ def main(argv: list[str] | None = None) -> int:
         "sim": cmd_sim, "run": cmd_run, "analyze": cmd_analyze, "paper": cmd_paper,
     }[args.command]
     try:
-        return handler(args)
+        code = handler(args)
+        if interrupts.pending():  # interrupted, and the interrupt was lost on the way
+            raise KeyboardInterrupt
+        return code
     except HeliInputError as exc:
         print(f"heli {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -265,6 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
     except KeyboardInterrupt:
         _ignore_interrupts()
+        interrupts.taken()
         print(f"heli {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `heli bag info BAG | head`: the reader left; not an error of ours

@@ -32,6 +32,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from heli_common import interrupts
 from heli_common.errors import HeliInputError
 
 #: Files and folders that ``heli sweep`` writes in --out (``--overwrite`` replaces only these).
@@ -149,10 +150,12 @@ def _rerun_worst(base, result, out: Path) -> tuple[list[dict[str, Any]], bool]:
         bag = out / "worst" / ctrl / f"{fault}_{i:06d}"
         cfg = scenario_config(base, result.spec, result.draws[i])
         try:
+            interrupts.check()
             traj, am = simulate_to_bag(cfg, ctrl, mode="sampled", bag=bag, overwrite=True,
                                        label=f"worst {ctrl} {fault} #{i}",
                                        extra={"sweep_seed": str(result.spec.seed), "sweep_index": str(i)})
         except KeyboardInterrupt:
+            interrupts.taken()
             shutil.rmtree(bag, ignore_errors=True)  # the half-done re-run
             return records, True
         except Exception as exc:  # noqa: BLE001 - one failed re-run must not lose the others (or the summary)

@@ -1,0 +1,46 @@
+"""A Ctrl-C that is never lost.
+
+Python turns SIGINT into a ``KeyboardInterrupt`` raised wherever the main thread happens to
+be.  Where that is inside a callback that C code calls (a ctypes callback of llvmlite while
+numba loads its cached kernels, a finaliser, a weakref callback), the interpreter prints
+"Exception ignored ..." and goes on: the interrupt is gone.  One ``heli sweep`` interrupted
+0.7 s after start, on a loaded machine, ran on this way for good.
+
+:func:`install` replaces Python's handler with one that also remembers the interrupt.  A
+long-running loop calls :func:`check` at its safe points (the campaign, once per finished
+chunk), which raises the interrupt again if nothing has taken it, and whoever handles a
+``KeyboardInterrupt`` calls :func:`taken`.
+"""
+
+from __future__ import annotations
+
+import signal
+
+_pending = [False]
+
+
+def _on_sigint(signum, frame) -> None:
+    _pending[0] = True
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """Remember every SIGINT (in the main thread, while Python's own handler is in place)."""
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)
+
+
+def pending() -> bool:
+    """A SIGINT came that no handler has taken yet."""
+    return _pending[0]
+
+
+def check() -> None:
+    """Raise ``KeyboardInterrupt`` again if a SIGINT came and was lost on the way."""
+    if _pending[0]:
+        raise KeyboardInterrupt
+
+
+def taken() -> None:
+    """The interrupt has been handled: :func:`check` no longer raises it."""
+    _pending[0] = False
