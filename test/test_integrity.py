@@ -447,6 +447,53 @@ def test_recorder_is_ready_only_when_matched_on_every_recorded_loop_topic(ros_ar
         node.destroy_node()
 
 
+def test_the_start_waits_until_every_writer_has_matched_the_graphs_subscribers(ros_args):
+    """Loss: a lockstep bag lacked /heli/controller_state at t = 0 (1999 of 2000) on a loaded
+    machine.  The recorder's reader had matched the controller's writer, but matching is not
+    symmetric and the writer had not matched the reader yet.  Each writer of the loop now
+    answers ``~/matched`` and heli run's start-up waits until it covers every subscription
+    of the graph's nodes on its topic."""
+    import json
+
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import Supervisor
+    from heli_2dof.ros.nodes.common import QOS_OUT, QOS_RECORD, serve_matched
+    from test.test_nodes import poll
+
+    ros_args("lqr_controller", {})
+    writer = rclpy.create_node("lqr_controller")
+    recorder = rclpy.create_node("recorder")
+    sup = Supervisor.__new__(Supervisor)  # its checks, on this process's context
+    sup.node, sup.ctrl_node = rclpy.create_node("heli_run_supervisor"), "lqr_controller"
+    try:
+        assert set(sup.writers()["lqr_controller"]) == {tp.VOLTAGE_CMD, tp.CONTROLLER_STATE}
+        pub = writer.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
+        serve_matched(writer, pub, None)
+
+        def answer() -> str:
+            reply = writer._matched_srv.callback(Trigger.Request(), Trigger.Response())
+            assert reply.success
+            return reply.message
+
+        assert json.loads(answer()) == {tp.CONTROLLER_STATE: 0}
+        assert sup._unmatched("lqr_controller", answer()) == ""  # no subscriber in the graph yet
+        recorder.create_subscription(JointState, tp.CONTROLLER_STATE, lambda _msg: None, QOS_RECORD)
+        poll(lambda: sup.node.get_subscriptions_info_by_topic(tp.CONTROLLER_STATE), 30,
+             "the recorder's subscription to be discovered")
+        # the writer's side not matched yet: what the start waits for, named
+        assert sup._unmatched("lqr_controller", json.dumps({tp.CONTROLLER_STATE: 0})) == \
+            f"{tp.CONTROLLER_STATE}: 0 of 1 subscriptions matched"
+        poll(lambda: sup._unmatched("lqr_controller", answer()) == "", 30, "the writer to match the recorder")
+        assert json.loads(answer()) == {tp.CONTROLLER_STATE: 1}
+    finally:
+        for n in (sup.node, recorder, writer):
+            n.destroy_node()
+
+
 def test_rejections_are_counted_each_and_logged_once_per_throttle_period(ros_args):
     """Flood: every rejected message called rclpy's throttled logger, which costs about
     230 us even when it prints nothing; the guard now throttles before calling it."""

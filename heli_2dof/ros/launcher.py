@@ -382,14 +382,40 @@ class Supervisor:
         return "; ".join(dict.fromkeys(found))
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
-        """Wait until the recorder is matched on every loop topic (``/recorder/ready``), then
-        call ``/plant_sim/start`` until the plant says its endpoints have matched."""
+        """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
+        every writer of the loop has matched every subscriber of the graph on its topic
+        (``/<node>/matched``, :func:`heli_2dof.ros.nodes.common.serve_matched`), then call
+        ``/plant_sim/start`` until the plant says its endpoints have matched."""
         deadline = time.monotonic() + timeout
         self._trigger("/recorder/ready", "the recorder is not ready", deadline)
+        for name in self.writers():
+            self._trigger(f"/{name}/matched", f"{name} has not matched every subscriber", deadline,
+                          accept=lambda message, name=name: self._unmatched(name, message))
         self._trigger("/plant_sim/start", "plant_sim did not start", deadline)
 
-    def _trigger(self, service: str, failure: str, deadline: float) -> None:
-        """Call the std_srvs/Trigger ``service`` until it answers success, or HeliRunError."""
+    def writers(self) -> dict[str, tuple[str, ...]]:
+        """The loop's per-sample topics that each node of the graph publishes."""
+        return {"plant_sim": (tp.CLOCK, tp.JOINT_STATES), "reference": (tp.REFERENCE,),
+                self.ctrl_node: (tp.VOLTAGE_CMD, tp.CONTROLLER_STATE), "fault_injector": (tp.VOLTAGE_APPLIED,)}
+
+    def _unmatched(self, name: str, message: str) -> str:
+        """'' once the writers of node ``name`` (its ``~/matched`` answer, JSON ``{topic:
+        count}``) have each matched every subscription that this node sees on their topic
+        from the graph's nodes; else what is missing."""
+        import json
+
+        graph = {"recorder", "plant_sim", "reference", "fault_injector", self.ctrl_node}
+        missing = []
+        for topic, count in json.loads(message).items():
+            want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic)
+                       if i.node_name in graph and i.node_namespace == "/")
+            if int(count) < want:
+                missing.append(f"{topic}: {count} of {want} subscriptions matched")
+        return "; ".join(missing)
+
+    def _trigger(self, service: str, failure: str, deadline: float, accept=None) -> None:
+        """Call the std_srvs/Trigger ``service`` until it answers success (and ``accept`` of
+        its message returns ''), or HeliRunError with the last reason."""
         from std_srvs.srv import Trigger
 
         client = self.node.create_client(Trigger, service)
@@ -403,9 +429,9 @@ class Supervisor:
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
                 if future.done():
                     result = future.result()
-                    if result.success:
+                    reason = result.message if not result.success or accept is None else accept(result.message)
+                    if result.success and (accept is None or not reason):
                         return
-                    reason = result.message
                 time.sleep(0.05)
             raise HeliRunError(f"{failure}: {reason}")
         finally:
@@ -492,7 +518,6 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
                 raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s "
                                    f"(last log lines: {_log_tails(graph)})")
             sup.spin_once(0.1)
-        time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant()
         sup._progress_wall = time.monotonic()
         next_check = 0.0
@@ -627,7 +652,6 @@ def start_main(argv: list[str] | None = None) -> int:
                 print(f"heli_start: error: the node graph did not connect within {args.timeout:g} s", file=sys.stderr)
                 return 1
             sup.spin_once(0.1)
-        time.sleep(0.5)  # let the discovered endpoints finish matching
         sup.start_plant(max(1.0, deadline - time.monotonic()))
         print("heli_start: graph connected; /plant_sim/start called", file=sys.stderr)
         return 0

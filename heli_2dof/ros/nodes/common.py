@@ -57,6 +57,30 @@ QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=
                         durability=DurabilityPolicy.VOLATILE)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def serve_matched(node: Node, *publishers) -> None:
+    """``~/matched`` (std_srvs/Trigger): how many subscriptions each of the node's per-sample
+    ``publishers`` has matched, as JSON ``{topic: count}`` in the message.
+
+    Matching is not symmetric: a reader may have matched a writer (the recorder's
+    ``~/ready``) before the writer has matched the reader, and a volatile writer sends nothing
+    to a reader it has not matched.  So the start-up handshake (``heli run``,
+    ``heli_start``) asks every writer of the loop, and starts the plant only once each has
+    matched every subscription of the graph on its topic: no sample 0 is lost to the
+    matching order (a bag once lacked ``/heli/controller_state`` at t = 0 this way)."""
+    import json
+
+    from std_srvs.srv import Trigger
+
+    pubs = [p for p in publishers if p is not None]
+
+    def on_matched(_request, response):
+        response.success = True
+        response.message = json.dumps({p.topic_name: p.get_subscription_count() for p in pubs})
+        return response
+
+    node._matched_srv = node.create_service(Trigger, "~/matched", on_matched)
 RCLError = _rclpy.RCLError
 
 _ROS_TYPES = {FLOAT: ParameterType.PARAMETER_DOUBLE, INT: ParameterType.PARAMETER_INTEGER,

@@ -63,7 +63,7 @@ from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, settings_from
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, wall_timer
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
@@ -209,6 +209,7 @@ class ControllerNode(SchemaNode):
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
         self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
+        serve_matched(self, self.cmd_pub, self.state_pub)
         self.inputs.subscribe(JointState, tp.JOINT_STATES, lambda msg: self._on_grid(parse_state(msg)),
                               self._on_state, QOS_LOOP)
         self.inputs.subscribe(JointTrajectory, tp.REFERENCE, lambda msg: self._on_grid(parse_reference(msg)),

@@ -46,6 +46,7 @@ from heli_2dof.ros.nodes.common import (
     node_main,
     plain,
     parse_voltage,
+    serve_matched,
     wall_timer,
 )
 from heli_sim.grid import SampleGrid
@@ -137,6 +138,7 @@ class PlantSim(SchemaNode):
 
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
         self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
+        serve_matched(self, self._clock_pub, self._state_pub)
         self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
         self._cmd_sub = self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP)
         self.input_topic = self._cmd_sub.topic_name
