@@ -54,11 +54,16 @@ class _Emitter:
         self.counter += 1
         return f"n{self.counter}"
 
-    def message(self, type_name: str, depth: int, stack: tuple[str, ...]) -> None:
+    @staticmethod
+    def fields_of(type_name: str, stack: tuple[str, ...]) -> list[tuple[str, str, int | None]]:
+        """The fields of ``type_name``; empty: ROS adds 'uint8 structure_needs_at_least_one_member'."""
         if type_name in stack:
             raise _Unsupported(f"recursive type {type_name}")
-        fields = message_fields(type_name)
-        if not fields:  # ROS adds 'uint8 structure_needs_at_least_one_member'
+        return message_fields(type_name)
+
+    def message(self, type_name: str, depth: int, stack: tuple[str, ...]) -> None:
+        fields = self.fields_of(type_name, stack)
+        if not fields:
             self.emit(depth, "pos += 1")
             return
         for _name, base, array in fields:
@@ -174,3 +179,107 @@ def trim_cdr(length: Callable[[bytes], int] | None, data: bytes) -> bytes:
     except (struct.error, IndexError):
         return data
     return data[:end] if end < len(data) else data
+
+
+_PACK = {"bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "int16": "h", "uint16": "H",
+         "int32": "i", "uint32": "I", "float32": "f", "int64": "q", "uint64": "Q", "float64": "d"}
+
+
+class _Writer(_Emitter):
+    """Source of a serialiser: the same walk as :class:`_Emitter`, writing instead of reading."""
+
+    def align(self, depth: int, size: int) -> None:
+        if size > 1:  # the payload after the 4-byte encapsulation header is the alignment origin
+            self.emit(depth, f"out += Z[:-(len(out) - 4) % {size}]")
+
+    def message(self, type_name: str, value: str, depth: int, stack: tuple[str, ...]) -> None:  # type: ignore[override]
+        fields = self.fields_of(type_name, stack)
+        if not fields:
+            self.emit(depth, "out += b'\\x00'")
+            return
+        for name, base, array in fields:
+            v = self.var()
+            self.emit(depth, f"{v} = {value}.{name}")
+            self.field(base, array, v, depth, (*stack, type_name))
+
+    def element(self, base: str, value: str, depth: int, stack: tuple[str, ...]) -> None:
+        if base == "wstring":
+            raise _Unsupported("wstring")
+        if base == "string":
+            b = self.var()
+            self.align(depth, 4)
+            self.emit(depth, f"{b} = {value}.encode('utf-8')")
+            self.emit(depth, f"out += U32(len({b}) + 1); out += {b}; out += b'\\x00'")
+        elif base in ("byte", "char", "uint8"):  # rclpy: byte is bytes, char a str, uint8 an int
+            self.emit(depth, f"out += {value} if {value}.__class__ is bytes else "
+                             f"B(ord({value}) if {value}.__class__ is str else {value})")
+        elif base in _SIZES:
+            self.align(depth, _SIZES[base])
+            self.emit(depth, f"out += pack('<{_PACK[base]}', {value})")
+        else:
+            self.message(_full(base), value, depth, stack)
+
+    def field(self, base: str, array: int | None, value: str, depth: int, stack: tuple[str, ...]) -> None:
+        if array is None:
+            self.element(base, value, depth, stack)
+            return
+        n = self.var()
+        self.emit(depth, f"{n} = len({value})")
+        if array == -1:  # sequence: uint32 count, then the elements
+            self.align(depth, 4)
+            self.emit(depth, f"out += U32({n})")
+        else:
+            self.emit(depth, f"if {n} != {array}: raise ValueError('expected {array} elements, got %d' % {n})")
+        if base in _SIZES:
+            size = _SIZES[base]
+            self.emit(depth, f"if {n}:")
+            self.align(depth + 1, size)
+            self.emit(depth + 1, f"out += packed({value}, {n}, '{_PACK[base]}')")
+        else:
+            e = self.var()
+            self.emit(depth, f"for {e} in {value}:")
+            self.element(base, e, depth + 1, stack)
+
+
+def _packed(value, n: int, code: str) -> bytes:
+    """``n`` elements of a primitive sequence or array, little-endian."""
+    if code == "B" and isinstance(value, (bytes, bytearray)):
+        return bytes(value)
+    if isinstance(value, (list, tuple)):
+        if code == "B" and value and isinstance(value[0], bytes):  # byte[]: a list of 1-byte bytes
+            return b"".join(value)
+        if code == "B" and value and isinstance(value[0], str):  # char[]: a list of 1-character str
+            return bytes(ord(c) for c in value)
+        return struct.pack(f"<{n}{code}", *value)
+    import numpy as np
+
+    return np.ascontiguousarray(value, dtype=np.dtype(code).newbyteorder("<")).tobytes()
+
+
+@functools.lru_cache(maxsize=None)
+def cdr_serializer(type_name: str) -> Callable[[object], bytes] | None:
+    """A function ``f(msg) -> bytes``: the CDR (XCDR1, little-endian, as rmw_fastrtps) of a
+    message object of ``type_name``, padding zeroed, without rclpy.
+
+    The bytes equal ``rclpy.serialization.serialize_message`` trimmed to the message's
+    length with its padding zeroed (test_bag).  ``None`` for types the walk does not handle
+    (``wstring``)."""
+    writer = _Writer()
+    try:
+        writer.message(type_name, "msg", 1, ())
+    except _Unsupported:
+        return None
+    body = "\n".join(writer.lines)
+    source = f"def serialize(msg, out, Z, U32, B, pack, packed):\n{body}\n"
+    namespace: dict[str, object] = {}
+    exec(compile(source, f"<cdr serializer of {type_name}>", "exec"), namespace)  # noqa: S102
+    walker = namespace["serialize"]
+    zeros, u32, byte = bytes(8), struct.Struct("<I").pack, struct.Struct("<B").pack
+
+    def serialize(msg: object) -> bytes:
+        out = bytearray(b"\x00\x01\x00\x00")
+        walker(msg, out, zeros, u32, byte, struct.pack, _packed)  # type: ignore[operator]
+        return bytes(out)
+
+    serialize.source = source  # type: ignore[attr-defined]
+    return serialize

@@ -57,14 +57,45 @@ def _library_string(recorder: str) -> str:
     return f"{recorder} heli_bag; mcap-python {mcap_version}"
 
 
+_SERIALIZERS: dict[type, Any] = {}
+
+
 def _serialize(msg: Any) -> bytes:
-    """CDR bytes of a ROS message object.  rclpy is imported on the first call only, so that
-    reading, recovering and writing already-serialised data never loads it."""
-    global _serialize
+    """CDR bytes of a ROS message object, alignment padding zeroed (so that the same messages
+    make the same bag, byte for byte): :func:`heli_bag.cdr.cdr_serializer` of its type, which
+    needs no rclpy; ``rclpy.serialization`` only for a type that it cannot walk (rclpy leaves
+    the padding uninitialised, i.e. process memory: it is zeroed here)."""
+    cls = msg.__class__
+    fn = _SERIALIZERS.get(cls)
+    if fn is None:
+        fn = _SERIALIZERS[cls] = _serializer_of(cls)
+    return fn(msg)
+
+
+def _serializer_of(cls: type):
+    from heli_bag.cdr import cdr_padding_function, cdr_serializer
+
+    parts = cls.__module__.split(".")
+    type_name = f"{parts[0]}/{parts[1] if len(parts) > 1 else 'msg'}/{cls.__name__}"
+    try:
+        fn = cdr_serializer(type_name)
+        pads = cdr_padding_function(type_name) if fn is None else None
+    except BagError:  # no .msg definition to walk
+        fn = pads = None
+    if fn is not None:
+        return fn
     from rclpy.serialization import serialize_message
 
-    _serialize = serialize_message
-    return serialize_message(msg)
+    def via_rclpy(msg: Any) -> bytes:
+        data = serialize_message(msg)
+        if pads is None:
+            return data
+        data = bytearray(data)
+        for a, b in pads(bytes(data)):
+            data[a:b] = bytes(b - a)
+        return bytes(data)
+
+    return via_rclpy
 
 
 def dump_metadata_yaml(info: Mapping[str, Any]) -> str:

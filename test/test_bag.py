@@ -400,6 +400,85 @@ def test_cdr_length_matches_rosbags_and_rclpy(type_name: str, msg: object) -> No
     assert deserialize_message(data[:end], type(msg)) == msg
 
 
+def _rclpy_cdr(type_name: str, msg: object) -> bytes:
+    """rclpy's CDR of ``msg``, trimmed to the message and with its padding zeroed."""
+    from heli_bag.cdr import cdr_padding_function
+
+    data = bytearray(serialize_message(msg))
+    data = data[:cdr_length_function(type_name)(bytes(data))]
+    for a, b in cdr_padding_function(type_name)(bytes(data)):
+        data[a:b] = bytes(b - a)
+    return bytes(data)
+
+
+def _random_messages(seed: int):
+    """Messages of the topic contract's types with random sizes, strings (UTF-8 too) and
+    values, and a few other types (fixed arrays, bytes, bool, an empty message)."""
+    import array
+    import random
+
+    import numpy as np
+    from heli_bag.schema import message_class
+
+    from heli_2dof.ros import messages as m
+
+    rng = random.Random(seed)
+    for _ in range(40):
+        ns, n = rng.randrange(0, 10**12), rng.randrange(0, 4)
+        yield "sensor_msgs/msg/JointState", m.joint_state(ns, [rng.random(), -1.0], [rng.random(), 2.0])
+        yield "sensor_msgs/msg/JointState", JointState(
+            name=["x" * rng.randrange(0, 9) for _ in range(n)], position=[rng.random() for _ in range(n)])
+        yield "sensor_msgs/msg/JointState", m.named_values(ns, {f"k{i}": rng.random() for i in range(rng.randrange(12))})
+        yield "trajectory_msgs/msg/JointTrajectory", m.reference(ns, (rng.random(), 1.0), (0.5, 0.0), (rng.random(), 0.0))
+        yield "rosgraph_msgs/msg/Clock", m.clock(ns)
+        da = DiagnosticArray()
+        for j in range(rng.randrange(3)):
+            st = DiagnosticStatus(level=bytes([rng.randrange(3)]), name="heli/x" * j, message="é" * rng.randrange(3))
+            st.values = [KeyValue(key="k" * q, value=str(rng.random())) for q in range(rng.randrange(4))]
+            da.status.append(st)
+        yield "diagnostic_msgs/msg/DiagnosticArray", da
+    cov = message_class("geometry_msgs/msg/PoseWithCovariance")()
+    cov.covariance, cov.pose.position.x = np.arange(36.0), 1.5
+    image = message_class("sensor_msgs/msg/Image")()
+    image.data, image.encoding, image.height = array.array("B", [1, 2, 3, 4, 5]), "rgb8", 3
+    yield "geometry_msgs/msg/PoseWithCovariance", cov
+    yield "sensor_msgs/msg/Image", image
+    yield "std_msgs/msg/Bool", message_class("std_msgs/msg/Bool")(data=True)
+    yield "std_msgs/msg/String", message_class("std_msgs/msg/String")(data="héllo")
+    yield "std_msgs/msg/Empty", message_class("std_msgs/msg/Empty")()
+
+
+def test_the_cdr_serializer_equals_rclpy_byte_for_byte() -> None:
+    """heli_bag.cdr.cdr_serializer (no rclpy: heli sim does not load it) writes what
+    rclpy's serialize_message writes, without its trailing bytes and with the padding that
+    rclpy leaves uninitialised zeroed."""
+    from heli_bag.cdr import cdr_serializer
+
+    cases = list(_random_messages(1))
+    assert len(cases) > 200
+    for type_name, msg in cases:
+        assert cdr_serializer(type_name)(msg) == _rclpy_cdr(type_name, msg), (type_name, msg)
+    with pytest.raises(ValueError, match="expected 36 elements, got 3"):
+        cdr_serializer("geometry_msgs/msg/PoseWithCovariance")(
+            type("Bad", (), {"pose": cases[-5][1].pose, "covariance": [1.0, 2.0, 3.0]})())
+
+
+def test_the_same_run_makes_the_same_bag_byte_for_byte(tmp_path: Path) -> None:
+    """Reproducible bags: rclpy left process memory in the alignment padding of the
+    /heli/fault_state and /diagnostics messages, so two bags of one run differed."""
+    from heli_2dof.sim.config import load_config
+    from heli_2dof.sim.record import write_trajectory
+    from heli_2dof.sim.runs import simulate
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "realtime.yaml")
+    scn, traj = simulate(cfg, "adaptive", mode="sampled", duration_s=1.0)
+    files = []
+    for where in ("a", "b"):
+        write_trajectory(traj, scn, tmp_path / where / "run")
+        files.append((tmp_path / where / "run" / "run_0.mcap").read_bytes())
+    assert files[0] == files[1]
+
+
 def test_rclpy_trailing_junk_is_not_stored(tmp_path: Path) -> None:
     msg = JointState(name=["pitch", "yaw"], position=[0.1, 0.2], velocity=[0.0, 0.0])  # no effort
     data = serialize_message(msg)
@@ -510,7 +589,9 @@ def test_write_serialized_equals_write_and_lz4(tmp_path: Path) -> None:
         writer.write_serialized(JS, serialize_message(msg), t + 1)
     with BagReader(tmp_path / "a") as reader:
         (_, t1, d1), (_, t2, d2) = list(reader.raw_messages())
-        assert (t1, t2) == (t, t + 1) and d1 == d2
+        assert (t1, t2) == (t, t + 1)
+        # the same message; write() zeroes the padding that rclpy leaves as it finds it
+        assert d1 == _rclpy_cdr(TYPES[JS], msg) and deserialize_message(d2, JointState) == msg
     with open(tmp_path / "a" / "a_0.mcap", "rb") as stream:
         assert {ci.compression for ci in make_reader(stream).get_summary().chunk_indexes} == {"lz4"}
 
