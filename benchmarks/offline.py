@@ -407,7 +407,7 @@ def bench_acceptance(quick: bool) -> dict:
         cold, rc_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
         cached, rw_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
     probe = ("import sys, time; t0 = time.perf_counter(); import heli_2dof.cli.main, heli_2dof.sim.runs; "
-             "print(time.perf_counter() - t0, *sorted(m for m in ('matplotlib', 'dask', 'rclpy', 'scipy', 'numba') if m in sys.modules))")
+             "print(time.perf_counter() - t0, *sorted(m for m in ('matplotlib', 'dask', 'rclpy', 'scipy.linalg', 'numba') if m in sys.modules))")
     w, r = _run([py, "-c", probe])
     words = r.stdout.split()
     out["startup"] = {"compile_cold_s": cold, "compile_cached_s": cached, "compile_cold_cpu_s": rc_.cpu_s,

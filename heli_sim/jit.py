@@ -30,6 +30,28 @@ from pathlib import Path
 
 import numba
 
+
+def _without_the_blas_probe() -> None:
+    """Load ``numba.np.arraymath`` without its BLAS probe.
+
+    numba imports the module with its CPU target, at the first compile or cache load, and
+    the module probes for BLAS by importing ``scipy.linalg``: 0.14 to 0.21 s of the fixed
+    cost of every ``heli sim`` here, for nothing, as no kernel calls numba's BLAS-backed
+    functions (``np.dot``, ``@``, ``np.linalg``).  The probe is made to fail while the
+    module is imported; ``scipy.linalg`` imports as usual afterwards (the LQR designs), and
+    numba's ``np.dot`` would still find BLAS at its own compile time."""
+    import sys
+
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    sys.modules["scipy.linalg"] = None  # `import scipy.linalg` raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        del sys.modules["scipy.linalg"]
+
+
+_without_the_blas_probe()
 #: The core packages whose sources key the kernel cache.
 CORE_PACKAGES = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
 

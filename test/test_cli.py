@@ -98,3 +98,25 @@ def test_failed_run_exits_1_but_keeps_its_bag(tmp_path):
     assert r.returncode == 1, r.stderr
     assert "bounds" in r.stderr
     assert (bag / "metadata.yaml").is_file()
+
+
+def test_heli_sim_loads_only_what_it_uses(tmp_path):
+    """Lean start-up: a sampled `heli sim` with a bag loads neither rclpy (heli_bag.cdr
+    serialises the messages) nor scipy.linalg (numba's BLAS probe imported it: 0.14 to 0.21 s;
+    numba itself imports the scipy package), matplotlib or dask."""
+    code = ("import sys\nfrom heli_2dof.cli.main import main\n"
+            f"code = main(['sim', '--config', {str(ROOT / 'config' / 'realtime.yaml')!r}, '--mode', 'sampled', "
+            f"'--duration', '0.2', '--bag', {str(tmp_path / 'bag')!r}])\n"
+            "print(code, *sorted(m for m in ('rclpy', 'scipy.linalg', 'matplotlib', 'dask') if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[-1] == "0", r.stdout  # exit status 0, and none of them imported
+
+
+def test_an_lqr_design_still_imports_scipy_after_the_kernels_load():
+    """The BLAS probe is skipped only while numba loads its CPU target: scipy.linalg
+    imports as usual afterwards (the LQR designs use it)."""
+    code = ("import heli_sim.jit, sys\nassert 'scipy.linalg' not in sys.modules\n"
+            "import scipy.linalg\nprint(scipy.linalg.solve_discrete_are.__name__)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0 and r.stdout.strip() == "solve_discrete_are", r.stderr
