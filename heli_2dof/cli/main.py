@@ -284,18 +284,20 @@ def main(argv: list[str] | None = None) -> int:
 def console_main() -> None:
     """The ``heli`` console script: :func:`main`, then exit with its status.
 
-    An interrupted command (status 130) ends with ``os._exit`` once stdout and stderr are
-    flushed; everything it must leave behind (bags, summaries, stopped workers and nodes) is
-    done by then.  Interpreter finalisation is skipped because it could end the process with
-    a death by SIGINT (status -2) instead of 130 although :func:`main` had caught the Ctrl-C:
-    3 of 12 ``heli sweep`` runs interrupted 0.6 to 0.7 s after start did (CPython 3.11), none
-    since."""
+    Every command ends with ``os._exit`` once stdout and stderr are flushed: everything it
+    must leave behind (bags, summaries, figures, stopped workers and nodes) is closed by the
+    time :func:`main` returns.  Interpreter finalisation is skipped because it is slow and
+    could change the status:
+
+    * it took 0.25 s of the 1.65 s of a 60 s ``heli sim`` here (tearing down numba's
+      compiled code and the run's arrays), for nothing;
+    * an interrupted command could end with a death by SIGINT (status -2) instead of the 130
+      that :func:`main` returned: 3 of 12 ``heli sweep`` runs interrupted 0.6 to 0.7 s after
+      start did (CPython 3.11), none since.
+    """
     from heli_common.exiting import exit_flushed
 
-    code = main()
-    if code == 130:
-        exit_flushed(code)
-    sys.exit(code)
+    exit_flushed(main())
 
 
 if __name__ == "__main__":
