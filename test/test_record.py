@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -56,3 +57,32 @@ def test_mcap_ros2_decodes_every_message(bag):
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             seen += 1
     assert seen >= 6 * n
+
+
+def test_fault_state_rows_are_the_samples_of_the_per_sample_rule():
+    """write_trajectory picks the /heli/fault_state samples in bulk (it called
+    FaultSet.active 60 000 times for a 60 s run): the first sample, every period after the
+    last one written, and each change of the set of active faults."""
+    from heli_2dof.sim.record import fault_state_rows
+    from heli_faults.faults import FaultSet, LossOfEffectiveness
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        h = float(rng.choice([1e-3, 2e-3, 1e-4]))
+        n = int(rng.integers(1, 3000))
+        t = np.arange(n) * h
+        t_ns = np.round(t * 1e9).astype(np.int64)
+        faults = []
+        for i in range(int(rng.integers(1, 4))):
+            start = float(t[rng.integers(0, n)]) if rng.random() < 0.5 else float(rng.uniform(-0.1, n * h))
+            end = None if rng.random() < 0.5 else start + float(rng.uniform(0.0, n * h))
+            faults.append(LossOfEffectiveness(f"f{i}", rho=[0.5, 1.0], start_s=start, end_s=end))
+        fs = FaultSet(faults)
+        period = int(rng.choice([100_000_000, 1_000_000, 3_000_000]))
+        want, due, last = [], 0, None
+        for k in range(n):
+            active = tuple(fs.active(t[k]))
+            if int(t_ns[k]) >= due or active != last:
+                want.append(k)
+                due, last = int(t_ns[k]) + period, active
+        assert fault_state_rows(fs, t, t_ns, period) == want, trial

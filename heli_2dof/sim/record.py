@@ -28,6 +28,24 @@ def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = No
     return m.diagnostic_array(ns, [st])
 
 
+def fault_state_rows(faults, t: np.ndarray, t_ns: np.ndarray, period_ns: int) -> list[int]:
+    """The samples after which ``/heli/fault_state`` is written: the first, then each one
+    ``period_ns`` or more after the last written, and each where the set of active faults
+    changes (``start_s <= t < end_s`` of each fault, as ``Fault.is_active``)."""
+    n = len(t)
+    if n == 0:
+        return []
+    act = np.array([(f.start_s <= t) & (t < f.end_s) for f in faults.faults])
+    change = np.flatnonzero((act[:, 1:] != act[:, :-1]).any(axis=0)) + 1
+    rows, k = [], 0
+    while k < n:
+        rows.append(k)
+        due = int(np.searchsorted(t_ns, int(t_ns[k]) + period_ns, side="left"))
+        c = int(np.searchsorted(change, k, side="right"))
+        k = min(due, int(change[c]) if c < change.size else n)
+    return rows
+
+
 def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False,
                      extra: dict | None = None, keep: list | None = None) -> Path:
     """Write ``traj`` as a rosbag2 MCAP bag at ``path`` and return the path.
@@ -60,15 +78,8 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         values = [r[3] for r in rows]
         # /heli/fault_state at FAULT_STATE_RATE_HZ and whenever the set of active faults changes,
         # after the sample's other messages.
-        fault_rows, fault_msgs = [], []
-        if len(faults):
-            next_fault_ns, last_active = 0, None
-            for k in range(n):
-                ns = int(t_ns[k])
-                active = tuple(faults.active(traj.t[k]))
-                if ns >= next_fault_ns or active != last_active:
-                    fault_rows.append(k)
-                    next_fault_ns, last_active = ns + period, active
+        fault_rows = fault_state_rows(faults, traj.t, t_ns, period) if len(faults) else []
+        fault_msgs = []
         a = 0
         for k in fault_rows + [n]:
             b = min(n, k + 1)
