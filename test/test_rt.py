@@ -300,3 +300,46 @@ def test_cpu_dma_latency_merges_to_the_lowest_request():
     assert RealtimeSettings().merge(RealtimeSettings()).dma_latency_us == -1
     with pytest.raises(Exception, match=r"plant_sim.cpu_dma_latency_us.*\[-1, 2000000\]"):
         settings_from("plant_sim", {"cpu_dma_latency_us": -2})
+
+
+def test_a_container_takes_clock_once_and_every_composed_node_follows_it():
+    """rclpy gives each node its own /clock subscription: three per sample in heli run's
+    container.  share_clock leaves one; the other nodes' clocks still follow /clock."""
+    import uuid
+
+    import rclpy
+    from rclpy.clock import ClockType
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from heli_2dof.ros.container import share_clock
+
+    clock_topic = f"/test_rt_{os.getpid()}_{uuid.uuid4().hex[:8]}/clock"
+    args = ["--ros-args", "-r", f"/clock:={clock_topic}"]
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        nodes = [rclpy.create_node(f"share_clock_{i}", context=context, cli_args=args,
+                                   parameter_overrides=[Parameter("use_sim_time", value=i < 3)]) for i in range(4)]
+        source = rclpy.create_node("share_clock_source", context=context)
+        assert sum(n._time_source._clock_sub is not None for n in nodes) == 3
+        assert share_clock(nodes) == 2
+        assert [n._time_source._clock_sub is not None for n in nodes] == [True, False, False, False]
+        pub = source.create_publisher(Clock, clock_topic, 10)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        for n in nodes:
+            executor.add_node(n)
+        deadline = time.monotonic() + 10.0
+        stamp = Clock()
+        stamp.clock.sec, stamp.clock.nanosec = 1234, 5000
+        while nodes[2].get_clock().now().nanoseconds != 1234_000_005_000:
+            assert time.monotonic() < deadline, "the composed nodes' clocks did not follow /clock"
+            pub.publish(stamp)
+            executor.spin_once(timeout_sec=0.05)
+        assert [n.get_clock().now().nanoseconds for n in nodes[:3]] == [1234_000_005_000] * 3
+        assert nodes[3].get_clock().ros_time_is_active is False  # wall time: use_sim_time false
+        assert all(n.get_clock().clock_type == ClockType.ROS_TIME for n in nodes)
+        executor.shutdown()
+    finally:
+        rclpy.try_shutdown(context=context)

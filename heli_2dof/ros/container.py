@@ -88,8 +88,29 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"{EXECUTABLE}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=rt.apply_to_process,
+    def on_built(nodes: list[Node]) -> None:
+        share_clock(nodes)
+        rt.apply_to_process(nodes)
+
+    return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=on_built,
                      restore_signals=False)
+
+
+def share_clock(nodes: list[Node]) -> int:
+    """One ``/clock`` subscription for the composed nodes that use sim time.
+
+    rclpy gives every node its own TimeSource, so each sample's ``/clock`` was taken,
+    converted and handled once per node (three times in heli run's container, about 40 us
+    each).  The first such node's TimeSource now sets the clocks of the others (rclpy's
+    ``TimeSource.attach_clock``); each node still runs on sim time and keeps its
+    ``use_sim_time`` parameter.  Setting ``use_sim_time`` of that first node at run time
+    switches the clocks of all of them.  Returns the number of subscriptions removed."""
+    sim = [n for n in nodes if n.get_parameter("use_sim_time").value]
+    primary = sim[0]._time_source if sim else None  # noqa: SLF001 - rclpy 7.1 (pinned): Node's TimeSource
+    for node in sim[1:]:
+        node._time_source.detach_node()  # noqa: SLF001 - destroys its /clock subscription only
+        primary.attach_clock(node.get_clock())
+    return max(0, len(sim) - 1)
 
 
 def console_main() -> None:
