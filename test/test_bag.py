@@ -30,7 +30,7 @@ from heli_bag.errors import BagError
 from heli_common.errors import HeliInputError
 from heli_bag import QOS_RELIABLE, QOS_SENSOR, BagReader, BagWriter, qos_profile
 from heli_bag.cdr import cdr_length_function
-from heli_bag.schema import DEFINITION_SEPARATOR, find_msg_file, message_definition
+from heli_bag.schema import DEFINITION_SEPARATOR, find_msg_file, message_class, message_definition
 
 T0_NS = 1_700_000_000_123_456_789  # a sim clock far from zero, to catch truncation to float
 STEP_NS = 1_000_000  # 1 kHz
@@ -461,6 +461,34 @@ def test_the_cdr_serializer_equals_rclpy_byte_for_byte() -> None:
     with pytest.raises(ValueError, match="expected 36 elements, got 3"):
         cdr_serializer("geometry_msgs/msg/PoseWithCovariance")(
             type("Bad", (), {"pose": cases[-5][1].pose, "covariance": [1.0, 2.0, 3.0]})())
+
+
+def test_a_raw_sample_is_the_message_it_stands_for_byte_for_byte() -> None:
+    """The nodes publish their per-sample messages as CDR bytes refilled in place
+    (heli_2dof.ros.messages.RawSample): the bytes of each fill equal the serialised message
+    built with the same stamp and values, for every per-sample topic of the contract."""
+    import random
+
+    from heli_2dof.ros import messages as m
+    from heli_bag.cdr import cdr_serializer
+
+    names = [f"signal_{i}" for i in range(11)]
+    builders = [
+        ("rosgraph_msgs/msg/Clock", lambda ns, v: m.clock(ns), 0),
+        ("sensor_msgs/msg/JointState", lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4),
+        ("sensor_msgs/msg/JointState", m.voltage, 2),
+        ("trajectory_msgs/msg/JointTrajectory", lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6),
+        ("sensor_msgs/msg/JointState", lambda ns, v: m.named_values(ns, dict(zip(names, v))), len(names)),
+    ]
+    rng = random.Random(5)
+    for type_name, make, n in builders:
+        raw = m.RawSample(type_name, make, n)
+        for _ in range(50):
+            ns = rng.randrange(0, 2**31 * 10**9)
+            values = [rng.uniform(-1e3, 1e3) for _ in range(n)]
+            data = raw.fill(ns, values)
+            assert data == raw.data == cdr_serializer(type_name)(make(ns, values))
+            assert deserialize_message(data, message_class(type_name)) == make(ns, values)
 
 
 def test_the_same_run_makes_the_same_bag_byte_for_byte(tmp_path: Path) -> None:

@@ -334,6 +334,19 @@ def test_plant_refuses_a_bad_command_limit(ros_args, bad):
         PlantSim()
 
 
+def _recording(sent: list):
+    """A stand-in for a voltage publisher's ``publish``: appends ``(stamp ns, efforts)`` of
+    each message to ``sent`` (the nodes publish CDR bytes, heli_2dof.ros.messages.RawSample)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    def publish(data: bytes) -> None:
+        msg = deserialize_message(data, JointState)
+        sent.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, list(msg.effort)))
+
+    return publish
+
+
 def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args):
     """Attack: a command stamped earlier than the last one reset the latched faults, so any
     peer could free a stuck actuator."""
@@ -342,8 +355,7 @@ def test_fault_injector_keeps_a_stuck_actuator_stuck_under_an_old_stamp(ros_args
     ros_args("fault_injector", {"faults": {"jam": {"type": "stuck", "start_s": 1.0, "actuators": ["pitch"]}}})
     node = FaultInjectorNode()
     sent: list[tuple[int, list[float]]] = []
-    node.pub.publish = lambda msg: sent.append(((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec),
-                                                list(msg.effort)))
+    node.pub.publish = _recording(sent)
     try:
         s = 10**9
         node._on_command((0, np.array([1.0, 1.0])))
@@ -368,8 +380,7 @@ def test_a_resent_state_gets_the_same_command_again_without_a_control_step(ros_a
     ros_args("adaptive_controller", {"control_rate_hz": 1000.0})
     node = ControllerNode(ADAPTIVE)
     sent: list[tuple[int, list[float]]] = []
-    node.cmd_pub.publish = lambda msg: sent.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
-                                                    list(msg.effort)))
+    node.cmd_pub.publish = _recording(sent)
     try:
         ref = (np.array([0.1, 0.2]), np.zeros(2), np.zeros(2))
         y = np.array([0.0, 0.0, 0.0, 0.0])

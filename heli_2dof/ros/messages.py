@@ -140,3 +140,51 @@ def run_status(status: str, message: str, *, controller: str | None, mode: str, 
     })
     values.update(extra or {})
     return diagnostic_status(RUN_STATUS, OK if status == "completed" else ERROR, message or status, values)
+
+
+class RawSample:
+    """A per-sample message of fixed layout, kept as its CDR bytes and published as such.
+
+    ``make(ns, values)`` builds the message (one of the builders above); its bytes come from
+    :func:`heli_bag.cdr.cdr_serializer`, byte for byte what rclpy serialises, and
+    :class:`heli_bag.template.CdrTemplate` finds where the stamp and each of the ``n_values``
+    float64 values sit.  :meth:`fill` writes a sample's stamp and values there and returns
+    the bytes, which ``Publisher.publish`` sends as they are: a sample costs neither the
+    conversion of a Python message to C nor its serialisation (7.5 of the 15 us of a
+    JointState publish here).  Subscribers receive the same message.
+    """
+
+    def __init__(self, type_name: str, make, n_values: int):
+        import struct
+
+        from heli_bag.cdr import cdr_length_function, cdr_padding_function, cdr_serializer
+        from heli_bag.template import CdrTemplate
+
+        tpl = CdrTemplate(make, n_values, cdr_serializer(type_name), cdr_length_function(type_name),
+                          cdr_padding_function(type_name))
+        self.buf = bytearray(tpl.data.tobytes())
+        if tpl.nsec_at != tpl.sec_at + 4:
+            raise ValueError(f"RawSample: {type_name}'s stamp is not one builtin_interfaces/Time")
+        self._stamp = struct.Struct("<iI").pack_into
+        self._sec_at = int(tpl.sec_at)
+        # runs of consecutive float64 values: one pack_into per run
+        self._runs: list[tuple[int, int, int, object]] = []
+        at = [int(a) for a in tpl.value_at]
+        i = 0
+        while i < len(at):
+            j = i + 1
+            while j < len(at) and at[j] == at[j - 1] + 8:
+                j += 1
+            self._runs.append((at[i], i, j, struct.Struct(f"<{j - i}d").pack_into))
+            i = j
+        self.data = bytes(self.buf)
+
+    def fill(self, ns: int, values: Sequence[float] = ()) -> bytes:
+        """The message's bytes with stamp ``ns`` and ``values`` (``n_values`` floats)."""
+        buf = self.buf
+        sec, nsec = divmod(ns, 1_000_000_000)
+        self._stamp(buf, self._sec_at, sec, nsec)
+        for at, i, j, pack in self._runs:
+            pack(buf, at, *values[i:j])
+        self.data = bytes(buf)
+        return self.data

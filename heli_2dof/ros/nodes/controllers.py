@@ -200,11 +200,12 @@ class ControllerNode(SchemaNode):
         self._last_zero_ns: int | None = None
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
                            duplicate_states=0, states_stopped=0, repeated_answers=0, parameter_changes_refused=0)
-        # The command message, built once and refilled each sample (no per-sample allocation
-        # of messages); _cmd_ns is the stamp it answers.
-        self._cmd_msg = m.voltage(0, (0.0, 0.0))
+        # The command, built once as CDR bytes and refilled each sample (no per-sample
+        # message objects, no conversion to C: heli_2dof.ros.messages.RawSample); _cmd_ns is
+        # the stamp it answers.
+        self._cmd_raw = m.RawSample(tp.TYPES[tp.VOLTAGE_CMD], m.voltage, 2)
         self._cmd_ns: int | None = None
-        self._diag_msg = None
+        self._diag_raw = None
 
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
@@ -271,7 +272,7 @@ class ControllerNode(SchemaNode):
                 # The newest answered stamp again (plant_sim's arming repeats sample 0; a
                 # lockstep resend): the same command once more, no new control step, so the
                 # adaptive states do not move.
-                self.cmd_pub.publish(self._cmd_msg)
+                self.cmd_pub.publish(self._cmd_raw.data)
                 self.counts["repeated_answers"] += 1
             else:
                 self.counts["duplicate_states"] += 1
@@ -338,11 +339,9 @@ class ControllerNode(SchemaNode):
         self._answered_set.add(ns)
 
     def _publish_command(self, ns: int, u0: float, u1: float) -> None:
-        msg = self._cmd_msg
-        m.set_stamp(msg.header.stamp, ns)
-        msg.effort[0], msg.effort[1] = u0, u1
+        data = self._cmd_raw.fill(ns, (u0, u1))
         self._cmd_ns = ns
-        self.cmd_pub.publish(msg)
+        self.cmd_pub.publish(data)
 
     def _publish_zero(self, ns: int) -> None:
         self._publish_command(ns, 0.0, 0.0)
@@ -380,14 +379,11 @@ class ControllerNode(SchemaNode):
         values = diagnostic_values(self.ctrl, y, ref, c)
         if not np.isfinite(values).all():
             return
-        if self._diag_msg is None:
-            self._diag_msg = m.named_values(ns, dict(zip(diagnostic_names(self.ctrl), values.tolist())))
-            # the message's own float64 array, refilled in place each sample
-            self._diag_values = np.frombuffer(self._diag_msg.position, dtype=float)
-        else:
-            m.set_stamp(self._diag_msg.header.stamp, ns)
-            self._diag_values[:] = values
-        self.state_pub.publish(self._diag_msg)
+        if self._diag_raw is None:
+            names = diagnostic_names(self.ctrl)
+            self._diag_raw = m.RawSample(tp.TYPES[tp.CONTROLLER_STATE],
+                                         lambda ns, v: m.named_values(ns, dict(zip(names, v))), len(names))
+        self.state_pub.publish(self._diag_raw.fill(ns, values.tolist()))
 
     def _counters(self) -> dict[str, object]:
         out = dict(self.counts, pending_gain_changes=len(self._pending))

@@ -71,7 +71,7 @@ class FaultInjectorNode(SchemaNode):
         self.faults = faultset_from_config(given, SECTION)
         values = self.declare_schema(SECTION, SCHEMA.node, nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
         self.rt_settings = settings_from(SECTION, values)
-        self._msg = m.voltage(0, (0.0, 0.0))  # built once, refilled per command
+        self._raw = m.RawSample(tp.TYPES[tp.VOLTAGE_APPLIED], m.voltage, 2)  # CDR bytes, refilled per command
         self.faults.apply(0.0, np.zeros(2))  # compiled kernels ready before the first command,
         self.faults.reset()  # and nothing latched by that call
         self.commands = 0
@@ -106,10 +106,7 @@ class FaultInjectorNode(SchemaNode):
             self.get_logger().error(f"non-finite faulty command at t={t:.6f} s; applying 0 V",
                                     throttle_duration_sec=2.0)
             u_f = np.zeros(2)
-        msg = self._msg
-        m.set_stamp(msg.header.stamp, ns)
-        msg.effort[0], msg.effort[1] = float(u_f[0]), float(u_f[1])
-        self.pub.publish(msg)
+        self.pub.publish(self._raw.fill(ns, (float(u_f[0]), float(u_f[1]))))
         self.commands += 1
         if len(self.faults):
             active = tuple(self.faults.active(t))

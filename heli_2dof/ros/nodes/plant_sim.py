@@ -133,8 +133,9 @@ class PlantSim(SchemaNode):
         self._arm_start = 0.0
         self._arm_latency_max = 0.0
         # The sample's messages, built once and refilled in place (hot path).
-        self._clock_msg = m.clock(0)
-        self._state_msg = m.joint_state(0, (0.0, 0.0), (0.0, 0.0))
+        # /clock and the state as CDR bytes, refilled each sample (heli_2dof.ros.messages.RawSample)
+        self._clock_raw = m.RawSample(tp.TYPES[tp.CLOCK], lambda ns, v: m.clock(ns), 0)
+        self._state_raw = m.RawSample(tp.TYPES[tp.JOINT_STATES], lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4)
 
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
         self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
@@ -285,12 +286,7 @@ class PlantSim(SchemaNode):
             self.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
             return False
-        clk, st = self._clock_msg, self._state_msg
-        m.set_stamp(clk.clock, ns)
-        m.set_stamp(st.header.stamp, ns)
-        st.position[0], st.position[1] = float(y[0]), float(y[1])
-        st.velocity[0], st.velocity[1] = float(y[2]), float(y[3])
-        self._sample_msgs = (clk, st)
+        self._sample_msgs = (self._clock_raw.fill(ns), self._state_raw.fill(ns, y.tolist()))
         self._resent_wall = None
         if self._clock_pub is not None:
             self._clock_pub.publish(self._sample_msgs[0])

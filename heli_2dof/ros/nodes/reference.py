@@ -59,8 +59,8 @@ class ReferenceNode(SchemaNode):
         self.reference(0.0)  # compiled kernels ready before the first /clock (as the plant and controllers)
         self.published = 0
         self.non_finite = 0
-        self._msg = m.reference(0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
-        self._point = self._msg.points[0]
+        # built once as CDR bytes, refilled per sample (heli_2dof.ros.messages.RawSample)
+        self._raw = m.RawSample(tp.TYPES[tp.REFERENCE], lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6)
         self.inputs = GuardedInputs(self)
         self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         serve_matched(self, self.pub)
@@ -78,12 +78,8 @@ class ReferenceNode(SchemaNode):
             self.non_finite += 1
             self.get_logger().error(f"non-finite reference at t={t:.6f} s; not published", throttle_duration_sec=2.0)
             return
-        msg, p = self._msg, self._point  # built once, refilled per sample
-        m.set_stamp(msg.header.stamp, ns)
-        p.positions = [float(yd[0]), float(yd[1])]
-        p.velocities = [float(yd_dot[0]), float(yd_dot[1])]
-        p.accelerations = [float(yd_ddot[0]), float(yd_ddot[1])]
-        self.pub.publish(msg)
+        self.pub.publish(self._raw.fill(ns, (float(yd[0]), float(yd[1]), float(yd_dot[0]), float(yd_dot[1]),
+                                             float(yd_ddot[0]), float(yd_ddot[1]))))
         self.published += 1
 
     def close(self) -> None:
