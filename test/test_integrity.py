@@ -281,10 +281,13 @@ def ros_args(tmp_path):
         rclpy.try_shutdown()
 
 
-def _command(ns: int, effort) -> object:
+def _command(ns: int, effort) -> bytes:
+    """A voltage command as the plant's raw subscription receives it (rclpy's CDR bytes)."""
+    from rclpy.serialization import serialize_message
+
     from heli_2dof.ros import messages as m
 
-    return m.voltage(ns, effort)
+    return serialize_message(m.voltage(ns, effort))
 
 
 def test_plant_refuses_commands_beyond_its_limit(ros_args):
@@ -1091,3 +1094,56 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     for k in g.controller_state:
         kept = ~np.isnan(g.controller_state[k])
         assert np.array_equal(g.controller_state[k][kept], r.controller_state[k][kept]), k
+
+
+def test_the_loop_reads_its_inputs_in_place_and_refuses_what_parse_refuses():
+    """The loop's subscriptions are raw: CDR bytes of the contract's own layout are read in
+    place (Wire), anything else is deserialised and parsed as before.  Both give the same
+    value, and the same refusal, for every input; bytes that are no message are refused
+    (counted), never passed on."""
+    import math
+    import random
+
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import (InputRejected, parse_reference, parse_state, parse_voltage,
+                                            reference_wire, state_wire, voltage_wire)
+    from heli_bag.cdr import cdr_serializer
+
+    def outcome(fn, arg):
+        try:
+            return "ok", fn(arg)
+        except InputRejected as exc:
+            return "refused", str(exc)
+
+    def same(a, b):
+        if isinstance(a, tuple):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        if isinstance(a, np.ndarray):
+            return np.array_equal(a, b, equal_nan=True)
+        return a == b
+
+    rng = random.Random(7)
+    wires = [(state_wire(), parse_state, lambda ns, v: m.joint_state(ns, v[:2], v[2:4]), 4, tp.JOINT_STATES),
+             (voltage_wire(tp.VOLTAGE_CMD), parse_voltage, lambda ns, v: m.voltage(ns, v[:2]), 2, tp.VOLTAGE_CMD),
+             (reference_wire(), parse_reference, lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:6]), 6, tp.REFERENCE)]
+    fast = 0
+    for wire, parse, make, n, topic in wires:
+        for k in range(60):
+            values = [rng.choice([rng.uniform(-50, 50), math.nan, math.inf]) if k % 3 == 0 else rng.uniform(-50, 50)
+                      for _ in range(n)]
+            msg = make(rng.randrange(0, 10**15), values)
+            if k % 5 == 1 and topic != tp.REFERENCE:
+                msg.name = ["yaw", "pitch"]  # another layout: deserialised, refused by parse
+            for data in (cdr_serializer(tp.TYPES[topic])(msg), bytes(serialize_message(msg))):
+                got, want = outcome(wire, data), outcome(parse, msg)
+                assert got[0] == want[0] and same(got[1], want[1]), (topic, values, got, want)
+                fast += wire.reader.read(data) is not None
+        for junk in (b"", b"\x00\x01\x00\x00", bytes(range(40)), b"\x00\x01\x00\x00" + b"\xff" * 64):
+            kind, text = outcome(wire, junk)
+            assert kind == "refused", (topic, junk)
+    assert fast > 100  # most canonical inputs took the fast path
+    assert outcome(state_wire(), serialize_message(JointState()))[0] == "refused"  # no positions: parse's refusal

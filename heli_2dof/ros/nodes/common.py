@@ -282,6 +282,53 @@ def parse_reference(msg) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]
                                           finite_pair(p.accelerations, "reference accelerations"))
 
 
+class Wire:
+    """How a guarded subscription reads the CDR bytes of its topic (a raw subscription): the
+    contract's own layout in place (:class:`heli_2dof.ros.messages.RawReader`, then
+    ``values(ns, values)``, which applies the checks of ``parse``), anything else deserialised
+    and given to ``parse``.  Either way a message is accepted or refused as ``parse`` would."""
+
+    def __init__(self, msg_type, parse: Callable[[Any], Any], type_name: str | None = None, make=None,
+                 n_values: int = 0, values: Callable[[int, list[float]], Any] | None = None):
+        from rclpy.serialization import deserialize_message
+
+        self.msg_type, self.parse, self.values = msg_type, parse, values
+        self.reader = m.RawReader(type_name, make, n_values) if values is not None else None
+        self._deserialize = deserialize_message
+
+    def __call__(self, data: bytes) -> Any:
+        if self.reader is not None:
+            got = self.reader.read(data)
+            if got is not None:
+                return self.values(*got)
+        try:
+            msg = self._deserialize(data, self.msg_type)
+        except Exception as exc:  # noqa: BLE001 - malformed CDR from a foreign publisher
+            raise InputRejected(f"malformed message: {exc}") from None
+        return self.parse(msg)
+
+
+def state_wire() -> Wire:
+    """``/heli/joint_states`` bytes -> :func:`parse_state`'s value."""
+    return Wire(m.JointState, parse_state, tp.TYPES[tp.JOINT_STATES], lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4,
+                lambda ns, v: (ns, np.concatenate([finite_pair(v[:2], "joint state position"),
+                                                   finite_pair(v[2:], "joint state velocity")])))
+
+
+def voltage_wire(topic: str) -> Wire:
+    """``/heli/voltage_cmd`` or ``/heli/voltage_applied`` bytes -> :func:`parse_voltage`'s value."""
+    return Wire(m.JointState, parse_voltage, tp.TYPES[topic], m.voltage, 2,
+                lambda ns, v: (ns, finite_pair(v, "voltage effort")))
+
+
+def reference_wire() -> Wire:
+    """``/heli/reference`` bytes -> :func:`parse_reference`'s value."""
+    return Wire(m.JointTrajectory, parse_reference, tp.TYPES[tp.REFERENCE],
+                lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6,
+                lambda ns, v: (ns, (finite_pair(v[:2], "reference positions"), finite_pair(v[2:4], "reference velocities"),
+                                    finite_pair(v[4:], "reference accelerations"))))
+
+
 def all_finite(*arrays) -> bool:
     for a in arrays:  # per sample in the loop's nodes: no generator, the array's own all()
         if not np.isfinite(np.asarray(a, dtype=float)).all():
@@ -321,18 +368,23 @@ class GuardedInputs:
         self.topics: list[str] = []
 
     def subscribe(self, msg_type, topic: str, parse: Callable[[Any], Any], callback: Callable[[Any], None],
-                  qos: QoSProfile):
+                  qos: QoSProfile, *, check: Callable[[Any], Any] | None = None):
+        """``parse(msg)`` (or, for a :class:`Wire`, ``parse(cdr bytes)`` on a raw
+        subscription), then ``check(value)`` if given (both may raise InputRejected), then
+        ``callback(value)``."""
         holder: dict[str, str] = {}
 
         def on_message(msg) -> None:
             try:
                 value = parse(msg)
+                if check is not None:
+                    value = check(value)
             except InputRejected as exc:
                 self.guard.reject(holder["topic"], str(exc))
                 return
             callback(value)
 
-        sub = self.node.create_subscription(msg_type, topic, on_message, qos)
+        sub = self.node.create_subscription(msg_type, topic, on_message, qos, raw=isinstance(parse, Wire))
         holder["topic"] = sub.topic_name
         self.topics.append(sub.topic_name)
         return sub

@@ -63,15 +63,13 @@ from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, settings_from
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched, wall_timer
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, reference_wire, serve_matched, state_wire, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
     InputRejected,
     SchemaNode,
     node_main,
-    parse_reference,
-    parse_state,
     plain,
 )
 from heli_2dof.sim.scenario import build_controller
@@ -211,10 +209,9 @@ class ControllerNode(SchemaNode):
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
         self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
         serve_matched(self, self.cmd_pub, self.state_pub)
-        self.inputs.subscribe(JointState, tp.JOINT_STATES, lambda msg: self._on_grid(parse_state(msg)),
-                              self._on_state, QOS_LOOP)
-        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, lambda msg: self._on_grid(parse_reference(msg)),
-                              self._on_reference, QOS_LOOP)
+        self.inputs.subscribe(JointState, tp.JOINT_STATES, state_wire(), self._on_state, QOS_LOOP, check=self._on_grid)
+        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, reference_wire(), self._on_reference, QOS_LOOP,
+                              check=self._on_grid)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
         self.watchdog = wall_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)
         self.add_on_set_parameters_callback(self._on_set_parameters)  # after declaring: not called for the file

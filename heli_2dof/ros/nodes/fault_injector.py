@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched, voltage_wire
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
@@ -35,7 +35,6 @@ from heli_2dof.ros.nodes.common import (
     SchemaNode,
     all_finite,
     node_main,
-    parse_voltage,
     plain,
 )
 from heli_2dof.ros.params import schema
@@ -84,7 +83,7 @@ class FaultInjectorNode(SchemaNode):
         self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
         serve_matched(self, self.pub)
         self.fault_pub = self.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
-        self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, parse_voltage, self._on_command, QOS_LOOP)
+        self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, voltage_wire(tp.VOLTAGE_CMD), self._on_command, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         names = ", ".join(f"{f.name} ({f.kind})" for f in self.faults.faults) or "none"
         self.get_logger().info(f"faults: {names}")

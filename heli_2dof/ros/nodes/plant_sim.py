@@ -45,8 +45,8 @@ from heli_2dof.ros.nodes.common import (
     all_finite,
     node_main,
     plain,
-    parse_voltage,
     serve_matched,
+    voltage_wire,
     wall_timer,
 )
 from heli_sim.grid import SampleGrid
@@ -141,7 +141,8 @@ class PlantSim(SchemaNode):
         self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
         serve_matched(self, self._clock_pub, self._state_pub)
         self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
-        self._cmd_sub = self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP)
+        self._read_command = voltage_wire(tp.VOLTAGE_APPLIED)  # CDR bytes: a raw subscription
+        self._cmd_sub = self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP, raw=True)
         self.input_topic = self._cmd_sub.topic_name
         self.state_topic = self._state_pub.topic_name
         self._start_srv = self.create_service(Trigger, "~/start", self._on_start_service)
@@ -323,9 +324,9 @@ class PlantSim(SchemaNode):
             return self._held.copy()
         return np.zeros(2)
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         try:
-            ns, u = parse_voltage(msg)
+            ns, u = self._read_command(data)
         except InputRejected as exc:
             self.guard.reject(self.input_topic, str(exc))
             return

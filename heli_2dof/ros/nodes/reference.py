@@ -23,7 +23,7 @@ from trajectory_msgs.msg import JointTrajectory
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, InputRejected, SchemaNode, all_finite, node_main, plain
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched
+from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, Wire, serve_matched
 from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import settings_from
 from heli_reference.references import REFERENCE_SCHEMA, reference_from_config
@@ -64,7 +64,8 @@ class ReferenceNode(SchemaNode):
         self.inputs = GuardedInputs(self)
         self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         serve_matched(self, self.pub)
-        self.inputs.subscribe(ClockMsg, tp.CLOCK, parse_clock, self._on_clock, QOS_LOOP)
+        self.inputs.subscribe(ClockMsg, tp.CLOCK, Wire(ClockMsg, parse_clock, tp.TYPES[tp.CLOCK], lambda ns, v: m.clock(ns),
+                                                   0, lambda ns, v: ns), self._on_clock, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         self.get_logger().info(f"reference {self.reference!r}")
 
