@@ -144,6 +144,31 @@ def test_container_names_a_bad_parameter_of_a_composed_node(tmp_path):
     assert "plant_sim.rt_priority" in r.stderr and "[0, 99]" in r.stderr, r.stderr
 
 
+def test_ctrl_c_stops_a_container_spinning_a_busy_lockstep_loop(tmp_path):
+    """Hang: rclpy's EventsExecutor ends a spin slice at its timeout only when it runs out of
+    work, so a container spinning a lockstep loop (always busy) never looked at its stop flag:
+    `ros2 run heli_2dof heli_container` ignored Ctrl-C until the run's end.  The signal now
+    ends the slice: exit 0, promptly."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    log = tmp_path / "log"
+    with open(log, "w") as out:
+        p = subprocess.Popen([sys.executable, "-m", "heli_2dof.ros.container", "--ros-args", "--params-file",
+                              str(ROOT / "config" / "realtime.yaml"), "-p", "plant_sim:duration_s:=600.0"],
+                             cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while "run started" not in log.read_text():
+            assert p.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        time.sleep(1.0)  # stepping: the executor has work all the time
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=60) == 0, log.read_text()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 @pytest.mark.parametrize(("args", "expect"), [
     (["--rt-priority", "100"], "--rt-priority: expected an integer in [0, 99], got 100"),
     (["--cpu-dma-latency", "-5"], "--cpu-dma-latency: expected an integer in [-1, 2000000] (us), got -5"),

@@ -500,9 +500,15 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         return EXIT_BAD_INPUT
     stop: list[int] = []
     closed: set[int] = set()
+    # The spin below runs in slices that end at a timeout, but rclpy's EventsExecutor honours
+    # that timeout only when it runs out of work: a busy loop (lockstep) spun on, and Ctrl-C
+    # was never acted on.  The signal completes the slice's future, which ends it at once.
+    slice_end = Future()
 
     def on_signal(signum, _frame):
         stop.append(signum)  # a repeat while closing is ignored: close() must finish
+        if not slice_end.done():
+            slice_end.set_result(signum)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     nodes: list[Node] = []
@@ -530,9 +536,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             return code
         for node in nodes:
             executor.add_node(node)
-        # One slice runs every callback due within SPIN_POLL_S, then the flag is checked: a
-        # call per callback (spin_once and rclpy.ok()) cost a tenth of the loop's CPU at 1 kHz.
-        slice_end = Future()  # never completed: the slice ends at its timeout
+        # One slice runs every callback due within SPIN_POLL_S (or until a signal), then the
+        # flag is checked: a call per callback (spin_once and rclpy.ok()) cost a tenth of the
+        # loop's CPU at 1 kHz.
         while not stop and rclpy.ok():
             executor.spin_until_future_complete(slice_end, timeout_sec=SPIN_POLL_S)
         # Stopping.  The nodes close in order; a node with ``close_last`` (the recorder) closes
