@@ -418,7 +418,6 @@ def _env(**values: str) -> Iterator[None]:
 
 def _run_inline(tasks: Iterable[tuple]) -> Iterator[tuple[tuple, dict]]:
     for t in tasks:
-        interrupts.check()
         try:
             res = _task(t)
         except HeliInputError:
@@ -468,7 +467,6 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
         fill()
         while futures:
             done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
-            interrupts.check()  # a Ctrl-C lost where Python could not raise it (heli_common.interrupts)
             for fut in done:
                 task = futures.pop(fut)
                 try:
@@ -670,7 +668,7 @@ def run_campaign(
             on_start()
         with contextlib.closing(it):
             for (ctrl, _), out in it:
-                interrupts.check()
+                interrupts.check()  # a Ctrl-C lost where Python could not raise it, once per chunk
                 idx = out.pop("index")
                 result.chunk_wall_s.append(float(out.pop("wall_s")))
                 result._grow(int(idx.max()) + 1)
