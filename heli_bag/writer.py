@@ -63,8 +63,8 @@ _SERIALIZERS: dict[type, Any] = {}
 def _serialize(msg: Any) -> bytes:
     """CDR bytes of a ROS message object, alignment padding zeroed (so that the same messages
     make the same bag, byte for byte): :func:`heli_bag.cdr.cdr_serializer` of its type, which
-    needs no rclpy; ``rclpy.serialization`` only for a type that it cannot walk (rclpy leaves
-    the padding uninitialised, i.e. process memory: it is zeroed here)."""
+    needs no rclpy; ``rclpy.serialization`` only for a type that it cannot walk (``wstring``,
+    no ``.msg`` file), whose padding no walk can find either."""
     cls = msg.__class__
     fn = _SERIALIZERS.get(cls)
     if fn is None:
@@ -73,29 +73,19 @@ def _serialize(msg: Any) -> bytes:
 
 
 def _serializer_of(cls: type):
-    from heli_bag.cdr import cdr_padding_function, cdr_serializer
+    from heli_bag.cdr import cdr_serializer
 
     parts = cls.__module__.split(".")
     type_name = f"{parts[0]}/{parts[1] if len(parts) > 1 else 'msg'}/{cls.__name__}"
     try:
         fn = cdr_serializer(type_name)
-        pads = cdr_padding_function(type_name) if fn is None else None
     except BagError:  # no .msg definition to walk
-        fn = pads = None
-    if fn is not None:
-        return fn
-    from rclpy.serialization import serialize_message
+        fn = None
+    if fn is None:
+        from rclpy.serialization import serialize_message
 
-    def via_rclpy(msg: Any) -> bytes:
-        data = serialize_message(msg)
-        if pads is None:
-            return data
-        data = bytearray(data)
-        for a, b in pads(bytes(data)):
-            data[a:b] = bytes(b - a)
-        return bytes(data)
-
-    return via_rclpy
+        fn = serialize_message
+    return fn
 
 
 def dump_metadata_yaml(info: Mapping[str, Any]) -> str:
