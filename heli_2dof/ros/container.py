@@ -105,12 +105,11 @@ def share_clock(nodes: list[Node]) -> int:
     ``TimeSource.attach_clock``); each node still runs on sim time and keeps its
     ``use_sim_time`` parameter.  Setting ``use_sim_time`` of that first node at run time
     switches the clocks of all of them.  Returns the number of subscriptions removed."""
-    sim = [n for n in nodes if n.get_parameter("use_sim_time").value]
-    primary = sim[0]._time_source if sim else None  # noqa: SLF001 - rclpy 7.1 (pinned): Node's TimeSource
-    for node in sim[1:]:
-        node._time_source.detach_node()  # noqa: SLF001 - destroys its /clock subscription only
-        primary.attach_clock(node.get_clock())
-    return max(0, len(sim) - 1)
+    first, *others = [n for n in nodes if n.get_parameter("use_sim_time").value] or [None]
+    for node in others:
+        node._time_source.detach_node()  # noqa: SLF001 - rclpy 7.1 (pinned): destroys its /clock subscription only
+        first._time_source.attach_clock(node.get_clock())  # noqa: SLF001
+    return len(others)
 
 
 def console_main() -> None:

@@ -429,9 +429,11 @@ class Supervisor:
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
                 if future.done():
                     result = future.result()
-                    reason = result.message if not result.success or accept is None else accept(result.message)
-                    if result.success and (accept is None or not reason):
-                        return
+                    reason = result.message
+                    if result.success:
+                        reason = accept(reason) if accept is not None else ""
+                        if not reason:
+                            return
                 time.sleep(0.05)
             raise HeliRunError(f"{failure}: {reason}")
         finally:
