@@ -25,6 +25,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from heli_2dof.ros import topics as tp
 from heli_2dof.ros.topics import FAULT_STATUS_PREFIX, JOINT_NAMES, RUN_STATUS
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -142,10 +143,30 @@ def run_status(status: str, message: str, *, controller: str | None, mode: str, 
     return diagnostic_status(RUN_STATUS, OK if status == "completed" else ERROR, message or status, values)
 
 
+def sample_layout(topic: str, names: Sequence[str] = ()) -> tuple:
+    """``(make, n_values)`` of a per-sample topic of the contract: ``make(ns, values)`` builds
+    its message from the stamp and its float64 values, in order (``/heli/controller_state``:
+    one value per name of ``names``).  One definition for the bags (heli_2dof.sim.record) and
+    for the nodes' raw messages (:class:`RawSample`, :class:`RawReader`)."""
+    if topic == tp.CONTROLLER_STATE:
+        names = list(names)
+        return (lambda ns, v: named_values(ns, dict(zip(names, v)))), len(names)
+    return _LAYOUTS[topic]
+
+
+_LAYOUTS = {
+    tp.CLOCK: ((lambda ns, v: clock(ns)), 0),
+    tp.JOINT_STATES: ((lambda ns, v: joint_state(ns, v[:2], v[2:])), 4),
+    tp.REFERENCE: ((lambda ns, v: reference(ns, v[:2], v[2:4], v[4:])), 6),
+    tp.VOLTAGE_CMD: (voltage, 2),
+    tp.VOLTAGE_APPLIED: (voltage, 2),
+}
+
+
 class RawSample:
     """A per-sample message of fixed layout, kept as its CDR bytes and published as such.
 
-    ``make(ns, values)`` builds the message (one of the builders above); its bytes come from
+    ``make(ns, values)`` builds the message (:func:`sample_layout`); its bytes come from
     :func:`heli_bag.cdr.cdr_serializer`, byte for byte what rclpy serialises, and
     :class:`heli_bag.template.CdrTemplate` finds where the stamp and each of the ``n_values``
     float64 values sit.  :meth:`fill` writes a sample's stamp and values there and returns
@@ -178,6 +199,11 @@ class RawSample:
             self._runs.append((at[i], i, j, struct.Struct(f"<{j - i}d").pack_into))
             i = j
         self.data = bytes(self.buf)
+
+    @classmethod
+    def of(cls, topic: str, names: Sequence[str] = ()) -> "RawSample":
+        """The raw message of a per-sample topic of the contract (:func:`sample_layout`)."""
+        return cls(tp.TYPES[topic], *sample_layout(topic, names))
 
     def fill(self, ns: int, values: Sequence[float] = ()) -> bytes:
         """The message's bytes with stamp ``ns`` and ``values`` (``n_values`` floats)."""
@@ -218,6 +244,11 @@ class RawReader:
         if pos < self.size:
             fixed.append((pos, self.size, self.template[pos:]))
         self._fixed = fixed
+
+    @classmethod
+    def of(cls, topic: str) -> "RawReader":
+        """The reader of a per-sample topic of the contract (:func:`sample_layout`)."""
+        return cls(tp.TYPES[topic], *sample_layout(topic))
 
     def read(self, data: bytes) -> tuple[int, list[float]] | None:
         # at most 3 bytes of alignment padding may follow the message in a DDS payload

@@ -66,13 +66,9 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         # the bag is the same as writing each message.
         names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c) \
             if n else ([], np.zeros((0, 0)))
-        rows = [(tp.CLOCK, lambda ns, v: m.clock(ns), 0, None),
-                (tp.JOINT_STATES, lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4, traj.y),
-                (tp.REFERENCE, lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6,
-                 np.hstack([traj.yd, traj.yd_dot, traj.yd_ddot])),
-                (tp.VOLTAGE_CMD, lambda ns, v: m.voltage(ns, v), 2, traj.u),
-                (tp.VOLTAGE_APPLIED, lambda ns, v: m.voltage(ns, v), 2, traj.u_f),
-                (tp.CONTROLLER_STATE, lambda ns, v: m.named_values(ns, dict(zip(names, v))), len(names), diag)]
+        rows = [(topic, *m.sample_layout(topic, names), v) for topic, v in (
+            (tp.CLOCK, None), (tp.JOINT_STATES, traj.y), (tp.REFERENCE, np.hstack([traj.yd, traj.yd_dot, traj.yd_ddot])),
+            (tp.VOLTAGE_CMD, traj.u), (tp.VOLTAGE_APPLIED, traj.u_f), (tp.CONTROLLER_STATE, diag))]
         topics = [r[0] for r in rows]
         templates = [bag.template(topic, make, k) for topic, make, k, _ in rows]
         values = [r[3] for r in rows]

@@ -288,19 +288,17 @@ class Wire:
     ``values(ns, values)``, which applies the checks of ``parse``), anything else deserialised
     and given to ``parse``.  Either way a message is accepted or refused as ``parse`` would."""
 
-    def __init__(self, msg_type, parse: Callable[[Any], Any], type_name: str | None = None, make=None,
-                 n_values: int = 0, values: Callable[[int, list[float]], Any] | None = None):
+    def __init__(self, msg_type, parse: Callable[[Any], Any], topic: str, values: Callable[[int, list[float]], Any]):
         from rclpy.serialization import deserialize_message
 
         self.msg_type, self.parse, self.values = msg_type, parse, values
-        self.reader = m.RawReader(type_name, make, n_values) if values is not None else None
+        self.reader = m.RawReader.of(topic)
         self._deserialize = deserialize_message
 
     def __call__(self, data: bytes) -> Any:
-        if self.reader is not None:
-            got = self.reader.read(data)
-            if got is not None:
-                return self.values(*got)
+        got = self.reader.read(data)
+        if got is not None:
+            return self.values(*got)
         try:
             msg = self._deserialize(data, self.msg_type)
         except Exception as exc:  # noqa: BLE001 - malformed CDR from a foreign publisher
@@ -310,21 +308,20 @@ class Wire:
 
 def state_wire() -> Wire:
     """``/heli/joint_states`` bytes -> :func:`parse_state`'s value."""
-    return Wire(m.JointState, parse_state, tp.TYPES[tp.JOINT_STATES], lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4,
+    return Wire(m.JointState, parse_state, tp.JOINT_STATES,
                 lambda ns, v: (ns, np.concatenate([finite_pair(v[:2], "joint state position"),
                                                    finite_pair(v[2:], "joint state velocity")])))
 
 
 def voltage_wire(topic: str) -> Wire:
     """``/heli/voltage_cmd`` or ``/heli/voltage_applied`` bytes -> :func:`parse_voltage`'s value."""
-    return Wire(m.JointState, parse_voltage, tp.TYPES[topic], m.voltage, 2,
+    return Wire(m.JointState, parse_voltage, topic,
                 lambda ns, v: (ns, finite_pair(v, "voltage effort")))
 
 
 def reference_wire() -> Wire:
     """``/heli/reference`` bytes -> :func:`parse_reference`'s value."""
-    return Wire(m.JointTrajectory, parse_reference, tp.TYPES[tp.REFERENCE],
-                lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6,
+    return Wire(m.JointTrajectory, parse_reference, tp.REFERENCE,
                 lambda ns, v: (ns, (finite_pair(v[:2], "reference positions"), finite_pair(v[2:4], "reference velocities"),
                                     finite_pair(v[4:], "reference accelerations"))))
 

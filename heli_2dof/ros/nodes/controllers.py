@@ -201,7 +201,7 @@ class ControllerNode(SchemaNode):
         # The command, built once as CDR bytes and refilled each sample (no per-sample
         # message objects, no conversion to C: heli_2dof.ros.messages.RawSample); _cmd_ns is
         # the stamp it answers.
-        self._cmd_raw = m.RawSample(tp.TYPES[tp.VOLTAGE_CMD], m.voltage, 2)
+        self._cmd_raw = m.RawSample.of(tp.VOLTAGE_CMD)
         self._cmd_ns: int | None = None
         self._diag_raw = None
 
@@ -377,9 +377,7 @@ class ControllerNode(SchemaNode):
         if not np.isfinite(values).all():
             return
         if self._diag_raw is None:
-            names = diagnostic_names(self.ctrl)
-            self._diag_raw = m.RawSample(tp.TYPES[tp.CONTROLLER_STATE],
-                                         lambda ns, v: m.named_values(ns, dict(zip(names, v))), len(names))
+            self._diag_raw = m.RawSample.of(tp.CONTROLLER_STATE, diagnostic_names(self.ctrl))
         self.state_pub.publish(self._diag_raw.fill(ns, values.tolist()))
 
     def _counters(self) -> dict[str, object]:

@@ -70,7 +70,7 @@ class FaultInjectorNode(SchemaNode):
         self.faults = faultset_from_config(given, SECTION)
         values = self.declare_schema(SECTION, SCHEMA.node, nested=SCHEMA.param, nested_prefix=PREFIX, unknown=_unknown)
         self.rt_settings = settings_from(SECTION, values)
-        self._raw = m.RawSample(tp.TYPES[tp.VOLTAGE_APPLIED], m.voltage, 2)  # CDR bytes, refilled per command
+        self._raw = m.RawSample.of(tp.VOLTAGE_APPLIED)  # CDR bytes, refilled per command
         self.faults.apply(0.0, np.zeros(2))  # compiled kernels ready before the first command,
         self.faults.reset()  # and nothing latched by that call
         self.commands = 0

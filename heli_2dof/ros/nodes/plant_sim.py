@@ -134,8 +134,8 @@ class PlantSim(SchemaNode):
         self._arm_latency_max = 0.0
         # The sample's messages, built once and refilled in place (hot path).
         # /clock and the state as CDR bytes, refilled each sample (heli_2dof.ros.messages.RawSample)
-        self._clock_raw = m.RawSample(tp.TYPES[tp.CLOCK], lambda ns, v: m.clock(ns), 0)
-        self._state_raw = m.RawSample(tp.TYPES[tp.JOINT_STATES], lambda ns, v: m.joint_state(ns, v[:2], v[2:]), 4)
+        self._clock_raw = m.RawSample.of(tp.CLOCK)
+        self._state_raw = m.RawSample.of(tp.JOINT_STATES)
 
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
         self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None

@@ -60,12 +60,11 @@ class ReferenceNode(SchemaNode):
         self.published = 0
         self.non_finite = 0
         # built once as CDR bytes, refilled per sample (heli_2dof.ros.messages.RawSample)
-        self._raw = m.RawSample(tp.TYPES[tp.REFERENCE], lambda ns, v: m.reference(ns, v[:2], v[2:4], v[4:]), 6)
+        self._raw = m.RawSample.of(tp.REFERENCE)
         self.inputs = GuardedInputs(self)
         self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         serve_matched(self, self.pub)
-        self.inputs.subscribe(ClockMsg, tp.CLOCK, Wire(ClockMsg, parse_clock, tp.TYPES[tp.CLOCK], lambda ns, v: m.clock(ns),
-                                                   0, lambda ns, v: ns), self._on_clock, QOS_LOOP)
+        self.inputs.subscribe(ClockMsg, tp.CLOCK, Wire(ClockMsg, parse_clock, tp.CLOCK, lambda ns, v: ns), self._on_clock, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         self.get_logger().info(f"reference {self.reference!r}")
 
