@@ -52,6 +52,7 @@ def _without_the_blas_probe() -> None:
 
 
 _without_the_blas_probe()
+
 #: The core packages whose sources key the kernel cache.
 CORE_PACKAGES = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
 

@@ -57,6 +57,7 @@ QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=
                         durability=DurabilityPolicy.VOLATILE)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+RCLError = _rclpy.RCLError
 
 
 def serve_matched(node: Node, *publishers) -> None:
@@ -81,7 +82,7 @@ def serve_matched(node: Node, *publishers) -> None:
         return response
 
     node._matched_srv = node.create_service(Trigger, "~/matched", on_matched)
-RCLError = _rclpy.RCLError
+
 
 _ROS_TYPES = {FLOAT: ParameterType.PARAMETER_DOUBLE, INT: ParameterType.PARAMETER_INTEGER,
               BOOL: ParameterType.PARAMETER_BOOL, STR: ParameterType.PARAMETER_STRING,
