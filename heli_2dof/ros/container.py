@@ -3,10 +3,11 @@
 Like ``rclcpp_components``' component container: the nodes keep their names, parameters
 (each reads its own ``<node>: ros__parameters`` section of the same ``--params-file``),
 topics and services, but share one process, one DDS participant and one
-``EventsExecutor`` thread.  A message between two composed nodes still goes through the
-RMW (rclpy has no intra-process transport), but without a process switch and a wake-up of
-another executor; on this project's 2-core machine a JointState hop costs about 40 us
-composed against about 240 us between processes (benchmarks/loop.py measures the loop).
+``EventsExecutor`` thread.  A message from one composed node to another is handed over
+in-process (:mod:`heli_2dof.ros.intra`; every message is still written to DDS for the
+recorder and other processes); ``--no-intra-process`` sends it through DDS instead, which
+without a process switch costs about 40 us a hop here against about 240 us between
+processes (benchmarks/loop.py measures the loop).
 
     heli_container --nodes plant_sim,reference,fault_injector,adaptive_controller \\
         --ros-args --params-file config/realtime.yaml
@@ -82,18 +83,58 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nodes", default=",".join(DEFAULT_NODES),
                     help=f"comma-separated node names to compose: {', '.join(COMPONENTS)} "
                          f"(default: {','.join(DEFAULT_NODES)})")
+    ap.add_argument("--no-intra-process", action="store_true",
+                    help="messages between the composed nodes go through DDS (as between processes) "
+                         "instead of being handed over in-process (heli_2dof.ros.intra)")
     args = ap.parse_args(argv)
     try:
         names = parse_nodes(args.nodes)
+        intra_process_enabled()
     except ValueError as exc:
         print(f"{EXECUTABLE}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    def on_built(nodes: list[Node]) -> None:
+    def on_built(nodes: list[Node]):
         share_clock(nodes)
         rt.apply_to_process(nodes)
+        return None if args.no_intra_process or not intra_process_enabled() else intra_process(nodes)
 
     return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=on_built,
                      restore_signals=False)
+
+
+#: Benchmark hook (benchmarks/realtime.py, loop.py): ``HELI_INTRA_PROCESS=off`` is ``--no-intra-process``.
+INTRA_PROCESS_ENV = "HELI_INTRA_PROCESS"
+
+
+def intra_process_enabled() -> bool:
+    """False when ``HELI_INTRA_PROCESS`` is off/0/false/no; ValueError for another value."""
+    import os
+
+    value = os.environ.get(INTRA_PROCESS_ENV, "").strip().lower()
+    if value in ("", "on", "1", "true", "yes"):
+        return True
+    if value in ("off", "0", "false", "no"):
+        return False
+    raise ValueError(f"{INTRA_PROCESS_ENV}={value!r}: expected on or off")
+
+
+def intra_process(nodes: list[Node]):
+    """Route the messages between ``nodes`` in-process (:class:`heli_2dof.ros.intra.IntraProcess`);
+    returns its ``close``, or None where the executor may run callbacks in parallel."""
+    import os
+
+    from heli_2dof.ros.intra import IntraProcess
+    from heli_2dof.ros.nodes.common import DEFAULT_EXECUTOR, EXECUTOR_ENV
+
+    log = nodes[0].get_logger()
+    if (os.environ.get(EXECUTOR_ENV, "").strip().lower() or DEFAULT_EXECUTOR) == "multi":
+        log.warning(f"{EXECUTOR_ENV}=multi runs callbacks in parallel: messages between the composed "
+                    "nodes go through DDS")
+        return None
+    routes = IntraProcess(nodes)
+    if routes.routes:
+        log.info(f"intra-process: {', '.join(routes.routes)}")
+    return routes.close
 
 
 def share_clock(nodes: list[Node]) -> int:

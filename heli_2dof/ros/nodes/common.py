@@ -382,7 +382,12 @@ class GuardedInputs:
                 return
             callback(value)
 
-        sub = self.node.create_subscription(msg_type, topic, on_message, qos, raw=isinstance(parse, Wire))
+        raw = isinstance(parse, Wire)
+        sub = self.node.create_subscription(msg_type, topic, on_message, qos, raw=raw)
+        if raw:  # CDR bytes in: a composed publisher may hand them over in-process
+            from heli_2dof.ros.intra import routable
+
+            routable(sub)
         holder["topic"] = sub.topic_name
         self.topics.append(sub.topic_name)
         return sub
@@ -469,13 +474,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, restore
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
-              on_built: Callable[[list[Node]], None] | None = None, restore_signals: bool = True) -> int:
+              on_built: Callable[[list[Node]], Callable[[], None] | None] | None = None,
+              restore_signals: bool = True) -> int:
     """Init, build every node, spin them all on one executor; exit status as :func:`run_node`.
 
     A :class:`HeliInputError` raised while building a node (an invalid parameter) is
     printed as one line naming the parameter, and the process exits with status 2.
     ``on_built(nodes)`` runs once every node exists, before spinning (the real-time settings
-    of :mod:`heli_2dof.ros.rt`); a :class:`HeliInputError` from it is bad input too.
+    of :mod:`heli_2dof.ros.rt`); a :class:`HeliInputError` from it is bad input too.  What it
+    returns, if callable, runs after the nodes have closed and before they are destroyed
+    (the container's intra-process routes, :mod:`heli_2dof.ros.intra`).
 
     Signals: rclpy's own handlers shut the context down from another thread, which can lose
     a message the executor has taken but not yet handed to its callback, and can surface as
@@ -511,12 +519,13 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     nodes: list[Node] = []
     code = EXIT_OK
+    undo = None
     try:
         try:
             for factory in factories:
                 nodes.append(factory())
             if on_built is not None:
-                on_built(nodes)
+                undo = on_built(nodes)
         except (HeliInputError, ParameterException, RCLError) as exc:
             text = str(exc).strip().splitlines()
             print(f"error: {text[0] if text else exc.__class__.__name__}", file=sys.stderr)
@@ -554,6 +563,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         try:
             for node in sorted(nodes, key=lambda n: bool(getattr(n, "close_last", False))):
                 code = max(code, _close(node, closed))
+            if callable(undo):
+                undo()
             for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.intra import routable
 from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, REALTIME_KEYS, LatencyHistogram, settings_from
 from heli_2dof.ros.nodes.common import (
@@ -142,7 +143,8 @@ class PlantSim(SchemaNode):
         serve_matched(self, self._clock_pub, self._state_pub)
         self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
         self._read_command = voltage_wire(tp.VOLTAGE_APPLIED)  # CDR bytes: a raw subscription
-        self._cmd_sub = self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP, raw=True)
+        self._cmd_sub = routable(self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP,
+                                                          raw=True))
         self.input_topic = self._cmd_sub.topic_name
         self.state_topic = self._state_pub.topic_name
         self._start_srv = self.create_service(Trigger, "~/start", self._on_start_service)
@@ -228,14 +230,16 @@ class PlantSim(SchemaNode):
         if self.n <= 0:
             self._finish("completed", "")
             return True
-        if not self._publish_sample():
-            return True
-        if self.mode == "lockstep":
-            self._timeout_timer = self._wall_timer(self._timeout_check_period(), self._check_timeout)
-        elif self.arm_samples > 0:
+        arming = self.mode != "lockstep" and self.arm_samples > 0
+        if arming:  # before the first ping: its answer may come back within the publish
             self.status = "arming"
             self._arm_start = self._arm_pub_wall = time.monotonic()
             self.arm_pings = 1
+        if not self._publish_sample() or self.finished:  # (composed lockstep may finish in there)
+            return True
+        if self.mode == "lockstep":
+            self._timeout_timer = self._wall_timer(self._timeout_check_period(), self._check_timeout)
+        elif arming:
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_arm_tick)
         else:
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
@@ -289,14 +293,16 @@ class PlantSim(SchemaNode):
             return False
         self._sample_msgs = (self._clock_raw.fill(ns), self._state_raw.fill(ns, y.tolist()))
         self._resent_wall = None
-        if self._clock_pub is not None:
-            self._clock_pub.publish(self._sample_msgs[0])
+        # The sample's bookkeeping comes first: in a container its command can come back
+        # within the publish below (heli_2dof.ros.intra).
         now = time.monotonic()
-        self._state_pub.publish(self._sample_msgs[1])
         self._last_pub_ns, self._last_pub_wall = ns, now
         i = self.k % PUBLISH_RING
         self._ring_k[i], self._ring_t[i] = self.k, now
         self._got_k = False
+        if self._clock_pub is not None:
+            self._clock_pub.publish(self._sample_msgs[0])
+        self._state_pub.publish(self._sample_msgs[1])
         return True
 
     def _step(self, u_f: np.ndarray) -> None:

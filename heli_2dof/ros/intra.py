@@ -1,0 +1,194 @@
+"""Intra-process delivery between the nodes of one container (``heli_container``).
+
+rclpy has no intra-process transport: a message from one composed node to another is
+written to DDS, delivered into the reader's history, signalled to the executor and taken
+again, about 35 us of the executor's time per hop here, and the loop has five such hops per
+sample (``/clock`` -> reference, reference and state -> controller, command -> fault
+injector, applied voltage -> plant).  Like rclcpp's intra-process communication of composed
+nodes, :class:`IntraProcess` hands a composed publisher's CDR bytes straight to the composed
+subscribers of its topic.  Everything else stays as it was:
+
+* every publication is still written to DDS, so the recorder, ``ros2 topic echo`` and any
+  other process receive every message;
+* every subscription still exists in DDS (the graph, ``ros2 topic info`` and the matching
+  counts of the start-up handshake are unchanged); it is only *parked*: the executor does
+  not service it while the only publishers on its topic are the container's own;
+* a publisher from outside the container on a routed topic (another process, a second
+  writer by mistake, a test's flood) un-parks the subscription within ``WATCH_PERIOD_S``:
+  its messages reach the node through the executor as before, guarded and counted, and the
+  DDS copies of the container's own messages, which the node has already received, are
+  recognised by their bytes and dropped.
+
+Deliveries are queued and run in order by a trampoline: the outermost publication (from a
+timer or service callback) runs the queue, and a publication made by a delivered callback
+joins the queue instead of recursing.  So a callback never runs inside another node's
+``publish``, and lockstep, where each answer publishes the next sample, does not grow the
+stack.  The trampoline hands control back to the executor every ``SLICE_S`` of wall time
+(timers, services, Ctrl-C) and resumes from a timer.
+
+Only subscriptions that a node marks with :func:`routable` are routed (the loop's raw
+inputs); the recorder's are not: it records what DDS delivers.  The executor must run one
+callback at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
+docs/nodes.md, "Composition", describes the behaviour for users.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+
+from rclpy.node import Node
+
+#: Wall time a trampoline runs before the executor gets its turn (lockstep: several samples).
+SLICE_S = 0.002
+#: How often the parked subscriptions are checked for publishers from outside the container.
+WATCH_PERIOD_S = 0.2
+#: How many of the container's own messages per topic are remembered, to recognise their
+#: DDS copies while a subscription is un-parked (more than a reader's depth of 10).
+RECENT = 64
+#: A DDS payload may carry up to 3 bytes of alignment padding after the message.
+_PAD = 3
+
+
+def routable(sub):
+    """Mark subscription ``sub`` (raw: its callback takes CDR bytes) as one that may be
+    served intra-process in a container; returns it."""
+    sub.heli_intra_process = True
+    return sub
+
+
+class _Route:
+    """One topic: its composed publishers, the composed subscriptions it serves, and the
+    container's most recent messages on it."""
+
+    def __init__(self, topic: str):
+        self.topic = topic
+        self.publishers: list = []
+        self.subs: list[tuple[Node, object, Callable[[bytes], None]]] = []
+        self.callbacks: tuple[Callable[[bytes], None], ...] = ()
+        self.recent: deque[bytes] = deque(maxlen=RECENT)
+        self.parked = True
+
+
+class IntraProcess:
+    """The intra-process routes of ``nodes`` (one container); see the module docstring."""
+
+    def __init__(self, nodes: Sequence[Node]):
+        self.routes: dict[str, _Route] = {}
+        self.queue: deque[tuple[Callable[[bytes], None], bytes]] = deque()
+        self.running = False
+        self.delivered = 0
+        self.foreign_dropped = 0
+        by_topic: dict[str, list] = {}
+        for node in nodes:
+            for pub in node.publishers:
+                by_topic.setdefault(pub.topic_name, []).append(pub)
+        for node in nodes:
+            for sub in list(node.subscriptions):
+                if not getattr(sub, "heli_intra_process", False) or sub.topic_name not in by_topic:
+                    continue
+                route = self.routes.get(sub.topic_name)
+                if route is None:
+                    route = self.routes[sub.topic_name] = _Route(sub.topic_name)
+                    route.publishers = by_topic[sub.topic_name]
+                callback = sub.callback
+                route.subs.append((node, sub, callback))
+                sub.callback = self._from_dds(route, callback)  # while un-parked: DDS copies dropped
+                node._subscriptions.remove(sub)  # noqa: SLF001 - parked: the executor does not service it
+        for route in self.routes.values():
+            route.callbacks = tuple(cb for _n, _s, cb in route.subs)
+            for pub in route.publishers:
+                pub.publish = self._publisher(route, pub.publish)
+        self._resume = None
+        self._watch = None
+        if self.routes:
+            from heli_2dof.ros.nodes.common import wall_timer
+
+            owner = nodes[0]
+            self._resume = wall_timer(owner, 1e-6, self._resumed)
+            self._resume.cancel()
+            self._watch = wall_timer(owner, WATCH_PERIOD_S, self.watch)
+
+    # -- delivery ------------------------------------------------------------------------
+    def _publisher(self, route: _Route, publish: Callable) -> Callable:
+        def publish_intra(msg) -> None:
+            publish(msg)  # DDS first: the recorder and other processes see every message
+            data = msg if isinstance(msg, bytes) else _serialize(msg)
+            route.recent.append(data)
+            self.queue.extend((cb, data) for cb in route.callbacks)
+            if not self.running:
+                self.run()
+
+        return publish_intra
+
+    def run(self) -> None:
+        """Deliver the queue in order, for at most ``SLICE_S``; the rest after the executor's
+        next turn."""
+        self.running = True
+        queue = self.queue
+        end = time.monotonic() + SLICE_S
+        try:
+            while queue:
+                callback, data = queue.popleft()
+                self.delivered += 1
+                callback(data)
+                if queue and time.monotonic() > end:
+                    self._resume.reset()
+                    return
+        finally:
+            self.running = False
+
+    def _resumed(self) -> None:
+        self._resume.cancel()
+        if self.queue and not self.running:
+            self.run()
+
+    # -- publishers from outside the container ------------------------------------------------
+    def _from_dds(self, route: _Route, callback: Callable[[bytes], None]) -> Callable[[bytes], None]:
+        def on_dds(data: bytes) -> None:
+            for own in route.recent:
+                if len(data) - len(own) <= _PAD and data[:len(own)] == own:
+                    self.foreign_dropped += 1
+                    return  # the container's own message, already delivered intra-process
+            callback(data)
+
+        return on_dds
+
+    def watch(self) -> None:
+        """Un-park a route's subscriptions while a publisher outside the container is matched
+        on its topic, park them again once it has gone."""
+        for route in self.routes.values():
+            own = len(route.publishers)
+            foreign = any(sub.get_publisher_count() > own for _n, sub, _cb in route.subs)
+            if foreign == route.parked:
+                route.parked = not foreign
+                for node, sub, _cb in route.subs:
+                    if foreign:
+                        node._subscriptions.append(sub)  # noqa: SLF001
+                    else:
+                        node._subscriptions.remove(sub)  # noqa: SLF001
+                    node._wake_executor()  # noqa: SLF001 - the executor re-reads the node's entities
+
+    def close(self) -> None:
+        """Hand the parked subscriptions back to their nodes (``destroy_node`` destroys them)
+        and stop the timers; the queue is dropped (the nodes have closed)."""
+        self.queue.clear()
+        for route in self.routes.values():
+            if route.parked:
+                for node, sub, _cb in route.subs:
+                    node._subscriptions.append(sub)  # noqa: SLF001
+                route.parked = False
+        for timer in (self._resume, self._watch):
+            if timer is not None:
+                timer.cancel()
+
+    def topics(self) -> dict[str, str]:
+        """``{topic: "intra-process" | "intra-process + DDS"}`` of the routed topics."""
+        return {t: "intra-process" if r.parked else "intra-process + DDS" for t, r in sorted(self.routes.items())}
+
+
+def _serialize(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)

@@ -1,0 +1,175 @@
+"""Intra-process delivery between composed nodes (heli_2dof.ros.intra, docs/nodes.md
+"Composition"): real rclpy nodes in one context, as heli_container builds them."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+
+from heli_2dof.ros import messages as m
+from heli_2dof.ros import topics as tp
+from heli_2dof.ros.intra import WATCH_PERIOD_S, IntraProcess, routable
+from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, wall_timer
+
+
+@pytest.fixture
+def ctx():
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def spin(ex, seconds: float, until=lambda: False) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not until():
+        ex.spin_once(timeout_sec=0.02)
+
+
+def cmd(ns: int, u: float) -> bytes:
+    return bytes(m.RawSample.of(tp.VOLTAGE_CMD).fill(ns, (u, -u)))
+
+
+def test_own_messages_are_delivered_once_in_process_and_still_written_to_dds(ctx) -> None:
+    src = rclpy.create_node("intra_src", context=ctx)
+    dst = rclpy.create_node("intra_dst", context=ctx)
+    got: list[bytes] = []
+    recorded: list[bytes] = []
+    sub = routable(dst.create_subscription(JointState, tp.VOLTAGE_CMD, got.append, QOS_LOOP, raw=True))
+    # Not marked routable (as the recorder's): it receives what DDS delivers.
+    dst.create_subscription(JointState, tp.VOLTAGE_CMD, recorded.append, QOS_LOOP, raw=True)
+    pub = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    ip = IntraProcess([src, dst])
+    assert list(ip.routes) == [tp.VOLTAGE_CMD]
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(src)
+    ex.add_node(dst)
+    spin(ex, 5.0, lambda: pub.get_subscription_count() >= 2)
+    assert pub.get_subscription_count() == 2 and sub.get_publisher_count() == 1  # the DDS graph is unchanged
+    sent = [cmd(k * 1_000_000, 0.5 * k) for k in range(5)]
+    for data in sent:
+        pub.publish(data)
+    assert got == sent  # handed over within publish, before any spin
+    spin(ex, 5.0, lambda: len(recorded) >= 5)
+    spin(ex, 0.3)
+    assert got == sent  # the parked subscription's DDS copies never reach the node
+    assert [bytes(r[:len(s)]) for r, s in zip(recorded, sent)] == sent and len(recorded) == 5
+    ip.close()
+    assert sub in list(dst.subscriptions)  # handed back: destroy_node destroys it
+    ex.shutdown()
+    src.destroy_node()
+    dst.destroy_node()
+
+
+def test_a_publisher_outside_the_routes_is_heard_and_own_dds_copies_are_dropped(ctx) -> None:
+    src = rclpy.create_node("intra_src", context=ctx)
+    dst = rclpy.create_node("intra_dst", context=ctx)
+    other = rclpy.create_node("intra_foreign", context=ctx)
+    got: list[bytes] = []
+    routable(dst.create_subscription(JointState, tp.VOLTAGE_CMD, got.append, QOS_LOOP, raw=True))
+    pub = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    ip = IntraProcess([src, dst])
+    route = ip.routes[tp.VOLTAGE_CMD]
+    ex = EventsExecutor(context=ctx)
+    for n in (src, dst, other):
+        ex.add_node(n)
+    spin(ex, 3 * WATCH_PERIOD_S)
+    assert route.parked
+    foreign_pub = other.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
+    spin(ex, 10.0, lambda: not route.parked)
+    assert not route.parked, "a foreign publisher must un-park the subscription"
+    assert ip.topics() == {tp.VOLTAGE_CMD: "intra-process + DDS"}
+    own = [cmd(k * 1_000_000, 1.0 + k) for k in range(3)]
+    foreign = [cmd(k * 1_000_000 + 7, -3.0 - k) for k in range(3)]
+    for a, b in zip(own, foreign):
+        pub.publish(a)
+        foreign_pub.publish(b)
+    spin(ex, 5.0, lambda: len(got) >= 6)
+    spin(ex, 0.3)
+    got_b = [bytes(g[:len(own[0])]) for g in got]
+    assert sorted(got_b) == sorted(own + foreign), "each message exactly once"
+    assert got_b[:1] == own[:1]  # own messages in-process, at once
+    assert ip.foreign_dropped >= 3  # the DDS copies of the own messages
+    other.destroy_publisher(foreign_pub)
+    spin(ex, 10.0, lambda: route.parked)
+    assert route.parked, "parked again once the foreign publisher has gone"
+    ip.close()
+    ex.shutdown()
+    for n in (src, dst, other):
+        n.destroy_node()
+
+
+def test_a_chain_of_answers_does_not_recurse_and_leaves_the_executor_its_turns(ctx) -> None:
+    """Lockstep's shape: each answer publishes the next message.  The trampoline runs the
+    chain at a flat stack depth and hands back to the executor every SLICE_S (a timer fires
+    meanwhile), and the chain completes."""
+    a = rclpy.create_node("intra_a", context=ctx)
+    b = rclpy.create_node("intra_b", context=ctx)
+    n_rounds = 3000
+    depths: list[int] = []
+    rounds = [0]
+    pub_cmd = a.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    pub_applied = b.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
+    applied = m.RawSample.of(tp.VOLTAGE_APPLIED)
+
+    def on_cmd(data: bytes) -> None:  # b: answer each command
+        depths.append(len(_stack()))
+        pub_applied.publish(bytes(applied.fill(rounds[0], (0.0, 0.0))))
+
+    def on_applied(data: bytes) -> None:  # a: the next command
+        rounds[0] += 1
+        if rounds[0] < n_rounds:
+            pub_cmd.publish(cmd(rounds[0], 1.0))
+
+    routable(b.create_subscription(JointState, tp.VOLTAGE_CMD, on_cmd, QOS_LOOP, raw=True))
+    routable(a.create_subscription(JointState, tp.VOLTAGE_APPLIED, on_applied, QOS_LOOP, raw=True))
+    ticks: list[int] = []
+    wall_timer(a, 0.001, lambda: ticks.append(rounds[0]))
+    ip = IntraProcess([a, b])
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(a)
+    ex.add_node(b)
+    ex.create_task(lambda: pub_cmd.publish(cmd(0, 1.0)))
+    spin(ex, 60.0, lambda: rounds[0] >= n_rounds)
+    assert rounds[0] == n_rounds
+    # no recursion: the depth is that of the trampoline's entry (a task, or its resume timer)
+    assert max(depths) - min(depths) <= 4, (min(depths), max(depths))
+    assert any(0 < r < n_rounds for r in ticks), "the executor ran a timer during the chain"
+    ip.close()
+    ex.shutdown()
+    a.destroy_node()
+    b.destroy_node()
+
+
+def _stack() -> list:
+    frames, f = [], sys._getframe()
+    while f is not None:
+        frames.append(f)
+        f = f.f_back
+    return frames
+
+
+@pytest.mark.parametrize("value, enabled", [("", True), ("on", True), ("off", False), ("0", False)])
+def test_the_intra_process_switch(monkeypatch, value: str, enabled: bool) -> None:
+    from heli_2dof.ros.container import INTRA_PROCESS_ENV, intra_process_enabled
+
+    monkeypatch.setenv(INTRA_PROCESS_ENV, value)
+    assert intra_process_enabled() is enabled
+
+
+def test_a_bad_intra_process_switch_is_bad_input(monkeypatch, capsys) -> None:
+    from heli_2dof.ros import container
+
+    monkeypatch.setenv(container.INTRA_PROCESS_ENV, "sometimes")
+    assert container.main(["--nodes", "plant_sim"]) == 2
+    err = capsys.readouterr().err
+    assert "HELI_INTRA_PROCESS='sometimes'" in err and "on or off" in err
