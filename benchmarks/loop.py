@@ -278,6 +278,9 @@ def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, do
     ``variant`` = ``<executor>/<compose>``: HELI_EXECUTOR and heli run's --compose."""
     executor, compose = variant.split("/")
     os.environ[getattr(common, "EXECUTOR_ENV", "HELI_EXECUTOR")] = executor
+    # loop-dds: the loop's container with its messages through DDS (heli_container --no-intra-process)
+    os.environ["HELI_INTRA_PROCESS"] = "off" if compose == "loop-dds" else "on"
+    compose = "loop" if compose == "loop-dds" else compose
     tmp = Path(tempfile.mkdtemp(prefix="heli_loop_bench_"))
     probe = Probe.current = Probe()
     probe.budget_s = budget_s
@@ -374,7 +377,8 @@ def report(out, m, settings, lock, rt, execs):
     w(f"variants: <executor>/<compose>: HELI_EXECUTOR = "
       f"{', '.join(sorted({f'{k.split(chr(47))[0]} ({EXECUTOR_CLASSES[k.split(chr(47))[0]]})' for k in execs}))}; "
       f"compose none = one process per node, loop = plant_sim, reference, fault_injector and the controller in one "
-      f"heli_container process (heli run's default), the recorder alone; each process spins in "
+      f"heli_container process (heli run's default), the recorder alone; loop-dds = the same with the messages "
+      f"between the composed nodes through DDS (HELI_INTRA_PROCESS=off); each process spins in "
       f"{common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
 
     # ---- 1
@@ -500,8 +504,9 @@ def main(argv=None) -> int:
     ap.add_argument("--domain-id", type=int, default=None,
                     help="ROS_DOMAIN_ID of the graphs (default: one reserved machine-wide, as heli run does)")
     ap.add_argument("--executors", default="events", help="comma-separated subset of single,multi,events (default events)")
-    ap.add_argument("--compose", default="none,loop",
-                    help="comma-separated heli run --compose modes to compare (default none,loop)")
+    ap.add_argument("--compose", default="none,loop,loop-dds",
+                    help="comma-separated heli run --compose modes to compare, and loop-dds: the loop's "
+                         "container without intra-process delivery (default none,loop,loop-dds)")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
@@ -510,7 +515,7 @@ def main(argv=None) -> int:
     execs = list(available_executors())
     if args.executors:
         execs = [e for e in args.executors.split(",") if e in execs]
-    composes = [c for c in args.compose.split(",") if c in launcher.COMPOSE_MODES]
+    composes = [c for c in args.compose.split(",") if c in (*launcher.COMPOSE_MODES, "loop-dds")]
     execs = [f"{e}/{c}" for e in execs for c in composes]
     domain_id = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
     if args.quick:
@@ -538,6 +543,7 @@ def main(argv=None) -> int:
                 for ex in execs:
                     rt[(rate, ex)].append(run_once(cfg, ex, "realtime", rate, rt_d, domain_id, rt_budget))
     finally:
+        os.environ.pop("HELI_INTRA_PROCESS", None)
         if saved_exec is None:
             os.environ.pop("HELI_EXECUTOR", None)
         else:

@@ -904,7 +904,11 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     os.kill(recorder[0], signal.SIGSTOP)
     try:
         n = len(states)
-        poll(lambda: len(states) >= n + 2000 or proc.poll() is not None, 120, "2000 samples more")
+        # The composed lockstep loop runs at about 3x real time here, faster than the probe
+        # (a Python subscriber) takes the states: the run may end before it has seen 2000.
+        # Then the recorder is resumed at the run's end, its stop request pending.
+        poll(lambda: len(states) >= n + 2000 or probe.latest("heli/run") is not None or proc.poll() is not None,
+             120, "2000 samples more")
     finally:
         os.kill(recorder[0], signal.SIGCONT)
     rc = proc.wait(timeout=120)

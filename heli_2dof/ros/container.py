@@ -25,8 +25,10 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from rclpy.node import Node
+if TYPE_CHECKING:  # rclpy is imported by the nodes (docs/design.md)
+    from rclpy.node import Node
 
 #: The executables that can be composed, and how each is built.
 COMPONENTS: dict[str, str] = {

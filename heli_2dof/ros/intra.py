@@ -9,7 +9,8 @@ nodes, :class:`IntraProcess` hands a composed publisher's CDR bytes straight to 
 subscribers of its topic.  Everything else stays as it was:
 
 * every publication is still written to DDS, so the recorder, ``ros2 topic echo`` and any
-  other process receive every message;
+  other process receive every message; the writes follow the chain of deliveries they
+  belong to (:meth:`IntraProcess.run`), so a state's command does not wait for them;
 * every subscription still exists in DDS (the graph, ``ros2 topic info`` and the matching
   counts of the start-up handshake are unchanged); it is only *parked*: the executor does
   not service it while the only publishers on its topic are the container's own;
@@ -29,7 +30,7 @@ stack.  The trampoline hands control back to the executor every ``SLICE_S`` of w
 Only subscriptions that a node marks with :func:`routable` are routed (the loop's raw
 inputs); the recorder's are not: it records what DDS delivers.  The executor must run one
 callback at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
-docs/nodes.md, "Composition", describes the behaviour for users.
+docs/nodes.md, "Composition and real-time settings", describes the behaviour for users.
 """
 
 from __future__ import annotations
@@ -37,8 +38,10 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
-from rclpy.node import Node
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
 #: Wall time a trampoline runs before the executor gets its turn (lockstep: several samples).
 SLICE_S = 0.002
@@ -77,6 +80,7 @@ class IntraProcess:
     def __init__(self, nodes: Sequence[Node]):
         self.routes: dict[str, _Route] = {}
         self.queue: deque[tuple[Callable[[bytes], None], bytes]] = deque()
+        self.outbox: deque[tuple[Callable, object]] = deque()
         self.running = False
         self.delivered = 0
         self.foreign_dropped = 0
@@ -113,9 +117,9 @@ class IntraProcess:
     # -- delivery ------------------------------------------------------------------------
     def _publisher(self, route: _Route, publish: Callable) -> Callable:
         def publish_intra(msg) -> None:
-            publish(msg)  # DDS first: the recorder and other processes see every message
             data = msg if isinstance(msg, bytes) else _serialize(msg)
             route.recent.append(data)
+            self.outbox.append((publish, msg))
             self.queue.extend((cb, data) for cb in route.callbacks)
             if not self.running:
                 self.run()
@@ -123,8 +127,8 @@ class IntraProcess:
         return publish_intra
 
     def run(self) -> None:
-        """Deliver the queue in order, for at most ``SLICE_S``; the rest after the executor's
-        next turn."""
+        """Deliver the queue in order, for at most ``SLICE_S`` (the rest after the executor's
+        next turn), then write what was published meanwhile to DDS, in order."""
         self.running = True
         queue = self.queue
         end = time.monotonic() + SLICE_S
@@ -138,6 +142,16 @@ class IntraProcess:
                     return
         finally:
             self.running = False
+            self._flush()
+
+    def _flush(self) -> None:
+        """The DDS writes of the routed publications, once the loop's chain has run: the
+        recorder and other processes receive every message, a few microseconds later, and
+        the chain from a state to its applied command waits for none of the writes."""
+        outbox = self.outbox
+        while outbox:
+            publish, msg = outbox.popleft()
+            publish(msg)
 
     def _resumed(self) -> None:
         self._resume.cancel()
@@ -172,8 +186,10 @@ class IntraProcess:
 
     def close(self) -> None:
         """Hand the parked subscriptions back to their nodes (``destroy_node`` destroys them)
-        and stop the timers; the queue is dropped (the nodes have closed)."""
+        and stop the timers; what is queued is dropped (the nodes have closed), what was
+        published is still written to DDS."""
         self.queue.clear()
+        self._flush()
         for route in self.routes.values():
             if route.parked:
                 for node, sub, _cb in route.subs:

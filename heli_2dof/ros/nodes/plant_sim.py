@@ -125,6 +125,11 @@ class PlantSim(SchemaNode):
         self.non_finite = 0
         self.commands_over_limit = 0
         self.latencies = LatencyHistogram()  # O(1) per sample; percentiles in the 1 s status
+        # Real time: how late each step ran after its due time on the timer's grid, and the
+        # periods the timer skipped (rcl moves a late timer on by whole periods).
+        self.tick_late = LatencyHistogram()
+        self.skipped_periods = 0
+        self._due: float | None = None
         # Arming (real time): periods whose ping (sample 0 again) came back in time, in a row.
         self.arm_ok = 0
         self.arm_pings = 0
@@ -243,6 +248,7 @@ class PlantSim(SchemaNode):
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_arm_tick)
         else:
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
+            self._due = time.monotonic()
         return True
 
     # -- arming (real time) ------------------------------------------------------------------
@@ -280,6 +286,7 @@ class PlantSim(SchemaNode):
         self._ring_k[0], self._ring_t[0] = 0, self._arm_pub_wall
         self.get_logger().info(f"armed after {self.arm_s:.3f} s ({self.arm_pings} pings): the loop is engaged")
         self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
+        self._due = time.monotonic()
         self._step(self._newest[1])
 
     # -- the loop --------------------------------------------------------------------------
@@ -399,6 +406,15 @@ class PlantSim(SchemaNode):
         if DEFERRED.queue:  # a sample whose command never came: do its deferred work now
             DEFERRED.run()
         now = time.monotonic()
+        period = self.h / self.real_time_factor
+        self._due += period
+        late = now - self._due
+        if late >= period:  # the timer skipped periods: the plant has fallen behind the wall clock
+            skipped = int(late // period)
+            self.skipped_periods += skipped
+            self._due += skipped * period
+            late -= skipped * period
+        self.tick_late.add(late)
         if not self._got_k:
             self.deadline_misses += 1
         newest = self._newest
@@ -445,6 +461,10 @@ class PlantSim(SchemaNode):
             "latency_median_ms": self.latencies.percentile_ms(50),
             "latency_p99_ms": self.latencies.percentile_ms(99),
             "latency_max_ms": self.latencies.max_ms(),
+            "tick_late_median_ms": self.tick_late.percentile_ms(50),
+            "tick_late_p99_ms": self.tick_late.percentile_ms(99),
+            "tick_late_max_ms": self.tick_late.max_ms(),
+            "skipped_periods": str(self.skipped_periods),
             "state": self.status,
             "arm_samples": str(self.arm_samples),
             "arm_pings": str(self.arm_pings),
