@@ -15,9 +15,11 @@ Each run is the real command line, ``heli run --realtime --rate R --duration D -
   a failed node);
 * misses: sum of deadline_misses / sum of steps over the runs, and the worst run;
 * p99: the median and the worst of the runs' latency_p99_ms;
-* skipped %: periods the plant's step timer skipped (``skipped_periods``: it ran more than a
-  period late, so the plant fell behind the wall clock) over the steps, and late p99: the
-  median of the runs' ``tick_late_p99_ms``, how late the step ran after its due time.  With
+* late % and skipped %: periods whose step ran more than a period late (rcl's timer skipped
+  them), stepped at once to keep to the wall clock (``late_periods``), and those beyond the
+  plant's catch-up limit, by which the plant fell behind (``skipped_periods``), over the
+  steps; late p99: the median of the runs' ``tick_late_p99_ms``, how late the step ran after
+  its due time.  With
   heli run's default composition the loop closes within the plant's step callback
   (intra-process delivery, docs/nodes.md, "Composition and real-time settings"), so a
   deadline miss needs a chain that did not finish; these two columns show how well the step
@@ -88,12 +90,13 @@ def one_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int) -
     out.update(status=run.get("status", "?"), message=run.get("message", "") or r.stderr.strip()[-200:],
                steps=num(plant, "steps"), misses=num(plant, "deadline_misses"), p99_ms=num(plant, "latency_p99_ms"),
                median_ms=num(plant, "latency_median_ms"), arm_s=num(plant, "arm_s"),
-               skipped=num(plant, "skipped_periods"), late_p99_ms=num(plant, "tick_late_p99_ms"))
+               skipped=num(plant, "skipped_periods"), late=num(plant, "late_periods"),
+               late_p99_ms=num(plant, "tick_late_p99_ms"))
     shutil.rmtree(bag, ignore_errors=True)
     tag = "ok" if out["status"] == "completed" else f"DIVERGED/FAILED ({out['status']}: {out['message'][:120]})"
     print(f"  [{time.strftime('%H:%M:%S')}] {rate:>5g} Hz run {i + 1}: {tag}; steps {out['steps']}, misses "
           f"{out['misses']}, p99 {out['p99_ms']} ms, median {out['median_ms']} ms, armed in {out['arm_s']} s, "
-          f"skipped periods {out['skipped']}, step timer late p99 {out['late_p99_ms']} ms",
+          f"late periods {out['late']}, skipped {out['skipped']}, step timer late p99 {out['late_p99_ms']} ms",
           file=sys.stderr, flush=True)
     return out
 
@@ -129,7 +132,7 @@ def main(argv=None) -> int:
     print(f"load average {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f} at start, "
           f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} at end ({os.cpu_count()} CPUs)\n")
     print(f"{'rate':>7} {'runs x s':>10} {'diverged':>9} {'misses %':>9} {'worst %':>8} {'p99 ms':>8} "
-          f"{'worst p99':>10} {'median ms':>10} {'skipped %':>10} {'late p99':>9}  goal")
+          f"{'worst p99':>10} {'median ms':>10} {'late %':>7} {'skipped %':>10} {'late p99':>9}  goal")
     for rate in rates:
         rs = results[rate]
         steps = sum(r["steps"] or 0 for r in rs)
@@ -139,6 +142,7 @@ def main(argv=None) -> int:
         p99s = [r["p99_ms"] for r in rs if r["p99_ms"] is not None]
         meds = [r["median_ms"] for r in rs if r["median_ms"] is not None]
         skipped = sum(r.get("skipped") or 0 for r in rs)
+        late = sum(r.get("late") or 0 for r in rs)
         lates = [r["late_p99_ms"] for r in rs if r.get("late_p99_ms") is not None]
         miss_rate = misses / steps if steps else None
         goal_miss, goal_p99 = (GOAL_HOG_MISS, None) if args.hog else GOALS.get(rate, (None, None))
@@ -150,6 +154,7 @@ def main(argv=None) -> int:
               f"{'n/a' if worst is None else f'{worst * 100:.2f}':>8} "
               f"{statistics.median(p99s) if p99s else float('nan'):>8.3f} {max(p99s) if p99s else float('nan'):>10.3f} "
               f"{statistics.median(meds) if meds else float('nan'):>10.3f} "
+              f"{f'{late / steps * 100:.2f}' if steps else 'n/a':>7} "
               f"{f'{skipped / steps * 100:.3f}' if steps else 'n/a':>10} "
               f"{statistics.median(lates) if lates else float('nan'):>9.3f}  {goal}: {'MET' if met else 'NOT MET'}")
     if args.json:

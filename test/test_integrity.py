@@ -315,6 +315,37 @@ def test_plant_refuses_commands_beyond_its_limit(ros_args):
         node.destroy_node()
 
 
+def test_a_late_step_timer_is_caught_up_and_what_is_beyond_the_limit_counted(ros_args):
+    """Real time: a tick more than one period late (rcl skips the periods in between) is
+    followed at once by the steps of the skipped periods, up to CATCH_UP_MAX; the rest are
+    counted as skipped (the plant fell behind the wall clock)."""
+    import time
+
+    from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "mode": "realtime", "arm_samples": 0, "duration_s": 10.0,
+                           "control_rate_hz": 1000.0})
+    node = PlantSim()
+    try:
+        node.start()
+        period = node.h / node.real_time_factor
+        assert node.steps == 0 and node.k == 0
+        node._due = time.monotonic() - period  # due now: on time
+        node._on_tick()
+        assert (node.steps, node.late_periods, node.skipped_periods) == (1, 0, 0)
+        node._due = time.monotonic() - 3.5 * period  # this tick is 2.5 periods late
+        node._on_tick()
+        assert (node.steps, node.late_periods, node.skipped_periods) == (4, 2, 0)
+        assert node.k == 4 and node.deadline_misses == 4  # no command came: 0 V held, counted
+        node._due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period
+        node._on_tick()
+        assert (node.steps, node.late_periods, node.skipped_periods) == (4 + 1 + CATCH_UP_MAX, 2 + CATCH_UP_MAX, 3)
+        c = node.counters()
+        assert c["late_periods"] == str(2 + CATCH_UP_MAX) and c["skipped_periods"] == "3"
+    finally:
+        node.destroy_node()
+
+
 def test_plant_command_limit_is_a_checked_parameter(ros_args):
     from heli_2dof.ros.nodes.plant_sim import PlantSim
 
@@ -901,13 +932,18 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200)
     recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
     assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    from heli_2dof.ros.messages import stamp_ns
+
+    def sample() -> int:  # the newest state the probe has (it may skip some: read the stamp)
+        return stamp_ns(states[-1][1].header.stamp) // 1_000_000  # 1 kHz
+
     os.kill(recorder[0], signal.SIGSTOP)
     try:
-        n = len(states)
-        # The composed lockstep loop runs at about 3x real time here, faster than the probe
-        # (a Python subscriber) takes the states: the run may end before it has seen 2000.
-        # Then the recorder is resumed at the run's end, its stop request pending.
-        poll(lambda: len(states) >= n + 2000 or probe.latest("heli/run") is not None or proc.poll() is not None,
+        k = sample()
+        # 2000 samples of the plant pass while the recorder is stopped, or the run ends
+        # first (the composed lockstep loop runs at about 3x real time here); then the
+        # recorder is resumed with its stop request pending.
+        poll(lambda: sample() >= k + 2000 or probe.latest("heli/run") is not None or proc.poll() is not None,
              120, "2000 samples more")
     finally:
         os.kill(recorder[0], signal.SIGCONT)

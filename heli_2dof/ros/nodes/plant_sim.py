@@ -57,6 +57,8 @@ from heli_sim.plant import PLANT_KEYS, plant_from_config
 NODE_NAME = "plant_sim"
 #: Publish times of the most recent samples, for latencies of late commands (real time).
 PUBLISH_RING = 1024
+#: Real time: at most this many periods that the step timer skipped are stepped at once.
+CATCH_UP_MAX = 5
 AUTOSTART_POLL_S = 0.05
 AUTOSTART_SETTLE_S = 0.2
 #: Lockstep: publish the current sample again if it has not been answered after this long.
@@ -125,9 +127,11 @@ class PlantSim(SchemaNode):
         self.non_finite = 0
         self.commands_over_limit = 0
         self.latencies = LatencyHistogram()  # O(1) per sample; percentiles in the 1 s status
-        # Real time: how late each step ran after its due time on the timer's grid, and the
-        # periods the timer skipped (rcl moves a late timer on by whole periods).
+        # Real time: how late each step ran after its due time on the timer's grid, the
+        # periods the timer skipped (rcl moves a late timer on by whole periods) that were
+        # stepped at once, and those beyond CATCH_UP_MAX, by which the plant fell behind.
         self.tick_late = LatencyHistogram()
+        self.late_periods = 0
         self.skipped_periods = 0
         self._due: float | None = None
         # Arming (real time): periods whose ping (sample 0 again) came back in time, in a row.
@@ -400,7 +404,13 @@ class PlantSim(SchemaNode):
             self._state_pub.publish(self._sample_msgs[1])
 
     def _on_tick(self) -> None:
-        """Real time: advance one period with the newest command held."""
+        """Real time: advance one period with the newest command held.
+
+        The plant keeps to the wall clock: a tick more than one period late (rcl then skips
+        the periods in between) is followed at once by the steps of those periods, at most
+        ``CATCH_UP_MAX`` (``late_periods``); beyond that the plant falls behind
+        (``skipped_periods``).  In a container the loop closes within each step
+        (heli_2dof.ros.intra), so every caught-up sample still gets its own command."""
         if self.finished:
             return
         if DEFERRED.queue:  # a sample whose command never came: do its deferred work now
@@ -409,12 +419,22 @@ class PlantSim(SchemaNode):
         period = self.h / self.real_time_factor
         self._due += period
         late = now - self._due
-        if late >= period:  # the timer skipped periods: the plant has fallen behind the wall clock
-            skipped = int(late // period)
-            self.skipped_periods += skipped
-            self._due += skipped * period
-            late -= skipped * period
+        behind = 0
+        if late >= period:  # the timer skipped periods
+            behind = int(late // period)
+            self._due += behind * period
+            late -= behind * period
         self.tick_late.add(late)
+        self._tick_step(now)
+        catch_up = min(behind, CATCH_UP_MAX)
+        self.late_periods += catch_up
+        self.skipped_periods += behind - catch_up
+        for _ in range(catch_up):
+            if self.finished:
+                break
+            self._tick_step(time.monotonic())
+
+    def _tick_step(self, now: float) -> None:
         if not self._got_k:
             self.deadline_misses += 1
         newest = self._newest
@@ -464,6 +484,7 @@ class PlantSim(SchemaNode):
             "tick_late_median_ms": self.tick_late.percentile_ms(50),
             "tick_late_p99_ms": self.tick_late.percentile_ms(99),
             "tick_late_max_ms": self.tick_late.max_ms(),
+            "late_periods": str(self.late_periods),
             "skipped_periods": str(self.skipped_periods),
             "state": self.status,
             "arm_samples": str(self.arm_samples),
