@@ -98,7 +98,7 @@ def test_a_publisher_outside_the_routes_is_heard_and_own_dds_copies_are_dropped(
     got_b = [bytes(g[:len(own[0])]) for g in got]
     assert sorted(got_b) == sorted(own + foreign), "each message exactly once"
     assert got_b[:1] == own[:1]  # own messages in-process, at once
-    assert ip.foreign_dropped >= 3  # the DDS copies of the own messages
+    assert ip.own_copies_dropped >= 3  # the DDS copies of the own messages
     other.destroy_publisher(foreign_pub)
     spin(ex, 10.0, lambda: route.parked)
     assert route.parked, "parked again once the foreign publisher has gone"

@@ -82,8 +82,7 @@ class IntraProcess:
         self.queue: deque[tuple[Callable[[bytes], None], bytes]] = deque()
         self.outbox: deque[tuple[Callable, object]] = deque()
         self.running = False
-        self.delivered = 0
-        self.foreign_dropped = 0
+        self.own_copies_dropped = 0
         by_topic: dict[str, list] = {}
         for node in nodes:
             for pub in node.publishers:
@@ -135,7 +134,6 @@ class IntraProcess:
         try:
             while queue:
                 callback, data = queue.popleft()
-                self.delivered += 1
                 callback(data)
                 if queue and time.monotonic() > end:
                     self._resume.reset()
@@ -163,7 +161,7 @@ class IntraProcess:
         def on_dds(data: bytes) -> None:
             for own in route.recent:
                 if len(data) - len(own) <= _PAD and data[:len(own)] == own:
-                    self.foreign_dropped += 1
+                    self.own_copies_dropped += 1
                     return  # the container's own message, already delivered intra-process
             callback(data)
 
