@@ -91,14 +91,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         names = parse_nodes(args.nodes)
-        intra_process_enabled()
+        intra = not args.no_intra_process and intra_process_enabled()
     except ValueError as exc:
         print(f"{EXECUTABLE}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     def on_built(nodes: list[Node]):
         share_clock(nodes)
         rt.apply_to_process(nodes)
-        return None if args.no_intra_process or not intra_process_enabled() else intra_process(nodes)
+        return intra_process(nodes) if intra else None
 
     return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=on_built,
                      restore_signals=False)
@@ -123,13 +123,11 @@ def intra_process_enabled() -> bool:
 def intra_process(nodes: list[Node]):
     """Route the messages between ``nodes`` in-process (:class:`heli_2dof.ros.intra.IntraProcess`);
     returns its ``close``, or None where the executor may run callbacks in parallel."""
-    import os
-
     from heli_2dof.ros.intra import IntraProcess
-    from heli_2dof.ros.nodes.common import DEFAULT_EXECUTOR, EXECUTOR_ENV
+    from heli_2dof.ros.nodes.common import EXECUTOR_ENV, executor_kind
 
     log = nodes[0].get_logger()
-    if (os.environ.get(EXECUTOR_ENV, "").strip().lower() or DEFAULT_EXECUTOR) == "multi":
+    if executor_kind() == "multi":
         log.warning(f"{EXECUTOR_ENV}=multi runs callbacks in parallel: messages between the composed "
                     "nodes go through DDS")
         return None

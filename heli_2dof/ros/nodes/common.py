@@ -441,6 +441,13 @@ EXECUTORS = ("single", "multi", "events")
 DEFAULT_EXECUTOR = "events"
 
 
+def executor_kind(kind: str | None = None) -> str:
+    """``kind``, or ``HELI_EXECUTOR``, or the default, as :func:`make_executor` reads it."""
+    import os
+
+    return (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or DEFAULT_EXECUTOR
+
+
 def make_executor(kind: str | None = None):
     """The executor of :func:`run_node`, chosen by ``HELI_EXECUTOR`` (or ``kind``).
 
@@ -448,9 +455,7 @@ def make_executor(kind: str | None = None):
     throughput of the others in lockstep and a tenth of their real-time latency on this
     machine (benchmarks/loop.py); ``single``: ``SingleThreadedExecutor``; ``multi``:
     ``MultiThreadedExecutor``.  An unknown value raises ``ValueError``."""
-    import os
-
-    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or DEFAULT_EXECUTOR
+    kind = executor_kind(kind)
     if kind == "single":
         return SingleThreadedExecutor()
     if kind == "multi":

@@ -251,9 +251,13 @@ class PlantSim(SchemaNode):
         elif arming:
             self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_arm_tick)
         else:
-            self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
-            self._due = time.monotonic()
+            self._start_stepping()
         return True
+
+    def _start_stepping(self) -> None:
+        """The real-time step timer; its grid of due times starts now (``_on_tick``)."""
+        self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
+        self._due = time.monotonic()
 
     # -- arming (real time) ------------------------------------------------------------------
     def _on_arm_tick(self) -> None:
@@ -289,8 +293,7 @@ class PlantSim(SchemaNode):
         self._wall_start = self._arm_pub_wall  # sample 0 as published last
         self._ring_k[0], self._ring_t[0] = 0, self._arm_pub_wall
         self.get_logger().info(f"armed after {self.arm_s:.3f} s ({self.arm_pings} pings): the loop is engaged")
-        self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
-        self._due = time.monotonic()
+        self._start_stepping()
         self._step(self._newest[1])
 
     # -- the loop --------------------------------------------------------------------------
