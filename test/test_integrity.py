@@ -951,6 +951,12 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out
+    # The middleware reported the overwritten samples too: the event's exact total, taken once
+    # at close, is in the bag's metadata (docs/bags.md, "Losses").
+    custom = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"][
+        "custom_data"]
+    assert int(custom[f"loss.{tp.JOINT_STATES}.gaps"]) > 0, custom
+    assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) > 0, custom
 
 
 def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):

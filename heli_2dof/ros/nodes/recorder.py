@@ -31,7 +31,8 @@ from heli_2dof import RECORDER
 from heli_2dof.ros import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, node_main
+from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, executor_kind,
+                                        node_main)
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
@@ -52,6 +53,43 @@ _NS = 1_000_000_000
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
+
+
+class _LossReports:
+    """A subscription's ``message_lost`` event under the EventsExecutor: reports counted as
+    they come, the event taken once, at close (docs/bags.md, "Losses").
+
+    rmw_fastrtps 8.4 takes the event under its event mutex and, when no report is pending,
+    reads the DataReader's status under the reader's mutex; a DDS thread reporting a loss
+    holds the reader's mutex and waits for the event mutex.  The EventsExecutor takes the
+    event once per report, so a burst of reports makes it take with none pending, and the two
+    threads can deadlock (ros2/rmw_fastrtps#890, fixed after 8.4).  Taking only while a report
+    is pending never reads the reader: so the event is taken once, at close, after at least
+    one report and before any other take.  Until then each report (one or more lost messages)
+    counts one, a lower bound."""
+
+    def __init__(self, handler, on_report) -> None:
+        self._handler = handler
+        self._take = handler.take_data
+        self._on_report = on_report
+        self.reports = 0
+        handler.take_data = self._note  # what the executor calls for each report
+
+    def _note(self) -> None:
+        if self._handler._ready_to_take_data:
+            self._handler._ready_to_take_data = False
+            self.reports += 1
+            self._on_report()
+        return None  # nothing for the handler's callback to do
+
+    def take_total(self) -> int | None:
+        """The exact total of lost messages, or ``None`` if nothing was reported."""
+        if not self.reports:
+            return None
+        self.reports = 0
+        self._handler._ready_to_take_data = True
+        info = self._take()
+        return None if info is None else int(info.total_count)
 
 
 def cdr_stamp_ns(data: bytes | bytearray | memoryview) -> int:
@@ -140,6 +178,7 @@ class Recorder(SchemaNode):
         #: when the recorder joins a running graph, the first message is the origin).
         self._first_sample_ns: int | None = None
         self.lost_supported = True
+        self._lost_reports: dict[str, _LossReports] = {}
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
@@ -168,18 +207,37 @@ class Recorder(SchemaNode):
     def _subscribe(self, topic: str, name: str):
         from rclpy.event_handler import SubscriptionEventCallbacks
 
-        def on_lost(info) -> None:
+        def on_lost(info) -> None:  # a wait-set executor takes the event after each report
             self.lost[name] += int(info.total_count_change)
 
         kind = message_class(tp.TYPES[topic])
         try:
-            return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True,
-                                            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+            sub = self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True,
+                                           event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
         except Exception as exc:  # noqa: BLE001 - an RMW without the message_lost event
             if "message_lost" not in str(exc) and "UnsupportedEvent" not in exc.__class__.__name__:
                 raise
             self.lost_supported = False
             return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True)
+        if executor_kind() == "events":
+            from rclpy.event_handler import QoSSubscriptionEventType
+
+            lost_type = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
+            handler = next((h for h in sub.event_handlers if h.event_type == lost_type), None)
+            if handler is not None:
+                self._lost_reports[name] = _LossReports(handler, lambda: self.lost.update((name,)))
+        return sub
+
+    def _take_lost(self) -> None:
+        """The exact ``message_lost`` totals of the topics with reports, read once, at close."""
+        for name, reports in self._lost_reports.items():
+            try:
+                total = reports.take_total()
+            except Exception as exc:  # noqa: BLE001 - a destroyed handle: the reports' count stays
+                self.get_logger().debug(f"message_lost {name}: {exc}")
+                continue
+            if total is not None:
+                self.lost[name] = total
 
     def loss_counters(self) -> dict[str, str]:
         """``gaps_<topic>`` and ``lost_<topic>`` per recorded topic, and their totals."""
@@ -327,6 +385,7 @@ class Recorder(SchemaNode):
         bag, self._bag = self._bag, None
         if bag is None:
             return
+        self._take_lost()
         status = getattr(self, "status", None)
         if status is not None:
             status.close()  # the final counters; it is not recorded any more
