@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.ros.intra import WATCH_PERIOD_S, IntraProcess, routable
+from heli_2dof.ros.intra import WATCH_PERIOD_S, IntraProcess, one_chain, routable
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, wall_timer
 
 
@@ -148,6 +148,40 @@ def test_a_chain_of_answers_does_not_recurse_and_leaves_the_executor_its_turns(c
     ex.shutdown()
     a.destroy_node()
     b.destroy_node()
+
+
+def test_one_chain_delivers_a_nodes_publications_before_any_of_their_dds_writes(ctx) -> None:
+    """The plant's sample: /clock, then the state.  Without one_chain the first
+    publication's DDS write runs before the second is even made; in one_chain both are
+    delivered first, in order, and the writes follow.  Outside a container it does nothing."""
+    src = rclpy.create_node("intra_src", context=ctx)
+    dst = rclpy.create_node("intra_dst", context=ctx)
+    got: list[tuple[str, bytes, int]] = []
+    ip = None
+
+    def on(name: str):
+        return lambda data: got.append((name, data, len(ip.outbox)))  # DDS writes still pending
+
+    routable(dst.create_subscription(JointState, tp.VOLTAGE_CMD, on("cmd"), QOS_LOOP, raw=True))
+    routable(dst.create_subscription(JointState, tp.VOLTAGE_APPLIED, on("applied"), QOS_LOOP, raw=True))
+    pub_cmd = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    pub_applied = src.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
+    x, y = cmd(1_000_000, 1.0), bytes(m.RawSample.of(tp.VOLTAGE_APPLIED).fill(1_000_000, (2.0, -2.0)))
+    ip = IntraProcess([src, dst])
+    pub_cmd.publish(x)
+    pub_applied.publish(y)
+    assert got == [("cmd", x, 1), ("applied", y, 1)]  # the first write ran before the second publish
+    got.clear()
+    with one_chain():
+        pub_cmd.publish(x)
+        pub_applied.publish(y)
+        assert got == [] and len(ip.outbox) == 2  # queued until the chain's end
+    assert got == [("cmd", x, 2), ("applied", y, 2)] and not ip.outbox  # delivered, then written
+    ip.close()
+    with one_chain():  # no container's routes any more: a no-op
+        assert not ip.running
+    src.destroy_node()
+    dst.destroy_node()
 
 
 def _stack() -> list:

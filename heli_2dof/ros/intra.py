@@ -54,6 +54,39 @@ RECENT = 64
 _PAD = 3
 
 
+class _OneChain:
+    """``with one_chain():`` see :func:`one_chain`."""
+
+    def __enter__(self) -> None:
+        ip = _ACTIVE[0] if _ACTIVE else None
+        if ip is None or ip.running:  # no routes, or inside a chain already: nothing to do
+            self._ip = None
+            return
+        self._ip = ip
+        ip.running = True
+
+    def __exit__(self, *_exc) -> None:
+        ip = self._ip
+        if ip is not None:
+            self._ip = None
+            ip.running = False
+            ip.run()
+
+
+#: The intra-process delivery of this process's container, while it is active.
+_ACTIVE: list[IntraProcess] = []
+_ONE_CHAIN = _OneChain()
+
+
+def one_chain() -> _OneChain:
+    """A context in which a node's publications are delivered as one chain: the deliveries
+    start when it ends, in order, and the DDS writes of all of them follow (instead of the
+    writes of the first publication running before the second is made).  The plant publishes
+    a sample's ``/clock`` and state in one.  Outside a container it does nothing.  Not
+    reentrant across threads: the container's executor runs one callback at a time."""
+    return _ONE_CHAIN
+
+
 def routable(sub):
     """Mark subscription ``sub`` (raw: its callback takes CDR bytes) as one that may be
     served intra-process in a container; returns it."""
@@ -106,6 +139,7 @@ class IntraProcess:
         self._resume = None
         self._watch = None
         if self.routes:
+            _ACTIVE.append(self)
             from heli_2dof.ros.nodes.common import wall_timer
 
             owner = nodes[0]
@@ -186,6 +220,8 @@ class IntraProcess:
         """Hand the parked subscriptions back to their nodes (``destroy_node`` destroys them)
         and stop the timers; what is queued is dropped (the nodes have closed), what was
         published is still written to DDS."""
+        if self in _ACTIVE:
+            _ACTIVE.remove(self)
         self.queue.clear()
         self._flush()
         for route in self.routes.values():

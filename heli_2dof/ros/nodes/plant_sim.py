@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
-from heli_2dof.ros.intra import routable
+from heli_2dof.ros.intra import one_chain, routable
 from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, REALTIME_KEYS, LatencyHistogram, settings_from
 from heli_2dof.ros.nodes.common import (
@@ -314,9 +314,10 @@ class PlantSim(SchemaNode):
         i = self.k % PUBLISH_RING
         self._ring_k[i], self._ring_t[i] = self.k, now
         self._got_k = False
-        if self._clock_pub is not None:
-            self._clock_pub.publish(self._sample_msgs[0])
-        self._state_pub.publish(self._sample_msgs[1])
+        with one_chain():  # in a container: /clock's DDS writes do not delay the state
+            if self._clock_pub is not None:
+                self._clock_pub.publish(self._sample_msgs[0])
+            self._state_pub.publish(self._sample_msgs[1])
         return True
 
     def _step(self, u_f: np.ndarray) -> None:
