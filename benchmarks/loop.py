@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Node-graph benchmark: lockstep real-time factor, real-time latency / deadline misses, CPU per node.
 
-    .venv/bin/python benchmarks/loop.py [--quick] [--json PATH|-] [--domain-id N]
+    .venv/bin/python benchmarks/loop.py [--quick] [--json PATH|-] [--domain-id N] [--cpu-dma-latency US]
 
 Every figure comes from the real node graph (``heli_2dof.ros.launcher.run_graph``: one OS process
 per node, Fast DDS over loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a private
@@ -36,6 +36,13 @@ lost first sample costs 2 s instead of 30 s; any timeout is counted and printed.
 Wall budgets: a lockstep run still stepping after ``4 s * duration + 2 s``, or a real-time run
 after ``2 * duration + 2 s``, is cut by the supervisor (the plant reports its counters when
 it is stopped, so the figures up to the cut are still shown, and the run is counted as cut).
+
+Idle wake-ups: every variant runs with ``/dev/cpu_dma_latency`` held at ``--cpu-dma-latency``
+(default 0, as config/realtime.yaml, the graph's default config, holds it; config/paper.yaml
+leaves it to the system).  On a virtual machine a CPU that halts between two messages wakes
+late, and in lockstep every hop between processes (the recorder's too) pays for it: here the
+composed lockstep loop ran 1.15 to 2 times faster with 0 than with -1, side by side.
+``--cpu-dma-latency -1`` measures with the system's setting.
 
 Machines are shared and noisy: figures are MEDIANS over repeats, executors are run
 interleaved (round robin) in each repeat, ratios are medians of per-repeat ratios.
@@ -271,6 +278,10 @@ def _f(values: dict, key: str) -> float | None:
     return v if np.isfinite(v) else None
 
 
+#: The real-time settings of every run (``run_graph(realtime=...)``), set by ``--cpu-dma-latency``.
+REALTIME: dict[str, int] = {}
+
+
 def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, domain_id: int,
              budget_s: float | None) -> dict:
     """One graph run; the plant's figures are read from the bag even when the run failed or was cut.
@@ -292,7 +303,8 @@ def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, do
             with contextlib.redirect_stderr(io.StringIO()):
                 status, _metrics, codes = launcher.run_graph(cfg, CONTROLLER, mode=mode, rate_hz=rate_hz,
                                                              duration_s=duration_s, bag=tmp / "bag",
-                                                             domain_id=domain_id, compose=compose)
+                                                             domain_id=domain_id, compose=compose,
+                                                             realtime=REALTIME)
             out["run_status"] = status.get("status")
             out["codes"] = codes
             out["ok"] = status.get("status") == "completed"
@@ -373,7 +385,8 @@ def report(out, m, settings, lock, rt, execs):
     w(f"load    : 1/5/15-min load average {la0[0]:.2f}/{la0[1]:.2f}/{la0[2]:.2f} at start, "
       f"{la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at end (shared machine)\n")
     w(f"mode    : {'--quick' if settings['quick'] else 'full'}; config/paper.yaml, controller {CONTROLLER}, "
-      f"ROS_DOMAIN_ID={settings['domain_id']}, LOCALHOST discovery; figures are medians over repeats\n")
+      f"ROS_DOMAIN_ID={settings['domain_id']}, LOCALHOST discovery, cpu_dma_latency_us "
+      f"{settings['cpu_dma_latency_us']}; figures are medians over repeats\n")
     w(f"variants: <executor>/<compose>: HELI_EXECUTOR = "
       f"{', '.join(sorted({f'{k.split(chr(47))[0]} ({EXECUTOR_CLASSES[k.split(chr(47))[0]]})' for k in execs}))}; "
       f"compose none = one process per node, loop = plant_sim, reference, fault_injector and the controller in one "
@@ -507,7 +520,15 @@ def main(argv=None) -> int:
     ap.add_argument("--compose", default="none,loop,loop-dds",
                     help="comma-separated heli run --compose modes to compare, and loop-dds: the loop's "
                          "container without intra-process delivery (default none,loop,loop-dds)")
+    ap.add_argument("--cpu-dma-latency", type=int, default=0, metavar="US",
+                    help="hold /dev/cpu_dma_latency at US microseconds in every run (default 0, as "
+                         "config/realtime.yaml does; -1 = the system's setting)")
     args = ap.parse_args(argv)
+    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US
+
+    if not -1 <= args.cpu_dma_latency <= DMA_LATENCY_MAX_US:
+        ap.error(f"--cpu-dma-latency: expected an integer in [-1, {DMA_LATENCY_MAX_US}] (us), got {args.cpu_dma_latency}")
+    REALTIME["cpu_dma_latency_us"] = args.cpu_dma_latency
 
     t_start = time.perf_counter()
     m = machine()
@@ -550,7 +571,7 @@ def main(argv=None) -> int:
             os.environ["HELI_EXECUTOR"] = saved_exec
 
     m["loadavg_end"] = list(os.getloadavg())
-    settings = {"quick": args.quick, "domain_id": domain_id, "lockstep_duration_s": lock_d,
+    settings = {"quick": args.quick, "domain_id": domain_id, "cpu_dma_latency_us": args.cpu_dma_latency, "lockstep_duration_s": lock_d,
                 "lockstep_repeats": lock_n, "realtime_duration_s": rt_d, "realtime_repeats": rt_n,
                 "realtime_rates": rates, "lockstep_timeout_s": LOCKSTEP_TIMEOUT_S, "executors": execs,
                 "lockstep_budget_s": lock_budget, "realtime_budget_s": rt_budget,
