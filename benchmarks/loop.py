@@ -278,12 +278,8 @@ def _f(values: dict, key: str) -> float | None:
     return v if np.isfinite(v) else None
 
 
-#: The real-time settings of every run (``run_graph(realtime=...)``), set by ``--cpu-dma-latency``.
-REALTIME: dict[str, int] = {}
-
-
 def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, domain_id: int,
-             budget_s: float | None) -> dict:
+             budget_s: float | None, realtime: dict) -> dict:
     """One graph run; the plant's figures are read from the bag even when the run failed or was cut.
 
     ``variant`` = ``<executor>/<compose>``: HELI_EXECUTOR and heli run's --compose."""
@@ -304,7 +300,7 @@ def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, do
                 status, _metrics, codes = launcher.run_graph(cfg, CONTROLLER, mode=mode, rate_hz=rate_hz,
                                                              duration_s=duration_s, bag=tmp / "bag",
                                                              domain_id=domain_id, compose=compose,
-                                                             realtime=REALTIME)
+                                                             realtime=realtime)
             out["run_status"] = status.get("status")
             out["codes"] = codes
             out["ok"] = status.get("status") == "completed"
@@ -525,10 +521,14 @@ def main(argv=None) -> int:
                          "config/realtime.yaml does; -1 = the system's setting)")
     args = ap.parse_args(argv)
     from heli_2dof.ros.rt import DMA_LATENCY_MAX_US
+    from heli_common.errors import ConfigError
+    from heli_common.validate import as_int
 
-    if not -1 <= args.cpu_dma_latency <= DMA_LATENCY_MAX_US:
-        ap.error(f"--cpu-dma-latency: expected an integer in [-1, {DMA_LATENCY_MAX_US}] (us), got {args.cpu_dma_latency}")
-    REALTIME["cpu_dma_latency_us"] = args.cpu_dma_latency
+    try:  # the range of the cpu_dma_latency_us setting
+        as_int("--cpu-dma-latency", args.cpu_dma_latency, low=-1, high=DMA_LATENCY_MAX_US)
+    except ConfigError as exc:
+        ap.error(str(exc))
+    realtime = {"cpu_dma_latency_us": args.cpu_dma_latency}  # the settings of every run
 
     t_start = time.perf_counter()
     m = machine()
@@ -558,11 +558,11 @@ def main(argv=None) -> int:
     try:
         for _ in range(lock_n):
             for ex in execs:
-                lock[ex].append(run_once(cfg, ex, "lockstep", 1000.0, lock_d, domain_id, lock_budget))
+                lock[ex].append(run_once(cfg, ex, "lockstep", 1000.0, lock_d, domain_id, lock_budget, realtime))
         for _ in range(rt_n):
             for rate in rates:
                 for ex in execs:
-                    rt[(rate, ex)].append(run_once(cfg, ex, "realtime", rate, rt_d, domain_id, rt_budget))
+                    rt[(rate, ex)].append(run_once(cfg, ex, "realtime", rate, rt_d, domain_id, rt_budget, realtime))
     finally:
         os.environ.pop("HELI_INTRA_PROCESS", None)
         if saved_exec is None:
@@ -571,7 +571,8 @@ def main(argv=None) -> int:
             os.environ["HELI_EXECUTOR"] = saved_exec
 
     m["loadavg_end"] = list(os.getloadavg())
-    settings = {"quick": args.quick, "domain_id": domain_id, "cpu_dma_latency_us": args.cpu_dma_latency, "lockstep_duration_s": lock_d,
+    settings = {"quick": args.quick, "domain_id": domain_id, "cpu_dma_latency_us": args.cpu_dma_latency,
+                "lockstep_duration_s": lock_d,
                 "lockstep_repeats": lock_n, "realtime_duration_s": rt_d, "realtime_repeats": rt_n,
                 "realtime_rates": rates, "lockstep_timeout_s": LOCKSTEP_TIMEOUT_S, "executors": execs,
                 "lockstep_budget_s": lock_budget, "realtime_budget_s": rt_budget,

@@ -205,7 +205,7 @@ class Recorder(SchemaNode):
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
     def _subscribe(self, topic: str, name: str):
-        from rclpy.event_handler import SubscriptionEventCallbacks
+        from rclpy.event_handler import QoSSubscriptionEventType, SubscriptionEventCallbacks
 
         def on_lost(info) -> None:  # a wait-set executor takes the event after each report
             self.lost[name] += int(info.total_count_change)
@@ -220,8 +220,6 @@ class Recorder(SchemaNode):
             self.lost_supported = False
             return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True)
         if executor_kind() == "events":
-            from rclpy.event_handler import QoSSubscriptionEventType
-
             lost_type = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
             handler = next((h for h in sub.event_handlers if h.event_type == lost_type), None)
             if handler is not None:
