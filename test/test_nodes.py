@@ -464,7 +464,7 @@ def test_input_guards_reject_and_count_bad_messages_and_outputs_stay_finite(node
             tp.CLOCK: probe.node.create_publisher(Clock, tp.CLOCK, QOS_LOOP)}
     # Subscribers each publisher must be matched with: the nodes (+ recorder) + the probe's own monitor.
     need = {tp.VOLTAGE_APPLIED: 3, tp.VOLTAGE_CMD: 3, tp.JOINT_STATES: 4, tp.REFERENCE: 4,
-            tp.CLOCK: 2 + 5}  # reference, recorder, and the time sources of the 5 use_sim_time nodes
+            tp.CLOCK: 2}  # reference and recorder: the use_sim_time nodes' clocks follow their samples' stamps
     for topic, pub in pubs.items():
         wait_matched(pub, need[topic], nodes, topic)
         infos = probe.node.get_subscriptions_info_by_topic(topic)

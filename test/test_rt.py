@@ -327,6 +327,41 @@ def test_cpu_dma_latency_merges_to_the_lowest_request():
         settings_from("plant_sim", {"cpu_dma_latency_us": -2})
 
 
+def test_a_stamp_clock_replaces_the_nodes_clock_subscription_and_follows_the_stamps():
+    """A loop node's sim time comes from its samples' stamps: no /clock reader of its own,
+    the clock reads the newest stamp, and use_sim_time still switches it to wall time."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from heli_2dof.ros.nodes.common import StampClock
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node("stamp_clock", context=context,
+                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
+        assert node._time_source._clock_sub is not None  # rclpy's own /clock reader
+        clock = StampClock(node)
+        assert node._time_source._clock_sub is None
+        assert not [s for s in node.subscriptions if s.topic_name == "/clock"]
+        assert node.get_clock().now().nanoseconds == 0  # no sample yet, as before the first /clock
+        clock.stamp(1_234_000_005_000)
+        assert node.get_clock().now().nanoseconds == 1_234_000_005_000
+        clock.stamp(-1)  # not a sample time: ignored
+        assert node.get_clock().now().nanoseconds == 1_234_000_005_000
+        node.set_parameters([Parameter("use_sim_time", value=False)])
+        assert abs(node.get_clock().now().nanoseconds - time.time_ns()) < 60e9  # wall time
+        assert node._time_source._clock_sub is None  # and no reader comes back with sim time
+        node.set_parameters([Parameter("use_sim_time", value=True)])
+        assert node._time_source._clock_sub is None
+        clock.stamp(2_000_000_000)
+        assert node.get_clock().now().nanoseconds == 2_000_000_000
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def test_a_container_takes_clock_once_and_every_composed_node_follows_it():
     """rclpy gives each node its own /clock subscription: three per sample in heli run's
     container.  share_clock leaves one; the other nodes' clocks still follow /clock."""

@@ -145,8 +145,13 @@ def share_clock(nodes: list[Node]) -> int:
     each).  The first such node's TimeSource now sets the clocks of the others (rclpy's
     ``TimeSource.attach_clock``); each node still runs on sim time and keeps its
     ``use_sim_time`` parameter.  Setting ``use_sim_time`` of that first node at run time
-    switches the clocks of all of them.  Returns the number of subscriptions removed."""
-    first, *others = [n for n in nodes if n.get_parameter("use_sim_time").value] or [None]
+    switches the clocks of all of them.  heli run's nodes have no such subscription: the loop
+    nodes and the recorder take sim time from the stamps of their samples
+    (:class:`heli_2dof.ros.nodes.common.StampClock`).  Returns the number of subscriptions
+    removed."""
+    # The nodes with a /clock subscription (a loop node's StampClock has none).
+    on_clock = [n for n in nodes if n._time_source._clock_sub is not None]  # noqa: SLF001
+    first, *others = on_clock or [None]
     for node in others:
         node._time_source.detach_node()  # noqa: SLF001 - rclpy 7.1 (pinned): destroys its /clock subscription only
         first._time_source.attach_clock(node.get_clock())  # noqa: SLF001

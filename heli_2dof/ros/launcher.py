@@ -336,9 +336,10 @@ class Supervisor:
     def graph_ready(self) -> bool:
         """True when every node's endpoint on every loop topic has been discovered.
 
-        Counting endpoints is not enough: the ``use_sim_time`` nodes all subscribe to
-        ``/clock`` for their clocks, so a count can be met before the reference node's own
-        ``/clock`` subscription exists.  Endpoints are therefore checked by node name.
+        Counting endpoints is not enough: a node's rclpy TimeSource subscribes to ``/clock``
+        until the node has replaced it (``common.StampClock``), so a count can be met before
+        the reference node's own ``/clock`` subscription exists.  Endpoints are therefore
+        checked by node name.
         """
         n = self.node
         c = self.ctrl_node

@@ -29,6 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from rclpy.time import Time
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
@@ -396,6 +397,29 @@ class GuardedInputs:
         out = {counter_key(t): self.guard.rejected[t] for t in self.topics}
         out["rejected_total"] = sum(self.guard.rejected.values())
         return out
+
+
+class StampClock:
+    """A node's ROS clock set from the stamps of the samples it accepts, not from ``/clock``.
+
+    With ``use_sim_time`` on, rclpy's TimeSource gives every node its own ``/clock``
+    subscription.  A loop node does not need one: each sample it receives carries the stamp
+    that plant_sim publishes on ``/clock`` for that sample (docs/design.md section 6,
+    "Clocks").  Every extra reader of ``/clock`` costs the plant one more DDS write per
+    sample, on the loop's critical path, and wakes one more process.  So the node's
+    TimeSource is detached (its subscription destroyed) and ``stamp(ns)`` sets the clock from
+    each accepted sample: the node's clock reads the newest sample time it has received.
+    The ``use_sim_time`` parameter still switches that clock between sim and wall time."""
+
+    def __init__(self, node: Node):
+        self._clock = node.get_clock()
+        self._ns = -1
+        node._time_source.detach_node()  # noqa: SLF001 - rclpy 7.1 (pinned): destroys its /clock subscription only
+
+    def stamp(self, ns: int) -> None:
+        if ns != self._ns and ns >= 0:
+            self._ns = ns
+            self._clock.set_ros_time_override(Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
 
 
 class StatusReporter:

@@ -63,7 +63,8 @@ from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, settings_from
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, reference_wire, serve_matched, state_wire, wall_timer
+from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, reference_wire, serve_matched
+from heli_2dof.ros.nodes.common import state_wire, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
@@ -205,6 +206,7 @@ class ControllerNode(SchemaNode):
         self._cmd_ns: int | None = None
         self._diag_raw = None
 
+        self.stamp_clock = StampClock(self)  # sim time from the states' stamps: no /clock reader
         self.inputs = GuardedInputs(self)
         self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
         self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
@@ -262,6 +264,7 @@ class ControllerNode(SchemaNode):
 
     def _on_state(self, value: tuple[int, np.ndarray]) -> None:
         ns, y = value
+        self.stamp_clock.stamp(ns)
         now = time.monotonic()
         self._last_state, self._stop_sent = (ns, now), False
         if ns in self._answered_set:

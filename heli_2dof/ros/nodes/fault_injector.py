@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, serve_matched, voltage_wire
+from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, serve_matched, voltage_wire
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
@@ -79,6 +79,7 @@ class FaultInjectorNode(SchemaNode):
         self._last_ns: int | None = None
         self._next_fault_ns = 0
         self._last_active: tuple[str, ...] | None = None
+        self.stamp_clock = StampClock(self)  # sim time from the commands' stamps: no /clock reader
         self.inputs = GuardedInputs(self)
         self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
         serve_matched(self, self.pub)
@@ -94,6 +95,7 @@ class FaultInjectorNode(SchemaNode):
 
     def _on_command(self, value: tuple[int, np.ndarray]) -> None:
         ns, u = value
+        self.stamp_clock.stamp(ns)
         if self._last_ns is not None and ns < self._last_ns:
             self.out_of_order += 1  # answered below; latched values are kept (module docstring)
         else:

@@ -31,7 +31,8 @@ from heli_2dof import RECORDER
 from heli_2dof.ros import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, executor_kind,
+from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StampClock, StatusReporter,
+                                        executor_kind,
                                         node_main)
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
@@ -165,6 +166,8 @@ class Recorder(SchemaNode):
         self._diag_topic = next((name for topic, name in plan if topic == tp.DIAGNOSTICS), None)
         self._clock_topic = next((name for topic, name in plan if topic == tp.CLOCK), None)
         self._clock_ns: int | None = None  # the newest /clock recorded
+        # Recording /clock, the recorder's sim time comes from it: no second /clock reader.
+        self.stamp_clock = StampClock(self) if self._clock_topic is not None else None
         self._last_stamp: dict[str, int] = {}
         self.duplicates = 0
         # Losses per topic: samples missing between consecutive stamps of a per-sample topic
@@ -341,6 +344,8 @@ class Recorder(SchemaNode):
             if self._clock_ns is not None and t < self._clock_ns:
                 raise ValueError(f"/clock went backwards: {t * 1e-9:.9f} s after {self._clock_ns * 1e-9:.9f} s")
             self._clock_ns = t
+            if self.stamp_clock is not None:
+                self.stamp_clock.stamp(t)
         elif self._clock_ns is not None and t > self._clock_ns + FUTURE_STAMP_NS:
             raise ValueError(f"stamp {t * 1e-9:.9f} s is more than {FUTURE_STAMP_NS * 1e-9:g} s ahead of /clock "
                              f"({self._clock_ns * 1e-9:.9f} s)")

@@ -23,7 +23,7 @@ from trajectory_msgs.msg import JointTrajectory
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, InputRejected, SchemaNode, all_finite, node_main, plain
-from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter, Wire, serve_matched
+from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, Wire, serve_matched
 from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import settings_from
 from heli_reference.references import REFERENCE_SCHEMA, reference_from_config
@@ -61,6 +61,7 @@ class ReferenceNode(SchemaNode):
         self.non_finite = 0
         # built once as CDR bytes, refilled per sample (heli_2dof.ros.messages.RawSample)
         self._raw = m.RawSample.of(tp.REFERENCE)
+        self.stamp_clock = StampClock(self)  # sim time from the /clock it answers: no second /clock reader
         self.inputs = GuardedInputs(self)
         self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
         serve_matched(self, self.pub)
@@ -72,6 +73,7 @@ class ReferenceNode(SchemaNode):
         return {"published": self.published, "non_finite": self.non_finite}
 
     def _on_clock(self, ns: int) -> None:
+        self.stamp_clock.stamp(ns)
         t = ns * 1e-9  # a Python float: scalar evaluation, as run_sampled does
         yd, yd_dot, yd_ddot = self.reference(t)
         if not all_finite(yd, yd_dot, yd_ddot):
