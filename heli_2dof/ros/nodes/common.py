@@ -29,7 +29,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from rclpy.time import Time
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
@@ -412,14 +411,16 @@ class StampClock:
     The ``use_sim_time`` parameter still switches that clock between sim and wall time."""
 
     def __init__(self, node: Node):
-        self._clock = node.get_clock()
+        self._handle = node.get_clock().handle
         self._ns = -1
         node._time_source.detach_node()  # noqa: SLF001 - rclpy 7.1 (pinned): destroys its /clock subscription only
 
     def stamp(self, ns: int) -> None:
         if ns != self._ns and ns >= 0:
             self._ns = ns
-            self._clock.set_ros_time_override(Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
+            # ROSClock.set_ros_time_override without rclpy.time.Time's checks (1.8 against 3.1 us)
+            with self._handle:
+                self._handle.set_ros_time_override(_rclpy.rcl_time_point_t(ns, ClockType.ROS_TIME))
 
 
 class StatusReporter:
