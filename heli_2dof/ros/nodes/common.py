@@ -32,6 +32,7 @@ from rclpy.task import Future
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.rt import DEFERRED
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
 from heli_common.exiting import exit_flushed
 from heli_2dof.ros.params import ROS_BUILTIN_PARAMS
@@ -408,6 +409,8 @@ class StampClock:
     sample, on the loop's critical path, and wakes one more process.  So the node's
     TimeSource is detached (its subscription destroyed) and ``stamp(ns)`` sets the clock from
     each accepted sample: the node's clock reads the newest sample time it has received.
+    In a container the setting waits until the loop has closed for the sample
+    (:data:`heli_2dof.ros.rt.DEFERRED`), so it never sits between a state and its command.
     The ``use_sim_time`` parameter still switches that clock between sim and wall time."""
 
     def __init__(self, node: Node):
@@ -418,9 +421,12 @@ class StampClock:
     def stamp(self, ns: int) -> None:
         if ns != self._ns and ns >= 0:
             self._ns = ns
-            # ROSClock.set_ros_time_override without rclpy.time.Time's checks (1.8 against 3.1 us)
-            with self._handle:
-                self._handle.set_ros_time_override(_rclpy.rcl_time_point_t(ns, ClockType.ROS_TIME))
+            DEFERRED.defer(self._set, ns)
+
+    def _set(self, ns: int) -> None:
+        # ROSClock.set_ros_time_override without rclpy.time.Time's checks (1.8 against 3.1 us)
+        with self._handle:
+            self._handle.set_ros_time_override(_rclpy.rcl_time_point_t(ns, ClockType.ROS_TIME))
 
 
 class StatusReporter:
