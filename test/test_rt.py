@@ -327,14 +327,18 @@ def test_cpu_dma_latency_merges_to_the_lowest_request():
         settings_from("plant_sim", {"cpu_dma_latency_us": -2})
 
 
-def test_a_stamp_clock_replaces_the_nodes_clock_subscription_and_follows_the_stamps():
+def test_a_stamp_clock_replaces_the_nodes_clock_subscription_and_follows_the_stamps(monkeypatch):
     """A loop node's sim time comes from its samples' stamps: no /clock reader of its own,
-    the clock reads the newest stamp, and use_sim_time still switches it to wall time."""
+    the clock reads the newest stamp (in a container once the loop has closed for the
+    sample), and use_sim_time still switches it to wall time."""
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     from heli_2dof.ros.nodes.common import StampClock
+    from heli_2dof.ros.rt import DEFERRED
+
+    monkeypatch.setattr(DEFERRED, "closer", False)  # no plant_sim in this process: at once
 
     context = Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -357,6 +361,12 @@ def test_a_stamp_clock_replaces_the_nodes_clock_subscription_and_follows_the_sta
         assert node._time_source._clock_sub is None
         clock.stamp(2_000_000_000)
         assert node.get_clock().now().nanoseconds == 2_000_000_000
+        monkeypatch.setattr(DEFERRED, "closer", True)  # a container: plant_sim runs the deferred work
+        monkeypatch.setattr(DEFERRED, "queue", type(DEFERRED.queue)())
+        clock.stamp(3_000_000_000)
+        assert node.get_clock().now().nanoseconds == 2_000_000_000  # the loop has not closed yet
+        DEFERRED.run()
+        assert node.get_clock().now().nanoseconds == 3_000_000_000
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
