@@ -32,8 +32,7 @@ from heli_2dof.ros import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StampClock, StatusReporter,
-                                        executor_kind,
-                                        node_main)
+                                        executor_kind, node_main)
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
@@ -344,8 +343,7 @@ class Recorder(SchemaNode):
             if self._clock_ns is not None and t < self._clock_ns:
                 raise ValueError(f"/clock went backwards: {t * 1e-9:.9f} s after {self._clock_ns * 1e-9:.9f} s")
             self._clock_ns = t
-            if self.stamp_clock is not None:
-                self.stamp_clock.stamp(t)
+            self.stamp_clock.stamp(t)  # there is one: /clock is recorded
         elif self._clock_ns is not None and t > self._clock_ns + FUTURE_STAMP_NS:
             raise ValueError(f"stamp {t * 1e-9:.9f} s is more than {FUTURE_STAMP_NS * 1e-9:g} s ahead of /clock "
                              f"({self._clock_ns * 1e-9:.9f} s)")
