@@ -37,6 +37,27 @@ def test_lockstep_equals_sampled_sim(tmp_path, controller, rate, duration):
     assert np.max(np.abs(pg - ps)) <= 1e-12
 
 
+def test_lockstep_with_the_recorder_composed_in_the_loop_records_each_sample_once(tmp_path):
+    """``--compose all``: the recorder shares the loop's process and thread.  The lockstep
+    chain runs at thousands of samples per second there, and each sample must reach the bag
+    exactly once (through DDS, the recorder's readers overflowed and the run failed with
+    hundreds of samples missing; its DDS copies drained at close would be duplicates)."""
+    from heli_bag.info import bag_info
+
+    common = ["--config", PAPER, "--controller", "lqr", "--rate", "1000", "--duration", "5.0"]
+    r = heli("run", *common, "--lockstep", "--compose", "all", "--bag", str(tmp_path / "graph"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    counts = {t["name"]: int(t["count"]) for t in bag_info(tmp_path / "graph", verify=True)["topics"]}
+    for topic in ("/clock", "/heli/joint_states", "/heli/reference", "/heli/voltage_cmd",
+                  "/heli/voltage_applied", "/heli/controller_state"):
+        assert counts[topic] == 5000, (topic, counts)
+    s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
+    assert s.returncode == 0, s.stdout + s.stderr
+    tg, pg = _positions(tmp_path / "graph")
+    ts, ps = _positions(tmp_path / "sim")
+    assert np.array_equal(tg, ts) and np.max(np.abs(pg - ps)) <= 1e-12
+
+
 def test_realtime_500hz_tracks_within_2x_of_lockstep(tmp_path):
     common = ["--config", PAPER, "--controller", "lqr", "--rate", "500", "--duration", "6.0"]
     lock = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "lock"))

@@ -70,6 +70,40 @@ def test_own_messages_are_delivered_once_in_process_and_still_written_to_dds(ctx
     dst.destroy_node()
 
 
+def test_an_after_chain_subscription_is_handed_each_message_with_the_dds_writes(ctx) -> None:
+    """The recorder's way (``routable(sub, after_chain=True)``): every published message, in
+    the order of publication, once the chain has run, never inside it; its DDS copies stay
+    in the parked reader (``heli_parked``), which the recorder does not drain."""
+    src = rclpy.create_node("intra_src", context=ctx)
+    mid = rclpy.create_node("intra_mid", context=ctx)
+    rec = rclpy.create_node("intra_rec", context=ctx)
+    recorded: list[tuple[str, bytes]] = []
+    seen_in_chain: list[int] = []
+    pub_cmd = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    pub_applied = mid.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
+
+    def on_cmd(data: bytes) -> None:  # the fault injector's shape: answer within the chain
+        seen_in_chain.append(len(recorded))
+        pub_applied.publish(data)
+
+    routable(mid.create_subscription(JointState, tp.VOLTAGE_CMD, on_cmd, QOS_LOOP, raw=True))
+    subs = [routable(rec.create_subscription(JointState, topic, lambda d, t=topic: recorded.append((t, d)),
+                                             QOS_LOOP, raw=True), after_chain=True)
+            for topic in (tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED)]
+    ip = IntraProcess([src, mid, rec])
+    assert sorted(ip.routes) == sorted([tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED])
+    assert all(s.heli_parked for s in subs)
+    sent = [cmd(k * 1_000_000, 0.25 * k) for k in range(4)]
+    for data in sent:
+        pub_cmd.publish(data)
+    assert seen_in_chain == [0, 2, 4, 6]  # each answer ran before its chain was recorded
+    assert recorded == [(t, d) for d in sent for t in (tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED)]
+    ip.close()
+    assert not any(s.heli_parked for s in subs) and all(s in list(rec.subscriptions) for s in subs)
+    for n in (src, mid, rec):
+        n.destroy_node()
+
+
 def test_a_publisher_outside_the_routes_is_heard_and_own_dds_copies_are_dropped(ctx) -> None:
     src = rclpy.create_node("intra_src", context=ctx)
     dst = rclpy.create_node("intra_dst", context=ctx)

@@ -27,9 +27,14 @@ joins the queue instead of recursing.  So a callback never runs inside another n
 stack.  The trampoline hands control back to the executor every ``SLICE_S`` of wall time
 (timers, services, Ctrl-C) and resumes from a timer.
 
-Only subscriptions that a node marks with :func:`routable` are routed (the loop's raw
-inputs); the recorder's are not: it records what DDS delivers.  The executor must run one
-callback at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
+Only subscriptions that a node marks with :func:`routable` are routed: the loop's raw
+inputs, and the recorder's loop topics.  The recorder's are marked ``after_chain``: it
+receives a message where a reader in another process would, with the chain's DDS writes
+(:meth:`IntraProcess._flush`), in the order of publication, and never inside the loop's
+chain.  Composed with the loop (``heli run --compose all``) it so records every message
+that is published, whatever the executor does with DDS deliveries: through DDS, a lockstep
+chain at several kHz left the recorder's readers untaken for long enough that their
+histories (1000 samples) overflowed.  The executor must run one callback at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
 docs/nodes.md, "Composition and real-time settings", describes the behaviour for users.
 """
 
@@ -87,10 +92,15 @@ def one_chain() -> _OneChain:
     return _ONE_CHAIN
 
 
-def routable(sub):
+def routable(sub, *, after_chain: bool = False):
     """Mark subscription ``sub`` (raw: its callback takes CDR bytes) as one that may be
-    served intra-process in a container; returns it."""
+    served intra-process in a container; returns it.  ``after_chain``: its callback runs with
+    the DDS writes that follow a chain of deliveries (a reader that only records), not in
+    the chain.  While its route is parked, ``sub.heli_parked`` is True: what DDS holds for
+    it then are copies of what it has been handed."""
     sub.heli_intra_process = True
+    sub.heli_after_chain = after_chain
+    sub.heli_parked = False
     return sub
 
 
@@ -102,7 +112,8 @@ class _Route:
         self.topic = topic
         self.publishers: list = []
         self.subs: list[tuple[Node, object, Callable[[bytes], None]]] = []
-        self.callbacks: tuple[Callable[[bytes], None], ...] = ()
+        self.callbacks: tuple[Callable[[bytes], None], ...] = ()  # delivered in the chain
+        self.after_chain: tuple[Callable[[bytes], None], ...] = ()  # with the DDS writes
         self.recent: deque[bytes] = deque(maxlen=RECENT)
         self.parked = True
 
@@ -113,7 +124,7 @@ class IntraProcess:
     def __init__(self, nodes: Sequence[Node]):
         self.routes: dict[str, _Route] = {}
         self.queue: deque[tuple[Callable[[bytes], None], bytes]] = deque()
-        self.outbox: deque[tuple[Callable, object]] = deque()
+        self.outbox: deque[tuple[Callable, object, bytes, tuple]] = deque()
         self.running = False
         self.own_copies_dropped = 0
         by_topic: dict[str, list] = {}
@@ -132,8 +143,10 @@ class IntraProcess:
                 route.subs.append((node, sub, callback))
                 sub.callback = self._from_dds(route, callback)  # while un-parked: DDS copies dropped
                 node._subscriptions.remove(sub)  # noqa: SLF001 - parked: the executor does not service it
+                sub.heli_parked = True
         for route in self.routes.values():
-            route.callbacks = tuple(cb for _n, _s, cb in route.subs)
+            route.callbacks = tuple(cb for _n, s, cb in route.subs if not getattr(s, "heli_after_chain", False))
+            route.after_chain = tuple(cb for _n, s, cb in route.subs if getattr(s, "heli_after_chain", False))
             for pub in route.publishers:
                 pub.publish = self._publisher(route, pub.publish)
         self._resume = None
@@ -152,7 +165,7 @@ class IntraProcess:
         def publish_intra(msg) -> None:
             data = msg if isinstance(msg, bytes) else _serialize(msg)
             route.recent.append(data)
-            self.outbox.append((publish, msg))
+            self.outbox.append((publish, msg, data, route.after_chain))
             self.queue.extend((cb, data) for cb in route.callbacks)
             if not self.running:
                 self.run()
@@ -182,8 +195,10 @@ class IntraProcess:
         the chain from a state to its applied command waits for none of the writes."""
         outbox = self.outbox
         while outbox:
-            publish, msg = outbox.popleft()
+            publish, msg, data, after_chain = outbox.popleft()
             publish(msg)
+            for callback in after_chain:
+                callback(data)
 
     def _resumed(self) -> None:
         self._resume.cancel()
@@ -214,6 +229,7 @@ class IntraProcess:
                         node._subscriptions.append(sub)  # noqa: SLF001
                     else:
                         node._subscriptions.remove(sub)  # noqa: SLF001
+                    sub.heli_parked = route.parked
                     node._wake_executor()  # noqa: SLF001 - the executor re-reads the node's entities
 
     def close(self) -> None:
@@ -228,6 +244,7 @@ class IntraProcess:
             if route.parked:
                 for node, sub, _cb in route.subs:
                     node._subscriptions.append(sub)  # noqa: SLF001
+                    sub.heli_parked = False
                 route.parked = False
         for timer in (self._resume, self._watch):
             if timer is not None:

@@ -578,7 +578,7 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
     losses show only in the bag: each per-step topic it records (:data:`PER_STEP_TOPICS`) must
     have one message per step of the plant's final ``heli/run`` status (``steps``).  A
     shortfall raises :class:`HeliRunError` naming the topics and the recorder's own loss
-    counters (docs/bags.md, "Losses")."""
+    counters (docs/bags.md, "Losses"); so does a surplus (a sample written twice)."""
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
@@ -591,6 +591,10 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
+    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps]
+    if extra:
+        what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
+        raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")
 
 
 def _log_tails(graph: Graph, limit: int = 600) -> str:

@@ -29,6 +29,7 @@ from typing import Any
 
 from heli_2dof import RECORDER
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.intra import routable
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StampClock, StatusReporter,
@@ -207,6 +208,15 @@ class Recorder(SchemaNode):
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
     def _subscribe(self, topic: str, name: str):
+        """A raw subscription to ``topic`` (resolved ``name``).  A loop topic's may be handed
+        over in-process when the recorder is composed with its publishers (heli_2dof.ros.intra,
+        ``after_chain``): it then receives every published message with the DDS writes."""
+        sub = self._subscribe_dds(topic, name)
+        if topic in _LOOP_TOPICS:  # composed with its publishers: handed over, after their chain
+            routable(sub, after_chain=True)
+        return sub
+
+    def _subscribe_dds(self, topic: str, name: str):
         from rclpy.event_handler import QoSSubscriptionEventType, SubscriptionEventCallbacks
 
         def on_lost(info) -> None:  # a wait-set executor takes the event after each report
@@ -369,15 +379,19 @@ class Recorder(SchemaNode):
             pass
 
     def _drain(self) -> None:
-        """Write what DDS has delivered to the subscriptions but the executor has not taken."""
+        """Write what DDS has delivered to the subscriptions but the executor has not taken.
+        A parked subscription (composed with its publishers) is skipped: its DDS copies are of
+        messages it has been handed already; an un-parked one drops them as it does live."""
         for sub, name in self._subs:
+            if getattr(sub, "heli_parked", False):
+                continue
             try:
                 with sub.handle:
                     while True:
                         taken = sub.handle.take_message(sub.msg_type, True)
                         if taken is None:
                             break
-                        self._record(name, taken[0])
+                        sub.callback(taken[0])
             except Exception as exc:  # noqa: BLE001 - a destroyed handle or context: nothing to drain
                 self.get_logger().debug(f"drain {name}: {exc}")
 
