@@ -84,8 +84,9 @@ PAPER_YAML = REPO / "config" / "paper.yaml"
 CONTROLLER = "lqr"
 CTRL_NODE = launcher.CONTROLLER_NODE[CONTROLLER]
 NODES = ("plant_sim", "reference", CTRL_NODE, "fault_injector", "recorder")
-#: Processes whose CPU is shown: one per node (compose none) or the loop's container and the recorder.
-NAMES = ["plant_sim", "reference", CTRL_NODE, "fault_injector", "loop", "recorder"]
+#: Processes whose CPU is shown: one per node (compose none), the loop's container and the
+#: recorder (loop), or the one container of every node (all; heli run's process name).
+NAMES = ["plant_sim", "reference", CTRL_NODE, "fault_injector", "loop", "recorder", "container"]
 LOCKSTEP_TIMEOUT_S = 2.0
 LOCKSTEP_BUDGET_PER_SIM_S = 4.0
 REALTIME_BUDGET_PER_SIM_S = 2.0
@@ -386,7 +387,8 @@ def report(out, m, settings, lock, rt, execs):
     w(f"variants: <executor>/<compose>: HELI_EXECUTOR = "
       f"{', '.join(sorted({f'{k.split(chr(47))[0]} ({EXECUTOR_CLASSES[k.split(chr(47))[0]]})' for k in execs}))}; "
       f"compose none = one process per node, loop = plant_sim, reference, fault_injector and the controller in one "
-      f"heli_container process (heli run's default), the recorder alone; loop-dds = the same with the messages "
+      f"heli_container process (heli run's default), the recorder alone; all = every node, the recorder too, in one "
+      f"container; loop-dds = the loop's container with the messages "
       f"between the composed nodes through DDS (HELI_INTRA_PROCESS=off); each process spins in "
       f"{common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
 
