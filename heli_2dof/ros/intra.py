@@ -31,10 +31,11 @@ Only subscriptions that a node marks with :func:`routable` are routed: the loop'
 inputs, and the recorder's loop topics.  The recorder's are marked ``after_chain``: it
 receives a message where a reader in another process would, with the chain's DDS writes
 (:meth:`IntraProcess._flush`), in the order of publication, and never inside the loop's
-chain.  Composed with the loop (``heli run --compose all``) it so records every message
+chain.  Composed with the loop (``heli run --compose all``), it so records every message
 that is published, whatever the executor does with DDS deliveries: through DDS, a lockstep
-chain at several kHz left the recorder's readers untaken for long enough that their
-histories (1000 samples) overflowed.  The executor must run one callback at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
+chain at thousands of samples per second left the recorder's readers untaken for long
+enough that their histories (1000 samples) overflowed.  The executor must run one callback
+at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
 docs/nodes.md, "Composition and real-time settings", describes the behaviour for users.
 """
 
