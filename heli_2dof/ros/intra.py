@@ -118,6 +118,19 @@ class _Route:
         self.recent: deque[bytes] = deque(maxlen=RECENT)
         self.parked = True
 
+    def park(self, parked: bool, *, wake: bool = False) -> None:
+        """Take the subscriptions from their nodes' executors (parked) or hand them back;
+        ``wake``: make the executor re-read the nodes' entities."""
+        self.parked = parked
+        for node, sub, _cb in self.subs:
+            if parked:
+                node._subscriptions.remove(sub)  # noqa: SLF001 - parked: the executor does not service it
+            else:
+                node._subscriptions.append(sub)  # noqa: SLF001
+            sub.heli_parked = parked
+            if wake:
+                node._wake_executor()  # noqa: SLF001
+
 
 class IntraProcess:
     """The intra-process routes of ``nodes`` (one container); see the module docstring."""
@@ -143,11 +156,10 @@ class IntraProcess:
                 callback = sub.callback
                 route.subs.append((node, sub, callback))
                 sub.callback = self._from_dds(route, callback)  # while un-parked: DDS copies dropped
-                node._subscriptions.remove(sub)  # noqa: SLF001 - parked: the executor does not service it
-                sub.heli_parked = True
         for route in self.routes.values():
-            route.callbacks = tuple(cb for _n, s, cb in route.subs if not getattr(s, "heli_after_chain", False))
-            route.after_chain = tuple(cb for _n, s, cb in route.subs if getattr(s, "heli_after_chain", False))
+            route.park(True)
+            route.callbacks = tuple(cb for _n, s, cb in route.subs if not s.heli_after_chain)
+            route.after_chain = tuple(cb for _n, s, cb in route.subs if s.heli_after_chain)
             for pub in route.publishers:
                 pub.publish = self._publisher(route, pub.publish)
         self._resume = None
@@ -224,14 +236,7 @@ class IntraProcess:
             own = len(route.publishers)
             foreign = any(sub.get_publisher_count() > own for _n, sub, _cb in route.subs)
             if foreign == route.parked:
-                route.parked = not foreign
-                for node, sub, _cb in route.subs:
-                    if foreign:
-                        node._subscriptions.append(sub)  # noqa: SLF001
-                    else:
-                        node._subscriptions.remove(sub)  # noqa: SLF001
-                    sub.heli_parked = route.parked
-                    node._wake_executor()  # noqa: SLF001 - the executor re-reads the node's entities
+                route.park(not foreign, wake=True)
 
     def close(self) -> None:
         """Hand the parked subscriptions back to their nodes (``destroy_node`` destroys them)
@@ -243,10 +248,7 @@ class IntraProcess:
         self._flush()
         for route in self.routes.values():
             if route.parked:
-                for node, sub, _cb in route.subs:
-                    node._subscriptions.append(sub)  # noqa: SLF001
-                    sub.heli_parked = False
-                route.parked = False
+                route.park(False)
         for timer in (self._resume, self._watch):
             if timer is not None:
                 timer.cancel()
