@@ -218,6 +218,40 @@ def test_one_chain_delivers_a_nodes_publications_before_any_of_their_dds_writes(
     dst.destroy_node()
 
 
+def test_a_publication_without_composed_subscribers_made_in_a_chain_is_written_with_its_writes(ctx) -> None:
+    """The controller state (no composed subscriber): written with the chain's DDS writes, in
+    the order of publication, not inside the chain, where the write (the first one after an
+    idle spell wakes the recorder's process) would delay the plant's next sample."""
+    src = rclpy.create_node("intra_src", context=ctx)
+    mid = rclpy.create_node("intra_mid", context=ctx)
+    pub_cmd = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    pub_state = mid.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
+    writes: list[tuple[str, bytes]] = []
+    for name, pub in (("cmd", pub_cmd), ("state", pub_state)):
+        write = pub.publish
+        pub.publish = lambda data, name=name, write=write: (writes.append((name, data)), write(data))
+    written_in_chain: list[int] = []
+    state = bytes(m.RawSample.of(tp.CONTROLLER_STATE, ("u_pitch",)).fill(1_000_000, (0.5,)))
+
+    def on_cmd(data: bytes) -> None:
+        pub_state.publish(state)
+        written_in_chain.append(len(writes))
+
+    routable(mid.create_subscription(JointState, tp.VOLTAGE_CMD, on_cmd, QOS_LOOP, raw=True))
+    ip = IntraProcess([src, mid])
+    assert list(ip.routes) == [tp.VOLTAGE_CMD]
+    x = cmd(1_000_000, 1.0)
+    pub_cmd.publish(x)
+    assert written_in_chain == [0]  # nothing was written inside the chain
+    assert writes == [("cmd", x), ("state", state)] and not ip.outbox
+    writes.clear()
+    pub_state.publish(state)  # outside a chain (a timer's status): written at once
+    assert writes == [("state", state)]
+    ip.close()
+    src.destroy_node()
+    mid.destroy_node()
+
+
 def _stack() -> list:
     frames, f = [], sys._getframe()
     while f is not None:

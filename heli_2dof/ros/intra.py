@@ -162,6 +162,11 @@ class IntraProcess:
             route.after_chain = tuple(cb for _n, s, cb in route.subs if s.heli_after_chain)
             for pub in route.publishers:
                 pub.publish = self._publisher(route, pub.publish)
+        routed = {id(pub) for route in self.routes.values() for pub in route.publishers}
+        for node in nodes:
+            for pub in node.publishers:
+                if id(pub) not in routed:
+                    pub.publish = self._deferrable(pub.publish)
         self._resume = None
         self._watch = None
         if self.routes:
@@ -184,6 +189,19 @@ class IntraProcess:
                 self.run()
 
         return publish_intra
+
+    def _deferrable(self, publish: Callable) -> Callable:
+        """A publisher without composed subscribers (the controller state, statuses): made
+        inside a chain, its DDS write joins the chain's writes (:meth:`_flush`); outside one
+        it is written at once."""
+
+        def publish_after_chain(msg) -> None:
+            if self.running:
+                self.outbox.append((publish, msg, None, ()))
+            else:
+                publish(msg)
+
+        return publish_after_chain
 
     def run(self) -> None:
         """Deliver the queue in order, for at most ``SLICE_S`` (the rest after the executor's

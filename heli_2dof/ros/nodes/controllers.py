@@ -63,7 +63,7 @@ from heli_2dof.ros.params import schema
 from heli_2dof.ros.rt import DEFERRED, settings_from
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, reference_wire, serve_matched
+from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, all_finite, reference_wire, serve_matched
 from heli_2dof.ros.nodes.common import state_wire, wall_timer
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
@@ -377,7 +377,7 @@ class ControllerNode(SchemaNode):
     def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
         # c before the update, as heli_2dof.sim.record; the values of ctrl.diagnostics
         values = diagnostic_values(self.ctrl, y, ref, c)
-        if not np.isfinite(values).all():
+        if not all_finite(values):
             return
         if self._diag_raw is None:
             self._diag_raw = m.RawSample.of(tp.CONTROLLER_STATE, diagnostic_names(self.ctrl))

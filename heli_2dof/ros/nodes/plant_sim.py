@@ -351,7 +351,8 @@ class PlantSim(SchemaNode):
         except InputRejected as exc:
             self.guard.reject(self.input_topic, str(exc))
             return
-        if not np.all(np.abs(u) <= self.command_limit_v):  # never applied: bounded at the plant
+        lim = self.command_limit_v
+        if not (abs(u[0]) <= lim and abs(u[1]) <= lim):  # never applied: bounded at the plant
             self.commands_over_limit += 1
             self.guard.reject(self.input_topic, f"command [{u[0]:.3g}, {u[1]:.3g}] V beyond "
                                                 f"command_limit_v = {self.command_limit_v:g} V")
