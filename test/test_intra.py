@@ -110,12 +110,15 @@ def test_a_publisher_outside_the_routes_is_heard_and_own_dds_copies_are_dropped(
     other = rclpy.create_node("intra_foreign", context=ctx)
     got: list[bytes] = []
     routable(dst.create_subscription(JointState, tp.VOLTAGE_CMD, got.append, QOS_LOOP, raw=True))
+    # A reader outside the container (as the recorder's process): the own messages are written.
+    other.create_subscription(JointState, tp.VOLTAGE_CMD, lambda _d: None, QOS_LOOP, raw=True)
     pub = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
     ip = IntraProcess([src, dst])
     route = ip.routes[tp.VOLTAGE_CMD]
     ex = EventsExecutor(context=ctx)
     for n in (src, dst, other):
         ex.add_node(n)
+    spin(ex, 5.0, lambda: pub.get_subscription_count() >= 2)
     spin(ex, 3 * WATCH_PERIOD_S)
     assert route.parked
     foreign_pub = other.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_LOOP)
@@ -132,10 +135,43 @@ def test_a_publisher_outside_the_routes_is_heard_and_own_dds_copies_are_dropped(
     got_b = [bytes(g[:len(own[0])]) for g in got]
     assert sorted(got_b) == sorted(own + foreign), "each message exactly once"
     assert got_b[:1] == own[:1]  # own messages in-process, at once
-    assert ip.own_copies_dropped >= 3  # the DDS copies of the own messages
+    assert ip.own_copies_dropped >= 3 and ip.dds_writes_skipped == 0  # the DDS copies of the own messages
     other.destroy_publisher(foreign_pub)
     spin(ex, 10.0, lambda: route.parked)
     assert route.parked, "parked again once the foreign publisher has gone"
+    ip.close()
+    ex.shutdown()
+    for n in (src, dst, other):
+        n.destroy_node()
+
+
+def test_a_write_is_left_out_while_only_the_routed_subscriptions_would_read_it(ctx) -> None:
+    """``--compose all``: every reader of a loop topic is a routed subscription of the
+    container, handed each message already; the DDS write is left out until a reader from
+    outside is matched (``ros2 topic echo``, another process), and then made again."""
+    src = rclpy.create_node("intra_src", context=ctx)
+    dst = rclpy.create_node("intra_dst", context=ctx)
+    other = rclpy.create_node("intra_outside", context=ctx)
+    got: list[bytes] = []
+    routable(dst.create_subscription(JointState, tp.VOLTAGE_CMD, got.append, QOS_LOOP, raw=True))
+    pub = src.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
+    ip = IntraProcess([src, dst])
+    ex = EventsExecutor(context=ctx)
+    for n in (src, dst, other):
+        ex.add_node(n)
+    spin(ex, 5.0, lambda: pub.get_subscription_count() >= 1)
+    sent = [cmd(k * 1_000_000, 0.5 * k) for k in range(3)]
+    for data in sent:
+        pub.publish(data)
+    assert got == sent and ip.dds_writes_skipped == 3
+    heard: list[bytes] = []
+    other.create_subscription(JointState, tp.VOLTAGE_CMD, heard.append, QOS_LOOP, raw=True)
+    spin(ex, 5.0, lambda: pub.get_subscription_count() >= 2)
+    for data in sent:
+        pub.publish(data)
+    spin(ex, 5.0, lambda: len(heard) >= 3)
+    assert [bytes(h[:len(d)]) for h, d in zip(heard, sent)] == sent and ip.dds_writes_skipped == 3
+    assert got == sent + sent
     ip.close()
     ex.shutdown()
     for n in (src, dst, other):
@@ -238,8 +274,13 @@ def test_a_publication_without_composed_subscribers_made_in_a_chain_is_written_w
         written_in_chain.append(len(writes))
 
     routable(mid.create_subscription(JointState, tp.VOLTAGE_CMD, on_cmd, QOS_LOOP, raw=True))
+    outside = rclpy.create_node("intra_outside", context=ctx)  # a reader the command is written for
+    outside.create_subscription(JointState, tp.VOLTAGE_CMD, lambda _d: None, QOS_LOOP, raw=True)
     ip = IntraProcess([src, mid])
     assert list(ip.routes) == [tp.VOLTAGE_CMD]
+    end = time.monotonic() + 5.0
+    while pub_cmd.get_subscription_count() < 2 and time.monotonic() < end:
+        time.sleep(0.01)
     x = cmd(1_000_000, 1.0)
     pub_cmd.publish(x)
     assert written_in_chain == [0]  # nothing was written inside the chain
@@ -248,8 +289,8 @@ def test_a_publication_without_composed_subscribers_made_in_a_chain_is_written_w
     pub_state.publish(state)  # outside a chain (a timer's status): written at once
     assert writes == [("state", state)]
     ip.close()
-    src.destroy_node()
-    mid.destroy_node()
+    for n in (src, mid, outside):
+        n.destroy_node()
 
 
 def _stack() -> list:

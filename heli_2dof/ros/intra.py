@@ -10,7 +10,11 @@ subscribers of its topic.  Everything else stays as it was:
 
 * every publication is still written to DDS, so the recorder, ``ros2 topic echo`` and any
   other process receive every message; the writes follow the chain of deliveries they
-  belong to (:meth:`IntraProcess.run`), so a state's command does not wait for them;
+  belong to (:meth:`IntraProcess.run`), so a state's command does not wait for them.  A
+  write is left out only while the sole readers matched on its topic are the container's
+  routed subscriptions, which have been handed the message already (``--compose all``
+  without a reader outside the container: the writes went to parked readers only and took
+  a third of the container's thread);
 * every subscription still exists in DDS (the graph, ``ros2 topic info`` and the matching
   counts of the start-up handshake are unchanged); it is only *parked*: the executor does
   not service it while the only publishers on its topic are the container's own;
@@ -138,11 +142,15 @@ class IntraProcess:
     def __init__(self, nodes: Sequence[Node]):
         self.routes: dict[str, _Route] = {}
         self.queue: deque[tuple[Callable[[bytes], None], bytes]] = deque()
-        self.outbox: deque[tuple[Callable, object, bytes, tuple]] = deque()
+        self.outbox: deque[tuple[Callable, object, bytes | None, tuple, tuple | None]] = deque()
         self.running = False
         self.own_copies_dropped = 0
+        self.dds_writes_skipped = 0
         by_topic: dict[str, list] = {}
+        local: dict[str, int] = {}  # every subscription of the composed nodes, per topic (routed or not)
         for node in nodes:
+            for sub in node.subscriptions:
+                local[sub.topic_name] = local.get(sub.topic_name, 0) + 1
             for pub in node.publishers:
                 by_topic.setdefault(pub.topic_name, []).append(pub)
         for node in nodes:
@@ -160,8 +168,13 @@ class IntraProcess:
             route.park(True)
             route.callbacks = tuple(cb for _n, s, cb in route.subs if not s.heli_after_chain)
             route.after_chain = tuple(cb for _n, s, cb in route.subs if s.heli_after_chain)
+        for route in self.routes.values():
+            # Its write may be left out while no more readers are matched than the routed ones
+            # (only where every local subscription on the topic is routed).
+            readers = len(route.subs) if local.get(route.topic, 0) == len(route.subs) else None
             for pub in route.publishers:
-                pub.publish = self._publisher(route, pub.publish)
+                check = None if readers is None else (pub, readers)
+                pub.publish = self._publisher(route, pub.publish, check)
         routed = {id(pub) for route in self.routes.values() for pub in route.publishers}
         for node in nodes:
             for pub in node.publishers:
@@ -179,11 +192,11 @@ class IntraProcess:
             self._watch = wall_timer(owner, WATCH_PERIOD_S, self.watch)
 
     # -- delivery ------------------------------------------------------------------------
-    def _publisher(self, route: _Route, publish: Callable) -> Callable:
+    def _publisher(self, route: _Route, publish: Callable, check: tuple | None) -> Callable:
         def publish_intra(msg) -> None:
             data = msg if isinstance(msg, bytes) else _serialize(msg)
             route.recent.append(data)
-            self.outbox.append((publish, msg, data, route.after_chain))
+            self.outbox.append((publish, msg, data, route.after_chain, check))
             self.queue.extend((cb, data) for cb in route.callbacks)
             if not self.running:
                 self.run()
@@ -197,7 +210,7 @@ class IntraProcess:
 
         def publish_after_chain(msg) -> None:
             if self.running:
-                self.outbox.append((publish, msg, None, ()))
+                self.outbox.append((publish, msg, None, (), None))
             else:
                 publish(msg)
 
@@ -223,11 +236,15 @@ class IntraProcess:
     def _flush(self) -> None:
         """The DDS writes of the routed publications, once the loop's chain has run: the
         recorder and other processes receive every message, a few microseconds later, and
-        the chain from a state to its applied command waits for none of the writes."""
+        the chain from a state to its applied command waits for none of the writes.  A write
+        whose only matched readers are the routed subscriptions is left out (module docstring)."""
         outbox = self.outbox
         while outbox:
-            publish, msg, data, after_chain = outbox.popleft()
-            publish(msg)
+            publish, msg, data, after_chain, check = outbox.popleft()
+            if check is None or check[0].get_subscription_count() > check[1]:  # 0.9 us against a write's 15
+                publish(msg)
+            else:  # only the routed subscriptions, which have it, would receive it
+                self.dds_writes_skipped += 1
             for callback in after_chain:
                 callback(data)
 
