@@ -75,7 +75,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
-from heli_2dof.ros import launcher, middleware  # noqa: E402
+from heli_2dof.ros import launcher  # noqa: E402
 from heli_2dof.sim.config import load_config  # noqa: E402
 from heli_2dof.ros.nodes import common  # noqa: E402
 from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
@@ -286,13 +286,9 @@ def run_once(cfg, variant: str, mode: str, rate_hz: float, duration_s: float, do
     ``variant`` = ``<executor>/<compose>``: HELI_EXECUTOR and heli run's --compose."""
     executor, compose = variant.split("/")
     os.environ[getattr(common, "EXECUTOR_ENV", "HELI_EXECUTOR")] = executor
-    # loop-dds: the loop's container with its messages through DDS (heli_container --no-intra-process);
-    # <compose>-defaults: Fast DDS's own defaults instead of the packaged profile (heli_2dof.ros.middleware)
-    compose, _, flag = compose.partition("-")
-    os.environ["HELI_INTRA_PROCESS"] = "off" if flag == "dds" else "on"
-    os.environ[middleware.SWITCH_ENV] = "off" if flag == "defaults" else "on"
-    if os.environ.get(middleware.PROFILE_ENV) == str(middleware.PROFILE):  # set by an earlier run's supervisor
-        del os.environ[middleware.PROFILE_ENV]
+    # loop-dds: the loop's container with its messages through DDS (heli_container --no-intra-process)
+    os.environ["HELI_INTRA_PROCESS"] = "off" if compose == "loop-dds" else "on"
+    compose = "loop" if compose == "loop-dds" else compose
     tmp = Path(tempfile.mkdtemp(prefix="heli_loop_bench_"))
     probe = Probe.current = Probe()
     probe.budget_s = budget_s
@@ -393,9 +389,7 @@ def report(out, m, settings, lock, rt, execs):
       f"compose none = one process per node, loop = plant_sim, reference, fault_injector and the controller in one "
       f"heli_container process (heli run's default), the recorder alone; all = every node, the recorder too, in one "
       f"container; loop-dds = the loop's container with the messages "
-      f"between the composed nodes through DDS (HELI_INTRA_PROCESS=off); <compose>-defaults = Fast DDS's own "
-      f"defaults instead of heli_2dof's profile (HELI_DDS_PROFILE=off, docs/nodes.md \"Middleware settings\"); "
-      f"each process spins in "
+      f"between the composed nodes through DDS (HELI_INTRA_PROCESS=off); each process spins in "
       f"{common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
 
     # ---- 1
@@ -523,8 +517,7 @@ def main(argv=None) -> int:
     ap.add_argument("--executors", default="events", help="comma-separated subset of single,multi,events (default events)")
     ap.add_argument("--compose", default="none,loop,loop-dds",
                     help="comma-separated heli run --compose modes to compare, and loop-dds: the loop's "
-                         "container without intra-process delivery, <mode>-defaults: Fast DDS's own defaults "
-                         "instead of heli_2dof's profile (default none,loop,loop-dds)")
+                         "container without intra-process delivery (default none,loop,loop-dds)")
     ap.add_argument("--cpu-dma-latency", type=int, default=0, metavar="US",
                     help="hold /dev/cpu_dma_latency at US microseconds in every run (default 0, as "
                          "config/realtime.yaml does; -1 = the system's setting)")
@@ -545,8 +538,7 @@ def main(argv=None) -> int:
     execs = list(available_executors())
     if args.executors:
         execs = [e for e in args.executors.split(",") if e in execs]
-    known = (*launcher.COMPOSE_MODES, "loop-dds", *(f"{c}-defaults" for c in launcher.COMPOSE_MODES))
-    composes = [c for c in args.compose.split(",") if c in known]
+    composes = [c for c in args.compose.split(",") if c in (*launcher.COMPOSE_MODES, "loop-dds")]
     execs = [f"{e}/{c}" for e in execs for c in composes]
     domain_id = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
     if args.quick:
@@ -575,7 +567,6 @@ def main(argv=None) -> int:
                     rt[(rate, ex)].append(run_once(cfg, ex, "realtime", rate, rt_d, domain_id, rt_budget, realtime))
     finally:
         os.environ.pop("HELI_INTRA_PROCESS", None)
-        os.environ.pop(middleware.SWITCH_ENV, None)
         if saved_exec is None:
             os.environ.pop("HELI_EXECUTOR", None)
         else:

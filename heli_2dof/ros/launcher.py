@@ -90,15 +90,8 @@ def reserve_domain(low: int = 1, high: int = 101) -> int:
 
 
 def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str, str]:
-    """Environment for the graph's processes: loopback-only discovery, a private domain, the
-    packaged Fast DDS profile (:mod:`heli_2dof.ros.middleware`)."""
-    from heli_2dof.ros.middleware import use_profile
-
+    """Environment for the graph's processes: loopback-only discovery, a private domain."""
     env = dict(os.environ)
-    try:
-        use_profile(env)  # the packaged Fast DDS profile, unless the caller has their own
-    except ValueError as exc:
-        raise HeliInputError(str(exc)) from None
     if not keep_env:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else reserve_domain())
@@ -263,9 +256,6 @@ class Supervisor:
 
         from rclpy.signals import SignalHandlerOptions
 
-        from heli_2dof.ros.middleware import use_profile
-
-        use_profile()  # as the graph's processes (checked by graph_env before)
         # heli run handles Ctrl-C itself (it must stop the graph), so rclpy installs no handler.
         rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy

@@ -539,13 +539,6 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     from rclpy.signals import SignalHandlerOptions
 
-    from heli_2dof.ros.middleware import use_profile
-
-    try:
-        use_profile()  # read by Fast DDS when the first node's participant is made
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     try:
         rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
