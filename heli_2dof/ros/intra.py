@@ -234,7 +234,8 @@ class IntraProcess:
             self._flush()
 
     def _flush(self) -> None:
-        """The DDS writes of the routed publications, once the loop's chain has run: the
+        """The DDS writes of the publications made in the chain (routed, and those without
+        composed subscribers, :meth:`_deferrable`), once the loop's chain has run: the
         recorder and other processes receive every message, a few microseconds later, and
         the chain from a state to its applied command waits for none of the writes.  A write
         whose only matched readers are the routed subscriptions is left out (module docstring)."""
