@@ -48,9 +48,11 @@ def test_lockstep_with_the_recorder_composed_in_the_loop_records_each_sample_onc
     r = heli("run", *common, "--lockstep", "--compose", "all", "--bag", str(tmp_path / "graph"))
     assert r.returncode == 0, r.stdout + r.stderr
     counts = {t["name"]: int(t["count"]) for t in bag_info(tmp_path / "graph", verify=True)["topics"]}
-    for topic in ("/clock", "/heli/joint_states", "/heli/reference", "/heli/voltage_cmd",
-                  "/heli/voltage_applied", "/heli/controller_state"):
+    for topic in ("/clock", "/heli/joint_states", "/heli/voltage_cmd", "/heli/voltage_applied",
+                  "/heli/controller_state"):
         assert counts[topic] == 5000, (topic, counts)
+    # and the reference node's preview of the sample after the last step (docs/nodes.md)
+    assert counts["/heli/reference"] == 5001, counts
     s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
     assert s.returncode == 0, s.stdout + s.stderr
     tg, pg = _positions(tmp_path / "graph")

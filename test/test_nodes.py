@@ -639,6 +639,54 @@ def test_a_node_exits_0_when_ctrl_c_repeats_during_its_shutdown(nodes: Nodes, tm
         assert "Traceback" not in text and "error" not in text.lower(), (exe, text)
 
 
+# ============================================================ the reference's preview
+@pytest.mark.parametrize("preview", [True, False])
+def test_reference_answers_each_clock_and_previews_the_next_sample(nodes: Nodes, probe: Probe, tmp_path: Path,
+                                                                    preview: bool) -> None:
+    """With ``preview`` the reference of the next sample goes out with each /clock, stamped
+    with the clock plus the shortest step seen; a clock already answered ahead is not answered
+    again, a repeated clock is (with its preview).  Without it, each clock gets its own."""
+    from heli_reference.references import reference_from_config
+
+    params = graph_params(tmp_path)
+    params["reference"]["ros__parameters"]["preview"] = preview
+    nodes.start("reference", nodes.params_file(params))
+    clock_pub = probe.node.create_publisher(Clock, tp.CLOCK, QOS_LOOP)
+    refs = probe.watch(tp.REFERENCE, JointTrajectory)
+    wait_matched(clock_pub, 1, nodes, tp.CLOCK)
+    poll(lambda: refs.get_publisher_count() >= 1, UP_TIMEOUT_S, "the reference's publisher", alive=nodes.check_alive)
+    # Sample 0 until its reference comes back (both matches are up; a repeat of sample 0, as in
+    # arming, changes nothing in the node), then the sequence.
+    deadline = time.monotonic() + UP_TIMEOUT_S
+    while not probe.messages[tp.REFERENCE]:
+        assert time.monotonic() < deadline, "no reference for /clock 0"
+        nodes.check_alive()
+        clock_pub.publish(m.clock(0))
+        time.sleep(0.2)
+    time.sleep(0.5)
+    probe.messages[tp.REFERENCE].clear()
+    P = PERIOD_NS
+    clocks = [0, P, 2 * P, 2 * P, 4 * P]  # sample 0 again, a repeat of sample 2 (a resend), a skip
+    for ns in clocks:
+        clock_pub.publish(m.clock(ns))
+    # preview: 0 (no step seen yet) | P and 2P ahead | 3P ahead | 2P, 3P again | 4P, 5P ahead
+    want = [0, P, 2 * P, 3 * P, 2 * P, 3 * P, 4 * P, 5 * P] if preview else clocks
+    got = poll(lambda: (lambda ms: ms if len(ms) >= len(want) else None)(list(probe.messages[tp.REFERENCE])),
+               15.0, lambda: f"{len(want)} references (have {len(probe.messages[tp.REFERENCE])})",
+               alive=nodes.check_alive)
+    time.sleep(0.5)  # nothing more comes
+    msgs = [msg for _, msg in list(probe.messages[tp.REFERENCE])]
+    assert [m.stamp_ns(msg.header.stamp) for msg in msgs] == want
+    reference = reference_from_config(load_config(PAPER)["reference"], "reference")
+    for msg in msgs:  # each the reference at its own stamp, as heli sim evaluates it
+        yd, yd1, yd2 = reference(m.stamp_ns(msg.header.stamp) * 1e-9)
+        point = msg.points[0]
+        assert list(point.positions) == [float(v) for v in yd]
+        assert list(point.velocities) == [float(v) for v in yd1]
+        assert list(point.accelerations) == [float(v) for v in yd2]
+    assert got
+
+
 # ============================================================ 4. runtime gain changes
 def _wait_future(fut, timeout: float, what: str):
     poll(fut.done, timeout, what)

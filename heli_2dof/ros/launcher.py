@@ -569,6 +569,9 @@ PER_STEP_TOPICS = {
     "lockstep": (tp.CLOCK, tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE),
     "realtime": (tp.CLOCK, tp.JOINT_STATES),
 }
+#: Messages a per-step topic may hold beyond one per step: the reference node's preview of the
+#: sample after the last step (heli_2dof.ros.nodes.reference), which no state answers.
+PER_STEP_AHEAD = {tp.REFERENCE: 1}
 
 
 def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> None:
@@ -576,9 +579,10 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
 
     The recorder is outside the loop (a stalled or starved recorder does not stop it), so its
     losses show only in the bag: each per-step topic it records (:data:`PER_STEP_TOPICS`) must
-    have one message per step of the plant's final ``heli/run`` status (``steps``).  A
-    shortfall raises :class:`HeliRunError` naming the topics and the recorder's own loss
-    counters (docs/bags.md, "Losses"); so does a surplus (a sample written twice)."""
+    have one message per step of the plant's final ``heli/run`` status (``steps``), the
+    reference one more at most (:data:`PER_STEP_AHEAD`).  A shortfall raises
+    :class:`HeliRunError` naming the topics and the recorder's own loss counters
+    (docs/bags.md, "Losses"); so does a surplus (a sample written twice)."""
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
@@ -591,7 +595,7 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
-    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps]
+    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps + PER_STEP_AHEAD.get(t, 0)]
     if extra:
         what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
         raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")

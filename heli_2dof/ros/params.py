@@ -178,7 +178,12 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         ),
         description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
     ),
-    NodeSchema("reference", REFERENCE_SCHEMA, node=REALTIME_PARAMS,
+    NodeSchema("reference", REFERENCE_SCHEMA, node=(
+        Param("preview", BOOL, True, "with each /clock, also publish the reference of the next sample (the clock's "
+              "stamp plus the shortest step seen between two clocks), so that the controller holds it before the "
+              "plant's state arrives; false = only the reference at the clock's own stamp"),
+        *REALTIME_PARAMS,
+    ),
                description="the reference generator (`reference` node). Keys of other types than `type` are "
                            "an error; each type has its own defaults"),
     NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults", node=REALTIME_PARAMS,

@@ -50,7 +50,8 @@ _QOS_STATUS_YAML = qos_profile(depth=100)
 _TIME_LE = struct.Struct("<iI")
 _TIME_BE = struct.Struct(">iI")
 _NS = 1_000_000_000
-#: How far a message's stamp may lead the newest /clock (the loop's stamps never lead it).
+#: How far a message's stamp may lead the newest /clock (the loop's lead it by one period at most:
+#: the reference node's preview of the next sample).
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)

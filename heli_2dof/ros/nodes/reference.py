@@ -6,6 +6,15 @@ one ``trajectory_msgs/JointTrajectory`` stamped t_k whose single point holds yd,
 ``t = stamp_ns * 1e-9``, exactly as :func:`heli_2dof.sim.loop.run_sampled` does, so lockstep
 runs are bit-identical to ``heli sim --mode sampled``.
 
+Preview (``preview``, default true; docs/nodes.md "Time and stepping").  The reference is a
+function of time only, so with each ``/clock`` the node also publishes the reference of the
+next sample, stamped ``t_k + step`` (``step``: the shortest positive difference seen between
+two successive clocks, the sample period once the plant has stepped once).  The controller
+then holds the reference of sample k+1 before the plant's state k+1 arrives, and the
+reference's hop is off the loop's critical path (lockstep) and cannot make a real-time
+sample wait.  A clock whose stamp went out ahead is not answered again; a repeated clock
+(arming, a lockstep resend) is answered again, with its preview.
+
 Parameters: ``type`` and the union of the keys of all reference types
 (:data:`heli_reference.references.REFERENCE_SCHEMA`), all read-only.  Only the keys given
 explicitly (params file or ``-p``) are passed to
@@ -44,7 +53,7 @@ def parse_clock(msg: ClockMsg) -> int:
 
 
 class ReferenceNode(SchemaNode):
-    """Answers each ``/clock`` with the reference at that time."""
+    """Answers each ``/clock`` with the reference at that time and, with ``preview``, at the next sample."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -57,8 +66,13 @@ class ReferenceNode(SchemaNode):
         values = self.declare_schema(SECTION, SCHEMA.flat(), defaults={p.name: p.plain(p.default) for p in own})
         self.rt_settings = settings_from(SECTION, values)
         self.reference(0.0)  # compiled kernels ready before the first /clock (as the plant and controllers)
+        self.preview = bool(values["preview"])
         self.published = 0
+        self.published_ahead = 0
         self.non_finite = 0
+        self._clock_ns: int | None = None  # the newest /clock's stamp
+        self._step_ns: int | None = None  # the shortest positive step between two successive clocks
+        self._ahead_ns: int | None = None  # the stamp last published ahead of its clock
         # built once as CDR bytes, refilled per sample (heli_2dof.ros.messages.RawSample)
         self._raw = m.RawSample.of(tp.REFERENCE)
         self.stamp_clock = StampClock(self)  # sim time from the /clock it answers: no second /clock reader
@@ -70,19 +84,35 @@ class ReferenceNode(SchemaNode):
         self.get_logger().info(f"reference {self.reference!r}")
 
     def _counters(self) -> dict[str, object]:
-        return {"published": self.published, "non_finite": self.non_finite}
+        return {"published": self.published, "published_ahead": self.published_ahead, "non_finite": self.non_finite}
 
     def _on_clock(self, ns: int) -> None:
         self.stamp_clock.stamp(ns)
+        repeat = ns == self._clock_ns
+        if self._clock_ns is not None and ns > self._clock_ns:
+            step = ns - self._clock_ns
+            if self._step_ns is None or step < self._step_ns:
+                self._step_ns = step
+        self._clock_ns = ns
+        if repeat or ns != self._ahead_ns:  # not already out as the previous clock's preview
+            self._publish(ns)
+        if self.preview and self._step_ns is not None:
+            ahead = ns + self._step_ns
+            if (repeat or ahead != self._ahead_ns) and self._publish(ahead):
+                self._ahead_ns = ahead
+                self.published_ahead += 1
+
+    def _publish(self, ns: int) -> bool:
         t = ns * 1e-9  # a Python float: scalar evaluation, as run_sampled does
         yd, yd_dot, yd_ddot = self.reference(t)
         if not all_finite(yd, yd_dot, yd_ddot):
             self.non_finite += 1
             self.get_logger().error(f"non-finite reference at t={t:.6f} s; not published", throttle_duration_sec=2.0)
-            return
+            return False
         self.pub.publish(self._raw.fill(ns, (float(yd[0]), float(yd[1]), float(yd_dot[0]), float(yd_dot[1]),
                                              float(yd_ddot[0]), float(yd_ddot[1]))))
         self.published += 1
+        return True
 
     def close(self) -> None:
         self.status.close()
