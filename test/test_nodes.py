@@ -278,10 +278,12 @@ def _timeline(statuses: list[Status], t0: float) -> str:
 
 def test_controller_killed_plant_applies_zero_then_loop_resumes(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
     # With 0 V the helicopter falls and would leave the paper's +-90 deg pitch bound in ~1 s,
-    # which ends the run; the bounds are widened so that the plant keeps stepping.
+    # which ends the run; the bounds are widened so that the plant keeps stepping.  Arming is
+    # not what this test is about (arm_samples: 0, engage at once): on a slow host with the
+    # other worker's graph running, 50 consecutive answers within 5 ms did not come in 30 s.
     params = graph_params(tmp_path, "lqr", plant=dict(
         autostart=True, wait_for_subscribers=1, command_timeout_s=COMMAND_TIMEOUT_S, command_timeout_action="zero",
-        position_limit_deg=[720.0, 7200.0], velocity_limit_deg_s=[1.0e4, 1.0e4]))
+        position_limit_deg=[720.0, 7200.0], velocity_limit_deg_s=[1.0e4, 1.0e4], arm_samples=0))
     pfile = nodes.params_file(params)
     for name in ("plant_sim", "reference", "fault_injector"):
         nodes.start(name, pfile)
