@@ -43,3 +43,37 @@ def write_json(dest: str, data: object, default=float) -> None:
         sys.stdout.write(text + "\n")
     else:
         Path(dest).write_text(text + "\n")
+
+
+def check_dma_latency(us: int) -> None:
+    """``--cpu-dma-latency US``: ``ConfigError`` naming the option unless -1 <= US <= the
+    range of the nodes' ``cpu_dma_latency_us`` setting."""
+    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US
+    from heli_common.validate import as_int
+
+    as_int("--cpu-dma-latency", us, low=-1, high=DMA_LATENCY_MAX_US)
+
+
+def hold_dma_latency(us: int) -> None:
+    """Hold ``/dev/cpu_dma_latency`` at ``us`` (>= 0) while this benchmark runs; a refusal is
+    one warning, and the figures are then measured with the system's setting."""
+    import sys
+
+    if us < 0:
+        return
+    from heli_2dof.ros.rt import hold_dma_latency as hold
+
+    try:
+        hold(us)
+    except OSError as exc:
+        print(f"warning: /dev/cpu_dma_latency {us}: {exc.strerror}; measuring with the system's setting",
+              file=sys.stderr)
+
+
+def hog():
+    """A busy loop at normal priority on CPU 0 (``--hog``), as a ``subprocess.Popen``."""
+    import subprocess
+    import sys
+
+    code = "import os\nos.sched_setaffinity(0, {0})\nwhile True:\n    pass\n"
+    return subprocess.Popen([sys.executable, "-c", code])

@@ -522,12 +522,10 @@ def main(argv=None) -> int:
                     help="hold /dev/cpu_dma_latency at US microseconds in every run (default 0, as "
                          "config/realtime.yaml does; -1 = the system's setting)")
     args = ap.parse_args(argv)
-    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US
     from heli_common.errors import ConfigError
-    from heli_common.validate import as_int
 
     try:  # the range of the cpu_dma_latency_us setting
-        as_int("--cpu-dma-latency", args.cpu_dma_latency, low=-1, high=DMA_LATENCY_MAX_US)
+        _machine.check_dma_latency(args.cpu_dma_latency)
     except ConfigError as exc:
         ap.error(str(exc))
     realtime = {"cpu_dma_latency_us": args.cpu_dma_latency}  # the settings of every run

@@ -50,6 +50,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import _machine  # noqa: E402 - benchmarks/ is sys.path[0] when a benchmark runs as a script
 from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
 
 GOALS = {500.0: (0.001, 1.0), 1000.0: (0.01, 1.0)}  # rate: (miss rate, p99 ms); 1 kHz goal 0.1 %
@@ -68,11 +69,6 @@ def num(d: dict, key: str) -> float | None:
         return float(d[key])
     except (KeyError, ValueError):
         return None
-
-
-def hog() -> subprocess.Popen:
-    code = "import os\nos.sched_setaffinity(0, {0})\nwhile True:\n    pass\n"
-    return subprocess.Popen([sys.executable, "-c", code])
 
 
 def one_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int) -> dict:
@@ -115,7 +111,7 @@ def main(argv=None) -> int:
     print(f"machine: {os.cpu_count()} CPUs; load average {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f} at start",
           file=sys.stderr, flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="heli_rt_bench_"))
-    hog_proc = hog() if args.hog else None
+    hog_proc = _machine.hog() if args.hog else None
     results: dict[float, list[dict]] = {rate: [] for rate in rates}
     try:
         for rate in rates:
