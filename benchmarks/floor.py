@@ -201,7 +201,12 @@ def run_role(role: str, topology: str, seconds: float) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     while not finish.done():
         executor.spin_until_future_complete(finish, timeout_sec=0.5)
-    if counts:
+    if counts:  # the bare recorder: drain what is still queued, then report what it read
+        while True:
+            before = sum(counts.values())
+            executor.spin_once(timeout_sec=0.2)
+            if sum(counts.values()) == before:
+                break
         print(json.dumps({"received": counts}), flush=True)
     executor.shutdown()
     node.destroy_node()

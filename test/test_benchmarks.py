@@ -1,0 +1,79 @@
+"""The floor benchmarks run and measure what they say (benchmarks/floor.py, benchmarks/wakeup.py).
+
+Their figures are not asserted (speed belongs to the benchmarks, not to timed tests); what is
+checked is that a short run completes, counts every lap or wake-up, and refuses bad options
+with a message naming the option.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def bench(script: str, *args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_floor_passes_every_lap_to_the_bare_recorder(tmp_path):
+    out = tmp_path / "floor.json"
+    r = bench("floor.py", "--topologies", "ring,full", "--seconds", "0.5", "--repeats", "1", "--cpu-dma-latency",
+              "-1", "--domain-id", os.environ["ROS_DOMAIN_ID"], "--json", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    variants = json.loads(out.read_text())["variants"]
+    assert set(variants) == {"ring", "full"}
+    for name, v in variants.items():
+        assert v["rate_median"] > 0, name
+        assert all(ms > 0 for ms in v["cpu_ms_per_lap"].values()), (name, v["cpu_ms_per_lap"])
+    assert set(variants["ring"]["cpu_ms_per_lap"]) == {"plant", "controller", "fault", "all"}
+    # The bare recorder read each per-sample topic: at least every timed lap (the warm-up laps
+    # come on top), and the reference one more (its preview of the sample after the last).
+    laps = variants["full"]["rates"][0] * 0.5
+    (received,) = variants["full"]["recorder_received"]
+    assert set(received) == {"state", "clock", "ref", "cmd", "cstate", "applied"}
+    assert min(received.values()) >= laps * 0.99, received
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--topologies", "full+plant"], "role 'plant' is not one of full's"),
+    (["--topologies", "graph+controller"], "expected one of ring, loop, full, graph"),
+    (["--topologies", "mesh"], "'mesh'"),
+    (["--cpu-dma-latency", "-2"], "--cpu-dma-latency: expected an integer in [-1, "),
+    (["--repeats", "0"], "--repeats"),
+])
+def test_floor_refuses_bad_options(args, names):
+    r = bench("floor.py", *args, timeout=60)
+    assert r.returncode == 2
+    assert names in r.stderr, r.stderr
+
+
+def test_wakeup_counts_every_period(tmp_path):
+    out = tmp_path / "wakeup.json"
+    r = bench("wakeup.py", "--seconds", "0.4", "--rates", "500", "--cpu-dma-latency", "-1", "--json", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [(row["kind"], row["rate_hz"]) for row in rows] == [("sleep", 500.0), ("rclpy", 500.0)]
+    for row in rows:
+        assert row["wakes"] == 200
+        # a wake-up a period late moves the grid on, so no lateness reaches a period (2 ms)
+        assert row["max_ms"] < 2.0 + 1e-6 and row["p99_ms"] <= row["max_ms"]
+        assert 0.0 <= row["skipped_pct"] < 100.0
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--rates", "500,abc"], "--rates: expected comma-separated numbers"),
+    (["--rates", "0"], "--rates: each must be in [1, 10000] Hz"),
+    (["--seconds", "-1"], "--seconds must be > 0"),
+])
+def test_wakeup_refuses_bad_options(args, names):
+    r = bench("wakeup.py", *args, timeout=60)
+    assert r.returncode == 2
+    assert names in r.stderr, r.stderr
