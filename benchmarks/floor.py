@@ -127,6 +127,7 @@ def run_role(role: str, topology: str, seconds: float) -> int:
             pub.publish(head[k] + stamp + body[k])
 
     answer, also = READS[role]
+    published = {k for ks in PUBLISHES[topology].values() for k in ks}  # the topology's topics
     done = []
     finish = Future()  # the spin ends when it completes (as run_nodes' slices: no spin_once per event)
     if role == "plant":
@@ -157,8 +158,9 @@ def run_role(role: str, topology: str, seconds: float) -> int:
 
         node.create_subscription(table["applied"][1], table["applied"][0], on_applied, QOS_LOOP, raw=True)
 
-        def kick() -> None:
-            ready = all(p.get_subscription_count() >= readers(topology, k) for k, p in pubs.items())
+        def kick() -> None:  # starts once every reader and writer of the topology is discovered
+            ready = all(node.count_subscribers(table[k][0]) >= readers(topology, k)
+                        and node.count_publishers(table[k][0]) >= 1 for k in published)
             if ready and not done and time.perf_counter() - lap[1] > RESEND_S:
                 send_lap()
 
@@ -179,7 +181,6 @@ def run_role(role: str, topology: str, seconds: float) -> int:
         elif answer is not None:
             node.create_subscription(table[answer][1], table[answer][0], lambda data: send(data[4:12]), QOS_LOOP,
                                      raw=True)
-        published = {k for ks in PUBLISHES[topology].values() for k in ks}
         for k in (k for k in also if k in published):
             if role == "recorder":
                 counts[k] = 0
@@ -253,13 +254,14 @@ def variant(spec: str) -> tuple[str, frozenset]:
 def bare_once(topology: str, real: frozenset, seconds: float, env: dict, log_dir: Path) -> dict:
     """One run of a bare topology (``real``: roles run by the project's own nodes): its laps
     per second and CPU per lap."""
+    from heli_2dof.ros import launcher
+
     roles = list(PUBLISHES[topology])
     procs: dict[str, subprocess.Popen] = {}
     try:
         for role in roles:
             if role in real:
-                cmd = [str(Path(sys.executable).with_name(REAL[role])), "--ros-args", "--params-file",
-                       str(real_params(log_dir))]
+                cmd = [*launcher.node_command(REAL[role]), "--ros-args", "--params-file", str(real_params(log_dir))]
             else:
                 cmd = [sys.executable, __file__, "--role", role, "--topology", topology, "--seconds", str(seconds)]
             bare_recorder = role == "recorder" and role not in real

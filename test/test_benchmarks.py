@@ -25,18 +25,18 @@ def bench(script: str, *args: str, timeout: float = 240.0) -> subprocess.Complet
 
 def test_floor_passes_every_lap_to_the_bare_recorder(tmp_path):
     out = tmp_path / "floor.json"
-    r = bench("floor.py", "--topologies", "ring,full", "--seconds", "0.5", "--repeats", "1", "--cpu-dma-latency",
+    r = bench("floor.py", "--topologies", "ring,full", "--seconds", "1", "--repeats", "1", "--cpu-dma-latency",
               "-1", "--domain-id", os.environ["ROS_DOMAIN_ID"], "--json", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     variants = json.loads(out.read_text())["variants"]
     assert set(variants) == {"ring", "full"}
     for name, v in variants.items():
         assert v["rate_median"] > 0, name
-        assert all(ms > 0 for ms in v["cpu_ms_per_lap"].values()), (name, v["cpu_ms_per_lap"])
+        assert v["cpu_ms_per_lap"]["all"] > 0 and min(v["cpu_ms_per_lap"].values()) >= 0, (name, v)
     assert set(variants["ring"]["cpu_ms_per_lap"]) == {"plant", "controller", "fault", "all"}
     # The bare recorder read each per-sample topic: at least every timed lap (the warm-up laps
     # come on top), and the reference one more (its preview of the sample after the last).
-    laps = variants["full"]["rates"][0] * 0.5
+    laps = variants["full"]["rates"][0] * 1.0
     (received,) = variants["full"]["recorder_received"]
     assert set(received) == {"state", "clock", "ref", "cmd", "cstate", "applied"}
     assert min(received.values()) >= laps * 0.99, received

@@ -995,7 +995,7 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     from trajectory_msgs.msg import JointTrajectory
 
     from heli_2dof.ros import messages as m
-    from heli_2dof.ros.launcher import Child, _command, node_params
+    from heli_2dof.ros.launcher import Child, node_command, node_params
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
     from test.test_nodes import poll
@@ -1027,7 +1027,7 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
             continue
         log = tmp_path / "logs" / f"{name}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(_command(name) + ["--ros-args", "--params-file", str(pfile), "-r",
+            proc = subprocess.Popen(node_command(name) + ["--ros-args", "--params-file", str(pfile), "-r",
                                                       f"{topic}:={relayed}"],
                                     env=nodes.env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         nodes.graph.children.append(Child(name, proc, log))

@@ -573,7 +573,7 @@ INVALID = [
 
 
 def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path: Path) -> None:
-    from heli_2dof.ros.launcher import _command
+    from heli_2dof.ros.launcher import node_command
 
     base = graph_params(tmp_path, "lqr")
     base["adaptive_controller"] = graph_params(tmp_path, "adaptive")["adaptive_controller"]
@@ -588,7 +588,7 @@ def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path
     procs = []
     for i, (exe, text, pfile) in enumerate(runs):
         out = open(tmp_path / f"run{i}.err", "wb")  # noqa: SIM115 - closed below
-        procs.append((exe, text, pfile, out, subprocess.Popen(_command(exe) + ["--ros-args", "--params-file", str(pfile)],
+        procs.append((exe, text, pfile, out, subprocess.Popen(node_command(exe) + ["--ros-args", "--params-file", str(pfile)],
                                                               env=nodes.env, stdout=out, stderr=out,
                                                               stdin=subprocess.DEVNULL)))
     try:
@@ -616,13 +616,13 @@ def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path
 def test_a_node_exits_0_when_ctrl_c_repeats_during_its_shutdown(nodes: Nodes, tmp_path: Path) -> None:
     """Ctrl-C at a terminal reaches every process of the group, and ``ros2 launch`` forwards a
     second SIGINT: a node signalled again while it closes still exits 0, and says nothing."""
-    from heli_2dof.ros.launcher import _command
+    from heli_2dof.ros.launcher import node_command
 
     pfile = nodes.params_file(graph_params(tmp_path, "lqr"), "params.yaml")
     for exe in ("plant_sim", "fault_injector"):
         log = tmp_path / f"{exe}.log"
         with open(log, "wb") as out:
-            proc = subprocess.Popen(_command(exe) + ["--ros-args", "--params-file", str(pfile)], env=nodes.env,
+            proc = subprocess.Popen(node_command(exe) + ["--ros-args", "--params-file", str(pfile)], env=nodes.env,
                                     stdout=out, stderr=out, stdin=subprocess.DEVNULL)
         try:
             poll(lambda: b"INFO" in log.read_bytes(), UP_TIMEOUT_S, f"{exe} to log that it is up",

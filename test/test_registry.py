@@ -12,7 +12,7 @@ import pytest
 
 from test.test_launch import _Arg, _evaluate, launch_description  # noqa: F401 - the fixture
 from heli_2dof.registry import CONSOLE_SCRIPTS, CONTROLLER_NAMES, CONTROLLER_NODES, CONTROLLERS, EXECUTABLES
-from heli_2dof.ros.launcher import CONTROLLER_NODE, _command, node_params
+from heli_2dof.ros.launcher import CONTROLLER_NODE, node_command, node_params
 from heli_2dof.sim.config import load_config
 from heli_2dof.sim.scenario import CONTROLLERS as SCENARIO_CONTROLLERS
 from heli_2dof.sim.scenario import build_scenario
@@ -43,7 +43,7 @@ def test_every_executable_has_its_entry_point():
     for exe, entry in EXECUTABLES.items():
         module, func = entry.split(":")
         assert callable(getattr(importlib.import_module(module), func)), exe
-        cmd = _command(exe)
+        cmd = node_command(exe)
         assert cmd[0].endswith(exe) or f"from {module} import {func}" in cmd[-1], cmd
 
 

@@ -157,7 +157,7 @@ def _ros_values(d: dict) -> dict:
     return out
 
 
-def _command(exe: str, nodes: Sequence[str] | None = None) -> list[str]:
+def node_command(exe: str, nodes: Sequence[str] | None = None) -> list[str]:
     """The console script next to this interpreter, else the module run by this interpreter.
 
     ``nodes``: a component container (:mod:`heli_2dof.ros.container`) hosting these nodes."""
@@ -206,7 +206,7 @@ class Graph:
         """Start node ``name`` alone, or (``nodes``) a container ``name`` hosting ``nodes``."""
         log = log_dir / f"{name}.log"
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(_command(name, nodes) + ["--ros-args", "--params-file", str(params_file)],
+            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file)],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         child = Child(name, proc, log, nodes=tuple(nodes or ()))
         self.children.append(child)
