@@ -32,6 +32,11 @@ for config/paper.yaml at 1 kHz), so each node's CPU per lap and its cost to the 
 are set against the bare traffic side by side.  The bare plant stamps lap k with k ms, so
 the real nodes see a 1 kHz lockstep stream.
 
+The first lap goes out once every bare node has reported its own writers and readers matched
+(a project node is covered by its bare neighbours' checks, and given 1 s more), so no reader
+joins late: the bare recorder's counts are checked against the laps, and a variant in which
+it missed any is flagged.
+
 Figures: laps (steps) per wall second over ``--seconds`` after a warm-up, and the CPU of the
 variant's processes per lap (``utime + stime`` from ``/proc``), medians over ``--repeats``
 with the variants run round robin in each repeat.  1000 laps/s is the ``>= 1x`` lockstep goal
@@ -158,10 +163,12 @@ def run_role(role: str, topology: str, seconds: float) -> int:
 
         node.create_subscription(table["applied"][1], table["applied"][0], on_applied, QOS_LOOP, raw=True)
 
-        def kick() -> None:  # starts once every reader and writer of the topology is discovered
-            ready = all(node.count_subscribers(table[k][0]) >= readers(topology, k)
-                        and node.count_publishers(table[k][0]) >= 1 for k in published)
-            if ready and not done and time.perf_counter() - lap[1] > RESEND_S:
+        go = []
+
+        def kick() -> None:  # the first lap once the driver says go; a lap again when it was lost
+            if not go and select.select([sys.stdin], [], [], 0)[0] and sys.stdin.readline().strip() == "go":
+                go.append(True)
+            if go and not done and time.perf_counter() - lap[1] > RESEND_S:
                 send_lap()
 
         node.create_timer(0.1, kick)
@@ -191,6 +198,16 @@ def run_role(role: str, topology: str, seconds: float) -> int:
                 node.create_subscription(table[k][1], table[k][0], count, QOS_RECORD, raw=True)
             else:
                 node.create_subscription(table[k][1], table[k][0], lambda data: None, QOS_LOOP, raw=True)
+    subs = [sub for sub in node.subscriptions]
+    announced = []
+
+    def announce() -> None:  # "ready" once this node's own writers and readers have all matched
+        if not announced and all(p.get_subscription_count() >= readers(topology, k) for k, p in pubs.items()) \
+                and all(sub.get_publisher_count() >= 1 for sub in subs):
+            announced.append(True)
+            print("ready", flush=True)
+
+    node.create_timer(0.05, announce)
     executor = make_executor()
     executor.add_node(node)
 
@@ -264,13 +281,31 @@ def bare_once(topology: str, real: frozenset, seconds: float, env: dict, log_dir
                 cmd = [*launcher.node_command(REAL[role]), "--ros-args", "--params-file", str(real_params(log_dir))]
             else:
                 cmd = [sys.executable, __file__, "--role", role, "--topology", topology, "--seconds", str(seconds)]
-            bare_recorder = role == "recorder" and role not in real
             procs[role] = subprocess.Popen(
-                cmd, env=env, stdout=subprocess.PIPE if role == "plant" or bare_recorder else subprocess.DEVNULL,
+                cmd, env=env, stdout=subprocess.DEVNULL if role in real else subprocess.PIPE,
+                stdin=subprocess.PIPE if role == "plant" else subprocess.DEVNULL,
                 stderr=open(log_dir / f"{topology}_{role}.log", "w"), text=True)  # noqa: SIM115
         plant = procs["plant"]
         t_start = time.monotonic()
         deadline = time.monotonic() + 60 + 10 * seconds  # discovery, start-up and the timed laps
+        # Every bare node says "ready" once its own endpoints have matched; a real node is
+        # matched with its bare neighbours through their checks, and given 1 s more.
+        waiting = {p.stdout: r for r, p in procs.items() if r not in real}
+        while waiting and time.monotonic() < deadline:
+            for out in select.select(list(waiting), [], [], 1.0)[0]:
+                line = out.readline()
+                if not line:
+                    raise RuntimeError(f"{topology}: {waiting[out]} exited before its endpoints matched "
+                                       f"(status {procs[waiting[out]].wait()})")
+                if line.strip() == "ready":
+                    waiting.pop(out)
+        if waiting:
+            raise RuntimeError(f"{topology}: not matched within {deadline - t_start:.0f} s: "
+                               f"{', '.join(sorted(waiting.values()))}")
+        if real:
+            time.sleep(1.0)
+        plant.stdin.write("go\n")
+        plant.stdin.flush()
         cpu0 = result = None
         while result is None and time.monotonic() < deadline:  # "timing", then the JSON figures
             if not select.select([plant.stdout], [], [], 1.0)[0]:
@@ -294,7 +329,9 @@ def bare_once(topology: str, real: frozenset, seconds: float, env: dict, log_dir
         if "recorder" in procs and "recorder" not in real:
             procs["recorder"].send_signal(signal.SIGINT)
             text, _ = procs["recorder"].communicate(timeout=30)
-            out["recorder_received"] = json.loads(text.strip().splitlines()[-1])["received"]
+            received = out["recorder_received"] = json.loads(text.strip().splitlines()[-1])["received"]
+            # every lap from the first on, the warm-up included, reached it on every topic
+            out["recorder_missed"] = max(0, WARMUP_LAPS + laps - min(received.values()))
         return out
     finally:
         for p in procs.values():
@@ -389,10 +426,15 @@ def main(argv=None) -> int:
         cpu = {k: med([r["cpu_ms_per_lap"][k] for r in runs[t] if "cpu_ms_per_lap" in r])
                for k in (*roles, "all") if any(k in r.get("cpu_ms_per_lap", {}) for r in runs[t])}
         summary[t] = {"rate_median": med(rates), "rates": rates, "cpu_ms_per_lap": cpu,
-                      "recorder_received": [r.get("recorder_received") for r in runs[t] if "recorder_received" in r]}
+                      "recorder_received": [r.get("recorder_received") for r in runs[t] if "recorder_received" in r],
+                      "recorder_missed": [r["recorder_missed"] for r in runs[t] if "recorder_missed" in r]}
         cells = " ".join(f"{cpu[r]:10.3f}" if r in cpu else f"{'-':>10}" for r in roles)
         line = f"{t:{width}} {med(rates):6.0f} ({min(rates):.0f}..{max(rates):.0f}) {med(rates) / 1000:7.2f}x"
         print(f"{line}   {'':15} {cells} {cpu['all']:6.2f}" if cpu else line)
+    missed = {t: sum(r.get("recorder_missed", 0) for r in runs[t]) for t in topologies}
+    if any(missed.values()):
+        print("\nwarning: the bare recorder missed laps (" + ", ".join(f"{t} {n}" for t, n in missed.items() if n)
+              + "): those variants carried less traffic than the graph")
     if "graph" in summary and "full" in summary:
         print(f"\ngraph / full (the nodes' own work against the bare traffic): "
               f"{summary['graph']['rate_median'] / summary['full']['rate_median']:.2f}")

@@ -34,12 +34,12 @@ def test_floor_passes_every_lap_to_the_bare_recorder(tmp_path):
         assert v["rate_median"] > 0, name
         assert v["cpu_ms_per_lap"]["all"] > 0 and min(v["cpu_ms_per_lap"].values()) >= 0, (name, v)
     assert set(variants["ring"]["cpu_ms_per_lap"]) == {"plant", "controller", "fault", "all"}
-    # The bare recorder read each per-sample topic: at least every timed lap (the warm-up laps
-    # come on top), and the reference one more (its preview of the sample after the last).
-    laps = variants["full"]["rates"][0] * 1.0
+    # Every endpoint matched before the first lap, so the bare recorder read every lap, the
+    # warm-up's too, on each per-sample topic.
     (received,) = variants["full"]["recorder_received"]
     assert set(received) == {"state", "clock", "ref", "cmd", "cstate", "applied"}
-    assert min(received.values()) >= laps * 0.99, received
+    assert variants["full"]["recorder_missed"] == [0], received
+    assert min(received.values()) >= variants["full"]["rates"][0] * 1.0 * 0.99, received
 
 
 @pytest.mark.parametrize("args, names", [
