@@ -55,6 +55,8 @@ PERIOD_NS = control_period_ns(RATE_HZ)
 DIAG_PERIOD_S = 1.0
 #: Deadline for a graph to come up and connect on a loaded machine.
 UP_TIMEOUT_S = 30.0
+#: Fast DDS's default participant lease: how long a SIGKILLed node's participant stays known.
+KILLED_LEASE_S = 20.0
 #: frame_id of every message this test publishes, so the output monitor can tell them apart.
 TAG = "heli_test_input"
 NAN, INF = math.nan, math.inf
@@ -349,8 +351,13 @@ def test_controller_killed_plant_applies_zero_then_loop_resumes(nodes: Nodes, pr
             return st
         return None
 
-    back = poll(resumed, UP_TIMEOUT_S,
+    # The killed controller's DDS participant stays in the others' discovery until its lease
+    # runs out (20 s in Fast DDS).  In one CI run on a slow, loaded host the restarted one sent
+    # no command for the whole 30 s; the cause is not known, so the wait covers the lease too,
+    # and the message shows the controller's own statuses (did it get states at all?).
+    back = poll(resumed, UP_TIMEOUT_S + KILLED_LEASE_S,
                 lambda: f"the loop to resume; plant statuses since restart: {probe.history('heli/plant_sim', t_restart)}"
+                        f"\ncontroller statuses since restart: {probe.history('heli/lqr_controller', t_restart)}"
                         f"\n{nodes.logs()}", alive=lambda: nodes.check_alive(ctrl))
     # ... and is closed again: a whole status period with fresh commands and no command timeout
     # (polled for: on a loaded machine a stall right after the restart may still time out).
