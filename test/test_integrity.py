@@ -622,6 +622,29 @@ def test_recorder_stops_cleanly_when_the_disk_is_full(tmp_path):
     assert len(errors) == 1 and "cannot write the bag" in errors[0] and "File too large" in errors[0], r.stderr
 
 
+def test_a_status_due_after_the_context_is_shut_down_publishes_nothing():
+    """The recorder shuts its context down from a callback when the bag cannot be written; a
+    status timer due in the same spin must not raise (it once did, under CI load, in the test
+    above: "publisher's context is invalid" and a traceback instead of the one error line)."""
+    import rclpy
+    from rclpy.context import Context
+
+    from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx)
+    node = rclpy.create_node("status_after_shutdown", context=ctx)
+    try:
+        reporter = StatusReporter(node, GuardedInputs(node), lambda: {"written": 1})
+        reporter.publish()  # while the context is valid: published
+        ctx.try_shutdown()
+        reporter.publish()  # after: nothing, and no RCLError
+        reporter.close()
+    finally:
+        node.destroy_node()
+        ctx.try_shutdown()
+
+
 def _unwritable_dir(tmp_path: Path) -> Path:
     """A folder nobody may create entries in: a 0555 folder, or for root (who ignores the mode
     bits) sysfs, which refuses new entries to everyone."""

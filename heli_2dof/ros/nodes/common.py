@@ -456,7 +456,11 @@ class StatusReporter:
         return m.diagnostic_array(self.node.get_clock().now().nanoseconds, [st])
 
     def publish(self) -> None:
-        self.pub.publish(self.message())
+        """The status, from the 1 s timer; nothing once the context is shut down (the recorder
+        shuts it down from a callback when its bag cannot be written, and a status due in the
+        same spin would raise instead of letting the node exit with its one error line)."""
+        if self.node.context.ok():
+            self.pub.publish(self.message())
 
     def close(self) -> None:
         """Final status at the end of the run; silently skipped once the context is gone."""
