@@ -334,4 +334,28 @@ def test_rig_campaign_report_counts_feasible_required_draws_only():
     assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == sum(d.feasible for d in draws)
     assert {a["check"] for a in st["acceptance"]} >= {"divergences (adaptive)", "peak command pitch [V]"}
     md = markdown(summary_dict(res, {"config": "config/quanser.yaml"}))
-    assert "## Rig campaign (issue 10)" in md and "By fault kind" in md
+    assert "## Rig campaign\n" in md and "By fault kind" in md
+
+
+def test_rig_sweep_has_one_verdict_from_the_rig_checks(tmp_path, capsys):
+    """--profile rig: the printed checks are the rig's, and the printed verdict, summary.md's
+    heading, summary.json's verdict and --check's exit status agree."""
+    import json
+
+    from heli_2dof.cli.main import main
+
+    out = tmp_path / "rig"
+    code = main(["sweep", "--config", str(QUANSER), "--profile", "rig", "--scenarios", "6", "--seed", "1", "--rate",
+                 "500", "--duration", "1", "--onset", "0.5,0.8", "--faults", "paper_bias,loe,bias_step", "--no-bags",
+                 "--workers", "1", "--out", str(out), "--check"])
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    rig_checks = summary["rig"]["acceptance"]
+    assert rig_checks and [c["check"] for c in summary["acceptance"]] == [c["check"] for c in rig_checks]
+    assert all(c["scope"] == "rig" and c["required"] for c in summary["acceptance"])
+    expected = "PASS" if all(c["passed"] for c in rig_checks) else "FAIL"
+    assert summary["verdict"] == expected
+    assert f"acceptance (rig profile): {expected}" in printed
+    assert "median post-fault RMS" not in printed  # the default profile's checks are not the rig's
+    assert f"## Acceptance: {expected}\n" in (out / "summary.md").read_text()
+    assert code == (0 if expected == "PASS" else 1), printed

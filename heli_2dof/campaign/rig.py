@@ -133,7 +133,7 @@ def feasibility(draw, params=None) -> tuple[bool, str]:
 
 
 # ----------------------------------------------------------------------------- the rig's report
-#: Acceptance of issue 10 on the rig campaigns (the adaptive controller).
+#: The rig profile's acceptance (the adaptive controller, feasible draws of the required faults).
 MEDIAN_TAIL_RMS_DEG = 0.5
 BELOW_BASELINE_FRACTION = 0.9
 REQUIRED = ("paper_bias", "loe", "bias_step")
@@ -144,7 +144,8 @@ def rig_stats(result) -> dict[str, Any]:
     fraction of time saturated, the peak command, the RMS over the last 15 s
     (``rms_tail_deg``) and the excursion during the direction search; the infeasible draws
     apart; the adaptive controller against FF+LQR+I on the scenarios with omega > 0 on both
-    axes; and the acceptance checks of issue 10."""
+    axes; and the rig profile's acceptance checks (``acceptance``: the only checks of a rig
+    campaign's verdict, :func:`heli_2dof.campaign.summary.acceptance`)."""
     n = result.rows
     draws = [result.draws[i] for i in range(n)]
     feasible = np.array([d.feasible for d in draws], bool)
@@ -223,13 +224,11 @@ def rig_stats(result) -> dict[str, Any]:
 
 def rig_markdown(stats: dict[str, Any], fmt) -> str:
     """The rig section of summary.md (``fmt`` formats one cell)."""
-    w = [f"\n## Rig campaign (issue 10)\n\n{stats['draws']} draws; {stats['infeasible']} infeasible (reported, not "
+    w = [f"\n## Rig campaign\n\n{stats['draws']} draws; {stats['infeasible']} infeasible (reported, not "
          f"counted); {stats['counted']} feasible with a required fault (bias, bias step, LOE) counted, of which "
-         f"{stats['omega_positive']} with omega > 0 on both axes.\n\n"]
-    w.append("| check | value | limit | result |\n|---|---|---|---|\n")
-    for a in stats["acceptance"]:
-        w.append(f"| {a['check']} | {fmt(a['value'])} | {fmt(a['limit'])} | {'PASS' if a['passed'] else 'FAIL'} |\n")
-    w.append("\n| controller | n | diverged | RMS last 15 s median pitch / yaw [deg] | p90 | worst | peak command "
+         f"{stats['omega_positive']} with omega > 0 on both axes. The acceptance checks above are computed on "
+         "these counted draws.\n\n"]
+    w.append("| controller | n | diverged | RMS last 15 s median pitch / yaw [deg] | p90 | worst | peak command "
              "pitch / yaw [V] | time saturated median / max pitch | yaw | search excursion median / worst pitch "
              "| yaw [deg] |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
     for ctrl, s in stats["controllers"].items():

@@ -12,12 +12,15 @@ Definitions (stated again in every ``summary.md``):
   post-fault RMS on that axis is strictly below lqr_i's (a diverged lqr_i run loses to any
   completed adaptive run; two diverged runs count as not below).  The table also gives the
   fraction below on both axes and the fraction with the max over the axes below;
-* acceptance (issue 5): over the scenarios whose fault is one of
+* acceptance, default profile: over the scenarios whose fault is one of
   :data:`~heli_2dof.campaign.engine.REQUIRED_FAULTS`, the adaptive controller has no divergence,
   per-axis median post-fault RMS <= 0.02 deg x s and worst <= 0.1 deg x s, and is below
   lqr_i in >= 95 % of the scenarios on each axis, with ``s = max(1, 1000 Hz / rate)`` (1 at
   1 kHz, 2 at 500 Hz: "errors <= 2x the 1 kHz figures").  Stuck actuators and direction
-  reversals get the same lines, marked "not required".
+  reversals get the same lines, marked "not required";
+* acceptance, rig profile (``--profile rig``): the checks of
+  :func:`heli_2dof.campaign.rig.rig_stats` on the feasible draws of the required faults, and
+  those only.  Each profile has one verdict, from its own checks.
 
 This module never imports rclpy; matplotlib is imported only by :func:`plot_distributions`.
 """
@@ -173,10 +176,13 @@ def comparison(result: CampaignResult) -> list[dict[str, Any]]:
 
 
 def acceptance(result: CampaignResult) -> list[dict[str, Any]]:
-    """The acceptance lines (see the module docstring); ``passed`` None = not evaluated."""
-    s = threshold_scale(result.spec.rate_hz)
+    """The acceptance lines of the campaign's profile (see the module docstring): dicts with
+    ``scope``, ``required``, ``check``, ``value``, ``limit`` and ``passed``."""
     if SUBJECT not in result.controllers or result.interrupted:
         return []
+    if getattr(result.spec, "profile", "default") == "rig":
+        return [{"scope": "rig", "required": True, **a} for a in _rig_stats(result)["acceptance"]]
+    s = threshold_scale(result.spec.rate_hz)
     stats = {g["fault"]: g for g in group_stats(result) if g["controller"] == SUBJECT}
     comp = {c["fault"]: c for c in comparison(result)}
     scopes = [(REQUIRED, True)] if REQUIRED in stats else []
@@ -343,9 +349,13 @@ def markdown(summary: dict[str, Any]) -> str:
              f"- physics rate {c.get('physics_rate_hz', '-')} Hz; executor: {c['executor']}, chunk {c['chunk']}; "
              f"wall {c['wall_s']:.1f} s, {_fmt(c['throughput_scenario_s_per_s'])} scenario-s simulated per wall s\n")
     w.append(f"\n## Acceptance: {summary['verdict']}\n")
-    s = summary["threshold_scale"]
-    w.append(f"Limits scaled by s = {s:g} (1 at 1 kHz, 2 at 500 Hz). Stuck actuators and direction reversals "
-             "are reported, not required.\n\n")
+    if "rig" in summary:
+        w.append("The rig profile's checks (adaptive controller, feasible draws with a required fault; see "
+                 "\"Rig campaign\" below).\n\n")
+    else:
+        s = summary["threshold_scale"]
+        w.append(f"Limits scaled by s = {s:g} (1 at 1 kHz, 2 at 500 Hz). Stuck actuators and direction reversals "
+                 "are reported, not required.\n\n")
     if summary["acceptance"]:
         body = [[a["scope"] + ("" if a["required"] else " (not required)"), a["check"], a["value"], a["limit"],
                  ("PASS" if a["passed"] else "FAIL") if a["required"] else ("ok" if a["passed"] else "exceeds")]

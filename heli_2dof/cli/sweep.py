@@ -17,6 +17,9 @@ is written as soon as the campaign is done, before the worst cases are re-run, a
 after the re-runs; a re-run that fails is reported (one line on stderr, and in the summary)
 and the others go on.
 
+The verdict is the profile's own (``--profile rig``: the rig's checks only); the printed line,
+summary.md's "Acceptance" heading and summary.json's ``verdict`` are the same verdict.
+
 Exit status: 0 when the campaign ran (whatever the acceptance verdict, unless ``--check``:
 then 1 on FAIL), 2 for bad input, 1 for a failed run (also when a worst-case re-run failed;
 the summary is written all the same), 130 after Ctrl-C (a partial summary, marked
@@ -265,7 +268,8 @@ def cmd_sweep(args) -> int:
     for c in checks:
         mark = ("PASS" if c["passed"] else "FAIL") if c["required"] else ("ok" if c["passed"] else "exceeds (not required)")
         print(f"  [{c['scope']}] {c['check']}: {c['value']:.4g} (limit {c['limit']:g}) {mark}")
-    print(f"acceptance: {text}")
+    print(f"acceptance ({args.profile} profile): {text}" + (" (reported; --check makes it the exit status)"
+                                                           if text == "FAIL" and not args.check else ""))
     for rec in worst:
         if not rec["rerun_matches"] and not rec.get("error"):
             print(f"heli sweep: warning: re-run of {rec['controller']} #{rec['index']} differs from the batch by "
