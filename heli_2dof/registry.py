@@ -54,5 +54,7 @@ TOOLS = {
     "heli": "heli_2dof.cli.main:console_main",
     "heli_start": "heli_2dof.ros.launcher:start_console",
 }
-#: Every console script of the package: the tools and the executables.
-CONSOLE_SCRIPTS = [f"{name} = {entry}" for name, entry in (*TOOLS.items(), *EXECUTABLES.items())]
+#: Every console script of the package: the tools, and the executables through
+#: :mod:`heli_2dof.ros.entry` (their ``--help`` and a signal while the node's module imports).
+CONSOLE_SCRIPTS = [f"{name} = {entry}" for name, entry in TOOLS.items()] + [
+    f"{name} = heli_2dof.ros.entry:{name}" for name in EXECUTABLES]

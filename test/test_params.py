@@ -363,3 +363,19 @@ def test_empty_list_parameters_keep_their_array_type(ros, tmp_path):
     assert node.describe_parameter("gains").type == ParameterType.PARAMETER_DOUBLE_ARRAY
     (res,) = node.set_parameters([Parameter("gains", value=[])])
     assert not res.successful and res.reason == "s.gains: expected a list of finite numbers, got 0 value(s): []"
+
+
+def test_use_sim_time_cannot_change_while_the_node_runs(ros):
+    """The stamps of a node's statuses and the recorder's bag follow the clock chosen at start-up."""
+    from rclpy.parameter import Parameter
+
+    from heli_2dof.ros.nodes.reference import ReferenceNode
+
+    node = ros.add(ReferenceNode(context=ros.context, parameter_overrides=[Parameter("use_sim_time", value=True)]))
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=False)])
+    assert not res.successful and res.reason.startswith("use_sim_time: expected no change while the node runs")
+    assert node.get_parameter("use_sim_time").value is True and node.get_clock().ros_time_is_active
+    res = _service_set(ros, node.get_name(), "use_sim_time", False)  # as `ros2 param set`
+    assert not res.successful and "expected no change" in res.reason
+    (res,) = node.set_parameters([Parameter("use_sim_time", value=True)])  # the same value: no change
+    assert res.successful

@@ -193,7 +193,14 @@ class SchemaNode(Node):
         checked = []
         for prm in parameter_list:
             entry = getattr(self, "_schema", {}).get(prm.name)
-            if entry is None:  # rclpy's own (use_sim_time) or undeclared: rclpy answers
+            if prm.name == "use_sim_time" and self.has_parameter(prm.name) and plain(prm.value) != plain(
+                    self.get_parameter(prm.name).value):
+                # the stamps of every message, status and bag record follow the clock chosen at start
+                reason = (f"use_sim_time: expected no change while the node runs (set it at start-up), got "
+                          f"{plain(prm.value)!r}")
+                self.get_logger().warning(f"refused parameter change: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+            if entry is None:  # rclpy's own (start_type_description_service) or undeclared: rclpy answers
                 checked.append(prm)
                 continue
             key, p = entry
