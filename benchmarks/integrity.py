@@ -1,4 +1,4 @@
-"""How fast and how lean hostile input is refused (issue 13, docs/security.md).
+"""How fast and how lean hostile input is refused (docs/security.md).
 
 For each input, ``heli sim`` is run in a child process ``--repeat`` times; printed are the
 median wall time and the median peak RSS of the child (``ru_maxrss``), beside the same for

@@ -328,7 +328,7 @@ def _run(cmd, env=None) -> tuple[float, subprocess.CompletedProcess]:
 
 
 def bench_acceptance(quick: bool) -> dict:
-    """The figures of issue 12 that the sections above do not give."""
+    """The acceptance figures that the sections above do not give."""
     out: dict = {}
     py = sys.executable
     # heli sim, end to end (process start, run, bag), against the plain numpy loop, side by side.
@@ -481,7 +481,7 @@ def report(out, m, settings, cases, res, ratios, bags, paper_check, step, plots)
     if acc:
         def verdict(ok):
             return "MET" if ok else "NOT MET"
-        w("\n4. Acceptance figures of issue 12\n")
+        w("\n4. Acceptance figures\n")
         for key, goal in GOALS_RTF.items():
             e = res[key]
             w(f"   {key:<26} {e['rtf_median']:9.1f}x real time   goal >= {goal:g}x  -> {verdict(e['rtf_median'] >= goal)}\n")

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Real-time acceptance figures of issue 9: ``heli run --realtime``, default config (adaptive).
+"""Real-time acceptance figures: ``heli run --realtime``, default config (adaptive).
 
     .venv/bin/python benchmarks/realtime.py                      # 10 runs x 20 s at 500 Hz and 1 kHz
     .venv/bin/python benchmarks/realtime.py --hog                # the same with a CPU hog on one core
