@@ -20,7 +20,9 @@ Launch arguments:
 
 Every node reads the same parameters as under ``heli run``: the file is built by
 :func:`heli_2dof.ros.launcher.node_params` from the config and the arguments, so the two ways of
-starting the graph run the same graph.  Start-up has ``heli run``'s handshake: the plant is
+starting the graph run the same graph.  That file is ``heli_params.yaml`` in the launch's own log
+directory (``launch.logging.launch_config.log_dir``, under ``$ROS_LOG_DIR`` or ``~/.ros/log``),
+next to its launch.log: nothing is left in the temporary directory.  Start-up has ``heli run``'s handshake: the plant is
 launched with ``autostart: false`` and the ``heli_start`` executable calls ``/plant_sim/start``
 once every node is discovered on every loop topic, so the bag holds the run from sample 0.
 Ctrl-C (SIGINT to the process group, then launch's own SIGINT) ends every node with status 0
@@ -36,14 +38,16 @@ MODES = ("lockstep", "realtime")
 COMPOSE = ("loop", "none", "all")
 
 
-def graph_actions(values: dict, share_config: str, node_action) -> list:
+def graph_actions(values: dict, share_config: str, node_action, params_dir: str) -> list:
     """The processes of the graph for the launch arguments ``values`` (plain strings).
 
     ``node_action(executable, params_file, arguments)`` makes one launch action; kept apart
     from launch_ros so that the tests can start the same processes the way launch does.
+    The nodes' parameter file is written as ``heli_params.yaml`` in ``params_dir``, the
+    launch's own log directory (next to its launch.log), so a launch leaves nothing in the
+    temporary directory and the parameters a run used stay with its logs.
     """
     import os
-    import tempfile
     from pathlib import Path
 
     import yaml
@@ -71,7 +75,7 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
     bag = Path(values["bag"]).resolve()
     params = node_params(cfg, controller, mode=mode, rate_hz=scn.plant.control_rate_hz, duration_s=scn.duration_s,
                          bag=bag, overwrite=False, realtime=realtime)
-    params_file = Path(tempfile.mkdtemp(prefix="heli_launch_")) / "params.yaml"
+    params_file = Path(params_dir) / "heli_params.yaml"
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     actions = []
     for name, nodes in process_plan(ctrl_node, compose):
@@ -86,6 +90,7 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
 def generate_launch_description():
     from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from launch.logging import launch_config
     from launch_ros.actions import Node
     from launch_ros.substitutions import FindPackageShare
 
@@ -100,7 +105,7 @@ def generate_launch_description():
         values = {k: context.launch_configurations.get(k, "") for k in
                   ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority")}
         share = FindPackageShare("heli_2dof").perform(context)
-        return graph_actions(values, f"{share}/config", node_action)
+        return graph_actions(values, f"{share}/config", node_action, launch_config.log_dir)
 
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="realtime.yaml",

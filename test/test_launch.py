@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import types
 from pathlib import Path
@@ -59,10 +60,19 @@ class _Share:
 
 
 @pytest.fixture
-def launch_description(monkeypatch):
+def launch_log_dir(tmp_path):
+    """The launch's own log directory (launch.logging.launch_config.log_dir under ros2 launch)."""
+    d = tmp_path / "ros_log" / "launch-1"
+    d.mkdir(parents=True)
+    return d
+
+
+@pytest.fixture
+def launch_description(monkeypatch, launch_log_dir):
     mods = {
         "launch": types.SimpleNamespace(LaunchDescription=list),
         "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Arg, OpaqueFunction=_Opaque),
+        "launch.logging": types.SimpleNamespace(launch_config=types.SimpleNamespace(log_dir=str(launch_log_dir))),
         "launch_ros": types.SimpleNamespace(),
         "launch_ros.actions": types.SimpleNamespace(Node=_Node),
         "launch_ros.substitutions": types.SimpleNamespace(FindPackageShare=_Share),
@@ -103,6 +113,22 @@ def test_launch_plans_the_processes(launch_description, tmp_path, compose):
     else:
         assert sorted(exes[:-1]) == sorted(["recorder", "plant_sim", "reference", "fault_injector",
                                             "adaptive_controller"])
+
+
+def test_launch_leaves_nothing_in_the_temporary_directory(launch_description, launch_log_dir, tmp_path,
+                                                          monkeypatch):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() reads TMPDIR again
+    assert tempfile.gettempdir() == str(tmp)
+    for _ in range(2):  # every start
+        nodes = _evaluate(launch_description, bag=str(tmp_path / "b"))
+    assert sorted(tmp.iterdir()) == []
+    params = launch_log_dir / "heli_params.yaml"
+    files = {p for n in nodes for p in n.parameters}
+    assert files == {str(params)}, files  # every node reads the file in the launch's log directory
+    assert "plant_sim" in params.read_text()
 
 
 def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path):
