@@ -16,6 +16,13 @@ PyYAML resolves every scalar in Python, about 5 us each, so a 5 MB list of 10^6 
 takes seconds and hundreds of MB to build before any key could be checked.  A longer text
 raises :class:`YAMLSizeError` (also a ``yaml.YAMLError``) without being parsed.
 
+A mapping that gives the same key twice is refused: PyYAML keeps the last value silently,
+so a second ``plant_sim:`` section would replace the first one whole, and a repeated
+``delta_g:`` would win over the first.  :class:`YAMLDuplicateKeyError` (a ``yaml.YAMLError``)
+names the key by its path (``plant_sim.ros__parameters.delta_g``) and the lines of both
+occurrences; :func:`load` reports it before any value is built.  Keys of a merge (``<<:``)
+are not duplicates: YAML lets the mapping's own keys override merged ones.
+
 The text is parsed with libyaml's ``CSafeLoader`` when PyYAML has it (about 10x faster and
 leaner than the pure-Python loader on large inputs), else ``SafeLoader``; both construct the
 same objects.
@@ -27,7 +34,71 @@ from typing import Any
 
 import yaml
 
-_Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_BaseLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class YAMLDuplicateKeyError(yaml.YAMLError):
+    """A mapping of the YAML text has the same key twice.
+
+    ``key`` is the key's path from the document's root (dotted; ``[i]`` for list items),
+    ``first_line`` and ``line`` the 1-based lines of its first and second occurrences."""
+
+    def __init__(self, key: str, first_line: int, line: int) -> None:
+        super().__init__(key, first_line, line)
+        self.key, self.first_line, self.line = key, first_line, line
+
+    def where(self, name: str | None = None) -> str:
+        """One line naming the key and both places, as ``NAME:LINE`` when ``name`` (a file) is given."""
+        at = (lambda n: f"{name}:{n}") if name else (lambda n: f"line {n}")
+        return f"duplicate key {self.key!r} at {at(self.line)} (first at {at(self.first_line)})"
+
+    def __str__(self) -> str:
+        return self.where()
+
+
+class _Loader(_BaseLoader):
+    """The safe loader, refusing duplicate mapping keys (:class:`YAMLDuplicateKeyError`)."""
+
+    def construct_document(self, node):
+        _check_duplicates(self, node)
+        return super().construct_document(node)
+
+
+def _key_text(key: Any) -> str:
+    text = str(key)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _check_duplicates(loader, root) -> None:
+    """Raise :class:`YAMLDuplicateKeyError` for the first mapping node under ``root`` that
+    has a key twice.  Iterative, and each node is visited once (an alias is the same node)."""
+    seen: set[int] = set()
+    stack = [(root, "")]
+    while stack:
+        node, path = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend((item, f"{path}[{i}]") for i, item in reversed(list(enumerate(node.value))))
+        elif isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            children = []
+            for key_node, value_node in node.value:
+                if key_node.tag == _MERGE_TAG:
+                    children.append((value_node, path))
+                    continue
+                name = f"{path}.?"
+                if isinstance(key_node, yaml.ScalarNode):  # a scalar key is hashable
+                    key = loader.construct_object(key_node)
+                    line = key_node.start_mark.line + 1
+                    name = f"{path}.{_key_text(key)}" if path else _key_text(key)
+                    if key in first:
+                        raise YAMLDuplicateKeyError(name, first[key], line)
+                    first[key] = line
+                children.append((value_node, name))
+            stack.extend(reversed(children))
 
 
 class YAMLAliasError(yaml.YAMLError):

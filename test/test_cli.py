@@ -120,3 +120,51 @@ def test_an_lqr_design_still_imports_scipy_after_the_kernels_load():
             "import scipy.linalg\nprint(scipy.linalg.solve_discrete_are.__name__)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0 and r.stdout.strip() == "solve_discrete_are", r.stderr
+
+
+REALTIME = ROOT / "config" / "realtime.yaml"
+
+
+def _duplicated(tmp_path, kind):
+    """config/realtime.yaml with a key given twice; returns (file, key, first line, second line)."""
+    lines = REALTIME.read_text().splitlines()
+    first_section = lines.index("plant_sim:") + 1
+    first_key = next(i for i, line in enumerate(lines) if line.strip().startswith("delta_g:")) + 1
+    if kind == "section":  # a second plant_sim section: last-wins would replace the first whole
+        lines += ["plant_sim:", "  ros__parameters:", "    delta_g: 0.0"]
+        where = ("plant_sim", first_section, len(lines) - 2)
+    else:  # delta_g twice in the same section: last-wins would run with 5.0
+        lines.insert(first_key, "    delta_g: 5.0")
+        where = ("plant_sim.ros__parameters.delta_g", first_key, first_key + 1)
+    path = tmp_path / f"dup_{kind}.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return (path, *where)
+
+
+@pytest.mark.parametrize("kind", ["section", "key"])
+@pytest.mark.parametrize("command", ["sim", "run", "sweep", "paper", "replay"])
+def test_duplicate_yaml_keys_are_refused_naming_the_key_and_both_lines(tmp_path, capsys, command, kind):
+    from heli_2dof.cli.main import main
+
+    path, key, first, second = _duplicated(tmp_path, kind)
+    out = tmp_path / "out"
+    argv = {
+        "sim": ["sim", "--config", str(path), "--mode", "sampled", "--duration", "0.1", "--bag", str(out)],
+        "run": ["run", "--config", str(path), "--lockstep", "--duration", "0.1", "--bag", str(out)],
+        "sweep": ["sweep", "--config", str(path), "--scenarios", "2", "--seed", "0", "--duration", "2",
+                  "--onset", "1,1.5", "--workers", "1", "--out", str(out)],
+        "paper": ["paper", "--config", str(path), "--duration", "0.1", "--out", str(out)],
+        "replay": ["replay", str(tmp_path / "no_bag"), "--through", "adaptive", "--config", str(path)],
+    }[command]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"duplicate key {key!r} at {path}:{second} (first at {path}:{first})" in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_duplicate_keys_in_a_set_value_are_refused():
+    with pytest.raises(ConfigError, match=r"--set fault_injector.faults: duplicate key 'a' at line 1 \(first at line 1\)"):
+        parse_override("fault_injector.faults={a: {type: bias}, a: {type: loe}}")
+    assert parse_override("plant_sim.omega=[1.0, 1.0]")[2] == [1.0, 1.0]

@@ -42,6 +42,8 @@ def load_config(path: str | os.PathLike) -> Config:
     try:
         yamlio.check_size(p.stat().st_size)  # before reading: a huge file is refused at once
         data = yamlio.load(p.read_text())
+    except yamlio.YAMLDuplicateKeyError as exc:
+        raise ConfigError(f"config file {str(p)!r}: {exc.where(str(p))}") from None
     except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
         raise ConfigError(f"config file {str(p)!r}: {exc}") from None
     except yaml.YAMLError as exc:
@@ -76,7 +78,7 @@ def parse_override(text: str) -> tuple[str, list[str], Any]:
         raise ConfigError(f"--set {short_repr(text)}: unknown node {short_repr(parts[0])}; valid nodes are: {', '.join(NODES)}")
     try:
         value = yamlio.load(rhs) if rhs.strip() else None
-    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDuplicateKeyError) as exc:
         raise ConfigError(f"--set {lhs.strip()[:80]}: {exc}") from None
     except yaml.YAMLError:
         raise ConfigError(f"--set {short_repr(text)}: VALUE is not valid YAML") from None
