@@ -38,6 +38,7 @@ from heli_2dof.campaign.engine import (
     CampaignSpec,
     _run_inline,
     _run_pool,
+    check_scheduler,
     draw_scenario,
     error_text,
     run_campaign,
@@ -177,6 +178,159 @@ def test_unreachable_scheduler_and_non_empty_out_are_bad_input(tmp_path):
     r = heli(*args, "--out", str(other), "--overwrite")
     assert r.returncode == 2 and "did not write ('notes.txt')" in r.stderr
     assert (other / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize(("address", "needle"), [
+    ("inproc://x", "the transport inproc:// is not supported"),
+    ("tls://127.0.0.1:8786", "the transport tls:// is not supported"),
+    ("ucx://127.0.0.1:8786", "the transport ucx:// is not supported"),
+    ("tcp://127.0.0.1", "expected a scheduler address tcp://HOST:PORT (port 1-65535)"),
+    ("tcp://127.0.0.1:0", "(port 1-65535), got 'tcp://127.0.0.1:0'"),
+    ("tcp://127.0.0.1:65536", "(port 1-65535)"),
+    ("tcp://:8786", "'' is not a host name"),
+    ("tcp://999.0.0.1:8786", "'999.0.0.1' is not an IPv4 address"),
+    ("tcp://[::zz]:8786", "'[::zz]' is not an IPv6 address"),
+    ("tcp://-sched.example:8786", "'-sched.example' is not a host name"),
+    ("tcp://a..b:8786", "'a..b' is not a host name"),
+    ("tcp://sched_1:8786", "'sched_1' is not a host name"),
+    ("tcp://127.0.0.1:8786/path", "expected a scheduler address tcp://HOST:PORT"),
+    ("x" * 5000, "expected a scheduler address tcp://HOST:PORT"),
+])
+def test_scheduler_address_is_tcp_host_port(address, needle):
+    with pytest.raises(HeliInputError) as err:
+        check_scheduler(address)
+    assert needle in str(err.value) and "\n" not in str(err.value) and len(str(err.value)) < 200, str(err.value)
+
+
+def test_valid_scheduler_addresses_are_normalised_to_tcp():
+    assert check_scheduler("127.0.0.1:8786") == "tcp://127.0.0.1:8786"
+    assert check_scheduler("tcp://[::1]:8786") == "tcp://[::1]:8786"
+    assert check_scheduler("tcp://sched-1.example.org:08786") == "tcp://sched-1.example.org:8786"
+    assert check_scheduler("localhost:1") == "tcp://localhost:1"
+
+
+@contextlib.contextmanager
+def _loopback_server(reply: bytes | None, lifetime_s: float = 60.0):
+    """A TCP server on 127.0.0.1 (an ephemeral port) that answers each connection with
+    ``reply`` once something arrives (None: never answers) and holds it open until the peer
+    closes it; it stops when the block ends, or by itself after ``lifetime_s``."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    srv.settimeout(0.2)
+    stop = threading.Event()
+    deadline = time.monotonic() + lifetime_s
+    accepted: list[int] = []
+
+    def serve() -> None:
+        conns = []
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                continue
+            accepted.append(1)
+            conns.append(conn)
+            conn.settimeout(5.0)
+            try:
+                conn.recv(65536)
+                if reply is not None:
+                    conn.sendall(reply)
+            except OSError:
+                pass
+        for conn in conns:
+            conn.close()
+        srv.close()
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        yield srv.getsockname()[1], accepted
+    finally:
+        stop.set()
+        t.join(timeout=10)
+
+
+def _sweep_args(out, *extra):
+    return ["sweep", "--config", str(REALTIME if REALTIME.is_file() else PAPER), "--scenarios", "2", "--seed", "0",
+            "--duration", "2", "--onset", "1,1.5", "--out", str(out), *extra]
+
+
+@pytest.mark.parametrize(("reply", "needle"), [
+    (b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+     "what answers is not a dask scheduler (MemoryError"),  # dask reads the reply as a frame header
+    (None, "cannot connect to a dask scheduler within 1 s (--connect-timeout)"),  # accepts, never answers
+])
+def test_a_scheduler_address_that_is_not_dask_is_refused_in_one_line(tmp_path, capsys, reply, needle):
+    import gc
+
+    out = tmp_path / "out"
+    with _loopback_server(reply) as (port, accepted):
+        code = main(_sweep_args(out, "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"))
+        gc.collect()  # a half-made dask Client would complain when collected
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert accepted  # the command did reach the server
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert f"--scheduler tcp://127.0.0.1:{port}: {needle}" in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_inproc_scheduler_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(_sweep_args(out, "--scheduler", "inproc://x")) == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == ["heli sweep: error: --scheduler: the transport inproc:// is not supported, "
+                                        "expected a scheduler address tcp://HOST:PORT (port 1-65535), got 'inproc://x'"]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "1e9"])
+def test_worker_timeout_is_checked(tmp_path, capsys, value):
+    assert main(_sweep_args(tmp_path / "out", "--worker-timeout", value)) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--worker-timeout: expected a" in lines[0], lines
+
+
+def test_a_cluster_without_workers_says_so_and_fails_after_the_worker_timeout(tmp_path, capsys):
+    from distributed import LocalCluster
+
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
+                      dashboard_address=None, protocol="tcp") as cluster:
+        cluster.scale(0)  # every worker gone
+        deadline = time.monotonic() + 60
+        while cluster.scheduler_info["workers"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not cluster.scheduler_info["workers"]
+        code = main(_sweep_args(out, "--scheduler", cluster.scheduler_address, "--worker-timeout", "1"))
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("heli sweep (scenario-seconds)")]
+    address = cluster.scheduler_address
+    assert code == 1 and "Traceback" not in err, err
+    assert lines == [f"heli sweep: waiting: the scheduler at {address} has no worker; giving up after 1 s "
+                     "(--worker-timeout)",
+                     f"heli sweep: run failed: --scheduler {address}: no worker for 1 s (--worker-timeout); the "
+                     "chunks that did not finish were not run"], err
+
+
+def test_a_campaign_waiting_for_a_worker_goes_on_when_one_joins():
+    from distributed import LocalCluster
+
+    said: list[str] = []
+    with LocalCluster(n_workers=0, processes=False, host="127.0.0.1", dashboard_address=None,
+                      protocol="tcp") as cluster:
+
+        def say(line: str) -> None:
+            said.append(line)
+            if "waiting" in line:
+                cluster.scale(1)  # a worker comes back while the chunks wait
+
+        result = _campaign(scheduler=cluster.scheduler_address, worker_timeout_s=600.0, say=say)
+    assert result.complete and result.executor.startswith("dask tcp://127.0.0.1")
+    assert len(said) == 2 and "has no worker" in said[0] and "a worker joined" in said[1], said
 
 
 def test_out_that_cannot_be_created_is_refused_before_the_campaign(tmp_path, capsys):

@@ -52,6 +52,7 @@ import math
 import os
 import re
 import signal
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -393,15 +394,43 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-_ADDRESS = re.compile(r"(?:(tcp|tls|inproc|ucx|ws|wss)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(\d{1,5}))?")
+_ADDRESS = re.compile(r"(?:tcp://)?(\[[^\]]*\]|[^:/\[\]]*)(?::([0-9]{1,5}))?")
+_HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
 
 
 def check_scheduler(address: str) -> str:
-    """``[scheme://]host:port`` of a dask.distributed scheduler (raises HeliInputError)."""
-    m = _ADDRESS.fullmatch(address or "")
-    if not m or (m.group(1) != "inproc" and (m.group(3) is None or not 0 < int(m.group(3)) < 65536)):
-        raise HeliInputError(f"--scheduler: expected a scheduler address [tcp://]HOST:PORT (port 1-65535), got {address!r}")
-    return address if m.group(1) else f"tcp://{address}"
+    """``tcp://HOST:PORT`` of a dask.distributed scheduler (``HOST:PORT`` means tcp).
+
+    HOST is an IPv4 address, a bracketed IPv6 address or a host name (labels of letters,
+    digits and inner hyphens, at most 253 characters); PORT is 1-65535.  Other transports
+    (``inproc://`` reaches only a scheduler in the same process, tls/ucx/ws need settings
+    this command does not take) are refused.  Raises a one-line HeliInputError."""
+    import ipaddress
+
+    usage = "expected a scheduler address tcp://HOST:PORT (port 1-65535)"
+    text = address if isinstance(address, str) else ""
+    shown = text if len(text) <= 80 else text[:77] + "..."
+    m = _ADDRESS.fullmatch(text)
+    if m is None:
+        scheme = text.split("://", 1)[0] if "://" in text else ""
+        why = f"the transport {scheme}:// is not supported, " if scheme and len(scheme) <= 10 else ""
+        raise HeliInputError(f"--scheduler: {why}{usage}, got {shown!r}")
+    host, port = m.group(1), m.group(2)
+    if port is None or not 0 < int(port) < 65536:
+        raise HeliInputError(f"--scheduler: {usage}, got {shown!r}")
+    if host.startswith("["):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            raise HeliInputError(f"--scheduler: {host[:60]!r} is not an IPv6 address; {usage}") from None
+    elif re.fullmatch(r"[0-9.]+", host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise HeliInputError(f"--scheduler: {host[:60]!r} is not an IPv4 address; {usage}") from None
+    elif not (0 < len(host) <= 253 and all(_HOST_LABEL.fullmatch(label) for label in host.split("."))):
+        raise HeliInputError(f"--scheduler: {host[:60]!r} is not a host name; {usage}")
+    return f"tcp://{host}:{int(port)}"
 
 
 @contextlib.contextmanager
@@ -496,18 +525,96 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
             proc.join()
 
 
+def _probe_scheduler(address: str, timeout_s: float) -> None:
+    """Check, within ``timeout_s`` in all, that a dask scheduler answers at ``address``: dask's
+    handshake, then its ``identity`` call, which must say ``Scheduler``.
+
+    The handshake of :func:`distributed.comm.connect` is not bounded by its timeout, and a
+    service that is not dask (e.g. a web server) answers with bytes that dask reads as a frame
+    header, which can ask for exabytes (a MemoryError) or fail in any other way.  Raises
+    TimeoutError or OSError when nothing answers in time, another exception otherwise."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def probe() -> Any:
+        comm = await connect(address, timeout=timeout_s)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    identity = asyncio.run(asyncio.wait_for(probe(), timeout_s))
+    if not isinstance(identity, dict) or identity.get("type") != "Scheduler":
+        kind = identity.get("type") if isinstance(identity, dict) else None
+        raise ValueError(f"it answers as {str(kind)[:40]!r}" if kind else "it does not answer as a scheduler")
+
+
 def _connect(address: str, timeout_s: float):
-    """A dask.distributed Client of the scheduler at ``address`` (HeliInputError if unreachable)."""
+    """A dask.distributed Client of the scheduler at ``address``; a HeliInputError (one line)
+    if nothing answers within ``timeout_s`` or what answers is not a dask scheduler
+    (:func:`_probe_scheduler`).  dask's log of a failed handshake is held back: the refusal
+    is the one line."""
+    import logging
+
     from distributed import Client
 
+    quiet = [logging.getLogger(name) for name in ("distributed", "tornado", "asyncio")]
+    levels = [log.level for log in quiet]
+    for log in quiet:
+        log.setLevel(logging.CRITICAL + 1)
     try:
+        _probe_scheduler(address, timeout_s)
         return Client(address, timeout=f"{timeout_s}s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
-        raise HeliInputError(f"--scheduler {address}: cannot connect to a dask scheduler ({exc.__class__.__name__})") from None
+        raise HeliInputError(f"--scheduler {address}: cannot connect to a dask scheduler within {timeout_s:g} s "
+                             f"(--connect-timeout): {exc.__class__.__name__}") from None
+    except Exception as exc:  # noqa: BLE001 - e.g. a MemoryError from a non-dask reply
+        raise HeliInputError(f"--scheduler {address}: what answers is not a dask scheduler "
+                             f"({error_text(exc)[:160]})") from None
+    finally:
+        for log, level in zip(quiet, levels):
+            log.setLevel(level)
 
 
-def _run_dask(tasks: Iterable[tuple], client, window: int) -> Iterator[tuple[tuple, dict]]:
-    """Run ``tasks`` on the cluster of ``client``, at most ``window`` at a time."""
+#: How often a dask run checks, while no chunk finishes, that the cluster still has a worker.
+WORKER_POLL_S = 0.5
+
+
+class _WorkerWatch:
+    """While chunks wait on a cluster with no worker: one line on stderr when the wait
+    starts, a HeliRunError once it has lasted ``timeout_s`` (``--worker-timeout``), and one
+    line when a worker is back.  ``workers()`` returns the cluster's worker count."""
+
+    def __init__(self, workers: Callable[[], int], address: str, timeout_s: float,
+                 say: Callable[[str], None], clock: Callable[[], float] = time.monotonic) -> None:
+        self.workers, self.address, self.timeout_s, self.say, self.clock = workers, address, timeout_s, say, clock
+        self.since: float | None = None
+        self.next_check = -math.inf
+
+    def check(self) -> None:
+        now = self.clock()
+        if now < self.next_check:
+            return
+        self.next_check = now + WORKER_POLL_S
+        if self.workers() > 0:
+            if self.since is not None:
+                self.say(f"heli sweep: a worker joined the scheduler at {self.address}; the campaign goes on")
+            self.since = None
+            return
+        if self.since is None:
+            self.since = now
+            self.say(f"heli sweep: waiting: the scheduler at {self.address} has no worker; giving up after "
+                     f"{self.timeout_s:g} s (--worker-timeout)")
+        elif now - self.since >= self.timeout_s:
+            raise HeliRunError(f"--scheduler {self.address}: no worker for {self.timeout_s:g} s (--worker-timeout); "
+                               "the chunks that did not finish were not run")
+
+
+def _run_dask(tasks: Iterable[tuple], client, window: int, watch: _WorkerWatch | None = None) -> Iterator[tuple[tuple, dict]]:
+    """Run ``tasks`` on the cluster of ``client``, at most ``window`` at a time; ``watch``
+    is checked while no chunk has finished (a cluster without workers)."""
     from distributed import as_completed
 
     tasks = iter(tasks)
@@ -516,19 +623,26 @@ def _run_dask(tasks: Iterable[tuple], client, window: int) -> Iterator[tuple[tup
         for t in itertools.islice(tasks, window):
             futures[client.submit(_task, t, pure=False)] = t
         pending = as_completed(list(futures), loop=client.loop)
-        for fut in pending:
-            task = futures.pop(fut)
-            try:
-                res = fut.result()
-            except HeliInputError:
-                raise
-            except Exception as exc:  # noqa: BLE001 - a remote failure (KilledWorker, a lost connection, ...)
-                raise _chunk_failed(task, exc, " on the cluster") from None
-            for t in itertools.islice(tasks, 1):
-                nxt = client.submit(_task, t, pure=False)
-                futures[nxt] = t
-                pending.add(nxt)
-            yield res
+        while not pending.is_empty():
+            ready = pending.next_batch(block=False)
+            if not ready:
+                if watch is not None:
+                    watch.check()
+                time.sleep(0.05)
+                continue
+            for fut in ready:
+                task = futures.pop(fut)
+                try:
+                    res = fut.result()
+                except HeliInputError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - a remote failure (KilledWorker, a lost connection, ...)
+                    raise _chunk_failed(task, exc, " on the cluster") from None
+                for t in itertools.islice(tasks, 1):
+                    nxt = client.submit(_task, t, pure=False)
+                    futures[nxt] = t
+                    pending.add(nxt)
+                yield res
     finally:
         if futures:
             client.cancel(list(futures))
@@ -618,13 +732,17 @@ def run_campaign(
     chunk: int | None = None,
     scheduler: str | None = None,
     connect_timeout_s: float = 10.0,
+    worker_timeout_s: float = 60.0,
     progress: Callable[[float], None] | None = None,
     on_start: Callable[[], None] | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> CampaignResult:
     """Run every scenario of ``spec`` with every controller (see the module docstring).
 
     ``workers`` processes locally (default: the usable CPUs; 1 runs in this process), or the
-    cluster at ``scheduler``.  ``progress(done)`` is called with the scenario-seconds
+    cluster at ``scheduler``; a cluster with no worker for ``worker_timeout_s`` while chunks
+    wait fails the campaign (HeliRunError), and ``say(line)`` (default: stderr) tells when
+    such a wait starts and ends.  ``progress(done)`` is called with the scenario-seconds
     simulated so far.  ``on_start()`` is called once everything is checked (and the
     scheduler reached), before the first chunk runs; what it raises stops the campaign
     (e.g. ``heli sweep`` creates its output folder there, so bad input leaves nothing
@@ -654,7 +772,9 @@ def run_campaign(
     metrics: dict[str, dict[str, np.ndarray]] = {}
     done = {c: np.zeros(0, bool) for c in controllers}
     if client is not None:
-        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers)
+        watch = _WorkerWatch(lambda: len(client.nthreads()), address, worker_timeout_s,
+                             say or (lambda line: print(line, file=sys.stderr, flush=True)))
+        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers, watch)
     elif workers > 1 and n_tasks > 1:
         executor, it = f"process pool ({workers} workers)", _run_pool(tasks, workers)
     else:

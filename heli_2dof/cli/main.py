@@ -13,7 +13,7 @@
     heli sweep    --config FILE [--set ...] --scenarios N --seed S [--rate HZ] [--duration S]
                   [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
                   [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
-                  [--scheduler ADDR [--connect-timeout S]] [--no-bags] [--overwrite] [--check]
+                  [--scheduler ADDR [--connect-timeout S] [--worker-timeout S]] [--no-bags] [--overwrite] [--check]
 
 Exit status: 0 on success, 2 for bad input (one-line reason on stderr), 1 for a failed run.
 """

@@ -3,7 +3,7 @@
     heli sweep --config FILE [--set NODE.PARAM=YAML ...] --scenarios N --seed S [--rate HZ]
                [--duration S] [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
                [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
-               [--scheduler ADDR [--connect-timeout S]] [--no-bags] [--overwrite] [--check]
+               [--scheduler ADDR [--connect-timeout S] [--worker-timeout S]] [--no-bags] [--overwrite] [--check]
 
 Scenarios come from :mod:`heli_2dof.campaign.engine`, run in batches (:mod:`heli_2dof.sim.batch`) on a
 local process pool or, with ``--scheduler``, a dask.distributed cluster.  Writes to DIR:
@@ -73,9 +73,12 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the usable CPUs)")
     p.add_argument("--chunk", type=int, default=None, help="scenarios per batch (default: N / workers, at most 500)")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
-                   help="run the chunks on the dask.distributed scheduler at ADDR ([tcp://]HOST:PORT)")
+                   help="run the chunks on the dask.distributed scheduler at ADDR (tcp://HOST:PORT)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="with --scheduler: how long to try to reach the scheduler (default 10 s)")
+    p.add_argument("--worker-timeout", type=float, default=60.0, metavar="S",
+                   help="with --scheduler: how long chunks may wait on a cluster with no worker before the "
+                        "campaign fails (default 60 s)")
     p.add_argument("--no-bags", action="store_true", help="do not re-run the worst cases into bags")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier campaign in --out")
     p.add_argument("--check", action="store_true", help="exit 1 when a required acceptance check fails")
@@ -221,6 +224,7 @@ def cmd_sweep(args) -> int:
         profile=args.profile,
     ).validated()
     connect_timeout = as_float("--connect-timeout", args.connect_timeout, positive=True, high=3600.0)
+    worker_timeout = as_float("--worker-timeout", args.worker_timeout, positive=True, high=86400.0)
     if args.scheduler is not None and args.workers is not None:
         raise HeliInputError("--workers: applies to local runs only; with --scheduler the cluster's workers run the chunks")
     out = Path(args.out)
@@ -233,7 +237,8 @@ def cmd_sweep(args) -> int:
     outcome = "failed"
     try:
         result = run_campaign(base, spec, controllers, workers=args.workers, chunk=args.chunk,
-                              scheduler=args.scheduler, connect_timeout_s=connect_timeout, progress=progress,
+                              scheduler=args.scheduler, connect_timeout_s=connect_timeout,
+                              worker_timeout_s=worker_timeout, progress=progress,
                               on_start=lambda: _create_out(out))
         outcome = "interrupted" if result.interrupted else "done"
     except KeyboardInterrupt:  # before the chunks started (the campaign catches it later)
