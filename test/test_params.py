@@ -363,3 +363,32 @@ def test_empty_list_parameters_keep_their_array_type(ros, tmp_path):
     assert node.describe_parameter("gains").type == ParameterType.PARAMETER_DOUBLE_ARRAY
     (res,) = node.set_parameters([Parameter("gains", value=[])])
     assert not res.successful and res.reason == "s.gains: expected a list of finite numbers, got 0 value(s): []"
+
+
+def test_ros_params_files_are_found_in_every_ros_args_section():
+    from heli_2dof.sim.config import ros_params_files
+
+    assert ros_params_files(["plant_sim", "--ros-args", "--params-file", "a.yaml", "-p", "x:=1", "--",
+                             "--params-file", "not_ros.yaml", "--ros-args", "--params-file", "b.yaml"]) == [
+        "a.yaml", "b.yaml"]
+    assert ros_params_files(["plant_sim", "--params-file", "a.yaml"]) == []
+
+
+@pytest.mark.parametrize("exe", ["plant_sim", "container"])
+def test_a_node_refuses_a_params_file_with_a_key_twice(tmp_path, exe):
+    """rcl merges repeated node sections and keeps the last of repeated parameters silently;
+    the node refuses such a file before rclpy starts: one line naming the key and both
+    lines, exit 2."""
+    import os
+
+    from heli_2dof.ros.launcher import node_command
+
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text("plant_sim:\n  ros__parameters:\n    delta_g: 0.1\n    delta_g: 5.0\n")
+    cmd = node_command("plant_sim") if exe == "plant_sim" else node_command("", ["plant_sim"])
+    r = subprocess.run(cmd + ["--ros-args", "--params-file", str(pfile)], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert lines[0] == (f"error: --params-file {str(pfile)!r}: duplicate key 'plant_sim.ros__parameters.delta_g' "
+                        f"at {pfile}:4 (first at {pfile}:3)")

@@ -66,6 +66,35 @@ def load_config(path: str | os.PathLike) -> Config:
     return cfg
 
 
+def ros_params_files(argv: list[str]) -> list[str]:
+    """The files of every ``--params-file FILE`` in the ``--ros-args`` sections of ``argv``."""
+    files, inside = [], False
+    it = iter(argv)
+    for arg in it:
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file":
+            files.append(next(it, ""))
+    return files
+
+
+def check_params_file(path: str) -> None:
+    """Refuse a node's ``--params-file`` that gives a key twice (ConfigError naming the key and
+    ``FILE:LINE`` of both): rcl, which parses the file for the node, merges repeated node
+    sections and keeps the last of repeated parameters, silently.  Everything else about the
+    file (unreadable, not YAML, too long) is left to rcl, which reports it in its own way."""
+    try:
+        p = Path(path)
+        yamlio.check_size(p.stat().st_size)
+        yamlio.load(p.read_text())
+    except yamlio.YAMLDuplicateKeyError as exc:
+        raise ConfigError(f"--params-file {path!r}: {exc.where(path)}") from None
+    except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError):
+        return
+
+
 def parse_override(text: str) -> tuple[str, list[str], Any]:
     """Split ``NODE.PARAM[.SUB...]=YAML`` into (node, [param, sub...], value)."""
     if "=" not in text:

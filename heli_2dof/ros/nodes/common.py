@@ -523,7 +523,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """Init, build every node, spin them all on one executor; exit status as :func:`run_node`.
 
     A :class:`HeliInputError` raised while building a node (an invalid parameter) is
-    printed as one line naming the parameter, and the process exits with status 2.
+    printed as one line naming the parameter, and the process exits with status 2; so is a
+    ``--params-file`` that gives a key twice (:func:`heli_2dof.sim.config.check_params_file`).
     ``on_built(nodes)`` runs once every node exists, before spinning (the real-time settings
     of :mod:`heli_2dof.ros.rt`); a :class:`HeliInputError` from it is bad input too.  What it
     returns, if callable, runs after the nodes have closed and before they are destroyed
@@ -543,8 +544,17 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     from rclpy.signals import SignalHandlerOptions
 
+    from heli_2dof.sim.config import check_params_file, ros_params_files
+
+    argv = args if args is not None else sys.argv
     try:
-        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        for path in ros_params_files(argv):  # rcl would take a repeated key silently
+            check_params_file(path)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
