@@ -20,7 +20,9 @@ A mapping that gives the same key twice is refused: PyYAML keeps the last value 
 so a second ``plant_sim:`` section would replace the first one whole, and a repeated
 ``delta_g:`` would win over the first.  :class:`YAMLDuplicateKeyError` (a ``yaml.YAMLError``)
 names the key by its path (``plant_sim.ros__parameters.delta_g``) and the lines of both
-occurrences; :func:`load` reports it before any value is built.  Keys of a merge (``<<:``)
+occurrences; :func:`load` reports it before any value is built.  So is nesting deeper than
+:data:`MAX_DEPTH` (:class:`YAMLDepthError`): whatever walks the document later (a deep
+copy, the parameter checks) recurses.  Keys of a merge (``<<:``)
 are not duplicates: YAML lets the mapping's own keys override merged ones.
 
 The text is parsed with libyaml's ``CSafeLoader`` when PyYAML has it (about 10x faster and
@@ -57,6 +59,23 @@ class YAMLDuplicateKeyError(yaml.YAMLError):
         return self.where()
 
 
+#: Deepest nesting of lists and mappings :func:`load` accepts.  The configs nest four levels
+#: (node, ros__parameters, faults, a fault); what reads a document (a deep copy, the checks)
+#: recurses, so a text of a few thousand brackets would end in a RecursionError.
+MAX_DEPTH = 32
+
+
+class YAMLDepthError(yaml.YAMLError):
+    """The YAML text nests lists or mappings deeper than :data:`MAX_DEPTH`; it is not built."""
+
+    def __init__(self, line: int) -> None:
+        super().__init__(line)
+        self.line = line
+
+    def __str__(self) -> str:
+        return f"lists or mappings nested deeper than {MAX_DEPTH} levels (line {self.line})"
+
+
 class _Loader(_BaseLoader):
     """The safe loader, refusing duplicate mapping keys (:class:`YAMLDuplicateKeyError`)."""
 
@@ -72,22 +91,27 @@ def _key_text(key: Any) -> str:
 
 def _check_duplicates(loader, root) -> None:
     """Raise :class:`YAMLDuplicateKeyError` for the first mapping node under ``root`` that
-    has a key twice.  Iterative, and each node is visited once (an alias is the same node)."""
+    has a key twice, :class:`YAMLDepthError` for nesting deeper than :data:`MAX_DEPTH`.
+    Iterative, and each node is visited once (an alias is the same node)."""
     seen: set[int] = set()
-    stack = [(root, "")]
+    stack = [(root, "", 0)]
     while stack:
-        node, path = stack.pop()
+        node, path, depth = stack.pop()
         if id(node) in seen:
             continue
         seen.add(id(node))
+        if isinstance(node, (yaml.SequenceNode, yaml.MappingNode)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise YAMLDepthError(node.start_mark.line + 1)
         if isinstance(node, yaml.SequenceNode):
-            stack.extend((item, f"{path}[{i}]") for i, item in reversed(list(enumerate(node.value))))
+            stack.extend((item, f"{path}[{i}]", depth) for i, item in reversed(list(enumerate(node.value))))
         elif isinstance(node, yaml.MappingNode):
             first: dict[Any, int] = {}
             children = []
             for key_node, value_node in node.value:
                 if key_node.tag == _MERGE_TAG:
-                    children.append((value_node, path))
+                    children.append((value_node, path, depth))
                     continue
                 name = f"{path}.?"
                 if isinstance(key_node, yaml.ScalarNode):  # a scalar key is hashable
@@ -97,7 +121,7 @@ def _check_duplicates(loader, root) -> None:
                     if key in first:
                         raise YAMLDuplicateKeyError(name, first[key], line)
                     first[key] = line
-                children.append((value_node, name))
+                children.append((value_node, name, depth))
             stack.extend(reversed(children))
 
 

@@ -168,3 +168,40 @@ def test_duplicate_keys_in_a_set_value_are_refused():
     with pytest.raises(ConfigError, match=r"--set fault_injector.faults: duplicate key 'a' at line 1 \(first at line 1\)"):
         parse_override("fault_injector.faults={a: {type: bias}, a: {type: loe}}")
     assert parse_override("plant_sim.omega=[1.0, 1.0]")[2] == [1.0, 1.0]
+
+
+def test_yaml_nested_deeper_than_the_limit_is_refused_in_one_line(tmp_path, capsys):
+    from heli_2dof.cli.main import main
+    from heli_common import yamlio
+
+    deep = "[" * (yamlio.MAX_DEPTH + 1) + "]" * (yamlio.MAX_DEPTH + 1)
+    assert yamlio.load("[" * yamlio.MAX_DEPTH + "]" * yamlio.MAX_DEPTH) is not None  # the limit itself passes
+    with pytest.raises(ConfigError, match=f"--set plant_sim.omega: lists or mappings nested deeper than "
+                                          f"{yamlio.MAX_DEPTH} levels"):
+        apply_overrides(load_config(PAPER), [f"plant_sim.omega={'[' * 500 + ']' * 500}"])  # was a RecursionError
+    cfg = tmp_path / "deep.yaml"
+    cfg.write_text(f"plant_sim:\n  ros__parameters:\n    omega: {deep}\n")
+    assert main(["sim", "--config", str(cfg), "--mode", "sampled", "--bag", str(tmp_path / "b")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"{cfg}': lists or mappings nested deeper than" in lines[0], lines
+
+
+@pytest.mark.parametrize("value", ["[1.0]", "{type: sine}"])
+def test_set_type_to_a_list_or_mapping_is_a_validation_error(value):
+    from heli_2dof.sim.scenario import build_scenario
+
+    for key in ("reference.type", "fault_injector.faults.paper_bias.type"):
+        cfg = apply_overrides(load_config(PAPER), [f"{key}={value}"])  # was a TypeError (unhashable)
+        with pytest.raises(ConfigError, match=f"{key}: expected one of"):
+            build_scenario(cfg, "adaptive", mode="sampled", duration_s=0.1)
+
+
+def test_paper_out_that_cannot_be_created_is_bad_input(tmp_path, capsys):
+    from heli_2dof.cli.main import main
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    assert main(["paper", "--out", str(blocker / "sub"), "--duration", "0.1"]) == 2  # was NotADirectoryError
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"--out {str(blocker / 'sub')!r}: cannot create the folder" in lines[0], lines
+    assert "Not a directory" in lines[0] and blocker.read_text() == "x"

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
+from heli_common.errors import HeliInputError
 
 RUNS = (
     ("adaptive_omega_+I", "adaptive", [1.0, 1.0]),
@@ -34,7 +35,11 @@ def run_paper(out: str | Path, *, config: str | None = None, overrides=None, dur
     out = Path(out)
     cfg = apply_overrides(load_config(config or default_config_dir() / "paper.yaml"), overrides)
     bags, table, failed = out / "bags", [], []
-    bags.mkdir(parents=True, exist_ok=True)
+    try:
+        bags.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file on the way, no permission, a name too long, ...
+        raise HeliInputError(f"--out {str(out)[:200]!r}: cannot create the folder {str(bags)[-80:]!r}: "
+                             f"{exc.strerror or exc.__class__.__name__}") from None
     for name, controller, omega in RUNS:
         run_cfg = apply_overrides(cfg, [f"plant_sim.omega={omega}"])
         if graph:

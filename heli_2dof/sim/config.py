@@ -44,7 +44,7 @@ def load_config(path: str | os.PathLike) -> Config:
         data = yamlio.load(p.read_text())
     except yamlio.YAMLDuplicateKeyError as exc:
         raise ConfigError(f"config file {str(p)!r}: {exc.where(str(p))}") from None
-    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDepthError) as exc:
         raise ConfigError(f"config file {str(p)!r}: {exc}") from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
@@ -107,7 +107,7 @@ def parse_override(text: str) -> tuple[str, list[str], Any]:
         raise ConfigError(f"--set {short_repr(text)}: unknown node {short_repr(parts[0])}; valid nodes are: {', '.join(NODES)}")
     try:
         value = yamlio.load(rhs) if rhs.strip() else None
-    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDuplicateKeyError) as exc:
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDuplicateKeyError, yamlio.YAMLDepthError) as exc:
         raise ConfigError(f"--set {lhs.strip()[:80]}: {exc}") from None
     except yaml.YAMLError:
         raise ConfigError(f"--set {short_repr(text)}: VALUE is not valid YAML") from None
@@ -147,8 +147,9 @@ def _drop_other_type_keys(cfg: Config, node: str, path: tuple[str, ...], given: 
     group: Any = cfg.get(node, {})
     for k in path:
         group = group.get(k) if isinstance(group, dict) else None
-    if variants is None or not isinstance(group, dict) or group.get("type") not in variants.variants:
-        return  # not a typed group, or an invalid type: the validation reports it
+    if (variants is None or not isinstance(group, dict) or not isinstance(group.get("type"), str)
+            or group["type"] not in variants.variants):
+        return  # not a typed group, or an invalid type (e.g. a list): the validation reports it
     keep = set(variants.keys_for(group["type"]))
     if not path:
         keep |= set(node_keys(node))
