@@ -40,7 +40,7 @@ PAPER = ROOT / "config" / "paper.yaml"
 SEED = 20261223
 CASES = 2000
 #: How much the process's peak resident memory may grow over all cases.
-MEMORY_GROWTH_BOUND_MB = 1024
+MEMORY_GROWTH_BOUND_MB = 512
 
 
 class _Started(BaseException):
