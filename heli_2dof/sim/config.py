@@ -42,7 +42,9 @@ def load_config(path: str | os.PathLike) -> Config:
     try:
         yamlio.check_size(p.stat().st_size)  # before reading: a huge file is refused at once
         data = yamlio.load(p.read_text())
-    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+    except yamlio.YAMLDuplicateKeyError as exc:
+        raise ConfigError(f"config file {str(p)!r}: {exc.where(str(p))}") from None
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDepthError) as exc:
         raise ConfigError(f"config file {str(p)!r}: {exc}") from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
@@ -64,6 +66,35 @@ def load_config(path: str | os.PathLike) -> Config:
     return cfg
 
 
+def ros_params_files(argv: list[str]) -> list[str]:
+    """The files of every ``--params-file FILE`` in the ``--ros-args`` sections of ``argv``."""
+    files, inside = [], False
+    it = iter(argv)
+    for arg in it:
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file":
+            files.append(next(it, ""))
+    return files
+
+
+def check_params_file(path: str) -> None:
+    """Refuse a node's ``--params-file`` that gives a key twice (ConfigError naming the key and
+    ``FILE:LINE`` of both): rcl, which parses the file for the node, merges repeated node
+    sections and keeps the last of repeated parameters, silently.  Everything else about the
+    file (unreadable, not YAML, too long) is left to rcl, which reports it in its own way."""
+    try:
+        p = Path(path)
+        yamlio.check_size(p.stat().st_size)
+        yamlio.load(p.read_text())
+    except yamlio.YAMLDuplicateKeyError as exc:
+        raise ConfigError(f"--params-file {path!r}: {exc.where(path)}") from None
+    except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError):
+        return
+
+
 def parse_override(text: str) -> tuple[str, list[str], Any]:
     """Split ``NODE.PARAM[.SUB...]=YAML`` into (node, [param, sub...], value)."""
     if "=" not in text:
@@ -76,7 +107,7 @@ def parse_override(text: str) -> tuple[str, list[str], Any]:
         raise ConfigError(f"--set {short_repr(text)}: unknown node {short_repr(parts[0])}; valid nodes are: {', '.join(NODES)}")
     try:
         value = yamlio.load(rhs) if rhs.strip() else None
-    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError) as exc:
+    except (yamlio.YAMLAliasError, yamlio.YAMLSizeError, yamlio.YAMLDuplicateKeyError, yamlio.YAMLDepthError) as exc:
         raise ConfigError(f"--set {lhs.strip()[:80]}: {exc}") from None
     except yaml.YAMLError:
         raise ConfigError(f"--set {short_repr(text)}: VALUE is not valid YAML") from None
@@ -116,8 +147,9 @@ def _drop_other_type_keys(cfg: Config, node: str, path: tuple[str, ...], given: 
     group: Any = cfg.get(node, {})
     for k in path:
         group = group.get(k) if isinstance(group, dict) else None
-    if variants is None or not isinstance(group, dict) or group.get("type") not in variants.variants:
-        return  # not a typed group, or an invalid type: the validation reports it
+    if (variants is None or not isinstance(group, dict) or not isinstance(group.get("type"), str)
+            or group["type"] not in variants.variants):
+        return  # not a typed group, or an invalid type (e.g. a list): the validation reports it
     keep = set(variants.keys_for(group["type"]))
     if not path:
         keep |= set(node_keys(node))
