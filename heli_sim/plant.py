@@ -280,7 +280,7 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
             raise ConfigError(f"{section}.initial_state: the initial pitch {th0:g} deg is outside the stops "
                               f"[{lo:g}, {hi:g}] deg (pitch_stops_deg)")
         stops = np.deg2rad([lo, hi])
-    return Plant(
+    plant = Plant(
         params=params,
         uncertainty=unc,
         integrator=v["integrator"],
@@ -300,3 +300,13 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
         rate_estimation=v["rate_estimation"],
         rate_cutoff_rad_s=v["rate_cutoff_rad_s"],
     )
+    if not plant.in_bounds(plant.x0[None])[0]:  # the run would end before its first sample
+        raise ConfigError(f"{section}.initial_state: expected a state inside the state bounds |theta|, |psi| <= "
+                          f"{_degrees(v['position_limit_deg'])} deg (position_limit_deg) and |theta'|, |psi'| <= "
+                          f"{_degrees(v['velocity_limit_deg_s'])} deg/s (velocity_limit_deg_s), got "
+                          f"[{', '.join(f'{d:g}' for d in plant.x0)}] rad, rad/s")
+    return plant
+
+
+def _degrees(pair) -> str:
+    return "[" + ", ".join(f"{float(d):g}" for d in pair) + "]"

@@ -89,7 +89,7 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         end_ns = int(t_ns[-1]) if len(t_ns) else 0
         status = run_status(end_ns, traj, scn, extra)
         bag.write(tp.DIAGNOSTICS, status, end_ns)
-    if keep is not None:
+    if keep is not None and n:  # a run of no sample has no signals
         from heli_2dof.analysis.bagdata import written_signals
 
         keep.append(written_signals(path, {t: tp.TYPES[t] for t in (*topics, tp.FAULT_STATE, tp.DIAGNOSTICS)},

@@ -12,7 +12,7 @@ from heli_common.errors import ConfigError, HeliRunError
 from heli_2dof.sim.loop import Trajectory, run_continuous, run_sampled
 from heli_common.progress import Progress
 from heli_2dof.sim.record import write_trajectory
-from heli_2dof.sim.scenario import build_scenario
+from heli_2dof.sim.scenario import build_scenario, check_run_length
 from heli_common.validate import as_float
 
 MODES = ("continuous", "sampled")
@@ -58,6 +58,8 @@ def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_
             traj = run_sampled(scn, scn.plant.control_rate_hz, progress=progress)
         else:
             rec = as_float("--record-rate", record_rate_hz, positive=True, high=1e6)
+            check_run_length("--duration" if duration_s is not None else "plant_sim.duration_s", scn.duration_s,
+                             "--record-rate", rec, 1.0 / rec, "recording period")
             traj = run_continuous(scn, rec, progress=progress)
     finally:
         progress.close("done" if traj is not None and traj.ok else
@@ -83,5 +85,8 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
                            "(heli bag recover can rebuild its complete chunks)") from None
     if traj.status == "interrupted":
         raise KeyboardInterrupt
+    if not written:  # stopped before its first sample (e.g. a non-finite command at t = 0)
+        raise HeliRunError(f"{traj.message or traj.status}; no samples: the bag {str(target)!r} holds the run's "
+                           "status only")
     # the metrics of what was written, as reading the bag back gives them (test_bag_columns)
     return traj, metrics(run_from_signals(written[0]))

@@ -29,6 +29,8 @@ from heli_sim.plant import plant_from_config
 CONTROLLERS = CONTROLLER_NAMES
 #: plant_sim keys that are not part of the plant model (the run length; heli_2dof.ros.params).
 PLANT_RUN_KEYS = tuple(p.name for p in schema("plant_sim").run)
+#: The highest control rate a run accepts (``--rate``).
+MAX_RATE_HZ = 1e6
 
 
 def _model(section: str, cfg: dict[str, Any], default: str):
@@ -52,6 +54,16 @@ def build_controller(cfg: Config, name: str, control_period_s: float | None) -> 
     return lqr_from_config(sec, params, control_period_s=control_period_s)
 
 
+def check_run_length(duration_key: str, duration_s: float, rate_key: str, rate_hz: float, period: float,
+                     what: str) -> None:
+    """Refuse a run of no sample: ``duration_s`` shorter than one ``period`` (the control
+    period of a sampled run, the recording period of a continuous one) at ``rate_hz``."""
+    if duration_s < period * (1.0 - 1e-9):
+        raise ConfigError(f"{duration_key}: expected a run of at least one {what} ({period:g} s at {rate_key} "
+                          f"{rate_hz:g} Hz), got {duration_s:g} s; lengthen the run"
+                          + (f", or raise the rate to at least {1.0 / duration_s:g} Hz" if duration_s * MAX_RATE_HZ >= 1.0 else ""))
+
+
 def build_scenario(
     cfg: Config, controller: str, *, mode: str, rate_hz: float | None = None, duration_s: float | None = None
 ) -> Scenario:
@@ -64,7 +76,8 @@ def build_scenario(
         raise ConfigError(f"plant_sim.{key}: a sampled-data rig option; --mode continuous integrates eq. (4) "
                           "without it (use --mode sampled, or set it off)")
     if rate_hz is not None:
-        plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=1e6)
+        plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=MAX_RATE_HZ)
+    duration_key = "--duration" if duration_s is not None else "plant_sim.duration_s"
     if duration_s is not None:
         duration_s = as_float("--duration", duration_s, positive=True, high=1e5)
     else:
@@ -72,6 +85,9 @@ def build_scenario(
         duration_s = duration.parse("plant_sim.duration_s", run.get("duration_s", duration.default))
     # The sampled period on the integer-ns stamp grid, as run_sampled and the nodes use it.
     period = period_s(control_period_ns(plant.control_rate_hz)) if mode == "sampled" else None
+    if period is not None:
+        check_run_length(duration_key, duration_s, "--rate" if rate_hz is not None else "plant_sim.control_rate_hz",
+                         plant.control_rate_hz, period, "control period")
     ctrl = build_controller(cfg, controller, period)
     if mode == "continuous" and getattr(ctrl, "sampled_only", False):
         raise ConfigError("adaptive_controller.governor_bandwidth: the reference governor starts from the measured "
