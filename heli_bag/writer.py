@@ -124,7 +124,7 @@ class BagWriter:
 
     ``path`` is the bag directory; it must not exist or be empty, unless ``overwrite`` is
     true, in which case an existing bag there is removed first (a directory holding files
-    that are not bag files is never removed).  ``compression`` is ``"zstd"`` (default),
+    that are not bag files is never removed); a ``path`` that is a symbolic link is refused.  ``compression`` is ``"zstd"`` (default),
     ``"lz4"`` or ``"none"``; ``chunk_size`` is the uncompressed chunk size in bytes.
     ``custom_data`` (str -> str) goes into the metadata's ``custom_data``.  ``recorder``
     names the program that records (with its version), for the MCAP header's library field.
@@ -199,6 +199,8 @@ class BagWriter:
 
     def _prepare_directory(self, overwrite: bool) -> None:
         path = self.path
+        if path.is_symlink():  # never write, nor with overwrite delete, where a link points
+            raise BagError(f"bag {path}: is a symbolic link; name the bag directory itself")
         if path.exists() and not path.is_dir():
             raise BagError(f"bag {path}: exists and is not a directory")
         if path.is_dir() and any(path.iterdir()):

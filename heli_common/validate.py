@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import array
 import math
+import os
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -222,3 +224,38 @@ def _describe(n, positive, nonnegative, nonzero, low, high) -> str:
     adj = "positive " if positive else "non-negative " if nonnegative else "nonzero " if nonzero else ""
     rng = f" in [{low}, {high}]" if low is not None or high is not None else ""
     return f"{count}{adj}finite numbers{rng}"
+
+
+def _path_limit(name: str, fallback: int) -> int:
+    try:
+        return os.pathconf("/", name)
+    except (OSError, ValueError):  # pragma: no cover - not POSIX
+        return fallback
+
+
+#: Longest path the OS takes, in bytes with its terminating NUL (Linux: 4096), and the longest
+#: component of one (Linux: 255).
+PATH_MAX = _path_limit("PC_PATH_MAX", 4096)
+NAME_MAX = _path_limit("PC_NAME_MAX", 255)
+
+
+def checked_path(key: str, value: Any) -> Path:
+    """``value`` as a :class:`~pathlib.Path` that the OS can take, or :class:`ConfigError`
+    naming ``key`` and the limit: a non-empty string without NUL byte, under
+    :data:`PATH_MAX` bytes once made absolute, no component over :data:`NAME_MAX` bytes.
+    Nothing on disk is touched (where it must exist or be writable, the caller checks)."""
+    if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
+        raise ConfigError(f"{key}: expected a path, got {short_repr(value)}")
+    text = os.fspath(value)
+    raw = os.fsencode(text)
+    if b"\0" in raw:
+        raise ConfigError(f"{key}: expected a path without NUL byte, got {short_repr(text)}")
+    full = len(os.fsencode(os.path.abspath(text)))
+    if full >= PATH_MAX:
+        raise ConfigError(f"{key}: the path is {full} bytes long once absolute; expected fewer than {PATH_MAX} "
+                          f"(PATH_MAX), got {short_repr(text)}")
+    longest = max(raw.split(b"/"), key=len)
+    if len(longest) > NAME_MAX:
+        raise ConfigError(f"{key}: a component of the path is {len(longest)} bytes long; expected at most "
+                          f"{NAME_MAX} (NAME_MAX), got {short_repr(text)}")
+    return Path(text)

@@ -49,3 +49,66 @@ def test_a_run_non_finite_from_the_start_says_so(capsys, tmp_path, override):
 
     info = bag_info(tmp_path / "bag")  # complete and verified: the run's status only
     assert info["message_count"] == 1
+
+
+def _long_paths(tmp_path):
+    """A path over PATH_MAX (no component over NAME_MAX), and one whose last component is over NAME_MAX."""
+    from heli_common.validate import NAME_MAX, PATH_MAX
+
+    deep = tmp_path.joinpath(*["d" * 200] * (PATH_MAX // 200 + 1))
+    return [(deep, "(PATH_MAX)"), (tmp_path / ("x" * (NAME_MAX + 1)), "(NAME_MAX)")]
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_over_long_paths_are_one_line_and_exit_2(capsys, tmp_path, command):
+    mode = ["--mode", "sampled"] if command == "sim" else ["--lockstep"]
+    for path, limit in _long_paths(tmp_path):
+        for option, args in (("--bag", ["--config", PAPER, "--bag", str(path)]),
+                             ("--config", ["--config", str(path), "--bag", str(tmp_path / "bag")])):
+            code = main([command, *mode, "--duration", "0.1", *args])
+            err = capsys.readouterr().err.strip().splitlines()
+            assert code == 2, err
+            assert len(err) == 1 and err[0].startswith(f"heli {command}: error: {option}: ") and limit in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing created
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_a_symlinked_bag_is_refused_and_nothing_is_written_through_it(capsys, tmp_path, command):
+    mode = ["--mode", "sampled"] if command == "sim" else ["--lockstep"]
+    target = tmp_path / "elsewhere"
+    target.mkdir()
+    (target / "elsewhere_0.mcap").write_bytes(b"not ours")  # a 'bag file' that --overwrite would delete
+    (tmp_path / "link").symlink_to(target)
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    for name in ("link", "dangling"):
+        for extra in ([], ["--overwrite"]):
+            code = main([command, *mode, "--config", PAPER, "--duration", "0.1", "--bag", str(tmp_path / name), *extra])
+            err = capsys.readouterr().err.strip().splitlines()
+            assert code == 2, err
+            assert len(err) == 1 and f"--bag {str(tmp_path / name)!r}: is a symbolic link" in err[0], err
+    assert sorted(p.name for p in target.iterdir()) == ["elsewhere_0.mcap"]
+    assert (target / "elsewhere_0.mcap").read_bytes() == b"not ours"
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_the_bag_writer_refuses_a_symlink(tmp_path):
+    from heli_bag import BagWriter
+    from heli_bag.errors import BagError
+
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    with pytest.raises(BagError, match="is a symbolic link"):
+        BagWriter(tmp_path / "link", overwrite=True)
+    assert list((tmp_path / "real").iterdir()) == []
+
+
+def test_checked_path_limits():
+    from heli_common.errors import ConfigError
+    from heli_common.validate import NAME_MAX, PATH_MAX, checked_path
+
+    assert str(checked_path("--bag", "a/b")) == "a/b"
+    assert str(checked_path("--bag", "/" + "x" * NAME_MAX)) == "/" + "x" * NAME_MAX
+    for bad, needle in (("", "expected a path"), (None, "expected a path"), ("a\0b", "NUL byte"),
+                        ("/" + "x" * (NAME_MAX + 1), "(NAME_MAX)"), ("/a" * PATH_MAX, "(PATH_MAX)")):
+        with pytest.raises(ConfigError, match=r"^--bag: .*" + needle.replace("(", r"\(").replace(")", r"\)")):
+            checked_path("--bag", bad)

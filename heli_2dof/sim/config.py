@@ -21,7 +21,7 @@ import yaml
 from heli_2dof.ros.params import node_keys, schema
 from heli_common import yamlio
 from heli_common.errors import ConfigError
-from heli_common.validate import short_repr
+from heli_common.validate import checked_path, short_repr
 
 NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder")
 
@@ -36,7 +36,7 @@ def core_section(cfg: Config, node: str) -> dict[str, Any]:
 
 def load_config(path: str | os.PathLike) -> Config:
     """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes)."""
-    p = Path(path)
+    p = checked_path("--config", path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r}: no such file")
     try:

@@ -13,18 +13,26 @@ from heli_2dof.sim.loop import Trajectory, run_continuous, run_sampled
 from heli_common.progress import Progress
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.scenario import build_scenario, check_run_length
-from heli_common.validate import as_float
+from heli_common.validate import as_float, checked_path
 
 MODES = ("continuous", "sampled")
 
 
 def check_bag_target(bag: str | Path, overwrite: bool) -> Path:
-    """Refuse, before running, to write over an existing bag (unless ``overwrite``), and a
-    bag that could not be written (a read-only folder or file system): BagError, exit 2."""
-    p = Path(bag)
-    if p.exists() and not overwrite and (not p.is_dir() or any(p.iterdir())):
-        raise BagError(f"--bag {str(p)!r}: already exists; pass --overwrite to replace it")
-    _check_writable(p)
+    """Refuse, before running, to write over an existing bag (unless ``overwrite``), a path
+    the OS cannot take (:func:`heli_common.validate.checked_path`), a symbolic link (the bag
+    would be written, and with ``overwrite`` replaced, wherever it points), and a bag that
+    could not be written (a read-only folder or file system): BagError, exit 2."""
+    p = Path(checked_path("--bag", bag))
+    try:
+        if p.is_symlink():
+            raise BagError(f"--bag {str(p)!r}: is a symbolic link (to {os.readlink(p)!r}); name the bag "
+                           "directory itself")
+        if p.exists() and not overwrite and (not p.is_dir() or any(p.iterdir())):
+            raise BagError(f"--bag {str(p)!r}: already exists; pass --overwrite to replace it")
+        _check_writable(p)
+    except OSError as exc:  # e.g. a parent that cannot be searched
+        raise BagError(f"--bag {str(p)!r}: cannot inspect it: {exc.strerror or exc.__class__.__name__}") from None
     return p
 
 
