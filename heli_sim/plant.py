@@ -40,6 +40,11 @@ RATE_ESTIMATORS = {"none": 0, "first_order": 1, "second_order": 2}
 #: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
 #: (docs/design.md section 3).
 DEFAULT_PHYSICS_RATE_HZ = 10000.0
+#: The highest physics rate: a substep of 1 us, as short as the control period at the highest
+#: control rate; the plant integrates 1e6 substeps for each second of a run there.
+MAX_PHYSICS_RATE_HZ = 1e6
+#: The highest noise seed: a ROS integer parameter is an int64.
+MAX_SEED = 2**63 - 1
 
 
 @dataclass
@@ -217,8 +222,9 @@ PLANT_SCHEMA = Section("plant_sim", (
           low=-0.99, high=10.0),
     Param("delta_g", FLOAT, 0.0, "model uncertainty dG = delta_g * G", low=-0.99, high=10.0),
     Param("integrator", CHOICE, "rk4", "fixed-step integrator of the physics substeps", choices=tuple(FIXED_STEP)),
-    Param("physics_rate_hz", FLOAT, DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate", unit="Hz",
-          positive=True),
+    Param("physics_rate_hz", FLOAT, DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate; at most "
+          "1 MHz, a substep of 1 us, as short as the control period at the highest control rate", unit="Hz",
+          positive=True, high=MAX_PHYSICS_RATE_HZ),
     Param("control_rate_hz", FLOAT, 1000.0, "control (sample) rate; period_ns = round(1e9 / rate)", unit="Hz",
           positive=True),
     Param("initial_state", FLOATS, [0.0, 0.0, 0.0, 0.0], "x(0) = [theta, psi, theta', psi']", unit="rad, rad/s",
@@ -241,7 +247,8 @@ PLANT_SCHEMA = Section("plant_sim", (
           high=89.0, note="lower < upper"),
     Param("noise_std", FLOATS, [0.0, 0.0, 0.0, 0.0], "measurement noise std [theta, psi, theta', psi']",
           unit="rad, rad/s", size=4, nonnegative=True),
-    Param("seed", INT, 0, "seed of the measurement noise", low=0),
+    Param("seed", INT, 0, "seed of the measurement noise; at most 2**63 - 1, the range of the ROS integer "
+          "parameter that the plant_sim node holds it in", low=0, high=MAX_SEED),
     Param("position_limit_deg", FLOATS, [90.0, 360.0], "state bounds |theta|, |psi|; the run stops outside them",
           unit="deg", size=2, positive=True),
     Param("velocity_limit_deg_s", FLOATS, [2000.0, 2000.0], "state bounds |theta'|, |psi'|", unit="deg/s", size=2,

@@ -8,12 +8,14 @@ import pytest
 
 from heli_2dof.cli.main import main
 
-from test.test_cli import PAPER
+from test.test_cli import PAPER, ROOT
+
+REALTIME = str(ROOT / "config" / "realtime.yaml")  # sampled at 1 kHz, stays in its bounds
 
 
-def sim(capsys, tmp_path, *args, mode="sampled"):
+def sim(capsys, tmp_path, *args, mode="sampled", config=PAPER):
     """``heli sim`` in-process: (exit status, stderr lines)."""
-    code = main(["sim", "--config", PAPER, "--mode", mode, "--bag", str(tmp_path / "bag"), *args])
+    code = main(["sim", "--config", config, "--mode", mode, "--bag", str(tmp_path / "bag"), *args])
     return code, capsys.readouterr().err.strip().splitlines()
 
 
@@ -112,3 +114,50 @@ def test_checked_path_limits():
                         ("/" + "x" * (NAME_MAX + 1), "(NAME_MAX)"), ("/a" * PATH_MAX, "(PATH_MAX)")):
         with pytest.raises(ConfigError, match=r"^--bag: .*" + needle.replace("(", r"\(").replace(")", r"\)")):
             checked_path("--bag", bad)
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+@pytest.mark.parametrize(("override", "needle"), [
+    ("plant_sim.seed=99999999999999999999999", "plant_sim.seed: expected an integer in [0, 9223372036854775807]"),
+    ("plant_sim.physics_rate_hz=1.0e+9", "plant_sim.physics_rate_hz: expected a number in (0, 1000000.0]"),
+])
+def test_values_no_run_can_use_are_refused_by_both_commands(capsys, tmp_path, command, override, needle):
+    mode = ["--mode", "sampled"] if command == "sim" else ["--lockstep"]
+    code = main([command, *mode, "--config", PAPER, "--duration", "0.1", "--set", override,
+                 "--bag", str(tmp_path / "bag")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "bag").exists()
+
+
+def test_the_largest_seed_runs(capsys, tmp_path):
+    code, err = sim(capsys, tmp_path, "--duration", "0.05", "--set", f"plant_sim.seed={2**63 - 1}",
+                    "--set", "plant_sim.noise_std=[0.001,0.001,0.0,0.0]", config=REALTIME)
+    assert code == 0, err
+
+
+def test_local_workers_are_bounded_by_the_cpus_and_the_memory(capsys, tmp_path, monkeypatch):
+    from heli_2dof.campaign import engine
+    from heli_common import memory
+    from heli_common.errors import HeliInputError
+
+    cpus = engine.usable_cpus()
+    out = tmp_path / "out"
+    code = main(["sweep", "--config", PAPER, "--scenarios", "2", "--seed", "0", "--duration", "1", "--onset", "0.2,0.5",
+                 "--out", str(out), "--workers", "1024"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert len(err) == 1 and f"--workers: expected an integer in [1, {4 * cpus}] (4 per usable CPU, {cpus} CPUs), " \
+                              "got 1024" in err[0], err
+    assert not out.exists()
+    assert engine.check_local_workers(None) == min(cpus, 4 * cpus)
+    assert engine.check_local_workers(4 * cpus) == 4 * cpus
+    # with room for 3 workers only (the per-process RLIMIT_AS does not count: each worker has its own)
+    seen = []
+    monkeypatch.setattr(memory, "available", lambda **kw: seen.append(kw) or (3 * engine.WORKER_BYTES, "MemAvailable"))
+    assert engine.check_local_workers(3) == 3 and seen[-1] == {"this_process": False}
+    assert engine.check_local_workers(None) == min(cpus, 3)
+    with pytest.raises(HeliInputError, match=r"^--workers: expected an integer in \[1, 3\] \(100 MiB each in 0.3 GiB, "
+                                             r"MemAvailable\), got 4$"):
+        engine.check_local_workers(4)

@@ -137,7 +137,7 @@ def test_scenario_config_is_a_complete_valid_config():
     (["--references", "square"], "--references: expected a comma-separated list of sine, multisine, got 'square'"),
     (["--onset", "3"], "--onset: expected LO,HI"),
     (["--onset", "3,9"], "--onset: expected 0 <= LO <= HI < duration = 4 s"),
-    (["--workers", "0"], "--workers: expected an integer in [1, 1024]"),
+    (["--workers", "0"], "--workers: expected an integer in [1, "),
     (["--chunk", "0"], "--chunk: expected an integer in [1,"),
     (["--scheduler", "tcp://127.0.0.1"], "--scheduler: expected a scheduler address"),
     (["--scheduler", "tcp://127.0.0.1:1234", "--workers", "2"], "--workers: applies to local runs only"),

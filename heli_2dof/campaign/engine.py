@@ -393,6 +393,33 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
+#: Local worker processes per usable CPU at most: more only share the CPUs and add memory.
+WORKERS_PER_CPU = 4
+#: The memory budgeted for one local worker process: an interpreter with numpy and the
+#: compiled kernels, and the chunk it runs.
+WORKER_BYTES = 100 * 2**20
+
+
+def check_local_workers(workers: int | None) -> int:
+    """``--workers`` of a local campaign (default: the usable CPUs), at most
+    :data:`WORKERS_PER_CPU` per usable CPU and as many as :data:`WORKER_BYTES` each fit in the
+    available memory (:func:`heli_common.memory.available`); HeliInputError otherwise."""
+    from heli_common import memory
+
+    cpus = usable_cpus()
+    free, what = memory.available(this_process=False)
+    by_memory = None if free is None else max(1, int(free // WORKER_BYTES))
+    high = min(WORKERS_PER_CPU * cpus, by_memory or WORKERS_PER_CPU * cpus)
+    if workers is None:
+        return min(cpus, high)
+    workers = as_int("--workers", workers)
+    if not 1 <= workers <= high:
+        why = (f"{WORKERS_PER_CPU} per usable CPU, {cpus} CPUs" if high == WORKERS_PER_CPU * cpus else
+               f"{WORKER_BYTES >> 20} MiB each in {memory.gib(free)}, {what}")
+        raise HeliInputError(f"--workers: expected an integer in [1, {high}] ({why}), got {workers!r}")
+    return int(workers)
+
+
 _ADDRESS = re.compile(r"(?:(tcp|tls|inproc|ucx|ws|wss)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(\d{1,5}))?")
 
 
@@ -644,7 +671,9 @@ def run_campaign(
         client = _connect(address, connect_timeout_s)
         # the default chunk spreads the scenarios over the cluster's worker threads
         workers = max(1, sum(client.nthreads().values())) if workers is None else workers
-    workers = as_int("--workers", usable_cpus() if workers is None else workers, low=1, high=1024)
+    if client is None:
+        workers = check_local_workers(workers)
+    workers = as_int("--workers", workers, low=1, high=1024)
     chunk = default_chunk(n, workers) if chunk is None else chunk
     n_tasks = math.ceil(n / chunk) * len(controllers)
     # Chunks are drawn lazily, each controller's chunk of the same scenarios one after the
