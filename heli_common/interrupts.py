@@ -14,7 +14,9 @@ chunk), which raises the interrupt again if nothing has taken it, and whoever ha
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import threading
 
 _pending = [False]
 
@@ -44,3 +46,28 @@ def check() -> None:
 def taken() -> None:
     """The interrupt has been handled: :func:`check` no longer raises it."""
     _pending[0] = False
+
+
+class Interrupted(KeyboardInterrupt):
+    """A Ctrl-C that was handled where it came: its message says what was kept (the ``heli``
+    command prints it after "interrupted")."""
+
+
+@contextlib.contextmanager
+def deferred():
+    """Within the block a SIGINT only marks itself :func:`pending` (no ``KeyboardInterrupt``
+    half-way through what the block does); the block polls :func:`pending` at its safe points
+    and stops there.  Outside the main thread it does nothing (Python runs signal handlers
+    there only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _mark(signum, frame) -> None:
+        _pending[0] = True
+
+    previous = signal.signal(signal.SIGINT, _mark)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

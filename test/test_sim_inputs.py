@@ -161,3 +161,63 @@ def test_local_workers_are_bounded_by_the_cpus_and_the_memory(capsys, tmp_path, 
     with pytest.raises(HeliInputError, match=r"^--workers: expected an integer in \[1, 3\] \(100 MiB each in 0.3 GiB, "
                                              r"MemAvailable\), got 4$"):
         engine.check_local_workers(4)
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_the_bag_is_written_keeps_every_sample_written_so_far(tmp_path):
+    """SIGINT once the bag file has grown past its first chunks: exit 130, a message that says
+    the bag holds the samples written so far, a bag that verifies, metadata that counts what
+    the file holds, and the run status 'interrupted' in it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    from heli_2dof.analysis.bagdata import last_statuses
+    from heli_bag import BagReader
+    from heli_bag.info import bag_info
+
+    bag = tmp_path / "bag"
+    mcap = bag / "bag_0.mcap"
+    n = 300_000  # samples: writing them takes several times longer than simulating them
+    proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", REALTIME, "--mode",
+                             "sampled", "--controller", "lqr", "--duration", str(n / 1000), "--bag", str(bag)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 600  # a safety net only: the event ends the wait
+        while proc.poll() is None and time.monotonic() < deadline:
+            if mcap.exists() and mcap.stat().st_size >= 1 << 16:  # the writing has begun
+                break
+            time.sleep(0.005)
+        assert proc.poll() is None, f"heli sim ended before the writing was seen: {proc.communicate()}"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    info = bag_info(bag)  # verifies every chunk
+    assert info["verified"]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counted = {e["topic_metadata"]["name"]: e["message_count"] for e in meta["topics_with_message_count"]}
+    held: dict[str, int] = {}
+    with BagReader(bag) as reader:
+        for topic, _, _ in reader.raw_messages():
+            held[topic] = held.get(topic, 0) + 1
+    assert meta["message_count"] == sum(held.values()) == info["message_count"]
+    assert {t: c for t, c in counted.items() if c} == held
+    written = held.get("/heli/joint_states", 0)
+    assert 0 < written < n, held  # what was written before the Ctrl-C is kept
+    assert held["/heli/voltage_cmd"] == held["/clock"] == written and held["/diagnostics"] == 1
+    last = err.strip().splitlines()[-1]
+    assert last == (f"heli sim: interrupted: while writing the bag {str(bag)!r}: it holds the first {written} of {n} "
+                    f"samples (t <= {(written - 1) / 1000:.3f} s), and its metadata counts what the file holds (the "
+                    "run had ended completed)"), err
+    _, message = last_statuses(bag, ["heli/run"])["heli/run"]
+    assert message.startswith(f"interrupted while writing the bag, which holds the first {written} of {n} samples")
+    assert os.path.getsize(mcap) == info["bag_size_bytes"]

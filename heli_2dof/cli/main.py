@@ -269,10 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     except HeliRunError as exc:
         print(f"heli {args.command}: run failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         _ignore_interrupts()
         interrupts.taken()
-        print(f"heli {args.command}: interrupted", file=sys.stderr)
+        print(f"heli {args.command}: interrupted{f': {exc}' if str(exc) else ''}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `heli bag info BAG | head`: the reader left; not an error of ours
         import os

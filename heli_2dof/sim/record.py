@@ -7,6 +7,7 @@ run's sim time in integer nanoseconds.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,11 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.sim.loop import Scenario, Trajectory
 from heli_controller.base import RefSample
 from heli_bag import QOS_RELIABLE, BagWriter
+from heli_common import interrupts
 
 FAULT_STATE_RATE_HZ = 10.0
+#: Samples per bulk write: a Ctrl-C stops the writing at the end of a block.
+WRITE_BLOCK = 4096
 
 
 def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = None):
@@ -52,16 +56,24 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
 
     With ``keep`` (a list), what was written is appended to it as the
     :class:`~heli_2dof.analysis.bagdata.BagSignals` that reading the bag back gives
-    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed."""
+    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed.
+
+    The samples are written in blocks of :data:`WRITE_BLOCK`.  A Ctrl-C while writing stops at
+    the end of the current block (:func:`heli_common.interrupts.deferred`): the bag is closed
+    with every sample written so far, the ``heli/run`` status "interrupted" saying so, and
+    metadata that counts what the file holds; then :class:`~heli_common.interrupts.Interrupted`
+    is raised, its message naming what the bag holds.  A Ctrl-C while the bag is being closed
+    lets it finish, then raises the same, saying so."""
     ctrl, faults = scn.controller, scn.faults
     t_ns = np.round(traj.t * 1e9).astype(np.int64)
-    with BagWriter(path, overwrite=overwrite, recorder=RECORDER) as bag:
+    n = len(t_ns)
+    stopped = None  # the samples written when a Ctrl-C stopped the writing
+    with interrupts.deferred(), BagWriter(path, overwrite=overwrite, recorder=RECORDER) as bag:
         for topic in (tp.CLOCK, tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED,
                       tp.CONTROLLER_STATE, tp.FAULT_STATE, tp.DIAGNOSTICS):
             bag.add_topic(topic, tp.TYPES[topic], qos=QOS_RELIABLE)
         faults.reset()
         period = int(1e9 / FAULT_STATE_RATE_HZ)
-        n = len(t_ns)
         # The per-sample topics, built in bulk from pre-serialised messages (heli_bag.template);
         # the bag is the same as writing each message.
         names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c) \
@@ -79,16 +91,34 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         a = 0
         for k in fault_rows + [n]:
             b = min(n, k + 1)
-            bag.write_rows(topics, templates, t_ns[a:b], [None if v is None else v[a:b] for v in values])
+            for lo in range(a, b, WRITE_BLOCK):
+                if interrupts.pending():
+                    stopped = lo
+                    break
+                hi = min(b, lo + WRITE_BLOCK)
+                bag.write_rows(topics, templates, t_ns[lo:hi], [None if v is None else v[lo:hi] for v in values])
+            if stopped is not None:
+                break
             a = b
             if k < n:
                 u = traj.u[k]
                 faults.apply(traj.t[k], u)  # keeps latched values (stuck) consistent
                 fault_msgs.append(m.fault_state(int(t_ns[k]), faults.describe(traj.t[k], u)))
                 bag.write(tp.FAULT_STATE, fault_msgs[-1], int(t_ns[k]))
-        end_ns = int(t_ns[-1]) if len(t_ns) else 0
+        if stopped is not None:
+            held = f"the first {stopped} of {n} samples" + (f" (t <= {traj.t[stopped - 1]:.3f} s)" if stopped else "")
+            ended = f"the run had ended {traj.status}{': ' + traj.message if traj.message else ''}"
+            traj = replace(traj, status="interrupted",
+                           message=f"interrupted while writing the bag, which holds {held}; {ended}")
+        written = n if stopped is None else stopped
+        end_ns = int(t_ns[written - 1]) if written else 0
         status = run_status(end_ns, traj, scn, extra)
         bag.write(tp.DIAGNOSTICS, status, end_ns)
+    if stopped is not None:
+        raise interrupts.Interrupted(f"while writing the bag {str(path)!r}: it holds {held}, and its metadata counts "
+                                     f"what the file holds ({ended})")
+    if interrupts.pending():  # came while the bag was being closed: it was finished first
+        raise interrupts.Interrupted(f"the bag {str(path)!r} was finished first and holds all {n} samples of the run")
     if keep is not None and n:  # a run of no sample has no signals
         from heli_2dof.analysis.bagdata import written_signals
 

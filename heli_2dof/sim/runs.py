@@ -10,6 +10,7 @@ from heli_2dof.sim.config import Config
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError, HeliRunError
 from heli_2dof.sim.loop import Trajectory, run_continuous, run_sampled
+from heli_common import interrupts
 from heli_common.progress import Progress
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.scenario import build_scenario, check_run_length
@@ -84,6 +85,8 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
     target = check_bag_target(bag, overwrite)
     scn, traj = simulate(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s,
                          record_rate_hz=record_rate_hz, label=label)
+    if traj.status == "interrupted":
+        interrupts.taken()  # the loop stopped on it; a Ctrl-C from here on stops the writing
     try:
         written: list = []
         write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra, keep=written)
@@ -92,7 +95,8 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
                            f"{f' ({exc.filename})' if exc.filename else ''}; what was written is incomplete "
                            "(heli bag recover can rebuild its complete chunks)") from None
     if traj.status == "interrupted":
-        raise KeyboardInterrupt
+        raise interrupts.Interrupted(f"while simulating: the bag {str(target)!r} holds the {len(traj.t)} samples "
+                                     f"simulated ({traj.message})")
     if not written:  # stopped before its first sample (e.g. a non-finite command at t = 0)
         raise HeliRunError(f"{traj.message or traj.status}; no samples: the bag {str(target)!r} holds the run's "
                            "status only")
