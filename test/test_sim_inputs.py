@@ -221,3 +221,87 @@ def test_ctrl_c_while_the_bag_is_written_keeps_every_sample_written_so_far(tmp_p
     _, message = last_statuses(bag, ["heli/run"])["heli/run"]
     assert message.startswith(f"interrupted while writing the bag, which holds the first {written} of {n} samples")
     assert os.path.getsize(mcap) == info["bag_size_bytes"]
+
+
+def _limited(address_space: int):
+    """preexec_fn: the child runs under RLIMIT_AS = ``address_space`` bytes (ulimit -v)."""
+    import resource
+
+    return lambda: resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+
+
+@pytest.mark.parametrize(("mode", "duration", "limit"), [
+    ("sampled", "100000", None),  # the accepted maximum, 10^8 samples: 140 GiB, over every limit
+    ("continuous", "3000", "the address space left under RLIMIT_AS (ulimit -v)"),
+])
+def test_a_run_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, mode, duration, limit):
+    import subprocess
+    import sys
+
+    bag = tmp_path / "bag"
+    # under a 4 GB address space: without the check, 10^8 samples failed at once with a
+    # MemoryError traceback, and 3000 s ran for minutes first
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--mode", mode,
+                        "--duration", duration, "--bag", str(bag)], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600, preexec_fn=_limited(4 * 10**9))
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr[-2000:]
+    assert lines[0].startswith(f"heli sim: error: --duration: a run of {duration} s needs about "), lines
+    assert f"({int(duration) * 1000} samples at " in lines[0] and " GiB are available (" in lines[0], lines
+    if limit is not None:  # 4.3 GiB: over the 4 GB address space, whatever the machine's memory
+        assert limit in lines[0], lines
+    assert not bag.exists()
+
+
+def test_check_memory_names_the_memory_needed_and_the_limit(tmp_path, monkeypatch):
+    from heli_2dof.sim import runs
+    from heli_2dof.sim.config import load_config
+    from heli_2dof.sim.scenario import build_scenario
+    from heli_common import memory
+    from heli_common.errors import ConfigError
+
+    scn = build_scenario(load_config(REALTIME), "lqr", mode="sampled", duration_s=10.0)
+    need = runs.run_memory_bytes(scn, 10_000)
+    assert need == runs.RUN_BASE_BYTES + 10_000 * (runs.SAMPLE_BYTES + 6 * runs.DIAGNOSTIC_BYTES)  # no state, 6 columns
+    monkeypatch.setattr(memory, "available", lambda **kw: (need, "the cgroup's memory.max"))
+    runs.check_memory(scn, 10_000, "--duration", "1000 Hz")  # fits exactly
+    monkeypatch.setattr(memory, "available", lambda **kw: (need - 1, "the cgroup's memory.max"))
+    with pytest.raises(ConfigError, match=r"^--duration: a run of 10 s needs about 0\.1 GiB of memory \(10000 samples "
+                                          r"at 1000 Hz, 1\.1 kB each\); 0\.1 GiB are available \(the cgroup's "
+                                          r"memory\.max\); shorten the run or lower the rate$"):
+        runs.check_memory(scn, 10_000, "--duration", "1000 Hz")
+    monkeypatch.setattr(memory, "available", lambda **kw: (None, ""))
+    runs.check_memory(scn, 10**9, "--duration", "1000 Hz")  # no limit known: not refused
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("config", "controller", "mode"), [
+    (REALTIME, "adaptive", "sampled"), (REALTIME, "lqr", "sampled"), (PAPER, "adaptive", "continuous")])
+def test_the_memory_estimate_bounds_what_a_run_uses(config, controller, mode, tmp_path):
+    """The peak resident memory that 100000 more samples add stays within the estimate
+    (memory, not time: a slower machine does not change it)."""
+    import os
+    import subprocess
+    import sys
+
+    from heli_2dof.sim import runs
+    from heli_2dof.sim.config import load_config
+    from heli_2dof.sim.scenario import build_scenario
+
+    def peak(duration):
+        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", config, "--mode", mode,
+                                 "--controller", controller, "--duration", str(duration), "--bag",
+                                 str(tmp_path / f"bag{duration}")], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, cwd=ROOT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        assert proc.returncode == 0
+        return usage.ru_maxrss * 1024
+
+    used = peak(120) - peak(20)
+    scn = build_scenario(load_config(config), controller, mode=mode)
+    estimate = runs.run_memory_bytes(scn, 100_000) - runs.run_memory_bytes(scn, 0)
+    # the bound is the point; under memory pressure the kernel may keep less of a process
+    # resident, so the check that the estimate is not far above is loose
+    assert used <= estimate <= 3 * used, (used, estimate)

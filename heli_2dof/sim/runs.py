@@ -10,10 +10,11 @@ from heli_2dof.sim.config import Config
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError, HeliRunError
 from heli_2dof.sim.loop import Trajectory, run_continuous, run_sampled
-from heli_common import interrupts
+from heli_common import interrupts, memory
 from heli_common.progress import Progress
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.scenario import build_scenario, check_run_length
+from heli_sim.grid import SampleGrid
 from heli_common.validate import as_float, checked_path
 
 MODES = ("continuous", "sampled")
@@ -54,21 +55,68 @@ def _check_writable(p: Path) -> None:
                        f"{str(where)!r})") from None
 
 
+#: Memory of a run besides its samples: the compiled kernels, the bag writer's blocks and chunk.
+RUN_BASE_BYTES = 64 * 2**20
+#: Memory per sample of a run (:func:`run_memory_bytes`): the trajectory's rows (time, state,
+#: measurement, reference, command, applied voltage: 19 doubles), the bag's stamps and
+#: reference rows, the metrics' copies, with room to spare.
+SAMPLE_BYTES = 512
+#: ... and per controller-state diagnostic column (``Controller.diagnostics_rows``): the
+#: column, and its stamps and values as the run's signals keep them.
+DIAGNOSTIC_BYTES = 96
+
+
+def run_memory_bytes(scn, n: int) -> int:
+    """The memory that a run of ``n`` samples of ``scn`` needs, from start to metrics (an
+    upper bound; test_sim_inputs measures it): :data:`RUN_BASE_BYTES` and, per sample,
+    :data:`SAMPLE_BYTES`, 8 bytes per controller state, 32 for the measurement noise's draws
+    and :data:`DIAGNOSTIC_BYTES` per controller-state diagnostic column."""
+    import numpy as np
+
+    from heli_controller.base import RefSample
+
+    ctrl = scn.controller
+    z2 = np.zeros((1, 2))
+    names, _ = ctrl.diagnostics_rows(np.zeros(1), np.zeros((1, 4)), RefSample(z2, z2, z2),
+                                     np.zeros((1, ctrl.n_states)))
+    per_sample = (SAMPLE_BYTES + 8 * ctrl.n_states + (32 if scn.plant.noise_std is not None else 0)
+                  + DIAGNOSTIC_BYTES * len(names))
+    return RUN_BASE_BYTES + n * per_sample
+
+
+def check_memory(scn, n: int, duration_key: str, rate: str) -> None:
+    """Refuse up front (ConfigError, exit 2) a run whose :func:`run_memory_bytes` exceed the
+    memory this process may still allocate (:func:`heli_common.memory.available`), naming both."""
+    need = run_memory_bytes(scn, n)
+    free, what = memory.available()
+    if free is not None and need > free:
+        raise ConfigError(f"{duration_key}: a run of {scn.duration_s:g} s needs about {memory.gib(need)} of memory "
+                          f"({n} samples at {rate}, {(need - RUN_BASE_BYTES) / max(n, 1) / 1e3:.1f} kB each); "
+                          f"{memory.gib(free)} are available ({what}); shorten the run or lower the rate")
+
+
 def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_s=None,
              record_rate_hz: float = 1000.0, label: str | None = None):
-    """Build and run the closed loop; returns ``(scenario, trajectory)``."""
+    """Build and run the closed loop; returns ``(scenario, trajectory)``.  A run that would not
+    fit in memory is refused before it starts (:func:`check_memory`)."""
     if mode not in MODES:
         raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
     scn = build_scenario(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s)
+    duration_key = "--duration" if duration_s is not None else "plant_sim.duration_s"
+    if mode == "sampled":
+        rate = scn.plant.control_rate_hz
+        n = SampleGrid.for_run(rate, scn.duration_s, scn.plant.physics_rate_hz).n
+        check_memory(scn, n, duration_key, f"{rate:g} Hz")
+    else:
+        rec = as_float("--record-rate", record_rate_hz, positive=True, high=1e6)
+        check_run_length(duration_key, scn.duration_s, "--record-rate", rec, 1.0 / rec, "recording period")
+        check_memory(scn, int(round(scn.duration_s * rec)), duration_key, f"--record-rate {rec:g} Hz")
     progress = Progress(label or f"{controller} {mode}", scn.duration_s)
     traj = None
     try:
         if mode == "sampled":
             traj = run_sampled(scn, scn.plant.control_rate_hz, progress=progress)
         else:
-            rec = as_float("--record-rate", record_rate_hz, positive=True, high=1e6)
-            check_run_length("--duration" if duration_s is not None else "plant_sim.duration_s", scn.duration_s,
-                             "--record-rate", rec, 1.0 / rec, "recording period")
             traj = run_continuous(scn, rec, progress=progress)
     finally:
         progress.close("done" if traj is not None and traj.ok else
@@ -83,8 +131,12 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
     from heli_2dof.analysis.metrics import metrics, run_from_signals
 
     target = check_bag_target(bag, overwrite)
-    scn, traj = simulate(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s,
-                         record_rate_hz=record_rate_hz, label=label)
+    try:
+        scn, traj = simulate(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s,
+                             record_rate_hz=record_rate_hz, label=label)
+    except MemoryError:  # others took the memory that check_memory found available
+        raise HeliRunError(f"out of memory while simulating (available now: {memory.gib(memory.available()[0] or 0)});"
+                           " no bag was written") from None
     if traj.status == "interrupted":
         interrupts.taken()  # the loop stopped on it; a Ctrl-C from here on stops the writing
     try:
