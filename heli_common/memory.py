@@ -12,32 +12,22 @@ import resource
 from pathlib import Path
 
 
-def _meminfo_available() -> int | None:
+def _proc_bytes(path: str, key: str) -> int | None:
+    """The ``key: N kB`` line of a /proc file in bytes (None if absent or unreadable)."""
     try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
+        for line in Path(path).read_text().splitlines():
+            if line.startswith(key + ":"):
                 return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
         pass
     return None
 
 
-def _vm_size() -> int:
-    """This process's virtual size in bytes (``VmSize`` of /proc/self/status; 0 if unknown)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return 0
-
-
 def _address_space_left() -> int | None:
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft == resource.RLIM_INFINITY:
         return None
-    return max(0, soft - _vm_size())
+    return max(0, soft - (_proc_bytes("/proc/self/status", "VmSize") or 0))
 
 
 def _cgroup_left() -> int | None:
@@ -59,7 +49,7 @@ def available(*, this_process: bool = True) -> tuple[int | None, str]:
     known.  ``this_process=False``: what new processes may share (``RLIMIT_AS`` bounds each
     process on its own, so it is left out)."""
     limits = [(n, what) for n, what in (
-        (_meminfo_available(), "MemAvailable in /proc/meminfo"),
+        (_proc_bytes("/proc/meminfo", "MemAvailable"), "MemAvailable in /proc/meminfo"),
         (_address_space_left() if this_process else None, "the address space left under RLIMIT_AS (ulimit -v)"),
         (_cgroup_left(), "the cgroup's memory.max")) if n is not None]
     return min(limits) if limits else (None, "")

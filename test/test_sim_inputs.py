@@ -305,3 +305,16 @@ def test_the_memory_estimate_bounds_what_a_run_uses(config, controller, mode, tm
     # the bound is the point; under memory pressure the kernel may keep less of a process
     # resident, so the check that the estimate is not far above is loose
     assert used <= estimate <= 3 * used, (used, estimate)
+
+
+@pytest.mark.parametrize("where", ["simulate", "write_trajectory"])
+def test_running_out_of_memory_anyway_is_one_line_and_exit_1(capsys, tmp_path, monkeypatch, where):
+    from heli_2dof.sim import runs
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(runs, where, no_memory)
+    code, err = sim(capsys, tmp_path, "--duration", "0.1", config=REALTIME)
+    assert code == 1, err
+    assert len(err) == 1 and err[0].startswith("heli sim: run failed: out of memory while "), err

@@ -146,6 +146,9 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
         raise HeliRunError(f"cannot write the bag {str(target)!r}: {exc.strerror or exc.__class__.__name__}"
                            f"{f' ({exc.filename})' if exc.filename else ''}; what was written is incomplete "
                            "(heli bag recover can rebuild its complete chunks)") from None
+    except MemoryError:
+        raise HeliRunError(f"out of memory while writing the bag {str(target)!r}; what was written is incomplete "
+                           "(heli bag recover can rebuild its complete chunks)") from None
     if traj.status == "interrupted":
         raise interrupts.Interrupted(f"while simulating: the bag {str(target)!r} holds the {len(traj.t)} samples "
                                      f"simulated ({traj.message})")
@@ -153,4 +156,8 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
         raise HeliRunError(f"{traj.message or traj.status}; no samples: the bag {str(target)!r} holds the run's "
                            "status only")
     # the metrics of what was written, as reading the bag back gives them (test_bag_columns)
-    return traj, metrics(run_from_signals(written[0]))
+    try:
+        return traj, metrics(run_from_signals(written[0]))
+    except MemoryError:
+        raise HeliRunError(f"out of memory computing the metrics; the bag {str(target)!r} is complete "
+                           "(heli analyze reads it)") from None
