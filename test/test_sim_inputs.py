@@ -182,7 +182,7 @@ def test_ctrl_c_while_the_bag_is_written_keeps_every_sample_written_so_far(tmp_p
 
     bag = tmp_path / "bag"
     mcap = bag / "bag_0.mcap"
-    n = 300_000  # samples: writing them takes several times longer than simulating them
+    n = 300_000  # samples: many write blocks after the file's first 64 KiB
     proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", REALTIME, "--mode",
                              "sampled", "--controller", "lqr", "--duration", str(n / 1000), "--bag", str(bag)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -239,8 +239,7 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_up_front(tmp_path, mode, dur
     import sys
 
     bag = tmp_path / "bag"
-    # under a 4 GB address space: without the check, 10^8 samples failed at once with a
-    # MemoryError traceback, and 3000 s ran for minutes first
+    # under a 4 GB address space (a run that went ahead there would end in a MemoryError)
     r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--mode", mode,
                         "--duration", duration, "--bag", str(bag)], capture_output=True, text=True, cwd=ROOT,
                        timeout=600, preexec_fn=_limited(4 * 10**9))
@@ -318,3 +317,56 @@ def test_running_out_of_memory_anyway_is_one_line_and_exit_1(capsys, tmp_path, m
     code, err = sim(capsys, tmp_path, "--duration", "0.1", config=REALTIME)
     assert code == 1, err
     assert len(err) == 1 and err[0].startswith("heli sim: run failed: out of memory while "), err
+
+
+@pytest.mark.parametrize("when", ["third block", "close"])
+def test_a_sigint_while_writing_stops_at_a_block_or_lets_the_bag_finish(tmp_path, monkeypatch, when):
+    """In-process, a SIGINT sent from inside the writer: at its third block of samples the
+    writing stops after that block; while the bag is being closed, the bag is finished."""
+    import os
+    import signal
+
+    from heli_2dof.sim import record
+    from heli_2dof.sim.config import load_config
+    from heli_2dof.sim.runs import simulate
+    from heli_bag import BagWriter
+    from heli_bag.info import bag_info
+    from heli_common import interrupts
+
+    monkeypatch.setattr(record, "WRITE_BLOCK", 10)
+    scn, traj = simulate(load_config(REALTIME), "lqr", mode="sampled", duration_s=0.2)
+    assert len(traj.t) == 200
+    calls = []
+    write_rows, close = BagWriter.write_rows, BagWriter.close
+
+    def rows_then_sigint(self, *args):
+        write_rows(self, *args)
+        calls.append(len(args[2]))
+        if when == "third block" and len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # marked pending: no KeyboardInterrupt in here
+
+    def sigint_then_close(self):
+        if when == "close":
+            os.kill(os.getpid(), signal.SIGINT)
+        close(self)
+
+    monkeypatch.setattr(BagWriter, "write_rows", rows_then_sigint)
+    monkeypatch.setattr(BagWriter, "close", sigint_then_close)
+    bag = tmp_path / "bag"
+    try:
+        with pytest.raises(interrupts.Interrupted) as exc:
+            record.write_trajectory(traj, scn, bag)
+    finally:
+        interrupts.taken()
+    assert signal.getsignal(signal.SIGINT) is not None  # the handler before the write is back
+    info = bag_info(bag)
+    counts = {t["name"]: t["count"] for t in info["topics"]}
+    if when == "third block":
+        held = sum(calls)  # the first block ends at the first /heli/fault_state, after sample 0
+        assert len(calls) == 3 and held == counts["/heli/joint_states"] == counts["/clock"] and 20 < held <= 30
+        assert str(exc.value).startswith(f"while writing the bag {str(bag)!r}: it holds the first {held} of 200 "
+                                         f"samples (t <= {(held - 1) / 1000:.3f} s)")
+    else:
+        assert counts["/heli/joint_states"] == 200 and sum(calls) == 200
+        assert str(exc.value) == f"the bag {str(bag)!r} was finished first and holds all 200 samples of the run"
+    assert counts["/diagnostics"] == 1
