@@ -51,12 +51,13 @@ def fault_state_rows(faults, t: np.ndarray, t_ns: np.ndarray, period_ns: int) ->
 
 
 def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False,
-                     extra: dict | None = None, keep: list | None = None) -> Path:
+                     extra: dict | None = None, keep: list | None = None, progress=None) -> Path:
     """Write ``traj`` as a rosbag2 MCAP bag at ``path`` and return the path.
 
     With ``keep`` (a list), what was written is appended to it as the
     :class:`~heli_2dof.analysis.bagdata.BagSignals` that reading the bag back gives
-    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed.
+    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed.  ``progress``
+    (a :class:`~heli_common.progress.Progress` over the run's seconds) is told the time written.
 
     The samples are written in blocks of :data:`WRITE_BLOCK`.  A Ctrl-C while writing stops at
     the end of the current block (:func:`heli_common.interrupts.deferred`): the bag is closed
@@ -97,6 +98,8 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
                     break
                 hi = min(b, lo + WRITE_BLOCK)
                 bag.write_rows(topics, templates, t_ns[lo:hi], [None if v is None else v[lo:hi] for v in values])
+                if progress is not None:
+                    progress(traj.t[hi - 1])
             if stopped is not None:
                 break
             a = b

@@ -141,7 +141,11 @@ def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=Non
         interrupts.taken()  # the loop stopped on it; a Ctrl-C from here on stops the writing
     try:
         written: list = []
-        write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra, keep=written)
+        writing = Progress(f"{label or f'{controller} {mode}'}: writing the bag", traj.t[-1] if len(traj.t) else 0.0)
+        try:
+            write_trajectory(traj, scn, target, overwrite=overwrite, extra=extra, keep=written, progress=writing)
+        finally:
+            writing.close("written" if written or not len(traj.t) else "stopped")
     except OSError as exc:  # disk full, file size limit, I/O error: the run is lost, not the input
         raise HeliRunError(f"cannot write the bag {str(target)!r}: {exc.strerror or exc.__class__.__name__}"
                            f"{f' ({exc.filename})' if exc.filename else ''}; what was written is incomplete "
