@@ -124,10 +124,11 @@ class BagWriter:
 
     ``path`` is the bag directory; it must not exist or be empty, unless ``overwrite`` is
     true, in which case an existing bag there is removed first (a directory holding files
-    that are not bag files is never removed); a ``path`` that is a symbolic link is refused.  ``compression`` is ``"zstd"`` (default),
-    ``"lz4"`` or ``"none"``; ``chunk_size`` is the uncompressed chunk size in bytes.
-    ``custom_data`` (str -> str) goes into the metadata's ``custom_data``.  ``recorder``
-    names the program that records (with its version), for the MCAP header's library field.
+    that are not bag files is never removed); a ``path`` that is a symbolic link is refused.
+    ``compression`` is ``"zstd"`` (default), ``"lz4"`` or ``"none"``; ``chunk_size`` is the
+    uncompressed chunk size in bytes.  ``custom_data`` (str -> str) goes into the metadata's
+    ``custom_data``.  ``recorder`` names the program that records (with its version), for the
+    MCAP header's library field.
 
     Use as a context manager, or call :meth:`close` in ``finally``; closing twice is fine.
     """

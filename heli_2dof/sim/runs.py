@@ -25,7 +25,7 @@ def check_bag_target(bag: str | Path, overwrite: bool) -> Path:
     the OS cannot take (:func:`heli_common.validate.checked_path`), a symbolic link (the bag
     would be written, and with ``overwrite`` replaced, wherever it points), and a bag that
     could not be written (a read-only folder or file system): BagError, exit 2."""
-    p = Path(checked_path("--bag", bag))
+    p = checked_path("--bag", bag)
     try:
         if p.is_symlink():
             raise BagError(f"--bag {str(p)!r}: is a symbolic link (to {os.readlink(p)!r}); name the bag "

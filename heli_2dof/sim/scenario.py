@@ -59,9 +59,9 @@ def check_run_length(duration_key: str, duration_s: float, rate_key: str, rate_h
     """Refuse a run of no sample: ``duration_s`` shorter than one ``period`` (the control
     period of a sampled run, the recording period of a continuous one) at ``rate_hz``."""
     if duration_s < period * (1.0 - 1e-9):
+        faster = f", or raise the rate to at least {1.0 / duration_s:g} Hz" if duration_s * MAX_RATE_HZ >= 1.0 else ""
         raise ConfigError(f"{duration_key}: expected a run of at least one {what} ({period:g} s at {rate_key} "
-                          f"{rate_hz:g} Hz), got {duration_s:g} s; lengthen the run"
-                          + (f", or raise the rate to at least {1.0 / duration_s:g} Hz" if duration_s * MAX_RATE_HZ >= 1.0 else ""))
+                          f"{rate_hz:g} Hz), got {duration_s:g} s; lengthen the run{faster}")
 
 
 def build_scenario(
