@@ -32,6 +32,7 @@ turns on what a 500 Hz - 1 kHz loop needs.  Each option's rationale is next to i
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -209,6 +210,13 @@ def _parse_kappa0(key: str, value: Any) -> float | np.ndarray:
 
 
 _G, _D = AdaptiveGains(), DesignOptions()
+#: The smallest lambda: its square (1e-300) is still a normal double, and the NN gain
+#: 1/(2 lambda^2) finite.  Below it lambda^2 underflows and every command is non-finite.
+LAMBDA_MIN = 1e-150
+#: The largest theta_hat0 / (2 lambda^2), the weight of the NN term theta_hat / (2 lambda^2)
+#: Z2 Psi^T Psi in the first command (eq. 18): the largest double.  Beyond it the weight is
+#: infinite, and so is (or NaN, where Z2 = 0) the first command.
+THETA_TERM_MAX = sys.float_info.max
 _TUNE = " (tunable at run time)"
 
 #: The adaptive_controller section (heli_common.schema).  The gains of eqs. (10), (18)-(20)
@@ -219,7 +227,8 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
           tunable=True),
     Param("k2", FLOATS, _G.k2.tolist(), "K2 = diag(k2), eq. (18)", size=2, positive=True, tunable=True),
     Param("lambda", FLOAT, _G.lam, "lambda, eqs. (18)-(19): the NN gain is 1/(2 lambda^2); above 1e3 the "
-          "gain is below 5e-7, the network off in all but name", positive=True, high=1e3, tunable=True),
+          "gain is below 5e-7, the network off in all but name; below 1e-150 lambda^2 underflows "
+          "and the gain is infinite", positive=True, low=LAMBDA_MIN, high=1e3, tunable=True),
     Param("sigma", FLOAT, _G.sigma, "leakage sigma of theta_hat, eq. (19)", nonnegative=True, tunable=True),
     Param("gamma", FLOAT, _G.gamma, "adaptation gain Gamma of theta_hat, eq. (19)", positive=True, tunable=True),
     Param("gamma1", FLOATS, _G.gamma1.tolist(), "Gamma1 = diag(gamma1), eq. (20)", size=2, positive=True,
@@ -237,7 +246,8 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
           "rbf_grid_inputs", choices=LAYOUTS),
     Param("rbf_grid_inputs", INTS, [0, 1], "grid layout: indices into phi = [X1, X2, yd, yd', yd''] spanned by "
           "the grid", low=0, high=9, note="distinct"),
-    Param("theta_hat0", FLOAT, 0.0, "theta_hat(0)", nonnegative=True),
+    Param("theta_hat0", FLOAT, 0.0, "theta_hat(0)", nonnegative=True,
+          note="theta_hat0 / (2 lambda^2), its weight in the first command (eq. 18), finite (at most 1.797e308)"),
     Param("eta_hat0", FLOATS, [0.0, 0.0], "eta_hat(0) [pitch, yaw] (it enters Xi, eq. 18)", unit="rad/s^2",
           size=2),
     Param("kappa0", ANY, 0.0, "kappa(0), the Nussbaum argument (a list [pitch, yaw] with nussbaum_per_axis)",
@@ -440,6 +450,17 @@ class ConventionalRBF(_AdaptiveBase):
         return np.sum(w * w, axis=-1)  # ||W_hat||^2, shown as theta_hat: comparable with it
 
 
+def check_theta_hat0(section: str, theta_hat0: float, lam: float) -> float:
+    """``theta_hat0``, or ConfigError with its accepted range for this ``lambda``: the NN term
+    of the first command, theta_hat0 / (2 lambda^2) Z2 Psi^T Psi (eq. 18), overflows beyond
+    :data:`THETA_TERM_MAX`."""
+    high = THETA_TERM_MAX * (2.0 * lam * lam)  # inf for lambda > ~0.7: every finite theta_hat0
+    if theta_hat0 > high:
+        raise ConfigError(f"{section}.theta_hat0: expected a number in [0, {high:.6g}] with lambda = {lam:g} "
+                          f"(theta_hat0 / (2 lambda^2) must be finite), got {theta_hat0:g}")
+    return theta_hat0
+
+
 #: Config keys of the adaptive_controller section (:data:`ADAPTIVE_SCHEMA`).
 CONFIG_KEYS = ADAPTIVE_SCHEMA.keys
 
@@ -469,7 +490,7 @@ def adaptive_from_config(
         kappa0 = [kappa0] * len(ctrl.kappa_names)
     kappa0 = as_vector(f"{section}.kappa0", kappa0, len(ctrl.kappa_names))
     if law == "proposed":
-        c0[0] = value("theta_hat0")
+        c0[0] = check_theta_hat0(section, value("theta_hat0"), gains.lam)
         c0[1:3] = eta0
     else:
         c0[0:2] = eta0

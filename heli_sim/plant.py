@@ -35,6 +35,9 @@ QUANSER_ENCODER_COUNTS = (4096, 8192)
 #: Pitch range of the mechanical stops of the Quanser 2 DOF Helicopter [deg]: nose down at
 #: rest on the lower stop.
 QUANSER_PITCH_STOPS_DEG = (-40.0, 40.0)
+#: How :meth:`Plant.bounds_message` begins for a NaN or infinite state (a run's status stays
+#: ``state_bounds``; :func:`heli_2dof.analysis.metrics.status_text` words it from this).
+NON_FINITE_STATE = "plant state became non-finite"
 #: Rate estimators (:func:`heli_sim.kernels.estimate_rates_into`): the filter order.
 RATE_ESTIMATORS = {"none": 0, "first_order": 1, "second_order": 2}
 #: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
@@ -189,8 +192,13 @@ class Plant:
         return ok & np.all(np.isfinite(x), axis=-1)
 
     def bounds_message(self, t: float, x: np.ndarray) -> str:
-        """The one-line reason of a run stopped at ``t`` with ``x`` outside the bounds."""
+        """The one-line reason of a run stopped at ``t`` with ``x`` not :meth:`in_bounds`:
+        outside the bounds, or (:data:`NON_FINITE_STATE`) NaN or infinite, which no bound
+        compares with.  Either way the run's status is ``state_bounds``."""
         deg = np.rad2deg(x)
+        if not np.all(np.isfinite(x)):
+            return (f"{NON_FINITE_STATE} at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
+                    f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s")
         return (
             f"plant state left its bounds at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
             f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s; limits +-{np.rad2deg(self.position_limit_rad).tolist()} deg, "

@@ -167,7 +167,13 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     (["adaptive_controller.rbf_layout=grid", "adaptive_controller.rbf_grid_inputs=[0,1,2,3,4]"],
      "rbf_centers: expected at most 10000 RBF nodes, got 7 centres ** 5 grid inputs = 16807 nodes"),
     (["adaptive_controller.lambda=4611686018427387904"],
-     "adaptive_controller.lambda: expected a number in (0, 1000.0], got 4611686018427387904"),
+     "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 4611686018427387904"),
+    # lambda^2 underflows: the NN gain 1/(2 lambda^2) is infinite and every command non-finite
+    (["adaptive_controller.lambda=1.0e-300"], "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], "
+                                              "got 1e-300"),
+    # theta_hat0 / (2 lambda^2) overflows: the first command is infinite or NaN
+    (["adaptive_controller.theta_hat0=1.0e+307"], "adaptive_controller.theta_hat0: expected a number in "
+                                                  "[0, 3.59539e+306] with lambda = 0.1"),
 ])
 def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, sets, text):
     """Attack: 10^6 rbf_centers (or a grid that grows as centres ** inputs) and an integer
@@ -175,6 +181,27 @@ def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, se
     r = heli("sim", "--config", REALTIME, *[a for s in sets for a in ("--set", s)], "--mode", "sampled",
              "--duration", "0.1", "--bag", str(tmp_path / "b"))
     _one_line_error(r, text)
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_heli_sim_and_run_refuse_a_lambda_whose_square_underflows(tmp_path, command):
+    """Attack: lambda = 1e-300 passed validation, and heli run reported 'completed' for a
+    controller that gave no finite command at any step.  Both refuse it before anything runs."""
+    mode = ("--mode", "sampled") if command == "sim" else ("--lockstep",)
+    r = heli(command, "--config", REALTIME, "--set", "adaptive_controller.lambda=1.0e-300", *mode, "--duration", "1",
+             "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 1e-300")
+    assert not (tmp_path / "b").exists()
+
+
+def test_heli_sim_names_a_non_finite_state_as_such(tmp_path):
+    """Attack: a command of 1e306 V (theta_hat0 = 1e306, valid with lambda 0.1) made the
+    plant's state NaN, and heli sim reported it as 'state bounds'."""
+    r = heli("sim", "--config", REALTIME, "--set", "adaptive_controller.theta_hat0=1.0e+306", "--mode", "sampled",
+             "--duration", "1", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "heli sim: run did not complete: plant state became non-finite at t=" in r.stderr, r.stderr[-2000:]
+    assert "non-finite state" in r.stdout and "state bounds" not in r.stdout, r.stdout
 
 
 def test_vector_length_is_checked_before_any_conversion():

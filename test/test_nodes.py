@@ -572,6 +572,8 @@ def test_input_guards_reject_and_count_bad_messages_and_outputs_stay_finite(node
 INVALID = [
     ("plant_sim", {"omega": [1.0, 0.0]}, "plant_sim.omega"),
     ("adaptive_controller", {"k1": [25.0, -1.0]}, "adaptive_controller.k1"),
+    ("adaptive_controller", {"lambda": 1e-300}, "adaptive_controller.lambda"),  # lambda^2 underflows
+    ("adaptive_controller", {"theta_hat0": 1e306}, "adaptive_controller.theta_hat0"),  # with lambda 0.01
     ("lqr_controller", {"r": [1.0, 0.0]}, "lqr_controller.r"),
     ("reference", {"amplitude_deg": [10.0]}, "reference.amplitude_deg"),
     ("fault_injector", {"faults": {"x": {"type": "nonsense"}}}, "fault_injector.faults.x.type"),
@@ -585,9 +587,9 @@ def test_invalid_params_file_exits_2_naming_the_parameter(nodes: Nodes, tmp_path
     base = graph_params(tmp_path, "lqr")
     base["adaptive_controller"] = graph_params(tmp_path, "adaptive")["adaptive_controller"]
     runs = []
-    for exe, change, text in INVALID:
+    for i, (exe, change, text) in enumerate(INVALID):
         params = {exe: {"ros__parameters": {**base[exe]["ros__parameters"], **change}}}
-        runs.append((exe, text, nodes.params_file(params, f"bad_{exe}.yaml")))
+        runs.append((exe, text, nodes.params_file(params, f"bad_{i}_{exe}.yaml")))
     unparsable = tmp_path / "unparsable.yaml"
     unparsable.write_text("plant_sim:\n  ros__parameters: {omega: [1.0,\n")
     runs += [(exe, "", unparsable) for exe in ("plant_sim", "recorder")]

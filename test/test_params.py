@@ -240,7 +240,7 @@ def test_descriptors_are_generated_from_the_schema(ros):
             assert p.description in d.description, p.name
     d = ctrl.describe_parameter("lambda")
     assert d.type == ParameterType.PARAMETER_DOUBLE and not d.dynamic_typing and not d.read_only
-    assert d.floating_point_range[0].from_value == 0.0 and d.floating_point_range[0].to_value == 1000.0
+    assert d.floating_point_range[0].from_value == 1e-150 and d.floating_point_range[0].to_value == 1000.0
     assert ctrl.describe_parameter("k1").type == ParameterType.PARAMETER_DOUBLE_ARRAY
     assert ctrl.describe_parameter("rbf_grid_inputs").type == ParameterType.PARAMETER_INTEGER_ARRAY
     assert ctrl.describe_parameter("param_set").read_only

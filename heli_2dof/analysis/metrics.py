@@ -336,6 +336,10 @@ def status_text(m: Mapping[str, Any]) -> str:
     if status == "completed":
         return "completed"
     if status == "state_bounds":
+        from heli_sim.plant import NON_FINITE_STATE  # here: the plant's kernels load slowly
+
+        if str(m.get("message", "")).startswith(NON_FINITE_STATE):
+            return f"UNSTABLE: non-finite state{when}"
         return f"UNSTABLE: state bounds{when}"
     if status == "non_finite":
         return f"FAILED: non-finite command{when}"
