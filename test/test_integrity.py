@@ -1009,6 +1009,124 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) > 0, custom
 
 
+# ----------------------------------------------------------------------------- the run's verdict
+def _graph_run(tmp_path, *sets: str, duration: str = "1") -> subprocess.CompletedProcess:
+    """A lockstep `heli run` (realtime.yaml, adaptive) on this worker's domain, to its end."""
+    args = [a for s in sets for a in ("--set", s)]
+    return heli("run", "--lockstep", "--duration", duration, *args, "--bag", str(tmp_path / "bag"),
+                "--domain-id", os.environ["ROS_DOMAIN_ID"], timeout=300)
+
+
+#: The recorder's topics of the reproducer: every topic but /heli/controller_state and
+#: /heli/fault_state, so that no check of the bag's completeness stands in for the verdict.
+_NO_CONTROLLER_STATE = "recorder.topics=[/heli/joint_states,/heli/reference,/heli/voltage_cmd,/heli/voltage_applied," \
+                       "/diagnostics,/clock]"
+
+
+@pytest.mark.parametrize("topics", [(), (_NO_CONTROLLER_STATE,)], ids=["default_topics", "no_controller_state"])
+def test_a_controller_without_a_finite_command_fails_the_run_naming_it(tmp_path, topics):
+    """Attack: a lambda at which every command is non-finite (1e-300, now refused) gave
+    'completed', exit 0, V rms 0, and with the default topics a false diagnosis (the recorder
+    missed /heli/controller_state).  lambda = 1e-150 is valid, and its NN gain 5e299 makes the
+    second command infinite: the run fails there, naming the controller and what is non-finite."""
+    r = _graph_run(tmp_path, "adaptive_controller.lambda=1.0e-150", *topics)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "the controller gave no finite command: adaptive_controller: non-finite output at t=0.001000 s (u_" in out, \
+        out[-3000:]
+    assert "completed" not in r.stdout and "recorder missed samples" not in out, out[-3000:]
+    assert "Traceback" not in out
+
+
+def test_a_command_beyond_the_plants_limit_is_named_at_once(tmp_path):
+    """Attack: theta_hat0 = 1e300 made every command exceed command_limit_v; the plant
+    refused each, sent the sample again for 20 s, and the run failed with 'plant_sim stopped
+    stepping ... although every node answered it'.  Now the plant's first refusal fails the
+    run, naming the command and the limit, before any watchdog."""
+    t0 = time.monotonic()
+    r = _graph_run(tmp_path, "adaptive_controller.theta_hat0=1.0e+300")
+    took = time.monotonic() - t0
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "a command exceeds the plant's limit: plant_sim refused" in out, out[-3000:]
+    assert "beyond command_limit_v = 1e+09 V" in out and "stopped stepping" not in out, out[-3000:]
+    assert "no progress" not in out
+    print(f"\nfailed after {took:.1f} s wall")
+
+
+def _set_parameter(probe, node: str, name: str, value):
+    """Set ``node``'s ``name`` from the probe (another participant); the SetParametersResult."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=UP_TIMEOUT_S)
+    for _ in range(3):  # a first call can be lost while the response path is still being matched
+        fut = client.set_parameters([Parameter(name, value=value)])
+        try:
+            poll(fut.done, 10.0, f"the answer to setting {node}.{name}")
+        except AssertionError:
+            continue
+        return fut.result().results[0]
+    raise AssertionError(f"no answer to setting {node}.{name}")
+
+
+@pytest.mark.parametrize(("name", "value", "frozen"), [("k1", [5.0, 5.0], False), ("k1", [5.0, 5.0], True),
+                                                       ("k2", [1e6, 1e6], False)],
+                         ids=["accepted", "frozen", "diverges"])
+def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_path, name, value, frozen):
+    """Attack: a peer set adaptive_controller.k1 = [5, 5] 2 s into a lockstep run; the run
+    exited 0, 'completed', its yaw RMSE 4.6 times that of heli sim, and only gain_updates: 1
+    in the bag showed it; with k2 = [1e6, 1e6] it diverged and the error blamed the state
+    bounds alone.  Now the change is named in the summary (when, which node and parameter,
+    old and new value), and a failure names it too; under --frozen-params the node refuses
+    it (the reply says why), the gains stay, and the run fails, naming the attempt."""
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    bag = tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "10", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"],
+                         *(("--frozen-params",) if frozen else ()))
+
+    def steps() -> int:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        st = probe.latest("heli/plant_sim")
+        return int(st.values.get("steps", "0")) if st is not None else 0
+
+    poll(lambda: steps() >= 200, UP_TIMEOUT_S + 30, "the plant's status to count 200 steps")
+    result = _set_parameter(probe, "adaptive_controller", name, value)
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    change = f"adaptive_controller.{name} [{25.0 if name == 'k1' else 45.0}, {25.0 if name == 'k1' else 45.0}] -> " \
+             f"{value!r}"
+    if frozen:
+        assert not result.successful and "parameters are frozen for this run" in result.reason, result.reason
+        assert rc == 1, out
+        assert "parameters were frozen (--frozen-params) and 1 runtime parameter change(s) refused: t=" in out, out
+        assert f"{change} (refused: parameters frozen)" in out, out
+        st = probe.latest("heli/adaptive_controller")
+        assert st.values["gain_updates"] == "0" and st.values["parameter_changes_frozen"] == "1", st.values
+        return
+    assert result.successful, result.reason
+    line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
+    assert len(line) == 1 and line[0].endswith(change), out
+    t = float(line[0].split("t=")[1].split(" s")[0])
+    assert 0.2 <= t < 10.0, line  # after the 200 steps (1 kHz) the probe waited for
+    if name == "k2":
+        assert rc == 1, out
+        assert f"; after 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+        return
+    assert rc == 0, out
+    assert f"heli run: completed with 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+    st = probe.latest("heli/adaptive_controller")
+    assert st.values["gain_updates"] == "1" and st.values["parameter_changes"] == "1", st.values
+    # heli analyze reads the change from the bag: the node's own status on /diagnostics
+    a = heli("analyze", str(bag))
+    assert a.returncode == 0, a.stderr
+    assert f"runtime parameter change ({bag}): t={t:.3f} s: {change}" in a.stdout, a.stdout
+
+
 def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):
     """Run `heli sim` (paper.yaml, LQR, sampled) and assert the graph's bag has the same
     samples and angles to the last bit; returns both runs (metrics.Run)."""

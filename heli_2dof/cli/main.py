@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "US (0 = they poll); -1 = the system's setting (default: the config's "
                         "cpu_dma_latency_us)")
     p.add_argument("--rt-strict", action="store_true", help="fail instead of warning when a real-time setting is refused")
+    p.add_argument("--frozen-params", action="store_true",
+                   help="every node refuses runtime parameter changes while it runs (the reply says why), and a "
+                        "refused change fails the run; without it, changes are accepted and the summary names each")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
     p.add_argument("bags", nargs="+", metavar="BAG")
@@ -144,7 +147,7 @@ def cmd_run(args) -> int:
 
     from heli_2dof.analysis.metrics import format_table
     from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
-    from heli_2dof.ros.launcher import run_graph
+    from heli_2dof.ros.launcher import run_graph, verdict
 
     def _terminate(signum, frame):
         raise KeyboardInterrupt
@@ -175,13 +178,18 @@ def cmd_run(args) -> int:
         realtime["rt_strict"] = True
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
-                                   keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime)
+                                   keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime,
+                                   frozen_params=args.frozen_params)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
-    if status.get("status") != "completed":
-        print(f"heli run: run did not complete: {status.get('message', '')}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
+    from heli_2dof.ros import topics as tp
+
+    for change in status.get("parameter_changes") or []:
+        print(f"runtime parameter change: {tp.describe_parameter_change(change)}")
+    ok, line = verdict(status)
+    if line != "completed":
+        print(f"heli run: {line}", file=sys.stdout if ok else sys.stderr)
+    return EXIT_OK if ok else EXIT_FAILED
 
 
 def cmd_analyze(args) -> int:

@@ -99,11 +99,12 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None, run_id: str = "") -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
-    critical-path nodes (plant_sim, reference, fault_injector, the controller)."""
+    critical-path nodes (plant_sim, reference, fault_injector, the controller);
+    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
@@ -132,6 +133,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     }
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
+    if frozen_params:
+        for section in out.values():
+            section["frozen_params"] = True
     priority = int((realtime or {}).get("rt_priority", 0))
     if priority:
         # Below the loop, above every normal process: the recorder keeps up on a loaded
@@ -273,6 +277,15 @@ class Supervisor:
         self.statuses: dict[str, tuple[float, dict[str, str]]] = {}
         self._progress: tuple | None = None
         self._progress_wall = time.monotonic()
+        #: Runtime parameter changes (and frozen refusals) the nodes reported, in arrival order
+        #: (the values of their tp.PARAMETER_CHANGE statuses), once each.
+        self.parameter_changes: list[dict[str, str]] = []
+        self._change_keys: set[tuple[str, str]] = set()
+        #: The controller's description of its first non-finite output (its status's
+        #: ``first_non_finite``), once it has reported one.
+        self.controller_failure: str | None = None
+        #: The plant's first report of a command beyond its ``command_limit_v`` (never applied).
+        self.limit_failure: str | None = None
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
@@ -287,9 +300,21 @@ class Supervisor:
                     self.first_foreign = self.first_foreign or values | {"message": st.message}
                     continue
                 self.run_status = values | {"message": st.message}
+            elif st.name == tp.PARAMETER_CHANGE:
+                key = (values.get("node", ""), values.get("seq", ""))
+                if key not in self._change_keys:
+                    self._change_keys.add(key)
+                    self.parameter_changes.append(values)
             elif st.name.startswith("heli/"):
                 self.statuses[st.name[5:]] = (now, values)
+                if (st.name[5:] == self.ctrl_node and self.controller_failure is None
+                        and values.get("non_finite", "0") not in ("0", "")):
+                    self.controller_failure = values.get("first_non_finite") or (
+                        f"{self.ctrl_node}: non_finite={values['non_finite']}")
                 if st.name == "heli/plant_sim":
+                    if self.limit_failure is None and values.get("commands_over_limit", "0") not in ("0", ""):
+                        self.limit_failure = (f"plant_sim refused {values['commands_over_limit']} command(s) beyond "
+                                              f"its limit, never applied (the newest: {values.get('over_limit_last', 'n/a')})")
                     key = (values.get("steps"), values.get("arm_pings"))
                     if key != self._progress:
                         self._progress, self._progress_wall = key, now
@@ -463,12 +488,17 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S):
+              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
+              frozen_params: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
     There is no budget on the total wall time (a slower or busier machine only takes
     longer): the run fails when the plant shows no progress for ``no_progress_s``, with the
-    name of the node that stopped answering."""
+    name of the node that stopped answering, and at the controller's first non-finite output.
+
+    The run status has ``parameter_changes``: the runtime parameter changes the nodes
+    reported (each a dict of :func:`heli_2dof.ros.topics.describe_parameter_change`), refused
+    ones included (``frozen_params``: every node refuses them); :func:`verdict` words it."""
     from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
@@ -490,13 +520,15 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
-                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s)
+                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
+                       frozen_params=frozen_params)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
-            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float):
+            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
+            frozen_params: bool = False):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -504,7 +536,8 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     run_id = secrets.token_hex(8)  # this run's heli/run status carries it (docs/security.md)
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id),
+                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
+                                                      frozen_params=frozen_params),
                                           sort_keys=False))
     graph, sup = Graph(), None
     interrupted = False
@@ -526,6 +559,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         next_check = 0.0
         while sup.run_status is None:
             _check_children(graph)
+            _check_commands(sup)
             if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
                 _check_trusted(sup)
                 next_check = time.monotonic() + TRUST_CHECK_S
@@ -535,7 +569,10 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.05)
             progress(sup.sim_time)
         _check_trusted(sup)
-        time.sleep(0.5)  # the recorder drains its queues
+        end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
+        while time.monotonic() < end:
+            sup.spin_once(0.05)
+        _check_commands(sup)
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -559,8 +596,45 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
-    check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
-    return sup.run_status, metrics(load_run(bag)), codes
+    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    try:
+        check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
+    except HeliRunError as exc:
+        changed = changes_text(status)
+        raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
+    return status, metrics(load_run(bag)), codes
+
+
+def changes_text(status: dict) -> str:
+    """The runtime parameter changes of a run's status, on one line ('' if there were none)."""
+    changes = status.get("parameter_changes") or []
+    if not changes:
+        return ""
+    accepted = [c for c in changes if c.get("accepted", "true") == "true"]
+    what = "; ".join(tp.describe_parameter_change(c) for c in changes)
+    if accepted:
+        return f"{len(accepted)} runtime parameter change(s): {what}"
+    return f"{len(changes)} runtime parameter change(s) refused: {what}"
+
+
+def verdict(status: dict) -> tuple[bool, str]:
+    """``(ok, line)``: whether ``heli run`` exits 0, and the run's final status in words.
+
+    A completed run whose parameters were changed while it ran is ``completed with runtime
+    parameter changes``, naming each (its result is not that of its config); under
+    ``--frozen-params`` a refused change fails the run (the parameters stayed as configured,
+    and the attempt is reported).  A run that did not complete names the changes that
+    preceded its end."""
+    changed = changes_text(status)
+    refused = [c for c in status.get("parameter_changes") or [] if c.get("accepted", "true") != "true"]
+    if status.get("status") != "completed":
+        return False, f"run did not complete: {status.get('message', '')}" + (f"; after {changed}" if changed else "")
+    if refused:
+        return False, (f"run failed: parameters were frozen (--frozen-params) and {changed}; the run's parameters "
+                       "stayed as configured")
+    if changed:
+        return True, f"completed with {changed}; its result is not that of its config"
+    return True, "completed"
 
 
 #: Topics with one message per step of the plant: in lockstep all of the loop's, in real time
@@ -616,6 +690,21 @@ def _check_trusted(sup: Supervisor) -> None:
         raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
                            f"(run_id {sup.first_foreign.get('run_id', 'missing')!r}, status "
                            f"{sup.first_foreign.get('status')!r}); the run's result is not reported")
+
+
+def _check_commands(sup: Supervisor) -> None:
+    """The run fails at the controller's first non-finite output and at the first command
+    beyond the plant's limit (docs/nodes.md, "Safety"), naming the change of parameters
+    that preceded it, if any.  A publisher outside the graph is named first: its commands
+    are not the controller's."""
+    if sup.controller_failure is None and sup.limit_failure is None:
+        return
+    _check_trusted(sup)
+    changed = changes_text({"parameter_changes": sup.parameter_changes})
+    after = f"; after {changed}" if changed else ""
+    if sup.controller_failure is not None:
+        raise HeliRunError(f"the controller gave no finite command: {sup.controller_failure}{after}")
+    raise HeliRunError(f"a command exceeds the plant's limit: {sup.limit_failure}{after}")
 
 
 def _check_children(graph: Graph) -> None:

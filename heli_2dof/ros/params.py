@@ -100,11 +100,15 @@ def _positive_rate(default: float, what: str) -> Param:
 _STATE_TIMEOUT = Param("state_timeout_s", FLOAT, 0.5, "0 V when the newest reference (wall time since receipt, or "
                        "its stamp behind the state's) or the newest state is older than this", unit="s",
                        positive=True)
+#: Every node of heli run's graph: refuse runtime changes (docs/nodes.md, "Runtime parameter changes").
+FROZEN = Param("frozen_params", BOOL, False, "refuse every runtime parameter change while the node runs; each "
+               "refusal is answered with the reason and reported on /diagnostics (heli run --frozen-params)")
 _CONTROLLER_NODE = (
     _positive_rate(1000.0, "control rate: sample k has the stamp k * round(1e9 / rate) ns; also the period of "
                    "the discrete-time design"),
     _STATE_TIMEOUT,
     *REALTIME_PARAMS,
+    FROZEN,
 )
 #: Arming of the real-time loop (docs/nodes.md, "Arming"): sample 0 is published again every
 #: period, the plant at rest, until ``arm_samples`` consecutive commands for it have arrived
@@ -175,6 +179,7 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
                   positive=True, high=1e12),
             *ARMING_PARAMS,
             *REALTIME_PARAMS,
+            FROZEN,
         ),
         description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
     ),
@@ -183,10 +188,11 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               "stamp plus the shortest step seen between two clocks), so that the controller holds it before the "
               "plant's state arrives; false = only the reference at the clock's own stamp"),
         *REALTIME_PARAMS,
+        FROZEN,
     ),
                description="the reference generator (`reference` node). Keys of other types than `type` are "
                            "an error; each type has its own defaults"),
-    NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults", node=REALTIME_PARAMS,
+    NodeSchema("fault_injector", FAULT_SCHEMA, groups="faults", node=(*REALTIME_PARAMS, FROZEN),
                description="the actuator faults (`fault_injector` node): one nested group "
                            "`faults.<name>.<key>` per fault (<name>: letters, digits, _); no group = no fault"),
     NodeSchema("adaptive_controller", ADAPTIVE_SCHEMA,
@@ -213,6 +219,7 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("stop_grace_s", FLOAT, 3.0, "after SIGINT/SIGTERM, keep recording up to this long until the run's "
               "final heli/run status is in the bag", unit="s (wall)", nonnegative=True, high=60.0),
         *REALTIME_PARAMS,
+        FROZEN,
     ), description="the bag recorder (`recorder` node only; `heli sim` writes its bag itself)"),
     NodeSchema("replay", None, node=(
         Param("bag", STR, "", "bag to replay: a rosbag2 bag directory or its .mcap file", required=True,

@@ -179,6 +179,8 @@ class SchemaNode(Node):
                 values[p.name] = [] if param.value is None else plain(param.value)
                 continue
             values[p.name] = plain(self.declare_parameter(p.name, default, descriptor(p)).value)
+        self._frozen = bool(values.get(FROZEN_PARAMS, False))
+        self.diagnostics_publisher()  # at start-up: a writer created later could lose its first status
         for k, p in typed.items():
             if k in by_name:
                 continue
@@ -190,6 +192,15 @@ class SchemaNode(Node):
         return values
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
+        if getattr(self, "_frozen", False):
+            names = ", ".join(prm.name for prm in parameter_list)
+            reason = (f"{self.get_name()}: parameters are frozen for this run ({FROZEN_PARAMS}: heli run "
+                      f"--frozen-params); {names} not changed")
+            for prm in parameter_list:
+                self._parameter_event(prm.name, self._current(prm.name), plain(prm.value), accepted=False,
+                                      reason=reason)
+            self.get_logger().warning(f"refused parameter change: {reason}", throttle_duration_sec=2.0)
+            return SetParametersResult(successful=False, reason=reason)
         checked = []
         for prm in parameter_list:
             entry = getattr(self, "_schema", {}).get(prm.name)
@@ -210,10 +221,69 @@ class SchemaNode(Node):
                     reason = str(exc)
             self.get_logger().warning(f"refused parameter change: {reason}")
             return SetParametersResult(successful=False, reason=reason)
-        return super().set_parameters_atomically(checked)
+        before = {prm.name: self._current(prm.name) for prm in checked}
+        result = super().set_parameters_atomically(checked)
+        if result.successful:
+            for prm in checked:
+                new = self._current(prm.name)
+                if new != before[prm.name]:
+                    self._parameter_event(prm.name, before[prm.name], new, accepted=True)
+        return result
 
     def set_parameters(self, parameter_list: list[Parameter]) -> list[SetParametersResult]:
         return [self.set_parameters_atomically([p]) for p in parameter_list]
+
+    # -- runtime changes are part of the result (docs/nodes.md, "Runtime parameter changes") --
+    def _current(self, name: str) -> Any:
+        return plain(self.get_parameter(name).value) if self.has_parameter(name) else None
+
+    def sim_time_s(self) -> float | None:
+        """The node's sim time, for the record of a runtime change: its clock when that is
+        sim time (the newest sample's stamp, :class:`StampClock`), else None."""
+        clock = self.get_clock()
+        if clock.clock_type != ClockType.ROS_TIME or not clock.ros_time_is_active:
+            return None
+        return clock.now().nanoseconds * 1e-9
+
+    def diagnostics_publisher(self):
+        """The node's one ``/diagnostics`` writer (its status and its parameter changes)."""
+        pub = getattr(self, "_diagnostics_pub", None)
+        if pub is None:
+            pub = self._diagnostics_pub = self.create_publisher(m.DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        return pub
+
+    def parameter_counters(self) -> dict[str, str]:
+        """The status values that count the runtime changes (accepted, and refused frozen)."""
+        events = getattr(self, "_parameter_events", [])
+        accepted = sum(1 for e in events if e["accepted"] == "true")
+        return {"parameter_changes": str(accepted), "parameter_changes_frozen": str(len(events) - accepted)}
+
+    def _parameter_event(self, name: str, old: Any, new: Any, *, accepted: bool, reason: str = "") -> None:
+        """Record a runtime change (or, frozen, its refusal) and publish it at once as a
+        :data:`heli_2dof.ros.topics.PARAMETER_CHANGE` status: heli run reports it in the
+        run's result, and the bag keeps it for ``heli analyze``."""
+        events = self.__dict__.setdefault("_parameter_events", [])
+        t = self.sim_time_s()
+        event = {"node": self.get_name(), "parameter": name, "old": repr(old), "new": repr(new),
+                 "t_s": "n/a" if t is None else f"{t:.6f}", "accepted": "true" if accepted else "false",
+                 "seq": str(len(events) + 1), "reason": reason}
+        events.append(event)
+        if len(events) > PARAMETER_EVENTS_KEPT:
+            del events[0]
+        text = tp.describe_parameter_change(event)
+        if not self.context.ok():
+            return
+        st = m.diagnostic_status(tp.PARAMETER_CHANGE, m.WARN if accepted else m.ERROR, text, event)
+        self.diagnostics_publisher().publish(m.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+        if accepted:
+            self.get_logger().warning(f"runtime parameter change: {text}", throttle_duration_sec=2.0)
+
+
+#: The parameter that makes a node refuse every runtime change (``heli run --frozen-params``).
+FROZEN_PARAMS = "frozen_params"
+#: Runtime parameter events a node keeps for its counters (each is published when it happens).
+PARAMETER_EVENTS_KEPT = 1000
+
 
 
 class InputGuard:
@@ -443,12 +513,15 @@ class StatusReporter:
     def __init__(self, node: Node, inputs: GuardedInputs, values: Callable[[], Mapping[str, object]],
                  warn_keys: tuple[str, ...] = ()):
         self.node, self.inputs, self.values, self.warn_keys = node, inputs, values, warn_keys
-        self.pub = node.create_publisher(m.DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        self.pub = (node.diagnostics_publisher() if isinstance(node, SchemaNode)
+                    else node.create_publisher(m.DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS))
         self.timer = wall_timer(node, STATUS_PERIOD_S, self.publish)
 
     def message(self):
         values: dict[str, object] = dict(self.inputs.counters())
         values.update(self.values())
+        if isinstance(self.node, SchemaNode):
+            values.update(self.node.parameter_counters())
         bad = [k for k in ("rejected_total", *self.warn_keys) if str(values.get(k, 0)) not in ("0", "")]
         level = m.WARN if bad else m.OK
         text = "ok" if not bad else ", ".join(f"{k}={values[k]}" for k in bad)

@@ -28,7 +28,9 @@ more than ``state_timeout_s`` behind the state's; a 10 Hz wall timer also answer
 that has waited that long for its reference.  When states stop arriving for
 ``state_timeout_s`` the same timer publishes 0 V once, stamped with the last state's stamp,
 unless that state was already answered (``states_stopped``).  A non-finite ``u`` or ``c_{k+1}`` gives 0 V, keeps ``c`` and counts
-``non_finite``.
+``non_finite``; the first one is described in the status at once (``first_non_finite``: the
+values that are NaN or infinite, and the inputs of the step), and ``heli run`` fails the run
+on it.
 
 Runtime tuning.  The adaptive gains ``k1, k2, lambda, sigma, gamma, gamma1, sigma1`` and the
 LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are the tunable parameters of the
@@ -197,6 +199,7 @@ class ControllerNode(SchemaNode):
         self._last_state: tuple[int, float] | None = None  # (stamp, wall time received)
         self._stop_sent = False
         self._last_zero_ns: int | None = None
+        self._first_non_finite: str | None = None  # what the first non-finite step gave, and from what
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
                            duplicate_states=0, states_stopped=0, repeated_answers=0, parameter_changes_refused=0)
         # The command, built once as CDR bytes and refilled each sample (no per-sample
@@ -364,8 +367,13 @@ class ControllerNode(SchemaNode):
         if not ok:
             self.counts["non_finite"] += 1
             self._publish_zero(ns)
-            self.get_logger().error(f"non-finite command or controller state at t={t:.6f} s; commanding 0 V, "
-                                    "keeping the controller state", throttle_duration_sec=2.0)
+            if self._first_non_finite is None:
+                # The run's verdict: the status goes out now, naming the cause; heli run fails
+                # the run on it (docs/nodes.md, "Safety").
+                self._first_non_finite = self._non_finite_cause(t, y, ref)
+                self.status.publish()
+            self.get_logger().error(f"{self._first_non_finite}; commanding 0 V, keeping the controller state",
+                                    throttle_duration_sec=2.0)
             return
         self._publish_command(ns, float(u[0]), float(u[1]))
         # The controller state is off the loop's critical path: in a container it is built
@@ -373,6 +381,19 @@ class ControllerNode(SchemaNode):
         DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c)  # c before the update
         self.c = c_next.copy()  # the step's own buffer (BoundStep), copied once the command is out
         self.counts["steps"] += 1
+
+    def _non_finite_cause(self, t: float, y: np.ndarray, ref: RefSample) -> str:
+        """What the step at ``t`` made non-finite, from the same step taken again unguarded
+        (once, off the hot path): the command and the controller states that are NaN or
+        infinite, and the finite inputs they came from."""
+        with np.errstate(all="ignore"):
+            u, c_next = self.ctrl.step(t, y, ref, self.c.copy(), self.h)
+        names = [f"u_{axis}" for axis in ("pitch", "yaw")] + list(self.ctrl.state_names)
+        values = list(np.asarray(u, dtype=float)) + list(np.asarray(c_next, dtype=float))
+        bad = [f"{n}={float(v)!r}" for n, v in zip(names, values) if not np.isfinite(v)]
+        return (f"{self.get_name()}: non-finite output at t={t:.6f} s ({', '.join(bad) or 'u or c'}) from finite "
+                f"inputs (state {short_repr(np.asarray(y).tolist())}, controller state "
+                f"{short_repr(np.asarray(self.c).tolist())})")
 
     def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
         # c before the update, as heli_2dof.sim.record; the values of ctrl.diagnostics
@@ -385,6 +406,8 @@ class ControllerNode(SchemaNode):
 
     def _counters(self) -> dict[str, object]:
         out = dict(self.counts, pending_gain_changes=len(self._pending))
+        if self._first_non_finite is not None:
+            out["first_non_finite"] = self._first_non_finite
         if self._step_ns:  # the controller step's own cost (BoundStep), last STEP_TIMES steps
             out["step_us_median"] = f"{statistics.median(self._step_ns) / 1e3:.2f}"
             out["step_us_max"] = f"{max(self._step_ns) / 1e3:.2f}"

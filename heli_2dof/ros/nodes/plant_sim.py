@@ -25,7 +25,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -39,7 +38,6 @@ from heli_2dof.ros.rt import DEFERRED, REALTIME_KEYS, LatencyHistogram, settings
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
-    QOS_STATUS,
     InputGuard,
     InputRejected,
     SchemaNode,
@@ -126,6 +124,7 @@ class PlantSim(SchemaNode):
         self.stale_commands = 0
         self.non_finite = 0
         self.commands_over_limit = 0
+        self.over_limit_last = "n/a"  # the newest refused command, its stamp and the limit
         self.latencies = LatencyHistogram()  # O(1) per sample; percentiles in the 1 s status
         # Real time: how late each step ran after its due time on the timer's grid, the
         # periods the timer skipped (rcl moves a late timer on by whole periods) that were
@@ -150,7 +149,7 @@ class PlantSim(SchemaNode):
         self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
         self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
         serve_matched(self, self._clock_pub, self._state_pub)
-        self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        self._diag_pub = self.diagnostics_publisher()
         self._read_command = voltage_wire(tp.VOLTAGE_APPLIED)  # CDR bytes: a raw subscription
         self._cmd_sub = routable(self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP,
                                                           raw=True))
@@ -354,8 +353,11 @@ class PlantSim(SchemaNode):
         lim = self.command_limit_v
         if not (abs(u[0]) <= lim and abs(u[1]) <= lim):  # never applied: bounded at the plant
             self.commands_over_limit += 1
-            self.guard.reject(self.input_topic, f"command [{u[0]:.3g}, {u[1]:.3g}] V beyond "
-                                                f"command_limit_v = {self.command_limit_v:g} V")
+            self.over_limit_last = (f"[{u[0]:.6g}, {u[1]:.6g}] V for t={ns * 1e-9:.6f} s beyond command_limit_v = "
+                                    f"{self.command_limit_v:g} V")
+            self.guard.reject(self.input_topic, f"command {self.over_limit_last}")
+            if self.commands_over_limit == 1:
+                self._publish_diagnostics()  # at once: heli run fails the run on it
             return
         rx = time.monotonic()
         if not self.started or self.finished:
@@ -483,6 +485,7 @@ class PlantSim(SchemaNode):
             "stale_commands": str(self.stale_commands),
             "non_finite": str(self.non_finite),
             "commands_over_limit": str(self.commands_over_limit),
+            "over_limit_last": self.over_limit_last,
             "latency_median_ms": self.latencies.percentile_ms(50),
             "latency_p99_ms": self.latencies.percentile_ms(99),
             "latency_max_ms": self.latencies.max_ms(),
@@ -505,7 +508,12 @@ class PlantSim(SchemaNode):
             "applied_yaw_v": repr(float(self._held[1])),
             "command_age_s": f"{time.monotonic() - self._newest[2]:.6f}" if self._newest is not None else "n/a",
         })
+        values.update(self.parameter_counters())
         return values
+
+    def sim_time_s(self) -> float:
+        """The time of the sample published last (the plant's clock is the wall's)."""
+        return self.k * self.h
 
     def run_status(self):
         """The ``heli/run`` status (:func:`heli_2dof.ros.messages.run_status`, as ``heli sim`` writes it)."""
