@@ -1122,9 +1122,14 @@ def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_p
     st = probe.latest("heli/adaptive_controller")
     assert st.values["gain_updates"] == "1" and st.values["parameter_changes"] == "1", st.values
     # heli analyze reads the change from the bag: the node's own status on /diagnostics
-    a = heli("analyze", str(bag))
+    a = heli("analyze", str(bag), "--report", str(tmp_path / "report"), timeout=300)
     assert a.returncode == 0, a.stderr
     assert f"runtime parameter change ({bag}): t={t:.3f} s: {change}" in a.stdout, a.stdout
+    import html
+
+    md, page = ((tmp_path / "report" / name).read_text() for name in ("report.md", "report.html"))
+    assert "## Runtime parameter changes" in md and "adaptive_controller.k1 \\[25.0, 25.0\\] -\\> \\[5.0, 5.0\\]" in md, md
+    assert f"<li>{html.escape(f'#1 bag: t={t:.3f} s: {change}')}</li>" in page, page[-3000:]
 
 
 def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +63,9 @@ class BagSignals:
     #: /heli/fault_state: (stamp, any fault active, names of the active faults) per message
     fault_events: list[tuple[int, bool, list[str]]]
     run_status: Any = None  # the last heli/run DiagnosticStatus on /diagnostics, or None
+    #: The runtime parameter changes the nodes reported on /diagnostics (heli/parameter_change
+    #: values, once each, in the bag's order), refused ones included.
+    parameter_changes: list[dict[str, str]] = field(default_factory=list)
 
     def run_status_values(self) -> dict[str, str]:
         """The key/value pairs of the last ``heli/run`` status ({} without one)."""
@@ -127,6 +130,17 @@ def last_run_status(msg: Any, previous: Any = None) -> Any:
         if st.name == T.RUN_STATUS:
             previous = st
     return previous
+
+
+def parameter_changes(msg: Any, seen: list[dict[str, str]]) -> None:
+    """Append to ``seen`` the :data:`heli_2dof.ros.topics.PARAMETER_CHANGE` statuses of a
+    /diagnostics message not in it yet (a node's change is identified by node and ``seq``)."""
+    for st in msg.status:
+        if st.name == T.PARAMETER_CHANGE:
+            values = {kv.key: kv.value for kv in st.values}
+            key = (values.get("node"), values.get("seq"))
+            if not any((c.get("node"), c.get("seq")) == key for c in seen):
+                seen.append(values)
 
 
 def last_statuses(path: str | os.PathLike[str], names: Collection[str]) -> dict[str, tuple[dict[str, str], str]]:
@@ -238,6 +252,7 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
     cs: dict[str, tuple[list[int], list[float]]] = {}
     fault_events: list[tuple[int, bool, list[str]]] = []
     run_status: Any = None
+    changes: list[dict[str, str]] = []
     with BagReader(path) as bag:
         bag_topics = dict(bag.topics)
         if check is not None:
@@ -270,8 +285,9 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                 fault_events.append(fault_event(msg))
             elif topic == T.DIAGNOSTICS:
                 run_status = last_run_status(msg, run_status)  # the last one is authoritative
+                parameter_changes(msg, changes)
     for tp, (names, _) in _FIELDS.items():
         if tp not in streams:
             streams[tp] = Stream.build(2 * len(names), *built[tp])
     return BagSignals(path, bag_topics, streams[T.JOINT_STATES], streams[T.REFERENCE], streams[T.VOLTAGE_CMD],
-                      streams[T.VOLTAGE_APPLIED], cs, fault_events, run_status)
+                      streams[T.VOLTAGE_APPLIED], cs, fault_events, run_status, changes)

@@ -74,6 +74,9 @@ class Run:
     mode: str | None = None
     omega: str | None = None  # as recorded, e.g. "[1.0, -1.0]"
     message: str = ""
+    #: Runtime parameter changes during the run (heli/parameter_change values; refused ones
+    #: have ``accepted`` false), with ``t_run_s``: their time on this run's axis ``t``.
+    parameter_changes: tuple[dict[str, str], ...] = ()
 
     @property
     def n(self) -> int:
@@ -232,7 +235,17 @@ def run_from_signals(bag) -> Run:
         mode=values.get("mode"),
         omega=values.get("omega"),
         message=str(run_status.message) if run_status is not None else "",
+        parameter_changes=tuple(dict(c, t_run_s=_on_axis(c.get("t_s", "n/a"), t0))
+                                for c in bag.parameter_changes),
     )
+
+
+def _on_axis(t_s: str, t0_ns: int) -> str:
+    """A change's sim time (``t_s``) on the run's axis (seconds after the first state)."""
+    try:
+        return f"{float(t_s) - t0_ns * 1e-9:.6f}"
+    except ValueError:
+        return "n/a"
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -308,6 +321,7 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
         "omega": run.omega,
         "status": run.status,
         "message": run.message,
+        "parameter_changes": [dict(c) for c in run.parameter_changes],
         "stopped_at_s": stop_time_s(run),
         "duration_s": end,
         "samples": run.n,

@@ -17,7 +17,9 @@
   - :func:`plot_adaptive_compare` -- theta_hat, eta_hat (pitch, yaw), kappa and N(kappa)
     (Fig. 4 and eq. 17) of the runs that have them.
 
-The fault onset is marked by a vertical line and the fault window shaded.  A run that stopped
+The fault onset is marked by a vertical line and the fault window shaded; each runtime
+parameter change of a run (:attr:`Run.parameter_changes`) by a dotted line, labelled in
+:func:`plot_run`'s voltage panel with the parameter and its new value.  A run that stopped
 early (any status but ``completed``) is drawn up to its last sample, which carries an X, and
 its legend entry says why and when it stopped.  Where a linear panel's y-range is fitted to
 part of the data, the panel says so and names what it clips.  Each run keeps its colour in
@@ -55,6 +57,7 @@ ADAPTIVE_KEYS = ("theta_hat", "eta_hat_pitch", "eta_hat_yaw")
 _STARTUP_LINEAR_S = 0.01
 _STARTUP_LINEAR_V = 10.0
 _FAULT_COLOR = "tab:red"
+_CHANGE_COLOR = "tab:purple"  # runtime parameter changes
 _LABEL_DEG = "deg"
 _STOP_MARKER = {"marker": "X", "ms": 8, "mec": "k", "mew": 0.6, "ls": "none", "zorder": 5}
 _NOTE = {"fontsize": "x-small", "color": "0.3", "va": "bottom", "ha": "left",
@@ -124,6 +127,19 @@ def _mark_fault(ax, window: tuple[float, float] | None, label: bool = True) -> N
                label=f"fault onset t={onset:.2f} s" if label else None)
 
 
+def _mark_changes(ax, run: Run, label: bool = True) -> None:
+    """A dotted vertical line at each runtime parameter change of ``run`` (accepted ones),
+    labelled with the node's parameter and its new value."""
+    for j, c in enumerate(c for c in run.parameter_changes if c.get("accepted", "true") == "true"):
+        try:
+            t = float(c.get("t_run_s", "n/a"))
+        except ValueError:
+            continue
+        ax.axvline(t, color=_CHANGE_COLOR, ls=":", lw=1.2,
+                   label=_tex_safe(f"t={t:.2f} s: {c.get('node')}.{c.get('parameter')} = {c.get('new')}")
+                   if label else None)
+
+
 def _line(ax, t: np.ndarray, y: np.ndarray, **kw) -> None:
     td, yd = decimate(t, y)
     ax.plot(td, yd, lw=1.0, **kw)
@@ -181,6 +197,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
         _line(ax, t, y_deg[:, i], color="tab:blue", label=f"${sym[i]}$")
         _line(ax, t, yd_deg[:, i], color="k", ls="--", label=f"${sym[i]}_d$")
         _mark_fault(ax, window, label=False)  # labelled once, in panel (e)
+        _mark_changes(ax, run, label=False)
         ax.set(title=f"({'ab'[i]}) {name[i]} ${sym[i]}$ vs ${sym[i]}_d$", xlabel="t [s]",
                ylabel=f"${sym[i]}$ [{_LABEL_DEG}]")
         ax.legend(loc="best", fontsize="small", framealpha=0.8)
@@ -188,6 +205,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
         _line(ax, t, e_deg[:, i], color="tab:blue", label=f"$e_{sym[i]}$")
         ax.axhline(0.0, color="0.6", lw=0.5)
         _mark_fault(ax, window, label=False)
+        _mark_changes(ax, run, label=False)
         ax.set(title=f"({'cd'[i]}) {name[i]} tracking error ${sym[i]} - {sym[i]}_d$",
                xlabel="t [s]", ylabel=f"$e_{sym[i]}$ [{_LABEL_DEG}]")
     ax = fig.add_subplot(gs[2, :])
@@ -196,6 +214,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
         if _applied_differs(run.u[:, i], run.u_f[:, i]):
             _line(ax, t, run.u_f[:, i], color=color, ls=":", label=f"${ch}$ applied (after faults)")
     _mark_fault(ax, window)
+    _mark_changes(ax, run)
     ax.set(title="(e) input voltages", xlabel="t [s]", ylabel="voltage [V]")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     fig.suptitle(_title(run))
@@ -210,6 +229,7 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
             _line(ax_th, t, cs["theta_hat"], color="tab:green", label=theta_label)
             ax_th.legend(loc="best", fontsize="small")
         _mark_fault(ax_th, window)
+        _mark_changes(ax_th, run, label=False)
         ax_th.set(title=rf"(a) NN adaptive parameter {theta_label}", ylabel=f"{theta_label} [-]")
         for key, color, lab in (("eta_hat_pitch", "tab:blue", r"$\hat\eta_1$ (pitch)"),
                                 ("eta_hat_yaw", "tab:orange", r"$\hat\eta_2$ (yaw)")):

@@ -187,6 +187,18 @@ def md_escape(text: str) -> str:
     return _MD_SPECIAL.sub(r"\\\1", text)
 
 
+def change_lines(runs: Sequence[Run]) -> list[str]:
+    """``#i run: <change>`` for every runtime parameter change of the runs (empty: none)."""
+    from heli_2dof.ros.topics import describe_parameter_change
+
+    return [f"#{i} {run.name}: {describe_parameter_change(c)}" for i, run in enumerate(runs, 1)
+            for c in run.parameter_changes]
+
+
+_CHANGES_NOTE = ("These runs' parameters were changed while they ran: their results are not those of their "
+                 "configs. Each change is marked by a dotted line in the run's figures.")
+
+
 def markdown_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
                     figures: Sequence[ReportFigure], skipped: Sequence[Run], base: Path) -> str:
     """The Markdown report; figure links are relative to ``base`` (the report's directory)."""
@@ -203,6 +215,10 @@ def markdown_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
         format_table(escaped, markdown=True),
         _windows_note(table) + "\n",
     ]
+    changes = change_lines(runs)
+    if changes:
+        parts += ["## Runtime parameter changes\n", _CHANGES_NOTE + "\n",
+                  "\n".join(f"- {md_escape(c)}" for c in changes) + "\n"]
     for fig in figures:
         rel = fig.path.relative_to(base).as_posix()
         parts += [f"## {fig.title}\n", f"![{fig.title}]({rel})\n", fig.caption + "\n"]
@@ -287,6 +303,10 @@ def html_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
         _html_table(METRIC_COLUMNS, metric_rows(table), NUMERIC_COLUMNS),
         f"<p class=\"note\">{esc(_windows_note(table))}</p>",
     ]
+    changes = change_lines(runs)
+    if changes:
+        parts += ["<h2 id=\"changes\">Runtime parameter changes</h2>", f"<p class=\"note\">{esc(_CHANGES_NOTE)}</p>",
+                  "<ul>", *(f"<li>{esc(c)}</li>" for c in changes), "</ul>"]
     for fig in figures:
         parts += [
             f"<h2 id=\"{esc(fig.key)}\">{esc(fig.title)}</h2>",

@@ -213,6 +213,11 @@ def cmd_analyze(args) -> int:
                 text = "none" if not bad else "; ".join(
                     f"{t}: {c.get('gaps', 'n/a')} missing, {c.get('lost', 'n/a')} lost" for t, c in bad.items())
                 print(f"recorder losses ({bag}): {text}")
+        from heli_2dof.ros.topics import describe_parameter_change
+
+        for run, bag in zip(runs, args.bags):
+            for change in run.parameter_changes:
+                print(f"runtime parameter change ({bag}): {describe_parameter_change(change)}")
     if args.plots:
         from heli_2dof.analysis.plots import plot_overlay, plot_run
 
