@@ -1054,6 +1054,29 @@ def test_a_command_beyond_the_plants_limit_is_named_at_once(tmp_path):
     print(f"\nfailed after {took:.1f} s wall")
 
 
+def test_a_sigint_to_the_loop_container_is_reported_as_an_interruption(heli_run, probe, tmp_path):
+    """Attack: a SIGINT to the loop's container (not to heli run) was reported as 'the bag
+    holds samples more than once: /clock 10131 for 10130 steps', although every stamp was
+    unique: the sample published last, awaiting its command, is no repeat.  Now the run is
+    reported interrupted, naming the signal and the process that got it."""
+    import signal
+
+    from test.test_nodes import _children, _cmdline
+
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path, duration="60", samples=200)
+    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
+    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(loop[0], signal.SIGINT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "more than once" not in out and "Traceback" not in out, out
+    assert "interrupted" in out and f"process loop (plant_sim, reference, fault_injector, lqr_controller), pid " \
+                                    f"{loop[0]} was stopped by a signal that heli run did not send" in out, out
+    assert "interrupted by SIGINT at t=" in out or "run interrupted: " in out, out
+    print(f"\n{out.splitlines()[-1]}")
+
+
 def _set_parameter(probe, node: str, name: str, value):
     """Set ``node``'s ``name`` from the probe (another participant); the SetParametersResult."""
     from rclpy.parameter import Parameter

@@ -541,6 +541,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
                                           sort_keys=False))
     graph, sup = Graph(), None
     interrupted = False
+    early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
     progress = Progress(f"{controller} {mode}", duration)
     try:
         sup = Supervisor(ctrl_node, run_id)
@@ -569,6 +570,13 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.05)
             progress(sup.sim_time)
         _check_trusted(sup)
+        if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
+            plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+            try:
+                plant.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                pass
+            early = {c.name: c.proc.poll() for c in graph.children}
         end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
         while time.monotonic() < end:
             sup.spin_once(0.05)
@@ -597,6 +605,8 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
     status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if status.get("status") == "interrupted" and not interrupted:
+        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     try:
         check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
     except HeliRunError as exc:
@@ -660,6 +670,9 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
+    # An interrupted lockstep run ends with sample `steps` published and maybe answered, but
+    # not stepped: one message more per topic is that sample, not a repeat.
+    ahead = 1 if run_status.get("status") == "interrupted" else 0
     info = bag_info(bag, verify=False)
     counts = {t["name"]: int(t["count"]) for t in info["topics"]}
     recorded = set(topics) if topics else set(tp.TYPES)
@@ -669,7 +682,8 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
-    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps + PER_STEP_AHEAD.get(t, 0)]
+    extra = [t for t in PER_STEP_TOPICS[mode]
+             if t in recorded and counts.get(t, 0) > steps + ahead + PER_STEP_AHEAD.get(t, 0)]
     if extra:
         what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
         raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")
@@ -707,12 +721,36 @@ def _check_commands(sup: Supervisor) -> None:
     raise HeliRunError(f"a command exceeds the plant's limit: {sup.limit_failure}{after}")
 
 
+def _what(c: Child) -> str:
+    return f"process {c.name}" + (f" ({', '.join(c.nodes)})" if c.nodes else "") + f", pid {c.proc.pid}"
+
+
+#: Exit statuses of a node process that a signal stopped: its nodes close and it exits 0
+#: (run_nodes), or the signal's default action ended it.
+STOPPED_STATUSES = (0, -signal.SIGINT, -signal.SIGTERM, -signal.SIGHUP, -signal.SIGKILL)
+
+
+def _stopped_from_outside(graph: Graph, early: dict[str, int | None]) -> str:
+    """Which process ended the run by exiting (the plant reported the run interrupted), as
+    ``early`` found them: by name, nodes, pid and exit status."""
+    gone = [c for c in graph.children if early.get(c.name) is not None]
+    if not gone:
+        plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+        return f"the {_what(plant)} was stopped by a signal that heli run did not send"
+    return "; ".join(f"the {_what(c)} was stopped by a signal that heli run did not send (exit status "
+                     f"{early[c.name]})" for c in gone)
+
+
 def _check_children(graph: Graph) -> None:
     dead = graph.failed()
     if dead:
         c = dead[0]
+        rc = c.proc.returncode
+        if rc in STOPPED_STATUSES:
+            raise HeliRunError(f"run interrupted: the {_what(c)} was stopped by a signal that heli run did not "
+                               f"send (exit status {rc}): {c.tail(3)}")
         what = c.name if not c.nodes else f"{c.name} ({', '.join(c.nodes)})"
-        raise HeliRunError(f"{what} exited early with status {c.proc.returncode}: {c.tail(3)}")
+        raise HeliRunError(f"{what} exited early with status {rc}: {c.tail(3)}")
 
 
 def controller_of(cfg: Config, ctrl_node: str) -> str:

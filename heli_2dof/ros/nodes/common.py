@@ -545,6 +545,8 @@ class StatusReporter:
 
 
 SPIN_POLL_S = 0.05
+#: The name of the signal that stopped this process's nodes (``SIGINT``), once one has.
+STOPPED_BY: str | None = None
 #: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = events (the default) | single | multi.
 EXECUTOR_ENV = "HELI_EXECUTOR"
 EXECUTORS = ("single", "multi", "events")
@@ -629,6 +631,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     slice_end = Future()
 
     def on_signal(signum, _frame):
+        global STOPPED_BY
+        STOPPED_BY = STOPPED_BY or signal.Signals(signum).name  # what a node's close() reports
         stop.append(signum)  # a repeat while closing is ignored: close() must finish
         if not slice_end.done():
             slice_end.set_result(signum)

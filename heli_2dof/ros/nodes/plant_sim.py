@@ -542,9 +542,12 @@ class PlantSim(SchemaNode):
             if timer is not None:
                 timer.cancel()
         if self.started and not self.finished:
+            from heli_2dof.ros.nodes import common
+
             self.finished = True
             self.status = "interrupted"
-            self.message = f"interrupted at t={self.k * self.h:.3f} s"
+            by = f" by {common.STOPPED_BY}" if common.STOPPED_BY else ""
+            self.message = f"interrupted{by} at t={self.k * self.h:.3f} s"
             self._wall_end = time.monotonic()
             try:
                 self._publish_diagnostics()
