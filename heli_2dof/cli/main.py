@@ -3,7 +3,7 @@
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
     heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
-                  [--duration S] --bag PATH
+                  [--duration S] --bag PATH [--frozen-params]
     heli analyze  BAG... [--json] [--plots DIR] [--report DIR]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
     heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
