@@ -9,6 +9,7 @@ unstable: its run stops at the plant's state bounds and the table says so.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
@@ -38,11 +39,13 @@ def run_paper(out: str | Path, *, config: str | None = None, overrides=None, dur
     for name, controller, omega in RUNS:
         run_cfg = apply_overrides(cfg, [f"plant_sim.omega={omega}"])
         if graph:
-            from heli_2dof.ros.launcher import run_graph
+            from heli_2dof.ros.launcher import run_graph, verdict
 
             status, m, _ = run_graph(run_cfg, controller, mode="lockstep", rate_hz=rate_hz, duration_s=duration_s,
                                      bag=bags / name, overwrite=True)
-            ok, message = status.get("status") == "completed", status.get("message", "")
+            ok, message = verdict(status)
+            if ok and message != "completed":  # its parameters were changed while it ran
+                print(f"heli paper: {name}: {message}", file=sys.stderr)
         else:
             from heli_2dof.sim.runs import simulate_to_bag
 
