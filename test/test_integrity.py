@@ -694,6 +694,42 @@ def test_a_read_only_bag_target_exits_2_before_anything_runs(tmp_path, command):
     assert not target.exists()
 
 
+@pytest.mark.parametrize("frozen", [False, True])
+def test_a_nodes_runtime_changes_are_recorded_and_refused_when_frozen(ros_args, frozen):
+    """In process: an accepted change is counted and published as a heli/parameter_change
+    status with the old and new value; with frozen_params every set is refused with the
+    reason, the value stays, and the refusal is counted and published as well."""
+    from rclpy.parameter import Parameter
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+    ros_args("adaptive_controller", {"frozen_params": frozen})
+    node = ControllerNode(ADAPTIVE)
+    sent = []
+    node.diagnostics_publisher().publish = sent.append  # what the node publishes, kept here
+    try:
+        result = node.set_parameters([Parameter("k1", value=[5.0, 5.0])])[0]
+        assert result.successful != frozen, result.reason
+        assert list(node.get_parameter("k1").value) == ([25.0, 25.0] if frozen else [5.0, 5.0])
+        counters = node.parameter_counters()
+        assert counters == {"parameter_changes": str(int(not frozen)), "parameter_changes_frozen": str(int(frozen))}
+        assert node.status.message().status[0].values  # the periodic status carries them
+        keys = {kv.key: kv.value for kv in node.status.message().status[0].values}
+        assert keys["parameter_changes"] == counters["parameter_changes"], keys
+        changes = [st for msg in sent for st in msg.status if st.name == tp.PARAMETER_CHANGE]
+        assert len(changes) == 1, sent
+        values = {kv.key: kv.value for kv in changes[0].values}
+        assert (values["node"], values["parameter"], values["old"], values["new"]) == (
+            "adaptive_controller", "k1", "[25.0, 25.0]", "[5.0, 5.0]"), values
+        assert values["accepted"] == ("false" if frozen else "true"), values
+        if frozen:
+            assert "parameters are frozen for this run" in result.reason, result.reason
+            assert node.set_parameters([Parameter("use_sim_time", value=False)])[0].successful is False
+    finally:
+        node.destroy_node()
+
+
 _PARAM_STORM = """
 import sys, time, rclpy
 from rclpy.parameter import Parameter

@@ -254,22 +254,20 @@ class SchemaNode(Node):
 
     def parameter_counters(self) -> dict[str, str]:
         """The status values that count the runtime changes (accepted, and refused frozen)."""
-        events = getattr(self, "_parameter_events", [])
-        accepted = sum(1 for e in events if e["accepted"] == "true")
-        return {"parameter_changes": str(accepted), "parameter_changes_frozen": str(len(events) - accepted)}
+        counts = getattr(self, "_parameter_counts", Counter())
+        return {"parameter_changes": str(counts["true"]), "parameter_changes_frozen": str(counts["false"])}
 
     def _parameter_event(self, name: str, old: Any, new: Any, *, accepted: bool, reason: str = "") -> None:
         """Record a runtime change (or, frozen, its refusal) and publish it at once as a
         :data:`heli_2dof.ros.topics.PARAMETER_CHANGE` status: heli run reports it in the
         run's result, and the bag keeps it for ``heli analyze``."""
-        events = self.__dict__.setdefault("_parameter_events", [])
+        counts = self.__dict__.setdefault("_parameter_counts", Counter())
+        flag = "true" if accepted else "false"
+        counts[flag] += 1
         t = self.sim_time_s()
         event = {"node": self.get_name(), "parameter": name, "old": repr(old), "new": repr(new),
-                 "t_s": "n/a" if t is None else f"{t:.6f}", "accepted": "true" if accepted else "false",
-                 "seq": str(len(events) + 1), "reason": reason}
-        events.append(event)
-        if len(events) > PARAMETER_EVENTS_KEPT:
-            del events[0]
+                 "t_s": "n/a" if t is None else f"{t:.6f}", "accepted": flag,
+                 "seq": str(counts["true"] + counts["false"]), "reason": reason}
         text = tp.describe_parameter_change(event)
         if not self.context.ok():
             return
@@ -281,9 +279,6 @@ class SchemaNode(Node):
 
 #: The parameter that makes a node refuse every runtime change (``heli run --frozen-params``).
 FROZEN_PARAMS = "frozen_params"
-#: Runtime parameter events a node keeps for its counters (each is published when it happens).
-PARAMETER_EVENTS_KEPT = 1000
-
 
 
 class InputGuard:
