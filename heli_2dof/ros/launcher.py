@@ -670,9 +670,9 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
-    # An interrupted lockstep run ends with sample `steps` published and maybe answered, but
-    # not stepped: one message more per topic is that sample, not a repeat.
-    ahead = 1 if run_status.get("status") == "interrupted" else 0
+    # A run cut short (interrupted, an arming timeout) ends with sample `steps` published and
+    # maybe answered, but not stepped: one message more per topic is that sample, not a repeat.
+    ahead = 0 if run_status.get("status") in ("completed", "state_bounds") else 1
     info = bag_info(bag, verify=False)
     counts = {t["name"]: int(t["count"]) for t in info["topics"]}
     recorded = set(topics) if topics else set(tp.TYPES)
@@ -708,7 +708,7 @@ def _check_trusted(sup: Supervisor) -> None:
 
 def _check_commands(sup: Supervisor) -> None:
     """The run fails at the controller's first non-finite output and at the first command
-    beyond the plant's limit (docs/nodes.md, "Safety"), naming the change of parameters
+    beyond the plant's limit (docs/nodes.md, "Watchdog"), naming the change of parameters
     that preceded it, if any.  A publisher outside the graph is named first: its commands
     are not the controller's."""
     if sup.controller_failure is None and sup.limit_failure is None:
