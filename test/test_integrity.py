@@ -1157,6 +1157,7 @@ def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_p
     result = _set_parameter(probe, "adaptive_controller", name, value)
     rc = proc.wait(timeout=300)
     out = log.read_text(errors="replace")
+    print(f"\n{out.strip().splitlines()[-1]}")
     change = f"adaptive_controller.{name} [{25.0 if name == 'k1' else 45.0}, {25.0 if name == 'k1' else 45.0}] -> " \
              f"{value!r}"
     if frozen:
