@@ -1113,6 +1113,29 @@ def test_a_sigint_to_the_loop_container_is_reported_as_an_interruption(heli_run,
     print(f"\n{out.splitlines()[-1]}")
 
 
+@pytest.mark.parametrize(("status", "ok"), [("interrupted", True), ("arming_timeout", True), ("completed", False),
+                                            ("state_bounds", False)])
+def test_the_sample_a_run_cut_short_published_last_is_no_repeat(monkeypatch, tmp_path, status, ok):
+    """A run cut short (interrupted, an arming timeout) published sample `steps` and never
+    stepped it: one message more than its steps on a per-step topic is that sample.  A
+    completed run, or one stopped at its bounds, publishes no sample it does not step."""
+    import heli_bag.info
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import check_bag_complete
+    from heli_common.errors import HeliRunError
+
+    counts = {tp.CLOCK: 11, tp.JOINT_STATES: 11}
+    monkeypatch.setattr(heli_bag.info, "bag_info", lambda bag, verify=False: {
+        "topics": [{"name": t, "count": n} for t, n in counts.items()], "custom_data": {}})
+    run = {"status": status, "steps": "10"}
+    if ok:
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+        counts[tp.CLOCK] = 12  # two more: a repeat
+    with pytest.raises(HeliRunError, match="the bag holds samples more than once: /clock"):
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+
+
 def _set_parameter(probe, node: str, name: str, value):
     """Set ``node``'s ``name`` from the probe (another participant); the SetParametersResult."""
     from rclpy.parameter import Parameter
