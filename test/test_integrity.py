@@ -167,7 +167,13 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     (["adaptive_controller.rbf_layout=grid", "adaptive_controller.rbf_grid_inputs=[0,1,2,3,4]"],
      "rbf_centers: expected at most 10000 RBF nodes, got 7 centres ** 5 grid inputs = 16807 nodes"),
     (["adaptive_controller.lambda=4611686018427387904"],
-     "adaptive_controller.lambda: expected a number in (0, 1000.0], got 4611686018427387904"),
+     "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 4611686018427387904"),
+    # lambda^2 underflows: the NN gain 1/(2 lambda^2) is infinite and every command non-finite
+    (["adaptive_controller.lambda=1.0e-300"], "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], "
+                                              "got 1e-300"),
+    # theta_hat0 / (2 lambda^2) overflows: the first command is infinite or NaN
+    (["adaptive_controller.theta_hat0=1.0e+307"], "adaptive_controller.theta_hat0: expected a number in "
+                                                  "[0, 3.59539e+306] with lambda = 0.1"),
 ])
 def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, sets, text):
     """Attack: 10^6 rbf_centers (or a grid that grows as centres ** inputs) and an integer
@@ -175,6 +181,27 @@ def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, se
     r = heli("sim", "--config", REALTIME, *[a for s in sets for a in ("--set", s)], "--mode", "sampled",
              "--duration", "0.1", "--bag", str(tmp_path / "b"))
     _one_line_error(r, text)
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_heli_sim_and_run_refuse_a_lambda_whose_square_underflows(tmp_path, command):
+    """Attack: lambda = 1e-300 passed validation, and heli run reported 'completed' for a
+    controller that gave no finite command at any step.  Both refuse it before anything runs."""
+    mode = ("--mode", "sampled") if command == "sim" else ("--lockstep",)
+    r = heli(command, "--config", REALTIME, "--set", "adaptive_controller.lambda=1.0e-300", *mode, "--duration", "1",
+             "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 1e-300")
+    assert not (tmp_path / "b").exists()
+
+
+def test_heli_sim_names_a_non_finite_state_as_such(tmp_path):
+    """Attack: a command of 1e306 V (theta_hat0 = 1e306, valid with lambda 0.1) made the
+    plant's state NaN, and heli sim reported it as 'state bounds'."""
+    r = heli("sim", "--config", REALTIME, "--set", "adaptive_controller.theta_hat0=1.0e+306", "--mode", "sampled",
+             "--duration", "1", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "heli sim: run did not complete: plant state became non-finite at t=" in r.stderr, r.stderr[-2000:]
+    assert "non-finite state" in r.stdout and "state bounds" not in r.stdout, r.stdout
 
 
 def test_vector_length_is_checked_before_any_conversion():
@@ -667,6 +694,42 @@ def test_a_read_only_bag_target_exits_2_before_anything_runs(tmp_path, command):
     assert not target.exists()
 
 
+@pytest.mark.parametrize("frozen", [False, True])
+def test_a_nodes_runtime_changes_are_recorded_and_refused_when_frozen(ros_args, frozen):
+    """In process: an accepted change is counted and published as a heli/parameter_change
+    status with the old and new value; with frozen_params every set is refused with the
+    reason, the value stays, and the refusal is counted and published as well."""
+    from rclpy.parameter import Parameter
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+    ros_args("adaptive_controller", {"frozen_params": frozen})
+    node = ControllerNode(ADAPTIVE)
+    sent = []
+    node.diagnostics_publisher().publish = sent.append  # what the node publishes, kept here
+    try:
+        result = node.set_parameters([Parameter("k1", value=[5.0, 5.0])])[0]
+        assert result.successful != frozen, result.reason
+        assert list(node.get_parameter("k1").value) == ([25.0, 25.0] if frozen else [5.0, 5.0])
+        counters = node.parameter_counters()
+        assert counters == {"parameter_changes": str(int(not frozen)), "parameter_changes_frozen": str(int(frozen))}
+        assert node.status.message().status[0].values  # the periodic status carries them
+        keys = {kv.key: kv.value for kv in node.status.message().status[0].values}
+        assert keys["parameter_changes"] == counters["parameter_changes"], keys
+        changes = [st for msg in sent for st in msg.status if st.name == tp.PARAMETER_CHANGE]
+        assert len(changes) == 1, sent
+        values = {kv.key: kv.value for kv in changes[0].values}
+        assert (values["node"], values["parameter"], values["old"], values["new"]) == (
+            "adaptive_controller", "k1", "[25.0, 25.0]", "[5.0, 5.0]"), values
+        assert values["accepted"] == ("false" if frozen else "true"), values
+        if frozen:
+            assert "parameters are frozen for this run" in result.reason, result.reason
+            assert node.set_parameters([Parameter("use_sim_time", value=False)])[0].successful is False
+    finally:
+        node.destroy_node()
+
+
 _PARAM_STORM = """
 import sys, time, rclpy
 from rclpy.parameter import Parameter
@@ -980,6 +1043,176 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
         "custom_data"]
     assert int(custom[f"loss.{tp.JOINT_STATES}.gaps"]) > 0, custom
     assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) > 0, custom
+
+
+# ----------------------------------------------------------------------------- the run's verdict
+def _graph_run(tmp_path, *sets: str, duration: str = "1") -> subprocess.CompletedProcess:
+    """A lockstep `heli run` (realtime.yaml, adaptive) on this worker's domain, to its end."""
+    args = [a for s in sets for a in ("--set", s)]
+    return heli("run", "--lockstep", "--duration", duration, *args, "--bag", str(tmp_path / "bag"),
+                "--domain-id", os.environ["ROS_DOMAIN_ID"], timeout=300)
+
+
+#: The recorder's topics of the reproducer: every topic but /heli/controller_state and
+#: /heli/fault_state, so that no check of the bag's completeness stands in for the verdict.
+_NO_CONTROLLER_STATE = "recorder.topics=[/heli/joint_states,/heli/reference,/heli/voltage_cmd,/heli/voltage_applied," \
+                       "/diagnostics,/clock]"
+
+
+@pytest.mark.parametrize("topics", [(), (_NO_CONTROLLER_STATE,)], ids=["default_topics", "no_controller_state"])
+def test_a_controller_without_a_finite_command_fails_the_run_naming_it(tmp_path, topics):
+    """Attack: a lambda at which every command is non-finite (1e-300, now refused) gave
+    'completed', exit 0, V rms 0, and with the default topics a false diagnosis (the recorder
+    missed /heli/controller_state).  lambda = 1e-150 is valid, and its NN gain 5e299 makes the
+    second command infinite: the run fails there, naming the controller and what is non-finite."""
+    r = _graph_run(tmp_path, "adaptive_controller.lambda=1.0e-150", *topics)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "the controller gave no finite command: adaptive_controller: non-finite output at t=0.001000 s (u_" in out, \
+        out[-3000:]
+    assert "completed" not in r.stdout and "recorder missed samples" not in out, out[-3000:]
+    assert "Traceback" not in out
+
+
+def test_a_command_beyond_the_plants_limit_is_named_at_once(tmp_path):
+    """Attack: theta_hat0 = 1e300 made every command exceed command_limit_v; the plant
+    refused each, sent the sample again for 20 s, and the run failed with 'plant_sim stopped
+    stepping ... although every node answered it'.  Now the plant's first refusal fails the
+    run, naming the command and the limit, before any watchdog."""
+    t0 = time.monotonic()
+    r = _graph_run(tmp_path, "adaptive_controller.theta_hat0=1.0e+300")
+    took = time.monotonic() - t0
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "a command exceeds the plant's limit: plant_sim refused" in out, out[-3000:]
+    assert "beyond command_limit_v = 1e+09 V" in out and "stopped stepping" not in out, out[-3000:]
+    assert "no progress" not in out
+    print(f"\nfailed after {took:.1f} s wall")
+
+
+def test_a_sigint_to_the_loop_container_is_reported_as_an_interruption(heli_run, probe, tmp_path):
+    """Attack: a SIGINT to the loop's container (not to heli run) was reported as 'the bag
+    holds samples more than once: /clock 10131 for 10130 steps', although every stamp was
+    unique: the sample published last, awaiting its command, is no repeat.  Now the run is
+    reported interrupted, naming the signal and the process that got it."""
+    import signal
+
+    from test.test_nodes import _children, _cmdline
+
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path, duration="60", samples=200)
+    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
+    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(loop[0], signal.SIGINT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "more than once" not in out and "Traceback" not in out, out
+    assert "interrupted" in out and f"process loop (plant_sim, reference, fault_injector, lqr_controller), pid " \
+                                    f"{loop[0]} was stopped by a signal that heli run did not send" in out, out
+    assert "interrupted by SIGINT at t=" in out or "run interrupted: " in out, out
+    print(f"\n{out.splitlines()[-1]}")
+
+
+@pytest.mark.parametrize(("status", "ok"), [("interrupted", True), ("arming_timeout", True), ("completed", False),
+                                            ("state_bounds", False)])
+def test_the_sample_a_run_cut_short_published_last_is_no_repeat(monkeypatch, tmp_path, status, ok):
+    """A run cut short (interrupted, an arming timeout) published sample `steps` and never
+    stepped it: one message more than its steps on a per-step topic is that sample.  A
+    completed run, or one stopped at its bounds, publishes no sample it does not step."""
+    import heli_bag.info
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import check_bag_complete
+    from heli_common.errors import HeliRunError
+
+    counts = {tp.CLOCK: 11, tp.JOINT_STATES: 11}
+    monkeypatch.setattr(heli_bag.info, "bag_info", lambda bag, verify=False: {
+        "topics": [{"name": t, "count": n} for t, n in counts.items()], "custom_data": {}})
+    run = {"status": status, "steps": "10"}
+    if ok:
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+        counts[tp.CLOCK] = 12  # two more: a repeat
+    with pytest.raises(HeliRunError, match="the bag holds samples more than once: /clock"):
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+
+
+def _set_parameter(probe, node: str, name: str, value):
+    """Set ``node``'s ``name`` from the probe (another participant); the SetParametersResult."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=UP_TIMEOUT_S)
+    for _ in range(3):  # a first call can be lost while the response path is still being matched
+        fut = client.set_parameters([Parameter(name, value=value)])
+        try:
+            poll(fut.done, 10.0, f"the answer to setting {node}.{name}")
+        except AssertionError:
+            continue
+        return fut.result().results[0]
+    raise AssertionError(f"no answer to setting {node}.{name}")
+
+
+@pytest.mark.parametrize(("name", "value", "frozen"), [("k1", [5.0, 5.0], False), ("k1", [5.0, 5.0], True),
+                                                       ("k2", [1e6, 1e6], False)],
+                         ids=["accepted", "frozen", "diverges"])
+def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_path, name, value, frozen):
+    """Attack: a peer set adaptive_controller.k1 = [5, 5] 2 s into a lockstep run; the run
+    exited 0, 'completed', its yaw RMSE 4.6 times that of heli sim, and only gain_updates: 1
+    in the bag showed it; with k2 = [1e6, 1e6] it diverged and the error blamed the state
+    bounds alone.  Now the change is named in the summary (when, which node and parameter,
+    old and new value), and a failure names it too; under --frozen-params the node refuses
+    it (the reply says why), the gains stay, and the run fails, naming the attempt."""
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    bag = tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "10", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"],
+                         *(("--frozen-params",) if frozen else ()))
+
+    def steps() -> int:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        st = probe.latest("heli/plant_sim")
+        return int(st.values.get("steps", "0")) if st is not None else 0
+
+    poll(lambda: steps() >= 200, UP_TIMEOUT_S + 30, "the plant's status to count 200 steps")
+    result = _set_parameter(probe, "adaptive_controller", name, value)
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    print(f"\n{out.strip().splitlines()[-1]}")
+    change = f"adaptive_controller.{name} [{25.0 if name == 'k1' else 45.0}, {25.0 if name == 'k1' else 45.0}] -> " \
+             f"{value!r}"
+    if frozen:
+        assert not result.successful and "parameters are frozen for this run" in result.reason, result.reason
+        assert rc == 1, out
+        assert "parameters were frozen (--frozen-params) and 1 runtime parameter change(s) refused: t=" in out, out
+        assert f"{change} (refused: parameters frozen)" in out, out
+        st = probe.latest("heli/adaptive_controller")
+        assert st.values["gain_updates"] == "0" and st.values["parameter_changes_frozen"] == "1", st.values
+        return
+    assert result.successful, result.reason
+    line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
+    assert len(line) == 1 and line[0].endswith(change), out
+    t = float(line[0].split("t=")[1].split(" s")[0])
+    assert 0.2 <= t < 10.0, line  # after the 200 steps (1 kHz) the probe waited for
+    if name == "k2":
+        assert rc == 1, out
+        assert f"; after 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+        return
+    assert rc == 0, out
+    assert f"heli run: completed with 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+    st = probe.latest("heli/adaptive_controller")
+    assert st.values["gain_updates"] == "1" and st.values["parameter_changes"] == "1", st.values
+    # heli analyze reads the change from the bag: the node's own status on /diagnostics
+    a = heli("analyze", str(bag), "--report", str(tmp_path / "report"), timeout=300)
+    assert a.returncode == 0, a.stderr
+    assert f"runtime parameter change ({bag}): t={t:.3f} s: {change}" in a.stdout, a.stdout
+    import html
+
+    md, page = ((tmp_path / "report" / name).read_text() for name in ("report.md", "report.html"))
+    assert "## Runtime parameter changes" in md and "adaptive_controller.k1 \\[25.0, 25.0\\] -\\> \\[5.0, 5.0\\]" in md, md
+    assert f"<li>{html.escape(f'#1 bag: t={t:.3f} s: {change}')}</li>" in page, page[-3000:]
 
 
 def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):

@@ -99,11 +99,12 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None, run_id: str = "") -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
-    critical-path nodes (plant_sim, reference, fault_injector, the controller)."""
+    critical-path nodes (plant_sim, reference, fault_injector, the controller);
+    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
@@ -132,6 +133,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     }
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
+    if frozen_params:
+        for section in out.values():
+            section["frozen_params"] = True
     priority = int((realtime or {}).get("rt_priority", 0))
     if priority:
         # Below the loop, above every normal process: the recorder keeps up on a loaded
@@ -273,6 +277,15 @@ class Supervisor:
         self.statuses: dict[str, tuple[float, dict[str, str]]] = {}
         self._progress: tuple | None = None
         self._progress_wall = time.monotonic()
+        #: Runtime parameter changes (and frozen refusals) the nodes reported, in arrival order
+        #: (the values of their tp.PARAMETER_CHANGE statuses), once each.
+        self.parameter_changes: list[dict[str, str]] = []
+        self._change_keys: set[tuple[str, str]] = set()
+        #: The controller's description of its first non-finite output (its status's
+        #: ``first_non_finite``), once it has reported one.
+        self.controller_failure: str | None = None
+        #: The plant's first report of a command beyond its ``command_limit_v`` (never applied).
+        self.limit_failure: str | None = None
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
@@ -287,9 +300,21 @@ class Supervisor:
                     self.first_foreign = self.first_foreign or values | {"message": st.message}
                     continue
                 self.run_status = values | {"message": st.message}
+            elif st.name == tp.PARAMETER_CHANGE:
+                key = (values.get("node", ""), values.get("seq", ""))
+                if key not in self._change_keys:
+                    self._change_keys.add(key)
+                    self.parameter_changes.append(values)
             elif st.name.startswith("heli/"):
                 self.statuses[st.name[5:]] = (now, values)
+                if (st.name[5:] == self.ctrl_node and self.controller_failure is None
+                        and values.get("non_finite", "0") not in ("0", "")):
+                    self.controller_failure = values.get("first_non_finite") or (
+                        f"{self.ctrl_node}: non_finite={values['non_finite']}")
                 if st.name == "heli/plant_sim":
+                    if self.limit_failure is None and values.get("commands_over_limit", "0") not in ("0", ""):
+                        self.limit_failure = (f"plant_sim refused {values['commands_over_limit']} command(s) beyond "
+                                              f"its limit, never applied (the newest: {values.get('over_limit_last', 'n/a')})")
                     key = (values.get("steps"), values.get("arm_pings"))
                     if key != self._progress:
                         self._progress, self._progress_wall = key, now
@@ -463,12 +488,17 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S):
+              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
+              frozen_params: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
     There is no budget on the total wall time (a slower or busier machine only takes
     longer): the run fails when the plant shows no progress for ``no_progress_s``, with the
-    name of the node that stopped answering."""
+    name of the node that stopped answering, and at the controller's first non-finite output.
+
+    The run status has ``parameter_changes``: the runtime parameter changes the nodes
+    reported (each a dict of :func:`heli_2dof.ros.topics.describe_parameter_change`), refused
+    ones included (``frozen_params``: every node refuses them); :func:`verdict` words it."""
     from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
@@ -490,13 +520,15 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
-                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s)
+                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
+                       frozen_params=frozen_params)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
-            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float):
+            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
+            frozen_params: bool = False):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -504,10 +536,12 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     run_id = secrets.token_hex(8)  # this run's heli/run status carries it (docs/security.md)
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id),
+                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
+                                                      frozen_params=frozen_params),
                                           sort_keys=False))
     graph, sup = Graph(), None
     interrupted = False
+    early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
     progress = Progress(f"{controller} {mode}", duration)
     try:
         sup = Supervisor(ctrl_node, run_id)
@@ -526,6 +560,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         next_check = 0.0
         while sup.run_status is None:
             _check_children(graph)
+            _check_commands(sup)
             if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
                 _check_trusted(sup)
                 next_check = time.monotonic() + TRUST_CHECK_S
@@ -535,7 +570,17 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.05)
             progress(sup.sim_time)
         _check_trusted(sup)
-        time.sleep(0.5)  # the recorder drains its queues
+        if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
+            plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+            try:
+                plant.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                pass
+            early = {c.name: c.proc.poll() for c in graph.children}
+        end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
+        while time.monotonic() < end:
+            sup.spin_once(0.05)
+        _check_commands(sup)
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -559,8 +604,47 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
-    check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
-    return sup.run_status, metrics(load_run(bag)), codes
+    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if status.get("status") == "interrupted" and not interrupted:
+        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
+    try:
+        check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
+    except HeliRunError as exc:
+        changed = changes_text(status)
+        raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
+    return status, metrics(load_run(bag)), codes
+
+
+def changes_text(status: dict) -> str:
+    """The runtime parameter changes of a run's status, on one line ('' if there were none)."""
+    changes = status.get("parameter_changes") or []
+    if not changes:
+        return ""
+    accepted = [c for c in changes if c.get("accepted", "true") == "true"]
+    what = "; ".join(tp.describe_parameter_change(c) for c in changes)
+    if accepted:
+        return f"{len(accepted)} runtime parameter change(s): {what}"
+    return f"{len(changes)} runtime parameter change(s) refused: {what}"
+
+
+def verdict(status: dict) -> tuple[bool, str]:
+    """``(ok, line)``: whether ``heli run`` exits 0, and the run's final status in words.
+
+    A completed run whose parameters were changed while it ran is ``completed with runtime
+    parameter changes``, naming each (its result is not that of its config); under
+    ``--frozen-params`` a refused change fails the run (the parameters stayed as configured,
+    and the attempt is reported).  A run that did not complete names the changes that
+    preceded its end."""
+    changed = changes_text(status)
+    refused = [c for c in status.get("parameter_changes") or [] if c.get("accepted", "true") != "true"]
+    if status.get("status") != "completed":
+        return False, f"run did not complete: {status.get('message', '')}" + (f"; after {changed}" if changed else "")
+    if refused:
+        return False, (f"run failed: parameters were frozen (--frozen-params) and {changed}; the run's parameters "
+                       "stayed as configured")
+    if changed:
+        return True, f"completed with {changed}; its result is not that of its config"
+    return True, "completed"
 
 
 #: Topics with one message per step of the plant: in lockstep all of the loop's, in real time
@@ -586,6 +670,9 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
+    # A run cut short (interrupted, an arming timeout) ends with sample `steps` published and
+    # maybe answered, but not stepped: one message more per topic is that sample, not a repeat.
+    ahead = 0 if run_status.get("status") in ("completed", "state_bounds") else 1
     info = bag_info(bag, verify=False)
     counts = {t["name"]: int(t["count"]) for t in info["topics"]}
     recorded = set(topics) if topics else set(tp.TYPES)
@@ -595,7 +682,8 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
-    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps + PER_STEP_AHEAD.get(t, 0)]
+    extra = [t for t in PER_STEP_TOPICS[mode]
+             if t in recorded and counts.get(t, 0) > steps + ahead + PER_STEP_AHEAD.get(t, 0)]
     if extra:
         what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
         raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")
@@ -618,12 +706,51 @@ def _check_trusted(sup: Supervisor) -> None:
                            f"{sup.first_foreign.get('status')!r}); the run's result is not reported")
 
 
+def _check_commands(sup: Supervisor) -> None:
+    """The run fails at the controller's first non-finite output and at the first command
+    beyond the plant's limit (docs/nodes.md, "Watchdog"), naming the change of parameters
+    that preceded it, if any.  A publisher outside the graph is named first: its commands
+    are not the controller's."""
+    if sup.controller_failure is None and sup.limit_failure is None:
+        return
+    _check_trusted(sup)
+    changed = changes_text({"parameter_changes": sup.parameter_changes})
+    after = f"; after {changed}" if changed else ""
+    if sup.controller_failure is not None:
+        raise HeliRunError(f"the controller gave no finite command: {sup.controller_failure}{after}")
+    raise HeliRunError(f"a command exceeds the plant's limit: {sup.limit_failure}{after}")
+
+
+def _what(c: Child) -> str:
+    return f"process {c.name}" + (f" ({', '.join(c.nodes)})" if c.nodes else "") + f", pid {c.proc.pid}"
+
+
+#: Exit statuses of a node process that a signal stopped: its nodes close and it exits 0
+#: (run_nodes), or the signal's default action ended it.
+STOPPED_STATUSES = (0, -signal.SIGINT, -signal.SIGTERM, -signal.SIGHUP, -signal.SIGKILL)
+
+
+def _stopped_from_outside(graph: Graph, early: dict[str, int | None]) -> str:
+    """Which process ended the run by exiting (the plant reported the run interrupted), as
+    ``early`` found them: by name, nodes, pid and exit status."""
+    gone = [c for c in graph.children if early.get(c.name) is not None]
+    if not gone:
+        plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+        return f"the {_what(plant)} was stopped by a signal that heli run did not send"
+    return "; ".join(f"the {_what(c)} was stopped by a signal that heli run did not send (exit status "
+                     f"{early[c.name]})" for c in gone)
+
+
 def _check_children(graph: Graph) -> None:
     dead = graph.failed()
     if dead:
         c = dead[0]
+        rc = c.proc.returncode
+        if rc in STOPPED_STATUSES:
+            raise HeliRunError(f"run interrupted: the {_what(c)} was stopped by a signal that heli run did not "
+                               f"send (exit status {rc}): {c.tail(3)}")
         what = c.name if not c.nodes else f"{c.name} ({', '.join(c.nodes)})"
-        raise HeliRunError(f"{what} exited early with status {c.proc.returncode}: {c.tail(3)}")
+        raise HeliRunError(f"{what} exited early with status {rc}: {c.tail(3)}")
 
 
 def controller_of(cfg: Config, ctrl_node: str) -> str:
