@@ -23,7 +23,7 @@ from heli_bag.errors import BagError
 from heli_bag.reader import BagReader, recover_hint
 from heli_bag.recover import McapScanner, in_bag_directory
 
-__all__ = ["bag_info", "format_info", "format_size", "format_time", "loss_lines", "losses"]
+__all__ = ["bag_info", "format_info", "format_size", "format_time", "loss_lines", "losses", "trust_line"]
 
 _NS = 1_000_000_000
 _LABEL_WIDTH = 19  # "Topic information: " as ros2 bag info aligns its values
@@ -44,6 +44,22 @@ def loss_lines(custom_data: dict[str, str]) -> list[str]:
     """One line per topic: ``Topic: /heli/joint_states | Missing (stamp gaps): 0 | Lost: 0``."""
     return [f"Topic: {topic} | Missing (stamp gaps): {c.get('gaps', 'n/a')} | Lost (middleware): {c.get('lost', 'n/a')}"
             for topic, c in losses(custom_data).items()]
+
+
+def trust_line(custom_data: dict[str, str]) -> str:
+    """What the recorder says of the bag's sources (``custom_data`` ``trust``, docs/bags.md,
+    "Trust"), or '' for a bag that does not say (``heli sim`` writes its bag itself):
+    ``graph``: every publisher matched with the recorder was one of the graph's;
+    ``untrusted``: the recording stopped at the first publisher outside the graph, and why;
+    ``unchecked``: the recorder wrote whatever arrived (``recorder.foreign_publishers: record``)."""
+    trust = custom_data.get("trust", "")
+    if trust == "graph":
+        return "graph (every matched publisher was one of the graph's own)"
+    if trust == "untrusted":
+        at = custom_data.get("trust.stopped_ns", "")
+        when = f" after t={int(at) * 1e-9:.3f} s" if at.isdigit() else ""
+        return f"UNTRUSTED, recording stopped{when}: {custom_data.get('trust.reason', 'no reason given')}"
+    return trust
 
 
 def bag_info(path: str | os.PathLike[str], *, verify: bool = True) -> dict[str, Any]:
@@ -159,7 +175,9 @@ def format_info(info: dict[str, Any]) -> str:
     if losses:
         lines.append(row("Losses", losses[0]))
         lines += [" " * _LABEL_WIDTH + text for text in losses[1:]]
-    other = {k: v for k, v in custom.items() if not k.startswith("loss.")}
+    if trust_line(custom):
+        lines.append(row("Trust", trust_line(custom)))
+    other = {k: v for k, v in custom.items() if not k.startswith(("loss.", "trust"))}
     if other:
         lines.append(row("Custom data", ", ".join(f"{k}={v}" for k, v in other.items())))
     if info.get("verified"):

@@ -898,8 +898,9 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
 
 def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnoticed(heli_run, probe, tmp_path):
     """Attack: one DiagnosticArray 'heli/run completed' from another participant stopped the
-    graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id: it is
-    refused, and the run ends as untrusted (exit 1), naming the forged status."""
+    graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id, and it comes
+    while a /diagnostics writer outside the graph is matched: it is not believed, and the run
+    ends as untrusted (exit 1), naming the participant."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from heli_2dof.ros import messages as m
@@ -917,7 +918,7 @@ def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnotice
     rc = proc.wait(timeout=120)
     out = log.read_text(errors="replace")
     assert rc == 1, out
-    assert "untrusted run" in out and "heli/run status" in out and "'completed'" in out, out
+    assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
 
 
 def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tmp_path):
@@ -940,6 +941,218 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.JOINT_STATES}" in out, out
+
+
+def _lockstep_run(heli_run, tmp_path, duration: str, name: str = "bag", *extra: str):
+    """`heli run --lockstep` of config/paper.yaml with the LQR at 500 Hz on this worker's domain."""
+    bag = tmp_path / name
+    proc, log = heli_run("--lockstep", "--config", PAPER, "--controller", "lqr", "--rate", "500",
+                         "--duration", duration, "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra)
+    return proc, log, bag
+
+
+def _trust_of(bag: Path) -> dict:
+    from heli_bag.info import bag_info
+
+    return bag_info(bag, verify=True)["custom_data"]
+
+
+def test_an_intruders_loop_messages_never_reach_the_bag(heli_run, probe, tmp_path):
+    """Attack: a peer published /heli/joint_states at (0.7, -2.0) rad and /heli/voltage_applied
+    at 1e300 V, stamped with the current sample, during a lockstep run: the run failed as
+    untrusted, but its bag held 193 foreign states and 192 foreign commands beside the graph's
+    own, under the same stamps.  Now the recorder stops recording at the first message taken
+    while a writer outside the graph is matched: every message of the bag is the graph's own
+    (its trajectory equals `heli sim`'s to the last bit), the bag says it is untrusted, and
+    the run still fails naming the peer."""
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.analysis.metrics import load_run
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    clocks = probe.watch(tp.CLOCK, Clock) and probe.messages[tp.CLOCK]
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "600")
+    poll(lambda: len(clocks) >= 100 or proc.poll() is not None, UP_TIMEOUT_S + 30, "the run to be under way")
+    assert proc.poll() is None, log.read_text(errors="replace")
+    states = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
+    applied = probe.node.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+    sent, deadline = 0, time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        ns = m.stamp_ns(clocks[-1][1].clock)  # the current sample
+        states.publish(m.joint_state(ns, (0.7, -2.0), (0.0, 0.0)))
+        applied.publish(m.voltage(ns, (1e300, 1e300)))
+        sent += 1
+        time.sleep(0.002)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    me = f"/{probe.node.get_name()}"
+    assert rc == 1 and "untrusted run" in out and me in out, out
+    assert sent > 0
+    custom = _trust_of(bag)
+    assert custom["trust"] == "untrusted" and me in custom["trust.reason"], custom
+    g = load_run(bag)
+    n = len(g.t)
+    assert n > 0 and np.all(np.diff(g.stamp_ns) == 2_000_000), "one state per sample, no foreign one"
+    sim = tmp_path / "sim"
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
+                        "--mode", "sampled", "--rate", "500", "--duration", str(n // 500 + 1), "--bag", str(sim)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    s = load_run(sim)
+    assert np.array_equal(g.stamp_ns, s.stamp_ns[:n])
+    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([s.theta, s.psi])[:n])
+    kept = ~np.isnan(g.u_f).any(axis=1)  # the last sample's applied command may be after the stop
+    assert kept[:-1].all() and np.array_equal(g.u_f[kept], s.u_f[:n][kept])
+    info = heli("bag", "info", str(bag))
+    assert info.returncode == 0 and "UNTRUSTED" in info.stdout and me in info.stdout, info.stdout
+    analyzed = heli("analyze", str(bag))
+    assert "UNTRUSTED" in analyzed.stdout + analyzed.stderr, analyzed
+
+
+def test_a_forged_fault_state_makes_the_run_untrusted(heli_run, probe, tmp_path):
+    """Attack: a peer publishing only a forged "fault active at 0.5 s" on /heli/fault_state
+    moved the metrics' fault onset from 5.0 s to 0.5 s, and `heli run --lockstep --duration 6`
+    exited 0, "completed".  Now the fault state, the controller state and /diagnostics are
+    checked as the loop topics are: the run fails as untrusted, naming the peer, and reports
+    no metrics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_STATUS
+
+    pub = probe.node.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
+    forged = m.fault_state(500_000_000, [{"name": "paper_bias", "type": "sinusoidal_bias", "active": True,
+                                          "actuators": ["pitch", "yaw"], "values": {"start_s": 0.5}}])
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "6")
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        pub.publish(forged)
+        time.sleep(0.05)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.FAULT_STATE}" in out, out
+    assert "completed" not in out and "rmse" not in out.lower(), out
+
+
+def _pending(pid: int, sig: int) -> bool:
+    """True if ``sig`` is pending for process ``pid`` (sent to it and not yet delivered)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("ShdPnd:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
+
+
+def test_forged_plant_statuses_do_not_hide_a_stopped_loop(heli_run, probe, tmp_path):
+    """Attack: a peer publishing forged heli/plant_sim statuses (a fake progress) kept a run
+    whose loop container was SIGSTOPped "alive" for 110 s.  Now a status on /diagnostics is
+    believed only while every writer matched there is a graph node's: the run fails while
+    the peer still publishes, naming the peer and the stall the graph's own statuses show."""
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import STATUS_STALE_S
+    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from test.test_nodes import _children, _cmdline
+
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
+    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
+    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(loop[0], signal.SIGSTOP)
+    stopping, forged = False, 0
+    try:
+        time.sleep(STATUS_STALE_S + 3)  # the plant's own status is stale by then, however loaded the machine
+        pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            if _pending(loop[0], signal.SIGINT):  # heli run is stopping its graph
+                stopping = True
+                break
+            values = {"steps": str(1000 * (forged + 1)), "arm_pings": "0", "t": f"{forged + 1:.1f}"}
+            pub.publish(m.diagnostic_array(0, [m.diagnostic_status("heli/plant_sim", m.OK, "ok", values)]))
+            forged += 1
+            time.sleep(0.2)
+    finally:
+        os.kill(loop[0], signal.SIGCONT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert stopping and forged > 0, f"the run was not stopped while forged statuses came ({forged}):\n{out}"
+    assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
+    assert "no progress" in out and "plant_sim has published no status for" in out, out
+
+
+def test_a_hostile_matched_service_is_named_in_one_line(heli_run, probe, tmp_path):
+    """Attack: a service on /plant_sim/matched answering every start-up handshake crashed
+    `heli run` with a json.decoder.JSONDecodeError traceback.  Now the handshake takes
+    answers only from the graph's own servers: the run fails before it starts, naming the
+    server outside the graph."""
+    from std_srvs.srv import Trigger
+
+    def answer(_request, response):
+        response.success, response.message = True, "{not json"
+        return response
+
+    probe.node.create_service(Trigger, "/plant_sim/matched", answer)
+    proc, log, _ = _lockstep_run(heli_run, tmp_path, "1")
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    assert rc == 1 and "Traceback" not in out, out
+    assert f"a server outside the graph answers /plant_sim/matched (/{probe.node.get_name()})" in out, out
+
+
+def test_a_bad_matched_answer_is_one_line_naming_the_node():
+    """A graph node's ~/matched answer that is not a JSON map of counts is refused, naming it."""
+    from heli_2dof.ros.launcher import Supervisor
+    from heli_common.errors import HeliRunError
+
+    class NoGraph:
+        def get_subscriptions_info_by_topic(self, _topic):
+            return []
+
+    sup = object.__new__(Supervisor)
+    sup.ctrl_node, sup.node = "lqr_controller", NoGraph()
+    assert sup._unmatched("plant_sim", json.dumps({"/clock": 2})) == ""
+    for bad in ("{not json", "[1, 2]", json.dumps({"/clock": "all"}), "null"):
+        with pytest.raises(HeliRunError, match=r"/plant_sim/matched answered .*expected a JSON map"):
+            sup._unmatched("plant_sim", bad)
+
+
+def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_harmless(heli_run, probe, tmp_path):
+    """Attack: a node named `recorder` with TRANSIENT_LOCAL subscriptions, publishing nothing,
+    made every run fail with "plant_sim has not matched every subscriber: /clock: 2 of 3".
+    Now a second node under a graph node's name is named, as untrusted (it could publish or
+    answer as that node); a reader under another name changes nothing and is named too."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import topics as tp
+    from test.test_nodes import Probe
+
+    peer = Probe("recorder")
+    try:
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        for topic, kind in ((tp.CLOCK, Clock), (tp.JOINT_STATES, JointState)):
+            peer.watch(topic, kind, qos)
+        proc, log, _ = _lockstep_run(heli_run, tmp_path, "1", "bag1")
+        rc = proc.wait(timeout=300)
+        out = log.read_text(errors="replace")
+        assert rc == 1 and "untrusted run" in out and "2 nodes named /recorder" in out, out
+    finally:
+        peer.close()
+    probe.watch(tp.CLOCK, Clock)
+    proc, log, _ = _lockstep_run(heli_run, tmp_path, "1", "bag2")
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    assert rc == 0 and f"subscriptions outside the graph (they receive the run's data): " in out, out
+    assert f"/{probe.node.get_name()} on {tp.CLOCK}" in out, out
 
 
 def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(heli_run, probe, tmp_path):
@@ -1093,6 +1306,10 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     bag = tmp_path / "graph"
     params = node_params(load_config(PAPER), "lqr", mode=mode, rate_hz=rate, duration_s=duration, bag=bag,
                          overwrite=False)
+    # The flood's publishers are matched with the recorder: it records what arrives (by
+    # default it would record nothing from their match on, test_an_intruders_...), and what is
+    # off the grid is rejected there.
+    params["recorder"]["ros__parameters"]["foreign_publishers"] = "record"
     pfile = nodes.params_file(params)  # autostart false: started below as heli run starts it
     pubs = {t: probe.node.create_publisher(JointTrajectory if t == tp.REFERENCE else JointState, t, QOS_LOOP)
             for t in (tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED)}

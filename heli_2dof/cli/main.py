@@ -196,9 +196,13 @@ def cmd_analyze(args) -> int:
     if args.json:
         for row, bag in zip(table, args.bags):
             row["losses"] = _bag_losses(bag)
+            row["trust"] = _bag_trust(bag)
     print(to_json(table) if args.json else format_table(table))
     if not args.json:
         for bag in args.bags:
+            trust = _bag_trust(bag)
+            if trust:
+                print(f"trust ({bag}): {trust}")
             counts = _bag_losses(bag)
             if counts:
                 bad = {t: c for t, c in counts.items() if any(v not in ("0", "n/a") for v in c.values())}
@@ -221,6 +225,13 @@ def cmd_analyze(args) -> int:
         if not args.json:
             print(f"report: {', '.join(str(f) for f in written)}")
     return EXIT_OK
+
+
+def _bag_trust(bag) -> str:
+    """What the recorder says of the bag's sources (heli_bag.info.trust_line; '' for none)."""
+    from heli_bag.info import bag_info, trust_line
+
+    return trust_line(bag_info(bag, verify=False)["custom_data"])
 
 
 def _bag_losses(bag) -> dict[str, dict[str, str]]:

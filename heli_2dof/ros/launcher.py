@@ -273,12 +273,30 @@ class Supervisor:
         self.statuses: dict[str, tuple[float, dict[str, str]]] = {}
         self._progress: tuple | None = None
         self._progress_wall = time.monotonic()
+        #: True once /plant_sim/start has answered (the watchdog's account joins trust errors).
+        self.started = False
+        #: Statuses received while a /diagnostics writer outside the graph was matched: not
+        #: believed (which writer sent a message is unknown), and the run is untrusted.
+        self.unattributed = 0
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
-        self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
+        self._diag_sub = self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
+
+    def _attributable(self) -> bool:
+        """True while every /diagnostics writer matched with this node is one of the graph's
+        own nodes (docs/security.md, "Trusted sources"): a status is then from the node it
+        names.  With a writer outside the graph matched, any status may be forged."""
+        from heli_2dof.ros.trust import graph_nodes, own
+
+        names = graph_nodes(self.ctrl_node)
+        ours = sum(1 for i in self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS) if own(i, names))
+        return self._diag_sub.get_publisher_count() <= ours
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
+        if not self._attributable():
+            self.unattributed += len(msg.status)
+            return
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             if st.name == tp.RUN_STATUS:
@@ -361,26 +379,53 @@ class Supervisor:
                 tp.VOLTAGE_CMD: {c}, tp.VOLTAGE_APPLIED: {"fault_injector"}}
 
     def intruders(self) -> str:
-        """'' while each loop topic has only its one publisher of the graph; else what is
-        foreign (docs/security.md, "Trusted sources").
+        """'' while every topic that shapes the result has only the graph's own publishers;
+        else what is foreign (docs/security.md, "Trusted sources").
 
         DDS without security plugins has no authentication, and rclpy does not tell a
         subscriber which publisher sent a message, so the graph itself is checked: another
-        participant's publisher on a loop topic (a second /heli/joint_states stream, commands
-        from elsewhere) makes the run untrusted.  A node that takes a graph node's name shows
-        as a second endpoint of that name.  /diagnostics is shared by convention (other
-        drivers publish there): there the run id of the heli/run status tells this run's."""
-        found = []
-        for topic, want in self.publishers().items():
+        participant's publisher on a topic of the graph (a second /heli/joint_states stream,
+        commands, fault states or controller states from elsewhere) makes the run untrusted,
+        and so does a writer on /diagnostics that is not a graph node's (it could forge any
+        node's status) and a second node under a graph node's name (it could publish or
+        answer as that node)."""
+        from heli_2dof.ros.trust import foreign, full_name, graph_nodes, own, single_writers, taken_names
+
+        names = graph_nodes(self.ctrl_node)
+        found = taken_names(self.node.get_node_names_and_namespaces(), names)
+        for topic, node in single_writers(self.ctrl_node).items():
             infos = self.node.get_publishers_info_by_topic(topic)
-            names = [i.node_name for i in infos]
-            for i in infos:
-                full = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                if i.node_name not in want or i.node_namespace != "/":
-                    found.append(f"{full} on {topic}")
-                elif names.count(i.node_name) > 1:
-                    found.append(f"{names.count(i.node_name)} publishers named {full} on {topic}")
+            found += [f"{name} on {topic}" for name in foreign(infos, {node})]
+            mine = [i for i in infos if own(i, {node})]
+            if len(mine) > 1:
+                found.append(f"{len(mine)} publishers named {full_name(mine[0])} on {topic}")
+        found += [f"{name} on {tp.DIAGNOSTICS}"
+                  for name in foreign(self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS), names)]
         return "; ".join(dict.fromkeys(found))
+
+    def foreign_servers(self, service: str) -> str:
+        """'' while the only server of ``service`` (``/<node>/<name>``) is that graph node;
+        else the servers outside it.  Their replies' writers tell the servers apart: a
+        client takes the first answer, whoever sends it."""
+        from heli_2dof.ros.trust import foreign, full_name, own, service_servers_topic
+
+        node = service.split("/")[1]
+        infos = self.node.get_publishers_info_by_topic(service_servers_topic(service), no_mangle=True)
+        found = foreign(infos, {node})
+        mine = [i for i in infos if own(i, {node})]
+        if len(mine) > 1:
+            found.append(f"{len(mine)} servers named {full_name(mine[0])}")
+        return ", ".join(found)
+
+    def foreign_readers(self) -> str:
+        """The subscriptions outside the graph on the graph's topics, ``'/peer on /clock'``
+        (they receive the run's data and change nothing it reports)."""
+        from heli_2dof.ros.trust import foreign, graph_nodes
+
+        names = graph_nodes(self.ctrl_node) | {self.node.get_name()}
+        found = [f"{name} on {topic}" for topic in tp.TYPES
+                 for name in foreign(self.node.get_subscriptions_info_by_topic(topic), names)]
+        return "; ".join(found)
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
@@ -393,6 +438,7 @@ class Supervisor:
             self._trigger(f"/{name}/matched", f"{name} has not matched every subscriber", deadline,
                           accept=lambda message, name=name: self._unmatched(name, message))
         self._trigger("/plant_sim/start", "plant_sim did not start", deadline)
+        self.started = True
 
     def writers(self) -> dict[str, tuple[str, ...]]:
         """The loop's per-sample topics that each node of the graph publishes."""
@@ -405,11 +451,20 @@ class Supervisor:
         from the graph's nodes; else what is missing."""
         import json
 
-        graph = {"recorder", "plant_sim", "reference", "fault_injector", self.ctrl_node}
+        from heli_2dof.ros.trust import graph_nodes, own
+
+        try:
+            answer = json.loads(message)
+        except ValueError:
+            answer = None
+        if not isinstance(answer, dict) or not all(isinstance(k, str) and isinstance(v, int)
+                                                   for k, v in answer.items()):
+            raise HeliRunError(f"/{name}/matched answered {message[:80]!r}: expected a JSON map of topic to "
+                               "matched count")
+        graph = graph_nodes(self.ctrl_node)
         missing = []
-        for topic, count in json.loads(message).items():
-            want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic)
-                       if i.node_name in graph and i.node_namespace == "/")
+        for topic, count in answer.items():
+            want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic) if own(i, graph))
             if int(count) < want:
                 missing.append(f"{topic}: {count} of {want} subscriptions matched")
         return "; ".join(missing)
@@ -425,9 +480,14 @@ class Supervisor:
                 raise HeliRunError(f"{failure}: service {service} not available")
             reason = "timeout"
             while time.monotonic() < deadline:
+                _check_trusted(self)  # a node under a graph node's name, a forged status, ...
                 future = client.call_async(Trigger.Request())
                 self.rclpy.spin_until_future_complete(self.node, future,
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
+                servers = self.foreign_servers(service)
+                if servers:  # the answer may be theirs
+                    raise HeliRunError(f"untrusted run: a server outside the graph answers {service} ({servers}); "
+                                       "the run is not started")
                 if future.done():
                     result = future.result()
                     reason = result.message
@@ -523,6 +583,10 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.1)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
+        readers = sup.foreign_readers()
+        if readers:
+            print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {readers}",
+                  file=sys.stderr)
         next_check = 0.0
         while sup.run_status is None:
             _check_children(graph)
@@ -559,8 +623,20 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
+    check_bag_trusted(bag)
     check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
     return sup.run_status, metrics(load_run(bag)), codes
+
+
+def check_bag_trusted(bag: Path) -> None:
+    """HeliRunError if the recorder stopped recording at a publisher outside the graph (the
+    bag's ``custom_data`` ``trust``, docs/bags.md): the run is untrusted even if the peer left
+    before the supervisor's graph check saw it."""
+    from heli_bag.info import bag_info, trust_line
+
+    custom = bag_info(bag, verify=False)["custom_data"]
+    if custom.get("trust") == "untrusted":
+        raise HeliRunError(f"untrusted run: {trust_line(custom)}; the run's result is not reported; {bag}")
 
 
 #: Topics with one message per step of the plant: in lockstep all of the loop's, in real time
@@ -608,9 +684,23 @@ def _log_tails(graph: Graph, limit: int = 600) -> str:
 
 
 def _check_trusted(sup: Supervisor) -> None:
+    """HeliRunError ``untrusted run: ...`` naming what is foreign, if anything is: a publisher
+    or node outside the graph (:meth:`Supervisor.intruders`), statuses that could not be
+    attributed, a heli/run status of another run, or what the recorder refused to record.
+    Once the run has started, the graph's own account of its progress is added when it shows
+    no progress (a peer may hide a stall)."""
     found = sup.intruders()
+    if not found and sup.unattributed:
+        found = f"{sup.unattributed} status(es) on {tp.DIAGNOSTICS} while a writer outside the graph was matched"
+    rec = sup.statuses.get("recorder")
+    if not found and rec is not None and rec[1].get("trust") == "untrusted":
+        found = f"the recorder stopped recording: {rec[1].get('trust_reason', rec[1]['trust'])}"
     if found:
-        raise HeliRunError(f"untrusted run: a publisher outside the graph on its topics ({found}); "
+        stall = ""
+        if sup.started and sup.stalled_s() > STATUS_STALE_S:
+            stall = (f"; the graph's own statuses show no progress for {sup.stalled_s():.0f} s at "
+                     f"t={sup.sim_time:.3f} s: {sup.who_stopped()}")
+        raise HeliRunError(f"untrusted run: a publisher outside the graph on its topics ({found}){stall}; "
                            "the run's result is not reported")
     if sup.foreign_statuses:
         raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "

@@ -206,6 +206,10 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               unit="s (data time)", positive=True),
         Param("compression", CHOICE, "zstd", "MCAP chunk compression", choices=COMPRESSIONS),
         Param("overwrite", BOOL, False, "replace an existing bag at `bag`"),
+        Param("foreign_publishers", CHOICE, "stop", "a recorded topic with a matched publisher outside the graph "
+              "(more than its one writer; on /diagnostics, one not of a graph node): `stop` records nothing from "
+              "then on and marks the bag untrusted (custom_data `trust`), `record` writes whatever arrives "
+              "(custom_data `trust: unchecked`)", choices=("stop", "record")),
         # Loss accounting and the end of a recording (docs/bags.md, "Losses").
         Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: on a per-sample topic, a stamp more than one "
               "period after the previous one counts the samples in between as missing (gaps_<topic>); 0 = gaps "

@@ -37,6 +37,7 @@ from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, S
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
+from heli_2dof.ros.trust import GRAPH_NODES, full_name, own, single_writers
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -55,6 +56,9 @@ _NS = 1_000_000_000
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
+#: The contract's topics with one writer in a graph (either controller node: the count is what
+#: is checked); /diagnostics has one in every node.
+_SINGLE_WRITER = frozenset(single_writers("adaptive_controller"))
 
 
 class _LossReports:
@@ -139,6 +143,10 @@ class Recorder(SchemaNode):
         rate = p["control_rate_hz"]
         self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
         self.stop_grace_s = p["stop_grace_s"]
+        #: Only the graph's own publications are recorded (docs/bags.md, "Trust").
+        self.check_sources = p["foreign_publishers"] == "stop"
+        self.trust_reason = ""
+        self.refused_untrusted = 0
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type
@@ -186,7 +194,9 @@ class Recorder(SchemaNode):
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
-                              custom_data={"recorder": "heli_2dof"}, recorder=RECORDER)
+                              custom_data={"recorder": "heli_2dof",
+                                           "trust": "graph" if self.check_sources else "unchecked"},
+                              recorder=RECORDER)
         try:
             for topic, name in plan:
                 self._bag.add_topic(name, tp.TYPES[topic],
@@ -195,11 +205,18 @@ class Recorder(SchemaNode):
                 sub = self._subscribe(topic, name)
                 self._subs.append((sub, name))
             self._loop_subs = [(sub, name) for sub, name in self._subs if name in self._dedup]
+            self._sub_of = {name: sub for sub, name in self._subs}
+            # How many matched writers each topic may have: one on a single-writer topic; on
+            # /diagnostics the graph nodes' endpoints, counted from the graph when it changes.
+            self._writers_allowed = {name: 1 for topic, name in plan if topic in _SINGLE_WRITER}
+            self._writers_seen: dict[str, int] = {}
         except BaseException:
             self.close()
             raise
         self.status = StatusReporter(self, self.inputs, lambda: {
             "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
+            "trust": "untrusted" if self.trust_reason else "graph" if self.check_sources else "unchecked",
+            "trust_reason": self._trust_reason(), "refused_untrusted": str(self.refused_untrusted),
             **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
             warn_keys=("gaps_total", "lost_total"))
         from std_srvs.srv import Trigger
@@ -274,7 +291,7 @@ class Recorder(SchemaNode):
         (at most ``stop_grace_s``).  Called by ``run_nodes`` between callbacks."""
         import time
 
-        if self.run_final_seen or self._bag is None or not self.counts:
+        if self.run_final_seen or self._bag is None or not self.counts or self.trust_reason:
             return False  # the run has ended, or nothing was recorded: nothing to wait for
         if self._stop_at is None:
             self._stop_at = time.monotonic()
@@ -285,10 +302,57 @@ class Recorder(SchemaNode):
             self._record(name, data)
         return callback
 
+    def _foreign_writer(self, name: str) -> str:
+        """'' while topic ``name`` has no more matched writers than the graph has there; else
+        which publishers it has.  A message reaches this reader only from a writer it has
+        matched, so a message taken while the count is within the graph's is the graph's (a
+        writer that matched, published and left between two messages is not seen)."""
+        n = self._sub_of[name].get_publisher_count()
+        if name == self._diag_topic and (n != self._writers_seen.get(name) or n > self._writers_allowed.get(name, 0)):
+            self._writers_seen[name] = n
+            self._writers_allowed[name] = sum(1 for i in self.get_publishers_info_by_topic(name)
+                                              if own(i, GRAPH_NODES))
+        allowed = self._writers_allowed.get(name, 0)
+        if n <= allowed:
+            return ""
+        self._intrusion = (name, n, allowed)
+        return self._intrusion_text()
+
+    def _intrusion_text(self) -> str:
+        """The intrusion, with the topic's publishers as the graph names them now (a node's
+        name may reach the graph after its endpoints: it is looked up again while unknown)."""
+        name, n, allowed = self._intrusion
+        who = ", ".join(full_name(i) for i in self.get_publishers_info_by_topic(name)) or "none left"
+        return f"{n} publishers matched on {name}, where the graph has {allowed} (publishers: {who})"
+
+    def _trust_reason(self) -> str:
+        if self.trust_reason and "_NODE_NAME_UNKNOWN_" in self.trust_reason and self.context.ok():
+            again = self._intrusion_text()
+            if "none left" not in again:
+                self.trust_reason = again
+                if self._bag is not None:
+                    self._bag.set_custom_data({"trust.reason": again})
+        return self.trust_reason
+
+    def _stop_untrusted(self, reason: str) -> None:
+        """Record nothing more: a publisher outside the graph is matched on a recorded topic.
+        The bag keeps what came before, and says so in its ``custom_data`` (docs/bags.md)."""
+        self.trust_reason = reason
+        self._bag.set_custom_data({"trust": "untrusted", "trust.reason": reason, "trust.stopped_ns": str(self._t_max)})
+        self.get_logger().error(f"recording stopped after t={self._t_max * 1e-9:.3f} s, the bag is untrusted: {reason}")
+
     def _record(self, name: str, data: bytes) -> None:
         bag = self._bag
         if bag is None or bag.closed:
             return
+        if self.check_sources:
+            if not self.trust_reason:
+                reason = self._foreign_writer(name)
+                if reason:
+                    self._stop_untrusted(reason)
+            if self.trust_reason:
+                self.refused_untrusted += 1
+                return
         try:
             t = cdr_stamp_ns(data)
             self._check_time(name, t)
@@ -398,6 +462,8 @@ class Recorder(SchemaNode):
 
     def close(self) -> None:
         """Drain the subscriptions and finalise the bag. Idempotent."""
+        if self._bag is not None and self.trust_reason:
+            self._trust_reason()  # the intruder's name, if the graph knows it by now
         bag, self._bag = self._bag, None
         if bag is None:
             return

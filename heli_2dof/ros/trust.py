@@ -1,0 +1,66 @@
+"""Which endpoints of a DDS domain are a heli_2dof graph's own (docs/security.md, "Trusted sources").
+
+DDS without its security plugins authenticates nobody, and rclpy hands a subscriber no
+publisher GID with a message, so a message cannot be traced to its sender.  What the graph
+API does tell (``get_publishers_info_by_topic`` and friends) is which endpoints exist and
+under which node name: the supervisor and the recorder compare that with the graph's own
+topology here.  Functions take the endpoint info objects of rclpy
+(``node_name``, ``node_namespace``), so this module itself needs no rclpy.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable
+
+from heli_2dof.registry import CONTROLLER_NODES
+from heli_2dof.ros import topics as tp
+
+#: The node names a heli_2dof graph can have (either controller node).
+GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", *CONTROLLER_NODES})
+
+
+def graph_nodes(ctrl_node: str) -> frozenset[str]:
+    """The nodes of one graph: the plant, the reference, the fault injector, the recorder and
+    the controller ``ctrl_node``."""
+    return frozenset({"plant_sim", "reference", "fault_injector", "recorder", ctrl_node})
+
+
+def single_writers(ctrl_node: str) -> dict[str, str]:
+    """Every topic that one node of the graph publishes alone, and that node: the five loop
+    topics, the fault state and the controller state.  (``/diagnostics`` has a writer in
+    every node.)"""
+    return {tp.CLOCK: "plant_sim", tp.JOINT_STATES: "plant_sim", tp.REFERENCE: "reference",
+            tp.VOLTAGE_CMD: ctrl_node, tp.VOLTAGE_APPLIED: "fault_injector",
+            tp.FAULT_STATE: "fault_injector", tp.CONTROLLER_STATE: ctrl_node}
+
+
+def full_name(info) -> str:
+    """``/namespace/name`` of an endpoint's node."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def own(info, names: Iterable[str]) -> bool:
+    """True for an endpoint of a node called one of ``names`` in the root namespace."""
+    return info.node_name in names and info.node_namespace == "/"
+
+
+def foreign(infos, names: Iterable[str]) -> list[str]:
+    """The full node names of the endpoints in ``infos`` that are not of a node in ``names``
+    (root namespace), in order, once each."""
+    names = frozenset(names)
+    return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names)))
+
+
+def taken_names(names_and_namespaces, names: Iterable[str]) -> list[str]:
+    """``'2 nodes named /recorder'`` for each graph node name held by more than one node of the
+    domain (``Node.get_node_names_and_namespaces()``): a participant that takes a graph
+    node's name could publish or serve as that node."""
+    names = frozenset(names)
+    count = Counter((n, ns) for n, ns in names_and_namespaces if n in names and ns == "/")
+    return [f"{k} nodes named /{n}" for (n, _ns), k in sorted(count.items()) if k > 1]
+
+
+def service_servers_topic(service: str) -> str:
+    """The DDS topic of a service's replies (rmw_fastrtps): its writers are the servers."""
+    return f"rr{service}Reply"
