@@ -896,6 +896,17 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
     return proc, log, states
 
 
+def _publish_until_it_exits(proc, log, publish, period_s: float, timeout_s: float = 60) -> tuple[int, str]:
+    """Call ``publish()`` every ``period_s`` while `heli run` ``proc`` runs (at most
+    ``timeout_s``); its exit status and output."""
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        publish()
+        time.sleep(period_s)
+    rc = proc.wait(timeout=120)
+    return rc, log.read_text(errors="replace")
+
+
 def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnoticed(heli_run, probe, tmp_path):
     """Attack: one DiagnosticArray 'heli/run completed' from another participant stopped the
     graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id, and it comes
@@ -911,12 +922,7 @@ def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnotice
     pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
     forged = m.diagnostic_array(0, [m.diagnostic_status(tp.RUN_STATUS, m.OK, "completed",
                                                         {"status": "completed", "controller": "lqr"})])
-    deadline = time.monotonic() + 60
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.publish(forged)
-        time.sleep(0.2)
-    rc = proc.wait(timeout=120)
-    out = log.read_text(errors="replace")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(forged), 0.2)
     assert rc == 1, out
     assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
 
@@ -933,12 +939,7 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
-    deadline = time.monotonic() + 60
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.publish(m.joint_state(0, (0.5, 0.5), (0.0, 0.0)))
-        time.sleep(0.2)
-    rc = proc.wait(timeout=120)
-    out = log.read_text(errors="replace")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(m.joint_state(0, (0.5, 0.5), (0.0, 0.0))), 0.2)
     assert rc == 1, out
     assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.JOINT_STATES}" in out, out
 
@@ -1029,12 +1030,7 @@ def test_a_forged_fault_state_makes_the_run_untrusted(heli_run, probe, tmp_path)
     forged = m.fault_state(500_000_000, [{"name": "paper_bias", "type": "sinusoidal_bias", "active": True,
                                           "actuators": ["pitch", "yaw"], "values": {"start_s": 0.5}}])
     proc, log, bag = _lockstep_run(heli_run, tmp_path, "6")
-    deadline = time.monotonic() + 300
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.publish(forged)
-        time.sleep(0.05)
-    rc = proc.wait(timeout=120)
-    out = log.read_text(errors="replace")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(forged), 0.05, timeout_s=300)
     assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.FAULT_STATE}" in out, out
     assert "completed" not in out and "rmse" not in out.lower(), out
 
@@ -1105,6 +1101,27 @@ def test_a_hostile_matched_service_is_named_in_one_line(heli_run, probe, tmp_pat
     out = log.read_text(errors="replace")
     assert rc == 1 and "Traceback" not in out, out
     assert f"a server outside the graph answers /plant_sim/matched (/{probe.node.get_name()})" in out, out
+
+
+def test_the_graphs_own_endpoints_are_told_from_the_others():
+    """heli_2dof.ros.trust on endpoint lists as the graph API gives them: a writer of another
+    node, or of a graph node's name in another namespace, is foreign; one whose node is not
+    known yet leaves the verdict open; a name held twice is named."""
+    from types import SimpleNamespace as Endpoint
+
+    from heli_2dof.ros.trust import UNKNOWN_NAME, attribution, foreign, taken_names
+
+    names = {"plant_sim", "recorder"}
+    ours = [Endpoint(node_name="plant_sim", node_namespace="/"), Endpoint(node_name="recorder", node_namespace="/")]
+    peer = Endpoint(node_name="peer", node_namespace="/")
+    moved = Endpoint(node_name="plant_sim", node_namespace="/rig1")
+    unknown = Endpoint(node_name=UNKNOWN_NAME, node_namespace="_NODE_NAMESPACE_UNKNOWN_")
+    assert attribution(2, ours, names) is True and attribution(1, ours, names) is True
+    assert attribution(3, [*ours, unknown], names) is None and attribution(3, ours, names) is None
+    assert attribution(3, [*ours, peer], names) is False and attribution(3, [*ours, unknown, moved], names) is False
+    assert foreign([*ours, peer, moved], names) == ["/peer", "/rig1/plant_sim"] and foreign(ours, names) == []
+    assert taken_names([("recorder", "/"), ("recorder", "/"), ("plant_sim", "/"), ("peer", "/"), ("peer", "/"),
+                        ("plant_sim", "/rig1")], names) == ["2 nodes named /recorder"]
 
 
 def test_a_bad_matched_answer_is_one_line_naming_the_node():
@@ -1346,6 +1363,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     thread.start()
     try:
         sup = Supervisor("lqr_controller")  # heli run's start-up: the recorder ready, then /plant_sim/start
+        sup.check_trust = False  # the flood's publishers are this test's own
         try:
             sup.start_plant(timeout=120)
         finally:

@@ -458,6 +458,9 @@ def test_input_guards_reject_and_count_bad_messages_and_outputs_stay_finite(node
                                                                           tmp_path: Path) -> None:
     params = graph_params(tmp_path, "lqr")  # autostart false: the plant never starts
     params["adaptive_controller"] = graph_params(tmp_path, "adaptive")["adaptive_controller"]
+    # This test publishes beside the graph's writers: the recorder records (and checks) what
+    # arrives instead of stopping at the first foreign writer.
+    params["recorder"]["ros__parameters"]["foreign_publishers"] = "record"
     pfile = nodes.params_file(params)
     names = ("plant_sim", "reference", "fault_injector", *CONTROLLERS, "recorder")
     children = {name: nodes.start(name, pfile) for name in names}

@@ -278,24 +278,28 @@ class Supervisor:
         #: Statuses received while a /diagnostics writer outside the graph was matched: not
         #: believed (which writer sent a message is unknown), and the run is untrusted.
         self.unattributed = 0
+        #: The handshake checks the graph for publishers and nodes outside it (_check_trusted);
+        #: a test that publishes beside the graph on purpose turns it off.
+        self.check_trust = True
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
         self._diag_sub = self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
 
-    def _attributable(self) -> bool:
+    def _attributable(self) -> bool | None:
         """True while every /diagnostics writer matched with this node is one of the graph's
         own nodes (docs/security.md, "Trusted sources"): a status is then from the node it
-        names.  With a writer outside the graph matched, any status may be forged."""
-        from heli_2dof.ros.trust import graph_nodes, own
+        names.  With a writer outside the graph matched (False), any status may be forged;
+        None while some writers' node names are not known yet."""
+        from heli_2dof.ros.trust import attribution, graph_nodes
 
-        names = graph_nodes(self.ctrl_node)
-        ours = sum(1 for i in self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS) if own(i, names))
-        return self._diag_sub.get_publisher_count() <= ours
+        return attribution(self._diag_sub.get_publisher_count(),
+                           self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS), graph_nodes(self.ctrl_node))
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
-        if not self._attributable():
-            self.unattributed += len(msg.status)
+        attributable = self._attributable()
+        if attributable is not True:  # not believed; the next status comes within a second
+            self.unattributed += len(msg.status) if attributable is False else 0
             return
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
@@ -403,19 +407,31 @@ class Supervisor:
                   for name in foreign(self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS), names)]
         return "; ".join(dict.fromkeys(found))
 
-    def foreign_servers(self, service: str) -> str:
+    def foreign_servers(self, service: str) -> str | None:
         """'' while the only server of ``service`` (``/<node>/<name>``) is that graph node;
-        else the servers outside it.  Their replies' writers tell the servers apart: a
-        client takes the first answer, whoever sends it."""
-        from heli_2dof.ros.trust import foreign, full_name, own, service_servers_topic
+        None while a server's node is not known to the graph yet; else the servers outside
+        it.  Their replies' writers tell the servers apart: a client takes the first answer,
+        whoever sends it."""
+        from heli_2dof.ros.trust import UNKNOWN_NAME, foreign, full_name, own, service_servers_topic
 
         node = service.split("/")[1]
         infos = self.node.get_publishers_info_by_topic(service_servers_topic(service), no_mangle=True)
-        found = foreign(infos, {node})
+        found = foreign([i for i in infos if i.node_name != UNKNOWN_NAME], {node})
         mine = [i for i in infos if own(i, {node})]
         if len(mine) > 1:
             found.append(f"{len(mine)} servers named {full_name(mine[0])}")
+        if not found and any(i.node_name == UNKNOWN_NAME for i in infos):
+            return None
         return ", ".join(found)
+
+    def _servers(self, service: str) -> bool | None:
+        """True while ``service``'s only server is its graph node, None while a server's node
+        is not known yet; HeliRunError naming the servers outside the graph."""
+        servers = self.foreign_servers(service)
+        if servers:  # an answer may be theirs
+            raise HeliRunError(f"untrusted run: a server outside the graph answers {service} ({servers}); "
+                               "the run is not started")
+        return None if servers is None else True
 
     def foreign_readers(self) -> str:
         """The subscriptions outside the graph on the graph's topics, ``'/peer on /clock'``
@@ -480,13 +496,17 @@ class Supervisor:
                 raise HeliRunError(f"{failure}: service {service} not available")
             reason = "timeout"
             while time.monotonic() < deadline:
-                _check_trusted(self)  # a node under a graph node's name, a forged status, ...
+                if self.check_trust:  # a node under a graph node's name, a forged status, ...
+                    _check_trusted(self)
+                if self._servers(service) is None:  # asked once the graph knows who answers
+                    reason = f"the node of a server of {service} is not known yet"
+                    self.spin_once(0.05)
+                    continue
                 future = client.call_async(Trigger.Request())
                 self.rclpy.spin_until_future_complete(self.node, future,
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
-                servers = self.foreign_servers(service)
-                if servers:  # the answer may be theirs
-                    raise HeliRunError(f"untrusted run: a server outside the graph answers {service} ({servers}); "
+                if self._servers(service) is None:  # a server came between
+                    raise HeliRunError(f"untrusted run: a server the graph does not know yet answers {service}; "
                                        "the run is not started")
                 if future.done():
                     result = future.result()

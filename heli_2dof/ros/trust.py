@@ -16,6 +16,9 @@ from collections.abc import Iterable
 from heli_2dof.registry import CONTROLLER_NODES
 from heli_2dof.ros import topics as tp
 
+#: The node name of an endpoint whose participant has not announced its nodes yet (rmw's graph
+#: learns endpoints first, node names a little later).
+UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"
 #: The node names a heli_2dof graph can have (either controller node).
 GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", *CONTROLLER_NODES})
 
@@ -50,6 +53,22 @@ def foreign(infos, names: Iterable[str]) -> list[str]:
     (root namespace), in order, once each."""
     names = frozenset(names)
     return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names)))
+
+
+def attribution(matched: int, infos, names: Iterable[str]) -> bool | None:
+    """Whether a reader with ``matched`` matched writers on a topic whose publishers are
+    ``infos`` hears only nodes called ``names`` (root namespace): True if it has no more
+    matched writers than those nodes have endpoints there; False if the topic has a publisher
+    of another node; None otherwise (the graph has not learnt every writer's node yet).  A
+    message reaches a reader only from a writer it has matched, so a message taken while this
+    is True is from one of ``names``."""
+    names = frozenset(names)
+    ours = sum(1 for i in infos if own(i, names))
+    if matched <= ours:
+        return True
+    if any(not own(i, names) and i.node_name != UNKNOWN_NAME for i in infos):
+        return False
+    return None
 
 
 def taken_names(names_and_namespaces, names: Iterable[str]) -> list[str]:

@@ -37,7 +37,7 @@ from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, S
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
-from heli_2dof.ros.trust import GRAPH_NODES, full_name, own, single_writers
+from heli_2dof.ros.trust import GRAPH_NODES, attribution, full_name, own, single_writers
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -56,6 +56,8 @@ _NS = 1_000_000_000
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
+#: /diagnostics messages held while their writers' node names are not known (docs/bags.md, "Trust").
+MAX_HELD = 200
 #: The contract's topics with one writer in a graph (either controller node: the count is what
 #: is checked); /diagnostics has one in every node.
 _SINGLE_WRITER = frozenset(single_writers("adaptive_controller"))
@@ -147,6 +149,10 @@ class Recorder(SchemaNode):
         self.check_sources = p["foreign_publishers"] == "stop"
         self.trust_reason = ""
         self.refused_untrusted = 0
+        self.unattributed = 0
+        #: /diagnostics messages taken while some writers' node names were not known yet:
+        #: written once they are known to be the graph's, dropped otherwise.
+        self._held: list[tuple[str, bytes]] = []
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type
@@ -217,6 +223,7 @@ class Recorder(SchemaNode):
             "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
             "trust": "untrusted" if self.trust_reason else "graph" if self.check_sources else "unchecked",
             "trust_reason": self._trust_reason(), "refused_untrusted": str(self.refused_untrusted),
+            "unattributed": str(self.unattributed),
             **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
             warn_keys=("gaps_total", "lost_total"))
         from std_srvs.srv import Trigger
@@ -302,16 +309,20 @@ class Recorder(SchemaNode):
             self._record(name, data)
         return callback
 
-    def _foreign_writer(self, name: str) -> str:
-        """'' while topic ``name`` has no more matched writers than the graph has there; else
-        which publishers it has.  A message reaches this reader only from a writer it has
-        matched, so a message taken while the count is within the graph's is the graph's (a
-        writer that matched, published and left between two messages is not seen)."""
+    def _foreign_writer(self, name: str) -> str | None:
+        """'' while topic ``name`` has no more matched writers than the graph has there; None
+        while that depends on node names not known yet (/diagnostics); else which publishers
+        it has.  A message reaches this reader only from a writer it has matched, so a message
+        taken while the count is within the graph's is the graph's (a writer that matched,
+        published and left between two messages is not seen)."""
         n = self._sub_of[name].get_publisher_count()
         if name == self._diag_topic and (n != self._writers_seen.get(name) or n > self._writers_allowed.get(name, 0)):
+            infos = self.get_publishers_info_by_topic(name)
+            verdict = attribution(n, infos, GRAPH_NODES)
+            if verdict is None:
+                return None
             self._writers_seen[name] = n
-            self._writers_allowed[name] = sum(1 for i in self.get_publishers_info_by_topic(name)
-                                              if own(i, GRAPH_NODES))
+            self._writers_allowed[name] = n if verdict else sum(1 for i in infos if own(i, GRAPH_NODES))
         allowed = self._writers_allowed.get(name, 0)
         if n <= allowed:
             return ""
@@ -348,11 +359,27 @@ class Recorder(SchemaNode):
         if self.check_sources:
             if not self.trust_reason:
                 reason = self._foreign_writer(name)
+                if reason is None and len(self._held) < MAX_HELD:
+                    self._held.append((name, data))
+                    return
+                if reason is None:  # a writer that never names its node (not a ROS node)
+                    reason = (f"{self._sub_of[name].get_publisher_count()} publishers matched on {name}, some of "
+                              f"nodes still unknown after {MAX_HELD} messages")
                 if reason:
                     self._stop_untrusted(reason)
             if self.trust_reason:
-                self.refused_untrusted += 1
+                self.refused_untrusted += 1 + len(self._held)
+                self._held.clear()
                 return
+            held, self._held = self._held, []
+            for args in held:
+                self._write(*args)
+        self._write(name, data)
+
+    def _write(self, name: str, data: bytes) -> None:
+        bag = self._bag
+        if bag is None or bag.closed:
+            return
         try:
             t = cdr_stamp_ns(data)
             self._check_time(name, t)
@@ -464,6 +491,8 @@ class Recorder(SchemaNode):
         """Drain the subscriptions and finalise the bag. Idempotent."""
         if self._bag is not None and self.trust_reason:
             self._trust_reason()  # the intruder's name, if the graph knows it by now
+        self.unattributed += len(self._held)  # their writers' names never became known
+        self._held.clear()
         bag, self._bag = self._bag, None
         if bag is None:
             return
