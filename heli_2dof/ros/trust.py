@@ -19,8 +19,9 @@ from heli_2dof.ros import topics as tp
 #: The node name of an endpoint whose participant has not announced its nodes yet (rmw's graph
 #: learns endpoints first, node names a little later).
 UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"
-#: The node names a heli_2dof graph can have (either controller node).
-GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", *CONTROLLER_NODES})
+#: The node names of the project's nodes (either controller node, and the replay node, which
+#: publishes a bag's loop topics in a graph's place): what the recorder accepts on /diagnostics.
+GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", "replay", *CONTROLLER_NODES})
 
 
 def graph_nodes(ctrl_node: str) -> frozenset[str]:
