@@ -1165,11 +1165,12 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
     finally:
         peer.close()
     probe.watch(tp.CLOCK, Clock)
-    proc, log, _ = _lockstep_run(heli_run, tmp_path, "1", "bag2")
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "1", "bag2")
     rc = proc.wait(timeout=300)
     out = log.read_text(errors="replace")
-    assert rc == 0 and f"subscriptions outside the graph (they receive the run's data): " in out, out
+    assert rc == 0 and "subscriptions outside the graph (they receive the run's data): " in out, out
     assert f"/{probe.node.get_name()} on {tp.CLOCK}" in out, out
+    assert _trust_of(bag)["trust"] == "graph"  # a reader is no writer: the bag is the graph's
 
 
 def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(heli_run, probe, tmp_path):

@@ -720,7 +720,7 @@ def _check_trusted(sup: Supervisor) -> None:
         if sup.started and sup.stalled_s() > STATUS_STALE_S:
             stall = (f"; the graph's own statuses show no progress for {sup.stalled_s():.0f} s at "
                      f"t={sup.sim_time:.3f} s: {sup.who_stopped()}")
-        raise HeliRunError(f"untrusted run: a publisher outside the graph on its topics ({found}){stall}; "
+        raise HeliRunError(f"untrusted run: a participant outside the graph ({found}){stall}; "
                            "the run's result is not reported")
     if sup.foreign_statuses:
         raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "

@@ -37,7 +37,7 @@ from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, S
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
-from heli_2dof.ros.trust import GRAPH_NODES, attribution, full_name, own, single_writers
+from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, single_writers
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -153,6 +153,7 @@ class Recorder(SchemaNode):
         #: /diagnostics messages taken while some writers' node names were not known yet:
         #: written once they are known to be the graph's, dropped otherwise.
         self._held: list[tuple[str, bytes]] = []
+        self._intrusion: tuple[str, int, int] | None = None  # (topic, matched writers, the graph's)
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type
@@ -337,7 +338,7 @@ class Recorder(SchemaNode):
         return f"{n} publishers matched on {name}, where the graph has {allowed} (publishers: {who})"
 
     def _trust_reason(self) -> str:
-        if self.trust_reason and "_NODE_NAME_UNKNOWN_" in self.trust_reason and self.context.ok():
+        if self._intrusion is not None and UNKNOWN_NAME in self.trust_reason and self.context.ok():
             again = self._intrusion_text()
             if "none left" not in again:
                 self.trust_reason = again
@@ -364,7 +365,7 @@ class Recorder(SchemaNode):
                     return
                 if reason is None:  # a writer that never names its node (not a ROS node)
                     reason = (f"{self._sub_of[name].get_publisher_count()} publishers matched on {name}, some of "
-                              f"nodes still unknown after {MAX_HELD} messages")
+                              f"them of nodes the graph has not named after {MAX_HELD} messages")
                 if reason:
                     self._stop_untrusted(reason)
             if self.trust_reason:
