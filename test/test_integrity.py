@@ -1158,10 +1158,12 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for topic, kind in ((tp.CLOCK, Clock), (tp.JOINT_STATES, JointState)):
             peer.watch(topic, kind, qos)
-        proc, log, _ = _lockstep_run(heli_run, tmp_path, "1", "bag1")
+        proc, log, bag = _lockstep_run(heli_run, tmp_path, "1", "bag1")
         rc = proc.wait(timeout=300)
         out = log.read_text(errors="replace")
         assert rc == 1 and "untrusted run" in out and "2 nodes named /recorder" in out, out
+        # The peer wrote nothing to the recorder; heli run told it the run is untrusted.
+        assert _trust_of(bag)["trust"] == "untrusted", _trust_of(bag)
     finally:
         peer.close()
     probe.watch(tp.CLOCK, Clock)

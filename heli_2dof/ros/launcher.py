@@ -60,6 +60,10 @@ COMPOSE_MODES = ("loop", "none", "all")
 DEFAULT_COMPOSE = "loop"
 
 
+class UntrustedRun(HeliRunError):
+    """A run that a participant outside the graph may have shaped (docs/security.md)."""
+
+
 _DOMAIN_LOCKS: dict[int, object] = {}
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "heli_2dof_domains"
 
@@ -429,7 +433,7 @@ class Supervisor:
         is not known yet; HeliRunError naming the servers outside the graph."""
         servers = self.foreign_servers(service)
         if servers:  # an answer may be theirs
-            raise HeliRunError(f"untrusted run: a server outside the graph answers {service} ({servers}); "
+            raise UntrustedRun(f"untrusted run: a server outside the graph answers {service} ({servers}); "
                                "the run is not started")
         return None if servers is None else True
 
@@ -506,7 +510,7 @@ class Supervisor:
                 self.rclpy.spin_until_future_complete(self.node, future,
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
                 if self._servers(service) is None:  # a server came between
-                    raise HeliRunError(f"untrusted run: a server the graph does not know yet answers {service}; "
+                    raise UntrustedRun(f"untrusted run: a server the graph does not know yet answers {service}; "
                                        "the run is not started")
                 if future.done():
                     result = future.result()
@@ -517,6 +521,20 @@ class Supervisor:
                             return
                 time.sleep(0.05)
             raise HeliRunError(f"{failure}: {reason}")
+        finally:
+            self.node.destroy_client(client)
+
+    def mark_bag_untrusted(self, timeout: float = 5.0) -> None:
+        """Tell the recorder (``/recorder/untrusted``) that the run is untrusted, so that its
+        bag says so even when the recorder itself saw no writer outside the graph.  Best
+        effort: a recorder that does not answer in ``timeout`` is left as it is."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/recorder/untrusted")
+        try:
+            if client.wait_for_service(timeout_sec=timeout):
+                future = client.call_async(Trigger.Request())
+                self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
         finally:
             self.node.destroy_client(client)
 
@@ -620,6 +638,9 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             progress(sup.sim_time)
         _check_trusted(sup)
         time.sleep(0.5)  # the recorder drains its queues
+    except UntrustedRun:
+        sup.mark_bag_untrusted()
+        raise
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -720,10 +741,10 @@ def _check_trusted(sup: Supervisor) -> None:
         if sup.started and sup.stalled_s() > STATUS_STALE_S:
             stall = (f"; the graph's own statuses show no progress for {sup.stalled_s():.0f} s at "
                      f"t={sup.sim_time:.3f} s: {sup.who_stopped()}")
-        raise HeliRunError(f"untrusted run: a participant outside the graph ({found}){stall}; "
+        raise UntrustedRun(f"untrusted run: a participant outside the graph ({found}){stall}; "
                            "the run's result is not reported")
     if sup.foreign_statuses:
-        raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
+        raise UntrustedRun(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
                            f"(run_id {sup.first_foreign.get('run_id', 'missing')!r}, status "
                            f"{sup.first_foreign.get('status')!r}); the run's result is not reported")
 

@@ -230,6 +230,7 @@ class Recorder(SchemaNode):
         from std_srvs.srv import Trigger
 
         self._ready_srv = self.create_service(Trigger, "~/ready", self._on_ready)
+        self._untrusted_srv = self.create_service(Trigger, "~/untrusted", self._on_untrusted)
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
@@ -432,6 +433,16 @@ class Recorder(SchemaNode):
             self._first_sample_ns = 0
         response.message = "every recorded loop topic is matched" if not missing else \
             "no matched publisher yet on " + ", ".join(missing)
+        return response
+
+    def _on_untrusted(self, _request, response):
+        """``~/untrusted`` (std_srvs/Trigger): the supervisor found the run untrusted (a
+        participant that did not write to the recorder: a server, a node under a graph node's
+        name, ...).  Recording stops there and the bag says so; a caller can only make a bag
+        untrusted, never trusted."""
+        if not self.trust_reason and self._bag is not None:
+            self._stop_untrusted("the supervisor found the run untrusted (heli run's error names the participant)")
+        response.success, response.message = True, self.trust_reason
         return response
 
     def _check_time(self, name: str, t: int) -> None:
