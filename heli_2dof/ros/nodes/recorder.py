@@ -37,6 +37,7 @@ from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, S
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
+from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, single_writers
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -55,6 +56,11 @@ _NS = 1_000_000_000
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
+#: /diagnostics messages held while their writers' node names are not known (docs/bags.md, "Trust").
+MAX_HELD = 200
+#: The contract's topics with one writer in a graph (either controller node: the count is what
+#: is checked); /diagnostics has one in every node.
+_SINGLE_WRITER = frozenset(single_writers("adaptive_controller"))
 
 
 class _LossReports:
@@ -139,6 +145,15 @@ class Recorder(SchemaNode):
         rate = p["control_rate_hz"]
         self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
         self.stop_grace_s = p["stop_grace_s"]
+        #: Only the graph's own publications are recorded (docs/bags.md, "Trust").
+        self.check_sources = p["foreign_publishers"] == "stop"
+        self.trust_reason = ""
+        self.refused_untrusted = 0
+        self.unattributed = 0
+        #: /diagnostics messages taken while some writers' node names were not known yet:
+        #: written once they are known to be the graph's, dropped otherwise.
+        self._held: list[tuple[str, bytes]] = []
+        self._intrusion: tuple[str, int, int] | None = None  # (topic, matched writers, the graph's)
 
         # Resolve remappings first, so that a clash is an error before anything is created.
         resolved: dict[str, str] = {}  # resolved name -> type
@@ -186,7 +201,9 @@ class Recorder(SchemaNode):
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
-                              custom_data={"recorder": "heli_2dof"}, recorder=RECORDER)
+                              custom_data={"recorder": "heli_2dof",
+                                           "trust": "graph" if self.check_sources else "unchecked"},
+                              recorder=RECORDER)
         try:
             for topic, name in plan:
                 self._bag.add_topic(name, tp.TYPES[topic],
@@ -195,16 +212,25 @@ class Recorder(SchemaNode):
                 sub = self._subscribe(topic, name)
                 self._subs.append((sub, name))
             self._loop_subs = [(sub, name) for sub, name in self._subs if name in self._dedup]
+            self._sub_of = {name: sub for sub, name in self._subs}
+            # How many matched writers each topic may have: one on a single-writer topic; on
+            # /diagnostics the graph nodes' endpoints, counted from the graph when it changes.
+            self._writers_allowed = {name: 1 for topic, name in plan if topic in _SINGLE_WRITER}
+            self._writers_seen: dict[str, int] = {}
         except BaseException:
             self.close()
             raise
         self.status = StatusReporter(self, self.inputs, lambda: {
             "messages": str(sum(self.counts.values())), "duplicates": str(self.duplicates),
+            "trust": "untrusted" if self.trust_reason else "graph" if self.check_sources else "unchecked",
+            "trust_reason": self._trust_reason(), "refused_untrusted": str(self.refused_untrusted),
+            "unattributed": str(self.unattributed),
             **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
             warn_keys=("gaps_total", "lost_total"))
         from std_srvs.srv import Trigger
 
         self._ready_srv = self.create_service(Trigger, "~/ready", self._on_ready)
+        self._untrusted_srv = self.create_service(Trigger, "~/untrusted", self._on_untrusted)
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
@@ -274,7 +300,7 @@ class Recorder(SchemaNode):
         (at most ``stop_grace_s``).  Called by ``run_nodes`` between callbacks."""
         import time
 
-        if self.run_final_seen or self._bag is None or not self.counts:
+        if self.run_final_seen or self._bag is None or not self.counts or self.trust_reason:
             return False  # the run has ended, or nothing was recorded: nothing to wait for
         if self._stop_at is None:
             self._stop_at = time.monotonic()
@@ -285,7 +311,74 @@ class Recorder(SchemaNode):
             self._record(name, data)
         return callback
 
+    def _foreign_writer(self, name: str) -> str | None:
+        """'' while topic ``name`` has no more matched writers than the graph has there; None
+        while that depends on node names not known yet (/diagnostics); else which publishers
+        it has.  A message reaches this reader only from a writer it has matched, so a message
+        taken while the count is within the graph's is the graph's (a writer that matched,
+        published and left between two messages is not seen)."""
+        n = self._sub_of[name].get_publisher_count()
+        if name == self._diag_topic and (n != self._writers_seen.get(name) or n > self._writers_allowed.get(name, 0)):
+            infos = self.get_publishers_info_by_topic(name)
+            verdict = attribution(n, infos, GRAPH_NODES)
+            if verdict is None:
+                return None
+            self._writers_seen[name] = n
+            self._writers_allowed[name] = n if verdict else sum(1 for i in infos if own(i, GRAPH_NODES))
+        allowed = self._writers_allowed.get(name, 0)
+        if n <= allowed:
+            return ""
+        self._intrusion = (name, n, allowed)
+        return self._intrusion_text()
+
+    def _intrusion_text(self) -> str:
+        """The intrusion, with the topic's publishers as the graph names them now (a node's
+        name may reach the graph after its endpoints: it is looked up again while unknown)."""
+        name, n, allowed = self._intrusion
+        who = ", ".join(full_name(i) for i in self.get_publishers_info_by_topic(name)) or "none left"
+        return f"{n} publishers matched on {name}, where the graph has {allowed} (publishers: {who})"
+
+    def _trust_reason(self) -> str:
+        if self._intrusion is not None and UNKNOWN_NAME in self.trust_reason and self.context.ok():
+            again = self._intrusion_text()
+            if "none left" not in again:
+                self.trust_reason = again
+                if self._bag is not None:
+                    self._bag.set_custom_data({"trust.reason": again})
+        return self.trust_reason
+
+    def _stop_untrusted(self, reason: str) -> None:
+        """Record nothing more: a publisher outside the graph is matched on a recorded topic.
+        The bag keeps what came before, and says so in its ``custom_data`` (docs/bags.md)."""
+        self.trust_reason = reason
+        self._bag.set_custom_data({"trust": "untrusted", "trust.reason": reason, "trust.stopped_ns": str(self._t_max)})
+        self.get_logger().error(f"recording stopped after t={self._t_max * 1e-9:.3f} s, the bag is untrusted: {reason}")
+
     def _record(self, name: str, data: bytes) -> None:
+        bag = self._bag
+        if bag is None or bag.closed:
+            return
+        if self.check_sources:
+            if not self.trust_reason:
+                reason = self._foreign_writer(name)
+                if reason is None and len(self._held) < MAX_HELD:
+                    self._held.append((name, data))
+                    return
+                if reason is None:  # a writer that never names its node (not a ROS node)
+                    reason = (f"{self._sub_of[name].get_publisher_count()} publishers matched on {name}, some of "
+                              f"them of nodes the graph has not named after {MAX_HELD} messages")
+                if reason:
+                    self._stop_untrusted(reason)
+            if self.trust_reason:
+                self.refused_untrusted += 1 + len(self._held)
+                self._held.clear()
+                return
+            held, self._held = self._held, []
+            for args in held:
+                self._write(*args)
+        self._write(name, data)
+
+    def _write(self, name: str, data: bytes) -> None:
         bag = self._bag
         if bag is None or bag.closed:
             return
@@ -340,6 +433,16 @@ class Recorder(SchemaNode):
             self._first_sample_ns = 0
         response.message = "every recorded loop topic is matched" if not missing else \
             "no matched publisher yet on " + ", ".join(missing)
+        return response
+
+    def _on_untrusted(self, _request, response):
+        """``~/untrusted`` (std_srvs/Trigger): the supervisor found the run untrusted (a
+        participant that did not write to the recorder: a server, a node under a graph node's
+        name, ...).  Recording stops there and the bag says so; a caller can only make a bag
+        untrusted, never trusted."""
+        if not self.trust_reason and self._bag is not None:
+            self._stop_untrusted("the supervisor found the run untrusted (heli run's error names the participant)")
+        response.success, response.message = True, self.trust_reason
         return response
 
     def _check_time(self, name: str, t: int) -> None:
@@ -398,6 +501,10 @@ class Recorder(SchemaNode):
 
     def close(self) -> None:
         """Drain the subscriptions and finalise the bag. Idempotent."""
+        if self._bag is not None and self.trust_reason:
+            self._trust_reason()  # the intruder's name, if the graph knows it by now
+        self.unattributed += len(self._held)  # their writers' names never became known
+        self._held.clear()
         bag, self._bag = self._bag, None
         if bag is None:
             return
