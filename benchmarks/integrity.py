@@ -61,7 +61,7 @@ def main() -> int:
     print(f"machine: {cpu_model()}, {usable_cpus()} usable cores; {load_before}")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = yaml.safe_load(PAPER.read_text())
-        cfg["plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
+        cfg["/**/plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
         big = Path(tmp) / "big.yaml"
         big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
         common = ["sim", "--config", str(PAPER), "--mode", "sampled", "--duration", "0.01", "--bag", f"{tmp}/b"]

@@ -5,7 +5,7 @@
 #   - the model uncertainty dF = delta_f * F, dG = delta_g * G (we use 10 % on both);
 #   - sigma1 (1e-4, docs/design.md section 3);
 #   - the LQR weights of the Fig. 2 baseline (Quanser's lab weights).
-plant_sim:
+/**/plant_sim:
   ros__parameters:
     param_set: paper            # Table 2; pitch centripetal term as printed in eq. (1)
     omega: [1.0, 1.0]           # diag(omega): unknown control direction, eq. (4)
@@ -26,7 +26,7 @@ plant_sim:
     rtol: 1.0e-8
     atol: 1.0e-10
 
-reference:
+/**/reference:
   ros__parameters:
     type: sine                  # yd = [10 pi/180 sin t, 15 pi/180 sin t]
     amplitude_deg: [10.0, 15.0]
@@ -34,7 +34,7 @@ reference:
     phase_rad: [0.0, 0.0]
     offset_deg: [0.0, 0.0]
 
-fault_injector:
+/**/fault_injector:
   ros__parameters:
     faults:
       paper_bias:               # f_u = [5 cos t, -5 cos t] for t >= 5 s, u_f = u + f_u (eq. 9)
@@ -45,7 +45,7 @@ fault_injector:
         frequency_rad_s: 1.0
         phase_rad: 0.0
 
-adaptive_controller:
+/**/adaptive_controller:
   ros__parameters:
     param_set: paper            # the nominal model the controller knows (F, G): the plant's set
     k1: [25.0, 25.0]            # K1 = diag(25, 25)
@@ -63,7 +63,7 @@ adaptive_controller:
     eta_hat0: [0.0, 0.0]
     kappa0: 0.0
 
-lqr_controller:
+/**/lqr_controller:
   ros__parameters:
     param_set: paper            # the nominal model the design linearises: the plant's set
     variant: paper              # paper (Fig. 2) | ff_lqr_i (Quanser FF+LQR+I)

@@ -3,7 +3,7 @@
 # mechanical pitch stops (the rig rests nose down on the lower one), steps as references and
 # faults the saturated actuators can still compensate.  The loop runs at realtime.yaml's
 # 1 kHz.  The controller is the bounded-input design of docs/sampled_data.md ("The rig").
-plant_sim:
+/**/plant_sim:
   ros__parameters:
     param_set: quanser          # Quanser's specification; centripetal term M L^2
     omega: [1.0, 1.0]           # diag(omega): unknown control direction, eq. (4)
@@ -31,7 +31,7 @@ plant_sim:
     atol: 1.0e-10
     cpu_dma_latency_us: 0       # node graph only: idle CPUs poll while the loop runs (docs/nodes.md)
 
-reference:
+/**/reference:
   ros__parameters:
     type: square                # smoothed square wave: +-10 deg pitch, +-30 deg yaw
     amplitude_deg: [10.0, 30.0]
@@ -39,7 +39,7 @@ reference:
     period_s: 10.0
     rise_time_s: 1.0
 
-fault_injector:
+/**/fault_injector:
   ros__parameters:
     faults:
       rig_bias:                 # a bias step the saturated actuators can still compensate
@@ -48,7 +48,7 @@ fault_injector:
         start_s: 12.0
         bias_v: [2.0, -2.0]
 
-adaptive_controller:
+/**/adaptive_controller:
   ros__parameters:
     param_set: quanser          # the nominal model the controller knows: the plant's set
     k1: [5.0, 5.0]              # realtime.yaml 25: errors the amplifiers can remove
@@ -82,7 +82,7 @@ adaptive_controller:
     kappa_max: 12.566370614359172   # 4 pi: a bounded search (never reached on the campaigns, measured)
     kappa_monotone: true        # the search only moves on: no sliding across a zero of N
 
-lqr_controller:
+/**/lqr_controller:
   ros__parameters:
     param_set: quanser
     variant: ff_lqr_i           # Quanser FF+LQR+I

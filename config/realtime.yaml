@@ -8,7 +8,7 @@
 #       per sample, a dead zone on kappa';
 #   plant_sim: control at 1 kHz, physics RK4 at 1 kHz (one step per period; 2 at 500 Hz).
 # Not given by the paper, and therefore stated here: as in paper.yaml.
-plant_sim:
+/**/plant_sim:
   ros__parameters:
     param_set: paper            # Table 2; pitch centripetal term as printed in eq. (1)
     omega: [1.0, 1.0]           # diag(omega): unknown control direction, eq. (4)
@@ -30,7 +30,7 @@ plant_sim:
     atol: 1.0e-10
     cpu_dma_latency_us: 0       # node graph only: idle CPUs poll while the loop runs (docs/nodes.md)
 
-reference:
+/**/reference:
   ros__parameters:
     type: sine                  # yd = [10 pi/180 sin t, 15 pi/180 sin t]
     amplitude_deg: [10.0, 15.0]
@@ -38,7 +38,7 @@ reference:
     phase_rad: [0.0, 0.0]
     offset_deg: [0.0, 0.0]
 
-fault_injector:
+/**/fault_injector:
   ros__parameters:
     faults:
       paper_bias:               # f_u = [5 cos t, -5 cos t] for t >= 5 s, u_f = u + f_u (eq. 9)
@@ -49,7 +49,7 @@ fault_injector:
         frequency_rad_s: 1.0
         phase_rad: 0.0
 
-adaptive_controller:
+/**/adaptive_controller:
   ros__parameters:
     param_set: paper            # the nominal model the controller knows (F, G): the plant's set
     k1: [25.0, 25.0]            # K1 = diag(25, 25)
@@ -76,7 +76,7 @@ adaptive_controller:
     command_limit_v: 0.0        # off: the paper's rig needs ~50 V to hold pitch against gravity
     anti_windup: false
 
-lqr_controller:
+/**/lqr_controller:
   ros__parameters:
     param_set: paper            # the nominal model the design linearises: the plant's set
     variant: paper              # paper (Fig. 2) | ff_lqr_i (Quanser FF+LQR+I)

@@ -4,6 +4,7 @@
     ros2 launch heli_2dof heli.launch.py mode:=realtime rate:=500 bag:=out/rt500
     ros2 launch heli_2dof heli.launch.py controller:=lqr_controller config:=/abs/path/my.yaml bag:=out/lqr
     ros2 launch heli_2dof heli.launch.py compose:=none bag:=out/separate   # one process per node
+    ros2 launch heli_2dof heli.launch.py namespace:=rig1 bag:=out/rig1     # the graph under /rig1
 
 Launch arguments:
 
@@ -16,13 +17,24 @@ Launch arguments:
 * ``duration``: run length in s ('' = the config's ``plant_sim.duration_s``);
 * ``compose``: loop (default: plant_sim, reference, fault_injector and the controller in one
   ``heli_container`` process, the recorder alone) | none (one process per node) | all;
-* ``rt_priority``: SCHED_FIFO priority of the loop's processes (default 0: normal scheduling).
+* ``rt_priority``: SCHED_FIFO priority of the loop's processes (default 0: normal scheduling);
+* ``namespace``: the namespace of every node, topic and service (default '': the root, or the
+  namespace of an enclosing ``PushRosNamespace``); the bag has the contract's topic names;
+* ``exit_at_end``: true (default) ends the launch when the run ends (every run has a duration:
+  ``duration`` or the config's ``plant_sim.duration_s``); false keeps the nodes up after the
+  run until Ctrl-C.
+
+The launch ends with a non-zero status when any of its processes exits with an error (the
+recorder refusing an existing bag, a node refusing its parameters) or the run does not
+complete: the first such exit shuts the launch down and names the process.
 
 Every node reads the same parameters as under ``heli run``: the file is built by
 :func:`heli_2dof.ros.launcher.node_params` from the config and the arguments, so the two ways of
 starting the graph run the same graph.  Start-up has ``heli run``'s handshake: the plant is
 launched with ``autostart: false`` and the ``heli_start`` executable calls ``/plant_sim/start``
-once every node is discovered on every loop topic, so the bag holds the run from sample 0.
+once every node is discovered on every loop topic, so the bag holds the run from sample 0;
+with ``exit_at_end`` it waits for the end of the run and exits, and the launch shuts down
+(SIGINT to every node: each closes, the recorder once the final status is in the bag).
 Ctrl-C (SIGINT to the process group, then launch's own SIGINT) ends every node with status 0
 and leaves a complete bag.
 
@@ -34,6 +46,17 @@ project's virtual environment), so they are imported inside
 
 MODES = ("lockstep", "realtime")
 COMPOSE = ("loop", "none", "all")
+BOOLS = ("true", "false")
+STARTER = "heli_start"
+
+
+def on_process_exit(executable: str, returncode: int, exit_at_end: bool) -> str:
+    """What the launch does when one of its processes exits: ``fail`` (a non-zero status:
+    the launch shuts down and exits non-zero), ``end`` (heli_start saw the run complete and
+    ``exit_at_end``: the launch shuts down), or '' (nothing: the launch is already ending)."""
+    if returncode != 0:
+        return "fail"
+    return "end" if executable == STARTER and exit_at_end else ""
 
 
 def graph_actions(values: dict, share_config: str, node_action) -> list:
@@ -41,21 +64,21 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
 
     ``node_action(executable, params_file, arguments)`` makes one launch action; kept apart
     from launch_ros so that the tests can start the same processes the way launch does.
+    The params file's sections are ``/**/<node>`` (:func:`heli_2dof.ros.launcher.params_text`):
+    they apply under any namespace.
     """
     import os
     import tempfile
     from pathlib import Path
 
-    import yaml
-
     from heli_2dof.registry import CONTROLLER_NODES
-    from heli_2dof.ros.launcher import controller_of, node_params, process_plan
+    from heli_2dof.ros.launcher import controller_of, node_params, params_text, process_plan
     from heli_2dof.sim.config import load_config
     from heli_2dof.sim.scenario import build_scenario
 
     config = values.get("config") or "realtime.yaml"
     path = Path(config) if os.path.isabs(config) else Path(share_config) / config
-    cfg = load_config(path)
+    cfg = load_config(path, "/" + (values.get("namespace") or "").strip("/"))
     ctrl_node = values.get("controller") or CONTROLLER_NODES[0]
     if ctrl_node not in CONTROLLER_NODES:
         raise ValueError(f"controller: expected one of {'|'.join(CONTROLLER_NODES)}, got {ctrl_node!r}")
@@ -65,6 +88,9 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
     compose = values.get("compose") or "loop"
     rate = float(values["rate"]) if values.get("rate") else None
     duration = float(values["duration"]) if values.get("duration") else None
+    exit_at_end = (values.get("exit_at_end") or "true").lower()
+    if exit_at_end not in BOOLS:
+        raise ValueError(f"exit_at_end: expected true|false, got {exit_at_end!r}")
     controller = controller_of(cfg, ctrl_node)
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate, duration_s=duration)  # validates
     realtime = {"rt_priority": int(values["rt_priority"])} if values.get("rt_priority") else {}
@@ -72,35 +98,56 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
     params = node_params(cfg, controller, mode=mode, rate_hz=scn.plant.control_rate_hz, duration_s=scn.duration_s,
                          bag=bag, overwrite=False, realtime=realtime)
     params_file = Path(tempfile.mkdtemp(prefix="heli_launch_")) / "params.yaml"
-    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+    params_file.write_text(params_text(params))
     actions = []
     for name, nodes in process_plan(ctrl_node, compose):
         if nodes:
             actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)]))
         else:
             actions.append(node_action(name, str(params_file), []))
-    actions.append(node_action("heli_start", None, ["--controller", ctrl_node]))
+    actions.append(node_action(STARTER, None, ["--controller", ctrl_node]
+                               + (["--wait-for-end"] if exit_at_end == "true" else [])))
     return actions
 
 
 def generate_launch_description():
     from launch import LaunchDescription
-    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+    from launch.event_handlers import OnProcessExit
+    from launch.events import Shutdown
     from launch_ros.actions import Node
     from launch_ros.substitutions import FindPackageShare
 
     from heli_2dof.registry import CONTROLLER_NODES  # the installed package's controller nodes
 
-    def node_action(executable, params_file, arguments):
-        return Node(package="heli_2dof", executable=executable, output="screen", emulate_tty=True,
-                    arguments=arguments, parameters=[params_file] if params_file else [],
-                    sigterm_timeout="15", sigkill_timeout="20")
-
     def build(context):
         values = {k: context.launch_configurations.get(k, "") for k in
-                  ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority")}
+                  ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority",
+                   "namespace", "exit_at_end")}
+        namespace = values["namespace"].strip().strip("/")
+        executables = {}
+
+        def node_action(executable, params_file, arguments):
+            action = Node(package="heli_2dof", executable=executable, output="screen", emulate_tty=True,
+                          arguments=arguments, parameters=[params_file] if params_file else [],
+                          sigterm_timeout="15", sigkill_timeout="20", **({"namespace": namespace} if namespace else {}))
+            executables[id(action)] = executable
+            return action
+
         share = FindPackageShare("heli_2dof").perform(context)
-        return graph_actions(values, f"{share}/config", node_action)
+        actions = graph_actions(values, f"{share}/config", node_action)
+        exit_at_end = (values["exit_at_end"] or "true").lower() == "true"
+
+        def on_exit(event, _context):
+            what = on_process_exit(executables.get(id(event.action), ""), event.returncode, exit_at_end)
+            if what == "fail":  # an exception in a handler: launch shuts down and exits 1
+                raise RuntimeError(f"heli_2dof: {event.process_name} exited with status {event.returncode}; "
+                                   "shutting the launch down")
+            if what == "end":
+                return [EmitEvent(event=Shutdown(reason="heli_2dof: the run ended"))]
+            return None
+
+        return [*actions, RegisterEventHandler(OnProcessExit(on_exit=on_exit))]
 
     return LaunchDescription([
         DeclareLaunchArgument("config", default_value="realtime.yaml",
@@ -116,5 +163,9 @@ def generate_launch_description():
                               description="loop: the loop's nodes in one process; none: one per node; all: one"),
         DeclareLaunchArgument("rt_priority", default_value="0",
                               description="SCHED_FIFO priority of the loop's processes (0 = normal)"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of the graph's nodes, topics and services ('' = the root)"),
+        DeclareLaunchArgument("exit_at_end", default_value="true", choices=list(BOOLS),
+                              description="true: the launch ends when the run ends; false: the nodes stay up"),
         OpaqueFunction(function=build),
     ])

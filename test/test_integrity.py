@@ -150,7 +150,7 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     """Attack: a config file with a 10^6-element `plant_sim.omega`; it took 25 s and 867 MB
     to reject.  Now the file is refused by its size before it is read."""
     cfg = yaml.safe_load(Path(PAPER).read_text())
-    cfg["plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
+    cfg["/**/plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
     big = tmp_path / "big.yaml"
     big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
     # The baseline first: if the kernels' cache is cold, it is this run that compiles them.

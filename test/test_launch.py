@@ -30,14 +30,16 @@ LAUNCH_FILE = ROOT / "launch" / "heli.launch.py"
 
 
 class _Node:
-    def __init__(self, package, executable, arguments=(), parameters=(), **kwargs):
-        self.package, self.executable = package, executable
+    def __init__(self, package, executable, arguments=(), parameters=(), namespace=None, **kwargs):
+        self.package, self.executable, self.namespace = package, executable, namespace
         self.arguments, self.parameters, self.kwargs = list(arguments), list(parameters), kwargs
 
     def cmd(self) -> list[str]:
         exe = Path(sys.executable).parent / self.executable  # lib/heli_2dof with colcon; the venv's bin here
-        ros = ["--ros-args"] + [a for p in self.parameters for a in ("--params-file", p)]
-        return [str(exe), *self.arguments, *(ros if self.parameters else [])]
+        ros = [a for p in self.parameters for a in ("--params-file", p)]
+        if self.namespace:  # launch_ros: a relative namespace is taken from the root
+            ros += ["-r", f"__ns:=/{self.namespace.strip('/')}"]
+        return [str(exe), *self.arguments, *(["--ros-args", *ros] if ros else [])]
 
 
 class _Arg:
@@ -48,6 +50,26 @@ class _Arg:
 class _Opaque:
     def __init__(self, function):
         self.function = function
+
+
+class _Shutdown:
+    def __init__(self, reason=""):
+        self.reason = reason
+
+
+class _EmitEvent:
+    def __init__(self, event):
+        self.event = event
+
+
+class _OnProcessExit:
+    def __init__(self, on_exit, target_action=None):
+        self.on_exit, self.target_action = on_exit, target_action
+
+
+class _RegisterEventHandler:
+    def __init__(self, event_handler):
+        self.event_handler = event_handler
 
 
 class _Share:
@@ -62,7 +84,10 @@ class _Share:
 def launch_description(monkeypatch):
     mods = {
         "launch": types.SimpleNamespace(LaunchDescription=list),
-        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Arg, OpaqueFunction=_Opaque),
+        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Arg, OpaqueFunction=_Opaque, EmitEvent=_EmitEvent,
+                                                RegisterEventHandler=_RegisterEventHandler),
+        "launch.event_handlers": types.SimpleNamespace(OnProcessExit=_OnProcessExit),
+        "launch.events": types.SimpleNamespace(Shutdown=_Shutdown),
         "launch_ros": types.SimpleNamespace(),
         "launch_ros.actions": types.SimpleNamespace(Node=_Node),
         "launch_ros.substitutions": types.SimpleNamespace(FindPackageShare=_Share),
@@ -75,7 +100,8 @@ def launch_description(monkeypatch):
     return module.generate_launch_description()
 
 
-def _evaluate(description, **given) -> list[_Node]:
+def _evaluate_all(description, **given) -> list:
+    """Every action the OpaqueFunction returns for the launch arguments ``given``."""
     args = {a.name: a for a in description if isinstance(a, _Arg)}
     values = {name: (given.get(name, a.default_value) or "") for name, a in args.items()}
     for name, a in args.items():
@@ -84,6 +110,10 @@ def _evaluate(description, **given) -> list[_Node]:
     opaque = [a for a in description if isinstance(a, _Opaque)]
     assert len(opaque) == 1
     return opaque[0].function(types.SimpleNamespace(launch_configurations=values))
+
+
+def _evaluate(description, **given) -> list[_Node]:
+    return [a for a in _evaluate_all(description, **given) if isinstance(a, _Node)]
 
 
 def test_launch_declares_mode_rate_and_composition(launch_description):
@@ -96,7 +126,7 @@ def test_launch_declares_mode_rate_and_composition(launch_description):
 def test_launch_plans_the_processes(launch_description, tmp_path, compose):
     nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), compose=compose)
     exes = [n.executable for n in nodes]
-    assert exes[-1] == "heli_start" and nodes[-1].arguments == ["--controller", "adaptive_controller"]
+    assert exes[-1] == "heli_start" and nodes[-1].arguments == ["--controller", "adaptive_controller", "--wait-for-end"]
     if compose == "loop":
         assert exes[:-1] == ["recorder", "heli_container"]
         assert nodes[1].arguments == ["--nodes", "plant_sim,reference,fault_injector,adaptive_controller"]
@@ -105,20 +135,101 @@ def test_launch_plans_the_processes(launch_description, tmp_path, compose):
                                             "adaptive_controller"])
 
 
-def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path):
-    bag = tmp_path / "launched"
-    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
+class _Exited:
+    """launch's ProcessExited event, as the OnProcessExit handler reads it."""
+
+    def __init__(self, action, returncode):
+        self.action, self.returncode = action, returncode
+        self.process_name = f"{action.executable}-1"
+
+
+def _exit_handler(actions):
+    handlers = [a.event_handler for a in actions if isinstance(a, _RegisterEventHandler)]
+    assert len(handlers) == 1 and isinstance(handlers[0], _OnProcessExit) and handlers[0].target_action is None
+    return handlers[0].on_exit
+
+
+def test_launch_ends_with_the_run_and_fails_when_a_process_fails(launch_description, tmp_path):
+    actions = _evaluate_all(launch_description, bag=str(tmp_path / "b"))
+    nodes = [a for a in actions if isinstance(a, _Node)]
+    by_exe = {n.executable: n for n in nodes}
+    on_exit = _exit_handler(actions)
+    # a node that exits with an error: the launch shuts down with a non-zero status (launch
+    # turns an exception in a handler into a shutdown and exit status 1), naming the process
+    for exe in ("recorder", "heli_container", "heli_start"):
+        with pytest.raises(RuntimeError, match=f"{exe}-1 exited with status 2"):
+            on_exit(_Exited(by_exe[exe], 2), None)
+    # heli_start waits for the end of the run (--wait-for-end); its clean exit ends the launch
+    assert "--wait-for-end" in by_exe["heli_start"].arguments
+    done = on_exit(_Exited(by_exe["heli_start"], 0), None)
+    assert len(done) == 1 and isinstance(done[0], _EmitEvent) and isinstance(done[0].event, _Shutdown)
+    assert on_exit(_Exited(by_exe["recorder"], 0), None) is None  # a node closing at the shutdown
+    # exit_at_end:=false keeps the nodes up after the run
+    kept = _evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="false")
+    starter = [a for a in kept if isinstance(a, _Node)][-1]
+    assert "--wait-for-end" not in starter.arguments and _exit_handler(kept)(_Exited(starter, 0), None) is None
+    with pytest.raises(ValueError, match="exit_at_end"):
+        _evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="maybe")
+
+
+def test_launch_namespace_applies_to_every_process(launch_description, tmp_path):
+    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    assert args["namespace"].default_value == ""
+    nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), namespace="rig1")
+    assert [n.namespace for n in nodes] == ["rig1"] * len(nodes)
+    assert all("__ns:=/rig1" in n.cmd() for n in nodes)
+    assert all(n.namespace is None for n in _evaluate(launch_description, bag=str(tmp_path / "b")))
+
+
+def _start(nodes, tmp_path):
+    """The processes of ``nodes`` in one process group, as launch starts them."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     procs: list[tuple[_Node, subprocess.Popen, Path]] = []
     first = None
+    for i, n in enumerate(nodes):
+        log = tmp_path / f"{i}_{n.executable}.log"
+        with open(log, "wb") as fh:
+            p = subprocess.Popen(n.cmd(), env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 process_group=0 if first is None else first)
+        first = first or p.pid
+        procs.append((n, p, log))
+    return procs, first
+
+
+def _stop(procs) -> None:
+    for _, p, _ in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+
+
+def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
+    """The recorder refuses an existing bag (exit 2): heli_start fails naming it, not only
+    'the node graph did not connect'."""
+    bag = tmp_path / "taken"
+    bag.mkdir()
+    (bag / "other.txt").write_text("not a bag")
+    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
+    nodes[-1].arguments += ["--timeout", "20"]
+    procs, _first = _start(nodes, tmp_path)
     try:
-        for i, n in enumerate(nodes):
-            log = tmp_path / f"{i}_{n.executable}.log"
-            with open(log, "wb") as fh:
-                p = subprocess.Popen(n.cmd(), env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     process_group=0 if first is None else first)
-            first = first or p.pid
-            procs.append((n, p, log))
+        logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
+        recorder, starter = procs[0][1], procs[-1][1]
+        assert procs[0][0].executable == "recorder"
+        assert recorder.wait(timeout=120) == 2, logs()
+        assert starter.wait(timeout=120) == 1, logs()
+        said = procs[-1][2].read_text(errors="replace")
+        assert "heli_start: error:" in said and "recorder" in said.split("heli_start: error:", 1)[1], said
+    finally:
+        _stop(procs)
+
+
+@pytest.mark.parametrize("namespace", ["", "rig1"])
+def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path, namespace):
+    bag = tmp_path / "launched"
+    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2", namespace=namespace)
+    procs, first = _start(nodes, tmp_path)
+    try:
         logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
         starter = procs[-1][1]
         assert starter.wait(timeout=120) == 0, logs()
@@ -130,10 +241,7 @@ def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_descripti
         os.killpg(first, signal.SIGINT)  # and the one launch forwards
         codes = {n.executable: p.wait(timeout=60) for n, p, _ in procs[:-1]}
     finally:
-        for _, p, _ in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=10)
+        _stop(procs)
     assert codes == {"recorder": 0, "heli_container": 0}, logs()
     with BagReader(bag) as reader:
         stamps = [t for _topic, t, _msg in reader.messages(tp.JOINT_STATES)]

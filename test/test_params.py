@@ -53,7 +53,8 @@ def test_every_key_of_every_shipped_config_is_documented(path):
     text = (ROOT / "docs" / "parameters.md").read_text(encoding="utf-8")
     data = yaml.safe_load(path.read_text())
     assert data, path
-    for node, section in data.items():
+    for name, section in data.items():
+        node = name.rsplit("/", 1)[-1]  # the sections apply in any namespace: /**/<node>
         documented = P.documented_keys(node)
         assert f"## `{node}`" in text, node
         for key in _keys(section["ros__parameters"]):

@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                    help="paced by the wall clock (plant_sim.real_time_factor), zero-order hold")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the graph (default: a private one)")
+    p.add_argument("--namespace", default="/", help="ROS namespace of every node, topic and service of the graph "
+                   "(default: the root); graphs in different namespaces share a domain, and the bag has the "
+                   "contract's topic names whatever the namespace")
     p.add_argument("--keep-ros-env", action="store_true",
                    help="use the caller's ROS_DOMAIN_ID / ROS_AUTOMATIC_DISCOVERY_RANGE unchanged")
     p.add_argument("--compose", default="loop", choices=("loop", "none", "all"),
@@ -152,7 +155,14 @@ def cmd_run(args) -> int:
     signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
-    cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
+    from heli_2dof.ros.topics import normalize_namespace
+
+    try:
+        args.namespace = normalize_namespace(args.namespace)
+    except ValueError as exc:
+        raise HeliInputError(f"--{exc}") from None
+    cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG, args.namespace),
+                          args.set)
     from heli_2dof.ros.rt import DMA_LATENCY_MAX_US, parse_affinity
 
     realtime = {}
@@ -175,7 +185,8 @@ def cmd_run(args) -> int:
         realtime["rt_strict"] = True
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
-                                   keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime)
+                                   keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime,
+                                   namespace=args.namespace)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
     if status.get("status") != "completed":

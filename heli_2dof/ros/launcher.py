@@ -144,6 +144,13 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     return {node: {"ros__parameters": _ros_values(sec)} for node, sec in out.items()}
 
 
+def params_text(params: dict) -> str:
+    """The params file of :func:`node_params`' content, each section named ``/**/<node>``: it
+    applies to its node under any namespace (heli run --namespace, the launch file's
+    ``namespace``, an enclosing PushRosNamespace)."""
+    return yaml.safe_dump({f"/**/{node}": sec for node, sec in params.items()}, sort_keys=False)
+
+
 def _ros_values(d: dict) -> dict:
     """ROS 2 params files are typed: lists of numbers become float lists."""
     out = {}
@@ -201,12 +208,16 @@ class Graph:
 
     children: list[Child] = field(default_factory=list)
 
+    #: The namespace of the graph's nodes (``-r __ns:=``); "/" is the root.
+    namespace: str = "/"
+
     def start(self, name: str, params_file: Path, env: dict, log_dir: Path,
               nodes: Sequence[str] | None = None) -> Child:
         """Start node ``name`` alone, or (``nodes``) a container ``name`` hosting ``nodes``."""
         log = log_dir / f"{name}.log"
+        ns = ["-r", f"__ns:={self.namespace}"] if self.namespace != "/" else []
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file)],
+            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         child = Child(name, proc, log, nodes=tuple(nodes or ()))
         self.children.append(child)
@@ -248,7 +259,9 @@ def _wait_all(children: list[Child], timeout: float) -> None:
 class Supervisor:
     """An rclpy node in the ``heli run`` process: waits for the graph, starts and watches the run."""
 
-    def __init__(self, ctrl_node: str, run_id: str = ""):
+    def __init__(self, ctrl_node: str, run_id: str = "", namespace: str = "/", args: list[str] | None = None):
+        """``namespace``: the graph's (``args``, a command line with ``--ros-args``, may set it
+        with ``-r __ns:=``, as ``ros2 launch`` does for heli_start)."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -257,9 +270,13 @@ class Supervisor:
         from rclpy.signals import SignalHandlerOptions
 
         # heli run handles Ctrl-C itself (it must stop the graph), so rclpy installs no handler.
-        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=args or [], signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
-        self.node = rclpy.create_node("heli_run_supervisor")
+        self.node = rclpy.create_node("heli_run_supervisor", **({"namespace": namespace} if namespace != "/" else {}))
+        #: The graph's namespace: its nodes, topics and services are in it.
+        self.namespace = self.node.get_namespace()
+        #: The graph's nodes seen so far (a node that leaves the graph before the run starts has died).
+        self.seen: set[str] = set()
         self.ctrl_node = ctrl_node
         #: The run's id (plant_sim's ``run_id``): a heli/run status without it is not this run's.
         self.run_id = run_id
@@ -275,7 +292,7 @@ class Supervisor:
         self._progress_wall = time.monotonic()
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
-        self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
+        self.node.create_subscription(DiagnosticArray, tp.relative(tp.DIAGNOSTICS), self._on_diag, QOS_STATUS)
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
@@ -341,18 +358,47 @@ class Supervisor:
         the reference node's own ``/clock`` subscription exists.  Endpoints are therefore
         checked by node name.
         """
+        return not self.missing()
+
+    def graph_nodes(self) -> set[str]:
+        """The names of the nodes of the graph (``recorder``, ``plant_sim``, ...) now in its namespace."""
+        names = {"recorder", "plant_sim", "reference", "fault_injector", self.ctrl_node}
+        return {n for n, ns in self.node.get_node_names_and_namespaces() if ns == self.namespace and n in names}
+
+    def missing(self) -> str:
+        """'' when every node's endpoint on every loop topic has been discovered; else which
+        are not, by node, and which nodes have left the graph since they were seen (died)."""
         n = self.node
         c = self.ctrl_node
         subs = {tp.CLOCK: {"reference", "recorder"}, tp.JOINT_STATES: {c, "recorder"},
                 tp.REFERENCE: {c, "recorder"}, tp.VOLTAGE_CMD: {"fault_injector", "recorder"},
                 tp.VOLTAGE_APPLIED: {"plant_sim", "recorder"}}
-        for topic, want in subs.items():
-            if not want <= {i.node_name for i in n.get_subscriptions_info_by_topic(topic)}:
-                return False
-        for topic, want in self.publishers().items():
-            if not want <= {i.node_name for i in n.get_publishers_info_by_topic(topic)}:
-                return False
-        return True
+        absent: dict[str, list[str]] = {}
+        for kind, table, info in (("subscription", subs, n.get_subscriptions_info_by_topic),
+                                  ("publisher", self.publishers(), n.get_publishers_info_by_topic)):
+            for topic, want in table.items():
+                have = {i.node_name for i in info(self.topic(topic)) if i.node_namespace == self.namespace}
+                for name in sorted(want - have):
+                    absent.setdefault(name, []).append(f"{kind} {self.topic(topic)}")
+        present = self.graph_nodes()
+        self.seen |= present
+        gone = sorted(self.seen - present)
+        parts = [f"{name} left the graph (its process exited)" for name in gone]
+        for name, what in sorted(absent.items()):
+            if name in present:
+                parts.append(f"{name}'s {', '.join(what)} not discovered")
+            elif name not in gone:
+                parts.append(f"{name} is not in the graph ({self.namespace}): not started, still starting, "
+                             "or exited before it was seen")
+        return "; ".join(parts)
+
+    def left(self) -> list[str]:
+        """The graph's nodes that were seen and are gone."""
+        return sorted(self.seen - self.graph_nodes())
+
+    def topic(self, contract: str) -> str:
+        """The name of a contract topic in the graph's namespace (what the graph API reports)."""
+        return tp.resolved(contract, self.namespace)
 
     def publishers(self) -> dict[str, set[str]]:
         """The one node that publishes on each loop topic."""
@@ -372,11 +418,12 @@ class Supervisor:
         drivers publish there): there the run id of the heli/run status tells this run's."""
         found = []
         for topic, want in self.publishers().items():
+            topic = self.topic(topic)
             infos = self.node.get_publishers_info_by_topic(topic)
             names = [i.node_name for i in infos]
             for i in infos:
                 full = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                if i.node_name not in want or i.node_namespace != "/":
+                if i.node_name not in want or i.node_namespace != self.namespace:
                     found.append(f"{full} on {topic}")
                 elif names.count(i.node_name) > 1:
                     found.append(f"{names.count(i.node_name)} publishers named {full} on {topic}")
@@ -388,11 +435,11 @@ class Supervisor:
         (``/<node>/matched``, :func:`heli_2dof.ros.nodes.common.serve_matched`), then call
         ``/plant_sim/start`` until the plant says its endpoints have matched."""
         deadline = time.monotonic() + timeout
-        self._trigger("/recorder/ready", "the recorder is not ready", deadline)
+        self._trigger("recorder/ready", "the recorder is not ready", deadline)
         for name in self.writers():
-            self._trigger(f"/{name}/matched", f"{name} has not matched every subscriber", deadline,
+            self._trigger(f"{name}/matched", f"{name} has not matched every subscriber", deadline,
                           accept=lambda message, name=name: self._unmatched(name, message))
-        self._trigger("/plant_sim/start", "plant_sim did not start", deadline)
+        self._trigger("plant_sim/start", "plant_sim did not start", deadline)
 
     def writers(self) -> dict[str, tuple[str, ...]]:
         """The loop's per-sample topics that each node of the graph publishes."""
@@ -409,7 +456,7 @@ class Supervisor:
         missing = []
         for topic, count in json.loads(message).items():
             want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic)
-                       if i.node_name in graph and i.node_namespace == "/")
+                       if i.node_name in graph and i.node_namespace == self.namespace)
             if int(count) < want:
                 missing.append(f"{topic}: {count} of {want} subscriptions matched")
         return "; ".join(missing)
@@ -463,8 +510,12 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S):
+              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
+              namespace: str = "/"):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
+
+    ``namespace``: every node, topic and service of the graph in it (``-r __ns:=``), so that
+    several graphs share a domain; the bag has the contract's topic names all the same.
 
     There is no budget on the total wall time (a slower or busier machine only takes
     longer): the run fails when the plant shows no progress for ``no_progress_s``, with the
@@ -475,6 +526,10 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
     ctrl_node = CONTROLLER_NODE[controller]
     plan = process_plan(ctrl_node, compose)
+    try:
+        namespace = tp.normalize_namespace(namespace)
+    except ValueError as exc:
+        raise HeliInputError(f"--{exc}") from None
     realtime = dict(realtime or {})
     unknown = sorted(set(realtime) - set(REALTIME_KEYS))
     if unknown:
@@ -490,27 +545,28 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
-                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s)
+                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
+                       namespace=namespace)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
-            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float):
+            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
+            namespace: str = "/"):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
 
     run_id = secrets.token_hex(8)  # this run's heli/run status carries it (docs/security.md)
     params_file = workdir / "params.yaml"
-    params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id),
-                                          sort_keys=False))
-    graph, sup = Graph(), None
+    params_file.write_text(params_text(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
+                                                   bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id)))
+    graph, sup = Graph(namespace=namespace), None
     interrupted = False
     progress = Progress(f"{controller} {mode}", duration)
     try:
-        sup = Supervisor(ctrl_node, run_id)
+        sup = Supervisor(ctrl_node, run_id, namespace=namespace)
         sup.h = round(1e9 / rate) * 1e-9
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
@@ -644,28 +700,55 @@ def controller_of(cfg: Config, ctrl_node: str) -> str:
 def start_main(argv: list[str] | None = None) -> int:
     """Console script ``heli_start``: the start-up handshake of ``heli run`` for ``ros2 launch``.
 
-    Waits until every node of the graph is discovered on every loop topic (by node name),
-    then calls ``/plant_sim/start`` until the plant reports its endpoints matched, and exits
-    0; exit 1 with one line if the graph does not connect within ``--timeout`` s.  The plant
-    is launched with ``autostart: false``, so no sample is published before the controller,
-    the fault injector, the reference and the recorder are all there."""
+    Waits until every node of the graph is discovered on every loop topic (by node name, in
+    heli_start's own namespace: ``--ros-args -r __ns:=/rig1``), then calls ``plant_sim/start``
+    until the plant reports its endpoints matched.  The plant is launched with ``autostart:
+    false``, so no sample is published before the controller, the fault injector, the
+    reference and the recorder are all there.  Exit 1 with one line naming the nodes that
+    are missing if the graph does not connect within ``--timeout`` s, at once if a node that
+    was seen leaves the graph (its process died).
+
+    With ``--wait-for-end`` it then waits for the run's final ``heli/run`` status and exits
+    0 if the run completed, 1 otherwise or if the plant makes no progress for
+    :data:`NO_PROGRESS_S` (naming the node that stopped answering): the launch file ends the
+    launch when heli_start exits."""
     import argparse
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     ap = argparse.ArgumentParser(prog="heli_start", description=start_main.__doc__.splitlines()[0])
     ap.add_argument("--controller", default="adaptive_controller", choices=("adaptive_controller", "lqr_controller"))
     ap.add_argument("--timeout", type=float, default=GRAPH_TIMEOUT_S)
-    args, _ros = ap.parse_known_args(argv)
-    sup = Supervisor(args.controller)
+    ap.add_argument("--wait-for-end", action="store_true",
+                    help="after the start, wait for the end of the run; exit 0 only if it completed")
+    args, _ros = ap.parse_known_args(argv[:len(argv) - len(ros_args)])
+    sup = Supervisor(args.controller, args=["heli_start", *ros_args])
     try:
         deadline = time.monotonic() + args.timeout
-        while not sup.graph_ready():
-            if time.monotonic() > deadline:
-                print(f"heli_start: error: the node graph did not connect within {args.timeout:g} s", file=sys.stderr)
+        while True:
+            missing = sup.missing()
+            if not missing:
+                break
+            if sup.left() or time.monotonic() > deadline:
+                what = "a node of the graph died" if sup.left() else \
+                    f"the node graph did not connect within {args.timeout:g} s"
+                print(f"heli_start: error: {what}: {missing}", file=sys.stderr)
                 return 1
             sup.spin_once(0.1)
         sup.start_plant(max(1.0, deadline - time.monotonic()))
-        print("heli_start: graph connected; /plant_sim/start called", file=sys.stderr)
-        return 0
+        print("heli_start: graph connected; plant_sim/start called", file=sys.stderr)
+        if not args.wait_for_end:
+            return 0
+        sup._progress_wall = time.monotonic()
+        while sup.run_status is None:
+            if sup.stalled_s() > NO_PROGRESS_S:
+                print(f"heli_start: error: no progress for {sup.stalled_s():.0f} s: {sup.who_stopped()}",
+                      file=sys.stderr)
+                return 1
+            sup.spin_once(0.1)
+        status = sup.run_status.get("status", "")
+        print(f"heli_start: run {status or 'ended'}: {sup.run_status.get('message', '')}", file=sys.stderr)
+        return 0 if status == "completed" else 1
     except HeliRunError as exc:
         print(f"heli_start: error: {exc}", file=sys.stderr)
         return 1

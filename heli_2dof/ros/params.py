@@ -245,6 +245,116 @@ def node_keys(node: str) -> tuple[str, ...]:
 
 
 # --------------------------------------------------------------------------------------
+# Parameter files: which sections apply to a node (the forms rcl accepts)
+# --------------------------------------------------------------------------------------
+PARAMS_KEY = "ros__parameters"
+
+
+def file_sections(data: Any, where: str) -> list[tuple[str, dict]]:
+    """The ``(node name pattern, parameters)`` of a parameter file's content, in file order.
+
+    A section is ``<name>: ros__parameters: {...}``; a name may be a node's name
+    (``plant_sim``), its fully qualified name (``/rig1/plant_sim``) or a pattern with
+    wildcards (``/**/plant_sim``, ``/**``, ``/rig1/*``), and namespaces may also nest
+    (``rig1: plant_sim: ros__parameters:``), as rcl reads them.  Patterns are returned with
+    a leading ``/``.  ``where`` names the file in errors (:class:`ConfigError`)."""
+    if data is None:
+        return []
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of node names to sections")
+    out: list[tuple[str, dict]] = []
+
+    def walk(prefix: str, mapping: dict) -> None:
+        for key, value in mapping.items():
+            name = f"{prefix}/{str(key).strip('/')}"
+            if not isinstance(value, dict) or not value:
+                raise ConfigError(f"{name.lstrip('/')}: expected a single '{PARAMS_KEY}' mapping")
+            if PARAMS_KEY in value:
+                if set(value) != {PARAMS_KEY} or not isinstance(value[PARAMS_KEY], dict):
+                    raise ConfigError(f"{name.lstrip('/')}: expected a single '{PARAMS_KEY}' mapping")
+                out.append((name, value[PARAMS_KEY]))
+            else:
+                walk(name, value)
+
+    walk("", data)
+    return out
+
+
+def name_matches(pattern: str, fqn: str) -> bool:
+    """True if a parameter file's node name ``pattern`` applies to the node ``fqn``
+    (``/ns/name``): a relative name is taken from the root (``plant_sim`` is ``/plant_sim``),
+    ``*`` stands for one token and ``**`` for any number of tokens (none included)."""
+    pat = [t for t in pattern.split("/") if t]
+    name = [t for t in fqn.split("/") if t]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(name)
+        if pat[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(name) + 1))
+        return j < len(name) and (pat[i] == "*" or pat[i] == name[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+def forms_for(fqn: str) -> list[str]:
+    """The section names that apply to node ``fqn`` without other wildcards, for messages."""
+    name = fqn.rsplit("/", 1)[-1]
+    forms = [fqn, f"/**/{name}", "/**"]
+    if fqn.count("/") == 1:
+        forms.insert(0, name)
+    return forms
+
+
+def merge_section(into: dict, section: dict) -> dict:
+    """``section``'s parameters over ``into``'s, nested groups key by key (a later section of
+    a file, or a later file, overrides an earlier one, as rcl merges them)."""
+    for k, v in section.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            merge_section(into[k], v)
+        else:
+            into[k] = v
+    return into
+
+
+def ros_args_params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` paths in the ``--ros-args`` sections of a command line."""
+    files, in_ros = [], False
+    it = iter(argv)
+    for token in it:
+        if token == "--ros-args":
+            in_ros = True
+        elif token == "--":
+            in_ros = False
+        elif in_ros and token == "--params-file":
+            path = next(it, None)
+            if path is not None:
+                files.append(path)
+        elif in_ros and token.startswith("--params-file="):
+            files.append(token.split("=", 1)[1])
+    return files
+
+
+def check_params_files(files: list[str], fqn: str) -> None:
+    """:class:`ConfigError` unless some section of the given parameter files applies to node
+    ``fqn``: a node that was given files and finds nothing for itself would otherwise run on
+    its defaults without a word (rcl ignores a section for another name)."""
+    if not files:
+        return
+    from heli_common import yamlio
+
+    for f in files:
+        try:
+            sections = file_sections(yamlio.load(Path(f).read_text()), f)
+        except Exception:  # noqa: BLE001 - unreadable or not a parameter file
+            return  # rcl reads the files first and refuses a bad one with its own message
+        if any(name_matches(pattern, fqn) for pattern, _ in sections):
+            return
+    raise ConfigError(f"{fqn}: no section of --params-file {', '.join(files)} applies to this node; looked for "
+                      f"{', '.join(forms_for(fqn))} (or a wildcard pattern matching {fqn})")
+
+
+# --------------------------------------------------------------------------------------
 # docs/parameters.md
 # --------------------------------------------------------------------------------------
 DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"

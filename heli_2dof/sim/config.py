@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from heli_2dof.ros.params import node_keys, schema
+from heli_2dof.ros.params import file_sections, forms_for, merge_section, name_matches, node_keys, schema
 from heli_common import yamlio
 from heli_common.errors import ConfigError
 from heli_common.validate import short_repr
@@ -34,8 +34,14 @@ def core_section(cfg: Config, node: str) -> dict[str, Any]:
     return {k: v for k, v in cfg.get(node, {}).items() if k not in drop}
 
 
-def load_config(path: str | os.PathLike) -> Config:
-    """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes)."""
+def load_config(path: str | os.PathLike, namespace: str = "/") -> Config:
+    """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes).
+
+    Section names take the forms rcl accepts (:func:`heli_2dof.ros.params.file_sections`):
+    ``plant_sim``, ``/rig1/plant_sim``, ``/**/plant_sim``, ``/**``; the sections that apply to
+    each node in ``namespace`` are merged in file order, as the node itself would merge them.
+    A node that has sections in the file, none of which applies in ``namespace``, is an error
+    (it would run on its defaults)."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r}: no such file")
@@ -50,17 +56,27 @@ def load_config(path: str | os.PathLike) -> Config:
         raise ConfigError(f"config file {str(p)!r}: not valid YAML{where}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {str(p)!r}: cannot be read ({exc.__class__.__name__})") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r}: expected a mapping of node names to sections")
+    sections = file_sections(data, f"config file {str(p)!r}")
     cfg: Config = {node: {} for node in NODES}
-    for node, section in data.items():
-        if node not in NODES:
-            raise ConfigError(f"config file {str(p)!r}: unknown node {node!r}; valid nodes are: {', '.join(NODES)}")
-        if not isinstance(section, dict) or set(section) != {"ros__parameters"} or not isinstance(section["ros__parameters"], dict):
-            raise ConfigError(f"{node}: expected a single 'ros__parameters' mapping")
-        cfg[node] = section["ros__parameters"]
+    named: dict[str, list[str]] = {node: [] for node in NODES}  # sections of a node that do not apply
+    applied: set[str] = set()
+    for pattern, section in sections:
+        last = pattern.rsplit("/", 1)[-1]
+        if last not in NODES and last not in ("*", "**"):
+            shown = pattern[1:] if pattern.count("/") == 1 else pattern
+            raise ConfigError(f"config file {str(p)!r}: unknown node {shown!r}; valid nodes are: {', '.join(NODES)}")
+        for node in NODES:
+            fqn = f"{namespace.rstrip('/')}/{node}"
+            if name_matches(pattern, fqn):
+                merge_section(cfg[node], copy.deepcopy(section))
+                applied.add(node)
+            elif last == node:
+                named[node].append(pattern)
+    for node, patterns in named.items():
+        if patterns and node not in applied:
+            fqn = f"{namespace.rstrip('/')}/{node}"
+            raise ConfigError(f"config file {str(p)!r}: no section applies to {fqn} (the file has "
+                              f"{', '.join(patterns)}); looked for {', '.join(forms_for(fqn))}")
     return cfg
 
 

@@ -35,7 +35,7 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.ros.rt import DEFERRED
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
 from heli_common.exiting import exit_flushed
-from heli_2dof.ros.params import ROS_BUILTIN_PARAMS
+from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, check_params_files, ros_args_params_files
 from heli_2dof.ros.topics import JOINT_NAMES
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, INTS, STR, STRS, Param
 
@@ -58,6 +58,9 @@ QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=
                         durability=DurabilityPolicy.VOLATILE)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: The command line :func:`run_nodes` gave rclpy: a schema node given ``--params-file`` s that
+#: finds no section for itself in them refuses to start (:func:`heli_2dof.ros.params.check_params_files`).
+NODE_ARGS: list[str] = []
 RCLError = _rclpy.RCLError
 
 
@@ -151,6 +154,9 @@ class SchemaNode(Node):
         (``unknown(name)`` words it, default: the valid names).  ``defaults`` replaces
         schema defaults that depend on other values (plant_sim's ``centripetal``).
         """
+        if not getattr(self, "_sections_checked", False):  # before the node acts on any value
+            self._sections_checked = True
+            check_params_files(ros_args_params_files(NODE_ARGS), self.get_fully_qualified_name())
         params = list(params)
         by_name = {p.name: p for p in params}
         self._schema = getattr(self, "_schema", {})
@@ -362,7 +368,8 @@ class GuardedInputs:
 
     ``parse(msg)`` raises :class:`InputRejected` for a message that must not reach the core;
     the reason is logged (throttled) and counted under the subscription's resolved topic name
-    (so a remapped topic is counted under its real name).
+    relative to the node's namespace (:func:`heli_2dof.ros.topics.contract_name`: a remapped
+    topic is counted under its real name, a namespaced one under its contract name).
     """
 
     def __init__(self, node: Node):
@@ -393,8 +400,8 @@ class GuardedInputs:
             from heli_2dof.ros.intra import routable
 
             routable(sub)
-        holder["topic"] = sub.topic_name
-        self.topics.append(sub.topic_name)
+        holder["topic"] = tp.contract_name(sub.topic_name, self.node.get_namespace())
+        self.topics.append(holder["topic"])
         return sub
 
     def counters(self) -> dict[str, int]:
@@ -443,7 +450,7 @@ class StatusReporter:
     def __init__(self, node: Node, inputs: GuardedInputs, values: Callable[[], Mapping[str, object]],
                  warn_keys: tuple[str, ...] = ()):
         self.node, self.inputs, self.values, self.warn_keys = node, inputs, values, warn_keys
-        self.pub = node.create_publisher(m.DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        self.pub = node.create_publisher(m.DiagnosticArray, tp.relative(tp.DIAGNOSTICS), QOS_STATUS)
         self.timer = wall_timer(node, STATUS_PERIOD_S, self.publish)
 
     def message(self):
@@ -543,8 +550,10 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     from rclpy.signals import SignalHandlerOptions
 
+    args = list(args if args is not None else sys.argv)
+    NODE_ARGS[:] = args
     try:
-        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT

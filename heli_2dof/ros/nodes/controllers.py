@@ -208,11 +208,11 @@ class ControllerNode(SchemaNode):
 
         self.stamp_clock = StampClock(self)  # sim time from the states' stamps: no /clock reader
         self.inputs = GuardedInputs(self)
-        self.cmd_pub = self.create_publisher(JointState, tp.VOLTAGE_CMD, QOS_OUT)
-        self.state_pub = self.create_publisher(JointState, tp.CONTROLLER_STATE, QOS_OUT)
+        self.cmd_pub = self.create_publisher(JointState, tp.relative(tp.VOLTAGE_CMD), QOS_OUT)
+        self.state_pub = self.create_publisher(JointState, tp.relative(tp.CONTROLLER_STATE), QOS_OUT)
         serve_matched(self, self.cmd_pub, self.state_pub)
-        self.inputs.subscribe(JointState, tp.JOINT_STATES, state_wire(), self._on_state, QOS_LOOP, check=self._on_grid)
-        self.inputs.subscribe(JointTrajectory, tp.REFERENCE, reference_wire(), self._on_reference, QOS_LOOP,
+        self.inputs.subscribe(JointState, tp.relative(tp.JOINT_STATES), state_wire(), self._on_state, QOS_LOOP, check=self._on_grid)
+        self.inputs.subscribe(JointTrajectory, tp.relative(tp.REFERENCE), reference_wire(), self._on_reference, QOS_LOOP,
                               check=self._on_grid)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("state_timeouts", "non_finite"))
         self.watchdog = wall_timer(self, WATCHDOG_PERIOD_S, self._on_watchdog)

@@ -81,10 +81,10 @@ class FaultInjectorNode(SchemaNode):
         self._last_active: tuple[str, ...] | None = None
         self.stamp_clock = StampClock(self)  # sim time from the commands' stamps: no /clock reader
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_OUT)
+        self.pub = self.create_publisher(JointState, tp.relative(tp.VOLTAGE_APPLIED), QOS_OUT)
         serve_matched(self, self.pub)
-        self.fault_pub = self.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
-        self.inputs.subscribe(JointState, tp.VOLTAGE_CMD, voltage_wire(tp.VOLTAGE_CMD), self._on_command, QOS_LOOP)
+        self.fault_pub = self.create_publisher(DiagnosticArray, tp.relative(tp.FAULT_STATE), QOS_STATUS)
+        self.inputs.subscribe(JointState, tp.relative(tp.VOLTAGE_CMD), voltage_wire(tp.VOLTAGE_CMD), self._on_command, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         names = ", ".join(f"{f.name} ({f.kind})" for f in self.faults.faults) or "none"
         self.get_logger().info(f"faults: {names}")

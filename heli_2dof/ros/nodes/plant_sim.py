@@ -147,14 +147,14 @@ class PlantSim(SchemaNode):
         self._clock_raw = m.RawSample.of(tp.CLOCK)
         self._state_raw = m.RawSample.of(tp.JOINT_STATES)
 
-        self._state_pub = self.create_publisher(JointState, tp.JOINT_STATES, QOS_OUT)
-        self._clock_pub = self.create_publisher(ClockMsg, tp.CLOCK, QOS_OUT) if self.publish_clock else None
+        self._state_pub = self.create_publisher(JointState, tp.relative(tp.JOINT_STATES), QOS_OUT)
+        self._clock_pub = self.create_publisher(ClockMsg, tp.relative(tp.CLOCK), QOS_OUT) if self.publish_clock else None
         serve_matched(self, self._clock_pub, self._state_pub)
-        self._diag_pub = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, tp.relative(tp.DIAGNOSTICS), QOS_STATUS)
         self._read_command = voltage_wire(tp.VOLTAGE_APPLIED)  # CDR bytes: a raw subscription
-        self._cmd_sub = routable(self.create_subscription(JointState, tp.VOLTAGE_APPLIED, self._on_command, QOS_LOOP,
+        self._cmd_sub = routable(self.create_subscription(JointState, tp.relative(tp.VOLTAGE_APPLIED), self._on_command, QOS_LOOP,
                                                           raw=True))
-        self.input_topic = self._cmd_sub.topic_name
+        self.input_topic = tp.contract_name(self._cmd_sub.topic_name, self.get_namespace())
         self.state_topic = self._state_pub.topic_name
         self._start_srv = self.create_service(Trigger, "~/start", self._on_start_service)
 

@@ -140,11 +140,13 @@ class Recorder(SchemaNode):
         self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
         self.stop_grace_s = p["stop_grace_s"]
 
-        # Resolve remappings first, so that a clash is an error before anything is created.
-        resolved: dict[str, str] = {}  # resolved name -> type
-        plan: list[tuple[str, str]] = []  # (contract name, resolved name)
+        # Resolve remappings first, so that a clash is an error before anything is created.  The
+        # endpoints are relative (a namespace moves the graph); the bag has each topic under its
+        # name relative to this node's namespace, the contract name unless remapped elsewhere.
+        resolved: dict[str, str] = {}  # name in the bag -> type
+        plan: list[tuple[str, str]] = []  # (contract name, name in the bag)
         for topic in topics:
-            name = self.resolve_topic_name(topic)
+            name = tp.contract_name(self.resolve_topic_name(tp.relative(topic)), self.get_namespace())
             type_name = tp.TYPES[topic]
             if name in resolved:
                 if resolved[name] != type_name:
@@ -186,7 +188,8 @@ class Recorder(SchemaNode):
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
-                              custom_data={"recorder": "heli_2dof"}, recorder=RECORDER)
+                              custom_data={"recorder": "heli_2dof", "namespace": self.get_namespace()},
+                              recorder=RECORDER)
         try:
             for topic, name in plan:
                 self._bag.add_topic(name, tp.TYPES[topic],
@@ -225,13 +228,13 @@ class Recorder(SchemaNode):
 
         kind = message_class(tp.TYPES[topic])
         try:
-            sub = self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True,
+            sub = self.create_subscription(kind, tp.relative(topic), self._callback_for(name), QOS_RECORD, raw=True,
                                            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
         except Exception as exc:  # noqa: BLE001 - an RMW without the message_lost event
             if "message_lost" not in str(exc) and "UnsupportedEvent" not in exc.__class__.__name__:
                 raise
             self.lost_supported = False
-            return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True)
+            return self.create_subscription(kind, tp.relative(topic), self._callback_for(name), QOS_RECORD, raw=True)
         if executor_kind() == "events":
             lost_type = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
             handler = next((h for h in sub.event_handlers if h.event_type == lost_type), None)

@@ -77,9 +77,9 @@ class ReferenceNode(SchemaNode):
         self._raw = m.RawSample.of(tp.REFERENCE)
         self.stamp_clock = StampClock(self)  # sim time from the /clock it answers: no second /clock reader
         self.inputs = GuardedInputs(self)
-        self.pub = self.create_publisher(JointTrajectory, tp.REFERENCE, QOS_OUT)
+        self.pub = self.create_publisher(JointTrajectory, tp.relative(tp.REFERENCE), QOS_OUT)
         serve_matched(self, self.pub)
-        self.inputs.subscribe(ClockMsg, tp.CLOCK, Wire(ClockMsg, parse_clock, tp.CLOCK, lambda ns, v: ns), self._on_clock, QOS_LOOP)
+        self.inputs.subscribe(ClockMsg, tp.relative(tp.CLOCK), Wire(ClockMsg, parse_clock, tp.CLOCK, lambda ns, v: ns), self._on_clock, QOS_LOOP)
         self.status = StatusReporter(self, self.inputs, self._counters, warn_keys=("non_finite",))
         self.get_logger().info(f"reference {self.reference!r}")
 

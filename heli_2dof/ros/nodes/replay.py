@@ -48,6 +48,7 @@ from rosgraph_msgs.msg import Clock
 
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import playback as pb
+from heli_2dof.ros import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import QOS_LOOP, SchemaNode, node_main, wall_timer
@@ -107,16 +108,20 @@ class Replay(SchemaNode):
                              names={key: f"{NAME}.{key}" for key in pb.PARAMETER_NAMES if key != "remap"})
         self._reader = reader = BagReader(bag)
         try:
-            # the remapping is rcl's (--ros-args -r): the publishers keep the bag's names
-            self.plan = plan = pb.plan(reader, options, resolve=self.resolve_topic_name)
+            # the remapping is rcl's (--ros-args -r): the publishers keep the bag's names, relative,
+            # so that the node's namespace moves them (the bag has the contract names)
+            ns = self.get_namespace()
+            self.plan = plan = pb.plan(reader, options,
+                                       resolve=lambda t: tp.contract_name(self.resolve_topic_name(tp.relative(t)), ns))
             self.timeline, self.loop, self.wait_s = plan.timeline, plan.loop, plan.wait_s
             outputs = plan.outputs
             qos = pb.bag_qos_profiles(reader.metadata["rosbag2_bagfile_information"])
             self._pubs = {}
             for topic in outputs:
                 spec = pb.playback_qos(qos.get(topic, []))
-                self._pubs[topic] = self.create_publisher(message_class(reader.topics[topic]), topic, rclpy_qos(spec))
-            self._clock_pub = self.create_publisher(Clock, pb.CLOCK, QOS_LOOP) if plan.clock else None
+                self._pubs[topic] = self.create_publisher(message_class(reader.topics[topic]), tp.relative(topic),
+                                                         rclpy_qos(spec))
+            self._clock_pub = self.create_publisher(Clock, tp.relative(pb.CLOCK), QOS_LOOP) if plan.clock else None
             read = (lambda: reader.raw_messages(list(outputs))) if outputs else (lambda: iter(()))
             self._events = pb.schedule(read, self.timeline, loop=self.loop, clock=plan.clock,
                                        clock_rate_hz=plan.clock_rate_hz)
