@@ -103,3 +103,43 @@ def test_rig_config_lockstep_equals_sampled_sim(tmp_path):
     for f in ("theta", "psi", "theta_dot", "psi_dot", "u"):
         assert np.array_equal(getattr(graph, f), getattr(sim, f)), f
     assert np.any(sim.theta_dot != 0.0) and np.all(np.abs(sim.u) <= [24.0, 15.0])
+
+
+def _loop_messages(bag) -> dict[str, list]:
+    """Every per-sample message of the loop's topics, decoded (floats by their bits), by topic."""
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import PER_STEP_TOPICS
+    from heli_bag import BagReader
+    from tools.compare_bags import canonical
+
+    with BagReader(bag) as reader:
+        topics = sorted(reader.topics)
+        out = {t: [(stamp, canonical(msg)) for _t, stamp, msg in reader.messages(t)] for t in PER_STEP_TOPICS["lockstep"]}
+    assert set(PER_STEP_TOPICS["lockstep"]) | {tp.DIAGNOSTICS, tp.FAULT_STATE} <= set(topics), topics
+    return out
+
+
+def test_two_namespaced_graphs_on_one_domain_give_the_bags_of_one_graph_alone(tmp_path):
+    """Two lockstep runs at once on the same domain, under /rig1 and /rig2, and one alone in
+    the root namespace: every loop topic of the three bags holds the same messages, under the
+    contract's names (absolute topics made two graphs on one domain see each other's samples)."""
+    import os
+
+    common = ["run", "--lockstep", "--config", PAPER, "--controller", "lqr", "--rate", "500", "--duration", "1.0",
+              "--domain-id", os.environ["ROS_DOMAIN_ID"]]
+    alone = heli(*common, "--bag", str(tmp_path / "alone"))
+    assert alone.returncode == 0, alone.stdout + alone.stderr
+    procs = {ns: subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", *common, "--namespace", ns,
+                                   "--bag", str(tmp_path / ns)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, cwd=ROOT) for ns in ("rig1", "rig2")}
+    outs = {ns: p.communicate(timeout=600)[0] for ns, p in procs.items()}
+    assert all(p.returncode == 0 for p in procs.values()), outs
+    reference = _loop_messages(tmp_path / "alone")
+    assert all(len(v) >= 500 for v in reference.values()), {k: len(v) for k, v in reference.items()}
+    for ns in ("rig1", "rig2"):
+        got = _loop_messages(tmp_path / ns)
+        for topic, msgs in reference.items():
+            assert got[topic] == msgs, (ns, topic, len(got[topic]), len(msgs))
+    from heli_bag.info import bag_info
+
+    assert bag_info(tmp_path / "rig1", verify=False)["custom_data"]["namespace"] == "/rig1"

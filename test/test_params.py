@@ -364,3 +364,87 @@ def test_empty_list_parameters_keep_their_array_type(ros, tmp_path):
     assert node.describe_parameter("gains").type == ParameterType.PARAMETER_DOUBLE_ARRAY
     (res,) = node.set_parameters([Parameter("gains", value=[])])
     assert not res.successful and res.reason == "s.gains: expected a list of finite numbers, got 0 value(s): []"
+
+
+# --------------------------------------------------------------------------- namespaces
+@pytest.mark.parametrize("pattern, fqn, applies", [
+    ("plant_sim", "/plant_sim", True), ("plant_sim", "/rig1/plant_sim", False),
+    ("/plant_sim", "/plant_sim", True), ("/rig1/plant_sim", "/rig1/plant_sim", True),
+    ("/rig1/plant_sim", "/rig2/plant_sim", False), ("/**/plant_sim", "/plant_sim", True),
+    ("/**/plant_sim", "/a/b/plant_sim", True), ("/**/plant_sim", "/rig1/reference", False),
+    ("/**", "/rig1/plant_sim", True), ("/rig1/*", "/rig1/plant_sim", True), ("/*", "/rig1/plant_sim", False),
+])
+def test_section_names_match_as_rcl_matches_them(pattern, fqn, applies):
+    assert P.name_matches(pattern, fqn) is applies
+
+
+def test_shipped_configs_apply_under_any_namespace():
+    """``plant_sim:`` sections applied to /plant_sim only: under a namespace the nodes ran on
+    their defaults without a word (physics_rate_hz 10000 instead of the file's 1000)."""
+    for ns in ("/", "/rig1", "/lab/rig2"):
+        cfg = load_config(REALTIME, ns)
+        assert cfg["plant_sim"]["physics_rate_hz"] == 1000.0 and cfg["fault_injector"]["faults"], ns
+    data = yaml.safe_load(REALTIME.read_text())
+    for name, _section in P.file_sections(data, str(REALTIME)):
+        assert P.name_matches(name, "/rig1/" + name.rsplit("/", 1)[-1]), name
+
+
+def test_config_sections_in_every_form_rcl_accepts(tmp_path):
+    path = tmp_path / "forms.yaml"
+    path.write_text(yaml.safe_dump({
+        "/**": {"ros__parameters": {"use_sim_time": True}},
+        "/**/plant_sim": {"ros__parameters": {"seed": 1, "omega": [1.0, 1.0]}},
+        "rig1": {"plant_sim": {"ros__parameters": {"seed": 2}}},   # nested namespace
+        "/rig2/plant_sim": {"ros__parameters": {"seed": 3}},
+    }, sort_keys=False))
+    assert load_config(path)["plant_sim"] == {"use_sim_time": True, "seed": 1, "omega": [1.0, 1.0]}
+    assert load_config(path, "/rig1")["plant_sim"]["seed"] == 2
+    assert load_config(path, "/rig2")["plant_sim"]["seed"] == 3
+    assert load_config(path, "/rig1")["reference"] == {"use_sim_time": True}
+    only = tmp_path / "only_rig2.yaml"
+    only.write_text(yaml.safe_dump({"/rig2/plant_sim": {"ros__parameters": {"seed": 3}}}))
+    with pytest.raises(ConfigError, match=r"no section applies to /rig1/plant_sim .*/rig2/plant_sim.*"
+                                          r"/rig1/plant_sim, /\*\*/plant_sim, /\*\*"):
+        load_config(only, "/rig1")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"/**/plant_simm": {"ros__parameters": {"seed": 3}}}))
+    with pytest.raises(ConfigError, match="unknown node '/\\*\\*/plant_simm'"):
+        load_config(bad)
+
+
+def test_ros_args_params_files():
+    argv = ["plant_sim", "--x", "--params-file", "no", "--ros-args", "--params-file", "a.yaml", "-r", "__ns:=/r",
+            "--", "--params-file", "no", "--ros-args", "--params-file=b.yaml"]
+    assert P.ros_args_params_files(argv) == ["a.yaml", "b.yaml"]
+
+
+def test_namespaced_node_reads_the_shipped_config(tmp_path):
+    """``ros2 run heli_2dof plant_sim --ros-args --params-file config/realtime.yaml -r __ns:=/rig1``."""
+    code = ("import sys, rclpy\n"
+            "from heli_2dof.ros.nodes.plant_sim import PlantSim\n"
+            "rclpy.init(args=sys.argv)\n"
+            "n = PlantSim()\n"
+            "print(n.get_fully_qualified_name(), n.get_parameter('physics_rate_hz').value,\n"
+            "      list(n.get_parameter('delta_f').value))\n")
+    r = subprocess.run([sys.executable, "-c", code, "--ros-args", "--params-file", str(REALTIME), "-r",
+                        "__ns:=/rig1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["/rig1/plant_sim", "1000.0", "[0.1,", "0.1]"], r.stdout
+
+
+def test_a_node_with_no_section_in_its_params_file_refuses_to_start(tmp_path):
+    """A file whose sections are for other names: the node exits 2 naming the file and the
+    names it looked for, instead of starting on its defaults."""
+    from heli_2dof.ros.launcher import node_command
+
+    path = tmp_path / "rig2.yaml"
+    path.write_text(yaml.safe_dump({"/rig2/plant_sim": {"ros__parameters": {"seed": 3}}}))
+    for exe, fqn in (("plant_sim", "/rig1/plant_sim"), ("recorder", "/rig1/recorder")):
+        bag = ["-p", f"bag:={tmp_path / 'never'}"] if exe == "recorder" else []
+        r = subprocess.run(node_command(exe) + ["--ros-args", "--params-file", str(path), "-r", "__ns:=/rig1", *bag],
+                           capture_output=True, text=True, timeout=300)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1, (exe, r.stderr)
+        assert str(path) in lines[0] and f"looked for {fqn}, /**/{exe}, /**" in lines[0], lines
+        assert "Traceback" not in r.stderr
+    assert not (tmp_path / "never").exists()  # the recorder refused before it made its bag
