@@ -48,6 +48,7 @@ MODES = ("lockstep", "realtime")
 COMPOSE = ("loop", "none", "all")
 BOOLS = ("true", "false")
 STARTER = "heli_start"
+STARTER_TIMEOUT_S = 300
 
 
 def on_process_exit(executable: str, returncode: int, exit_at_end: bool) -> str:
@@ -105,7 +106,9 @@ def graph_actions(values: dict, share_config: str, node_action) -> list:
             actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)]))
         else:
             actions.append(node_action(name, str(params_file), []))
-    actions.append(node_action(STARTER, None, ["--controller", ctrl_node]
+    # The death of any process ends the launch at once (the OnProcessExit rule), so heli_start's
+    # timeout only bounds a slow start: a first start compiles the numerical kernels.
+    actions.append(node_action(STARTER, None, ["--controller", ctrl_node, "--timeout", str(STARTER_TIMEOUT_S)]
                                + (["--wait-for-end"] if exit_at_end == "true" else [])))
     return actions
 
@@ -138,9 +141,12 @@ def generate_launch_description():
         actions = graph_actions(values, f"{share}/config", node_action)
         exit_at_end = (values["exit_at_end"] or "true").lower() == "true"
 
+        failed = []
+
         def on_exit(event, _context):
             what = on_process_exit(executables.get(id(event.action), ""), event.returncode, exit_at_end)
-            if what == "fail":  # an exception in a handler: launch shuts down and exits 1
+            if what == "fail" and not failed:  # an exception in a handler: launch shuts down and exits 1
+                failed.append(event.process_name)  # the first failure is named; the launch is ending
                 raise RuntimeError(f"heli_2dof: {event.process_name} exited with status {event.returncode}; "
                                    "shutting the launch down")
             if what == "end":

@@ -126,7 +126,8 @@ def test_launch_declares_mode_rate_and_composition(launch_description):
 def test_launch_plans_the_processes(launch_description, tmp_path, compose):
     nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), compose=compose)
     exes = [n.executable for n in nodes]
-    assert exes[-1] == "heli_start" and nodes[-1].arguments == ["--controller", "adaptive_controller", "--wait-for-end"]
+    assert exes[-1] == "heli_start" and nodes[-1].arguments[:2] == ["--controller", "adaptive_controller"]
+    assert nodes[-1].arguments[-1] == "--wait-for-end"
     if compose == "loop":
         assert exes[:-1] == ["recorder", "heli_container"]
         assert nodes[1].arguments == ["--nodes", "plant_sim,reference,fault_injector,adaptive_controller"]
@@ -158,7 +159,10 @@ def test_launch_ends_with_the_run_and_fails_when_a_process_fails(launch_descript
     # turns an exception in a handler into a shutdown and exit status 1), naming the process
     for exe in ("recorder", "heli_container", "heli_start"):
         with pytest.raises(RuntimeError, match=f"{exe}-1 exited with status 2"):
-            on_exit(_Exited(by_exe[exe], 2), None)
+            _exit_handler(_evaluate_all(launch_description, bag=str(tmp_path / "b")))(_Exited(by_exe[exe], 2), None)
+    with pytest.raises(RuntimeError, match="recorder-1 exited with status 2"):
+        on_exit(_Exited(by_exe["recorder"], 2), None)
+    assert on_exit(_Exited(by_exe["heli_container"], -2), None) is None  # the launch is already failing
     # heli_start waits for the end of the run (--wait-for-end); its clean exit ends the launch
     assert "--wait-for-end" in by_exe["heli_start"].arguments
     done = on_exit(_Exited(by_exe["heli_start"], 0), None)
@@ -210,7 +214,7 @@ def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
     bag.mkdir()
     (bag / "other.txt").write_text("not a bag")
     nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
-    nodes[-1].arguments += ["--timeout", "20"]
+    nodes[-1].arguments[nodes[-1].arguments.index("--timeout") + 1] = "20"
     procs, _first = _start(nodes, tmp_path)
     try:
         logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)

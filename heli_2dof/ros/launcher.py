@@ -746,8 +746,9 @@ def start_main(argv: list[str] | None = None) -> int:
                       file=sys.stderr)
                 return 1
             sup.spin_once(0.1)
-        status = sup.run_status.get("status", "")
-        print(f"heli_start: run {status or 'ended'}: {sup.run_status.get('message', '')}", file=sys.stderr)
+        status, message = sup.run_status.get("status", ""), sup.run_status.get("message", "")
+        print(f"heli_start: run {status or 'ended'}" + (f": {message}" if message and message != status else ""),
+              file=sys.stderr)
         return 0 if status == "completed" else 1
     except HeliRunError as exc:
         print(f"heli_start: error: {exc}", file=sys.stderr)

@@ -167,7 +167,7 @@ class PlantSim(SchemaNode):
             self._poll_timer = self._wall_timer(AUTOSTART_POLL_S, self._poll_autostart)
         self.get_logger().info(
             f"{self.mode}: {self.n} samples at {self.plant.control_rate_hz:g} Hz ({self.substeps} substeps), "
-            f"input {self.input_topic}, state {self.state_topic}; "
+            f"input {self._cmd_sub.topic_name}, state {self.state_topic}; "
             + (f"autostart after {self.wait_for_subscribers} subscriber(s) and an input publisher"
                if self.autostart else "waiting for ~/start"))
 
