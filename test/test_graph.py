@@ -140,6 +140,8 @@ def test_two_namespaced_graphs_on_one_domain_give_the_bags_of_one_graph_alone(tm
         got = _loop_messages(tmp_path / ns)
         for topic, msgs in reference.items():
             assert got[topic] == msgs, (ns, topic, len(got[topic]), len(msgs))
+        run, base = load_run(tmp_path / ns), load_run(tmp_path / "alone")  # heli analyze reads it as a plain run
+        assert np.array_equal(run.t, base.t) and np.array_equal(run.theta, base.theta) and run.status == base.status
     from heli_bag.info import bag_info
 
     assert bag_info(tmp_path / "rig1", verify=False)["custom_data"]["namespace"] == "/rig1"

@@ -214,7 +214,7 @@ def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
     bag.mkdir()
     (bag / "other.txt").write_text("not a bag")
     nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
-    nodes[-1].arguments[nodes[-1].arguments.index("--timeout") + 1] = "20"
+    nodes[-1].arguments += ["--timeout", "20"]  # the last --timeout counts
     procs, _first = _start(nodes, tmp_path)
     try:
         logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
@@ -251,4 +251,8 @@ def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_descripti
         stamps = [t for _topic, t, _msg in reader.messages(tp.JOINT_STATES)]
         runs = [st for _topic, _t, msg in reader.messages(tp.DIAGNOSTICS) for st in msg.status if st.name == "heli/run"]
     assert stamps == [k * 4_000_000 for k in range(500)], (len(stamps), stamps[:3])
+    if namespace:  # the graph ran under /rig1, and its bag has the contract's topic names
+        from heli_bag.info import bag_info
+
+        assert bag_info(bag, verify=False)["custom_data"].get("namespace") == f"/{namespace}"
     assert {kv.key: kv.value for kv in runs[-1].values}["status"] == "completed"

@@ -259,6 +259,11 @@ def _wait_all(children: list[Child], timeout: float) -> None:
 class Supervisor:
     """An rclpy node in the ``heli run`` process: waits for the graph, starts and watches the run."""
 
+    #: The graph's namespace: its nodes, topics and services are in it.
+    namespace = "/"
+    #: The graph's nodes seen so far (a node that leaves the graph before the run starts has died).
+    seen: frozenset[str] = frozenset()
+
     def __init__(self, ctrl_node: str, run_id: str = "", namespace: str = "/", args: list[str] | None = None):
         """``namespace``: the graph's (``args``, a command line with ``--ros-args``, may set it
         with ``-r __ns:=``, as ``ros2 launch`` does for heli_start)."""
@@ -273,10 +278,7 @@ class Supervisor:
         rclpy.init(args=args or [], signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
         self.node = rclpy.create_node("heli_run_supervisor", **({"namespace": namespace} if namespace != "/" else {}))
-        #: The graph's namespace: its nodes, topics and services are in it.
         self.namespace = self.node.get_namespace()
-        #: The graph's nodes seen so far (a node that leaves the graph before the run starts has died).
-        self.seen: set[str] = set()
         self.ctrl_node = ctrl_node
         #: The run's id (plant_sim's ``run_id``): a heli/run status without it is not this run's.
         self.run_id = run_id
@@ -381,7 +383,7 @@ class Supervisor:
                 for name in sorted(want - have):
                     absent.setdefault(name, []).append(f"{kind} {self.topic(topic)}")
         present = self.graph_nodes()
-        self.seen |= present
+        self.seen = self.seen | present
         gone = sorted(self.seen - present)
         parts = [f"{name} left the graph (its process exited)" for name in gone]
         for name, what in sorted(absent.items()):
