@@ -62,6 +62,23 @@ def on_process_exit(executable: str, returncode: int, exit_at_end: bool) -> str:
     return "end" if executable == STARTER and exit_at_end else ""
 
 
+def number(values: dict, key: str, kind=float, low: float | None = None):
+    """Launch argument ``key`` as a ``kind`` (None when empty); ValueError naming the argument
+    and what it accepts (launch prints it as one line)."""
+    text = (values.get(key) or "").strip()
+    if not text:
+        return None
+    what = "an integer" if kind is int else "a number"
+    try:
+        x = kind(text)
+    except ValueError:
+        x = None
+    if x is None or x != x or x in (float("inf"), float("-inf")) or (low is not None and x < low):
+        bound = f" >= {low:g}" if low is not None else ""
+        raise ValueError(f"{key}:={text}: expected {what}{bound}") from None
+    return x
+
+
 def graph_actions(values: dict, share_config: str, node_action, params_dir: str) -> list:
     """The processes of the graph for the launch arguments ``values`` (plain strings).
 
@@ -91,14 +108,15 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {'|'.join(MODES)}, got {mode!r}")
     compose = values.get("compose") or "loop"
-    rate = float(values["rate"]) if values.get("rate") else None
-    duration = float(values["duration"]) if values.get("duration") else None
+    rate = number(values, "rate")
+    duration = number(values, "duration")
     exit_at_end = (values.get("exit_at_end") or "true").lower()
     if exit_at_end not in BOOLS:
         raise ValueError(f"exit_at_end: expected true|false, got {exit_at_end!r}")
     controller = controller_of(cfg, ctrl_node)
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate, duration_s=duration)  # validates
-    realtime = {"rt_priority": int(values["rt_priority"])} if values.get("rt_priority") else {}
+    priority = number(values, "rt_priority", int, low=0)
+    realtime = {"rt_priority": priority} if priority is not None else {}
     bag = Path(values["bag"]).resolve()
     params = node_params(cfg, controller, mode=mode, rate_hz=scn.plant.control_rate_hz, duration_s=scn.duration_s,
                          bag=bag, overwrite=False, realtime=realtime)

@@ -128,14 +128,15 @@ REALTIME = ROOT / "config" / "realtime.yaml"
 def _duplicated(tmp_path, kind):
     """config/realtime.yaml with a key given twice; returns (file, key, first line, second line)."""
     lines = REALTIME.read_text().splitlines()
-    first_section = lines.index("plant_sim:") + 1
+    section = "/**/plant_sim"
+    first_section = lines.index(f"{section}:") + 1
     first_key = next(i for i, line in enumerate(lines) if line.strip().startswith("delta_g:")) + 1
     if kind == "section":  # a second plant_sim section: last-wins would replace the first whole
-        lines += ["plant_sim:", "  ros__parameters:", "    delta_g: 0.0"]
-        where = ("plant_sim", first_section, len(lines) - 2)
+        lines += [f"{section}:", "  ros__parameters:", "    delta_g: 0.0"]
+        where = (section, first_section, len(lines) - 2)
     else:  # delta_g twice in the same section: last-wins would run with 5.0
         lines.insert(first_key, "    delta_g: 5.0")
-        where = ("plant_sim.ros__parameters.delta_g", first_key, first_key + 1)
+        where = (f"{section}.ros__parameters.delta_g", first_key, first_key + 1)
     path = tmp_path / f"dup_{kind}.yaml"
     path.write_text("\n".join(lines) + "\n")
     return (path, *where)

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -46,20 +47,26 @@ def test_a_signal_while_the_node_imports_ends_it_with_one_line():
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     p = subprocess.Popen([sys.executable, "-X", "importtime", *script("plant_sim")[1:]], stderr=subprocess.PIPE,
                          stdout=subprocess.DEVNULL, text=True, env=env)
-    seen = []
-    try:
+    lines: list[str] = []
+    imported = threading.Event()
+
+    def read():
         for line in p.stderr:
-            seen.append(line)
-            if line.rstrip().endswith("| rclpy"):  # the package rclpy is imported; the node's module is not
-                p.send_signal(signal.SIGINT)
-                break
-        rest = p.stderr.read()
-        code = p.wait(timeout=120)
+            lines.append(line.rstrip("\n"))
+            if line.rsplit("|", 1)[-1].strip() == "rclpy":  # the package rclpy is imported; the node is not
+                imported.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert imported.wait(timeout=300), "rclpy was never imported: " + "\n".join(lines[-5:])
+        p.send_signal(signal.SIGINT)
+        code = p.wait(timeout=300)
+        reader.join(timeout=30)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert any(s.rstrip().endswith("| rclpy") for s in seen), "rclpy was never imported"
-    errors = [s for s in rest.splitlines() if not s.startswith("import time:")]
+    errors = [s for s in lines if not s.startswith("import time:")]
     assert code == 130, (code, errors)
     assert errors == ["plant_sim: SIGINT while starting; the node was not started"], errors

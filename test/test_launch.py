@@ -282,3 +282,16 @@ def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_descripti
 
         assert bag_info(bag, verify=False)["custom_data"].get("namespace") == f"/{namespace}"
     assert {kv.key: kv.value for kv in runs[-1].values}["status"] == "completed"
+
+
+@pytest.mark.parametrize(("given", "message"), [
+    ({"rate": "abc"}, "rate:=abc: expected a number"),
+    ({"duration": "nan"}, "duration:=nan: expected a number"),
+    ({"rt_priority": "1.5"}, "rt_priority:=1.5: expected an integer >= 0"),
+    ({"rt_priority": "-1"}, "rt_priority:=-1: expected an integer >= 0"),
+])
+def test_a_bad_number_argument_is_named(launch_description, tmp_path, given, message):
+    """launch prints an exception of the description as one line: it names the argument."""
+    with pytest.raises(ValueError) as err:
+        _evaluate_all(launch_description, bag=str(tmp_path / "b"), **given)
+    assert str(err.value) == message
