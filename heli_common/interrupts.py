@@ -18,6 +18,10 @@ import signal
 
 _pending = [False]
 
+#: The signals that stop a command or a node cleanly, as Ctrl-C does: SIGINT, SIGTERM (a
+#: supervisor, ``kill``) and SIGHUP (the terminal closed, an SSH session dropped).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
 
 def _on_sigint(signum, frame) -> None:
     _pending[0] = True

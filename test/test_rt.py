@@ -124,6 +124,143 @@ def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_co
     assert stamps == [k * 5_000_000 for k in range(len(stamps))]
 
 
+def _workdirs(pids) -> set[str]:
+    """The heli_run_* work folders named in the command lines of ``pids`` (their params file)."""
+    from test.test_nodes import _cmdline
+
+    return {m.group(1) for pid in pids for m in [re.search(r"--params-file (\S+)/params\.yaml", _cmdline(pid))] if m}
+
+
+@pytest.mark.parametrize("target", ["pid", "group"])
+def test_sighup_to_heli_run_stops_the_graph_closes_the_bag_and_removes_the_work_folder(tmp_path, target):
+    """SIGHUP (a closed terminal, a dropped SSH session) is handled as SIGTERM: by ``heli run``
+    alone (its PID) and by every process of its group (the terminal's job)."""
+    from heli_bag.info import bag_info
+
+    bag = tmp_path / f"hup_{target}"
+    log = tmp_path / "heli_run.log"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
+                                 "--controller", "lqr", "--realtime", "--rate", "200", "--duration", "60",
+                                 "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
+                                 "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
+                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    kids: dict[int, str] = {}
+    try:
+        def up() -> bool:
+            assert proc.poll() is None, log.read_text(errors="replace")
+            kids.update(_children(proc.pid))
+            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))
+            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
+
+        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        workdirs = _workdirs(kids)
+        assert len(workdirs) == 1 and Path(next(iter(workdirs))).is_dir(), workdirs
+        if target == "pid":
+            os.kill(proc.pid, signal.SIGHUP)
+        else:
+            os.killpg(proc.pid, signal.SIGHUP)
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        for pid, st in kids.items():
+            if _alive(pid, st):
+                os.kill(pid, signal.SIGKILL)
+    out = log.read_text(errors="replace")
+    left = [pid for pid, st in kids.items() if _alive(pid, st)]
+    assert rc == 130, out  # heli run's status for a stop signal (docs/nodes.md, "Shutdown")
+    assert "interrupted" in out and "Traceback" not in out, out
+    assert not left, (left, out)
+    line = [ln for ln in out.splitlines() if "exit status of each process" in ln]
+    assert line, out
+    statuses = dict(item.rsplit(" ", 1) for item in line[-1].split(": ", 2)[-1].split(", "))
+    assert statuses == {"recorder": "0", "loop": "0"}, line
+    assert not Path(next(iter(workdirs))).exists(), workdirs
+    assert (bag / "metadata.yaml").is_file(), list(bag.iterdir())
+    info = bag_info(bag, verify=True)  # raises on a damaged file
+    assert {t["name"] for t in info["topics"]} >= {tp.JOINT_STATES, tp.CLOCK}
+    assert _run_status(bag)["status"] == "interrupted"
+    stamps = _state_stamps(bag)
+    assert stamps == [k * 5_000_000 for k in range(len(stamps))] and len(stamps) > 200
+
+
+def test_heli_start_stops_cleanly_on_sighup_and_sigterm(tmp_path):
+    """heli_start (the handshake under ros2 launch) ends with one line, not by the signal."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    for sig in (signal.SIGHUP, signal.SIGTERM):
+        proc = subprocess.Popen([sys.executable, "-c", "from heli_2dof.ros.launcher import start_console; "
+                                 "start_console()", "--timeout", "120"], cwd=ROOT, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            # Its handlers are installed once /proc shows the signal caught (SigCgt).
+            poll(lambda: _catches(proc.pid, sig), 60.0,
+                 f"heli_start to handle {sig.name}", alive=lambda: proc.poll() is None or pytest.fail("exited"))
+            proc.send_signal(sig)
+            out, _ = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+        assert proc.returncode >= 0, (sig.name, proc.returncode, out)  # not killed by the signal
+        assert b"Traceback" not in out, out
+
+
+def _catches(pid: int, sig: int) -> bool:
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = int(re.search(r"^SigCgt:\s*([0-9a-f]+)", text, re.M).group(1), 16)
+    return bool(mask >> (int(sig) - 1) & 1)
+
+
+def test_a_stopped_loop_fails_a_realtime_run_as_stalled(tmp_path):
+    """A 2 s SIGSTOP of the loop's container in a 500 Hz run: the plant's first step after it
+    runs 2 s late, beyond ``stall_limit_s`` (1 s), and the run fails as stalled (docs/security.md)."""
+    from test.test_nodes import _cmdline
+
+    bag = tmp_path / "stop"
+    log = tmp_path / "heli_run.log"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
+                                 "--controller", "lqr", "--realtime", "--rate", "500", "--duration", "20",
+                                 "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
+                                 "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
+                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    kids: dict[int, str] = {}
+    try:
+        def up() -> bool:
+            assert proc.poll() is None, log.read_text(errors="replace")
+            kids.update(_children(proc.pid))
+            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))
+            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
+
+        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        loop = [pid for pid in kids if "heli_container" in _cmdline(pid)]
+        assert len(loop) == 1, {pid: _cmdline(pid) for pid in kids}
+        os.kill(loop[0], signal.SIGSTOP)
+        try:
+            time.sleep(2.0)
+        finally:
+            os.kill(loop[0], signal.SIGCONT)
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "run did not complete" in out and "stall_limit_s" in out, out
+    assert _run_status(bag)["status"] == "stalled"
+    assert int(_plant_status(bag)["stalls"]) == 1
+
+
 def test_container_rejects_bad_node_lists_in_one_line():
     for nodes, expect in (("plant_sim,bogus", "unknown node 'bogus'"), ("plant_sim,plant_sim", "listed twice"),
                           ("adaptive_controller,lqr_controller", "compose one of them"), (",", "empty list")):

@@ -140,16 +140,11 @@ def cmd_sim(args) -> int:
 
 
 def cmd_run(args) -> int:
-    import signal
-
     from heli_2dof.analysis.metrics import format_table
     from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
-    from heli_2dof.ros.launcher import run_graph
+    from heli_2dof.ros.launcher import run_graph, stop_on_signals
 
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
+    stop_on_signals()  # SIGTERM and SIGHUP stop the graph cleanly, as Ctrl-C does
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
     cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG), args.set)
@@ -181,6 +176,8 @@ def cmd_run(args) -> int:
     if status.get("status") != "completed":
         print(f"heli run: run did not complete: {status.get('message', '')}", file=sys.stderr)
         return EXIT_FAILED
+    if status.get("warnings"):
+        print(f"heli run: completed with warnings: {status['warnings']}", file=sys.stderr)
     return EXIT_OK
 
 

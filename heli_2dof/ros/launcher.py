@@ -35,6 +35,7 @@ from heli_2dof.registry import CONTROLLERS, EXECUTABLES
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.errors import HeliInputError, HeliRunError
+from heli_common.interrupts import STOP_SIGNALS
 from heli_common.progress import Progress
 from heli_2dof.sim.runs import check_bag_target
 from heli_2dof.sim.scenario import build_scenario
@@ -55,6 +56,11 @@ NO_PROGRESS_S = 20.0
 STATUS_STALE_S = 5.0
 #: Wall period of the check for publishers outside the graph (Supervisor.intruders).
 TRUST_CHECK_S = 0.5
+#: Lockstep: how many samples the plant may run ahead of the recorder's progress
+#: (``plant_sim.recorder_window``): half the history that the recorder's readers and the
+#: loop's writers keep (``nodes.common.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
+#: neither overflows however long the recorder is starved.
+RECORDER_WINDOW = 500
 #: How the graph is split into processes (heli run --compose).
 COMPOSE_MODES = ("loop", "none", "all")
 DEFAULT_COMPOSE = "loop"
@@ -117,6 +123,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     # model unless its section names another.  The node's own default is "paper".
     ctrl.setdefault("param_set", plant.get("param_set", "paper"))
     if mode == "lockstep":
+        # The loop never outruns its recorder: nothing is dropped from the bag at any load.
+        plant.setdefault("recorder_window", RECORDER_WINDOW)
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
         ctrl["state_timeout_s"] = max(float(ctrl.get("state_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
@@ -543,7 +551,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         progress.close()
         # Ctrl-C at a terminal reaches the whole process group, and it may come twice: the
         # graph is stopped to the end regardless (every node closes, the bag is complete).
-        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
         try:
             graph.stop()
             if sup is not None:
@@ -595,7 +603,10 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
-    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps + PER_STEP_AHEAD.get(t, 0)]
+    # A stalled run ends at its first step after the stall: the sample published last was never stepped.
+    awaiting = 1 if run_status.get("status") == "stalled" else 0
+    extra = [t for t in PER_STEP_TOPICS[mode]
+             if t in recorded and counts.get(t, 0) > steps + awaiting + PER_STEP_AHEAD.get(t, 0)]
     if extra:
         what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
         raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")
@@ -641,6 +652,18 @@ def controller_of(cfg: Config, ctrl_node: str) -> str:
     return choices[0].name
 
 
+def stop_on_signals() -> None:
+    """SIGTERM and SIGHUP (a closed terminal, a dropped SSH session) stop like Ctrl-C: they
+    raise ``KeyboardInterrupt`` in the main thread, so the same clean-up runs for each."""
+
+    def _stop(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in STOP_SIGNALS:
+        if sig != signal.SIGINT:
+            signal.signal(sig, _stop)
+
+
 def start_main(argv: list[str] | None = None) -> int:
     """Console script ``heli_start``: the start-up handshake of ``heli run`` for ``ros2 launch``.
 
@@ -655,8 +678,10 @@ def start_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default="adaptive_controller", choices=("adaptive_controller", "lqr_controller"))
     ap.add_argument("--timeout", type=float, default=GRAPH_TIMEOUT_S)
     args, _ros = ap.parse_known_args(argv)
-    sup = Supervisor(args.controller)
+    stop_on_signals()
+    sup = None
     try:
+        sup = Supervisor(args.controller)
         deadline = time.monotonic() + args.timeout
         while not sup.graph_ready():
             if time.monotonic() > deadline:
@@ -672,7 +697,8 @@ def start_main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        sup.close()
+        if sup is not None:
+            sup.close()
 
 
 def start_console() -> None:

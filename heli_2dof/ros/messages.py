@@ -119,13 +119,14 @@ def fault_state(ns: int, descriptions: Iterable[Mapping]) -> DiagnosticArray:
 
 
 def run_status(status: str, message: str, *, controller: str | None, mode: str, rate_hz: float, plant,
-               extra: Mapping[str, object] | None = None) -> DiagnosticStatus:
+               extra: Mapping[str, object] | None = None, warnings: str = "") -> DiagnosticStatus:
     """The ``heli/run`` status on ``/diagnostics``: how the run ended, and what it was.
 
     The one builder of it: ``heli sim`` writes it at the end of its bags
     (:func:`heli_2dof.sim.record.write_trajectory`) and ``plant_sim`` publishes it when a graph
     run ends.  ``plant`` is the run's :class:`heli_sim.plant.Plant` (its uncertainty and
     parameter set are reported); ``controller`` is left out when empty; ``extra`` values come last.
+    ``warnings``: what a completed run did beyond its bounds (value ``warnings``, level WARN).
     """
     unc = plant.uncertainty
     values: dict[str, object] = {"status": status}
@@ -140,7 +141,10 @@ def run_status(status: str, message: str, *, controller: str | None, mode: str, 
         "param_set": plant.params.name,
     })
     values.update(extra or {})
-    return diagnostic_status(RUN_STATUS, OK if status == "completed" else ERROR, message or status, values)
+    level = ERROR if status != "completed" else WARN if warnings else OK
+    if warnings:
+        values["warnings"] = warnings
+    return diagnostic_status(RUN_STATUS, level, message or warnings or status, values)
 
 
 def sample_layout(topic: str, names: Sequence[str] = ()) -> tuple:

@@ -33,6 +33,7 @@ from typing import Any
 from heli_2dof.ros import topics as tp
 from heli_2dof.ros.rt import REALTIME_PARAMS
 from heli_common.errors import ConfigError
+from heli_common.validate import as_int
 from heli_common.schema import BOOL, CHOICE, FLOAT, INT, STR, STRS, Param, Section, Variants
 from heli_controller.adaptive import ADAPTIVE_SCHEMA
 from heli_controller.lqr import LQR_SCHEMA
@@ -145,6 +146,16 @@ COMPRESSIONS = ("zstd", "lz4", "none")
 #: 15 V on the Quanser rig).
 COMMAND_LIMIT_V = 1e9
 MODES = ("lockstep", "realtime")
+#: The recorder publishes its progress every this many samples (nodes.common re-exports it).
+RECORDED_EVERY = 50
+
+
+def _parse_recorder_window(key: str, value) -> int:
+    n = as_int(key, value, low=0, high=1_000_000)
+    if 0 < n <= RECORDED_EVERY:
+        raise ConfigError(f"{key}: expected 0, or an integer in [{RECORDED_EVERY + 1}, 1000000] (the recorder "
+                          f"reports its progress every {RECORDED_EVERY} samples), got {n}")
+    return n
 TIMEOUT_ACTIONS = ("zero", "hold")
 
 SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
@@ -173,6 +184,19 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
             Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
                   "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
                   positive=True, high=1e12),
+            Param("recorder_window", INT, 0, "lockstep: publish the next sample only while the recorder's "
+                  "progress (recorder/recorded: the newest sample it holds on every recorded per-sample topic, "
+                  f"sent every {RECORDED_EVERY} samples) is at most this many samples behind; 0 = do not wait for "
+                  "a recorder", parser=_parse_recorder_window,
+                  accepts_text=f"0, or an integer in [{RECORDED_EVERY + 1}, 1000000]"),
+            # Real time watches itself (docs/nodes.md, "Real-time bounds").
+            Param("stall_limit_s", FLOAT, 1.0, "realtime: a step that runs more than this much wall time after "
+                  "its due time (the process was stopped or starved) ends the run as stalled, an error", unit="s",
+                  positive=True, high=3600.0),
+            Param("warn_skipped_periods", INT, 0, "realtime: a completed run with more skipped_periods than this "
+                  "(the plant fell behind the wall clock) is reported at level WARN with the counts", low=0),
+            Param("warn_command_timeouts", INT, 0, "a completed run with more command_timeouts than this (steps "
+                  "taken without a new command) is reported at level WARN with the counts", low=0),
             *ARMING_PARAMS,
             *REALTIME_PARAMS,
         ),

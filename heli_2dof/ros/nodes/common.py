@@ -35,7 +35,8 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.ros.rt import DEFERRED
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
 from heli_common.exiting import exit_flushed
-from heli_2dof.ros.params import ROS_BUILTIN_PARAMS
+from heli_common.interrupts import STOP_SIGNALS
+from heli_2dof.ros.params import RECORDED_EVERY, ROS_BUILTIN_PARAMS  # noqa: F401 - re-exported
 from heli_2dof.ros.topics import JOINT_NAMES
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, INTS, STR, STRS, Param
 
@@ -56,6 +57,14 @@ QOS_RECORD = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
 #: Status topics (/diagnostics, /heli/fault_state, /heli/controller_state).
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+
+#: The recorder's progress (rosgraph_msgs/Clock): the newest sample time that it holds on
+#: every recorded per-sample topic, published on its ``~/recorded`` every
+#: ``RECORDED_EVERY`` samples; a lockstep plant with ``recorder_window`` paces itself by it.
+#: Relative to the graph's namespace, as the recorder's ``~/recorded`` resolves.
+RECORDED_TOPIC = "recorder/recorded"
+QOS_PROGRESS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 RCLError = _rclpy.RCLError
@@ -532,7 +541,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     Signals: rclpy's own handlers shut the context down from another thread, which can lose
     a message the executor has taken but not yet handed to its callback, and can surface as
     ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
-    here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
+    here: SIGINT, SIGTERM and SIGHUP (``heli_common.interrupts.STOP_SIGNALS``) only set a flag, the executor spins in ``SPIN_POLL_S`` slices
     and stops after the slice in which the flag was set; each ``node.close()`` (if any) then
     runs before the nodes are destroyed.  Further signals during the close are counted and
     ignored (``ros2 launch`` forwards a second SIGINT, and Ctrl-C at a terminal reaches the
@@ -560,7 +569,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if not slice_end.done():
             slice_end.set_result(signum)
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
     nodes: list[Node] = []
     code = EXIT_OK
     undo = None
@@ -653,9 +662,9 @@ def exit_now(code: int) -> None:
     0.3 s on an idle 2-core machine and several seconds on a loaded one (LLVM's teardown and
     the module teardown), long enough for a supervisor's stop timeout to expire after a clean
     close.  Nothing of a node's work is left to finalisation: the bag is closed in
-    ``close()``.  SIGINT and SIGTERM are ignored from here on, so a repeated Ctrl-C cannot
+    ``close()``.  The stop signals are ignored from here on, so a repeated Ctrl-C cannot
     turn a clean exit into status -2."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
     try:
         rclpy.get_default_context().destroy()

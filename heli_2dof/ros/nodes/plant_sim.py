@@ -39,7 +39,9 @@ from heli_2dof.ros.rt import DEFERRED, REALTIME_KEYS, LatencyHistogram, settings
 from heli_2dof.ros.nodes.common import (
     QOS_LOOP,
     QOS_OUT,
+    QOS_PROGRESS,
     QOS_STATUS,
+    RECORDED_TOPIC,
     InputGuard,
     InputRejected,
     SchemaNode,
@@ -103,7 +105,8 @@ class PlantSim(SchemaNode):
         self.k = 0  # index of the sample published last (the one awaiting its command)
         self.started = False
         self.finished = False
-        # waiting | arming | running | completed | state_bounds | non_finite | arming_timeout | interrupted
+        # waiting | arming | running | completed | state_bounds | non_finite | arming_timeout | stalled
+        # | interrupted
         self.status = "waiting"
         self.message = ""
         self._last_pub_ns: int | None = None
@@ -133,6 +136,7 @@ class PlantSim(SchemaNode):
         self.tick_late = LatencyHistogram()
         self.late_periods = 0
         self.skipped_periods = 0
+        self.stalls = 0  # steps later than stall_limit_s (the first ends the run)
         self._due: float | None = None
         # Arming (real time): periods whose ping (sample 0 again) came back in time, in a row.
         self.arm_ok = 0
@@ -157,6 +161,12 @@ class PlantSim(SchemaNode):
         self.input_topic = self._cmd_sub.topic_name
         self.state_topic = self._state_pub.topic_name
         self._start_srv = self.create_service(Trigger, "~/start", self._on_start_service)
+        # Lockstep paced by the recorder: sample k waits while the recorder holds less than k - window.
+        self._recorded_k = -1
+        self._holding = False
+        self.recorder_waits = 0
+        self._recorded_sub = (self.create_subscription(ClockMsg, RECORDED_TOPIC, self._on_recorded, QOS_PROGRESS)
+                              if self.mode == "lockstep" and self.recorder_window else None)
 
         self._diag_timer = self._wall_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self._step_timer = None  # realtime pacing
@@ -333,7 +343,20 @@ class PlantSim(SchemaNode):
         if self.k >= self.n:
             self._finish("completed", "")
             return
+        if self._recorded_sub is not None and self.k - self._recorded_k > self.recorder_window:
+            self._holding = True  # published by _on_recorded once the recorder has caught up
+            self.recorder_waits += 1
+            return
         self._publish_sample()
+
+    def _on_recorded(self, msg) -> None:
+        """The recorder's progress: publish the held sample once it is within the window."""
+        k = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) // self.period_ns
+        if k > self._recorded_k:
+            self._recorded_k = k
+        if self._holding and not self.finished and self.k - self._recorded_k <= self.recorder_window:
+            self._holding = False
+            self._publish_sample()
 
     def _timeout_command(self) -> np.ndarray:
         self.command_timeouts += 1
@@ -394,8 +417,8 @@ class PlantSim(SchemaNode):
 
     def _check_timeout(self) -> None:
         """Lockstep: no command stamped t_k for command_timeout_s of wall time -> step anyway."""
-        if self.finished or not self.started:
-            return
+        if self.finished or not self.started or self._holding:
+            return  # (holding: the sample is not published yet, no command is due)
         now = time.monotonic()
         if now - self._last_pub_wall >= self.command_timeout_s:
             self._step(self._timeout_command())
@@ -424,6 +447,12 @@ class PlantSim(SchemaNode):
         period = self.h / self.real_time_factor
         self._due += period
         late = now - self._due
+        if late > self.stall_limit_s:  # stopped (SIGSTOP) or starved: the run is not real time
+            self.stalls += 1
+            self._finish("stalled", f"the plant's step ran {late:.3f} s late at t={self.k * self.h:.3f} s "
+                                    f"(stall_limit_s = {self.stall_limit_s:g} s): the loop's process was stopped "
+                                    f"or starved; {self.skipped_periods} periods skipped before")
+            return
         behind = 0
         if late >= period:  # the timer skipped periods
             behind = int(late // period)
@@ -491,6 +520,8 @@ class PlantSim(SchemaNode):
             "tick_late_max_ms": self.tick_late.max_ms(),
             "late_periods": str(self.late_periods),
             "skipped_periods": str(self.skipped_periods),
+            "stalls": str(self.stalls),
+            "recorder_waits": str(self.recorder_waits),
             "state": self.status,
             "arm_samples": str(self.arm_samples),
             "arm_pings": str(self.arm_pings),
@@ -507,17 +538,34 @@ class PlantSim(SchemaNode):
         })
         return values
 
+    def run_warnings(self) -> str:
+        """What the run did beyond its soft bounds (``warn_*``), with the counts; '' if nothing."""
+        over = []
+        if self.mode == "realtime" and self.skipped_periods > self.warn_skipped_periods:
+            over.append(f"skipped_periods {self.skipped_periods} (> warn_skipped_periods {self.warn_skipped_periods}: "
+                        f"the plant fell {self.skipped_periods * self.h / self.real_time_factor:.3f} s behind the "
+                        "wall clock)")
+        if self.command_timeouts > self.warn_command_timeouts:
+            over.append(f"command_timeouts {self.command_timeouts} (> warn_command_timeouts "
+                        f"{self.warn_command_timeouts}: steps taken without a new command)")
+        return "; ".join(over)
+
     def run_status(self):
         """The ``heli/run`` status (:func:`heli_2dof.ros.messages.run_status`, as ``heli sim`` writes it)."""
+        extra = {"steps": str(self.steps), "command_timeouts": str(self.command_timeouts)}
+        if self.mode == "realtime":
+            extra.update(skipped_periods=str(self.skipped_periods), late_periods=str(self.late_periods),
+                         deadline_misses=str(self.deadline_misses))
         return m.run_status(self.status, self.message, controller=self.run_label, mode=self.mode,
                             rate_hz=self.plant.control_rate_hz, plant=self.plant,
-                            extra={"steps": str(self.steps)} | ({"run_id": self.run_id} if self.run_id else {}))
+                            extra=extra | ({"run_id": self.run_id} if self.run_id else {}),
+                            warnings=self.run_warnings() if self.status == "completed" else "")
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
-        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout"):
+        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled"):
             level, text = m.ERROR, self.status
-        elif int(c["rejected_total"]) or self.command_timeouts or self.deadline_misses:
+        elif int(c["rejected_total"]) or self.command_timeouts or self.deadline_misses or self.skipped_periods:
             level, text = m.WARN, f"{self.status}: timeouts/deadline misses/rejected inputs"
         else:
             level, text = m.OK, self.status

@@ -32,8 +32,8 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.ros.intra import routable
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import (QOS_RECORD, GuardedInputs, SchemaNode, StampClock, StatusReporter,
-                                        executor_kind, node_main)
+from heli_2dof.ros.nodes.common import (QOS_PROGRESS, QOS_RECORD, RECORDED_EVERY, GuardedInputs, SchemaNode,
+                                        StampClock, StatusReporter, executor_kind, node_main)
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
@@ -205,6 +205,14 @@ class Recorder(SchemaNode):
         from std_srvs.srv import Trigger
 
         self._ready_srv = self.create_service(Trigger, "~/ready", self._on_ready)
+        # Progress for a lockstep plant that paces itself by the recorder (recorder_window).
+        from rosgraph_msgs.msg import Clock as ClockMsg
+
+        self._progress_msg = ClockMsg()
+        self._progress_ns = -1  # the newest progress published
+        self._progress_every_ns = RECORDED_EVERY * self.period_ns
+        self._progress_pub = self.create_publisher(ClockMsg, "~/recorded", QOS_PROGRESS) \
+            if self.period_ns and self._dedup else None
         self.get_logger().info(
             f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
@@ -307,6 +315,9 @@ class Recorder(SchemaNode):
                 self.run_final_seen = True
             self._last_stamp[name] = t
             bag.write_serialized(name, data, t)
+            if name in self._dedup and self._progress_pub is not None \
+                    and t - self._progress_ns >= self._progress_every_ns:
+                self._publish_progress()
         except (ValueError, BagError) as exc:
             self.guard.reject(name, str(exc))
             return
@@ -325,6 +336,17 @@ class Recorder(SchemaNode):
                 self._write_failed(exc)
                 return
             self._last_flush_ns = self._t_max
+
+    def _publish_progress(self) -> None:
+        """``~/recorded``: the newest sample time written on every recorded per-sample topic."""
+        if len(self._last_stamp.keys() & self._dedup) < len(self._dedup):
+            return  # a topic has no sample yet
+        t = min(self._last_stamp[name] for name in self._dedup)
+        if t - self._progress_ns < self._progress_every_ns:
+            return
+        self._progress_ns = t
+        self._progress_msg.clock.sec, self._progress_msg.clock.nanosec = divmod(t, _NS)
+        self._progress_pub.publish(self._progress_msg)
 
     def unmatched(self) -> list[str]:
         """The recorded loop topics with no matched publisher yet (``~/ready``)."""
