@@ -935,3 +935,53 @@ def test_node_params_give_the_controller_the_plants_model(tmp_path):
     p = node_params(cfg, "adaptive", mode="lockstep", rate_hz=1000.0, duration_s=1.0, bag=tmp_path / "b",
                     overwrite=False)
     assert p["adaptive_controller"]["ros__parameters"]["param_set"] == "paper"  # its own choice wins
+
+
+def test_a_stopped_recorder_holds_the_lockstep_plant_and_the_bag_stays_complete(heli_run, probe: Probe,
+                                                                                 tmp_path: Path) -> None:
+    """The recorder's process is stopped (SIGSTOP) in the middle of a lockstep run: the plant
+    holds within ``recorder_window`` samples of the recorder's progress instead of running on
+    (which overflowed the 1000-sample histories and lost samples), and resumes with it; the
+    run completes with every sample in the bag (heli run checks it, else it exits 1)."""
+    from heli_2dof.ros.launcher import RECORDER_WINDOW
+    from test.test_rt import _plant_status
+
+    bag = tmp_path / "held"
+    proc, log = heli_run("--config", PAPER, "--controller", "lqr", "--lockstep", "--rate", "1000",
+                         "--duration", "20", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"])
+
+    def plant() -> list[int]:
+        return [int(s.values["steps"]) for s in list(probe.statuses) if s.name == "heli/plant_sim"]
+
+    def steps() -> int:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        seen = plant()
+        return seen[-1] if seen else -1
+
+    poll(lambda: steps() >= 2000, UP_TIMEOUT_S + 60, lambda: f"the run to be under way\n{log.read_text()}")
+    kids = _children(proc.pid)
+    recorder = [pid for pid in kids if "heli_container" not in _cmdline(pid) and "recorder" in _cmdline(pid)]
+    assert len(recorder) == 1, {pid: _cmdline(pid) for pid in kids}
+    os.kill(recorder[0], signal.SIGSTOP)
+    try:
+        before = len(plant())
+        # The baseline: the plant's first status sent after the stop (an older one may lag by a second).
+        poll(lambda: len(plant()) > before and steps() >= 0, 30.0, "a plant status after the stop", interval=0.05)
+        before = len(plant())
+        at_stop = plant()[before - 1]
+
+        def held_or_ran_on() -> bool:  # three statuses after the stop without a new step, or 3000 steps on
+            after = plant()[before:]
+            return steps() - at_stop >= 3000 or (len(after) >= 3 and len(set(after[-3:])) == 1)
+
+        poll(held_or_ran_on, 60.0, "the plant to hold or to run on", interval=0.2)
+        ran_on = steps() - at_stop
+    finally:
+        os.kill(recorder[0], signal.SIGCONT)
+    assert ran_on < 3000, f"the plant ran {ran_on} samples on with the recorder stopped"
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    assert rc == 0, (ran_on, out)
+    assert int(_plant_status(bag)["recorder_waits"]) >= 1
+    # It held within its window of what the recorder had written (the plant is never behind the recorder).
+    assert ran_on <= RECORDER_WINDOW + 2, ran_on
