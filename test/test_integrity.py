@@ -1216,3 +1216,51 @@ def test_the_loop_reads_its_inputs_in_place_and_refuses_what_parse_refuses():
             assert kind == "refused", (topic, junk)
     assert fast > 100  # most canonical inputs took the fast path
     assert outcome(state_wire(), serialize_message(JointState()))[0] == "refused"  # no positions: parse's refusal
+
+
+def test_a_flood_of_parameter_requests_is_served_up_to_the_limit_and_the_rest_refused(ros_args):
+    """Attack: thousands of describe/list/set requests on plant_sim, whose services share the
+    loop's thread.  With the clock held still, exactly ``parameter_requests_per_s`` requests
+    are served (the handler runs), every further one is refused at once (a set says why) and
+    counted; a second later the bucket is full again."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "duration_s": 0.01, "control_rate_hz": 1000.0,
+                           "parameter_requests_per_s": 20.0})
+    node = PlantSim()
+    try:
+        now = [0.0]
+        limit = node.parameter_limit
+        limit.clock, limit._last = (lambda: now[0]), 0.0
+        srv = {s.srv_name.rsplit("/", 1)[-1]: s for s in node.services}
+
+        def describe():
+            return srv["describe_parameters"].callback(DescribeParameters.Request(names=["command_timeout_s"]),
+                                                       DescribeParameters.Response())
+
+        def set_timeout(value: float):
+            p = ParameterMsg(name="command_timeout_s")
+            p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, value
+            return srv["set_parameters"].callback(SetParameters.Request(parameters=[p]), SetParameters.Response())
+
+        answers = [len(describe().descriptors) for _ in range(15)]
+        answers += [len(srv["list_parameters"].callback(ListParameters.Request(), ListParameters.Response())
+                        .result.names) > 0 for _ in range(5)]
+        assert all(answers), answers  # 20 served
+        assert set_timeout(0.7).results[0].successful is False  # the 21st: refused, the value kept
+        assert node.command_timeout_s == 0.5
+        refused = [describe().descriptors for _ in range(2000)]
+        assert not any(refused)
+        assert (limit.served, limit.refused) == (20, 2001)
+        c = node.counters()
+        assert (c["parameter_requests_served"], c["parameter_requests_refused"]) == ("20", "2001")
+        now[0] = 1.0  # a second later: served again
+        result = set_timeout(0.7).results[0]
+        assert result.successful, result.reason
+        assert node.command_timeout_s == 0.7 and (limit.served, limit.refused) == (21, 2001)
+    finally:
+        node.destroy_node()

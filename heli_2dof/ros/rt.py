@@ -23,6 +23,10 @@ critical-path nodes (plant_sim, reference, fault_injector, the controllers), dec
     runs the first microseconds of the next sample with cold caches (docs/nodes.md,
     "Composition and real-time settings", has the figures).  The request is system-wide
     and ends when the process exits (the kernel drops it with the file).
+``parameter_requests_per_s`` (float, 0 = no limit)
+    the parameter services run on the loop's thread (rclpy serves them on the node's
+    executor): requests beyond this rate are refused at once, with a reason, and counted
+    (:class:`heli_2dof.ros.nodes.common.ParameterRequestLimit`).
 ``rt_strict`` (bool)
     what happens when the OS refuses a setting (no ``CAP_SYS_NICE`` / ``RLIMIT_RTPRIO``, an
     ``RLIMIT_MEMLOCK`` too small, a CPU that does not exist): false (the default) logs one
@@ -46,7 +50,7 @@ from dataclasses import dataclass
 from heli_common.errors import ConfigError, HeliRunError
 from heli_common.validate import as_bool, as_choice, as_int
 
-from heli_common.schema import BOOL, CHOICE, INT, STR, Param
+from heli_common.schema import BOOL, CHOICE, FLOAT, INT, STR, Param
 
 GC_MODES = ("manual", "auto")
 #: Wall period of the manual collection of the young generations.
@@ -78,6 +82,10 @@ REALTIME_PARAMS: tuple[Param, ...] = (
           high=DMA_LATENCY_MAX_US, unit="us"),
     Param("rt_strict", BOOL, False, "a real-time setting the OS refuses ends the node (status 1) instead of a "
           "warning"),
+    Param("parameter_requests_per_s", FLOAT, 50.0, "parameter service requests (get, set, describe, list) the "
+          "node serves per second of wall time, with bursts of as many; more are refused with a reason and "
+          "counted (parameter_requests_refused), so that a flood cannot starve the loop's thread; 0 = no limit",
+          unit="1/s", nonnegative=True, high=1e6),
 )
 REALTIME_KEYS = tuple(p.name for p in REALTIME_PARAMS)
 

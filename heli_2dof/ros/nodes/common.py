@@ -196,6 +196,8 @@ class SchemaNode(Node):
             if p is not None:
                 self._schema[k] = (f"{section}.{k}", p)
             values[k] = plain(self.declare_parameter(k, overrides[k].value, desc).value)
+        if "parameter_requests_per_s" in values and getattr(self, "parameter_limit", None) is None:
+            self.parameter_limit = ParameterRequestLimit(self, values["parameter_requests_per_s"])
         return values
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
@@ -223,6 +225,73 @@ class SchemaNode(Node):
 
     def set_parameters(self, parameter_list: list[Parameter]) -> list[SetParametersResult]:
         return [self.set_parameters_atomically([p]) for p in parameter_list]
+
+
+#: The parameter services of every rclpy node (rclpy.parameter_service.ParameterService).
+PARAMETER_SERVICES = ("describe_parameters", "get_parameters", "get_parameter_types", "list_parameters",
+                      "set_parameters", "set_parameters_atomically")
+
+
+class ParameterRequestLimit:
+    """A token bucket on a node's parameter services: at most ``rate`` requests per second of
+    wall time, in bursts of up to ``rate``; a request beyond it is answered at once without
+    running rclpy's handler (a set with ``successful: false`` and the reason, a get, describe
+    or list with nothing) and counted.
+
+    rclpy serves parameter requests on the node's executor, the loop's one thread: a flood
+    of describe/list/set calls took the thread from the plant's step timer.  Refusing costs
+    the take and the answer only, not the handler (the schema check of a set, the
+    descriptors of a describe).  ``served`` and ``refused`` are reported in the node's status
+    (``parameter_requests_served``, ``parameter_requests_refused``)."""
+
+    def __init__(self, node: Node, rate: float, clock: Callable[[], float] = time.monotonic):
+        self.node, self.rate, self.clock = node, float(rate), clock
+        self.tokens = self.rate
+        self._last = clock()
+        self.served = 0
+        self.refused = 0
+        self._logged = -math.inf
+        if self.rate <= 0:
+            return
+        for srv in node.services:  # (srv_name is the name as given: "<node>/describe_parameters")
+            kind = srv.srv_name.rsplit("/", 1)[-1]
+            if kind in PARAMETER_SERVICES and \
+                    node.resolve_service_name(srv.srv_name) == node.resolve_service_name(f"~/{kind}"):
+                srv.callback = self._wrap(srv.callback, kind)
+
+    def admit(self) -> bool:
+        """True if a request may be served now (and count it), else count a refusal."""
+        now = self.clock()
+        self.tokens = min(self.rate, self.tokens + (now - self._last) * self.rate)
+        self._last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            self.served += 1
+            return True
+        self.refused += 1
+        if now - self._logged >= 2.0:
+            self._logged = now
+            self.node.get_logger().warning(
+                f"refused parameter requests beyond parameter_requests_per_s = {self.rate:g} "
+                f"({self.refused} refused so far)")
+        return False
+
+    def _wrap(self, handler, kind: str):
+        reason = f"refused: more than parameter_requests_per_s = {self.rate:g} parameter requests per second"
+
+        def limited(request, response):
+            if self.admit():
+                return handler(request, response)
+            if kind == "set_parameters":
+                response.results = [SetParametersResult(successful=False, reason=reason) for _ in request.parameters]
+            elif kind == "set_parameters_atomically":
+                response.result = SetParametersResult(successful=False, reason=reason)
+            return response
+
+        return limited
+
+    def counters(self) -> dict[str, str]:
+        return {"parameter_requests_served": str(self.served), "parameter_requests_refused": str(self.refused)}
 
 
 class InputGuard:
@@ -458,6 +527,9 @@ class StatusReporter:
     def message(self):
         values: dict[str, object] = dict(self.inputs.counters())
         values.update(self.values())
+        limit = getattr(self.node, "parameter_limit", None)
+        if limit is not None:
+            values.update(limit.counters())
         bad = [k for k in ("rejected_total", *self.warn_keys) if str(values.get(k, 0)) not in ("0", "")]
         level = m.WARN if bad else m.OK
         text = "ok" if not bad else ", ".join(f"{k}={values[k]}" for k in bad)

@@ -522,6 +522,7 @@ class PlantSim(SchemaNode):
             "skipped_periods": str(self.skipped_periods),
             "stalls": str(self.stalls),
             "recorder_waits": str(self.recorder_waits),
+            **(self.parameter_limit.counters() if getattr(self, "parameter_limit", None) else {}),
             "state": self.status,
             "arm_samples": str(self.arm_samples),
             "arm_pings": str(self.arm_pings),
