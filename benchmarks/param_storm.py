@@ -4,16 +4,23 @@
 
     .venv/bin/python benchmarks/param_storm.py                  # 3 pairs x 10 s at 500 Hz
     .venv/bin/python benchmarks/param_storm.py --pairs 1 --calls 9000 --duration 10
+    .venv/bin/python benchmarks/param_storm.py --thread-cost 3000 50   # CPU of the loop's thread per request
 
 Each pair runs ``heli run --realtime --rate R --duration D`` (config/realtime.yaml, adaptive,
 the loop composed) twice, alternated: once with the default limit and once with
 ``--set plant_sim.parameter_requests_per_s=0`` (no limit), and a baseline without a storm
 first.  Once the plant reports ``running``, a client process on the run's domain sends
 ``--calls`` requests to ``/plant_sim`` (describe, list and set of ``command_timeout_s`` to its
-own value, in turn), ``--inflight`` at a time, as fast as they are answered.  The figures
+own value, in turn), ``--inflight`` at a time, as fast as they are answered, until all are
+answered or the run ends.  The figures
 come from the bag's last ``heli/plant_sim`` and ``heli/run`` statuses: skipped and late
 periods, command timeouts, the step timer's late p99, the requests the plant served and
 refused, and the run's status (and warnings); the client reports how long the storm took.
+
+``--thread-cost CALLS RATE`` measures what a request costs the loop's thread itself, apart
+from the load of the machine and of the client: plant_sim in this process on an
+EventsExecutor thread, ``CALLS`` requests from a second context, the thread's CPU clock
+(``pthread_getcpuclockid``) before and after, less its idle CPU; microseconds per request.
 """
 
 from __future__ import annotations
@@ -45,10 +52,16 @@ def client(calls: int, inflight: int) -> int:
 
     rclpy.init(args=[])
     node = rclpy.create_node("param_storm")
-    running = []
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: running.extend(
-        1 for st in msg.status if st.name == "heli/plant_sim"
-        and {kv.key: kv.value for kv in st.values}.get("state") == "running"), QOS_STATUS)
+    running, ended = [], []
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == "heli/run":
+                ended.append(1)
+            elif st.name == "heli/plant_sim" and {kv.key: kv.value for kv in st.values}.get("state") == "running":
+                running.append(1)
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, QOS_STATUS)
     clients = [node.create_client(DescribeParameters, "/plant_sim/describe_parameters"),
                node.create_client(ListParameters, "/plant_sim/list_parameters"),
                node.create_client(SetParameters, "/plant_sim/set_parameters")]
@@ -64,7 +77,7 @@ def client(calls: int, inflight: int) -> int:
     t0 = time.monotonic()
     sent = answered = refused_sets = 0
     pending = []
-    while answered < calls and time.monotonic() - t0 < 300:
+    while answered < calls and not ended:  # the storm ends with the run
         while sent < calls and len(pending) < inflight:
             i = sent % 3
             pending.append((i, clients[i].call_async(requests[i])))
@@ -80,10 +93,85 @@ def client(calls: int, inflight: int) -> int:
                 still.append((i, f))
         pending = still
     print(json.dumps({"answered": answered, "storm_s": round(time.monotonic() - t0, 2),
-                      "refused_sets": refused_sets}), flush=True)
+                      "refused_sets": refused_sets, "run_ended_first": bool(ended)}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0
+
+
+def thread_cost(calls: int, inflight: int, rate: float) -> dict:
+    """CPU time of the thread that spins plant_sim (its executor: the loop's thread) per
+    parameter request, in this process: plant_sim with ``parameter_requests_per_s = rate`` on
+    an EventsExecutor in a thread, a client in a second context sending ``calls`` requests
+    (describe, list, set in turn), the thread's CPU clock read before and after."""
+    import threading
+
+    import rclpy
+    import yaml
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rcl_interfaces.msg import Parameter, ParameterType
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    tmp = Path(tempfile.mkdtemp(prefix="heli_storm_cost_"))
+    params = tmp / "p.yaml"
+    params.write_text(yaml.safe_dump({"plant_sim": {"ros__parameters": {
+        "autostart": False, "duration_s": 1.0, "control_rate_hz": 500.0, "parameter_requests_per_s": rate}}}))
+    server_ctx, client_ctx = Context(), Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(params)], context=server_ctx)
+    rclpy.init(args=[], context=client_ctx)
+    plant = PlantSim(context=server_ctx)
+    ex = EventsExecutor(context=server_ctx)
+    ex.add_node(plant)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    t = threading.Thread(target=spin, daemon=True)
+    t.start()
+    cpu = time.pthread_getcpuclockid(t.ident)
+    node = rclpy.create_node("param_storm_cost", context=client_ctx)
+    cex = SingleThreadedExecutor(context=client_ctx)
+    cex.add_node(node)
+    clients = [node.create_client(DescribeParameters, "/plant_sim/describe_parameters"),
+               node.create_client(ListParameters, "/plant_sim/list_parameters"),
+               node.create_client(SetParameters, "/plant_sim/set_parameters")]
+    p = Parameter(name="command_timeout_s")
+    p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, 0.5
+    requests = [DescribeParameters.Request(names=["command_timeout_s", "mode"]), ListParameters.Request(),
+                SetParameters.Request(parameters=[p])]
+    for c in clients:
+        c.wait_for_service(timeout_sec=30)
+    idle0 = time.clock_gettime(cpu)
+    time.sleep(1.0)
+    idle = time.clock_gettime(cpu) - idle0  # the thread's own CPU per second without requests
+    c0, w0 = time.clock_gettime(cpu), time.monotonic()
+    sent = answered = 0
+    pending = []
+    while answered < calls:
+        while sent < calls and len(pending) < inflight:
+            pending.append(clients[sent % 3].call_async(requests[sent % 3]))
+            sent += 1
+        cex.spin_once(timeout_sec=0.05)
+        done = [f for f in pending if f.done()]
+        answered += len(done)
+        pending = [f for f in pending if not f.done()]
+    used, wall = time.clock_gettime(cpu) - c0, time.monotonic() - w0
+    limit = plant.parameter_limit.counters() if getattr(plant, "parameter_limit", None) else {}
+    stop.set()
+    t.join(timeout=5)
+    for n, ctx in ((node, client_ctx), (plant, server_ctx)):
+        n.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"limit": rate, "calls": calls, "wall_s": round(wall, 2), "thread_cpu_s": round(used, 3),
+            "us_per_request": round((used - idle * wall) / calls * 1e6, 1), "idle_cpu_per_s": round(idle, 4),
+            **limit}
 
 
 def one_run(label: str, rate: float, duration: float, storm: dict | None, extra: list[str], tmp: Path,
@@ -123,6 +211,9 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--client"]:
         return client(int(argv[1]), int(argv[2]))
+    if argv[:1] == ["--thread-cost"]:  # --thread-cost CALLS RATE
+        print(json.dumps(thread_cost(int(argv[1]), 16, float(argv[2]))), flush=True)
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=10.0)
@@ -148,8 +239,8 @@ def main(argv=None) -> int:
     load1 = os.getloadavg()
     print(f"load average {load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} at the end", file=sys.stderr)
     print("| variant | runs | exit 0 | skipped periods | late periods | command timeouts | step late p99 ms "
-          "| requests served / refused | storm s |")
-    print("|---|---:|---:|---|---|---|---|---|---|")
+          "| requests served / refused | answered in the run | storm s |")
+    print("|---|---:|---:|---|---|---|---|---|---|---|")
     for label in ("no storm", "storm, limited", "storm, no limit"):
         rs = [r for r in results if r["label"] == label]
 
@@ -161,7 +252,7 @@ def main(argv=None) -> int:
                   if r.get("parameter_requests_served") is not None]
         print(f"| {label} | {len(rs)} | {sum(r['exit'] == 0 for r in rs)} | {span('skipped_periods')} | "
               f"{span('late_periods')} | {span('command_timeouts')} | {span('tick_late_p99_ms')} | "
-              f"{', '.join(served) or 'n/a'} | {span('storm_s')} |")
+              f"{', '.join(served) or 'n/a'} | {span('answered')} | {span('storm_s')} |")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

@@ -80,26 +80,38 @@ def test_realtime_adaptive_graph_completes_armed_from_sample_0(tmp_path):
     assert 0 <= int(ps["deadline_misses"]) <= n
 
 
-def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_complete_bag(tmp_path):
-    bag = tmp_path / "sigint"
-    log = tmp_path / "heli_run.log"
+def _start_run(bag: Path, log: Path, rate: str, duration: str) -> subprocess.Popen:
+    """``heli run --realtime`` (paper.yaml, LQR, wide state bounds: on a loaded machine the
+    first commands may come late, and these tests are about signals, not tracking) in its own
+    process group, as a terminal's job."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
-                                 "--controller", "lqr", "--realtime", "--rate", "200", "--duration", "60",
+        return subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
+                                 "--controller", "lqr", "--realtime", "--rate", rate, "--duration", duration,
                                  "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
                                  "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
                                 cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)  # its own process group, as a terminal's job
+                                start_new_session=True)
+
+
+def _wait_under_way(proc: subprocess.Popen, log: Path, kids: dict[int, str]) -> None:
+    """Until the run shows progress of 1 s of sample time and both processes (``kids``, filled in)."""
+    def up() -> bool:
+        assert proc.poll() is None, log.read_text(errors="replace")
+        kids.update(_children(proc.pid))
+        shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))  # progress lines, every 5 s
+        return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
+
+    poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+
+
+def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_complete_bag(tmp_path):
+    bag = tmp_path / "sigint"
+    log = tmp_path / "heli_run.log"
+    proc = _start_run(bag, log, "200", "60")
     kids: dict[int, str] = {}
     try:
-        def up() -> bool:
-            assert proc.poll() is None, log.read_text(errors="replace")
-            kids.update(_children(proc.pid))
-            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))  # progress lines, every 5 s
-            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
-
-        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        _wait_under_way(proc, log, kids)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: every process of the group
         time.sleep(0.2)
         os.killpg(proc.pid, signal.SIGINT)  # and a second one while they close
@@ -139,23 +151,10 @@ def test_sighup_to_heli_run_stops_the_graph_closes_the_bag_and_removes_the_work_
 
     bag = tmp_path / f"hup_{target}"
     log = tmp_path / "heli_run.log"
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
-                                 "--controller", "lqr", "--realtime", "--rate", "200", "--duration", "60",
-                                 "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
-                                 "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
-                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+    proc = _start_run(bag, log, "200", "60")
     kids: dict[int, str] = {}
     try:
-        def up() -> bool:
-            assert proc.poll() is None, log.read_text(errors="replace")
-            kids.update(_children(proc.pid))
-            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))
-            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
-
-        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        _wait_under_way(proc, log, kids)
         workdirs = _workdirs(kids)
         assert len(workdirs) == 1 and Path(next(iter(workdirs))).is_dir(), workdirs
         if target == "pid":
@@ -225,23 +224,10 @@ def test_a_stopped_loop_fails_a_realtime_run_as_stalled(tmp_path):
 
     bag = tmp_path / "stop"
     log = tmp_path / "heli_run.log"
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", "--config", PAPER,
-                                 "--controller", "lqr", "--realtime", "--rate", "500", "--duration", "20",
-                                 "--bag", str(bag), "--set", "plant_sim.position_limit_deg=[720.0,7200.0]",
-                                 "--set", "plant_sim.velocity_limit_deg_s=[10000.0,10000.0]"],
-                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+    proc = _start_run(bag, log, "500", "20")
     kids: dict[int, str] = {}
     try:
-        def up() -> bool:
-            assert proc.poll() is None, log.read_text(errors="replace")
-            kids.update(_children(proc.pid))
-            shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))
-            return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
-
-        poll(up, UP_TIMEOUT_S, lambda: f"the run to be under way\n{log.read_text(errors='replace')}", interval=0.2)
+        _wait_under_way(proc, log, kids)
         loop = [pid for pid in kids if "heli_container" in _cmdline(pid)]
         assert len(loop) == 1, {pid: _cmdline(pid) for pid in kids}
         os.kill(loop[0], signal.SIGSTOP)
