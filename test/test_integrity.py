@@ -346,6 +346,42 @@ def test_a_late_step_timer_is_caught_up_and_what_is_beyond_the_limit_counted(ros
         node.destroy_node()
 
 
+@pytest.mark.parametrize("warn", [0, 3])
+def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_it(ros_args, warn):
+    """Skipped periods beyond warn_skipped_periods turn a completed run's heli/run status from OK
+    to WARN with the counts; a step later than stall_limit_s ends the run as stalled (ERROR)."""
+    import time
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "mode": "realtime", "arm_samples": 0, "duration_s": 10.0,
+                           "control_rate_hz": 1000.0, "warn_skipped_periods": warn, "stall_limit_s": 0.5})
+    node = PlantSim()
+    try:
+        node.start()
+        period = node.h / node.real_time_factor
+        node._due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period  # 3 periods beyond the catch-up
+        node._on_tick()
+        assert node.skipped_periods == 3 and node.status == "running"
+        node.status = "completed"  # as _finish sets it at the last sample
+        st = node.run_status()
+        values = {kv.key: kv.value for kv in st.values}
+        assert values["skipped_periods"] == "3"
+        if warn == 0:
+            assert st.level == m.WARN and "skipped_periods 3" in values["warnings"], (st.level, values)
+        else:
+            assert st.level == m.OK and "warnings" not in values
+        node.status = "running"
+        node._due = time.monotonic() - 0.6 - period  # this step is 0.6 s late: beyond stall_limit_s
+        node._on_tick()
+        assert node.finished and node.status == "stalled" and node.stalls == 1
+        assert "stall_limit_s = 0.5 s" in node.message
+        assert node.run_status().level == m.ERROR
+    finally:
+        node.destroy_node()
+
+
 def test_plant_command_limit_is_a_checked_parameter(ros_args):
     from heli_2dof.ros.nodes.plant_sim import PlantSim
 
