@@ -352,6 +352,7 @@ def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_
     to WARN with the counts; a step later than stall_limit_s ends the run as stalled (ERROR)."""
     import time
 
+    from heli_2dof.analysis.metrics import status_text
     from heli_2dof.ros import messages as m
     from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
 
@@ -368,10 +369,12 @@ def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_
         st = node.run_status()
         values = {kv.key: kv.value for kv in st.values}
         assert values["skipped_periods"] == "3"
+        shown = status_text({"status": values["status"], "message": st.message})  # heli analyze's status column
         if warn == 0:
             assert st.level == m.WARN and "skipped_periods 3" in values["warnings"], (st.level, values)
+            assert shown == "completed, WARN"
         else:
-            assert st.level == m.OK and "warnings" not in values
+            assert st.level == m.OK and "warnings" not in values and shown == "completed"
         node.status = "running"
         node._due = time.monotonic() - 0.6 - period  # this step is 0.6 s late: beyond stall_limit_s
         node._on_tick()

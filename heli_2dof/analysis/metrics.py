@@ -333,8 +333,8 @@ def status_text(m: Mapping[str, Any]) -> str:
     status = m.get("status")
     at = m.get("stopped_at_s")
     when = f" at t={at:.2f} s" if isinstance(at, (int, float)) and math.isfinite(at) else ""
-    if status == "completed":
-        return "completed"
+    if status == "completed":  # a message other than the status: warnings (heli/run at level WARN)
+        return "completed, WARN" if str(m.get("message") or "") not in ("", "completed") else "completed"
     if status == "state_bounds":
         return f"UNSTABLE: state bounds{when}"
     if status == "non_finite":
