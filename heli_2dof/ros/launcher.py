@@ -43,6 +43,8 @@ from heli_2dof.sim.scenario import build_scenario
 #: The controller node of each controller name (:data:`heli_2dof.registry.CONTROLLERS`).
 CONTROLLER_NODE = {name: c.node for name, c in CONTROLLERS.items()}
 GRAPH_TIMEOUT_S = 30.0
+#: heli run: the longest start-up of the graph's processes before they have all logged.
+START_TIMEOUT_S = 300.0
 LOCKSTEP_TIMEOUT_S = 30.0
 #: How long a node process may take to exit after SIGINT before it gets SIGTERM.  A clean
 #: exit takes about 0.1 s (benchmarks/shutdown.py); the margin is for a loaded machine.
@@ -522,12 +524,18 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         sup.h = round(1e9 / rate) * 1e-9
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
-        deadline = time.monotonic() + GRAPH_TIMEOUT_S
+        # The connect timeout runs once every process has built its nodes (each logs then):
+        # starting Python and loading the kernels only takes longer on a loaded machine.
+        started, deadline = time.monotonic(), None
         while not sup.graph_ready():
             _check_children(graph)
-            if time.monotonic() > deadline:
-                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s "
-                                   f"(last log lines: {_log_tails(graph)})")
+            now = time.monotonic()
+            if deadline is None and all(c.tail(1) for c in graph.children):
+                deadline = now + GRAPH_TIMEOUT_S
+            if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
+                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
+                                   f"processes' start-up ({now - started:.0f} s in all; last log lines: "
+                                   f"{_log_tails(graph)})")
             sup.spin_once(0.1)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
