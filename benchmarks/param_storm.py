@@ -41,12 +41,25 @@ sys.path.insert(0, str(REPO))
 from realtime import num, statuses  # noqa: E402 - benchmarks/ is sys.path[0] when run as a script
 
 
+def storm_requests(node) -> tuple[list, list]:
+    """Clients of /plant_sim's describe, list and set services, and one request for each (the
+    set puts command_timeout_s to its own value)."""
+    from rcl_interfaces.msg import Parameter, ParameterType
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+
+    clients = [node.create_client(DescribeParameters, "/plant_sim/describe_parameters"),
+               node.create_client(ListParameters, "/plant_sim/list_parameters"),
+               node.create_client(SetParameters, "/plant_sim/set_parameters")]
+    p = Parameter(name="command_timeout_s")
+    p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, 0.5
+    return clients, [DescribeParameters.Request(names=["command_timeout_s", "mode"]), ListParameters.Request(),
+                     SetParameters.Request(parameters=[p])]
+
+
 def client(calls: int, inflight: int) -> int:
     """The storm: ``calls`` requests to /plant_sim once its status says running; prints JSON."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rcl_interfaces.msg import Parameter, ParameterType
-    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
 
     from heli_2dof.ros.nodes.common import QOS_STATUS
 
@@ -62,13 +75,7 @@ def client(calls: int, inflight: int) -> int:
                 running.append(1)
 
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, QOS_STATUS)
-    clients = [node.create_client(DescribeParameters, "/plant_sim/describe_parameters"),
-               node.create_client(ListParameters, "/plant_sim/list_parameters"),
-               node.create_client(SetParameters, "/plant_sim/set_parameters")]
-    p = Parameter(name="command_timeout_s")
-    p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, 0.5
-    requests = [DescribeParameters.Request(names=["command_timeout_s", "mode"]), ListParameters.Request(),
-                SetParameters.Request(parameters=[p])]
+    clients, requests = storm_requests(node)
     deadline = time.monotonic() + 120
     while not running and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.1)
@@ -111,8 +118,6 @@ def thread_cost(calls: int, inflight: int, rate: float) -> dict:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
-    from rcl_interfaces.msg import Parameter, ParameterType
-    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
 
     from heli_2dof.ros.nodes.plant_sim import PlantSim
 
@@ -138,13 +143,7 @@ def thread_cost(calls: int, inflight: int, rate: float) -> dict:
     node = rclpy.create_node("param_storm_cost", context=client_ctx)
     cex = SingleThreadedExecutor(context=client_ctx)
     cex.add_node(node)
-    clients = [node.create_client(DescribeParameters, "/plant_sim/describe_parameters"),
-               node.create_client(ListParameters, "/plant_sim/list_parameters"),
-               node.create_client(SetParameters, "/plant_sim/set_parameters")]
-    p = Parameter(name="command_timeout_s")
-    p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, 0.5
-    requests = [DescribeParameters.Request(names=["command_timeout_s", "mode"]), ListParameters.Request(),
-                SetParameters.Request(parameters=[p])]
+    clients, requests = storm_requests(node)
     for c in clients:
         c.wait_for_service(timeout_sec=30)
     idle0 = time.clock_gettime(cpu)
