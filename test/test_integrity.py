@@ -916,7 +916,7 @@ def test_a_ctrl_c_lost_in_a_c_callback_is_raised_again_and_stops_the_campaign():
 
 
 # ----------------------------------------------------------------------------- trusted sources
-def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100):
+def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100, extra=()):
     """A lockstep `heli run` on this worker's domain, once the plant has stepped ``samples``."""
     from sensor_msgs.msg import JointState
 
@@ -925,7 +925,7 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
 
     states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
     proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", duration, "--bag", str(tmp_path / "bag"),
-                         "--domain-id", os.environ["ROS_DOMAIN_ID"])
+                         "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra)
 
     def up() -> bool:
         assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
@@ -985,13 +985,16 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     """Attack: a 5 s SIGSTOP of the recorder lost 1626 samples per topic, and the run
     reported 'completed', exit 0, with changed metrics.  Now the bag must hold every step of
     the run: the recorder is stopped while the loop runs 2000 samples on (more than the 1000
-    its publishers keep for it), and heli run exits 1, naming the topics and their counts."""
+    its publishers keep for it), and heli run exits 1, naming the topics and their counts.
+    The plant is told not to wait for the recorder (``recorder_window`` 0; heli run's default
+    window holds it, test_nodes.py): this is the accounting that catches what is lost anyway."""
     import signal
 
     from heli_2dof.ros import topics as tp
     from test.test_nodes import _children, _cmdline, poll
 
-    proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200)
+    proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200,
+                                             extra=("--set", "plant_sim.recorder_window=0"))
     recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
     assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
     from heli_2dof.ros.messages import stamp_ns
