@@ -373,6 +373,45 @@ def test_a_late_step_timer_is_caught_up_and_what_is_beyond_the_limit_counted(ros
         node.destroy_node()
 
 
+@pytest.mark.parametrize("warn", [0, 3])
+def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_it(ros_args, warn):
+    """Skipped periods beyond warn_skipped_periods turn a completed run's heli/run status from OK
+    to WARN with the counts; a step later than stall_limit_s ends the run as stalled (ERROR)."""
+    import time
+
+    from heli_2dof.analysis.metrics import status_text
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "mode": "realtime", "arm_samples": 0, "duration_s": 10.0,
+                           "control_rate_hz": 1000.0, "warn_skipped_periods": warn, "stall_limit_s": 0.5})
+    node = PlantSim()
+    try:
+        node.start()
+        period = node.h / node.real_time_factor
+        node._due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period  # 3 periods beyond the catch-up
+        node._on_tick()
+        assert node.skipped_periods == 3 and node.status == "running"
+        node.status = "completed"  # as _finish sets it at the last sample
+        st = node.run_status()
+        values = {kv.key: kv.value for kv in st.values}
+        assert values["skipped_periods"] == "3"
+        shown = status_text({"status": values["status"], "message": st.message})  # heli analyze's status column
+        if warn == 0:
+            assert st.level == m.WARN and "skipped_periods 3" in values["warnings"], (st.level, values)
+            assert shown == "completed, WARN"
+        else:
+            assert st.level == m.OK and "warnings" not in values and shown == "completed"
+        node.status = "running"
+        node._due = time.monotonic() - 0.6 - period  # this step is 0.6 s late: beyond stall_limit_s
+        node._on_tick()
+        assert node.finished and node.status == "stalled" and node.stalls == 1
+        assert "stall_limit_s = 0.5 s" in node.message
+        assert node.run_status().level == m.ERROR
+    finally:
+        node.destroy_node()
+
+
 def test_plant_command_limit_is_a_checked_parameter(ros_args):
     from heli_2dof.ros.nodes.plant_sim import PlantSim
 
@@ -940,7 +979,7 @@ def test_a_ctrl_c_lost_in_a_c_callback_is_raised_again_and_stops_the_campaign():
 
 
 # ----------------------------------------------------------------------------- trusted sources
-def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100):
+def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", samples: int = 100, extra=()):
     """A lockstep `heli run` on this worker's domain, once the plant has stepped ``samples``."""
     from sensor_msgs.msg import JointState
 
@@ -949,7 +988,7 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
 
     states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
     proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", duration, "--bag", str(tmp_path / "bag"),
-                         "--domain-id", os.environ["ROS_DOMAIN_ID"])
+                         "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra)
 
     def up() -> bool:
         assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
@@ -1242,13 +1281,16 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     """Attack: a 5 s SIGSTOP of the recorder lost 1626 samples per topic, and the run
     reported 'completed', exit 0, with changed metrics.  Now the bag must hold every step of
     the run: the recorder is stopped while the loop runs 2000 samples on (more than the 1000
-    its publishers keep for it), and heli run exits 1, naming the topics and their counts."""
+    its publishers keep for it), and heli run exits 1, naming the topics and their counts.
+    The plant is told not to wait for the recorder (``recorder_window`` 0; heli run's default
+    window holds it, test_nodes.py): this is the accounting that catches what is lost anyway."""
     import signal
 
     from heli_2dof.ros import topics as tp
     from test.test_nodes import _children, _cmdline, poll
 
-    proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200)
+    proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200,
+                                             extra=("--set", "plant_sim.recorder_window=0"))
     recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
     assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
     from heli_2dof.ros.messages import stamp_ns
@@ -1687,3 +1729,51 @@ def test_the_loop_reads_its_inputs_in_place_and_refuses_what_parse_refuses():
             assert kind == "refused", (topic, junk)
     assert fast > 100  # most canonical inputs took the fast path
     assert outcome(state_wire(), serialize_message(JointState()))[0] == "refused"  # no positions: parse's refusal
+
+
+def test_a_flood_of_parameter_requests_is_served_up_to_the_limit_and_the_rest_refused(ros_args):
+    """Attack: thousands of describe/list/set requests on plant_sim, whose services share the
+    loop's thread.  With the clock held still, exactly ``parameter_requests_per_s`` requests
+    are served (the handler runs), every further one is refused at once (a set says why) and
+    counted; a second later the bucket is full again."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, ListParameters, SetParameters
+
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
+
+    ros_args("plant_sim", {"autostart": False, "duration_s": 0.01, "control_rate_hz": 1000.0,
+                           "parameter_requests_per_s": 20.0})
+    node = PlantSim()
+    try:
+        now = [0.0]
+        limit = node.parameter_limit
+        limit.clock, limit._last = (lambda: now[0]), 0.0
+        srv = {s.srv_name.rsplit("/", 1)[-1]: s for s in node.services}
+
+        def describe():
+            return srv["describe_parameters"].callback(DescribeParameters.Request(names=["command_timeout_s"]),
+                                                       DescribeParameters.Response())
+
+        def set_timeout(value: float):
+            p = ParameterMsg(name="command_timeout_s")
+            p.value.type, p.value.double_value = ParameterType.PARAMETER_DOUBLE, value
+            return srv["set_parameters"].callback(SetParameters.Request(parameters=[p]), SetParameters.Response())
+
+        answers = [len(describe().descriptors) for _ in range(15)]
+        answers += [len(srv["list_parameters"].callback(ListParameters.Request(), ListParameters.Response())
+                        .result.names) > 0 for _ in range(5)]
+        assert all(answers), answers  # 20 served
+        assert set_timeout(0.7).results[0].successful is False  # the 21st: refused, the value kept
+        assert node.command_timeout_s == 0.5
+        refused = [describe().descriptors for _ in range(2000)]
+        assert not any(refused)
+        assert (limit.served, limit.refused) == (20, 2001)
+        c = node.counters()
+        assert (c["parameter_requests_served"], c["parameter_requests_refused"]) == ("20", "2001")
+        now[0] = 1.0  # a second later: served again
+        result = set_timeout(0.7).results[0]
+        assert result.successful, result.reason
+        assert node.command_timeout_s == 0.7 and (limit.served, limit.refused) == (21, 2001)
+    finally:
+        node.destroy_node()

@@ -146,16 +146,11 @@ def cmd_sim(args) -> int:
 
 
 def cmd_run(args) -> int:
-    import signal
-
     from heli_2dof.analysis.metrics import format_table
     from heli_2dof.sim.config import apply_overrides, default_config_dir, load_config
-    from heli_2dof.ros.launcher import run_graph, verdict
+    from heli_2dof.ros.launcher import run_graph, stop_on_signals, verdict
 
-    def _terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _terminate)  # stop the graph cleanly on SIGTERM too
+    stop_on_signals()  # SIGTERM and SIGHUP stop the graph cleanly, as Ctrl-C does
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
     from heli_2dof.ros.topics import normalize_namespace
@@ -199,6 +194,8 @@ def cmd_run(args) -> int:
     ok, line = verdict(status)
     if line != "completed":
         print(f"heli run: {line}", file=sys.stdout if ok else sys.stderr)
+    if ok and status.get("warnings"):
+        print(f"heli run: completed with warnings: {status['warnings']}", file=sys.stderr)
     return EXIT_OK if ok else EXIT_FAILED
 
 

@@ -35,6 +35,7 @@ from heli_2dof.registry import CONTROLLERS, EXECUTABLES
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.errors import HeliInputError, HeliRunError
+from heli_common.interrupts import STOP_SIGNALS
 from heli_common.progress import Progress
 from heli_2dof.sim.runs import check_bag_target
 from heli_2dof.sim.scenario import build_scenario
@@ -42,6 +43,8 @@ from heli_2dof.sim.scenario import build_scenario
 #: The controller node of each controller name (:data:`heli_2dof.registry.CONTROLLERS`).
 CONTROLLER_NODE = {name: c.node for name, c in CONTROLLERS.items()}
 GRAPH_TIMEOUT_S = 30.0
+#: heli run: the longest start-up of the graph's processes before they have all logged.
+START_TIMEOUT_S = 300.0
 LOCKSTEP_TIMEOUT_S = 30.0
 #: How long a node process may take to exit after SIGINT before it gets SIGTERM.  A clean
 #: exit takes about 0.1 s (benchmarks/shutdown.py); the margin is for a loaded machine.
@@ -55,6 +58,11 @@ NO_PROGRESS_S = 20.0
 STATUS_STALE_S = 5.0
 #: Wall period of the check for publishers outside the graph (Supervisor.intruders).
 TRUST_CHECK_S = 0.5
+#: Lockstep: how many samples the plant may run ahead of the recorder's progress
+#: (``plant_sim.recorder_window``): half the history that the recorder's readers and the
+#: loop's writers keep (``nodes.common.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
+#: neither overflows however long the recorder is starved.
+RECORDER_WINDOW = 500
 #: How the graph is split into processes (heli run --compose).
 COMPOSE_MODES = ("loop", "none", "all")
 DEFAULT_COMPOSE = "loop"
@@ -122,6 +130,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     # model unless its section names another.  The node's own default is "paper".
     ctrl.setdefault("param_set", plant.get("param_set", "paper"))
     if mode == "lockstep":
+        # The loop never outruns its recorder: nothing is dropped from the bag at any load.
+        plant.setdefault("recorder_window", RECORDER_WINDOW)
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
         ctrl["state_timeout_s"] = max(float(ctrl.get("state_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
@@ -710,12 +720,18 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         sup.h = round(1e9 / rate) * 1e-9
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
-        deadline = time.monotonic() + GRAPH_TIMEOUT_S
+        # The connect timeout runs once every process has built its nodes (each logs then):
+        # starting Python and loading the kernels only takes longer on a loaded machine.
+        started, deadline = time.monotonic(), None
         while not sup.graph_ready():
             _check_children(graph)
-            if time.monotonic() > deadline:
-                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s "
-                                   f"(last log lines: {_log_tails(graph)})")
+            now = time.monotonic()
+            if deadline is None and all(c.tail(1) for c in graph.children):
+                deadline = now + GRAPH_TIMEOUT_S
+            if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
+                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
+                                   f"processes' start-up ({now - started:.0f} s in all; last log lines: "
+                                   f"{_log_tails(graph)})")
             sup.spin_once(0.1)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
@@ -757,7 +773,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         progress.close()
         # Ctrl-C at a terminal reaches the whole process group, and it may come twice: the
         # graph is stopped to the end regardless (every node closes, the bag is complete).
-        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
         try:
             graph.stop()
             if sup is not None:
@@ -963,6 +979,18 @@ def controller_of(cfg: Config, ctrl_node: str) -> str:
     return choices[0].name
 
 
+def stop_on_signals() -> None:
+    """SIGTERM and SIGHUP (a closed terminal, a dropped SSH session) stop like Ctrl-C: they
+    raise ``KeyboardInterrupt`` in the main thread, so the same clean-up runs for each."""
+
+    def _stop(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in STOP_SIGNALS:
+        if sig != signal.SIGINT:
+            signal.signal(sig, _stop)
+
+
 def start_main(argv: list[str] | None = None) -> int:
     """Console script ``heli_start``: the start-up handshake of ``heli run`` for ``ros2 launch``.
 
@@ -988,8 +1016,10 @@ def start_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wait-for-end", action="store_true",
                     help="after the start, wait for the end of the run; exit 0 only if it completed")
     args, _ros = ap.parse_known_args(argv[:len(argv) - len(ros_args)])
-    sup = Supervisor(args.controller, args=["heli_start", *ros_args])
+    stop_on_signals()
+    sup = None
     try:
+        sup = Supervisor(args.controller, args=["heli_start", *ros_args])
         deadline = time.monotonic() + args.timeout
         while True:
             missing = sup.missing()
@@ -1022,7 +1052,8 @@ def start_main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        sup.close()
+        if sup is not None:
+            sup.close()
 
 
 def start_console() -> None:

@@ -35,7 +35,9 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.ros.rt import DEFERRED
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
 from heli_common.exiting import exit_flushed
-from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, check_params_files, ros_args_params_files
+from heli_common.interrupts import STOP_SIGNALS
+from heli_2dof.ros.params import (  # noqa: F401 - RECORDED_EVERY re-exported
+    RECORDED_EVERY, ROS_BUILTIN_PARAMS, check_params_files, ros_args_params_files)
 from heli_2dof.ros.topics import JOINT_NAMES
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, INTS, STR, STRS, Param
 
@@ -56,6 +58,14 @@ QOS_RECORD = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
 #: Status topics (/diagnostics, /heli/fault_state, /heli/controller_state).
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+
+#: The recorder's progress (rosgraph_msgs/Clock): the newest sample time that it holds on
+#: every recorded per-sample topic, published on its ``~/recorded`` every
+#: ``RECORDED_EVERY`` samples; a lockstep plant with ``recorder_window`` paces itself by it.
+#: Relative to the graph's namespace, as the recorder's ``~/recorded`` resolves.
+RECORDED_TOPIC = "recorder/recorded"
+QOS_PROGRESS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 #: The command line :func:`run_nodes` gave rclpy: a schema node given ``--params-file`` s that
@@ -195,6 +205,8 @@ class SchemaNode(Node):
             if p is not None:
                 self._schema[k] = (f"{section}.{k}", p)
             values[k] = plain(self.declare_parameter(k, overrides[k].value, desc).value)
+        if "parameter_requests_per_s" in values and getattr(self, "parameter_limit", None) is None:
+            self.parameter_limit = ParameterRequestLimit(self, values["parameter_requests_per_s"])
         return values
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
@@ -292,6 +304,73 @@ class SchemaNode(Node):
 
 #: The parameter that makes a node refuse every runtime change (``heli run --frozen-params``).
 FROZEN_PARAMS = "frozen_params"
+
+
+#: The parameter services of every rclpy node (rclpy.parameter_service.ParameterService).
+PARAMETER_SERVICES = ("describe_parameters", "get_parameters", "get_parameter_types", "list_parameters",
+                      "set_parameters", "set_parameters_atomically")
+
+
+class ParameterRequestLimit:
+    """A token bucket on a node's parameter services: at most ``rate`` requests per second of
+    wall time, in bursts of up to ``rate``; a request beyond it is answered at once without
+    running rclpy's handler (a set with ``successful: false`` and the reason, a get, describe
+    or list with nothing) and counted.
+
+    rclpy serves parameter requests on the node's executor, the loop's one thread: a flood
+    of describe/list/set calls took the thread from the plant's step timer.  Refusing costs
+    the take and the answer only, not the handler (the schema check of a set, the
+    descriptors of a describe).  ``served`` and ``refused`` are reported in the node's status
+    (``parameter_requests_served``, ``parameter_requests_refused``)."""
+
+    def __init__(self, node: Node, rate: float, clock: Callable[[], float] = time.monotonic):
+        self.node, self.rate, self.clock = node, float(rate), clock
+        self.tokens = self.rate
+        self._last = clock()
+        self.served = 0
+        self.refused = 0
+        self._logged = -math.inf
+        if self.rate <= 0:
+            return
+        for srv in node.services:  # (srv_name is the name as given: "<node>/describe_parameters")
+            kind = srv.srv_name.rsplit("/", 1)[-1]
+            if kind in PARAMETER_SERVICES and \
+                    node.resolve_service_name(srv.srv_name) == node.resolve_service_name(f"~/{kind}"):
+                srv.callback = self._wrap(srv.callback, kind)
+
+    def admit(self) -> bool:
+        """True if a request may be served now (and count it), else count a refusal."""
+        now = self.clock()
+        self.tokens = min(self.rate, self.tokens + (now - self._last) * self.rate)
+        self._last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            self.served += 1
+            return True
+        self.refused += 1
+        if now - self._logged >= 2.0:
+            self._logged = now
+            self.node.get_logger().warning(
+                f"refused parameter requests beyond parameter_requests_per_s = {self.rate:g} "
+                f"({self.refused} refused so far)")
+        return False
+
+    def _wrap(self, handler, kind: str):
+        reason = f"refused: more than parameter_requests_per_s = {self.rate:g} parameter requests per second"
+
+        def limited(request, response):
+            if self.admit():
+                return handler(request, response)
+            if kind == "set_parameters":
+                response.results = [SetParametersResult(successful=False, reason=reason) for _ in request.parameters]
+            elif kind == "set_parameters_atomically":
+                response.result = SetParametersResult(successful=False, reason=reason)
+            return response
+
+        return limited
+
+    def counters(self) -> dict[str, str]:
+        return {"parameter_requests_served": str(self.served), "parameter_requests_refused": str(self.refused)}
 
 
 class InputGuard:
@@ -531,6 +610,9 @@ class StatusReporter:
         values.update(self.values())
         if isinstance(self.node, SchemaNode):
             values.update(self.node.parameter_counters())
+        limit = getattr(self.node, "parameter_limit", None)
+        if limit is not None:
+            values.update(limit.counters())
         bad = [k for k in ("rejected_total", *self.warn_keys) if str(values.get(k, 0)) not in ("0", "")]
         level = m.WARN if bad else m.OK
         text = "ok" if not bad else ", ".join(f"{k}={values[k]}" for k in bad)
@@ -617,7 +699,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     Signals: rclpy's own handlers shut the context down from another thread, which can lose
     a message the executor has taken but not yet handed to its callback, and can surface as
     ``RCLError: the given context is not valid`` (ros2/rclpy#398).  So rclpy installs none
-    here: SIGINT and SIGTERM only set a flag, the executor spins in ``SPIN_POLL_S`` slices
+    here: SIGINT, SIGTERM and SIGHUP (``heli_common.interrupts.STOP_SIGNALS``) only set a flag, the executor spins in ``SPIN_POLL_S`` slices
     and stops after the slice in which the flag was set; each ``node.close()`` (if any) then
     runs before the nodes are destroyed.  Further signals during the close are counted and
     ignored (``ros2 launch`` forwards a second SIGINT, and Ctrl-C at a terminal reaches the
@@ -657,7 +739,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if not slice_end.done():
             slice_end.set_result(signum)
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
     nodes: list[Node] = []
     code = EXIT_OK
     undo = None
@@ -750,9 +832,9 @@ def exit_now(code: int) -> None:
     0.3 s on an idle 2-core machine and several seconds on a loaded one (LLVM's teardown and
     the module teardown), long enough for a supervisor's stop timeout to expire after a clean
     close.  Nothing of a node's work is left to finalisation: the bag is closed in
-    ``close()``.  SIGINT and SIGTERM are ignored from here on, so a repeated Ctrl-C cannot
+    ``close()``.  The stop signals are ignored from here on, so a repeated Ctrl-C cannot
     turn a clean exit into status -2."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
     try:
         rclpy.get_default_context().destroy()
