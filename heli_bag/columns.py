@@ -28,12 +28,13 @@ float64 sequences and arrays, by path (``position``, ``points[0].positions``).
 from __future__ import annotations
 
 import struct
-import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from heli_bag.reader import chunk_data
 from heli_bag.schema import message_fields
 
 __all__ = ["Group", "TopicColumns", "layout", "read_columns"]
@@ -45,8 +46,6 @@ _SIZES = {
     "int32": 4, "uint32": 4, "float32": 4, "int64": 8, "uint64": 8, "float64": 8,
 }
 _U32 = struct.Struct("<I")
-#: Largest decompressed chunk read this way (the writers' chunks are 1 MiB).
-_MAX_CHUNK = 1 << 30
 _MSG_HEAD = 31  # Message record: opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
 
 
@@ -168,9 +167,8 @@ class TopicColumns:
 
 
 def _chunk_records(stream, index) -> bytes | None:
-    """The decompressed records of the chunk of ``index`` (a ChunkIndex), CRC checked."""
-    import zstandard
-
+    """The decompressed records of the chunk of ``index`` (a ChunkIndex), CRC checked; its
+    declared sizes were checked by :meth:`heli_bag.BagReader.check_chunks`."""
     stream.seek(index.chunk_start_offset)
     raw = stream.read(index.chunk_length)
     if len(raw) != index.chunk_length or raw[0] != 0x06:
@@ -185,22 +183,12 @@ def _chunk_records(stream, index) -> bytes | None:
     length = struct.unpack_from("<Q", raw, pos)[0]
     pos += 8
     body = raw[pos:pos + length]
-    if len(body) != length:
+    if len(body) != length or compression not in ("zstd", ""):  # lz4 and others: message by message
         return None
-    if size > _MAX_CHUNK:
+    try:
+        return chunk_data(compression, body, size, crc)
+    except ValueError:  # damaged: the message-by-message path names it
         return None
-    if compression == "zstd":
-        try:
-            data = zstandard.ZstdDecompressor().decompress(body, max_output_size=size)
-        except zstandard.ZstdError:  # damaged: the message-by-message path names it
-            return None
-    elif compression == "":
-        data = bytes(body)
-    else:  # lz4 and others: the message-by-message path
-        return None
-    if len(data) != size or (crc != 0 and zlib.crc32(data) != crc):
-        return None
-    return data
 
 
 def _message_index(stream, offset: int, end: int) -> dict[int, np.ndarray]:
@@ -227,11 +215,16 @@ def _gather(data: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
     return np.lib.stride_tricks.sliding_window_view(data, width)[starts]
 
 
-def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = frozenset()) -> dict[str, TopicColumns] | None:
+def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = frozenset(),
+                 progress: Callable[[int], None] | None = None) -> dict[str, TopicColumns] | None:
     """Columns of ``topics`` of an open :class:`heli_bag.BagReader`, or ``None`` where the
     bag cannot be read this way (no chunk or message index, lz4 chunks, an index that does
     not match its chunk).  ``decode(topic, cdr_bytes)`` decodes one message (rclpy).  The
-    topics in ``whole`` have no groups: every message is decoded, into ``others``."""
+    topics in ``whole`` have no groups: every message is decoded, into ``others``.
+
+    Chunks are read one at a time; of each, only the bytes of the messages of ``topics`` are
+    kept, so memory follows what is asked for, not the bag.  ``progress(log_time_ns)`` is
+    called after each chunk with the last log time it holds."""
     summary = reader._summary  # noqa: SLF001 - heli_bag's own reader
     stream = reader._stream  # noqa: SLF001
     channels = {c.topic: cid for cid, c in summary.channels.items()}
@@ -244,6 +237,8 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
     base = 0
     try:
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if progress is not None:
+                progress(ci.message_end_time)
             offsets = {cid: off for cid, off in ci.message_index_offsets.items() if cid in wanted}
             if not offsets:
                 continue
@@ -253,6 +248,7 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
             start = min(ci.message_index_offsets.values())
             index = _message_index(stream, start, start + ci.message_index_length)
             arr = np.frombuffer(data, dtype=np.uint8)
+            parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # cid, log, data start, size
             for cid in offsets:
                 entries = index.get(cid)
                 if entries is None:
@@ -268,10 +264,19 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
                         and np.all(head[:, 15:23].copy().view("<u8")[:, 0].astype(np.int64) == log)
                         and np.all(length >= 22) and np.all(off + 9 + length <= arr.size)):
                     return None
-                # data start (into the concatenated buffers) and size of every message
-                found[cid].append(np.stack([log, base + off + _MSG_HEAD, length - 22], axis=1))
-            buffers.append(arr)
-            base += arr.size
+                order = np.argsort(off, kind="stable")  # file order: the tie-break of equal log times
+                parts.append((cid, log[order], (off + _MSG_HEAD)[order], (length - 22)[order]))
+            # keep the wanted messages' data only; rows: log time, data start in the kept buffers, size
+            view = memoryview(data)
+            kept = np.frombuffer(b"".join(view[a:a + n] for _, _, start, size in parts
+                                          for a, n in zip(start.tolist(), size.tolist())), dtype=np.uint8)
+            at = base
+            for cid, log, _, size in parts:
+                firsts = at + np.cumsum(size) - size
+                found[cid].append(np.stack([log, firsts, size], axis=1))
+                at += int(size.sum())
+            buffers.append(kept)
+            base += kept.size
     except (_Layout, struct.error, ValueError, OSError):
         return None
     if not buffers:
@@ -282,7 +287,7 @@ def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = froz
         rec = np.concatenate(found[cid]) if found[cid] else np.empty((0, 3), dtype=np.int64)
         if rec.shape[0] != counts.get(cid, 0):
             return None
-        rec = rec[np.lexsort((rec[:, 1], rec[:, 0]))]  # log time, then file position
+        rec = rec[np.lexsort((rec[:, 1], rec[:, 0]))]  # log time, then file position (kept in file order)
         out[topic] = _decode_topic(reader.topics[topic], topic, blob, rec, decode, 0 if topic in whole else MAX_GROUPS)
     return out
 

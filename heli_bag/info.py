@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_bag.errors import BagError
-from heli_bag.reader import BagReader, recover_hint
+from heli_bag.reader import BagReader, ChunkLimit, recover_hint
 from heli_bag.recover import McapScanner, in_bag_directory
 
 __all__ = ["bag_info", "format_info", "format_size", "format_time", "loss_lines", "losses"]
@@ -46,17 +46,18 @@ def loss_lines(custom_data: dict[str, str]) -> list[str]:
             for topic, c in losses(custom_data).items()]
 
 
-def bag_info(path: str | os.PathLike[str], *, verify: bool = True) -> dict[str, Any]:
+def bag_info(path: str | os.PathLike[str], *, verify: bool = True, limit: ChunkLimit | None = None) -> dict[str, Any]:
     """A summary of the bag at ``path`` (a bag directory or its ``.mcap`` file).
 
     Keys: ``path``, ``files`` (list of ``{"path", "size_bytes"}``), ``bag_size_bytes``,
     ``storage_id``, ``ros_distro``, ``start_ns``, ``end_ns``, ``duration_ns``,
     ``message_count``, ``topics`` (list of ``{"name", "type", "count",
     "serialization_format"}`` in the metadata's order), ``custom_data``, ``verified``, and,
-    when verified, ``chunks`` (complete chunks in the file).
+    when verified, ``chunks`` (complete chunks in the file).  A chunk over ``limit`` is
+    refused (:class:`heli_bag.reader.ChunkTooLarge`) before it is decompressed.
     """
     given = Path(path)
-    with BagReader(given) as reader:
+    with BagReader(given, limit=limit) as reader:
         info = reader.metadata["rosbag2_bagfile_information"]
         mcap = reader.mcap_path
         topics = [
@@ -83,7 +84,7 @@ def bag_info(path: str | os.PathLike[str], *, verify: bool = True) -> dict[str, 
         }
     result["bag_size_bytes"] = sum(f["size_bytes"] for f in result["files"])
     if verify:
-        scanner = McapScanner(mcap, unpack=False)
+        scanner = McapScanner(mcap, unpack=False, limit=limit)
         for _ in scanner:
             pass
         stop = scanner.stop

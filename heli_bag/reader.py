@@ -6,7 +6,14 @@ itself.  Opening checks everything that can be checked without reading the messa
 magic at both ends (a truncated or unfinished file lacks the end magic), the header
 profile ``ros2``, the summary section, and that the metadata's topics and counts agree with
 the MCAP's channels and statistics, and the footer's summary CRC (so a flipped byte in the
-summary or footer is caught at once).  Chunk CRCs are checked while reading messages.  Every
+summary or footer is caught at once).  Chunk CRCs are checked while reading messages.
+
+Reading is bounded: before any chunk is read, the size each chunk declares (uncompressed, and
+as stored) is checked against the file and against a :class:`ChunkLimit` (default
+:data:`MAX_CHUNK_MB` MiB, set with ``--max-chunk-mb``); a chunk over it is refused, naming the
+chunk, its declared size and the option.  A chunk is decompressed to at most its declared
+size (a zstd frame that carries a larger content size of its own is refused, not expanded),
+and messages are read chunk by chunk, so memory follows the largest chunk, not the bag.  Every
 problem is a :class:`heli_bag.errors.BagError` with a one-line message; a bag that a crash
 left unfinished (no ``metadata.yaml``, or an MCAP file without its end) is reported as such,
 with the command that repairs it (``heli bag recover``, :mod:`heli_bag.recover`).
@@ -14,28 +21,37 @@ with the command that repairs it (``heli bag recover``, :mod:`heli_bag.recover`)
 
 from __future__ import annotations
 
+import dataclasses
+import heapq
 import os
 import shlex
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from dataclasses import dataclass
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO, TypeVar
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
+from mcap.records import Chunk, ChunkIndex, Message
+from mcap.stream_reader import breakup_chunk
 
 if TYPE_CHECKING:
     from heli_bag.columns import TopicColumns
 from mcap.summary import Summary
 
 from heli_common import yamlio
+from heli_common.errors import ConfigError
 from heli_bag.errors import BagError
 from heli_bag.schema import cut_name, message_class
 
-__all__ = ["BagReader"]
+__all__ = ["MAX_CHUNK_MB", "MAX_CHUNK_MB_RANGE", "BagReader", "ChunkLimit", "ChunkTooLarge", "chunk_data"]
+
+_T = TypeVar("_T")
 
 #: The magic at the start and at the end of an MCAP file.
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -54,6 +70,99 @@ try:  # zstandard.ZstdError derives from Exception only
     READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
 except ImportError:  # pragma: no cover - a dependency of mcap
     pass
+
+
+#: The largest chunk (uncompressed, and as stored) a reader accepts by default, in MiB: the
+#: project's writers make chunks of 1 MiB, rosbag2's MCAP plugin of at most a few MiB.
+MAX_CHUNK_MB = 256
+#: The limits ``--max-chunk-mb`` accepts, in MiB.  A chunk that declares more than the
+#: largest of them cannot be read with any setting: it is damaged.
+MAX_CHUNK_MB_RANGE = (1, 16384)
+#: A Chunk record up to its compression name: opcode u8, record length u64, message start
+#: and end time u64, uncompressed size u64, uncompressed CRC u32, name length u32.
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+
+
+class ChunkTooLarge(BagError):
+    """A chunk (or record) that declares more bytes than the :class:`ChunkLimit`: ``detail``
+    says which and how many; ``damaged`` is true when it declares more than any limit
+    ``--max-chunk-mb`` accepts."""
+
+    def __init__(self, where: str, detail: str, damaged: bool) -> None:
+        super().__init__(f"{where}: {detail}")
+        self.detail, self.damaged = detail, damaged
+
+
+@dataclass(frozen=True)
+class ChunkLimit:
+    """The largest chunk a reader decompresses, and the option that sets it (named when a
+    chunk is refused): ``mb`` MiB, an integer in :data:`MAX_CHUNK_MB_RANGE`."""
+
+    mb: int = MAX_CHUNK_MB
+    option: str = "--max-chunk-mb"
+
+    def __post_init__(self) -> None:
+        lo, hi = MAX_CHUNK_MB_RANGE
+        if isinstance(self.mb, bool) or not isinstance(self.mb, int) or not lo <= self.mb <= hi:
+            raise ConfigError(f"{self.option}: expected an integer number of MiB in [{lo}, {hi}], "
+                              f"got {self.mb!r}")
+
+    @property
+    def bytes(self) -> int:
+        return self.mb << 20
+
+    def check(self, where: str, what: str, declared: int, kind: str = "") -> None:
+        """Raise :class:`ChunkTooLarge` when ``what`` (e.g. ``chunk 3 (at byte 4711)``)
+        declares more than the limit: ``declared`` bytes (``kind``: e.g. ``uncompressed``)."""
+        if declared <= self.bytes:
+            return
+        hi = MAX_CHUNK_MB_RANGE[1]
+        said = f"{what} declares {declared} bytes{' ' + kind if kind else ''}"
+        if declared > hi << 20:
+            raise ChunkTooLarge(where, f"{said}, more than any {self.option} (at most {hi} MiB) allows: damaged",
+                                damaged=True)
+        raise ChunkTooLarge(where, f"{said} ({declared / 2**20:.1f} MiB), more than the limit of {self.mb} MiB; "
+                                   f"{self.option} raises it (at most {hi})", damaged=False)
+
+
+def chunk_data(compression: str, body: bytes, size: int, crc: int) -> bytes:
+    """The records of a chunk: ``body`` decompressed to its declared ``size`` (never more:
+    the output stops one byte past it), checked against ``crc`` when that is non-zero.
+
+    ``size`` must have passed a :class:`ChunkLimit`.  Raises ``ValueError`` for a chunk that
+    decompresses to another size, fails its CRC or has an unknown compression."""
+    if compression == "zstd":
+        import zstandard
+
+        reader = zstandard.ZstdDecompressor().stream_reader(body, read_across_frames=True)
+        parts, got = [], 0
+        try:
+            while got <= size:
+                part = reader.read(size + 1 - got)
+                if not part:
+                    break
+                parts.append(part)
+                got += len(part)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"zstd: {first_line(exc)}") from None
+        data = b"".join(parts)
+    elif compression == "lz4":
+        import lz4.frame
+
+        try:
+            data = lz4.frame.LZ4FrameDecompressor().decompress(body, max_length=size + 1)
+        except RuntimeError as exc:
+            raise ValueError(f"lz4: {first_line(exc)}") from None
+    elif compression == "":
+        data = bytes(body)
+    else:
+        raise ValueError(f"unsupported chunk compression {compression[:20]!r}")
+    if len(data) != size:
+        found = f"more than {size}" if len(data) > size else str(len(data))
+        raise ValueError(f"chunk decompressed to {found} bytes, it declares {size}")
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError(f"chunk CRC mismatch (0x{zlib.crc32(data):08x}, the chunk says 0x{crc:08x})")
+    return data
 
 
 def first_line(exc: BaseException) -> str:
@@ -146,10 +255,16 @@ class BagReader:
     and ``metadata`` (the parsed ``metadata.yaml``, top key ``rosbag2_bagfile_information``).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, limit: ChunkLimit | None = None) -> None:
         self._stream: BinaryIO | None = None
+        self.limit = limit if limit is not None else ChunkLimit()
+        self._checked = False  # check_chunks has passed
         given = Path(path)
-        if not given.exists():
+        try:
+            exists = given.exists()
+        except (OSError, ValueError) as exc:  # a name too long, an embedded NUL byte
+            raise BagError(f"bag {cut_name(str(given))}: unusable path: {first_line(exc)}") from None
+        if not exists:
             raise BagError(f"bag {given}: no such file or directory")
         if given.is_dir():
             self.path = given
@@ -254,6 +369,7 @@ class BagReader:
                 )
             if summary_start == 0:
                 raise self._fail("MCAP file has no summary section or statistics")
+            self._data_end = summary_start  # chunks lie before the summary
             if not len(MCAP_MAGIC) < summary_start < footer_at or not (
                 offsets_start == 0 or summary_start <= offsets_start <= footer_at
             ):
@@ -363,22 +479,136 @@ class BagReader:
     def raw_messages(
         self, topics: Iterable[str] | str | None = None
     ) -> Iterator[tuple[str, int, bytes]]:
-        """Yield ``(topic, log_time_ns, cdr_bytes)`` in log-time order."""
+        """Yield ``(topic, log_time_ns, cdr_bytes)`` in log-time order (file order for a file
+        without chunk indexes), one chunk decompressed at a time (more only where chunks
+        overlap in time).  The chunks are checked first (:meth:`check_chunks`)."""
         selected = self._select(topics)
         return self._iter_raw(selected)
 
-    def _iter_raw(self, selected: list[str] | None) -> Iterator[tuple[str, int, bytes]]:
-        channel_topic = self._channel_topic
+    def check_chunks(self) -> None:
+        """Check every chunk's declared sizes before anything is decompressed: each chunk index
+        must point at a Chunk record inside the data section whose data fits in it, and the
+        chunk's uncompressed and stored sizes must be within :attr:`limit`.  Raises
+        :class:`BagError` (:class:`ChunkTooLarge` for a chunk over the limit).  Done once; the
+        message readers call it themselves."""
+        if self._checked or self._stream is None:
+            return
+        stream, where = self._stream, f"bag file {self.mcap_path}"
+        indexes = sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         try:
-            for _schema, channel, message in self._reader.iter_messages(
-                topics=selected, log_time_order=True
-            ):
-                yield channel_topic.get(message.channel_id, channel.topic), message.log_time, message.data
+            for n, ci in enumerate(indexes, 1):
+                what = f"chunk {n} of {len(indexes)} (at byte {ci.chunk_start_offset})"
+                damaged = BagError(f"{where}: {what}: its index does not match the file; "
+                                   f"{recover_hint(self._given)} to keep the intact part")
+                if not (len(MCAP_MAGIC) <= ci.chunk_start_offset
+                        and ci.chunk_length >= _CHUNK_HEAD.size + 8
+                        and ci.chunk_start_offset + ci.chunk_length <= self._data_end):
+                    raise damaged
+                stream.seek(ci.chunk_start_offset)
+                head = stream.read(_CHUNK_HEAD.size)
+                if len(head) != _CHUNK_HEAD.size:
+                    raise damaged
+                opcode, length, _, _, size, _, name_length = _CHUNK_HEAD.unpack(head)
+                if opcode != 0x06 or length != ci.chunk_length - 9:
+                    raise damaged
+                self.limit.check(where, what, size, "uncompressed")
+                if _CHUNK_HEAD.size + name_length + 8 > ci.chunk_length:
+                    raise damaged
+                stream.seek(name_length, os.SEEK_CUR)
+                stored = struct.unpack("<Q", stream.read(8))[0]
+                self.limit.check(where, what, stored, "compressed")
+                if _CHUNK_HEAD.size + name_length + 8 + stored > ci.chunk_length:
+                    raise damaged
+        except OSError as exc:
+            raise BagError(f"{where}: cannot read: {first_line(exc)}") from None
+        self._checked = True
+
+    def _chunk_messages(self, ci: ChunkIndex, wanted: set[int] | None, marker: bytes | None) -> list[Message]:
+        """The messages of the chunk of ``ci`` on the channels ``wanted`` (all: None), in file
+        order; with ``marker``, only those whose data contain it (no chunk without it is parsed)."""
+        assert self._stream is not None
+        self._stream.seek(ci.chunk_start_offset + 9)
+        chunk = Chunk.read(ReadDataStream(self._stream))
+        data = chunk_data(chunk.compression, chunk.data, chunk.uncompressed_size, chunk.uncompressed_crc)
+        if marker is not None and marker not in data:
+            return []
+        records = breakup_chunk(dataclasses.replace(chunk, compression="", data=data, uncompressed_crc=0))
+        return [r for r in records if isinstance(r, Message) and (wanted is None or r.channel_id in wanted)
+                and (marker is None or marker in r.data)]
+
+    def _iter_raw(self, selected: list[str] | None, *, reverse: bool = False,
+                  marker: bytes | None = None) -> Iterator[tuple[str, int, bytes]]:
+        """Messages in log-time order (``reverse``: from the last), as the ``mcap`` reader
+        orders them: by log time, then chunk, then place in the chunk; chunks are read when
+        their first (``reverse``: last) log time is due."""
+        self.check_chunks()
+        channel_topic = self._channel_topic
+        wanted = None if selected is None else {cid for cid, t in channel_topic.items() if t in selected}
+        sign = -1 if reverse else 1
+        try:
+            if not self._summary.chunk_indexes:
+                yield from self._iter_unindexed(wanted, marker)
+                return
+            heap: list[tuple[tuple[int, int, int], Any]] = [
+                ((sign * (ci.message_end_time if reverse else ci.message_start_time), sign * ci.chunk_start_offset,
+                  -sign), ci)
+                for ci in self._summary.chunk_indexes
+                if wanted is None or not ci.message_index_offsets or wanted & ci.message_index_offsets.keys()]
+            heapq.heapify(heap)
+            while heap:
+                _, item = heapq.heappop(heap)
+                if isinstance(item, ChunkIndex):
+                    for i, message in enumerate(self._chunk_messages(item, wanted, marker)):
+                        if message.channel_id not in channel_topic:
+                            raise ValueError(f"a message on channel {message.channel_id}, which the summary lacks")
+                        key = (sign * message.log_time, sign * item.chunk_start_offset, sign * i)
+                        heapq.heappush(heap, (key, message))
+                else:
+                    yield channel_topic[item.channel_id], item.log_time, item.data
+        except BagError:
+            raise
         except READ_ERRORS as exc:
             raise BagError(
                 f"bag file {self.mcap_path}: corrupt data ({first_line(exc)}); "
                 f"{recover_hint(self._given)} to keep the intact part"
             ) from None
+
+    def _iter_unindexed(self, wanted: set[int] | None, marker: bytes | None) -> Iterator[tuple[str, int, bytes]]:
+        """The messages of a file without chunk indexes, in file order, through the bounded
+        scan of :class:`heli_bag.recover.McapScanner`; a damaged part is an error."""
+        from heli_bag.recover import Definitions, McapScanner
+
+        scanner = McapScanner(self.mcap_path, limit=self.limit,
+                              summary=Definitions(self._summary.schemas, self._summary.channels))
+        for block in scanner:
+            if scanner.skipped:
+                raise ValueError(scanner.skipped[0].reason)
+            for record in block.records:
+                if isinstance(record, Message) and (wanted is None or record.channel_id in wanted) and (
+                        marker is None or marker in record.data):
+                    yield self._channel_topic[record.channel_id], record.log_time, record.data
+        assert scanner.stop is not None
+        if not scanner.stop.complete or scanner.unresolved:
+            raise ValueError(scanner.stop.reason if not scanner.stop.complete else "messages on unknown channels")
+
+    def last_matching(self, topic: str, marker: bytes, accept: Callable[[Any], _T | None]) -> _T | None:
+        """``accept(message)`` of the last message of ``topic`` (in log-time order) whose CDR
+        bytes contain ``marker`` and for which ``accept`` gives a value (not None); None when
+        none does.  Read from the end of the bag, so that typically one chunk is decompressed
+        and one message decoded; a message without ``marker`` is never decoded."""
+        selected = self._select(topic)
+        classes = {topic: message_class(self.topics[topic])}
+        if not self._summary.chunk_indexes:  # file order: the last accepted one counts
+            found = None
+            for _, log_time, data in self._iter_raw(selected, marker=marker):
+                value = accept(self._decode(topic, log_time, data, classes))
+                found = found if value is None else value
+            return found
+        for _, log_time, data in self._iter_raw(selected, reverse=True, marker=marker):
+            value = accept(self._decode(topic, log_time, data, classes))
+            if value is not None:
+                return value
+        return None
 
     def messages(
         self, topics: Iterable[str] | str | None = None
@@ -417,6 +647,7 @@ class BagReader:
         from heli_bag.columns import read_columns
 
         selected = self._select(topics) or []
+        self.check_chunks()
         classes = {t: message_class(self.topics[t]) for t in selected}
         return read_columns(self, selected, lambda topic, data: self._decode(topic, None, data, classes),
                             frozenset(whole))

@@ -8,7 +8,11 @@ last :meth:`~heli_bag.BagWriter.flush` is still on disk as complete chunks.
 :class:`McapScanner` walks the MCAP file from the start, record by record (MCAP spec: the
 magic, then ``opcode u8, length u64, body``), and checks each one: its bytes are all there,
 its body parses, a chunk decompresses to its stated size and matches its uncompressed CRC
-(when non-zero), and every record inside a chunk is complete.
+(when non-zero), and every record inside a chunk is complete.  No record is read, and no
+chunk decompressed, that declares more bytes than the scanner's
+:class:`heli_bag.reader.ChunkLimit`: such a record is refused (:class:`~heli_bag.reader.ChunkTooLarge`,
+naming the option that raises the limit), or, when it declares more than any limit allows,
+treated as damaged.
 
 * A record whose frame is incomplete (its length runs past the end of the file: a
   truncation) ends the scan; so does any other invalid record that is not a chunk.
@@ -65,11 +69,12 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import get_chunk_data_stream
 
 from heli_common import yamlio
 from heli_bag.errors import BagError, NothingToRecoverError
-from heli_bag.reader import MCAP_MAGIC, METADATA_MAX_BYTES, READ_ERRORS, BagReader, first_line
+from heli_bag.reader import (
+    MCAP_MAGIC, METADATA_MAX_BYTES, READ_ERRORS, BagReader, ChunkLimit, ChunkTooLarge, chunk_data, first_line,
+)
 from heli_bag.schema import message_class, message_definition
 from heli_bag.writer import BagWriter
 
@@ -179,14 +184,17 @@ class McapScanner:
     supplies the definitions to fall back on (:func:`summary_definitions`).
     ``unpack=False`` checks chunks by their decompression and CRC only (a chunk without CRC
     is still parsed) and does not follow ids, which is faster and enough to verify a
-    finished file.  Raises :class:`BagError` when the file cannot be read or does not start
-    with the MCAP magic.
+    finished file.  ``limit`` bounds what a record may declare (module docstring).  Raises
+    :class:`BagError` when the file cannot be read or does not start with the MCAP magic, and
+    :class:`~heli_bag.reader.ChunkTooLarge` for a record over ``limit``.
     """
 
     def __init__(
         self, path: str | os.PathLike[str], *, unpack: bool = True, summary: Definitions | None = None,
+        limit: ChunkLimit | None = None,
     ) -> None:
         self.path = Path(path)
+        self.limit = limit if limit is not None else ChunkLimit()
         self.unpack = unpack
         self.summary = summary if summary is not None else Definitions()
         self.stop: ScanStop | None = None
@@ -250,6 +258,19 @@ class McapScanner:
             end = offset + _RECORD_HEAD.size + length
             try:
                 block = self._accept(stream, offset, opcode, length)
+            except ChunkTooLarge as exc:
+                if not exc.damaged:
+                    raise
+                reason = f"invalid {name} record at byte {offset} ({exc.detail})"
+                if opcode != Opcode.CHUNK:
+                    self._end(offset, reason)
+                    return
+                self.skipped.append(Skipped(offset, end - offset, reason))
+                stream.seek(end)
+                offset = end
+                continue
+            except BagError:
+                raise
             except (_Invalid, *READ_ERRORS) as exc:
                 reason = f"invalid {name} record at byte {offset} ({first_line(exc)})"
                 if opcode != Opcode.CHUNK:
@@ -277,6 +298,17 @@ class McapScanner:
                       Opcode.SUMMARY_OFFSET) or (summary and opcode != Opcode.FOOTER) or opcode > 0x0F:
             stream.seek(length, os.SEEK_CUR)  # indexes, attachments, unknown: not recovered
             return Block(offset, opcode)
+        where = f"bag file {self.path}"
+        if opcode == Opcode.CHUNK:
+            what = f"chunk {self.chunks + len(self.skipped) + 1} (at byte {offset})"
+            if length >= _CHUNK_COMPRESSION_AT:  # its uncompressed size, before anything is read
+                head = stream.read(_CHUNK_COMPRESSION_AT)
+                stream.seek(-len(head), os.SEEK_CUR)
+                if len(head) == _CHUNK_COMPRESSION_AT:
+                    self.limit.check(where, what, struct.unpack_from("<Q", head, 16)[0], "uncompressed")
+            self.limit.check(where, what, length, "compressed")
+        else:
+            self.limit.check(where, f"the {_opcode_name(opcode)} record at byte {offset}", length)
         body = _Body(stream.read(length))
         if opcode == Opcode.HEADER:
             if self.header is not None:
@@ -296,9 +328,8 @@ class McapScanner:
 
     def _chunk(self, chunk: Chunk) -> tuple[Any, ...]:
         """The records of a chunk, once it decompresses and its CRC matches."""
-        data, size = get_chunk_data_stream(chunk, validate_crc=True)
-        if size != chunk.uncompressed_size:
-            raise _Invalid(f"decompressed to {size} bytes, the chunk says {chunk.uncompressed_size}")
+        size = chunk.uncompressed_size
+        data = ReadDataStream(BytesIO(chunk_data(chunk.compression, chunk.data, size, chunk.uncompressed_crc)))
         records: list[Any] = []
         if self.unpack or chunk.uncompressed_crc == 0:
             # What the chunk defines and drops counts only once the whole chunk is valid.
@@ -581,15 +612,20 @@ def _locate(path: Path) -> _Source:
         raise BagError(f"bag {path}: cannot read: {_os_reason(exc)}") from None
 
 
-def _intact(source: _Source) -> dict[str, int] | None:
-    """Message counts of a finished bag whose every chunk reads back; None when it is not."""
+def _intact(source: _Source, limit: ChunkLimit | None) -> dict[str, int] | None:
+    """Message counts of a finished bag whose every chunk reads back; None when it is not.
+    A chunk over ``limit`` that is not damaged is refused (:class:`ChunkTooLarge`)."""
     try:
-        with BagReader(source.bag if source.bag is not None else source.mcap) as reader:
+        with BagReader(source.bag if source.bag is not None else source.mcap, limit=limit) as reader:
             if reader.mcap_path.resolve() != source.mcap.resolve():
                 return None
             for _ in reader.raw_messages():
                 pass
             return dict(reader.message_counts)
+    except ChunkTooLarge as exc:
+        if not exc.damaged:
+            raise
+        return None
     except BagError:
         return None
 
@@ -640,27 +676,30 @@ def _check_in_place(source: _Source) -> Path:
     return bag
 
 
-def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RecoveryReport:
+def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
+            limit: ChunkLimit | None = None) -> RecoveryReport:
     """Recover the bag (directory or ``.mcap`` file) at ``path``; see the module docstring.
 
     Returns a :class:`RecoveryReport`.  Raises :class:`BagError` for a path that is not a
     bag or not an MCAP file, an unusable ``out``, a file or directory that cannot be read
-    or written, or channels that are not ROS 2 CDR; and :class:`NothingToRecoverError` when the file
-    holds no complete message.
+    or written, a chunk over ``limit`` (:class:`~heli_bag.reader.ChunkTooLarge`; one that
+    declares more than any limit allows is skipped as damaged), or channels that are not
+    ROS 2 CDR; and :class:`NothingToRecoverError` when the file holds no complete message.
     """
     try:
-        return _recover(path, out)
+        return _recover(path, out, limit)
     except OSError as exc:  # the checks below name their paths; this catches the rest
         where = exc.filename if exc.filename is not None else path
         raise BagError(f"bag {path}: cannot access {where}: {_os_reason(exc)}") from None
 
 
-def _recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None) -> RecoveryReport:
+def _recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None,
+             limit: ChunkLimit | None) -> RecoveryReport:
     source = _locate(_resolved(path, "bag"))
     out_path = _resolved(out, "--out") if out is not None else None
     if out_path is not None:
         _check_out(source, out_path)
-    counts = _intact(source)
+    counts = _intact(source, limit)
     if counts is not None and out_path is None:
         return RecoveryReport(source=source.mcap, output=source.bag or source.mcap.parent,
                               messages=counts, bytes_total=source.mcap.stat().st_size,
@@ -681,7 +720,7 @@ def _recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None) -
             raise BagError(f"bag {target}: cannot create a temporary directory in it: "
                            f"{_os_reason(exc)}") from None
         try:
-            report = _rewrite(source, tmp_root / target.name, custom, compression, survey.summary)
+            report = _rewrite(source, tmp_root / target.name, custom, compression, survey.summary, limit)
             report.output, report.already_finished, report.copied = target, counts is not None, True
             report.damaged_copy = _install(tmp_root / target.name, target,
                                            source if out_path is None else None)
@@ -710,9 +749,9 @@ def _make_directory(target: Path) -> list[Path]:
 
 
 def _rewrite(source: _Source, bag: Path, custom: dict[str, str], compression: str,
-             summary: Definitions) -> RecoveryReport:
+             summary: Definitions, limit: ChunkLimit | None) -> RecoveryReport:
     """Scan ``source`` and write every accepted schema, channel and message to ``bag``."""
-    scanner = McapScanner(source.mcap, summary=summary)
+    scanner = McapScanner(source.mcap, summary=summary, limit=limit)
     report = RecoveryReport(source=source.mcap, output=bag)
     topics: dict[int, str] = {}  # channel id -> topic
     with BagWriter(bag, compression=compression, custom_data=custom) as writer:
