@@ -611,20 +611,23 @@ class BagReader:
         return None
 
     def messages(
-        self, topics: Iterable[str] | str | None = None
+        self, topics: Iterable[str] | str | None = None, progress: Callable[[int], None] | None = None,
     ) -> Iterator[tuple[str, int, Any]]:
-        """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised with rclpy.
+        """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised with rclpy;
+        ``progress(log_time_ns)`` is called before each message.
 
         Raises :class:`BagError` for an unknown topic or a message type that is not installed.
         """
         selected = self._select(topics)
         classes = {t: message_class(self.topics[t]) for t in (selected or self.topics)}
-        return self._iter_decoded(selected, classes)
+        return self._iter_decoded(selected, classes, progress)
 
     def _iter_decoded(
-        self, selected: list[str] | None, classes: dict[str, type]
+        self, selected: list[str] | None, classes: dict[str, type], progress: Callable[[int], None] | None = None,
     ) -> Iterator[tuple[str, int, Any]]:
         for topic, log_time, data in self._iter_raw(selected):
+            if progress is not None:
+                progress(log_time)
             yield topic, log_time, self._decode(topic, log_time, data, classes)
 
     def _decode(self, topic: str, log_time: int | None, data: bytes, classes: dict[str, type]) -> Any:
@@ -639,18 +642,20 @@ class BagReader:
                 f"deserialise as {cut_name(self.topics[topic])} ({first_line(exc)})"
             ) from None
 
-    def columns(self, topics: Iterable[str] | str, whole: Iterable[str] = ()) -> dict[str, TopicColumns] | None:
+    def columns(self, topics: Iterable[str] | str, whole: Iterable[str] = (),
+                progress: Callable[[int], None] | None = None) -> dict[str, TopicColumns] | None:
         """The messages of ``topics`` as numpy columns (:func:`heli_bag.columns.read_columns`):
         the same values as :meth:`messages`, in the same order per topic, without decoding
         every message (those of the topics in ``whole`` are all decoded); ``None`` for a bag
-        this path cannot read (then use :meth:`messages`)."""
+        this path cannot read (then use :meth:`messages`).  ``progress(log_time_ns)`` is
+        called after each chunk."""
         from heli_bag.columns import read_columns
 
         selected = self._select(topics) or []
         self.check_chunks()
         classes = {t: message_class(self.topics[t]) for t in selected}
         return read_columns(self, selected, lambda topic, data: self._decode(topic, None, data, classes),
-                            frozenset(whole))
+                            frozenset(whole), progress)
 
     # --------------------------------------------------------------------------- closing
     def close(self) -> None:

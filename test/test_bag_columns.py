@@ -30,7 +30,7 @@ TOPICS = (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED, T.CONTR
 def _slow(path) -> bagdata.BagSignals:
     """read_signals with the column path switched off: every message decoded with rclpy."""
     original = BagReader.columns
-    BagReader.columns = lambda self, topics, whole=(): None
+    BagReader.columns = lambda self, topics, whole=(), progress=None: None
     try:
         return bagdata.read_signals(path, TOPICS)
     finally:

@@ -121,12 +121,33 @@ def fault_event(msg: Any) -> tuple[int, bool, list[str]]:
     return stamp_ns(msg.header), bool(active), active
 
 
-def last_run_status(msg: Any, previous: Any = None) -> Any:
-    """The last ``heli/run`` status of a /diagnostics message, else ``previous``."""
+def last_named_status(msg: Any, name: str, previous: Any = None) -> Any:
+    """The last status named ``name`` of a /diagnostics message, else ``previous``."""
     for st in msg.status:
-        if st.name == T.RUN_STATUS:
+        if st.name == name:
             previous = st
     return previous
+
+
+def last_run_status(msg: Any, previous: Any = None) -> Any:
+    """The last ``heli/run`` status of a /diagnostics message, else ``previous``."""
+    return last_named_status(msg, T.RUN_STATUS, previous)
+
+
+def status_marker(name: str) -> bytes:
+    """Bytes every CDR (little-endian) DiagnosticArray holding a status named ``name`` contains:
+    the string's length (with its NUL) and the string."""
+    raw = name.encode("utf-8") + b"\0"
+    return len(raw).to_bytes(4, "little") + raw
+
+
+def last_status(bag: Any, name: str) -> Any:
+    """The last DiagnosticStatus named ``name`` on the /diagnostics of the open
+    :class:`heli_bag.BagReader` ``bag`` (None: none, or no such topic), read from the end of the
+    bag: only messages whose bytes hold the name (:func:`status_marker`) are decoded."""
+    if T.DIAGNOSTICS not in bag.topics:
+        return None
+    return bag.last_matching(T.DIAGNOSTICS, status_marker(name), lambda msg: last_named_status(msg, name))
 
 
 def last_statuses(path: str | os.PathLike[str], names: Collection[str]) -> dict[str, tuple[dict[str, str], str]]:
@@ -135,12 +156,12 @@ def last_statuses(path: str | os.PathLike[str], names: Collection[str]) -> dict[
     ``heli/plant_sim`` status with its deadline and latency figures."""
     from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
 
-    wanted, out = set(names), {}
+    out = {}
     with BagReader(path) as bag:
-        for _topic, _log_ns, msg in bag.messages(T.DIAGNOSTICS):
-            for st in msg.status:
-                if st.name in wanted:
-                    out[st.name] = ({kv.key: kv.value for kv in st.values}, st.message)
+        for name in dict.fromkeys(names):
+            st = last_status(bag, name)
+            if st is not None:
+                out[name] = ({kv.key: kv.value for kv in st.values}, st.message)
     return out
 
 
@@ -222,13 +243,18 @@ def _controller_state_from_columns(cols) -> dict[str, tuple[list[int], list[floa
 
 
 def read_signals(path: str | os.PathLike[str], topics: Collection[str],
-                 check: Callable[[dict[str, str]], None] | None = None) -> BagSignals:
+                 check: Callable[[dict[str, str]], None] | None = None, *, limit: Any = None,
+                 progress: Callable[[float], None] | None = None) -> BagSignals:
     """Read the ``topics`` (those of them the bag has) of the bag at ``path``.
 
     ``check`` is called with the bag's topics before any message is read (to refuse a bag
-    without what the caller needs).  Errors of the bag itself are :class:`heli_bag.BagError`.
+    without what the caller needs).  Errors of the bag itself are :class:`heli_bag.BagError`;
+    ``limit`` is the reader's :class:`heli_bag.reader.ChunkLimit` (default: its default).
     The per-sample topics are read as numpy columns where the bag allows it
     (:meth:`heli_bag.BagReader.columns`), with the same result as decoding every message.
+    Of /diagnostics only the last ``heli/run`` status is kept (:func:`last_status`): its other
+    messages are neither kept nor decoded.  ``progress(bag seconds read)`` is called as the
+    reading advances (e.g. a :class:`heli_common.progress.Progress`).
     """
     from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
 
@@ -238,12 +264,16 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
     cs: dict[str, tuple[list[int], list[float]]] = {}
     fault_events: list[tuple[int, bool, list[str]]] = []
     run_status: Any = None
-    with BagReader(path) as bag:
+    with BagReader(path, limit=limit) as bag:
         bag_topics = dict(bag.topics)
         if check is not None:
             check(bag_topics)
-        wanted = [tp for tp in topics if tp in bag_topics]
-        cols = bag.columns(wanted, whole=[tp for tp in wanted if tp not in COLUMN_TOPICS]) if wanted else None
+        diagnostics = T.DIAGNOSTICS in topics and T.DIAGNOSTICS in bag_topics
+        wanted = [tp for tp in topics if tp in bag_topics and tp != T.DIAGNOSTICS]
+        start_ns = bag.start_time_ns
+        seen = (lambda log_ns: progress((log_ns - start_ns) * 1e-9)) if progress is not None else None
+        cols = bag.columns(wanted, whole=[tp for tp in wanted if tp not in COLUMN_TOPICS],
+                           progress=seen) if wanted else None
         if cols is not None:
             for tp, c in cols.items():
                 if tp == T.CONTROLLER_STATE:
@@ -252,8 +282,10 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                     streams[tp] = _stream_from_columns(tp, c)
             # the others, every message decoded, in order per topic
             decoded = [(tp, msg) for tp, c in cols.items() if tp not in COLUMN_TOPICS for _, msg in c.others]
+        elif wanted:
+            decoded = ((tp, msg) for tp, log_ns, msg in bag.messages(wanted, progress=seen))
         else:
-            decoded = ((tp, msg) for tp, _log_ns, msg in bag.messages(wanted))
+            decoded = iter(())
         for topic, msg in decoded:
             if topic in built:
                 got = _row(topic, msg)
@@ -268,8 +300,8 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                     v_list.append(float(value))
             elif topic == T.FAULT_STATE:
                 fault_events.append(fault_event(msg))
-            elif topic == T.DIAGNOSTICS:
-                run_status = last_run_status(msg, run_status)  # the last one is authoritative
+        if diagnostics:
+            run_status = last_status(bag, T.RUN_STATUS)  # the last one is authoritative
     for tp, (names, _) in _FIELDS.items():
         if tp not in streams:
             streams[tp] = Stream.build(2 * len(names), *built[tp])

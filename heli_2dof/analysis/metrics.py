@@ -147,11 +147,12 @@ def _align_nearest(src: np.ndarray, values: np.ndarray, dst: np.ndarray) -> np.n
     return values[np.where(use_left, left, right)].astype(float, copy=False)
 
 
-def load_run(path: str | os.PathLike[str]) -> Run:
+def load_run(path: str | os.PathLike[str], *, limit: Any = None, progress: Any = None) -> Run:
     """Load one bag (a rosbag2 directory or its .mcap file) into a :class:`Run`.
 
     Raises :class:`BagError` for an unreadable bag, or one without ``/heli/joint_states``,
-    ``/heli/reference`` or any joint-state sample.
+    ``/heli/reference`` or any joint-state sample.  ``limit`` and ``progress``: as
+    :func:`heli_2dof.analysis.bagdata.read_signals` takes them.
     """
     path = Path(path)
 
@@ -161,7 +162,7 @@ def load_run(path: str | os.PathLike[str]) -> Run:
             raise BagError(f"bag {path}: missing topic {', '.join(missing)} "
                            f"(it has: {', '.join(sorted(topics)) or 'no topics'})")
 
-    return run_from_signals(read_signals(path, RUN_TOPICS, check))
+    return run_from_signals(read_signals(path, RUN_TOPICS, check, limit=limit, progress=progress))
 
 
 #: The topics a :class:`Run` is built from.

@@ -135,8 +135,9 @@ def _period_ns(stamps: np.ndarray, status: dict[str, str], path: Path) -> int:
         raise BagError(f"{why}, and the rate_hz of its heli/run status is invalid: {exc}") from None
 
 
-def load_recording(path: str | os.PathLike[str]) -> Recording:
-    """Read what a regression replay needs from a bag (see the module docstring)."""
+def load_recording(path: str | os.PathLike[str], *, limit: Any = None) -> Recording:
+    """Read what a regression replay needs from a bag (see the module docstring); ``limit``:
+    the reader's :class:`heli_bag.reader.ChunkLimit`."""
     path = Path(path)
 
     def check(topics: dict[str, str]) -> None:
@@ -145,7 +146,7 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
             raise BagError(f"bag {path}: missing topic {missing[0]}; a regression replay needs "
                            f"{', '.join(REQUIRED_TOPICS)}")
 
-    bag = read_signals(path, REQUIRED_TOPICS + (T.DIAGNOSTICS,), check)
+    bag = read_signals(path, REQUIRED_TOPICS + (T.DIAGNOSTICS,), check, limit=limit)
     status = bag.run_status_values()
     # Only messages with exactly the contract's fields are stepped.
     states, refs, cmds = bag.states.exact_only(), bag.references.exact_only(), bag.commands.exact_only()
@@ -225,18 +226,19 @@ class RegressionReport:
 
 
 def replay_through(bag: str | os.PathLike[str], cfg: Config, controller_name: str,
-                   tolerance: float = DEFAULT_TOLERANCE_V) -> RegressionReport:
+                   tolerance: float = DEFAULT_TOLERANCE_V, *, limit: Any = None) -> RegressionReport:
     """Replay ``bag``'s states and references through ``controller_name`` built from ``cfg``.
 
     ``cfg`` is a loaded config (:func:`heli_2dof.sim.config.load_config`, ``--set`` applied); it
-    is validated as ``heli sim`` validates it.  Raises :class:`ConfigError` for an unknown
+    is validated as ``heli sim`` validates it; ``limit`` is the bag reader's
+    :class:`heli_bag.reader.ChunkLimit`.  Raises :class:`ConfigError` for an unknown
     controller, a bad config or a bad tolerance, :class:`BagError` for an unusable bag.
     """
     if controller_name not in CONTROLLERS:
         raise ConfigError(f"--through: expected one of {', '.join(CONTROLLERS)}, got {controller_name!r}")
     tol = as_float("--tolerance", tolerance, nonnegative=True)
     build_scenario(cfg, controller_name, mode="sampled")  # the whole config, as heli sim checks it
-    rec = load_recording(bag)
+    rec = load_recording(bag, limit=limit)
     h = period_s(rec.period_ns)  # the node's h
     ctrl = build_controller(cfg, controller_name, h)
     c = ctrl.initial_state()

@@ -4,12 +4,12 @@
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
     heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
                   [--duration S] --bag PATH
-    heli analyze  BAG... [--json] [--plots DIR] [--report DIR]
+    heli analyze  BAG... [--json] [--plots DIR] [--report DIR] [--max-chunk-mb MB]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
     heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
                   [--remap FROM:=TO ...] [--wait-for-subscribers S]
     heli replay   BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set ...] [--tolerance V]
-    heli bag      info BAG [--json] [--no-verify] | recover PATH [--out DIR]
+    heli bag      info BAG [--json] [--no-verify] | recover PATH [--out DIR]  (both [--max-chunk-mb MB])
     heli sweep    --config FILE [--set ...] --scenarios N --seed S [--rate HZ] [--duration S]
                   [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
                   [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
@@ -24,6 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from heli_2dof.cli.args import add_chunk_limit, chunk_limit, path_arg
 from heli_2dof.registry import CONTROLLER_NAMES
 from heli_common.errors import HeliInputError, HeliRunError
 
@@ -97,12 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-strict", action="store_true", help="fail instead of warning when a real-time setting is refused")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
-    p.add_argument("bags", nargs="+", metavar="BAG")
+    p.add_argument("bags", nargs="+", metavar="BAG", type=path_arg)
     p.add_argument("--json", action="store_true", help="print metrics as JSON")
-    p.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
-    p.add_argument("--report", metavar="DIR",
+    p.add_argument("--plots", metavar="DIR", type=path_arg, help="write PNG figures to DIR")
+    p.add_argument("--report", metavar="DIR", type=path_arg,
                    help="write a side-by-side comparison report to DIR: report.md with PNG figures, "
                         "and report.html, one self-contained page")
+    add_chunk_limit(p)
 
     p = sub.add_parser("paper", help="the paper's experiment in continuous time: bags, figures, table")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -187,11 +189,12 @@ def cmd_run(args) -> int:
 def cmd_analyze(args) -> int:
     from heli_2dof.analysis.metrics import format_table, load_run, metrics, to_json
 
+    limit = chunk_limit(args)
     if args.report:
         from heli_2dof.analysis.report import check_report_dir
 
         check_report_dir(args.report)  # before loading: a bad target fails fast
-    runs = [load_run(b) for b in args.bags]
+    runs = [_load_with_progress(load_run, b, limit) for b in args.bags]
     table = [metrics(r) for r in runs]
     if args.json:
         for row, bag in zip(table, args.bags):
@@ -221,6 +224,28 @@ def cmd_analyze(args) -> int:
         if not args.json:
             print(f"report: {', '.join(str(f) for f in written)}")
     return EXIT_OK
+
+
+def _load_with_progress(load_run, bag: str, limit):
+    """``load_run(bag)`` with a progress line on stderr while it reads for long
+    (:class:`heli_common.progress.Progress`: bag seconds read of the bag's duration)."""
+    import os
+
+    from heli_bag.info import bag_info
+    from heli_common.progress import Progress
+
+    duration_s = bag_info(bag, verify=False, limit=limit)["duration_ns"] * 1e-9
+    progress = Progress(f"analyze {os.path.basename(bag.rstrip('/')) or bag}", duration_s)
+    outcome = "failed"
+    try:
+        run = load_run(bag, limit=limit, progress=progress)
+        outcome = "done"
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        raise
+    finally:
+        progress.close(outcome)
+    return run
 
 
 def _bag_losses(bag) -> dict[str, dict[str, str]]:

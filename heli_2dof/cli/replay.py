@@ -1,15 +1,16 @@
 """``heli replay``: republish a bag, or replay it through a controller (``--through``).
 
     heli replay BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
-                    [--remap FROM:=TO ...] [--wait-for-subscribers S]
+                    [--remap FROM:=TO ...] [--wait-for-subscribers S] [--max-chunk-mb MB]
     heli replay BAG --through adaptive|conventional|lqr|lqr_i --config FILE [--set NODE.PARAM=YAML ...]
-                    [--tolerance V]
+                    [--tolerance V] [--max-chunk-mb MB]
 
 Without ``--through`` the ``replay`` node (:mod:`heli_2dof.ros.nodes.replay`) runs in this
 process: it is a DDS participant on the caller's ``ROS_DOMAIN_ID``, with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the caller set a range.  Every option is
 checked against the bag before DDS starts (:func:`heli_2dof.ros.playback.plan`, the node's own
-check), so bad input exits 2 naming the option.  Exit status 0 at the end of the bag, 130
+check), so bad input exits 2 naming the option; so are the bag's chunks, against
+``--max-chunk-mb`` (:meth:`heli_bag.BagReader.check_chunks`).  Exit status 0 at the end of the bag, 130
 when stopped with Ctrl-C (or SIGTERM), which says once where, in bag time from the bag's
 start: ``stopped at 3.210 s into the bag (use --start-offset 3.210 to resume)``.  Errors,
 also the node's (a damaged chunk found while replaying), are one ``heli replay: error:``
@@ -28,6 +29,7 @@ import os
 import sys
 from typing import TYPE_CHECKING, Any
 
+from heli_2dof.cli.args import add_chunk_limit, chunk_limit, path_arg
 from heli_common.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -54,7 +56,8 @@ def register(sub: Any) -> None:
                                       "through a controller and compare the commands (--through)",
                        description=__doc__.split("\n\n")[1] if __doc__ else None,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("bag", metavar="BAG", help="bag directory (or its .mcap file)")
+    p.add_argument("bag", metavar="BAG", type=path_arg, help="bag directory (or its .mcap file)")
+    add_chunk_limit(p)
     g = p.add_argument_group("replay over DDS")
     g.add_argument("--rate", type=float, default=None, metavar="R", help="speed factor (default 1.0; 2 = twice as fast)")
     g.add_argument("--start-offset", type=float, default=None, metavar="S",
@@ -73,7 +76,8 @@ def register(sub: Any) -> None:
     g = p.add_argument_group("regression replay (no DDS)")
     g.add_argument("--through", choices=CONTROLLERS, default=None,
                    help="step this controller on the recorded states and references; compare its commands")
-    g.add_argument("--config", default=None, help="parameter YAML file of the controller (required with --through)")
+    g.add_argument("--config", default=None, type=path_arg,
+                   help="parameter YAML file of the controller (required with --through)")
     g.add_argument("--set", action="append", default=None, metavar="NODE.PARAM=YAML", help="override one parameter")
     g.add_argument("--tolerance", type=float, default=None, metavar="V",
                    help="largest accepted |u_new - u_recorded| in V (default 1e-9); exceeded: exit status 1")
@@ -105,7 +109,7 @@ def _through(args: argparse.Namespace) -> int:
         raise ConfigError("--through: needs --config FILE, the config of the controller to replay through")
     cfg = apply_overrides(load_config(args.config), args.set or [])
     tolerance = DEFAULT_TOLERANCE_V if args.tolerance is None else args.tolerance
-    report = replay_through(args.bag, cfg, args.through, tolerance)
+    report = replay_through(args.bag, cfg, args.through, tolerance, limit=chunk_limit(args))
     print(format_report(report), end="")
     return EXIT_OK if report.passed else EXIT_FAILED
 
@@ -117,9 +121,11 @@ def _playback(args: argparse.Namespace) -> int:
     given = {name: getattr(args, dest) for dest, (name, _) in _PLAYBACK_OPTIONS.items()
              if getattr(args, dest) is not None}
     options = pb.Options(**given, names=dict(_PLAYBACK_OPTIONS.values()))
-    with BagReader(args.bag) as bag:  # everything checked against the bag before DDS starts
+    limit = chunk_limit(args)
+    with BagReader(args.bag, limit=limit) as bag:  # everything checked against the bag before DDS starts
         plan = pb.plan(bag, options)
-    return _run_node(str(args.bag), plan)
+        bag.check_chunks()
+    return _run_node(str(args.bag), plan, limit.mb)
 
 
 class _NotBuilt(Exception):
@@ -136,7 +142,7 @@ def _check_executor() -> None:
         raise ConfigError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
 
 
-def _run_node(bag: str, plan: Plan) -> int:
+def _run_node(bag: str, plan: Plan, max_chunk_mb: int) -> int:
     """Run the ``replay`` node of ``plan`` in this process until the end of the bag or Ctrl-C,
     and report how it ended, once."""
     from rclpy.exceptions import ParameterException
@@ -155,7 +161,8 @@ def _run_node(bag: str, plan: Plan) -> int:
     overrides = [Parameter("bag", value=bag), Parameter("rate", value=plan.rate),
                  Parameter("start_offset_s", value=plan.start_offset_s), Parameter("loop", value=plan.loop),
                  Parameter("clock", value=plan.clock), Parameter("clock_rate_hz", value=plan.clock_rate_hz),
-                 Parameter("wait_for_subscribers_s", value=plan.wait_s)]
+                 Parameter("wait_for_subscribers_s", value=plan.wait_s),
+                 Parameter("max_chunk_mb", value=max_chunk_mb)]
     if plan.selected:
         overrides.append(Parameter("topics", value=list(plan.selected)))
     rules = plan.remaps

@@ -32,6 +32,7 @@ from typing import Any
 
 from heli_2dof.ros import topics as tp
 from heli_2dof.ros.rt import REALTIME_PARAMS
+from heli_bag.reader import MAX_CHUNK_MB, MAX_CHUNK_MB_RANGE
 from heli_common.errors import ConfigError
 from heli_common.schema import BOOL, CHOICE, FLOAT, INT, STR, STRS, Param, Section, Variants
 from heli_controller.adaptive import ADAPTIVE_SCHEMA
@@ -230,6 +231,9 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("wait_for_subscribers_s", FLOAT, 0.0, "wait up to this long for a subscriber on every published topic "
               "before starting, and for their acknowledgements at the end; 0: do not wait (as ros2 bag play)",
               unit="s (wall)", nonnegative=True),
+        Param("max_chunk_mb", INT, MAX_CHUNK_MB, "refuse a bag chunk (or record) that declares more than this, "
+              "before reading it (heli replay --max-chunk-mb)", unit="MiB", low=MAX_CHUNK_MB_RANGE[0],
+              high=MAX_CHUNK_MB_RANGE[1]),
     ), description="the bag player (`replay` node and `heli replay`; not a section of the config files)"),
 )}
 

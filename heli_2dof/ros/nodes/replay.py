@@ -87,6 +87,7 @@ class Replay(SchemaNode):
         """
         super().__init__(NAME, **kwargs)
         from heli_bag import BagReader
+        from heli_bag.reader import ChunkLimit
         from heli_bag.schema import message_class
 
         self.exit_code = 0
@@ -105,7 +106,7 @@ class Replay(SchemaNode):
                              loop=p["loop"], clock=p["clock"], clock_rate_hz=p["clock_rate_hz"],
                              wait_for_subscribers_s=p["wait_for_subscribers_s"],
                              names={key: f"{NAME}.{key}" for key in pb.PARAMETER_NAMES if key != "remap"})
-        self._reader = reader = BagReader(bag)
+        self._reader = reader = BagReader(bag, limit=ChunkLimit(p["max_chunk_mb"], f"{NAME}.max_chunk_mb"))
         try:
             # the remapping is rcl's (--ros-args -r): the publishers keep the bag's names
             self.plan = plan = pb.plan(reader, options, resolve=self.resolve_topic_name)
