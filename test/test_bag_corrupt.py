@@ -506,3 +506,194 @@ def test_bag_info_output(standard: Path, capsys) -> None:
     assert (info["start_ns"], info["end_ns"], info["duration_ns"]) == (start, end, duration)
     assert {t["name"]: t["count"] for t in info["topics"]} == counts
     assert info["bag_size_bytes"] == size and info["custom_data"] == {"run": "unit-test"}
+
+
+# --------------------------------------------------------------------------- bounded reading
+#: Every command that reads a bag's chunks, with the prefix of its error line.
+READERS = {
+    "info": (["bag", "info"], "heli bag: error: "),
+    "analyze": (["analyze"], "heli analyze: error: "),
+    "replay": (["replay"], "heli replay: error: "),
+    "recover": (["bag", "recover"], "heli bag: error: "),
+}
+_CHUNK_SIZE_AT = 9 + 16  # a Chunk record's uncompressed_size: after opcode, length, start and end time
+
+
+def _declaring(src: Path, dst: Path, index: int, size: int) -> tuple[Path, ChunkIndex]:
+    """A copy of the bag ``src`` whose chunk ``index`` declares ``size`` uncompressed bytes
+    (only that field changes: the summary, its CRC and the chunk's data are intact)."""
+    bag, mcap = _copy(src, dst)
+    chunk = _chunk_indexes(mcap)[index]
+    raw = bytearray(mcap.read_bytes())
+    struct.pack_into("<Q", raw, chunk.chunk_start_offset + _CHUNK_SIZE_AT, size)
+    mcap.write_bytes(bytes(raw))
+    return bag, chunk
+
+
+def _exit_status(argv: list[str]) -> int:
+    """``main(argv)``; a usage error (argparse exits) gives its exit status."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def _refused(capsys, command: str, bag: Path, *args: str) -> str:
+    argv, prefix = READERS[command]
+    code = _exit_status([*argv, str(bag), *args])
+    out, err = capsys.readouterr()
+    usage = f"heli {' '.join(argv)}: error: argument "  # argparse's own line names the subcommand
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, (code, err)
+    assert err.startswith(prefix) or err.startswith(usage), err
+    return err
+
+
+@pytest.mark.parametrize("command", sorted(READERS))
+def test_a_chunk_declaring_more_than_the_limit_is_refused(command: str, standard: Path, tmp_path: Path,
+                                                          capsys) -> None:
+    """A chunk that declares 3 GiB (the default limit is 256 MiB) is refused before anything
+    is decompressed: one line naming the chunk, its declared size and the option; nothing is
+    written by recover.  (The chunk's real data are small: a reader that trusted the field
+    and read on, as before, exited 0.)"""
+    bag, chunk = _declaring(standard, tmp_path / "big", 1, 3 << 30)
+    before = _tree_of(tmp_path)
+    err = _refused(capsys, command, bag)
+    assert f"chunk 2 of {len(_chunk_indexes(standard / 'run1_0.mcap'))} (at byte {chunk.chunk_start_offset})" in err \
+        or f"chunk 2 (at byte {chunk.chunk_start_offset})" in err, err
+    assert f"declares {3 << 30} bytes uncompressed (3072.0 MiB), more than the limit of 256 MiB; " \
+           f"--max-chunk-mb raises it (at most 16384)" in err, err
+    assert _tree_of(tmp_path) == before
+
+
+def _tree_of(root: Path) -> dict[str, int]:
+    return {str(p.relative_to(root)): p.stat().st_size for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize("command", sorted(READERS))
+def test_a_chunk_declaring_9e18_bytes_is_refused_or_skipped(command: str, standard: Path, tmp_path: Path,
+                                                            capsys) -> None:
+    """uncompressed_size 9.3e18 (more than any limit): was an OverflowError traceback in every
+    command.  The readers refuse it as damaged, naming the chunk and the size, and recover
+    skips it as a damaged chunk and keeps the others."""
+    size = 9_300_000_000_000_000_000
+    bag, chunk = _declaring(standard, tmp_path / "huge", 1, size)
+    if command == "recover":
+        code = main(["bag", "recover", str(bag), "--out", str(tmp_path / "out")])
+        out, err = capsys.readouterr()
+        assert code == 0 and err == "", (code, err)
+        assert f"invalid CHUNK record at byte {chunk.chunk_start_offset} (chunk 2 (at byte " \
+               f"{chunk.chunk_start_offset}) declares {size} bytes uncompressed, more than any --max-chunk-mb " \
+               f"(at most 16384 MiB) allows: damaged)" in out, out
+        assert _recovered(tmp_path / "out") == _all_but(standard / "run1_0.mcap", {1})
+        return
+    err = _refused(capsys, command, bag)
+    assert f"(at byte {chunk.chunk_start_offset}) declares {size} bytes uncompressed" in err, err
+    assert "damaged" in err and "heli bag recover" in err, err
+
+
+@pytest.mark.parametrize("value", ["0", "16385", "-1", "1.5", "many"])
+@pytest.mark.parametrize("command", sorted(READERS))
+def test_max_chunk_mb_outside_its_range_is_one_line(command: str, value: str, standard: Path, capsys) -> None:
+    err = _refused(capsys, command, standard, "--max-chunk-mb", value)
+    assert "--max-chunk-mb" in err and ("[1, 16384]" in err or "invalid int value" in err), err
+
+
+def _bomb_bag(path: Path, extra: int) -> Path:
+    """The standard bag whose first chunk is a zstd frame of the chunk's records followed by
+    ``extra`` zero bytes, with that larger content size in its frame header: the chunk declares
+    its true size (a few kB) and the file is small, but ``zstandard.decompress`` expands the
+    frame to its own content size, whatever the chunk says."""
+    import mcap.writer
+    import zstandard
+
+    class Bomb:
+        def __init__(self) -> None:
+            self.done = False
+
+        def compress(self, data: bytes) -> bytes:
+            if self.done:
+                return zstandard.compress(data)
+            self.done = True
+            c = zstandard.ZstdCompressor().compressobj(size=len(data) + extra)
+            out, zeros, left = [c.compress(data)], bytes(1 << 20), extra
+            while left:
+                out.append(c.compress(zeros[:min(left, len(zeros))]))
+                left -= min(left, len(zeros))
+            return b"".join([*out, c.flush()])
+
+    original = mcap.writer.zstandard
+    mcap.writer.zstandard = Bomb()
+    try:
+        return write_standard_bag(path, chunk_size=CHUNK_SIZE)
+    finally:
+        mcap.writer.zstandard = original
+
+
+#: Zero bytes the bomb's frame expands to past its chunk's records (the compressed file stays
+#: about 150 kB).
+BOMB_EXTRA = 768 << 20
+
+
+def _peak_rss_kib(argv: list[str], cwd: Path) -> tuple[subprocess.CompletedProcess, int]:
+    """Run ``argv`` as the only child of a fresh Python and return it with its peak resident
+    memory (ru_maxrss of RUSAGE_CHILDREN, KiB): no other child of the test counts."""
+    probe = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+             "sys.stdout.write(repr((r.returncode, r.stdout, r.stderr, "
+             "resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)))")
+    res = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True, text=True, timeout=300,
+                         cwd=cwd, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert res.returncode == 0, res.stderr
+    code, out, err, rss = eval(res.stdout)  # noqa: S307 - our own probe's repr
+    return subprocess.CompletedProcess(argv, code, out, err), rss
+
+
+@pytest.mark.slow
+def test_a_decompression_bomb_is_refused_in_bounded_memory(standard: Path, tmp_path: Path) -> None:
+    """A 150 kB bag whose first zstd chunk expands to 768 MiB more than it declares: every
+    command stops at the declared size plus one byte.  Each one's peak memory is measured in
+    its own process against the same command on the intact bag: a command that expanded the
+    frame (as each did: 3 GB for a 3 GB frame) would need 768 MiB more; the bound allows 64 MiB
+    for what differs between the two runs (the refused chunk is a few kB)."""
+    bomb = _bomb_bag(tmp_path / "bomb", BOMB_EXTRA)
+    assert sum(f.stat().st_size for f in bomb.iterdir()) < 400_000
+    base = [sys.executable, "-m", "heli_2dof.cli.main"]
+    for command, (argv, prefix) in sorted(READERS.items()):
+        extra = ["--out", str(tmp_path / f"out-{command}")] if command == "recover" else []
+        ref, ref_rss = _peak_rss_kib([*base, *argv, str(standard), *(
+            ["--out", str(tmp_path / f"ref-{command}")] if command == "recover" else [])], tmp_path)
+        res, rss = _peak_rss_kib([*base, *argv, str(bomb), *extra], tmp_path)
+        assert rss < ref_rss + (64 << 10), (command, rss, ref_rss)
+        assert "Traceback" not in res.stderr, res.stderr
+        if command == "recover":  # the bomb chunk is skipped as damaged, the rest recovered
+            assert res.returncode == 0 and "chunk decompressed to more than" in res.stdout, res
+        else:
+            lines = [line for line in res.stderr.splitlines() if "[replay]: replaying " not in line]
+            assert res.returncode == 2 and len(lines) == 1 and lines[0].startswith(prefix), res.stderr
+            assert "chunk decompressed to more than" in lines[0], lines[0]
+
+
+# --------------------------------------------------------------------------- unusable paths
+def _long_paths(tmp_path: Path) -> dict[str, tuple[str, str]]:
+    return {"path_max": (str(tmp_path / "/".join(["d" * 200] * 25)), "PATH_MAX"),
+            "name_max": (str(tmp_path / ("n" * 300) / "bag"), "NAME_MAX")}
+
+
+@pytest.mark.parametrize("kind", ["path_max", "name_max"])
+@pytest.mark.parametrize("argv", [
+    ["bag", "info", "{p}"], ["bag", "info", "{p}", "--no-verify"], ["analyze", "{p}"], ["analyze", "{std}", "{p}"],
+    ["analyze", "{std}", "--report", "{p}"], ["analyze", "{std}", "--plots", "{p}"], ["replay", "{p}"],
+    ["replay", "{p}", "--through", "adaptive", "--config", "config/realtime.yaml"],
+    ["replay", "{std}", "--through", "adaptive", "--config", "{p}"],
+    ["bag", "recover", "{p}"], ["bag", "recover", "{std}", "--out", "{p}"],
+], ids=lambda a: "-".join(w.strip("{}-") for w in a))
+def test_a_path_the_system_cannot_take_is_one_line(argv: list[str], kind: str, standard: Path, tmp_path: Path,
+                                                   capsys) -> None:
+    """Longer than PATH_MAX, or with a component longer than NAME_MAX: was an OSError
+    traceback in bag info, analyze and replay; now one line naming the limit, exit 2, before
+    anything is read or written."""
+    path, limit = _long_paths(tmp_path)[kind]
+    code = _exit_status([a.format(p=path, std=standard) for a in argv])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err, (code, err)
+    prog = " ".join(argv[:2] if argv[0] == "bag" else argv[:1])  # argparse names the subcommand
+    assert err.startswith(f"heli {prog}: error: argument ") and limit in err, err
