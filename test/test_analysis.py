@@ -247,3 +247,82 @@ def test_large_run_plots(tmp_path, fault_run):
     # No wall-time budget here (it fails on a loaded machine); the speed is a benchmark's.
     files = plot_run(big, tmp_path) + plot_overlay([big, fault_run], tmp_path)
     assert len(files) == 5 and all(f.stat().st_size > 0 for f in files)
+
+
+# --------------------------------------------------------------------------- many diagnostics
+#: Extra /diagnostics messages of the bag the bounded-reading test analyses (benchmarks/bagread.py
+#: measures 10^6).
+MANY_DIAGNOSTICS = 200_000
+
+
+@pytest.fixture(scope="module")
+def many_diagnostics(tmp_path_factory):
+    """benchmarks/bagread.py's bag (a 2 s sampled run at 1 kHz with MANY_DIAGNOSTICS tiny
+    heli/plant_sim statuses interleaved on /diagnostics) and the same run without them."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "bagread.py"
+    root = tmp_path_factory.mktemp("diag")
+    bags = {}
+    for name, n in (("plain", 0), ("many", MANY_DIAGNOSTICS)):
+        res = subprocess.run([sys.executable, str(script), "--make", str(root / name), "--messages", str(n)],
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-2000:]
+        bags[name] = root / name
+    return bags
+
+
+def _analyze_peak_rss_kib(bag) -> tuple[int, str]:
+    """``heli analyze BAG`` as the only child of a fresh Python: its exit status must be 0;
+    returns its peak resident memory (ru_maxrss of RUSAGE_CHILDREN, KiB) and its stdout."""
+    import os
+    import subprocess
+    import sys
+
+    probe = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+             "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
+             "sys.stderr.write(r.stdout + r.stderr)")
+    res = subprocess.run([sys.executable, "-c", probe, sys.executable, "-m", "heli_2dof.cli.main", "analyze",
+                          str(bag)], capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "MPLBACKEND": "Agg"})
+    code, rss = map(int, res.stdout.split())
+    assert code == 0, res.stderr[-2000:]
+    return rss, res.stderr
+
+
+@pytest.mark.slow
+def test_analyze_holds_no_diagnostics_message(many_diagnostics):
+    """analyze keeps of /diagnostics only the last heli/run status.  Its peak memory with
+    200 000 extra messages is compared with the same run without them: holding them decoded
+    took about 1.3 kB each (+250 MB), holding even their CDR bytes would take 22 MB (about
+    110 bytes each); the bound, 16 MiB, is below both.  The metrics are the same."""
+    plain, plain_out = _analyze_peak_rss_kib(many_diagnostics["plain"])
+    many, many_out = _analyze_peak_rss_kib(many_diagnostics["many"])
+    assert many - plain < 16 << 10, (many, plain)
+    table = [line.split(None, 1)[1] for line in plain_out.splitlines() if line.startswith("plain ")]
+    assert table and table == [line.split(None, 1)[1] for line in many_out.splitlines()
+                               if line.startswith("many ")], (plain_out, many_out)
+    assert "completed" in table[0]  # the run's final heli/run status was found among the others
+
+
+def test_analyze_shows_its_progress(many_diagnostics, monkeypatch, capsys):
+    """A progress line on stderr while analyze reads (heli_common.progress.Progress, the one of
+    the long commands; its quiet time set to 0 so that the test does not depend on speed),
+    then "done"; the result on stdout is the same as without it."""
+    import functools
+
+    from heli_2dof.cli.main import main
+    from heli_common import progress
+
+    assert main(["analyze", str(many_diagnostics["many"])]) == 0
+    quiet_out, _ = capsys.readouterr()
+    monkeypatch.setattr(progress, "Progress", functools.partial(progress.Progress, quiet_s=0.0))
+    assert main(["analyze", str(many_diagnostics["many"])]) == 0
+    out, err = capsys.readouterr()
+    assert out == quiet_out
+    lines = err.splitlines()
+    assert len(lines) >= 2 and all(line.startswith("analyze many: ") for line in lines), err
+    assert "% (t=" in lines[0] and "/2.0 s, " in lines[0], err
+    assert lines[-1].startswith("analyze many: done in "), err
