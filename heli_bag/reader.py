@@ -495,6 +495,15 @@ class BagReader:
             return
         stream, where = self._stream, f"bag file {self.mcap_path}"
         indexes = sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+        def within(what: str, declared: int, kind: str) -> None:
+            try:
+                self.limit.check(where, what, declared, kind)
+            except ChunkTooLarge as exc:
+                if not exc.damaged:
+                    raise
+                raise ChunkTooLarge(where, f"{exc.detail}; {recover_hint(self._given)} to keep the intact part",
+                                    damaged=True) from None
         try:
             for n, ci in enumerate(indexes, 1):
                 what = f"chunk {n} of {len(indexes)} (at byte {ci.chunk_start_offset})"
@@ -511,12 +520,12 @@ class BagReader:
                 opcode, length, _, _, size, _, name_length = _CHUNK_HEAD.unpack(head)
                 if opcode != 0x06 or length != ci.chunk_length - 9:
                     raise damaged
-                self.limit.check(where, what, size, "uncompressed")
+                within(what, size, "uncompressed")
                 if _CHUNK_HEAD.size + name_length + 8 > ci.chunk_length:
                     raise damaged
                 stream.seek(name_length, os.SEEK_CUR)
                 stored = struct.unpack("<Q", stream.read(8))[0]
-                self.limit.check(where, what, stored, "compressed")
+                within(what, stored, "compressed")
                 if _CHUNK_HEAD.size + name_length + 8 + stored > ci.chunk_length:
                     raise damaged
         except OSError as exc:
