@@ -142,9 +142,10 @@ def _check_executor() -> None:
         raise ConfigError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
 
 
-def _run_node(bag: str, plan: Plan, max_chunk_mb: int) -> int:
+def _run_node(bag: str, plan: Plan, max_chunk_mb: int | None = None) -> int:
     """Run the ``replay`` node of ``plan`` in this process until the end of the bag or Ctrl-C,
-    and report how it ended, once."""
+    and report how it ended, once; ``max_chunk_mb``: the node's chunk limit (default: the
+    readers' default)."""
     from rclpy.exceptions import ParameterException
     from rclpy.parameter import Parameter
 
@@ -156,6 +157,8 @@ def _run_node(bag: str, plan: Plan, max_chunk_mb: int) -> int:
     from heli_common.progress import Progress
 
     _check_executor()
+    if max_chunk_mb is None:
+        from heli_bag.reader import MAX_CHUNK_MB as max_chunk_mb
     # A DDS participant: the caller's domain, loopback-only discovery unless the caller chose.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     overrides = [Parameter("bag", value=bag), Parameter("rate", value=plan.rate),
