@@ -601,7 +601,8 @@ class BagReader:
             raise ValueError(scanner.stop.reason if not scanner.stop.complete else "messages on unknown channels")
 
     def last_matching(self, topic: str, marker: bytes, accept: Callable[[Any], _T | None]) -> _T | None:
-        """``accept(message)`` of the last message of ``topic`` (in log-time order) whose CDR
+        """``accept(message)`` of the last message of ``topic`` (in the order of
+        :meth:`raw_messages`: log time, or file order without chunk indexes) whose CDR
         bytes contain ``marker`` and for which ``accept`` gives a value (not None); None when
         none does.  Read from the end of the bag, so that typically one chunk is decompressed
         and one message decoded; a message without ``marker`` is never decoded."""
