@@ -697,3 +697,49 @@ def test_a_path_the_system_cannot_take_is_one_line(argv: list[str], kind: str, s
     assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err, (code, err)
     prog = " ".join(argv[:2] if argv[0] == "bag" else argv[:1])  # argparse names the subcommand
     assert err.startswith(f"heli {prog}: error: argument ") and limit in err, err
+
+
+def _one_big_message(path: Path, chunked: bool) -> bytes:
+    """Write a bag (``chunked``) or a bare unchunked ``.mcap`` file with one JointState of
+    1.5 MiB at ``path``; its CDR bytes."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.position = [0.5] * (3 << 16)  # 196 608 float64: 1.5 MiB
+    data = serialize_message(msg)
+    if chunked:
+        with BagWriter(path, chunk_size=4 << 20) as bag:
+            bag.add_topic(JS, TYPES[JS])
+            bag.write_serialized(JS, data, T0_NS)
+        return data
+    from mcap.writer import Writer
+
+    from heli_bag.schema import message_definition
+
+    with open(path, "wb") as fh:
+        w = Writer(fh, use_chunking=False)
+        w.start(profile="ros2", library="test")
+        cid = w.register_channel(JS, "cdr", w.register_schema(TYPES[JS], "ros2msg",
+                                                              message_definition(TYPES[JS]).encode()))
+        w.add_message(cid, log_time=T0_NS, data=data, publish_time=T0_NS)
+        w.finish()
+    return data
+
+
+@pytest.mark.parametrize("chunked", [True, False], ids=["chunk", "message_record"])
+@pytest.mark.parametrize("command", ["info", "recover"])
+def test_max_chunk_mb_sets_the_limit(command: str, chunked: bool, tmp_path: Path, capsys) -> None:
+    """A 1.5 MiB chunk, or a message record of 1.5 MiB outside any chunk (a file without
+    chunk indexes), is read with the default limit and refused with --max-chunk-mb 1."""
+    bag = tmp_path / ("big" if chunked else "big.mcap")
+    data = _one_big_message(bag, chunked)
+    extra = ["--out", str(tmp_path / "out")] if command == "recover" else []
+    err = _refused(capsys, command, bag, "--max-chunk-mb", "1", *extra)
+    what = ("chunk 1 (at byte ", "chunk 1 of 1 (at byte ") if chunked else ("the MESSAGE record at byte ",)
+    assert any(w in err for w in what) and "more than the limit of 1 MiB; --max-chunk-mb raises it" in err, err
+    assert not (tmp_path / "out").exists()
+    assert main([*READERS[command][0], str(bag), *extra]) == 0, capsys.readouterr()
+    with BagReader(tmp_path / "out" if command == "recover" else bag) as reader:
+        assert [(t, n, len(m.position)) for t, n, m in reader.messages()] == [(JS, T0_NS, 3 << 16)]
+    assert len(data) > 1 << 20
