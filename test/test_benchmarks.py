@@ -1,4 +1,4 @@
-"""The floor benchmarks run and measure what they say (benchmarks/floor.py, benchmarks/wakeup.py).
+"""The benchmarks run and measure what they say (benchmarks/floor.py, benchmarks/wakeup.py, benchmarks/bagread.py).
 
 Their figures are not asserted (speed belongs to the benchmarks, not to timed tests); what is
 checked is that a short run completes, counts every lap or wake-up, and refuses bad options
@@ -77,3 +77,16 @@ def test_wakeup_refuses_bad_options(args, names):
     r = bench("wakeup.py", *args, timeout=60)
     assert r.returncode == 2
     assert names in r.stderr, r.stderr
+
+
+def test_bagread_measures_analyze_and_refuses_bad_options(tmp_path):
+    out = tmp_path / "bagread.json"
+    r = bench("bagread.py", "--messages", "2000", "--repeat", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    results = json.loads(out.read_text())["results"]
+    assert set(results) == {"this run", "this run+diagnostics"}
+    assert all(v["wall_s"] > 0 and v["peak_rss_mib"] > 0 for v in results.values()), results
+    for args, needle in ((["--messages", "-1"], "--messages"), (["--repeat", "0"], "--repeat"),
+                         (["--before", str(tmp_path)], "--before")):
+        r = bench("bagread.py", *args)
+        assert r.returncode == 2 and needle in r.stderr, r.stderr
