@@ -78,6 +78,8 @@ MAX_CHUNK_MB = 256
 #: The limits ``--max-chunk-mb`` accepts, in MiB.  A chunk that declares more than the
 #: largest of them cannot be read with any setting: it is damaged.
 MAX_CHUNK_MB_RANGE = (1, 16384)
+#: Output block of a chunk's decompression.
+_BLOCK = 1 << 20
 #: A Chunk record up to its compression name: opcode u8, record length u64, message start
 #: and end time u64, uncompressed size u64, uncompressed CRC u32, name length u32.
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
@@ -137,8 +139,8 @@ def chunk_data(compression: str, body: bytes, size: int, crc: int) -> bytes:
         reader = zstandard.ZstdDecompressor().stream_reader(body, read_across_frames=True)
         parts, got = [], 0
         try:
-            while got <= size:
-                part = reader.read(size + 1 - got)
+            while got <= size:  # in blocks: what is allocated follows the output, not the declared size
+                part = reader.read(min(size + 1 - got, _BLOCK))
                 if not part:
                     break
                 parts.append(part)
@@ -149,10 +151,19 @@ def chunk_data(compression: str, body: bytes, size: int, crc: int) -> bytes:
     elif compression == "lz4":
         import lz4.frame
 
+        lz4_reader = lz4.frame.LZ4FrameDecompressor()
+        parts, got, pending = [], 0, bytes(body)
         try:
-            data = lz4.frame.LZ4FrameDecompressor().decompress(body, max_length=size + 1)
+            while got <= size and not lz4_reader.eof:
+                part = lz4_reader.decompress(pending, max_length=min(size + 1 - got, _BLOCK))
+                pending = b""
+                if not part:  # the input is used up
+                    break
+                parts.append(part)
+                got += len(part)
         except RuntimeError as exc:
             raise ValueError(f"lz4: {first_line(exc)}") from None
+        data = b"".join(parts)
     elif compression == "":
         data = bytes(body)
     else:

@@ -743,3 +743,29 @@ def test_max_chunk_mb_sets_the_limit(command: str, chunked: bool, tmp_path: Path
     with BagReader(tmp_path / "out" if command == "recover" else bag) as reader:
         assert [(t, n, len(m.position)) for t, n, m in reader.messages()] == [(JS, T0_NS, 3 << 16)]
     assert len(data) > 1 << 20
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_chunk_data_stops_one_byte_past_the_declared_size(compression: str) -> None:
+    """64 MiB of zeros in a frame (its content size in its header), declared as 1000 bytes:
+    refused after at most 1001 bytes of output, and what Python allocates meanwhile stays
+    within a few blocks (tracemalloc), not 64 MiB; declared as 64 MiB it is read whole."""
+    import tracemalloc
+
+    import lz4.frame
+    import zstandard
+
+    from heli_bag.reader import chunk_data
+
+    zeros = bytes(64 << 20)
+    body = zstandard.compress(zeros) if compression == "zstd" else lz4.frame.compress(zeros)
+    del zeros
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match="chunk decompressed to more than 1000 bytes, it declares 1000"):
+            chunk_data(compression, body, 1000, 0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20, peak
+    assert chunk_data(compression, body, 64 << 20, 0) == bytes(64 << 20)
