@@ -3,7 +3,7 @@
     heli sweep --config FILE [--set NODE.PARAM=YAML ...] --scenarios N --seed S [--rate HZ]
                [--duration S] [--controllers adaptive,lqr_i] [--faults paper_bias,loe,bias_step,stuck,reversal]
                [--references sine,multisine] [--onset LO,HI] --out DIR [--workers N] [--chunk N]
-               [--scheduler ADDR [--connect-timeout S]] [--no-bags] [--overwrite] [--check]
+               [--scheduler ADDR [--connect-timeout S] [--worker-timeout S]] [--no-bags] [--overwrite] [--check]
 
 Scenarios come from :mod:`heli_2dof.campaign.engine`, run in batches (:mod:`heli_2dof.sim.batch`) on a
 local process pool or, with ``--scheduler``, a dask.distributed cluster.  Writes to DIR:
@@ -16,6 +16,9 @@ The output folder is created (and checked writable) before the first chunk runs.
 is written as soon as the campaign is done, before the worst cases are re-run, and again
 after the re-runs; a re-run that fails is reported (one line on stderr, and in the summary)
 and the others go on.
+
+The verdict is the profile's own (``--profile rig``: the rig's checks only); the printed line,
+summary.md's "Acceptance" heading and summary.json's ``verdict`` are the same verdict.
 
 Exit status: 0 when the campaign ran (whatever the acceptance verdict, unless ``--check``:
 then 1 on FAIL), 2 for bad input, 1 for a failed run (also when a worst-case re-run failed;
@@ -73,9 +76,12 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the usable CPUs)")
     p.add_argument("--chunk", type=int, default=None, help="scenarios per batch (default: N / workers, at most 500)")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
-                   help="run the chunks on the dask.distributed scheduler at ADDR ([tcp://]HOST:PORT)")
+                   help="run the chunks on the dask.distributed scheduler at ADDR (tcp://HOST:PORT)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="with --scheduler: how long to try to reach the scheduler (default 10 s)")
+    p.add_argument("--worker-timeout", type=float, default=60.0, metavar="S",
+                   help="with --scheduler: how long chunks may wait on a cluster with no worker before the "
+                        "campaign fails (default 60 s)")
     p.add_argument("--no-bags", action="store_true", help="do not re-run the worst cases into bags")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier campaign in --out")
     p.add_argument("--check", action="store_true", help="exit 1 when a required acceptance check fails")
@@ -221,6 +227,7 @@ def cmd_sweep(args) -> int:
         profile=args.profile,
     ).validated()
     connect_timeout = as_float("--connect-timeout", args.connect_timeout, positive=True, high=3600.0)
+    worker_timeout = as_float("--worker-timeout", args.worker_timeout, positive=True, high=86400.0)
     if args.scheduler is not None and args.workers is not None:
         raise HeliInputError("--workers: applies to local runs only; with --scheduler the cluster's workers run the chunks")
     out = Path(args.out)
@@ -233,7 +240,8 @@ def cmd_sweep(args) -> int:
     outcome = "failed"
     try:
         result = run_campaign(base, spec, controllers, workers=args.workers, chunk=args.chunk,
-                              scheduler=args.scheduler, connect_timeout_s=connect_timeout, progress=progress,
+                              scheduler=args.scheduler, connect_timeout_s=connect_timeout,
+                              worker_timeout_s=worker_timeout, progress=progress,
                               on_start=lambda: _create_out(out))
         outcome = "interrupted" if result.interrupted else "done"
     except KeyboardInterrupt:  # before the chunks started (the campaign catches it later)
@@ -265,7 +273,8 @@ def cmd_sweep(args) -> int:
     for c in checks:
         mark = ("PASS" if c["passed"] else "FAIL") if c["required"] else ("ok" if c["passed"] else "exceeds (not required)")
         print(f"  [{c['scope']}] {c['check']}: {c['value']:.4g} (limit {c['limit']:g}) {mark}")
-    print(f"acceptance: {text}")
+    print(f"acceptance ({args.profile} profile): {text}" + (" (reported; --check makes it the exit status)"
+                                                           if text == "FAIL" and not args.check else ""))
     for rec in worst:
         if not rec["rerun_matches"] and not rec.get("error"):
             print(f"heli sweep: warning: re-run of {rec['controller']} #{rec['index']} differs from the batch by "
