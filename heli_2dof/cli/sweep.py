@@ -35,6 +35,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from heli_2dof.cli.args import path_arg
 from heli_common import interrupts
 from heli_common.errors import HeliInputError
 
@@ -52,7 +53,7 @@ def register(sub) -> None:
                        description="Run N seeded random scenarios (plant uncertainty, fault, reference) with each "
                                    "controller, batched; write summary.csv/.md/.json, distributions.png and the "
                                    "bags of the worst cases.")
-    p.add_argument("--config", required=True, help="base parameter YAML file")
+    p.add_argument("--config", required=True, type=path_arg, help="base parameter YAML file")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
                    help="override one base parameter (scenario values override these in turn)")
     p.add_argument("--scenarios", required=True, type=int, metavar="N", help="number of scenarios")
@@ -72,7 +73,7 @@ def register(sub) -> None:
     p.add_argument("--profile", default="default", metavar="NAME",
                    help="default, or rig: initial states away from the reference, steps and square waves, faults "
                         "sized for the amplifiers, a feasibility check per draw (docs/sweep.md; for config/quanser.yaml)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR", type=path_arg, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the usable CPUs)")
     p.add_argument("--chunk", type=int, default=None, help="scenarios per batch (default: N / workers, at most 500)")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
