@@ -2,8 +2,9 @@
 (and a node) in a child process with RLIMIT_AS set, as a user's shell limit would.
 
 Covers the scheduler addresses of ``heli sweep --scheduler`` (a service that is not dask, one
-that never answers, ``inproc://``, a cluster without workers) and config files or a node's
-``--params-file`` that give a key twice.  Each must end with exit 1 or 2, one line saying why,
+that never answers, ``inproc://``, a cluster without workers), config files or a node's
+``--params-file`` that give a key twice, and a decompression bomb (a bag whose zstd chunk
+expands 3 GiB past what it declares) in every command that reads a bag.  Each must end with exit 1 or 2, one line saying why,
 no traceback; and a valid run must still work under the same limit (numba, numpy and the
 project fit in it).
 """
@@ -109,3 +110,26 @@ def test_node_params_file_with_a_key_twice_under_the_limit(tmp_path):
     path, key, first, second = _duplicated(tmp_path, "key")
     _refused(_run(node_command("plant_sim") + ["--ros-args", "--params-file", str(path)]), 2,
              f"duplicate key {key!r} at {path}:{second} (first at {path}:{first})")
+
+
+@pytest.fixture(scope="module")
+def bomb(tmp_path_factory) -> Path:
+    from test.test_bag_corrupt import _bomb_bag
+
+    return _bomb_bag(tmp_path_factory.mktemp("bomb") / "bomb", 3 << 30)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", [["bag", "info"], ["analyze"], ["replay"], ["bag", "recover"]],
+                         ids=lambda c: " ".join(c))
+def test_a_decompression_bomb_under_the_limit(bomb, tmp_path, command):
+    """Expanded, the chunk alone would need 3 GiB (each command did expand it); refused at its
+    declared size, each command ends as for any damaged chunk."""
+    if command[-1] == "recover":
+        r = heli(*command, str(bomb), "--out", str(tmp_path / "out"))
+        assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-3000:]
+        assert "chunk decompressed to more than" in r.stdout, r.stdout
+        return
+    r = heli(*command, str(bomb))
+    r.stderr = "\n".join(line for line in r.stderr.splitlines() if "[replay]: replaying " not in line)
+    _refused(r, 2, "chunk decompressed to more than")
