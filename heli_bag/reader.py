@@ -611,6 +611,14 @@ class BagReader:
         if not scanner.stop.complete or scanner.unresolved:
             raise ValueError(scanner.stop.reason if not scanner.stop.complete else "messages on unknown channels")
 
+    def messages_containing(self, topic: str, marker: bytes) -> Iterator[tuple[str, int, Any]]:
+        """:meth:`messages` of ``topic`` whose CDR bytes contain ``marker``: no other message
+        is decoded, and a chunk without ``marker`` is not parsed."""
+        selected = self._select(topic)
+        classes = {topic: message_class(self.topics[topic])}
+        return ((t, log_time, self._decode(t, log_time, data, classes))
+                for t, log_time, data in self._iter_raw(selected, marker=marker))
+
     def last_matching(self, topic: str, marker: bytes, accept: Callable[[Any], _T | None]) -> _T | None:
         """``accept(message)`` of the last message of ``topic`` (in the order of
         :meth:`raw_messages`: log time, or file order without chunk indexes) whose CDR

@@ -35,11 +35,19 @@ QUANSER_ENCODER_COUNTS = (4096, 8192)
 #: Pitch range of the mechanical stops of the Quanser 2 DOF Helicopter [deg]: nose down at
 #: rest on the lower stop.
 QUANSER_PITCH_STOPS_DEG = (-40.0, 40.0)
+#: How :meth:`Plant.bounds_message` begins for a NaN or infinite state (a run's status stays
+#: ``state_bounds``; :func:`heli_2dof.analysis.metrics.status_text` words it from this).
+NON_FINITE_STATE = "plant state became non-finite"
 #: Rate estimators (:func:`heli_sim.kernels.estimate_rates_into`): the filter order.
 RATE_ESTIMATORS = {"none": 0, "first_order": 1, "second_order": 2}
 #: Default physics (integration substep) rate: 10 kHz reproduces the continuous-time result
 #: (docs/design.md section 3).
 DEFAULT_PHYSICS_RATE_HZ = 10000.0
+#: The highest physics rate: a substep of 1 us, as short as the control period at the highest
+#: control rate; the plant integrates 1e6 substeps for each second of a run there.
+MAX_PHYSICS_RATE_HZ = 1e6
+#: The highest noise seed: a ROS integer parameter is an int64.
+MAX_SEED = 2**63 - 1
 
 
 @dataclass
@@ -189,8 +197,13 @@ class Plant:
         return ok & np.all(np.isfinite(x), axis=-1)
 
     def bounds_message(self, t: float, x: np.ndarray) -> str:
-        """The one-line reason of a run stopped at ``t`` with ``x`` outside the bounds."""
+        """The one-line reason of a run stopped at ``t`` with ``x`` not :meth:`in_bounds`:
+        outside the bounds, or (:data:`NON_FINITE_STATE`) NaN or infinite, which no bound
+        compares with.  Either way the run's status is ``state_bounds``."""
         deg = np.rad2deg(x)
+        if not np.all(np.isfinite(x)):
+            return (f"{NON_FINITE_STATE} at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
+                    f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s")
         return (
             f"plant state left its bounds at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
             f"rates=({deg[2]:.1f}, {deg[3]:.1f}) deg/s; limits +-{np.rad2deg(self.position_limit_rad).tolist()} deg, "
@@ -217,8 +230,9 @@ PLANT_SCHEMA = Section("plant_sim", (
           low=-0.99, high=10.0),
     Param("delta_g", FLOAT, 0.0, "model uncertainty dG = delta_g * G", low=-0.99, high=10.0),
     Param("integrator", CHOICE, "rk4", "fixed-step integrator of the physics substeps", choices=tuple(FIXED_STEP)),
-    Param("physics_rate_hz", FLOAT, DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate", unit="Hz",
-          positive=True),
+    Param("physics_rate_hz", FLOAT, DEFAULT_PHYSICS_RATE_HZ, "physics (integration substep) rate; at most "
+          "1 MHz, a substep of 1 us, as short as the control period at the highest control rate", unit="Hz",
+          positive=True, high=MAX_PHYSICS_RATE_HZ),
     Param("control_rate_hz", FLOAT, 1000.0, "control (sample) rate; period_ns = round(1e9 / rate)", unit="Hz",
           positive=True),
     Param("initial_state", FLOATS, [0.0, 0.0, 0.0, 0.0], "x(0) = [theta, psi, theta', psi']", unit="rad, rad/s",
@@ -241,7 +255,8 @@ PLANT_SCHEMA = Section("plant_sim", (
           high=89.0, note="lower < upper"),
     Param("noise_std", FLOATS, [0.0, 0.0, 0.0, 0.0], "measurement noise std [theta, psi, theta', psi']",
           unit="rad, rad/s", size=4, nonnegative=True),
-    Param("seed", INT, 0, "seed of the measurement noise", low=0),
+    Param("seed", INT, 0, "seed of the measurement noise; at most 2**63 - 1, the range of the ROS integer "
+          "parameter that the plant_sim node holds it in", low=0, high=MAX_SEED),
     Param("position_limit_deg", FLOATS, [90.0, 360.0], "state bounds |theta|, |psi|; the run stops outside them",
           unit="deg", size=2, positive=True),
     Param("velocity_limit_deg_s", FLOATS, [2000.0, 2000.0], "state bounds |theta'|, |psi'|", unit="deg/s", size=2,
@@ -280,7 +295,7 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
             raise ConfigError(f"{section}.initial_state: the initial pitch {th0:g} deg is outside the stops "
                               f"[{lo:g}, {hi:g}] deg (pitch_stops_deg)")
         stops = np.deg2rad([lo, hi])
-    return Plant(
+    plant = Plant(
         params=params,
         uncertainty=unc,
         integrator=v["integrator"],
@@ -300,3 +315,13 @@ def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_key
         rate_estimation=v["rate_estimation"],
         rate_cutoff_rad_s=v["rate_cutoff_rad_s"],
     )
+    if not plant.in_bounds(plant.x0[None])[0]:  # the run would end before its first sample
+        raise ConfigError(f"{section}.initial_state: expected a state inside the state bounds |theta|, |psi| <= "
+                          f"{_degrees(v['position_limit_deg'])} deg (position_limit_deg) and |theta'|, |psi'| <= "
+                          f"{_degrees(v['velocity_limit_deg_s'])} deg/s (velocity_limit_deg_s), got "
+                          f"[{', '.join(f'{d:g}' for d in plant.x0)}] rad, rad/s")
+    return plant
+
+
+def _degrees(pair) -> str:
+    return "[" + ", ".join(f"{float(d):g}" for d in pair) + "]"

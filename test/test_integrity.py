@@ -167,7 +167,13 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     (["adaptive_controller.rbf_layout=grid", "adaptive_controller.rbf_grid_inputs=[0,1,2,3,4]"],
      "rbf_centers: expected at most 10000 RBF nodes, got 7 centres ** 5 grid inputs = 16807 nodes"),
     (["adaptive_controller.lambda=4611686018427387904"],
-     "adaptive_controller.lambda: expected a number in (0, 1000.0], got 4611686018427387904"),
+     "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 4611686018427387904"),
+    # lambda^2 underflows: the NN gain 1/(2 lambda^2) is infinite and every command non-finite
+    (["adaptive_controller.lambda=1.0e-300"], "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], "
+                                              "got 1e-300"),
+    # theta_hat0 / (2 lambda^2) overflows: the first command is infinite or NaN
+    (["adaptive_controller.theta_hat0=1.0e+307"], "adaptive_controller.theta_hat0: expected a number in "
+                                                  "[0, 3.59539e+306] with lambda = 0.1"),
 ])
 def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, sets, text):
     """Attack: 10^6 rbf_centers (or a grid that grows as centres ** inputs) and an integer
@@ -175,6 +181,27 @@ def test_network_size_and_lambda_have_limits_that_fit_their_meaning(tmp_path, se
     r = heli("sim", "--config", REALTIME, *[a for s in sets for a in ("--set", s)], "--mode", "sampled",
              "--duration", "0.1", "--bag", str(tmp_path / "b"))
     _one_line_error(r, text)
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_heli_sim_and_run_refuse_a_lambda_whose_square_underflows(tmp_path, command):
+    """Attack: lambda = 1e-300 passed validation, and heli run reported 'completed' for a
+    controller that gave no finite command at any step.  Both refuse it before anything runs."""
+    mode = ("--mode", "sampled") if command == "sim" else ("--lockstep",)
+    r = heli(command, "--config", REALTIME, "--set", "adaptive_controller.lambda=1.0e-300", *mode, "--duration", "1",
+             "--bag", str(tmp_path / "b"))
+    _one_line_error(r, "adaptive_controller.lambda: expected a number in [1e-150, 1000.0], got 1e-300")
+    assert not (tmp_path / "b").exists()
+
+
+def test_heli_sim_names_a_non_finite_state_as_such(tmp_path):
+    """Attack: a command of 1e306 V (theta_hat0 = 1e306, valid with lambda 0.1) made the
+    plant's state NaN, and heli sim reported it as 'state bounds'."""
+    r = heli("sim", "--config", REALTIME, "--set", "adaptive_controller.theta_hat0=1.0e+306", "--mode", "sampled",
+             "--duration", "1", "--bag", str(tmp_path / "b"))
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "heli sim: run did not complete: plant state became non-finite at t=" in r.stderr, r.stderr[-2000:]
+    assert "non-finite state" in r.stdout and "state bounds" not in r.stdout, r.stdout
 
 
 def test_vector_length_is_checked_before_any_conversion():
@@ -667,6 +694,42 @@ def test_a_read_only_bag_target_exits_2_before_anything_runs(tmp_path, command):
     assert not target.exists()
 
 
+@pytest.mark.parametrize("frozen", [False, True])
+def test_a_nodes_runtime_changes_are_recorded_and_refused_when_frozen(ros_args, frozen):
+    """In process: an accepted change is counted and published as a heli/parameter_change
+    status with the old and new value; with frozen_params every set is refused with the
+    reason, the value stays, and the refusal is counted and published as well."""
+    from rclpy.parameter import Parameter
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
+
+    ros_args("adaptive_controller", {"frozen_params": frozen})
+    node = ControllerNode(ADAPTIVE)
+    sent = []
+    node.diagnostics_publisher().publish = sent.append  # what the node publishes, kept here
+    try:
+        result = node.set_parameters([Parameter("k1", value=[5.0, 5.0])])[0]
+        assert result.successful != frozen, result.reason
+        assert list(node.get_parameter("k1").value) == ([25.0, 25.0] if frozen else [5.0, 5.0])
+        counters = node.parameter_counters()
+        assert counters == {"parameter_changes": str(int(not frozen)), "parameter_changes_frozen": str(int(frozen))}
+        assert node.status.message().status[0].values  # the periodic status carries them
+        keys = {kv.key: kv.value for kv in node.status.message().status[0].values}
+        assert keys["parameter_changes"] == counters["parameter_changes"], keys
+        changes = [st for msg in sent for st in msg.status if st.name == tp.PARAMETER_CHANGE]
+        assert len(changes) == 1, sent
+        values = {kv.key: kv.value for kv in changes[0].values}
+        assert (values["node"], values["parameter"], values["old"], values["new"]) == (
+            "adaptive_controller", "k1", "[25.0, 25.0]", "[5.0, 5.0]"), values
+        assert values["accepted"] == ("false" if frozen else "true"), values
+        if frozen:
+            assert "parameters are frozen for this run" in result.reason, result.reason
+            assert node.set_parameters([Parameter("use_sim_time", value=False)])[0].successful is False
+    finally:
+        node.destroy_node()
+
+
 _PARAM_STORM = """
 import sys, time, rclpy
 from rclpy.parameter import Parameter
@@ -896,10 +959,22 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
     return proc, log, states
 
 
+def _publish_until_it_exits(proc, log, publish, period_s: float, timeout_s: float = 60) -> tuple[int, str]:
+    """Call ``publish()`` every ``period_s`` while `heli run` ``proc`` runs (at most
+    ``timeout_s``); its exit status and output."""
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        publish()
+        time.sleep(period_s)
+    rc = proc.wait(timeout=120)
+    return rc, log.read_text(errors="replace")
+
+
 def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnoticed(heli_run, probe, tmp_path):
     """Attack: one DiagnosticArray 'heli/run completed' from another participant stopped the
-    graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id: it is
-    refused, and the run ends as untrusted (exit 1), naming the forged status."""
+    graph at t = 4 s and heli run exited 0.  Now the status lacks this run's id, and it comes
+    while a /diagnostics writer outside the graph is matched: it is not believed, and the run
+    ends as untrusted (exit 1), naming the participant."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from heli_2dof.ros import messages as m
@@ -910,14 +985,9 @@ def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnotice
     pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
     forged = m.diagnostic_array(0, [m.diagnostic_status(tp.RUN_STATUS, m.OK, "completed",
                                                         {"status": "completed", "controller": "lqr"})])
-    deadline = time.monotonic() + 60
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.publish(forged)
-        time.sleep(0.2)
-    rc = proc.wait(timeout=120)
-    out = log.read_text(errors="replace")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(forged), 0.2)
     assert rc == 1, out
-    assert "untrusted run" in out and "heli/run status" in out and "'completed'" in out, out
+    assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
 
 
 def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tmp_path):
@@ -932,14 +1002,240 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
-    deadline = time.monotonic() + 60
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.publish(m.joint_state(0, (0.5, 0.5), (0.0, 0.0)))
-        time.sleep(0.2)
-    rc = proc.wait(timeout=120)
-    out = log.read_text(errors="replace")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(m.joint_state(0, (0.5, 0.5), (0.0, 0.0))), 0.2)
     assert rc == 1, out
     assert "untrusted run" in out and f"/{probe.node.get_name()} on {tp.JOINT_STATES}" in out, out
+
+
+def _lockstep_run(heli_run, tmp_path, duration: str, name: str = "bag", *extra: str):
+    """`heli run --lockstep` of config/paper.yaml with the LQR at 500 Hz on this worker's domain."""
+    bag = tmp_path / name
+    proc, log = heli_run("--lockstep", "--config", PAPER, "--controller", "lqr", "--rate", "500",
+                         "--duration", duration, "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"], *extra)
+    return proc, log, bag
+
+
+def _trust_of(bag: Path) -> dict:
+    from heli_bag.info import bag_info
+
+    return bag_info(bag, verify=True)["custom_data"]
+
+
+def test_an_intruders_loop_messages_never_reach_the_bag(heli_run, probe, tmp_path):
+    """Attack: a peer published /heli/joint_states at (0.7, -2.0) rad and /heli/voltage_applied
+    at 1e300 V, stamped with the current sample, during a lockstep run: the run failed as
+    untrusted, but its bag held 193 foreign states and 192 foreign commands beside the graph's
+    own, under the same stamps.  Now the recorder stops recording at the first message taken
+    while a writer outside the graph is matched: every message of the bag is the graph's own
+    (its trajectory equals `heli sim`'s to the last bit), the bag says it is untrusted, and
+    the run still fails naming the peer."""
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.analysis.metrics import load_run
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    clocks = probe.watch(tp.CLOCK, Clock) and probe.messages[tp.CLOCK]
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "600")
+    poll(lambda: len(clocks) >= 100 or proc.poll() is not None, UP_TIMEOUT_S + 30, "the run to be under way")
+    assert proc.poll() is None, log.read_text(errors="replace")
+    states = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
+    applied = probe.node.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+    sent, deadline = 0, time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        ns = m.stamp_ns(clocks[-1][1].clock)  # the current sample
+        states.publish(m.joint_state(ns, (0.7, -2.0), (0.0, 0.0)))
+        applied.publish(m.voltage(ns, (1e300, 1e300)))
+        sent += 1
+        time.sleep(0.002)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    me = f"/{probe.node.get_name()}"
+    assert rc == 1 and "untrusted run" in out and me in out, out
+    assert sent > 0
+    custom = _trust_of(bag)
+    assert custom["trust"] == "untrusted" and me in custom["trust.reason"], custom
+    g = load_run(bag)
+    n = len(g.t)
+    assert n > 0 and np.all(np.diff(g.stamp_ns) == 2_000_000), "one state per sample, no foreign one"
+    sim = tmp_path / "sim"
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "sim", "--config", PAPER, "--controller", "lqr",
+                        "--mode", "sampled", "--rate", "500", "--duration", str(n // 500 + 1), "--bag", str(sim)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    s = load_run(sim)
+    assert np.array_equal(g.stamp_ns, s.stamp_ns[:n])
+    assert np.array_equal(np.column_stack([g.theta, g.psi]), np.column_stack([s.theta, s.psi])[:n])
+    kept = ~np.isnan(g.u_f).any(axis=1)  # the last sample's applied command may be after the stop
+    assert kept[:-1].all() and np.array_equal(g.u_f[kept], s.u_f[:n][kept])
+    info = heli("bag", "info", str(bag))
+    assert info.returncode == 0 and "UNTRUSTED" in info.stdout and me in info.stdout, info.stdout
+    analyzed = heli("analyze", str(bag))
+    assert "UNTRUSTED" in analyzed.stdout + analyzed.stderr, analyzed
+
+
+def test_a_forged_fault_state_makes_the_run_untrusted(heli_run, probe, tmp_path):
+    """Attack: a peer publishing only a forged "fault active at 0.5 s" on /heli/fault_state
+    moved the metrics' fault onset from 5.0 s to 0.5 s, and `heli run --lockstep --duration 6`
+    exited 0, "completed".  Now the fault state, the controller state and /diagnostics are
+    checked as the loop topics are: the run fails as untrusted, naming the peer, and reports
+    no metrics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.nodes.common import QOS_STATUS
+
+    pub = probe.node.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
+    forged = m.fault_state(500_000_000, [{"name": "paper_bias", "type": "sinusoidal_bias", "active": True,
+                                          "actuators": ["pitch", "yaw"], "values": {"start_s": 0.5}}])
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "6")
+    rc, out = _publish_until_it_exits(proc, log, lambda: pub.publish(forged), 0.05, timeout_s=300)
+    assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.FAULT_STATE}" in out, out
+    assert "completed" not in out and "rmse" not in out.lower(), out
+
+
+def _pending(pid: int, sig: int) -> bool:
+    """True if ``sig`` is pending for process ``pid`` (sent to it and not yet delivered)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("ShdPnd:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
+
+
+def test_forged_plant_statuses_do_not_hide_a_stopped_loop(heli_run, probe, tmp_path):
+    """Attack: a peer publishing forged heli/plant_sim statuses (a fake progress) kept a run
+    whose loop container was SIGSTOPped "alive" for 110 s.  Now a status on /diagnostics is
+    believed only while every writer matched there is a graph node's: the run fails while
+    the peer still publishes, naming the peer and the stall the graph's own statuses show."""
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from heli_2dof.ros import messages as m
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import STATUS_STALE_S
+    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from test.test_nodes import _children, _cmdline
+
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
+    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
+    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(loop[0], signal.SIGSTOP)
+    stopping, forged = False, 0
+    try:
+        time.sleep(STATUS_STALE_S + 3)  # the plant's own status is stale by then, however loaded the machine
+        pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            if _pending(loop[0], signal.SIGINT):  # heli run is stopping its graph
+                stopping = True
+                break
+            values = {"steps": str(1000 * (forged + 1)), "arm_pings": "0", "t": f"{forged + 1:.1f}"}
+            pub.publish(m.diagnostic_array(0, [m.diagnostic_status("heli/plant_sim", m.OK, "ok", values)]))
+            forged += 1
+            time.sleep(0.2)
+    finally:
+        os.kill(loop[0], signal.SIGCONT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert stopping and forged > 0, f"the run was not stopped while forged statuses came ({forged}):\n{out}"
+    assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
+    assert "no progress" in out and "plant_sim has published no status for" in out, out
+
+
+def test_a_hostile_matched_service_is_named_in_one_line(heli_run, probe, tmp_path):
+    """Attack: a service on /plant_sim/matched answering every start-up handshake crashed
+    `heli run` with a json.decoder.JSONDecodeError traceback.  Now the handshake takes
+    answers only from the graph's own servers: the run fails before it starts, naming the
+    server outside the graph."""
+    from std_srvs.srv import Trigger
+
+    def answer(_request, response):
+        response.success, response.message = True, "{not json"
+        return response
+
+    probe.node.create_service(Trigger, "/plant_sim/matched", answer)
+    proc, log, _ = _lockstep_run(heli_run, tmp_path, "1")
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    assert rc == 1 and "Traceback" not in out, out
+    assert f"a server outside the graph answers /plant_sim/matched (/{probe.node.get_name()})" in out, out
+
+
+def test_the_graphs_own_endpoints_are_told_from_the_others():
+    """heli_2dof.ros.trust on endpoint lists as the graph API gives them: a writer of another
+    node, or of a graph node's name in another namespace, is foreign; one whose node is not
+    known yet leaves the verdict open; a name held twice is named."""
+    from types import SimpleNamespace as Endpoint
+
+    from heli_2dof.ros.trust import UNKNOWN_NAME, attribution, foreign, taken_names
+
+    names = {"plant_sim", "recorder"}
+    ours = [Endpoint(node_name="plant_sim", node_namespace="/"), Endpoint(node_name="recorder", node_namespace="/")]
+    peer = Endpoint(node_name="peer", node_namespace="/")
+    moved = Endpoint(node_name="plant_sim", node_namespace="/rig1")
+    unknown = Endpoint(node_name=UNKNOWN_NAME, node_namespace="_NODE_NAMESPACE_UNKNOWN_")
+    assert attribution(2, ours, names) is True and attribution(1, ours, names) is True
+    assert attribution(3, [*ours, unknown], names) is None and attribution(3, ours, names) is None
+    assert attribution(3, [*ours, peer], names) is False and attribution(3, [*ours, unknown, moved], names) is False
+    assert foreign([*ours, peer, moved], names) == ["/peer", "/rig1/plant_sim"] and foreign(ours, names) == []
+    assert taken_names([("recorder", "/"), ("recorder", "/"), ("plant_sim", "/"), ("peer", "/"), ("peer", "/"),
+                        ("plant_sim", "/rig1")], names) == ["2 nodes named /recorder"]
+
+
+def test_a_bad_matched_answer_is_one_line_naming_the_node():
+    """A graph node's ~/matched answer that is not a JSON map of counts is refused, naming it."""
+    from heli_2dof.ros.launcher import Supervisor
+    from heli_common.errors import HeliRunError
+
+    class NoGraph:
+        def get_subscriptions_info_by_topic(self, _topic):
+            return []
+
+    sup = object.__new__(Supervisor)
+    sup.ctrl_node, sup.node = "lqr_controller", NoGraph()
+    assert sup._unmatched("plant_sim", json.dumps({"/clock": 2})) == ""
+    for bad in ("{not json", "[1, 2]", json.dumps({"/clock": "all"}), "null"):
+        with pytest.raises(HeliRunError, match=r"/plant_sim/matched answered .*expected a JSON map"):
+            sup._unmatched("plant_sim", bad)
+
+
+def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_harmless(heli_run, probe, tmp_path):
+    """Attack: a node named `recorder` with TRANSIENT_LOCAL subscriptions, publishing nothing,
+    made every run fail with "plant_sim has not matched every subscriber: /clock: 2 of 3".
+    Now a second node under a graph node's name is named, as untrusted (it could publish or
+    answer as that node); a reader under another name changes nothing and is named too."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from heli_2dof.ros import topics as tp
+    from test.test_nodes import Probe
+
+    peer = Probe("recorder")
+    try:
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        for topic, kind in ((tp.CLOCK, Clock), (tp.JOINT_STATES, JointState)):
+            peer.watch(topic, kind, qos)
+        proc, log, bag = _lockstep_run(heli_run, tmp_path, "1", "bag1")
+        rc = proc.wait(timeout=300)
+        out = log.read_text(errors="replace")
+        assert rc == 1 and "untrusted run" in out and "2 nodes named /recorder" in out, out
+        # The peer wrote nothing to the recorder; heli run told it the run is untrusted.
+        assert _trust_of(bag)["trust"] == "untrusted", _trust_of(bag)
+    finally:
+        peer.close()
+    probe.watch(tp.CLOCK, Clock)
+    proc, log, bag = _lockstep_run(heli_run, tmp_path, "1", "bag2")
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    assert rc == 0 and "subscriptions outside the graph (they receive the run's data): " in out, out
+    assert f"/{probe.node.get_name()} on {tp.CLOCK}" in out, out
+    assert _trust_of(bag)["trust"] == "graph"  # a reader is no writer: the bag is the graph's
 
 
 def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(heli_run, probe, tmp_path):
@@ -980,6 +1276,176 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
         "custom_data"]
     assert int(custom[f"loss.{tp.JOINT_STATES}.gaps"]) > 0, custom
     assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) > 0, custom
+
+
+# ----------------------------------------------------------------------------- the run's verdict
+def _graph_run(tmp_path, *sets: str, duration: str = "1") -> subprocess.CompletedProcess:
+    """A lockstep `heli run` (realtime.yaml, adaptive) on this worker's domain, to its end."""
+    args = [a for s in sets for a in ("--set", s)]
+    return heli("run", "--lockstep", "--duration", duration, *args, "--bag", str(tmp_path / "bag"),
+                "--domain-id", os.environ["ROS_DOMAIN_ID"], timeout=300)
+
+
+#: The recorder's topics of the reproducer: every topic but /heli/controller_state and
+#: /heli/fault_state, so that no check of the bag's completeness stands in for the verdict.
+_NO_CONTROLLER_STATE = "recorder.topics=[/heli/joint_states,/heli/reference,/heli/voltage_cmd,/heli/voltage_applied," \
+                       "/diagnostics,/clock]"
+
+
+@pytest.mark.parametrize("topics", [(), (_NO_CONTROLLER_STATE,)], ids=["default_topics", "no_controller_state"])
+def test_a_controller_without_a_finite_command_fails_the_run_naming_it(tmp_path, topics):
+    """Attack: a lambda at which every command is non-finite (1e-300, now refused) gave
+    'completed', exit 0, V rms 0, and with the default topics a false diagnosis (the recorder
+    missed /heli/controller_state).  lambda = 1e-150 is valid, and its NN gain 5e299 makes the
+    second command infinite: the run fails there, naming the controller and what is non-finite."""
+    r = _graph_run(tmp_path, "adaptive_controller.lambda=1.0e-150", *topics)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "the controller gave no finite command: adaptive_controller: non-finite output at t=0.001000 s (u_" in out, \
+        out[-3000:]
+    assert "completed" not in r.stdout and "recorder missed samples" not in out, out[-3000:]
+    assert "Traceback" not in out
+
+
+def test_a_command_beyond_the_plants_limit_is_named_at_once(tmp_path):
+    """Attack: theta_hat0 = 1e300 made every command exceed command_limit_v; the plant
+    refused each, sent the sample again for 20 s, and the run failed with 'plant_sim stopped
+    stepping ... although every node answered it'.  Now the plant's first refusal fails the
+    run, naming the command and the limit, before any watchdog."""
+    t0 = time.monotonic()
+    r = _graph_run(tmp_path, "adaptive_controller.theta_hat0=1.0e+300")
+    took = time.monotonic() - t0
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-3000:]
+    assert "a command exceeds the plant's limit: plant_sim refused" in out, out[-3000:]
+    assert "beyond command_limit_v = 1e+09 V" in out and "stopped stepping" not in out, out[-3000:]
+    assert "no progress" not in out
+    print(f"\nfailed after {took:.1f} s wall")
+
+
+def test_a_sigint_to_the_loop_container_is_reported_as_an_interruption(heli_run, probe, tmp_path):
+    """Attack: a SIGINT to the loop's container (not to heli run) was reported as 'the bag
+    holds samples more than once: /clock 10131 for 10130 steps', although every stamp was
+    unique: the sample published last, awaiting its command, is no repeat.  Now the run is
+    reported interrupted, naming the signal and the process that got it."""
+    import signal
+
+    from test.test_nodes import _children, _cmdline
+
+    proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path, duration="60", samples=200)
+    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
+    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    os.kill(loop[0], signal.SIGINT)
+    rc = proc.wait(timeout=120)
+    out = log.read_text(errors="replace")
+    assert rc == 1, out
+    assert "more than once" not in out and "Traceback" not in out, out
+    assert "interrupted" in out and f"process loop (plant_sim, reference, fault_injector, lqr_controller), pid " \
+                                    f"{loop[0]} was stopped by a signal that heli run did not send" in out, out
+    assert "interrupted by SIGINT at t=" in out or "run interrupted: " in out, out
+    print(f"\n{out.splitlines()[-1]}")
+
+
+@pytest.mark.parametrize(("status", "ok"), [("interrupted", True), ("arming_timeout", True), ("completed", False),
+                                            ("state_bounds", False)])
+def test_the_sample_a_run_cut_short_published_last_is_no_repeat(monkeypatch, tmp_path, status, ok):
+    """A run cut short (interrupted, an arming timeout) published sample `steps` and never
+    stepped it: one message more than its steps on a per-step topic is that sample.  A
+    completed run, or one stopped at its bounds, publishes no sample it does not step."""
+    import heli_bag.info
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import check_bag_complete
+    from heli_common.errors import HeliRunError
+
+    counts = {tp.CLOCK: 11, tp.JOINT_STATES: 11}
+    monkeypatch.setattr(heli_bag.info, "bag_info", lambda bag, verify=False: {
+        "topics": [{"name": t, "count": n} for t, n in counts.items()], "custom_data": {}})
+    run = {"status": status, "steps": "10"}
+    if ok:
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+        counts[tp.CLOCK] = 12  # two more: a repeat
+    with pytest.raises(HeliRunError, match="the bag holds samples more than once: /clock"):
+        check_bag_complete(tmp_path, run, "realtime", list(counts))
+
+
+def _set_parameter(probe, node: str, name: str, value):
+    """Set ``node``'s ``name`` from the probe (another participant); the SetParametersResult."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=UP_TIMEOUT_S)
+    for _ in range(3):  # a first call can be lost while the response path is still being matched
+        fut = client.set_parameters([Parameter(name, value=value)])
+        try:
+            poll(fut.done, 10.0, f"the answer to setting {node}.{name}")
+        except AssertionError:
+            continue
+        return fut.result().results[0]
+    raise AssertionError(f"no answer to setting {node}.{name}")
+
+
+@pytest.mark.parametrize(("name", "value", "frozen"), [("k1", [5.0, 5.0], False), ("k1", [5.0, 5.0], True),
+                                                       ("k2", [1e6, 1e6], False)],
+                         ids=["accepted", "frozen", "diverges"])
+def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_path, name, value, frozen):
+    """Attack: a peer set adaptive_controller.k1 = [5, 5] 2 s into a lockstep run; the run
+    exited 0, 'completed', its yaw RMSE 4.6 times that of heli sim, and only gain_updates: 1
+    in the bag showed it; with k2 = [1e6, 1e6] it diverged and the error blamed the state
+    bounds alone.  Now the change is named in the summary (when, which node and parameter,
+    old and new value), and a failure names it too; under --frozen-params the node refuses
+    it (the reply says why), the gains stay, and the run fails, naming the attempt."""
+    from test.test_nodes import UP_TIMEOUT_S, poll
+
+    bag = tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "10", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"],
+                         *(("--frozen-params",) if frozen else ()))
+
+    def steps() -> int:
+        assert proc.poll() is None, f"heli run exited early ({proc.returncode}):\n{log.read_text(errors='replace')}"
+        st = probe.latest("heli/plant_sim")
+        return int(st.values.get("steps", "0")) if st is not None else 0
+
+    poll(lambda: steps() >= 200, UP_TIMEOUT_S + 30, "the plant's status to count 200 steps")
+    result = _set_parameter(probe, "adaptive_controller", name, value)
+    rc = proc.wait(timeout=300)
+    out = log.read_text(errors="replace")
+    print(f"\n{out.strip().splitlines()[-1]}")
+    change = f"adaptive_controller.{name} [{25.0 if name == 'k1' else 45.0}, {25.0 if name == 'k1' else 45.0}] -> " \
+             f"{value!r}"
+    if frozen:
+        assert not result.successful and "parameters are frozen for this run" in result.reason, result.reason
+        assert rc == 1, out
+        assert "parameters were frozen (--frozen-params) and 1 runtime parameter change(s) refused: t=" in out, out
+        assert f"{change} (refused: parameters frozen)" in out, out
+        st = probe.latest("heli/adaptive_controller")
+        assert st.values["gain_updates"] == "0" and st.values["parameter_changes_frozen"] == "1", st.values
+        return
+    assert result.successful, result.reason
+    line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
+    assert len(line) == 1 and line[0].endswith(change), out
+    t = float(line[0].split("t=")[1].split(" s")[0])
+    assert 0.2 <= t < 10.0, line  # after the 200 steps (1 kHz) the probe waited for
+    if name == "k2":
+        assert rc == 1, out
+        assert f"; after 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+        return
+    assert rc == 0, out
+    assert f"heli run: completed with 1 runtime parameter change(s): t={t:.3f} s: {change}" in out, out
+    st = probe.latest("heli/adaptive_controller")
+    assert st.values["gain_updates"] == "1" and st.values["parameter_changes"] == "1", st.values
+    # heli analyze reads the change from the bag: the node's own status on /diagnostics
+    a = heli("analyze", str(bag), "--report", str(tmp_path / "report"), timeout=300)
+    assert a.returncode == 0, a.stderr
+    assert f"runtime parameter change ({bag}): t={t:.3f} s: {change}" in a.stdout, a.stdout
+    import html
+
+    md, page = ((tmp_path / "report" / name).read_text() for name in ("report.md", "report.html"))
+    assert "## Runtime parameter changes" in md and "adaptive_controller.k1 \\[25.0, 25.0\\] -\\> \\[5.0, 5.0\\]" in md, md
+    assert f"<li>{html.escape(f'#1 bag: t={t:.3f} s: {change}')}</li>" in page, page[-3000:]
 
 
 def _same_trajectory_as_heli_sim(bag: Path, sim_bag: Path, rate: float, duration: float):
@@ -1093,6 +1559,10 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     bag = tmp_path / "graph"
     params = node_params(load_config(PAPER), "lqr", mode=mode, rate_hz=rate, duration_s=duration, bag=bag,
                          overwrite=False)
+    # The flood's publishers are matched with the recorder: it records what arrives (by
+    # default it would record nothing from their match on, test_an_intruders_...), and what is
+    # off the grid is rejected there.
+    params["recorder"]["ros__parameters"]["foreign_publishers"] = "record"
     pfile = nodes.params_file(params)  # autostart false: started below as heli run starts it
     pubs = {t: probe.node.create_publisher(JointTrajectory if t == tp.REFERENCE else JointState, t, QOS_LOOP)
             for t in (tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED)}
@@ -1129,6 +1599,7 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     thread.start()
     try:
         sup = Supervisor("lqr_controller")  # heli run's start-up: the recorder ready, then /plant_sim/start
+        sup.check_trust = False  # the flood's publishers are this test's own
         try:
             sup.start_plant(timeout=120)
         finally:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +63,9 @@ class BagSignals:
     #: /heli/fault_state: (stamp, any fault active, names of the active faults) per message
     fault_events: list[tuple[int, bool, list[str]]]
     run_status: Any = None  # the last heli/run DiagnosticStatus on /diagnostics, or None
+    #: The runtime parameter changes the nodes reported on /diagnostics (heli/parameter_change
+    #: values, once each, in the bag's order), refused ones included.
+    parameter_changes: list[dict[str, str]] = field(default_factory=list)
 
     def run_status_values(self) -> dict[str, str]:
         """The key/value pairs of the last ``heli/run`` status ({} without one)."""
@@ -148,6 +151,17 @@ def last_status(bag: Any, name: str) -> Any:
     if T.DIAGNOSTICS not in bag.topics:
         return None
     return bag.last_matching(T.DIAGNOSTICS, status_marker(name), lambda msg: last_named_status(msg, name))
+
+
+def parameter_changes(msg: Any, seen: list[dict[str, str]]) -> None:
+    """Append to ``seen`` the :data:`heli_2dof.ros.topics.PARAMETER_CHANGE` statuses of a
+    /diagnostics message not in it yet (a node's change is identified by node and ``seq``)."""
+    for st in msg.status:
+        if st.name == T.PARAMETER_CHANGE:
+            values = {kv.key: kv.value for kv in st.values}
+            key = (values.get("node"), values.get("seq"))
+            if not any((c.get("node"), c.get("seq")) == key for c in seen):
+                seen.append(values)
 
 
 def last_statuses(path: str | os.PathLike[str], names: Collection[str]) -> dict[str, tuple[dict[str, str], str]]:
@@ -252,8 +266,9 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
     ``limit`` is the reader's :class:`heli_bag.reader.ChunkLimit` (default: its default).
     The per-sample topics are read as numpy columns where the bag allows it
     (:meth:`heli_bag.BagReader.columns`), with the same result as decoding every message.
-    Of /diagnostics only the last ``heli/run`` status is kept (:func:`last_status`): its other
-    messages are neither kept nor decoded.  ``progress(bag seconds read)`` is called as the
+    Of /diagnostics only the last ``heli/run`` status (:func:`last_status`) and the
+    ``heli/parameter_change`` statuses are kept, and only the messages whose bytes hold those
+    names are decoded (:func:`status_marker`); the others are neither kept nor decoded.  ``progress(bag seconds read)`` is called as the
     reading advances (e.g. a :class:`heli_common.progress.Progress`).
     """
     from heli_bag import BagReader  # deferred: decoding uses rclpy.serialization
@@ -264,6 +279,7 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
     cs: dict[str, tuple[list[int], list[float]]] = {}
     fault_events: list[tuple[int, bool, list[str]]] = []
     run_status: Any = None
+    changes: list[dict[str, str]] = []
     with BagReader(path, limit=limit) as bag:
         bag_topics = dict(bag.topics)
         if check is not None:
@@ -302,8 +318,10 @@ def read_signals(path: str | os.PathLike[str], topics: Collection[str],
                 fault_events.append(fault_event(msg))
         if diagnostics:
             run_status = last_status(bag, T.RUN_STATUS)  # the last one is authoritative
+            for _topic, _log_ns, msg in bag.messages_containing(T.DIAGNOSTICS, status_marker(T.PARAMETER_CHANGE)):
+                parameter_changes(msg, changes)
     for tp, (names, _) in _FIELDS.items():
         if tp not in streams:
             streams[tp] = Stream.build(2 * len(names), *built[tp])
     return BagSignals(path, bag_topics, streams[T.JOINT_STATES], streams[T.REFERENCE], streams[T.VOLTAGE_CMD],
-                      streams[T.VOLTAGE_APPLIED], cs, fault_events, run_status)
+                      streams[T.VOLTAGE_APPLIED], cs, fault_events, run_status, changes)

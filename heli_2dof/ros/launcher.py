@@ -60,6 +60,10 @@ COMPOSE_MODES = ("loop", "none", "all")
 DEFAULT_COMPOSE = "loop"
 
 
+class UntrustedRun(HeliRunError):
+    """A run that a participant outside the graph may have shaped (docs/security.md)."""
+
+
 _DOMAIN_LOCKS: dict[int, object] = {}
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "heli_2dof_domains"
 
@@ -99,11 +103,12 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None, run_id: str = "") -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
-    critical-path nodes (plant_sim, reference, fault_injector, the controller)."""
+    critical-path nodes (plant_sim, reference, fault_injector, the controller);
+    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
@@ -132,6 +137,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     }
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
+    if frozen_params:
+        for section in out.values():
+            section["frozen_params"] = True
     priority = int((realtime or {}).get("rt_priority", 0))
     if priority:
         # Below the loop, above every normal process: the recorder keeps up on a loaded
@@ -273,12 +281,43 @@ class Supervisor:
         self.statuses: dict[str, tuple[float, dict[str, str]]] = {}
         self._progress: tuple | None = None
         self._progress_wall = time.monotonic()
+        #: Runtime parameter changes (and frozen refusals) the nodes reported, in arrival order
+        #: (the values of their tp.PARAMETER_CHANGE statuses), once each.
+        self.parameter_changes: list[dict[str, str]] = []
+        self._change_keys: set[tuple[str, str]] = set()
+        #: The controller's description of its first non-finite output (its status's
+        #: ``first_non_finite``), once it has reported one.
+        self.controller_failure: str | None = None
+        #: The plant's first report of a command beyond its ``command_limit_v`` (never applied).
+        self.limit_failure: str | None = None
+        #: True once /plant_sim/start has answered (the watchdog's account joins trust errors).
+        self.started = False
+        #: Statuses received while a /diagnostics writer outside the graph was matched: not
+        #: believed (which writer sent a message is unknown), and the run is untrusted.
+        self.unattributed = 0
+        #: The handshake checks the graph for publishers and nodes outside it (_check_trusted);
+        #: a test that publishes beside the graph on purpose turns it off.
+        self.check_trust = True
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
-        self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
+        self._diag_sub = self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
+
+    def _attributable(self) -> bool | None:
+        """True while every /diagnostics writer matched with this node is one of the graph's
+        own nodes (docs/security.md, "Trusted sources"): a status is then from the node it
+        names.  With a writer outside the graph matched (False), any status may be forged;
+        None while some writers' node names are not known yet."""
+        from heli_2dof.ros.trust import attribution, graph_nodes
+
+        return attribution(self._diag_sub.get_publisher_count(),
+                           self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS), graph_nodes(self.ctrl_node))
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
+        attributable = self._attributable()
+        if attributable is not True:  # not believed; the next status comes within a second
+            self.unattributed += len(msg.status) if attributable is False else 0
+            return
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             if st.name == tp.RUN_STATUS:
@@ -287,9 +326,21 @@ class Supervisor:
                     self.first_foreign = self.first_foreign or values | {"message": st.message}
                     continue
                 self.run_status = values | {"message": st.message}
+            elif st.name == tp.PARAMETER_CHANGE:
+                key = (values.get("node", ""), values.get("seq", ""))
+                if key not in self._change_keys:
+                    self._change_keys.add(key)
+                    self.parameter_changes.append(values)
             elif st.name.startswith("heli/"):
                 self.statuses[st.name[5:]] = (now, values)
+                if (st.name[5:] == self.ctrl_node and self.controller_failure is None
+                        and values.get("non_finite", "0") not in ("0", "")):
+                    self.controller_failure = values.get("first_non_finite") or (
+                        f"{self.ctrl_node}: non_finite={values['non_finite']}")
                 if st.name == "heli/plant_sim":
+                    if self.limit_failure is None and values.get("commands_over_limit", "0") not in ("0", ""):
+                        self.limit_failure = (f"plant_sim refused {values['commands_over_limit']} command(s) beyond "
+                                              f"its limit, never applied (the newest: {values.get('over_limit_last', 'n/a')})")
                     key = (values.get("steps"), values.get("arm_pings"))
                     if key != self._progress:
                         self._progress, self._progress_wall = key, now
@@ -361,26 +412,65 @@ class Supervisor:
                 tp.VOLTAGE_CMD: {c}, tp.VOLTAGE_APPLIED: {"fault_injector"}}
 
     def intruders(self) -> str:
-        """'' while each loop topic has only its one publisher of the graph; else what is
-        foreign (docs/security.md, "Trusted sources").
+        """'' while every topic that shapes the result has only the graph's own publishers;
+        else what is foreign (docs/security.md, "Trusted sources").
 
         DDS without security plugins has no authentication, and rclpy does not tell a
         subscriber which publisher sent a message, so the graph itself is checked: another
-        participant's publisher on a loop topic (a second /heli/joint_states stream, commands
-        from elsewhere) makes the run untrusted.  A node that takes a graph node's name shows
-        as a second endpoint of that name.  /diagnostics is shared by convention (other
-        drivers publish there): there the run id of the heli/run status tells this run's."""
-        found = []
-        for topic, want in self.publishers().items():
+        participant's publisher on a topic of the graph (a second /heli/joint_states stream,
+        commands, fault states or controller states from elsewhere) makes the run untrusted,
+        and so does a writer on /diagnostics that is not a graph node's (it could forge any
+        node's status) and a second node under a graph node's name (it could publish or
+        answer as that node)."""
+        from heli_2dof.ros.trust import foreign, full_name, graph_nodes, own, single_writers, taken_names
+
+        names = graph_nodes(self.ctrl_node)
+        found = taken_names(self.node.get_node_names_and_namespaces(), names)
+        for topic, node in single_writers(self.ctrl_node).items():
             infos = self.node.get_publishers_info_by_topic(topic)
-            names = [i.node_name for i in infos]
-            for i in infos:
-                full = f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                if i.node_name not in want or i.node_namespace != "/":
-                    found.append(f"{full} on {topic}")
-                elif names.count(i.node_name) > 1:
-                    found.append(f"{names.count(i.node_name)} publishers named {full} on {topic}")
+            found += [f"{name} on {topic}" for name in foreign(infos, {node})]
+            mine = [i for i in infos if own(i, {node})]
+            if len(mine) > 1:
+                found.append(f"{len(mine)} publishers named {full_name(mine[0])} on {topic}")
+        found += [f"{name} on {tp.DIAGNOSTICS}"
+                  for name in foreign(self.node.get_publishers_info_by_topic(tp.DIAGNOSTICS), names)]
         return "; ".join(dict.fromkeys(found))
+
+    def foreign_servers(self, service: str) -> str | None:
+        """'' while the only server of ``service`` (``/<node>/<name>``) is that graph node;
+        None while a server's node is not known to the graph yet; else the servers outside
+        it.  Their replies' writers tell the servers apart: a client takes the first answer,
+        whoever sends it."""
+        from heli_2dof.ros.trust import UNKNOWN_NAME, foreign, full_name, own, service_servers_topic
+
+        node = service.split("/")[1]
+        infos = self.node.get_publishers_info_by_topic(service_servers_topic(service), no_mangle=True)
+        found = foreign([i for i in infos if i.node_name != UNKNOWN_NAME], {node})
+        mine = [i for i in infos if own(i, {node})]
+        if len(mine) > 1:
+            found.append(f"{len(mine)} servers named {full_name(mine[0])}")
+        if not found and any(i.node_name == UNKNOWN_NAME for i in infos):
+            return None
+        return ", ".join(found)
+
+    def _servers(self, service: str) -> bool | None:
+        """True while ``service``'s only server is its graph node, None while a server's node
+        is not known yet; HeliRunError naming the servers outside the graph."""
+        servers = self.foreign_servers(service)
+        if servers:  # an answer may be theirs
+            raise UntrustedRun(f"untrusted run: a server outside the graph answers {service} ({servers}); "
+                               "the run is not started")
+        return None if servers is None else True
+
+    def foreign_readers(self) -> str:
+        """The subscriptions outside the graph on the graph's topics, ``'/peer on /clock'``
+        (they receive the run's data and change nothing it reports)."""
+        from heli_2dof.ros.trust import foreign, graph_nodes
+
+        names = graph_nodes(self.ctrl_node) | {self.node.get_name()}
+        found = [f"{name} on {topic}" for topic in tp.TYPES
+                 for name in foreign(self.node.get_subscriptions_info_by_topic(topic), names)]
+        return "; ".join(found)
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
@@ -393,6 +483,7 @@ class Supervisor:
             self._trigger(f"/{name}/matched", f"{name} has not matched every subscriber", deadline,
                           accept=lambda message, name=name: self._unmatched(name, message))
         self._trigger("/plant_sim/start", "plant_sim did not start", deadline)
+        self.started = True
 
     def writers(self) -> dict[str, tuple[str, ...]]:
         """The loop's per-sample topics that each node of the graph publishes."""
@@ -405,11 +496,20 @@ class Supervisor:
         from the graph's nodes; else what is missing."""
         import json
 
-        graph = {"recorder", "plant_sim", "reference", "fault_injector", self.ctrl_node}
+        from heli_2dof.ros.trust import graph_nodes, own
+
+        try:
+            answer = json.loads(message)
+        except ValueError:
+            answer = None
+        if not isinstance(answer, dict) or not all(isinstance(k, str) and isinstance(v, int)
+                                                   for k, v in answer.items()):
+            raise HeliRunError(f"/{name}/matched answered {message[:80]!r}: expected a JSON map of topic to "
+                               "matched count")
+        graph = graph_nodes(self.ctrl_node)
         missing = []
-        for topic, count in json.loads(message).items():
-            want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic)
-                       if i.node_name in graph and i.node_namespace == "/")
+        for topic, count in answer.items():
+            want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic) if own(i, graph))
             if int(count) < want:
                 missing.append(f"{topic}: {count} of {want} subscriptions matched")
         return "; ".join(missing)
@@ -425,9 +525,18 @@ class Supervisor:
                 raise HeliRunError(f"{failure}: service {service} not available")
             reason = "timeout"
             while time.monotonic() < deadline:
+                if self.check_trust:  # a node under a graph node's name, a forged status, ...
+                    _check_trusted(self)
+                if self._servers(service) is None:  # asked once the graph knows who answers
+                    reason = f"the node of a server of {service} is not known yet"
+                    self.spin_once(0.05)
+                    continue
                 future = client.call_async(Trigger.Request())
                 self.rclpy.spin_until_future_complete(self.node, future,
                                                       timeout_sec=max(0.1, deadline - time.monotonic()))
+                if self._servers(service) is None:  # a server came between
+                    raise UntrustedRun(f"untrusted run: a server the graph does not know yet answers {service}; "
+                                       "the run is not started")
                 if future.done():
                     result = future.result()
                     reason = result.message
@@ -437,6 +546,20 @@ class Supervisor:
                             return
                 time.sleep(0.05)
             raise HeliRunError(f"{failure}: {reason}")
+        finally:
+            self.node.destroy_client(client)
+
+    def mark_bag_untrusted(self, timeout: float = 5.0) -> None:
+        """Tell the recorder (``/recorder/untrusted``) that the run is untrusted, so that its
+        bag says so even when the recorder itself saw no writer outside the graph.  Best
+        effort: a recorder that does not answer in ``timeout`` is left as it is."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/recorder/untrusted")
+        try:
+            if client.wait_for_service(timeout_sec=timeout):
+                future = client.call_async(Trigger.Request())
+                self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
         finally:
             self.node.destroy_client(client)
 
@@ -463,12 +586,17 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
-              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S):
+              compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
+              frozen_params: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
     There is no budget on the total wall time (a slower or busier machine only takes
     longer): the run fails when the plant shows no progress for ``no_progress_s``, with the
-    name of the node that stopped answering."""
+    name of the node that stopped answering, and at the controller's first non-finite output.
+
+    The run status has ``parameter_changes``: the runtime parameter changes the nodes
+    reported (each a dict of :func:`heli_2dof.ros.topics.describe_parameter_change`), refused
+    ones included (``frozen_params``: every node refuses them); :func:`verdict` words it."""
     from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
@@ -490,13 +618,15 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     workdir = Path(tempfile.mkdtemp(prefix="heli_run_"))
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
-                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s)
+                       overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
+                       frozen_params=frozen_params)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
-            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float):
+            duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
+            frozen_params: bool = False):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -504,10 +634,12 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     run_id = secrets.token_hex(8)  # this run's heli/run status carries it (docs/security.md)
     params_file = workdir / "params.yaml"
     params_file.write_text(yaml.safe_dump(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
-                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id),
+                                                      bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
+                                                      frozen_params=frozen_params),
                                           sort_keys=False))
     graph, sup = Graph(), None
     interrupted = False
+    early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
     progress = Progress(f"{controller} {mode}", duration)
     try:
         sup = Supervisor(ctrl_node, run_id)
@@ -523,9 +655,14 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.1)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
+        readers = sup.foreign_readers()
+        if readers:
+            print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {readers}",
+                  file=sys.stderr)
         next_check = 0.0
         while sup.run_status is None:
             _check_children(graph)
+            _check_commands(sup)
             if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
                 _check_trusted(sup)
                 next_check = time.monotonic() + TRUST_CHECK_S
@@ -535,7 +672,20 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             sup.spin_once(0.05)
             progress(sup.sim_time)
         _check_trusted(sup)
-        time.sleep(0.5)  # the recorder drains its queues
+        if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
+            plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+            try:
+                plant.proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                pass
+            early = {c.name: c.proc.poll() for c in graph.children}
+        end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
+        while time.monotonic() < end:
+            sup.spin_once(0.05)
+        _check_commands(sup)
+    except UntrustedRun:
+        sup.mark_bag_untrusted()
+        raise
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -559,8 +709,59 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
-    check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
-    return sup.run_status, metrics(load_run(bag)), codes
+    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if status.get("status") == "interrupted" and not interrupted:
+        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
+    check_bag_trusted(bag)
+    try:
+        check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
+    except HeliRunError as exc:
+        changed = changes_text(status)
+        raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
+    return status, metrics(load_run(bag)), codes
+
+
+def changes_text(status: dict) -> str:
+    """The runtime parameter changes of a run's status, on one line ('' if there were none)."""
+    changes = status.get("parameter_changes") or []
+    if not changes:
+        return ""
+    accepted = [c for c in changes if c.get("accepted", "true") == "true"]
+    what = "; ".join(tp.describe_parameter_change(c) for c in changes)
+    if accepted:
+        return f"{len(accepted)} runtime parameter change(s): {what}"
+    return f"{len(changes)} runtime parameter change(s) refused: {what}"
+
+
+def verdict(status: dict) -> tuple[bool, str]:
+    """``(ok, line)``: whether ``heli run`` exits 0, and the run's final status in words.
+
+    A completed run whose parameters were changed while it ran is ``completed with runtime
+    parameter changes``, naming each (its result is not that of its config); under
+    ``--frozen-params`` a refused change fails the run (the parameters stayed as configured,
+    and the attempt is reported).  A run that did not complete names the changes that
+    preceded its end."""
+    changed = changes_text(status)
+    refused = [c for c in status.get("parameter_changes") or [] if c.get("accepted", "true") != "true"]
+    if status.get("status") != "completed":
+        return False, f"run did not complete: {status.get('message', '')}" + (f"; after {changed}" if changed else "")
+    if refused:
+        return False, (f"run failed: parameters were frozen (--frozen-params) and {changed}; the run's parameters "
+                       "stayed as configured")
+    if changed:
+        return True, f"completed with {changed}; its result is not that of its config"
+    return True, "completed"
+
+
+def check_bag_trusted(bag: Path) -> None:
+    """HeliRunError if the recorder stopped recording at a publisher outside the graph (the
+    bag's ``custom_data`` ``trust``, docs/bags.md): the run is untrusted even if the peer left
+    before the supervisor's graph check saw it."""
+    from heli_bag.info import bag_info, trust_line
+
+    custom = bag_info(bag, verify=False)["custom_data"]
+    if custom.get("trust") == "untrusted":
+        raise HeliRunError(f"untrusted run: {trust_line(custom)}; the run's result is not reported; {bag}")
 
 
 #: Topics with one message per step of the plant: in lockstep all of the loop's, in real time
@@ -586,6 +787,9 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
     from heli_bag.info import bag_info, losses
 
     steps = int(run_status.get("steps", "0") or 0)
+    # A run cut short (interrupted, an arming timeout) ends with sample `steps` published and
+    # maybe answered, but not stepped: one message more per topic is that sample, not a repeat.
+    ahead = 0 if run_status.get("status") in ("completed", "state_bounds") else 1
     info = bag_info(bag, verify=False)
     counts = {t["name"]: int(t["count"]) for t in info["topics"]}
     recorded = set(topics) if topics else set(tp.TYPES)
@@ -595,7 +799,8 @@ def check_bag_complete(bag: Path, run_status: dict, mode: str, topics=None) -> N
         what = ", ".join(f"{t} {counts.get(t, 0)} of {steps} (stamp gaps {counted.get(t, {}).get('gaps', 'n/a')}, "
                          f"lost {counted.get(t, {}).get('lost', 'n/a')})" for t in short)
         raise HeliRunError(f"the bag is incomplete, the recorder missed samples: {what}; {bag}")
-    extra = [t for t in PER_STEP_TOPICS[mode] if t in recorded and counts.get(t, 0) > steps + PER_STEP_AHEAD.get(t, 0)]
+    extra = [t for t in PER_STEP_TOPICS[mode]
+             if t in recorded and counts.get(t, 0) > steps + ahead + PER_STEP_AHEAD.get(t, 0)]
     if extra:
         what = ", ".join(f"{t} {counts[t]} for {steps} steps" for t in extra)
         raise HeliRunError(f"the bag holds samples more than once: {what}; {bag}")
@@ -608,22 +813,75 @@ def _log_tails(graph: Graph, limit: int = 600) -> str:
 
 
 def _check_trusted(sup: Supervisor) -> None:
+    """HeliRunError ``untrusted run: ...`` naming what is foreign, if anything is: a publisher
+    or node outside the graph (:meth:`Supervisor.intruders`), statuses that could not be
+    attributed, a heli/run status of another run, or what the recorder refused to record.
+    Once the run has started, the graph's own account of its progress is added when it shows
+    no progress (a peer may hide a stall)."""
     found = sup.intruders()
+    if not found and sup.unattributed:
+        found = f"{sup.unattributed} status(es) on {tp.DIAGNOSTICS} while a writer outside the graph was matched"
+    rec = sup.statuses.get("recorder")
+    if not found and rec is not None and rec[1].get("trust") == "untrusted":
+        found = f"the recorder stopped recording: {rec[1].get('trust_reason', rec[1]['trust'])}"
     if found:
-        raise HeliRunError(f"untrusted run: a publisher outside the graph on its topics ({found}); "
+        stall = ""
+        if sup.started and sup.stalled_s() > STATUS_STALE_S:
+            stall = (f"; the graph's own statuses show no progress for {sup.stalled_s():.0f} s at "
+                     f"t={sup.sim_time:.3f} s: {sup.who_stopped()}")
+        raise UntrustedRun(f"untrusted run: a participant outside the graph ({found}){stall}; "
                            "the run's result is not reported")
     if sup.foreign_statuses:
-        raise HeliRunError(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
+        raise UntrustedRun(f"untrusted run: {sup.foreign_statuses} heli/run status(es) not from this run "
                            f"(run_id {sup.first_foreign.get('run_id', 'missing')!r}, status "
                            f"{sup.first_foreign.get('status')!r}); the run's result is not reported")
+
+
+def _check_commands(sup: Supervisor) -> None:
+    """The run fails at the controller's first non-finite output and at the first command
+    beyond the plant's limit (docs/nodes.md, "Watchdog"), naming the change of parameters
+    that preceded it, if any.  A publisher outside the graph is named first: its commands
+    are not the controller's."""
+    if sup.controller_failure is None and sup.limit_failure is None:
+        return
+    _check_trusted(sup)
+    changed = changes_text({"parameter_changes": sup.parameter_changes})
+    after = f"; after {changed}" if changed else ""
+    if sup.controller_failure is not None:
+        raise HeliRunError(f"the controller gave no finite command: {sup.controller_failure}{after}")
+    raise HeliRunError(f"a command exceeds the plant's limit: {sup.limit_failure}{after}")
+
+
+def _what(c: Child) -> str:
+    return f"process {c.name}" + (f" ({', '.join(c.nodes)})" if c.nodes else "") + f", pid {c.proc.pid}"
+
+
+#: Exit statuses of a node process that a signal stopped: its nodes close and it exits 0
+#: (run_nodes), or the signal's default action ended it.
+STOPPED_STATUSES = (0, -signal.SIGINT, -signal.SIGTERM, -signal.SIGHUP, -signal.SIGKILL)
+
+
+def _stopped_from_outside(graph: Graph, early: dict[str, int | None]) -> str:
+    """Which process ended the run by exiting (the plant reported the run interrupted), as
+    ``early`` found them: by name, nodes, pid and exit status."""
+    gone = [c for c in graph.children if early.get(c.name) is not None]
+    if not gone:
+        plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+        return f"the {_what(plant)} was stopped by a signal that heli run did not send"
+    return "; ".join(f"the {_what(c)} was stopped by a signal that heli run did not send (exit status "
+                     f"{early[c.name]})" for c in gone)
 
 
 def _check_children(graph: Graph) -> None:
     dead = graph.failed()
     if dead:
         c = dead[0]
+        rc = c.proc.returncode
+        if rc in STOPPED_STATUSES:
+            raise HeliRunError(f"run interrupted: the {_what(c)} was stopped by a signal that heli run did not "
+                               f"send (exit status {rc}): {c.tail(3)}")
         what = c.name if not c.nodes else f"{c.name} ({', '.join(c.nodes)})"
-        raise HeliRunError(f"{what} exited early with status {c.proc.returncode}: {c.tail(3)}")
+        raise HeliRunError(f"{what} exited early with status {rc}: {c.tail(3)}")
 
 
 def controller_of(cfg: Config, ctrl_node: str) -> str:
