@@ -167,62 +167,6 @@ def as_str(key: str, value: Any) -> str:
     return value
 
 
-def _limit(path: str, name: str, fallback: int) -> int:
-    """``os.pathconf(path, name)`` of the nearest existing directory of ``path``, else ``fallback``."""
-    probe = os.path.abspath(path) if path else os.sep
-    while True:
-        try:
-            if os.path.isdir(probe):
-                return int(os.pathconf(probe, name))
-        except (OSError, ValueError):
-            return fallback
-        parent = os.path.dirname(probe)
-        if parent == probe:
-            return fallback
-        probe = parent
-
-
-def path_problem(value: Any) -> str | None:
-    """Why ``value`` cannot be given to the operating system as a path (None: it can): not a
-    string, empty, a NUL byte, not encodable, longer than ``PATH_MAX`` (as an absolute path,
-    the form the commands resolve it to) or a component longer than the file system's
-    ``NAME_MAX``.  Whether it exists is the caller's question."""
-    if not isinstance(value, (str, os.PathLike)):
-        return f"expected a path, got {short_repr(value)}"
-    text = os.fspath(value)
-    if isinstance(text, bytes):
-        text = os.fsdecode(text)
-    if not text:
-        return "expected a path, got an empty string"
-    if "\0" in text:
-        return f"the path {short_repr(text)} contains a NUL byte"
-    try:
-        whole = os.fsencode(os.path.abspath(text))
-        parts = [os.fsencode(part) for part in text.split(os.sep)]
-    except (UnicodeError, ValueError, OSError) as exc:  # OSError: the working directory is gone
-        return f"the path {short_repr(text)} cannot be used ({type(exc).__name__})"
-    path_max = _limit(text, "PC_PATH_MAX", 4096)
-    if len(whole) >= path_max:  # PATH_MAX counts the terminating NUL
-        return (f"path of {len(whole)} bytes as an absolute path ({short_repr(text)}) is longer than the "
-                f"system allows ({path_max - 1} bytes, PATH_MAX)")
-    name_max = _limit(text, "PC_NAME_MAX", 255)
-    for part in parts:
-        if len(part) > name_max:
-            return (f"path component {short_repr(os.fsdecode(part))} of {len(part)} bytes is longer than the "
-                    f"file system allows ({name_max} bytes, NAME_MAX)")
-    return None
-
-
-def check_path(key: str, value: Any) -> str:
-    """``value`` as a path string the operating system accepts (:func:`path_problem`), or a
-    :class:`ConfigError` naming ``key``."""
-    problem = path_problem(value)
-    if problem is not None:
-        raise ConfigError(f"{key}: {problem}")
-    text = os.fspath(value)
-    return os.fsdecode(text) if isinstance(text, bytes) else text
-
-
 def as_choice(key: str, value: Any, choices: Iterable[str]) -> str:
     """Return ``value`` if it is one of ``choices``."""
     choices = list(choices)

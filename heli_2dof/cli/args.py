@@ -1,9 +1,9 @@
 """Argument types and options shared by the ``heli`` subcommands.
 
-* :func:`path_arg`, the ``type=`` of every path argument: a path the operating system cannot
+* :func:`path_arg`, the ``type=`` of a path argument: a path the operating system cannot
   take (longer than ``PATH_MAX``, a component longer than ``NAME_MAX``, a NUL byte, empty)
   is a usage error, one line and exit status 2, before the command starts
-  (:func:`heli_common.validate.path_problem`);
+  (:func:`heli_common.validate.checked_path`);
 * :func:`add_chunk_limit` and :func:`chunk_limit`: ``--max-chunk-mb`` of the commands that
   read bags (:class:`heli_bag.reader.ChunkLimit`).
 """
@@ -13,7 +13,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from heli_common.validate import path_problem
+from heli_common.errors import ConfigError
+from heli_common.validate import checked_path
 
 #: The option that sets the bag readers' chunk limit (named when a chunk is refused).
 MAX_CHUNK_OPTION = "--max-chunk-mb"
@@ -21,9 +22,10 @@ MAX_CHUNK_OPTION = "--max-chunk-mb"
 
 def path_arg(value: str) -> str:
     """argparse ``type=`` for a path argument (module docstring)."""
-    problem = path_problem(value)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(problem)
+    try:
+        checked_path("path", value)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return value
 
 
