@@ -44,41 +44,41 @@ def full_name(info) -> str:
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
-def own(info, names: Iterable[str]) -> bool:
-    """True for an endpoint of a node called one of ``names`` in the root namespace."""
-    return info.node_name in names and info.node_namespace == "/"
+def own(info, names: Iterable[str], namespace: str = "/") -> bool:
+    """True for an endpoint of a node called one of ``names`` in the graph's ``namespace``."""
+    return info.node_name in names and info.node_namespace == namespace
 
 
-def foreign(infos, names: Iterable[str]) -> list[str]:
+def foreign(infos, names: Iterable[str], namespace: str = "/") -> list[str]:
     """The full node names of the endpoints in ``infos`` that are not of a node in ``names``
-    (root namespace), in order, once each."""
+    (in ``namespace``), in order, once each."""
     names = frozenset(names)
-    return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names)))
+    return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names, namespace)))
 
 
-def attribution(matched: int, infos, names: Iterable[str]) -> bool | None:
+def attribution(matched: int, infos, names: Iterable[str], namespace: str = "/") -> bool | None:
     """Whether a reader with ``matched`` matched writers on a topic whose publishers are
-    ``infos`` hears only nodes called ``names`` (root namespace): True if it has no more
+    ``infos`` hears only nodes called ``names`` (in ``namespace``): True if it has no more
     matched writers than those nodes have endpoints there; False if the topic has a publisher
     of another node; None otherwise (the graph has not learnt every writer's node yet).  A
     message reaches a reader only from a writer it has matched, so a message taken while this
     is True is from one of ``names``."""
     names = frozenset(names)
-    ours = sum(1 for i in infos if own(i, names))
+    ours = sum(1 for i in infos if own(i, names, namespace))
     if matched <= ours:
         return True
-    if any(not own(i, names) and i.node_name != UNKNOWN_NAME for i in infos):
+    if any(not own(i, names, namespace) and i.node_name != UNKNOWN_NAME for i in infos):
         return False
     return None
 
 
-def taken_names(names_and_namespaces, names: Iterable[str]) -> list[str]:
+def taken_names(names_and_namespaces, names: Iterable[str], namespace: str = "/") -> list[str]:
     """``'2 nodes named /recorder'`` for each graph node name held by more than one node of the
     domain (``Node.get_node_names_and_namespaces()``): a participant that takes a graph
     node's name could publish or serve as that node."""
     names = frozenset(names)
-    count = Counter((n, ns) for n, ns in names_and_namespaces if n in names and ns == "/")
-    return [f"{k} nodes named /{n}" for (n, _ns), k in sorted(count.items()) if k > 1]
+    count = Counter((n, ns) for n, ns in names_and_namespaces if n in names and ns == namespace)
+    return [f"{k} nodes named {ns.rstrip('/')}/{n}" for (n, ns), k in sorted(count.items()) if k > 1]
 
 
 def service_servers_topic(service: str) -> str:

@@ -155,11 +155,13 @@ class Recorder(SchemaNode):
         self._held: list[tuple[str, bytes]] = []
         self._intrusion: tuple[str, int, int] | None = None  # (topic, matched writers, the graph's)
 
-        # Resolve remappings first, so that a clash is an error before anything is created.
-        resolved: dict[str, str] = {}  # resolved name -> type
-        plan: list[tuple[str, str]] = []  # (contract name, resolved name)
+        # Resolve remappings first, so that a clash is an error before anything is created.  The
+        # endpoints are relative (a namespace moves the graph); the bag has each topic under its
+        # name relative to this node's namespace, the contract name unless remapped elsewhere.
+        resolved: dict[str, str] = {}  # name in the bag -> type
+        plan: list[tuple[str, str]] = []  # (contract name, name in the bag)
         for topic in topics:
-            name = self.resolve_topic_name(topic)
+            name = tp.contract_name(self.resolve_topic_name(tp.relative(topic)), self.get_namespace())
             type_name = tp.TYPES[topic]
             if name in resolved:
                 if resolved[name] != type_name:
@@ -201,7 +203,7 @@ class Recorder(SchemaNode):
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
-                              custom_data={"recorder": "heli_2dof",
+                              custom_data={"recorder": "heli_2dof", "namespace": self.get_namespace(),
                                            "trust": "graph" if self.check_sources else "unchecked"},
                               recorder=RECORDER)
         try:
@@ -251,13 +253,13 @@ class Recorder(SchemaNode):
 
         kind = message_class(tp.TYPES[topic])
         try:
-            sub = self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True,
+            sub = self.create_subscription(kind, tp.relative(topic), self._callback_for(name), QOS_RECORD, raw=True,
                                            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
         except Exception as exc:  # noqa: BLE001 - an RMW without the message_lost event
             if "message_lost" not in str(exc) and "UnsupportedEvent" not in exc.__class__.__name__:
                 raise
             self.lost_supported = False
-            return self.create_subscription(kind, topic, self._callback_for(name), QOS_RECORD, raw=True)
+            return self.create_subscription(kind, tp.relative(topic), self._callback_for(name), QOS_RECORD, raw=True)
         if executor_kind() == "events":
             lost_type = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
             handler = next((h for h in sub.event_handlers if h.event_type == lost_type), None)
@@ -319,12 +321,13 @@ class Recorder(SchemaNode):
         published and left between two messages is not seen)."""
         n = self._sub_of[name].get_publisher_count()
         if name == self._diag_topic and (n != self._writers_seen.get(name) or n > self._writers_allowed.get(name, 0)):
-            infos = self.get_publishers_info_by_topic(name)
-            verdict = attribution(n, infos, GRAPH_NODES)
+            infos = self.get_publishers_info_by_topic(self._sub_of[name].topic_name)
+            verdict = attribution(n, infos, GRAPH_NODES, self.get_namespace())
             if verdict is None:
                 return None
             self._writers_seen[name] = n
-            self._writers_allowed[name] = n if verdict else sum(1 for i in infos if own(i, GRAPH_NODES))
+            self._writers_allowed[name] = n if verdict else sum(1 for i in infos if own(i, GRAPH_NODES,
+                                                                                       self.get_namespace()))
         allowed = self._writers_allowed.get(name, 0)
         if n <= allowed:
             return ""
@@ -335,7 +338,8 @@ class Recorder(SchemaNode):
         """The intrusion, with the topic's publishers as the graph names them now (a node's
         name may reach the graph after its endpoints: it is looked up again while unknown)."""
         name, n, allowed = self._intrusion
-        who = ", ".join(full_name(i) for i in self.get_publishers_info_by_topic(name)) or "none left"
+        infos = self.get_publishers_info_by_topic(self._sub_of[name].topic_name)
+        who = ", ".join(full_name(i) for i in infos) or "none left"
         return f"{n} publishers matched on {name}, where the graph has {allowed} (publishers: {who})"
 
     def _trust_reason(self) -> str:
