@@ -1,11 +1,12 @@
-"""The floor benchmarks run and measure what they say (benchmarks/floor.py, benchmarks/wakeup.py).
+"""The benchmarks run and measure what they say (benchmarks/floor.py, benchmarks/wakeup.py, benchmarks/bagread.py).
 
 Their figures are not asserted (speed belongs to the benchmarks, not to timed tests); what is
 checked is that a short run completes, counts every lap or wake-up, and refuses bad options
 with a message naming the option.  A short run starts DDS graphs and sleeps to a wall-clock
 grid, so whether every lap reaches the bare recorder depends on the machine's load: those runs
 are marked ``bench`` and run by `make bench`, not `make test`.  The option checks exit before
-any of that and stay in `make test`.
+any of that and stay in `make test`, as does bagread.py's short run (no DDS, nothing timed
+asserted).
 """
 
 from __future__ import annotations
@@ -93,3 +94,16 @@ def test_make_test_leaves_the_load_dependent_runs_to_make_bench():
     assert "-m bench" in bench_recipe, bench_recipe
     for fn in (test_floor_passes_every_lap_to_the_bare_recorder, test_wakeup_counts_every_period):
         assert any(m.name == "bench" for m in getattr(fn, "pytestmark", [])), fn.__name__
+
+
+def test_bagread_measures_analyze_and_refuses_bad_options(tmp_path):
+    out = tmp_path / "bagread.json"
+    r = bench("bagread.py", "--messages", "2000", "--repeat", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    results = json.loads(out.read_text())["results"]
+    assert set(results) == {"this run", "this run+diagnostics"}
+    assert all(v["wall_s"] > 0 and v["peak_rss_mib"] > 0 for v in results.values()), results
+    for args, needle in ((["--messages", "-1"], "--messages"), (["--repeat", "0"], "--repeat"),
+                         (["--before", str(tmp_path)], "--before")):
+        r = bench("bagread.py", *args)
+        assert r.returncode == 2 and needle in r.stderr, r.stderr
