@@ -17,6 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: The control rates a run accepts: a period of at most 1000 s, and of at least 1 us, the
+#: shortest physics substep (``physics_rate_hz`` <= 1 MHz).
+MIN_CONTROL_RATE_HZ = 1e-3
+MAX_CONTROL_RATE_HZ = 1e6
+
+
 def control_period_ns(rate_hz: float) -> int:
     """The control period in integer nanoseconds (the stamp grid of sampled runs)."""
     return max(1, int(round(1e9 / rate_hz)))

@@ -26,7 +26,8 @@ from heli_common.errors import ConfigError
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param, Section
 from heli_sim import dynamics, kernels
 from heli_sim.dynamics import Uncertainty
-from heli_sim.grid import control_period_ns, period_s, substeps_per_period
+from heli_sim.grid import (MAX_CONTROL_RATE_HZ, MIN_CONTROL_RATE_HZ, control_period_ns, period_s,
+                           substeps_per_period)
 from heli_sim.integrators import CONTINUOUS_METHODS, FIXED_STEP, get_fixed_step
 from heli_sim.params import CENTRIPETAL_FORMS, PARAM_SETS, PlantParams, get_param_set
 
@@ -234,7 +235,7 @@ PLANT_SCHEMA = Section("plant_sim", (
           "1 MHz, a substep of 1 us, as short as the control period at the highest control rate", unit="Hz",
           positive=True, high=MAX_PHYSICS_RATE_HZ),
     Param("control_rate_hz", FLOAT, 1000.0, "control (sample) rate; period_ns = round(1e9 / rate)", unit="Hz",
-          positive=True),
+          low=MIN_CONTROL_RATE_HZ, high=MAX_CONTROL_RATE_HZ),
     Param("initial_state", FLOATS, [0.0, 0.0, 0.0, 0.0], "x(0) = [theta, psi, theta', psi']", unit="rad, rad/s",
           size=4),
     Param("saturation", BOOL, False, "amplifier saturation of the applied voltage (voltage_limit_v)"),

@@ -383,12 +383,12 @@ def test_use_sim_time_cannot_change_while_the_node_runs(ros):
 
 
 def test_ros_params_files_are_found_in_every_ros_args_section():
-    from heli_2dof.sim.config import ros_params_files
+    from heli_2dof.ros.params import ros_args_params_files
 
-    assert ros_params_files(["plant_sim", "--ros-args", "--params-file", "a.yaml", "-p", "x:=1", "--",
+    assert ros_args_params_files(["plant_sim", "--ros-args", "--params-file", "a.yaml", "-p", "x:=1", "--",
                              "--params-file", "not_ros.yaml", "--ros-args", "--params-file", "b.yaml"]) == [
         "a.yaml", "b.yaml"]
-    assert ros_params_files(["plant_sim", "--params-file", "a.yaml"]) == []
+    assert ros_args_params_files(["plant_sim", "--params-file", "a.yaml"]) == []
 
 
 @pytest.mark.parametrize("exe", ["plant_sim", "container"])

@@ -39,8 +39,8 @@ def test_a_run_of_no_sample_is_refused_at_validation(capsys, tmp_path, args, mod
     assert not (tmp_path / "bag").exists()
 
 
-@pytest.mark.parametrize("override", ["plant_sim.noise_std=[1.0e+300,0.0,0.0,0.0]",
-                                      "adaptive_controller.lambda=1.0e-300"])
+# (a lambda whose square underflows, 1e-300, gave the same; validation now refuses it, exit 2)
+@pytest.mark.parametrize("override", ["plant_sim.noise_std=[1.0e+300,0.0,0.0,0.0]"])
 def test_a_run_non_finite_from_the_start_says_so(capsys, tmp_path, override):
     code, err = sim(capsys, tmp_path, "--duration", "1", "--set", override)
     assert code == 1, err

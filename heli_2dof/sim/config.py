@@ -82,20 +82,6 @@ def load_config(path: str | os.PathLike, namespace: str = "/") -> Config:
     return cfg
 
 
-def ros_params_files(argv: list[str]) -> list[str]:
-    """The files of every ``--params-file FILE`` in the ``--ros-args`` sections of ``argv``."""
-    files, inside = [], False
-    it = iter(argv)
-    for arg in it:
-        if arg == "--ros-args":
-            inside = True
-        elif arg == "--":
-            inside = False
-        elif inside and arg == "--params-file":
-            files.append(next(it, ""))
-    return files
-
-
 def check_params_file(path: str) -> None:
     """Refuse a node's ``--params-file`` that gives a key twice (ConfigError naming the key and
     ``FILE:LINE`` of both): rcl, which parses the file for the node, merges repeated node

@@ -21,7 +21,7 @@ from heli_controller.base import Controller
 from heli_controller.lqr import lqr_from_config
 from heli_faults.faults import faultset_from_config
 from heli_reference.references import reference_from_config
-from heli_sim.grid import control_period_ns, period_s
+from heli_sim.grid import MAX_CONTROL_RATE_HZ, MIN_CONTROL_RATE_HZ, control_period_ns, period_s
 from heli_sim.params import get_param_set
 from heli_sim.plant import plant_from_config
 
@@ -30,7 +30,7 @@ CONTROLLERS = CONTROLLER_NAMES
 #: plant_sim keys that are not part of the plant model (the run length; heli_2dof.ros.params).
 PLANT_RUN_KEYS = tuple(p.name for p in schema("plant_sim").run)
 #: The highest control rate a run accepts (``--rate``).
-MAX_RATE_HZ = 1e6
+MAX_RATE_HZ = MAX_CONTROL_RATE_HZ
 
 
 def _model(section: str, cfg: dict[str, Any], default: str):
@@ -76,7 +76,7 @@ def build_scenario(
         raise ConfigError(f"plant_sim.{key}: a sampled-data rig option; --mode continuous integrates eq. (4) "
                           "without it (use --mode sampled, or set it off)")
     if rate_hz is not None:
-        plant.control_rate_hz = as_float("--rate", rate_hz, positive=True, high=MAX_RATE_HZ)
+        plant.control_rate_hz = as_float("--rate", rate_hz, low=MIN_CONTROL_RATE_HZ, high=MAX_RATE_HZ)
     duration_key = "--duration" if duration_s is not None else "plant_sim.duration_s"
     if duration_s is not None:
         duration_s = as_float("--duration", duration_s, positive=True, high=1e5)

@@ -710,12 +710,12 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     from rclpy.signals import SignalHandlerOptions
 
-    from heli_2dof.sim.config import check_params_file, ros_params_files
+    from heli_2dof.sim.config import check_params_file
 
     args = list(args if args is not None else sys.argv)
     NODE_ARGS[:] = args
     try:
-        for path in ros_params_files(args):  # rcl would take a repeated key silently
+        for path in ros_args_params_files(args):  # rcl would take a repeated key silently
             check_params_file(path)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
