@@ -41,7 +41,7 @@ def test_set_parses_yaml_values_and_nested_names():
     (["--set", "adaptive_controller.gamma=0"], "adaptive_controller.gamma: expected a positive number"),
     (["--set", "reference.amplitude_deg=[10.0,.inf]"], "reference.amplitude_deg"),
     (["--set", "fault_injector.faults.paper_bias.start_s=-1"], "fault_injector.faults.paper_bias.start_s"),
-    (["--rate", "-5"], "--rate: expected a positive number"),
+    (["--rate", "-5"], "--rate: expected a number in [0.001, 1000000.0], got -5"),
 ])
 @pytest.mark.slow
 def test_bad_input_exits_2_with_one_line_and_no_bag(tmp_path, args, needle):

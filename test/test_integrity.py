@@ -1183,7 +1183,8 @@ def test_forged_plant_statuses_do_not_hide_a_stopped_loop(heli_run, probe, tmp_p
     out = log.read_text(errors="replace")
     assert stopping and forged > 0, f"the run was not stopped while forged statuses came ({forged}):\n{out}"
     assert rc == 1 and "untrusted run" in out and f"/{probe.node.get_name()} on {tp.DIAGNOSTICS}" in out, out
-    assert "no progress" in out and "plant_sim has published no status for" in out, out
+    # "... no status for N s" once its first status had come in before the stop, else "... no status"
+    assert "no progress" in out and "plant_sim has published no status" in out, out
 
 
 def test_a_hostile_matched_service_is_named_in_one_line(heli_run, probe, tmp_path):

@@ -32,6 +32,7 @@ ROSDEP_KEY = {
     "trajectory_msgs": "trajectory_msgs",
     "dask": "python3-dask",
     "distributed": "python3-distributed",
+    "lz4": "python3-lz4",
     "matplotlib": "python3-matplotlib",
     "mcap": "python3-mcap",
     "mcap_ros2": "python3-mcap-ros2-support",

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from test.test_launch import _Arg, _evaluate, launch_description  # noqa: F401 - the fixture
+from test.test_launch import _Arg, _evaluate, launch_description, launch_log_dir  # noqa: F401 - the fixtures
 from heli_2dof.registry import CONSOLE_SCRIPTS, CONTROLLER_NAMES, CONTROLLER_NODES, CONTROLLERS, EXECUTABLES
 from heli_2dof.ros.launcher import CONTROLLER_NODE, node_command, node_params
 from heli_2dof.sim.config import load_config

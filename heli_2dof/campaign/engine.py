@@ -626,9 +626,7 @@ class _WorkerWatch:
             return
         self.next_check = now + WORKER_POLL_S
         if self.workers() > 0:
-            if self.since is not None:
-                self.say(f"heli sweep: a worker joined the scheduler at {self.address}; the campaign goes on")
-            self.since = None
+            self.progressed()
             return
         if self.since is None:
             self.since = now
@@ -637,6 +635,14 @@ class _WorkerWatch:
         elif now - self.since >= self.timeout_s:
             raise HeliRunError(f"--scheduler {self.address}: no worker for {self.timeout_s:g} s (--worker-timeout); "
                                "the chunks that did not finish were not run")
+
+
+    def progressed(self) -> None:
+        """A worker is there (or a chunk finished): the line that the campaign goes on, once
+        after a wait."""
+        if self.since is not None:
+            self.say(f"heli sweep: a worker joined the scheduler at {self.address}; the campaign goes on")
+        self.since = None
 
 
 def _run_dask(tasks: Iterable[tuple], client, window: int, watch: _WorkerWatch | None = None) -> Iterator[tuple[tuple, dict]]:
@@ -657,6 +663,8 @@ def _run_dask(tasks: Iterable[tuple], client, window: int, watch: _WorkerWatch |
                     watch.check()
                 time.sleep(0.05)
                 continue
+            if watch is not None:  # a chunk finished before the next check saw the worker
+                watch.progressed()
             for fut in ready:
                 task = futures.pop(fut)
                 try:
