@@ -22,8 +22,9 @@ def sim(capsys, tmp_path, *args, mode="sampled", config=PAPER):
 @pytest.mark.parametrize(("args", "mode", "needle"), [
     (["--duration", "1e-12"], "sampled",
      "--duration: expected a run of at least one control period (0.001 s at plant_sim.control_rate_hz 1000 Hz)"),
-    (["--rate", "1e-9"], "sampled",
-     "plant_sim.duration_s: expected a run of at least one control period (1e+09 s at --rate 1e-09 Hz), got 20 s"),
+    (["--rate", "0.01"], "sampled",
+     "plant_sim.duration_s: expected a run of at least one control period (100 s at --rate 0.01 Hz), got 20 s"),
+    (["--rate", "1e-9"], "sampled", "--rate: expected a number in [0.001, 1000000.0], got 1e-09"),
     (["--duration", "1e-12"], "continuous", "--duration: expected a run of at least one recording period"),
     (["--duration", "1", "--record-rate", "0.5"], "continuous",
      "--duration: expected a run of at least one recording period (2 s at --record-rate 0.5 Hz)"),
@@ -298,6 +299,7 @@ def test_the_memory_estimate_bounds_what_a_run_uses(config, controller, mode, tm
         assert proc.returncode == 0
         return usage.ru_maxrss * 1024
 
+    peak(1)  # the compiled kernels in numba's cache before anything is measured
     used = peak(120) - peak(20)
     scn = build_scenario(load_config(config), controller, mode=mode)
     estimate = runs.run_memory_bytes(scn, 100_000) - runs.run_memory_bytes(scn, 0)
