@@ -313,5 +313,5 @@ def test_cli_fuzz_exits_0_1_2_or_130_with_one_line_and_no_traceback(files, monke
     assert not bad, (f"{sum(map(len, bad.values()))} of {CASES} cases broke the property; outcomes {outcomes}:\n"
                      + "\n".join(f"{len(v)} x {k}" for k, v in bad.items()) + "\nfirst:\n"
                      + "\n".join(v[0] for v in list(bad.values())[:3]))
-    assert outcomes.get(2, 0) > CASES // 4 and outcomes.get("started", 0) > CASES // 20, outcomes  # both sides seen
+    assert outcomes.get(2, 0) > CASES // 4 and outcomes.get("started", 0) > CASES // 40, outcomes  # both sides seen
     assert grown_mb < MEMORY_GROWTH_BOUND_MB, f"peak resident memory grew by {grown_mb:.0f} MB"

@@ -275,7 +275,7 @@ def test_check_memory_names_the_memory_needed_and_the_limit(tmp_path, monkeypatc
     runs.check_memory(scn, 10**9, "--duration", "1000 Hz")  # no limit known: not refused
 
 
-@pytest.mark.slow
+@pytest.mark.bench  # a peak-memory measurement: it depends on what else runs, so make bench runs it
 @pytest.mark.parametrize(("config", "controller", "mode"), [
     (REALTIME, "adaptive", "sampled"), (REALTIME, "lqr", "sampled"), (PAPER, "adaptive", "continuous")])
 def test_the_memory_estimate_bounds_what_a_run_uses(config, controller, mode, tmp_path):

@@ -14,7 +14,6 @@ import argparse
 from typing import Any
 
 from heli_common.errors import ConfigError
-from heli_common.validate import checked_path
 
 #: The option that sets the bag readers' chunk limit (named when a chunk is refused).
 MAX_CHUNK_OPTION = "--max-chunk-mb"
@@ -22,6 +21,8 @@ MAX_CHUNK_OPTION = "--max-chunk-mb"
 
 def path_arg(value: str) -> str:
     """argparse ``type=`` for a path argument (module docstring)."""
+    from heli_common.validate import checked_path  # numpy: not at import, before main's Ctrl-C handling
+
     try:
         checked_path("path", value)
     except ConfigError as exc:
