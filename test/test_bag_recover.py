@@ -1,6 +1,6 @@
 """``heli bag recover``: a crashed recording becomes a finished bag with every flushed message.
 
-* acceptance (issue 4): the real ``recorder`` executable, SIGKILLed by PID while recording;
+* acceptance: the real ``recorder`` executable, SIGKILLed by PID while recording;
   after ``heli bag recover`` everything except at most the last second of data reads back
   with heli_bag.BagReader and with the independent ``rosbags`` AnyReader, byte for byte;
 * a BagWriter in a process that dies (``os._exit``) after a flush: everything up to the flush

@@ -1,4 +1,4 @@
-"""Loop integrity (issue 13): bounded parsing, bags that decode only known message packages,
+"""Loop integrity: bounded parsing, bags that decode only known message packages,
 and the smaller defects found by an adversarial probe.  Each test names the attack it repeats.
 
 Tests that would hang or exhaust memory without the defence run ``heli`` in a child process

@@ -142,7 +142,7 @@ def _cfg(omega, extra=()):
 def test_realtime_design_tracks_every_direction_under_the_fault(omega, rate_hz):
     status, rms = _post_rms_deg(_cfg(omega), rate_hz)
     assert status == "completed"
-    assert np.all(rms <= 0.02), rms  # issue 5's median bound, here per run
+    assert np.all(rms <= 0.02), rms  # the campaign's median bound, here per run
 
 
 def test_paper_gains_diverge_at_1khz_where_realtime_tracks():

@@ -5,7 +5,7 @@ summary is written before the worst-case re-runs, a failed re-run is reported an
 go on; a chunk's unexpected exception is one line naming the chunk; the summary files are
 UTF-8 in any locale; the progress line says how the campaign ended.
 
-The acceptance tests (issue 5) run a small seeded campaign with config/realtime.yaml at
+The acceptance tests run a small seeded campaign with config/realtime.yaml at
 1 kHz and at 500 Hz and assert the issue's thresholds on it.
 """
 
