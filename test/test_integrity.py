@@ -1227,6 +1227,51 @@ def test_the_graphs_own_endpoints_are_told_from_the_others():
                         ("plant_sim", "/rig1")], names) == ["2 nodes named /recorder"]
 
 
+def test_a_graph_participant_rediscovered_endpoints_first_is_not_an_intruder():
+    """A graph node's process stopped past its DDS lease (SIGSTOP, a starved machine) is
+    rediscovered with its endpoints before its node names: while the names read
+    _NODE_NAME_UNKNOWN_, its endpoints are told by their participant (the GID prefix that a
+    clean check saw holding the graph's nodes), and an unnamed endpoint of any other
+    participant stays an intruder."""
+    from types import SimpleNamespace as Endpoint
+
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import Supervisor
+    from heli_2dof.ros.trust import UNKNOWN_NAME, single_writers
+
+    def gid(participant: int, entity: int) -> list[int]:
+        return [participant] * 12 + [0, 0, 0, entity]
+
+    nodes = {"plant_sim": 1, "reference": 2, "lqr_controller": 3, "fault_injector": 4, "recorder": 5}
+    writers = single_writers("lqr_controller")
+
+    class Graph:
+        unnamed: set[int] = set()  # participants whose node names the graph has forgotten
+        extra: list = []
+
+        def get_node_names_and_namespaces(self):
+            return [(n, "/") for n in nodes]
+
+        def get_publishers_info_by_topic(self, topic):
+            owners = [writers[topic]] if topic in writers else list(nodes)
+            out = [Endpoint(node_name=UNKNOWN_NAME if nodes[n] in self.unnamed else n,
+                            node_namespace="_NODE_NAMESPACE_UNKNOWN_" if nodes[n] in self.unnamed else "/",
+                            endpoint_gid=gid(nodes[n], k)) for k, n in enumerate(owners)]
+            return out + (self.extra if topic == tp.DIAGNOSTICS else [])
+
+    sup = object.__new__(Supervisor)
+    sup.ctrl_node, sup.node, sup.namespace, sup.graph_participants = "lqr_controller", Graph(), "/", set()
+    assert sup.intruders() == ""
+    Graph.unnamed = {nodes["recorder"], nodes["plant_sim"]}
+    assert sup.intruders() == ""
+    Graph.extra = [Endpoint(node_name=UNKNOWN_NAME, node_namespace="_NODE_NAMESPACE_UNKNOWN_", endpoint_gid=gid(9, 1))]
+    assert sup.intruders() == f"_NODE_NAMESPACE_UNKNOWN_/{UNKNOWN_NAME} on {tp.DIAGNOSTICS}"
+    fresh = object.__new__(Supervisor)  # no clean check yet: nothing unnamed is trusted
+    fresh.ctrl_node, fresh.node, fresh.namespace, fresh.graph_participants = "lqr_controller", Graph(), "/", set()
+    Graph.extra = []
+    assert UNKNOWN_NAME in fresh.intruders()
+
+
 def test_a_bad_matched_answer_is_one_line_naming_the_node():
     """A graph node's ~/matched answer that is not a JSON map of counts is refused, naming it."""
     from heli_2dof.ros.launcher import Supervisor
@@ -1278,11 +1323,14 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
     assert _trust_of(bag)["trust"] == "graph"  # a reader is no writer: the bag is the graph's
 
 
+@pytest.mark.bench
 def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(heli_run, probe, tmp_path):
-    """Attack: a 5 s SIGSTOP of the recorder lost 1626 samples per topic, and the run
-    reported 'completed', exit 0, with changed metrics.  Now the bag must hold every step of
-    the run: the recorder is stopped while the loop runs 2000 samples on (more than the 1000
-    its publishers keep for it), and heli run exits 1, naming the topics and their counts.
+    """A recorder stopped (SIGSTOP) while the loop runs 2000 samples on, more than the 1000
+    its publishers keep for it, leaves a bag with a hole: heli run exits 1, naming the topics
+    and their counts, instead of reporting 'completed'.  In `make bench`: how the domain sees
+    a stopped process depends on the wall clock (its DDS lease expires if the loop is slow to
+    run 2000 samples), so the failure may also come as a stall; the accounting itself is
+    checked on crafted bags (test_a_bag_short_of_the_runs_steps_fails_the_run_naming_the_topics).
     The plant is told not to wait for the recorder (``recorder_window`` 0; heli run's default
     window holds it, test_nodes.py): this is the accounting that catches what is lost anyway."""
     import signal
@@ -1303,8 +1351,7 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     try:
         k = sample()
         # 2000 samples of the plant pass while the recorder is stopped, or the run ends
-        # first (the composed lockstep loop runs at about 3x real time here); then the
-        # recorder is resumed with its stop request pending.
+        # first; then the recorder is resumed with its stop request pending.
         poll(lambda: sample() >= k + 2000 or probe.latest("heli/run") is not None or proc.poll() is not None,
              120, "2000 samples more")
     finally:
@@ -1313,12 +1360,54 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     out = log.read_text(errors="replace")
     assert rc == 1, out
     assert "the bag is incomplete, the recorder missed samples" in out and f"{tp.JOINT_STATES} " in out, out
-    # The middleware reported the overwritten samples too: the event's exact total, taken once
-    # at close, is in the bag's metadata (docs/bags.md, "Losses").
+    # The bag's metadata holds the recorder's own count of the hole (docs/bags.md, "Losses"):
+    # the samples overwritten while it was stopped lie between ones it received after.  The
+    # middleware's message_lost total is recorded beside it; whether the middleware reports a
+    # given overwrite depends on how far its retransmission had got, so only its presence is
+    # a contract here.
     custom = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"][
         "custom_data"]
     assert int(custom[f"loss.{tp.JOINT_STATES}.gaps"]) > 0, custom
-    assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) > 0, custom
+    assert int(custom[f"loss.{tp.JOINT_STATES}.lost"]) >= 0, custom
+
+
+def _per_step_bag(path: Path, counts: dict[str, int], custom: dict[str, str] | None = None) -> Path:
+    """A bag of /clock and /heli/joint_states, one message per step, ``counts[topic]`` steps."""
+    from heli_bag.writer import BagWriter
+    from test.test_bag import CLOCK, JS, TYPES, clock, joint_state
+
+    with BagWriter(path, custom_data=custom or {}) as bag:
+        for topic, make in ((CLOCK, clock), (JS, joint_state)):
+            bag.add_topic(topic, TYPES[topic])
+            for i in range(counts[topic]):
+                t, msg = make(i)
+                bag.write(topic, msg, t)
+    return path
+
+
+def test_a_bag_short_of_the_runs_steps_fails_the_run_naming_the_topics(tmp_path):
+    """heli run's recorder accountability (docs/bags.md, "Losses"): every per-step topic holds
+    one message per step of the plant's final status; a shortfall names each short topic with
+    its count and the recorder's loss counters, a surplus (a sample written twice) fails too,
+    and a complete bag passes."""
+    from heli_2dof.ros import topics as tp
+    from heli_2dof.ros.launcher import check_bag_complete
+    from heli_common.errors import HeliRunError
+
+    topics = [tp.CLOCK, tp.JOINT_STATES]
+    done = {"steps": "10", "status": "completed"}
+    check_bag_complete(_per_step_bag(tmp_path / "whole", {tp.CLOCK: 10, tp.JOINT_STATES: 10}), done, "realtime", topics)
+    short = _per_step_bag(tmp_path / "short", {tp.CLOCK: 10, tp.JOINT_STATES: 7},
+                          {"loss.period_ns": "1000000", f"loss.{tp.JOINT_STATES}.gaps": "3",
+                           f"loss.{tp.JOINT_STATES}.lost": "0"})
+    with pytest.raises(HeliRunError) as err:
+        check_bag_complete(short, done, "realtime", topics)
+    assert ("the bag is incomplete, the recorder missed samples: "
+            f"{tp.JOINT_STATES} 7 of 10 (stamp gaps 3, lost 0)") in str(err.value), err.value
+    assert f"{tp.CLOCK} " not in str(err.value)
+    twice = _per_step_bag(tmp_path / "twice", {tp.CLOCK: 11, tp.JOINT_STATES: 10})
+    with pytest.raises(HeliRunError, match=f"the bag holds samples more than once: {tp.CLOCK} 11 for 10 steps"):
+        check_bag_complete(twice, done, "realtime", topics)
 
 
 # ----------------------------------------------------------------------------- the run's verdict

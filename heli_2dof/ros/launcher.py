@@ -327,6 +327,9 @@ class Supervisor:
         #: The handshake checks the graph for publishers and nodes outside it (_check_trusted);
         #: a test that publishes beside the graph on purpose turns it off.
         self.check_trust = True
+        #: The DDS participants seen holding the graph's nodes (trust.participants): their
+        #: endpoints are the graph's own while the domain relearns their node names.
+        self.graph_participants: set[bytes] = set()
         # /diagnostics only (1 Hz per node): this process stays off the loop's topics, so it
         # costs the loop no CPU.  Progress (sim time) comes from the plant's step count.
         self._diag_sub = self.node.create_subscription(DiagnosticArray, tp.relative(tp.DIAGNOSTICS), self._on_diag, QOS_STATUS)
@@ -486,21 +489,25 @@ class Supervisor:
         and so does a writer on /diagnostics that is not a graph node's (it could forge any
         node's status) and a second node under a graph node's name (it could publish or
         answer as that node)."""
-        from heli_2dof.ros.trust import foreign, full_name, graph_nodes, own, single_writers, taken_names
+        from heli_2dof.ros.trust import foreign, full_name, graph_nodes, own, participants, single_writers, taken_names
 
         names = graph_nodes(self.ctrl_node)
         ns = self.namespace
         found = taken_names(self.node.get_node_names_and_namespaces(), names, ns)
+        diagnostics = self.topic(tp.DIAGNOSTICS)
+        infos_of = {topic: self.node.get_publishers_info_by_topic(topic)
+                    for topic in [*map(self.topic, single_writers(self.ctrl_node)), diagnostics]}
         for contract, node in single_writers(self.ctrl_node).items():
             topic = self.topic(contract)
-            infos = self.node.get_publishers_info_by_topic(topic)
-            found += [f"{name} on {topic}" for name in foreign(infos, {node}, ns)]
-            mine = [i for i in infos if own(i, {node}, ns)]
+            found += [f"{name} on {topic}" for name in foreign(infos_of[topic], {node}, ns, self.graph_participants)]
+            mine = [i for i in infos_of[topic] if own(i, {node}, ns)]
             if len(mine) > 1:
                 found.append(f"{len(mine)} publishers named {full_name(mine[0])} on {topic}")
-        diagnostics = self.topic(tp.DIAGNOSTICS)
         found += [f"{name} on {diagnostics}"
-                  for name in foreign(self.node.get_publishers_info_by_topic(diagnostics), names, ns)]
+                  for name in foreign(infos_of[diagnostics], names, ns, self.graph_participants)]
+        if not found:  # a clean check: these participants hold only the graph's nodes
+            for infos in infos_of.values():
+                self.graph_participants |= participants(infos, names, ns)
         return "; ".join(dict.fromkeys(found))
 
     def foreign_servers(self, service: str) -> str | None:

@@ -49,11 +49,27 @@ def own(info, names: Iterable[str], namespace: str = "/") -> bool:
     return info.node_name in names and info.node_namespace == namespace
 
 
-def foreign(infos, names: Iterable[str], namespace: str = "/") -> list[str]:
-    """The full node names of the endpoints in ``infos`` that are not of a node in ``names``
-    (in ``namespace``), in order, once each."""
+def participant(info) -> bytes:
+    """The GUID prefix of the DDS participant that holds an endpoint: the first 12 bytes of
+    its GID (``endpoint_gid``), the same for every endpoint of one process's context."""
+    return bytes(info.endpoint_gid[:12])
+
+
+def participants(infos, names: Iterable[str], namespace: str = "/") -> set[bytes]:
+    """The participants of the endpoints in ``infos`` that are of a node in ``names``."""
     names = frozenset(names)
-    return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names, namespace)))
+    return {participant(i) for i in infos if own(i, names, namespace)}
+
+
+def foreign(infos, names: Iterable[str], namespace: str = "/", known: Iterable[bytes] = ()) -> list[str]:
+    """The full node names of the endpoints in ``infos`` that are not of a node in ``names``
+    (in ``namespace``), in order, once each.  An endpoint whose node name the graph has not
+    learnt (:data:`UNKNOWN_NAME`) is not foreign if its participant is one of ``known``, the
+    participants already seen holding the graph's nodes: a participant that the domain lost
+    for a while (a process stopped past its lease) is rediscovered endpoints first."""
+    names, known = frozenset(names), frozenset(known)
+    return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names, namespace)
+                              and not (i.node_name == UNKNOWN_NAME and participant(i) in known)))
 
 
 def attribution(matched: int, infos, names: Iterable[str], namespace: str = "/") -> bool | None:
