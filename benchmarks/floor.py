@@ -390,13 +390,14 @@ def main(argv=None) -> int:
         ap.error("--seconds must be > 0 and --repeats >= 1")
 
     from heli_2dof.ros import launcher
+    from heli_common.domains import reserve_domain
 
     try:
         _machine.check_dma_latency(args.cpu_dma_latency)
     except ValueError as exc:
         ap.error(str(exc))
     _machine.hold_dma_latency(args.cpu_dma_latency)
-    domain = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
+    domain = args.domain_id if args.domain_id is not None else reserve_domain()
     env = launcher.graph_env(domain)
     load0 = os.getloadavg()
     print(f"machine: {_machine.cpu_model()}, {_machine.usable_cpus()} usable CPUs; load {load0[0]:.2f} at start; "

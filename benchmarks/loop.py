@@ -76,6 +76,7 @@ import numpy as np  # noqa: E402
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof.ros import launcher  # noqa: E402
+from heli_common.domains import reserve_domain  # noqa: E402
 from heli_2dof.sim.config import load_config  # noqa: E402
 from heli_2dof.ros.nodes import common  # noqa: E402
 from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
@@ -538,7 +539,7 @@ def main(argv=None) -> int:
         execs = [e for e in args.executors.split(",") if e in execs]
     composes = [c for c in args.compose.split(",") if c in (*launcher.COMPOSE_MODES, "loop-dds")]
     execs = [f"{e}/{c}" for e in execs for c in composes]
-    domain_id = args.domain_id if args.domain_id is not None else launcher.reserve_domain()
+    domain_id = args.domain_id if args.domain_id is not None else reserve_domain()
     if args.quick:
         lock_d, lock_n, rt_d, rt_n = 2.0, 3, 2.0, 1
     else:

@@ -175,7 +175,7 @@ def thread_cost(calls: int, inflight: int, rate: float) -> dict:
 
 def one_run(label: str, rate: float, duration: float, storm: dict | None, extra: list[str], tmp: Path,
             i: int) -> dict:
-    from heli_2dof.ros.launcher import reserve_domain
+    from heli_common.domains import reserve_domain
 
     bag = tmp / f"{label}_{i}"
     domain = reserve_domain()

@@ -13,7 +13,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("MPLBACKEND", "Agg")
 # One domain per test process (each xdist worker), reserved with the same machine-wide lock
 # that `heli run` uses, so parallel workers, sessions and graphs never share a domain.
-from heli_2dof.ros.launcher import reserve_domain  # noqa: E402
+from heli_common.domains import reserve_domain  # noqa: E402
 
 os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())
 

@@ -34,6 +34,7 @@ import yaml
 from heli_2dof.registry import CONTROLLERS, EXECUTABLES
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import Config
+from heli_common.domains import reserve_domain
 from heli_common.errors import HeliInputError, HeliRunError
 from heli_common.interrupts import STOP_SIGNALS
 from heli_common.progress import Progress
@@ -70,35 +71,6 @@ DEFAULT_COMPOSE = "loop"
 
 class UntrustedRun(HeliRunError):
     """A run that a participant outside the graph may have shaped (docs/security.md)."""
-
-
-_DOMAIN_LOCKS: dict[int, object] = {}
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "heli_2dof_domains"
-
-
-def reserve_domain(low: int = 1, high: int = 101) -> int:
-    """A ``ROS_DOMAIN_ID`` in [low, high] that no other heli_2dof process on this machine holds.
-
-    Each reservation is an exclusive ``flock`` on a file per domain, held until this process
-    exits, so concurrent ``heli run`` invocations and test sessions never share a domain.
-    """
-    import fcntl
-
-    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    ids = list(range(low, high + 1))
-    start = os.getpid() % len(ids)
-    for d in ids[start:] + ids[:start]:
-        if d in _DOMAIN_LOCKS:
-            return d
-        fh = open(DOMAIN_LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held for the process's life
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        _DOMAIN_LOCKS[d] = fh
-        return d
-    raise HeliRunError(f"no free ROS_DOMAIN_ID in [{low}, {high}]: every one is held by a heli_2dof process")
 
 
 def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str, str]:
