@@ -315,7 +315,7 @@ class Supervisor:
 
         return attribution(self._diag_sub.get_publisher_count(),
                            self.node.get_publishers_info_by_topic(self.topic(tp.DIAGNOSTICS)),
-                           graph_nodes(self.ctrl_node), self.namespace)
+                           graph_nodes(self.ctrl_node), self.namespace, self.graph_participants)
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()

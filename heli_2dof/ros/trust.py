@@ -69,18 +69,21 @@ def foreign(infos, names: Iterable[str], namespace: str = "/", known: Iterable[b
     for a while (a process stopped past its lease) is rediscovered endpoints first."""
     names, known = frozenset(names), frozenset(known)
     return list(dict.fromkeys(full_name(i) for i in infos if not own(i, names, namespace)
-                              and not (i.node_name == UNKNOWN_NAME and participant(i) in known)))
+                              and not (known and i.node_name == UNKNOWN_NAME and participant(i) in known)))
 
 
-def attribution(matched: int, infos, names: Iterable[str], namespace: str = "/") -> bool | None:
+def attribution(matched: int, infos, names: Iterable[str], namespace: str = "/",
+                known: Iterable[bytes] = ()) -> bool | None:
     """Whether a reader with ``matched`` matched writers on a topic whose publishers are
     ``infos`` hears only nodes called ``names`` (in ``namespace``): True if it has no more
     matched writers than those nodes have endpoints there; False if the topic has a publisher
     of another node; None otherwise (the graph has not learnt every writer's node yet).  A
     message reaches a reader only from a writer it has matched, so a message taken while this
-    is True is from one of ``names``."""
-    names = frozenset(names)
-    ours = sum(1 for i in infos if own(i, names, namespace))
+    is True is from one of ``names``.  An endpoint whose node name is not known yet counts as
+    the graph's if its participant is one of ``known`` (:func:`foreign`)."""
+    names, known = frozenset(names), frozenset(known)
+    ours = sum(1 for i in infos if own(i, names, namespace)
+               or (known and i.node_name == UNKNOWN_NAME and participant(i) in known))
     if matched <= ours:
         return True
     if any(not own(i, names, namespace) and i.node_name != UNKNOWN_NAME for i in infos):

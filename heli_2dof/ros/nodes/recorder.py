@@ -37,7 +37,7 @@ from heli_2dof.ros.nodes.common import (QOS_PROGRESS, QOS_RECORD, RECORDED_EVERY
 from heli_2dof.ros.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.ros.rt import settings_from
-from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, single_writers
+from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, participants, single_writers
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -219,6 +219,8 @@ class Recorder(SchemaNode):
             # /diagnostics the graph nodes' endpoints, counted from the graph when it changes.
             self._writers_allowed = {name: 1 for topic, name in plan if topic in _SINGLE_WRITER}
             self._writers_seen: dict[str, int] = {}
+            #: Participants seen holding only the graph's /diagnostics writers (trust.participants).
+            self._graph_participants: set[bytes] = set()
         except BaseException:
             self.close()
             raise
@@ -330,9 +332,11 @@ class Recorder(SchemaNode):
         n = self._sub_of[name].get_publisher_count()
         if name == self._diag_topic and (n != self._writers_seen.get(name) or n > self._writers_allowed.get(name, 0)):
             infos = self.get_publishers_info_by_topic(self._sub_of[name].topic_name)
-            verdict = attribution(n, infos, GRAPH_NODES, self.get_namespace())
+            verdict = attribution(n, infos, GRAPH_NODES, self.get_namespace(), self._graph_participants)
             if verdict is None:
                 return None
+            if verdict:  # every matched writer is the graph's: so are these participants
+                self._graph_participants |= participants(infos, GRAPH_NODES, self.get_namespace())
             self._writers_seen[name] = n
             self._writers_allowed[name] = n if verdict else sum(1 for i in infos if own(i, GRAPH_NODES,
                                                                                        self.get_namespace()))
