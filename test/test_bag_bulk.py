@@ -13,7 +13,7 @@ from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.runs import simulate
 from heli_bag import QOS_RELIABLE, BagReader, BagWriter
 from heli_bag.cdr import cdr_padding_function
-from test.test_cli import ROOT
+from test.helpers import ROOT
 
 REALTIME = ROOT / "config" / "realtime.yaml"
 

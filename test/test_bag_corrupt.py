@@ -39,7 +39,7 @@ from heli_2dof.cli.main import main
 from heli_common.errors import HeliRunError
 from heli_bag import BagReader, BagWriter
 from heli_bag.recover import recover
-from test.test_bag import (
+from test.bags import (
     CLOCK, DIAG, JS, N_CLOCK, N_DIAG, N_JS, N_TRAJ, T0_NS, TRAJ, TYPES, expected_messages,
     write_standard_bag,
 )
@@ -204,7 +204,7 @@ def test_info_no_verify_skips_the_chunk_scan(standard: Path, tmp_path: Path, cap
 
 
 def test_analyze_names_the_missing_topic(tmp_path: Path, capsys) -> None:
-    from test.test_bag import diagnostics
+    from test.bags import diagnostics
 
     with BagWriter(tmp_path / "partial") as bag:
         bag.add_topic(DIAG, TYPES[DIAG])
@@ -427,7 +427,7 @@ def test_every_chunk_damaged_is_exit_1(standard: Path, tmp_path: Path, capsys) -
 
 def _late_topic_bag(path: Path) -> Path:
     """A bag whose DIAG channel is first defined in its second chunk (JS in its first)."""
-    from test.test_bag import diagnostics, joint_state
+    from test.bags import diagnostics, joint_state
 
     with BagWriter(path, chunk_size=CHUNK_SIZE) as bag:
         bag.add_topic(JS, TYPES[JS])

@@ -39,8 +39,9 @@ from heli_2dof.cli.main import main
 from heli_bag.errors import BagError
 from heli_bag import BagReader
 from heli_bag.recover import recover
-from test.test_bag import JS, expected_messages, write_standard_bag
-from test.test_recorder import _env, _private_topic, _recorder_command, ros_node  # noqa: F401 - fixture
+from test.bags import JS, expected_messages, write_standard_bag
+from test.test_recorder import _private_topic
+from test.helpers import recorder_command, ros_env
 
 T0_NS = 1_700_000_000_000_000_000
 DATA_RATE_HZ = 100
@@ -116,9 +117,9 @@ def test_sigkilled_recorder_is_recovered_up_to_the_last_second(ros_node, started
     topic = _private_topic()
     with open(log, "wb") as out:  # default flush_period_s: 1 s of data time
         proc = subprocess.Popen(
-            [*_recorder_command(), "--ros-args", "-p", f"bag:={bag}", "-p", f"topics:=[{JS}]",
+            [*recorder_command(), "--ros-args", "-p", f"bag:={bag}", "-p", f"topics:=[{JS}]",
              "-r", f"{JS}:={topic}"],
-            env=_env(), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            env=ros_env(), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     started.append(proc)
     pub = ros_node.create_publisher(JointState, topic, QOS_RECORD)
     deadline = time.monotonic() + 15.0
@@ -166,7 +167,7 @@ _CRASHING_WRITER = """
 import os, pickle, sys
 sys.path.insert(0, {root!r})
 from rclpy.serialization import serialize_message
-from test.test_bag import JS, TYPES, joint_state
+from test.bags import JS, TYPES, joint_state
 from heli_bag import BagWriter
 rows = [(t, serialize_message(msg)) for t, msg in map(joint_state, range({written}))]
 with open({rows_file!r}, "wb") as f:
@@ -411,7 +412,7 @@ def test_custom_type_is_kept_with_the_files_schema(tmp_path: Path) -> None:
 
     from heli_bag import QOS_RELIABLE
     from heli_bag.schema import message_definition, message_class
-    from test.test_bag import CLOCK, TYPES
+    from test.bags import CLOCK, TYPES
 
     with pytest.raises(BagError, match="my_pkg"):
         message_class(FOO_TYPE)  # the premise: the type is not available here

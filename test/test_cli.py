@@ -2,19 +2,15 @@
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from heli_2dof.sim.config import apply_overrides, load_config, parse_override
 from heli_common.errors import ConfigError
-
-ROOT = Path(__file__).resolve().parents[1]
-PAPER = str(ROOT / "config" / "paper.yaml")
+from test.helpers import PAPER, ROOT, heli
 
 
-def heli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
 
 
 def test_set_parses_yaml_values_and_nested_names():

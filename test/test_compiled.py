@@ -15,7 +15,7 @@ from heli_2dof.sim.scenario import build_scenario
 from heli_controller.base import BoundStep, RefSample, guarded_step
 from heli_faults import kernels as fk
 from heli_faults.faults import faultset_from_config
-from test.test_cli import ROOT
+from test.helpers import ROOT
 
 REALTIME = ROOT / "config" / "realtime.yaml"
 MIX = {"loe": {"type": "loss_of_effectiveness", "rho": [0.5, 0.7], "start_s": 0.1, "end_s": 0.3},

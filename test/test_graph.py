@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from heli_2dof.analysis.metrics import load_run
-from test.test_cli import PAPER, ROOT
+from test.helpers import PAPER, ROOT
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
 pytestmark = pytest.mark.slow

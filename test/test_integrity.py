@@ -21,7 +21,6 @@ import pytest
 import yaml
 
 from heli_common.errors import ConfigError
-from test.test_nodes import heli_run, nodes, probe  # noqa: F401 - fixtures
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "config" / "paper.yaml")
@@ -541,7 +540,7 @@ def test_recorder_is_ready_only_when_matched_on_every_recorded_loop_topic(ros_ar
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.nodes.common import QOS_OUT
     from heli_2dof.ros.nodes.recorder import Recorder
-    from test.test_nodes import poll
+    from test.helpers import poll
 
     ros_args("recorder", {"bag": str(tmp_path / "bag"), "topics": [tp.JOINT_STATES, tp.DIAGNOSTICS]})
     node = Recorder()
@@ -573,7 +572,7 @@ def test_the_start_waits_until_every_writer_has_matched_the_graphs_subscribers(r
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import Supervisor
     from heli_2dof.ros.nodes.common import QOS_OUT, QOS_RECORD, serve_matched
-    from test.test_nodes import poll
+    from test.helpers import poll
 
     ros_args("lqr_controller", {})
     writer = rclpy.create_node("lqr_controller")
@@ -984,7 +983,8 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
     from sensor_msgs.msg import JointState
 
     from heli_2dof.ros import topics as tp
-    from test.test_nodes import UP_TIMEOUT_S, poll
+    from test.graphs import UP_TIMEOUT_S
+    from test.helpers import poll
 
     states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
     proc, log = heli_run("--lockstep", "--controller", "lqr", "--duration", duration, "--bag", str(tmp_path / "bag"),
@@ -1075,7 +1075,8 @@ def test_an_intruders_loop_messages_never_reach_the_bag(heli_run, probe, tmp_pat
     from heli_2dof.ros import messages as m
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.nodes.common import QOS_LOOP
-    from test.test_nodes import UP_TIMEOUT_S, poll
+    from test.graphs import UP_TIMEOUT_S
+    from test.helpers import poll
 
     clocks = probe.watch(tp.CLOCK, Clock) and probe.messages[tp.CLOCK]
     proc, log, bag = _lockstep_run(heli_run, tmp_path, "600")
@@ -1158,11 +1159,11 @@ def test_forged_plant_statuses_do_not_hide_a_stopped_loop(heli_run, probe, tmp_p
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import STATUS_STALE_S
     from heli_2dof.ros.nodes.common import QOS_STATUS
-    from test.test_nodes import _children, _cmdline
+    from test.helpers import child_pids, proc_cmdline
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
-    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
-    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    loop = [pid for pid in child_pids(proc.pid) if "heli_container" in proc_cmdline(pid)]
+    assert len(loop) == 1, {pid: proc_cmdline(pid) for pid in child_pids(proc.pid)}
     os.kill(loop[0], signal.SIGSTOP)
     stopping, forged = False, 0
     try:
@@ -1232,12 +1233,12 @@ def test_a_graph_participant_rediscovered_endpoints_first_is_not_an_intruder():
     rediscovered with its endpoints before its node names: while the names read
     _NODE_NAME_UNKNOWN_, its endpoints are told by their participant (the GID prefix that a
     clean check saw holding the graph's nodes), and an unnamed endpoint of any other
-    participant stays an intruder."""
+    participant stays an intruder.  The same holds for the /diagnostics statuses."""
     from types import SimpleNamespace as Endpoint
 
     from heli_2dof.ros import topics as tp
     from heli_2dof.ros.launcher import Supervisor
-    from heli_2dof.ros.trust import UNKNOWN_NAME, single_writers
+    from heli_2dof.ros.trust import UNKNOWN_NAME, attribution, single_writers
 
     def gid(participant: int, entity: int) -> list[int]:
         return [participant] * 12 + [0, 0, 0, entity]
@@ -1264,6 +1265,11 @@ def test_a_graph_participant_rediscovered_endpoints_first_is_not_an_intruder():
     assert sup.intruders() == ""
     Graph.unnamed = {nodes["recorder"], nodes["plant_sim"]}
     assert sup.intruders() == ""
+    # /diagnostics statuses stay attributed (a status the supervisor cannot attribute is
+    # not believed: it would see no progress while the loop runs on).
+    infos = sup.node.get_publishers_info_by_topic(tp.DIAGNOSTICS)
+    assert attribution(len(nodes), infos, nodes, "/", sup.graph_participants) is True
+    assert attribution(len(nodes), infos, nodes, "/") is None
     Graph.extra = [Endpoint(node_name=UNKNOWN_NAME, node_namespace="_NODE_NAMESPACE_UNKNOWN_", endpoint_gid=gid(9, 1))]
     assert sup.intruders() == f"_NODE_NAMESPACE_UNKNOWN_/{UNKNOWN_NAME} on {tp.DIAGNOSTICS}"
     fresh = object.__new__(Supervisor)  # no clean check yet: nothing unnamed is trusted
@@ -1299,7 +1305,7 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
     from sensor_msgs.msg import JointState
 
     from heli_2dof.ros import topics as tp
-    from test.test_nodes import Probe
+    from test.graphs import Probe
 
     peer = Probe("recorder")
     try:
@@ -1336,12 +1342,12 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     import signal
 
     from heli_2dof.ros import topics as tp
-    from test.test_nodes import _children, _cmdline, poll
+    from test.helpers import child_pids, poll, proc_cmdline
 
     proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200,
                                              extra=("--set", "plant_sim.recorder_window=0"))
-    recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
-    assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    recorder = [pid for pid in child_pids(proc.pid) if "recorder" in proc_cmdline(pid)]
+    assert len(recorder) == 1, {pid: proc_cmdline(pid) for pid in child_pids(proc.pid)}
     from heli_2dof.ros.messages import stamp_ns
 
     def sample() -> int:  # the newest state the probe has (it may skip some: read the stamp)
@@ -1374,7 +1380,7 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
 def _per_step_bag(path: Path, counts: dict[str, int], custom: dict[str, str] | None = None) -> Path:
     """A bag of /clock and /heli/joint_states, one message per step, ``counts[topic]`` steps."""
     from heli_bag.writer import BagWriter
-    from test.test_bag import CLOCK, JS, TYPES, clock, joint_state
+    from test.bags import CLOCK, JS, TYPES, clock, joint_state
 
     with BagWriter(path, custom_data=custom or {}) as bag:
         for topic, make in ((CLOCK, clock), (JS, joint_state)):
@@ -1462,11 +1468,11 @@ def test_a_sigint_to_the_loop_container_is_reported_as_an_interruption(heli_run,
     reported interrupted, naming the signal and the process that got it."""
     import signal
 
-    from test.test_nodes import _children, _cmdline
+    from test.helpers import child_pids, proc_cmdline
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path, duration="60", samples=200)
-    loop = [pid for pid in _children(proc.pid) if "heli_container" in _cmdline(pid)]
-    assert len(loop) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
+    loop = [pid for pid in child_pids(proc.pid) if "heli_container" in proc_cmdline(pid)]
+    assert len(loop) == 1, {pid: proc_cmdline(pid) for pid in child_pids(proc.pid)}
     os.kill(loop[0], signal.SIGINT)
     rc = proc.wait(timeout=120)
     out = log.read_text(errors="replace")
@@ -1506,7 +1512,8 @@ def _set_parameter(probe, node: str, name: str, value):
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
-    from test.test_nodes import UP_TIMEOUT_S, poll
+    from test.graphs import UP_TIMEOUT_S
+    from test.helpers import poll
 
     client = AsyncParameterClient(probe.node, node)
     assert client.wait_for_services(timeout_sec=UP_TIMEOUT_S)
@@ -1530,7 +1537,8 @@ def test_a_runtime_gain_change_is_part_of_the_runs_result(heli_run, probe, tmp_p
     bounds alone.  Now the change is named in the summary (when, which node and parameter,
     old and new value), and a failure names it too; under --frozen-params the node refuses
     it (the reply says why), the gains stay, and the run fails, naming the attempt."""
-    from test.test_nodes import UP_TIMEOUT_S, poll
+    from test.graphs import UP_TIMEOUT_S
+    from test.helpers import poll
 
     bag = tmp_path / "bag"
     proc, log = heli_run("--lockstep", "--duration", "10", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"],
@@ -1619,7 +1627,7 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     from heli_2dof.ros.launcher import Child, node_command, node_params
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
-    from test.test_nodes import poll
+    from test.helpers import poll
 
     msg_type = JointTrajectory if topic == "/heli/reference" else JointState
     rate, duration = 500.0, 1.0
@@ -1684,7 +1692,8 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     from heli_bag.info import bag_info
     from heli_2dof.ros.nodes.common import QOS_LOOP
     from heli_2dof.sim.config import load_config
-    from test.test_nodes import UP_TIMEOUT_S, poll
+    from test.graphs import UP_TIMEOUT_S
+    from test.helpers import poll
 
     rate, duration = 500.0, 1.0
     period = round(1e9 / rate)

@@ -10,131 +10,55 @@ sample 0 (no start-up race), and a SIGINT to the group must end every process wi
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
-import types
 from pathlib import Path
 
 import pytest
 
 from heli_2dof.ros import topics as tp
 from heli_bag import BagReader
-from test.test_cli import ROOT
-from test.test_nodes import poll
-
-LAUNCH_FILE = ROOT / "launch" / "heli.launch.py"
+from test.helpers import poll
+from test.launch_fake import EmitEvent, LaunchArg, LaunchNode, OnProcessExit, RegisterEventHandler, Shutdown, evaluate, evaluate_all
 
 
-class _Node:
-    def __init__(self, package, executable, arguments=(), parameters=(), namespace=None, **kwargs):
-        self.package, self.executable, self.namespace = package, executable, namespace
-        self.arguments, self.parameters, self.kwargs = list(arguments), list(parameters), kwargs
-
-    def cmd(self) -> list[str]:
-        exe = Path(sys.executable).parent / self.executable  # lib/heli_2dof with colcon; the venv's bin here
-        ros = [a for p in self.parameters for a in ("--params-file", p)]
-        if self.namespace:  # launch_ros: a relative namespace is taken from the root
-            ros += ["-r", f"__ns:=/{self.namespace.strip('/')}"]
-        return [str(exe), *self.arguments, *(["--ros-args", *ros] if ros else [])]
 
 
-class _Arg:
-    def __init__(self, name, default_value=None, choices=None, description=""):
-        self.name, self.default_value, self.choices = name, default_value, choices
 
 
-class _Opaque:
-    def __init__(self, function):
-        self.function = function
 
 
-class _Shutdown:
-    def __init__(self, reason=""):
-        self.reason = reason
 
 
-class _EmitEvent:
-    def __init__(self, event):
-        self.event = event
 
 
-class _OnProcessExit:
-    def __init__(self, on_exit, target_action=None):
-        self.on_exit, self.target_action = on_exit, target_action
 
 
-class _RegisterEventHandler:
-    def __init__(self, event_handler):
-        self.event_handler = event_handler
 
 
-class _Share:
-    def __init__(self, package):
-        self.package = package
-
-    def perform(self, _context):
-        return str(ROOT)  # the source tree has share/heli_2dof's layout: config/
 
 
-@pytest.fixture
-def launch_log_dir(tmp_path):
-    """The launch's own log directory (launch.logging.launch_config.log_dir under ros2 launch)."""
-    d = tmp_path / "ros_log" / "launch-1"
-    d.mkdir(parents=True)
-    return d
 
 
-@pytest.fixture
-def launch_description(monkeypatch, launch_log_dir):
-    mods = {
-        "launch": types.SimpleNamespace(LaunchDescription=list),
-        "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Arg, OpaqueFunction=_Opaque, EmitEvent=_EmitEvent,
-                                                RegisterEventHandler=_RegisterEventHandler),
-        "launch.logging": types.SimpleNamespace(launch_config=types.SimpleNamespace(log_dir=str(launch_log_dir))),
-        "launch.event_handlers": types.SimpleNamespace(OnProcessExit=_OnProcessExit),
-        "launch.events": types.SimpleNamespace(Shutdown=_Shutdown),
-        "launch_ros": types.SimpleNamespace(),
-        "launch_ros.actions": types.SimpleNamespace(Node=_Node),
-        "launch_ros.substitutions": types.SimpleNamespace(FindPackageShare=_Share),
-    }
-    for name, mod in mods.items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    spec = importlib.util.spec_from_file_location("heli_launch", LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.generate_launch_description()
 
 
-def _evaluate_all(description, **given) -> list:
-    """Every action the OpaqueFunction returns for the launch arguments ``given``."""
-    args = {a.name: a for a in description if isinstance(a, _Arg)}
-    values = {name: (given.get(name, a.default_value) or "") for name, a in args.items()}
-    for name, a in args.items():
-        if a.choices and values[name] not in a.choices:
-            raise ValueError(f"{name}: {values[name]!r} not in {a.choices}")
-    opaque = [a for a in description if isinstance(a, _Opaque)]
-    assert len(opaque) == 1
-    return opaque[0].function(types.SimpleNamespace(launch_configurations=values))
 
 
-def _evaluate(description, **given) -> list[_Node]:
-    return [a for a in _evaluate_all(description, **given) if isinstance(a, _Node)]
+
 
 
 def test_launch_declares_mode_rate_and_composition(launch_description):
-    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    args = {a.name: a for a in launch_description if isinstance(a, LaunchArg)}
     assert {"mode", "rate", "compose", "controller", "config", "bag", "duration", "rt_priority"} <= set(args)
     assert args["mode"].choices == ["lockstep", "realtime"] and args["compose"].choices == ["loop", "none", "all"]
 
 
 @pytest.mark.parametrize("compose", ["loop", "none"])
 def test_launch_plans_the_processes(launch_description, tmp_path, compose):
-    nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), compose=compose)
+    nodes = evaluate(launch_description, bag=str(tmp_path / "b"), compose=compose)
     exes = [n.executable for n in nodes]
     assert exes[-1] == "heli_start" and nodes[-1].arguments[:2] == ["--controller", "adaptive_controller"]
     assert nodes[-1].arguments[-1] == "--wait-for-end"
@@ -154,7 +78,7 @@ def test_launch_leaves_nothing_in_the_temporary_directory(launch_description, la
     monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() reads TMPDIR again
     assert tempfile.gettempdir() == str(tmp)
     for _ in range(2):  # every start
-        nodes = _evaluate(launch_description, bag=str(tmp_path / "b"))
+        nodes = evaluate(launch_description, bag=str(tmp_path / "b"))
     assert sorted(tmp.iterdir()) == []
     params = launch_log_dir / "heli_params.yaml"
     files = {p for n in nodes for p in n.parameters}
@@ -171,50 +95,50 @@ class _Exited:
 
 
 def _exit_handler(actions):
-    handlers = [a.event_handler for a in actions if isinstance(a, _RegisterEventHandler)]
-    assert len(handlers) == 1 and isinstance(handlers[0], _OnProcessExit) and handlers[0].target_action is None
+    handlers = [a.event_handler for a in actions if isinstance(a, RegisterEventHandler)]
+    assert len(handlers) == 1 and isinstance(handlers[0], OnProcessExit) and handlers[0].target_action is None
     return handlers[0].on_exit
 
 
 def test_launch_ends_with_the_run_and_fails_when_a_process_fails(launch_description, tmp_path):
-    actions = _evaluate_all(launch_description, bag=str(tmp_path / "b"))
-    nodes = [a for a in actions if isinstance(a, _Node)]
+    actions = evaluate_all(launch_description, bag=str(tmp_path / "b"))
+    nodes = [a for a in actions if isinstance(a, LaunchNode)]
     by_exe = {n.executable: n for n in nodes}
     on_exit = _exit_handler(actions)
     # a node that exits with an error: the launch shuts down with a non-zero status (launch
     # turns an exception in a handler into a shutdown and exit status 1), naming the process
     for exe in ("recorder", "heli_container", "heli_start"):
         with pytest.raises(RuntimeError, match=f"{exe}-1 exited with status 2"):
-            _exit_handler(_evaluate_all(launch_description, bag=str(tmp_path / "b")))(_Exited(by_exe[exe], 2), None)
+            _exit_handler(evaluate_all(launch_description, bag=str(tmp_path / "b")))(_Exited(by_exe[exe], 2), None)
     with pytest.raises(RuntimeError, match="recorder-1 exited with status 2"):
         on_exit(_Exited(by_exe["recorder"], 2), None)
     assert on_exit(_Exited(by_exe["heli_container"], -2), None) is None  # the launch is already failing
     # heli_start waits for the end of the run (--wait-for-end); its clean exit ends the launch
     assert "--wait-for-end" in by_exe["heli_start"].arguments
     done = on_exit(_Exited(by_exe["heli_start"], 0), None)
-    assert len(done) == 1 and isinstance(done[0], _EmitEvent) and isinstance(done[0].event, _Shutdown)
+    assert len(done) == 1 and isinstance(done[0], EmitEvent) and isinstance(done[0].event, Shutdown)
     assert on_exit(_Exited(by_exe["recorder"], 0), None) is None  # a node closing at the shutdown
     # exit_at_end:=false keeps the nodes up after the run
-    kept = _evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="false")
-    starter = [a for a in kept if isinstance(a, _Node)][-1]
+    kept = evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="false")
+    starter = [a for a in kept if isinstance(a, LaunchNode)][-1]
     assert "--wait-for-end" not in starter.arguments and _exit_handler(kept)(_Exited(starter, 0), None) is None
     with pytest.raises(ValueError, match="exit_at_end"):
-        _evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="maybe")
+        evaluate_all(launch_description, bag=str(tmp_path / "b"), exit_at_end="maybe")
 
 
 def test_launch_namespace_applies_to_every_process(launch_description, tmp_path):
-    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    args = {a.name: a for a in launch_description if isinstance(a, LaunchArg)}
     assert args["namespace"].default_value == ""
-    nodes = _evaluate(launch_description, bag=str(tmp_path / "b"), namespace="rig1")
+    nodes = evaluate(launch_description, bag=str(tmp_path / "b"), namespace="rig1")
     assert [n.namespace for n in nodes] == ["rig1"] * len(nodes)
     assert all("__ns:=/rig1" in n.cmd() for n in nodes)
-    assert all(n.namespace is None for n in _evaluate(launch_description, bag=str(tmp_path / "b")))
+    assert all(n.namespace is None for n in evaluate(launch_description, bag=str(tmp_path / "b")))
 
 
 def _start(nodes, tmp_path):
     """The processes of ``nodes`` in one process group, as launch starts them."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    procs: list[tuple[_Node, subprocess.Popen, Path]] = []
+    procs: list[tuple[LaunchNode, subprocess.Popen, Path]] = []
     first = None
     for i, n in enumerate(nodes):
         log = tmp_path / f"{i}_{n.executable}.log"
@@ -239,7 +163,7 @@ def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
     bag = tmp_path / "taken"
     bag.mkdir()
     (bag / "other.txt").write_text("not a bag")
-    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
+    nodes = evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
     nodes[-1].arguments += ["--timeout", "20"]  # the last --timeout counts
     procs, _first = _start(nodes, tmp_path)
     try:
@@ -257,7 +181,7 @@ def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
 @pytest.mark.parametrize("namespace", ["", "rig1"])
 def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_description, tmp_path, namespace):
     bag = tmp_path / "launched"
-    nodes = _evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2", namespace=namespace)
+    nodes = evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2", namespace=namespace)
     procs, first = _start(nodes, tmp_path)
     try:
         logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
@@ -293,5 +217,5 @@ def test_launched_graph_records_from_sample_0_and_stops_cleanly(launch_descripti
 def test_a_bad_number_argument_is_named(launch_description, tmp_path, given, message):
     """launch prints an exception of the description as one line: it names the argument."""
     with pytest.raises(ValueError) as err:
-        _evaluate_all(launch_description, bag=str(tmp_path / "b"), **given)
+        evaluate_all(launch_description, bag=str(tmp_path / "b"), **given)
     assert str(err.value) == message

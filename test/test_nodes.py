@@ -21,17 +21,12 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
@@ -41,10 +36,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from heli_2dof.ros import messages as m
 from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
-from heli_2dof.ros.launcher import Child, Graph, graph_env, node_params
+from heli_2dof.ros.launcher import node_params
 from heli_sim.grid import control_period_ns
 from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
-from test.test_cli import PAPER, ROOT
+from test.helpers import PAPER
+from test.graphs import Nodes, Probe, Status, UP_TIMEOUT_S
+from test.helpers import child_pids, poll, proc_alive, proc_cmdline
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
 pytestmark = pytest.mark.slow
@@ -53,8 +50,6 @@ RATE_HZ = 200.0
 PERIOD_NS = control_period_ns(RATE_HZ)
 #: Diagnostics come once per second of wall time (docs/nodes.md).
 DIAG_PERIOD_S = 1.0
-#: Deadline for a graph to come up and connect on a loaded machine.
-UP_TIMEOUT_S = 30.0
 #: Fast DDS's default participant lease: how long a SIGKILLed node's participant stays known.
 KILLED_LEASE_S = 20.0
 #: frame_id of every message this test publishes, so the output monitor can tell them apart.
@@ -63,166 +58,18 @@ NAN, INF = math.nan, math.inf
 
 
 # --------------------------------------------------------------------------- helpers
-def poll(pred: Callable[[], Any], timeout: float, what: str | Callable[[], str], *,
-         alive: Callable[[], None] | None = None, interval: float = 0.02):
-    """``pred()`` once it is truthy; AssertionError after ``timeout`` s (``what`` says what)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value:
-            return value
-        if alive is not None:
-            alive()
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what() if callable(what) else what}")
-        time.sleep(interval)
 
 
-@dataclass
-class Status:
-    rx: float  # time.monotonic() when the probe received it
-    name: str
-    level: int
-    message: str
-    values: dict[str, str]
-
-    def num(self, key: str) -> float:
-        v = self.values.get(key, "n/a")
-        return float(v) if v not in ("n/a", "") else math.nan
 
 
-class Probe:
-    """An in-test rclpy node (own context), spun in a background thread.
-
-    Collects ``/diagnostics`` statuses and whatever topics :meth:`watch` subscribes to, and
-    the node names on the domain (``names_seen``: the most of each seen at once), so that a
-    failure caused by another session's nodes on the same ROS_DOMAIN_ID can be recognised.
-    """
-
-    def __init__(self, name: str):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.statuses: list[Status] = []
-        self.messages: dict[str, list[tuple[float, Any]]] = {}
-        self.names_seen: dict[str, int] = {}
-        self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self._on_diag, QOS_STATUS)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        next_scan = 0.0
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.05)
-                if time.monotonic() >= next_scan:
-                    next_scan = time.monotonic() + 0.5
-                    names = self.node.get_node_names()
-                    for n in set(names):
-                        self.names_seen[n] = max(self.names_seen.get(n, 0), names.count(n))
-            except Exception:  # noqa: BLE001 - shutting down
-                if self._stop.is_set():
-                    return
-                raise
-
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        now = time.monotonic()
-        for st in msg.status:
-            self.statuses.append(Status(now, st.name, int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
-                                        else int(st.level), st.message, {kv.key: kv.value for kv in st.values}))
-
-    def watch(self, topic: str, msg_type, qos=QOS_LOOP):
-        store = self.messages.setdefault(topic, [])
-        return self.node.create_subscription(msg_type, topic, lambda msg: store.append((time.monotonic(), msg)), qos)
-
-    def latest(self, name: str, since: float = -math.inf) -> Status | None:
-        for st in reversed(list(self.statuses)):
-            if st.name == name and st.rx >= since:
-                return st
-        return None
-
-    def history(self, name: str, since: float = -math.inf) -> list[Status]:
-        return [st for st in list(self.statuses) if st.name == name and st.rx >= since]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=10)
-        try:
-            self._executor.shutdown(timeout_sec=5)
-            self.node.destroy_node()
-        finally:
-            self.context.try_shutdown()
 
 
-KNOWN_NODES = {"plant_sim", "reference", "fault_injector", "adaptive_controller", "lqr_controller", "recorder",
-               "heli_run_supervisor"}
 
 
-@pytest.fixture
-def probe():
-    p = Probe(f"heli_test_probe_{os.getpid()}")
-    me = p.node.get_name()
-    try:
-        yield p
-    finally:
-        p.close()
-        odd = {n: k for n, k in p.names_seen.items() if n != me and (n not in KNOWN_NODES or k > 1)}
-        if odd:  # shown with the captured output of a failing test
-            print(f"note: ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']} also had these nodes (name: most at once): "
-                  f"{odd}; a killed node stays in the graph until its lease expires, anything else is not ours",
-                  file=sys.stderr)
 
 
-@dataclass
-class Nodes:
-    """Node processes of one test, started as ``heli run`` starts them (launcher.Graph)."""
-
-    tmp: Path
-    env: dict[str, str]
-    graph: Graph = field(default_factory=Graph)
-
-    def params_file(self, params: dict, name: str = "params.yaml") -> Path:
-        path = self.tmp / name
-        path.write_text(yaml.safe_dump(params, sort_keys=False))
-        return path
-
-    def start(self, name: str, params_file: Path, log_dir: Path | None = None) -> Child:
-        log_dir = log_dir or self.tmp / "logs"
-        log_dir.mkdir(parents=True, exist_ok=True)
-        return self.graph.start(name, params_file, self.env, log_dir)
-
-    def check_alive(self, *allowed_dead: Child) -> None:
-        for c in self.graph.children:
-            if c not in allowed_dead and c.proc.poll() is not None:
-                raise AssertionError(f"{c.name} (pid {c.proc.pid}) exited with {c.proc.returncode}:\n{c.tail(20)}")
-
-    def logs(self) -> str:
-        return "\n".join(f"--- {c.name} (pid {c.proc.pid}, rc {c.proc.poll()}):\n{c.tail(15)}" for c in self.graph.children)
 
 
-@pytest.fixture
-def nodes(tmp_path: Path):
-    """Start node processes; teardown ends every one of them by PID and waits, test failed or not."""
-    env = graph_env(domain_id=int(os.environ["ROS_DOMAIN_ID"]))  # loopback + this worker's domain
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    n = Nodes(tmp_path, env)
-    try:
-        yield n
-    finally:
-        try:
-            n.graph.stop()  # SIGINT, then SIGTERM, then SIGKILL, each by PID, with waits
-        finally:
-            for c in n.graph.children:
-                if c.proc.poll() is None:
-                    c.proc.kill()
-                c.proc.wait(timeout=10)
 
 
 def graph_params(tmp: Path, controller: str = "lqr", *, plant: dict | None = None, ctrl: dict | None = None,
@@ -808,67 +655,14 @@ def test_runtime_gain_change_adaptive_controller(nodes: Nodes, probe: Probe, tmp
 
 
 # ============================================================ 5. SIGINT to `heli run`
-def _proc_id(pid: int) -> tuple[str, str] | None:
-    """(state, start time) of a live process from /proc/<pid>/stat; None if there is none."""
-    try:
-        rest = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return rest[0], rest[19]  # fields 3 (state) and 22 (starttime)
 
 
-def _children(pid: int) -> dict[int, str]:
-    """{pid: start time} of the children of ``pid`` (``ps --ppid``)."""
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True, timeout=10).stdout
-    kids = {}
-    for tok in out.split():
-        ident = _proc_id(int(tok))
-        if ident is not None:
-            kids[int(tok)] = ident[1]
-    return kids
 
 
-def _alive(pid: int, start: str) -> bool:
-    ident = _proc_id(pid)
-    return ident is not None and ident[1] == start and ident[0] != "Z"
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
 
 
-@pytest.fixture
-def heli_run(tmp_path: Path):
-    """Start `heli run` (its own PID); teardown ends it and any process it left, by PID."""
-    started: list[tuple[subprocess.Popen, Path]] = []
-
-    def start(*args: str) -> tuple[subprocess.Popen, Path]:
-        log = tmp_path / f"heli_run{len(started)}.log"
-        with open(log, "wb") as fh:
-            proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", *args], cwd=ROOT, env=dict(os.environ),
-                                    stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        started.append((proc, log))
-        return proc, log
-
-    try:
-        yield start
-    finally:
-        for proc, _ in started:
-            kids = _children(proc.pid) if proc.poll() is None else {}
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)  # heli run stops its graph on SIGTERM too
-                try:
-                    proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=10)
-            for pid, st in kids.items():  # anything it left behind
-                if _alive(pid, st):
-                    os.kill(pid, signal.SIGKILL)
-                    poll(lambda: not _alive(pid, st), 10.0, f"pid {pid} to end")
 
 
 def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: Probe, tmp_path: Path) -> None:
@@ -892,8 +686,8 @@ def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: 
 
     poll(up, UP_TIMEOUT_S + 15, lambda: f"the run to be under way ({len(states)} states seen)\n"
                                         f"{log.read_text(errors='replace')}")
-    kids = _children(proc.pid)
-    cmdlines = " | ".join(_cmdline(pid) for pid in kids)
+    kids = child_pids(proc.pid)
+    cmdlines = " | ".join(proc_cmdline(pid) for pid in kids)
     # heli run's default: the loop's nodes in one container, the recorder alone.
     for exe in ("recorder", "heli_container", "--nodes plant_sim,reference,fault_injector,lqr_controller"):
         assert exe in cmdlines, (exe, cmdlines)
@@ -906,7 +700,7 @@ def test_sigint_to_heli_run_stops_the_graph_and_closes_the_bag(heli_run, probe: 
     out = log.read_text(errors="replace")
     assert rc == 130, (rc, out)
     assert "interrupted" in out, out
-    left = {pid: _cmdline(pid) for pid, st in kids.items() if _alive(pid, st)}
+    left = {pid: proc_cmdline(pid) for pid, st in kids.items() if proc_alive(pid, st)}
     assert not left, left
 
     assert (bag / "metadata.yaml").is_file(), list(bag.iterdir())
@@ -964,9 +758,9 @@ def test_a_stopped_recorder_holds_the_lockstep_plant_and_the_bag_stays_complete(
         return seen[-1] if seen else -1
 
     poll(lambda: steps() >= 2000, UP_TIMEOUT_S + 60, lambda: f"the run to be under way\n{log.read_text()}")
-    kids = _children(proc.pid)
-    recorder = [pid for pid in kids if "heli_container" not in _cmdline(pid) and "recorder" in _cmdline(pid)]
-    assert len(recorder) == 1, {pid: _cmdline(pid) for pid in kids}
+    kids = child_pids(proc.pid)
+    recorder = [pid for pid in kids if "heli_container" not in proc_cmdline(pid) and "recorder" in proc_cmdline(pid)]
+    assert len(recorder) == 1, {pid: proc_cmdline(pid) for pid in kids}
     os.kill(recorder[0], signal.SIGSTOP)
     try:
         before = len(plant())

@@ -13,7 +13,7 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.runs import simulate
-from test.test_cli import PAPER
+from test.helpers import PAPER
 
 
 @pytest.fixture(scope="module", params=["adaptive", "conventional", "lqr", "lqr_i"])

@@ -9,10 +9,8 @@ heli_bag.BagReader and with the independent ``rosbags`` reader.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from dataclasses import dataclass
@@ -32,6 +30,7 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros.topics import TYPES
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_bag import BagReader
+from test.helpers import recorder_command, ros_env, stop_process
 
 T0_NS = 1_700_000_000_123_456_789  # far from zero: catches float truncation and sec overflow bugs
 STEP_NS = 1_000_000
@@ -98,43 +97,12 @@ def test_cdr_stamp_ns_rejects_bad_data(data: bytes, match: str) -> None:
 
 
 # ---------------------------------------------------------------- recorder over DDS
-def _recorder_command() -> list[str]:
-    exe = shutil.which("recorder", path=str(Path(sys.executable).parent))
-    return [exe] if exe else [sys.executable, "-m", "heli_2dof.ros.nodes.recorder"]
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = os.environ["ROS_DOMAIN_ID"]  # the worker's private domain (conftest.py)
-    return env
 
 
-def _stop(proc: subprocess.Popen, sig: int, timeout: float = 10.0) -> int:
-    """Send ``sig`` to ``proc`` (by PID) and wait; kill it if it does not end."""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        return proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-        raise
 
 
-@pytest.fixture
-def ros_node():
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = rclpy.create_node("test_recorder_publisher", context=context)
-    try:
-        yield node
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 @dataclass
@@ -157,8 +125,8 @@ def recorder(tmp_path: Path):
         bag, log_path = tmp_path / f"bag{len(started)}", tmp_path / f"recorder{len(started)}.log"
         with open(log_path, "wb") as log:  # a file, not a pipe: a full pipe would block the node
             proc = subprocess.Popen(
-                [*_recorder_command(), "--ros-args", "-p", f"bag:={bag}", "-p", "flush_period_s:=0.01", *extra],
-                env=_env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                [*recorder_command(), "--ros-args", "-p", f"bag:={bag}", "-p", "flush_period_s:=0.01", *extra],
+                env=ros_env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         started.append(RecorderProcess(proc, bag, log_path))
         return started[-1]
 
@@ -198,7 +166,7 @@ def _publish_and_stop(ros_node, rec: RecorderProcess, sig: int, topic: str) -> s
     # Every sample is in the recorder's reader history (depth 1000) once acknowledged; the
     # recorder drains what its executor has not taken yet before it closes the bag.
     assert pub.wait_for_all_acked(Duration(seconds=5.0))
-    code = _stop(rec.proc, sig)
+    code = stop_process(rec.proc, sig)
     assert code == 0, rec.log()
     return rec.log()
 
@@ -244,14 +212,14 @@ def test_recorder_closes_bag_on_signal(recorder, ros_node, sig: int) -> None:
 def test_recorder_records_every_contract_topic_by_default(recorder) -> None:
     rec = recorder()
     _wait_until_up(rec)
-    assert _stop(rec.proc, signal.SIGINT) == 0, rec.log()
+    assert stop_process(rec.proc, signal.SIGINT) == 0, rec.log()
     with BagReader(rec.bag) as reader:
         assert reader.topics == TYPES
 
 
 @pytest.mark.slow
 def test_recorder_bad_parameters_exit_2(tmp_path: Path) -> None:
-    base = [*_recorder_command(), "--ros-args"]
+    base = [*recorder_command(), "--ros-args"]
     cases = [
         ([], "recorder.bag: expected a bag directory path"),
         (["-p", f"bag:={tmp_path / 'b'}", "-p", "compression:=xz"], "recorder.compression"),
@@ -260,7 +228,7 @@ def test_recorder_bad_parameters_exit_2(tmp_path: Path) -> None:
         (["-p", f"bag:={tmp_path / 'b'}", "-p", "bogus:=1"], "unknown parameter 'bogus'"),
     ]
     for args, text in cases:
-        res = subprocess.run(base + args, env=_env(), capture_output=True, text=True, timeout=30)
+        res = subprocess.run(base + args, env=ros_env(), capture_output=True, text=True, timeout=30)
         assert res.returncode == 2 and text in res.stderr, (args, res.returncode, res.stderr)
     assert not (tmp_path / "b").exists()
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from test.test_launch import _Arg, _evaluate, launch_description, launch_log_dir  # noqa: F401 - the fixtures
+from test.launch_fake import LaunchArg, evaluate
 from heli_2dof.registry import CONSOLE_SCRIPTS, CONTROLLER_NAMES, CONTROLLER_NODES, CONTROLLERS, EXECUTABLES
 from heli_2dof.ros.launcher import CONTROLLER_NODE, node_command, node_params
 from heli_2dof.sim.config import load_config
@@ -62,11 +62,11 @@ def test_ament_index_check_lists_the_registry_executables(monkeypatch):
 
 
 def test_launch_file_offers_the_registry_controller_nodes(launch_description, tmp_path):
-    args = {a.name: a for a in launch_description if isinstance(a, _Arg)}
+    args = {a.name: a for a in launch_description if isinstance(a, LaunchArg)}
     assert args["controller"].choices == list(CONTROLLER_NODES)
     assert args["controller"].default_value == CONTROLLER_NODES[0]
     for ctrl in CONTROLLER_NODES:
-        nodes = _evaluate(launch_description, bag=str(tmp_path / ctrl), compose="none", controller=ctrl)
+        nodes = evaluate(launch_description, bag=str(tmp_path / ctrl), compose="none", controller=ctrl)
         started = {n.executable for n in nodes}
         others = set(CONTROLLER_NODES) - {ctrl}
         assert started == set(EXECUTABLES) - others - {"replay", "heli_container"} | {"heli_start"}

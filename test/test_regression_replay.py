@@ -34,7 +34,7 @@ from heli_2dof.sim.runs import simulate_to_bag
 from heli_2dof.sim.scenario import build_controller
 from heli_bag import BagReader, BagWriter
 from heli_controller.base import RefSample
-from test.test_cli import PAPER, ROOT, heli
+from test.helpers import PAPER, ROOT, heli
 
 LAMBDA = ["--set", "adaptive_controller.lambda=0.1"]
 K2 = ["--set", "adaptive_controller.k2=[46.0,45.0]"]

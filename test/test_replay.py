@@ -42,9 +42,9 @@ from heli_common.errors import ConfigError
 from heli_2dof.ros.nodes.common import QOS_RECORD
 from heli_bag import QOS_SENSOR, QOS_TRANSIENT_LOCAL, BagReader, qos_profile
 from heli_bag.qos import parse_qos_profiles
-from test.test_cli import PAPER, ROOT
-from test.test_nodes import Probe, poll
-from test.test_recorder import _env, _stop
+from test.helpers import PAPER, ROOT
+from test.graphs import Probe
+from test.helpers import poll, ros_env, stop_process
 
 MS = 1_000_000
 RATE_HZ = 200.0
@@ -310,7 +310,7 @@ def procs(tmp_path: Path):
     def start(args: list[str], name: str) -> tuple[subprocess.Popen, Path]:
         log = tmp_path / f"{name}.log"
         with open(log, "wb") as fh:  # a file, not a pipe: a full pipe would block the node
-            proc = subprocess.Popen(args, env=_env(), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            proc = subprocess.Popen(args, env=ros_env(), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                     cwd=ROOT)
         started.append((proc, log))
         return proc, log
@@ -320,7 +320,7 @@ def procs(tmp_path: Path):
     finally:
         for proc, _ in started:
             try:
-                _stop(proc, signal.SIGINT)  # by PID; killed if it does not end
+                stop_process(proc, signal.SIGINT)  # by PID; killed if it does not end
             except subprocess.TimeoutExpired:
                 pass
 
@@ -444,7 +444,7 @@ def test_bad_parameters_exit_2_with_one_line(sim_bag: Path, tmp_path: Path) -> N
         (["-p", f"bag:={sim_bag}", "-p", "clock_rate_hz:=5.0"], "replay.clock_rate_hz: only with replay.clock"),
     ]
     for args, text in cases:
-        res = subprocess.run(base + args, env=_env(), capture_output=True, text=True, timeout=30)
+        res = subprocess.run(base + args, env=ros_env(), capture_output=True, text=True, timeout=30)
         lines = res.stderr.strip().splitlines()
         assert res.returncode == 2 and len(lines) == 1 and text in lines[0], (args, res.returncode, res.stderr)
 
@@ -476,7 +476,7 @@ def test_a_damaged_chunk_stops_the_replay_with_exit_2(damaged_bag: Path) -> None
     """A chunk found damaged while replaying: one error line, exit 2, no traceback."""
     res = subprocess.run([*_exe("replay"), "--ros-args", "-p", f"bag:={damaged_bag}", "-p", "rate:=50.0",
                           *_remaps(_prefix(), tp.TYPES)],
-                         env=_env(), capture_output=True, text=True, timeout=60)
+                         env=ros_env(), capture_output=True, text=True, timeout=60)
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
     assert res.returncode == 2 and len(errors) == 1 and "corrupt data" in errors[0], res.stderr
     assert "Traceback" not in res.stderr
@@ -488,7 +488,7 @@ def test_heli_replay_reports_a_damaged_chunk_as_its_own_error(damaged_bag: Path)
     """In process the node's error is ``heli replay``'s: one ``heli replay: error:`` line, nothing else."""
     res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(damaged_bag), "--rate", "50",
                           *[a for t in tp.TYPES for a in ("--remap", f"{t}:={_prefix()}{t}")]],
-                         env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
+                         env=ros_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
     lines = [line for line in res.stderr.splitlines() if "[replay]: replaying " not in line]
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert lines[0].startswith("heli replay: error: bag file ") and "corrupt data" in lines[0], res.stderr
@@ -533,7 +533,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
     assert rest + replayed == 606  # all on the 5 ms grid: nothing twice, nothing lost
     res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(bag), "--rate", "20",
                           "--start-offset", f"{at:.3f}", *remaps],
-                         env=_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
+                         env=ros_env(), capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert f"replayed {rest} messages on " in res.stdout, res.stdout
 
@@ -554,7 +554,7 @@ def test_heli_replay_stopped_says_once_where_to_resume(sim_bag: Path, procs, tmp
 ])
 @pytest.mark.slow
 def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -> None:
-    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag), *args], env=_env(),
+    res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag), *args], env=ros_env(),
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
@@ -564,7 +564,7 @@ def test_heli_replay_bad_input_exits_2_before_dds(sim_bag: Path, args, needle) -
 @pytest.mark.slow
 def test_heli_replay_reports_node_start_errors_as_its_own(sim_bag: Path, tmp_path: Path) -> None:
     """Errors found when the node starts are ``heli replay: error:`` lines too, not the node's ``error:``."""
-    env = {**_env(), "HELI_EXECUTOR": "bogus"}
+    env = {**ros_env(), "HELI_EXECUTOR": "bogus"}
     res = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "replay", str(sim_bag)], env=env,
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 2 and res.stderr.strip().splitlines() == [
@@ -577,7 +577,7 @@ def test_heli_replay_reports_node_start_errors_as_its_own(sim_bag: Path, tmp_pat
             f"shutil.rmtree({str(gone)!r})\n"
             "try: _run_node(sys.argv[1], plan)\n"
             "except Exception as exc: print(type(exc).__name__, exc)")
-    res = subprocess.run([sys.executable, "-c", code, str(gone)], env=_env(), capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", code, str(gone)], env=ros_env(), capture_output=True, text=True,
                          timeout=60, cwd=ROOT)
     assert res.returncode == 0 and res.stdout.startswith("BagError ") and "no such file" in res.stdout, res
     assert "error:" not in res.stderr and "Traceback" not in res.stderr, res.stderr

@@ -15,7 +15,7 @@ from heli_2dof.sim.loop import run_sampled
 from heli_2dof.sim.scenario import build_scenario
 from heli_common.errors import ConfigError
 from heli_sim.plant import plant_from_config
-from test.test_cli import ROOT
+from test.helpers import ROOT
 
 REALTIME = ROOT / "config" / "realtime.yaml"
 QUANSER = ROOT / "config" / "quanser.yaml"

@@ -25,8 +25,7 @@ import pytest
 from heli_2dof.ros import topics as tp
 from heli_2dof.analysis.bagdata import last_statuses
 from heli_bag import BagReader
-from test.test_cli import PAPER, ROOT
-from test.test_nodes import _alive, _children, poll
+from test.helpers import PAPER, ROOT, child_pids, poll, proc_alive
 
 UP_TIMEOUT_S = 60.0
 
@@ -98,7 +97,7 @@ def _wait_under_way(proc: subprocess.Popen, log: Path, kids: dict[int, str]) -> 
     """Until the run shows progress of 1 s of sample time and both processes (``kids``, filled in)."""
     def up() -> bool:
         assert proc.poll() is None, log.read_text(errors="replace")
-        kids.update(_children(proc.pid))
+        kids.update(child_pids(proc.pid))
         shown = re.findall(r"\(t=(\d+\.\d)/", log.read_text(errors="replace"))  # progress lines, every 5 s
         return len(kids) >= 2 and bool(shown) and float(shown[-1]) >= 1.0
 
@@ -127,7 +126,7 @@ def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_co
     assert line, out
     statuses = dict(item.rsplit(" ", 1) for item in line[-1].split(": ", 2)[-1].split(", "))
     assert statuses == {"recorder": "0", "loop": "0"}, line
-    assert not [pid for pid, st in kids.items() if _alive(pid, st)]
+    assert not [pid for pid, st in kids.items() if proc_alive(pid, st)]
     # A complete bag: metadata, readable to the end, the run's status, from sample 0.
     assert (bag / "metadata.yaml").is_file()
     assert _run_status(bag)["status"] == "interrupted"
@@ -138,9 +137,9 @@ def test_double_sigint_to_the_process_group_leaves_every_node_exiting_0_and_a_co
 
 def _workdirs(pids) -> set[str]:
     """The heli_run_* work folders named in the command lines of ``pids`` (their params file)."""
-    from test.test_nodes import _cmdline
+    from test.helpers import proc_cmdline
 
-    return {m.group(1) for pid in pids for m in [re.search(r"--params-file (\S+)/params\.yaml", _cmdline(pid))] if m}
+    return {m.group(1) for pid in pids for m in [re.search(r"--params-file (\S+)/params\.yaml", proc_cmdline(pid))] if m}
 
 
 @pytest.mark.parametrize("target", ["pid", "group"])
@@ -167,10 +166,10 @@ def test_sighup_to_heli_run_stops_the_graph_closes_the_bag_and_removes_the_work_
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
         for pid, st in kids.items():
-            if _alive(pid, st):
+            if proc_alive(pid, st):
                 os.kill(pid, signal.SIGKILL)
     out = log.read_text(errors="replace")
-    left = [pid for pid, st in kids.items() if _alive(pid, st)]
+    left = [pid for pid, st in kids.items() if proc_alive(pid, st)]
     assert rc == 130, out  # heli run's status for a stop signal (docs/nodes.md, "Shutdown")
     assert "interrupted" in out and "Traceback" not in out, out
     assert not left, (left, out)
@@ -220,7 +219,7 @@ def _catches(pid: int, sig: int) -> bool:
 def test_a_stopped_loop_fails_a_realtime_run_as_stalled(tmp_path):
     """A 2 s SIGSTOP of the loop's container in a 500 Hz run: the plant's first step after it
     runs 2 s late, beyond ``stall_limit_s`` (1 s), and the run fails as stalled (docs/security.md)."""
-    from test.test_nodes import _cmdline
+    from test.helpers import proc_cmdline
 
     bag = tmp_path / "stop"
     log = tmp_path / "heli_run.log"
@@ -228,8 +227,8 @@ def test_a_stopped_loop_fails_a_realtime_run_as_stalled(tmp_path):
     kids: dict[int, str] = {}
     try:
         _wait_under_way(proc, log, kids)
-        loop = [pid for pid in kids if "heli_container" in _cmdline(pid)]
-        assert len(loop) == 1, {pid: _cmdline(pid) for pid in kids}
+        loop = [pid for pid in kids if "heli_container" in proc_cmdline(pid)]
+        assert len(loop) == 1, {pid: proc_cmdline(pid) for pid in kids}
         os.kill(loop[0], signal.SIGSTOP)
         try:
             time.sleep(2.0)

@@ -5,7 +5,7 @@ import pytest
 
 from heli_2dof.sim.config import load_config
 from heli_2dof.sim.runs import simulate
-from test.test_cli import PAPER
+from test.helpers import PAPER
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
 pytestmark = pytest.mark.slow

@@ -8,7 +8,7 @@ import pytest
 
 from heli_2dof.cli.main import main
 
-from test.test_cli import PAPER, ROOT
+from test.helpers import PAPER, ROOT
 
 REALTIME = str(ROOT / "config" / "realtime.yaml")  # sampled at 1 kHz, stays in its bounds
 
