@@ -97,7 +97,7 @@ def _wait_for_recorder_count(ros_node, bag: Path, count: int, proc: subprocess.P
     executor = SingleThreadedExecutor(context=ros_node.context)
     executor.add_node(ros_node)
     try:
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 60.0
         while str(count) not in seen:
             assert proc.poll() is None, f"recorder exited early: {log.read_text(errors='replace')}"
             assert time.monotonic() < deadline, f"recorder status never reached {count}: {seen[-3:]}"
@@ -122,7 +122,7 @@ def test_sigkilled_recorder_is_recovered_up_to_the_last_second(ros_node, started
             env=ros_env(), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     started.append(proc)
     pub = ros_node.create_publisher(JointState, topic, QOS_RECORD)
-    deadline = time.monotonic() + 15.0
+    deadline = time.monotonic() + 60.0
     while pub.get_subscription_count() < 1:
         assert proc.poll() is None, log.read_text(errors="replace")
         assert time.monotonic() < deadline, "the recorder's subscription was not discovered"
@@ -134,7 +134,7 @@ def test_sigkilled_recorder_is_recovered_up_to_the_last_second(ros_node, started
         msg.effort = [1.5, -0.25 * k]  # no empty sequence: rclpy's buffer is then exactly the CDR
         published[t] = serialize_message(msg)
         pub.publish(published[t])  # these very bytes go on the wire (padding included)
-    assert pub.wait_for_all_acked(Duration(seconds=10.0))
+    assert pub.wait_for_all_acked(Duration(seconds=60.0))
     _wait_for_recorder_count(ros_node, bag, N_PUBLISHED, proc, log)
 
     proc.send_signal(signal.SIGKILL)

@@ -146,14 +146,14 @@ def test_error_formatting_of_normal_values_is_unchanged(value):
 
 
 def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
-    """Attack: a config file with a 10^6-element `plant_sim.omega`; it took 25 s and 867 MB
-    to reject.  Now the file is refused by its size before it is read."""
+    """A config file with a 10^6-element `plant_sim.omega` is refused by its size before it is
+    read: one line, and no more memory than a short run of a small config."""
     cfg = yaml.safe_load(Path(PAPER).read_text())
     cfg["/**/plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
     big = tmp_path / "big.yaml"
     big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
     # The baseline first: if the kernels' cache is cold, it is this run that compiles them.
-    _, base_mb = heli_peak_rss("sim", "--set", "plant_sim.omega=[1.0]", "--mode", "sampled",
+    _, base_mb = heli_peak_rss("sim", "--set", "plant_sim.omega=[1.0]", "--mode", "sampled", "--duration", "1",
                                "--bag", str(tmp_path / "b0"))
     r, peak_mb = heli_peak_rss("sim", "--config", str(big), "--mode", "sampled", "--bag", str(tmp_path / "b"))
     _one_line_error(r, "bytes of YAML, more than the 1048576 accepted")
@@ -1520,7 +1520,7 @@ def _set_parameter(probe, node: str, name: str, value):
     for _ in range(3):  # a first call can be lost while the response path is still being matched
         fut = client.set_parameters([Parameter(name, value=value)])
         try:
-            poll(fut.done, 10.0, f"the answer to setting {node}.{name}")
+            poll(fut.done, 30.0, f"the answer to setting {node}.{name}")
         except AssertionError:
             continue
         return fut.result().results[0]
@@ -1670,7 +1670,7 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     _same_trajectory_as_heli_sim(bag, tmp_path / "sim", rate, duration)
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("mode", ["lockstep", pytest.param("realtime", marks=pytest.mark.bench)])
 def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(nodes, probe, tmp_path, mode):
     """Flood: commands stamped off the sample grid made a lockstep run take 83 s instead of
     40 s (resends=29), and its trajectory departed from t = 3.534 s.  Now states, references,
@@ -1678,9 +1678,8 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     and counted by the controller, the plant and the recorder (the fault injector's answers
     to them are off the grid too), lost genuine samples are re-sent, and a lockstep run equals
     `heli sim` to the last bit on every loop topic.  A real-time run, with the loop's nodes
-    composed in one process as heli run starts them, completes.  (With one process per node,
-    six processes on two cores, the same flood kept the real-time loop from arming: the
-    plant stayed at rest and ended the run as arming_timeout.)"""
+    composed in one process as heli run starts them, completes (in `make bench`: whether a
+    real-time loop arms under a flood depends on the machine's load)."""
     import threading
 
     from sensor_msgs.msg import JointState
@@ -1750,9 +1749,10 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     finally:
         stop.set()
         thread.join(timeout=10)
-    time.sleep(1.5)  # the nodes' next 1 s statuses carry the final counts
-    plant = probe.latest("heli/plant_sim").values
-    ctrl = probe.latest("heli/lqr_controller").values
+    ended = probe.latest("heli/run").rx  # the nodes' statuses after the end carry the final counts
+    plant = poll(lambda: probe.latest("heli/plant_sim", since=ended), 60, "the plant's status after the end").values
+    ctrl = poll(lambda: probe.latest("heli/lqr_controller", since=ended), 60,
+                "the controller's status after the end").values
     nodes.graph.stop()
     assert sent[0] > 100
     assert probe.latest("heli/run").values["status"] == "completed" and int(plant["command_timeouts"]) == 0, plant

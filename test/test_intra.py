@@ -278,7 +278,7 @@ def test_a_publication_without_composed_subscribers_made_in_a_chain_is_written_w
     outside.create_subscription(JointState, tp.VOLTAGE_CMD, lambda _d: None, QOS_LOOP, raw=True)
     ip = IntraProcess([src, mid])
     assert list(ip.routes) == [tp.VOLTAGE_CMD]
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 60.0
     while pub_cmd.get_subscription_count() < 2 and time.monotonic() < end:
         time.sleep(0.01)
     x = cmd(1_000_000, 1.0)

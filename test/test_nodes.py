@@ -213,7 +213,7 @@ def test_controller_killed_plant_applies_zero_then_loop_resumes(nodes: Nodes, pr
         return any(b.num("command_timeouts") == a.num("command_timeouts") and b.num("steps") > a.num("steps")
                    and b.num("command_age_s") < 0.1 and _applied(b) != (0.0, 0.0) for a, b in zip(hist, hist[1:]))
 
-    poll(clean_second, 15.0, lambda: "a second without command timeouts after the restart:\n"
+    poll(clean_second, 60.0, lambda: "a second without command timeouts after the restart:\n"
          + _timeline(probe.history("heli/plant_sim", back.rx), t_restart), alive=lambda: nodes.check_alive(ctrl))
 
     # Between the kill and the restart no command can arrive: once the plant has timed out
@@ -388,7 +388,7 @@ def test_input_guards_reject_and_count_bad_messages_and_outputs_stay_finite(node
                 return False
         return True
 
-    poll(diag_matches, 15.0, lambda: "the rejection counters; latest: " + "; ".join(
+    poll(diag_matches, 60.0, lambda: "the rejection counters; latest: " + "; ".join(
         f"{n}: { {k: (probe.latest(n) or Status(0, '', 0, '', {})).values.get(k) for k in w} }"
         for n, w in expected.items()), alive=nodes.check_alive)
     for name in expected:

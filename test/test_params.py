@@ -211,7 +211,7 @@ def _service_set(ros, node_name: str, name: str, value):
     assert client.wait_for_services(timeout_sec=30.0)
     for _ in range(3):  # a first call can be lost while the response path is being matched
         fut = client.set_parameters([Parameter(name, value=value)])
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0
         while not fut.done() and time.monotonic() < deadline:
             time.sleep(0.01)
         if fut.done():

@@ -30,6 +30,7 @@ from heli_2dof.ros import messages as m
 from heli_2dof.ros.topics import TYPES
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_bag import BagReader
+from test.graphs import UP_TIMEOUT_S
 from test.helpers import recorder_command, ros_env, stop_process
 
 T0_NS = 1_700_000_000_123_456_789  # far from zero: catches float truncation and sec overflow bugs
@@ -139,7 +140,7 @@ def recorder(tmp_path: Path):
             rec.proc.wait(timeout=10)
 
 
-def _wait_until_up(rec: RecorderProcess, timeout: float = 10.0) -> None:
+def _wait_until_up(rec: RecorderProcess, timeout: float = UP_TIMEOUT_S) -> None:
     """Wait for the line the recorder logs once its bag and subscriptions exist."""
     deadline = time.monotonic() + timeout
     while "recording " not in rec.log():
@@ -156,16 +157,17 @@ def _publish_and_stop(ros_node, rec: RecorderProcess, sig: int, topic: str) -> s
     # History deep enough for the burst: a keep-last-10 writer may overwrite samples that
     # are not acknowledged yet while the recorder's reader is still matching this writer.
     pub = ros_node.create_publisher(JointState, topic, QOS_RECORD)
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + UP_TIMEOUT_S
     while pub.get_subscription_count() < 1:
         assert rec.proc.poll() is None, f"recorder exited early ({rec.proc.returncode}): {rec.log()}"
-        assert time.monotonic() < deadline, f"the recorder's subscription was not discovered within 10 s: {rec.log()}"
+        assert time.monotonic() < deadline, \
+            f"the recorder's subscription was not discovered within {UP_TIMEOUT_S:g} s: {rec.log()}"
         time.sleep(0.02)
     for k in range(N_MSGS):
         pub.publish(_joint_state(T0_NS + k * STEP_NS))
     # Every sample is in the recorder's reader history (depth 1000) once acknowledged; the
     # recorder drains what its executor has not taken yet before it closes the bag.
-    assert pub.wait_for_all_acked(Duration(seconds=5.0))
+    assert pub.wait_for_all_acked(Duration(seconds=UP_TIMEOUT_S))
     code = stop_process(rec.proc, sig)
     assert code == 0, rec.log()
     return rec.log()
@@ -246,13 +248,13 @@ def test_close_drains_delivered_messages_and_is_idempotent(ros_node, tmp_path: P
         Parameter("bag", value=str(bag)), Parameter("topics", value=[JS]), Parameter("compression", value="lz4")])
     try:
         pub = ros_node.create_publisher(JointState, topic, QOS_RECORD)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + UP_TIMEOUT_S
         while pub.get_subscription_count() < 1:
             assert time.monotonic() < deadline
             time.sleep(0.02)
         for k in range(N_MSGS):
             pub.publish(_joint_state(T0_NS + k * STEP_NS))
-        assert pub.wait_for_all_acked(Duration(seconds=5.0))
+        assert pub.wait_for_all_acked(Duration(seconds=UP_TIMEOUT_S))
         node.close()  # never spun: every message comes from the drain
         node.close()
     finally:

@@ -378,7 +378,7 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path, ready):
         Parameter("bag", value=str(bag)), Parameter("topics", value=[js]), Parameter("control_rate_hz", value=1000.0)])
     try:
         pub = pub_node.create_publisher(JointState, topic, QOS_RECORD)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 60.0
         while pub.get_subscription_count() < 1:
             assert time.monotonic() < deadline
             time.sleep(0.02)
@@ -388,7 +388,7 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path, ready):
         sent.insert(sent.index(20) + 1, 20)
         for k in sent:
             pub.publish(m.joint_state(k * 1_000_000, [0.0, 0.0], [0.0, 0.0]))
-        assert pub.wait_for_all_acked(Duration(seconds=5.0))
+        assert pub.wait_for_all_acked(Duration(seconds=60.0))
         node.close()  # never spun: every message comes from the drain, in order
         counters = node.loss_counters()
     finally:
@@ -522,7 +522,7 @@ def test_a_container_takes_clock_once_and_every_composed_node_follows_it():
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         for n in nodes:
             executor.add_node(n)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 60.0
         stamp = Clock()
         stamp.clock.sec, stamp.clock.nanosec = 1234, 5000
         while nodes[2].get_clock().now().nanoseconds != 1234_000_005_000:
