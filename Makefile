@@ -42,7 +42,7 @@ demo: $(STAMP)
 	$(BIN)/heli run --realtime --rate 500 --duration 5 --bag $(OUT)/realtime --overwrite
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not bench" test
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not bench" --durations=25 test
 
 # `colcon build` of the ament_python package (setup.cfg puts the console scripts in
 # lib/heli_2dof, with the venv's python in their #! line), then, with install/setup.bash
