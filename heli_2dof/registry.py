@@ -46,6 +46,7 @@ EXECUTABLES = {
     "lqr_controller": "heli_2dof.ros.nodes.controllers:lqr_main",
     "recorder": "heli_2dof.ros.nodes.recorder:main",
     "replay": "heli_2dof.ros.nodes.replay:main",
+    "live_view": "heli_2dof.ros.nodes.live_view:main",
     "heli_container": "heli_2dof.ros.container:console_main",
 }
 #: Console scripts that are not nodes: the ``heli`` command, and ``heli_start`` (the launch

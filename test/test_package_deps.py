@@ -32,6 +32,7 @@ ROSDEP_KEY = {
     "trajectory_msgs": "trajectory_msgs",
     "dask": "python3-dask",
     "distributed": "python3-distributed",
+    "foxglove": "python3-foxglove-sdk",
     "lz4": "python3-lz4",
     "matplotlib": "python3-matplotlib",
     "mcap": "python3-mcap",

@@ -3,7 +3,7 @@
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
     heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
-                  [--duration S] --bag PATH [--frozen-params]
+                  [--duration S] --bag PATH [--frozen-params] [--live [PORT] [--live-host ADDR]]
     heli analyze  BAG... [--json] [--plots DIR] [--report DIR] [--max-chunk-mb MB]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
     heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
@@ -26,6 +26,7 @@ from pathlib import Path
 
 from heli_2dof.cli.args import add_chunk_limit, chunk_limit, path_arg
 from heli_2dof.registry import CONTROLLER_NAMES
+from heli_2dof.ros.live import DEFAULT_PORT as DEFAULT_LIVE_PORT
 from heli_common.errors import HeliInputError, HeliRunError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -102,6 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frozen-params", action="store_true",
                    help="every node refuses runtime parameter changes while it runs (the reply says why), and a "
                         "refused change fails the run; without it, changes are accepted and the summary names each")
+    p.add_argument("--live", nargs="?", type=int, const=DEFAULT_LIVE_PORT, default=None, metavar="PORT",
+                   help=f"serve the run's topics over the Foxglove WebSocket protocol on PORT (default "
+                        f"{DEFAULT_LIVE_PORT}; 0 = any free port) for Foxglove to connect: the live_view node, its "
+                        "own process off the loop (README, \"Watch it live\")")
+    p.add_argument("--live-host", default=None, metavar="ADDR",
+                   help="address the live view binds to (default 127.0.0.1); one that is not loopback needs "
+                        "--live-allow-remote (docs/security.md)")
+    p.add_argument("--live-allow-remote", action="store_true",
+                   help="let --live-host be an address other than loopback: anyone who reaches it sees the run")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
     p.add_argument("bags", nargs="+", metavar="BAG", type=path_arg)
@@ -183,16 +193,23 @@ def cmd_run(args) -> int:
         realtime["cpu_dma_latency_us"] = args.cpu_dma_latency
     if args.rt_strict:
         realtime["rt_strict"] = True
+    live = None
+    if args.live is not None:
+        live = {"port": args.live, "host": args.live_host, "allow_remote": args.live_allow_remote}
+    elif args.live_host is not None or args.live_allow_remote:
+        raise HeliInputError("--live-host and --live-allow-remote need --live [PORT]")
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
                                    keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime,
-                                   frozen_params=args.frozen_params, namespace=args.namespace)
+                                   frozen_params=args.frozen_params, namespace=args.namespace, live=live)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
     from heli_2dof.ros import topics as tp
 
     for change in status.get("parameter_changes") or []:
         print(f"runtime parameter change: {tp.describe_parameter_change(change)}")
+    if status.get("live_view"):
+        print(f"live view: {status['live_view']}")
     ok, line = verdict(status)
     if line != "completed":
         print(f"heli run: {line}", file=sys.stdout if ok else sys.stderr)

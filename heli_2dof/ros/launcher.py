@@ -111,12 +111,14 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False,
+                live: dict | None = None) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
-    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
+    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
+    ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live)."""
     ctrl_node = CONTROLLER_NODE[controller]
     plant = dict(cfg.get("plant_sim", {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
@@ -145,6 +147,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         "recorder": dict(cfg.get("recorder", {}), bag=str(bag), overwrite=bool(overwrite), use_sim_time=True,
                          control_rate_hz=float(rate_hz)),
     }
+    if live is not None:  # off the loop: no real-time settings, the normal scheduler
+        out["live_view"] = dict(live, use_sim_time=True, control_rate_hz=float(rate_hz))
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
     if frozen_params:
@@ -281,6 +285,8 @@ class Supervisor:
     namespace = "/"
     #: The graph's nodes seen so far (a node that leaves the graph before the run starts has died).
     seen: frozenset[str] = frozenset()
+    #: heli run --live: the live view is part of the graph, and the plant starts once it is matched.
+    live = False
 
     def __init__(self, ctrl_node: str, run_id: str = "", namespace: str = "/", args: list[str] | None = None):
         """``namespace``: the graph's (``args``, a command line with ``--ros-args``, may set it
@@ -427,6 +433,8 @@ class Supervisor:
     def graph_nodes(self) -> set[str]:
         """The names of the nodes of the graph (``recorder``, ``plant_sim``, ...) now in its namespace."""
         names = {"recorder", "plant_sim", "reference", "fault_injector", self.ctrl_node}
+        if self.live:
+            names.add("live_view")
         return {n for n, ns in self.node.get_node_names_and_namespaces() if ns == self.namespace and n in names}
 
     def missing(self) -> str:
@@ -437,6 +445,9 @@ class Supervisor:
         subs = {tp.CLOCK: {"reference", "recorder"}, tp.JOINT_STATES: {c, "recorder"},
                 tp.REFERENCE: {c, "recorder"}, tp.VOLTAGE_CMD: {"fault_injector", "recorder"},
                 tp.VOLTAGE_APPLIED: {"plant_sim", "recorder"}}
+        if self.live:  # it serves the loop's topics from sample 0
+            for topic in (tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED):
+                subs[topic] = subs[topic] | {"live_view"}
         absent: dict[str, list[str]] = {}
         for kind, table, info in (("subscription", subs, n.get_subscriptions_info_by_topic),
                                   ("publisher", self.publishers(), n.get_publishers_info_by_topic)):
@@ -655,8 +666,13 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
               compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
-              frozen_params: bool = False, namespace: str = "/"):
+              frozen_params: bool = False, namespace: str = "/", live: dict | None = None):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
+
+    ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool}``, host
+    and allow_remote optional), its own process off the loop; the plant starts once its
+    subscriptions are matched, and the run status's ``live_view`` is its closing line (what it
+    forwarded and what slow clients dropped).
 
     ``namespace``: every node, topic and service of the graph in it (``-r __ns:=``), so that
     several graphs share a domain; the bag has the contract's topic names all the same.
@@ -683,6 +699,8 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     if unknown:
         raise HeliInputError(f"real-time setting {unknown[0]!r}: expected one of {', '.join(REALTIME_KEYS)}")
     settings_from("heli run", realtime)  # validates (one-line error naming the setting)
+    if live is not None:
+        live = check_live(live)
     bag = check_bag_target(bag, overwrite).resolve()
     env = graph_env(domain_id, keep_env)
     if not keep_env:  # the supervisor joins the same private, loopback-only domain
@@ -694,14 +712,27 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
                        overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
-                       frozen_params=frozen_params, namespace=namespace)
+                       frozen_params=frozen_params, namespace=namespace, live=live)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
+def check_live(live: dict) -> dict:
+    """The live view's section for ``live`` (heli run --live, --live-host, --live-allow-remote),
+    validated before any process starts: HeliInputError naming the option."""
+    from heli_2dof.ros.live import DEFAULT_HOST, check_bind
+
+    port = live.get("port")
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise HeliInputError(f"--live: expected a TCP port in [0, 65535], got {port!r}")
+    allow = bool(live.get("allow_remote", False))
+    host = check_bind(live.get("host") or DEFAULT_HOST, allow, key="--live-host", option="--live-allow-remote")
+    return {"host": host, "port": port, "allow_remote": allow}
+
+
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
             duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
-            frozen_params: bool = False, namespace: str = "/"):
+            frozen_params: bool = False, namespace: str = "/", live: dict | None = None):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -710,7 +741,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     params_file = workdir / "params.yaml"
     params_file.write_text(params_text(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
                                                    bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
-                                                   frozen_params=frozen_params)))
+                                                   frozen_params=frozen_params, live=live)))
     graph, sup = Graph(namespace=namespace), None
     interrupted = False
     early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
@@ -718,8 +749,11 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     try:
         sup = Supervisor(ctrl_node, run_id, namespace=namespace)
         sup.h = round(1e9 / rate) * 1e-9
+        sup.live = live is not None
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
+        if live is not None:
+            graph.start("live_view", params_file, env, workdir)
         # The connect timeout runs once every process has built its nodes (each logs then):
         # starting Python and loading the kernels only takes longer on a loaded machine.
         started, deadline = time.monotonic(), None
@@ -790,6 +824,10 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
     status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if live is not None:
+        from heli_2dof.ros.live import LIVE_CLOSED
+
+        status["live_view"] = _closing_line(graph, "live_view", LIVE_CLOSED)
     if status.get("status") == "interrupted" and not interrupted:
         status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     check_bag_trusted(bag)
@@ -799,6 +837,17 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         changed = changes_text(status)
         raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
     return status, metrics(load_run(bag)), codes
+
+
+def _closing_line(graph: Graph, name: str, marker: str) -> str:
+    """The text after ``marker`` in the log of process ``name`` ('' if it logged none)."""
+    child = next((c for c in graph.children if c.name == name), None)
+    try:
+        text = child.log.read_text(errors="replace") if child is not None else ""
+    except OSError:
+        return ""
+    lines = [line[line.index(marker) + len(marker):] for line in text.splitlines() if marker in line]
+    return lines[-1].strip() if lines else ""
 
 
 def changes_text(status: dict) -> str:

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.live import DEFAULT_HOST, DEFAULT_PORT
 from heli_2dof.ros.rt import REALTIME_PARAMS
 from heli_bag.reader import MAX_CHUNK_MB, MAX_CHUNK_MB_RANGE
 from heli_common.errors import ConfigError
@@ -132,6 +133,11 @@ def _parse_bag(key: str, value: Any) -> str:
     if not isinstance(value, str) or not value.strip():
         raise ConfigError(f"{key}: expected a bag directory path, got {value!r}")
     return value
+
+
+#: The topics the live view serves by default: every topic of the contract but /clock (a panel's
+#: time axis is the messages' log time, their sample time).
+LIVE_TOPICS = tuple(t for t in tp.TYPES if t != tp.CLOCK)
 
 
 def _parse_topics(key: str, value: Any) -> list[str]:
@@ -250,6 +256,23 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         *REALTIME_PARAMS,
         FROZEN,
     ), description="the bag recorder (`recorder` node only; `heli sim` writes its bag itself)"),
+    NodeSchema("live_view", None, node=(
+        Param("host", STR, DEFAULT_HOST, "address the Foxglove WebSocket server binds to",
+              accepts_text="a loopback address (127.0.0.0/8, ::1, localhost); any other IP address only with "
+              "allow_remote"),
+        Param("port", INT, DEFAULT_PORT, "TCP port of the Foxglove WebSocket server; 0 = any free port (logged)",
+              low=0, high=65535),
+        Param("allow_remote", BOOL, False, "allow a host other than loopback (docs/security.md, \"The live view\")"),
+        Param("topics", STRS, list(LIVE_TOPICS), "topics to serve (names of the topic contract)",
+              parser=_parse_topics, accepts_text="a non-empty subset of: " + ", ".join(tp.TYPES),
+              default_text=", ".join(LIVE_TOPICS)),
+        Param("message_backlog", INT, 1024, "messages queued per client; a client that reads slower loses the "
+              "oldest of its queue (counted: dropped)", low=16, high=1000000),
+        Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: samples missing between consecutive stamps "
+              "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
+              high=1e6),
+    ), description="the live view (`live_view` node and `heli run --live`): the graph's topics over the Foxglove "
+                   "WebSocket protocol"),
     NodeSchema("replay", None, node=(
         Param("bag", STR, "", "bag to replay: a rosbag2 bag directory or its .mcap file", required=True,
               accepts_text="an existing, closed bag"),

@@ -20,14 +20,16 @@ from heli_2dof.ros import topics as tp
 #: learns endpoints first, node names a little later).
 UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"
 #: The node names of the project's nodes (either controller node, and the replay node, which
-#: publishes a bag's loop topics in a graph's place): what the recorder accepts on /diagnostics.
-GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", "replay", *CONTROLLER_NODES})
+#: publishes a bag's loop topics in a graph's place, and the live view, which only reads the
+#: graph's topics and publishes its status): what the recorder accepts on /diagnostics.
+GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder", "replay", "live_view",
+                         *CONTROLLER_NODES})
 
 
 def graph_nodes(ctrl_node: str) -> frozenset[str]:
-    """The nodes of one graph: the plant, the reference, the fault injector, the recorder and
-    the controller ``ctrl_node``."""
-    return frozenset({"plant_sim", "reference", "fault_injector", "recorder", ctrl_node})
+    """The nodes of one graph: the plant, the reference, the fault injector, the recorder, the
+    controller ``ctrl_node`` and (heli run --live) the live view."""
+    return frozenset({"plant_sim", "reference", "fault_injector", "recorder", "live_view", ctrl_node})
 
 
 def single_writers(ctrl_node: str) -> dict[str, str]:

@@ -1,0 +1,170 @@
+"""``live_view``: serve the graph's topics over the Foxglove WebSocket protocol (docs/nodes.md).
+
+``ros2 run heli_2dof live_view [--ros-args -p port:=8765]`` and ``heli run --live [PORT]``.
+Foxglove (app or browser) connects to ``ws://127.0.0.1:PORT`` and sees one channel per topic
+of :data:`LIVE_TOPICS`, each with its ``ros2msg`` schema (the definition a bag carries,
+:func:`heli_bag.schema.message_definition`) and its CDR payload as received: the
+subscriptions are ``raw=True`` like the recorder's, so the bytes on the WebSocket are the
+bytes on DDS.  A message's log time is its sample time (the stamp at the start of the CDR,
+:func:`heli_2dof.ros.nodes.recorder.cdr_stamp_ns`), so a panel's time axis is the run's.
+
+Off the loop's path: the node is its own process and only reads.  Its subscriptions are
+reliable keep-last (the writers' keep-last history is never blocked by a slow reader); a
+message goes to the SDK's per-client queue (``message_backlog``) without waiting, and a
+client that reads too slowly loses the oldest messages of its own queue, never the loop's
+time.  What was dropped is counted: ``client_overflows`` (the SDK's reports of a client queue
+that filled: from then on its oldest messages are dropped; the SDK reports the overflow, not
+how many messages it dropped), ``overflowed_clients`` (how many clients overflowed) and
+``gaps_total`` (samples missing between consecutive stamps of a per-sample topic: what this
+node itself missed).  They are in its ``heli/live_view`` status on ``/diagnostics`` and in its
+last log line.
+
+Binding: ``host`` is a loopback address unless ``allow_remote`` is true; the protocol has
+no authentication (docs/security.md, "The live view").
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+from collections import Counter
+from typing import Any
+
+from heli_2dof.ros import topics as tp
+from heli_2dof.ros.live import LIVE_CLOSED, check_bind
+from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, node_main
+from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
+from heli_2dof.ros.params import LIVE_TOPICS, schema
+from heli_bag.schema import message_class, message_definition
+from heli_common.errors import ConfigError
+
+NAME = "live_view"
+SCHEMA = schema(NAME)
+#: The topics with one message per sample of the loop (gaps are counted on them).
+_PER_SAMPLE = frozenset({tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE})
+#: How the SDK reports that a client's queue is full and its oldest messages are being dropped
+#: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
+_FULL_RE = re.compile(r"outbox for client (\S+) full")
+
+
+class _OverflowCounter(logging.Handler):
+    """Counts the SDK's reports of a full client queue, and the clients they name."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.reports = 0
+        self.clients: set[str] = set()
+        self.lock = threading.Lock()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        match = _FULL_RE.search(record.getMessage())
+        if match is not None:
+            with self.lock:
+                self.reports += 1
+                self.clients.add(match.group(1))
+
+
+class LiveView(SchemaNode):
+    """Raw subscriptions to the graph's topics, each logged to a Foxglove channel."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NAME, **kwargs)
+        import foxglove
+        from foxglove import Channel, Schema
+
+        p = self.declare_schema(NAME, SCHEMA.flat())
+        for param in SCHEMA.node:
+            p[param.name] = param.parse(f"{NAME}.{param.name}", p[param.name])
+        host = check_bind(p["host"], p["allow_remote"])
+        rate = p["control_rate_hz"]
+        self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
+        self.counts: Counter[str] = Counter()
+        self.gaps: Counter[str] = Counter()
+        self._last: dict[str, int] = {}
+        self.overflows = _OverflowCounter()
+        sdk_log = logging.getLogger("foxglove")
+        sdk_log.addHandler(self.overflows)
+        sdk_log.setLevel(logging.DEBUG)
+        sdk_log.propagate = False
+        foxglove.set_log_level(logging.DEBUG)
+        self.inputs = GuardedInputs(self)
+        self.guard = self.inputs.guard
+        self._channels: dict[str, Any] = {}
+        self._subs = []
+        for topic in p["topics"]:
+            name = tp.contract_name(self.resolve_topic_name(tp.relative(topic)), self.get_namespace())
+            if name in self._channels:
+                continue
+            type_name = tp.TYPES[topic]
+            self._channels[name] = Channel(name, message_encoding="cdr", schema=Schema(
+                name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()))
+            self.inputs.topics.append(name)
+            self._subs.append(self.create_subscription(message_class(type_name), tp.relative(topic),
+                                                       self._callback_for(name, topic in _PER_SAMPLE), QOS_RECORD,
+                                                       raw=True))
+        try:
+            self.server = foxglove.start_server(name="heli_2dof", host=host, port=p["port"],
+                                                message_backlog_size=p["message_backlog"])
+        except Exception as exc:  # noqa: BLE001 - the SDK's error (port taken, address not local)
+            raise ConfigError(f"{NAME}.port: cannot serve on {host}:{p['port']}: {exc}") from None
+        self.port = self.server.port
+        self.status = StatusReporter(self, self.inputs, self.counters, warn_keys=("client_overflows", "gaps_total"))
+        self.get_logger().info(f"serving {len(self._channels)} topics on ws://{host}:{self.port} "
+                               f"(Foxglove WebSocket): {', '.join(self._channels)}")
+
+    def _callback_for(self, name: str, per_sample: bool):
+        channel = self._channels[name]
+
+        def on_message(data: bytes) -> None:
+            try:
+                t = cdr_stamp_ns(data)
+            except ValueError as exc:
+                self.guard.reject(name, str(exc))
+                return
+            if per_sample:
+                last = self._last.get(name)
+                if last is not None and t <= last:
+                    return  # a lockstep resend (or an arming ping) of a sample already served
+                if last is not None and self.period_ns and t > last + self.period_ns:
+                    self.gaps[name] += (t - last) // self.period_ns - 1
+                self._last[name] = t
+            channel.log(data, log_time=t)
+            self.counts[name] += 1
+
+        return on_message
+
+    def counters(self) -> dict[str, str]:
+        with self.overflows.lock:
+            reports, clients = self.overflows.reports, len(self.overflows.clients)
+        return {"port": str(self.port), "forwarded": str(sum(self.counts.values())),
+                "client_overflows": str(reports), "overflowed_clients": str(clients),
+                "gaps_total": str(sum(self.gaps.values())) if self.period_ns else "n/a"}
+
+    def close(self) -> None:
+        """Stop serving (clients are disconnected); the final status and one log line."""
+        server, self.server = getattr(self, "server", None), None
+        if server is None:
+            return
+        self.status.close()
+        server.stop()
+        c = self.counters()
+        text = (f"{LIVE_CLOSED}{c['forwarded']} messages forwarded; {c['client_overflows']} client queue "
+                f"overflow(s) in {c['overflowed_clients']} client(s) (their oldest messages dropped); "
+                f"{c['gaps_total']} samples missed")
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:
+            import sys
+
+            print(f"[INFO] [{self.get_name()}]: {text}", file=sys.stderr, flush=True)
+
+
+def main() -> None:
+    """Console script ``live_view`` (``ros2 run heli_2dof live_view``)."""
+
+    node_main(LiveView)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,342 @@
+"""The live view (``heli run --live``, the ``live_view`` node) and the shipped Foxglove layout.
+
+A client of the Foxglove WebSocket protocol (``websockets``; the subprotocol is negotiated,
+the frames are read as the protocol defines them) connects to a lockstep run, checks the
+advertised channels against the bag's schemas, decodes every subscribed topic with rosbags
+(an independent CDR decoder) and compares the joint states with the bag's.  A second client
+subscribes and never reads: the run's bag is that of a run without ``--live``.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from heli_2dof.ros import topics as tp
+from heli_2dof.ros.live import check_bind, is_loopback
+from heli_2dof.ros.params import LIVE_TOPICS
+from heli_common.errors import ConfigError
+from test.test_cli import ROOT
+from test.test_nodes import heli_run  # noqa: F401 - fixture
+
+LAYOUT = ROOT / "config" / "foxglove" / "heli_2dof.json"
+#: The subprotocols a client offers: the Foxglove WebSocket protocol's names, the SDK's first.
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+OP_MESSAGE_DATA = 0x01
+CONNECT_TIMEOUT_S = 300.0  # the graph's start-up on a loaded machine; a safety net only
+RUN_TIMEOUT_S = 600.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def domain() -> list[str]:
+    return ["--domain-id", os.environ["ROS_DOMAIN_ID"]]
+
+
+def typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def bag_messages(bag: Path) -> tuple[dict[str, tuple[str, str]], list[tuple[str, int, bytes]]]:
+    """``({topic: (schema name, schema text)}, [(topic, log time, CDR)])`` of a bag, in order."""
+    from mcap.reader import make_reader
+
+    schemas: dict[str, tuple[str, str]] = {}
+    out = []
+    (path,) = sorted(bag.glob("*.mcap"))
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+            schemas[channel.topic] = (schema.name, schema.data.decode())
+            out.append((channel.topic, message.log_time, bytes(message.data)))
+    return schemas, out
+
+
+def joint_states(store, items) -> list[tuple[int, tuple[float, ...], tuple[float, ...]]]:
+    """``(stamp ns, position, velocity)`` of each ``(topic, log time, CDR)`` of /heli/joint_states."""
+    out = []
+    for topic, _t, data in items:
+        if topic == tp.JOINT_STATES:
+            msg = store.deserialize_cdr(data, tp.TYPES[tp.JOINT_STATES])
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            out.append((stamp, tuple(msg.position), tuple(msg.velocity)))
+    return out
+
+
+def connect(port: int, proc: subprocess.Popen, log: Path):
+    """A websockets client connected to the live view, retried until it listens."""
+    from websockets.sync.client import connect as ws_connect
+
+    deadline = time.monotonic() + CONNECT_TIMEOUT_S
+    while True:
+        try:
+            return ws_connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, proxy=None, max_size=None,
+                              open_timeout=10)
+        except OSError:
+            pass
+        assert proc.poll() is None, log.read_text(errors="replace")[-3000:]
+        assert time.monotonic() < deadline, "the live view never listened"
+        time.sleep(0.2)
+
+
+def raw_subscriber(port: int, proc: subprocess.Popen, log: Path) -> tuple[socket.socket, int]:
+    """A client that completes the handshake, subscribes to every advertised channel and then
+    never reads again (its receive buffer as small as the kernel allows): ``(socket, channels)``."""
+    deadline = time.monotonic() + CONNECT_TIMEOUT_S
+    while True:
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        try:
+            s.connect(("127.0.0.1", port))
+            break
+        except OSError:
+            s.close()
+        assert proc.poll() is None, log.read_text(errors="replace")[-3000:]
+        assert time.monotonic() < deadline, "the live view never listened"
+        time.sleep(0.2)
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+               f"Sec-WebSocket-Protocol: {', '.join(SUBPROTOCOLS)}\r\n\r\n").encode())
+    buf = b""
+    channels: list[int] = []
+    s.settimeout(60)
+    while not channels:  # the response, serverInfo, advertise (unmasked server frames)
+        buf += s.recv(65536)
+        if b"\r\n\r\n" in buf and buf.startswith(b"HTTP/1.1 101"):
+            body = buf.split(b"\r\n\r\n", 1)[1]
+            for text in _text_frames(body):
+                msg = json.loads(text)
+                if msg.get("op") == "advertise":
+                    channels = [c["id"] for c in msg["channels"]]
+        else:
+            assert not buf.startswith(b"HTTP/1.1 4"), buf[:200]
+    s.sendall(_masked_text(json.dumps({"op": "subscribe", "subscriptions": [
+        {"id": i, "channelId": c} for i, c in enumerate(channels)]})))
+    return s, len(channels)
+
+
+def _text_frames(data: bytes):
+    """The complete text frames at the start of ``data`` (server frames are not masked)."""
+    i = 0
+    while i + 2 <= len(data):
+        opcode, n = data[i] & 0x0F, data[i + 1] & 0x7F
+        head = 2
+        if n == 126:
+            n, head = struct.unpack_from(">H", data, i + 2)[0], 4
+        elif n == 127:
+            n, head = struct.unpack_from(">Q", data, i + 2)[0], 10
+        if i + head + n > len(data):
+            return
+        if opcode == 0x1:
+            yield data[i + head:i + head + n].decode()
+        i += head + n
+
+
+def _masked_text(text: str) -> bytes:
+    data, mask = text.encode(), os.urandom(4)
+    n = len(data)
+    head = bytes([0x81, 0x80 | n]) if n < 126 else bytes([0x81, 0x80 | 126]) + struct.pack(">H", n)
+    return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data))
+
+
+def wait_run(proc: subprocess.Popen, log: Path) -> str:
+    proc.wait(timeout=RUN_TIMEOUT_S)
+    text = log.read_text(errors="replace")
+    assert proc.returncode == 0, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    return text
+
+
+# --------------------------------------------------------------------------- the layout
+def layout_topics(layout: dict) -> tuple[set[str], set[str]]:
+    """(topics the panels and scripts read, topics the layout's user scripts publish)."""
+    read: set[str] = set()
+    for config in layout["configById"].values():
+        values = [p["value"] for p in config.get("paths", [])]
+        values += [config[k] for k in ("topicPath", "topicToRender") if config.get(k)]
+        for value in values:
+            read.add(re.match(r"^(/[A-Za-z0-9_/]+)", value).group(1))
+    published: set[str] = set()
+    for script in layout.get("userNodes", {}).values():
+        source = script["sourceCode"]
+        read.update(json.loads(re.search(r"export const inputs = (\[.*?\]);", source).group(1)))
+        published.add(re.search(r'export const output = "([^"]+)";', source).group(1))
+    return read, published
+
+
+def _leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert set(node) >= {"first", "second", "direction"}, node
+    assert node["direction"] in ("row", "column")
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_the_layout_is_foxglove_layout_json_naming_only_served_topics():
+    """The shipped layout: the keys of a layout exported by Foxglove's "Export layout", every
+    panel of the tree configured (and every configured panel in the tree), panel types the app
+    has, and every topic a panel reads is one the live view serves and the bag records, or the
+    output of one of the layout's own user scripts (which read served topics only)."""
+    layout = json.loads(LAYOUT.read_text(encoding="utf-8"))
+    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    leaves = _leaves(layout["layout"])
+    assert sorted(leaves) == sorted(layout["configById"])
+    known = {"Plot", "StateTransitions", "RawMessages", "DiagnosticSummary", "DiagnosticStatusPanel", "Parameters"}
+    assert {panel.split("!", 1)[0] for panel in leaves} <= known
+    read, published = layout_topics(layout)
+    assert all(t.startswith("/studio_script/") for t in published), published
+    assert read - published <= set(LIVE_TOPICS), read - published - set(LIVE_TOPICS)
+    assert set(LIVE_TOPICS) - {tp.DIAGNOSTICS} <= read | {tp.DIAGNOSTICS}
+    for script in layout["userNodes"].values():
+        inputs = json.loads(re.search(r"export const inputs = (\[.*?\]);", script["sourceCode"]).group(1))
+        assert set(inputs) <= set(LIVE_TOPICS), inputs
+    for t in read - published:  # recorded by the recorder as well (the layout opens a bag)
+        assert t in tp.TYPES
+
+
+def test_layout_topic_check_fails_on_an_unknown_topic():
+    layout = json.loads(LAYOUT.read_text(encoding="utf-8"))
+    layout["configById"]["Plot!pitch"]["paths"][0]["value"] = "/heli/joint_state.position[0]"
+    read, published = layout_topics(layout)
+    assert "/heli/joint_state" in read - published - set(LIVE_TOPICS)
+
+
+# --------------------------------------------------------------------------- binding
+@pytest.mark.parametrize("host", ["127.0.0.1", "127.0.0.2", "::1", "localhost", " 127.0.0.1 "])
+def test_loopback_addresses_are_accepted(host):
+    assert is_loopback(host)
+    assert check_bind(host, False) == host.strip()
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.0.2.1", "::", "2001:db8::1"])
+def test_other_addresses_need_allow_remote(host):
+    assert not is_loopback(host)
+    with pytest.raises(ConfigError, match="not a loopback address.*allow_remote"):
+        check_bind(host, False)
+    assert check_bind(host, True) == host
+
+
+def test_a_name_that_is_no_address_is_refused():
+    with pytest.raises(ConfigError, match="expected an IP address or localhost, got 'example.com'"):
+        check_bind("example.com", True)
+
+
+@pytest.mark.slow
+def test_heli_run_refuses_a_live_host_off_loopback_before_any_process_starts(tmp_path):
+    bag = tmp_path / "bag"
+    r = subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", "run", "--lockstep", "--duration", "1", "--bag",
+                        str(bag), "--live", "0", "--live-host", "0.0.0.0", *domain()],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "heli run: error: --live-host: '0.0.0.0' is not a loopback address (127.0.0.0/8, ::1, localhost); serving "
+        "the live view there exposes the run to anyone who reaches the port (docs/security.md, \"The live view\"): "
+        "it needs --live-allow-remote"]
+    assert not bag.exists()
+
+
+@pytest.mark.slow
+def test_the_node_refuses_a_host_off_loopback_with_one_line():
+    r = subprocess.run([sys.executable, "-c", "from heli_2dof.ros.entry import live_view; live_view()",
+                        "--ros-args", "-p", "host:=192.0.2.1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert "live_view.host: '192.0.2.1' is not a loopback address" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+# --------------------------------------------------------------------------- live runs
+@pytest.mark.slow
+def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tmp_path):
+    """Channels with the bag's schemas, every subscribed topic decoded by rosbags, and the
+    joint states the client received are the bag's, in the bag's order, without a gap (the
+    client subscribes while the graph starts: from its first sample on it has them all)."""
+    port, bag = free_port(), tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "2", "--bag", str(bag), "--live", str(port), *domain())
+    with connect(port, proc, log) as ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        channels: dict[int, dict] = {}
+        while not channels:
+            msg = json.loads(ws.recv(timeout=60))
+            if msg["op"] == "advertise":
+                channels = {c["id"]: c for c in msg["channels"]}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]}))
+        received: list[tuple[str, int, bytes]] = []
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            while True:
+                frame = ws.recv(timeout=RUN_TIMEOUT_S)
+                if isinstance(frame, bytes):
+                    assert frame[0] == OP_MESSAGE_DATA
+                    sub, t = struct.unpack_from("<IQ", frame, 1)
+                    received.append((channels[sub]["topic"], t, frame[13:]))
+        except ConnectionClosed:
+            pass  # the live view stops with the graph
+    wait_run(proc, log)
+    text = log.read_text()
+    assert re.search(r"^live view: \d+ messages forwarded; 0 client queue overflow", text, re.M), text[-2000:]
+
+    schemas, recorded = bag_messages(bag)
+    assert sorted(c["topic"] for c in channels.values()) == sorted(LIVE_TOPICS)
+    for c in channels.values():
+        assert (c["encoding"], c["schemaEncoding"]) == ("cdr", "ros2msg")
+        assert (c["schemaName"], c["schema"]) == schemas[c["topic"]], c["topic"]
+    store = typestore()
+    for topic in LIVE_TOPICS:
+        mine = [(t, data) for name, t, data in received if name == topic]
+        assert mine, f"nothing received on {topic}"
+        for t, data in mine:
+            msg = store.deserialize_cdr(data, tp.TYPES[topic])
+            assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == t  # log time = sample time
+    live, recorded_states = joint_states(store, received), joint_states(store, recorded)
+    assert len(live) > len(recorded_states) // 2, (len(live), len(recorded_states))
+    first = recorded_states.index(live[0])
+    assert live == recorded_states[first:first + len(live)]
+    assert first + len(live) == len(recorded_states)  # to the end of the run
+
+
+@pytest.mark.slow
+def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_are_reported(heli_run, tmp_path):
+    """Lockstep is deterministic: every loop topic of the bag (CDR and log times) of a run with
+    a subscribed client that never reads equals that of the same run without ``--live``; the
+    live view reports that the client's queue overflowed (its oldest messages were dropped)."""
+    args = ("--lockstep", "--duration", "5", *domain())
+    proc, log = heli_run(*args, "--bag", str(tmp_path / "plain"))
+    wait_run(proc, log)
+    port = free_port()
+    proc, log = heli_run(*args, "--bag", str(tmp_path / "live"), "--live", str(port))
+    s, n = raw_subscriber(port, proc, log)
+    try:
+        assert n == len(LIVE_TOPICS)
+        text = wait_run(proc, log)
+    finally:
+        s.close()
+    m = re.search(r"^live view: (\d+) messages forwarded; (\d+) client queue overflow\(s\) in (\d+) client\(s\)",
+                  text, re.M)
+    assert m, text[-2000:]
+    assert int(m.group(2)) >= 1 and int(m.group(3)) == 1, m.group(0)
+    _, plain = bag_messages(tmp_path / "plain")
+    _, live = bag_messages(tmp_path / "live")
+
+    def loop(items):
+        return [(topic, t, data) for topic, t, data in items if topic != tp.DIAGNOSTICS]
+
+    assert len(loop(live)) == len(loop(plain)) > 5000
+    assert loop(live) == loop(plain)
