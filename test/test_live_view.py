@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from heli_2dof.ros import topics as tp
+from heli_2dof.ros.launcher import PER_STEP_TOPICS
 from heli_2dof.ros.live import check_bind, is_loopback
 from heli_2dof.ros.params import LIVE_TOPICS
 from heli_common.errors import ConfigError
@@ -314,7 +315,7 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
 
 @pytest.mark.slow
 def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_are_reported(heli_run, tmp_path):
-    """Lockstep is deterministic: every loop topic of the bag (CDR and log times) of a run with
+    """Lockstep is deterministic: every per-sample topic of the bag (CDR and log times) of a run with
     a subscribed client that never reads equals that of the same run without ``--live``; the
     live view reports that the client's queue overflowed (its oldest messages were dropped)."""
     args = ("--lockstep", "--duration", "5", *domain())
@@ -335,8 +336,8 @@ def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_
     _, plain = bag_messages(tmp_path / "plain")
     _, live = bag_messages(tmp_path / "live")
 
-    def loop(items):
-        return [(topic, t, data) for topic, t, data in items if topic != tp.DIAGNOSTICS]
+    def loop(items):  # the statuses (/heli/fault_state, /diagnostics) come at wall-time periods
+        return [(topic, t, data) for topic, t, data in items if topic in PER_STEP_TOPICS["lockstep"]]
 
     assert len(loop(live)) == len(loop(plain)) > 5000
     assert loop(live) == loop(plain)

@@ -45,24 +45,30 @@ SCHEMA = schema(NAME)
 _PER_SAMPLE = frozenset({tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE})
 #: How the SDK reports that a client's queue is full and its oldest messages are being dropped
 #: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
+#: How long :meth:`LiveView.close` waits for the server to stop (its clients to take their queues).
+STOP_WAIT_S = 2.0
 _FULL_RE = re.compile(r"outbox for client (\S+) full")
 
 
 class _OverflowCounter(logging.Handler):
-    """Counts the SDK's reports of a full client queue, and the clients they name."""
+    """Counts the SDK's reports of a full client queue, and the clients they name.
+
+    The SDK logs from the thread that logs a message (the executor's, inside ``Channel.log``)
+    and from its own threads: no lock is taken here (``handle`` without the handler's lock,
+    a list append under the GIL), so a report never waits for another thread."""
 
     def __init__(self) -> None:
-        super().__init__(logging.DEBUG)
-        self.reports = 0
-        self.clients: set[str] = set()
-        self.lock = threading.Lock()
+        super().__init__(logging.INFO)
+        self.reports: list[str] = []
+
+    def handle(self, record: logging.LogRecord) -> bool:
+        self.emit(record)
+        return True
 
     def emit(self, record: logging.LogRecord) -> None:
         match = _FULL_RE.search(record.getMessage())
         if match is not None:
-            with self.lock:
-                self.reports += 1
-                self.clients.add(match.group(1))
+            self.reports.append(match.group(1))
 
 
 class LiveView(SchemaNode):
@@ -85,9 +91,9 @@ class LiveView(SchemaNode):
         self.overflows = _OverflowCounter()
         sdk_log = logging.getLogger("foxglove")
         sdk_log.addHandler(self.overflows)
-        sdk_log.setLevel(logging.DEBUG)
+        sdk_log.setLevel(logging.INFO)
         sdk_log.propagate = False
-        foxglove.set_log_level(logging.DEBUG)
+        foxglove.set_log_level(logging.INFO)  # the overflow reports; not its per-message debug lines
         self.inputs = GuardedInputs(self)
         self.guard = self.inputs.guard
         self._channels: dict[str, Any] = {}
@@ -135,10 +141,9 @@ class LiveView(SchemaNode):
         return on_message
 
     def counters(self) -> dict[str, str]:
-        with self.overflows.lock:
-            reports, clients = self.overflows.reports, len(self.overflows.clients)
+        reports = list(self.overflows.reports)
         return {"port": str(self.port), "forwarded": str(sum(self.counts.values())),
-                "client_overflows": str(reports), "overflowed_clients": str(clients),
+                "client_overflows": str(len(reports)), "overflowed_clients": str(len(set(reports))),
                 "gaps_total": str(sum(self.gaps.values())) if self.period_ns else "n/a"}
 
     def close(self) -> None:
@@ -147,11 +152,16 @@ class LiveView(SchemaNode):
         if server is None:
             return
         self.status.close()
-        server.stop()
+        # The SDK's stop waits for every client to take what it has queued: a client that
+        # never reads would hold the node for ever.  It gets STOP_WAIT_S; the process exits anyway.
+        stopper = threading.Thread(target=server.stop, name="live_view stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_WAIT_S)
         c = self.counters()
         text = (f"{LIVE_CLOSED}{c['forwarded']} messages forwarded; {c['client_overflows']} client queue "
                 f"overflow(s) in {c['overflowed_clients']} client(s) (their oldest messages dropped); "
-                f"{c['gaps_total']} samples missed")
+                f"{c['gaps_total']} samples missed"
+                + ("; a client that does not read was left connected at exit" if stopper.is_alive() else ""))
         if self.context.ok():
             self.get_logger().info(text)
         else:
