@@ -69,4 +69,5 @@ def test_launch_file_offers_the_registry_controller_nodes(launch_description, tm
         nodes = _evaluate(launch_description, bag=str(tmp_path / ctrl), compose="none", controller=ctrl)
         started = {n.executable for n in nodes}
         others = set(CONTROLLER_NODES) - {ctrl}
-        assert started == set(EXECUTABLES) - others - {"replay", "heli_container"} | {"heli_start"}
+        # The live view is started by heli run --live, or next to a launch with ros2 run.
+        assert started == set(EXECUTABLES) - others - {"replay", "heli_container", "live_view"} | {"heli_start"}

@@ -1,0 +1,169 @@
+#!/usr/bin/env python3
+"""The live view's cost to the real-time loop: ``heli run --realtime`` with and without
+``--live`` and a connected client, side by side.
+
+    .venv/bin/python benchmarks/live.py                            # 5 pairs x 20 s at 500 Hz
+    .venv/bin/python benchmarks/live.py --pairs 3 --duration 10 --rate 1000
+
+Each pair is two runs of the real command line (benchmarks/realtime.py's ``one_run``: config/
+realtime.yaml, adaptive controller), one after the other, the order alternating from pair to
+pair: ``heli run --realtime --rate R --duration D`` alone, and the same with ``--live PORT``
+and a Foxglove WebSocket client that connects as soon as the live view listens, subscribes to
+every channel and reads every message, as the Foxglove app does.  The figures are
+realtime.py's, from the plant's final status in each bag (deadline misses, latency p99 and
+median, late periods, the step timer's lateness p99); the table has the median over the runs
+of each side, the live side's against the plain side's, and whether it is within
+``--tolerance`` (10 %) of it.  A figure whose plain median is 0 is compared in absolute
+terms (the live side must be 0 too).  The load average at start and end is printed: figures
+measured on a loaded machine say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import realtime  # noqa: E402 - benchmarks/realtime.py: one run and its figures
+
+#: The figures compared: (key of realtime.one_run's result, column title).
+FIGURES = (("miss_pct", "misses %"), ("p99_ms", "p99 ms"), ("median_ms", "median ms"), ("late_pct", "late %"),
+           ("late_p99_ms", "late p99 ms"))
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Client(threading.Thread):
+    """Connects to ``port`` until the run ends, subscribes to every channel and reads all."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.port, self.done, self.messages, self.connected = port, threading.Event(), 0, False
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        while not self.done.is_set():
+            try:
+                ws = connect(f"ws://127.0.0.1:{self.port}", subprotocols=SUBPROTOCOLS, proxy=None, max_size=None,
+                             open_timeout=5)
+            except OSError:
+                time.sleep(0.2)
+                continue
+            break
+        else:
+            return
+        with ws:
+            self.connected = True
+            try:
+                while True:
+                    frame = ws.recv()
+                    if isinstance(frame, bytes):
+                        self.messages += 1
+                        continue
+                    msg = json.loads(frame)
+                    if msg.get("op") == "advertise":
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]}))
+            except Exception:  # noqa: BLE001 - the live view stops with the run
+                return
+
+
+def figures(run: dict) -> dict:
+    steps = run.get("steps") or 0
+    return {"miss_pct": (run["misses"] or 0) / steps * 100 if steps else None, "p99_ms": run["p99_ms"],
+            "median_ms": run["median_ms"], "late_pct": (run.get("late") or 0) / steps * 100 if steps else None,
+            "late_p99_ms": run.get("late_p99_ms"), "status": run["status"]}
+
+
+def live_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int) -> dict:
+    port = free_port()
+    client = Client(port)
+    client.start()
+    try:
+        out = realtime.one_run(rate, duration, [*extra, "--live", str(port)], tmp, 1000 + i)
+    finally:
+        client.done.set()
+        client.join(timeout=30)
+    out.update(client_connected=client.connected, client_messages=client.messages)
+    print(f"    client: {'connected' if client.connected else 'NEVER CONNECTED'}, {client.messages} messages read",
+          file=sys.stderr, flush=True)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--pairs", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--rate", type=float, default=500.0)
+    ap.add_argument("--tolerance", type=float, default=0.10, help="allowed relative change (default 0.10)")
+    ap.add_argument("--json", metavar="PATH", help="also write every run's figures as JSON")
+    ap.add_argument("heli_run_args", nargs="*", help="more heli run options after --")
+    args = ap.parse_args(argv)
+    if args.pairs < 1 or args.duration <= 0 or args.rate <= 0 or args.tolerance < 0:
+        ap.error("--pairs >= 1, --duration > 0, --rate > 0 and --tolerance >= 0 are required")
+    load0 = os.getloadavg()
+    tmp = Path(tempfile.mkdtemp(prefix="heli_live_bench_"))
+    plain: list[dict] = []
+    live: list[dict] = []
+    try:
+        for i in range(args.pairs):
+            order = ("plain", "live") if i % 2 == 0 else ("live", "plain")
+            for side in order:
+                if side == "plain":
+                    plain.append(realtime.one_run(args.rate, args.duration, args.heli_run_args, tmp, i))
+                else:
+                    live.append(live_run(args.rate, args.duration, args.heli_run_args, tmp, i))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    load1 = os.getloadavg()
+    print(f"\nheli run --realtime --rate {args.rate:g} --duration {args.duration:g}, config/realtime.yaml (adaptive), "
+          f"{args.pairs} pairs, alternated: without --live, and with --live and a client reading every channel")
+    print(f"load average {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f} at start, "
+          f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} at end ({os.cpu_count()} CPUs)")
+    connected = sum(bool(r.get("client_connected")) for r in live)
+    print(f"completed: {sum(r['status'] == 'completed' for r in plain)}/{len(plain)} without, "
+          f"{sum(r['status'] == 'completed' for r in live)}/{len(live)} with --live; client connected in "
+          f"{connected}/{len(live)}, messages read per run: {[r.get('client_messages') for r in live]}\n")
+    print(f"{'figure':>12} {'without':>10} {'with --live':>12} {'change':>9}  within {args.tolerance * 100:g} %")
+    fp, fl = [figures(r) for r in plain], [figures(r) for r in live]
+    ok_all = True
+    for key, title in FIGURES:
+        a = [f[key] for f in fp if f[key] is not None]
+        b = [f[key] for f in fl if f[key] is not None]
+        if not a or not b:
+            print(f"{title:>12} {'n/a':>10} {'n/a':>12}")
+            ok_all = False
+            continue
+        ma, mb = statistics.median(a), statistics.median(b)
+        change = (mb - ma) / ma if ma else None
+        ok = mb <= ma * (1 + args.tolerance) if ma else mb == 0
+        ok_all &= ok
+        shown = f"{change * 100:+.1f} %" if change is not None else "n/a"
+        print(f"{title:>12} {ma:>10.4f} {mb:>12.4f} {shown:>9}  {'yes' if ok else 'NO'}")
+    print(f"\nwithin {args.tolerance * 100:g} % on every figure: {'yes' if ok_all else 'no'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"load_start": load0, "load_end": load1, "plain": plain, "live": live},
+                                              indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
