@@ -262,6 +262,19 @@ def test_the_node_refuses_a_host_off_loopback_with_one_line():
     assert "Traceback" not in r.stderr
 
 
+def test_the_live_view_is_one_of_the_graphs_nodes_only_under_live():
+    """A node named live_view beside a run without --live is a participant outside the graph
+    (its /diagnostics writer could forge any status); under --live it is the graph's."""
+    from heli_2dof.ros.trust import foreign, graph_nodes
+
+    class Info:
+        node_name, node_namespace = "live_view", "/"
+
+    assert "live_view" not in graph_nodes("adaptive_controller")
+    assert foreign([Info()], graph_nodes("adaptive_controller"), "/") == ["/live_view"]
+    assert foreign([Info()], graph_nodes("adaptive_controller", live=True), "/") == []
+
+
 # --------------------------------------------------------------------------- live runs
 @pytest.mark.slow
 def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tmp_path):

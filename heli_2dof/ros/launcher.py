@@ -346,7 +346,7 @@ class Supervisor:
 
         return attribution(self._diag_sub.get_publisher_count(),
                            self.node.get_publishers_info_by_topic(self.topic(tp.DIAGNOSTICS)),
-                           graph_nodes(self.ctrl_node), self.namespace)
+                           graph_nodes(self.ctrl_node, self.live), self.namespace)
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
@@ -499,7 +499,7 @@ class Supervisor:
         answer as that node)."""
         from heli_2dof.ros.trust import foreign, full_name, graph_nodes, own, single_writers, taken_names
 
-        names = graph_nodes(self.ctrl_node)
+        names = graph_nodes(self.ctrl_node, self.live)
         ns = self.namespace
         found = taken_names(self.node.get_node_names_and_namespaces(), names, ns)
         for contract, node in single_writers(self.ctrl_node).items():
@@ -545,7 +545,7 @@ class Supervisor:
         (they receive the run's data and change nothing it reports)."""
         from heli_2dof.ros.trust import foreign, graph_nodes
 
-        names = graph_nodes(self.ctrl_node) | {self.node.get_name()}
+        names = graph_nodes(self.ctrl_node, self.live) | {self.node.get_name()}
         found = [f"{name} on {self.topic(topic)}" for topic in tp.TYPES
                  for name in foreign(self.node.get_subscriptions_info_by_topic(self.topic(topic)), names,
                                      self.namespace)]
@@ -585,7 +585,7 @@ class Supervisor:
                                                    for k, v in answer.items()):
             raise HeliRunError(f"/{name}/matched answered {message[:80]!r}: expected a JSON map of topic to "
                                "matched count")
-        graph = graph_nodes(self.ctrl_node)
+        graph = graph_nodes(self.ctrl_node, self.live)
         missing = []
         for topic, count in answer.items():
             want = sum(1 for i in self.node.get_subscriptions_info_by_topic(topic) if own(i, graph, self.namespace))

@@ -26,10 +26,11 @@ GRAPH_NODES = frozenset({"plant_sim", "reference", "fault_injector", "recorder",
                          *CONTROLLER_NODES})
 
 
-def graph_nodes(ctrl_node: str) -> frozenset[str]:
+def graph_nodes(ctrl_node: str, live: bool = False) -> frozenset[str]:
     """The nodes of one graph: the plant, the reference, the fault injector, the recorder, the
-    controller ``ctrl_node`` and (heli run --live) the live view."""
-    return frozenset({"plant_sim", "reference", "fault_injector", "recorder", "live_view", ctrl_node})
+    controller ``ctrl_node`` and, with ``live`` (heli run --live), the live view."""
+    live_view = ("live_view",) if live else ()
+    return frozenset({"plant_sim", "reference", "fault_injector", "recorder", ctrl_node, *live_view})
 
 
 def single_writers(ctrl_node: str) -> dict[str, str]:

@@ -8,7 +8,8 @@ subscriptions are ``raw=True`` like the recorder's, so the bytes on the WebSocke
 bytes on DDS.  A message's log time is its sample time (the stamp at the start of the CDR,
 :func:`heli_2dof.ros.nodes.recorder.cdr_stamp_ns`), so a panel's time axis is the run's.
 
-Off the loop's path: the node is its own process and only reads.  Its subscriptions are
+Off the loop's path: the node is its own process (``nice`` 10: on a machine with few cores the
+loop's processes get the CPU first) and only reads.  Its subscriptions are
 reliable keep-last (the writers' keep-last history is never blocked by a slow reader); a
 message goes to the SDK's per-client queue (``message_backlog``) without waiting, and a
 client that reads too slowly loses the oldest messages of its own queue, never the loop's
@@ -45,6 +46,8 @@ SCHEMA = schema(NAME)
 _PER_SAMPLE = frozenset({tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE})
 #: How the SDK reports that a client's queue is full and its oldest messages are being dropped
 #: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
+#: The live view's process yields the CPU to the loop's on a machine with few cores: ``nice`` 10.
+NICENESS = 10
 #: How long :meth:`LiveView.close` waits for the server to stop (its clients to take their queues).
 STOP_WAIT_S = 2.0
 _FULL_RE = re.compile(r"outbox for client (\S+) full")
@@ -171,8 +174,14 @@ class LiveView(SchemaNode):
 
 
 def main() -> None:
-    """Console script ``live_view`` (``ros2 run heli_2dof live_view``)."""
+    """Console script ``live_view`` (``ros2 run heli_2dof live_view``): the node in its own
+    process, at a lower scheduling priority (:data:`NICENESS`) than the loop's processes."""
+    import os
 
+    try:
+        os.nice(NICENESS)
+    except OSError:  # a priority the OS refuses: the process runs at the one it has
+        pass
     node_main(LiveView)
 
 
