@@ -4,6 +4,7 @@
 
     .venv/bin/python benchmarks/live.py                            # 5 pairs x 20 s at 500 Hz
     .venv/bin/python benchmarks/live.py --pairs 3 --duration 10 --rate 1000
+    .venv/bin/python benchmarks/live.py --no-client                # the live view alone, no client
 
 Each pair is two runs of the real command line (benchmarks/realtime.py's ``one_run``: config/
 realtime.yaml, adaptive controller), one after the other, the order alternating from pair to
@@ -93,9 +94,11 @@ def figures(run: dict) -> dict:
             "late_p99_ms": run.get("late_p99_ms"), "status": run["status"]}
 
 
-def live_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int) -> dict:
+def live_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int, with_client: bool = True) -> dict:
     port = free_port()
     client = Client(port)
+    if not with_client:
+        client.done.set()  # the thread returns at once: no client connects
     client.start()
     try:
         out = realtime.one_run(rate, duration, [*extra, "--live", str(port)], tmp, 1000 + i)
@@ -103,8 +106,9 @@ def live_run(rate: float, duration: float, extra: list[str], tmp: Path, i: int) 
         client.done.set()
         client.join(timeout=30)
     out.update(client_connected=client.connected, client_messages=client.messages)
-    print(f"    client: {'connected' if client.connected else 'NEVER CONNECTED'}, {client.messages} messages read",
-          file=sys.stderr, flush=True)
+    if with_client:
+        print(f"    client: {'connected' if client.connected else 'NEVER CONNECTED'}, {client.messages} messages read",
+              file=sys.stderr, flush=True)
     return out
 
 
@@ -114,6 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--tolerance", type=float, default=0.10, help="allowed relative change (default 0.10)")
+    ap.add_argument("--no-client", action="store_true",
+                    help="the live side without a client: what the live view itself costs the loop")
     ap.add_argument("--json", metavar="PATH", help="also write every run's figures as JSON")
     ap.add_argument("heli_run_args", nargs="*", help="more heli run options after --")
     args = ap.parse_args(argv)
@@ -130,12 +136,13 @@ def main(argv=None) -> int:
                 if side == "plain":
                     plain.append(realtime.one_run(args.rate, args.duration, args.heli_run_args, tmp, i))
                 else:
-                    live.append(live_run(args.rate, args.duration, args.heli_run_args, tmp, i))
+                    live.append(live_run(args.rate, args.duration, args.heli_run_args, tmp, i, not args.no_client))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load1 = os.getloadavg()
     print(f"\nheli run --realtime --rate {args.rate:g} --duration {args.duration:g}, config/realtime.yaml (adaptive), "
-          f"{args.pairs} pairs, alternated: without --live, and with --live and a client reading every channel")
+          f"{args.pairs} pairs, alternated: without --live, and with --live and "
+          f"{'no client' if args.no_client else 'a client reading every channel'}")
     print(f"load average {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f} at start, "
           f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} at end ({os.cpu_count()} CPUs)")
     connected = sum(bool(r.get("client_connected")) for r in live)

@@ -82,6 +82,7 @@ def joint_states(store, items) -> list[tuple[int, tuple[float, ...], tuple[float
 
 def connect(port: int, proc: subprocess.Popen, log: Path):
     """A websockets client connected to the live view, retried until it listens."""
+    from websockets.exceptions import InvalidHandshake, InvalidMessage
     from websockets.sync.client import connect as ws_connect
 
     deadline = time.monotonic() + CONNECT_TIMEOUT_S
@@ -89,10 +90,10 @@ def connect(port: int, proc: subprocess.Popen, log: Path):
         try:
             return ws_connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, proxy=None, max_size=None,
                               open_timeout=10)
-        except OSError:
-            pass
-        assert proc.poll() is None, log.read_text(errors="replace")[-3000:]
-        assert time.monotonic() < deadline, "the live view never listened"
+        except (OSError, InvalidHandshake, InvalidMessage) as exc:  # not listening yet, or a connection cut
+            last = exc
+        assert proc.poll() is None, f"{last!r}: " + log.read_text(errors="replace")[-3000:]
+        assert time.monotonic() < deadline, f"the live view never listened: {last!r}"
         time.sleep(0.2)
 
 

@@ -44,12 +44,12 @@ NAME = "live_view"
 SCHEMA = schema(NAME)
 #: The topics with one message per sample of the loop (gaps are counted on them).
 _PER_SAMPLE = frozenset({tp.JOINT_STATES, tp.REFERENCE, tp.VOLTAGE_CMD, tp.VOLTAGE_APPLIED, tp.CONTROLLER_STATE})
-#: How the SDK reports that a client's queue is full and its oldest messages are being dropped
-#: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
 #: The live view's process yields the CPU to the loop's on a machine with few cores: ``nice`` 10.
 NICENESS = 10
 #: How long :meth:`LiveView.close` waits for the server to stop (its clients to take their queues).
 STOP_WAIT_S = 2.0
+#: How the SDK reports that a client's queue is full and its oldest messages are being dropped
+#: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
 _FULL_RE = re.compile(r"outbox for client (\S+) full")
 
 
