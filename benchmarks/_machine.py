@@ -48,7 +48,7 @@ def write_json(dest: str, data: object, default=float) -> None:
 def check_dma_latency(us: int) -> None:
     """``--cpu-dma-latency US``: ``ConfigError`` naming the option unless -1 <= US <= the
     range of the nodes' ``cpu_dma_latency_us`` setting."""
-    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US
+    from heli_2dof.contract.realtime import DMA_LATENCY_MAX_US
     from heli_common.validate import as_int
 
     as_int("--cpu-dma-latency", us, low=-1, high=DMA_LATENCY_MAX_US)

@@ -44,7 +44,7 @@ def make_bag(path: Path, messages: int) -> Path:
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-    from heli_2dof.ros import topics as T
+    from heli_2dof.contract import topics as T
     from heli_2dof.sim.config import load_config
     from heli_2dof.sim.runs import simulate_to_bag
     from heli_bag import BagReader, BagWriter

@@ -10,9 +10,9 @@ that pass one token around the lockstep loop: the plant publishes a sample, the 
 answers the state with a command, the fault injector answers the command with the applied
 voltage, and the plant answers that with the next sample, as ``heli run --lockstep`` does.
 The bare nodes do nothing else: every message is the contract's own type and size
-(``heli_2dof.ros.messages``), published as CDR bytes built once (only the stamp, which
+(``heli_2dof.contract.messages``), published as CDR bytes built once (only the stamp, which
 carries the lap number, is patched), read raw (``raw=True``), on the nodes' QoS
-(``nodes.common.QOS_OUT`` / ``QOS_LOOP`` / ``QOS_RECORD``) and executor (``make_executor``:
+(``nodes.qos.QOS_OUT`` / ``QOS_LOOP`` / ``QOS_RECORD``) and executor (``make_executor``:
 rclpy's EventsExecutor by default).  No numerics, no checks, no bag.
 
 * ``ring``: plant -> controller -> fault_injector -> plant (3 topics, 3 deliveries a lap);
@@ -90,8 +90,8 @@ READS = {"plant": ("applied", ()), "reference": ("clock", ()), "controller": ("s
 def topic_table():
     """topic key -> (ROS name, message class, one sample's CDR bytes), in the contract's own
     layout (``messages.RawSample``, what the nodes publish and read in place)."""
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
 
     names = {"state": tp.JOINT_STATES, "clock": tp.CLOCK, "ref": tp.REFERENCE, "cmd": tp.VOLTAGE_CMD,
              "cstate": tp.CONTROLLER_STATE, "applied": tp.VOLTAGE_APPLIED}
@@ -117,7 +117,8 @@ def run_role(role: str, topology: str, seconds: float) -> int:
     from rclpy.task import Future
     from rclpy.signals import SignalHandlerOptions
 
-    from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, QOS_RECORD, make_executor
+    from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT, QOS_RECORD
+    from heli_2dof.ros.nodes.spin import make_executor
 
     table = topic_table()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

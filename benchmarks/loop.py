@@ -16,7 +16,7 @@ per node, Fast DDS over loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, a
    (``deadline_misses / steps``), and CPU per node.
 3. 1 and 2 for each variant ``<executor>/<compose>``, side by side, with ratios to the first:
    the rclpy executor (``HELI_EXECUTOR`` = single | multi | events, read by
-   ``heli_2dof.ros.nodes.common.run_nodes``; default events) and ``heli run --compose``
+   ``heli_2dof.ros.nodes.spin.run_nodes``; default events) and ``heli run --compose``
    (none = one process per node, loop = the loop's four nodes in one heli_container process;
    default: both).
 
@@ -77,7 +77,7 @@ import numpy as np  # noqa: E402
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
 from heli_2dof.ros import launcher  # noqa: E402
 from heli_2dof.sim.config import load_config  # noqa: E402
-from heli_2dof.ros.nodes import common  # noqa: E402
+from heli_2dof.ros.nodes import spin  # noqa: E402
 from heli_2dof.analysis.bagdata import last_statuses  # noqa: E402
 
 PAPER_YAML = REPO / "config" / "paper.yaml"
@@ -390,7 +390,7 @@ def report(out, m, settings, lock, rt, execs):
       f"heli_container process (heli run's default), the recorder alone; all = every node, the recorder too, in one "
       f"container; loop-dds = the loop's container with the messages "
       f"between the composed nodes through DDS (HELI_INTRA_PROCESS=off); each process spins in "
-      f"{common.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
+      f"{spin.SPIN_POLL_S * 1e3:.0f} ms spin_once slices\n\n")
 
     # ---- 1
     d, n = settings["lockstep_duration_s"], settings["lockstep_repeats"]

@@ -61,7 +61,7 @@ def client(calls: int, inflight: int) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from heli_2dof.ros.nodes.qos import QOS_STATUS
 
     rclpy.init(args=[])
     node = rclpy.create_node("param_storm")

@@ -75,7 +75,8 @@ def rclpy_timer(period: float, seconds: float) -> tuple[np.ndarray, float]:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from heli_2dof.ros.nodes.common import make_executor, wall_timer
+    from heli_2dof.ros.nodes.spin import make_executor
+    from heli_2dof.ros.nodes.timers import wall_timer
 
     from heli_2dof.ros import launcher
 

@@ -48,7 +48,7 @@ PRIMITIVE_TYPES = frozenset(
 )
 
 #: The message packages whose generated Python classes :func:`message_class` may import: the
-#: ones of the project's topics (heli_2dof.ros.topics), their dependencies, and std_msgs.  A
+#: ones of the project's topics (heli_2dof.contract.topics), their dependencies, and std_msgs.  A
 #: bag's type name is data: it must never choose which Python module is imported (a type
 #: ``this/msg/Zen`` would import ``this``, which prints the Zen of Python; any other module
 #: on the path would run its import-time code).  Other types are refused with a BagError;

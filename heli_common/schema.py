@@ -9,7 +9,7 @@ definition come:
   ``section.key: expected <what>, got <value>``;
 * the words for what is accepted (:meth:`Param.accepts`), used in the ROS
   ``ParameterDescriptor.additional_constraints`` and in ``docs/parameters.md``;
-* the ROS parameter type and scalar range (read by :mod:`heli_2dof.ros.nodes.common`).
+* the ROS parameter type and scalar range (read by :mod:`heli_2dof.ros.nodes.parameters`).
 
 Where the schemas live.  This module is the engine only; it imports nothing but the
 foundation, so the numerical core uses it without rclpy.  Each section's schema sits next to
@@ -23,7 +23,7 @@ the maths that reads it:
 * ``fault_injector``: :data:`heli_faults.faults.FAULT_SCHEMA`, a :class:`Variants` for each
   nested fault group ``faults.<name>``.
 
-:mod:`heli_2dof.ros.params` adds to each the keys that only the node reads (timing, safety,
+:mod:`heli_2dof.contract.params` adds to each the keys that only the node reads (timing, safety,
 lifecycle, the recorder's bag) and generates ``docs/parameters.md``.
 """
 

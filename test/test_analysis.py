@@ -1,7 +1,7 @@
 """Tests of the bag analysis (heli_2dof/analysis/metrics.py) and the figures (heli_2dof/analysis/plots.py).
 
 Synthetic bags with known error signals are written with heli_bag.BagWriter and
-heli_2dof.ros.messages, so every metric has a hand-derived value.
+heli_2dof.contract.messages, so every metric has a hand-derived value.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from heli_2dof.ros import messages as M
-from heli_2dof.ros import topics as T
+from heli_2dof.contract import messages as M
+from heli_2dof.contract import topics as T
 from heli_2dof.analysis.metrics import format_table, load_run, metrics, to_json
 from heli_bag.errors import BagError
 from heli_2dof.analysis.plots import decimate, plot_overlay, plot_run

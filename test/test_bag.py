@@ -420,7 +420,7 @@ def _random_messages(seed: int):
     import numpy as np
     from heli_bag.schema import message_class
 
-    from heli_2dof.ros import messages as m
+    from heli_2dof.contract import messages as m
 
     rng = random.Random(seed)
     for _ in range(40):
@@ -465,11 +465,11 @@ def test_the_cdr_serializer_equals_rclpy_byte_for_byte() -> None:
 
 def test_a_raw_sample_is_the_message_it_stands_for_byte_for_byte() -> None:
     """The nodes publish their per-sample messages as CDR bytes refilled in place
-    (heli_2dof.ros.messages.RawSample): the bytes of each fill equal the serialised message
+    (heli_2dof.contract.messages.RawSample): the bytes of each fill equal the serialised message
     built with the same stamp and values, for every per-sample topic of the contract."""
     import random
 
-    from heli_2dof.ros import messages as m
+    from heli_2dof.contract import messages as m
     from heli_bag.cdr import cdr_serializer
 
     names = [f"signal_{i}" for i in range(11)]

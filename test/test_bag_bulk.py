@@ -6,8 +6,8 @@ import numpy as np
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.runs import simulate

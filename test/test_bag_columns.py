@@ -17,8 +17,8 @@ import pytest
 
 from heli_2dof.analysis import bagdata
 from heli_2dof.analysis.metrics import load_run, metrics
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as T
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as T
 from heli_bag import BagReader, BagWriter
 from heli_bag.columns import layout
 

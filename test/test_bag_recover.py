@@ -34,7 +34,7 @@ import yaml
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 
-from heli_2dof.ros import messages as m
+from heli_2dof.contract import messages as m
 from heli_2dof.cli.main import main
 from heli_bag.errors import BagError
 from heli_bag import BagReader
@@ -82,7 +82,7 @@ def _wait_for_recorder_count(ros_node, bag: Path, count: int, proc: subprocess.P
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
 
-    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from heli_2dof.ros.nodes.qos import QOS_STATUS
 
     seen: list[str] = []
 
@@ -110,7 +110,7 @@ def test_sigkilled_recorder_is_recovered_up_to_the_last_second(ros_node, started
     from rclpy.duration import Duration
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.qos import QOS_RECORD
 
     bag, log = tmp_path / "killed", tmp_path / "recorder.log"
     topic = _private_topic()

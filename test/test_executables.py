@@ -15,7 +15,7 @@ import threading
 import pytest
 
 from heli_2dof.registry import EXECUTABLES
-from heli_2dof.ros.params import SCHEMAS
+from heli_2dof.contract.params import SCHEMAS
 
 NODES = sorted(set(EXECUTABLES) - {"heli_container"})
 

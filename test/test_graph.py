@@ -107,7 +107,7 @@ def test_rig_config_lockstep_equals_sampled_sim(tmp_path):
 
 def _loop_messages(bag) -> dict[str, list]:
     """Every per-sample message of the loop's topics, decoded (floats by their bits), by topic."""
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.launcher import PER_STEP_TOPICS
     from heli_bag import BagReader
     from tools.compare_bags import canonical

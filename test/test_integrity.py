@@ -276,7 +276,7 @@ def test_recover_keeps_an_unknown_type_without_importing_it(tmp_path):
 def test_known_packages_still_decode_and_long_type_names_are_cut():
     from heli_bag.errors import BagError
     from heli_bag.schema import MESSAGE_PACKAGES, message_class
-    from heli_2dof.ros.topics import TYPES
+    from heli_2dof.contract.topics import TYPES
 
     for type_name in TYPES.values():
         assert type_name.split("/")[0] in MESSAGE_PACKAGES
@@ -312,7 +312,7 @@ def _command(ns: int, effort) -> bytes:
     """A voltage command as the plant's raw subscription receives it (rclpy's CDR bytes)."""
     from rclpy.serialization import serialize_message
 
-    from heli_2dof.ros import messages as m
+    from heli_2dof.contract import messages as m
 
     return serialize_message(m.voltage(ns, effort))
 
@@ -320,7 +320,7 @@ def _command(ns: int, effort) -> bytes:
 def test_plant_refuses_commands_beyond_its_limit(ros_args):
     """Attack: a 1e300 V command stamped with the current sample; the state became NaN."""
     from heli_2dof.ros.nodes.plant_sim import PlantSim
-    from heli_2dof.ros.params import COMMAND_LIMIT_V
+    from heli_2dof.contract.params import COMMAND_LIMIT_V
 
     ros_args("plant_sim", {"autostart": False, "duration_s": 0.01, "control_rate_hz": 1000.0})
     node = PlantSim()
@@ -329,14 +329,14 @@ def test_plant_refuses_commands_beyond_its_limit(ros_args):
         node.start()
         for effort in ([1e300, 0.0], [0.0, -1e300], [COMMAND_LIMIT_V * 1.0001, 0.0]):
             node._on_command(_command(0, effort))
-        assert node.k == 0 and node.steps == 0 and not node.finished  # nothing applied
+        assert node.k == 0 and node.counts.steps == 0 and not node.finished  # nothing applied
         assert np.all(np.isfinite(node.x))
         c = node.counters()
         assert c["commands_over_limit"] == "3" and c["rejected_total"] == "3"
         node._on_command(_command(0, [1.0, -1.0]))  # the loop goes on
-        assert node.steps == 1 and node.k == 1 and node.status == "running"
+        assert node.counts.steps == 1 and node.k == 1 and node.status == "running"
         node._on_command(_command(node.period_ns, [COMMAND_LIMIT_V, -COMMAND_LIMIT_V]))  # at the limit: applied
-        assert node.steps == 2 and np.all(np.isfinite(node.x)) and node.non_finite == 0
+        assert node.counts.steps == 2 and np.all(np.isfinite(node.x)) and node.counts.non_finite == 0
         assert node.status in ("running", "state_bounds")  # it may well leave the bounds, finitely
     finally:
         node.destroy_node()
@@ -348,7 +348,8 @@ def test_a_late_step_timer_is_caught_up_and_what_is_beyond_the_limit_counted(ros
     counted as skipped (the plant fell behind the wall clock)."""
     import time
 
-    from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
+    from heli_2dof.ros.nodes.plant_run import CATCH_UP_MAX
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
 
     ros_args("plant_sim", {"autostart": False, "mode": "realtime", "arm_samples": 0, "duration_s": 10.0,
                            "control_rate_hz": 1000.0})
@@ -356,17 +357,17 @@ def test_a_late_step_timer_is_caught_up_and_what_is_beyond_the_limit_counted(ros
     try:
         node.start()
         period = node.h / node.real_time_factor
-        assert node.steps == 0 and node.k == 0
-        node._due = time.monotonic() - period  # due now: on time
+        assert node.counts.steps == 0 and node.k == 0
+        node.realtime.due = time.monotonic() - period  # due now: on time
         node._on_tick()
-        assert (node.steps, node.late_periods, node.skipped_periods) == (1, 0, 0)
-        node._due = time.monotonic() - 3.5 * period  # this tick is 2.5 periods late
+        assert (node.counts.steps, node.counts.late_periods, node.counts.skipped_periods) == (1, 0, 0)
+        node.realtime.due = time.monotonic() - 3.5 * period  # this tick is 2.5 periods late
         node._on_tick()
-        assert (node.steps, node.late_periods, node.skipped_periods) == (4, 2, 0)
-        assert node.k == 4 and node.deadline_misses == 4  # no command came: 0 V held, counted
-        node._due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period
+        assert (node.counts.steps, node.counts.late_periods, node.counts.skipped_periods) == (4, 2, 0)
+        assert node.k == 4 and node.counts.deadline_misses == 4  # no command came: 0 V held, counted
+        node.realtime.due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period
         node._on_tick()
-        assert (node.steps, node.late_periods, node.skipped_periods) == (4 + 1 + CATCH_UP_MAX, 2 + CATCH_UP_MAX, 3)
+        assert (node.counts.steps, node.counts.late_periods, node.counts.skipped_periods) == (4 + 1 + CATCH_UP_MAX, 2 + CATCH_UP_MAX, 3)
         c = node.counters()
         assert c["late_periods"] == str(2 + CATCH_UP_MAX) and c["skipped_periods"] == "3"
     finally:
@@ -380,8 +381,9 @@ def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_
     import time
 
     from heli_2dof.analysis.metrics import status_text
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros.nodes.plant_sim import CATCH_UP_MAX, PlantSim
+    from heli_2dof.contract import messages as m
+    from heli_2dof.ros.nodes.plant_run import CATCH_UP_MAX
+    from heli_2dof.ros.nodes.plant_sim import PlantSim
 
     ros_args("plant_sim", {"autostart": False, "mode": "realtime", "arm_samples": 0, "duration_s": 10.0,
                            "control_rate_hz": 1000.0, "warn_skipped_periods": warn, "stall_limit_s": 0.5})
@@ -389,9 +391,9 @@ def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_
     try:
         node.start()
         period = node.h / node.real_time_factor
-        node._due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period  # 3 periods beyond the catch-up
+        node.realtime.due = time.monotonic() - (CATCH_UP_MAX + 4.5) * period  # 3 periods beyond the catch-up
         node._on_tick()
-        assert node.skipped_periods == 3 and node.status == "running"
+        assert node.counts.skipped_periods == 3 and node.status == "running"
         node.status = "completed"  # as _finish sets it at the last sample
         st = node.run_status()
         values = {kv.key: kv.value for kv in st.values}
@@ -403,9 +405,9 @@ def test_a_realtime_run_with_skipped_periods_is_reported_warn_and_a_stall_fails_
         else:
             assert st.level == m.OK and "warnings" not in values and shown == "completed"
         node.status = "running"
-        node._due = time.monotonic() - 0.6 - period  # this step is 0.6 s late: beyond stall_limit_s
+        node.realtime.due = time.monotonic() - 0.6 - period  # this step is 0.6 s late: beyond stall_limit_s
         node._on_tick()
-        assert node.finished and node.status == "stalled" and node.stalls == 1
+        assert node.finished and node.status == "stalled" and node.counts.stalls == 1
         assert "stall_limit_s = 0.5 s" in node.message
         assert node.run_status().level == m.ERROR
     finally:
@@ -420,7 +422,7 @@ def test_plant_command_limit_is_a_checked_parameter(ros_args):
     try:
         node.start()
         node._on_command(_command(0, [24.5, 0.0]))
-        assert node.steps == 0 and node.commands_over_limit == 1
+        assert node.counts.steps == 0 and node.counts.commands_over_limit == 1
     finally:
         node.destroy_node()
 
@@ -436,7 +438,7 @@ def test_plant_refuses_a_bad_command_limit(ros_args, bad):
 
 def _recording(sent: list):
     """A stand-in for a voltage publisher's ``publish``: appends ``(stamp ns, efforts)`` of
-    each message to ``sent`` (the nodes publish CDR bytes, heli_2dof.ros.messages.RawSample)."""
+    each message to ``sent`` (the nodes publish CDR bytes, heli_2dof.contract.messages.RawSample)."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
@@ -505,8 +507,8 @@ def test_recorder_refuses_a_backward_clock_and_stamps_far_ahead_of_it(ros_args, 
     rejected nor counted."""
     from rclpy.serialization import serialize_message
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.nodes.recorder import Recorder
     from heli_bag.info import bag_info
 
@@ -538,8 +540,8 @@ def test_recorder_is_ready_only_when_matched_on_every_recorded_loop_topic(ros_ar
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import QOS_OUT
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.qos import QOS_OUT
     from heli_2dof.ros.nodes.recorder import Recorder
     from test.test_nodes import poll
 
@@ -570,9 +572,10 @@ def test_the_start_waits_until_every_writer_has_matched_the_graphs_subscribers(r
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.launcher import Supervisor
-    from heli_2dof.ros.nodes.common import QOS_OUT, QOS_RECORD, serve_matched
+    from heli_2dof.ros.nodes.qos import QOS_OUT, QOS_RECORD
+    from heli_2dof.ros.nodes.status import serve_matched
     from test.test_nodes import poll
 
     ros_args("lqr_controller", {})
@@ -610,7 +613,7 @@ def test_rejections_are_counted_each_and_logged_once_per_throttle_period(ros_arg
     230 us even when it prints nothing; the guard now throttles before calling it."""
     import rclpy
 
-    from heli_2dof.ros.nodes.common import InputGuard
+    from heli_2dof.ros.nodes.inputs import InputGuard
 
     ros_args("guard_test", {})
     node = rclpy.create_node("guard_test")
@@ -653,8 +656,8 @@ def test_disk_full_while_writing_a_bag_is_one_line_and_exit_1(tmp_path):
 _RECORDER_FULL = """
 import sys, rclpy
 from rclpy.serialization import serialize_message
-from heli_2dof.ros import messages as m
-from heli_2dof.ros.nodes.common import run_node
+from heli_2dof.contract import messages as m
+from heli_2dof.ros.nodes.spin import run_node
 from heli_2dof.ros.nodes.recorder import Recorder
 
 holder = {}
@@ -695,7 +698,8 @@ def test_a_status_due_after_the_context_is_shut_down_publishes_nothing():
     import rclpy
     from rclpy.context import Context
 
-    from heli_2dof.ros.nodes.common import GuardedInputs, StatusReporter
+    from heli_2dof.ros.nodes.inputs import GuardedInputs
+    from heli_2dof.ros.nodes.status import StatusReporter
 
     ctx = Context()
     rclpy.init(args=[], context=ctx)
@@ -740,7 +744,7 @@ def test_a_nodes_runtime_changes_are_recorded_and_refused_when_frozen(ros_args, 
     reason, the value stays, and the refusal is counted and published as well."""
     from rclpy.parameter import Parameter
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.nodes.controllers import ADAPTIVE, ControllerNode
 
     ros_args("adaptive_controller", {"frozen_params": frozen})
@@ -983,7 +987,7 @@ def _run_until_under_way(heli_run, probe, tmp_path, duration: str = "600", sampl
     """A lockstep `heli run` on this worker's domain, once the plant has stepped ``samples``."""
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from test.test_nodes import UP_TIMEOUT_S, poll
 
     states = probe.watch(tp.JOINT_STATES, JointState) and probe.messages[tp.JOINT_STATES]
@@ -1016,9 +1020,9 @@ def test_a_forged_run_status_neither_ends_the_run_as_completed_nor_goes_unnotice
     ends as untrusted (exit 1), naming the participant."""
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.qos import QOS_STATUS
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, QOS_STATUS)
@@ -1035,9 +1039,9 @@ def test_a_second_joint_state_stream_makes_the_run_untrusted(heli_run, probe, tm
     ends the run with exit 1, naming it."""
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.qos import QOS_LOOP
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
     pub = probe.node.create_publisher(JointState, tp.JOINT_STATES, QOS_LOOP)
@@ -1072,9 +1076,9 @@ def test_an_intruders_loop_messages_never_reach_the_bag(heli_run, probe, tmp_pat
     from sensor_msgs.msg import JointState
 
     from heli_2dof.analysis.metrics import load_run
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.qos import QOS_LOOP
     from test.test_nodes import UP_TIMEOUT_S, poll
 
     clocks = probe.watch(tp.CLOCK, Clock) and probe.messages[tp.CLOCK]
@@ -1124,9 +1128,9 @@ def test_a_forged_fault_state_makes_the_run_untrusted(heli_run, probe, tmp_path)
     no metrics."""
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.qos import QOS_STATUS
 
     pub = probe.node.create_publisher(DiagnosticArray, tp.FAULT_STATE, QOS_STATUS)
     forged = m.fault_state(500_000_000, [{"name": "paper_bias", "type": "sinusoidal_bias", "active": True,
@@ -1154,10 +1158,10 @@ def test_forged_plant_statuses_do_not_hide_a_stopped_loop(heli_run, probe, tmp_p
 
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.launcher import STATUS_STALE_S
-    from heli_2dof.ros.nodes.common import QOS_STATUS
+    from heli_2dof.ros.nodes.qos import QOS_STATUS
     from test.test_nodes import _children, _cmdline
 
     proc, log, _ = _run_until_under_way(heli_run, probe, tmp_path)
@@ -1253,7 +1257,7 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from test.test_nodes import Probe
 
     peer = Probe("recorder")
@@ -1287,14 +1291,14 @@ def test_a_stalled_recorder_fails_the_run_instead_of_leaving_a_bag_with_holes(he
     window holds it, test_nodes.py): this is the accounting that catches what is lost anyway."""
     import signal
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from test.test_nodes import _children, _cmdline, poll
 
     proc, log, states = _run_until_under_way(heli_run, probe, tmp_path, duration="8", samples=200,
                                              extra=("--set", "plant_sim.recorder_window=0"))
     recorder = [pid for pid in _children(proc.pid) if "recorder" in _cmdline(pid)]
     assert len(recorder) == 1, {pid: _cmdline(pid) for pid in _children(proc.pid)}
-    from heli_2dof.ros.messages import stamp_ns
+    from heli_2dof.contract.messages import stamp_ns
 
     def sample() -> int:  # the newest state the probe has (it may skip some: read the stamp)
         return stamp_ns(states[-1][1].header.stamp) // 1_000_000  # 1 kHz
@@ -1397,7 +1401,7 @@ def test_the_sample_a_run_cut_short_published_last_is_no_repeat(monkeypatch, tmp
     completed run, or one stopped at its bounds, publishes no sample it does not step."""
     import heli_bag.info
 
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.launcher import check_bag_complete
     from heli_common.errors import HeliRunError
 
@@ -1526,9 +1530,9 @@ def test_a_message_lost_at_any_hop_is_recovered_bit_identically(nodes, probe, tm
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from heli_2dof.ros import messages as m
+    from heli_2dof.contract import messages as m
     from heli_2dof.ros.launcher import Child, node_command, node_params
-    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.ros.nodes.qos import QOS_LOOP
     from heli_2dof.sim.config import load_config
     from test.test_nodes import poll
 
@@ -1589,11 +1593,11 @@ def test_a_flood_of_messages_off_the_sample_grid_changes_nothing_and_is_counted(
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
     from heli_2dof.ros.launcher import Supervisor, node_params
     from heli_bag.info import bag_info
-    from heli_2dof.ros.nodes.common import QOS_LOOP
+    from heli_2dof.ros.nodes.qos import QOS_LOOP
     from heli_2dof.sim.config import load_config
     from test.test_nodes import UP_TIMEOUT_S, poll
 
@@ -1690,10 +1694,10 @@ def test_the_loop_reads_its_inputs_in_place_and_refuses_what_parse_refuses():
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros import topics as tp
-    from heli_2dof.ros.nodes.common import (InputRejected, parse_reference, parse_state, parse_voltage,
-                                            reference_wire, state_wire, voltage_wire)
+    from heli_2dof.contract import messages as m
+    from heli_2dof.contract import topics as tp
+    from heli_2dof.ros.nodes.inputs import (
+        InputRejected, parse_reference, parse_state, parse_voltage, reference_wire, state_wire, voltage_wire)
     from heli_bag.cdr import cdr_serializer
 
     def outcome(fn, arg):

@@ -13,10 +13,11 @@ from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.ros.intra import WATCH_PERIOD_S, IntraProcess, one_chain, routable
-from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, wall_timer
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT
+from heli_2dof.ros.nodes.timers import wall_timer
 
 
 @pytest.fixture

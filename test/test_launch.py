@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_bag import BagReader
 from test.test_cli import ROOT
 from test.test_nodes import poll

@@ -188,3 +188,136 @@ def test_a_clean_tree_passes(tmp_path):
 def test_a_banned_import_fails_the_check(tmp_path, rel, text, expected):
     root = _tree(tmp_path, {"heli_2dof/analysis/metrics.py": "", "heli_2dof/analysis/plots.py": "", rel: text})
     assert violations(root) == [expected]
+
+
+# --- heli_2dof's own layers: the contract below sim, analysis and ros; no import cycle in ros ---
+
+#: The contract (topics, message layouts, parameter schema) and what reads it without ROS.
+CONTRACT = "heli_2dof.contract"
+BELOW_ROS = (CONTRACT, "heli_2dof.sim", "heli_2dof.analysis", "heli_2dof.campaign")
+ROS = "heli_2dof.ros"
+#: The packages whose import graph (lazy imports included) must have no cycle.
+ACYCLIC = (CONTRACT, ROS)
+
+
+def _within(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def shell_violations(root: Path) -> list[str]:
+    """heli_2dof.contract imports no rclpy and no heli_2dof module but its own; sim, analysis,
+    campaign and the contract import nothing of heli_2dof.ros (lazily neither)."""
+    out: list[str] = []
+    for path in sorted((root / "heli_2dof").rglob("*.py")):
+        module = _module_name(root, path)
+        where = path.relative_to(root).as_posix()
+        for imp in imports(root, path)[0]:
+            if _within(module, CONTRACT) and _top(imp.target) == "rclpy":
+                out.append(f"{where}:{imp.line}: the contract imports rclpy")
+            elif _within(module, CONTRACT) and _top(imp.target) == "heli_2dof" and not _within(imp.target, CONTRACT):
+                out.append(f"{where}:{imp.line}: the contract imports {imp.target}")
+            elif any(_within(module, p) for p in BELOW_ROS) and _within(imp.target, ROS):
+                out.append(f"{where}:{imp.line}: {module} imports {imp.target}")
+    return out
+
+
+def import_graph(root: Path, packages=ACYCLIC) -> dict[str, set[str]]:
+    """``{module: modules it imports}`` within ``packages``, lazy imports included; ``from p
+    import m`` of a submodule ``m`` is an edge to ``p.m``."""
+    graph: dict[str, set[str]] = {}
+    for pkg in packages:
+        for path in sorted((root / Path(*pkg.split("."))).rglob("*.py")):
+            module = _module_name(root, path)
+            edges = graph.setdefault(module, set())
+            for imp in imports(root, path)[0]:
+                subs = [f"{imp.target}.{n}" for n in imp.names if _is_project_module(root, f"{imp.target}.{n}")]
+                for target in subs or [imp.target]:
+                    if target != module and any(_within(target, p) for p in packages):
+                        edges.add(target)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (each sorted)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_contract_sits_below_sim_analysis_and_ros():
+    assert shell_violations(ROOT) == []
+
+
+def test_ros_and_the_contract_have_no_import_cycle():
+    graph = import_graph(ROOT)
+    assert "heli_2dof.ros.nodes.timers" in graph and graph["heli_2dof.ros.nodes.timers"] == set()
+    assert cycles(graph) == []
+
+
+@pytest.mark.parametrize(("rel", "text", "expected"), [
+    ("heli_2dof/sim/record.py", "from heli_2dof.ros import topics\n",
+     "heli_2dof/sim/record.py:1: heli_2dof.sim.record imports heli_2dof.ros"),
+    ("heli_2dof/analysis/report.py", "def f():\n    from heli_2dof.ros.topics import CLOCK\n",
+     "heli_2dof/analysis/report.py:2: heli_2dof.analysis.report imports heli_2dof.ros.topics"),
+    ("heli_2dof/contract/topics.py", "import rclpy\n", "heli_2dof/contract/topics.py:1: the contract imports rclpy"),
+    ("heli_2dof/contract/params.py", "from heli_2dof.sim import config\n",
+     "heli_2dof/contract/params.py:1: the contract imports heli_2dof.sim"),
+])
+def test_a_contract_breach_fails_the_check(tmp_path, rel, text, expected):
+    assert shell_violations(_tree(tmp_path, {rel: text})) == [expected]
+
+
+def test_a_lazy_import_cycle_is_found(tmp_path):
+    root = _tree(tmp_path, {
+        "heli_2dof/ros/__init__.py": "",
+        "heli_2dof/ros/intra.py": "def f():\n    from heli_2dof.ros.nodes.common import wall_timer\n",
+        "heli_2dof/ros/nodes/__init__.py": "",
+        "heli_2dof/ros/nodes/common.py": "from heli_2dof.ros import rt\n",
+        "heli_2dof/ros/rt.py": "def g():\n    from heli_2dof.ros.intra import f\n",
+        "heli_2dof/ros/leaf.py": "import rclpy\n",
+        "heli_2dof/contract/__init__.py": "",
+    })
+    assert cycles(import_graph(root)) == [["heli_2dof.ros.intra", "heli_2dof.ros.nodes.common", "heli_2dof.ros.rt"]]
+
+
+def test_heli_sim_loads_nothing_of_ros(tmp_path):
+    # What a run of `heli sim` imports, not only what the source says: no heli_2dof.ros (its
+    # real-time module loads ctypes and calls mlockall), no rclpy.
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom heli_2dof.cli.main import main\n"
+            f"rc = main(['sim', '--config', 'config/realtime.yaml', '--mode', 'sampled', '--set', "
+            f"'plant_sim.duration_s=0.2', '--bag', {str(tmp_path / 'bag')!r}])\n"
+            "print(rc, sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy' or m.startswith('heli_2dof.ros')))\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.splitlines()[-1] == "0 []"

@@ -38,12 +38,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.ros.launcher import Child, Graph, graph_env, node_params
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_STATUS
 from test.test_cli import PAPER, ROOT
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).

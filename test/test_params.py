@@ -1,5 +1,5 @@
 """The parameter schemas: docs/parameters.md, --set type switches, and the nodes' declarations,
-descriptors and runtime validation generated from them (heli_common.schema, heli_2dof.ros.params).
+descriptors and runtime validation generated from them (heli_common.schema, heli_2dof.contract.params).
 
 The node tests build the nodes in this process on the worker's private domain (conftest.py)
 and change parameters through rclpy's parameter services, as ``ros2 param set`` does.
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from heli_2dof.ros import params as P
+from heli_2dof.contract import params as P
 from heli_2dof.sim.config import apply_overrides, core_section, load_config
 from heli_2dof.sim.scenario import build_scenario
 from heli_common.errors import ConfigError
@@ -33,7 +33,7 @@ REALTIME = ROOT / "config" / "realtime.yaml"
 # --------------------------------------------------------------------------- docs/parameters.md
 def test_parameters_md_is_generated_from_the_schemas():
     committed = (ROOT / "docs" / "parameters.md").read_text(encoding="utf-8")
-    assert committed == P.markdown(), "docs/parameters.md is stale: python -m heli_2dof.ros.params --write"
+    assert committed == P.markdown(), "docs/parameters.md is stale: python -m heli_2dof.contract.params --write"
     assert P.main(["--check"]) == 0
 
 
@@ -82,7 +82,7 @@ def test_schema_words_and_parsing():
 
 def test_schemas_load_without_rclpy():
     code = ("import sys, heli_common.schema, heli_sim.plant, heli_controller.adaptive, heli_controller.lqr, "
-            "heli_faults.faults, heli_reference.references, heli_2dof.ros.params, heli_2dof.sim.config; "
+            "heli_faults.faults, heli_reference.references, heli_2dof.contract.params, heli_2dof.sim.config; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rcl_interfaces')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)
@@ -344,7 +344,7 @@ def test_empty_list_parameters_keep_their_array_type(ros, tmp_path):
     from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
 
-    from heli_2dof.ros.nodes.common import SchemaNode
+    from heli_2dof.ros.nodes.parameters import SchemaNode
 
     class Node(SchemaNode):
         def __init__(self, **kwargs):
@@ -383,7 +383,7 @@ def test_use_sim_time_cannot_change_while_the_node_runs(ros):
 
 
 def test_ros_params_files_are_found_in_every_ros_args_section():
-    from heli_2dof.ros.params import ros_args_params_files
+    from heli_2dof.contract.params import ros_args_params_files
 
     assert ros_args_params_files(["plant_sim", "--ros-args", "--params-file", "a.yaml", "-p", "x:=1", "--",
                              "--params-file", "not_ros.yaml", "--ros-args", "--params-file", "b.yaml"]) == [

@@ -9,7 +9,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.runs import simulate

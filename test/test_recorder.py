@@ -28,8 +28,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros.topics import TYPES
+from heli_2dof.contract import messages as m
+from heli_2dof.contract.topics import TYPES
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_bag import BagReader
 
@@ -183,7 +183,7 @@ def _wait_until_up(rec: RecorderProcess, timeout: float = 10.0) -> None:
 def _publish_and_stop(ros_node, rec: RecorderProcess, sig: int, topic: str) -> str:
     from rclpy.duration import Duration
 
-    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.qos import QOS_RECORD
 
     # History deep enough for the burst: a keep-last-10 writer may overwrite samples that
     # are not acknowledged yet while the recorder's reader is still matching this writer.
@@ -270,7 +270,7 @@ def test_close_drains_delivered_messages_and_is_idempotent(ros_node, tmp_path: P
     from rclpy.duration import Duration
     from rclpy.parameter import Parameter
 
-    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.ros.nodes.qos import QOS_RECORD
     from heli_2dof.ros.nodes.recorder import Recorder
 
     bag, topic = tmp_path / "drained", _private_topic()

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
@@ -174,7 +174,7 @@ def test_skipped_states_are_counted_by_reason(sampled_bag: Path, tmp_path: Path)
 
 def _single_state(src: Path, dst: Path, rate_hz: str | None) -> Path:
     """The first state, reference and command of ``src``, and a heli/run status with ``rate_hz``."""
-    from heli_2dof.ros import messages as m
+    from heli_2dof.contract import messages as m
 
     with BagReader(src) as a, BagWriter(dst) as b:
         for topic, type_name in a.topics.items():

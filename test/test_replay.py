@@ -35,11 +35,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from heli_2dof.ros import playback as pb
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import load_config
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import QOS_RECORD
+from heli_2dof.ros.nodes.qos import QOS_RECORD
 from heli_bag import QOS_SENSOR, QOS_TRANSIENT_LOCAL, BagReader, qos_profile
 from heli_bag.qos import parse_qos_profiles
 from test.test_cli import PAPER, ROOT

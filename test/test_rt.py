@@ -22,7 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
+from heli_2dof.contract.realtime import RealtimeSettings
 from heli_2dof.analysis.bagdata import last_statuses
 from heli_bag import BagReader
 from test.test_cli import PAPER, ROOT
@@ -316,15 +317,15 @@ def test_realtime_settings_refused_by_the_os_warn_or_fail(monkeypatch):
     monkeypatch.setattr(rt.gc, "freeze", lambda: None)
     monkeypatch.setattr(rt.gc, "disable", lambda: None)
     warned: list[str] = []
-    problems = rt.apply(rt.RealtimeSettings(priority=50, gc="auto"), log=warned.append)
+    problems = rt.apply(RealtimeSettings(priority=50, gc="auto"), log=warned.append)
     assert len(problems) == 1 and warned == problems
     assert "rt_priority 50: SCHED_FIFO not permitted" in problems[0] and "CAP_SYS_NICE" in problems[0]
     with pytest.raises(HeliRunError, match="rt_strict"):
-        rt.apply(rt.RealtimeSettings(priority=50, gc="auto", strict=True))
+        rt.apply(RealtimeSettings(priority=50, gc="auto", strict=True))
 
 
 def test_realtime_settings_merge_to_the_strictest():
-    from heli_2dof.ros.rt import RealtimeSettings, settings_from
+    from heli_2dof.contract.realtime import settings_from
 
     a = settings_from("plant_sim", {"rt_priority": 10, "cpu_affinity": "0", "gc": "auto"})
     b = settings_from("reference", {"rt_priority": 40, "lock_memory": True})
@@ -364,8 +365,8 @@ def test_recorder_loss_counters_are_exact_on_an_injected_gap(tmp_path, ready):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from heli_2dof.ros import messages as m
-    from heli_2dof.ros.nodes.common import QOS_RECORD
+    from heli_2dof.contract import messages as m
+    from heli_2dof.ros.nodes.qos import QOS_RECORD
     from heli_2dof.ros.nodes.recorder import Recorder
     from heli_bag.info import bag_info, format_info, losses
 
@@ -421,25 +422,25 @@ def test_cpu_dma_latency_is_held_while_the_process_runs_or_refused_with_the_reme
     fake.write_bytes(b"")
     monkeypatch.setattr(rt, "DMA_LATENCY_DEVICE", str(fake))
     monkeypatch.setattr(rt, "_DMA_LATENCY_FD", [])
-    assert rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=0)) == []
+    assert rt.apply(RealtimeSettings(gc="auto", dma_latency_us=0)) == []
     assert fake.read_bytes() == struct.pack("i", 0) and len(rt._DMA_LATENCY_FD) == 1
     os.fstat(rt._DMA_LATENCY_FD[0])  # still open
     first = rt._DMA_LATENCY_FD[0]
-    rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=20))  # a second request replaces the first
+    rt.apply(RealtimeSettings(gc="auto", dma_latency_us=20))  # a second request replaces the first
     assert len(rt._DMA_LATENCY_FD) == 1 and rt._DMA_LATENCY_FD[0] != first
     with pytest.raises(OSError):
         os.fstat(first)
     os.close(rt._DMA_LATENCY_FD.pop())
     monkeypatch.setattr(rt, "DMA_LATENCY_DEVICE", str(tmp_path / "missing" / "cpu_dma_latency"))
     warned: list[str] = []
-    problems = rt.apply(rt.RealtimeSettings(gc="auto", dma_latency_us=0), log=warned.append)
+    problems = rt.apply(RealtimeSettings(gc="auto", dma_latency_us=0), log=warned.append)
     assert len(problems) == 1 and warned == problems
     assert problems[0].startswith("cpu_dma_latency_us 0:") and "root or write access" in problems[0]
-    assert rt.apply(rt.RealtimeSettings(gc="auto")) == []  # -1: the device is not touched
+    assert rt.apply(RealtimeSettings(gc="auto")) == []  # -1: the device is not touched
 
 
 def test_cpu_dma_latency_merges_to_the_lowest_request():
-    from heli_2dof.ros.rt import RealtimeSettings, settings_from
+    from heli_2dof.contract.realtime import settings_from
 
     a = settings_from("plant_sim", {"cpu_dma_latency_us": 50})
     b = settings_from("reference", {"cpu_dma_latency_us": 0})
@@ -458,7 +459,7 @@ def test_a_stamp_clock_replaces_the_nodes_clock_subscription_and_follows_the_sta
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from heli_2dof.ros.nodes.common import StampClock
+    from heli_2dof.ros.nodes.status import StampClock
     from heli_2dof.ros.rt import DEFERRED
 
     monkeypatch.setattr(DEFERRED, "closer", False)  # no plant_sim in this process: at once

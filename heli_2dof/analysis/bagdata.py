@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.ros import topics as T
+from heli_2dof.contract import topics as T
 
 #: diagnostic_msgs/DiagnosticStatus levels: a fault entry is active at WARN .. below STALE.
 LEVEL_WARN, LEVEL_STALE = 1, 3
@@ -154,7 +154,7 @@ def last_status(bag: Any, name: str) -> Any:
 
 
 def parameter_changes(msg: Any, seen: list[dict[str, str]]) -> None:
-    """Append to ``seen`` the :data:`heli_2dof.ros.topics.PARAMETER_CHANGE` statuses of a
+    """Append to ``seen`` the :data:`heli_2dof.contract.topics.PARAMETER_CHANGE` statuses of a
     /diagnostics message not in it yet (a node's change is identified by node and ``seq``)."""
     for st in msg.status:
         if st.name == T.PARAMETER_CHANGE:

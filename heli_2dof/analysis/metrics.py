@@ -1,6 +1,6 @@
 """Offline analysis of recorded runs: load a bag, compute tracking metrics, tabulate them.
 
-This module reads bags in the layout of :mod:`heli_2dof.ros.messages` (docs/design.md sections 5
+This module reads bags in the layout of :mod:`heli_2dof.contract.messages` (docs/design.md sections 5
 and 7) and never imports rclpy itself; decoding is done by :class:`heli_bag.BagReader`.
 
 * :func:`load_run` turns one bag (read by :func:`heli_2dof.analysis.bagdata.read_signals`) into a :class:`Run`: numpy arrays aligned on the
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from heli_2dof.analysis.bagdata import read_signals
-from heli_2dof.ros import topics as T
+from heli_2dof.contract import topics as T
 from heli_2dof.sim.conventions import AXES, CHANNELS, TRANSIENT_S
 from heli_bag.errors import BagError
 from heli_common.formats import jsonable, markdown_table

@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_2dof.ros import topics as T
+from heli_2dof.contract import topics as T
 from heli_2dof.analysis.bagdata import read_signals
 from heli_2dof.analysis.metrics import CHANNELS
 from heli_2dof.sim.config import Config

@@ -189,7 +189,7 @@ def md_escape(text: str) -> str:
 
 def change_lines(runs: Sequence[Run]) -> list[str]:
     """``#i run: <change>`` for every runtime parameter change of the runs (empty: none)."""
-    from heli_2dof.ros.topics import describe_parameter_change
+    from heli_2dof.contract.topics import describe_parameter_change
 
     return [f"#{i} {run.name}: {describe_parameter_change(c)}" for i, run in enumerate(runs, 1)
             for c in run.parameter_changes]

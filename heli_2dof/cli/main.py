@@ -155,7 +155,7 @@ def cmd_run(args) -> int:
     stop_on_signals()  # SIGTERM and SIGHUP stop the graph cleanly, as Ctrl-C does
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise HeliInputError(f"--domain-id: expected an integer in [0, 101], got {args.domain_id}")
-    from heli_2dof.ros.topics import normalize_namespace
+    from heli_2dof.contract.topics import normalize_namespace
 
     try:
         args.namespace = normalize_namespace(args.namespace)
@@ -163,7 +163,7 @@ def cmd_run(args) -> int:
         raise HeliInputError(f"--{exc}") from None
     cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG, args.namespace),
                           args.set)
-    from heli_2dof.ros.rt import DMA_LATENCY_MAX_US, parse_affinity
+    from heli_2dof.contract.realtime import DMA_LATENCY_MAX_US, parse_affinity
 
     realtime = {}
     if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
@@ -189,7 +189,7 @@ def cmd_run(args) -> int:
                                    frozen_params=args.frozen_params, namespace=args.namespace)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
-    from heli_2dof.ros import topics as tp
+    from heli_2dof.contract import topics as tp
 
     for change in status.get("parameter_changes") or []:
         print(f"runtime parameter change: {tp.describe_parameter_change(change)}")
@@ -227,7 +227,7 @@ def cmd_analyze(args) -> int:
                 text = "none" if not bad else "; ".join(
                     f"{t}: {c.get('gaps', 'n/a')} missing, {c.get('lost', 'n/a')} lost" for t, c in bad.items())
                 print(f"recorder losses ({bag}): {text}")
-        from heli_2dof.ros.topics import describe_parameter_change
+        from heli_2dof.contract.topics import describe_parameter_change
 
         for run, bag in zip(runs, args.bags):
             for change in run.parameter_changes:

@@ -135,7 +135,7 @@ class _NotBuilt(Exception):
 
 def _check_executor() -> None:
     """``HELI_EXECUTOR``, checked before DDS (``run_node`` would report it as the node does)."""
-    from heli_2dof.ros.nodes.common import EXECUTOR_ENV, EXECUTORS
+    from heli_2dof.ros.nodes.spin import EXECUTORS, EXECUTOR_ENV
 
     kind = os.environ.get(EXECUTOR_ENV, "").strip().lower()
     if kind and kind not in EXECUTORS:
@@ -152,7 +152,7 @@ def _run_node(bag: str, plan: Plan, max_chunk_mb: int | None = None) -> int:
     from heli_2dof.ros import playback as pb
     from heli_bag.errors import BagError
     from heli_common.errors import HeliInputError
-    from heli_2dof.ros.nodes.common import RCLError, run_node
+    from heli_2dof.ros.nodes.spin import RCLError, run_node
     from heli_2dof.ros.nodes.replay import Replay
     from heli_common.progress import Progress
 

@@ -74,7 +74,7 @@ def parse_nodes(text: str) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     """Console script ``heli_container``; exit status as a single node's (0, 1, 2)."""
     from heli_2dof.ros import rt
-    from heli_2dof.ros.nodes.common import EXIT_BAD_INPUT, run_nodes
+    from heli_2dof.ros.nodes.spin import EXIT_BAD_INPUT, run_nodes
 
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args: list[str] = []
@@ -124,7 +124,7 @@ def intra_process(nodes: list[Node]):
     """Route the messages between ``nodes`` in-process (:class:`heli_2dof.ros.intra.IntraProcess`);
     returns its ``close``, or None where the executor may run callbacks in parallel."""
     from heli_2dof.ros.intra import IntraProcess
-    from heli_2dof.ros.nodes.common import EXECUTOR_ENV, executor_kind
+    from heli_2dof.ros.nodes.spin import EXECUTOR_ENV, executor_kind
 
     log = nodes[0].get_logger()
     if executor_kind() == "multi":
@@ -147,9 +147,10 @@ def share_clock(nodes: list[Node]) -> int:
     ``use_sim_time`` parameter.  Setting ``use_sim_time`` of that first node at run time
     switches the clocks of all of them.  heli run's nodes have no such subscription: the loop
     nodes and the recorder take sim time from the stamps of their samples
-    (:class:`heli_2dof.ros.nodes.common.StampClock`).  Returns the number of subscriptions
+    (:class:`heli_2dof.ros.nodes.status.StampClock`).  Returns the number of subscriptions
     removed."""
-    # The nodes with a /clock subscription (a loop node's StampClock has none).
+    # The nodes with a /clock subscription (a loop node's StampClock has none); rclpy has no
+    # public accessor for a node's TimeSource.
     on_clock = [n for n in nodes if n._time_source._clock_sub is not None]  # noqa: SLF001
     first, *others = on_clock or [None]
     for node in others:
@@ -159,7 +160,7 @@ def share_clock(nodes: list[Node]) -> int:
 
 
 def console_main() -> None:
-    from heli_2dof.ros.nodes.common import exit_now
+    from heli_2dof.ros.nodes.spin import exit_now
 
     exit_now(main())
 

@@ -5,11 +5,11 @@ executable of :data:`heli_2dof.registry.EXECUTABLES`.  Each one, before the node
 imported:
 
 * answers ``-h`` / ``--help`` (before any ``--ros-args``) with the node's usage and its
-  parameters from the one schema (:mod:`heli_2dof.ros.params`), exit status 0, no DDS started;
+  parameters from the one schema (:mod:`heli_2dof.contract.params`), exit status 0, no DDS started;
 * turns SIGINT, SIGTERM and SIGHUP that arrive while the node's module is still importing
   (rclpy, numpy and the compiled kernels take seconds on a loaded machine) into one line and
   exit status 128 + the signal, instead of a ``KeyboardInterrupt`` traceback.  Once the node
-  runs, :func:`heli_2dof.ros.nodes.common.run_nodes` has its own handlers.
+  runs, :func:`heli_2dof.ros.nodes.spin.run_nodes` has its own handlers.
 
 This module imports neither rclpy nor the node modules at import time.
 """
@@ -33,7 +33,7 @@ def own_args(argv: list[str]) -> list[str]:
 
 def usage(exe: str) -> str:
     """The ``--help`` text of a node executable: how to start it and its parameters."""
-    from heli_2dof.ros.params import ROS_BUILTIN_PARAMS, SCHEMAS
+    from heli_2dof.contract.params import ROS_BUILTIN_PARAMS, SCHEMAS
 
     lines = [f"usage: ros2 run heli_2dof {exe} [--ros-args [-r __ns:=NS] [-p NAME:=VALUE ...] "
              "[--params-file FILE ...]]", ""]

@@ -39,7 +39,7 @@ chain.  Composed with the loop (``heli run --compose all``), it so records every
 that is published, whatever the executor does with DDS deliveries: through DDS, a lockstep
 chain at thousands of samples per second left the recorder's readers untaken for long
 enough that their histories (1000 samples) overflowed.  The executor must run one callback
-at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.common.make_executor`).
+at a time (``events`` or ``single``, :func:`heli_2dof.ros.nodes.spin.make_executor`).
 docs/nodes.md, "Composition and real-time settings", describes the behaviour for users.
 """
 
@@ -49,6 +49,8 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
+
+from heli_2dof.ros.nodes.timers import wall_timer
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -126,6 +128,7 @@ class _Route:
         """Take the subscriptions from their nodes' executors (parked) or hand them back;
         ``wake``: make the executor re-read the nodes' entities."""
         self.parked = parked
+        # rclpy has no public API to take a subscription from its node's executor: Node._subscriptions.
         for node, sub, _cb in self.subs:
             if parked:
                 node._subscriptions.remove(sub)  # noqa: SLF001 - parked: the executor does not service it
@@ -168,6 +171,7 @@ class IntraProcess:
             route.park(True)
             route.callbacks = tuple(cb for _n, s, cb in route.subs if not s.heli_after_chain)
             route.after_chain = tuple(cb for _n, s, cb in route.subs if s.heli_after_chain)
+        # rclpy has no public hook for in-process delivery: the routed publishers' publish is replaced.
         for route in self.routes.values():
             # Its write may be left out while no more readers are matched than the routed ones
             # (only where every local subscription on the topic is routed).
@@ -184,8 +188,6 @@ class IntraProcess:
         self._watch = None
         if self.routes:
             _ACTIVE.append(self)
-            from heli_2dof.ros.nodes.common import wall_timer
-
             owner = nodes[0]
             self._resume = wall_timer(owner, 1e-6, self._resumed)
             self._resume.cancel()

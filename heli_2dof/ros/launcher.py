@@ -32,7 +32,7 @@ from pathlib import Path
 import yaml
 
 from heli_2dof.registry import CONTROLLERS, EXECUTABLES
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.errors import HeliInputError, HeliRunError
 from heli_common.interrupts import STOP_SIGNALS
@@ -60,7 +60,7 @@ STATUS_STALE_S = 5.0
 TRUST_CHECK_S = 0.5
 #: Lockstep: how many samples the plant may run ahead of the recorder's progress
 #: (``plant_sim.recorder_window``): half the history that the recorder's readers and the
-#: loop's writers keep (``nodes.common.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
+#: loop's writers keep (``nodes.qos.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
 #: neither overflows however long the recorder is starved.
 RECORDER_WINDOW = 500
 #: How the graph is split into processes (heli run --compose).
@@ -114,7 +114,7 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
                 overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
-    ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
+    ``realtime``: real-time settings (:data:`heli_2dof.contract.realtime.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
     ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
     ctrl_node = CONTROLLER_NODE[controller]
@@ -288,7 +288,7 @@ class Supervisor:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from heli_2dof.ros.nodes.common import QOS_STATUS
+        from heli_2dof.ros.nodes.qos import QOS_STATUS
 
         from rclpy.signals import SignalHandlerOptions
 
@@ -418,7 +418,7 @@ class Supervisor:
         """True when every node's endpoint on every loop topic has been discovered.
 
         Counting endpoints is not enough: a node's rclpy TimeSource subscribes to ``/clock``
-        until the node has replaced it (``common.StampClock``), so a count can be met before
+        until the node has replaced it (``status.StampClock``), so a count can be met before
         the reference node's own ``/clock`` subscription exists.  Endpoints are therefore
         checked by node name.
         """
@@ -543,7 +543,7 @@ class Supervisor:
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
         every writer of the loop has matched every subscriber of the graph on its topic
-        (``/<node>/matched``, :func:`heli_2dof.ros.nodes.common.serve_matched`), then call
+        (``/<node>/matched``, :func:`heli_2dof.ros.nodes.status.serve_matched`), then call
         ``/plant_sim/start`` until the plant says its endpoints have matched."""
         deadline = time.monotonic() + timeout
         self._trigger(self.service("recorder/ready"), "the recorder is not ready", deadline)
@@ -666,9 +666,9 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     name of the node that stopped answering, and at the controller's first non-finite output.
 
     The run status has ``parameter_changes``: the runtime parameter changes the nodes
-    reported (each a dict of :func:`heli_2dof.ros.topics.describe_parameter_change`), refused
+    reported (each a dict of :func:`heli_2dof.contract.topics.describe_parameter_change`), refused
     ones included (``frozen_params``: every node refuses them); :func:`verdict` words it."""
-    from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
+    from heli_2dof.contract.realtime import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s

@@ -38,7 +38,7 @@ from typing import Any, Protocol
 
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.topics import CLOCK
+from heli_2dof.contract.topics import CLOCK
 from heli_common.validate import as_bool, as_float
 
 __all__ = [

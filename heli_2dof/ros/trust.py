@@ -14,7 +14,7 @@ from collections import Counter
 from collections.abc import Iterable
 
 from heli_2dof.registry import CONTROLLER_NODES
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 
 #: The node name of an endpoint whose participant has not announced its nodes yet (rmw's graph
 #: learns endpoints first, node names a little later).

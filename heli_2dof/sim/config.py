@@ -6,7 +6,7 @@ node's section; VALUE is parsed as YAML, so ``--set plant_sim.omega=[-1.0,1.0]``
 two-element list.  PARAM may be dotted to reach nested parameters, e.g.
 ``--set fault_injector.faults.paper_bias.start_s=3.0``.  Setting a type
 (``--set reference.type=step``) drops the file's keys of the old type (:func:`apply_overrides`).
-The keys of each section and what they accept: :mod:`heli_2dof.ros.params`, docs/parameters.md.
+The keys of each section and what they accept: :mod:`heli_2dof.contract.params`, docs/parameters.md.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from heli_2dof.ros.params import file_sections, forms_for, merge_section, name_matches, node_keys, schema
+from heli_2dof.contract.params import file_sections, forms_for, merge_section, name_matches, node_keys, schema
 from heli_common import yamlio
 from heli_common.errors import ConfigError
 from heli_common.validate import checked_path, short_repr
@@ -29,7 +29,7 @@ Config = dict[str, dict[str, Any]]
 
 def core_section(cfg: Config, node: str) -> dict[str, Any]:
     """The part of a node's section that ``heli sim`` reads: the keys that only the node reads
-    (:func:`heli_2dof.ros.params.node_keys`) removed."""
+    (:func:`heli_2dof.contract.params.node_keys`) removed."""
     drop = node_keys(node)
     return {k: v for k, v in cfg.get(node, {}).items() if k not in drop}
 
@@ -37,7 +37,7 @@ def core_section(cfg: Config, node: str) -> dict[str, Any]:
 def load_config(path: str | os.PathLike, namespace: str = "/") -> Config:
     """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes).
 
-    Section names take the forms rcl accepts (:func:`heli_2dof.ros.params.file_sections`):
+    Section names take the forms rcl accepts (:func:`heli_2dof.contract.params.file_sections`):
     ``plant_sim``, ``/rig1/plant_sim``, ``/**/plant_sim``, ``/**``; the sections that apply to
     each node in ``namespace`` are merged in file order, as the node itself would merge them.
     A node that has sections in the file, none of which applies in ``namespace``, is an error

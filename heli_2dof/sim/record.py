@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from heli_2dof import RECORDER
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.loop import Scenario, Trajectory
 from heli_controller.base import RefSample
 from heli_bag import QOS_RELIABLE, BagWriter
@@ -26,7 +26,7 @@ WRITE_BLOCK = 4096
 
 
 def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = None):
-    """The ``/diagnostics`` message with the ``heli/run`` status of ``traj`` (:func:`heli_2dof.ros.messages.run_status`)."""
+    """The ``/diagnostics`` message with the ``heli/run`` status of ``traj`` (:func:`heli_2dof.contract.messages.run_status`)."""
     st = m.run_status(traj.status, traj.message, controller=scn.controller.name, mode=traj.mode,
                       rate_hz=traj.rate_hz, plant=scn.plant, extra=extra)
     return m.diagnostic_array(ns, [st])

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from heli_2dof.registry import CONTROLLER_NAMES, CONTROLLERS as CHOICES
-from heli_2dof.ros.params import schema
+from heli_2dof.contract.params import schema
 from heli_2dof.sim.config import Config, core_section
 from heli_common.errors import ConfigError
 from heli_2dof.sim.loop import Scenario
@@ -27,7 +27,7 @@ from heli_sim.plant import plant_from_config
 
 #: The controller names (:data:`heli_2dof.registry.CONTROLLER_NAMES`).
 CONTROLLERS = CONTROLLER_NAMES
-#: plant_sim keys that are not part of the plant model (the run length; heli_2dof.ros.params).
+#: plant_sim keys that are not part of the plant model (the run length; heli_2dof.contract.params).
 PLANT_RUN_KEYS = tuple(p.name for p in schema("plant_sim").run)
 #: The highest control rate a run accepts (``--rate``).
 MAX_RATE_HZ = MAX_CONTROL_RATE_HZ

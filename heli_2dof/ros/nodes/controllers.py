@@ -34,8 +34,8 @@ on it.
 
 Runtime tuning.  The adaptive gains ``k1, k2, lambda, sigma, gamma, gamma1, sigma1`` and the
 LQR weights ``q, qi, r`` (and ``integrator_limit_v``) are the tunable parameters of the
-sections' schemas (:mod:`heli_2dof.ros.params`); every other parameter is read-only.  A
-change is checked by the schema first (:class:`~heli_2dof.ros.nodes.common.SchemaNode`: the
+sections' schemas (:mod:`heli_2dof.contract.params`); every other parameter is read-only.  A
+change is checked by the schema first (:class:`~heli_2dof.ros.nodes.parameters.SchemaNode`: the
 project's message, and nothing changes on a refusal), then by the controller
 (``validate_gains``; for the LQR a redesign on a copy, which refuses weights without a
 stabilising gain).  Accepted changes are applied with ``ctrl.set_gains`` at the start of the
@@ -59,22 +59,21 @@ from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
-from heli_2dof.ros.params import schema
-from heli_2dof.ros.rt import DEFERRED, settings_from
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
+from heli_2dof.contract.params import schema
+from heli_2dof.contract.realtime import settings_from
+from heli_2dof.ros.rt import DEFERRED
 from heli_common.errors import ConfigError
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, all_finite, reference_wire, serve_matched
-from heli_2dof.ros.nodes.common import state_wire, wall_timer
-from heli_2dof.ros.nodes.common import (
-    QOS_LOOP,
-    QOS_OUT,
-    InputRejected,
-    SchemaNode,
-    node_main,
-    plain,
-)
+from heli_2dof.ros.nodes.inputs import GuardedInputs, all_finite, reference_wire
+from heli_2dof.ros.nodes.status import StampClock, StatusReporter, serve_matched
+from heli_2dof.ros.nodes.inputs import state_wire
+from heli_2dof.ros.nodes.timers import wall_timer
+from heli_2dof.ros.nodes.inputs import InputRejected
+from heli_2dof.ros.nodes.parameters import SchemaNode, plain
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT
+from heli_2dof.ros.nodes.spin import node_main
 from heli_2dof.sim.scenario import build_controller
 from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
@@ -88,7 +87,7 @@ HISTORY = 64
 #: is still answered, and refusals counted in parameter_changes_refused).
 PARAM_LOG_THROTTLE_S = 2.0
 
-#: The sections' parameters (heli_2dof.ros.params): the core schema, param_set, the node's own.
+#: The sections' parameters (heli_2dof.contract.params): the core schema, param_set, the node's own.
 ADAPTIVE_SECTION = "adaptive_controller"
 LQR_SECTION = "lqr_controller"
 
@@ -203,7 +202,7 @@ class ControllerNode(SchemaNode):
         self.counts = dict(steps=0, state_timeouts=0, non_finite=0, gain_updates=0, superseded_states=0,
                            duplicate_states=0, states_stopped=0, repeated_answers=0, parameter_changes_refused=0)
         # The command, built once as CDR bytes and refilled each sample (no per-sample
-        # message objects, no conversion to C: heli_2dof.ros.messages.RawSample); _cmd_ns is
+        # message objects, no conversion to C: heli_2dof.contract.messages.RawSample); _cmd_ns is
         # the stamp it answers.
         self._cmd_raw = m.RawSample.of(tp.VOLTAGE_CMD)
         self._cmd_ns: int | None = None

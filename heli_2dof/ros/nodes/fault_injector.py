@@ -3,7 +3,7 @@
 Each command u (stamp t_k) is answered with ``u_f = faults.apply(t_k, u)`` on
 ``/heli/voltage_applied`` with the same stamp, ``t_k = stamp_ns * 1e-9`` (bit-identical to
 :func:`heli_2dof.sim.loop.run_sampled`).  ``/heli/fault_state`` carries
-``faults.describe(t_k, u)`` (:func:`heli_2dof.ros.messages.fault_state`) every 0.1 s of sim time
+``faults.describe(t_k, u)`` (:func:`heli_2dof.contract.messages.fault_state`) every 0.1 s of sim time
 and whenever the set of active faults changes, exactly as :mod:`heli_2dof.sim.record` writes it
 offline; nothing is published there when no fault is configured.
 
@@ -24,21 +24,17 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, serve_matched, voltage_wire
-from heli_2dof.ros.nodes.common import (
-    QOS_LOOP,
-    QOS_OUT,
-    QOS_STATUS,
-    SchemaNode,
-    all_finite,
-    node_main,
-    plain,
-)
-from heli_2dof.ros.params import schema
-from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
+from heli_2dof.ros.nodes.inputs import GuardedInputs, voltage_wire
+from heli_2dof.ros.nodes.status import StampClock, StatusReporter, serve_matched
+from heli_2dof.ros.nodes.inputs import all_finite
+from heli_2dof.ros.nodes.parameters import SchemaNode, given_values
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT, QOS_STATUS
+from heli_2dof.ros.nodes.spin import node_main
+from heli_2dof.contract.params import schema
+from heli_2dof.contract.realtime import REALTIME_KEYS, settings_from
 from heli_2dof.sim.record import FAULT_STATE_RATE_HZ
 from heli_faults.faults import faultset_from_config
 
@@ -62,7 +58,7 @@ class FaultInjectorNode(SchemaNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         node_keys = SCHEMA.node_keys()  # rclpy's and the real-time settings: not the faults'
-        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in node_keys}
+        given = {k: v for k, v in given_values(self).items() if k not in node_keys}
         unknown = sorted(k for k in given if not k.startswith(PREFIX))
         if unknown:
             raise ConfigError(_unknown(unknown[0]))

@@ -30,27 +30,20 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.ros.intra import one_chain, routable
-from heli_2dof.ros.params import schema
-from heli_2dof.ros.rt import DEFERRED, REALTIME_KEYS, LatencyHistogram, settings_from
-from heli_2dof.ros.nodes.common import (
-    QOS_LOOP,
-    QOS_OUT,
-    QOS_PROGRESS,
-    QOS_STATUS,
-    RECORDED_TOPIC,
-    InputGuard,
-    InputRejected,
-    SchemaNode,
-    all_finite,
-    node_main,
-    plain,
-    serve_matched,
-    voltage_wire,
-    wall_timer,
-)
+from heli_2dof.contract.params import schema
+from heli_2dof.contract.realtime import REALTIME_KEYS, settings_from
+from heli_2dof.ros.rt import DEFERRED
+from heli_2dof.ros.nodes.inputs import InputGuard, InputRejected, all_finite, voltage_wire
+from heli_2dof.ros.nodes.parameters import SchemaNode, given_values, plain
+from heli_2dof.ros.nodes.plant_run import Arming, LockstepPacer, PlantCounters, RealtimePacer
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT, QOS_PROGRESS, RECORDED_TOPIC
+from heli_2dof.ros.nodes import spin
+from heli_2dof.ros.nodes.spin import node_main
+from heli_2dof.ros.nodes.status import serve_matched
+from heli_2dof.ros.nodes.timers import wall_timer
 from heli_sim.grid import SampleGrid
 from heli_sim.params import get_param_set
 from heli_sim.plant import PLANT_KEYS, plant_from_config
@@ -58,8 +51,6 @@ from heli_sim.plant import PLANT_KEYS, plant_from_config
 NODE_NAME = "plant_sim"
 #: Publish times of the most recent samples, for latencies of late commands (real time).
 PUBLISH_RING = 1024
-#: Real time: at most this many periods that the step timer skipped are stepped at once.
-CATCH_UP_MAX = 5
 AUTOSTART_POLL_S = 0.05
 AUTOSTART_SETTLE_S = 0.2
 #: Lockstep: publish the current sample again if it has not been answered after this long.
@@ -75,12 +66,35 @@ _NODE_PARAMS = tuple(p for p in (*SCHEMA.run, *SCHEMA.node) if p.name not in REA
 
 
 class PlantSim(SchemaNode):
-    """The plant node.  Counters are attributes (``steps``, ``command_timeouts``,
-    ``deadline_misses``, ``stale_commands``, ``latencies``, ``guard.rejected``) for tests."""
+    """The plant node.  What it counts is in ``counts`` (:class:`PlantCounters`), its arming
+    in ``arming`` and its pacing in ``lockstep`` / ``realtime``; ``guard.rejected`` counts
+    the refused commands."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        overrides = {k: plain(p.value) for k, p in getattr(self, "_parameter_overrides", {}).items()}
+        self._declare()
+        DEFERRED.closer = True  # this process's deferred work runs when the loop has closed
+        # Sampling exactly as run_sampled.
+        self.grid = SampleGrid.for_run(self.plant.control_rate_hz, self.duration_s, self.plant.physics_rate_hz)
+        self.period_ns, self.h, self.n, self.substeps = self.grid.period_ns, self.grid.h, self.grid.n, self.grid.substeps
+        self._init_run()
+        self._create_endpoints()
+        self._diag_timer = self._wall_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._step_timer = None  # realtime pacing
+        self._timeout_timer = None  # lockstep command timeout
+        self._poll_timer = None
+        self._ready_since: float | None = None
+        if self.autostart:
+            self._poll_timer = self._wall_timer(AUTOSTART_POLL_S, self._poll_autostart)
+        self.get_logger().info(
+            f"{self.mode}: {self.n} samples at {self.plant.control_rate_hz:g} Hz ({self.substeps} substeps), "
+            f"input {self._cmd_sub.topic_name}, state {self.state_topic}; "
+            + (f"autostart after {self.wait_for_subscribers} subscriber(s) and an input publisher"
+               if self.autostart else "waiting for ~/start"))
+
+    def _declare(self) -> None:
+        """Declare the parameters, build the plant and set the node's own keys as attributes."""
+        overrides = given_values(self)
         # The whole model section first, as `heli sim` checks it (cross-key checks included).
         plant_from_config({k: v for k, v in overrides.items() if k in PLANT_KEYS})
         # The default of `centripetal` is the form of the chosen parameter set, so that
@@ -93,13 +107,9 @@ class PlantSim(SchemaNode):
         for p in _NODE_PARAMS:
             setattr(self, p.name, p.parse(f"{NODE_NAME}.{p.name}", values[p.name]))
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        DEFERRED.closer = True  # this process's deferred work runs when the loop has closed
 
-        # Sampling exactly as run_sampled.
-        self.grid = SampleGrid.for_run(self.plant.control_rate_hz, self.duration_s, self.plant.physics_rate_hz)
-        self.period_ns, self.h, self.n, self.substeps = self.grid.period_ns, self.grid.h, self.grid.n, self.grid.substeps
-
-        # State of the run.
+    def _init_run(self) -> None:
+        """The state of the run, its counters, its arming and its pacers."""
         self.x = self.plant.x0.copy()
         self.k = 0  # index of the sample published last (the one awaiting its command)
         self.started = False
@@ -116,41 +126,22 @@ class PlantSim(SchemaNode):
         self._held = np.zeros(2)  # last applied command (for `hold`)
         self._newest: tuple[int, np.ndarray, float] | None = None  # realtime: (stamp ns, u, wall rx)
         self._wall_start = self._wall_end = None
-
-        # Counters.
-        self.guard = InputGuard(self)
-        self.steps = 0
-        self.command_timeouts = 0
-        self.resends = 0
         self._sample_msgs = None
-        self._resent_wall: float | None = None
-        self.deadline_misses = 0
-        self.stale_commands = 0
-        self.non_finite = 0
-        self.commands_over_limit = 0
-        self.over_limit_last = "n/a"  # the newest refused command, its stamp and the limit
-        self.latencies = LatencyHistogram()  # O(1) per sample; percentiles in the 1 s status
-        # Real time: how late each step ran after its due time on the timer's grid, the
-        # periods the timer skipped (rcl moves a late timer on by whole periods) that were
-        # stepped at once, and those beyond CATCH_UP_MAX, by which the plant fell behind.
-        self.tick_late = LatencyHistogram()
-        self.late_periods = 0
-        self.skipped_periods = 0
-        self.stalls = 0  # steps later than stall_limit_s (the first ends the run)
-        self._due: float | None = None
-        # Arming (real time): periods whose ping (sample 0 again) came back in time, in a row.
-        self.arm_ok = 0
-        self.arm_pings = 0
-        self.arm_s: float | None = None
-        self._arm_answered = False
-        self._arm_pub_wall = 0.0
-        self._arm_start = 0.0
-        self._arm_latency_max = 0.0
-        # The sample's messages, built once and refilled in place (hot path).
-        # /clock and the state as CDR bytes, refilled each sample (heli_2dof.ros.messages.RawSample)
+        self.guard = InputGuard(self)
+        self.counts = PlantCounters()
+        period_s = self.h / self.real_time_factor
+        self.arming = Arming(self.arm_samples, self.arm_timeout_s, period_s)
+        self.realtime = RealtimePacer(period_s, self.stall_limit_s, self.counts)
+        # Lockstep paced by the recorder: sample k waits while the recorder holds less than k - window.
+        self.lockstep = LockstepPacer(self.recorder_window if self.mode == "lockstep" else 0, LOCKSTEP_RESEND_S,
+                                      self.counts)
+
+    def _create_endpoints(self) -> None:
+        """Publishers of /clock and the state (their messages as CDR bytes, refilled each
+        sample: :class:`heli_2dof.contract.messages.RawSample`), the command subscription,
+        ``~/start``, ``~/matched`` and the recorder's progress."""
         self._clock_raw = m.RawSample.of(tp.CLOCK)
         self._state_raw = m.RawSample.of(tp.JOINT_STATES)
-
         self._state_pub = self.create_publisher(JointState, tp.relative(tp.JOINT_STATES), QOS_OUT)
         self._clock_pub = self.create_publisher(ClockMsg, tp.relative(tp.CLOCK), QOS_OUT) if self.publish_clock else None
         serve_matched(self, self._clock_pub, self._state_pub)
@@ -161,25 +152,8 @@ class PlantSim(SchemaNode):
         self.input_topic = tp.contract_name(self._cmd_sub.topic_name, self.get_namespace())
         self.state_topic = self._state_pub.topic_name
         self._start_srv = self.create_service(Trigger, "~/start", self._on_start_service)
-        # Lockstep paced by the recorder: sample k waits while the recorder holds less than k - window.
-        self._recorded_k = -1
-        self._holding = False
-        self.recorder_waits = 0
         self._recorded_sub = (self.create_subscription(ClockMsg, RECORDED_TOPIC, self._on_recorded, QOS_PROGRESS)
-                              if self.mode == "lockstep" and self.recorder_window else None)
-
-        self._diag_timer = self._wall_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
-        self._step_timer = None  # realtime pacing
-        self._timeout_timer = None  # lockstep command timeout
-        self._poll_timer = None
-        self._ready_since: float | None = None
-        if self.autostart:
-            self._poll_timer = self._wall_timer(AUTOSTART_POLL_S, self._poll_autostart)
-        self.get_logger().info(
-            f"{self.mode}: {self.n} samples at {self.plant.control_rate_hz:g} Hz ({self.substeps} substeps), "
-            f"input {self._cmd_sub.topic_name}, state {self.state_topic}; "
-            + (f"autostart after {self.wait_for_subscribers} subscriber(s) and an input publisher"
-               if self.autostart else "waiting for ~/start"))
+                              if self.lockstep.window else None)
 
     # -- helpers -------------------------------------------------------------------------
     def _wall_timer(self, period_s: float, callback):
@@ -252,8 +226,7 @@ class PlantSim(SchemaNode):
         arming = self.mode != "lockstep" and self.arm_samples > 0
         if arming:  # before the first ping: its answer may come back within the publish
             self.status = "arming"
-            self._arm_start = self._arm_pub_wall = time.monotonic()
-            self.arm_pings = 1
+            self.arming.begin(time.monotonic())
         if not self._publish_sample() or self.finished:  # (composed lockstep may finish in there)
             return True
         if self.mode == "lockstep":
@@ -267,42 +240,36 @@ class PlantSim(SchemaNode):
     def _start_stepping(self) -> None:
         """The real-time step timer; its grid of due times starts now (``_on_tick``)."""
         self._step_timer = self._wall_timer(self.h / self.real_time_factor, self._on_tick)
-        self._due = time.monotonic()
+        self.realtime.start(time.monotonic())
 
     # -- arming (real time) ------------------------------------------------------------------
     def _on_arm_tick(self) -> None:
-        """One period of arming: count the ping answered in time, engage, give up or ping again."""
+        """One period of arming: engage, give up or ping again (:meth:`Arming.tick`)."""
         if self.finished:
             return
         now = time.monotonic()
-        self.arm_ok = self.arm_ok + 1 if self._arm_answered else 0
-        if self.arm_ok >= self.arm_samples:
-            self._engage(now)
-            return
-        if now - self._arm_start > self.arm_timeout_s:
-            self._finish("arming_timeout",
-                         f"arming timed out after {self.arm_timeout_s:g} s: the command for sample 0 came back within "
-                         f"one period ({self.h / self.real_time_factor * 1e3:g} ms) in at most {self.arm_ok} "
-                         f"consecutive of the {self.arm_samples} periods needed ({self.arm_pings} pings; slowest "
-                         f"answer {self._arm_latency_max * 1e3:.1f} ms); is {self.input_topic} connected and the "
-                         "machine fast enough for this rate?")
-            return
-        # Ping again: the same messages (same stamp, same state; the plant stays at rest).
-        self._arm_answered = False
-        self._arm_pub_wall = now
-        self.arm_pings += 1
+        what = self.arming.tick(now)
+        if what == "engage":
+            self._engage()
+        elif what == "timed_out":
+            self._finish("arming_timeout", self.arming.timeout_message(self.input_topic))
+        else:  # ping again: the same messages (same stamp, same state; the plant stays at rest)
+            self._republish()
+
+    def _republish(self) -> None:
+        """Publish the current sample's messages again (same stamp, same values)."""
         if self._clock_pub is not None:
             self._clock_pub.publish(self._sample_msgs[0])
         self._state_pub.publish(self._sample_msgs[1])
 
-    def _engage(self, now: float) -> None:
+    def _engage(self) -> None:
         """Armed: sample 0's command is here; step now and pace by the step timer from here on."""
-        self.arm_s = now - self._arm_start
         self._drop_timer(self._step_timer)
         self.status = "running"
-        self._wall_start = self._arm_pub_wall  # sample 0 as published last
-        self._ring_k[0], self._ring_t[0] = 0, self._arm_pub_wall
-        self.get_logger().info(f"armed after {self.arm_s:.3f} s ({self.arm_pings} pings): the loop is engaged")
+        self._wall_start = self.arming.ping_wall  # sample 0 as published last
+        self._ring_k[0], self._ring_t[0] = 0, self.arming.ping_wall
+        self.get_logger().info(f"armed after {self.arming.armed_after_s:.3f} s ({self.arming.pings} pings): "
+                               "the loop is engaged")
         self._start_stepping()
         self._step(self._newest[1])
 
@@ -312,11 +279,11 @@ class PlantSim(SchemaNode):
         ns, _t = self.grid.stamp(self.k)
         y = self.plant.measure(self.x)
         if not all_finite(y):  # cannot happen for an in-bounds state; guard anyway
-            self.non_finite += 1
+            self.counts.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
             return False
         self._sample_msgs = (self._clock_raw.fill(ns), self._state_raw.fill(ns, y.tolist()))
-        self._resent_wall = None
+        self.lockstep.published()
         # The sample's bookkeeping comes first: in a container its command can come back
         # within the publish below (heli_2dof.ros.intra).
         now = time.monotonic()
@@ -335,7 +302,7 @@ class PlantSim(SchemaNode):
         _ns, t = self.grid.stamp(self.k)
         self.x = self.plant.advance(self.x, u_f, t, self.h, self.substeps)
         self._held = u_f
-        self.steps += 1
+        self.counts.steps += 1
         if not self.plant.in_bounds(self.x):
             self._finish("state_bounds", self.plant.bounds_message(t + self.h, self.x))
             return
@@ -343,27 +310,22 @@ class PlantSim(SchemaNode):
         if self.k >= self.n:
             self._finish("completed", "")
             return
-        if self._recorded_sub is not None and self.k - self._recorded_k > self.recorder_window:
-            self._holding = True  # published by _on_recorded once the recorder has caught up
-            self.recorder_waits += 1
-            return
+        if self.lockstep.hold(self.k):
+            return  # published by _on_recorded once the recorder has caught up
         self._publish_sample()
 
     def _on_recorded(self, msg) -> None:
         """The recorder's progress: publish the held sample once it is within the window."""
         k = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) // self.period_ns
-        if k > self._recorded_k:
-            self._recorded_k = k
-        if self._holding and not self.finished and self.k - self._recorded_k <= self.recorder_window:
-            self._holding = False
+        if self.lockstep.recorded(k, self.k) and not self.finished:
             self._publish_sample()
 
     def _timeout_command(self) -> np.ndarray:
-        self.command_timeouts += 1
+        self.counts.command_timeouts += 1
         self.get_logger().warning(
             f"no applied command on {self.input_topic} for {self.command_timeout_s:g} s: "
             f"stepping with {'0 V' if self.command_timeout_action == 'zero' else 'the held command'} "
-            f"({self.command_timeouts} timeouts so far)", throttle_duration_sec=2.0)
+            f"({self.counts.command_timeouts} timeouts so far)", throttle_duration_sec=2.0)
         if self.command_timeout_action == "hold":
             return self._held.copy()
         return np.zeros(2)
@@ -374,45 +336,53 @@ class PlantSim(SchemaNode):
         except InputRejected as exc:
             self.guard.reject(self.input_topic, str(exc))
             return
-        lim = self.command_limit_v
-        if not (abs(u[0]) <= lim and abs(u[1]) <= lim):  # never applied: bounded at the plant
-            self.commands_over_limit += 1
-            self.over_limit_last = (f"[{u[0]:.6g}, {u[1]:.6g}] V for t={ns * 1e-9:.6f} s beyond command_limit_v = "
-                                    f"{self.command_limit_v:g} V")
-            self.guard.reject(self.input_topic, f"command {self.over_limit_last}")
-            if self.commands_over_limit == 1:
-                self._publish_diagnostics()  # at once: heli run fails the run on it
+        if not self._within_limit(ns, u):
             return
         rx = time.monotonic()
         if not self.started or self.finished:
-            self.stale_commands += 1
-            return
-        if self.mode == "lockstep":
-            if ns != self._last_pub_ns:
-                self.stale_commands += 1
-                return
-            self.latencies.add(rx - self._last_pub_wall)
-            self._step(u)  # publishes sample k+1 right here: no timer in the loop
-            DEFERRED.run()
-            return
-        if self.status == "arming":
+            self.counts.stale_commands += 1
+        elif self.mode == "lockstep":
+            self._lockstep_command(ns, u, rx)
+        elif self.status == "arming":
             if ns == self._last_pub_ns:  # the answer to the newest ping
-                lat = rx - self._arm_pub_wall
-                self._arm_latency_max = max(self._arm_latency_max, lat)
-                if lat <= self.h / self.real_time_factor:
-                    self._arm_answered = True
+                self.arming.answer(rx)
                 self._newest = (ns, u, rx)
             else:
-                self.stale_commands += 1
+                self.counts.stale_commands += 1
+        else:
+            self._realtime_command(ns, u, rx)
+
+    def _within_limit(self, ns: int, u: np.ndarray) -> bool:
+        """False (refused and counted) for a command beyond ``command_limit_v``: never applied."""
+        lim = self.command_limit_v
+        if abs(u[0]) <= lim and abs(u[1]) <= lim:
+            return True
+        c = self.counts
+        c.commands_over_limit += 1
+        c.over_limit_last = (f"[{u[0]:.6g}, {u[1]:.6g}] V for t={ns * 1e-9:.6f} s beyond command_limit_v = "
+                             f"{self.command_limit_v:g} V")
+        self.guard.reject(self.input_topic, f"command {c.over_limit_last}")
+        if c.commands_over_limit == 1:
+            self._publish_diagnostics()  # at once: heli run fails the run on it
+        return False
+
+    def _lockstep_command(self, ns: int, u: np.ndarray, rx: float) -> None:
+        if ns != self._last_pub_ns:
+            self.counts.stale_commands += 1
             return
-        # realtime: keep the newest command (zero-order hold)
+        self.counts.latencies.add(rx - self._last_pub_wall)
+        self._step(u)  # publishes sample k+1 right here: no timer in the loop
+        DEFERRED.run()
+
+    def _realtime_command(self, ns: int, u: np.ndarray, rx: float) -> None:
+        """Keep the newest command (zero-order hold)."""
         if ns % self.period_ns or (self._newest is not None and ns <= self._newest[0]) or ns > self._last_pub_ns:
-            self.stale_commands += 1
+            self.counts.stale_commands += 1
             return
         kc = ns // self.period_ns
         i = kc % PUBLISH_RING
         if self._ring_k[i] == kc:
-            self.latencies.add(rx - self._ring_t[i])
+            self.counts.latencies.add(rx - self._ring_t[i])
         if ns == self._last_pub_ns:
             self._got_k = True
         self._newest = (ns, u, rx)
@@ -420,60 +390,43 @@ class PlantSim(SchemaNode):
 
     def _check_timeout(self) -> None:
         """Lockstep: no command stamped t_k for command_timeout_s of wall time -> step anyway."""
-        if self.finished or not self.started or self._holding:
+        if self.finished or not self.started or self.lockstep.holding:
             return  # (holding: the sample is not published yet, no command is due)
-        now = time.monotonic()
-        if now - self._last_pub_wall >= self.command_timeout_s:
+        what = self.lockstep.due(time.monotonic(), self._last_pub_wall, self.command_timeout_s)
+        if what == "timeout":
             self._step(self._timeout_command())
-        elif now - (self._resent_wall or self._last_pub_wall) >= LOCKSTEP_RESEND_S:
+        elif what == "resend":
             # A sample lost at start-up would stall lockstep: publish the same messages again
             # (the same stamp and values; nodes answer a stamp once, the recorder keeps one).
-            self._resent_wall = now
-            self.resends += 1
-            if self._clock_pub is not None:
-                self._clock_pub.publish(self._sample_msgs[0])
-            self._state_pub.publish(self._sample_msgs[1])
+            self._republish()
 
     def _on_tick(self) -> None:
-        """Real time: advance one period with the newest command held.
-
-        The plant keeps to the wall clock: a tick more than one period late (rcl then skips
-        the periods in between) is followed at once by the steps of those periods, at most
-        ``CATCH_UP_MAX`` (``late_periods``); beyond that the plant falls behind
-        (``skipped_periods``).  In a container the loop closes within each step
-        (heli_2dof.ros.intra), so every caught-up sample still gets its own command."""
+        """Real time: advance one period with the newest command held, and catch up the
+        periods the timer skipped (:class:`RealtimePacer`).  In a container the loop closes
+        within each step (heli_2dof.ros.intra), so every caught-up sample still gets its own
+        command."""
         if self.finished:
             return
         if DEFERRED.queue:  # a sample whose command never came: do its deferred work now
             DEFERRED.run()
         now = time.monotonic()
-        period = self.h / self.real_time_factor
-        self._due += period
-        late = now - self._due
-        if late > self.stall_limit_s:  # stopped (SIGSTOP) or starved: the run is not real time
-            self.stalls += 1
+        pacer = self.realtime
+        late = pacer.late(now)
+        if pacer.stalled(late):  # stopped (SIGSTOP) or starved: the run is not real time
             self._finish("stalled", f"the plant's step ran {late:.3f} s late at t={self.k * self.h:.3f} s "
                                     f"(stall_limit_s = {self.stall_limit_s:g} s): the loop's process was stopped "
-                                    f"or starved; {self.skipped_periods} periods skipped before")
+                                    f"or starved; {self.counts.skipped_periods} periods skipped before")
             return
-        behind = 0
-        if late >= period:  # the timer skipped periods
-            behind = int(late // period)
-            self._due += behind * period
-            late -= behind * period
-        self.tick_late.add(late)
+        behind = pacer.behind(late)
         self._tick_step(now)
-        catch_up = min(behind, CATCH_UP_MAX)
-        self.late_periods += catch_up
-        self.skipped_periods += behind - catch_up
-        for _ in range(catch_up):
+        for _ in range(pacer.catch_up(behind)):
             if self.finished:
                 break
             self._tick_step(time.monotonic())
 
     def _tick_step(self, now: float) -> None:
         if not self._got_k:
-            self.deadline_misses += 1
+            self.counts.deadline_misses += 1
         newest = self._newest
         last_rx = newest[2] if newest is not None else self._wall_start
         if now - last_rx > self.command_timeout_s:
@@ -494,7 +447,7 @@ class PlantSim(SchemaNode):
         self._step_timer = self._timeout_timer = None
         if status == "completed":
             self.get_logger().info(
-                f"run completed: {self.steps} steps in {self._wall_end - self._wall_start:.3f} s wall")
+                f"run completed: {self.counts.steps} steps in {self._wall_end - self._wall_start:.3f} s wall")
         else:
             self.get_logger().error(f"run ended ({status}): {message}")
         DEFERRED.run()
@@ -506,35 +459,16 @@ class PlantSim(SchemaNode):
         if self._wall_start is not None:
             wall = (self._wall_end if self._wall_end is not None else time.monotonic()) - self._wall_start
         values = {f"rejected_{self.input_topic.replace('/', '_')}": str(self.guard.rejected[self.input_topic])}
+        values["rejected_total"] = str(sum(self.guard.rejected.values()))
+        values.update(self.counts.values())
+        values.update(self.parameter_limit.counters() if getattr(self, "parameter_limit", None) else {})
+        values["state"] = self.status
+        values.update(self.arming.values())
         values.update({
-            "rejected_total": str(sum(self.guard.rejected.values())),
-            "steps": str(self.steps),
-            "command_timeouts": str(self.command_timeouts),
-            "resends": str(self.resends),
-            "deadline_misses": str(self.deadline_misses),
-            "stale_commands": str(self.stale_commands),
-            "non_finite": str(self.non_finite),
-            "commands_over_limit": str(self.commands_over_limit),
-            "over_limit_last": self.over_limit_last,
-            "latency_median_ms": self.latencies.percentile_ms(50),
-            "latency_p99_ms": self.latencies.percentile_ms(99),
-            "latency_max_ms": self.latencies.max_ms(),
-            "tick_late_median_ms": self.tick_late.percentile_ms(50),
-            "tick_late_p99_ms": self.tick_late.percentile_ms(99),
-            "tick_late_max_ms": self.tick_late.max_ms(),
-            "late_periods": str(self.late_periods),
-            "skipped_periods": str(self.skipped_periods),
-            "stalls": str(self.stalls),
-            "recorder_waits": str(self.recorder_waits),
-            **(self.parameter_limit.counters() if getattr(self, "parameter_limit", None) else {}),
-            "state": self.status,
-            "arm_samples": str(self.arm_samples),
-            "arm_pings": str(self.arm_pings),
-            "arm_s": f"{self.arm_s:.3f}" if self.arm_s is not None else "n/a",
             "mode": self.mode,
             "samples": str(self.n),
             "wall_s": f"{wall:.3f}" if wall is not None else "n/a",
-            "steps_per_wall_s": f"{self.steps / wall:.1f}" if wall else "n/a",
+            "steps_per_wall_s": f"{self.counts.steps / wall:.1f}" if wall else "n/a",
             # The voltage applied in the last step (0 V after a command timeout with action
             # zero) and, in real time, the wall age of the newest accepted command.
             "applied_pitch_v": repr(float(self._held[0])),
@@ -551,21 +485,21 @@ class PlantSim(SchemaNode):
     def run_warnings(self) -> str:
         """What the run did beyond its soft bounds (``warn_*``), with the counts; '' if nothing."""
         over = []
-        if self.mode == "realtime" and self.skipped_periods > self.warn_skipped_periods:
-            over.append(f"skipped_periods {self.skipped_periods} (> warn_skipped_periods {self.warn_skipped_periods}: "
-                        f"the plant fell {self.skipped_periods * self.h / self.real_time_factor:.3f} s behind the "
-                        "wall clock)")
-        if self.command_timeouts > self.warn_command_timeouts:
-            over.append(f"command_timeouts {self.command_timeouts} (> warn_command_timeouts "
+        if self.mode == "realtime" and self.counts.skipped_periods > self.warn_skipped_periods:
+            skipped = self.counts.skipped_periods
+            over.append(f"skipped_periods {skipped} (> warn_skipped_periods {self.warn_skipped_periods}: the plant "
+                        f"fell {skipped * self.h / self.real_time_factor:.3f} s behind the wall clock)")
+        if self.counts.command_timeouts > self.warn_command_timeouts:
+            over.append(f"command_timeouts {self.counts.command_timeouts} (> warn_command_timeouts "
                         f"{self.warn_command_timeouts}: steps taken without a new command)")
         return "; ".join(over)
 
     def run_status(self):
-        """The ``heli/run`` status (:func:`heli_2dof.ros.messages.run_status`, as ``heli sim`` writes it)."""
-        extra = {"steps": str(self.steps), "command_timeouts": str(self.command_timeouts)}
+        """The ``heli/run`` status (:func:`heli_2dof.contract.messages.run_status`, as ``heli sim`` writes it)."""
+        extra = {"steps": str(self.counts.steps), "command_timeouts": str(self.counts.command_timeouts)}
         if self.mode == "realtime":
-            extra.update(skipped_periods=str(self.skipped_periods), late_periods=str(self.late_periods),
-                         deadline_misses=str(self.deadline_misses))
+            extra.update(skipped_periods=str(self.counts.skipped_periods), late_periods=str(self.counts.late_periods),
+                         deadline_misses=str(self.counts.deadline_misses))
         return m.run_status(self.status, self.message, controller=self.run_label, mode=self.mode,
                             rate_hz=self.plant.control_rate_hz, plant=self.plant,
                             extra=extra | ({"run_id": self.run_id} if self.run_id else {}),
@@ -575,7 +509,8 @@ class PlantSim(SchemaNode):
         c = self.counters()
         if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled"):
             level, text = m.ERROR, self.status
-        elif int(c["rejected_total"]) or self.command_timeouts or self.deadline_misses or self.skipped_periods:
+        elif int(c["rejected_total"]) or self.counts.command_timeouts or self.counts.deadline_misses or \
+                self.counts.skipped_periods:
             level, text = m.WARN, f"{self.status}: timeouts/deadline misses/rejected inputs"
         else:
             level, text = m.OK, self.status
@@ -592,11 +527,9 @@ class PlantSim(SchemaNode):
             if timer is not None:
                 timer.cancel()
         if self.started and not self.finished:
-            from heli_2dof.ros.nodes import common
-
             self.finished = True
             self.status = "interrupted"
-            by = f" by {common.STOPPED_BY}" if common.STOPPED_BY else ""
+            by = f" by {spin.STOPPED_BY}" if spin.STOPPED_BY else ""
             self.message = f"interrupted{by} at t={self.k * self.h:.3f} s"
             self._wall_end = time.monotonic()
             try:

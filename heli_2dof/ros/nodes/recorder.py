@@ -8,13 +8,13 @@ The log time of a message is a sample time of the run, never the wall clock: the
 clock value of ``/clock``.  Both are the first field of the message, a
 ``builtin_interfaces/Time``, so :func:`cdr_stamp_ns` reads it from the raw bytes.
 
-Message types come from :data:`heli_2dof.ros.topics.TYPES`, keyed by the contract's topic
+Message types come from :data:`heli_2dof.contract.topics.TYPES`, keyed by the contract's topic
 names.  Remapping (``--ros-args -r /heli/joint_states:=/other``) changes what is
 subscribed; the bag names the topic as it was actually subscribed (the resolved name), as
 rosbag2 does.  Two contract topics remapped onto one name are recorded once.
 
 The bag is closed (summary, ``metadata.yaml``) by :meth:`Recorder.close`, which
-:func:`heli_2dof.ros.nodes.common.run_node` calls between callbacks after SIGINT or SIGTERM, and
+:func:`heli_2dof.ros.nodes.spin.run_node` calls between callbacks after SIGINT or SIGTERM, and
 in any case in its ``finally``; closing twice is a no-op.
 Before closing, messages that DDS has delivered to a subscription but the executor has not
 taken yet are drained into the bag, so nothing that DDS acknowledged is lost.
@@ -28,15 +28,19 @@ from collections import Counter
 from typing import Any
 
 from heli_2dof import RECORDER
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.ros.intra import routable
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import (QOS_PROGRESS, QOS_RECORD, RECORDED_EVERY, GuardedInputs, SchemaNode,
-                                        StampClock, StatusReporter, executor_kind, node_main)
-from heli_2dof.ros.params import schema
+from heli_2dof.contract.params import RECORDED_EVERY
+from heli_2dof.ros.nodes.inputs import GuardedInputs
+from heli_2dof.ros.nodes.parameters import SchemaNode
+from heli_2dof.ros.nodes.qos import QOS_PROGRESS, QOS_RECORD
+from heli_2dof.ros.nodes.spin import executor_kind, node_main
+from heli_2dof.ros.nodes.status import StampClock, StatusReporter
+from heli_2dof.contract.params import schema
 from heli_bag import BagWriter, qos_profile
-from heli_2dof.ros.rt import settings_from
+from heli_2dof.contract.realtime import settings_from
 from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, single_writers
 from heli_bag.schema import message_class
 

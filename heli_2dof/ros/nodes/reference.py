@@ -2,7 +2,7 @@
 
 Each ``/clock`` message (sim time t_k, published by the plant for sample k) is answered with
 one ``trajectory_msgs/JointTrajectory`` stamped t_k whose single point holds yd, yd' and yd''
-(:func:`heli_2dof.ros.messages.reference`).  The reference is evaluated at the scalar
+(:func:`heli_2dof.contract.messages.reference`).  The reference is evaluated at the scalar
 ``t = stamp_ns * 1e-9``, exactly as :func:`heli_2dof.sim.loop.run_sampled` does, so lockstep
 runs are bit-identical to ``heli sim --mode sampled``.
 
@@ -29,12 +29,16 @@ from __future__ import annotations
 from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
-from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_OUT, InputRejected, SchemaNode, all_finite, node_main, plain
-from heli_2dof.ros.nodes.common import GuardedInputs, StampClock, StatusReporter, Wire, serve_matched
-from heli_2dof.ros.params import schema
-from heli_2dof.ros.rt import settings_from
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
+from heli_2dof.ros.nodes.inputs import InputRejected, all_finite
+from heli_2dof.ros.nodes.parameters import SchemaNode, given_values, plain
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_OUT
+from heli_2dof.ros.nodes.spin import node_main
+from heli_2dof.ros.nodes.inputs import GuardedInputs, Wire
+from heli_2dof.ros.nodes.status import StampClock, StatusReporter, serve_matched
+from heli_2dof.contract.params import schema
+from heli_2dof.contract.realtime import settings_from
 from heli_reference.references import REFERENCE_SCHEMA, reference_from_config
 
 NODE_NAME = "reference"
@@ -58,7 +62,7 @@ class ReferenceNode(SchemaNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         node_keys = SCHEMA.node_keys()  # rclpy's and the real-time settings: not the reference's
-        given = {k: plain(p.value) for k, p in self._parameter_overrides.items() if k not in node_keys}
+        given = {k: v for k, v in given_values(self).items() if k not in node_keys}
         # As `heli sim` reads the section: only the given keys, so a key of another type is an
         # error and each type keeps its own defaults (which are also the declared ones).
         self.reference = reference_from_config(given, SECTION)
@@ -73,7 +77,7 @@ class ReferenceNode(SchemaNode):
         self._clock_ns: int | None = None  # the newest /clock's stamp
         self._step_ns: int | None = None  # the shortest positive step between two successive clocks
         self._ahead_ns: int | None = None  # the stamp last published ahead of its clock
-        # built once as CDR bytes, refilled per sample (heli_2dof.ros.messages.RawSample)
+        # built once as CDR bytes, refilled per sample (heli_2dof.contract.messages.RawSample)
         self._raw = m.RawSample.of(tp.REFERENCE)
         self.stamp_clock = StampClock(self)  # sim time from the /clock it answers: no second /clock reader
         self.inputs = GuardedInputs(self)

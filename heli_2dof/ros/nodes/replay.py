@@ -23,7 +23,7 @@ publishes what is due.
   to that long for the subscribers to acknowledge every message.  0 (the default): neither,
   as ``ros2 bag play``.
 * The node ends by itself at the end of the bag (exit status 0), unless ``loop``.  Ctrl-C
-  and SIGTERM end it between two publications (:func:`heli_2dof.ros.nodes.common.run_node`);
+  and SIGTERM end it between two publications (:func:`heli_2dof.ros.nodes.spin.run_node`);
   it then says where, relative to the bag's start, in the form that resumes it:
   ``stopped at 3.210 s into the bag (use -p start_offset_s:=3.210 to resume)``.
   Invalid parameters or an unreadable bag exit 2 with one line (also a damaged chunk found
@@ -46,13 +46,16 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from heli_2dof.ros import messages as m
+from heli_2dof.contract import messages as m
 from heli_2dof.ros import playback as pb
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_bag.errors import BagError
 from heli_common.errors import ConfigError
-from heli_2dof.ros.nodes.common import QOS_LOOP, SchemaNode, node_main, wall_timer
-from heli_2dof.ros.params import schema
+from heli_2dof.ros.nodes.parameters import SchemaNode
+from heli_2dof.ros.nodes.qos import QOS_LOOP
+from heli_2dof.ros.nodes.spin import node_main
+from heli_2dof.ros.nodes.timers import wall_timer
+from heli_2dof.contract.params import schema
 
 NAME = "replay"
 #: Period of the publishing timer (steady wall clock).

@@ -25,8 +25,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.ros import topics as tp
-from heli_2dof.ros.topics import FAULT_STATUS_PREFIX, JOINT_NAMES, RUN_STATUS
+from heli_2dof.contract import topics as tp
+from heli_2dof.contract.topics import FAULT_STATUS_PREFIX, JOINT_NAMES, RUN_STATUS
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
