@@ -758,6 +758,58 @@ def default_chunk(n: int, workers: int) -> int:
     return max(1, min(DEFAULT_MAX_CHUNK, math.ceil(n / max(1, workers))))
 
 
+def _place(n: int, workers: int | None, chunk: int | None, scheduler: str | None, connect_timeout_s: float):
+    """Where the chunks run: ``(dask client or None, its address, workers, chunk size)``."""
+    client, address = None, None
+    if chunk is not None:
+        as_int("--chunk", chunk, low=1, high=MAX_SCENARIOS)
+    if scheduler is not None:
+        address = check_scheduler(scheduler)
+        client = _connect(address, connect_timeout_s)
+        # the default chunk spreads the scenarios over the cluster's worker threads
+        workers = max(1, sum(client.nthreads().values())) if workers is None else workers
+    if client is None:
+        workers = check_local_workers(workers)
+    workers = as_int("--workers", workers, low=1, high=1024)
+    chunk = default_chunk(n, workers) if chunk is None else chunk
+    return client, address, workers, chunk
+
+
+def _chunk_results(base: Config, spec: CampaignSpec, controllers: tuple[str, ...], client, address, workers: int,
+                   chunk: int, worker_timeout_s: float, say):
+    """``(executor's name, iterator of ((controller, chunk), results))`` on the cluster, a
+    process pool or inline.  Chunks are drawn lazily, each controller's chunk of the same
+    scenarios one after the other, and at most a window of them is in flight: memory does
+    not grow with N."""
+    n = spec.scenarios
+    n_tasks = math.ceil(n / chunk) * len(controllers)
+    tasks = ((base, spec, range(a, min(n, a + chunk)), ctrl) for a in range(0, n, chunk) for ctrl in controllers)
+    if client is not None:
+        watch = _WorkerWatch(lambda: len(client.nthreads()), address, worker_timeout_s,
+                             say or (lambda line: print(line, file=sys.stderr, flush=True)))
+        return f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers, watch)
+    if workers > 1 and n_tasks > 1:
+        return f"process pool ({workers} workers)", _run_pool(tasks, workers)
+    return "inline (1 process)", _run_inline(tasks)
+
+
+def _store_chunk(result: CampaignResult, ctrl: str, out: dict[str, np.ndarray]) -> int:
+    """Store one chunk's results of controller ``ctrl`` in ``result``; the number of scenarios."""
+    idx = out.pop("index")
+    result.chunk_wall_s.append(float(out.pop("wall_s")))
+    result._grow(int(idx.max()) + 1)
+    table = result.metrics.setdefault(ctrl, {})
+    for key, arr in out.items():
+        if key not in table:
+            fill = -1 if arr.dtype.kind in "iu" else np.nan
+            table[key] = np.full((result.rows,) + arr.shape[1:], fill, dtype=arr.dtype)
+        table[key][idx] = arr
+    result.done[ctrl][idx] = True
+    new = idx[result.fault_codes[idx] < 0]
+    result.fault_codes[new] = [result.spec.faults.index(result.draws[int(i)].fault) for i in new]
+    return idx.size
+
+
 def run_campaign(
     base: Config,
     spec: CampaignSpec,
@@ -788,36 +840,10 @@ def run_campaign(
     spec = spec.validated()
     controllers = tuple(controllers)
     check_campaign(base, spec, controllers)
-    n = spec.scenarios
-    client = None
-    if chunk is not None:
-        as_int("--chunk", chunk, low=1, high=MAX_SCENARIOS)
-    if scheduler is not None:
-        address = check_scheduler(scheduler)
-        client = _connect(address, connect_timeout_s)
-        # the default chunk spreads the scenarios over the cluster's worker threads
-        workers = max(1, sum(client.nthreads().values())) if workers is None else workers
-    if client is None:
-        workers = check_local_workers(workers)
-    workers = as_int("--workers", workers, low=1, high=1024)
-    chunk = default_chunk(n, workers) if chunk is None else chunk
-    n_tasks = math.ceil(n / chunk) * len(controllers)
-    # Chunks are drawn lazily, each controller's chunk of the same scenarios one after the
-    # other, and at most a window of them is in flight: memory does not grow with N.
-    tasks = ((base, spec, range(a, min(n, a + chunk)), ctrl) for a in range(0, n, chunk) for ctrl in controllers)
-
-    metrics: dict[str, dict[str, np.ndarray]] = {}
-    done = {c: np.zeros(0, bool) for c in controllers}
-    if client is not None:
-        watch = _WorkerWatch(lambda: len(client.nthreads()), address, worker_timeout_s,
-                             say or (lambda line: print(line, file=sys.stderr, flush=True)))
-        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers, watch)
-    elif workers > 1 and n_tasks > 1:
-        executor, it = f"process pool ({workers} workers)", _run_pool(tasks, workers)
-    else:
-        executor, it = "inline (1 process)", _run_inline(tasks)
-    result = CampaignResult(spec, controllers, Draws(spec), metrics, done, executor=executor,
-                            workers=workers, chunk=chunk)
+    client, address, workers, chunk = _place(spec.scenarios, workers, chunk, scheduler, connect_timeout_s)
+    executor, it = _chunk_results(base, spec, controllers, client, address, workers, chunk, worker_timeout_s, say)
+    result = CampaignResult(spec, controllers, Draws(spec), {}, {c: np.zeros(0, bool) for c in controllers},
+                            executor=executor, workers=workers, chunk=chunk)
     t0 = time.perf_counter()
     simulated = 0.0
     try:
@@ -826,19 +852,7 @@ def run_campaign(
         with contextlib.closing(it):
             for (ctrl, _), out in it:
                 interrupts.check()  # a Ctrl-C lost where Python could not raise it, once per chunk
-                idx = out.pop("index")
-                result.chunk_wall_s.append(float(out.pop("wall_s")))
-                result._grow(int(idx.max()) + 1)
-                table = metrics.setdefault(ctrl, {})
-                for key, arr in out.items():
-                    if key not in table:
-                        fill = -1 if arr.dtype.kind in "iu" else np.nan
-                        table[key] = np.full((result.rows,) + arr.shape[1:], fill, dtype=arr.dtype)
-                    table[key][idx] = arr
-                done[ctrl][idx] = True
-                new = idx[result.fault_codes[idx] < 0]
-                result.fault_codes[new] = [spec.faults.index(result.draws[int(i)].fault) for i in new]
-                simulated += idx.size * spec.duration_s
+                simulated += _store_chunk(result, ctrl, out) * spec.duration_s
                 if progress is not None:
                     progress(simulated)
     except KeyboardInterrupt:

@@ -162,37 +162,54 @@ def rig_stats(result) -> dict[str, Any]:
         done = result.done[ctrl][:n] if ctrl in result.done else np.zeros(n, bool)
         if m is None:
             continue
-        sel = scope & done
-        div = sel & (m["status"][:n] != 0)
-        ok = sel & ~div
-        tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])
-        peak = m["peak_u_v"][:n]
-        stats: dict[str, Any] = {"n": int(sel.sum()), "diverged": int(div.sum()),
-                                 "diverged_indices": [int(i) for i in np.flatnonzero(div)][:20]}
-        for j, axis in enumerate(ACTUATORS):
-            v = tail[sel, j]
-            stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
-            stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9, method="higher")) if v.size else float("nan")
-            stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
-            stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
-            sf = m["sat_frac"][:n][ok, j]
-            stats[f"sat_frac_median_{axis}"] = float(np.nanmedian(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
-            stats[f"sat_frac_max_{axis}"] = float(np.nanmax(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
-            ex = m["excursion_deg"][:n][ok, j]
-            stats[f"excursion_median_{axis}_deg"] = float(np.median(ex)) if ex.size else float("nan")
-            stats[f"excursion_worst_{axis}_deg"] = float(np.max(ex)) if ex.size else float("nan")
-        out["controllers"][ctrl] = stats
+        out["controllers"][ctrl] = _controller_stats(m, scope & done, n)
     if "adaptive" in result.metrics and "lqr_i" in result.metrics:
-        a, b = result.metrics["adaptive"], result.metrics["lqr_i"]
-        sel = scope & pos & result.done["adaptive"][:n] & result.done["lqr_i"][:n]
-        ta = np.where((a["status"][:n] != 0)[:, None], np.inf, a["rms_tail_deg"][:n])
-        tb = np.where((b["status"][:n] != 0)[:, None], np.inf, b["rms_tail_deg"][:n])
-        below = ta[sel] < tb[sel]
-        out["below_lqr_i"] = {"n": int(sel.sum()), **{axis: float(below[:, j].mean()) if sel.any() else float("nan")
-                                                       for j, axis in enumerate(ACTUATORS)}}
+        out["below_lqr_i"] = _below_lqr_i(result, scope & pos, n)
     # every fault kind, required or not (stuck actuators and reversals: reported)
+    out["by_fault"] = _by_fault(result, draws, feasible, n)
+    out["acceptance"] = _rig_checks(out)
+    return out
+
+
+def _controller_stats(m: dict[str, np.ndarray], sel: np.ndarray, n: int) -> dict[str, Any]:
+    """One controller's statistics over the rows ``sel`` (of the first ``n``)."""
+    div = sel & (m["status"][:n] != 0)
+    ok = sel & ~div
+    tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])
+    peak = m["peak_u_v"][:n]
+    stats: dict[str, Any] = {"n": int(sel.sum()), "diverged": int(div.sum()),
+                             "diverged_indices": [int(i) for i in np.flatnonzero(div)][:20]}
+    for j, axis in enumerate(ACTUATORS):
+        v = tail[sel, j]
+        stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
+        stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9, method="higher")) if v.size else float("nan")
+        stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
+        stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
+        sf = m["sat_frac"][:n][ok, j]
+        stats[f"sat_frac_median_{axis}"] = float(np.nanmedian(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
+        stats[f"sat_frac_max_{axis}"] = float(np.nanmax(sf)) if sf.size and np.isfinite(sf).any() else float("nan")
+        ex = m["excursion_deg"][:n][ok, j]
+        stats[f"excursion_median_{axis}_deg"] = float(np.median(ex)) if ex.size else float("nan")
+        stats[f"excursion_worst_{axis}_deg"] = float(np.max(ex)) if ex.size else float("nan")
+    return stats
+
+
+def _below_lqr_i(result, scope: np.ndarray, n: int) -> dict[str, Any]:
+    """The fraction of the rows ``scope`` (both done) where the adaptive controller's tail
+    RMS is below FF+LQR+I's, per axis (a diverged run counts as infinite)."""
+    a, b = result.metrics["adaptive"], result.metrics["lqr_i"]
+    sel = scope & result.done["adaptive"][:n] & result.done["lqr_i"][:n]
+    ta = np.where((a["status"][:n] != 0)[:, None], np.inf, a["rms_tail_deg"][:n])
+    tb = np.where((b["status"][:n] != 0)[:, None], np.inf, b["rms_tail_deg"][:n])
+    below = ta[sel] < tb[sel]
+    return {"n": int(sel.sum()), **{axis: float(below[:, j].mean()) if sel.any() else float("nan")
+                                    for j, axis in enumerate(ACTUATORS)}}
+
+
+def _by_fault(result, draws, feasible: np.ndarray, n: int) -> list[dict[str, Any]]:
+    """Divergences and the median tail RMS per fault kind and controller, over the feasible draws."""
     kinds = np.array([d.fault for d in draws])
-    out["by_fault"] = []
+    rows = []
     for kind in dict.fromkeys(kinds.tolist()):
         for ctrl in result.controllers:
             m = result.metrics.get(ctrl)
@@ -201,10 +218,15 @@ def rig_stats(result) -> dict[str, Any]:
             sel = feasible & (kinds == kind) & result.done[ctrl][:n]
             div = sel & (m["status"][:n] != 0)
             tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])[sel]
-            out["by_fault"].append({
+            rows.append({
                 "fault": kind, "controller": ctrl, "n": int(sel.sum()), "diverged": int(div.sum()),
                 **{f"rms_tail_median_{axis}_deg": float(np.median(tail[:, j])) if tail.size else float("nan")
                    for j, axis in enumerate(ACTUATORS)}})
+    return rows
+
+
+def _rig_checks(out: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rig profile's acceptance checks from the statistics ``out``."""
     checks = []
     s = out["controllers"].get("adaptive")
     if s:
@@ -218,8 +240,7 @@ def rig_stats(result) -> dict[str, Any]:
             f = out["below_lqr_i"][axis]
             checks.append((f"below FF+LQR+I, omega > 0, {axis} (fraction)", f, BELOW_BASELINE_FRACTION,
                            bool(f >= BELOW_BASELINE_FRACTION)))
-    out["acceptance"] = [{"check": c, "value": v, "limit": lim, "passed": bool(ok)} for c, v, lim, ok in checks]
-    return out
+    return [{"check": c, "value": v, "limit": lim, "passed": bool(ok)} for c, v, lim, ok in checks]
 
 
 def rig_markdown(stats: dict[str, Any], fmt) -> str:

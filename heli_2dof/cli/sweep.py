@@ -191,18 +191,35 @@ def cmd_sweep(args) -> int:
     """The ``heli sweep`` handler (see the module docstring)."""
     import signal
 
-    from heli_2dof.campaign.engine import CampaignSpec, parse_list, run_campaign
-    from heli_2dof.campaign.summary import acceptance, verdict, write_outputs
-    from heli_2dof.sim.config import apply_overrides, load_config
-    from heli_common.progress import Progress
-    from heli_2dof.sim.scenario import CONTROLLERS
     from heli_common.validate import as_float
-    from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ
 
     def _terminate(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
+    base, controllers, spec = _sweep_spec(args)
+    connect_timeout = as_float("--connect-timeout", args.connect_timeout, positive=True, high=3600.0)
+    worker_timeout = as_float("--worker-timeout", args.worker_timeout, positive=True, high=86400.0)
+    if args.scheduler is not None and args.workers is not None:
+        raise HeliInputError("--workers: applies to local runs only; with --scheduler the cluster's workers run the chunks")
+    out = Path(args.out)
+    try:
+        _check_out(out, args.overwrite)
+    except OSError as exc:  # e.g. a parent that cannot be searched
+        raise HeliInputError(f"--out {str(out)!r}: cannot inspect the folder: {exc.strerror or exc}") from None
+    result = _run_sweep(args, base, spec, controllers, out, connect_timeout, worker_timeout)
+    meta, worst, files, interrupted = _write_sweep(args, base, result, out)
+    return _report_sweep(args, spec, controllers, result, meta, worst, files, interrupted, out)
+
+
+def _sweep_spec(args) -> tuple[dict, list[str], Any]:
+    """The config with ``--set`` applied, the controllers and the checked campaign spec."""
+    from heli_2dof.campaign import rig
+    from heli_2dof.campaign.engine import ONSET_S, PROFILES, CampaignSpec, parse_list
+    from heli_2dof.sim.config import apply_overrides, load_config
+    from heli_2dof.sim.scenario import CONTROLLERS
+    from heli_common.validate import as_float
+
     controllers = parse_list("--controllers", args.controllers, CONTROLLERS)
     base = apply_overrides(load_config(args.config), args.set)
     plant = base.get("plant_sim", {})
@@ -211,9 +228,6 @@ def cmd_sweep(args) -> int:
         "plant_sim.control_rate_hz", plant.get("control_rate_hz", 1000.0), positive=True, high=1e6)
     duration = args.duration if args.duration is not None else as_float(
         "plant_sim.duration_s", plant.get("duration_s", 20.0), positive=True, high=1e5)
-    from heli_2dof.campaign import rig
-    from heli_2dof.campaign.engine import ONSET_S, PROFILES
-
     if args.profile not in PROFILES:
         raise HeliInputError(f"--profile: expected one of {', '.join(PROFILES)}, got {args.profile!r}")
     is_rig = args.profile == "rig"
@@ -227,15 +241,14 @@ def cmd_sweep(args) -> int:
         onset_s=_onset(args.onset if args.onset is not None else f"{onset[0]:g},{onset[1]:g}"),
         profile=args.profile,
     ).validated()
-    connect_timeout = as_float("--connect-timeout", args.connect_timeout, positive=True, high=3600.0)
-    worker_timeout = as_float("--worker-timeout", args.worker_timeout, positive=True, high=86400.0)
-    if args.scheduler is not None and args.workers is not None:
-        raise HeliInputError("--workers: applies to local runs only; with --scheduler the cluster's workers run the chunks")
-    out = Path(args.out)
-    try:
-        _check_out(out, args.overwrite)
-    except OSError as exc:  # e.g. a parent that cannot be searched
-        raise HeliInputError(f"--out {str(out)!r}: cannot inspect the folder: {exc.strerror or exc}") from None
+    return base, controllers, spec
+
+
+def _run_sweep(args, base: dict, spec, controllers: list[str], out: Path, connect_timeout: float,
+               worker_timeout: float):
+    """Run the campaign with a progress line; the output folder is created once it starts."""
+    from heli_2dof.campaign.engine import run_campaign
+    from heli_common.progress import Progress
 
     progress = Progress("heli sweep (scenario-seconds)", spec.scenarios * spec.duration_s * len(controllers))
     outcome = "failed"
@@ -250,9 +263,18 @@ def cmd_sweep(args) -> int:
         raise
     finally:
         progress.close(outcome)
+    return result
+
+
+def _write_sweep(args, base: dict, result, out: Path) -> tuple[dict, list[dict[str, Any]], list, bool]:
+    """Write the summary, then re-run the worst cases to bags and write it again with them;
+    ``(meta, worst-case records, files written, interrupted)``."""
+    from heli_2dof.campaign.summary import write_outputs
+    from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ
+
     # physics_rate_hz was validated by run_campaign's checks (plant_from_config)
     meta = {"config": _text(str(args.config)), "overrides": [_text(o) for o in args.set],
-            "physics_rate_hz": plant.get("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ),
+            "physics_rate_hz": base.get("plant_sim", {}).get("physics_rate_hz", DEFAULT_PHYSICS_RATE_HZ),
             "command": _text("heli " + " ".join(sys.argv[1:]))}
     if args.overwrite:
         shutil.rmtree(out / "worst", ignore_errors=True)  # a folder (_check_out)
@@ -266,6 +288,14 @@ def cmd_sweep(args) -> int:
         if interrupted:  # the campaign is complete, only some worst-case bags are missing
             meta["worst_bags_interrupted"] = True
         files = write_outputs(out, result, meta, worst, plot=False)
+    return meta, worst, files, interrupted
+
+
+def _report_sweep(args, spec, controllers: list[str], result, meta: dict, worst: list[dict[str, Any]], files: list,
+                  interrupted: bool, out: Path) -> int:
+    """Print the acceptance checks and what was written; the exit status."""
+    from heli_2dof.campaign.summary import acceptance, verdict
+
     failed = [w for w in worst if w.get("error")]
     checks = acceptance(result)
     text = verdict(checks, result)

@@ -720,49 +720,15 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         sup.h = round(1e9 / rate) * 1e-9
         for name, nodes in plan:
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
-        # The connect timeout runs once every process has built its nodes (each logs then):
-        # starting Python and loading the kernels only takes longer on a loaded machine.
-        started, deadline = time.monotonic(), None
-        while not sup.graph_ready():
-            _check_children(graph)
-            now = time.monotonic()
-            if deadline is None and all(c.tail(1) for c in graph.children):
-                deadline = now + GRAPH_TIMEOUT_S
-            if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
-                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
-                                   f"processes' start-up ({now - started:.0f} s in all; last log lines: "
-                                   f"{_log_tails(graph)})")
-            sup.spin_once(0.1)
+        _await_graph(sup, graph)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
         readers = sup.foreign_readers()
         if readers:
             print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {readers}",
                   file=sys.stderr)
-        next_check = 0.0
-        while sup.run_status is None:
-            _check_children(graph)
-            _check_commands(sup)
-            if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
-                _check_trusted(sup)
-                next_check = time.monotonic() + TRUST_CHECK_S
-            if sup.stalled_s() > no_progress_s:
-                raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
-                                   f"{sup.who_stopped()} (last log lines: {_log_tails(graph)})")
-            sup.spin_once(0.05)
-            progress(sup.sim_time)
-        _check_trusted(sup)
-        if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
-            plant = next(c for c in graph.children if "plant_sim" in c.hosts)
-            try:
-                plant.proc.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                pass
-            early = {c.name: c.proc.poll() for c in graph.children}
-        end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
-        while time.monotonic() < end:
-            sup.spin_once(0.05)
-        _check_commands(sup)
+        _watch_run(sup, graph, no_progress_s, progress)
+        early = _finish_run(sup, graph)
     except UntrustedRun:
         sup.mark_bag_untrusted()
         raise
@@ -771,34 +737,99 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         raise
     finally:
         progress.close()
-        # Ctrl-C at a terminal reaches the whole process group, and it may come twice: the
-        # graph is stopped to the end regardless (every node closes, the bag is complete).
-        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
-        try:
-            graph.stop()
-            if sup is not None:
-                sup.close()
-        finally:
-            for sig, handler in held.items():
-                signal.signal(sig, handler)
-        if interrupted:
-            print("heli run: stopped; exit status of each process: "
-                  + ", ".join(f"{c.name} {c.returncode}" for c in graph.children), file=sys.stderr)
-    codes = {c.name: c.returncode for c in graph.children}
-    bad = {k: v for k, v in codes.items() if v not in (0, -signal.SIGINT)}
-    if bad:
-        details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
-        raise HeliRunError(f"node(s) failed: {details}")
-    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
-    if status.get("status") == "interrupted" and not interrupted:
-        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
+        _stop_graph(graph, sup, interrupted)
+    status = _run_result(graph, sup, frozen_params, interrupted, early)
     check_bag_trusted(bag)
     try:
         check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
     except HeliRunError as exc:
         changed = changes_text(status)
         raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
-    return status, metrics(load_run(bag)), codes
+    return status, metrics(load_run(bag)), {c.name: c.returncode for c in graph.children}
+
+
+def _await_graph(sup: "Supervisor", graph: "Graph") -> None:
+    """Wait until the graph is connected (:meth:`Supervisor.graph_ready`), or fail.
+
+    The connect timeout runs once every process has built its nodes (each logs then):
+    starting Python and loading the kernels only takes longer on a loaded machine."""
+    started, deadline = time.monotonic(), None
+    while not sup.graph_ready():
+        _check_children(graph)
+        now = time.monotonic()
+        if deadline is None and all(c.tail(1) for c in graph.children):
+            deadline = now + GRAPH_TIMEOUT_S
+        if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
+            raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
+                               f"processes' start-up ({now - started:.0f} s in all; last log lines: "
+                               f"{_log_tails(graph)})")
+        sup.spin_once(0.1)
+
+
+def _watch_run(sup: "Supervisor", graph: "Graph", no_progress_s: float, progress: Progress) -> None:
+    """Spin until the plant's heli/run status arrives; fail on a dead process, a refused
+    command, a foreign publisher (:class:`UntrustedRun`) or ``no_progress_s`` without progress."""
+    next_check = 0.0
+    while sup.run_status is None:
+        _check_children(graph)
+        _check_commands(sup)
+        if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
+            _check_trusted(sup)
+            next_check = time.monotonic() + TRUST_CHECK_S
+        if sup.stalled_s() > no_progress_s:
+            raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
+                               f"{sup.who_stopped()} (last log lines: {_log_tails(graph)})")
+        sup.spin_once(0.05)
+        progress(sup.sim_time)
+
+
+def _finish_run(sup: "Supervisor", graph: "Graph") -> dict[str, int | None]:
+    """After the run's status: the last checks and statuses; for a run interrupted not by
+    heli run, the exit status of each process once the plant's has exited (who got the signal)."""
+    _check_trusted(sup)
+    early: dict[str, int | None] = {}
+    if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
+        plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+        try:
+            plant.proc.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pass
+        early = {c.name: c.proc.poll() for c in graph.children}
+    end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
+    while time.monotonic() < end:
+        sup.spin_once(0.05)
+    _check_commands(sup)
+    return early
+
+
+def _stop_graph(graph: "Graph", sup: "Supervisor | None", interrupted: bool) -> None:
+    """Stop every process and close the supervisor.  Ctrl-C at a terminal reaches the whole
+    process group, and it may come twice: the graph is stopped to the end regardless (every
+    node closes, the bag is complete)."""
+    held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
+    try:
+        graph.stop()
+        if sup is not None:
+            sup.close()
+    finally:
+        for sig, handler in held.items():
+            signal.signal(sig, handler)
+    if interrupted:
+        print("heli run: stopped; exit status of each process: "
+              + ", ".join(f"{c.name} {c.returncode}" for c in graph.children), file=sys.stderr)
+
+
+def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrupted: bool,
+                early: dict[str, int | None]) -> dict:
+    """The run's status as heli run reports it; :class:`HeliRunError` if a process failed."""
+    bad = {c.name for c in graph.children if c.returncode not in (0, -signal.SIGINT)}
+    if bad:
+        details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
+        raise HeliRunError(f"node(s) failed: {details}")
+    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if status.get("status") == "interrupted" and not interrupted:
+        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
+    return status
 
 
 def changes_text(status: dict) -> str:

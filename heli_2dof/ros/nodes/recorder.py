@@ -138,10 +138,19 @@ class Recorder(SchemaNode):
         self._subs: list[tuple[Any, str]] = []
         self._loop_subs: list[tuple[Any, str]] = []
         self.exit_code = 0
+        p = self._declare()
+        plan = self._plan(p["topics"])
+        self._init_counters(plan)
+        self._open(plan, p["bag"], p["overwrite"], p["compression"])
+        self._create_services()
+        self.get_logger().info(f"recording {len(plan)} topics to {self._bag.path} ({p['compression']}): "
+                               f"{', '.join(n for _, n in plan)}")
+
+    def _declare(self) -> dict[str, Any]:
+        """Declare and check the parameters; the node's settings from them."""
         p = self.declare_schema(NAME, SCHEMA.flat())
         for param in SCHEMA.node:  # the defaults too (an empty bag is an error)
             p[param.name] = param.parse(f"{NAME}.{param.name}", p[param.name])
-        bag, topics, overwrite, compression = p["bag"], p["topics"], p["overwrite"], p["compression"]
         self._flush_ns = int(round(p["flush_period_s"] * _NS))
         # The recorder's own real-time settings (heli run gives it a priority below the loop's,
         # so that a loaded machine does not starve it of the samples it must write).
@@ -158,10 +167,14 @@ class Recorder(SchemaNode):
         #: written once they are known to be the graph's, dropped otherwise.
         self._held: list[tuple[str, bytes]] = []
         self._intrusion: tuple[str, int, int] | None = None  # (topic, matched writers, the graph's)
+        return p
 
-        # Resolve remappings first, so that a clash is an error before anything is created.  The
-        # endpoints are relative (a namespace moves the graph); the bag has each topic under its
-        # name relative to this node's namespace, the contract name unless remapped elsewhere.
+    def _plan(self, topics: list[str]) -> list[tuple[str, str]]:
+        """``(contract name, name in the bag)`` of each recorded topic.
+
+        Remappings are resolved first, so that a clash is an error before anything is created.
+        The endpoints are relative (a namespace moves the graph); the bag has each topic under
+        its name relative to this node's namespace, the contract name unless remapped elsewhere."""
         resolved: dict[str, str] = {}  # name in the bag -> type
         plan: list[tuple[str, str]] = []  # (contract name, name in the bag)
         for topic in topics:
@@ -174,7 +187,10 @@ class Recorder(SchemaNode):
                 continue
             resolved[name] = type_name
             plan.append((topic, name))
+        return plan
 
+    def _init_counters(self, plan: list[tuple[str, str]]) -> None:
+        """What the recording counts, and the per-topic state of deduplication and losses."""
         # Raw subscriptions (no parse step): GuardedInputs only keeps the per-topic counters.
         self.inputs = GuardedInputs(self)
         self.inputs.topics.extend(name for _, name in plan)
@@ -206,6 +222,10 @@ class Recorder(SchemaNode):
         self._lost_reports: dict[str, _LossReports] = {}
         self.run_final_seen = False  # a heli/run status (the end of the run) has been recorded
         self._stop_at: float | None = None
+
+    def _open(self, plan: list[tuple[str, str]], bag: str, overwrite: bool, compression: str) -> None:
+        """Create the bag with every topic of ``plan``, then subscribe; the bag is closed again
+        if a subscription fails."""
         self._bag = BagWriter(bag, overwrite=overwrite, compression=compression,
                               custom_data={"recorder": "heli_2dof", "namespace": self.get_namespace(),
                                            "trust": "graph" if self.check_sources else "unchecked"},
@@ -233,11 +253,14 @@ class Recorder(SchemaNode):
             "unattributed": str(self.unattributed),
             **self.loss_counters(), "bag": str(self._bag.path if self._bag is not None else bag)},
             warn_keys=("gaps_total", "lost_total"))
+
+    def _create_services(self) -> None:
+        """``~/ready``, ``~/untrusted`` and, for a lockstep plant that paces itself by the
+        recorder (recorder_window), the progress on ``~/recorded``."""
         from std_srvs.srv import Trigger
 
         self._ready_srv = self.create_service(Trigger, "~/ready", self._on_ready)
         self._untrusted_srv = self.create_service(Trigger, "~/untrusted", self._on_untrusted)
-        # Progress for a lockstep plant that paces itself by the recorder (recorder_window).
         from rosgraph_msgs.msg import Clock as ClockMsg
 
         self._progress_msg = ClockMsg()
@@ -245,8 +268,6 @@ class Recorder(SchemaNode):
         self._progress_every_ns = RECORDED_EVERY * self.period_ns
         self._progress_pub = self.create_publisher(ClockMsg, "~/recorded", QOS_PROGRESS) \
             if self.period_ns and self._dedup else None
-        self.get_logger().info(
-            f"recording {len(plan)} topics to {self._bag.path} ({compression}): {', '.join(n for _, n in plan)}")
 
     def _subscribe(self, topic: str, name: str):
         """A raw subscription to ``topic`` (resolved ``name``).  A loop topic's may be handed
