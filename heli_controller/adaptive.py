@@ -221,7 +221,7 @@ _TUNE = " (tunable at run time)"
 
 #: The adaptive_controller section (heli_common.schema).  The gains of eqs. (10), (18)-(20)
 #: are tunable at run time; everything else is structural.  ``param_set`` and the node's own
-#: keys are added by heli_2dof.ros.params.
+#: keys are added by heli_2dof.contract.params.
 ADAPTIVE_SCHEMA = Section("adaptive_controller", (
     Param("k1", FLOATS, _G.k1.tolist(), "K1 = diag(k1), eq. (10): alpha1 = yd' - K1 Z1", size=2, positive=True,
           tunable=True),

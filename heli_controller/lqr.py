@@ -673,7 +673,7 @@ VARIANTS = {"paper": PaperLQR, "ff_lqr_i": QuanserLQRI}
 
 #: The lqr_controller section (heli_common.schema).  One section serves both variants: the
 #: weights of the other variant are accepted, validated and unused.  ``param_set`` and the
-#: node's own keys are added by heli_2dof.ros.params.
+#: node's own keys are added by heli_2dof.contract.params.
 LQR_SCHEMA = Section("lqr_controller", (
     Param("variant", CHOICE, "paper", "paper (Fig. 2 LQR with equilibrium feedforward) or ff_lqr_i (Quanser "
           "FF+LQR+I)", choices=tuple(VARIANTS)),

@@ -219,7 +219,7 @@ class Plant:
 
 
 #: The plant_sim section's model parameters (heli_common.schema; the node adds its own keys
-#: in heli_2dof.ros.params).  Structural: none can change while a run goes on.
+#: in heli_2dof.contract.params).  Structural: none can change while a run goes on.
 PLANT_SCHEMA = Section("plant_sim", (
     Param("param_set", CHOICE, "paper", "plant parameter set: paper (Table 2) or quanser (Quanser's specification)",
           choices=tuple(PARAM_SETS)),

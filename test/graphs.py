@@ -13,9 +13,9 @@ from typing import Any
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.ros.launcher import Child, Graph
-from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_STATUS
 
 #: Deadline for a graph to come up and connect on a loaded machine.
 UP_TIMEOUT_S = 30.0

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_bag import BagReader
 from test.helpers import poll
 from test.launch_fake import EmitEvent, LaunchArg, LaunchNode, OnProcessExit, RegisterEventHandler, Shutdown, evaluate, evaluate_all

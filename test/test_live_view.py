@@ -22,10 +22,10 @@ from pathlib import Path
 
 import pytest
 
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.ros.launcher import PER_STEP_TOPICS
-from heli_2dof.ros.live import check_bind, is_loopback
-from heli_2dof.ros.params import LIVE_TOPICS
+from heli_2dof.contract.live import check_bind, is_loopback
+from heli_2dof.contract.params import LIVE_TOPICS
 from heli_common.errors import ConfigError
 from test.helpers import ROOT
 

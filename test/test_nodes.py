@@ -33,15 +33,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from heli_2dof.ros import messages as m
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import messages as m
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.ros.launcher import node_params
 from heli_sim.grid import control_period_ns
-from heli_2dof.ros.nodes.common import QOS_LOOP, QOS_STATUS
-from test.helpers import PAPER
+from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_STATUS
 from test.graphs import Nodes, Probe, Status, UP_TIMEOUT_S
-from test.helpers import child_pids, poll, proc_alive, proc_cmdline
+from test.helpers import PAPER, child_pids, poll, proc_alive, proc_cmdline
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
 pytestmark = pytest.mark.slow

@@ -32,7 +32,7 @@ from pathlib import Path
 import yaml
 
 from heli_2dof.registry import CONTROLLERS, EXECUTABLES
-from heli_2dof.ros import topics as tp
+from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.domains import reserve_domain
 from heli_common.errors import HeliInputError, HeliRunError
@@ -61,7 +61,7 @@ STATUS_STALE_S = 5.0
 TRUST_CHECK_S = 0.5
 #: Lockstep: how many samples the plant may run ahead of the recorder's progress
 #: (``plant_sim.recorder_window``): half the history that the recorder's readers and the
-#: loop's writers keep (``nodes.common.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
+#: loop's writers keep (``nodes.qos.QOS_RECORD``, ``QOS_OUT``: 1000 samples), so that
 #: neither overflows however long the recorder is starved.
 RECORDER_WINDOW = 500
 #: How the graph is split into processes (heli run --compose).
@@ -87,7 +87,7 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
                 live: dict | None = None) -> dict:
     """The merged ``--params-file`` content for one run.
 
-    ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
+    ``realtime``: real-time settings (:data:`heli_2dof.contract.realtime.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
     ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
     ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live)."""
@@ -266,7 +266,7 @@ class Supervisor:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from heli_2dof.ros.nodes.common import QOS_STATUS
+        from heli_2dof.ros.nodes.qos import QOS_STATUS
 
         from rclpy.signals import SignalHandlerOptions
 
@@ -399,7 +399,7 @@ class Supervisor:
         """True when every node's endpoint on every loop topic has been discovered.
 
         Counting endpoints is not enough: a node's rclpy TimeSource subscribes to ``/clock``
-        until the node has replaced it (``common.StampClock``), so a count can be met before
+        until the node has replaced it (``status.StampClock``), so a count can be met before
         the reference node's own ``/clock`` subscription exists.  Endpoints are therefore
         checked by node name.
         """
@@ -533,7 +533,7 @@ class Supervisor:
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
         every writer of the loop has matched every subscriber of the graph on its topic
-        (``/<node>/matched``, :func:`heli_2dof.ros.nodes.common.serve_matched`), then call
+        (``/<node>/matched``, :func:`heli_2dof.ros.nodes.status.serve_matched`), then call
         ``/plant_sim/start`` until the plant says its endpoints have matched."""
         deadline = time.monotonic() + timeout
         self._trigger(self.service("recorder/ready"), "the recorder is not ready", deadline)
@@ -661,9 +661,9 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     name of the node that stopped answering, and at the controller's first non-finite output.
 
     The run status has ``parameter_changes``: the runtime parameter changes the nodes
-    reported (each a dict of :func:`heli_2dof.ros.topics.describe_parameter_change`), refused
+    reported (each a dict of :func:`heli_2dof.contract.topics.describe_parameter_change`), refused
     ones included (``frozen_params``: every node refuses them); :func:`verdict` words it."""
-    from heli_2dof.ros.rt import REALTIME_KEYS, settings_from
+    from heli_2dof.contract.realtime import REALTIME_KEYS, settings_from
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
@@ -699,7 +699,7 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
 def check_live(live: dict) -> dict:
     """The live view's section for ``live`` (heli run --live, --live-host, --live-allow-remote),
     validated before any process starts: HeliInputError naming the option."""
-    from heli_2dof.ros.live import DEFAULT_HOST, check_bind
+    from heli_2dof.contract.live import DEFAULT_HOST, check_bind
 
     port = live.get("port")
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
@@ -733,49 +733,15 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             graph.start(name, params_file, env, workdir, nodes=nodes or None)
         if live is not None:
             graph.start("live_view", params_file, env, workdir)
-        # The connect timeout runs once every process has built its nodes (each logs then):
-        # starting Python and loading the kernels only takes longer on a loaded machine.
-        started, deadline = time.monotonic(), None
-        while not sup.graph_ready():
-            _check_children(graph)
-            now = time.monotonic()
-            if deadline is None and all(c.tail(1) for c in graph.children):
-                deadline = now + GRAPH_TIMEOUT_S
-            if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
-                raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
-                                   f"processes' start-up ({now - started:.0f} s in all; last log lines: "
-                                   f"{_log_tails(graph)})")
-            sup.spin_once(0.1)
+        _await_graph(sup, graph)
         sup.start_plant()
         sup._progress_wall = time.monotonic()
         readers = sup.foreign_readers()
         if readers:
             print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {readers}",
                   file=sys.stderr)
-        next_check = 0.0
-        while sup.run_status is None:
-            _check_children(graph)
-            _check_commands(sup)
-            if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
-                _check_trusted(sup)
-                next_check = time.monotonic() + TRUST_CHECK_S
-            if sup.stalled_s() > no_progress_s:
-                raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
-                                   f"{sup.who_stopped()} (last log lines: {_log_tails(graph)})")
-            sup.spin_once(0.05)
-            progress(sup.sim_time)
-        _check_trusted(sup)
-        if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
-            plant = next(c for c in graph.children if "plant_sim" in c.hosts)
-            try:
-                plant.proc.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                pass
-            early = {c.name: c.proc.poll() for c in graph.children}
-        end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
-        while time.monotonic() < end:
-            sup.spin_once(0.05)
-        _check_commands(sup)
+        _watch_run(sup, graph, no_progress_s, progress)
+        early = _finish_run(sup, graph)
     except UntrustedRun:
         sup.mark_bag_untrusted()
         raise
@@ -784,38 +750,103 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         raise
     finally:
         progress.close()
-        # Ctrl-C at a terminal reaches the whole process group, and it may come twice: the
-        # graph is stopped to the end regardless (every node closes, the bag is complete).
-        held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
-        try:
-            graph.stop()
-            if sup is not None:
-                sup.close()
-        finally:
-            for sig, handler in held.items():
-                signal.signal(sig, handler)
-        if interrupted:
-            print("heli run: stopped; exit status of each process: "
-                  + ", ".join(f"{c.name} {c.returncode}" for c in graph.children), file=sys.stderr)
-    codes = {c.name: c.returncode for c in graph.children}
-    bad = {k: v for k, v in codes.items() if v not in (0, -signal.SIGINT)}
-    if bad:
-        details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
-        raise HeliRunError(f"node(s) failed: {details}")
-    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+        _stop_graph(graph, sup, interrupted)
+    status = _run_result(graph, sup, frozen_params, interrupted, early)
     if live is not None:
-        from heli_2dof.ros.live import LIVE_CLOSED
+        from heli_2dof.contract.live import LIVE_CLOSED
 
         status["live_view"] = _closing_line(graph, "live_view", LIVE_CLOSED)
-    if status.get("status") == "interrupted" and not interrupted:
-        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     check_bag_trusted(bag)
     try:
         check_bag_complete(bag, sup.run_status, mode, cfg.get("recorder", {}).get("topics"))
     except HeliRunError as exc:
         changed = changes_text(status)
         raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
-    return status, metrics(load_run(bag)), codes
+    return status, metrics(load_run(bag)), {c.name: c.returncode for c in graph.children}
+
+
+def _await_graph(sup: "Supervisor", graph: "Graph") -> None:
+    """Wait until the graph is connected (:meth:`Supervisor.graph_ready`), or fail.
+
+    The connect timeout runs once every process has built its nodes (each logs then):
+    starting Python and loading the kernels only takes longer on a loaded machine."""
+    started, deadline = time.monotonic(), None
+    while not sup.graph_ready():
+        _check_children(graph)
+        now = time.monotonic()
+        if deadline is None and all(c.tail(1) for c in graph.children):
+            deadline = now + GRAPH_TIMEOUT_S
+        if (deadline is not None and now > deadline) or now - started > START_TIMEOUT_S:
+            raise HeliRunError(f"the node graph did not connect within {GRAPH_TIMEOUT_S:.0f} s of its "
+                               f"processes' start-up ({now - started:.0f} s in all; last log lines: "
+                               f"{_log_tails(graph)})")
+        sup.spin_once(0.1)
+
+
+def _watch_run(sup: "Supervisor", graph: "Graph", no_progress_s: float, progress: Progress) -> None:
+    """Spin until the plant's heli/run status arrives; fail on a dead process, a refused
+    command, a foreign publisher (:class:`UntrustedRun`) or ``no_progress_s`` without progress."""
+    next_check = 0.0
+    while sup.run_status is None:
+        _check_children(graph)
+        _check_commands(sup)
+        if time.monotonic() >= next_check:  # a foreign publisher makes the run untrusted
+            _check_trusted(sup)
+            next_check = time.monotonic() + TRUST_CHECK_S
+        if sup.stalled_s() > no_progress_s:
+            raise HeliRunError(f"no progress for {sup.stalled_s():.0f} s at t={sup.sim_time:.3f} s: "
+                               f"{sup.who_stopped()} (last log lines: {_log_tails(graph)})")
+        sup.spin_once(0.05)
+        progress(sup.sim_time)
+
+
+def _finish_run(sup: "Supervisor", graph: "Graph") -> dict[str, int | None]:
+    """After the run's status: the last checks and statuses; for a run interrupted not by
+    heli run, the exit status of each process once the plant's has exited (who got the signal)."""
+    _check_trusted(sup)
+    early: dict[str, int | None] = {}
+    if sup.run_status.get("status") == "interrupted":  # not by heli run: which process got it?
+        plant = next(c for c in graph.children if "plant_sim" in c.hosts)
+        try:
+            plant.proc.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pass
+        early = {c.name: c.proc.poll() for c in graph.children}
+    end = time.monotonic() + 0.5  # the recorder drains its queues; the last statuses come in
+    while time.monotonic() < end:
+        sup.spin_once(0.05)
+    _check_commands(sup)
+    return early
+
+
+def _stop_graph(graph: "Graph", sup: "Supervisor | None", interrupted: bool) -> None:
+    """Stop every process and close the supervisor.  Ctrl-C at a terminal reaches the whole
+    process group, and it may come twice: the graph is stopped to the end regardless (every
+    node closes, the bag is complete)."""
+    held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
+    try:
+        graph.stop()
+        if sup is not None:
+            sup.close()
+    finally:
+        for sig, handler in held.items():
+            signal.signal(sig, handler)
+    if interrupted:
+        print("heli run: stopped; exit status of each process: "
+              + ", ".join(f"{c.name} {c.returncode}" for c in graph.children), file=sys.stderr)
+
+
+def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrupted: bool,
+                early: dict[str, int | None]) -> dict:
+    """The run's status as heli run reports it; :class:`HeliRunError` if a process failed."""
+    bad = {c.name for c in graph.children if c.returncode not in (0, -signal.SIGINT)}
+    if bad:
+        details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
+        raise HeliRunError(f"node(s) failed: {details}")
+    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    if status.get("status") == "interrupted" and not interrupted:
+        status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
+    return status
 
 
 def _closing_line(graph: Graph, name: str, marker: str) -> str:

@@ -32,11 +32,15 @@ import threading
 from collections import Counter
 from typing import Any
 
-from heli_2dof.ros import topics as tp
-from heli_2dof.ros.live import LIVE_CLOSED, check_bind
-from heli_2dof.ros.nodes.common import QOS_RECORD, GuardedInputs, SchemaNode, StatusReporter, node_main
+from heli_2dof.contract import topics as tp
+from heli_2dof.contract.live import LIVE_CLOSED, check_bind
+from heli_2dof.ros.nodes.qos import QOS_RECORD
+from heli_2dof.ros.nodes.inputs import GuardedInputs
+from heli_2dof.ros.nodes.parameters import SchemaNode
+from heli_2dof.ros.nodes.status import StatusReporter
+from heli_2dof.ros.nodes.spin import node_main
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
-from heli_2dof.ros.params import LIVE_TOPICS, schema
+from heli_2dof.contract.params import LIVE_TOPICS, schema
 from heli_bag.schema import message_class, message_definition
 from heli_common.errors import ConfigError
 
