@@ -402,7 +402,7 @@ def bench_acceptance(quick: bool) -> dict:
                                                      for k in rms["compiled"] if k.endswith("_deg")
                                                      and np.isfinite(rms["compiled"][k]))}
     # Compile time: no cache (an empty NUMBA_CACHE_DIR) and with the cache; start-up of heli.
-    code = "from heli_sim.closed_loop import warm_up; warm_up()"
+    code = "from heli_2dof.sim.closed_loop import warm_up; warm_up()"
     with tempfile.TemporaryDirectory() as d:
         cold, rc_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
         cached, rw_ = _run([py, "-c", code], env={**os.environ, "NUMBA_CACHE_DIR": d})
@@ -537,7 +537,7 @@ def main(argv=None) -> int:
         repeats = {"sampled": 5, "continuous": 3}
         bag_repeats, calls, step_repeats, plot_repeats = 3, 2000, 5, 3
 
-    from heli_sim.closed_loop import warm_up
+    from heli_2dof.sim.closed_loop import warm_up
 
     warm_up()  # compiled kernels loaded (or compiled) before anything is timed
     base = load_config(PAPER_YAML)

@@ -13,9 +13,7 @@ bias, loss of effectiveness and bias step; the paper's sine and multisines; 1 kH
    B = 1, 10, 100, 500, 1000 scenarios;
 3. the local process pool on 2 workers: ``run_campaign(workers=2)``, what ``heli sweep`` runs;
 4. the projected wall time of the goal campaign, 1000 scenarios x 20 s at 1 kHz, per
-   controller (goal: <= 30 s on this 2-core machine); the full run measures it directly;
-5. where a batched step's time goes (``run_batch(profile=True)``, B = 500): reference,
-   fault coefficients, measurement, controller step, faults, plant (RK4), checks, metrics.
+   controller (goal: <= 30 s on this 2-core machine); the full run measures it directly.
 
 Machines are shared and noisy: figures are medians over repeats, and the configurations of one
 table are run interleaved in each repeat.
@@ -37,7 +35,6 @@ import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -47,7 +44,6 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from _machine import cpu_model, usable_cpus, write_json  # noqa: E402
-from heli_2dof.sim.batch import PROFILE_KEYS, run_batch  # noqa: E402
 from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, run_campaign, run_chunk, scenario_config  # noqa: E402
 from heli_2dof.sim.config import apply_overrides, load_config  # noqa: E402
 from heli_2dof.sim.loop import run_sampled  # noqa: E402
@@ -132,26 +128,8 @@ def summarise(runs):
             **{k: runs[-1][k] for k in ("chunk", "executor") if k in runs[-1]}}
 
 
-# ----------------------------------------------------------------------------- 5.
-def bench_profile(base, ctrl, b, duration_s, repeats):
-    sp = spec(b, duration_s)
-    fracs = defaultdict(list)
-    walls = []
-    for _ in range(repeats):
-        scns = [build_scenario(scenario_config(base, sp, draw_scenario(sp, i)), ctrl, mode="sampled") for i in range(b)]
-        t0 = time.perf_counter()
-        res = run_batch(scns, RATE_HZ, profile=True)
-        wall = time.perf_counter() - t0
-        walls.append(wall)
-        steps = int(round(duration_s * RATE_HZ))
-        for k in PROFILE_KEYS:
-            fracs[k].append(res.profile[k] / wall)
-        fracs["per_step_us"].append(wall / steps * 1e6)
-    return {k: median(v) for k, v in fracs.items()} | {"wall_s": median(walls)}
-
-
 # ----------------------------------------------------------------------------- report
-def report(w, m, cfg_name, settings, single, batch, pool, goal, prof):
+def report(w, m, cfg_name, settings, single, batch, pool, goal):
     w(f"heli sweep throughput benchmark ({'--quick' if settings['quick'] else 'full'})\n")
     w("=" * 92 + "\n")
     w(f"machine : nproc={m['nproc']} (usable {m['usable_cpus']}), {m['cpu']}\n")
@@ -186,14 +164,6 @@ def report(w, m, cfg_name, settings, single, batch, pool, goal, prof):
         w(f"   {c:<9} {g['wall_s']:7.1f} s ({how}) -> {met}\n")
     both = sum(goal[c]["wall_s"] for c in CONTROLLERS)
     w(f"   both controllers (a `heli sweep` of the goal campaign, no bags): {both:.1f} s\n\n")
-
-    w(f"where a batched step goes (run_batch profile, B = {settings['profile_b']}, {settings['profile_s']:g} s):\n")
-    for c in CONTROLLERS:
-        p = prof[c]
-        parts = ", ".join(f"{k} {p[k] * 100:.0f}%" for k in PROFILE_KEYS)
-        w(f"   {c:<9} {p['per_step_us']:7.0f} us/step: {parts}\n")
-    w("   (reference, faults_setup: once per block of 500 samples; plant: RK4 physics substeps; "
-      "checks: finiteness, bounds, freezing)\n\n")
 
     w(f"\ntotal benchmark wall time: {settings['total_wall_s']:.1f} s\n")
 
@@ -265,10 +235,10 @@ def main(argv=None) -> int:
     base, cfg_name = base_config()
     if args.quick:
         s = {"repeats": 2, "single_n": 2, "single_s": 2.0, "batch_s": 1.0, "pool_n": 200, "pool_s": 5.0,
-             "profile_b": 500, "profile_s": 1.0, "goal_measured": False}
+             "goal_measured": False}
     else:
         s = {"repeats": 3, "single_n": 4, "single_s": 5.0, "batch_s": 3.0, "pool_n": GOAL["scenarios"],
-             "pool_s": GOAL["duration_s"], "profile_b": 500, "profile_s": 3.0, "goal_measured": True}
+             "pool_s": GOAL["duration_s"], "goal_measured": True}
     s.update(quick=args.quick)
     single = {c: [] for c in CONTROLLERS}
     batch = {c: {b: [] for b in BATCH_SIZES} for c in CONTROLLERS}
@@ -292,15 +262,14 @@ def main(argv=None) -> int:
             goal[c] = {"wall_s": pool[c]["wall_s"], "measured": True}
         else:
             goal[c] = {"wall_s": GOAL["scenarios"] * GOAL["duration_s"] / pool[c]["throughput"], "measured": False}
-    prof = {c: bench_profile(base, c, s["profile_b"], s["profile_s"], s["repeats"]) for c in CONTROLLERS}
     m["loadavg_end"] = list(os.getloadavg())
     s["total_wall_s"] = time.perf_counter() - t_start
     out = sys.stderr if args.json == "-" else sys.stdout
-    report(out.write, m, cfg_name, s, single, batch, pool, goal, prof)
+    report(out.write, m, cfg_name, s, single, batch, pool, goal)
     if args.json:
         data = {"machine": m, "config": cfg_name, "settings": s, "single": single,
                 "batch": {c: {str(b): v for b, v in d.items()} for c, d in batch.items()},
-                "pool": pool, "goal": goal, "profile": prof}
+                "pool": pool, "goal": goal}
         write_json(args.json, data, default=float)
     return 0
 

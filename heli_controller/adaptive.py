@@ -356,30 +356,31 @@ class _AdaptiveBase(Controller):
         self.gains = validate_gains(self.name, gains, self.gains)
 
     # -- the compiled law (heli_controller.kernels: eqs. 10, 17-21 and the design options) --
-    def kernel_args(self):
-        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`, rebuilt when gains change."""
+    def kernel_args(self) -> kernels.KernelArgs:
+        """The :class:`~heli_controller.kernels.KernelArgs` of this law, rebuilt when gains change."""
         key = (self.gains, self.design, self.rbf, self.params, self._leak)
         return cached_kernel_args(self, key, self._pack)
 
-    def _pack(self):
+    def _pack(self) -> kernels.KernelArgs:
         g, d, rbf = self.gains, self.design, self.rbf
-        P = np.zeros(kernels.N_P)
-        P[0:2], P[2:4] = g.k1, g.k2
-        P[4], P[5], P[6], P[7:9], P[9] = g.lam, g.sigma, g.gamma, g.gamma1, g.sigma1
-        P[10] = self._leak
         cl_p, cl_y = d.command_limits()
-        P[11:19] = (float(d.nussbaum_per_axis), d.nussbaum_scale, d.nussbaum_limit, d.kappa_rate_max,
-                    d.kappa_deadzone, d.eta_hat_limit, cl_p, float(d.anti_windup))
-        P[19] = rbf.n_nodes
-        P[32], P[33], P[34] = cl_y, float(d.anti_windup_aux), d.governor_bandwidth
-        P[35:37] = np.deg2rad(d.governor_rate_max)
-        P[37:39] = np.deg2rad(d.governor_accel_max)
-        P[39] = d.kappa_max
-        P[40] = float(d.kappa_monotone)
-        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
-        A1 = np.ascontiguousarray(rbf.centers, dtype=float)
-        A2 = np.ascontiguousarray(np.stack([rbf._inv_b2, rbf._mu_sq], axis=-1), dtype=float)
-        return (self._kind, P, A1, A2)
+        rate_p, rate_y = np.deg2rad(d.governor_rate_max)
+        accel_p, accel_y = np.deg2rad(d.governor_accel_max)
+        P = kernels.pack_gains(
+            sim_kernels.pack_params(self.params),
+            k1_p=g.k1[0], k1_y=g.k1[1], k2_p=g.k2[0], k2_y=g.k2[1], lambda_=g.lam, sigma=g.sigma, gamma=g.gamma,
+            gamma1_p=g.gamma1[0], gamma1_y=g.gamma1[1], sigma1=g.sigma1, leak=self._leak,
+            nussbaum_per_axis=float(d.nussbaum_per_axis), nussbaum_scale=d.nussbaum_scale,
+            nussbaum_limit=d.nussbaum_limit, kappa_rate_max=d.kappa_rate_max, kappa_deadzone=d.kappa_deadzone,
+            eta_hat_limit=d.eta_hat_limit, command_limit_p=cl_p, command_limit_y=cl_y,
+            anti_windup=float(d.anti_windup), anti_windup_aux=float(d.anti_windup_aux), n_rbf=rbf.n_nodes,
+            governor_bandwidth=d.governor_bandwidth, governor_rate_max_p=rate_p, governor_rate_max_y=rate_y,
+            governor_accel_max_p=accel_p, governor_accel_max_y=accel_y, kappa_max=d.kappa_max,
+            kappa_monotone=float(d.kappa_monotone),
+        )
+        centres = np.ascontiguousarray(rbf.centers, dtype=float)
+        widths = np.ascontiguousarray(np.stack([rbf._inv_b2, rbf._mu_sq], axis=-1), dtype=float)
+        return kernels.KernelArgs(self._kind, P, centres, widths)
 
     def rhs(self, t, x, ref, c):
         """``u`` of eq. (17) and ``c'`` of eqs. (19)-(21) (compiled, heli_controller.kernels)."""

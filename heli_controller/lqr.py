@@ -460,14 +460,13 @@ class PaperLQR(Controller):
         self.design = self._design(q, r)  # raises before assigning
 
     # -- control law (compiled: heli_controller.kernels) -----------------------------------
-    def kernel_args(self):
-        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`: ``A1 = K``."""
+    def kernel_args(self) -> kernels.KernelArgs:
+        """The :class:`~heli_controller.kernels.KernelArgs` of this LQR: ``matrix1 = K``."""
         return cached_kernel_args(self, (self.design, self.params), self._pack)
 
-    def _pack(self):
-        P = np.zeros(kernels.N_P)
-        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
-        return (kernels.LQR, P, np.ascontiguousarray(self.design.K, dtype=float), np.zeros((4, 2)))
+    def _pack(self) -> kernels.KernelArgs:
+        P = kernels.pack_gains(sim_kernels.pack_params(self.params))
+        return kernels.KernelArgs(kernels.LQR, P, np.ascontiguousarray(self.design.K, dtype=float), np.zeros((4, 2)))
 
     def rhs(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
         """``u = u_ff(yd) - K (x - [yd, yd'])``; no states."""
@@ -635,18 +634,16 @@ class QuanserLQRI(Controller):
         self.integrator_limit_v = limit
 
     # -- control law (compiled: heli_controller.kernels) -----------------------------------
-    def kernel_args(self):
-        """``(kind, P, A1, A2)`` of :mod:`heli_controller.kernels`: ``A1 = K_x``,
-        ``A2 = [K_i; K_i^-1]``, ``P[0]`` the integrator limit."""
+    def kernel_args(self) -> kernels.KernelArgs:
+        """The :class:`~heli_controller.kernels.KernelArgs` of this LQR: ``matrix1 = K_x``,
+        ``matrix2 = [K_i; K_i^-1]``, ``gains.integrator_limit_v``."""
         return cached_kernel_args(self, (self._gains, self.params, self.integrator_limit_v), self._pack)
 
-    def _pack(self):
+    def _pack(self) -> kernels.KernelArgs:
         _, K_x, K_i, K_i_inv = self._gains
-        P = np.zeros(kernels.N_P)
-        P[0] = self.integrator_limit_v
-        P[kernels.PLANT:kernels.PLANT + 12] = sim_kernels.pack_params(self.params)
-        return (kernels.LQR_I, P, np.ascontiguousarray(K_x, dtype=float),
-                np.ascontiguousarray(np.vstack([K_i, K_i_inv]), dtype=float))
+        P = kernels.pack_gains(sim_kernels.pack_params(self.params), integrator_limit_v=self.integrator_limit_v)
+        return kernels.KernelArgs(kernels.LQR_I, P, np.ascontiguousarray(K_x, dtype=float),
+                                  np.ascontiguousarray(np.vstack([K_i, K_i_inv]), dtype=float))
 
     def rhs(self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray):
         return kernel_rhs(self, x, ref, c)

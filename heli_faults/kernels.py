@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from heli_sim.jit import kernel
+from heli_common.jit import kernel
 
 SIN, LOE, STUCK, BIAS, REV, DROP = range(6)
 N_COLS = 10

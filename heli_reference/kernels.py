@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from heli_sim.jit import kernel
+from heli_common.jit import kernel
 from heli_sim.kernels import clip
 
 SINE, STEP, SQUARE, MULTISINE, CHIRP = range(5)

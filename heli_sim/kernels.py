@@ -1,34 +1,23 @@
 """Compiled kernels of the plant: eqs. (1)-(4), their RK4 / Euler steps, bounds and measurement.
 
 One definition of the plant's maths, used by :mod:`heli_sim.dynamics` (single states and
-batches), :class:`heli_sim.plant.Plant` (the sampled runner, the batch engine and the
-plant node) and the controllers' kernels (``F`` and ``G^-1`` of the nominal model).
+batches), :class:`heli_sim.plant.Plant` (the sampled runner and the plant node), the closed
+loop (heli_2dof/sim/closed_loop.py) and the controllers' kernels (``F`` and ``G^-1`` of the
+nominal model).
 
-Parameters travel as a float vector ``pp`` (:func:`pack_params`):
-
-====  =======  ==============================================================
- idx   name     meaning
-====  =======  ==============================================================
- 0     Jp       pitch inertia
- 1     Jy       yaw inertia
- 2-5   Kpp..    Kpp, Kpy, Kyp, Kyy thrust gains
- 6     mu_p     pitch friction
- 7     mu_y     yaw friction
- 8     M        mass
- 9     L        centre-of-mass distance
- 10    g        gravity
- 11    kc       coefficient of the pitch centripetal term: M L (as printed) or M L^2
-====  =======  ==============================================================
-
-and the uncertainty of eq. (4) as ``unc = [delta_f_p, delta_f_y, delta_g, omega_p, omega_y]``.
+The parameters are the record :data:`PLANT` (fields named as in eqs. 1-3) and the
+uncertainty of eq. (4) the record :data:`UNCERTAINTY`.  Python holds them as the float
+vectors ``pp`` (:func:`pack_params`) and ``unc`` (numba's dispatcher takes a float vector
+fastest); a kernel reads them by name through :func:`plant_record` and
+:func:`uncertainty_record`.
 
 Rig options (:class:`heli_sim.plant.Plant`): ``stops = [lo, hi]`` the pitch range of the
 mechanical stops in rad (``[-inf, inf]``: none), applied after every physics substep by
 :func:`advance_into`; ``rate = [order, a, gain]`` the rate estimator of :func:`estimate_rates_into`
 (``order = 0``: the measurement carries the true rates) with its state ``m`` per run
 (:data:`N_MEAS` entries: the previous quantised angles and the filter states).
-Each expression is written in the order of the numpy code it replaced, so the results are
-the same to the last bit where numpy used ``math``'s functions (single states).
+Each expression keeps the order of operations of the numpy code it replaced, so the results
+are the same to the last bit where numpy used ``math``'s functions (single states).
 
 This module never imports rclpy.
 """
@@ -39,10 +28,19 @@ import math
 
 import numpy as np
 
-from heli_sim.jit import kernel
+from heli_common.jit import inline_kernel, kernel
 
-N_PARAMS = 12
-N_UNC = 5
+#: The plant's parameters (eqs. 1-3): inertias ``Jp``, ``Jy``; thrust gains ``Kpp``, ``Kpy``,
+#: ``Kyp``, ``Kyy``; frictions ``mu_p``, ``mu_y``; mass ``M``; centre-of-mass distance ``L``;
+#: gravity ``g``; ``kc`` the coefficient of the pitch centripetal term, ``M L`` as printed or
+#: ``M L^2`` (heli_sim.params.PlantParams.centripetal).
+PLANT = np.dtype([(name, np.float64) for name in
+                  ("Jp", "Jy", "Kpp", "Kpy", "Kyp", "Kyy", "mu_p", "mu_y", "M", "L", "g", "kc")])
+#: The uncertainty of eq. (4): ``dF = delta_f F``, ``dG = delta_g G`` and the control
+#: direction ``omega = diag(omega_p, omega_y)``.
+UNCERTAINTY = np.dtype([(name, np.float64) for name in ("delta_f_p", "delta_f_y", "delta_g", "omega_p", "omega_y")])
+N_PARAMS = PLANT.itemsize // 8
+N_UNC = UNCERTAINTY.itemsize // 8
 #: Fixed-step integrator codes of :func:`advance`.
 RK4, EULER = 0, 1
 #: Entries of the rate estimator's state: previous angles (2), first and second filter stage (2 + 2).
@@ -51,9 +49,24 @@ METHOD_CODES = {"rk4": RK4, "euler": EULER}
 
 
 def pack_params(p) -> np.ndarray:
-    """``pp`` of a :class:`~heli_sim.params.PlantParams` (see the module docstring)."""
-    kc = p.M * p.L if p.centripetal == "printed" else p.M * p.L * p.L
-    return np.array([p.Jp, p.Jy, p.Kpp, p.Kpy, p.Kyp, p.Kyy, p.mu_p, p.mu_y, p.M, p.L, p.g, kc], dtype=float)
+    """``pp`` of a :class:`~heli_sim.params.PlantParams`: the float view of one :data:`PLANT` record."""
+    rec = np.zeros(1, PLANT)
+    for name in PLANT.names[:-1]:
+        rec[name] = getattr(p, name)
+    rec["kc"] = p.M * p.L if p.centripetal == "printed" else p.M * p.L * p.L
+    return rec.view(np.float64)
+
+
+@inline_kernel
+def plant_record(pp):
+    """The :data:`PLANT` record of the float vector ``pp``."""
+    return pp.view(PLANT)[0]
+
+
+@inline_kernel
+def uncertainty_record(unc):
+    """The :data:`UNCERTAINTY` record of the float vector ``unc``."""
+    return unc.view(UNCERTAINTY)[0]
 
 
 @kernel
@@ -67,55 +80,54 @@ def clip(v, lo, hi):
 
 
 @kernel
-def inertias(pp, th):
+def inertias(p, th):
     """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
-    ML2 = pp[8] * pp[9] * pp[9]
+    ML2 = p.M * p.L * p.L
     c = math.cos(th)
-    return pp[0] + ML2, pp[1] + ML2 * c * c
+    return p.Jp + ML2, p.Jy + ML2 * c * c
 
 
 @kernel
-def drift(pp, th, thd, psd):
+def drift(p, th, thd, psd):
     """Drift accelerations ``F = (f_p, f_y)`` of eqs. (1)-(3) and the inertias ``(jp, jy)``."""
     s, c = math.sin(th), math.cos(th)
-    M, L = pp[8], pp[9]
+    M, L = p.M, p.L
     ML2 = M * L * L
-    jp = pp[0] + ML2  # Jp + M L^2, eq. (1)
-    jy = pp[1] + ML2 * c * c  # Jy + M L^2 cos^2(th), eq. (2)
-    # eq. (1): pitch centripetal term; kc = M L as printed, or Quanser's M L^2.
-    cent = pp[11] * psd * psd * s * c
-    f_p = (-M * pp[10] * L * c - pp[6] * thd - cent) / jp
-    f_y = (-pp[7] * psd + 2.0 * ML2 * psd * thd * s * c) / jy  # eq. (2)
+    jp = p.Jp + ML2  # Jp + M L^2, eq. (1)
+    jy = p.Jy + ML2 * c * c  # Jy + M L^2 cos^2(th), eq. (2)
+    cent = p.kc * psd * psd * s * c  # eq. (1): the pitch centripetal term
+    f_p = (-M * p.g * L * c - p.mu_p * thd - cent) / jp  # eq. (1)
+    f_y = (-p.mu_y * psd + 2.0 * ML2 * psd * thd * s * c) / jy  # eq. (2)
     return f_p, f_y, jp, jy
 
 
 @kernel
-def g_inv(pp, th):
+def g_inv(p, th):
     """Closed-form ``G^-1(X1)`` of eq. (3) as ``(a00, a01, a10, a11)``."""
-    jp, jy = inertias(pp, th)
-    Kpp, Kpy, Kyp, Kyy = pp[2], pp[3], pp[4], pp[5]
-    det = Kpp * Kyy - Kpy * Kyp  # det(G) * jp * jy
-    return Kyy * jp / det, -Kpy * jy / det, -Kyp * jp / det, Kpp * jy / det
+    jp, jy = inertias(p, th)
+    det = p.Kpp * p.Kyy - p.Kpy * p.Kyp  # det(G) * jp * jy
+    return p.Kyy * jp / det, -p.Kpy * jy / det, -p.Kyp * jp / det, p.Kpp * jy / det
 
 
 @kernel
-def derivative_into(pp, unc, x, vp, vy, out):
-    """``x'`` of eq. (4) into ``out``: ``X1' = X2``, ``X2' = F + dF + omega (G + dG) u_f``.
+def derivative_into(p, w, x, vp, vy, out):
+    """``x'`` of eq. (4) into ``out``: ``X1' = X2``, ``X2' = (1 + delta_f) F + omega (1 + delta_g) G u_f``.
 
-    ``dF = delta_f F`` and ``dG = delta_g G``; ``G u_f`` row by row,
-    ``(Kpp Vp + Kpy Vy) / j_p`` and ``(Kyp Vp + Kyy Vy) / j_y``.  A non-finite pitch gives NaN.
+    ``p``: a :data:`PLANT` record, ``w``: an :data:`UNCERTAINTY` record.  ``G u_f`` row by
+    row (eq. 3), ``(Kpp Vp + Kpy Vy) / j_p`` and ``(Kyp Vp + Kyy Vy) / j_y``.  A non-finite
+    pitch gives NaN.
     """
     th, thd, psd = x[0], x[2], x[3]
     if not math.isfinite(th):
         for i in range(4):
             out[i] = math.nan
         return
-    gain = 1.0 + unc[2]
-    f_p, f_y, jp, jy = drift(pp, th, thd, psd)
+    gain = 1.0 + w.delta_g
+    f_p, f_y, jp, jy = drift(p, th, thd, psd)
     out[0] = thd
     out[1] = psd
-    out[2] = (1.0 + unc[0]) * f_p + unc[3] * gain * (pp[2] * vp + pp[3] * vy) / jp
-    out[3] = (1.0 + unc[1]) * f_y + unc[4] * gain * (pp[4] * vp + pp[5] * vy) / jy
+    out[2] = (1.0 + w.delta_f_p) * f_p + w.omega_p * gain * (p.Kpp * vp + p.Kpy * vy) / jp
+    out[3] = (1.0 + w.delta_f_y) * f_y + w.omega_y * gain * (p.Kyp * vp + p.Kyy * vy) / jy
 
 
 @kernel
@@ -133,20 +145,21 @@ def stop_into(stops, z):
 
 
 @kernel
-def advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, out, ws):
-    """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps
-    (``ws``: a work array of 24 entries), each followed by the pitch stops (:func:`stop_into`)."""
+def advance_into(p, w, stops, x, vp, vy, h, substeps, method, out, ws):
+    """Advance ``x`` over ``h`` holding ``(vp, vy)``: ``substeps`` equal RK4 or Euler steps of
+    eq. (4) (``p``, ``w`` as :func:`derivative_into`; ``ws``: a work array of 24 entries), each
+    followed by the pitch stops (:func:`stop_into`)."""
     dt = h / substeps
     z = ws[0:4]
     k1 = ws[4:8]
     k2 = ws[8:12]
     k3 = ws[12:16]
     k4 = ws[16:20]
-    w = ws[20:24]
+    zs = ws[20:24]  # the stage's state
     for i in range(4):
         z[i] = x[i]
     for _ in range(substeps):
-        derivative_into(pp, unc, z, vp, vy, k1)
+        derivative_into(p, w, z, vp, vy, k1)
         if method == EULER:
             for i in range(4):
                 z[i] = z[i] + dt * k1[i]
@@ -154,14 +167,14 @@ def advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, out, ws):
             continue
         hh = 0.5 * dt
         for i in range(4):
-            w[i] = z[i] + hh * k1[i]
-        derivative_into(pp, unc, w, vp, vy, k2)
+            zs[i] = z[i] + hh * k1[i]
+        derivative_into(p, w, zs, vp, vy, k2)
         for i in range(4):
-            w[i] = z[i] + hh * k2[i]
-        derivative_into(pp, unc, w, vp, vy, k3)
+            zs[i] = z[i] + hh * k2[i]
+        derivative_into(p, w, zs, vp, vy, k3)
         for i in range(4):
-            w[i] = z[i] + dt * k3[i]
-        derivative_into(pp, unc, w, vp, vy, k4)
+            zs[i] = z[i] + dt * k3[i]
+        derivative_into(p, w, zs, vp, vy, k4)
         for i in range(4):
             z[i] = z[i] + (dt / 6.0) * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
         stop_into(stops, z)
@@ -248,27 +261,30 @@ def measure_rows(counts, rate, x, m, y):
 @kernel
 def derivative_rows(pp, unc, x, u, out):
     """:func:`derivative_into` for every row: ``x`` ``(n, 4)``, ``u`` ``(n, 2)``, ``unc`` ``(n, 5)``."""
+    p = plant_record(pp)
     for r in range(x.shape[0]):
-        derivative_into(pp, unc[r], x[r], u[r, 0], u[r, 1], out[r])
+        derivative_into(p, uncertainty_record(unc[r]), x[r], u[r, 0], u[r, 1], out[r])
 
 
 @kernel
 def advance_rows(pp, unc, vlim, stops, x, u, h, substeps, method, out):
     """:func:`advance_into` of the saturated voltage for every row (shapes as :func:`derivative_rows`)."""
     ws = np.empty(24)
+    p = plant_record(pp)
     for r in range(x.shape[0]):
         vp, vy = clip_voltage(vlim, u[r, 0], u[r, 1])
-        advance_into(pp, unc[r], stops, x[r], vp, vy, h, substeps, method, out[r], ws)
+        advance_into(p, uncertainty_record(unc[r]), stops, x[r], vp, vy, h, substeps, method, out[r], ws)
 
 
 @kernel
 def drift_rows(pp, x, f_out, jinv_out):
     """``F`` of eq. (3) and ``G^-1`` for every row of ``x`` ``(n, 4)``: ``(n, 2)`` and ``(n, 4)``."""
+    p = plant_record(pp)
     for r in range(x.shape[0]):
-        f_p, f_y, _, _ = drift(pp, x[r, 0], x[r, 2], x[r, 3])
+        f_p, f_y, _, _ = drift(p, x[r, 0], x[r, 2], x[r, 3])
         f_out[r, 0] = f_p
         f_out[r, 1] = f_y
-        a00, a01, a10, a11 = g_inv(pp, x[r, 0])
+        a00, a01, a10, a11 = g_inv(p, x[r, 0])
         jinv_out[r, 0] = a00
         jinv_out[r, 1] = a01
         jinv_out[r, 2] = a10
@@ -278,8 +294,9 @@ def drift_rows(pp, x, f_out, jinv_out):
 @kernel
 def inertias_rows(pp, th, jp_out, jy_out):
     """:func:`inertias` for every entry of ``th`` ``(n,)``."""
+    p = plant_record(pp)
     for r in range(th.shape[0]):
-        jp, jy = inertias(pp, th[r])
+        jp, jy = inertias(p, th[r])
         jp_out[r] = jp
         jy_out[r] = jy
 
@@ -289,5 +306,5 @@ def advance(pp, unc, vlim, stops, x, u, h, substeps, method):
     """:func:`advance_into` of the saturated voltage ``u`` for one state; a new array."""
     out = np.empty(4)
     vp, vy = clip_voltage(vlim, u[0], u[1])
-    advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, out, np.empty(24))
+    advance_into(plant_record(pp), uncertainty_record(unc), stops, x, vp, vy, h, substeps, method, out, np.empty(24))
     return out

@@ -189,7 +189,7 @@ class Plant:
     def in_bounds(self, x: np.ndarray) -> np.ndarray:
         """True where ``x`` is finite and inside the configured physical bounds.  One state
         (shape ``(4,)``, the node and the sampled loop, per sample): the compiled kernel of
-        :mod:`heli_sim.closed_loop` (:func:`heli_sim.kernels.in_bounds`; the bounds are finite,
+        :mod:`heli_2dof.sim.closed_loop` (:func:`heli_sim.kernels.in_bounds`; the bounds are finite,
         so its ``abs(x) <= bound`` also refuses inf and NaN), 0.4 against 13 us."""
         if np.ndim(x) == 1:
             return kernels.in_bounds(self.kernel_args()[3], np.asarray(x, dtype=float))

@@ -34,6 +34,6 @@ def pytest_configure(config):
     """Compile the numerical kernels once, in the main process, before the xdist workers start:
     they (and the node processes the graph tests start) then load them from numba's cache."""
     if not hasattr(config, "workerinput"):
-        from heli_sim.closed_loop import warm_up
+        from heli_2dof.sim.closed_loop import warm_up
 
         warm_up()

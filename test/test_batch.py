@@ -1,8 +1,8 @@
 """The batched sampled loop (heli_2dof.sim.batch) and the vectorised faults (heli_faults.batch).
 
-* a batch of one reproduces heli_2dof.sim.loop.run_sampled, the definition of the sampled loop;
-* a batch of several scenarios equals each scenario run alone (also with encoder
-  quantisation, seeded noise and saturation on);
+* a batch of one reproduces heli_2dof.sim.loop.run_sampled bit for bit, and a batch of several
+  scenarios equals each scenario run alone (also with encoder quantisation, seeded noise and
+  saturation on): the recorded rows, statuses and stop times;
 * BatchFaults equals FaultSet.apply for every fault type, over time, also for chains;
 * a row that diverges (state bounds, non-finite command) stops exactly where run_sampled
   stops, and the other rows are not affected;
@@ -47,7 +47,7 @@ def base_configs():
 CONFIGS = dict(base_configs())
 
 
-def assert_same_trajectory(a, b, tol=1e-12):
+def assert_same_trajectory(a, b, tol=0.0):
     assert a.status == b.status, (a.status, b.status, a.message)
     assert len(a.t) == len(b.t)
     for f in FIELDS:
@@ -70,7 +70,7 @@ def test_batch_of_one_is_run_sampled(config, controller):
     cfg = apply_overrides(CONFIGS[config], ["plant_sim.duration_s=2.0", "fault_injector.faults.paper_bias.start_s=0.5",
                                             "plant_sim.omega=[1.2,0.8]"])
     single = run_sampled(build_scenario(cfg, controller, mode="sampled"), 1000.0)
-    res = run_batch([build_scenario(cfg, controller, mode="sampled")], 1000.0, record=True, block=300)
+    res = run_batch([build_scenario(cfg, controller, mode="sampled")], 1000.0, record=True)
     assert single.ok and res.status_text(0) == "completed"
     assert_same_trajectory(single, res.trajectory(0))
 
@@ -82,7 +82,7 @@ def test_batch_of_several_equals_each_run_alone(controller):
     _, cfgs = campaign_scenarios(cfg, controller, 6)
     kinds = {next(iter(c["fault_injector"]["faults"])) for c in cfgs}
     assert len(kinds) >= 3  # the draws mix fault kinds (and references)
-    res = run_batch([build_scenario(c, controller, mode="sampled") for c in cfgs], 1000.0, record=True, block=256)
+    res = run_batch([build_scenario(c, controller, mode="sampled") for c in cfgs], 1000.0, record=True)
     for i, c in enumerate(cfgs):
         assert_same_trajectory(run_sampled(build_scenario(c, controller, mode="sampled"), 1000.0), res.trajectory(i))
 
@@ -93,7 +93,7 @@ def test_batch_with_quantisation_noise_and_saturation_equals_each_run_alone():
         "plant_sim.saturation=true", "plant_sim.voltage_limit_v=[60.0,40.0]"])
     _, cfgs = campaign_scenarios(cfg, "lqr_i", 3, duration=1.0)
     assert len({c["plant_sim"]["seed"] for c in cfgs}) == 3  # one noise seed per scenario
-    res = run_batch([build_scenario(c, "lqr_i", mode="sampled") for c in cfgs], 1000.0, record=True, block=128)
+    res = run_batch([build_scenario(c, "lqr_i", mode="sampled") for c in cfgs], 1000.0, record=True)
     for i, c in enumerate(cfgs):
         alone = run_sampled(build_scenario(c, "lqr_i", mode="sampled"), 1000.0)
         assert_same_trajectory(alone, res.trajectory(i))
@@ -154,7 +154,7 @@ def test_diverging_row_stops_like_run_sampled_and_others_are_unaffected():
     bad = apply_overrides(cfg, ["fault_injector.faults={kick: {type: bias_step, start_s: 0.3, bias_v: [4000.0, 0.0]}}"])
     other = apply_overrides(good, ["plant_sim.omega=[0.8,1.3]", "reference.amplitude_deg=[5.0,8.0]"])
     cfgs = [good, bad, other]
-    res = run_batch([build_scenario(c, "adaptive", mode="sampled") for c in cfgs], 1000.0, record=True, block=200)
+    res = run_batch([build_scenario(c, "adaptive", mode="sampled") for c in cfgs], 1000.0, record=True)
     alone = [run_sampled(build_scenario(c, "adaptive", mode="sampled"), 1000.0) for c in cfgs]
     assert [a.status for a in alone] == ["completed", "state_bounds", "completed"]
     for i in range(3):
@@ -200,7 +200,7 @@ def test_streamed_metrics_equal_analysis_metrics_of_the_bag(tmp_path):
     cfgs.append(apply_overrides(cfgs[0], [  # and one that diverges
         "fault_injector.faults={kick: {type: bias_step, start_s: 1.6, bias_v: [4000.0, 0.0]}}"]))
     scns = [build_scenario(c, "adaptive", mode="sampled") for c in cfgs]
-    res = run_batch(scns, 1000.0, block=333)
+    res = run_batch(scns, 1000.0)
     assert res.status_text(4) == "state_bounds"
     for i, c in enumerate(cfgs):
         scn = build_scenario(c, "adaptive", mode="sampled")

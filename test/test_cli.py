@@ -116,7 +116,7 @@ def test_heli_sim_loads_only_what_it_uses(tmp_path):
 def test_an_lqr_design_still_imports_scipy_after_the_kernels_load():
     """The BLAS probe is skipped only while numba loads its CPU target: scipy.linalg
     imports as usual afterwards (the LQR designs use it)."""
-    code = ("import heli_sim.jit, sys\nassert 'scipy.linalg' not in sys.modules\n"
+    code = ("import heli_common.jit, sys\nassert 'scipy.linalg' not in sys.modules\n"
             "import scipy.linalg\nprint(scipy.linalg.solve_discrete_are.__name__)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0 and r.stdout.strip() == "solve_discrete_are", r.stderr

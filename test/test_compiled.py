@@ -141,7 +141,7 @@ def test_the_nodes_bound_step_equals_guarded_step(controller):
 @pytest.mark.parametrize(("controller", "omega", "duration"), [("adaptive", "[-1.0,-1.0]", 1.5), ("lqr", "[-1.0,-1.0]", 1.0),
                                                                ("lqr", "[1.0,1.0]", 1.0)])
 def test_compiled_rk45_equals_scipy(monkeypatch, controller, omega, duration):
-    """heli_sim.closed_loop.rk45_segment against scipy's RK45 on the same ODE: the same steps,
+    """heli_2dof.sim.closed_loop.rk45_segment against scipy's RK45 on the same ODE: the same steps,
     so the trajectories agree to rounding (scipy's BLAS dot products sum in another order)."""
     from heli_2dof.sim.loop import run_continuous
 
@@ -162,7 +162,7 @@ def test_the_kernel_cache_is_keyed_by_the_core_sources(tmp_path):
     inlined from other files: the cache directory is per version of the core's sources."""
     import shutil
 
-    from heli_sim import jit
+    from heli_common import jit
 
     root = Path(jit.__file__).resolve().parents[1]
     for pkg in jit.CORE_PACKAGES:

@@ -138,7 +138,7 @@ def test_batch_with_the_rig_options_equals_each_run_alone():
                                                     f"plant_sim.initial_state=[{th},0.0,0.0,0.0]",
                                                     f"plant_sim.omega=[{om},1.0]"])
             for th, om in ((-0.69, 1.0), (-0.2, 0.8), (0.1, 1.3))]
-    res = run_batch([build_scenario(c, "lqr", mode="sampled") for c in cfgs], 1000.0, record=True, block=128)
+    res = run_batch([build_scenario(c, "lqr", mode="sampled") for c in cfgs], 1000.0, record=True)
     for i, c in enumerate(cfgs):
         assert_same_trajectory(run_sampled(build_scenario(c, "lqr", mode="sampled"), 1000.0), res.trajectory(i))
 

@@ -342,22 +342,20 @@ def check_campaign(base: Config, spec: CampaignSpec, controllers: Sequence[str])
 
 
 # ----------------------------------------------------------------------------- chunks
-def run_chunk(base: Config, spec: CampaignSpec, indices: Sequence[int], controller: str,
-              block: int | None = None) -> dict[str, np.ndarray]:
+def run_chunk(base: Config, spec: CampaignSpec, indices: Sequence[int], controller: str) -> dict[str, np.ndarray]:
     """Run scenarios ``indices`` of ``spec`` with ``controller`` as one batch.
 
     A pure function of its arguments (what the process pool and Dask workers run).  Returns
     the per-scenario arrays of :meth:`heli_2dof.sim.batch.BatchResult.arrays`, plus ``index``
-    and ``wall_s`` (the chunk's wall time).  ``block``: samples per block of
-    :func:`~heli_2dof.sim.batch.run_batch` (default :data:`heli_2dof.sim.batch.BLOCK`).
+    and ``wall_s`` (the chunk's wall time).
     """
-    from heli_2dof.sim.batch import BLOCK, run_batch
+    from heli_2dof.sim.batch import run_batch
     from heli_2dof.sim.scenario import build_scenario
 
     t0 = time.perf_counter()
     scenarios = [build_scenario(scenario_config(base, spec, draw_scenario(spec, i)), controller, mode="sampled")
                  for i in indices]
-    out = run_batch(scenarios, spec.rate_hz, block=block or BLOCK).arrays()
+    out = run_batch(scenarios, spec.rate_hz).arrays()
     out["index"] = np.asarray(indices, dtype=np.int64)
     out["wall_s"] = np.asarray(time.perf_counter() - t0)
     return out

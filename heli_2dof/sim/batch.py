@@ -1,42 +1,13 @@
-"""The sampled-data loop of :func:`heli_2dof.sim.loop.run_sampled`, run on a batch of scenarios at once.
+"""The sampled-data loop of :func:`heli_2dof.sim.loop.run_sampled` over a batch of scenarios.
 
 A batch is B scenarios that share the plant model, the controller and the run length and
 differ in what a Monte Carlo campaign varies: the initial state, the plant's uncertainty (``omega``,
-``delta_f``, ``delta_g``), the fault set, the reference and the noise seed.  Each row of
-the batch performs exactly the operations of ``run_sampled``, in the same order:
+``delta_f``, ``delta_g``), the fault set, the reference and the noise seed.  Each row is one
+run of ``run_sampled`` (the compiled loop, :mod:`heli_2dof.sim.closed_loop`, for the library's
+controllers, integrators, faults and references), so a batch of one is the single run, bit
+for bit; only the metrics are batched.
 
-1. stamp ``t_k = k * period_ns`` (integer ns, :class:`heli_sim.grid.SampleGrid`);
-2. measure ``y_k = plant.measure(x_k)``;
-3. reference ``yd_k, yd_k', yd_k''``;
-4. ``u_k, c_{k+1} = controller.step(t_k, y_k, ref_k, c_k, h)``; a row with a non-finite
-   ``u_k`` or ``c_{k+1}`` stops here (status ``non_finite``, sample k not recorded);
-5. ``u_f,k`` from the row's faults (:class:`heli_faults.batch.BatchFaults`);
-6. ``x_{k+1} = plant.advance(x_k, u_f,k, t_k, h, substeps)``; a row that leaves the plant's
-   state bounds stops (status ``state_bounds`` at ``t_k + h``; sample k is recorded).
-
-The maths is not written again: the controller is one object (its ``step`` broadcasts over
-the leading batch dimension), the plant is a :class:`~heli_sim.plant.Plant` whose
-:class:`~heli_sim.dynamics.Uncertainty` holds ``(B, 2)`` / ``(B,)`` arrays, references are
-the scenarios' own :class:`~heli_reference.references.Reference` objects evaluated on blocks
-of sample times, and faults are vectorised by :mod:`heli_faults.batch`.
-
-Two paths.  When every scenario has a compiled form (:func:`heli_2dof.sim.compiled_loop.supports`:
-the library's controllers, integrators, faults and references) and neither ``record`` nor
-``profile`` is asked for, each row is one run of the compiled loop (``run_sampled`` itself),
-and only the metrics are batched: a batch of one is the single run, bit for bit.  Otherwise
-the rows are stepped together with the objects' vectorised numpy forms, which reproduce
-``run_sampled`` to rounding (the tests check 1e-12); ``record=True`` and ``profile=True``
-always take this path.  Measured with benchmarks/sweep.py (B = 1000, 3 s scenarios, adaptive):
-the compiled rows run the loop at about 0.9 us per sample, of which the controller's step is
-0.5 us, most of it the law's transcendental functions (7 RBF exponentials, the Nussbaum
-gain, the model's trigonometry), evaluated one sample at a time with the C library's scalar
-functions; the numpy rows evaluate them across the batch with numpy's SIMD loops but pay the
-interpreter at every step.
-
-A row that stops is frozen at its last in-bounds state, so nothing non-finite spreads to the
-other rows; stopped rows are dropped from the arrays at the next block boundary.
-
-Metrics are streamed per block with the definitions of :func:`heli_2dof.analysis.metrics.metrics`
+Metrics follow the definitions of :func:`heli_2dof.analysis.metrics.metrics`
 (the time axis of a recorded bag, the ``pre`` window ``[transient_s, onset)`` and the
 ``post`` window ``[onset, end]`` with ``onset`` the first sample at which a fault is active),
 so ``heli analyze`` on the bag of a re-run scenario gives the numbers of the batch.
@@ -46,36 +17,27 @@ This module never imports rclpy.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from heli_2dof.sim.conventions import AXES, TRANSIENT_S
-from heli_2dof.sim import compiled_loop
-from heli_2dof.sim.loop import Scenario, Trajectory, run_sampled
-from heli_controller.base import RefSample
+from heli_2dof.sim.loop import run_sampled
+from heli_2dof.sim.trajectory import Scenario, Trajectory
 from heli_faults.batch import BatchFaults
-from heli_sim.dynamics import Uncertainty
 from heli_sim.grid import SampleGrid
-from heli_sim.plant import Plant
 
 __all__ = ["STATUSES", "BatchResult", "run_batch"]
 
 #: Row status codes of :class:`BatchResult` (the ``Trajectory.status`` strings).
 STATUSES = ("completed", "state_bounds", "non_finite")
 _COMPLETED, _BOUNDS, _NON_FINITE = range(3)
-#: Default number of samples per block (references and fault coefficients are evaluated
-#: one block at a time).
-BLOCK = 500
 #: Window of :attr:`BatchResult.rms_tail_deg`: the last 15 s of the run.
 TAIL_S = 15.0
 #: Window of :attr:`BatchResult.excursion_deg`: the first 5 s of the run.
 SEARCH_S = 5.0
-#: Sections of the per-step time profile (:func:`run_batch` ``profile``).
-PROFILE_KEYS = ("reference", "faults_setup", "measure", "controller", "faults", "plant", "checks", "metrics")
 
 
 @dataclass
@@ -111,7 +73,6 @@ class BatchResult:
     state_names: tuple[str, ...] = ()
     #: Full trajectories (only with ``record=True``): name -> (n, B, ...) arrays.
     record: dict[str, np.ndarray] | None = None
-    profile: dict[str, float] | None = None
 
     @property
     def n(self) -> int:
@@ -157,44 +118,6 @@ class BatchResult:
             r["yd_ddot"][:k, i], r["u"][:k, i], r["u_f"][:k, i], r["c"][:k, i], status, "", "sampled",
             self.rate_hz, self.state_names,
         )
-
-
-@dataclass
-class _Rows:
-    """The live rows of a batch: everything that is indexed by scenario."""
-
-    idx: np.ndarray  # (b,) original row numbers
-    x: np.ndarray  # (b, 4)
-    c: np.ndarray  # (b, n_c)
-    plant: Plant
-    faults: BatchFaults
-    ref_group: np.ndarray  # (b,) index into the distinct references
-    rngs: list[np.random.Generator] = field(default_factory=list)  # measurement noise, per row
-
-    def take(self, keep: np.ndarray) -> _Rows:
-        unc = self.plant.uncertainty
-        meas = self.plant.meas_state
-        plant = replace(self.plant, uncertainty=Uncertainty(
-            delta_f=unc.delta_f[keep], delta_g=unc.delta_g[keep], omega=unc.omega[keep]),
-            meas_state=None if meas is None else meas[keep])
-        return _Rows(self.idx[keep], self.x[keep], self.c[keep], plant, self.faults.take(keep),
-                     self.ref_group[keep], [self.rngs[i] for i in np.flatnonzero(keep)] if self.rngs else [])
-
-
-def _value_key(obj: object) -> tuple:
-    """A key equal for objects of one type with bit-identical attributes (for grouping)."""
-    items = []
-    for k, v in sorted(vars(obj).items()):
-        a = np.asarray(v)
-        items.append((k, a.dtype.str, a.shape, a.tobytes()) if a.dtype != object else (k, repr(v)))
-    return (type(obj).__qualname__, tuple(items))
-
-
-def _groups(labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
-    """``(label, row indices)`` for each distinct label (integer indices: cheap to scatter)."""
-    order = np.argsort(labels, kind="stable")
-    cuts = np.flatnonzero(np.diff(labels[order])) + 1
-    return [(int(labels[part[0]]), part) for part in np.split(order, cuts)]
 
 
 def _difference(a: Any, b: Any, path: str) -> str | None:
@@ -257,17 +180,6 @@ def _check_shared(scenarios: Sequence[Scenario]) -> None:
                 raise ValueError(f"run_batch: scenario {i} has another plant {f} than scenario 0")
 
 
-def _batch_plant(scenarios: Sequence[Scenario]) -> Plant:
-    """Scenario 0's plant with the stacked uncertainties of all rows and no noise (added per row)."""
-    unc = [s.plant.uncertainty for s in scenarios]
-    stacked = Uncertainty(
-        delta_f=np.array([np.asarray(u.delta_f, float) for u in unc]),
-        delta_g=np.array([float(np.asarray(u.delta_g)) for u in unc]),
-        omega=np.array([np.asarray(u.omega, float) for u in unc]),
-    )
-    return replace(scenarios[0].plant, uncertainty=stacked, noise_std=None, meas_state=None)
-
-
 class _Metrics:
     """The streamed metrics of :class:`BatchResult`, with the windows of
     :func:`heli_2dof.analysis.metrics.metrics` on the bag's time axis ``t_bag``."""
@@ -316,7 +228,7 @@ class _Metrics:
                                          np.where(early, a - self.e_first[gid][None], 0.0).max(axis=0))
         self.samples[gid] += ok.sum(axis=0)
 
-    def result(self, status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec, prof) -> BatchResult:
+    def result(self, status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec) -> BatchResult:
         samples, cnt, sq, t_bag = self.samples, self.cnt, self.sq, self.t_bag
 
         def rms(w: str) -> np.ndarray:
@@ -339,7 +251,7 @@ class _Metrics:
             sat_frac=(self.sat_cnt / np.maximum(samples, 1)[:, None]) if self.vlim_sat is not None
             else np.full((B, 2), np.nan),
             excursion_deg=np.where(samples[:, None] > 0, self.excursion, np.nan), rate_hz=rate_hz,
-            controller=ctrl.name, state_names=tuple(ctrl.state_names), record=rec, profile=prof,
+            controller=ctrl.name, state_names=tuple(ctrl.state_names), record=rec,
         )
 
 
@@ -348,20 +260,36 @@ def run_batch(
     rate_hz: float,
     *,
     substeps: int | None = None,
-    block: int = BLOCK,
     transient_s: float = TRANSIENT_S,
     record: bool = False,
-    profile: bool = False,
     tail_s: float = TAIL_S,
     search_s: float = SEARCH_S,
 ) -> BatchResult:
     """Run every scenario of ``scenarios`` through the sampled loop at ``rate_hz`` (see module doc).
 
-    The controller of scenario 0 steps the whole batch (its state is
-    ``initial_state((B,))``); all scenarios must share plant model, controller type and
-    duration.  ``tail_s`` and ``search_s``: the windows of ``rms_tail_deg`` and
-    ``excursion_deg`` (:class:`BatchResult`).  ``record=True`` keeps the full trajectories (tests; memory n x B),
-    ``profile=True`` the wall time of each step section (:data:`PROFILE_KEYS`).
+    Parameters
+    ----------
+    scenarios
+        Scenarios that share plant model, controller (in value) and duration.
+    rate_hz
+        The control rate.
+    substeps
+        Physics substeps per period (default: :class:`heli_sim.grid.SampleGrid`'s).
+    transient_s, tail_s, search_s
+        The windows of the metrics (:class:`BatchResult`).
+    record
+        Keep the full trajectories (memory n x B), for :meth:`BatchResult.trajectory`.
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    ValueError
+        No scenarios, or scenarios that do not share what a batch shares.
+    KeyboardInterrupt
+        A run was interrupted.
     """
     if not scenarios:
         raise ValueError("run_batch: no scenarios")
@@ -370,147 +298,44 @@ def run_batch(
     ctrl = scenarios[0].controller
     plant0 = scenarios[0].plant
     grid = SampleGrid.for_run(rate_hz, scenarios[0].duration_s, plant0.physics_rate_hz, substeps)
-    h, n, substeps = grid.h, grid.n, grid.substeps
-    ns_all = grid.stamps_ns()
+    h, n = grid.h, grid.n
     t_all = grid.times()  # as run_sampled
-    t_bag = ns_all / 1e9  # the time axis of a recorded bag (heli_2dof.analysis.metrics.load_run)
+    t_bag = grid.stamps_ns() / 1e9  # the time axis of a recorded bag (heli_2dof.analysis.metrics.load_run)
 
     for s in scenarios:
         s.faults.reset()
-    faults = BatchFaults([s.faults for s in scenarios])
-    onset_k = faults.onset_index(t_all)
+    onset_k = BatchFaults([s.faults for s in scenarios]).onset_index(t_all)
     onset_s = np.where(onset_k < n, t_bag[np.minimum(onset_k, n - 1)], np.inf) if n else np.full(B, np.inf)
 
     status = np.zeros(B, np.int64)
     stopped = np.full(B, np.nan)
     met = _Metrics(B, t_bag, onset_s, transient_s, tail_s, search_s, plant0.voltage_limit_v)
-    if not record and not profile and all(compiled_loop.supports(s) for s in scenarios):
-        # Each row is a single run of the compiled loop (heli_sim.closed_loop): the same
-        # operations as the rows below, faster (1.64x the numpy engine of 8d7d097^ on 20 s
-        # scenarios, benchmarks/sweep.py --against), and a batch of one is the single run.
-        for i, scn in enumerate(scenarios):
-            traj = run_sampled(scn, rate_hz, substeps)
-            if traj.status == "interrupted":
-                raise KeyboardInterrupt
-            k = traj.t.size
-            if traj.status == "state_bounds":
-                status[i], stopped[i] = _BOUNDS, t_all[k - 1] + h
-            elif traj.status == "non_finite":
-                status[i], stopped[i] = _NON_FINITE, t_all[k]
-            if k:
-                met.add(np.array([i]), 0, np.ones((k, 1), bool), traj.y[:, None, :2], traj.yd[:, None],
-                        traj.u[:, None])
-        return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, None, None)
-    refs, groups, keys = [], [], {}
-    for s in scenarios:
-        key = _value_key(s.reference)
-        if key not in keys:
-            keys[key] = len(refs)
-            refs.append(s.reference)
-        groups.append(keys[key])
-    noise_std = plant0.noise_std
-    rows = _Rows(
-        idx=np.arange(B), x=np.array([s.plant.x0 for s in scenarios], dtype=float),
-        c=ctrl.initial_state((B,)), plant=_batch_plant(scenarios), faults=faults,
-        ref_group=np.array(groups), rngs=[np.random.default_rng(s.plant.seed) for s in scenarios] if noise_std is not None else [],
-    )
-    rec = None
-    if record:
-        rec = {"t": t_all.copy(), "x": np.full((n, B, 4), np.nan), "y": np.full((n, B, 4), np.nan),
-               "yd": np.full((n, B, 2), np.nan), "yd_dot": np.full((n, B, 2), np.nan),
-               "yd_ddot": np.full((n, B, 2), np.nan), "u": np.full((n, B, 2), np.nan),
-               "u_f": np.full((n, B, 2), np.nan), "c": np.full((n, B, ctrl.n_states), np.nan)}
-    prof = dict.fromkeys(PROFILE_KEYS, 0.0) if profile else None
-    clock = time.perf_counter
+    rec = _empty_record(t_all, B, ctrl.n_states) if record else None
+    for i, scn in enumerate(scenarios):
+        traj = run_sampled(scn, rate_hz, substeps)
+        if traj.status == "interrupted":
+            raise KeyboardInterrupt
+        k = traj.t.size
+        if traj.status == "state_bounds":
+            status[i], stopped[i] = _BOUNDS, t_all[k - 1] + h
+        elif traj.status == "non_finite":
+            status[i], stopped[i] = _NON_FINITE, t_all[k]
+        if k:
+            met.add(np.array([i]), 0, np.ones((k, 1), bool), traj.y[:, None, :2], traj.yd[:, None], traj.u[:, None])
+        if rec is not None:
+            for name in RECORDED:
+                rec[name][:k, i] = getattr(traj, name)
+    return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec)
 
-    with np.errstate(all="ignore"):  # frozen rows may compute inf/NaN; they are masked out
-        for k0 in range(0, n, block):
-            if rows.idx.size == 0:
-                break
-            m = min(block, n - k0)
-            b = rows.idx.size
-            tb = t_all[k0:k0 + m]
-            t0 = clock()
-            # 3. references of this block, one vectorised call per distinct reference
-            yd, yd1, yd2 = (np.empty((m, b, 2)) for _ in range(3))
-            for g, sel in _groups(rows.ref_group):
-                r0, r1, r2 = refs[g](tb)
-                yd[:, sel], yd1[:, sel], yd2[:, sel] = r0[:, None], r1[:, None], r2[:, None]
-            noise = None
-            if rows.rngs:
-                noise = np.stack([g.standard_normal((m, 4)) for g in rows.rngs], axis=1) * noise_std
-            t1 = clock()
-            coeffs = rows.faults.coefficients(tb)
-            t2 = clock()
-            y_buf = np.empty((m, b, 2))
-            u_buf = np.empty((m, b, 2))
-            ok = np.zeros((m, b), bool)  # sample recorded
-            alive = np.ones(b, bool)
-            x, c = rows.x, rows.c
-            plant = rows.plant
-            tm = dict.fromkeys(PROFILE_KEYS, 0.0) if profile else None
-            for j in range(m):
-                t = float(tb[j])
-                if profile:
-                    a0 = clock()
-                y = plant.measure(x)  # 2. (quantisation, rate estimator; noise below, per row as Plant.measure)
-                if noise is not None:
-                    y = y + noise[j]
-                if profile:
-                    a1 = clock()
-                u, c_next = ctrl.step(t, y, RefSample(yd[j], yd1[j], yd2[j]), c, h)  # 4.
-                if profile:
-                    a2 = clock()
-                u_f = rows.faults.apply_step(coeffs, j, u)  # 5.
-                if profile:
-                    a3 = clock()
-                x_next = plant.advance(x, u_f, t, h, substeps)  # 6.
-                if profile:
-                    a4 = clock()
-                if np.isfinite(u).all() and np.isfinite(c_next).all():  # the usual case: one test each
-                    nf, good = None, alive
-                else:
-                    finite = np.isfinite(u).all(axis=-1) & np.isfinite(c_next).all(axis=-1)
-                    nf, good = alive & ~finite, alive & finite
-                ok[j] = good
-                y_buf[j] = y[:, :2]
-                u_buf[j] = u
-                if rec is not None:
-                    r = rows.idx
-                    kk = k0 + j
-                    gi = good
-                    rec["x"][kk, r[gi]] = x[gi]; rec["y"][kk, r[gi]] = y[gi]
-                    rec["yd"][kk, r[gi]] = yd[j][gi]; rec["yd_dot"][kk, r[gi]] = yd1[j][gi]
-                    rec["yd_ddot"][kk, r[gi]] = yd2[j][gi]; rec["u"][kk, r[gi]] = u[gi]
-                    rec["u_f"][kk, r[gi]] = u_f[gi]; rec["c"][kk, r[gi]] = c[gi]
-                inb = plant.in_bounds(x_next)
-                step_ok = good & inb
-                if not step_ok.all():
-                    ob = good & ~inb
-                    gid = rows.idx
-                    if nf is not None:
-                        status[gid[nf]], stopped[gid[nf]] = _NON_FINITE, t
-                    status[gid[ob]], stopped[gid[ob]] = _BOUNDS, t + h
-                    alive = step_ok
-                    x = np.where(step_ok[:, None], x_next, x)
-                    c = np.where(step_ok[:, None], c_next, c)
-                else:
-                    x, c = x_next, c_next
-                if profile:
-                    a5 = clock()
-                    tm["measure"] += a1 - a0; tm["controller"] += a2 - a1; tm["faults"] += a3 - a2
-                    tm["plant"] += a4 - a3; tm["checks"] += a5 - a4
-            t3 = clock()
-            met.add(rows.idx, k0, ok, y_buf, yd, u_buf)
-            rows.x, rows.c = x, c
-            if not alive.all():
-                rows = rows.take(alive)
-            if profile:
-                t4 = clock()
-                prof["reference"] += t1 - t0
-                prof["faults_setup"] += t2 - t1
-                for key, v in tm.items():
-                    prof[key] += v
-                prof["metrics"] += t4 - t3
 
-    return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec, prof)
+#: The :class:`~heli_2dof.sim.trajectory.Trajectory` arrays that ``record=True`` keeps, per row.
+RECORDED = ("x", "y", "yd", "yd_dot", "yd_ddot", "u", "u_f", "c")
+
+
+def _empty_record(t_all: np.ndarray, B: int, nc: int) -> dict[str, np.ndarray]:
+    """NaN-filled ``(n, B, ...)`` arrays of :data:`RECORDED`, and the sample times ``t``."""
+    n = t_all.size
+    widths = {"x": 4, "y": 4, "c": nc}
+    rec = {name: np.full((n, B, widths.get(name, 2)), np.nan) for name in RECORDED}
+    rec["t"] = t_all.copy()
+    return rec

@@ -1,4 +1,4 @@
-"""The compiled path of :func:`heli_2dof.sim.loop.run_sampled` (heli_sim.closed_loop.run_block).
+"""The compiled path of :func:`heli_2dof.sim.loop.run_sampled` (:func:`heli_2dof.sim.closed_loop.run_block`).
 
 Used when every part of the scenario has a compiled form: a controller with ``kernel_args``
 (the adaptive laws, the LQR baselines), the plant's fixed-step integrator, a fault set of the
@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from heli_2dof.sim import closed_loop
+from heli_2dof.sim.trajectory import Trajectory, continuous_trajectory
 from heli_faults import kernels as fault_kernels
 from heli_reference.references import Reference
-from heli_sim import closed_loop, kernels as sim_kernels
+from heli_sim import kernels as sim_kernels
 
 
 def supports(scn) -> bool:
@@ -22,8 +24,6 @@ def supports(scn) -> bool:
 
 
 def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray, progress):
-    from heli_2dof.sim.loop import Trajectory
-
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     kind, P, A1, A2 = ctrl.kernel_args()
     pp, unc, vlim, bounds, counts = plant.kernel_args()
@@ -88,10 +88,8 @@ STEPS_PER_CALL = 2000
 
 
 def run_continuous(scn, record_rate_hz: float, progress):
-    """:func:`heli_2dof.sim.loop.run_continuous` with scipy's RK45 compiled (heli_sim.closed_loop.rk45_segment):
+    """:func:`heli_2dof.sim.loop.run_continuous` with scipy's RK45 compiled (:func:`heli_2dof.sim.closed_loop.rk45_segment`):
     the same segments at the fault breakpoints, the same recorded instants and bounds event."""
-    from heli_2dof.sim.loop import continuous_trajectory
-
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     kind, P, A1, A2 = ctrl.kernel_args()
     pp, unc, vlim, bounds, _ = plant.kernel_args()

@@ -1,7 +1,7 @@
 """The compiler of the numerical kernels: numba's ``njit`` with an on-disk cache.
 
-Every per-sample kernel of the core packages (plant, controllers, faults, references) is
-compiled with :func:`kernel`: ``nopython`` mode, no ``fastmath`` (no reassociation, no
+Every per-sample kernel of the core packages (plant, controllers, faults, references) and of
+the closed loop that composes them (heli_2dof/sim/closed_loop.py) is compiled with :func:`kernel`: ``nopython`` mode, no ``fastmath`` (no reassociation, no
 fused multiply-add contraction: each kernel performs the floating-point operations in the
 order they are written), ``cache=True``.
 
@@ -10,8 +10,7 @@ file that defines the kernel only, not against the kernels it inlines from other
 after an update of one core file a checkout could run a stale compiled copy of it.  The
 cache is therefore kept per version of the core's sources: in
 ``$XDG_CACHE_HOME/heli_2dof/numba/<digest>`` (``~/.cache`` by default), where ``<digest>``
-hashes the contents of every Python file of heli_sim, heli_controller, heli_faults and
-heli_reference (:func:`source_digest`).  Any change to the core's code compiles afresh;
+hashes the contents of every Python file of :data:`CORE_PACKAGES` (:func:`source_digest`).  Any change to the core's code compiles afresh;
 reverting it finds the old cache again.  Directories of older versions are left in place
 (another checkout may use one); delete ``~/.cache/heli_2dof/numba`` to reclaim the space.  A
 ``NUMBA_CACHE_DIR`` set by the user is respected as it is.  numba writes each cache entry to a
@@ -35,8 +34,8 @@ def _without_the_blas_probe() -> None:
     """Load ``numba.np.arraymath`` without its BLAS probe.
 
     numba imports the module with its CPU target, at the first compile or cache load, and
-    the module probes for BLAS by importing ``scipy.linalg``: 0.14 to 0.21 s of the fixed
-    cost of every ``heli sim`` here, for nothing, as no kernel calls numba's BLAS-backed
+    the module probes for BLAS by importing ``scipy.linalg``: a share of the fixed cost of
+    every ``heli sim``, for nothing, as no kernel calls numba's BLAS-backed
     functions (``np.dot``, ``@``, ``np.linalg``).  The probe is made to fail while the
     module is imported; ``scipy.linalg`` imports as usual afterwards (the LQR designs), and
     numba's ``np.dot`` would still find BLAS at its own compile time."""
@@ -53,8 +52,8 @@ def _without_the_blas_probe() -> None:
 
 _without_the_blas_probe()
 
-#: The core packages whose sources key the kernel cache.
-CORE_PACKAGES = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
+#: The packages whose sources key the kernel cache: every one that defines or inlines a kernel.
+CORE_PACKAGES = ("heli_common", "heli_sim", "heli_controller", "heli_faults", "heli_reference", "heli_2dof/sim")
 
 
 def source_digest(root: Path | None = None) -> str:

@@ -22,12 +22,12 @@ import math
 
 import numpy as np
 
+from heli_common.jit import kernel
 from heli_controller.kernels import rhs_into, scratch_size, step_checked_into
 from heli_faults.kernels import apply_into
 from heli_reference.kernels import evaluate_into
-from heli_sim.jit import kernel
 from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
-                              quantize_into)
+                              plant_record, quantize_into, uncertainty_record)
 
 RUNNING, NON_FINITE, BOUNDS = 0, 1, 2
 
@@ -51,6 +51,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
     x_next = np.empty(4)
     ws = np.empty(scratch_size(P, nc))
     ws_plant = np.empty(24)
+    plant, unc_rec = plant_record(pp), uncertainty_record(unc)
     has_noise = noise.shape[0] > 0
     for k in range(k0, k1):
         t = t_all[k]
@@ -72,7 +73,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         for i in range(nc):
             C[k, i] = c[i]
         vp, vy = clip_voltage(vlim, uf[0], uf[1])
-        advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, x_next, ws_plant)
+        advance_into(plant, unc_rec, stops, x, vp, vy, h, substeps, method, x_next, ws_plant)
         for i in range(4):
             x[i] = x_next[i]
         for i in range(nc):
@@ -161,7 +162,7 @@ def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, 
     rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     apply_into(faults, latch, min(t, fault_t_max), u[0], u[1], uf)
     vp, vy = clip_voltage(vlim, uf[0], uf[1])
-    derivative_into(pp, unc, x, vp, vy, out)
+    derivative_into(plant_record(pp), uncertainty_record(unc), x, vp, vy, out)  # eq. (4)
 
 
 @kernel
