@@ -158,9 +158,9 @@ class Fault:
 
     # The type's batched forms, next to its _apply: a row of the compiled table
     # (heli_faults.kernels) and the entries of a heli_faults.batch slot.
-    def compiled_row(self, r: np.ndarray) -> bool:
-        """Fill this type's columns of its row of :func:`heli_faults.kernels.pack`; False if
-        the type has no compiled form."""
+    def compiled_row(self, r: np.void) -> bool:
+        """Fill this type's fields of its :data:`heli_faults.kernels.FAULT` record (the row of
+        :func:`heli_faults.kernels.pack`); False if the type has no compiled form."""
         return False
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -207,8 +207,8 @@ class SinusoidalBias(Fault):
         """f_u(t) of eq. (9) on the faulty actuators (0 elsewhere), ignoring the time window."""
         return self._amp * math.cos(self.frequency_rad_s * t + self.phase_rad)
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0], r[5:7], r[7], r[8] = _k.SIN, self._amp, self.frequency_rad_s, self.phase_rad
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"], (r["value_p"], r["value_y"]), r["w"], r["phase"] = _k.SIN, self._amp, self.frequency_rad_s, self.phase_rad
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -233,8 +233,8 @@ class LossOfEffectiveness(Fault):
         self.rho = _vec2(rho)
         self._gain = np.where(self.mask, self.rho, 1.0)
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0], r[5:7] = _k.LOE, self._gain
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"], (r["value_p"], r["value_y"]) = _k.LOE, self._gain
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -273,10 +273,10 @@ class Stuck(Fault):
     def reset(self) -> None:
         self._latched = None
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0] = _k.STUCK
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"] = _k.STUCK
         if self.value_v is not None:
-            r[5:7], r[9] = self.value_v, 1.0
+            (r["value_p"], r["value_y"]), r["holds_value"] = self.value_v, 1.0
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -319,8 +319,8 @@ class BiasStep(Fault):
         self.bias_v = _vec2(bias_v)
         self._bias = np.where(self.mask, self.bias_v, 0.0)
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0], r[5:7] = _k.BIAS, self._bias
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"], (r["value_p"], r["value_y"]) = _k.BIAS, self._bias
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -343,8 +343,8 @@ class DirectionReversal(Fault):
         super().__init__(name, **common)
         self._gain = np.where(self.mask, -1.0, 1.0)
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0], r[5:7] = _k.REV, self._gain
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"], (r["value_p"], r["value_y"]) = _k.REV, self._gain
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:
@@ -359,8 +359,8 @@ class Dropout(Fault):
 
     kind = "dropout"
 
-    def compiled_row(self, r: np.ndarray) -> bool:
-        r[0] = _k.DROP
+    def compiled_row(self, r: np.void) -> bool:
+        r["kind"] = _k.DROP
         return True
 
     def batch_entries(self, row: dict[str, object]) -> None:

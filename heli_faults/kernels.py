@@ -1,21 +1,9 @@
 """Compiled fault chain: ``u_f`` of a :class:`~heli_faults.faults.FaultSet` for one command.
 
-A fault set travels as a table (:func:`pack`), one row per fault in application order:
-
-====  ===============================================================================
- col   meaning
-====  ===============================================================================
- 0     type: :data:`SIN` (eq. 9), :data:`LOE`, :data:`STUCK`, :data:`BIAS`, :data:`REV`,
-       :data:`DROP`
- 1-2   start_s, end_s (active for start_s <= t < end_s)
- 3-4   actuator mask (1.0 on the faulty actuators)
- 5-6   the type's vector: A (masked) of eq. (9), rho or -1 (masked, 1 elsewhere), bias
-       (masked), or the stuck value
- 7-8   w, phase of eq. (9)
- 9     stuck: 1.0 if it holds ``value_v``, 0.0 if it latches its input at onset
-====  ===============================================================================
-
-and the latched inputs of stuck faults as a ``(n, 3)`` array ``[latched?, Vp, Vy]``.  Each type
+A fault set travels as a table (:func:`pack`), one :data:`FAULT` record per fault in
+application order, and the latched inputs of stuck faults as a ``(n, 3)`` array
+``[latched?, Vp, Vy]``.  Python holds the table as its float view ``(n, N_COLS)`` (numba's
+dispatcher takes a float array fastest); the kernel reads each row by name.  Each type
 performs the operations of its ``Fault._apply`` (heli_faults/faults.py), in the same order,
 so the result is the same to the last bit; test_faults pins the two together.
 This module never imports rclpy.
@@ -27,22 +15,36 @@ import math
 
 import numpy as np
 
-from heli_common.jit import kernel
+from heli_common.jit import inline_kernel, kernel
 
 SIN, LOE, STUCK, BIAS, REV, DROP = range(6)
-N_COLS = 10
+#: One fault of the chain: its ``kind`` (:data:`SIN` (eq. 9), :data:`LOE`, :data:`STUCK`,
+#: :data:`BIAS`, :data:`REV`, :data:`DROP`), active for ``start_s <= t < end_s`` on the
+#: actuators of ``mask_p``/``mask_y`` (1.0: faulty); ``value_p``/``value_y`` the type's vector
+#: (A of eq. 9 masked, rho or -1 masked and 1 elsewhere, the bias masked, or the stuck value);
+#: ``w``, ``phase`` of eq. (9); ``holds_value``: 1.0 if a stuck fault holds ``value_v``, 0.0 if
+#: it latches its input at onset.
+FAULT = np.dtype([(name, np.float64) for name in
+                  ("kind", "start_s", "end_s", "mask_p", "mask_y", "value_p", "value_y", "w", "phase", "holds_value")])
+N_COLS = FAULT.itemsize // 8
 
 
 def pack(fault_set) -> np.ndarray | None:
     """The table of ``fault_set`` (see the module docstring); None for a fault type it lacks."""
-    rows = np.zeros((len(fault_set.faults), N_COLS))
+    rows = np.zeros(len(fault_set.faults), FAULT)
     for i, f in enumerate(fault_set.faults):
-        r = rows[i]
-        r[1], r[2] = f.start_s, f.end_s
-        r[3:5] = f.mask
-        if not f.compiled_row(r):  # each type fills its own columns (heli_faults.faults)
+        r = rows[i]  # a view of the row: the types fill its fields in place
+        r["start_s"], r["end_s"] = f.start_s, f.end_s
+        r["mask_p"], r["mask_y"] = f.mask
+        if not f.compiled_row(r):  # each type fills its own fields (heli_faults.faults)
             return None
-    return rows
+    return rows.view(np.float64).reshape(len(fault_set.faults), N_COLS)
+
+
+@inline_kernel
+def fault_record(row):
+    """The :data:`FAULT` record of a float row of the table."""
+    return row.view(FAULT)[0]
 
 
 @kernel
@@ -50,35 +52,35 @@ def apply_into(table, latch, t, u0, u1, out):
     """``u_f`` of the chain ``table`` at ``t`` for the command ``(u0, u1)`` into ``out`` (2,)."""
     a, b = u0, u1
     for i in range(table.shape[0]):
-        r = table[i]
-        if not (r[1] <= t < r[2]):
+        f = fault_record(table[i])
+        if not (f.start_s <= t < f.end_s):
             continue
-        kind = int(r[0])
+        kind = int(f.kind)
         if kind == SIN:  # eq. (9): u_f = u + A cos(w t + phase)
-            cs = math.cos(r[7] * t + r[8])
-            a = a + r[5] * cs
-            b = b + r[6] * cs
+            cs = math.cos(f.w * t + f.phase)
+            a = a + f.value_p * cs
+            b = b + f.value_y * cs
         elif kind == LOE or kind == REV:
-            a = a * r[5]
-            b = b * r[6]
+            a = a * f.value_p
+            b = b * f.value_y
         elif kind == BIAS:
-            a = a + r[5]
-            b = b + r[6]
+            a = a + f.value_p
+            b = b + f.value_y
         elif kind == STUCK:
-            if r[9] != 0.0:
-                h0, h1 = r[5], r[6]
+            if f.holds_value != 0.0:
+                h0, h1 = f.value_p, f.value_y
             else:
                 if latch[i, 0] == 0.0:
                     latch[i, 0], latch[i, 1], latch[i, 2] = 1.0, a, b
                 h0, h1 = latch[i, 1], latch[i, 2]
-            if r[3] != 0.0:
+            if f.mask_p != 0.0:
                 a = h0
-            if r[4] != 0.0:
+            if f.mask_y != 0.0:
                 b = h1
         else:  # DROP
-            if r[3] != 0.0:
+            if f.mask_p != 0.0:
                 a = 0.0
-            if r[4] != 0.0:
+            if f.mask_y != 0.0:
                 b = 0.0
     out[0] = a
     out[1] = b
