@@ -89,3 +89,13 @@ def inline_kernel(fn):
     """A kernel inlined into its callers (numba IR level): no call and no reference counting
     of its array arguments per call, which costs more than the maths of one sample."""
     return numba.njit(inline="always", **OPTIONS)(fn)
+
+
+@kernel
+def clip(v, lo, hi):
+    """``np.clip`` of one number: NaN stays NaN (the one scalar helper every kernel package uses)."""
+    if v < lo:
+        return lo
+    if v > hi:
+        return hi
+    return v

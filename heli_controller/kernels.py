@@ -39,8 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from heli_common.jit import inline_kernel, kernel
-from heli_sim.kernels import PLANT, clip, drift, g_inv, inertias
+from heli_common.jit import clip, inline_kernel, kernel
+from heli_sim.kernels import PLANT, drift, g_inv, inertias
 
 ADAPTIVE, CONVENTIONAL, LQR, LQR_I = 0, 1, 2, 3
 #: The gains of every controller kind (unused fields are 0).  ``_p``/``_y``: pitch and yaw.

@@ -1,9 +1,10 @@
 """Compiled references: yd, yd', yd'' of every type of heli_reference.references at one time.
 
-A reference travels as a float vector ``R`` (:meth:`Reference.kernel_args`):
-``[type, A (2), offset (2), ...]`` with, per type, sine ``w (2), phase (2)``; step
-``step_time, rise``; square ``period, rise``; chirp ``f0, f1, duration``; multisine
-``K, w (K), phase (K)``.  Amplitudes and offsets in rad.  The expressions are those of the
+A reference travels as a float vector ``R`` (:meth:`Reference.kernel_args`): a
+:data:`HEADER` record (``kind``, ``amplitude (2)``, ``offset (2)``, in rad) followed by its
+type's record: :data:`SINE_PARAMS`, :data:`STEP_PARAMS`, :data:`SQUARE_PARAMS`,
+:data:`CHIRP_PARAMS`, or for a multisine ``n_tones``, then ``w (n_tones)`` and ``phase
+(n_tones)``.  The kernel reads the records by name.  The expressions are those of the
 ``_evaluate`` methods they replace (heli_reference/references.py), in the same order.
 This module never imports rclpy.
 """
@@ -14,10 +15,17 @@ import math
 
 import numpy as np
 
-from heli_common.jit import kernel
-from heli_sim.kernels import clip
+from heli_common.jit import clip, inline_kernel, kernel
 
 SINE, STEP, SQUARE, MULTISINE, CHIRP = range(5)
+_F = np.float64
+HEADER = np.dtype([("kind", _F), ("amplitude", _F, (2,)), ("offset", _F, (2,))])
+SINE_PARAMS = np.dtype([("w", _F, (2,)), ("phase", _F, (2,))])  # yd = offset + A sin(w t + phase)
+STEP_PARAMS = np.dtype([("step_time", _F), ("rise", _F)])
+SQUARE_PARAMS = np.dtype([("period", _F), ("rise", _F)])
+CHIRP_PARAMS = np.dtype([("f0", _F), ("f1", _F), ("duration", _F)])
+#: The entries of :data:`HEADER`; the type's parameters start there.
+N_HEADER = HEADER.itemsize // 8
 
 
 @kernel
@@ -31,23 +39,33 @@ def quintic(tau):
     return s, s1, s2
 
 
+@inline_kernel
+def _params(R, dtype, n):
+    """The record ``dtype`` (``n`` entries) after the header of ``R``."""
+    return R[N_HEADER:N_HEADER + n].view(dtype)[0]
+
+
 @kernel
 def evaluate_into(R, t, yd, yd1, yd2):
     """yd, yd', yd'' of the reference ``R`` at time ``t`` into three (2,) arrays."""
-    kind = int(R[0])
+    head = R[:N_HEADER].view(HEADER)[0]
+    kind = int(head.kind)
     for j in range(2):
-        a, off = R[1 + j], R[3 + j]
+        a, off = head.amplitude[j], head.offset[j]
         if kind == SINE:
-            w = R[5 + j]
-            arg = w * t + R[7 + j]
+            q = _params(R, SINE_PARAMS, 4)
+            w = q.w[j]
+            arg = w * t + q.phase[j]
             s, c = math.sin(arg), math.cos(arg)
             yd[j], yd1[j], yd2[j] = off + a * s, a * w * c, -a * w * w * s
         elif kind == STEP:
-            rise = R[6]
-            s, s1, s2 = quintic((t - R[5]) / rise)
+            st = _params(R, STEP_PARAMS, 2)
+            rise = st.rise
+            s, s1, s2 = quintic((t - st.step_time) / rise)
             yd[j], yd1[j], yd2[j] = off + a * s, a * (s1 / rise), a * (s2 / (rise * rise))
         elif kind == SQUARE:
-            period, rise = R[5], R[6]
+            sq = _params(R, SQUARE_PARAMS, 2)
+            period, rise = sq.period, sq.rise
             half = 0.5 * period
             tau = np.mod(t, period)
             rising = tau < half
@@ -56,18 +74,21 @@ def evaluate_into(R, t, yd, yd1, yd2):
             a2 = 2.0 * a * sign
             yd[j], yd1[j], yd2[j] = off + a2 * (s - 0.5), a2 * (s1 / rise), a2 * (s2 / (rise * rise))
         elif kind == MULTISINE:
-            k = int(R[5])
+            k = int(R[N_HEADER])  # n_tones
+            tones = R[N_HEADER + 1:N_HEADER + 1 + k]
+            phases = R[N_HEADER + 1 + k:N_HEADER + 1 + 2 * k]
             ss, sc, ss2 = 0.0, 0.0, 0.0
             for i in range(k):
-                w = R[6 + i]
-                arg = t * w + R[6 + k + i]
+                w = tones[i]
+                arg = t * w + phases[i]
                 s, c = math.sin(arg), math.cos(arg)
                 ss += s
                 sc += w * c
                 ss2 += w * w * s
             yd[j], yd1[j], yd2[j] = off + a * ss, a * sc, -a * ss2
         else:  # CHIRP
-            f0, f1, dur = R[5], R[6], R[7]
+            ch = _params(R, CHIRP_PARAMS, 3)
+            f0, f1, dur = ch.f0, ch.f1, ch.duration
             rate = (f1 - f0) / dur
             tc = clip(t, 0.0, dur)
             two_pi = 2.0 * math.pi

@@ -113,10 +113,13 @@ class Reference:
         """The parameter vector ``R`` of :mod:`heli_reference.kernels`."""
         R = getattr(self, "_packed", None)
         if R is None:
-            R = self._packed = np.concatenate([[float(self._code)], self.amplitude, self.offset, self._extra()])
+            head = np.zeros(1, kernels.HEADER)
+            head["kind"], head["amplitude"], head["offset"] = self._code, self.amplitude, self.offset
+            R = self._packed = np.concatenate([head.view(np.float64), self._extra()])
         return R
 
     def _extra(self) -> list[float]:  # pragma: no cover - abstract
+        """The fields of the type's record of :mod:`heli_reference.kernels`, in order."""
         raise NotImplementedError
 
     def __eq__(self, other: object) -> bool:

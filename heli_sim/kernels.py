@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from heli_common.jit import inline_kernel, kernel
+from heli_common.jit import clip, inline_kernel, kernel
 
 #: The plant's parameters (eqs. 1-3): inertias ``Jp``, ``Jy``; thrust gains ``Kpp``, ``Kpy``,
 #: ``Kyp``, ``Kyy``; frictions ``mu_p``, ``mu_y``; mass ``M``; centre-of-mass distance ``L``;
@@ -67,16 +67,6 @@ def plant_record(pp):
 def uncertainty_record(unc):
     """The :data:`UNCERTAINTY` record of the float vector ``unc``."""
     return unc.view(UNCERTAINTY)[0]
-
-
-@kernel
-def clip(v, lo, hi):
-    """``np.clip`` of one number: NaN stays NaN."""
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
 
 
 @kernel

@@ -1,6 +1,7 @@
 """The layering of the packages, checked on the import graph of every file (docs/design.md section 2).
 
-* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference) and the
+* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference) imports only the
+  core packages its row of the table allows (CORE_MAY_IMPORT); the core and the
   foundation heli_common import neither rclpy nor the shell (heli_2dof, heli_bag); heli_common
   imports no other package of the project at all.
 * heli_bag does not import heli_2dof; it imports rclpy only where CDR is (de)serialised
@@ -28,6 +29,13 @@ FOUNDATION = "heli_common"
 BAG = "heli_bag"
 SHELL = ("heli_2dof", "heli_bag")
 PACKAGES = CORE + (FOUNDATION, BAG, "heli_2dof")
+#: The project packages each core package may import (docs/design.md section 4.2, "may import").
+CORE_MAY_IMPORT = {
+    "heli_sim": {"heli_common"},
+    "heli_controller": {"heli_common", "heli_sim"},
+    "heli_faults": {"heli_common"},
+    "heli_reference": {"heli_common"},
+}
 #: The heli_bag modules that (de)serialise CDR with rclpy, lazily.
 BAG_CDR_MODULES = ("heli_bag.reader", "heli_bag.writer")
 
@@ -116,6 +124,8 @@ def violations(root: Path, packages=PACKAGES) -> list[str]:
                         out.append(f"{where}:{imp.line}: the core imports the shell ({imp.target})")
                     elif pkg == FOUNDATION and top in PACKAGES and top != FOUNDATION:
                         out.append(f"{where}:{imp.line}: heli_common imports {imp.target}")
+                    elif pkg in CORE and top in PACKAGES and top != pkg and top not in CORE_MAY_IMPORT[pkg]:
+                        out.append(f"{where}:{imp.line}: {pkg} imports {imp.target}")
                 elif pkg == BAG:
                     if top == "heli_2dof":
                         out.append(f"{where}:{imp.line}: heli_bag imports the shell ({imp.target})")
@@ -133,6 +143,49 @@ def violations(root: Path, packages=PACKAGES) -> list[str]:
 
 def test_the_repository_keeps_its_layering():
     assert violations(ROOT) == []
+
+
+def import_cycles(root: Path, package: str) -> list[list[str]]:
+    """The import cycles among the modules of ``package`` (a dotted sub-package), lazy
+    imports included: each as the list of modules along it, first repeated at the end."""
+    base = root / Path(*package.split("."))
+    graph: dict[str, set[str]] = {}
+    for path in sorted(base.glob("*.py")):
+        found, _ = imports(root, path)
+        mod = _module_name(root, path)
+        deps = graph.setdefault(mod, set())
+        for imp in found:
+            for target in (imp.target, *(f"{imp.target}.{n}" for n in imp.names)):
+                if target != mod and target.startswith(package + ".") and (base / f"{target.rsplit('.', 1)[1]}.py").is_file():
+                    deps.add(target)
+    cycles, state = [], {}
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = 1
+        for d in sorted(graph.get(m, ())):
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d, stack + [d])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    return cycles
+
+
+def test_the_sim_runners_import_no_cycle():
+    """heli_2dof.sim's modules (lazy imports included) form no import cycle."""
+    assert import_cycles(ROOT, "heli_2dof.sim") == []
+
+
+def test_an_import_cycle_is_found(tmp_path):
+    root = _tree(tmp_path, {"heli_2dof/sim/__init__.py": "",
+                            "heli_2dof/sim/loop.py": "from heli_2dof.sim import compiled_loop\n",
+                            "heli_2dof/sim/compiled_loop.py": "def f():\n    from heli_2dof.sim.loop import Trajectory\n"})
+    assert import_cycles(root, "heli_2dof.sim") == [["heli_2dof.sim.compiled_loop", "heli_2dof.sim.loop",
+                                                     "heli_2dof.sim.compiled_loop"]]
 
 
 def test_every_package_file_is_read():
@@ -173,6 +226,10 @@ def test_a_clean_tree_passes(tmp_path):
      "heli_reference/references.py:1: the core imports the shell (heli_bag.reader)"),
     ("heli_common/validate.py", "from heli_sim import params\n",
      "heli_common/validate.py:1: heli_common imports heli_sim"),
+    ("heli_faults/kernels.py", "from heli_sim.jit import kernel\n",
+     "heli_faults/kernels.py:1: heli_faults imports heli_sim.jit"),
+    ("heli_sim/plant.py", "from heli_controller.base import Controller\n",
+     "heli_sim/plant.py:1: heli_sim imports heli_controller.base"),
     ("heli_bag/reader.py", "from heli_2dof import RECORDER\n",
      "heli_bag/reader.py:1: heli_bag imports the shell (heli_2dof)"),
     ("heli_bag/writer.py", "from rclpy.serialization import serialize_message\n",
