@@ -156,16 +156,11 @@ class Fault:
         """Apply the fault, when it is active, to ``u_f`` (shape (..., 2)) in place."""
         raise NotImplementedError  # pragma: no cover - abstract
 
-    # The type's batched forms, next to its _apply: a row of the compiled table
-    # (heli_faults.kernels) and the entries of a heli_faults.batch slot.
+    # The type's compiled form, next to its _apply: its record of the table of heli_faults.kernels.
     def compiled_row(self, r: np.void) -> bool:
         """Fill this type's fields of its :data:`heli_faults.kernels.FAULT` record (the row of
         :func:`heli_faults.kernels.pack`); False if the type has no compiled form."""
         return False
-
-    def batch_entries(self, row: dict[str, object]) -> None:
-        """Set this type's entries of a :class:`heli_faults.batch.BatchFaults` slot row."""
-        raise TypeError(f"BatchFaults: no vectorised form of fault type {type(self).__name__}")
 
     def _values(self, t: float, active: bool) -> dict[str, float]:
         """Type-specific diagnostic values at ``t``."""
@@ -211,10 +206,6 @@ class SinusoidalBias(Fault):
         r["kind"], (r["value_p"], r["value_y"]), r["w"], r["phase"] = _k.SIN, self._amp, self.frequency_rad_s, self.phase_rad
         return True
 
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["sin_amp_v"] = np.where(self.mask, self.amplitude_v, 0.0)
-        row["sin_w"], row["sin_phase"] = self.frequency_rad_s, self.phase_rad
-
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f += self._amp * math.cos(self.frequency_rad_s * t + self.phase_rad)
 
@@ -236,9 +227,6 @@ class LossOfEffectiveness(Fault):
     def compiled_row(self, r: np.void) -> bool:
         r["kind"], (r["value_p"], r["value_y"]) = _k.LOE, self._gain
         return True
-
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["gain"] = np.where(self.mask, self.rho, 1.0)
 
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f *= self._gain
@@ -279,13 +267,6 @@ class Stuck(Fault):
             (r["value_p"], r["value_y"]), r["holds_value"] = self.value_v, 1.0
         return True
 
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["hold"] = self.mask.copy()
-        if self.value_v is None:
-            row["latch"] = True
-        else:
-            row["hold_v"] = np.where(self.mask, self.value_v, 0.0)
-
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         hold = self.value_v
         if hold is None:
@@ -323,9 +304,6 @@ class BiasStep(Fault):
         r["kind"], (r["value_p"], r["value_y"]) = _k.BIAS, self._bias
         return True
 
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["bias_v"] = np.where(self.mask, self.bias_v, 0.0)
-
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f += self._bias
 
@@ -347,9 +325,6 @@ class DirectionReversal(Fault):
         r["kind"], (r["value_p"], r["value_y"]) = _k.REV, self._gain
         return True
 
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["gain"] = np.where(self.mask, -1.0, 1.0)
-
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         u_f *= self._gain
 
@@ -362,9 +337,6 @@ class Dropout(Fault):
     def compiled_row(self, r: np.void) -> bool:
         r["kind"] = _k.DROP
         return True
-
-    def batch_entries(self, row: dict[str, object]) -> None:
-        row["hold"] = self.mask.copy()
 
     def _apply(self, t: float, u_f: np.ndarray, *, latch: bool = True) -> None:
         np.copyto(u_f, 0.0, where=self.mask)
@@ -428,6 +400,16 @@ class FaultSet:
         """Sorted, distinct, finite start and end times: where u_f may jump."""
         times = {f.start_s for f in self.faults} | {f.end_s for f in self.faults}
         return sorted(x for x in times if math.isfinite(x))
+
+    def onset_index(self, t: np.ndarray) -> int:
+        """The first index k with a fault active at ``t[k]`` (``t`` increasing); ``len(t)`` if none."""
+        t = np.asarray(t, dtype=float)
+        first = t.size
+        for f in self.faults:
+            k = int(np.searchsorted(t, f.start_s, side="left"))  # the first sample >= start_s
+            if k < t.size and t[k] < f.end_s:
+                first = min(first, k)
+        return first
 
     def active(self, t: float) -> list[str]:
         """Names of the faults active at ``t``, in application order."""

@@ -1,9 +1,9 @@
-"""The batched sampled loop (heli_2dof.sim.batch) and the vectorised faults (heli_faults.batch).
+"""The batched sampled loop (heli_2dof.sim.batch).
 
 * a batch of one reproduces heli_2dof.sim.loop.run_sampled bit for bit, and a batch of several
   scenarios equals each scenario run alone (also with encoder quantisation, seeded noise and
   saturation on): the recorded rows, statuses and stop times;
-* BatchFaults equals FaultSet.apply for every fault type, over time, also for chains;
+* the fault onset of a scenario is its first sample with a fault active, for every fault type;
 * a row that diverges (state bounds, non-finite command) stops exactly where run_sampled
   stops, and the other rows are not affected;
 * the streamed metrics equal heli_2dof.analysis.metrics.metrics of the run's bag;
@@ -26,7 +26,6 @@ from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.scenario import build_scenario
 from heli_controller.base import Controller
 from heli_faults import faultset_from_config
-from heli_faults.batch import BatchFaults
 from heli_sim.dynamics import gravity_voltage
 from heli_sim.params import PAPER as PAPER_PARAMS
 
@@ -121,30 +120,14 @@ FAULT_SETS = [
 ]
 
 
-def test_batch_faults_equal_faultset_apply_for_every_type_over_time():
+def test_the_fault_onset_is_the_first_sample_with_a_fault_active():
     sets = [faultset_from_config({"faults": f}) for f in FAULT_SETS]
     kinds = {ft.kind for fs in sets for ft in fs.faults}
     assert kinds == {"sinusoidal_bias", "loss_of_effectiveness", "stuck", "bias_step", "direction_reversal", "dropout"}
-    rng = np.random.default_rng(0)
     t = np.arange(900) * 1e-3
-    U = rng.normal(0.0, 20.0, (t.size, len(sets), 2))
-    batch = BatchFaults(sets)
-    coeffs = batch.coefficients(t)
-    for fs in sets:
-        fs.reset()
-    for k, tk in enumerate(t):
-        got = batch.apply_step(coeffs, k, U[k])
-        want = np.stack([fs.apply(tk, U[k, i]) for i, fs in enumerate(sets)])
-        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13, err_msg=f"t={tk}")
-    # the one-call form too, after reset, and the fault onsets
-    batch.reset()
-    for fs in sets:
-        fs.reset()
-    for k in (0, 260, 300, 520, 800):
-        np.testing.assert_allclose(batch.apply(t[k], U[k]), np.stack([fs.apply(t[k], U[k, i]) for i, fs in enumerate(sets)]),
-                                   rtol=1e-13, atol=1e-13)
     first = [next((k for k, tk in enumerate(t) if fs.active(tk)), t.size) for fs in sets]
-    assert batch.onset_index(t).tolist() == first
+    assert [fs.onset_index(t) for fs in sets] == first
+    assert t.size in first  # a set whose faults all start after the run
 
 
 # ----------------------------------------------------------------------------- divergence

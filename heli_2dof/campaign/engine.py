@@ -756,6 +756,37 @@ def default_chunk(n: int, workers: int) -> int:
     return max(1, min(DEFAULT_MAX_CHUNK, math.ceil(n / max(1, workers))))
 
 
+def _executor(tasks, n_tasks: int, workers: int, client, address: str | None, worker_timeout_s: float,
+              say: Callable[[str], None] | None):
+    """``(description, iterator of finished chunks)``: the cluster at ``address`` when
+    ``client`` is connected, else a local process pool, or this process for one task."""
+    if client is not None:
+        watch = _WorkerWatch(lambda: len(client.nthreads()), address, worker_timeout_s,
+                             say or (lambda line: print(line, file=sys.stderr, flush=True)))
+        return f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers, watch)
+    if workers > 1 and n_tasks > 1:
+        return f"process pool ({workers} workers)", _run_pool(tasks, workers)
+    return "inline (1 process)", _run_inline(tasks)
+
+
+def _take_chunk(result: CampaignResult, ctrl: str, out: dict[str, np.ndarray]) -> int:
+    """Store the arrays ``out`` of one finished chunk of ``ctrl`` (:func:`run_chunk`) in
+    ``result``; returns its number of scenarios."""
+    idx = out.pop("index")
+    result.chunk_wall_s.append(float(out.pop("wall_s")))
+    result._grow(int(idx.max()) + 1)
+    table = result.metrics.setdefault(ctrl, {})
+    for key, arr in out.items():
+        if key not in table:
+            fill = -1 if arr.dtype.kind in "iu" else np.nan
+            table[key] = np.full((result.rows,) + arr.shape[1:], fill, dtype=arr.dtype)
+        table[key][idx] = arr
+    result.done[ctrl][idx] = True
+    new = idx[result.fault_codes[idx] < 0]
+    result.fault_codes[new] = [result.spec.faults.index(result.draws[int(i)].fault) for i in new]
+    return int(idx.size)
+
+
 def run_campaign(
     base: Config,
     spec: CampaignSpec,
@@ -787,7 +818,7 @@ def run_campaign(
     controllers = tuple(controllers)
     check_campaign(base, spec, controllers)
     n = spec.scenarios
-    client = None
+    client, address = None, None
     if chunk is not None:
         as_int("--chunk", chunk, low=1, high=MAX_SCENARIOS)
     if scheduler is not None:
@@ -806,14 +837,7 @@ def run_campaign(
 
     metrics: dict[str, dict[str, np.ndarray]] = {}
     done = {c: np.zeros(0, bool) for c in controllers}
-    if client is not None:
-        watch = _WorkerWatch(lambda: len(client.nthreads()), address, worker_timeout_s,
-                             say or (lambda line: print(line, file=sys.stderr, flush=True)))
-        executor, it = f"dask {address} ({workers} worker threads)", _run_dask(tasks, client, 2 * workers, watch)
-    elif workers > 1 and n_tasks > 1:
-        executor, it = f"process pool ({workers} workers)", _run_pool(tasks, workers)
-    else:
-        executor, it = "inline (1 process)", _run_inline(tasks)
+    executor, it = _executor(tasks, n_tasks, workers, client, address, worker_timeout_s, say)
     result = CampaignResult(spec, controllers, Draws(spec), metrics, done, executor=executor,
                             workers=workers, chunk=chunk)
     t0 = time.perf_counter()
@@ -824,19 +848,7 @@ def run_campaign(
         with contextlib.closing(it):
             for (ctrl, _), out in it:
                 interrupts.check()  # a Ctrl-C lost where Python could not raise it, once per chunk
-                idx = out.pop("index")
-                result.chunk_wall_s.append(float(out.pop("wall_s")))
-                result._grow(int(idx.max()) + 1)
-                table = metrics.setdefault(ctrl, {})
-                for key, arr in out.items():
-                    if key not in table:
-                        fill = -1 if arr.dtype.kind in "iu" else np.nan
-                        table[key] = np.full((result.rows,) + arr.shape[1:], fill, dtype=arr.dtype)
-                    table[key][idx] = arr
-                done[ctrl][idx] = True
-                new = idx[result.fault_codes[idx] < 0]
-                result.fault_codes[new] = [spec.faults.index(result.draws[int(i)].fault) for i in new]
-                simulated += idx.size * spec.duration_s
+                simulated += _take_chunk(result, ctrl, out) * spec.duration_s
                 if progress is not None:
                     progress(simulated)
     except KeyboardInterrupt:

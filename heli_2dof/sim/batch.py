@@ -26,7 +26,6 @@ import numpy as np
 from heli_2dof.sim.conventions import AXES, TRANSIENT_S
 from heli_2dof.sim.loop import run_sampled
 from heli_2dof.sim.trajectory import Scenario, Trajectory
-from heli_faults.batch import BatchFaults
 from heli_sim.grid import SampleGrid
 
 __all__ = ["STATUSES", "BatchResult", "run_batch"]
@@ -304,7 +303,7 @@ def run_batch(
 
     for s in scenarios:
         s.faults.reset()
-    onset_k = BatchFaults([s.faults for s in scenarios]).onset_index(t_all)
+    onset_k = np.array([s.faults.onset_index(t_all) for s in scenarios], dtype=np.int64)
     onset_s = np.where(onset_k < n, t_bag[np.minimum(onset_k, n - 1)], np.inf) if n else np.full(B, np.inf)
 
     status = np.zeros(B, np.int64)

@@ -198,6 +198,117 @@ def _dense(t, t_old, h, y_old, Q, out):
 
 
 @kernel
+def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work,
+                  ws):
+    """scipy's ``select_initial_step`` (error estimator order 4): the first ``h_abs``."""
+    n = y.shape[0]
+    scale = np.empty(n)
+    interval = abs(b - a)
+    tmp = np.empty(n)
+    for i in range(n):
+        scale[i] = atol + abs(y[i]) * rtol
+    for i in range(n):
+        tmp[i] = y[i] / scale[i]
+    d0 = _norm(tmp)
+    for i in range(n):
+        tmp[i] = f[i] / scale[i]
+    d1 = _norm(tmp)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    y1 = np.empty(n)
+    for i in range(n):
+        y1[i] = y[i] + h0 * 1.0 * f[i]
+    f1 = np.empty(n)
+    _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+    for i in range(n):
+        tmp[i] = (f1[i] - f[i]) / scale[i]
+    d2 = _norm(tmp) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1 / (4 + 1))
+    return min(100 * h0, h1, interval)
+
+
+@kernel
+def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim,
+             faults, latch, work, ws):
+    """scipy's ``rk_step`` of Dormand-Prince 5(4) from ``(t, y)``, ``f = y'``: the stages ``K``,
+    ``y_new``; returns the RMS norm of the scaled error estimate."""
+    n = y.shape[0]
+    for i in range(n):
+        K[0, i] = f[i]
+    for s in range(1, 6):
+        for i in range(n):
+            dy = 0.0
+            for j in range(s):
+                dy += K[j, i] * _A[s, j]
+            ys[i] = y[i] + dy * h
+        _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+    for i in range(n):
+        acc = 0.0
+        for j in range(6):
+            acc += K[j, i] * _B[j]
+        y_new[i] = y[i] + h * acc
+    _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+    for i in range(n):
+        scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+        e = 0.0
+        for j in range(7):
+            e += K[j, i] * _E[j]
+        err[i] = e * h / scale[i]
+    return _norm(err)
+
+
+@kernel
+def _dense_coefficients(K, Q):
+    """scipy's ``RkDenseOutput`` coefficients ``Q = K^T P`` of the last step."""
+    n = Q.shape[0]
+    for i in range(n):
+        for k in range(4):
+            acc = 0.0
+            for j in range(7):
+                acc += K[j, i] * _P[j, k]
+            Q[i, k] = acc
+
+
+@kernel
+def _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
+                   fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws):
+    """scipy's ``RungeKutta._step_impl``: trial steps from ``(t, y)`` until one is accepted
+    (:func:`_rk_step` leaves its stages in ``K`` and its state in ``y_new``).  Returns
+    ``(ok, t_new, h_abs)``, ``ok`` False once ``h_abs`` falls below ``min_step``."""
+    t_new = t
+    accepted = False
+    rejected = False
+    while not accepted:
+        if h_abs < min_step:
+            return False, t, h_abs
+        h = h_abs
+        t_new = t + h
+        if t_new - b > 0:
+            t_new = b
+        h = t_new - t
+        h_abs = abs(h)
+        error_norm = _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol,
+                              fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+        if error_norm < 1:
+            if error_norm == 0:
+                factor = 10.0
+            else:
+                factor = min(10.0, 0.9 * error_norm ** (-1 / (4 + 1)))
+            if rejected:
+                factor = min(1.0, factor)
+            h_abs *= factor
+            accepted = True
+        else:
+            shrink = 0.9 * error_norm ** (-1 / (4 + 1))
+            h_abs *= shrink if shrink > 0.2 else 0.2  # Python's max(0.2, shrink): NaN gives 0.2
+            rejected = True
+    return True, t_new, h_abs
+
+
+@kernel
 def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, bounds,
                  kind, P, A1, A2, R, pp, unc, vlim, faults, latch, Z, ze):
     """``solve_ivp(fun, (a, b), y, method="RK45", t_eval=t_eval, events=bounds event)``, compiled.
@@ -215,33 +326,9 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
     scale = np.empty(n)
     if state[3] == 0.0:
         _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-        # select_initial_step (error estimator order 4)
-        interval = abs(b - a)
-        tmp = np.empty(n)
-        for i in range(n):
-            scale[i] = atol + abs(y[i]) * rtol
-        for i in range(n):
-            tmp[i] = y[i] / scale[i]
-        d0 = _norm(tmp)
-        for i in range(n):
-            tmp[i] = f[i] / scale[i]
-        d1 = _norm(tmp)
-        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-        h0 = min(h0, interval)
-        y1 = np.empty(n)
-        for i in range(n):
-            y1[i] = y[i] + h0 * 1.0 * f[i]
-        f1 = np.empty(n)
-        _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-        for i in range(n):
-            tmp[i] = (f1[i] - f[i]) / scale[i]
-        d2 = _norm(tmp) / h0
-        if d1 <= 1e-15 and d2 <= 1e-15:
-            h1 = max(1e-6, h0 * 1e-3)
-        else:
-            h1 = (0.01 / max(d1, d2)) ** (1 / (4 + 1))
         state[0] = a
-        state[1] = min(100 * h0, h1, interval)
+        state[1] = _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults,
+                                 latch, work, ws)
         state[2] = _margin(bounds, y)
         state[3] = 1.0
         state[4] = 0.0
@@ -268,54 +355,11 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
         min_step = 10 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
             h_abs = min_step
-        accepted = False
-        rejected = False
-        while not accepted:
-            if h_abs < min_step:
-                state[0], state[4] = t, ie
-                return FAILED, math.nan
-            h = h_abs
-            t_new = t + h
-            if t_new - b > 0:
-                t_new = b
-            h = t_new - t
-            h_abs = abs(h)
-            # rk_step
-            for i in range(n):
-                K[0, i] = f[i]
-            for s in range(1, 6):
-                for i in range(n):
-                    dy = 0.0
-                    for j in range(s):
-                        dy += K[j, i] * _A[s, j]
-                    ys[i] = y[i] + dy * h
-                _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-            for i in range(n):
-                acc = 0.0
-                for j in range(6):
-                    acc += K[j, i] * _B[j]
-                y_new[i] = y[i] + h * acc
-            _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-            for i in range(n):
-                scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
-                e = 0.0
-                for j in range(7):
-                    e += K[j, i] * _E[j]
-                err[i] = e * h / scale[i]
-            error_norm = _norm(err)
-            if error_norm < 1:
-                if error_norm == 0:
-                    factor = 10.0
-                else:
-                    factor = min(10.0, 0.9 * error_norm ** (-1 / (4 + 1)))
-                if rejected:
-                    factor = min(1.0, factor)
-                h_abs *= factor
-                accepted = True
-            else:
-                shrink = 0.9 * error_norm ** (-1 / (4 + 1))
-                h_abs *= shrink if shrink > 0.2 else 0.2  # Python's max(0.2, shrink): NaN gives 0.2
-                rejected = True
+        ok, t_new, h_abs = _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
+                                          fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+        if not ok:
+            state[0], state[4] = t, ie
+            return FAILED, math.nan
         t_old = t
         for i in range(n):
             y_old[i] = y[i]
@@ -323,12 +367,7 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
             f[i] = K[6, i]
         t = t_new
         hd = t - t_old
-        for i in range(n):
-            for k in range(4):
-                acc = 0.0
-                for j in range(7):
-                    acc += K[j, i] * _P[j, k]
-                Q[i, k] = acc
+        _dense_coefficients(K, Q)
         status = SOLVED if t - b >= 0 else PAUSED  # PAUSED here: not finished
         # the terminal bounds event (direction -1): g >= 0 before, g_new <= 0 after
         g_new = _margin(bounds, y)
