@@ -288,7 +288,7 @@ class BoundStep:
             return guarded_step(self.ctrl, t, x, ref, c, self.h)
         if c is self._c_next:
             raise ValueError("BoundStep: pass a copy of the previous c_next (its buffer is rewritten)")
-        if kernels.step_checked_into(a[0], a[1], a[2], a[3], x, ref.yd, ref.yd_dot, ref.yd_ddot, c, self.h,
+        if kernels.guarded_step_into(a[0], a[1], a[2], a[3], x, ref.yd, ref.yd_dot, ref.yd_ddot, c, self.h,
                                      self._u, self._c_next, self._ws):
             return self._u, self._c_next, True
         return self._zero, c, False

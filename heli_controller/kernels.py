@@ -168,7 +168,7 @@ def _rbf(n, centres, rbf, x, r0, r1, r1d0, r1d1, r2d0, r2d1, psi, work, s2):
     return _sum(s2, n)
 
 
-@kernel
+@inline_kernel
 def _governor(g, c, ig, yd, yd1, yd2, cdot):
     """The reference governor (``governor_bandwidth`` w > 0): the reference ``(r, r', r'')`` the
     law tracks in place of ``yd``, and the governor's ``c'`` from ``c[ig]`` on.
@@ -194,7 +194,7 @@ def _governor(g, c, ig, yd, yd1, yd2, cdot):
     return r0, r1, rd0, rd1, rdd0, rdd1
 
 
-@kernel
+@inline_kernel
 def _xi(conv, g, c, nk, psi, s, z1p, z1y, z2p, z2y, f_p, f_y):
     """``Xi`` of eq. (18) (conventional: with ``W_hat^T Psi`` for the network term); returns
     ``(xi_p, xi_y, theta_hat, 1 / (2 lambda^2))`` (the last two 0 for the conventional law)."""
@@ -218,7 +218,7 @@ def _xi(conv, g, c, nk, psi, s, z1p, z1y, z2p, z2y, f_p, f_y):
     return xip, xiy, theta_hat, hl
 
 
-@kernel
+@inline_kernel
 def _nussbaum_search(g, c, k0, per_axis, zap, zay, xip, xiy):
     """The Nussbaum gains ``N(kappa)`` of eq. (17) and ``kappa'`` of eq. (21) (``Z2^T Xi``, or one
     argument per axis), with ``kappa_monotone`` and ``kappa_deadzone``; ``(n_p, n_y, kd0, kd1)``."""
@@ -244,7 +244,7 @@ def _nussbaum_search(g, c, k0, per_axis, zap, zay, xip, xiy):
     return n_p, n_y, kd0, kd1
 
 
-@kernel
+@inline_kernel
 def _command(g, pl, x, c, nb, aux, per_axis, up, uy, n_p, n_y, kd0, kd1, cdot):
     """The command limit (``command_limit_*``) on ``u`` of eq. (17), the auxiliary system
     ``zeta'`` (``anti_windup_aux``, from ``c[nb]``) and ``anti_windup``'s freezing of ``kappa'``.
@@ -291,7 +291,7 @@ def _command(g, pl, x, c, nb, aux, per_axis, up, uy, n_p, n_y, kd0, kd1, cdot):
     return upc, uyc, clip_p, clip_y, kd0, kd1
 
 
-@kernel
+@inline_kernel
 def _adaptive_law(conv, g, c, nk, psi, s, hl, theta_hat, zap, zay, clip_p, clip_y, cdot):
     """``eta_hat'`` of eq. (20) and ``theta_hat'`` of eq. (19) (conventional: ``W_hat'``), with the
     sign erratum (``leak = +1``) and the freezing of the clipped axes (anti-windup)."""
@@ -413,12 +413,14 @@ def _lqr(kind, g, K, KI, x, yd, yd1, c, u, cdot, terms):
 
 
 @inline_kernel
-def terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
+def terms_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
     """``u`` and ``c'`` of the controller ``kind`` at one sample, and its intermediate signals.
 
-    ``P``, ``A1``, ``A2``: the ``gains``, ``matrix1`` and ``matrix2`` of :class:`KernelArgs`;
-    ``ws``: a work array of :func:`scratch_size` entries."""
-    g = gains_record(P)
+    ``g``: the :data:`GAINS` record (:func:`gains_record` of ``KernelArgs.gains``); ``A1``,
+    ``A2``: ``matrix1`` and ``matrix2`` of :class:`KernelArgs`; ``ws``: a work array of
+    :func:`scratch_size` entries.  The kernels below take ``g`` as well; the entry points
+    called from Python (:func:`guarded_step_into`, :func:`step`, :func:`rhs`, ...) take the
+    float vector and read the record once."""
     if kind == ADAPTIVE or kind == CONVENTIONAL:
         _adaptive(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws)
     else:
@@ -426,13 +428,13 @@ def terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, terms, ws):
 
 
 @inline_kernel
-def rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws):
+def rhs_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws):
     """``u`` and ``c'`` (the controller as an ODE system, heli_controller/base.py)."""
-    m = 2 * int(gains_record(P).n_rbf) + 20
-    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws[m:m + N_TERMS], ws)
+    m = 2 * int(g.n_rbf) + 20
+    terms_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws[m:m + N_TERMS], ws)
 
 
-@kernel
+@inline_kernel
 def _adaptive_update(kind, g, c, cdot, h, c_next):
     """``c_{k+1} = c_k + h c'`` of the adaptive laws with the per-step limits: ``|kappa_{k+1} -
     kappa_k| <= kappa_rate_max h``, ``|eta_hat| <= eta_hat_limit`` when set, and with
@@ -461,7 +463,7 @@ def _adaptive_update(kind, g, c, cdot, h, c_next):
                 c_next[i] += 2.0 * math.pi
 
 
-@kernel
+@inline_kernel
 def _integrator_update(g, KI, c, cdot, h, c_next):
     """FF+LQR+I: ``xi_{k+1} = xi_k + h xi'``, projected so that ``|K_i xi| <= integrator_limit_v``."""
     c_next[0] = c[0] + h * cdot[0]
@@ -477,14 +479,13 @@ def _integrator_update(g, KI, c, cdot, h, c_next):
 
 
 @inline_kernel
-def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
+def step_into(kind, g, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
     """Sampled-data step over one period ``h``: ``u_k`` and ``c_{k+1}`` (Euler of ``c'``).
 
     Adaptive laws: the per-step limits of :func:`_adaptive_update`; with the reference
     governor, its state is started at the first sample from the measured state (``r = X1``,
     ``r' = X2``) before the step.  FF+LQR+I: :func:`_integrator_update`.
     """
-    g = gains_record(P)
     nc = c.shape[0]
     m = 2 * int(g.n_rbf) + 20 + N_TERMS
     cdot = ws[m:m + nc]
@@ -496,7 +497,7 @@ def step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
         c_next[ig], c_next[ig + 1], c_next[ig + 2], c_next[ig + 3] = x[0], x[1], x[2], x[3]
         c_next[ig + 4] = 1.0
         c = c_next
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
+    rhs_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     if kind == ADAPTIVE or kind == CONVENTIONAL:
         _adaptive_update(kind, g, c, cdot, h, c_next)
     elif kind == LQR_I:
@@ -517,16 +518,15 @@ def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
     u = np.empty(2)
     c_next = np.empty(c.shape[0])
     ws = np.empty(scratch_size(P, c.shape[0]))
-    ok = step_checked_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    ok = step_checked_into(kind, gains_record(P), A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     return u, c_next, ok
 
 
 @inline_kernel
-def step_checked_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
+def step_checked_into(kind, g, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
     """:func:`step_into`, then whether ``u`` and ``c_next`` are all finite: the guarded step
-    of the node (heli_controller.base.BoundStep: no allocation and no array returned) and of
-    the compiled loop (heli_2dof.sim.closed_loop.run_block)."""
-    step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    of the compiled loop (heli_2dof.sim.closed_loop.run_block)."""
+    step_into(kind, g, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     ok = np.isfinite(u[0]) and np.isfinite(u[1])
     for i in range(c_next.shape[0]):
         ok = ok and np.isfinite(c_next[i])
@@ -539,7 +539,7 @@ def rhs(kind, P, A1, A2, x, yd, yd1, yd2, c):
     u = np.empty(2)
     cdot = np.empty(c.shape[0])
     ws = np.empty(scratch_size(P, c.shape[0]))
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
+    rhs_into(kind, gains_record(P), A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     return u, cdot
 
 
@@ -550,7 +550,7 @@ def terms(kind, P, A1, A2, x, yd, yd1, yd2, c):
     cdot = np.empty(max(c.shape[0], 1))
     out = np.zeros(N_TERMS)
     ws = np.empty(scratch_size(P, c.shape[0]))
-    terms_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, out, ws)
+    terms_into(kind, gains_record(P), A1, A2, x, yd, yd1, yd2, c, u, cdot, out, ws)
     return u, out
 
 
@@ -558,16 +558,18 @@ def terms(kind, P, A1, A2, x, yd, yd1, yd2, c):
 def step_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next):
     """:func:`step_into` for every row of ``(n, .)`` arrays."""
     ws = np.empty(scratch_size(P, c.shape[1]))
+    g = gains_record(P)
     for r in range(x.shape[0]):
-        step_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], h, u[r], c_next[r], ws)
+        step_into(kind, g, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], h, u[r], c_next[r], ws)
 
 
 @kernel
 def rhs_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot):
     """:func:`rhs_into` for every row of ``(n, .)`` arrays."""
     ws = np.empty(scratch_size(P, c.shape[1]))
+    g = gains_record(P)
     for r in range(x.shape[0]):
-        rhs_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r], ws)
+        rhs_into(kind, g, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot[r], ws)
 
 
 @kernel
@@ -575,7 +577,15 @@ def terms_rows(kind, P, A1, A2, x, yd, yd1, yd2, c, u, out):
     """:func:`terms_into` for every row of ``(n, .)`` arrays; ``out`` ``(n, N_TERMS)``."""
     cdot = np.empty(max(c.shape[1], 1))
     ws = np.empty(scratch_size(P, c.shape[1]))
+    g = gains_record(P)
     for r in range(x.shape[0]):
         for i in range(N_TERMS):
             out[r, i] = 0.0
-        terms_into(kind, P, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot, out[r], ws)
+        terms_into(kind, g, A1, A2, x[r], yd[r], yd1[r], yd2[r], c[r], u[r], cdot, out[r], ws)
+
+
+@kernel
+def guarded_step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws):
+    """:func:`step_checked_into` of the float vector ``P``: the guarded step of the node
+    (heli_controller.base.BoundStep: no allocation and no array returned)."""
+    return step_checked_into(kind, gains_record(P), A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)

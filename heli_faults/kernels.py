@@ -1,9 +1,8 @@
 """Compiled fault chain: ``u_f`` of a :class:`~heli_faults.faults.FaultSet` for one command.
 
-A fault set travels as a table (:func:`pack`), one :data:`FAULT` record per fault in
-application order, and the latched inputs of stuck faults as a ``(n, 3)`` array
-``[latched?, Vp, Vy]``.  Python holds the table as its float view ``(n, N_COLS)`` (numba's
-dispatcher takes a float array fastest); the kernel reads each row by name.  Each type
+A fault set travels as a table (:func:`pack`), an array of :data:`FAULT` records, one per
+fault in application order, and the latched inputs of stuck faults as a ``(n, 3)`` array
+``[latched?, Vp, Vy]``.  The kernel reads each record by name.  Each type
 performs the operations of its ``Fault._apply`` (heli_faults/faults.py), in the same order,
 so the result is the same to the last bit; test_faults pins the two together.
 This module never imports rclpy.
@@ -15,7 +14,7 @@ import math
 
 import numpy as np
 
-from heli_common.jit import inline_kernel, kernel
+from heli_common.jit import kernel
 
 SIN, LOE, STUCK, BIAS, REV, DROP = range(6)
 #: One fault of the chain: its ``kind`` (:data:`SIN` (eq. 9), :data:`LOE`, :data:`STUCK`,
@@ -26,7 +25,6 @@ SIN, LOE, STUCK, BIAS, REV, DROP = range(6)
 #: it latches its input at onset.
 FAULT = np.dtype([(name, np.float64) for name in
                   ("kind", "start_s", "end_s", "mask_p", "mask_y", "value_p", "value_y", "w", "phase", "holds_value")])
-N_COLS = FAULT.itemsize // 8
 
 
 def pack(fault_set) -> np.ndarray | None:
@@ -38,13 +36,7 @@ def pack(fault_set) -> np.ndarray | None:
         r["mask_p"], r["mask_y"] = f.mask
         if not f.compiled_row(r):  # each type fills its own fields (heli_faults.faults)
             return None
-    return rows.view(np.float64).reshape(len(fault_set.faults), N_COLS)
-
-
-@inline_kernel
-def fault_record(row):
-    """The :data:`FAULT` record of a float row of the table."""
-    return row.view(FAULT)[0]
+    return rows
 
 
 @kernel
@@ -52,7 +44,7 @@ def apply_into(table, latch, t, u0, u1, out):
     """``u_f`` of the chain ``table`` at ``t`` for the command ``(u0, u1)`` into ``out`` (2,)."""
     a, b = u0, u1
     for i in range(table.shape[0]):
-        f = fault_record(table[i])
+        f = table[i]
         if not (f.start_s <= t < f.end_s):
             continue
         kind = int(f.kind)

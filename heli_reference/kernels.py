@@ -50,53 +50,85 @@ def evaluate_into(R, t, yd, yd1, yd2):
     """yd, yd', yd'' of the reference ``R`` at time ``t`` into three (2,) arrays."""
     head = R[:N_HEADER].view(HEADER)[0]
     kind = int(head.kind)
+    if kind == SINE:
+        _sine(head, _params(R, SINE_PARAMS, 4), t, yd, yd1, yd2)
+    elif kind == STEP:
+        _step(head, _params(R, STEP_PARAMS, 2), t, yd, yd1, yd2)
+    elif kind == SQUARE:
+        _square(head, _params(R, SQUARE_PARAMS, 2), t, yd, yd1, yd2)
+    elif kind == MULTISINE:
+        k = int(R[N_HEADER])  # n_tones
+        _multisine(head, R[N_HEADER + 1:N_HEADER + 1 + k], R[N_HEADER + 1 + k:N_HEADER + 1 + 2 * k], t, yd, yd1, yd2)
+    else:
+        _chirp(head, _params(R, CHIRP_PARAMS, 3), t, yd, yd1, yd2)
+
+
+@inline_kernel
+def _sine(head, q, t, yd, yd1, yd2):
+    """yd = offset + A sin(w t + phase)."""
     for j in range(2):
         a, off = head.amplitude[j], head.offset[j]
-        if kind == SINE:
-            q = _params(R, SINE_PARAMS, 4)
-            w = q.w[j]
-            arg = w * t + q.phase[j]
+        w = q.w[j]
+        arg = w * t + q.phase[j]
+        s, c = math.sin(arg), math.cos(arg)
+        yd[j], yd1[j], yd2[j] = off + a * s, a * w * c, -a * w * w * s
+
+
+@inline_kernel
+def _step(head, st, t, yd, yd1, yd2):
+    """A minimum-jerk step of rise time ``rise`` from ``step_time``."""
+    rise = st.rise
+    for j in range(2):
+        a, off = head.amplitude[j], head.offset[j]
+        s, s1, s2 = quintic((t - st.step_time) / rise)
+        yd[j], yd1[j], yd2[j] = off + a * s, a * (s1 / rise), a * (s2 / (rise * rise))
+
+
+@inline_kernel
+def _square(head, sq, t, yd, yd1, yd2):
+    """A square wave of ``period`` with minimum-jerk edges of rise time ``rise``."""
+    period, rise = sq.period, sq.rise
+    for j in range(2):
+        a, off = head.amplitude[j], head.offset[j]
+        half = 0.5 * period
+        tau = np.mod(t, period)
+        rising = tau < half
+        sign = 1.0 if rising else -1.0
+        s, s1, s2 = quintic((tau if rising else tau - half) / rise)
+        a2 = 2.0 * a * sign
+        yd[j], yd1[j], yd2[j] = off + a2 * (s - 0.5), a2 * (s1 / rise), a2 * (s2 / (rise * rise))
+
+
+@inline_kernel
+def _multisine(head, tones, phases, t, yd, yd1, yd2):
+    """yd = offset + A sum_i sin(w_i t + phase_i)."""
+    for j in range(2):
+        a, off = head.amplitude[j], head.offset[j]
+        ss, sc, ss2 = 0.0, 0.0, 0.0
+        for i in range(tones.shape[0]):
+            w = tones[i]
+            arg = t * w + phases[i]
             s, c = math.sin(arg), math.cos(arg)
-            yd[j], yd1[j], yd2[j] = off + a * s, a * w * c, -a * w * w * s
-        elif kind == STEP:
-            st = _params(R, STEP_PARAMS, 2)
-            rise = st.rise
-            s, s1, s2 = quintic((t - st.step_time) / rise)
-            yd[j], yd1[j], yd2[j] = off + a * s, a * (s1 / rise), a * (s2 / (rise * rise))
-        elif kind == SQUARE:
-            sq = _params(R, SQUARE_PARAMS, 2)
-            period, rise = sq.period, sq.rise
-            half = 0.5 * period
-            tau = np.mod(t, period)
-            rising = tau < half
-            sign = 1.0 if rising else -1.0
-            s, s1, s2 = quintic((tau if rising else tau - half) / rise)
-            a2 = 2.0 * a * sign
-            yd[j], yd1[j], yd2[j] = off + a2 * (s - 0.5), a2 * (s1 / rise), a2 * (s2 / (rise * rise))
-        elif kind == MULTISINE:
-            k = int(R[N_HEADER])  # n_tones
-            tones = R[N_HEADER + 1:N_HEADER + 1 + k]
-            phases = R[N_HEADER + 1 + k:N_HEADER + 1 + 2 * k]
-            ss, sc, ss2 = 0.0, 0.0, 0.0
-            for i in range(k):
-                w = tones[i]
-                arg = t * w + phases[i]
-                s, c = math.sin(arg), math.cos(arg)
-                ss += s
-                sc += w * c
-                ss2 += w * w * s
-            yd[j], yd1[j], yd2[j] = off + a * ss, a * sc, -a * ss2
-        else:  # CHIRP
-            ch = _params(R, CHIRP_PARAMS, 3)
-            f0, f1, dur = ch.f0, ch.f1, ch.duration
-            rate = (f1 - f0) / dur
-            tc = clip(t, 0.0, dur)
-            two_pi = 2.0 * math.pi
-            phi = two_pi * (f0 * tc + 0.5 * rate * tc * tc + f0 * min(t, 0.0) + f1 * max(t - dur, 0.0))
-            dphi = two_pi * (f0 + rate * tc)
-            ddphi = two_pi * rate if (t > 0.0 and t < dur) else 0.0
-            s, c = math.sin(phi), math.cos(phi)
-            yd[j], yd1[j], yd2[j] = off + a * s, a * c * dphi, a * (c * ddphi - s * dphi * dphi)
+            ss += s
+            sc += w * c
+            ss2 += w * w * s
+        yd[j], yd1[j], yd2[j] = off + a * ss, a * sc, -a * ss2
+
+
+@inline_kernel
+def _chirp(head, ch, t, yd, yd1, yd2):
+    """A linear chirp from ``f0`` to ``f1`` Hz over ``duration``."""
+    f0, f1, dur = ch.f0, ch.f1, ch.duration
+    for j in range(2):
+        a, off = head.amplitude[j], head.offset[j]
+        rate = (f1 - f0) / dur
+        tc = clip(t, 0.0, dur)
+        two_pi = 2.0 * math.pi
+        phi = two_pi * (f0 * tc + 0.5 * rate * tc * tc + f0 * min(t, 0.0) + f1 * max(t - dur, 0.0))
+        dphi = two_pi * (f0 + rate * tc)
+        ddphi = two_pi * rate if (t > 0.0 and t < dur) else 0.0
+        s, c = math.sin(phi), math.cos(phi)
+        yd[j], yd1[j], yd2[j] = off + a * s, a * c * dphi, a * (c * ddphi - s * dphi * dphi)
 
 
 @kernel

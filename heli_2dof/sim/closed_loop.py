@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
-from heli_common.jit import kernel
-from heli_controller.kernels import rhs_into, scratch_size, step_checked_into
-from heli_faults.kernels import apply_into
+from heli_common.jit import inline_kernel, kernel
+from heli_controller.kernels import gains_record, rhs_into, scratch_size, step_checked_into
+from heli_faults.kernels import FAULT, apply_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
                               plant_record, quantize_into, uncertainty_record)
@@ -51,7 +51,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
     x_next = np.empty(4)
     ws = np.empty(scratch_size(P, nc))
     ws_plant = np.empty(24)
-    plant, unc_rec = plant_record(pp), uncertainty_record(unc)
+    g, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     has_noise = noise.shape[0] > 0
     for k in range(k0, k1):
         t = t_all[k]
@@ -62,7 +62,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         if has_noise:
             for i in range(4):
                 y[i] = y[i] + noise[k, i] * noise_std[i]
-        if not step_checked_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
+        if not step_checked_into(kind, g, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
         apply_into(faults, latch, t, u[0], u[1], uf)
         for i in range(4):
@@ -116,7 +116,7 @@ def warm_up() -> float:
         ctrl.diagnostics_rows(t_all, np.zeros((n, 4)), ref, np.zeros((n, nc)))
         run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
                   plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
-                  np.zeros(4), np.zeros((0, 10)), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
+                  np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
                   np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
@@ -151,7 +151,7 @@ SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
 
 
 @kernel
-def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws):
+def _ode_rhs(t, z, out, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
     """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
     nc = z.shape[0] - 4
     x = z[:4]
@@ -159,10 +159,10 @@ def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, 
     yd, yd1, yd2, u, uf = work[0], work[1], work[2], work[3], work[4]
     evaluate_into(R, t, yd, yd1, yd2)
     cdot = out[4:]
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
+    rhs_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     apply_into(faults, latch, min(t, fault_t_max), u[0], u[1], uf)
     vp, vy = clip_voltage(vlim, uf[0], uf[1])
-    derivative_into(plant_record(pp), uncertainty_record(unc), x, vp, vy, out)  # eq. (4)
+    derivative_into(p, w, x, vp, vy, out)  # eq. (4)
 
 
 @kernel
@@ -198,7 +198,7 @@ def _dense(t, t_old, h, y_old, Q, out):
 
 
 @kernel
-def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work,
+def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work,
                   ws):
     """scipy's ``select_initial_step`` (error estimator order 4): the first ``h_abs``."""
     n = y.shape[0]
@@ -219,7 +219,7 @@ def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, u
     for i in range(n):
         y1[i] = y[i] + h0 * 1.0 * f[i]
     f1 = np.empty(n)
-    _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+    _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
     for i in range(n):
         tmp[i] = (f1[i] - f[i]) / scale[i]
     d2 = _norm(tmp) / h0
@@ -230,8 +230,8 @@ def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, u
     return min(100 * h0, h1, interval)
 
 
-@kernel
-def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim,
+@inline_kernel
+def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind, g, A1, A2, R, p, w, vlim,
              faults, latch, work, ws):
     """scipy's ``rk_step`` of Dormand-Prince 5(4) from ``(t, y)``, ``f = y'``: the stages ``K``,
     ``y_new``; returns the RMS norm of the scaled error estimate."""
@@ -244,13 +244,13 @@ def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind
             for j in range(s):
                 dy += K[j, i] * _A[s, j]
             ys[i] = y[i] + dy * h
-        _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+        _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
     for i in range(n):
         acc = 0.0
         for j in range(6):
             acc += K[j, i] * _B[j]
         y_new[i] = y[i] + h * acc
-    _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+    _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
     for i in range(n):
         scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
         e = 0.0
@@ -260,7 +260,7 @@ def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind
     return _norm(err)
 
 
-@kernel
+@inline_kernel
 def _dense_coefficients(K, Q):
     """scipy's ``RkDenseOutput`` coefficients ``Q = K^T P`` of the last step."""
     n = Q.shape[0]
@@ -272,9 +272,9 @@ def _dense_coefficients(K, Q):
             Q[i, k] = acc
 
 
-@kernel
+@inline_kernel
 def _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
-                   fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws):
+                   fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
     """scipy's ``RungeKutta._step_impl``: trial steps from ``(t, y)`` until one is accepted
     (:func:`_rk_step` leaves its stages in ``K`` and its state in ``y_new``).  Returns
     ``(ok, t_new, h_abs)``, ``ok`` False once ``h_abs`` falls below ``min_step``."""
@@ -291,7 +291,7 @@ def _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, 
         h = t_new - t
         h_abs = abs(h)
         error_norm = _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol,
-                              fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+                              fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
         if error_norm < 1:
             if error_norm == 0:
                 factor = 10.0
@@ -322,12 +322,13 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
     n = y.shape[0]
     work = np.empty((5, 2))
     ws = np.empty(scratch_size(P, n - 4))  # y = [x (4), c]
+    gains, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     K = np.empty((7, n))
     scale = np.empty(n)
     if state[3] == 0.0:
-        _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+        _ode_rhs(a, y, f, fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults, latch, work, ws)
         state[0] = a
-        state[1] = _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults,
+        state[1] = _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults,
                                  latch, work, ws)
         state[2] = _margin(bounds, y)
         state[3] = 1.0
@@ -356,7 +357,7 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
         if h_abs < min_step:
             h_abs = min_step
         ok, t_new, h_abs = _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
-                                          fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
+                                          fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults, latch, work, ws)
         if not ok:
             state[0], state[4] = t, ie
             return FAILED, math.nan
