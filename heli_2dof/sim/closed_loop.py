@@ -22,12 +22,12 @@ import math
 
 import numpy as np
 
-from heli_controller.kernels import rhs_into, scratch_size, step_checked_into
-from heli_faults.kernels import apply_into
+from heli_common.jit import inline_kernel, kernel
+from heli_controller.kernels import gains_record, rhs_into, scratch_size, step_checked_into
+from heli_faults.kernels import FAULT, apply_into
 from heli_reference.kernels import evaluate_into
-from heli_sim.jit import kernel
 from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
-                              quantize_into)
+                              plant_record, quantize_into, uncertainty_record)
 
 RUNNING, NON_FINITE, BOUNDS = 0, 1, 2
 
@@ -51,6 +51,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
     x_next = np.empty(4)
     ws = np.empty(scratch_size(P, nc))
     ws_plant = np.empty(24)
+    g, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     has_noise = noise.shape[0] > 0
     for k in range(k0, k1):
         t = t_all[k]
@@ -61,7 +62,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         if has_noise:
             for i in range(4):
                 y[i] = y[i] + noise[k, i] * noise_std[i]
-        if not step_checked_into(kind, P, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
+        if not step_checked_into(kind, g, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
         apply_into(faults, latch, t, u[0], u[1], uf)
         for i in range(4):
@@ -72,7 +73,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         for i in range(nc):
             C[k, i] = c[i]
         vp, vy = clip_voltage(vlim, uf[0], uf[1])
-        advance_into(pp, unc, stops, x, vp, vy, h, substeps, method, x_next, ws_plant)
+        advance_into(plant, unc_rec, stops, x, vp, vy, h, substeps, method, x_next, ws_plant)
         for i in range(4):
             x[i] = x_next[i]
         for i in range(nc):
@@ -115,7 +116,7 @@ def warm_up() -> float:
         ctrl.diagnostics_rows(t_all, np.zeros((n, 4)), ref, np.zeros((n, nc)))
         run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
                   plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
-                  np.zeros(4), np.zeros((0, 10)), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
+                  np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
                   np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
@@ -150,7 +151,7 @@ SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
 
 
 @kernel
-def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws):
+def _ode_rhs(t, z, out, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
     """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
     nc = z.shape[0] - 4
     x = z[:4]
@@ -158,10 +159,10 @@ def _ode_rhs(t, z, out, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, 
     yd, yd1, yd2, u, uf = work[0], work[1], work[2], work[3], work[4]
     evaluate_into(R, t, yd, yd1, yd2)
     cdot = out[4:]
-    rhs_into(kind, P, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
+    rhs_into(kind, g, A1, A2, x, yd, yd1, yd2, c, u, cdot, ws)
     apply_into(faults, latch, min(t, fault_t_max), u[0], u[1], uf)
     vp, vy = clip_voltage(vlim, uf[0], uf[1])
-    derivative_into(pp, unc, x, vp, vy, out)
+    derivative_into(p, w, x, vp, vy, out)  # eq. (4)
 
 
 @kernel
@@ -197,6 +198,117 @@ def _dense(t, t_old, h, y_old, Q, out):
 
 
 @kernel
+def _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work,
+                  ws):
+    """scipy's ``select_initial_step`` (error estimator order 4): the first ``h_abs``."""
+    n = y.shape[0]
+    scale = np.empty(n)
+    interval = abs(b - a)
+    tmp = np.empty(n)
+    for i in range(n):
+        scale[i] = atol + abs(y[i]) * rtol
+    for i in range(n):
+        tmp[i] = y[i] / scale[i]
+    d0 = _norm(tmp)
+    for i in range(n):
+        tmp[i] = f[i] / scale[i]
+    d1 = _norm(tmp)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    y1 = np.empty(n)
+    for i in range(n):
+        y1[i] = y[i] + h0 * 1.0 * f[i]
+    f1 = np.empty(n)
+    _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
+    for i in range(n):
+        tmp[i] = (f1[i] - f[i]) / scale[i]
+    d2 = _norm(tmp) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1 / (4 + 1))
+    return min(100 * h0, h1, interval)
+
+
+@inline_kernel
+def _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol, fault_t_max, kind, g, A1, A2, R, p, w, vlim,
+             faults, latch, work, ws):
+    """scipy's ``rk_step`` of Dormand-Prince 5(4) from ``(t, y)``, ``f = y'``: the stages ``K``,
+    ``y_new``; returns the RMS norm of the scaled error estimate."""
+    n = y.shape[0]
+    for i in range(n):
+        K[0, i] = f[i]
+    for s in range(1, 6):
+        for i in range(n):
+            dy = 0.0
+            for j in range(s):
+                dy += K[j, i] * _A[s, j]
+            ys[i] = y[i] + dy * h
+        _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
+    for i in range(n):
+        acc = 0.0
+        for j in range(6):
+            acc += K[j, i] * _B[j]
+        y_new[i] = y[i] + h * acc
+    _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
+    for i in range(n):
+        scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+        e = 0.0
+        for j in range(7):
+            e += K[j, i] * _E[j]
+        err[i] = e * h / scale[i]
+    return _norm(err)
+
+
+@inline_kernel
+def _dense_coefficients(K, Q):
+    """scipy's ``RkDenseOutput`` coefficients ``Q = K^T P`` of the last step."""
+    n = Q.shape[0]
+    for i in range(n):
+        for k in range(4):
+            acc = 0.0
+            for j in range(7):
+                acc += K[j, i] * _P[j, k]
+            Q[i, k] = acc
+
+
+@inline_kernel
+def _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
+                   fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
+    """scipy's ``RungeKutta._step_impl``: trial steps from ``(t, y)`` until one is accepted
+    (:func:`_rk_step` leaves its stages in ``K`` and its state in ``y_new``).  Returns
+    ``(ok, t_new, h_abs)``, ``ok`` False once ``h_abs`` falls below ``min_step``."""
+    t_new = t
+    accepted = False
+    rejected = False
+    while not accepted:
+        if h_abs < min_step:
+            return False, t, h_abs
+        h = h_abs
+        t_new = t + h
+        if t_new - b > 0:
+            t_new = b
+        h = t_new - t
+        h_abs = abs(h)
+        error_norm = _rk_step(t, h, y, f, K, ys, y_new, scale, err, rtol, atol,
+                              fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws)
+        if error_norm < 1:
+            if error_norm == 0:
+                factor = 10.0
+            else:
+                factor = min(10.0, 0.9 * error_norm ** (-1 / (4 + 1)))
+            if rejected:
+                factor = min(1.0, factor)
+            h_abs *= factor
+            accepted = True
+        else:
+            shrink = 0.9 * error_norm ** (-1 / (4 + 1))
+            h_abs *= shrink if shrink > 0.2 else 0.2  # Python's max(0.2, shrink): NaN gives 0.2
+            rejected = True
+    return True, t_new, h_abs
+
+
+@kernel
 def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, bounds,
                  kind, P, A1, A2, R, pp, unc, vlim, faults, latch, Z, ze):
     """``solve_ivp(fun, (a, b), y, method="RK45", t_eval=t_eval, events=bounds event)``, compiled.
@@ -210,37 +322,14 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
     n = y.shape[0]
     work = np.empty((5, 2))
     ws = np.empty(scratch_size(P, n - 4))  # y = [x (4), c]
+    gains, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     K = np.empty((7, n))
     scale = np.empty(n)
     if state[3] == 0.0:
-        _ode_rhs(a, y, f, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-        # select_initial_step (error estimator order 4)
-        interval = abs(b - a)
-        tmp = np.empty(n)
-        for i in range(n):
-            scale[i] = atol + abs(y[i]) * rtol
-        for i in range(n):
-            tmp[i] = y[i] / scale[i]
-        d0 = _norm(tmp)
-        for i in range(n):
-            tmp[i] = f[i] / scale[i]
-        d1 = _norm(tmp)
-        h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-        h0 = min(h0, interval)
-        y1 = np.empty(n)
-        for i in range(n):
-            y1[i] = y[i] + h0 * 1.0 * f[i]
-        f1 = np.empty(n)
-        _ode_rhs(a + h0 * 1.0, y1, f1, fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-        for i in range(n):
-            tmp[i] = (f1[i] - f[i]) / scale[i]
-        d2 = _norm(tmp) / h0
-        if d1 <= 1e-15 and d2 <= 1e-15:
-            h1 = max(1e-6, h0 * 1e-3)
-        else:
-            h1 = (0.01 / max(d1, d2)) ** (1 / (4 + 1))
+        _ode_rhs(a, y, f, fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults, latch, work, ws)
         state[0] = a
-        state[1] = min(100 * h0, h1, interval)
+        state[1] = _initial_step(a, b, y, f, rtol, atol, fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults,
+                                 latch, work, ws)
         state[2] = _margin(bounds, y)
         state[3] = 1.0
         state[4] = 0.0
@@ -267,54 +356,11 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
         min_step = 10 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
             h_abs = min_step
-        accepted = False
-        rejected = False
-        while not accepted:
-            if h_abs < min_step:
-                state[0], state[4] = t, ie
-                return FAILED, math.nan
-            h = h_abs
-            t_new = t + h
-            if t_new - b > 0:
-                t_new = b
-            h = t_new - t
-            h_abs = abs(h)
-            # rk_step
-            for i in range(n):
-                K[0, i] = f[i]
-            for s in range(1, 6):
-                for i in range(n):
-                    dy = 0.0
-                    for j in range(s):
-                        dy += K[j, i] * _A[s, j]
-                    ys[i] = y[i] + dy * h
-                _ode_rhs(t + _C[s] * h, ys, K[s], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-            for i in range(n):
-                acc = 0.0
-                for j in range(6):
-                    acc += K[j, i] * _B[j]
-                y_new[i] = y[i] + h * acc
-            _ode_rhs(t + h, y_new, K[6], fault_t_max, kind, P, A1, A2, R, pp, unc, vlim, faults, latch, work, ws)
-            for i in range(n):
-                scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
-                e = 0.0
-                for j in range(7):
-                    e += K[j, i] * _E[j]
-                err[i] = e * h / scale[i]
-            error_norm = _norm(err)
-            if error_norm < 1:
-                if error_norm == 0:
-                    factor = 10.0
-                else:
-                    factor = min(10.0, 0.9 * error_norm ** (-1 / (4 + 1)))
-                if rejected:
-                    factor = min(1.0, factor)
-                h_abs *= factor
-                accepted = True
-            else:
-                shrink = 0.9 * error_norm ** (-1 / (4 + 1))
-                h_abs *= shrink if shrink > 0.2 else 0.2  # Python's max(0.2, shrink): NaN gives 0.2
-                rejected = True
+        ok, t_new, h_abs = _accepted_step(t, b, h_abs, min_step, y, f, K, ys, y_new, scale, err, rtol, atol,
+                                          fault_t_max, kind, gains, A1, A2, R, plant, unc_rec, vlim, faults, latch, work, ws)
+        if not ok:
+            state[0], state[4] = t, ie
+            return FAILED, math.nan
         t_old = t
         for i in range(n):
             y_old[i] = y[i]
@@ -322,12 +368,7 @@ def rk45_segment(a, b, y, f, state, max_steps, t_eval, rtol, atol, fault_t_max, 
             f[i] = K[6, i]
         t = t_new
         hd = t - t_old
-        for i in range(n):
-            for k in range(4):
-                acc = 0.0
-                for j in range(7):
-                    acc += K[j, i] * _P[j, k]
-                Q[i, k] = acc
+        _dense_coefficients(K, Q)
         status = SOLVED if t - b >= 0 else PAUSED  # PAUSED here: not finished
         # the terminal bounds event (direction -1): g >= 0 before, g_new <= 0 after
         g_new = _margin(bounds, y)
