@@ -40,6 +40,7 @@ CONTROLLER_NODES = tuple(dict.fromkeys(c.node for c in CONTROLLERS.values()))
 #: The node executables: name -> console-script entry point ("module:function").
 EXECUTABLES = {
     "plant_sim": "heli_2dof.ros.nodes.plant_sim:main",
+    "rig_driver": "heli_2dof.ros.nodes.rig_driver:main",
     "fault_injector": "heli_2dof.ros.nodes.fault_injector:main",
     "reference": "heli_2dof.ros.nodes.reference:main",
     "adaptive_controller": "heli_2dof.ros.nodes.controllers:adaptive_main",

@@ -3,7 +3,7 @@
     heli sim      --config FILE [--set NODE.PARAM=YAML ...] --mode continuous|sampled [--rate HZ]
                   [--duration S] [--controller adaptive|conventional|lqr|lqr_i] --bag PATH
     heli run      [--config FILE] [--set ...] [--controller ...] --lockstep|--realtime [--rate HZ]
-                  [--duration S] --bag PATH [--frozen-params]
+                  [--duration S] --bag PATH [--frozen-params] [--rig [--arm]]
     heli analyze  BAG... [--json] [--plots DIR] [--report DIR] [--max-chunk-mb MB]
     heli paper    --out DIR [--graph [--rate HZ]] [--duration S]
     heli replay   BAG [--rate R] [--start-offset S] [--topics T ...] [--loop] [--clock [--clock-rate HZ]]
@@ -31,6 +31,8 @@ from heli_common.errors import HeliInputError, HeliRunError
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 #: The node graph's default config: the sampled-data design (docs/sampled_data.md).
 RUN_DEFAULT_CONFIG = "realtime.yaml"
+#: heli run --rig: the rig's model (the emulated card's, and the encoders, amplifiers, stops).
+RIG_DEFAULT_CONFIG = "quanser.yaml"
 
 #: Subcommands that live in their own module.  Each module has ``register(sub)``, which adds
 #: its parser to the subparsers action ``sub`` and sets ``handler`` with ``set_defaults``;
@@ -102,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frozen-params", action="store_true",
                    help="every node refuses runtime parameter changes while it runs (the reply says why), and a "
                         "refused change fails the run; without it, changes are accepted and the summary names each")
+    p.add_argument("--rig", action="store_true",
+                   help="the rig driver in the plant's place (docs/rig.md; default config quanser.yaml, the "
+                        "config's rig_driver section for the card); disarmed, 0 V, until armed")
+    p.add_argument("--arm", action="store_true",
+                   help="with --rig: arm the driver once the controller's commands come in")
 
     p = sub.add_parser("analyze", help="metrics (and plots) of one or more bags")
     p.add_argument("bags", nargs="+", metavar="BAG", type=path_arg)
@@ -161,8 +168,10 @@ def cmd_run(args) -> int:
         args.namespace = normalize_namespace(args.namespace)
     except ValueError as exc:
         raise HeliInputError(f"--{exc}") from None
-    cfg = apply_overrides(load_config(args.config or default_config_dir() / RUN_DEFAULT_CONFIG, args.namespace),
-                          args.set)
+    if args.arm and not args.rig:
+        raise HeliInputError("--arm: only with --rig (plant_sim has nothing to arm)")
+    default = RIG_DEFAULT_CONFIG if args.rig else RUN_DEFAULT_CONFIG
+    cfg = apply_overrides(load_config(args.config or default_config_dir() / default, args.namespace), args.set)
     from heli_2dof.ros.rt import DMA_LATENCY_MAX_US, parse_affinity
 
     realtime = {}
@@ -186,7 +195,8 @@ def cmd_run(args) -> int:
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
                                    keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime,
-                                   frozen_params=args.frozen_params, namespace=args.namespace)
+                                   frozen_params=args.frozen_params, namespace=args.namespace, rig=args.rig,
+                                   arm=args.arm)
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
     from heli_2dof.ros import topics as tp

@@ -76,6 +76,13 @@ _DOMAIN_LOCKS: dict[int, object] = {}
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "heli_2dof_domains"
 
 
+#: The rig driver's executable; in heli run's graph it runs under plant_sim's name (its
+#: role, statuses, services and trust checks), with plant_sim's section.
+RIG_DRIVER = "rig_driver"
+#: Executables that heli run starts under another node name.
+RENAMED = {RIG_DRIVER: "plant_sim"}
+
+
 def reserve_domain(low: int = 1, high: int = 101) -> int:
     """A ``ROS_DOMAIN_ID`` in [low, high] that no other heli_2dof process on this machine holds.
 
@@ -111,14 +118,17 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
-                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False) -> dict:
+                overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False,
+                rig: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.ros.rt.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
-    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``)."""
+    ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
+    ``rig``: the plant is the rig driver (:data:`RIG_DRIVER`), its section ``plant_sim``'s with
+    the config's ``rig_driver`` keys."""
     ctrl_node = CONTROLLER_NODE[controller]
-    plant = dict(cfg.get("plant_sim", {}))
+    plant = dict(cfg.get("plant_sim", {}), **(cfg.get(RIG_DRIVER, {}) if rig else {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
     plant.update(mode=mode, control_rate_hz=float(rate_hz), duration_s=float(duration_s), autostart=False,
                  run_label=controller, wait_for_subscribers=2)
@@ -235,9 +245,11 @@ class Graph:
         log = log_dir / f"{name}.log"
         ns = ["-r", f"__ns:={self.namespace}"] if self.namespace != "/" else []
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns],
+            renamed = ["-r", f"__node:={RENAMED[name]}"] if name in RENAMED else []
+            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns,
+                                                                 *renamed],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        child = Child(name, proc, log, nodes=tuple(nodes or ()))
+        child = Child(name, proc, log, nodes=tuple(nodes or ()) or ((RENAMED[name],) if name in RENAMED else ()))
         self.children.append(child)
         return child
 
@@ -553,6 +565,11 @@ class Supervisor:
         self._trigger(self.service("plant_sim/start"), "plant_sim did not start", deadline)
         self.started = True
 
+    def arm_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
+        """Call the rig driver's ``/plant_sim/arm`` until it arms: it refuses until the
+        controller's commands for the published sample come in (docs/rig.md)."""
+        self._trigger(self.service("plant_sim/arm"), "the rig driver did not arm", time.monotonic() + timeout)
+
     def writers(self) -> dict[str, tuple[str, ...]]:
         """The loop's per-sample topics that each node of the graph publishes."""
         return {"plant_sim": (tp.CLOCK, tp.JOINT_STATES), "reference": (tp.REFERENCE,),
@@ -636,7 +653,7 @@ class Supervisor:
         self.rclpy.try_shutdown()
 
 
-def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...]]]:
+def process_plan(ctrl_node: str, compose: str, rig: bool = False) -> list[tuple[str, tuple[str, ...]]]:
     """``[(process name, nodes it hosts)]``; a single node's process hosts ``()`` (itself).
 
     ``loop``: the critical path plant_sim -> controller -> fault_injector -> plant_sim and the
@@ -645,6 +662,9 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
     if compose not in COMPOSE_MODES:
         raise HeliInputError(f"--compose: expected one of {'|'.join(COMPOSE_MODES)}, got {compose!r}")
     loop = ("plant_sim", "reference", "fault_injector", ctrl_node)
+    if rig:  # the driver holds the card: a process of its own, whatever the composition
+        rest = [(n, ()) for n in loop[1:]] if compose == "none" else [("loop", loop[1:])]
+        return [("recorder", ()), (RIG_DRIVER, ()), *rest]
     if compose == "none":
         return [("recorder", ())] + [(n, ()) for n in loop]
     if compose == "all":
@@ -655,8 +675,10 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
               compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
-              frozen_params: bool = False, namespace: str = "/"):
+              frozen_params: bool = False, namespace: str = "/", rig: bool = False, arm: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
+
+    ``rig``: the rig driver in the plant's place (docs/rig.md); ``arm``: arm it once started.
 
     ``namespace``: every node, topic and service of the graph in it (``-r __ns:=``), so that
     several graphs share a domain; the bag has the contract's topic names all the same.
@@ -673,7 +695,7 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
     ctrl_node = CONTROLLER_NODE[controller]
-    plan = process_plan(ctrl_node, compose)
+    plan = process_plan(ctrl_node, compose, rig)
     try:
         namespace = tp.normalize_namespace(namespace)
     except ValueError as exc:
@@ -694,14 +716,14 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
                        overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
-                       frozen_params=frozen_params, namespace=namespace)
+                       frozen_params=frozen_params, namespace=namespace, rig=rig, arm=arm)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
             duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
-            frozen_params: bool = False, namespace: str = "/"):
+            frozen_params: bool = False, namespace: str = "/", rig: bool = False, arm: bool = False):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -710,7 +732,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     params_file = workdir / "params.yaml"
     params_file.write_text(params_text(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
                                                    bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
-                                                   frozen_params=frozen_params)))
+                                                   frozen_params=frozen_params, rig=rig)))
     graph, sup = Graph(namespace=namespace), None
     interrupted = False
     early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
@@ -734,6 +756,8 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
                                    f"{_log_tails(graph)})")
             sup.spin_once(0.1)
         sup.start_plant()
+        if arm:
+            sup.arm_plant()
         sup._progress_wall = time.monotonic()
         readers = sup.foreign_readers()
         if readers:

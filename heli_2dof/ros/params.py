@@ -40,6 +40,7 @@ from heli_controller.adaptive import ADAPTIVE_SCHEMA
 from heli_controller.lqr import LQR_SCHEMA
 from heli_faults.faults import FAULT_SCHEMA
 from heli_reference.references import REFERENCE_SCHEMA
+from heli_rig.config import RIG_PARAMS
 from heli_sim.params import PARAM_SETS
 from heli_sim.plant import PLANT_SCHEMA
 
@@ -163,51 +164,59 @@ def _parse_recorder_window(key: str, value) -> int:
     return n
 TIMEOUT_ACTIONS = ("zero", "hold")
 
+_DURATION = Param("duration_s", FLOAT, 20.0, "run length: n = round(duration_s / h) samples", unit="s",
+                  positive=True, high=1e5)
+#: The node keys of plant_sim; the rig driver has them too (it takes plant_sim's place).
+_PLANT_NODE = (
+    Param("mode", CHOICE, "lockstep", "lockstep (deterministic, waits for each command) or realtime "
+          "(wall-clock paced)", choices=MODES),
+    Param("real_time_factor", FLOAT, 1.0, "realtime mode: pace at control_rate_hz * real_time_factor",
+          positive=True, high=1000.0),
+    Param("command_timeout_s", FLOAT, 0.5, "wall time without a new applied command after which "
+          "command_timeout_action applies", unit="s", positive=True, high=3600.0, tunable=True),
+    Param("command_timeout_action", CHOICE, "zero", "on a command timeout: zero (0 V) or hold (the last "
+          "command)", choices=TIMEOUT_ACTIONS, tunable=True),
+    Param("autostart", BOOL, True, "start when wait_for_subscribers subscribers and an input publisher "
+          "are seen"),
+    Param("wait_for_subscribers", INT, 1, "autostart: subscribers needed on the state topic", low=0,
+          high=1000),
+    Param("publish_clock", BOOL, True, "publish /clock (sim time t_k) with every sample"),
+    Param("run_label", STR, "", "controller name reported in the heli/run status ('' = not reported)",
+          tunable=True),
+    Param("run_id", STR, "", "id of the run, reported in the heli/run status ('' = not reported); heli "
+          "run sets a random one and accepts only the status that carries it"),
+    Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
+          "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
+          positive=True, high=1e12),
+    Param("recorder_window", INT, 0, "lockstep: publish the next sample only while the recorder's "
+          "progress (recorder/recorded: the newest sample it holds on every recorded per-sample topic, "
+          f"sent every {RECORDED_EVERY} samples) is at most this many samples behind; 0 = do not wait for "
+          "a recorder", parser=_parse_recorder_window,
+          accepts_text=f"0, or an integer in [{RECORDED_EVERY + 1}, 1000000]"),
+    # Real time watches itself (docs/nodes.md, "Real-time bounds").
+    Param("stall_limit_s", FLOAT, 1.0, "realtime: a step that runs more than this much wall time after "
+          "its due time (the process was stopped or starved) ends the run as stalled, an error", unit="s",
+          positive=True, high=3600.0),
+    Param("warn_skipped_periods", INT, 0, "realtime: a completed run with more skipped_periods than this "
+          "(the plant fell behind the wall clock) is reported at level WARN with the counts", low=0),
+    Param("warn_command_timeouts", INT, 0, "a completed run with more command_timeouts than this (steps "
+          "taken without a new command) is reported at level WARN with the counts", low=0),
+    *ARMING_PARAMS,
+    *REALTIME_PARAMS,
+    FROZEN,
+)
+
 SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
     NodeSchema(
         "plant_sim", PLANT_SCHEMA,
-        run=(Param("duration_s", FLOAT, 20.0, "run length: n = round(duration_s / h) samples", unit="s",
-                   positive=True, high=1e5),),
-        node=(
-            Param("mode", CHOICE, "lockstep", "lockstep (deterministic, waits for each command) or realtime "
-                  "(wall-clock paced)", choices=MODES),
-            Param("real_time_factor", FLOAT, 1.0, "realtime mode: pace at control_rate_hz * real_time_factor",
-                  positive=True, high=1000.0),
-            Param("command_timeout_s", FLOAT, 0.5, "wall time without a new applied command after which "
-                  "command_timeout_action applies", unit="s", positive=True, high=3600.0, tunable=True),
-            Param("command_timeout_action", CHOICE, "zero", "on a command timeout: zero (0 V) or hold (the last "
-                  "command)", choices=TIMEOUT_ACTIONS, tunable=True),
-            Param("autostart", BOOL, True, "start when wait_for_subscribers subscribers and an input publisher "
-                  "are seen"),
-            Param("wait_for_subscribers", INT, 1, "autostart: subscribers needed on the state topic", low=0,
-                  high=1000),
-            Param("publish_clock", BOOL, True, "publish /clock (sim time t_k) with every sample"),
-            Param("run_label", STR, "", "controller name reported in the heli/run status ('' = not reported)",
-                  tunable=True),
-            Param("run_id", STR, "", "id of the run, reported in the heli/run status ('' = not reported); heli "
-                  "run sets a random one and accepts only the status that carries it"),
-            Param("command_limit_v", FLOAT, COMMAND_LIMIT_V, "largest |applied voltage| accepted per channel; a "
-                  "command beyond it is refused and counted (commands_over_limit), never applied", unit="V",
-                  positive=True, high=1e12),
-            Param("recorder_window", INT, 0, "lockstep: publish the next sample only while the recorder's "
-                  "progress (recorder/recorded: the newest sample it holds on every recorded per-sample topic, "
-                  f"sent every {RECORDED_EVERY} samples) is at most this many samples behind; 0 = do not wait for "
-                  "a recorder", parser=_parse_recorder_window,
-                  accepts_text=f"0, or an integer in [{RECORDED_EVERY + 1}, 1000000]"),
-            # Real time watches itself (docs/nodes.md, "Real-time bounds").
-            Param("stall_limit_s", FLOAT, 1.0, "realtime: a step that runs more than this much wall time after "
-                  "its due time (the process was stopped or starved) ends the run as stalled, an error", unit="s",
-                  positive=True, high=3600.0),
-            Param("warn_skipped_periods", INT, 0, "realtime: a completed run with more skipped_periods than this "
-                  "(the plant fell behind the wall clock) is reported at level WARN with the counts", low=0),
-            Param("warn_command_timeouts", INT, 0, "a completed run with more command_timeouts than this (steps "
-                  "taken without a new command) is reported at level WARN with the counts", low=0),
-            *ARMING_PARAMS,
-            *REALTIME_PARAMS,
-            FROZEN,
-        ),
+        run=(_DURATION,),
+        node=_PLANT_NODE,
         description="the simulated helicopter (`plant_sim` node; `heli sim` in process)",
     ),
+    NodeSchema("rig_driver", PLANT_SCHEMA, run=(_DURATION,), node=(*_PLANT_NODE, *RIG_PARAMS),
+               description="the rig driver (`rig_driver` node, `heli run --rig`): plant_sim's place and topics on a "
+                           "card (docs/rig.md). The model keys drive the emulated card; the encoder, rate, amplifier "
+                           "and stop keys and initial_state (the rest pose) describe the rig"),
     NodeSchema("reference", REFERENCE_SCHEMA, node=(
         Param("preview", BOOL, True, "with each /clock, also publish the reference of the next sample (the clock's "
               "stamp plus the shortest step seen between two clocks), so that the controller holds it before the "

@@ -78,15 +78,18 @@ class PlantSim(SchemaNode):
     """The plant node.  Counters are attributes (``steps``, ``command_timeouts``,
     ``deadline_misses``, ``stale_commands``, ``latencies``, ``guard.rejected``) for tests."""
 
+    #: The node's name and schema (the rig driver, a subclass, has its own).
+    node_name, node_schema = NODE_NAME, SCHEMA
+
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(self.node_name, **kwargs)
         overrides = {k: plain(p.value) for k, p in getattr(self, "_parameter_overrides", {}).items()}
         # The whole model section first, as `heli sim` checks it (cross-key checks included).
         plant_from_config({k: v for k, v in overrides.items() if k in PLANT_KEYS})
         # The default of `centripetal` is the form of the chosen parameter set, so that
         # passing the declared value to plant_from_config equals leaving it out.
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
-        values = self.declare_schema(NODE_NAME, SCHEMA.flat(), defaults={"centripetal": centripetal})
+        values = self.declare_schema(self.node_name, self.node_schema.flat(), defaults={"centripetal": centripetal})
         self.rt_settings = settings_from(NODE_NAME, values)
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
         self.plant.advance(self.plant.x0, np.zeros(2), 0.0, 1e-3, 1)  # compiled kernel ready before the run
@@ -310,7 +313,7 @@ class PlantSim(SchemaNode):
     def _publish_sample(self) -> bool:
         """Publish /clock and the measured state of sample ``self.k``."""
         ns, _t = self.grid.stamp(self.k)
-        y = self.plant.measure(self.x)
+        y = self.measure()
         if not all_finite(y):  # cannot happen for an in-bounds state; guard anyway
             self.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
@@ -330,10 +333,18 @@ class PlantSim(SchemaNode):
             self._state_pub.publish(self._sample_msgs[1])
         return True
 
+    def measure(self) -> np.ndarray:
+        """The measurement of sample ``self.k`` (once per published sample)."""
+        return self.plant.measure(self.x)
+
+    def advance(self, u_f: np.ndarray, t: float) -> np.ndarray:
+        """The state one period after ``t`` with ``u_f`` held."""
+        return self.plant.advance(self.x, u_f, t, self.h, self.substeps)
+
     def _step(self, u_f: np.ndarray) -> None:
         """Advance from sample k to k+1 with ``u_f`` held, as run_sampled does; publish k+1."""
         _ns, t = self.grid.stamp(self.k)
-        self.x = self.plant.advance(self.x, u_f, t, self.h, self.substeps)
+        self.x = self.advance(u_f, t)
         self._held = u_f
         self.steps += 1
         if not self.plant.in_bounds(self.x):
@@ -573,7 +584,7 @@ class PlantSim(SchemaNode):
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
-        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled"):
+        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled", "card_error"):
             level, text = m.ERROR, self.status
         elif int(c["rejected_total"]) or self.command_timeouts or self.deadline_misses or self.skipped_periods:
             level, text = m.WARN, f"{self.status}: timeouts/deadline misses/rejected inputs"

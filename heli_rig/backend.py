@@ -1,0 +1,141 @@
+"""The card behind the rig driver: open, read encoder counts, write volts, the watchdog, close.
+
+:class:`HilBackend` is written against Quanser's HIL API (``quanser.hardware.HIL``: ``open``,
+``read_encoder``, ``write_analog``, ``set_encoder_counts``, the ``watchdog_*`` calls and
+``close``).  Backend ``quanser_hil`` hands it the real ``HIL`` class, imported only when the
+backend is opened (:func:`load_quanser_hil`); backend ``emulated`` hands it the emulator's
+class (:mod:`heli_rig.emulator`), so that the code that talks to a card is the code tested.
+
+:class:`Encoders` turns counts into angles (the zeroing: counts 0 is the rest angle) and
+estimates the rates with the filtered derivative the plant model uses
+(:func:`heli_sim.kernels.estimate_rates_into`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from heli_common.errors import ConfigError
+from heli_sim import kernels
+
+#: The Python package of Quanser's HIL API and where it comes from (not PyPI).
+QUANSER_PACKAGE = "quanser.hardware"
+QUANSER_SOURCE = ("Quanser's Python API, installed with the Quanser SDK or QUARC "
+                  "(https://github.com/quanser/quanser_sdk_linux); it is not on PyPI")
+BACKENDS = ("emulated", "quanser_hil")
+
+
+class BackendUnavailable(ConfigError):
+    """The backend's package cannot be imported (exit status 2 in the node)."""
+
+
+def load_quanser_hil(key: str = "backend") -> type:
+    """``quanser.hardware.HIL``, imported now; without it one line naming the package."""
+    try:
+        from quanser.hardware import HIL  # type: ignore[import-not-found]
+    except ImportError:
+        raise BackendUnavailable(f"{key}: quanser_hil needs the Python package {QUANSER_PACKAGE}, which is not "
+                                 f"installed ({QUANSER_SOURCE}); backend emulated runs without it") from None
+    return HIL
+
+
+@dataclass
+class ChannelMap:
+    """Which card channels the rig is wired to, [pitch, yaw] each (docs/rig.md)."""
+
+    encoder: tuple[int, int] = (0, 1)
+    analog: tuple[int, int] = (0, 1)
+
+
+@dataclass
+class HilBackend:
+    """One card through the HIL API.  ``hil_class()`` makes the card object (``HIL`` or an
+    emulator's class with the same calls)."""
+
+    hil_class: Callable[[], Any]
+    card_type: str = "q2_usb"
+    card_id: str = "0"
+    channels: ChannelMap = field(default_factory=ChannelMap)
+    card: Any = None
+
+    def open(self) -> None:
+        """Open the card, set the encoder counts to 0 (the rig at rest) and 0 V on the outputs."""
+        card = self.hil_class()
+        card.open(self.card_type, self.card_id)
+        self.card = card
+        self._enc = np.array(self.channels.encoder, dtype=np.uint32)
+        self._ao = np.array(self.channels.analog, dtype=np.uint32)
+        self._counts = np.zeros(2, dtype=np.int32)
+        self._volts = np.zeros(2, dtype=np.float64)
+        card.set_encoder_counts(self._enc, 2, np.zeros(2, dtype=np.int32))
+        self.write_volts(np.zeros(2))
+
+    @property
+    def is_open(self) -> bool:
+        return self.card is not None
+
+    def read_counts(self) -> np.ndarray:
+        """The encoder counts [pitch, yaw] (a new int array)."""
+        self.card.read_encoder(self._enc, 2, self._counts)
+        return self._counts.copy()
+
+    def write_volts(self, volts: Sequence[float]) -> None:
+        self._volts[:] = volts
+        self.card.write_analog(self._ao, 2, self._volts)
+
+    def arm_watchdog(self, period_s: float) -> None:
+        """The card's watchdog: 0 V on the outputs if it is not reloaded within ``period_s``."""
+        self.card.watchdog_set_analog_expiration_state(self._ao, 2, np.zeros(2, dtype=np.float64))
+        self.card.watchdog_start(float(period_s))
+
+    def reload_watchdog(self) -> bool:
+        """Reload the watchdog; False if it had expired (the outputs are at 0 V)."""
+        return bool(self.card.watchdog_reload())
+
+    def close(self) -> None:
+        """0 V, watchdog stopped, card closed (idempotent; each step tried even if one fails)."""
+        card, self.card = self.card, None
+        if card is None:
+            return
+        errors = []
+        for call in (lambda: card.write_analog(self._ao, 2, np.zeros(2, dtype=np.float64)),
+                     card.watchdog_stop, card.close):
+            try:
+                call()
+            except Exception as exc:  # noqa: BLE001 - the card must still be closed
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+
+
+@dataclass
+class Encoders:
+    """Angles from counts and rates from the angles, as the plant model measures them.
+
+    ``angle = rest + sign * counts * 2 pi / counts_per_rev``: the counts are set to 0 with the
+    rig at rest (pitch on its lower stop, yaw where it stands), which then reads ``rest``.
+    ``rate``: :meth:`heli_sim.plant.Plant.rate_args` (``[0, 0, 0]``: rates by difference)."""
+
+    counts_per_rev: np.ndarray
+    rest: np.ndarray
+    sign: np.ndarray
+    rate: np.ndarray
+    h: float
+    _m: np.ndarray | None = None
+
+    def measure(self, counts: np.ndarray) -> np.ndarray:
+        """``[theta, psi, theta', psi']`` of one sample (advances the rate estimator)."""
+        y = np.empty(4)
+        y[:2] = self.rest + self.sign * np.asarray(counts, dtype=float) * (2.0 * np.pi / self.counts_per_rev)
+        if self._m is None:
+            self._m = np.empty(kernels.N_MEAS)
+            kernels.init_measurement_into(np.zeros(2), np.concatenate([y[:2], [0.0, 0.0]]), self._m)
+        if self.rate[0] > 0:
+            kernels.estimate_rates_into(self.rate, y, self._m)
+        else:  # no filter configured: the backward difference
+            y[2:] = (y[:2] - self._m[:2]) / self.h
+            self._m[:2] = y[:2]
+        return y
