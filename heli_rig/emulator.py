@@ -81,6 +81,8 @@ class Card:
         self.watchdog_due = 0.0
         self.expired = False
         self.expiration = np.zeros(2)
+        #: HIL calls that fail from now on (a card unplugged, a driver error path under test).
+        self.failing: set[str] = set()
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._watch, name="card-watchdog", daemon=True)
@@ -129,6 +131,8 @@ class Card:
     def read_encoder(self, channels, n, buffer) -> None:
         with self._lock:
             self._need_open()
+            if "read_encoder" in self.failing:
+                raise HILError("read_encoder failed (the card does not answer)")
             if self.reads:
                 self.x = self.plant.advance(self.x, self.volts.copy(), 0.0, self.h, self.substeps)
             self.reads += 1

@@ -1,361 +1,266 @@
-"""The rig's plant options (encoders with estimated rates, inelastic pitch stops) and the
-bounded-input design of config/quanser.yaml (docs/sampled_data.md, "The rig")."""
+"""The rig driver over real DDS on an emulated card that this test holds (docs/rig.md, "Safety").
+
+The card (:class:`heli_rig.emulator.Card`, config/quanser.yaml's model) is served from the
+test process (:class:`heli_rig.emulator.CardServer`); the driver process talks to it through
+the HIL calls, so that it survives the driver's SIGKILL and its watchdog acts as a card's.
+Each test reads what the card received, in order, with the sample (reads so far) of each
+write: no assertion depends on how fast the machine is; the waits are safety nets.
+"""
 
 from __future__ import annotations
 
-import math
+import os
+import signal
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Empty
+from std_srvs.srv import Trigger
 
-from heli_2dof.sim import compiled_loop
-from heli_2dof.sim.batch import run_batch
-from heli_2dof.sim.config import apply_overrides, load_config
-from heli_2dof.sim.loop import run_sampled
-from heli_2dof.sim.scenario import build_scenario
-from heli_common.errors import ConfigError
-from heli_sim.plant import plant_from_config
-from test.test_cli import ROOT
+from heli_2dof.ros import topics as tp
+from heli_2dof.ros.launcher import node_params
+from heli_2dof.ros.nodes.common import QOS_LOOP
+from heli_2dof.sim.config import load_config
+from heli_rig.emulator import Card, CardServer
+from heli_sim.plant import PLANT_KEYS, plant_from_config
+from test.test_nodes import Nodes, Probe, nodes, poll, probe  # noqa: F401 - fixtures
+from test.test_rig_core import QUANSER
 
-REALTIME = ROOT / "config" / "realtime.yaml"
-QUANSER = ROOT / "config" / "quanser.yaml"
-RIG = ["plant_sim.quantization=true", "plant_sim.rate_estimation=second_order", "plant_sim.stops=true",
-       "plant_sim.saturation=true", "plant_sim.param_set=quanser", "adaptive_controller.param_set=quanser",
-       "lqr_controller.param_set=quanser"]
+pytestmark = pytest.mark.slow
 
-
-# ----------------------------------------------------------------------------- stops
-def test_lower_stop_holds_the_rig_at_rest_and_is_not_a_bound():
-    plant = plant_from_config({"param_set": "quanser", "stops": True, "pitch_stops_deg": [-40.0, 30.0],
-                               "initial_state": [math.radians(-40.0), 0.0, 0.0, 0.0]})
-    x = plant.x0.copy()
-    for k in range(200):  # 0 V: gravity presses the nose onto the lower stop
-        x = plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 1)
-    assert x[0] == pytest.approx(math.radians(-40.0), abs=0.0) and x[2] == 0.0
-    assert plant.in_bounds(x)
-    for k in range(3000):  # full pitch voltage: up to the upper stop, and it stays there
-        x = plant.advance(x, np.array([24.0, 0.0]), k * 1e-3, 1e-3, 1)
-    assert x[0] == math.radians(30.0) and x[2] == 0.0 and plant.in_bounds(x)
+RATE_HZ = 250.0
+H = 1.0 / RATE_HZ
+UP_TIMEOUT_S = 60.0
+COMMAND_TIMEOUT_S = 0.2
+WATCHDOG_S = 0.3
 
 
-def test_a_falling_rig_stops_inelastically_at_the_lower_stop():
-    plant = plant_from_config({"param_set": "quanser", "stops": True})
-    x = np.zeros(4)
-    prev = x
-    for k in range(2000):
-        prev, x = x, plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 4)
-    assert x[0] == math.radians(-40.0) and x[2] == 0.0  # no bounce: at rest on the stop
-    free = plant_from_config({"param_set": "quanser"})
-    y = np.zeros(4)
-    for k in range(2000):
-        y = free.advance(y, np.zeros(2), k * 1e-3, 1e-3, 4)
-    assert y[0] < math.radians(-40.0)  # without stops it falls further
+class Rig:
+    """The card the test holds, the driver's graph and the probe."""
+
+    def __init__(self, nodes_: Nodes, probe_: Probe, tmp: Path, controller: str = "lqr_i", **plant):
+        cfg = load_config(QUANSER)
+        self.socket_dir = tempfile.mkdtemp(prefix="rig", dir="/tmp")  # a Unix socket path is short
+        params = node_params(cfg, controller, mode="realtime", rate_hz=RATE_HZ, duration_s=600.0, bag=tmp / "bag",
+                             overwrite=False, rig=True)
+        sec = params["plant_sim"]["ros__parameters"]
+        sec.update(dict(autostart=True, wait_for_subscribers=1, emulator_socket=f"{self.socket_dir}/card",
+                        command_timeout_s=COMMAND_TIMEOUT_S, watchdog_period_s=WATCHDOG_S, arm_samples=1,
+                        stall_limit_s=5.0), **plant)
+        self.card = Card(plant_from_config({k: v for k, v in sec.items() if k in PLANT_KEYS}))
+        self.server = CardServer(self.card, f"{self.socket_dir}/card")
+        self.nodes, self.probe = nodes_, probe_
+        pfile = nodes_.params_file(params)
+        self.driver = nodes_.start("rig_driver", pfile)
+        self.others = {n: nodes_.start(n, pfile) for n in ("reference", "fault_injector", "lqr_controller"
+                                                            if controller.startswith("lqr") else "adaptive_controller")}
+
+    def close(self) -> None:
+        self.server.close()
+        self.card.shutdown()
+
+    def call(self, service: str, timeout: float = 30.0) -> Trigger.Response:
+        client = self.probe.node.create_client(Trigger, service)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f"{service} not available\n{self.nodes.logs()}"
+            fut = client.call_async(Trigger.Request())
+            poll(fut.done, timeout, f"an answer of {service}")
+            return fut.result()
+        finally:
+            self.probe.node.destroy_client(client)
+
+    def arm(self) -> None:
+        """Arm once the stream is live (the driver refuses before), then wait for volts."""
+        def armed():
+            r = self.call("/plant_sim/arm")
+            return r.success or (time.sleep(0.2) and False)
+        poll(armed, UP_TIMEOUT_S, lambda: f"an arm\n{self.nodes.logs()}", alive=self.nodes.check_alive)
+        self.wait_writes(lambda ev: ev.kind == "write" and ev.volts != (0.0, 0.0), "a non-zero write")
+
+    def wait_writes(self, pred, what: str, timeout: float = UP_TIMEOUT_S, since: int = 0, alive=True):
+        def found():
+            return next((e for e in self.card.writes()[since:] if pred(e)), None)
+        return poll(found, timeout, lambda: f"{what}; last events {self.card.writes()[-5:]}\n{self.nodes.logs()}",
+                    alive=self.nodes.check_alive if alive else None)
+
+    def samples_pass(self, n: int) -> None:
+        r0 = self.card.reads
+        poll(lambda: self.card.reads >= r0 + n, UP_TIMEOUT_S, f"{n} more samples", alive=self.nodes.check_alive)
 
 
-@pytest.mark.parametrize(("cfg", "match"), [
-    ({"stops": True, "pitch_stops_deg": [10.0, -10.0]}, r"plant_sim.pitch_stops_deg: expected \[lower, upper\] "
-                                                        r"with lower < upper, got \[10, -10\]"),
-    ({"stops": True, "pitch_stops_deg": [-95.0, 10.0]}, r"plant_sim.pitch_stops_deg: expected"),
-    ({"stops": True, "initial_state": [-1.0, 0.0, 0.0, 0.0]}, r"plant_sim.initial_state: the initial pitch "
-                                                              r"-57.2958 deg is outside the stops \[-40, 40\]"),
-    ({"rate_estimation": "kalman"}, r"plant_sim.rate_estimation: expected one of none, first_order, second_order"),
-    ({"rate_cutoff_rad_s": 0.0}, r"plant_sim.rate_cutoff_rad_s: expected"),
-])
-def test_rig_options_are_validated(cfg, match):
-    with pytest.raises(ConfigError, match=match):
-        plant_from_config(cfg)
+@pytest.fixture
+def rig(nodes: Nodes, probe: Probe, tmp_path: Path):  # noqa: F811
+    made: list[Rig] = []
+
+    def make(**kw) -> Rig:
+        r = Rig(nodes, probe, tmp_path, **kw)
+        made.append(r)
+        return r
+
+    try:
+        yield make
+    finally:
+        for r in made:
+            nodes.graph.stop()
+            r.close()
 
 
-def test_continuous_mode_refuses_the_sampled_rig_options():
-    cfg = apply_overrides(load_config(REALTIME), ["plant_sim.stops=true"])
-    with pytest.raises(ConfigError, match=r"plant_sim.stops: a sampled-data rig option; --mode continuous"):
-        build_scenario(cfg, "adaptive", mode="continuous")
+def _nonzero(ev) -> bool:
+    return ev.kind == "write" and ev.volts != (0.0, 0.0)
 
 
-# ----------------------------------------------------------------------------- rate estimation
-@pytest.mark.parametrize("order", ["first_order", "second_order"])
-def test_estimated_rate_of_a_ramp_converges_to_its_slope(order):
-    wc = 100.0
-    plant = plant_from_config({"rate_estimation": order, "rate_cutoff_rad_s": wc, "control_rate_hz": 1000.0})
-    slope = np.array([0.5, -1.25])
-    est = []
-    for k in range(400):
-        t = k * 1e-3
-        y = plant.measure(np.array([slope[0] * t, slope[1] * t, 7.0, 7.0]))
-        est.append(y[2:])
-        assert y[0] == slope[0] * t  # the angles pass through (no quantisation here)
-    est = np.array(est)
-    assert np.all(est[0] == 0.0)  # a fresh estimator: the rig is taken to be at rest
-    assert np.allclose(est[-1], slope, rtol=1e-6)  # the true rates (7) are never seen
-    # first order: the matched pole exp(-wc h) of s wc / (s + wc)
-    a = math.exp(-wc * 1e-3)
-    if order == "first_order":
-        assert np.allclose(est[1:6, 0], slope[0] * (1 - a ** np.arange(1, 6)), rtol=1e-12)
-    else:  # two stages: slower at first, the same slope in the end
-        assert np.all(np.abs(est[1:6, 0]) < np.abs(slope[0] * (1 - a ** np.arange(1, 6))))
+def test_disarmed_at_start_then_armed_then_estop_within_one_sample(rig, probe: Probe) -> None:  # noqa: F811
+    r = rig()
+    probe.watch(tp.VOLTAGE_APPLIED, JointState)
+    # the controller's commands arrive (the stream is live), yet the card gets 0 V only
+    poll(lambda: any(np.any(np.asarray(msg.effort) != 0.0) for _, msg in probe.messages[tp.VOLTAGE_APPLIED]),
+         UP_TIMEOUT_S, lambda: f"a non-zero command\n{r.nodes.logs()}", alive=r.nodes.check_alive)
+    time.sleep(0.5)
+    writes = [e for e in r.card.writes() if e.kind == "write"]
+    assert writes and all(e.volts == (0.0, 0.0) for e in writes), writes[-5:]
+    assert r.card.reads <= 1  # sample 0 held: the run's clock waits for the arm
+    r.arm()
+    r.samples_pass(25)
+    # e-stop (service): 0 V written before the next sample, and from then on
+    reads_at_call = r.card.reads
+    n_events = len(r.card.writes())
+    assert r.call("/plant_sim/estop").success
+    stop = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after the e-stop",
+                         since=n_events)
+    assert stop.sample <= reads_at_call + 1, (stop, reads_at_call)
+    r.samples_pass(50)
+    after = [e for e in r.card.writes() if e.wall >= stop.wall]
+    assert after and all(e.volts == (0.0, 0.0) for e in after)  # no re-arm without a request
+    # a new request re-arms; then the e-stop topic stops it again
+    r.arm()
+    pub = probe.node.create_publisher(Empty, "/heli/estop", QOS_LOOP)
+    poll(lambda: pub.get_subscription_count() >= 1, UP_TIMEOUT_S, "the driver on /heli/estop")
+    reads_at_call, n_events = r.card.reads, len(r.card.writes())
+    pub.publish(Empty())
+    stop = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after /heli/estop",
+                         since=n_events)
+    r.samples_pass(50)
+    assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= stop.wall)
 
 
-def test_estimated_rates_come_from_the_quantised_angles():
-    plant = plant_from_config({"quantization": True, "rate_estimation": "first_order", "rate_cutoff_rad_s": 1e5})
-    q = 2 * math.pi / 4096
-    plant.measure(np.zeros(4))
-    y = plant.measure(np.array([0.4 * q, 0.0, 0.0, 0.0]))  # below half a count: nothing moved
-    assert y[0] == 0.0 and y[2] == 0.0
-    y = plant.measure(np.array([0.6 * q, 0.0, 0.0, 0.0]))  # one count in one period
-    assert y[0] == q and y[2] == pytest.approx(q / 1e-3, rel=1e-6)
-    plant.reset_measurement()
-    assert plant.measure(np.array([0.6 * q, 0.0, 0.0, 0.0]))[2] == 0.0
+def test_sigkill_of_the_driver_leaves_0v_within_the_watchdog_period(rig) -> None:
+    r = rig()
+    r.arm()
+    r.samples_pass(25)
+    os.kill(r.driver.proc.pid, signal.SIGKILL)
+    r.driver.proc.wait(timeout=10)
+    expired = r.wait_writes(lambda e: e.kind == "expired", "the watchdog's expiry", timeout=30.0, alive=False)
+    events = r.card.writes()
+    i = events.index(expired)
+    before = [e for e in events[:i] if e.kind == "write"]
+    assert before and before[-1].volts != (0.0, 0.0)  # the motors were driven when it died
+    assert expired.volts == (0.0, 0.0) and events[i + 1:] == []
+    # the card's own check: it expired one watchdog period after the last reload (its poll
+    # interval late at most, on an idle card thread), not later
+    assert r.card.watchdog_period == WATCHDOG_S
 
 
-# ----------------------------------------------------------------------------- one definition, three callers
-def _rig_scenario(controller, extra=()):
-    cfg = apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.8", *RIG, *extra])
-    return build_scenario(cfg, controller, mode="sampled")
+def test_sigkill_of_the_controller_gives_0v_within_the_command_timeout(rig) -> None:
+    r = rig()
+    r.arm()
+    r.samples_pass(25)
+    ctrl = r.others["lqr_controller"]
+    n = len(r.card.writes())
+    os.kill(ctrl.proc.pid, signal.SIGKILL)
+    ctrl.proc.wait(timeout=10)
+    zero = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after the kill", since=n,
+                         alive=lambda: None)
+    events = r.card.writes()
+    last_driven = [e for e in events[: events.index(zero)] if _nonzero(e)][-1]
+    # samples run on the wall clock (a late step is caught up, never run ahead), so the
+    # timeout of wall time is at most this many samples
+    assert zero.sample - last_driven.sample <= int(np.ceil(COMMAND_TIMEOUT_S / H)) + 1, (last_driven, zero)
+    r.samples_pass(50)
+    assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= zero.wall)
 
 
-@pytest.mark.parametrize("controller", ["adaptive", "lqr"])
-def test_compiled_loop_equals_python_loop_with_the_rig_options(monkeypatch, controller):
-    extra = ["plant_sim.initial_state=[-0.6981317007977318,0.0,0.0,0.0]", "lqr_controller.variant=ff_lqr_i"]
-    scn = _rig_scenario(controller, extra)
-    assert compiled_loop.supports(scn)
-    fast = run_sampled(scn, 1000.0)
-    state_fast = scn.plant.meas_state.copy()
-    scn = _rig_scenario(controller, extra)
-    monkeypatch.setattr(compiled_loop, "supports", lambda s: False)
-    slow = run_sampled(scn, 1000.0)
-    assert (fast.status, fast.message) == (slow.status, slow.message)
-    for f in ("t", "x", "y", "u", "u_f", "c"):
-        assert np.array_equal(getattr(fast, f), getattr(slow, f)), f
-    assert np.array_equal(state_fast, scn.plant.meas_state)
-    assert np.any(fast.y[:, 2:] != fast.x[:, 2:])  # the controller saw the estimate
-    assert np.any(fast.x[:, 0] == math.radians(-40.0))  # and the rig sat on its stop
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_write_0v_and_close_the_card(rig, sig) -> None:
+    r = rig()
+    r.arm()
+    r.samples_pass(25)
+    os.kill(r.driver.proc.pid, sig)
+    assert r.driver.proc.wait(timeout=60) == 0
+    events = r.card.writes()
+    assert events[-1].kind == "closed" and r.card.closed == 1 and not r.card.is_open
+    assert events[-2].kind == "write" and events[-2].volts == (0.0, 0.0)
+    assert any(_nonzero(e) for e in events)
 
 
-def test_batch_with_the_rig_options_equals_each_run_alone():
-    from test.test_batch import assert_same_trajectory
-
-    cfgs = [apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.6", *RIG, "lqr_controller.variant=ff_lqr_i",
-                                                    f"plant_sim.initial_state=[{th},0.0,0.0,0.0]",
-                                                    f"plant_sim.omega=[{om},1.0]"])
-            for th, om in ((-0.69, 1.0), (-0.2, 0.8), (0.1, 1.3))]
-    res = run_batch([build_scenario(c, "lqr", mode="sampled") for c in cfgs], 1000.0, record=True, block=128)
-    for i, c in enumerate(cfgs):
-        assert_same_trajectory(run_sampled(build_scenario(c, "lqr", mode="sampled"), 1000.0), res.trajectory(i))
-
-
-# ----------------------------------------------------------------------------- bounded-input design
-from heli_controller.adaptive import AdaptiveNNFTC, DesignOptions, adaptive_from_config  # noqa: E402
-from heli_controller.base import RefSample  # noqa: E402
-from heli_sim.params import QUANSER as QP  # noqa: E402
-
-REF0 = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
-BASE = dict(nussbaum_per_axis=True, nussbaum_limit=2.0, nussbaum_scale=10.0)
+def test_an_angle_past_the_protective_limit_writes_0v_and_ends_the_run(rig, probe: Probe) -> None:  # noqa: F811
+    r = rig(protective_limit_deg=[45.0, 5.0])  # the square wave's yaw steps to 30 deg
+    r.arm()
+    st = poll(lambda: next((s for s in probe.history("heli/run") if s.values.get("status") == "state_bounds"), None),
+              UP_TIMEOUT_S, lambda: f"the run ended by the limit\n{r.nodes.logs()}", alive=r.nodes.check_alive)
+    assert "protective limit" in st.message or "protective limit" in st.values.get("message", ""), st
+    last_write = [e for e in r.card.writes() if e.kind == "write"][-1]
+    assert last_write.volts == (0.0, 0.0)
+    yaw = np.rad2deg(r.card.x[1])
+    assert abs(yaw) > 5.0 - 2.0  # it did get near the limit: the trip was the measurement's
+    r.samples_pass(0)
+    time.sleep(0.5)
+    assert [e for e in r.card.writes() if e.kind == "write"][-1].volts == (0.0, 0.0)
 
 
-def test_command_limit_per_motor():
-    ctrl = AdaptiveNNFTC(QP, design=DesignOptions(**BASE, command_limit_v=(24.0, 15.0)))
-    free = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
-    x, c = np.array([-0.6, 0.3, -2.0, 3.0]), np.array([0.0, 0.0, 0.0, 3.0, 3.0])
-    u_free, _ = free.rhs(0.0, x, REF0, c)
-    assert abs(u_free[0]) > 24.0 and abs(u_free[1]) > 15.0
-    u, _ = ctrl.rhs(0.0, x, REF0, c)
-    assert np.array_equal(np.abs(u), [24.0, 15.0]) and np.array_equal(np.sign(u), np.sign(u_free))
-    one = adaptive_from_config({"command_limit_v": 10.0}, QP).design.command_limits()
-    assert one == (10.0, 10.0)
+def test_nan_huge_and_foreign_commands_are_refused_with_0v(rig, probe: Probe) -> None:  # noqa: F811
+    r = rig()
+    r.arm()
+    r.samples_pass(25)
+    pub = probe.node.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
+    poll(lambda: pub.get_subscription_count() >= 1, UP_TIMEOUT_S, "the driver on the command topic")
+    n = len(r.card.writes())
+    for effort in ([float("nan"), 1.0], [1e12, -1e12], [5.0, 5.0]):
+        msg = JointState()
+        msg.name = list(tp.JOINT_NAMES)
+        msg.effort = effort
+        pub.publish(msg)
+    zero = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V with a foreign publisher",
+                         since=n)
+    r.samples_pass(25)
+    during = [e for e in r.card.writes() if e.wall >= zero.wall]
+    assert all(e.volts == (0.0, 0.0) for e in during)
+    probe.node.destroy_publisher(pub)
+    back = r.wait_writes(_nonzero, "driven again once the foreign publisher left", since=len(r.card.writes()))
+    assert all(np.isfinite(e.volts).all() and abs(e.volts[0]) <= 24.0 and abs(e.volts[1]) <= 15.0
+               for e in r.card.writes())
+    assert back.sample > zero.sample
+    st = poll(lambda: probe.latest("heli/plant_sim"), 10.0, "a status")
+    assert int(st.values["foreign_commands"]) > 0
 
 
-@pytest.mark.parametrize(("cfg", "match"), [
-    ({"command_limit_v": [24.0, -1.0]}, r"adaptive_controller.command_limit_v: expected a number in \[0, 1e\+09\] "
-                                        r"or \[pitch, yaw\]"),
-    ({"command_limit_v": [24.0, 0.0]}, r"adaptive_controller.command_limit_v: expected"),
-    ({"anti_windup_aux": True}, r"adaptive_controller.anti_windup_aux: needs adaptive_controller.command_limit_v > 0"),
-    ({"kappa_max": 3.0}, r"adaptive_controller.kappa_max: expected 0 \(unbounded\) or >= 2 pi, got 3"),
-    ({"governor_rate_max": [10.0]}, r"adaptive_controller.governor_rate_max: expected"),
-    ({"governor_bandwidth": -1.0}, r"adaptive_controller.governor_bandwidth: expected"),
-])
-def test_bounded_input_options_are_validated(cfg, match):
-    with pytest.raises(ConfigError, match=match):
-        adaptive_from_config(cfg, QP)
+def test_a_failing_card_gets_0v_and_is_closed(rig, probe: Probe) -> None:  # noqa: F811
+    r = rig()
+    r.arm()
+    r.samples_pass(25)
+    r.card.failing.add("read_encoder")
+    r.wait_writes(lambda e: e.kind == "closed", "the card closed")
+    events = r.card.writes()
+    assert events[-2].kind == "write" and events[-2].volts == (0.0, 0.0)
+    st = poll(lambda: next((s for s in probe.history("heli/run") if s.values.get("status") == "card_error"), None),
+              UP_TIMEOUT_S, "the run's card_error status")
+    assert "read_encoder" in (st.message + st.values.get("message", ""))
 
 
-def test_aux_system_integrates_the_unmet_demand_and_the_laws_use_z2_minus_zeta():
-    d = DesignOptions(**BASE, command_limit_v=(24.0, 15.0), anti_windup_aux=True)
-    ctrl = AdaptiveNNFTC(QP, design=d)
-    assert ctrl.state_names[-2:] == ("zeta_pitch", "zeta_yaw")
-    x = np.array([-0.6, 0.3, -2.0, 3.0])
-    c = np.array([0.0, 0.0, 0.0, 3.0, 3.0, 0.2, -0.1])
-    u, cd = ctrl.rhs(0.0, x, REF0, c)
-    assert np.array_equal(np.abs(u), [24.0, 15.0])
-    plain = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
-    names, t = plain.diagnostics_rows(0.0, x, REF0, c[:5])
-    z2 = t[0, [names.index("z2_pitch"), names.index("z2_yaw")]]
-    _, cd_plain = plain.rhs(0.0, x, REF0, c[:5])
-    xi = cd_plain[3:5] / z2  # kappa_i' = Z2_i Xi_i without the options
-    assert np.allclose(cd[3:5], (z2 - c[5:7]) * xi, rtol=1e-12)  # eq. (21) on Z2 - zeta, not frozen
-    assert np.array_equal(cd[1:3], [0.0, 0.0]) and cd[0] <= 0.0  # eta_hat, theta_hat: conditional integration
-    assert np.all(cd[5:7] != -ctrl.gains.k2 * c[5:7])  # zeta is driven by the clip
-    # unclipped: zeta only decays
-    small = np.array([0.0, 0.0, 0.0, 0.0])
-    c2 = np.array([0.0, 0.0, 0.0, 1.5, 1.5, 0.2, -0.1])  # |N| ~ 1.3: the hover voltage fits
-    u2, cd2 = ctrl.rhs(0.0, small, RefSample(np.array([0.001, 0.0]), np.zeros(2), np.zeros(2)), c2)
-    assert np.all(np.abs(u2) < [24.0, 15.0])
-    assert np.allclose(cd2[5:7], -ctrl.gains.k2 * c2[5:7], rtol=1e-15)
-    names2, t2 = plain.diagnostics_rows(0.0, small, RefSample(np.array([0.001, 0.0]), np.zeros(2), np.zeros(2)), c2[:5])
-    z2b = t2[0, [names2.index("z2_pitch"), names2.index("z2_yaw")]]
-    g1, sig = ctrl.gains.gamma1, ctrl.gains.sigma1
-    assert np.allclose(cd2[1:3], g1 * ((z2b - c2[5:7]) - sig * c2[1:3]), rtol=1e-12)  # eq. (20) on Z2 - zeta
-
-
-def test_governor_starts_at_the_measured_state_and_respects_its_limits():
-    d = DesignOptions(**BASE, governor_bandwidth=8.0, governor_rate_max=(60.0, 90.0), governor_accel_max=(600.0, 300.0))
-    ctrl = AdaptiveNNFTC(QP, design=d)
-    assert ctrl.sampled_only and ctrl.state_names[-5:] == ("r_pitch", "r_yaw", "r_dot_pitch", "r_dot_yaw",
-                                                            "governor_started")
-    x = np.array([-0.69, 0.1, 0.0, 0.2])
-    far = RefSample(np.array([0.35, -1.0]), np.zeros(2), np.zeros(2))  # 60 deg away
-    c = ctrl.initial_state()
-    h = 1e-3
-    _, c1 = ctrl.step(0.0, x, far, c, h)
-    assert c1[-1] == 1.0
-    assert c1[-5] == x[0] + h * x[2] and c1[-4] == x[1] + h * x[3]  # started at X1, X2
-    r_dot = []
-    for k in range(3000):
-        _, c1 = ctrl.step(k * h, x, far, c1, h)
-        r_dot.append(c1[-3:-1].copy())
-    r_dot = np.array(r_dot)
-    acc = np.diff(r_dot, axis=0) / h
-    assert np.all(np.abs(r_dot) <= np.deg2rad([60.0, 90.0]) + 1e-12)
-    assert np.all(np.abs(acc) <= np.deg2rad([600.0, 300.0]) * (1 + 1e-9))
-    assert np.allclose(c1[-5:-3], far.yd, atol=1e-6)  # arrives
-
-
-def test_kappa_max_moves_kappa_back_by_two_pi():
-    d = DesignOptions(**BASE, kappa_rate_max=0.0, kappa_max=7.0)
-    ctrl = AdaptiveNNFTC(QP, design=d)
-    free = AdaptiveNNFTC(QP, design=DesignOptions(**BASE))
-    x = np.array([0.3, -0.2, 2.0, -2.0])
-    c = np.array([0.0, 0.0, 0.0, 6.99, -6.99])
-    _, c_free = free.step(0.0, x, REF0, c, 1e-3)
-    _, c1 = ctrl.step(0.0, x, REF0, c, 1e-3)
-    for i in (3, 4):
-        if abs(c_free[i]) > 7.0:
-            assert c1[i] == pytest.approx(c_free[i] - math.copysign(2 * math.pi, c_free[i]), abs=1e-12)
-        else:
-            assert c1[i] == c_free[i]
-    assert np.any(np.abs(c_free[3:]) > 7.0)
-
-
-def test_continuous_mode_refuses_the_governor():
-    cfg = apply_overrides(load_config(REALTIME), ["adaptive_controller.governor_bandwidth=5.0"])
-    with pytest.raises(ConfigError, match=r"adaptive_controller.governor_bandwidth: the reference governor"):
-        build_scenario(cfg, "adaptive", mode="continuous")
-    build_scenario(cfg, "adaptive", mode="sampled")
-
-
-# ----------------------------------------------------------------------------- rig campaigns
-from heli_2dof.campaign import rig  # noqa: E402
-from heli_2dof.campaign.engine import CampaignSpec, ScenarioDraw, draw_scenario, scenario_config  # noqa: E402
-from heli_common.errors import HeliInputError  # noqa: E402
-
-
-def test_rig_draws_are_seeded_and_inside_the_issue_ranges():
-    spec = CampaignSpec(300, 4, 1000.0, 30.0, references=rig.RIG_REFERENCE_KINDS, onset_s=rig.ONSET_S,
-                        profile="rig").validated()
-    draws = [draw_scenario(spec, i) for i in range(300)]
-    assert draws[17] == draw_scenario(spec, 17)
-    th = np.rad2deg([d.initial_state[0] for d in draws])
-    assert th.min() >= -40.0 and th.max() <= 0.0 and th.min() < -35.0 and th.max() > -5.0
-    assert all(abs(np.rad2deg(d.initial_state[1])) <= 5.0 for d in draws)
-    assert {d.reference for d in draws} == set(rig.RIG_REFERENCE_KINDS)
-    om = np.array([d.omega for d in draws])
-    assert np.all((np.abs(om) >= 0.5) & (np.abs(om) <= 1.5)) and (om[:, 0] * om[:, 1] < 0).any()
-    for d in draws:
-        if d.fault in ("bias_step", "paper_bias"):
-            b = d.fault_params.get("bias_v", d.fault_params.get("amplitude_v"))
-            assert max(abs(v) for v in b) <= 3.0
-        if d.fault == "loe":
-            assert min(d.fault_params["rho"]) >= 0.7
-        if d.reference == "step":
-            a = d.reference_params["amplitude_deg"]
-            assert abs(a[0]) <= 20.0 and abs(a[1]) <= 60.0
-            assert 0.5 <= d.reference_params["rise_time_s"] <= 2.0
-    bad = [d for d in draws if not d.feasible]
-    assert bad and all("needs" in d.infeasible_reason for d in bad)
-    cfg = scenario_config(load_config(QUANSER), spec, draws[3])
-    assert cfg["plant_sim"]["initial_state"] == list(draws[3].initial_state)
-    build_scenario(cfg, "adaptive", mode="sampled")  # a valid config
-    with pytest.raises(HeliInputError, match=r"--profile: expected one of default, rig, got 'lab'"):
-        CampaignSpec(3, 0, 1000.0, 30.0, profile="lab").validated()
-    with pytest.raises(HeliInputError, match=r"--references: expected a comma-separated list of step, square"):
-        CampaignSpec(3, 0, 1000.0, 30.0, references=("chirp",), onset_s=(8.0, 12.0), profile="rig").validated()
-
-
-def test_feasibility_counts_the_hover_voltage_the_fault_and_the_margin():
-    base = dict(index=0, delta_f=(0.0, 0.0), delta_g=0.0, onset_s=10.0, reference="step",
-                reference_params={"type": "step", "amplitude_deg": [10.0, 0.0], "offset_deg": [0.0, 0.0]},
-                plant_seed=0, initial_state=(0.0, 0.0, 0.0, 0.0))
-    hover = QP.M * QP.g * QP.L / QP.Kpp  # 12.4 V at level
-    ok, why = rig.feasibility(ScenarioDraw(omega=(1.0, 1.0), fault="bias_step",
-                                           fault_params={"bias_v": [3.0, 0.0]}, **base))
-    assert ok and hover + 3.0 <= 24.0 - 3.0
-    ok, why = rig.feasibility(ScenarioDraw(omega=(0.55, 1.0), fault="loe", fault_params={"rho": [0.75, 1.0]}, **base))
-    assert not ok and why.startswith("pitch needs") and hover / 0.55 > 0.75 * 21.0
-
-
-def test_batch_metrics_of_the_rig_campaigns(tmp_path):
-    cfg = apply_overrides(load_config(QUANSER), ["plant_sim.duration_s=2.0", "plant_sim.omega=[1.0,-0.8]"])
-    res = run_batch([build_scenario(cfg, "adaptive", mode="sampled")], 1000.0, record=True, tail_s=0.5, search_s=1.0)
-    tr = res.trajectory(0)
-    e = np.rad2deg(tr.y[:, :2] - tr.yd)
-    t = np.arange(len(tr.t)) * 1e-3
-    tail = t >= t[-1] - 0.5
-    assert np.allclose(res.rms_tail_deg[0], np.sqrt((e[tail] ** 2).mean(0)), rtol=1e-12)
-    assert np.array_equal(res.sat_frac[0], (np.abs(tr.u) >= [24.0, 15.0]).mean(0))
-    assert res.sat_frac[0, 0] > 0.0 and np.all(np.abs(tr.u) <= [24.0, 15.0])
-    early = t < 1.0
-    assert np.allclose(res.excursion_deg[0], np.maximum((np.abs(e[early]) - np.abs(e[0])).max(0), 0.0))
-    free = run_batch([build_scenario(apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.2"]), "adaptive",
-                                     mode="sampled")], 1000.0)
-    assert np.all(np.isnan(free.sat_frac))  # no amplifier, no saturated time
-
-
-def test_rig_campaign_report_counts_feasible_required_draws_only():
-    from heli_2dof.campaign.engine import run_campaign
-    from heli_2dof.campaign.summary import markdown, summary_dict
-
-    spec = CampaignSpec(8, 0, 500.0, 1.0, faults=("paper_bias", "loe", "bias_step", "stuck"),
-                        references=rig.RIG_REFERENCE_KINDS, onset_s=(0.5, 0.8), profile="rig").validated()
-    res = run_campaign(load_config(QUANSER), spec, ("adaptive", "lqr_i"), workers=1)
-    st = rig.rig_stats(res)
-    draws = [res.draws[i] for i in range(8)]
-    assert st["infeasible"] == sum(not d.feasible for d in draws)
-    assert st["counted"] == sum(d.feasible and d.fault in rig.REQUIRED for d in draws)
-    assert st["controllers"]["adaptive"]["n"] == st["counted"]
-    assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == sum(d.feasible for d in draws)
-    assert {a["check"] for a in st["acceptance"]} >= {"divergences (adaptive)", "peak command pitch [V]"}
-    md = markdown(summary_dict(res, {"config": "config/quanser.yaml"}))
-    assert "## Rig campaign\n" in md and "By fault kind" in md
-
-
-def test_rig_sweep_has_one_verdict_from_the_rig_checks(tmp_path, capsys):
-    """--profile rig: the printed checks are the rig's, and the printed verdict, summary.md's
-    heading, summary.json's verdict and --check's exit status agree."""
-    import json
-
-    from heli_2dof.cli.main import main
-
-    out = tmp_path / "rig"
-    code = main(["sweep", "--config", str(QUANSER), "--profile", "rig", "--scenarios", "6", "--seed", "1", "--rate",
-                 "500", "--duration", "1", "--onset", "0.5,0.8", "--faults", "paper_bias,loe,bias_step", "--no-bags",
-                 "--workers", "1", "--out", str(out), "--check"])
-    printed = capsys.readouterr().out
-    summary = json.loads((out / "summary.json").read_text())
-    rig_checks = summary["rig"]["acceptance"]
-    assert rig_checks and [c["check"] for c in summary["acceptance"]] == [c["check"] for c in rig_checks]
-    assert all(c["scope"] == "rig" and c["required"] for c in summary["acceptance"])
-    expected = "PASS" if all(c["passed"] for c in rig_checks) else "FAIL"
-    assert summary["verdict"] == expected
-    assert f"acceptance (rig profile): {expected}" in printed
-    assert "median post-fault RMS" not in printed  # the default profile's checks are not the rig's
-    assert f"## Acceptance: {expected}\n" in (out / "summary.md").read_text()
-    assert code == (0 if expected == "PASS" else 1), printed
+def test_a_stopped_driver_is_a_lost_clock_0v_by_the_watchdog_then_the_run_ends(rig, probe: Probe) -> None:  # noqa: F811
+    r = rig(stall_limit_s=0.5)
+    r.arm()
+    r.samples_pass(25)
+    os.kill(r.driver.proc.pid, signal.SIGSTOP)
+    try:
+        r.wait_writes(lambda e: e.kind == "expired", "the watchdog's expiry", timeout=30.0, alive=False)
+    finally:
+        os.kill(r.driver.proc.pid, signal.SIGCONT)
+    st = poll(lambda: next((s for s in probe.history("heli/run") if s.values.get("status") == "stalled"), None),
+              UP_TIMEOUT_S, lambda: f"the run's stalled status\n{r.nodes.logs()}")
+    assert st is not None
+    expired = next(e for e in r.card.writes() if e.kind == "expired")
+    assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= expired.wall)

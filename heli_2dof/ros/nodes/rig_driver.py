@@ -56,6 +56,8 @@ class RigDriver(PlantSim):
         section = {k: plain(self.get_parameter(k).value) for k in PLANT_KEYS if self.has_parameter(k)}
         self.rig = build_rig(values, self.plant, section, self.h, NODE_NAME)
         self.watchdog_period_s = values["watchdog_period_s"]
+        if self.mode == "realtime":  # the arm waits in the ping handshake (sample 0 again each period)
+            self.arm_samples = max(1, self.arm_samples)
         self.written = np.zeros(2)
         self.estops = 0
         self.foreign_commands = 0
