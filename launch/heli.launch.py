@@ -20,6 +20,9 @@ Launch arguments:
 * ``rt_priority``: SCHED_FIFO priority of the loop's processes (default 0: normal scheduling);
 * ``namespace``: the namespace of every node, topic and service (default '': the root, or the
   namespace of an enclosing ``PushRosNamespace``); the bag has the contract's topic names;
+* ``plant``: sim (default: ``plant_sim``) | rig (the ``rig_driver`` on its card, in plant_sim's
+  place and under its name, with the config's ``rig_driver`` keys; disarmed, 0 V, until
+  ``/plant_sim/arm`` is called: docs/rig.md);
 * ``exit_at_end``: true (default) ends the launch when the run ends (every run has a duration:
   ``duration`` or the config's ``plant_sim.duration_s``); false keeps the nodes up after the
   run until Ctrl-C.
@@ -49,6 +52,7 @@ project's virtual environment), so they are imported inside
 MODES = ("lockstep", "realtime")
 COMPOSE = ("loop", "none", "all")
 BOOLS = ("true", "false")
+PLANTS = ("sim", "rig")
 STARTER = "heli_start"
 STARTER_TIMEOUT_S = 300
 
@@ -110,6 +114,9 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     compose = values.get("compose") or "loop"
     rate = number(values, "rate")
     duration = number(values, "duration")
+    plant = values.get("plant") or "sim"
+    if plant not in PLANTS:
+        raise ValueError(f"plant: expected one of {'|'.join(PLANTS)}, got {plant!r}")
     exit_at_end = (values.get("exit_at_end") or "true").lower()
     if exit_at_end not in BOOLS:
         raise ValueError(f"exit_at_end: expected true|false, got {exit_at_end!r}")
@@ -119,11 +126,11 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     realtime = {"rt_priority": priority} if priority is not None else {}
     bag = Path(values["bag"]).resolve()
     params = node_params(cfg, controller, mode=mode, rate_hz=scn.plant.control_rate_hz, duration_s=scn.duration_s,
-                         bag=bag, overwrite=False, realtime=realtime)
+                         bag=bag, overwrite=False, realtime=realtime, rig=plant == "rig")
     params_file = Path(params_dir) / "heli_params.yaml"
     params_file.write_text(params_text(params))
     actions = []
-    for name, nodes in process_plan(ctrl_node, compose):
+    for name, nodes in process_plan(ctrl_node, compose, rig=plant == "rig"):
         if nodes:
             actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)]))
         else:
@@ -144,19 +151,22 @@ def generate_launch_description():
     from launch_ros.actions import Node
     from launch_ros.substitutions import FindPackageShare
 
+    from heli_2dof.ros.launcher import RENAMED  # the rig driver runs under plant_sim's name
+
     from heli_2dof.registry import CONTROLLER_NODES  # the installed package's controller nodes
 
     def build(context):
         values = {k: context.launch_configurations.get(k, "") for k in
                   ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority",
-                   "namespace", "exit_at_end")}
+                   "namespace", "exit_at_end", "plant")}
         namespace = values["namespace"].strip().strip("/")
         executables = {}
 
         def node_action(executable, params_file, arguments):
             action = Node(package="heli_2dof", executable=executable, output="screen", emulate_tty=True,
                           arguments=arguments, parameters=[params_file] if params_file else [],
-                          sigterm_timeout="15", sigkill_timeout="20", **({"namespace": namespace} if namespace else {}))
+                          sigterm_timeout="15", sigkill_timeout="20", **({"namespace": namespace} if namespace else {}),
+                          **({"name": RENAMED[executable]} if executable in RENAMED else {}))
             executables[id(action)] = executable
             return action
 
@@ -194,6 +204,9 @@ def generate_launch_description():
                               description="SCHED_FIFO priority of the loop's processes (0 = normal)"),
         DeclareLaunchArgument("namespace", default_value="",
                               description="namespace of the graph's nodes, topics and services ('' = the root)"),
+        DeclareLaunchArgument("plant", default_value="sim", choices=list(PLANTS),
+                              description="sim: plant_sim; rig: the rig driver on its card (docs/rig.md), disarmed "
+                                          "until /plant_sim/arm is called"),
         DeclareLaunchArgument("exit_at_end", default_value="true", choices=list(BOOLS),
                               description="true: the launch ends when the run ends; false: the nodes stay up"),
         OpaqueFunction(function=build),

@@ -81,15 +81,19 @@ class Rig:
         poll(armed, UP_TIMEOUT_S, lambda: f"an arm\n{self.nodes.logs()}", alive=self.nodes.check_alive)
         self.wait_writes(lambda ev: ev.kind == "write" and ev.volts != (0.0, 0.0), "a non-zero write")
 
-    def wait_writes(self, pred, what: str, timeout: float = UP_TIMEOUT_S, since: int = 0, alive=True):
+    def wait_writes(self, pred, what: str, timeout: float = UP_TIMEOUT_S, since: int = 0, alive: bool = True):
+        """The first event since index ``since`` that ``pred`` accepts (``alive``: every
+        process of the graph must live meanwhile)."""
         def found():
             return next((e for e in self.card.writes()[since:] if pred(e)), None)
         return poll(found, timeout, lambda: f"{what}; last events {self.card.writes()[-5:]}\n{self.nodes.logs()}",
                     alive=self.nodes.check_alive if alive else None)
 
-    def samples_pass(self, n: int) -> None:
+    def samples_pass(self, n: int, *dead) -> None:
+        """Wait until the card has been read ``n`` more times (processes ``dead`` may be gone)."""
         r0 = self.card.reads
-        poll(lambda: self.card.reads >= r0 + n, UP_TIMEOUT_S, f"{n} more samples", alive=self.nodes.check_alive)
+        poll(lambda: self.card.reads >= r0 + n, UP_TIMEOUT_S, f"{n} more samples",
+             alive=lambda: self.nodes.check_alive(*dead))
 
 
 @pytest.fixture
@@ -157,8 +161,8 @@ def test_sigkill_of_the_driver_leaves_0v_within_the_watchdog_period(rig) -> None
     events = r.card.writes()
     i = events.index(expired)
     before = [e for e in events[:i] if e.kind == "write"]
-    assert before and before[-1].volts != (0.0, 0.0)  # the motors were driven when it died
-    assert expired.volts == (0.0, 0.0) and events[i + 1:] == []
+    assert before and before[-1].volts != (0.0, 0.0), events[-5:]  # the motors were driven when it died
+    assert expired.volts == (0.0, 0.0) and events[i + 1:] == [], events[i - 2:]
     # the card's own check: it expired one watchdog period after the last reload (its poll
     # interval late at most, on an idle card thread), not later
     assert r.card.watchdog_period == WATCHDOG_S
@@ -173,13 +177,13 @@ def test_sigkill_of_the_controller_gives_0v_within_the_command_timeout(rig) -> N
     os.kill(ctrl.proc.pid, signal.SIGKILL)
     ctrl.proc.wait(timeout=10)
     zero = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after the kill", since=n,
-                         alive=lambda: None)
+                         alive=False)
     events = r.card.writes()
     last_driven = [e for e in events[: events.index(zero)] if _nonzero(e)][-1]
     # samples run on the wall clock (a late step is caught up, never run ahead), so the
     # timeout of wall time is at most this many samples
     assert zero.sample - last_driven.sample <= int(np.ceil(COMMAND_TIMEOUT_S / H)) + 1, (last_driven, zero)
-    r.samples_pass(50)
+    r.samples_pass(50, ctrl)
     assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= zero.wall)
 
 

@@ -25,6 +25,7 @@ Safety (docs/rig.md, "Safety"):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -67,6 +68,8 @@ class RigDriver(PlantSim):
         self.engaged = False  # the run's clock has started (armed once)
         self._pending: np.ndarray | None = None  # lockstep: the command for sample 0 while disarmed
         self._live_wall: float | None = None  # wall time of the newest command for the published sample
+        # the encoders' compiled kernels ready before the run (as plant_sim's advance)
+        dataclasses.replace(self.rig.encoders).measure(np.zeros(2))
         try:
             self.rig.backend.open()
         except Exception:
