@@ -1,6 +1,6 @@
 """The layering of the packages, checked on the import graph of every file (docs/design.md section 2).
 
-* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference) and the
+* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference, heli_rig) and the
   foundation heli_common import neither rclpy nor the shell (heli_2dof, heli_bag); heli_common
   imports no other package of the project at all.
 * heli_bag does not import heli_2dof; it imports rclpy only where CDR is (de)serialised
@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
+CORE = ("heli_sim", "heli_controller", "heli_faults", "heli_reference", "heli_rig")
 FOUNDATION = "heli_common"
 BAG = "heli_bag"
 SHELL = ("heli_2dof", "heli_bag")
