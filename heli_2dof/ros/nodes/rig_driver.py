@@ -57,7 +57,10 @@ class RigDriver(PlantSim):
         section = {k: plain(self.get_parameter(k).value) for k in PLANT_KEYS if self.has_parameter(k)}
         self.rig = build_rig(values, self.plant, section, self.h, NODE_NAME)
         self.watchdog_period_s = values["watchdog_period_s"]
-        if self.mode == "realtime":  # the arm waits in the ping handshake (sample 0 again each period)
+        # Real time: the arm waits in the ping handshake (sample 0 again each period), also with
+        # arm_samples 0 (then the loop engages at the first answer after the arm).
+        self.engage_after = self.arm_samples
+        if self.mode == "realtime":
             self.arm_samples = max(1, self.arm_samples)
         self.written = np.zeros(2)
         self.estops = 0
@@ -181,8 +184,13 @@ class RigDriver(PlantSim):
             self._live_wall = self._newest[2]
 
     def _on_arm_tick(self) -> None:
-        if self.rig.guard.armed or self.finished:
-            super()._on_arm_tick()
+        if self.finished:
+            return
+        if self.rig.guard.armed:
+            if self.engage_after == 0 and self._newest is not None:
+                self._engage(time.monotonic())
+            else:
+                super()._on_arm_tick()
             return
         # Disarmed: keep pinging sample 0 at 0 V; arming's timeout counts from the arm request.
         now = time.monotonic()

@@ -1,0 +1,69 @@
+"""Conformance: the same closed-loop run through plant_sim and through rig_driver on the
+emulated card gives the same trajectory, within the encoders' quantisation (docs/rig.md).
+
+Both runs are ``heli run`` with config/quanser.yaml at 500 Hz, for the adaptive controller and
+FF+LQR+I.  What differs is only where the quantiser's grid sits: plant_sim rounds the angle
+to a multiple of one count, the card counts from the rest pose (the rig's zeroing: counts 0
+at -40 deg pitch, which is not a multiple of a count).  So each measured angle differs by less
+than one count, and the closed loop turns that into trajectories that differ by a few counts:
+
+* lockstep (the emulator steps on the driver's reads, the loop waits for each command):
+  the pitch and yaw angles agree within ``LOCKSTEP_COUNTS`` counts at every sample;
+* real time at 500 Hz: a sample's command may come one period late in either run (the zero-
+  order hold of the newest command), so the runs are compared by their tracking: the RMS
+  tracking errors agree within ``REALTIME_RMSE_DEG`` per axis.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_2dof.analysis.metrics import load_run, metrics
+from heli_2dof.ros.launcher import run_graph
+from heli_2dof.sim.config import load_config
+from test.test_rig_core import QUANSER
+
+pytestmark = pytest.mark.slow
+
+RATE_HZ = 500.0
+DURATION_S = 4.0
+COUNTS = np.array([4096.0, 8192.0])
+#: Lockstep: the angles of the two runs agree within this many encoder counts.
+LOCKSTEP_COUNTS = 3.0
+#: Real time: the RMS tracking errors [deg] of the two runs agree within this.
+REALTIME_RMSE_DEG = 0.5
+
+
+def _run(tmp: Path, controller: str, mode: str, rig: bool):
+    bag = tmp / f"{controller}-{mode}-{'rig' if rig else 'sim'}"
+    cfg = load_config(QUANSER)
+    if mode == "realtime":
+        cfg["plant_sim"]["arm_samples"] = 0  # the handshake's timing is not what this compares
+    status, _, _ = run_graph(cfg, controller, mode=mode, rate_hz=RATE_HZ, duration_s=DURATION_S, bag=bag,
+                             rig=rig, arm=rig)
+    assert status["status"] == "completed", status
+    return load_run(bag)
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
+def test_lockstep_rig_driver_matches_plant_sim_within_the_quantisation(tmp_path, controller):
+    sim, rig = _run(tmp_path, controller, "lockstep", False), _run(tmp_path, controller, "lockstep", True)
+    assert len(sim.t) == len(rig.t) == round(DURATION_S * RATE_HZ)
+    q = 2 * np.pi / COUNTS
+    for i, name in enumerate(("theta", "psi")):
+        d = np.abs(getattr(sim, name) - getattr(rig, name)) / q[i]
+        assert d.max() <= LOCKSTEP_COUNTS, f"{name}: {d.max():.2f} counts apart at t={sim.t[int(np.argmax(d))]:.3f} s"
+    moved = np.rad2deg(np.ptp(rig.psi))
+    assert moved > 5.0  # the run tracked its reference: the agreement is not of two rigs at rest
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
+def test_realtime_rig_driver_tracks_as_plant_sim_at_500hz(tmp_path, controller):
+    sim, rig = _run(tmp_path, controller, "realtime", False), _run(tmp_path, controller, "realtime", True)
+    ms, mr = metrics(sim), metrics(rig)
+    for axis in ("pitch", "yaw"):
+        a, b = ms["axes"][axis]["pre"]["rmse_deg"], mr["axes"][axis]["pre"]["rmse_deg"]
+        assert abs(a - b) <= REALTIME_RMSE_DEG, f"{axis}: RMSE {a:.3f} deg (plant_sim) against {b:.3f} deg (rig)"
