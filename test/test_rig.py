@@ -268,3 +268,16 @@ def test_a_stopped_driver_is_a_lost_clock_0v_by_the_watchdog_then_the_run_ends(r
     assert st is not None
     expired = next(e for e in r.card.writes() if e.kind == "expired")
     assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= expired.wall)
+
+
+def test_backend_quanser_hil_without_the_package_exits_2_naming_it(nodes: Nodes) -> None:  # noqa: F811
+    import subprocess
+
+    from heli_2dof.ros.launcher import node_command
+
+    p = subprocess.run(node_command("rig_driver") + ["--ros-args", "-p", "backend:=quanser_hil"], env=nodes.env,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "quanser.hardware" in lines[0] and "backend" in lines[0], p.stderr
+    assert "Traceback" not in p.stderr

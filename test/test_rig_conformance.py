@@ -2,13 +2,17 @@
 emulated card gives the same trajectory, within the encoders' quantisation (docs/rig.md).
 
 Both runs are ``heli run`` with config/quanser.yaml at 500 Hz, for the adaptive controller and
-FF+LQR+I.  What differs is only where the quantiser's grid sits: plant_sim rounds the angle
-to a multiple of one count, the card counts from the rest pose (the rig's zeroing: counts 0
-at -40 deg pitch, which is not a multiple of a count).  So each measured angle differs by less
-than one count, and the closed loop turns that into trajectories that differ by a few counts:
+FF+LQR+I, with the driver's soft stops off (``soft_stop_deg: 0``): they are the rig's own
+protection and change the command near a stop, which plant_sim does not (their test is
+test_rig_core.py's).  What then differs is only where the quantiser's grid sits: plant_sim
+rounds an angle to a multiple of one count, the card counts from the rest pose (the rig's
+zeroing).
 
-* lockstep (the emulator steps on the driver's reads, the loop waits for each command):
-  the pitch and yaw angles agree within ``LOCKSTEP_COUNTS`` counts at every sample;
+* lockstep (the emulator steps on the driver's reads, the loop waits for each command),
+  rest pose on the grid (pitch -455 counts): the two runs are identical, sample for sample;
+* lockstep, config/quanser.yaml's rest pose (-40 deg, not a multiple of a count): each
+  measured angle differs by less than one count, and the closed loop turns that into
+  trajectories within ``LOCKSTEP_COUNTS`` counts at every sample;
 * real time at 500 Hz: a sample's command may come one period late in either run (the zero-
   order hold of the newest command), so the runs are compared by their tracking: the RMS
   tracking errors agree within ``REALTIME_RMSE_DEG`` per axis.
@@ -37,15 +41,33 @@ LOCKSTEP_COUNTS = 3.0
 REALTIME_RMSE_DEG = 0.5
 
 
-def _run(tmp: Path, controller: str, mode: str, rig: bool):
-    bag = tmp / f"{controller}-{mode}-{'rig' if rig else 'sim'}"
+#: Pitch at rest on the count grid, just above the -40 deg stop.
+ON_GRID_REST = -455 * 2 * np.pi / COUNTS[0]
+
+
+def _run(tmp: Path, controller: str, mode: str, rig: bool, rest: float | None = None):
+    bag = tmp / f"{controller}-{mode}-{'rig' if rig else 'sim'}-{rest}"
     cfg = load_config(QUANSER)
+    cfg["rig_driver"]["soft_stop_deg"] = 0.0
+    if rest is not None:
+        cfg["plant_sim"]["initial_state"] = [rest, 0.0, 0.0, 0.0]
     if mode == "realtime":
         cfg["plant_sim"]["arm_samples"] = 0  # the handshake's timing is not what this compares
     status, _, _ = run_graph(cfg, controller, mode=mode, rate_hz=RATE_HZ, duration_s=DURATION_S, bag=bag,
                              rig=rig, arm=rig)
     assert status["status"] == "completed", status
     return load_run(bag)
+
+
+@pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
+def test_lockstep_rig_driver_is_plant_sim_with_the_rest_pose_on_the_count_grid(tmp_path, controller):
+    sim = _run(tmp_path, controller, "lockstep", False, ON_GRID_REST)
+    rig = _run(tmp_path, controller, "lockstep", True, ON_GRID_REST)
+    assert len(sim.t) == len(rig.t) == round(DURATION_S * RATE_HZ)
+    for name in ("theta", "psi", "theta_dot", "psi_dot"):
+        np.testing.assert_array_equal(getattr(sim, name), getattr(rig, name), err_msg=name)
+    np.testing.assert_array_equal(sim.u_f, rig.u_f)
+    assert np.rad2deg(np.ptp(rig.psi)) > 5.0  # it tracked its reference: not two rigs at rest
 
 
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])

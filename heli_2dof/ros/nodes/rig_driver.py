@@ -36,6 +36,7 @@ from heli_2dof.ros import topics as tp
 from heli_2dof.ros.nodes.common import QOS_LOOP, node_main, plain
 from heli_2dof.ros.nodes.plant_sim import PlantSim
 from heli_2dof.ros.params import schema
+from heli_rig.backend import load_quanser_hil
 from heli_rig.config import RIG_PARAMS, build_rig
 from heli_sim.plant import PLANT_KEYS
 
@@ -84,6 +85,12 @@ class RigDriver(PlantSim):
         self._keepalive = self._wall_timer(self.watchdog_period_s / 4.0, self._reload)
         self.get_logger().info(f"{values['backend']} card open; watchdog {self.watchdog_period_s:g} s; disarmed "
                                "(0 V) until ~/arm")
+
+    def declare_schema(self, section, params, **kwargs):
+        values = super().declare_schema(section, params, **kwargs)
+        if values.get("backend") == "quanser_hil":  # refused before the node says anything else
+            load_quanser_hil(f"{NODE_NAME}.backend")
+        return values
 
     # -- the card ---------------------------------------------------------------------------
     def measure_counts(self) -> np.ndarray:
