@@ -60,6 +60,8 @@ class HilBackend:
     card_id: str = "0"
     channels: ChannelMap = field(default_factory=ChannelMap)
     card: Any = None
+    #: The watchdog has been started (:meth:`arm_watchdog`).
+    watchdog_armed: bool = False
 
     def open(self) -> None:
         """Open the card, set the encoder counts to 0 (the rig at rest) and 0 V on the outputs."""
@@ -90,14 +92,17 @@ class HilBackend:
         """The card's watchdog: 0 V on the outputs if it is not reloaded within ``period_s``."""
         self.card.watchdog_set_analog_expiration_state(self._ao, 2, np.zeros(2, dtype=np.float64))
         self.card.watchdog_start(float(period_s))
+        self.watchdog_armed = True
 
     def reload_watchdog(self) -> bool:
-        """Reload the watchdog; False if it had expired (the outputs are at 0 V)."""
-        return bool(self.card.watchdog_reload())
+        """Reload the watchdog; False if it had expired (the outputs are at 0 V).  True while
+        it has not been started: nothing can have expired."""
+        return bool(self.card.watchdog_reload()) if self.watchdog_armed else True
 
     def close(self) -> None:
         """0 V, watchdog stopped, card closed (idempotent; each step tried even if one fails)."""
         card, self.card = self.card, None
+        self.watchdog_armed = False
         if card is None:
             return
         errors = []

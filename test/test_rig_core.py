@@ -184,3 +184,13 @@ def test_build_rig_refuses_a_bad_sign_and_one_channel_twice():
         make_rig(encoder_sign=np.array([0.5, 1.0]))
     with pytest.raises(ConfigError, match=r"rig_driver.analog_channels: expected two different channels"):
         make_rig(analog_channels=[1, 1])
+
+
+def test_a_watchdog_not_started_is_not_expired():
+    """Before the run starts the watchdog does not run: a write then (an e-stop before the
+    start) is a write, not an expiry that would end the run."""
+    rig, _ = make_rig()
+    rig.backend.open()
+    assert rig.backend.reload_watchdog()
+    rig.backend.write_volts([0.0, 0.0])
+    assert rig.card.last().kind == "write"
