@@ -23,6 +23,7 @@ Launch arguments:
 * ``plant``: sim (default: ``plant_sim``) | rig (the ``rig_driver`` on its card, in plant_sim's
   place and under its name, with the config's ``rig_driver`` keys; disarmed, 0 V, until
   ``/plant_sim/arm`` is called: docs/rig.md);
+* ``arm``: false (default) | true (with ``plant:=rig``: ``heli_start`` arms the driver after the start);
 * ``exit_at_end``: true (default) ends the launch when the run ends (every run has a duration:
   ``duration`` or the config's ``plant_sim.duration_s``); false keeps the nodes up after the
   run until Ctrl-C.
@@ -118,6 +119,9 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     if plant not in PLANTS:
         raise ValueError(f"plant: expected one of {'|'.join(PLANTS)}, got {plant!r}")
     exit_at_end = (values.get("exit_at_end") or "true").lower()
+    arm = (values.get("arm") or "false").lower()
+    if arm not in BOOLS or (arm == "true" and plant != "rig"):
+        raise ValueError(f"arm: expected true only with plant:=rig, or false; got {arm!r}")
     if exit_at_end not in BOOLS:
         raise ValueError(f"exit_at_end: expected true|false, got {exit_at_end!r}")
     controller = controller_of(cfg, ctrl_node)
@@ -138,7 +142,8 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     # The death of any process ends the launch at once (the OnProcessExit rule), so heli_start's
     # timeout only bounds a slow start: a first start compiles the numerical kernels.
     actions.append(node_action(STARTER, None, ["--controller", ctrl_node, "--timeout", str(STARTER_TIMEOUT_S)]
-                               + (["--wait-for-end"] if exit_at_end == "true" else [])))
+                               + (["--wait-for-end"] if exit_at_end == "true" else [])
+                               + (["--arm"] if arm == "true" else [])))
     return actions
 
 
@@ -158,7 +163,7 @@ def generate_launch_description():
     def build(context):
         values = {k: context.launch_configurations.get(k, "") for k in
                   ("config", "controller", "bag", "mode", "rate", "duration", "compose", "rt_priority",
-                   "namespace", "exit_at_end", "plant")}
+                   "namespace", "exit_at_end", "plant", "arm")}
         namespace = values["namespace"].strip().strip("/")
         executables = {}
 
@@ -207,6 +212,9 @@ def generate_launch_description():
         DeclareLaunchArgument("plant", default_value="sim", choices=list(PLANTS),
                               description="sim: plant_sim; rig: the rig driver on its card (docs/rig.md), disarmed "
                                           "until /plant_sim/arm is called"),
+        DeclareLaunchArgument("arm", default_value="false", choices=list(BOOLS),
+                              description="with plant:=rig: arm the driver after the start (false: call "
+                                          "/plant_sim/arm yourself)"),
         DeclareLaunchArgument("exit_at_end", default_value="true", choices=list(BOOLS),
                               description="true: the launch ends when the run ends; false: the nodes stay up"),
         OpaqueFunction(function=build),

@@ -9,7 +9,8 @@ rounds an angle to a multiple of one count, the card counts from the rest pose (
 zeroing).
 
 * lockstep (the emulator steps on the driver's reads, the loop waits for each command),
-  rest pose on the grid (pitch -455 counts): the two runs are identical, sample for sample;
+  rest pose on the grid (pitch -455 counts): the two runs are identical, sample for sample,
+  but for the last bit of an angle (the card's ``rest + counts * q`` against ``counts * q``);
 * lockstep, config/quanser.yaml's rest pose (-40 deg, not a multiple of a count): each
   measured angle differs by less than one count, and the closed loop turns that into
   trajectories within ``LOCKSTEP_COUNTS`` counts at every sample;
@@ -64,9 +65,10 @@ def test_lockstep_rig_driver_is_plant_sim_with_the_rest_pose_on_the_count_grid(t
     sim = _run(tmp_path, controller, "lockstep", False, ON_GRID_REST)
     rig = _run(tmp_path, controller, "lockstep", True, ON_GRID_REST)
     assert len(sim.t) == len(rig.t) == round(DURATION_S * RATE_HZ)
-    for name in ("theta", "psi", "theta_dot", "psi_dot"):
-        np.testing.assert_array_equal(getattr(sim, name), getattr(rig, name), err_msg=name)
-    np.testing.assert_array_equal(sim.u_f, rig.u_f)
+    # identical but for the last bit of an angle (rest + counts * q against counts * q)
+    for name, atol in (("theta", 1e-9), ("psi", 1e-9), ("theta_dot", 1e-6), ("psi_dot", 1e-6)):
+        np.testing.assert_allclose(getattr(rig, name), getattr(sim, name), rtol=0, atol=atol, err_msg=name)
+    np.testing.assert_allclose(rig.u_f, sim.u_f, rtol=0, atol=1e-6)
     assert np.rad2deg(np.ptp(rig.psi)) > 5.0  # it tracked its reference: not two rigs at rest
 
 

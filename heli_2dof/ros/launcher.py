@@ -1039,6 +1039,7 @@ def start_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=GRAPH_TIMEOUT_S)
     ap.add_argument("--wait-for-end", action="store_true",
                     help="after the start, wait for the end of the run; exit 0 only if it completed")
+    ap.add_argument("--arm", action="store_true", help="the rig driver: arm it after the start (docs/rig.md)")
     args, _ros = ap.parse_known_args(argv[:len(argv) - len(ros_args)])
     stop_on_signals()
     sup = None
@@ -1057,6 +1058,9 @@ def start_main(argv: list[str] | None = None) -> int:
             sup.spin_once(0.1)
         sup.start_plant(max(1.0, deadline - time.monotonic()))
         print("heli_start: graph connected; plant_sim/start called", file=sys.stderr)
+        if args.arm:
+            sup.arm_plant(max(1.0, deadline - time.monotonic()))
+            print("heli_start: plant_sim/arm called: the rig driver is armed", file=sys.stderr)
         if not args.wait_for_end:
             return 0
         sup._progress_wall = time.monotonic()
