@@ -290,7 +290,10 @@ class PlantSim(SchemaNode):
                          f"answer {self._arm_latency_max * 1e3:.1f} ms); is {self.input_topic} connected and the "
                          "machine fast enough for this rate?")
             return
-        # Ping again: the same messages (same stamp, same state; the plant stays at rest).
+        self._ping(now)
+
+    def _ping(self, now: float) -> None:
+        """Ping again: the same messages (same stamp, same state; the plant stays at rest)."""
         self._arm_answered = False
         self._arm_pub_wall = now
         self.arm_pings += 1

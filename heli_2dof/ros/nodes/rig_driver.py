@@ -204,12 +204,7 @@ class RigDriver(PlantSim):
         self.zero()
         self._arm_start = now
         self.arm_ok = 0
-        self._arm_answered = False
-        self._arm_pub_wall = now
-        self.arm_pings += 1
-        if self._clock_pub is not None:
-            self._clock_pub.publish(self._sample_msgs[0])
-        self._state_pub.publish(self._sample_msgs[1])
+        self._ping(now)
 
     def _engage(self, now: float) -> None:
         self.engaged = True
