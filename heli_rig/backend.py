@@ -106,8 +106,15 @@ class HilBackend:
         if card is None:
             return
         errors = []
-        for call in (lambda: card.write_analog(self._ao, 2, np.zeros(2, dtype=np.float64)),
-                     card.watchdog_stop, card.close):
+
+        def zero() -> None:
+            try:
+                card.write_analog(self._ao, 2, np.zeros(2, dtype=np.float64))
+            except Exception:  # an expired watchdog refuses writes until it is cleared
+                card.watchdog_clear()
+                card.write_analog(self._ao, 2, np.zeros(2, dtype=np.float64))
+
+        for call in (zero, card.watchdog_stop, card.close):
             try:
                 call()
             except Exception as exc:  # noqa: BLE001 - the card must still be closed

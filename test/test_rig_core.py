@@ -194,3 +194,18 @@ def test_a_watchdog_not_started_is_not_expired():
     assert rig.backend.reload_watchdog()
     rig.backend.write_volts([0.0, 0.0])
     assert rig.card.last().kind == "write"
+
+
+def test_close_after_the_watchdog_expired_clears_it_writes_0v_and_closes():
+    """An expired watchdog refuses writes: close clears it, writes 0 V and closes, without
+    an error (the driver's exit status after a stall)."""
+    rig, _ = make_rig()
+    rig.backend.open()
+    rig.backend.arm_watchdog(0.01)
+    deadline = time.monotonic() + 10.0
+    while not rig.card.watchdog_is_expired() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    rig.backend.close()
+    events = rig.card.writes()
+    assert [e.kind for e in events[-3:]] == ["expired", "write", "closed"]
+    assert events[-2].volts == (0.0, 0.0) and rig.card.closed == 1
