@@ -186,9 +186,11 @@ class RigDriver(PlantSim):
         return np.zeros(2)  # the rig never holds a command the controller no longer gives
 
     def _on_command(self, data: bytes) -> None:
+        """plant_sim's; a command it took (neither refused nor stale) keeps the stream live."""
+        refused, stale = sum(self.guard.rejected.values()), self.stale_commands
         super()._on_command(data)
-        if self.mode != "lockstep" and self._newest is not None:
-            self._live_wall = self._newest[2]
+        if sum(self.guard.rejected.values()) == refused and self.stale_commands == stale:
+            self._live_wall = time.monotonic()
 
     def _on_arm_tick(self) -> None:
         if self.finished:
