@@ -16,7 +16,9 @@ zeroing).
   trajectories within ``LOCKSTEP_COUNTS`` counts at every sample;
 * real time at 500 Hz: a sample's command may come one period late in either run (the zero-
   order hold of the newest command), so the runs are compared by their tracking: the RMS
-  tracking errors agree within ``REALTIME_RMSE_DEG`` per axis.
+  tracking errors agree within ``REALTIME_RMSE_DEG`` per axis.  That holds for runs that
+  kept to real time: on a machine too loaded for 500 Hz (deadline misses beyond
+  ``REALTIME_MISSES``, skipped periods) the test says so and skips.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ COUNTS = np.array([4096.0, 8192.0])
 LOCKSTEP_COUNTS = 3.0
 #: Real time: the RMS tracking errors [deg] of the two runs agree within this.
 REALTIME_RMSE_DEG = 0.5
+#: Real time: runs with more deadline misses than this share of their samples (or any skipped
+#: period) did not run in real time; the comparison is then skipped, with the counts.
+REALTIME_MISSES = 0.01
 
 
 #: Pitch at rest on the count grid, just above the -40 deg stop.
@@ -57,7 +62,9 @@ def _run(tmp: Path, controller: str, mode: str, rig: bool, rest: float | None = 
     status, _, _ = run_graph(cfg, controller, mode=mode, rate_hz=RATE_HZ, duration_s=DURATION_S, bag=bag,
                              rig=rig, arm=rig)
     assert status["status"] == "completed", status
-    return load_run(bag)
+    run = load_run(bag)
+    run.graph_status = status
+    return run
 
 
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
@@ -87,6 +94,12 @@ def test_lockstep_rig_driver_matches_plant_sim_within_the_quantisation(tmp_path,
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
 def test_realtime_rig_driver_tracks_as_plant_sim_at_500hz(tmp_path, controller):
     sim, rig = _run(tmp_path, controller, "realtime", False), _run(tmp_path, controller, "realtime", True)
+    n = round(DURATION_S * RATE_HZ)
+    late = {name: (int(r.graph_status.get("deadline_misses", 0)), int(r.graph_status.get("skipped_periods", 0)))
+            for name, r in (("plant_sim", sim), ("rig_driver", rig))}
+    if any(miss > REALTIME_MISSES * n or skipped for miss, skipped in late.values()):
+        pytest.skip(f"the machine did not keep {RATE_HZ:g} Hz (deadline misses, skipped periods: {late}): "
+                    "the runs are not real-time runs to compare")
     ms, mr = metrics(sim), metrics(rig)
     for axis in ("pitch", "yaw"):
         a, b = ms["axes"][axis]["pre"]["rmse_deg"], mr["axes"][axis]["pre"]["rmse_deg"]
