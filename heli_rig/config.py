@@ -36,7 +36,8 @@ RIG_PARAMS = (
     Param("emulator_socket", STR, "", "emulated: the Unix socket of a card served by another process "
           "(heli_rig.emulator.CardServer); '' = the card in this process"),
     Param("watchdog_period_s", FLOAT, 0.5, "the card's watchdog: 0 V on the outputs when the driver has not "
-          "reloaded it for this long (a dead or stopped driver process)", unit="s", positive=True, high=10.0),
+          "reloaded it for this long (a dead or stopped driver process); heli run --lockstep raises it to its "
+          "lockstep timeout (30 s)", unit="s", positive=True, high=60.0),
     Param("protective_limit_deg", FLOATS, [45.0, 340.0], "|pitch|, |yaw| beyond which the driver writes 0 V and "
           "ends the run (the rig's protection, not the simulator's state bounds)", unit="deg", size=2,
           positive=True),

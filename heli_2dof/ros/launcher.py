@@ -145,6 +145,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
         ctrl["state_timeout_s"] = max(float(ctrl.get("state_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
+        if rig:  # so is the card's watchdog (lockstep is the emulated card's: it waits between reads)
+            plant["watchdog_period_s"] = max(float(plant.get("watchdog_period_s", 0.5)), LOCKSTEP_TIMEOUT_S)
     choice = CONTROLLERS[controller]
     ctrl[choice.option] = choice.value
     out = {
