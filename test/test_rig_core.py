@@ -209,3 +209,30 @@ def test_close_after_the_watchdog_expired_clears_it_writes_0v_and_closes():
     events = rig.card.writes()
     assert [e.kind for e in events[-3:]] == ["expired", "write", "closed"]
     assert events[-2].volts == (0.0, 0.0) and rig.card.closed == 1
+
+
+@pytest.mark.parametrize("setting, words", [("rig_driver.soft_stop_deg=-1", "rig_driver.soft_stop_deg"),
+                                            ("rig_driver.backnd=emulated", "rig_driver.backnd: unknown parameter")])
+def test_heli_run_rig_refuses_a_bad_rig_driver_key_with_one_line_and_status_2(tmp_path, setting, words):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    heli = Path(sys.executable).parent / "heli"
+    p = subprocess.run([str(heli), "run", "--rig", "--lockstep", "--set", setting, "--bag", str(tmp_path / "b")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], p.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_heli_run_arm_without_rig_is_refused(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    heli = Path(sys.executable).parent / "heli"
+    p = subprocess.run([str(heli), "run", "--arm", "--lockstep", "--bag", str(tmp_path / "b")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "--arm: only with --rig" in p.stderr, p.stderr

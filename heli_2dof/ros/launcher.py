@@ -696,6 +696,16 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
+    if rig:  # the driver's own keys, checked before any process starts
+        from heli_2dof.ros.params import schema
+
+        rig_schema = schema(RIG_DRIVER)
+        for key, value in (cfg.get(RIG_DRIVER) or {}).items():
+            p = rig_schema.param(key)
+            if p is None:
+                raise HeliInputError(f"{RIG_DRIVER}.{key}: unknown parameter; valid parameters are: "
+                                     f"{', '.join(q.name for q in rig_schema.flat())}")
+            p.parse(f"{RIG_DRIVER}.{key}", value)
     ctrl_node = CONTROLLER_NODE[controller]
     plan = process_plan(ctrl_node, compose, rig)
     try:
