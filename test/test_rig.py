@@ -129,13 +129,15 @@ def test_disarmed_at_start_then_armed_then_estop_within_one_sample(rig, probe: P
     assert r.card.reads <= 1  # sample 0 held: the run's clock waits for the arm
     r.arm()
     r.samples_pass(25)
-    # e-stop (service): 0 V written before the next sample, and from then on
-    reads_at_call = r.card.reads
+    # e-stop (service): 0 V written at the sample the driver took the request in (it answers
+    # with that sample's time), before the card is read again; and 0 V from then on
     n_events = len(r.card.writes())
-    assert r.call("/plant_sim/estop").success
+    answer = r.call("/plant_sim/estop")
+    assert answer.success, answer.message
+    k = round(float(answer.message.rsplit("t=", 1)[1].split()[0]) / H)
     stop = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after the e-stop",
                          since=n_events)
-    assert stop.sample <= reads_at_call + 1, (stop, reads_at_call)
+    assert stop.sample == k + 1, (stop, k)  # reads so far: samples 0..k
     r.samples_pass(50)
     after = [e for e in r.card.writes() if e.wall >= stop.wall]
     assert after and all(e.volts == (0.0, 0.0) for e in after)  # no re-arm without a request
@@ -143,10 +145,13 @@ def test_disarmed_at_start_then_armed_then_estop_within_one_sample(rig, probe: P
     r.arm()
     pub = probe.node.create_publisher(Empty, "/heli/estop", QOS_LOOP)
     poll(lambda: pub.get_subscription_count() >= 1, UP_TIMEOUT_S, "the driver on /heli/estop")
-    reads_at_call, n_events = r.card.reads, len(r.card.writes())
+    n_events = len(r.card.writes())
     pub.publish(Empty())
     stop = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after /heli/estop",
                          since=n_events)
+    events = r.card.writes()
+    driven = [e for e in events[: events.index(stop)] if _nonzero(e)][-1]
+    assert stop.sample - driven.sample <= 1, (driven, stop)  # no sample driven between the two
     r.samples_pass(50)
     assert all(e.volts == (0.0, 0.0) for e in r.card.writes() if e.wall >= stop.wall)
 
