@@ -15,7 +15,6 @@ from heli_common.errors import ConfigError
 from heli_rig.backend import BackendUnavailable, ChannelMap, HilBackend, load_quanser_hil
 from heli_rig.config import RIG_PARAMS, build_rig
 from heli_rig.emulator import Card, HILError, hil_class
-from heli_rig.safety import Guard
 from heli_sim.plant import PLANT_KEYS, plant_from_config
 from test.test_cli import ROOT
 
