@@ -1,6 +1,6 @@
 """The layering of the packages, checked on the import graph of every file (docs/design.md section 2).
 
-* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference) imports only the
+* The numerical core (heli_sim, heli_controller, heli_faults, heli_reference, heli_rig) imports only the
   core packages its row of the table allows (CORE_MAY_IMPORT); the core and the
   foundation heli_common import neither rclpy nor the shell (heli_2dof, heli_bag); heli_common
   imports no other package of the project at all.
@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = ("heli_sim", "heli_controller", "heli_faults", "heli_reference")
+CORE = ("heli_sim", "heli_controller", "heli_faults", "heli_reference", "heli_rig")
 FOUNDATION = "heli_common"
 BAG = "heli_bag"
 SHELL = ("heli_2dof", "heli_bag")
@@ -35,6 +35,7 @@ CORE_MAY_IMPORT = {
     "heli_controller": {"heli_common", "heli_sim"},
     "heli_faults": {"heli_common"},
     "heli_reference": {"heli_common"},
+    "heli_rig": {"heli_common", "heli_sim"},
 }
 #: The heli_bag modules that (de)serialise CDR with rclpy, lazily.
 BAG_CDR_MODULES = ("heli_bag.reader", "heli_bag.writer")

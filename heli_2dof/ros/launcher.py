@@ -73,6 +73,13 @@ class UntrustedRun(HeliRunError):
     """A run that a participant outside the graph may have shaped (docs/security.md)."""
 
 
+#: The rig driver's executable; in heli run's graph it runs under plant_sim's name (its
+#: role, statuses, services and trust checks), with plant_sim's section.
+RIG_DRIVER = "rig_driver"
+#: Executables that heli run starts under another node name.
+RENAMED = {RIG_DRIVER: "plant_sim"}
+
+
 def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str, str]:
     """Environment for the graph's processes: loopback-only discovery, a private domain."""
     env = dict(os.environ)
@@ -84,15 +91,17 @@ def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str,
 
 def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, duration_s: float, bag: Path,
                 overwrite: bool, realtime: dict | None = None, run_id: str = "", frozen_params: bool = False,
-                live: dict | None = None) -> dict:
+                live: dict | None = None, rig: bool = False) -> dict:
     """The merged ``--params-file`` content for one run.
 
     ``realtime``: real-time settings (:data:`heli_2dof.contract.realtime.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
     ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
-    ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live)."""
+    ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live);
+    ``rig``: the plant is the rig driver (:data:`RIG_DRIVER`), its section ``plant_sim``'s with
+    the config's ``rig_driver`` keys."""
     ctrl_node = CONTROLLER_NODE[controller]
-    plant = dict(cfg.get("plant_sim", {}))
+    plant = dict(cfg.get("plant_sim", {}), **(cfg.get(RIG_DRIVER, {}) if rig else {}))
     # Start when the controller and the recorder both receive the state (wait_for_subscribers).
     plant.update(mode=mode, control_rate_hz=float(rate_hz), duration_s=float(duration_s), autostart=False,
                  run_label=controller, wait_for_subscribers=2)
@@ -109,6 +118,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         # Lockstep must not depend on CPU load: the wall-time timeouts are only a last resort.
         plant["command_timeout_s"] = max(float(plant.get("command_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
         ctrl["state_timeout_s"] = max(float(ctrl.get("state_timeout_s", 0.5)), LOCKSTEP_TIMEOUT_S)
+        if rig:  # so is the card's watchdog (lockstep is the emulated card's: it waits between reads)
+            plant["watchdog_period_s"] = max(float(plant.get("watchdog_period_s", 0.5)), LOCKSTEP_TIMEOUT_S)
     choice = CONTROLLERS[controller]
     ctrl[choice.option] = choice.value
     out = {
@@ -211,9 +222,11 @@ class Graph:
         log = log_dir / f"{name}.log"
         ns = ["-r", f"__ns:={self.namespace}"] if self.namespace != "/" else []
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns],
+            renamed = ["-r", f"__node:={RENAMED[name]}"] if name in RENAMED else []
+            proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns,
+                                                                 *renamed],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        child = Child(name, proc, log, nodes=tuple(nodes or ()))
+        child = Child(name, proc, log, nodes=tuple(nodes or ()) or ((RENAMED[name],) if name in RENAMED else ()))
         self.children.append(child)
         return child
 
@@ -543,6 +556,11 @@ class Supervisor:
         self._trigger(self.service("plant_sim/start"), "plant_sim did not start", deadline)
         self.started = True
 
+    def arm_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
+        """Call the rig driver's ``/plant_sim/arm`` until it arms: it refuses until the
+        controller's commands for the published sample come in (docs/rig.md)."""
+        self._trigger(self.service("plant_sim/arm"), "the rig driver did not arm", time.monotonic() + timeout)
+
     def writers(self) -> dict[str, tuple[str, ...]]:
         """The loop's per-sample topics that each node of the graph publishes."""
         return {"plant_sim": (tp.CLOCK, tp.JOINT_STATES), "reference": (tp.REFERENCE,),
@@ -626,7 +644,7 @@ class Supervisor:
         self.rclpy.try_shutdown()
 
 
-def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...]]]:
+def process_plan(ctrl_node: str, compose: str, rig: bool = False) -> list[tuple[str, tuple[str, ...]]]:
     """``[(process name, nodes it hosts)]``; a single node's process hosts ``()`` (itself).
 
     ``loop``: the critical path plant_sim -> controller -> fault_injector -> plant_sim and the
@@ -635,6 +653,9 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
     if compose not in COMPOSE_MODES:
         raise HeliInputError(f"--compose: expected one of {'|'.join(COMPOSE_MODES)}, got {compose!r}")
     loop = ("plant_sim", "reference", "fault_injector", ctrl_node)
+    if rig:  # the driver holds the card: a process of its own, whatever the composition
+        rest = [(n, ()) for n in loop[1:]] if compose == "none" else [("loop", loop[1:])]
+        return [("recorder", ()), (RIG_DRIVER, ()), *rest]
     if compose == "none":
         return [("recorder", ())] + [(n, ()) for n in loop]
     if compose == "all":
@@ -645,13 +666,15 @@ def process_plan(ctrl_node: str, compose: str) -> list[tuple[str, tuple[str, ...
 def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None, duration_s: float | None,
               bag: str | Path, overwrite: bool = False, domain_id: int | None = None, keep_env: bool = False,
               compose: str = DEFAULT_COMPOSE, realtime: dict | None = None, no_progress_s: float = NO_PROGRESS_S,
-              frozen_params: bool = False, namespace: str = "/", live: dict | None = None):
+              frozen_params: bool = False, namespace: str = "/", live: dict | None = None, rig: bool = False,
+              arm: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
     ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool}``, host
     and allow_remote optional), its own process off the loop; the plant starts once its
     subscriptions are matched, and the run status's ``live_view`` is its closing line (what it
-    forwarded and what slow clients dropped).
+    forwarded and what slow clients dropped).  ``rig``: the rig driver in the plant's place
+    (docs/rig.md); ``arm``: arm it once started.
 
     ``namespace``: every node, topic and service of the graph in it (``-r __ns:=``), so that
     several graphs share a domain; the bag has the contract's topic names all the same.
@@ -667,8 +690,18 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
 
     scn = build_scenario(cfg, controller, mode="sampled", rate_hz=rate_hz, duration_s=duration_s)  # validates
     rate, duration = scn.plant.control_rate_hz, scn.duration_s
+    if rig:  # the driver's own keys, checked before any process starts
+        from heli_2dof.contract.params import schema
+
+        rig_schema = schema(RIG_DRIVER)
+        for key, value in (cfg.get(RIG_DRIVER) or {}).items():
+            p = rig_schema.param(key)
+            if p is None:
+                raise HeliInputError(f"{RIG_DRIVER}.{key}: unknown parameter; valid parameters are: "
+                                     f"{', '.join(q.name for q in rig_schema.flat())}")
+            p.parse(f"{RIG_DRIVER}.{key}", value)
     ctrl_node = CONTROLLER_NODE[controller]
-    plan = process_plan(ctrl_node, compose)
+    plan = process_plan(ctrl_node, compose, rig)
     try:
         namespace = tp.normalize_namespace(namespace)
     except ValueError as exc:
@@ -691,7 +724,7 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
     try:
         return _run_in(workdir, cfg, controller, ctrl_node, plan, mode=mode, rate=rate, duration=duration, bag=bag,
                        overwrite=overwrite, env=env, realtime=realtime, no_progress_s=no_progress_s,
-                       frozen_params=frozen_params, namespace=namespace, live=live)
+                       frozen_params=frozen_params, namespace=namespace, live=live, rig=rig, arm=arm)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
 
@@ -711,7 +744,8 @@ def check_live(live: dict) -> dict:
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
             duration: float, bag: Path, overwrite: bool, env: dict, realtime: dict, no_progress_s: float,
-            frozen_params: bool = False, namespace: str = "/", live: dict | None = None):
+            frozen_params: bool = False, namespace: str = "/", live: dict | None = None, rig: bool = False,
+            arm: bool = False):
     from heli_2dof.analysis.metrics import load_run, metrics
 
     import secrets
@@ -720,7 +754,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     params_file = workdir / "params.yaml"
     params_file.write_text(params_text(node_params(cfg, controller, mode=mode, rate_hz=rate, duration_s=duration,
                                                    bag=bag, overwrite=overwrite, realtime=realtime, run_id=run_id,
-                                                   frozen_params=frozen_params, live=live)))
+                                                   frozen_params=frozen_params, live=live, rig=rig)))
     graph, sup = Graph(namespace=namespace), None
     interrupted = False
     early: dict[str, int | None] = {}  # exit status of each process when the plant reported an interruption
@@ -735,6 +769,8 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
             graph.start("live_view", params_file, env, workdir)
         _await_graph(sup, graph)
         sup.start_plant()
+        if arm:
+            sup.arm_plant()
         sup._progress_wall = time.monotonic()
         readers = sup.foreign_readers()
         if readers:
@@ -1074,6 +1110,7 @@ def start_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=GRAPH_TIMEOUT_S)
     ap.add_argument("--wait-for-end", action="store_true",
                     help="after the start, wait for the end of the run; exit 0 only if it completed")
+    ap.add_argument("--arm", action="store_true", help="the rig driver: arm it after the start (docs/rig.md)")
     args, _ros = ap.parse_known_args(argv[:len(argv) - len(ros_args)])
     stop_on_signals()
     sup = None
@@ -1092,6 +1129,9 @@ def start_main(argv: list[str] | None = None) -> int:
             sup.spin_once(0.1)
         sup.start_plant(max(1.0, deadline - time.monotonic()))
         print("heli_start: graph connected; plant_sim/start called", file=sys.stderr)
+        if args.arm:
+            sup.arm_plant(max(1.0, deadline - time.monotonic()))
+            print("heli_start: plant_sim/arm called: the rig driver is armed", file=sys.stderr)
         if not args.wait_for_end:
             return 0
         sup._progress_wall = time.monotonic()

@@ -101,6 +101,13 @@ class Arming:
         self.pings += 1
         return "ping"
 
+    def hold(self, now: float) -> None:
+        """A ping that does not count towards arming (a disarmed rig driver pings sample 0
+        at 0 V): the run of answered pings and the arming timeout start again at ``now``."""
+        self.start_wall = self.ping_wall = now
+        self.ok, self.answered = 0, False
+        self.pings += 1
+
     def timeout_message(self, input_topic: str) -> str:
         return (f"arming timed out after {self.timeout_s:g} s: the command for sample 0 came back within one "
                 f"period ({self.period_s * 1e3:g} ms) in at most {self.ok} consecutive of the {self.samples} "

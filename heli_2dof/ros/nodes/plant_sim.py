@@ -70,8 +70,11 @@ class PlantSim(SchemaNode):
     in ``arming`` and its pacing in ``lockstep`` / ``realtime``; ``guard.rejected`` counts
     the refused commands."""
 
+    #: The node's name and schema (the rig driver, a subclass, has its own).
+    node_name, node_schema = NODE_NAME, SCHEMA
+
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        super().__init__(self.node_name, **kwargs)
         self._declare()
         DEFERRED.closer = True  # this process's deferred work runs when the loop has closed
         # Sampling exactly as run_sampled.
@@ -100,7 +103,7 @@ class PlantSim(SchemaNode):
         # The default of `centripetal` is the form of the chosen parameter set, so that
         # passing the declared value to plant_from_config equals leaving it out.
         centripetal = get_param_set(overrides.get("param_set", "paper")).centripetal
-        values = self.declare_schema(NODE_NAME, SCHEMA.flat(), defaults={"centripetal": centripetal})
+        values = self.declare_schema(self.node_name, self.node_schema.flat(), defaults={"centripetal": centripetal})
         self.rt_settings = settings_from(NODE_NAME, values)
         self.plant = plant_from_config({k: values[k] for k in PLANT_KEYS})
         self.plant.advance(self.plant.x0, np.zeros(2), 0.0, 1e-3, 1)  # compiled kernel ready before the run
@@ -277,7 +280,7 @@ class PlantSim(SchemaNode):
     def _publish_sample(self) -> bool:
         """Publish /clock and the measured state of sample ``self.k``."""
         ns, _t = self.grid.stamp(self.k)
-        y = self.plant.measure(self.x)
+        y = self.measure()
         if not all_finite(y):  # cannot happen for an in-bounds state; guard anyway
             self.counts.non_finite += 1
             self._finish("non_finite", f"plant measurement is non-finite at t={ns * 1e-9:.4f} s")
@@ -297,10 +300,18 @@ class PlantSim(SchemaNode):
             self._state_pub.publish(self._sample_msgs[1])
         return True
 
+    def measure(self) -> np.ndarray:
+        """The measurement of sample ``self.k`` (once per published sample)."""
+        return self.plant.measure(self.x)
+
+    def advance(self, u_f: np.ndarray, t: float) -> np.ndarray:
+        """The state one period after ``t`` with ``u_f`` held."""
+        return self.plant.advance(self.x, u_f, t, self.h, self.substeps)
+
     def _step(self, u_f: np.ndarray) -> None:
         """Advance from sample k to k+1 with ``u_f`` held, as run_sampled does; publish k+1."""
         _ns, t = self.grid.stamp(self.k)
-        self.x = self.plant.advance(self.x, u_f, t, self.h, self.substeps)
+        self.x = self.advance(u_f, t)
         self._held = u_f
         self.counts.steps += 1
         if not self.plant.in_bounds(self.x):
@@ -507,7 +518,7 @@ class PlantSim(SchemaNode):
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
-        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled"):
+        if self.status in ("state_bounds", "non_finite", "interrupted", "arming_timeout", "stalled", "card_error"):
             level, text = m.ERROR, self.status
         elif int(c["rejected_total"]) or self.counts.command_timeouts or self.counts.deadline_misses or \
                 self.counts.skipped_periods:
