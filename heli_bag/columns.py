@@ -2,9 +2,9 @@
 
 A recorded run holds tens of thousands of messages per topic that differ only in their
 stamp and their float64 values: every ``/heli/joint_states`` message has the same names,
-the same sequence lengths and so the same CDR layout.  Decoding each one with rclpy costs
-about 20 us (plus about 8 us for the ``mcap`` reader's per-record objects); a 60 s run at
-1 kHz took 11 s to read back.  :func:`read_columns` instead
+the same sequence lengths and so the same CDR layout.  Decoding each one with rclpy (and
+the ``mcap`` reader's per-record objects) makes reading a long run back slow
+(benchmarks/bagread.py measures it).  :func:`read_columns` instead
 
 1. reads each chunk once (CRC checked, as :class:`heli_bag.BagReader` does) and finds every
    message through the chunk's message index, with numpy: the record at each indexed offset

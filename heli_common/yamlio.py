@@ -12,8 +12,8 @@ yaml.YAMLError`` turns it into its one-line message.  Aliases of scalars are har
 scalar is a leaf) and pass.
 
 The text is also bounded in size (:data:`MAX_TEXT_BYTES`, or the caller's ``max_bytes``):
-PyYAML resolves every scalar in Python, about 5 us each, so a 5 MB list of 10^6 numbers
-takes seconds and hundreds of MB to build before any key could be checked.  A longer text
+PyYAML resolves every scalar in Python, so a list of 10^6 numbers takes seconds and
+hundreds of MB to build before any key could be checked.  A longer text
 raises :class:`YAMLSizeError` (also a ``yaml.YAMLError``) without being parsed.
 
 A mapping that gives the same key twice is refused: PyYAML keeps the last value silently,
@@ -25,8 +25,8 @@ occurrences; :func:`load` reports it before any value is built.  So is nesting d
 copy, the parameter checks) recurses.  Keys of a merge (``<<:``)
 are not duplicates: YAML lets the mapping's own keys override merged ones.
 
-The text is parsed with libyaml's ``CSafeLoader`` when PyYAML has it (about 10x faster and
-leaner than the pure-Python loader on large inputs), else ``SafeLoader``; both construct the
+The text is parsed with libyaml's ``CSafeLoader`` when PyYAML has it (faster and leaner
+than the pure-Python loader on large inputs), else ``SafeLoader``; both construct the
 same objects.
 """
 

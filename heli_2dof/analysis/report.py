@@ -149,8 +149,8 @@ def render_figures(runs: Sequence[Run], fig_dir: Path) -> tuple[list[ReportFigur
                      "Input voltages",
                      "Commanded voltages Vp (pitch) and Vy (yaw), solid, and the voltages applied after the "
                      "faults u_f = u + f_u, dashed, where they were recorded and differ. Left: the start-up "
-                     "at full range on symmetric-log axes (the Nussbaum search of eq. 17 can reach kV: for "
-                     "about 10 ms with the paper's continuous-time gains, about 150 ms with config/realtime.yaml). Right: the whole run, with the y-range fitted to the samples after "
+                     "at full range on symmetric-log axes (the Nussbaum search of eq. 17 can reach kV "
+                     "while it finds the control direction). Right: the whole run, with the y-range fitted to the samples after "
                      "the start-up; the table gives the peaks."),
     ]
     skipped = [r for r in runs if not has_adaptive_state(r)]

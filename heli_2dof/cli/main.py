@@ -372,11 +372,10 @@ def console_main() -> None:
     time :func:`main` returns.  Interpreter finalisation is skipped because it is slow and
     could change the status:
 
-    * it took 0.25 s of the 1.65 s of a 60 s ``heli sim`` here (tearing down numba's
-      compiled code and the run's arrays), for nothing;
+    * it tears down numba's compiled code and the run's arrays, a sizeable share of a short
+      ``heli sim``, for nothing;
     * an interrupted command could end with a death by SIGINT (status -2) instead of the 130
-      that :func:`main` returned: 3 of 12 ``heli sweep`` runs interrupted 0.6 to 0.7 s after
-      start did (CPython 3.11), none since.
+      that :func:`main` returned (a SIGINT during finalisation).
     """
     from heli_common.exiting import exit_flushed
 

@@ -226,8 +226,8 @@ class RawReader:
 
     :meth:`read` returns ``(stamp ns, values)``, or None for bytes of any other layout (other
     names, lengths or encoding, a nanosec field out of [0, 1e9)): the caller deserialises
-    those as usual, so a message is accepted or refused exactly as before, only faster
-    (about 1 us instead of the 11 us of deserialising a JointState here)."""
+    those as usual, so a message is accepted or refused exactly as before, only without
+    building a message object."""
 
     def __init__(self, type_name: str, make, n_values: int):
         import struct

@@ -6,8 +6,8 @@ topics and services, but share one process, one DDS participant and one
 ``EventsExecutor`` thread.  A message from one composed node to another is handed over
 in-process (:mod:`heli_2dof.ros.intra`; every message is still written to DDS for the
 recorder and other processes); ``--no-intra-process`` sends it through DDS instead, which
-without a process switch costs about 40 us a hop here against about 240 us between
-processes (benchmarks/loop.py measures the loop).
+still saves the process switch of a hop between processes (benchmarks/loop.py measures the
+loop both ways; docs/nodes.md quotes its figures).
 
     heli_container --nodes plant_sim,reference,fault_injector,adaptive_controller \\
         --ros-args --params-file config/realtime.yaml
@@ -141,8 +141,7 @@ def share_clock(nodes: list[Node]) -> int:
     """One ``/clock`` subscription for the composed nodes that use sim time.
 
     rclpy gives every node its own TimeSource, so each sample's ``/clock`` was taken,
-    converted and handled once per node (three times in heli run's container, about 40 us
-    each).  The first such node's TimeSource now sets the clocks of the others (rclpy's
+    converted and handled once per node (three times in heli run's container).  The first such node's TimeSource now sets the clocks of the others (rclpy's
     ``TimeSource.attach_clock``); each node still runs on sim time and keeps its
     ``use_sim_time`` parameter.  Setting ``use_sim_time`` of that first node at run time
     switches the clocks of all of them.  heli run's nodes have no such subscription: the loop

@@ -2,7 +2,7 @@
 
 rclpy has no intra-process transport: a message from one composed node to another is
 written to DDS, delivered into the reader's history, signalled to the executor and taken
-again, about 35 us of the executor's time per hop here, and the loop has five such hops per
+again, all on the executor's thread, and the loop has five such hops per
 sample (``/clock`` -> reference, reference and state -> controller, command -> fault
 injector, applied voltage -> plant).  Like rclcpp's intra-process communication of composed
 nodes, :class:`IntraProcess` hands a composed publisher's CDR bytes straight to the composed

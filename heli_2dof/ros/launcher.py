@@ -47,8 +47,8 @@ GRAPH_TIMEOUT_S = 30.0
 #: heli run: the longest start-up of the graph's processes before they have all logged.
 START_TIMEOUT_S = 300.0
 LOCKSTEP_TIMEOUT_S = 30.0
-#: How long a node process may take to exit after SIGINT before it gets SIGTERM.  A clean
-#: exit takes about 0.1 s (benchmarks/shutdown.py); the margin is for a loaded machine.
+#: How long a node process may take to exit after SIGINT before it gets SIGTERM: far more
+#: than a clean exit takes (benchmarks/shutdown.py measures it), for a loaded machine.
 STOP_TIMEOUT_S = 30.0
 RECORDER_STOP_TIMEOUT_S = 60.0
 #: No-progress watchdog: the run fails when the plant's status shows no new step (nor an

@@ -26,10 +26,10 @@ from heli_2dof.ros.intra import routable
 class InputGuard:
     """Counts rejected input messages per topic and logs them at a throttled rate.
 
-    The throttle is checked here, before the logger is called: a call of rclpy's logger with
-    ``throttle_duration_sec`` costs about 230 us even when it logs nothing (it inspects the
-    caller's frame), so a flood of rejected messages would cost the loop's thread about a
-    millisecond per 2 ms period and keep a real-time loop from arming."""
+    The throttle is checked before the logger is called: a call of rclpy's logger with
+    ``throttle_duration_sec`` inspects the caller's frame even when it logs nothing, so a
+    flood of rejected messages would take the loop's thread a large share of each period and
+    keep a real-time loop from arming."""
 
     def __init__(self, node: Node, throttle_s: float = 2.0):
         self.node, self.throttle_s = node, throttle_s
