@@ -5,6 +5,7 @@ environment on the session's private domain (conftest.py)."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -14,6 +15,9 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+#: A reference to the project's history ("issue 12", "Issue #3"): in no source or generated
+#: summary (test_sources).
+ISSUE_REF = re.compile(r"\bissues? #?\d+", re.IGNORECASE)
 
 
 PAPER = str(ROOT / "config" / "paper.yaml")

@@ -15,7 +15,7 @@ from heli_2dof.sim.loop import run_sampled
 from heli_2dof.sim.scenario import build_scenario
 from heli_common.errors import ConfigError
 from heli_sim.plant import plant_from_config
-from test.helpers import ROOT
+from test.helpers import ISSUE_REF, ROOT
 
 REALTIME = ROOT / "config" / "realtime.yaml"
 QUANSER = ROOT / "config" / "quanser.yaml"
@@ -358,4 +358,5 @@ def test_rig_sweep_has_one_verdict_from_the_rig_checks(tmp_path, capsys):
     assert f"acceptance (rig profile): {expected}" in printed
     assert "median post-fault RMS" not in printed  # the default profile's checks are not the rig's
     assert f"## Acceptance: {expected}\n" in (out / "summary.md").read_text()
+    assert not ISSUE_REF.search((out / "summary.md").read_text())  # results, not history
     assert code == (0 if expected == "PASS" else 1), printed

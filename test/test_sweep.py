@@ -52,6 +52,8 @@ from heli_2dof.sim.scenario import build_scenario
 from heli_2dof.cli.sweep import _create_out
 from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, Plant, plant_from_config
 
+from test.helpers import ISSUE_REF  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
 REALTIME = ROOT / "config" / "realtime.yaml"
@@ -448,6 +450,7 @@ def test_campaign_writes_summary_and_worst_case_bags_that_analyze_to_the_same_nu
     assert summary["campaign"]["scenarios"] == 6 and summary["verdict"] in ("PASS", "FAIL")
     md = (out / "summary.md").read_text()
     assert "## Acceptance" in md and "(not required)" in md and "adaptive below lqr_i" in md
+    assert not ISSUE_REF.search(md), ISSUE_REF.search(md)  # a summary states results, not history
     worst = summary["worst"]
     faults_present = {t["fault"] for t in table}
     assert {(w["controller"], w["fault"]) for w in worst} == {(c, f) for c in ("adaptive", "lqr_i") for f in faults_present}
