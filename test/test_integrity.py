@@ -705,10 +705,23 @@ def test_a_status_due_after_the_context_is_shut_down_publishes_nothing():
     node = rclpy.create_node("status_after_shutdown", context=ctx)
     try:
         reporter = StatusReporter(node, GuardedInputs(node), lambda: {"written": 1})
+        published = []
+
+        class Counting:  # the reporter's publisher, counting what reaches it
+            def __init__(self, pub):
+                self.pub = pub
+
+            def publish(self, msg):
+                published.append(msg)
+                self.pub.publish(msg)
+
+        reporter.pub = Counting(reporter.pub)
         reporter.publish()  # while the context is valid: published
+        assert len(published) == 1 and published[0].status[0].values
         ctx.try_shutdown()
         reporter.publish()  # after: nothing, and no RCLError
         reporter.close()
+        assert len(published) == 1
     finally:
         node.destroy_node()
         ctx.try_shutdown()
