@@ -18,6 +18,7 @@ that it fails.
 from __future__ import annotations
 
 import ast
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,14 +30,26 @@ FOUNDATION = "heli_common"
 BAG = "heli_bag"
 SHELL = ("heli_2dof", "heli_bag")
 PACKAGES = CORE + (FOUNDATION, BAG, "heli_2dof")
-#: The project packages each core package may import (docs/design.md section 4.2, "may import").
-CORE_MAY_IMPORT = {
-    "heli_sim": {"heli_common"},
-    "heli_controller": {"heli_common", "heli_sim"},
-    "heli_faults": {"heli_common"},
-    "heli_reference": {"heli_common"},
-    "heli_rig": {"heli_common", "heli_sim"},
-}
+
+
+def layer_table() -> dict[str, tuple[str, set[str]]]:
+    """docs/design.md section 4.2's package table: ``{package: (layer, the project packages
+    its "may import" column names)}`` for each top-level package row."""
+    text = (ROOT / "docs" / "design.md").read_text(encoding="utf-8")
+    section = text[text.index("### 4.2 "):text.index("### 4.3 ")]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        m = re.fullmatch(r"`(heli_\w+)/`", cells[1]) if len(cells) == 4 else None
+        if m:
+            rows[m.group(1)] = (cells[0], set(re.findall(r"`(heli_\w+)`", cells[3])))
+    return rows
+
+
+#: The project packages each core package may import: the "may import" column of
+#: docs/design.md section 4.2, read from the document, so that the table and this check
+#: cannot drift apart.
+CORE_MAY_IMPORT = {pkg: allowed for pkg, (layer, allowed) in layer_table().items() if layer == "core"}
 #: The heli_bag modules that (de)serialise CDR with rclpy, lazily.
 BAG_CDR_MODULES = ("heli_bag.reader", "heli_bag.writer")
 
@@ -379,3 +392,13 @@ def test_heli_sim_loads_nothing_of_ros(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.splitlines()[-1] == "0 []"
+
+
+def test_the_design_docs_table_names_every_package_in_its_layer():
+    """Every top-level package of the tree has a row in its layer, and no row names a package
+    that does not exist: the table is the layout."""
+    table = layer_table()
+    tree = {p.name for p in ROOT.iterdir() if p.is_dir() and p.name.startswith("heli_") and (p / "__init__.py").is_file()}
+    assert set(table) == tree | {"heli_2dof"}, (sorted(table), sorted(tree))
+    assert {pkg for pkg, (layer, _) in table.items() if layer == "core"} == set(CORE)
+    assert table["heli_common"] == ("foundation", set()) and table["heli_bag"] == ("bags", {"heli_common"})
