@@ -329,12 +329,17 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
 def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_are_reported(heli_run, tmp_path):
     """Lockstep is deterministic: every per-sample topic of the bag (CDR and log times) of a run with
     a subscribed client that never reads equals that of the same run without ``--live``; the
-    live view reports that the client's queue overflowed (its oldest messages were dropped)."""
-    args = ("--lockstep", "--duration", "5", *domain())
+    live view reports that the client's queue overflowed (its oldest messages were dropped).
+    The run is long enough that what the live view forwards (some 7 MB) exceeds what the
+    kernel's socket buffers can hold (tcp_wmem's 4 MB and the client's 4 kB), and the
+    client's queue is the smallest allowed: the overflow does not depend on the machine's
+    speed."""
+    args = ("--lockstep", "--duration", "15", *domain())
     proc, log = heli_run(*args, "--bag", str(tmp_path / "plain"))
     wait_run(proc, log)
     port = free_port()
-    proc, log = heli_run(*args, "--bag", str(tmp_path / "live"), "--live", str(port))
+    proc, log = heli_run(*args, "--bag", str(tmp_path / "live"), "--live", str(port),
+                         "--set", "live_view.message_backlog=16")
     s, n = raw_subscriber(port, proc, log)
     try:
         assert n == len(LIVE_TOPICS)

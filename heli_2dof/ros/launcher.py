@@ -131,7 +131,7 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
                          control_rate_hz=float(rate_hz)),
     }
     if live is not None:  # off the loop: no real-time settings, the normal scheduler
-        out["live_view"] = dict(live, use_sim_time=True, control_rate_hz=float(rate_hz))
+        out["live_view"] = dict(cfg.get("live_view", {}), **live, use_sim_time=True, control_rate_hz=float(rate_hz))
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
     if frozen_params:

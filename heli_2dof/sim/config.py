@@ -23,7 +23,8 @@ from heli_common import yamlio
 from heli_common.errors import ConfigError
 from heli_common.validate import checked_path, short_repr
 
-NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "rig_driver")
+NODES = ("plant_sim", "fault_injector", "reference", "adaptive_controller", "lqr_controller", "recorder", "rig_driver",
+         "live_view")
 
 Config = dict[str, dict[str, Any]]
 

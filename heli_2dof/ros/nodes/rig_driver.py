@@ -199,6 +199,7 @@ class RigDriver(PlantSim):
             return
         if self.rig.guard.armed:
             if self.engage_after == 0 and self._newest is not None:
+                self.arming.armed_after_s = time.monotonic() - self.arming.start_wall
                 self._engage()
             else:
                 super()._on_arm_tick()
