@@ -353,8 +353,10 @@ def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_
     _, plain = bag_messages(tmp_path / "plain")
     _, live = bag_messages(tmp_path / "live")
 
-    def loop(items):  # the statuses (/heli/fault_state, /diagnostics) come at wall-time periods
-        return [(topic, t, data) for topic, t, data in items if topic in PER_STEP_TOPICS["lockstep"]]
+    def loop(items):  # each per-sample topic's messages in order (the statuses, /heli/fault_state
+        # and /diagnostics, come at wall-time periods; messages of two topics with one stamp
+        # may reach the recorder in either order)
+        return {topic: [(t, data) for tpc, t, data in items if tpc == topic] for topic in PER_STEP_TOPICS["lockstep"]}
 
-    assert len(loop(live)) == len(loop(plain)) > 5000
+    assert sum(map(len, loop(live).values())) == sum(map(len, loop(plain).values())) > 5000
     assert loop(live) == loop(plain)
