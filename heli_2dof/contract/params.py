@@ -33,6 +33,7 @@ from typing import Any
 from heli_2dof.contract import topics as tp
 from heli_2dof.contract.live import DEFAULT_HOST, DEFAULT_PORT
 from heli_2dof.contract.realtime import REALTIME_PARAMS
+from heli_2dof.registry import CONTROLLER_NODES
 from heli_bag.reader import MAX_CHUNK_MB, MAX_CHUNK_MB_RANGE
 from heli_common.errors import ConfigError
 from heli_common.validate import as_int
@@ -147,6 +148,19 @@ def _parse_topics(key: str, value: Any) -> list[str]:
     unknown = [t for t in value if t not in tp.TYPES]
     if unknown:
         raise ConfigError(f"{key}: unknown topic {unknown[0]!r}; valid topics are: {', '.join(tp.TYPES)}")
+    return list(dict.fromkeys(value))
+
+
+#: The nodes whose parameters the live view may serve: the graph's own (docs/nodes.md, "Live view").
+PARAMETER_NODES = ("plant_sim", "reference", "fault_injector", *CONTROLLER_NODES, "recorder")
+
+
+def _parse_parameter_nodes(key: str, value: Any) -> list[str]:
+    if isinstance(value, str) or not isinstance(value, list) or not all(isinstance(n, str) for n in value):
+        raise ConfigError(f"{key}: expected a list of node names, got {value!r}")
+    unknown = [n for n in value if n not in PARAMETER_NODES]
+    if unknown:
+        raise ConfigError(f"{key}: {unknown[0]!r} is not one of the graph's nodes: {', '.join(PARAMETER_NODES)}")
     return list(dict.fromkeys(value))
 
 
@@ -280,6 +294,13 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: samples missing between consecutive stamps "
               "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
               high=1e6),
+        Param("parameters", BOOL, True, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
+              "read and set through each node's parameter services, so every change passes the node's own "
+              "validation and is a runtime parameter change of the run (docs/security.md, \"The live view\")"),
+        Param("parameter_nodes", STRS, list(PARAMETER_NODES), "the nodes (in the live view's namespace) whose "
+              "parameters it serves, as /NODE.PARAMETER; heli run passes the run's own",
+              parser=_parse_parameter_nodes, accepts_text="a subset of: " + ", ".join(PARAMETER_NODES),
+              default_text=", ".join(PARAMETER_NODES)),
     ), description="the live view (`live_view` node and `heli run --live`): the graph's topics over the Foxglove "
                    "WebSocket protocol"),
     NodeSchema("replay", None, node=(

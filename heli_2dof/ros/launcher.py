@@ -130,8 +130,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         "recorder": dict(cfg.get("recorder", {}), bag=str(bag), overwrite=bool(overwrite), use_sim_time=True,
                          control_rate_hz=float(rate_hz)),
     }
-    if live is not None:  # off the loop: no real-time settings, the normal scheduler
-        out["live_view"] = dict(live, use_sim_time=True, control_rate_hz=float(rate_hz))
+    if live is not None:  # off the loop: no real-time settings, the normal scheduler; the run's nodes' parameters
+        out["live_view"] = dict(live, use_sim_time=True, control_rate_hz=float(rate_hz), parameter_nodes=list(out))
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
     if frozen_params:

@@ -116,15 +116,27 @@ class LiveView(SchemaNode):
             self._subs.append(self.create_subscription(message_class(type_name), tp.relative(topic),
                                                        self._callback_for(name, topic in _PER_SAMPLE), QOS_RECORD,
                                                        raw=True))
+        self.parameters = None
+        served: dict[str, Any] = {}
+        if p["parameters"]:
+            from foxglove.websocket import Capability
+
+            from heli_2dof.ros.nodes.live_params import ParameterBridge
+
+            self.parameters = ParameterBridge(self, p["parameter_nodes"])
+            served = {"capabilities": [Capability.Parameters], "server_listener": self.parameters}
         try:
             self.server = foxglove.start_server(name="heli_2dof", host=host, port=p["port"],
-                                                message_backlog_size=p["message_backlog"])
+                                                message_backlog_size=p["message_backlog"], **served)
         except Exception as exc:  # noqa: BLE001 - the SDK's error (port taken, address not local)
             raise ConfigError(f"{NAME}.port: cannot serve on {host}:{p['port']}: {exc}") from None
         self.port = self.server.port
+        if self.parameters is not None:
+            self.parameters.server = self.server
         self.status = StatusReporter(self, self.inputs, self.counters, warn_keys=("client_overflows", "gaps_total"))
         self.get_logger().info(f"serving {len(self._channels)} topics on ws://{host}:{self.port} "
-                               f"(Foxglove WebSocket): {', '.join(self._channels)}")
+                               f"(Foxglove WebSocket): {', '.join(self._channels)}"
+                               + (f"; the parameters of {', '.join(self.parameters.clients)}" if self.parameters else ""))
 
     def _callback_for(self, name: str, per_sample: bool):
         channel = self._channels[name]
@@ -151,7 +163,9 @@ class LiveView(SchemaNode):
         reports = list(self.overflows.reports)
         return {"port": str(self.port), "forwarded": str(sum(self.counts.values())),
                 "client_overflows": str(len(reports)), "overflowed_clients": str(len(set(reports))),
-                "gaps_total": str(sum(self.gaps.values())) if self.period_ns else "n/a"}
+                "gaps_total": str(sum(self.gaps.values())) if self.period_ns else "n/a",
+                "parameter_sets": str(self.parameters.sets) if self.parameters else "n/a",
+                "parameter_sets_refused": str(self.parameters.refused) if self.parameters else "n/a"}
 
     def close(self) -> None:
         """Stop serving (clients are disconnected); the final status and one log line."""
