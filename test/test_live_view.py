@@ -353,3 +353,150 @@ def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_
 
     assert len(loop(live)) == len(loop(plain)) > 5000
     assert loop(live) == loop(plain)
+
+
+# --------------------------------------------------------------------------- the parameter panel
+def _running(ws) -> dict:
+    """The live view's serverInfo, once the loop runs: the client subscribes to the joint states
+    and reads until the first one comes (the run's supervisor and recorder are listening then)."""
+    info = None
+    while True:
+        frame = ws.recv(timeout=RUN_TIMEOUT_S)
+        if isinstance(frame, bytes):
+            assert info is not None and frame[0] == OP_MESSAGE_DATA
+            return info
+        msg = json.loads(frame)
+        if msg["op"] == "serverInfo":
+            info = msg
+        elif msg["op"] == "advertise":
+            (cid,) = [c["id"] for c in msg["channels"] if c["topic"] == tp.JOINT_STATES]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 0, "channelId": cid}]}))
+
+
+def _request(ws, op: str, request_id: str, statuses: list[dict], **fields) -> list[dict]:
+    """Send ``op`` and return the parameterValues that answers it (the statuses that came
+    before it are appended to ``statuses``)."""
+    ws.send(json.dumps({"op": op, "id": request_id, **fields}))
+    while True:
+        frame = ws.recv(timeout=RUN_TIMEOUT_S)
+        if isinstance(frame, bytes):
+            continue
+        msg = json.loads(frame)
+        if msg["op"] == "status":
+            statuses.append(msg)
+        elif msg["op"] == "parameterValues" and msg.get("id") == request_id:
+            return msg["parameters"]
+
+
+def _by_name(params: list[dict]) -> dict:
+    return {p["name"]: p["value"] for p in params}
+
+
+@pytest.mark.slow
+def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nodes_validation(heli_run, tmp_path):
+    """Over the Foxglove protocol: getParameters lists the controller's parameters with their
+    values; setting k1 = [5, 5] changes it on the node (read back through the node's parameter
+    service) and is the run's runtime parameter change; k1 = [-5, 5] is refused with the node's
+    own reason (a status message), and k1 keeps its value."""
+    port, bag = free_port(), tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(bag), "--live", str(port), *domain())
+    statuses: list[dict] = []
+    with connect(port, proc, log) as ws:
+        info = _running(ws)
+        assert "parameters" in info["capabilities"], info
+        every = _by_name(_request(ws, "getParameters", "all", statuses, parameterNames=[]))
+        assert every["/adaptive_controller.k1"] == [25.0, 25.0], sorted(every)
+        assert every["/adaptive_controller.lambda"] == 0.1 and every["/adaptive_controller.law"] == "proposed"
+        assert every["/plant_sim.mode"] == "lockstep" and every["/recorder.bag"] == str(bag)
+        assert {name.split(".", 1)[0] for name in every} == {"/plant_sim", "/reference", "/fault_injector",
+                                                              "/adaptive_controller", "/recorder"}
+        got = _request(ws, "getParameters", "one", statuses, parameterNames=["/adaptive_controller.k1", "/nobody.x"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [25.0, 25.0]}
+
+        answer = _request(ws, "setParameters", "set", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        assert not statuses, statuses
+        got = _request(ws, "getParameters", "after", statuses, parameterNames=["/adaptive_controller.k1"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [5.0, 5.0]}
+
+        answer = _request(ws, "setParameters", "bad", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [-5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        (status,) = statuses
+        assert status["level"] == 2, status  # error
+        assert status["message"].startswith("/adaptive_controller.k1 not set: adaptive_controller.k1: expected"), status
+        assert status["message"].endswith("got [-5.0, 5.0]"), status
+        got = _request(ws, "getParameters", "kept", statuses, parameterNames=["/adaptive_controller.k1"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [5.0, 5.0]}
+
+        # the live view's own parameters are not served, nor a node outside the run
+        answer = _request(ws, "setParameters", "outside", statuses,
+                          parameters=[{"name": "/live_view.port", "value": 1}, {"name": "/lqr_controller.k", "value": 1}])
+        assert answer == [] and len(statuses) == 3, statuses
+        assert all("not a parameter of the graph's nodes" in st["message"] for st in statuses[1:]), statuses
+    proc.wait(timeout=RUN_TIMEOUT_S)
+    out = log.read_text(errors="replace")
+    assert "Traceback" not in out, out[-3000:]
+    line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
+    assert len(line) == 1 and line[0].endswith("adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0]"), out[-3000:]
+    assert "heli run: completed with 1 runtime parameter change(s): t=" in out, out[-3000:]
+    assert re.search(r"live view: .*1 parameter change\(s\) set, 3 refused", out), out[-3000:]
+
+
+@pytest.mark.slow
+def test_under_frozen_params_a_set_from_the_parameter_panel_is_refused_and_the_run_names_it(heli_run, tmp_path):
+    """``--frozen-params``: the node refuses the panel's set with its reason, the value stays,
+    and the run fails naming the refused attempt, as for ``ros2 param set``."""
+    port = free_port()
+    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(tmp_path / "bag"), "--live", str(port),
+                         "--frozen-params", *domain())
+    statuses: list[dict] = []
+    with connect(port, proc, log) as ws:
+        _running(ws)
+        answer = _request(ws, "setParameters", "set", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [25.0, 25.0]}
+        (status,) = statuses
+        assert "/adaptive_controller.k1 not set: adaptive_controller: parameters are frozen for this run" in \
+            status["message"], status
+    proc.wait(timeout=RUN_TIMEOUT_S)
+    out = log.read_text(errors="replace")
+    assert proc.returncode == 1, out[-3000:]
+    assert "1 runtime parameter change(s) refused: t=" in out, out[-3000:]
+    assert "adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0] (refused: parameters frozen)" in out, out[-3000:]
+
+
+# --------------------------------------------------------------------------- parameter conversions
+def test_parameter_names_are_node_dot_parameter():
+    from heli_2dof.ros.nodes.live_params import split_name
+
+    assert split_name("/adaptive_controller.k1") == ("/adaptive_controller", "k1")
+    assert split_name("/ns/fault_injector.faults.paper_bias.start_s") == ("/ns/fault_injector",
+                                                                          "faults.paper_bias.start_s")
+    for bad in ("k1", "adaptive_controller.k1", "/adaptive_controller", "/adaptive_controller.", "/.k1"):
+        assert split_name(bad) is None, bad
+
+
+def test_values_keep_the_nodes_types_both_ways():
+    """A whole number the client sends for a double (the wire cannot tell 5.0 from 5) is set as
+    a double; a value no ROS parameter has is refused naming it; the protocol's unset is
+    passed on as not set (the node refuses it)."""
+    from rcl_interfaces.msg import ParameterType as T
+    from rclpy.parameter import Parameter as P
+
+    from heli_2dof.ros.nodes.live_params import to_foxglove, to_ros
+
+    assert to_ros("k1", [5, 5], T.PARAMETER_DOUBLE_ARRAY).type_ == P.Type.DOUBLE_ARRAY
+    assert to_ros("lambda", 1, T.PARAMETER_DOUBLE).value == 1.0
+    assert to_ros("lambda", 1, T.PARAMETER_DOUBLE).type_ == P.Type.DOUBLE
+    assert to_ros("seed", 3, T.PARAMETER_INTEGER).type_ == P.Type.INTEGER
+    assert to_ros("lambda", "x", T.PARAMETER_DOUBLE).type_ == P.Type.STRING  # the node refuses the type
+    assert to_ros("k1", None, T.PARAMETER_DOUBLE_ARRAY).type_ == P.Type.NOT_SET
+    with pytest.raises(ValueError, match=r"expected a ROS 2 parameter value .*got \{'a': 1\}"):
+        to_ros("k1", {"a": 1}, T.PARAMETER_DOUBLE_ARRAY)
+    for value in (True, 7, 0.5, "paper", [1.0, 2.0], [1, 2], ["a", "b"], [True, False]):
+        msg = P("x", value=value).to_parameter_msg().value
+        assert to_foxglove("/n.x", msg).get_value() == value, value
+    assert to_foxglove("/n.x", P("x", value=2.0).to_parameter_msg().value).get_value() == 2.0
+    assert to_foxglove("/n.x", P("x", P.Type.NOT_SET).to_parameter_msg().value) is None

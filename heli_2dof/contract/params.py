@@ -301,6 +301,7 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               "parameters it serves, as /NODE.PARAMETER; heli run passes the run's own",
               parser=_parse_parameter_nodes, accepts_text="a subset of: " + ", ".join(PARAMETER_NODES),
               default_text=", ".join(PARAMETER_NODES)),
+        FROZEN,
     ), description="the live view (`live_view` node and `heli run --live`): the graph's topics over the Foxglove "
                    "WebSocket protocol"),
     NodeSchema("replay", None, node=(

@@ -23,8 +23,8 @@ from rcl_interfaces.msg import ParameterType as RosType
 from rclpy.parameter import Parameter as RosParameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
-#: How long the SDK's thread waits for one answer of a node's parameter service (a safety net:
-#: a node that has gone or is busy), and how often a request is sent before the node is reported
+#: How long the SDK's thread waits for a node's parameter services to be there, and for one answer
+#: of one of them (a safety net: a node that has not started, has gone or is busy), and how often a request is sent before the node is reported
 #: as not answering (a first request can be lost while the service's response path is matched).
 CALL_WAIT_S = 10.0
 CALL_ATTEMPTS = 3
@@ -105,7 +105,7 @@ class ParameterBridge(ServerListener):
         """``{parameter: rcl ParameterValue}`` of node ``full`` (every parameter when ``names`` is
         None); empty when the node is not there or does not answer."""
         client = self.clients[full]
-        if not client.services_are_ready():
+        if not client.services_are_ready() and not client.wait_for_services(timeout_sec=CALL_WAIT_S):
             return {}
         if names is None:
             listed = self._answer(lambda: client.list_parameters())

@@ -182,6 +182,8 @@ class LiveView(SchemaNode):
         text = (f"{LIVE_CLOSED}{c['forwarded']} messages forwarded; {c['client_overflows']} client queue "
                 f"overflow(s) in {c['overflowed_clients']} client(s) (their oldest messages dropped); "
                 f"{c['gaps_total']} samples missed"
+                + (f"; {c['parameter_sets']} parameter change(s) set, {c['parameter_sets_refused']} refused "
+                   f"(the parameter panel)" if self.parameters else "")
                 + ("; a client that does not read was left connected at exit" if stopper.is_alive() else ""))
         if self.context.ok():
             self.get_logger().info(text)
