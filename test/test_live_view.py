@@ -287,6 +287,9 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
         channels: dict[int, dict] = {}
         while not channels:
             msg = json.loads(ws.recv(timeout=60))
+            if msg["op"] == "serverInfo":  # watch, not steer: no parameters without --live-params
+                assert not {"parameters", "parametersSubscribe", "clientPublish", "services"} & set(
+                    msg["capabilities"]), msg
             if msg["op"] == "advertise":
                 channels = {c["id"]: c for c in msg["channels"]}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]}))
@@ -399,7 +402,8 @@ def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nod
     service) and is the run's runtime parameter change; k1 = [-5, 5] is refused with the node's
     own reason (a status message), and k1 keeps its value."""
     port, bag = free_port(), tmp_path / "bag"
-    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(bag), "--live", str(port), *domain())
+    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(bag), "--live", str(port), "--live-params",
+                         *domain())
     statuses: list[dict] = []
     with connect(port, proc, log) as ws:
         info = _running(ws)
@@ -450,7 +454,7 @@ def test_under_frozen_params_a_set_from_the_parameter_panel_is_refused_and_the_r
     and the run fails naming the refused attempt, as for ``ros2 param set``."""
     port = free_port()
     proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(tmp_path / "bag"), "--live", str(port),
-                         "--frozen-params", *domain())
+                         "--live-params", "--frozen-params", *domain())
     statuses: list[dict] = []
     with connect(port, proc, log) as ws:
         _running(ws)
@@ -500,3 +504,26 @@ def test_values_keep_the_nodes_types_both_ways():
         assert to_foxglove("/n.x", msg).get_value() == value, value
     assert to_foxglove("/n.x", P("x", value=2.0).to_parameter_msg().value).get_value() == 2.0
     assert to_foxglove("/n.x", P("x", P.Type.NOT_SET).to_parameter_msg().value) is None
+
+
+def test_heli_run_serves_the_parameters_of_its_own_nodes_only_with_live_params(tmp_path):
+    """The live view's section: off unless --live-params, and then the run's own nodes (the
+    controller chosen, not the other), every one of which, the live view too, takes
+    --frozen-params."""
+    from heli_2dof.contract.params import schema
+    from heli_2dof.ros.launcher import check_live, node_params
+    from heli_2dof.sim.config import load_config
+    from test.helpers import PAPER
+
+    def section(live, **kw):
+        return node_params(load_config(PAPER), "lqr", mode="lockstep", rate_hz=1000.0, duration_s=1.0,
+                           bag=tmp_path / "b", overwrite=False, live=check_live(live), **kw)["live_view"]["ros__parameters"]
+
+    assert section({"port": 0})["parameters"] is False
+    on = section({"port": 0, "parameters": True})
+    assert on["parameters"] is True
+    assert sorted(on["parameter_nodes"]) == sorted(["plant_sim", "reference", "fault_injector", "lqr_controller",
+                                                    "recorder"])
+    frozen = section({"port": 0, "parameters": True}, frozen_params=True)
+    assert frozen["frozen_params"] is True
+    assert {p.name for p in schema("live_view").flat()} >= set(frozen)

@@ -114,6 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "--live-allow-remote (docs/security.md)")
     p.add_argument("--live-allow-remote", action="store_true",
                    help="let --live-host be an address other than loopback: anyone who reaches it sees the run")
+    p.add_argument("--live-params", action="store_true",
+                   help="also serve the run's nodes' parameters to Foxglove's parameter panel, which can then set "
+                        "them (each node validates; docs/security.md, \"The live view\")")
     p.add_argument("--rig", action="store_true",
                    help="the rig driver in the plant's place (docs/rig.md; default config quanser.yaml, the "
                         "config's rig_driver section for the card); disarmed, 0 V, until armed")
@@ -204,9 +207,10 @@ def cmd_run(args) -> int:
         realtime["rt_strict"] = True
     live = None
     if args.live is not None:
-        live = {"port": args.live, "host": args.live_host, "allow_remote": args.live_allow_remote}
-    elif args.live_host is not None or args.live_allow_remote:
-        raise HeliInputError("--live-host and --live-allow-remote need --live [PORT]")
+        live = {"port": args.live, "host": args.live_host, "allow_remote": args.live_allow_remote,
+                "parameters": args.live_params}
+    elif args.live_host is not None or args.live_allow_remote or args.live_params:
+        raise HeliInputError("--live-host, --live-allow-remote and --live-params need --live [PORT]")
     status, metrics, _ = run_graph(cfg, args.controller, mode=args.mode, rate_hz=args.rate, duration_s=args.duration,
                                    bag=args.bag, overwrite=args.overwrite, domain_id=args.domain_id,
                                    keep_env=args.keep_ros_env, compose=args.compose, realtime=realtime,

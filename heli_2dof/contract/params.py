@@ -294,9 +294,10 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: samples missing between consecutive stamps "
               "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
               high=1e6),
-        Param("parameters", BOOL, True, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
+        Param("parameters", BOOL, False, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
               "read and set through each node's parameter services, so every change passes the node's own "
-              "validation and is a runtime parameter change of the run (docs/security.md, \"The live view\")"),
+              "validation and is a runtime parameter change of the run; off by default: a web page the user opens "
+              "could reach a loopback port too (docs/security.md, \"The live view\"; heli run --live-params)"),
         Param("parameter_nodes", STRS, list(PARAMETER_NODES), "the nodes (in the live view's namespace) whose "
               "parameters it serves, as /NODE.PARAMETER; heli run passes the run's own",
               parser=_parse_parameter_nodes, accepts_text="a subset of: " + ", ".join(PARAMETER_NODES),

@@ -97,7 +97,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     ``realtime``: real-time settings (:data:`heli_2dof.contract.realtime.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
     ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
-    ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live);
+    ``live``: the live view's section (``host``, ``port``, ``allow_remote``, ``parameters``: heli run
+    --live); it serves the parameters of the run's own nodes;
     ``rig``: the plant is the rig driver (:data:`RIG_DRIVER`), its section ``plant_sim``'s with
     the config's ``rig_driver`` keys."""
     ctrl_node = CONTROLLER_NODE[controller]
@@ -670,8 +671,8 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
               arm: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
-    ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool}``, host
-    and allow_remote optional), its own process off the loop; the plant starts once its
+    ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool, "parameters":
+    bool}``, all but the port optional), its own process off the loop; the plant starts once its
     subscriptions are matched, and the run status's ``live_view`` is its closing line (what it
     forwarded and what slow clients dropped).  ``rig``: the rig driver in the plant's place
     (docs/rig.md); ``arm``: arm it once started.
@@ -739,7 +740,7 @@ def check_live(live: dict) -> dict:
         raise HeliInputError(f"--live: expected a TCP port in [0, 65535], got {port!r}")
     allow = bool(live.get("allow_remote", False))
     host = check_bind(live.get("host") or DEFAULT_HOST, allow, key="--live-host", option="--live-allow-remote")
-    return {"host": host, "port": port, "allow_remote": allow}
+    return {"host": host, "port": port, "allow_remote": allow, "parameters": bool(live.get("parameters", False))}
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
