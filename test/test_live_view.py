@@ -395,6 +395,32 @@ def _by_name(params: list[dict]) -> dict:
     return {p["name"]: p["value"] for p in params}
 
 
+def _set_elsewhere(node: str, name: str, value) -> None:
+    """``ros2 param set node name value``, with rclpy's parameter client in a context of its own."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        peer = rclpy.create_node("param_peer", context=context)
+        client = AsyncParameterClient(peer, node)
+        assert client.wait_for_services(timeout_sec=CONNECT_TIMEOUT_S)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(peer)
+        for _ in range(3):  # a first call can be lost while the response path is still being matched
+            future = client.set_parameters([Parameter(name, value=value)])
+            executor.spin_until_future_complete(future, timeout_sec=30)
+            if future.done():
+                break
+        assert future.done() and future.result().results[0].successful, future.result()
+        peer.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
 @pytest.mark.slow
 def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nodes_validation(heli_run, tmp_path):
     """Over the Foxglove protocol: getParameters lists the controller's parameters with their
@@ -417,12 +443,21 @@ def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nod
         got = _request(ws, "getParameters", "one", statuses, parameterNames=["/adaptive_controller.k1", "/nobody.x"])
         assert _by_name(got) == {"/adaptive_controller.k1": [25.0, 25.0]}
 
+        ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": ["/adaptive_controller.k2"]}))
         answer = _request(ws, "setParameters", "set", statuses,
                           parameters=[{"name": "/adaptive_controller.k1", "value": [5.0, 5.0]}])
         assert _by_name(answer) == {"/adaptive_controller.k1": [5.0, 5.0]}
         assert not statuses, statuses
         got = _request(ws, "getParameters", "after", statuses, parameterNames=["/adaptive_controller.k1"])
         assert _by_name(got) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        # a change from elsewhere (ros2 param set: here rclpy's parameter client) reaches a subscriber
+        _set_elsewhere("adaptive_controller", "k2", [40.0, 40.0])
+        while True:
+            frame = ws.recv(timeout=RUN_TIMEOUT_S)
+            if isinstance(frame, str) and json.loads(frame)["op"] == "parameterValues":
+                assert _by_name(json.loads(frame)["parameters"]) == {"/adaptive_controller.k2": [40.0, 40.0]}
+                assert "id" not in json.loads(frame)
+                break
 
         answer = _request(ws, "setParameters", "bad", statuses,
                           parameters=[{"name": "/adaptive_controller.k1", "value": [-5.0, 5.0]}])
@@ -443,9 +478,10 @@ def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nod
     out = log.read_text(errors="replace")
     assert "Traceback" not in out, out[-3000:]
     line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
-    assert len(line) == 1 and line[0].endswith("adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0]"), out[-3000:]
-    assert "heli run: completed with 1 runtime parameter change(s): t=" in out, out[-3000:]
-    assert re.search(r"live view: .*1 parameter change\(s\) set, 3 refused", out), out[-3000:]
+    assert len(line) == 2 and line[0].endswith("adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0]"), out[-3000:]
+    assert line[1].endswith("adaptive_controller.k2 [45.0, 45.0] -> [40.0, 40.0]"), out[-3000:]
+    assert "heli run: completed with 2 runtime parameter change(s): t=" in out, out[-3000:]
+    assert re.search(r"live view: .*; 1 parameter change\(s\) set, 3 refused", out), out[-3000:]
 
 
 @pytest.mark.slow

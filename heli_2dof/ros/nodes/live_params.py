@@ -6,6 +6,8 @@ parameter services through rclpy's :class:`~rclpy.parameter_client.AsyncParamete
 ``ros2 param get`` / ``ros2 param set`` do: a set passes the node's own validation (its schema,
 ``--frozen-params``), is a runtime parameter change the run reports, and a refusal's reason comes
 back to the clients as a Foxglove status message (level error) and in the live view's log.
+A change of a served node's parameter, from anywhere, reaches the clients subscribed to it
+(``/parameter_events``).
 
 Threads: the SDK calls :class:`ParameterBridge` on its own threads.  A request is sent from there
 (``call_async``), the node's executor takes the answer and completes the future, and the SDK's
@@ -87,6 +89,23 @@ class ParameterBridge(ServerListener):
         self.server = None
         self.sets = 0
         self.refused = 0
+        from rcl_interfaces.msg import ParameterEvent
+        from rclpy.qos import qos_profile_parameter_events
+
+        self._events = node.create_subscription(ParameterEvent, "/parameter_events", self._on_event,
+                                                qos_profile_parameter_events)
+
+    def _on_event(self, event) -> None:
+        """A served node's parameter changed (from this panel, ``ros2 param set`` or any other
+        client): its new value goes to the clients subscribed to it (the SDK queues it; the
+        executor does not wait)."""
+        if event.node not in self.clients or self.server is None:
+            return
+        changed = [to_foxglove(f"{event.node}.{p.name}", p.value) for p in (*event.new_parameters,
+                                                                           *event.changed_parameters)]
+        changed = [p for p in changed if p is not None]
+        if changed:
+            self.server.publish_parameter_values(changed)
 
     # -- the service calls ------------------------------------------------------------------
     def _answer(self, call):
