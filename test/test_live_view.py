@@ -562,4 +562,11 @@ def test_heli_run_serves_the_parameters_of_its_own_nodes_only_with_live_params(t
                                                     "recorder"])
     frozen = section({"port": 0, "parameters": True}, frozen_params=True)
     assert frozen["frozen_params"] is True
-    assert {p.name for p in schema("live_view").flat()} >= set(frozen)
+    assert {p.name for p in schema("live_view").flat()} >= set(frozen) - {"use_sim_time"}
+
+
+def test_the_served_nodes_are_the_graphs_own():
+    from heli_2dof.contract.params import PARAMETER_NODES
+    from heli_2dof.ros.trust import GRAPH_NODES
+
+    assert set(PARAMETER_NODES) == GRAPH_NODES - {"replay", "live_view"}

@@ -114,9 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "--live-allow-remote (docs/security.md)")
     p.add_argument("--live-allow-remote", action="store_true",
                    help="let --live-host be an address other than loopback: anyone who reaches it sees the run")
-    p.add_argument("--live-params", action="store_true",
-                   help="also serve the run's nodes' parameters to Foxglove's parameter panel, which can then set "
-                        "them (each node validates; docs/security.md, \"The live view\")")
+    p.add_argument("--live-params", action="store_true", help="let Foxglove's parameter panel also read and set the "
+                   "run's nodes' parameters, each node validating (docs/security.md, \"The live view\")")
     p.add_argument("--rig", action="store_true",
                    help="the rig driver in the plant's place (docs/rig.md; default config quanser.yaml, the "
                         "config's rig_driver section for the card); disarmed, 0 V, until armed")

@@ -33,7 +33,6 @@ from typing import Any
 from heli_2dof.contract import topics as tp
 from heli_2dof.contract.live import DEFAULT_HOST, DEFAULT_PORT
 from heli_2dof.contract.realtime import REALTIME_PARAMS
-from heli_2dof.registry import CONTROLLER_NODES
 from heli_bag.reader import MAX_CHUNK_MB, MAX_CHUNK_MB_RANGE
 from heli_common.errors import ConfigError
 from heli_common.validate import as_int
@@ -151,8 +150,9 @@ def _parse_topics(key: str, value: Any) -> list[str]:
     return list(dict.fromkeys(value))
 
 
-#: The nodes whose parameters the live view may serve: the graph's own (docs/nodes.md, "Live view").
-PARAMETER_NODES = ("plant_sim", "reference", "fault_injector", *CONTROLLER_NODES, "recorder")
+#: The nodes whose parameters the live view may serve: the graph's own, either controller
+#: (docs/nodes.md, "Live view"; ``heli_2dof.ros.trust.GRAPH_NODES`` but the replay and the live view).
+PARAMETER_NODES = ("plant_sim", "reference", "fault_injector", "adaptive_controller", "lqr_controller", "recorder")
 
 
 def _parse_parameter_nodes(key: str, value: Any) -> list[str]:
