@@ -570,3 +570,25 @@ def test_the_served_nodes_are_the_graphs_own():
     from heli_2dof.ros.trust import GRAPH_NODES
 
     assert set(PARAMETER_NODES) == GRAPH_NODES - {"replay", "live_view"}
+
+
+def test_a_change_a_node_counts_but_whose_report_was_lost_is_still_the_runs():
+    """A change set before heli run's reader matched the node's /diagnostics writer (the panel
+    connects before the loop starts) has no status of its own at heli run; the node's status
+    counts it, and the run's result says so instead of a plain 'completed'."""
+    from heli_2dof.ros.launcher import unreported_changes, verdict
+
+    statuses = {"adaptive_controller": (0.0, {"parameter_changes": "2", "parameter_changes_frozen": "0"}),
+                "plant_sim": (0.0, {"parameter_changes": "0", "parameter_changes_frozen": "1"}),
+                "recorder": (0.0, {"steps": "5"})}
+    seen = [{"node": "adaptive_controller", "parameter": "k1", "old": "[25.0, 25.0]", "new": "[5.0, 5.0]",
+             "t_s": "1.0", "accepted": "true", "seq": "1"}]
+    lost = unreported_changes(statuses, seen)
+    assert [(c["node"], c["accepted"], c["parameter"].split(" ", 1)[0]) for c in lost] == [
+        ("adaptive_controller", "true", "(1"), ("plant_sim", "false", "(1")]
+    assert unreported_changes(statuses, seen + [dict(seen[0], seq="2")])[0]["node"] == "plant_sim"
+    ok, line = verdict({"status": "completed", "parameter_changes": lost[:1]})
+    assert ok and line.startswith("completed with 1 runtime parameter change(s): t=n/a: adaptive_controller.(1 "
+                                  "change(s) not reported to heli run"), line
+    ok, line = verdict({"status": "completed", "parameter_changes": lost[1:]})
+    assert not ok and "parameters were frozen" in line, line

@@ -880,7 +880,8 @@ def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrup
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
-    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    changes = list(sup.parameter_changes) + unreported_changes(sup.statuses, sup.parameter_changes)
+    status = dict(sup.run_status, parameter_changes=changes, frozen_params=frozen_params)
     if status.get("status") == "interrupted" and not interrupted:
         status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     return status
@@ -895,6 +896,22 @@ def _closing_line(graph: Graph, name: str, marker: str) -> str:
         return ""
     lines = [line[line.index(marker) + len(marker):] for line in text.splitlines() if marker in line]
     return lines[-1].strip() if lines else ""
+
+
+def unreported_changes(statuses: dict[str, tuple[float, dict[str, str]]], changes: list[dict]) -> list[dict]:
+    """The runtime parameter changes (and frozen refusals) that a node's newest status counts
+    (``parameter_changes``, ``parameter_changes_frozen``) beyond those whose own status reached
+    heli run (one published before heli run's reader was matched is lost): one entry per node
+    and kind, so that the run's result still says so; the node's log names each change."""
+    out = []
+    for node, (_t, values) in sorted(statuses.items()):
+        for flag, key in (("true", "parameter_changes"), ("false", "parameter_changes_frozen")):
+            counted = values.get(key, "")
+            seen = sum(1 for c in changes if c.get("node") == node and c.get("accepted", "true") == flag)
+            if counted.isdigit() and int(counted) > seen:
+                out.append({"node": node, "parameter": f"({int(counted) - seen} change(s) not reported to heli run: "
+                            "the node's log names them)", "old": "?", "new": "?", "t_s": "n/a", "accepted": flag})
+    return out
 
 
 def changes_text(status: dict) -> str:
