@@ -592,3 +592,18 @@ def test_a_change_a_node_counts_but_whose_report_was_lost_is_still_the_runs():
                                   "change(s) not reported to heli run"), line
     ok, line = verdict({"status": "completed", "parameter_changes": lost[1:]})
     assert not ok and "parameters were frozen" in line, line
+
+
+def test_the_sdk_accepts_a_connection_from_any_web_page():
+    """Why the parameters are off by default on loopback too (docs/security.md, "The live
+    view"): a connection whose Origin is a foreign web page is served like any other."""
+    import foxglove
+    from websockets.sync.client import connect as ws_connect
+
+    server = foxglove.start_server(host="127.0.0.1", port=0)
+    try:
+        with ws_connect(f"ws://127.0.0.1:{server.port}", subprotocols=SUBPROTOCOLS, proxy=None,
+                        origin="http://page.example", open_timeout=30) as ws:
+            assert json.loads(ws.recv(timeout=30))["op"] == "serverInfo"
+    finally:
+        server.stop()
