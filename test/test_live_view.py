@@ -287,6 +287,9 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
         channels: dict[int, dict] = {}
         while not channels:
             msg = json.loads(ws.recv(timeout=60))
+            if msg["op"] == "serverInfo":  # watch, not steer: no parameters without --live-params
+                assert not {"parameters", "parametersSubscribe", "clientPublish", "services"} & set(
+                    msg["capabilities"]), msg
             if msg["op"] == "advertise":
                 channels = {c["id"]: c for c in msg["channels"]}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid} for cid in channels]}))
@@ -360,3 +363,254 @@ def test_a_client_that_never_reads_leaves_the_bag_as_without_live_and_its_drops_
 
     assert sum(map(len, loop(live).values())) == sum(map(len, loop(plain).values())) > 5000
     assert loop(live) == loop(plain)
+
+
+# --------------------------------------------------------------------------- the parameter panel
+def _running(ws) -> dict:
+    """The live view's serverInfo, once the loop runs: the client subscribes to the joint states
+    and reads until the first one comes (the run's supervisor and recorder are listening then)."""
+    info = None
+    while True:
+        frame = ws.recv(timeout=RUN_TIMEOUT_S)
+        if isinstance(frame, bytes):
+            assert info is not None and frame[0] == OP_MESSAGE_DATA
+            return info
+        msg = json.loads(frame)
+        if msg["op"] == "serverInfo":
+            info = msg
+        elif msg["op"] == "advertise":
+            (cid,) = [c["id"] for c in msg["channels"] if c["topic"] == tp.JOINT_STATES]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 0, "channelId": cid}]}))
+
+
+def _request(ws, op: str, request_id: str, statuses: list[dict], **fields) -> list[dict]:
+    """Send ``op`` and return the parameterValues that answers it (the statuses that came
+    before it are appended to ``statuses``)."""
+    ws.send(json.dumps({"op": op, "id": request_id, **fields}))
+    while True:
+        frame = ws.recv(timeout=RUN_TIMEOUT_S)
+        if isinstance(frame, bytes):
+            continue
+        msg = json.loads(frame)
+        if msg["op"] == "status":
+            statuses.append(msg)
+        elif msg["op"] == "parameterValues" and msg.get("id") == request_id:
+            return msg["parameters"]
+
+
+def _by_name(params: list[dict]) -> dict:
+    return {p["name"]: p["value"] for p in params}
+
+
+def _set_elsewhere(node: str, name: str, value) -> None:
+    """``ros2 param set node name value``, with rclpy's parameter client in a context of its own."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        peer = rclpy.create_node("param_peer", context=context)
+        client = AsyncParameterClient(peer, node)
+        assert client.wait_for_services(timeout_sec=CONNECT_TIMEOUT_S)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(peer)
+        for _ in range(3):  # a first call can be lost while the response path is still being matched
+            future = client.set_parameters([Parameter(name, value=value)])
+            executor.spin_until_future_complete(future, timeout_sec=30)
+            if future.done():
+                break
+        assert future.done() and future.result().results[0].successful, future.result()
+        peer.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.slow
+def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nodes_validation(heli_run, tmp_path):
+    """Over the Foxglove protocol: getParameters lists the controller's parameters with their
+    values; setting k1 = [5, 5] changes it on the node (read back through the node's parameter
+    service) and is the run's runtime parameter change; k1 = [-5, 5] is refused with the node's
+    own reason (a status message), and k1 keeps its value."""
+    port, bag = free_port(), tmp_path / "bag"
+    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(bag), "--live", str(port), "--live-params",
+                         *domain())
+    statuses: list[dict] = []
+    with connect(port, proc, log) as ws:
+        info = _running(ws)
+        assert "parameters" in info["capabilities"], info
+        every = _by_name(_request(ws, "getParameters", "all", statuses, parameterNames=[]))
+        assert every["/adaptive_controller.k1"] == [25.0, 25.0], sorted(every)
+        assert every["/adaptive_controller.lambda"] == 0.1 and every["/adaptive_controller.law"] == "proposed"
+        assert every["/plant_sim.mode"] == "lockstep" and every["/recorder.bag"] == str(bag)
+        assert {name.split(".", 1)[0] for name in every} == {"/plant_sim", "/reference", "/fault_injector",
+                                                              "/adaptive_controller", "/recorder"}
+        got = _request(ws, "getParameters", "one", statuses, parameterNames=["/adaptive_controller.k1", "/nobody.x"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [25.0, 25.0]}
+
+        ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": ["/adaptive_controller.k2"]}))
+        answer = _request(ws, "setParameters", "set", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        assert not statuses, statuses
+        got = _request(ws, "getParameters", "after", statuses, parameterNames=["/adaptive_controller.k1"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        # a change from elsewhere (ros2 param set: here rclpy's parameter client) reaches a subscriber
+        _set_elsewhere("adaptive_controller", "k2", [40.0, 40.0])
+        while True:
+            frame = ws.recv(timeout=RUN_TIMEOUT_S)
+            if isinstance(frame, str) and json.loads(frame)["op"] == "parameterValues":
+                assert _by_name(json.loads(frame)["parameters"]) == {"/adaptive_controller.k2": [40.0, 40.0]}
+                assert "id" not in json.loads(frame)
+                break
+
+        answer = _request(ws, "setParameters", "bad", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [-5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [5.0, 5.0]}
+        (status,) = statuses
+        assert status["level"] == 2, status  # error
+        assert status["message"].startswith("/adaptive_controller.k1 not set: adaptive_controller.k1: expected"), status
+        assert status["message"].endswith("got [-5.0, 5.0]"), status
+        got = _request(ws, "getParameters", "kept", statuses, parameterNames=["/adaptive_controller.k1"])
+        assert _by_name(got) == {"/adaptive_controller.k1": [5.0, 5.0]}
+
+        # the live view's own parameters are not served, nor a node outside the run
+        answer = _request(ws, "setParameters", "outside", statuses,
+                          parameters=[{"name": "/live_view.port", "value": 1}, {"name": "/lqr_controller.k", "value": 1}])
+        assert answer == [] and len(statuses) == 3, statuses
+        assert all("not a parameter of the graph's nodes" in st["message"] for st in statuses[1:]), statuses
+    proc.wait(timeout=RUN_TIMEOUT_S)
+    out = log.read_text(errors="replace")
+    assert "Traceback" not in out, out[-3000:]
+    line = [ln for ln in out.splitlines() if ln.startswith("runtime parameter change: t=")]
+    assert len(line) == 2 and line[0].endswith("adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0]"), out[-3000:]
+    assert line[1].endswith("adaptive_controller.k2 [45.0, 45.0] -> [40.0, 40.0]"), out[-3000:]
+    assert "heli run: completed with 2 runtime parameter change(s): t=" in out, out[-3000:]
+    assert re.search(r"live view: .*; 1 parameter change\(s\) set, 3 refused", out), out[-3000:]
+
+
+@pytest.mark.slow
+def test_under_frozen_params_a_set_from_the_parameter_panel_is_refused_and_the_run_names_it(heli_run, tmp_path):
+    """``--frozen-params``: the node refuses the panel's set with its reason, the value stays,
+    and the run fails naming the refused attempt, as for ``ros2 param set``."""
+    port = free_port()
+    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(tmp_path / "bag"), "--live", str(port),
+                         "--live-params", "--frozen-params", *domain())
+    statuses: list[dict] = []
+    with connect(port, proc, log) as ws:
+        _running(ws)
+        answer = _request(ws, "setParameters", "set", statuses,
+                          parameters=[{"name": "/adaptive_controller.k1", "value": [5.0, 5.0]}])
+        assert _by_name(answer) == {"/adaptive_controller.k1": [25.0, 25.0]}
+        (status,) = statuses
+        assert "/adaptive_controller.k1 not set: adaptive_controller: parameters are frozen for this run" in \
+            status["message"], status
+    proc.wait(timeout=RUN_TIMEOUT_S)
+    out = log.read_text(errors="replace")
+    assert proc.returncode == 1, out[-3000:]
+    assert "1 runtime parameter change(s) refused: t=" in out, out[-3000:]
+    assert "adaptive_controller.k1 [25.0, 25.0] -> [5.0, 5.0] (refused: parameters frozen)" in out, out[-3000:]
+
+
+# --------------------------------------------------------------------------- parameter conversions
+def test_parameter_names_are_node_dot_parameter():
+    from heli_2dof.ros.nodes.live_params import split_name
+
+    assert split_name("/adaptive_controller.k1") == ("/adaptive_controller", "k1")
+    assert split_name("/ns/fault_injector.faults.paper_bias.start_s") == ("/ns/fault_injector",
+                                                                          "faults.paper_bias.start_s")
+    for bad in ("k1", "adaptive_controller.k1", "/adaptive_controller", "/adaptive_controller.", "/.k1"):
+        assert split_name(bad) is None, bad
+
+
+def test_values_keep_the_nodes_types_both_ways():
+    """A whole number the client sends for a double (the wire cannot tell 5.0 from 5) is set as
+    a double; a value no ROS parameter has is refused naming it; the protocol's unset is
+    passed on as not set (the node refuses it)."""
+    from rcl_interfaces.msg import ParameterType as T
+    from rclpy.parameter import Parameter as P
+
+    from heli_2dof.ros.nodes.live_params import to_foxglove, to_ros
+
+    assert to_ros("k1", [5, 5], T.PARAMETER_DOUBLE_ARRAY).type_ == P.Type.DOUBLE_ARRAY
+    assert to_ros("lambda", 1, T.PARAMETER_DOUBLE).value == 1.0
+    assert to_ros("lambda", 1, T.PARAMETER_DOUBLE).type_ == P.Type.DOUBLE
+    assert to_ros("seed", 3, T.PARAMETER_INTEGER).type_ == P.Type.INTEGER
+    assert to_ros("lambda", "x", T.PARAMETER_DOUBLE).type_ == P.Type.STRING  # the node refuses the type
+    assert to_ros("k1", None, T.PARAMETER_DOUBLE_ARRAY).type_ == P.Type.NOT_SET
+    with pytest.raises(ValueError, match=r"expected a ROS 2 parameter value .*got \{'a': 1\}"):
+        to_ros("k1", {"a": 1}, T.PARAMETER_DOUBLE_ARRAY)
+    for value in (True, 7, 0.5, "paper", [1.0, 2.0], [1, 2], ["a", "b"], [True, False]):
+        msg = P("x", value=value).to_parameter_msg().value
+        assert to_foxglove("/n.x", msg).get_value() == value, value
+    assert to_foxglove("/n.x", P("x", value=2.0).to_parameter_msg().value).get_value() == 2.0
+    assert to_foxglove("/n.x", P("x", P.Type.NOT_SET).to_parameter_msg().value) is None
+
+
+def test_heli_run_serves_the_parameters_of_its_own_nodes_only_with_live_params(tmp_path):
+    """The live view's section: off unless --live-params, and then the run's own nodes (the
+    controller chosen, not the other), every one of which, the live view too, takes
+    --frozen-params."""
+    from heli_2dof.contract.params import schema
+    from heli_2dof.ros.launcher import check_live, node_params
+    from heli_2dof.sim.config import load_config
+    from test.helpers import PAPER
+
+    def section(live, **kw):
+        return node_params(load_config(PAPER), "lqr", mode="lockstep", rate_hz=1000.0, duration_s=1.0,
+                           bag=tmp_path / "b", overwrite=False, live=check_live(live), **kw)["live_view"]["ros__parameters"]
+
+    assert section({"port": 0})["parameters"] is False
+    on = section({"port": 0, "parameters": True})
+    assert on["parameters"] is True
+    assert sorted(on["parameter_nodes"]) == sorted(["plant_sim", "reference", "fault_injector", "lqr_controller",
+                                                    "recorder"])
+    frozen = section({"port": 0, "parameters": True}, frozen_params=True)
+    assert frozen["frozen_params"] is True
+    assert {p.name for p in schema("live_view").flat()} >= set(frozen) - {"use_sim_time"}
+
+
+def test_the_served_nodes_are_the_graphs_own():
+    from heli_2dof.contract.params import PARAMETER_NODES
+    from heli_2dof.ros.trust import GRAPH_NODES
+
+    assert set(PARAMETER_NODES) == GRAPH_NODES - {"replay", "live_view"}
+
+
+def test_a_change_a_node_counts_but_whose_report_was_lost_is_still_the_runs():
+    """A change set before heli run's reader matched the node's /diagnostics writer (the panel
+    connects before the loop starts) has no status of its own at heli run; the node's status
+    counts it, and the run's result says so instead of a plain 'completed'."""
+    from heli_2dof.ros.launcher import unreported_changes, verdict
+
+    statuses = {"adaptive_controller": (0.0, {"parameter_changes": "2", "parameter_changes_frozen": "0"}),
+                "plant_sim": (0.0, {"parameter_changes": "0", "parameter_changes_frozen": "1"}),
+                "recorder": (0.0, {"steps": "5"})}
+    seen = [{"node": "adaptive_controller", "parameter": "k1", "old": "[25.0, 25.0]", "new": "[5.0, 5.0]",
+             "t_s": "1.0", "accepted": "true", "seq": "1"}]
+    lost = unreported_changes(statuses, seen)
+    assert [(c["node"], c["accepted"], c["parameter"].split(" ", 1)[0]) for c in lost] == [
+        ("adaptive_controller", "true", "(1"), ("plant_sim", "false", "(1")]
+    assert unreported_changes(statuses, seen + [dict(seen[0], seq="2")])[0]["node"] == "plant_sim"
+    ok, line = verdict({"status": "completed", "parameter_changes": lost[:1]})
+    assert ok and line.startswith("completed with 1 runtime parameter change(s): t=n/a: adaptive_controller.(1 "
+                                  "change(s) not reported to heli run"), line
+    ok, line = verdict({"status": "completed", "parameter_changes": lost[1:]})
+    assert not ok and "parameters were frozen" in line, line
+
+
+def test_the_sdk_accepts_a_connection_from_any_web_page():
+    """Why the parameters are off by default on loopback too (docs/security.md, "The live
+    view"): a connection whose Origin is a foreign web page is served like any other."""
+    import foxglove
+    from websockets.sync.client import connect as ws_connect
+
+    server = foxglove.start_server(host="127.0.0.1", port=0)
+    try:
+        with ws_connect(f"ws://127.0.0.1:{server.port}", subprotocols=SUBPROTOCOLS, proxy=None,
+                        origin="http://page.example", open_timeout=30) as ws:
+            assert json.loads(ws.recv(timeout=30))["op"] == "serverInfo"
+    finally:
+        server.stop()

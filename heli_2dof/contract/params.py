@@ -150,6 +150,20 @@ def _parse_topics(key: str, value: Any) -> list[str]:
     return list(dict.fromkeys(value))
 
 
+#: The nodes whose parameters the live view may serve: the graph's own, either controller
+#: (docs/nodes.md, "Live view"; ``heli_2dof.ros.trust.GRAPH_NODES`` but the replay and the live view).
+PARAMETER_NODES = ("plant_sim", "reference", "fault_injector", "adaptive_controller", "lqr_controller", "recorder")
+
+
+def _parse_parameter_nodes(key: str, value: Any) -> list[str]:
+    if isinstance(value, str) or not isinstance(value, list) or not all(isinstance(n, str) for n in value):
+        raise ConfigError(f"{key}: expected a list of node names, got {value!r}")
+    unknown = [n for n in value if n not in PARAMETER_NODES]
+    if unknown:
+        raise ConfigError(f"{key}: {unknown[0]!r} is not one of the graph's nodes: {', '.join(PARAMETER_NODES)}")
+    return list(dict.fromkeys(value))
+
+
 COMPRESSIONS = ("zstd", "lz4", "none")
 #: Default of ``plant_sim.command_limit_v``: far beyond any command of the project's controllers,
 #: even diverging ones (the paper's gains sampled at 1 kHz peak at 1.6e6 V before the state
@@ -280,6 +294,15 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: samples missing between consecutive stamps "
               "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
               high=1e6),
+        Param("parameters", BOOL, False, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
+              "read and set through each node's parameter services, so every change passes the node's own "
+              "validation and is a runtime parameter change of the run; off by default: a web page the user opens "
+              "could reach a loopback port too (docs/security.md, \"The live view\"; heli run --live-params)"),
+        Param("parameter_nodes", STRS, list(PARAMETER_NODES), "the nodes (in the live view's namespace) whose "
+              "parameters it serves, as /NODE.PARAMETER; heli run passes the run's own",
+              parser=_parse_parameter_nodes, accepts_text="a subset of: " + ", ".join(PARAMETER_NODES),
+              default_text=", ".join(PARAMETER_NODES)),
+        FROZEN,
     ), description="the live view (`live_view` node and `heli run --live`): the graph's topics over the Foxglove "
                    "WebSocket protocol"),
     NodeSchema("replay", None, node=(

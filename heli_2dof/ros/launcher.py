@@ -97,7 +97,8 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     ``realtime``: real-time settings (:data:`heli_2dof.contract.realtime.REALTIME_KEYS`) for the
     critical-path nodes (plant_sim, reference, fault_injector, the controller);
     ``frozen_params``: every node refuses runtime parameter changes (``frozen_params``);
-    ``live``: the live view's section (``host``, ``port``, ``allow_remote``: heli run --live);
+    ``live``: the live view's section (``host``, ``port``, ``allow_remote``, ``parameters``: heli run
+    --live); it serves the parameters of the run's own nodes;
     ``rig``: the plant is the rig driver (:data:`RIG_DRIVER`), its section ``plant_sim``'s with
     the config's ``rig_driver`` keys."""
     ctrl_node = CONTROLLER_NODE[controller]
@@ -130,8 +131,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
         "recorder": dict(cfg.get("recorder", {}), bag=str(bag), overwrite=bool(overwrite), use_sim_time=True,
                          control_rate_hz=float(rate_hz)),
     }
-    if live is not None:  # off the loop: no real-time settings, the normal scheduler
-        out["live_view"] = dict(cfg.get("live_view", {}), **live, use_sim_time=True, control_rate_hz=float(rate_hz))
+    if live is not None:  # off the loop: no real-time settings, the normal scheduler; the run's nodes' parameters
+        out["live_view"] = dict(cfg.get("live_view", {}), **live, use_sim_time=True, control_rate_hz=float(rate_hz),
+                                parameter_nodes=list(out))
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
     if frozen_params:
@@ -670,8 +672,8 @@ def run_graph(cfg: Config, controller: str, *, mode: str, rate_hz: float | None,
               arm: bool = False):
     """Run the node graph once; returns ``(run_status dict, metrics dict, {process: returncode})``.
 
-    ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool}``, host
-    and allow_remote optional), its own process off the loop; the plant starts once its
+    ``live``: also start the live view (``{"port": P, "host": H, "allow_remote": bool, "parameters":
+    bool}``, all but the port optional), its own process off the loop; the plant starts once its
     subscriptions are matched, and the run status's ``live_view`` is its closing line (what it
     forwarded and what slow clients dropped).  ``rig``: the rig driver in the plant's place
     (docs/rig.md); ``arm``: arm it once started.
@@ -739,7 +741,7 @@ def check_live(live: dict) -> dict:
         raise HeliInputError(f"--live: expected a TCP port in [0, 65535], got {port!r}")
     allow = bool(live.get("allow_remote", False))
     host = check_bind(live.get("host") or DEFAULT_HOST, allow, key="--live-host", option="--live-allow-remote")
-    return {"host": host, "port": port, "allow_remote": allow}
+    return {"host": host, "port": port, "allow_remote": allow, "parameters": bool(live.get("parameters", False))}
 
 
 def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *, mode: str, rate: float,
@@ -879,7 +881,8 @@ def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrup
     if bad:
         details = "; ".join(f"{c.name} exited {c.returncode}: {c.tail(2)}" for c in graph.children if c.name in bad)
         raise HeliRunError(f"node(s) failed: {details}")
-    status = dict(sup.run_status, parameter_changes=list(sup.parameter_changes), frozen_params=frozen_params)
+    changes = list(sup.parameter_changes) + unreported_changes(sup.statuses, sup.parameter_changes)
+    status = dict(sup.run_status, parameter_changes=changes, frozen_params=frozen_params)
     if status.get("status") == "interrupted" and not interrupted:
         status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     return status
@@ -894,6 +897,22 @@ def _closing_line(graph: Graph, name: str, marker: str) -> str:
         return ""
     lines = [line[line.index(marker) + len(marker):] for line in text.splitlines() if marker in line]
     return lines[-1].strip() if lines else ""
+
+
+def unreported_changes(statuses: dict[str, tuple[float, dict[str, str]]], changes: list[dict]) -> list[dict]:
+    """The runtime parameter changes (and frozen refusals) that a node's newest status counts
+    (``parameter_changes``, ``parameter_changes_frozen``) beyond those whose own status reached
+    heli run (one published before heli run's reader was matched is lost): one entry per node
+    and kind, so that the run's result still says so; the node's log names each change."""
+    out = []
+    for node, (_t, values) in sorted(statuses.items()):
+        for flag, key in (("true", "parameter_changes"), ("false", "parameter_changes_frozen")):
+            counted = values.get(key, "")
+            seen = sum(1 for c in changes if c.get("node") == node and c.get("accepted", "true") == flag)
+            if counted.isdigit() and int(counted) > seen:
+                out.append({"node": node, "parameter": f"({int(counted) - seen} change(s) not reported to heli run: "
+                            "the node's log names them)", "old": "?", "new": "?", "t_s": "n/a", "accepted": flag})
+    return out
 
 
 def changes_text(status: dict) -> str:
