@@ -38,7 +38,11 @@ QUANSER = ROOT / "config" / "quanser.yaml"
 pytestmark = pytest.mark.slow
 
 RATE_HZ = 500.0
+#: Real time: long enough for the RMS tracking errors to average over many periods' jitter.
 DURATION_S = 4.0
+#: Lockstep: the rise from the rest pose on the lower stop to the reference's first level and
+#: a second of settling; the two runs' sample-for-sample agreement is checked over all of it.
+LOCKSTEP_DURATION_S = 2.0
 COUNTS = np.array([4096.0, 8192.0])
 #: Lockstep: the angles of the two runs agree within this many encoder counts.
 LOCKSTEP_COUNTS = 3.0
@@ -61,7 +65,8 @@ def _run(tmp: Path, controller: str, mode: str, rig: bool, rest: float | None = 
         cfg["plant_sim"]["initial_state"] = [rest, 0.0, 0.0, 0.0]
     if mode == "realtime":
         cfg["plant_sim"]["arm_samples"] = 0  # the handshake's timing is not what this compares
-    status, _, _ = run_graph(cfg, controller, mode=mode, rate_hz=RATE_HZ, duration_s=DURATION_S, bag=bag,
+    duration = LOCKSTEP_DURATION_S if mode == "lockstep" else DURATION_S
+    status, _, _ = run_graph(cfg, controller, mode=mode, rate_hz=RATE_HZ, duration_s=duration, bag=bag,
                              rig=rig, arm=rig)
     assert status["status"] == "completed", status
     run = load_run(bag)
@@ -73,7 +78,7 @@ def _run(tmp: Path, controller: str, mode: str, rig: bool, rest: float | None = 
 def test_lockstep_rig_driver_is_plant_sim_with_the_rest_pose_on_the_count_grid(tmp_path, controller):
     sim = _run(tmp_path, controller, "lockstep", False, ON_GRID_REST)
     rig = _run(tmp_path, controller, "lockstep", True, ON_GRID_REST)
-    assert len(sim.t) == len(rig.t) == round(DURATION_S * RATE_HZ)
+    assert len(sim.t) == len(rig.t) == round(LOCKSTEP_DURATION_S * RATE_HZ)
     # identical but for the last bit of an angle (rest + counts * q against counts * q)
     for name, atol in (("theta", 1e-9), ("psi", 1e-9), ("theta_dot", 1e-6), ("psi_dot", 1e-6)):
         np.testing.assert_allclose(getattr(rig, name), getattr(sim, name), rtol=0, atol=atol, err_msg=name)
@@ -84,7 +89,7 @@ def test_lockstep_rig_driver_is_plant_sim_with_the_rest_pose_on_the_count_grid(t
 @pytest.mark.parametrize("controller", ["adaptive", "lqr_i"])
 def test_lockstep_rig_driver_matches_plant_sim_within_the_quantisation(tmp_path, controller):
     sim, rig = _run(tmp_path, controller, "lockstep", False), _run(tmp_path, controller, "lockstep", True)
-    assert len(sim.t) == len(rig.t) == round(DURATION_S * RATE_HZ)
+    assert len(sim.t) == len(rig.t) == round(LOCKSTEP_DURATION_S * RATE_HZ)
     q = 2 * np.pi / COUNTS
     for i, name in enumerate(("theta", "psi")):
         d = np.abs(getattr(sim, name) - getattr(rig, name)) / q[i]
