@@ -149,9 +149,10 @@ def test_a_million_element_omega_is_refused_fast_and_lean(tmp_path):
     """A config file with a 10^6-element `plant_sim.omega` is refused by its size before it is
     read: one line, and no more memory than a short run of a small config."""
     cfg = yaml.safe_load(Path(PAPER).read_text())
-    cfg["/**/plant_sim"]["ros__parameters"]["omega"] = [1.0] * 10**6
+    cfg["/**/plant_sim"]["ros__parameters"]["omega"] = "OMEGA"
     big = tmp_path / "big.yaml"
-    big.write_text(yaml.safe_dump(cfg, default_flow_style=None, width=10**9))
+    # the list's flow text is written as such (yaml.safe_dump of 10^6 floats takes many seconds)
+    big.write_text(yaml.safe_dump(cfg, default_flow_style=None).replace("OMEGA", f"[{', '.join(['1.0'] * 10**6)}]"))
     # The baseline first: if the kernels' cache is cold, it is this run that compiles them.
     _, base_mb = heli_peak_rss("sim", "--set", "plant_sim.omega=[1.0]", "--mode", "sampled", "--duration", "1",
                                "--bag", str(tmp_path / "b0"))
