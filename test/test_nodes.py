@@ -745,8 +745,10 @@ def test_a_stopped_recorder_holds_the_lockstep_plant_and_the_bag_stays_complete(
     from test.test_rt import _plant_status
 
     bag = tmp_path / "held"
+    # 10000 samples: ten 1000-sample histories, and room for a plant that ran on to pass the
+    # 3000 samples beyond the stop (at 2000 or a few hundred later) before the run ends
     proc, log = heli_run("--config", PAPER, "--controller", "lqr", "--lockstep", "--rate", "1000",
-                         "--duration", "20", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"])
+                         "--duration", "10", "--bag", str(bag), "--domain-id", os.environ["ROS_DOMAIN_ID"])
 
     def plant() -> list[int]:
         return [int(s.values["steps"]) for s in list(probe.statuses) if s.name == "heli/plant_sim"]
