@@ -164,7 +164,7 @@ def test_heli_start_names_the_node_that_died(launch_description, tmp_path):
     bag.mkdir()
     (bag / "other.txt").write_text("not a bag")
     nodes = evaluate(launch_description, bag=str(bag), mode="lockstep", rate="250", duration="2")
-    nodes[-1].arguments += ["--timeout", "20"]  # the last --timeout counts
+    nodes[-1].arguments += ["--timeout", "8"]  # the last --timeout counts; the recorder is gone by then
     procs, _first = _start(nodes, tmp_path)
     try:
         logs = lambda: "\n".join(f"--- {n.executable}\n{log.read_text(errors='replace')}" for n, _, log in procs)
