@@ -61,8 +61,10 @@ def test_lockstep_with_the_recorder_composed_in_the_loop_records_each_sample_onc
 
 
 def test_realtime_500hz_tracks_within_2x_of_lockstep(tmp_path):
+    """The lockstep run is `heli sim --mode sampled`'s to the last bit (the tests above), so the
+    reference tracking is that of heli sim: only the real-time run goes through the graph."""
     common = ["--config", PAPER, "--controller", "lqr", "--rate", "500", "--duration", "6.0"]
-    lock = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "lock"))
+    lock = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "lock"))
     real = heli("run", *common, "--realtime", "--bag", str(tmp_path / "real"))
     assert lock.returncode == 0 and real.returncode == 0, lock.stderr + real.stderr
     def rms(bag):
