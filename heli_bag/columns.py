@@ -217,14 +217,19 @@ def _gather(data: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
 
 def read_columns(reader, topics: list[str], decode, whole: frozenset[str] = frozenset(),
                  progress: Callable[[int], None] | None = None) -> dict[str, TopicColumns] | None:
-    """Columns of ``topics`` of an open :class:`heli_bag.BagReader`, or ``None`` where the
-    bag cannot be read this way (no chunk or message index, lz4 chunks, an index that does
-    not match its chunk).  ``decode(topic, cdr_bytes)`` decodes one message (rclpy).  The
-    topics in ``whole`` have no groups: every message is decoded, into ``others``.
+    """``{topic: TopicColumns}`` of an open, checked :class:`heli_bag.BagReader`, one chunk at a time.
 
-    Chunks are read one at a time; of each, only the bytes of the messages of ``topics`` are
-    kept, so memory follows what is asked for, not the bag.  ``progress(log_time_ns)`` is
-    called after each chunk with the last log time it holds."""
+    Parameters
+    ----------
+    reader, topics, decode, whole, progress : BagReader, list of str, callable, frozenset of str, callable or None
+        ``decode(topic, cdr_bytes)`` decodes one message (rclpy; BagError when it cannot); the messages of the
+        topics in ``whole`` are all decoded, into ``others``; ``progress(log_time_ns)`` is called after each chunk.
+
+    Returns
+    -------
+    dict of str to TopicColumns or None
+        None where the bag cannot be read so (no chunk or message index, lz4 chunks, an index that misses its chunk).
+    """
     summary = reader._summary  # noqa: SLF001 - heli_bag's own reader
     stream = reader._stream  # noqa: SLF001
     channels = {c.topic: cid for cid, c in summary.channels.items()}

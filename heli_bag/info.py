@@ -63,14 +63,33 @@ def trust_line(custom_data: dict[str, str]) -> str:
 
 
 def bag_info(path: str | os.PathLike[str], *, verify: bool = True, limit: ChunkLimit | None = None) -> dict[str, Any]:
-    """A summary of the bag at ``path`` (a bag directory or its ``.mcap`` file).
+    """A summary of the bag at ``path``.
 
-    Keys: ``path``, ``files`` (list of ``{"path", "size_bytes"}``), ``bag_size_bytes``,
-    ``storage_id``, ``ros_distro``, ``start_ns``, ``end_ns``, ``duration_ns``,
-    ``message_count``, ``topics`` (list of ``{"name", "type", "count",
-    "serialization_format"}`` in the metadata's order), ``custom_data``, ``verified``, and,
-    when verified, ``chunks`` (complete chunks in the file).  A chunk over ``limit`` is
-    refused (:class:`heli_bag.reader.ChunkTooLarge`) before it is decompressed.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A bag directory or its ``.mcap`` file.
+    verify : bool
+        Scan the whole file and check every record and chunk.
+    limit : ChunkLimit, optional
+        The largest chunk to decompress.
+
+    Returns
+    -------
+    dict
+        ``path``, ``files`` (list of ``{"path", "size_bytes"}``), ``bag_size_bytes``,
+        ``storage_id``, ``ros_distro``, ``start_ns``, ``end_ns``, ``duration_ns``,
+        ``message_count``, ``topics`` (list of ``{"name", "type", "count",
+        "serialization_format"}`` in the metadata's order), ``custom_data``, ``verified``,
+        and, when verified, ``chunks`` (complete chunks in the file).
+
+    Raises
+    ------
+    BagError
+        As :class:`~heli_bag.BagReader`; with ``verify``, a damaged record or chunk (the
+        message names its byte offset and how to recover).
+    ChunkTooLarge
+        A chunk over ``limit``, refused before it is decompressed.
     """
     given = Path(path)
     with BagReader(given, limit=limit) as reader:

@@ -49,7 +49,26 @@ def qos_profile(
     depth: int = 10,
     history: str = "keep_last",
 ) -> str:
-    """One offered profile as the YAML string rosbag2 writes into channel metadata."""
+    """One offered profile as the YAML string rosbag2 writes into channel metadata.
+
+    Parameters
+    ----------
+    reliability : {"reliable", "best_effort", "system_default"}
+    durability : {"volatile", "transient_local", "system_default"}
+    depth : int
+        History depth, >= 0.
+    history : {"keep_last", "keep_all", "system_default"}
+
+    Returns
+    -------
+    str
+        A YAML list of one profile; deadline, lifespan and lease duration infinite.
+
+    Raises
+    ------
+    BagError
+        A value outside the choices above.
+    """
     if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
         raise BagError(f"QoS depth: expected an integer >= 0, got {depth!r}")
     profile = {
@@ -67,7 +86,24 @@ def qos_profile(
 
 
 def parse_qos_profiles(text: str) -> list[dict[str, Any]]:
-    """Parse and check an ``offered_qos_profiles`` YAML string; return the list of dicts."""
+    """Parse and check an ``offered_qos_profiles`` YAML string.
+
+    Parameters
+    ----------
+    text : str
+        The YAML string (channel metadata); blank for none.
+
+    Returns
+    -------
+    list of dict
+        The profiles, for ``metadata.yaml``.
+
+    Raises
+    ------
+    BagError
+        ``text`` is not a string, not valid YAML, not a list of mappings, or a profile
+        lacks a key.
+    """
     if not isinstance(text, str):
         raise BagError(f"offered_qos_profiles: expected a YAML string, got {type(text).__name__}")
     if not text.strip():

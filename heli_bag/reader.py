@@ -261,9 +261,34 @@ def _load_metadata(path: Path) -> dict[str, Any]:
 class BagReader:
     """Read a rosbag2 MCAP bag written by :class:`heli_bag.BagWriter` or by rosbag2.
 
-    Attributes (all from the metadata): ``topics`` (topic -> type name),
-    ``message_counts`` (topic -> int), ``start_time_ns``, ``end_time_ns``, ``duration_ns``
-    and ``metadata`` (the parsed ``metadata.yaml``, top key ``rosbag2_bagfile_information``).
+    Use as a context manager, or call :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag directory (with ``metadata.yaml``), or one ``.mcap`` file; a bare file's
+        embedded rosbag2 metadata stands in for ``metadata.yaml``.
+    limit : ChunkLimit, optional
+        The largest chunk to decompress (default :data:`MAX_CHUNK_MB` MiB).
+
+    Attributes
+    ----------
+    topics : dict of str to str
+        Topic -> type name.
+    message_counts : dict of str to int
+        Topic -> messages.
+    message_count, start_time_ns, end_time_ns, duration_ns : int
+        From the metadata; times in ns.
+    metadata : dict
+        The parsed ``metadata.yaml``, top key ``rosbag2_bagfile_information``.
+
+    Raises
+    ------
+    BagError
+        The path is unusable or missing; ``metadata.yaml`` is missing, not valid YAML or
+        not rosbag2 metadata (version 1..9, storage ``mcap``, one file); the MCAP file is
+        not MCAP, not profile ``ros2``, lacks its summary, is corrupt, or disagrees with
+        the metadata.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, limit: ChunkLimit | None = None) -> None:
@@ -490,18 +515,42 @@ class BagReader:
     def raw_messages(
         self, topics: Iterable[str] | str | None = None
     ) -> Iterator[tuple[str, int, bytes]]:
-        """Yield ``(topic, log_time_ns, cdr_bytes)`` in log-time order (file order for a file
-        without chunk indexes), one chunk decompressed at a time (more only where chunks
-        overlap in time).  The chunks are checked first (:meth:`check_chunks`)."""
+        """The serialised messages in log-time order (file order for a file without chunk
+        indexes), one chunk decompressed at a time (more only where chunks overlap in time).
+
+        Parameters
+        ----------
+        topics : str or iterable of str, optional
+            The topics to read; all when None.
+
+        Returns
+        -------
+        iterator of (str, int, bytes)
+            ``(topic, log_time_ns, cdr_bytes)``.
+
+        Raises
+        ------
+        BagError
+            The reader is closed or a topic is unknown (at the call); while iterating, a
+            chunk fails :meth:`check_chunks` or its data are corrupt.
+        """
         selected = self._select(topics)
         return self._iter_raw(selected)
 
     def check_chunks(self) -> None:
-        """Check every chunk's declared sizes before anything is decompressed: each chunk index
-        must point at a Chunk record inside the data section whose data fits in it, and the
-        chunk's uncompressed and stored sizes must be within :attr:`limit`.  Raises
-        :class:`BagError` (:class:`ChunkTooLarge` for a chunk over the limit).  Done once; the
-        message readers call it themselves."""
+        """Check every chunk's declared sizes before anything is decompressed.
+
+        Each chunk index must point at a Chunk record inside the data section whose data
+        fit in it, and the chunk's uncompressed and stored sizes must be within
+        :attr:`limit`.  Done once; the message readers call it themselves.
+
+        Raises
+        ------
+        ChunkTooLarge
+            A chunk declares more bytes than :attr:`limit`.
+        BagError
+            A chunk index does not match the file, or the file cannot be read.
+        """
         if self._checked or self._stream is None:
             return
         stream, where = self._stream, f"bag file {self.mcap_path}"
@@ -612,19 +661,58 @@ class BagReader:
             raise ValueError(scanner.stop.reason if not scanner.stop.complete else "messages on unknown channels")
 
     def messages_containing(self, topic: str, marker: bytes) -> Iterator[tuple[str, int, Any]]:
-        """:meth:`messages` of ``topic`` whose CDR bytes contain ``marker``: no other message
-        is decoded, and a chunk without ``marker`` is not parsed."""
+        """:meth:`messages` of ``topic`` whose CDR bytes contain ``marker``.
+
+        No other message is decoded, and a chunk without ``marker`` is not parsed.
+
+        Parameters
+        ----------
+        topic : str
+            One topic of the bag.
+        marker : bytes
+            Bytes the serialised message must contain.
+
+        Returns
+        -------
+        iterator of (str, int, message)
+            ``(topic, log_time_ns, message)``.
+
+        Raises
+        ------
+        BagError
+            As :meth:`messages`.
+        """
         selected = self._select(topic)
         classes = {topic: message_class(self.topics[topic])}
         return ((t, log_time, self._decode(t, log_time, data, classes))
                 for t, log_time, data in self._iter_raw(selected, marker=marker))
 
     def last_matching(self, topic: str, marker: bytes, accept: Callable[[Any], _T | None]) -> _T | None:
-        """``accept(message)`` of the last message of ``topic`` (in the order of
-        :meth:`raw_messages`: log time, or file order without chunk indexes) whose CDR
-        bytes contain ``marker`` and for which ``accept`` gives a value (not None); None when
-        none does.  Read from the end of the bag, so that typically one chunk is decompressed
-        and one message decoded; a message without ``marker`` is never decoded."""
+        """The value ``accept`` gives for the last message of ``topic`` that it accepts.
+
+        Messages are taken in the order of :meth:`raw_messages`, read from the end of the
+        bag, so that typically one chunk is decompressed and one message decoded; a
+        message without ``marker`` is never decoded.
+
+        Parameters
+        ----------
+        topic : str
+            One topic of the bag.
+        marker : bytes
+            Bytes the serialised message must contain.
+        accept : callable
+            ``accept(message)``: a value, or None to pass on to the message before.
+
+        Returns
+        -------
+        object or None
+            The first value (from the end) that is not None; None when there is none.
+
+        Raises
+        ------
+        BagError
+            As :meth:`messages`.
+        """
         selected = self._select(topic)
         classes = {topic: message_class(self.topics[topic])}
         if not self._summary.chunk_indexes:  # file order: the last accepted one counts
@@ -642,10 +730,26 @@ class BagReader:
     def messages(
         self, topics: Iterable[str] | str | None = None, progress: Callable[[int], None] | None = None,
     ) -> Iterator[tuple[str, int, Any]]:
-        """Yield ``(topic, log_time_ns, message)`` in log-time order, deserialised with rclpy;
-        ``progress(log_time_ns)`` is called before each message.
+        """The messages in log-time order, deserialised with rclpy.
 
-        Raises :class:`BagError` for an unknown topic or a message type that is not installed.
+        Parameters
+        ----------
+        topics : str or iterable of str, optional
+            The topics to read; all when None.
+        progress : callable, optional
+            ``progress(log_time_ns)``, called before each message.
+
+        Returns
+        -------
+        iterator of (str, int, message)
+            ``(topic, log_time_ns, message)``.
+
+        Raises
+        ------
+        BagError
+            The reader is closed, a topic is unknown or its type is not installed (at the
+            call); while iterating, as :meth:`raw_messages`, or a message does not
+            deserialise as its type.
         """
         selected = self._select(topics)
         classes = {t: message_class(self.topics[t]) for t in (selected or self.topics)}
@@ -673,11 +777,30 @@ class BagReader:
 
     def columns(self, topics: Iterable[str] | str, whole: Iterable[str] = (),
                 progress: Callable[[int], None] | None = None) -> dict[str, TopicColumns] | None:
-        """The messages of ``topics`` as numpy columns (:func:`heli_bag.columns.read_columns`):
-        the same values as :meth:`messages`, in the same order per topic, without decoding
-        every message (those of the topics in ``whole`` are all decoded); ``None`` for a bag
-        this path cannot read (then use :meth:`messages`).  ``progress(log_time_ns)`` is
-        called after each chunk."""
+        """The messages of ``topics`` as numpy columns (:func:`heli_bag.columns.read_columns`).
+
+        The same values as :meth:`messages`, in the same order per topic, without decoding
+        every message.
+
+        Parameters
+        ----------
+        topics : str or iterable of str
+            The topics to read.
+        whole : iterable of str
+            Topics whose messages are all decoded (kept as message objects).
+        progress : callable, optional
+            ``progress(log_time_ns)``, called after each chunk.
+
+        Returns
+        -------
+        dict of str to TopicColumns or None
+            Per topic; None for a bag this path cannot read (then use :meth:`messages`).
+
+        Raises
+        ------
+        BagError
+            As :meth:`messages`, and as :meth:`check_chunks`.
+        """
         from heli_bag.columns import read_columns
 
         selected = self._select(topics) or []

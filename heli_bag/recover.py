@@ -678,13 +678,33 @@ def _check_in_place(source: _Source) -> Path:
 
 def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
             limit: ChunkLimit | None = None) -> RecoveryReport:
-    """Recover the bag (directory or ``.mcap`` file) at ``path``; see the module docstring.
+    """Recover the intact part of the bag at ``path`` (see the module docstring).
 
-    Returns a :class:`RecoveryReport`.  Raises :class:`BagError` for a path that is not a
-    bag or not an MCAP file, an unusable ``out``, a file or directory that cannot be read
-    or written, a chunk over ``limit`` (:class:`~heli_bag.reader.ChunkTooLarge`; one that
-    declares more than any limit allows is skipped as damaged), or channels that are not
-    ROS 2 CDR; and :class:`NothingToRecoverError` when the file holds no complete message.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A bag directory or an ``.mcap`` file.
+    out : str or os.PathLike, optional
+        A new or empty directory for the recovered bag; None repairs in place (only a
+        bag directory or a bag's own ``.mcap`` file), keeping the damaged files as
+        ``*.damaged``.
+    limit : ChunkLimit, optional
+        The largest chunk to decompress; a chunk that declares more than any limit allows
+        is skipped as damaged.
+
+    Returns
+    -------
+    RecoveryReport
+
+    Raises
+    ------
+    BagError
+        ``path`` is not a bag or not an MCAP file; ``out`` is unusable; a file or
+        directory cannot be read or written; a channel is not ROS 2 CDR.
+    ChunkTooLarge
+        A chunk over ``limit`` that is not damaged.
+    NothingToRecoverError
+        The file holds no complete message (it is left as it was).
     """
     try:
         return _recover(path, out, limit)

@@ -120,17 +120,32 @@ class _BulkMessageIndex(_MessageIndex):
         stream.finish_record()
 
 class BagWriter:
-    """Write one rosbag2 MCAP bag.
-
-    ``path`` is the bag directory; it must not exist or be empty, unless ``overwrite`` is
-    true, in which case an existing bag there is removed first (a directory holding files
-    that are not bag files is never removed); a ``path`` that is a symbolic link is refused.
-    ``compression`` is ``"zstd"`` (default), ``"lz4"`` or ``"none"``; ``chunk_size`` is the
-    uncompressed chunk size in bytes.  ``custom_data`` (str -> str) goes into the metadata's
-    ``custom_data``.  ``recorder`` names the program that records (with its version), for the
-    MCAP header's library field.
+    """Write one rosbag2 MCAP bag (one file ``<name>_0.mcap`` and ``metadata.yaml``).
 
     Use as a context manager, or call :meth:`close` in ``finally``; closing twice is fine.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag directory; it must not exist or be empty, unless ``overwrite``.
+    overwrite : bool
+        Remove an existing bag at ``path`` first.  A directory that holds entries other
+        than bag files is never removed.
+    compression : {"zstd", "lz4", "none"}
+        Chunk compression.
+    chunk_size : int
+        Uncompressed chunk size in bytes, > 0.
+    custom_data : mapping of str to str, optional
+        Entries for the metadata's ``custom_data``.
+    recorder : str
+        The recording program (with its version), for the MCAP header's library field.
+
+    Raises
+    ------
+    BagError
+        A bad ``compression``, ``chunk_size`` or ``custom_data``; ``path`` is a symbolic
+        link, not a directory, a non-empty directory without ``overwrite``, holds non-bag
+        entries, or cannot be created.
     """
 
     def __init__(
@@ -226,12 +241,29 @@ class BagWriter:
         self, topic: str, type_name: str, qos: str = QOS_RELIABLE, *,
         definition: str | bytes | None = None,
     ) -> None:
-        """Declare ``topic`` with message type ``pkg/msg/Type`` and offered QoS (YAML string).
+        """Declare ``topic`` before its first message.
 
-        Re-adding a topic with the same type and QoS is a no-op; a different type is an error.
-        ``definition`` is the schema data to store (the full ``ros2msg`` text, e.g. copied
-        from another bag); with it the type need not be installed, and the topic's messages
-        are written with :meth:`write_serialized` exactly as given (no CDR trimming).
+        Re-adding a topic with the same type and QoS is a no-op.
+
+        Parameters
+        ----------
+        topic : str
+            Absolute topic name (``/heli/x``).
+        type_name : str
+            Message type ``pkg/msg/Type``.
+        qos : str
+            Offered QoS profiles as a YAML string (:mod:`heli_bag.qos`).
+        definition : str or bytes, optional
+            The schema data to store (the full ``ros2msg`` text, e.g. copied from another
+            bag).  With it the type need not be installed, and the topic's messages are
+            written by :meth:`write_serialized` exactly as given (no CDR trimming).
+
+        Raises
+        ------
+        BagError
+            The writer is closed; ``topic`` is not absolute or was added with another type
+            or QoS; ``type_name`` is malformed or (without ``definition``) not installed;
+            ``definition`` is not str or bytes; ``qos`` is not a valid profile list.
         """
         self._check_open()
         if not isinstance(topic, str) or not topic.startswith("/"):
@@ -273,15 +305,44 @@ class BagWriter:
 
     # ------------------------------------------------------------------------- hot path
     def write(self, topic: str, msg: Any, log_time_ns: int) -> None:
-        """Serialise ``msg`` (a ROS message object) to CDR and write it at ``log_time_ns``."""
+        """Serialise ``msg`` to CDR and write it on ``topic``.
+
+        Parameters
+        ----------
+        topic : str
+            A topic declared with :meth:`add_topic`.
+        msg : ROS message
+            An instance of the topic's type.
+        log_time_ns : int
+            Log time, ns on the run's clock, in [0, 2**64).
+
+        Raises
+        ------
+        BagError
+            As :meth:`write_serialized`.
+        """
         self.write_serialized(topic, _serialize(msg), log_time_ns)
 
     def write_serialized(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        """Write CDR bytes ``data`` on ``topic`` at ``log_time_ns`` (integer ns, run clock).
+        """Write CDR bytes on ``topic``.
 
         Bytes after the end of the CDR message (rclpy's over-allocation, see
-        :mod:`heli_bag.cdr`) are dropped; data shorter than its own length prefixes is a
-        :class:`BagError`.
+        :mod:`heli_bag.cdr`) are dropped.
+
+        Parameters
+        ----------
+        topic : str
+            A topic declared with :meth:`add_topic`.
+        data : bytes
+            The serialised message.
+        log_time_ns : int
+            Log time, ns on the run's clock, in [0, 2**64).
+
+        Raises
+        ------
+        BagError
+            The writer is closed; ``topic`` was not added; ``log_time_ns`` is not an
+            integer in range; ``data`` is shorter than its own length prefixes.
         """
         try:
             channel_id = self._channel_ids[topic]
@@ -324,7 +385,21 @@ class BagWriter:
             self._t_max = log_time_ns
 
     def template(self, topic: str, make, n_values: int):
-        """A :class:`~heli_bag.template.CdrTemplate` of ``make(ns, values)`` for ``topic``."""
+        """A CDR template of ``topic``'s messages, for :meth:`write_rows`.
+
+        Parameters
+        ----------
+        topic : str
+            A topic declared with :meth:`add_topic` (without ``definition``).
+        make : callable
+            ``make(ns, values)`` builds one message from a log time and ``n_values`` floats.
+        n_values : int
+            Number of float64 fields the template fills per message.
+
+        Returns
+        -------
+        heli_bag.template.CdrTemplate
+        """
         from heli_bag.cdr import cdr_padding_function
         from heli_bag.template import CdrTemplate
 
@@ -335,11 +410,20 @@ class BagWriter:
     def write_rows(self, topics, templates, ns: np.ndarray, values) -> None:
         """Write, for every row ``i``, one message per topic at ``ns[i]`` (in ``topics`` order).
 
-        ``templates[j]`` (:meth:`template`) gives topic j's CDR, ``values[j]`` its float64
-        fields ``(n, n_values)`` (or None).  The MCAP message records of all rows are built
-        with numpy and appended to the current chunk at once, cut into chunks of
-        ``chunk_size`` as :meth:`write_serialized` would; the bag is the same, byte for byte,
-        as writing each message with :meth:`write`.
+        The bag is the same, byte for byte, as writing each message with :meth:`write`.
+
+        Parameters
+        ----------
+        topics, templates : sequence of str, sequence of CdrTemplate
+            Topics declared with :meth:`add_topic`; ``templates[j]`` (:meth:`template`) gives
+            topic j's CDR.
+        ns, values : numpy.ndarray (n,), sequence of numpy.ndarray (n, n_values) or None
+            Log times, integer ns on the run's clock; topic j's float64 fields.
+
+        Raises
+        ------
+        BagError
+            The writer is closed, or a log time is negative.
         """
         self._check_open()
         ns = np.asarray(ns, dtype=np.int64)
@@ -418,26 +502,41 @@ class BagWriter:
 
     # --------------------------------------------------------------------------- ending
     def flush(self) -> None:
-        """End the current chunk and push everything written so far to disk (fsync)."""
+        """End the current chunk and push everything written so far to disk (fsync).
+
+        Raises
+        ------
+        BagError
+            The writer is closed.
+        """
         self._check_open()
         self._mcap.flush()  # type: ignore[union-attr]
         os.fsync(self._stream.fileno())
 
     @property
     def closed(self) -> bool:
+        """True once :meth:`close` has run (or the file could not be opened)."""
         return self._closed
 
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
-        """Add or replace ``custom_data`` entries (written into the metadata at close)."""
+        """Add or replace ``custom_data`` entries (written into the metadata at close).
+
+        Raises
+        ------
+        BagError
+            The writer is closed, or ``custom_data`` is not a mapping of str to str.
+        """
         self._check_open()
         self._custom_data.update(self._check_custom_data(custom_data))
 
     @property
     def message_count(self) -> int:
+        """Messages written so far, all topics."""
         return sum(self._counts.values()) if hasattr(self, "_counts") else 0
 
     def metadata(self) -> dict[str, Any]:
-        """The ``rosbag2_bagfile_information`` mapping for what has been written so far."""
+        """The ``rosbag2_bagfile_information`` mapping (metadata version 9) of what has been
+        written so far."""
         total = sum(self._counts.values())
         start = self._t_min if total else 0
         duration = self._t_max - start if total else 0
