@@ -89,13 +89,37 @@ class Plant:
 
     # -- input side ------------------------------------------------------------------
     def applied_voltage(self, u_f: np.ndarray) -> np.ndarray:
-        """Voltage reaching the motors: ``u_f`` clipped by the amplifier, if enabled."""
+        """Voltage reaching the motors: ``u_f`` clipped by the amplifier, if enabled.
+
+        Parameters
+        ----------
+        u_f : numpy.ndarray, shape (..., 2)
+            Commanded voltage [pitch, yaw] after the fault injector [V].
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 2)
+            ``u_f`` itself without saturation.
+        """
         if self.voltage_limit_v is None:
             return u_f
         return np.clip(u_f, -self.voltage_limit_v, self.voltage_limit_v)
 
     def derivative(self, x: np.ndarray, u_f: np.ndarray) -> np.ndarray:
-        """``x'`` of eq. (4) for the voltage ``u_f`` commanded to the amplifier."""
+        """``x'`` of eq. (4) for the voltage ``u_f`` commanded to the amplifier.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (4,)
+            State ``[theta, psi, theta', psi']`` [rad, rad/s].
+        u_f : numpy.ndarray, shape (2,)
+            Commanded voltage [V] (saturated by :meth:`applied_voltage`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (4,)
+            [rad/s, rad/s^2].
+        """
         return dynamics.derivative(x, self.applied_voltage(u_f), self.params, self.uncertainty)
 
     def substeps(self) -> int:
@@ -140,15 +164,44 @@ class Plant:
         self.meas_state = None
 
     def method_code(self) -> int:
-        """The fixed-step integrator's code in :mod:`heli_sim.kernels` (unknown name: ConfigError)."""
+        """The fixed-step integrator's code in :mod:`heli_sim.kernels`.
+
+        Raises
+        ------
+        ConfigError
+            ``integrator`` is not a fixed-step integrator.
+        """
         code = kernels.METHOD_CODES.get(self.integrator)
         if code is None:
             get_fixed_step(self.integrator)  # raises, naming the valid ones
         return code
 
     def advance(self, x: np.ndarray, u_f: np.ndarray, t: float, h: float, substeps: int | None = None) -> np.ndarray:
-        """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold), in ``substeps``
-        equal RK4 (or Euler) steps of eq. (4) (heli_sim.kernels.advance_into)."""
+        """Advance from ``t`` to ``t + h`` holding ``u_f`` (zero-order hold).
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (..., 4)
+            State(s) at ``t`` [rad, rad/s].
+        u_f : numpy.ndarray, shape (..., 2)
+            Commanded voltage [V]; broadcast against ``x`` (and a batch of uncertainties).
+        t : float
+            Start time [s].
+        h : float
+            Step [s].
+        substeps : int, optional
+            Equal integrator steps of eq. (4) in ``h``; :meth:`substeps` when None.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 4)
+            The state(s) at ``t + h``, pitch stops applied.
+
+        Raises
+        ------
+        ConfigError
+            As :meth:`method_code`.
+        """
         pp, unc, vlim, _, _ = self.kernel_args()
         stops = self.stops()
         n, method = int(substeps or self.substeps()), self.method_code()
@@ -165,8 +218,20 @@ class Plant:
 
     # -- output side -----------------------------------------------------------------
     def measure(self, x: np.ndarray) -> np.ndarray:
-        """Measured state: quantised angles, estimated rates and noise, if enabled; else ``x``
-        itself.  With a rate estimator, one call per sample (it advances the estimator)."""
+        """Measured state: quantised angles, estimated rates and noise, if enabled.
+
+        With a rate estimator, call once per sample (it advances the estimator).
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (..., 4)
+            True state(s) [rad, rad/s].
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 4)
+            The measurement; ``x`` itself with no realism enabled.
+        """
         y = x
         if self.rate_estimation != "none":
             _, _, _, _, counts = self.kernel_args()
@@ -187,10 +252,20 @@ class Plant:
         return y
 
     def in_bounds(self, x: np.ndarray) -> np.ndarray:
-        """True where ``x`` is finite and inside the configured physical bounds.  One state
-        (shape ``(4,)``, the node and the sampled loop, per sample): the compiled kernel of
-        :mod:`heli_2dof.sim.closed_loop` (:func:`heli_sim.kernels.in_bounds`; the bounds are finite,
-        so its ``abs(x) <= bound`` also refuses inf and NaN), 0.4 against 13 us."""
+        """True where ``x`` is finite and inside the configured physical bounds.
+
+        One state goes through the compiled :func:`heli_sim.kernels.in_bounds` (the bounds
+        are finite, so its ``abs(x) <= bound`` also refuses inf and NaN).
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (4,) or (..., 4)
+            State(s) [rad, rad/s].
+
+        Returns
+        -------
+        bool or numpy.ndarray of bool, shape (...)
+        """
         if np.ndim(x) == 1:
             return kernels.in_bounds(self.kernel_args()[3], np.asarray(x, dtype=float))
         ok = np.all(np.abs(x[..., :2]) <= self.position_limit_rad, axis=-1)
@@ -198,9 +273,23 @@ class Plant:
         return ok & np.all(np.isfinite(x), axis=-1)
 
     def bounds_message(self, t: float, x: np.ndarray) -> str:
-        """The one-line reason of a run stopped at ``t`` with ``x`` not :meth:`in_bounds`:
-        outside the bounds, or (:data:`NON_FINITE_STATE`) NaN or infinite, which no bound
-        compares with.  Either way the run's status is ``state_bounds``."""
+        """The one-line reason of a run stopped with a state not :meth:`in_bounds`.
+
+        Either way the run's status is ``state_bounds``.
+
+        Parameters
+        ----------
+        t : float
+            Time of the state [s].
+        x : numpy.ndarray, shape (4,)
+            The state [rad, rad/s].
+
+        Returns
+        -------
+        str
+            Outside the bounds (state and limits in degrees), or, beginning with
+            :data:`NON_FINITE_STATE`, NaN or infinite.
+        """
         deg = np.rad2deg(x)
         if not np.all(np.isfinite(x)):
             return (f"{NON_FINITE_STATE} at t={t:.4f} s: pitch={deg[0]:.2f} deg, yaw={deg[1]:.2f} deg, "
@@ -212,7 +301,18 @@ class Plant:
         )
 
     def bounds_margin(self, x: np.ndarray) -> float:
-        """Smallest normalised distance to a bound (negative outside); for ODE events."""
+        """Smallest normalised distance to a bound, for ODE events.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (4,)
+            State [rad, rad/s].
+
+        Returns
+        -------
+        float
+            ``min(1 - |x_i| / limit_i)``: in [0, 1] inside, negative outside.
+        """
         m = np.concatenate([1.0 - np.abs(x[:2]) / self.position_limit_rad,
                             1.0 - np.abs(x[2:]) / self.velocity_limit_rad_s])
         return float(np.min(m))
@@ -273,11 +373,30 @@ PLANT_KEYS = PLANT_SCHEMA.keys
 
 
 def plant_from_config(cfg: dict[str, Any], section: str = "plant_sim", extra_keys=()) -> Plant:
-    """Build a :class:`Plant` from the ``plant_sim`` parameter section, validating every key
-    with :data:`PLANT_SCHEMA`.
+    """Build a :class:`Plant` from the ``plant_sim`` parameter section.
 
     Fixed parameter names (docs/design.md section 9): ``omega`` (two nonzero floats, diag(omega)),
     ``delta_f`` (two floats, dF = delta_f * F) and ``delta_g`` (a float, dG = delta_g * G).
+
+    Parameters
+    ----------
+    cfg : dict
+        The section's values; missing keys take :data:`PLANT_SCHEMA`'s defaults.
+    section : str
+        The section's name, for messages.
+    extra_keys : iterable of str
+        Keys that may be present and are not the plant's (the node's own).
+
+    Returns
+    -------
+    Plant
+
+    Raises
+    ------
+    ConfigError
+        A key unknown or out of :data:`PLANT_SCHEMA`'s range; with ``stops``, lower stop
+        not below the upper one or an initial pitch outside them; an initial state
+        outside the state bounds.
     """
     v = PLANT_SCHEMA.parse(cfg, section, extra_keys=extra_keys, defaults=True)
     params = get_param_set(v["param_set"])
