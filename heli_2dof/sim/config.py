@@ -36,13 +36,32 @@ def core_section(cfg: Config, node: str) -> dict[str, Any]:
 
 
 def load_config(path: str | os.PathLike, namespace: str = "/") -> Config:
-    """Read a parameter file and return ``{node: parameters}`` (empty dict for absent nodes).
+    """Read a parameter file.
 
     Section names take the forms rcl accepts (:func:`heli_2dof.contract.params.file_sections`):
     ``plant_sim``, ``/rig1/plant_sim``, ``/**/plant_sim``, ``/**``; the sections that apply to
     each node in ``namespace`` are merged in file order, as the node itself would merge them.
-    A node that has sections in the file, none of which applies in ``namespace``, is an error
-    (it would run on its defaults)."""
+    The values are not validated (the node schemas do that).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The YAML parameter file.
+    namespace : str
+        The namespace the nodes run in.
+
+    Returns
+    -------
+    Config
+        ``{node: parameters}`` for every node; an empty dict for a node without sections.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, unreadable, too large, not valid YAML, repeats a key or uses
+        an alias; a section is malformed or names an unknown node; a node has sections in
+        the file, none of which applies in ``namespace`` (it would run on its defaults).
+    """
     p = checked_path("--config", path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r}: no such file")
@@ -118,12 +137,30 @@ def parse_override(text: str) -> tuple[str, list[str], Any]:
 
 
 def apply_overrides(cfg: Config, overrides: list[str] | None) -> Config:
-    """Return a copy of ``cfg`` with every ``--set`` override applied, in order.
+    """A copy of ``cfg`` with every ``--set`` override applied, in order.
 
     Switching a type (``reference.type``, ``fault_injector.faults.<name>.type``) drops the
     keys of that group that came from ``cfg`` and do not belong to the new type, so
     ``--set reference.type=step`` works on a file written for a sine.  Keys given with
-    ``--set`` are kept whatever the type, so a key that does not fit is still an error.
+    ``--set`` are kept whatever the type, so a key that does not fit is still an error
+    (when the config is validated; the values are not validated here).
+
+    Parameters
+    ----------
+    cfg : Config
+        ``{node: parameters}`` (:func:`load_config`); not modified.
+    overrides : list of str or None
+        ``NODE.PARAM[.SUB...]=YAML`` strings.
+
+    Returns
+    -------
+    Config
+
+    Raises
+    ------
+    ConfigError
+        An override without ``=`` or ``NODE.PARAM``, with an unknown node, or whose value
+        is not valid YAML.
     """
     out = copy.deepcopy(cfg)
     given: set[tuple[str, ...]] = set()

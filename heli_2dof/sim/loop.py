@@ -40,6 +40,24 @@ def run_sampled(
     """Sampled-data run at ``rate_hz`` with zero-order hold (see module docstring).
 
     The samples, the period ``h`` and the substeps are those of :class:`heli_sim.grid.SampleGrid`.
+
+    Parameters
+    ----------
+    scn : Scenario
+        From :func:`heli_2dof.sim.scenario.build_scenario` (mode ``sampled``).
+    rate_hz : float
+        Control rate [Hz].
+    substeps : int, optional
+        Physics substeps per period; from the plant's ``physics_rate_hz`` when None.
+    progress : callable, optional
+        ``progress(t)`` with the run time [s], about a hundred times per run.
+
+    Returns
+    -------
+    Trajectory
+        The samples up to the end or the stop; ``status`` ``completed``, ``state_bounds``,
+        ``non_finite`` (the controller's command or state) or ``interrupted``, and a
+        one-line ``message`` for every status but ``completed``.
     """
     plant, ctrl, faults = scn.plant, scn.controller, scn.faults
     grid = SampleGrid.for_run(rate_hz, scn.duration_s, plant.physics_rate_hz, substeps)
@@ -89,7 +107,24 @@ def run_sampled(
 def run_continuous(
     scn: Scenario, record_rate_hz: float = 1000.0, progress: Progress | None = None
 ) -> Trajectory:
-    """Continuous-time run: plant and controller states in one ODE (the paper's setting)."""
+    """Continuous-time run: plant and controller states in one ODE (the paper's setting).
+
+    Parameters
+    ----------
+    scn : Scenario
+        From :func:`heli_2dof.sim.scenario.build_scenario` (mode ``continuous``).
+    record_rate_hz : float
+        Rate of the recorded samples [Hz].
+    progress : callable, optional
+        ``progress(t)`` with the solver's time [s].
+
+    Returns
+    -------
+    Trajectory
+        Samples on the record grid up to the end or the stop; ``status`` ``completed``,
+        ``state_bounds``, ``solver_failed`` or ``interrupted``, and a one-line ``message``
+        for every status but ``completed``.
+    """
     if compiled_loop.supports_continuous(scn):  # scipy's RK45, compiled with the right-hand side
         return compiled_loop.run_continuous(scn, record_rate_hz, progress)
     from scipy.integrate import solve_ivp  # only here: heli sim does not import scipy otherwise

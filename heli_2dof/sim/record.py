@@ -52,19 +52,20 @@ def fault_state_rows(faults, t: np.ndarray, t_ns: np.ndarray, period_ns: int) ->
 
 def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False,
                      extra: dict | None = None, keep: list | None = None, progress=None) -> Path:
-    """Write ``traj`` as a rosbag2 MCAP bag at ``path`` and return the path.
+    """Write ``traj`` of ``scn`` as a rosbag2 MCAP bag at ``path`` (a directory); return ``path``.
 
-    With ``keep`` (a list), what was written is appended to it as the
-    :class:`~heli_2dof.analysis.bagdata.BagSignals` that reading the bag back gives
-    (:func:`~heli_2dof.analysis.bagdata.written_signals`), once the bag is closed.  ``progress``
-    (a :class:`~heli_common.progress.Progress` over the run's seconds) is told the time written.
+    Parameters
+    ----------
+    overwrite, extra, keep, progress : bool, dict, list, heli_common.progress.Progress
+        Replace an existing bag; more ``heli/run`` status values; ``keep`` gets, once the bag is closed, the
+        :class:`~heli_2dof.analysis.bagdata.BagSignals` that reading it back gives; ``progress`` the time written.
 
-    The samples are written in blocks of :data:`WRITE_BLOCK`.  A Ctrl-C while writing stops at
-    the end of the current block (:func:`heli_common.interrupts.deferred`): the bag is closed
-    with every sample written so far, the ``heli/run`` status "interrupted" saying so, and
-    metadata that counts what the file holds; then :class:`~heli_common.interrupts.Interrupted`
-    is raised, its message naming what the bag holds.  A Ctrl-C while the bag is being closed
-    lets it finish, then raises the same, saying so."""
+    Raises
+    ------
+    BagError, heli_common.interrupts.Interrupted
+        As :class:`heli_bag.BagWriter`; a Ctrl-C, taken at the end of a block of :data:`WRITE_BLOCK` samples (or
+        once the bag is closed): the bag holds every sample written, status "interrupted"; the message says so.
+    """
     ctrl, faults = scn.controller, scn.faults
     t_ns = np.round(traj.t * 1e9).astype(np.int64)
     n = len(t_ns)

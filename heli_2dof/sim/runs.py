@@ -21,10 +21,29 @@ MODES = ("continuous", "sampled")
 
 
 def check_bag_target(bag: str | Path, overwrite: bool) -> Path:
-    """Refuse, before running, to write over an existing bag (unless ``overwrite``), a path
-    the OS cannot take (:func:`heli_common.validate.checked_path`), a symbolic link (the bag
-    would be written, and with ``overwrite`` replaced, wherever it points), and a bag that
-    could not be written (a read-only folder or file system): BagError, exit 2."""
+    """Check, before running, that a bag can be written at ``bag``.
+
+    Parameters
+    ----------
+    bag : str or Path
+        ``--bag``: the bag directory.
+    overwrite : bool
+        An existing bag may be replaced.
+
+    Returns
+    -------
+    Path
+        The checked path.
+
+    Raises
+    ------
+    BagError
+        An existing bag without ``overwrite``; a symbolic link (the bag would be written,
+        and with ``overwrite`` replaced, wherever it points); a place that cannot be
+        inspected or written (a read-only folder or file system).
+    ConfigError
+        A path the OS cannot take (:func:`heli_common.validate.checked_path`).
+    """
     p = checked_path("--bag", bag)
     try:
         if p.is_symlink():
@@ -97,8 +116,33 @@ def check_memory(scn, n: int, duration_key: str, rate: str) -> None:
 
 def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_s=None,
              record_rate_hz: float = 1000.0, label: str | None = None):
-    """Build and run the closed loop; returns ``(scenario, trajectory)``.  A run that would not
-    fit in memory is refused before it starts (:func:`check_memory`)."""
+    """Build and run the closed loop, with a progress line on stderr.
+
+    Parameters
+    ----------
+    cfg : Config
+        ``{node: parameters}`` (:func:`heli_2dof.sim.config.load_config`).
+    controller : str
+        A controller name (:data:`heli_2dof.sim.scenario.CONTROLLERS`).
+    mode : {"sampled", "continuous"}
+    rate_hz, duration_s : float, optional
+        ``--rate`` [Hz] and ``--duration`` [s] (:func:`~heli_2dof.sim.scenario.build_scenario`).
+    record_rate_hz : float
+        ``--record-rate`` of a continuous run [Hz], in (0, 1e6].
+    label : str, optional
+        The progress line's label.
+
+    Returns
+    -------
+    tuple of (Scenario, Trajectory)
+
+    Raises
+    ------
+    ConfigError
+        A bad ``mode``, as :func:`~heli_2dof.sim.scenario.build_scenario`, a bad
+        ``record_rate_hz``, a run shorter than one recording period, or a run that would
+        not fit in memory (:func:`check_memory`), refused before it starts.
+    """
     if mode not in MODES:
         raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
     scn = build_scenario(cfg, controller, mode=mode, rate_hz=rate_hz, duration_s=duration_s)
@@ -127,7 +171,35 @@ def simulate(cfg: Config, controller: str, *, mode: str, rate_hz=None, duration_
 def simulate_to_bag(cfg: Config, controller: str, *, mode: str, bag, rate_hz=None, duration_s=None,
                     overwrite: bool = False, record_rate_hz: float = 1000.0, label: str | None = None,
                     extra: dict | None = None) -> tuple[Trajectory, dict]:
-    """Run, write the bag (also after Ctrl-C or a failed run), and return its metrics."""
+    """Run, write the bag (also after Ctrl-C or a failed run), and return its metrics.
+
+    Parameters
+    ----------
+    cfg, controller, mode, rate_hz, duration_s, record_rate_hz, label
+        As :func:`simulate`.
+    bag : str or Path
+        ``--bag``: the bag directory (:func:`check_bag_target`, checked before the run).
+    overwrite : bool
+        Replace an existing bag.
+    extra : dict, optional
+        More key/values for the bag's ``heli/run`` status.
+
+    Returns
+    -------
+    tuple of (Trajectory, dict)
+        The run and the metrics of what was written, as reading the bag back gives them
+        (:func:`heli_2dof.analysis.metrics.metrics`).
+
+    Raises
+    ------
+    ConfigError, BagError
+        As :func:`simulate` and :func:`check_bag_target`.
+    HeliRunError
+        Out of memory, the bag cannot be written (disk full, I/O error), or the run
+        stopped before its first sample (the bag holds the status only).
+    heli_common.interrupts.Interrupted
+        A Ctrl-C; the bag holds the samples simulated.
+    """
     from heli_2dof.analysis.metrics import metrics, run_from_signals
 
     target = check_bag_target(bag, overwrite)

@@ -67,7 +67,33 @@ def check_run_length(duration_key: str, duration_s: float, rate_key: str, rate_h
 def build_scenario(
     cfg: Config, controller: str, *, mode: str, rate_hz: float | None = None, duration_s: float | None = None
 ) -> Scenario:
-    """Validate ``cfg`` and assemble the closed loop for ``heli sim``."""
+    """Validate ``cfg`` and assemble the closed loop for ``heli sim``.
+
+    Parameters
+    ----------
+    cfg : Config
+        ``{node: parameters}`` (:func:`heli_2dof.sim.config.load_config`).
+    controller : str
+        One of :data:`CONTROLLERS`.
+    mode : {"sampled", "continuous"}
+        The runner the scenario is for.
+    rate_hz : float, optional
+        ``--rate``: the control rate [Hz], in [MIN_CONTROL_RATE_HZ, MAX_RATE_HZ];
+        ``plant_sim.control_rate_hz`` when None.
+    duration_s : float, optional
+        ``--duration`` [s], in (0, 1e5]; ``plant_sim.duration_s`` when None.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigError
+        An unknown controller; a key of any section unknown or out of range; a run shorter
+        than one control period; in continuous mode, a sampled-data option (pitch stops,
+        rate estimation, the reference governor).
+    """
     plant_cfg = core_section(cfg, "plant_sim")
     run = {k: plant_cfg.pop(k) for k in PLANT_RUN_KEYS if k in plant_cfg}
     plant = plant_from_config(plant_cfg)
