@@ -151,11 +151,24 @@ def _align_nearest(src: np.ndarray, values: np.ndarray, dst: np.ndarray) -> np.n
 
 
 def load_run(path: str | os.PathLike[str], *, limit: Any = None, progress: Any = None) -> Run:
-    """Load one bag (a rosbag2 directory or its .mcap file) into a :class:`Run`.
+    """Load one bag into a :class:`Run`.
 
-    Raises :class:`BagError` for an unreadable bag, or one without ``/heli/joint_states``,
-    ``/heli/reference`` or any joint-state sample.  ``limit`` and ``progress``: as
-    :func:`heli_2dof.analysis.bagdata.read_signals` takes them.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A rosbag2 directory or its ``.mcap`` file.
+    limit, progress
+        As :func:`heli_2dof.analysis.bagdata.read_signals` takes them.
+
+    Returns
+    -------
+    Run
+
+    Raises
+    ------
+    BagError
+        An unreadable bag, or one without ``/heli/joint_states``, ``/heli/reference`` or
+        any joint-state sample.
     """
     path = Path(path)
 
@@ -174,8 +187,24 @@ RUN_TOPICS = (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED, T.C
 
 
 def run_from_signals(bag) -> Run:
-    """The :class:`Run` of a bag's :class:`~heli_2dof.analysis.bagdata.BagSignals` (read from
-    the file by :func:`load_run`, or kept by the writer, heli_2dof.sim.record)."""
+    """The :class:`Run` of a bag's signals, samples on the joint states' stamps.
+
+    Parameters
+    ----------
+    bag : heli_2dof.analysis.bagdata.BagSignals
+        Read from the file by :func:`load_run`, or kept by the writer (heli_2dof.sim.record).
+
+    Returns
+    -------
+    Run
+        Times from the first joint state [s]; reference and voltages aligned exactly on the
+        stamps (NaN where absent), controller states to the nearest stamp.
+
+    Raises
+    ------
+    BagError
+        No joint-state sample.
+    """
     path = Path(bag.path)
     name = _bag_name(path)
     js_s, js_v = bag.states.stamps, bag.states.rows
@@ -277,8 +306,8 @@ def _last_finite(x: np.ndarray | None) -> float | None:
 
 
 def stop_time_s(run: Run) -> float:
-    """When the run stopped: the ``t=... s`` in the status message if there is one, else the
-    last sample's time."""
+    """When the run stopped [s]: the ``t=... s`` in the status message if there is one, else
+    the last sample's time."""
     m = _STOP_TIME.search(run.message or "")
     return float(m.group(1)) if m else run.duration_s
 
@@ -287,9 +316,22 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
     """Tracking and effort metrics of one run (see the module docstring).
 
     Windows: ``pre`` is [transient_s, fault onset) and ``post`` [fault onset, end]; without
-    a fault ``pre`` is [transient_s, end] and ``post`` is None.  Errors e = y - yd in deg,
-    IAE in deg*s, voltages (commanded, whole run) in V.  Estimates are the last finite
-    value, or None when the controller does not publish them (LQR).
+    a fault ``pre`` is [transient_s, end] and ``post`` is None.
+
+    Parameters
+    ----------
+    run : Run
+    transient_s : float
+        Start of the ``pre`` window [s].
+
+    Returns
+    -------
+    dict
+        JSON-able (:func:`to_json`): the run's identity and status, ``stopped_at_s``,
+        ``windows``, per axis and window ``rmse_deg``, ``max_abs_deg``, ``iae_deg_s``
+        (deg*s) and ``samples`` of e = y - yd (NaN for an empty window), ``rms_v`` and
+        ``peak_v`` of the commanded and applied voltages over the whole run [V], and the
+        estimates' last finite values (None when the controller does not publish them, LQR).
     """
     t = run.t
     e_deg = np.rad2deg(run.error)
@@ -344,7 +386,20 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- output
 def status_text(m: Mapping[str, Any]) -> str:
-    """One short, unmistakable phrase for a run's status."""
+    """One short, unmistakable phrase for a run's status.
+
+    Parameters
+    ----------
+    m : mapping
+        A run's :func:`metrics`.
+
+    Returns
+    -------
+    str
+        ``completed`` (``completed, WARN`` with a warning message), else ``UNSTABLE``,
+        ``FAILED``, ``INTERRUPTED``, ``UNKNOWN`` or the status in upper case, with the
+        reason and the stop time.
+    """
     status = m.get("status")
     at = m.get("stopped_at_s")
     when = f" at t={at:.2f} s" if isinstance(at, (int, float)) and math.isfinite(at) else ""
@@ -416,10 +471,22 @@ def metric_rows(list_of_metrics: Iterable[Mapping[str, Any]]) -> list[list[str]]
 
 
 def format_table(list_of_metrics: Sequence[Mapping[str, Any]], markdown: bool = False) -> str:
-    """A table with one row per run and axis (fixed-width text, or Markdown).
+    """A table with one row per run and axis (:data:`METRIC_COLUMNS`).
 
     "pre"/"post" are the windows before and after the fault onset (see :func:`metrics`);
     a run without a fault has "-" in the post columns.
+
+    Parameters
+    ----------
+    list_of_metrics : sequence of mapping
+        :func:`metrics` of each run.
+    markdown : bool
+        A Markdown table instead of fixed-width text.
+
+    Returns
+    -------
+    str
+        Ending with a newline.
     """
     rows = metric_rows(list_of_metrics)
     if markdown:
