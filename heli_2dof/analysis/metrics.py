@@ -187,12 +187,8 @@ RUN_TOPICS = (T.JOINT_STATES, T.REFERENCE, T.VOLTAGE_CMD, T.VOLTAGE_APPLIED, T.C
 
 
 def run_from_signals(bag) -> Run:
-    """The :class:`Run` of a bag's signals, samples on the joint states' stamps.
-
-    Parameters
-    ----------
-    bag : heli_2dof.analysis.bagdata.BagSignals
-        Read from the file by :func:`load_run`, or kept by the writer (heli_2dof.sim.record).
+    """The :class:`Run` of ``bag``, a :class:`~heli_2dof.analysis.bagdata.BagSignals` (read by
+    :func:`load_run`, or kept by heli_2dof.sim.record's writer), sampled on the joint states' stamps.
 
     Returns
     -------
