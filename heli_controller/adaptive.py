@@ -314,7 +314,25 @@ TUNABLE = tuple(p.name for p in ADAPTIVE_SCHEMA.params if p.tunable)
 
 
 def validate_gains(section: str, values: dict[str, Any], base: AdaptiveGains) -> AdaptiveGains:
-    """Return ``base`` updated with ``values`` (ROS names), or raise ConfigError."""
+    """``base`` updated with ``values``.
+
+    Parameters
+    ----------
+    section : str
+        The config section, for messages.
+    values : dict
+        Tunable gains by their ROS names (``lambda``, ``k1``, ...).
+    base : AdaptiveGains
+
+    Returns
+    -------
+    AdaptiveGains
+
+    Raises
+    ------
+    ConfigError
+        A key that is not a tunable gain, or a value out of its range.
+    """
     check_keys(section, values, TUNABLE)
     upd: dict[str, Any] = {}
     for key in values:
@@ -353,6 +371,7 @@ class _AdaptiveBase(Controller):
         self.sampled_only = self.design.governor_bandwidth > 0.0
 
     def set_gains(self, **gains: Any) -> None:
+        """Change tunable gains (:func:`validate_gains`; on ConfigError the old ones stay)."""
         self.gains = validate_gains(self.name, gains, self.gains)
 
     # -- the compiled law (heli_controller.kernels: eqs. 10, 17-21 and the design options) --
@@ -471,8 +490,26 @@ def adaptive_from_config(
 ) -> Controller:
     """Build the proposed (``law: proposed``) or conventional controller from its section.
 
-    ``param_set`` selects the nominal model the controller knows (``F`` and ``G``); it is
-    read by the caller, who passes ``params``.
+    Parameters
+    ----------
+    cfg : dict
+        The section's values (without ``param_set``, which the caller reads).
+    params : PlantParams
+        The nominal model the controller knows (``F`` and ``G``).
+    section : str
+        The section's name, for messages.
+    law : {"proposed", "conventional"}, optional
+        Overrides the section's ``law``.
+
+    Returns
+    -------
+    AdaptiveNNFTC or ConventionalRBF
+        With its initial state from ``theta_hat0``, ``eta_hat0`` and ``kappa0``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown key or a value out of range, naming ``section.key``.
     """
     ADAPTIVE_SCHEMA.check_keys(cfg, section)
     gains = validate_gains(section, {k: cfg[k] for k in TUNABLE if k in cfg}, AdaptiveGains())

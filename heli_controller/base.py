@@ -47,18 +47,41 @@ class Controller(ABC):
 
     @property
     def n_states(self) -> int:
+        """Length of the controller state ``c``."""
         return len(self.state_names)
 
     #: Configured initial state, or None for zeros.
     _c0: np.ndarray | None = None
 
     def initial_state(self, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
-        """Controller state at t = 0: zeros unless :meth:`set_initial_state` was called."""
+        """Controller state at t = 0: zeros unless :meth:`set_initial_state` was called.
+
+        Parameters
+        ----------
+        batch_shape : tuple of int
+            Leading shape of a batch of runs.
+
+        Returns
+        -------
+        numpy.ndarray, shape batch_shape + (n_states,)
+            A fresh copy.
+        """
         if self._c0 is None:
             return np.zeros(batch_shape + (self.n_states,))
         return np.broadcast_to(self._c0, batch_shape + self._c0.shape).copy()
 
     def set_initial_state(self, c0: np.ndarray) -> None:
+        """Set the state :meth:`initial_state` returns.
+
+        Parameters
+        ----------
+        c0 : array_like, shape (n_states,)
+
+        Raises
+        ------
+        ValueError
+            ``c0`` has another shape.
+        """
         c0 = np.asarray(c0, dtype=float)
         if c0.shape != (self.n_states,):
             raise ValueError(f"initial state: expected shape ({self.n_states},), got {c0.shape}")
@@ -68,12 +91,46 @@ class Controller(ABC):
     def rhs(
         self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(u, c_dot)``: the voltage command and the controller state derivative."""
+        """The control law in continuous time.
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+        x : numpy.ndarray, shape (..., 4)
+            Measured state ``[theta, psi, theta', psi']`` [rad, rad/s].
+        ref : RefSample
+            Reference at ``t``.
+        c : numpy.ndarray, shape (..., n_states)
+            Controller state.
+
+        Returns
+        -------
+        u : numpy.ndarray, shape (..., 2)
+            Voltage command [pitch, yaw] [V].
+        c_dot : numpy.ndarray, shape (..., n_states)
+            Controller state derivative.
+        """
 
     def step(
         self, t: float, x: np.ndarray, ref: RefSample, c: np.ndarray, h: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Sampled-data step over one control period ``h``: ``(u_k, c_{k+1})``."""
+        """Sampled-data step over one control period (default: an Euler step of :meth:`rhs`).
+
+        Parameters
+        ----------
+        t, x, ref, c
+            As :meth:`rhs`, at sample k.
+        h : float
+            Control period [s].
+
+        Returns
+        -------
+        u : numpy.ndarray, shape (..., 2)
+            Voltage command ``u_k`` [V], held over the period.
+        c_next : numpy.ndarray, shape (..., n_states)
+            Controller state ``c_{k+1}``.
+        """
         u, c_dot = self.rhs(t, x, ref, c)
         return u, c + h * c_dot
 
@@ -107,7 +164,20 @@ class Controller(ABC):
                                                             axis=1)[:, _layout(self.diagnostic_sources)[1]]
 
     def set_gains(self, **gains) -> None:
-        """Change tunable gains; takes effect at the next call of ``rhs``/``step``."""
+        """Change tunable gains; takes effect at the next call of ``rhs``/``step``.
+
+        Parameters
+        ----------
+        **gains
+            Gain name -> value, as the controller's config section names them.
+
+        Raises
+        ------
+        ConfigError
+            An unknown gain or a bad value (subclasses); the old gains stay in force.
+        NotImplementedError
+            The controller has no runtime-tunable gains.
+        """
         raise NotImplementedError(f"{self.name} has no runtime-tunable gains")
 
 

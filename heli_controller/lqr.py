@@ -612,6 +612,7 @@ class QuanserLQRI(Controller):
 
     @property
     def K_i(self) -> np.ndarray:
+        """Integral gain ``(2, 2)``."""
         return self._gains[2]
 
     def set_gains(self, **gains: Any) -> None:
@@ -708,7 +709,26 @@ def lqr_from_config(
         Anti-windup bound [V] of ``ff_lqr_i`` (positive, default 5.0).  Accepted and
         validated but unused for ``paper``, so one section serves both variants.
 
-    Raises :class:`ConfigError` naming ``section.key`` for unknown keys and bad values.
+    Parameters
+    ----------
+    cfg : mapping
+        The section's values (keys above).
+    params : PlantParams
+        The nominal model the design linearises.
+    control_period_s : float, optional
+        Positive: a discrete design for this period [s]; None: continuous.
+    section : str
+        The section's name, for messages.
+
+    Returns
+    -------
+    PaperLQR or QuanserLQRI
+
+    Raises
+    ------
+    ConfigError
+        Naming ``section.key``: an unknown key, a bad value, or weights with which the
+        design fails.
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
