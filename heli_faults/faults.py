@@ -380,9 +380,19 @@ class FaultSet:
         return f"FaultSet({list(self.faults)!r})"
 
     def apply(self, t: float, u: np.ndarray) -> np.ndarray:
-        """Return u_f for the command ``u`` (shape (..., 2)) at time ``t``; ``u`` is untouched.
+        """The faulty command u_f for the command ``u`` at time ``t``; ``u`` is untouched.
 
-        The result is always a new array, of the same shape as ``u``.
+        Parameters
+        ----------
+        t : float
+            Time [s]; a fault is active for ``start_s <= t < end_s``.
+        u : numpy.ndarray, shape (..., 2)
+            Voltage command [pitch, yaw] [V].
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 2)
+            Always a new array [V].
         """
         u_f = _as_signal(u)
         t = float(t)
@@ -569,17 +579,27 @@ def faultset_from_config(
 ) -> FaultSet:
     """Build the :class:`FaultSet` described by the fault_injector parameters ``cfg``.
 
-    Args:
-        cfg: the node's parameter dict, ``{"faults": {<name>: {<key>: value}}}`` (see the
-            module docstring for the schema); flat names ``"faults.<name>.<key>"`` work too.
-            ``None``, ``{}`` or no ``faults`` gives an empty set.
-        section: the prefix of error messages, e.g.
-            ``fault_injector.faults.paper_bias.amplitde_v: unknown key ...``.
-        extra_keys: top-level keys that belong to the caller (the node's other parameters);
-            accepted and ignored.
+    Parameters
+    ----------
+    cfg : mapping or None
+        The node's parameters, ``{"faults": {<name>: {<key>: value}}}`` (see the module
+        docstring for the schema); flat names ``"faults.<name>.<key>"`` work too.
+        ``None``, ``{}`` or no ``faults`` gives an empty set.
+    section : str
+        The prefix of error messages, e.g.
+        ``fault_injector.faults.paper_bias.amplitde_v: unknown key ...``.
+    extra_keys : iterable of str
+        Top-level keys that belong to the caller (the node's other parameters); accepted
+        and ignored.
 
-    Raises:
-        ConfigError: for an unknown key or type, a missing required key or a bad value.
+    Returns
+    -------
+    FaultSet
+
+    Raises
+    ------
+    ConfigError
+        An unknown key or type, a missing required key or a bad value.
     """
     if cfg is None:
         cfg = {}
