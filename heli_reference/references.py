@@ -101,8 +101,18 @@ class Reference:
     kind: ClassVar[str] = ""
 
     def __call__(self, t: float | np.ndarray) -> Triple:
-        """Evaluate yd [rad], yd' [rad/s] and yd'' [rad/s^2] at time(s) ``t`` [s]
-        (compiled: heli_reference.kernels)."""
+        """Evaluate the reference (compiled: heli_reference.kernels).
+
+        Parameters
+        ----------
+        t : float or numpy.ndarray
+            Time(s) [s].
+
+        Returns
+        -------
+        yd, yd_dot, yd_ddot : numpy.ndarray, shape np.shape(t) + (2,)
+            [rad], [rad/s], [rad/s^2], per axis [pitch, yaw].
+        """
         t = np.asarray(t, dtype=float)
         flat = np.ascontiguousarray(t).reshape(-1)
         out = [np.empty((flat.size, 2)) for _ in range(3)]
@@ -323,16 +333,27 @@ def reference_from_config(
 ) -> Reference:
     """Build the reference described by the parameter dict ``cfg`` (see the module docstring).
 
-    Args:
-        cfg: the reference node's parameters, e.g. ``{"type": "sine", "amplitude_deg":
-            [10.0, 15.0]}``.  Missing keys take the documented defaults; ``None`` or ``{}``
-            gives the paper's sine.
-        section: the prefix used in error messages (``reference.frequency_rad_s: ...``).
-        extra_keys: keys that belong to the caller (for example a node's publish rate);
-            they are accepted and ignored here.
+    Parameters
+    ----------
+    cfg : mapping or None
+        The reference node's parameters, e.g. ``{"type": "sine", "amplitude_deg":
+        [10.0, 15.0]}``.  Missing keys take the documented defaults; ``None`` or ``{}``
+        gives the paper's sine.
+    section : str
+        The prefix of error messages (``reference.frequency_rad_s: ...``).
+    extra_keys : iterable of str
+        Keys that belong to the caller (for example a node's publish rate); accepted and
+        ignored.
 
-    Raises:
-        ConfigError: on an unknown type or key, or on a bad value; the message names the key.
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ConfigError
+        An unknown type or key, or a bad value (a square wave's ``rise_time_s`` not below
+        half its period included); the message names the key.
     """
     if cfg is None:
         cfg = {}
