@@ -33,7 +33,23 @@ class BackendUnavailable(ConfigError):
 
 
 def load_quanser_hil(key: str = "backend") -> type:
-    """``quanser.hardware.HIL``, imported now; without it one line naming the package."""
+    """``quanser.hardware.HIL``, imported now.
+
+    Parameters
+    ----------
+    key : str
+        The parameter that chose the backend, for the message.
+
+    Returns
+    -------
+    type
+        The HIL class.
+
+    Raises
+    ------
+    BackendUnavailable
+        The package is not installed; one line naming it and where it comes from.
+    """
     try:
         from quanser.hardware import HIL  # type: ignore[import-not-found]
     except ImportError:
@@ -52,8 +68,20 @@ class ChannelMap:
 
 @dataclass
 class HilBackend:
-    """One card through the HIL API.  ``hil_class()`` makes the card object (``HIL`` or an
-    emulator's class with the same calls)."""
+    """One card through the HIL API.
+
+    The card's own errors (``HILError`` of ``quanser.hardware`` or of :mod:`heli_rig.emulator`)
+    pass through every method.
+
+    Parameters
+    ----------
+    hil_class : callable
+        Makes the card object: ``HIL``, or an emulator's class with the same calls.
+    card_type, card_id : str
+        As ``HIL.open`` takes them.
+    channels : ChannelMap
+        The card channels the rig is wired to.
+    """
 
     hil_class: Callable[[], Any]
     card_type: str = "q2_usb"
@@ -77,19 +105,39 @@ class HilBackend:
 
     @property
     def is_open(self) -> bool:
+        """Opened and not closed since."""
         return self.card is not None
 
     def read_counts(self) -> np.ndarray:
-        """The encoder counts [pitch, yaw] (a new int array)."""
+        """The encoder counts [pitch, yaw].
+
+        Returns
+        -------
+        numpy.ndarray of int32, shape (2,)
+            A new array.
+        """
         self.card.read_encoder(self._enc, 2, self._counts)
         return self._counts.copy()
 
     def write_volts(self, volts: Sequence[float]) -> None:
+        """Write the motor voltages.
+
+        Parameters
+        ----------
+        volts : sequence of float, length 2
+            [pitch, yaw] [V], as the amplifiers are to receive them (no limit applied).
+        """
         self._volts[:] = volts
         self.card.write_analog(self._ao, 2, self._volts)
 
     def arm_watchdog(self, period_s: float) -> None:
-        """The card's watchdog: 0 V on the outputs if it is not reloaded within ``period_s``."""
+        """Start the card's watchdog: 0 V on the outputs if it is not reloaded in time.
+
+        Parameters
+        ----------
+        period_s : float
+            The watchdog's timeout [s].
+        """
         self.card.watchdog_set_analog_expiration_state(self._ao, 2, np.zeros(2, dtype=np.float64))
         self.card.watchdog_start(float(period_s))
         self.watchdog_armed = True
@@ -100,7 +148,13 @@ class HilBackend:
         return bool(self.card.watchdog_reload()) if self.watchdog_armed else True
 
     def close(self) -> None:
-        """0 V, watchdog stopped, card closed (idempotent; each step tried even if one fails)."""
+        """0 V, watchdog stopped, card closed; idempotent.
+
+        Raises
+        ------
+        Exception
+            The first error of the three steps, each tried even if one fails.
+        """
         card, self.card = self.card, None
         self.watchdog_armed = False
         if card is None:
@@ -139,7 +193,18 @@ class Encoders:
     _m: np.ndarray | None = None
 
     def measure(self, counts: np.ndarray) -> np.ndarray:
-        """``[theta, psi, theta', psi']`` of one sample (advances the rate estimator)."""
+        """The measurement of one sample (advances the rate estimator).
+
+        Parameters
+        ----------
+        counts : numpy.ndarray, shape (2,)
+            Encoder counts [pitch, yaw].
+
+        Returns
+        -------
+        numpy.ndarray, shape (4,)
+            ``[theta, psi, theta', psi']`` [rad, rad/s].
+        """
         y = np.empty(4)
         y[:2] = self.rest + self.sign * np.asarray(counts, dtype=float) * (2.0 * np.pi / self.counts_per_rev)
         if self._m is None:

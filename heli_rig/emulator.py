@@ -59,7 +59,21 @@ class Event:
 
 
 class Card:
-    """The emulated card and its rig.  Thread-safe (the watchdog thread, a server's clients)."""
+    """The emulated card and its rig.  Thread-safe (the watchdog thread, a server's clients).
+
+    Each :meth:`read_encoder` after the first advances the rig by one control period with the
+    voltages last written held.  The HIL calls raise :class:`HILError` where the card would
+    refuse them: on a card not open, a write while the watchdog has expired, a call named in
+    :attr:`failing`.
+
+    Parameters
+    ----------
+    plant : heli_sim.plant.Plant
+        The rig's model: its control rate, substeps, initial state (the rest position),
+        encoder counts (Quanser's without quantisation) and amplifier limits.
+    sign : sequence of float, length 2
+        Encoder count direction [pitch, yaw].
+    """
 
     def __init__(self, plant: Plant, sign=(1.0, 1.0)):
         self.plant = plant
@@ -90,10 +104,12 @@ class Card:
 
     # -- what a test reads ------------------------------------------------------------
     def last(self) -> Event | None:
+        """The latest change of the outputs, or None."""
         with self._lock:
             return self.events[-1] if self.events else None
 
     def writes(self) -> list[Event]:
+        """Every change of the outputs so far, oldest first (a copy)."""
         with self._lock:
             return list(self.events)
 
@@ -110,6 +126,7 @@ class Card:
                     self._log("expired")
 
     def shutdown(self) -> None:
+        """Stop the watchdog thread."""
         self._stop.set()
         self._thread.join(timeout=1.0)
 
@@ -219,7 +236,11 @@ def hil_class(card: Card) -> type:
 
 # -- a card served to another process ---------------------------------------------------------
 class CardServer:
-    """Serve ``card`` on the Unix socket ``path``: one JSON line per call, one per answer."""
+    """Serve ``card`` on the Unix socket ``path``: one JSON line per call, one per answer.
+
+    A refused call is answered with its error, which :class:`RemoteHIL` raises as
+    :class:`HILError`.  An existing file at ``path`` is replaced.
+    """
 
     def __init__(self, card: Card, path: str):
         self.card, self.path = card, path
@@ -251,6 +272,7 @@ class CardServer:
         self.thread.start()
 
     def close(self) -> None:
+        """Stop serving and remove the socket."""
         self.server.shutdown()
         self.server.server_close()
         try:
