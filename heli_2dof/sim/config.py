@@ -143,7 +143,7 @@ def apply_overrides(cfg: Config, overrides: list[str] | None) -> Config:
     keys of that group that came from ``cfg`` and do not belong to the new type, so
     ``--set reference.type=step`` works on a file written for a sine.  Keys given with
     ``--set`` are kept whatever the type, so a key that does not fit is still an error
-    (when the config is validated; the values are not validated here).
+    (when the config is validated: apply_overrides itself validates no value).
 
     Parameters
     ----------
