@@ -406,6 +406,13 @@ class PaperLQR(Controller):
     control_period_s : float, optional
         ``None`` for the continuous-time ARE gain; otherwise the discrete ARE gain of the
         loop sampled with a zero-order hold at this period.
+
+    Raises
+    ------
+    ConfigError
+        A weight of the wrong shape, not finite, not symmetric, ``Q`` not positive
+        semi-definite or ``R`` not positive definite; a period that is not positive; no
+        stabilising gain.
     """
 
     name = "lqr"
@@ -533,6 +540,11 @@ class QuanserLQRI(Controller):
         As :class:`PaperLQR`.
     integrator_limit_v : float
         Per-channel bound of the integral action's voltage [V].
+
+    Raises
+    ------
+    ConfigError
+        As :class:`PaperLQR`; a singular integral gain; a bad ``integrator_limit_v``.
     """
 
     name = "lqr_i"
