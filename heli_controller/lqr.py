@@ -406,6 +406,13 @@ class PaperLQR(Controller):
     control_period_s : float, optional
         ``None`` for the continuous-time ARE gain; otherwise the discrete ARE gain of the
         loop sampled with a zero-order hold at this period.
+
+    Raises
+    ------
+    ConfigError
+        A weight of the wrong shape, not finite, not symmetric, ``Q`` not positive
+        semi-definite or ``R`` not positive definite; a period that is not positive; no
+        stabilising gain.
     """
 
     name = "lqr"
@@ -533,6 +540,11 @@ class QuanserLQRI(Controller):
         As :class:`PaperLQR`.
     integrator_limit_v : float
         Per-channel bound of the integral action's voltage [V].
+
+    Raises
+    ------
+    ConfigError
+        As :class:`PaperLQR`; a singular integral gain; a bad ``integrator_limit_v``.
     """
 
     name = "lqr_i"
@@ -612,6 +624,7 @@ class QuanserLQRI(Controller):
 
     @property
     def K_i(self) -> np.ndarray:
+        """Integral gain ``(2, 2)``."""
         return self._gains[2]
 
     def set_gains(self, **gains: Any) -> None:
@@ -708,7 +721,26 @@ def lqr_from_config(
         Anti-windup bound [V] of ``ff_lqr_i`` (positive, default 5.0).  Accepted and
         validated but unused for ``paper``, so one section serves both variants.
 
-    Raises :class:`ConfigError` naming ``section.key`` for unknown keys and bad values.
+    Parameters
+    ----------
+    cfg : mapping
+        The section's values (keys above).
+    params : PlantParams
+        The nominal model the design linearises.
+    control_period_s : float, optional
+        Positive: a discrete design for this period [s]; None: continuous.
+    section : str
+        The section's name, for messages.
+
+    Returns
+    -------
+    PaperLQR or QuanserLQRI
+
+    Raises
+    ------
+    ConfigError
+        Naming ``section.key``: an unknown key, a bad value, or weights with which the
+        design fails.
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"{section}: expected a mapping of parameters, got {cfg!r}")
