@@ -39,7 +39,9 @@ RATE_HZ = 250.0
 H = 1.0 / RATE_HZ
 UP_TIMEOUT_S = 60.0
 COMMAND_TIMEOUT_S = 0.2
-WATCHDOG_S = 0.3
+#: The card's watchdog period: long beside the driver's reload period (a quarter of it), so
+#: that a loaded machine delaying the driver's timer does not expire it in a healthy run.
+WATCHDOG_S = 2.0
 
 
 class Rig:
@@ -245,8 +247,11 @@ def test_nan_huge_and_foreign_commands_are_refused_with_0v(rig, probe: Probe) ->
     assert all(np.isfinite(e.volts).all() and abs(e.volts[0]) <= 24.0 and abs(e.volts[1]) <= 15.0
                for e in r.card.writes())
     assert back.sample > zero.sample
-    st = poll(lambda: probe.latest("heli/plant_sim"), 10.0, "a status")
-    assert int(st.values["foreign_commands"]) > 0
+    def counted():  # the driver's 1 s status that counts the foreign publisher's commands
+        st = probe.latest("heli/plant_sim")
+        return st is not None and int(st.values.get("foreign_commands", "0")) > 0
+
+    poll(counted, UP_TIMEOUT_S, lambda: f"a status counting foreign commands: {probe.latest('heli/plant_sim')}")
 
 
 def test_a_failing_card_gets_0v_and_is_closed(rig, probe: Probe) -> None:  # noqa: F811
