@@ -147,6 +147,12 @@ class HilBackend:
         it has not been started: nothing can have expired."""
         return bool(self.card.watchdog_reload()) if self.watchdog_armed else True
 
+    def watchdog_expired(self) -> bool:
+        """The watchdog has expired (the outputs are in their expiration state, 0 V); False
+        while it has not been started.  Asked after a refused write: a process stopped between
+        a reload and its write finds the watchdog expired, which is a stall, not a card fault."""
+        return bool(self.card.watchdog_is_expired()) if self.watchdog_armed else False
+
     def close(self) -> None:
         """0 V, watchdog stopped, card closed; idempotent.
 

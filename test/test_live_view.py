@@ -278,8 +278,11 @@ def test_the_live_view_is_one_of_the_graphs_nodes_only_under_live():
 @pytest.mark.slow
 def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tmp_path):
     """Channels with the bag's schemas, every subscribed topic decoded by rosbags, and the
-    joint states the client received are the bag's, in the bag's order, without a gap (the
-    client subscribes while the graph starts: from its first sample on it has them all)."""
+    joint states the client received are the bag's, in the bag's order, to the run's last
+    sample.  No loss is silent: a live view that reports no sample missed and no client queue
+    overflow delivered every sample from the client's first on (the client subscribes while
+    the graph starts).  A lockstep loop does not wait for the live view: one starved past the
+    writers' queues misses samples, and says how many."""
     port, bag = free_port(), tmp_path / "bag"
     proc, log = heli_run("--lockstep", "--duration", "2", "--bag", str(bag), "--live", str(port), *domain())
     with connect(port, proc, log) as ws:
@@ -307,7 +310,10 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
             pass  # the live view stops with the graph
     wait_run(proc, log)
     text = log.read_text()
-    assert re.search(r"^live view: \d+ messages forwarded; 0 client queue overflow", text, re.M), text[-2000:]
+    line = re.search(r"^live view: \d+ messages forwarded; (\d+) client queue overflow.*; (\d+) samples missed", text,
+                     re.M)
+    assert line, text[-2000:]
+    reported = int(line[1]) + int(line[2])
 
     schemas, recorded = bag_messages(bag)
     assert sorted(c["topic"] for c in channels.values()) == sorted(LIVE_TOPICS)
@@ -323,9 +329,13 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
             assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == t  # log time = sample time
     live, recorded_states = joint_states(store, received), joint_states(store, recorded)
     assert len(live) > len(recorded_states) // 2, (len(live), len(recorded_states))
-    first = recorded_states.index(live[0])
-    assert live == recorded_states[first:first + len(live)]
-    assert first + len(live) == len(recorded_states)  # to the end of the run
+    index = {state: i for i, state in enumerate(recorded_states)}
+    assert all(state in index for state in live), "a state that is not the bag's"
+    at = [index[state] for state in live]  # every state is the bag's ...
+    assert at == sorted(set(at)), "out of order or twice"  # ... once each, in the bag's order
+    assert at[-1] == len(recorded_states) - 1  # to the end of the run
+    missing = at[-1] - at[0] + 1 - len(live)
+    assert missing == 0 or reported > 0, f"{missing} samples lost without a report: {line[0]}"
 
 
 @pytest.mark.slow

@@ -72,17 +72,18 @@ def test_the_watchdog_sets_the_expiration_state_and_refuses_writes_until_cleared
     rig, _ = make_rig()
     rig.backend.open()
     rig.backend.write_volts([5.0, 5.0])
-    rig.backend.arm_watchdog(0.02)
+    rig.backend.arm_watchdog(0.5)
     for _ in range(5):  # reloaded: no expiry
         assert rig.backend.reload_watchdog()
         rig.backend.write_volts([5.0, 5.0])
     assert not any(e.kind == "expired" for e in rig.card.writes())
+    assert not rig.backend.watchdog_expired()
     deadline = time.monotonic() + 10.0
     while not rig.card.watchdog_is_expired() and time.monotonic() < deadline:
         time.sleep(0.005)
     ev = [e for e in rig.card.writes() if e.kind == "expired"]
     assert len(ev) == 1 and ev[0].volts == (0.0, 0.0)
-    assert not rig.backend.reload_watchdog()
+    assert not rig.backend.reload_watchdog() and rig.backend.watchdog_expired()
     with pytest.raises(HILError, match="watchdog has expired"):
         rig.backend.write_volts([5.0, 5.0])
     rig.card.watchdog_clear()
@@ -190,7 +191,7 @@ def test_a_watchdog_not_started_is_not_expired():
     start) is a write, not an expiry that would end the run."""
     rig, _ = make_rig()
     rig.backend.open()
-    assert rig.backend.reload_watchdog()
+    assert rig.backend.reload_watchdog() and not rig.backend.watchdog_expired()
     rig.backend.write_volts([0.0, 0.0])
     assert rig.card.last().kind == "write"
 

@@ -51,6 +51,9 @@ LOCKSTEP_TIMEOUT_S = 30.0
 #: than a clean exit takes (benchmarks/shutdown.py measures it), for a loaded machine.
 STOP_TIMEOUT_S = 30.0
 RECORDER_STOP_TIMEOUT_S = 60.0
+#: The processes that only read the loop, stopped once its writers have exited: they take
+#: what the writers sent last (the recorder into the bag, the live view to its clients).
+STOPPED_LAST = ("recorder", "live_view")
 #: No-progress watchdog: the run fails when the plant's status shows no new step (nor an
 #: arming ping) for this long, naming the node that stopped answering.  Below
 #: LOCKSTEP_TIMEOUT_S, so a stalled lockstep loop is reported before the plant steps on 0 V.
@@ -236,22 +239,23 @@ class Graph:
         return [c for c in self.children if c.proc.poll() is not None]
 
     def stop(self) -> None:
-        """SIGINT every process (the recorder last), then SIGTERM / SIGKILL the stragglers."""
-        order = sorted(self.children, key=lambda c: c.name == "recorder")
+        """SIGINT every process, the readers (:data:`STOPPED_LAST`) after the writers, then
+        SIGTERM / SIGKILL the stragglers."""
         for sig, wait in ((signal.SIGINT, STOP_TIMEOUT_S), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            alive = [c for c in order if c.proc.poll() is None]
+            alive = [c for c in self.children if c.proc.poll() is None]
             if not alive:
                 break
-            for c in alive:
-                if c.name == "recorder" and sig == signal.SIGINT and len(alive) > 1:
-                    continue  # stop the recorder after the others, so it sees their last messages
+            writers = [c for c in alive if c.name not in STOPPED_LAST]
+            readers = [c for c in alive if c.name in STOPPED_LAST]
+            first = writers if sig == signal.SIGINT and writers else alive
+            for c in first:
                 c.proc.send_signal(sig)
-            _wait_all([c for c in alive if c.name != "recorder" or len(alive) == 1], wait)
-            rec = [c for c in alive if c.name == "recorder" and c.proc.poll() is None]
-            if rec and sig == signal.SIGINT:
-                rec[0].proc.send_signal(signal.SIGINT)
+            _wait_all(first, wait)
+            if first is writers and readers:
+                for c in readers:
+                    c.proc.send_signal(sig)
                 # A recorder behind a loaded machine writes its backlog before it closes.
-                _wait_all(rec, RECORDER_STOP_TIMEOUT_S)
+                _wait_all(readers, RECORDER_STOP_TIMEOUT_S)
         for c in self.children:
             c.returncode = c.proc.wait()
 
@@ -297,6 +301,8 @@ class Supervisor:
         #: heli/run statuses refused for a wrong run id, and the first of them.
         self.foreign_statuses = 0
         self.first_foreign: dict | None = None
+        #: The subscriptions outside the graph named on stderr so far.
+        self.readers_named: set[str] = set()
         self.sim_time = 0.0
         self.h: float | None = None
         #: The newest /diagnostics status of each node: name -> (wall time received, values).
@@ -534,16 +540,25 @@ class Supervisor:
                                "the run is not started")
         return None if servers is None else True
 
-    def foreign_readers(self) -> str:
+    def foreign_readers(self) -> list[str]:
         """The subscriptions outside the graph on the graph's topics, ``'/peer on /clock'``
         (they receive the run's data and change nothing it reports)."""
         from heli_2dof.ros.trust import foreign, graph_nodes
 
         names = graph_nodes(self.ctrl_node, self.live) | {self.node.get_name()}
-        found = [f"{name} on {self.topic(topic)}" for topic in tp.TYPES
-                 for name in foreign(self.node.get_subscriptions_info_by_topic(self.topic(topic)), names,
-                                     self.namespace)]
-        return "; ".join(found)
+        return [f"{name} on {self.topic(topic)}" for topic in tp.TYPES
+                for name in foreign(self.node.get_subscriptions_info_by_topic(self.topic(topic)), names,
+                                    self.namespace)]
+
+    def note_foreign_readers(self) -> None:
+        """Name on stderr the subscriptions outside the graph not named yet: asked when the
+        run starts and again when it ends, so that a reader the graph learnt late, or one that
+        joined during the run, is named too."""
+        new = [r for r in self.foreign_readers() if r not in self.readers_named]
+        self.readers_named.update(new)
+        if new:
+            print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {'; '.join(new)}",
+                  file=sys.stderr)
 
     def start_plant(self, timeout: float = GRAPH_TIMEOUT_S) -> None:
         """Wait until the recorder is matched on every loop topic (``/recorder/ready``) and
@@ -774,10 +789,7 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
         if arm:
             sup.arm_plant()
         sup._progress_wall = time.monotonic()
-        readers = sup.foreign_readers()
-        if readers:
-            print(f"heli run: note: subscriptions outside the graph (they receive the run's data): {readers}",
-                  file=sys.stderr)
+        sup.note_foreign_readers()
         _watch_run(sup, graph, no_progress_s, progress)
         early = _finish_run(sup, graph)
     except UntrustedRun:
@@ -854,6 +866,7 @@ def _finish_run(sup: "Supervisor", graph: "Graph") -> dict[str, int | None]:
     while time.monotonic() < end:
         sup.spin_once(0.05)
     _check_commands(sup)
+    sup.note_foreign_readers()
     return early
 
 

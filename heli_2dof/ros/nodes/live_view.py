@@ -38,7 +38,7 @@ from heli_2dof.ros.nodes.qos import QOS_RECORD
 from heli_2dof.ros.nodes.inputs import GuardedInputs
 from heli_2dof.ros.nodes.parameters import SchemaNode
 from heli_2dof.ros.nodes.status import StatusReporter
-from heli_2dof.ros.nodes.spin import node_main
+from heli_2dof.ros.nodes.spin import drain, node_main
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_2dof.contract.params import LIVE_TOPICS, schema
 from heli_bag.schema import message_class, message_definition
@@ -113,9 +113,9 @@ class LiveView(SchemaNode):
             self._channels[name] = Channel(name, message_encoding="cdr", schema=Schema(
                 name=type_name, encoding="ros2msg", data=message_definition(type_name).encode()))
             self.inputs.topics.append(name)
-            self._subs.append(self.create_subscription(message_class(type_name), tp.relative(topic),
-                                                       self._callback_for(name, topic in _PER_SAMPLE), QOS_RECORD,
-                                                       raw=True))
+            self._subs.append((self.create_subscription(message_class(type_name), tp.relative(topic),
+                                                        self._callback_for(name, topic in _PER_SAMPLE), QOS_RECORD,
+                                                        raw=True), name))
         self.parameters = None
         served: dict[str, Any] = {}
         if p["parameters"]:
@@ -168,10 +168,14 @@ class LiveView(SchemaNode):
                 "parameter_sets_refused": str(self.parameters.refused) if self.parameters else "n/a"}
 
     def close(self) -> None:
-        """Stop serving (clients are disconnected); the final status and one log line."""
-        server, self.server = getattr(self, "server", None), None
+        """Forward what the subscriptions hold (a live view at a lower priority stops behind
+        the graph: the run's last samples reach the clients too), stop serving (clients are
+        disconnected); the final status and one log line."""
+        server = getattr(self, "server", None)
         if server is None:
             return
+        drain(self, self._subs)
+        self.server = None
         self.status.close()
         # The SDK's stop waits for every client to take what it has queued: a client that
         # never reads would hold the node for ever.  It gets STOP_WAIT_S; the process exits anyway.

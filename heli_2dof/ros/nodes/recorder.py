@@ -36,7 +36,7 @@ from heli_2dof.contract.params import RECORDED_EVERY
 from heli_2dof.ros.nodes.inputs import GuardedInputs
 from heli_2dof.ros.nodes.parameters import SchemaNode
 from heli_2dof.ros.nodes.qos import QOS_PROGRESS, QOS_RECORD
-from heli_2dof.ros.nodes.spin import executor_kind, node_main
+from heli_2dof.ros.nodes.spin import drain, executor_kind, node_main
 from heli_2dof.ros.nodes.status import StampClock, StatusReporter
 from heli_2dof.contract.params import schema
 from heli_bag import BagWriter, qos_profile
@@ -537,23 +537,6 @@ class Recorder(SchemaNode):
         except Exception:  # noqa: BLE001 - shut down already
             pass
 
-    def _drain(self) -> None:
-        """Write what DDS has delivered to the subscriptions but the executor has not taken.
-        A parked subscription (composed with its publishers) is skipped: its DDS copies are of
-        messages it has been handed already; an un-parked one drops them as it does live."""
-        for sub, name in self._subs:
-            if getattr(sub, "heli_parked", False):
-                continue
-            try:
-                with sub.handle:
-                    while True:
-                        taken = sub.handle.take_message(sub.msg_type, True)
-                        if taken is None:
-                            break
-                        sub.callback(taken[0])
-            except Exception as exc:  # noqa: BLE001 - a destroyed handle or context: nothing to drain
-                self.get_logger().debug(f"drain {name}: {exc}")
-
     def close(self) -> None:
         """Drain the subscriptions and finalise the bag. Idempotent."""
         if self._bag is not None and self.trust_reason:
@@ -569,7 +552,7 @@ class Recorder(SchemaNode):
             status.close()  # the final counters; it is not recorded any more
         self._bag = bag  # _record() writes while draining
         try:
-            self._drain()
+            drain(self, self._subs)
             bag.set_custom_data(self._loss_metadata())
         finally:
             bag, self._bag = self._bag, None  # None if draining hit a write error

@@ -117,16 +117,30 @@ class RigDriver(PlantSim):
             return
         try:
             if not self.rig.backend.reload_watchdog():
-                self.watchdog_expired += 1
-                if not self.finished and not self._ending:
-                    self._finish("stalled", f"the card's watchdog ({self.watchdog_period_s:g} s) expired at "
-                                            f"t={self.k * self.h:.3f} s: the outputs are at 0 V")
+                self._expired()
                 return
             self.rig.backend.write_volts(volts)
         except Exception as exc:  # noqa: BLE001
-            self._card_failed("write_analog", exc)
+            if self._watchdog_expired():  # stopped between the reload and the write: a stall
+                self._expired()
+            else:
+                self._card_failed("write_analog", exc)
             return
         self.written = np.asarray(volts, dtype=float).copy()
+
+    def _watchdog_expired(self) -> bool:
+        try:
+            return self.rig.backend.watchdog_expired()
+        except Exception:  # noqa: BLE001 - a card that cannot say is a failed card
+            return False
+
+    def _expired(self) -> None:
+        """The watchdog found expired: this process lost its clock for longer than the
+        watchdog's period; the outputs are at 0 V and the run ends stalled."""
+        self.watchdog_expired += 1
+        if not self.finished and not self._ending:
+            self._finish("stalled", f"the card's watchdog ({self.watchdog_period_s:g} s) expired at "
+                                    f"t={self.k * self.h:.3f} s: the outputs are at 0 V")
 
     def zero(self) -> None:
         """0 V on the outputs now."""
@@ -137,7 +151,7 @@ class RigDriver(PlantSim):
             return
         try:
             if not self.rig.backend.reload_watchdog():
-                self.watchdog_expired += 1
+                self._expired()
         except Exception as exc:  # noqa: BLE001
             self._card_failed("watchdog_reload", exc)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -28,6 +29,8 @@ RCLError = _rclpy.RCLError
 
 
 SPIN_POLL_S = 0.05
+#: How long a stopping process waits, at most, for its readers to acknowledge its messages [s].
+ACK_WAIT_S = 2.0
 #: The name of the signal that stopped this process's nodes (``SIGINT``), once one has.
 STOPPED_BY: str | None = None
 #: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = events (the default) | single | multi.
@@ -64,6 +67,26 @@ def make_executor(kind: str | None = None):
 
         return EventsExecutor()
     raise ValueError(f"{EXECUTOR_ENV}={kind!r}: expected one of {'|'.join(EXECUTORS)}")
+
+
+def drain(node: Node, subscriptions: Sequence[tuple[object, str]]) -> None:
+    """Hand each subscription's callback what DDS has delivered to it but the executor has not
+    taken: a node's ``close()`` calls it, so that what its readers acknowledged is not lost
+    when the node stops behind its publishers.  ``subscriptions`` are ``(subscription,
+    name)`` pairs; a parked one (composed with its publishers, :mod:`heli_2dof.ros.intra`) is
+    skipped: its DDS copies are of messages it has been handed already."""
+    for sub, name in subscriptions:
+        if getattr(sub, "heli_parked", False):
+            continue
+        try:
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    sub.callback(taken[0])
+        except Exception as exc:  # noqa: BLE001 - a destroyed handle or context: nothing to drain
+            node.get_logger().debug(f"drain {name}: {exc}")
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, restore_signals: bool = True) -> int:
@@ -217,6 +240,7 @@ def _shut_down(nodes: list[Node], closed: set[int], undo, code: int, previous: d
             code = max(code, _close(node, closed))
         if callable(undo):
             undo()
+        await_acks(nodes, ACK_WAIT_S)
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
@@ -224,6 +248,25 @@ def _shut_down(nodes: list[Node], closed: set[int], undo, code: int, previous: d
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
+
+
+def await_acks(nodes: Sequence[Node], timeout_s: float) -> None:
+    """Wait, at most ``timeout_s`` in all, until every reader has acknowledged what the nodes'
+    publishers sent: a node destroyed earlier takes its unacknowledged messages with it, and a
+    reader behind it (the recorder, the live view) would lose the run's last samples.  A reader
+    that does not acknowledge (a stopped process) costs the bound, no more."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    for node in nodes:
+        for pub in list(node.publishers):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except Exception:  # noqa: BLE001 - a context shut down already: nothing more will be sent
+                return
 
 
 def _close(node: Node, closed: set[int]) -> int:
