@@ -73,9 +73,12 @@ NAN, INF = math.nan, math.inf
 
 def graph_params(tmp: Path, controller: str = "lqr", *, plant: dict | None = None, ctrl: dict | None = None,
                  mode: str = "realtime", duration_s: float = 60.0) -> dict:
-    """The merged params of ``heli run`` (config/paper.yaml as base), with overrides."""
+    """The merged params of ``heli run`` (config/paper.yaml as base), with overrides.  A
+    real-time plant's ``stall_limit_s`` is 30 s unless given: what these graphs test is not a
+    stall, and a loaded machine can starve a process for more than the default second."""
     params = node_params(load_config(PAPER), controller, mode=mode, rate_hz=RATE_HZ, duration_s=duration_s,
                          bag=tmp / "bag", overwrite=False)
+    params["plant_sim"]["ros__parameters"].update({"stall_limit_s": 30.0} if mode == "realtime" else {})
     params["plant_sim"]["ros__parameters"].update(plant or {})
     ctrl_node = "lqr_controller" if controller.startswith("lqr") else "adaptive_controller"
     params[ctrl_node]["ros__parameters"].update(ctrl or {})

@@ -41,7 +41,8 @@ from heli_2dof.ros.nodes.status import StampClock, StatusReporter
 from heli_2dof.contract.params import schema
 from heli_bag import BagWriter, qos_profile
 from heli_2dof.contract.realtime import settings_from
-from heli_2dof.ros.trust import GRAPH_NODES, UNKNOWN_NAME, attribution, full_name, own, participants, single_writers
+from heli_2dof.ros.trust import (GRAPH_NODES, UNKNOWN_NAME, attribution, foreign, full_name, own, participants,
+                                 single_writers)
 from heli_bag.schema import message_class
 
 NAME = "recorder"
@@ -496,9 +497,19 @@ class Recorder(SchemaNode):
         name, ...).  Recording stops there and the bag says so; a caller can only make a bag
         untrusted, never trusted."""
         if not self.trust_reason and self._bag is not None:
-            self._stop_untrusted("the supervisor found the run untrusted (heli run's error names the participant)")
+            found = self._foreign_publishers()
+            self._stop_untrusted("the supervisor found the run untrusted" + (
+                f": publishers outside the graph: {found}" if found else " (heli run's error names the participant)"))
         response.success, response.message = True, self.trust_reason
         return response
+
+    def _foreign_publishers(self) -> str:
+        """The publishers outside the graph on the recorded topics, ``'/peer on /heli/x'``, as
+        this node's graph knows them now ('' if it knows of none)."""
+        found = [f"{who} on {name}" for sub, name in self._subs
+                 for who in foreign(self.get_publishers_info_by_topic(sub.topic_name), GRAPH_NODES,
+                                    self.get_namespace(), self._graph_participants)]
+        return "; ".join(found)
 
     def _check_time(self, name: str, t: int) -> None:
         """Stamps that would corrupt the bag's time line are refused (``ValueError``: rejected

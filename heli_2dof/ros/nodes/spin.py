@@ -30,7 +30,7 @@ RCLError = _rclpy.RCLError
 
 SPIN_POLL_S = 0.05
 #: How long a stopping process waits, at most, for its readers to acknowledge its messages [s].
-ACK_WAIT_S = 2.0
+ACK_WAIT_S = 3.0
 #: The name of the signal that stopped this process's nodes (``SIGINT``), once one has.
 STOPPED_BY: str | None = None
 #: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = events (the default) | single | multi.
