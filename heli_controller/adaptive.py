@@ -45,6 +45,7 @@ from heli_controller import kernels
 from heli_controller.base import DIAG_C, DIAG_TERMS, Controller, cached_kernel_args, kernel_rhs, kernel_step
 from heli_controller.nussbaum import nussbaum_gain
 from heli_controller.rbf import LAYOUTS, PAPER_CENTERS, PAPER_WIDTH, RBFNetwork
+from heli_controller.supervisor import SUPERVISOR_PARAMS, SupervisorConfig, supervisor_from_config
 from heli_sim import kernels as sim_kernels
 from heli_sim.params import PlantParams
 
@@ -282,6 +283,8 @@ ADAPTIVE_SCHEMA = Section("adaptive_controller", (
     Param("kappa_max", FLOAT, _D.kappa_max, "bounded Nussbaum search: |kappa| > kappa_max moves kappa back by "
           "2 pi; 0 = unbounded", unit="rad", nonnegative=True, high=1e6, note="0 or >= 2 pi"),
     Param("kappa_monotone", BOOL, _D.kappa_monotone, "kappa_i' = max(Z2_i Xi_i, 0): the search never moves back"),
+    # The fault-tolerance supervisor around the law (heli_controller.supervisor; docs/fault_tolerance.md).
+    *SUPERVISOR_PARAMS,
 ), description="the paper's adaptive neural fault-tolerant controller (eqs. 10, 17-21) or the conventional "
                "RBF law (Remark 3)")
 
@@ -369,6 +372,8 @@ class _AdaptiveBase(Controller):
             if self.design.governor_bandwidth > 0.0 else ())
         #: True when the design has a state that only the sampled stepper starts (the governor).
         self.sampled_only = self.design.governor_bandwidth > 0.0
+        #: The fault-tolerance supervisor around the law (sampled runs), None: the law alone.
+        self.supervisor: SupervisorConfig | None = None
 
     def set_gains(self, **gains: Any) -> None:
         """Change tunable gains (:func:`validate_gains`; on ConfigError the old ones stay)."""
@@ -521,6 +526,7 @@ def adaptive_from_config(
     design = validate_design(section, cfg)
     cls = AdaptiveNNFTC if law == "proposed" else ConventionalRBF
     ctrl = cls(params, gains, rbf, printed_signs=printed, design=design)
+    ctrl.supervisor = supervisor_from_config(section, cfg, design.command_limits())
     c0 = ctrl.initial_state()
     eta0 = value("eta_hat0")
     kappa0 = value("kappa0")

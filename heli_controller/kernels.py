@@ -89,6 +89,11 @@ def pack_gains(nominal: np.ndarray, **fields: float) -> np.ndarray:
     return rec.view(np.float64)
 
 
+def nominal_of(P: np.ndarray) -> np.ndarray:
+    """The nominal plant of the gains ``P`` as the float view of its :data:`~heli_sim.kernels.PLANT` record."""
+    return np.ascontiguousarray(P.view(GAINS)[0]["nominal"]).reshape(1).view(np.float64).copy()
+
+
 @inline_kernel
 def gains_record(P):
     """The :data:`GAINS` record of the float vector ``P``."""

@@ -160,6 +160,12 @@ def cmd_sim(args) -> int:
 
     print(format_table([metrics]))
     print(f"bag: {args.bag}")
+    if traj.supervisor is not None and len(traj.supervisor):
+        from heli_controller.supervisor import status_values
+
+        note = status_values(traj.supervisor[-1])[1]
+        if note:
+            print(f"heli sim: {note}", file=sys.stderr)
     if not traj.ok:
         print(f"heli sim: run did not complete: {traj.message}", file=sys.stderr)
         return EXIT_FAILED

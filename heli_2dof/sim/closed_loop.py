@@ -7,7 +7,9 @@
    estimated from the angles if the plant says so (:func:`heli_sim.kernels.estimate_rates_into`,
    state ``m``), and plus the pre-drawn noise ``noise[k] * noise_std``;
 2. ``u_k, c_{k+1}``: :func:`heli_controller.kernels.step_checked_into` with the reference of sample k;
-   a non-finite result stops the run (sample k not recorded);
+   a non-finite result stops the run (sample k not recorded); with the fault-tolerance
+   supervisor on, :func:`heli_controller.supervisor.supervise_into` then turns ``u_k`` into the
+   command sent, and its state is recorded;
 3. ``u_f,k``: :func:`heli_faults.kernels.apply_into`;
 4. ``x_{k+1}``: :func:`heli_sim.kernels.advance_into` of the saturated voltage, with the
    pitch stops; leaving the state bounds stops the run (sample k recorded).
@@ -25,6 +27,7 @@ import numpy as np
 from heli_common.jit import inline_kernel, kernel
 from heli_controller.kernels import gains_record, rhs_into, scratch_size, step_checked_into
 from heli_faults.kernels import FAULT, apply_into
+from heli_controller.supervisor import N_RECORD, record_into, supervise_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
                               plant_record, quantize_into, uncertainty_record)
@@ -37,8 +40,12 @@ def run_block(k0, k1, t_all, h, substeps, method,
               kind, P, A1, A2,
               pp, unc, vlim, bounds, counts, stops, rate, m, noise, noise_std,
               faults, latch, yd, yd1, yd2,
-              x, c, X, Y, U, UF, C):
+              x, c, X, Y, U, UF, C, sup, sst, SV):
     """Samples ``k0 .. k1 - 1``; ``x``, ``c`` and the rate estimator's state ``m`` are advanced in place.
+
+    ``sup``: the supervisor's parameters (:meth:`heli_controller.supervisor.SupervisorConfig.pack`;
+    empty: no supervisor), ``sst`` its state, advanced in place, and ``SV`` ``(n, N_RECORD)`` its
+    recorded columns per sample (``U`` holds the command sent).
 
     Returns ``(k, status)``: the number of recorded samples and :data:`RUNNING`,
     :data:`NON_FINITE` or :data:`BOUNDS`.
@@ -53,6 +60,8 @@ def run_block(k0, k1, t_all, h, substeps, method,
     ws_plant = np.empty(24)
     g, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     has_noise = noise.shape[0] > 0
+    has_sup = sup.shape[0] > 0
+    u_sent = np.empty(2)
     for k in range(k0, k1):
         t = t_all[k]
         for i in range(4):
@@ -64,6 +73,10 @@ def run_block(k0, k1, t_all, h, substeps, method,
                 y[i] = y[i] + noise[k, i] * noise_std[i]
         if not step_checked_into(kind, g, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
+        if has_sup:
+            supervise_into(sup, sst, t, h, y, yd[k], yd1[k], yd2[k], u, u_sent)
+            record_into(sst, u, SV[k])
+            u[0], u[1] = u_sent[0], u_sent[1]
         apply_into(faults, latch, t, u[0], u[1], uf)
         for i in range(4):
             X[k, i] = x[i]
@@ -117,7 +130,8 @@ def warm_up() -> float:
         run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
                   plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
                   np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
-                  np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)))
+                  np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)),
+                  np.zeros(0), np.zeros(0), np.empty((0, N_RECORD)))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
     return time.perf_counter() - t0

@@ -12,6 +12,8 @@ import numpy as np
 
 from heli_2dof.sim import closed_loop
 from heli_2dof.sim.trajectory import Trajectory, continuous_trajectory
+from heli_controller import supervisor
+from heli_controller.kernels import nominal_of
 from heli_faults import kernels as fault_kernels
 from heli_reference.references import Reference
 from heli_sim import kernels as sim_kernels
@@ -46,6 +48,10 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     m = np.zeros(sim_kernels.N_MEAS)
     sim_kernels.init_measurement_into(counts, x, m)
     method = plant.method_code()
+    sup_cfg = getattr(ctrl, "supervisor", None)
+    sup = np.zeros(0) if sup_cfg is None else sup_cfg.pack(nominal_of(P), h)
+    sst = supervisor.initial_state()
+    SV = np.empty((n if sup_cfg is not None else 0, supervisor.N_RECORD))
     status, message, k, code = "completed", "", 0, closed_loop.RUNNING
     every = max(1, n // 100) if progress is not None else max(n, 1)  # blocks only to show progress
     try:
@@ -54,7 +60,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
             k, code = closed_loop.run_block(k, k1, t_all, h, substeps, method, kind, P, A1, A2, pp, unc, vlim,
                                             bounds, counts, stops, rate, m, noise, noise_std, table, latch, yd,
                                             yd_dot, yd_ddot,
-                                            x, c, X, Y, U, UF, C)
+                                            x, c, X, Y, U, UF, C, sup, sst, SV)
             if code != closed_loop.RUNNING:
                 break
             if progress is not None:
@@ -73,6 +79,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     return Trajectory(
         t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
         status, message, "sampled", rate_hz, ctrl.state_names,
+        supervisor=SV[:k] if sup_cfg is not None else None,
     )
 
 

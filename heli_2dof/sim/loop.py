@@ -72,6 +72,12 @@ def run_sampled(
     faults.reset()
     x = plant.x0.copy()
     c = ctrl.initial_state()
+    sup_cfg = getattr(ctrl, "supervisor", None)  # the compiled loop's supervisor, called from Python
+    if sup_cfg is not None:
+        from heli_controller import kernels as ctrl_kernels, supervisor
+
+        sup, sst = sup_cfg.pack(ctrl_kernels.nominal_of(ctrl.kernel_args().gains), h), supervisor.initial_state()
+        SV = np.empty((n, supervisor.N_RECORD))
     status, message, k = "completed", "", 0
     every = max(1, n // 100)
     try:
@@ -84,6 +90,13 @@ def run_sampled(
             if not (np.all(np.isfinite(u)) and np.all(np.isfinite(c_next))):
                 status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t:.4f} s"
                 break
+            if sup_cfg is not None:
+                y_k = np.ascontiguousarray(y, dtype=float)
+                u_sent = supervisor.supervise(sup, sst, t, h, y_k, *(np.ascontiguousarray(a, dtype=float)
+                                                                    for a in (ref.yd, ref.yd_dot, ref.yd_ddot)),
+                                              np.ascontiguousarray(u, dtype=float))
+                supervisor.record_rows(sst, u, SV[k])
+                u = u_sent
             u_f = faults.apply(t, u)
             X[k], Y[k], U[k], UF[k], C[k] = x, y, u, u_f, c
             x = plant.advance(x, u_f, t, h, substeps)
@@ -101,6 +114,7 @@ def run_sampled(
     return Trajectory(
         t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
         status, message, "sampled", rate_hz, ctrl.state_names,
+        supervisor=SV[:k] if sup_cfg is not None else None,
     )
 
 

@@ -16,6 +16,7 @@ from heli_2dof import RECORDER
 from heli_2dof.contract import messages as m
 from heli_2dof.contract import topics as tp
 from heli_2dof.sim.loop import Scenario, Trajectory
+from heli_controller import supervisor
 from heli_controller.base import RefSample
 from heli_bag import QOS_RELIABLE, BagWriter
 from heli_common import interrupts
@@ -26,9 +27,14 @@ WRITE_BLOCK = 4096
 
 
 def run_status(ns: int, traj: Trajectory, scn: Scenario, extra: dict | None = None):
-    """The ``/diagnostics`` message with the ``heli/run`` status of ``traj`` (:func:`heli_2dof.contract.messages.run_status`)."""
+    """The ``/diagnostics`` message with the ``heli/run`` status of ``traj`` (:func:`heli_2dof.contract.messages.run_status`);
+    with the supervisor, its values and, if it reconfigured, its warning (level WARN)."""
+    warnings = ""
+    if traj.supervisor is not None and len(traj.supervisor):
+        values, warnings = supervisor.status_values(traj.supervisor[-1])
+        extra = {**values, **(extra or {})}
     st = m.run_status(traj.status, traj.message, controller=scn.controller.name, mode=traj.mode,
-                      rate_hz=traj.rate_hz, plant=scn.plant, extra=extra)
+                      rate_hz=traj.rate_hz, plant=scn.plant, extra=extra, warnings=warnings)
     return m.diagnostic_array(ns, [st])
 
 
@@ -80,6 +86,9 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         # the bag is the same as writing each message.
         names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c) \
             if n else ([], np.zeros((0, 0)))
+        if traj.supervisor is not None and n:  # the supervisor's columns after the controller's
+            names = list(names) + [name for name, _ in supervisor.RECORD]
+            diag = np.hstack([diag, traj.supervisor])
         rows = [(topic, *m.sample_layout(topic, names), v) for topic, v in (
             (tp.CLOCK, None), (tp.JOINT_STATES, traj.y), (tp.REFERENCE, np.hstack([traj.yd, traj.yd_dot, traj.yd_ddot])),
             (tp.VOLTAGE_CMD, traj.u), (tp.VOLTAGE_APPLIED, traj.u_f), (tp.CONTROLLER_STATE, diag))]

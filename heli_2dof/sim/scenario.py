@@ -118,6 +118,9 @@ def build_scenario(
     if mode == "continuous" and getattr(ctrl, "sampled_only", False):
         raise ConfigError("adaptive_controller.governor_bandwidth: the reference governor starts from the measured "
                           "state at the first sample, a sampled-data option; use --mode sampled, or set it to 0")
+    if mode == "continuous" and getattr(ctrl, "supervisor", None) is not None:
+        raise ConfigError("adaptive_controller.supervisor: the fault-tolerance supervisor works on the sampled "
+                          "measurements and commands; use --mode sampled, or set it false")
     ref = reference_from_config(core_section(cfg, "reference"))
     faults = faultset_from_config(core_section(cfg, "fault_injector"))
     return Scenario(plant, ctrl, ref, faults, duration_s)

@@ -43,6 +43,8 @@ class Trajectory:
     mode: str = "sampled"
     rate_hz: float = 0.0
     state_names: tuple[str, ...] = field(default_factory=tuple)
+    #: ``(N, heli_controller.supervisor.N_RECORD)``: the supervisor's recorded columns, None without one.
+    supervisor: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:

@@ -1,0 +1,650 @@
+"""The fault-tolerance supervisor around the adaptive controller (docs/fault_tolerance.md).
+
+At every sample the supervisor takes what the controller node has -- the measured state ``y``
+(angles, and the rates the controller is given), the reference, and the command the
+controller computed -- and returns the command to send.  In between it
+
+1. estimates each actuator's effectiveness ``s_j`` against the nominal model of eqs. (1)-(4)
+   (the residual model of docs/fault_tolerance.md, "Method"): a *reference* least-squares fit
+   per axis of ``theta_F,i``, ``W_i`` and ``b_i`` in
+   ``X2_i' = theta_F,i F_i + W_i sum_j G_ij s_j u_j + b_i`` with every ``s_j`` at its belief, and
+   a *fast* fit of ``s_p, s_y, b_p, b_y`` with the reference's ``theta_F`` and ``W``;
+2. decides between the hypotheses per actuator -- healthy, biased or weakened (no action),
+   reversed, lost (stuck or dropout) -- by ``k``-sigma tests on the fast fit, with sigma from
+   the encoders' quantisation through the rate filter (:func:`noise_sigma`);
+3. accommodates: a reversed actuator's command is sent with its sign flipped (the adaptive
+   law goes on); a lost actuator gets 0 V, and the healthy one holds one axis with the
+   supervisor's own law on the reference fit's model (:data:`DEGRADED`), or brings the pitch
+   down onto the lower stop (:data:`SAFE_DESCENT`, then :data:`AT_REST`, 0 V).
+
+One implementation: the compiled closed loop (heli_2dof/sim/closed_loop.py) and the
+controller node call :func:`supervise_into` with the same inputs, in the same order, so the
+lockstep graph equals ``heli sim`` bit for bit.  The parameters travel as the float view of
+one :data:`SUP` record (:meth:`SupervisorConfig.pack`), the state as a float vector of
+:data:`N_STATE` entries (offsets below).  Off (no config), nothing of this module runs.
+This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from heli_common.errors import ConfigError
+from heli_common.jit import clip, inline_kernel, kernel
+from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param
+from heli_sim.kernels import PLANT, drift, inertias
+
+#: Modes (state entry MODE).
+NOMINAL, ACCOMMODATED, DEGRADED, SAFE_DESCENT, AT_REST = 0, 1, 2, 3, 4
+MODE_NAMES = ("nominal", "accommodated", "degraded", "safe_descent", "at_rest")
+#: Hypotheses (state entry HYP_KIND).
+NONE, REVERSED, LOST = 0, 1, 2
+HYPOTHESIS_NAMES = ("none", "reversed", "lost")
+AXES = ("pitch", "yaw")
+
+#: The supervisor's parameters (:meth:`SupervisorConfig.pack`); ``nominal`` the controller's
+#: nominal model (heli_sim.kernels.PLANT).
+SUP = np.dtype([
+    ("a_s", np.float64),  # pole of the supervisor's low-pass, exp(-w h)
+    ("rate_order", np.float64), ("a_r", np.float64),  # the rate filter the measured rates went through
+    ("lam_ref", np.float64), ("lam_fast", np.float64),  # forgetting factors per sample
+    ("inv_sigma_p", np.float64), ("inv_sigma_y", np.float64),  # 1 / sigma per axis [s^2/rad]
+    ("k_sigma", np.float64), ("lost_ratio", np.float64), ("persist", np.float64),
+    ("ready_rel", np.float64),  # W_i known to this relative standard error: detection armed
+    ("stop_lo", np.float64), ("stop_hi", np.float64), ("stop_margin", np.float64),  # rad; lo > hi: no stops
+    ("settle", np.float64),  # samples after a stop contact or a reconfiguration without fitting
+    ("on_lost", np.float64),  # 0 hold, 1 descend
+    ("descent_rate", np.float64),  # rad/s
+    ("kp", np.float64), ("kd", np.float64), ("ki", np.float64),  # the degraded modes' law
+    ("ulim_p", np.float64), ("ulim_y", np.float64),  # command limits [V]; 0: none
+    ("prior", np.float64),  # weight of the prior (the nominal model, healthy actuators)
+    ("nominal", PLANT),
+])
+N_SUP = SUP.itemsize // 8
+
+# State offsets.
+MODE, HYP_ACT, HYP_KIND, T_DETECT, S_BEL, HELD_AXIS, LOST_AXIS, N_RECONF = 0, 1, 2, 3, 4, 6, 7, 8
+STARTED, V_PREV, PHI_PREV, PHI_PREV2 = 9, 10, 12, 18
+ALPHA = 24  # the filtered measured acceleration (2)
+REG = 26  # regressor filter states: channel c (6: axis * 3 + {F, pitch term, yaw term}) x 3 stages
+REF_M = 44  # reference normal equations per axis: M (3 x 3) and r (3): 12 each
+REF_TH = 68  # reference solution per axis [theta_F, W, b]
+REF_SE = 74  # relative standard error of W per axis
+FAST_M = 76  # fast normal equations: M (4 x 4) and r (4)
+FAST_TH = 96  # fast solution [s_p, s_y, b_p, b_y]
+FAST_SE = 100  # standard errors of s_p, s_y
+COUNT_REV, COUNT_LOST = 102, 104  # persistence counters per actuator
+INTEG, R_DESCENT, T_LOST_AXIS, GATE, T_REST, N_SAMPLES = 106, 107, 108, 109, 110, 111
+N_STATE = 112
+
+#: The recorded columns (:func:`record_into`): name and state offset (negative: the command
+#: the controller computed, ``-1 - j``).
+RECORD = (("sup_mode", MODE), ("sup_actuator", HYP_ACT), ("sup_hypothesis", HYP_KIND),
+          ("sup_t_detect", T_DETECT), ("sup_lost_axis", LOST_AXIS), ("sup_reconfigurations", N_RECONF),
+          ("sup_s_pitch", FAST_TH), ("sup_s_yaw", FAST_TH + 1), ("sup_se_pitch", FAST_SE),
+          ("sup_se_yaw", FAST_SE + 1), ("sup_w_pitch", REF_TH + 1), ("sup_w_yaw", REF_TH + 4),
+          ("sup_u_ctrl_pitch", -1), ("sup_u_ctrl_yaw", -2))
+N_RECORD = len(RECORD)
+_RECORD_INDEX = np.array([i for _, i in RECORD], dtype=np.int64)
+
+
+# ----------------------------------------------------------------------------- parameters
+def _parse_stops(key: str, value: Any) -> tuple[float, float]:
+    v = np.asarray(value, dtype=float) if isinstance(value, (list, tuple)) else None
+    if v is None or v.shape != (2,) or not np.all(np.isfinite(v)) or not (v[0] < v[1] or (v[0] == 0 == v[1])):
+        raise ConfigError(f"{key}: expected [lower, upper] in deg with lower < upper, or [0, 0] (no stops), "
+                          f"got {value!r}")
+    return float(v[0]), float(v[1])
+
+
+#: The supervisor's keys of the adaptive_controller section (heli_controller.adaptive.ADAPTIVE_SCHEMA).
+SUPERVISOR_PARAMS = (
+    Param("supervisor", BOOL, False, "the fault-tolerance supervisor around the law (docs/fault_tolerance.md): "
+          "detects a reversed, stuck or lost actuator and accommodates it; off = the law alone, bit for bit"),
+    Param("supervisor_encoder_counts", FLOATS, [0.0, 0.0], "encoder counts per revolution [pitch, yaw] the "
+          "measured angles are quantised to, for the noise of the residual; 0 = exact angles", size=2,
+          nonnegative=True, high=1e9),
+    Param("supervisor_rate_order", INT, 0, "the filter the measured rates went through: 0 true rates, 1 or 2 the "
+          "order of the filtered derivative of the angles (plant_sim.rate_estimation)", low=0, high=2),
+    Param("supervisor_rate_cutoff_rad_s", FLOAT, 100.0, "cutoff of that filter (plant_sim.rate_cutoff_rad_s)",
+          unit="rad/s", positive=True, high=1e6),
+    Param("supervisor_filter_rad_s", FLOAT, 100.0, "cutoff of the supervisor's low-pass on both sides of the "
+          "residual", unit="rad/s", positive=True, high=1e6),
+    Param("supervisor_accel_floor", FLOAT, 1.0, "noise floor of the measured acceleration besides the "
+          "encoders' (what the model leaves out on a fault-free run)", unit="rad/s^2", positive=True, high=1e6),
+    Param("supervisor_k_sigma", FLOAT, 5.0, "a hypothesis is declared when its test holds by this many standard "
+          "errors", positive=True, high=100.0),
+    Param("supervisor_lost_ratio", FLOAT, 0.15, "an actuator with less effectiveness than this is lost; below "
+          "minus this, reversed", positive=True, high=0.9),
+    Param("supervisor_window_s", FLOAT, 0.05, "time constant of the fast fit of the effectiveness", unit="s",
+          positive=True, high=100.0),
+    Param("supervisor_reference_s", FLOAT, 2.0, "time constant of the reference fit of the axes' gains",
+          unit="s", positive=True, high=1e4),
+    Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break", unit="s",
+          nonnegative=True, high=10.0),
+    Param("supervisor_pitch_stops_deg", FLOATS, [0.0, 0.0], "the rig's pitch stops [lower, upper] (no fitting "
+          "near them; safe descent lands on the lower one); [0, 0] = none", unit="deg", size=2,
+          parser=_parse_stops, accepts_text="[lower, upper] with lower < upper, or [0, 0]"),
+    Param("supervisor_on_lost", CHOICE, "hold", "a lost actuator: hold (the healthy one holds an axis) or "
+          "descend (with the yaw actuator lost, the pitch is brought down onto the lower stop, then 0 V)",
+          choices=("hold", "descend")),
+    Param("supervisor_descent_rate_deg_s", FLOAT, 20.0, "safe descent: the pitch's speed towards the lower stop",
+          unit="deg/s", positive=True, high=1000.0),
+    Param("supervisor_hold_gains", FLOATS, [36.0, 12.0, 20.0], "the degraded modes' law on the held axis: "
+          "[kp (1/s^2), kd (1/s), ki (1/s^3)]", size=3, nonnegative=True, high=1e6),
+)
+SUPERVISOR_KEYS = tuple(p.name for p in SUPERVISOR_PARAMS)
+#: The reference fit is frozen while a fast estimate is this many standard errors from its belief.
+SUSPECT_SIGMA = 3.0
+#: Safe descent: the pitch is on the lower stop within this much [rad] (0.25 deg, a few encoder counts).
+LANDED = math.radians(0.25)
+#: The stop margin: no fitting within it of a stop [deg].
+STOP_MARGIN_DEG = 2.0
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """The supervisor's settings (:data:`SUPERVISOR_PARAMS`) and the controller's command limits."""
+
+    encoder_counts: tuple[float, float] = (0.0, 0.0)
+    rate_order: int = 0
+    rate_cutoff_rad_s: float = 100.0
+    filter_rad_s: float = 100.0
+    accel_floor: float = 1.0
+    k_sigma: float = 5.0
+    lost_ratio: float = 0.15
+    window_s: float = 0.05
+    reference_s: float = 2.0
+    persist_s: float = 0.01
+    pitch_stops_deg: tuple[float, float] = (0.0, 0.0)
+    on_lost: str = "hold"
+    descent_rate_deg_s: float = 20.0
+    hold_gains: tuple[float, float, float] = (36.0, 12.0, 20.0)
+    command_limits: tuple[float, float] = (0.0, 0.0)
+
+    def sigma(self, h: float) -> np.ndarray:
+        """The noise sigma of the measured acceleration per axis [rad/s^2] (:func:`noise_sigma`)."""
+        return np.array([noise_sigma(c, self.rate_order, self.rate_cutoff_rad_s, self.filter_rad_s, h,
+                                     self.accel_floor) for c in self.encoder_counts])
+
+    def pack(self, nominal: np.ndarray, h: float) -> np.ndarray:
+        """The float view of the :data:`SUP` record at the control period ``h`` [s]."""
+        rec = np.zeros(1, SUP)
+        sig = self.sigma(h)
+        lo, hi = self.pitch_stops_deg
+        kp, kd, ki = self.hold_gains
+        fields = dict(
+            a_s=math.exp(-self.filter_rad_s * h), rate_order=float(self.rate_order),
+            a_r=math.exp(-self.rate_cutoff_rad_s * h),
+            lam_ref=math.exp(-h / self.reference_s), lam_fast=math.exp(-h / self.window_s),
+            inv_sigma_p=1.0 / sig[0], inv_sigma_y=1.0 / sig[1], k_sigma=self.k_sigma,
+            lost_ratio=self.lost_ratio, persist=float(max(1, round(self.persist_s / h))), ready_rel=0.1,
+            stop_lo=math.radians(lo) if lo < hi else 1.0, stop_hi=math.radians(hi) if lo < hi else -1.0,
+            stop_margin=math.radians(STOP_MARGIN_DEG),
+            settle=float(round(5.0 / (self.filter_rad_s * h) + (5.0 / (self.rate_cutoff_rad_s * h)
+                                                                 if self.rate_order else 0.0))),
+            on_lost=1.0 if self.on_lost == "descend" else 0.0, descent_rate=math.radians(self.descent_rate_deg_s),
+            kp=kp, kd=kd, ki=ki, ulim_p=self.command_limits[0], ulim_y=self.command_limits[1], prior=1.0,
+        )
+        rec["nominal"] = nominal.view(PLANT)[0]
+        for k, v in fields.items():
+            rec[k] = v
+        return rec.view(np.float64)
+
+
+def supervisor_from_config(section: str, values: dict[str, Any], command_limits: tuple[float, float]
+                           ) -> SupervisorConfig | None:
+    """The :class:`SupervisorConfig` of an adaptive_controller section, None when ``supervisor`` is off.
+
+    ``values``: the section's values; ``value(name)`` parses each (heli_common.schema)."""
+    by = {p.name: p for p in SUPERVISOR_PARAMS}
+
+    def value(name: str) -> Any:
+        p = by[name]
+        return p.parse(f"{section}.{name}", values[name] if name in values else p.default)
+
+    if not value("supervisor"):
+        return None
+    counts = value("supervisor_encoder_counts")
+    return SupervisorConfig(
+        encoder_counts=(float(counts[0]), float(counts[1])), rate_order=int(value("supervisor_rate_order")),
+        rate_cutoff_rad_s=value("supervisor_rate_cutoff_rad_s"), filter_rad_s=value("supervisor_filter_rad_s"),
+        accel_floor=value("supervisor_accel_floor"), k_sigma=value("supervisor_k_sigma"),
+        lost_ratio=value("supervisor_lost_ratio"), window_s=value("supervisor_window_s"),
+        reference_s=value("supervisor_reference_s"), persist_s=value("supervisor_persist_s"),
+        pitch_stops_deg=value("supervisor_pitch_stops_deg"), on_lost=value("supervisor_on_lost"),
+        descent_rate_deg_s=value("supervisor_descent_rate_deg_s"),
+        hold_gains=tuple(float(g) for g in value("supervisor_hold_gains")), command_limits=command_limits)
+
+
+def noise_sigma(counts: float, rate_order: int, rate_cutoff: float, filter_cutoff: float, h: float,
+                floor: float) -> float:
+    """The standard deviation of the measured acceleration's noise [rad/s^2]: the encoder's
+    quantisation (white, variance ``q^2 / 12``, ``q = 2 pi / counts``) through the second
+    difference over ``h`` and the rate filter (when the rates are estimated from the angles:
+    ``rate_order`` > 0) and the supervisor's low-pass, from their impulse response; and
+    ``floor`` added in quadrature.  With true rates or exact angles, the floor alone."""
+    if counts <= 0.0 or rate_order == 0:
+        return float(floor)
+    q = 2.0 * math.pi / counts
+    n = int(min(2e6, max(1000, 40.0 / (min(rate_cutoff, filter_cutoff) * h))))
+    x = np.zeros(n)
+    x[0], x[1], x[2] = 1.0 / h**2, -2.0 / h**2, 1.0 / h**2  # the second difference over h
+    for a in [math.exp(-rate_cutoff * h)] * rate_order + [math.exp(-filter_cutoff * h)]:
+        from scipy.signal import lfilter  # only when the noise is computed
+
+        x = lfilter([1.0 - a], [1.0, -a], x)
+    return float(math.sqrt(q * q / 12.0 * float(np.sum(x * x)) + floor * floor))
+
+
+# ----------------------------------------------------------------------------- kernels
+@inline_kernel
+def sup_record(S):
+    """The :data:`SUP` record of the float vector ``S``."""
+    return S.view(SUP)[0]
+
+
+@kernel
+def initial_state() -> np.ndarray:
+    """A fresh supervisor state (:data:`N_STATE` entries): nominal, no hypothesis."""
+    st = np.zeros(N_STATE)
+    st[HYP_ACT] = -1.0
+    st[T_DETECT] = -1.0
+    st[S_BEL] = 1.0
+    st[S_BEL + 1] = 1.0
+    st[HELD_AXIS] = -1.0
+    st[LOST_AXIS] = -1.0
+    st[T_LOST_AXIS] = -1.0
+    st[T_REST] = -1.0
+    st[FAST_TH] = 1.0
+    st[FAST_TH + 1] = 1.0
+    return st
+
+
+@inline_kernel
+def _solve(A, b, n, out, work):
+    """``out = A^-1 b`` for the leading ``n x n`` block (Gauss-Jordan with partial pivoting on
+    ``work``, ``n x (n + 1 + n)``: the inverse is left in ``work[:, n + 1:]``); False if singular."""
+    for i in range(n):
+        for j in range(n):
+            work[i, j] = A[i, j]
+            work[i, n + 1 + j] = 1.0 if i == j else 0.0
+        work[i, n] = b[i]
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(work[r, c]) > abs(work[p, c]):
+                p = r
+        if not abs(work[p, c]) > 0.0:
+            return False
+        if p != c:
+            for j in range(2 * n + 1):
+                tmp = work[c, j]
+                work[c, j] = work[p, j]
+                work[p, j] = tmp
+        piv = work[c, c]
+        for j in range(2 * n + 1):
+            work[c, j] = work[c, j] / piv
+        for r in range(n):
+            if r != c:
+                f = work[r, c]
+                if f != 0.0:
+                    for j in range(2 * n + 1):
+                        work[r, j] = work[r, j] - f * work[c, j]
+    for i in range(n):
+        out[i] = work[i, n]
+    return True
+
+
+@inline_kernel
+def _reset_fast(S, st):
+    """The fast fit back to its prior: every actuator as believed (s = 1), no bias."""
+    for i in range(20):
+        st[FAST_M + i] = 0.0
+    for i in range(4):
+        st[FAST_M + 5 * i] = S.prior
+    st[FAST_M + 16] = S.prior
+    st[FAST_M + 17] = S.prior
+    st[FAST_TH], st[FAST_TH + 1], st[FAST_TH + 2], st[FAST_TH + 3] = 1.0, 1.0, 0.0, 0.0
+    st[COUNT_REV] = st[COUNT_REV + 1] = st[COUNT_LOST] = st[COUNT_LOST + 1] = 0.0
+
+
+@inline_kernel
+def _start(S, st, y):
+    """The first sample: the filters at rest at the measured state, the fits at their priors."""
+    pl = S.nominal
+    st[STARTED] = 1.0
+    st[V_PREV], st[V_PREV + 1] = y[2], y[3]
+    f_p, f_y, _, _ = drift(pl, y[0], y[2], y[3])
+    for c in range(6):
+        st[PHI_PREV + c] = 0.0
+        st[PHI_PREV2 + c] = 0.0
+    st[PHI_PREV], st[PHI_PREV + 3] = f_p, f_y
+    st[PHI_PREV2], st[PHI_PREV2 + 3] = f_p, f_y
+    for s in range(3):
+        st[REG + s] = f_p
+        st[REG + 9 + s] = f_y
+    for i in range(2):
+        m0 = REF_M + 12 * i
+        for j in range(12):
+            st[m0 + j] = 0.0
+        for j in range(3):
+            st[m0 + 4 * j] = S.prior
+        st[m0 + 9] = S.prior  # r = prior [1, 1, 0]: theta_F = 1, W = 1 (the nominal model)
+        st[m0 + 10] = S.prior
+        st[REF_TH + 3 * i] = 1.0
+        st[REF_TH + 3 * i + 1] = 1.0
+        st[REF_TH + 3 * i + 2] = 0.0
+        st[REF_SE + i] = 1e9
+    _reset_fast(S, st)
+    st[GATE] = S.settle
+
+
+@inline_kernel
+def _filter(S, st, c, x):
+    """Channel ``c`` of the regressors through the rate filter and the low-pass; the output."""
+    o = REG + 3 * c
+    v = x
+    order = int(S.rate_order)
+    for s in range(order):
+        v = S.a_r * st[o + s] + (1.0 - S.a_r) * v
+        st[o + s] = v
+    v = S.a_s * st[o + 2] + (1.0 - S.a_s) * v
+    st[o + 2] = v
+    return v
+
+
+@inline_kernel
+def _fit_reference(S, st, i, phi0, phi1, yv, w, work, sol):
+    """One exponentially weighted least-squares update of axis ``i``'s reference fit
+    (regressors ``[phi0, phi1, 1]`` weighted by ``w`` = 1 / sigma), and its solution."""
+    m0 = REF_M + 12 * i
+    lam = S.lam_ref
+    reg0, reg1, reg2 = phi0 * w, phi1 * w, w
+    yy = yv * w
+    pr = (1.0 - lam) * S.prior
+    regs = (reg0, reg1, reg2)
+    for a in range(3):
+        for b in range(3):
+            st[m0 + 3 * a + b] = lam * st[m0 + 3 * a + b] + regs[a] * regs[b] + (pr if a == b else 0.0)
+        st[m0 + 9 + a] = lam * st[m0 + 9 + a] + regs[a] * yy + (pr if a < 2 else 0.0)
+    A = st[m0:m0 + 9].reshape((3, 3))
+    if _solve(A, st[m0 + 9:m0 + 12], 3, sol, work):
+        st[REF_TH + 3 * i], st[REF_TH + 3 * i + 1], st[REF_TH + 3 * i + 2] = sol[0], sol[1], sol[2]
+        var_w = work[1, 3 + 1 + 1]
+        wv = abs(sol[1])
+        st[REF_SE + i] = math.sqrt(var_w) / wv if (var_w > 0.0 and wv > 0.0) else 1e9
+
+
+@inline_kernel
+def _fit_fast(S, st, g, yv, work, sol):
+    """One update of the fast fit: two equations (one per axis, weighted by 1 / sigma) in
+    ``[s_p, s_y, b_p, b_y]``; ``g`` = ``[W_p g_pp, W_p g_py, W_y g_yp, W_y g_yy]``, ``yv`` the two
+    left-hand sides.  Solution and the standard errors of ``s``."""
+    lam = S.lam_fast
+    pr = (1.0 - lam) * S.prior
+    for a in range(4):
+        for b in range(4):
+            st[FAST_M + 4 * a + b] *= lam
+        st[FAST_M + 16 + a] *= lam
+        st[FAST_M + 5 * a] += pr
+    st[FAST_M + 16] += pr  # the prior s = 1
+    st[FAST_M + 17] += pr
+    for i in range(2):
+        w = S.inv_sigma_p if i == 0 else S.inv_sigma_y
+        r0, r1 = g[2 * i] * w, g[2 * i + 1] * w
+        rb = w
+        ib = 2 + i
+        yy = yv[i] * w
+        st[FAST_M + 0] += r0 * r0
+        st[FAST_M + 1] += r0 * r1
+        st[FAST_M + 4] += r1 * r0
+        st[FAST_M + 5] += r1 * r1
+        st[FAST_M + ib] += r0 * rb
+        st[FAST_M + 4 + ib] += r1 * rb
+        st[FAST_M + 4 * ib] += rb * r0
+        st[FAST_M + 4 * ib + 1] += rb * r1
+        st[FAST_M + 5 * ib] += rb * rb
+        st[FAST_M + 16] += r0 * yy
+        st[FAST_M + 17] += r1 * yy
+        st[FAST_M + 16 + ib] += rb * yy
+    A = st[FAST_M:FAST_M + 16].reshape((4, 4))
+    if _solve(A, st[FAST_M + 16:FAST_M + 20], 4, sol, work):
+        for j in range(4):
+            st[FAST_TH + j] = sol[j]
+        st[FAST_SE] = math.sqrt(max(work[0, 5], 0.0))
+        st[FAST_SE + 1] = math.sqrt(max(work[1, 6], 0.0))
+
+
+@inline_kernel
+def _gain(pl, th, i, j):
+    """``G_ij(theta)`` of the nominal model (eq. 3)."""
+    jp, jy = inertias(pl, th)
+    if i == 0:
+        return (pl.Kpp if j == 0 else pl.Kpy) / jp
+    return (pl.Kyp if j == 0 else pl.Kyy) / jy
+
+
+@inline_kernel
+def _declare_lost(S, st, t, j, y):
+    """Actuator ``j`` lost: the held axis (the pitch if the healthy actuator can hold it against
+    gravity within its limit, else the yaw), the other axis lost; the degraded mode, or the safe
+    descent."""
+    pl = S.nominal
+    other = 1 - j
+    ulim = S.ulim_p if other == 0 else S.ulim_y
+    w_p = st[REF_TH + 1]
+    grav = abs(st[REF_TH] * pl.M * pl.g * pl.L / inertias(pl, 0.0)[0])  # theta_F M g L / jp, at level
+    reach = abs(w_p * _gain(pl, y[0], 0, other)) * ulim
+    held = 0 if (ulim <= 0.0 or reach > grav) else 1
+    st[S_BEL + j] = 0.0
+    st[HELD_AXIS] = float(held)
+    st[LOST_AXIS] = float(1 - held)
+    st[T_LOST_AXIS] = t
+    st[INTEG] = 0.0
+    st[MODE] = float(DEGRADED)
+    if S.on_lost != 0.0 and held == 0 and S.stop_lo < S.stop_hi:
+        st[MODE] = float(SAFE_DESCENT)
+        st[R_DESCENT] = y[0]
+
+
+@inline_kernel
+def _hold(S, st, y, yd, yd1, yd2, h, u_out):
+    """The degraded modes' law: the healthy actuator holds the held axis on the reference fit's
+    model; the lost actuator gets 0 V."""
+    pl = S.nominal
+    i = int(st[HELD_AXIS])
+    lost = 0 if st[S_BEL] == 0.0 else 1
+    j = 1 - lost
+    mode = int(st[MODE])
+    if mode == SAFE_DESCENT:
+        r = st[R_DESCENT] - S.descent_rate * h
+        rd = -S.descent_rate
+        if r <= S.stop_lo:
+            r, rd = S.stop_lo, 0.0
+        st[R_DESCENT] = r
+        rdd = 0.0
+    else:
+        r, rd, rdd = yd[i], yd1[i], yd2[i]
+    e = r - y[i]
+    ed = rd - y[2 + i]
+    ad = rdd + S.kd * ed + S.kp * e + S.ki * st[INTEG]
+    f_p, f_y, _, _ = drift(pl, y[0], y[2], y[3])
+    f = f_p if i == 0 else f_y
+    th_f, w, b = st[REF_TH + 3 * i], st[REF_TH + 3 * i + 1], st[REF_TH + 3 * i + 2]
+    gain = w * _gain(pl, y[0], i, j)
+    v = (ad - th_f * f - b) / gain if gain != 0.0 else 0.0
+    lim = S.ulim_p if j == 0 else S.ulim_y
+    vc = clip(v, -lim, lim) if lim > 0.0 else v
+    if vc == v:  # conditional integration: no wind-up while the command is clipped
+        st[INTEG] += h * e
+    u_out[lost] = 0.0
+    u_out[j] = vc * st[S_BEL + j]  # the belief's sign: a flipped healthy actuator stays flipped
+
+
+@kernel
+def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
+    """One sample of the supervisor: ``u_out``, the command to send, from the controller's ``u``.
+
+    ``S``: the float view of a :data:`SUP` record; ``st``: the state (:func:`initial_state`),
+    updated in place; ``y``: the measured state the controller saw; ``yd``, ``yd1``, ``yd2``:
+    the reference of the sample.  The caller records ``st`` (:func:`record_into`)."""
+    P = sup_record(S)
+    pl = P.nominal
+    work = np.empty((4, 9))
+    sol = np.empty(4)
+    if st[STARTED] == 0.0:
+        _start(P, st, y)
+    st[N_SAMPLES] += 1.0
+    # the measured side: the change of the rates over the sample, through the low-pass
+    for i in range(2):
+        a_raw = (y[2 + i] - st[V_PREV + i]) / h
+        st[ALPHA + i] = P.a_s * st[ALPHA + i] + (1.0 - P.a_s) * a_raw
+        st[V_PREV + i] = y[2 + i]
+    # the regressors of the samples that made that change, through the same filters
+    reg = np.empty(6)
+    for c in range(6):
+        x = st[PHI_PREV + c] if P.rate_order == 0.0 else 0.5 * (st[PHI_PREV + c] + st[PHI_PREV2 + c])
+        reg[c] = _filter(P, st, c, x)
+    # fitting: not near a pitch stop, nor for a while after one or after a reconfiguration
+    near = P.stop_lo < P.stop_hi and (y[0] < P.stop_lo + P.stop_margin or y[0] > P.stop_hi - P.stop_margin)
+    if near:
+        st[GATE] = P.settle
+    elif st[GATE] > 0.0:
+        st[GATE] -= 1.0
+    mode = int(st[MODE])
+    if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
+        ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
+        # once it is ready, the reference learns only while the fast fit agrees with the belief
+        # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
+        # the healthy past, would otherwise take it over within the fast fit's window
+        suspect = False
+        if ready:
+            for j in range(2):
+                if abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]:
+                    suspect = True
+        if not suspect:
+            for i in range(2):
+                w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
+                _fit_reference(P, st, i, reg[3 * i], reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i], w, work, sol)
+        g = np.empty(4)
+        yv = np.empty(2)
+        for i in range(2):
+            wi = st[REF_TH + 3 * i + 1]
+            g[2 * i] = wi * reg[3 * i + 1]
+            g[2 * i + 1] = wi * reg[3 * i + 2]
+            yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
+        _fit_fast(P, st, g, yv, work, sol)
+        if ready and mode <= ACCOMMODATED:
+            k, r = P.k_sigma, P.lost_ratio
+            for j in range(2):
+                s, se = st[FAST_TH + j], st[FAST_SE + j]
+                st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -r else 0.0
+                st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if abs(s) + k * se < r else 0.0
+            for j in range(2):
+                if st[COUNT_REV + j] >= P.persist:
+                    st[S_BEL + j] = -st[S_BEL + j]
+                    st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
+                    st[N_RECONF] += 1.0
+                    nominal = st[S_BEL] == 1.0 and st[S_BEL + 1] == 1.0
+                    st[MODE] = float(NOMINAL if nominal else ACCOMMODATED)
+                    for c in (j + 1, 3 + j + 1):  # the recent past as the new belief sees it
+                        for s in range(3):
+                            st[REG + 3 * c + s] = -st[REG + 3 * c + s]
+                        st[PHI_PREV + c] = -st[PHI_PREV + c]
+                        st[PHI_PREV2 + c] = -st[PHI_PREV2 + c]
+                    _reset_fast(P, st)
+                    st[GATE] = P.settle
+                    break
+                if st[COUNT_LOST + j] >= P.persist:
+                    st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
+                    st[N_RECONF] += 1.0
+                    _declare_lost(P, st, t, j, y)
+                    _reset_fast(P, st)
+                    break
+    mode = int(st[MODE])
+    if mode == SAFE_DESCENT and st[R_DESCENT] <= P.stop_lo and y[0] <= P.stop_lo + LANDED:
+        mode = AT_REST  # landed: the ramp is down and the pitch on its stop
+        st[MODE] = float(AT_REST)
+    if mode == AT_REST:
+        u_out[0] = 0.0
+        u_out[1] = 0.0
+        if st[T_REST] < 0.0:
+            st[T_REST] = t
+    elif mode >= DEGRADED:
+        _hold(P, st, y, yd, yd1, yd2, h, u_out)
+    else:
+        u_out[0] = u[0] * st[S_BEL]
+        u_out[1] = u[1] * st[S_BEL + 1]
+    # what the plant gets, as the supervisor believes, for the next samples' regressors
+    e_p = u_out[0] * st[S_BEL]
+    e_y = u_out[1] * st[S_BEL + 1]
+    f_p, f_y, _, _ = drift(pl, y[0], y[2], y[3])
+    for c in range(6):
+        st[PHI_PREV2 + c] = st[PHI_PREV + c]
+    st[PHI_PREV] = f_p
+    st[PHI_PREV + 1] = _gain(pl, y[0], 0, 0) * e_p
+    st[PHI_PREV + 2] = _gain(pl, y[0], 0, 1) * e_y
+    st[PHI_PREV + 3] = f_y
+    st[PHI_PREV + 4] = _gain(pl, y[0], 1, 0) * e_p
+    st[PHI_PREV + 5] = _gain(pl, y[0], 1, 1) * e_y
+
+
+@inline_kernel
+def record_into(st, u, row):
+    """The recorded columns (:data:`RECORD`) of the state ``st`` and the controller's command ``u``."""
+    for i in range(N_RECORD):
+        k = _RECORD_INDEX[i]
+        row[i] = st[k] if k >= 0 else u[-1 - k]
+
+
+@kernel
+def record_rows(st, u, row):
+    """:func:`record_into`, called from Python."""
+    record_into(st, u, row)
+
+
+@kernel
+def supervise(S, st, t, h, y, yd, yd1, yd2, u):
+    """:func:`supervise_into` returning a new command array (one sample, from Python)."""
+    u_out = np.empty(2)
+    supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out)
+    return u_out
+
+
+def describe(row: np.ndarray) -> dict[str, Any]:
+    """The supervisor's mode, hypothesis, actuator, detection time, lost axis and number of
+    reconfigurations in a recorded row (:data:`RECORD`), as plain values."""
+    col = {name: float(v) for (name, _), v in zip(RECORD, row)}
+    act, lost = int(col["sup_actuator"]), int(col["sup_lost_axis"])
+    return {
+        "mode": MODE_NAMES[int(col["sup_mode"])],
+        "hypothesis": HYPOTHESIS_NAMES[int(col["sup_hypothesis"])],
+        "actuator": AXES[act] if act >= 0 else "",
+        "detection_s": col["sup_t_detect"] if col["sup_t_detect"] >= 0 else None,
+        "lost_axis": AXES[lost] if lost >= 0 else "",
+        "reconfigurations": int(col["sup_reconfigurations"]),
+    }
+
+
+def status_values(row: np.ndarray) -> tuple[dict[str, str], str]:
+    """The ``heli/run`` status values of a run's last recorded row (``supervisor_*``), and the
+    warning of a run the supervisor reconfigured ('' if it did not): a run whose commands the
+    supervisor changed never reads as a plain completed run."""
+    d = describe(row)
+    values = {"supervisor_mode": d["mode"], "supervisor_hypothesis": d["hypothesis"],
+              "supervisor_actuator": d["actuator"],
+              "supervisor_detection_s": "" if d["detection_s"] is None else f"{d['detection_s']:.4f}",
+              "supervisor_lost_axis": d["lost_axis"], "supervisor_reconfigurations": str(d["reconfigurations"])}
+    if not d["reconfigurations"]:
+        return values, ""
+    what = {"reversed": "reversed: its command's sign flipped", "lost": "lost: 0 V to it"}[d["hypothesis"]]
+    text = (f"supervisor: {d['reconfigurations']} reconfiguration(s); the last at {d['detection_s']:.4f} s, "
+            f"{d['actuator']} actuator {what}; mode {d['mode']}")
+    if d["lost_axis"]:
+        text += f", {d['lost_axis']} axis lost"
+    return values, text

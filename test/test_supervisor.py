@@ -1,0 +1,209 @@
+"""The fault-tolerance supervisor (heli_controller.supervisor, docs/fault_tolerance.md).
+
+Closed-loop runs of ``heli sim``'s sampled loop with the supervisor on and off: what it
+detects (events and modes, counted from its recorded columns), when (in sim time), and what
+the trajectories do.  No wall-clock budget anywhere.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_2dof.sim import compiled_loop
+from heli_2dof.sim.config import apply_overrides, load_config
+from heli_2dof.sim.runs import simulate
+from heli_common.errors import ConfigError
+from heli_controller import supervisor as S
+from heli_controller.supervisor import noise_sigma
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+REALTIME, QUANSER = CONFIG / "realtime.yaml", CONFIG / "quanser.yaml"
+ON = "adaptive_controller.supervisor=true"
+COL = {name: i for i, (name, _) in enumerate(S.RECORD)}
+
+
+def _fault(kind: str, actuator: str, start_s: float = 5.0, extra: str = "") -> str:
+    return f"fault_injector.faults={{f: {{type: {kind}, actuators: [{actuator}], start_s: {start_s}{extra}}}}}"
+
+
+def _run(config: Path, *sets: str, duration_s: float = 8.0):
+    cfg = apply_overrides(load_config(config), [f"plant_sim.duration_s={duration_s}", *sets])
+    return simulate(cfg, "adaptive", mode="sampled")[1]
+
+
+def _events(traj):
+    """``(t, mode, hypothesis, actuator)`` at each reconfiguration (the counter's steps)."""
+    sv = traj.supervisor
+    n = sv[:, COL["sup_reconfigurations"]]
+    ks = np.flatnonzero(np.diff(np.concatenate([[0.0], n])) != 0)
+    return [(float(traj.t[k]), S.MODE_NAMES[int(sv[k, COL["sup_mode"]])],
+             S.HYPOTHESIS_NAMES[int(sv[k, COL["sup_hypothesis"]])], S.AXES[int(sv[k, COL["sup_actuator"]])])
+            for k in ks]
+
+
+def _rms_deg(traj, axis: int, t0: float, t1: float = np.inf) -> float:
+    m = (traj.t >= t0) & (traj.t < t1)
+    return float(np.sqrt(np.mean(np.rad2deg(traj.x[m, axis] - traj.yd[m, axis]) ** 2)))
+
+
+def _same(a, b) -> bool:
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("t", "x", "y", "u", "u_f", "c"))
+
+
+# ----------------------------------------------------------------------------- off: the law alone
+def test_off_is_the_law_alone():
+    base = _run(REALTIME, duration_s=2.0)
+    off = _run(REALTIME, "adaptive_controller.supervisor=false", duration_s=2.0)
+    assert base.supervisor is None and off.supervisor is None
+    assert _same(base, off)
+
+
+def test_continuous_mode_refuses_the_supervisor():
+    cfg = apply_overrides(load_config(REALTIME), [ON])
+    with pytest.raises(ConfigError, match="adaptive_controller.supervisor: .*--mode sampled"):
+        simulate(cfg, "adaptive", mode="continuous", duration_s=0.1)
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("supervisor_pitch_stops_deg", "[10.0, -10.0]", r"supervisor_pitch_stops_deg: expected \[lower, upper\]"),
+    ("supervisor_rate_order", "3", r"supervisor_rate_order: expected an integer in \[0, 2\]"),
+    ("supervisor_k_sigma", "0", r"supervisor_k_sigma: expected a positive number"),
+    ("supervisor_on_lost", "land", r"supervisor_on_lost: expected one of hold, descend"),
+])
+def test_bad_values_name_the_key(key, value, match):
+    cfg = apply_overrides(load_config(REALTIME), [ON, f"adaptive_controller.{key}={value}"])
+    with pytest.raises(ConfigError, match=match):
+        simulate(cfg, "adaptive", mode="sampled", duration_s=0.1)
+
+
+# ----------------------------------------------------------------------------- the threshold's noise
+def test_noise_sigma_follows_the_encoders_and_the_filters():
+    h = 1e-3
+    assert noise_sigma(0.0, 2, 200.0, 100.0, h, 1.0) == 1.0  # exact angles: the floor
+    assert noise_sigma(4096.0, 0, 200.0, 100.0, h, 1.0) == 1.0  # true rates: the floor
+    coarse, fine = (noise_sigma(c, 2, 200.0, 100.0, h, 1e-12) for c in (4096.0, 8192.0))
+    assert coarse == pytest.approx(2 * fine, rel=1e-9)  # proportional to the quantum
+    assert noise_sigma(4096.0, 2, 200.0, 30.0, h, 1e-12) < coarse  # a slower low-pass, less noise
+    # against the quantisation of a moving angle through the same chain
+    t = np.arange(200000) * h
+    theta = 0.3 * np.sin(1.3 * t) + 0.2 * t
+    q = 2 * np.pi / 4096
+    e = np.round(theta / q) * q - theta
+    x = np.diff(e, 2) / h**2
+    from scipy.signal import lfilter
+
+    for a in (np.exp(-200.0 * h), np.exp(-200.0 * h), np.exp(-100.0 * h)):
+        x = lfilter([1 - a], [1, -a], x)
+    assert np.std(x[1000:]) == pytest.approx(coarse, rel=0.2)  # the white-noise model of the quantum
+
+
+# ----------------------------------------------------------------------------- reversals
+@pytest.mark.parametrize("actuator", ["pitch", "yaw"])
+def test_reversal_on_realtime_diverges_without_and_is_accommodated_with(actuator):
+    fault = _fault("direction_reversal", actuator)
+    without = _run(REALTIME, fault)
+    assert without.status == "state_bounds" and without.t[-1] < 5.5
+    with_ = _run(REALTIME, fault, ON)
+    assert with_.status == "completed"
+    events = _events(with_)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("accommodated", "reversed", actuator)]
+    delay = events[0][0] - 5.0
+    assert 0.0 < delay <= 0.1
+    k = int(np.searchsorted(with_.t, events[0][0]))
+    j = 0 if actuator == "pitch" else 1
+    assert np.all(with_.u[k + 1:, j] == -with_.supervisor[k + 1:, COL[f"sup_u_ctrl_{actuator}"]])  # flipped
+    assert np.all(with_.u[:k, j] == with_.supervisor[:k, COL[f"sup_u_ctrl_{actuator}"]])  # not before
+    for axis in (0, 1):
+        assert _rms_deg(with_, axis, 6.0) < 0.05
+
+
+@pytest.mark.parametrize("actuator", ["pitch", "yaw"])
+def test_reversal_on_the_rig_is_isolated_and_shortens_the_excursion(actuator):
+    fault = _fault("direction_reversal", actuator)
+    without = _run(QUANSER, fault, duration_s=10.0)
+    with_ = _run(QUANSER, fault, ON, duration_s=10.0)
+    assert without.status == with_.status == "completed"
+    events = _events(with_)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("accommodated", "reversed", actuator)]
+    assert 0.0 < events[0][0] - 5.0 <= 0.3
+    yaw_without, yaw_with = _rms_deg(without, 1, 5.0, 7.0), _rms_deg(with_, 1, 5.0, 7.0)
+    assert yaw_with < 0.5 * yaw_without
+
+
+# ----------------------------------------------------------------------------- no false alarms
+@pytest.mark.parametrize("config, sets", [
+    (REALTIME, ()),  # the paper's fault [5 cos t, -5 cos t] V from 5 s
+    (REALTIME, ("fault_injector.faults={}",)),
+    (REALTIME, (_fault("loss_of_effectiveness", "pitch, yaw", extra=", rho: [0.3, 0.7]"),)),
+    (REALTIME, (_fault("bias_step", "pitch, yaw", extra=", bias_v: [5.0, -5.0]"),)),
+    (QUANSER, ()),  # the rig's bias step [2, -2] V from 12 s
+    (QUANSER, (_fault("loss_of_effectiveness", "pitch, yaw", extra=", rho: [0.7, 0.3]"),)),
+    (QUANSER, ("plant_sim.omega=[-1.0, 1.0]", "fault_injector.faults={}")),
+])
+def test_fault_free_and_the_required_faults_give_no_reconfiguration(config, sets):
+    duration = 15.0 if config == QUANSER else 10.0
+    with_ = _run(config, *sets, ON, duration_s=duration)
+    assert with_.status == "completed"
+    assert _events(with_) == []
+    assert np.all(with_.supervisor[:, COL["sup_mode"]] == S.NOMINAL)
+    assert _same(with_, _run(config, *sets, duration_s=duration))  # the law's commands, untouched
+
+
+# ----------------------------------------------------------------------------- lost actuators
+@pytest.mark.parametrize("kind", ["stuck", "dropout"])
+@pytest.mark.parametrize("actuator", ["pitch", "yaw"])
+def test_a_lost_actuator_is_isolated_and_the_paper_rig_stays_up(kind, actuator):
+    traj = _run(REALTIME, _fault(kind, actuator), ON, duration_s=10.0)
+    assert traj.status == "completed"
+    events = _events(traj)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("degraded", "lost", actuator)]
+    t_detect = events[0][0]
+    assert t_detect - 5.0 <= 0.3
+    k = int(np.searchsorted(traj.t, t_detect))
+    j = 0 if actuator == "pitch" else 1
+    assert np.all(traj.u[k:, j] == 0.0)  # no more commands to it
+    # the paper's rig: the healthy rotor holds the pitch (gravity), the yaw is lost
+    assert S.AXES[int(traj.supervisor[-1, COL["sup_lost_axis"]])] == "yaw"
+    assert _rms_deg(traj, 0, 7.0) < 2.0
+
+
+@pytest.mark.parametrize("kind", ["stuck", "dropout"])
+def test_a_lost_pitch_rotor_on_the_rig_leaves_the_yaw_held(kind):
+    traj = _run(QUANSER, _fault(kind, "pitch"), ON, duration_s=20.0)
+    without = _run(QUANSER, _fault(kind, "pitch"), duration_s=20.0)
+    assert traj.status == "completed"
+    events = _events(traj)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("degraded", "lost", "pitch")]
+    assert events[0][0] - 5.0 <= 0.5  # the pitch declared lost
+    assert S.AXES[int(traj.supervisor[-1, COL["sup_lost_axis"]])] == "pitch"
+    assert _rms_deg(traj, 1, 10.0) < 1.0 < _rms_deg(without, 1, 10.0)
+
+
+def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
+    traj = _run(QUANSER, _fault("dropout", "yaw"), ON, "adaptive_controller.supervisor_on_lost=descend",
+                duration_s=12.0)
+    assert traj.status == "completed"
+    events = _events(traj)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("safe_descent", "lost", "yaw")]
+    mode = traj.supervisor[:, COL["sup_mode"]]
+    descent, rest = np.flatnonzero(mode == S.SAFE_DESCENT), np.flatnonzero(mode == S.AT_REST)
+    assert descent.size and rest.size and descent[-1] + 1 == rest[0]  # descent, then at rest, for good
+    assert np.all(mode[rest[0]:] == S.AT_REST)
+    assert np.all(traj.u[rest[0]:] == 0.0)
+    stop = np.deg2rad(-40.0)
+    assert traj.x[-1, 0] == pytest.approx(stop, abs=1e-9)
+    # the impact: the pitch rate at the last sample above the stop
+    landed = int(np.flatnonzero(traj.x[descent[0]:, 0] <= stop + 1e-12)[0]) + descent[0]
+    assert abs(np.rad2deg(traj.x[landed - 1, 2])) <= 30.0
+
+
+# ----------------------------------------------------------------------------- one implementation
+def test_the_python_loop_calls_the_same_supervisor(monkeypatch):
+    sets = (_fault("direction_reversal", "pitch"), ON)
+    compiled = _run(REALTIME, *sets, duration_s=5.2)
+    monkeypatch.setattr(compiled_loop, "supports", lambda scn: False)
+    python = _run(REALTIME, *sets, duration_s=5.2)
+    assert _same(compiled, python)
+    assert np.array_equal(compiled.supervisor, python.supervisor)
+    assert len(_events(python)) == 1
