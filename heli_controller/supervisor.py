@@ -640,11 +640,50 @@ def status_values(row: np.ndarray) -> tuple[dict[str, str], str]:
               "supervisor_actuator": d["actuator"],
               "supervisor_detection_s": "" if d["detection_s"] is None else f"{d['detection_s']:.4f}",
               "supervisor_lost_axis": d["lost_axis"], "supervisor_reconfigurations": str(d["reconfigurations"])}
-    if not d["reconfigurations"]:
-        return values, ""
-    what = {"reversed": "reversed: its command's sign flipped", "lost": "lost: 0 V to it"}[d["hypothesis"]]
-    text = (f"supervisor: {d['reconfigurations']} reconfiguration(s); the last at {d['detection_s']:.4f} s, "
-            f"{d['actuator']} actuator {what}; mode {d['mode']}")
-    if d["lost_axis"]:
-        text += f", {d['lost_axis']} axis lost"
-    return values, text
+    return values, status_text(values)
+
+
+def status_text(values: dict[str, str]) -> str:
+    """The warning of a run the supervisor reconfigured, from its status values
+    (:func:`status_values`; the controller node's ``/diagnostics`` carry the same): '' if it did not."""
+    n = values.get("supervisor_reconfigurations", "0")
+    if n in ("0", ""):
+        return ""
+    what = {"reversed": "reversed: its command's sign flipped",
+            "lost": "lost: 0 V to it"}.get(values.get("supervisor_hypothesis", ""), "")
+    text = (f"supervisor: {n} reconfiguration(s); the last at {values.get('supervisor_detection_s', '?')} s, "
+            f"{values.get('supervisor_actuator', '?')} actuator {what}; mode {values.get('supervisor_mode', '?')}")
+    if values.get("supervisor_lost_axis"):
+        text += f", {values['supervisor_lost_axis']} axis lost"
+    return text
+
+
+class BoundSupervisor:
+    """The supervisor of one controller at one period, as the controller node calls it: the
+    parameters packed once, the state and the output buffers its own.  The node calls it after
+    the controller's step with the same inputs as :func:`heli_2dof.sim.closed_loop.run_block`,
+    so the lockstep graph's commands are ``heli sim``'s.
+
+    :meth:`__call__` returns the command to send (this object's buffer, rewritten by the next
+    call); :attr:`row` then holds the recorded columns of the sample (:data:`RECORD`)."""
+
+    __slots__ = ("S", "h", "state", "row", "_u")
+
+    def __init__(self, config: SupervisorConfig, nominal: np.ndarray, h: float) -> None:
+        self.h = float(h)
+        self.S = config.pack(nominal, self.h)
+        self.state = initial_state()
+        self.row = np.zeros(N_RECORD)
+        self._u = np.empty(2)
+
+    def __call__(self, t: float, y: np.ndarray, yd: np.ndarray, yd1: np.ndarray, yd2: np.ndarray,
+                 u: np.ndarray) -> np.ndarray:
+        supervise_into(self.S, self.state, t, self.h, y, yd, yd1, yd2, u, self._u)
+        record_rows(self.state, u, self.row)
+        return self._u
+
+    def warm_up(self) -> None:
+        """Compile (or load) the kernels on a throwaway state, before the first sample."""
+        st, z = initial_state(), np.zeros(2)
+        supervise_into(self.S, st, 0.0, self.h, np.zeros(4), z, z, z, z, np.empty(2))
+        record_rows(st, z, np.empty(N_RECORD))

@@ -207,3 +207,38 @@ def test_the_python_loop_calls_the_same_supervisor(monkeypatch):
     assert _same(compiled, python)
     assert np.array_equal(compiled.supervisor, python.supervisor)
     assert len(_events(python)) == 1
+
+
+# ----------------------------------------------------------------------------- the node graph
+def _heli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True,
+                          timeout=900, cwd=CONFIG.parent)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, actuator, mode", [("direction_reversal", "pitch", "accommodated"),
+                                                  ("stuck", "pitch", "degraded")])
+def test_lockstep_graph_with_the_supervisor_equals_heli_sim(tmp_path, kind, actuator, mode):
+    """The controller node calls the core's supervisor as heli sim's loop does: a reconfiguring
+    run through the graph is heli sim's, sample for sample, and says what the supervisor did."""
+    from heli_2dof.analysis.metrics import load_run
+
+    common = ["--config", str(QUANSER), "--controller", "adaptive", "--rate", "1000", "--duration", "5.6",
+              "--set", ON, "--set", _fault(kind, actuator)]
+    r = _heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = _heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
+    assert s.returncode == 0, s.stdout + s.stderr
+    graph, sim = load_run(tmp_path / "graph"), load_run(tmp_path / "sim")
+    assert len(graph.t) == len(sim.t) == 5600
+    for f in ("t", "theta", "psi", "theta_dot", "psi_dot", "u"):
+        assert np.array_equal(getattr(graph, f), getattr(sim, f)), f
+    for name, _ in S.RECORD:
+        assert np.array_equal(graph.controller_state[name], sim.controller_state[name]), name
+    assert sim.controller_state["sup_reconfigurations"][-1] == 1
+    assert S.MODE_NAMES[int(sim.controller_state["sup_mode"][-1])] == mode
+    assert f"supervisor: 1 reconfiguration(s)" in r.stdout and f"{actuator} actuator" in r.stdout
+    assert f"supervisor: 1 reconfiguration(s)" in s.stderr

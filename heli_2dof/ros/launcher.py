@@ -883,6 +883,11 @@ def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrup
         raise HeliRunError(f"node(s) failed: {details}")
     changes = list(sup.parameter_changes) + unreported_changes(sup.statuses, sup.parameter_changes)
     status = dict(sup.run_status, parameter_changes=changes, frozen_params=frozen_params)
+    from heli_controller.supervisor import status_text  # the controller's fault-tolerance supervisor
+
+    reconfigured = status_text(sup.statuses.get(sup.ctrl_node, (0.0, {}))[1])
+    if reconfigured:
+        status["supervisor"] = reconfigured
     if status.get("status") == "interrupted" and not interrupted:
         status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     return status
@@ -934,7 +939,8 @@ def verdict(status: dict) -> tuple[bool, str]:
     parameter changes``, naming each (its result is not that of its config); under
     ``--frozen-params`` a refused change fails the run (the parameters stayed as configured,
     and the attempt is reported).  A run that did not complete names the changes that
-    preceded its end."""
+    preceded its end.  A completed run the controller's fault-tolerance supervisor
+    reconfigured says so (``supervisor``: what it did)."""
     changed = changes_text(status)
     refused = [c for c in status.get("parameter_changes") or [] if c.get("accepted", "true") != "true"]
     if status.get("status") != "completed":
@@ -942,8 +948,11 @@ def verdict(status: dict) -> tuple[bool, str]:
     if refused:
         return False, (f"run failed: parameters were frozen (--frozen-params) and {changed}; the run's parameters "
                        "stayed as configured")
+    reconfigured = f"; {status['supervisor']}" if status.get("supervisor") else ""
     if changed:
-        return True, f"completed with {changed}; its result is not that of its config"
+        return True, f"completed with {changed}; its result is not that of its config{reconfigured}"
+    if reconfigured:
+        return True, f"completed{reconfigured}"
     return True, "completed"
 
 

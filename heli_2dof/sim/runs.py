@@ -89,8 +89,11 @@ def run_memory_bytes(scn, n: int) -> int:
     """The memory that a run of ``n`` samples of ``scn`` needs, from start to metrics (an
     upper bound; test_sim_inputs measures it): :data:`RUN_BASE_BYTES` and, per sample,
     :data:`SAMPLE_BYTES`, 8 bytes per controller state, 32 for the measurement noise's draws
-    and :data:`DIAGNOSTIC_BYTES` per controller-state diagnostic column."""
+    and :data:`DIAGNOSTIC_BYTES` per controller-state diagnostic column (the supervisor's
+    recorded columns among them, and 8 bytes for each as recorded)."""
     import numpy as np
+
+    from heli_controller import supervisor
 
     from heli_controller.base import RefSample
 
@@ -98,8 +101,9 @@ def run_memory_bytes(scn, n: int) -> int:
     z2 = np.zeros((1, 2))
     names, _ = ctrl.diagnostics_rows(np.zeros(1), np.zeros((1, 4)), RefSample(z2, z2, z2),
                                      np.zeros((1, ctrl.n_states)))
+    n_sup = 0 if getattr(ctrl, "supervisor", None) is None else supervisor.N_RECORD  # its recorded columns
     per_sample = (SAMPLE_BYTES + 8 * ctrl.n_states + (32 if scn.plant.noise_std is not None else 0)
-                  + DIAGNOSTIC_BYTES * len(names))
+                  + DIAGNOSTIC_BYTES * (len(names) + n_sup) + 8 * n_sup)
     return RUN_BASE_BYTES + n * per_sample
 
 

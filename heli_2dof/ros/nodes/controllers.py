@@ -78,6 +78,8 @@ from heli_2dof.sim.scenario import build_controller
 from heli_common.validate import short_repr
 from heli_controller import adaptive, lqr
 from heli_controller.base import BoundStep, Controller, RefSample, diagnostic_names, diagnostic_values, warm_up
+from heli_controller.kernels import nominal_of
+from heli_controller.supervisor import N_RECONF, RECORD as SUPERVISOR_RECORD, BoundSupervisor, status_values
 
 #: Wall period of the timeout watchdog.
 WATCHDOG_PERIOD_S = 0.1
@@ -186,6 +188,12 @@ class ControllerNode(SchemaNode):
         self.c = self.ctrl.initial_state()
         warm_up(self.ctrl, self.h)  # compiled kernels ready before the first sample
         self._guarded_step = BoundStep(self.ctrl, self.h)
+        # the fault-tolerance supervisor: the core's, called as heli sim's loop calls it
+        sup_cfg = getattr(self.ctrl, "supervisor", None)
+        self.supervisor = None if sup_cfg is None else BoundSupervisor(
+            sup_cfg, nominal_of(self.ctrl.kernel_args().gains), self.h)
+        if self.supervisor is not None:
+            self.supervisor.warm_up()
         self._step_ns: deque[int] = deque(maxlen=STEP_TIMES)
 
         self._pending: dict[str, Any] = {}
@@ -374,10 +382,18 @@ class ControllerNode(SchemaNode):
             self.get_logger().error(f"{self._first_non_finite}; commanding 0 V, keeping the controller state",
                                     throttle_duration_sec=2.0)
             return
+        row = None
+        if self.supervisor is not None:  # the command to send, and the supervisor's columns
+            sup = self.supervisor
+            reconfigurations = sup.state[N_RECONF]
+            u = sup(t, y, ref.yd, ref.yd_dot, ref.yd_ddot, u)
+            row = sup.row.copy()
+            if sup.state[N_RECONF] != reconfigurations:
+                self.get_logger().warning(status_values(row)[1])
         self._publish_command(ns, float(u[0]), float(u[1]))
         # The controller state is off the loop's critical path: in a container it is built
         # and published once the plant has its command (heli_2dof.ros.rt.Deferred).
-        DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c)  # c before the update
+        DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c, row)  # c before the update
         self.c = c_next.copy()  # the step's own buffer (BoundStep), copied once the command is out
         self.counts["steps"] += 1
 
@@ -394,19 +410,29 @@ class ControllerNode(SchemaNode):
                 f"inputs (state {short_repr(np.asarray(y).tolist())}, controller state "
                 f"{short_repr(np.asarray(self.c).tolist())})")
 
-    def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray) -> None:
-        # c before the update, as heli_2dof.sim.record; the values of ctrl.diagnostics
+    def _publish_controller_state(self, ns: int, t: float, y: np.ndarray, ref: RefSample, c: np.ndarray,
+                                  row: np.ndarray | None = None) -> None:
+        # c before the update, as heli_2dof.sim.record; the values of ctrl.diagnostics, then the
+        # supervisor's columns of the sample
         values = diagnostic_values(self.ctrl, y, ref, c)
+        if row is not None:
+            values = np.concatenate([values, row])
         if not all_finite(values):
             return
         if self._diag_raw is None:
-            self._diag_raw = m.RawSample.of(tp.CONTROLLER_STATE, diagnostic_names(self.ctrl))
+            names = list(diagnostic_names(self.ctrl))
+            if self.supervisor is not None:
+                names += [name for name, _ in SUPERVISOR_RECORD]
+            self._diag_raw = m.RawSample.of(tp.CONTROLLER_STATE, names)
         self.state_pub.publish(self._diag_raw.fill(ns, values.tolist()))
 
     def _counters(self) -> dict[str, object]:
         out = dict(self.counts, pending_gain_changes=len(self._pending))
         if self._first_non_finite is not None:
             out["first_non_finite"] = self._first_non_finite
+        if self.supervisor is not None:  # its mode, hypothesis and detection time
+            values, _ = status_values(self.supervisor.row)
+            out.update(values)
         if self._step_ns:  # the controller step's own cost (BoundStep), last STEP_TIMES steps
             out["step_us_median"] = f"{statistics.median(self._step_ns) / 1e3:.2f}"
             out["step_us_max"] = f"{max(self._step_ns) / 1e3:.2f}"
