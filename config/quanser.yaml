@@ -86,7 +86,9 @@
     supervisor_encoder_counts: [4096.0, 8192.0]   # the encoders: the residual's noise
     supervisor_rate_order: 2                      # the rates: plant_sim.rate_estimation ...
     supervisor_rate_cutoff_rad_s: 200.0           # ... and its cutoff
+    supervisor_filter_rad_s: 30.0                 # below the loop's noise-driven commands
     supervisor_pitch_stops_deg: [-40.0, 40.0]     # the pitch stops
+    supervisor_on_lost: descend                   # a lost yaw rotor: the pitch rotor lands the rig
 
 /**/lqr_controller:
   ros__parameters:

@@ -79,7 +79,22 @@ FAST_TH = 96  # fast solution [s_p, s_y, b_p, b_y]
 FAST_SE = 100  # standard errors of s_p, s_y
 COUNT_REV, COUNT_LOST = 102, 104  # persistence counters per actuator
 INTEG, R_DESCENT, T_LOST_AXIS, GATE, T_REST, N_SAMPLES = 106, 107, 108, 109, 110, 111
-N_STATE = 112
+READY, SETTLED = 112, 113  # latched: the reference knows the gains to ready_rel, to SETTLED_REL
+N_DIRECTION = 114  # both actuators found reversed: the control directions flipped (eq. 4), no reconfiguration
+#: The reversal hypotheses' residuals over the fast window: for each pattern of REV_PATTERNS and
+#: each axis the weighted sums of the residual and of its square, then the window's weight.
+HYP_SUMS = 115
+#: pitch reversed, yaw reversed, both reversed
+REV_PATTERNS = ((-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))
+BOTH = 2
+#: A reversal is declared when s_j + k se_j is below minus this: the midpoint between the lost
+#: (0) and the reversed (-1) hypotheses, so that the fast fit's passage through negative values
+#: while it follows a lost actuator (the law's command ramps as the axis falls) is not one.
+REVERSED_BELOW = 0.5
+HOLD_B = HYP_SUMS + 4 * len(REV_PATTERNS) + 1  # the degraded law's bias per axis (2)
+N_STATE = HOLD_B + 2
+#: The degraded law's bias: the fast fit's, low-passed with this time constant [s].
+HOLD_BIAS_S = 0.5
 
 #: The recorded columns (:func:`record_into`): name and state offset (negative: the command
 #: the controller computed, ``-1 - j``).
@@ -87,7 +102,7 @@ RECORD = (("sup_mode", MODE), ("sup_actuator", HYP_ACT), ("sup_hypothesis", HYP_
           ("sup_t_detect", T_DETECT), ("sup_lost_axis", LOST_AXIS), ("sup_reconfigurations", N_RECONF),
           ("sup_s_pitch", FAST_TH), ("sup_s_yaw", FAST_TH + 1), ("sup_se_pitch", FAST_SE),
           ("sup_se_yaw", FAST_SE + 1), ("sup_w_pitch", REF_TH + 1), ("sup_w_yaw", REF_TH + 4),
-          ("sup_u_ctrl_pitch", -1), ("sup_u_ctrl_yaw", -2))
+          ("sup_direction_flips", N_DIRECTION), ("sup_u_ctrl_pitch", -1), ("sup_u_ctrl_yaw", -2))
 N_RECORD = len(RECORD)
 _RECORD_INDEX = np.array([i for _, i in RECORD], dtype=np.int64)
 
@@ -122,7 +137,7 @@ SUPERVISOR_PARAMS = (
           "minus this, reversed", positive=True, high=0.9),
     Param("supervisor_window_s", FLOAT, 0.05, "time constant of the fast fit of the effectiveness", unit="s",
           positive=True, high=100.0),
-    Param("supervisor_reference_s", FLOAT, 2.0, "time constant of the reference fit of the axes' gains",
+    Param("supervisor_reference_s", FLOAT, 20.0, "time constant of the reference fit of the axes' gains",
           unit="s", positive=True, high=1e4),
     Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break", unit="s",
           nonnegative=True, high=10.0),
@@ -134,12 +149,16 @@ SUPERVISOR_PARAMS = (
           choices=("hold", "descend")),
     Param("supervisor_descent_rate_deg_s", FLOAT, 20.0, "safe descent: the pitch's speed towards the lower stop",
           unit="deg/s", positive=True, high=1000.0),
-    Param("supervisor_hold_gains", FLOATS, [36.0, 12.0, 20.0], "the degraded modes' law on the held axis: "
+    Param("supervisor_hold_gains", FLOATS, [100.0, 20.0, 100.0], "the degraded modes' law on the held axis: "
           "[kp (1/s^2), kd (1/s), ki (1/s^3)]", size=3, nonnegative=True, high=1e6),
 )
 SUPERVISOR_KEYS = tuple(p.name for p in SUPERVISOR_PARAMS)
 #: The reference fit is frozen while a fast estimate is this many standard errors from its belief.
 SUSPECT_SIGMA = 3.0
+#: The reference fit stops learning once it has known both axes' gains W_i to this relative
+#: standard error (in the degraded modes it learns on, the lost actuator taken as 0 V);
+#: detection is armed, for good, once it has known them to ``ready_rel``.
+SETTLED_REL = 0.02
 #: Safe descent: the pitch is on the lower stop within this much [rad] (0.25 deg, a few encoder counts).
 LANDED = math.radians(0.25)
 #: The stop margin: no fitting within it of a stop [deg].
@@ -158,12 +177,12 @@ class SupervisorConfig:
     k_sigma: float = 5.0
     lost_ratio: float = 0.15
     window_s: float = 0.05
-    reference_s: float = 2.0
+    reference_s: float = 20.0
     persist_s: float = 0.01
     pitch_stops_deg: tuple[float, float] = (0.0, 0.0)
     on_lost: str = "hold"
     descent_rate_deg_s: float = 20.0
-    hold_gains: tuple[float, float, float] = (36.0, 12.0, 20.0)
+    hold_gains: tuple[float, float, float] = (100.0, 20.0, 100.0)
     command_limits: tuple[float, float] = (0.0, 0.0)
 
     def sigma(self, h: float) -> np.ndarray:
@@ -311,6 +330,50 @@ def _reset_fast(S, st):
     st[FAST_M + 17] = S.prior
     st[FAST_TH], st[FAST_TH + 1], st[FAST_TH + 2], st[FAST_TH + 3] = 1.0, 1.0, 0.0, 0.0
     st[COUNT_REV] = st[COUNT_REV + 1] = st[COUNT_LOST] = st[COUNT_LOST + 1] = 0.0
+    for i in range(4 * len(REV_PATTERNS) + 1):
+        st[HYP_SUMS + i] = 0.0
+
+
+@inline_kernel
+def _hypothesis_sums(S, st, g, yv):
+    """The residuals of the reversal patterns (:data:`REV_PATTERNS`), each axis's bias taken out
+    over the window: one update of their weighted sums."""
+    lam = S.lam_fast
+    nh = len(REV_PATTERNS)
+    for h in range(nh):
+        sp, sy = REV_PATTERNS[h]
+        for i in range(2):
+            w = S.inv_sigma_p if i == 0 else S.inv_sigma_y
+            e = w * (yv[i] - g[2 * i] * sp - g[2 * i + 1] * sy)
+            o = HYP_SUMS + 4 * h + 2 * i
+            st[o] = lam * st[o] + e
+            st[o + 1] = lam * st[o + 1] + e * e
+    o = HYP_SUMS + 4 * nh
+    st[o] = lam * st[o] + 1.0
+
+
+@inline_kernel
+def _best_reversal(S, st):
+    """The index into :data:`REV_PATTERNS` of the pattern whose residual over the window,
+    biases taken out, is smallest; both actuators reversed only if that beats each other one by
+    ``k_sigma^2`` (in units of sigma^2): a command that hardly varies over the window leaves
+    its actuator's sign to the bias, and one fault is then the simpler explanation."""
+    nh = len(REV_PATTERNS)
+    n = st[HYP_SUMS + 4 * nh]
+    jh = np.empty(nh)
+    for h in range(nh):
+        j = 0.0
+        for i in range(2):
+            o = HYP_SUMS + 4 * h + 2 * i
+            j += st[o + 1] - st[o] * st[o] / n
+        jh[h] = j
+    single = 0
+    for h in range(nh):
+        if h != BOTH and jh[h] < jh[single]:
+            single = h
+    if jh[BOTH] < jh[single] - S.k_sigma * S.k_sigma:
+        return BOTH
+    return single
 
 
 @inline_kernel
@@ -442,6 +505,7 @@ def _declare_lost(S, st, t, j, y):
     reach = abs(w_p * _gain(pl, y[0], 0, other)) * ulim
     held = 0 if (ulim <= 0.0 or reach > grav) else 1
     st[S_BEL + j] = 0.0
+    st[HOLD_B], st[HOLD_B + 1] = st[FAST_TH + 2], st[FAST_TH + 3]
     st[HELD_AXIS] = float(held)
     st[LOST_AXIS] = float(1 - held)
     st[T_LOST_AXIS] = t
@@ -475,7 +539,11 @@ def _hold(S, st, y, yd, yd1, yd2, h, u_out):
     ad = rdd + S.kd * ed + S.kp * e + S.ki * st[INTEG]
     f_p, f_y, _, _ = drift(pl, y[0], y[2], y[3])
     f = f_p if i == 0 else f_y
-    th_f, w, b = st[REF_TH + 3 * i], st[REF_TH + 3 * i + 1], st[REF_TH + 3 * i + 2]
+    # the reference's gain; the fast fit's bias, which follows the lost actuator's torque,
+    # low-passed (HOLD_BIAS_S) against the encoders' noise
+    a = math.exp(-h / HOLD_BIAS_S)
+    st[HOLD_B + i] = a * st[HOLD_B + i] + (1.0 - a) * st[FAST_TH + 2 + i]
+    th_f, w, b = st[REF_TH + 3 * i], st[REF_TH + 3 * i + 1], st[HOLD_B + i]
     gain = w * _gain(pl, y[0], i, j)
     v = (ad - th_f * f - b) / gain if gain != 0.0 else 0.0
     lim = S.ulim_p if j == 0 else S.ulim_y
@@ -518,7 +586,11 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
         st[GATE] -= 1.0
     mode = int(st[MODE])
     if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
-        ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
+        if st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel:
+            st[READY] = 1.0
+        if st[REF_SE] < SETTLED_REL and st[REF_SE + 1] < SETTLED_REL:
+            st[SETTLED] = 1.0
+        ready = st[READY] != 0.0
         # once it is ready, the reference learns only while the fast fit agrees with the belief
         # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
         # the healthy past, would otherwise take it over within the fast fit's window
@@ -527,10 +599,17 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
             for j in range(2):
                 if abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]:
                     suspect = True
-        if not suspect:
+        # ... and, while the belief is that every actuator works, only until it knows the axes'
+        # gains to SETTLED_REL: they are constants of the plant, and a fault's rich data, taken
+        # with a slow drift of the fast fit that no test catches yet, would teach it the fault
+        settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
+        if not suspect and not settled:
             for i in range(2):
                 w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
-                _fit_reference(P, st, i, reg[3 * i], reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i], w, work, sol)
+                # theta_F at the nominal 1: the drift's error goes into b (F, G u and 1 are all
+                # but collinear at a hover, and a free theta_F lets W drift along with it)
+                _fit_reference(P, st, i, 0.0, reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i] - reg[3 * i], w, work,
+                               sol)
         g = np.empty(4)
         yv = np.empty(2)
         for i in range(2):
@@ -539,14 +618,37 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
             g[2 * i + 1] = wi * reg[3 * i + 2]
             yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
         _fit_fast(P, st, g, yv, work, sol)
+        if not suspect:  # the patterns are compared on the samples since the fast fit left its belief
+            for i in range(4 * len(REV_PATTERNS) + 1):
+                st[HYP_SUMS + i] = 0.0
+        _hypothesis_sums(P, st, g, yv)
         if ready and mode <= ACCOMMODATED:
             k, r = P.k_sigma, P.lost_ratio
             for j in range(2):
                 s, se = st[FAST_TH + j], st[FAST_SE + j]
-                st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -r else 0.0
+                st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
                 st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if abs(s) + k * se < r else 0.0
+            # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
+            # fit of s can put a reversed actuator's coupling on the other one)
+            pattern = -1
+            if st[COUNT_REV] >= P.persist or st[COUNT_REV + 1] >= P.persist:
+                pattern = _best_reversal(P, st)
+            if pattern == BOTH:
+                # both reversed: omega -> -omega, inside eq. (4), the law's own Nussbaum search;
+                # the reference takes the new directions, the commands are untouched
+                for i in range(2):
+                    m0 = REF_M + 12 * i
+                    for a in range(3):
+                        if a != 1:
+                            st[m0 + 3 * a + 1] = -st[m0 + 3 * a + 1]
+                            st[m0 + 3 * 1 + a] = -st[m0 + 3 * 1 + a]
+                    st[m0 + 9 + 1] = -st[m0 + 9 + 1]
+                    st[REF_TH + 3 * i + 1] = -st[REF_TH + 3 * i + 1]
+                st[N_DIRECTION] += 1.0
+                _reset_fast(P, st)
+                st[GATE] = P.settle
             for j in range(2):
-                if st[COUNT_REV + j] >= P.persist:
+                if pattern == j:
                     st[S_BEL + j] = -st[S_BEL + j]
                     st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
                     st[N_RECONF] += 1.0

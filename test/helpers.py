@@ -27,6 +27,18 @@ def heli(*args, timeout=300):
     return subprocess.run([sys.executable, "-m", "heli_2dof.cli.main", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
+def lockstep_and_sim(tmp_path, common: list[str], timeout=600):
+    """``heli run --lockstep`` and ``heli sim --mode sampled`` of the same arguments, each
+    checked to exit 0: ``(graph run, sim run, graph's result, sim's result)`` (load_run)."""
+    from heli_2dof.analysis.metrics import load_run
+
+    r = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"), timeout=timeout)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"), timeout=timeout)
+    assert s.returncode == 0, s.stdout + s.stderr
+    return load_run(tmp_path / "graph"), load_run(tmp_path / "sim"), r, s
+
+
 def poll(pred: Callable[[], Any], timeout: float, what: str | Callable[[], str], *,
          alive: Callable[[], None] | None = None, interval: float = 0.02):
     """``pred()`` once it is truthy; AssertionError after ``timeout`` s (``what`` says what)."""

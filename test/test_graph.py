@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from heli_2dof.analysis.metrics import load_run
-from test.helpers import PAPER, ROOT
+from test.helpers import PAPER, ROOT, lockstep_and_sim
 
 #: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
 pytestmark = pytest.mark.slow
@@ -96,11 +96,7 @@ def test_rig_config_lockstep_equals_sampled_sim(tmp_path):
     and the controller node's bounded-input design give `heli sim`'s run bit for bit."""
     quanser = str(ROOT / "config" / "quanser.yaml")
     common = ["--config", quanser, "--controller", "adaptive", "--rate", "1000", "--duration", "0.5"]
-    r = heli("run", *common, "--lockstep", "--bag", str(tmp_path / "graph"))
-    assert r.returncode == 0, r.stdout + r.stderr
-    s = heli("sim", *common, "--mode", "sampled", "--bag", str(tmp_path / "sim"))
-    assert s.returncode == 0, s.stdout + s.stderr
-    graph, sim = load_run(tmp_path / "graph"), load_run(tmp_path / "sim")
+    graph, sim, _, _ = lockstep_and_sim(tmp_path, common)
     assert len(graph.t) == len(sim.t) == 500
     for f in ("theta", "psi", "theta_dot", "psi_dot", "u"):
         assert np.array_equal(getattr(graph, f), getattr(sim, f)), f
