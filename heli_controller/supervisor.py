@@ -79,7 +79,7 @@ FAST_TH = 96  # fast solution [s_p, s_y, b_p, b_y]
 FAST_SE = 100  # standard errors of s_p, s_y
 COUNT_REV, COUNT_LOST = 102, 104  # persistence counters per actuator
 INTEG, R_DESCENT, T_LOST_AXIS, GATE, T_REST, N_SAMPLES = 106, 107, 108, 109, 110, 111
-READY, SETTLED = 112, 113  # latched: the reference knows the gains to ready_rel, to SETTLED_REL
+READY, SETTLED = 112, 113  # the reference knows the gains to ready_rel; has known them to SETTLED_REL (latched)
 N_DIRECTION = 114  # both actuators found reversed: the control directions flipped (eq. 4), no reconfiguration
 #: The reversal hypotheses' residuals over the fast window: for each pattern of REV_PATTERNS and
 #: each axis the weighted sums of the residual and of its square, then the window's weight.
@@ -92,7 +92,12 @@ BOTH = 2
 #: while it follows a lost actuator (the law's command ramps as the axis falls) is not one.
 REVERSED_BELOW = 0.5
 HOLD_B = HYP_SUMS + 4 * len(REV_PATTERNS) + 1  # the degraded law's bias per axis (2)
-N_STATE = HOLD_B + 2
+REF_LP = HOLD_B + 2  # the reference fit's slow parts, per axis: of the regressor and of the left-hand side (4)
+N_STATE = REF_LP + 4
+#: The reference fit sees its signals less their low-pass with this time constant [s]: what is
+#: slower -- a bias, the paper's 1 rad/s fault and the law's compensation of it, which moves the
+#: command with no effect on the acceleration -- is the fast fit's bias, not the axes' gains.
+REF_HIGHPASS_S = 0.2
 #: The degraded law's bias: the fast fit's, low-passed with this time constant [s].
 HOLD_BIAS_S = 0.5
 
@@ -156,8 +161,7 @@ SUPERVISOR_KEYS = tuple(p.name for p in SUPERVISOR_PARAMS)
 #: The reference fit is frozen while a fast estimate is this many standard errors from its belief.
 SUSPECT_SIGMA = 3.0
 #: The reference fit stops learning once it has known both axes' gains W_i to this relative
-#: standard error (in the degraded modes it learns on, the lost actuator taken as 0 V);
-#: detection is armed, for good, once it has known them to ``ready_rel``.
+#: standard error (in the degraded modes it learns on, the lost actuator taken as 0 V).
 SETTLED_REL = 0.02
 #: Safe descent: the pitch is on the lower stop within this much [rad] (0.25 deg, a few encoder counts).
 LANDED = math.radians(0.25)
@@ -422,12 +426,12 @@ def _filter(S, st, c, x):
 
 
 @inline_kernel
-def _fit_reference(S, st, i, phi0, phi1, yv, w, work, sol):
+def _fit_reference(S, st, i, phi0, phi1, yv, w, work, sol, one):
     """One exponentially weighted least-squares update of axis ``i``'s reference fit
-    (regressors ``[phi0, phi1, 1]`` weighted by ``w`` = 1 / sigma), and its solution."""
+    (regressors ``[phi0, phi1, one]`` weighted by ``w`` = 1 / sigma), and its solution."""
     m0 = REF_M + 12 * i
     lam = S.lam_ref
-    reg0, reg1, reg2 = phi0 * w, phi1 * w, w
+    reg0, reg1, reg2 = phi0 * w, phi1 * w, one * w
     yy = yv * w
     pr = (1.0 - lam) * S.prior
     regs = (reg0, reg1, reg2)
@@ -586,11 +590,12 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
         st[GATE] -= 1.0
     mode = int(st[MODE])
     if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
-        if st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel:
-            st[READY] = 1.0
+        # armed while the reference knows both gains to ready_rel (a gain it has not learnt, or
+        # unlearnt, near 0, would make any effectiveness look like a fault)
+        ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
+        st[READY] = 1.0 if ready else 0.0
         if st[REF_SE] < SETTLED_REL and st[REF_SE + 1] < SETTLED_REL:
             st[SETTLED] = 1.0
-        ready = st[READY] != 0.0
         # once it is ready, the reference learns only while the fast fit agrees with the belief
         # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
         # the healthy past, would otherwise take it over within the fast fit's window
@@ -603,13 +608,17 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
         # gains to SETTLED_REL: they are constants of the plant, and a fault's rich data, taken
         # with a slow drift of the fast fit that no test catches yet, would teach it the fault
         settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
-        if not suspect and not settled:
-            for i in range(2):
+        a = math.exp(-h / REF_HIGHPASS_S)
+        for i in range(2):
+            # theta_F at the nominal 1 (F, G u and a bias are all but collinear at a hover), the
+            # signals less their slow parts (REF_HIGHPASS_S): W alone is learnt
+            phi, yy = reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i] - reg[3 * i]
+            o = REF_LP + 2 * i
+            st[o] = a * st[o] + (1.0 - a) * phi
+            st[o + 1] = a * st[o + 1] + (1.0 - a) * yy
+            if not suspect and not settled:
                 w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
-                # theta_F at the nominal 1: the drift's error goes into b (F, G u and 1 are all
-                # but collinear at a hover, and a free theta_F lets W drift along with it)
-                _fit_reference(P, st, i, 0.0, reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i] - reg[3 * i], w, work,
-                               sol)
+                _fit_reference(P, st, i, 0.0, phi - st[o], yy - st[o + 1], w, work, sol, 0.0)
         g = np.empty(4)
         yv = np.empty(2)
         for i in range(2):
