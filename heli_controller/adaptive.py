@@ -526,7 +526,8 @@ def adaptive_from_config(
     design = validate_design(section, cfg)
     cls = AdaptiveNNFTC if law == "proposed" else ConventionalRBF
     ctrl = cls(params, gains, rbf, printed_signs=printed, design=design)
-    ctrl.supervisor = supervisor_from_config(section, cfg, design.command_limits())
+    ks = ctrl._kappa_slice
+    ctrl.supervisor = supervisor_from_config(section, cfg, design.command_limits(), (ks.start, ks.stop - ks.start))
     c0 = ctrl.initial_state()
     eta0 = value("eta_hat0")
     kappa0 = value("kappa0")

@@ -62,6 +62,7 @@ SUP = np.dtype([
     ("kp", np.float64), ("kd", np.float64), ("ki", np.float64),  # the degraded modes' law
     ("ulim_p", np.float64), ("ulim_y", np.float64),  # command limits [V]; 0: none
     ("prior", np.float64),  # weight of the prior (the nominal model, healthy actuators)
+    ("kappa0", np.float64), ("n_kappa", np.float64),  # where the law's Nussbaum arguments are in its state
     ("nominal", PLANT),
 ])
 N_SUP = SUP.itemsize // 8
@@ -93,7 +94,12 @@ BOTH = 2
 REVERSED_BELOW = 0.5
 HOLD_B = HYP_SUMS + 4 * len(REV_PATTERNS) + 1  # the degraded law's bias per axis (2)
 REF_LP = HOLD_B + 2  # the reference fit's slow parts, per axis: of the regressor and of the left-hand side (4)
-N_STATE = REF_LP + 4
+T_RECOVER = REF_LP + 4  # until when the law's Nussbaum search is held after a reversal [s]
+N_STATE = T_RECOVER + 1
+#: After a reversal the law's Nussbaum arguments are held at their value from before the fault
+#: for this long [s]: the supervisor has restored the direction, and the search the errors of
+#: the fault's first samples would drive on would take the law into a wrong sign region.
+RECOVER_S = 0.5
 #: The reference fit sees its signals less their low-pass with this time constant [s]: what is
 #: slower -- a bias, the paper's 1 rad/s fault and the law's compensation of it, which moves the
 #: command with no effect on the acceleration -- is the fast fit's bias, not the axes' gains.
@@ -188,6 +194,8 @@ class SupervisorConfig:
     descent_rate_deg_s: float = 20.0
     hold_gains: tuple[float, float, float] = (100.0, 20.0, 100.0)
     command_limits: tuple[float, float] = (0.0, 0.0)
+    #: The law's Nussbaum arguments in its state: first index and count.
+    kappa_slice: tuple[int, int] = (0, 0)
 
     def sigma(self, h: float) -> np.ndarray:
         """The noise sigma of the measured acceleration per axis [rad/s^2] (:func:`noise_sigma`)."""
@@ -212,6 +220,7 @@ class SupervisorConfig:
                                                                  if self.rate_order else 0.0))),
             on_lost=1.0 if self.on_lost == "descend" else 0.0, descent_rate=math.radians(self.descent_rate_deg_s),
             kp=kp, kd=kd, ki=ki, ulim_p=self.command_limits[0], ulim_y=self.command_limits[1], prior=1.0,
+            kappa0=float(self.kappa_slice[0]), n_kappa=float(self.kappa_slice[1]),
         )
         rec["nominal"] = nominal.view(PLANT)[0]
         for k, v in fields.items():
@@ -219,8 +228,8 @@ class SupervisorConfig:
         return rec.view(np.float64)
 
 
-def supervisor_from_config(section: str, values: dict[str, Any], command_limits: tuple[float, float]
-                           ) -> SupervisorConfig | None:
+def supervisor_from_config(section: str, values: dict[str, Any], command_limits: tuple[float, float],
+                           kappa_slice: tuple[int, int] = (0, 0)) -> SupervisorConfig | None:
     """The :class:`SupervisorConfig` of an adaptive_controller section, None when ``supervisor`` is off.
 
     ``values``: the section's values; ``value(name)`` parses each (heli_common.schema)."""
@@ -241,7 +250,8 @@ def supervisor_from_config(section: str, values: dict[str, Any], command_limits:
         reference_s=value("supervisor_reference_s"), persist_s=value("supervisor_persist_s"),
         pitch_stops_deg=value("supervisor_pitch_stops_deg"), on_lost=value("supervisor_on_lost"),
         descent_rate_deg_s=value("supervisor_descent_rate_deg_s"),
-        hold_gains=tuple(float(g) for g in value("supervisor_hold_gains")), command_limits=command_limits)
+        hold_gains=tuple(float(g) for g in value("supervisor_hold_gains")), command_limits=command_limits,
+        kappa_slice=kappa_slice)
 
 
 def noise_sigma(counts: float, rate_order: int, rate_cutoff: float, filter_cutoff: float, h: float,
@@ -559,12 +569,16 @@ def _hold(S, st, y, yd, yd1, yd2, h, u_out):
 
 
 @kernel
-def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
+def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out):
     """One sample of the supervisor: ``u_out``, the command to send, from the controller's ``u``.
 
     ``S``: the float view of a :data:`SUP` record; ``st``: the state (:func:`initial_state`),
     updated in place; ``y``: the measured state the controller saw; ``yd``, ``yd1``, ``yd2``:
-    the reference of the sample.  The caller records ``st`` (:func:`record_into`)."""
+    the reference of the sample; ``c_next``: the controller's state after its step, and
+    ``csnap`` (as long) the supervisor's copy of it from before the newest suspicion: at a
+    reversal ``c_next`` is set back to it, so that the law goes on from where the fault found
+    it (the Nussbaum search it began meanwhile undone).  The caller records ``st``
+    (:func:`record_into`)."""
     P = sup_record(S)
     pl = P.nominal
     work = np.empty((4, 9))
@@ -589,6 +603,7 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
     elif st[GATE] > 0.0:
         st[GATE] -= 1.0
     mode = int(st[MODE])
+    snapshot = True  # no suspicion: the law's state is what a reversal would go back to
     if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
         # armed while the reference knows both gains to ready_rel (a gain it has not learnt, or
         # unlearnt, near 0, would make any effectiveness look like a fault)
@@ -627,6 +642,7 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
             g[2 * i + 1] = wi * reg[3 * i + 2]
             yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
         _fit_fast(P, st, g, yv, work, sol)
+        snapshot = not suspect
         if not suspect:  # the patterns are compared on the samples since the fast fit left its belief
             for i in range(4 * len(REV_PATTERNS) + 1):
                 st[HYP_SUMS + i] = 0.0
@@ -658,6 +674,9 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
                 st[GATE] = P.settle
             for j in range(2):
                 if pattern == j:
+                    for i in range(c_next.shape[0]):
+                        c_next[i] = csnap[i]
+                    st[T_RECOVER] = t + RECOVER_S
                     st[S_BEL + j] = -st[S_BEL + j]
                     st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
                     st[N_RECONF] += 1.0
@@ -677,6 +696,13 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out):
                     _declare_lost(P, st, t, j, y)
                     _reset_fast(P, st)
                     break
+    if t < st[T_RECOVER]:  # the search held where the fault found it (RECOVER_S)
+        for i in range(int(P.kappa0), int(P.kappa0 + P.n_kappa)):
+            c_next[i] = csnap[i]
+        snapshot = False
+    if snapshot and st[N_SAMPLES] > 0.0:
+        for i in range(c_next.shape[0]):
+            csnap[i] = c_next[i]
     mode = int(st[MODE])
     if mode == SAFE_DESCENT and st[R_DESCENT] <= P.stop_lo and y[0] <= P.stop_lo + LANDED:
         mode = AT_REST  # landed: the ramp is down and the pitch on its stop
@@ -720,10 +746,10 @@ def record_rows(st, u, row):
 
 
 @kernel
-def supervise(S, st, t, h, y, yd, yd1, yd2, u):
+def supervise(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap):
     """:func:`supervise_into` returning a new command array (one sample, from Python)."""
     u_out = np.empty(2)
-    supervise_into(S, st, t, h, y, yd, yd1, yd2, u, u_out)
+    supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out)
     return u_out
 
 
@@ -778,23 +804,25 @@ class BoundSupervisor:
     :meth:`__call__` returns the command to send (this object's buffer, rewritten by the next
     call); :attr:`row` then holds the recorded columns of the sample (:data:`RECORD`)."""
 
-    __slots__ = ("S", "h", "state", "row", "_u")
+    __slots__ = ("S", "h", "state", "row", "_u", "_csnap")
 
-    def __init__(self, config: SupervisorConfig, nominal: np.ndarray, h: float) -> None:
+    def __init__(self, config: SupervisorConfig, nominal: np.ndarray, h: float, n_states: int) -> None:
         self.h = float(h)
         self.S = config.pack(nominal, self.h)
         self.state = initial_state()
         self.row = np.zeros(N_RECORD)
         self._u = np.empty(2)
+        self._csnap = np.zeros(n_states)
 
     def __call__(self, t: float, y: np.ndarray, yd: np.ndarray, yd1: np.ndarray, yd2: np.ndarray,
-                 u: np.ndarray) -> np.ndarray:
-        supervise_into(self.S, self.state, t, self.h, y, yd, yd1, yd2, u, self._u)
+                 u: np.ndarray, c_next: np.ndarray) -> np.ndarray:
+        """The command to send; ``c_next`` (the controller's new state) may be set back in place."""
+        supervise_into(self.S, self.state, t, self.h, y, yd, yd1, yd2, u, c_next, self._csnap, self._u)
         record_rows(self.state, u, self.row)
         return self._u
 
     def warm_up(self) -> None:
         """Compile (or load) the kernels on a throwaway state, before the first sample."""
-        st, z = initial_state(), np.zeros(2)
-        supervise_into(self.S, st, 0.0, self.h, np.zeros(4), z, z, z, z, np.empty(2))
+        st, z, c = initial_state(), np.zeros(2), np.zeros(self._csnap.shape[0])
+        supervise_into(self.S, st, 0.0, self.h, np.zeros(4), z, z, z, z, c, c.copy(), np.empty(2))
         record_rows(st, z, np.empty(N_RECORD))

@@ -40,12 +40,13 @@ def run_block(k0, k1, t_all, h, substeps, method,
               kind, P, A1, A2,
               pp, unc, vlim, bounds, counts, stops, rate, m, noise, noise_std,
               faults, latch, yd, yd1, yd2,
-              x, c, X, Y, U, UF, C, sup, sst, SV):
+              x, c, X, Y, U, UF, C, sup, sst, csnap, SV):
     """Samples ``k0 .. k1 - 1``; ``x``, ``c`` and the rate estimator's state ``m`` are advanced in place.
 
     ``sup``: the supervisor's parameters (:meth:`heli_controller.supervisor.SupervisorConfig.pack`;
-    empty: no supervisor), ``sst`` its state, advanced in place, and ``SV`` ``(n, N_RECORD)`` its
-    recorded columns per sample (``U`` holds the command sent).
+    empty: no supervisor), ``sst`` its state and ``csnap`` its copy of the controller's state,
+    advanced in place, and ``SV`` ``(n, N_RECORD)`` its recorded columns per sample (``U`` holds
+    the command sent).
 
     Returns ``(k, status)``: the number of recorded samples and :data:`RUNNING`,
     :data:`NON_FINITE` or :data:`BOUNDS`.
@@ -74,7 +75,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
         if not step_checked_into(kind, g, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
         if has_sup:
-            supervise_into(sup, sst, t, h, y, yd[k], yd1[k], yd2[k], u, u_sent)
+            supervise_into(sup, sst, t, h, y, yd[k], yd1[k], yd2[k], u, c_next, csnap, u_sent)
             record_into(sst, u, SV[k])
             u[0], u[1] = u_sent[0], u_sent[1]
         apply_into(faults, latch, t, u[0], u[1], uf)
@@ -131,7 +132,7 @@ def warm_up() -> float:
                   plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
                   np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
                   np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)),
-                  np.zeros(0), np.zeros(0), np.empty((0, N_RECORD)))
+                  np.zeros(0), np.zeros(0), np.zeros(nc), np.empty((0, N_RECORD)))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
     return time.perf_counter() - t0

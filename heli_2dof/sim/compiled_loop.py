@@ -50,7 +50,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     method = plant.method_code()
     sup_cfg = getattr(ctrl, "supervisor", None)
     sup = np.zeros(0) if sup_cfg is None else sup_cfg.pack(nominal_of(P), h)
-    sst = supervisor.initial_state()
+    sst, csnap = supervisor.initial_state(), np.zeros(ctrl.n_states)
     SV = np.empty((n if sup_cfg is not None else 0, supervisor.N_RECORD))
     status, message, k, code = "completed", "", 0, closed_loop.RUNNING
     every = max(1, n // 100) if progress is not None else max(n, 1)  # blocks only to show progress
@@ -60,7 +60,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
             k, code = closed_loop.run_block(k, k1, t_all, h, substeps, method, kind, P, A1, A2, pp, unc, vlim,
                                             bounds, counts, stops, rate, m, noise, noise_std, table, latch, yd,
                                             yd_dot, yd_ddot,
-                                            x, c, X, Y, U, UF, C, sup, sst, SV)
+                                            x, c, X, Y, U, UF, C, sup, sst, csnap, SV)
             if code != closed_loop.RUNNING:
                 break
             if progress is not None:

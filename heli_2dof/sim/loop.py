@@ -77,6 +77,7 @@ def run_sampled(
         from heli_controller import kernels as ctrl_kernels, supervisor
 
         sup, sst = sup_cfg.pack(ctrl_kernels.nominal_of(ctrl.kernel_args().gains), h), supervisor.initial_state()
+        csnap = np.zeros(ctrl.n_states)
         SV = np.empty((n, supervisor.N_RECORD))
     status, message, k = "completed", "", 0
     every = max(1, n // 100)
@@ -92,9 +93,10 @@ def run_sampled(
                 break
             if sup_cfg is not None:
                 y_k = np.ascontiguousarray(y, dtype=float)
+                c_next = np.array(c_next, dtype=float)  # set back in place at a reversal
                 u_sent = supervisor.supervise(sup, sst, t, h, y_k, *(np.ascontiguousarray(a, dtype=float)
                                                                     for a in (ref.yd, ref.yd_dot, ref.yd_ddot)),
-                                              np.ascontiguousarray(u, dtype=float))
+                                              np.ascontiguousarray(u, dtype=float), c_next, csnap)
                 supervisor.record_rows(sst, u, SV[k])
                 u = u_sent
             u_f = faults.apply(t, u)

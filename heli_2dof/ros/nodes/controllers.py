@@ -191,7 +191,7 @@ class ControllerNode(SchemaNode):
         # the fault-tolerance supervisor: the core's, called as heli sim's loop calls it
         sup_cfg = getattr(self.ctrl, "supervisor", None)
         self.supervisor = None if sup_cfg is None else BoundSupervisor(
-            sup_cfg, nominal_of(self.ctrl.kernel_args().gains), self.h)
+            sup_cfg, nominal_of(self.ctrl.kernel_args().gains), self.h, self.ctrl.n_states)
         if self.supervisor is not None:
             self.supervisor.warm_up()
         self._step_ns: deque[int] = deque(maxlen=STEP_TIMES)
@@ -386,7 +386,7 @@ class ControllerNode(SchemaNode):
         if self.supervisor is not None:  # the command to send, and the supervisor's columns
             sup = self.supervisor
             reconfigurations = sup.state[N_RECONF]
-            u = sup(t, y, ref.yd, ref.yd_dot, ref.yd_ddot, u)
+            u = sup(t, y, ref.yd, ref.yd_dot, ref.yd_ddot, u, c_next)  # c_next may be set back
             row = sup.row.copy()
             if sup.state[N_RECONF] != reconfigurations:
                 self.get_logger().warning(status_values(row)[1])
