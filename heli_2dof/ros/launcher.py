@@ -800,7 +800,25 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     except HeliRunError as exc:
         changed = changes_text(status)
         raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
-    return status, metrics(load_run(bag)), {c.name: c.returncode for c in graph.children}
+    run = load_run(bag)
+    reconfigured = _supervisor_text(run)
+    if reconfigured is not None:  # the bag's record of the supervisor, which no status can have missed
+        status.pop("supervisor", None)
+        if reconfigured:
+            status["supervisor"] = reconfigured
+    return status, metrics(run), {c.name: c.returncode for c in graph.children}
+
+
+def _supervisor_text(run) -> str | None:
+    """What the controller's fault-tolerance supervisor did, from the recorded
+    ``/heli/controller_state`` (its columns' last sample): '' if it never reconfigured, None
+    without its columns (off, or not recorded)."""
+    from heli_controller.supervisor import RECORD, status_values
+
+    cs = run.controller_state
+    if not all(name in cs and len(cs[name]) for name, _ in RECORD):
+        return None
+    return status_values([cs[name][-1] for name, _ in RECORD])[1]
 
 
 def _await_graph(sup: "Supervisor", graph: "Graph") -> None:
@@ -885,7 +903,7 @@ def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrup
     status = dict(sup.run_status, parameter_changes=changes, frozen_params=frozen_params)
     from heli_controller.supervisor import status_text  # the controller's fault-tolerance supervisor
 
-    reconfigured = status_text(sup.statuses.get(sup.ctrl_node, (0.0, {}))[1])
+    reconfigured = status_text(sup.statuses.get(sup.ctrl_node, (0.0, {}))[1])  # the bag's, once read, replaces it
     if reconfigured:
         status["supervisor"] = reconfigured
     if status.get("status") == "interrupted" and not interrupted:
