@@ -5,17 +5,19 @@ At every sample the supervisor takes what the controller node has -- the measure
 controller computed -- and returns the command to send.  In between it
 
 1. estimates each actuator's effectiveness ``s_j`` against the nominal model of eqs. (1)-(4)
-   (the residual model of docs/fault_tolerance.md, "Method"): a *reference* least-squares fit
-   per axis of ``theta_F,i``, ``W_i`` and ``b_i`` in
-   ``X2_i' = theta_F,i F_i + W_i sum_j G_ij s_j u_j + b_i`` with every ``s_j`` at its belief, and
-   a *fast* fit of ``s_p, s_y, b_p, b_y`` with the reference's ``theta_F`` and ``W``;
+   (the residual model of docs/fault_tolerance.md, "Method"),
+   ``X2_i' = F_i + W_i sum_j G_ij s_j u_j + b_i``: a *reference* least-squares fit per axis of
+   the gain ``W_i`` (direction included) with every ``s_j`` at its belief, on high-passed
+   signals, and a *fast* fit of ``s_p, s_y, b_p, b_y`` with the reference's ``W``;
 2. decides between the hypotheses per actuator -- healthy, biased or weakened (no action),
    reversed, lost (stuck or dropout) -- by ``k``-sigma tests on the fast fit, with sigma from
-   the encoders' quantisation through the rate filter (:func:`noise_sigma`);
-3. accommodates: a reversed actuator's command is sent with its sign flipped (the adaptive
-   law goes on); a lost actuator gets 0 V, and the healthy one holds one axis with the
-   supervisor's own law on the reference fit's model (:data:`DEGRADED`), or brings the pitch
-   down onto the lower stop (:data:`SAFE_DESCENT`, then :data:`AT_REST`, 0 V).
+   the encoders' quantisation through the rate filter (:func:`noise_sigma`), a reversal
+   isolated by the residuals of the patterns :data:`REV_PATTERNS`;
+3. accommodates: a reversed actuator's command is sent with its sign flipped, and the law's
+   state set back to before the fault, its Nussbaum search held for :data:`RECOVER_S` (the
+   adaptive law goes on); a lost actuator gets 0 V, and the healthy one holds one axis with
+   the supervisor's own law on the fitted model (:data:`DEGRADED`), or brings the pitch down
+   onto the lower stop (:data:`SAFE_DESCENT`, then :data:`AT_REST`, 0 V).
 
 One implementation: the compiled closed loop (heli_2dof/sim/closed_loop.py) and the
 controller node call :func:`supervise_into` with the same inputs, in the same order, so the
