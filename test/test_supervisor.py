@@ -77,6 +77,21 @@ def test_bad_values_name_the_key(key, value, match):
         simulate(cfg, "adaptive", mode="sampled", duration_s=0.1)
 
 
+def test_status_values_say_what_the_supervisor_did():
+    row = np.zeros(S.N_RECORD)
+    row[COL["sup_actuator"]] = row[COL["sup_lost_axis"]] = -1.0
+    row[COL["sup_t_detect"]] = -1.0
+    values, text = S.status_values(row)
+    assert text == "" and values["supervisor_mode"] == "nominal" and values["supervisor_reconfigurations"] == "0"
+    row[COL["sup_mode"]], row[COL["sup_hypothesis"]], row[COL["sup_actuator"]] = S.DEGRADED, S.LOST, 1
+    row[COL["sup_t_detect"]], row[COL["sup_lost_axis"]], row[COL["sup_reconfigurations"]] = 5.25, 1, 2
+    values, text = S.status_values(row)
+    assert values["supervisor_detection_s"] == "5.2500" and values["supervisor_lost_axis"] == "yaw"
+    assert text == ("supervisor: 2 reconfiguration(s); the last at 5.2500 s, yaw actuator lost: 0 V to it; "
+                    "mode degraded, yaw axis lost")
+    assert S.status_text(values) == text  # the controller node's /diagnostics values give the same line
+
+
 # ----------------------------------------------------------------------------- the threshold's noise
 def test_noise_sigma_follows_the_encoders_and_the_filters():
     h = 1e-3
