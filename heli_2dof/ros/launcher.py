@@ -812,7 +812,25 @@ def _run_in(workdir: Path, cfg: Config, controller: str, ctrl_node: str, plan, *
     except HeliRunError as exc:
         changed = changes_text(status)
         raise HeliRunError(f"{exc}{'; after ' + changed if changed else ''}") from None
-    return status, metrics(load_run(bag)), {c.name: c.returncode for c in graph.children}
+    run = load_run(bag)
+    reconfigured = _supervisor_text(run)
+    if reconfigured is not None:  # the bag's record of the supervisor, which no status can have missed
+        status.pop("supervisor", None)
+        if reconfigured:
+            status["supervisor"] = reconfigured
+    return status, metrics(run), {c.name: c.returncode for c in graph.children}
+
+
+def _supervisor_text(run) -> str | None:
+    """What the controller's fault-tolerance supervisor did, from the recorded
+    ``/heli/controller_state`` (its columns' last sample): '' if it never reconfigured, None
+    without its columns (off, or not recorded)."""
+    from heli_controller.supervisor import RECORD, status_values
+
+    cs = run.controller_state
+    if not all(name in cs and len(cs[name]) for name, _ in RECORD):
+        return None
+    return status_values([cs[name][-1] for name, _ in RECORD])[1]
 
 
 def _await_graph(sup: "Supervisor", graph: "Graph") -> None:
@@ -896,6 +914,11 @@ def _run_result(graph: "Graph", sup: "Supervisor", frozen_params: bool, interrup
         raise HeliRunError(f"node(s) failed: {details}")
     changes = list(sup.parameter_changes) + unreported_changes(sup.statuses, sup.parameter_changes)
     status = dict(sup.run_status, parameter_changes=changes, frozen_params=frozen_params)
+    from heli_controller.supervisor import status_text  # the controller's fault-tolerance supervisor
+
+    reconfigured = status_text(sup.statuses.get(sup.ctrl_node, (0.0, {}))[1])  # the bag's, once read, replaces it
+    if reconfigured:
+        status["supervisor"] = reconfigured
     if status.get("status") == "interrupted" and not interrupted:
         status["message"] = f"{status.get('message', 'interrupted')}: {_stopped_from_outside(graph, early)}"
     return status
@@ -947,7 +970,8 @@ def verdict(status: dict) -> tuple[bool, str]:
     parameter changes``, naming each (its result is not that of its config); under
     ``--frozen-params`` a refused change fails the run (the parameters stayed as configured,
     and the attempt is reported).  A run that did not complete names the changes that
-    preceded its end."""
+    preceded its end.  A completed run the controller's fault-tolerance supervisor
+    reconfigured says so (``supervisor``: what it did)."""
     changed = changes_text(status)
     refused = [c for c in status.get("parameter_changes") or [] if c.get("accepted", "true") != "true"]
     if status.get("status") != "completed":
@@ -955,8 +979,11 @@ def verdict(status: dict) -> tuple[bool, str]:
     if refused:
         return False, (f"run failed: parameters were frozen (--frozen-params) and {changed}; the run's parameters "
                        "stayed as configured")
+    reconfigured = f"; {status['supervisor']}" if status.get("supervisor") else ""
     if changed:
-        return True, f"completed with {changed}; its result is not that of its config"
+        return True, f"completed with {changed}; its result is not that of its config{reconfigured}"
+    if reconfigured:
+        return True, f"completed{reconfigured}"
     return True, "completed"
 
 
