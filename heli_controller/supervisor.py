@@ -570,141 +570,149 @@ def _hold(S, st, y, yd, yd1, yd2, h, u_out):
     u_out[j] = vc * st[S_BEL + j]  # the belief's sign: a flipped healthy actuator stays flipped
 
 
-@kernel
-def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out):
-    """One sample of the supervisor: ``u_out``, the command to send, from the controller's ``u``.
-
-    ``S``: the float view of a :data:`SUP` record; ``st``: the state (:func:`initial_state`),
-    updated in place; ``y``: the measured state the controller saw; ``yd``, ``yd1``, ``yd2``:
-    the reference of the sample; ``c_next``: the controller's state after its step, and
-    ``csnap`` (as long) the supervisor's copy of it from before the newest suspicion: at a
-    reversal ``c_next`` is set back to it, so that the law goes on from where the fault found
-    it (the Nussbaum search it began meanwhile undone).  The caller records ``st``
-    (:func:`record_into`)."""
-    P = sup_record(S)
-    pl = P.nominal
-    work = np.empty((4, 9))
-    sol = np.empty(4)
+@inline_kernel
+def _measure(P, st, h, y, reg):
+    """The measured side (the change of the rates over the sample, through the low-pass) and,
+    into ``reg``, the regressors of the samples that made that change, through the same filters."""
     if st[STARTED] == 0.0:
         _start(P, st, y)
     st[N_SAMPLES] += 1.0
-    # the measured side: the change of the rates over the sample, through the low-pass
     for i in range(2):
         a_raw = (y[2 + i] - st[V_PREV + i]) / h
         st[ALPHA + i] = P.a_s * st[ALPHA + i] + (1.0 - P.a_s) * a_raw
         st[V_PREV + i] = y[2 + i]
-    # the regressors of the samples that made that change, through the same filters
-    reg = np.empty(6)
     for c in range(6):
         x = st[PHI_PREV + c] if P.rate_order == 0.0 else 0.5 * (st[PHI_PREV + c] + st[PHI_PREV2 + c])
         reg[c] = _filter(P, st, c, x)
-    # fitting: not near a pitch stop, nor for a while after one or after a reconfiguration
+
+
+@inline_kernel
+def _near_stop(P, st, y):
+    """True near a pitch stop; fitting is gated there and for ``settle`` samples after."""
     near = P.stop_lo < P.stop_hi and (y[0] < P.stop_lo + P.stop_margin or y[0] > P.stop_hi - P.stop_margin)
     if near:
         st[GATE] = P.settle
     elif st[GATE] > 0.0:
         st[GATE] -= 1.0
-    mode = int(st[MODE])
-    snapshot = True  # no suspicion: the law's state is what a reversal would go back to
-    if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
-        # armed while the reference knows both gains to ready_rel (a gain it has not learnt, or
-        # unlearnt, near 0, would make any effectiveness look like a fault)
-        ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
-        st[READY] = 1.0 if ready else 0.0
-        if st[REF_SE] < SETTLED_REL and st[REF_SE + 1] < SETTLED_REL:
-            st[SETTLED] = 1.0
-        # once it is ready, the reference learns only while the fast fit agrees with the belief
-        # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
-        # the healthy past, would otherwise take it over within the fast fit's window
-        suspect = False
-        if ready:
-            for j in range(2):
-                if abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]:
-                    suspect = True
-        # ... and, while the belief is that every actuator works, only until it knows the axes'
-        # gains to SETTLED_REL: they are constants of the plant, and a fault's rich data, taken
-        # with a slow drift of the fast fit that no test catches yet, would teach it the fault
-        settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
-        a = math.exp(-h / REF_HIGHPASS_S)
-        for i in range(2):
-            # theta_F at the nominal 1 (F, G u and a bias are all but collinear at a hover), the
-            # signals less their slow parts (REF_HIGHPASS_S): W alone is learnt
-            phi, yy = reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i] - reg[3 * i]
-            o = REF_LP + 2 * i
-            st[o] = a * st[o] + (1.0 - a) * phi
-            st[o + 1] = a * st[o + 1] + (1.0 - a) * yy
-            if not suspect and not settled:
-                w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
-                _fit_reference(P, st, i, 0.0, phi - st[o], yy - st[o + 1], w, work, sol, 0.0)
-        g = np.empty(4)
-        yv = np.empty(2)
-        for i in range(2):
-            wi = st[REF_TH + 3 * i + 1]
-            g[2 * i] = wi * reg[3 * i + 1]
-            g[2 * i + 1] = wi * reg[3 * i + 2]
-            yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
-        _fit_fast(P, st, g, yv, work, sol)
-        snapshot = not suspect
-        if not suspect:  # the patterns are compared on the samples since the fast fit left its belief
-            for i in range(4 * len(REV_PATTERNS) + 1):
-                st[HYP_SUMS + i] = 0.0
-        _hypothesis_sums(P, st, g, yv)
-        if ready and mode <= ACCOMMODATED:
-            k, r = P.k_sigma, P.lost_ratio
-            for j in range(2):
-                s, se = st[FAST_TH + j], st[FAST_SE + j]
-                st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
-                st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if abs(s) + k * se < r else 0.0
-            # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
-            # fit of s can put a reversed actuator's coupling on the other one)
-            pattern = -1
-            if st[COUNT_REV] >= P.persist or st[COUNT_REV + 1] >= P.persist:
-                pattern = _best_reversal(P, st)
-            if pattern == BOTH:
-                # both reversed: omega -> -omega, inside eq. (4), the law's own Nussbaum search;
-                # the reference takes the new directions, the commands are untouched
-                for i in range(2):
-                    m0 = REF_M + 12 * i
-                    for a in range(3):
-                        if a != 1:
-                            st[m0 + 3 * a + 1] = -st[m0 + 3 * a + 1]
-                            st[m0 + 3 * 1 + a] = -st[m0 + 3 * 1 + a]
-                    st[m0 + 9 + 1] = -st[m0 + 9 + 1]
-                    st[REF_TH + 3 * i + 1] = -st[REF_TH + 3 * i + 1]
-                st[N_DIRECTION] += 1.0
-                _reset_fast(P, st)
-                st[GATE] = P.settle
-            for j in range(2):
-                if pattern == j:
-                    for i in range(c_next.shape[0]):
-                        c_next[i] = csnap[i]
-                    st[T_RECOVER] = t + RECOVER_S
-                    st[S_BEL + j] = -st[S_BEL + j]
-                    st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
-                    st[N_RECONF] += 1.0
-                    nominal = st[S_BEL] == 1.0 and st[S_BEL + 1] == 1.0
-                    st[MODE] = float(NOMINAL if nominal else ACCOMMODATED)
-                    for c in (j + 1, 3 + j + 1):  # the recent past as the new belief sees it
-                        for s in range(3):
-                            st[REG + 3 * c + s] = -st[REG + 3 * c + s]
-                        st[PHI_PREV + c] = -st[PHI_PREV + c]
-                        st[PHI_PREV2 + c] = -st[PHI_PREV2 + c]
-                    _reset_fast(P, st)
-                    st[GATE] = P.settle
-                    break
-                if st[COUNT_LOST + j] >= P.persist:
-                    st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
-                    st[N_RECONF] += 1.0
-                    _declare_lost(P, st, t, j, y)
-                    _reset_fast(P, st)
-                    break
-    if t < st[T_RECOVER]:  # the search held where the fault found it (RECOVER_S)
-        for i in range(int(P.kappa0), int(P.kappa0 + P.n_kappa)):
-            c_next[i] = csnap[i]
-        snapshot = False
-    if snapshot and st[N_SAMPLES] > 0.0:
-        for i in range(c_next.shape[0]):
-            csnap[i] = c_next[i]
+    return near
+
+
+@inline_kernel
+def _learn(P, st, h, mode, reg, g, yv, work, sol):
+    """The fits of one sample: the reference (the axes' gains) and the fast one (each
+    actuator's effectiveness), and the reversal patterns' sums; ``(ready, suspect)``."""
+    # armed while the reference knows both gains to ready_rel (a gain it has not learnt, or
+    # unlearnt, near 0, would make any effectiveness look like a fault)
+    ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
+    st[READY] = 1.0 if ready else 0.0
+    if st[REF_SE] < SETTLED_REL and st[REF_SE + 1] < SETTLED_REL:
+        st[SETTLED] = 1.0
+    # once it is ready, the reference learns only while the fast fit agrees with the belief
+    # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
+    # the healthy past, would otherwise take it over within the fast fit's window
+    suspect = False
+    if ready:
+        for j in range(2):
+            if abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]:
+                suspect = True
+    # ... and, while the belief is that every actuator works, only until it knows the axes'
+    # gains to SETTLED_REL: they are constants of the plant, and a fault's rich data, taken
+    # with a slow drift of the fast fit that no test catches yet, would teach it the fault
+    settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
+    a = math.exp(-h / REF_HIGHPASS_S)
+    for i in range(2):
+        # theta_F at the nominal 1 (F, G u and a bias are all but collinear at a hover), the
+        # signals less their slow parts (REF_HIGHPASS_S): W alone is learnt
+        phi, yy = reg[3 * i + 1] + reg[3 * i + 2], st[ALPHA + i] - reg[3 * i]
+        o = REF_LP + 2 * i
+        st[o] = a * st[o] + (1.0 - a) * phi
+        st[o + 1] = a * st[o + 1] + (1.0 - a) * yy
+        if not suspect and not settled:
+            w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
+            _fit_reference(P, st, i, 0.0, phi - st[o], yy - st[o + 1], w, work, sol, 0.0)
+    for i in range(2):
+        wi = st[REF_TH + 3 * i + 1]
+        g[2 * i] = wi * reg[3 * i + 1]
+        g[2 * i + 1] = wi * reg[3 * i + 2]
+        yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
+    _fit_fast(P, st, g, yv, work, sol)
+    if not suspect:  # the patterns are compared on the samples since the fast fit left its belief
+        for i in range(4 * len(REV_PATTERNS) + 1):
+            st[HYP_SUMS + i] = 0.0
+    _hypothesis_sums(P, st, g, yv)
+    return ready, suspect
+
+
+@inline_kernel
+def _directions_flipped(P, st):
+    """Both actuators reversed: omega -> -omega, inside eq. (4), the law's own Nussbaum search;
+    the reference takes the new directions, the commands are untouched."""
+    for i in range(2):
+        m0 = REF_M + 12 * i
+        for a in range(3):
+            if a != 1:
+                st[m0 + 3 * a + 1] = -st[m0 + 3 * a + 1]
+                st[m0 + 3 * 1 + a] = -st[m0 + 3 * 1 + a]
+        st[m0 + 9 + 1] = -st[m0 + 9 + 1]
+        st[REF_TH + 3 * i + 1] = -st[REF_TH + 3 * i + 1]
+    st[N_DIRECTION] += 1.0
+    _reset_fast(P, st)
+    st[GATE] = P.settle
+
+
+@inline_kernel
+def _reversed(P, st, t, j, c_next, csnap):
+    """Actuator ``j`` found reversed: its command's sign flipped from now on, the law's state
+    set back to ``csnap`` and its search held for RECOVER_S."""
+    for i in range(c_next.shape[0]):
+        c_next[i] = csnap[i]
+    st[T_RECOVER] = t + RECOVER_S
+    st[S_BEL + j] = -st[S_BEL + j]
+    st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
+    st[N_RECONF] += 1.0
+    nominal = st[S_BEL] == 1.0 and st[S_BEL + 1] == 1.0
+    st[MODE] = float(NOMINAL if nominal else ACCOMMODATED)
+    for c in (j + 1, 3 + j + 1):  # the recent past as the new belief sees it
+        for s in range(3):
+            st[REG + 3 * c + s] = -st[REG + 3 * c + s]
+        st[PHI_PREV + c] = -st[PHI_PREV + c]
+        st[PHI_PREV2 + c] = -st[PHI_PREV2 + c]
+    _reset_fast(P, st)
+    st[GATE] = P.settle
+
+
+@inline_kernel
+def _decide(P, st, t, y, c_next, csnap):
+    """The k-sigma tests on the fast fit, with their persistence, and the reconfiguration
+    they call for: a reversal (which one, by the patterns' residuals), or a lost actuator."""
+    k, r = P.k_sigma, P.lost_ratio
+    for j in range(2):
+        s, se = st[FAST_TH + j], st[FAST_SE + j]
+        st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
+        st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if abs(s) + k * se < r else 0.0
+    # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
+    # fit of s can put a reversed actuator's coupling on the other one)
+    pattern = -1
+    if st[COUNT_REV] >= P.persist or st[COUNT_REV + 1] >= P.persist:
+        pattern = _best_reversal(P, st)
+    if pattern == BOTH:
+        _directions_flipped(P, st)
+    for j in range(2):
+        if pattern == j:
+            _reversed(P, st, t, j, c_next, csnap)
+            break
+        if st[COUNT_LOST + j] >= P.persist:
+            st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
+            st[N_RECONF] += 1.0
+            _declare_lost(P, st, t, j, y)
+            _reset_fast(P, st)
+            break
+
+
+@inline_kernel
+def _command(P, st, t, h, y, yd, yd1, yd2, u, u_out):
+    """The command to send in the supervisor's mode: the law's (signs as believed), the
+    degraded law's, or 0 V at rest."""
     mode = int(st[MODE])
     if mode == SAFE_DESCENT and st[R_DESCENT] <= P.stop_lo and y[0] <= P.stop_lo + LANDED:
         mode = AT_REST  # landed: the ramp is down and the pitch on its stop
@@ -719,7 +727,11 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out):
     else:
         u_out[0] = u[0] * st[S_BEL]
         u_out[1] = u[1] * st[S_BEL + 1]
-    # what the plant gets, as the supervisor believes, for the next samples' regressors
+
+
+@inline_kernel
+def _remember(pl, st, y, u_out):
+    """What the plant gets, as the supervisor believes, for the next samples' regressors."""
     e_p = u_out[0] * st[S_BEL]
     e_y = u_out[1] * st[S_BEL + 1]
     f_p, f_y, _, _ = drift(pl, y[0], y[2], y[3])
@@ -731,6 +743,43 @@ def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out):
     st[PHI_PREV + 3] = f_y
     st[PHI_PREV + 4] = _gain(pl, y[0], 1, 0) * e_p
     st[PHI_PREV + 5] = _gain(pl, y[0], 1, 1) * e_y
+
+
+@kernel
+def supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out):
+    """One sample of the supervisor: ``u_out``, the command to send, from the controller's ``u``.
+
+    ``S``: the float view of a :data:`SUP` record; ``st``: the state (:func:`initial_state`),
+    updated in place; ``y``: the measured state the controller saw; ``yd``, ``yd1``, ``yd2``:
+    the reference of the sample; ``c_next``: the controller's state after its step, and
+    ``csnap`` (as long) the supervisor's copy of it from before the newest suspicion: at a
+    reversal ``c_next`` is set back to it, so that the law goes on from where the fault found
+    it (the Nussbaum search it began meanwhile undone).  The caller records ``st``
+    (:func:`record_into`)."""
+    P = sup_record(S)
+    work = np.empty((4, 9))
+    sol = np.empty(4)
+    reg = np.empty(6)
+    _measure(P, st, h, y, reg)
+    near = _near_stop(P, st, y)
+    mode = int(st[MODE])
+    snapshot = True  # no suspicion: the law's state is what a reversal would go back to
+    if st[GATE] == 0.0 and not near and mode < SAFE_DESCENT:
+        g = np.empty(4)
+        yv = np.empty(2)
+        ready, suspect = _learn(P, st, h, mode, reg, g, yv, work, sol)
+        snapshot = not suspect
+        if ready and mode <= ACCOMMODATED:
+            _decide(P, st, t, y, c_next, csnap)
+    if t < st[T_RECOVER]:  # the search held where the fault found it (RECOVER_S)
+        for i in range(int(P.kappa0), int(P.kappa0 + P.n_kappa)):
+            c_next[i] = csnap[i]
+        snapshot = False
+    if snapshot and st[N_SAMPLES] > 0.0:
+        for i in range(c_next.shape[0]):
+            csnap[i] = c_next[i]
+    _command(P, st, t, h, y, yd, yd1, yd2, u, u_out)
+    _remember(P.nominal, st, y, u_out)
 
 
 @inline_kernel
@@ -745,14 +794,6 @@ def record_into(st, u, row):
 def record_rows(st, u, row):
     """:func:`record_into`, called from Python."""
     record_into(st, u, row)
-
-
-@kernel
-def supervise(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap):
-    """:func:`supervise_into` returning a new command array (one sample, from Python)."""
-    u_out = np.empty(2)
-    supervise_into(S, st, t, h, y, yd, yd1, yd2, u, c_next, csnap, u_out)
-    return u_out
 
 
 def describe(row: np.ndarray) -> dict[str, Any]:

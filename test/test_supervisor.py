@@ -245,5 +245,5 @@ def test_lockstep_graph_with_the_supervisor_equals_heli_sim(tmp_path, kind, actu
         assert np.array_equal(graph.controller_state[name], sim.controller_state[name]), name
     assert sim.controller_state["sup_reconfigurations"][-1] == 1
     assert S.MODE_NAMES[int(sim.controller_state["sup_mode"][-1])] == mode
-    assert f"supervisor: 1 reconfiguration(s)" in r.stdout and f"{actuator} actuator" in r.stdout
-    assert f"supervisor: 1 reconfiguration(s)" in s.stderr
+    assert "supervisor: 1 reconfiguration(s)" in r.stdout and f"{actuator} actuator" in r.stdout
+    assert "supervisor: 1 reconfiguration(s)" in s.stderr

@@ -72,13 +72,8 @@ def run_sampled(
     faults.reset()
     x = plant.x0.copy()
     c = ctrl.initial_state()
-    sup_cfg = getattr(ctrl, "supervisor", None)  # the compiled loop's supervisor, called from Python
-    if sup_cfg is not None:
-        from heli_controller import kernels as ctrl_kernels, supervisor
-
-        sup, sst = sup_cfg.pack(ctrl_kernels.nominal_of(ctrl.kernel_args().gains), h), supervisor.initial_state()
-        csnap = np.zeros(ctrl.n_states)
-        SV = np.empty((n, supervisor.N_RECORD))
+    sup = _bound_supervisor(ctrl, h)  # the compiled loop's supervisor, called from Python
+    SV = np.empty((n, sup.row.shape[0])) if sup is not None else None
     status, message, k = "completed", "", 0
     every = max(1, n // 100)
     try:
@@ -91,14 +86,12 @@ def run_sampled(
             if not (np.all(np.isfinite(u)) and np.all(np.isfinite(c_next))):
                 status, message = "non_finite", f"controller {ctrl.name} produced a non-finite command at t={t:.4f} s"
                 break
-            if sup_cfg is not None:
-                y_k = np.ascontiguousarray(y, dtype=float)
+            if sup is not None:
                 c_next = np.array(c_next, dtype=float)  # set back in place at a reversal
-                u_sent = supervisor.supervise(sup, sst, t, h, y_k, *(np.ascontiguousarray(a, dtype=float)
-                                                                    for a in (ref.yd, ref.yd_dot, ref.yd_ddot)),
-                                              np.ascontiguousarray(u, dtype=float), c_next, csnap)
-                supervisor.record_rows(sst, u, SV[k])
-                u = u_sent
+                u_sent = sup(t, *(np.ascontiguousarray(a, dtype=float) for a in (y, ref.yd, ref.yd_dot, ref.yd_ddot, u)),
+                             c_next)
+                SV[k] = sup.row
+                u = u_sent.copy()
             u_f = faults.apply(t, u)
             X[k], Y[k], U[k], UF[k], C[k] = x, y, u, u_f, c
             x = plant.advance(x, u_f, t, h, substeps)
@@ -116,7 +109,7 @@ def run_sampled(
     return Trajectory(
         t_all[:k], X[:k], Y[:k], yd[:k], yd_dot[:k], yd_ddot[:k], U[:k], UF[:k], C[:k],
         status, message, "sampled", rate_hz, ctrl.state_names,
-        supervisor=SV[:k] if sup_cfg is not None else None,
+        supervisor=SV[:k] if sup is not None else None,
     )
 
 
@@ -194,3 +187,15 @@ def run_continuous(
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted"
     return continuous_trajectory(scn, ts, zs, status, message, record_rate_hz)
+
+
+def _bound_supervisor(ctrl, h: float):
+    """The controller's fault-tolerance supervisor at period ``h`` (as the controller node
+    binds it), or None when it has none."""
+    cfg = getattr(ctrl, "supervisor", None)
+    if cfg is None:
+        return None
+    from heli_controller.kernels import nominal_of
+    from heli_controller.supervisor import BoundSupervisor
+
+    return BoundSupervisor(cfg, nominal_of(ctrl.kernel_args().gains), h, ctrl.n_states)

@@ -56,6 +56,17 @@ def fault_state_rows(faults, t: np.ndarray, t_ns: np.ndarray, period_ns: int) ->
     return rows
 
 
+def _controller_columns(traj: Trajectory, ctrl) -> tuple[list[str], np.ndarray]:
+    """The names and rows of /heli/controller_state: the controller's, then the supervisor's."""
+    if not len(traj.t):
+        return [], np.zeros((0, 0))
+    names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c)
+    if traj.supervisor is not None:
+        names = list(names) + [name for name, _ in supervisor.RECORD]
+        diag = np.hstack([diag, traj.supervisor])
+    return names, diag
+
+
 def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overwrite: bool = False,
                      extra: dict | None = None, keep: list | None = None, progress=None) -> Path:
     """Write ``traj`` of ``scn`` as a rosbag2 MCAP bag at ``path`` (a directory); return ``path``.
@@ -84,11 +95,7 @@ def write_trajectory(traj: Trajectory, scn: Scenario, path: str | Path, *, overw
         period = int(1e9 / FAULT_STATE_RATE_HZ)
         # The per-sample topics, built in bulk from pre-serialised messages (heli_bag.template);
         # the bag is the same as writing each message.
-        names, diag = ctrl.diagnostics_rows(traj.t, traj.y, RefSample(traj.yd, traj.yd_dot, traj.yd_ddot), traj.c) \
-            if n else ([], np.zeros((0, 0)))
-        if traj.supervisor is not None and n:  # the supervisor's columns after the controller's
-            names = list(names) + [name for name, _ in supervisor.RECORD]
-            diag = np.hstack([diag, traj.supervisor])
+        names, diag = _controller_columns(traj, ctrl)
         rows = [(topic, *m.sample_layout(topic, names), v) for topic, v in (
             (tp.CLOCK, None), (tp.JOINT_STATES, traj.y), (tp.REFERENCE, np.hstack([traj.yd, traj.yd_dot, traj.yd_ddot])),
             (tp.VOLTAGE_CMD, traj.u), (tp.VOLTAGE_APPLIED, traj.u_f), (tp.CONTROLLER_STATE, diag))]
