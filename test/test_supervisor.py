@@ -226,6 +226,26 @@ def test_the_python_loop_calls_the_same_supervisor(monkeypatch):
     assert len(_events(python)) == 1
 
 
+def test_a_non_finite_supervised_command_ends_the_run_before_it_is_sent(monkeypatch):
+    """No NaN reaches a command: a supervisor whose command is not finite stops the run as
+    non_finite, and the sample is not recorded (as a controller's non-finite command)."""
+    from heli_controller.supervisor import BoundSupervisor
+
+    call = BoundSupervisor.__call__
+
+    def poisoned(self, t, *args):
+        u = call(self, t, *args)
+        if t >= 0.5:
+            u[0] = np.nan
+        return u
+
+    monkeypatch.setattr(compiled_loop, "supports", lambda scn: False)
+    monkeypatch.setattr(BoundSupervisor, "__call__", poisoned)
+    traj = _run(REALTIME, ON, duration_s=1.0)
+    assert traj.status == "non_finite" and "supervisor" in traj.message, traj.message
+    assert traj.t[-1] < 0.5 and np.all(np.isfinite(traj.u))
+
+
 # ----------------------------------------------------------------------------- the node graph
 @pytest.mark.slow
 @pytest.mark.parametrize("kind, actuator, mode", [("direction_reversal", "pitch", "accommodated"),

@@ -9,7 +9,7 @@
 2. ``u_k, c_{k+1}``: :func:`heli_controller.kernels.step_checked_into` with the reference of sample k;
    a non-finite result stops the run (sample k not recorded); with the fault-tolerance
    supervisor on, :func:`heli_controller.supervisor.supervise_into` then turns ``u_k`` into the
-   command sent, and its state is recorded;
+   command sent (a non-finite one stops the run too), and its state is recorded;
 3. ``u_f,k``: :func:`heli_faults.kernels.apply_into`;
 4. ``x_{k+1}``: :func:`heli_sim.kernels.advance_into` of the saturated voltage, with the
    pitch stops; leaving the state bounds stops the run (sample k recorded).
@@ -76,6 +76,8 @@ def run_block(k0, k1, t_all, h, substeps, method,
             return k, NON_FINITE
         if has_sup:
             supervise_into(sup, sst, t, h, y, yd[k], yd1[k], yd2[k], u, c_next, csnap, u_sent)
+            if not (math.isfinite(u_sent[0]) and math.isfinite(u_sent[1])):
+                return k, NON_FINITE  # no NaN reaches a command, the supervisor's neither
             record_into(sst, u, SV[k])
             u[0], u[1] = u_sent[0], u_sent[1]
         apply_into(faults, latch, t, u[0], u[1], uf)

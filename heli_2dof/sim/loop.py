@@ -88,10 +88,11 @@ def run_sampled(
                 break
             if sup is not None:
                 c_next = np.array(c_next, dtype=float)  # set back in place at a reversal
-                u_sent = sup(t, *(np.ascontiguousarray(a, dtype=float) for a in (y, ref.yd, ref.yd_dot, ref.yd_ddot, u)),
-                             c_next)
-                SV[k] = sup.row
-                u = u_sent.copy()
+                u = _supervised(sup, t, y, ref, u, c_next, SV[k])
+                if u is None:
+                    status, message = "non_finite", f"controller {ctrl.name}'s supervisor produced a non-finite " \
+                                                    f"command at t={t:.4f} s"
+                    break
             u_f = faults.apply(t, u)
             X[k], Y[k], U[k], UF[k], C[k] = x, y, u, u_f, c
             x = plant.advance(x, u_f, t, h, substeps)
@@ -199,3 +200,13 @@ def _bound_supervisor(ctrl, h: float):
     from heli_controller.supervisor import BoundSupervisor
 
     return BoundSupervisor(cfg, nominal_of(ctrl.kernel_args().gains), h, ctrl.n_states)
+
+
+def _supervised(sup, t: float, y, ref: RefSample, u, c_next: np.ndarray, row: np.ndarray):
+    """The supervisor's command for the controller's ``u`` (a new array; its columns into
+    ``row``), or None if it is not finite."""
+    u_sent = sup(t, *(np.ascontiguousarray(a, dtype=float) for a in (y, ref.yd, ref.yd_dot, ref.yd_ddot, u)), c_next)
+    if not np.all(np.isfinite(u_sent)):
+        return None
+    row[:] = sup.row
+    return u_sent.copy()

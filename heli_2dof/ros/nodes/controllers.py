@@ -370,6 +370,10 @@ class ControllerNode(SchemaNode):
         t = ns * 1e-9
         t0 = time.perf_counter_ns()
         u, c_next, ok = self._guarded_step(t, y, ref, self.c)
+        row = None
+        if ok and self.supervisor is not None:  # the command to send, and the supervisor's columns
+            u, row = self._supervise(t, y, ref, u, c_next)
+            ok = all_finite(u)  # no NaN reaches a command, the supervisor's neither
         self._step_ns.append(time.perf_counter_ns() - t0)
         if not ok:
             self.counts["non_finite"] += 1
@@ -382,20 +386,23 @@ class ControllerNode(SchemaNode):
             self.get_logger().error(f"{self._first_non_finite}; commanding 0 V, keeping the controller state",
                                     throttle_duration_sec=2.0)
             return
-        row = None
-        if self.supervisor is not None:  # the command to send, and the supervisor's columns
-            sup = self.supervisor
-            reconfigurations = sup.state[N_RECONF]
-            u = sup(t, y, ref.yd, ref.yd_dot, ref.yd_ddot, u, c_next)  # c_next may be set back
-            row = sup.row.copy()
-            if sup.state[N_RECONF] != reconfigurations:
-                self.get_logger().warning(status_values(row)[1])
         self._publish_command(ns, float(u[0]), float(u[1]))
         # The controller state is off the loop's critical path: in a container it is built
         # and published once the plant has its command (heli_2dof.ros.rt.Deferred).
         DEFERRED.defer(self._publish_controller_state, ns, t, y, ref, self.c, row)  # c before the update
         self.c = c_next.copy()  # the step's own buffer (BoundStep), copied once the command is out
         self.counts["steps"] += 1
+
+    def _supervise(self, t: float, y: np.ndarray, ref: RefSample, u: np.ndarray, c_next: np.ndarray):
+        """The supervisor's command for the controller's ``u`` (``c_next`` may be set back in
+        place) and its recorded columns; a reconfiguration is logged."""
+        sup = self.supervisor
+        reconfigurations = sup.state[N_RECONF]
+        u = sup(t, y, ref.yd, ref.yd_dot, ref.yd_ddot, u, c_next)
+        row = sup.row.copy()
+        if sup.state[N_RECONF] != reconfigurations:
+            self.get_logger().warning(status_values(row)[1])
+        return u, row
 
     def _non_finite_cause(self, t: float, y: np.ndarray, ref: RefSample) -> str:
         """What the step at ``t`` made non-finite, from the same step taken again unguarded
