@@ -445,7 +445,9 @@ def test_the_parameter_panel_gets_and_sets_the_graphs_parameters_through_the_nod
     service) and is the run's runtime parameter change; k1 = [-5, 5] is refused with the node's
     own reason (a status message), and k1 keeps its value."""
     port, bag = free_port(), tmp_path / "bag"
-    proc, log = heli_run("--lockstep", "--duration", "30", "--bag", str(bag), "--live", str(port), "--live-params",
+    # The run must outlast the requests, which a loaded machine slows more than the loop (the
+    # live view runs at a lower priority): 90 s of samples.
+    proc, log = heli_run("--lockstep", "--duration", "90", "--bag", str(bag), "--live", str(port), "--live-params",
                          *domain())
     statuses: list[dict] = []
     with connect(port, proc, log) as ws:
