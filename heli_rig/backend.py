@@ -197,6 +197,7 @@ class Encoders:
     rate: np.ndarray
     h: float
     _m: np.ndarray | None = None
+    _angle: tuple | None = None
 
     def measure(self, counts: np.ndarray) -> np.ndarray:
         """The measurement of one sample (advances the rate estimator).
@@ -211,8 +212,12 @@ class Encoders:
         numpy.ndarray, shape (4,)
             ``[theta, psi, theta', psi']`` [rad, rad/s].
         """
+        if self._angle is None:  # per axis (rest, sign, 2 pi / counts_per_rev), as plain floats
+            self._angle = tuple(zip(np.asarray(self.rest, dtype=float).tolist(),
+                                    np.asarray(self.sign, dtype=float).tolist(),
+                                    (2.0 * np.pi / np.asarray(self.counts_per_rev, dtype=float)).tolist()))
         y = np.empty(4)
-        y[:2] = self.rest + self.sign * np.asarray(counts, dtype=float) * (2.0 * np.pi / self.counts_per_rev)
+        y[:2] = [r + s * c * q for (r, s, q), c in zip(self._angle, np.asarray(counts, dtype=float).tolist())]
         if self._m is None:
             self._m = np.empty(kernels.N_MEAS)
             kernels.init_measurement_into(np.zeros(2), np.concatenate([y[:2], [0.0, 0.0]]), self._m)

@@ -13,7 +13,9 @@
 * **the watchdog's semantics**: once started, a watchdog not reloaded within its period
   expires, the outputs go to their expiration state, and writes are refused until
   ``watchdog_clear``; a thread of the card's process watches it, so a driver process that
-  dies (SIGKILL) leaves the outputs at the expiration state within the period.
+  dies (SIGKILL) leaves the outputs at the expiration state within the period.  The thread
+  sleeps until the watchdog is due (a reload moves the due time, it wakes nobody): it costs
+  the driver's loop one wake-up per period, not one per sample.
 
 Every call that sets the outputs is logged in :attr:`Card.events` with the sample index
 (reads so far) and the wall time, for tests that check what the card last received and when.
@@ -32,23 +34,18 @@ import socket
 import socketserver
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from heli_sim.plant import Plant
-
-#: How often the watchdog thread looks at the watchdog [s].
-WATCHDOG_POLL_S = 0.001
 
 
 class HILError(RuntimeError):
     """A refused call (as ``quanser.hardware.HILError``): a write while the watchdog has expired."""
 
 
-@dataclass(frozen=True)
-class Event:
+class Event(NamedTuple):
     """One change of the outputs: ``kind`` write | expired | closed | opened; the volts
     the amplifiers receive after it; ``sample``: reads so far; ``wall``: time.monotonic()."""
 
@@ -98,7 +95,10 @@ class Card:
         #: HIL calls that fail from now on (a card unplugged, a driver error path under test).
         self.failing: set[str] = set()
         self._lock = threading.RLock()
-        self._stop = threading.Event()
+        self._due = threading.Condition(self._lock)  # the watchdog thread's sleep
+        self._stopped = False
+        #: How often the watchdog thread has woken up to look at the watchdog.
+        self.watch_wakeups = 0
         self._thread = threading.Thread(target=self._watch, name="card-watchdog", daemon=True)
         self._thread.start()
 
@@ -115,19 +115,29 @@ class Card:
 
     # -- the rig -----------------------------------------------------------------------
     def _log(self, kind: str) -> None:
-        self.events.append(Event(kind, self.reads, time.monotonic(), (float(self.volts[0]), float(self.volts[1]))))
+        self.events.append(Event(kind, self.reads, time.monotonic(), tuple(self.volts.tolist())))
 
     def _watch(self) -> None:
-        while not self._stop.wait(WATCHDOG_POLL_S):
-            with self._lock:
-                if self.watchdog_period is not None and not self.expired and time.monotonic() > self.watchdog_due:
-                    self.expired = True
-                    self.volts = self.expiration.copy()
-                    self._log("expired")
+        with self._due:
+            while not self._stopped:
+                if self.watchdog_period is None or self.expired:
+                    self._due.wait()  # until watchdog_start, watchdog_clear or shutdown
+                    self.watch_wakeups += 1
+                    continue
+                left = self.watchdog_due - time.monotonic()
+                if left > 0:
+                    self._due.wait(left)  # a reload meanwhile moves the due time: look again
+                    self.watch_wakeups += 1
+                    continue
+                self.expired = True
+                self.volts = self.expiration.copy()
+                self._log("expired")
 
     def shutdown(self) -> None:
         """Stop the watchdog thread."""
-        self._stop.set()
+        with self._due:
+            self._stopped = True
+            self._due.notify_all()
         self._thread.join(timeout=1.0)
 
     # -- the HIL calls (channels [pitch, yaw] as 0, 1) ----------------------------------------
@@ -142,8 +152,10 @@ class Card:
             for i, c in enumerate(list(channels)[:n]):
                 self.offset[c] = self._raw()[c] - int(buffer[i])
 
-    def _raw(self) -> np.ndarray:
-        return np.round(self.sign * (self.x[:2] - self.rest) / self.q)
+    def _raw(self) -> list[int]:
+        # plain floats (two of them, at every read); round() rounds half to even, as np.round
+        return [round(s * (x - r) / q) for s, x, r, q in
+                zip(self.sign.tolist(), self.x[:2].tolist(), self.rest.tolist(), self.q.tolist())]
 
     def read_encoder(self, channels, n, buffer) -> None:
         with self._lock:
@@ -153,9 +165,9 @@ class Card:
             if self.reads:
                 self.x = self.plant.advance(self.x, self.volts.copy(), 0.0, self.h, self.substeps)
             self.reads += 1
-            counts = self._raw() - self.offset
-            for i, c in enumerate(list(channels)[:n]):
-                buffer[i] = int(counts[c])
+            raw, offset = self._raw(), self.offset.tolist()
+            for i, c in enumerate(np.asarray(channels).tolist()[:n]):
+                buffer[i] = int(raw[c] - offset[c])
 
     def write_analog(self, channels, n, buffer) -> None:
         with self._lock:
@@ -163,10 +175,12 @@ class Card:
             if self.expired:
                 raise HILError("the watchdog has expired: outputs are in their expiration state until "
                                "watchdog_clear")
-            v = self.volts.copy()
-            for i, c in enumerate(list(channels)[:n]):
+            v = self.volts.tolist()
+            for i, c in enumerate(np.asarray(channels).tolist()[:n]):
                 v[c] = float(buffer[i])
-            self.volts = self.plant.applied_voltage(v) if self.plant.voltage_limit_v is not None else v
+            if self.plant.voltage_limit_v is not None:  # the amplifiers' saturation
+                v = [min(max(x, -a), a) for x, a in zip(v, np.asarray(self.plant.voltage_limit_v, dtype=float).tolist())]
+            self.volts = np.array(v)
             self._log("write")
 
     def watchdog_set_analog_expiration_state(self, channels, n, buffer) -> None:
@@ -179,6 +193,7 @@ class Card:
             self.watchdog_period = float(timeout)
             self.watchdog_due = time.monotonic() + self.watchdog_period
             self.expired = False
+            self._due.notify_all()
 
     def watchdog_reload(self) -> bool:
         with self._lock:
@@ -196,6 +211,7 @@ class Card:
             self.expired = False
             if self.watchdog_period is not None:
                 self.watchdog_due = time.monotonic() + self.watchdog_period
+            self._due.notify_all()
 
     def watchdog_stop(self) -> None:
         with self._lock:

@@ -15,6 +15,7 @@ the topic); the guard answers 0 V for one all the same.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,28 +47,30 @@ class Guard:
     def estop(self) -> None:
         self.armed, self.estopped = False, True
 
+    # Both run at every sample on two or four numbers: plain floats, not numpy's small-array calls.
     def check(self, y: np.ndarray) -> str:
         """Trip (and say why) if the measured state ``y`` is past a protective limit."""
         if self.tripped:
             return self.tripped
-        over = ~(np.abs(y) <= self.limits)  # NaN trips
-        if np.any(over):
-            names = ("pitch", "yaw", "pitch rate", "yaw rate")
-            i = int(np.argmax(over))
-            unit, scale = ("deg", 1.0) if i < 2 else ("deg/s", 1.0)
-            self.tripped = (f"{names[i]} {np.rad2deg(y[i]) * scale:.2f} {unit} beyond the protective limit "
-                            f"+-{np.rad2deg(self.limits[i]):g} {unit}")
-            self.armed = False
+        for i, (value, limit) in enumerate(zip(np.asarray(y, dtype=float).tolist(), self.limits.tolist())):
+            if not abs(value) <= limit:  # NaN trips
+                names = ("pitch", "yaw", "pitch rate", "yaw rate")
+                unit = "deg" if i < 2 else "deg/s"
+                self.tripped = (f"{names[i]} {math.degrees(value):.2f} {unit} beyond the protective limit "
+                                f"+-{math.degrees(limit):g} {unit}")
+                self.armed = False
+                break
         return self.tripped
 
     def volts(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The volts to write for command ``u`` at the measured state ``y``."""
-        if not self.armed or self.tripped or not np.all(np.isfinite(u)):
+        v = np.asarray(u, dtype=float).tolist()
+        if not self.armed or self.tripped or not all(math.isfinite(x) for x in v):
             return np.zeros(2)
-        v = np.clip(np.asarray(u, dtype=float), -self.amp, self.amp)
+        v = [min(max(x, -a), a) for x, a in zip(v, self.amp.tolist())]
         if self.soft > 0:
-            lo, hi = self.stops
-            th = y[0]
+            lo, hi = self.stops.tolist()
+            th = float(y[0])
             # positive pitch voltage drives the nose up (docs/rig.md, sign conventions)
             if v[0] > 0 and th > hi - self.soft:
                 v[0] *= max(0.0, (hi - th) / self.soft)
@@ -75,4 +78,4 @@ class Guard:
             elif v[0] < 0 and th < lo + self.soft:
                 v[0] *= max(0.0, (th - lo) / self.soft)
                 self.soft_limited += 1
-        return v
+        return np.array(v)

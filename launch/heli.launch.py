@@ -99,7 +99,7 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     from pathlib import Path
 
     from heli_2dof.registry import CONTROLLER_NODES
-    from heli_2dof.ros.launcher import controller_of, node_params, params_text, process_plan
+    from heli_2dof.ros.launcher import controller_of, node_params, params_text, process_plan, rename_args
     from heli_2dof.sim.config import load_config
     from heli_2dof.sim.scenario import build_scenario
 
@@ -135,8 +135,9 @@ def graph_actions(values: dict, share_config: str, node_action, params_dir: str)
     params_file.write_text(params_text(params))
     actions = []
     for name, nodes in process_plan(ctrl_node, compose, rig=plant == "rig"):
-        if nodes:
-            actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)]))
+        if nodes:  # the rig driver composed under plant_sim's name (a node-specific remapping)
+            actions.append(node_action("heli_container", str(params_file), ["--nodes", ",".join(nodes)],
+                                       rename_args(name, nodes)))
         else:
             actions.append(node_action(name, str(params_file), []))
     # The death of any process ends the launch at once (the OnProcessExit rule), so heli_start's
@@ -167,9 +168,10 @@ def generate_launch_description():
         namespace = values["namespace"].strip().strip("/")
         executables = {}
 
-        def node_action(executable, params_file, arguments):
+        def node_action(executable, params_file, arguments, ros_arguments=()):
             action = Node(package="heli_2dof", executable=executable, output="screen", emulate_tty=True,
                           arguments=arguments, parameters=[params_file] if params_file else [],
+                          ros_arguments=list(ros_arguments) or None,
                           sigterm_timeout="15", sigkill_timeout="20", **({"namespace": namespace} if namespace else {}),
                           **({"name": RENAMED[executable]} if executable in RENAMED else {}))
             executables[id(action)] = executable

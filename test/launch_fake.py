@@ -14,13 +14,17 @@ LAUNCH_FILE = ROOT / "launch" / "heli.launch.py"
 
 
 class LaunchNode:
-    def __init__(self, package, executable, arguments=(), parameters=(), namespace=None, **kwargs):
-        self.package, self.executable, self.namespace = package, executable, namespace
+    def __init__(self, package, executable, arguments=(), parameters=(), namespace=None, name=None, ros_arguments=(),
+                 **kwargs):
+        self.package, self.executable, self.namespace, self.name = package, executable, namespace, name
         self.arguments, self.parameters, self.kwargs = list(arguments), list(parameters), kwargs
+        self.ros_arguments = list(ros_arguments or ())
 
     def cmd(self) -> list[str]:
         exe = Path(sys.executable).parent / self.executable  # lib/heli_2dof with colcon; the venv's bin here
-        ros = [a for p in self.parameters for a in ("--params-file", p)]
+        ros = [*self.ros_arguments, *(a for p in self.parameters for a in ("--params-file", p))]
+        if self.name:
+            ros += ["-r", f"__node:={self.name}"]
         if self.namespace:  # launch_ros: a relative namespace is taken from the root
             ros += ["-r", f"__ns:=/{self.namespace.strip('/')}"]
         return [str(exe), *self.arguments, *(["--ros-args", *ros] if ros else [])]

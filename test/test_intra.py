@@ -317,3 +317,12 @@ def test_a_bad_intra_process_switch_is_bad_input(monkeypatch, capsys) -> None:
     assert container.main(["--nodes", "plant_sim"]) == 2
     err = capsys.readouterr().err
     assert "HELI_INTRA_PROCESS='sometimes'" in err and "on or off" in err
+
+
+@pytest.mark.parametrize("names", ["adaptive_controller,lqr_controller", "plant_sim,rig_driver"])
+def test_a_container_refuses_two_nodes_in_one_role(capsys, names: str) -> None:
+    from heli_2dof.ros import container
+
+    assert container.main(["--nodes", f"reference,{names}"]) == 2
+    a, b = names.split(",")
+    assert f"{a} and {b} both" in capsys.readouterr().err

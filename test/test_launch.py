@@ -135,6 +135,19 @@ def test_launch_namespace_applies_to_every_process(launch_description, tmp_path)
     assert all(n.namespace is None for n in evaluate(launch_description, bag=str(tmp_path / "b")))
 
 
+@pytest.mark.parametrize("compose", ["loop", "none", "all"])
+def test_the_rig_driver_takes_plant_sims_place_and_name_in_any_composition(launch_description, tmp_path, compose):
+    nodes = evaluate(launch_description, bag=str(tmp_path / "b"), plant="rig", compose=compose)
+    hosted = [n for n in nodes if n.executable == "heli_container" and "rig_driver" in n.arguments[1].split(",")]
+    alone = [n for n in nodes if n.executable == "rig_driver"]
+    assert not any(n.executable == "plant_sim" or "plant_sim" in n.arguments[1:2] for n in nodes)
+    if compose == "none":
+        assert not hosted and len(alone) == 1 and "__node:=plant_sim" in alone[0].cmd()
+    else:  # composed as plant_sim would be; only the driver is renamed
+        assert not alone and len(hosted) == 1 and "rig_driver:__node:=plant_sim" in hosted[0].cmd()
+        assert "__node:=plant_sim" not in hosted[0].cmd()
+
+
 def _start(nodes, tmp_path):
     """The processes of ``nodes`` in one process group, as launch starts them."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -91,6 +91,27 @@ def test_the_watchdog_sets_the_expiration_state_and_refuses_writes_until_cleared
     assert rig.card.last().volts == (1.0, 1.0)
 
 
+def test_the_watchdog_thread_wakes_once_per_period_not_once_per_reload():
+    """The driver's loop shares the card's process: reloads at every sample must not wake the
+    watchdog's thread, which sleeps until the watchdog is due."""
+    rig, _ = make_rig()
+    rig.backend.open()
+    period = 0.5  # long beside a loaded machine's stalls between two reloads
+    rig.backend.arm_watchdog(period)
+    woken = rig.card.watch_wakeups
+    start = time.monotonic()
+    reloads = 0
+    while time.monotonic() - start < 3 * period:
+        assert rig.backend.reload_watchdog()
+        reloads += 1
+        time.sleep(0.001)
+    elapsed = time.monotonic() - start
+    assert not rig.backend.watchdog_expired()
+    # one wake-up per period at most (a late one only lowers the count), whatever the reloads
+    assert rig.card.watch_wakeups - woken <= elapsed / period + 2 < reloads
+    rig.card.shutdown()
+
+
 def test_close_writes_0v_stops_the_watchdog_and_closes_the_card():
     rig, _ = make_rig()
     rig.backend.open()

@@ -33,6 +33,7 @@ if TYPE_CHECKING:  # rclpy is imported by the nodes (docs/design.md)
 #: The executables that can be composed, and how each is built.
 COMPONENTS: dict[str, str] = {
     "plant_sim": "heli_2dof.ros.nodes.plant_sim:PlantSim",
+    "rig_driver": "heli_2dof.ros.nodes.rig_driver:RigDriver",
     "reference": "heli_2dof.ros.nodes.reference:ReferenceNode",
     "fault_injector": "heli_2dof.ros.nodes.fault_injector:FaultInjectorNode",
     "adaptive_controller": "heli_2dof.ros.nodes.controllers:adaptive_node",
@@ -63,9 +64,10 @@ def parse_nodes(text: str) -> list[str]:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ValueError(f"--nodes: {dup[0]!r} is listed twice")
-    if "adaptive_controller" in names and "lqr_controller" in names:
-        raise ValueError("--nodes: adaptive_controller and lqr_controller both answer /heli/joint_states; "
-                         "compose one of them")
+    for pair in (("adaptive_controller", "lqr_controller"), ("plant_sim", "rig_driver")):
+        if pair[0] in names and pair[1] in names:
+            role = "answer" if pair[0] == "adaptive_controller" else "publish"
+            raise ValueError(f"--nodes: {pair[0]} and {pair[1]} both {role} heli/joint_states; compose one of them")
     for n in names:
         factory(n)  # unknown names fail here, before rclpy starts
     return names

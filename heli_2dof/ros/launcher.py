@@ -83,6 +83,16 @@ RIG_DRIVER = "rig_driver"
 RENAMED = {RIG_DRIVER: "plant_sim"}
 
 
+def rename_args(name: str, nodes: Sequence[str] | None = None) -> list[str]:
+    """The remapping arguments (after ``--ros-args``) that give the renamed executables
+    (:data:`RENAMED`) their name in the graph: ``__node:=`` for a process of its own, the
+    node-specific ``<node>:__node:=`` in a container (``nodes``), which leaves the other
+    composed nodes' names alone."""
+    if nodes:
+        return [a for n in nodes if n in RENAMED for a in ("-r", f"{n}:__node:={RENAMED[n]}")]
+    return ["-r", f"__node:={RENAMED[name]}"] if name in RENAMED else []
+
+
 def graph_env(domain_id: int | None = None, keep_env: bool = False) -> dict[str, str]:
     """Environment for the graph's processes: loopback-only discovery, a private domain."""
     env = dict(os.environ)
@@ -227,11 +237,11 @@ class Graph:
         log = log_dir / f"{name}.log"
         ns = ["-r", f"__ns:={self.namespace}"] if self.namespace != "/" else []
         with open(log, "wb") as fh:
-            renamed = ["-r", f"__node:={RENAMED[name]}"] if name in RENAMED else []
             proc = subprocess.Popen(node_command(name, nodes) + ["--ros-args", "--params-file", str(params_file), *ns,
-                                                                 *renamed],
+                                                                 *rename_args(name, nodes)],
                                     env=env, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        child = Child(name, proc, log, nodes=tuple(nodes or ()) or ((RENAMED[name],) if name in RENAMED else ()))
+        hosts = tuple(RENAMED.get(n, n) for n in nodes or ())
+        child = Child(name, proc, log, nodes=hosts or ((RENAMED[name],) if name in RENAMED else ()))
         self.children.append(child)
         return child
 
@@ -669,10 +679,10 @@ def process_plan(ctrl_node: str, compose: str, rig: bool = False) -> list[tuple[
     ``none``: one process per node; ``all``: every node in one container."""
     if compose not in COMPOSE_MODES:
         raise HeliInputError(f"--compose: expected one of {'|'.join(COMPOSE_MODES)}, got {compose!r}")
-    loop = ("plant_sim", "reference", "fault_injector", ctrl_node)
-    if rig:  # the driver holds the card: a process of its own, whatever the composition
-        rest = [(n, ()) for n in loop[1:]] if compose == "none" else [("loop", loop[1:])]
-        return [("recorder", ()), (RIG_DRIVER, ()), *rest]
+    # The rig driver takes plant_sim's place, composed as plant_sim would be: in the loop's
+    # process, the loop closes within its step (a dead or hung process leaves the card's
+    # watchdog to write 0 V, docs/rig.md).
+    loop = (RIG_DRIVER if rig else "plant_sim", "reference", "fault_injector", ctrl_node)
     if compose == "none":
         return [("recorder", ())] + [(n, ()) for n in loop]
     if compose == "all":
