@@ -25,7 +25,7 @@ _pending = [False]
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def _on_sigint(signum, frame) -> None:
+def _on_stop_signal(signum, frame) -> None:
     _pending[0] = True
     raise KeyboardInterrupt
 
@@ -33,7 +33,14 @@ def _on_sigint(signum, frame) -> None:
 def install() -> None:
     """Remember every SIGINT (in the main thread, while Python's own handler is in place)."""
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        signal.signal(signal.SIGINT, _on_sigint)
+        signal.signal(signal.SIGINT, _on_stop_signal)
+
+
+def install_stop_signals() -> None:
+    """Every stop signal (:data:`STOP_SIGNALS`) raises ``KeyboardInterrupt`` in the main thread,
+    as Ctrl-C does, and is remembered as :func:`install` remembers a SIGINT."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _on_stop_signal)
 
 
 def pending() -> bool:

@@ -208,6 +208,40 @@ def test_heli_start_stops_cleanly_on_sighup_and_sigterm(tmp_path):
         assert b"Traceback" not in out, out
 
 
+LOST_SIGNAL = """
+import gc, os, signal, types, weakref
+from heli_2dof.ros.launcher import Supervisor, stop_on_signals
+
+stop_on_signals()
+class Thing:
+    pass
+def callback(_ref):  # the signal's KeyboardInterrupt is raised in here, where Python ignores it
+    os.kill(os.getpid(), signal.SIGTERM)
+    for _ in range(1000):
+        pass
+thing = Thing()
+ref = weakref.ref(thing, callback)
+del thing
+gc.collect()
+print("went on", flush=True)
+spun = []
+fake = types.SimpleNamespace(rclpy=types.SimpleNamespace(spin_once=lambda *a, **k: spun.append(1)), node=None)
+try:
+    Supervisor.spin_once(fake)
+except KeyboardInterrupt:
+    print("raised at the next spin, spun", len(spun), flush=True)
+"""
+
+
+def test_a_stop_signal_that_python_ignored_is_raised_at_the_next_spin():
+    """A SIGTERM whose KeyboardInterrupt lands in a callback that Python cannot raise from (an
+    import's module-lock callback, a weakref callback) must not be lost: heli_start and
+    heli run would wait on."""
+    res = subprocess.run([sys.executable, "-c", LOST_SIGNAL], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert "Exception ignored" in res.stderr and "KeyboardInterrupt" in res.stderr, res.stderr  # the lost raise
+    assert res.stdout.splitlines() == ["went on", "raised at the next spin, spun 0"], (res.stdout, res.stderr)
+
+
 def _catches(pid: int, sig: int) -> bool:
     try:
         text = Path(f"/proc/{pid}/status").read_text()

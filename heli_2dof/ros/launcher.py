@@ -36,6 +36,7 @@ from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import Config
 from heli_common.domains import reserve_domain
 from heli_common.errors import HeliInputError, HeliRunError
+from heli_common import interrupts
 from heli_common.interrupts import STOP_SIGNALS
 from heli_common.progress import Progress
 from heli_2dof.sim.runs import check_bag_target
@@ -424,6 +425,8 @@ class Supervisor:
         return f"plant_sim stopped stepping at sample {k} although every node answered it"
 
     def spin_once(self, timeout: float = 0.05) -> None:
+        """Spin once; first raise a stop signal that was lost on the way (:func:`stop_on_signals`)."""
+        interrupts.check()
         self.rclpy.spin_once(self.node, timeout_sec=timeout)
 
     def graph_ready(self) -> bool:
@@ -1145,14 +1148,11 @@ def controller_of(cfg: Config, ctrl_node: str) -> str:
 
 def stop_on_signals() -> None:
     """SIGTERM and SIGHUP (a closed terminal, a dropped SSH session) stop like Ctrl-C: they
-    raise ``KeyboardInterrupt`` in the main thread, so the same clean-up runs for each."""
-
-    def _stop(signum, frame):
-        raise KeyboardInterrupt
-
-    for sig in STOP_SIGNALS:
-        if sig != signal.SIGINT:
-            signal.signal(sig, _stop)
+    raise ``KeyboardInterrupt`` in the main thread, so the same clean-up runs for each.  Each
+    is remembered (:func:`heli_common.interrupts.install_stop_signals`): one that came where
+    Python could not raise it (an import's module-lock callback, a finaliser) is raised again
+    at the next :meth:`Supervisor.spin_once`."""
+    interrupts.install_stop_signals()
 
 
 def start_main(argv: list[str] | None = None) -> int:
