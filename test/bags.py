@@ -105,3 +105,34 @@ def write_standard_bag(path: Path, **kwargs) -> Path:
         for i in range(N_DIAG):
             bag.write(DIAG, *reversed(diagnostics(i)))
     return path
+
+
+def bomb_bag(path: Path, extra: int, chunk_size: int = 2000) -> Path:
+    """The standard bag whose first chunk is a zstd frame of the chunk's records followed by
+    ``extra`` zero bytes, with that larger content size in its frame header: the chunk declares
+    its true size (a few kB) and the file is small, but ``zstandard.decompress`` expands the
+    frame to its own content size, whatever the chunk says."""
+    import mcap.writer
+    import zstandard
+
+    class Bomb:
+        def __init__(self) -> None:
+            self.done = False
+
+        def compress(self, data: bytes) -> bytes:
+            if self.done:
+                return zstandard.compress(data)
+            self.done = True
+            c = zstandard.ZstdCompressor().compressobj(size=len(data) + extra)
+            out, zeros, left = [c.compress(data)], bytes(1 << 20), extra
+            while left:
+                out.append(c.compress(zeros[:min(left, len(zeros))]))
+                left -= min(left, len(zeros))
+            return b"".join([*out, c.flush()])
+
+    original = mcap.writer.zstandard
+    mcap.writer.zstandard = Bomb()
+    try:
+        return write_standard_bag(path, chunk_size=chunk_size)
+    finally:
+        mcap.writer.zstandard = original

@@ -4,15 +4,20 @@ environment on the session's private domain (conftest.py)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 #: A reference to the project's history ("issue 12", "Issue #3"): in no source or generated
@@ -21,6 +26,9 @@ ISSUE_REF = re.compile(r"\bissues? #?\d+", re.IGNORECASE)
 
 
 PAPER = str(ROOT / "config" / "paper.yaml")
+REALTIME = ROOT / "config" / "realtime.yaml"
+#: The fields of a trajectory that :func:`assert_same_trajectory` compares.
+TRAJECTORY_FIELDS = ("t", "x", "y", "yd", "yd_dot", "yd_ddot", "u", "u_f", "c")
 
 
 def heli(*args, timeout=300):
@@ -109,3 +117,86 @@ def stop_process(proc: subprocess.Popen, sig: int, timeout: float = 10.0) -> int
         proc.wait(timeout=5)
         raise
 
+
+def private_topic() -> str:
+    """A topic no other test or graph on this domain publishes (the domain may be shared)."""
+    return f"/test_recorder_{os.getpid()}_{uuid.uuid4().hex[:8]}/joint_states"
+
+
+def plant_status(bag: Path) -> dict[str, str]:
+    """The values of the last ``heli/plant_sim`` status in ``bag``."""
+    from heli_2dof.analysis.bagdata import last_statuses
+
+    return last_statuses(bag, ["heli/plant_sim"]).get("heli/plant_sim", ({}, ""))[0]
+
+
+def assert_same_trajectory(a, b, tol=0.0):
+    """Two runs' trajectories agree field by field within ``tol`` (relative, at least absolute)."""
+    assert a.status == b.status, (a.status, b.status, a.message)
+    assert len(a.t) == len(b.t)
+    for f in TRAJECTORY_FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        scale = np.maximum(1.0, np.abs(x))
+        err = np.max(np.abs(x - y) / scale) if x.size else 0.0
+        assert err <= tol, f"{f}: relative difference {err:.3g}"
+
+
+def duplicated_key_config(tmp_path, kind):
+    """config/realtime.yaml with a key given twice; returns (file, key, first line, second line)."""
+    lines = REALTIME.read_text().splitlines()
+    section = "/**/plant_sim"
+    first_section = lines.index(f"{section}:") + 1
+    first_key = next(i for i, line in enumerate(lines) if line.strip().startswith("delta_g:")) + 1
+    if kind == "section":  # a second plant_sim section: last-wins would replace the first whole
+        lines += [f"{section}:", "  ros__parameters:", "    delta_g: 0.0"]
+        where = (section, first_section, len(lines) - 2)
+    else:  # delta_g twice in the same section: last-wins would run with 5.0
+        lines.insert(first_key, "    delta_g: 5.0")
+        where = (f"{section}.ros__parameters.delta_g", first_key, first_key + 1)
+    path = tmp_path / f"dup_{kind}.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return (path, *where)
+
+
+@contextlib.contextmanager
+def loopback_server(reply: bytes | None, lifetime_s: float = 60.0):
+    """A TCP server on 127.0.0.1 (an ephemeral port) that answers each connection with
+    ``reply`` once something arrives (None: never answers) and holds it open until the peer
+    closes it; it stops when the block ends, or by itself after ``lifetime_s``."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    srv.settimeout(0.2)
+    stop = threading.Event()
+    deadline = time.monotonic() + lifetime_s
+    accepted: list[int] = []
+
+    def serve() -> None:
+        conns = []
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                continue
+            accepted.append(1)
+            conns.append(conn)
+            conn.settimeout(5.0)
+            try:
+                conn.recv(65536)
+                if reply is not None:
+                    conn.sendall(reply)
+            except OSError:
+                pass
+        for conn in conns:
+            conn.close()
+        srv.close()
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        yield srv.getsockname()[1], accepted
+    finally:
+        stop.set()
+        t.join(timeout=10)

@@ -40,7 +40,7 @@ from heli_common.errors import HeliRunError
 from heli_bag import BagReader, BagWriter
 from heli_bag.recover import recover
 from test.bags import (
-    CLOCK, DIAG, JS, N_CLOCK, N_DIAG, N_JS, N_TRAJ, T0_NS, TRAJ, TYPES, expected_messages,
+    CLOCK, DIAG, JS, N_CLOCK, N_DIAG, N_JS, N_TRAJ, T0_NS, TRAJ, TYPES, bomb_bag, expected_messages,
     write_standard_bag,
 )
 
@@ -598,37 +598,6 @@ def test_max_chunk_mb_outside_its_range_is_one_line(command: str, value: str, st
     assert "--max-chunk-mb" in err and ("[1, 16384]" in err or "invalid int value" in err), err
 
 
-def _bomb_bag(path: Path, extra: int) -> Path:
-    """The standard bag whose first chunk is a zstd frame of the chunk's records followed by
-    ``extra`` zero bytes, with that larger content size in its frame header: the chunk declares
-    its true size (a few kB) and the file is small, but ``zstandard.decompress`` expands the
-    frame to its own content size, whatever the chunk says."""
-    import mcap.writer
-    import zstandard
-
-    class Bomb:
-        def __init__(self) -> None:
-            self.done = False
-
-        def compress(self, data: bytes) -> bytes:
-            if self.done:
-                return zstandard.compress(data)
-            self.done = True
-            c = zstandard.ZstdCompressor().compressobj(size=len(data) + extra)
-            out, zeros, left = [c.compress(data)], bytes(1 << 20), extra
-            while left:
-                out.append(c.compress(zeros[:min(left, len(zeros))]))
-                left -= min(left, len(zeros))
-            return b"".join([*out, c.flush()])
-
-    original = mcap.writer.zstandard
-    mcap.writer.zstandard = Bomb()
-    try:
-        return write_standard_bag(path, chunk_size=CHUNK_SIZE)
-    finally:
-        mcap.writer.zstandard = original
-
-
 #: Zero bytes the bomb's frame expands to past its chunk's records (the compressed file stays
 #: about 150 kB).
 BOMB_EXTRA = 768 << 20
@@ -654,7 +623,7 @@ def test_a_decompression_bomb_is_refused_in_bounded_memory(standard: Path, tmp_p
     its own process against the same command on the intact bag: a command that expanded the
     frame (as each did: 3 GB for a 3 GB frame) would need 768 MiB more; the bound allows 64 MiB
     for what differs between the two runs (the refused chunk is a few kB)."""
-    bomb = _bomb_bag(tmp_path / "bomb", BOMB_EXTRA)
+    bomb = bomb_bag(tmp_path / "bomb", BOMB_EXTRA, chunk_size=CHUNK_SIZE)
     assert sum(f.stat().st_size for f in bomb.iterdir()) < 400_000
     base = [sys.executable, "-m", "heli_2dof.cli.main"]
     for command, (argv, prefix) in sorted(READERS.items()):

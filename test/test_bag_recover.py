@@ -40,7 +40,7 @@ from heli_bag.errors import BagError
 from heli_bag import BagReader
 from heli_bag.recover import recover
 from test.bags import JS, expected_messages, write_standard_bag
-from test.test_recorder import _private_topic
+from test.helpers import private_topic
 from test.helpers import recorder_command, ros_env
 
 T0_NS = 1_700_000_000_000_000_000
@@ -114,7 +114,7 @@ def test_sigkilled_recorder_is_recovered_up_to_the_last_second(ros_node, started
     from heli_2dof.ros.nodes.qos import QOS_RECORD
 
     bag, log = tmp_path / "killed", tmp_path / "recorder.log"
-    topic = _private_topic()
+    topic = private_topic()
     with open(log, "wb") as out:  # default flush_period_s: 1 s of data time
         proc = subprocess.Popen(
             [*recorder_command(), "--ros-args", "-p", f"bag:={bag}", "-p", f"topics:=[{JS}]",

@@ -28,13 +28,13 @@ from heli_controller.base import Controller
 from heli_faults import faultset_from_config
 from heli_sim.dynamics import gravity_voltage
 from heli_sim.params import PAPER as PAPER_PARAMS
+from test.helpers import assert_same_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
 REALTIME = ROOT / "config" / "realtime.yaml"
 #: paper.yaml made stable at 1 kHz (the paper's lambda diverges there), one RK4 step per period.
 PAPER_SAMPLED = ["adaptive_controller.lambda=0.1", "plant_sim.physics_rate_hz=2000.0"]
-FIELDS = ("t", "x", "y", "yd", "yd_dot", "yd_ddot", "u", "u_f", "c")
 
 
 def base_configs():
@@ -44,16 +44,6 @@ def base_configs():
 
 
 CONFIGS = dict(base_configs())
-
-
-def assert_same_trajectory(a, b, tol=0.0):
-    assert a.status == b.status, (a.status, b.status, a.message)
-    assert len(a.t) == len(b.t)
-    for f in FIELDS:
-        x, y = getattr(a, f), getattr(b, f)
-        scale = np.maximum(1.0, np.abs(x))
-        err = np.max(np.abs(x - y) / scale) if x.size else 0.0
-        assert err <= tol, f"{f}: relative difference {err:.3g}"
 
 
 def campaign_scenarios(cfg, controller, n, seed=3, duration=2.0, **spec_kw):

@@ -7,7 +7,7 @@ import pytest
 
 from heli_2dof.sim.config import apply_overrides, load_config, parse_override
 from heli_common.errors import ConfigError
-from test.helpers import PAPER, ROOT, heli
+from test.helpers import PAPER, ROOT, duplicated_key_config, heli
 
 
 
@@ -121,29 +121,12 @@ def test_an_lqr_design_still_imports_scipy_after_the_kernels_load():
 REALTIME = ROOT / "config" / "realtime.yaml"
 
 
-def _duplicated(tmp_path, kind):
-    """config/realtime.yaml with a key given twice; returns (file, key, first line, second line)."""
-    lines = REALTIME.read_text().splitlines()
-    section = "/**/plant_sim"
-    first_section = lines.index(f"{section}:") + 1
-    first_key = next(i for i, line in enumerate(lines) if line.strip().startswith("delta_g:")) + 1
-    if kind == "section":  # a second plant_sim section: last-wins would replace the first whole
-        lines += [f"{section}:", "  ros__parameters:", "    delta_g: 0.0"]
-        where = (section, first_section, len(lines) - 2)
-    else:  # delta_g twice in the same section: last-wins would run with 5.0
-        lines.insert(first_key, "    delta_g: 5.0")
-        where = (f"{section}.ros__parameters.delta_g", first_key, first_key + 1)
-    path = tmp_path / f"dup_{kind}.yaml"
-    path.write_text("\n".join(lines) + "\n")
-    return (path, *where)
-
-
 @pytest.mark.parametrize("kind", ["section", "key"])
 @pytest.mark.parametrize("command", ["sim", "run", "sweep", "paper", "replay"])
 def test_duplicate_yaml_keys_are_refused_naming_the_key_and_both_lines(tmp_path, capsys, command, kind):
     from heli_2dof.cli.main import main
 
-    path, key, first, second = _duplicated(tmp_path, kind)
+    path, key, first, second = duplicated_key_config(tmp_path, kind)
     out = tmp_path / "out"
     argv = {
         "sim": ["sim", "--config", str(path), "--mode", "sampled", "--duration", "0.1", "--bag", str(out)],

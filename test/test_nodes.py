@@ -745,7 +745,7 @@ def test_a_stopped_recorder_holds_the_lockstep_plant_and_the_bag_stays_complete(
     (which overflowed the 1000-sample histories and lost samples), and resumes with it; the
     run completes with every sample in the bag (heli run checks it, else it exits 1)."""
     from heli_2dof.ros.launcher import RECORDER_WINDOW
-    from test.test_rt import _plant_status
+    from test.helpers import plant_status
 
     bag = tmp_path / "held"
     # 10000 samples: ten 1000-sample histories, and room for a plant that ran on to pass the
@@ -785,6 +785,6 @@ def test_a_stopped_recorder_holds_the_lockstep_plant_and_the_bag_stays_complete(
     rc = proc.wait(timeout=300)
     out = log.read_text(errors="replace")
     assert rc == 0, (ran_on, out)
-    assert int(_plant_status(bag)["recorder_waits"]) >= 1
+    assert int(plant_status(bag)["recorder_waits"]) >= 1
     # It held within its window of what the recorder had written (the plant is never behind the recorder).
     assert ran_on <= RECORDER_WINDOW + 2, ran_on

@@ -8,11 +8,9 @@ heli_bag.BagReader and with the independent ``rosbags`` reader.
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +29,7 @@ from heli_2dof.contract.topics import TYPES
 from heli_2dof.ros.nodes.recorder import cdr_stamp_ns
 from heli_bag import BagReader
 from test.graphs import UP_TIMEOUT_S
-from test.helpers import recorder_command, ros_env, stop_process
+from test.helpers import private_topic, recorder_command, ros_env, stop_process
 
 T0_NS = 1_700_000_000_123_456_789  # far from zero: catches float truncation and sec overflow bugs
 STEP_NS = 1_000_000
@@ -192,16 +190,11 @@ def _check_bag(bag: Path, topic: str = JS) -> None:
     assert [msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec for _, msg in rows] == want
 
 
-def _private_topic() -> str:
-    """A topic no other test or graph on this domain publishes (the domain may be shared)."""
-    return f"/test_recorder_{os.getpid()}_{uuid.uuid4().hex[:8]}/joint_states"
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_recorder_closes_bag_on_signal(recorder, ros_node, sig: int) -> None:
     """Also covers remapping: the bag names the topic as remapped."""
-    topic = _private_topic()
+    topic = private_topic()
     rec = recorder("-p", f"topics:=[{JS}]", "-r", f"{JS}:={topic}")
     out = _publish_and_stop(ros_node, rec, sig, topic)
     assert f"closed {rec.bag}: {N_MSGS} messages" in out
@@ -243,7 +236,7 @@ def test_close_drains_delivered_messages_and_is_idempotent(ros_node, tmp_path: P
     from heli_2dof.ros.nodes.qos import QOS_RECORD
     from heli_2dof.ros.nodes.recorder import Recorder
 
-    bag, topic = tmp_path / "drained", _private_topic()
+    bag, topic = tmp_path / "drained", private_topic()
     node = Recorder(context=ros_node.context, cli_args=["--ros-args", "-r", f"{JS}:={topic}"], parameter_overrides=[
         Parameter("bag", value=str(bag)), Parameter("topics", value=[JS]), Parameter("compression", value="lz4")])
     try:

@@ -41,9 +41,8 @@ def test_lower_stop_holds_the_rig_at_rest_and_is_not_a_bound():
 def test_a_falling_rig_stops_inelastically_at_the_lower_stop():
     plant = plant_from_config({"param_set": "quanser", "stops": True})
     x = np.zeros(4)
-    prev = x
     for k in range(2000):
-        prev, x = x, plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 4)
+        x = plant.advance(x, np.zeros(2), k * 1e-3, 1e-3, 4)
     assert x[0] == math.radians(-40.0) and x[2] == 0.0  # no bounce: at rest on the stop
     free = plant_from_config({"param_set": "quanser"})
     y = np.zeros(4)
@@ -132,7 +131,7 @@ def test_compiled_loop_equals_python_loop_with_the_rig_options(monkeypatch, cont
 
 
 def test_batch_with_the_rig_options_equals_each_run_alone():
-    from test.test_batch import assert_same_trajectory
+    from test.helpers import assert_same_trajectory
 
     cfgs = [apply_overrides(load_config(REALTIME), ["plant_sim.duration_s=0.6", *RIG, "lqr_controller.variant=ff_lqr_i",
                                                     f"plant_sim.initial_state=[{th},0.0,0.0,0.0]",

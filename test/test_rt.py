@@ -26,13 +26,9 @@ from heli_2dof.contract import topics as tp
 from heli_2dof.contract.realtime import RealtimeSettings
 from heli_2dof.analysis.bagdata import last_statuses
 from heli_bag import BagReader
-from test.helpers import PAPER, ROOT, child_pids, poll, proc_alive
+from test.helpers import PAPER, ROOT, child_pids, plant_status, poll, proc_alive
 
 UP_TIMEOUT_S = 60.0
-
-
-def _plant_status(bag: Path) -> dict[str, str]:
-    return last_statuses(bag, ["heli/plant_sim"]).get("heli/plant_sim", ({}, ""))[0]
 
 
 def _run_status(bag: Path) -> dict[str, str]:
@@ -62,7 +58,7 @@ def test_realtime_adaptive_graph_completes_armed_from_sample_0(tmp_path):
              # delays the start, not the verdict.
              "--set", "plant_sim.arm_samples=10", "--set", "plant_sim.arm_timeout_s=120.0")
     assert r.returncode == 0, r.stdout + r.stderr
-    ps, run = _plant_status(bag), _run_status(bag)
+    ps, run = plant_status(bag), _run_status(bag)
     assert run["status"] == "completed", run
     assert ps["state"] == "completed" and ps["mode"] == "realtime", ps
     n = 3 * 500
@@ -278,7 +274,7 @@ def test_a_stopped_loop_fails_a_realtime_run_as_stalled(tmp_path):
     assert rc == 1, out
     assert "run did not complete" in out and "stall_limit_s" in out, out
     assert _run_status(bag)["status"] == "stalled"
-    assert int(_plant_status(bag)["stalls"]) == 1
+    assert int(plant_status(bag)["stalls"]) == 1
 
 
 def test_container_rejects_bad_node_lists_in_one_line():

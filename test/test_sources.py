@@ -43,3 +43,15 @@ def test_no_function_in_the_package_sources_is_longer_than_80_lines():
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}: {lines} lines")
     assert not long, "\n".join(long)
+
+
+def test_no_test_module_imports_from_another():
+    """What several test modules share lives in conftest.py, test/helpers.py, test/graphs.py or
+    test/bags.py, not in a test module that another imports (and so runs its module code)."""
+    found = []
+    for f in sorted((ROOT / "test").glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            found += [f"{f.name}:{node.lineno} imports {n}" for n in names if n.startswith("test.test_")]
+    assert not found, "\n".join(found)

@@ -52,7 +52,7 @@ from heli_2dof.sim.scenario import build_scenario
 from heli_2dof.cli.sweep import _create_out
 from heli_sim.plant import DEFAULT_PHYSICS_RATE_HZ, Plant, plant_from_config
 
-from test.helpers import ISSUE_REF  # noqa: E402
+from test.helpers import ISSUE_REF, loopback_server  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config" / "paper.yaml"
@@ -211,50 +211,6 @@ def test_valid_scheduler_addresses_are_normalised_to_tcp():
     assert check_scheduler("localhost:1") == "tcp://localhost:1"
 
 
-@contextlib.contextmanager
-def _loopback_server(reply: bytes | None, lifetime_s: float = 60.0):
-    """A TCP server on 127.0.0.1 (an ephemeral port) that answers each connection with
-    ``reply`` once something arrives (None: never answers) and holds it open until the peer
-    closes it; it stops when the block ends, or by itself after ``lifetime_s``."""
-    import socket
-
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(4)
-    srv.settimeout(0.2)
-    stop = threading.Event()
-    deadline = time.monotonic() + lifetime_s
-    accepted: list[int] = []
-
-    def serve() -> None:
-        conns = []
-        while not stop.is_set() and time.monotonic() < deadline:
-            try:
-                conn, _ = srv.accept()
-            except OSError:
-                continue
-            accepted.append(1)
-            conns.append(conn)
-            conn.settimeout(5.0)
-            try:
-                conn.recv(65536)
-                if reply is not None:
-                    conn.sendall(reply)
-            except OSError:
-                pass
-        for conn in conns:
-            conn.close()
-        srv.close()
-
-    t = threading.Thread(target=serve, daemon=True)
-    t.start()
-    try:
-        yield srv.getsockname()[1], accepted
-    finally:
-        stop.set()
-        t.join(timeout=10)
-
-
 def _sweep_args(out, *extra):
     return ["sweep", "--config", str(REALTIME if REALTIME.is_file() else PAPER), "--scenarios", "2", "--seed", "0",
             "--duration", "2", "--onset", "1,1.5", "--out", str(out), *extra]
@@ -269,7 +225,7 @@ def test_a_scheduler_address_that_is_not_dask_is_refused_in_one_line(tmp_path, c
     import gc
 
     out = tmp_path / "out"
-    with _loopback_server(reply) as (port, accepted):
+    with loopback_server(reply) as (port, accepted):
         code = main(_sweep_args(out, "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"))
         gc.collect()  # a half-made dask Client would complain when collected
     err = capsys.readouterr().err

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from test.test_cli import _duplicated
-from test.test_sweep import _loopback_server
+from test.bags import bomb_bag
+from test.helpers import duplicated_key_config, loopback_server
 
 ROOT = Path(__file__).resolve().parents[1]
 REALTIME = ROOT / "config" / "realtime.yaml"
@@ -63,7 +63,7 @@ def test_a_valid_run_works_under_the_limit(tmp_path):
 @pytest.mark.parametrize("server", ["http", "silent"])
 def test_scheduler_that_is_not_dask_under_the_limit(tmp_path, server):
     reply = b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\nConnection: close\r\n\r\n" if server == "http" else None
-    with _loopback_server(reply) as (port, accepted):
+    with loopback_server(reply) as (port, accepted):
         r = heli(*_sweep(tmp_path / "out", "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "2"))
     assert accepted
     _refused(r, 2, "what answers is not a dask scheduler" if server == "http" else
@@ -93,7 +93,7 @@ def test_cluster_without_workers_under_the_limit(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["sim", "run", "sweep", "paper"])
 def test_duplicate_keys_under_the_limit(tmp_path, command):
-    path, key, first, second = _duplicated(tmp_path, "section" if command in ("sim", "paper") else "key")
+    path, key, first, second = duplicated_key_config(tmp_path, "section" if command in ("sim", "paper") else "key")
     out = tmp_path / "out"
     args = {"sim": ["sim", "--config", str(path), "--mode", "sampled", "--bag", str(out)],
             "run": ["run", "--config", str(path), "--lockstep", "--bag", str(out)],
@@ -107,16 +107,15 @@ def test_duplicate_keys_under_the_limit(tmp_path, command):
 def test_node_params_file_with_a_key_twice_under_the_limit(tmp_path):
     from heli_2dof.ros.launcher import node_command
 
-    path, key, first, second = _duplicated(tmp_path, "key")
+    path, key, first, second = duplicated_key_config(tmp_path, "key")
     _refused(_run(node_command("plant_sim") + ["--ros-args", "--params-file", str(path)]), 2,
              f"duplicate key {key!r} at {path}:{second} (first at {path}:{first})")
 
 
 @pytest.fixture(scope="module")
 def bomb(tmp_path_factory) -> Path:
-    from test.test_bag_corrupt import _bomb_bag
 
-    return _bomb_bag(tmp_path_factory.mktemp("bomb") / "bomb", 3 << 30)
+    return bomb_bag(tmp_path_factory.mktemp("bomb") / "bomb", 3 << 30)
 
 
 @pytest.mark.slow
