@@ -15,8 +15,8 @@ Each round runs, one after another, the real command lines
 so that the variants see the same machine.  The figures come from the plant's final
 ``heli/plant_sim`` status in each bag (``deadline_misses``, ``latency_p99_ms``,
 ``skipped_periods``) and from :func:`heli_2dof.analysis.metrics.metrics` (RMS tracking error
-before the fault); the medians over the rounds are printed per variant, with the load
-average at the start and the end.
+before the fault); the medians over each variant's completed runs are printed, with the
+load average at the start and the end.
 """
 
 from __future__ import annotations
@@ -60,7 +60,8 @@ def one_run(extra: list[str], rate: float, duration: float, bag: Path) -> dict:
 
 
 def median(runs: list[dict], key: str) -> float | None:
-    values = [r[key] for r in runs if r.get(key) is not None]
+    """The median over the completed runs (a failed run's figures are not a real-time run's)."""
+    values = [r[key] for r in runs if r.get("status") == "completed" and r.get(key) is not None]
     return statistics.median(values) if values else None
 
 
