@@ -41,7 +41,9 @@ def pytest_configure(config):
 
 
 # ------------------------------------------------------------------ fixtures shared by the modules
+import contextlib  # noqa: E402
 import importlib.util  # noqa: E402
+import itertools  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -50,7 +52,7 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
-from test.helpers import ROOT, child_pids, poll, proc_alive  # noqa: E402
+from test.helpers import ROOT, child_pids, poll, proc_alive, ros_env, stop_process  # noqa: E402
 
 @pytest.fixture
 def probe():
@@ -90,35 +92,52 @@ def nodes(tmp_path: Path):
                 c.proc.wait(timeout=10)
 
 
-@pytest.fixture
-def heli_run(tmp_path: Path):
-    """Start `heli run` (its own PID); teardown ends it and any process it left, by PID."""
-    started: list[tuple[subprocess.Popen, Path]] = []
+@contextlib.contextmanager
+def _processes(tmp_path: Path, stop_signal: int, wait_s: float, reap_children: bool):
+    """``start(args, name, env)`` starts a process (its output in ``tmp_path/<name>.log``); at
+    the end each is sent ``stop_signal`` by PID, waited for ``wait_s`` and killed if it has
+    not ended, and (``reap_children``) any process it left behind is killed by PID."""
+    started: list[subprocess.Popen] = []
 
-    def start(*args: str) -> tuple[subprocess.Popen, Path]:
-        log = tmp_path / f"heli_run{len(started)}.log"
-        with open(log, "wb") as fh:
-            proc = subprocess.Popen([sys.executable, "-m", "heli_2dof.cli.main", "run", *args], cwd=ROOT, env=dict(os.environ),
-                                    stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        started.append((proc, log))
+    def start(args: list[str], name: str, env: dict[str, str]) -> tuple[subprocess.Popen, Path]:
+        log = tmp_path / f"{name}.log"
+        with open(log, "wb") as fh:  # a file, not a pipe: a full pipe would block the process
+            proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL)
+        started.append(proc)
         return proc, log
 
     try:
         yield start
     finally:
-        for proc, _ in started:
-            kids = child_pids(proc.pid) if proc.poll() is None else {}
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)  # heli run stops its graph on SIGTERM too
-                try:
-                    proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=10)
+        for proc in started:
+            kids = child_pids(proc.pid) if reap_children and proc.poll() is None else {}
+            try:
+                stop_process(proc, stop_signal, wait_s)
+            except subprocess.TimeoutExpired:
+                pass  # killed
             for pid, st in kids.items():  # anything it left behind
                 if proc_alive(pid, st):
                     os.kill(pid, signal.SIGKILL)
                     poll(lambda: not proc_alive(pid, st), 10.0, f"pid {pid} to end")
+
+
+@pytest.fixture
+def heli_run(tmp_path: Path):
+    """``start(*args)``: `heli run ARGS` (its own PID); teardown SIGTERMs it (heli run stops
+    its graph on SIGTERM too) and ends any process it left, by PID."""
+    with _processes(tmp_path, signal.SIGTERM, 30.0, reap_children=True) as start:
+        count = itertools.count()
+        yield lambda *args: start([sys.executable, "-m", "heli_2dof.cli.main", "run", *args],
+                                  f"heli_run{next(count)}", dict(os.environ))
+
+
+@pytest.fixture
+def procs(tmp_path: Path):
+    """``start(args, name)``: a process on the worker's domain (loopback only); teardown
+    SIGINTs each by PID and waits (killed if it does not end)."""
+    with _processes(tmp_path, signal.SIGINT, 10.0, reap_children=False) as start:
+        yield lambda args, name: start(args, name, ros_env())
 
 
 @pytest.fixture

@@ -44,7 +44,7 @@ from heli_bag import QOS_SENSOR, QOS_TRANSIENT_LOCAL, BagReader, qos_profile
 from heli_bag.qos import parse_qos_profiles
 from test.helpers import PAPER, ROOT
 from test.graphs import Probe
-from test.helpers import poll, ros_env, stop_process
+from test.helpers import poll, ros_env
 
 MS = 1_000_000
 RATE_HZ = 200.0
@@ -300,29 +300,6 @@ def sim_bag(tmp_path_factory) -> Path:
 def _exe(name: str) -> list[str]:
     exe = shutil.which(name, path=str(Path(sys.executable).parent))
     return [exe] if exe else [sys.executable, "-m", f"heli_2dof.ros.nodes.{name}"]
-
-
-@pytest.fixture
-def procs(tmp_path: Path):
-    """Start processes (output to a log file); teardown ends each by PID and waits."""
-    started: list[tuple[subprocess.Popen, Path]] = []
-
-    def start(args: list[str], name: str) -> tuple[subprocess.Popen, Path]:
-        log = tmp_path / f"{name}.log"
-        with open(log, "wb") as fh:  # a file, not a pipe: a full pipe would block the node
-            proc = subprocess.Popen(args, env=ros_env(), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    cwd=ROOT)
-        started.append((proc, log))
-        return proc, log
-
-    try:
-        yield start
-    finally:
-        for proc, _ in started:
-            try:
-                stop_process(proc, signal.SIGINT)  # by PID; killed if it does not end
-            except subprocess.TimeoutExpired:
-                pass
 
 
 def _text(log: Path) -> str:

@@ -170,7 +170,6 @@ SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
 @kernel
 def _ode_rhs(t, z, out, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
     """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
-    nc = z.shape[0] - 4
     x = z[:4]
     c = z[4:]
     yd, yd1, yd2, u, uf = work[0], work[1], work[2], work[3], work[4]
