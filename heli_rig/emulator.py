@@ -18,7 +18,9 @@
   the driver's loop one wake-up per period, not one per sample.
 
 Every call that sets the outputs is logged in :attr:`Card.events` with the sample index
-(reads so far) and the wall time, for tests that check what the card last received and when.
+(reads so far) and the wall time, for tests that check what the card last received and when;
+the newest :data:`EVENTS_KEPT` are kept, so that an emulated rig run for hours does not grow
+without bound (:attr:`Card.logged` counts them all).
 
 :class:`EmulatedHIL` has the calls of ``quanser.hardware.HIL`` on a card of this process;
 :class:`CardServer` serves a card to another process over a Unix socket and
@@ -34,11 +36,16 @@ import socket
 import socketserver
 import threading
 import time
+from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from heli_sim.plant import Plant
+
+
+#: How many of the newest output changes a card keeps (a write per sample: minutes at 1 kHz).
+EVENTS_KEPT = 200_000
 
 
 class HILError(RuntimeError):
@@ -87,7 +94,9 @@ class Card:
         self.is_open = False
         self.opened = 0
         self.closed = 0
-        self.events: list[Event] = []
+        self.events: deque[Event] = deque(maxlen=EVENTS_KEPT)
+        #: Output changes logged so far, the ones no longer kept included.
+        self.logged = 0
         self.watchdog_period: float | None = None
         self.watchdog_due = 0.0
         self.expired = False
@@ -108,14 +117,17 @@ class Card:
         with self._lock:
             return self.events[-1] if self.events else None
 
-    def writes(self) -> list[Event]:
-        """Every change of the outputs so far, oldest first (a copy)."""
+    def writes(self, since: int = 0) -> list[Event]:
+        """The changes of the outputs from the ``since``-th logged on (0: the first), oldest
+        first, as far as they are kept (a copy)."""
         with self._lock:
-            return list(self.events)
+            first = self.logged - len(self.events)  # the index of the oldest one kept
+            return list(self.events)[max(0, since - first):]
 
     # -- the rig -----------------------------------------------------------------------
     def _log(self, kind: str) -> None:
         self.events.append(Event(kind, self.reads, time.monotonic(), tuple(self.volts.tolist())))
+        self.logged += 1
 
     def _watch(self) -> None:
         with self._due:

@@ -91,6 +91,22 @@ def test_the_watchdog_sets_the_expiration_state_and_refuses_writes_until_cleared
     assert rig.card.last().volts == (1.0, 1.0)
 
 
+def test_the_card_keeps_its_newest_output_changes_and_counts_them_all(monkeypatch):
+    import heli_rig.emulator as emulator
+
+    monkeypatch.setattr(emulator, "EVENTS_KEPT", 5)
+    rig, _ = make_rig()
+    rig.backend.open()  # opened, and 0 V written
+    for v in range(1, 9):
+        rig.backend.write_volts([float(v), 0.0])
+    card = rig.card
+    assert card.logged == 10 and len(card.events) == 5
+    assert [e.volts[0] for e in card.writes()] == [4.0, 5.0, 6.0, 7.0, 8.0]
+    assert [e.volts[0] for e in card.writes(since=8)] == [7.0, 8.0] and card.writes(since=10) == []
+    assert [e.volts[0] for e in card.writes(since=2)] == [4.0, 5.0, 6.0, 7.0, 8.0]  # as far as kept
+    card.shutdown()
+
+
 def test_the_watchdog_thread_wakes_once_per_period_not_once_per_reload():
     """The driver's loop shares the card's process: reloads at every sample must not wake the
     watchdog's thread, which sleeps until the watchdog is due."""

@@ -90,7 +90,7 @@ class Rig:
         """The first event since index ``since`` that ``pred`` accepts (``alive``: every
         process of the graph must live meanwhile)."""
         def found():
-            return next((e for e in self.card.writes()[since:] if pred(e)), None)
+            return next((e for e in self.card.writes(since) if pred(e)), None)
         return poll(found, timeout, lambda: f"{what}; last events {self.card.writes()[-5:]}\n{self.nodes.logs()}",
                     alive=self.nodes.check_alive if alive else None)
 
@@ -136,7 +136,7 @@ def test_disarmed_at_start_then_armed_then_estop_within_one_sample(rig, probe: P
     r.samples_pass(25)
     # e-stop (service): 0 V written at the sample the driver took the request in (it answers
     # with that sample's time), before the card is read again; and 0 V from then on
-    n_events = len(r.card.writes())
+    n_events = r.card.logged
     answer = r.call("/plant_sim/estop")
     assert answer.success, answer.message
     k = round(float(answer.message.rsplit("t=", 1)[1].split()[0]) / H)
@@ -150,7 +150,7 @@ def test_disarmed_at_start_then_armed_then_estop_within_one_sample(rig, probe: P
     r.arm()
     pub = probe.node.create_publisher(Empty, "/heli/estop", QOS_LOOP)
     poll(lambda: pub.get_subscription_count() >= 1, UP_TIMEOUT_S, "the driver on /heli/estop")
-    n_events = len(r.card.writes())
+    n_events = r.card.logged
     pub.publish(Empty())
     stop = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after /heli/estop",
                          since=n_events)
@@ -183,7 +183,7 @@ def test_sigkill_of_the_controller_gives_0v_within_the_command_timeout(rig) -> N
     r.arm()
     r.samples_pass(25)
     ctrl = r.others["lqr_controller"]
-    n = len(r.card.writes())
+    n = r.card.logged
     os.kill(ctrl.proc.pid, signal.SIGKILL)
     ctrl.proc.wait(timeout=10)
     zero = r.wait_writes(lambda e: e.kind == "write" and e.volts == (0.0, 0.0), "0 V after the kill", since=n,
@@ -231,7 +231,7 @@ def test_nan_huge_and_foreign_commands_are_refused_with_0v(rig, probe: Probe) ->
     r.samples_pass(25)
     pub = probe.node.create_publisher(JointState, tp.VOLTAGE_APPLIED, QOS_LOOP)
     poll(lambda: pub.get_subscription_count() >= 1, UP_TIMEOUT_S, "the driver on the command topic")
-    n = len(r.card.writes())
+    n = r.card.logged
     for effort in ([float("nan"), 1.0], [1e12, -1e12], [5.0, 5.0]):
         msg = JointState()
         msg.name = list(tp.JOINT_NAMES)
@@ -243,7 +243,7 @@ def test_nan_huge_and_foreign_commands_are_refused_with_0v(rig, probe: Probe) ->
     during = [e for e in r.card.writes() if e.wall >= zero.wall]
     assert all(e.volts == (0.0, 0.0) for e in during)
     probe.node.destroy_publisher(pub)
-    back = r.wait_writes(_nonzero, "driven again once the foreign publisher left", since=len(r.card.writes()))
+    back = r.wait_writes(_nonzero, "driven again once the foreign publisher left", since=r.card.logged)
     assert all(np.isfinite(e.volts).all() and abs(e.volts[0]) <= 24.0 and abs(e.volts[1]) <= 15.0
                for e in r.card.writes())
     assert back.sample > zero.sample
