@@ -90,6 +90,8 @@ class Card:
         self.q = 2.0 * np.pi / np.asarray(counts, dtype=float)
         self.offset = np.zeros(2)
         self.volts = np.zeros(2)
+        #: The amplifiers' limits [V] as plain floats (the plant's voltage_limit_v), None: none.
+        self._vlim = None if plant.voltage_limit_v is None else np.asarray(plant.voltage_limit_v, dtype=float).tolist()
         self.reads = 0
         self.is_open = False
         self.opened = 0
@@ -190,8 +192,8 @@ class Card:
             v = self.volts.tolist()
             for i, c in enumerate(np.asarray(channels).tolist()[:n]):
                 v[c] = float(buffer[i])
-            if self.plant.voltage_limit_v is not None:  # the amplifiers' saturation
-                v = [min(max(x, -a), a) for x, a in zip(v, np.asarray(self.plant.voltage_limit_v, dtype=float).tolist())]
+            if self._vlim is not None:  # the amplifiers' saturation (Plant.applied_voltage, on two floats)
+                v = [min(max(x, -a), a) for x, a in zip(v, self._vlim)]
             self.volts = np.array(v)
             self._log("write")
 
