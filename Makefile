@@ -14,7 +14,7 @@ COLCON_BASE ?= build/colcon-check
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test colcon-check bench clean
+.PHONY: venv demo test test-graph check colcon-check bench clean
 
 venv: $(STAMP)
 
@@ -41,8 +41,18 @@ demo: $(STAMP)
 	$(BIN)/heli paper --graph --config $(GRAPH_CONFIG) --rate $(GRAPH_RATE) --duration $(GRAPH_DURATION) --out $(OUT)/graph
 	$(BIN)/heli run --realtime --rate 500 --duration 5 --bag $(OUT)/realtime --overwrite
 
+# `make test`: every test but the node-graph ones (a few minutes); `make test-graph`: the tests
+# that run the node graph, node processes talking over DDS (about ten minutes); `make check`:
+# both, as CI runs them.  Two workers: this project's machines have two cores.
+PYTEST := $(BIN)/python -m pytest -n 2 --dist worksteal --durations=25
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not bench" --durations=25 test
+	$(PYTEST) -m "not bench and not graph" test
+
+test-graph: $(STAMP)
+	$(PYTEST) -m "graph and not bench" test
+
+check: test test-graph
 
 # `colcon build` of the ament_python package (setup.cfg puts the console scripts in
 # lib/heli_2dof, with the venv's python in their #! line), then, with install/setup.bash

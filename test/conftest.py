@@ -17,19 +17,6 @@ from heli_common.domains import reserve_domain  # noqa: E402
 
 os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())
 
-#: Test files whose tests run whole experiments (module fixtures that simulate the paper's
-#: runs, campaigns, graphs): `make test` hands whole files to its two workers in collection
-#: order (--dist loadfile --no-loadscope-reorder), so these start first and the short files
-#: fill in around them, instead of a long file starting last on one worker.  `make test`
-#: prints the slowest tests (--durations) to keep this list honest.
-LONGEST_FIRST = ("test_reproduction.py", "test_sweep.py", "test_sampled_vs_continuous.py", "test_graph.py",
-                 "test_regression_replay.py", "test_cli.py", "test_replay.py")
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: file order otherwise kept
-
 
 def pytest_configure(config):
     """Compile the numerical kernels once, in the main process, before the xdist workers start:

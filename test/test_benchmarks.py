@@ -86,12 +86,18 @@ def test_wakeup_refuses_bad_options(args, names):
 
 
 def test_make_test_leaves_the_load_dependent_runs_to_make_bench():
-    """The runs above are marked ``bench``, and `make test` deselects that mark while `make bench` selects it."""
+    """The runs above are marked ``bench``: `make test` and `make test-graph` deselect that mark,
+    `make bench` selects it; the graph tests are `make test-graph`'s, the others `make test`'s,
+    so that `make check` (both) runs every test that is not a benchmark."""
     makefile = (BENCH.parent / "Makefile").read_text()
-    test_recipe = re.search(r"^test:.*\n((?:\t.*\n)+)", makefile, re.M).group(1)
-    bench_recipe = re.search(r"^bench:.*\n((?:\t.*\n)+)", makefile, re.M).group(1)
-    assert '-m "not bench"' in test_recipe, test_recipe
-    assert "-m bench" in bench_recipe, bench_recipe
+
+    def recipe(target: str) -> str:
+        return re.search(rf"^{target}:.*\n((?:\t.*\n)+)", makefile, re.M).group(1)
+
+    assert '-m "not bench and not graph"' in recipe("test"), recipe("test")
+    assert '-m "graph and not bench"' in recipe("test-graph"), recipe("test-graph")
+    assert re.search(r"^check: test test-graph$", makefile, re.M)
+    assert "-m bench" in recipe("bench"), recipe("bench")
     for fn in (test_floor_passes_every_lap_to_the_bare_recorder, test_wakeup_counts_every_period):
         assert any(m.name == "bench" for m in getattr(fn, "pytestmark", [])), fn.__name__
 

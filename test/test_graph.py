@@ -9,8 +9,8 @@ import pytest
 from heli_2dof.analysis.metrics import load_run
 from test.helpers import PAPER, ROOT, lockstep_and_sim
 
-#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
-pytestmark = pytest.mark.slow
+#: Every test here simulates long runs or starts ROS 2 processes (`pytest -m "not slow"` leaves them out).
+pytestmark = [pytest.mark.slow, pytest.mark.graph]
 
 
 def heli(*args, timeout=600):

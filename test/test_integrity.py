@@ -22,6 +22,8 @@ import yaml
 
 from heli_common.errors import ConfigError
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "config" / "paper.yaml")
 ZEN = "Beautiful is better than ugly"  # the first line of `import this`

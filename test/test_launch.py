@@ -24,6 +24,8 @@ from heli_bag import BagReader
 from test.helpers import poll
 from test.launch_fake import EmitEvent, LaunchArg, LaunchNode, OnProcessExit, RegisterEventHandler, Shutdown, evaluate, evaluate_all
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 
 
 

@@ -29,6 +29,8 @@ from heli_2dof.contract.params import LIVE_TOPICS
 from heli_common.errors import ConfigError
 from test.helpers import ROOT
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 LAYOUT = ROOT / "config" / "foxglove" / "heli_2dof.json"
 #: The subprotocols a client offers: the Foxglove WebSocket protocol's names, the SDK's first.
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]

@@ -42,8 +42,8 @@ from heli_2dof.ros.nodes.qos import QOS_LOOP, QOS_STATUS
 from test.graphs import Nodes, Probe, Status, UP_TIMEOUT_S
 from test.helpers import PAPER, child_pids, poll, proc_alive, proc_cmdline
 
-#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
-pytestmark = pytest.mark.slow
+#: Every test here simulates long runs or starts ROS 2 processes (`pytest -m "not slow"` leaves them out).
+pytestmark = [pytest.mark.slow, pytest.mark.graph]
 
 RATE_HZ = 200.0
 PERIOD_NS = control_period_ns(RATE_HZ)

@@ -31,6 +31,8 @@ from heli_bag import BagReader
 from test.graphs import UP_TIMEOUT_S
 from test.helpers import private_topic, recorder_command, ros_env, stop_process
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 T0_NS = 1_700_000_000_123_456_789  # far from zero: catches float truncation and sec overflow bugs
 STEP_NS = 1_000_000
 N_MSGS = 50

@@ -46,6 +46,8 @@ from test.helpers import PAPER, ROOT
 from test.graphs import Probe
 from test.helpers import poll, ros_env
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 MS = 1_000_000
 RATE_HZ = 200.0
 DURATION_S = 0.5

@@ -17,7 +17,7 @@ from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.runs import simulate
 from heli_bag import BagReader
 
-#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+#: Every test here simulates long runs or starts ROS 2 processes (`pytest -m "not slow"` leaves them out).
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -35,7 +35,7 @@ from test.helpers import ROOT
 
 QUANSER = ROOT / "config" / "quanser.yaml"
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.graph]
 
 RATE_HZ = 500.0
 #: Real time: long enough for the RMS tracking errors to average over many periods' jitter.

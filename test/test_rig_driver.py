@@ -33,7 +33,7 @@ from test.helpers import ROOT
 
 QUANSER = ROOT / "config" / "quanser.yaml"
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.graph]
 
 RATE_HZ = 250.0
 H = 1.0 / RATE_HZ

@@ -28,6 +28,8 @@ from heli_2dof.analysis.bagdata import last_statuses
 from heli_bag import BagReader
 from test.helpers import PAPER, ROOT, child_pids, plant_status, poll, proc_alive
 
+pytestmark = pytest.mark.graph  # starts node processes that talk over DDS: `make test-graph`
+
 UP_TIMEOUT_S = 60.0
 
 

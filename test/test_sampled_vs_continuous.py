@@ -7,7 +7,7 @@ from heli_2dof.sim.config import load_config
 from heli_2dof.sim.runs import simulate
 from test.helpers import PAPER
 
-#: Every test here simulates long runs or starts ROS 2 processes (make test runs them all).
+#: Every test here simulates long runs or starts ROS 2 processes (`pytest -m "not slow"` leaves them out).
 pytestmark = pytest.mark.slow
 
 

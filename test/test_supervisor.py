@@ -248,6 +248,7 @@ def test_a_non_finite_supervised_command_ends_the_run_before_it_is_sent(monkeypa
 
 # ----------------------------------------------------------------------------- the node graph
 @pytest.mark.slow
+@pytest.mark.graph
 @pytest.mark.parametrize("kind, actuator, mode", [("direction_reversal", "pitch", "accommodated"),
                                                   ("stuck", "pitch", "degraded")])
 def test_lockstep_graph_with_the_supervisor_equals_heli_sim(tmp_path, kind, actuator, mode):

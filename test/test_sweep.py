@@ -452,6 +452,24 @@ def test_process_pool_and_dask_give_the_inline_result_exactly():
     assert csv_text(rows(dask)) == csv_text(rows(inline))
 
 
+def test_a_held_interrupt_is_remembered_until_taken():
+    """A stop signal that the pool's submits held is raised as one that :func:`check` raises
+    again, until a handler says it has taken it."""
+    from heli_common import interrupts
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.interrupt()
+        assert interrupts.pending()
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.check()
+        interrupts.taken()
+        assert not interrupts.pending()
+        interrupts.check()
+    finally:
+        interrupts.taken()
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_cleanly_with_a_partial_summary_and_no_orphans(tmp_path):
     import psutil
