@@ -54,6 +54,14 @@ def check() -> None:
         raise KeyboardInterrupt
 
 
+def interrupt() -> None:
+    """Raise ``KeyboardInterrupt`` for a stop signal that was held rather than raised where it
+    came, remembered as :func:`install` remembers one, so that :func:`check` raises it again
+    if it is lost on the way."""
+    _pending[0] = True
+    raise KeyboardInterrupt
+
+
 def taken() -> None:
     """The interrupt has been handled: :func:`check` no longer raises it."""
     _pending[0] = False

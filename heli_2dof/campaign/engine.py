@@ -513,7 +513,7 @@ def _run_pool(tasks: Iterable[tuple], workers: int) -> Iterator[tuple[tuple, dic
             signal.signal(signal.SIGINT, previous)
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         if held:
-            raise KeyboardInterrupt
+            interrupts.interrupt()
 
     finished = False
     try:
@@ -853,6 +853,7 @@ def run_campaign(
                 simulated += _store_chunk(result, ctrl, out) * spec.duration_s
                 if progress is not None:
                     progress(simulated)
+        interrupts.check()  # and one lost during the last chunk
     except KeyboardInterrupt:
         interrupts.taken()
         result.interrupted = True
