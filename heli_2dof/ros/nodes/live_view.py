@@ -27,6 +27,7 @@ no authentication (docs/security.md, "The live view").
 from __future__ import annotations
 
 import logging
+import os
 import re
 import threading
 from collections import Counter
@@ -55,6 +56,12 @@ STOP_WAIT_S = 2.0
 #: How the SDK reports that a client's queue is full and its oldest messages are being dropped
 #: (its log, logger ``foxglove``); it reports each overflow once, not each message dropped.
 _FULL_RE = re.compile(r"outbox for client (\S+) full")
+#: The SDK's log filter (``FOXGLOVE_LOG_LEVEL``, read when its logging starts): errors, and the
+#: overflow reports.  The SDK logs through Python's ``logging``, so a record from one of its own
+#: threads waits for the GIL, which the executor's thread holds while it calls into the SDK
+#: (``Channel.log``): a wait that can deadlock the process.  The overflow reports come on the
+#: thread that logs a message; the SDK's own threads log its errors only.
+SDK_LOG_FILTER = "error,foxglove::websocket::connected_client::send_lossy=info"
 
 
 class _OverflowCounter(logging.Handler):
@@ -100,7 +107,8 @@ class LiveView(SchemaNode):
         sdk_log.addHandler(self.overflows)
         sdk_log.setLevel(logging.INFO)
         sdk_log.propagate = False
-        foxglove.set_log_level(logging.INFO)  # the overflow reports; not its per-message debug lines
+        os.environ["FOXGLOVE_LOG_LEVEL"] = SDK_LOG_FILTER
+        foxglove.set_log_level(logging.INFO)
         self.inputs = GuardedInputs(self)
         self.guard = self.inputs.guard
         self._channels: dict[str, Any] = {}
@@ -200,8 +208,6 @@ class LiveView(SchemaNode):
 def main() -> None:
     """Console script ``live_view`` (``ros2 run heli_2dof live_view``): the node in its own
     process, at a lower scheduling priority (:data:`NICENESS`) than the loop's processes."""
-    import os
-
     try:
         os.nice(NICENESS)
     except OSError:  # a priority the OS refuses: the process runs at the one it has
