@@ -278,15 +278,18 @@ def test_the_live_view_is_one_of_the_graphs_nodes_only_under_live():
 
 # --------------------------------------------------------------------------- live runs
 @pytest.mark.slow
-def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tmp_path):
+@pytest.mark.parametrize("forward_hz", [0.0, 200.0], ids=["every sample", "thinned"])
+def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tmp_path, forward_hz):
     """Channels with the bag's schemas, every subscribed topic decoded by rosbags, and the
     joint states the client received are the bag's, in the bag's order, to the run's last
-    sample.  No loss is silent: a live view that reports no sample missed and no client queue
-    overflow delivered every sample from the client's first on (the client subscribes while
-    the graph starts).  A lockstep loop does not wait for the live view: one starved past the
-    writers' queues misses samples, and says how many."""
+    sample: every one, or with ``forward_hz`` the first of each 1/forward_hz interval of the
+    stamps.  No loss is silent: a live view that reports no sample missed and no client queue
+    overflow delivered every such sample from the client's first on (the client subscribes
+    while the graph starts).  A lockstep loop does not wait for the live view: one starved past
+    the writers' queues misses samples, and says how many."""
     port, bag = free_port(), tmp_path / "bag"
-    proc, log = heli_run("--lockstep", "--duration", "2", "--bag", str(bag), "--live", str(port), *domain())
+    thin = ("--set", f"live_view.forward_hz={forward_hz}") if forward_hz else ()
+    proc, log = heli_run("--lockstep", "--duration", "2", "--bag", str(bag), "--live", str(port), *thin, *domain())
     with connect(port, proc, log) as ws:
         assert ws.subprotocol in SUBPROTOCOLS
         channels: dict[int, dict] = {}
@@ -335,9 +338,15 @@ def test_a_foxglove_client_gets_the_runs_topics_as_the_bag_has_them(heli_run, tm
     assert all(state in index for state in live), "a state that is not the bag's"
     at = [index[state] for state in live]  # every state is the bag's ...
     assert at == sorted(set(at)), "out of order or twice"  # ... once each, in the bag's order
-    assert at[-1] == len(recorded_states) - 1  # to the end of the run
-    missing = at[-1] - at[0] + 1 - len(live)
+    interval = int(round(1e9 / forward_hz)) if forward_hz else 1
+    served = [i for i, (t, _, _) in enumerate(recorded_states)
+              if i == 0 or t // interval != recorded_states[i - 1][0] // interval]
+    assert at[-1] == served[-1]  # to the end of the run
+    missing = len([i for i in served if i >= at[0]]) - len(live)
     assert missing == 0 or reported > 0, f"{missing} samples lost without a report: {line[0]}"
+    if forward_hz:
+        assert len(served) < len(recorded_states) / 2 and set(at) <= set(served)
+        assert re.search(rf"; \d+ thinned out \(forward_hz {forward_hz:g}\)", line.string[line.start():]), text[-2000:]
 
 
 @pytest.mark.slow
@@ -584,6 +593,24 @@ def test_heli_run_serves_the_parameters_of_its_own_nodes_only_with_live_params(t
     frozen = section({"port": 0, "parameters": True}, frozen_params=True)
     assert frozen["frozen_params"] is True
     assert {p.name for p in schema("live_view").flat()} >= set(frozen) - {"use_sim_time"}
+
+
+def test_heli_run_thins_the_live_view_in_real_time_unless_the_configuration_says_otherwise(tmp_path):
+    """Real time: a display's rate (LIVE_REALTIME_FORWARD_HZ) unless the configuration gives
+    ``live_view.forward_hz``; lockstep: every sample."""
+    from heli_2dof.ros.launcher import LIVE_REALTIME_FORWARD_HZ, check_live, node_params
+    from heli_2dof.sim.config import apply_overrides, load_config
+    from test.helpers import PAPER
+
+    def forward_hz(mode, cfg):
+        section = node_params(cfg, "lqr", mode=mode, rate_hz=500.0, duration_s=1.0, bag=tmp_path / "b",
+                              overwrite=False, live=check_live({"port": 0}))["live_view"]["ros__parameters"]
+        return section.get("forward_hz")
+
+    assert forward_hz("realtime", load_config(PAPER)) == LIVE_REALTIME_FORWARD_HZ
+    assert forward_hz("lockstep", load_config(PAPER)) is None  # the node's default: every sample
+    given = apply_overrides(load_config(PAPER), ["live_view.forward_hz=0"])
+    assert forward_hz("realtime", given) == 0.0
 
 
 def test_the_served_nodes_are_the_graphs_own():

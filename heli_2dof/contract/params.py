@@ -294,6 +294,10 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
         Param("control_rate_hz", FLOAT, 0.0, "the loop's sample rate: samples missing between consecutive stamps "
               "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
               high=1e6),
+        Param("forward_hz", FLOAT, 0.0, "samples forwarded per second of run time on each per-sample topic: the "
+              "first sample of each 1/forward_hz interval of its stamps, the same samples on every topic (the bag "
+              "keeps them all; heli run --realtime --live: 100 unless given); 0 = every sample", unit="Hz",
+              nonnegative=True, high=1e6),
         Param("parameters", BOOL, False, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
               "read and set through each node's parameter services, so every change passes the node's own "
               "validation and is a runtime parameter change of the run; off by default: a web page the user opens "

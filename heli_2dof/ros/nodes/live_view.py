@@ -99,8 +99,10 @@ class LiveView(SchemaNode):
         host = check_bind(p["host"], p["allow_remote"])
         rate = p["control_rate_hz"]
         self.period_ns = int(round(1e9 / rate)) if rate > 0 else 0
+        self.interval_ns = int(round(1e9 / p["forward_hz"])) if p["forward_hz"] > 0 else 0
         self.counts: Counter[str] = Counter()
         self.gaps: Counter[str] = Counter()
+        self.thinned: Counter[str] = Counter()
         self._last: dict[str, int] = {}
         self.overflows = _OverflowCounter()
         sdk_log = logging.getLogger("foxglove")
@@ -162,6 +164,9 @@ class LiveView(SchemaNode):
                 if last is not None and self.period_ns and t > last + self.period_ns:
                     self.gaps[name] += (t - last) // self.period_ns - 1
                 self._last[name] = t
+                if self.interval_ns and last is not None and t // self.interval_ns == last // self.interval_ns:
+                    self.thinned[name] += 1  # not the first sample of its forward_hz interval
+                    return
             channel.log(data, log_time=t)
             self.counts[name] += 1
 
@@ -172,6 +177,7 @@ class LiveView(SchemaNode):
         return {"port": str(self.port), "forwarded": str(sum(self.counts.values())),
                 "client_overflows": str(len(reports)), "overflowed_clients": str(len(set(reports))),
                 "gaps_total": str(sum(self.gaps.values())) if self.period_ns else "n/a",
+                "thinned": str(sum(self.thinned.values())) if self.interval_ns else "n/a",
                 "parameter_sets": str(self.parameters.sets) if self.parameters else "n/a",
                 "parameter_sets_refused": str(self.parameters.refused) if self.parameters else "n/a"}
 
@@ -194,6 +200,7 @@ class LiveView(SchemaNode):
         text = (f"{LIVE_CLOSED}{c['forwarded']} messages forwarded; {c['client_overflows']} client queue "
                 f"overflow(s) in {c['overflowed_clients']} client(s) (their oldest messages dropped); "
                 f"{c['gaps_total']} samples missed"
+                + (f"; {c['thinned']} thinned out (forward_hz {1e9 / self.interval_ns:g})" if self.interval_ns else "")
                 + (f"; {c['parameter_sets']} parameter change(s) set, {c['parameter_sets_refused']} refused "
                    f"(the parameter panel)" if self.parameters else "")
                 + ("; a client that does not read was left connected at exit" if stopper.is_alive() else ""))
