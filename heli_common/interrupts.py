@@ -3,8 +3,7 @@
 Python turns SIGINT into a ``KeyboardInterrupt`` raised wherever the main thread happens to
 be.  Where that is inside a callback that C code calls (a ctypes callback of llvmlite while
 numba loads its cached kernels, a finaliser, a weakref callback), the interpreter prints
-"Exception ignored ..." and goes on: the interrupt is gone.  One ``heli sweep`` interrupted
-0.7 s after start, on a loaded machine, ran on this way for good.
+"Exception ignored ..." and goes on: the interrupt is gone, and the command runs on.
 
 :func:`install` replaces Python's handler with one that also remembers the interrupt.  A
 long-running loop calls :func:`check` at its safe points (the campaign, once per finished
@@ -26,8 +25,7 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def _on_stop_signal(signum, frame) -> None:
-    _pending[0] = True
-    raise KeyboardInterrupt
+    interrupt()
 
 
 def install() -> None:
