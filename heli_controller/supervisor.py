@@ -811,6 +811,35 @@ def describe(row: np.ndarray) -> dict[str, Any]:
     }
 
 
+#: The per-run outcome of :func:`run_outcome`, as integer codes and times (one array each in a
+#: batch of runs): the number of reconfigurations, the first one's time, hypothesis and
+#: actuator (-1 / NaN: none), and the last row's mode and lost axis.
+OUTCOME = ("sup_reconfigurations", "sup_first_s", "sup_first_hypothesis", "sup_first_actuator", "sup_mode",
+           "sup_lost_axis")
+
+
+def run_outcome(rows: np.ndarray) -> dict[str, float]:
+    """What the supervisor did over a run, from its recorded rows ``(N, N_RECORD)``
+    (:data:`RECORD`): the :data:`OUTCOME` values.  The first reconfiguration is the first row
+    whose count of reconfigurations is positive; its time is that row's detection time."""
+    rec = {name: j for j, (name, _) in enumerate(RECORD)}
+    out = {"sup_reconfigurations": 0.0, "sup_first_s": math.nan, "sup_first_hypothesis": -1.0,
+           "sup_first_actuator": -1.0, "sup_mode": float(NOMINAL), "sup_lost_axis": -1.0}
+    if rows.shape[0] == 0:
+        return out
+    last = rows[-1]
+    out["sup_reconfigurations"] = float(last[rec["sup_reconfigurations"]])
+    out["sup_mode"] = float(last[rec["sup_mode"]])
+    out["sup_lost_axis"] = float(last[rec["sup_lost_axis"]])
+    fired = np.flatnonzero(rows[:, rec["sup_reconfigurations"]] > 0)
+    if fired.size:
+        first = rows[fired[0]]
+        out["sup_first_s"] = float(first[rec["sup_t_detect"]])
+        out["sup_first_hypothesis"] = float(first[rec["sup_hypothesis"]])
+        out["sup_first_actuator"] = float(first[rec["sup_actuator"]])
+    return out
+
+
 def status_values(row: np.ndarray) -> tuple[dict[str, str], str]:
     """The ``heli/run`` status values of a run's last recorded row (``supervisor_*``), and the
     warning of a run the supervisor reconfigured ('' if it did not): a run whose commands the

@@ -5,6 +5,8 @@ detects (events and modes, counted from its recorded columns), when (in sim time
 the trajectories do.  No wall-clock budget anywhere.
 """
 
+import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -244,6 +246,65 @@ def test_a_non_finite_supervised_command_ends_the_run_before_it_is_sent(monkeypa
     traj = _run(REALTIME, ON, duration_s=1.0)
     assert traj.status == "non_finite" and "supervisor" in traj.message, traj.message
     assert traj.t[-1] < 0.5 and np.all(np.isfinite(traj.u))
+
+
+# ----------------------------------------------------------------------------- heli sweep
+def test_the_sweep_summary_counts_what_the_supervisor_did_in_each_run(tmp_path, capsys):
+    """The campaign's supervisor columns and statistics are what each draw's own run records:
+    each draw re-run alone with heli sim's loop gives the row's reconfigurations, first
+    detection and last mode; without the supervisor summary.csv has its usual columns only."""
+    from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, run_campaign, scenario_config
+    from heli_2dof.campaign.summary import CSV_COLUMNS, SUPERVISOR_CSV_COLUMNS, csv_text, rows, supervisor_stats
+    from heli_2dof.sim.scenario import build_scenario
+    from heli_2dof.sim.loop import run_sampled
+    from heli_2dof.cli.main import main
+
+    spec = CampaignSpec(8, 5, 500.0, 7.0, faults=("reversal", "stuck", "bias_step"), onset_s=(4.0, 5.0))
+    base = apply_overrides(load_config(REALTIME), [ON])
+    result = run_campaign(base, spec, ["adaptive", "lqr_i"], workers=1)
+    table = rows(result)
+    header = csv_text(table).splitlines()[0].split(",")
+    assert header == [*CSV_COLUMNS, *SUPERVISOR_CSV_COLUMNS]
+    by_index = {r["index"]: r for r in table if r["controller"] == "adaptive"}
+    assert all("sup_mode" not in r for r in table if r["controller"] == "lqr_i")
+    for i in range(spec.scenarios):
+        d = draw_scenario(spec.validated(), i)
+        traj = run_sampled(build_scenario(scenario_config(base, spec.validated(), d), "adaptive", mode="sampled"),
+                           spec.rate_hz)
+        events = _events(traj)
+        r = by_index[i]
+        assert r["sup_reconfigurations"] == int(traj.supervisor[-1, COL["sup_reconfigurations"]])
+        assert r["sup_mode"] == S.MODE_NAMES[int(traj.supervisor[-1, COL["sup_mode"]])]
+        if events:
+            assert (r["sup_first_hypothesis"], r["sup_first_actuator"]) == events[0][2:]
+            assert r["sup_first_detection_s"] == pytest.approx(events[0][0], abs=1.5 / spec.rate_hz)
+            assert r["sup_detection_delay_s"] == pytest.approx(r["sup_first_detection_s"] - d.onset_s)
+        else:
+            assert r["sup_first_hypothesis"] == "" and math.isnan(r["sup_first_detection_s"])
+    stats = {g["fault"]: g for g in supervisor_stats(result)}
+    kinds = [draw_scenario(spec.validated(), i).fault for i in range(spec.scenarios)]
+    assert set(kinds) >= {"reversal", "stuck", "bias_step"}  # the seed draws every kind
+    for fault, g in stats.items():
+        mine = [r for r in by_index.values() if fault in (r["fault"], "required" if r["fault"] == "bias_step" else "")]
+        assert g["n"] == len(mine)
+        assert g["reconfigured"] == sum(r["sup_reconfigurations"] > 0 for r in mine)
+        assert sum(g["modes"].values()) == g["n"]
+    assert stats["bias_step"]["false_alarms"] == stats["bias_step"]["reconfigured"] == 0
+    assert stats["stuck"]["reconfigured"] == stats["stuck"]["n"]  # realtime.yaml: every stuck rotor found
+    args = ["sweep", "--config", str(REALTIME), "--set", ON, "--scenarios", str(spec.scenarios), "--seed", str(spec.seed),
+            "--rate", "500", "--duration", "7", "--faults", "reversal,stuck,bias_step", "--onset", "4,5",
+            "--controllers", "adaptive,lqr_i", "--workers", "1", "--no-bags", "--out", str(tmp_path / "sweep")]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    for g in stats.values():
+        assert f"supervisor [{g['fault']}]: {g['reconfigured']} of {g['n']} runs reconfigured, " \
+               f"{g['false_alarms']} false alarm(s)" in printed
+    assert json.loads((tmp_path / "sweep" / "summary.json").read_text())["supervisor"][0]["fault"] == "reversal"
+    assert "## Supervisor (adaptive)" in (tmp_path / "sweep" / "summary.md").read_text()
+    assert (tmp_path / "sweep" / "summary.csv").read_text() == csv_text(table)
+    off = run_campaign(load_config(REALTIME), spec, ["adaptive"], workers=1)
+    assert csv_text(rows(off)).splitlines()[0].split(",") == list(CSV_COLUMNS)
+    assert supervisor_stats(off) == []
 
 
 # ----------------------------------------------------------------------------- the node graph

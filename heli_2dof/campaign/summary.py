@@ -40,6 +40,7 @@ import numpy as np
 
 from heli_2dof.sim.conventions import AXES, TRANSIENT_S
 from heli_common.errors import HeliRunError
+from heli_controller import supervisor as sup
 from heli_common.fileio import write_text_atomic
 from heli_common.formats import jsonable, markdown_table
 from heli_2dof.sim.batch import STATUSES
@@ -73,6 +74,13 @@ CSV_COLUMNS = (
     "max_post_pitch_deg", "max_post_yaw_deg", "peak_u_pitch_v", "peak_u_yaw_v",
 )
 
+#: The columns summary.csv has after :data:`CSV_COLUMNS` when a controller ran with the
+#: supervisor (docs/fault_tolerance.md); empty cells on the rows of the others.
+SUPERVISOR_CSV_COLUMNS = (
+    "sup_reconfigurations", "sup_first_detection_s", "sup_detection_delay_s", "sup_first_hypothesis",
+    "sup_first_actuator", "sup_mode", "sup_lost_axis",
+)
+
 
 def threshold_scale(rate_hz: float) -> float:
     """``s`` of the acceptance limits: 1 at >= 1 kHz, 1000 / rate below (2 at 500 Hz)."""
@@ -103,8 +111,26 @@ def rows(result: CampaignResult) -> list[dict[str, Any]]:
                     r[f"{name}_{axis}_deg"] = float(m[f"{name}_deg"][i, j])
             for j, axis in enumerate(AXES):
                 r[f"peak_u_{axis}_v"] = float(m["peak_u_v"][i, j])
+            if "sup_reconfigurations" in m:
+                r.update(_supervisor_row(m, i, d.onset_s))
             out.append(r)
     return out
+
+
+def _name(names: Sequence[str], code: float) -> str:
+    return names[int(code)] if code >= 0 else ""
+
+
+def _supervisor_row(m: dict[str, np.ndarray], i: int, onset_s: float) -> dict[str, Any]:
+    """The :data:`SUPERVISOR_CSV_COLUMNS` of row ``i``."""
+    first = float(m["sup_first_s"][i])
+    return {
+        "sup_reconfigurations": int(m["sup_reconfigurations"][i]), "sup_first_detection_s": first,
+        "sup_detection_delay_s": first - onset_s,
+        "sup_first_hypothesis": _name(sup.HYPOTHESIS_NAMES, m["sup_first_hypothesis"][i]),
+        "sup_first_actuator": _name(sup.AXES, m["sup_first_actuator"][i]),
+        "sup_mode": _name(sup.MODE_NAMES, m["sup_mode"][i]), "sup_lost_axis": _name(sup.AXES, m["sup_lost_axis"][i]),
+    }
 
 
 def post_rms(result: CampaignResult, ctrl: str) -> np.ndarray:
@@ -219,6 +245,57 @@ def verdict(checks: Sequence[dict[str, Any]], result: CampaignResult) -> str:
     return "PASS" if all(c["passed"] for c in req) else "FAIL"
 
 
+def _expected(fault: str, actuators: Sequence[str]) -> tuple[int, int]:
+    """``(hypothesis, actuator)`` that isolates a single-actuator fault of ``fault`` on
+    ``actuators``; ``(NONE, -1)`` for a fault the supervisor leaves to the law (the required
+    faults, both actuators reversed: the control directions of eq. 4 flipped)."""
+    if len(actuators) == 1 and fault in ("stuck", "reversal"):
+        return (sup.LOST if fault == "stuck" else sup.REVERSED), sup.AXES.index(actuators[0])
+    return sup.NONE, -1
+
+
+def supervisor_stats(result: CampaignResult) -> list[dict[str, Any]]:
+    """What the supervisor did, per fault kind (and the pooled required faults), when the
+    adaptive controller ran with it; [] otherwise.  The rig profile counts its feasible draws
+    only, as its own statistics do.
+
+    Per scope: ``n`` runs; ``reconfigured`` (at least one reconfiguration); ``false_alarms``
+    (a reconfiguration on a required fault, or before the fault's onset); ``single``, the
+    single-actuator stuck or reversed runs, and ``isolated``, those whose first reconfiguration
+    names the fault and its actuator; the first detection's delay after the onset (median, p90,
+    max, over the reconfigured runs of a fault the supervisor is for); the last mode of each run."""
+    m = result.metrics.get(SUBJECT)
+    if m is None or "sup_reconfigurations" not in m:
+        return []
+    draws = [result.draws[i] for i in range(result.rows)]
+    done = result.done[SUBJECT].copy()
+    if getattr(result.spec, "profile", "default") == "rig":
+        done &= np.array([d.feasible for d in draws], bool)
+    onset = np.array([d.onset_s for d in draws], float)
+    expected = np.array([_expected(d.fault, d.fault_params.get("actuators", ())) for d in draws], int).reshape(-1, 2)
+    n_reconf = np.nan_to_num(m["sup_reconfigurations"], nan=0.0)
+    first = m["sup_first_s"]
+    fired = n_reconf > 0
+    early = fired & (first < onset)
+    isolated = fired & (m["sup_first_hypothesis"] == expected[:, 0]) & (m["sup_first_actuator"] == expected[:, 1])
+    out = []
+    for scope, sel in _scopes(result):
+        sel = sel & done
+        for_it = scope in ("stuck", "reversal")
+        delays = (first - onset)[sel & fired & ~early] if for_it else np.zeros(0)
+        single = sel & (expected[:, 1] >= 0)
+        modes = [sup.MODE_NAMES[int(c)] for c in m["sup_mode"][sel]]
+        out.append({
+            "fault": scope, "n": int(sel.sum()), "reconfigured": int((sel & fired).sum()),
+            "false_alarms": int((sel & fired & (early | (not for_it))).sum()),
+            "single": int(single.sum()), "isolated": int((single & isolated).sum()),
+            "delay_median_s": _quantile(delays, 0.5), "delay_p90_s": _quantile(delays, 0.9),
+            "delay_max_s": _quantile(delays, 1.0),
+            "modes": {name: modes.count(name) for name in sup.MODE_NAMES if name in modes},
+        })
+    return out
+
+
 def worst_cases(result: CampaignResult) -> list[tuple[str, str, int]]:
     """Per controller and fault kind, the worst scenario: ``(controller, fault, index)``.
 
@@ -260,10 +337,11 @@ def csv_text(table: Sequence[dict[str, Any]]) -> str:
     """The rows as CSV; floats in full precision (``repr``), NaN as an empty cell."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
+    columns = CSV_COLUMNS + (SUPERVISOR_CSV_COLUMNS if any("sup_mode" in r for r in table) else ())
+    w.writerow(columns)
     for r in table:
         w.writerow(["" if isinstance(v, float) and math.isnan(v) else repr(v) if isinstance(v, float) else v
-                    for v in (r[c] for c in CSV_COLUMNS)])
+                    for v in (r.get(c, "") for c in columns)])
     return buf.getvalue()
 
 
@@ -297,6 +375,7 @@ def summary_dict(result: CampaignResult, meta: dict[str, Any], worst: Sequence[d
         "worst": list(worst),
         "rows": rows(result),
         **({"rig": _rig_stats(result)} if getattr(spec, "profile", "default") == "rig" else {}),
+        **({"supervisor": stats} if (stats := supervisor_stats(result)) else {}),
     }
 
 
@@ -376,6 +455,8 @@ def markdown(summary: dict[str, Any]) -> str:
         body = [[x["fault"], x["n"], x["below_pitch"], x["below_yaw"], x["below_both"], x["below_max_axes"]]
                 for x in summary["comparison"]]
         w.append(_md_table(["fault", "n", "pitch", "yaw", "both axes", "max over axes"], body))
+    if summary.get("supervisor"):
+        w.append(supervisor_markdown(summary["supervisor"], "rig" in summary))
     if c.get("worst_bags_pending"):
         w.append("\n**Worst-case bags: being written (the worst cases are re-run now); this file is written "
                  "again when they are done.**\n")
@@ -403,6 +484,21 @@ def markdown(summary: dict[str, Any]) -> str:
         f"- {SUBJECT} below {BASELINE}: per axis, strictly smaller post-fault RMS in the same scenario.\n"
         "- One row per scenario and controller in summary.csv; everything in summary.json; distributions.png.\n")
     return "".join(w)
+
+
+def supervisor_markdown(stats: Sequence[dict[str, Any]], rig: bool) -> str:
+    """The "Supervisor" section of summary.md (:func:`supervisor_stats`)."""
+    body = [[g["fault"], g["n"], g["reconfigured"], g["false_alarms"],
+             f"{g['isolated']} of {g['single']}" if g["single"] else "-", g["delay_median_s"], g["delay_p90_s"],
+             g["delay_max_s"], ", ".join(f"{k} {v}" for k, v in g["modes"].items()) or "-"] for g in stats]
+    return (f"\n## Supervisor ({SUBJECT})\n\n"
+            + ("Feasible draws only, as the rig campaign's statistics. " if rig else "")
+            + "False alarm: a reconfiguration on a required fault, or before the fault's onset. Isolated: the "
+            "first reconfiguration names the fault (stuck: lost; reversal: reversed) and its actuator, over the "
+            "single-actuator faults. Delay: from the onset to the first reconfiguration [s]. Mode: the last one "
+            "of each run.\n\n"
+            + _md_table(["fault", "n", "reconfigured", "false alarms", "isolated", "delay median", "delay p90",
+                         "delay max", "mode reached"], body))
 
 
 def plot_distributions(result: CampaignResult, path: Path) -> Path:

@@ -294,7 +294,7 @@ def _write_sweep(args, base: dict, result, out: Path) -> tuple[dict, list[dict[s
 def _report_sweep(args, spec, controllers: list[str], result, meta: dict, worst: list[dict[str, Any]], files: list,
                   interrupted: bool, out: Path) -> int:
     """Print the acceptance checks and what was written; the exit status."""
-    from heli_2dof.campaign.summary import acceptance, verdict
+    from heli_2dof.campaign.summary import acceptance, supervisor_stats, verdict
 
     failed = [w for w in worst if w.get("error")]
     checks = acceptance(result)
@@ -306,6 +306,11 @@ def _report_sweep(args, spec, controllers: list[str], result, meta: dict, worst:
         print(f"  [{c['scope']}] {c['check']}: {c['value']:.4g} (limit {c['limit']:g}) {mark}")
     print(f"acceptance ({args.profile} profile): {text}" + (" (reported; --check makes it the exit status)"
                                                            if text == "FAIL" and not args.check else ""))
+    for g in supervisor_stats(result):
+        print(f"  supervisor [{g['fault']}]: {g['reconfigured']} of {g['n']} runs reconfigured, {g['false_alarms']} "
+              "false alarm(s)" + (f", {g['isolated']} of {g['single']} isolated" if g["single"] else "")
+              + (f", first detection {g['delay_median_s']:.3f} s after the onset (median)"
+                 if not math.isnan(g["delay_median_s"]) else ""))
     for rec in worst:
         if not rec["rerun_matches"] and not rec.get("error"):
             print(f"heli sweep: warning: re-run of {rec['controller']} #{rec['index']} differs from the batch by "

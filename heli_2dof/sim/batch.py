@@ -26,6 +26,7 @@ import numpy as np
 from heli_2dof.sim.conventions import AXES, TRANSIENT_S
 from heli_2dof.sim.loop import run_sampled
 from heli_2dof.sim.trajectory import Scenario, Trajectory
+from heli_controller import supervisor
 from heli_sim.grid import SampleGrid
 
 __all__ = ["STATUSES", "BatchResult", "run_batch"]
@@ -72,6 +73,9 @@ class BatchResult:
     state_names: tuple[str, ...] = ()
     #: Full trajectories (only with ``record=True``): name -> (n, B, ...) arrays.
     record: dict[str, np.ndarray] | None = None
+    #: What the supervisor did in each row (a controller with the supervisor only): name of
+    #: :data:`heli_controller.supervisor.OUTCOME` -> (B,) array.
+    supervisor: dict[str, np.ndarray] | None = None
 
     @property
     def n(self) -> int:
@@ -103,7 +107,7 @@ class BatchResult:
         names = ("status", "stopped_at_s", "samples", "duration_s", "onset_s", "rms_pre_deg",
                  "rms_post_deg", "max_pre_deg", "max_post_deg", "samples_pre", "samples_post", "peak_u_v",
                  "rms_tail_deg", "sat_frac", "excursion_deg")
-        return {k: getattr(self, k) for k in names}
+        return {**{k: getattr(self, k) for k in names}, **(self.supervisor or {})}
 
     def trajectory(self, i: int) -> Trajectory:
         """Row ``i`` as a :class:`~heli_2dof.sim.loop.Trajectory` (needs ``record=True``)."""
@@ -310,8 +314,14 @@ def run_batch(
     stopped = np.full(B, np.nan)
     met = _Metrics(B, t_bag, onset_s, transient_s, tail_s, search_s, plant0.voltage_limit_v)
     rec = _empty_record(t_all, B, ctrl.n_states) if record else None
+    outcome: dict[str, np.ndarray] | None = None
     for i, scn in enumerate(scenarios):
         traj = run_sampled(scn, rate_hz, substeps)
+        if traj.supervisor is not None:
+            if outcome is None:
+                outcome = {name: np.zeros(B) for name in supervisor.OUTCOME}
+            for name, value in supervisor.run_outcome(traj.supervisor).items():
+                outcome[name][i] = value
         if traj.status == "interrupted":
             raise KeyboardInterrupt
         k = traj.t.size
@@ -324,7 +334,9 @@ def run_batch(
         if rec is not None:
             for name in RECORDED:
                 rec[name][:k, i] = getattr(traj, name)
-    return met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec)
+    result = met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec)
+    result.supervisor = outcome
+    return result
 
 
 #: The :class:`~heli_2dof.sim.trajectory.Trajectory` arrays that ``record=True`` keeps, per row.
