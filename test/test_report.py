@@ -202,6 +202,43 @@ def test_adaptive_figure_only_with_an_adaptive_run(bags, report, tmp_path):
     assert "Not in the adaptive-parameter figure" in report["md"]
 
 
+def test_a_supervised_run_gets_its_timeline_in_heli_analyze_and_the_report(bags, tmp_path):
+    """A run with the supervisor: its events (from the bag's controller state) are printed by
+    heli analyze, are in --json and in both documents, and the supervisor figure is drawn; the
+    report of runs without it has no such figure, and a stale one goes away."""
+    from heli_2dof.analysis.metrics import supervisor_timeline
+    from heli_controller import supervisor as S
+
+    cfg = apply_overrides(load_config(ROOT / "config" / "realtime.yaml"), [
+        "adaptive_controller.supervisor=true",
+        "fault_injector.faults={f: {type: direction_reversal, actuators: [yaw], start_s: 1.0}}"])
+    bag = tmp_path / "reversed_yaw"
+    with contextlib.redirect_stderr(io.StringIO()):
+        traj = simulate_to_bag(cfg, "adaptive", mode="sampled", rate_hz=1000.0, duration_s=1.5, bag=bag)[0]
+    counts = traj.supervisor[:, [name for name, _ in S.RECORD].index("sup_reconfigurations")]
+    k = int(np.flatnonzero(counts > 0)[0])  # the run's own first reconfiguration
+    events = supervisor_timeline(load_run(bag))
+    assert [(e["mode"], e["hypothesis"], e["actuator"], e["reconfigurations"]) for e in events] == [
+        ("accommodated", "reversed", "yaw", 1)]
+    assert events[0]["t_s"] == pytest.approx(traj.t[k], abs=1e-9)
+    out = tmp_path / "rep"
+    rc, stdout, err = heli("analyze", str(bag), str(bags["lqr"]), "--report", str(out))
+    assert rc == 0, err
+    line = f"t={traj.t[k]:.3f} s: accommodated (yaw actuator reversed); 1 reconfiguration(s)"
+    assert f"supervisor ({bag}): {line}" in stdout
+    md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
+    assert "## Supervisor events" in md and f"\\#1 reversed_yaw: {line}" in md
+    assert f"<li>#1 reversed_yaw: {html.escape(line)}</li>" in page
+    assert "figures/supervisor.png" in _md_figures(md) and len(_html_images(page)) == 4
+    assert (out / "figures" / "supervisor.png").read_bytes().startswith(PNG_MAGIC)
+    rc, stdout, _ = heli("analyze", str(bag), "--json")
+    assert rc == 0 and '"supervisor"' in stdout and '"accommodated"' in stdout
+    rc, _, err = heli("analyze", str(bags["lqr"]), "--report", str(out))
+    assert rc == 0, err
+    assert not (out / "figures" / "supervisor.png").exists()
+    assert "Supervisor" not in (out / "report.md").read_text()
+
+
 # ----------------------------------------------------------------------------- bad input
 def test_report_dir_that_is_a_file_is_bad_input(bags, tmp_path):
     target = tmp_path / "taken"

@@ -327,7 +327,8 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
         ``windows``, per axis and window ``rmse_deg``, ``max_abs_deg``, ``iae_deg_s``
         (deg*s) and ``samples`` of e = y - yd (NaN for an empty window), ``rms_v`` and
         ``peak_v`` of the commanded and applied voltages over the whole run [V], and the
-        estimates' last finite values (None when the controller does not publish them, LQR).
+        estimates' last finite values (None when the controller does not publish them, LQR),
+        and for a run with the supervisor its events (``supervisor``, :func:`supervisor_timeline`).
     """
     t = run.t
     e_deg = np.rad2deg(run.error)
@@ -377,7 +378,54 @@ def metrics(run: Run, transient_s: float = TRANSIENT_S) -> dict[str, Any]:
         "kappa": _last_finite(cs.get("kappa")),  # shared Nussbaum argument (eq. 21)
         # per-axis Nussbaum arguments (adaptive_controller.nussbaum_per_axis), else None
         "kappa_axis": {"pitch": _last_finite(cs.get("kappa_pitch")), "yaw": _last_finite(cs.get("kappa_yaw"))},
+        **({"supervisor": supervisor_timeline(run)} if has_supervisor(run) else {}),
     }
+
+
+#: The supervisor's recorded columns whose changes make its timeline (docs/fault_tolerance.md).
+SUPERVISOR_EVENT_KEYS = ("sup_mode", "sup_hypothesis", "sup_actuator", "sup_lost_axis", "sup_reconfigurations")
+
+
+def has_supervisor(run: Run) -> bool:
+    """True for a run whose controller recorded the supervisor's columns."""
+    return all(k in run.controller_state for k in SUPERVISOR_EVENT_KEYS)
+
+
+def supervisor_timeline(run: Run) -> list[dict[str, Any]]:
+    """The supervisor's events in a run: one per sample at which its mode, hypothesis,
+    actuator, lost axis or count of reconfigurations changed, in time order; [] for a run
+    without the supervisor or one it never reconfigured.
+
+    Each event: ``t_s`` on the run's axis, ``mode``, ``hypothesis``, ``actuator`` and
+    ``lost_axis`` as names ('' for none) and ``reconfigurations`` so far.  Samples without a
+    controller state (NaN) are skipped."""
+    from heli_controller import supervisor as sup
+
+    if not has_supervisor(run):
+        return []
+    cols = np.column_stack([run.controller_state[k] for k in SUPERVISOR_EVENT_KEYS])
+    rows = np.flatnonzero(np.isfinite(cols).all(axis=1))
+    if rows.size == 0:
+        return []
+    v = cols[rows]
+    changed = np.flatnonzero(np.any(v[1:] != v[:-1], axis=1)) + 1
+    if np.any(v[0] != (sup.NOMINAL, sup.NONE, -1, -1, 0)):
+        changed = np.concatenate([[0], changed])
+
+    def name(names: Sequence[str], code: float) -> str:
+        return names[int(code)] if code >= 0 else ""
+
+    return [{"t_s": float(run.t[rows[k]]), "mode": name(sup.MODE_NAMES, v[k, 0]),
+             "hypothesis": name(sup.HYPOTHESIS_NAMES, v[k, 1]), "actuator": name(sup.AXES, v[k, 2]),
+             "lost_axis": name(sup.AXES, v[k, 3]), "reconfigurations": int(v[k, 4])} for k in changed]
+
+
+def event_text(event: Mapping[str, Any]) -> str:
+    """One supervisor event (:func:`supervisor_timeline`) as a line: ``t=5.021 s: accommodated
+    (pitch actuator reversed); 1 reconfiguration(s)``."""
+    what = f"{event['actuator']} actuator {event['hypothesis']}" if event["actuator"] else "no hypothesis"
+    lost = f", {event['lost_axis']} axis lost" if event["lost_axis"] else ""
+    return f"t={event['t_s']:.3f} s: {event['mode']} ({what}{lost}); {event['reconfigurations']} reconfiguration(s)"
 
 
 # ----------------------------------------------------------------------------- output

@@ -40,7 +40,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from heli_2dof.analysis.metrics import TRANSIENT_S, Run, status_text, stop_time_s
+from heli_2dof.analysis.metrics import (TRANSIENT_S, Run, has_supervisor, status_text, stop_time_s,
+                                        supervisor_timeline)
 
 DPI = 120
 #: Above this many samples a series is min/max-decimated for drawing.
@@ -241,7 +242,8 @@ def plot_run(run: Run, out_dir: str | os.PathLike[str]) -> list[Path]:
         ax_eta.legend(loc="best", fontsize="small")
         fig.suptitle(_tex_safe(f"{run.name}: adaptive parameters (Fig. 4)"))
         files.append(save_figure(fig, out / f"{run.name}_adaptive.png"))
-    return files
+    supervised = plot_supervisor_compare([run], out / f"{run.name}_supervisor.png")
+    return files + ([supervised] if supervised is not None else [])
 
 
 # ----------------------------------------------------------------------------- comparisons
@@ -475,6 +477,48 @@ def plot_adaptive_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> 
                Line2D([], [], color="0.3", ls="--", label=r"per-axis $\kappa$, $N$: yaw")] if per_axis else [])
     axes[5].legend(handles=_legend_handles(series, styles), loc="center", fontsize="small")
     fig.suptitle("Adaptive parameters (Fig. 4)")
+    return save_figure(fig, Path(path))
+
+
+#: The y-range of the effectiveness panel of :func:`plot_supervisor_compare`: the three
+#: hypotheses (1, 0, -1) with a margin; the fits' transients beyond it are clipped.
+S_RANGE = (-2.0, 2.0)
+
+
+def plot_supervisor_compare(runs: Sequence[Run], path: str | os.PathLike[str]) -> Path | None:
+    """The supervisor's timeline of the runs that recorded it (:func:`has_supervisor`): (a) its
+    mode, (b) its estimates of each actuator's effectiveness s_j (1 healthy, 0 lost, -1
+    reversed; pitch solid, yaw dashed; on :data:`S_RANGE`), with a dotted line at each event of
+    :func:`supervisor_timeline`.  Writes and returns ``path``, or returns None (and writes
+    nothing) when no run has the supervisor."""
+    from heli_controller.supervisor import MODE_NAMES
+
+    series = [s for s in _series(runs) if has_supervisor(s.run)]
+    if not series:
+        return None
+    fig = new_figure(2, 1, 6.5, 11.0)
+    ax_mode, ax_s = fig.subplots(2, 1, sharex=True)
+    for s in series:
+        cs = s.run.controller_state
+        ax_mode.step(s.run.t, cs["sup_mode"], where="post", lw=1.2, color=s.color)
+        for axis, ls in (("pitch", "-"), ("yaw", "--")):
+            s.draw(ax_s, s.run.t, cs[f"sup_s_{axis}"], ls=ls)
+        for event in supervisor_timeline(s.run):
+            for ax in (ax_mode, ax_s):
+                ax.axvline(event["t_s"], color=s.color, ls=":", lw=1.0)
+    for ax in (ax_mode, ax_s):
+        _mark_faults(ax, [s.run for s in series], label=False)
+    ax_mode.set_yticks(range(len(MODE_NAMES)), MODE_NAMES)
+    ax_mode.set_ylim(-0.5, len(MODE_NAMES) - 0.5)
+    ax_mode.set(title="(a) supervisor mode (dotted: its events)")
+    ax_s.axhline(0.0, color="0.6", lw=0.5)
+    ax_s.set_ylim(*S_RANGE)
+    ax_s.set(title=r"(b) effectiveness estimates $s_j$: 1 healthy, 0 lost, $-1$ reversed", xlabel="t [s]",
+             ylabel=r"$s_j$ [-]")
+    styles = [Line2D([], [], color="0.3", ls="-", label="pitch actuator"),
+              Line2D([], [], color="0.3", ls="--", label="yaw actuator")]
+    _figure_legend(fig, _legend_handles(series, styles))
+    fig.suptitle("Fault-tolerance supervisor")
     return save_figure(fig, Path(path))
 
 

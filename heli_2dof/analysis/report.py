@@ -5,8 +5,10 @@
 * ``report.md`` -- the runs (bag, controller, mode, sample rate, omega, fault, status), the
   metrics table of :func:`heli_2dof.analysis.metrics.format_table`, and the figures, which it links
   from ``figures/``;
-* ``figures/errors.png``, ``figures/voltages.png`` and, when any run has adaptive estimates,
-  ``figures/adaptive.png`` -- the comparison figures of :mod:`heli_2dof.analysis.plots`;
+* ``figures/errors.png``, ``figures/voltages.png``, when any run has adaptive estimates
+  ``figures/adaptive.png``, and when any ran with the fault-tolerance supervisor
+  ``figures/supervisor.png`` (its timeline, with its events listed in the report) -- the
+  comparison figures of :mod:`heli_2dof.analysis.plots`;
 * ``report.html`` -- the same report as one self-contained page: inline CSS, the tables as
   HTML tables and every figure embedded as a ``data:image/png;base64`` URI.  It links to
   nothing (no URL of any kind), so it opens offline and can be mailed as one file.
@@ -35,7 +37,8 @@ from typing import Any
 import numpy as np
 
 from heli_2dof import __version__
-from heli_2dof.analysis.metrics import METRIC_COLUMNS, NUMERIC_COLUMNS, Run, format_table, metric_rows, status_text
+from heli_2dof.analysis.metrics import (METRIC_COLUMNS, NUMERIC_COLUMNS, Run, event_text, format_table,
+                                        has_supervisor, metric_rows, status_text, supervisor_timeline)
 from heli_common.errors import HeliInputError
 from heli_common.fileio import write_text_atomic
 from heli_common.formats import markdown_table
@@ -44,7 +47,8 @@ REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
 FIGURES_DIR = "figures"
 #: Figure files of a report, by role; all under ``FIGURES_DIR``.
-FIGURE_FILES = {"errors": "errors.png", "voltages": "voltages.png", "adaptive": "adaptive.png"}
+FIGURE_FILES = {"errors": "errors.png", "voltages": "voltages.png", "adaptive": "adaptive.png",
+                "supervisor": "supervisor.png"}
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -134,7 +138,7 @@ def render_figures(runs: Sequence[Run], fig_dir: Path) -> tuple[list[ReportFigur
     earlier report of other runs is removed, so ``fig_dir`` matches the report.
     """
     from heli_2dof.analysis.plots import (has_adaptive_state, plot_adaptive_compare, plot_errors_compare,
-                                 plot_voltages_compare)
+                                          plot_supervisor_compare, plot_voltages_compare)
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     figures = [
@@ -165,6 +169,18 @@ def render_figures(runs: Sequence[Run], fig_dir: Path) -> tuple[list[ReportFigur
             "pitch is solid and yaw dashed."))
     elif adaptive_path.is_file():
         adaptive_path.unlink()
+    supervisor_path = fig_dir / FIGURE_FILES["supervisor"]
+    supervised = plot_supervisor_compare(runs, supervisor_path)
+    if supervised is not None:
+        figures.append(ReportFigure(
+            "supervisor", supervised, "Fault-tolerance supervisor",
+            "The supervisor's timeline (docs/fault_tolerance.md), for the runs that ran with it: its mode "
+            "(nominal, accommodated: a reversed actuator's command flipped, degraded: a lost actuator at 0 V and "
+            "one axis held, safe_descent, at_rest) and its estimates of each actuator's effectiveness s_j, "
+            "pitch solid and yaw dashed, on [-2, 2]. A dotted line marks each of its events, listed under \"Supervisor "
+            "events\"."))
+    elif supervisor_path.is_file():
+        supervisor_path.unlink()
     return figures, skipped
 
 
@@ -195,6 +211,20 @@ def change_lines(runs: Sequence[Run]) -> list[str]:
             for c in run.parameter_changes]
 
 
+def supervisor_lines(runs: Sequence[Run]) -> list[str]:
+    """``#i run: <event>`` for every supervisor event of the runs that ran with it, or ``#i
+    run: no reconfiguration`` (empty: no run had the supervisor)."""
+    out = []
+    for i, run in enumerate(runs, 1):
+        if has_supervisor(run):
+            events = supervisor_timeline(run)
+            out += [f"#{i} {run.name}: {event_text(e)}" for e in events] or [f"#{i} {run.name}: no reconfiguration"]
+    return out
+
+
+_SUPERVISOR_NOTE = ("These runs ran with the fault-tolerance supervisor: where it reconfigured, the commands sent "
+                    "are not the adaptive law's alone.")
+
 _CHANGES_NOTE = ("These runs' parameters were changed while they ran: their results are not those of their "
                  "configs. Each change is marked by a dotted line in the run's figures.")
 
@@ -219,6 +249,10 @@ def markdown_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
     if changes:
         parts += ["## Runtime parameter changes\n", _CHANGES_NOTE + "\n",
                   "\n".join(f"- {md_escape(c)}" for c in changes) + "\n"]
+    events = supervisor_lines(runs)
+    if events:
+        parts += ["## Supervisor events\n", _SUPERVISOR_NOTE + "\n",
+                  "\n".join(f"- {md_escape(e)}" for e in events) + "\n"]
     for fig in figures:
         rel = fig.path.relative_to(base).as_posix()
         parts += [f"## {fig.title}\n", f"![{fig.title}]({rel})\n", fig.caption + "\n"]
@@ -307,6 +341,10 @@ def html_report(runs: Sequence[Run], table: Sequence[Mapping[str, Any]],
     if changes:
         parts += ["<h2 id=\"changes\">Runtime parameter changes</h2>", f"<p class=\"note\">{esc(_CHANGES_NOTE)}</p>",
                   "<ul>", *(f"<li>{esc(c)}</li>" for c in changes), "</ul>"]
+    events = supervisor_lines(runs)
+    if events:
+        parts += ["<h2 id=\"supervisor-events\">Supervisor events</h2>", f"<p class=\"note\">{esc(_SUPERVISOR_NOTE)}</p>",
+                  "<ul>", *(f"<li>{esc(e)}</li>" for e in events), "</ul>"]
     for fig in figures:
         parts += [
             f"<h2 id=\"{esc(fig.key)}\">{esc(fig.title)}</h2>",

@@ -265,9 +265,13 @@ def cmd_analyze(args) -> int:
                 print(f"recorder losses ({bag}): {text}")
         from heli_2dof.contract.topics import describe_parameter_change
 
+        from heli_2dof.analysis.metrics import event_text, supervisor_timeline
+
         for run, bag in zip(runs, args.bags):
             for change in run.parameter_changes:
                 print(f"runtime parameter change ({bag}): {describe_parameter_change(change)}")
+            for event in supervisor_timeline(run):
+                print(f"supervisor ({bag}): {event_text(event)}")
     if args.plots:
         from heli_2dof.analysis.plots import plot_overlay, plot_run
 
