@@ -263,6 +263,47 @@ def test_the_node_refuses_a_host_off_loopback_with_one_line():
     assert "Traceback" not in r.stderr
 
 
+def test_idle_threads_puts_every_thread_in_the_idle_class_and_new_threads_inherit_it():
+    code = """
+import os, threading
+from heli_2dof.ros.nodes.live_view import idle_threads
+before = threading.Thread(target=threading.Event().wait, daemon=True)
+before.start()
+idle_threads()
+after = threading.Thread(target=threading.Event().wait, daemon=True)
+after.start()
+tids = [int(t) for t in os.listdir("/proc/self/task")]
+print(len(tids), sorted({os.sched_getscheduler(t) for t in tids}))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    count, policies = r.stdout.split(maxsplit=1)
+    assert int(count) >= 3 and policies.strip() == f"[{os.SCHED_IDLE}]"
+
+
+@pytest.mark.slow
+def test_the_node_with_scheduling_idle_runs_every_thread_in_the_idle_class(tmp_path):
+    """The node's own threads, the DDS middleware's and the Foxglove SDK's: all SCHED_IDLE
+    once it serves; it stops on SIGINT as always."""
+    import signal
+
+    log = tmp_path / "live_view.log"
+    with log.open("w") as err:
+        proc = subprocess.Popen([sys.executable, "-c", "from heli_2dof.ros.entry import live_view; live_view()",
+                                 "--ros-args", "-p", "scheduling:=idle", "-p", "port:=0"],
+                                stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        while "serving" not in log.read_text():
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.1)  # polls for the line, no budget: the node starts when it starts
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        assert len(tids) > 3
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_IDLE}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=300) == 0, log.read_text()
+
+
 def test_the_live_view_is_one_of_the_graphs_nodes_only_under_live():
     """A node named live_view beside a run without --live is a participant outside the graph
     (its /diagnostics writer could forge any status); under --live it is the graph's."""
@@ -596,21 +637,25 @@ def test_heli_run_serves_the_parameters_of_its_own_nodes_only_with_live_params(t
 
 
 def test_heli_run_thins_the_live_view_in_real_time_unless_the_configuration_says_otherwise(tmp_path):
-    """Real time: a display's rate (LIVE_REALTIME_FORWARD_HZ) unless the configuration gives
-    ``live_view.forward_hz``; lockstep: every sample."""
-    from heli_2dof.ros.launcher import LIVE_REALTIME_FORWARD_HZ, check_live, node_params
+    """Real time: a display's rate (LIVE_REALTIME_FORWARD_HZ) and the idle class unless the
+    configuration gives ``live_view.forward_hz`` and ``live_view.scheduling``; lockstep: every
+    sample, at nice 10."""
+    from heli_2dof.ros.launcher import LIVE_REALTIME_FORWARD_HZ, LIVE_REALTIME_SCHEDULING, check_live, node_params
     from heli_2dof.sim.config import apply_overrides, load_config
     from test.helpers import PAPER
 
-    def forward_hz(mode, cfg):
+    def live(mode, cfg, key="forward_hz"):
         section = node_params(cfg, "lqr", mode=mode, rate_hz=500.0, duration_s=1.0, bag=tmp_path / "b",
                               overwrite=False, live=check_live({"port": 0}))["live_view"]["ros__parameters"]
-        return section.get("forward_hz")
+        return section.get(key)
 
-    assert forward_hz("realtime", load_config(PAPER)) == LIVE_REALTIME_FORWARD_HZ
-    assert forward_hz("lockstep", load_config(PAPER)) is None  # the node's default: every sample
-    given = apply_overrides(load_config(PAPER), ["live_view.forward_hz=0"])
-    assert forward_hz("realtime", given) == 0.0
+    assert live("realtime", load_config(PAPER)) == LIVE_REALTIME_FORWARD_HZ
+    assert live("lockstep", load_config(PAPER)) is None  # the node's default: every sample
+    given = apply_overrides(load_config(PAPER), ["live_view.forward_hz=0", "live_view.scheduling=nice"])
+    assert live("realtime", given) == 0.0
+    assert live("realtime", load_config(PAPER), "scheduling") == LIVE_REALTIME_SCHEDULING == "idle"
+    assert live("lockstep", load_config(PAPER), "scheduling") is None  # the node's default: nice
+    assert live("realtime", given, "scheduling") == "nice"
 
 
 def test_the_served_nodes_are_the_graphs_own():

@@ -298,6 +298,10 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               "first sample of each 1/forward_hz interval of its stamps, the same samples on every topic (the bag "
               "keeps them all; heli run --realtime --live: 100 unless given); 0 = every sample", unit="Hz",
               nonnegative=True, high=1e6),
+        Param("scheduling", CHOICE, "nice", "the CPU class of the live view's threads: nice (nice 10: the loop's "
+              "processes get the CPU first) or idle (SCHED_IDLE: the CPU only when no other process wants it; a "
+              "saturated machine then forwards little, counted in gaps_total) (heli run --realtime --live: idle "
+              "unless given)", choices=("nice", "idle")),
         Param("parameters", BOOL, False, "serve the parameters of parameter_nodes to the Foxglove parameter panel: "
               "read and set through each node's parameter services, so every change passes the node's own "
               "validation and is a runtime parameter change of the run; off by default: a web page the user opens "

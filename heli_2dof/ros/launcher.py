@@ -57,6 +57,8 @@ RECORDER_STOP_TIMEOUT_S = 60.0
 STOPPED_LAST = ("recorder", "live_view")
 #: ``live_view.forward_hz`` of ``heli run --realtime --live`` unless the configuration gives one.
 LIVE_REALTIME_FORWARD_HZ = 100.0
+#: ``live_view.scheduling`` of ``heli run --realtime --live`` unless the configuration gives one.
+LIVE_REALTIME_SCHEDULING = "idle"
 #: No-progress watchdog: the run fails when the plant's status shows no new step (nor an
 #: arming ping) for this long, naming the node that stopped answering.  Below
 #: LOCKSTEP_TIMEOUT_S, so a stalled lockstep loop is reported before the plant steps on 0 V.
@@ -150,8 +152,9 @@ def node_params(cfg: Config, controller: str, *, mode: str, rate_hz: float, dura
     if live is not None:  # off the loop: no real-time settings, the normal scheduler; the run's nodes' parameters
         out["live_view"] = dict(cfg.get("live_view", {}), **live, use_sim_time=True, control_rate_hz=float(rate_hz),
                                 parameter_nodes=list(out))
-        if mode == "realtime":  # a display's rate, so that a reading client costs the loop little
+        if mode == "realtime":  # a display's rate and the idle class, so that a reading client costs the loop little
             out["live_view"].setdefault("forward_hz", LIVE_REALTIME_FORWARD_HZ)
+            out["live_view"].setdefault("scheduling", LIVE_REALTIME_SCHEDULING)
     for name in ("plant_sim", "reference", "fault_injector", ctrl_node):
         out[name].update(realtime or {})
     if frozen_params:

@@ -9,7 +9,8 @@ bytes on DDS.  A message's log time is its sample time (the stamp at the start o
 :func:`heli_2dof.ros.nodes.recorder.cdr_stamp_ns`), so a panel's time axis is the run's.
 
 Off the loop's path: the node is its own process (``nice`` 10: on a machine with few cores the
-loop's processes get the CPU first) and only reads.  Its subscriptions are
+loop's processes get the CPU first; ``scheduling: idle``: SCHED_IDLE, the CPU only when no
+other process wants it) and only reads.  Its subscriptions are
 reliable keep-last (the writers' keep-last history is never blocked by a slow reader); a
 message goes to the SDK's per-client queue (``message_backlog``) without waiting, and a
 client that reads too slowly loses the oldest messages of its own queue, never the loop's
@@ -26,6 +27,7 @@ no authentication (docs/security.md, "The live view").
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import re
@@ -141,6 +143,8 @@ class LiveView(SchemaNode):
         except Exception as exc:  # noqa: BLE001 - the SDK's error (port taken, address not local)
             raise ConfigError(f"{NAME}.port: cannot serve on {host}:{p['port']}: {exc}") from None
         self.port = self.server.port
+        if p["scheduling"] == "idle":
+            idle_threads()  # the SDK's threads exist now; threads they start later inherit the class
         if self.parameters is not None:
             self.parameters.server = self.server
         self.status = StatusReporter(self, self.inputs, self.counters, warn_keys=("client_overflows", "gaps_total"))
@@ -210,6 +214,17 @@ class LiveView(SchemaNode):
             import sys
 
             print(f"[INFO] [{self.get_name()}]: {text}", file=sys.stderr, flush=True)
+
+
+def idle_threads() -> None:
+    """Every thread of this process in the SCHED_IDLE class: it runs only when no thread of the
+    normal class wants the CPU (threads created later inherit the class of their creator)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_IDLE, os.sched_param(0))
+        except OSError as exc:  # a thread that ended meanwhile; lowering the class needs no privilege
+            if exc.errno != errno.ESRCH:
+                raise ConfigError(f"{NAME}.scheduling: idle: cannot set SCHED_IDLE: {exc.strerror}") from None
 
 
 def main() -> None:
