@@ -97,7 +97,8 @@ REVERSED_BELOW = 0.5
 HOLD_B = HYP_SUMS + 4 * len(REV_PATTERNS) + 1  # the degraded law's bias per axis (2)
 REF_LP = HOLD_B + 2  # the reference fit's slow parts, per axis: of the regressor and of the left-hand side (4)
 T_RECOVER = REF_LP + 4  # until when the law's Nussbaum search is held after a reversal [s]
-N_STATE = T_RECOVER + 1
+YAW_REST, BRAKE = T_RECOVER + 1, T_RECOVER + 2  # at rest: the yaw to hold; the yaw brake's stage (BRAKE_*)
+N_STATE = BRAKE + 1
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
 #: the fault's first samples would drive on would take the law into a wrong sign region.
@@ -175,6 +176,19 @@ SETTLED_REL = 0.02
 LANDED = math.radians(0.25)
 #: The stop margin: no fitting within it of a stop [deg].
 STOP_MARGIN_DEG = 2.0
+#: At rest with the yaw rotor lost, the yaw coasts for COAST_S [s] (a dropout's yaw stops within
+#: it: the yaw's time constant J_y / mu_y is 0.2 to 0.3 s on the Quanser rig); a yaw that then
+#: moves YAW_BRAKE [rad] (1 deg) from where it was engages the yaw brake: the lost rotor is
+#: stuck and turns the yaw.
+COAST_S = 1.0
+YAW_BRAKE = math.radians(1.0)
+#: The yaw brake's stages (state entry BRAKE): coasting, watching the yaw, braking (latched).
+BRAKE_COAST, BRAKE_WATCH, BRAKE_ON = 0, 1, 2
+#: The yaw brake keeps the pitch below level: its command leaves at least this fraction of
+#: gravity's pull on the pitch at level (the model's), so that the pitch rests on its lower
+#: stop, or settles where gravity balances the command, between the stop and level (a stable
+#: equilibrium: below level gravity's torque grows as the pitch rises).
+KEEP_DOWN = 0.1
 
 
 @dataclass(frozen=True)
@@ -571,6 +585,37 @@ def _hold(S, st, y, yd, yd1, yd2, h, u_out):
 
 
 @inline_kernel
+def _brake(P, st, y, h, u_out):
+    """At rest with the yaw rotor lost and stuck (its torque turns the yaw): the pitch rotor
+    holds the yaw where the rig came to rest, against the lost rotor's torque (the fast fit's
+    bias, as the degraded law counts it), within the command that leaves :data:`KEEP_DOWN` of
+    gravity's pull on the pitch at level (the pitch stays below level); the lost rotor gets 0 V."""
+    pl = P.nominal
+    e = st[YAW_REST] - y[1]
+    ad = P.kd * (-y[3]) + P.kp * e + P.ki * st[INTEG]
+    f_y = drift(pl, y[0], 0.0, y[3])[1]
+    f_p = drift(pl, 0.0, 0.0, 0.0)[0]  # gravity at level
+    v = 0.0
+    gain = st[REF_TH + 4] * _gain(pl, y[0], 1, 0)  # W_y G_yp: the pitch rotor on the yaw
+    if gain != 0.0:
+        v = (ad - st[REF_TH + 3] * f_y - st[HOLD_B + 1]) / gain
+    lim = P.ulim_p if P.ulim_p > 0.0 else math.inf
+    lo, hi = -lim, lim
+    down = st[REF_TH] * f_p  # gravity's acceleration of the pitch at level (< 0)
+    k = st[REF_TH + 1] * _gain(pl, y[0], 0, 0)  # W_p G_pp: the pitch rotor on the pitch
+    room = -(1.0 - KEEP_DOWN) * down - st[HOLD_B]  # k v may add this much pitch acceleration
+    if k > 0.0:
+        hi = min(hi, room / k)
+    elif k < 0.0:
+        lo = max(lo, room / k)
+    vc = clip(v, lo, hi) if lo <= hi else 0.0
+    if vc == v:  # conditional integration, as the degraded law's
+        st[INTEG] += h * e
+    u_out[1] = 0.0
+    u_out[0] = vc * st[S_BEL]
+
+
+@inline_kernel
 def _measure(P, st, h, y, reg):
     """The measured side (the change of the rates over the sample, through the low-pass) and,
     into ``reg``, the regressors of the samples that made that change, through the same filters."""
@@ -722,6 +767,13 @@ def _command(P, st, t, h, y, yd, yd1, yd2, u, u_out):
         u_out[1] = 0.0
         if st[T_REST] < 0.0:
             st[T_REST] = t
+        if st[S_BEL + 1] == 0.0:  # the yaw rotor lost: the yaw brake's stages
+            if st[BRAKE] == BRAKE_COAST and t >= st[T_REST] + COAST_S:
+                st[BRAKE], st[YAW_REST], st[INTEG] = float(BRAKE_WATCH), y[1], 0.0
+            elif st[BRAKE] == BRAKE_WATCH and abs(y[1] - st[YAW_REST]) > YAW_BRAKE:
+                st[BRAKE] = float(BRAKE_ON)
+            if st[BRAKE] == BRAKE_ON:
+                _brake(P, st, y, h, u_out)
     elif mode >= DEGRADED:
         _hold(P, st, y, yd, yd1, yd2, h, u_out)
     else:

@@ -330,10 +330,33 @@ def test_rig_campaign_report_counts_feasible_required_draws_only():
     assert st["infeasible"] == sum(not d.feasible for d in draws)
     assert st["counted"] == sum(d.feasible and d.fault in rig.REQUIRED for d in draws)
     assert st["controllers"]["adaptive"]["n"] == st["counted"]
-    assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == sum(d.feasible for d in draws)
+    kept, why = rig.feasible_runs(res, "adaptive")
+    assert not np.any(kept & ~np.array([d.feasible for d in draws]))  # a draw's check first ...
+    stuck = [w for w in why if draws[w["index"]].feasible]  # ... then a stuck run's, on what it held
+    assert all(draws[w["index"]].fault == "stuck" for w in stuck)
+    assert st["stuck_infeasible"]["adaptive"]["n"] == len(stuck)
+    assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == int(kept.sum())
     assert {a["check"] for a in st["acceptance"]} >= {"divergences (adaptive)", "peak command pitch [V]"}
     md = markdown(summary_dict(res, {"config": "config/quanser.yaml"}))
     assert "## Rig campaign\n" in md and "By fault kind" in md
+
+
+@pytest.mark.parametrize("actuator, held, feasible, why", [
+    ("pitch", [51.0, 0.0], True, ""),  # the amplifier passes 24 V: the yaw rotor needs 7.3 V of 13
+    ("yaw", [0.0, -2.6], True, ""),  # the pitch rotor's 8.5 V leaves the pitch below level
+    ("yaw", [0.0, -4.0], False, "would lift the pitch above level"),  # its 13.2 V would not
+    ("yaw", [0.0, 2.6], True, ""),  # -8.5 V pushes the pitch down
+    ("yaw", [0.0, -9.0], False, "the pitch rotor needs 29.6 V of 21.0 V"),
+    ("yaw", [0.0, float("nan")], False, "no sample after the onset"),
+])
+def test_a_stuck_rotor_is_within_reach_if_the_other_can_hold_against_it(actuator, held, feasible, why):
+    from heli_2dof.campaign.engine import ScenarioDraw
+
+    draw = ScenarioDraw(index=0, omega=(1.0, 1.0), delta_f=(0.0, 0.0), delta_g=0.0, fault="stuck", onset_s=10.0,
+                        fault_params={"actuators": [actuator]}, reference="step", reference_params={},
+                        plant_seed=0)
+    ok, reason = rig.stuck_feasibility(draw, np.array(held))
+    assert ok is feasible and why in reason and (reason == "") == feasible, reason
 
 
 def test_rig_sweep_has_one_verdict_from_the_rig_checks(tmp_path, capsys):

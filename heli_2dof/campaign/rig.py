@@ -132,6 +132,63 @@ def feasibility(draw, params=None) -> tuple[bool, str]:
     return (not bad), "; ".join(bad)
 
 
+def stuck_feasibility(draw, held_v, params=None) -> tuple[bool, str]:
+    """``(feasible, why not)`` of a rig run with a stuck actuator, from the value it held
+    (``held_v``, the run's applied voltages at its end, as the amplifier passes them): can the healthy actuator, within its
+    amplifier less :data:`MARGIN_V`, hold the axis left to it against the stuck one's torque?
+
+    A stuck pitch rotor at ``V_s``: the yaw rotor holds the yaw, ``|Kyp V_s / Kyy|`` within
+    its room.  A stuck yaw rotor: the pitch rotor lands the pitch and holds the yaw at rest
+    (the supervisor's yaw brake), ``V_p = -Kyy V_s / Kyp`` within its room, and if it lifts the
+    pitch, with at least ``KEEP_DOWN`` of gravity's pull at level left:
+    ``|omega_p| (1 + delta_g) (Kpp |V_p| + sign Kpy V_s) <= (1 - KEEP_DOWN) (1 + delta_f_p) M g L``.
+    Any other fault: feasible (its check is :func:`feasibility`, on the draw)."""
+    from heli_controller.supervisor import KEEP_DOWN
+    from heli_sim.params import QUANSER
+
+    if draw.fault != "stuck":
+        return True, ""
+    p = params or QUANSER
+    j = ACTUATORS.index(draw.fault_params["actuators"][0])
+    if not np.isfinite(held_v[j]):
+        return False, f"{ACTUATORS[j]} rotor stuck: no sample after the onset"
+    v_s = float(np.clip(held_v[j], -VOLTAGE_LIMIT_V[j], VOLTAGE_LIMIT_V[j]))  # what the amplifier passes
+    room = np.array(VOLTAGE_LIMIT_V) - np.array(MARGIN_V)
+    if j == 0:
+        v_y = abs(p.Kyp * v_s / p.Kyy)
+        ok = bool(v_y <= room[1])
+        return ok, "" if ok else f"pitch rotor stuck at {v_s:.1f} V: the yaw rotor needs {v_y:.1f} V of {room[1]:.1f} V"
+    v_p = -p.Kyy * v_s / p.Kyp
+    if abs(v_p) > room[0]:
+        return False, f"yaw rotor stuck at {v_s:.1f} V: the pitch rotor needs {abs(v_p):.1f} V of {room[0]:.1f} V"
+    lift = draw.omega[0] * (1.0 + draw.delta_g) * (p.Kpp * v_p + p.Kpy * v_s)
+    pull = (1.0 - KEEP_DOWN) * (1.0 + draw.delta_f[0]) * p.M * p.g * p.L
+    if lift > pull:
+        return False, (f"yaw rotor stuck at {v_s:.1f} V: the pitch rotor's {v_p:.1f} V to hold the yaw would lift the "
+                       f"pitch above level")
+    return True, ""
+
+
+def feasible_runs(result, ctrl: str) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """The rows of ``result`` whose draw is feasible (:func:`feasibility`) and, with a stuck
+    actuator, whose run with ``ctrl`` held a value the healthy actuator can hold against
+    (:func:`stuck_feasibility`); and the infeasible ones, ``{"index", "why"}``."""
+    n = result.rows
+    m = result.metrics.get(ctrl, {})
+    held = m.get("held_v")
+    ok = np.ones(n, bool)
+    why: list[dict[str, Any]] = []
+    for i in range(n):
+        d = result.draws[i]
+        fine, reason = d.feasible, d.infeasible_reason
+        if fine and d.fault == "stuck" and held is not None and result.done[ctrl][i]:
+            fine, reason = stuck_feasibility(d, held[i])
+        if not fine:
+            ok[i] = False
+            why.append({"index": d.index, "why": reason})
+    return ok, why
+
+
 # ----------------------------------------------------------------------------- the rig's report
 #: The rig profile's acceptance (the adaptive controller, feasible draws of the required faults).
 MEDIAN_TAIL_RMS_DEG = 0.5
@@ -156,7 +213,13 @@ def rig_stats(result) -> dict[str, Any]:
         "draws": n, "infeasible": int((~feasible).sum()),
         "infeasible_examples": [{"index": d.index, "why": d.infeasible_reason} for d in draws if not d.feasible][:10],
         "counted": int(scope.sum()), "omega_positive": int((scope & pos).sum()), "controllers": {},
+        "stuck_infeasible": {},
     }
+    runs = {ctrl: feasible_runs(result, ctrl) for ctrl in result.controllers}
+    for ctrl, (ok, why) in runs.items():
+        drawn = {d.index for d in draws if not d.feasible}
+        stuck = [w for w in why if w["index"] not in drawn]  # out of reach by the value the run held
+        out["stuck_infeasible"][ctrl] = {"n": len(stuck), "examples": stuck[:10]}
     for ctrl in result.controllers:
         m = result.metrics.get(ctrl)
         done = result.done[ctrl][:n] if ctrl in result.done else np.zeros(n, bool)
@@ -165,8 +228,9 @@ def rig_stats(result) -> dict[str, Any]:
         out["controllers"][ctrl] = _controller_stats(m, scope & done, n)
     if "adaptive" in result.metrics and "lqr_i" in result.metrics:
         out["below_lqr_i"] = _below_lqr_i(result, scope & pos, n)
-    # every fault kind, required or not (stuck actuators and reversals: reported)
-    out["by_fault"] = _by_fault(result, draws, feasible, n)
+    # every fault kind, required or not (stuck actuators and reversals: reported); a stuck run
+    # counts where the healthy actuator can hold against the value it held
+    out["by_fault"] = _by_fault(result, draws, {ctrl: ok for ctrl, (ok, _) in runs.items()}, n)
     out["acceptance"] = _rig_checks(out)
     return out
 
@@ -206,8 +270,9 @@ def _below_lqr_i(result, scope: np.ndarray, n: int) -> dict[str, Any]:
                                     for j, axis in enumerate(ACTUATORS)}}
 
 
-def _by_fault(result, draws, feasible: np.ndarray, n: int) -> list[dict[str, Any]]:
-    """Divergences and the median tail RMS per fault kind and controller, over the feasible draws."""
+def _by_fault(result, draws, feasible: dict[str, np.ndarray], n: int) -> list[dict[str, Any]]:
+    """Divergences and the median tail RMS per fault kind and controller, over each controller's
+    feasible runs (:func:`feasible_runs`)."""
     kinds = np.array([d.fault for d in draws])
     rows = []
     for kind in dict.fromkeys(kinds.tolist()):
@@ -215,7 +280,7 @@ def _by_fault(result, draws, feasible: np.ndarray, n: int) -> list[dict[str, Any
             m = result.metrics.get(ctrl)
             if m is None:
                 continue
-            sel = feasible & (kinds == kind) & result.done[ctrl][:n]
+            sel = feasible[ctrl] & (kinds == kind) & result.done[ctrl][:n]
             div = sel & (m["status"][:n] != 0)
             tail = np.where(div[:, None], np.inf, m["rms_tail_deg"][:n])[sel]
             rows.append({
@@ -271,6 +336,11 @@ def rig_markdown(stats: dict[str, Any], fmt) -> str:
         b = stats["below_lqr_i"]
         w.append(f"\nAdaptive below FF+LQR+I (RMS over the last 15 s) on the {b['n']} scenarios with omega > 0: "
                  f"pitch {fmt(b['pitch'])}, yaw {fmt(b['yaw'])}.\n")
+    for ctrl, x in stats.get("stuck_infeasible", {}).items():
+        if x["n"]:
+            w.append(f"\nStuck actuators out of reach ({ctrl}: the healthy actuator cannot hold against the value the "
+                     f"run held), {x['n']} run(s), left out of the stuck rows: "
+                     + "; ".join(f"#{e['index']}: {e['why']}" for e in x["examples"]) + "\n")
     if stats["infeasible_examples"]:
         w.append("\nInfeasible draws (first ones): " + "; ".join(f"#{x['index']}: {x['why']}"
                                                                  for x in stats["infeasible_examples"]) + "\n")

@@ -256,21 +256,23 @@ def _expected(fault: str, actuators: Sequence[str]) -> tuple[int, int]:
 
 def supervisor_stats(result: CampaignResult) -> list[dict[str, Any]]:
     """What the supervisor did, per fault kind (and the pooled required faults), when the
-    adaptive controller ran with it; [] otherwise.  The rig profile counts its feasible draws
-    only, as its own statistics do.
+    adaptive controller ran with it; [] otherwise.
 
     Per scope: ``n`` runs; ``reconfigured`` (at least one reconfiguration); ``false_alarms``
     (a reconfiguration on a required fault, or before the fault's onset); ``single``, the
     single-actuator stuck or reversed runs, and ``isolated``, those whose first reconfiguration
     names the fault and its actuator; the first detection's delay after the onset (median, p90,
-    max, over the reconfigured runs of a fault the supervisor is for); the last mode of each run."""
+    max, over the reconfigured runs of a fault the supervisor is for); the last mode of each run.
+    The rig profile counts the runs :func:`heli_2dof.campaign.rig.feasible_runs` keeps."""
     m = result.metrics.get(SUBJECT)
     if m is None or "sup_reconfigurations" not in m:
         return []
     draws = [result.draws[i] for i in range(result.rows)]
     done = result.done[SUBJECT].copy()
     if getattr(result.spec, "profile", "default") == "rig":
-        done &= np.array([d.feasible for d in draws], bool)
+        from heli_2dof.campaign.rig import feasible_runs
+
+        done &= feasible_runs(result, SUBJECT)[0]
     onset = np.array([d.onset_s for d in draws], float)
     expected = np.array([_expected(d.fault, d.fault_params.get("actuators", ())) for d in draws], int).reshape(-1, 2)
     n_reconf = np.nan_to_num(m["sup_reconfigurations"], nan=0.0)

@@ -68,6 +68,9 @@ class BatchResult:
     #: (B, 2) the excursion during the direction search: max over the first ``search_s`` of
     #: ``|e| - |e(0)|`` (how much further from the reference than at the start), at least 0
     excursion_deg: np.ndarray = None  # type: ignore[assignment]
+    #: (B, 2) the applied voltage u_f at the last recorded sample (a stuck actuator's held
+    #: value); NaN without a sample
+    held_v: np.ndarray = None  # type: ignore[assignment]
     rate_hz: float = 0.0
     controller: str = ""
     state_names: tuple[str, ...] = ()
@@ -106,7 +109,7 @@ class BatchResult:
         """The per-scenario arrays (what a worker sends back; no trajectories)."""
         names = ("status", "stopped_at_s", "samples", "duration_s", "onset_s", "rms_pre_deg",
                  "rms_post_deg", "max_pre_deg", "max_post_deg", "samples_pre", "samples_post", "peak_u_v",
-                 "rms_tail_deg", "sat_frac", "excursion_deg")
+                 "rms_tail_deg", "sat_frac", "excursion_deg", "held_v")
         return {**{k: getattr(self, k) for k in names}, **(self.supervisor or {})}
 
     def trajectory(self, i: int) -> Trajectory:
@@ -314,14 +317,10 @@ def run_batch(
     stopped = np.full(B, np.nan)
     met = _Metrics(B, t_bag, onset_s, transient_s, tail_s, search_s, plant0.voltage_limit_v)
     rec = _empty_record(t_all, B, ctrl.n_states) if record else None
-    outcome: dict[str, np.ndarray] | None = None
+    outcome = _Outcome(B)
     for i, scn in enumerate(scenarios):
         traj = run_sampled(scn, rate_hz, substeps)
-        if traj.supervisor is not None:
-            if outcome is None:
-                outcome = {name: np.zeros(B) for name in supervisor.OUTCOME}
-            for name, value in supervisor.run_outcome(traj.supervisor).items():
-                outcome[name][i] = value
+        outcome.add(i, traj)
         if traj.status == "interrupted":
             raise KeyboardInterrupt
         k = traj.t.size
@@ -335,8 +334,26 @@ def run_batch(
             for name in RECORDED:
                 rec[name][:k, i] = getattr(traj, name)
     result = met.result(status, stopped, onset_k, onset_s, n, rate_hz, ctrl, rec)
-    result.supervisor = outcome
+    result.supervisor, result.held_v = outcome.supervisor, outcome.held
     return result
+
+
+class _Outcome:
+    """What :class:`BatchResult` keeps of each run beyond its metrics: the applied voltage at
+    its last sample, and the supervisor's outcome (:func:`heli_controller.supervisor.run_outcome`)."""
+
+    def __init__(self, B: int) -> None:
+        self.held = np.full((B, 2), np.nan)
+        self.supervisor: dict[str, np.ndarray] | None = None
+
+    def add(self, i: int, traj: Trajectory) -> None:
+        if traj.t.size:
+            self.held[i] = traj.u_f[-1]
+        if traj.supervisor is not None:
+            if self.supervisor is None:
+                self.supervisor = {name: np.zeros(self.held.shape[0]) for name in supervisor.OUTCOME}
+            for name, value in supervisor.run_outcome(traj.supervisor).items():
+                self.supervisor[name][i] = value
 
 
 #: The :class:`~heli_2dof.sim.trajectory.Trajectory` arrays that ``record=True`` keeps, per row.
