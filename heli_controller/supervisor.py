@@ -87,9 +87,11 @@ N_DIRECTION = 114  # both actuators found reversed: the control directions flipp
 #: The reversal hypotheses' residuals over the fast window: for each pattern of REV_PATTERNS and
 #: each axis the weighted sums of the residual and of its square, then the window's weight.
 HYP_SUMS = 115
-#: pitch reversed, yaw reversed, both reversed
-REV_PATTERNS = ((-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))
+#: pitch reversed, yaw reversed, both reversed; and the lost hypotheses: pitch lost, yaw lost
+REV_PATTERNS = ((-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (0.0, 1.0), (1.0, 0.0))
 BOTH = 2
+#: The index into REV_PATTERNS of actuator j lost: LOST_PATTERN + j.
+LOST_PATTERN = 3
 #: A reversal is declared when s_j + k se_j is below minus this: the midpoint between the lost
 #: (0) and the reversed (-1) hypotheses, so that the fast fit's passage through negative values
 #: while it follows a lost actuator (the law's command ramps as the axis falls) is not one.
@@ -383,11 +385,9 @@ def _hypothesis_sums(S, st, g, yv):
 
 
 @inline_kernel
-def _best_reversal(S, st):
-    """The index into :data:`REV_PATTERNS` of the pattern whose residual over the window,
-    biases taken out, is smallest; both actuators reversed only if that beats each other one by
-    ``k_sigma^2`` (in units of sigma^2): a command that hardly varies over the window leaves
-    its actuator's sign to the bias, and one fault is then the simpler explanation."""
+def _pattern_residuals(st):
+    """The residual of each pattern of :data:`REV_PATTERNS` over the window, biases taken out
+    (in units of sigma^2)."""
     nh = len(REV_PATTERNS)
     n = st[HYP_SUMS + 4 * nh]
     jh = np.empty(nh)
@@ -397,9 +397,19 @@ def _best_reversal(S, st):
             o = HYP_SUMS + 4 * h + 2 * i
             j += st[o + 1] - st[o] * st[o] / n
         jh[h] = j
+    return jh
+
+
+@inline_kernel
+def _best_reversal(S, st):
+    """The index into :data:`REV_PATTERNS` of the pattern whose residual over the window,
+    biases taken out, is smallest; both actuators reversed only if that beats each other one by
+    ``k_sigma^2`` (in units of sigma^2): a command that hardly varies over the window leaves
+    its actuator's sign to the bias, and one fault is then the simpler explanation."""
+    jh = _pattern_residuals(st)
     single = 0
-    for h in range(nh):
-        if h != BOTH and jh[h] < jh[single]:
+    for h in range(BOTH):
+        if jh[h] < jh[single]:
             single = h
     if jh[BOTH] < jh[single] - S.k_sigma * S.k_sigma:
         return BOTH
@@ -746,12 +756,21 @@ def _decide(P, st, t, y, c_next, csnap):
         if pattern == j:
             _reversed(P, st, t, j, c_next, csnap)
             break
-        if st[COUNT_LOST + j] >= P.persist:
+        if st[COUNT_LOST + j] >= P.persist and _lost_beats_both(st, j):
             st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
             st[N_RECONF] += 1.0
             _declare_lost(P, st, t, j, y)
             _reset_fast(P, st)
             break
+
+
+@inline_kernel
+def _lost_beats_both(st, j):
+    """Actuator ``j`` lost explains the window better than both actuators reversed: while the
+    law's own Nussbaum search follows the flipped directions of eq. (4), the fast fit passes
+    through 0, where a lost actuator's test fires too, but the reversed pattern fits."""
+    jh = _pattern_residuals(st)
+    return jh[LOST_PATTERN + j] <= jh[BOTH]
 
 
 @inline_kernel
