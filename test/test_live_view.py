@@ -263,6 +263,27 @@ def test_the_node_refuses_a_host_off_loopback_with_one_line():
     assert "Traceback" not in r.stderr
 
 
+def test_thinning_forwards_the_first_sample_of_each_interval_of_the_grid_and_no_substitute():
+    """1 kHz samples, forward_hz 200 (5 ms): samples 0, 5, 10, ... are forwarded; where sample 5
+    never arrives (a live view behind under load), sample 6 is not forwarded in its place, so
+    every topic forwards the same stamps.  Without the grid the first received is."""
+    from heli_2dof.ros.nodes.live_view import first_of_interval
+
+    ms = 1_000_000
+    arrived = [t * ms for t in (0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11)]
+
+    def forwarded(period_ns: int) -> list[int]:
+        out, last = [], None
+        for t in arrived:
+            if first_of_interval(t, last, 5 * ms, period_ns):
+                out.append(t // ms)
+            last = t
+        return out
+
+    assert forwarded(1 * ms) == [0, 10]
+    assert forwarded(0) == [0, 6, 10]
+
+
 def test_idle_threads_puts_every_thread_in_the_idle_class_and_new_threads_inherit_it():
     code = """
 import os, threading

@@ -295,8 +295,10 @@ SCHEMAS: dict[str, NodeSchema] = {s.name: s for s in (
               "of a per-sample topic are counted (gaps_total); 0 = not counted", unit="Hz", nonnegative=True,
               high=1e6),
         Param("forward_hz", FLOAT, 0.0, "samples forwarded per second of run time on each per-sample topic: the "
-              "first sample of each 1/forward_hz interval of its stamps, the same samples on every topic (the bag "
-              "keeps them all; heli run --realtime --live: 100 unless given); 0 = every sample", unit="Hz",
+              "first sample of each 1/forward_hz interval of its stamps (on the sample grid of control_rate_hz, so "
+              "the same samples on every topic, and an interval whose first sample was missed forwards none; "
+              "without control_rate_hz the first received), the bag keeps them all (heli run --realtime --live: "
+              "100 unless given); 0 = every sample", unit="Hz",
               nonnegative=True, high=1e6),
         Param("scheduling", CHOICE, "nice", "the CPU class of the live view's threads: nice (nice 10: the loop's "
               "processes get the CPU first) or idle (SCHED_IDLE: the CPU only when no other process wants it; a "

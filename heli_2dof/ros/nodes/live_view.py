@@ -66,6 +66,16 @@ _FULL_RE = re.compile(r"outbox for client (\S+) full")
 SDK_LOG_FILTER = "error,foxglove::websocket::connected_client::send_lossy=info"
 
 
+def first_of_interval(t: int, last: int | None, interval_ns: int, period_ns: int) -> bool:
+    """Stamp ``t`` [ns] is the first of its ``interval_ns`` interval (``forward_hz``): on the
+    loop's sample grid (``period_ns`` > 0), the sample whose stamp is, so that every topic
+    forwards the same samples and one that was missed is not replaced by the next; without
+    the grid, the first received after ``last`` (None: nothing received yet)."""
+    if period_ns:
+        return t // interval_ns != (t - period_ns) // interval_ns
+    return last is None or t // interval_ns != last // interval_ns
+
+
 class _OverflowCounter(logging.Handler):
     """Counts the SDK's reports of a full client queue, and the clients they name.
 
@@ -168,8 +178,8 @@ class LiveView(SchemaNode):
                 if last is not None and self.period_ns and t > last + self.period_ns:
                     self.gaps[name] += (t - last) // self.period_ns - 1
                 self._last[name] = t
-                if self.interval_ns and last is not None and t // self.interval_ns == last // self.interval_ns:
-                    self.thinned[name] += 1  # not the first sample of its forward_hz interval
+                if self.interval_ns and not first_of_interval(t, last, self.interval_ns, self.period_ns):
+                    self.thinned[name] += 1
                     return
             channel.log(data, log_time=t)
             self.counts[name] += 1
