@@ -75,6 +75,9 @@
     eta_hat_limit: 0.0          # off: not needed on the campaign's scenarios (measured)
     command_limit_v: 0.0        # off: the paper's rig needs ~50 V to hold pitch against gravity
     anti_windup: false
+    # The fault-tolerance supervisor (docs/fault_tolerance.md): on; it reconfigures for a
+    # reversed, stuck or lost actuator only, and leaves the law's commands alone otherwise
+    supervisor: true
 
 /**/lqr_controller:
   ros__parameters:

@@ -11,6 +11,7 @@ from heli_2dof.contract import topics as tp
 from heli_2dof.sim.config import apply_overrides, load_config
 from heli_2dof.sim.record import write_trajectory
 from heli_2dof.sim.runs import simulate
+from heli_controller.supervisor import RECORD
 from heli_bag import QOS_RELIABLE, BagReader, BagWriter
 from heli_bag.cdr import cdr_padding_function
 from test.helpers import ROOT
@@ -49,6 +50,8 @@ def _write_one_by_one(traj, scn, path):
             bag.write(tp.VOLTAGE_CMD, m.voltage(ns, u), ns)
             bag.write(tp.VOLTAGE_APPLIED, m.voltage(ns, traj.u_f[k]), ns)
             diag = ctrl.diagnostics(traj.t[k], traj.y[k], traj.ref(k), traj.c[k])
+            if traj.supervisor is not None:  # the supervisor's columns after the controller's
+                diag = {**diag, **{name: float(v) for (name, _), v in zip(RECORD, traj.supervisor[k])}}
             bag.write(tp.CONTROLLER_STATE, m.named_values(ns, diag), ns)
             active = tuple(faults.active(traj.t[k]))
             if ns >= next_fault_ns or active != last_active:

@@ -22,6 +22,7 @@ from heli_controller.supervisor import noise_sigma
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 REALTIME, QUANSER = CONFIG / "realtime.yaml", CONFIG / "quanser.yaml"
 ON = "adaptive_controller.supervisor=true"
+OFF = "adaptive_controller.supervisor=false"
 COL = {name: i for i, (name, _) in enumerate(S.RECORD)}
 
 
@@ -55,10 +56,13 @@ def _same(a, b) -> bool:
 
 # ----------------------------------------------------------------------------- off: the law alone
 def test_off_is_the_law_alone():
-    base = _run(REALTIME, duration_s=2.0)
-    off = _run(REALTIME, "adaptive_controller.supervisor=false", duration_s=2.0)
-    assert base.supervisor is None and off.supervisor is None
-    assert _same(base, off)
+    """Off (the schema's default: paper.yaml does not name it) nothing of the supervisor runs;
+    config/realtime.yaml ships it on."""
+    paper = _run(CONFIG / "paper.yaml", duration_s=0.05)
+    assert paper.supervisor is None
+    off = _run(REALTIME, OFF, duration_s=2.0)
+    assert off.supervisor is None
+    assert _run(REALTIME, duration_s=0.05).supervisor is not None
 
 
 def test_continuous_mode_refuses_the_supervisor():
@@ -119,7 +123,7 @@ def test_noise_sigma_follows_the_encoders_and_the_filters():
 @pytest.mark.parametrize("actuator", ["pitch", "yaw"])
 def test_reversal_on_realtime_diverges_without_and_is_accommodated_with(actuator):
     fault = _fault("direction_reversal", actuator)
-    without = _run(REALTIME, fault)
+    without = _run(REALTIME, fault, OFF)
     assert without.status == "state_bounds" and without.t[-1] < 5.5
     with_ = _run(REALTIME, fault, ON)
     assert with_.status == "completed"
@@ -164,7 +168,7 @@ def test_fault_free_and_the_required_faults_give_no_reconfiguration(config, sets
     assert with_.status == "completed"
     assert _events(with_) == []
     assert np.all(with_.supervisor[:, COL["sup_mode"]] == S.NOMINAL)
-    assert _same(with_, _run(config, *sets, duration_s=duration))  # the law's commands, untouched
+    assert _same(with_, _run(config, *sets, OFF, duration_s=duration))  # the law's commands, untouched
 
 
 # ----------------------------------------------------------------------------- lost actuators
@@ -323,7 +327,7 @@ def test_the_sweep_summary_counts_what_the_supervisor_did_in_each_run(tmp_path, 
     assert json.loads((tmp_path / "sweep" / "summary.json").read_text())["supervisor"][0]["fault"] == "reversal"
     assert "## Supervisor (adaptive)" in (tmp_path / "sweep" / "summary.md").read_text()
     assert (tmp_path / "sweep" / "summary.csv").read_text() == csv_text(table)
-    off = run_campaign(load_config(REALTIME), spec, ["adaptive"], workers=1)
+    off = run_campaign(apply_overrides(load_config(REALTIME), [OFF]), spec, ["adaptive"], workers=1)
     assert csv_text(rows(off)).splitlines()[0].split(",") == list(CSV_COLUMNS)
     assert supervisor_stats(off) == []
 
