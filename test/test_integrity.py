@@ -1332,7 +1332,9 @@ def test_a_silent_peer_under_a_graph_nodes_name_is_named_and_other_readers_are_h
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for topic, kind in ((tp.CLOCK, Clock), (tp.JOINT_STATES, JointState)):
             peer.watch(topic, kind, qos)
-        proc, log, bag = _lockstep_run(heli_run, tmp_path, "1", "bag1")
+        # a run long enough to end only by the trust check, whenever the discovery of the
+        # peer reaches heli run (on a loaded machine, after the graph has started)
+        proc, log, bag = _lockstep_run(heli_run, tmp_path, "600", "bag1")
         rc = proc.wait(timeout=300)
         out = log.read_text(errors="replace")
         assert rc == 1 and "untrusted run" in out and "2 nodes named /recorder" in out, out
