@@ -867,17 +867,22 @@ def record_rows(st, u, row):
     record_into(st, u, row)
 
 
+def code_name(names: tuple[str, ...], code: float) -> str:
+    """The name of a recorded code (a mode, a hypothesis, an actuator or an axis): ``names[code]``,
+    '' for -1 (none)."""
+    return names[int(code)] if code >= 0 else ""
+
+
 def describe(row: np.ndarray) -> dict[str, Any]:
     """The supervisor's mode, hypothesis, actuator, detection time, lost axis and number of
     reconfigurations in a recorded row (:data:`RECORD`), as plain values."""
     col = {name: float(v) for (name, _), v in zip(RECORD, row)}
-    act, lost = int(col["sup_actuator"]), int(col["sup_lost_axis"])
     return {
-        "mode": MODE_NAMES[int(col["sup_mode"])],
-        "hypothesis": HYPOTHESIS_NAMES[int(col["sup_hypothesis"])],
-        "actuator": AXES[act] if act >= 0 else "",
+        "mode": code_name(MODE_NAMES, col["sup_mode"]),
+        "hypothesis": code_name(HYPOTHESIS_NAMES, col["sup_hypothesis"]),
+        "actuator": code_name(AXES, col["sup_actuator"]),
         "detection_s": col["sup_t_detect"] if col["sup_t_detect"] >= 0 else None,
-        "lost_axis": AXES[lost] if lost >= 0 else "",
+        "lost_axis": code_name(AXES, col["sup_lost_axis"]),
         "reconfigurations": int(col["sup_reconfigurations"]),
     }
 

@@ -411,10 +411,7 @@ def supervisor_timeline(run: Run) -> list[dict[str, Any]]:
     changed = np.flatnonzero(np.any(v[1:] != v[:-1], axis=1)) + 1
     if np.any(v[0] != (sup.NOMINAL, sup.NONE, -1, -1, 0)):
         changed = np.concatenate([[0], changed])
-
-    def name(names: Sequence[str], code: float) -> str:
-        return names[int(code)] if code >= 0 else ""
-
+    name = sup.code_name
     return [{"t_s": float(run.t[rows[k]]), "mode": name(sup.MODE_NAMES, v[k, 0]),
              "hypothesis": name(sup.HYPOTHESIS_NAMES, v[k, 1]), "actuator": name(sup.AXES, v[k, 2]),
              "lost_axis": name(sup.AXES, v[k, 3]), "reconfigurations": int(v[k, 4])} for k in changed]

@@ -117,19 +117,16 @@ def rows(result: CampaignResult) -> list[dict[str, Any]]:
     return out
 
 
-def _name(names: Sequence[str], code: float) -> str:
-    return names[int(code)] if code >= 0 else ""
-
-
 def _supervisor_row(m: dict[str, np.ndarray], i: int, onset_s: float) -> dict[str, Any]:
     """The :data:`SUPERVISOR_CSV_COLUMNS` of row ``i``."""
     first = float(m["sup_first_s"][i])
     return {
         "sup_reconfigurations": int(m["sup_reconfigurations"][i]), "sup_first_detection_s": first,
         "sup_detection_delay_s": first - onset_s,
-        "sup_first_hypothesis": _name(sup.HYPOTHESIS_NAMES, m["sup_first_hypothesis"][i]),
-        "sup_first_actuator": _name(sup.AXES, m["sup_first_actuator"][i]),
-        "sup_mode": _name(sup.MODE_NAMES, m["sup_mode"][i]), "sup_lost_axis": _name(sup.AXES, m["sup_lost_axis"][i]),
+        "sup_first_hypothesis": sup.code_name(sup.HYPOTHESIS_NAMES, m["sup_first_hypothesis"][i]),
+        "sup_first_actuator": sup.code_name(sup.AXES, m["sup_first_actuator"][i]),
+        "sup_mode": sup.code_name(sup.MODE_NAMES, m["sup_mode"][i]),
+        "sup_lost_axis": sup.code_name(sup.AXES, m["sup_lost_axis"][i]),
     }
 
 
