@@ -172,7 +172,8 @@ def stuck_feasibility(draw, held_v, params=None) -> tuple[bool, str]:
 def feasible_runs(result, ctrl: str) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """The rows of ``result`` whose draw is feasible (:func:`feasibility`) and, with a stuck
     actuator, whose run with ``ctrl`` held a value the healthy actuator can hold against
-    (:func:`stuck_feasibility`); and the infeasible ones, ``{"index", "why"}``."""
+    (:func:`stuck_feasibility`); and the runs of feasible draws left out by the latter,
+    ``{"index", "why"}``."""
     n = result.rows
     m = result.metrics.get(ctrl, {})
     held = m.get("held_v")
@@ -180,12 +181,11 @@ def feasible_runs(result, ctrl: str) -> tuple[np.ndarray, list[dict[str, Any]]]:
     why: list[dict[str, Any]] = []
     for i in range(n):
         d = result.draws[i]
-        fine, reason = d.feasible, d.infeasible_reason
-        if fine and d.fault == "stuck" and held is not None and result.done[ctrl][i]:
-            fine, reason = stuck_feasibility(d, held[i])
-        if not fine:
-            ok[i] = False
-            why.append({"index": d.index, "why": reason})
+        ok[i] = d.feasible
+        if d.feasible and d.fault == "stuck" and held is not None and result.done[ctrl][i]:
+            ok[i], reason = stuck_feasibility(d, held[i])
+            if not ok[i]:
+                why.append({"index": d.index, "why": reason})
     return ok, why
 
 
@@ -216,9 +216,7 @@ def rig_stats(result) -> dict[str, Any]:
         "stuck_infeasible": {},
     }
     runs = {ctrl: feasible_runs(result, ctrl) for ctrl in result.controllers}
-    for ctrl, (ok, why) in runs.items():
-        drawn = {d.index for d in draws if not d.feasible}
-        stuck = [w for w in why if w["index"] not in drawn]  # out of reach by the value the run held
+    for ctrl, (_, stuck) in runs.items():  # out of reach by the value the run held
         out["stuck_infeasible"][ctrl] = {"n": len(stuck), "examples": stuck[:10]}
     for ctrl in result.controllers:
         m = result.metrics.get(ctrl)
