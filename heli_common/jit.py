@@ -28,6 +28,8 @@ import os
 from pathlib import Path
 
 import numba
+from numba import types
+from numba.extending import intrinsic
 
 
 def _without_the_blas_probe() -> None:
@@ -89,6 +91,62 @@ def inline_kernel(fn):
     """A kernel inlined into its callers (numba IR level): no call and no reference counting
     of its array arguments per call, which costs more than the maths of one sample."""
     return numba.njit(inline="always", **OPTIONS)(fn)
+
+
+@intrinsic
+def _record_at(typingctx, vec, start, dtype):
+    """The record ``dtype`` whose data start at entry ``start`` of the float vector ``vec``
+    (a pointer into ``vec``'s data, as ``vec[i]`` of a structured array is; no check)."""
+    if not (isinstance(vec, types.Array) and vec.ndim == 1 and vec.dtype == types.float64 and vec.layout == "C"
+            and isinstance(start, types.Integer) and isinstance(dtype, types.DType)
+            and isinstance(dtype.dtype, types.Record) and dtype.dtype.size % 8 == 0):
+        return None
+    rec = dtype.dtype
+
+    def codegen(context, builder, sig, args):
+        data = context.make_array(sig.args[0])(context, builder, args[0]).data
+        return builder.bitcast(builder.gep(data, [args[1]], inbounds=True), context.get_value_type(rec))
+
+    return rec(vec, start, dtype), codegen
+
+
+@intrinsic
+def _entries(typingctx, dtype):
+    """The number of float64 entries of the record ``dtype``, a compile-time constant."""
+    if not (isinstance(dtype, types.DType) and isinstance(dtype.dtype, types.Record)):
+        return None
+    n = dtype.dtype.size // 8
+
+    def codegen(context, builder, sig, args):
+        return context.get_constant(types.intp, n)
+
+    return types.intp(dtype), codegen
+
+
+@numba.njit(inline="always", **OPTIONS)
+def record_of(vec, start, dtype):
+    """The record ``dtype`` (of float64 fields) stored in ``vec[start:]``, read in place.
+
+    The kernels' parameters travel as float vectors and are read by name through this, like
+    ``vec[start:start + n].view(dtype)[0]``, without the per-call cost of numba's ``view`` (its
+    layout checks cost more than a reference's maths); the record refers to ``vec``'s data.
+
+    Parameters
+    ----------
+    vec : numpy.ndarray, float64, shape (m,), C-contiguous
+    start : int
+        The record's first entry.
+    dtype : numpy.dtype
+        A structured dtype whose fields are float64 (or records and subarrays of them).
+
+    Raises
+    ------
+    IndexError
+        If the record would reach past the end of ``vec``.
+    """
+    if start < 0 or start + _entries(dtype) > vec.shape[0]:
+        raise IndexError("record_of: the vector is shorter than its record")
+    return _record_at(vec, start, dtype)
 
 
 @kernel

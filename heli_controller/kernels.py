@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from heli_common.jit import clip, inline_kernel, kernel
+from heli_common.jit import clip, inline_kernel, kernel, record_of
 from heli_sim.kernels import PLANT, drift, g_inv, inertias
 
 ADAPTIVE, CONVENTIONAL, LQR, LQR_I = 0, 1, 2, 3
@@ -97,7 +97,7 @@ def nominal_of(P: np.ndarray) -> np.ndarray:
 @inline_kernel
 def gains_record(P):
     """The :data:`GAINS` record of the float vector ``P``."""
-    return P.view(GAINS)[0]
+    return record_of(P, 0, GAINS)
 
 
 @kernel

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from heli_common.errors import ConfigError
-from heli_common.jit import clip, inline_kernel, kernel
+from heli_common.jit import clip, inline_kernel, kernel, record_of
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param
 from heli_sim.kernels import PLANT, drift, inertias
 
@@ -296,7 +296,7 @@ def noise_sigma(counts: float, rate_order: int, rate_cutoff: float, filter_cutof
 @inline_kernel
 def sup_record(S):
     """The :data:`SUP` record of the float vector ``S``."""
-    return S.view(SUP)[0]
+    return record_of(S, 0, SUP)
 
 
 @kernel

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from heli_common.jit import clip, inline_kernel, kernel
+from heli_common.jit import clip, inline_kernel, kernel, record_of
 
 SINE, STEP, SQUARE, MULTISINE, CHIRP = range(5)
 _F = np.float64
@@ -40,27 +40,27 @@ def quintic(tau):
 
 
 @inline_kernel
-def _params(R, dtype, n):
-    """The record ``dtype`` (``n`` entries) after the header of ``R``."""
-    return R[N_HEADER:N_HEADER + n].view(dtype)[0]
+def _params(R, dtype):
+    """The record ``dtype`` after the header of ``R``."""
+    return record_of(R, N_HEADER, dtype)
 
 
 @kernel
 def evaluate_into(R, t, yd, yd1, yd2):
     """yd, yd', yd'' of the reference ``R`` at time ``t`` into three (2,) arrays."""
-    head = R[:N_HEADER].view(HEADER)[0]
+    head = record_of(R, 0, HEADER)
     kind = int(head.kind)
     if kind == SINE:
-        _sine(head, _params(R, SINE_PARAMS, 4), t, yd, yd1, yd2)
+        _sine(head, _params(R, SINE_PARAMS), t, yd, yd1, yd2)
     elif kind == STEP:
-        _step(head, _params(R, STEP_PARAMS, 2), t, yd, yd1, yd2)
+        _step(head, _params(R, STEP_PARAMS), t, yd, yd1, yd2)
     elif kind == SQUARE:
-        _square(head, _params(R, SQUARE_PARAMS, 2), t, yd, yd1, yd2)
+        _square(head, _params(R, SQUARE_PARAMS), t, yd, yd1, yd2)
     elif kind == MULTISINE:
         k = int(R[N_HEADER])  # n_tones
         _multisine(head, R[N_HEADER + 1:N_HEADER + 1 + k], R[N_HEADER + 1 + k:N_HEADER + 1 + 2 * k], t, yd, yd1, yd2)
     else:
-        _chirp(head, _params(R, CHIRP_PARAMS, 3), t, yd, yd1, yd2)
+        _chirp(head, _params(R, CHIRP_PARAMS), t, yd, yd1, yd2)
 
 
 @inline_kernel

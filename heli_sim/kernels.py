@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from heli_common.jit import clip, inline_kernel, kernel
+from heli_common.jit import clip, inline_kernel, kernel, record_of
 
 #: The plant's parameters (eqs. 1-3): inertias ``Jp``, ``Jy``; thrust gains ``Kpp``, ``Kpy``,
 #: ``Kyp``, ``Kyy``; frictions ``mu_p``, ``mu_y``; mass ``M``; centre-of-mass distance ``L``;
@@ -60,13 +60,13 @@ def pack_params(p) -> np.ndarray:
 @inline_kernel
 def plant_record(pp):
     """The :data:`PLANT` record of the float vector ``pp``."""
-    return pp.view(PLANT)[0]
+    return record_of(pp, 0, PLANT)
 
 
 @inline_kernel
 def uncertainty_record(unc):
     """The :data:`UNCERTAINTY` record of the float vector ``unc``."""
-    return unc.view(UNCERTAINTY)[0]
+    return record_of(unc, 0, UNCERTAINTY)
 
 
 @kernel
@@ -99,7 +99,7 @@ def g_inv(p, th):
     return p.Kyy * jp / det, -p.Kpy * jy / det, -p.Kyp * jp / det, p.Kpp * jy / det
 
 
-@kernel
+@inline_kernel
 def derivative_into(p, w, x, vp, vy, out):
     """``x'`` of eq. (4) into ``out``: ``X1' = X2``, ``X2' = (1 + delta_f) F + omega (1 + delta_g) G u_f``.
 

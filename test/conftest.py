@@ -20,11 +20,12 @@ os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())
 
 def pytest_configure(config):
     """Compile the numerical kernels once, in the main process, before the xdist workers start:
-    they (and the node processes the graph tests start) then load them from numba's cache."""
+    they (and the node processes the graph tests start) then load them from numba's cache,
+    the supervised loop's included."""
     if not hasattr(config, "workerinput"):
         from heli_2dof.sim.closed_loop import warm_up
 
-        warm_up()
+        warm_up(supervised=True)
 
 
 # ------------------------------------------------------------------ fixtures shared by the modules

@@ -201,3 +201,29 @@ def test_one_sample_diagnostics_equal_the_rows(controller, shared_kappa):
         assert np.array_equal(one, rows[k]), k
         assert list(ctrl.diagnostics(0.0, x[k], RefSample(ref.yd[k], ref.yd_dot[k], ref.yd_ddot[k]), c[k]).values()) \
             == rows[k].tolist()
+
+
+def test_a_record_is_read_in_place_by_name_and_a_short_vector_is_refused():
+    """``record_of`` reads what numpy's view of the same entries holds, writes go to the vector,
+    and a record that would reach past the vector's end raises instead of reading beyond it."""
+    import numba
+
+    from heli_common.jit import record_of
+    from heli_reference.kernels import HEADER, N_HEADER, SINE_PARAMS
+
+    @numba.njit
+    def read(R):
+        head, q = record_of(R, 0, HEADER), record_of(R, N_HEADER, SINE_PARAMS)
+        return head.kind, head.amplitude[1], head.offset[0], q.w[0], q.phase[1]
+
+    @numba.njit
+    def write(R, value):
+        record_of(R, N_HEADER, SINE_PARAMS).phase[1] = value
+
+    R = np.arange(1.0, N_HEADER + 5.0)
+    head, q = R[:N_HEADER].view(HEADER)[0], R[N_HEADER:].view(SINE_PARAMS)[0]
+    assert read(R) == (head["kind"], head["amplitude"][1], head["offset"][0], q["w"][0], q["phase"][1])
+    write(R, -7.5)
+    assert R[-1] == -7.5
+    with pytest.raises(IndexError, match="shorter than its record"):
+        read(R[:-1].copy())

@@ -25,9 +25,9 @@ import math
 import numpy as np
 
 from heli_common.jit import inline_kernel, kernel
-from heli_controller.kernels import gains_record, rhs_into, scratch_size, step_checked_into
+from heli_controller.kernels import gains_record, nominal_of, rhs_into, scratch_size, step_checked_into
 from heli_faults.kernels import FAULT, apply_into
-from heli_controller.supervisor import N_RECORD, record_into, supervise_into
+from heli_controller.supervisor import N_RECORD, initial_state, record_into, supervise_into
 from heli_reference.kernels import evaluate_into
 from heli_sim.kernels import (advance_into, clip_voltage, derivative_into, estimate_rates_into, in_bounds,
                               plant_record, quantize_into, uncertainty_record)
@@ -44,7 +44,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
     """Samples ``k0 .. k1 - 1``; ``x``, ``c`` and the rate estimator's state ``m`` are advanced in place.
 
     ``sup``: the supervisor's parameters (:meth:`heli_controller.supervisor.SupervisorConfig.pack`;
-    empty: no supervisor), ``sst`` its state and ``csnap`` its copy of the controller's state,
+    ``None``: no supervisor), ``sst`` its state and ``csnap`` its copy of the controller's state,
     advanced in place, and ``SV`` ``(n, N_RECORD)`` its recorded columns per sample (``U`` holds
     the command sent).
 
@@ -61,7 +61,6 @@ def run_block(k0, k1, t_all, h, substeps, method,
     ws_plant = np.empty(24)
     g, plant, unc_rec = gains_record(P), plant_record(pp), uncertainty_record(unc)  # the records, read once
     has_noise = noise.shape[0] > 0
-    has_sup = sup.shape[0] > 0
     u_sent = np.empty(2)
     for k in range(k0, k1):
         t = t_all[k]
@@ -74,7 +73,7 @@ def run_block(k0, k1, t_all, h, substeps, method,
                 y[i] = y[i] + noise[k, i] * noise_std[i]
         if not step_checked_into(kind, g, A1, A2, y, yd[k], yd1[k], yd2[k], c, h, u, c_next, ws):
             return k, NON_FINITE
-        if has_sup:
+        if sup is not None:  # None: no supervisor, none compiled in (numba prunes the branch)
             supervise_into(sup, sst, t, h, y, yd[k], yd1[k], yd2[k], u, c_next, csnap, u_sent)
             if not (math.isfinite(u_sent[0]) and math.isfinite(u_sent[1])):
                 return k, NON_FINITE  # no NaN reaches a command, the supervisor's neither
@@ -99,18 +98,20 @@ def run_block(k0, k1, t_all, h, substeps, method,
     return k1, RUNNING
 
 
-def warm_up() -> float:
+def warm_up(supervised: bool = False) -> float:
     """Compile (or load from numba's cache) every kernel a run uses; returns the wall time in s.
 
     One short sampled run of each controller kind through :func:`run_block` and the Python
     entry points (single sample and batch), as ``heli sim``, the batch engine and the nodes
-    call them.
+    call them.  ``supervised``: also the loop with the fault-tolerance supervisor, which is
+    compiled apart (a run without it never compiles it) and the supervisor's own entry points.
     """
     import time
 
     from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF
     from heli_controller.base import RefSample, warm_up as warm_controller
     from heli_controller.lqr import PaperLQR, QuanserLQRI
+    from heli_controller.supervisor import BoundSupervisor, SupervisorConfig
     from heli_sim.dynamics import Uncertainty
     from heli_sim.params import PAPER
     from heli_sim.plant import Plant
@@ -121,20 +122,30 @@ def warm_up() -> float:
     n, h = 2, 1e-3
     t_all = np.arange(n) * h
     z2 = np.zeros((n, 2))
+
+    def block(ctrl, sup):
+        kind, P, A1, A2 = ctrl.kernel_args()
+        nc = ctrl.n_states
+        run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
+                  plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
+                  np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
+                  np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)),
+                  np.empty((n, nc)), sup, initial_state(), np.zeros(nc), np.zeros((n, N_RECORD)))
+
     for ctrl in (AdaptiveNNFTC(PAPER), ConventionalRBF(PAPER), PaperLQR(PAPER), QuanserLQRI(PAPER)):
         warm_controller(ctrl, h)
-        kind, P, A1, A2 = ctrl.kernel_args()
         nc = ctrl.n_states
         ref = RefSample(z2, z2, z2)
         ctrl.step(0.0, np.zeros((n, 4)), ref, np.zeros((n, nc)), h)
         ctrl.rhs(0.0, np.zeros((n, 4)), ref, np.zeros((n, nc)))
         ctrl.rhs(0.0, np.zeros(4), RefSample(np.zeros(2), np.zeros(2), np.zeros(2)), np.zeros(nc))
         ctrl.diagnostics_rows(t_all, np.zeros((n, 4)), ref, np.zeros((n, nc)))
-        run_block(0, n, t_all, h, 1, 0, kind, P, A1, A2, pp, unc, vlim, bounds, counts, plant.stops(),
-                  plant.rate_args(), np.zeros(6), np.zeros((0, 4)),
-                  np.zeros(4), np.zeros(0, FAULT), np.zeros((0, 3)), z2.copy(), z2.copy(), z2.copy(), np.zeros(4),
-                  np.zeros(nc), np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, nc)),
-                  np.zeros(0), np.zeros(0), np.zeros(nc), np.empty((0, N_RECORD)))
+        block(ctrl, None)
+    if supervised:  # the supervisor watches the adaptive law
+        ctrl = AdaptiveNNFTC(PAPER)
+        nominal = nominal_of(ctrl.kernel_args()[1])
+        block(ctrl, SupervisorConfig().pack(nominal, h))
+        BoundSupervisor(SupervisorConfig(), nominal, h, ctrl.n_states).warm_up()
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
     return time.perf_counter() - t0

@@ -49,7 +49,7 @@ def run(scn, rate_hz: float, h: float, n: int, substeps: int, t_all: np.ndarray,
     sim_kernels.init_measurement_into(counts, x, m)
     method = plant.method_code()
     sup_cfg = getattr(ctrl, "supervisor", None)
-    sup = np.zeros(0) if sup_cfg is None else sup_cfg.pack(nominal_of(P), h)
+    sup = None if sup_cfg is None else sup_cfg.pack(nominal_of(P), h)
     sst, csnap = supervisor.initial_state(), np.zeros(ctrl.n_states)
     SV = np.empty((n if sup_cfg is not None else 0, supervisor.N_RECORD))
     status, message, k, code = "completed", "", 0, closed_loop.RUNNING
