@@ -178,7 +178,7 @@ _EPS = float(np.finfo(float).eps)
 SOLVED, EVENT, FAILED, PAUSED = 0, 1, -1, -2
 
 
-@kernel
+@inline_kernel
 def _ode_rhs(t, z, out, fault_t_max, kind, g, A1, A2, R, p, w, vlim, faults, latch, work, ws):
     """``z' = [x', c']``: the controller (eqs. 17-21 or the LQR) and eq. (4) in one ODE."""
     x = z[:4]
