@@ -19,12 +19,17 @@ os.environ["ROS_DOMAIN_ID"] = str(reserve_domain())
 
 
 def pytest_configure(config):
-    """Compile the numerical kernels once, in the main process, before the xdist workers start:
-    they (and the node processes the graph tests start) then load them from numba's cache,
-    the supervised loop's included."""
+    """Compile the numerical kernels once, before the xdist workers start: they (and the node
+    processes the graph tests start) then load them from numba's cache, the supervised loop's
+    included.  The supervisor's own kernels compile in a second process meanwhile (two cores)."""
     if not hasattr(config, "workerinput"):
         from heli_2dof.sim.closed_loop import warm_up
 
+        beside = subprocess.Popen([sys.executable, "-c", "from heli_2dof.sim.closed_loop import warm_up_supervisor; "
+                                   "warm_up_supervisor()"])
+        warm_up()
+        if beside.wait() != 0:
+            raise RuntimeError(f"compiling the supervisor's kernels failed (exit {beside.returncode})")
         warm_up(supervised=True)
 
 

@@ -111,7 +111,7 @@ def warm_up(supervised: bool = False) -> float:
     from heli_controller.adaptive import AdaptiveNNFTC, ConventionalRBF
     from heli_controller.base import RefSample, warm_up as warm_controller
     from heli_controller.lqr import PaperLQR, QuanserLQRI
-    from heli_controller.supervisor import BoundSupervisor, SupervisorConfig
+    from heli_controller.supervisor import SupervisorConfig
     from heli_sim.dynamics import Uncertainty
     from heli_sim.params import PAPER
     from heli_sim.plant import Plant
@@ -143,12 +143,22 @@ def warm_up(supervised: bool = False) -> float:
         block(ctrl, None)
     if supervised:  # the supervisor watches the adaptive law
         ctrl = AdaptiveNNFTC(PAPER)
-        nominal = nominal_of(ctrl.kernel_args()[1])
-        block(ctrl, SupervisorConfig().pack(nominal, h))
-        BoundSupervisor(SupervisorConfig(), nominal, h, ctrl.n_states).warm_up()
+        warm_up_supervisor()
+        block(ctrl, SupervisorConfig().pack(nominal_of(ctrl.kernel_args()[1]), h))
     plant.advance(np.zeros(4), np.zeros(2), 0.0, h, 1)
     plant.advance(np.zeros((n, 4)), z2, 0.0, h, 1)
     return time.perf_counter() - t0
+
+
+def warm_up_supervisor() -> None:
+    """Compile (or load) the supervisor's own kernels, as the controller node calls them; they
+    need none of the loop's, so this may run in a process of its own beside :func:`warm_up`."""
+    from heli_controller.adaptive import AdaptiveNNFTC
+    from heli_controller.supervisor import BoundSupervisor, SupervisorConfig
+    from heli_sim.params import PAPER
+
+    ctrl = AdaptiveNNFTC(PAPER)
+    BoundSupervisor(SupervisorConfig(), nominal_of(ctrl.kernel_args()[1]), 1e-3, ctrl.n_states).warm_up()
 
 
 # --------------------------------------------------------------------------------------
