@@ -1,4 +1,5 @@
-"""What every benchmark shares: machine facts (CPU model, usable cores), one-thread numerics and --json output."""
+"""What every benchmark shares: machine facts (CPU model, usable cores), one-thread numerics,
+--json output and a git revision's tree to measure beside this one."""
 
 from __future__ import annotations
 
@@ -31,6 +32,20 @@ def single_threaded_numerics() -> None:
     """Pin BLAS/OpenMP to one thread unless the caller chose; call before numpy is imported."""
     for var in THREAD_VARS:
         os.environ.setdefault(var, "1")
+
+
+def export_revision(rev: str, into: str | os.PathLike) -> Path:
+    """The tree of git revision ``rev`` of this repository (``git archive``), unpacked into the
+    new directory ``into``; SystemExit naming ``rev`` if it is not a revision here."""
+    import subprocess
+
+    repo, tree = Path(__file__).resolve().parent.parent, Path(into)
+    archive = subprocess.run(["git", "-C", str(repo), "archive", rev], capture_output=True, check=False)
+    if archive.returncode != 0:
+        raise SystemExit(f"--against {rev}: not a revision of this repository: {archive.stderr.decode().strip()}")
+    tree.mkdir(parents=True)
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+    return tree
 
 
 def write_json(dest: str, data: object, default=float) -> None:

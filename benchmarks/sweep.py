@@ -196,10 +196,9 @@ def against(rev: str, b: int, duration_s: float, repeats: int, ctrl: str = "adap
 
     out = {"rev": rev, "B": b, "duration_s": duration_s, "controller": ctrl, "this": [], "rev_tp": []}
     with tempfile.TemporaryDirectory() as d:
-        archive = subprocess.run(["git", "archive", rev], cwd=REPO, capture_output=True, check=True).stdout
-        subprocess.run(["tar", "-x", "-C", d], input=archive, check=True)
+        rev_tree = _machine.export_revision(rev, Path(d) / "tree")
         for _ in range(repeats):
-            for key, tree in (("rev_tp", Path(d)), ("this", REPO)):
+            for key, tree in (("rev_tp", rev_tree), ("this", REPO)):
                 env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
                 r = subprocess.run([sys.executable, "-c", _CHILD.format(b=b, dur=duration_s, ctrl=ctrl)],
                                    cwd=tree, env=env, capture_output=True, text=True)
