@@ -6,7 +6,7 @@ with a message naming the option.  A short run starts DDS graphs and sleeps to a
 grid, so whether every lap reaches the bare recorder depends on the machine's load: those runs
 are marked ``bench`` and run by `make bench`, not `make test`.  The option checks exit before
 any of that and stay in `make test`, as does bagread.py's short run (no DDS, nothing timed
-asserted).
+asserted), and the statistics that live.py and revisions.py base their verdicts on.
 """
 
 from __future__ import annotations
@@ -113,3 +113,41 @@ def test_bagread_measures_analyze_and_refuses_bad_options(tmp_path):
                          (["--before", str(tmp_path)], "--before")):
         r = bench("bagread.py", *args)
         assert r.returncode == 2 and needle in r.stderr, r.stderr
+
+
+def in_benchmarks(code: str) -> dict:
+    """``code`` run with benchmarks/ on sys.path, in a process of its own (a benchmark module
+    sets its numerics' threads when imported); its last stdout line, as JSON."""
+    r = subprocess.run([sys.executable, "-c", f"import sys, json; sys.path.insert(0, {str(BENCH)!r}); {code}"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.splitlines()[-1])
+
+
+def test_the_pooled_counts_interval_and_verdicts_of_live_py():
+    """live.py's rate ratio of two Poisson counts: the point estimate is the ratio of the rates,
+    the exact interval of equal counts is symmetric in the log (Clopper-Pearson at p = 1/2), it
+    narrows with more events, and the verdict follows where the interval lies."""
+    got = in_benchmarks(
+        "import live; f = live.rate_ratio; p = lambda a, b: [v[-1] for v in live.pooled("
+        "[{'misses': 0, 'late': a, 'steps': 50000}], [{'misses': 0, 'late': b, 'steps': 50000}], 0.1)]; "
+        "print(json.dumps({'equal': f(100, 1000, 100, 1000), 'scaled': f(10, 1000, 20, 2000), "
+        "'more': f(1000, 10000, 1000, 10000), 'none': f(0, 1000, 0, 1000), 'same': p(5000, 5000), "
+        "'triple': p(100, 300), 'few': p(4, 7)}))")
+    point, lo, hi = got["equal"]
+    assert point == 1.0 and lo < 1.0 < hi and abs(lo * hi - 1.0) < 1e-9, got["equal"]
+    assert got["scaled"][0] == 1.0, got["scaled"]  # the rates, not the counts
+    assert lo < got["more"][1] < 1.0 < got["more"][2] < hi, got["more"]
+    assert got["none"] is None
+    assert got["same"] == ["yes (no events on either side)", "yes"], got["same"]
+    assert got["triple"][1] == "NO" and got["few"][1] == "unresolved", got
+
+
+def test_the_median_interval_of_revisions_py_takes_the_binomial_ranks():
+    """The 95 % interval of a median of n ratios: ranks 4 and 12 of 15, 6 and 15 of 20 (P(X <= 3)
+    = 1.8 % and P(X <= 5) = 2.1 % for X ~ Binomial(n, 1/2)), the extremes of 6 and of 8 (P(X <= 1)
+    = 3.5 % for 8), and the extremes again where no ranks reach 95 % (5)."""
+    got = in_benchmarks(
+        "import revisions as r; print(json.dumps({n: r.median_interval([float(i) for i in range(n, 0, -1)]) "
+        "for n in (5, 6, 8, 15, 20)}))")
+    assert got == {"5": [1.0, 5.0], "6": [1.0, 6.0], "8": [1.0, 8.0], "15": [4.0, 12.0], "20": [6.0, 15.0]}, got
