@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/revisions.py --against REV --rounds 15 --process-rounds 3 --json out.json
 
 On a shared machine, figures taken in separate invocations move by tens of per cent: the
-machine goes through slower and faster spells (other tenants, frequency), and an invocation of
+machine goes through slower and faster spells some minutes long, and an invocation of
 offline.py takes minutes.  Here both revisions are measured in the same spells:
 
 * **In-process figures** (the loop, the bag writer, the controller step, the plots): one
