@@ -48,6 +48,12 @@ def export_revision(rev: str, into: str | os.PathLike) -> Path:
     return tree
 
 
+def verdict(lo: float, hi: float, tolerance: float) -> str:
+    """Where the interval ``[lo, hi]`` of a ratio (new over old, lower is better) lies against
+    ``1 + tolerance``: ``yes`` (all of it within), ``NO`` (all of it beyond) or ``unresolved``."""
+    return "yes" if hi <= 1 + tolerance else "NO" if lo > 1 + tolerance else "unresolved"
+
+
 def write_json(dest: str, data: object, default=float) -> None:
     """``--json DEST``: the figures as JSON on stdout (``-``) or into the file DEST."""
     import json

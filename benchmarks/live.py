@@ -50,6 +50,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import _machine  # noqa: E402 - benchmarks/_machine.py: what every benchmark shares
 import realtime  # noqa: E402 - benchmarks/realtime.py: one run and its figures
 
 #: The figures compared: (key of realtime.one_run's result, column title).
@@ -142,7 +143,7 @@ def pooled(plain: list[dict], live: list[dict], tolerance: float) -> list[tuple]
         if rr is None:
             verdict = "yes (no events on either side)" if na and nb else "n/a"
         else:
-            verdict = "yes" if rr[2] <= 1 + tolerance else "NO" if rr[1] > 1 + tolerance else "unresolved"
+            verdict = _machine.verdict(rr[1], rr[2], tolerance)
         rows.append((title, a, na, b, nb, rr, verdict))
     return rows
 

@@ -119,11 +119,6 @@ for line in sys.stdin:
 '''
 
 
-def export(rev: str, into: Path) -> Path:
-    """The tree of ``rev`` under ``into``; ``.``: this tree as it is on disk."""
-    return REPO if rev == "." else _machine.export_revision(rev, into / "against")
-
-
 def env_for(tree: Path, **extra: str) -> dict:
     return {**os.environ, "PYTHONPATH": str(tree), "MPLBACKEND": "Agg", **extra}
 
@@ -185,7 +180,7 @@ def table(samples: dict, tolerance: float, against: str) -> bool:
             continue
         ratios = [b / a for a, b in pairs]
         lo, hi = median_interval(ratios)
-        verdict = "yes" if hi <= 1 + tolerance else "NO" if lo > 1 + tolerance else "unresolved"
+        verdict = _machine.verdict(lo, hi, tolerance)
         every &= verdict == "yes"
         print(f"{figure:42} {statistics.median(a for a, _ in pairs):>12.4g} "
               f"{statistics.median(b for _, b in pairs):>12.4g} {statistics.median(ratios):>7.3f} "
@@ -211,7 +206,7 @@ def main(argv=None) -> int:
     samples: dict[str, list[tuple[float, float]]] = {f: [] for f in (*IN_PROCESS, *PER_PROCESS)}
     workers: list[subprocess.Popen] = []
     try:
-        trees = (export(args.against, scratch), export(".", scratch))
+        trees = (_machine.export_revision(args.against, scratch / "against"), REPO)
         print(f"starting a worker for {args.against} and for this tree (compile or load, one run of each case)",
               file=sys.stderr, flush=True)
         for tree in trees:
