@@ -301,6 +301,55 @@ def test_feasibility_counts_the_hover_voltage_the_fault_and_the_margin():
     assert not ok and why.startswith("pitch needs") and hover / 0.55 > 0.75 * 21.0
 
 
+def _square_draw(rise_s: float, **kw) -> ScenarioDraw:
+    ref = {"type": "square", "amplitude_deg": [5.0, 30.0], "offset_deg": [0.0, 0.0], "period_s": 10.0,
+           "rise_time_s": rise_s}
+    args = dict(index=0, omega=(1.0, -0.9), delta_f=(0.1, -0.1), delta_g=-0.1, onset_s=10.0, reference="square",
+                reference_params=ref, plant_seed=0, initial_state=(0.0, 0.0, 0.0, 0.0), fault="loe",
+                fault_params={"rho": [0.9, 0.95]})
+    return ScenarioDraw(**{**args, **kw})
+
+
+def test_the_follow_voltage_is_eq_4_solved_for_the_input_along_the_reference():
+    from heli_reference.references import reference_from_config
+    from heli_sim.dynamics import Uncertainty, derivative
+
+    d = _square_draw(1.0)
+    t, u = rig.follow_voltage(d, 12.0)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(12.0) and u.shape == (t.size, 2)
+    yd, yd_dot, yd_ddot = reference_from_config(d.reference_params)(t)
+    unc = Uncertainty(delta_f=np.array(d.delta_f), delta_g=d.delta_g, omega=np.array(d.omega))
+    xdot = derivative(np.concatenate([yd, yd_dot], axis=1), u, QP, unc)
+    assert np.allclose(xdot[:, 2:], yd_ddot, rtol=0.0, atol=1e-9)  # the plant follows yd exactly
+    # between the edges, at rest: the hover voltage at that pitch and the yaw motor's share
+    rest = np.flatnonzero((np.abs(yd_dot).max(axis=1) == 0.0) & (np.abs(yd_ddot).max(axis=1) == 0.0))
+    assert rest.size > 100
+    th = yd[rest, 0]
+    hover = (1.0 + d.delta_f[0]) * QP.M * QP.g * QP.L * np.cos(th) / (QP.Kpp * d.omega[0] * (1.0 + d.delta_g))
+    det = QP.Kpp * QP.Kyy - QP.Kpy * QP.Kyp
+    assert np.allclose(u[rest, 0], hover * QP.Kpp * QP.Kyy / det, rtol=1e-9)
+    assert np.allclose(u[rest, 1], -hover * QP.Kpp * QP.Kyp / det, rtol=1e-9)
+
+
+def test_feasibility_counts_the_voltage_of_the_references_own_motion():
+    fast, slow = _square_draw(0.5), _square_draw(2.0)
+    ok, why = rig.feasibility(fast)
+    # 60 deg of yaw in 0.5 s: a peak acceleration of 5.77 * 60 / 0.5^2 deg/s^2, beyond 15 V
+    yaw = [part for part in why.split("; ") if part.startswith("yaw needs")]
+    assert not ok and yaw and "(t = " in yaw[0], why
+    assert float(yaw[0].split()[2]) > 3 * 0.95 * (15.0 - 2.0)
+    assert rig.feasibility(slow) == (True, "")
+    # the margin counts: the same edge is infeasible once its need exceeds rho (limit - margin)
+    _, u = rig.follow_voltage(slow)
+    peak = np.abs(u).max(axis=0)
+    assert peak[1] < 0.95 * 13.0
+    weak = _square_draw(2.0, fault_params={"rho": [0.9, 0.99 * peak[1] / 13.0]})
+    ok, why = rig.feasibility(weak)
+    assert not ok and why.startswith("yaw needs") and "pitch" not in why, why
+    # a stuck actuator or a reversal is checked on what its run held, not here
+    assert rig.feasibility(_square_draw(0.5, fault="stuck", fault_params={"actuators": ["yaw"]})) == (True, "")
+
+
 def test_batch_metrics_of_the_rig_campaigns(tmp_path):
     cfg = apply_overrides(load_config(QUANSER), ["plant_sim.duration_s=2.0", "plant_sim.omega=[1.0,-0.8]"])
     res = run_batch([build_scenario(cfg, "adaptive", mode="sampled")], 1000.0, record=True, tail_s=0.5, search_s=1.0)

@@ -265,7 +265,7 @@ def _draw_rig(spec, index, omega, delta_f, delta_g, fault, onset, fault_rng, ref
         index=int(index), omega=tuple(_floats(omega)), delta_f=tuple(_floats(delta_f)), delta_g=delta_g,
         fault=fault, onset_s=onset, fault_params=params, reference=reference, reference_params=ref,
         plant_seed=int(seed_rng.integers(2**31 - 1)), initial_state=x0)
-    ok, why = rig.feasibility(draw)
+    ok, why = rig.feasibility(draw, spec.duration_s)
     return draw if ok else replace(draw, feasible=False, infeasible_reason=why)
 
 

@@ -14,16 +14,19 @@ drawn from ``SeedSequence([S, i])`` as in the default profile, and varies:
   per actuator, or a loss of effectiveness of up to 30 % (:data:`LOE_RHO`); stuck actuators
   and reversals as in the default profile (reported, not required).
 
-Each draw is checked for feasibility (:func:`feasibility`): the voltage that holds the pitch
-at the reference's most demanding angle, with the drawn omega, delta_f, delta_g and fault,
-plus :data:`MARGIN_V`, must be inside the amplifier's range on both motors.  Infeasible draws
-are run but reported apart, not counted in the statistics.
+Each draw is checked for feasibility (:func:`feasibility`): the voltage that makes the drawn
+plant follow the reference exactly (eq. (4) solved for the input along it: the pitch held
+against gravity, the yaw motor's share, and the reference's own acceleration and rate), with
+the drawn omega, delta_f, delta_g and fault, plus :data:`MARGIN_V`, must be inside the
+amplifier's range on both motors.  Infeasible draws are run but reported apart, not counted
+in the statistics.
 
 This module never imports rclpy.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -49,6 +52,11 @@ ONSET_S = (8.0, 12.0)
 MARGIN_V = (3.0, 2.0)
 #: The amplifier's range the feasibility check is for [V] (config/quanser.yaml).
 VOLTAGE_LIMIT_V = (24.0, 15.0)
+#: The run's length the feasibility check follows the reference over, unless told [s].
+DURATION_S = 30.0
+#: Time step of the feasibility check along the reference [s] (a quintic edge of the
+#: shortest rise, RISE_S, spans 100 of them).
+FOLLOW_DT_S = 0.005
 
 
 def _floats(a) -> list[float]:
@@ -94,41 +102,53 @@ def draw_fault(fault: str, rng: np.random.Generator) -> dict[str, Any]:
     return {"actuators": [ACTUATORS[int(rng.integers(2))]]}
 
 
-def _reference_pitch_min_abs(ref: dict[str, Any]) -> float:
-    """The smallest |pitch| [rad] the reference reaches (where holding the pitch costs most)."""
-    from heli_reference.references import reference_from_config
+def follow_voltage(draw, duration_s: float = DURATION_S, params=None) -> tuple[np.ndarray, np.ndarray]:
+    """The voltage ``u_f(t)`` that makes the drawn plant follow the draw's reference exactly, on a
+    grid of :data:`FOLLOW_DT_S` over ``[0, duration_s]``: ``(t, u_f)``, shapes ``(n,)`` and
+    ``(n, 2)``.
 
-    t = np.linspace(0.0, 40.0, 4001)
-    yd = reference_from_config(ref)(t)[0][:, 0]
-    lo, hi = float(yd.min()), float(yd.max())
-    return 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))
-
-
-def feasibility(draw, params=None) -> tuple[bool, str]:
-    """``(feasible, why not)`` of a rig draw: the hover voltage at the reference's most
-    demanding pitch, with the draw's uncertainty and fault, plus :data:`MARGIN_V`, inside
-    :data:`VOLTAGE_LIMIT_V` on both motors.
-
-    Pitch: ``V_p = (1 + delta_f_p) M g L cos(theta) / (|omega_p| (1 + delta_g) Kpp)`` must be
-    delivered through ``u_f = rho u + b``: ``V_p + |b_p| <= rho_p (24 - margin)``.  Yaw: the
-    yaw motor cancels the pitch motor's torque, ``V_y = Kyp V_p / Kyy``: ``V_y + |b_y| <=
-    rho_y (15 - margin)``.  Stuck actuators and reversals are not checked (reported kinds).
+    Eq. (4) solved for the input along ``X1 = yd``, ``X2 = yd'``: ``u_f = (omega (1 + delta_g)
+    G(yd))^-1 (yd'' - (1 + delta_f) F(yd, yd'))`` with the plant's model (the hover voltage,
+    the yaw motor's share that cancels the pitch motor's torque, the inertia and the friction
+    of the reference's own motion).  Any controller needs it to follow the reference; feedback
+    needs more.
     """
+    from heli_reference.references import reference_from_config
+    from heli_sim.dynamics import F, G
     from heli_sim.params import QUANSER
 
     p = params or QUANSER
+    t = np.arange(0.0, duration_s + 0.5 * FOLLOW_DT_S, FOLLOW_DT_S)
+    yd, yd_dot, yd_ddot = reference_from_config(draw.reference_params)(t)
+    x = np.concatenate([yd, yd_dot], axis=1)
+    drift = F(x, p) * (1.0 + np.asarray(draw.delta_f, dtype=float))
+    gain = G(x, p) * (np.asarray(draw.omega, dtype=float) * (1.0 + draw.delta_g))[None, :, None]
+    return t, np.linalg.solve(gain, (yd_ddot - drift)[..., None])[..., 0]
+
+
+def feasibility(draw, duration_s: float = DURATION_S, params=None) -> tuple[bool, str]:
+    """``(feasible, why not)`` of a rig draw: the voltage that follows its reference
+    (:func:`follow_voltage`), with the draw's uncertainty and fault, plus :data:`MARGIN_V`,
+    inside :data:`VOLTAGE_LIMIT_V` on both motors at every instant of the run.
+
+    The command ``u`` reaches the plant as ``u_f = rho u + b``: ``max_t |u_f,j(t)| + |b_j| <=
+    rho_j (limit_j - margin_j)``.  At rest that is the hover voltage at the reference's most
+    demanding pitch, ``(1 + delta_f_p) M g L cos(theta) / (|omega_p| (1 + delta_g) Kpp)``, and
+    the yaw motor's share ``Kyp V_p / Kyy``; a step or a square wave's edge adds the voltage
+    of its acceleration and rate.  Stuck actuators and reversals are not checked (reported
+    kinds).
+    """
     if draw.fault in ("stuck", "reversal"):
         return True, ""
-    th = _reference_pitch_min_abs(draw.reference_params)
-    gain = abs(draw.omega[0]) * (1.0 + draw.delta_g)
-    v_p = (1.0 + draw.delta_f[0]) * p.M * p.g * p.L * np.cos(th) / (gain * p.Kpp)
-    v_y = abs(p.Kyp * v_p / p.Kyy)  # at rest the yaw row of eq. (4) needs Kyp V_p + Kyy V_y = 0
+    t, u = follow_voltage(draw, duration_s, params)
     rho = np.asarray(draw.fault_params.get("rho", [1.0, 1.0]), dtype=float)
     b = np.abs(np.asarray(draw.fault_params.get("bias_v", draw.fault_params.get("amplitude_v", [0.0, 0.0])),
                           dtype=float))
-    need = np.array([v_p, v_y]) + b
+    at = np.argmax(np.abs(u), axis=0)
+    need = np.abs(u[at, [0, 1]]) + b
     room = rho * (np.array(VOLTAGE_LIMIT_V) - np.array(MARGIN_V))
-    bad = [f"{axis} needs {n:.1f} V of {r:.1f} V" for axis, n, r in zip(ACTUATORS, need, room) if n > r]
+    bad = [f"{axis} needs {n:.1f} V of {r:.1f} V (t = {t[k]:.2f} s)"
+           for axis, n, r, k in zip(ACTUATORS, need, room, at) if n > r]
     return (not bad), "; ".join(bad)
 
 
@@ -244,7 +264,8 @@ def _controller_stats(m: dict[str, np.ndarray], sel: np.ndarray, n: int) -> dict
     for j, axis in enumerate(ACTUATORS):
         v = tail[sel, j]
         stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
-        stats[f"rms_tail_p90_{axis}_deg"] = float(np.quantile(v, 0.9, method="higher")) if v.size else float("nan")
+        for q in (90, 95):
+            stats[f"rms_tail_p{q}_{axis}_deg"] = float(np.quantile(v, q / 100, method="higher")) if v.size else math.nan
         stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
         stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
         sf = m["sat_frac"][:n][ok, j]
@@ -312,18 +333,20 @@ def rig_markdown(stats: dict[str, Any], fmt) -> str:
          f"counted); {stats['counted']} feasible with a required fault (bias, bias step, LOE) counted, of which "
          f"{stats['omega_positive']} with omega > 0 on both axes. The acceptance checks above are computed on "
          "these counted draws.\n\n"]
-    w.append("| controller | n | diverged | RMS last 15 s median pitch / yaw [deg] | p90 | worst | peak command "
-             "pitch / yaw [V] | time saturated median / max pitch | yaw | search excursion median / worst pitch "
-             "| yaw [deg] |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+    w.append("| controller | n | diverged | RMS last 15 s median pitch / yaw [deg] | p90 | p95 | worst | peak "
+             "command pitch / yaw [V] | time saturated median / max pitch | yaw | search excursion median / worst "
+             "pitch | yaw [deg] |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     for ctrl, s in stats["controllers"].items():
-        w.append(
-            f"| {ctrl} | {s['n']} | {s['diverged']} | {fmt(s['rms_tail_median_pitch_deg'])} / "
-            f"{fmt(s['rms_tail_median_yaw_deg'])} | {fmt(s['rms_tail_p90_pitch_deg'])} / {fmt(s['rms_tail_p90_yaw_deg'])} "
-            f"| {fmt(s['rms_tail_worst_pitch_deg'])} / {fmt(s['rms_tail_worst_yaw_deg'])} | {fmt(s['peak_u_pitch_v'])} / "
-            f"{fmt(s['peak_u_yaw_v'])} | {fmt(s['sat_frac_median_pitch'])} / {fmt(s['sat_frac_max_pitch'])} | "
-            f"{fmt(s['sat_frac_median_yaw'])} / {fmt(s['sat_frac_max_yaw'])} | {fmt(s['excursion_median_pitch_deg'])} / "
-            f"{fmt(s['excursion_worst_pitch_deg'])} | {fmt(s['excursion_median_yaw_deg'])} / "
-            f"{fmt(s['excursion_worst_yaw_deg'])} |\n")
+        def pair(key: str, s=s) -> str:  # "pitch / yaw" of one statistic
+            return f"{fmt(s[key.format('pitch')])} / {fmt(s[key.format('yaw')])}"
+
+        cells = [pair("rms_tail_median_{}_deg"), pair("rms_tail_p90_{}_deg"), pair("rms_tail_p95_{}_deg"),
+                 pair("rms_tail_worst_{}_deg"), pair("peak_u_{}_v"),
+                 f"{fmt(s['sat_frac_median_pitch'])} / {fmt(s['sat_frac_max_pitch'])}",
+                 f"{fmt(s['sat_frac_median_yaw'])} / {fmt(s['sat_frac_max_yaw'])}",
+                 f"{fmt(s['excursion_median_pitch_deg'])} / {fmt(s['excursion_worst_pitch_deg'])}",
+                 f"{fmt(s['excursion_median_yaw_deg'])} / {fmt(s['excursion_worst_yaw_deg'])}"]
+        w.append(f"| {ctrl} | {s['n']} | {s['diverged']} | " + " | ".join(cells) + " |\n")
     if stats.get("by_fault"):
         w.append("\nBy fault kind (feasible draws; stuck actuators and reversals are reported, not required):\n\n"
                  "| fault | controller | n | diverged | RMS last 15 s median pitch / yaw [deg] |\n|---|---|---|---|---|\n")
