@@ -350,6 +350,17 @@ def test_feasibility_counts_the_voltage_of_the_references_own_motion():
     assert rig.feasibility(_square_draw(0.5, fault="stuck", fault_params={"actuators": ["yaw"]})) == (True, "")
 
 
+def test_the_rigs_yaw_governor_rate_is_its_steady_yaw_rate_within_the_margin():
+    """config/quanser.yaml's governor: the yaw at the rate the nominal rig holds with the yaw
+    motor's range less its margin and less its share that cancels the pitch motor's hover
+    torque, against the yaw's friction."""
+    cfg = load_config(QUANSER)["adaptive_controller"]
+    hover = QP.M * QP.g * QP.L / QP.Kpp
+    room = rig.VOLTAGE_LIMIT_V[1] - rig.MARGIN_V[1] - QP.Kyp * hover / QP.Kyy
+    rate = math.degrees(QP.Kyy * room / QP.mu_y)
+    assert cfg["governor_rate_max"][1] == pytest.approx(rate, abs=1.0)
+
+
 def test_batch_metrics_of_the_rig_campaigns(tmp_path):
     cfg = apply_overrides(load_config(QUANSER), ["plant_sim.duration_s=2.0", "plant_sim.omega=[1.0,-0.8]"])
     res = run_batch([build_scenario(cfg, "adaptive", mode="sampled")], 1000.0, record=True, tail_s=0.5, search_s=1.0)

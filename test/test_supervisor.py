@@ -224,15 +224,15 @@ def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
 def test_a_stuck_yaw_rotor_on_the_rig_is_landed_and_its_yaw_held_by_the_pitch_rotor():
     """The stuck yaw rotor's torque turns the yaw for good once the rig is down: after the
     coast the pitch rotor brakes it (the yaw brake), the yaw rotor at 0 V, the pitch below
-    level and never above where the brake's command lets it settle."""
-    traj = _run(QUANSER, _fault("stuck", "yaw"), ON, duration_s=30.0)
+    level and never above where the brake's command lets it settle.  The rotor holds -2.6 V,
+    a torque that turns the yaw at rest (the value it latches at its onset depends on the run)."""
+    traj = _run(QUANSER, _fault("stuck", "yaw", extra=", value_v: [0.0, -2.6]"), ON, duration_s=30.0)
     assert traj.status == "completed", traj.message
     events = _events(traj)
     assert [(m, hyp, act) for _, m, hyp, act in events] == [("safe_descent", "lost", "yaw")]
     mode = traj.supervisor[:, COL["sup_mode"]]
     rest = int(np.flatnonzero(mode == S.AT_REST)[0])
-    stuck_v = traj.u_f[-1, 1]
-    assert abs(stuck_v) > 1.0  # a torque that turns the yaw at rest
+    assert traj.u_f[-1, 1] == -2.6
     t_rest = traj.t[rest]
     braking = traj.t >= t_rest + S.COAST_S
     assert np.any(traj.u[braking, 0] != 0.0) and np.all(traj.u[rest:, 1] == 0.0)
