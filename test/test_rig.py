@@ -346,19 +346,25 @@ def test_feasibility_counts_the_voltage_of_the_references_own_motion():
     weak = _square_draw(2.0, fault_params={"rho": [0.9, 0.99 * peak[1] / 13.0]})
     ok, why = rig.feasibility(weak)
     assert not ok and why.startswith("yaw needs") and "pitch" not in why, why
-    # a stuck actuator or a reversal is checked on what its run held, not here
-    assert rig.feasibility(_square_draw(0.5, fault="stuck", fault_params={"actuators": ["yaw"]})) == (True, "")
+    # a stuck actuator or a reversal: the reference alone, rho = 1 and no bias (a stuck run is
+    # checked again on the value it held, by stuck_feasibility)
+    for fault in ("stuck", "reversal"):
+        ok, why = rig.feasibility(_square_draw(0.5, fault=fault, fault_params={"actuators": ["yaw"]}))
+        assert not ok and "yaw needs" in why and "of 13.0 V" in why, why
+        assert rig.feasibility(_square_draw(2.0, fault=fault, fault_params={"actuators": ["yaw"]})) == (True, "")
 
 
 def test_the_rigs_yaw_governor_rate_is_its_steady_yaw_rate_within_the_margin():
-    """config/quanser.yaml's governor: the yaw at the rate the nominal rig holds with the yaw
-    motor's range less its margin and less its share that cancels the pitch motor's hover
-    torque, against the yaw's friction."""
+    """config/quanser.yaml's governor: the yaw at the rate the nominal rig holds against the
+    yaw's friction with the yaw motor at its range less its margin, turning against the pitch
+    motor's yaw torque while the pitch motor holds the pitch at level (eq. (4) at rest in
+    pitch, at a steady yaw rate), rounded to 2 %."""
     cfg = load_config(QUANSER)["adaptive_controller"]
-    hover = QP.M * QP.g * QP.L / QP.Kpp
-    room = rig.VOLTAGE_LIMIT_V[1] - rig.MARGIN_V[1] - QP.Kyp * hover / QP.Kyy
-    rate = math.degrees(QP.Kyy * room / QP.mu_y)
-    assert cfg["governor_rate_max"][1] == pytest.approx(rate, abs=1.0)
+    v_y = -(rig.VOLTAGE_LIMIT_V[1] - rig.MARGIN_V[1])
+    v_p = (QP.M * QP.g * QP.L - QP.Kpy * v_y) / QP.Kpp  # the pitch row: hover with the yaw motor's share
+    rate = math.degrees(abs(QP.Kyp * v_p + QP.Kyy * v_y) / QP.mu_y)  # the yaw row: torque = friction
+    assert 100.0 < rate < 130.0
+    assert cfg["governor_rate_max"][1] == pytest.approx(rate, rel=0.02)
 
 
 def test_batch_metrics_of_the_rig_campaigns(tmp_path):
@@ -397,8 +403,13 @@ def test_rig_campaign_report_counts_feasible_required_draws_only():
     assert st["stuck_infeasible"]["adaptive"]["n"] == len(stuck)
     assert sum(x["n"] for x in st["by_fault"] if x["controller"] == "adaptive") == int(kept.sum())
     assert {a["check"] for a in st["acceptance"]} >= {"divergences (adaptive)", "peak command pitch [V]"}
+    a = st["controllers"]["adaptive"]
+    for axis in ("pitch", "yaw"):  # the tail's quantiles, in order
+        q = [a[f"rms_tail_{k}_{axis}_deg"] for k in ("median", "p90", "p95", "worst")]
+        assert all(np.isfinite(q)) and q == sorted(q), q
     md = markdown(summary_dict(res, {"config": "config/quanser.yaml"}))
     assert "## Rig campaign\n" in md and "By fault kind" in md
+    assert "| p90 | p95 | worst |" in md
 
 
 @pytest.mark.parametrize("actuator, held, feasible, why", [

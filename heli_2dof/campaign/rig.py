@@ -48,7 +48,7 @@ MULTISINE_FREQ_RAD_S = (0.3, 1.5)
 BIAS_V = 3.0
 LOE_RHO = (0.7, 1.0)
 ONSET_S = (8.0, 12.0)
-#: Voltage the controller must keep, beyond holding the pitch, on each motor [V].
+#: Voltage the controller must keep for feedback, beyond following the reference, on each motor [V].
 MARGIN_V = (3.0, 2.0)
 #: The amplifier's range the feasibility check is for [V] (config/quanser.yaml).
 VOLTAGE_LIMIT_V = (24.0, 15.0)
@@ -132,18 +132,19 @@ def feasibility(draw, duration_s: float = DURATION_S, params=None) -> tuple[bool
     inside :data:`VOLTAGE_LIMIT_V` on both motors at every instant of the run.
 
     The command ``u`` reaches the plant as ``u_f = rho u + b``: ``max_t |u_f,j(t)| + |b_j| <=
-    rho_j (limit_j - margin_j)``.  At rest that is the hover voltage at the reference's most
-    demanding pitch, ``(1 + delta_f_p) M g L cos(theta) / (|omega_p| (1 + delta_g) Kpp)``, and
-    the yaw motor's share ``Kyp V_p / Kyy``; a step or a square wave's edge adds the voltage
-    of its acceleration and rate.  Stuck actuators and reversals are not checked (reported
-    kinds).
+    rho_j (limit_j - margin_j)``, the bias counted at its amplitude, with either sign, over
+    the whole run (a bound on the safe side).  At rest ``u_f`` holds the pitch against
+    gravity, with the yaw motor's share that cancels the pitch motor's yaw torque (eq. (4)
+    with ``X2 = X2' = 0``); a step or a square wave's edge adds the voltage of its
+    acceleration and rate.  A stuck actuator or a reversal is checked with ``rho = 1`` and
+    ``b = 0`` (a stuck run is checked again on the value it held: :func:`stuck_feasibility`).
     """
-    if draw.fault in ("stuck", "reversal"):
-        return True, ""
     t, u = follow_voltage(draw, duration_s, params)
-    rho = np.asarray(draw.fault_params.get("rho", [1.0, 1.0]), dtype=float)
-    b = np.abs(np.asarray(draw.fault_params.get("bias_v", draw.fault_params.get("amplitude_v", [0.0, 0.0])),
-                          dtype=float))
+    rho, b = np.ones(2), np.zeros(2)
+    if draw.fault not in ("stuck", "reversal"):
+        rho = np.asarray(draw.fault_params.get("rho", [1.0, 1.0]), dtype=float)
+        b = np.abs(np.asarray(draw.fault_params.get("bias_v", draw.fault_params.get("amplitude_v", [0.0, 0.0])),
+                              dtype=float))
     at = np.argmax(np.abs(u), axis=0)
     need = np.abs(u[at, [0, 1]]) + b
     room = rho * (np.array(VOLTAGE_LIMIT_V) - np.array(MARGIN_V))
