@@ -56,6 +56,7 @@ SUP = np.dtype([
     ("lam_ref", np.float64), ("lam_fast", np.float64),  # forgetting factors per sample
     ("inv_sigma_p", np.float64), ("inv_sigma_y", np.float64),  # 1 / sigma per axis [s^2/rad]
     ("k_sigma", np.float64), ("lost_ratio", np.float64), ("persist", np.float64),
+    ("persist_lost", np.float64),  # samples the lost test must hold: the fast fit's time constant
     ("ready_rel", np.float64),  # W_i known to this relative standard error: detection armed
     ("stop_lo", np.float64), ("stop_hi", np.float64), ("stop_margin", np.float64),  # rad; lo > hi: no stops
     ("settle", np.float64),  # samples after a stop contact or a reconfiguration without fitting
@@ -155,8 +156,8 @@ SUPERVISOR_PARAMS = (
           positive=True, high=100.0),
     Param("supervisor_reference_s", FLOAT, 20.0, "time constant of the reference fit of the axes' gains",
           unit="s", positive=True, high=1e4),
-    Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break", unit="s",
-          nonnegative=True, high=10.0),
+    Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break (the lost test at "
+          "least supervisor_window_s)", unit="s", nonnegative=True, high=10.0),
     Param("supervisor_pitch_stops_deg", FLOATS, [0.0, 0.0], "the rig's pitch stops [lower, upper] (no fitting "
           "near them; safe descent lands on the lower one); [0, 0] = none", unit="deg", size=2,
           parser=_parse_stops, accepts_text="[lower, upper] with lower < upper, or [0, 0]"),
@@ -231,7 +232,8 @@ class SupervisorConfig:
             a_r=math.exp(-self.rate_cutoff_rad_s * h),
             lam_ref=math.exp(-h / self.reference_s), lam_fast=math.exp(-h / self.window_s),
             inv_sigma_p=1.0 / sig[0], inv_sigma_y=1.0 / sig[1], k_sigma=self.k_sigma,
-            lost_ratio=self.lost_ratio, persist=float(max(1, round(self.persist_s / h))), ready_rel=0.1,
+            lost_ratio=self.lost_ratio, persist=float(max(1, round(self.persist_s / h))),
+            persist_lost=float(max(1, round(max(self.persist_s, self.window_s) / h))), ready_rel=0.1,
             stop_lo=math.radians(lo) if lo < hi else 1.0, stop_hi=math.radians(hi) if lo < hi else -1.0,
             stop_margin=math.radians(STOP_MARGIN_DEG),
             settle=float(round(5.0 / (self.filter_rad_s * h) + (5.0 / (self.rate_cutoff_rad_s * h)
@@ -756,7 +758,7 @@ def _decide(P, st, t, y, c_next, csnap):
         if pattern == j:
             _reversed(P, st, t, j, c_next, csnap)
             break
-        if st[COUNT_LOST + j] >= P.persist and _lost_beats_both(st, j):
+        if st[COUNT_LOST + j] >= P.persist_lost and _lost_beats_both(st, j):
             st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
             st[N_RECONF] += 1.0
             _declare_lost(P, st, t, j, y)

@@ -189,6 +189,28 @@ def test_a_lost_actuator_is_isolated_and_the_paper_rig_stays_up(kind, actuator):
     assert _rms_deg(traj, 0, 7.0) < 2.0
 
 
+def test_both_actuators_reversed_on_the_rig_are_not_taken_for_a_lost_one():
+    """Both rotors reversed (omega -> -omega, the law's own case): the fast fit of the pitch
+    rotor's effectiveness passes through 0 on its way to -1, where the lost test holds for a
+    few samples; it must hold for the fast fit's time constant, so the supervisor leaves the
+    flipped directions to the law's search, which recovers.  A rig campaign's draw (seed 71,
+    #637), in which a lost pitch rotor was declared 79 ms after the onset and the yaw rotor,
+    reversed, then drove the yaw into its bound."""
+    from heli_2dof.campaign import rig
+    from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, scenario_config
+
+    spec = CampaignSpec(1000, 71, 1000.0, 30.0, references=rig.RIG_REFERENCE_KINDS, onset_s=rig.ONSET_S,
+                        profile="rig").validated()
+    d = draw_scenario(spec, 637)
+    assert d.fault == "reversal" and d.fault_params["actuators"] == ["pitch", "yaw"] and d.feasible
+    cfg = apply_overrides(scenario_config(load_config(QUANSER), spec, d), [ON, "plant_sim.duration_s=14.0"])
+    traj = simulate(cfg, "adaptive", mode="sampled")[1]
+    assert traj.status == "completed", traj.message
+    assert not any(hyp == "lost" for _, _, hyp, _ in _events(traj))
+    after = traj.t >= d.onset_s + 2.0
+    assert np.rad2deg(np.abs(traj.y[after, :2] - traj.yd[after])).max() < 5.0  # the law took the flip
+
+
 @pytest.mark.parametrize("kind", ["stuck", "dropout"])
 def test_a_lost_pitch_rotor_on_the_rig_leaves_the_yaw_held(kind):
     traj = _run(QUANSER, _fault(kind, "pitch"), ON, duration_s=20.0)
