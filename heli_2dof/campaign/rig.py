@@ -26,7 +26,6 @@ This module never imports rclpy.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -266,7 +265,7 @@ def _controller_stats(m: dict[str, np.ndarray], sel: np.ndarray, n: int) -> dict
         v = tail[sel, j]
         stats[f"rms_tail_median_{axis}_deg"] = float(np.median(v)) if v.size else float("nan")
         for q in (90, 95):
-            stats[f"rms_tail_p{q}_{axis}_deg"] = float(np.quantile(v, q / 100, method="higher")) if v.size else math.nan
+            stats[f"rms_tail_p{q}_{axis}_deg"] = float(np.quantile(v, q / 100, method="higher")) if v.size else float("nan")
         stats[f"rms_tail_worst_{axis}_deg"] = float(np.max(v)) if v.size else float("nan")
         stats[f"peak_u_{axis}_v"] = float(np.nanmax(peak[sel, j])) if sel.any() else float("nan")
         sf = m["sat_frac"][:n][ok, j]
