@@ -194,8 +194,8 @@ def test_both_actuators_reversed_on_the_rig_are_not_taken_for_a_lost_one():
     rotor's effectiveness passes through 0 on its way to -1, where the lost test holds for a
     few samples; it must hold for the fast fit's time constant, so the supervisor leaves the
     flipped directions to the law's search, which recovers.  A rig campaign's draw (seed 71,
-    #637), in which a lost pitch rotor was declared 79 ms after the onset and the yaw rotor,
-    reversed, then drove the yaw into its bound."""
+    #637) whose pitch estimate crosses the lost band: a lost pitch rotor declared there would
+    leave the reversed yaw rotor driving the yaw into its bound."""
     from heli_2dof.campaign import rig
     from heli_2dof.campaign.engine import CampaignSpec, draw_scenario, scenario_config
 
