@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 
 import numba
+import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
@@ -80,6 +81,17 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 
 #: Options of every kernel (see the module docstring).
 OPTIONS = {"cache": True, "fastmath": False, "error_model": "numpy", "nogil": True}
+
+
+def kernel_array(a) -> np.ndarray:
+    """``a`` as a writeable, C-contiguous float64 array, the one array type the kernels are
+    compiled for; a copy only where ``a`` is not one already.
+
+    A read-only view (``np.broadcast_to``'s, kept as it is by ``np.ascontiguousarray``) is a
+    numba type of its own: passed to a kernel, it compiles that kernel and every kernel it
+    calls once more.
+    """
+    return np.require(a, np.float64, ("C", "W"))
 
 
 def kernel(fn):

@@ -159,7 +159,7 @@ def _rbf(n, centres, rbf, x, r0, r1, r1d0, r1d1, r2d0, r2d1, psi, work, s2):
     sq = work[10:20]
     for i in range(10):
         sq[i] = phi[i] * phi[i]
-    pp = _sum(sq, 10)  # |phi|^2
+    pp = _sum(sq, sq.shape[0])  # |phi|^2, the same signature as every other call
     for i in range(n):
         d = 0.0
         for j in range(10):
@@ -519,11 +519,12 @@ def step(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
 @kernel
 def step_checked(kind, P, A1, A2, x, yd, yd1, yd2, c, h):
     """:func:`step_checked_into` returning new arrays: ``(u, c_next, ok)``
-    (heli_controller.base.guarded_step)."""
+    (heli_controller.base.guarded_step).  It calls :func:`guarded_step_into`, the node's step,
+    rather than inlining the law a second time: one compiled copy of the law serves both."""
     u = np.empty(2)
     c_next = np.empty(c.shape[0])
     ws = np.empty(scratch_size(P, c.shape[0]))
-    ok = step_checked_into(kind, gains_record(P), A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
+    ok = guarded_step_into(kind, P, A1, A2, x, yd, yd1, yd2, c, h, u, c_next, ws)
     return u, c_next, ok
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from heli_common.errors import ConfigError
+from heli_common.jit import kernel_array
 from heli_common.schema import BOOL, CHOICE, FLOAT, FLOATS, INT, Param, Section
 from heli_sim import dynamics, kernels
 from heli_sim.dynamics import Uncertainty
@@ -205,12 +206,12 @@ class Plant:
         pp, unc, vlim, _, _ = self.kernel_args()
         stops = self.stops()
         n, method = int(substeps or self.substeps()), self.method_code()
-        x = np.ascontiguousarray(x, dtype=float)
-        u_f = np.ascontiguousarray(u_f, dtype=float)
+        x = kernel_array(x)
+        u_f = kernel_array(u_f)
         if x.ndim == 1 and u_f.ndim == 1 and unc.ndim == 1:
             return kernels.advance(pp, unc, vlim, stops, x, u_f, float(h), n, method)
         batch = np.broadcast_shapes(x.shape[:-1], u_f.shape[:-1], unc.shape[:-1])
-        rows = [np.ascontiguousarray(np.broadcast_to(a, batch + a.shape[-1:])).reshape(-1, a.shape[-1])
+        rows = [kernel_array(np.broadcast_to(a, batch + a.shape[-1:])).reshape(-1, a.shape[-1])
                 for a in (x, u_f, unc)]
         out = np.empty(rows[0].shape)
         kernels.advance_rows(pp, rows[2], vlim, stops, rows[0], rows[1], float(h), n, method, out)

@@ -227,3 +227,30 @@ def test_a_record_is_read_in_place_by_name_and_a_short_vector_is_refused():
     assert R[-1] == -7.5
     with pytest.raises(IndexError, match="shorter than its record"):
         read(R[:-1].copy())
+
+
+def test_the_plant_and_the_rbf_compile_their_inner_kernels_once(tmp_path):
+    """Each inner kernel gets one signature: an argument of another numba type (a read-only
+    view such as ``np.broadcast_to``'s, a literal) would compile it, and all it calls, once
+    more at every cold start.  A kernel loaded from the cache registers no inner signatures,
+    so this compiles into an empty cache, in a process of its own."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import numpy as np\n"
+        "from heli_controller import kernels as ck\n"
+        "from heli_sim import kernels as pk\n"
+        "from heli_sim.dynamics import Uncertainty\n"
+        "from heli_sim.params import PAPER\n"
+        "from heli_sim.plant import Plant\n"
+        "plant = Plant(PAPER, Uncertainty())\n"
+        "plant.advance(np.zeros(4), np.zeros(2), 0.0, 1e-3, 1)\n"
+        "plant.advance(np.zeros((3, 4)), np.zeros(2), 0.0, 1e-3, 1)\n"
+        "n = 3\n"
+        "ck._rbf(n, np.ones((n, 10)), np.ones((n, 2)), np.zeros(4), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,\n"
+        "        np.empty(n), np.empty(20), np.empty(n))\n"
+        "print(len(pk.advance_into.signatures), len(ck._sum.signatures))\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1"]
