@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heli_common.jit import kernel_array
 from heli_sim import kernels
 from heli_sim.params import PlantParams
 
@@ -46,8 +47,8 @@ _PACKED: dict[PlantParams, np.ndarray] = {}
 
 
 def _rows(a, width: int) -> tuple[tuple[int, ...], np.ndarray]:
-    a = np.asarray(a, dtype=float)
-    return a.shape[:-1], np.ascontiguousarray(a).reshape(-1, width)
+    a = kernel_array(a)
+    return a.shape[:-1], a.reshape(-1, width)
 
 
 def pack_uncertainty(unc: Uncertainty, batch: tuple[int, ...] = ()) -> np.ndarray:
@@ -66,7 +67,7 @@ def pack_uncertainty(unc: Uncertainty, batch: tuple[int, ...] = ()) -> np.ndarra
 def inertias(theta, p: PlantParams):
     """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
     theta = np.asarray(theta, dtype=float)
-    th = np.ascontiguousarray(theta).reshape(-1)
+    th = kernel_array(theta).reshape(-1)
     jp, jy = np.empty(th.shape), np.empty(th.shape)
     kernels.inertias_rows(packed_params(p), th, jp, jy)
     return jp.reshape(theta.shape), jy.reshape(theta.shape)
@@ -114,8 +115,8 @@ def derivative(
     batch = np.broadcast_shapes(x.shape[:-1], u_f.shape[:-1])
     un = pack_uncertainty(unc, batch)
     batch = un.shape[:-1]
-    xr = np.ascontiguousarray(np.broadcast_to(x, batch + (4,))).reshape(-1, 4)
-    ur = np.ascontiguousarray(np.broadcast_to(u_f, batch + (2,))).reshape(-1, 2)
+    xr = kernel_array(np.broadcast_to(x, batch + (4,))).reshape(-1, 4)
+    ur = kernel_array(np.broadcast_to(u_f, batch + (2,))).reshape(-1, 2)
     out = np.empty(xr.shape)
     kernels.derivative_rows(packed_params(p), np.ascontiguousarray(un).reshape(-1, kernels.N_UNC), xr, ur, out)
     return out.reshape(batch + (4,))

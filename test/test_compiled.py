@@ -229,7 +229,7 @@ def test_a_record_is_read_in_place_by_name_and_a_short_vector_is_refused():
         read(R[:-1].copy())
 
 
-def test_the_plant_and_the_rbf_compile_their_inner_kernels_once(tmp_path):
+def test_the_plant_and_the_rbf_compile_each_kernel_once(tmp_path):
     """Each inner kernel gets one signature: an argument of another numba type (a read-only
     view such as ``np.broadcast_to``'s, a literal) would compile it, and all it calls, once
     more at every cold start.  A kernel loaded from the cache registers no inner signatures,
@@ -250,7 +250,15 @@ def test_the_plant_and_the_rbf_compile_their_inner_kernels_once(tmp_path):
         "n = 3\n"
         "ck._rbf(n, np.ones((n, 10)), np.ones((n, 2)), np.zeros(4), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,\n"
         "        np.empty(n), np.empty(20), np.empty(n))\n"
-        "print(len(pk.advance_into.signatures), len(ck._sum.signatures))\n")
+        "from heli_sim import dynamics\n"
+        "fixed = np.zeros(4)\n"
+        "fixed.flags.writeable = False\n"
+        "for x in (fixed, np.zeros((2, 4))):\n"
+        "    dynamics.derivative(x, np.zeros(2), PAPER)\n"
+        "    dynamics.F(x, PAPER)\n"
+        "    dynamics.inertias(x[..., 0], PAPER)\n"
+        "print(*(len(k.signatures) for k in (pk.advance_into, ck._sum, pk.derivative_rows, pk.drift_rows,\n"
+        "                                   pk.inertias_rows)))\n")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["1", "1"]
+    assert out.stdout.split() == ["1"] * 5
