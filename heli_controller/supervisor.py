@@ -10,7 +10,8 @@ controller computed -- and returns the command to send.  In between it
    the gain ``W_i`` (direction included) with every ``s_j`` at its belief, on high-passed
    signals, and a *fast* fit of ``s_p, s_y, b_p, b_y`` with the reference's ``W``;
 2. decides between the hypotheses per actuator -- healthy, biased or weakened (no action),
-   reversed, lost (stuck or dropout) -- by ``k``-sigma tests on the fast fit, with sigma from
+   reversed, lost (stuck or dropout) -- by ``k``-sigma tests on the fast fit (the lost test
+   also on a slower fit of the samples since the fast fit left its belief), with sigma from
    the encoders' quantisation through the rate filter (:func:`noise_sigma`), a reversal
    isolated by the residuals of the patterns :data:`REV_PATTERNS`;
 3. accommodates: a reversed actuator's command is sent with its sign flipped, and the law's
@@ -53,7 +54,7 @@ AXES = ("pitch", "yaw")
 SUP = np.dtype([
     ("a_s", np.float64),  # pole of the supervisor's low-pass, exp(-w h)
     ("rate_order", np.float64), ("a_r", np.float64),  # the rate filter the measured rates went through
-    ("lam_ref", np.float64), ("lam_fast", np.float64),  # forgetting factors per sample
+    ("lam_ref", np.float64), ("lam_fast", np.float64), ("lam_lost", np.float64),  # forgetting factors per sample
     ("inv_sigma_p", np.float64), ("inv_sigma_y", np.float64),  # 1 / sigma per axis [s^2/rad]
     ("k_sigma", np.float64), ("lost_ratio", np.float64), ("persist", np.float64),
     ("persist_lost", np.float64),  # samples the lost test must hold: the fast fit's time constant
@@ -65,6 +66,7 @@ SUP = np.dtype([
     ("kp", np.float64), ("kd", np.float64), ("ki", np.float64),  # the degraded modes' law
     ("ulim_p", np.float64), ("ulim_y", np.float64),  # command limits [V]; 0: none
     ("prior", np.float64),  # weight of the prior (the nominal model, healthy actuators)
+    ("prior_lost", np.float64),  # the lost test's fit's (LOST_PRIOR of it)
     ("kappa0", np.float64), ("n_kappa", np.float64),  # where the law's Nussbaum arguments are in its state
     ("nominal", PLANT),
 ])
@@ -101,7 +103,13 @@ HOLD_B = HYP_SUMS + 4 * len(REV_PATTERNS) + 1  # the degraded law's bias per axi
 REF_LP = HOLD_B + 2  # the reference fit's slow parts, per axis: of the regressor and of the left-hand side (4)
 T_RECOVER = REF_LP + 4  # until when the law's Nussbaum search is held after a reversal [s]
 YAW_REST, BRAKE = T_RECOVER + 1, T_RECOVER + 2  # at rest: the yaw to hold; the yaw brake's stage (BRAKE_*)
-N_STATE = BRAKE + 1
+#: The lost test's fit: as the fast one, over the samples since the fast fit left its belief,
+#: with the longer time constant ``supervisor_lost_window_s``; its normal equations, solution
+#: and the standard errors of ``s``.
+LOST_M = BRAKE + 1
+LOST_TH = LOST_M + 20
+LOST_SE = LOST_TH + 4
+N_STATE = LOST_SE + 2
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
 #: the fault's first samples would drive on would take the law into a wrong sign region.
@@ -154,6 +162,8 @@ SUPERVISOR_PARAMS = (
           "minus this, reversed", positive=True, high=0.9),
     Param("supervisor_window_s", FLOAT, 0.05, "time constant of the fast fit of the effectiveness", unit="s",
           positive=True, high=100.0),
+    Param("supervisor_lost_window_s", FLOAT, 0.5, "time constant of the lost test's fit of the effectiveness, "
+          "over the samples since the fast fit left its belief", unit="s", positive=True, high=100.0),
     Param("supervisor_reference_s", FLOAT, 20.0, "time constant of the reference fit of the axes' gains",
           unit="s", positive=True, high=1e4),
     Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break (the lost test at "
@@ -170,6 +180,10 @@ SUPERVISOR_PARAMS = (
           "[kp (1/s^2), kd (1/s), ki (1/s^3)]", size=3, nonnegative=True, high=1e6),
 )
 SUPERVISOR_KEYS = tuple(p.name for p in SUPERVISOR_PARAMS)
+#: The lost test's fit weighs its prior (every actuator as believed) by this fraction of the
+#: fast fit's: it starts from the suspicion, and its estimate of a stuck actuator, whose
+#: command the law moves away from the value held, is then the data's, not the belief's.
+LOST_PRIOR = 0.1
 #: The reference fit is frozen while a fast estimate is this many standard errors from its belief.
 SUSPECT_SIGMA = 3.0
 #: The reference fit stops learning once it has known both axes' gains W_i to this relative
@@ -206,6 +220,7 @@ class SupervisorConfig:
     k_sigma: float = 5.0
     lost_ratio: float = 0.15
     window_s: float = 0.05
+    lost_window_s: float = 0.5
     reference_s: float = 20.0
     persist_s: float = 0.01
     pitch_stops_deg: tuple[float, float] = (0.0, 0.0)
@@ -231,6 +246,7 @@ class SupervisorConfig:
             a_s=math.exp(-self.filter_rad_s * h), rate_order=float(self.rate_order),
             a_r=math.exp(-self.rate_cutoff_rad_s * h),
             lam_ref=math.exp(-h / self.reference_s), lam_fast=math.exp(-h / self.window_s),
+            lam_lost=math.exp(-h / self.lost_window_s),
             inv_sigma_p=1.0 / sig[0], inv_sigma_y=1.0 / sig[1], k_sigma=self.k_sigma,
             lost_ratio=self.lost_ratio, persist=float(max(1, round(self.persist_s / h))),
             persist_lost=float(max(1, round(max(self.persist_s, self.window_s) / h))), ready_rel=0.1,
@@ -240,6 +256,7 @@ class SupervisorConfig:
                                                                  if self.rate_order else 0.0))),
             on_lost=1.0 if self.on_lost == "descend" else 0.0, descent_rate=math.radians(self.descent_rate_deg_s),
             kp=kp, kd=kd, ki=ki, ulim_p=self.command_limits[0], ulim_y=self.command_limits[1], prior=1.0,
+            prior_lost=LOST_PRIOR,
             kappa0=float(self.kappa_slice[0]), n_kappa=float(self.kappa_slice[1]),
         )
         rec["nominal"] = nominal.view(PLANT)[0]
@@ -267,6 +284,7 @@ def supervisor_from_config(section: str, values: dict[str, Any], command_limits:
         rate_cutoff_rad_s=value("supervisor_rate_cutoff_rad_s"), filter_rad_s=value("supervisor_filter_rad_s"),
         accel_floor=value("supervisor_accel_floor"), k_sigma=value("supervisor_k_sigma"),
         lost_ratio=value("supervisor_lost_ratio"), window_s=value("supervisor_window_s"),
+        lost_window_s=value("supervisor_lost_window_s"),
         reference_s=value("supervisor_reference_s"), persist_s=value("supervisor_persist_s"),
         pitch_stops_deg=value("supervisor_pitch_stops_deg"), on_lost=value("supervisor_on_lost"),
         descent_rate_deg_s=value("supervisor_descent_rate_deg_s"),
@@ -313,8 +331,10 @@ def initial_state() -> np.ndarray:
     st[LOST_AXIS] = -1.0
     st[T_LOST_AXIS] = -1.0
     st[T_REST] = -1.0
-    st[FAST_TH] = 1.0
-    st[FAST_TH + 1] = 1.0
+    for th in (FAST_TH, LOST_TH):
+        st[th] = 1.0
+        st[th + 1] = 1.0
+    st[LOST_SE] = st[LOST_SE + 1] = 1.0 / math.sqrt(LOST_PRIOR)
     return st
 
 
@@ -354,15 +374,25 @@ def _solve(A, b, n, out, work):
 
 
 @inline_kernel
-def _reset_fast(S, st):
-    """The fast fit back to its prior: every actuator as believed (s = 1), no bias."""
+def _reset_fit(S, st, m, th, se, prior):
+    """An effectiveness fit (normal equations at ``m``, solution at ``th``, standard errors at
+    ``se``) back to its prior: every actuator as believed (s = 1), no bias."""
     for i in range(20):
-        st[FAST_M + i] = 0.0
+        st[m + i] = 0.0
     for i in range(4):
-        st[FAST_M + 5 * i] = S.prior
-    st[FAST_M + 16] = S.prior
-    st[FAST_M + 17] = S.prior
-    st[FAST_TH], st[FAST_TH + 1], st[FAST_TH + 2], st[FAST_TH + 3] = 1.0, 1.0, 0.0, 0.0
+        st[m + 5 * i] = prior
+    st[m + 16] = prior
+    st[m + 17] = prior
+    st[th], st[th + 1], st[th + 2], st[th + 3] = 1.0, 1.0, 0.0, 0.0
+    st[se] = st[se + 1] = 1.0 / math.sqrt(prior)
+
+
+@inline_kernel
+def _reset_fast(S, st):
+    """The fast fit and the lost test's back to their prior, the tests' counters and the
+    patterns' sums to 0."""
+    _reset_fit(S, st, FAST_M, FAST_TH, FAST_SE, S.prior)
+    _reset_fit(S, st, LOST_M, LOST_TH, LOST_SE, S.prior_lost)
     st[COUNT_REV] = st[COUNT_REV + 1] = st[COUNT_LOST] = st[COUNT_LOST + 1] = 0.0
     for i in range(4 * len(REV_PATTERNS) + 1):
         st[HYP_SUMS + i] = 0.0
@@ -486,43 +516,43 @@ def _fit_reference(S, st, i, phi0, phi1, yv, w, work, sol, one):
 
 
 @inline_kernel
-def _fit_fast(S, st, g, yv, work, sol):
-    """One update of the fast fit: two equations (one per axis, weighted by 1 / sigma) in
-    ``[s_p, s_y, b_p, b_y]``; ``g`` = ``[W_p g_pp, W_p g_py, W_y g_yp, W_y g_yy]``, ``yv`` the two
-    left-hand sides.  Solution and the standard errors of ``s``."""
-    lam = S.lam_fast
-    pr = (1.0 - lam) * S.prior
+def _fit_effectiveness(S, st, lam, prior, m, th, se, g, yv, work, sol):
+    """One update of an effectiveness fit (forgetting factor ``lam``; normal equations at ``m``,
+    solution at ``th``, standard errors at ``se``): two equations (one per axis, weighted by
+    1 / sigma) in ``[s_p, s_y, b_p, b_y]``; ``g`` = ``[W_p g_pp, W_p g_py, W_y g_yp, W_y g_yy]``,
+    ``yv`` the two left-hand sides.  Solution and the standard errors of ``s``."""
+    pr = (1.0 - lam) * prior
     for a in range(4):
         for b in range(4):
-            st[FAST_M + 4 * a + b] *= lam
-        st[FAST_M + 16 + a] *= lam
-        st[FAST_M + 5 * a] += pr
-    st[FAST_M + 16] += pr  # the prior s = 1
-    st[FAST_M + 17] += pr
+            st[m + 4 * a + b] *= lam
+        st[m + 16 + a] *= lam
+        st[m + 5 * a] += pr
+    st[m + 16] += pr  # the prior s = 1
+    st[m + 17] += pr
     for i in range(2):
         w = S.inv_sigma_p if i == 0 else S.inv_sigma_y
         r0, r1 = g[2 * i] * w, g[2 * i + 1] * w
         rb = w
         ib = 2 + i
         yy = yv[i] * w
-        st[FAST_M + 0] += r0 * r0
-        st[FAST_M + 1] += r0 * r1
-        st[FAST_M + 4] += r1 * r0
-        st[FAST_M + 5] += r1 * r1
-        st[FAST_M + ib] += r0 * rb
-        st[FAST_M + 4 + ib] += r1 * rb
-        st[FAST_M + 4 * ib] += rb * r0
-        st[FAST_M + 4 * ib + 1] += rb * r1
-        st[FAST_M + 5 * ib] += rb * rb
-        st[FAST_M + 16] += r0 * yy
-        st[FAST_M + 17] += r1 * yy
-        st[FAST_M + 16 + ib] += rb * yy
-    A = st[FAST_M:FAST_M + 16].reshape((4, 4))
-    if _solve(A, st[FAST_M + 16:FAST_M + 20], 4, sol, work):
+        st[m + 0] += r0 * r0
+        st[m + 1] += r0 * r1
+        st[m + 4] += r1 * r0
+        st[m + 5] += r1 * r1
+        st[m + ib] += r0 * rb
+        st[m + 4 + ib] += r1 * rb
+        st[m + 4 * ib] += rb * r0
+        st[m + 4 * ib + 1] += rb * r1
+        st[m + 5 * ib] += rb * rb
+        st[m + 16] += r0 * yy
+        st[m + 17] += r1 * yy
+        st[m + 16 + ib] += rb * yy
+    A = st[m:m + 16].reshape((4, 4))
+    if _solve(A, st[m + 16:m + 20], 4, sol, work):
         for j in range(4):
-            st[FAST_TH + j] = sol[j]
-        st[FAST_SE] = math.sqrt(max(work[0, 5], 0.0))
-        st[FAST_SE + 1] = math.sqrt(max(work[1, 6], 0.0))
+            st[th + j] = sol[j]
+        st[se] = math.sqrt(max(work[0, 5], 0.0))
+        st[se + 1] = math.sqrt(max(work[1, 6], 0.0))
 
 
 @inline_kernel
@@ -692,8 +722,11 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
         g[2 * i] = wi * reg[3 * i + 1]
         g[2 * i + 1] = wi * reg[3 * i + 2]
         yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
-    _fit_fast(P, st, g, yv, work, sol)
-    if not suspect:  # the patterns are compared on the samples since the fast fit left its belief
+    _fit_effectiveness(P, st, P.lam_fast, P.prior, FAST_M, FAST_TH, FAST_SE, g, yv, work, sol)
+    if suspect:  # the lost test's fit, and the patterns, on the samples since the fast fit left its belief
+        _fit_effectiveness(P, st, P.lam_lost, P.prior_lost, LOST_M, LOST_TH, LOST_SE, g, yv, work, sol)
+    else:
+        _reset_fit(P, st, LOST_M, LOST_TH, LOST_SE, P.prior_lost)
         for i in range(4 * len(REV_PATTERNS) + 1):
             st[HYP_SUMS + i] = 0.0
     _hypothesis_sums(P, st, g, yv)
@@ -746,7 +779,8 @@ def _decide(P, st, t, y, c_next, csnap):
     for j in range(2):
         s, se = st[FAST_TH + j], st[FAST_SE + j]
         st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
-        st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if abs(s) + k * se < r else 0.0
+        lost = abs(s) + k * se < r or abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r
+        st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if lost else 0.0
     # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
     # fit of s can put a reversed actuator's coupling on the other one)
     pattern = -1

@@ -225,6 +225,18 @@ def test_a_lost_pitch_rotor_on_the_rig_leaves_the_yaw_held(kind):
     assert _rms_deg(traj, 1, 10.0) < 1.0 < _rms_deg(without, 1, 10.0)
 
 
+@pytest.mark.parametrize("start_s", [8.0, 9.0, 11.0])
+def test_a_stuck_pitch_rotor_on_the_rig_is_declared_lost_within_half_a_second(start_s):
+    """The rotor holds the command of its onset, which the law then moves away from slowly: the
+    fast fit, pulled to its belief, leaves it late; the lost test's own fit, from the suspicion
+    on, declares it within 0.5 s."""
+    traj = _run(QUANSER, _fault("stuck", "pitch", start_s=start_s), ON, duration_s=start_s + 3.0)
+    assert traj.status == "completed", traj.message
+    events = _events(traj)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("degraded", "lost", "pitch")]
+    assert 0.0 < events[0][0] - start_s <= 0.5
+
+
 def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
     traj = _run(QUANSER, _fault("dropout", "yaw"), ON, "adaptive_controller.supervisor_on_lost=descend",
                 duration_s=12.0)
