@@ -61,6 +61,10 @@ _NS = 1_000_000_000
 FUTURE_STAMP_NS = 10 * _NS
 
 SCHEMA = schema(NAME)
+#: The trust reason of a run the supervisor found untrusted (``~/untrusted``), and its form while
+#: this node's graph knows no publisher outside the graph yet (looked up again until the bag closes).
+UNTRUSTED_BY_SUPERVISOR = "the supervisor found the run untrusted"
+UNTRUSTED_UNNAMED = f"{UNTRUSTED_BY_SUPERVISOR} (heli run's error names the participant)"
 #: /diagnostics messages held while their writers' node names are not known (docs/bags.md, "Trust").
 MAX_HELD = 200
 #: The contract's topics with one writer in a graph (either controller node: the count is what
@@ -381,12 +385,22 @@ class Recorder(SchemaNode):
         return f"{n} publishers matched on {name}, where the graph has {allowed} (publishers: {who})"
 
     def _trust_reason(self) -> str:
-        if self._intrusion is not None and UNKNOWN_NAME in self.trust_reason and self.context.ok():
+        """The reason the bag is untrusted, with the intruder's name looked up again while the
+        graph did not know it (a participant's endpoints may reach this node after the
+        supervisor found it)."""
+        again = ""
+        if not self.context.ok():
+            pass
+        elif self._intrusion is not None and UNKNOWN_NAME in self.trust_reason:
             again = self._intrusion_text()
-            if "none left" not in again:
-                self.trust_reason = again
-                if self._bag is not None:
-                    self._bag.set_custom_data({"trust.reason": again})
+            again = "" if "none left" in again else again
+        elif self.trust_reason == UNTRUSTED_UNNAMED:
+            found = self._foreign_publishers()
+            again = f"{UNTRUSTED_BY_SUPERVISOR}: publishers outside the graph: {found}" if found else ""
+        if again:
+            self.trust_reason = again
+            if self._bag is not None:
+                self._bag.set_custom_data({"trust.reason": again})
         return self.trust_reason
 
     def _stop_untrusted(self, reason: str) -> None:
@@ -498,8 +512,8 @@ class Recorder(SchemaNode):
         untrusted, never trusted."""
         if not self.trust_reason and self._bag is not None:
             found = self._foreign_publishers()
-            self._stop_untrusted("the supervisor found the run untrusted" + (
-                f": publishers outside the graph: {found}" if found else " (heli run's error names the participant)"))
+            self._stop_untrusted(f"{UNTRUSTED_BY_SUPERVISOR}: publishers outside the graph: {found}" if found
+                                 else UNTRUSTED_UNNAMED)
         response.success, response.message = True, self.trust_reason
         return response
 
