@@ -67,6 +67,7 @@ SUP = np.dtype([
     ("ulim_p", np.float64), ("ulim_y", np.float64),  # command limits [V]; 0: none
     ("prior", np.float64),  # weight of the prior (the nominal model, healthy actuators)
     ("prior_lost", np.float64),  # the lost test's fit's (LOST_PRIOR of it)
+    ("lost_span", np.float64),  # samples after the suspicion within which the lost test's fit decides
     ("kappa0", np.float64), ("n_kappa", np.float64),  # where the law's Nussbaum arguments are in its state
     ("nominal", PLANT),
 ])
@@ -105,11 +106,12 @@ T_RECOVER = REF_LP + 4  # until when the law's Nussbaum search is held after a r
 YAW_REST, BRAKE = T_RECOVER + 1, T_RECOVER + 2  # at rest: the yaw to hold; the yaw brake's stage (BRAKE_*)
 #: The lost test's fit: as the fast one, over the samples since the fast fit left its belief,
 #: with the longer time constant ``supervisor_lost_window_s``; its normal equations, solution
-#: and the standard errors of ``s``.
+#: and the standard errors of ``s``; the samples since the fast fit left its belief.
 LOST_M = BRAKE + 1
 LOST_TH = LOST_M + 20
 LOST_SE = LOST_TH + 4
-N_STATE = LOST_SE + 2
+LOST_N = LOST_SE + 2
+N_STATE = LOST_N + 1
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
 #: the fault's first samples would drive on would take the law into a wrong sign region.
@@ -256,7 +258,7 @@ class SupervisorConfig:
                                                                  if self.rate_order else 0.0))),
             on_lost=1.0 if self.on_lost == "descend" else 0.0, descent_rate=math.radians(self.descent_rate_deg_s),
             kp=kp, kd=kd, ki=ki, ulim_p=self.command_limits[0], ulim_y=self.command_limits[1], prior=1.0,
-            prior_lost=LOST_PRIOR,
+            prior_lost=LOST_PRIOR, lost_span=float(max(1, round(self.lost_window_s / h))),
             kappa0=float(self.kappa_slice[0]), n_kappa=float(self.kappa_slice[1]),
         )
         rec["nominal"] = nominal.view(PLANT)[0]
@@ -393,6 +395,7 @@ def _reset_fast(S, st):
     patterns' sums to 0."""
     _reset_fit(S, st, FAST_M, FAST_TH, FAST_SE, S.prior)
     _reset_fit(S, st, LOST_M, LOST_TH, LOST_SE, S.prior_lost)
+    st[LOST_N] = 0.0
     st[COUNT_REV] = st[COUNT_REV + 1] = st[COUNT_LOST] = st[COUNT_LOST + 1] = 0.0
     for i in range(4 * len(REV_PATTERNS) + 1):
         st[HYP_SUMS + i] = 0.0
@@ -725,8 +728,10 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
     _fit_effectiveness(P, st, P.lam_fast, P.prior, FAST_M, FAST_TH, FAST_SE, g, yv, work, sol)
     if suspect:  # the lost test's fit, and the patterns, on the samples since the fast fit left its belief
         _fit_effectiveness(P, st, P.lam_lost, P.prior_lost, LOST_M, LOST_TH, LOST_SE, g, yv, work, sol)
+        st[LOST_N] += 1.0
     else:
         _reset_fit(P, st, LOST_M, LOST_TH, LOST_SE, P.prior_lost)
+        st[LOST_N] = 0.0
         for i in range(4 * len(REV_PATTERNS) + 1):
             st[HYP_SUMS + i] = 0.0
     _hypothesis_sums(P, st, g, yv)
@@ -779,7 +784,11 @@ def _decide(P, st, t, y, c_next, csnap):
     for j in range(2):
         s, se = st[FAST_TH + j], st[FAST_SE + j]
         st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
-        lost = abs(s) + k * se < r or abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r
+        # the lost test's fit decides within its window of the suspicion: beyond it, a slow
+        # disturbance that the law compensates (the paper's bias) moves the command with no
+        # effect on the acceleration over the fit's memory, as a lost actuator does
+        lost = abs(s) + k * se < r or (st[LOST_N] <= P.lost_span
+                                       and abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r)
         st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if lost else 0.0
     # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
     # fit of s can put a reversed actuator's coupling on the other one)

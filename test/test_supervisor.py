@@ -237,6 +237,26 @@ def test_a_stuck_pitch_rotor_on_the_rig_is_declared_lost_within_half_a_second(st
     assert 0.0 < events[0][0] - start_s <= 0.5
 
 
+def test_a_long_suspicion_under_the_paper_bias_is_not_taken_for_a_lost_actuator():
+    """A rig campaign's draw (seed 67, scenario 165 of 2000 at 1 kHz, the paper's bias on a
+    step the yaw motor cannot follow): the fast fit stays off its belief for seconds, and the
+    law's compensation of the 1 rad/s bias moves the pitch command with no effect on the
+    acceleration.  Over the lost test's whole memory that reads as a lost pitch rotor; the
+    test decides only within its window of the suspicion, and nothing is reconfigured."""
+    from heli_2dof.campaign import engine, rig
+
+    base = apply_overrides(load_config(QUANSER), [ON])
+    spec = engine.CampaignSpec(2000, 67, 1000.0, 30.0, faults=("paper_bias", "loe", "bias_step"),
+                               references=rig.RIG_REFERENCE_KINDS, onset_s=rig.ONSET_S, profile="rig").validated()
+    draw = engine.draw_scenario(spec, 165)
+    assert draw.fault == "paper_bias" and not draw.feasible
+    traj = simulate(engine.scenario_config(base, spec, draw), "adaptive", mode="sampled")[1]
+    assert traj.status == "completed", traj.message
+    assert _events(traj) == []
+    suspect = np.abs(traj.supervisor[:, COL["sup_s_pitch"]] - 1.0) > S.SUSPECT_SIGMA * traj.supervisor[:, COL["sup_se_pitch"]]
+    assert np.any(np.convolve(suspect, np.ones(1000), "valid") == 1000), "a suspicion of a second or more"
+
+
 def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
     traj = _run(QUANSER, _fault("dropout", "yaw"), ON, "adaptive_controller.supervisor_on_lost=descend",
                 duration_s=12.0)
