@@ -81,9 +81,12 @@ REG = 26  # regressor filter states: channel c (6: axis * 3 + {F, pitch term, ya
 REF_M = 44  # reference normal equations per axis: M (3 x 3) and r (3): 12 each
 REF_TH = 68  # reference solution per axis [theta_F, W, b]
 REF_SE = 74  # relative standard error of W per axis
-FAST_M = 76  # fast normal equations: M (4 x 4) and r (4)
-FAST_TH = 96  # fast solution [s_p, s_y, b_p, b_y]
-FAST_SE = 100  # standard errors of s_p, s_y
+#: An effectiveness fit's block of the state: its normal equations M (4 x 4) and r (4) from
+#: its start, its solution [s_p, s_y, b_p, b_y] at FIT_TH, the standard errors of s at FIT_SE.
+FIT_TH, FIT_SE, N_FIT = 20, 24, 26
+FAST_M = 76  # the fast fit's block
+FAST_TH = FAST_M + FIT_TH
+FAST_SE = FAST_M + FIT_SE
 COUNT_REV, COUNT_LOST = 102, 104  # persistence counters per actuator
 INTEG, R_DESCENT, T_LOST_AXIS, GATE, T_REST, N_SAMPLES = 106, 107, 108, 109, 110, 111
 READY, SETTLED = 112, 113  # the reference knows the gains to ready_rel; has known them to SETTLED_REL (latched)
@@ -108,9 +111,9 @@ YAW_REST, BRAKE = T_RECOVER + 1, T_RECOVER + 2  # at rest: the yaw to hold; the 
 #: with the longer time constant ``supervisor_lost_window_s``; its normal equations, solution
 #: and the standard errors of ``s``; the samples since the fast fit left its belief.
 LOST_M = BRAKE + 1
-LOST_TH = LOST_M + 20
-LOST_SE = LOST_TH + 4
-LOST_N = LOST_SE + 2
+LOST_TH = LOST_M + FIT_TH
+LOST_SE = LOST_M + FIT_SE
+LOST_N = LOST_M + N_FIT
 N_STATE = LOST_N + 1
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
@@ -376,15 +379,16 @@ def _solve(A, b, n, out, work):
 
 
 @inline_kernel
-def _reset_fit(S, st, m, th, se, prior):
-    """An effectiveness fit (normal equations at ``m``, solution at ``th``, standard errors at
-    ``se``) back to its prior: every actuator as believed (s = 1), no bias."""
+def _reset_fit(st, m, prior):
+    """The effectiveness fit of the block at ``m`` (:data:`FIT_TH`) back to its prior: every
+    actuator as believed (s = 1), no bias."""
     for i in range(20):
         st[m + i] = 0.0
     for i in range(4):
         st[m + 5 * i] = prior
     st[m + 16] = prior
     st[m + 17] = prior
+    th, se = m + FIT_TH, m + FIT_SE
     st[th], st[th + 1], st[th + 2], st[th + 3] = 1.0, 1.0, 0.0, 0.0
     st[se] = st[se + 1] = 1.0 / math.sqrt(prior)
 
@@ -393,8 +397,8 @@ def _reset_fit(S, st, m, th, se, prior):
 def _reset_fast(S, st):
     """The fast fit and the lost test's back to their prior, the tests' counters and the
     patterns' sums to 0."""
-    _reset_fit(S, st, FAST_M, FAST_TH, FAST_SE, S.prior)
-    _reset_fit(S, st, LOST_M, LOST_TH, LOST_SE, S.prior_lost)
+    for f in range(2):  # one inlined copy of the reset for both fits
+        _reset_fit(st, FAST_M if f == 0 else LOST_M, S.prior if f == 0 else S.prior_lost)
     st[LOST_N] = 0.0
     st[COUNT_REV] = st[COUNT_REV + 1] = st[COUNT_LOST] = st[COUNT_LOST + 1] = 0.0
     for i in range(4 * len(REV_PATTERNS) + 1):
@@ -519,9 +523,9 @@ def _fit_reference(S, st, i, phi0, phi1, yv, w, work, sol, one):
 
 
 @inline_kernel
-def _fit_effectiveness(S, st, lam, prior, m, th, se, g, yv, work, sol):
-    """One update of an effectiveness fit (forgetting factor ``lam``; normal equations at ``m``,
-    solution at ``th``, standard errors at ``se``): two equations (one per axis, weighted by
+def _fit_effectiveness(S, st, lam, prior, m, g, yv, work, sol):
+    """One update of the effectiveness fit of the block at ``m`` (:data:`FIT_TH`; forgetting
+    factor ``lam``, prior weight ``prior``): two equations (one per axis, weighted by
     1 / sigma) in ``[s_p, s_y, b_p, b_y]``; ``g`` = ``[W_p g_pp, W_p g_py, W_y g_yp, W_y g_yy]``,
     ``yv`` the two left-hand sides.  Solution and the standard errors of ``s``."""
     pr = (1.0 - lam) * prior
@@ -551,6 +555,7 @@ def _fit_effectiveness(S, st, lam, prior, m, th, se, g, yv, work, sol):
         st[m + 17] += r1 * yy
         st[m + 16 + ib] += rb * yy
     A = st[m:m + 16].reshape((4, 4))
+    th, se = m + FIT_TH, m + FIT_SE
     if _solve(A, st[m + 16:m + 20], 4, sol, work):
         for j in range(4):
             st[th + j] = sol[j]
@@ -725,12 +730,14 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
         g[2 * i] = wi * reg[3 * i + 1]
         g[2 * i + 1] = wi * reg[3 * i + 2]
         yv[i] = st[ALPHA + i] - st[REF_TH + 3 * i] * reg[3 * i]
-    _fit_effectiveness(P, st, P.lam_fast, P.prior, FAST_M, FAST_TH, FAST_SE, g, yv, work, sol)
+    # the fast fit; while suspect, the lost test's too (one inlined copy of the update for both)
+    for f in range(2 if suspect else 1):
+        _fit_effectiveness(P, st, P.lam_fast if f == 0 else P.lam_lost, P.prior if f == 0 else P.prior_lost,
+                           FAST_M if f == 0 else LOST_M, g, yv, work, sol)
     if suspect:  # the lost test's fit, and the patterns, on the samples since the fast fit left its belief
-        _fit_effectiveness(P, st, P.lam_lost, P.prior_lost, LOST_M, LOST_TH, LOST_SE, g, yv, work, sol)
         st[LOST_N] += 1.0
     else:
-        _reset_fit(P, st, LOST_M, LOST_TH, LOST_SE, P.prior_lost)
+        _reset_fit(st, LOST_M, P.prior_lost)
         st[LOST_N] = 0.0
         for i in range(4 * len(REV_PATTERNS) + 1):
             st[HYP_SUMS + i] = 0.0
