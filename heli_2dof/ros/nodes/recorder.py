@@ -65,6 +65,14 @@ SCHEMA = schema(NAME)
 #: this node's graph knows no publisher outside the graph yet (looked up again until the bag closes).
 UNTRUSTED_BY_SUPERVISOR = "the supervisor found the run untrusted"
 UNTRUSTED_UNNAMED = f"{UNTRUSTED_BY_SUPERVISOR} (heli run's error names the participant)"
+
+
+def _by_supervisor(found: str) -> str:
+    """The trust reason of a run the supervisor found untrusted, naming the publishers outside
+    the graph ``found`` ('' if none is known)."""
+    return f"{UNTRUSTED_BY_SUPERVISOR}: publishers outside the graph: {found}" if found else ""
+
+
 #: /diagnostics messages held while their writers' node names are not known (docs/bags.md, "Trust").
 MAX_HELD = 200
 #: The contract's topics with one writer in a graph (either controller node: the count is what
@@ -388,15 +396,14 @@ class Recorder(SchemaNode):
         """The reason the bag is untrusted, with the intruder's name looked up again while the
         graph did not know it (a participant's endpoints may reach this node after the
         supervisor found it)."""
-        again = ""
         if not self.context.ok():
-            pass
-        elif self._intrusion is not None and UNKNOWN_NAME in self.trust_reason:
+            return self.trust_reason
+        again = ""
+        if self._intrusion is not None and UNKNOWN_NAME in self.trust_reason:
             again = self._intrusion_text()
             again = "" if "none left" in again else again
         elif self.trust_reason == UNTRUSTED_UNNAMED:
-            found = self._foreign_publishers()
-            again = f"{UNTRUSTED_BY_SUPERVISOR}: publishers outside the graph: {found}" if found else ""
+            again = _by_supervisor(self._foreign_publishers())
         if again:
             self.trust_reason = again
             if self._bag is not None:
@@ -511,9 +518,7 @@ class Recorder(SchemaNode):
         name, ...).  Recording stops there and the bag says so; a caller can only make a bag
         untrusted, never trusted."""
         if not self.trust_reason and self._bag is not None:
-            found = self._foreign_publishers()
-            self._stop_untrusted(f"{UNTRUSTED_BY_SUPERVISOR}: publishers outside the graph: {found}" if found
-                                 else UNTRUSTED_UNNAMED)
+            self._stop_untrusted(_by_supervisor(self._foreign_publishers()) or UNTRUSTED_UNNAMED)
         response.success, response.message = True, self.trust_reason
         return response
 
