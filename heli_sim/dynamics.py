@@ -66,8 +66,8 @@ def pack_uncertainty(unc: Uncertainty, batch: tuple[int, ...] = ()) -> np.ndarra
 
 def inertias(theta, p: PlantParams):
     """Left-hand inertias of eqs. (1) and (2): ``Jp + M L^2`` and ``Jy + M L^2 cos^2 th``."""
-    theta = np.asarray(theta, dtype=float)
-    th = kernel_array(theta).reshape(-1)
+    theta = kernel_array(theta)
+    th = theta.reshape(-1)
     jp, jy = np.empty(th.shape), np.empty(th.shape)
     kernels.inertias_rows(packed_params(p), th, jp, jy)
     return jp.reshape(theta.shape), jy.reshape(theta.shape)
