@@ -336,10 +336,8 @@ def initial_state() -> np.ndarray:
     st[LOST_AXIS] = -1.0
     st[T_LOST_AXIS] = -1.0
     st[T_REST] = -1.0
-    for th in (FAST_TH, LOST_TH):
-        st[th] = 1.0
-        st[th + 1] = 1.0
-    st[LOST_SE] = st[LOST_SE + 1] = 1.0 / math.sqrt(LOST_PRIOR)
+    st[FAST_TH] = 1.0
+    st[FAST_TH + 1] = 1.0
     return st
 
 
