@@ -114,11 +114,23 @@ LOST_M = BRAKE + 1
 LOST_TH = LOST_M + FIT_TH
 LOST_SE = LOST_M + FIT_SE
 LOST_N = LOST_M + N_FIT
-N_STATE = LOST_N + 1
+#: The reversals declared per actuator (2): a flip and its undoing exhaust the hypothesis.
+N_REVERSALS = LOST_N + 1
+#: The reference fit's block (normal equations, solution and standard errors of both axes),
+#: and two copies of it, taken one fast-fit time constant apart while the fast fit agrees
+#: with the belief: the fast fit reads the actuators against the older one (CERT_A), which the
+#: fast fit has seen a window of data after; a suspicion sets the reference back to it.
+REF_BLOCK = REF_SE + 2 - REF_M
+CERT_A = N_REVERSALS + 2
+CERT_B = CERT_A + REF_BLOCK
+CERT_N = CERT_B + REF_BLOCK  # samples since the last copy
+N_STATE = CERT_N + 1
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
 #: the fault's first samples would drive on would take the law into a wrong sign region.
 RECOVER_S = 0.5
+#: The reversals one actuator may be declared: its flip, and the flip back of a wrong one.
+MAX_REVERSALS = 2
 #: The reference fit sees its signals less their low-pass with this time constant [s]: what is
 #: slower -- a bias, the paper's 1 rad/s fault and the law's compensation of it, which moves the
 #: command with no effect on the acceleration -- is the fast fit's bias, not the axes' gains.
@@ -480,8 +492,17 @@ def _start(S, st, y):
         st[REF_TH + 3 * i + 1] = 1.0
         st[REF_TH + 3 * i + 2] = 0.0
         st[REF_SE + i] = 1e9
+    _copy_reference(st, REF_M, CERT_A)
+    _copy_reference(st, REF_M, CERT_B)
     _reset_fast(S, st)
     st[GATE] = S.settle
+
+
+@inline_kernel
+def _copy_reference(st, src, dst):
+    """The reference fit's block (:data:`REF_BLOCK` entries) at ``src`` copied to ``dst``."""
+    for i in range(REF_BLOCK):
+        st[dst + i] = st[src + i]
 
 
 @inline_kernel
@@ -702,16 +723,27 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
         st[SETTLED] = 1.0
     # once it is ready, the reference learns only while the fast fit agrees with the belief
     # (every s_j within SUSPECT_SIGMA standard errors of 1): new data of a fault, richer than
-    # the healthy past, would otherwise take it over within the fast fit's window
+    # the healthy past, would otherwise take it over within the fast fit's window; and only
+    # while each axis's gain stays within SUSPECT_SIGMA of its standard errors (and within
+    # ready_rel) of CERT_A's: the fast fit reads s against these gains, and a fault whose data
+    # drag them along keeps s near 1
+    th_a, se_a = CERT_A + REF_TH - REF_M, CERT_A + REF_SE - REF_M
+    ready_a = st[se_a] < P.ready_rel and st[se_a + 1] < P.ready_rel  # CERT_A was ready itself
     suspect = False
     if ready:
         for j in range(2):
-            if abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]:
+            wa = st[th_a + 3 * j + 1]
+            if (abs(st[FAST_TH + j] - 1.0) > SUSPECT_SIGMA * st[FAST_SE + j]
+                    or (ready_a and abs(st[REF_TH + 3 * j + 1] - wa)
+                        > max(SUSPECT_SIGMA * st[se_a + j], P.ready_rel) * abs(wa))):
                 suspect = True
     # ... and, while the belief is that every actuator works, only until it knows the axes'
     # gains to SETTLED_REL: they are constants of the plant, and a fault's rich data, taken
     # with a slow drift of the fast fit that no test catches yet, would teach it the fault
     settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
+    if suspect and ready_a and st[LOST_N] == 0.0:  # the suspicion's first sample: the data since CERT_A unlearnt
+        _copy_reference(st, CERT_A, REF_M)
+        _copy_reference(st, CERT_A, CERT_B)
     a = math.exp(-h / REF_HIGHPASS_S)
     for i in range(2):
         # theta_F at the nominal 1 (F, G u and a bias are all but collinear at a hover), the
@@ -723,6 +755,12 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
         if not suspect and not settled:
             w = P.inv_sigma_p if i == 0 else P.inv_sigma_y
             _fit_reference(P, st, i, 0.0, phi - st[o], yy - st[o + 1], w, work, sol, 0.0)
+    if not suspect:  # the copies a window apart: CERT_A is between one and two windows old
+        st[CERT_N] += 1.0
+        if st[CERT_N] >= P.persist_lost:
+            _copy_reference(st, CERT_B, CERT_A)
+            _copy_reference(st, REF_M, CERT_B)
+            st[CERT_N] = 0.0
     for i in range(2):
         wi = st[REF_TH + 3 * i + 1]
         g[2 * i] = wi * reg[3 * i + 1]
@@ -755,6 +793,8 @@ def _directions_flipped(P, st):
                 st[m0 + 3 * 1 + a] = -st[m0 + 3 * 1 + a]
         st[m0 + 9 + 1] = -st[m0 + 9 + 1]
         st[REF_TH + 3 * i + 1] = -st[REF_TH + 3 * i + 1]
+    _copy_reference(st, REF_M, CERT_A)
+    _copy_reference(st, REF_M, CERT_B)
     st[N_DIRECTION] += 1.0
     _reset_fast(P, st)
     st[GATE] = P.settle
@@ -768,6 +808,7 @@ def _reversed(P, st, t, j, c_next, csnap):
         c_next[i] = csnap[i]
     st[T_RECOVER] = t + RECOVER_S
     st[S_BEL + j] = -st[S_BEL + j]
+    st[N_REVERSALS + j] += 1.0
     st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
     st[N_RECONF] += 1.0
     nominal = st[S_BEL] == 1.0 and st[S_BEL + 1] == 1.0
@@ -788,7 +829,11 @@ def _decide(P, st, t, y, c_next, csnap):
     k, r = P.k_sigma, P.lost_ratio
     for j in range(2):
         s, se = st[FAST_TH + j], st[FAST_SE + j]
-        st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW else 0.0
+        # an actuator flipped and flipped back has shown a sign no window agrees on (a stuck
+        # actuator whose effect the law's moves mimic): its reversal test is spent, the lost
+        # test decides
+        spent = st[N_REVERSALS + j] >= MAX_REVERSALS
+        st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW and not spent else 0.0
         # the lost test's fit decides within its window of the suspicion: beyond it, a slow
         # disturbance that the law compensates (the paper's bias) moves the command with no
         # effect on the acceleration over the fit's memory, as a lost actuator does
@@ -803,7 +848,7 @@ def _decide(P, st, t, y, c_next, csnap):
     if pattern == BOTH:
         _directions_flipped(P, st)
     for j in range(2):
-        if pattern == j:
+        if pattern == j and st[N_REVERSALS + j] < MAX_REVERSALS:
             _reversed(P, st, t, j, c_next, csnap)
             break
         if st[COUNT_LOST + j] >= P.persist_lost and _lost_beats_both(st, j):

@@ -257,6 +257,47 @@ def test_a_long_suspicion_under_the_paper_bias_is_not_taken_for_a_lost_actuator(
     assert np.any(np.convolve(suspect, np.ones(1000), "valid") == 1000), "a suspicion of a second or more"
 
 
+def _rig_stuck_draw(index: int):
+    """Scenario ``index`` of a rig campaign of stuck actuators (seed 89, 1000 scenarios, 500 Hz),
+    run with the supervisor: the draw and the trajectory."""
+    from heli_2dof.campaign import engine, rig
+
+    base = apply_overrides(load_config(QUANSER), [ON])
+    spec = engine.CampaignSpec(1000, 89, 500.0, 30.0, faults=("stuck",), references=rig.RIG_REFERENCE_KINDS,
+                               onset_s=rig.ONSET_S, profile="rig").validated()
+    draw = engine.draw_scenario(spec, index)
+    return draw, simulate(engine.scenario_config(base, spec, draw), "adaptive", mode="sampled")[1]
+
+
+def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
+    """A stuck pitch rotor (scenario 302: -12.8 V on a multisine) whose effect the law's moves
+    mimic a reversal of: the flip, then its undoing, spend the actuator's reversal test; without
+    that rule the supervisor flipped the actuators back and forth every 0.2 s (28 times) and the
+    yaw ran into its bound."""
+    draw, traj = _rig_stuck_draw(302)
+    assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    reversals = [act for _, _, hyp, act in _events(traj) if hyp == "reversed"]
+    assert reversals and all(reversals.count(a) <= S.MAX_REVERSALS for a in S.AXES)
+
+
+def test_a_fault_that_drags_the_reference_gain_along_is_caught():
+    """A stuck yaw rotor (scenario 317, at -3.8 V, the yaw reference fit not yet settled): the
+    law's command moves far from the stuck value at once, and those samples, richer than the
+    healthy past, took the yaw gain from -1.66 to 0 within 0.2 s, the fast fit reading s near 1
+    against it, and the supervisor disarmed for the rest of the run.  A gain that leaves its
+    own standard errors of its copy a window old is a suspicion: the gain is set back, and the
+    lost yaw rotor is declared."""
+    draw, traj = _rig_stuck_draw(317)
+    assert draw.fault_params["actuators"] == ["yaw"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    events = _events(traj)
+    assert events and events[0][2:] == ("lost", "yaw")
+    w_yaw = traj.supervisor[:, COL["sup_w_yaw"]]
+    onset = int(np.searchsorted(traj.t, draw.onset_s))
+    assert np.all(np.abs(w_yaw[onset:] - w_yaw[onset]) < 0.5 * abs(w_yaw[onset]))
+
+
 def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
     traj = _run(QUANSER, _fault("dropout", "yaw"), ON, "adaptive_controller.supervisor_on_lost=descend",
                 duration_s=12.0)
