@@ -116,12 +116,14 @@ LOST_SE = LOST_M + FIT_SE
 LOST_N = LOST_M + N_FIT
 #: The reversals declared per actuator (2): a flip and its undoing exhaust the hypothesis.
 N_REVERSALS = LOST_N + 1
+#: When each actuator was first found reversed [s] (2; meaningful once N_REVERSALS counts one).
+T_FIRST_REV = N_REVERSALS + 2
 #: The reference fit's block (normal equations, solution and standard errors of both axes),
 #: and two copies of it, taken one fast-fit time constant apart while the fast fit agrees
 #: with the belief: the fast fit reads the actuators against the older one (CERT_A), which the
 #: fast fit has seen a window of data after; a suspicion sets the reference back to it.
 REF_BLOCK = REF_SE + 2 - REF_M
-CERT_A = N_REVERSALS + 2
+CERT_A = T_FIRST_REV + 2
 CERT_B = CERT_A + REF_BLOCK
 CERT_N = CERT_B + REF_BLOCK  # samples since the last copy
 N_STATE = CERT_N + 1
@@ -808,6 +810,8 @@ def _reversed(P, st, t, j, c_next, csnap):
         c_next[i] = csnap[i]
     st[T_RECOVER] = t + RECOVER_S
     st[S_BEL + j] = -st[S_BEL + j]
+    if st[N_REVERSALS + j] == 0.0:
+        st[T_FIRST_REV + j] = t
     st[N_REVERSALS + j] += 1.0
     st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
     st[N_RECONF] += 1.0
@@ -854,9 +858,21 @@ def _decide(P, st, t, y, c_next, csnap):
         if st[COUNT_LOST + j] >= P.persist_lost and _lost_beats_both(st, j):
             st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
             st[N_RECONF] += 1.0
+            _undo_flips_of_the_same_episode(st, j)
             _declare_lost(P, st, t, j, y)
             _reset_fast(P, st)
             break
+
+
+@inline_kernel
+def _undo_flips_of_the_same_episode(st, j):
+    """Actuator ``j``, first taken for reversed, is lost: a flip of the other actuator made
+    since then came from the same misreading of one fault (a stuck actuator's torque), and is
+    undone, so that the healthy actuator holds its axis with its own sign."""
+    o = 1 - j
+    if (st[N_REVERSALS + j] > 0.0 and st[N_REVERSALS + o] > 0.0 and st[S_BEL + o] == -1.0
+            and st[T_FIRST_REV + o] >= st[T_FIRST_REV + j]):
+        st[S_BEL + o] = 1.0
 
 
 @inline_kernel

@@ -257,13 +257,13 @@ def test_a_long_suspicion_under_the_paper_bias_is_not_taken_for_a_lost_actuator(
     assert np.any(np.convolve(suspect, np.ones(1000), "valid") == 1000), "a suspicion of a second or more"
 
 
-def _rig_stuck_draw(index: int):
-    """Scenario ``index`` of a rig campaign of stuck actuators (seed 89, 1000 scenarios, 500 Hz),
-    run with the supervisor: the draw and the trajectory."""
+def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=("stuck",)):
+    """Scenario ``index`` of a rig campaign (1000 scenarios; by default stuck actuators, seed 89,
+    500 Hz), run with the supervisor: the draw and the trajectory."""
     from heli_2dof.campaign import engine, rig
 
     base = apply_overrides(load_config(QUANSER), [ON])
-    spec = engine.CampaignSpec(1000, 89, 500.0, 30.0, faults=("stuck",), references=rig.RIG_REFERENCE_KINDS,
+    spec = engine.CampaignSpec(1000, seed, rate_hz, 30.0, faults=faults, references=rig.RIG_REFERENCE_KINDS,
                                onset_s=rig.ONSET_S, profile="rig").validated()
     draw = engine.draw_scenario(spec, index)
     return draw, simulate(engine.scenario_config(base, spec, draw), "adaptive", mode="sampled")[1]
@@ -279,6 +279,19 @@ def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
     assert traj.status == "completed", traj.message
     reversals = [act for _, _, hyp, act in _events(traj) if hyp == "reversed"]
     assert reversals and all(reversals.count(a) <= S.MAX_REVERSALS for a in S.AXES)
+
+
+def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_other_is_lost():
+    """A stuck pitch rotor (seed 101, scenario 494 at 1 kHz: 8.1 V on a step) taken for reversed,
+    then the yaw rotor, then the pitch rotor back: its flips spent, it is declared lost.  The
+    yaw rotor's flip came from the same misreading, so it is undone, and the yaw rotor holds the
+    yaw with its own sign (kept flipped, it drove the yaw into its bound)."""
+    draw, traj = _rig_stuck_draw(494, seed=101, rate_hz=1000.0, faults=("stuck", "reversal"))
+    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    events = _events(traj)
+    assert ("reversed", "yaw") in [e[2:] for e in events] and events[-1][1:] == ("degraded", "lost", "pitch")
+    assert _rms_deg(traj, 1, 25.0) < 1.0
 
 
 def test_a_fault_that_drags_the_reference_gain_along_is_caught():
