@@ -120,8 +120,9 @@ N_REVERSALS = LOST_N + 1
 T_FIRST_REV = N_REVERSALS + 2
 #: The reference fit's block (normal equations, solution and standard errors of both axes),
 #: and two copies of it, taken one fast-fit time constant apart while the fast fit agrees
-#: with the belief: the fast fit reads the actuators against the older one (CERT_A), which the
-#: fast fit has seen a window of data after; a suspicion sets the reference back to it.
+#: with the belief: the older one (CERT_A), which the fast fit has seen a window of data
+#: after, is what the reference's gains are checked against, and what a suspicion sets the
+#: reference back to.
 REF_BLOCK = REF_SE + 2 - REF_M
 CERT_A = T_FIRST_REV + 2
 CERT_B = CERT_A + REF_BLOCK

@@ -270,10 +270,9 @@ def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=(
 
 
 def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
-    """A stuck pitch rotor (scenario 302: -12.8 V on a multisine) whose effect the law's moves
-    mimic a reversal of: the flip, then its undoing, spend the actuator's reversal test; without
-    that rule the supervisor flipped the actuators back and forth every 0.2 s (28 times) and the
-    yaw ran into its bound."""
+    """A stuck pitch rotor (scenario 302, on a multisine) whose held torque the law's moves make
+    look like a reversal: the flip, then its undoing, spend the actuator's reversal test, so no
+    actuator is flipped more than twice and the run completes."""
     draw, traj = _rig_stuck_draw(302)
     assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
     assert traj.status == "completed", traj.message
@@ -282,10 +281,10 @@ def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
 
 
 def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_other_is_lost():
-    """A stuck pitch rotor (seed 101, scenario 494 at 1 kHz: 8.1 V on a step) taken for reversed,
-    then the yaw rotor, then the pitch rotor back: its flips spent, it is declared lost.  The
-    yaw rotor's flip came from the same misreading, so it is undone, and the yaw rotor holds the
-    yaw with its own sign (kept flipped, it drove the yaw into its bound)."""
+    """A stuck pitch rotor (seed 101, scenario 494 at 1 kHz, on a step) taken for reversed, then
+    the yaw rotor, then the pitch rotor back: its flips spent, it is declared lost.  The yaw
+    rotor's flip came from the same misreading, so it is undone, and the yaw rotor holds the yaw
+    with its own sign: to within 1 deg RMS over the last 5 s."""
     draw, traj = _rig_stuck_draw(494, seed=101, rate_hz=1000.0, faults=("stuck", "reversal"))
     assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
     assert traj.status == "completed", traj.message
@@ -295,12 +294,12 @@ def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_othe
 
 
 def test_a_fault_that_drags_the_reference_gain_along_is_caught():
-    """A stuck yaw rotor (scenario 317, at -3.8 V, the yaw reference fit not yet settled): the
-    law's command moves far from the stuck value at once, and those samples, richer than the
-    healthy past, took the yaw gain from -1.66 to 0 within 0.2 s, the fast fit reading s near 1
-    against it, and the supervisor disarmed for the rest of the run.  A gain that leaves its
-    own standard errors of its copy a window old is a suspicion: the gain is set back, and the
-    lost yaw rotor is declared."""
+    """A stuck yaw rotor (scenario 317, the yaw's reference fit not yet settled): the law's
+    command moves far from the stuck value at once, and those samples, richer than the healthy
+    past, would drag the yaw gain towards 0 while the fast fit, reading s against it, stays near
+    1.  A gain that leaves its own standard errors of its copy a window old is a suspicion: the
+    gain is set back, stays within half of its value at the onset, and the lost yaw rotor is
+    declared."""
     draw, traj = _rig_stuck_draw(317)
     assert draw.fault_params["actuators"] == ["yaw"] and draw.feasible
     assert traj.status == "completed", traj.message
