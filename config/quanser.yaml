@@ -81,8 +81,8 @@
     governor_accel_max: [600.0, 300.0]  # ... and acceleration [deg/s^2] limits the motors can follow
     kappa_max: 12.566370614359172   # 4 pi: a bounded search (never reached on the campaigns, measured)
     kappa_monotone: true        # the search only moves on: no sliding across a zero of N
-    # The fault-tolerance supervisor (docs/fault_tolerance.md), off; its view of the rig's sensors:
-    supervisor: false
+    # The fault-tolerance supervisor (docs/fault_tolerance.md), on; its view of the rig's sensors:
+    supervisor: true
     supervisor_encoder_counts: [4096.0, 8192.0]   # the encoders: the residual's noise
     supervisor_rate_order: 2                      # the rates: plant_sim.rate_estimation ...
     supervisor_rate_cutoff_rad_s: 200.0           # ... and its cutoff

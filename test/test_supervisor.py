@@ -142,7 +142,7 @@ def test_reversal_on_realtime_diverges_without_and_is_accommodated_with(actuator
 @pytest.mark.parametrize("actuator", ["pitch", "yaw"])
 def test_reversal_on_the_rig_is_isolated_and_shortens_the_excursion(actuator):
     fault = _fault("direction_reversal", actuator)
-    without = _run(QUANSER, fault, duration_s=10.0)
+    without = _run(QUANSER, fault, OFF, duration_s=10.0)
     with_ = _run(QUANSER, fault, ON, duration_s=10.0)
     assert without.status == with_.status == "completed"
     events = _events(with_)
@@ -214,7 +214,7 @@ def test_both_actuators_reversed_on_the_rig_are_not_taken_for_a_lost_one():
 @pytest.mark.parametrize("kind", ["stuck", "dropout"])
 def test_a_lost_pitch_rotor_on_the_rig_leaves_the_yaw_held(kind):
     traj = _run(QUANSER, _fault(kind, "pitch"), ON, duration_s=20.0)
-    without = _run(QUANSER, _fault(kind, "pitch"), duration_s=20.0)
+    without = _run(QUANSER, _fault(kind, "pitch"), OFF, duration_s=20.0)
     assert traj.status == "completed"
     events = _events(traj)
     # the lost pitch rotor, declared within 0.5 s (a dropout is first taken for a reversal: the
