@@ -118,13 +118,15 @@ LOST_N = LOST_M + N_FIT
 N_REVERSALS = LOST_N + 1
 #: When each actuator was first found reversed [s] (2; meaningful once N_REVERSALS counts one).
 T_FIRST_REV = N_REVERSALS + 2
+#: The count of direction flips (N_DIRECTION) when each actuator was first found reversed (2).
+DIR_AT_FIRST_REV = T_FIRST_REV + 2
 #: The reference fit's block (normal equations, solution and standard errors of both axes),
 #: and two copies of it, taken one fast-fit time constant apart while the fast fit agrees
 #: with the belief: the older one (CERT_A), which the fast fit has seen a window of data
 #: after, is what the reference's gains are checked against, and what a suspicion sets the
 #: reference back to.
 REF_BLOCK = REF_SE + 2 - REF_M
-CERT_A = T_FIRST_REV + 2
+CERT_A = DIR_AT_FIRST_REV + 2
 CERT_B = CERT_A + REF_BLOCK
 CERT_N = CERT_B + REF_BLOCK  # samples since the last copy
 N_STATE = CERT_N + 1
@@ -788,6 +790,15 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
 def _directions_flipped(P, st):
     """Both actuators reversed: omega -> -omega, inside eq. (4), the law's own Nussbaum search;
     the reference takes the new directions, the commands are untouched."""
+    _negate_directions(st)
+    _reset_fast(P, st)
+    st[GATE] = P.settle
+
+
+@inline_kernel
+def _negate_directions(st):
+    """The reference's gains (and its copies) negated: the control directions flipped,
+    counted in N_DIRECTION."""
     for i in range(2):
         m0 = REF_M + 12 * i
         for a in range(3):
@@ -799,8 +810,6 @@ def _directions_flipped(P, st):
     _copy_reference(st, REF_M, CERT_A)
     _copy_reference(st, REF_M, CERT_B)
     st[N_DIRECTION] += 1.0
-    _reset_fast(P, st)
-    st[GATE] = P.settle
 
 
 @inline_kernel
@@ -813,6 +822,7 @@ def _reversed(P, st, t, j, c_next, csnap):
     st[S_BEL + j] = -st[S_BEL + j]
     if st[N_REVERSALS + j] == 0.0:
         st[T_FIRST_REV + j] = t
+        st[DIR_AT_FIRST_REV + j] = st[N_DIRECTION]
     st[N_REVERSALS + j] += 1.0
     st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(REVERSED), t
     st[N_RECONF] += 1.0
@@ -867,13 +877,17 @@ def _decide(P, st, t, y, c_next, csnap):
 
 @inline_kernel
 def _undo_flips_of_the_same_episode(st, j):
-    """Actuator ``j``, first taken for reversed, is lost: a flip of the other actuator made
-    since then came from the same misreading of one fault (a stuck actuator's torque), and is
-    undone, so that the healthy actuator holds its axis with its own sign."""
+    """Actuator ``j``, first taken for reversed, is lost: a flip of the other actuator, and
+    of both directions, made since then came from the same misreading of one fault (a stuck
+    actuator's torque), and is undone, so that the healthy actuator holds its axis with its
+    own sign and gain."""
     o = 1 - j
-    if (st[N_REVERSALS + j] > 0.0 and st[N_REVERSALS + o] > 0.0 and st[S_BEL + o] == -1.0
-            and st[T_FIRST_REV + o] >= st[T_FIRST_REV + j]):
+    if st[N_REVERSALS + j] == 0.0:
+        return
+    if st[N_REVERSALS + o] > 0.0 and st[S_BEL + o] == -1.0 and st[T_FIRST_REV + o] >= st[T_FIRST_REV + j]:
         st[S_BEL + o] = 1.0
+    if (st[N_DIRECTION] - st[DIR_AT_FIRST_REV + j]) % 2.0 == 1.0:
+        _negate_directions(st)
 
 
 @inline_kernel

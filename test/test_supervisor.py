@@ -293,6 +293,20 @@ def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_othe
     assert _rms_deg(traj, 1, 25.0) < 1.0
 
 
+def test_a_flip_of_both_directions_in_the_same_episode_is_undone_when_an_actuator_is_lost():
+    """A pitch rotor stuck at its hover command (seed 101, scenario 22 at 1 kHz, on a step):
+    in the flips that follow, both directions are found flipped too.  When the pitch rotor is
+    declared lost, the episode's flip of the directions is undone with the yaw rotor's, so the
+    degraded law drives the yaw rotor with the yaw's own gain and holds the yaw."""
+    draw, traj = _rig_stuck_draw(22, seed=101, rate_hz=1000.0, faults=("stuck", "reversal"))
+    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    assert _events(traj)[-1][1:] == ("degraded", "lost", "pitch")
+    flips = traj.supervisor[:, COL["sup_direction_flips"]]
+    assert flips[-1] >= 2 and flips[-1] % 2 == 0  # flipped, and flipped back
+    assert _rms_deg(traj, 1, 25.0) < 1.0
+
+
 def test_a_fault_that_drags_the_reference_gain_along_is_caught():
     """A stuck yaw rotor (scenario 317, the yaw's reference fit not yet settled): the law's
     command moves far from the stuck value at once, and those samples, richer than the healthy
