@@ -497,8 +497,7 @@ def _start(S, st, y):
         st[REF_TH + 3 * i + 1] = 1.0
         st[REF_TH + 3 * i + 2] = 0.0
         st[REF_SE + i] = 1e9
-    _copy_reference(st, REF_M, CERT_A)
-    _copy_reference(st, REF_M, CERT_B)
+    _copies_from_reference(st)
     _reset_fast(S, st)
     st[GATE] = S.settle
 
@@ -508,6 +507,13 @@ def _copy_reference(st, src, dst):
     """The reference fit's block (:data:`REF_BLOCK` entries) at ``src`` copied to ``dst``."""
     for i in range(REF_BLOCK):
         st[dst + i] = st[src + i]
+
+
+@inline_kernel
+def _copies_from_reference(st):
+    """Both copies of the reference (CERT_A, CERT_B) set to it."""
+    _copy_reference(st, REF_M, CERT_A)
+    _copy_reference(st, REF_M, CERT_B)
 
 
 @inline_kernel
@@ -748,7 +754,7 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
     settled = st[SETTLED] != 0.0 and mode <= ACCOMMODATED
     if suspect and ready_a and st[LOST_N] == 0.0:  # the suspicion's first sample: the data since CERT_A unlearnt
         _copy_reference(st, CERT_A, REF_M)
-        _copy_reference(st, CERT_A, CERT_B)
+        _copies_from_reference(st)
     a = math.exp(-h / REF_HIGHPASS_S)
     for i in range(2):
         # theta_F at the nominal 1 (F, G u and a bias are all but collinear at a hover), the
@@ -807,8 +813,7 @@ def _negate_directions(st):
                 st[m0 + 3 * 1 + a] = -st[m0 + 3 * 1 + a]
         st[m0 + 9 + 1] = -st[m0 + 9 + 1]
         st[REF_TH + 3 * i + 1] = -st[REF_TH + 3 * i + 1]
-    _copy_reference(st, REF_M, CERT_A)
-    _copy_reference(st, REF_M, CERT_B)
+    _copies_from_reference(st)
     st[N_DIRECTION] += 1.0
 
 
