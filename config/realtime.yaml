@@ -76,8 +76,13 @@
     command_limit_v: 0.0        # off: the paper's rig needs ~50 V to hold pitch against gravity
     anti_windup: false
     # The fault-tolerance supervisor (docs/fault_tolerance.md): on; it reconfigures for a
-    # reversed, stuck or lost actuator only, and leaves the law's commands alone otherwise
+    # reversed, stuck or lost actuator only, and leaves the law's commands alone otherwise.
+    # Its view of these sensors: exact (true rates, no noise, no quantisation), so nothing for
+    # its low-pass to take out and no noisy sample for a persistence to reject; both would only
+    # delay the decision, which a reversal pays for in tracking error.
     supervisor: true
+    supervisor_filter_rad_s: 10000.0  # above the loop's Nyquist (pi x rate): no low-pass
+    supervisor_persist_s: 0.0         # a test holds from its first sample
 
 /**/lqr_controller:
   ros__parameters:

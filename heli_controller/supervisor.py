@@ -89,7 +89,7 @@ FAST_TH = FAST_M + FIT_TH
 FAST_SE = FAST_M + FIT_SE
 COUNT_REV, COUNT_LOST = 102, 104  # persistence counters per actuator
 INTEG, R_DESCENT, T_LOST_AXIS, GATE, T_REST, N_SAMPLES = 106, 107, 108, 109, 110, 111
-READY, SETTLED = 112, 113  # the reference knows the gains to ready_rel; has known them to SETTLED_REL (latched)
+READY, SETTLED = 112, 113  # the reference has known the gains to ready_rel; to SETTLED_REL (both latched)
 N_DIRECTION = 114  # both actuators found reversed: the control directions flipped (eq. 4), no reconfiguration
 #: The reversal hypotheses' residuals over the fast window: for each pattern of REV_PATTERNS and
 #: each axis the weighted sums of the residual and of its square, then the window's weight.
@@ -129,7 +129,8 @@ REF_BLOCK = REF_SE + 2 - REF_M
 CERT_A = DIR_AT_FIRST_REV + 2
 CERT_B = CERT_A + REF_BLOCK
 CERT_N = CERT_B + REF_BLOCK  # samples since the last copy
-N_STATE = CERT_N + 1
+READY_A, READY_B = CERT_N + 1, CERT_N + 2  # the reference was armed when CERT_A, CERT_B were taken
+N_STATE = CERT_N + 3
 #: After a reversal the law's Nussbaum arguments are held at their value from before the fault
 #: for this long [s]: the supervisor has restored the direction, and the search the errors of
 #: the fault's first samples would drive on would take the law into a wrong sign region.
@@ -514,6 +515,8 @@ def _copies_from_reference(st):
     """Both copies of the reference (CERT_A, CERT_B) set to it."""
     _copy_reference(st, REF_M, CERT_A)
     _copy_reference(st, REF_M, CERT_B)
+    st[READY_A] = st[READY]
+    st[READY_B] = st[READY]
 
 
 @inline_kernel
@@ -726,9 +729,11 @@ def _near_stop(P, st, y):
 def _learn(P, st, h, mode, reg, g, yv, work, sol):
     """The fits of one sample: the reference (the axes' gains) and the fast one (each
     actuator's effectiveness), and the reversal patterns' sums; ``(ready, suspect)``."""
-    # armed while the reference knows both gains to ready_rel (a gain it has not learnt, or
-    # unlearnt, near 0, would make any effectiveness look like a fault)
-    ready = st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel
+    # armed once the reference has known both gains to ready_rel (a gain it has not learnt
+    # would make any effectiveness look like a fault), and from then on: the gains are
+    # constants of the plant, and a fault whose data shrink one (its relative error up) must
+    # not disarm the tests that would catch it
+    ready = st[READY] != 0.0 or (st[REF_SE] < P.ready_rel and st[REF_SE + 1] < P.ready_rel)
     st[READY] = 1.0 if ready else 0.0
     if st[REF_SE] < SETTLED_REL and st[REF_SE + 1] < SETTLED_REL:
         st[SETTLED] = 1.0
@@ -739,7 +744,7 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
     # ready_rel) of CERT_A's: the fast fit reads s against these gains, and a fault whose data
     # drag them along keeps s near 1
     th_a, se_a = CERT_A + REF_TH - REF_M, CERT_A + REF_SE - REF_M
-    ready_a = st[se_a] < P.ready_rel and st[se_a + 1] < P.ready_rel  # CERT_A was ready itself
+    ready_a = st[READY_A] != 0.0  # the reference was armed when CERT_A was taken
     suspect = False
     if ready:
         for j in range(2):
@@ -771,6 +776,8 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
         if st[CERT_N] >= P.persist_lost:
             _copy_reference(st, CERT_B, CERT_A)
             _copy_reference(st, REF_M, CERT_B)
+            st[READY_A] = st[READY_B]
+            st[READY_B] = st[READY]
             st[CERT_N] = 0.0
     for i in range(2):
         wi = st[REF_TH + 3 * i + 1]

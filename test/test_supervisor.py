@@ -139,6 +139,23 @@ def test_reversal_on_realtime_diverges_without_and_is_accommodated_with(actuator
         assert _rms_deg(with_, axis, 6.0) < 0.05
 
 
+@pytest.mark.parametrize("rate_hz", [1000, 500])
+@pytest.mark.parametrize("actuator", ["pitch", "yaw"])
+def test_a_reversal_on_realtime_costs_no_more_than_three_times_the_paper_bias(actuator, rate_hz):
+    """realtime.yaml's sensors are exact, so its supervisor has no low-pass and no persistence:
+    a reversal is isolated within a few samples, and its post-fault RMS on each axis is within 3
+    times what the paper's bias fault, from the same onset, leaves."""
+    rate = f"plant_sim.control_rate_hz={rate_hz}"
+    bias = _run(REALTIME, rate, duration_s=10.0)
+    rev = _run(REALTIME, _fault("direction_reversal", actuator), rate, duration_s=10.0)
+    assert bias.status == rev.status == "completed"
+    events = _events(rev)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("accommodated", "reversed", actuator)]
+    assert 0.0 < events[0][0] - 5.0 <= 10.0 / rate_hz
+    for axis in (0, 1):
+        assert _rms_deg(rev, axis, 5.0) < 3.0 * _rms_deg(bias, axis, 5.0)
+
+
 @pytest.mark.parametrize("actuator", ["pitch", "yaw"])
 def test_reversal_on_the_rig_is_isolated_and_shortens_the_excursion(actuator):
     fault = _fault("direction_reversal", actuator)
@@ -270,14 +287,17 @@ def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=(
 
 
 def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
-    """A stuck pitch rotor (scenario 302, on a multisine) whose held torque the law's moves make
-    look like a reversal: the flip, then its undoing, spend the actuator's reversal test, so no
-    actuator is flipped more than twice and the run completes."""
-    draw, traj = _rig_stuck_draw(302)
+    """A stuck pitch rotor (scenario 233, on a step) whose held torque the law's moves make look
+    like a reversal, of either rotor: a flip, then its undoing, spend the actuator's reversal
+    test, so no actuator is flipped more than twice, the lost test then decides, and the run
+    completes (with the flips unbounded the yaw runs into its bound)."""
+    draw, traj = _rig_stuck_draw(233)
     assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
     assert traj.status == "completed", traj.message
-    reversals = [act for _, _, hyp, act in _events(traj) if hyp == "reversed"]
+    events = _events(traj)
+    reversals = [act for _, _, hyp, act in events if hyp == "reversed"]
     assert reversals and all(reversals.count(a) <= S.MAX_REVERSALS for a in S.AXES)
+    assert events[-1][2:] == ("lost", "pitch")
 
 
 def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_other_is_lost():
@@ -307,14 +327,11 @@ def test_a_flip_of_both_directions_in_the_same_episode_is_undone_when_an_actuato
     assert _rms_deg(traj, 1, 25.0) < 1.0
 
 
-def test_a_fault_that_drags_the_reference_gain_along_is_caught():
-    """A stuck yaw rotor (scenario 317, the yaw's reference fit not yet settled): the law's
-    command moves far from the stuck value at once, and those samples, richer than the healthy
-    past, would drag the yaw gain towards 0 while the fast fit, reading s against it, stays near
-    1.  A gain that leaves its own standard errors of its copy a window old is a suspicion: the
-    gain is set back, stays within half of its value at the onset, and the lost yaw rotor is
-    declared."""
-    draw, traj = _rig_stuck_draw(317)
+def _assert_yaw_lost_with_its_gain_held(index: int) -> None:
+    """Scenario ``index`` of :func:`_rig_stuck_draw`, a stuck yaw rotor: the run completes, the
+    first reconfiguration declares the yaw rotor lost, and the yaw's reference gain stays within
+    half of its value at the onset."""
+    draw, traj = _rig_stuck_draw(index)
     assert draw.fault_params["actuators"] == ["yaw"] and draw.feasible
     assert traj.status == "completed", traj.message
     events = _events(traj)
@@ -322,6 +339,26 @@ def test_a_fault_that_drags_the_reference_gain_along_is_caught():
     w_yaw = traj.supervisor[:, COL["sup_w_yaw"]]
     onset = int(np.searchsorted(traj.t, draw.onset_s))
     assert np.all(np.abs(w_yaw[onset:] - w_yaw[onset]) < 0.5 * abs(w_yaw[onset]))
+
+
+def test_a_fault_that_drags_the_reference_gain_along_is_caught():
+    """A stuck yaw rotor (scenario 317, the yaw's reference fit not yet settled): the law's
+    command moves far from the stuck value at once, and those samples, richer than the healthy
+    past, would drag the yaw gain towards 0 while the fast fit, reading s against it, stays near
+    1.  A gain that leaves its own standard errors of its copy a window old is a suspicion: the
+    gain is set back, stays within half of its value at the onset, and the lost yaw rotor is
+    declared."""
+    _assert_yaw_lost_with_its_gain_held(317)
+
+
+def test_a_fault_that_shrinks_a_reference_gain_does_not_disarm_the_supervisor():
+    """A stuck yaw rotor (scenario 397, on a multisine) whose first samples shrink the yaw's
+    reference gain: its relative standard error rises past ready_rel.  Were that to disarm the
+    tests, nothing would hold the gain, which the fault's data would drag to 0, and the yaw would
+    run into its bound.  Armed for good once the reference has been ready, the gain's move is a
+    suspicion: the gain is set back, stays within half of its value at the onset, and the lost
+    yaw rotor is declared."""
+    _assert_yaw_lost_with_its_gain_held(397)
 
 
 def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
