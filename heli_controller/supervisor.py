@@ -67,7 +67,7 @@ SUP = np.dtype([
     ("ulim_p", np.float64), ("ulim_y", np.float64),  # command limits [V]; 0: none
     ("prior", np.float64),  # weight of the prior (the nominal model, healthy actuators)
     ("prior_lost", np.float64),  # the lost test's fit's (LOST_PRIOR of it)
-    ("lost_span", np.float64),  # samples after the suspicion within which the lost test's fit decides
+    ("lost_span", np.float64),  # samples of one window of the lost test's fit: it starts afresh after each
     ("kappa0", np.float64), ("n_kappa", np.float64),  # where the law's Nussbaum arguments are in its state
     ("nominal", PLANT),
 ])
@@ -108,8 +108,9 @@ REF_LP = HOLD_B + 2  # the reference fit's slow parts, per axis: of the regresso
 T_RECOVER = REF_LP + 4  # until when the law's Nussbaum search is held after a reversal [s]
 YAW_REST, BRAKE = T_RECOVER + 1, T_RECOVER + 2  # at rest: the yaw to hold; the yaw brake's stage (BRAKE_*)
 #: The lost test's fit: as the fast one, over the samples since the fast fit left its belief,
-#: with the longer time constant ``supervisor_lost_window_s``; its normal equations, solution
-#: and the standard errors of ``s``; the samples since the fast fit left its belief.
+#: with the longer time constant ``supervisor_lost_window_s``, started afresh every such time
+#: while the suspicion lasts; its normal equations, solution and the standard errors of ``s``;
+#: the samples since the fast fit left its belief.
 LOST_M = BRAKE + 1
 LOST_TH = LOST_M + FIT_TH
 LOST_SE = LOST_M + FIT_SE
@@ -186,7 +187,8 @@ SUPERVISOR_PARAMS = (
     Param("supervisor_window_s", FLOAT, 0.05, "time constant of the fast fit of the effectiveness", unit="s",
           positive=True, high=100.0),
     Param("supervisor_lost_window_s", FLOAT, 0.5, "time constant of the lost test's fit of the effectiveness, "
-          "over the samples since the fast fit left its belief", unit="s", positive=True, high=100.0),
+          "over the samples since the fast fit left its belief, started afresh every this long", unit="s",
+          positive=True, high=100.0),
     Param("supervisor_reference_s", FLOAT, 20.0, "time constant of the reference fit of the axes' gains",
           unit="s", positive=True, high=1e4),
     Param("supervisor_persist_s", FLOAT, 0.01, "a test must hold this long without a break (the lost test at "
@@ -790,6 +792,10 @@ def _learn(P, st, h, mode, reg, g, yv, work, sol):
                            FAST_M if f == 0 else LOST_M, g, yv, work, sol)
     if suspect:  # the lost test's fit, and the patterns, on the samples since the fast fit left its belief
         st[LOST_N] += 1.0
+        # afresh every window: over a longer memory the law's compensation of a slow disturbance
+        # (the paper's bias) moves the command with no effect, as a lost actuator does
+        if st[LOST_N] % P.lost_span == 0.0:
+            _reset_fit(st, LOST_M, P.prior_lost)
     else:
         _reset_fit(st, LOST_M, P.prior_lost)
         st[LOST_N] = 0.0
@@ -861,11 +867,7 @@ def _decide(P, st, t, y, c_next, csnap):
         # test decides
         spent = st[N_REVERSALS + j] >= MAX_REVERSALS
         st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW and not spent else 0.0
-        # the lost test's fit decides within its window of the suspicion: beyond it, a slow
-        # disturbance that the law compensates (the paper's bias) moves the command with no
-        # effect on the acceleration over the fit's memory, as a lost actuator does
-        lost = abs(s) + k * se < r or (st[LOST_N] <= P.lost_span
-                                       and abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r)
+        lost = abs(s) + k * se < r or abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r
         st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if lost else 0.0
     # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
     # fit of s can put a reversed actuator's coupling on the other one)

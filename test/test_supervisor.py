@@ -361,6 +361,18 @@ def test_a_fault_that_shrinks_a_reference_gain_does_not_disarm_the_supervisor():
     _assert_yaw_lost_with_its_gain_held(397)
 
 
+def test_a_rotor_whose_command_moves_only_later_in_the_suspicion_is_declared_lost():
+    """A stuck yaw rotor (seed 101, scenario 328 at 500 Hz, on a sine) whose command moves little
+    in the first window of the suspicion and swings between its limits afterwards: the lost
+    test's fit starts afresh every window, so the later samples decide, and the yaw rotor is
+    declared lost before the yaw reaches its bound."""
+    draw, traj = _rig_stuck_draw(328, seed=101, faults=("stuck", "reversal"))
+    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["yaw"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    events = _events(traj)
+    assert events and events[0][2:] == ("lost", "yaw")
+
+
 def test_safe_descent_lands_the_rig_on_its_stop_and_stops_the_motors():
     traj = _run(QUANSER, _fault("dropout", "yaw"), ON, "adaptive_controller.supervisor_on_lost=descend",
                 duration_s=12.0)
