@@ -94,11 +94,14 @@ N_DIRECTION = 114  # both actuators found reversed: the control directions flipp
 #: The reversal hypotheses' residuals over the fast window: for each pattern of REV_PATTERNS and
 #: each axis the weighted sums of the residual and of its square, then the window's weight.
 HYP_SUMS = 115
-#: pitch reversed, yaw reversed, both reversed; and the lost hypotheses: pitch lost, yaw lost
-REV_PATTERNS = ((-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (0.0, 1.0), (1.0, 0.0))
+#: pitch reversed, yaw reversed, both reversed; the lost hypotheses: pitch lost, yaw lost; and
+#: each lost with the other actuator's sign the opposite of the belief
+REV_PATTERNS = ((-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0))
 BOTH = 2
-#: The index into REV_PATTERNS of actuator j lost: LOST_PATTERN + j.
+#: The index into REV_PATTERNS of actuator j lost: LOST_PATTERN + j; and of j lost with the
+#: other one's sign the opposite of the belief: LOST_OTHER_FLIPPED + j.
 LOST_PATTERN = 3
+LOST_OTHER_FLIPPED = 5
 #: A reversal is declared when s_j + k se_j is below minus this: the midpoint between the lost
 #: (0) and the reversed (-1) hypotheses, so that the fast fit's passage through negative values
 #: while it follows a lost actuator (the law's command ramps as the axis falls) is not one.
@@ -883,19 +886,25 @@ def _decide(P, st, t, y, c_next, csnap):
         if st[COUNT_LOST + j] >= P.persist_lost and _lost_beats_both(st, j):
             st[HYP_ACT], st[HYP_KIND], st[T_DETECT] = float(j), float(LOST), t
             st[N_RECONF] += 1.0
-            _undo_flips_of_the_same_episode(st, j)
+            _undo_flips_of_the_same_episode(P, st, j)
             _declare_lost(P, st, t, j, y)
             _reset_fast(P, st)
             break
 
 
 @inline_kernel
-def _undo_flips_of_the_same_episode(st, j):
-    """Actuator ``j``, first taken for reversed, is lost: a flip of the other actuator, and
-    of both directions, made since then came from the same misreading of one fault (a stuck
-    actuator's torque), and is undone, so that the healthy actuator holds its axis with its
-    own sign and gain."""
+def _undo_flips_of_the_same_episode(S, st, j):
+    """Actuator ``j`` is lost: a flip of the other actuator came from a misreading of the same
+    fault (a stuck actuator's torque that the law's moves made look like a reversal of the other
+    one), and is undone, unless the window since the suspicion fits it better than its undoing
+    by ``k_sigma^2`` (in units of sigma^2: one fault, not two, is the simpler explanation).  If
+    ``j`` was first taken for reversed itself, a flip of the other actuator, and of both
+    directions, made since then came from that misreading too, and is undone.  The healthy
+    actuator then holds its axis with its own sign and gain."""
     o = 1 - j
+    jh = _pattern_residuals(st)
+    if st[S_BEL + o] == -1.0 and jh[LOST_OTHER_FLIPPED + j] < jh[LOST_PATTERN + j] + S.k_sigma * S.k_sigma:
+        st[S_BEL + o] = 1.0
     if st[N_REVERSALS + j] == 0.0:
         return
     if st[N_REVERSALS + o] > 0.0 and st[S_BEL + o] == -1.0 and st[T_FIRST_REV + o] >= st[T_FIRST_REV + j]:

@@ -313,6 +313,21 @@ def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_othe
     assert _rms_deg(traj, 1, 25.0) < 1.0
 
 
+def test_a_flip_of_the_healthy_rotor_that_the_lost_window_does_not_fit_is_undone():
+    """A stuck pitch rotor (scenario 401, on a step) whose torque the law's moves make look
+    at first like a reversal of the yaw rotor; the pitch rotor, never flipped itself, is
+    declared lost later, the yaw rotor's command then at its limit.  The window since the
+    suspicion does not fit the flip better than its undoing (one fault, not two), so the flip is
+    undone and the yaw rotor holds the yaw: to within 1 deg RMS over the last 5 s."""
+    draw, traj = _rig_stuck_draw(401)
+    assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
+    assert traj.status == "completed", traj.message
+    events = _events(traj)
+    assert events[0][2:] == ("reversed", "yaw") and events[-1][2:] == ("lost", "pitch")
+    assert ("reversed", "pitch") not in [e[2:] for e in events]
+    assert _rms_deg(traj, 1, 25.0) < 1.0
+
+
 def test_a_flip_of_both_directions_in_the_same_episode_is_undone_when_an_actuator_is_lost():
     """A pitch rotor stuck at its hover command (seed 101, scenario 22 at 1 kHz, on a step):
     in the flips that follow, both directions are found flipped too.  When the pitch rotor is
