@@ -49,11 +49,7 @@ DELAYS_MS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 def _run(args: tuple) -> tuple[np.ndarray, np.ndarray]:
     """Post-fault RMS (deg, per axis) and status codes of ``draws`` under ``base``."""
     base, spec, draws = args
-    from heli_2dof.sim.batch import run_batch
-    from heli_2dof.sim.scenario import build_scenario
-
-    scenarios = [build_scenario(engine.scenario_config(base, spec, d), "adaptive", mode="sampled") for d in draws]
-    out = run_batch(scenarios, spec.rate_hz).arrays()
+    out = engine.run_draws(base, spec, draws, "adaptive")
     return out["rms_post_deg"], out["status"]
 
 

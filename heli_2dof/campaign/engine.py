@@ -69,7 +69,7 @@ from heli_reference.references import schroeder_phases
 
 __all__ = [
     "FAULT_KINDS", "REFERENCE_KINDS", "REQUIRED_FAULTS", "CampaignResult", "CampaignSpec",
-    "ScenarioDraw", "draw_scenario", "error_text", "run_campaign", "run_chunk", "scenario_config",
+    "ScenarioDraw", "draw_scenario", "error_text", "run_campaign", "run_chunk", "run_draws", "scenario_config",
 ]
 
 #: Fault kinds of a campaign, and the fault type each one configures.
@@ -349,16 +349,21 @@ def run_chunk(base: Config, spec: CampaignSpec, indices: Sequence[int], controll
     the per-scenario arrays of :meth:`heli_2dof.sim.batch.BatchResult.arrays`, plus ``index``
     and ``wall_s`` (the chunk's wall time).
     """
-    from heli_2dof.sim.batch import run_batch
-    from heli_2dof.sim.scenario import build_scenario
-
     t0 = time.perf_counter()
-    scenarios = [build_scenario(scenario_config(base, spec, draw_scenario(spec, i)), controller, mode="sampled")
-                 for i in indices]
-    out = run_batch(scenarios, spec.rate_hz).arrays()
+    out = run_draws(base, spec, [draw_scenario(spec, i) for i in indices], controller)
     out["index"] = np.asarray(indices, dtype=np.int64)
     out["wall_s"] = np.asarray(time.perf_counter() - t0)
     return out
+
+
+def run_draws(base: Config, spec: CampaignSpec, draws: Sequence[ScenarioDraw], controller: str) -> dict[str, np.ndarray]:
+    """Run ``draws`` (of ``spec``, or changed from its draws) with ``controller`` as one batch:
+    the per-scenario arrays of :meth:`heli_2dof.sim.batch.BatchResult.arrays`."""
+    from heli_2dof.sim.batch import run_batch
+    from heli_2dof.sim.scenario import build_scenario
+
+    scenarios = [build_scenario(scenario_config(base, spec, d), controller, mode="sampled") for d in draws]
+    return run_batch(scenarios, spec.rate_hz).arrays()
 
 
 def _task(args: tuple) -> tuple[tuple, dict[str, np.ndarray]]:
