@@ -70,3 +70,16 @@ def test_a_signal_while_the_node_imports_ends_it_with_one_line():
     errors = [s for s in lines if not s.startswith("import time:")]
     assert code == 130, (code, errors)
     assert errors == ["plant_sim: SIGINT while starting; the node was not started"], errors
+
+
+@pytest.mark.parametrize("code", [0, 3])
+def test_a_bounded_exit_ends_a_process_stuck_in_c_code_holding_the_gil(code):
+    """The bound a node process arms once its nodes have closed (heli_common.exiting.exit_after):
+    a call into C that keeps the GIL and never returns (ctypes.PyDLL keeps it) stops every Python
+    thread, yet the process ends with the status it was given, after printing where it was."""
+    stuck = ("import ctypes, sys; from heli_common.exiting import exit_after; "
+             f"print('armed', exit_after({code}, 0.5), flush=True); ctypes.PyDLL(None).pause()")
+    r = subprocess.run([sys.executable, "-c", stuck], capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == "armed True"
+    assert r.returncode == code, r.stderr
+    assert "Timeout" in r.stderr and "<module>" in r.stderr, r.stderr  # the stack of the stuck thread

@@ -73,8 +73,10 @@ def parse_nodes(text: str) -> list[str]:
     return names
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Console script ``heli_container``; exit status as a single node's (0, 1, 2)."""
+def main(argv: list[str] | None = None, bound_exit: bool = False) -> int:
+    """Console script ``heli_container``; exit status as a single node's (0, 1, 2).
+    ``bound_exit``: as :func:`heli_2dof.ros.nodes.spin.run_nodes`' (the console script, which
+    exits when this returns)."""
     from heli_2dof.ros import rt
     from heli_2dof.ros.nodes.spin import EXIT_BAD_INPUT, run_nodes
 
@@ -103,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         return intra_process(nodes) if intra else None
 
     return run_nodes([factory(n) for n in names], [EXECUTABLE, *ros_args], on_built=on_built,
-                     restore_signals=False)
+                     restore_signals=False, bound_exit=bound_exit)
 
 
 #: Benchmark hook (benchmarks/realtime.py, loop.py): ``HELI_INTRA_PROCESS=off`` is ``--no-intra-process``.
@@ -163,7 +165,7 @@ def share_clock(nodes: list[Node]) -> int:
 def console_main() -> None:
     from heli_2dof.ros.nodes.spin import exit_now
 
-    exit_now(main())
+    exit_now(main(bound_exit=True))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from heli_2dof.ros import rt
 from heli_2dof.ros.nodes.parameters import NODE_ARGS
 from heli_2dof.sim.config import check_params_file
 from heli_common.errors import ConfigError, HeliInputError, HeliRunError
-from heli_common.exiting import exit_flushed
+from heli_common.exiting import exit_after, exit_flushed
 from heli_common.interrupts import STOP_SIGNALS
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -31,6 +31,9 @@ RCLError = _rclpy.RCLError
 SPIN_POLL_S = 0.05
 #: How long a stopping process waits, at most, for its readers to acknowledge its messages [s].
 ACK_WAIT_S = 3.0
+#: How long a node process's DDS teardown may take, at most, once its nodes have closed and
+#: its readers have acknowledged (:func:`heli_common.exiting.exit_after`) [s].
+TEARDOWN_S = 5.0
 #: The name of the signal that stopped this process's nodes (``SIGINT``), once one has.
 STOPPED_BY: str | None = None
 #: Benchmark hook (benchmarks/loop.py): ``HELI_EXECUTOR`` = events (the default) | single | multi.
@@ -100,7 +103,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, restore
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
               on_built: Callable[[list[Node]], Callable[[], None] | None] | None = None,
-              restore_signals: bool = True) -> int:
+              restore_signals: bool = True, bound_exit: bool = False) -> int:
     """Init, build every node, spin them all on one executor; exit status as :func:`run_node`.
 
     A :class:`HeliInputError` raised while building a node (an invalid parameter) is
@@ -122,6 +125,15 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     ``restore_signals=False`` (the console scripts) keeps ignoring them until the process
     exits: a signal after the restore would end Python with SIGINT's default action
     (status -2) instead of 0.
+
+    ``bound_exit=True`` (the console scripts, which exit once this returns): once the nodes
+    have closed, the rest of the process's life is bounded by ``ACK_WAIT_S + TEARDOWN_S``
+    (:func:`heli_common.exiting.exit_after`, with the exit status already known).  Fast DDS
+    can livelock in a participant's teardown while a peer's endpoints are being removed (its
+    listener reset waits, spinning, on a discovery callback that waits for the lock it
+    spins on); the process then holds the GIL in that call and no Python code runs again.
+    What the nodes wrote is closed by then: the bound ends the process with its status
+    instead of hanging it.
     """
     args = list(args if args is not None else sys.argv)
     code = _init(args)
@@ -149,7 +161,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        code = _shut_down(nodes, closed, undo, code, previous if restore_signals else {})
+        code = _shut_down(nodes, closed, undo, code, previous if restore_signals else {}, bound_exit)
     if code != EXIT_OK:
         return code
     return max((getattr(n, "exit_code", EXIT_OK) for n in nodes), default=EXIT_OK)
@@ -232,14 +244,18 @@ def _stop(executor, nodes: list[Node], closed: set[int], code: int) -> int:
     return code
 
 
-def _shut_down(nodes: list[Node], closed: set[int], undo, code: int, previous: dict) -> int:
+def _shut_down(nodes: list[Node], closed: set[int], undo, code: int, previous: dict, bound_exit: bool = False) -> int:
     """Close what is not closed yet (``close_last`` nodes last), undo ``on_built``'s work,
-    destroy the nodes, shut rclpy down and restore the ``previous`` signal handlers."""
+    destroy the nodes, shut rclpy down and restore the ``previous`` signal handlers;
+    ``bound_exit``: see :func:`run_nodes`."""
     try:
         for node in sorted(nodes, key=lambda n: bool(getattr(n, "close_last", False))):
             code = max(code, _close(node, closed))
         if callable(undo):
             undo()
+        if bound_exit:
+            final = code if code != EXIT_OK else max((getattr(n, "exit_code", EXIT_OK) for n in nodes), default=EXIT_OK)
+            exit_after(final, ACK_WAIT_S + TEARDOWN_S)
         await_acks(nodes, ACK_WAIT_S)
         for node in nodes:
             node.destroy_node()
@@ -287,7 +303,7 @@ def _close(node: Node, closed: set[int]) -> int:
 
 def node_main(factory: Callable[[], Node]) -> None:
     """Console-script entry point: one node, with its real-time settings (heli_2dof.ros.rt)."""
-    exit_now(run_nodes([factory], on_built=rt.apply_to_process, restore_signals=False))
+    exit_now(run_nodes([factory], on_built=rt.apply_to_process, restore_signals=False, bound_exit=True))
 
 
 def exit_now(code: int) -> None:
