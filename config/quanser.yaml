@@ -87,6 +87,7 @@
     supervisor_rate_order: 2                      # the rates: plant_sim.rate_estimation ...
     supervisor_rate_cutoff_rad_s: 200.0           # ... and its cutoff
     supervisor_filter_rad_s: 30.0                 # below the loop's noise-driven commands
+    supervisor_persist_s: 0.0                     # the k-sigma tests carry the noise; a persistence only delays
     supervisor_pitch_stops_deg: [-40.0, 40.0]     # the pitch stops
     supervisor_on_lost: descend                   # a lost yaw rotor: the pitch rotor lands the rig
 

@@ -859,9 +859,20 @@ def _reversed(P, st, t, j, c_next, csnap):
 
 
 @inline_kernel
+def _reversed_beats_the_band(s, se, k):
+    """The fit's ``s`` (standard error ``se``) says reversed: -1 explains its window better
+    than every value of the band [0, 1] (lost to healthy) by ``k^2`` sigma^2, the fit's
+    residual being ``(x - s)^2 / se^2`` about its minimum: ``s < -1/2 - k^2 se^2 / 2``; or
+    ``s + k se < -1/2``.  From noise either has a probability below Phi(-k), whatever se."""
+    return s < -REVERSED_BELOW - min(k * se, 0.5 * k * k * se * se)
+
+
+@inline_kernel
 def _decide(P, st, t, y, c_next, csnap):
-    """The k-sigma tests on the fast fit, with their persistence, and the reconfiguration
-    they call for: a reversal (which one, by the patterns' residuals), or a lost actuator."""
+    """The k-sigma tests on the fast fit and the lost test's (a reversal: -1 beats the band
+    [0, 1], :func:`_reversed_beats_the_band`; lost: within ``lost_ratio`` of 0), with their
+    persistence, and the reconfiguration they call for: a reversal (which one, by the
+    patterns' residuals), or a lost actuator."""
     k, r = P.k_sigma, P.lost_ratio
     for j in range(2):
         s, se = st[FAST_TH + j], st[FAST_SE + j]
@@ -869,7 +880,12 @@ def _decide(P, st, t, y, c_next, csnap):
         # actuator whose effect the law's moves mimic): its reversal test is spent, the lost
         # test decides
         spent = st[N_REVERSALS + j] >= MAX_REVERSALS
-        st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if s + k * se < -REVERSED_BELOW and not spent else 0.0
+        # the lost test's fit, whose prior weighs a tenth, once it knows s to 2 / k (where the
+        # band test is the less conservative): with less, over a long suspicion, it drifts
+        # with what the model leaves out
+        lost_fit_rev = st[LOST_SE + j] < 2.0 / k and _reversed_beats_the_band(st[LOST_TH + j], st[LOST_SE + j], k)
+        rev = _reversed_beats_the_band(s, se, k) or lost_fit_rev
+        st[COUNT_REV + j] = st[COUNT_REV + j] + 1.0 if rev and not spent else 0.0
         lost = abs(s) + k * se < r or abs(st[LOST_TH + j]) + k * st[LOST_SE + j] < r
         st[COUNT_LOST + j] = st[COUNT_LOST + j] + 1.0 if lost else 0.0
     # a reversal: which one -- pitch, yaw or both -- by the patterns' residuals (the free
@@ -877,6 +893,18 @@ def _decide(P, st, t, y, c_next, csnap):
     pattern = -1
     if st[COUNT_REV] >= P.persist or st[COUNT_REV + 1] >= P.persist:
         pattern = _best_reversal(P, st)
+        # a reversal, of one actuator or both, only if its pattern fits the window at least as
+        # well as each actuator's being lost (as a lost one must fit as well as both reversed,
+        # _lost_beats_both): the law's moves against a stuck rotor's missing torque, which the
+        # bias holds, can look like a wrong sign for a while
+        jh = _pattern_residuals(st)
+        if jh[pattern] > min(jh[LOST_PATTERN], jh[LOST_PATTERN + 1]):
+            pattern = -1
+        # one actuator that does not beat both reversed by k^2 (early in a reversal of both,
+        # one actuator's effect shows first) waits for the fast fit's own k-sigma test
+        elif (pattern < BOTH and jh[BOTH] < jh[pattern] + k * k
+              and not st[FAST_TH + pattern] + k * st[FAST_SE + pattern] < -REVERSED_BELOW):
+            pattern = -1
     if pattern == BOTH:
         _directions_flipped(P, st)
     for j in range(2):

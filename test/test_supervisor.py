@@ -157,6 +157,38 @@ def test_a_reversal_on_realtime_costs_no_more_than_three_times_the_paper_bias(ac
 
 
 @pytest.mark.parametrize("actuator", ["pitch", "yaw"])
+def test_a_reversal_on_the_rig_at_1_khz_costs_no_more_than_three_times_the_paper_bias(actuator):
+    """The rig's encoders, no persistence, and the reversal test that needs -1 to beat the band
+    [0, 1] by k^2 only: at 1 kHz the reversal is isolated within some 40 ms, and its post-fault
+    RMS on each axis is within 3 times what the paper's bias fault, from the same onset,
+    leaves.  (At 500 Hz the pitch's is not: docs/fault_tolerance.md, "Limits that remain".)"""
+    rate = "plant_sim.control_rate_hz=1000"
+    bias = _run(QUANSER, "fault_injector.faults={b: {type: sinusoidal_bias, start_s: 5.0}}", rate, duration_s=10.0)
+    rev = _run(QUANSER, _fault("direction_reversal", actuator), rate, duration_s=10.0)
+    assert bias.status == rev.status == "completed"
+    events = _events(rev)
+    assert [(m, hyp, act) for _, m, hyp, act in events] == [("accommodated", "reversed", actuator)]
+    assert 0.0 < events[0][0] - 5.0 <= 0.3
+    for axis in (0, 1):
+        assert _rms_deg(rev, axis, 5.0) < 3.0 * _rms_deg(bias, axis, 5.0)
+
+
+@pytest.mark.parametrize("k", [3.0, 5.0])
+def test_the_reversal_test_keeps_a_k_sigma_margin_from_the_lost_to_healthy_band(k):
+    """-1 beats every value of [0, 1] by k^2 in the fit's residual ((x - s)^2 / se^2) when
+    s < -1/2 - k^2 se^2 / 2; the test takes that, or the older s + k se < -1/2, whichever
+    fires first.  Either way the threshold lies at least k standard errors below the band, so
+    noise alone fires it with a probability below Phi(-k), whatever se; below se = 2 / k the
+    first is the less conservative, by far where se is large against the fit's noise."""
+    for se in np.geomspace(1e-3, 10.0, 400):
+        s = -0.5 - min(k * se, 0.5 * k * k * se * se)  # the threshold
+        assert (0.0 - s) / se >= k * (1.0 - 1e-9)
+        assert S._reversed_beats_the_band(s - 1e-9, se, k) and not S._reversed_beats_the_band(s + 1e-9, se, k)
+    se = 1.0 / k  # a reversal at s = -1 with this se: the band test fires, the older one did not
+    assert S._reversed_beats_the_band(-1.0, se * 0.99, k) and not -1.0 + k * se * 0.99 < -0.5
+
+
+@pytest.mark.parametrize("actuator", ["pitch", "yaw"])
 def test_reversal_on_the_rig_is_isolated_and_shortens_the_excursion(actuator):
     fault = _fault("direction_reversal", actuator)
     without = _run(QUANSER, fault, OFF, duration_s=10.0)
@@ -274,72 +306,89 @@ def test_a_long_suspicion_under_the_paper_bias_is_not_taken_for_a_lost_actuator(
     assert np.any(np.convolve(suspect, np.ones(1000), "valid") == 1000), "a suspicion of a second or more"
 
 
-def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=("stuck",)):
+def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=("stuck",), sets=()):
     """Scenario ``index`` of a rig campaign (1000 scenarios; by default stuck actuators, seed 89,
-    500 Hz), run with the supervisor: the draw and the trajectory."""
+    500 Hz), run with the supervisor (and ``sets``): the draw and the trajectory."""
     from heli_2dof.campaign import engine, rig
 
-    base = apply_overrides(load_config(QUANSER), [ON])
+    base = apply_overrides(load_config(QUANSER), [ON, *sets])
     spec = engine.CampaignSpec(1000, seed, rate_hz, 30.0, faults=faults, references=rig.RIG_REFERENCE_KINDS,
                                onset_s=rig.ONSET_S, profile="rig").validated()
     draw = engine.draw_scenario(spec, index)
     return draw, simulate(engine.scenario_config(base, spec, draw), "adaptive", mode="sampled")[1]
 
 
-def test_an_actuator_flipped_and_flipped_back_is_not_taken_for_reversed_again():
-    """A stuck pitch rotor (scenario 233, on a step) whose held torque the law's moves make look
-    like a reversal, of either rotor: a flip, then its undoing, spend the actuator's reversal
-    test, so no actuator is flipped more than twice, the lost test then decides, and the run
-    completes (with the flips unbounded the yaw runs into its bound)."""
-    draw, traj = _rig_stuck_draw(233)
-    assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
+@pytest.mark.parametrize(("index", "seed", "rate_hz"), [(233, 89, 500.0), (401, 89, 500.0),
+                                                     (494, 101, 1000.0), (22, 101, 1000.0)])
+def test_a_stuck_pitch_rotor_that_looks_reversed_leaves_the_yaw_held(index, seed, rate_hz):
+    """Stuck pitch rotors (on steps) whose held torque the law's moves made look like a
+    reversal: of the pitch rotor, of the yaw rotor, or of both directions.  Each diverged, or
+    ended with the yaw driven with the wrong sign, before the rules that a reversal's pattern
+    must fit the window at least as well as each actuator's being lost, that a flip and its
+    undoing spend an actuator's reversal test (no actuator is flipped more than twice), and
+    that the flips of one misread episode are undone when an actuator is declared lost.  The
+    run completes, the pitch rotor is declared lost, or its flip undone, or it is never
+    suspected (the law alone then, the stuck torque in its bias), and the yaw rotor holds the
+    yaw with its own sign: to within 1 deg RMS over the last 5 s."""
+    draw, traj = _rig_stuck_draw(index, seed=seed, rate_hz=rate_hz, faults=("stuck",) if seed == 89 else
+                                 ("stuck", "reversal"))
+    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
     assert traj.status == "completed", traj.message
     events = _events(traj)
     reversals = [act for _, _, hyp, act in events if hyp == "reversed"]
-    assert reversals and all(reversals.count(a) <= S.MAX_REVERSALS for a in S.AXES)
-    assert events[-1][2:] == ("lost", "pitch")
-
-
-def test_a_flip_of_the_healthy_rotor_in_the_same_episode_is_undone_when_the_other_is_lost():
-    """A stuck pitch rotor (seed 101, scenario 494 at 1 kHz, on a step) taken for reversed, then
-    the yaw rotor, then the pitch rotor back: its flips spent, it is declared lost.  The yaw
-    rotor's flip came from the same misreading, so it is undone, and the yaw rotor holds the yaw
-    with its own sign: to within 1 deg RMS over the last 5 s."""
-    draw, traj = _rig_stuck_draw(494, seed=101, rate_hz=1000.0, faults=("stuck", "reversal"))
-    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
-    assert traj.status == "completed", traj.message
-    events = _events(traj)
-    assert ("reversed", "yaw") in [e[2:] for e in events] and events[-1][1:] == ("degraded", "lost", "pitch")
+    assert all(reversals.count(a) <= S.MAX_REVERSALS for a in S.AXES)
+    assert not events or events[-1][1:] in {("degraded", "lost", "pitch"), ("nominal", "reversed", "pitch")}
     assert _rms_deg(traj, 1, 25.0) < 1.0
 
 
-def test_a_flip_of_the_healthy_rotor_that_the_lost_window_does_not_fit_is_undone():
-    """A stuck pitch rotor (scenario 401, on a step) whose torque the law's moves make look
-    at first like a reversal of the yaw rotor; the pitch rotor, never flipped itself, is
-    declared lost later, the yaw rotor's command then at its limit.  The window since the
-    suspicion does not fit the flip better than its undoing (one fault, not two), so the flip is
-    undone and the yaw rotor holds the yaw: to within 1 deg RMS over the last 5 s."""
-    draw, traj = _rig_stuck_draw(401)
-    assert draw.fault_params["actuators"] == ["pitch"] and draw.feasible
-    assert traj.status == "completed", traj.message
-    events = _events(traj)
-    assert events[0][2:] == ("reversed", "yaw") and events[-1][2:] == ("lost", "pitch")
-    assert ("reversed", "pitch") not in [e[2:] for e in events]
-    assert _rms_deg(traj, 1, 25.0) < 1.0
+def _episode(jh_keep: float, jh_undo: float, **entries) -> np.ndarray:
+    """A supervisor state in which the pitch rotor is about to be declared lost: the patterns'
+    residuals over the window (in sigma^2) are 100 but for the pitch rotor lost with the yaw
+    rotor as believed (``jh_keep``) and with the yaw rotor's sign the opposite (``jh_undo``);
+    ``entries``: state offsets (names of heli_controller.supervisor) and their values."""
+    st = S.initial_state()
+    jh = np.full(len(S.REV_PATTERNS), 100.0)
+    jh[S.LOST_PATTERN], jh[S.LOST_OTHER_FLIPPED] = jh_keep, jh_undo
+    st[S.HYP_SUMS + 4 * len(S.REV_PATTERNS)] = 2.0  # the window's weight
+    for h, j in enumerate(jh):
+        st[S.HYP_SUMS + 4 * h + 1] = j  # pitch's sum of squares; every sum of residuals 0
+    st[S.REF_TH + 1], st[S.REF_TH + 4] = 2.0, 1.5  # the reference's gains
+    for name, value in entries.items():
+        offset, _, index = name.partition("__")
+        st[getattr(S, offset) + int(index or 0)] = value
+    assert np.allclose(S._pattern_residuals(st), jh)
+    return st
 
 
-def test_a_flip_of_both_directions_in_the_same_episode_is_undone_when_an_actuator_is_lost():
-    """A pitch rotor stuck at its hover command (seed 101, scenario 22 at 1 kHz, on a step):
-    in the flips that follow, both directions are found flipped too.  When the pitch rotor is
-    declared lost, the episode's flip of the directions is undone with the yaw rotor's, so the
-    degraded law drives the yaw rotor with the yaw's own gain and holds the yaw."""
-    draw, traj = _rig_stuck_draw(22, seed=101, rate_hz=1000.0, faults=("stuck", "reversal"))
-    assert draw.fault == "stuck" and draw.fault_params["actuators"] == ["pitch"] and draw.feasible
-    assert traj.status == "completed", traj.message
-    assert _events(traj)[-1][1:] == ("degraded", "lost", "pitch")
-    flips = traj.supervisor[:, COL["sup_direction_flips"]]
-    assert flips[-1] >= 2 and flips[-1] % 2 == 0  # flipped, and flipped back
-    assert _rms_deg(traj, 1, 25.0) < 1.0
+def _declare_pitch_lost(st: np.ndarray) -> np.ndarray:
+    config = S.SupervisorConfig(k_sigma=5.0)
+    params = config.pack(np.zeros(1, S.PLANT).view(np.float64), 1e-3).view(S.SUP)[0]
+    S._undo_flips_of_the_same_episode(params, st, 0)
+    return st
+
+
+@pytest.mark.parametrize(("jh_undo", "undone"), [(60.0, True), (74.0, True), (76.0, False)])
+def test_a_flip_of_the_healthy_rotor_is_undone_unless_the_window_fits_it_by_k_squared(jh_undo, undone):
+    """The pitch rotor is declared lost while the yaw rotor is believed reversed: the flip is
+    undone unless the window fits it better than its undoing by k^2 = 25 (one fault, not two, is
+    the simpler explanation)."""
+    st = _declare_pitch_lost(_episode(50.0, jh_undo, S_BEL__1=-1.0, N_REVERSALS__1=1.0, T_FIRST_REV__1=1.0))
+    assert st[S.S_BEL + 1] == (1.0 if undone else -1.0)
+
+
+def test_the_flips_made_since_the_lost_rotors_own_first_flip_are_undone():
+    """The pitch rotor was taken for reversed first (at 1.0 s), then the yaw rotor (1.2 s), and
+    both directions (once since 1.0 s): all came from the misreading of one fault, so when the
+    pitch rotor is declared lost the yaw rotor's flip is undone though the window fits it, and
+    so is the directions' (the reference's gains negated back)."""
+    st = _declare_pitch_lost(_episode(50.0, 100.0, S_BEL__1=-1.0, N_REVERSALS=1.0, T_FIRST_REV=1.0,
+                                      N_REVERSALS__1=1.0, T_FIRST_REV__1=1.2, DIR_AT_FIRST_REV=0.0,
+                                      N_DIRECTION=1.0))
+    assert st[S.S_BEL + 1] == 1.0
+    assert st[S.N_DIRECTION] == 2.0 and (st[S.REF_TH + 1], st[S.REF_TH + 4]) == (-2.0, -1.5)
+    kept = _declare_pitch_lost(_episode(50.0, 100.0, S_BEL__1=-1.0, N_REVERSALS=1.0, T_FIRST_REV=1.0,
+                                        N_REVERSALS__1=1.0, T_FIRST_REV__1=0.8))
+    assert kept[S.S_BEL + 1] == -1.0  # flipped before the pitch rotor's first flip, and the window fits it
 
 
 def _assert_yaw_lost_with_its_gain_held(index: int) -> None:
