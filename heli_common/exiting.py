@@ -38,8 +38,6 @@ class _Sigevent(ctypes.Structure):
 
 
 _SIGEV_THREAD, _CLOCK_MONOTONIC = 2, 1
-#: The armed timers: a timer whose ``timer_t`` is lost still fires, but is kept for clarity.
-_ARMED: list[ctypes.c_void_p] = []
 
 
 def exit_after(code: int, seconds: float) -> bool:
@@ -75,5 +73,4 @@ def exit_after(code: int, seconds: float) -> bool:
             return False
     except (AttributeError, OSError, ValueError):  # no timer_create, or no stderr file descriptor
         return False
-    _ARMED.append(timer)
-    return True
+    return True  # the kernel keeps the timer armed; nothing here needs its handle again

@@ -162,6 +162,12 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         pass
     finally:
         code = _shut_down(nodes, closed, undo, code, previous if restore_signals else {}, bound_exit)
+    return _exit_status(code, nodes)
+
+
+def _exit_status(code: int, nodes: Sequence[Node]) -> int:
+    """The process's exit status: ``code`` if it is a failure, else the worst of the nodes'
+    own ``exit_code`` (a recorder that could not write its bag)."""
     if code != EXIT_OK:
         return code
     return max((getattr(n, "exit_code", EXIT_OK) for n in nodes), default=EXIT_OK)
@@ -254,8 +260,7 @@ def _shut_down(nodes: list[Node], closed: set[int], undo, code: int, previous: d
         if callable(undo):
             undo()
         if bound_exit:
-            final = code if code != EXIT_OK else max((getattr(n, "exit_code", EXIT_OK) for n in nodes), default=EXIT_OK)
-            exit_after(final, ACK_WAIT_S + TEARDOWN_S)
+            exit_after(_exit_status(code, nodes), ACK_WAIT_S + TEARDOWN_S)
         await_acks(nodes, ACK_WAIT_S)
         for node in nodes:
             node.destroy_node()
