@@ -461,12 +461,12 @@ def _pattern_residuals(st):
 
 
 @inline_kernel
-def _best_reversal(S, st):
-    """The index into :data:`REV_PATTERNS` of the pattern whose residual over the window,
-    biases taken out, is smallest; both actuators reversed only if that beats each other one by
-    ``k_sigma^2`` (in units of sigma^2): a command that hardly varies over the window leaves
-    its actuator's sign to the bias, and one fault is then the simpler explanation."""
-    jh = _pattern_residuals(st)
+def _best_reversal(S, jh):
+    """The index into :data:`REV_PATTERNS` of the pattern whose residual over the window
+    (``jh``, :func:`_pattern_residuals`), biases taken out, is smallest; both actuators reversed
+    only if that beats each other one by ``k_sigma^2`` (in units of sigma^2): a command that
+    hardly varies over the window leaves its actuator's sign to the bias, and one fault is then
+    the simpler explanation."""
     single = 0
     for h in range(BOTH):
         if jh[h] < jh[single]:
@@ -892,12 +892,12 @@ def _decide(P, st, t, y, c_next, csnap):
     # fit of s can put a reversed actuator's coupling on the other one)
     pattern = -1
     if st[COUNT_REV] >= P.persist or st[COUNT_REV + 1] >= P.persist:
-        pattern = _best_reversal(P, st)
+        jh = _pattern_residuals(st)
+        pattern = _best_reversal(P, jh)
         # a reversal, of one actuator or both, only if its pattern fits the window at least as
         # well as each actuator's being lost (as a lost one must fit as well as both reversed,
         # _lost_beats_both): the law's moves against a stuck rotor's missing torque, which the
         # bias holds, can look like a wrong sign for a while
-        jh = _pattern_residuals(st)
         if jh[pattern] > min(jh[LOST_PATTERN], jh[LOST_PATTERN + 1]):
             pattern = -1
         # one actuator that does not beat both reversed by k^2 (early in a reversal of both,

@@ -306,12 +306,12 @@ def test_a_long_suspicion_under_the_paper_bias_is_not_taken_for_a_lost_actuator(
     assert np.any(np.convolve(suspect, np.ones(1000), "valid") == 1000), "a suspicion of a second or more"
 
 
-def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=("stuck",), sets=()):
+def _rig_stuck_draw(index: int, seed: int = 89, rate_hz: float = 500.0, faults=("stuck",)):
     """Scenario ``index`` of a rig campaign (1000 scenarios; by default stuck actuators, seed 89,
-    500 Hz), run with the supervisor (and ``sets``): the draw and the trajectory."""
+    500 Hz), run with the supervisor: the draw and the trajectory."""
     from heli_2dof.campaign import engine, rig
 
-    base = apply_overrides(load_config(QUANSER), [ON, *sets])
+    base = apply_overrides(load_config(QUANSER), [ON])
     spec = engine.CampaignSpec(1000, seed, rate_hz, 30.0, faults=faults, references=rig.RIG_REFERENCE_KINDS,
                                onset_s=rig.ONSET_S, profile="rig").validated()
     draw = engine.draw_scenario(spec, index)
