@@ -432,9 +432,16 @@ class Supervisor:
         return f"plant_sim stopped stepping at sample {k} although every node answered it"
 
     def spin_once(self, timeout: float = 0.05) -> None:
-        """Spin once; first raise a stop signal that was lost on the way (:func:`stop_on_signals`)."""
+        """Spin once; first raise a stop signal that was lost on the way (:func:`stop_on_signals`).
+        A stop signal whose ``KeyboardInterrupt`` was raised inside rclpy's C++ (while a taken
+        message is turned into Python) comes out as pybind11's ``RuntimeError``: it is the
+        interrupt, raised again as one."""
         interrupts.check()
-        self.rclpy.spin_once(self.node, timeout_sec=timeout)
+        try:
+            self.rclpy.spin_once(self.node, timeout_sec=timeout)
+        except RuntimeError:
+            interrupts.check()
+            raise
 
     def graph_ready(self) -> bool:
         """True when every node's endpoint on every loop topic has been discovered.
